@@ -1,0 +1,5 @@
+import sys
+
+from monoprior.cli.main import main
+
+sys.exit(main())

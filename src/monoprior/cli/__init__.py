@@ -1,0 +1,1 @@
+"""Command-line interface (top of the stack; imported by nothing else of ours)."""

@@ -1,0 +1,77 @@
+"""``monoprior`` entry point: one sub-command per module in this package.
+
+Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``.
+Bad input (:class:`~monoprior.io.errors.InputError`) prints one line ``error: ...`` and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+import warnings
+
+COMMANDS = ["inspect", "synth", "run", "evaluate", "benchmark", "train", "demo"]
+
+
+def _load_commands():
+    mods = []
+    for name in COMMANDS:
+        modname = f"monoprior.cli.cmd_{name}"
+        try:
+            mods.append(importlib.import_module(modname))
+        except ModuleNotFoundError as e:
+            if e.name != modname:
+                raise
+    return mods
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from monoprior import __version__
+
+    parser = argparse.ArgumentParser(prog="monoprior", description="MonoPrior-Fusion: metric depth and meshes from posed RGB video")
+    parser.add_argument("--version", action="version", version=f"monoprior {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for mod in _load_commands():
+        p = sub.add_parser(mod.NAME, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP))
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def set_threads(threads: int | None) -> None:
+    """Set the torch CPU thread budget (``--threads``)."""
+    if threads:
+        import torch
+
+        torch.set_num_threads(int(threads))
+        os.environ["OMP_NUM_THREADS"] = str(int(threads))
+
+
+def _format_warning(message, category, filename, lineno, line=None):
+    return f"warning: {message}\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    from monoprior.io.errors import InputError
+
+    warnings.formatwarning = _format_warning
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        rc = args._run(args)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    return int(rc or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

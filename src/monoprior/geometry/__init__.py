@@ -1,0 +1,35 @@
+"""Pure camera and pose maths (imports nothing else of ours). See :mod:`.camera` for conventions."""
+
+from .camera import (
+    OPEN3D_PIXEL_OFFSET,
+    K_33_to_44,
+    backproject,
+    camera_rays,
+    crop_intrinsics,
+    flip_intrinsics_horizontal,
+    invert_intrinsics,
+    pixel_grid,
+    pixels_to_grid_sample,
+    project,
+    resize_intrinsics,
+    sample_at_pixels,
+    scale_intrinsics,
+    transform_points,
+)
+from .normals import face_camera, normals_from_depth, normals_from_points, sobel_gradients, valid_sobel_mask
+from .planes import depth_to_plane_index, log_depth_planes
+from .poses import (
+    GL_TO_CV_44,
+    flip_pose_horizontal,
+    invert_pose,
+    opengl_to_opencv_pose_np,
+    pose_distance,
+    pose_distance_np,
+    pose_from_tq_np,
+    quaternion_to_matrix_np,
+    relative_pose,
+    rigidity_error,
+)
+from .warping import plane_sweep_warp, project_plane_points
+
+__all__ = [name for name in dir() if not name.startswith("_")]

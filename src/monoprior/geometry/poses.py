@@ -1,0 +1,117 @@
+"""Rigid poses: ``world_T_cam`` (camera-to-world) and ``cam_T_world`` (world-to-camera), 4x4."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+
+def invert_pose(T_b44: torch.Tensor) -> torch.Tensor:
+    """Closed-form inverse of rigid transforms (..., 4, 4)."""
+    R = T_b44[..., :3, :3]
+    t = T_b44[..., :3, 3:4]
+    out = torch.zeros_like(T_b44)
+    Rt = R.transpose(-1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3:4] = -Rt @ t
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def relative_pose(src_cam_T_world_b44: torch.Tensor, ref_world_T_cam_b44: torch.Tensor) -> torch.Tensor:
+    """``src_T_ref``: maps points in the reference camera frame into the source camera frame."""
+    return src_cam_T_world_b44 @ ref_world_T_cam_b44
+
+
+def pose_distance(src_T_ref_b44: torch.Tensor):
+    """DeepVideoMVS pose distance of a relative pose.
+
+    Returns ``(combined, r_measure, t_measure)`` each of shape (...,):
+    ``t_measure = ||t||``, ``r_measure = sqrt(2 (1 - min(3, tr R) / 3))``,
+    ``combined = sqrt(t_measure^2 + r_measure^2)``.
+    """
+    R = src_T_ref_b44[..., :3, :3]
+    t = src_T_ref_b44[..., :3, 3]
+    trace = R.diagonal(dim1=-2, dim2=-1).sum(-1)
+    r_measure = torch.sqrt((2.0 * (1.0 - torch.clamp(trace, max=3.0) / 3.0)).clamp(min=0.0))
+    t_measure = torch.sqrt((t * t).sum(-1))
+    combined = torch.sqrt(t_measure**2 + r_measure**2)
+    return combined, r_measure, t_measure
+
+
+def pose_distance_np(T_a_44: np.ndarray, T_b_44: np.ndarray) -> tuple[float, float, float]:
+    """DeepVideoMVS pose distance between two camera-to-world poses (numpy, float64)."""
+    rel = np.linalg.inv(T_b_44) @ T_a_44
+    trace = float(np.trace(rel[:3, :3]))
+    r = math.sqrt(max(0.0, 2.0 * (1.0 - min(3.0, trace) / 3.0)))
+    t = float(np.linalg.norm(rel[:3, 3]))
+    return math.sqrt(r * r + t * t), r, t
+
+
+def rigidity_error(T_44: np.ndarray, tol: float = 1e-3) -> str | None:
+    """Why a 4x4 matrix is not a rigid transform, or None when it is.
+
+    Checks finiteness, the bottom row, orthonormality of the rotation (``||R^T R - I||_max < tol``)
+    and ``det R > 0``.
+    """
+    T = np.asarray(T_44, dtype=np.float64)
+    if T.shape != (4, 4):
+        return f"pose has shape {T.shape}, expected 4x4"
+    if not np.all(np.isfinite(T)):
+        return "pose contains inf or NaN"
+    if np.abs(T[3] - np.array([0, 0, 0, 1.0])).max() > tol:
+        return f"pose bottom row is {T[3].tolist()}, expected [0, 0, 0, 1]"
+    R = T[:3, :3]
+    err = np.abs(R.T @ R - np.eye(3)).max()
+    det = np.linalg.det(R)
+    if det <= 0:
+        return f"pose rotation has det {det:.4g} <= 0 (a reflection or degenerate matrix)"
+    if err > tol:
+        return f"pose rotation is not orthonormal (max |R^T R - I| = {err:.3g})"
+    return None
+
+
+def quaternion_to_matrix_np(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:
+    """Rotation matrix of a (x, y, z, w) quaternion; the quaternion is normalised first."""
+    q = np.array([qw, qx, qy, qz], dtype=np.float64)
+    n = np.linalg.norm(q)
+    if not np.isfinite(n) or n < 1e-12:
+        raise ValueError("quaternion has zero or non-finite norm")
+    w, x, y, z = q / n
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def pose_from_tq_np(t_xyz, q_xyzw) -> np.ndarray:
+    """4x4 pose from a translation and an (x, y, z, w) quaternion."""
+    T = np.eye(4)
+    T[:3, :3] = quaternion_to_matrix_np(*q_xyzw)
+    T[:3, 3] = np.asarray(t_xyz, dtype=np.float64)
+    return T
+
+
+# OpenGL / nerfstudio camera axes (x right, y up, z backward) <-> OpenCV (x right, y down, z forward).
+GL_TO_CV_44 = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def opengl_to_opencv_pose_np(world_T_cam_gl: np.ndarray) -> np.ndarray:
+    """Convert a camera-to-world pose with OpenGL camera axes to OpenCV camera axes."""
+    return np.asarray(world_T_cam_gl, dtype=np.float64) @ GL_TO_CV_44
+
+
+def flip_pose_horizontal(world_T_cam_b44: torch.Tensor) -> torch.Tensor:
+    """Pose of the mirrored camera for a horizontally flipped image.
+
+    Flipping the image (u -> W - 1 - u, with cx -> W - 1 - cx) is the same as negating the camera's x
+    axis: ``world_T_cam' = F world_T_cam F`` with ``F = diag(-1, 1, 1, 1)`` applied to both the camera
+    frame and the world frame, which keeps every relative pose rigid (det +1).
+    """
+    F = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0], dtype=world_T_cam_b44.dtype, device=world_T_cam_b44.device))
+    return F @ world_T_cam_b44 @ F

@@ -1,0 +1,128 @@
+"""Reading and writing colour and depth images, with one-line errors for bad files."""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from .atomic import atomic_path
+from .errors import InputError
+
+# Images above this many pixels are refused before decoding (a 16k x 16k frame is not a video frame).
+MAX_PIXELS = 64_000_000
+Image.MAX_IMAGE_PIXELS = MAX_PIXELS
+
+
+def _open(path: Path) -> Image.Image:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found" if not path.exists() else "not a regular file")
+    try:
+        im = Image.open(path)
+        w, h = im.size
+        if w <= 0 or h <= 0:
+            raise InputError(path, f"image has zero size {w}x{h}")
+        if w * h > MAX_PIXELS:
+            raise InputError(path, f"image is {w}x{h}, larger than the {MAX_PIXELS} pixel limit")
+        im.load()
+        return im
+    except InputError:
+        raise
+    except Image.DecompressionBombError as e:
+        raise InputError(path, f"image too large to decode safely ({e})") from None
+    except Exception as e:  # PIL raises many types for corrupt data
+        raise InputError(path, f"cannot decode image ({type(e).__name__}: {e})") from None
+
+
+def image_size(path: str | Path) -> tuple[int, int]:
+    """(width, height) from the file header, without decoding the pixels."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "file not found")
+    try:
+        with Image.open(path) as im:
+            return im.size
+    except Exception as e:
+        raise InputError(path, f"cannot read image header ({type(e).__name__}: {e})") from None
+
+
+def read_color(path: str | Path) -> np.ndarray:
+    """RGB uint8 (H, W, 3). Greyscale and RGBA inputs are converted; 16-bit colour is scaled."""
+    im = _open(Path(path))
+    if im.mode in ("I;16", "I;16B", "I;16L", "I"):
+        a = np.asarray(im, dtype=np.float64)
+        a = np.clip(a / max(1.0, a.max()) * 255.0, 0, 255).astype(np.uint8)
+        return np.repeat(a[..., None], 3, axis=2)
+    if im.mode != "RGB":
+        im = im.convert("RGB")
+    return np.ascontiguousarray(np.asarray(im, dtype=np.uint8))
+
+
+def read_depth(path: str | Path, scale: float, invalid: tuple[float, ...] = (0.0,)) -> np.ndarray:
+    """Depth in metres (float32, NaN invalid) from a 16-bit PNG (raw / ``scale``), a float TIFF, or a
+    ``.npy`` array in metres."""
+    path = Path(path)
+    if path.suffix.lower() == ".npy":
+        if not path.is_file():
+            raise InputError(path, "file not found")
+        try:
+            a = np.load(path, allow_pickle=False)
+        except Exception as e:
+            raise InputError(path, f"cannot read depth array ({type(e).__name__}: {e})") from None
+        if a.ndim == 3 and a.shape[-1] == 1:
+            a = a[..., 0]
+        if a.ndim != 2 or not np.issubdtype(a.dtype, np.number):
+            raise InputError(path, f"depth array has shape {a.shape} / dtype {a.dtype}, expected a 2-D number array")
+        d = a.astype(np.float32)
+        d[~np.isfinite(d) | (d <= 0)] = np.nan
+        return d
+    im = _open(path)
+    a = np.asarray(im)
+    if a.ndim == 3:
+        raise InputError(path, f"depth image has {a.shape[2]} channels, expected a single-channel 16-bit image")
+    if a.dtype == np.uint8:
+        raise InputError(path, "depth image is 8-bit; expected 16-bit depth (uint16)")
+    raw = a.astype(np.float32)
+    bad = ~np.isfinite(raw)
+    for v in invalid:
+        bad |= raw == v
+    d = raw / np.float32(scale)
+    d[bad | (d <= 0)] = np.nan
+    return d
+
+
+def read_depth_record(record) -> np.ndarray | None:
+    """Depth of a :class:`~monoprior.io.sequence.FrameRecord` (None when it has none)."""
+    if record.depth_path is None:
+        return None
+    return read_depth(record.depth_path, record.depth_scale, record.depth_invalid)
+
+
+def depth_to_uint16_mm(depth_m: np.ndarray) -> np.ndarray:
+    """Metres (NaN/<=0 invalid) -> uint16 millimetres with 0 = no depth; clipped to 65.535 m."""
+    d = np.asarray(depth_m, dtype=np.float64)
+    bad = ~np.isfinite(d) | (d <= 0)
+    mm = np.clip(np.round(np.where(bad, 0.0, d) * 1000.0), 0, 65535).astype(np.uint16)
+    return mm
+
+
+def write_depth_png(path: str | Path, depth_m: np.ndarray) -> None:
+    """Atomically write a uint16 millimetre PNG (0 = no depth). NaN is never written."""
+    mm = depth_to_uint16_mm(depth_m)
+    with atomic_path(path) as tmp:
+        Image.fromarray(mm).save(tmp, format="PNG")
+
+
+def write_color(path: str | Path, image_hw3: np.ndarray, quality: int = 95) -> None:
+    """Atomically write an RGB uint8 image (PNG or JPEG by extension)."""
+    im = Image.fromarray(np.ascontiguousarray(image_hw3.astype(np.uint8)))
+    fmt = "JPEG" if Path(path).suffix.lower() in (".jpg", ".jpeg") else "PNG"
+    with atomic_path(path) as tmp:
+        im.save(tmp, format=fmt, **({"quality": quality} if fmt == "JPEG" else {}))
+
+
+def warn_once(msg: str, category=UserWarning) -> None:
+    warnings.warn(msg, category, stacklevel=3)

@@ -1,0 +1,154 @@
+"""The one in-memory representation of a posed RGB(-D) sequence.
+
+A reader returns a :class:`PosedSequence`: a list of lightweight :class:`FrameRecord` (paths,
+intrinsics, pose; no pixels) plus loaders. Pixels are read only when a frame is indexed, so nothing
+reads the whole sequence into memory.
+
+Conventions:
+* ``world_T_cam``: 4x4 float64 camera-to-world pose, OpenCV camera axes (x right, y down, z forward).
+* ``K_color`` / ``K_depth``: 3x3 float64 intrinsics for the colour and depth images (integer pixel
+  centres, see :mod:`monoprior.geometry.camera`); ``K_depth`` is None when it equals ``K_color`` at
+  the same resolution.
+* depth: float32 metres, NaN where invalid.
+* frame id: the colour file's name without extension and without a trailing ``.color``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator, Sequence
+
+import numpy as np
+
+from .errors import FrameSkippedWarning, InputError
+
+
+def frame_id_from_path(path: str | Path) -> str:
+    """Frame id of a colour file: its name without extension and without a trailing ``.color``."""
+    name = Path(path).name
+    stem = name.rsplit(".", 1)[0] if "." in name else name
+    if stem.endswith(".color"):
+        stem = stem[: -len(".color")]
+    return stem
+
+
+@dataclass
+class FrameRecord:
+    """Everything known about one frame without reading its pixels."""
+
+    frame_id: str
+    color_path: Path
+    world_T_cam: np.ndarray  # (4, 4) float64, camera-to-world, OpenCV axes
+    K_color: np.ndarray  # (3, 3) float64
+    color_size: tuple[int, int] | None = None  # (width, height), if known without decoding
+    depth_path: Path | None = None
+    K_depth: np.ndarray | None = None  # (3, 3), None when equal to K_color
+    depth_size: tuple[int, int] | None = None  # (width, height)
+    depth_scale: float = 1000.0  # raw value / depth_scale = metres
+    depth_invalid: tuple[float, ...] = (0.0,)  # raw values meaning "no depth"
+    timestamp: float | None = None
+    extra: dict = field(default_factory=dict)
+
+
+@dataclass
+class Frame:
+    """A loaded frame."""
+
+    frame_id: str
+    image: np.ndarray  # (H, W, 3) uint8 RGB
+    world_T_cam: np.ndarray  # (4, 4) float64
+    K_color: np.ndarray  # (3, 3) float64 for ``image``
+    depth: np.ndarray | None = None  # (Hd, Wd) float32 metres, NaN invalid
+    K_depth: np.ndarray | None = None  # (3, 3) for ``depth``; None when equal to K_color
+    timestamp: float | None = None
+    index: int = -1
+
+    @property
+    def cam_T_world(self) -> np.ndarray:
+        return np.linalg.inv(self.world_T_cam)
+
+    @property
+    def depth_K(self) -> np.ndarray:
+        """Intrinsics of the depth image (``K_depth`` or ``K_color``)."""
+        return self.K_color if self.K_depth is None else self.K_depth
+
+    @property
+    def depth_mask(self) -> np.ndarray | None:
+        return None if self.depth is None else np.isfinite(self.depth)
+
+
+@dataclass
+class PosedSequence:
+    """A lazily loaded posed sequence. Index it to get a :class:`Frame`."""
+
+    name: str
+    root: Path
+    format: str
+    records: list[FrameRecord]
+    skipped: list[tuple[str, str]] = field(default_factory=list)  # (frame id or file, reason)
+    notes: list[str] = field(default_factory=list)  # reader remarks (e.g. "scale is arbitrary")
+    scale_known: bool = True  # False for e.g. COLMAP without --scale
+    load_color: Callable[[FrameRecord], np.ndarray] | None = None
+    load_depth: Callable[[FrameRecord], np.ndarray | None] | None = None
+
+    def __post_init__(self):
+        if self.load_color is None or self.load_depth is None:
+            from .images import read_color, read_depth_record
+
+            self.load_color = self.load_color or (lambda r: read_color(r.color_path))
+            self.load_depth = self.load_depth or read_depth_record
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    @property
+    def frame_ids(self) -> list[str]:
+        return [r.frame_id for r in self.records]
+
+    @property
+    def has_depth(self) -> bool:
+        return any(r.depth_path is not None for r in self.records)
+
+    def index_of(self, frame_id: str) -> int:
+        for i, r in enumerate(self.records):
+            if r.frame_id == frame_id:
+                return i
+        raise KeyError(frame_id)
+
+    def __getitem__(self, i: int) -> Frame:
+        """Load frame ``i``. Raises :class:`InputError` when its files cannot be read."""
+        r = self.records[i]
+        image = self.load_color(r)
+        depth = self.load_depth(r) if r.depth_path is not None else None
+        return Frame(
+            frame_id=r.frame_id,
+            image=image,
+            world_T_cam=r.world_T_cam,
+            K_color=r.K_color,
+            depth=depth,
+            K_depth=r.K_depth,
+            timestamp=r.timestamp,
+            index=i,
+        )
+
+    def iter_frames(self, indices: Sequence[int] | None = None, skip_bad: bool = True) -> Iterator[Frame]:
+        """Yield loaded frames; a frame whose files fail to load is skipped with a warning."""
+        for i in range(len(self)) if indices is None else indices:
+            try:
+                yield self[i]
+            except InputError as e:
+                if not skip_bad:
+                    raise
+                self.skipped.append((self.records[i].frame_id, str(e)))
+                warnings.warn(f"skipping frame {self.records[i].frame_id}: {e}", FrameSkippedWarning, stacklevel=2)
+
+    def poses(self) -> np.ndarray:
+        """(N, 4, 4) camera-to-world poses."""
+        return np.stack([r.world_T_cam for r in self.records]) if self.records else np.zeros((0, 4, 4))
+
+    def subset(self, indices: Sequence[int]) -> "PosedSequence":
+        """A sequence of the given frames (same loaders)."""
+        return dataclasses.replace(self, records=[self.records[i] for i in indices], skipped=list(self.skipped))

@@ -1,0 +1,44 @@
+"""Test set-up: one torch thread (see pitfalls.md), paths to ../shared/data."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import pytest  # noqa: E402
+import torch  # noqa: E402
+
+torch.set_num_threads(1)
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = (REPO / ".." / "shared").resolve()
+DATA = SHARED / "data"
+MODELS = SHARED / "models"
+
+
+def _need(path: Path) -> Path:
+    if not path.exists():
+        pytest.skip(f"real data not available: {path}")
+    return path
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    return _need(DATA)
+
+
+@pytest.fixture(scope="session")
+def icl_dir() -> Path:
+    return _need(DATA / "icl_nuim" / "living_room_traj2")
+
+
+@pytest.fixture(scope="session")
+def fastdepth_path() -> Path:
+    return _need(MODELS / "fast_depth_224.tflite")
+
+
+@pytest.fixture(scope="session")
+def mobilenet_tflite_path() -> Path:
+    return _need(MODELS / "tf2_mobilenet_v2_1.0_224_ptq.tflite")

@@ -1,0 +1,98 @@
+import math
+
+import numpy as np
+import torch
+
+from monoprior import geometry as g
+
+
+def _K(fx=100.0, fy=110.0, cx=31.5, cy=23.5):
+    K = torch.eye(4)
+    K[0, 0], K[1, 1], K[0, 2], K[1, 2] = fx, fy, cx, cy
+    return K[None]
+
+
+def test_backproject_project_round_trip():
+    torch.manual_seed(0)
+    K = _K()
+    depth = torch.rand(1, 1, 48, 64) * 4 + 0.5
+    pts = g.backproject(depth, g.invert_intrinsics(K))
+    pix, z = g.project(pts.reshape(1, 3, -1), K)
+    grid = g.pixel_grid(48, 64)
+    assert torch.allclose(pix, grid[:2][None], atol=1e-3)
+    assert torch.allclose(z.reshape(1, 1, 48, 64), depth, atol=1e-5)
+
+
+def test_scale_intrinsics_keeps_pixel_centres():
+    K = _K(cx=319.5, cy=239.5)
+    K2 = g.resize_intrinsics(K, (640, 480), (160, 120))
+    # the image centre stays the image centre
+    assert math.isclose(K2[0, 0, 2].item(), 79.5) and math.isclose(K2[0, 1, 2].item(), 59.5)
+    # a ray through a pixel corner hits the same corner after the resize
+    P = torch.tensor([[[0.3], [-0.2], [2.0]]])
+    p1, _ = g.project(P, K)
+    p2, _ = g.project(P, K2)
+    assert torch.allclose((p1 + 0.5) / 4.0 - 0.5, p2, atol=1e-5)
+
+
+def test_pose_distance_known_motions():
+    T = torch.eye(4)[None].repeat(2, 1, 1)
+    T[0, :3, 3] = torch.tensor([0.3, 0.4, 0.0])
+    a = math.pi / 2
+    T[1, :3, :3] = torch.tensor([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1.0]])
+    comb, r, t = g.pose_distance(T)
+    assert torch.allclose(t, torch.tensor([0.5, 0.0]), atol=1e-6)
+    # tr R = 1 + 2 cos a = 1 -> r = sqrt(2 (1 - 1/3))
+    assert torch.allclose(r, torch.tensor([0.0, math.sqrt(4 / 3)]), atol=1e-6)
+    assert torch.allclose(comb, torch.sqrt(t**2 + r**2))
+
+
+def test_sobel_normals_of_analytic_plane_both_forms():
+    # plane n.X = d with n facing the camera
+    K = _K(fx=80, fy=80, cx=31.5, cy=23.5)
+    n = torch.tensor([0.3, -0.4, -1.0])
+    n = n / n.norm()
+    rays = g.camera_rays(48, 64, g.invert_intrinsics(K), normalise=False)  # z = 1
+    depth = (-2.0 / (n.view(1, 3, 1, 1) * rays).sum(1, keepdim=True))  # n.(D r) = -2
+    assert (depth > 0).all()
+    exact = g.normals_from_depth(depth, K, exact=True)[0, :, 2:-2, 2:-2]
+    cos = (exact * n.view(3, 1, 1)).sum(0)
+    assert cos.min() > 0.9999
+    small = g.normals_from_depth(depth, K, exact=False)[0, :, 22:26, 30:34]
+    # near the principal point the small-angle form agrees with the exact normal
+    assert ((small * n.view(3, 1, 1)).sum(0)).min() > 0.99
+
+
+def test_rigidity_error_detects_faults():
+    assert g.rigidity_error(np.eye(4)) is None
+    bad = np.eye(4)
+    bad[0, 0] = -1
+    assert "det" in g.rigidity_error(bad)
+    bad = np.eye(4) * 2
+    bad[3, 3] = 1
+    assert "orthonormal" in g.rigidity_error(bad)
+    bad = np.eye(4)
+    bad[1, 2] = np.nan
+    assert "NaN" in g.rigidity_error(bad)
+
+
+def test_plane_sweep_aligns_true_depth():
+    torch.manual_seed(0)
+    h, w = 24, 32
+    K = _K(fx=30, fy=30, cx=15.5, cy=11.5)
+    invK = g.invert_intrinsics(K)
+    # source camera translated 0.2 m along x; world = reference camera
+    src_T_ref = torch.eye(4)[None]
+    src_T_ref[0, 0, 3] = -0.2
+    true_depth = 2.0
+    # texture on the plane z = 2, seen by the source: render source features by warping
+    ref_feat = torch.rand(1, 4, h, w)
+    # a source image of a fronto-parallel textured plane is the ref image shifted by fx*b/d pixels
+    shift = 30 * 0.2 / true_depth  # 3 px
+    src_feat = torch.roll(ref_feat, shifts=-int(shift), dims=-1)
+    planes = g.log_depth_planes(1.0, 4.0, 9)[None]
+    assert torch.isclose(planes[0, 4], torch.tensor(2.0))
+    warped, valid, z = g.plane_sweep_warp(src_feat, planes, invK, K, src_T_ref)
+    err = ((warped - ref_feat[:, :, None]) ** 2).sum(1)[..., 4:-4]  # (1, D, h, w-8)
+    best = err.mean((-1, -2)).argmin(1)
+    assert best.item() == 4
