@@ -1,0 +1,129 @@
+"""SimpleRecon's feature volume: metadata over D planes and a per-pixel MLP giving matching scores.
+
+One builder (:meth:`FeatureVolume.build_metadata`) makes the (B, 26 S + 20, Dc, H, W) metadata
+vectors for any chunk of Dc planes. The *lean* path calls it plane by plane, the *fast* path once for
+all planes, *auto* with the largest chunk that fits ``memory_mb``; all give the same numbers.
+
+Channel order (S sources, C feature channels; 202 for S = 7, C = 16), SimpleRecon's order:
+visual [ref C, src_1 C, ..., src_S C] | mask S | source depths S | plane depth 1 | dot products S |
+ray-angle cosines S | rays: ref unit ray 3, unit rays from each source centre 3 S | pose distance:
+combined S, R-measure S, t-measure S.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from monoprior.geometry import pixels_to_grid_sample, pose_distance, project_plane_points
+
+from .layers import ChannelMLP
+
+
+def _unit(v: torch.Tensor, dim: int, eps: float = 1e-8) -> torch.Tensor:
+    # written out on purpose: F.normalize over a non-last size-3 dim is ~60x slower on CPU (pitfalls.md)
+    return v / torch.sqrt((v * v).sum(dim, keepdim=True) + eps)
+
+
+class CostVolumeGeometry:
+    """Per-forward quantities shared by every plane chunk (computed once, in fp32)."""
+
+    def __init__(self, src_T_ref_bs44, invK_ref_b44, src_K_bs44, height, width):
+        b, s = src_T_ref_bs44.shape[:2]
+        self.b, self.s, self.h, self.w = b, s, height, width
+        self.src_T_ref = src_T_ref_bs44.float()
+        self.invK_ref = invK_ref_b44.float()
+        self.src_K = src_K_bs44.float()
+        # ref pixel rays K^-1 [u, v, 1] (z = 1), (B, 3, H, W), and their unit version
+        v, u = torch.meshgrid(
+            torch.arange(height, device=invK_ref_b44.device, dtype=torch.float32),
+            torch.arange(width, device=invK_ref_b44.device, dtype=torch.float32),
+            indexing="ij",
+        )
+        pix = torch.stack([u, v, torch.ones_like(u)], 0).reshape(3, -1)
+        self.rays_b3hw = (self.invK_ref[:, :3, :3] @ pix).reshape(b, 3, height, width)
+        self.unit_rays_b3hw = _unit(self.rays_b3hw, 1)
+        # source camera centres in the reference frame: ref_T_src translation = -R^T t
+        R = self.src_T_ref[..., :3, :3]
+        t = self.src_T_ref[..., :3, 3:4]
+        self.src_centres_bs3 = (-R.transpose(-1, -2) @ t)[..., 0]
+        comb, r_m, t_m = pose_distance(self.src_T_ref)  # (B, S) each
+        self.pose_bs3 = torch.stack([comb, r_m, t_m], -1)
+
+
+class FeatureVolume(nn.Module):
+    """Matching scores ``s_k(p) = MLP(metadata_k(p))`` for every plane k: (B, D, H, W), higher = better."""
+
+    def __init__(self, num_sources: int, feat_dim: int, mlp_channels: tuple[int, ...], path: str = "auto", memory_mb: float = 768.0):
+        super().__init__()
+        self.num_sources = num_sources
+        self.feat_dim = feat_dim
+        self.in_channels = mlp_channels[0]
+        self.mlp = ChannelMLP(mlp_channels)
+        self.path = path
+        self.memory_mb = memory_mb
+
+    # ------------------------------------------------------------------------------------------
+    def build_metadata(self, ref_feats_bchw, src_feats_bschw, depths_bd, geo: CostVolumeGeometry) -> torch.Tensor:
+        """Metadata vectors for a chunk of planes ``depths_bd`` (B, Dc): (B, 26 S + 20, Dc, H, W)."""
+        b, s, c, h, w = src_feats_bschw.shape
+        dc = depths_bd.shape[1]
+        dt = ref_feats_bchw.dtype
+        with torch.autocast(device_type=depths_bd.device.type, enabled=False):
+            depths = depths_bd.float()
+            pix, z = project_plane_points(
+                depths.repeat_interleave(s, 0),
+                geo.invK_ref.repeat_interleave(s, 0),
+                geo.src_K.reshape(b * s, 4, 4),
+                geo.src_T_ref.reshape(b * s, 4, 4),
+                h,
+                w,
+            )  # (BS, Dc, 2, H, W), (BS, Dc, 1, H, W)
+            grid = pixels_to_grid_sample(pix.permute(0, 2, 1, 3, 4).reshape(b * s, 2, dc * h, w), h, w)
+            mask = (z[:, :, 0] > 0).reshape(b, s, dc, h, w)
+            src_depth = (z[:, :, 0].reshape(b, s, dc, h, w)) * mask
+            # 3-D points on the planes, in the reference frame: (B, 3, Dc, H, W)
+            pts = geo.rays_b3hw[:, :, None] * depths[:, None, :, None, None]
+            src_rays = _unit(pts[:, None] - geo.src_centres_bs3[:, :, :, None, None, None], 2)  # (B, S, 3, Dc, H, W)
+            ref_ray = geo.unit_rays_b3hw[:, None, :, None]  # (B, 1, 3, 1, H, W)
+            ray_cos = (src_rays * ref_ray).sum(2)  # (B, S, Dc, H, W)
+        warped = F.grid_sample(
+            src_feats_bschw.reshape(b * s, c, h, w), grid.to(src_feats_bschw.dtype), mode="bilinear", padding_mode="zeros", align_corners=False
+        ).reshape(b, s, c, dc, h, w)
+        maskf = mask.to(dt)
+        dots = (warped * ref_feats_bchw[:, None, :, None]).sum(2) * maskf  # (B, S, Dc, H, W)
+        parts = [
+            ref_feats_bchw[:, :, None].expand(b, c, dc, h, w),
+            warped.reshape(b, s * c, dc, h, w),
+            maskf,
+            src_depth.to(dt),
+            depths.to(dt)[:, None, :, None, None].expand(b, 1, dc, h, w),
+            dots,
+            ray_cos.to(dt),
+            geo.unit_rays_b3hw.to(dt)[:, :, None].expand(b, 3, dc, h, w),
+            src_rays.to(dt).reshape(b, s * 3, dc, h, w),
+            geo.pose_bs3.to(dt).permute(0, 2, 1)[..., None, None, None].expand(b, 3, s, dc, h, w).reshape(b, 3 * s, dc, h, w),
+        ]
+        return torch.cat(parts, 1)
+
+    def chunk_size(self, b: int, h: int, w: int, num_planes: int) -> int:
+        if self.path == "lean":
+            return 1
+        if self.path == "fast":
+            return num_planes
+        hidden = sum(self.mlp.layers[i].out_features for i in range(len(self.mlp.layers)))
+        per_plane = b * h * w * 4 * (2 * self.in_channels + hidden + 3 * self.num_sources * (self.feat_dim + 12))
+        return int(max(1, min(num_planes, math.floor(self.memory_mb * 2**20 / per_plane))))
+
+    def forward(self, ref_feats_bchw, src_feats_bschw, depths_bd, geo: CostVolumeGeometry) -> torch.Tensor:
+        b, d = depths_bd.shape
+        h, w = ref_feats_bchw.shape[-2:]
+        step = self.chunk_size(b, h, w, d)
+        scores = []
+        for k0 in range(0, d, step):
+            meta = self.build_metadata(ref_feats_bchw, src_feats_bschw, depths_bd[:, k0 : k0 + step], geo)
+            scores.append(self.mlp(meta)[:, 0])  # (B, Dc, H, W)
+        return torch.cat(scores, 1)

@@ -1,0 +1,177 @@
+"""The MPF network: SimpleRecon backbone + pixel-wise prior fusion (F) + multi-scale fusion volumes (M).
+
+Batch and output keys follow docs/interfaces.md. Optional batch keys for an online pipeline:
+``matching_feats_bchw`` (keyframe) and ``src_matching_feats_bschw`` (sources), as returned by
+:meth:`MPFModel.compute_matching_features`; when present the matching encoder is not run for them.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from monoprior.geometry import invert_intrinsics, log_depth_planes, relative_pose, resize_intrinsics
+
+from .config import ModelConfig
+from .cost_volume import CostVolumeGeometry, FeatureVolume
+from .decoder import CVEncoder, DepthDecoderPP
+from .encoders import IMAGENET_MEAN, IMAGENET_STD, build_encoder
+from .fusion import MultiScaleFusion, PriorFusion, resize_prior_to_grid
+from .matching import MatchingEncoder
+
+PRIOR_KEYS = ("prior_depth_b1hw", "prior_normals_b3hw", "prior_confidence_b2hw")
+
+
+class _Timer:
+    """Accumulates wall time per named section (synchronising the device) when enabled."""
+
+    def __init__(self, out: dict | None, device: torch.device):
+        self.out = out
+        self.device = device
+
+    def _sync(self):
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+
+    @contextmanager
+    def __call__(self, name: str):
+        if self.out is None:
+            yield
+            return
+        self._sync()
+        t0 = time.perf_counter()
+        yield
+        self._sync()
+        self.out[name] = self.out.get(name, 0.0) + time.perf_counter() - t0
+
+
+class MPFModel(nn.Module):
+    """``MPFModel(cfg)``; ``forward(batch) -> outputs`` (see module docstring and docs/interfaces.md).
+
+    ``image_encoder_weights``: optional path of pretrained image-encoder weights (torchvision-style
+    state dict, or the MobileNetV2 .tflite, which needs ``image_encoder_fold_bn`` and
+    ``image_encoder_tf_padding`` set in the config). It only initialises; it is not part of the config.
+    """
+
+    def __init__(self, cfg: ModelConfig, image_encoder_weights: str | Path | None = None):
+        super().__init__()
+        self.cfg = cfg
+        if image_encoder_weights is not None and str(image_encoder_weights).lower().endswith(".tflite"):
+            if not (cfg.image_encoder_fold_bn and cfg.image_encoder_tf_padding):
+                raise ValueError("TFLite encoder weights need image_encoder_fold_bn=True and image_encoder_tf_padding=True in the ModelConfig")
+        kw = {}
+        if "mobilenet" in cfg.image_encoder.lower():
+            kw = dict(fold_bn=cfg.image_encoder_fold_bn, tf_padding=cfg.image_encoder_tf_padding)
+        elif "efficientnet" in cfg.image_encoder.lower():
+            kw = dict(tf_padding=cfg.image_encoder_tf_padding)
+        self.encoder = build_encoder(cfg.image_encoder, image_encoder_weights, **kw)
+        enc_ch = list(self.encoder.num_ch_enc)
+        self.matching_encoder = MatchingEncoder(cfg.matching_feat_dim, cfg.matching_stem_channels)
+        self.cost_volume = FeatureVolume(
+            cfg.num_sources, cfg.matching_feat_dim, cfg.matching_mlp_channels, cfg.cost_volume_path, cfg.cost_volume_memory_mb
+        )
+        D = cfg.num_depth_planes
+        self.prior_fusion = (
+            PriorFusion(cfg.fusion_mlp_channels, cfg.confidencer_channels, cfg.fusion_residual, cfg.prior_discrepancy)
+            if cfg.prior_fusion
+            else None
+        )
+        self.multiscale_fusion = MultiScaleFusion(D, cfg.matching_feat_dim, tuple(enc_ch[1:4])) if cfg.multiscale_fusion else None
+        self.cv_encoder = CVEncoder(D, tuple(enc_ch[1:5]), cfg.cv_encoder_channels)
+        self.depth_decoder = DepthDecoderPP((enc_ch[0], *cfg.cv_encoder_channels), cfg.decoder_channels)
+        self.register_buffer("depth_planes_d", log_depth_planes(cfg.min_depth, cfg.max_depth, D), persistent=False)
+        self.register_buffer("img_mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("img_std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+    # ------------------------------------------------------------------------------------------
+    def normalise(self, images_n3hw: torch.Tensor) -> torch.Tensor:
+        """RGB in [0, 1] -> ImageNet-normalised."""
+        return (images_n3hw - self.img_mean.to(images_n3hw.dtype)) / self.img_std.to(images_n3hw.dtype)
+
+    def compute_matching_features(self, images_n3hw: torch.Tensor) -> torch.Tensor:
+        """Matching features (N, C, H/4, W/4) of RGB images in [0, 1]; cache these per frame online."""
+        self._check_size(images_n3hw, "images")
+        return self.matching_encoder(self.normalise(images_n3hw))
+
+    def _check_size(self, img, name):
+        h, w = img.shape[-2:]
+        if (w, h) != (self.cfg.image_width, self.cfg.image_height):
+            raise ValueError(f"{name} are {w}x{h}, but the model config expects {self.cfg.image_width}x{self.cfg.image_height}")
+
+    # ------------------------------------------------------------------------------------------
+    def forward(self, batch: dict, timings: dict | None = None) -> dict:
+        """``timings`` (optional dict) receives seconds per section: matching_features, cost_volume,
+        prior_fusion, multiscale_fusion, image_encoder, cv_encoder_decoder."""
+        cfg = self.cfg
+        image = batch["image_b3hw"]
+        self._check_size(image, "image_b3hw")
+        b, _, H, W = image.shape
+        s = cfg.num_sources
+        h4, w4 = H // 4, W // 4
+        timer = _Timer(timings, image.device)
+        if cfg.prior_fusion:
+            missing = [k for k in PRIOR_KEYS if k not in batch]
+            if missing:
+                raise KeyError(f"prior fusion is on but the batch lacks {', '.join(missing)} (use prior 'none' only with the base ablation)")
+
+        # geometry in fp32, outside autocast
+        with torch.autocast(device_type=image.device.type, enabled=False):
+            src_T_ref = relative_pose(batch["src_cam_T_world_bs44"].float(), batch["world_T_cam_b44"].float()[:, None])
+            if src_T_ref.shape[1] != s:
+                raise ValueError(f"batch has {src_T_ref.shape[1]} source views, the model config expects {s}")
+            K4 = resize_intrinsics(batch["K_b44"].float(), (W, H), (w4, h4))
+            srcK4 = resize_intrinsics(batch["src_K_bs44"].float(), (W, H), (w4, h4))
+            geo = CostVolumeGeometry(src_T_ref, invert_intrinsics(K4), srcK4, h4, w4)
+        depths_bd = self.depth_planes_d[None].expand(b, -1)
+
+        with timer("matching_features"):
+            ref_match = batch.get("matching_feats_bchw")
+            if ref_match is None:
+                ref_match = self.compute_matching_features(image)
+            src_match = batch.get("src_matching_feats_bschw")
+            if src_match is None:
+                src_imgs = batch["src_images_bs3hw"]
+                src_match = self.compute_matching_features(src_imgs.flatten(0, 1)).unflatten(0, (b, s))
+
+        with timer("cost_volume"):
+            cost_volume = self.cost_volume(ref_match, src_match, depths_bd, geo)  # (B, D, h4, w4)
+
+        out = {}
+        fused = cost_volume
+        if self.prior_fusion is not None:
+            with timer("prior_fusion"):
+                pd, pn, pc = resize_prior_to_grid(
+                    batch["prior_depth_b1hw"], batch["prior_normals_b3hw"], batch["prior_confidence_b2hw"], h4, w4
+                )
+                rgb4 = F.interpolate(image, size=(h4, w4), mode="area")
+                fused, conf = self.prior_fusion(cost_volume, depths_bd, pd, pn, pc, rgb4, geo.unit_rays_b3hw)
+                out["confidence_b1hw"] = conf
+
+        with timer("image_encoder"):
+            enc = self.encoder(self.normalise(image))
+
+        volume = fused
+        if self.multiscale_fusion is not None:
+            with timer("multiscale_fusion"):
+                volume = self.multiscale_fusion(fused, ref_match, enc[1:4])
+
+        with timer("cv_encoder_decoder"):
+            cv_feats = self.cv_encoder(volume, enc[1:5])
+            log_depths = self.depth_decoder([enc[0], *cv_feats])
+
+        lo, hi = math.log(cfg.min_depth), math.log(cfg.max_depth)
+        for i, ld in enumerate(log_depths):
+            if cfg.depth_output == "sigmoid":
+                ld = lo + (hi - lo) * torch.sigmoid(ld)
+            out[f"log_depth_pred_s{i}_b1hw"] = ld
+            out[f"depth_pred_s{i}_b1hw"] = torch.exp(ld)
+        out["cost_volume_bdhw"] = cost_volume
+        out["fused_cost_volume_bdhw"] = fused
+        out["depth_planes_bdhw"] = depths_bd[:, :, None, None].expand(b, -1, h4, w4)
+        return out
