@@ -1,0 +1,333 @@
+"""What ``monoprior inspect`` reports about a posed sequence, and the ``--check`` pose test.
+
+:func:`summarize` reads headers and a few sampled depth maps only. :func:`check_poses` reprojects
+ground-truth depth between nearby frame pairs under several pose interpretations (as given,
+inverted, OpenGL camera axes, left-handed y flip) and a range of translation scales, and says which
+interpretation makes the depth maps agree.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from ..geometry.camera import scale_intrinsics
+from ..geometry.poses import GL_TO_CV_44
+from .images import image_size
+from .sequence import PosedSequence
+
+_F_Y = np.diag([1.0, -1.0, 1.0, 1.0])
+
+# name -> (function of a camera-to-world pose, plain-words diagnosis when it fits best)
+CONVENTIONS = {
+    "as_given": (lambda T: T, "poses and depth agree"),
+    "inverted": (lambda T: np.linalg.inv(T), "poses look INVERTED: they are probably cam_T_world (world-to-camera); "
+                 "invert them to get world_T_cam"),
+    "opengl": (lambda T: T @ GL_TO_CV_44, "poses look like OpenGL camera axes (y up, z backward): "
+               "right-multiply by diag(1, -1, -1, 1) to get OpenCV axes"),
+    "inverted_opengl": (lambda T: np.linalg.inv(T) @ GL_TO_CV_44, "poses look INVERTED and in OpenGL camera axes"),
+    "left_handed": (lambda T: _F_Y @ T @ _F_Y, "poses look left-handed (y flipped, as ICL-NUIM's raw poses): "
+                    "use F @ T @ F with F = diag(1, -1, 1, 1)"),
+}
+
+
+@dataclass
+class CheckResult:
+    pairs: list[tuple[int, int]]
+    medians_m: dict[str, float | None]  # per convention, pooled median |depth disagreement|
+    overlap: dict[str, float]  # fraction of sampled pixels landing on valid depth in the other frame
+    best: str
+    best_scale: float  # translation factor minimising the disagreement for the best convention
+    median_at_best_scale_m: float | None
+    depth_median_m: float
+    verdict: str
+    ok: bool
+    pair_medians_m: list[float | None] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["pairs"] = [list(p) for p in self.pairs]
+        return d
+
+
+def _depth_K(rec, depth_shape) -> np.ndarray:
+    """Intrinsics of the depth map of ``rec`` at its actual resolution."""
+    if rec.K_depth is not None:
+        return rec.K_depth
+    h, w = depth_shape
+    cw, ch = rec.color_size if rec.color_size else image_size(rec.color_path)
+    if (cw, ch) == (w, h):
+        return rec.K_color
+    return scale_intrinsics(rec.K_color.copy(), w / cw, h / ch)
+
+
+def _bilinear_valid(depth: np.ndarray, u: np.ndarray, v: np.ndarray):
+    """Bilinear depth at (u, v) (integer pixel centres) where all four neighbours are valid."""
+    h, w = depth.shape
+    u0 = np.floor(u).astype(np.int64)
+    v0 = np.floor(v).astype(np.int64)
+    inside = (u0 >= 0) & (v0 >= 0) & (u0 + 1 < w) & (v0 + 1 < h)
+    out = np.full(u.shape, np.nan)
+    if not inside.any():
+        return out
+    u0i, v0i = u0[inside], v0[inside]
+    a, b = u[inside] - u0i, v[inside] - v0i
+    d00 = depth[v0i, u0i]
+    d01 = depth[v0i, u0i + 1]
+    d10 = depth[v0i + 1, u0i]
+    d11 = depth[v0i + 1, u0i + 1]
+    val = (1 - a) * (1 - b) * d00 + a * (1 - b) * d01 + (1 - a) * b * d10 + a * b * d11
+    # reject samples across depth edges (neighbours more than 5% apart)
+    lo = np.minimum(np.minimum(d00, d01), np.minimum(d10, d11))
+    hi = np.maximum(np.maximum(d00, d01), np.maximum(d10, d11))
+    val = np.where(hi - lo <= 0.05 * lo, val, np.nan)
+    out[inside] = val
+    return out
+
+
+def pair_disagreement(di, Ki, Ti, dj, Kj, Tj, step: int = 4):
+    """|z predicted in j - depth_j| for pixels of i (every ``step``-th pixel) and the overlap fraction."""
+    h, w = di.shape
+    vv, uu = np.mgrid[0:h:step, 0:w:step]
+    z = di[vv, uu].astype(np.float64)
+    ok = np.isfinite(z) & (z > 0)
+    if not ok.any():
+        return np.zeros(0), 0.0
+    u, v, z = uu[ok].astype(np.float64), vv[ok].astype(np.float64), z[ok]
+    x = (u - Ki[0, 2]) / Ki[0, 0] * z
+    y = (v - Ki[1, 2]) / Ki[1, 1] * z
+    P = np.stack([x, y, z])
+    j_T_i = np.linalg.inv(Tj) @ Ti
+    Q = j_T_i[:3, :3] @ P + j_T_i[:3, 3:4]
+    zq = Q[2]
+    front = zq > 1e-6
+    uq = np.where(front, Kj[0, 0] * Q[0] / np.where(front, zq, 1) + Kj[0, 2], -1e9)
+    vq = np.where(front, Kj[1, 1] * Q[1] / np.where(front, zq, 1) + Kj[1, 2], -1e9)
+    dq = _bilinear_valid(dj, uq, vq)
+    good = np.isfinite(dq) & front
+    return np.abs(zq[good] - dq[good]), float(good.mean())
+
+
+def _rotation_angle_deg(R: np.ndarray) -> float:
+    return math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(R) - 1.0) / 2.0))))
+
+
+def choose_pairs(poses: np.ndarray, n_pairs: int = 10, min_rot_deg: float = 5.0, min_dist: float = 0.1,
+                 max_gap: int = 40) -> list[tuple[int, int]]:
+    """About ``n_pairs`` (i, j>i) pairs with a moderate baseline, spread along the sequence.
+
+    For each anchor, j is the first later frame whose relative rotation reaches ``min_rot_deg``
+    (an angle that does not change when poses are inverted or their axes flipped) or whose camera
+    centre moved ``min_dist``, at most ``max_gap`` frames later.
+    """
+    n = len(poses)
+    if n < 2:
+        return []
+    if n <= n_pairs + 1:
+        return [(i, i + 1) for i in range(n - 1)]
+    anchors = np.linspace(0, n - 2, n_pairs).round().astype(int)
+    out = []
+    for i in anchors:
+        j_end = min(n - 1, i + max_gap)
+        j = j_end
+        for k in range(i + 1, j_end + 1):
+            rot = _rotation_angle_deg(poses[i][:3, :3].T @ poses[k][:3, :3])
+            dist = float(np.linalg.norm(poses[k][:3, 3] - poses[i][:3, 3]))
+            if rot >= min_rot_deg or dist >= min_dist:
+                j = k
+                break
+        out.append((int(i), int(j)))
+    return sorted(set(out))
+
+
+def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: list[tuple[int, int]] | None = None) -> CheckResult | None:
+    """Reproject GT depth between frame pairs under each pose convention; None without depth."""
+    if not seq.has_depth:
+        return None
+    poses = seq.poses()
+    pairs = pairs if pairs is not None else choose_pairs(poses, n_pairs)
+    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+    def depth(i):
+        if i not in cache:
+            r = seq.records[i]
+            d = seq.load_depth(r)
+            cache[i] = (d, _depth_K(r, d.shape))
+        return cache[i]
+
+    pairs = [(i, j) for i, j in pairs if seq.records[i].depth_path is not None and seq.records[j].depth_path is not None]
+    if not pairs:
+        return None
+
+    def evaluate(fn, scale=1.0, per_pair=False):
+        diffs, overlaps, pm = [], [], []
+        for i, j in pairs:
+            di, Ki = depth(i)
+            dj, Kj = depth(j)
+            Ti, Tj = fn(poses[i]).copy(), fn(poses[j]).copy()
+            if scale != 1.0:
+                Ti[:3, 3] *= scale
+                Tj[:3, 3] *= scale
+            d, ov = pair_disagreement(di, Ki, Ti, dj, Kj, Tj, step)
+            diffs.append(d)
+            overlaps.append(ov)
+            pm.append(float(np.median(d)) if d.size >= 20 else None)
+        alld = np.concatenate(diffs) if diffs else np.zeros(0)
+        ov = float(np.mean(overlaps)) if overlaps else 0.0
+        med = float(np.median(alld)) if alld.size >= 50 and ov >= 0.01 else None
+        return (med, ov, pm) if per_pair else (med, ov)
+
+    medians, overlap = {}, {}
+    pair_medians = []
+    for name, (fn, _) in CONVENTIONS.items():
+        if name == "as_given":
+            med, ov, pair_medians = evaluate(fn, per_pair=True)
+        else:
+            med, ov = evaluate(fn)
+        medians[name], overlap[name] = med, ov
+    valid_depths = np.concatenate([depth(i)[0][np.isfinite(depth(i)[0])] for i in {p[0] for p in pairs}])
+    depth_med = float(np.median(valid_depths)) if valid_depths.size else float("nan")
+
+    def score(name):
+        m = medians[name]
+        return math.inf if m is None else m
+
+    best = min(CONVENTIONS, key=score)
+    if not math.isfinite(score(best)):
+        return CheckResult(pairs, medians, overlap, best, 1.0, None, depth_med,
+                           "cannot check: the frame pairs do not overlap under any pose convention", False, pair_medians)
+    # translation scale: coarse log grid, then refine around the best
+    fn = CONVENTIONS[best][0]
+    grid = 10.0 ** np.linspace(-3, 3, 25)
+    errs = [(evaluate(fn, s)[0], s) for s in grid]
+    errs = [(e, s) for e, s in errs if e is not None] + [(score(best), 1.0)]
+    e_best, s_best = min(errs)
+    fine = s_best * 10.0 ** np.linspace(-0.25, 0.25, 11)
+    for s in fine:
+        e = evaluate(fn, s)[0]
+        if e is not None and e < e_best:
+            e_best, s_best = e, float(s)
+    tol = max(0.02, 0.01 * depth_med) if math.isfinite(depth_med) else 0.02
+    given = score("as_given")
+    if best != "as_given" and score(best) < 0.5 * given:
+        verdict, ok = CONVENTIONS[best][1] + f" (median disagreement {_fmt(score(best))} vs {_fmt(given)} as given)", False
+    elif e_best < 0.5 * score(best) and not (0.8 <= s_best <= 1.25):
+        verdict = (f"poses look MIS-SCALED relative to depth: translations x {s_best:.3g} agree best "
+                   f"(median {_fmt(e_best)} vs {_fmt(score(best))}); check the depth units or give scale=")
+        ok = False
+    elif given <= tol:
+        inv = score("inverted")
+        verdict, ok = f"poses and depth agree (median disagreement {_fmt(given)}; inverted poses: {_fmt(inv)})", True
+        if inv < 2.0 * given:
+            verdict += "; the baselines are too small to rule out inverted poses"
+    else:
+        verdict = (f"poses and depth DISAGREE (median {_fmt(given)} at median depth {depth_med:.2f} m) under every "
+                   f"convention tried; check intrinsics, depth scale and pose source")
+        ok = False
+    return CheckResult(pairs, medians, overlap, best, float(s_best), float(e_best), depth_med, verdict, ok, pair_medians)
+
+
+def _fmt(m: float | None) -> str:
+    if m is None or not math.isfinite(m):
+        return "n/a (no overlap)"
+    return f"{m * 1000:.1f} mm" if m < 1.0 else f"{m:.2f} m"
+
+
+def summarize(seq: PosedSequence, depth_samples: int = 5) -> dict:
+    """Format, frame count, resolutions, intrinsics, depth units / valid fraction, trajectory."""
+    recs = seq.records
+    first = recs[0]
+    idx = sorted({0, len(recs) // 2, len(recs) - 1})
+    sizes = sorted({r.color_size or image_size(r.color_path) for r in (recs[i] for i in idx)})
+    w, h = sizes[0]
+    out = {
+        "format": seq.format,
+        "name": seq.name,
+        "path": str(seq.root),
+        "frames": len(recs),
+        "skipped": len(seq.skipped),
+        "width": int(w),
+        "height": int(h),
+        "resolutions": [list(s) for s in sizes],
+        "K": np.asarray(first.K_color).tolist(),
+        "K_depth": None if first.K_depth is None else np.asarray(first.K_depth).tolist(),
+        "has_depth": seq.has_depth,
+        "scale_known": seq.scale_known,
+        "notes": list(seq.notes),
+    }
+    if seq.has_depth:
+        drecs = [r for r in recs if r.depth_path is not None]
+        pick = [drecs[i] for i in sorted({int(round(x)) for x in np.linspace(0, len(drecs) - 1, min(depth_samples, len(drecs)))})]
+        fracs, vals = [], []
+        dsize = None
+        for r in pick:
+            d = seq.load_depth(r)
+            dsize = (d.shape[1], d.shape[0])
+            m = np.isfinite(d)
+            fracs.append(float(m.mean()))
+            vals.append(d[m][:: max(1, m.sum() // 20000)])
+        v = np.concatenate(vals) if vals else np.zeros(0)
+        out.update({
+            "depth_width": dsize[0], "depth_height": dsize[1],
+            "depth_scale": first.depth_scale,
+            "depth_units": _units(first.depth_scale, first.depth_path),
+            "depth_valid_fraction": float(np.mean(fracs)),
+            "depth_sampled_frames": len(pick),
+            "depth_median_m": float(np.median(v)) if v.size else None,
+            "depth_p05_m": float(np.percentile(v, 5)) if v.size else None,
+            "depth_p95_m": float(np.percentile(v, 95)) if v.size else None,
+        })
+    P = seq.poses()
+    c = P[:, :3, 3]
+    steps = np.linalg.norm(np.diff(c, axis=0), axis=1) if len(c) > 1 else np.zeros(0)
+    out["trajectory_length_m"] = float(steps.sum())
+    out["trajectory_extent_m"] = (c.max(0) - c.min(0)).tolist()
+    out["max_step_m"] = float(steps.max()) if steps.size else 0.0
+    ts = [r.timestamp for r in recs if r.timestamp is not None]
+    if len(ts) > 1:
+        out["duration_s"] = float(max(ts) - min(ts))
+    return out
+
+
+def _units(scale: float, path) -> str:
+    if str(path).lower().endswith(".npy"):
+        return "metres (float array)"
+    names = {1000.0: "millimetres", 5000.0: "1/5000 m (TUM / ICL-NUIM)", 6553.5: "1/6553.5 m (Replica)", 1.0: "metres"}
+    return f"raw / {scale:g} = metres" + (f" ({names[scale]})" if scale in names else "")
+
+
+def format_report(info: dict) -> str:
+    """Human-readable report of :func:`summarize` (+ ``check`` when present)."""
+    L = [f"format      {info['format']}   ({info['path']})",
+         f"frames      {info['frames']}" + (f"   ({info['skipped']} skipped)" if info["skipped"] else ""),
+         f"colour      {', '.join(f'{a}x{b}' for a, b in info['resolutions'])}",
+         "K_color     " + _kstr(info["K"])]
+    if info.get("K_depth") is not None:
+        L.append("K_depth     " + _kstr(info["K_depth"]))
+    if info.get("has_depth"):
+        L.append(f"depth       {info['depth_width']}x{info['depth_height']}, {info['depth_units']}, "
+                 f"valid {100 * info['depth_valid_fraction']:.1f}% (over {info['depth_sampled_frames']} sampled frames), "
+                 f"median {info['depth_median_m']:.3f} m, 5-95% {info['depth_p05_m']:.3f}-{info['depth_p95_m']:.3f} m")
+    else:
+        L.append("depth       none")
+    ex = info["trajectory_extent_m"]
+    L.append(f"trajectory  length {info['trajectory_length_m']:.3f} m, extent {ex[0]:.3f} x {ex[1]:.3f} x {ex[2]:.3f} m, "
+             f"largest step {info['max_step_m']:.3f} m" + ("" if info["scale_known"] else "   (scale ARBITRARY)"))
+    for n in info["notes"]:
+        L.append(f"note        {n}")
+    chk = info.get("check")
+    if chk is not None:
+        L.append(f"check       {len(chk['pairs'])} frame pairs, median depth disagreement:")
+        for name, m in chk["medians_m"].items():
+            L.append(f"              {name:<16} {_fmt(m):>18}   overlap {100 * chk['overlap'][name]:.0f}%")
+        L.append(f"verdict     {chk['verdict']}")
+    elif "check" in info:
+        L.append("check       not possible (no depth)")
+    return "\n".join(L)
+
+
+def _kstr(K) -> str:
+    K = np.asarray(K)
+    return f"fx={K[0, 0]:.3f} fy={K[1, 1]:.3f} cx={K[0, 2]:.3f} cy={K[1, 2]:.3f}"

@@ -1,0 +1,59 @@
+"""Posed-sequence readers: one module per layout, auto-detected, each selectable by name.
+
+``read_sequence(path, format=None, **options) -> PosedSequence``; ``detect_format(path) -> str``;
+``READERS`` maps a format name to its module (``NAME``, ``detect(path)``, ``read(path, opts)``).
+Options are listed in :class:`~monoprior.io.readers._common.ReaderOptions`. docs/formats.md
+describes every layout and its conventions.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..errors import InputError
+from ..sequence import PosedSequence
+from . import colmap, dvmvs, gmu, icl, manifest, nerfstudio, redwood, replica, scannet, sevenscenes, tum
+from ._common import ReaderOptions
+
+# Detection order: the most specific layouts first (a manifest or transforms.json names itself;
+# ICL-NUIM is a TUM variant; dvmvs's poses.txt + K.txt is the most generic).
+_ORDER = [manifest, nerfstudio, colmap, icl, tum, gmu, scannet, replica, redwood, sevenscenes, dvmvs]
+READERS = {m.NAME: m for m in _ORDER}
+FORMATS = list(READERS)
+
+
+def detect_format(path: str | Path) -> str:
+    """Name of the layout at ``path``; InputError when none matches."""
+    p = Path(path)
+    if not p.exists():
+        raise InputError(p, "file or folder not found")
+    for m in _ORDER:
+        try:
+            if m.detect(p):
+                return m.NAME
+        except OSError:
+            continue
+    raise InputError(p, f"cannot tell the sequence layout (known formats: {', '.join(FORMATS)}); "
+                     f"pass format=... (--format) or write a manifest (docs/formats.md)")
+
+
+def read_sequence(path: str | Path, format: str | None = None, **options) -> PosedSequence:
+    """Read a posed sequence lazily (no pixels are decoded except one depth map for the scale check).
+
+    ``format``: one of :data:`FORMATS` (auto-detected when None). ``options``: see
+    :class:`ReaderOptions` (``K=``, ``fx/fy/cx/cy``, ``scale=``, ``depth_scale=``, ``tolerance=``,
+    ``stride=``, ``start=``, ``max_frames=``, ``sequence=``, ...).
+    """
+    p = Path(path)
+    opts = ReaderOptions.from_kwargs(**options)
+    if not p.exists():
+        raise InputError(p, "file or folder not found")
+    if format is None:
+        format = detect_format(p)
+    key = str(format).lower()
+    if key not in READERS:
+        raise InputError(None, f"unknown format {format!r}; known: {', '.join(FORMATS)}")
+    return READERS[key].read(p, opts)
+
+
+__all__ = ["FORMATS", "READERS", "ReaderOptions", "detect_format", "read_sequence"]

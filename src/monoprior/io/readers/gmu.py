@@ -1,0 +1,118 @@
+"""GMU Kitchens (Georgakis et al., 3DV 2016) as released, implemented from what is documented.
+
+Known layout: ``gmu_scene_00N/Images/rgb_K.png`` (1920x1080 Kinect v2 colour),
+``gmu_scene_00N/Depths/depth_K.png`` (uint16 mm, 0 invalid, registered to colour), and the poses of
+a COLMAP reconstruction in ``gmu-kitchens_info/scene_pose_info/scene_N_reconstruct_info_frame_sort.mat``
+(MATLAB struct array ``frames`` with fields including ``Rw2c`` (3x3), ``Tw2c`` (1x3) and ``imgName``;
+some scenes lack the first, ignored field). Colour intrinsics (``calib_color.yaml``):
+fx = 1047.76, fy = 1051.17, cx = 959.26, cy = 529.12 in MATLAB's 1-based pixels (0-based here:
+cx - 1, cy - 1). The dataset's own scripts flip the camera x axis (``X_cam = -x (u - cx) / fx``), so
+the COLMAP frames are mirrored: we apply ``F = diag(-1, 1, 1, 1)`` on both sides (world and camera),
+which gives rigid OpenCV poses of a mirrored world. COLMAP units are converted to metres with the
+published per-scene factors (COLMAP z = depth_m * s): s = 6.238, 2.6919, 6.9887, 6.1620, 6.1817,
+7.7468, 5.8562, 6.1502, 5.9528 for scenes 1..9.
+
+Not verified on the real release (no copy here): the field order, the mirroring and the 1-based
+principal point; see docs/formats.md. Pass ``trajectory=PATH`` for the .mat file if it lives
+elsewhere, ``K=`` / ``scale=`` to override.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..sequence import FrameRecord, frame_id_from_path
+from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, list_images, resolve_K
+
+NAME = "gmu"
+GMU_K = K_from(1047.7637710998533, 1051.1749325842486, 959.26120509632392 - 1.0, 529.11546499433564 - 1.0)
+SCENE_SCALES = {1: 6.238, 2: 2.6919, 3: 6.9887, 4: 6.1620, 5: 6.1817, 6: 7.7468, 7: 5.8562, 8: 6.1502, 9: 5.9528}
+F_X = np.diag([-1.0, 1.0, 1.0, 1.0])
+
+
+def detect(path: Path) -> bool:
+    return path.is_dir() and (path / "Images").is_dir() and any((path / "Images").glob("rgb_*"))
+
+
+def _scene_number(root: Path) -> int | None:
+    m = re.search(r"(\d+)$", root.name)
+    return int(m.group(1)) if m else None
+
+
+def _pose_file(root: Path, n: int | None, opts: ReaderOptions) -> Path:
+    if opts.trajectory:
+        p = Path(opts.trajectory)
+        if not p.is_file():
+            raise InputError(p, "pose file not found")
+        return p
+    names = [f"scene_{n}_reconstruct_info_frame_sort.mat", f"{root.name}_reconstruct_info_frame_sort.mat"]
+    for base in (root, root / "scene_pose_info", root.parent / "gmu-kitchens_info" / "scene_pose_info",
+                 root.parent / "scene_pose_info", root.parent):
+        for nm in names:
+            if (base / nm).is_file():
+                return base / nm
+    raise InputError(root, f"no {names[0]} (looked in the scene folder and ../gmu-kitchens_info/scene_pose_info); give trajectory=PATH")
+
+
+def _field(fr, name: str, pos: int, pos_short: int):
+    if hasattr(fr, name):
+        return getattr(fr, name)
+    names = getattr(fr, "_fieldnames", None) or []
+    idx = pos if len(names) >= 5 else pos_short
+    return getattr(fr, names[idx])
+
+
+def read_mat_poses(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{image name: (Rw2c 3x3, Tw2c 3)} from a GMU ``*_reconstruct_info_frame_sort.mat``."""
+    from scipy.io import loadmat
+
+    try:
+        m = loadmat(str(path), squeeze_me=True, struct_as_record=False)
+    except Exception as e:
+        raise InputError(path, f"cannot read MATLAB file ({type(e).__name__}: {e})") from None
+    if "frames" not in m:
+        raise InputError(path, "has no 'frames' struct array")
+    out = {}
+    for fr in np.atleast_1d(m["frames"]):
+        try:
+            R = np.asarray(_field(fr, "Rw2c", 2, 1), dtype=np.float64).reshape(3, 3)
+            T = np.asarray(_field(fr, "Tw2c", 3, 2), dtype=np.float64).reshape(3)
+            name = str(_field(fr, "imgName", 4, 3))
+        except (AttributeError, IndexError, ValueError, TypeError) as e:
+            raise InputError(path, f"a frame entry lacks Rw2c/Tw2c/imgName ({type(e).__name__}: {e})") from None
+        out[Path(name).name] = (R, T)
+    return out
+
+
+def read(path: Path, opts: ReaderOptions):
+    root = Path(path)
+    n = _scene_number(root)
+    poses = read_mat_poses(_pose_file(root, n, opts))
+    K = resolve_K(opts, None, root, GMU_K)
+    s = opts.scale if opts.scale is not None else (1.0 / SCENE_SCALES[n] if n in SCENE_SCALES else None)
+    notes = ["GMU Kitchens reader built from the release's documentation, not checked on the real data"]
+    if s is None:
+        notes.append("no per-scene scale known for this folder name: poses are in COLMAP units")
+    ds = depth_scale(opts, 1000.0)
+    skips = Skips(strict=opts.strict)
+    recs = []
+    for c in list_images(root / "Images", "rgb_*"):
+        fid = frame_id_from_path(c)
+        if c.name not in poses:
+            skips.add(fid, "not registered in the reconstruction", c)
+            continue
+        R, T = poses[c.name]
+        cam_T_world = np.eye(4)
+        cam_T_world[:3, :3] = R
+        cam_T_world[:3, 3] = T
+        world_T_cam = F_X @ np.linalg.inv(cam_T_world) @ F_X
+        if s is not None:
+            world_T_cam[:3, 3] *= s
+        d = root / "Depths" / c.name.replace("rgb_", "depth_")
+        recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=world_T_cam, K_color=K,
+                                depth_path=d if d.exists() else None, depth_scale=ds))
+    return finish(root.name, root, NAME, recs, opts, skips=skips, notes=notes, scale_known=s is not None)

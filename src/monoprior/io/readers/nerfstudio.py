@@ -1,0 +1,108 @@
+"""nerfstudio / instant-ngp ``transforms.json``.
+
+Global intrinsics ``fl_x, fl_y, cx, cy, w, h`` (optionally overridden per frame), ``frames`` with
+``file_path`` (relative to the json's folder), ``transform_matrix`` (4x4 camera-to-world with
+OpenGL camera axes: x right, y up, z backward) and optional ``depth_file_path`` (uint16 PNG,
+millimetres by default as in nerfstudio's ``depth_unit_scale_factor=1e-3``; ``depth_scale=``).
+
+Conversions: poses ``world_T_cam_cv = world_T_cam_gl @ diag(1, -1, -1, 1)``
+(:func:`~monoprior.geometry.poses.opengl_to_opencv_pose_np`); nerfstudio puts pixel centres at
++0.5 (its rays go through ``index + 0.5``), so ``cx_ours = cx - 0.5``, ``cy_ours = cy - 0.5``.
+Distortion coefficients (k1, k2, p1, p2...) are not applied (a warning note says so). Scale is
+whatever produced the file (COLMAP via ns-process-data: arbitrary) unless ``scale=`` is given.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ...geometry.poses import opengl_to_opencv_pose_np
+from ..errors import InputError
+from ..sequence import FrameRecord, frame_id_from_path
+from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, read_text, scale_translation
+
+NAME = "nerfstudio"
+DISTORTION_KEYS = ("k1", "k2", "k3", "k4", "p1", "p2")
+
+
+def _json_path(path: Path) -> Path:
+    return path if path.is_file() else path / "transforms.json"
+
+
+def detect(path: Path) -> bool:
+    p = _json_path(path)
+    if not p.is_file() or p.suffix.lower() != ".json":
+        return False
+    if p.name == "transforms.json":
+        return True
+    try:
+        head = p.read_text(errors="replace")[:100_000]
+    except OSError:
+        return False
+    return "transform_matrix" in head
+
+
+def load_json(path: Path):
+    try:
+        return json.loads(read_text(path))
+    except json.JSONDecodeError as e:
+        raise InputError(path, f"invalid JSON (line {e.lineno}: {e.msg})") from None
+
+
+def _K(d: dict, base: dict, where) -> np.ndarray:
+    def get(k):
+        v = d.get(k, base.get(k))
+        if v is None:
+            raise InputError(where, f"intrinsics field {k!r} missing (globally and for the frame)")
+        try:
+            return float(v)
+        except (TypeError, ValueError):
+            raise InputError(where, f"intrinsics field {k!r} is not a number: {v!r}") from None
+
+    fx = get("fl_x")
+    fy = float(d.get("fl_y", base.get("fl_y", fx)))
+    return K_from(fx, fy, get("cx") - 0.5, get("cy") - 0.5)
+
+
+def read(path: Path, opts: ReaderOptions):
+    jp = _json_path(Path(path))
+    meta = load_json(jp)
+    root = jp.parent
+    frames = meta.get("frames") if isinstance(meta, dict) else None
+    if not isinstance(frames, list):
+        raise InputError(jp, "has no 'frames' list")
+    K_opt = opts.explicit_K()
+    notes = ["poses converted from OpenGL to OpenCV camera axes; cx, cy shifted by -0.5 (nerfstudio pixel centres)"]
+    if any(float(meta.get(k, 0) or 0) != 0 for k in DISTORTION_KEYS):
+        notes.append(f"camera model {meta.get('camera_model', '?')} has distortion coefficients that are not applied")
+    ds = depth_scale(opts, 1000.0)
+    skips = Skips(strict=opts.strict)
+    recs = []
+    for i, f in enumerate(frames):
+        where = f"{jp} frame {i}"
+        if not isinstance(f, dict) or "file_path" not in f or "transform_matrix" not in f:
+            raise InputError(jp, f"frame {i} lacks file_path or transform_matrix")
+        try:
+            T_gl = np.asarray(f["transform_matrix"], dtype=np.float64)
+        except (TypeError, ValueError):
+            raise InputError(jp, f"frame {i}: transform_matrix is not numeric") from None
+        if T_gl.shape == (3, 4):
+            T_gl = np.vstack([T_gl, [0, 0, 0, 1]])
+        if T_gl.shape != (4, 4):
+            raise InputError(jp, f"frame {i}: transform_matrix has shape {T_gl.shape}, expected 4x4")
+        T = scale_translation(opengl_to_opencv_pose_np(T_gl), opts.scale)
+        K = K_opt if K_opt is not None else _K(f, meta, where)
+        c = root / f["file_path"]
+        dp = f.get("depth_file_path")
+        size = None
+        w, h = f.get("w", meta.get("w")), f.get("h", meta.get("h"))
+        if w and h:
+            size = (int(w), int(h))
+        recs.append(FrameRecord(frame_id=frame_id_from_path(c), color_path=c, world_T_cam=T, K_color=K,
+                                color_size=None if i == 0 else size, depth_path=root / dp if dp else None, depth_scale=ds))
+    has_depth = any(r.depth_path is not None for r in recs)
+    return finish(root.name, root, NAME, recs, opts, skips=skips, notes=notes,
+                  scale_known=opts.scale is not None or has_depth)
