@@ -181,6 +181,8 @@ def test_lean_and_fast_paths_agree():
     full = fast.build_metadata(ref, src, depths, geo)
     for k in (0, d // 2, d - 1):
         assert torch.allclose(fast.build_metadata(ref, src, depths[:, k : k + 1], geo)[:, :, 0], full[:, :, k], atol=1e-6)
+    # the factorised first layer (no concatenation) equals the MLP on the concatenated metadata
+    assert torch.allclose(fast.mlp(full)[:, 0], results["fast"], atol=1e-5, rtol=1e-5)
 
 
 def _plane_texture(x, y):

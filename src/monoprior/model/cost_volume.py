@@ -20,7 +20,7 @@ from torch.nn import functional as F
 
 from monoprior.geometry import pixels_to_grid_sample, pose_distance, project_plane_points
 
-from .layers import ChannelMLP
+from .layers import ChannelMLP, channel_matmul
 
 
 def _unit(v: torch.Tensor, dim: int, eps: float = 1e-8) -> torch.Tensor:
@@ -67,8 +67,10 @@ class FeatureVolume(nn.Module):
         self.memory_mb = memory_mb
 
     # ------------------------------------------------------------------------------------------
-    def build_metadata(self, ref_feats_bchw, src_feats_bschw, depths_bd, geo: CostVolumeGeometry) -> torch.Tensor:
-        """Metadata vectors for a chunk of planes ``depths_bd`` (B, Dc): (B, 26 S + 20, Dc, H, W)."""
+    def metadata_parts(self, ref_feats_bchw, src_feats_bschw, depths_bd, geo: CostVolumeGeometry) -> list:
+        """The metadata of a chunk of planes ``depths_bd`` (B, Dc) as (name, tensor) pairs in SimpleRecon's
+        channel order. Plane-invariant parts (ref features, ref rays: (B, n, 1, H, W); pose distances:
+        (B, 3S, 1, 1, 1)) are not expanded; the others are (B, n, Dc, H, W)."""
         b, s, c, h, w = src_feats_bschw.shape
         dc = depths_bd.shape[1]
         dt = ref_feats_bchw.dtype
@@ -95,19 +97,49 @@ class FeatureVolume(nn.Module):
         ).reshape(b, s, c, dc, h, w)
         maskf = mask.to(dt)
         dots = (warped * ref_feats_bchw[:, None, :, None]).sum(2) * maskf  # (B, S, Dc, H, W)
-        parts = [
-            ref_feats_bchw[:, :, None].expand(b, c, dc, h, w),
-            warped.reshape(b, s * c, dc, h, w),
-            maskf,
-            src_depth.to(dt),
-            depths.to(dt)[:, None, :, None, None].expand(b, 1, dc, h, w),
-            dots,
-            ray_cos.to(dt),
-            geo.unit_rays_b3hw.to(dt)[:, :, None].expand(b, 3, dc, h, w),
-            src_rays.to(dt).reshape(b, s * 3, dc, h, w),
-            geo.pose_bs3.to(dt).permute(0, 2, 1)[..., None, None, None].expand(b, 3, s, dc, h, w).reshape(b, 3 * s, dc, h, w),
+        return [
+            ("ref_feats", ref_feats_bchw[:, :, None]),
+            ("warped", warped.reshape(b, s * c, dc, h, w)),
+            ("mask", maskf),
+            ("src_depth", src_depth.to(dt)),
+            ("plane", depths.to(dt)[:, None, :, None, None].expand(b, 1, dc, h, w)),
+            ("dot", dots),
+            ("ray_cos", ray_cos.to(dt)),
+            ("ref_ray", geo.unit_rays_b3hw.to(dt)[:, :, None]),
+            ("src_rays", src_rays.to(dt).reshape(b, s * 3, dc, h, w)),
+            ("pose", geo.pose_bs3.to(dt).permute(0, 2, 1).reshape(b, 3 * s, 1, 1, 1)),
         ]
-        return torch.cat(parts, 1)
+
+    def build_metadata(self, ref_feats_bchw, src_feats_bschw, depths_bd, geo: CostVolumeGeometry) -> torch.Tensor:
+        """Metadata vectors for a chunk of planes ``depths_bd`` (B, Dc): (B, 26 S + 20, Dc, H, W)."""
+        parts = self.metadata_parts(ref_feats_bchw, src_feats_bschw, depths_bd, geo)
+        b, _, dc, h, w = parts[1][1].shape
+        return torch.cat([p.expand(b, p.shape[1], dc, h, w) for _, p in parts], 1)
+
+    def _scores(self, parts) -> torch.Tensor:
+        """The MLP on the metadata without concatenating it: the first (linear) layer is applied part
+        by part, W x = sum_i W_i x_i, and plane-invariant parts are multiplied once, not per plane.
+        Equal to ``self.mlp(build_metadata(...))`` up to float rounding (tested)."""
+        lin = self.mlp.layers[0]
+        b, _, dc, h, w = parts[1][1].shape
+        offs, o = {}, 0
+        for name, p in parts:
+            offs[name] = (o, o + p.shape[1])
+            o += p.shape[1]
+        W = lin.weight
+        cols = lambda names: torch.cat([W[:, offs[n][0] : offs[n][1]] for n in names], 1)  # noqa: E731
+        pd = dict(parts)
+        # plane-invariant: (B, hidden, 1, H, W)
+        inv = torch.cat([pd["ref_feats"], pd["ref_ray"]], 1).flatten(2)  # (B, C+3, HW)
+        h_inv = channel_matmul(cols(["ref_feats", "ref_ray"]), inv)  # (B, hid, HW)
+        h_pose = channel_matmul(cols(["pose"]), pd["pose"].flatten(1)[..., None])  # (B, hid, 1)
+        h_inv = h_inv + h_pose + lin.bias.to(inv.dtype)[None, :, None]
+        small_names = ["mask", "src_depth", "plane", "dot", "ray_cos", "src_rays"]
+        small = torch.cat([pd[n] for n in small_names], 1).flatten(2)  # (B, k, Dc HW)
+        h1 = channel_matmul(cols(["warped"]), pd["warped"].flatten(2))
+        h1 = h1.add_(channel_matmul(cols(small_names), small))
+        h1 = h1.view(b, -1, dc, h * w).add_(h_inv[:, :, None])
+        return self.mlp.forward_hidden(h1.view(b, -1, dc, h, w))[:, 0]
 
     def chunk_size(self, b: int, h: int, w: int, num_planes: int) -> int:
         if self.path == "lean":
@@ -124,6 +156,6 @@ class FeatureVolume(nn.Module):
         step = self.chunk_size(b, h, w, d)
         scores = []
         for k0 in range(0, d, step):
-            meta = self.build_metadata(ref_feats_bchw, src_feats_bschw, depths_bd[:, k0 : k0 + step], geo)
-            scores.append(self.mlp(meta)[:, 0])  # (B, Dc, H, W)
+            parts = self.metadata_parts(ref_feats_bchw, src_feats_bschw, depths_bd[:, k0 : k0 + step], geo)
+            scores.append(self._scores(parts))  # (B, Dc, H, W)
         return torch.cat(scores, 1)

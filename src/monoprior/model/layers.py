@@ -67,6 +67,15 @@ class BlurPool2d(nn.Module):
         return F.conv2d(x, self.kernel.to(x.dtype), stride=self.stride, groups=self.channels)
 
 
+def channel_matmul(W_oc: torch.Tensor, x_bcn: torch.Tensor) -> torch.Tensor:
+    """``W @ x`` for each batch element: (O, C) x (B, C, N) -> (B, O, N) without copying ``x``
+    (``torch.matmul`` on 2-D @ 3-D folds by transposing the big operand, a full copy on the CPU)."""
+    W = W_oc.to(x_bcn.dtype)
+    if x_bcn.shape[0] == 1:
+        return torch.mm(W, x_bcn[0])[None]
+    return torch.bmm(W[None].expand(x_bcn.shape[0], -1, -1), x_bcn)
+
+
 class ChannelMLP(nn.Module):
     """A per-element MLP over dim 1 of a (B, C, ...) tensor: Linear layers with LeakyReLU(0.01) between
     them and no final activation. Implemented as batched matrix products, so no permute is needed."""
@@ -79,12 +88,17 @@ class ChannelMLP(nn.Module):
             nn.init.zeros_(self.layers[-1].bias)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        lin = self.layers[0]
         b, c = x.shape[:2]
-        rest = x.shape[2:]
-        h = x.reshape(b, c, -1)
-        n = len(self.layers)
-        for i, lin in enumerate(self.layers):
-            h = torch.baddbmm(lin.bias[None, :, None].to(h.dtype), lin.weight[None].to(h.dtype).expand(b, -1, -1), h)
-            if i < n - 1:
-                h = F.leaky_relu(h, 0.01)
+        h = channel_matmul(lin.weight, x.reshape(b, c, -1)).add_(lin.bias.to(x.dtype)[None, :, None])
+        return self.forward_hidden(h.reshape(b, -1, *x.shape[2:]))
+
+    def forward_hidden(self, h: torch.Tensor) -> torch.Tensor:
+        """The layers after the first, given the first layer's pre-activation output (B, C1, ...)."""
+        b, c = h.shape[:2]
+        rest = h.shape[2:]
+        h = h.reshape(b, c, -1)
+        for lin in self.layers[1:]:
+            h = F.leaky_relu(h, 0.01)
+            h = channel_matmul(lin.weight, h).add_(lin.bias.to(h.dtype)[None, :, None])
         return h.reshape(b, -1, *rest)

@@ -1,0 +1,204 @@
+"""Per-keyframe latency and peak memory of the MPF network (used by ``monoprior benchmark`` and
+benchmarks/bench_model.py).
+
+Online setting: the source frames' matching features are cached (an online pipeline computes them
+once per frame), so each keyframe runs the matching encoder on the new frame only, the cost volume,
+the fusion modules, the image encoder, the CV encoder and the decoder, plus the monocular prior for
+the new frame (not for ``base``, which is SimpleRecon and uses no prior).
+"""
+
+from __future__ import annotations
+
+import statistics
+import threading
+import time
+
+import torch
+from torch import nn
+
+from monoprior.geometry import invert_pose
+
+from .config import ModelConfig
+from .mpf import MPFModel
+
+COST_VOLUME_SECTIONS = ("matching_features", "cost_volume", "prior_fusion", "multiscale_fusion")
+REST_SECTIONS = ("image_encoder", "cv_encoder_decoder")
+
+
+def synthetic_batch(cfg: ModelConfig, device="cpu", b: int = 1, seed: int = 0) -> dict:
+    """A plausible keyframe tuple (random images, sources 5-30 cm apart, prior maps) at the config size."""
+    g = torch.Generator().manual_seed(seed)
+    H, W, S = cfg.image_height, cfg.image_width, cfg.num_sources
+    K = torch.tensor([[0.9 * W, 0, W / 2 - 0.5, 0], [0, 0.9 * W, H / 2 - 0.5, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]]).expand(b, 4, 4).clone()
+    wTc = torch.eye(4).expand(b, 4, 4).clone()
+    src = torch.eye(4).repeat(b, S, 1, 1)
+    src[:, :, 0, 3] = -torch.linspace(0.05, 0.3, S)
+    src[:, :, 2, 3] = torch.linspace(0.0, 0.1, S)
+    batch = dict(
+        image_b3hw=torch.rand(b, 3, H, W, generator=g),
+        src_images_bs3hw=torch.rand(b, S, 3, H, W, generator=g),
+        K_b44=K,
+        src_K_bs44=K[:, None].expand(b, S, 4, 4).clone(),
+        world_T_cam_b44=wTc,
+        cam_T_world_b44=invert_pose(wTc),
+        src_world_T_cam_bs44=src,
+        src_cam_T_world_bs44=invert_pose(src),
+        prior_depth_b1hw=torch.rand(b, 1, H, W, generator=g) * 3 + 0.5,
+        prior_normals_b3hw=torch.nn.functional.normalize(torch.randn(b, 3, H, W, generator=g), dim=1),
+        prior_confidence_b2hw=torch.rand(b, 2, H, W, generator=g),
+    )
+    return {k: v.to(device) for k, v in batch.items()}
+
+
+class PriorStandIn(nn.Module):
+    """Stand-in of FastDepth's cost when its weights are not given: a MobileNetV2 encoder at 224x224
+    plus five depthwise-separable upsampling stages (FastDepth is MobileNet + NNConv5, ~0.7 GMAC)."""
+
+    def __init__(self):
+        super().__init__()
+        from .encoders import build_encoder
+
+        self.encoder = build_encoder("mobilenet_v2")
+        chans = [320, 96, 32, 24, 16, 8]
+        layers = []
+        for a, b in zip(chans[:-1], chans[1:]):
+            layers += [nn.Conv2d(a, a, 5, padding=2, groups=a), nn.Conv2d(a, b, 1), nn.ReLU(inplace=True), nn.Upsample(scale_factor=2)]
+        layers += [nn.Conv2d(8, 1, 1)]
+        self.decoder = nn.Sequential(*layers)
+
+    def predict(self, image_b3hw, K_b44=None):
+        x = torch.nn.functional.interpolate(image_b3hw, size=(224, 224), mode="bilinear", align_corners=False)
+        d = self.decoder(self.encoder(x)[-1])
+        return torch.nn.functional.interpolate(d, size=image_b3hw.shape[-2:], mode="bilinear", align_corners=False)
+
+
+def make_prior(prior_weights: str | None, device):
+    """(predict callable, description). Uses monoprior.priors' FastDepth when weights are given and the
+    module provides it; otherwise the stand-in."""
+    if prior_weights:
+        try:
+            from monoprior.priors import get_prior  # type: ignore[attr-defined]
+        except ImportError:
+            get_prior = None
+        if get_prior is not None:
+            prior = get_prior("fastdepth", weights=prior_weights, device=device)
+            return prior.predict, "fastdepth (monoprior.priors)"
+    standin = PriorStandIn().to(device).eval()
+    why = "no --prior-weights given" if not prior_weights else "monoprior.priors.get_prior not available"
+    return standin.predict, f"stand-in of FastDepth's cost (MobileNetV2 @224 + NNConv-like decoder; {why})"
+
+
+class _PeakRSS:
+    """Samples the process RSS in a thread (CPU peak memory)."""
+
+    def __init__(self, interval=0.002):
+        import psutil
+
+        self.proc = psutil.Process()
+        self.interval = interval
+        self.peak = self.proc.memory_info().rss
+        self._stop = threading.Event()
+
+    def __enter__(self):
+        self._t = threading.Thread(target=self._run, daemon=True)
+        self._t.start()
+        return self
+
+    def _run(self):
+        while not self._stop.is_set():
+            self.peak = max(self.peak, self.proc.memory_info().rss)
+            time.sleep(self.interval)
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._t.join()
+        self.peak = max(self.peak, self.proc.memory_info().rss)
+
+
+def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: int = 1, prior_weights: str | None = None, online: bool = True) -> dict:
+    """Median per-keyframe latency (s) by section, and peak memory (MB), batch 1, after warm-up."""
+    device = torch.device(device)
+    rss0 = None
+    if device.type == "cpu":
+        import psutil
+
+        rss0 = psutil.Process().memory_info().rss
+    else:
+        torch.cuda.reset_peak_memory_stats(device)
+        mem0 = torch.cuda.memory_allocated(device)
+    torch.manual_seed(0)
+    model = MPFModel(cfg).to(device).eval()
+    batch = synthetic_batch(cfg, device)
+    use_prior = cfg.prior_fusion
+    prior_fn, prior_desc = make_prior(prior_weights, device) if use_prior else (None, "none (base = SimpleRecon uses no prior)")
+    if online:
+        with torch.no_grad():
+            batch["src_matching_feats_bschw"] = model.compute_matching_features(batch["src_images_bs3hw"].flatten(0, 1)).unflatten(0, (1, cfg.num_sources))
+        del batch["src_images_bs3hw"]
+
+    def sync():
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+
+    def one():
+        t = {}
+        sync()
+        t0 = time.perf_counter()
+        if prior_fn is not None:
+            prior_fn(batch["image_b3hw"], batch["K_b44"])
+        sync()
+        t1 = time.perf_counter()
+        model(batch, timings=t)
+        sync()
+        t2 = time.perf_counter()
+        t["prior"] = t1 - t0
+        t["model"] = t2 - t1
+        t["total"] = t2 - t0
+        return t
+
+    runs = []
+    with torch.no_grad():
+        for _ in range(warmup):
+            one()
+        if device.type == "cpu":
+            with _PeakRSS() as peak:
+                for _ in range(repeats):
+                    runs.append(one())
+            peak_mb = (peak.peak - rss0) / 2**20
+        else:
+            for _ in range(repeats):
+                runs.append(one())
+            peak_mb = (torch.cuda.max_memory_allocated(device) - mem0) / 2**20
+
+    def med(key):
+        return statistics.median(r.get(key, 0.0) for r in runs)
+
+    sections = {k: med(k) for k in COST_VOLUME_SECTIONS + REST_SECTIONS}
+    cvf = [sum(r.get(k, 0.0) for k in COST_VOLUME_SECTIONS) for r in runs]
+    rest = [r["model"] - sum(r.get(k, 0.0) for k in COST_VOLUME_SECTIONS) for r in runs]
+    return {
+        "config": cfg.name,
+        "ablation": cfg.ablation,
+        "device": str(device),
+        "threads": torch.get_num_threads(),
+        "image_size": [cfg.image_width, cfg.image_height],
+        "num_depth_planes": cfg.num_depth_planes,
+        "num_sources": cfg.num_sources,
+        "image_encoder": cfg.image_encoder,
+        "repeats": repeats,
+        "online_cached_source_features": online,
+        "prior": prior_desc,
+        "latency_s": {
+            "prior": med("prior"),
+            "cost_volume_fusion": statistics.median(cvf),
+            "rest": statistics.median(rest),
+            "model": med("model"),
+            "total": med("total"),
+        },
+        "sections_s": sections,
+        "peak_memory_mb": peak_mb,
+        "peak_memory_kind": "RSS increase over the process before building the model (weights + activations)"
+        if device.type == "cpu"
+        else "torch.cuda.max_memory_allocated increase",
+        "num_parameters": sum(p.numel() for p in model.parameters()),
+    }
