@@ -1,0 +1,30 @@
+"""Shared helpers of the losses: validity masks, NaN-safe masked means, resizing GT."""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+
+def depth_valid_mask(depth_b1hw: torch.Tensor, min_depth: float = 1e-3, max_depth: float = 10.0) -> torch.Tensor:
+    """Valid GT depth: finite and inside (min_depth, max_depth) (SimpleRecon: 1e-3 < d < 10 m)."""
+    return torch.isfinite(depth_b1hw) & (depth_b1hw > min_depth) & (depth_b1hw < max_depth)
+
+
+def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean of ``x`` over ``mask`` (broadcast), normalised by the number of valid entries.
+
+    ``x`` must already be finite where ``mask`` is False (fill invalid inputs with safe values before
+    any arithmetic with the prediction: ``0 * NaN`` gradients would poison the prediction).
+    Returns 0 (still attached to the graph) when nothing is valid.
+    """
+    mask = mask.expand_as(x)
+    xm = torch.where(mask, x, torch.zeros((), dtype=x.dtype, device=x.device))
+    return xm.sum() / mask.sum().clamp(min=1).to(x.dtype)
+
+
+def resize_nearest(x_bchw: torch.Tensor, size_hw: tuple[int, int]) -> torch.Tensor:
+    """Nearest resize (keeps NaN as NaN, never blends valid with invalid depth). No-op at equal size."""
+    if tuple(x_bchw.shape[-2:]) == tuple(size_hw):
+        return x_bchw
+    return F.interpolate(x_bchw, size=tuple(size_hw), mode="nearest")
