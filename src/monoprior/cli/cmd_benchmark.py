@@ -1,0 +1,103 @@
+"""``monoprior benchmark``: per-keyframe latency (prior / cost volume and fusion / rest) and peak memory."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+NAME = "benchmark"
+HELP = "time the MPF network per keyframe (batch 1, after warm-up, median of repeats)"
+DESCRIPTION = (
+    "Times one keyframe of the MPF network on synthetic inputs at the config's size: the monocular prior "
+    "(FastDepth through monoprior.priors when --prior-weights is given, else a stand-in of similar cost; "
+    "none for the base ablation), the cost volume and fusion (matching features of the new frame, "
+    "plane sweep and matching MLP, prior fusion, multi-scale fusion volumes), and the rest (image "
+    "encoder, cost-volume encoder, decoder). Source matching features are cached as in an online "
+    "pipeline unless --no-cache. Peak memory: RSS increase on the CPU, max allocated on CUDA."
+)
+
+ABLATION_CHOICES = ("base", "F", "FM", "FMV")
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1 (got {v})")
+    return v
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default="lite", help="model preset (lite, paper) or a JSON file of ModelConfig fields")
+    p.add_argument("--ablation", default="FMV", choices=ABLATION_CHOICES, help="Table 6 row (default FMV, the full model)")
+    p.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda:0")
+    p.add_argument("--threads", type=_positive, default=None, help="torch CPU threads")
+    p.add_argument("--repeats", type=_positive, default=5, help="timed runs (median reported)")
+    p.add_argument("--warmup", type=_positive, default=1, help="untimed warm-up runs")
+    p.add_argument("--prior-weights", type=Path, default=None, help="FastDepth .tflite for the prior timing")
+    p.add_argument("--no-cache", action="store_true", help="recompute all source matching features per keyframe")
+    p.add_argument("--cost-volume-path", choices=("lean", "fast", "auto"), default=None, help="override the config's cost-volume path")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def load_config(spec: str):
+    """A preset name or a JSON file of ModelConfig fields (InputError on a bad file)."""
+    from monoprior.io.errors import InputError
+    from monoprior.model import PRESETS, config_from_dict, get_config
+
+    if spec in PRESETS:
+        return get_config(spec)
+    path = Path(spec)
+    if not path.is_file():
+        raise InputError(path, f"not a preset ({', '.join(sorted(PRESETS))}) nor a config file")
+    try:
+        return config_from_dict(json.loads(path.read_text()))
+    except (ValueError, json.JSONDecodeError) as e:
+        raise InputError(path, str(e)) from None
+
+
+def run(args) -> int:
+    from dataclasses import replace
+
+    from monoprior.cli.main import set_threads
+    from monoprior.io.errors import InputError
+
+    set_threads(args.threads)
+    import torch
+
+    from monoprior.model import with_ablation
+    from monoprior.model.benchmark import benchmark_model
+
+    if args.prior_weights is not None and not args.prior_weights.is_file():
+        raise InputError(args.prior_weights, "prior weights file not found")
+    try:
+        dev = torch.device(args.device)
+    except RuntimeError as e:
+        raise InputError(None, f"bad --device {args.device!r}: {e}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise InputError(None, f"--device {args.device}: CUDA is not available")
+    cfg = with_ablation(load_config(args.config), args.ablation)
+    if args.cost_volume_path:
+        cfg = replace(cfg, cost_volume_path=args.cost_volume_path)
+    res = benchmark_model(cfg, dev, repeats=args.repeats, warmup=args.warmup,
+                          prior_weights=str(args.prior_weights) if args.prior_weights else None, online=not args.no_cache)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    lat = res["latency_s"]
+    print(f"config {res['config']} ({res['image_size'][0]}x{res['image_size'][1]}, {res['num_depth_planes']} planes, "
+          f"{res['num_sources']} sources, {res['image_encoder']}), ablation {res['ablation']}, device {res['device']}, "
+          f"{res['threads']} threads, median of {res['repeats']}")
+    print(f"prior: {res['prior']}")
+    print(f"  prior               {lat['prior'] * 1000:8.1f} ms")
+    print(f"  cost volume+fusion  {lat['cost_volume_fusion'] * 1000:8.1f} ms")
+    print(f"  rest                {lat['rest'] * 1000:8.1f} ms")
+    print(f"  total               {lat['total'] * 1000:8.1f} ms per keyframe")
+    print("  sections: " + ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in res["sections_s"].items() if v))
+    print(f"  peak memory         {res['peak_memory_mb']:8.0f} MB ({res['peak_memory_kind']})")
+    sys.stdout.flush()
+    return 0
