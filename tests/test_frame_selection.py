@@ -176,3 +176,15 @@ def test_tuple_file_errors(tmp_path):
         fs.read_tuple_file(p)
     with pytest.raises(ValueError):
         fs.write_tuple_file(tmp_path / "x.txt", [fs.TupleRecord("a b", "1", ("0",))])
+
+
+def test_invalid_poses_never_selected():
+    poses = _line(120, 0.0201)
+    bad = {7, 33, 34, 61}
+    for i in bad:
+        poses[i] = np.nan
+    online = fs.select_online_tuples(poses)
+    crawled = fs.crawl_training_tuples(poses)
+    assert len(online) > 15 and len(crawled) > 5
+    for kf, srcs in online + crawled:
+        assert kf not in bad and not bad & set(srcs)
