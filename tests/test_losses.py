@@ -1,6 +1,7 @@
 """Loss tests with known answers on analytic scenes (ray-cast boxes and planes, rendered here)."""
 
 import math
+import warnings
 
 import pytest
 import torch
@@ -353,3 +354,40 @@ def test_total_is_weighted_sum_with_paper_weights():
     # four scales count with 1/2^i weights: s0 only is smaller
     s0 = L.compute_losses(outputs, batch, L.LossConfig(depth_num_scales=1, vp_seed=0))["depth"]
     assert s0.item() < out["depth"].item()
+
+
+# -------------------------------------------------------------------------------------- real data
+
+def test_multiview_on_icl_nuim_keyframe_tuple(icl_dir):
+    """Real data: an online keyframe tuple of ICL-NUIM (exact synthetic GT): the GT depth as the
+    prediction with the true poses scores near 0; a 3-degree pose error or a 3% depth error do not."""
+    import numpy as np
+
+    from monoprior.geometry import K_33_to_44
+    from monoprior.io.frame_selection import select_online_tuples
+    from monoprior.io.readers import read_sequence
+
+    with warnings.catch_warnings():  # the reader warns that it skips frame 0 (no GT pose)
+        warnings.simplefilter("ignore")
+        seq = read_sequence(icl_dir)
+    poses = np.stack([r.world_T_cam for r in seq.records])
+    kf, srcs = select_online_tuples(poses)[20]
+    fr, sf = seq[kf], [seq[s] for s in srcs[:3]]
+
+    def t(x):
+        return torch.as_tensor(np.asarray(x), dtype=torch.float32)
+
+    K = K_33_to_44(t(fr.K_depth if fr.K_depth is not None else fr.K_color))
+    batch = {"depth_b1hw": t(fr.depth)[None, None], "K_b44": K[None], "world_T_cam_b44": t(fr.world_T_cam)[None],
+             "src_cam_T_world_bs44": torch.stack([invert_pose(t(f.world_T_cam)) for f in sf])[None],
+             "src_K_bs44": K[None, None].repeat(1, len(sf), 1, 1),
+             "src_depth_bs1hw": torch.stack([t(f.depth)[None] for f in sf])[None]}
+    h, w = fr.depth.shape[0] // 2, fr.depth.shape[1] // 2
+    pred = L.resize_nearest(batch["depth_b1hw"], (h, w))
+    cfg = _mv_cfg()
+    good = L.compute_losses({"depth_pred_s0_b1hw": pred}, batch, cfg)["mv"].item()
+    assert good < 5e-3
+    b2 = dict(batch)
+    b2["src_cam_T_world_bs44"] = batch["src_cam_T_world_bs44"] @ _pose(ry=3.0)[None, None].float()
+    assert L.compute_losses({"depth_pred_s0_b1hw": pred}, b2, cfg)["mv"].item() > 5 * good
+    assert L.compute_losses({"depth_pred_s0_b1hw": pred * 1.03}, batch, cfg)["mv"].item() > 5 * good
