@@ -5,7 +5,10 @@ and compare ``|log d_src_gt(pi) - log z_src|``, where ``z_src`` is the predicted
 source camera and ``d_src_gt(pi)`` the source GT depth sampled where it projects. The occlusion test
 uses GT only: the keyframe GT depth is projected the same way and a pixel counts only where that
 projected depth is ``< 1.05`` x the source GT depth sampled there (both > 0, inside the image). The
-per-source means over valid pixels are averaged over the sources that have any valid pixel.
+per-source means over valid pixels are averaged over the sources that have any valid pixel; with no
+valid pixel at all the loss is 0 (SimpleRecon's nanmean would give NaN). A grossly wrong pose (e.g.
+inverted) can therefore score 0 because nothing projects into the source: check poses with
+``monoprior inspect --check``, not with this loss.
 """
 
 from __future__ import annotations
