@@ -87,27 +87,34 @@ def _bilinear_valid(depth: np.ndarray, u: np.ndarray, v: np.ndarray):
     return out
 
 
-def pair_disagreement(di, Ki, Ti, dj, Kj, Tj, step: int = 4):
-    """|z predicted in j - depth_j| for pixels of i (every ``step``-th pixel) and the overlap fraction."""
+def backproject_sampled(di: np.ndarray, Ki: np.ndarray, step: int = 4) -> np.ndarray:
+    """(3, N) camera-frame points of every ``step``-th pixel with valid depth."""
     h, w = di.shape
     vv, uu = np.mgrid[0:h:step, 0:w:step]
     z = di[vv, uu].astype(np.float64)
     ok = np.isfinite(z) & (z > 0)
-    if not ok.any():
-        return np.zeros(0), 0.0
     u, v, z = uu[ok].astype(np.float64), vv[ok].astype(np.float64), z[ok]
-    x = (u - Ki[0, 2]) / Ki[0, 0] * z
-    y = (v - Ki[1, 2]) / Ki[1, 1] * z
-    P = np.stack([x, y, z])
-    j_T_i = np.linalg.inv(Tj) @ Ti
-    Q = j_T_i[:3, :3] @ P + j_T_i[:3, 3:4]
+    return np.stack([(u - Ki[0, 2]) / Ki[0, 0] * z, (v - Ki[1, 2]) / Ki[1, 1] * z, z])
+
+
+def points_disagreement(P_3n: np.ndarray, j_T_i: np.ndarray, dj: np.ndarray, Kj: np.ndarray):
+    """|z of the points seen from j - depth_j there| and the fraction that landed on valid depth."""
+    if P_3n.shape[1] == 0:
+        return np.zeros(0), 0.0
+    Q = j_T_i[:3, :3] @ P_3n + j_T_i[:3, 3:4]
     zq = Q[2]
     front = zq > 1e-6
-    uq = np.where(front, Kj[0, 0] * Q[0] / np.where(front, zq, 1) + Kj[0, 2], -1e9)
-    vq = np.where(front, Kj[1, 1] * Q[1] / np.where(front, zq, 1) + Kj[1, 2], -1e9)
+    zs = np.where(front, zq, 1.0)
+    uq = np.where(front, Kj[0, 0] * Q[0] / zs + Kj[0, 2], -1e9)
+    vq = np.where(front, Kj[1, 1] * Q[1] / zs + Kj[1, 2], -1e9)
     dq = _bilinear_valid(dj, uq, vq)
     good = np.isfinite(dq) & front
     return np.abs(zq[good] - dq[good]), float(good.mean())
+
+
+def pair_disagreement(di, Ki, Ti, dj, Kj, Tj, step: int = 4):
+    """|z predicted in j - depth_j| for pixels of i (every ``step``-th pixel) and the overlap fraction."""
+    return points_disagreement(backproject_sampled(di, Ki, step), np.linalg.inv(Tj) @ Ti, dj, Kj)
 
 
 def _rotation_angle_deg(R: np.ndarray) -> float:
@@ -127,18 +134,20 @@ def choose_pairs(poses: np.ndarray, n_pairs: int = 10, min_rot_deg: float = 5.0,
         return []
     if n <= n_pairs + 1:
         return [(i, i + 1) for i in range(n - 1)]
-    anchors = np.linspace(0, n - 2, n_pairs).round().astype(int)
-    out = []
-    for i in anchors:
+
+    def partner(i: int) -> int:
         j_end = min(n - 1, i + max_gap)
-        j = j_end
         for k in range(i + 1, j_end + 1):
             rot = _rotation_angle_deg(poses[i][:3, :3].T @ poses[k][:3, :3])
             dist = float(np.linalg.norm(poses[k][:3, 3] - poses[i][:3, 3]))
             if rot >= min_rot_deg or dist >= min_dist:
-                j = k
-                break
-        out.append((int(i), int(j)))
+                return k
+        return j_end
+
+    # leave room after the last anchor for a typical gap (that of the first anchor)
+    last = max(0, n - 1 - (partner(0) - 0))
+    anchors = np.linspace(0, last, n_pairs).round().astype(int)
+    out = [(int(i), int(partner(int(i)))) for i in anchors]
     return sorted(set(out))
 
 
@@ -160,17 +169,17 @@ def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: lis
     pairs = [(i, j) for i, j in pairs if seq.records[i].depth_path is not None and seq.records[j].depth_path is not None]
     if not pairs:
         return None
+    points = {(i, s): backproject_sampled(*depth(i), s) for i, _ in pairs for s in (step, 2 * step)}
 
-    def evaluate(fn, scale=1.0, per_pair=False):
+    def evaluate(fn, scale=1.0, per_pair=False, coarse=False):
         diffs, overlaps, pm = [], [], []
         for i, j in pairs:
-            di, Ki = depth(i)
             dj, Kj = depth(j)
             Ti, Tj = fn(poses[i]).copy(), fn(poses[j]).copy()
             if scale != 1.0:
                 Ti[:3, 3] *= scale
                 Tj[:3, 3] *= scale
-            d, ov = pair_disagreement(di, Ki, Ti, dj, Kj, Tj, step)
+            d, ov = points_disagreement(points[(i, 2 * step if coarse else step)], np.linalg.inv(Tj) @ Ti, dj, Kj)
             diffs.append(d)
             overlaps.append(ov)
             pm.append(float(np.median(d)) if d.size >= 20 else None)
@@ -187,7 +196,7 @@ def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: lis
         else:
             med, ov = evaluate(fn)
         medians[name], overlap[name] = med, ov
-    valid_depths = np.concatenate([depth(i)[0][np.isfinite(depth(i)[0])] for i in {p[0] for p in pairs}])
+    valid_depths = np.concatenate([points[(i, step)][2] for i, _ in pairs])
     depth_med = float(np.median(valid_depths)) if valid_depths.size else float("nan")
 
     def score(name):
@@ -201,12 +210,11 @@ def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: lis
     # translation scale: coarse log grid, then refine around the best
     fn = CONVENTIONS[best][0]
     grid = 10.0 ** np.linspace(-3, 3, 25)
-    errs = [(evaluate(fn, s)[0], s) for s in grid]
-    errs = [(e, s) for e, s in errs if e is not None] + [(score(best), 1.0)]
-    e_best, s_best = min(errs)
-    fine = s_best * 10.0 ** np.linspace(-0.25, 0.25, 11)
-    for s in fine:
-        e = evaluate(fn, s)[0]
+    coarse = [(e, s) for s in grid if (e := evaluate(fn, s, coarse=True)[0]) is not None]
+    s_coarse = min(coarse)[1] if coarse else 1.0
+    e_best, s_best = score(best), 1.0
+    for s in s_coarse * 10.0 ** np.linspace(-0.25, 0.25, 9):
+        e = evaluate(fn, float(s))[0]
         if e is not None and e < e_best:
             e_best, s_best = e, float(s)
     tol = max(0.02, 0.01 * depth_med) if math.isfinite(depth_med) else 0.02

@@ -1,0 +1,117 @@
+"""``monoprior inspect``: report contents, --json, and --check on real and doctored sequences."""
+
+from __future__ import annotations
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+from monoprior.cli.main import main
+from monoprior.geometry.poses import GL_TO_CV_44
+from monoprior.io.inspect import check_poses, choose_pairs
+from monoprior.io.readers import read_sequence
+from test_readers_helpers import K, trajectory, write_colmap, write_manifest
+
+
+def _json(capsys, *argv):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rc = main(["inspect", *map(str, argv), "--json"])
+    out = capsys.readouterr().out
+    assert rc == 0
+    lines = [l for l in out.splitlines() if l.strip()]
+    assert len(lines) == 1  # ONE JSON object
+    return json.loads(lines[0])
+
+
+def test_icl_check_under_5mm(icl_dir, capsys):
+    info = _json(capsys, icl_dir, "--check")
+    assert info["format"] == "icl" and info["frames"] == 880 and info["skipped"] == 1
+    assert (info["width"], info["height"]) == (640, 480)
+    np.testing.assert_allclose(info["K"], [[481.2, 0, 319.5], [0, 480.0, 239.5], [0, 0, 1]])
+    assert info["depth_units"].startswith("raw / 5000") and info["depth_valid_fraction"] > 0.9
+    assert 5.0 < info["trajectory_length_m"] < 20.0 and len(info["trajectory_extent_m"]) == 3
+    assert info["reprojection_median_m"] < 0.005
+    assert info["reprojection_median_inverted_m"] > 10 * info["reprojection_median_m"]
+    assert info["check_ok"] and info["check"]["best"] == "as_given"
+
+
+def _inverted_icl_copy(icl_dir, dst):
+    """ICL-NUIM with every freiburg pose replaced by its inverse (images symlinked)."""
+    from scipy.spatial.transform import Rotation
+
+    from monoprior.geometry.poses import pose_from_tq_np
+
+    dst.mkdir()
+    for sub in ("rgb", "depth"):
+        (dst / sub).symlink_to(icl_dir / sub)
+    (dst / "associations.txt").write_text((icl_dir / "associations.txt").read_text())
+    out = []
+    for line in (icl_dir / "livingRoom2.gt.freiburg").read_text().splitlines():
+        v = [float(x) for x in line.split()]
+        Ti = np.linalg.inv(pose_from_tq_np(v[1:4], v[4:8]))
+        q = Rotation.from_matrix(Ti[:3, :3]).as_quat()
+        out.append(" ".join(f"{x:.9g}" for x in [v[0], *Ti[:3, 3], *q]))
+    (dst / "livingRoom2.gt.freiburg").write_text("\n".join(out) + "\n")
+
+
+def test_icl_inverted_copy_is_flagged(icl_dir, tmp_path, capsys):
+    _inverted_icl_copy(icl_dir, tmp_path / "inv")
+    info = _json(capsys, tmp_path / "inv", "--check")
+    assert info["check"]["best"] == "inverted" and not info["check_ok"]
+    assert "INVERTED" in info["check_verdict"]
+    assert info["reprojection_median_inverted_m"] < 0.005 < 0.02 < info["reprojection_median_m"]
+    # the text report says so plainly, too
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["inspect", str(tmp_path / "inv"), "--check", "--pairs", "4"]) == 0
+    report = capsys.readouterr().out
+    assert "verdict" in report and "INVERTED" in report and "cam_T_world" in report
+
+
+def test_check_flags_opengl_axes(tmp_path):
+    path, poses = write_manifest(tmp_path / "m", n=10)
+    meta = json.loads(path.read_text())
+    for f, T in zip(meta["frames"], poses):
+        f["world_T_cam"] = (T @ GL_TO_CV_44).tolist()  # OpenGL poses declared as OpenCV
+    path.write_text(json.dumps(meta))
+    res = check_poses(read_sequence(path))
+    assert res.best == "opengl" and not res.ok and "OpenGL" in res.verdict
+
+
+def test_check_flags_mis_scaled_poses(tmp_path):
+    path, _ = write_manifest(tmp_path / "m", n=10)
+    res = check_poses(read_sequence(path, scale=3.0))  # translations 3x too long for the depth
+    assert not res.ok and "MIS-SCALED" in res.verdict
+    assert res.best_scale == pytest.approx(1 / 3.0, rel=0.15)
+    assert res.median_at_best_scale_m < 0.2 * res.medians_m["as_given"]
+
+
+def test_check_passes_on_correct_fixture_and_pairs_have_baseline(tmp_path):
+    path, poses = write_manifest(tmp_path / "m", n=10)
+    res = check_poses(read_sequence(path))
+    assert res.ok and res.best == "as_given" and res.medians_m["as_given"] < 1e-3
+    assert all(j > i for i, j in res.pairs) and len(res.pairs) == 9
+    # long sequences: pairs spread out, each with a real rotation or translation
+    long = [trajectory(1)[0] for _ in range(200)]
+    for k, T in enumerate(long):
+        T = T.copy()
+        T[:3, 3] += [0.0105 * k, 0, 0]
+        long[k] = T
+    pairs = choose_pairs(np.stack(long), n_pairs=10)
+    assert len(pairs) == 10 and all(j - i == 10 for i, j in pairs)  # 0.1 m reached after 10 frames
+
+
+def test_inspect_text_and_no_depth(tmp_path, capsys):
+    write_colmap(tmp_path / "proj", n=4)
+    info = _json(capsys, tmp_path / "proj", "--check")
+    assert info["format"] == "colmap" and info["frames"] == 4 and not info["scale_known"]
+    assert info["check"] is None and "reprojection_median_m" not in info
+    np.testing.assert_allclose(info["K"], K)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["inspect", str(tmp_path / "proj"), "--check"]) == 0
+    out = capsys.readouterr().out
+    assert "format      colmap" in out and "scale ARBITRARY" in out and "not possible (no depth)" in out
