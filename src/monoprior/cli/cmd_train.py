@@ -1,0 +1,115 @@
+"""``monoprior train --config FILE [--resume CKPT] [--max-time T] [--SECTION.KEY VALUE ...]``."""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+
+NAME = "train"
+HELP = "train the MPF network (Lightning; resumable; every config option overridable)"
+DESCRIPTION = (
+    "Train MonoPrior-Fusion on posed sequences and/or synthetic data. The config file (JSON or YAML) "
+    "has sections model, loss, data, optim, trainer; every option can be overridden on the command "
+    "line as --SECTION.KEY VALUE (lists and mappings in YAML syntax, e.g. --data.sequences '[a, b]'). "
+    "model.preset (lite, paper) and model.ablation (base, F, FM, FMV) pick the model section's starting "
+    "point. On --resume the checkpoint's config is used; options that differ from it are printed, and "
+    "options that change the run's maths are refused unless --override-checkpoint-config is given."
+)
+
+_OV_PREFIX = "ov:"
+
+
+def parse_duration(text: str) -> float:
+    """Seconds from ``SS``, ``MM:SS``, ``HH:MM:SS`` or ``DD:HH:MM:SS`` (fractions allowed in seconds)."""
+    from monoprior.io.errors import InputError
+
+    t = str(text).strip()
+    if not re.fullmatch(r"\d+(\.\d*)?(:\d+(\.\d*)?){0,3}", t):
+        raise InputError(None, f"--max-time {text!r}: expected seconds or [DD:]HH:MM:SS")
+    parts = [float(p) for p in t.split(":")]
+    mult = [1, 60, 3600, 86400]
+    return float(sum(v * mult[i] for i, v in enumerate(reversed(parts))))
+
+
+def _keys():
+    from monoprior.training.config import TrainConfig, all_keys
+
+    return all_keys(TrainConfig())
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", metavar="FILE", help="JSON or YAML training config (configs/train_*.yaml)")
+    parser.add_argument("--resume", metavar="CKPT", help="continue a run from its checkpoint (e.g. OUT/checkpoints/last.ckpt)")
+    parser.add_argument("--max-time", metavar="T", help="wall-clock budget, seconds or HH:MM:SS; checkpoints and stops cleanly")
+    parser.add_argument("--override-checkpoint-config", action="store_true",
+                        help="on --resume, apply options that differ from the checkpoint's config (each is printed)")
+    parser.add_argument("--print-config", action="store_true", help="print the resolved config (YAML) and exit")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    group = parser.add_argument_group("config overrides (--SECTION.KEY VALUE)")
+    for key in _keys():
+        group.add_argument(f"--{key}", dest=_OV_PREFIX + key, metavar="V", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    group.description = "any config key, e.g. --model.num_depth_planes 32 --optim.lr 2e-4 --trainer.out_dir runs/x"
+
+
+def _overrides(args) -> list[tuple[str, str]]:
+    return [(k[len(_OV_PREFIX):], v) for k, v in vars(args).items() if k.startswith(_OV_PREFIX)]
+
+
+def resolve_config(args):
+    """The config of the run: file (or checkpoint) + overrides, with the resume checks."""
+    from monoprior.io.errors import InputError
+    from monoprior.model import config_differences as model_differences
+    from monoprior.training.config import (
+        RESUME_SAFE_FIELDS,
+        apply_overrides,
+        config_differences,
+        load_config_file,
+        train_config_from_dict,
+    )
+    from monoprior.training.run import checkpoint_config
+
+    overrides = _overrides(args)
+    if args.max_time is not None:
+        overrides.append(("trainer.max_time_s", str(parse_duration(args.max_time))))
+    if args.resume:
+        ck = train_config_from_dict(checkpoint_config(args.resume))
+        base = train_config_from_dict(load_config_file(args.config)) if args.config else ck
+        cfg = apply_overrides(base, overrides)
+        diffs = config_differences(ck, cfg)
+        arch = model_differences(ck.model, cfg.model)
+        if arch:
+            raise InputError(args.resume, "the model architecture differs from the checkpoint's ("
+                             + "; ".join(f"model.{k}: {a!r} -> {b!r}" for k, (a, b) in arch.items())
+                             + "); its weights cannot be resumed into it")
+        unsafe = {k: v for k, v in diffs.items() if k not in RESUME_SAFE_FIELDS}
+        if unsafe and not args.override_checkpoint_config:
+            raise InputError(args.resume, "options differ from the checkpoint's config: "
+                             + "; ".join(f"{k}: checkpoint {a!r}, given {b!r}" for k, (a, b) in unsafe.items())
+                             + ". Drop them to resume exactly, or pass --override-checkpoint-config to apply them")
+        for k, (a, b) in diffs.items():
+            print(f"resume: overriding {k}: checkpoint {a!r} -> {b!r}", file=sys.stderr)
+        return cfg
+    base = train_config_from_dict(load_config_file(args.config)) if args.config else train_config_from_dict({})
+    return apply_overrides(base, overrides)
+
+
+def run(args) -> int:
+    from monoprior.training.config import train_config_to_dict
+
+    cfg = resolve_config(args)
+    if args.print_config:
+        import yaml
+
+        print(yaml.safe_dump(train_config_to_dict(cfg), sort_keys=False), end="")
+        return 0
+    from monoprior.training.run import fit
+
+    res = fit(cfg, resume=args.resume, quiet=args.quiet)
+    if not args.quiet:
+        state = "stopped by the time budget" if res.stopped_early else "finished"
+        print(f"{state} at step {res.global_step} ({res.batches_seen} batches, {res.nonfinite_steps} non-finite steps "
+              f"skipped) in {res.seconds:.1f} s; checkpoint {res.last_checkpoint}; weights {res.weights}")
+        if res.stopped_early and res.last_checkpoint:
+            print(f"continue with: monoprior train --resume {res.last_checkpoint}")
+    return 0

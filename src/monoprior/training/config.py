@@ -1,0 +1,518 @@
+"""Typed training configuration (:class:`TrainConfig`) and a small dataclass-driven config system.
+
+* Files: JSON or YAML (``yaml.safe_load`` only). Unknown keys are errors naming the key path.
+* Command-line overrides: every field is reachable by its dotted path, ``--model.num_depth_planes 32
+  --optim.lr 2e-4 --data.sequences '[a, b]'``; the value is parsed for the field's declared type.
+* The ``model`` section starts from a named preset (``model.preset``, default ``lite``) and a Table 6
+  row (``model.ablation``, default ``FMV``); every other ``model.*`` key then overrides a field of
+  :class:`monoprior.model.config.ModelConfig`. Saved configs hold the fully resolved model section.
+* :func:`config_differences` lists the fields in which two configs differ (used on ``--resume``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from dataclasses import dataclass, field, fields, is_dataclass
+from pathlib import Path
+from typing import Any
+
+from monoprior.io.errors import InputError
+
+# ---------------------------------------------------------------------------------------------
+# Sections owned by training
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class DataConfig:
+    """Where the training tuples come from and how they are loaded and augmented."""
+
+    # posed sequences in any layout read_sequence auto-detects (folders), used for training
+    sequences: list[str] = field(default_factory=list)
+    # sequences used only for validation (when empty, ``val_fraction`` of the training tuples is held out)
+    val_sequences: list[str] = field(default_factory=list)
+    val_fraction: float = 0.1
+    # reader format forced for every sequence (None = auto-detect)
+    format: str | None = None
+    # tuple files in SimpleRecon's format (<scan> <kf> <src>...) to use instead of crawling;
+    # <scan> is matched against the sequence names
+    train_tuples_file: str | None = None
+    val_tuples_file: str | None = None
+    # synthetic sequences generated with monoprior.synthetic into ``synthetic_dir`` (0 = none)
+    synthetic_scenes: int = 0
+    synthetic_frames: int = 120
+    synthetic_seed: int = 0
+    synthetic_size: tuple[int, int] = (256, 192)
+    synthetic_dir: str = "data/synthetic_train"
+    # the DeepVideoMVS training-tuple crawler (method.md Part B 1.5); num_sources comes from the model
+    crawl_step: int = 3
+    max_node_uses: int = 2
+    # GT validity (SimpleRecon: 1e-3 < d < 10 m); invalid becomes NaN
+    gt_min_depth: float = 1e-3
+    gt_max_depth: float = 10.0
+    # loading
+    batch_size: int = 2
+    val_batch_size: int = 2
+    num_workers: int = 0
+    # augmentation (training only): SimpleRecon ColorJitter(0.2, 0.2, 0.2, 0.2) per frame, flip p=0.5
+    augment: bool = True
+    flip_prob: float = 0.5
+    jitter_brightness: float = 0.2
+    jitter_contrast: float = 0.2
+    jitter_saturation: float = 0.2
+    jitter_hue: float = 0.2
+    # frozen monocular prior (monoprior.priors.get_prior name); "none" for no prior maps
+    prior: str = "none"
+    prior_weights: str | None = None
+    prior_device: str = "cpu"
+    # disk cache of prior outputs (None = <out_dir>/prior_cache)
+    prior_cache: str | None = None
+
+
+@dataclass
+class OptimConfig:
+    """AdamW with SimpleRecon's step schedule (x0.1 at 70k, x0.01 at 80k of 110k steps)."""
+
+    lr: float = 1e-4
+    weight_decay: float = 1e-4
+    betas: tuple[float, float] = (0.9, 0.999)
+    eps: float = 1e-8
+    # total optimiser steps; the decay milestones scale with it
+    max_steps: int = 110_000
+    # milestones as fractions of max_steps (SimpleRecon: 70k/110k and 80k/110k)
+    milestones: tuple[float, ...] = (70 / 110, 80 / 110)
+    gamma: float = 0.1
+    # gradient clipping by global norm (0 = off)
+    grad_clip_norm: float = 1.0
+
+
+@dataclass
+class TrainerConfig:
+    """How the run is executed (Lightning Trainer options and run bookkeeping)."""
+
+    out_dir: str = "runs/train"
+    seed: int = 0
+    accelerator: str = "auto"  # "cpu", "gpu", "auto"
+    devices: int | str = 1  # int, or "auto"
+    num_nodes: int = 1
+    strategy: str = "auto"  # "auto", "ddp", "ddp_find_unused_parameters_true", ...
+    # "auto": 16-bit mixed on a GPU, 32 on the CPU; or any Lightning precision string
+    precision: str = "auto"
+    threads: int = 1  # torch CPU threads of the main process (workers always use 1)
+    val_every_steps: int = 1000
+    val_batches: int = 100
+    checkpoint_every_steps: int = 1000
+    log_every_steps: int = 50
+    tensorboard: bool = False
+    progress_bar: bool = True
+    # wall-clock budget in seconds (0 = none); the run checkpoints and stops cleanly when it is spent
+    max_time_s: float = 0.0
+    deterministic: bool = False  # torch.use_deterministic_algorithms (slower on GPU)
+
+
+@dataclass
+class TrainConfig:
+    """Everything a training run depends on. Saved in every checkpoint and beside it."""
+
+    model: Any = None  # monoprior.model.config.ModelConfig (resolved from preset + ablation + fields)
+    loss: Any = None  # monoprior.losses.LossConfig
+    data: DataConfig = field(default_factory=DataConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+    trainer: TrainerConfig = field(default_factory=TrainerConfig)
+
+    def __post_init__(self):
+        if self.model is None:
+            self.model = default_model_config()
+        if self.loss is None:
+            self.loss = default_loss_config()
+
+
+# Fields that may differ between a checkpoint and the resumed run without changing the maths of
+# the run: they are applied with a printed note. Everything else is an error on --resume unless the
+# user asks for the override explicitly (and it is then printed too).
+RESUME_SAFE_FIELDS = {
+    "trainer.out_dir",
+    "trainer.max_time_s",
+    "trainer.threads",
+    "trainer.progress_bar",
+    "trainer.tensorboard",
+    "trainer.log_every_steps",
+    "trainer.accelerator",
+    "trainer.deterministic",
+    "data.num_workers",
+    "data.prior_cache",
+    "data.prior_device",
+    "data.synthetic_dir",
+    "model.cost_volume_path",
+    "model.cost_volume_memory_mb",
+}
+
+
+# ---------------------------------------------------------------------------------------------
+# Model and loss sections (other packages' dataclasses)
+# ---------------------------------------------------------------------------------------------
+
+MODEL_PSEUDO_KEYS = ("preset", "ablation")
+
+
+def _model_module():
+    from monoprior.model import config as mc
+
+    return mc
+
+
+def default_model_config(preset: str = "lite", ablation: str = "FMV"):
+    mc = _model_module()
+    return mc.with_ablation(mc.get_config(preset), ablation)
+
+
+def _loss_config_cls():
+    from monoprior.losses import LossConfig
+
+    return LossConfig
+
+
+def default_loss_config():
+    return _loss_config_cls()()
+
+
+def model_from_dict(d: dict | None, base=None, where: str = "model"):
+    """ModelConfig from a mapping that may contain ``preset`` and ``ablation`` pseudo-keys."""
+    mc = _model_module()
+    d = dict(d or {})
+    preset = d.pop("preset", None)
+    ablation = d.pop("ablation", None)
+    if preset is not None:
+        try:
+            cfg = mc.get_config(str(preset))
+        except ValueError as e:
+            raise InputError(None, f"{where}.preset: {e}") from None
+    else:
+        cfg = base if base is not None else default_model_config()
+    if d:
+        merged = mc.config_to_dict(cfg)
+        merged.update(d)
+        try:
+            cfg = mc.config_from_dict(merged)
+        except (ValueError, TypeError) as e:
+            raise InputError(None, f"{where}: {e}") from None
+    if ablation is not None:
+        try:
+            cfg = mc.with_ablation(cfg, str(ablation))
+        except ValueError as e:
+            raise InputError(None, f"{where}.ablation: {e}") from None
+    return cfg
+
+
+# ---------------------------------------------------------------------------------------------
+# Generic dataclass <-> dict with type checking
+# ---------------------------------------------------------------------------------------------
+
+
+def to_dict(obj) -> Any:
+    """Plain JSON/YAML-able structure of a (nested) dataclass; tuples become lists."""
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in fields(obj)}
+    if isinstance(obj, (list, tuple)):
+        return [to_dict(v) for v in obj]
+    if isinstance(obj, dict):
+        return {str(k): to_dict(v) for k, v in obj.items()}
+    return obj
+
+
+def _hints(cls) -> dict:
+    try:
+        return typing.get_type_hints(cls)
+    except Exception:  # pragma: no cover - unresolved annotations: fall back to raw
+        return {f.name: f.type for f in fields(cls)}
+
+
+def _type_name(tp) -> str:
+    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
+
+
+def coerce(value, tp, where: str):
+    """Check / convert ``value`` to the annotated type ``tp``; raise InputError naming ``where``."""
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if tp is Any:
+        return value
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        errors = []
+        # try the non-None members in declaration order; exact type match first
+        members = [a for a in args if a is not type(None)]
+        for a in members:
+            if isinstance(a, type) and not is_dataclass(a) and type(value) is a:
+                return value
+        for a in members:
+            try:
+                return coerce(value, a, where)
+            except InputError as e:
+                errors.append(e.problem)
+        raise InputError(None, f"{where}: {value!r} is not a valid {_type_name(tp)}")
+    if is_dataclass(tp):
+        if is_dataclass(value):
+            return value
+        if not isinstance(value, dict):
+            raise InputError(None, f"{where}: expected a mapping, got {value!r}")
+        return from_dict(tp, value, where)
+    if origin in (tuple,):
+        if not isinstance(value, (list, tuple)):
+            raise InputError(None, f"{where}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if args and len(args) != len(value):
+            raise InputError(None, f"{where}: expected {len(args)} values, got {len(value)}")
+        return tuple(coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args or [Any] * len(value))))
+    if origin in (list,):
+        if not isinstance(value, (list, tuple)):
+            raise InputError(None, f"{where}: expected a list, got {value!r}")
+        a = args[0] if args else Any
+        return [coerce(v, a, f"{where}[{i}]") for i, v in enumerate(value)]
+    if origin in (dict,) or tp is dict:
+        if not isinstance(value, dict):
+            raise InputError(None, f"{where}: expected a mapping, got {value!r}")
+        return dict(value)
+    if origin is typing.Literal:
+        if value not in args:
+            raise InputError(None, f"{where}: {value!r} is not one of {list(args)}")
+        return value
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        raise InputError(None, f"{where}: expected true or false, got {value!r}")
+    if tp is int:
+        if isinstance(value, int) and not isinstance(value, bool):
+            return value
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        raise InputError(None, f"{where}: expected an integer, got {value!r}")
+    if tp is float:
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        if isinstance(value, str):
+            try:
+                return float(value)
+            except ValueError:
+                pass
+        raise InputError(None, f"{where}: expected a number, got {value!r}")
+    if tp is str:
+        if isinstance(value, str):
+            return value
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return str(value)
+        raise InputError(None, f"{where}: expected a string, got {value!r}")
+    return value
+
+
+def from_dict(cls, d: dict, where: str = ""):
+    """Build dataclass ``cls`` from a mapping: unknown keys are errors, missing keys take defaults."""
+    if not isinstance(d, dict):
+        raise InputError(None, f"{where or cls.__name__}: expected a mapping, got {type(d).__name__}")
+    hints = _hints(cls)
+    known = {f.name for f in fields(cls)}
+    unknown = sorted(set(d) - known)
+    if unknown:
+        pre = f"{where}." if where else ""
+        raise InputError(None, f"unknown config key(s) {', '.join(pre + k for k in unknown)}; known: {', '.join(sorted(known))}")
+    kw = {}
+    for k, v in d.items():
+        kw[k] = coerce(v, hints.get(k, Any), f"{where}.{k}" if where else k)
+    try:
+        return cls(**kw)
+    except (ValueError, TypeError) as e:
+        raise InputError(None, f"{where or cls.__name__}: {e}") from None
+
+
+def train_config_from_dict(d: dict | None) -> TrainConfig:
+    """TrainConfig from a (partial) mapping, e.g. a config file's contents."""
+    d = dict(d or {})
+    unknown = sorted(set(d) - {f.name for f in fields(TrainConfig)})
+    if unknown:
+        raise InputError(None, f"unknown config section(s) {', '.join(unknown)}; known: model, loss, data, optim, trainer")
+    model = model_from_dict(d.pop("model", None))
+    loss_d = d.pop("loss", None)
+    loss = from_dict(_loss_config_cls(), loss_d or {}, "loss")
+    rest = {k: from_dict(_hints(TrainConfig)[k], v or {}, k) for k, v in d.items()}
+    return TrainConfig(model=model, loss=_sync_loss(loss, model, loss_d), **rest)
+
+
+def _sync_loss(loss, model, given: dict | None):
+    """The virtual-plane term is the model config's ablation switch V: the loss follows it."""
+    if hasattr(loss, "virtual_plane") and hasattr(model, "virtual_plane_loss"):
+        if given and "virtual_plane" in given and bool(given["virtual_plane"]) != bool(model.virtual_plane_loss):
+            raise InputError(None, f"loss.virtual_plane={given['virtual_plane']} contradicts the model's ablation "
+                             f"{model.ablation!r} (virtual_plane_loss={model.virtual_plane_loss}); set it with model.ablation")
+        if loss.virtual_plane != model.virtual_plane_loss:
+            loss = dataclasses.replace(loss, virtual_plane=bool(model.virtual_plane_loss))
+    return loss
+
+
+def train_config_to_dict(cfg: TrainConfig) -> dict:
+    return to_dict(cfg)
+
+
+# ---------------------------------------------------------------------------------------------
+# Files
+# ---------------------------------------------------------------------------------------------
+
+
+def load_config_file(path: str | Path) -> dict:
+    """Read a JSON or YAML config (YAML with ``safe_load`` only) into a mapping."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "config file not found")
+    text = path.read_text(encoding="utf-8")
+    try:
+        if path.suffix.lower() == ".json":
+            data = json.loads(text)
+        else:
+            import yaml
+
+            data = yaml.safe_load(text)
+    except Exception as e:
+        raise InputError(path, f"cannot parse config ({type(e).__name__}: {' '.join(str(e).split())})") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise InputError(path, f"config must be a mapping of sections, got {type(data).__name__}")
+    return data
+
+
+def save_config(cfg: TrainConfig, path: str | Path) -> None:
+    """Write the resolved config (JSON if the name ends .json, else YAML), atomically."""
+    from monoprior.io.atomic import write_text_atomic
+
+    d = train_config_to_dict(cfg)
+    path = Path(path)
+    if path.suffix.lower() == ".json":
+        text = json.dumps(d, indent=2) + "\n"
+    else:
+        import yaml
+
+        text = yaml.safe_dump(d, sort_keys=False)
+    write_text_atomic(path, text)
+
+
+# ---------------------------------------------------------------------------------------------
+# Dotted-path overrides
+# ---------------------------------------------------------------------------------------------
+
+
+def field_type(cfg: TrainConfig, dotted: str):
+    """Declared type of a dotted key (``optim.lr``), or raise InputError for unknown keys."""
+    parts = dotted.split(".")
+    obj: Any = cfg
+    tp: Any = type(cfg)
+    for i, p in enumerate(parts):
+        if not is_dataclass(obj):
+            raise InputError(None, f"unknown config key {dotted!r}")
+        if i == 1 and parts[0] == "model" and p in MODEL_PSEUDO_KEYS and len(parts) == 2:
+            return str
+        names = {f.name for f in fields(obj)}
+        if p not in names:
+            pre = ".".join(parts[:i])
+            raise InputError(None, f"unknown config key {dotted!r}; {pre or 'top level'} has: {', '.join(sorted(names))}")
+        tp = _hints(type(obj))[p]
+        obj = getattr(obj, p)
+    if tp is Any and obj is not None:  # model / loss sections typed Any
+        return type(obj)
+    return tp
+
+
+def parse_cli_value(text: str, tp) -> Any:
+    """Parse a command-line string for a field of type ``tp`` (YAML syntax for lists and mappings)."""
+    import yaml
+
+    base = [a for a in typing.get_args(tp) if a is not type(None)] if typing.get_origin(tp) in (typing.Union, types.UnionType) else [tp]
+    if text.lower() in ("none", "null", "~") and typing.get_origin(tp) in (typing.Union, types.UnionType) and type(None) in typing.get_args(tp):
+        return None
+    if base == [str]:
+        return text
+    if base == [float]:
+        try:
+            return float(text)
+        except ValueError:
+            raise InputError(None, f"expected a number, got {text!r}") from None
+    try:
+        return yaml.safe_load(text)
+    except Exception:
+        return text
+
+
+def apply_overrides(cfg: TrainConfig, overrides: list[tuple[str, Any]], parse: bool = True) -> TrainConfig:
+    """A new config with ``(dotted_key, value)`` pairs applied in order (values parsed from strings
+    when ``parse``). ``model.preset`` and ``model.ablation`` are applied before other model keys."""
+    d = train_config_to_dict(cfg)
+    model_updates: dict = {}
+    order = sorted(overrides, key=lambda kv: 0 if kv[0] == "model.preset" else (1 if kv[0] == "model.ablation" else 2))
+    for key, value in order:
+        tp = field_type(cfg, key)
+        if parse and isinstance(value, str):
+            try:
+                value = parse_cli_value(value, tp)
+            except InputError as e:
+                raise InputError(None, f"--{key}: {e.problem}") from None
+        parts = key.split(".")
+        if parts[0] == "model":
+            if len(parts) != 2:
+                raise InputError(None, f"unknown config key {key!r}")
+            model_updates[parts[1]] = value
+            continue
+        node = d
+        for p in parts[:-1]:
+            node = node[p]
+        node[parts[-1]] = value
+    model = cfg.model
+    if model_updates:
+        preset = model_updates.pop("preset", None)
+        ablation = model_updates.pop("ablation", None)
+        if preset is not None:
+            # a new preset replaces the whole model section (then the other model keys apply)
+            model = model_from_dict({"preset": preset})
+        if model_updates:
+            model = model_from_dict(model_updates, base=model)
+        if ablation is not None:
+            model = model_from_dict({"ablation": ablation}, base=model)
+    d["model"] = model
+    loss_given = {k.split(".", 1)[1]: d["loss"][k.split(".", 1)[1]] for k, _ in overrides if k.startswith("loss.")}
+    loss = from_dict(type(cfg.loss), d.pop("loss"), "loss")
+    rest = {k: from_dict(_hints(TrainConfig)[k], d[k], k) for k in ("data", "optim", "trainer")}
+    return TrainConfig(model=model, loss=_sync_loss(loss, model, loss_given), **rest)
+
+
+def flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict) and v:
+            out.update(flatten(v, key))
+        else:
+            out[key] = v
+    return out
+
+
+def config_differences(a: TrainConfig, b: TrainConfig) -> dict[str, tuple[Any, Any]]:
+    """``{dotted_key: (a_value, b_value)}`` for every leaf that differs (model name ignored)."""
+    fa, fb = flatten(train_config_to_dict(a)), flatten(train_config_to_dict(b))
+    out = {}
+    for k in sorted(set(fa) | set(fb)):
+        if k == "model.name":
+            continue
+        if fa.get(k) != fb.get(k):
+            out[k] = (fa.get(k), fb.get(k))
+    return out
+
+
+def all_keys(cfg: TrainConfig) -> list[str]:
+    """Every overridable dotted key (for ``--help``)."""
+    return sorted(flatten(train_config_to_dict(cfg))) + [f"model.{k}" for k in MODEL_PSEUDO_KEYS]
+
+
+def replace(cfg, **kw):
+    return dataclasses.replace(cfg, **kw)
