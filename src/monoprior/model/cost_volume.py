@@ -96,7 +96,11 @@ class FeatureVolume(nn.Module):
             src_feats_bschw.reshape(b * s, c, h, w), grid.to(src_feats_bschw.dtype), mode="bilinear", padding_mode="zeros", align_corners=False
         ).reshape(b, s, c, dc, h, w)
         maskf = mask.to(dt)
-        dots = (warped * ref_feats_bchw[:, None, :, None]).sum(2) * maskf  # (B, S, Dc, H, W)
+        # dot products <F_t, warped F_s> over channels, accumulated channel by channel (no (B,S,C,Dc,H,W) temporary)
+        dots = torch.zeros(b, s, dc, h, w, dtype=warped.dtype, device=warped.device)
+        for i in range(c):
+            dots.addcmul_(warped[:, :, i], ref_feats_bchw[:, None, i, None])
+        dots = dots * maskf  # (B, S, Dc, H, W)
         return [
             ("ref_feats", ref_feats_bchw[:, :, None]),
             ("warped", warped.reshape(b, s * c, dc, h, w)),
