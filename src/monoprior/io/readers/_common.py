@@ -247,12 +247,14 @@ def pick(records: Sequence, opts: ReaderOptions) -> list:
     return out
 
 
+DEPTH_FACTORS = (1000.0, 5000.0, 6553.5, 10.0, 100.0, 1e4, 1e5, 1e6)
+
+
 def likely_depth_factor(median_m: float) -> float:
-    """Power of ten (or 5000/6553.5-style factor) that brings a median depth into 0.3-6 m."""
-    for f in (1000.0, 0.001, 5.0, 0.2, 10.0, 0.1, 100.0, 0.01, 1e4, 1e-4, 1e6, 1e-6):
-        if 0.3 <= median_m / f <= 6.0:
-            return f
-    return 10.0 ** round(math.log10(median_m / 2.0))
+    """The common unit factor (1000, 5000, 6553.5, powers of ten, or their inverses) that brings a
+    median depth closest to 2 m (log distance)."""
+    cands = list(DEPTH_FACTORS) + [1.0 / f for f in DEPTH_FACTORS]
+    return min(cands, key=lambda f: abs(math.log(median_m / f / 2.0)))
 
 
 def check_depth_plausible(depth_m: np.ndarray, path: Path, depth_scale: float) -> None:
@@ -264,9 +266,9 @@ def check_depth_plausible(depth_m: np.ndarray, path: Path, depth_scale: float) -
     if 0.05 <= med <= 50.0:
         return
     f = likely_depth_factor(med)
+    hint = {1000.0: " (millimetres read as metres?)", 0.001: " (metres read as millimetres?)"}.get(f, "")
     raise InputError(path, f"median depth {med:.4g} m is implausible (expected 0.05-50 m): the depth scale looks wrong "
-                     f"by a factor of about {f:g} (e.g. millimetres read as metres); raw/{depth_scale:g} was used, "
-                     f"try depth_scale={depth_scale * f:g}")
+                     f"by a factor of about {f:g}{hint}; raw/{depth_scale:g} was used, try depth_scale={depth_scale * f:g}")
 
 
 def finish(name: str, root: Path, fmt: str, candidates: Iterable[FrameRecord], opts: ReaderOptions,
