@@ -1,0 +1,78 @@
+"""Fusion throughput: frames per second of TSDF integration on an analytic box room.
+
+Usage: ``python benchmarks/bench_fusion.py [--frames 60] [--width 256 --height 192] [--threads 1]
+[--backends torch,open3d] [--voxels 0.04,0.02]``. Prints a Markdown table: integration fps
+(excluding the first, warm-up frame) by wall clock and by process CPU time (steadier when other
+processes share the cores; with 1 thread the two agree on an idle machine), mesh extraction time, blocks allocated and mesh size.
+Depth is the exact ray-cast depth of monoprior.fusion.analytic.BoxRoom (256x192, 3 m max depth).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--width", type=int, default=256)
+    ap.add_argument("--height", type=int, default=192)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--backends", default="torch,open3d")
+    ap.add_argument("--voxels", default="0.04,0.02")
+    ap.add_argument("--color", action="store_true", help="also fuse colour")
+    ap.add_argument("--device", default="cpu")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
+    import numpy as np
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from monoprior.fusion import make_fuser
+    from monoprior.fusion.analytic import box_room_sequence
+
+    room, frames = box_room_sequence(args.frames, args.width, args.height)
+    color = np.full((args.height, args.width, 3), 128, np.uint8) if args.color else None
+    rows = []
+    for backend in args.backends.split(","):
+        for vs in (float(v) for v in args.voxels.split(",")):
+            kw = dict(voxel_size=vs, max_depth=3.0, with_color=args.color)
+            if backend == "torch":
+                kw["device"] = args.device
+            else:
+                kw["weighting"] = "uniform"
+            try:
+                fuser = make_fuser(backend, **kw)
+            except ImportError as e:
+                print(f"skip {backend}: {e}")
+                continue
+            d0, K0, T0 = frames[0]
+            fuser.integrate(d0, K0, T0, color)  # warm-up
+            t0 = time.perf_counter()
+            c0 = time.process_time()
+            for d, K, T in frames[1:]:
+                fuser.integrate(d, K, T, color)
+            if args.device != "cpu" and torch.cuda.is_available():
+                torch.cuda.synchronize()
+            dt = time.perf_counter() - t0
+            dc = time.process_time() - c0
+            t1 = time.perf_counter()
+            mesh = fuser.extract_mesh()
+            t_mesh = time.perf_counter() - t1
+            n = len(frames) - 1
+            blocks = getattr(fuser, "num_blocks", float("nan"))
+            acc = float(room.distance(mesh.vertices).mean()) * 100 if len(mesh.vertices) else float("nan")
+            rows.append((backend, vs, n / dt, n / dc, 1000 * dt / n, t_mesh, blocks, len(mesh.vertices), acc))
+    print(f"\nTSDF fusion, {args.width}x{args.height} depth, {len(frames)} frames, {args.threads} thread(s), "
+          f"colour={'on' if args.color else 'off'}, load avg {os.getloadavg()[0]:.2f}\n")
+    print("| backend | voxel (cm) | fps (wall) | fps (CPU time) | ms/frame (wall) | mesh (s) | blocks | vertices | vertex err (cm) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for b, vs, fps, fpsc, ms, tm, nb, nv, acc in rows:
+        print(f"| {b} | {vs * 100:.0f} | {fps:.1f} | {fpsc:.1f} | {ms:.1f} | {tm:.2f} | {nb} | {nv} | {acc:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
