@@ -26,13 +26,34 @@ def write_K(path: str | Path, K_33: np.ndarray) -> None:
     write_text_atomic(path, "\n".join(rows) + "\n")
 
 
+def _write_png(path: Path, array: np.ndarray, compress_level: int) -> None:
+    from PIL import Image
+
+    from .atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        Image.fromarray(np.ascontiguousarray(array)).save(tmp, format="PNG", compress_level=int(compress_level))
+
+
 def write_dvmvs_frame(out_dir: str | Path, frame_id: str, image_hw3: np.ndarray, depth_m: np.ndarray | None = None,
-                      normals_hw3: np.ndarray | None = None) -> None:
-    """Write one frame's images (atomically). Poses and K are written by :func:`write_dvmvs_poses`."""
+                      normals_hw3: np.ndarray | None = None, compress_level: int | None = None) -> None:
+    """Write one frame's images (atomically). Poses and K are written by :func:`write_dvmvs_poses`.
+
+    ``compress_level`` (0-9): zlib level of the PNGs; None keeps PIL's default (6). Level 1 writes
+    about 3x faster for slightly larger files (used by the synthetic generator).
+    """
     out = Path(out_dir)
-    write_color(out / "images" / f"{frame_id}.png", image_hw3)
+    if compress_level is None:
+        write_color(out / "images" / f"{frame_id}.png", image_hw3)
+    else:
+        _write_png(out / "images" / f"{frame_id}.png", image_hw3.astype(np.uint8), compress_level)
     if depth_m is not None:
-        write_depth_png(out / "depth" / f"{frame_id}.png", depth_m)
+        if compress_level is None:
+            write_depth_png(out / "depth" / f"{frame_id}.png", depth_m)
+        else:
+            from .images import depth_to_uint16_mm
+
+            _write_png(out / "depth" / f"{frame_id}.png", depth_to_uint16_mm(depth_m), compress_level)
     if normals_hw3 is not None:
         (out / "normals").mkdir(parents=True, exist_ok=True)
         from .atomic import atomic_path

@@ -1,0 +1,96 @@
+"""``monoprior synth``: write synthetic posed RGB-D sequences (dvmvs layout + normals + mesh)."""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+NAME = "synth"
+HELP = "generate synthetic indoor sequences (exact depth, normals, poses, meshes)"
+DESCRIPTION = (
+    "Procedural rooms rendered by analytic ray casting along hand-held-like trajectories. Each "
+    "sequence is written to OUT/scene_XXXX in the dvmvs layout (images/, depth/ in mm, poses.txt, "
+    "K.txt) plus normals/<id>.npy (float16, camera frame, facing the camera), mesh.ply and synth.json. "
+    "The same --seed gives the same bytes."
+)
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT, e.g. 256x192 (got {text!r})") from None
+    if not (8 <= w <= 8192 and 8 <= h <= 8192):
+        raise argparse.ArgumentTypeError(f"size {w}x{h} out of range (8..8192 per side)")
+    return w, h
+
+
+def _positive(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1 (got {v})")
+    return v
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, type=Path, help="output folder (one sub-folder per sequence)")
+    p.add_argument("--scenes", type=_positive, default=1, help="number of sequences (default 1)")
+    p.add_argument("--frames", type=_positive, default=300, help="frames per sequence (default 300, 10 s at 30 fps)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--size", type=_size, default=(256, 192), metavar="WxH", help="image size (default 256x192)")
+    p.add_argument("--start-index", type=int, default=0, help="index of the first sequence (to extend a set)")
+    p.add_argument("--fps", type=float, default=30.0, help="video frame rate the poses are spaced for (default 30)")
+    p.add_argument("--speed", type=float, nargs=2, default=(0.3, 0.5), metavar=("MIN", "MAX"),
+                   help="camera speed range in m/s (default 0.3 0.5)")
+    p.add_argument("--noise", type=float, default=1.0, help="image noise std in grey levels (default 1)")
+    p.add_argument("--blur", type=float, default=0.0, help="Gaussian image blur sigma in pixels (default 0)")
+    p.add_argument("--textures", type=Path, default=None, help="folder of your own photos to texture surfaces with")
+    p.add_argument("--no-normals", action="store_true", help="do not write normals/")
+    p.add_argument("--no-mesh", action="store_true", help="do not write mesh.ply")
+    p.add_argument("--threads", type=int, default=None, help="CPU threads (torch/BLAS); rendering is single-threaded")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from monoprior.cli.main import set_threads
+    from monoprior.io.errors import InputError
+    from monoprior.synthetic import RenderConfig, SceneConfig, SynthConfig, TrajectoryConfig, generate_dataset
+
+    set_threads(args.threads)
+    w, h = args.size
+    if args.fps <= 0:
+        raise InputError(None, f"--fps must be positive (got {args.fps})")
+    lo, hi = args.speed
+    if not (0 < lo <= hi):
+        raise InputError(None, f"--speed needs 0 < MIN <= MAX (got {lo} {hi})")
+    if args.noise < 0 or args.blur < 0:
+        raise InputError(None, "--noise and --blur must be non-negative")
+    if args.textures is not None:
+        from monoprior.synthetic import load_photo_textures
+
+        load_photo_textures(args.textures, limit=1)  # fail early with a one-line error
+    if args.out.exists() and not args.out.is_dir():
+        raise InputError(args.out, "output exists and is not a folder")
+    cfg = SynthConfig(
+        width=w, height=h, frames=args.frames,
+        scene=SceneConfig(photo_dir=str(args.textures) if args.textures else None),
+        trajectory=TrajectoryConfig(fps=args.fps, speed=(lo, hi)),
+        render=RenderConfig(noise_std=args.noise, blur_sigma=args.blur),
+        write_normals=not args.no_normals, write_mesh=not args.no_mesh,
+    )
+    total = args.scenes * args.frames
+    t0 = time.perf_counter()
+    with tqdm(total=total, unit="frame", disable=args.quiet, desc="synth") as bar:
+        paths = generate_dataset(args.out, args.scenes, seed=args.seed, cfg=cfg, progress=bar.update,
+                                 start_index=args.start_index)
+    dt = time.perf_counter() - t0
+    if not args.quiet:
+        print(f"wrote {len(paths)} sequence(s), {total} frames at {w}x{h} to {args.out} "
+              f"in {dt:.1f} s ({total / max(dt, 1e-9):.1f} frames/s)")
+    return 0

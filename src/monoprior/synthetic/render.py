@@ -1,0 +1,225 @@
+"""Analytic ray casting of procedural scenes (numpy, CPU, no GL).
+
+The ray through pixel (u, v) is ``world_R_cam K^-1 [u, v, 1]^T`` (integer pixel centres, as
+:mod:`monoprior.geometry.camera`), so the hit parameter is the camera-frame depth. Each primitive
+is tested only against the pixels inside the screen rectangle that bounds its projection (a
+z-buffer over analytic intersections), which keeps a room of 50-100 primitives at a few tens of
+milliseconds per 256x192 frame on one core.
+
+Outputs: exact depth, unit camera-frame normals facing the camera, primitive ids, texture
+coordinates (metres), albedo, and a Lambertian image (ambient + one point light, no shadows) with
+optional Gaussian blur and sensor noise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scene import Scene
+
+NEAR = 0.05  # metres: screen windows of primitives crossing this plane span the whole image
+
+
+@dataclass
+class RenderConfig:
+    noise_std: float = 0.0  # sensor noise, in 8-bit grey levels
+    blur_sigma: float = 0.0  # Gaussian blur of the image, pixels
+    mipmap: bool = True  # filter textures by the pixel footprint (no aliasing on fine textures)
+    exposure: float = 1.0
+
+
+@dataclass
+class RenderOutput:
+    depth: np.ndarray  # (H, W) float32 metres, NaN where no surface
+    normals: np.ndarray  # (H, W, 3) float32 camera frame, unit, facing the camera; 0 where invalid
+    primitive_ids: np.ndarray  # (H, W) int32, -1 where no surface
+    uv: np.ndarray  # (H, W, 2) float32 texture coordinates in metres
+    albedo: np.ndarray  # (H, W, 3) float32 in [0, 1]
+    image: np.ndarray  # (H, W, 3) uint8 RGB
+
+
+def camera_ray_grid(K_33: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Camera-frame rays ``K^-1 [u, v, 1]`` (H, W, 3) float64 with z = 1 (integer pixel centres)."""
+    K = np.asarray(K_33, dtype=np.float64)
+    u = (np.arange(width) - K[0, 2]) / K[0, 0]
+    v = (np.arange(height) - K[1, 2]) / K[1, 1]
+    # zero skew assumed, as everywhere in the project
+    rays = np.empty((height, width, 3))
+    rays[..., 0] = u[None, :]
+    rays[..., 1] = v[:, None]
+    rays[..., 2] = 1.0
+    return rays
+
+
+def _screen_window(corners_w: np.ndarray, cam_T_world: np.ndarray, K: np.ndarray, width: int, height: int):
+    pc = corners_w @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
+    z = pc[:, 2]
+    if np.all(z < NEAR):
+        return None
+    if np.any(z < NEAR):
+        return 0, width, 0, height
+    u = K[0, 0] * pc[:, 0] / z + K[0, 2]
+    v = K[1, 1] * pc[:, 1] / z + K[1, 2]
+    u0, u1 = int(np.floor(u.min())), int(np.ceil(u.max())) + 1
+    v0, v1 = int(np.floor(v.min())), int(np.ceil(v.max())) + 1
+    u0, v0 = max(u0, 0), max(v0, 0)
+    u1, v1 = min(u1, width), min(v1, height)
+    if u0 >= u1 or v0 >= v1:
+        return None
+    return u0, u1, v0, v1
+
+
+class _Mips:
+    """Box-filtered mip pyramid of a tiling texture."""
+
+    def __init__(self, tex: np.ndarray):
+        self.levels = [tex]
+        while self.levels[-1].shape[0] > 4 and self.levels[-1].shape[1] > 4 and len(self.levels) < 8:
+            t = self.levels[-1]
+            h, w = t.shape[0] // 2 * 2, t.shape[1] // 2 * 2
+            t = t[:h, :w]
+            self.levels.append(0.25 * (t[0::2, 0::2] + t[1::2, 0::2] + t[0::2, 1::2] + t[1::2, 1::2]))
+
+
+def _bilinear_wrap(tex: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Sample a tiling texture at texel coordinates (texel centres at integers), wrapping around."""
+    h, w = tex.shape[:2]
+    flat = tex.reshape(-1, tex.shape[2])
+    x0 = np.floor(x)
+    y0 = np.floor(y)
+    fx = (x - x0).astype(np.float32)[:, None]
+    fy = (y - y0).astype(np.float32)[:, None]
+    xi = np.mod(x0.astype(np.int64), w)
+    yi = np.mod(y0.astype(np.int64), h) * w
+    xj = np.where(xi + 1 == w, 0, xi + 1)
+    yj = np.where(yi + w == h * w, 0, yi + w)
+    top = flat[yi + xi] * (1 - fx) + flat[yi + xj] * fx
+    bot = flat[yj + xi] * (1 - fx) + flat[yj + xj] * fx
+    return top * (1 - fy) + bot * fy
+
+
+class Renderer:
+    """Renders one :class:`Scene`; keeps per-scene caches (mip pyramids)."""
+
+    def __init__(self, scene: Scene, cfg: RenderConfig | None = None):
+        self.scene = scene
+        self.cfg = cfg or RenderConfig()
+        self._mips: dict[int, _Mips] = {}
+        self._corners = [p.corners() for p in scene.primitives]
+
+    def _mip(self, m: int) -> _Mips:
+        if m not in self._mips:
+            self._mips[m] = _Mips(self.scene.materials[m].texture)
+        return self._mips[m]
+
+    def render(self, K_33: np.ndarray, world_T_cam: np.ndarray, width: int, height: int,
+               rng: np.random.Generator | None = None) -> RenderOutput:
+        """Render one view. ``rng`` drives the sensor noise (needed when ``noise_std > 0``)."""
+        K = np.asarray(K_33, dtype=np.float64)
+        T = np.asarray(world_T_cam, dtype=np.float64)
+        R, o = T[:3, :3], T[:3, 3]
+        cam_T_world = np.linalg.inv(T)
+        rays_cam = camera_ray_grid(K, width, height)  # (H, W, 3), z = 1
+        rx = rays_cam[..., 0].astype(np.float32)
+        ry = rays_cam[..., 1].astype(np.float32)
+        R32 = R.astype(np.float32)
+        d = np.stack([R32[j, 0] * rx + R32[j, 1] * ry + R32[j, 2] for j in range(3)])  # (3, H, W) world dirs
+        tbest = np.full((height, width), np.inf, dtype=np.float32)
+        ids = np.full((height, width), -1, dtype=np.int32)
+        windows = {}
+        for i, prim in enumerate(self.scene.primitives):
+            win = _screen_window(self._corners[i], cam_T_world, K, width, height)
+            if win is None:
+                continue
+            u0, u1, v0, v1 = win
+            t = prim.intersect(o, d[:, v0:v1, u0:u1])
+            tb = tbest[v0:v1, u0:u1]
+            closer = t < tb
+            if closer.any():
+                tb[closer] = t[closer]
+                ids[v0:v1, u0:u1][closer] = i
+                windows[i] = win
+
+        valid = ids >= 0
+        # gather the hit pixels grouped by primitive (one sort instead of a mask per primitive)
+        flat_ids = ids.reshape(-1)
+        order = np.argsort(flat_ids, kind="stable")
+        order = order[flat_ids[order] >= 0]
+        sorted_ids = flat_ids[order]
+        prim_list, starts = np.unique(sorted_ids, return_index=True)
+        ends = np.r_[starts[1:], len(order)]
+        t_all = tbest.reshape(-1)[order].astype(np.float64)
+        d_all = d.reshape(3, -1)[:, order].T.astype(np.float64)  # (N, 3)
+        p_all = o + t_all[:, None] * d_all
+        n_all = np.zeros((len(order), 3))
+        uv_all = np.zeros((len(order), 2))
+        col_all = np.zeros((len(order), 3), dtype=np.float32)
+        pixel_angle = 1.0 / np.sqrt(K[0, 0] * K[1, 1])  # radians per pixel
+        for i, s0, s1 in zip(prim_list, starts, ends):
+            prim = self.scene.primitives[i]
+            n, tc = prim.surface(p_all[s0:s1])
+            tc = tc + np.asarray(prim.uv_offset)
+            n_all[s0:s1] = n
+            uv_all[s0:s1] = tc
+            mat = self.scene.materials[prim.material]
+            mips = self._mip(prim.material)
+            x = tc[:, 0] / mat.texel_size - 0.5
+            y = tc[:, 1] / mat.texel_size - 0.5
+            if self.cfg.mipmap and len(mips.levels) > 1:
+                dd = d_all[s0:s1]
+                dn = np.sqrt(np.einsum("ij,ij->i", dd, dd))
+                cos = np.abs(np.einsum("ij,ij->i", n, dd)) / dn
+                footprint = t_all[s0:s1] * dn * pixel_angle / np.maximum(cos, 0.3) / mat.texel_size  # texels per pixel
+                level = np.clip(np.round(np.log2(np.maximum(footprint, 1e-6))), 0, len(mips.levels) - 1).astype(np.int64)
+                lo, hi = int(level.min()), int(level.max())
+                if lo == hi:
+                    sc = 2.0**lo
+                    col_all[s0:s1] = _bilinear_wrap(mips.levels[lo], (x + 0.5) / sc - 0.5, (y + 0.5) / sc - 0.5)
+                else:
+                    col = np.empty((s1 - s0, 3), dtype=np.float32)
+                    for lv in range(lo, hi + 1):
+                        sel = level == lv
+                        if sel.any():
+                            sc = 2.0**lv
+                            col[sel] = _bilinear_wrap(mips.levels[lv], (x[sel] + 0.5) / sc - 0.5, (y[sel] + 0.5) / sc - 0.5)
+                    col_all[s0:s1] = col
+            else:
+                col_all[s0:s1] = _bilinear_wrap(mips.levels[0], x, y)
+        normals_w = np.zeros((height * width, 3), dtype=np.float32)
+        uv = np.zeros((height * width, 2), dtype=np.float32)
+        albedo = np.zeros((height * width, 3), dtype=np.float32)
+        normals_w[order] = n_all
+        uv[order] = uv_all
+        albedo[order] = col_all
+        normals_w = normals_w.reshape(height, width, 3)
+        uv = uv.reshape(height, width, 2)
+        albedo = albedo.reshape(height, width, 3)
+
+        # normals in the camera frame (R^T n), facing the camera
+        nx, ny, nz = (normals_w[..., j] for j in range(3))
+        nc = [R32[0, j] * nx + R32[1, j] * ny + R32[2, j] * nz for j in range(3)]
+        sign = np.where(nc[0] * rx + nc[1] * ry + nc[2] > 0, np.float32(-1.0), np.float32(1.0))
+        normals = np.stack([c * sign for c in nc], -1)
+        depth = np.where(valid, tbest, np.float32(np.nan))
+
+        # shading: ambient + Lambertian point light with distance falloff (no shadows)
+        light = self.scene.light
+        tz = np.where(valid, tbest, np.float32(0.0))
+        lx, ly, lz = (np.float32(light.position[j] - o[j]) - tz * d[j] for j in range(3))
+        r2 = lx * lx + ly * ly + lz * lz
+        ndl = (nx * lx + ny * ly + nz * lz) * sign
+        lam = np.maximum(ndl, 0.0) / np.sqrt(np.maximum(r2, np.float32(1e-12)))
+        shade = np.float32(self.scene.ambient) + np.float32(light.intensity) * lam / (np.float32(1.0) + np.float32(light.falloff) * r2)
+        rgb = albedo * (np.float32(self.cfg.exposure * 255.0) * shade)[..., None]
+        if self.cfg.blur_sigma > 0:
+            from scipy.ndimage import gaussian_filter
+
+            rgb = gaussian_filter(rgb, sigma=(self.cfg.blur_sigma, self.cfg.blur_sigma, 0), mode="nearest")
+        if self.cfg.noise_std > 0:
+            if rng is None:
+                raise ValueError("RenderConfig.noise_std > 0 needs an rng")
+            rgb = rgb + rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(self.cfg.noise_std)
+        image = np.clip(np.round(rgb), 0, 255).astype(np.uint8)
+        return RenderOutput(depth=depth, normals=normals, primitive_ids=ids, uv=uv, albedo=albedo, image=image)
