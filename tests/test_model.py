@@ -9,7 +9,7 @@ from dataclasses import replace
 import pytest
 import torch
 
-from monoprior.geometry import invert_pose, log_depth_planes, resize_intrinsics
+from monoprior.geometry import invert_pose, log_depth_planes
 from monoprior.io.errors import InputError
 from monoprior.model import (
     ABLATIONS,

@@ -145,19 +145,29 @@ class FeatureVolume(nn.Module):
         h1 = h1.view(b, -1, dc, h * w).add_(h_inv[:, :, None])
         return self.mlp.forward_hidden(h1.view(b, -1, dc, h, w))[:, 0]
 
-    def chunk_size(self, b: int, h: int, w: int, num_planes: int) -> int:
+    def chunk_size(self, b: int, h: int, w: int, num_planes: int, device: torch.device | None = None) -> int:
+        """Planes per metadata chunk: 1 (lean), D (fast) or the most that fit the memory budget (auto)."""
         if self.path == "lean":
             return 1
         if self.path == "fast":
             return num_planes
         hidden = sum(self.mlp.layers[i].out_features for i in range(len(self.mlp.layers)))
         per_plane = b * h * w * 4 * (2 * self.in_channels + hidden + 3 * self.num_sources * (self.feat_dim + 12))
-        return int(max(1, min(num_planes, math.floor(self.memory_mb * 2**20 / per_plane))))
+        budget = self.memory_mb * 2**20
+        if device is not None and device.type == "cpu":
+            # never plan for more than a quarter of the memory the machine has free right now
+            try:
+                import psutil
+
+                budget = min(budget, psutil.virtual_memory().available / 4)
+            except Exception:  # noqa: BLE001 - psutil missing or unsupported: keep the configured budget
+                pass
+        return int(max(1, min(num_planes, math.floor(budget / per_plane))))
 
     def forward(self, ref_feats_bchw, src_feats_bschw, depths_bd, geo: CostVolumeGeometry) -> torch.Tensor:
         b, d = depths_bd.shape
         h, w = ref_feats_bchw.shape[-2:]
-        step = self.chunk_size(b, h, w, d)
+        step = self.chunk_size(b, h, w, d, ref_feats_bchw.device)
         scores = []
         for k0 in range(0, d, step):
             parts = self.metadata_parts(ref_feats_bchw, src_feats_bschw, depths_bd[:, k0 : k0 + step], geo)

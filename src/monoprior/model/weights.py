@@ -6,7 +6,6 @@ import json
 import os
 from pathlib import Path
 
-import torch
 
 from monoprior.io.atomic import atomic_path
 from monoprior.io.errors import InputError
