@@ -224,3 +224,13 @@ def test_depth_8bit_is_refused(dvmvs):
     Image.fromarray(np.full((60, 80), 7, np.uint8)).save(dvmvs / "depth" / "000002.png")
     with pytest.raises(InputError, match="8-bit"):
         read_sequence(dvmvs)  # the middle frame is read for the scale check
+
+
+def test_per_frame_intrinsics_each_checked(tmp_path):
+    path, _ = write_manifest(tmp_path / "m", n=3)
+    meta = json.loads(path.read_text())
+    meta["frames"][2]["K"] = [[64, 0, 39.5], [0, 62, 95.0], [0, 0, 1]]  # only the last frame's K is wrong
+    path.write_text(json.dumps(meta))
+    with pytest.raises(InputError) as e:
+        read_sequence(path)
+    _one_line(e.value, "0002.color.png", "principal point (39.5, 95)")

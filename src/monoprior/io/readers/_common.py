@@ -304,15 +304,24 @@ def finish(name: str, root: Path, fmt: str, candidates: Iterable[FrameRecord], o
     if not records:
         why = f"; {len(skips.items)} frame(s) skipped, e.g. {skips.items[0][0]}: {skips.items[0][1]}" if skips.items else ""
         raise InputError(root, f"no usable frames in this {fmt} sequence{why}")
-    # intrinsics checked against the first frame's header (one header read, no decoding)
+    # intrinsics checked against the image header of the first frame using each distinct K
+    # (one header read per distinct K, no decoding)
+    seen: set[tuple] = set()
+    for r in records:
+        key = (r.K_color.tobytes(), None if r.K_depth is None else r.K_depth.tobytes())
+        if key in seen:
+            continue
+        seen.add(key)
+        if r.color_size is None:
+            r.color_size = image_size(r.color_path)
+        check_K(r.K_color, r.color_size, r.color_path)
+        if r.depth_path is not None and (r.K_depth is not None or r.depth_size is not None):
+            if r.depth_size is None:
+                r.depth_size = image_size(r.depth_path)
+            check_K(r.K_depth if r.K_depth is not None else r.K_color, r.depth_size, r.depth_path)
+        if len(seen) > 64:  # per-frame intrinsics (e.g. zooming cameras): the first 64 suffice
+            break
     first = records[0]
-    if first.color_size is None:
-        first.color_size = image_size(first.color_path)
-    check_K(first.K_color, first.color_size, first.color_path)
-    if first.depth_path is not None and (first.K_depth is not None or first.depth_size is not None):
-        if first.depth_size is None:
-            first.depth_size = image_size(first.depth_path)
-        check_K(first.K_depth if first.K_depth is not None else first.K_color, first.depth_size, first.depth_path)
     seq = PosedSequence(name=name, root=root, format=fmt, records=records, skipped=list(skips.items),
                         notes=list(notes or []), scale_known=scale_known)
     if opts.check_depth_scale and first.depth_path is not None:

@@ -67,7 +67,5 @@ def read(path: Path, opts: ReaderOptions):
         recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=T, K_color=K,
                                 depth_path=d if d.exists() else None, depth_scale=scale, depth_invalid=(0.0, 65535.0),
                                 K_depth=opts.explicit_K_depth()))
-    name = seq_dir.name if seq_dir == root else f"{root.name}/{seq_dir.name}"
-    if seq_dir == root and seq_dir.name.startswith("seq"):
-        name = f"{root.parent.name}/{root.name}"
-    return finish(name, seq_dir, NAME, recs, opts, skips=skips, notes=notes)
+    # name: "<scene>/seq-NN" (the scene folder is the sequence folder's parent)
+    return finish(f"{seq_dir.parent.name}/{seq_dir.name}", seq_dir, NAME, recs, opts, skips=skips, notes=notes)
