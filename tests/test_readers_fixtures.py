@@ -219,3 +219,11 @@ def test_gmu_kitchens_layout(tmp_path):
     _poses_close(seq, poses, atol=1e-9)
     np.testing.assert_allclose(seq.records[0].K_color, GMU_K)
     assert abs(float(np.nanmedian(seq[0].depth)) - 1.5) < 1e-6
+
+
+def test_scale_option_applies_to_every_layout(tmp_path):
+    poses = write_dvmvs(tmp_path / "s", n=3)
+    seq = read_sequence(tmp_path / "s", scale=2.0, check_depth_scale=False)
+    got = seq.poses()
+    np.testing.assert_allclose(got[:, :3, :3], np.stack(poses)[:, :3, :3])
+    np.testing.assert_allclose(got[:, :3, 3], 2.0 * np.stack(poses)[:, :3, 3])

@@ -32,8 +32,8 @@ class ReaderOptions:
 
     * ``K`` (3x3 or 4x4) or ``fx, fy, cx, cy``: intrinsics of the colour images, overriding the
       layout's (integer pixel centres). ``K_depth`` likewise for the depth images.
-    * ``scale``: multiply every camera translation by this (COLMAP/nerfstudio models in arbitrary
-      units; GMU Kitchens' per-scene factor is applied automatically).
+    * ``scale``: multiply every camera translation by this, for any layout (COLMAP / nerfstudio
+      models in arbitrary units; GMU Kitchens' per-scene factor is applied unless this is given).
     * ``depth_scale``: raw depth value / depth_scale = metres, overriding the layout's default.
     * ``tolerance``: TUM timestamp association tolerance in seconds.
     * ``stride``, ``start``, ``max_frames``: frame sub-sampling (applied after invalid frames are
@@ -273,9 +273,10 @@ def check_depth_plausible(depth_m: np.ndarray, path: Path, depth_scale: float) -
 
 def finish(name: str, root: Path, fmt: str, candidates: Iterable[FrameRecord], opts: ReaderOptions,
            skips: Skips | None = None, notes: list[str] | None = None, scale_known: bool = True,
-           check_files: bool = True) -> PosedSequence:
+           check_files: bool = True, scale_applied: bool = False) -> PosedSequence:
     """Validate poses and files, apply start/stride/max_frames, check K and depth scale once.
 
+    ``opts.scale`` multiplies every translation here (unless the reader already applied it).
     Per-frame faults (non-rigid or non-finite pose, missing colour/depth file) drop the frame with a
     :class:`FrameSkippedWarning` summary and are listed in ``seq.skipped``. An empty result, or
     intrinsics / depth scale that cannot be right, raise :class:`InputError`.
@@ -285,6 +286,8 @@ def finish(name: str, root: Path, fmt: str, candidates: Iterable[FrameRecord], o
     skips.strict = opts.strict
     valid = []
     for r in candidates:
+        if opts.scale is not None and not scale_applied:
+            r.world_T_cam = scale_translation(r.world_T_cam, opts.scale)
         why = rigidity_error(r.world_T_cam)
         if why is not None:
             skips.add(r.frame_id, why, r.color_path)

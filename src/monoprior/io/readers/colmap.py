@@ -22,7 +22,7 @@ import numpy as np
 from ...geometry.poses import pose_from_tq_np
 from ..errors import InputError
 from ..sequence import FrameRecord, frame_id_from_path
-from ._common import K_from, ReaderOptions, Skips, finish, natural_key, read_text, scale_translation
+from ._common import K_from, ReaderOptions, Skips, finish, natural_key, read_text
 
 NAME = "colmap"
 # model -> (index of fx, index of fy or None, index of cx, index of cy, number of params)
@@ -141,7 +141,7 @@ def read(path: Path, opts: ReaderOptions):
         if not np.all(np.isfinite(cTw)):
             skips.add(frame_id_from_path(name), "pose has a zero or non-finite quaternion", model / "images.txt")
             continue
-        T = scale_translation(np.linalg.inv(cTw), opts.scale)
+        T = np.linalg.inv(cTw)
         c = img_root / name
         recs.append(FrameRecord(frame_id=frame_id_from_path(name), color_path=c, world_T_cam=T,
                                 K_color=K_opt if K_opt is not None else K, color_size=None if not recs else (w, h),

@@ -132,9 +132,6 @@ def read(path: Path, opts: ReaderOptions):
                 T = np.full((4, 4), np.nan)
         if axes == "opengl":
             T = T @ GL_TO_CV_44
-        if opts.scale is not None:
-            T = T.copy()
-            T[:3, 3] *= opts.scale
         K = K_opt if K_opt is not None else (as_K(f["K"], f"{where} K") if f.get("K") is not None else K_glob)
         if K is None:
             raise InputError(jp, f"frame {i} has no K and the manifest has no global K")

@@ -22,7 +22,7 @@ import numpy as np
 from ...geometry.poses import opengl_to_opencv_pose_np
 from ..errors import InputError
 from ..sequence import FrameRecord, frame_id_from_path
-from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, read_text, scale_translation
+from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, read_text
 
 NAME = "nerfstudio"
 DISTORTION_KEYS = ("k1", "k2", "k3", "k4", "p1", "p2")
@@ -93,7 +93,7 @@ def read(path: Path, opts: ReaderOptions):
             T_gl = np.vstack([T_gl, [0, 0, 0, 1]])
         if T_gl.shape != (4, 4):
             raise InputError(jp, f"frame {i}: transform_matrix has shape {T_gl.shape}, expected 4x4")
-        T = scale_translation(opengl_to_opencv_pose_np(T_gl), opts.scale)
+        T = opengl_to_opencv_pose_np(T_gl)
         K = K_opt if K_opt is not None else _K(f, meta, where)
         c = root / f["file_path"]
         dp = f.get("depth_file_path")
