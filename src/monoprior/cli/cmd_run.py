@@ -1,0 +1,73 @@
+"""``monoprior run SEQUENCE --out DIR``: online depth, prior, TSDF mesh, metrics and an HTML report."""
+
+from __future__ import annotations
+
+import sys
+
+NAME = "run"
+HELP = "predict depth online for a posed sequence, fuse a TSDF mesh, write metrics and a report"
+DESCRIPTION = (
+    "Process a posed RGB(-D) sequence causally, one frame at a time: the DeepVideoMVS keyframe buffer "
+    "selects keyframes (or every frame with --frames all) and their earlier source frames, the monocular "
+    "prior and the MPF network predict depth, and the depths are fused into a TSDF mesh. Writes "
+    "DIR/depth/<frame_id>.png and DIR/prior/<frame_id>.png (uint16 mm at the colour resolution, 0 = none), "
+    "DIR/frames.json, DIR/mesh.ply, DIR/report.html and, with GT depth, DIR/metrics.json. "
+    "--resume skips frames whose outputs exist and gives the same files as an uninterrupted run."
+)
+
+
+def add_arguments(p) -> None:
+    from monoprior.io.readers import FORMATS
+
+    p.add_argument("sequence", metavar="SEQUENCE", help="sequence folder or manifest / transforms.json file")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder")
+    p.add_argument("--format", choices=FORMATS, default=None, help="input layout (default: auto-detect)")
+    p.add_argument("--weights", default=None, metavar="W",
+                   help="MPF weights: a .safetensors file or a registered name (default: none -> untrained model, with a warning)")
+    p.add_argument("--config", default="lite", help="model preset used when no weights are given (default lite)")
+    p.add_argument("--prior", default=None, metavar="P",
+                   help="monocular prior: fastdepth, metric3d, depth_anything_v2, learned, precomputed, none "
+                        "(default: fastdepth when --prior-weights is given, else none)")
+    p.add_argument("--prior-weights", default=None, metavar="PATH", help="weights file/folder of the prior")
+    p.add_argument("--prior-cache", default=None, metavar="DIR", help="cache prior outputs in this folder")
+    p.add_argument("--device", default="auto", help="auto, cpu or cuda[:N] (default auto)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--frames", choices=("keyframes", "all"), default="keyframes",
+                   help="predict DVMVS keyframes (the test protocol, default) or every frame")
+    p.add_argument("--no-fuse", action="store_true", help="do not fuse a mesh")
+    p.add_argument("--resume", action="store_true", help="skip frames whose outputs are already written")
+    p.add_argument("--max-frames", type=int, default=None, help="read at most this many frames")
+    p.add_argument("--voxel-size", type=float, default=0.04, help="TSDF voxel size in metres (default 0.04)")
+    p.add_argument("--max-depth", type=float, default=3.0, help="TSDF fusion max depth in metres (default 3)")
+    p.add_argument("--gt-mesh", default=None, help="GT mesh for the mesh metrics (default: fused from GT depth)")
+    p.add_argument("--sequence", dest="subsequence", default=None, help="sequence/scan to read from a multi-sequence root")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def config_from_args(args):
+    from monoprior.evaluation.runjob import RunConfig
+
+    opts = {}
+    if getattr(args, "subsequence", None):
+        opts["sequence"] = args.subsequence
+    return RunConfig(sequence=args.sequence, out=args.out, format=args.format, reader_options=opts,
+                     weights=args.weights, model_config=args.config, prior=args.prior, prior_weights=args.prior_weights,
+                     prior_cache=args.prior_cache, device=args.device, threads=args.threads, frames=args.frames,
+                     fuse=not args.no_fuse, resume=args.resume, max_frames=args.max_frames, voxel_size=args.voxel_size,
+                     fusion_max_depth=args.max_depth, gt_mesh=args.gt_mesh, progress=not args.no_progress)
+
+
+def run(args) -> int:
+    from monoprior.cli.main import set_threads
+    from monoprior.evaluation.runjob import run_job
+    from monoprior.io.errors import InputError
+
+    set_threads(args.threads)
+    try:
+        cfg = config_from_args(args)
+    except ValueError as e:
+        raise InputError(None, str(e)) from None
+    summary = run_job(cfg)
+    print(f"monoprior run: {summary.line()}")
+    sys.stdout.flush()
+    return 0

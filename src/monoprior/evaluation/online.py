@@ -1,0 +1,275 @@
+"""Online (causal) depth estimation, as a robot or headset sees a posed video: frames arrive one at a
+time, the DeepVideoMVS keyframe buffer decides which frames to predict and which earlier frames are
+their sources, and only the newest frame's matching features are computed (each frame's features
+are cached while it can still be a source).
+
+Selection is exactly :func:`monoprior.io.frame_selection.select_online_tuples` (same buffer, same
+padding of short tuples with earlier frames from the last ``pad_window`` frames, same seeded random
+generator), but computed incrementally. ``frames="all"`` predicts every frame that has an earlier
+valid frame, with the buffer keyframes ranked by the DVMVS penalty relative to that frame.
+
+Memory is bounded: only the frames that can still be sources (the buffer's keyframes and the last
+``pad_window`` valid frames) are kept, as model-resolution tensors plus their features.
+
+Usage::
+
+    est = OnlineDepthEstimator(model, prior, device="cpu")
+    for i, frame in enumerate(frames):
+        pred = est.feed(i, frame.frame_id, frame.image, frame.K_color, frame.world_T_cam)
+        if pred is not None:
+            ...  # pred.depth_hw (metres, 0 = none) at pred.K_33's resolution
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from monoprior.geometry import K_33_to_44, pose_distance_np, resize_intrinsics
+from monoprior.io.frame_selection import (
+    FIRST_FRAME,
+    NEW_KEYFRAME,
+    NOT_KEYFRAME,
+    TRACKING_LOST,
+    KeyframeBuffer,
+)
+
+
+@dataclass
+class OnlineConfig:
+    """Frame selection of the online estimator (DeepVideoMVS defaults)."""
+
+    frames: str = "keyframes"  # "keyframes" (DVMVS protocol) or "all" (a prediction for every frame)
+    buffer_size: int = 30
+    keyframe_pose_distance: float = 0.1
+    optimal_t_measure: float = 0.15
+    optimal_R_measure: float = 0.0
+    pad: bool = True
+    pad_window: int = 30
+    seed: int = 0
+
+    def __post_init__(self):
+        if self.frames not in ("keyframes", "all"):
+            raise ValueError(f"frames must be 'keyframes' or 'all', got {self.frames!r}")
+
+
+@dataclass
+class _Slot:
+    frame_id: str
+    world_T_cam: np.ndarray  # (4, 4) float64
+    image_b3hw: torch.Tensor  # (1, 3, H, W) in [0, 1] at the model input size, on device
+    K_b44: torch.Tensor  # (1, 4, 4) at the model input size
+    feats_bchw: torch.Tensor | None = None
+
+
+@dataclass
+class Prediction:
+    """One predicted frame. Depths are float32 numpy, metres, 0 where there is no value (never NaN)."""
+
+    index: int
+    frame_id: str
+    source_indices: list[int]
+    source_ids: list[str]
+    is_keyframe: bool
+    depth_hw: np.ndarray  # at the model's s0 output resolution
+    K_33: np.ndarray  # intrinsics of depth_hw
+    prior_depth_hw: np.ndarray  # at the model input resolution
+    prior_K_33: np.ndarray
+    timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
+    nonfinite: int = 0  # predicted pixels that were not finite (written as 0)
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+class OnlineDepthEstimator:
+    """Causal keyframe selection + MPF inference with per-frame feature caching (module docstring)."""
+
+    def __init__(self, model, prior, config: OnlineConfig | None = None, device: str | torch.device = "cpu",
+                 prior_cache=None, sequence_name: str = "sequence"):
+        self.cfg = config or OnlineConfig()
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.mcfg = model.cfg
+        self.prior = prior
+        self.prior_cache = prior_cache
+        self.sequence_name = sequence_name
+        self.num_sources = int(self.mcfg.num_sources)
+        c = self.cfg
+        self.buffer = KeyframeBuffer(c.buffer_size, c.keyframe_pose_distance, c.optimal_t_measure, c.optimal_R_measure)
+        self._rng = np.random.default_rng(c.seed)
+        self._recent_valid: deque = deque()
+        self._slots: dict[int, _Slot] = {}
+        self.features_computed = 0
+
+    # ------------------------------------------------------------------ selection
+    def _pad(self, i: int, srcs: list[int]) -> list[int]:
+        n = self.num_sources
+        if not self.cfg.pad or len(srcs) >= n:
+            return srcs
+        used = set(srcs)
+        cand = [j for j in self._recent_valid if j >= i - self.cfg.pad_window and j not in used]
+        need = n - len(srcs)
+        if cand:
+            take = self._rng.choice(len(cand), size=min(need, len(cand)), replace=False)
+            srcs = srcs + [cand[k] for k in sorted(take.tolist())]
+        k = 0
+        base = list(srcs)
+        while len(srcs) < n and base:
+            srcs.append(base[k % len(base)])
+            k += 1
+        return srcs
+
+    def _ranked_buffer_sources(self, i: int, world_T_cam: np.ndarray) -> list[int]:
+        scored = []
+        for age, (T, idx) in enumerate(reversed(list(self.buffer.buffer))):
+            if idx == i:
+                continue
+            _, r, t = pose_distance_np(world_T_cam, T)
+            scored.append((self.buffer.penalty(t, r), age, idx))
+        scored.sort(key=lambda s: (s[0], s[1]))
+        return [s[2] for s in scored[: self.num_sources]]
+
+    def select(self, index: int, world_T_cam: np.ndarray) -> tuple[list[int] | None, bool]:
+        """Offer frame ``index``'s pose to the buffer: ``(sources or None, is_keyframe)``. Sources
+        (frame indices, all earlier) are returned when this frame is to be predicted."""
+        T = np.asarray(world_T_cam, dtype=np.float64)
+        code = self.buffer.try_new_keyframe(T, index)
+        if code == TRACKING_LOST:
+            self._recent_valid.clear()
+        srcs = None
+        if code == NEW_KEYFRAME:
+            srcs = self._pad(index, self.buffer.get_sources(self.num_sources))
+        elif code == NOT_KEYFRAME and self.cfg.frames == "all":
+            srcs = self._pad(index, self._ranked_buffer_sources(index, T))
+        if code in (FIRST_FRAME, NEW_KEYFRAME, NOT_KEYFRAME):
+            self._recent_valid.append(index)
+            while self._recent_valid and self._recent_valid[0] < index - self.cfg.pad_window:
+                self._recent_valid.popleft()
+        if srcs is not None and not srcs:
+            srcs = None
+        return srcs, code == NEW_KEYFRAME
+
+    def _evict(self, keep_index: int) -> None:
+        keep = {idx for _, idx in self.buffer.buffer} | set(self._recent_valid) | {keep_index}
+        for k in [k for k in self._slots if k not in keep]:
+            del self._slots[k]
+
+    @property
+    def num_cached_frames(self) -> int:
+        return len(self._slots)
+
+    # ------------------------------------------------------------------ tensors
+    def prepare(self, image_hw3: np.ndarray, K_33: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Colour image (uint8 HxWx3) and its K -> model-size ``image_b3hw`` in [0, 1] and ``K_b44``."""
+        h, w = image_hw3.shape[:2]
+        W, H = self.mcfg.image_width, self.mcfg.image_height
+        img = torch.from_numpy(np.array(image_hw3, dtype=np.uint8, copy=True)).to(self.device).permute(2, 0, 1)[None].float() / 255.0
+        if (w, h) != (W, H):
+            img = F.interpolate(img, size=(H, W), mode="bilinear", align_corners=False, antialias=(w > W or h > H))
+            img = img.clamp(0.0, 1.0)
+        K = K_33_to_44(torch.as_tensor(np.asarray(K_33, dtype=np.float64)))
+        K = resize_intrinsics(K, (w, h), (W, H)).to(torch.float32)[None].to(self.device)
+        return img, K
+
+    def _features(self, i: int) -> torch.Tensor:
+        s = self._slots[i]
+        if s.feats_bchw is None:
+            s.feats_bchw = self.model.compute_matching_features(s.image_b3hw)
+            self.features_computed += 1
+        return s.feats_bchw
+
+    # ------------------------------------------------------------------ main entry
+    def add_frame(self, index: int, frame_id: str, image_hw3: np.ndarray, K_33: np.ndarray, world_T_cam: np.ndarray) -> None:
+        img, K = self.prepare(image_hw3, K_33)
+        self._slots[index] = _Slot(frame_id, np.asarray(world_T_cam, dtype=np.float64), img, K)
+
+    @torch.no_grad()
+    def feed(self, index: int, frame_id: str, image_hw3: np.ndarray, K_33: np.ndarray, world_T_cam: np.ndarray,
+             compute: bool = True) -> Prediction | None:
+        """Add a frame; returns its :class:`Prediction` when it is selected for prediction.
+
+        ``compute=False`` (resuming: this frame's outputs exist already): the frame still enters the
+        buffer and can serve as a source, but nothing is computed and None is returned; use
+        :meth:`select` results via :attr:`last_selection` to know its sources.
+        """
+        t0 = time.perf_counter()
+        self.add_frame(index, frame_id, image_hw3, K_33, world_T_cam)
+        srcs, is_kf = self.select(index, world_T_cam)
+        self.last_selection = (srcs, is_kf)
+        pred = None
+        if srcs is not None and compute:
+            pred = self._predict(index, srcs, is_kf, prepare_s=time.perf_counter() - t0)
+        self._evict(index)
+        return pred
+
+    def _predict(self, i: int, srcs: list[int], is_kf: bool, prepare_s: float = 0.0) -> Prediction:
+        dev = self.device
+        slot = self._slots[i]
+        timings: dict[str, float] = {"prepare": prepare_s}
+
+        _sync(dev)
+        t = time.perf_counter()
+        ref_f = self._features(i)
+        src_f = torch.stack([self._features(j)[0] for j in srcs])[None]
+        _sync(dev)
+        timings["matching_features"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        if self.prior_cache is not None:
+            pout = self.prior_cache.get_or_compute(self.prior, slot.image_b3hw, slot.K_b44, self.sequence_name, [slot.frame_id])
+        else:
+            pout = self.prior.predict(slot.image_b3hw, slot.K_b44, frame_ids=[slot.frame_id])
+        pout = pout.to(dev, torch.float32)
+        _sync(dev)
+        timings["prior"] = time.perf_counter() - t
+
+        src_T = torch.as_tensor(np.stack([self._slots[j].world_T_cam for j in srcs]), dtype=torch.float32, device=dev)[None]
+        T = torch.as_tensor(slot.world_T_cam, dtype=torch.float32, device=dev)[None]
+        batch = {
+            "image_b3hw": slot.image_b3hw,
+            "src_images_bs3hw": torch.cat([self._slots[j].image_b3hw for j in srcs])[None],
+            "K_b44": slot.K_b44,
+            "src_K_bs44": torch.cat([self._slots[j].K_b44 for j in srcs])[None],
+            "world_T_cam_b44": T,
+            "cam_T_world_b44": torch.linalg.inv(T),
+            "src_world_T_cam_bs44": src_T,
+            "src_cam_T_world_bs44": torch.linalg.inv(src_T),
+            "matching_feats_bchw": ref_f,
+            "src_matching_feats_bschw": src_f,
+            **pout.as_batch(),
+        }
+        t = time.perf_counter()
+        model_t: dict[str, float] = {}
+        out = self.model(batch, timings=model_t)
+        depth = out["depth_pred_s0_b1hw"][0, 0].float()
+        _sync(dev)
+        timings["model"] = time.perf_counter() - t
+        for k, v in model_t.items():
+            if k != "matching_features":
+                timings[f"model.{k}"] = v
+
+        ok = torch.isfinite(depth) & (depth > 0)
+        nonfinite = int((~ok).sum())
+        depth = torch.where(ok, depth, torch.zeros_like(depth))
+        ph, pw = depth.shape
+        K_pred = resize_intrinsics(slot.K_b44[0].double().cpu(), (self.mcfg.image_width, self.mcfg.image_height), (pw, ph))
+        prior_d = pout.depth_b1hw[0, 0].float()
+        prior_d = torch.where(torch.isfinite(prior_d) & (prior_d > 0), prior_d, torch.zeros_like(prior_d))
+        return Prediction(
+            index=i, frame_id=slot.frame_id, source_indices=list(srcs),
+            source_ids=[self._slots[j].frame_id for j in srcs], is_keyframe=is_kf,
+            depth_hw=depth.cpu().numpy().astype(np.float32), K_33=K_pred[:3, :3].numpy(),
+            prior_depth_hw=prior_d.cpu().numpy().astype(np.float32),
+            prior_K_33=slot.K_b44[0, :3, :3].double().cpu().numpy(), timings=timings, nonfinite=nonfinite,
+        )
+
+
+__all__ = ["OnlineConfig", "OnlineDepthEstimator", "Prediction"]

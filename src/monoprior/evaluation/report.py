@@ -1,0 +1,216 @@
+"""Self-contained HTML report of a run: thumbnails (colour, prior, prediction, GT and error maps),
+the metrics table, the timing breakdown and a rendered view of the mesh.
+
+Images are embedded as base64 PNG so the report is one file that can be copied or mailed.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from monoprior.io.atomic import write_text_atomic
+
+# Turbo colour map (Mikhailov 2019) as a polynomial fit: accurate to ~1/255, no matplotlib needed.
+_TURBO_R = (0.13572138, 4.61539260, -42.66032258, 132.13108234, -152.94239396, 59.28637943)
+_TURBO_G = (0.09140261, 2.19418839, 4.84296658, -14.18503333, 4.27729857, 2.82956604)
+_TURBO_B = (0.10667330, 12.64194608, -60.58204836, 110.36276771, -89.90310912, 27.34824973)
+
+
+def _poly(c, x):
+    return c[0] + x * (c[1] + x * (c[2] + x * (c[3] + x * (c[4] + x * c[5]))))
+
+
+def turbo(x: np.ndarray) -> np.ndarray:
+    """Map values in [0, 1] to RGB uint8 with the turbo colour map."""
+    x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
+    rgb = np.stack([_poly(_TURBO_R, x), _poly(_TURBO_G, x), _poly(_TURBO_B, x)], -1)
+    return (np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+def colorize_depth(depth_hw: np.ndarray, vmin: float | None = None, vmax: float | None = None) -> np.ndarray:
+    """Depth (metres, NaN/<=0 invalid) -> turbo RGB, near = blue; invalid pixels black."""
+    d = np.asarray(depth_hw, dtype=np.float64)
+    valid = np.isfinite(d) & (d > 0)
+    if not valid.any():
+        return np.zeros(d.shape + (3,), np.uint8)
+    lo = np.percentile(d[valid], 2) if vmin is None else vmin
+    hi = np.percentile(d[valid], 98) if vmax is None else vmax
+    out = turbo((np.where(valid, d, lo) - lo) / max(hi - lo, 1e-6))
+    out[~valid] = 0
+    return out
+
+
+def colorize_error(err_hw: np.ndarray, vmax: float = 0.2) -> np.ndarray:
+    """Absolute error (metres) -> turbo RGB saturating at ``vmax``; NaN black."""
+    e = np.asarray(err_hw, dtype=np.float64)
+    valid = np.isfinite(e)
+    out = turbo(np.where(valid, e, 0.0) / vmax)
+    out[~valid] = 0
+    return out
+
+
+def render_mesh_view(mesh, size: tuple[int, int] = (480, 360), num_points: int = 300_000, seed: int = 0) -> np.ndarray:
+    """A shaded overview render of a trimesh mesh from above and in front (point-splat z-buffer).
+
+    Needs no GL stack. Returns RGB uint8 (H, W, 3); a grey image for an empty mesh.
+    """
+    w, h = size
+    img = np.full((h, w, 3), 40, np.uint8)
+    if mesh is None or len(getattr(mesh, "faces", [])) == 0:
+        return img
+    import trimesh
+
+    pts, fidx = trimesh.sample.sample_surface(mesh, num_points, seed=seed)
+    normals = mesh.face_normals[fidx]
+    colors = None
+    vc = getattr(mesh.visual, "vertex_colors", None)
+    if vc is not None and len(vc) == len(mesh.vertices) and getattr(mesh.visual, "kind", None) == "vertex":
+        colors = vc[mesh.faces[fidx]].astype(np.float64).mean(1)[:, :3] / 255.0
+    centre = mesh.bounds.mean(0)
+    radius = float(np.linalg.norm(mesh.extents)) / 2 + 1e-6
+    # camera: in front (-z of the scene, OpenCV world is arbitrary) and above, looking at the centre
+    up_world = np.array([0.0, -1.0, 0.0])  # OpenCV-style worlds usually have y down
+    if mesh.extents[1] > 1.5 * max(mesh.extents[0], mesh.extents[2]):
+        up_world = np.array([0.0, 0.0, 1.0])
+    eye_dir = np.array([0.5, 0.0, -1.0]) + 0.9 * up_world
+    eye = centre + eye_dir / np.linalg.norm(eye_dir) * radius * 2.2
+    fwd = centre - eye
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, up_world)
+    right /= np.linalg.norm(right) + 1e-12
+    down = np.cross(fwd, right)
+    R = np.stack([right, down, fwd])  # rows: camera axes in world
+    pc = (pts - eye) @ R.T
+    z = pc[:, 2]
+    ok = z > 1e-3
+    f = 0.5 * w / math.tan(math.radians(30))
+    u = np.round(f * pc[:, 0] / np.maximum(z, 1e-6) + (w - 1) / 2).astype(np.int64)
+    v = np.round(f * pc[:, 1] / np.maximum(z, 1e-6) + (h - 1) / 2).astype(np.int64)
+    ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    u, v, z, normals = u[ok], v[ok], z[ok], normals[ok]
+    if colors is not None:
+        colors = colors[ok]
+    order = np.argsort(-z)  # far first, near overwrites
+    u, v, z, normals = u[order], v[order], z[order], normals[order]
+    light = -fwd + 0.5 * (-up_world)
+    light /= np.linalg.norm(light)
+    shade = 0.25 + 0.75 * np.abs(normals @ light)
+    base = np.full((len(u), 3), 0.85) if colors is None else colors[order]
+    rgb = np.clip(base * shade[:, None], 0, 1)
+    img[v, u] = (rgb * 255).astype(np.uint8)
+    return img
+
+
+def png_data_uri(image_hw3: np.ndarray, max_width: int = 320) -> str:
+    im = Image.fromarray(np.ascontiguousarray(image_hw3.astype(np.uint8)))
+    if im.width > max_width:
+        im = im.resize((max_width, max(1, round(im.height * max_width / im.width))), Image.NEAREST)
+    buf = io.BytesIO()
+    im.save(buf, format="PNG", optimize=True)
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+@dataclass
+class ReportFrame:
+    frame_id: str
+    color: np.ndarray
+    pred: np.ndarray | None = None
+    prior: np.ndarray | None = None
+    gt: np.ndarray | None = None  # at the prediction's resolution
+
+
+@dataclass
+class Report:
+    title: str
+    frames: list[ReportFrame] = field(default_factory=list)
+    metrics: dict[str, dict[str, float]] = field(default_factory=dict)  # row name -> metric -> value
+    timings: dict[str, float] = field(default_factory=dict)  # stage -> seconds per frame
+    info: dict[str, str] = field(default_factory=dict)
+    mesh_image: np.ndarray | None = None
+    sub_timings: dict[str, float] = field(default_factory=dict)  # model section -> seconds per frame
+    warnings: list[str] = field(default_factory=list)  # shown prominently at the top
+    mesh_metrics: dict | None = None  # acc/comp/chamfer (m), precision/recall/fscore
+
+
+_CSS = """
+body{font-family:system-ui,sans-serif;margin:20px;background:#fafafa;color:#222}
+table{border-collapse:collapse;margin:8px 0}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}
+th{background:#eee}td:first-child,th:first-child{text-align:left}
+.frames td{text-align:center;vertical-align:top}.frames img{display:block;width:200px}
+.cap{font-size:12px;color:#555}
+.warn{background:#fff3cd;border:1px solid #e0b000;padding:8px 12px;margin:8px 0;font-weight:bold}
+.bar{display:inline-block;height:10px;background:#4a7fd0}
+"""
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return "nan" if not math.isfinite(v) else (f"{v:.4f}" if abs(v) < 100 else f"{v:.1f}")
+    return html.escape(str(v))
+
+
+def render_html(report: Report) -> str:
+    e = html.escape
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{e(report.title)}</title>"
+             f"<style>{_CSS}</style></head><body><h1>{e(report.title)}</h1>"]
+    for w in report.warnings:
+        parts.append(f"<div class='warn'>{e(w)}</div>")
+    if report.info:
+        parts.append("<table>" + "".join(f"<tr><td>{e(k)}</td><td>{e(str(v))}</td></tr>" for k, v in report.info.items()) + "</table>")
+    if report.metrics:
+        cols = list(dict.fromkeys(k for row in report.metrics.values() for k in row))
+        parts.append("<h2>Depth metrics</h2><table id='metrics'><tr><th></th>" + "".join(f"<th>{e(c)}</th>" for c in cols) + "</tr>")
+        for name, row in report.metrics.items():
+            parts.append(f"<tr><td>{e(name)}</td>" + "".join(f"<td>{_fmt(row.get(c, ''))}</td>" for c in cols) + "</tr>")
+        parts.append("</table>")
+    if report.timings:
+        total = sum(report.timings.values())
+        parts.append("<h2>Timing per predicted frame</h2><table id='timings'><tr><th>stage</th><th>seconds</th><th>share</th><th></th></tr>")
+        for k, v in report.timings.items():
+            share = v / max(total, 1e-12)
+            parts.append(f"<tr><td>{e(k)}</td><td>{v:.4f}</td><td>{100 * share:.0f}%</td>"
+                         f"<td style='text-align:left'><span class='bar' style='width:{200 * share:.0f}px'></span></td></tr>")
+        parts.append(f"<tr><th>total</th><th>{total:.4f}</th><th></th><th></th></tr></table>")
+        if report.sub_timings:
+            parts.append("<p class='cap'>model sections (s): " + ", ".join(f"{e(k)} {v:.4f}" for k, v in report.sub_timings.items()) + "</p>")
+    if report.mesh_metrics:
+        mm = report.mesh_metrics
+        cols = [("acc", "Acc (cm)", 100.0), ("comp", "Comp (cm)", 100.0), ("chamfer", "Chamfer (cm)", 100.0),
+                ("precision", "Prec", 1.0), ("recall", "Recall", 1.0), ("fscore", "F-score", 1.0)]
+        parts.append("<h2>Mesh metrics</h2><table id='mesh_metrics'><tr>" + "".join(f"<th>{c[1]}</th>" for c in cols) + "</tr><tr>"
+                     + "".join(f"<td>{_fmt(float(mm[c[0]]) * c[2]) if mm.get(c[0]) is not None else ''}</td>" for c in cols) + "</tr></table>")
+        if mm.get("gt"):
+            parts.append(f"<p class='cap'>against: {e(str(mm['gt']))}; threshold {mm.get('threshold', 0.05) * 100:.0f} cm</p>")
+    if report.mesh_image is not None:
+        parts.append(f"<h2>Mesh</h2><img id='mesh' src='{png_data_uri(report.mesh_image, 640)}' width='640'>")
+    if report.frames:
+        parts.append("<h2>Frames</h2><table class='frames'><tr><th>frame</th><th>colour</th><th>prior</th><th>prediction</th><th>GT</th><th>|pred - GT|</th><th>|prior - GT|</th></tr>")
+        for fr in report.frames:
+            valid = [x for x in (fr.gt, fr.pred, fr.prior) if x is not None]
+            dv = np.concatenate([x[np.isfinite(x) & (x > 0)].ravel() for x in valid]) if valid else np.zeros(0)
+            lo, hi = (np.percentile(dv, 2), np.percentile(dv, 98)) if dv.size else (None, None)
+            cells = [f"<td class='cap'>{e(fr.frame_id)}</td>", f"<td><img src='{png_data_uri(fr.color)}'></td>"]
+            for d in (fr.prior, fr.pred, fr.gt):
+                cells.append(f"<td><img src='{png_data_uri(colorize_depth(d, lo, hi))}'></td>" if d is not None else "<td></td>")
+            for d in (fr.pred, fr.prior):
+                if d is not None and fr.gt is not None and d.shape == fr.gt.shape:
+                    err = np.where(np.isfinite(fr.gt) & (fr.gt > 0) & (d > 0), np.abs(d - fr.gt), np.nan)
+                    cells.append(f"<td><img src='{png_data_uri(colorize_error(err))}'></td>")
+                else:
+                    cells.append("<td></td>")
+            parts.append("<tr>" + "".join(cells) + "</tr>")
+        parts.append("</table><p class='cap'>Depth colour: turbo, near = blue, per-row shared range; error: 0 (blue) to 0.2 m (red); black = no value.</p>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def write_report(path: str | Path, report: Report) -> None:
+    write_text_atomic(path, render_html(report))

@@ -1,0 +1,88 @@
+"""Named MPF weights shipped with the package, and resolution of ``--weights``.
+
+``--weights`` is either a path to a ``.safetensors`` file written by
+:func:`monoprior.model.save_weights`, or a name registered in ``monoprior/weights/registry.json``
+(package data: ``{"NAME": {"file": "NAME.safetensors", "description": ..., "sha256": ...}}``).
+Only safetensors are accepted (loading them cannot run code). With no weights at all, callers build
+a randomly initialised model and must warn that its depth is untrained.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from monoprior.io.errors import InputError
+
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
+REGISTRY_FILE = WEIGHTS_DIR / "registry.json"
+
+
+@dataclass(frozen=True)
+class WeightsEntry:
+    name: str
+    path: Path
+    description: str = ""
+    sha256: str | None = None
+
+
+def registered_weights(registry_file: Path | None = None) -> dict[str, WeightsEntry]:
+    """Registered names whose file is present (a missing registry means none)."""
+    reg = Path(registry_file) if registry_file is not None else REGISTRY_FILE
+    if not reg.is_file():
+        return {}
+    try:
+        data = json.loads(reg.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise InputError(reg, f"weights registry is not valid JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise InputError(reg, "weights registry must be a JSON object of name -> entry")
+    out = {}
+    for name, entry in data.items():
+        if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
+            raise InputError(reg, f"weights registry entry {name!r} needs a 'file' string")
+        p = (reg.parent / entry["file"]).resolve()
+        if reg.parent.resolve() not in p.parents:  # confined to the weights folder
+            raise InputError(reg, f"weights registry entry {name!r} points outside the weights folder")
+        if p.is_file():
+            out[str(name)] = WeightsEntry(str(name), p, str(entry.get("description", "")), entry.get("sha256"))
+    return out
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def resolve_weights(spec: str | None, registry_file: Path | None = None) -> Path | None:
+    """Path of the weights named by ``spec`` (a file path or a registered name); None for no weights.
+
+    InputError when ``spec`` is neither an existing ``.safetensors`` file nor a registered name, or
+    when a registered file's checksum does not match.
+    """
+    if spec is None or str(spec).strip() == "":
+        return None
+    spec = str(spec)
+    reg = registered_weights(registry_file)
+    if spec in reg:
+        e = reg[spec]
+        if e.sha256 and _sha256(e.path) != e.sha256:
+            raise InputError(e.path, f"registered weights {spec!r} fail their sha256 check (corrupt install?)")
+        return e.path
+    p = Path(spec).expanduser()
+    if p.exists():
+        if not p.is_file():
+            raise InputError(p, "weights must be a .safetensors file, not a folder")
+        if p.suffix.lower() != ".safetensors":
+            raise InputError(p, "weights must be a .safetensors file (pickled checkpoints are refused: they can run code)")
+        return p
+    known = ", ".join(sorted(reg)) or "none are installed yet"
+    raise InputError(p, f"weights not found: neither a file nor a registered name (registered: {known})")
+
+
+__all__ = ["REGISTRY_FILE", "WEIGHTS_DIR", "WeightsEntry", "registered_weights", "resolve_weights"]
