@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
 
 from ..errors import InputError
 from ..sequence import FrameRecord, frame_id_from_path
