@@ -18,7 +18,7 @@ from torch import nn
 
 from monoprior.geometry import invert_pose
 
-from .config import ModelConfig
+from .config import ModelConfig, config_to_dict
 from .mpf import MPFModel
 
 COST_VOLUME_SECTIONS = ("matching_features", "cost_volume", "prior_fusion", "multiscale_fusion")
@@ -201,4 +201,5 @@ def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: in
         if device.type == "cpu"
         else "torch.cuda.max_memory_allocated increase",
         "num_parameters": sum(p.numel() for p in model.parameters()),
+        "model_config": config_to_dict(cfg),
     }

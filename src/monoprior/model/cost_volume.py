@@ -20,7 +20,7 @@ from torch.nn import functional as F
 
 from monoprior.geometry import pixels_to_grid_sample, pose_distance, project_plane_points
 
-from .layers import ChannelMLP, channel_matmul
+from .layers import ChannelMLP, channel_matmul, channel_matmul_add_
 
 
 def _unit(v: torch.Tensor, dim: int, eps: float = 1e-8) -> torch.Tensor:
@@ -140,9 +140,10 @@ class FeatureVolume(nn.Module):
         h_inv = h_inv + h_pose + lin.bias.to(inv.dtype)[None, :, None]
         small_names = ["mask", "src_depth", "plane", "dot", "ray_cos", "src_rays"]
         small = torch.cat([pd[n] for n in small_names], 1).flatten(2)  # (B, k, Dc HW)
-        h1 = channel_matmul(cols(["warped"]), pd["warped"].flatten(2))
-        h1 = h1.add_(channel_matmul(cols(small_names), small))
-        h1 = h1.view(b, -1, dc, h * w).add_(h_inv[:, :, None])
+        # start from the plane-invariant term (bias included), then accumulate the per-plane GEMMs in place
+        h1 = h_inv[:, :, None].expand(b, h_inv.shape[1], dc, h * w).reshape(b, h_inv.shape[1], dc * h * w)
+        channel_matmul_add_(h1, cols(["warped"]), pd["warped"].flatten(2))
+        channel_matmul_add_(h1, cols(small_names), small)
         return self.mlp.forward_hidden(h1.view(b, -1, dc, h, w))[:, 0]
 
     def chunk_size(self, b: int, h: int, w: int, num_planes: int, device: torch.device | None = None) -> int:

@@ -76,6 +76,21 @@ def channel_matmul(W_oc: torch.Tensor, x_bcn: torch.Tensor) -> torch.Tensor:
     return torch.bmm(W[None].expand(x_bcn.shape[0], -1, -1), x_bcn)
 
 
+def channel_matmul_add_(out_bon: torch.Tensor, W_oc: torch.Tensor, x_bcn: torch.Tensor) -> torch.Tensor:
+    """``out += W @ x`` in place (one pass over ``out``, inside the GEMM), in ``out``'s dtype."""
+    W = W_oc.to(out_bon.dtype)
+    x_bcn = x_bcn.to(out_bon.dtype)
+    if x_bcn.shape[0] == 1:
+        out_bon[0].addmm_(W, x_bcn[0])
+    else:
+        out_bon.baddbmm_(W[None].expand(x_bcn.shape[0], -1, -1), x_bcn)
+    return out_bon
+
+
+def _bias_start(bias_o: torch.Tensor, b: int, n: int, dtype) -> torch.Tensor:
+    return bias_o.to(dtype)[None, :, None].expand(b, -1, n).contiguous()
+
+
 class ChannelMLP(nn.Module):
     """A per-element MLP over dim 1 of a (B, C, ...) tensor: Linear layers with LeakyReLU(0.01) between
     them and no final activation. Implemented as batched matrix products, so no permute is needed."""
@@ -90,7 +105,8 @@ class ChannelMLP(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         lin = self.layers[0]
         b, c = x.shape[:2]
-        h = channel_matmul(lin.weight, x.reshape(b, c, -1)).add_(lin.bias.to(x.dtype)[None, :, None])
+        xf = x.reshape(b, c, -1)
+        h = channel_matmul_add_(_bias_start(lin.bias, b, xf.shape[-1], x.dtype), lin.weight, xf)
         return self.forward_hidden(h.reshape(b, -1, *x.shape[2:]))
 
     def forward_hidden(self, h: torch.Tensor) -> torch.Tensor:
@@ -99,6 +115,6 @@ class ChannelMLP(nn.Module):
         rest = h.shape[2:]
         h = h.reshape(b, c, -1)
         for lin in self.layers[1:]:
-            h = F.leaky_relu(h, 0.01)
-            h = channel_matmul(lin.weight, h).add_(lin.bias.to(h.dtype)[None, :, None])
+            h = F.leaky_relu(h, 0.01, inplace=True)
+            h = channel_matmul_add_(_bias_start(lin.bias, b, h.shape[-1], h.dtype), lin.weight, h)
         return h.reshape(b, -1, *rest)
