@@ -16,7 +16,7 @@ STEP = 0.0717  # metres per output step (checked exactly below)
 
 
 def _img(path) -> torch.Tensor:
-    return torch.from_numpy(read_color(path)).permute(2, 0, 1)[None].float() / 255.0
+    return torch.from_numpy(read_color(path).copy()).permute(2, 0, 1)[None].float() / 255.0
 
 
 def _K(K33) -> torch.Tensor:

@@ -127,7 +127,7 @@ class LearnedDepthNormalNet(nn.Module):
     def forward(self, image_b3hw: torch.Tensor, K_b44: torch.Tensor) -> dict[str, torch.Tensor]:
         """Differentiable forward pass. Returns ``depth_b1hw`` (metres), ``log_depth_b1hw``,
         ``depth_confidence_b1hw`` (logit c), ``normals_b3hw`` (unit, facing the camera),
-        ``kappa_b1hw`` (>= 1.01), all at the input resolution."""
+        ``kappa_b1hw`` (> 0.01: elu >= -1), all at the input resolution."""
         b, _, h, w = image_b3hw.shape
         ph, pw = (-h) % 32, (-w) % 32
         x = (image_b3hw - self.mean) / self.std

@@ -26,8 +26,9 @@ Pre/post-processing (method.md Part B 4.2), batched, in torch:
 5. normals ``output_dict["prediction_normal"][:, :3]`` (un-padded, resized, renormalised). Metric3D's
    normals are camera-frame and face the camera (its sky target is (0, 0, -1)), which is the project
    convention, so ``normal_sign=+1``; a warning is issued if most pixels face away, which would mean
-   the convention assumption is wrong for the checkpoint used. ``[:, 3]`` is kappa (>= 1.01):
-   confidence channel 1 = ``log kappa``; channel 0 = ``tanh(confidence)``.
+   the convention assumption is wrong for the checkpoint used. ``[:, 3]`` is kappa
+   ``= elu(x) + 1.01 > 0.01`` (method.md says >= 1.01, but elu >= -1): confidence channel 1 =
+   ``log kappa``; channel 0 = ``tanh(confidence)``.
 
 Focal length matters (it sets the metric scale), so ``K_b44`` must be the frame's own intrinsics.
 """
