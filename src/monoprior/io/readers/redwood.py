@@ -10,6 +10,7 @@ cy = 239.5 at 640x480 (what Open3D uses for these files); give ``K=`` for other 
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,8 @@ def read_log(path: Path) -> dict[int, np.ndarray]:
         head, mat = rows[b], rows[b + 1 : b + 5]
         if len(head) != 3 or any(len(r) != 4 for r in mat):
             raise InputError(path, f"block at line {b + 1} is not 'i j n' followed by four rows of 4 numbers")
+        if not all(math.isfinite(v) and v == int(v) for v in head):
+            raise InputError(path, f"block at line {b + 1}: header {head} is not three integers 'i j n'")
         out[int(head[0])] = np.asarray(mat, dtype=np.float64)
     return out
 
