@@ -72,7 +72,8 @@ def _screen_window(corners_w: np.ndarray, cam_T_world: np.ndarray, K: np.ndarray
 
 
 class _Mips:
-    """Box-filtered mip pyramid of a tiling texture."""
+    """Box-filtered mip pyramid of a tiling texture, each level stored as 2x2 texel neighbourhoods so
+    that a bilinear lookup is one gather."""
 
     def __init__(self, tex: np.ndarray):
         self.levels = [tex]
@@ -81,23 +82,37 @@ class _Mips:
             h, w = t.shape[0] // 2 * 2, t.shape[1] // 2 * 2
             t = t[:h, :w]
             self.levels.append(0.25 * (t[0::2, 0::2] + t[1::2, 0::2] + t[0::2, 1::2] + t[1::2, 1::2]))
+        self._quads: dict[int, np.ndarray] = {}
+
+    def quads(self, lv: int) -> np.ndarray:
+        """(h*w, 4, C): texel (y, x), (y, x+1), (y+1, x), (y+1, x+1) with wrap-around."""
+        if lv not in self._quads:
+            t = self.levels[lv]
+            tx = np.roll(t, -1, 1)
+            self._quads[lv] = np.stack([t, tx, np.roll(t, -1, 0), np.roll(tx, -1, 0)], 2).reshape(-1, 4, t.shape[2])
+        return self._quads[lv]
+
+    def sample(self, lv: int, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Bilinear, wrapping lookup at level-0 texel coordinates (texel centres at integers)."""
+        sc = 2.0**lv
+        if lv:
+            x = (x + 0.5) / sc - 0.5
+            y = (y + 0.5) / sc - 0.5
+        h, w = self.levels[lv].shape[:2]
+        x0 = np.floor(x)
+        y0 = np.floor(y)
+        fx = (x - x0).astype(np.float32)
+        fy = (y - y0).astype(np.float32)
+        idx = np.mod(y0.astype(np.int64), h) * w + np.mod(x0.astype(np.int64), w)
+        q = self.quads(lv)[idx]  # (N, 4, C)
+        gx = 1 - fx
+        wts = np.stack([gx * (1 - fy), fx * (1 - fy), gx * fy, fx * fy], 1)
+        return np.einsum("nk,nkc->nc", wts, q)
 
 
 def _bilinear_wrap(tex: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Sample a tiling texture at texel coordinates (texel centres at integers), wrapping around."""
-    h, w = tex.shape[:2]
-    flat = tex.reshape(-1, tex.shape[2])
-    x0 = np.floor(x)
-    y0 = np.floor(y)
-    fx = (x - x0).astype(np.float32)[:, None]
-    fy = (y - y0).astype(np.float32)[:, None]
-    xi = np.mod(x0.astype(np.int64), w)
-    yi = np.mod(y0.astype(np.int64), h) * w
-    xj = np.where(xi + 1 == w, 0, xi + 1)
-    yj = np.where(yi + w == h * w, 0, yi + w)
-    top = flat[yi + xi] * (1 - fx) + flat[yi + xj] * fx
-    bot = flat[yj + xi] * (1 - fx) + flat[yj + xj] * fx
-    return top * (1 - fy) + bot * fy
+    return _Mips(tex).sample(0, x, y)
 
 
 class Renderer:
@@ -138,20 +153,22 @@ class Renderer:
             tb = tbest[v0:v1, u0:u1]
             closer = t < tb
             if closer.any():
-                tb[closer] = t[closer]
-                ids[v0:v1, u0:u1][closer] = i
+                np.copyto(tb, t, where=closer)
+                np.copyto(ids[v0:v1, u0:u1], np.int32(i), where=closer)
                 windows[i] = win
 
         valid = ids >= 0
         # gather the hit pixels grouped by primitive (one sort instead of a mask per primitive)
         flat_ids = ids.reshape(-1)
-        order = np.argsort(flat_ids, kind="stable")
+        small = flat_ids.astype(np.int16) if len(self.scene.primitives) < 32000 else flat_ids
+        order = np.argsort(small, kind="stable")  # radix sort for int16
         order = order[flat_ids[order] >= 0]
         sorted_ids = flat_ids[order]
         prim_list, starts = np.unique(sorted_ids, return_index=True)
         ends = np.r_[starts[1:], len(order)]
         t_all = tbest.reshape(-1)[order].astype(np.float64)
-        d_all = d.reshape(3, -1)[:, order].T.astype(np.float64)  # (N, 3)
+        # 1-D gathers per component: much faster than fancy indexing (N, 3) rows
+        d_all = np.stack([d[c].reshape(-1)[order] for c in range(3)], 1).astype(np.float64)  # (N, 3)
         p_all = o + t_all[:, None] * d_all
         n_all = np.zeros((len(order), 3))
         uv_all = np.zeros((len(order), 2))
@@ -167,7 +184,10 @@ class Renderer:
             mips = self._mip(prim.material)
             x = tc[:, 0] / mat.texel_size - 0.5
             y = tc[:, 1] / mat.texel_size - 0.5
-            if self.cfg.mipmap and len(mips.levels) > 1:
+            if mat.kind == "plain":
+                # textureless: only a faint low-frequency tint, so one coarse mip level is exact enough
+                col_all[s0:s1] = mips.sample(min(len(mips.levels) - 1, 4), x, y)
+            elif self.cfg.mipmap and len(mips.levels) > 1:
                 dd = d_all[s0:s1]
                 dn = np.sqrt(np.einsum("ij,ij->i", dd, dd))
                 cos = np.abs(np.einsum("ij,ij->i", n, dd)) / dn
@@ -175,30 +195,27 @@ class Renderer:
                 level = np.clip(np.round(np.log2(np.maximum(footprint, 1e-6))), 0, len(mips.levels) - 1).astype(np.int64)
                 lo, hi = int(level.min()), int(level.max())
                 if lo == hi:
-                    sc = 2.0**lo
-                    col_all[s0:s1] = _bilinear_wrap(mips.levels[lo], (x + 0.5) / sc - 0.5, (y + 0.5) / sc - 0.5)
+                    col_all[s0:s1] = mips.sample(lo, x, y)
                 else:
                     col = np.empty((s1 - s0, 3), dtype=np.float32)
                     for lv in range(lo, hi + 1):
                         sel = level == lv
                         if sel.any():
-                            sc = 2.0**lv
-                            col[sel] = _bilinear_wrap(mips.levels[lv], (x[sel] + 0.5) / sc - 0.5, (y[sel] + 0.5) / sc - 0.5)
+                            col[sel] = mips.sample(lv, x[sel], y[sel])
                     col_all[s0:s1] = col
             else:
-                col_all[s0:s1] = _bilinear_wrap(mips.levels[0], x, y)
-        normals_w = np.zeros((height * width, 3), dtype=np.float32)
-        uv = np.zeros((height * width, 2), dtype=np.float32)
-        albedo = np.zeros((height * width, 3), dtype=np.float32)
-        normals_w[order] = n_all
-        uv[order] = uv_all
-        albedo[order] = col_all
-        normals_w = normals_w.reshape(height, width, 3)
-        uv = uv.reshape(height, width, 2)
-        albedo = albedo.reshape(height, width, 3)
+                col_all[s0:s1] = mips.sample(0, x, y)
+        def scatter(vals_nc):
+            out = np.zeros((vals_nc.shape[1], height * width), dtype=np.float32)
+            for c in range(vals_nc.shape[1]):
+                out[c][order] = vals_nc[:, c]
+            return out.reshape(-1, height, width)
+
+        nx, ny, nz = scatter(n_all)  # world-frame normals, component planes
+        uv = np.stack(list(scatter(uv_all)), -1)
+        albedo = np.stack(list(scatter(col_all)), -1)
 
         # normals in the camera frame (R^T n), facing the camera
-        nx, ny, nz = (normals_w[..., j] for j in range(3))
         nc = [R32[0, j] * nx + R32[1, j] * ny + R32[2, j] * nz for j in range(3)]
         sign = np.where(nc[0] * rx + nc[1] * ry + nc[2] > 0, np.float32(-1.0), np.float32(1.0))
         normals = np.stack([c * sign for c in nc], -1)
