@@ -139,13 +139,21 @@ def test_metadata_has_202_channels_for_7_sources():
     fv = FeatureVolume(s, c, cfg.matching_mlp_channels)
     src_T_ref = torch.eye(4).repeat(b, s, 1, 1)
     src_T_ref[:, :, 0, 3] = torch.linspace(0.1, 0.7, s)
-    K = torch.tensor([[5.0, 0, 2.5, 0], [0, 5.0, 1.5, 0], [0, 0, 1, 0], [0, 0, 0, 1]])[None]
+    K = torch.tensor([[5.0, 0, 2.0, 0], [0, 5.0, 1.0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])[None]
     geo = CostVolumeGeometry(src_T_ref, torch.linalg.inv(K), K[:, None].expand(b, s, 4, 4), h, w)
     meta = fv.build_metadata(torch.randn(b, c, h, w), torch.randn(b, s, c, h, w), torch.tensor([[1.0, 2.0, 3.0]]), geo)
     assert meta.shape == (b, 202, 3, h, w)
     # plane-depth channel (index 16*8 + 7 + 7) holds d_k; pose t-measure channels hold |t|
     assert torch.allclose(meta[0, 142, :, 0, 0], torch.tensor([1.0, 2.0, 3.0]))
     assert torch.allclose(meta[0, 202 - 7 :, 0, 0, 0], torch.linspace(0.1, 0.7, s))
+    # sources translated along x only: source depth = plane depth, all valid; the ray-angle cosine of
+    # the principal-point pixel (u, v) = (2, 1) is d / sqrt(d^2 + t^2)
+    C, S = 16 * 8, 7
+    assert torch.allclose(meta[0, C + S : C + 2 * S, :, 1, 2], torch.tensor([1.0, 2.0, 3.0]).expand(S, 3))
+    assert bool((meta[0, C : C + S] == 1).all())
+    d_ = torch.tensor([1.0, 2.0, 3.0])[None]
+    t_ = torch.linspace(0.1, 0.7, s)[:, None]
+    assert torch.allclose(meta[0, C + 3 * S + 1 : C + 4 * S + 1, :, 1, 2], d_ / torch.sqrt(d_**2 + t_**2), atol=1e-5)
     assert ModelConfig(num_sources=3).matching_mlp_in == 26 * 3 + 20
 
 

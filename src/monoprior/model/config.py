@@ -121,6 +121,9 @@ PRESETS: dict[str, ModelConfig] = {
         image_height=192,
         num_depth_planes=32,
         image_encoder="mobilenet_v2",
+        # laid out for the ImageNet weights in tf2_mobilenet_v2_1.0_224_ptq.tflite (BN folded, TF padding)
+        image_encoder_fold_bn=True,
+        image_encoder_tf_padding=True,
         matching_stem_channels=32,
         matching_mlp_hidden=(64, 64),
         cv_encoder_channels=(32, 64, 96, 128),
