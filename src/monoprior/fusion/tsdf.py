@@ -192,34 +192,45 @@ class TSDFFuser:
         fx, fy, cx, cy = K_33[0, 0], K_33[1, 1], K_33[0, 2], K_33[1, 2]
         rays_p3 = torch.stack([(uu - cx) / fx, (vv - cy) / fy, torch.ones_like(uu)], 1)
         dirs_p3 = rays_p3 @ world_T_cam_44[:3, :3].T  # world direction per unit of z-depth
-        # samples along the band, at most half a block apart (and never fewer than 3)
-        block_m = cfg.block_size * cfg.voxel_size
-        n_steps = max(3, int(math.ceil(2 * trunc / (0.5 * block_m))) + 1)
+        vs = cfg.voxel_size
+        # Samples along each pixel's band, ``step`` apart in z-depth. A voxel c in the band of the
+        # pixel it projects to lies within R of some sample: half a (strided) pixel sideways
+        # plus half a step along the ray. Every block holding a voxel centre within R (per axis)
+        # of a sample is allocated, so no band voxel is ever missed.
+        n_steps = max(3, int(math.ceil(2 * trunc / (2 * vs))) + 1)
+        step = 2 * trunc / (n_steps - 1)
         offs = torch.linspace(-trunc, trunc, n_steps, device=self.device)
         z_sp = (d[None, :] + offs[:, None]).clamp(min=1e-3)
-        inv_vs = 1.0 / cfg.voxel_size
-        # voxel index of each sample (nearest voxel centre), then its block; all in float (exact
-        # for these small integers) because integer division is slow on the CPU
-        # one contiguous tensor per axis (reductions over an (N, 3) tensor's first dim are slow)
-        tw = world_T_cam_44[:3, 3] * inv_vs
-        dv = dirs_p3 * inv_vs
-        bs = float(cfg.block_size)
-        blk = []
-        for a in range(3):
-            pa = torch.addcmul(tw[a].expand_as(z_sp), z_sp, dv[:, a].expand_as(z_sp))
-            blk.append(torch.floor(torch.round(pa).div_(bs)).reshape(-1))
-        lo = [float(b.min()) for b in blk]
-        ext = [int(float(b.max()) - l) + 1 for b, l in zip(blk, lo)]
+        dir_len = float(torch.sqrt((rays_p3 * rays_p3).sum(1)).max())
+        lateral = cfg.max_depth * 0.5 * s * math.sqrt(1.0 / float(fx) ** 2 + 1.0 / float(fy) ** 2)
+        R = (lateral + 0.5 * step * dir_len) / vs + 1e-3  # voxels
+        inv_vs = 1.0 / vs
+        # Mark the cells (half-blocks) holding a sample on a small bitmap over the frame's extent,
+        # dilate it by the cells within R, and pool it to blocks: no sort, few large-tensor ops.
+        bs = cfg.block_size
+        cell = bs // 2 if bs % 2 == 0 else bs
+        per_block = bs // cell
+        k = int(math.ceil(R / cell))
+        tw = world_T_cam_44[:3, 3] * (inv_vs / cell)
+        dv = dirs_p3 * (inv_vs / cell)
+        cidx = []
+        for ax in range(3):  # one contiguous tensor per axis; float maths (exact small integers)
+            pa = torch.addcmul(tw[ax].expand_as(z_sp), z_sp, dv[:, ax].expand_as(z_sp)).reshape(-1)
+            cidx.append(torch.floor(pa))
+        lo = [int(math.floor((float(c.min()) - k) / per_block)) * per_block for c in cidx]
+        ext = [int(float(c.max())) + k - l + 1 for c, l in zip(cidx, lo)]
+        ext = [int(math.ceil(e / per_block)) * per_block for e in ext]
         ex, ey, ez = ext
-        lin = ((blk[0] - lo[0]) * ey + (blk[1] - lo[1])) * ez + (blk[2] - lo[2])
-        lin = lin.to(torch.int64)
-        occ = torch.zeros(ex * ey * ez, dtype=torch.bool, device=self.device)
-        occ[lin] = True
-        idx = occ.nonzero().squeeze(1)
-        bz = idx % ez
-        by = (idx // ez) % ey
-        bx = idx // (ey * ez)
-        coords = torch.stack([bx, by, bz], 1) + torch.tensor(lo, device=self.device).to(torch.int64)
+        lin = ((cidx[0] - lo[0]) * ey + (cidx[1] - lo[1])) * ez + (cidx[2] - lo[2])
+        occ = torch.zeros(ex * ey * ez, dtype=torch.float32, device=self.device)
+        occ[lin.to(torch.int64)] = 1.0
+        occ = occ.view(1, 1, ex, ey, ez)
+        if k > 0:
+            occ = torch.nn.functional.max_pool3d(occ, 2 * k + 1, stride=1, padding=k)
+        if per_block > 1:
+            occ = torch.nn.functional.max_pool3d(occ, per_block, stride=per_block)
+        nz = occ[0, 0].nonzero()
+        coords = nz + torch.tensor([l // per_block for l in lo], device=self.device, dtype=torch.int64)
         return _keys_from_coords(coords)
 
     @torch.no_grad()
