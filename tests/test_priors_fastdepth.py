@@ -120,3 +120,12 @@ def test_bad_weights(tmp_path):
     bad.write_bytes(b"\0" * 64)
     with pytest.raises(InputError):
         get_prior("fastdepth", bad)
+
+
+def test_unsupported_graph_is_refused(mobilenet_tflite_path):
+    """The int8 executor refuses graphs with operators it does not implement (MobileNetV2's MEAN...)."""
+    from monoprior.io.tflite import read_tflite
+    from monoprior.priors.tflite_graph import TFLiteQuantizedGraph
+
+    with pytest.raises(InputError, match="not supported"):
+        TFLiteQuantizedGraph(read_tflite(mobilenet_tflite_path))

@@ -5,8 +5,9 @@ carried as float tensors holding the *quantised* integer values (NCHW), and each
 TFLite's integer arithmetic in floating point:
 
 * ``CONV_2D`` / ``DEPTHWISE_CONV_2D``: the int32 accumulator ``sum (q_x - zp_x) q_w + q_bias`` is
-  computed exactly (integers below 2^24 are exact in float32; a layer whose bound exceeds that
-  accumulates in float64 where the device has it), converted to float32, multiplied by the per-channel
+  computed exactly (integers below 2^24 are exact in float32; a layer whose bound exceeds that, and
+  every layer on CUDA, where cuDNN may use TF32 or inexact fast algorithms, accumulates in
+  float64; a huge bias is added in float64), converted to float32, multiplied by the per-channel
   float32 scale ``s_x s_w[c] / s_y`` (computed in float32), rounded half to even, offset by ``zp_y``
   and clamped to the fused activation's quantised range. This is XNNPACK's "fp32" requantisation,
   which the default ``ai_edge_litert`` interpreter uses on the CPU; the result is bit-identical to it
@@ -150,13 +151,14 @@ class TFLiteQuantizedGraph(torch.nn.Module):
             mult32 = torch.from_numpy(np.broadcast_to(mult32, (cout,)).astype(np.float32).copy())
             i = op.index
             if self.quantized:
+                conv_bound = float((wq.abs().flatten(1).sum(1).double() * 255.0).max())
                 bound = float((wq.abs().flatten(1).sum(1).double() * 255.0 + bq.abs()).max())
                 attrs.update(
                     w=self._buf(f"w{i}", wq), b=self._buf(f"b{i}", bq.float().view(1, -1, 1, 1)),
                     b64=self._buf(f"b64_{i}", bq.view(1, -1, 1, 1)),
                     mult=self._buf(f"m{i}", mult32.view(1, -1, 1, 1)),
                     zx=float(zx), zy=float(zy), clamp=_act_range(o.get("fused_activation_function", "NONE"), out),
-                    needs64=bound >= _EXACT_F32,
+                    conv64=conv_bound >= _EXACT_F32, bias64=bound >= _EXACT_F32,
                 )
             else:
                 wdeq = wq * sw.float().view(-1, 1, 1, 1)
@@ -209,11 +211,17 @@ class TFLiteQuantizedGraph(torch.nn.Module):
         if not self.quantized:
             y = F.conv2d(x, w, getattr(self, a["b"]), a["stride"], 0, a["dilation"], a["groups"])
             return y.clamp(*a["clamp"])
-        if a["needs64"] and x.device.type in ("cpu", "cuda"):
-            # the float32 accumulator would not be exact: accumulate in float64, then round to float32
-            # as the int32 -> float conversion does
+        exact64 = x.device.type in ("cpu", "cuda")
+        if exact64 and (a["conv64"] or x.device.type == "cuda"):
+            # float32 would not be exact (accumulator bound >= 2^24, or cuDNN's TF32 / Winograd / FFT
+            # algorithms): accumulate in float64
             acc = F.conv2d(x.double(), w.double(), None, a["stride"], 0, a["dilation"], a["groups"])
-            acc = (acc + getattr(self, a["b64"])).float()
+            acc = (acc + getattr(self, a["b64"])).float()  # int32 -> float32 conversion
+        elif exact64 and a["bias64"]:
+            # exact float32 convolution, huge bias (some channels of FastDepth have |q_bias| ~ 2^30):
+            # add it in float64 and round once, as int32 accumulation + float conversion does
+            acc = F.conv2d(x, w, None, a["stride"], 0, a["dilation"], a["groups"])
+            acc = (acc.double() + getattr(self, a["b64"])).float()
         else:
             acc = F.conv2d(x, w, getattr(self, a["b"]).view(-1), a["stride"], 0, a["dilation"], a["groups"])
         # round half to even (XNNPACK's magic-bias rounding), then clamp to the activation range
