@@ -23,6 +23,7 @@ from monoprior.synthetic import (
     sample_sequence,
     write_sequence,
 )
+from monoprior.synthetic.generate import SAMPLE_SEED
 from monoprior.synthetic.primitives import Box, Cylinder, Rect, Sphere
 from monoprior.synthetic.textures import KINDS, load_photo_textures
 from monoprior.synthetic.trajectory import look_rotation
@@ -255,7 +256,7 @@ def test_sample_in_memory_and_written(tmp_path):
     assert nrm.dtype == np.float16 and nrm.shape == (120, 160, 3)
     assert np.abs(nrm.astype(np.float32) - mem.records[5].extra["normals"]).max() < 2e-3
     meta = json.loads((tmp_path / "sample" / "synth.json").read_text())
-    assert meta["frames"] == 40 and meta["seed"] == 7
+    assert meta["frames"] == 40 and meta["seed"] == SAMPLE_SEED
 
     # inspect --check: reprojection between frames of the written (mm-quantised) sequence
     from monoprior.io.inspect import check_poses

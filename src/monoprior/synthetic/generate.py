@@ -145,7 +145,7 @@ def generate_dataset(out_dir: str | Path, scenes: int, seed: int = 0, cfg: Synth
 # ---------------------------------------------------------------------------------------------------------------
 # In-memory PosedSequence and the built-in sample
 
-SAMPLE_SEED = 7
+SAMPLE_SEED = 8
 SAMPLE_CONFIG = dict(width=160, height=120, frames=40)
 
 

@@ -270,7 +270,7 @@ def generate_scene(rng: np.random.Generator, cfg: SceneConfig | None = None) -> 
                        intensity=float(rng.uniform(0.7, 1.1)), falloff=float(rng.uniform(0.02, 0.12)))
     scene.primitives = b.prims
     scene.light = light
-    scene.ambient = float(rng.uniform(0.25, 0.45))
+    scene.ambient = float(rng.uniform(0.35, 0.55))
     return scene
 
 

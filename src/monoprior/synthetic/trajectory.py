@@ -114,7 +114,7 @@ def _content_points(scene: Scene, rng, n: int) -> np.ndarray:
     walls = scene.walls
     pts = []
     for _ in range(n):
-        if solids and rng.uniform() < 0.65:
+        if solids and rng.uniform() < 0.75:
             c = solids[int(rng.integers(len(solids)))].corners()
             w = rng.dirichlet(np.ones(len(c)))
             pts.append(w @ c)
@@ -122,6 +122,12 @@ def _content_points(scene: Scene, rng, n: int) -> np.ndarray:
             w = walls[int(rng.integers(len(walls)))]
             pts.append(w.centre + w.e1 * rng.uniform(-w.half[0], w.half[0]) * 0.9 + w.e2 * rng.uniform(-w.half[1], w.half[1]) * 0.8)
     return np.array(pts)
+
+
+def first_hit(scene: Scene, origin: np.ndarray, direction: np.ndarray) -> float:
+    """Ray parameter of the first surface hit along ``origin + t direction`` (inf for none)."""
+    d = tuple(np.array([[c]], dtype=np.float32) for c in direction)
+    return min(float(p.intersect(origin, d)[0, 0]) for p in scene.primitives)
 
 
 def _positions(scene, rng, cfg, n, free: _Free):
@@ -231,8 +237,12 @@ def make_trajectory(scene: Scene, n_frames: int, rng: np.random.Generator, cfg: 
                 dist = np.linalg.norm(vec, axis=1)
                 pitch_ok = np.all(vec[:, 2] / dist > -0.8) and np.all(vec[:, 2] / dist < 0.4)
                 if dist.min() > 0.9 and pitch_ok:
-                    best = cand
-                    break
+                    # visible from where the turn starts (not hidden behind something much nearer)
+                    vis = first_hit(scene, pos[frame], vec[0] / dist[0]) >= 0.85 * dist[0]
+                    if vis or best is None:
+                        best = cand
+                    if vis:
+                        break
             if best is None:
                 best = pos[min(n - 1, frame + dwell)] + (pos[min(n - 1, frame + dwell)] - pos[frame] + np.array([1e-3, 0, 0])) * 5
                 best[2] = pos[frame, 2] - 0.3
