@@ -1,0 +1,295 @@
+"""`monoprior run`: the online estimator, the run job's outputs, resume, bad input."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from monoprior.cli.main import main
+from monoprior.evaluation.online import OnlineConfig, OnlineDepthEstimator
+from monoprior.evaluation.runjob import RunConfig, UntrainedWarning, run_job
+from monoprior.io.errors import FrameSkippedWarning, InputError
+from monoprior.io.frame_selection import select_online_tuples
+from monoprior.model import MPFModel, ModelConfig
+
+TINY = ModelConfig(name="tiny", image_width=128, image_height=96, num_sources=3, num_depth_planes=16,
+                   image_encoder="mobilenet_v2", matching_feat_dim=8, matching_stem_channels=16, matching_mlp_hidden=(16,),
+                   cv_encoder_channels=(16, 16, 32, 32), decoder_channels=(8, 16, 16, 32), confidencer_channels=8,
+                   cost_volume_path="fast")
+N_FRAMES = 14
+
+
+def _run(seq, out, **kw):
+    kw.setdefault("model_config", TINY)
+    kw.setdefault("frames", "all")
+    kw.setdefault("max_frames", N_FRAMES)
+    kw.setdefault("mesh_samples", 5000)
+    kw.setdefault("progress", False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UntrainedWarning)
+        return run_job(RunConfig(str(seq), str(out), **kw))
+
+
+@pytest.fixture(scope="module")
+def sample_dir(tmp_path_factory):
+    from monoprior.synthetic import sample
+
+    d = tmp_path_factory.mktemp("sample")
+    sample(d)
+    return d
+
+
+@pytest.fixture(scope="module")
+def run_out(sample_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "out"
+    summary = _run(sample_dir, out)
+    return out, summary
+
+
+def _png(path):
+    with Image.open(path) as im:
+        return np.asarray(im).copy(), im.mode
+
+
+# ------------------------------------------------------------------------------ online selection
+def _selection(poses, frames="keyframes"):
+    torch.manual_seed(0)
+    est = OnlineDepthEstimator(MPFModel(TINY), prior=None, config=OnlineConfig(frames=frames))
+    out = []
+    for i, T in enumerate(poses):
+        srcs, _ = est.select(i, T)
+        if srcs is not None:
+            out.append((i, srcs))
+    return out
+
+
+def test_online_selection_equals_dvmvs_tuples(icl_dir):
+    from monoprior.io.readers import read_sequence
+
+    poses = read_sequence(icl_dir).poses()
+    online = _selection(poses)
+    assert online == select_online_tuples(poses, num_sources=TINY.num_sources)
+    assert len(online) > 20
+    assert all(all(s < kf for s in srcs) and len(srcs) == TINY.num_sources for kf, srcs in online)
+
+
+def test_online_all_frames_is_causal_and_keeps_memory_bounded(icl_dir):
+    from monoprior.io.readers import read_sequence
+
+    seq = read_sequence(icl_dir)
+    torch.manual_seed(0)
+    est = OnlineDepthEstimator(MPFModel(TINY), prior=None, config=OnlineConfig(frames="all"))
+    img = np.zeros((12, 16, 3), np.uint8)
+    peak = 0
+    predicted = 0
+    for i, rec in enumerate(seq.records):
+        est.feed(i, rec.frame_id, img, rec.K_color, rec.world_T_cam, compute=False)
+        srcs, _ = est.last_selection
+        if srcs is not None:
+            predicted += 1
+            assert all(s < i for s in srcs)
+        peak = max(peak, est.num_cached_frames)
+    assert predicted == len(seq) - 1  # every frame but the very first
+    # flat memory: only the 30 buffer keyframes and the 30-frame padding window are ever kept
+    assert peak <= est.cfg.buffer_size + est.cfg.pad_window + 1
+    assert est.features_computed == 0
+
+
+def test_nonfinite_prediction_is_written_as_zero(sample_dir, monkeypatch):
+    from monoprior.io.readers import read_sequence
+    from monoprior.priors import get_prior
+
+    seq = read_sequence(sample_dir)
+    torch.manual_seed(0)
+    model = MPFModel(TINY)
+    real_forward = model.forward
+
+    def nan_forward(batch, timings=None):
+        out = real_forward(batch, timings)
+        d = out["depth_pred_s0_b1hw"].clone()
+        d[..., :5, :] = float("nan")
+        d[..., 5:8, :] = float("inf")
+        out["depth_pred_s0_b1hw"] = d
+        return out
+
+    monkeypatch.setattr(model, "forward", nan_forward)
+    est = OnlineDepthEstimator(model, get_prior("none"), OnlineConfig(frames="all"))
+    preds = [est.feed(i, f.frame_id, f.image, f.K_color, f.world_T_cam) for i, f in enumerate(seq.iter_frames(range(3)))]
+    p = preds[-1]
+    assert p is not None and np.isfinite(p.depth_hw).all()
+    assert (p.depth_hw[:8] == 0).all() and (p.depth_hw[8:] > 0).all()
+    assert p.nonfinite == 8 * p.depth_hw.shape[1]
+
+
+# ------------------------------------------------------------------------------ run job outputs
+def test_run_writes_every_output(run_out, sample_dir):
+    out, summary = run_out
+    ids = sorted(p.stem for p in (sample_dir / "images").glob("*.png"))[:N_FRAMES]
+    frames = json.loads((out / "frames.json").read_text())
+    assert frames["complete"] and frames["untrained"]
+    pred_ids = [e["frame_id"] for e in frames["frames"]]
+    assert pred_ids == ids[1:]  # --frames all: every frame but the first, ids = colour file stems
+    pos = {f: k for k, f in enumerate(ids)}
+    for e in frames["frames"]:
+        assert len(e["sources"]) == TINY.num_sources and all(pos[s] < pos[e["frame_id"]] for s in e["sources"])
+        assert {"load", "matching_features", "prior", "model", "write", "fusion"} <= set(e["timings"])
+    for fid in pred_ids:
+        for sub in ("depth", "prior"):
+            a, mode = _png(out / sub / f"{fid}.png")
+            assert a.dtype == np.uint16 and a.shape == (120, 160), (sub, a.dtype, a.shape)  # colour resolution
+    d, _ = _png(out / "depth" / f"{pred_ids[-1]}.png")
+    assert (d > 0).all() and d.max() < 65535
+    assert not (out / "depth" / f"{ids[0]}.png").exists()
+    assert not list(out.rglob(".tmp-*"))
+    import trimesh
+
+    mesh = trimesh.load(out / "mesh.ply", force="mesh")
+    assert len(mesh.vertices) > 100 and summary.mesh_vertices == len(mesh.vertices)
+    metrics = json.loads((out / "metrics.json").read_text(), parse_constant=lambda c: pytest.fail(f"{c} in JSON"))
+    assert metrics["num_frames"] == len(pred_ids) and metrics["untrained"]
+    assert set(metrics["depth"]["prediction"]) >= {"abs_diff", "abs_rel", "sq_rel", "rmse", "log_rmse", "delta_125"}
+    assert "prior" not in metrics["depth"]  # the "none" prior is not evaluated
+    assert 0 < metrics["mesh"]["prediction"]["chamfer"] <= 1.0
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") >= 1 + 3 * 4 and "UNTRAINED" in html.upper()
+
+
+def test_metrics_are_those_of_the_written_pngs(run_out, sample_dir):
+    from monoprior.evaluation.depth import depth_metrics
+    from monoprior.io.readers import read_sequence
+
+    out, _ = run_out
+    seq = read_sequence(sample_dir)
+    per = json.loads((out / "metrics.json").read_text())["per_frame"]["prediction"]
+    e = per[3]
+    f = seq[seq.index_of(e["frame_id"])]
+    d, _ = _png(out / "depth" / f"{e['frame_id']}.png")
+    m = depth_metrics(d.astype(np.float64) / 1000.0, f.depth)
+    assert m["abs_rel"] == pytest.approx(e["abs_rel"], rel=1e-6)
+    assert m["abs_diff"] == pytest.approx(e["abs_diff"], rel=1e-6)
+
+
+def test_resume_gives_identical_files(run_out, sample_dir, tmp_path):
+    out, _ = run_out
+    res = tmp_path / "resumed"
+    shutil.copytree(out, res)
+    ids = [e["frame_id"] for e in json.loads((out / "frames.json").read_text())["frames"]]
+    for fid in ids[len(ids) // 2:]:  # as if killed halfway (and the prior of one more frame lost)
+        (res / "depth" / f"{fid}.png").unlink()
+        (res / "prior" / f"{fid}.png").unlink()
+    (res / "prior" / f"{ids[2]}.png").unlink()
+    (res / "depth" / f"{ids[1]}.png").write_bytes(b"\x89PNG truncated")  # a corrupt leftover is redone
+    for name in ("mesh.ply", "metrics.json", "report.html"):
+        (res / name).unlink()
+    s = _run(sample_dir, res, resume=True)
+    assert s.frames_resumed == len(ids) // 2 - 2
+    for fid in ids:
+        for sub in ("depth", "prior"):
+            assert (res / sub / f"{fid}.png").read_bytes() == (out / sub / f"{fid}.png").read_bytes(), (sub, fid)
+    assert (res / "mesh.ply").read_bytes() == (out / "mesh.ply").read_bytes()
+    a, b = (json.loads((d / "metrics.json").read_text()) for d in (out, res))
+    assert a["depth"] == b["depth"] and a["mesh"] == b["mesh"]
+    fa, fb = (json.loads((d / "frames.json").read_text())["frames"] for d in (out, res))
+    assert [(e["frame_id"], e["sources"]) for e in fa] == [(e["frame_id"], e["sources"]) for e in fb]
+
+
+def test_resume_refuses_other_options(run_out, sample_dir, tmp_path):
+    out, _ = run_out
+    res = tmp_path / "other"
+    shutil.copytree(out, res)
+    with pytest.raises(InputError, match="voxel_size"):
+        _run(sample_dir, res, resume=True, voxel_size=0.02)
+
+
+def test_trained_weights_file_is_used_without_warning(sample_dir, tmp_path):
+    from monoprior.evaluation.runjob import build_model
+    from monoprior.model import save_weights
+
+    torch.manual_seed(1)
+    path = tmp_path / "w.safetensors"
+    save_weights(MPFModel(TINY), path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UntrainedWarning)
+        model, p = build_model(str(path))
+    assert p == path and model.cfg == TINY
+    bad = tmp_path / "w.pt"
+    torch.save({"a": torch.zeros(1)}, bad)
+    with pytest.raises(InputError, match="safetensors"):
+        build_model(str(bad))
+    with pytest.raises(InputError, match="registered"):
+        build_model("no-such-weights")
+
+
+def test_registry_names_resolve_inside_the_weights_folder(tmp_path):
+    from monoprior.evaluation.weights_registry import resolve_weights
+
+    (tmp_path / "a.safetensors").write_bytes(b"x")
+    reg = tmp_path / "registry.json"
+    reg.write_text(json.dumps({"a": {"file": "a.safetensors"}}))
+    assert resolve_weights("a", reg) == (tmp_path / "a.safetensors").resolve()
+    reg.write_text(json.dumps({"evil": {"file": "../../etc/passwd"}}))
+    with pytest.raises(InputError, match="outside"):
+        resolve_weights("evil", reg)
+    assert resolve_weights(None, reg) is None
+
+
+# ------------------------------------------------------------------------------ CLI and bad input
+def test_cli_run_no_fuse(sample_dir, tmp_path, capsys):
+    out = tmp_path / "cli"
+    rc = main(["run", str(sample_dir), "--out", str(out), "--no-fuse", "--max-frames", "14", "--threads", "1", "--no-progress"])
+    assert rc == 0
+    cap = capsys.readouterr()
+    assert "monoprior run:" in cap.out and "UNTRAINED" in cap.out
+    assert not (out / "mesh.ply").exists()
+    assert (out / "report.html").is_file() and (out / "frames.json").is_file() and (out / "metrics.json").is_file()
+    frames = json.loads((out / "frames.json").read_text())["frames"]
+    assert frames and all((out / "depth" / f"{e['frame_id']}.png").is_file() for e in frames)
+
+
+def test_cli_missing_folder_is_one_line_exit_2(tmp_path, capsys):
+    rc = main(["run", str(tmp_path / "nope"), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith("error:") and "not found" in err and len(err.splitlines()) == 1
+
+
+def test_corrupt_frame_is_skipped_and_counted(sample_dir, tmp_path):
+    seq = tmp_path / "seq"
+    shutil.copytree(sample_dir, seq)
+    ids = sorted(p.stem for p in (seq / "images").glob("*.png"))
+    bad = ids[5]
+    data = (seq / "images" / f"{bad}.png").read_bytes()
+    (seq / "images" / f"{bad}.png").write_bytes(data[: len(data) // 3])  # truncated PNG
+    with pytest.warns(FrameSkippedWarning, match=bad):
+        s = _run(seq, tmp_path / "out", max_frames=8, fuse=False)
+    frames = json.loads((tmp_path / "out" / "frames.json").read_text())
+    assert frames["skipped"][0]["frame_id"] == bad and s.frames_skipped == 1
+    got = [e["frame_id"] for e in frames["frames"]]
+    assert bad not in got and got == [f for f in ids[1:8] if f != bad]
+    assert all(bad not in e["sources"] for e in frames["frames"])
+
+
+def test_insufficient_disk_space_fails_clearly(sample_dir, tmp_path, monkeypatch):
+    import shutil as sh
+
+    monkeypatch.setattr(sh, "disk_usage", lambda p: sh._ntuple_diskusage(10**9, 10**9 - 1000, 1000))
+    with pytest.raises(InputError, match="MiB free"):
+        _run(sample_dir, tmp_path / "out")
+    assert not (tmp_path / "out" / "depth").exists()
+
+
+def test_run_on_icl_writes_colour_resolution_and_prior_is_metric(icl_dir, fastdepth_path, tmp_path):
+    out = tmp_path / "icl"
+    s = _run(icl_dir, out, frames="keyframes", max_frames=50, prior="fastdepth", prior_weights=str(fastdepth_path))
+    assert s.frames_predicted >= 1
+    frames = json.loads((out / "frames.json").read_text())["frames"]
+    d, _ = _png(out / "depth" / f"{frames[0]['frame_id']}.png")
+    assert d.shape == (480, 640) and d.dtype == np.uint16
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["depth"]["prior"]["abs_rel"] < 0.35  # FastDepth is roughly metric on ICL-NUIM
+    assert (out / "mesh.ply").is_file() and (out / "report.html").is_file()
