@@ -110,6 +110,9 @@ class TrainerConfig:
     progress_bar: bool = True
     # wall-clock budget in seconds (0 = none); the run checkpoints and stops cleanly when it is spent
     max_time_s: float = 0.0
+    # stop cleanly (checkpoint) once this many steps are done in total (0 = run to optim.max_steps);
+    # for staged runs: the schedule still follows optim.max_steps
+    stop_at_step: int = 0
     deterministic: bool = False  # torch.use_deterministic_algorithms (slower on GPU)
 
 
@@ -136,6 +139,7 @@ class TrainConfig:
 RESUME_SAFE_FIELDS = {
     "trainer.out_dir",
     "trainer.max_time_s",
+    "trainer.stop_at_step",
     "trainer.threads",
     "trainer.progress_bar",
     "trainer.tensorboard",

@@ -51,13 +51,35 @@ class FitResult:
 # --------------------------------------------------------------------------------------------- data
 
 
+def expand_sequence_paths(entries) -> list[Path]:
+    """Sequence folders from config entries: a folder, a glob pattern, or a ``.txt`` list file (one
+    folder per line, ``#`` comments; relative lines are relative to the list file)."""
+    import glob
+
+    out: list[Path] = []
+    for e in entries:
+        e = str(e)
+        if any(c in e for c in "*?["):
+            hits = sorted(glob.glob(e))
+            if not hits:
+                raise InputError(e, "glob pattern matches no sequence")
+            out.extend(Path(h) for h in hits)
+        elif e.endswith(".txt") and Path(e).is_file():
+            base = Path(e).parent
+            for line in Path(e).read_text(encoding="utf-8").splitlines():
+                line = line.split("#", 1)[0].strip()
+                if line:
+                    p = Path(line)
+                    out.append(p if p.is_absolute() else base / p)
+        else:
+            out.append(Path(e))
+    return out
+
+
 def load_sequences(paths, fmt: str | None = None) -> list:
     from monoprior.io.readers import read_sequence
 
-    seqs = []
-    for p in paths:
-        seqs.append(read_sequence(p, format=fmt))
-    return seqs
+    return [read_sequence(p, format=fmt) for p in expand_sequence_paths(paths)]
 
 
 def synthetic_sequences(cfg: TrainConfig) -> list:
@@ -219,13 +241,15 @@ def _callbacks(cfg: TrainConfig, out_dir: Path, budget_s: float):
             step = pl_module.batches_seen
             out_of_time = budget_s > 0 and (time.monotonic() - self.t0) >= budget_s
             out_of_time = trainer.strategy.reduce_boolean_decision(out_of_time, all=False)
+            stop_at = cfg.trainer.stop_at_step
+            staged = stop_at > 0 and step >= stop_at
             every = cfg.trainer.checkpoint_every_steps
             last_step = step >= cfg.optim.max_steps
-            if out_of_time and not last_step:
+            if (out_of_time or staged) and not last_step:
                 self.last_ckpt = self._save(trainer, "last.ckpt")
                 self.stopped_early = True
                 trainer.should_stop = True
-                if trainer.is_global_zero:
+                if trainer.is_global_zero and out_of_time:
                     print(f"\ntime budget of {budget_s:.0f} s spent at step {step}: saved {self.last_ckpt}; "
                           f"continue with --resume {self.last_ckpt}", file=sys.stderr)
             elif last_step or (every > 0 and step % every == 0):
