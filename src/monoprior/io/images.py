@@ -16,10 +16,25 @@ MAX_PIXELS = 64_000_000
 Image.MAX_IMAGE_PIXELS = MAX_PIXELS
 
 
+def is_file(path: str | Path) -> bool:
+    """``Path.is_file`` that is False (not an exception) for names the OS refuses (too long, NUL byte)."""
+    try:
+        return Path(path).is_file()
+    except (OSError, ValueError):
+        return False
+
+
+def _missing(path: Path) -> str:
+    try:
+        return "file not found" if not path.exists() else "not a regular file"
+    except (OSError, ValueError) as e:
+        return f"unusable file name ({type(e).__name__}: {e})"
+
+
 def _open(path: Path) -> Image.Image:
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file not found" if not path.exists() else "not a regular file")
+    if not is_file(path):
+        raise InputError(path, _missing(path))
     try:
         im = Image.open(path)
         w, h = im.size
@@ -40,8 +55,8 @@ def _open(path: Path) -> Image.Image:
 def image_size(path: str | Path) -> tuple[int, int]:
     """(width, height) from the file header, without decoding the pixels."""
     path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "file not found")
+    if not is_file(path):
+        raise InputError(path, _missing(path))
     try:
         with Image.open(path) as im:
             return im.size
@@ -66,8 +81,8 @@ def read_depth(path: str | Path, scale: float, invalid: tuple[float, ...] = (0.0
     ``.npy`` array in metres."""
     path = Path(path)
     if path.suffix.lower() == ".npy":
-        if not path.is_file():
-            raise InputError(path, "file not found")
+        if not is_file(path):
+            raise InputError(path, _missing(path))
         try:
             a = np.load(path, allow_pickle=False)
         except Exception as e:
@@ -85,6 +100,8 @@ def read_depth(path: str | Path, scale: float, invalid: tuple[float, ...] = (0.0
         raise InputError(path, f"depth image has {a.shape[2]} channels, expected a single-channel 16-bit image")
     if a.dtype == np.uint8:
         raise InputError(path, "depth image is 8-bit; expected 16-bit depth (uint16)")
+    if a.dtype == np.bool_ or im.mode == "1":
+        raise InputError(path, "depth image is 1-bit (black and white); expected 16-bit depth (uint16)")
     raw = a.astype(np.float32)
     bad = ~np.isfinite(raw)
     for v in invalid:

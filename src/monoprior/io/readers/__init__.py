@@ -53,7 +53,16 @@ def read_sequence(path: str | Path, format: str | None = None, **options) -> Pos
     key = str(format).lower()
     if key not in READERS:
         raise InputError(None, f"unknown format {format!r}; known: {', '.join(FORMATS)}")
-    return READERS[key].read(p, opts)
+    try:
+        return READERS[key].read(p, opts)
+    except OSError as e:  # e.g. a file name from a list file that is too long, a permission error
+        raise InputError(e.filename or p, f"cannot read ({e.strerror or type(e).__name__})") from None
+    except RecursionError:
+        raise InputError(p, "a file is nested too deeply to parse (corrupt or hostile JSON?)") from None
+    except ValueError as e:
+        if "null byte" not in str(e):
+            raise
+        raise InputError(p, "a file name read from the sequence contains a NUL byte") from None
 
 
 __all__ = ["FORMATS", "READERS", "ReaderOptions", "detect_format", "read_sequence"]

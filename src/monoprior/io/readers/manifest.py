@@ -62,8 +62,13 @@ def detect(path: Path) -> bool:
 def _resolve(root: Path, rel, where: str, allow_outside: bool) -> Path:
     if not isinstance(rel, str) or not rel:
         raise InputError(where, f"path is not a non-empty string: {rel!r}")
+    if "\x00" in rel:
+        raise InputError(where, f"path {rel[:60]!r} contains a NUL byte")
     p = Path(rel)
-    full = (p if p.is_absolute() else root / p).resolve()
+    try:
+        full = (p if p.is_absolute() else root / p).resolve()
+    except (OSError, RuntimeError) as e:  # symlink loops, names the OS refuses
+        raise InputError(where, f"path {rel[:60]!r} cannot be resolved ({type(e).__name__}: {e})") from None
     if not allow_outside:
         try:
             full.relative_to(root.resolve())
@@ -92,6 +97,8 @@ def read(path: Path, opts: ReaderOptions):
         meta = json.loads(read_text(jp))
     except json.JSONDecodeError as e:
         raise InputError(jp, f"invalid JSON (line {e.lineno}: {e.msg})") from None
+    except RecursionError:
+        raise InputError(jp, "JSON is nested too deeply") from None
     if not isinstance(meta, dict) or not isinstance(meta.get("frames"), list):
         raise InputError(jp, "manifest must be a JSON object with a 'frames' list")
     if meta.get("format", FORMAT_TAG) != FORMAT_TAG:
@@ -136,11 +143,16 @@ def read(path: Path, opts: ReaderOptions):
         if K is None:
             raise InputError(jp, f"frame {i} has no K and the manifest has no global K")
         Kd = as_K(f["K_depth"], f"{where} K_depth") if f.get("K_depth") is not None else Kd_glob
-        fid = str(f.get("id", frame_id_from_path(c)))
+        fid = str(f["id"]) if f.get("id") is not None else frame_id_from_path(c)
         ts = f.get("timestamp")
+        if ts is not None:
+            try:
+                ts = float(ts)
+            except (TypeError, ValueError):
+                raise InputError(jp, f"frame {i}: timestamp {ts!r} is not a number") from None
         recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=T, K_color=K, depth_path=d, K_depth=Kd,
                                 depth_size=None, depth_scale=ds, depth_invalid=invalid,
-                                timestamp=float(ts) if ts is not None else None))
+                                timestamp=ts))
     ids = [r.frame_id for r in recs]
     if len(set(ids)) != len(ids):
         dup = next(x for x in ids if ids.count(x) > 1)

@@ -50,6 +50,16 @@ def load_json(path: Path):
         return json.loads(read_text(path))
     except json.JSONDecodeError as e:
         raise InputError(path, f"invalid JSON (line {e.lineno}: {e.msg})") from None
+    except RecursionError:
+        raise InputError(path, "JSON is nested too deeply") from None
+
+
+def _number(v, what: str, where) -> float:
+    try:
+        x = float(v)
+    except (TypeError, ValueError):
+        raise InputError(where, f"{what} is not a number: {v!r}"[:200]) from None
+    return x
 
 
 def _K(d: dict, base: dict, where) -> np.ndarray:
@@ -63,7 +73,7 @@ def _K(d: dict, base: dict, where) -> np.ndarray:
             raise InputError(where, f"intrinsics field {k!r} is not a number: {v!r}") from None
 
     fx = get("fl_x")
-    fy = float(d.get("fl_y", base.get("fl_y", fx)))
+    fy = _number(d.get("fl_y", base.get("fl_y", fx)), "intrinsics field 'fl_y'", where)
     return K_from(fx, fy, get("cx") - 0.5, get("cy") - 0.5)
 
 
@@ -76,7 +86,7 @@ def read(path: Path, opts: ReaderOptions):
         raise InputError(jp, "has no 'frames' list")
     K_opt = opts.explicit_K()
     notes = ["poses converted from OpenGL to OpenCV camera axes; cx, cy shifted by -0.5 (nerfstudio pixel centres)"]
-    if any(float(meta.get(k, 0) or 0) != 0 for k in DISTORTION_KEYS):
+    if any(_number(meta.get(k, 0) or 0, f"distortion coefficient {k!r}", jp) != 0 for k in DISTORTION_KEYS):
         notes.append(f"camera model {meta.get('camera_model', '?')} has distortion coefficients that are not applied")
     ds = depth_scale(opts, 1000.0)
     skips = Skips(strict=opts.strict)
@@ -95,11 +105,16 @@ def read(path: Path, opts: ReaderOptions):
             raise InputError(jp, f"frame {i}: transform_matrix has shape {T_gl.shape}, expected 4x4")
         T = opengl_to_opencv_pose_np(T_gl)
         K = K_opt if K_opt is not None else _K(f, meta, where)
-        c = root / f["file_path"]
         dp = f.get("depth_file_path")
+        if not isinstance(f["file_path"], str) or not f["file_path"] or not (dp is None or isinstance(dp, str)):
+            raise InputError(jp, f"frame {i}: file_path / depth_file_path must be non-empty strings")
+        c = root / f["file_path"]
         size = None
         w, h = f.get("w", meta.get("w")), f.get("h", meta.get("h"))
         if w and h:
+            w, h = _number(w, "w", where), _number(h, "h", where)
+            if not (np.isfinite(w) and np.isfinite(h) and w >= 1 and h >= 1 and w == int(w) and h == int(h)):
+                raise InputError(where, f"image size w={w!r} h={h!r} is not two positive integers")
             size = (int(w), int(h))
         recs.append(FrameRecord(frame_id=frame_id_from_path(c), color_path=c, world_T_cam=T, K_color=K,
                                 color_size=None if i == 0 else size, depth_path=root / dp if dp else None, depth_scale=ds))
