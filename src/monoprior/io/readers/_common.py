@@ -327,8 +327,9 @@ def finish(name: str, root: Path, fmt: str, candidates: Iterable[FrameRecord], o
     first = records[0]
     seq = PosedSequence(name=name, root=root, format=fmt, records=records, skipped=list(skips.items),
                         notes=list(notes or []), scale_known=scale_known)
-    if opts.check_depth_scale and first.depth_path is not None:
-        mid = records[len(records) // 2]
+    with_depth = [r for r in records if r.depth_path is not None]
+    if opts.check_depth_scale and with_depth:
+        mid = with_depth[len(with_depth) // 2]
         d = read_depth(mid.depth_path, mid.depth_scale, mid.depth_invalid)
         check_depth_plausible(d, mid.depth_path, mid.depth_scale)
     return seq

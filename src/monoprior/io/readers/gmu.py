@@ -114,6 +114,6 @@ def read(path: Path, opts: ReaderOptions):
             world_T_cam[:3, 3] *= s
         d = root / "Depths" / c.name.replace("rgb_", "depth_")
         recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=world_T_cam, K_color=K,
-                                depth_path=d if d.exists() else None, depth_scale=ds))
+                                depth_path=d if (root / "Depths").is_dir() else None, depth_scale=ds))
     return finish(root.name, root, NAME, recs, opts, skips=skips, notes=notes, scale_known=s is not None,
                   scale_applied=True)

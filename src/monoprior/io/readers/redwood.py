@@ -77,8 +77,7 @@ def _pairs(root: Path) -> list[tuple[Path, Path | None]]:
         return out
     out = []
     for c in list_images(root / "color"):
-        d = root / "depth" / f"{c.stem}.png"
-        out.append((c, d if d.exists() else None))
+        out.append((c, root / "depth" / f"{c.stem}.png"))  # a missing depth file skips its frame
     return out
 
 

@@ -47,6 +47,7 @@ def read(path: Path, opts: ReaderOptions):
     colours = list_images(root / "results", "frame*")
     if not colours:
         raise InputError(root / "results", "no frameNNNNNN.jpg images")
+    has_depth = any((root / "results").glob("depth*.png"))  # then a missing depth file skips its frame
     skips = Skips(strict=opts.strict)
     recs = []
     for c in colours:
@@ -60,5 +61,5 @@ def read(path: Path, opts: ReaderOptions):
             raise InputError(root / "traj.txt", f"line {i + 1} has {len(rows[i])} values, expected 16 (a row-major 4x4)")
         d = root / "results" / f"depth{m.group(1)}.png"
         recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=np.asarray(rows[i], dtype=np.float64).reshape(4, 4),
-                                K_color=K, depth_path=d if d.exists() else None, depth_scale=scale))
+                                K_color=K, depth_path=d if has_depth else None, depth_scale=scale))
     return finish(root.name, root, NAME, recs, opts, skips=skips, notes=notes)

@@ -93,12 +93,13 @@ def read(path: Path, opts: ReaderOptions):
         layout = "SimpleRecon sensor_data"
     if not entries:
         raise InputError(scan, f"no colour images in the {layout} layout")
+    has_depth = any(d.exists() for _, d, _ in entries)  # then a missing depth file skips its frame
     for c, d, p in entries:
         fid = frame_id_from_path(c)
         if not p.is_file():
             skips.add(fid, "pose file missing", p)
             continue
         recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=read_pose_file(p), K_color=Kc,
-                                depth_path=d if d.exists() else None, depth_scale=scale, K_depth=Kd,
+                                depth_path=d if has_depth else None, depth_scale=scale, K_depth=Kd,
                                 extra={"pose_path": str(p)}))
     return finish(scan.name, scan, NAME, recs, opts, skips=skips, notes=[f"ScanNet {layout}"])

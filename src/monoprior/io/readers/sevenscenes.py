@@ -53,6 +53,7 @@ def read(path: Path, opts: ReaderOptions):
     colours = _colour_files(seq_dir)
     if not colours:
         raise InputError(seq_dir, "no frame-XXXXXX.color.png/jpg files")
+    has_depth = any(seq_dir.glob("frame-*.depth.png"))  # then a missing depth file skips its frame
     skips = Skips(strict=opts.strict)
     recs = []
     for c in colours:
@@ -64,7 +65,7 @@ def read(path: Path, opts: ReaderOptions):
         T = read_pose_file(pose_path)
         d = seq_dir / f"{fid}.depth.png"
         recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=T, K_color=K,
-                                depth_path=d if d.exists() else None, depth_scale=scale, depth_invalid=(0.0, 65535.0),
+                                depth_path=d if has_depth else None, depth_scale=scale, depth_invalid=(0.0, 65535.0),
                                 K_depth=opts.explicit_K_depth()))
     # name: "<scene>/seq-NN" (the scene folder is the sequence folder's parent)
     return finish(f"{seq_dir.parent.name}/{seq_dir.name}", seq_dir, NAME, recs, opts, skips=skips, notes=notes)
