@@ -1,0 +1,249 @@
+"""Depth, cost-volume and mesh metrics against hand-computed and analytic answers; tables."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from monoprior.evaluation import (
+    DepthMetricsAccumulator,
+    MetricsAccumulator,
+    VisibilityVolume,
+    cost_volume_metrics,
+    depth_metrics,
+    downsample_gt,
+    mesh_metrics,
+    multiscale_cost_volume_metrics,
+    upsample_nearest,
+)
+from monoprior.evaluation.tables import PUBLISHED_DEPTH, depth_table, mesh_table, results_markdown, write_results
+from monoprior.geometry import log_depth_planes
+
+# ----------------------------------------------------------------------------------------- depth
+
+
+def test_nearest_upsampling_indices():
+    pred = torch.tensor([[1.0, 2.0], [3.0, 4.0]])
+    up = upsample_nearest(pred.double(), (4, 4))
+    expected = torch.tensor([[1, 1, 2, 2], [1, 1, 2, 2], [3, 3, 4, 4], [3, 3, 4, 4]], dtype=torch.float64)
+    assert torch.equal(up, expected)
+    # non-integer ratio: source index floor(i * 3 / 4) = 0, 0, 1, 2
+    row = upsample_nearest(torch.tensor([[10.0, 20.0, 30.0]]).double(), (1, 4))
+    assert row.tolist() == [[10.0, 10.0, 20.0, 30.0]]
+
+
+def test_depth_metrics_hand_computed_with_masking_and_upsampling():
+    # prediction 2x2 -> GT 4x4 by nearest: each pred value covers one 2x2 quadrant
+    pred = np.array([[1.0, 2.0], [4.0, 3.0]], np.float32)
+    gt = np.array(
+        [
+            [1.0, 1.25, 2.0, np.nan],  # NaN invalid
+            [0.4, 0.5, 2.5, 2.0],  # 0.4 and 0.5 are not > 0.5 m
+            [4.0, 12.0, 3.0, 3.0],  # 12 m is not < 10 m
+            [5.0, 0.0, 3.36, 1.7],  # 0 invalid
+        ],
+        np.float32,
+    )
+    # valid pairs (pred, gt): (1,1) (1,1.25) (2,2) (2,2.5) (2,2) (4,4) (4,5) (3,3) (3,3) (3,3.36) (3,1.7)
+    p = np.array([1, 1, 2, 2, 2, 4, 4, 3, 3, 3, 3], np.float64)
+    g = np.array([1, 1.25, 2, 2.5, 2, 4, 5, 3, 3, 3.36, 1.7], np.float32).astype(np.float64)
+    m = depth_metrics(pred, gt)
+    assert m["n_valid"] == 11
+    assert m["abs_diff"] == pytest.approx(np.mean(np.abs(p - g)))
+    # spelled out: |diff| = 0, .25, 0, .5, 0, 0, 1, 0, 0, .36, 1.3 -> 3.41 / 11
+    assert m["abs_diff"] == pytest.approx(3.41 / 11)
+    assert m["abs_rel"] == pytest.approx((0.25 / 1.25 + 0.5 / 2.5 + 1 / 5 + 0.36 / 3.36 + 1.3 / 1.7) / 11)
+    assert m["sq_rel"] == pytest.approx((0.0625 / 1.25 + 0.25 / 2.5 + 1 / 5 + 0.1296 / 3.36 + 1.69 / 1.7) / 11)
+    assert m["rmse"] == pytest.approx(math.sqrt((0.0625 + 0.25 + 1 + 0.1296 + 1.69) / 11))
+    assert m["log_rmse"] == pytest.approx(math.sqrt(np.mean((np.log(p) - np.log(g)) ** 2)))
+    # ratios: 1, 1.25, 1, 1.25, 1, 1, 1.25, 1, 1, 1.12, 1.76
+    assert m["delta_105"] == pytest.approx(100 * 6 / 11)
+    assert m["delta_110"] == pytest.approx(100 * 6 / 11)
+    assert m["delta_125"] == pytest.approx(100 * 7 / 11)  # 1.25 itself is not < 1.25
+    assert m["delta_125_2"] == pytest.approx(100 * 10 / 11)
+    assert m["delta_125_3"] == pytest.approx(100.0)
+
+
+def test_depth_metrics_no_valid_pixels_and_perfect():
+    gt = np.full((4, 4), np.nan, np.float32)
+    m = depth_metrics(np.ones((2, 2)), gt)
+    assert m["n_valid"] == 0 and math.isnan(m["abs_rel"])
+    gt = np.full((4, 6), 2.0, np.float32)
+    m = depth_metrics(torch.full((1, 1, 2, 3), 2.0), gt)
+    assert m["abs_diff"] == 0 and m["delta_105"] == 100.0
+
+
+def test_accumulator_frame_and_scene_averages():
+    acc = DepthMetricsAccumulator()
+    gt = np.full((2, 2), 2.0, np.float32)
+    acc.add_frame(np.full((2, 2), 2.2), gt, scene="a", frame_id="0")  # abs_diff .2
+    acc.add_frame(np.full((2, 2), 2.4), gt, scene="a", frame_id="1")  # .4
+    acc.add_frame(np.full((2, 2), 3.0), gt, scene="b", frame_id="0")  # 1.0
+    acc.add_frame(np.ones((2, 2)), np.full((2, 2), np.nan), scene="b")  # skipped
+    assert len(acc) == 3 and acc.skipped == 1
+    assert acc.frame_average()["abs_diff"] == pytest.approx((0.2 + 0.4 + 1.0) / 3)
+    assert acc.scene_average()["abs_diff"] == pytest.approx(((0.2 + 0.4) / 2 + 1.0) / 2)
+    d = acc.to_dict()
+    assert d["per_scene"]["a"]["abs_diff"] == pytest.approx(0.3)
+    assert d["num_scenes"] == 2 and len(d["frames"]) == 3
+    generic = MetricsAccumulator()
+    generic.add({"x": 1.0}, "s")
+    generic.add({"x": 3.0}, "s")
+    assert generic.frame_average() == {"x": 2.0}
+
+
+# ----------------------------------------------------------------------------------- cost volume
+
+
+def _gt_and_planes(b=2, h=12, w=16, d=64, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    planes = log_depth_planes(0.25, 5.0, d)
+    gt = torch.exp(math.log(0.3) + torch.rand(b, 1, h, w, generator=g) * math.log(4.5 / 0.3))
+    k_star = (torch.log(planes)[None, :, None, None] - torch.log(gt)).abs().argmin(1)  # (B,H,W)
+    return gt, planes, k_star
+
+
+def test_rank_percentile_peaked_zero_random_half():
+    gt, planes, k_star = _gt_and_planes(h=24, w=32)
+    d = planes.numel()
+    k = torch.arange(d)[None, :, None, None]
+    peaked = -(k - k_star[:, None]).abs().float()  # maximum exactly at the GT plane
+    m = cost_volume_metrics(peaked, planes, gt)
+    assert m["rank_percentile"] == 0.0
+    assert m["n_valid"] == gt.numel()
+    rnd = torch.randn(2, d, 24, 32, generator=torch.Generator().manual_seed(1))
+    m = cost_volume_metrics(rnd, planes, gt)
+    assert abs(m["rank_percentile"] - 0.5) < 0.03
+    # ties count half: a constant volume sits at exactly 0.5
+    assert cost_volume_metrics(torch.zeros(2, d, 24, 32), planes, gt)["rank_percentile"] == pytest.approx(0.5)
+    # the worst volume (GT plane lowest) scores 1
+    assert cost_volume_metrics(-peaked, planes, gt)["rank_percentile"] == pytest.approx(1.0)
+
+
+def test_depth_margin_and_quadfit_analytic():
+    gt, planes, k_star = _gt_and_planes(b=1, h=6, w=7)
+    d = planes.numel()
+    k = torch.arange(d)[None, :, None, None].float()
+    one_hot = 50.0 * (k == k_star[:, None]).float()
+    m = cost_volume_metrics(one_hot, planes, gt)
+    assert m["depth_margin"] == pytest.approx(1.0, abs=1e-6)
+    assert m["depth_margin_soft"] == pytest.approx(1.0, abs=1e-6)
+    # a parabola in log-depth index space peaking at the GT's continuous index: exact sub-plane fit
+    kc = (torch.log(gt) - math.log(0.25)) / math.log(5.0 / 0.25) * (d - 1)
+    parabola = -((k - kc) ** 2)
+    m = cost_volume_metrics(parabola, planes, gt)
+    assert m["quadfit_mae"] < 1e-4
+    assert m["rank_percentile"] < 1.0 / (d - 1) + 1e-6
+    # a flat-topped (uninformative) volume has a strongly negative margin
+    m_far = cost_volume_metrics(50.0 * (k == (k_star[:, None] + d // 2) % d).float(), planes, gt)
+    assert m_far["depth_margin"] == pytest.approx(-1.0, abs=1e-6)
+
+
+def test_cost_volume_invalid_gt_and_range():
+    planes = log_depth_planes(0.25, 5.0, 8)
+    gt = torch.tensor([[[[np.nan, 0.1], [7.0, 1.0]]]])  # only 1.0 m is valid
+    m = cost_volume_metrics(torch.randn(1, 8, 2, 2), planes, gt)
+    assert m["n_valid"] == 1
+
+
+def test_multiscale_before_after():
+    b, d, h, w = 1, 64, 24, 32
+    planes = log_depth_planes(0.25, 5.0, d)
+    gt = torch.full((b, 1, 2 * h, 2 * w), 1.7)  # GT at twice the volume's resolution
+    k_star = int((torch.log(planes) - math.log(1.7)).abs().argmin())
+    k = torch.arange(d)[None, :, None, None].float()
+    after = -(k - k_star).abs().expand(b, d, h, w).clone()
+    before = torch.randn(b, d, h, w, generator=torch.Generator().manual_seed(0))
+    out = {"cost_volume_bdhw": before, "fused_cost_volume_bdhw": after,
+           "depth_planes_bdhw": planes[None, :, None, None].expand(b, d, h, w)}
+    res = multiscale_cost_volume_metrics(out, gt)
+    assert set(res["after"]) == {"32x24", "16x12", "8x6"}
+    for r in res["after"].values():
+        assert r["rank_percentile"] == 0.0
+    assert res["before"]["32x24"]["rank_percentile"] > 0.3
+
+
+def test_downsample_gt_modes():
+    gt = torch.tensor([[[[1.0, 2.0, 5.0, np.nan], [3.0, 4.0, np.nan, np.nan]]]])
+    assert downsample_gt(gt, (1, 2), "min").flatten().tolist() == [1.0, 5.0]
+    med = downsample_gt(gt, (1, 2), "median").flatten().tolist()
+    assert med[0] in (2.0, 3.0) and med[1] == 5.0  # torch's lower median for even counts
+    assert downsample_gt(gt, (1, 2), "nearest").flatten().tolist() == [1.0, 5.0]
+    full_nan = torch.full((1, 1, 2, 2), float("nan"))
+    assert torch.isnan(downsample_gt(full_nan, (1, 1), "min")).all()
+
+
+# ------------------------------------------------------------------------------------------ mesh
+
+
+def _plane(z: float, size: float = 1.0, n: int = 20) -> trimesh.Trimesh:
+    xs = np.linspace(0, size, n)
+    X, Y = np.meshgrid(xs, xs, indexing="ij")
+    v = np.stack([X.ravel(), Y.ravel(), np.full(X.size, z)], 1)
+    f = []
+    for i in range(n - 1):
+        for j in range(n - 1):
+            a = i * n + j
+            f += [[a, a + n, a + 1], [a + 1, a + n, a + n + 1]]
+    return trimesh.Trimesh(v, np.array(f), process=False)
+
+
+def test_mesh_metrics_offset_planes():
+    pred, gt = _plane(0.03), _plane(0.0, n=60)
+    m = mesh_metrics(pred, gt, threshold=0.05, num_samples=20_000)
+    # GT points are the GT vertices (grid spacing 1/59 m) -> distances slightly above 3 cm
+    assert 0.03 <= m["acc"] < 0.031 and 0.03 <= m["comp"] < 0.031
+    assert m["chamfer"] == pytest.approx((m["acc"] + m["comp"]) / 2)
+    assert m["precision"] == 1.0 and m["recall"] == 1.0 and m["fscore"] == 1.0
+    m2 = mesh_metrics(pred, gt, threshold=0.02, num_samples=20_000)
+    assert m2["fscore"] == 0.0
+    # far-away prediction: distances clamp at max_dist
+    far = mesh_metrics(_plane(5.0), gt, num_samples=5000)
+    assert far["acc"] == pytest.approx(1.0) and far["comp"] == pytest.approx(1.0)
+
+
+def test_mesh_metrics_visibility_and_empty():
+    # prediction = GT plane plus a far blob outside the visible region
+    gt = _plane(0.0, n=40)
+    blob = _plane(0.5)
+    blob.vertices[:, 0] += 2.0
+    pred = trimesh.util.concatenate([_plane(0.0), blob])
+    no_mask = mesh_metrics(pred, gt, num_samples=20_000)
+    grid = np.zeros((40, 10, 10), np.float32)
+    grid[:15] = 1.0  # visible for x < 1.4 m (grid index = 10 * x)
+    vis = VisibilityVolume(grid, np.diag([10.0, 10.0, 10.0, 1.0]), threshold=0.5)
+    masked = mesh_metrics(pred, gt, num_samples=20_000, visibility=vis)
+    assert no_mask["acc"] > 0.1 and masked["acc"] < 0.01
+    assert masked["comp"] == pytest.approx(no_mask["comp"])  # completeness ignores visibility
+    empty = trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), int))
+    e = mesh_metrics(empty, gt)
+    assert e["acc"] == 1.0 and e["recall"] == 0.0 and e["fscore"] == 0.0 and e["precision"] == 1.0
+
+
+# ---------------------------------------------------------------------------------------- tables
+
+
+def test_tables_and_results_files(tmp_path):
+    ours = {"MPF": {"abs_diff": 0.08, "abs_rel": 0.04, "sq_rel": 0.012, "delta_105": 75.0, "delta_125": 98.0,
+                    "rmse": float("nan")}}
+    md = depth_table(ours, "ScanNetV2")
+    sr = next(r for r in PUBLISHED_DEPTH["scannet"] if r["method"] == "SimpleRecon (as in DT)")
+    assert "| SimpleRecon (as in DT) | 0.0873 | 0.0430 | 0.0128 | 74.11 | 98.05 |" in md
+    assert sr["abs_diff"] == 0.0873
+    assert "| **MPF (ours)** | 0.0800 | 0.0400 | 0.0120 | 75.00 | 98.00 |" in md
+    assert "SimpleRecon" not in depth_table(ours, "tum")
+    mt = mesh_table({"MPF": {"acc": 0.05, "comp": 0.06, "chamfer": 0.055, "precision": 0.7, "recall": 0.6,
+                             "fscore": 0.65}}, "scannet")
+    assert "| **MPF (ours)** | 5.00 | 6.00 | 5.50 | 0.700 | 0.600 | 0.650 |" in mt and "VoRTX" in mt
+    results = {"dataset": "scannet", "depth": ours,
+               "cost_volume": {"before": {"128x96": {"rank_percentile": 0.3}}, "after": {"128x96": {"rank_percentile": 0.05}}}}
+    write_results(tmp_path, results)
+    j = json.loads((tmp_path / "results.json").read_text())
+    assert j["depth"]["MPF"]["rmse"] is None  # NaN -> null
+    text = (tmp_path / "results.md").read_text()
+    assert "Cost-volume" in text and "0.354" in text and text == results_markdown(results)
