@@ -1,8 +1,9 @@
 """Run a full-integer (int8/uint8) TFLite graph as a ``torch.nn.Module`` (batched, any device).
 
 The graph is rebuilt from :func:`monoprior.io.tflite.read_tflite`'s operator list. Activations are
-carried as float tensors holding the *quantised* integer values (NCHW), and each operator reproduces
-TFLite's integer arithmetic in floating point:
+carried as float tensors holding the centred quantised values ``q - zero_point`` (NCHW; padding with
+zeros is then padding with the zero point, so symmetric PAD ops fold into the convolutions), and each
+operator reproduces TFLite's integer arithmetic in floating point:
 
 * ``CONV_2D`` / ``DEPTHWISE_CONV_2D``: the int32 accumulator ``sum (q_x - zp_x) q_w + q_bias`` is
   computed exactly (integers below 2^24 are exact in float32; a layer whose bound exceeds that, and
@@ -65,6 +66,10 @@ def _act_range(act: str, t: TFLiteTensor) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
+def _centre(r: tuple[float, float], zp: float) -> tuple[float, float]:
+    return r[0] - zp, r[1] - zp
+
+
 def _real_act(act: str) -> tuple[float, float]:
     return {"RELU": (0.0, math.inf), "RELU6": (0.0, 6.0), "RELU_N1_TO_1": (-1.0, 1.0)}.get(act, (-math.inf, math.inf))
 
@@ -109,8 +114,29 @@ class TFLiteQuantizedGraph(torch.nn.Module):
             if op.opcode not in SUPPORTED_OPS:
                 raise InputError(model.path, f"operator {op.opcode} (op {op.index}) is not supported by the torch port")
             self.steps.append(self._build(model, op))
+        self._fuse_pads()
 
     # -- construction ---------------------------------------------------------------------------
+    def _fuse_pads(self) -> None:
+        """Fold a symmetric PAD that feeds only a VALID convolution into the convolution's padding
+        (padding with the zero point is padding the centred values with 0)."""
+        uses: dict[int, int] = {}
+        for st in self.steps:
+            for i in st.inputs:
+                uses[i] = uses.get(i, 0) + 1
+        producer = {st.output: st for st in self.steps}
+        keep = []
+        for st in self.steps:
+            if st.op in ("CONV_2D", "DEPTHWISE_CONV_2D") and not st.attrs["same"]:
+                p = producer.get(st.inputs[0])
+                if p is not None and p.op == "PAD" and uses.get(p.output, 0) == 1 and p.output != self.output_index:
+                    l, r, t, b = p.attrs["pad"]
+                    if l == r and t == b:
+                        st.attrs["padding"] = (t, l)
+                        st.inputs = (p.inputs[0],) + st.inputs[1:]
+                        p.attrs["fused"] = True
+        self.steps = [st for st in self.steps if not st.attrs.get("fused")]
+
     def _buf(self, name: str, value: torch.Tensor) -> str:
         self.register_buffer(name, value, persistent=False)
         return name
@@ -157,7 +183,7 @@ class TFLiteQuantizedGraph(torch.nn.Module):
                     w=self._buf(f"w{i}", wq), b=self._buf(f"b{i}", bq.float().view(1, -1, 1, 1)),
                     b64=self._buf(f"b64_{i}", bq.view(1, -1, 1, 1)),
                     mult=self._buf(f"m{i}", mult32.view(1, -1, 1, 1)),
-                    zx=float(zx), zy=float(zy), clamp=_act_range(o.get("fused_activation_function", "NONE"), out),
+                    zy=float(zy), clamp=_centre(_act_range(o.get("fused_activation_function", "NONE"), out), zy),
                     conv64=conv_bound >= _EXACT_F32, bias64=bound >= _EXACT_F32,
                 )
             else:
@@ -167,13 +193,13 @@ class TFLiteQuantizedGraph(torch.nn.Module):
             k = wq.shape[-2:]
             dil = (o.get("dilation_hfactor", 1), o.get("dilation_wfactor", 1))
             attrs.update(stride=(o.get("stride_h", 1), o.get("stride_w", 1)), dilation=dil, groups=groups,
-                         same=o.get("padding") == "SAME", k=(int(k[0]), int(k[1])))
+                         same=o.get("padding") == "SAME", k=(int(k[0]), int(k[1])), padding=(0, 0))
         elif op.opcode == "PAD":
             pads = m.tensors[op.inputs[1]].data
             if pads is None or pads.shape != (4, 2) or pads[0].any() or pads[3].any():
                 raise InputError(m.path, f"op {op.index}: only spatial constant padding is supported")
             (t, bt), (l, r) = pads[1].tolist(), pads[2].tolist()
-            attrs.update(pad=(int(l), int(r), int(t), int(bt)), zp=float(_qparams(out)[1]))
+            attrs.update(pad=(int(l), int(r), int(t), int(bt)))
         elif op.opcode == "RESIZE_NEAREST_NEIGHBOR":
             if op.options.get("align_corners") or op.options.get("half_pixel_centers"):
                 raise InputError(m.path, f"op {op.index}: only plain nearest resizing is supported")
@@ -187,79 +213,78 @@ class TFLiteQuantizedGraph(torch.nn.Module):
                 raise InputError(m.path, f"op {op.index}: ADD of a constant is not supported")
             (s1, z1), (s2, z2), (sy, zy) = _qparams(a), _qparams(c), _qparams(out)
             act = op.options.get("fused_activation_function", "NONE")
-            attrs.update(s1=s1, z1=z1, s2=s2, z2=z2, sy=sy, zy=zy,
-                         clamp=_act_range(act, out) if self.quantized else _real_act(act))
+            attrs.update(s1=s1, s2=s2, sy=sy, zy=zy,
+                         clamp=_centre(_act_range(act, out), zy) if self.quantized else _real_act(act))
         elif op.opcode in ("QUANTIZE", "DEQUANTIZE"):
             (si, zi), (so, zo) = _qparams(m.tensors[op.inputs[0]]), _qparams(out)
             if op.opcode == "DEQUANTIZE" or out.dtype in ("float32", "float16"):
                 so, zo = 1.0, 0
             lo, hi = _int_range(out.dtype) if out.dtype not in ("float32", "float16") else (-math.inf, math.inf)
-            attrs.update(si=si, zi=zi, so=so, zo=zo, clamp=(float(lo), float(hi)))
+            attrs.update(si=si, so=so, zo=zo, clamp=(float(lo), float(hi)))
         elif op.opcode in ("RELU", "RELU6"):
-            attrs.update(clamp=_act_range(op.opcode, out) if self.quantized else _real_act(op.opcode))
+            attrs.update(clamp=_centre(_act_range(op.opcode, out), _qparams(out)[1]) if self.quantized
+                         else _real_act(op.opcode))
         return _Step(op.opcode, tuple(op.inputs), op.outputs[0], attrs)
 
     # -- execution ------------------------------------------------------------------------------
     def _conv(self, x: torch.Tensor, a: dict) -> torch.Tensor:
+        """Quantised mode: ``x`` holds centred values ``q - zp`` (so zero padding is zero-point padding)."""
         w = getattr(self, a["w"])
-        if self.quantized:
-            x = x - a["zx"]  # pad below with 0 == pad with the zero point
         if a["same"]:
             ph = _same_pad(x.shape[-2], a["k"][0], a["stride"][0], a["dilation"][0])
             pw = _same_pad(x.shape[-1], a["k"][1], a["stride"][1], a["dilation"][1])
             x = F.pad(x, (pw[0], pw[1], ph[0], ph[1]))
+        args = (a["stride"], a["padding"], a["dilation"], a["groups"])
         if not self.quantized:
-            y = F.conv2d(x, w, getattr(self, a["b"]), a["stride"], 0, a["dilation"], a["groups"])
-            return y.clamp(*a["clamp"])
+            return F.conv2d(x, w, getattr(self, a["b"]), *args).clamp_(*a["clamp"])
         exact64 = x.device.type in ("cpu", "cuda")
         if exact64 and (a["conv64"] or x.device.type == "cuda"):
             # float32 would not be exact (accumulator bound >= 2^24, or cuDNN's TF32 / Winograd / FFT
             # algorithms): accumulate in float64
-            acc = F.conv2d(x.double(), w.double(), None, a["stride"], 0, a["dilation"], a["groups"])
+            acc = F.conv2d(x.double(), w.double(), None, *args)
             acc = (acc + getattr(self, a["b64"])).float()  # int32 -> float32 conversion
         elif exact64 and a["bias64"]:
             # exact float32 convolution, huge bias (some channels of FastDepth have |q_bias| ~ 2^30):
             # add it in float64 and round once, as int32 accumulation + float conversion does
-            acc = F.conv2d(x, w, None, a["stride"], 0, a["dilation"], a["groups"])
+            acc = F.conv2d(x, w, None, *args)
             acc = (acc.double() + getattr(self, a["b64"])).float()
         else:
-            acc = F.conv2d(x, w, getattr(self, a["b"]).view(-1), a["stride"], 0, a["dilation"], a["groups"])
-        # round half to even (XNNPACK's magic-bias rounding), then clamp to the activation range
-        return (torch.round(acc * getattr(self, a["mult"])) + a["zy"]).clamp(*a["clamp"])
+            acc = F.conv2d(x, w, getattr(self, a["b"]).view(-1), *args)
+        # round half to even (XNNPACK's magic-bias rounding), clamp to the activation range (centred)
+        return acc.mul_(getattr(self, a["mult"])).round_().clamp_(*a["clamp"])
 
     def forward(self, x_bchw: torch.Tensor) -> torch.Tensor:
-        vals: dict[int, torch.Tensor] = {self.input_index: x_bchw.float()}
-        if not self.quantized:  # real-valued graph: dequantise the input once
-            s, zp = self.input_quant
-            vals[self.input_index] = (vals[self.input_index] - zp) * s
+        s_in, zp_in = self.input_quant
+        x = x_bchw.float()
+        # quantised mode carries centred values q - zp; float mode carries real values
+        vals: dict[int, torch.Tensor] = {self.input_index: (x - zp_in) * (1.0 if self.quantized else s_in)}
         for st in self.steps:
             a = st.attrs
             x = vals[st.inputs[0]]
             if st.op in ("CONV_2D", "DEPTHWISE_CONV_2D"):
                 y = self._conv(x, a)
             elif st.op == "PAD":
-                y = F.pad(x, a["pad"], value=a["zp"] if self.quantized else 0.0)
+                y = F.pad(x, a["pad"], value=0.0)
             elif st.op == "RESIZE_NEAREST_NEIGHBOR":
                 y = F.interpolate(x, size=a["size"], mode="nearest")
             elif st.op == "ADD":
                 x2 = vals[st.inputs[1]]
                 if self.quantized:
-                    real = (x - a["z1"]) * a["s1"] + (x2 - a["z2"]) * a["s2"]
-                    y = _round_half_up(real / a["sy"] + a["zy"]).clamp(*a["clamp"])
+                    real = x * a["s1"] + x2 * a["s2"]
+                    y = _round_half_up(real / a["sy"] + a["zy"]).sub_(a["zy"]).clamp_(*a["clamp"])
                 else:
                     y = (x + x2).clamp(*a["clamp"])
             elif st.op in ("QUANTIZE", "DEQUANTIZE"):
                 if self.quantized:
-                    real = (x - a["zi"]) * a["si"]
-                    y = real / a["so"] + a["zo"]
-                    y = (_round_half_up(y) if math.isfinite(a["clamp"][0]) else y).clamp(*a["clamp"])
+                    q = x * a["si"] / a["so"] + a["zo"]
+                    if math.isfinite(a["clamp"][0]):
+                        q = _round_half_up(q).clamp_(*a["clamp"])
+                    y = q - a["zo"]
                 else:
                     y = x
             else:  # RELU, RELU6
                 y = x.clamp(*a["clamp"])
             vals[st.output] = y
+        s_out, zp_out = self.output_quant
         y = vals[self.output_index]
-        if not self.quantized:  # back to the output's stored representation
-            s, zp = self.output_quant
-            y = y / s + zp
-        return y
+        return y + zp_out if self.quantized else y / s_out + zp_out
