@@ -1,8 +1,10 @@
 """Benchmark of the synthetic generator: frames per second, rendering alone and rendering + writing.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_synth.py [--frames 150] [--scenes 3] [--size 256x192]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_synth.py [--frames 150] [--scenes 4] [--size 256x192]
 
-Prints a table. Target: >= 20 frames/s written at 256x192 on one core of the 2-core dev machine.
+Prints a table with frames/s by wall clock and by this process's CPU time (the CPU-time figure is
+what an idle core would give; on a shared, oversubscribed machine the wall figure is lower).
+Target: >= 20 frames/s written at 256x192 on one core of the 2-core dev machine.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=150)
-    ap.add_argument("--scenes", type=int, default=3)
+    ap.add_argument("--scenes", type=int, default=4)
     ap.add_argument("--size", default="256x192")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
@@ -28,27 +30,32 @@ def main() -> None:
 
     cfg = SynthConfig(width=w, height=h, frames=a.frames)
     rows = []
+    load0 = os.getloadavg()[0]
     for i in range(a.scenes):
-        t0 = time.perf_counter()
+        w0, c0 = time.perf_counter(), time.process_time()
         seq = make_sequence(a.seed, i, cfg)
-        t_setup = time.perf_counter() - t0
-        t0 = time.perf_counter()
+        setup = (time.perf_counter() - w0, time.process_time() - c0)
+        w0, c0 = time.perf_counter(), time.process_time()
         for k in range(len(seq)):
             seq.render(k)
-        t_render = time.perf_counter() - t0
+        render = (time.perf_counter() - w0, time.process_time() - c0)
         with tempfile.TemporaryDirectory() as d:
-            t0 = time.perf_counter()
+            seq = make_sequence(a.seed, i, cfg)  # fresh caches: the written run includes set-up
+            w0, c0 = time.perf_counter(), time.process_time()
             write_sequence(seq, d)
-            t_write = time.perf_counter() - t0
-        rows.append((seq.name, len(seq.scene.primitives), seq.mode, t_setup, len(seq) / t_render, len(seq) / (t_write + t_setup)))
-    print(f"synthetic generator, {w}x{h}, {a.frames} frames per scene, 1 thread (load avg {os.getloadavg()[0]:.2f})")
-    print(f"{'scene':<12}{'prims':>6}{'mode':>7}{'setup s':>9}{'render fps':>12}{'written fps':>13}")
-    for r in rows:
-        print(f"{r[0]:<12}{r[1]:>6}{r[2]:>7}{r[3]:>9.2f}{r[4]:>12.1f}{r[5]:>13.1f}")
-    n = len(rows)
-    tot_render = sum(a.frames / r[4] for r in rows)
-    tot_written = sum(a.frames / r[5] for r in rows)
-    print(f"{'all':<12}{'':>6}{'':>7}{'':>9}{n * a.frames / tot_render:>12.1f}{n * a.frames / tot_written:>13.1f}")
+            written = (time.perf_counter() - w0 + setup[0], time.process_time() - c0 + setup[1])
+        rows.append((seq.name, len(seq.scene.primitives), seq.mode, setup, render, written))
+    load1 = os.getloadavg()[0]
+    n = a.frames
+    print(f"synthetic generator, {w}x{h}, {n} frames per scene, 1 thread; load average {load0:.2f} -> {load1:.2f} "
+          f"on {os.cpu_count()} cores")
+    print(f"{'scene':<12}{'prims':>6}{'mode':>7}{'setup s':>9}{'render fps':>12}{'(cpu)':>8}{'written fps':>13}{'(cpu)':>8}")
+    for name, prims, mode, s, r, wr in rows:
+        print(f"{name:<12}{prims:>6}{mode:>7}{s[0]:>9.2f}{n / r[0]:>12.1f}{n / r[1]:>8.1f}{n / wr[0]:>13.1f}{n / wr[1]:>8.1f}")
+    tot = len(rows) * n
+    sr = [sum(r[4][j] for r in rows) for j in (0, 1)]
+    sw = [sum(r[5][j] for r in rows) for j in (0, 1)]
+    print(f"{'all':<12}{'':>6}{'':>7}{'':>9}{tot / sr[0]:>12.1f}{tot / sr[1]:>8.1f}{tot / sw[0]:>13.1f}{tot / sw[1]:>8.1f}")
 
 
 if __name__ == "__main__":

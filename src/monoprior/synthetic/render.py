@@ -123,6 +123,8 @@ class Renderer:
         self.cfg = cfg or RenderConfig()
         self._mips: dict[int, _Mips] = {}
         self._corners = [p.corners() for p in scene.primitives]
+        self._rays_key = None
+        self._rays = None
 
     def _mip(self, m: int) -> _Mips:
         if m not in self._mips:
@@ -136,9 +138,12 @@ class Renderer:
         T = np.asarray(world_T_cam, dtype=np.float64)
         R, o = T[:3, :3], T[:3, 3]
         cam_T_world = np.linalg.inv(T)
-        rays_cam = camera_ray_grid(K, width, height)  # (H, W, 3), z = 1
-        rx = rays_cam[..., 0].astype(np.float32)
-        ry = rays_cam[..., 1].astype(np.float32)
+        key = (K.tobytes(), width, height)
+        if self._rays_key != key:
+            rays_cam = camera_ray_grid(K, width, height)  # (H, W, 3), z = 1
+            self._rays = (rays_cam[..., 0].astype(np.float32), rays_cam[..., 1].astype(np.float32))
+            self._rays_key = key
+        rx, ry = self._rays
         R32 = R.astype(np.float32)
         d = np.stack([R32[j, 0] * rx + R32[j, 1] * ry + R32[j, 2] for j in range(3)])  # (3, H, W) world dirs
         tbest = np.full((height, width), np.inf, dtype=np.float32)
@@ -217,7 +222,7 @@ class Renderer:
 
         # normals in the camera frame (R^T n), facing the camera
         nc = [R32[0, j] * nx + R32[1, j] * ny + R32[2, j] * nz for j in range(3)]
-        sign = np.where(nc[0] * rx + nc[1] * ry + nc[2] > 0, np.float32(-1.0), np.float32(1.0))
+        sign = np.where(nc[0] * rx + nc[1] * ry + nc[2] > 0, np.float32(-1.0), np.float32(1.0))  # ray = (rx, ry, 1)
         normals = np.stack([c * sign for c in nc], -1)
         depth = np.where(valid, tbest, np.float32(np.nan))
 
