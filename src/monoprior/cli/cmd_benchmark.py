@@ -96,7 +96,7 @@ def run(args) -> int:
     print(f"  prior               {lat['prior'] * 1000:8.1f} ms")
     print(f"  cost volume+fusion  {lat['cost_volume_fusion'] * 1000:8.1f} ms")
     print(f"  rest                {lat['rest'] * 1000:8.1f} ms")
-    print(f"  total               {lat['total'] * 1000:8.1f} ms per keyframe")
+    print(f"  total               {lat['total'] * 1000:8.1f} ms per keyframe (process CPU time {res['cpu_time_s'] * 1000:.1f} ms)")
     print("  sections: " + ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in res["sections_s"].items() if v))
     print(f"  peak memory         {res['peak_memory_mb']:8.0f} MB ({res['peak_memory_kind']})")
     sys.stdout.flush()

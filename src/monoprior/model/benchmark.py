@@ -143,6 +143,7 @@ def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: in
     def one():
         t = {}
         sync()
+        c0 = time.process_time()
         t0 = time.perf_counter()
         if prior_fn is not None:
             prior_fn(batch["image_b3hw"], batch["K_b44"])
@@ -154,6 +155,7 @@ def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: in
         t["prior"] = t1 - t0
         t["model"] = t2 - t1
         t["total"] = t2 - t0
+        t["cpu"] = time.process_time() - c0
         return t
 
     runs = []
@@ -196,6 +198,9 @@ def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: in
             "total": med("total"),
         },
         "sections_s": sections,
+        # process CPU seconds per keyframe (all threads): with one thread, close to the idle wall time
+        # even on a loaded machine
+        "cpu_time_s": med("cpu"),
         "peak_memory_mb": peak_mb,
         "peak_memory_kind": "RSS increase over the process before building the model (weights + activations)"
         if device.type == "cpu"
