@@ -49,17 +49,18 @@ def main(argv=None) -> int:
     print(f"device {args.device}, {args.threads} threads, median of {args.repeats}; load average before {load0[0]:.2f}, after {load1[0]:.2f}")
     print(f"prior: {next((r['prior'] for r in rows if r['ablation'] != 'base'), 'none')}")
     print()
-    print("| config | ablation | prior s | cost volume + fusion s | rest s | total s | total / base | model / base | peak MB |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| config | ablation | prior s | cost volume + fusion s | rest s | total s | CPU s | total / base | model / base | peak MB |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         lat = r["latency_s"]
         b = base.get(r["config"])
         ratio = f"{lat['total'] / b['total']:.2f}" if b else "-"
         mratio = f"{lat['model'] / b['model']:.2f}" if b else "-"
         print(f"| {r['config']} {r['image_size'][0]}x{r['image_size'][1]} D{r['num_depth_planes']} | {r['ablation']} | {lat['prior']:.3f} | "
-              f"{lat['cost_volume_fusion']:.3f} | {lat['rest']:.3f} | {lat['total']:.3f} | {ratio} | {mratio} | {r['peak_memory_mb']:.0f} |")
+              f"{lat['cost_volume_fusion']:.3f} | {lat['rest']:.3f} | {lat['total']:.3f} | {r['cpu_time_s']:.3f} | {ratio} | {mratio} | {r['peak_memory_mb']:.0f} |")
     print()
     print("targets: lite FMV total <= 0.35 s; FMV / base <= 1.25; paper peak memory <= 3072 MB")
+    print("total / base includes the prior (base has none); model / base compares the networks alone. CPU s: process CPU time")
     if args.json_out:
         with open(args.json_out, "w") as f:
             json.dump({"load_before": load0, "load_after": load1, "rows": rows}, f, indent=2)
