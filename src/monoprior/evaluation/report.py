@@ -74,14 +74,16 @@ def render_mesh_view(mesh, size: tuple[int, int] = (480, 360), num_points: int =
     vc = getattr(mesh.visual, "vertex_colors", None)
     if vc is not None and len(vc) == len(mesh.vertices) and getattr(mesh.visual, "kind", None) == "vertex":
         colors = vc[mesh.faces[fidx]].astype(np.float64).mean(1)[:, :3] / 255.0
-    centre = mesh.bounds.mean(0)
-    radius = float(np.linalg.norm(mesh.extents)) / 2 + 1e-6
+    # frame the bulk of the surface (robust to stray fragments far away)
+    lo, hi = np.percentile(pts, 1, axis=0), np.percentile(pts, 99, axis=0)
+    centre = (lo + hi) / 2
+    radius = float(np.percentile(np.linalg.norm(pts - centre, axis=1), 97)) + 1e-6
     # camera: in front (-z of the scene, OpenCV world is arbitrary) and above, looking at the centre
     up_world = np.array([0.0, -1.0, 0.0])  # OpenCV-style worlds usually have y down
     if mesh.extents[1] > 1.5 * max(mesh.extents[0], mesh.extents[2]):
         up_world = np.array([0.0, 0.0, 1.0])
     eye_dir = np.array([0.5, 0.0, -1.0]) + 0.9 * up_world
-    eye = centre + eye_dir / np.linalg.norm(eye_dir) * radius * 2.2
+    eye = centre + eye_dir / np.linalg.norm(eye_dir) * radius * 2.05
     fwd = centre - eye
     fwd /= np.linalg.norm(fwd)
     right = np.cross(fwd, up_world)
@@ -91,21 +93,29 @@ def render_mesh_view(mesh, size: tuple[int, int] = (480, 360), num_points: int =
     pc = (pts - eye) @ R.T
     z = pc[:, 2]
     ok = z > 1e-3
+    # back-face culling ("dollhouse" view: walls whose inside faces away from the viewer vanish); the
+    # fusion orients faces towards free space. Skipped when it would remove most of the mesh.
+    facing = np.einsum("ij,ij->i", normals, pts - eye) < 0
+    if facing[ok].mean() > 0.2:
+        ok &= facing
     f = 0.5 * w / math.tan(math.radians(30))
     u = np.round(f * pc[:, 0] / np.maximum(z, 1e-6) + (w - 1) / 2).astype(np.int64)
     v = np.round(f * pc[:, 1] / np.maximum(z, 1e-6) + (h - 1) / 2).astype(np.int64)
-    ok &= (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    ok &= (u >= 0) & (u < w - 1) & (v >= 0) & (v < h - 1)
     u, v, z, normals = u[ok], v[ok], z[ok], normals[ok]
     if colors is not None:
         colors = colors[ok]
-    order = np.argsort(-z)  # far first, near overwrites
-    u, v, z, normals = u[order], v[order], z[order], normals[order]
     light = -fwd + 0.5 * (-up_world)
     light /= np.linalg.norm(light)
     shade = 0.25 + 0.75 * np.abs(normals @ light)
-    base = np.full((len(u), 3), 0.85) if colors is None else colors[order]
-    rgb = np.clip(base * shade[:, None], 0, 1)
-    img[v, u] = (rgb * 255).astype(np.uint8)
+    base = np.full((len(u), 3), 0.85) if colors is None else colors
+    rgb = (np.clip(base * shade[:, None], 0, 1) * 255).astype(np.uint8)
+    # 2x2 splats close the gaps between samples; sorted far to near so the nearest point wins
+    offs = ((0, 0), (1, 0), (0, 1), (1, 1))
+    uu = np.concatenate([u + du for du, _ in offs])
+    vv = np.concatenate([v + dv for _, dv in offs])
+    order = np.argsort(-np.tile(z, len(offs)), kind="stable")
+    img[vv[order], uu[order]] = np.tile(rgb, (len(offs), 1))[order]
     return img
 
 
@@ -144,7 +154,8 @@ _CSS = """
 body{font-family:system-ui,sans-serif;margin:20px;background:#fafafa;color:#222}
 table{border-collapse:collapse;margin:8px 0}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}
 th{background:#eee}td:first-child,th:first-child{text-align:left}
-.frames td{text-align:center;vertical-align:top}.frames img{display:block;width:200px}
+.frames td{text-align:center;vertical-align:top;padding:2px}.frames img{display:block;width:170px;image-rendering:pixelated}
+.info td{text-align:left}
 .cap{font-size:12px;color:#555}
 .warn{background:#fff3cd;border:1px solid #e0b000;padding:8px 12px;margin:8px 0;font-weight:bold}
 .bar{display:inline-block;height:10px;background:#4a7fd0}
@@ -164,13 +175,17 @@ def render_html(report: Report) -> str:
     for w in report.warnings:
         parts.append(f"<div class='warn'>{e(w)}</div>")
     if report.info:
-        parts.append("<table>" + "".join(f"<tr><td>{e(k)}</td><td>{e(str(v))}</td></tr>" for k, v in report.info.items()) + "</table>")
+        parts.append("<table class='info'>" + "".join(f"<tr><td>{e(k)}</td><td>{e(str(v))}</td></tr>" for k, v in report.info.items()) + "</table>")
     if report.metrics:
         cols = list(dict.fromkeys(k for row in report.metrics.values() for k in row))
-        parts.append("<h2>Depth metrics</h2><table id='metrics'><tr><th></th>" + "".join(f"<th>{e(c)}</th>" for c in cols) + "</tr>")
+        from .tables import DEPTH_COLUMNS
+
+        heads = [DEPTH_COLUMNS[c][0] if c in DEPTH_COLUMNS else c for c in cols]
+        parts.append("<h2>Depth metrics (frame average)</h2><table id='metrics'><tr><th></th>" + "".join(f"<th>{e(h)}</th>" for h in heads) + "</tr>")
         for name, row in report.metrics.items():
             parts.append(f"<tr><td>{e(name)}</td>" + "".join(f"<td>{_fmt(row.get(c, ''))}</td>" for c in cols) + "</tr>")
-        parts.append("</table>")
+        parts.append("</table><p class='cap'>SimpleRecon protocol: nearest upsampling to GT resolution, 0.5 m &lt; GT &lt; 10 m, "
+                     "per-frame metrics averaged over frames; δ in %; both rows on the same pixels.</p>")
     if report.timings:
         total = sum(report.timings.values())
         parts.append("<h2>Timing per predicted frame</h2><table id='timings'><tr><th>stage</th><th>seconds</th><th>share</th><th></th></tr>")

@@ -1,0 +1,86 @@
+"""The HTML run report: colour maps, mesh render, self-contained HTML, and a real headless browser."""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from monoprior.evaluation.report import Report, ReportFrame, colorize_depth, render_html, render_mesh_view, turbo, write_report
+
+
+def test_turbo_endpoints_and_depth_colours():
+    lo, mid, hi = turbo(np.array([0.1, 0.5, 0.9])).astype(int)
+    assert lo[2] > lo[0] + 100 and hi[0] > hi[2] + 100  # near blue, far red
+    assert mid[1] > 200  # turbo's middle is green-yellow
+    d = np.array([[1.0, 2.0], [np.nan, 0.0]], np.float32)
+    c = colorize_depth(d, 1.0, 2.0)
+    assert (c[1] == 0).all() and not (c[0, 0] == c[0, 1]).all()
+
+
+def test_mesh_render_shows_the_mesh():
+    import trimesh
+
+    img = render_mesh_view(trimesh.creation.box(extents=(2.0, 1.0, 1.5)), size=(160, 120), num_points=20000)
+    assert img.shape == (120, 160, 3)
+    fg = (img != 40).any(-1)
+    assert 0.05 < fg.mean() < 0.95  # the box covers part of the view
+    assert len(np.unique(img[fg].reshape(-1, 3), axis=0)) >= 3  # shaded faces differ
+    assert (render_mesh_view(None, size=(32, 24)) == 40).all()
+
+
+def _report(n=4):
+    rng = np.random.default_rng(0)
+    h, w = 96, 128
+    yy, xx = np.mgrid[0:h, 0:w]
+    frames = []
+    for k in range(n):
+        color = np.stack([(xx * 2 + k * 20) % 256, (yy * 2) % 256, (xx + yy) % 256], -1).astype(np.uint8)
+        gt = (1.0 + 2.0 * xx / w + 0.3 * k).astype(np.float32)
+        gt[:10, :10] = np.nan
+        frames.append(ReportFrame(f"frame<{k}>", color, pred=gt * (1 + 0.05 * rng.standard_normal(gt.shape)).astype(np.float32),
+                                  prior=gt * 1.2, gt=gt))
+    import trimesh
+
+    return Report(title="test <report>", frames=frames,
+                  metrics={"prediction": {"abs_rel": 0.05, "delta_125": 97.0}, "prior": {"abs_rel": 0.2, "delta_125": 60.0}},
+                  timings={"model": 0.5, "prior": 0.1}, sub_timings={"cost_volume": 0.2}, info={"frames": "4"},
+                  warnings=["untrained weights"], mesh_metrics={"acc": 0.02, "comp": 0.03, "chamfer": 0.025, "precision": 0.9,
+                                                                "recall": 0.8, "fscore": 0.85, "threshold": 0.05},
+                  mesh_image=render_mesh_view(trimesh.creation.icosphere(3), size=(240, 180), num_points=30000))
+
+
+def test_html_is_self_contained_and_escaped():
+    html = render_html(_report())
+    assert "test &lt;report&gt;" in html and "frame&lt;0&gt;" in html and "<report>" not in html
+    srcs = re.findall(r"src='([^']*)'", html)
+    assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)  # nothing external
+    assert len(srcs) == 1 + 4 * 6  # mesh + per frame colour, prior, pred, GT, two error maps
+    assert "AbsRel" in html and "Chamfer" in html and "untrained weights" in html
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed")
+def test_report_renders_in_headless_chromium(tmp_path):
+    page = tmp_path / "report.html"
+    write_report(page, _report())
+    shot = tmp_path / "shot.png"
+    r = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
+                        f"--user-data-dir={tmp_path / 'profile'}", f"--screenshot={shot}", "--window-size=1400,2000",
+                        page.as_uri()], capture_output=True, timeout=90)
+    assert shot.is_file(), r.stderr.decode(errors="replace")[-2000:]
+    img = np.asarray(Image.open(shot).convert("RGB"))
+    assert img.shape[:2] == (2000, 1400)
+    colours = np.unique(img.reshape(-1, 3), axis=0)
+    assert len(colours) > 2000, len(colours)  # thumbnails and the mesh render, not a blank page
+    # the frames table (lower part) holds the thumbnails: strongly non-uniform and colourful
+    lower = img[1100:].reshape(-1, 3).astype(np.float64)
+    assert lower.std(0).min() > 20
+    sat = lower.max(1) - lower.min(1)
+    assert (sat > 100).mean() > 0.05  # turbo-coloured depth maps are visible
