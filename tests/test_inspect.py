@@ -115,3 +115,21 @@ def test_inspect_text_and_no_depth(tmp_path, capsys):
         assert main(["inspect", str(tmp_path / "proj"), "--check"]) == 0
     out = capsys.readouterr().out
     assert "format      colmap" in out and "scale ARBITRARY" in out and "not possible (no depth)" in out
+
+
+def test_inspect_survives_invalid_and_unreadable_depth(tmp_path, capsys):
+    from test_readers_helpers import write_dvmvs
+
+    root = tmp_path / "s"
+    write_dvmvs(root, n=4)
+    from PIL import Image
+
+    for i in range(4):
+        Image.fromarray(np.zeros((60, 80), np.uint16)).save(root / "depth" / f"{i:06d}.png")  # all invalid
+    (root / "depth" / "000003.png").write_bytes(b"garbage")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["inspect", str(root), "--check"]) == 0
+    out = capsys.readouterr().out
+    assert "valid 0.0%" in out and "no valid depth" in out and "unreadable depth" in out and "000003.png" in out
+    assert "cannot check: no valid depth" in out

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..geometry.camera import scale_intrinsics
 from ..geometry.poses import GL_TO_CV_44
+from .errors import InputError
 from .images import image_size
 from .sequence import PosedSequence
 
@@ -162,11 +163,15 @@ def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: lis
     def depth(i):
         if i not in cache:
             r = seq.records[i]
-            d = seq.load_depth(r)
-            cache[i] = (d, _depth_K(r, d.shape))
+            try:
+                d = seq.load_depth(r)
+                cache[i] = (d, _depth_K(r, d.shape))
+            except InputError:
+                cache[i] = None  # an unreadable depth map drops its pairs
         return cache[i]
 
-    pairs = [(i, j) for i, j in pairs if seq.records[i].depth_path is not None and seq.records[j].depth_path is not None]
+    pairs = [(i, j) for i, j in pairs if seq.records[i].depth_path is not None and seq.records[j].depth_path is not None
+             and depth(i) is not None and depth(j) is not None]
     if not pairs:
         return None
     points = {(i, s): backproject_sampled(*depth(i), s) for i, _ in pairs for s in (step, 2 * step)}
@@ -205,8 +210,9 @@ def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: lis
 
     best = min(CONVENTIONS, key=score)
     if not math.isfinite(score(best)):
-        return CheckResult(pairs, medians, overlap, best, 1.0, None, depth_med,
-                           "cannot check: the frame pairs do not overlap under any pose convention", False, pair_medians)
+        why = ("no valid depth in the chosen frames" if valid_depths.size == 0
+               else "the frame pairs do not overlap under any pose convention")
+        return CheckResult(pairs, medians, overlap, best, 1.0, None, depth_med, f"cannot check: {why}", False, pair_medians)
     # translation scale: coarse log grid, then refine around the best
     fn = CONVENTIONS[best][0]
     grid = 10.0 ** np.linspace(-3, 3, 25)
@@ -270,19 +276,25 @@ def summarize(seq: PosedSequence, depth_samples: int = 5) -> dict:
         pick = [drecs[i] for i in sorted({int(round(x)) for x in np.linspace(0, len(drecs) - 1, min(depth_samples, len(drecs)))})]
         fracs, vals = [], []
         dsize = None
+        unreadable = 0
         for r in pick:
-            d = seq.load_depth(r)
+            try:
+                d = seq.load_depth(r)
+            except InputError as e:
+                unreadable += 1
+                out["notes"].append(f"unreadable depth: {e}")
+                continue
             dsize = (d.shape[1], d.shape[0])
             m = np.isfinite(d)
             fracs.append(float(m.mean()))
             vals.append(d[m][:: max(1, m.sum() // 20000)])
         v = np.concatenate(vals) if vals else np.zeros(0)
         out.update({
-            "depth_width": dsize[0], "depth_height": dsize[1],
+            "depth_width": dsize[0] if dsize else None, "depth_height": dsize[1] if dsize else None,
             "depth_scale": first.depth_scale,
             "depth_units": _units(first.depth_scale, first.depth_path),
-            "depth_valid_fraction": float(np.mean(fracs)),
-            "depth_sampled_frames": len(pick),
+            "depth_valid_fraction": float(np.mean(fracs)) if fracs else 0.0,
+            "depth_sampled_frames": len(pick) - unreadable,
             "depth_median_m": float(np.median(v)) if v.size else None,
             "depth_p05_m": float(np.percentile(v, 5)) if v.size else None,
             "depth_p95_m": float(np.percentile(v, 95)) if v.size else None,
@@ -315,9 +327,10 @@ def format_report(info: dict) -> str:
     if info.get("K_depth") is not None:
         L.append("K_depth     " + _kstr(info["K_depth"]))
     if info.get("has_depth"):
+        stats = (f", median {info['depth_median_m']:.3f} m, 5-95% {info['depth_p05_m']:.3f}-{info['depth_p95_m']:.3f} m"
+                 if info.get("depth_median_m") is not None else ", no valid depth in the sampled frames")
         L.append(f"depth       {info['depth_width']}x{info['depth_height']}, {info['depth_units']}, "
-                 f"valid {100 * info['depth_valid_fraction']:.1f}% (over {info['depth_sampled_frames']} sampled frames), "
-                 f"median {info['depth_median_m']:.3f} m, 5-95% {info['depth_p05_m']:.3f}-{info['depth_p95_m']:.3f} m")
+                 f"valid {100 * info['depth_valid_fraction']:.1f}% (over {info['depth_sampled_frames']} sampled frames){stats}")
     else:
         L.append("depth       none")
     ex = info["trajectory_extent_m"]
