@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..paths import escapes
 from ..sequence import FrameRecord, frame_id_from_path
 from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, read_text, resolve_K
 from .tum import associate, read_trajectory
@@ -69,6 +70,9 @@ def read(path: Path, opts: ReaderOptions):
     recs = []
     for (t, rel, drel), pi in zip(assoc, idx):
         fid = frame_id_from_path(rel)
+        if not opts.allow_outside and (escapes(rel) or (drel is not None and escapes(drel))):
+            skips.add(fid, "file path leaves the sequence folder (allow_outside=True permits it)", root / "associations.txt")
+            continue
         if pi < 0 or poses[pi] is None:
             skips.add(fid, "no ground-truth pose", gt)
             continue

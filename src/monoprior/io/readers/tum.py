@@ -17,6 +17,7 @@ import numpy as np
 
 from ...geometry.poses import pose_from_tq_np
 from ..errors import InputError
+from ..paths import escapes
 from ..sequence import FrameRecord, frame_id_from_path
 from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, numeric_rows, read_text
 
@@ -116,6 +117,9 @@ def read(path: Path, opts: ReaderOptions):
     recs = []
     for (t, rel), pi, di in zip(rgb, pose_idx, depth_idx):
         fid = frame_id_from_path(rel)
+        if escapes(rel) and not opts.allow_outside or (depth and di >= 0 and escapes(depth[di][1]) and not opts.allow_outside):
+            skips.add(fid, "file path leaves the sequence folder (allow_outside=True permits it)", root / "rgb.txt")
+            continue
         if pi < 0:
             skips.add(fid, f"no ground-truth pose within {opts.tolerance:g} s", root / "groundtruth.txt")
             continue
