@@ -131,8 +131,8 @@ def test_precomputed_roundtrip(tmp_path):
     assert float((out.depth_b1hw - depth).abs().max()) <= 0.0005 + 1e-6  # 1 mm quantisation
     assert not out.depth_b1hw[..., :5, :5].any()
     valid = out.depth_b1hw > 0
-    torch.testing.assert_close(out.normals_b3hw * valid, normals * valid, atol=1e-5, rtol=0)
-    torch.testing.assert_close(out.confidence_b2hw, conf, atol=1e-6, rtol=0)
+    assert float((out.normals_b3hw * valid - normals * valid).abs().max()) < 1e-5
+    assert float((out.confidence_b2hw - conf).abs().max()) < 1e-6
     # at another image resolution: nearest depth, same plane normal
     out2 = prior.predict(torch.rand(1, 3, 30, 40), _K(30, 40, f=0.45 * 80), frame_ids=["frame-000007"])
     assert out2.depth_b1hw.shape == (1, 1, 30, 40)
@@ -242,3 +242,18 @@ def test_cache_concurrent_writers(tmp_path):
             t.join()
     assert not errors
     assert not list(cache.path("s", "f", prior, (64, 64), K[0]).parent.glob(".tmp-*"))
+
+
+def test_file_digest(tmp_path):
+    from monoprior.priors import file_digest
+
+    d = tmp_path / "w"
+    d.mkdir()
+    (d / "a.bin").write_bytes(b"1234")
+    first = file_digest(d)
+    assert first == file_digest(d) and len(first) == 16
+    (d / "a.bin").write_bytes(b"1235")
+    assert file_digest(d) != first
+    assert file_digest(d / "a.bin") != file_digest(d)
+    with pytest.raises(InputError):
+        file_digest(tmp_path / "missing")

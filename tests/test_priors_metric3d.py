@@ -144,15 +144,15 @@ def test_postprocessing_with_standin(hw):
     assert float(err.mean()) < 1e-3
     # canonical-focal scaling: a constant canonical depth comes back as c * fx * s / 1000
     ratio = (out.depth_b1hw / canonical).flatten(1).median(1).values
-    torch.testing.assert_close(ratio, K[:, 0, 0] * s / 1000.0, rtol=2e-3, atol=0)
+    assert float((ratio / (K[:, 0, 0] * s / 1000.0) - 1).abs().max()) < 2e-3
     # confidence channels: tanh(conf), log(kappa)
-    torch.testing.assert_close(out.confidence_b2hw[:, 0], torch.full((b, h, w), math.tanh(0.5)), atol=1e-5, rtol=0)
+    assert float((out.confidence_b2hw[:, 0] - math.tanh(0.5)).abs().max()) < 1e-5
     kappa = 2.0 + torch.sigmoid((img[:, 1] * 255.0 - PAD_MEAN[1]) / PAD_STD[1])
     assert float((out.confidence_b2hw[:, 1] - torch.log(kappa)).abs().max()) < 2e-3
     # normals: unit, the stand-in's camera-facing vector, facing the camera
     n_ref = torch.tensor([0.2, -0.3, -1.0])
     n_ref = n_ref / n_ref.norm()
-    torch.testing.assert_close(out.normals_b3hw, n_ref.view(1, 3, 1, 1).expand(b, 3, h, w), atol=1e-5, rtol=0)
+    assert float((out.normals_b3hw - n_ref.view(1, 3, 1, 1)).abs().max()) < 1e-5
     rays = camera_rays(h, w, invert_intrinsics(K))
     assert ((out.normals_b3hw * rays).sum(1) < 0).float().mean() > 0.9
 

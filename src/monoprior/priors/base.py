@@ -62,20 +62,33 @@ def check_inputs(image_b3hw: torch.Tensor, K_b44: torch.Tensor) -> None:
         raise ValueError(f"K_b44 must be (B, 4, 4) matching the batch, got {tuple(K_b44.shape)}")
 
 
+_FULL_HASH_LIMIT = 64 << 20  # bytes; larger files are fingerprinted (size + first and last 4 MiB)
+
+
+def _hash_file(h, p: Path) -> None:
+    size = p.stat().st_size
+    h.update(str(size).encode())
+    with open(p, "rb") as f:
+        if size <= _FULL_HASH_LIMIT:
+            for chunk in iter(lambda: f.read(1 << 20), b""):
+                h.update(chunk)
+        else:
+            h.update(f.read(4 << 20))
+            f.seek(size - (4 << 20))
+            h.update(f.read(4 << 20))
+
+
 def file_digest(path: str | os.PathLike, length: int = 16) -> str:
-    """Short SHA-256 of a file or of a folder's files (names, sizes and contents)."""
+    """Short SHA-256 of a file, or of a folder's files (relative names and contents). Files above
+    64 MiB are fingerprinted by their size and first and last 4 MiB, so multi-GB checkpoints load fast."""
     path = Path(path)
     h = hashlib.sha256()
     if path.is_dir():
         for p in sorted(q for q in path.rglob("*") if q.is_file()):
             h.update(str(p.relative_to(path)).encode())
-            with open(p, "rb") as f:
-                for chunk in iter(lambda: f.read(1 << 20), b""):
-                    h.update(chunk)
+            _hash_file(h, p)
     elif path.is_file():
-        with open(path, "rb") as f:
-            for chunk in iter(lambda: f.read(1 << 20), b""):
-                h.update(chunk)
+        _hash_file(h, path)
     else:
         raise InputError(path, "weights not found")
     return h.hexdigest()[:length]
