@@ -242,3 +242,19 @@ def test_open3d_backend_agrees_with_torch(room_frames, monkeypatch):
             f.integrate(d, K, T)
         err[off] = float(np.median(room.distance(f.extract_mesh().vertices)))
     assert err[0.5] < 0.5 * err[0.0], err
+
+
+def test_chunked_meshing_equals_single_pass():
+    room, frames = box_room_sequence(12, 64, 48)
+    fuser = TSDFFuser(voxel_size=0.05, with_color=True)
+    for d, K, T in frames:
+        fuser.integrate(d, K, T, np.full(d.shape + (3,), 77, np.uint8))
+    whole = fuser.extract_mesh()
+    chunked = fuser.extract_mesh(max_chunk_voxels=20_000)  # forces several x slabs
+    assert len(whole.faces) > 500
+    assert len(chunked.faces) == len(whole.faces)
+    assert len(chunked.vertices) == len(whole.vertices)  # slab-face duplicates merged
+    from scipy.spatial import cKDTree
+
+    assert cKDTree(whole.vertices).query(chunked.vertices)[0].max() < 1e-5
+    assert (chunked.visual.vertex_colors[:, :3] == 77).all()

@@ -177,21 +177,24 @@ class TSDFFuser:
         """Unique linear keys of the blocks that the band [d - trunc, d + trunc] touches."""
         cfg = self.cfg
         s = max(1, int(cfg.alloc_stride))
-        d = depth_hw[::s, ::s]
-        h, w = d.shape
-        vv, uu = torch.meshgrid(
-            torch.arange(0, depth_hw.shape[0], s, device=self.device, dtype=torch.float32),
-            torch.arange(0, depth_hw.shape[1], s, device=self.device, dtype=torch.float32),
-            indexing="ij",
-        )
+        d_full = depth_hw[::s, ::s]
+        w_s = d_full.shape[1]
         trunc = cfg.trunc
-        ok = (d > 0) & (d < cfg.max_depth + trunc)
-        d, uu, vv = d[ok], uu[ok], vv[ok]
-        if d.numel() == 0:
+        sel = ((d_full > 0) & (d_full <= cfg.max_depth)).reshape(-1).nonzero().squeeze(1)
+        if sel.numel() == 0:
             return torch.empty(0, dtype=torch.int64, device=self.device)
+        d = torch.take(d_full, sel)
+        uu = (sel % w_s).to(torch.float32) * s
+        vv = torch.div(sel, w_s, rounding_mode="floor").to(torch.float32) * s
         fx, fy, cx, cy = K_33[0, 0], K_33[1, 1], K_33[0, 2], K_33[1, 2]
         rays_p3 = torch.stack([(uu - cx) / fx, (vv - cy) / fy, torch.ones_like(uu)], 1)
         dirs_p3 = rays_p3 @ world_T_cam_44[:3, :3].T  # world direction per unit of z-depth
+        # longest ray (per unit z-depth) is at an image corner
+        H, W = depth_hw.shape
+        fxf, fyf, cxf, cyf = float(fx), float(fy), float(cx), float(cy)
+        rx = max(abs(0 - cxf), abs(W - 1 - cxf)) / fxf
+        ry = max(abs(0 - cyf), abs(H - 1 - cyf)) / fyf
+        dir_len = math.sqrt(rx * rx + ry * ry + 1.0)
         vs = cfg.voxel_size
         # Samples along each pixel's band, ``step`` apart in z-depth. A voxel c in the band of the
         # pixel it projects to lies within R of some sample: half a (strided) pixel sideways
@@ -201,7 +204,6 @@ class TSDFFuser:
         step = 2 * trunc / (n_steps - 1)
         offs = torch.linspace(-trunc, trunc, n_steps, device=self.device)
         z_sp = (d[None, :] + offs[:, None]).clamp(min=1e-3)
-        dir_len = float(torch.sqrt((rays_p3 * rays_p3).sum(1)).max())
         lateral = cfg.max_depth * 0.5 * s * math.sqrt(1.0 / float(fx) ** 2 + 1.0 / float(fy) ** 2)
         R = (lateral + 0.5 * step * dir_len) / vs + 1e-3  # voxels
         inv_vs = 1.0 / vs
@@ -317,10 +319,12 @@ class TSDFFuser:
             self._color.index_copy_(0, rows, torch.where(valid[..., None], c_upd, c_old))
 
     # ------------------------------------------------------------------ extraction
-    def dense_grid(self, weight_threshold: float = 0.0):
+    def dense_grid(self, weight_threshold: float = 0.0, block_x_range: tuple[int, int] | None = None):
         """Dense copy of the allocated region: (tsdf, observed, colour or None, origin_voxel_index).
 
-        ``observed`` is ``weight > weight_threshold``; arrays are numpy, indexed [x, y, z].
+        ``observed`` is ``weight > weight_threshold``; arrays are numpy, indexed [x, y, z];
+        unallocated voxels read tsdf 1, unobserved. ``block_x_range=(bx0, bx1)`` restricts the copy
+        to blocks with x coordinate in [bx0, bx1] (the grid then starts at block bx0).
         """
         n = self._n
         if n == 0:
@@ -328,16 +332,25 @@ class TSDFFuser:
         bs = self.cfg.block_size
         coords = self.block_coords()
         lo = coords.min(0).values
-        ext = coords.max(0).values - lo + 1
+        hi = coords.max(0).values
+        rows = torch.arange(n, device=self.device)
+        if block_x_range is not None:
+            bx0, bx1 = int(block_x_range[0]), int(block_x_range[1])
+            keep = (coords[:, 0] >= bx0) & (coords[:, 0] <= bx1)
+            coords, rows = coords[keep], rows[keep]
+            lo = lo.clone()
+            hi = hi.clone()
+            lo[0], hi[0] = bx0, bx1
+        ext = hi - lo + 1
         nb = int(ext[0] * ext[1] * ext[2])
         local = coords - lo
         lin = (local[:, 0] * ext[1] + local[:, 1]) * ext[2] + local[:, 2]
+        ex, ey, ez = (int(e) for e in ext)
 
         def scatter(values_nv, fill, channels=None):
             shape = (nb, self._nvox) if channels is None else (nb, self._nvox, channels)
             out = torch.full(shape, fill, dtype=values_nv.dtype, device=self.device)
             out[lin] = values_nv
-            ex, ey, ez = (int(e) for e in ext)
             if channels is None:
                 out = out.view(ex, ey, ez, bs, bs, bs).permute(0, 3, 1, 4, 2, 5).reshape(ex * bs, ey * bs, ez * bs)
             else:
@@ -348,23 +361,51 @@ class TSDFFuser:
                 )
             return out.cpu().numpy()
 
-        tsdf = scatter(self._tsdf[:n], 1.0)
-        observed = scatter(self._weight[:n] > weight_threshold, False)
-        color = scatter(self._color[:n], 0.0, 3) if self._color is not None else None
+        tsdf = scatter(self._tsdf[rows], 1.0)
+        observed = scatter(self._weight[rows] > weight_threshold, False)
+        color = scatter(self._color[rows], 0.0, 3) if self._color is not None else None
         origin = (lo * bs).cpu().numpy()
         return tsdf, observed, color, origin
 
-    def extract_mesh(self, weight_threshold: float = 0.0):
+    def extract_mesh(self, weight_threshold: float = 0.0, max_chunk_voxels: int = 16_000_000):
         """Marching-cubes mesh of the zero level set (trimesh.Trimesh, world metres).
 
         Only cubes whose eight corners are all observed (``weight > weight_threshold``) are meshed.
-        Faces are oriented so that normals point into free space (towards the cameras).
+        Faces are oriented so that normals point into free space (towards the cameras). Large
+        volumes are meshed in slabs along x of at most ``max_chunk_voxels`` voxels (bounded
+        memory); vertices on the slab faces are merged.
         """
-        grid = self.dense_grid(weight_threshold)
-        if grid is None:
+        import trimesh
+
+        if self._n == 0:
             return _empty_mesh()
-        tsdf, observed, color, origin = grid
-        return mesh_from_grid(tsdf, observed, origin, self.cfg.voxel_size, color)
+        bs = self.cfg.block_size
+        coords = self.block_coords()
+        lo = coords.min(0).values.tolist()
+        hi = coords.max(0).values.tolist()
+        slab = (hi[1] - lo[1] + 1) * (hi[2] - lo[2] + 1) * bs**3  # voxels per block-x layer
+        per_chunk = max(1, int(max_chunk_voxels) // max(1, slab) - 1)
+        if hi[0] - lo[0] + 1 <= per_chunk + 1:
+            tsdf, observed, color, origin = self.dense_grid(weight_threshold)
+            return mesh_from_grid(tsdf, observed, origin, self.cfg.voxel_size, color)
+        parts = []
+        for bx0 in range(lo[0], hi[0] + 1, per_chunk):
+            bx1 = min(bx0 + per_chunk - 1, hi[0])
+            last = bx1 == hi[0]
+            # one more block layer so the cubes at the slab's upper x face have their corners
+            tsdf, observed, color, origin = self.dense_grid(weight_threshold, (bx0, bx1 if last else bx1 + 1))
+            if not last:
+                nx = (bx1 - bx0 + 1) * bs + 1
+                tsdf, observed = tsdf[:nx], observed[:nx]
+                color = color[:nx] if color is not None else None
+            m = mesh_from_grid(tsdf, observed, origin, self.cfg.voxel_size, color)
+            if len(m.faces):
+                parts.append(m)
+        if not parts:
+            return _empty_mesh()
+        mesh = trimesh.util.concatenate(parts) if len(parts) > 1 else parts[0]
+        mesh.merge_vertices()
+        return mesh
 
 
 def _empty_mesh():
