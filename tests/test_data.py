@@ -286,3 +286,88 @@ def test_prior_runs_once_per_frame(tmp_path, synth_seq):
     s2 = ds2[0]
     assert store2.computed == 0 and store2._prior is None
     assert torch.equal(s2["prior_depth_b1hw"], s["prior_depth_b1hw"])
+
+
+def _mirror_symmetric_model(cfg):
+    """The real MPFModel at initialisation with mirror-symmetric weights where the cost volume and
+    prior fusion need them: conv kernels averaged with their left-right mirror, and the weights that
+    read x components of rays (matching MLP) and of prior normals (Confidencer) set to zero, the only
+    inputs that change sign under a mirror."""
+    from monoprior.model import MPFModel
+
+    torch.manual_seed(0)
+    m = MPFModel(cfg).eval()
+    S, C = cfg.num_sources, cfg.matching_feat_dim
+    sizes = [("ref_feats", C), ("warped", S * C), ("mask", S), ("src_depth", S), ("plane", 1), ("dot", S),
+             ("ray_cos", S), ("ref_ray", 3), ("src_rays", 3 * S), ("pose", 3 * S)]
+    offs, o = {}, 0
+    for n, k in sizes:
+        offs[n] = o
+        o += k
+    with torch.no_grad():
+        for mod in m.modules():
+            if isinstance(mod, torch.nn.Conv2d):
+                mod.weight.copy_(0.5 * (mod.weight + mod.weight.flip(-1)))
+        W = m.cost_volume.mlp.layers[0].weight
+        assert W.shape[1] == o
+        W[:, offs["ref_ray"]] = 0
+        for s in range(S):
+            W[:, offs["src_rays"] + 3 * s] = 0
+        first = next(mod for mod in m.prior_fusion.modules() if isinstance(mod, torch.nn.Conv2d) and mod.in_channels == 9)
+        first.weight[:, 1] = 0  # channel order: log depth, normals (x, y, z), confidence (2), rgb (3)
+        g = torch.Generator().manual_seed(2)
+        for mod in m.prior_fusion.modules():  # the zero-initialised last Fusion-MLP layer: make it act
+            if isinstance(mod, torch.nn.Linear) and not mod.weight.any():
+                mod.weight.copy_(torch.randn(mod.weight.shape, generator=g))
+                mod.bias.copy_(torch.randn(mod.bias.shape, generator=g))
+    return m
+
+
+def test_flip_augmentation_gives_the_flipped_cost_volume_of_the_real_model(synth_seq):
+    """Flip acceptance test on the real network at initialisation: predicting on a flipped sample gives
+    the flipped cost volume S and fused cost volume S' of the unflipped sample, up to float noise.
+    (The final depth cannot be compared this way: stride-2 convolutions are not mirror-equivariant.)"""
+    from monoprior.model import ModelConfig
+
+    cfg = ModelConfig(image_width=64, image_height=64, num_sources=2, num_depth_planes=8, image_encoder="resnet18",
+                      matching_stem_channels=16, matching_mlp_hidden=(8, 8), cv_encoder_channels=(8, 16, 16, 16),
+                      decoder_channels=(8, 8, 8, 8), confidencer_channels=8, multiscale_fusion=False)
+    model = _mirror_symmetric_model(cfg)
+    ds = TupleDataset([synth_seq], build_tuples([synth_seq], num_sources=2), 64, 64)
+    s = ds[1]
+    gen = torch.Generator().manual_seed(1)
+    # prior maps constant over the 4x4 cells of the cost-volume grid: the model nearest-resizes them to
+    # 1/4, and nearest downsampling by an even factor picks a pixel right of the cell centre, which no
+    # flip can mirror exactly (reported to the model's owner)
+    up = lambda x: x.repeat_interleave(4, -1).repeat_interleave(4, -2)  # noqa: E731
+    s["prior_depth_b1hw"] = up(F.avg_pool2d(torch.nan_to_num(s["depth_b1hw"], nan=2.0)[None], 4)[0] * (1 + 0.1 * torch.rand(1, 16, 16, generator=gen)))
+    n = torch.randn(3, 16, 16, generator=gen)
+    s["prior_normals_b3hw"] = up(n / n.norm(dim=0, keepdim=True))
+    s["prior_confidence_b2hw"] = up(torch.rand(2, 16, 16, generator=gen))
+    proj = torch.randn(cfg.matching_feat_dim, 3, generator=gen)
+
+    def feats(img_n3hw):  # mirror-equivariant matching features (the encoder's stride-4 convs are not)
+        return torch.einsum("cd,ndhw->nchw", proj, F.avg_pool2d(img_n3hw, 4))
+
+    def run(sample):
+        b = {k: v[None] for k, v in sample.items() if torch.is_tensor(v) and v.ndim > 0}
+        b["matching_feats_bchw"] = feats(b["image_b3hw"])
+        b["src_matching_feats_bschw"] = feats(b["src_images_bs3hw"][0])[None]
+        with torch.no_grad():
+            out = model(b)
+        return out["cost_volume_bdhw"], out["fused_cost_volume_bdhw"]
+
+    cv, fused = run(s)
+    cv_f, fused_f = run(flip_sample(s))
+    assert not torch.allclose(fused, cv)  # prior fusion acts
+    err = lambda a, b: float((a - b).abs().max() / b.abs().max())  # noqa: E731
+    assert err(cv_f, torch.flip(cv, (-1,))) < 1e-4
+    assert err(fused_f, torch.flip(fused, (-1,))) < 1e-4
+    # negative controls: images flipped without the pose/intrinsics flip; normals not negated
+    images_only = dict(s)
+    for k in ("image_b3hw", "src_images_bs3hw", "prior_depth_b1hw", "prior_normals_b3hw", "prior_confidence_b2hw"):
+        images_only[k] = torch.flip(s[k], (-1,))
+    assert err(run(images_only)[0], torch.flip(cv, (-1,))) > 1e-2
+    no_neg = flip_sample(s)
+    no_neg["prior_normals_b3hw"] = torch.flip(s["prior_normals_b3hw"], (-1,))
+    assert err(run(no_neg)[1], torch.flip(fused, (-1,))) > 1e-3

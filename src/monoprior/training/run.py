@@ -352,7 +352,8 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
     )
     if resume is not None and not Path(resume).is_file():
         raise InputError(resume, "checkpoint not found")
-    trainer.fit(module, ckpt_path=str(resume) if resume else None)
+    # weights_only: a checkpoint is data, never code (a user-given file must not run pickled objects)
+    trainer.fit(module, ckpt_path=str(resume) if resume else None, weights_only=True)
 
     weights = None
     if trainer.is_global_zero and hasattr(module.model, "cfg"):
@@ -382,7 +383,7 @@ def checkpoint_config(path: str | Path) -> dict:
     if not p.is_file():
         raise InputError(p, "checkpoint not found")
     try:
-        ck = torch.load(p, map_location="cpu", weights_only=False)
+        ck = torch.load(p, map_location="cpu", weights_only=True)
     except Exception as e:
         raise InputError(p, f"cannot read checkpoint ({type(e).__name__}: {e})") from None
     if not isinstance(ck, dict) or "monoprior_config" not in ck:
