@@ -227,3 +227,15 @@ def test_scale_option_applies_to_every_layout(tmp_path):
     got = seq.poses()
     np.testing.assert_allclose(got[:, :3, :3], np.stack(poses)[:, :3, :3])
     np.testing.assert_allclose(got[:, :3, 3], 2.0 * np.stack(poses)[:, :3, 3])
+
+
+def test_7scenes_dataset_root(tmp_path):
+    write_7scenes(tmp_path / "chess" / "seq-01", n=2)
+    write_7scenes(tmp_path / "fire" / "seq-01", n=3)
+    assert detect_format(tmp_path) == "7scenes"
+    with pytest.raises(InputError, match=r"chess/seq-01, fire/seq-01"):
+        read_sequence(tmp_path)
+    with pytest.raises(InputError, match="has no sequence 'seq-01'"):  # ambiguous short name
+        read_sequence(tmp_path, sequence="seq-01")
+    seq = read_sequence(tmp_path, sequence="fire/seq-01")
+    assert len(seq) == 3 and seq.name == "fire/seq-01"

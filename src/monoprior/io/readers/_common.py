@@ -361,12 +361,13 @@ def subfolders_matching(root: Path, test) -> list[Path]:
 
 def choose_subsequence(root: Path, subs: list[Path], opts: ReaderOptions, what: str) -> Path:
     """One of several sequences under a root: ``opts.sequence`` or the only one."""
+    names = [p.relative_to(root).as_posix() for p in subs]
     if opts.sequence is not None:
-        for p in subs:
-            if p.name == opts.sequence:
+        for p, n in zip(subs, names):
+            if opts.sequence in (n, p.name) and (opts.sequence == n or sum(q.name == opts.sequence for q in subs) == 1):
                 return p
-        raise InputError(root, f"has no {what} {opts.sequence!r}; it holds {', '.join(p.name for p in subs) or 'none'}")
+        raise InputError(root, f"has no {what} {opts.sequence!r}; it holds {', '.join(names) or 'none'}")
     if len(subs) == 1:
         return subs[0]
-    raise InputError(root, f"holds {len(subs)} {what}s ({', '.join(p.name for p in subs[:6])}{', ...' if len(subs) > 6 else ''}); "
+    raise InputError(root, f"holds {len(subs)} {what}s ({', '.join(names[:6])}{', ...' if len(subs) > 6 else ''}); "
                      f"pick one with sequence=NAME (--sequence) or pass its folder")

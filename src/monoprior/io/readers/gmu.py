@@ -4,16 +4,17 @@ Known layout: ``gmu_scene_00N/Images/rgb_K.png`` (1920x1080 Kinect v2 colour),
 ``gmu_scene_00N/Depths/depth_K.png`` (uint16 mm, 0 invalid, registered to colour), and the poses of
 a COLMAP reconstruction in ``gmu-kitchens_info/scene_pose_info/scene_N_reconstruct_info_frame_sort.mat``
 (MATLAB struct array ``frames`` with fields including ``Rw2c`` (3x3), ``Tw2c`` (1x3) and ``imgName``;
-some scenes lack the first, ignored field). Colour intrinsics (``calib_color.yaml``):
-fx = 1047.76, fy = 1051.17, cx = 959.26, cy = 529.12 in MATLAB's 1-based pixels (0-based here:
-cx - 1, cy - 1). The dataset's own scripts flip the camera x axis (``X_cam = -x (u - cx) / fx``), so
+some scenes lack the first, ignored field). Colour intrinsics (``calib_color.yaml``, an OpenCV
+calibration, so 0-based integer pixel centres like ours): fx = 1047.76, fy = 1051.17, cx = 959.26,
+cy = 529.12 (the authors' MATLAB script applies them to 1-based pixel indices, a one-pixel shift we
+do not copy). The dataset's own scripts flip the camera x axis (``X_cam = -x (u - cx) / fx``), so
 the COLMAP frames are mirrored: we apply ``F = diag(-1, 1, 1, 1)`` on both sides (world and camera),
 which gives rigid OpenCV poses of a mirrored world. COLMAP units are converted to metres with the
 published per-scene factors (COLMAP z = depth_m * s): s = 6.238, 2.6919, 6.9887, 6.1620, 6.1817,
 7.7468, 5.8562, 6.1502, 5.9528 for scenes 1..9.
 
-Not verified on the real release (no copy here): the field order, the mirroring and the 1-based
-principal point; see docs/formats.md. Pass ``trajectory=PATH`` for the .mat file if it lives
+Not verified on the real release (no copy here): the field layout, the mirroring and the
+principal-point convention; see docs/formats.md. Pass ``trajectory=PATH`` for the .mat file if it lives
 elsewhere, ``K=`` / ``scale=`` to override.
 """
 
@@ -29,7 +30,7 @@ from ..sequence import FrameRecord, frame_id_from_path
 from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, list_images, resolve_K
 
 NAME = "gmu"
-GMU_K = K_from(1047.7637710998533, 1051.1749325842486, 959.26120509632392 - 1.0, 529.11546499433564 - 1.0)
+GMU_K = K_from(1047.7637710998533, 1051.1749325842486, 959.26120509632392, 529.11546499433564)
 SCENE_SCALES = {1: 6.238, 2: 2.6919, 3: 6.9887, 4: 6.1620, 5: 6.1817, 6: 7.7468, 7: 5.8562, 8: 6.1502, 9: 5.9528}
 F_X = np.diag([-1.0, 1.0, 1.0, 1.0])
 

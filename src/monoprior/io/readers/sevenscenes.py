@@ -31,7 +31,13 @@ def _is_seq(p: Path) -> bool:
 
 
 def list_sequences(root: Path) -> list[Path]:
-    return [root] if _is_seq(root) else subfolders_matching(root, _is_seq)
+    """Sequence folders at ``root``: itself, its ``seq-NN/`` children, or ``<scene>/seq-NN/`` below it."""
+    if _is_seq(root):
+        return [root]
+    direct = subfolders_matching(root, _is_seq)
+    if direct:
+        return direct
+    return [s for scene in subfolders_matching(root, lambda p: True) for s in subfolders_matching(scene, _is_seq)]
 
 
 def detect(path: Path) -> bool:
@@ -41,6 +47,7 @@ def detect(path: Path) -> bool:
 def read(path: Path, opts: ReaderOptions):
     root = Path(path)
     seq_dir = root if _is_seq(root) else choose_subsequence(root, list_sequences(root), opts, "sequence")
+    # (a dataset root's sequences are named "<scene>/seq-NN", see choose_subsequence)
     found = None
     for cand in (seq_dir / "camera-intrinsics.txt", seq_dir.parent / "camera-intrinsics.txt"):
         if cand.is_file():

@@ -115,8 +115,13 @@ def read(path: Path, opts: ReaderOptions):
     scale = depth_scale(opts, TUM_DEPTH_SCALE)
     skips = Skips(strict=opts.strict)
     recs = []
+    seen: set[str] = set()
     for (t, rel), pi, di in zip(rgb, pose_idx, depth_idx):
         fid = frame_id_from_path(rel)
+        if fid in seen:  # a repeated rgb.txt line (or two stamps naming one file) would duplicate a frame id
+            skips.add(fid, "listed more than once in rgb.txt", root / "rgb.txt")
+            continue
+        seen.add(fid)
         if escapes(rel) and not opts.allow_outside or (depth and di >= 0 and escapes(depth[di][1]) and not opts.allow_outside):
             skips.add(fid, "file path leaves the sequence folder (allow_outside=True permits it)", root / "rgb.txt")
             continue
