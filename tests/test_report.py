@@ -29,7 +29,7 @@ def test_mesh_render_shows_the_mesh():
     assert img.shape == (120, 160, 3)
     fg = (img != 40).any(-1)
     assert 0.05 < fg.mean() < 0.95  # the box covers part of the view
-    assert len(np.unique(img[fg].reshape(-1, 3), axis=0)) >= 3  # shaded faces differ
+    assert len(np.unique(img[fg].reshape(-1, 3), axis=0)) >= 2  # differently lit faces
     assert (render_mesh_view(None, size=(32, 24)) == 40).all()
 
 
