@@ -314,3 +314,40 @@ def test_cli_synth_writes_readable_sequences(tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
         main(["synth", "--out", str(tmp_path / "x"), "--size", "64by48"])
     assert e.value.code == 2
+
+
+def test_mesh_renderer_texture_and_cli_mesh_mode(tmp_path):
+    pytest.importorskip("open3d")
+    import trimesh
+    from PIL import Image
+
+    from monoprior.cli.main import main
+    from monoprior.io.readers import read_sequence
+    from monoprior.synthetic import MeshRenderer
+
+    # a textured quad 2 m in front of the camera: left half of the texture red, right half blue
+    v = np.array([[-1, -1, 2.0], [1, -1, 2.0], [1, 1, 2.0], [-1, 1, 2.0]])
+    f = np.array([[0, 1, 2], [0, 2, 3]])
+    uv = np.array([[0, 1.0], [1, 1], [1, 0], [0, 0]])  # image y down = world y down, v up
+    tex = np.zeros((8, 8, 3), np.uint8)
+    tex[:, :4, 0] = 255
+    tex[:, 4:, 2] = 255
+    r = MeshRenderer(v, f, uvs=uv, texture=tex)
+    K = np.array([[20.0, 0, 9.5], [0, 20.0, 9.5], [0, 0, 1]])
+    o = r.render(K, np.eye(4), 20, 20)
+    assert np.allclose(o.depth, 2.0, atol=1e-5)
+    assert np.allclose(o.normals[..., 2], -1.0)
+    assert (o.image[:, :8, 0] > 200).all() and (o.image[:, 12:, 2] > 200).all()
+    # a textured OBJ through the CLI: dvmvs layout readable by the readers
+    mesh = trimesh.Trimesh(v, f, visual=trimesh.visual.TextureVisuals(uv=uv, image=Image.fromarray(tex)), process=False)
+    mesh.export(tmp_path / "quad.obj")
+    poses = np.stack([np.eye(4)] * 3)
+    poses[:, 0, 3] = [0.0, 0.05, 0.1]
+    np.savetxt(tmp_path / "traj.txt", poses.reshape(3, 16))
+    rc = main(["synth", "--out", str(tmp_path / "o"), "--mesh", str(tmp_path / "quad.obj"), "--poses", str(tmp_path / "traj.txt"),
+               "--size", "20x20", "--K", "20", "20", "9.5", "9.5", "--quiet"])
+    assert rc == 0
+    seq = read_sequence(tmp_path / "o" / "quad")
+    assert len(seq) == 3 and np.allclose(seq.poses(), poses)
+    fr = seq[0]
+    assert np.nanmax(np.abs(fr.depth - 2.0)) < 1e-3 and (fr.image[:, :8, 0] > 200).all()

@@ -12,7 +12,8 @@ DESCRIPTION = (
     "Procedural rooms rendered by analytic ray casting along hand-held-like trajectories. Each "
     "sequence is written to OUT/scene_XXXX in the dvmvs layout (images/, depth/ in mm, poses.txt, "
     "K.txt) plus normals/<id>.npy (float16, camera frame, facing the camera), mesh.ply and synth.json. "
-    "The same --seed gives the same bytes."
+    "The same --seed gives the same bytes. With --mesh and --poses, a given triangle mesh (e.g. a "
+    "scanned room) is ray cast along the poses instead and written the same way to OUT/<mesh name>."
 )
 
 
@@ -51,6 +52,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--textures", type=Path, default=None, help="folder of your own photos to texture surfaces with")
     p.add_argument("--no-normals", action="store_true", help="do not write normals/")
     p.add_argument("--no-mesh", action="store_true", help="do not write mesh.ply")
+    g = p.add_argument_group("render a given mesh instead of procedural rooms")
+    g.add_argument("--mesh", type=Path, default=None, help="triangle mesh (PLY/OBJ/GLB, vertex colours or UV texture)")
+    g.add_argument("--poses", type=Path, default=None, help="camera-to-world poses, one row-major 4x4 per line")
+    g.add_argument("--K", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
+                   help="intrinsics at --size, integer pixel centres (default: 60 deg horizontal FOV, centred)")
+    g.add_argument("--stride", type=_positive, default=1, help="use every N-th pose (default 1)")
     p.add_argument("--threads", type=int, default=None, help="CPU threads (torch/BLAS); rendering is single-threaded")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -77,6 +84,8 @@ def run(args: argparse.Namespace) -> int:
         load_photo_textures(args.textures, limit=1)  # fail early with a one-line error
     if args.out.exists() and not args.out.is_dir():
         raise InputError(args.out, "output exists and is not a folder")
+    if args.mesh is not None or args.poses is not None:
+        return _run_mesh(args, w, h)
     cfg = SynthConfig(
         width=w, height=h, frames=args.frames,
         scene=SceneConfig(photo_dir=str(args.textures) if args.textures else None),
@@ -93,4 +102,34 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"wrote {len(paths)} sequence(s), {total} frames at {w}x{h} to {args.out} "
               f"in {dt:.1f} s ({total / max(dt, 1e-9):.1f} frames/s)")
+    return 0
+
+
+def _run_mesh(args, w: int, h: int) -> int:
+    import math
+
+    import numpy as np
+    from tqdm import tqdm
+
+    from monoprior.io.errors import InputError
+    from monoprior.synthetic.mesh_render import read_poses_txt, write_mesh_sequence
+
+    if args.mesh is None or args.poses is None:
+        raise InputError(None, "--mesh and --poses go together")
+    if not args.mesh.is_file():
+        raise InputError(args.mesh, "mesh file not found")
+    poses = read_poses_txt(args.poses)[:: args.stride][: args.frames]
+    if args.K is None:
+        f = w / (2.0 * math.tan(math.radians(30.0)))
+        fx, fy, cx, cy = f, f, (w - 1) / 2.0, (h - 1) / 2.0
+    else:
+        fx, fy, cx, cy = args.K
+        if fx <= 0 or fy <= 0:
+            raise InputError(None, f"--K focal lengths must be positive (got {fx}, {fy})")
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    out = args.out / args.mesh.stem
+    with tqdm(total=len(poses), unit="frame", disable=args.quiet, desc="render mesh") as bar:
+        write_mesh_sequence(args.mesh, poses, K, w, h, out, progress=bar.update)
+    if not args.quiet:
+        print(f"wrote {len(poses)} frames of {args.mesh.name} at {w}x{h} to {out}")
     return 0

@@ -23,7 +23,7 @@ from .generate import (
     write_mesh,
     write_sequence,
 )
-from .mesh_render import MeshRenderer, render_mesh
+from .mesh_render import MeshRenderer, read_poses_txt, render_mesh, write_mesh_sequence
 from .render import RenderConfig, Renderer, RenderOutput, camera_ray_grid
 from .scene import Material, PointLight, Scene, SceneConfig, generate_scene
 from .textures import KINDS as TEXTURE_KINDS
