@@ -113,3 +113,22 @@ def test_bad_files_raise_input_error(tmp_path, fastdepth_path):
         with pytest.raises(InputError) as e:
             read_tflite(cut)
         assert "\n" not in str(e.value)
+
+
+def test_mobilenet_conv_layers(mobilenet_tflite_path):
+    """Float conv parameters in torch layout; biases follow TFLite's int8 spec (scale = s_in * s_w)."""
+    m = read_tflite(mobilenet_tflite_path)
+    layers = m.conv_layers()
+    kinds = [layer["opcode"] for layer in layers]
+    assert kinds.count("CONV_2D") == 36 and kinds.count("DEPTHWISE_CONV_2D") == 17
+    first = layers[0]
+    assert first["weight"].shape == (32, 3, 3, 3) and first["stride"] == (2, 2) and first["padding"] == "SAME"
+    assert first["weight"].dtype == np.float32 and first["activation"] == "RELU6"
+    for layer in layers:
+        op = m.operators[layer["op_index"]]
+        x, w, b = (m.tensors[i] for i in op.inputs[:3])
+        if layer["opcode"] == "DEPTHWISE_CONV_2D":
+            assert layer["weight"].shape[1] == 1 and layer["groups"] == layer["weight"].shape[0]
+        np.testing.assert_allclose(b.quantization.scales, x.quantization.scale * w.quantization.scales, rtol=1e-5)
+        assert layer["bias"].shape == (layer["weight"].shape[0],)
+        assert np.isfinite(layer["weight"]).all() and 0 < np.abs(layer["weight"]).max() < 100

@@ -181,6 +181,39 @@ class TFLiteModel:
         """Tensor index -> index of the operator that writes it."""
         return {t: op.index for op in self.operators for t in op.outputs}
 
+    def conv_layers(self) -> list[dict]:
+        """Every CONV_2D / DEPTHWISE_CONV_2D / FULLY_CONNECTED op in execution order, with dequantised
+        float32 weights already in torch layout (``weight``: OIHW, depthwise (C*M, 1, kh, kw), linear
+        (O, I)), ``bias`` (float32 or None), ``stride`` (h, w), ``dilation``, ``padding``
+        ("SAME"/"VALID"), ``groups``, ``activation`` and the input/output tensor indices."""
+        layers = []
+        for op in self.operators:
+            if op.opcode not in ("CONV_2D", "DEPTHWISE_CONV_2D", "FULLY_CONNECTED"):
+                continue
+            ins = self.op_inputs(op)
+            x, w = ins[0], ins[1]
+            b = ins[2] if len(ins) > 2 else None
+            if w is None or not w.is_constant:
+                continue
+            wf = w.dequantised()
+            if op.opcode == "CONV_2D":
+                wt, groups = conv_weight_to_torch(wf), 1
+            elif op.opcode == "DEPTHWISE_CONV_2D":
+                wt, groups = depthwise_weight_to_torch(wf), int(x.shape[3]) if x is not None and x.shape else wf.shape[3]
+            else:
+                wt, groups = wf, 1
+            o = op.options
+            layers.append({
+                "op_index": op.index, "opcode": op.opcode, "weight": wt,
+                "bias": None if b is None or not b.is_constant else b.dequantised(),
+                "stride": (o.get("stride_h", 1), o.get("stride_w", 1)),
+                "dilation": (o.get("dilation_hfactor", 1), o.get("dilation_wfactor", 1)),
+                "padding": o.get("padding", "VALID"), "groups": groups,
+                "activation": o.get("fused_activation_function", "NONE"),
+                "input": op.inputs[0], "output": op.outputs[0],
+            })
+        return layers
+
     def summary(self) -> str:
         lines = [f"{self.path}: {len(self.operators)} ops, {len(self.tensors)} tensors"]
         for op in self.operators:
