@@ -247,3 +247,34 @@ def test_tables_and_results_files(tmp_path):
     assert j["depth"]["MPF"]["rmse"] is None  # NaN -> null
     text = (tmp_path / "results.md").read_text()
     assert "Cost-volume" in text and "0.354" in text and text == results_markdown(results)
+
+
+def test_multiscale_metrics_on_model_outputs():
+    """The model's outputs feed the Table 7 metrics directly (tiny random model)."""
+    from monoprior.geometry import invert_pose
+    from monoprior.model import MPFModel, ModelConfig
+
+    cfg = ModelConfig(name="tiny", image_width=96, image_height=64, num_sources=2, num_depth_planes=8,
+                      image_encoder="resnet18", matching_stem_channels=16, matching_mlp_hidden=(8, 8),
+                      cv_encoder_channels=(8, 16, 16, 16), decoder_channels=(8, 8, 8, 8), confidencer_channels=8)
+    torch.manual_seed(0)
+    H, W, S = 64, 96, 2
+    K = torch.tensor([[[0.9 * W, 0, W / 2 - 0.5, 0], [0, 0.9 * W, H / 2 - 0.5, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]]])
+    wTc = torch.eye(4)[None].clone()
+    src = wTc[:, None].repeat(1, S, 1, 1)
+    src[:, :, 0, 3] += torch.tensor([-0.1, -0.2])
+    batch = dict(image_b3hw=torch.rand(1, 3, H, W), src_images_bs3hw=torch.rand(1, S, 3, H, W), K_b44=K,
+                 src_K_bs44=K[:, None].repeat(1, S, 1, 1), world_T_cam_b44=wTc, cam_T_world_b44=invert_pose(wTc),
+                 src_world_T_cam_bs44=src, src_cam_T_world_bs44=invert_pose(src),
+                 prior_depth_b1hw=torch.full((1, 1, H, W), 2.0), prior_normals_b3hw=torch.zeros(1, 3, H, W),
+                 prior_confidence_b2hw=torch.zeros(1, 2, H, W))
+    batch["prior_normals_b3hw"][:, 2] = -1.0
+    with torch.no_grad():
+        out = MPFModel(cfg).eval()(batch)
+    gt = torch.full((1, 1, H, W), 2.0)
+    res = multiscale_cost_volume_metrics(out, gt)
+    assert set(res) == {"before", "after"}
+    assert set(res["before"]) == {"24x16", "12x8", "6x4"}
+    for stage in res.values():
+        for r in stage.values():
+            assert r["n_valid"] > 0 and 0.0 <= r["rank_percentile"] <= 1.0 and math.isfinite(r["quadfit_mae"])
