@@ -28,7 +28,7 @@ from monoprior.model.fusion import resize_prior_to_grid
 
 TINY = ModelConfig(
     name="tiny",
-    image_width=64,
+    image_width=96,
     image_height=64,
     num_sources=2,
     num_depth_planes=8,
@@ -285,8 +285,8 @@ def test_missing_prior_is_a_clear_error():
     del batch["prior_normals_b3hw"]
     with pytest.raises(KeyError, match="prior_normals_b3hw"):
         model(batch)
-    with pytest.raises(ValueError, match="expects 64x64"):
-        model(dict(make_batch(TINY), image_b3hw=torch.rand(1, 3, 32, 64)))
+    with pytest.raises(ValueError, match="expects 96x64"):
+        model(dict(make_batch(TINY), image_b3hw=torch.rand(1, 3, 64, 64)))
 
 
 def test_config_round_trip_and_rejections():
