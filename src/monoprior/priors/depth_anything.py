@@ -25,7 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from ..io.errors import InputError
-from .base import MonoPrior, PriorOutput, file_digest, require_weights
+from .base import MonoPrior, file_digest, require_weights
 from .fastdepth import depth_to_prior_output
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)

@@ -1,6 +1,6 @@
 """``learned``: a small monocular depth-and-normal network of our own, trainable by the project.
 
-Architecture (:class:`LearnedDepthNormalNet`, about 1.6 M parameters with the default config):
+Architecture (:class:`LearnedDepthNormalNet`, 1.5 M parameters with the default config):
 
 * encoder: MobileNetV2-style inverted-residual stages at 1/2 .. 1/32 (BatchNorm, ReLU6);
 * decoder: U-Net, nearest x2 upsampling + skip concatenation + two 3x3 conv-BN-ReLU per scale,
