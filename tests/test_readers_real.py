@@ -149,3 +149,20 @@ def test_redwood_log(shared_data):
         warnings.simplefilter("ignore")
         odo = read_sequence(root, trajectory="odometry.log")
     assert not np.allclose(odo.poses(), seq.poses())
+
+
+def test_scannet_sensor_data_folder_and_7scenes_default_guard(shared_data, tmp_path):
+    src = shared_data / "scannet_sample" / "scans_test" / "scene0707_00"
+    sd = tmp_path / "scene0707_00" / "sensor_data"
+    sd.mkdir(parents=True)
+    (sd.parent / "intrinsic").symlink_to(src / "intrinsic")
+    (sd / "frame-000000.color.jpg").symlink_to(src / "color" / "0.jpg")
+    np.savetxt(sd / "frame-000000.pose.txt", np.loadtxt(src / "pose" / "0.txt"))
+    # the sensor_data folder itself is recognised as ScanNet (with its colour intrinsics) ...
+    assert detect_format(sd) == "scannet"
+    assert read_sequence(sd).records[0].K_color[0, 0] == pytest.approx(1165.723022)
+    # ... and read as 7-Scenes it refuses the 640x480 default intrinsics for 1296x968 images
+    from monoprior.io.errors import InputError
+
+    with pytest.raises(InputError, match="not the 640x480 of the 7-Scenes default"):
+        read_sequence(sd, format="7scenes")

@@ -39,7 +39,7 @@ def _is_scan(p: Path) -> bool:
 def detect(path: Path) -> bool:
     if not path.is_dir():
         return False
-    if _is_scan(path):
+    if _is_scan(path) or (path.name == "sensor_data" and _is_scan(path.parent)):
         return True
     subs = subfolders_matching(path, _is_scan)
     return bool(subs) and all(s.name.startswith("scene") for s in subs)
@@ -76,6 +76,8 @@ def _intrinsics(scan: Path, opts: ReaderOptions):
 
 def read(path: Path, opts: ReaderOptions):
     root = Path(path)
+    if root.name == "sensor_data" and _is_scan(root.parent):
+        root = root.parent
     scan = root if _is_scan(root) else choose_subsequence(root, subfolders_matching(root, _is_scan), opts, "scan")
     Kc, Kd = _intrinsics(scan, opts)
     scale = depth_scale(opts, 1000.0)

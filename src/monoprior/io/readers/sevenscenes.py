@@ -13,6 +13,7 @@ from pathlib import Path
 
 
 from ..errors import InputError
+from ..images import image_size
 from ..sequence import FrameRecord, frame_id_from_path
 from ._common import (K_from, ReaderOptions, Skips, choose_subsequence, depth_scale, finish, natural_key,
                       read_K_file, read_pose_file, resolve_K, subfolders_matching)
@@ -60,6 +61,9 @@ def read(path: Path, opts: ReaderOptions):
     colours = _colour_files(seq_dir)
     if not colours:
         raise InputError(seq_dir, "no frame-XXXXXX.color.png/jpg files")
+    if found is None and opts.explicit_K() is None and image_size(colours[0]) != (640, 480):
+        raise InputError(seq_dir, f"no camera-intrinsics.txt, and the images are {'x'.join(map(str, image_size(colours[0])))}, "
+                         f"not the 640x480 of the 7-Scenes default intrinsics; give K=... (--K)")
     has_depth = any(seq_dir.glob("frame-*.depth.png"))  # then a missing depth file skips its frame
     skips = Skips(strict=opts.strict)
     recs = []
