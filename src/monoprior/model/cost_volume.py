@@ -92,9 +92,10 @@ class FeatureVolume(nn.Module):
             src_rays = _unit(pts[:, None] - geo.src_centres_bs3[:, :, :, None, None, None], 2)  # (B, S, 3, Dc, H, W)
             ref_ray = geo.unit_rays_b3hw[:, None, :, None]  # (B, 1, 3, 1, H, W)
             ray_cos = (src_rays * ref_ray).sum(2)  # (B, S, Dc, H, W)
-        warped = F.grid_sample(
-            src_feats_bschw.reshape(b * s, c, h, w), grid.to(src_feats_bschw.dtype), mode="bilinear", padding_mode="zeros", align_corners=False
-        ).reshape(b, s, c, dc, h, w)
+            # sampling coordinates stay fp32 (a bf16 grid would be off by a third of a pixel at 128 px)
+            warped = F.grid_sample(
+                src_feats_bschw.reshape(b * s, c, h, w).float(), grid, mode="bilinear", padding_mode="zeros", align_corners=False
+            ).reshape(b, s, c, dc, h, w).to(dt)
         maskf = mask.to(dt)
         # dot products <F_t, warped F_s> over channels, accumulated channel by channel (no (B,S,C,Dc,H,W) temporary)
         dots = torch.zeros(b, s, dc, h, w, dtype=warped.dtype, device=warped.device)
@@ -141,7 +142,7 @@ class FeatureVolume(nn.Module):
         small_names = ["mask", "src_depth", "plane", "dot", "ray_cos", "src_rays"]
         small = torch.cat([pd[n] for n in small_names], 1).flatten(2)  # (B, k, Dc HW)
         # start from the plane-invariant term (bias included), then accumulate the per-plane GEMMs in place
-        h1 = h_inv[:, :, None].expand(b, h_inv.shape[1], dc, h * w).reshape(b, h_inv.shape[1], dc * h * w)
+        h1 = h_inv[:, :, None].repeat(1, 1, dc, 1).view(b, h_inv.shape[1], dc * h * w)  # a fresh copy
         channel_matmul_add_(h1, cols(["warped"]), pd["warped"].flatten(2))
         channel_matmul_add_(h1, cols(small_names), small)
         return self.mlp.forward_hidden(h1.view(b, -1, dc, h, w))[:, 0]
