@@ -27,6 +27,8 @@ def add_arguments(p) -> None:
     p.add_argument("--mesh-samples", type=int, default=200_000, help="points sampled on the predicted mesh (default 200k)")
     p.add_argument("--sequence", dest="subsequence", default=None, help="sequence/scan to read from a multi-sequence root")
     p.add_argument("--max-frames", type=int, default=None, help="read at most this many frames")
+    p.add_argument("--dataset", default=None, help="benchmark whose published rows to show (scannet, 7scenes, tum, gmu); "
+                   "default: guessed from the layout")
     p.add_argument("--no-write", action="store_true", help="do not write DIR/evaluation.{json,md}")
 
 
@@ -40,7 +42,8 @@ def run(args) -> int:
     if args.max_frames:
         opts["max_frames"] = args.max_frames
     results = evaluate_outputs(args.sequence, args.pred, format=args.format, reader_options=opts, gt_mesh=args.mesh,
-                               mesh_samples=args.mesh_samples, progress=sys.stderr.isatty())
+                               mesh_samples=args.mesh_samples, progress=sys.stderr.isatty(),
+                               dataset=args.dataset)
     if not args.no_write:
         write_results(args.pred, results, stem="evaluation")
     if args.json:

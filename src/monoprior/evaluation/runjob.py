@@ -561,7 +561,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     metrics = None
     if evaluator is not None or mesh_res is not None:
         metrics = evaluator.results() if evaluator is not None else {"depth": {}}
-        metrics.update({"sequence": str(cfg.sequence), "dataset": seq.format, "untrained": untrained,
+        metrics.update({"sequence": str(cfg.sequence), "dataset": guess_dataset(seq), "format": seq.format, "untrained": untrained,
                         "protocol": "SimpleRecon: nearest upsampling to GT res, 0.5 < GT < 10 m, per-frame then frame average",
                         "gt_unreadable_frames": gt_unreadable})
         if mesh_res is not None:
@@ -597,8 +597,20 @@ def run_job(cfg: RunConfig) -> RunSummary:
     return summary
 
 
+def guess_dataset(seq) -> str | None:
+    """The benchmark a sequence belongs to, for published rows: the layout where it names the data
+    (ScanNet, TUM, GMU), 7-Scenes only when its path says so (3DMatch uses the same layout)."""
+    if seq.format in ("scannet", "tum", "gmu"):
+        return seq.format
+    path = str(seq.root).lower().replace("-", "").replace("_", "")
+    if seq.format == "7scenes" and "7scenes" in path:
+        return "7scenes"
+    return None
+
+
 def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, reader_options: dict | None = None,
-                     gt_mesh: str | None = None, mesh_samples: int = 200_000, progress: bool = False) -> dict:
+                     gt_mesh: str | None = None, mesh_samples: int = 200_000, progress: bool = False,
+                     dataset: str | None = None) -> dict:
     """Metrics of the depth PNGs in ``pred_dir/depth`` (and ``pred_dir/prior``) against the sequence's
     GT, exactly as :func:`run_job` computes them, plus mesh metrics of ``pred_dir/mesh.ply`` against
     ``gt_mesh`` or a mesh fused from the GT depth of the same frames with the run's fuser settings
@@ -660,7 +672,7 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
     if n_pred == 0:
         raise InputError(ddir, "no predicted depth PNG matches a frame of the sequence that has GT depth")
     res = ev.results()
-    results = {"dataset": seq.format, "sequence": str(sequence), "pred": str(pdir),
+    results = {"dataset": dataset or guess_dataset(seq), "format": seq.format, "sequence": str(sequence), "pred": str(pdir),
                "depth": res["depth"], "depth_scene_avg": res["depth_scene_avg"], "num_frames": res["num_frames"],
                "prediction_coverage": res["prediction_coverage"], "unreadable_predictions": unreadable}
     if has_mesh:
@@ -685,5 +697,5 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
     return results
 
 
-__all__ = ["FrameEvaluator", "evaluate_outputs", "RunConfig", "RunSummary", "UntrainedWarning", "build_model", "build_prior", "check_disk_space",
+__all__ = ["FrameEvaluator", "evaluate_outputs", "guess_dataset", "RunConfig", "RunSummary", "UntrainedWarning", "build_model", "build_prior", "check_disk_space",
            "finite_json", "make_run_fuser", "mm_to_m", "read_mm_png", "resize_nearest", "resolve_device", "run_job", "scale_K"]
