@@ -98,11 +98,20 @@ def make_sequence(seed: int, index: int = 0, cfg: SynthConfig | None = None) -> 
     cfg = cfg or SynthConfig()
     if cfg.width < 8 or cfg.height < 8:
         raise ValueError(f"image size {cfg.width}x{cfg.height} is too small")
-    scene = generate_scene(_rng(seed, index, _STREAM_SCENE), cfg.scene)
     cam_rng = _rng(seed, index, _STREAM_CAMERA)
     f = float(cam_rng.uniform(*cfg.focal_ratio)) * cfg.width
     K = np.array([[f, 0.0, (cfg.width - 1) / 2.0], [0.0, f, (cfg.height - 1) / 2.0], [0.0, 0.0, 1.0]])
-    poses, mode = make_trajectory(scene, cfg.frames, _rng(seed, index, _STREAM_TRAJ), cfg.trajectory)
+    for attempt in range(8):
+        # a room too crowded for a free camera path is replaced by another (deterministically)
+        extra = [] if attempt == 0 else [attempt]
+        scene = generate_scene(np.random.default_rng(np.random.SeedSequence([int(seed), int(index), _STREAM_SCENE] + extra)), cfg.scene)
+        try:
+            poses, mode = make_trajectory(scene, cfg.frames, np.random.default_rng(
+                np.random.SeedSequence([int(seed), int(index), _STREAM_TRAJ] + extra)), cfg.trajectory)
+            break
+        except RuntimeError:
+            if attempt == 7:
+                raise
     return SyntheticSequence(sequence_name(index), scene, K, poses, mode, cfg, int(seed), int(index))
 
 
