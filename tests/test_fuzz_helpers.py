@@ -24,6 +24,7 @@ from test_readers_helpers import (K, depth_u16, quat_xyzw, render_color, render_
                                   write_tum)
 
 N_FRAMES = 3
+CORPUS = Path(__file__).resolve().parent / "fuzz_corpus"
 
 # options each format needs for the 80x60 fixture (the layouts' default intrinsics are 640x480)
 K_OPT = {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]), "cy": float(K[1, 2])}
@@ -263,6 +264,8 @@ def _crafted(kind: str) -> bytes:
         Image.fromarray(np.full((60, 80), 100, np.uint8)).save(buf, "PNG")
     elif kind == "png_gray16":
         Image.fromarray(np.full((60, 80), 2000, np.uint16)).save(buf, "PNG")
+    elif kind == "png_gray16_tiny":  # 2 m written as 2 (metres stored where millimetres belong)
+        Image.fromarray(np.full((60, 80), 2, np.uint16)).save(buf, "PNG")
     elif kind == "png_rgb8":
         Image.fromarray(np.full((60, 80, 3), 100, np.uint8)).save(buf, "PNG")
     elif kind == "png_rgba":
@@ -305,7 +308,7 @@ def png_rgb16() -> bytes:
 
 
 CRAFTED = ["png_huge", "png_wide", "png_zero", "png_just_over_limit", "jpeg_huge", "jpeg_zero", "png_bad_bitdepth",
-           "png_rgb16", "png_gray8", "png_gray16", "png_rgb8", "png_rgba", "png_bilevel", "png_palette", "png_la",
+           "png_rgb16", "png_gray8", "png_gray16", "png_gray16_tiny", "png_rgb8", "png_rgba", "png_bilevel", "png_palette", "png_la",
            "png_1x1", "png_other_size", "tiff_float", "tiff_float_nan", "gif", "bmp", "cmyk_jpeg",
            "png_only_signature", "png_no_iend"]
 
@@ -353,7 +356,11 @@ def apply_mutation(root: Path, m: dict) -> None:
         data = data[:at] + ins + data[at:]
     elif op == "crafted":
         data = _crafted(m["kind"])
-    elif op in ("token", "drop_line", "dup_line", "add_line", "swap_lines"):
+    elif op == "write_text":
+        data = m["text"].encode("utf-8", errors="surrogateescape")
+    elif op == "copy_corpus":
+        data = (CORPUS / "files" / m["src"]).read_bytes()
+    elif op in ("token", "drop_line", "dup_line", "add_line", "swap_lines", "replace_line"):
         lines = data.decode("utf-8", errors="surrogateescape").split("\n")
         if op == "token":
             tok_lines = [(i, l.split(" ")) for i, l in enumerate(lines) if l.strip() and not l.startswith("#")]
@@ -369,6 +376,8 @@ def apply_mutation(root: Path, m: dict) -> None:
             lines.insert(k, lines[k])
         elif op == "add_line":
             lines.insert(m["line"] % (len(lines) + 1), m["value"])
+        elif op == "replace_line":
+            lines[m["line"] % len(lines)] = m["value"]
         elif op == "swap_lines" and len(lines) > 1:
             a, b = m["line"] % len(lines), m["other"] % len(lines)
             lines[a], lines[b] = lines[b], lines[a]
