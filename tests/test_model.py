@@ -154,6 +154,13 @@ def test_metadata_has_202_channels_for_7_sources():
     d_ = torch.tensor([1.0, 2.0, 3.0])[None]
     t_ = torch.linspace(0.1, 0.7, s)[:, None]
     assert torch.allclose(meta[0, C + 3 * S + 1 : C + 4 * S + 1, :, 1, 2], d_ / torch.sqrt(d_**2 + t_**2), atol=1e-5)
+    # unit rays from each source centre (-t, 0, 0) to the point (0, 0, d): (t, 0, d) / sqrt(t^2 + d^2)
+    rays = meta[0, 160:181, :, 1, 2].reshape(S, 3, 3)  # (source, xyz, plane)
+    norm = torch.sqrt(d_**2 + t_**2)
+    assert torch.allclose(rays[:, 0], t_.expand(S, 3) / norm, atol=1e-5)
+    assert torch.allclose(rays[:, 1], torch.zeros(S, 3), atol=1e-6)
+    assert torch.allclose(rays[:, 2], d_ / norm, atol=1e-5)
+    assert torch.allclose(meta[0, 157:160, 0, 1, 2], torch.tensor([0.0, 0.0, 1.0]))  # reference unit ray
     assert ModelConfig(num_sources=3).matching_mlp_in == 26 * 3 + 20
 
 

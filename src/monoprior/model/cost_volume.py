@@ -45,7 +45,8 @@ class CostVolumeGeometry:
         )
         pix = torch.stack([u, v, torch.ones_like(u)], 0).reshape(3, -1)
         self.rays_b3hw = (self.invK_ref[:, :3, :3] @ pix).reshape(b, 3, height, width)
-        self.unit_rays_b3hw = _unit(self.rays_b3hw, 1)
+        self.ray_norm2_b1hw = (self.rays_b3hw * self.rays_b3hw).sum(1, keepdim=True)
+        self.unit_rays_b3hw = self.rays_b3hw / torch.sqrt(self.ray_norm2_b1hw)
         # source camera centres in the reference frame: ref_T_src translation = -R^T t
         R = self.src_T_ref[..., :3, :3]
         t = self.src_T_ref[..., :3, 3:4]
@@ -87,11 +88,20 @@ class FeatureVolume(nn.Module):
             grid = pixels_to_grid_sample(pix.permute(0, 2, 1, 3, 4).reshape(b * s, 2, dc * h, w), h, w)
             mask = (z[:, :, 0] > 0).reshape(b, s, dc, h, w)
             src_depth = (z[:, :, 0].reshape(b, s, dc, h, w)) * mask
-            # 3-D points on the planes, in the reference frame: (B, 3, Dc, H, W)
-            pts = geo.rays_b3hw[:, :, None] * depths[:, None, :, None, None]
-            src_rays = _unit(pts[:, None] - geo.src_centres_bs3[:, :, :, None, None, None], 2)  # (B, S, 3, Dc, H, W)
-            ref_ray = geo.unit_rays_b3hw[:, None, :, None]  # (B, 1, 3, 1, H, W)
-            ray_cos = (src_rays * ref_ray).sum(2)  # (B, S, Dc, H, W)
+            # Unit rays from each source centre c_s to the plane points P = d r (reference frame, r = K^-1 p):
+            # |P - c|^2 = d^2 |r|^2 - 2 d r.c + |c|^2 from per-pixel scalars, without a 3-vector norm pass.
+            cen = geo.src_centres_bs3  # (B, S, 3)
+            d5 = depths[:, None, :, None, None]  # (B, 1, Dc, 1, 1)
+            r_dot_c = torch.einsum("bkhw,bsk->bshw", geo.rays_b3hw, cen)[:, :, None]  # (B, S, 1, H, W)
+            rr = geo.ray_norm2_b1hw[:, :, None]  # (B, 1, 1, H, W)
+            cc = (cen * cen).sum(-1)[:, :, None, None, None]  # (B, S, 1, 1, 1)
+            inv_len = torch.rsqrt((d5 * d5 * rr - 2.0 * d5 * r_dot_c + cc).clamp(min=1e-12))  # (B, S, Dc, H, W)
+            src_rays = (
+                geo.rays_b3hw[:, None, :, None] * (d5 * inv_len)[:, :, None] - cen[:, :, :, None, None, None] * inv_len[:, :, None]
+            )  # (B, S, 3, Dc, H, W)
+            # cos(ref ray, source ray) = (d |r| - c . r / |r|) / |P - c|
+            rn = torch.sqrt(rr)
+            ray_cos = (d5 * rn - r_dot_c / rn) * inv_len  # (B, S, Dc, H, W)
             # sampling coordinates stay fp32 (a bf16 grid would be off by a third of a pixel at 128 px)
             warped = F.grid_sample(
                 src_feats_bschw.reshape(b * s, c, h, w).float(), grid, mode="bilinear", padding_mode="zeros", align_corners=False
