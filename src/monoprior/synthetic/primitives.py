@@ -23,6 +23,18 @@ def _as(v) -> np.ndarray:
     return np.asarray(v, dtype=np.float64)
 
 
+def _dot(a, d):
+    """``a . d`` for a constant 3-vector and ray components ``d = (dx, dy, dz)``, skipping zero terms
+    (walls, floors and yawed boxes have axis-aligned frames, so this halves the work)."""
+    out = None
+    for c, comp in zip(a, d):
+        if c == 0:
+            continue
+        term = comp if c == 1 else (-comp if c == -1 else np.float32(c) * comp)
+        out = term if out is None else out + term
+    return np.zeros_like(d[0]) if out is None else out
+
+
 @dataclass
 class Primitive:
     material: int = 0
@@ -76,15 +88,14 @@ class Rect(Primitive):
         return self.centre + (s[:, :1] * a) * self.e1 + (s[:, 1:] * b) * self.e2
 
     def intersect(self, o, d):
-        dx, dy, dz = d
         n, e1, e2 = self._M[:, 0], self._M[:, 1], self._M[:, 2]
-        qn = n[0] * dx + n[1] * dy + n[2] * dz
+        qn = _dot(n, d)
         oc = _as(o) - self.centre
         on, o1, o2 = float(oc @ self.normal), float(oc @ self.e1), float(oc @ self.e2)
         with np.errstate(divide="ignore", invalid="ignore"):
             t = np.float32(-on) / qn
-        x = np.float32(o1) + t * (e1[0] * dx + e1[1] * dy + e1[2] * dz)
-        y = np.float32(o2) + t * (e2[0] * dx + e2[1] * dy + e2[2] * dz)
+        x = np.float32(o1) + t * _dot(e1, d)
+        y = np.float32(o2) + t * _dot(e2, d)
         hit = (t > T_MIN) & (np.abs(x) <= self.half[0]) & (np.abs(y) <= self.half[1])
         return np.where(hit, t, np.float32(np.inf))
 
@@ -128,14 +139,13 @@ class Box(Primitive):
         return self.centre + (s * self.half) @ self.R.T
 
     def intersect(self, o, d):
-        dx, dy, dz = d
         R = self._R32
         ol = ((_as(o) - self.centre) @ self.R).astype(np.float32)
         h = self.half.astype(np.float32)
         tmin = tmax = None
         with np.errstate(divide="ignore", invalid="ignore"):
             for i in range(3):
-                inv = np.float32(1.0) / (R[0, i] * dx + R[1, i] * dy + R[2, i] * dz)
+                inv = np.float32(1.0) / _dot(R[:, i], d)
                 t1 = (-h[i] - ol[i]) * inv
                 t2 = (h[i] - ol[i]) * inv
                 lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
