@@ -22,6 +22,7 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--backends", default="torch,open3d")
     ap.add_argument("--voxels", default="0.04,0.02")
+    ap.add_argument("--block-sizes", default="8", help="torch backend block sizes, e.g. 4,8")
     ap.add_argument("--color", action="store_true", help="also fuse colour")
     ap.add_argument("--device", default="cpu")
     args = ap.parse_args(argv)
@@ -37,10 +38,14 @@ def main(argv=None) -> int:
     color = np.full((args.height, args.width, 3), 128, np.uint8) if args.color else None
     rows = []
     for backend in args.backends.split(","):
-        for vs in (float(v) for v in args.voxels.split(",")):
+        configs = [(float(v), int(b)) for v in args.voxels.split(",") for b in args.block_sizes.split(",")]
+        if backend != "torch":
+            configs = [(v, 8) for v in dict.fromkeys(v for v, _ in configs)]
+        for vs, bsz in configs:
             kw = dict(voxel_size=vs, max_depth=3.0, with_color=args.color)
             if backend == "torch":
                 kw["device"] = args.device
+                kw["block_size"] = bsz
             else:
                 kw["weighting"] = "uniform"
             try:
@@ -64,7 +69,7 @@ def main(argv=None) -> int:
             n = len(frames) - 1
             blocks = getattr(fuser, "num_blocks", float("nan"))
             acc = float(room.distance(mesh.vertices).mean()) * 100 if len(mesh.vertices) else float("nan")
-            rows.append((backend, vs, n / dt, n / dc, 1000 * dt / n, t_mesh, blocks, len(mesh.vertices), acc))
+            rows.append((f"{backend} ({bsz}^3 blocks)" if backend == "torch" else backend, vs, n / dt, n / dc, 1000 * dt / n, t_mesh, blocks, len(mesh.vertices), acc))
     print(f"\nTSDF fusion, {args.width}x{args.height} depth, {len(frames)} frames, {args.threads} thread(s), "
           f"colour={'on' if args.color else 'off'}, load avg {os.getloadavg()[0]:.2f}\n")
     print("| backend | voxel (cm) | fps (wall) | fps (CPU time) | ms/frame (wall) | mesh (s) | blocks | vertices | vertex err (cm) |")

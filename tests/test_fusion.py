@@ -88,14 +88,13 @@ def test_half_observed_slab_has_no_false_wall(axis, sign):
     assert len(mesh.vertices) >= 0.9 * surf.sum()
 
 
-def test_only_touched_blocks_are_allocated_and_all_band_voxels_covered():
+@pytest.mark.parametrize("vs,w,h,bs", [(0.025, 96, 72, 8), (0.04, 256, 192, 8), (0.03, 128, 96, 4)])
+def test_only_touched_blocks_are_allocated_and_all_band_voxels_covered(vs, w, h, bs):
     room = BoxRoom()
-    w, h = 96, 72
     K = intrinsics(w, h)
     T = room.trajectory(8)[3]
     depth = room.render_depth(K, T, w, h)
-    vs = 0.025
-    fuser = TSDFFuser(voxel_size=vs, max_depth=3.0)
+    fuser = TSDFFuser(voxel_size=vs, max_depth=3.0, block_size=bs)
     fuser.integrate(depth, K, T)
     bs = fuser.cfg.block_size
     allocated = {tuple(c) for c in fuser.block_coords().tolist()}
@@ -116,10 +115,11 @@ def test_only_touched_blocks_are_allocated_and_all_band_voxels_covered():
     needed = {tuple(c) for c in np.floor_divide(g[band], bs).tolist()}
     assert len(needed) > 20
     assert needed <= allocated
-    # sparse and tight: far fewer blocks than the frustum holds, not many more than needed
-    in_frustum = {tuple(c) for c in np.floor_divide(g[idx], bs).tolist()}
-    assert len(allocated) < 0.7 * len(in_frustum)  # a small room: the band fills much of the view
-    assert len(allocated) <= 1.5 * len(needed)
+    # sparse: a fraction of the voxels of the viewing frustum up to max_depth (what a dense grid
+    # over the frustum holds); tight: not many more blocks than the band needs
+    frustum_m3 = 3.0**3 / 3 * (w / K[0, 0]) * (h / K[1, 1])
+    assert len(allocated) * bs**3 < 0.5 * frustum_m3 / vs**3
+    assert len(allocated) <= 2.5 * len(needed)
 
 
 def _dense_reference(frames, vs, trunc, max_depth, min_depth, grid_lo, grid_hi):

@@ -200,18 +200,21 @@ class TSDFFuser:
         # pixel it projects to lies within R of some sample: half a (strided) pixel sideways
         # plus half a step along the ray. Every block holding a voxel centre within R (per axis)
         # of a sample is allocated, so no band voxel is ever missed.
-        n_steps = max(3, int(math.ceil(2 * trunc / (2 * vs))) + 1)
-        step = 2 * trunc / (n_steps - 1)
-        offs = torch.linspace(-trunc, trunc, n_steps, device=self.device)
-        z_sp = (d[None, :] + offs[:, None]).clamp(min=1e-3)
-        lateral = cfg.max_depth * 0.5 * s * math.sqrt(1.0 / float(fx) ** 2 + 1.0 / float(fy) ** 2)
-        R = (lateral + 0.5 * step * dir_len) / vs + 1e-3  # voxels
-        inv_vs = 1.0 / vs
-        # Mark the cells (half-blocks) holding a sample on a small bitmap over the frame's extent,
-        # dilate it by the cells within R, and pool it to blocks: no sort, few large-tensor ops.
         bs = cfg.block_size
         cell = bs // 2 if bs % 2 == 0 else bs
         per_block = bs // cell
+        lateral = cfg.max_depth * 0.5 * s * math.sqrt(1.0 / float(fx) ** 2 + 1.0 / float(fy) ** 2)
+        # fewest samples whose bound R stays within one cell (so a 1-cell dilation suffices)
+        for n_steps in range(2, 64):
+            step = 2 * trunc / (n_steps - 1)
+            R = (lateral + 0.5 * step * dir_len) / vs + 1e-3  # voxels
+            if R <= cell:
+                break
+        offs = torch.linspace(-trunc, trunc, n_steps, device=self.device)
+        z_sp = (d[None, :] + offs[:, None]).clamp(min=1e-3)
+        inv_vs = 1.0 / vs
+        # Mark the cells (half-blocks) holding a sample on a small bitmap over the frame's extent,
+        # dilate it by the cells within R, and pool it to blocks: no sort, few large-tensor ops.
         k = int(math.ceil(R / cell))
         tw = world_T_cam_44[:3, 3] * (inv_vs / cell)
         dv = dirs_p3 * (inv_vs / cell)
