@@ -256,6 +256,10 @@ def test_cached_matching_features_give_the_same_output():
         del cached["src_images_bs3hw"]
         out2 = model(cached)
     assert torch.allclose(out2["depth_pred_s0_b1hw"], out["depth_pred_s0_b1hw"], atol=1e-5)
+    # the sources' world_T_cam alone is enough (cam_T_world derived)
+    del cached["src_cam_T_world_bs44"]
+    with torch.no_grad():
+        assert torch.allclose(model(cached)["depth_pred_s0_b1hw"], out["depth_pred_s0_b1hw"], atol=1e-5)
 
 
 def test_geometry_stays_fp32_under_autocast():

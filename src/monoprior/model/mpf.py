@@ -16,7 +16,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from monoprior.geometry import invert_intrinsics, log_depth_planes, relative_pose, resize_intrinsics
+from monoprior.geometry import invert_intrinsics, invert_pose, log_depth_planes, relative_pose, resize_intrinsics
 
 from .config import ModelConfig
 from .cost_volume import CostVolumeGeometry, FeatureVolume
@@ -122,7 +122,11 @@ class MPFModel(nn.Module):
 
         # geometry in fp32, outside autocast
         with torch.autocast(device_type=image.device.type, enabled=False):
-            src_T_ref = relative_pose(batch["src_cam_T_world_bs44"].float(), batch["world_T_cam_b44"].float()[:, None])
+            if "src_cam_T_world_bs44" in batch:
+                src_cam_T_world = batch["src_cam_T_world_bs44"].float()
+            else:
+                src_cam_T_world = invert_pose(batch["src_world_T_cam_bs44"].float())
+            src_T_ref = relative_pose(src_cam_T_world, batch["world_T_cam_b44"].float()[:, None])
             if src_T_ref.shape[1] != s:
                 raise ValueError(f"batch has {src_T_ref.shape[1]} source views, the model config expects {s}")
             K4 = resize_intrinsics(batch["K_b44"].float(), (W, H), (w4, h4))
