@@ -351,3 +351,13 @@ def test_mesh_renderer_texture_and_cli_mesh_mode(tmp_path):
     assert len(seq) == 3 and np.allclose(seq.poses(), poses)
     fr = seq[0]
     assert np.nanmax(np.abs(fr.depth - 2.0)) < 1e-3 and (fr.image[:, :8, 0] > 200).all()
+
+
+def test_parallel_workers_write_the_same_bytes(tmp_path):
+    from monoprior.synthetic import generate_dataset
+
+    cfg = SynthConfig(frames=3, width=32, height=24, write_mesh=False)
+    a = generate_dataset(tmp_path / "a", 2, seed=9, cfg=cfg)
+    b = generate_dataset(tmp_path / "b", 2, seed=9, cfg=cfg, workers=2)
+    assert [p.name for p in a] == [p.name for p in b] == ["scene_0000", "scene_0001"]
+    assert hash_tree(tmp_path / "a") == hash_tree(tmp_path / "b")

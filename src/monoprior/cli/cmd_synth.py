@@ -59,6 +59,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="intrinsics at --size, integer pixel centres (default: 60 deg horizontal FOV, centred)")
     g.add_argument("--stride", type=_positive, default=1, help="use every N-th pose (default 1)")
     p.add_argument("--threads", type=int, default=None, help="CPU threads (torch/BLAS); rendering is single-threaded")
+    p.add_argument("--workers", type=_positive, default=1, help="sequences rendered in parallel processes (default 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -97,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     with tqdm(total=total, unit="frame", disable=args.quiet, desc="synth") as bar:
         paths = generate_dataset(args.out, args.scenes, seed=args.seed, cfg=cfg, progress=bar.update,
-                                 start_index=args.start_index)
+                                 start_index=args.start_index, workers=args.workers)
     dt = time.perf_counter() - t0
     if not args.quiet:
         print(f"wrote {len(paths)} sequence(s), {total} frames at {w}x{h} to {args.out} "

@@ -140,14 +140,39 @@ def write_sequence(seq: SyntheticSequence, out_dir: str | Path, progress: Callab
     return out
 
 
+def _write_one(args) -> str:
+    seed, i, cfg, out_dir = args
+    seq = make_sequence(seed, i, cfg)
+    return str(write_sequence(seq, Path(out_dir) / seq.name))
+
+
 def generate_dataset(out_dir: str | Path, scenes: int, seed: int = 0, cfg: SynthConfig | None = None,
-                     progress: Callable[[int], None] | None = None, start_index: int = 0) -> list[Path]:
-    """Write ``scenes`` sequences ``out_dir/scene_XXXX`` (indices from ``start_index``)."""
+                     progress: Callable[[int], None] | None = None, start_index: int = 0, workers: int = 1) -> list[Path]:
+    """Write ``scenes`` sequences ``out_dir/scene_XXXX`` (indices from ``start_index``).
+
+    ``workers > 1`` renders whole sequences in parallel processes (one thread each); the bytes are
+    the same as with one worker. ``progress`` is then called once per finished sequence.
+    """
     cfg = cfg or SynthConfig()
-    paths = []
-    for i in range(start_index, start_index + scenes):
-        seq = make_sequence(seed, i, cfg)
-        paths.append(write_sequence(seq, Path(out_dir) / seq.name, progress))
+    indices = range(start_index, start_index + scenes)
+    if workers <= 1 or scenes <= 1:
+        paths = []
+        for i in indices:
+            seq = make_sequence(seed, i, cfg)
+            paths.append(write_sequence(seq, Path(out_dir) / seq.name, progress))
+        return paths
+    import multiprocessing as mp
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    jobs = [(seed, i, cfg, str(out_dir)) for i in indices]
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as ex:
+        paths = []
+        for p in ex.map(_write_one, jobs):
+            paths.append(Path(p))
+            if progress:
+                progress(cfg.frames)
     return paths
 
 
