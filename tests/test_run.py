@@ -127,6 +127,25 @@ def test_nonfinite_prediction_is_written_as_zero(sample_dir, monkeypatch):
     assert p.nonfinite == 8 * p.depth_hw.shape[1]
 
 
+def test_far_from_origin_gives_the_same_depth(sample_dir):
+    from monoprior.io.readers import read_sequence
+    from monoprior.priors import get_prior
+
+    seq = read_sequence(sample_dir)
+    frames = list(seq.iter_frames(range(4)))
+    shift = np.array([4000.0, -2500.0, 1500.0])  # kilometres from the origin
+    depths = []
+    for s in (np.zeros(3), shift):
+        torch.manual_seed(0)
+        est = OnlineDepthEstimator(MPFModel(TINY), get_prior("none"), OnlineConfig(frames="all"))
+        for i, f in enumerate(frames):
+            T = f.world_T_cam.copy()
+            T[:3, 3] += s
+            p = est.feed(i, f.frame_id, f.image, f.K_color, T)
+        depths.append(p.depth_hw)
+    np.testing.assert_allclose(depths[1], depths[0], rtol=1e-5)
+
+
 # ------------------------------------------------------------------------------ run job outputs
 def test_run_writes_every_output(run_out, sample_dir):
     out, summary = run_out
@@ -187,7 +206,9 @@ def test_resume_gives_identical_files(run_out, sample_dir, tmp_path):
     (res / "depth" / f"{ids[1]}.png").write_bytes(b"\x89PNG truncated")  # a corrupt leftover is redone
     for name in ("mesh.ply", "metrics.json", "report.html"):
         (res / name).unlink()
+    (res / "depth" / f".tmp-{ids[-1]}-x1y2.png").write_bytes(b"half")  # a killed atomic write
     s = _run(sample_dir, res, resume=True)
+    assert not list(res.rglob(".tmp-*"))
     assert s.frames_resumed == len(ids) // 2 - 2
     for fid in ids:
         for sub in ("depth", "prior"):

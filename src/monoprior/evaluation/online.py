@@ -231,8 +231,17 @@ class OnlineDepthEstimator:
         _sync(dev)
         timings["prior"] = time.perf_counter() - t
 
-        src_T = torch.as_tensor(np.stack([self._slots[j].world_T_cam for j in srcs]), dtype=torch.float32, device=dev)[None]
-        T = torch.as_tensor(slot.world_T_cam, dtype=torch.float32, device=dev)[None]
+        # Poses re-centred on this frame's camera centre in float64 before the float32 cast: the
+        # network only uses relative poses, and this keeps them exact kilometres from the origin.
+        origin = slot.world_T_cam[:3, 3].copy()
+
+        def centred(T44):
+            T44 = np.array(T44, dtype=np.float64, copy=True)
+            T44[:3, 3] -= origin
+            return T44
+
+        src_T = torch.as_tensor(np.stack([centred(self._slots[j].world_T_cam) for j in srcs]), dtype=torch.float32, device=dev)[None]
+        T = torch.as_tensor(centred(slot.world_T_cam), dtype=torch.float32, device=dev)[None]
         batch = {
             "image_b3hw": slot.image_b3hw,
             "src_images_bs3hw": torch.cat([self._slots[j].image_b3hw for j in srcs])[None],

@@ -413,6 +413,10 @@ def run_job(cfg: RunConfig) -> RunSummary:
     }
     out.mkdir(parents=True, exist_ok=True)
     old_entries = _load_resume_state(out, fingerprint) if cfg.resume else {}
+    for sub in (out, out / "depth", out / "prior"):  # leftovers of a killed run's atomic writes
+        if sub.is_dir():
+            for p in sub.glob(".tmp-*"):
+                p.unlink(missing_ok=True)
     if not cfg.resume and (out / "run.json").is_file():
         _clear_outputs(out)
     write_json_atomic(out / "run.json", {"fingerprint": fingerprint, "untrained": untrained})
