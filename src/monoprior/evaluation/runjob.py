@@ -229,8 +229,9 @@ def check_disk_space(out: Path, frames: int, width: int, height: int, mode: str)
     except OSError:
         return
     predicted = frames if mode == "all" else max(1, frames // 3)
-    # two uint16 PNGs per predicted frame (PNG rarely compresses depth below ~40 %), mesh, report
-    need = int(predicted * 2 * width * height * 2 * 0.5 + 64 * 2**20)
+    # two uint16 PNGs per predicted frame (nearest-upsampled depth compresses to ~2-10 % of raw on
+    # ICL-NUIM; 15 % allows for noisy priors), plus the mesh and the report
+    need = int(predicted * 2 * width * height * 2 * 0.15 + 64 * 2**20)
     if free < need:
         raise InputError(out, f"only {free / 2**20:.0f} MiB free on this disk; this run needs about {need / 2**20:.0f} MiB")
 
