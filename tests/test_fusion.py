@@ -258,3 +258,19 @@ def test_chunked_meshing_equals_single_pass():
 
     assert cKDTree(whole.vertices).query(chunked.vertices)[0].max() < 1e-5
     assert (chunked.visual.vertex_colors[:, :3] == 77).all()
+
+
+def test_reference_mesh_from_gt_depth_ranks_noisy_depth_worse():
+    from monoprior.evaluation import reference_mesh_from_depth
+
+    room, frames = box_room_sequence(16, 80, 60)
+    kw = dict(voxel_size=0.05, max_depth=3.0)
+    ref = reference_mesh_from_depth(frames, **kw)
+    rng = np.random.default_rng(0)
+    noisy = [(d * (1 + 0.04 * rng.standard_normal(d.shape)).astype(np.float32), K, T) for d, K, T in frames]
+    pred_noisy = reference_mesh_from_depth(noisy, **kw)
+    clean = mesh_metrics(ref, ref, num_samples=30_000, gt_points="sample")
+    bad = mesh_metrics(pred_noisy, ref, num_samples=30_000, gt_points="sample")
+    # the reference against itself differs only by point sampling (~1 cm at this density)
+    assert clean["chamfer"] < 0.015 and clean["fscore"] > 0.99
+    assert bad["chamfer"] > clean["chamfer"] + 0.003 and bad["fscore"] < clean["fscore"] - 0.02, (clean, bad)
