@@ -1,16 +1,20 @@
 """Sparse, device-agnostic TSDF fusion in torch (voxel blocks allocated only where depth lands).
 
 Storage: voxel blocks of ``block_size``^3 voxels (default 8^3). Voxel ``(i, j, k)`` (global integer
-index) has its centre at ``(i, j, k) * voxel_size`` in world coordinates. A block is identified by
-a 1-D linear key built from its integer block coordinates; the table of allocated blocks is a
-sorted key array searched with :func:`torch.searchsorted` (pitfalls.md: ``torch.unique`` on (N, 3)
-coordinates is ~20x slower than on a 1-D key, and the frame's touched blocks are found with a
-small dense bitmap instead of any sort).
+index) has its centre at ``(i, j, k) * voxel_size`` in world coordinates (as in Open3D's
+VoxelBlockGrid). A block is identified by a 1-D linear key built from its integer block
+coordinates; the table of allocated blocks is a sorted key array searched with
+:func:`torch.searchsorted` (pitfalls.md: ``torch.unique`` on (N, 3) coordinates is ~20x slower than
+on a 1-D key). The blocks a frame touches are found without any sort: samples along each pixel's
+band mark half-block cells on a small bitmap over the frame's extent, which is dilated by one cell
+and pooled to blocks. The number of samples is chosen so that every voxel whose centre lies in the
+band of the pixel it projects to is within one cell of a sample (half a pixel sideways plus half a
+sample step along the ray), so no band voxel is ever missed (tests/test_fusion.py checks this by
+brute force).
 
-Per frame only the blocks that the depth band ``[d - trunc, d + trunc]`` of some pixel touches are
-allocated and updated; every voxel of those blocks is projected into the depth map (nearest pixel,
-integer pixel centres as in :mod:`monoprior.geometry.camera`), exactly as SimpleRecon's dense
-fuser does for its whole grid (method.md Part B 1.9):
+Per frame only those blocks are allocated and updated; every voxel of them is projected into the
+depth map (nearest pixel, integer pixel centres as in :mod:`monoprior.geometry.camera`), exactly as
+SimpleRecon's dense fuser does for its whole grid (method.md Part B 1.9):
 
 * ``sdf = d_sampled - z_voxel``, ``tsdf = clamp(sdf / trunc, -1, 1)``;
 * valid: ``z_voxel > 0``, ``sdf > -trunc``, ``d_sampled > 0``, ``z_voxel < max_depth``, weight > 0;
