@@ -118,13 +118,14 @@ def _weights(path):
 def resume_runs(tmp_path_factory, synth_seq):
     """An uninterrupted 4-step run and the same run stopped by --max-time after step 1, resumed and
     stopped at step 3, resumed to the end. Full model (prior fusion, virtual-plane loss with its
-    random triplets), augmentation on."""
+    random triplets), augmentation on, one DataLoader worker in the uninterrupted run."""
     from monoprior.training.run import fit
 
     root = tmp_path_factory.mktemp("resume")
     extra = dict(ablation="FMV", data={"prior": "learned", "prior_cache": str(root / "prior_cache")},
                  optim={"max_steps": 4}, trainer={"checkpoint_every_steps": 0, "val_every_steps": 4})
-    full = fit(_tiny_cfg(root / "full", **extra), sequences=[synth_seq], quiet=True)
+    # the uninterrupted run loads its data in a worker process: the result must not depend on it
+    full = fit(apply_overrides(_tiny_cfg(root / "full", **extra), [("data.num_workers", "1")]), sequences=[synth_seq], quiet=True)
     cfg = _tiny_cfg(root / "staged", **extra)
     a = fit(apply_overrides(cfg, [("trainer.max_time_s", "1e-6")]), sequences=[synth_seq], quiet=True)
     shutil.copy(a.weights, root / "after_step1.safetensors")

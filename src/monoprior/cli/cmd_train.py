@@ -106,7 +106,7 @@ def run(args) -> int:
     from monoprior.training.run import fit
 
     res = fit(cfg, resume=args.resume, quiet=args.quiet)
-    if not args.quiet:
+    if not args.quiet and res.rank == 0:
         state = "stopped by the time budget" if res.stopped_early else "finished"
         print(f"{state} at step {res.global_step} ({res.batches_seen} batches, {res.nonfinite_steps} non-finite steps "
               f"skipped) in {res.seconds:.1f} s; checkpoint {res.last_checkpoint}; weights {res.weights}")

@@ -46,6 +46,7 @@ class FitResult:
     train_tuples: int
     val_tuples: int
     seconds: float
+    rank: int = 0  # global rank of this process (DDP runs return one result per process)
 
 
 # --------------------------------------------------------------------------------------------- data
@@ -225,7 +226,7 @@ def _callbacks(cfg: TrainConfig, out_dir: Path, budget_s: float):
         def _save(self, trainer, name: str) -> Path:
             path = self.ckpt_dir / name
             tmp = self.ckpt_dir / f".tmp-{name}"
-            trainer.save_checkpoint(str(tmp))
+            trainer.save_checkpoint(str(tmp), weights_only=False)  # full state: optimiser, loops, callbacks
             if trainer.is_global_zero:
                 os.replace(tmp, path)
                 save_config(cfg, self.ckpt_dir / "config.yaml")
@@ -284,8 +285,12 @@ def resolve_accelerator(cfg: TrainConfig) -> str:
 
 
 def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_sequences=None, model=None,
-        loss_fn=None, quiet: bool = False) -> FitResult:
-    """Train ``cfg`` (optionally resuming from a Lightning checkpoint written by a previous run)."""
+        loss_fn=None, quiet: bool = False, extra_callbacks=None) -> FitResult:
+    """Train ``cfg`` (optionally resuming from a Lightning checkpoint written by a previous run).
+
+    ``sequences`` / ``val_sequences``: PosedSequence objects used instead of ``data.*`` (tests,
+    notebooks); ``model`` / ``loss_fn``: replace MPFModel(cfg.model) / compute_losses;
+    ``extra_callbacks``: more Lightning callbacks (e.g. timing in benchmarks/bench_train.py)."""
     import lightning as L
     from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
@@ -323,7 +328,7 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
         loggers.append(TensorBoardLogger(str(out_dir), name="tensorboard", version=""))
     budget = float(cfg.trainer.max_time_s or 0.0)
     cb = _callbacks(cfg, out_dir, budget)
-    callbacks = [cb]
+    callbacks = [cb, *(extra_callbacks or [])]
     if cfg.trainer.progress_bar and not quiet:
         from lightning.pytorch.callbacks import TQDMProgressBar
 
@@ -374,6 +379,7 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
         train_tuples=len(train_ds),
         val_tuples=0 if val_ds is None else len(val_ds),
         seconds=time.monotonic() - t_start,
+        rank=int(trainer.global_rank),
     )
 
 
