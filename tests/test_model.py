@@ -342,3 +342,50 @@ def test_safetensors_round_trip(tmp_path):
     (tmp_path / "junk.safetensors").write_bytes(b"not a safetensors file")
     with pytest.raises(InputError, match="safetensors"):
         load_weights(tmp_path / "junk.safetensors")
+
+
+def _mirror_batch(batch: dict, width: int) -> dict:
+    """The same scene seen by mirrored cameras: images, K, poses and prior maps flipped horizontally."""
+    from monoprior.geometry import flip_intrinsics_horizontal, flip_pose_horizontal
+
+    m = dict(batch)
+    for k in ("image_b3hw", "src_images_bs3hw", "prior_depth_b1hw", "prior_confidence_b2hw"):
+        m[k] = batch[k].flip(-1)
+    m["prior_normals_b3hw"] = batch["prior_normals_b3hw"].flip(-1) * torch.tensor([-1.0, 1.0, 1.0]).view(1, 3, 1, 1)
+    m["K_b44"] = flip_intrinsics_horizontal(batch["K_b44"], width)
+    m["src_K_bs44"] = flip_intrinsics_horizontal(batch["src_K_bs44"], width)
+    m["world_T_cam_b44"] = flip_pose_horizontal(batch["world_T_cam_b44"])
+    m["cam_T_world_b44"] = invert_pose(m["world_T_cam_b44"])
+    m["src_world_T_cam_bs44"] = flip_pose_horizontal(batch["src_world_T_cam_bs44"])
+    m["src_cam_T_world_bs44"] = invert_pose(m["src_world_T_cam_bs44"])
+    return m
+
+
+def test_flip_augmentation_is_the_mirror_of_the_plain_forward():
+    """With flip_encoders every 2-D network sees the flipped frame, so on the mirrored scene it sees
+    exactly the original frame: the outputs are the mirror of the plain forward on the original scene.
+    (Ray x-components change sign under mirroring, so their MLP weights are zeroed for the check.)"""
+    torch.manual_seed(4)
+    cfg = with_ablation(TINY, "FMV")
+    model = MPFModel(cfg).eval()
+    s, c = cfg.num_sources, cfg.matching_feat_dim
+    ray0 = c * (s + 1) + 4 * s + 1  # reference unit ray, then the source rays
+    with torch.no_grad():
+        w1 = model.cost_volume.mlp.layers[0].weight
+        w1[:, [ray0] + [ray0 + 3 + 3 * i for i in range(s)]] = 0.0
+        model.prior_fusion.mlp.layers[-1].weight.normal_()  # make F non-trivial
+        batch = make_batch(cfg)
+        # prior maps constant over 4x4 blocks: nearest resizing to 1/4 has no centre pixel and is not
+        # mirror-symmetric otherwise
+        for k in ("prior_depth_b1hw", "prior_normals_b3hw", "prior_confidence_b2hw"):
+            batch[k] = batch[k][..., ::4, ::4].repeat_interleave(4, -1).repeat_interleave(4, -2)
+        out = model(batch)
+        out_m = model(_mirror_batch(batch, cfg.image_width), flip_encoders=True)
+    for i in range(4):
+        k = f"depth_pred_s{i}_b1hw"
+        assert torch.allclose(out_m[k], out[k].flip(-1), rtol=1e-4, atol=1e-5), k
+    for k in ("cost_volume_bdhw", "fused_cost_volume_bdhw", "confidence_b1hw"):
+        assert torch.allclose(out_m[k], out[k].flip(-1), rtol=1e-4, atol=1e-5), k
+    # and the flip changes the plain output (the test is not vacuous)
+    with torch.no_grad():
+        assert not torch.allclose(model(batch, flip_encoders=True)["depth_pred_s0_b1hw"], out["depth_pred_s0_b1hw"], atol=1e-4)

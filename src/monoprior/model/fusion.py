@@ -66,13 +66,20 @@ class PriorFusion(nn.Module):
         self.residual = residual
         self.discrepancy = discrepancy
 
-    def forward(self, scores_bdhw, depths_bd, prior_depth_b1hw, prior_normals_b3hw, prior_conf_b2hw, rgb_b3hw, unit_rays_b3hw):
-        """All maps at the cost-volume grid. Returns (fused scores (B, D, H, W), confidence (B, 1, H, W))."""
+    def forward(self, scores_bdhw, depths_bd, prior_depth_b1hw, prior_normals_b3hw, prior_conf_b2hw, rgb_b3hw, unit_rays_b3hw, flip: bool = False):
+        """All maps at the cost-volume grid. Returns (fused scores (B, D, H, W), confidence (B, 1, H, W)).
+
+        ``flip``: run the Confidencer on the horizontally flipped maps (normal x negated, as a mirrored
+        camera sees them) and flip its output back (the model's flip augmentation)."""
         b, d, h, w = scores_bdhw.shape
         valid = prior_depth_b1hw > 0
         safe = torch.where(valid, prior_depth_b1hw, torch.ones_like(prior_depth_b1hw))
         log_d = torch.where(valid, torch.log(safe), torch.zeros_like(safe))
-        c = self.confidencer(log_d, prior_normals_b3hw, prior_conf_b2hw, rgb_b3hw)  # (B, 1, H, W)
+        if flip:
+            sign = torch.tensor([-1.0, 1.0, 1.0], dtype=prior_normals_b3hw.dtype, device=prior_normals_b3hw.device).view(1, 3, 1, 1)
+            c = self.confidencer(log_d.flip(-1), prior_normals_b3hw.flip(-1) * sign, prior_conf_b2hw.flip(-1), rgb_b3hw.flip(-1)).flip(-1)
+        else:
+            c = self.confidencer(log_d, prior_normals_b3hw, prior_conf_b2hw, rgb_b3hw)  # (B, 1, H, W)
         planes = depths_bd[:, :, None, None].to(scores_bdhw.dtype)
         if self.discrepancy == "abs":
             delta = (prior_depth_b1hw - planes).abs()

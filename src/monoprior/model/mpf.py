@@ -28,6 +28,10 @@ from .matching import MatchingEncoder
 PRIOR_KEYS = ("prior_depth_b1hw", "prior_normals_b3hw", "prior_confidence_b2hw")
 
 
+def _hflip(x: torch.Tensor) -> torch.Tensor:
+    return x.flip(-1)
+
+
 class _Timer:
     """Accumulates wall time per named section (synchronising the device) when enabled."""
 
@@ -94,6 +98,11 @@ class MPFModel(nn.Module):
         """RGB in [0, 1] -> ImageNet-normalised."""
         return (images_n3hw - self.img_mean.to(images_n3hw.dtype)) / self.img_std.to(images_n3hw.dtype)
 
+    def _matching(self, images_n3hw, flip: bool):
+        if not flip:
+            return self.compute_matching_features(images_n3hw)
+        return _hflip(self.compute_matching_features(_hflip(images_n3hw)))
+
     def compute_matching_features(self, images_n3hw: torch.Tensor) -> torch.Tensor:
         """Matching features (N, C, H/4, W/4) of RGB images in [0, 1]; cache these per frame online."""
         self._check_size(images_n3hw, "images")
@@ -105,9 +114,16 @@ class MPFModel(nn.Module):
             raise ValueError(f"{name} are {w}x{h}, but the model config expects {self.cfg.image_width}x{self.cfg.image_height}")
 
     # ------------------------------------------------------------------------------------------
-    def forward(self, batch: dict, timings: dict | None = None) -> dict:
+    def forward(self, batch: dict, timings: dict | None = None, flip_encoders: bool = False) -> dict:
         """``timings`` (optional dict) receives seconds per section: matching_features, cost_volume,
-        prior_fusion, multiscale_fusion, image_encoder, cv_encoder_decoder."""
+        prior_fusion, multiscale_fusion, image_encoder, cv_encoder_decoder.
+
+        ``flip_encoders`` (SimpleRecon's in-model flip augmentation, for training): every 2-D network
+        (matching and image encoders, Confidencer, fusion volumes, CV encoder, decoder) sees the
+        horizontally flipped frame, while the plane sweep runs in the true geometry: matching features
+        are flipped back before warping, the (fused) cost volume is flipped to meet the image features,
+        and the depth outputs are flipped back. ``cost_volume_bdhw``, ``fused_cost_volume_bdhw`` and
+        ``confidence_b1hw`` are returned in the true orientation."""
         cfg = self.cfg
         image = batch["image_b3hw"]
         self._check_size(image, "image_b3hw")
@@ -137,11 +153,11 @@ class MPFModel(nn.Module):
         with timer("matching_features"):
             ref_match = batch.get("matching_feats_bchw")
             if ref_match is None:
-                ref_match = self.compute_matching_features(image)
+                ref_match = self._matching(image, flip_encoders)
             src_match = batch.get("src_matching_feats_bschw")
             if src_match is None:
                 src_imgs = batch["src_images_bs3hw"]
-                src_match = self.compute_matching_features(src_imgs.flatten(0, 1)).unflatten(0, (b, s))
+                src_match = self._matching(src_imgs.flatten(0, 1), flip_encoders).unflatten(0, (b, s))
 
         with timer("cost_volume"):
             cost_volume = self.cost_volume(ref_match, src_match, depths_bd, geo)  # (B, D, h4, w4)
@@ -154,16 +170,16 @@ class MPFModel(nn.Module):
                     batch["prior_depth_b1hw"], batch["prior_normals_b3hw"], batch["prior_confidence_b2hw"], h4, w4
                 )
                 rgb4 = F.interpolate(image, size=(h4, w4), mode="area")
-                fused, conf = self.prior_fusion(cost_volume, depths_bd, pd, pn, pc, rgb4, geo.unit_rays_b3hw)
+                fused, conf = self.prior_fusion(cost_volume, depths_bd, pd, pn, pc, rgb4, geo.unit_rays_b3hw, flip=flip_encoders)
                 out["confidence_b1hw"] = conf
 
         with timer("image_encoder"):
-            enc = self.encoder(self.normalise(image))
+            enc = self.encoder(self.normalise(_hflip(image) if flip_encoders else image))
 
-        volume = fused
+        volume = _hflip(fused) if flip_encoders else fused
         if self.multiscale_fusion is not None:
             with timer("multiscale_fusion"):
-                volume = self.multiscale_fusion(fused, ref_match, enc[1:4])
+                volume = self.multiscale_fusion(volume, _hflip(ref_match) if flip_encoders else ref_match, enc[1:4])
 
         with timer("cv_encoder_decoder"):
             cv_feats = self.cv_encoder(volume, enc[1:5])
@@ -171,6 +187,8 @@ class MPFModel(nn.Module):
 
         lo, hi = math.log(cfg.min_depth), math.log(cfg.max_depth)
         for i, ld in enumerate(log_depths):
+            if flip_encoders:
+                ld = _hflip(ld)
             if cfg.depth_output == "sigmoid":
                 ld = lo + (hi - lo) * torch.sigmoid(ld)
             out[f"log_depth_pred_s{i}_b1hw"] = ld
