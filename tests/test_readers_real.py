@@ -107,7 +107,8 @@ def test_replica_nice_slam(shared_data):
     assert detect_format(root) == "replica"
     seq = read_sequence(root)
     assert seq.frame_ids == ["frame000000", "frame000001", "frame000002", "frame000003"]
-    np.testing.assert_allclose(seq.records[0].K_color, [[600, 0, 599.5], [0, 600, 339.5], [0, 0, 1]])
+    # NICE-SLAM's cx, cy (599.5, 339.5) use +0.5 pixel centres: converted to integer centres
+    np.testing.assert_allclose(seq.records[0].K_color, [[600, 0, 599.0], [0, 600, 339.0], [0, 0, 1]])
     assert seq.records[0].depth_scale == 6553.5
     traj = np.loadtxt(root / "traj.txt")
     np.testing.assert_allclose(seq.records[3].world_T_cam, traj[3].reshape(4, 4))
@@ -123,8 +124,8 @@ def test_replica_nice_slam(shared_data):
         P = V @ c_T_w[:3, :3].T + c_T_w[:3, 3]
         z = P[:, 2]
         ok = z > 0.1
-        u = np.round(600 * P[:, 0] / np.where(ok, z, 1) + 599.5)
-        v = np.round(600 * P[:, 1] / np.where(ok, z, 1) + 339.5)
+        u = np.round(600 * P[:, 0] / np.where(ok, z, 1) + 599.0)
+        v = np.round(600 * P[:, 1] / np.where(ok, z, 1) + 339.0)
         ok &= (u >= 0) & (v >= 0) & (u < 1200) & (v < 680)
         dz = np.abs(z[ok] - f.depth[v[ok].astype(int), u[ok].astype(int)])
         return ok.sum(), np.nanmean(dz < 0.05)
