@@ -274,3 +274,42 @@ def test_reference_mesh_from_gt_depth_ranks_noisy_depth_worse():
     # the reference against itself differs only by point sampling (~1 cm at this density)
     assert clean["chamfer"] < 0.015 and clean["fscore"] > 0.99
     assert bad["chamfer"] > clean["chamfer"] + 0.003 and bad["fscore"] < clean["fscore"] - 0.02, (clean, bad)
+
+
+def test_icl_nuim_fused_gt_depth_predicts_held_out_views(icl_dir):
+    """Real data: fuse ICL-NUIM's exact depth of 30 frames and ray-cast the mesh into 6 held-out
+    views; the rendered depth must match their GT depth to millimetres."""
+    o3d = pytest.importorskip("open3d")
+    import warnings
+
+    from monoprior.geometry import OPEN3D_PIXEL_OFFSET
+    from monoprior.io.readers import read_sequence
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        seq = read_sequence(icl_dir, stride=10, max_frames=36)
+    frames = []
+    for i in range(len(seq)):
+        f = seq[i]
+        K = np.array(f.K_color, dtype=np.float64)
+        K[:2] /= 2.0  # every second pixel: pixel i of the subsampled map is pixel 2i
+        frames.append((f.depth[::2, ::2], K, f.world_T_cam))
+    train = [fr for i, fr in enumerate(frames) if i % 6 != 3]
+    held = [fr for i, fr in enumerate(frames) if i % 6 == 3]
+    fuser = TSDFFuser(voxel_size=0.04, max_depth=3.0)
+    for fr in train:
+        fuser.integrate(*fr)
+    mesh = fuser.extract_mesh()
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)), o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+    for d, K, T in held:
+        h, w = d.shape
+        Ko = K.copy()
+        Ko[:2, 2] += OPEN3D_PIXEL_OFFSET
+        rays = scene.create_rays_pinhole(o3d.core.Tensor(Ko), o3d.core.Tensor(np.linalg.inv(T)), w, h)
+        t = scene.cast_rays(rays)["t_hit"].numpy()
+        z = t * (rays.numpy()[..., 3:] @ T[:3, 2])
+        ok = np.isfinite(z) & np.isfinite(d) & (d > 0.5) & (d < 2.8)
+        assert ok.mean() > 0.15
+        err = np.abs(z[ok] - d[ok])
+        assert np.median(err) < 0.004 and (err < 0.02).mean() > 0.85, (np.median(err), (err < 0.02).mean())
