@@ -157,6 +157,10 @@ def depth_table(ours: dict, dataset: str | None = None, keys=PAPER_DEPTH_KEYS, i
     out = _md(header, rows)
     if include_published and any(r.get("derived") for r in PUBLISHED_DEPTH.get(ds, [])):
         out += "\n\n† derived from the MPF text's relative claims, not a printed row."
+    if include_published and ds == "gmu":
+        out += "\n\n" + PUBLISHED_NOTES["table5_gmu"]
+    if include_published and ds not in PUBLISHED_DEPTH:
+        out += "\n\nNo published rows for this dataset under this protocol (method.md §9.3)."
     return out
 
 
