@@ -31,6 +31,8 @@ def main(argv=None) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
+    import skimage.measure  # noqa: F401  (import once, outside the timed mesh extraction)
+
     from monoprior.fusion import make_fuser
     from monoprior.fusion.analytic import box_room_sequence
 
