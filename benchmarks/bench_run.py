@@ -51,8 +51,11 @@ def _child(args) -> int:
 def _synthetic(n: int, root: Path) -> Path:
     from monoprior.synthetic import SynthConfig, make_sequence, write_sequence
 
+    out = root / f"synth_{n}"
+    if (out / "poses.txt").is_file() and len(list((out / "images").glob("*.png"))) == n:
+        return out  # rendered by an earlier --keep run
     cfg = SynthConfig(width=256, height=192, frames=n, write_normals=False, write_mesh=False)
-    return write_sequence(make_sequence(0, 0, cfg), root / f"synth_{n}")
+    return write_sequence(make_sequence(0, 0, cfg), out)
 
 
 def main(argv=None) -> int:

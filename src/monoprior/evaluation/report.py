@@ -185,7 +185,7 @@ def render_html(report: Report) -> str:
         for name, row in report.metrics.items():
             parts.append(f"<tr><td>{e(name)}</td>" + "".join(f"<td>{_fmt(row.get(c, ''))}</td>" for c in cols) + "</tr>")
         parts.append("</table><p class='cap'>SimpleRecon protocol: nearest upsampling to GT resolution, 0.5 m &lt; GT &lt; 10 m, "
-                     "per-frame metrics averaged over frames; δ in %; both rows on the same pixels.</p>")
+                     "per-frame metrics averaged over frames; δ in %; pixels without a value (0) are left out and counted as coverage.</p>")
     if report.timings:
         total = sum(report.timings.values())
         parts.append("<h2>Timing per predicted frame</h2><table id='timings'><tr><th>stage</th><th>seconds</th><th>share</th><th></th></tr>")

@@ -251,23 +251,24 @@ class FrameEvaluator:
         self.pred = DepthMetricsAccumulator()
         self.prior = DepthMetricsAccumulator() if with_prior else None
         self.coverage: list[float] = []
+        self.prior_coverage: list[float] = []
 
     def add(self, frame_id: str, pred_mm: np.ndarray, gt_m: np.ndarray, prior_mm: np.ndarray | None = None) -> dict:
-        gt = np.array(gt_m, dtype=np.float32, copy=True)
-        pred = resize_nearest(pred_mm, gt.shape)
-        has = pred > 0
-        if prior_mm is not None:
-            has &= resize_nearest(prior_mm, gt.shape) > 0
+        """Metrics of one frame from the written millimetre maps (any resolution; nearest-resized to the
+        GT's). Pixels without a value (0) are left out of that map's metrics; coverage is recorded."""
+        gt = np.asarray(gt_m, dtype=np.float32)
         valid_gt = np.isfinite(gt) & (gt > 0.5) & (gt < 10.0)
-        if valid_gt.any():
-            self.coverage.append(float((has & valid_gt).sum() / valid_gt.sum()))
-        gt[~has] = np.nan  # pixels without a prediction are excluded (coverage reported)
-        pm = mm_to_m(pred)
-        m = self.pred.add_frame(np.nan_to_num(pm, nan=1.0), gt, self.scene, frame_id)
+        m = self._one(self.pred, self.coverage, frame_id, resize_nearest(pred_mm, gt.shape), gt, valid_gt)
         if self.prior is not None and prior_mm is not None:
-            qm = mm_to_m(resize_nearest(prior_mm, gt.shape))
-            self.prior.add_frame(np.nan_to_num(qm, nan=1.0), gt, self.scene, frame_id)
+            self._one(self.prior, self.prior_coverage, frame_id, resize_nearest(prior_mm, gt.shape), gt, valid_gt)
         return m
+
+    def _one(self, acc, coverage, frame_id, mm, gt, valid_gt):
+        has = mm > 0
+        if valid_gt.any():
+            coverage.append(float((has & valid_gt).sum() / valid_gt.sum()))
+        g = np.where(has, gt, np.float32(np.nan))
+        return acc.add_frame(np.where(has, mm.astype(np.float32) / np.float32(1000.0), np.float32(1.0)), g, self.scene, frame_id)
 
     def results(self) -> dict:
         depth = {}
@@ -282,6 +283,7 @@ class FrameEvaluator:
             "num_frames": len(self.pred),
             "num_frames_without_valid_gt": self.pred.skipped,
             "prediction_coverage": float(np.mean(self.coverage)) if self.coverage else None,
+            "prior_coverage": float(np.mean(self.prior_coverage)) if self.prior_coverage else None,
             "per_frame": {"prediction": self.pred.to_dict()["frames"],
                           **({"prior": self.prior.to_dict()["frames"]} if self.prior is not None else {})},
         }
@@ -587,6 +589,11 @@ def run_job(cfg: RunConfig) -> RunSummary:
             "weights": "UNTRAINED (random init, seed %d): depth is meaningless" % cfg.seed if untrained else str(weights_path),
             "model": f"{mcfg.name} ({mcfg.image_width}x{mcfg.image_height}, {mcfg.ablation})", "prior": prior.cache_key,
             "device": str(device), "run time": f"{elapsed:.1f} s ({summary.frames_read / max(elapsed, 1e-9):.2f} frames/s)"}
+    if metrics and metrics.get("prediction_coverage") is not None:
+        cov = f"prediction {100 * metrics['prediction_coverage']:.1f}%"
+        if metrics.get("prior_coverage") is not None:
+            cov += f", prior {100 * metrics['prior_coverage']:.1f}%"
+        info["valid-GT pixels with a value"] = cov
     rows = {}
     if metrics and metrics.get("depth"):
         for k, v in metrics["depth"].items():
@@ -679,7 +686,8 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
     res = ev.results()
     results = {"dataset": dataset or guess_dataset(seq), "format": seq.format, "sequence": str(sequence), "pred": str(pdir),
                "depth": res["depth"], "depth_scene_avg": res["depth_scene_avg"], "num_frames": res["num_frames"],
-               "prediction_coverage": res["prediction_coverage"], "unreadable_predictions": unreadable}
+               "prediction_coverage": res["prediction_coverage"], "prior_coverage": res["prior_coverage"],
+               "unreadable_predictions": unreadable}
     if has_mesh:
         import trimesh
 
