@@ -123,7 +123,7 @@ def resume_runs(tmp_path_factory, synth_seq):
 
     root = tmp_path_factory.mktemp("resume")
     extra = dict(ablation="FMV", data={"prior": "learned", "prior_cache": str(root / "prior_cache")},
-                 optim={"max_steps": 4}, trainer={"checkpoint_every_steps": 0, "val_every_steps": 4})
+                 optim={"max_steps": 4}, trainer={"checkpoint_every_steps": 0, "val_every_steps": 2})
     # the uninterrupted run loads its data in a worker process: the result must not depend on it
     full = fit(apply_overrides(_tiny_cfg(root / "full", **extra), [("data.num_workers", "1")]), sequences=[synth_seq], quiet=True)
     cfg = _tiny_cfg(root / "staged", **extra)
@@ -152,7 +152,7 @@ def test_run_outputs_config_beside_checkpoint_and_logs(resume_runs):
     full = resume_runs[0]
     d = full.out_dir
     for name in ("config.yaml", "checkpoints/config.yaml", "checkpoints/last.ckpt", "weights.safetensors",
-                 "weights.config.yaml", "tuples_train.txt", "logs/metrics.csv"):
+                 "weights.config.yaml", "checkpoints/best.safetensors", "tuples_train.txt", "logs/metrics.csv"):
         assert (d / name).is_file(), name
     back = train_config_from_dict(load_config_file(d / "checkpoints" / "config.yaml"))
     assert back.model.ablation == "FMV" and back.data.prior == "learned"

@@ -49,7 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("config overrides (--SECTION.KEY VALUE)")
     for key in _keys():
         group.add_argument(f"--{key}", dest=_OV_PREFIX + key, metavar="V", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
-    group.description = "any config key, e.g. --model.num_depth_planes 32 --optim.lr 2e-4 --trainer.out_dir runs/x"
+    group.description = ("any config key, e.g. --model.num_depth_planes 32 --optim.lr 2e-4 --trainer.out_dir runs/x; "
+                         "--print-config lists every key with its value")
 
 
 def _overrides(args) -> list[tuple[str, str]]:

@@ -121,6 +121,21 @@ class MPFTrainingModule(L.LightningModule):
                 p.grad = None  # AdamW skips parameters without gradients: weights and moments unchanged
 
     # ---------------------------------------------------------------- validation
+    # Validation must not change the training run's random stream (the virtual-plane loss samples
+    # triplets from the global RNG): its RNG state is saved, validation runs from a fixed seed (so
+    # its metrics are comparable between runs), and the training state is restored afterwards.
+    def on_validation_epoch_start(self):
+        self._train_rng = (torch.get_rng_state(), torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None)
+        torch.manual_seed(self.cfg.trainer.seed + 12345)
+
+    def on_validation_epoch_end(self):
+        rng = getattr(self, "_train_rng", None)
+        if rng is not None:
+            torch.set_rng_state(rng[0])
+            if rng[1] is not None:
+                torch.cuda.set_rng_state_all(rng[1])
+            self._train_rng = None
+
     def validation_step(self, batch, batch_idx):
         outputs, losses = self._losses(batch)
         bs = batch["image_b3hw"].shape[0]

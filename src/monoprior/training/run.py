@@ -4,7 +4,7 @@
 
     config.yaml              the resolved TrainConfig of the run (written before training starts)
     checkpoints/last.ckpt    every ``checkpoint_every_steps``, at the end and when --max-time is spent
-    checkpoints/best.ckpt    lowest val/loss
+    checkpoints/best.safetensors   weights with the lowest val/loss (+ best.config.yaml)
     checkpoints/config.yaml  the config beside the checkpoints
     weights.safetensors      model weights (monoprior.model.save_weights), with config.yaml beside
     logs/                    CSV metrics (and TensorBoard events with trainer.tensorboard)
@@ -210,7 +210,7 @@ class _FullLengthLoader:
         return iter(self.loader)
 
 
-def _callbacks(cfg: TrainConfig, out_dir: Path, budget_s: float):
+def _callbacks(cfg: TrainConfig, out_dir: Path, budget_s: float, t_start: float):
     import lightning as L
 
     class RunCallback(L.Callback):
@@ -234,7 +234,7 @@ def _callbacks(cfg: TrainConfig, out_dir: Path, budget_s: float):
             return path
 
         def on_train_start(self, trainer, pl_module):
-            self.t0 = time.monotonic()
+            self.t0 = t_start  # the budget counts the whole invocation (data set-up included)
             if trainer.is_global_zero:
                 self.ckpt_dir.mkdir(parents=True, exist_ok=True)
 
@@ -262,9 +262,30 @@ def _callbacks(cfg: TrainConfig, out_dir: Path, budget_s: float):
             v = trainer.callback_metrics.get("val/loss")
             if v is not None and math.isfinite(float(v)) and float(v) < pl_module.best_val_loss:
                 pl_module.best_val_loss = float(v)
-                self._save(trainer, "best.ckpt")
+                if trainer.is_global_zero:  # the best model's weights (selection, not resumption)
+                    _export_weights(pl_module, self.ckpt_dir / "best.safetensors", cfg,
+                                    {"val_loss": float(v), "batches_seen": int(pl_module.batches_seen)})
+                trainer.strategy.barrier("monoprior_best")
 
     return RunCallback()
+
+
+def _export_weights(module, path: Path, cfg: TrainConfig, meta: dict) -> None:
+    """Model weights as safetensors (monoprior.model.save_weights, config in the metadata) with the
+    training config beside them (``<name>.config.yaml``)."""
+    model = module.model
+    if hasattr(model, "cfg"):
+        from monoprior.model import save_weights
+
+        save_weights(model, path, extra_metadata=meta)
+    else:  # a stand-in model without a ModelConfig
+        from safetensors.torch import save_file
+
+        from monoprior.io.atomic import atomic_path
+
+        with atomic_path(path) as tmp:
+            save_file({k: v.detach().contiguous().cpu() for k, v in model.state_dict().items()}, str(tmp))
+    save_config(cfg, path.with_suffix(".config.yaml"))
 
 
 def resolve_precision(cfg: TrainConfig, accelerator: str) -> str:
@@ -327,7 +348,7 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
     if cfg.trainer.tensorboard:
         loggers.append(TensorBoardLogger(str(out_dir), name="tensorboard", version=""))
     budget = float(cfg.trainer.max_time_s or 0.0)
-    cb = _callbacks(cfg, out_dir, budget)
+    cb = _callbacks(cfg, out_dir, budget, t_start)
     callbacks = [cb, *(extra_callbacks or [])]
     if cfg.trainer.progress_bar and not quiet:
         from lightning.pytorch.callbacks import TQDMProgressBar
@@ -361,13 +382,10 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
     trainer.fit(module, ckpt_path=str(resume) if resume else None, weights_only=True)
 
     weights = None
-    if trainer.is_global_zero and hasattr(module.model, "cfg"):
-        from monoprior.model import save_weights
-
+    if trainer.is_global_zero:
         weights = out_dir / "weights.safetensors"
-        save_weights(module.model, weights, extra_metadata={"global_step": int(trainer.global_step),
-                                                            "batches_seen": int(module.batches_seen)})
-        save_config(cfg, out_dir / "weights.config.yaml")
+        _export_weights(module, weights, cfg, {"global_step": int(trainer.global_step),
+                                               "batches_seen": int(module.batches_seen)})
     return FitResult(
         out_dir=out_dir,
         global_step=int(trainer.global_step),
