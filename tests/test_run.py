@@ -314,3 +314,17 @@ def test_run_on_icl_writes_colour_resolution_and_prior_is_metric(icl_dir, fastde
     m = json.loads((out / "metrics.json").read_text())
     assert m["depth"]["prior"]["abs_rel"] < 0.35  # FastDepth is roughly metric on ICL-NUIM
     assert (out / "mesh.ply").is_file() and (out / "report.html").is_file()
+
+
+def test_frame_ids_drop_the_color_suffix_on_7scenes_layout(shared_data, tmp_path):
+    seq = shared_data / "3dmatch" / "seq-01"
+    if not seq.is_dir():
+        pytest.skip("3dmatch sample not available")
+    out = tmp_path / "3dm"
+    s = _run(seq, out, fuse=False)
+    names = sorted(p.name for p in (out / "depth").glob("*.png"))
+    assert s.frames_predicted == len(names) >= 1
+    assert all(n.startswith("frame-") and n.endswith(".png") and ".color" not in n for n in names)
+    assert sorted(p.name for p in (out / "prior").glob("*.png")) == names
+    with Image.open(out / "depth" / names[0]) as im:
+        assert im.size == Image.open(next(seq.glob("*.color.png"))).size
