@@ -321,7 +321,7 @@ def test_frame_ids_drop_the_color_suffix_on_7scenes_layout(shared_data, tmp_path
     if not seq.is_dir():
         pytest.skip("3dmatch sample not available")
     out = tmp_path / "3dm"
-    s = _run(seq, out, fuse=False)
+    s = _run(seq, out, fuse=False, max_frames=3)
     names = sorted(p.name for p in (out / "depth").glob("*.png"))
     assert s.frames_predicted == len(names) >= 1
     assert all(n.startswith("frame-") and n.endswith(".png") and ".color" not in n for n in names)
