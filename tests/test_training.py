@@ -117,7 +117,7 @@ def _weights(path):
 @pytest.fixture(scope="module")
 def resume_runs(tmp_path_factory, synth_seq):
     """An uninterrupted 4-step run and the same run stopped by --max-time after step 1, resumed and
-    stopped at step 3, resumed to the end. Full model (prior fusion, virtual-plane loss with its
+    stopped at step 2 (where a validation runs), resumed to the end. Full model (prior fusion, virtual-plane loss with its
     random triplets), augmentation on, one DataLoader worker in the uninterrupted run."""
     from monoprior.training.run import fit
 
@@ -129,7 +129,7 @@ def resume_runs(tmp_path_factory, synth_seq):
     cfg = _tiny_cfg(root / "staged", **extra)
     a = fit(apply_overrides(cfg, [("trainer.max_time_s", "1e-6")]), sequences=[synth_seq], quiet=True)
     shutil.copy(a.weights, root / "after_step1.safetensors")
-    b = fit(apply_overrides(cfg, [("trainer.stop_at_step", "3")]), resume=a.last_checkpoint, sequences=[synth_seq], quiet=True)
+    b = fit(apply_overrides(cfg, [("trainer.stop_at_step", "2")]), resume=a.last_checkpoint, sequences=[synth_seq], quiet=True)
     c = fit(cfg, resume=b.last_checkpoint, sequences=[synth_seq], quiet=True)
     return full, a, b, c, root / "after_step1.safetensors"
 
@@ -137,7 +137,7 @@ def resume_runs(tmp_path_factory, synth_seq):
 def test_resume_gives_the_weights_of_an_uninterrupted_run(resume_runs):
     full, a, b, c, step1 = resume_runs
     assert a.stopped_early and a.batches_seen == 1 and a.last_checkpoint.is_file()
-    assert b.stopped_early and b.batches_seen == 3
+    assert b.stopped_early and b.batches_seen == 2
     assert not c.stopped_early and c.batches_seen == 4 and full.batches_seen == 4 and c.global_step == 4
     wf, wc = _weights(full.weights), _weights(c.weights)
     assert set(wf) == set(wc)
