@@ -239,6 +239,12 @@ def test_trained_weights_file_is_used_without_warning(sample_dir, tmp_path):
         warnings.simplefilter("error", UntrainedWarning)
         model, p = build_model(str(path))
     assert p == path and model.cfg == TINY
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UntrainedWarning)
+        s = _run(sample_dir, tmp_path / "out", weights=str(path), max_frames=3, fuse=False)
+    assert not s.untrained and s.frames_predicted == 2
+    assert "UNTRAINED" not in (tmp_path / "out" / "report.html").read_text()
+    assert json.loads((tmp_path / "out" / "run.json").read_text())["fingerprint"]["weights"].startswith(str(path) + "#")
     bad = tmp_path / "w.pt"
     torch.save({"a": torch.zeros(1)}, bad)
     with pytest.raises(InputError, match="safetensors"):

@@ -44,6 +44,7 @@ from monoprior.io.errors import FrameSkippedWarning, InputError
 from monoprior.io.images import depth_to_uint16_mm
 
 from .online import OnlineConfig, OnlineDepthEstimator
+from .weights_registry import file_sha256
 
 FRAMES_JSON_EVERY = 10  # rewrite frames.json every this many predicted frames
 REPORT_FRAMES = 8
@@ -409,7 +410,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
 
     fingerprint = {
         "sequence": str(Path(cfg.sequence).resolve()), "format": seq.format, "frames_available": n,
-        "reader_options": finite_json(opts), "weights": str(weights_path) if weights_path else f"untrained-seed{cfg.seed}",
+        "reader_options": finite_json(opts), "weights": (f"{weights_path}#{file_sha256(weights_path)[:16]}" if weights_path else f"untrained-seed{cfg.seed}"),
         "model_config": config_to_dict(mcfg), "prior": prior.cache_key, "frames": cfg.frames,
         "voxel_size": cfg.voxel_size, "fusion_max_depth": cfg.fusion_max_depth, "fuse": cfg.fuse,
         "prior_cache": bool(cfg.prior_cache),

@@ -51,7 +51,7 @@ def registered_weights(registry_file: Path | None = None) -> dict[str, WeightsEn
     return out
 
 
-def _sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -71,7 +71,7 @@ def resolve_weights(spec: str | None, registry_file: Path | None = None) -> Path
     reg = registered_weights(registry_file)
     if spec in reg:
         e = reg[spec]
-        if e.sha256 and _sha256(e.path) != e.sha256:
+        if e.sha256 and file_sha256(e.path) != e.sha256:
             raise InputError(e.path, f"registered weights {spec!r} fail their sha256 check (corrupt install?)")
         return e.path
     p = Path(spec).expanduser()
@@ -85,4 +85,4 @@ def resolve_weights(spec: str | None, registry_file: Path | None = None) -> Path
     raise InputError(p, f"weights not found: neither a file nor a registered name (registered: {known})")
 
 
-__all__ = ["REGISTRY_FILE", "WEIGHTS_DIR", "WeightsEntry", "registered_weights", "resolve_weights"]
+__all__ = ["REGISTRY_FILE", "WEIGHTS_DIR", "WeightsEntry", "file_sha256", "registered_weights", "resolve_weights"]
