@@ -119,3 +119,35 @@ def test_disk_space_estimate_scales_with_frames(tmp_path, monkeypatch):
         runjob.check_disk_space(tmp_path / "a" / "b", 10_000, 640, 480, "all")
     monkeypatch.setattr(shutil, "disk_usage", _disk(10 * 2**30))
     runjob.check_disk_space(tmp_path, 10_000, 640, 480, "all")
+
+
+# ------------------------------------------------------------------------------------------------
+# atomic writes
+
+
+def test_atomic_outputs_have_normal_permissions(tmp_path):
+    """mkstemp creates 0600 files; outputs must get the usual umask permissions (readable by the group
+    that shares a results folder)."""
+    from monoprior.io.atomic import write_text_atomic
+    from monoprior.io.images import write_depth_png
+
+    mask = os.umask(0o022)
+    try:
+        write_text_atomic(tmp_path / "a.json", "{}")
+        write_depth_png(tmp_path / "d.png", np.ones((2, 2), np.float32))
+    finally:
+        os.umask(mask)
+    for name in ("a.json", "d.png"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o644, name
+
+
+def test_atomic_write_failure_leaves_no_file(tmp_path):
+    from monoprior.io.atomic import atomic_path
+
+    target = tmp_path / "out.png"
+    target.write_bytes(b"old")
+    with pytest.raises(RuntimeError):
+        with atomic_path(target) as tmp:
+            tmp.write_bytes(b"half")
+            raise RuntimeError("killed")
+    assert target.read_bytes() == b"old" and [p.name for p in tmp_path.iterdir()] == ["out.png"]
