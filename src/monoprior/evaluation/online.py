@@ -108,6 +108,7 @@ class OnlineDepthEstimator:
         self._recent_valid: deque = deque()
         self._slots: dict[int, _Slot] = {}
         self.features_computed = 0
+        self.last_selection: tuple[list[int] | None, bool] = (None, False)  # of the last fed frame
 
     # ------------------------------------------------------------------ selection
     def _pad(self, i: int, srcs: list[int]) -> list[int]:
@@ -197,8 +198,8 @@ class OnlineDepthEstimator:
         """Add a frame; returns its :class:`Prediction` when it is selected for prediction.
 
         ``compute=False`` (resuming: this frame's outputs exist already): the frame still enters the
-        buffer and can serve as a source, but nothing is computed and None is returned; use
-        :meth:`select` results via :attr:`last_selection` to know its sources.
+        buffer and can serve as a source, but nothing is computed and None is returned.
+        :attr:`last_selection` is ``(sources or None, is_keyframe)`` of the frame just fed.
         """
         t0 = time.perf_counter()
         self.add_frame(index, frame_id, image_hw3, K_33, world_T_cam)
