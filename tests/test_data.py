@@ -140,16 +140,12 @@ def test_flip_sample_flips_priors_and_normals():
     nf = torch.flip(s["prior_normals_b3hw"], (-1,))
     assert torch.equal(f["prior_normals_b3hw"][0], -nf[0]) and torch.equal(f["prior_normals_b3hw"][1:], nf[1:])
     assert f["K_b44"][0, 2] == pytest.approx(w - 1 - 3.2)
-    # normals still face the camera in the flipped view
-    for key, samp in (("orig", s), ("flip", f)):
-        rays = g.camera_rays(h, w, g.invert_intrinsics(samp["K_b44"][None]))[0]
-        facing = g.face_camera(samp["prior_normals_b3hw"][None], g.invert_intrinsics(samp["K_b44"][None]))[0]
-        same = torch.isclose(facing, samp["prior_normals_b3hw"]).all(0)
-        if key == "orig":
-            orig_same = same
-        else:
-            assert torch.equal(same, torch.flip(orig_same, (-1,)))
-        del rays
+    # the flipped normals face the flipped camera exactly as the originals face theirs: n . ray is
+    # the mirror image of the original map (x of both the normal and the ray change sign)
+    dot = lambda samp: (samp["prior_normals_b3hw"] * g.camera_rays(h, w, g.invert_intrinsics(samp["K_b44"][None]))[0]).sum(0)  # noqa: E731
+    assert torch.allclose(dot(f), torch.flip(dot(s), (-1,)), atol=1e-6)
+    wrong = dict(f, prior_normals_b3hw=nf)  # flipped maps without negating x
+    assert not torch.allclose(dot(wrong), torch.flip(dot(s), (-1,)), atol=1e-3)
     # flipping twice is the identity
     ff = flip_sample(f)
     for k in s:
@@ -371,3 +367,17 @@ def test_flip_augmentation_gives_the_flipped_cost_volume_of_the_real_model(synth
     no_neg = flip_sample(s)
     no_neg["prior_normals_b3hw"] = torch.flip(s["prior_normals_b3hw"], (-1,))
     assert err(run(no_neg)[1], torch.flip(fused, (-1,))) > 1e-3
+
+
+def test_sequence_entries_expand_globs_and_list_files(tmp_path):
+    from monoprior.training.run import expand_sequence_paths
+
+    for name in ("scene_a", "scene_b", "other"):
+        (tmp_path / name).mkdir()
+    (tmp_path / "list.txt").write_text("# train split\nscene_b\n\n" + str(tmp_path / "other") + "  # absolute\n")
+    got = expand_sequence_paths([str(tmp_path / "scene_*"), str(tmp_path / "list.txt"), str(tmp_path / "x")])
+    assert got == [tmp_path / "scene_a", tmp_path / "scene_b", tmp_path / "scene_b", tmp_path / "other", tmp_path / "x"]
+    from monoprior.io.errors import InputError
+
+    with pytest.raises(InputError):
+        expand_sequence_paths([str(tmp_path / "nothing_*")])
