@@ -38,7 +38,11 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--prior-weights", default=None)
     ap.add_argument("--json-out", default=None, help="also write all results to this JSON file")
+    ap.add_argument("--interleaved", action="store_true",
+                    help="time the ablations of each config round-robin in one process (fair ratios on a loaded machine; no memory column)")
     args = ap.parse_args(argv)
+    if args.interleaved:
+        return interleaved(args)
     load0 = os.getloadavg()
     rows = []
     for cfg in args.configs.split(","):
@@ -61,6 +65,39 @@ def main(argv=None) -> int:
     print()
     print("targets: lite FMV total <= 0.35 s; FMV / base <= 1.25; paper peak memory <= 3072 MB")
     print("total / base includes the prior (base has none); model / base compares the networks alone. CPU s: process CPU time")
+    if args.json_out:
+        with open(args.json_out, "w") as f:
+            json.dump({"load_before": load0, "load_after": load1, "rows": rows}, f, indent=2)
+    return 0
+
+
+def interleaved(args) -> int:
+    os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from monoprior.model import get_config, with_ablation
+    from monoprior.model.benchmark import interleaved_latency
+
+    load0 = os.getloadavg()
+    rows = []
+    for name in args.configs.split(","):
+        cfgs = [with_ablation(get_config(name), ab) for ab in args.ablations.split(",")]
+        rows += interleaved_latency(cfgs, args.device, repeats=args.repeats, prior_weights=args.prior_weights)
+    load1 = os.getloadavg()
+    print(f"interleaved (round-robin in one process): device {args.device}, {args.threads} threads, median of {args.repeats}; "
+          f"load average before {load0[0]:.2f}, after {load1[0]:.2f}")
+    print(f"prior: {next((r['prior'] for r in rows if r['ablation'] != 'base'), 'none')}")
+    print()
+    print("| config | ablation | prior s | cost volume + fusion s | rest s | total s | CPU s | total / base | CPU / base |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    base = {r["config"]: r for r in rows if r["ablation"] == "base"}
+    for r in rows:
+        lat, b = r["latency_s"], base.get(r["config"])
+        ratio = f"{lat['total'] / b['latency_s']['total']:.2f}" if b else "-"
+        cratio = f"{r['cpu_time_s'] / b['cpu_time_s']:.2f}" if b else "-"
+        print(f"| {r['config']} | {r['ablation']} | {lat['prior']:.3f} | {lat['cost_volume_fusion']:.3f} | {lat['rest']:.3f} | "
+              f"{lat['total']:.3f} | {r['cpu_time_s']:.3f} | {ratio} | {cratio} |")
     if args.json_out:
         with open(args.json_out, "w") as f:
             json.dump({"load_before": load0, "load_after": load1, "rows": rows}, f, indent=2)

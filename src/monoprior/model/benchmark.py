@@ -115,6 +115,84 @@ class _PeakRSS:
         self.peak = max(self.peak, self.proc.memory_info().rss)
 
 
+class _KeyframeRunner:
+    """One model, one synthetic keyframe, optional prior; ``one()`` times a keyframe."""
+
+    def __init__(self, cfg: ModelConfig, device, prior_weights=None, online=True):
+        self.device = device = torch.device(device)
+        torch.manual_seed(0)
+        self.model = MPFModel(cfg).to(device).eval()
+        self.batch = batch = synthetic_batch(cfg, device)
+        self.prior_fn, self.prior_desc = (
+            make_prior(prior_weights, device) if cfg.prior_fusion else (None, "none (base = SimpleRecon uses no prior)")
+        )
+        if online:
+            with torch.no_grad():
+                feats = self.model.compute_matching_features(batch["src_images_bs3hw"].flatten(0, 1))
+            batch["src_matching_feats_bschw"] = feats.unflatten(0, (1, cfg.num_sources))
+            del batch["src_images_bs3hw"]
+
+    def _sync(self):
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+
+    @torch.no_grad()
+    def one(self) -> dict:
+        t = {}
+        self._sync()
+        c0 = time.process_time()
+        t0 = time.perf_counter()
+        if self.prior_fn is not None:
+            self.prior_fn(self.batch["image_b3hw"], self.batch["K_b44"])
+        self._sync()
+        t1 = time.perf_counter()
+        self.model(self.batch, timings=t)
+        self._sync()
+        t2 = time.perf_counter()
+        t["prior"] = t1 - t0
+        t["model"] = t2 - t1
+        t["total"] = t2 - t0
+        t["cpu"] = time.process_time() - c0
+        return t
+
+
+def interleaved_latency(cfgs: list[ModelConfig], device="cpu", repeats: int = 9, warmup: int = 1, prior_weights=None) -> list[dict]:
+    """Median latency of several configs measured round-robin in one process (keyframe by keyframe),
+    so that a changing machine load hits all of them alike: the fair way to compare ablations on a
+    shared machine. No memory figures (use :func:`benchmark_model`)."""
+    runners = [_KeyframeRunner(c, device, prior_weights) for c in cfgs]
+    for _ in range(warmup):
+        for r in runners:
+            r.one()
+    runs = [[] for _ in runners]
+    for _ in range(repeats):
+        for i, r in enumerate(runners):
+            runs[i].append(r.one())
+    out = []
+    for c, r, rs in zip(cfgs, runners, runs):
+        out.append({"config": c.name, "ablation": c.ablation, "prior": r.prior_desc, **_summarise(rs)})
+    return out
+
+
+def _summarise(runs: list[dict]) -> dict:
+    def med(key):
+        return statistics.median(r.get(key, 0.0) for r in runs)
+
+    cvf = [sum(r.get(k, 0.0) for k in COST_VOLUME_SECTIONS) for r in runs]
+    rest = [r["model"] - sum(r.get(k, 0.0) for k in COST_VOLUME_SECTIONS) for r in runs]
+    return {
+        "latency_s": {
+            "prior": med("prior"),
+            "cost_volume_fusion": statistics.median(cvf),
+            "rest": statistics.median(rest),
+            "model": med("model"),
+            "total": med("total"),
+        },
+        "sections_s": {k: med(k) for k in COST_VOLUME_SECTIONS + REST_SECTIONS},
+        "cpu_time_s": med("cpu"),
+    }
+
+
 def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: int = 1, prior_weights: str | None = None, online: bool = True) -> dict:
     """Median per-keyframe latency (s) by section, and peak memory (MB), batch 1, after warm-up."""
     device = torch.device(device)
@@ -126,58 +204,21 @@ def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: in
     else:
         torch.cuda.reset_peak_memory_stats(device)
         mem0 = torch.cuda.memory_allocated(device)
-    torch.manual_seed(0)
-    model = MPFModel(cfg).to(device).eval()
-    batch = synthetic_batch(cfg, device)
-    use_prior = cfg.prior_fusion
-    prior_fn, prior_desc = make_prior(prior_weights, device) if use_prior else (None, "none (base = SimpleRecon uses no prior)")
-    if online:
-        with torch.no_grad():
-            batch["src_matching_feats_bschw"] = model.compute_matching_features(batch["src_images_bs3hw"].flatten(0, 1)).unflatten(0, (1, cfg.num_sources))
-        del batch["src_images_bs3hw"]
-
-    def sync():
-        if device.type == "cuda":
-            torch.cuda.synchronize(device)
-
-    def one():
-        t = {}
-        sync()
-        c0 = time.process_time()
-        t0 = time.perf_counter()
-        if prior_fn is not None:
-            prior_fn(batch["image_b3hw"], batch["K_b44"])
-        sync()
-        t1 = time.perf_counter()
-        model(batch, timings=t)
-        sync()
-        t2 = time.perf_counter()
-        t["prior"] = t1 - t0
-        t["model"] = t2 - t1
-        t["total"] = t2 - t0
-        t["cpu"] = time.process_time() - c0
-        return t
+    runner = _KeyframeRunner(cfg, device, prior_weights, online)
+    prior_desc, model, one = runner.prior_desc, runner.model, runner.one
 
     runs = []
-    with torch.no_grad():
-        for _ in range(warmup):
-            one()
-        if device.type == "cpu":
-            with _PeakRSS() as peak:
-                for _ in range(repeats):
-                    runs.append(one())
-            peak_mb = (peak.peak - rss0) / 2**20
-        else:
+    for _ in range(warmup):
+        one()
+    if device.type == "cpu":
+        with _PeakRSS() as peak:
             for _ in range(repeats):
                 runs.append(one())
-            peak_mb = (torch.cuda.max_memory_allocated(device) - mem0) / 2**20
-
-    def med(key):
-        return statistics.median(r.get(key, 0.0) for r in runs)
-
-    sections = {k: med(k) for k in COST_VOLUME_SECTIONS + REST_SECTIONS}
-    cvf = [sum(r.get(k, 0.0) for k in COST_VOLUME_SECTIONS) for r in runs]
-    rest = [r["model"] - sum(r.get(k, 0.0) for k in COST_VOLUME_SECTIONS) for r in runs]
+        peak_mb = (peak.peak - rss0) / 2**20
+    else:
+        for _ in range(repeats):
+            runs.append(one())
+        peak_mb = (torch.cuda.max_memory_allocated(device) - mem0) / 2**20
     return {
         "config": cfg.name,
         "ablation": cfg.ablation,
@@ -190,17 +231,9 @@ def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: in
         "repeats": repeats,
         "online_cached_source_features": online,
         "prior": prior_desc,
-        "latency_s": {
-            "prior": med("prior"),
-            "cost_volume_fusion": statistics.median(cvf),
-            "rest": statistics.median(rest),
-            "model": med("model"),
-            "total": med("total"),
-        },
-        "sections_s": sections,
-        # process CPU seconds per keyframe (all threads): with one thread, close to the idle wall time
-        # even on a loaded machine
-        "cpu_time_s": med("cpu"),
+        # latency_s, sections_s, cpu_time_s (process CPU seconds per keyframe, all threads; with one
+        # thread close to the idle wall time even on a loaded machine)
+        **_summarise(runs),
         "peak_memory_mb": peak_mb,
         "peak_memory_kind": "RSS increase over the process before building the model (weights + activations)"
         if device.type == "cpu"
