@@ -2,7 +2,7 @@
 
 Usage: ``python benchmarks/bench_fusion.py [--frames 60] [--width 256 --height 192] [--threads 1]
 [--backends torch,open3d] [--voxels 0.04,0.02]``. Prints a Markdown table: integration fps
-(excluding the first, warm-up frame) by wall clock and by process CPU time (steadier when other
+(excluding the first, warm-up frame; fastest of ``--repeats`` runs) by wall clock and by process CPU time (steadier when other
 processes share the cores; with 1 thread the two agree on an idle machine), mesh extraction time, blocks allocated and mesh size.
 Depth is the exact ray-cast depth of monoprior.fusion.analytic.BoxRoom (256x192, 3 m max depth).
 """
@@ -25,6 +25,7 @@ def main(argv=None) -> int:
     ap.add_argument("--block-sizes", default="8", help="torch backend block sizes, e.g. 4,8")
     ap.add_argument("--color", action="store_true", help="also fuse colour")
     ap.add_argument("--device", default="cpu")
+    ap.add_argument("--repeats", type=int, default=3, help="report the fastest of N runs")
     args = ap.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
     import numpy as np
@@ -50,21 +51,24 @@ def main(argv=None) -> int:
                 kw["block_size"] = bsz
             else:
                 kw["weighting"] = "uniform"
+            best = None
             try:
-                fuser = make_fuser(backend, **kw)
+                for _ in range(max(1, args.repeats)):  # fastest of N fresh runs (noisy shared CPU)
+                    fuser = make_fuser(backend, **kw)
+                    d0, K0, T0 = frames[0]
+                    fuser.integrate(d0, K0, T0, color)  # warm-up
+                    t0 = time.perf_counter()
+                    c0 = time.process_time()
+                    for d, K, T in frames[1:]:
+                        fuser.integrate(d, K, T, color)
+                    if args.device != "cpu" and torch.cuda.is_available():
+                        torch.cuda.synchronize()
+                    run = (time.perf_counter() - t0, time.process_time() - c0)
+                    best = run if best is None or run[0] < best[0] else best
             except ImportError as e:
                 print(f"skip {backend}: {e}")
                 continue
-            d0, K0, T0 = frames[0]
-            fuser.integrate(d0, K0, T0, color)  # warm-up
-            t0 = time.perf_counter()
-            c0 = time.process_time()
-            for d, K, T in frames[1:]:
-                fuser.integrate(d, K, T, color)
-            if args.device != "cpu" and torch.cuda.is_available():
-                torch.cuda.synchronize()
-            dt = time.perf_counter() - t0
-            dc = time.process_time() - c0
+            dt, dc = best
             t1 = time.perf_counter()
             mesh = fuser.extract_mesh()
             t_mesh = time.perf_counter() - t1
