@@ -155,7 +155,7 @@ body{font-family:system-ui,sans-serif;margin:20px;background:#fafafa;color:#222}
 table{border-collapse:collapse;margin:8px 0}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}
 th{background:#eee}td:first-child,th:first-child{text-align:left}
 .frames td{text-align:center;vertical-align:top;padding:2px}.frames img{display:block;width:170px;image-rendering:pixelated}
-.info td{text-align:left}
+.info td{text-align:left}.frames th{text-align:center}
 .cap{font-size:12px;color:#555}
 .warn{background:#fff3cd;border:1px solid #e0b000;padding:8px 12px;margin:8px 0;font-weight:bold}
 .bar{display:inline-block;height:10px;background:#4a7fd0}
