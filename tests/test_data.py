@@ -381,3 +381,23 @@ def test_sequence_entries_expand_globs_and_list_files(tmp_path):
 
     with pytest.raises(InputError):
         expand_sequence_paths([str(tmp_path / "nothing_*")])
+
+
+@pytest.mark.realdata
+def test_real_icl_tuples_are_consistent_and_flip_keeps_it(icl_dir):
+    """ICL-NUIM through the reader: crawler tuples of 8 frames whose GT depths agree across views
+    through the resized intrinsics and poses, before and after the flip."""
+    import warnings
+
+    from monoprior.io.readers import read_sequence
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        seq = read_sequence(icl_dir).subset(range(0, 300))
+    tuples = build_tuples([seq], num_sources=7)
+    assert len(tuples) > 20
+    ds = TupleDataset([seq], tuples, 256, 192)
+    s = ds[len(tuples) // 2]
+    assert s["src_images_bs3hw"].shape == (7, 3, 192, 256)
+    r0, r1 = _reprojection_residual(s), _reprojection_residual(flip_sample(s))
+    assert r0 < 0.03 and abs(r1 - r0) < 1e-3

@@ -105,7 +105,7 @@ def split_tuples(tuples: list[TrainTuple], val_fraction: float, seed: int = 0):
 
 def image_to_tensor(image_hw3: np.ndarray, width: int, height: int) -> torch.Tensor:
     """uint8 (H, W, 3) -> float (3, height, width) in [0, 1], antialiased bilinear resize."""
-    t = torch.from_numpy(np.ascontiguousarray(image_hw3)).permute(2, 0, 1).float().div_(255.0)
+    t = torch.from_numpy(np.array(image_hw3, dtype=np.uint8, copy=True)).permute(2, 0, 1).float().div_(255.0)
     if t.shape[1:] != (height, width):
         t = F.interpolate(t[None], size=(height, width), mode="bilinear", align_corners=False, antialias=True)[0]
     return t.clamp_(0.0, 1.0)
