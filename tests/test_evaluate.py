@@ -35,7 +35,7 @@ def test_evaluate_reproduces_run_metrics(sample_dir, tmp_path, capsys):
     got = json.loads(capsys.readouterr().out)
     ref = json.loads((out / "metrics.json").read_text())
     assert got["depth"] == ref["depth"] and got["num_frames"] == ref["num_frames"] == 7
-    assert got["mesh"] == ref["mesh"]
+    assert got["mesh"] == ref["mesh"] and got["cost_volume"] == ref["cost_volume"]
     assert (out / "evaluation.json").is_file() and "AbsRel" in (out / "evaluation.md").read_text()
 
 

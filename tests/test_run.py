@@ -175,6 +175,10 @@ def test_run_writes_every_output(run_out, sample_dir):
     assert set(metrics["depth"]["prediction"]) >= {"abs_diff", "abs_rel", "sq_rel", "rmse", "log_rmse", "delta_125"}
     assert "prior" not in metrics["depth"]  # the "none" prior is not evaluated
     assert 0 < metrics["mesh"]["prediction"]["chamfer"] <= 1.0
+    cv = metrics["cost_volume"]
+    assert cv["num_frames"] == len(pred_ids) and set(cv["before"]) == set(cv["after"]) == {"32x24", "16x12", "8x6"}
+    assert all(0.0 <= cv[s][r]["rank_percentile"] <= 1.0 for s in ("before", "after") for r in cv[s])
+    assert all("cost_volume" in e for e in frames["frames"])
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 1 + 3 * 4 and "UNTRAINED" in html.upper()
 
@@ -207,15 +211,18 @@ def test_resume_gives_identical_files(run_out, sample_dir, tmp_path):
     for name in ("mesh.ply", "metrics.json", "report.html"):
         (res / name).unlink()
     (res / "depth" / f".tmp-{ids[-1]}-x1y2.png").write_bytes(b"half")  # a killed atomic write
+    fdoc = json.loads((res / "frames.json").read_text())
+    del fdoc["frames"][3]["cost_volume"]  # written PNGs, but frames.json was not saved after them
+    (res / "frames.json").write_text(json.dumps(fdoc))
     s = _run(sample_dir, res, resume=True)
     assert not list(res.rglob(".tmp-*"))
-    assert s.frames_resumed == len(ids) // 2 - 2
+    assert s.frames_resumed == len(ids) // 2 - 3
     for fid in ids:
         for sub in ("depth", "prior"):
             assert (res / sub / f"{fid}.png").read_bytes() == (out / sub / f"{fid}.png").read_bytes(), (sub, fid)
     assert (res / "mesh.ply").read_bytes() == (out / "mesh.ply").read_bytes()
     a, b = (json.loads((d / "metrics.json").read_text()) for d in (out, res))
-    assert a["depth"] == b["depth"] and a["mesh"] == b["mesh"]
+    assert a["depth"] == b["depth"] and a["mesh"] == b["mesh"] and a["cost_volume"] == b["cost_volume"]
     fa, fb = (json.loads((d / "frames.json").read_text())["frames"] for d in (out, res))
     assert [(e["frame_id"], e["sources"]) for e in fa] == [(e["frame_id"], e["sources"]) for e in fb]
 

@@ -82,6 +82,8 @@ class Prediction:
     prior_K_33: np.ndarray
     timings: dict[str, float] = field(default_factory=dict)  # seconds per stage
     nonfinite: int = 0  # predicted pixels that were not finite (written as 0)
+    # with keep_volumes: cost_volume_bdhw / fused_cost_volume_bdhw / depth_planes_bdhw (CPU, 1/4 input res)
+    volumes: dict | None = None
 
 
 def _sync(device: torch.device) -> None:
@@ -93,8 +95,9 @@ class OnlineDepthEstimator:
     """Causal keyframe selection + MPF inference with per-frame feature caching (module docstring)."""
 
     def __init__(self, model, prior, config: OnlineConfig | None = None, device: str | torch.device = "cpu",
-                 prior_cache=None, sequence_name: str = "sequence"):
+                 prior_cache=None, sequence_name: str = "sequence", keep_volumes: bool = False):
         self.cfg = config or OnlineConfig()
+        self.keep_volumes = keep_volumes
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.mcfg = model.cfg
@@ -194,7 +197,7 @@ class OnlineDepthEstimator:
 
     @torch.no_grad()
     def feed(self, index: int, frame_id: str, image_hw3: np.ndarray, K_33: np.ndarray, world_T_cam: np.ndarray,
-             compute: bool = True) -> Prediction | None:
+             compute: bool = True, keep_volumes: bool | None = None) -> Prediction | None:
         """Add a frame; returns its :class:`Prediction` when it is selected for prediction.
 
         ``compute=False`` (resuming: this frame's outputs exist already): the frame still enters the
@@ -207,11 +210,12 @@ class OnlineDepthEstimator:
         self.last_selection = (srcs, is_kf)
         pred = None
         if srcs is not None and compute:
-            pred = self._predict(index, srcs, is_kf, prepare_s=time.perf_counter() - t0)
+            kv = self.keep_volumes if keep_volumes is None else keep_volumes
+            pred = self._predict(index, srcs, is_kf, prepare_s=time.perf_counter() - t0, keep_volumes=kv)
         self._evict(index)
         return pred
 
-    def _predict(self, i: int, srcs: list[int], is_kf: bool, prepare_s: float = 0.0) -> Prediction:
+    def _predict(self, i: int, srcs: list[int], is_kf: bool, prepare_s: float = 0.0, keep_volumes: bool = False) -> Prediction:
         dev = self.device
         slot = self._slots[i]
         timings: dict[str, float] = {"prepare": prepare_s}
@@ -279,6 +283,8 @@ class OnlineDepthEstimator:
             depth_hw=depth.cpu().numpy().astype(np.float32), K_33=K_pred[:3, :3].numpy(),
             prior_depth_hw=prior_d.cpu().numpy().astype(np.float32),
             prior_K_33=slot.K_b44[0, :3, :3].double().cpu().numpy(), timings=timings, nonfinite=nonfinite,
+            volumes={k: out[k].detach().float().cpu() for k in ("cost_volume_bdhw", "fused_cost_volume_bdhw", "depth_planes_bdhw")}
+            if keep_volumes else None,
         )
 
 

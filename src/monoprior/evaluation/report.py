@@ -148,6 +148,7 @@ class Report:
     sub_timings: dict[str, float] = field(default_factory=dict)  # model section -> seconds per frame
     warnings: list[str] = field(default_factory=list)  # shown prominently at the top
     mesh_metrics: dict | None = None  # acc/comp/chamfer (m), precision/recall/fscore
+    cost_volume: dict | None = None  # {"before"|"after": {"WxH": {metric: value}}} (evaluation.cost_volume)
 
 
 _CSS = """
@@ -186,6 +187,16 @@ def render_html(report: Report) -> str:
             parts.append(f"<tr><td>{e(name)}</td>" + "".join(f"<td>{_fmt(row.get(c, ''))}</td>" for c in cols) + "</tr>")
         parts.append("</table><p class='cap'>SimpleRecon protocol: nearest upsampling to GT resolution, 0.5 m &lt; GT &lt; 10 m, "
                      "per-frame metrics averaged over frames; δ in %; pixels without a value (0) are left out and counted as coverage.</p>")
+    if report.cost_volume and (report.cost_volume.get("before") or report.cost_volume.get("after")):
+        cv = report.cost_volume
+        keys = [("rank_percentile", "Rank Percentile ↓"), ("depth_margin", "Depth Margin ↑"), ("quadfit_mae", "Quadfit MAE (m) ↓")]
+        res_names = list(dict.fromkeys(list(cv.get("before", {})) + list(cv.get("after", {}))))
+        parts.append("<h2>Cost-volume discriminability</h2><table id='cost_volume'><tr><th>resolution</th>"
+                     + "".join(f"<th>{e(h)} before</th><th>{e(h)} after</th>" for _, h in keys) + "</tr>")
+        for r in res_names:
+            cells = "".join(f"<td>{_fmt(cv.get(st, {}).get(r, {}).get(k, float('nan')))}</td>" for k, _ in keys for st in ("before", "after"))
+            parts.append(f"<tr><td>{e(r)}</td>{cells}</tr>")
+        parts.append("</table><p class='cap'>Before / after the Fusion MLP (method.md §7), frame average over predicted frames with GT.</p>")
     if report.timings:
         total = sum(report.timings.values())
         parts.append("<h2>Timing per predicted frame</h2><table id='timings'><tr><th>stage</th><th>seconds</th><th>share</th><th></th></tr>")

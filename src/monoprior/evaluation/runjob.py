@@ -290,6 +290,31 @@ class FrameEvaluator:
         }
 
 
+def mean_nested(dicts: list[dict]) -> dict:
+    """Element-wise mean of nested dicts of numbers (non-finite values and ``n_valid`` left out)."""
+    out: dict = {}
+    keys = list(dict.fromkeys(k for d in dicts for k in d))
+    for k in keys:
+        vals = [d[k] for d in dicts if k in d and d[k] is not None]
+        if not vals:
+            continue
+        if isinstance(vals[0], dict):
+            out[k] = mean_nested([v for v in vals if isinstance(v, dict)])
+        elif k != "n_valid":
+            fin = [float(v) for v in vals if isinstance(v, (int, float)) and math.isfinite(float(v))]
+            if fin:
+                out[k] = float(np.mean(fin))
+    return out
+
+
+def cost_volume_summary(entries: list[dict]) -> dict | None:
+    """Frame average of the per-frame cost-volume metrics stored in frames.json entries."""
+    cvs = [e["cost_volume"] for e in entries if isinstance(e.get("cost_volume"), dict)]
+    if not cvs:
+        return None
+    return {**mean_nested(cvs), "num_frames": len(cvs)}
+
+
 def make_run_fuser(voxel_size: float, max_depth: float, device, with_color: bool = True):
     from monoprior.fusion import make_fuser
 
@@ -430,6 +455,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     est = OnlineDepthEstimator(model, prior, OnlineConfig(frames=cfg.frames, seed=cfg.seed), device=device,
                                prior_cache=prior_cache, sequence_name=str(Path(cfg.sequence).resolve()))
     has_gt = seq.has_depth
+    from .cost_volume import multiscale_cost_volume_metrics
     evaluator = FrameEvaluator(seq.name, with_prior=prior.name != "none") if has_gt else None
     fuser = make_run_fuser(cfg.voxel_size, cfg.fusion_max_depth, device) if cfg.fuse else None
     gt_fuser = make_run_fuser(cfg.voxel_size, cfg.fusion_max_depth, device) if (cfg.fuse and has_gt and not cfg.gt_mesh) else None
@@ -473,16 +499,23 @@ def run_job(cfg: RunConfig) -> RunSummary:
                 pred_mm, prior_mm = read_mm_png(dpath), read_mm_png(ppath)
                 if pred_mm is None or prior_mm is None or pred_mm.shape != (H, W) or prior_mm.shape != (H, W):
                     pred_mm = prior_mm = None
+            old = old_entries.get(fid, {})
+            # a written frame whose cost-volume metrics were lost with an unsaved frames.json is
+            # recomputed (deterministically: the same bytes are written again)
+            if pred_mm is not None and has_gt and rec.depth_path is not None and "cost_volume" not in old:
+                pred_mm = prior_mm = None
             done = pred_mm is not None
-            pred = est.feed(i, fid, image, rec.K_color, rec.world_T_cam, compute=not done)
+            pred = est.feed(i, fid, image, rec.K_color, rec.world_T_cam, compute=not done,
+                            keep_volumes=has_gt and rec.depth_path is not None)
             srcs, is_kf = est.last_selection
             if srcs is None:
                 continue
             timings: dict[str, float] | None
+            cv = None
             if done:
                 n_resumed += 1
-                old = old_entries.get(fid, {})
                 timings = old.get("timings")
+                cv = old.get("cost_volume")
             else:
                 timings = {"load": t_load, **pred.timings}
                 t = time.perf_counter()
@@ -503,6 +536,8 @@ def run_job(cfg: RunConfig) -> RunSummary:
                     warnings.warn(f"frame {fid}: GT depth unreadable, not evaluated ({e})", FrameSkippedWarning, stacklevel=2)
                 if gt is not None and evaluator is not None:
                     evaluator.add(fid, pred_mm, gt, prior_mm if evaluator.prior is not None else None)
+                if gt is not None and not done and pred.volumes is not None:
+                    cv = finite_json(multiscale_cost_volume_metrics(pred.volumes, torch.from_numpy(np.array(gt))))
                 if timings is not None and not done:
                     timings["metrics"] = time.perf_counter() - t
 
@@ -526,6 +561,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
                 n_timed += 1
             entries.append({"frame_id": fid, "index": i, "keyframe": bool(is_kf),
                             "sources": [seq.records[j].frame_id for j in srcs], "timings": timings,
+                            **({"cost_volume": cv} if cv is not None else {}),
                             **({"resumed": True} if done else {})})
             if len(entries) % FRAMES_JSON_EVERY == 0:
                 write_json_atomic(out / "frames.json", frames_doc(False))
@@ -574,6 +610,9 @@ def run_job(cfg: RunConfig) -> RunSummary:
                         "gt_unreadable_frames": gt_unreadable})
         if mesh_res is not None:
             metrics["mesh"] = {"prediction": mesh_res}
+        cvs = cost_volume_summary(entries)
+        if cvs is not None:
+            metrics["cost_volume"] = cvs
         write_json_atomic(out / "metrics.json", finite_json(metrics))
 
     timings_mean = {k: v / n_timed for k, v in stage_sum.items()} if n_timed else {}
@@ -604,7 +643,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
                     sub_timings={k[6:]: v for k, v in timings_mean.items() if k.startswith("model.")},
                     info=info, warnings=(["The MPF weights are untrained (random initialisation): the predicted depth is "
                                           "meaningless. Pass --weights."] if untrained else []),
-                    mesh_metrics=mesh_res,
+                    mesh_metrics=mesh_res, cost_volume=(metrics or {}).get("cost_volume"),
                     mesh_image=render_mesh_view(mesh) if mesh is not None else None)
     write_report(out / "report.html", report)
     return summary
@@ -689,6 +728,15 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
                "depth": res["depth"], "depth_scene_avg": res["depth_scene_avg"], "num_frames": res["num_frames"],
                "prediction_coverage": res["prediction_coverage"], "prior_coverage": res["prior_coverage"],
                "unreadable_predictions": unreadable}
+    fj = pdir / "frames.json"
+    if fj.is_file():
+        try:
+            ents = [e for e in json.loads(fj.read_text()).get("frames", []) if isinstance(e, dict)]
+        except (ValueError, AttributeError):
+            ents = []
+        cvs = cost_volume_summary([e for e in ents if (ddir / f"{e.get('frame_id')}.png").is_file()])
+        if cvs is not None:
+            results["cost_volume"] = cvs  # computed by the run from the model's volumes (not from PNGs)
     if has_mesh:
         import trimesh
 
@@ -711,5 +759,5 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
     return results
 
 
-__all__ = ["FrameEvaluator", "evaluate_outputs", "guess_dataset", "RunConfig", "RunSummary", "UntrainedWarning", "build_model", "build_prior", "check_disk_space",
+__all__ = ["FrameEvaluator", "cost_volume_summary", "evaluate_outputs", "guess_dataset", "mean_nested", "RunConfig", "RunSummary", "UntrainedWarning", "build_model", "build_prior", "check_disk_space",
            "finite_json", "make_run_fuser", "mm_to_m", "read_mm_png", "resize_nearest", "resolve_device", "run_job", "scale_K"]
