@@ -71,7 +71,7 @@ UNSAFE = [
     (r"shell\s*=\s*True", "subprocess with shell=True"),
     (r"\bos\.(system|popen)\s*\(", "os.system/popen"),
     (r"allow_pickle\s*=\s*True", "numpy allow_pickle=True"),
-    (r"weights_only\s*=\s*False", "torch.load(weights_only=False)"),
+    (r"\b(load\w*|fit|validate|test|predict)\(.*weights_only\s*=\s*False", "a load with weights_only=False"),
 ]
 
 
@@ -101,22 +101,16 @@ def _audit() -> list[str]:
     return found
 
 
-@pytest.mark.xfail(strict=False, reason="training/run.py checkpoint_config uses torch.load(weights_only=False); "
-                                        "owner: training engineer (one-line fix: weights_only=True)")
 def test_source_has_no_unsafe_deserialisation_or_shell():
     assert _audit() == []
 
 
-def test_audit_only_flags_the_known_training_hole():
-    """Everything except the known training/run.py hole is clean (this part must pass now)."""
-    rest = [f for f in _audit() if not f.startswith("src/monoprior/training/run.py")]
-    assert rest == []
-
-
 def test_audit_patterns_catch_what_they_should():
     bad = ["import pickle", "yaml.load(f)", "x = eval(s)", "exec(code)", "subprocess.run(c, shell=True)",
-           "os.system('ls')", "np.load(p, allow_pickle=True)", "torch.load(p, weights_only=False)"]
-    good = ["model.eval()", "yaml.safe_load(t)", "np.load(p, allow_pickle=False)", "self.net.eval()"]
+           "os.system('ls')", "np.load(p, allow_pickle=True)", "torch.load(p, weights_only=False)",
+           "trainer.fit(m, ckpt_path=p, weights_only=False)"]
+    good = ["model.eval()", "yaml.safe_load(t)", "np.load(p, allow_pickle=False)", "self.net.eval()",
+            "trainer.save_checkpoint(p, weights_only=False)", "torch.load(p, weights_only=True)"]
     for s in bad:
         assert any(re.search(p, s) for p, _ in UNSAFE), s
     for s in good:
@@ -208,8 +202,6 @@ def test_npy_with_pickled_objects_is_refused(tmp_path, marker):
         _load_map(p, 1)
 
 
-@pytest.mark.xfail(strict=False, reason="training/run.py checkpoint_config() calls torch.load(weights_only=False): "
-                                        "a hostile --resume checkpoint runs code; fix: weights_only=True")
 def test_training_checkpoint_config_refuses_pickles(tmp_path):
     from monoprior.training.run import checkpoint_config
 
@@ -223,8 +215,6 @@ def test_training_checkpoint_config_refuses_pickles(tmp_path):
     assert not created, "monoprior train --resume executed code from the checkpoint"
 
 
-@pytest.mark.xfail(strict=False, reason="monoprior train --resume reads the checkpoint with weights_only=False "
-                                        "(training/run.py checkpoint_config)")
 def test_train_resume_cli_refuses_hostile_checkpoint(tmp_path):
     m = tmp_path / "PWNED"
     p = evil_checkpoint(tmp_path / "last.ckpt", m)
