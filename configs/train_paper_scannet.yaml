@@ -1,7 +1,7 @@
 # The paper's recipe (method.md §5, Part B 1.5): ScanNetV2, SimpleRecon's schedule, 2 GPUs x batch 16 (DDP).
 #   monoprior train --config configs/train_paper_scannet.yaml \
 #       --data.sequences '[/data/scannet/train_scans.txt]' --data.val_sequences '[/data/scannet/val_scans.txt]' \
-#       --data.prior_weights /models/metric3d_vit_small.pth
+#       --data.prior_weights /models/metric3d_vit_small.pth --data.prior_options '{repo: /src/Metric3D}'
 # A data.sequences entry may be a sequence folder, a glob ("/data/scannet/scans/scene*_00") or a .txt
 # file listing one folder per line (relative paths are relative to the list file). Tuples come from the
 # DeepVideoMVS crawler (SimpleRecon's train/val tuple files are regenerated, method.md Part B 1.5).
@@ -21,6 +21,7 @@ data:
   prior: metric3d        # frozen Metric3Dv2, cached on disk before training starts
   prior_weights: null
   prior_device: cuda
+  prior_options: {}      # e.g. {repo: /path/to/Metric3D} (a local clone for torch.hub, offline)
 optim:
   lr: 1.0e-4
   weight_decay: 1.0e-4

@@ -68,6 +68,8 @@ class DataConfig:
     prior: str = "none"
     prior_weights: str | None = None
     prior_device: str = "cpu"
+    # extra keyword options of monoprior.priors.get_prior (e.g. {repo: /path/to/Metric3D} for metric3d)
+    prior_options: dict = field(default_factory=dict)
     # disk cache of prior outputs (None = <out_dir>/prior_cache)
     prior_cache: str | None = None
 
@@ -517,6 +519,3 @@ def all_keys(cfg: TrainConfig) -> list[str]:
     """Every overridable dotted key (for ``--help``)."""
     return sorted(flatten(train_config_to_dict(cfg))) + [f"model.{k}" for k in MODEL_PSEUDO_KEYS]
 
-
-def replace(cfg, **kw):
-    return dataclasses.replace(cfg, **kw)

@@ -153,9 +153,10 @@ class PriorStore:
     """
 
     def __init__(self, name: str, root: str | Path, width: int, height: int, weights: str | None = None,
-                 device: str = "cpu"):
+                 device: str = "cpu", options: dict | None = None):
         self.name, self.root, self.width, self.height = name, Path(root), int(width), int(height)
         self.weights, self.device = weights, device
+        self.options = dict(options or {})
         self._prior = None
         self._key: str | None = None
         self._cache = None
@@ -171,7 +172,7 @@ class PriorStore:
         if self._prior is None:
             from monoprior.priors import get_prior
 
-            self._prior = get_prior(self.name, weights=self.weights, device=self.device)
+            self._prior = get_prior(self.name, weights=self.weights, device=self.device, **self.options)
             self._key = self._prior.cache_key
         return self._prior
 

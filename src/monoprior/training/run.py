@@ -17,7 +17,6 @@ stopped and resumed produces the same weights as an uninterrupted one (tests/tes
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import sys
@@ -31,7 +30,15 @@ from monoprior.io.errors import InputError
 
 from .augment import AugmentConfig
 from .config import TrainConfig, save_config
-from .data import PriorStore, StepBatchSampler, TupleDataset, build_tuples, split_tuples, worker_init_fn
+from .data import (
+    PriorStore,
+    StepBatchSampler,
+    TupleDataset,
+    build_tuples,
+    epochs_equivalent,
+    split_tuples,
+    worker_init_fn,
+)
 
 
 @dataclass
@@ -136,7 +143,7 @@ def build_datasets(cfg: TrainConfig, sequences=None, val_sequences=None, out_dir
     store = None
     if d.prior and d.prior != "none":
         root = Path(d.prior_cache) if d.prior_cache else (out_dir or Path(cfg.trainer.out_dir)) / "prior_cache"
-        store = PriorStore(d.prior, root, m.image_width, m.image_height, d.prior_weights, d.prior_device)
+        store = PriorStore(d.prior, root, m.image_width, m.image_height, d.prior_weights, d.prior_device, d.prior_options)
     elif m.prior_fusion:
         raise InputError(None, f"model ablation {m.ablation!r} fuses a monocular prior but data.prior is 'none'; "
                          "set data.prior (e.g. fastdepth with data.prior_weights) or use --model.ablation base")
@@ -288,6 +295,11 @@ def _export_weights(module, path: Path, cfg: TrainConfig, meta: dict) -> None:
     save_config(cfg, path.with_suffix(".config.yaml"))
 
 
+def _world_size(cfg: TrainConfig) -> int:
+    d = cfg.trainer.devices
+    return (d if isinstance(d, int) and d > 0 else 1) * max(1, cfg.trainer.num_nodes)
+
+
 def resolve_precision(cfg: TrainConfig, accelerator: str) -> str:
     p = cfg.trainer.precision
     if p != "auto":
@@ -336,7 +348,9 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
         write_tuples(val_ds, out_dir / "tuples_val.txt")
     if not quiet:
         print(f"training tuples: {len(train_ds)}, validation tuples: {0 if val_ds is None else len(val_ds)}, "
-              f"prior frames computed: {n_prior}, steps: {cfg.optim.max_steps} x batch {cfg.data.batch_size}", file=sys.stderr)
+              f"prior frames computed: {n_prior}, steps: {cfg.optim.max_steps} x batch {cfg.data.batch_size} per device "
+              f"(about {epochs_equivalent(cfg.optim.max_steps, cfg.data.batch_size, _world_size(cfg), len(train_ds)):.1f} "
+              f"epochs)", file=sys.stderr)
 
     # the model must be built after seeding so the initial weights are a function of the seed
     L.seed_everything(cfg.trainer.seed, workers=True, verbose=False)
@@ -415,4 +429,4 @@ def checkpoint_config(path: str | Path) -> dict:
     return ck["monoprior_config"]
 
 
-__all__ = ["FitResult", "build_datasets", "checkpoint_config", "fit", "dataclasses"]
+__all__ = ["FitResult", "build_datasets", "checkpoint_config", "expand_sequence_paths", "fit", "write_tuples"]
