@@ -253,3 +253,27 @@ def test_config_to_dict_is_plain():
     d = train_config_to_dict(TrainConfig())
     json.dumps(d)  # JSON-able: no tuples of dataclasses, no objects
     assert d["model"]["name"] == "lite"
+
+
+def test_cli_trains_on_generated_synthetic_data(tmp_path, capsys):
+    """``monoprior train`` end to end: synthetic sequences generated into data.synthetic_dir (dvmvs
+    layout, read back by the reader), a staged run, then a resume that finishes."""
+    import yaml
+
+    from monoprior.cli.main import main
+
+    cfg = {"model": dict(TINY_MODEL, ablation="base"),
+           "data": {"synthetic_scenes": 1, "synthetic_frames": 40, "synthetic_size": [96, 96], "synthetic_seed": 0,
+                    "synthetic_dir": str(tmp_path / "synth"), "batch_size": 2},
+           "optim": {"max_steps": 3},
+           "trainer": {"out_dir": str(tmp_path / "run"), "val_every_steps": 3, "val_batches": 1,
+                       "checkpoint_every_steps": 0, "progress_bar": False}}
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
+    assert main(["train", "--config", str(tmp_path / "cfg.yaml"), "--trainer.stop_at_step", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "continue with: monoprior train --resume" in out
+    assert list((tmp_path / "synth").rglob("poses.txt"))
+    ckpt = tmp_path / "run" / "checkpoints" / "last.ckpt"
+    assert main(["train", "--resume", str(ckpt), "--trainer.stop_at_step", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "finished at step 3" in out
