@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...geometry.poses import rigidity_error
 from ..errors import InputError
 from ..sequence import FrameRecord, frame_id_from_path
 from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, list_images, resolve_K
@@ -110,6 +111,10 @@ def read(path: Path, opts: ReaderOptions):
         cam_T_world = np.eye(4)
         cam_T_world[:3, :3] = R
         cam_T_world[:3, 3] = T
+        why = rigidity_error(cam_T_world)
+        if why is not None:  # e.g. a singular Rw2c, which np.linalg.inv cannot invert
+            skips.add(fid, f"Rw2c/Tw2c is not a rigid transform: {why}", c)
+            continue
         world_T_cam = F_X @ np.linalg.inv(cam_T_world) @ F_X
         if s is not None:
             world_T_cam[:3, 3] *= s
