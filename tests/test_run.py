@@ -341,3 +341,17 @@ def test_frame_ids_drop_the_color_suffix_on_7scenes_layout(shared_data, tmp_path
     assert sorted(p.name for p in (out / "prior").glob("*.png")) == names
     with Image.open(out / "depth" / names[0]) as im:
         assert im.size == Image.open(next(seq.glob("*.color.png"))).size
+
+
+def test_still_camera_warns_and_writes_finite_depth(sample_dir, tmp_path):
+    seq = tmp_path / "still"
+    shutil.copytree(sample_dir, seq)
+    lines = (seq / "poses.txt").read_text().splitlines()
+    (seq / "poses.txt").write_text("\n".join([lines[0]] * len(lines)) + "\n")  # zero baseline everywhere
+    with pytest.warns(UserWarning, match="camera motion"):
+        s = _run(seq, tmp_path / "out", max_frames=3, fuse=False)
+    assert s.frames_predicted == 2
+    entries = json.loads((tmp_path / "out" / "frames.json").read_text())["frames"]
+    assert all(e["max_baseline_m"] == 0.0 for e in entries)
+    d, _ = _png(tmp_path / "out" / "depth" / f"{entries[-1]['frame_id']}.png")
+    assert (d > 0).all()

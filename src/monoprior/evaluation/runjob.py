@@ -48,6 +48,7 @@ from .weights_registry import file_sha256
 
 FRAMES_JSON_EVERY = 10  # rewrite frames.json every this many predicted frames
 REPORT_FRAMES = 8
+MIN_BASELINE_M = 0.01  # below this camera travel to every source, a prediction has no multi-view signal
 
 
 class UntrainedWarning(UserWarning):
@@ -466,6 +467,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     n_timed = 0
     n_resumed = 0
     n_nonfinite = 0
+    n_small_baseline = 0
     gt_unreadable = 0
 
     def frames_doc(complete: bool) -> dict:
@@ -511,6 +513,9 @@ def run_job(cfg: RunConfig) -> RunSummary:
             if srcs is None:
                 continue
             timings: dict[str, float] | None
+            baseline = max(float(np.linalg.norm(rec.world_T_cam[:3, 3] - seq.records[j].world_T_cam[:3, 3])) for j in srcs)
+            if baseline < MIN_BASELINE_M:
+                n_small_baseline += 1
             cv = None
             if done:
                 n_resumed += 1
@@ -560,7 +565,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
                     stage_sum[k] += v
                 n_timed += 1
             entries.append({"frame_id": fid, "index": i, "keyframe": bool(is_kf),
-                            "sources": [seq.records[j].frame_id for j in srcs], "timings": timings,
+                            "sources": [seq.records[j].frame_id for j in srcs], "max_baseline_m": baseline, "timings": timings,
                             **({"cost_volume": cv} if cv is not None else {}),
                             **({"resumed": True} if done else {})})
             if len(entries) % FRAMES_JSON_EVERY == 0:
@@ -573,6 +578,10 @@ def run_job(cfg: RunConfig) -> RunSummary:
 
     if not entries:
         warnings.warn("no frame was predicted (too few frames with valid poses, or no camera motion)", stacklevel=2)
+    if n_small_baseline:
+        warnings.warn(f"{n_small_baseline} predicted frame(s) had less than {100 * MIN_BASELINE_M:.0f} cm of camera motion to "
+                      "all their sources (pure rotation or a still camera): multi-view matching has nothing to work with "
+                      "there, so their depth rests on the monocular cues alone", stacklevel=2)
     if n_nonfinite:
         warnings.warn(f"{n_nonfinite} predicted pixels were not finite and were written as 0 (no depth)", stacklevel=2)
 
