@@ -1,0 +1,32 @@
+# Paper Table 6 row "F" on this machine's data (configs/data_split.json, built by
+# scripts/build_training_data.py). All four rows share data, seed, schedule and step budget; only
+# model.ablation differs (and base, which fuses no prior, does not load the prior maps).
+# Run all four and evaluate them with: python scripts/ablation.py
+model:
+  preset: lite
+  ablation: F
+loss: {}
+data:
+  sequences: [data/train_sequences.txt]
+  val_sequences: []
+  val_fraction: 0.0        # validation is scripts/ablation.py's evaluation on the held-out sets
+  batch_size: 2
+  num_workers: 0
+  prior: fastdepth
+  prior_weights: ../shared/models/fast_depth_224.tflite
+  prior_cache: data/prior_cache
+optim:
+  lr: 1.0e-4
+  max_steps: 180           # the budget; scripts/ablation.py --steps overrides it for all four
+  milestones: [0.636363636, 0.727272727]
+trainer:
+  out_dir: runs/ablation/F
+  seed: 0
+  accelerator: cpu
+  devices: 1
+  precision: 32-true
+  threads: 1
+  val_every_steps: 1000000
+  checkpoint_every_steps: 20
+  log_every_steps: 5
+  progress_bar: false

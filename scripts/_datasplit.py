@@ -1,0 +1,98 @@
+"""Shared helpers of the training-data scripts: the split config (configs/data_split.json), its
+folders, and the FastDepth prior cache exactly as training reads it.
+
+Paths in the split config are relative to the repository root (``../shared/...`` for the real data,
+``data/...`` for what the scripts build)."""
+
+from __future__ import annotations
+
+import glob
+import json
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_SPLIT = REPO / "configs" / "data_split.json"
+
+
+def repo_path(p: str | Path) -> Path:
+    p = Path(p)
+    return p if p.is_absolute() else (REPO / p)
+
+
+def load_split(path: str | Path = DEFAULT_SPLIT) -> dict:
+    return json.loads(Path(path).read_text(encoding="utf-8"))
+
+
+def data_root(split: dict, override: str | Path | None = None) -> Path:
+    return repo_path(override or split.get("root", "data"))
+
+
+def expand(root: Path, entries) -> list[Path]:
+    """Folders of ``entries`` (relative to ``root``; glob patterns allowed), sorted, existing only."""
+    out: list[Path] = []
+    for e in entries:
+        pat = str(root / e)
+        if any(c in e for c in "*?["):
+            out.extend(Path(h) for h in sorted(glob.glob(pat)) if Path(h).is_dir())
+        elif Path(pat).is_dir():
+            out.append(Path(pat))
+    return out
+
+
+def train_folders(split: dict, root: Path) -> list[Path]:
+    return expand(root, split["train"])
+
+
+def val_folders(split: dict, root: Path) -> list[Path]:
+    return expand(root, split["val"])
+
+
+def eval_sets(split: dict, root: Path) -> dict[str, list[Path]]:
+    return {name: expand(root, entries) for name, entries in split["evaluation"]["sets"].items()}
+
+
+def prior_cache_root(split: dict) -> Path:
+    return repo_path(split["prior"]["cache"])
+
+
+def fastdepth_weights(split: dict) -> Path:
+    return repo_path(split["prior"]["weights"])
+
+
+def frame_tensors(seq, index: int, width: int, height: int):
+    """(frame, image_3hw, K_44) as :class:`monoprior.training.data.TupleDataset` builds them (so the
+    prior cache keys are the ones training looks up)."""
+    from monoprior.geometry import resize_intrinsics
+    from monoprior.training.data import _K44, image_to_tensor
+
+    fr = seq[index]
+    h0, w0 = fr.image.shape[:2]
+    image = image_to_tensor(fr.image, width, height)
+    K = resize_intrinsics(_K44(fr.K_color), (w0, h0), (width, height))
+    return fr, image, K
+
+
+def fill_prior_cache(store, folders, width: int, height: int, progress: bool = True) -> int:
+    """Run ``store``'s prior on every frame of every folder missing from its cache; frames computed."""
+    from tqdm import tqdm
+
+    from monoprior.io.readers import read_sequence
+    from monoprior.training.data import sequence_cache_name
+
+    before = store.computed
+    for folder in folders:
+        seq = read_sequence(folder, format="dvmvs")
+        name = sequence_cache_name(seq)
+        for i in tqdm(range(len(seq)), desc=f"prior {store.name} {folder.name}", unit="frame", disable=not progress,
+                      leave=False):
+            fr, image, K = frame_tensors(seq, i, width, height)
+            store.get(name, fr.frame_id, image, K)
+    return store.computed - before
+
+
+def write_list(path: Path, folders) -> None:
+    """A ``.txt`` sequence list (one folder per line, relative to the list file), as data.sequences reads."""
+    from monoprior.io.atomic import write_text_atomic
+
+    lines = [str(Path(f).resolve().relative_to(path.parent.resolve())) for f in folders]
+    write_text_atomic(path, "\n".join(lines) + "\n")

@@ -1,0 +1,196 @@
+#!/usr/bin/env python
+"""Build the training / validation data of this machine (configs/data_split.json) into ``data/``.
+
+    python scripts/build_training_data.py [--split configs/data_split.json] [--out data] [--no-prior]
+
+Writes (all in the dvmvs layout at the lite model's input size, 256x192; ``data/`` is gitignored and
+nothing here is committed):
+
+* ``icl_kt2_train`` / ``icl_kt2_val``: ICL-NUIM living room kt2 from ../shared/data, a **temporal
+  split** (the last quarter of the posed trajectory is validation only). Images are resized with the
+  training loader's antialiased bilinear resize, GT depth with its nearest resampling; frame ids are
+  the ICL image numbers, zero-padded;
+* ``synth_train/scene_*`` and ``synth_val/scene_*``: procedural rooms from ``monoprior synth``
+  (validation scenes use other scene indices, so other rooms);
+* ``replica/office0_mesh``: the Replica office0 mesh ray cast along its trajectory (``monoprior synth
+  --mesh --poses``), training only;
+* ``train_sequences.txt`` / ``val_sequences.txt``: sequence list files for ``data.sequences``;
+* ``tuples_train.txt`` / ``tuples_val.txt``: the DeepVideoMVS crawler's training tuples (SimpleRecon
+  format) and the online (test-protocol) keyframe tuples of the validation sequences;
+* ``prior_cache/``: the FastDepth prior of **every** frame (a :class:`monoprior.priors.PriorCache`,
+  keyed as training looks it up), unless ``--no-prior``;
+* ``manifest.json``: what was built (frames, tuples, seconds).
+
+Each step is skipped when its output is complete, so re-running resumes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import _datasplit as ds  # noqa: E402
+
+
+def _complete(folder: Path, frames: int) -> bool:
+    return (folder / "poses.txt").is_file() and (folder / "K.txt").is_file() and \
+        len(list((folder / "images").glob("*.png"))) == frames
+
+
+def build_icl(split: dict, root: Path, width: int, height: int) -> dict:
+    import numpy as np
+
+    from monoprior.io.readers import read_sequence
+    from monoprior.io.writers import write_dvmvs_frame, write_dvmvs_poses
+    from monoprior.training.data import resample_depth
+
+    c = split["icl_nuim"]
+    src = ds.repo_path(c["source"])
+    if not src.is_dir():
+        print(f"ICL-NUIM not found at {src}: skipped", file=sys.stderr)
+        return {}
+    seq = read_sequence(src)
+    n = len(seq)
+    n_val = int(round(n * float(c["val_tail_fraction"])))
+    parts = {c["train_dir"]: range(0, n - n_val), c["val_dir"]: range(n - n_val, n)}
+    info = {}
+    for name, idx in parts.items():
+        out = root / name
+        info[name] = {"frames": len(idx), "source_frames": [seq.records[idx[0]].frame_id, seq.records[idx[-1]].frame_id]}
+        if _complete(out, len(idx)):
+            continue
+        ids, poses, K_out = [], [], None
+        for i in idx:
+            fr, image, K = ds.frame_tensors(seq, i, width, height)
+            img = (image.permute(1, 2, 0).numpy() * 255.0 + 0.5).clip(0, 255).astype(np.uint8)
+            depth = resample_depth(fr.depth, fr.depth_K, K[:3, :3].numpy(), width, height)[0].numpy()
+            fid = f"{int(fr.frame_id):06d}"
+            write_dvmvs_frame(out, fid, img, depth, None, compress_level=1)
+            ids.append(fid)
+            poses.append(fr.world_T_cam)
+            K_out = K[:3, :3].numpy()
+        write_dvmvs_poses(out, ids, poses, K_out)
+    return info
+
+
+def build_synthetic(split: dict, root: Path, width: int, height: int, threads: int) -> dict:
+    from monoprior.cli.main import main as cli
+
+    c = split["synthetic"]
+    info = {}
+    for part in ("train", "val"):
+        out = root / c[f"{part}_dir"]
+        n, start, frames = int(c[f"{part}_scenes"]), int(c[f"{part}_start_index"]), int(c[f"{part}_frames"])
+        for i in range(start, start + n):
+            folder = out / f"scene_{i:04d}"
+            if not _complete(folder, frames) or not (folder / "synth.json").is_file():
+                rc = cli(["synth", "--out", str(out), "--scenes", "1", "--start-index", str(i), "--frames", str(frames),
+                          "--seed", str(c["seed"]), "--size", f"{width}x{height}", "--threads", str(threads), "--quiet"])
+                if rc:
+                    raise SystemExit(f"monoprior synth failed ({rc}) for scene {i}")
+            info[f"{out.name}/{folder.name}"] = {"frames": frames}
+    return info
+
+
+def build_replica(split: dict, root: Path, width: int, height: int, threads: int) -> dict:
+    from monoprior.cli.main import main as cli
+
+    c = split["replica"]
+    mesh, poses = ds.repo_path(c["mesh"]), ds.repo_path(c["poses"])
+    if not (mesh.is_file() and poses.is_file()):
+        print(f"Replica mesh/poses not found ({mesh}, {poses}): skipped", file=sys.stderr)
+        return {}
+    out = root / c["dir"]
+    folder = out / mesh.stem
+    frames = int(c["frames"])
+    if not _complete(folder, frames):
+        fx, fy, cx, cy = (str(v) for v in c["K_at_size"])
+        rc = cli(["synth", "--mesh", str(mesh), "--poses", str(poses), "--out", str(out), "--size", f"{width}x{height}",
+                  "--K", fx, fy, cx, cy, "--stride", str(c["stride"]), "--frames", str(frames), "--threads", str(threads),
+                  "--quiet"])
+        if rc:
+            raise SystemExit(f"monoprior synth --mesh failed ({rc})")
+    return {f"{out.name}/{folder.name}": {"frames": frames}}
+
+
+def write_tuples(split: dict, root: Path, num_sources: int = 7) -> dict:
+    """Crawler tuples of the training sequences, online keyframe tuples of the validation ones."""
+    from monoprior.io.frame_selection import select_online_tuples, tuples_to_records, write_tuple_file
+    from monoprior.io.readers import read_sequence
+    from monoprior.training.data import crawl_sequence
+
+    counts = {}
+    recs = []
+    for f in ds.train_folders(split, root):
+        seq = read_sequence(f, format="dvmvs")
+        t = crawl_sequence(seq, num_sources)
+        counts[f"train/{f.name}"] = len(t)
+        recs += tuples_to_records(seq.name, t, seq.frame_ids)
+    write_tuple_file(root / "tuples_train.txt", recs)
+    recs = []
+    for f in ds.val_folders(split, root):
+        seq = read_sequence(f, format="dvmvs")
+        t = [(kf, s) for kf, s in select_online_tuples(seq.poses(), num_sources=num_sources, seed=0)]
+        counts[f"val/{f.name}"] = len(t)
+        recs += tuples_to_records(seq.name, t, seq.frame_ids)
+    write_tuple_file(root / "tuples_val.txt", recs)
+    return counts
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[1].strip())
+    ap.add_argument("--split", default=str(ds.DEFAULT_SPLIT), help="split config (default configs/data_split.json)")
+    ap.add_argument("--out", default=None, help="output folder (default: the split's root, data/)")
+    ap.add_argument("--no-prior", action="store_true", help="do not fill the FastDepth prior cache")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
+    import torch
+
+    from monoprior.io.atomic import write_json_atomic
+
+    torch.set_num_threads(args.threads)
+    split = ds.load_split(args.split)
+    root = ds.data_root(split, args.out)
+    root.mkdir(parents=True, exist_ok=True)
+    width, height = (int(v) for v in split["image_size"])
+    t0 = time.perf_counter()
+    manifest = {"split": str(Path(args.split).resolve()), "image_size": [width, height], "sequences": {}}
+    for step, fn in (("icl", lambda: build_icl(split, root, width, height)),
+                     ("synthetic", lambda: build_synthetic(split, root, width, height, args.threads)),
+                     ("replica", lambda: build_replica(split, root, width, height, args.threads))):
+        t = time.perf_counter()
+        manifest["sequences"].update(fn())
+        print(f"{step}: {time.perf_counter() - t:.1f} s", file=sys.stderr)
+    train, val = ds.train_folders(split, root), ds.val_folders(split, root)
+    ds.write_list(root / "train_sequences.txt", train)
+    ds.write_list(root / "val_sequences.txt", val)
+    manifest["train"] = [str(p.relative_to(root)) for p in train]
+    manifest["val"] = [str(p.relative_to(root)) for p in val]
+    manifest["tuples"] = write_tuples(split, root)
+    if not args.no_prior:
+        from monoprior.training.data import PriorStore
+
+        w = ds.fastdepth_weights(split)
+        if not w.is_file():
+            print(f"FastDepth weights not found at {w}: prior cache not filled", file=sys.stderr)
+        else:
+            t = time.perf_counter()
+            store = PriorStore(split["prior"]["name"], ds.prior_cache_root(split), width, height, str(w), "cpu")
+            n = ds.fill_prior_cache(store, train + val, width, height)
+            manifest["prior_frames_computed"] = n
+            print(f"prior cache: {n} frames computed in {time.perf_counter() - t:.1f} s", file=sys.stderr)
+    manifest["seconds"] = round(time.perf_counter() - t0, 1)
+    write_json_atomic(root / "manifest.json", manifest)
+    print(f"data built under {root} in {manifest['seconds']} s: {len(train)} train and {len(val)} val sequences; "
+          f"tuples {manifest['tuples']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

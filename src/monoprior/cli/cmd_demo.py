@@ -1,0 +1,150 @@
+"""``monoprior demo [--out DIR]``: the built-in synthetic sample through the main job, offline.
+
+Generates the built-in sample (:func:`monoprior.synthetic.sample`: 40 frames of a furnished room with
+exact depth), runs :func:`monoprior.evaluation.runjob.run_job` on it with the self-contained default
+weights shipped in the package (the MPF ``lite`` model trained with the project's own ``learned``
+prior, whose weights ship too), and prints the depth metrics table and where the report and the
+mesh are. Nothing outside the installed package is read; nothing is downloaded.
+"""
+
+from __future__ import annotations
+
+import sys
+import warnings
+from pathlib import Path
+
+NAME = "demo"
+HELP = "run the built-in synthetic sample end to end with the shipped default weights (offline)"
+DESCRIPTION = (
+    "Generate the built-in synthetic sample (40 frames, 160x120, exact GT depth), predict depth online "
+    "with the shipped default MPF weights and the project's own 'learned' prior, fuse a TSDF mesh, and "
+    "print the metrics of the prediction and of the prior alone. Writes DIR/sample/ (the sequence) and "
+    "DIR/run/ (depth/, prior/, frames.json, metrics.json, mesh.ply, report.html). Offline; about a "
+    "minute on a 2-core CPU."
+)
+
+# The self-contained default (registry names in monoprior/weights/registry.json)
+DEFAULT_WEIGHTS = "mpf-lite-learned"
+DEFAULT_PRIOR = "learned"
+DEFAULT_PRIOR_WEIGHTS = "learned-prior-lite"
+
+_COLUMNS = (("abs_diff", "AbsDiff (m)", "{:.4f}"), ("abs_rel", "AbsRel", "{:.4f}"), ("sq_rel", "SqRel", "{:.4f}"),
+            ("rmse", "RMSE (m)", "{:.4f}"), ("delta_105", "δ<1.05 %", "{:.1f}"), ("delta_125", "δ<1.25 %", "{:.1f}"))
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default out/demo)")
+    p.add_argument("--weights", default=DEFAULT_WEIGHTS, metavar="W",
+                   help=f"MPF weights: a registered name or a .safetensors file (default {DEFAULT_WEIGHTS})")
+    p.add_argument("--prior", default=DEFAULT_PRIOR, metavar="P", help=f"monocular prior (default {DEFAULT_PRIOR})")
+    p.add_argument("--prior-weights", default=DEFAULT_PRIOR_WEIGHTS, metavar="W",
+                   help=f"prior weights: a registered name or a path (default {DEFAULT_PRIOR_WEIGHTS})")
+    p.add_argument("--device", default="auto", help="auto, cpu or cuda[:N] (default auto)")
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    p.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of the sample (quick checks)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def resolve_prior_weights(spec: str | None):
+    """A registered name -> its packaged file; anything else is passed to the prior as a path."""
+    from monoprior.evaluation.weights_registry import registered_weights
+
+    if spec is None or str(spec).strip() == "":
+        return None
+    reg = registered_weights()
+    if spec in reg:
+        from monoprior.evaluation.weights_registry import resolve_weights
+
+        return str(resolve_weights(spec))
+    return str(spec)
+
+
+def resolve_defaults(weights: str | None, prior: str | None, prior_weights: str | None):
+    """(weights, prior, prior_weights) to run with. When the default names are not installed (a
+    checkout without shipped weights) they fall back to None, with a warning: the run then uses an
+    untrained model, and the printed metrics say so."""
+    from monoprior.evaluation.weights_registry import registered_weights
+
+    reg = registered_weights()
+    if weights == DEFAULT_WEIGHTS and DEFAULT_WEIGHTS not in reg:
+        warnings.warn(f"the default weights {DEFAULT_WEIGHTS!r} are not installed (monoprior/weights/registry.json): "
+                      "the demo runs an UNTRAINED model", stacklevel=2)
+        weights = None
+    if prior_weights == DEFAULT_PRIOR_WEIGHTS and DEFAULT_PRIOR_WEIGHTS not in reg:
+        prior_weights = None
+    return weights, prior, resolve_prior_weights(prior_weights)
+
+
+def metrics_table(metrics: dict | None) -> str:
+    """Markdown table of the depth metrics of the prediction and of the prior alone."""
+    if not metrics or not metrics.get("depth"):
+        return "(no depth metrics: the sample has no GT depth?)"
+    names = {"prediction": "MPF (prediction)", "prior": "prior alone"}
+    lines = ["| | " + " | ".join(h for _, h, _ in _COLUMNS) + " |", "|---|" + "---|" * len(_COLUMNS)]
+    for key, m in metrics["depth"].items():
+        cells = []
+        for k, _, f in _COLUMNS:
+            v = m.get(k)
+            cells.append("–" if v is None else f.format(v))
+        lines.append(f"| {names.get(key, key)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def run_demo(out: str | Path, weights=DEFAULT_WEIGHTS, prior=DEFAULT_PRIOR, prior_weights=DEFAULT_PRIOR_WEIGHTS,
+             device: str = "auto", threads: int | None = None, max_frames: int | None = None, progress: bool = True):
+    """Generate the sample under ``out/sample`` and run the main job into ``out/run``; returns the
+    :class:`~monoprior.evaluation.runjob.RunSummary`."""
+    from monoprior.evaluation.runjob import RunConfig, run_job
+    from monoprior.io.errors import InputError
+    from monoprior.synthetic import sample, sample_config
+    from monoprior.synthetic.generate import SAMPLE_SEED
+
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "--out exists and is not a folder")
+    sample_dir = out / "sample"
+    stamp = sample_dir / "synth.json"
+    want = sample_config()
+    meta = {}
+    if stamp.is_file():
+        import json
+
+        try:
+            meta = json.loads(stamp.read_text())
+        except ValueError:
+            meta = {}
+    if (meta.get("seed"), meta.get("frames"), meta.get("width"), meta.get("height")) != (
+            SAMPLE_SEED, want.frames, want.width, want.height):
+        sample(sample_dir)  # missing, stale or foreign: (re)generate (deterministic)
+    weights, prior, prior_weights = resolve_defaults(weights, prior, prior_weights)
+    cfg = RunConfig(sequence=str(sample_dir), out=str(out / "run"), format="dvmvs", weights=weights, prior=prior,
+                    prior_weights=prior_weights, device=device, threads=threads, max_frames=max_frames,
+                    progress=progress)
+    return run_job(cfg)
+
+
+def run(args) -> int:
+    from monoprior.cli.main import set_threads
+
+    set_threads(args.threads)
+    summary = run_demo(args.out, args.weights, args.prior, args.prior_weights, args.device, args.threads,
+                       args.max_frames, progress=not args.no_progress)
+    out = Path(summary.out)
+    print(f"monoprior demo: {summary.line()}")
+    print()
+    print("Depth on the built-in synthetic sample (SimpleRecon protocol, frame average):")
+    print(metrics_table(summary.metrics))
+    if summary.metrics and summary.metrics.get("mesh"):
+        m = summary.metrics["mesh"].get("prediction", {})
+        if m:
+            f = m.get("fscore")
+            print(f"\nMesh vs a mesh fused from GT depth: F-score {f:.3f}" if f is not None else "")
+    if summary.untrained:
+        print("\nWARNING: UNTRAINED weights: the numbers above are meaningless.")
+    print()
+    print(f"report: {out / 'report.html'}")
+    if (out / "mesh.ply").is_file():
+        print(f"mesh:   {out / 'mesh.ply'}")
+    print(f"depth:  {out / 'depth'}/ (uint16 mm PNGs), metrics: {out / 'metrics.json'}")
+    sys.stdout.flush()
+    return 0
