@@ -259,6 +259,9 @@ def write_doc(evals: dict, split: dict, steps: int, doc: Path, runs: Path) -> st
                      + cv_table(evals, s) + "\n\nFor base there is no Fusion MLP (after = before). Rank Percentile: "
                      "0 = the GT plane scores highest; Depth Margin: softmax mass on the GT plane minus the best "
                      "plane more than one plane away; Quadfit MAE: sub-plane depth error of the volume's argmax.")
+    notes = CONFIGS / "notes.md"
+    if notes.is_file():  # hand-written findings (the numbers above are generated; the reading of them is not)
+        parts.append(notes.read_text(encoding="utf-8").strip())
     parts.append("## README table\n\n" + readme_table(evals))
     parts.append(DOC_TAIL)
     text = "\n\n".join(parts) + "\n"
@@ -309,8 +312,9 @@ python scripts/ablation.py --table-only          # this file again from the save
 * ICL-NUIM validation is the same room as ICL-NUIM training (a later part of the trajectory); the
   synthetic validation rooms are new rooms of the same generator. Neither measures generalisation to
   real sequences the project never saw, which is what matters for users.
-* FastDepth is trained on NYU (real Kinect indoor scenes): its scale on ICL-NUIM renders and on the
-  synthetic rooms is off by tens of percent, so "the prior alone" is a weak baseline here.
+* FastDepth is trained on NYU (real Kinect indoor scenes) and is frozen; the "prior alone" row is
+  what it gives on the same frames at the same resolution (no scaling).
+* The evaluation sets are small (tens of keyframes), so differences of a few percent are noise.
 * Training from scratch keeps the shipped weights free of third-party-derived parameters; an
   ImageNet-initialised encoder (the lite layout takes the MobileNetV2 TFLite weights) would learn
   faster but its weights could not be shipped."""
