@@ -257,6 +257,10 @@ class TupleDataset(torch.utils.data.Dataset):
         nan = lambda: torch.full((1, self.height, self.width), float("nan"))  # noqa: E731
         depths = [d if d is not None else nan() for _, _, _, d in frames]
         poses = torch.stack([torch.as_tensor(fr.world_T_cam, dtype=torch.float64) for fr, _, _, _ in frames])
+        # Re-centre the world on the keyframe's camera centre (in float64) before the float32 cast, so
+        # relative poses stay exact for trajectories kilometres from the origin. Only relative poses
+        # enter the model and the losses, so this changes nothing else.
+        poses[:, :3, 3] -= poses[0, :3, 3].clone()
         inv = torch.linalg.inv(poses)
         Ks = torch.stack([K for _, _, K, _ in frames])
         s = {
