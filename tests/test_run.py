@@ -27,6 +27,7 @@ N_FRAMES = 14
 
 def _run(seq, out, **kw):
     kw.setdefault("model_config", TINY)
+    kw.setdefault("weights", "untrained")  # never the shipped defaults, so the tests do not depend on them
     kw.setdefault("frames", "all")
     kw.setdefault("max_frames", N_FRAMES)
     kw.setdefault("mesh_samples", 5000)
@@ -273,10 +274,31 @@ def test_registry_names_resolve_inside_the_weights_folder(tmp_path):
     assert resolve_weights(None, reg) is None
 
 
+def test_run_defaults_pick_the_shipped_weights_for_the_prior(tmp_path):
+    from monoprior.evaluation.weights_registry import resolve_run_defaults
+
+    reg = tmp_path / "registry.json"
+    for f in ("mpf-l.safetensors", "mpf-f.safetensors", "lp.safetensors"):
+        (tmp_path / f).write_bytes(b"x")
+    reg.write_text(json.dumps({
+        "mpf-l": {"file": "mpf-l.safetensors", "kind": "mpf", "default_for_prior": "learned", "prior_weights": "lp"},
+        "mpf-f": {"file": "mpf-f.safetensors", "kind": "mpf", "default_for_prior": "fastdepth"},
+        "lp": {"file": "lp.safetensors", "kind": "prior"}}))
+    w, p, pw, note = resolve_run_defaults(None, None, None, reg)
+    assert (w, p, pw) == ("mpf-l", "learned", str((tmp_path / "lp.safetensors").resolve())) and "mpf-l" in note
+    w, p, pw, _ = resolve_run_defaults(None, None, "/x/fast_depth_224.tflite", reg)
+    assert (w, p, pw) == ("mpf-f", "fastdepth", "/x/fast_depth_224.tflite")
+    assert resolve_run_defaults(None, "fastdepth", None, reg)[0] is None  # FastDepth's .tflite is not shipped
+    assert resolve_run_defaults(None, "none", None, reg)[0] is None
+    assert resolve_run_defaults("untrained", None, "lp", reg) == (None, None, str((tmp_path / "lp.safetensors").resolve()), None)
+    assert resolve_run_defaults(None, None, None, tmp_path / "absent.json") == (None, None, None, None)
+
+
 # ------------------------------------------------------------------------------ CLI and bad input
 def test_cli_run_no_fuse(sample_dir, tmp_path, capsys):
     out = tmp_path / "cli"
-    rc = main(["run", str(sample_dir), "--out", str(out), "--no-fuse", "--max-frames", "14", "--threads", "1", "--no-progress"])
+    rc = main(["run", str(sample_dir), "--out", str(out), "--no-fuse", "--max-frames", "14", "--threads", "1", "--no-progress",
+               "--weights", "untrained"])
     assert rc == 0
     cap = capsys.readouterr()
     assert "monoprior run:" in cap.out and "UNTRAINED" in cap.out

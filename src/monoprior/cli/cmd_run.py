@@ -23,12 +23,13 @@ def add_arguments(p) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
     p.add_argument("--format", choices=FORMATS, default=None, help="input layout (default: auto-detect)")
     p.add_argument("--weights", default=None, metavar="W",
-                   help="MPF weights: a .safetensors file or a registered name (default: none -> untrained model, with a warning)")
+                   help="MPF weights: a .safetensors file, a registered name, or 'untrained' (default: the shipped default "
+                        "weights for the prior when installed, else an untrained model, with a warning)")
     p.add_argument("--config", default="lite", help="model preset used when no weights are given (default lite)")
     p.add_argument("--prior", default=None, metavar="P",
                    help="monocular prior: fastdepth, metric3d, depth_anything_v2, learned, precomputed, none "
-                        "(default: fastdepth when --prior-weights is given, else none)")
-    p.add_argument("--prior-weights", default=None, metavar="PATH", help="weights file/folder of the prior")
+                        "(default: that of the shipped default weights; fastdepth when only --prior-weights is given; else none)")
+    p.add_argument("--prior-weights", default=None, metavar="PATH", help="weights file/folder of the prior, or a registered name")
     p.add_argument("--prior-cache", default=None, metavar="DIR", help="cache prior outputs in this folder")
     p.add_argument("--device", default="auto", help="auto, cpu or cuda[:N] (default auto)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
@@ -68,6 +69,8 @@ def run(args) -> int:
     except ValueError as e:
         raise InputError(None, str(e)) from None
     summary = run_job(cfg)
+    if summary.note:
+        print(f"monoprior run: {summary.note}")
     print(f"monoprior run: {summary.line()}")
     sys.stdout.flush()
     return 0

@@ -61,7 +61,8 @@ class RunConfig:
     out: str
     format: str | None = None
     reader_options: dict = field(default_factory=dict)
-    weights: str | None = None  # .safetensors path or registered name; None: untrained model
+    weights: str | None = None  # .safetensors path or registered name; None: the shipped default for the
+    # prior if installed (weights_registry.resolve_run_defaults), else untrained; "untrained": random init
     model_config: object = "lite"  # preset name or ModelConfig, used when there are no weights
     prior: str | None = None  # None: "fastdepth" when prior_weights is given, else "none"
     prior_weights: str | None = None
@@ -93,6 +94,7 @@ class RunSummary:
     metrics: dict | None
     untrained: bool
     mesh_vertices: int | None
+    note: str | None = None  # e.g. which shipped default weights were chosen
 
     def line(self) -> str:
         fps = self.frames_read / max(self.seconds, 1e-9)
@@ -419,13 +421,16 @@ def run_job(cfg: RunConfig) -> RunSummary:
     w0, h0 = rec0.color_size or (640, 480)
     check_disk_space(out, n, w0, h0, cfg.frames)
 
+    from .weights_registry import resolve_run_defaults
+
+    weights_spec, prior_name, prior_weights, note = resolve_run_defaults(cfg.weights, cfg.prior, cfg.prior_weights)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UntrainedWarning)
-        model, weights_path = build_model(cfg.weights, cfg.model_config, device, cfg.seed)
+        model, weights_path = build_model(weights_spec, cfg.model_config, device, cfg.seed)
     untrained = weights_path is None
     for w in caught:
         warnings.warn(str(w.message), w.category, stacklevel=2)
-    prior = build_prior(cfg.prior, cfg.prior_weights, device)
+    prior = build_prior(prior_name, prior_weights, device)
     prior_cache = None
     if cfg.prior_cache:
         from monoprior.priors import PriorCache
@@ -628,14 +633,15 @@ def run_job(cfg: RunConfig) -> RunSummary:
     elapsed = time.perf_counter() - t_start
     summary = RunSummary(out, n - len(skipped), len(entries), n_resumed, len(skipped) + len(seq.skipped), elapsed,
                          {k: v for k, v in timings_mean.items() if not k.startswith("model.")}, metrics, untrained,
-                         None if mesh is None else int(len(mesh.vertices)))
+                         None if mesh is None else int(len(mesh.vertices)), note)
     write_json_atomic(out / "frames.json", {**frames_doc(True), "summary": finite_json({
         "seconds": elapsed, "frames_per_second": summary.frames_read / max(elapsed, 1e-9),
         "mean_timings_s": timings_mean, "mesh_seconds": t_mesh, "resumed": n_resumed})})
 
     info = {"sequence": str(cfg.sequence), "format": seq.format, "frames read": summary.frames_read,
             "frames predicted": len(entries), "selection": cfg.frames, "skipped frames": summary.frames_skipped,
-            "weights": "UNTRAINED (random init, seed %d): depth is meaningless" % cfg.seed if untrained else str(weights_path),
+            "weights": "UNTRAINED (random init, seed %d): depth is meaningless" % cfg.seed if untrained
+            else (f"{weights_spec} ({weights_path})" if str(weights_spec) != str(weights_path) else str(weights_path)),
             "model": f"{mcfg.name} ({mcfg.image_width}x{mcfg.image_height}, {mcfg.ablation})", "prior": prior.cache_key,
             "device": str(device), "run time": f"{elapsed:.1f} s ({summary.frames_read / max(elapsed, 1e-9):.2f} frames/s)"}
     if metrics and metrics.get("prediction_coverage") is not None:

@@ -5,6 +5,10 @@
 (package data: ``{"NAME": {"file": "NAME.safetensors", "description": ..., "sha256": ...}}``).
 Only safetensors are accepted (loading them cannot run code). With no weights at all, callers build
 a randomly initialised model and must warn that its depth is untrained.
+
+Entries may carry ``kind`` ("mpf" or "prior"), ``default_for_prior`` (an MPF entry that is the default
+for that prior) and ``prior_weights`` (the registered prior weights it was trained with):
+:func:`resolve_run_defaults` uses them when ``monoprior run`` is given no ``--weights``.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ class WeightsEntry:
     path: Path
     description: str = ""
     sha256: str | None = None
+    meta: dict | None = None  # the whole registry entry
 
 
 def registered_weights(registry_file: Path | None = None) -> dict[str, WeightsEntry]:
@@ -47,7 +52,7 @@ def registered_weights(registry_file: Path | None = None) -> dict[str, WeightsEn
         if reg.parent.resolve() not in p.parents:  # confined to the weights folder
             raise InputError(reg, f"weights registry entry {name!r} points outside the weights folder")
         if p.is_file():
-            out[str(name)] = WeightsEntry(str(name), p, str(entry.get("description", "")), entry.get("sha256"))
+            out[str(name)] = WeightsEntry(str(name), p, str(entry.get("description", "")), entry.get("sha256"), dict(entry))
     return out
 
 
@@ -85,4 +90,51 @@ def resolve_weights(spec: str | None, registry_file: Path | None = None) -> Path
     raise InputError(p, f"weights not found: neither a file nor a registered name (registered: {known})")
 
 
-__all__ = ["REGISTRY_FILE", "WEIGHTS_DIR", "WeightsEntry", "file_sha256", "registered_weights", "resolve_weights"]
+UNTRAINED_NAMES = ("none", "untrained", "random")
+
+
+def resolve_prior_weights(spec: str | None, registry_file: Path | None = None) -> str | None:
+    """A registered name -> its packaged file (checksum-checked); anything else unchanged (a path)."""
+    if spec is None:
+        return None
+    if str(spec) in registered_weights(registry_file):
+        return str(resolve_weights(spec, registry_file))
+    return str(spec)
+
+
+def resolve_run_defaults(weights: str | None, prior: str | None, prior_weights: str | None,
+                         registry_file: Path | None = None) -> tuple[str | None, str | None, str | None, str | None]:
+    """``(weights, prior, prior_weights, note)`` for a run.
+
+    * ``weights`` "none" / "untrained" / "random": no weights (a random model, warned by the caller);
+    * ``weights`` None: the registered MPF weights that are the default for the prior (``--prior``; else
+      FastDepth when only ``--prior-weights`` is given; else the self-contained ``learned`` default,
+      which needs its registered prior weights), or None when none is installed;
+    * registered names in ``prior_weights`` become paths. ``note`` says what default was chosen.
+    """
+    from monoprior.priors import canonical_name
+
+    note = None
+    if weights is not None and str(weights).strip().lower() in UNTRAINED_NAMES:
+        return None, prior, resolve_prior_weights(prior_weights, registry_file), None
+    reg = registered_weights(registry_file)
+    if weights is None and reg:
+        want = canonical_name(prior) if prior else ("fastdepth" if prior_weights else "learned")
+        for name, e in sorted(reg.items()):
+            m = e.meta or {}
+            if m.get("kind", "mpf") != "mpf" or m.get("default_for_prior") != want or want == "none":
+                continue
+            pw = prior_weights
+            if pw is None and m.get("prior_weights"):
+                if m["prior_weights"] not in reg:
+                    continue  # its prior is not installed
+                pw = m["prior_weights"]
+            if pw is None and want != "learned":
+                continue  # e.g. FastDepth: the user supplies the .tflite; without it this default cannot run
+            weights, prior, prior_weights = name, want, pw
+            note = f"using the shipped default weights {name!r} with the {want!r} prior"
+            break
+    return weights, prior, resolve_prior_weights(prior_weights, registry_file), note
+
+
+__all__ = ["REGISTRY_FILE", "UNTRAINED_NAMES", "resolve_prior_weights", "resolve_run_defaults", "WEIGHTS_DIR", "WeightsEntry", "file_sha256", "registered_weights", "resolve_weights"]
