@@ -134,3 +134,40 @@ def test_fuzz_autodetect(bases, fmt):
             check_clean(work / rel, None, **opts)
 
     inner()
+
+
+@pytest.mark.parametrize("fmt", ["dvmvs", "tum", "manifest", "scannet", "redwood"])
+def test_fuzz_inspect_cli(bases, fmt):
+    """``monoprior inspect --json --check`` on mutated sequences: exit 0 with one JSON object, or exit 2
+    with one 'error:' line; never an exception."""
+    import contextlib
+    import io
+    import json
+    import warnings
+
+    from monoprior.cli.main import main
+
+    _, _, _, files, dirs = bases[fmt]
+
+    @settings(FUZZ, max_examples=max(5, EXAMPLES // 2))
+    @given(st.lists(mutation(files, dirs), min_size=1, max_size=2))
+    def inner(muts):
+        root, rel, opts, _, _ = bases[fmt]
+        with tempfile.TemporaryDirectory() as td:
+            work = fresh_copy(root, Path(td) / "seq")
+            for m in muts:
+                apply_mutation(work, m)
+            argv = ["inspect", str(work / rel), "--format", fmt, "--json", "--check", "--pairs", "2"]
+            if "fx" in opts:
+                argv += ["--K", f"{opts['fx']},{opts['fy']},{opts['cx']},{opts['cy']}"]
+            out, err = io.StringIO(), io.StringIO()
+            with warnings.catch_warnings(), contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                warnings.simplefilter("ignore")
+                rc = main(argv)
+            if rc == 0:
+                info = json.loads(out.getvalue())
+                assert info["format"] == fmt and info["frames"] >= 1
+            else:
+                assert rc == 2 and err.getvalue().startswith("error: ") and err.getvalue().count("\n") == 1, err.getvalue()
+
+    inner()

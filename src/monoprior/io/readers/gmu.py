@@ -29,6 +29,7 @@ from ...geometry.poses import rigidity_error
 from ..errors import InputError
 from ..sequence import FrameRecord, frame_id_from_path
 from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, list_images, resolve_K
+from ._matfile import parse_isolated
 
 NAME = "gmu"
 GMU_K = K_from(1047.7637710998533, 1051.1749325842486, 959.26120509632392, 529.11546499433564)
@@ -60,34 +61,13 @@ def _pose_file(root: Path, n: int | None, opts: ReaderOptions) -> Path:
     raise InputError(root, f"no {names[0]} (looked in the scene folder and ../gmu-kitchens_info/scene_pose_info); give trajectory=PATH")
 
 
-def _field(fr, name: str, pos: int, pos_short: int):
-    if hasattr(fr, name):
-        return getattr(fr, name)
-    names = getattr(fr, "_fieldnames", None) or []
-    idx = pos if len(names) >= 5 else pos_short
-    return getattr(fr, names[idx])
-
-
 def read_mat_poses(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """{image name: (Rw2c 3x3, Tw2c 3)} from a GMU ``*_reconstruct_info_frame_sort.mat``."""
-    from scipy.io import loadmat
-
-    try:
-        m = loadmat(str(path), squeeze_me=True, struct_as_record=False)
-    except Exception as e:
-        raise InputError(path, f"cannot read MATLAB file ({type(e).__name__}: {e})") from None
-    if "frames" not in m:
-        raise InputError(path, "has no 'frames' struct array")
-    out = {}
-    for fr in np.atleast_1d(m["frames"]):
-        try:
-            R = np.asarray(_field(fr, "Rw2c", 2, 1), dtype=np.float64).reshape(3, 3)
-            T = np.asarray(_field(fr, "Tw2c", 3, 2), dtype=np.float64).reshape(3)
-            name = str(_field(fr, "imgName", 4, 3))
-        except (AttributeError, IndexError, ValueError, TypeError) as e:
-            raise InputError(path, f"a frame entry lacks Rw2c/Tw2c/imgName ({type(e).__name__}: {e})") from None
-        out[Path(name).name] = (R, T)
-    return out
+    """{image name: (Rw2c 3x3, Tw2c 3)} from a GMU ``*_reconstruct_info_frame_sort.mat``, parsed in
+    a child process (SciPy's reader can crash on corrupt files, see io/readers/_matfile.py)."""
+    res = parse_isolated(path)
+    if "error" in res:
+        raise InputError(path, res["error"])
+    return {name: (np.asarray(R, dtype=np.float64), np.asarray(T, dtype=np.float64)) for name, R, T in res["frames"]}
 
 
 def read(path: Path, opts: ReaderOptions):
