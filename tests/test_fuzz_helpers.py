@@ -332,6 +332,9 @@ def apply_mutation(root: Path, m: dict) -> None:
         p.unlink(missing_ok=True)
         p.mkdir()
         return
+    if op == "write_text":  # creates the file if needed
+        p.write_bytes(m["text"].encode("utf-8", errors="surrogateescape"))
+        return
     if not p.is_file():
         return
     data = p.read_bytes()
@@ -356,8 +359,6 @@ def apply_mutation(root: Path, m: dict) -> None:
         data = data[:at] + ins + data[at:]
     elif op == "crafted":
         data = _crafted(m["kind"])
-    elif op == "write_text":
-        data = m["text"].encode("utf-8", errors="surrogateescape")
     elif op == "copy_corpus":
         data = (CORPUS / "files" / m["src"]).read_bytes()
     elif op in ("token", "drop_line", "dup_line", "add_line", "swap_lines", "replace_line"):

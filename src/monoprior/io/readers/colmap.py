@@ -21,6 +21,7 @@ import numpy as np
 
 from ...geometry.poses import pose_from_tq_np
 from ..errors import InputError
+from ..paths import escapes
 from ..sequence import FrameRecord, frame_id_from_path
 from ._common import K_from, ReaderOptions, Skips, finish, natural_key, read_text
 
@@ -140,6 +141,9 @@ def read(path: Path, opts: ReaderOptions):
         _, w, h, K, _ = cams[cid]
         if not np.all(np.isfinite(cTw)):
             skips.add(frame_id_from_path(name), "pose has a zero or non-finite quaternion", model / "images.txt")
+            continue
+        if not opts.allow_outside and escapes(name):
+            skips.add(frame_id_from_path(name), "file path leaves the sequence folder (allow_outside=True permits it)", model / "images.txt")
             continue
         T = np.linalg.inv(cTw)
         c = img_root / name

@@ -21,6 +21,7 @@ import numpy as np
 
 from ...geometry.poses import opengl_to_opencv_pose_np
 from ..errors import InputError
+from ..paths import escapes
 from ..sequence import FrameRecord, frame_id_from_path
 from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, read_text
 
@@ -108,6 +109,9 @@ def read(path: Path, opts: ReaderOptions):
         dp = f.get("depth_file_path")
         if not isinstance(f["file_path"], str) or not f["file_path"] or not (dp is None or isinstance(dp, str)):
             raise InputError(jp, f"frame {i}: file_path / depth_file_path must be non-empty strings")
+        if not opts.allow_outside and (escapes(f["file_path"]) or (dp and escapes(dp))):
+            skips.add(frame_id_from_path(f["file_path"]), "file path leaves the sequence folder (allow_outside=True permits it)", jp)
+            continue
         c = root / f["file_path"]
         size = None
         w, h = f.get("w", meta.get("w")), f.get("h", meta.get("h"))

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..paths import escapes
 from ..sequence import FrameRecord, frame_id_from_path
 from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, list_images, numeric_rows, read_text, resolve_K
 
@@ -62,7 +63,7 @@ def _trajectory(root: Path, opts: ReaderOptions) -> Path:
     raise InputError(root, f"several .log files ({', '.join(p.name for p in logs)}); pick one with trajectory=NAME")
 
 
-def _pairs(root: Path) -> list[tuple[Path, Path | None]]:
+def _pairs(root: Path, allow_outside: bool = False) -> list[tuple[Path, Path | None, bool]]:
     match = root / "rgbd.match"
     if match.is_file():
         out = []
@@ -73,11 +74,11 @@ def _pairs(root: Path) -> list[tuple[Path, Path | None]]:
             if len(parts) != 2:
                 raise InputError(match, f"line {lineno} is not 'depth_file color_file'")
             d, c = (parts if "depth" in parts[0] else parts[::-1])
-            out.append((root / c, root / d))
+            out.append((root / c, root / d, not allow_outside and (escapes(c) or escapes(d))))
         return out
     out = []
     for c in list_images(root / "color"):
-        out.append((c, root / "depth" / f"{c.stem}.png"))  # a missing depth file skips its frame
+        out.append((c, root / "depth" / f"{c.stem}.png", False))  # a missing depth file skips its frame
     return out
 
 
@@ -90,8 +91,11 @@ def read(path: Path, opts: ReaderOptions):
     scale = depth_scale(opts, 1000.0)
     skips = Skips(strict=opts.strict)
     recs = []
-    for k, (c, d) in enumerate(_pairs(root)):
+    for k, (c, d, outside) in enumerate(_pairs(root, opts.allow_outside)):
         fid = frame_id_from_path(c)
+        if outside:
+            skips.add(fid, "file path leaves the sequence folder (allow_outside=True permits it)", root / "rgbd.match")
+            continue
         if k not in poses:
             skips.add(fid, f"no pose in {log.name}", log)
             continue
