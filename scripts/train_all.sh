@@ -2,8 +2,8 @@
 # Everything behind docs/ablation.md and the shipped weights, on a 2-core CPU: two lanes of one
 # thread each. Every step resumes when re-run (finished steps are skipped).
 #
-#   scripts/train_all.sh                 # STEPS=180 LP_STEPS=400 FT_STEPS=150 by default
-#   STEPS=180 FT_MAX_TIME=600 scripts/train_all.sh
+#   scripts/train_all.sh                 # STEPS=180 LP_STEPS=600 FT_STEPS=150 by default
+#   SKIP_BUILD=1 LP_MAX_TIME=420 FT_MAX_TIME=480 scripts/train_all.sh   # data already built; time caps
 #
 # lane 1: ablation base, +F,M -> learned prior -> ship it -> +F,M,V continued with the learned prior
 # lane 2: ablation +F, +F,M,V -> +F,M,V continued with FastDepth
@@ -12,13 +12,13 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
 STEPS=${STEPS:-180}
-LP_STEPS=${LP_STEPS:-400}
+LP_STEPS=${LP_STEPS:-600}
 LP_MAX_TIME=${LP_MAX_TIME:-0}
 FT_STEPS=${FT_STEPS:-150}
 FT_MAX_TIME=${FT_MAX_TIME:-0}
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 mkdir -p runs
-$PY scripts/build_training_data.py > runs/build_data.log 2>&1
+[ "${SKIP_BUILD:-0}" = 1 ] || $PY scripts/build_training_data.py > runs/build_data.log 2>&1
 (
   set -e
   $PY scripts/ablation.py --variants base,FM --steps "$STEPS" --no-eval

@@ -9,8 +9,8 @@ Every frame of every training sequence (``data/train_sequences.txt``) with GT de
 flip (intrinsics flipped with it). Loss: :func:`monoprior.priors.learned.learned_prior_loss` (Laplace
 NLL on log depth, von Mises-Fisher NLL on normals from the GT depth). AdamW with a step decay at 70 %
 and 80 % of the steps. Resumable: ``OUT/state.pt`` (weights, optimiser, step) is written every
-``--save-every`` steps and when ``--max-time`` is spent; the run resumes from it. At the end
-``OUT/learned_prior.safetensors`` (:meth:`LearnedPrior.save`) and ``OUT/summary.json`` (validation
+``--save-every`` steps and at the end; the run resumes from it. At the end (also when ``--max-time``
+is spent, marked ``stopped_early``) ``OUT/learned_prior.safetensors`` (:meth:`LearnedPrior.save`) and ``OUT/summary.json`` (validation
 AbsRel on the held-out sequences) are written.
 """
 
@@ -190,14 +190,13 @@ def main(argv=None) -> int:
         if step % args.save_every == 0:
             save_state()
         if args.max_time and now - t0 >= args.max_time and step < args.steps:
-            save_state()
-            print(f"time budget spent at step {step}: state saved, run again to continue", file=sys.stderr)
-            return 0
+            print(f"time budget spent at step {step}: state and weights saved, run again to continue", file=sys.stderr)
+            break
     log.close()
     save_state()
     weights = out / "learned_prior.safetensors"
     save_learned_weights(net, weights)
-    summary = {"steps": step, "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed, "seconds": round(seconds, 1),
+    summary = {"steps": step, "max_steps": args.steps, "stopped_early": step < args.steps, "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed, "seconds": round(seconds, 1),
                "train_frames": len(train), "nonfinite_steps": nonfinite, "parameters": net.num_parameters,
                "weights": str(weights)}
     if not args.no_val:
