@@ -130,8 +130,6 @@ def test_online_estimator_invariant_to_world_offset(model):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-5)
 
 
-@pytest.mark.xfail(strict=False, reason="training/data.py TupleDataset.sample casts world poses to float32 without "
-                                        "re-centring on the keyframe: relative poses lose ~1e-3 m at km coordinates")
 def test_training_batches_keep_relative_poses_exact_far_from_origin(tmp_path):
     from monoprior.io.readers import read_sequence
     from monoprior.training.data import TrainTuple, TupleDataset

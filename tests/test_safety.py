@@ -133,8 +133,11 @@ def test_model_weights_loader_refuses_pickles(tmp_path, marker, suffix):
         assert "\n" not in str(e.value)
     from monoprior.model import MPFModel, ModelConfig
 
+    tiny = ModelConfig(image_width=64, image_height=64, num_sources=2, num_depth_planes=8, image_encoder="resnet18",
+                       matching_stem_channels=8, matching_mlp_hidden=(8, 8), cv_encoder_channels=(8, 8, 8, 8),
+                       decoder_channels=(8, 8, 8, 8), confidencer_channels=8)
     with pytest.raises(InputError):
-        load_state_into(MPFModel(ModelConfig.preset("lite") if hasattr(ModelConfig, "preset") else ModelConfig()), p)
+        load_state_into(MPFModel(tiny), p)
 
 
 def test_weights_resolver_refuses_pickled_checkpoints(tmp_path, marker):
@@ -259,8 +262,6 @@ def test_train_cli_refuses_yaml_object_tag(tmp_path, marker):
     assert r.returncode == 2 and "Traceback" not in r.stderr and r.stderr.startswith("error: "), r.stderr[-2000:]
 
 
-@pytest.mark.xfail(strict=False, reason="training/config.py load_config_file reads text outside its try: "
-                                        "a non-UTF-8 config raises UnicodeDecodeError (traceback) instead of InputError")
 def test_non_utf8_config_is_input_error(tmp_path):
     from monoprior.training.config import load_config_file
 
