@@ -121,3 +121,38 @@ def test_corpus_sample_through_cli_subprocess(bases):
         path = _prepare(bases, case, Path(td) / "seq")
         r = subprocess.run([sys.executable, "-m", "monoprior", *_inspect_args(case, path)], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and "Traceback" not in r.stderr and r.stderr.startswith("error: ") and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_run_survives_bad_frames(tmp_path):
+    """``monoprior run`` over a sequence with a truncated colour PNG, an 8-bit depth PNG and a
+    100000x100000-header PNG: exit 0, the bad colour frames skipped and recorded in frames.json, the
+    frame with unreadable GT depth still predicted (not evaluated), every other frame written."""
+    import torch
+
+    from monoprior.cli.main import main
+    from monoprior.model import MPFModel, ModelConfig, save_weights
+    from test_fuzz_helpers import _crafted, png_with_header
+    from test_readers_helpers import write_dvmvs
+
+    seq = tmp_path / "seq"
+    write_dvmvs(seq, n=10)
+    b = (seq / "images" / "000004.png").read_bytes()
+    (seq / "images" / "000004.png").write_bytes(b[: len(b) // 2])
+    (seq / "depth" / "000006.png").write_bytes(_crafted("png_gray8"))
+    (seq / "images" / "000008.png").write_bytes(png_with_header(100_000, 100_000))
+    torch.manual_seed(0)
+    cfg = ModelConfig(name="tiny", image_width=64, image_height=64, num_sources=2, num_depth_planes=8,
+                      image_encoder="resnet18", matching_stem_channels=8, matching_mlp_hidden=(8, 8),
+                      cv_encoder_channels=(8, 8, 8, 8), decoder_channels=(8, 8, 8, 8), confidencer_channels=8,
+                      prior_fusion=False, multiscale_fusion=False, virtual_plane_loss=False)
+    save_weights(MPFModel(cfg), tmp_path / "w.safetensors")
+    out = tmp_path / "out"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rc = main(["run", str(seq), "--out", str(out), "--weights", str(tmp_path / "w.safetensors"), "--frames", "all",
+                   "--voxel-size", "0.2", "--no-progress", "--device", "cpu"])
+    assert rc == 0
+    written = sorted(p.stem for p in (out / "depth").glob("*.png"))
+    assert written == ["000001", "000002", "000003", "000005", "000006", "000007", "000009"]
+    doc = json.loads((out / "frames.json").read_text())
+    assert doc["complete"] and sorted(s["frame_id"] for s in doc["skipped"]) == ["000004", "000008"]
