@@ -77,7 +77,7 @@ def interleaved(args) -> int:
 
     torch.set_num_threads(args.threads)
     from monoprior.model import get_config, with_ablation
-    from monoprior.model.benchmark import interleaved_latency
+    from monoprior.evaluation.benchmark import interleaved_latency
 
     load0 = os.getloadavg()
     rows = []

@@ -70,7 +70,7 @@ def run(args) -> int:
     import torch
 
     from monoprior.model import with_ablation
-    from monoprior.model.benchmark import benchmark_model
+    from monoprior.evaluation.benchmark import benchmark_model
 
     if args.prior_weights is not None and not args.prior_weights.is_file():
         raise InputError(args.prior_weights, "prior weights file not found")

@@ -18,8 +18,8 @@ from torch import nn
 
 from monoprior.geometry import invert_pose
 
-from .config import ModelConfig, config_to_dict
-from .mpf import MPFModel
+from monoprior.model.config import ModelConfig, config_to_dict
+from monoprior.model.mpf import MPFModel
 
 COST_VOLUME_SECTIONS = ("matching_features", "cost_volume", "prior_fusion", "multiscale_fusion")
 REST_SECTIONS = ("image_encoder", "cv_encoder_decoder")
@@ -56,7 +56,7 @@ class PriorStandIn(nn.Module):
 
     def __init__(self):
         super().__init__()
-        from .encoders import build_encoder
+        from monoprior.model.encoders import build_encoder
 
         self.encoder = build_encoder("mobilenet_v2")
         chans = [320, 96, 32, 24, 16, 8]
@@ -76,16 +76,12 @@ def make_prior(prior_weights: str | None, device):
     """(predict callable, description). Uses monoprior.priors' FastDepth when weights are given and the
     module provides it; otherwise the stand-in."""
     if prior_weights:
-        try:
-            from monoprior.priors import get_prior  # type: ignore[attr-defined]
-        except ImportError:
-            get_prior = None
-        if get_prior is not None:
-            prior = get_prior("fastdepth", weights=prior_weights, device=device)
-            return prior.predict, "fastdepth (monoprior.priors)"
+        from monoprior.priors import get_prior
+
+        prior = get_prior("fastdepth", weights=prior_weights, device=device)
+        return prior.predict, "fastdepth (monoprior.priors)"
     standin = PriorStandIn().to(device).eval()
-    why = "no --prior-weights given" if not prior_weights else "monoprior.priors.get_prior not available"
-    return standin.predict, f"stand-in of FastDepth's cost (MobileNetV2 @224 + NNConv-like decoder; {why})"
+    return standin.predict, "stand-in of FastDepth's cost (MobileNetV2 @224 + NNConv-like decoder; no --prior-weights given)"
 
 
 class _PeakRSS:

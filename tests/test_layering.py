@@ -1,0 +1,82 @@
+"""The package's stages import only downwards (README "Layout"): parse every module's imports."""
+
+import ast
+from pathlib import Path
+
+PKG = Path(__file__).resolve().parents[1] / "src" / "monoprior"
+
+# stage -> stages it may import (besides itself)
+ALLOWED = {
+    "geometry": set(),
+    "io": {"geometry"},
+    "synthetic": {"geometry", "io"},
+    "priors": {"geometry", "io"},
+    "model": {"geometry", "io"},
+    "losses": {"geometry", "io", "model"},
+    "fusion": {"geometry", "io"},
+    "evaluation": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion"},
+    "training": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion", "evaluation"},
+    "cli": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion", "evaluation", "training"},
+}
+
+
+def _imports(path: Path, stage: str):
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    rel_parts = path.relative_to(PKG).with_suffix("").parts  # e.g. ("io", "readers", "tum")
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name.startswith("monoprior."):
+                    yield a.name.split(".")[1], node.lineno
+        elif isinstance(node, ast.ImportFrom):
+            if node.level == 0:
+                if node.module and node.module.startswith("monoprior."):
+                    yield node.module.split(".")[1], node.lineno
+                elif node.module == "monoprior":
+                    for a in node.names:
+                        yield a.name, node.lineno
+            else:
+                base = list(rel_parts[:-1])  # the module's package
+                up = node.level - 1
+                if up > len(base):
+                    yield "<outside>", node.lineno
+                    continue
+                base = base[: len(base) - up]
+                target = base + (node.module.split(".") if node.module else [])
+                if target:
+                    yield target[0], node.lineno
+                else:
+                    for a in node.names:
+                        yield a.name, node.lineno
+
+
+def test_imports_only_point_down():
+    bad = []
+    for path in sorted(PKG.rglob("*.py")):
+        parts = path.relative_to(PKG).parts
+        if len(parts) == 1:  # monoprior/__init__.py, __main__.py
+            continue
+        stage = parts[0]
+        assert stage in ALLOWED, f"unknown stage folder {stage} ({path}); add it to the layering table"
+        for target, line in _imports(path, stage):
+            if target == stage or target in ("__version__",):
+                continue
+            if target in ALLOWED and target not in ALLOWED[stage]:
+                bad.append(f"{path.relative_to(PKG)}:{line} imports {target}")
+            if target == "cli" and stage != "cli":
+                bad.append(f"{path.relative_to(PKG)}:{line} imports cli")
+    assert not bad, "imports that point up or sideways:\n" + "\n".join(bad)
+
+
+def test_the_check_sees_a_violation(tmp_path, monkeypatch):
+    # the parser must recognise absolute and relative imports, or the test above cannot fail
+    fake = PKG / "geometry" / "camera.py"
+    found = list(_imports(fake, "geometry"))
+    assert all(t == "geometry" for t, _ in found)
+    src = "from ..model import x\nimport monoprior.io.images\nfrom monoprior import priors\n"
+    p = PKG / "geometry" / "_layering_probe.py"
+    try:
+        p.write_text(src)
+        assert {t for t, _ in _imports(p, "geometry")} == {"model", "io", "priors"}
+    finally:
+        p.unlink()
