@@ -7,6 +7,8 @@ import json
 import sys
 from pathlib import Path
 
+from monoprior.cli.common import positive_int as _positive
+
 NAME = "benchmark"
 HELP = "time the MPF network per keyframe (batch 1, after warm-up, median of repeats)"
 DESCRIPTION = (
@@ -19,16 +21,6 @@ DESCRIPTION = (
 )
 
 ABLATION_CHOICES = ("base", "F", "FM", "FMV")
-
-
-def _positive(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1 (got {v})")
-    return v
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

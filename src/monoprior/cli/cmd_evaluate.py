@@ -17,30 +17,26 @@ DESCRIPTION = (
 
 
 def add_arguments(p) -> None:
-    from monoprior.io.readers import FORMATS
+    from monoprior.cli.common import add_sequence_arguments
 
-    p.add_argument("sequence", metavar="SEQUENCE", help="the sequence the predictions were made for")
+    add_sequence_arguments(p, help_text="the sequence the predictions were made for")
     p.add_argument("--pred", required=True, metavar="DIR", help="output folder of monoprior run (with depth/)")
-    p.add_argument("--format", choices=FORMATS, default=None, help="input layout (default: auto-detect)")
     p.add_argument("--json", action="store_true", help="print the results as one JSON object instead of Markdown")
     p.add_argument("--mesh", default=None, metavar="GT_MESH", help="GT mesh (default: fused from GT depth)")
     p.add_argument("--mesh-samples", type=int, default=200_000, help="points sampled on the predicted mesh (default 200k)")
-    p.add_argument("--sequence", dest="subsequence", default=None, help="sequence/scan to read from a multi-sequence root")
-    p.add_argument("--max-frames", type=int, default=None, help="read at most this many frames")
     p.add_argument("--dataset", default=None, help="benchmark whose published rows to show (scannet, 7scenes, tum, gmu); "
                    "default: guessed from the layout")
     p.add_argument("--no-write", action="store_true", help="do not write DIR/evaluation.{json,md}")
 
 
 def run(args) -> int:
-    from monoprior.evaluation.runjob import evaluate_outputs, finite_json
+    from monoprior.evaluation.runjob import evaluate_outputs
+    from monoprior.io.atomic import finite_json
     from monoprior.evaluation.tables import results_markdown, write_results
 
-    opts = {}
-    if args.subsequence:
-        opts["sequence"] = args.subsequence
-    if args.max_frames:
-        opts["max_frames"] = args.max_frames
+    from monoprior.cli.common import reader_options
+
+    opts = reader_options(args)
     results = evaluate_outputs(args.sequence, args.pred, format=args.format, reader_options=opts, gt_mesh=args.mesh,
                                mesh_samples=args.mesh_samples, progress=sys.stderr.isatty(),
                                dataset=args.dataset)

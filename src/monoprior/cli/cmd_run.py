@@ -17,11 +17,10 @@ DESCRIPTION = (
 
 
 def add_arguments(p) -> None:
-    from monoprior.io.readers import FORMATS
+    from monoprior.cli.common import add_sequence_arguments
 
-    p.add_argument("sequence", metavar="SEQUENCE", help="sequence folder or manifest / transforms.json file")
+    add_sequence_arguments(p)
     p.add_argument("--out", required=True, metavar="DIR", help="output folder")
-    p.add_argument("--format", choices=FORMATS, default=None, help="input layout (default: auto-detect)")
     p.add_argument("--weights", default=None, metavar="W",
                    help="MPF weights: a .safetensors file, a registered name, or 'untrained' (default: the shipped default "
                         "weights for the prior when installed, else an untrained model, with a warning)")
@@ -37,24 +36,23 @@ def add_arguments(p) -> None:
                    help="predict DVMVS keyframes (the test protocol, default) or every frame")
     p.add_argument("--no-fuse", action="store_true", help="do not fuse a mesh")
     p.add_argument("--resume", action="store_true", help="skip frames whose outputs are already written")
-    p.add_argument("--max-frames", type=int, default=None, help="read at most this many frames")
     p.add_argument("--voxel-size", type=float, default=0.04, help="TSDF voxel size in metres (default 0.04)")
     p.add_argument("--max-depth", type=float, default=3.0, help="TSDF fusion max depth in metres (default 3)")
     p.add_argument("--gt-mesh", default=None, help="GT mesh for the mesh metrics (default: fused from GT depth)")
-    p.add_argument("--sequence", dest="subsequence", default=None, help="sequence/scan to read from a multi-sequence root")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def config_from_args(args):
     from monoprior.evaluation.runjob import RunConfig
 
-    opts = {}
-    if getattr(args, "subsequence", None):
-        opts["sequence"] = args.subsequence
+    from monoprior.cli.common import reader_options
+
+    opts = reader_options(args)
+    max_frames = opts.pop("max_frames", None)
     return RunConfig(sequence=args.sequence, out=args.out, format=args.format, reader_options=opts,
                      weights=args.weights, model_config=args.config, prior=args.prior, prior_weights=args.prior_weights,
                      prior_cache=args.prior_cache, device=args.device, threads=args.threads, frames=args.frames,
-                     fuse=not args.no_fuse, resume=args.resume, max_frames=args.max_frames, voxel_size=args.voxel_size,
+                     fuse=not args.no_fuse, resume=args.resume, max_frames=max_frames, voxel_size=args.voxel_size,
                      fusion_max_depth=args.max_depth, gt_mesh=args.gt_mesh, progress=not args.no_progress)
 
 

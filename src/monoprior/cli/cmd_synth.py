@@ -6,6 +6,8 @@ import argparse
 import time
 from pathlib import Path
 
+from monoprior.cli.common import positive_int as _positive
+
 NAME = "synth"
 HELP = "generate synthetic indoor sequences (exact depth, normals, poses, meshes)"
 DESCRIPTION = (
@@ -25,16 +27,6 @@ def _size(text: str) -> tuple[int, int]:
     if not (8 <= w <= 8192 and 8 <= h <= 8192):
         raise argparse.ArgumentTypeError(f"size {w}x{h} out of range (8..8192 per side)")
     return w, h
-
-
-def _positive(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1 (got {v})")
-    return v
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -39,7 +39,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from monoprior.io.atomic import atomic_path, write_json_atomic
+from monoprior.io.atomic import atomic_path, finite_json, write_json_atomic
 from monoprior.io.errors import FrameSkippedWarning, InputError
 from monoprior.io.images import depth_to_uint16_mm
 
@@ -206,21 +206,6 @@ def mm_to_m(mm_hw: np.ndarray) -> np.ndarray:
     d = mm_hw.astype(np.float32) / np.float32(1000.0)
     d[mm_hw == 0] = np.nan
     return d
-
-
-def finite_json(obj):
-    """JSON-safe copy: NaN/inf -> None, numpy scalars -> numbers, tuples -> lists, Paths -> str."""
-    if isinstance(obj, dict):
-        return {str(k): finite_json(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite_json(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    if hasattr(obj, "item") and not isinstance(obj, (str, bytes)):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def check_disk_space(out: Path, frames: int, width: int, height: int, mode: str) -> None:
