@@ -22,7 +22,8 @@ def test_benchmark_json_tiny(tmp_path, capsys):
     assert set(lat) >= {"prior", "cost_volume_fusion", "rest", "total"}
     assert all(v >= 0 for v in lat.values()) and lat["total"] > 0
     assert lat["total"] >= lat["prior"] + lat["cost_volume_fusion"] - 1e-6
-    assert res["ablation"] == "FM" and res["peak_memory_mb"] > 0
+    # an RSS increase: 0 is possible in a long-lived test process that already holds the memory
+    assert res["ablation"] == "FM" and res["peak_memory_mb"] >= 0
     assert "stand-in" in res["prior"]
 
 

@@ -33,6 +33,8 @@ def add_sequence_arguments(p: argparse.ArgumentParser, help_text: str = "sequenc
     g.add_argument("--max-frames", type=positive_int, default=None, help="keep at most this many frames")
     g.add_argument("--trajectory", default=None, help="Redwood .log / GMU .mat pose file")
     g.add_argument("--images", default=None, help="COLMAP image folder")
+    g.add_argument("--allow-outside", action="store_true",
+                   help="let file lists (manifest, TUM, COLMAP, nerfstudio...) point outside the sequence folder")
 
 
 def reader_options(args) -> dict:
@@ -41,7 +43,7 @@ def reader_options(args) -> dict:
 
     opts = {"sequence": args.subsequence, "camera": args.camera, "scale": args.scale, "depth_scale": args.depth_scale,
             "tolerance": args.tolerance, "stride": args.stride, "max_frames": args.max_frames,
-            "trajectory": args.trajectory, "images": args.images}
+            "trajectory": args.trajectory, "images": args.images, "allow_outside": args.allow_outside or None}
     if args.K:
         try:
             fx, fy, cx, cy = (float(v) for v in args.K.replace(" ", ",").strip(",").split(","))
