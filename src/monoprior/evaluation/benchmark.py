@@ -210,7 +210,7 @@ def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: in
         with _PeakRSS() as peak:
             for _ in range(repeats):
                 runs.append(one())
-        peak_mb = (peak.peak - rss0) / 2**20
+        peak_mb = max(0.0, (peak.peak - rss0) / 2**20)  # the allocator may have returned memory since rss0
     else:
         for _ in range(repeats):
             runs.append(one())
