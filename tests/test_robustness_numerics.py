@@ -7,7 +7,6 @@ weights) and the geometry functions.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np

@@ -160,13 +160,18 @@ def read_text(path: Path) -> str:
         raise InputError(path, f"cannot read ({e.strerror or e})") from None
 
 
+def content_lines(path: Path, comment: str = "#"):
+    """``(line number, stripped line)`` of each non-empty, non-comment line of a text file."""
+    for lineno, line in enumerate(read_text(path).splitlines(), 1):
+        s = line.strip()
+        if s and not s.startswith(comment):
+            yield lineno, s
+
+
 def numeric_rows(path: Path, comment: str = "#") -> list[list[float]]:
     """Whitespace/comma-separated numbers per non-empty, non-comment line."""
     rows = []
-    for lineno, line in enumerate(read_text(path).splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith(comment):
-            continue
+    for lineno, s in content_lines(path, comment):
         try:
             rows.append([float(v) for v in re.split(r"[\s,]+", s)])
         except ValueError:
@@ -324,7 +329,6 @@ def finish(name: str, root: Path, fmt: str, candidates: Iterable[FrameRecord], o
             check_K(r.K_depth if r.K_depth is not None else r.K_color, r.depth_size, r.depth_path)
         if len(seen) > 64:  # per-frame intrinsics (e.g. zooming cameras): the first 64 suffice
             break
-    first = records[0]
     seq = PosedSequence(name=name, root=root, format=fmt, records=records, skipped=list(skips.items),
                         notes=list(notes or []), scale_known=scale_known)
     with_depth = [r for r in records if r.depth_path is not None]

@@ -23,7 +23,7 @@ from ...geometry.poses import pose_from_tq_np
 from ..errors import InputError
 from ..paths import escapes
 from ..sequence import FrameRecord, frame_id_from_path
-from ._common import K_from, ReaderOptions, Skips, finish, natural_key, read_text
+from ._common import content_lines, K_from, ReaderOptions, Skips, finish, natural_key, read_text
 
 NAME = "colmap"
 # model -> (index of fx, index of fy or None, index of cx, index of cy, number of params)
@@ -51,10 +51,7 @@ def detect(path: Path) -> bool:
 
 def read_cameras(path: Path) -> dict[int, tuple[str, int, int, np.ndarray]]:
     cams = {}
-    for lineno, line in enumerate(read_text(path).splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
+    for lineno, s in content_lines(path):
         parts = s.split()
         try:
             cid, model, w, h = int(parts[0]), parts[1], int(parts[2]), int(parts[3])

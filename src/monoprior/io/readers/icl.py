@@ -16,7 +16,7 @@ import numpy as np
 from ..errors import InputError
 from ..paths import escapes
 from ..sequence import FrameRecord, frame_id_from_path
-from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, read_text, resolve_K
+from ._common import content_lines, K_from, ReaderOptions, Skips, depth_scale, finish, resolve_K
 from .tum import associate, read_trajectory
 
 NAME = "icl"
@@ -36,10 +36,7 @@ def detect(path: Path) -> bool:
 def read_associations(path: Path) -> list[tuple[float, str, str | None]]:
     """(stamp, colour path, depth path) per line, in file order."""
     out = []
-    for lineno, line in enumerate(read_text(path).splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
+    for lineno, s in content_lines(path):
         parts = s.split()
         if len(parts) < 2:
             raise InputError(path, f"line {lineno} is not 't file [t file]': {s[:60]!r}")

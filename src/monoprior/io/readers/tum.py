@@ -19,7 +19,7 @@ from ...geometry.poses import pose_from_tq_np
 from ..errors import InputError
 from ..paths import escapes
 from ..sequence import FrameRecord, frame_id_from_path
-from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, numeric_rows, read_text
+from ._common import content_lines, K_from, ReaderOptions, Skips, depth_scale, finish, numeric_rows
 
 NAME = "tum"
 TUM_DEPTH_SCALE = 5000.0
@@ -38,10 +38,7 @@ def detect(path: Path) -> bool:
 def read_file_list(path: Path) -> list[tuple[float, str]]:
     """``timestamp path`` lines (comments ``#`` skipped), in file order."""
     out = []
-    for lineno, line in enumerate(read_text(path).splitlines(), 1):
-        s = line.strip()
-        if not s or s.startswith("#"):
-            continue
+    for lineno, s in content_lines(path):
         parts = s.split()
         try:
             out.append((float(parts[0]), parts[1]))
