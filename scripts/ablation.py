@@ -191,6 +191,10 @@ def cv_table(evals: dict, set_name: str) -> str:
     return "\n".join(lines)
 
 
+def _change(reduction: float) -> str:
+    return f"{100 * reduction:.1f} % lower" if reduction >= 0 else f"{-100 * reduction:.1f} % higher"
+
+
 def targets(evals: dict, set_name: str) -> list[str]:
     """The issue's targets, each as a line saying met / missed and by how much."""
     out = []
@@ -200,11 +204,11 @@ def targets(evals: dict, set_name: str) -> list[str]:
     full, base = ar.get("FMV"), ar.get("base")
     if full is not None and base:
         red = 1 - full / base
-        out.append(f"- +F,M,V vs base: AbsRel {full:.4f} vs {base:.4f}, {100 * red:+.1f} % lower (target >= 10 %): "
+        out.append(f"- +F,M,V vs base: AbsRel {full:.4f} vs {base:.4f}, {_change(red)} (target >= 10 % lower): "
                    + ("**met**" if red >= 0.10 else f"**missed** by {100 * (0.10 - red):.1f} points"))
     if full is not None and prior:
         red = 1 - full / prior
-        out.append(f"- +F,M,V vs FastDepth alone: AbsRel {full:.4f} vs {prior:.4f}, {100 * red:+.1f} % lower (target >= 30 %): "
+        out.append(f"- +F,M,V vs FastDepth alone: AbsRel {full:.4f} vs {prior:.4f}, {_change(red)} (target >= 30 % lower): "
                    + ("**met**" if red >= 0.30 else f"**missed** by {100 * (0.30 - red):.1f} points"))
     order = [v for v in VARIANTS if ar.get(v) is not None]
     for a, b in zip(order, order[1:]):
@@ -323,7 +327,7 @@ python scripts/ablation.py --table-only          # this file again from the save
 # ------------------------------------------------------------------------------------------ main
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=None, help="step budget of every run (default: the configs', 180)")
+    ap.add_argument("--steps", type=int, default=None, help="step budget of every run (default: the configs', 200)")
     ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated subset of base,F,FM,FMV")
     ap.add_argument("--parallel", type=int, default=1, help="trainings at a time, one thread each (default 1)")
     ap.add_argument("--max-time", type=float, default=0.0, help="safety wall-clock budget per training session (s); "

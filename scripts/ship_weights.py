@@ -245,7 +245,7 @@ def export(args) -> int:
     registry = {}
     reg_path = WEIGHTS_DIR / "registry.json"
     prior_file = WEIGHTS_DIR / f"{PRIOR_NAME}.safetensors"
-    for prior in ("fastdepth", "learned"):
+    for prior in (args.only,) if args.only else ("fastdepth", "learned"):
         name = NAMES[prior]
         ft = RUNS / "ship" / prior
         ft_summary = ft / "train_summary.json"
@@ -335,6 +335,7 @@ def main(argv=None) -> int:
     p.add_argument("--wait", type=float, default=3600.0, help="seconds to wait for the init weights to appear")
     p = sub.add_parser("export", help="evaluate, fp16, model cards, registry")
     p.add_argument("--max-keyframes", type=int, default=None)
+    p.add_argument("--only", choices=("fastdepth", "learned"), default=None, help="export only this model")
     for p in sub.choices.values():
         p.add_argument("--split", default=str(ds.DEFAULT_SPLIT))
         p.add_argument("--data", default=None)

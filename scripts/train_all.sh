@@ -2,7 +2,7 @@
 # Everything behind docs/ablation.md and the shipped weights, on a 2-core CPU: two lanes of one
 # thread each. Every step resumes when re-run (finished steps are skipped).
 #
-#   scripts/train_all.sh                 # STEPS=180 LP_STEPS=600 FT_STEPS=150 by default
+#   scripts/train_all.sh                 # STEPS=200 LP_STEPS=600 FT_STEPS=150 by default
 #   SKIP_BUILD=1 LP_MAX_TIME=420 FT_MAX_TIME=480 scripts/train_all.sh   # data already built; time caps
 #
 # lane 1: ablation base, +F,M -> learned prior -> ship it -> +F,M,V continued with the learned prior
@@ -11,7 +11,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
-STEPS=${STEPS:-180}
+STEPS=${STEPS:-200}
 LP_STEPS=${LP_STEPS:-600}
 LP_MAX_TIME=${LP_MAX_TIME:-0}
 FT_STEPS=${FT_STEPS:-150}

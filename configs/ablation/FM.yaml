@@ -17,7 +17,7 @@ data:
   prior_cache: data/prior_cache
 optim:
   lr: 1.0e-4
-  max_steps: 180           # the budget; scripts/ablation.py --steps overrides it for all four
+  max_steps: 200           # the budget; scripts/ablation.py --steps overrides it for all four
   milestones: [0.636363636, 0.727272727]
 trainer:
   out_dir: runs/ablation/FM
