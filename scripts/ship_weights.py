@@ -250,7 +250,8 @@ def export(args) -> int:
         ft = RUNS / "ship" / prior
         ft_summary = ft / "train_summary.json"
         abl = RUNS / "ablation" / "FMV"
-        if (ft / "weights.safetensors").is_file() and ft_summary.is_file():
+        use_ft = not (prior == "fastdepth" and args.fastdepth_source == "ablation")
+        if use_ft and (ft / "weights.safetensors").is_file() and ft_summary.is_file():
             src, stages = ft / "weights.safetensors", [("ablation +F,M,V (FastDepth maps)", abl / "train_summary.json"),
                                                      (f"continued with {prior} maps", ft_summary)]
         elif prior == "fastdepth" and (abl / "weights.safetensors").is_file():
@@ -284,7 +285,8 @@ def export(args) -> int:
                    "port); its confidence channels are zero." if prior == "fastdepth" else
                    f"`learned` (`{PRIOR_NAME}`, see its card)."),
             training=f"{total_steps} optimiser steps in total", stages="; ".join(stage_txt),
-            reproduce=("python scripts/ship_weights.py finetune --prior fastdepth" if prior == "fastdepth" else
+            reproduce=(("python scripts/ship_weights.py finetune --prior fastdepth" if use_ft else
+                        "(ship the ablation's +F,M,V run: export --fastdepth-source ablation)") if prior == "fastdepth" else
                        "python scripts/train_learned_prior.py && python scripts/ship_weights.py prior && "
                        "python scripts/ship_weights.py finetune --prior learned"),
             metrics=metrics_table(res), prior_short="FastDepth" if prior == "fastdepth" else "the learned prior")
@@ -336,6 +338,8 @@ def main(argv=None) -> int:
     p = sub.add_parser("export", help="evaluate, fp16, model cards, registry")
     p.add_argument("--max-keyframes", type=int, default=None)
     p.add_argument("--only", choices=("fastdepth", "learned"), default=None, help="export only this model")
+    p.add_argument("--fastdepth-source", choices=("finetune", "ablation"), default="finetune",
+                   help="ship the continued run (default) or the ablation's +F,M,V weights as mpf-lite-fastdepth")
     for p in sub.choices.values():
         p.add_argument("--split", default=str(ds.DEFAULT_SPLIT))
         p.add_argument("--data", default=None)
