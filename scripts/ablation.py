@@ -17,7 +17,6 @@ doc comes from the saved weights.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import math
 import os
@@ -42,11 +41,9 @@ SET_TITLES = {"icl_val": "ICL-NUIM living room kt2, validation (last quarter of 
 
 
 def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    from monoprior.evaluation.weights_registry import file_sha256
+
+    return file_sha256(path)
 
 
 def weights_steps(path: Path) -> int | None:

@@ -22,7 +22,6 @@ Every metric in a card is measured on the shipped (fp16) file (scripts/_evaluate
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import math
 import os
@@ -44,11 +43,9 @@ COLS = (("abs_diff", "AbsDiff (m)", "{:.4f}"), ("abs_rel", "AbsRel", "{:.4f}"), 
 
 
 def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    from monoprior.evaluation.weights_registry import file_sha256
+
+    return file_sha256(path)
 
 
 def to_fp16(src: Path, dst: Path, extra: dict | None = None) -> None:
