@@ -37,6 +37,7 @@ from monoprior.io.frame_selection import (
     NOT_KEYFRAME,
     TRACKING_LOST,
     KeyframeBuffer,
+    pad_sources,
 )
 
 
@@ -115,21 +116,9 @@ class OnlineDepthEstimator:
 
     # ------------------------------------------------------------------ selection
     def _pad(self, i: int, srcs: list[int]) -> list[int]:
-        n = self.num_sources
-        if not self.cfg.pad or len(srcs) >= n:
+        if not self.cfg.pad:
             return srcs
-        used = set(srcs)
-        cand = [j for j in self._recent_valid if j >= i - self.cfg.pad_window and j not in used]
-        need = n - len(srcs)
-        if cand:
-            take = self._rng.choice(len(cand), size=min(need, len(cand)), replace=False)
-            srcs = srcs + [cand[k] for k in sorted(take.tolist())]
-        k = 0
-        base = list(srcs)
-        while len(srcs) < n and base:
-            srcs.append(base[k % len(base)])
-            k += 1
-        return srcs
+        return pad_sources(srcs, i, self._recent_valid, self.num_sources, self.cfg.pad_window, self._rng)
 
     def _ranked_buffer_sources(self, i: int, world_T_cam: np.ndarray) -> list[int]:
         scored = []

@@ -208,6 +208,19 @@ def mm_to_m(mm_hw: np.ndarray) -> np.ndarray:
     return d
 
 
+def load_gt_mesh(path):
+    """A user's GT mesh, with a one-line InputError when it is missing or unreadable."""
+    import trimesh
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(p, "GT mesh not found")
+    try:
+        return trimesh.load(str(p), force="mesh", process=False)
+    except Exception as e:  # noqa: BLE001
+        raise InputError(p, f"cannot read GT mesh ({type(e).__name__}: {e})") from None
+
+
 def check_disk_space(out: Path, frames: int, width: int, height: int, mode: str) -> None:
     """InputError when the disk under ``out`` obviously cannot hold the run's outputs."""
     probe = out
@@ -587,13 +600,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
         mesh = trimesh.load(str(out / "mesh.ply"), force="mesh", process=False)
         gt_mesh = None
         if cfg.gt_mesh:
-            p = Path(cfg.gt_mesh)
-            if not p.is_file():
-                raise InputError(p, "GT mesh not found")
-            try:
-                gt_mesh = trimesh.load(str(p), force="mesh", process=False)
-            except Exception as e:  # noqa: BLE001
-                raise InputError(p, f"cannot read GT mesh ({type(e).__name__}: {e})") from None
+            gt_mesh = load_gt_mesh(cfg.gt_mesh)
         elif gt_fuser is not None and gt_fuser.frames_integrated:
             gt_mesh = gt_fuser.extract_mesh()
         if gt_mesh is not None and len(getattr(gt_mesh, "vertices", [])):
@@ -743,13 +750,7 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
         mesh = trimesh.load(str(pdir / "mesh.ply"), force="mesh", process=False)
         ref = None
         if gt_mesh:
-            gp = Path(gt_mesh)
-            if not gp.is_file():
-                raise InputError(gp, "GT mesh not found")
-            try:
-                ref = trimesh.load(str(gp), force="mesh", process=False)
-            except Exception as e:  # noqa: BLE001
-                raise InputError(gp, f"cannot read GT mesh ({type(e).__name__}: {e})") from None
+            ref = load_gt_mesh(gt_mesh)
         elif gt_fuser is not None and gt_fuser.frames_integrated:
             ref = gt_fuser.extract_mesh()
         if ref is not None and len(ref.vertices):

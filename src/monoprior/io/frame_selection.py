@@ -127,6 +127,25 @@ class KeyframeBuffer:
         return [s[2] for s in scored[:num_sources]]
 
 
+def pad_sources(srcs: list[int], index: int, recent_valid, num_sources: int, pad_window: int, rng) -> list[int]:
+    """Fill a keyframe's source list up to ``num_sources``: first with randomly chosen earlier valid
+    frames of the last ``pad_window`` (``rng``: a numpy Generator), then by repeating the sources."""
+    if len(srcs) >= num_sources:
+        return srcs
+    used = set(srcs)
+    cand = [j for j in recent_valid if j >= index - pad_window and j not in used]
+    need = num_sources - len(srcs)
+    if cand:
+        take = rng.choice(len(cand), size=min(need, len(cand)), replace=False)
+        srcs = srcs + [cand[k] for k in sorted(take.tolist())]
+    k = 0
+    base = list(srcs)
+    while len(srcs) < num_sources and base:
+        srcs.append(base[k % len(base)])
+        k += 1
+    return srcs
+
+
 def select_online_tuples(poses_n44: Sequence[np.ndarray] | np.ndarray, num_sources: int = 7, buffer_size: int = 30,
                          keyframe_pose_distance: float = 0.1, optimal_t_measure: float = 0.15,
                          optimal_R_measure: float = 0.0, pad: bool = True, pad_window: int = 30,
@@ -150,18 +169,8 @@ def select_online_tuples(poses_n44: Sequence[np.ndarray] | np.ndarray, num_sourc
             recent_valid.clear()
         if code == NEW_KEYFRAME:
             srcs = buf.get_sources(num_sources)
-            if pad and len(srcs) < num_sources:
-                used = set(srcs)
-                cand = [j for j in recent_valid if j >= i - pad_window and j not in used]
-                need = num_sources - len(srcs)
-                if cand:
-                    take = rng.choice(len(cand), size=min(need, len(cand)), replace=False)
-                    srcs = srcs + [cand[k] for k in sorted(take.tolist())]
-                k = 0
-                base = list(srcs)
-                while len(srcs) < num_sources and base:
-                    srcs.append(base[k % len(base)])
-                    k += 1
+            if pad:
+                srcs = pad_sources(srcs, i, recent_valid, num_sources, pad_window, rng)
             out.append((i, srcs))
         if code in (FIRST_FRAME, NEW_KEYFRAME, NOT_KEYFRAME):
             recent_valid.append(i)
