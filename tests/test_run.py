@@ -98,7 +98,7 @@ def test_online_all_frames_is_causal_and_keeps_memory_bounded(icl_dir):
         peak = max(peak, est.num_cached_frames)
     assert predicted == len(seq) - 1  # every frame but the very first
     # flat memory: only the 30 buffer keyframes and the 30-frame padding window are ever kept
-    assert peak <= est.cfg.buffer_size + est.cfg.pad_window + 1
+    assert peak <= est.cfg.buffer.buffer_size + est.cfg.pad_window + 1
     assert est.features_computed == 0
 
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -37,6 +38,7 @@ from monoprior.io.frame_selection import (
     NOT_KEYFRAME,
     TRACKING_LOST,
     KeyframeBuffer,
+    KeyframeBufferConfig,
     pad_sources,
 )
 
@@ -46,10 +48,7 @@ class OnlineConfig:
     """Frame selection of the online estimator (DeepVideoMVS defaults)."""
 
     frames: str = "keyframes"  # "keyframes" (DVMVS protocol) or "all" (a prediction for every frame)
-    buffer_size: int = 30
-    keyframe_pose_distance: float = 0.1
-    optimal_t_measure: float = 0.15
-    optimal_R_measure: float = 0.0
+    buffer: KeyframeBufferConfig = field(default_factory=KeyframeBufferConfig)  # the DVMVS buffer's settings
     pad: bool = True
     pad_window: int = 30
     seed: int = 0
@@ -107,7 +106,7 @@ class OnlineDepthEstimator:
         self.sequence_name = sequence_name
         self.num_sources = int(self.mcfg.num_sources)
         c = self.cfg
-        self.buffer = KeyframeBuffer(c.buffer_size, c.keyframe_pose_distance, c.optimal_t_measure, c.optimal_R_measure)
+        self.buffer = KeyframeBuffer(**dataclasses.asdict(c.buffer))
         self._rng = np.random.default_rng(c.seed)
         self._recent_valid: deque = deque()
         self._slots: dict[int, _Slot] = {}
