@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 
 NAME = "evaluate"
@@ -31,10 +30,9 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from monoprior.evaluation.runjob import evaluate_outputs
-    from monoprior.io.atomic import finite_json
     from monoprior.evaluation.tables import results_markdown, write_results
 
-    from monoprior.cli.common import reader_options
+    from monoprior.cli.common import print_result, reader_options
 
     opts = reader_options(args)
     results = evaluate_outputs(args.sequence, args.pred, format=args.format, reader_options=opts, gt_mesh=args.mesh,
@@ -42,9 +40,5 @@ def run(args) -> int:
                                dataset=args.dataset)
     if not args.no_write:
         write_results(args.pred, results, stem="evaluation")
-    if args.json:
-        print(json.dumps(finite_json(results), allow_nan=False))
-    else:
-        print(results_markdown(results))
-    sys.stdout.flush()
+    print_result(results, args.json, results_markdown)
     return 0

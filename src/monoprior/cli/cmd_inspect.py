@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import sys
 
 NAME = "inspect"
 HELP = "describe a posed sequence (format, frames, intrinsics, depth, trajectory); --check tests the poses"
@@ -26,8 +24,7 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     from monoprior.io.inspect import check_poses, format_report, summarize
-    from monoprior.cli.common import reader_options
-    from monoprior.io.atomic import finite_json
+    from monoprior.cli.common import print_result, reader_options
     from monoprior.io.readers import read_sequence
 
     seq = read_sequence(args.sequence, format=args.format, **reader_options(args))
@@ -40,9 +37,5 @@ def run(args) -> int:
             info["reprojection_median_inverted_m"] = res.medians_m["inverted"]
             info["check_verdict"] = res.verdict
             info["check_ok"] = res.ok
-    if args.json:
-        print(json.dumps(finite_json(info), allow_nan=False))
-    else:
-        print(format_report(info))
-    sys.stdout.flush()
+    print_result(info, args.json, format_report)
     return 0

@@ -51,3 +51,14 @@ def reader_options(args) -> dict:
             raise InputError(None, f"--K must be 'fx,fy,cx,cy', got {args.K!r}") from None
         opts.update(fx=fx, fy=fy, cx=cx, cy=cy)
     return {k: v for k, v in opts.items() if v is not None}
+
+
+def print_result(obj, as_json: bool, render) -> None:
+    """Print ``obj`` as one JSON object (NaN -> null) or as ``render(obj)`` text, then flush."""
+    import json
+    import sys
+
+    from monoprior.io.atomic import finite_json
+
+    print(json.dumps(finite_json(obj), allow_nan=False) if as_json else render(obj))
+    sys.stdout.flush()
