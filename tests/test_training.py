@@ -277,3 +277,34 @@ def test_cli_trains_on_generated_synthetic_data(tmp_path, capsys):
     assert main(["train", "--resume", str(ckpt), "--trainer.stop_at_step", "0"]) == 0
     out = capsys.readouterr().out
     assert "finished at step 3" in out
+
+
+def test_init_weights_starts_a_row_from_another_rows_weights(tmp_path, synth_seq):
+    """trainer.init_weights: base weights into a +F run. With lr 0 the trained parameters are the
+    file's (shared tensors) and the seeded initialisation (the +F additions); another architecture
+    is a one-line InputError naming the file."""
+    from monoprior.model import MPFModel, save_weights
+    from monoprior.model.config import config_from_dict, with_ablation
+    from monoprior.training.run import fit, init_from_weights
+
+    base_cfg = with_ablation(config_from_dict(dict(TINY_MODEL)), "base")
+    torch.manual_seed(123)
+    base = MPFModel(base_cfg)
+    save_weights(base, tmp_path / "base.safetensors")
+    cfg = _tiny_cfg(tmp_path / "F", ablation="F", data={"prior": "learned", "prior_cache": str(tmp_path / "pc"), "val_fraction": 0.0},
+                    optim={"max_steps": 1, "lr": 0.0}, trainer={"init_weights": str(tmp_path / "base.safetensors")})
+    res = fit(cfg, sequences=[synth_seq], quiet=True)
+    out = _weights(res.weights)
+    params = dict(base.named_parameters())
+    assert all(torch.equal(out[k], v.detach()) for k, v in params.items())
+    fresh = MPFModel(cfg.model)  # what the seeded initialisation of the +F-only tensors is
+    scratch = fit(apply_overrides(cfg, [("trainer.init_weights", ""), ("trainer.out_dir", str(tmp_path / "F0"))]),
+                  sequences=[synth_seq], quiet=True)
+    ref = _weights(scratch.weights)
+    added = [k for k, _ in fresh.named_parameters() if k not in params]
+    assert added and all(torch.equal(out[k], ref[k]) for k in added)
+    # and the check can fail: without init_weights the shared tensors differ from the file's
+    assert not all(torch.equal(ref[k], v.detach()) for k, v in params.items())
+    other = MPFModel(config_from_dict(dict(TINY_MODEL, matching_mlp_hidden=[4, 4])))
+    with pytest.raises(InputError, match="base.safetensors.*do not fit"):
+        init_from_weights(other, tmp_path / "base.safetensors", quiet=True)

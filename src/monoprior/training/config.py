@@ -116,6 +116,11 @@ class TrainerConfig:
     # for staged runs: the schedule still follows optim.max_steps
     stop_at_step: int = 0
     deterministic: bool = False  # torch.use_deterministic_algorithms (slower on GPU)
+    # MPF weights (safetensors) to start a new run from: tensors whose name and shape match are
+    # loaded, the others keep their seeded initialisation (e.g. base weights into a +F model, whose
+    # zero-initialised Fusion MLP then starts as the base model). Ignored on --resume (the
+    # checkpoint holds the weights). "" = train from the seeded initialisation.
+    init_weights: str = ""
 
 
 @dataclass

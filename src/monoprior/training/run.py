@@ -355,6 +355,8 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
     # the model must be built after seeding so the initial weights are a function of the seed
     L.seed_everything(cfg.trainer.seed, workers=True, verbose=False)
     module = MPFTrainingModule(cfg, model=model, loss_fn=loss_fn)
+    if cfg.trainer.init_weights and resume is None:
+        init_from_weights(module.model, cfg.trainer.init_weights, quiet=quiet)
     _make_datamodule_hooks(module, cfg, train_ds, val_ds)
 
     accelerator = resolve_accelerator(cfg)
@@ -413,6 +415,27 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
         seconds=time.monotonic() - t_start,
         rank=int(trainer.global_rank),
     )
+
+
+def init_from_weights(model: torch.nn.Module, path: str | Path, quiet: bool = False) -> dict:
+    """Start ``model`` from an MPF weights file of a possibly different ablation row (e.g. base
+    weights into a +F model): the file's tensors are loaded by name, the model's other tensors keep
+    their seeded initialisation. Returns the counts of loaded / kept / unused tensors. InputError if
+    the file is not MPF weights, a shared tensor has another shape, or nothing fits."""
+    from monoprior.model import load_state_into
+
+    try:
+        missing, unexpected = load_state_into(model, path, strict=False)
+    except RuntimeError as e:  # a tensor of another shape: another architecture
+        raise InputError(path, f"weights do not fit the model being trained: {str(e).splitlines()[-1].strip()}") from None
+    total = len(model.state_dict())
+    counts = {"loaded": total - len(missing), "kept": len(missing), "unused": len(unexpected)}
+    if counts["loaded"] == 0:
+        raise InputError(path, "no tensor of this weights file fits the model being trained")
+    if not quiet:
+        print(f"initialised from {path}: {counts['loaded']} tensors loaded, {counts['kept']} kept at their "
+              f"initialisation, {counts['unused']} in the file unused", file=sys.stderr)
+    return counts
 
 
 def checkpoint_config(path: str | Path) -> dict:
