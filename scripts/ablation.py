@@ -30,7 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _datasplit as ds  # noqa: E402
 
 VARIANTS = ("base", "F", "FM", "FMV")
-LABELS = {"base": "base (SimpleRecon)", "F": "+F", "FM": "+F,M", "FMV": "+F,M,V"}
+SHARED = "shared"  # the common first stage every row starts from (configs/ablation/shared.yaml)
+LABELS = {"base": "base (SimpleRecon)", "F": "+F", "FM": "+F,M", "FMV": "+F,M,V", SHARED: "shared first stage (base)"}
 RUNS = ds.REPO / "runs" / "ablation"
 DOC = ds.REPO / "docs" / "ablation.md"
 CONFIGS = ds.REPO / "configs" / "ablation"
@@ -63,6 +64,8 @@ def variant_config(variant: str, steps: int, max_time_s: float = 0.0, runs: Path
 
     cfg = train_config_from_dict(load_config_file(CONFIGS / f"{variant}.yaml"))
     ov = [("optim.max_steps", str(steps)), ("trainer.out_dir", str(runs / variant))]
+    if cfg.trainer.init_weights:  # the shared stage of this runs folder
+        ov.append(("trainer.init_weights", str(runs / SHARED / "weights.safetensors")))
     if max_time_s:
         ov.append(("trainer.max_time_s", str(max_time_s)))
     return apply_overrides(cfg, ov)
@@ -89,6 +92,8 @@ def train_one(variant: str, steps: int, max_time_s: float, runs: Path) -> int:
         "stopped_early": res.stopped_early, "nonfinite_steps": res.nonfinite_steps, "train_tuples": res.train_tuples,
         "seconds": round(seconds, 1), "sessions": int(prev.get("sessions", 0)) + 1, "weights": str(res.weights),
         "finished": (not res.stopped_early) and res.global_step >= steps,
+        "init_weights": cfg.trainer.init_weights or None,
+        "init_steps": weights_steps(Path(cfg.trainer.init_weights)) if cfg.trainer.init_weights else 0,
     })
     print(f"{variant}: step {res.global_step}/{steps} in {res.seconds:.0f} s", file=sys.stderr)
     return 0
@@ -112,8 +117,8 @@ def train_all(variants, steps: int, parallel: int, max_time_s: float, runs: Path
             v = todo.pop(0)
             (runs / v).mkdir(parents=True, exist_ok=True)
             log = open(runs / v / "train.log", "a")
-            cmd = [sys.executable, str(Path(__file__).resolve()), "--train-one", v, "--steps", str(steps),
-                   "--runs", str(runs), "--max-time", str(max_time_s)]
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--train-one", v,
+                   "--shared-steps" if v == SHARED else "--steps", str(steps), "--runs", str(runs), "--max-time", str(max_time_s)]
             print(f"training {v} ({steps} steps): log {runs / v / 'train.log'}", file=sys.stderr)
             running.append((v, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=ds.REPO), log))
         time.sleep(2)
@@ -158,6 +163,13 @@ def _fmt(v, fmt: str) -> str:
     return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else fmt.format(v)
 
 
+def steps_label(e: dict) -> str:
+    """A row's training steps: its own, after the shared first stage it started from ("800 + 300")."""
+    own = e.get("global_step")
+    init = int((e.get("train") or {}).get("init_steps") or 0)
+    return f"{init} + {own}" if init else str(own)
+
+
 def depth_table(evals: dict, set_name: str) -> str:
     header = ["Variant", "steps"] + [c[1] for c in COLS]
     rows = []
@@ -167,7 +179,7 @@ def depth_table(evals: dict, set_name: str) -> str:
         rows.append(["FastDepth prior alone", "–"] + [_fmt(prior.get(k), f) for k, _, f in COLS])
     for v, e in evals.items():
         m = e["results"].get(set_name, {}).get("prediction", {})
-        rows.append([LABELS[v], str(e.get("global_step"))] + [_fmt(m.get(k), f) for k, _, f in COLS])
+        rows.append([LABELS[v], steps_label(e)] + [_fmt(m.get(k), f) for k, _, f in COLS])
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(r) + " |" for r in rows]
     n = next((e["results"][set_name]["frames"] for e in evals.values() if set_name in e["results"]), 0)
@@ -216,12 +228,12 @@ def targets(evals: dict, set_name: str) -> list[str]:
 
 
 def training_table(evals: dict) -> str:
-    lines = ["| Variant | steps | batch | tuples seen | train tuples | wall time | non-finite steps skipped |", "|---|---|---|---|---|---|---|"]
+    lines = ["| Variant | steps (shared + own) | batch | tuples seen | train tuples | wall time (own) | non-finite steps skipped |", "|---|---|---|---|---|---|---|"]
     for v, e in evals.items():
         t = e.get("train", {})
         steps, b = t.get("global_step"), t.get("batch_size")
-        seen = steps * b if steps is not None and b else None
-        lines.append(f"| {LABELS[v]} | {steps} | {b} | {seen} | {t.get('train_tuples')} | "
+        seen = (steps + int(t.get("init_steps") or 0)) * b if steps is not None and b else None
+        lines.append(f"| {LABELS[v]} | {steps_label(e)} | {b} | {seen} | {t.get('train_tuples')} | "
                      f"{_fmt(t.get('seconds', 0) / 60 if t.get('seconds') else None, '{:.1f} min')} | {t.get('nonfinite_steps')} |")
     return "\n".join(lines)
 
@@ -246,11 +258,11 @@ def readme_table(evals: dict) -> str:
     return "\n".join(lines)
 
 
-def write_doc(evals: dict, split: dict, steps: int, doc: Path, runs: Path) -> str:
+def write_doc(evals: dict, split: dict, steps: int, doc: Path, runs: Path, shared_steps: int = 0) -> str:
     from monoprior.io.atomic import write_text_atomic
 
     sets = [s for s in ("icl_val", "synthetic_val") if any(s in e["results"] for e in evals.values())]
-    parts = [DOC_HEAD.format(steps=steps)]
+    parts = [DOC_HEAD.format(steps=steps, shared_steps=shared_steps)]
     parts.append("## Training\n\n" + training_table(evals))
     for s in sets:
         parts.append(f"## Depth: {SET_TITLES.get(s, s)}\n\n" + depth_table(evals, s))
@@ -275,19 +287,29 @@ DOC_HEAD = """# Table 6 ablation on this machine's data
 Generated by `python scripts/ablation.py` from the saved checkpoints in `runs/ablation/` (regenerate
 with `python scripts/ablation.py --table-only`). Do not edit the numbers by hand.
 
-**Setup.** The `lite` model (256x192 input, 32 planes, MobileNetV2 image encoder, randomly
-initialised: no ImageNet weights, so nothing derived from third-party files is shipped) trained four
-times with identical data, seed (0), optimiser (AdamW, lr 1e-4, SimpleRecon's step schedule scaled to
-the budget), batch (2) and step budget ({steps} steps), one CPU thread each: `base` (SimpleRecon:
-no prior), `+F` (prior fusion into the cost volume), `+F,M` (+ multi-scale fusion volumes), `+F,M,V`
-(+ the virtual-plane loss). The prior is the frozen NYU-trained FastDepth
-(`../shared/models/fast_depth_224.tflite`), cached once per frame.
+**Setup.** The `lite` model (256x192 input, 32 planes, MobileNetV2 image encoder; no ImageNet
+weights, so nothing derived from third-party files is shipped) in two stages, on 2 CPU cores:
+
+1. a **shared first stage**: the base model (SimpleRecon, no prior) trained from random
+   initialisation for {shared_steps} steps at a constant learning rate (`configs/ablation/shared.yaml`,
+   two threads). It plays the part of SimpleRecon's ImageNet initialisation, made by this project
+   from its own data;
+2. each row (`base`: SimpleRecon; `+F`: prior fusion into the cost volume; `+F,M`: + multi-scale
+   fusion volumes; `+F,M,V`: + the virtual-plane loss) starts from those weights (tensors a row adds
+   keep their seeded initialisation; the zero-initialised Fusion MLP makes `+F` start exactly as the
+   base model) and trains {steps} more steps with its own architecture and objective: identical data,
+   seed (0), optimiser (AdamW, lr 2e-4, x0.1 at 70 % and x0.01 at 90 % of the row's steps), batch
+   (2), one CPU thread each. The base row continues the shared stage for the same steps, so every
+   row has the same total budget.
+
+The prior is the frozen NYU-trained FastDepth (`../shared/models/fast_depth_224.tflite`), cached
+once per frame. The shared stage is evaluated as a row of its own: what the rows' own stages add.
 
 **Data** (`configs/data_split.json`, built by `python scripts/build_training_data.py` into `data/`):
 ICL-NUIM living room kt2 with a temporal split (the first 75 % of the posed frames train, the last
-25 % are validation only), procedural synthetic rooms from `monoprior synth` (6 training scenes of 150
-frames, 2 other rooms of 100 frames for validation), and the Replica office0 mesh rendered along its
-trajectory (500 frames, training only). Training tuples: the DeepVideoMVS crawler (1 keyframe + 7
+25 % are validation only), procedural synthetic rooms from `monoprior synth` (20 training scenes of
+150 frames, 2 other rooms of 100 frames for validation), and the Replica office0 mesh rendered along
+its trajectory (500 frames, training only). Training tuples: the DeepVideoMVS crawler (1 keyframe + 7
 sources).
 
 **Evaluation** (`scripts/_evaluate.py`): the online DeepVideoMVS keyframes of each validation
@@ -305,9 +327,9 @@ python scripts/ablation.py --table-only          # this file again from the save
 
 ## Limits (read before quoting these numbers)
 
-* The budget is tiny: a few hundred batches of 2 on one CPU thread per run, from random
-  initialisation. SimpleRecon and MPF train for 110k steps at batch 16 on ScanNetV2 (about 10^4 times
-  more samples). Differences between rows are of the size of run-to-run noise at this budget (one
+* The budget is tiny: about a thousand batches of 2 per row on CPU threads, from random
+  initialisation. SimpleRecon and MPF train for 110k steps at batch 16 on ScanNetV2 (1.8 M samples,
+  about 800 times more, from ImageNet-initialised encoders). Differences between rows are of the size of run-to-run noise at this budget (one
   seed per row); the table says whether the prior helps *early in training on this data*, not whether
   the paper's Table 6 reproduces.
 * ICL-NUIM validation is the same room as ICL-NUIM training (a later part of the trajectory); the
@@ -324,7 +346,9 @@ python scripts/ablation.py --table-only          # this file again from the save
 # ------------------------------------------------------------------------------------------ main
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--steps", type=int, default=None, help="step budget of every run (default: the configs', 200)")
+    ap.add_argument("--steps", type=int, default=None, help="each row's own steps (default: the configs', 300)")
+    ap.add_argument("--shared-steps", type=int, default=None,
+                    help="steps of the shared first stage every row starts from (default: shared.yaml's, 800)")
     ap.add_argument("--variants", default=",".join(VARIANTS), help="comma-separated subset of base,F,FM,FMV")
     ap.add_argument("--parallel", type=int, default=1, help="trainings at a time, one thread each (default 1)")
     ap.add_argument("--max-time", type=float, default=0.0, help="safety wall-clock budget per training session (s); "
@@ -345,8 +369,12 @@ def main(argv=None) -> int:
         from monoprior.training.config import load_config_file
 
         args.steps = int(load_config_file(CONFIGS / "FMV.yaml")["optim"]["max_steps"])
+    if args.shared_steps is None:
+        from monoprior.training.config import load_config_file
+
+        args.shared_steps = int(load_config_file(CONFIGS / f"{SHARED}.yaml")["optim"]["max_steps"])
     if args.train_one:
-        return train_one(args.train_one, args.steps, args.max_time, runs)
+        return train_one(args.train_one, args.shared_steps if args.train_one == SHARED else args.steps, args.max_time, runs)
     import torch
 
     torch.set_num_threads(1)
@@ -359,11 +387,14 @@ def main(argv=None) -> int:
     if not (root / "train_sequences.txt").is_file():
         ap.error(f"no training data under {root}: run python scripts/build_training_data.py first")
     if not args.table_only:
+        if any(variant_config(v, args.steps, runs=runs).trainer.init_weights for v in variants):
+            train_all([SHARED], args.shared_steps, 1, args.max_time, runs)  # alone: it uses both threads
         train_all(variants, args.steps, args.parallel, args.max_time, runs)
     if args.no_eval:
         return 0
     evals = {}
-    for v in variants:
+    shared_w = runs / SHARED / "weights.safetensors"
+    for v in ([SHARED] if shared_w.is_file() else []) + variants:
         e = evaluate_variant(v, split, root, runs, args.reevaluate, args.max_keyframes)
         if e is None:
             print(f"{v}: no saved weights in {runs / v}: left out of the table", file=sys.stderr)
@@ -375,7 +406,7 @@ def main(argv=None) -> int:
     from monoprior.io.atomic import write_json_atomic
 
     write_json_atomic(runs / "results.json", evals)
-    text = write_doc(evals, split, args.steps, Path(args.doc), runs)
+    text = write_doc(evals, split, args.steps, Path(args.doc), runs, shared_steps=args.shared_steps)
     print(text)
     return 0
 

@@ -1,41 +1,36 @@
 #!/usr/bin/env bash
-# Everything behind docs/ablation.md and the shipped weights, on a 2-core CPU: two lanes of one
-# thread each. Every step resumes when re-run (finished steps are skipped).
+# Everything behind docs/ablation.md and the shipped weights, on a 2-core CPU. Every step resumes
+# when re-run (finished steps are skipped).
 #
-#   scripts/train_all.sh                 # STEPS=200 LP_STEPS=600 FT_STEPS=150 by default
-#   SKIP_BUILD=1 LP_MAX_TIME=420 FT_MAX_TIME=480 scripts/train_all.sh   # data already built; time caps
+#   scripts/train_all.sh                 # SHARED_STEPS=800 STEPS=300 FT_STEPS=150 by default
+#   SKIP_BUILD=1 TRAIN_PRIOR=1 scripts/train_all.sh   # data already built; retrain the learned prior too
 #
-# lane 1: ablation base, +F,M -> learned prior -> ship it -> +F,M,V continued with the learned prior
-# lane 2: ablation +F, +F,M,V -> +F,M,V continued with FastDepth
-# then:   ablation tables (docs/ablation.md) and export (fp16 weights, model cards, registry.json)
+# 1. data (scripts/build_training_data.py)
+# 2. the ablation: the shared first stage (base, two threads), then base, +F, +F,M, +F,M,V from it,
+#    two at a time with one thread each (scripts/ablation.py)
+# 3. optionally the learned prior (TRAIN_PRIOR=1; otherwise the shipped one is kept) and its export
+# 4. +F,M,V continued with the learned prior's maps (the self-contained default)
+# 5. ablation tables (docs/ablation.md) and export: the ablation's +F,M,V ships as the FastDepth
+#    model, the continued one as the default; fp16 weights, model cards, registry.json
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-.venv/bin/python}
-STEPS=${STEPS:-200}
-LP_STEPS=${LP_STEPS:-600}
-LP_MAX_TIME=${LP_MAX_TIME:-0}
+SHARED_STEPS=${SHARED_STEPS:-800}
+STEPS=${STEPS:-300}
 FT_STEPS=${FT_STEPS:-150}
-FT_MAX_TIME=${FT_MAX_TIME:-0}
+LP_STEPS=${LP_STEPS:-600}
 export OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 mkdir -p runs
 [ "${SKIP_BUILD:-0}" = 1 ] || $PY scripts/build_training_data.py > runs/build_data.log 2>&1
-(
-  set -e
-  $PY scripts/ablation.py --variants base,FM --steps "$STEPS" --no-eval
-  $PY scripts/train_learned_prior.py --steps "$LP_STEPS" --max-time "$LP_MAX_TIME"
-  $PY scripts/ship_weights.py prior
-  $PY scripts/ship_weights.py finetune --prior learned --steps "$FT_STEPS" --max-time "$FT_MAX_TIME"
-) > runs/lane1.log 2>&1 &
-L1=$!
-(
-  set -e
-  $PY scripts/ablation.py --variants F,FMV --steps "$STEPS" --no-eval
-  $PY scripts/ablation.py --variants F,FMV --steps "$STEPS" --table-only > /dev/null  # evaluations are cached
-  $PY scripts/ship_weights.py finetune --prior fastdepth --steps "$FT_STEPS" --max-time "$FT_MAX_TIME"
-) > runs/lane2.log 2>&1 &
-L2=$!
-wait $L1
-wait $L2
-$PY scripts/ablation.py --steps "$STEPS" --table-only > runs/ablation_table.log 2>&1
-$PY scripts/ship_weights.py export > runs/export.log 2>&1
+$PY scripts/ablation.py --shared-steps "$SHARED_STEPS" --steps "$STEPS" --parallel 2 --no-eval > runs/ablation_train.log 2>&1
+if [ "${TRAIN_PRIOR:-0}" = 1 ]; then
+  $PY scripts/train_learned_prior.py --steps "$LP_STEPS" > runs/learned_prior.log 2>&1
+  $PY scripts/ship_weights.py prior >> runs/learned_prior.log 2>&1
+fi
+# the learned-prior continuation beside the ablation's evaluation (one thread each)
+$PY scripts/ship_weights.py finetune --prior learned --steps "$FT_STEPS" > runs/finetune_learned.log 2>&1 &
+FT=$!
+$PY scripts/ablation.py --shared-steps "$SHARED_STEPS" --steps "$STEPS" --table-only > runs/ablation_table.log 2>&1
+wait $FT
+$PY scripts/ship_weights.py export --fastdepth-source ablation > runs/export.log 2>&1
 echo "done: docs/ablation.md, src/monoprior/weights/"
