@@ -3,8 +3,8 @@
 
     python scripts/train_learned_prior.py                     # runs/learned_prior/learned_prior.safetensors
     python scripts/ship_weights.py prior                      # ship the learned prior (fp16) + card
-    python scripts/ship_weights.py finetune --prior fastdepth # +F,M,V continued with FastDepth maps
-    python scripts/ship_weights.py finetune --prior learned   # +F,M,V continued with the learned prior's maps
+    python scripts/ship_weights.py finetune --prior fastdepth # the ablation row (--row, default +F) continued with FastDepth maps
+    python scripts/ship_weights.py finetune --prior learned   # the same row continued with the learned prior's maps
     python scripts/ship_weights.py export                     # evaluate, fp16, model cards, registry.json
 
 Shipped (package data, safetensors, fp16, each well under 25 MB):
@@ -100,7 +100,7 @@ def finetune(args) -> int:
 
     torch.set_num_threads(1)
     os.chdir(ds.REPO)
-    init = Path(args.init or RUNS / "ablation" / "FMV" / "weights.safetensors")
+    init = Path(args.init or RUNS / "ablation" / args.row / "weights.safetensors")
     t_wait = time.monotonic()
     while not (init.is_file() and (init.parent / "train_summary.json").is_file()
                and json.loads((init.parent / "train_summary.json").read_text()).get("finished")):
@@ -110,7 +110,7 @@ def finetune(args) -> int:
     if args.prior == "learned" and not (WEIGHTS_DIR / f"{PRIOR_NAME}.safetensors").is_file():
         raise SystemExit("ship the learned prior first: scripts/ship_weights.py prior")
     cfg = train_config_from_dict(load_config_file(CONFIGS / f"ship_{args.prior}.yaml"))
-    ov = []
+    ov = [("model.ablation", args.row)]
     if args.steps:
         ov.append(("optim.max_steps", str(args.steps)))
     if args.max_time:
@@ -169,25 +169,32 @@ def _train_lines(summary_path: Path) -> tuple[str, int | None]:
                                              "nonfinite_steps", "init", "init_steps") if k in s}), steps
 
 
+ROW_LABELS = {"F": "+F", "FM": "+F,M", "FMV": "+F,M,V"}
+ROW_DESC = {"F": "prior fusion into the cost volume (Confidencer + Fusion MLP); no multi-scale fusion volumes, "
+                 "no virtual-plane loss",
+            "FM": "prior fusion into the cost volume and multi-scale fusion volumes; no virtual-plane loss",
+            "FMV": "prior fusion into the cost volume, multi-scale fusion volumes, trained with the virtual-plane loss"}
+ROW_WHY = ("the row with the lowest AbsRel among the prior-using rows of the Table 6 ablation on this machine "
+           "(docs/ablation.md); at this CPU budget the rows with multi-scale fusion volumes trained worse.")
+
 CARD = """# {name}
 
 {summary}
 
 * **File**: `{file}` ({size:.1f} MiB, safetensors, float16; SHA-256 `{sha}`), loaded with
   `monoprior run SEQ {usage}`.
-* **Architecture**: MPF `lite` preset, ablation `+F,M,V` (SimpleRecon backbone with MobileNetV2 image
-  encoder, 256x192 input, 32 depth planes 0.25-5 m, 7 source frames, prior fusion into the cost volume,
-  multi-scale fusion volumes, trained with the virtual-plane loss). Full config in the file's metadata
+* **Architecture**: MPF `lite` preset, ablation row `{row}` (SimpleRecon backbone with MobileNetV2 image
+  encoder, 256x192 input, 32 depth planes 0.25-5 m, 7 source frames; {row_desc}). Why this row:
+  {row_why} Full config in the file's metadata
   (`monoprior_model_config`).
 * **Prior**: {prior}
 * **Training data** (`configs/data_split.json`, built by `scripts/build_training_data.py`): ICL-NUIM
-  living room kt2 (first 75 % of the trajectory), 6 procedural synthetic rooms (`monoprior synth`), the
+  living room kt2 (first 75 % of the trajectory), 20 procedural synthetic rooms (`monoprior synth`), the
   Replica office0 mesh rendered along its trajectory; DeepVideoMVS crawler tuples. Randomly
   initialised (no ImageNet weights).
-* **Training**: {training}. Optimiser AdamW lr 1e-4, SimpleRecon's step schedule scaled to each stage,
-  batch 2, one CPU thread. Stages: {stages}.
-* **Reproduce**: `python scripts/build_training_data.py && python scripts/ablation.py && {reproduce} &&
-  python scripts/ship_weights.py export`.
+* **Training**: {training}, AdamW, batch 2, on CPU threads (learning rates and schedules: the
+  configs under `configs/ablation/`). Stages: {stages}.
+* **Reproduce**: `python scripts/build_training_data.py && python scripts/ablation.py && {reproduce}`.
 
 ## Metrics (measured on this file)
 
@@ -199,7 +206,7 @@ to the GT, 0.5 m < GT < 10 m, no scaling, frame average). `icl_val`: the last qu
 
 ## Limits
 
-Trained for a few hundred steps at batch 2 on one CPU thread, on three small sources (one real-looking
+Trained for about a thousand steps at batch 2 on a 2-core CPU, on three small sources (one real-looking
 room, procedural rooms, one scanned office). The paper's recipe is 110k steps at batch 16 on ScanNetV2.
 Expect much larger errors on real video than above, and rely on the prior ({prior_short}) for scale.
 This file is for the demo and for trying the tool; train your own (`monoprior train`,
@@ -246,15 +253,18 @@ def export(args) -> int:
         name = NAMES[prior]
         ft = RUNS / "ship" / prior
         ft_summary = ft / "train_summary.json"
-        abl = RUNS / "ablation" / "FMV"
+        abl = RUNS / "ablation" / args.row
+        row = ROW_LABELS[args.row]
+        shared = [("shared first stage (base, no prior)", RUNS / "ablation" / "shared" / "train_summary.json")]
+        shared = [st for st in shared if st[1].is_file()]
         use_ft = not (prior == "fastdepth" and args.fastdepth_source == "ablation")
         if use_ft and (ft / "weights.safetensors").is_file() and ft_summary.is_file():
-            src, stages = ft / "weights.safetensors", [("ablation +F,M,V (FastDepth maps)", abl / "train_summary.json"),
-                                                     (f"continued with {prior} maps", ft_summary)]
+            src, stages = ft / "weights.safetensors", [*shared, (f"ablation {row} (FastDepth maps)", abl / "train_summary.json"),
+                                                       (f"continued with {prior} maps", ft_summary)]
         elif prior == "fastdepth" and (abl / "weights.safetensors").is_file():
-            src, stages = abl / "weights.safetensors", [("ablation +F,M,V (FastDepth maps)", abl / "train_summary.json")]
+            src, stages = abl / "weights.safetensors", [*shared, (f"ablation {row} (FastDepth maps)", abl / "train_summary.json")]
         else:
-            print(f"{name}: no trained weights (runs/ship/{prior} or runs/ablation/FMV): skipped", file=sys.stderr)
+            print(f"{name}: no trained weights (runs/ship/{prior} or runs/ablation/{args.row}): skipped", file=sys.stderr)
             continue
         if prior == "learned" and not prior_file.is_file():
             print(f"{name}: the learned prior is not shipped: skipped", file=sys.stderr)
@@ -270,9 +280,9 @@ def export(args) -> int:
             stage_txt.append(f"{label}: {line}")
             total_steps += steps or 0
         usage = "--prior fastdepth --prior-weights fast_depth_224.tflite" if prior == "fastdepth" else "(the default)"
-        summary = ("The full MPF model for the FastDepth prior (the NYU-trained `fast_depth_224.tflite`, which you "
+        summary = (f"The MPF model (ablation row {row}) for the FastDepth prior (the NYU-trained `fast_depth_224.tflite`, which you "
                    "supply at run time; it is not shipped)." if prior == "fastdepth" else
-                   "The self-contained default: the full MPF model for the project's own `learned` prior "
+                   f"The self-contained default: the MPF model (ablation row {row}) for the project's own `learned` prior "
                    f"(`{PRIOR_NAME}`, shipped beside it), so `monoprior run SEQ` and `monoprior demo` need nothing "
                    "outside the repository.")
         card = CARD.format(
@@ -282,22 +292,27 @@ def export(args) -> int:
                    "port); its confidence channels are zero." if prior == "fastdepth" else
                    f"`learned` (`{PRIOR_NAME}`, see its card)."),
             training=f"{total_steps} optimiser steps in total", stages="; ".join(stage_txt),
-            reproduce=(("python scripts/ship_weights.py finetune --prior fastdepth" if use_ft else
-                        "(ship the ablation's +F,M,V run: export --fastdepth-source ablation)") if prior == "fastdepth" else
-                       "python scripts/train_learned_prior.py && python scripts/ship_weights.py prior && "
-                       "python scripts/ship_weights.py finetune --prior learned"),
+            reproduce=((f"python scripts/ship_weights.py finetune --prior fastdepth --row {args.row} && "
+                        f"python scripts/ship_weights.py export --row {args.row}" if use_ft else
+                        f"python scripts/ship_weights.py export --fastdepth-source ablation --row {args.row}")
+                       if prior == "fastdepth" else
+                       f"python scripts/ship_weights.py finetune --prior learned --row {args.row} && "
+                       f"python scripts/ship_weights.py export --fastdepth-source ablation --row {args.row}"),
+            row=row, row_desc=ROW_DESC[args.row], row_why=ROW_WHY,
             metrics=metrics_table(res), prior_short="FastDepth" if prior == "fastdepth" else "the learned prior")
         write_text_atomic(WEIGHTS_DIR / f"{name}.md", card)
         write_json_atomic(RUNS / "ship" / f"{name}.eval.json", res)
         registry[name] = {
             "file": dst.name, "sha256": sha256(dst), "kind": "mpf", "prior": prior,
             "default_for_prior": prior, "card": f"{name}.md",
-            "description": ("MPF lite +F,M,V for the FastDepth prior (supply fast_depth_224.tflite)" if prior == "fastdepth"
-                            else f"MPF lite +F,M,V for the learned prior ({PRIOR_NAME}); the self-contained default"),
+            "description": (f"MPF lite {row} for the FastDepth prior (supply fast_depth_224.tflite)" if prior == "fastdepth"
+                            else f"MPF lite {row} for the learned prior ({PRIOR_NAME}); the self-contained default"),
         }
         if prior == "learned":
             registry[name]["prior_weights"] = PRIOR_NAME
             lp_summary = RUNS / "learned_prior" / "summary.json"
+            if not lp_summary.is_file():  # the prior was not retrained here: its card stays as written
+                print(f"{PRIOR_NAME}: no {lp_summary}: its model card is left as it is", file=sys.stderr)
             s = json.loads(lp_summary.read_text()) if lp_summary.is_file() else {}
             from monoprior.priors.learned import load_learned_weights
 
@@ -307,7 +322,8 @@ def export(args) -> int:
                 training=json.dumps({k: s.get(k) for k in ("steps", "batch_size", "lr", "seconds", "train_frames",
                                                           "nonfinite_steps")}),
                 metrics=metrics_table(res, rows=(("prior", "learned prior alone"),)))
-            write_text_atomic(WEIGHTS_DIR / f"{PRIOR_NAME}.md", pcard)
+            if lp_summary.is_file():
+                write_text_atomic(WEIGHTS_DIR / f"{PRIOR_NAME}.md", pcard)
             registry[PRIOR_NAME] = {"file": prior_file.name, "sha256": sha256(prior_file), "kind": "prior",
                                     "prior": "learned", "card": f"{PRIOR_NAME}.md",
                                     "description": "the project's own learned monocular prior (depth + normals), used by mpf-lite-learned"}
@@ -326,17 +342,21 @@ def main(argv=None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("prior", help="ship the learned prior (fp16)")
     p.add_argument("--src", default=None)
-    p = sub.add_parser("finetune", help="continue the ablation's +F,M,V weights with a prior's maps")
+    p = sub.add_parser("finetune", help="continue an ablation row's weights with a prior's maps")
     p.add_argument("--prior", choices=("fastdepth", "learned"), required=True)
     p.add_argument("--steps", type=int, default=None, help="steps of this stage (default: the config's, 150)")
     p.add_argument("--max-time", type=float, default=0.0, help="wall-clock budget (s); resumable")
-    p.add_argument("--init", default=None, help="weights to start from (default runs/ablation/FMV/weights.safetensors)")
+    p.add_argument("--init", default=None, help="weights to start from (default runs/ablation/ROW/weights.safetensors)")
     p.add_argument("--wait", type=float, default=3600.0, help="seconds to wait for the init weights to appear")
     p = sub.add_parser("export", help="evaluate, fp16, model cards, registry")
     p.add_argument("--max-keyframes", type=int, default=None)
     p.add_argument("--only", choices=("fastdepth", "learned"), default=None, help="export only this model")
     p.add_argument("--fastdepth-source", choices=("finetune", "ablation"), default="finetune",
-                   help="ship the continued run (default) or the ablation's +F,M,V weights as mpf-lite-fastdepth")
+                   help="ship the continued run (default) or the ablation row's weights as mpf-lite-fastdepth")
+    for name in ("finetune", "export"):
+        sub.choices[name].add_argument("--row", choices=tuple(ROW_LABELS), default="F",
+                                       help="the ablation row the shipped models come from (default F: the best "
+                                            "prior-using row of docs/ablation.md)")
     for p in sub.choices.values():
         p.add_argument("--split", default=str(ds.DEFAULT_SPLIT))
         p.add_argument("--data", default=None)

@@ -66,9 +66,9 @@ def test_demo_uses_the_shipped_default(demo_run):
     assert "UNTRAINED" not in text
 
 
-@pytest.mark.xfail(strict=True, reason="the shipped default (minutes of CPU training) reaches delta<1.25 of about "
-                   "23 % on the demo sample, below the 30 % bar set before training (see its model card)")
 def test_demo_default_is_plausible(demo_run):
+    """The bar set before training: more than 30 % of the pixels within 25 % of the GT (the shipped
+    default measures 67 % on the whole 40-frame sample, where its learned prior alone gives 30 %)."""
     if not _shipped():
         pytest.skip("default weights not installed in this checkout")
     _, out, _ = demo_run

@@ -1,9 +1,9 @@
-# Shipped full model (+F,M,V) for the 'learned' prior: scripts/ship_weights.py finetune --prior learned
-# continues from the ablation's +F,M,V weights (runs/ablation/FMV/weights.safetensors) on the same
+# Shipped model (the ablation row of --row, default +F) for the 'learned' prior: scripts/ship_weights.py finetune --prior learned
+# continues from the ablation row's weights (runs/ablation/ROW/weights.safetensors) on the same
 # data with the learned prior maps, then 'scripts/ship_weights.py export' evaluates it and ships it.
 model:
   preset: lite
-  ablation: FMV
+  ablation: F                # scripts/ship_weights.py --row sets it (default F)
 loss: {}
 data:
   sequences: [data/train_sequences.txt]
@@ -17,7 +17,7 @@ data:
 optim:
   lr: 1.0e-4
   max_steps: 150
-  milestones: [0.636363636, 0.727272727]
+  milestones: [0.7, 0.9]
 trainer:
   out_dir: runs/ship/learned
   seed: 1
