@@ -223,7 +223,7 @@ repository is needed).
 * **File**: `{file}` ({size:.1f} MiB, safetensors, float16; SHA-256 `{sha}`); used by
   `monoprior run SEQ` (default) and `--prior learned --prior-weights PATH`.
 * **Training** (`scripts/train_learned_prior.py`): {training}. Every frame of the training sequences
-  of `configs/data_split.json` (ICL-NUIM kt2 first 75 %, 6 procedural rooms, Replica office0 renders) at
+  of `configs/data_split.json` (ICL-NUIM kt2 first 75 %, the procedural training rooms, Replica office0 renders) at
   256x192, colour jitter + horizontal flip, Laplace NLL on log depth + von Mises-Fisher NLL on normals
   from GT depth, AdamW, randomly initialised.
 
