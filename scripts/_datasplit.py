@@ -96,3 +96,15 @@ def write_list(path: Path, folders) -> None:
 
     lines = [str(Path(f).resolve().relative_to(path.parent.resolve())) for f in folders]
     write_text_atomic(path, "\n".join(lines) + "\n")
+
+
+def weights_global_step(path: str | Path) -> int | None:
+    """The ``global_step`` a training run stored in a weights file's metadata (None if absent)."""
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        meta = f.metadata() or {}
+    try:
+        return int(json.loads(meta.get("global_step", "null")))
+    except (TypeError, ValueError):
+        return None

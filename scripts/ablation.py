@@ -47,17 +47,6 @@ def sha256(path: Path) -> str:
     return file_sha256(path)
 
 
-def weights_steps(path: Path) -> int | None:
-    from safetensors import safe_open
-
-    with safe_open(str(path), framework="pt") as f:
-        meta = f.metadata() or {}
-    try:
-        return int(json.loads(meta.get("global_step", "null")))
-    except (TypeError, ValueError):
-        return None
-
-
 # ------------------------------------------------------------------------------------------ training
 def variant_config(variant: str, steps: int, max_time_s: float = 0.0, runs: Path = RUNS):
     from monoprior.training.config import apply_overrides, load_config_file, train_config_from_dict
@@ -93,7 +82,7 @@ def train_one(variant: str, steps: int, max_time_s: float, runs: Path) -> int:
         "seconds": round(seconds, 1), "sessions": int(prev.get("sessions", 0)) + 1, "weights": str(res.weights),
         "finished": (not res.stopped_early) and res.global_step >= steps,
         "init_weights": cfg.trainer.init_weights or None,
-        "init_steps": weights_steps(Path(cfg.trainer.init_weights)) if cfg.trainer.init_weights else 0,
+        "init_steps": ds.weights_global_step(Path(cfg.trainer.init_weights)) if cfg.trainer.init_weights else 0,
     })
     print(f"{variant}: step {res.global_step}/{steps} in {res.seconds:.0f} s", file=sys.stderr)
     return 0
@@ -151,7 +140,7 @@ def evaluate_variant(variant: str, split: dict, root: Path, runs: Path, reevalua
     res = _evaluate.evaluate(w, split, root, prior="fastdepth", max_keyframes=max_keyframes)
     summary = runs / variant / "train_summary.json"
     d = {"variant": variant, "weights": str(w.resolve().relative_to(ds.REPO)) if w.resolve().is_relative_to(ds.REPO) else str(w),
-         "weights_sha256": digest, "global_step": weights_steps(w), "max_keyframes": max_keyframes,
+         "weights_sha256": digest, "global_step": ds.weights_global_step(w), "max_keyframes": max_keyframes,
          "train": json.loads(summary.read_text()) if summary.is_file() else {}, "results": res,
          "eval_seconds": round(time.perf_counter() - t, 1)}
     write_json_atomic(cache, d)
@@ -365,13 +354,11 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     runs = Path(args.runs).resolve()
-    if args.steps is None:
-        from monoprior.training.config import load_config_file
+    from monoprior.training.config import load_config_file
 
+    if args.steps is None:
         args.steps = int(load_config_file(CONFIGS / "FMV.yaml")["optim"]["max_steps"])
     if args.shared_steps is None:
-        from monoprior.training.config import load_config_file
-
         args.shared_steps = int(load_config_file(CONFIGS / f"{SHARED}.yaml")["optim"]["max_steps"])
     if args.train_one:
         return train_one(args.train_one, args.shared_steps if args.train_one == SHARED else args.steps, args.max_time, runs)

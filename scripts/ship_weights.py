@@ -71,14 +71,6 @@ def to_fp16(src: Path, dst: Path, extra: dict | None = None) -> None:
         save_file(tensors, str(tmp), metadata=meta)
 
 
-def _metadata(path: Path) -> dict:
-    from safetensors import safe_open
-
-    with safe_open(str(path), framework="pt") as f:
-        return dict(f.metadata() or {})
-
-
-# ------------------------------------------------------------------------------------------ prior
 def ship_prior(args) -> int:
     src = Path(args.src or RUNS / "learned_prior" / "learned_prior.safetensors")
     if not src.is_file():
@@ -94,7 +86,8 @@ def finetune(args) -> int:
     import torch
 
     from monoprior.io.atomic import write_json_atomic
-    from monoprior.model import load_weights
+    from monoprior.model import read_config
+    from monoprior.model.config import config_differences
     from monoprior.training.config import apply_overrides, load_config_file, train_config_from_dict
     from monoprior.training.run import fit
 
@@ -115,15 +108,18 @@ def finetune(args) -> int:
         ov.append(("optim.max_steps", str(args.steps)))
     if args.max_time:
         ov.append(("trainer.max_time_s", str(args.max_time)))
+    ov.append(("trainer.init_weights", _rel(init)))
     cfg = apply_overrides(cfg, ov)
+    diff = config_differences(read_config(init), cfg.model)
+    if diff:  # a continuation, not a change of architecture
+        raise SystemExit(f"{init} is not a {args.row} model (differs in {', '.join(diff)}); pick it with --row")
     out = Path(cfg.trainer.out_dir)
     last = out / "checkpoints" / "last.ckpt"
-    model = load_weights(init, cfg=cfg.model)
-    res = fit(cfg, resume=last if last.is_file() else None, model=model, quiet=True)
+    res = fit(cfg, resume=last if last.is_file() else None, quiet=True)
     summary_path = out / "train_summary.json"
     prev = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
     write_json_atomic(summary_path, {
-        "prior": args.prior, "init": _rel(init), "init_steps": _init_steps(init),
+        "prior": args.prior, "init": _rel(init), "init_steps": ds.weights_global_step(init),
         "global_step": res.global_step, "max_steps": cfg.optim.max_steps, "batch_size": cfg.data.batch_size,
         "stopped_early": res.stopped_early, "nonfinite_steps": res.nonfinite_steps, "train_tuples": res.train_tuples,
         "seconds": round(float(prev.get("seconds", 0.0)) + res.seconds, 1), "weights": str(res.weights),
@@ -135,13 +131,6 @@ def finetune(args) -> int:
 def _rel(p: Path) -> str:
     p = Path(p).resolve()
     return str(p.relative_to(ds.REPO)) if p.is_relative_to(ds.REPO) else str(p)
-
-
-def _init_steps(path: Path):
-    try:
-        return int(json.loads(_metadata(path).get("global_step", "null")))
-    except (TypeError, ValueError):
-        return None
 
 
 # ------------------------------------------------------------------------------------------ export
@@ -174,8 +163,10 @@ ROW_DESC = {"F": "prior fusion into the cost volume (Confidencer + Fusion MLP); 
                  "no virtual-plane loss",
             "FM": "prior fusion into the cost volume and multi-scale fusion volumes; no virtual-plane loss",
             "FMV": "prior fusion into the cost volume, multi-scale fusion volumes, trained with the virtual-plane loss"}
-ROW_WHY = ("the row with the lowest AbsRel among the prior-using rows of the Table 6 ablation on this machine "
-           "(docs/ablation.md); at this CPU budget the rows with multi-scale fusion volumes trained worse.")
+ROW_WHY = {"F": ("the row with the lowest AbsRel among the prior-using rows of the Table 6 ablation on this machine "
+                 "(docs/ablation.md); at this CPU budget the rows with multi-scale fusion volumes trained worse."),
+           "FM": "chosen with `--row FM`; docs/ablation.md compares it with the other rows.",
+           "FMV": "the paper's full model (`--row FMV`); docs/ablation.md compares it with the other rows."}
 
 CARD = """# {name}
 
@@ -239,6 +230,19 @@ off; use a strong metric prior (Metric3Dv2, Depth Anything V2 metric) where you 
 """
 
 
+def _prior_card(prior_file: Path, summary_path: Path, res: dict) -> str:
+    """The learned prior's model card from its training summary and the evaluation ``res``."""
+    from monoprior.priors.learned import load_learned_weights
+
+    s = json.loads(summary_path.read_text())
+    return PRIOR_CARD.format(
+        name=PRIOR_NAME, params=load_learned_weights(prior_file).num_parameters,
+        file=f"monoprior/weights/{prior_file.name}", size=prior_file.stat().st_size / 2**20, sha=sha256(prior_file),
+        training=json.dumps({k: s.get(k) for k in ("steps", "batch_size", "lr", "seconds", "train_frames",
+                                                  "nonfinite_steps")}),
+        metrics=metrics_table(res, rows=(("prior", "learned prior alone"),)))
+
+
 def export(args) -> int:
     import _evaluate
 
@@ -298,7 +302,7 @@ def export(args) -> int:
                        if prior == "fastdepth" else
                        f"python scripts/ship_weights.py finetune --prior learned --row {args.row} && "
                        f"python scripts/ship_weights.py export --fastdepth-source ablation --row {args.row}"),
-            row=row, row_desc=ROW_DESC[args.row], row_why=ROW_WHY,
+            row=row, row_desc=ROW_DESC[args.row], row_why=ROW_WHY[args.row],
             metrics=metrics_table(res), prior_short="FastDepth" if prior == "fastdepth" else "the learned prior")
         write_text_atomic(WEIGHTS_DIR / f"{name}.md", card)
         write_json_atomic(RUNS / "ship" / f"{name}.eval.json", res)
@@ -313,17 +317,8 @@ def export(args) -> int:
             lp_summary = RUNS / "learned_prior" / "summary.json"
             if not lp_summary.is_file():  # the prior was not retrained here: its card stays as written
                 print(f"{PRIOR_NAME}: no {lp_summary}: its model card is left as it is", file=sys.stderr)
-            s = json.loads(lp_summary.read_text()) if lp_summary.is_file() else {}
-            from monoprior.priors.learned import load_learned_weights
-
-            pcard = PRIOR_CARD.format(
-                name=PRIOR_NAME, params=load_learned_weights(prior_file).num_parameters,
-                file=f"monoprior/weights/{prior_file.name}", size=prior_file.stat().st_size / 2**20, sha=sha256(prior_file),
-                training=json.dumps({k: s.get(k) for k in ("steps", "batch_size", "lr", "seconds", "train_frames",
-                                                          "nonfinite_steps")}),
-                metrics=metrics_table(res, rows=(("prior", "learned prior alone"),)))
-            if lp_summary.is_file():
-                write_text_atomic(WEIGHTS_DIR / f"{PRIOR_NAME}.md", pcard)
+            else:
+                write_text_atomic(WEIGHTS_DIR / f"{PRIOR_NAME}.md", _prior_card(prior_file, lp_summary, res))
             registry[PRIOR_NAME] = {"file": prior_file.name, "sha256": sha256(prior_file), "kind": "prior",
                                     "prior": "learned", "card": f"{PRIOR_NAME}.md",
                                     "description": "the project's own learned monocular prior (depth + normals), used by mpf-lite-learned"}

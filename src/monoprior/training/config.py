@@ -153,6 +153,7 @@ RESUME_SAFE_FIELDS = {
     "trainer.log_every_steps",
     "trainer.accelerator",
     "trainer.deterministic",
+    "trainer.init_weights",  # only read when a run starts; a resumed run takes its weights from the checkpoint
     "data.num_workers",
     "data.prior_cache",
     "data.prior_device",
