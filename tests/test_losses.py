@@ -391,3 +391,36 @@ def test_multiview_on_icl_nuim_keyframe_tuple(icl_dir):
     b2["src_cam_T_world_bs44"] = batch["src_cam_T_world_bs44"] @ _pose(ry=3.0)[None, None].float()
     assert L.compute_losses({"depth_pred_s0_b1hw": pred}, b2, cfg)["mv"].item() > 5 * good
     assert L.compute_losses({"depth_pred_s0_b1hw": pred * 1.03}, batch, cfg)["mv"].item() > 5 * good
+
+
+def test_s0_terms_see_gt_where_the_prediction_pixels_are():
+    """The s0 terms compare the prediction with GT at the same points: GT rendered at the input
+    resolution (exact, integer pixel centres) scores lower than the same GT shifted by a quarter of
+    an s0 pixel. (With GT taken by plain nearest resizing, fine pixel 2i, the shifted GT scored 0.)"""
+    K = _K_in()
+    K0 = scale_intrinsics(K, OUT_W / IN_W, OUT_H / IN_H)
+    cur = _pose(tx=0.1, ty=-0.05, rx=6.0, ry=9.0)
+    pred = _render(cur, K0, OUT_H, OUT_W).float()
+    Ks = K.clone()
+    Ks[0, 2] -= 0.5  # fine pixel u holds the depth seen at u + 0.5 (a quarter of an s0 pixel)
+    Ks[1, 2] -= 0.5
+    cfg = L.LossConfig(depth_weight=0.0, mv_weight=0.0, vp_seed=3)
+
+    def s0_loss(gt_in):
+        batch = {"image_b3hw": torch.zeros(1, 3, IN_H, IN_W), "depth_b1hw": gt_in.float(), "K_b44": K[None].float()}
+        out = L.compute_losses({"depth_pred_s0_b1hw": pred}, batch, cfg)
+        return out["grad"].item() + out["normal"].item() + out["vp"].item()
+
+    aligned = s0_loss(_render(cur, K, IN_H, IN_W))
+    shifted = s0_loss(_render(cur, Ks, IN_H, IN_W))
+    assert aligned < 0.7 * shifted, (aligned, shifted)
+
+
+def test_aligned_downsampling_is_the_block_mean_and_drops_incomplete_blocks():
+    d = torch.arange(16, dtype=torch.float32).view(1, 1, 4, 4) / 4 + 1
+    d[0, 0, 3, 3] = float("nan")
+    out = L.common.downsample_depth_aligned(d, (2, 2))
+    assert torch.allclose(out[0, 0, 0, 0], d[0, 0, :2, :2].mean())
+    assert torch.isnan(out[0, 0, 1, 1]) and torch.isfinite(out[0, 0, 1, 0])
+    with pytest.raises(ValueError, match="integer multiple"):
+        L.common.downsample_depth_aligned(d, (3, 3))

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 import torch
@@ -344,48 +345,109 @@ def test_safetensors_round_trip(tmp_path):
         load_weights(tmp_path / "junk.safetensors")
 
 
-def _mirror_batch(batch: dict, width: int) -> dict:
-    """The same scene seen by mirrored cameras: images, K, poses and prior maps flipped horizontally."""
-    from monoprior.geometry import flip_intrinsics_horizontal, flip_pose_horizontal
-
-    m = dict(batch)
-    for k in ("image_b3hw", "src_images_bs3hw", "prior_depth_b1hw", "prior_confidence_b2hw"):
-        m[k] = batch[k].flip(-1)
-    m["prior_normals_b3hw"] = batch["prior_normals_b3hw"].flip(-1) * torch.tensor([-1.0, 1.0, 1.0]).view(1, 3, 1, 1)
-    m["K_b44"] = flip_intrinsics_horizontal(batch["K_b44"], width)
-    m["src_K_bs44"] = flip_intrinsics_horizontal(batch["src_K_bs44"], width)
-    m["world_T_cam_b44"] = flip_pose_horizontal(batch["world_T_cam_b44"])
-    m["cam_T_world_b44"] = invert_pose(m["world_T_cam_b44"])
-    m["src_world_T_cam_bs44"] = flip_pose_horizontal(batch["src_world_T_cam_bs44"])
-    m["src_cam_T_world_bs44"] = invert_pose(m["src_world_T_cam_bs44"])
-    return m
-
-
-def test_flip_augmentation_is_the_mirror_of_the_plain_forward():
-    """With flip_encoders every 2-D network sees the flipped frame, so on the mirrored scene it sees
-    exactly the original frame: the outputs are the mirror of the plain forward on the original scene.
-    (Ray x-components change sign under mirroring, so their MLP weights are zeroed for the check.)"""
-    torch.manual_seed(4)
-    cfg = with_ablation(TINY, "FMV")
-    model = MPFModel(cfg).eval()
-    s, c = cfg.num_sources, cfg.matching_feat_dim
-    ray0 = c * (s + 1) + 4 * s + 1  # reference unit ray, then the source rays
+def test_zero_init_multiscale_residual_makes_FM_equal_F(tmp_path):
+    """A +F,M model built on +F weights starts as that +F model (the fusion volumes are a residual
+    with a zero-initialised projection); the paper's literal replacement does not."""
+    torch.manual_seed(2)
+    f = MPFModel(with_ablation(TINY, "F")).eval()
     with torch.no_grad():
-        w1 = model.cost_volume.mlp.layers[0].weight
-        w1[:, [ray0] + [ray0 + 3 + 3 * i for i in range(s)]] = 0.0
-        model.prior_fusion.mlp.layers[-1].weight.normal_()  # make F non-trivial
-        batch = make_batch(cfg)
-        # prior maps constant over 4x4 blocks: nearest resizing to 1/4 has no centre pixel and is not
-        # mirror-symmetric otherwise
-        for k in ("prior_depth_b1hw", "prior_normals_b3hw", "prior_confidence_b2hw"):
-            batch[k] = batch[k][..., ::4, ::4].repeat_interleave(4, -1).repeat_interleave(4, -2)
-        out = model(batch)
-        out_m = model(_mirror_batch(batch, cfg.image_width), flip_encoders=True)
-    for i in range(4):
-        k = f"depth_pred_s{i}_b1hw"
-        assert torch.allclose(out_m[k], out[k].flip(-1), rtol=1e-4, atol=1e-5), k
-    for k in ("cost_volume_bdhw", "fused_cost_volume_bdhw", "confidence_b1hw"):
-        assert torch.allclose(out_m[k], out[k].flip(-1), rtol=1e-4, atol=1e-5), k
-    # and the flip changes the plain output (the test is not vacuous)
+        f.prior_fusion.mlp.layers[-1].weight.normal_()  # a trained-like, non-trivial F
+    save_weights(f, tmp_path / "f.safetensors")
+    fm = MPFModel(with_ablation(TINY, "FM")).eval()
+    missing, unexpected = load_state_into(fm, tmp_path / "f.safetensors", strict=False)
+    assert not unexpected and missing and all(k.startswith("multiscale_fusion.") for k in missing)
+    batch = make_batch(TINY)
     with torch.no_grad():
-        assert not torch.allclose(model(batch, flip_encoders=True)["depth_pred_s0_b1hw"], out["depth_pred_s0_b1hw"], atol=1e-4)
+        of, ofm = f(batch), fm(batch)
+        for i in range(4):
+            assert torch.equal(ofm[f"depth_pred_s{i}_b1hw"], of[f"depth_pred_s{i}_b1hw"])
+        literal = MPFModel(replace(with_ablation(TINY, "FM"), multiscale_residual=False)).eval()
+        load_state_into(literal, tmp_path / "f.safetensors", strict=False)
+        assert not torch.equal(literal(batch)["depth_pred_s0_b1hw"], of["depth_pred_s0_b1hw"])
+        # and training can move it: a non-zero projection changes the output
+        fm.multiscale_fusion.out_proj.bias.fill_(0.3)
+        assert not torch.equal(fm(batch)["depth_pred_s0_b1hw"], of["depth_pred_s0_b1hw"])
+
+
+def test_confidencer_sees_an_invalid_prior():
+    """A missing prior (depth 0) and a valid 1 m prior (log-depth 0) are different inputs to the
+    Confidencer with the validity channel, and the same input without it (the old behaviour)."""
+    from monoprior.model.fusion import Confidencer
+
+    torch.manual_seed(3)
+    n = torch.nn.functional.normalize(torch.randn(1, 3, 6, 8), dim=1)
+    conf, rgb = torch.rand(1, 2, 6, 8), torch.rand(1, 3, 6, 8)
+    zeros = torch.zeros(1, 1, 6, 8)
+    with torch.no_grad():
+        new = Confidencer(8, validity=True)
+        c_missing = new(zeros, n, conf, rgb, torch.zeros(1, 1, 6, 8, dtype=torch.bool))
+        c_one_metre = new(zeros, n, conf, rgb, torch.ones(1, 1, 6, 8, dtype=torch.bool))
+        assert (c_missing - c_one_metre).abs().max() > 1e-3
+        old = Confidencer(8, validity=False)
+        assert torch.equal(old(zeros, n, conf, rgb), old(zeros, n, conf, rgb, torch.zeros(1, 1, 6, 8)))
+    # through the model: prior depth 0 vs 1 m give different confidences
+    model = MPFModel(with_ablation(TINY, "F")).eval()
+    batch = make_batch(TINY)
+    with torch.no_grad():
+        batch["prior_depth_b1hw"] = torch.zeros_like(batch["prior_depth_b1hw"])
+        c0 = model(batch)["confidence_b1hw"]
+        batch["prior_depth_b1hw"] = torch.ones_like(batch["prior_depth_b1hw"])
+        c1 = model(batch)["confidence_b1hw"]
+    assert (c0 - c1).abs().max() > 1e-3
+
+
+def test_older_configs_load_as_the_architecture_they_were_saved_with():
+    """A stored config without the fields added later (matching trunk, Confidencer validity,
+    multi-scale residual) gets their legacy values, so the first shipped weights keep loading."""
+    from monoprior.model.config import LEGACY_DEFAULTS
+
+    d = config_to_dict(get_config("lite"))
+    for k in LEGACY_DEFAULTS:
+        d.pop(k)
+    old = config_from_dict(d)
+    assert (old.matching_encoder, old.confidencer_validity, old.multiscale_residual) == ("resnet18", False, False)
+    new = config_from_dict(config_to_dict(get_config("lite")))
+    assert (new.matching_encoder, new.confidencer_validity, new.multiscale_residual) == ("mobilenet_v2", True, True)
+
+
+MOBILENET_TFLITE = Path(__file__).resolve().parents[1] / ".." / "shared" / "models" / "tf2_mobilenet_v2_1.0_224_ptq.tflite"
+
+
+@pytest.mark.skipif(not MOBILENET_TFLITE.is_file(), reason="needs ../shared/models/tf2_mobilenet_v2_1.0_224_ptq.tflite")
+def test_lite_matching_trunk_starts_from_the_imagenet_blocks():
+    """The lite preset's matching trunk is MobileNetV2 features.0-3 with the TFLite ImageNet weights
+    (the same tensors as the image encoder's first four blocks); a random init differs."""
+    cfg = replace(get_config("lite"), image_width=64, image_height=64)
+    pre = MPFModel(cfg, image_encoder_weights=MOBILENET_TFLITE)
+    trunk = pre.matching_encoder.mobilenet
+    enc = pre.encoder
+    for a, b in zip(trunk.features.state_dict().items(), torch.nn.Sequential(*list(enc.features)[:4]).state_dict().items()):
+        assert a[0] == b[0] and torch.equal(a[1], b[1])
+    assert torch.equal(trunk.input_adapter.scale_c, enc.input_adapter.scale_c)
+    scratch = MPFModel(cfg)
+    w_pre = pre.matching_encoder.mobilenet.features[0][0].weight
+    assert not torch.allclose(w_pre, scratch.matching_encoder.mobilenet.features[0][0].weight)
+    x = torch.rand(1, 3, 64, 64)
+    assert pre.compute_matching_features(x).shape == (1, cfg.matching_feat_dim, 16, 16)
+
+
+def test_paper_matching_trunk_loads_a_torchvision_resnet18(tmp_path):
+    """The ResNet-18 trunk takes conv1, bn1 and layer1 from a torchvision-format state dict."""
+    from monoprior.model.encoders import ResNet18Encoder
+    from monoprior.model.matching import MatchingEncoder
+
+    torch.manual_seed(5)
+    tv = ResNet18Encoder()
+    with torch.no_grad():
+        tv.bn1.running_mean.normal_()
+    sd = {k: v for k, v in tv.state_dict().items() if not k.startswith("input_adapter.")}
+    sd["fc.weight"] = torch.zeros(1000, 512)  # a torchvision checkpoint carries its classifier
+    torch.save(sd, tmp_path / "resnet18.pth")
+    m = MatchingEncoder(16, 64, "resnet18").load_pretrained(tmp_path / "resnet18.pth")
+    assert torch.equal(m.conv1.weight, tv.conv1.weight)
+    assert torch.equal(m.bn1.running_mean, tv.bn1.running_mean)
+    assert torch.equal(m.layer1[1].conv2.weight, tv.layer1[1].conv2.weight)
+    with pytest.raises(InputError, match="stem_channels=64"):
+        MatchingEncoder(16, 32, "resnet18").load_pretrained(tmp_path / "resnet18.pth")
+    with pytest.raises(InputError, match="not found"):
+        m.load_pretrained(tmp_path / "missing.pth")

@@ -1,10 +1,13 @@
 """The training objective (method.md Eq. 15): ``L = L_d + l_g L_grad + l_mv L_mv + l_n L_n + l_vp L_vp``.
 
 :func:`compute_losses` follows the batch/outputs contract of docs/interfaces.md. All terms are
-computed in float32 at the resolution of ``depth_pred_s0_b1hw`` (the final output, 1/2 of the input
-for the SimpleRecon decoder); the GT keyframe depth (``depth_b1hw``, input resolution, NaN invalid)
-is nearest-resized to it and ``K_b44`` (input resolution) scaled with ``geometry.scale_intrinsics``.
-The source GT depths stay at their own resolution (``src_K_bs44`` scaled to it).
+computed in float32. The depth term compares every decoder scale, nearest-upsampled, with the GT
+keyframe depth (``depth_b1hw``, NaN invalid) at the GT's own (input) resolution, as SimpleRecon. The
+other terms work at the resolution of ``depth_pred_s0_b1hw`` (the final output, 1/2 of the input for
+the SimpleRecon decoder) with GT downsampled where the output's pixel centres are
+(:func:`~monoprior.losses.common.downsample_depth_aligned`) and ``K_b44`` scaled with
+``geometry.scale_intrinsics`` (the same pixel-centre convention). The source GT depths stay at their
+own resolution (``src_K_bs44`` scaled to it).
 
 Returned keys: ``loss`` (the weighted total) and the unweighted terms ``depth``, ``grad``,
 ``normal`` (MPF Sobel, Eq. 10), ``sr_normal`` (SimpleRecon's NormalGenerator loss), ``mv``, ``vp``.
@@ -20,7 +23,7 @@ from typing import Mapping
 import torch
 
 from ..geometry import scale_intrinsics
-from .common import depth_valid_mask, resize_nearest
+from .common import depth_valid_mask, downsample_depth_aligned
 from .depth import DEPTH_LOSS_FORMS, multiscale_depth_loss, multiscale_gradient_loss
 from .multiview import multiview_depth_loss
 from .normals import sobel_normal_loss, sr_normal_loss
@@ -105,7 +108,9 @@ def _compute(outputs, batch, cfg: LossConfig, generator) -> dict[str, torch.Tens
     pred0 = outputs["depth_pred_s0_b1hw"].float()
     h, w = pred0.shape[-2:]
     in_h, in_w = _input_hw(batch)
-    gt = resize_nearest(batch["depth_b1hw"].float(), (h, w))
+    gt_full = batch["depth_b1hw"].float()
+    valid_full = depth_valid_mask(gt_full, cfg.min_depth, cfg.max_depth)
+    gt = downsample_depth_aligned(gt_full, (h, w), cfg.min_depth, cfg.max_depth)
     valid = depth_valid_mask(gt, cfg.min_depth, cfg.max_depth)
     K0 = scale_intrinsics(batch["K_b44"].float(), w / in_w, h / in_h)
     out: dict[str, torch.Tensor] = {}
@@ -127,7 +132,7 @@ def _compute(outputs, batch, cfg: LossConfig, generator) -> dict[str, torch.Tens
             if key not in outputs:
                 break
             preds.append(outputs[key].float())
-        add("depth", multiscale_depth_loss(preds, gt, valid, cfg.depth_loss), cfg.depth_weight)
+        add("depth", multiscale_depth_loss(preds, gt_full, valid_full, cfg.depth_loss), cfg.depth_weight)
     if want(cfg.grad_weight):
         add("grad", multiscale_gradient_loss(pred0, gt, valid, cfg.grad_num_scales), cfg.grad_weight)
     if want(cfg.normal_weight):

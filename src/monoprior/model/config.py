@@ -43,6 +43,10 @@ class ModelConfig:
     image_encoder_tf_padding: bool = False
     matching_feat_dim: int = 16
     matching_stem_channels: int = 64
+    # matching-encoder trunk: "resnet18" = SimpleRecon's anti-aliased ResNet-18 stem + layer1 (ImageNet
+    # weights from a torchvision checkpoint, as SimpleRecon); "mobilenet_v2" = MobileNetV2 blocks up to
+    # stride 4 (features.0-3, 24 channels; ImageNet weights from the TFLite file like the image encoder)
+    matching_encoder: str = "resnet18"
     # per-pixel matching MLP: input width is derived (26 S + 20, i.e. 202 for 7 sources)
     matching_mlp_hidden: tuple[int, ...] = (128, 128)
     # SimpleRecon CV encoder and U-Net++ decoder widths
@@ -57,6 +61,13 @@ class ModelConfig:
     # --- prior fusion details (method.md section 2) ---
     fusion_mlp_hidden: tuple[int, ...] = (16, 16, 16)
     confidencer_channels: int = 32
+    # the Confidencer also sees a prior-validity channel (1 = the prior has a depth there); without it a
+    # missing prior (log-depth 0) looks exactly like a valid 1 m one
+    confidencer_validity: bool = True
+    # multi-scale fusion volumes as a residual on the fused score volume, F1' = S' + P(refined) with
+    # the 1x1 projection P zero-initialised: a +F,M model starts as the +F model it extends (method.md
+    # [CHOICE] in docs/method.md); False = the paper's literal F1' (replaces S' at the CV encoder)
+    multiscale_residual: bool = True
     fusion_residual: str = "add"  # "add": s' = s + r ; "confidence": s' = s + c r
     prior_discrepancy: str = "abs"  # "abs": |D - d_k| metres ; "log": |log D - log d_k|
     # --- runtime only ---
@@ -79,6 +90,8 @@ class ModelConfig:
             problems.append(f"fusion_residual must be 'add' or 'confidence', got {self.fusion_residual!r}")
         if self.prior_discrepancy not in ("abs", "log"):
             problems.append(f"prior_discrepancy must be 'abs' or 'log', got {self.prior_discrepancy!r}")
+        if self.matching_encoder not in ("resnet18", "mobilenet_v2"):
+            problems.append(f"matching_encoder must be 'resnet18' or 'mobilenet_v2', got {self.matching_encoder!r}")
         if self.cost_volume_path not in ("lean", "fast", "auto"):
             problems.append(f"cost_volume_path must be 'lean', 'fast' or 'auto', got {self.cost_volume_path!r}")
         if len(self.cv_encoder_channels) != 4 or len(self.decoder_channels) != 4:
@@ -124,7 +137,7 @@ PRESETS: dict[str, ModelConfig] = {
         # laid out for the ImageNet weights in tf2_mobilenet_v2_1.0_224_ptq.tflite (BN folded, TF padding)
         image_encoder_fold_bn=True,
         image_encoder_tf_padding=True,
-        matching_stem_channels=32,
+        matching_encoder="mobilenet_v2",  # ImageNet blocks up to stride 4 (same TFLite file as the image encoder)
         matching_mlp_hidden=(64, 64),
         cv_encoder_channels=(32, 64, 96, 128),
         decoder_channels=(16, 32, 48, 64),
@@ -163,16 +176,27 @@ def config_to_dict(cfg: ModelConfig) -> dict:
     return out
 
 
+# Values that fields added after the first shipped weights had before they existed: a stored config
+# without the key gets this value (so older weights keep loading as the architecture they were trained
+# with), not the new default.
+LEGACY_DEFAULTS = {
+    "matching_encoder": "resnet18",
+    "confidencer_validity": False,
+    "multiscale_residual": False,
+}
+
+
 def config_from_dict(d: dict) -> ModelConfig:
     """Inverse of :func:`config_to_dict`. Unknown keys raise ``ValueError`` naming them; missing keys
-    take the dataclass defaults; lists become tuples; values are type-checked."""
+    take :data:`LEGACY_DEFAULTS` (fields newer than the stored config) or the dataclass defaults;
+    lists become tuples; values are type-checked."""
     if not isinstance(d, dict):
         raise ValueError(f"model config must be a mapping, got {type(d).__name__}")
     known = {f.name: f for f in fields(ModelConfig)}
     unknown = sorted(set(d) - set(known))
     if unknown:
         raise ValueError(f"unknown model config key(s): {', '.join(unknown)}; known keys: {', '.join(known)}")
-    kw = {}
+    kw = {k: v for k, v in LEGACY_DEFAULTS.items() if k not in d}
     defaults = ModelConfig()
     for k, v in d.items():
         ref = getattr(defaults, k)
@@ -211,6 +235,7 @@ def config_differences(a: ModelConfig, b: ModelConfig, ignore=RUNTIME_FIELDS + (
 
 __all__ = [
     "ABLATIONS",
+    "LEGACY_DEFAULTS",
     "PRESETS",
     "RUNTIME_FIELDS",
     "ModelConfig",

@@ -32,13 +32,16 @@ class Confidencer(nn.Module):
     """Reliability score c in (0, 1) of the prior, per cost-volume pixel (method.md 2.2).
 
     Input 9 channels: log prior depth (0 where invalid), prior normals (3), prior confidence (2:
-    tanh(depth confidence), log kappa), RGB at 1/4 (3). Conv3x3-LReLU x3, Conv1x1, sigmoid; the last
-    bias starts at 0 (c = 0.5 where the features vanish)."""
+    tanh(depth confidence), log kappa), RGB at 1/4 (3); with ``validity`` a 10th channel, 1 where
+    the prior has a depth and 0 where it has none (without it a missing prior, log-depth 0, is the
+    same input as a valid 1 m one). Conv3x3-LReLU x3, Conv1x1, sigmoid; the last bias starts at 0
+    (c = 0.5 where the features vanish)."""
 
-    def __init__(self, channels: int = 32):
+    def __init__(self, channels: int = 32, validity: bool = True):
         super().__init__()
+        self.validity = validity
         self.net = nn.Sequential(
-            nn.Conv2d(9, channels, 3, padding=1),
+            nn.Conv2d(10 if validity else 9, channels, 3, padding=1),
             nn.LeakyReLU(0.2, inplace=True),
             nn.Conv2d(channels, channels, 3, padding=1),
             nn.LeakyReLU(0.2, inplace=True),
@@ -48,9 +51,13 @@ class Confidencer(nn.Module):
         )
         nn.init.zeros_(self.net[-1].bias)
 
-    def forward(self, log_depth_b1hw, normals_b3hw, confidence_b2hw, rgb_b3hw) -> torch.Tensor:
-        x = torch.cat([log_depth_b1hw, normals_b3hw, confidence_b2hw, rgb_b3hw], 1)
-        return torch.sigmoid(self.net(x))
+    def forward(self, log_depth_b1hw, normals_b3hw, confidence_b2hw, rgb_b3hw, valid_b1hw=None) -> torch.Tensor:
+        maps = [log_depth_b1hw, normals_b3hw, confidence_b2hw, rgb_b3hw]
+        if self.validity:
+            if valid_b1hw is None:
+                raise ValueError("this Confidencer takes a prior-validity map (valid_b1hw)")
+            maps.append(valid_b1hw.to(log_depth_b1hw.dtype))
+        return torch.sigmoid(self.net(torch.cat(maps, 1)))
 
 
 class PriorFusion(nn.Module):
@@ -59,30 +66,24 @@ class PriorFusion(nn.Module):
     The MLP's last layer is zero-initialised, so at initialisation s' = s exactly (the SimpleRecon model).
     """
 
-    def __init__(self, mlp_channels=(4, 16, 16, 16, 1), confidencer_channels: int = 32, residual: str = "add", discrepancy: str = "abs"):
+    def __init__(self, mlp_channels=(4, 16, 16, 16, 1), confidencer_channels: int = 32, residual: str = "add",
+                 discrepancy: str = "abs", confidencer_validity: bool = True):
         super().__init__()
-        self.confidencer = Confidencer(confidencer_channels)
+        self.confidencer = Confidencer(confidencer_channels, confidencer_validity)
         self.mlp = ChannelMLP(tuple(mlp_channels), zero_init_last=True)
         self.residual = residual
         self.discrepancy = discrepancy
 
-    def forward(self, scores_bdhw, depths_bd, prior_depth_b1hw, prior_normals_b3hw, prior_conf_b2hw, rgb_b3hw, unit_rays_b3hw, flip: bool = False):
-        """All maps at the cost-volume grid. Returns (fused scores (B, D, H, W), confidence (B, 1, H, W)).
-
-        ``flip``: run the Confidencer on the horizontally flipped maps (normal x negated, as a mirrored
-        camera sees them) and flip its output back (the model's flip augmentation)."""
+    def forward(self, scores_bdhw, depths_bd, prior_depth_b1hw, prior_normals_b3hw, prior_conf_b2hw, rgb_b3hw, unit_rays_b3hw):
+        """All maps at the cost-volume grid. Returns (fused scores (B, D, H, W), confidence (B, 1, H, W))."""
         b, d, h, w = scores_bdhw.shape
-        valid = prior_depth_b1hw > 0
+        valid = torch.isfinite(prior_depth_b1hw) & (prior_depth_b1hw > 0)
         safe = torch.where(valid, prior_depth_b1hw, torch.ones_like(prior_depth_b1hw))
         log_d = torch.where(valid, torch.log(safe), torch.zeros_like(safe))
-        if flip:
-            sign = torch.tensor([-1.0, 1.0, 1.0], dtype=prior_normals_b3hw.dtype, device=prior_normals_b3hw.device).view(1, 3, 1, 1)
-            c = self.confidencer(log_d.flip(-1), prior_normals_b3hw.flip(-1) * sign, prior_conf_b2hw.flip(-1), rgb_b3hw.flip(-1)).flip(-1)
-        else:
-            c = self.confidencer(log_d, prior_normals_b3hw, prior_conf_b2hw, rgb_b3hw)  # (B, 1, H, W)
+        c = self.confidencer(log_d, prior_normals_b3hw, prior_conf_b2hw, rgb_b3hw, valid)  # (B, 1, H, W)
         planes = depths_bd[:, :, None, None].to(scores_bdhw.dtype)
         if self.discrepancy == "abs":
-            delta = (prior_depth_b1hw - planes).abs()
+            delta = (safe - planes).abs()
         else:
             delta = (log_d - torch.log(planes)).abs()
         delta = torch.where(valid.expand_as(delta), delta, torch.full_like(delta, -1.0))  # (B, D, H, W)
@@ -98,12 +99,19 @@ class MultiScaleFusion(nn.Module):
 
     F1 = BB(S' + F_match) ; F2 = AvgPool2(F1) ; F3 = AvgPool4(F1)
     F3' = B2(F3 + E3) ; F_i' = B2(B1(Up(F_{i+1}')) + F_i + E_i), i = 2, 1 (+ = channel concat).
-    Output F1' (B, D, H/4, W/4) replaces the cost volume at the CV encoder's input.
+    Output F1' (B, D, H/4, W/4) replaces the cost volume at the CV encoder's input. With ``residual``
+    the output is S' + P(F1') with P a zero-initialised 1x1 convolution, so that at initialisation
+    the module passes the fused score volume through unchanged (a +F,M model starts as its +F model).
     """
 
-    def __init__(self, num_planes: int, match_dim: int, enc_channels: tuple[int, int, int]):
+    def __init__(self, num_planes: int, match_dim: int, enc_channels: tuple[int, int, int], residual: bool = True):
         super().__init__()
         d = num_planes
+        self.out_proj = None
+        if residual:
+            self.out_proj = nn.Conv2d(d, d, 1)
+            nn.init.zeros_(self.out_proj.weight)
+            nn.init.zeros_(self.out_proj.bias)
         self.init_block = BasicBlock(d + match_dim, d)
         self.b2 = nn.ModuleList(
             [
@@ -123,4 +131,6 @@ class MultiScaleFusion(nn.Module):
         for i, fi in ((1, f2), (0, f1)):
             up = F.interpolate(out, size=fi.shape[-2:], mode="bilinear", align_corners=False)
             out = self.b2[i](torch.cat([self.b1[i](up), fi, enc_feats[i]], 1))
+        if self.out_proj is not None:
+            return fused_bdhw + self.out_proj(out)
         return out

@@ -28,31 +28,21 @@ from .matching import MatchingEncoder
 PRIOR_KEYS = ("prior_depth_b1hw", "prior_normals_b3hw", "prior_confidence_b2hw")
 
 
-def _hflip(x: torch.Tensor) -> torch.Tensor:
-    return x.flip(-1)
-
-
-class _Timer:
-    """Accumulates wall time per named section (synchronising the device) when enabled."""
-
-    def __init__(self, out: dict | None, device: torch.device):
-        self.out = out
-        self.device = device
-
-    def _sync(self):
-        if self.device.type == "cuda":
-            torch.cuda.synchronize(self.device)
-
-    @contextmanager
-    def __call__(self, name: str):
-        if self.out is None:
+@contextmanager
+def _section(name: str, timings: dict | None, device: torch.device):
+    """A named section: a ``torch.profiler.record_function`` range (visible in profiler traces) and,
+    when ``timings`` is a dict, its wall time added to ``timings[name]`` (the device synchronised)."""
+    with torch.profiler.record_function(name):
+        if timings is None:
             yield
             return
-        self._sync()
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
         t0 = time.perf_counter()
         yield
-        self._sync()
-        self.out[name] = self.out.get(name, 0.0) + time.perf_counter() - t0
+        if device.type == "cuda":
+            torch.cuda.synchronize(device)
+        timings[name] = timings.get(name, 0.0) + time.perf_counter() - t0
 
 
 class MPFModel(nn.Module):
@@ -60,10 +50,14 @@ class MPFModel(nn.Module):
 
     ``image_encoder_weights``: optional path of pretrained image-encoder weights (torchvision-style
     state dict, or the MobileNetV2 .tflite, which needs ``image_encoder_fold_bn`` and
-    ``image_encoder_tf_padding`` set in the config). It only initialises; it is not part of the config.
+    ``image_encoder_tf_padding`` set in the config). ``matching_encoder_weights``: ImageNet weights
+    of the matching trunk (:meth:`MatchingEncoder.load_pretrained`: a torchvision ResNet-18 state dict
+    or the MobileNetV2 .tflite); when omitted and both encoders are MobileNetV2 with a .tflite image
+    encoder file, that file initialises both. They only initialise; they are not part of the config.
     """
 
-    def __init__(self, cfg: ModelConfig, image_encoder_weights: str | Path | None = None):
+    def __init__(self, cfg: ModelConfig, image_encoder_weights: str | Path | None = None,
+                 matching_encoder_weights: str | Path | None = None):
         super().__init__()
         self.cfg = cfg
         if image_encoder_weights is not None and str(image_encoder_weights).lower().endswith(".tflite"):
@@ -76,17 +70,26 @@ class MPFModel(nn.Module):
             kw = dict(tf_padding=cfg.image_encoder_tf_padding)
         self.encoder = build_encoder(cfg.image_encoder, image_encoder_weights, **kw)
         enc_ch = list(self.encoder.num_ch_enc)
-        self.matching_encoder = MatchingEncoder(cfg.matching_feat_dim, cfg.matching_stem_channels)
+        self.matching_encoder = MatchingEncoder(cfg.matching_feat_dim, cfg.matching_stem_channels, cfg.matching_encoder,
+                                                fold_bn=cfg.image_encoder_fold_bn, tf_padding=cfg.image_encoder_tf_padding)
+        if matching_encoder_weights is None and cfg.matching_encoder == "mobilenet_v2" and image_encoder_weights is not None \
+                and str(image_encoder_weights).lower().endswith(".tflite"):
+            matching_encoder_weights = image_encoder_weights
+        if matching_encoder_weights is not None:
+            self.matching_encoder.load_pretrained(matching_encoder_weights)
         self.cost_volume = FeatureVolume(
             cfg.num_sources, cfg.matching_feat_dim, cfg.matching_mlp_channels, cfg.cost_volume_path, cfg.cost_volume_memory_mb
         )
         D = cfg.num_depth_planes
         self.prior_fusion = (
-            PriorFusion(cfg.fusion_mlp_channels, cfg.confidencer_channels, cfg.fusion_residual, cfg.prior_discrepancy)
+            PriorFusion(cfg.fusion_mlp_channels, cfg.confidencer_channels, cfg.fusion_residual, cfg.prior_discrepancy,
+                        cfg.confidencer_validity)
             if cfg.prior_fusion
             else None
         )
-        self.multiscale_fusion = MultiScaleFusion(D, cfg.matching_feat_dim, tuple(enc_ch[1:4])) if cfg.multiscale_fusion else None
+        self.multiscale_fusion = (
+            MultiScaleFusion(D, cfg.matching_feat_dim, tuple(enc_ch[1:4]), cfg.multiscale_residual) if cfg.multiscale_fusion else None
+        )
         self.cv_encoder = CVEncoder(D, tuple(enc_ch[1:5]), cfg.cv_encoder_channels)
         self.depth_decoder = DepthDecoderPP((enc_ch[0], *cfg.cv_encoder_channels), cfg.decoder_channels)
         self.register_buffer("depth_planes_d", log_depth_planes(cfg.min_depth, cfg.max_depth, D), persistent=False)
@@ -97,11 +100,6 @@ class MPFModel(nn.Module):
     def normalise(self, images_n3hw: torch.Tensor) -> torch.Tensor:
         """RGB in [0, 1] -> ImageNet-normalised."""
         return (images_n3hw - self.img_mean.to(images_n3hw.dtype)) / self.img_std.to(images_n3hw.dtype)
-
-    def _matching(self, images_n3hw, flip: bool):
-        if not flip:
-            return self.compute_matching_features(images_n3hw)
-        return _hflip(self.compute_matching_features(_hflip(images_n3hw)))
 
     def compute_matching_features(self, images_n3hw: torch.Tensor) -> torch.Tensor:
         """Matching features (N, C, H/4, W/4) of RGB images in [0, 1]; cache these per frame online."""
@@ -114,23 +112,17 @@ class MPFModel(nn.Module):
             raise ValueError(f"{name} are {w}x{h}, but the model config expects {self.cfg.image_width}x{self.cfg.image_height}")
 
     # ------------------------------------------------------------------------------------------
-    def forward(self, batch: dict, timings: dict | None = None, flip_encoders: bool = False) -> dict:
+    def forward(self, batch: dict, timings: dict | None = None) -> dict:
         """``timings`` (optional dict) receives seconds per section: matching_features, cost_volume,
-        prior_fusion, multiscale_fusion, image_encoder, cv_encoder_decoder.
-
-        ``flip_encoders`` (SimpleRecon's in-model flip augmentation, for training): every 2-D network
-        (matching and image encoders, Confidencer, fusion volumes, CV encoder, decoder) sees the
-        horizontally flipped frame, while the plane sweep runs in the true geometry: matching features
-        are flipped back before warping, the (fused) cost volume is flipped to meet the image features,
-        and the depth outputs are flipped back. ``cost_volume_bdhw``, ``fused_cost_volume_bdhw`` and
-        ``confidence_b1hw`` are returned in the true orientation."""
+        prior_fusion, multiscale_fusion, image_encoder, cv_encoder_decoder. (The flip augmentation is
+        the data's: training.augment.flip_sample mirrors the whole tuple.)"""
         cfg = self.cfg
         image = batch["image_b3hw"]
         self._check_size(image, "image_b3hw")
         b, _, H, W = image.shape
         s = cfg.num_sources
         h4, w4 = H // 4, W // 4
-        timer = _Timer(timings, image.device)
+        dev = image.device
         if cfg.prior_fusion:
             missing = [k for k in PRIOR_KEYS if k not in batch]
             if missing:
@@ -150,45 +142,43 @@ class MPFModel(nn.Module):
             geo = CostVolumeGeometry(src_T_ref, invert_intrinsics(K4), srcK4, h4, w4)
         depths_bd = self.depth_planes_d[None].expand(b, -1)
 
-        with timer("matching_features"):
+        with _section("matching_features", timings, dev):
             ref_match = batch.get("matching_feats_bchw")
             if ref_match is None:
-                ref_match = self._matching(image, flip_encoders)
+                ref_match = self.compute_matching_features(image)
             src_match = batch.get("src_matching_feats_bschw")
             if src_match is None:
                 src_imgs = batch["src_images_bs3hw"]
-                src_match = self._matching(src_imgs.flatten(0, 1), flip_encoders).unflatten(0, (b, s))
+                src_match = self.compute_matching_features(src_imgs.flatten(0, 1)).unflatten(0, (b, s))
 
-        with timer("cost_volume"):
+        with _section("cost_volume", timings, dev):
             cost_volume = self.cost_volume(ref_match, src_match, depths_bd, geo)  # (B, D, h4, w4)
 
         out = {}
         fused = cost_volume
         if self.prior_fusion is not None:
-            with timer("prior_fusion"):
+            with _section("prior_fusion", timings, dev):
                 pd, pn, pc = resize_prior_to_grid(
                     batch["prior_depth_b1hw"], batch["prior_normals_b3hw"], batch["prior_confidence_b2hw"], h4, w4
                 )
                 rgb4 = F.interpolate(image, size=(h4, w4), mode="area")
-                fused, conf = self.prior_fusion(cost_volume, depths_bd, pd, pn, pc, rgb4, geo.unit_rays_b3hw, flip=flip_encoders)
+                fused, conf = self.prior_fusion(cost_volume, depths_bd, pd, pn, pc, rgb4, geo.unit_rays_b3hw)
                 out["confidence_b1hw"] = conf
 
-        with timer("image_encoder"):
-            enc = self.encoder(self.normalise(_hflip(image) if flip_encoders else image))
+        with _section("image_encoder", timings, dev):
+            enc = self.encoder(self.normalise(image))
 
-        volume = _hflip(fused) if flip_encoders else fused
+        volume = fused
         if self.multiscale_fusion is not None:
-            with timer("multiscale_fusion"):
-                volume = self.multiscale_fusion(volume, _hflip(ref_match) if flip_encoders else ref_match, enc[1:4])
+            with _section("multiscale_fusion", timings, dev):
+                volume = self.multiscale_fusion(volume, ref_match, enc[1:4])
 
-        with timer("cv_encoder_decoder"):
+        with _section("cv_encoder_decoder", timings, dev):
             cv_feats = self.cv_encoder(volume, enc[1:5])
             log_depths = self.depth_decoder([enc[0], *cv_feats])
 
         lo, hi = math.log(cfg.min_depth), math.log(cfg.max_depth)
         for i, ld in enumerate(log_depths):
-            if flip_encoders:
-                ld = _hflip(ld)
             if cfg.depth_output == "sigmoid":
                 ld = lo + (hi - lo) * torch.sigmoid(ld)
             out[f"log_depth_pred_s{i}_b1hw"] = ld
