@@ -111,6 +111,26 @@ class MPFModel(nn.Module):
         if (w, h) != (self.cfg.image_width, self.cfg.image_height):
             raise ValueError(f"{name} are {w}x{h}, but the model config expects {self.cfg.image_width}x{self.cfg.image_height}")
 
+    def plane_sweep_geometry(self, batch: dict) -> tuple[CostVolumeGeometry, torch.Tensor]:
+        """The plane sweep's geometry at 1/4 of the input (fp32, outside autocast) and the depth planes
+        ``(B, D)`` of a batch (docs/interfaces.md keys)."""
+        cfg = self.cfg
+        b, _, H, W = batch["image_b3hw"].shape
+        s = cfg.num_sources
+        h4, w4 = H // 4, W // 4
+        with torch.autocast(device_type=batch["image_b3hw"].device.type, enabled=False):
+            if "src_cam_T_world_bs44" in batch:
+                src_cam_T_world = batch["src_cam_T_world_bs44"].float()
+            else:
+                src_cam_T_world = invert_pose(batch["src_world_T_cam_bs44"].float())
+            src_T_ref = relative_pose(src_cam_T_world, batch["world_T_cam_b44"].float()[:, None])
+            if src_T_ref.shape[1] != s:
+                raise ValueError(f"batch has {src_T_ref.shape[1]} source views, the model config expects {s}")
+            K4 = resize_intrinsics(batch["K_b44"].float(), (W, H), (w4, h4))
+            srcK4 = resize_intrinsics(batch["src_K_bs44"].float(), (W, H), (w4, h4))
+            geo = CostVolumeGeometry(src_T_ref, invert_intrinsics(K4), srcK4, h4, w4)
+        return geo, self.depth_planes_d[None].expand(b, -1)
+
     # ------------------------------------------------------------------------------------------
     def forward(self, batch: dict, timings: dict | None = None) -> dict:
         """``timings`` (optional dict) receives seconds per section: matching_features, cost_volume,
@@ -128,19 +148,7 @@ class MPFModel(nn.Module):
             if missing:
                 raise KeyError(f"prior fusion is on but the batch lacks {', '.join(missing)} (use prior 'none' only with the base ablation)")
 
-        # geometry in fp32, outside autocast
-        with torch.autocast(device_type=image.device.type, enabled=False):
-            if "src_cam_T_world_bs44" in batch:
-                src_cam_T_world = batch["src_cam_T_world_bs44"].float()
-            else:
-                src_cam_T_world = invert_pose(batch["src_world_T_cam_bs44"].float())
-            src_T_ref = relative_pose(src_cam_T_world, batch["world_T_cam_b44"].float()[:, None])
-            if src_T_ref.shape[1] != s:
-                raise ValueError(f"batch has {src_T_ref.shape[1]} source views, the model config expects {s}")
-            K4 = resize_intrinsics(batch["K_b44"].float(), (W, H), (w4, h4))
-            srcK4 = resize_intrinsics(batch["src_K_bs44"].float(), (W, H), (w4, h4))
-            geo = CostVolumeGeometry(src_T_ref, invert_intrinsics(K4), srcK4, h4, w4)
-        depths_bd = self.depth_planes_d[None].expand(b, -1)
+        geo, depths_bd = self.plane_sweep_geometry(batch)
 
         with _section("matching_features", timings, dev):
             ref_match = batch.get("matching_feats_bchw")

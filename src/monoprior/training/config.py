@@ -121,6 +121,13 @@ class TrainerConfig:
     # zero-initialised Fusion MLP then starts as the base model). Ignored on --resume (the
     # checkpoint holds the weights). "" = train from the seeded initialisation.
     init_weights: str = ""
+    # ImageNet weights of the encoders for a run from the seeded initialisation (ignored with
+    # init_weights or on --resume, whose weights already hold them): the image encoder's file (the
+    # MobileNetV2 .tflite for the lite preset, a torchvision-format state dict otherwise; the
+    # MobileNetV2 matching trunk starts from the same .tflite) and, for the ResNet-18 matching trunk
+    # (paper preset), a torchvision resnet18 state dict. "" = from scratch.
+    encoder_weights: str = ""
+    matching_encoder_weights: str = ""
 
 
 @dataclass
@@ -154,6 +161,8 @@ RESUME_SAFE_FIELDS = {
     "trainer.accelerator",
     "trainer.deterministic",
     "trainer.init_weights",  # only read when a run starts; a resumed run takes its weights from the checkpoint
+    "trainer.encoder_weights",
+    "trainer.matching_encoder_weights",
     "data.num_workers",
     "data.prior_cache",
     "data.prior_device",

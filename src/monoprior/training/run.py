@@ -354,6 +354,8 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
 
     # the model must be built after seeding so the initial weights are a function of the seed
     L.seed_everything(cfg.trainer.seed, workers=True, verbose=False)
+    if model is None and resume is None and not cfg.trainer.init_weights:
+        model = build_initial_model(cfg, quiet=quiet)
     module = MPFTrainingModule(cfg, model=model, loss_fn=loss_fn)
     if cfg.trainer.init_weights and resume is None:
         init_from_weights(module.model, cfg.trainer.init_weights, quiet=quiet)
@@ -415,6 +417,19 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
         seconds=time.monotonic() - t_start,
         rank=int(trainer.global_rank),
     )
+
+
+def build_initial_model(cfg: TrainConfig, quiet: bool = False):
+    """The model of a run that starts from its seeded initialisation, its encoders from
+    ``trainer.encoder_weights`` / ``trainer.matching_encoder_weights`` when given (ImageNet)."""
+    from monoprior.model import MPFModel
+
+    img = cfg.trainer.encoder_weights or None
+    match = cfg.trainer.matching_encoder_weights or None
+    model = MPFModel(cfg.model, image_encoder_weights=img, matching_encoder_weights=match)
+    if not quiet and (img or match):
+        print(f"encoders initialised from {img or '-'} (image) / {match or img or '-'} (matching)", file=sys.stderr)
+    return model
 
 
 def init_from_weights(model: torch.nn.Module, path: str | Path, quiet: bool = False) -> dict:

@@ -1,0 +1,432 @@
+#!/usr/bin/env python
+"""The training campaign behind the shipped weights, sized for a 2-core CPU and resumable across
+sessions (docs/training.md).
+
+    python scripts/build_training_data.py            # once per machine: data/ (configs/data_split.json)
+    nohup python scripts/campaign.py --hours 3 > runs/campaign.log 2>&1 &
+    python scripts/campaign.py --status              # where it stands
+    python scripts/campaign.py --tables              # docs tables from what is saved, no training
+
+Stages, each resumable (a killed run continues from its checkpoint; a finished stage is skipped):
+
+1. ``shared``: the base model (SimpleRecon, no prior) at low resolution (128x96) from the ImageNet
+   encoders (configs/ablation/shared.yaml), one thread.
+2. ``rows``: the four Table 6 rows (base, +F, +F,M, +F,M,V) at 256x192, each from the shared stage with
+   the same own budget (configs/ablation/<row>.yaml), two at a time with one thread each. The
+   modules a row adds start as the identity (zero-initialised Fusion MLP and fusion-volume
+   projection), so all four rows start from the same function and differ only in what the paper
+   ablates.
+3. ``select``: every row and the prior alone are evaluated on the validation sources; the prior-using
+   row with the lowest mean AbsRel over the sources is the candidate for ``mpf-lite-fastdepth``.
+4. ``learned``: the candidate continued with the learned prior's maps (configs/ablation/ship_learned.yaml),
+   the candidate for ``mpf-lite-learned``.
+5. ``continue``: later sessions start from the committed fp16 weights (and the step count their card
+   records) and train more at 256x192 (configs/campaign/continue_<prior>.yaml), in chunks, until the
+   time is spent.
+
+After stages 3-5 a candidate is exported (fp16 into src/monoprior/weights, model card, registry) only
+when its validation score beats the one the committed card records (``--force-export`` overrides
+that). The card's JSON (``<name>.card.json``) keeps the cumulative steps, the data, every stage and the
+validation history, so a later session continues the count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import _datasplit as ds  # noqa: E402
+
+RUNS = ds.REPO / "runs" / "campaign"
+WEIGHTS_DIR = ds.REPO / "src" / "monoprior" / "weights"
+CONFIGS = ds.REPO / "configs" / "campaign"
+NAMES = {"fastdepth": "mpf-lite-fastdepth", "learned": "mpf-lite-learned"}
+PRIOR_NAME = "learned-prior-lite"
+ROWS = ("base", "F", "FM", "FMV")
+PRIOR_ROWS = ("F", "FM", "FMV")
+SCORE_SETS = ("tum_val", "icl_val", "synthetic_val")  # mean AbsRel over these (those present) ranks candidates
+SHARED_MINUTES = 60.0
+EVAL_RESERVE_S = 15 * 60  # time kept for evaluations and export after the last training chunk
+
+
+def log(msg: str) -> None:
+    print(f"[{_dt.datetime.now().strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
+
+
+def now_iso() -> str:
+    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+
+
+def rel(p: Path) -> str:
+    p = Path(p).resolve()
+    return str(p.relative_to(ds.REPO)) if p.is_relative_to(ds.REPO) else str(p)
+
+
+# ------------------------------------------------------------------------------------------ scores
+def score(results: dict, key: str = "prediction") -> float | None:
+    """Mean AbsRel over the validation sources present (lower is better); None if none."""
+    vals = [results[s][key]["abs_rel"] for s in SCORE_SETS if s in results and results[s].get(key)
+            and results[s][key].get("abs_rel") is not None]
+    return float(sum(vals) / len(vals)) if vals else None
+
+
+# ------------------------------------------------------------------------------------------ cards
+def card_path(name: str) -> Path:
+    return WEIGHTS_DIR / f"{name}.card.json"
+
+
+def read_card(name: str) -> dict:
+    p = card_path(name)
+    return json.loads(p.read_text()) if p.is_file() else {}
+
+
+def write_card(name: str, card: dict) -> None:
+    from monoprior.io.atomic import write_json_atomic
+
+    write_json_atomic(card_path(name), card)
+
+
+# ------------------------------------------------------------------------------------------ training
+def train_process(config: Path, out_dir: Path, overrides: list[tuple[str, str]], max_time_s: float,
+                  threads: int = 1, stage_budget_s: float = 0.0) -> subprocess.Popen:
+    """Start (or resume) one training run in a child process (one thread), logging beside it.
+    ``stage_budget_s``: the stage is a wall-clock budget (summed over sessions) rather than its steps."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if stage_budget_s:
+        max_time_s = min(max_time_s, stage_budget_s - float(summary(out_dir).get("seconds", 0.0)))
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--train-one", str(config), "--out", str(out_dir),
+           "--max-time-s", str(max(60.0, max_time_s)), "--stage-budget-s", str(stage_budget_s)]
+    for k, v in overrides:
+        cmd += ["--set", f"{k}={v}"]
+    env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
+    logf = open(out_dir / "train.log", "a")
+    log(f"train {rel(out_dir)} (config {rel(config)}, budget {max_time_s / 60:.0f} min)")
+    return subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=env, cwd=ds.REPO)
+
+
+def train_one(config: str, out: str, sets: list[str], max_time_s: float, stage_budget_s: float = 0.0) -> int:
+    """In the child: build the TrainConfig, resume from the run's last checkpoint, write train_summary.json."""
+    import torch
+
+    from monoprior.io.atomic import write_json_atomic
+    from monoprior.training.config import apply_overrides, load_config_file, train_config_from_dict
+    from monoprior.training.run import fit
+
+    torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
+    os.chdir(ds.REPO)
+    cfg = train_config_from_dict(load_config_file(config))
+    ov = [tuple(s.split("=", 1)) for s in sets] + [("trainer.out_dir", out), ("trainer.max_time_s", str(max_time_s))]
+    cfg = apply_overrides(cfg, ov)
+    out_dir = Path(cfg.trainer.out_dir)
+    last = out_dir / "checkpoints" / "last.ckpt"
+    summary_path = out_dir / "train_summary.json"
+    prev = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    res = fit(cfg, resume=last if last.is_file() else None, quiet=True)
+    init = cfg.trainer.init_weights
+    write_json_atomic(summary_path, {
+        "config": rel(Path(config)), "overrides": dict(ov), "global_step": res.global_step,
+        "max_steps": cfg.optim.max_steps, "batch_size": cfg.data.batch_size,
+        "image_size": [cfg.model.image_width, cfg.model.image_height], "ablation": cfg.model.ablation,
+        "prior": cfg.data.prior, "stopped_early": res.stopped_early, "nonfinite_steps": res.nonfinite_steps,
+        "train_tuples": res.train_tuples, "seconds": round(float(prev.get("seconds", 0.0)) + res.seconds, 1),
+        "sessions": int(prev.get("sessions", 0)) + 1, "weights": rel(res.weights) if res.weights else None,
+        "finished": ((not res.stopped_early) and res.global_step >= cfg.optim.max_steps)
+                    or (stage_budget_s > 0 and float(prev.get("seconds", 0.0)) + res.seconds >= stage_budget_s - 60),
+        "stage_budget_s": stage_budget_s or None,
+        "init_weights": init or None, "init_steps": cumulative_steps_of(Path(init)) if init else 0,
+        "tuples_per_s": round(res.global_step * cfg.data.batch_size / max(1.0, res.seconds), 3) if not prev else None,
+    })
+    print(f"step {res.global_step}/{cfg.optim.max_steps} in {res.seconds:.0f} s", file=sys.stderr)
+    return 0
+
+
+def summary(out_dir: Path) -> dict:
+    p = out_dir / "train_summary.json"
+    return json.loads(p.read_text()) if p.is_file() else {}
+
+
+def finished(out_dir: Path) -> bool:
+    return bool(summary(out_dir).get("finished")) and (out_dir / "weights.safetensors").is_file()
+
+
+def cumulative_steps_of(weights: Path) -> int:
+    """Total optimiser steps behind a weights file: its run's own steps plus what it started from
+    (the shipped files' cards record it as ``cumulative_steps``)."""
+    weights = Path(weights)
+    for name in NAMES.values():
+        if weights.resolve() == (WEIGHTS_DIR / f"{name}.safetensors").resolve():
+            return int(read_card(name).get("cumulative_steps", 0))
+    s = summary(weights.parent)
+    if s:
+        return int(s.get("global_step", 0)) + int(s.get("init_steps", 0))
+    return int(ds.weights_global_step(weights) or 0)
+
+
+def run_parallel(jobs: list[tuple], deadline: float, parallel: int = 2) -> None:
+    """Run training jobs ``(config, out_dir, overrides[, stage_budget_s])``, ``parallel`` at a time,
+    within ``deadline`` (minus the evaluation reserve)."""
+    todo = [j for j in jobs if not finished(j[1])]
+    running: list[tuple[Path, subprocess.Popen]] = []
+    while todo or running:
+        while todo and len(running) < parallel:
+            left = deadline - time.time() - EVAL_RESERVE_S
+            if left < 120:
+                todo = []
+                break
+            cfg, out, ov, *budget = todo.pop(0)
+            running.append((out, train_process(cfg, out, ov, left, stage_budget_s=budget[0] if budget else 0.0)))
+        time.sleep(5)
+        for item in list(running):
+            out, p = item
+            if p.poll() is not None:
+                running.remove(item)
+                s = summary(out)
+                log(f"{rel(out)}: exit {p.returncode}, step {s.get('global_step')}/{s.get('max_steps')}"
+                    f"{' (finished)' if s.get('finished') else ''}")
+                if p.returncode != 0:
+                    raise SystemExit(f"training failed: see {out / 'train.log'}")
+
+
+# ------------------------------------------------------------------------------------------ evaluation
+def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: Path, model=None) -> dict:
+    """Validation results of ``weights`` with ``prior`` (cached in ``cache`` by the file's SHA-256)."""
+    import _evaluate
+
+    from monoprior.evaluation.weights_registry import file_sha256
+    from monoprior.io.atomic import write_json_atomic
+
+    digest = file_sha256(weights) if weights is not None else f"model:{type(model).__name__}"
+    if cache.is_file():
+        d = json.loads(cache.read_text())
+        if d.get("sha256") == digest and d.get("prior") == prior:
+            return d["results"]
+    pw = ds.fastdepth_weights(split) if prior == "fastdepth" else WEIGHTS_DIR / f"{PRIOR_NAME}.safetensors"
+    t = time.time()
+    res = _evaluate.evaluate(weights, split, root, prior=prior, prior_weights=pw, model=model, progress=False)
+    write_json_atomic(cache, {"sha256": digest, "prior": prior, "results": res, "seconds": round(time.time() - t, 1),
+                              "date": now_iso(), "weights": rel(weights) if weights is not None else None})
+    return res
+
+
+# ------------------------------------------------------------------------------------------ export
+def export(candidate: Path, prior: str, row: str, results: dict, stages: list[dict], split: dict,
+           force: bool = False) -> bool:
+    """Ship ``candidate`` as NAMES[prior] if its validation score beats the committed card's."""
+    from ship_weights import to_fp16  # noqa: E402 - the one fp16 conversion
+
+    from monoprior.evaluation.weights_registry import file_sha256
+    from monoprior.io.atomic import write_json_atomic
+
+    name = NAMES[prior]
+    card = read_card(name)
+    new = score(results)
+    old = card.get("best_score")
+    committed = WEIGHTS_DIR / f"{name}.safetensors"
+    if old is None and committed.is_file():  # a file shipped before cards kept scores: measure it the same way
+        prev = evaluate(committed, prior, split, ds.data_root(split), RUNS / f"committed_{name}.eval.json")
+        old = score(prev)
+        card.setdefault("validation", []).append({"date": now_iso(), "note": "the file shipped before this campaign",
+                                                  "score": old, "exported": True, "cumulative_steps": None})
+    history = list(card.get("validation", []))
+    cum = sum(int(st.get("steps", 0)) for st in stages)
+    entry = {"date": now_iso(), "cumulative_steps": cum, "row": row, "score": new,
+             "metrics": {s: {k: results[s]["prediction"].get(k) for k in ("abs_rel", "abs_diff", "delta_125")}
+                         for s in results if results[s].get("prediction")}}
+    better = new is not None and (old is None or new < old)
+    entry["exported"] = bool(better or force)
+    history.append(entry)
+    if not (better or force):
+        log(f"{name}: candidate {rel(candidate)} scores {new:.4f}, not better than the shipped {old:.4f}: kept the shipped file")
+        card["validation"] = history
+        write_card(name, card)
+        return False
+    dst = WEIGHTS_DIR / f"{name}.safetensors"
+    to_fp16(candidate, dst, {"shipped_name": name, "prior": prior, "cumulative_steps": cum})
+    card.update({"name": name, "row": row, "prior": prior, "cumulative_steps": cum, "stages": stages,
+                 "best_score": new, "score_sets": list(SCORE_SETS), "validation": history,
+                 "data": split.get("train", []), "sha256": file_sha256(dst), "exported": now_iso(),
+                 "metrics": results})
+    write_card(name, card)
+    reg_path = WEIGHTS_DIR / "registry.json"
+    reg = json.loads(reg_path.read_text()) if reg_path.is_file() else {}
+    reg[name] = {"file": dst.name, "sha256": file_sha256(dst), "kind": "mpf", "prior": prior,
+                 "default_for_prior": prior, "card": f"{name}.md",
+                 "description": f"MPF lite {row} for the {'FastDepth' if prior == 'fastdepth' else 'learned'} prior"
+                                + (" (supply fast_depth_224.tflite)" if prior == "fastdepth" else
+                                   f" ({PRIOR_NAME}); the self-contained default")}
+    if prior == "learned":
+        reg[name]["prior_weights"] = PRIOR_NAME
+    write_json_atomic(reg_path, reg)
+    import _cards
+
+    _cards.write_model_card(name)
+    log(f"{name}: exported {rel(candidate)} (score {new:.4f}, was {old}); {cum} cumulative steps")
+    return True
+
+
+# ------------------------------------------------------------------------------------------ stages
+def row_jobs(runs: Path) -> list[tuple[Path, Path, list]]:
+    init = runs / "shared" / "weights.safetensors"
+    return [(CONFIGS / f"{r}.yaml", runs / r, [("trainer.init_weights", rel(init))]) for r in ROWS]
+
+
+def row_stages(runs: Path, row: str) -> list[dict]:
+    return [stage_record("shared", runs / "shared"), stage_record(row, runs / row)]
+
+
+def select_row(runs: Path, split: dict, root: Path) -> tuple[str, dict]:
+    evals = {}
+    for r in ROWS:
+        w = runs / r / "weights.safetensors"
+        if w.is_file():
+            evals[r] = evaluate(w, "fastdepth", split, root, runs / r / "eval_fastdepth.json")
+            log(f"row {r}: score {score(evals[r])}")
+    cands = {r: score(e) for r, e in evals.items() if r in PRIOR_ROWS and score(e) is not None}
+    if not cands:
+        raise SystemExit("no trained prior row to select")
+    best = min(cands, key=cands.get)
+    return best, evals
+
+
+def chain_job(prior: str, runs: Path, chunk_steps: int) -> tuple | None:
+    """The next continuation chunk of a shipped model as a training job, or None.
+
+    The chain starts from the committed file (and the cumulative steps its card records) and, within
+    the runs folder, continues from the last chunk's weights whether or not they were exported
+    (``runs/campaign/chain_<prior>.json``); each chunk draws a new sample order (seed = steps so far)."""
+    name = NAMES[prior]
+    chain = read_chain(prior, runs)
+    if chain is None:
+        return None
+    out = runs / f"continue_{prior}_{int(chain['cumulative_steps']):06d}"
+    ov = [("trainer.init_weights", chain["weights"]), ("model.ablation", chain["row"]), ("optim.max_steps", str(chunk_steps)),
+          ("trainer.seed", str(int(chain["cumulative_steps"])))]
+    return (CONFIGS / f"continue_{prior}.yaml", out, ov)
+
+
+def read_chain(prior: str, runs: Path) -> dict | None:
+    chain_path = runs / f"chain_{prior}.json"
+    if chain_path.is_file():
+        return json.loads(chain_path.read_text())
+    name = NAMES[prior]
+    card = read_card(name)
+    if (WEIGHTS_DIR / f"{name}.safetensors").is_file() and card.get("cumulative_steps"):
+        return {"weights": rel(WEIGHTS_DIR / f"{name}.safetensors"), "cumulative_steps": int(card["cumulative_steps"]),
+                "row": card.get("row", "F"), "stages": card.get("stages", [])}
+    return None
+
+
+def stage_record(name: str, out: Path) -> dict:
+    s = summary(out)
+    return {"stage": name, "steps": int(s.get("global_step", 0)), "batch_size": s.get("batch_size"),
+            "image_size": s.get("image_size"), "ablation": s.get("ablation"), "prior": s.get("prior"),
+            "seconds": s.get("seconds"), "train_tuples": s.get("train_tuples"), "config": s.get("config"),
+            "tuples_per_s": s.get("tuples_per_s")}
+
+
+def chain_advance(prior: str, runs: Path, out: Path, start: dict) -> dict:
+    """Record a finished chunk (or the learned stage) as the chain's new head."""
+    from monoprior.io.atomic import write_json_atomic
+
+    rec = stage_record(out.name, out)
+    chain = {"weights": rel(out / "weights.safetensors"), "row": start["row"],
+             "cumulative_steps": int(start["cumulative_steps"]) + rec["steps"], "stages": list(start["stages"]) + [rec]}
+    write_json_atomic(runs / f"chain_{prior}.json", chain)
+    return chain
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--hours", type=float, default=3.0, help="wall-clock budget of this invocation (default 3)")
+    ap.add_argument("--status", action="store_true", help="print where the campaign stands and exit")
+    ap.add_argument("--tables", action="store_true", help="no training: evaluate what is saved, write the docs tables")
+    ap.add_argument("--force-export", action="store_true", help="export the candidates even if not better")
+    ap.add_argument("--chunk-steps", type=int, default=400, help="steps per continuation chunk (default 400)")
+    ap.add_argument("--runs", default=str(RUNS))
+    ap.add_argument("--split", default=str(ds.DEFAULT_SPLIT))
+    ap.add_argument("--train-one", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--set", action="append", default=[], help=argparse.SUPPRESS)
+    ap.add_argument("--max-time-s", type=float, default=0.0, help=argparse.SUPPRESS)
+    ap.add_argument("--stage-budget-s", type=float, default=0.0, help=argparse.SUPPRESS)
+    ap.add_argument("--shared-minutes", type=float, default=SHARED_MINUTES,
+                    help=f"wall-clock budget of the shared low-resolution stage, summed over sessions (default {SHARED_MINUTES:.0f})")
+    args = ap.parse_args(argv)
+    if args.train_one:
+        return train_one(args.train_one, args.out, args.set, args.max_time_s, args.stage_budget_s)
+    runs = Path(args.runs).resolve()
+    split = ds.load_split(args.split)
+    root = ds.data_root(split)
+    if args.status:
+        for d in sorted(runs.glob("*/")):
+            s = summary(d)
+            print(f"{d.name:28s} step {s.get('global_step')}/{s.get('max_steps')} "
+                  f"{'finished' if s.get('finished') else ''} {s.get('seconds', 0) / 60:.0f} min")
+        for name in NAMES.values():
+            c = read_card(name)
+            print(f"{name}: {c.get('cumulative_steps')} cumulative steps, best score {c.get('best_score')}")
+        return 0
+    if not (root / "train_sequences.txt").is_file():
+        ap.error(f"no training data under {root}: run python scripts/build_training_data.py first")
+    os.chdir(ds.REPO)
+    deadline = time.time() + args.hours * 3600
+    if not args.tables:
+        run_parallel([(CONFIGS / "shared.yaml", runs / "shared", [], args.shared_minutes * 60)], deadline, parallel=1)
+        if finished(runs / "shared"):
+            run_parallel(row_jobs(runs), deadline, parallel=2)
+    rows_done = all(finished(runs / r) for r in ROWS)
+    if rows_done and not (runs / "selected.json").is_file():
+        best, evals = select_row(runs, split, root)
+        from monoprior.io.atomic import write_json_atomic
+
+        write_json_atomic(runs / "selected.json", {"row": best, "scores": {r: score(e) for r, e in evals.items()}})
+        export(runs / best / "weights.safetensors", "fastdepth", best, evals[best], row_stages(runs, best), split,
+               args.force_export)
+        from monoprior.io.atomic import write_json_atomic as _w
+
+        _w(runs / "chain_fastdepth.json", {"weights": rel(runs / best / "weights.safetensors"), "row": best,
+                                           "cumulative_steps": sum(r["steps"] for r in row_stages(runs, best)),
+                                           "stages": row_stages(runs, best)})
+    if (runs / "selected.json").is_file() and not args.tables:
+        best = json.loads((runs / "selected.json").read_text())["row"]
+        learned = runs / "learned"
+        # the learned-prior model (from the selected row) beside the FastDepth model's first chunk,
+        # then continuation chunks of both while time remains; each exported when it is better
+        while time.time() < deadline - EVAL_RESERVE_S - 20 * 60:
+            heads: dict[str, tuple] = {}
+            if not finished(learned):
+                start = {"weights": rel(runs / best / "weights.safetensors"), "row": best,
+                         "cumulative_steps": sum(r["steps"] for r in row_stages(runs, best)), "stages": row_stages(runs, best)}
+                heads["learned"] = ((CONFIGS / "learned.yaml", learned, [("trainer.init_weights", start["weights"]),
+                                                                         ("model.ablation", best)]), start)
+            for prior in ("fastdepth", "learned"):
+                if prior not in heads and read_chain(prior, runs) is not None:
+                    heads[prior] = (chain_job(prior, runs, args.chunk_steps), read_chain(prior, runs))
+            if not heads:
+                break
+            run_parallel([job for job, _ in heads.values()], deadline, parallel=2)
+            progressed = False
+            for prior, (job, start) in heads.items():
+                out = job[1]
+                if not finished(out):
+                    continue
+                progressed = True
+                chain = chain_advance(prior, runs, out, start)
+                res = evaluate(out / "weights.safetensors", prior, split, root, out / f"eval_{prior}.json")
+                export(out / "weights.safetensors", prior, chain["row"], res, chain["stages"], split, args.force_export)
+            if not progressed:
+                break
+    log("campaign: done for this invocation (python scripts/campaign.py --status)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
