@@ -1,0 +1,122 @@
+"""The training campaign's bookkeeping (scripts/campaign.py): candidates are exported only when their
+validation score improves, the card keeps the cumulative steps and the history, and a continuation
+chain starts from the committed file's recorded steps. Also: a training run starts from ImageNet
+encoders when asked."""
+
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "scripts"))
+
+TFLITE = REPO / ".." / "shared" / "models" / "tf2_mobilenet_v2_1.0_224_ptq.tflite"
+
+
+def _results(abs_rel: float) -> dict:
+    m = {"abs_rel": abs_rel, "abs_diff": abs_rel, "delta_125": 50.0, "sq_rel": 0.1, "delta_105": 10.0}
+    return {s: {"prediction": dict(m), "prior": dict(m, abs_rel=0.5), "frames": 3} for s in ("tum_val", "icl_val")}
+
+
+@pytest.fixture
+def campaign(tmp_path, monkeypatch):
+    import _cards
+    import campaign as c
+
+    monkeypatch.setattr(c, "WEIGHTS_DIR", tmp_path / "weights")
+    monkeypatch.setattr(_cards, "WEIGHTS_DIR", tmp_path / "weights")
+    monkeypatch.setattr(c, "RUNS", tmp_path / "runs")
+    (tmp_path / "weights").mkdir()
+    return c
+
+
+def _weights(tmp_path, name: str, fill: float) -> Path:
+    from monoprior.model import MPFModel, ModelConfig, save_weights
+
+    cfg = ModelConfig(name="tiny", image_width=64, image_height=64, num_sources=2, num_depth_planes=4,
+                      image_encoder="resnet18", matching_stem_channels=8, matching_mlp_hidden=(4,),
+                      cv_encoder_channels=(4, 4, 4, 4), decoder_channels=(4, 4, 4, 4), confidencer_channels=4)
+    m = MPFModel(cfg)
+    with torch.no_grad():
+        m.depth_decoder.heads[0].bias.fill_(fill)  # distinct files
+    p = tmp_path / f"{name}.safetensors"
+    save_weights(m, p)
+    return p
+
+
+def test_score_is_the_mean_abs_rel_over_the_sources_present():
+    import campaign as c
+
+    r = _results(0.2)
+    r["icl_val"]["prediction"]["abs_rel"] = 0.4
+    assert c.score(r) == pytest.approx(0.3)
+    assert c.score({}) is None
+
+
+def test_export_only_when_validation_improves(campaign, tmp_path):
+    c = campaign
+    split = {"train": ["a", "b"]}
+    stages = [{"stage": "shared", "steps": 100}, {"stage": "F", "steps": 50}]
+    a = _weights(tmp_path, "a", 0.1)
+    assert c.export(a, "fastdepth", "F", _results(0.30), stages, split)
+    dst = c.WEIGHTS_DIR / "mpf-lite-fastdepth.safetensors"
+    card = json.loads((c.WEIGHTS_DIR / "mpf-lite-fastdepth.card.json").read_text())
+    assert card["cumulative_steps"] == 150 and card["best_score"] == pytest.approx(0.30)
+    assert (c.WEIGHTS_DIR / "mpf-lite-fastdepth.md").is_file()
+    first = dst.read_bytes()
+    # a worse candidate is recorded in the history but not shipped
+    b = _weights(tmp_path, "b", 0.2)
+    assert not c.export(b, "fastdepth", "F", _results(0.35), stages + [{"stage": "c1", "steps": 40}], split)
+    assert dst.read_bytes() == first
+    card = json.loads((c.WEIGHTS_DIR / "mpf-lite-fastdepth.card.json").read_text())
+    assert card["cumulative_steps"] == 150 and [h["exported"] for h in card["validation"]] == [True, False]
+    # a better one is
+    assert c.export(b, "fastdepth", "F", _results(0.25), stages + [{"stage": "c1", "steps": 40}], split)
+    card = json.loads((c.WEIGHTS_DIR / "mpf-lite-fastdepth.card.json").read_text())
+    assert card["cumulative_steps"] == 190 and card["best_score"] == pytest.approx(0.25)
+    assert dst.read_bytes() != first
+    from safetensors import safe_open
+
+    with safe_open(str(dst), framework="pt") as f:
+        assert all(f.get_tensor(k).dtype == torch.float16 for k in f.keys() if f.get_tensor(k).is_floating_point())
+    reg = json.loads((c.WEIGHTS_DIR / "registry.json").read_text())
+    assert reg["mpf-lite-fastdepth"]["sha256"] == card["sha256"]
+
+
+def test_a_chain_continues_from_the_committed_card(campaign, tmp_path):
+    c = campaign
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    assert c.read_chain("fastdepth", runs) is None
+    a = _weights(tmp_path, "a", 0.1)
+    c.export(a, "fastdepth", "FMV", _results(0.3), [{"stage": "shared", "steps": 1200}], {"train": []})
+    chain = c.read_chain("fastdepth", runs)
+    assert chain["cumulative_steps"] == 1200 and chain["row"] == "FMV"
+    job = c.chain_job("fastdepth", runs, 400)
+    cfg, out, ov = job
+    assert out.name == "continue_fastdepth_001200"
+    assert dict(ov)["trainer.seed"] == "1200" and dict(ov)["model.ablation"] == "FMV"
+
+
+@pytest.mark.skipif(not TFLITE.is_file(), reason="needs ../shared/models/tf2_mobilenet_v2_1.0_224_ptq.tflite")
+def test_a_run_starts_from_imagenet_encoders_when_asked():
+    from monoprior.model import get_config
+    from monoprior.model.encoders import MobileNetV2Encoder, load_mobilenet_v2_tflite
+    from monoprior.training.config import TrainConfig
+    from monoprior.training.run import build_initial_model
+
+    cfg = TrainConfig(model=replace(get_config("lite"), image_width=64, image_height=64))
+    cfg.trainer.encoder_weights = str(TFLITE)
+    m = build_initial_model(cfg, quiet=True)
+    ref = load_mobilenet_v2_tflite(MobileNetV2Encoder(fold_bn=True, tf_padding=True), TFLITE)
+    assert torch.equal(m.encoder.features[5].conv[0][0].weight, ref.features[5].conv[0][0].weight)
+    assert torch.equal(m.matching_encoder.mobilenet.features[2].conv[0][0].weight, ref.features[2].conv[0][0].weight)
+    cfg.trainer.encoder_weights = ""
+    scratch = build_initial_model(cfg, quiet=True)
+    assert not torch.equal(scratch.encoder.features[5].conv[0][0].weight, ref.features[5].conv[0][0].weight)
