@@ -1,6 +1,7 @@
 import math
 
 import numpy as np
+import pytest
 import torch
 
 from monoprior import geometry as g
@@ -96,3 +97,33 @@ def test_plane_sweep_aligns_true_depth():
     err = ((warped - ref_feat[:, :, None]) ** 2).sum(1)[..., 4:-4]  # (1, D, h, w-8)
     best = err.mean((-1, -2)).argmin(1)
     assert best.item() == 4
+
+
+def test_quaternion_convention_scalar_last():
+    """(x, y, z, w) quaternions: 90 degrees about z maps x to y; scale-invariant; bad ones raise."""
+    s = math.sqrt(0.5)
+    Rz = g.quaternion_to_matrix_np(0.0, 0.0, s, s)
+    np.testing.assert_allclose(Rz, [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
+    np.testing.assert_allclose(g.quaternion_to_matrix_np(0.0, 0.0, 3 * s, 3 * s), Rz, atol=1e-12)
+    np.testing.assert_allclose(g.quaternion_to_matrix_np(0.0, 0.0, 0.0, 1.0), np.eye(3), atol=1e-15)
+    T = g.pose_from_tq_np((1.0, 2.0, 3.0), (1.0, 0.0, 0.0, 0.0))  # 180 degrees about x
+    np.testing.assert_allclose(T, np.diag([1.0, -1.0, -1.0, 1.0]) + np.pad(np.array([[1.0], [2], [3]]), ((0, 1), (3, 0))), atol=1e-12)
+    for bad in ((0.0, 0.0, 0.0, 0.0), (float("nan"), 0.0, 0.0, 1.0)):
+        with pytest.raises(ValueError):
+            g.quaternion_to_matrix_np(*bad)
+
+
+def test_sobel_and_unit_vectors():
+    """Sobel derivatives of a linear ramp are its slope per pixel (kernels / 8) away from the border;
+    unit_vectors gives unit length and keeps zero vectors at zero with a finite gradient."""
+    v, u = torch.meshgrid(torch.arange(9.0), torch.arange(11.0), indexing="ij")
+    d = (2.0 + 0.3 * u - 0.1 * v)[None, None]
+    gu, gv = g.sobel_gradients(d)
+    assert torch.allclose(gu[..., 1:-1, 1:-1], torch.full_like(gu[..., 1:-1, 1:-1], 0.3), atol=1e-6)
+    assert torch.allclose(gv[..., 1:-1, 1:-1], torch.full_like(gv[..., 1:-1, 1:-1], -0.1), atol=1e-6)
+    x = torch.tensor([[3.0, 0.0], [4.0, 0.0], [0.0, 0.0]])[None, :, :, None].requires_grad_(True)  # (1, 3, 2, 1)
+    n = g.unit_vectors(x)
+    assert torch.allclose(n[0, :, 0, 0], torch.tensor([0.6, 0.8, 0.0]))
+    assert torch.equal(n[0, :, 1, 0], torch.zeros(3))
+    n.sum().backward()
+    assert torch.isfinite(x.grad).all()

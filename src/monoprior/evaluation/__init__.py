@@ -11,7 +11,6 @@ from .depth import (
     DepthMetricsAccumulator,
     MetricsAccumulator,
     depth_metrics,
-    upsample_nearest,
 )
 from .mesh import (
     MESH_METRIC_KEYS,

@@ -25,6 +25,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..geometry import resize_nearest
+
 CV_METRIC_KEYS = ("rank_percentile", "depth_margin", "depth_margin_soft", "quadfit_mae")
 
 
@@ -53,13 +55,13 @@ def _planes_bdhw(planes, b: int, d: int, h: int, w: int, device) -> torch.Tensor
 
 
 def downsample_gt(gt_b1hw: torch.Tensor, size_hw: tuple[int, int], mode: str = "nearest") -> torch.Tensor:
-    """GT at ``size_hw``: ``nearest`` (F.interpolate), or ``min`` / ``median`` of the valid pixels of
+    """GT at ``size_hw``: ``nearest`` (:func:`monoprior.geometry.resize_nearest`), or ``min`` / ``median`` of the valid pixels of
     each cell (integer factors only). Invalid stays NaN."""
     h, w = gt_b1hw.shape[-2:]
     if (h, w) == tuple(size_hw):
         return gt_b1hw
     if mode == "nearest":
-        return F.interpolate(gt_b1hw, size=tuple(size_hw), mode="nearest")
+        return resize_nearest(gt_b1hw, size_hw)
     if h % size_hw[0] or w % size_hw[1]:
         raise ValueError(f"{mode} downsampling needs integer factors, {h}x{w} -> {size_hw[0]}x{size_hw[1]}")
     fy, fx = h // size_hw[0], w // size_hw[1]

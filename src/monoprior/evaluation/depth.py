@@ -1,7 +1,7 @@
 """Depth metrics, SimpleRecon's test protocol (method.md §6, Part B 1.7).
 
-* The prediction is upsampled to the GT resolution with **nearest** (``F.interpolate(mode="nearest")``,
-  as SimpleRecon's ``test.py``); it is neither clipped nor median-scaled.
+* The prediction is upsampled to the GT resolution with **nearest** (:func:`monoprior.geometry.resize_nearest`,
+  i.e. ``F.interpolate(mode="nearest")`` as SimpleRecon's ``test.py``); it is neither clipped nor median-scaled.
 * Valid GT: finite and ``min_depth < d < max_depth`` (0.5 m and 10 m: SimpleRecon's ``> 0.5`` mask
   on a loader that NaNs out depths of 10 m and more).
 * Per-frame metrics: AbsDiff, AbsRel, SqRel, RMSE, logRMSE, and the percentage of pixels with
@@ -16,7 +16,8 @@ from collections import defaultdict
 
 import numpy as np
 import torch
-import torch.nn.functional as F
+
+from ..geometry import resize_nearest
 
 DEPTH_METRIC_KEYS = (
     "abs_diff",
@@ -49,19 +50,12 @@ def _to_hw(x, name: str) -> torch.Tensor:
     return t
 
 
-def upsample_nearest(pred_hw: torch.Tensor, size_hw: tuple[int, int]) -> torch.Tensor:
-    """Nearest resize exactly as ``F.interpolate(mode="nearest")`` (source index floor(i * in / out))."""
-    if tuple(pred_hw.shape) == tuple(size_hw):
-        return pred_hw
-    return F.interpolate(pred_hw[None, None], size=tuple(size_hw), mode="nearest")[0, 0]
-
-
 def depth_metrics(pred_hw, gt_hw, min_depth: float = 0.5, max_depth: float = 10.0) -> dict:
     """Metrics of one frame. ``pred_hw`` at any resolution (nearest-resized to ``gt_hw``'s); GT
     invalid as NaN/0. Returns the metrics (deltas in %) and ``n_valid``; with no valid pixel every
     metric is NaN and ``n_valid`` is 0."""
     gt = _to_hw(gt_hw, "gt")
-    pred = upsample_nearest(_to_hw(pred_hw, "pred"), tuple(gt.shape))
+    pred = resize_nearest(_to_hw(pred_hw, "pred"), tuple(gt.shape))
     valid = torch.isfinite(gt) & (gt > min_depth) & (gt < max_depth)
     n = int(valid.sum())
     out: dict = {"n_valid": n}

@@ -15,7 +15,9 @@ from .camera import (
     sample_at_pixels,
     scale_intrinsics,
     transform_points,
+    unit_vectors,
 )
+from .resize import resize_nearest
 from .normals import face_camera, normals_from_depth, normals_from_points, sobel_gradients, valid_sobel_mask
 from .planes import depth_to_plane_index, log_depth_planes
 from .poses import (

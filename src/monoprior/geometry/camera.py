@@ -83,6 +83,13 @@ def flip_intrinsics_horizontal(K: torch.Tensor, width: int) -> torch.Tensor:
     return K2
 
 
+def unit_vectors(v: torch.Tensor, dim: int = 1, eps: float = 1e-12) -> torch.Tensor:
+    """``v / |v|`` along ``dim`` (zero vectors stay zero; ``eps`` inside the square root keeps the
+    gradient finite there). Written out because ``F.normalize`` over a non-last size-3 dimension is
+    about 60x slower on the CPU (pitfalls.md)."""
+    return v / torch.sqrt((v * v).sum(dim, keepdim=True) + eps)
+
+
 def pixel_grid(height: int, width: int, device=None, dtype=torch.float32) -> torch.Tensor:
     """Homogeneous pixel-centre coordinates, shape (3, H*W): rows u, v, 1 (row-major order)."""
     v, u = torch.meshgrid(
@@ -108,9 +115,7 @@ def camera_rays(height: int, width: int, invK_b44: torch.Tensor, normalise: bool
     """Viewing rays (B, 3, H, W) through each pixel centre; unit length when ``normalise``."""
     pix_3n = pixel_grid(height, width, invK_b44.device, invK_b44.dtype)
     rays = (invK_b44[:, :3, :3] @ pix_3n.unsqueeze(0)).reshape(-1, 3, height, width)
-    if normalise:
-        rays = rays / torch.sqrt((rays * rays).sum(1, keepdim=True))
-    return rays
+    return unit_vectors(rays) if normalise else rays
 
 
 def project(points_b3n: torch.Tensor, K_b44: torch.Tensor, eps: float = 1e-8):

@@ -9,27 +9,19 @@ negated at that boundary (:func:`face_camera`).
 
 from __future__ import annotations
 
+import kornia
 import torch
 import torch.nn.functional as F
 
-from .camera import backproject, camera_rays
+from .camera import backproject, camera_rays, unit_vectors
 
 
 def sobel_gradients(depth_b1hw: torch.Tensor):
     """Sobel derivatives ``(G_u, G_v)`` of a depth map in per-pixel units (kernels / 8, replicate
-    padding), method.md Eq. 8."""
-    kx = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]], dtype=depth_b1hw.dtype,
-                      device=depth_b1hw.device) / 8.0
-    ky = kx.t().contiguous()
-    k = torch.stack([kx, ky]).unsqueeze(1)  # (2, 1, 3, 3)
-    padded = F.pad(depth_b1hw, (1, 1, 1, 1), mode="replicate")
-    g = F.conv2d(padded, k)
-    return g[:, 0:1], g[:, 1:2]
-
-
-def _unit(v_b3hw: torch.Tensor, eps: float = 1e-12) -> torch.Tensor:
-    # Written out: F.normalize over a non-last dim of size 3 is very slow on the CPU (pitfalls.md).
-    return v_b3hw / torch.sqrt((v_b3hw * v_b3hw).sum(1, keepdim=True) + eps)
+    padding), method.md Eq. 8: ``kornia.filters.spatial_gradient`` (normalised Sobel). Works per
+    channel, so (B, C, H, W) gives (B, C, H, W) each."""
+    g = kornia.filters.spatial_gradient(depth_b1hw, mode="sobel", order=1, normalized=True)  # (B, C, 2, H, W)
+    return g[:, :, 0], g[:, :, 1]
 
 
 def normals_from_depth(depth_b1hw: torch.Tensor, K_b44: torch.Tensor, exact: bool = False) -> torch.Tensor:
@@ -53,17 +45,16 @@ def normals_from_depth(depth_b1hw: torch.Tensor, K_b44: torch.Tensor, exact: boo
     else:
         d = depth_b1hw.clamp(min=1e-6)
         n = torch.cat([-fx * gu / d, -fy * gv / d, torch.ones_like(d)], 1)
-    return -_unit(n)
+    return -unit_vectors(n)
 
 
 def normals_from_points(depth_b1hw: torch.Tensor, invK_b44: torch.Tensor) -> torch.Tensor:
     """Normals from the cross product of Sobel gradients of back-projected points (SimpleRecon's
     ``NormalGenerator`` without its blur), facing the camera."""
     pts = backproject(depth_b1hw, invK_b44)
-    gu = torch.cat([sobel_gradients(pts[:, i:i + 1])[0] for i in range(3)], 1)
-    gv = torch.cat([sobel_gradients(pts[:, i:i + 1])[1] for i in range(3)], 1)
+    gu, gv = sobel_gradients(pts)
     n = torch.cross(gu, gv, dim=1)
-    return face_camera(_unit(n), invK_b44)
+    return face_camera(unit_vectors(n), invK_b44)
 
 
 def face_camera(normals_b3hw: torch.Tensor, invK_b44: torch.Tensor) -> torch.Tensor:

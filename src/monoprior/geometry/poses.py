@@ -74,19 +74,15 @@ def rigidity_error(T_44: np.ndarray, tol: float = 1e-3) -> str | None:
 
 
 def quaternion_to_matrix_np(qx: float, qy: float, qz: float, qw: float) -> np.ndarray:
-    """Rotation matrix of a (x, y, z, w) quaternion; the quaternion is normalised first."""
-    q = np.array([qw, qx, qy, qz], dtype=np.float64)
+    """Rotation matrix of a (x, y, z, w) quaternion (scipy's ``Rotation.from_quat``, scalar last),
+    normalised first; ValueError for a zero or non-finite one."""
+    from scipy.spatial.transform import Rotation  # lazy: scipy.spatial costs about 1 s to import
+
+    q = np.array([qx, qy, qz, qw], dtype=np.float64)
     n = np.linalg.norm(q)
     if not np.isfinite(n) or n < 1e-12:
         raise ValueError("quaternion has zero or non-finite norm")
-    w, x, y, z = q / n
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    return Rotation.from_quat(q / n).as_matrix()
 
 
 def pose_from_tq_np(t_xyz, q_xyzw) -> np.ndarray:

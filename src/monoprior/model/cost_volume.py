@@ -18,14 +18,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from monoprior.geometry import pixels_to_grid_sample, pose_distance, project_plane_points
+from monoprior.geometry import camera_rays, pixels_to_grid_sample, pose_distance, project_plane_points, unit_vectors
 
 from .layers import ChannelMLP, channel_matmul, channel_matmul_add_
-
-
-def _unit(v: torch.Tensor, dim: int, eps: float = 1e-8) -> torch.Tensor:
-    # written out on purpose: F.normalize over a non-last size-3 dim is ~60x slower on CPU (pitfalls.md)
-    return v / torch.sqrt((v * v).sum(dim, keepdim=True) + eps)
 
 
 class CostVolumeGeometry:
@@ -37,16 +32,10 @@ class CostVolumeGeometry:
         self.src_T_ref = src_T_ref_bs44.float()
         self.invK_ref = invK_ref_b44.float()
         self.src_K = src_K_bs44.float()
-        # ref pixel rays K^-1 [u, v, 1] (z = 1), (B, 3, H, W), and their unit version
-        v, u = torch.meshgrid(
-            torch.arange(height, device=invK_ref_b44.device, dtype=torch.float32),
-            torch.arange(width, device=invK_ref_b44.device, dtype=torch.float32),
-            indexing="ij",
-        )
-        pix = torch.stack([u, v, torch.ones_like(u)], 0).reshape(3, -1)
-        self.rays_b3hw = (self.invK_ref[:, :3, :3] @ pix).reshape(b, 3, height, width)
+        # ref pixel rays K^-1 [u, v, 1] (z = 1; the project's pixel grid), (B, 3, H, W), and their unit version
+        self.rays_b3hw = camera_rays(height, width, self.invK_ref, normalise=False)
         self.ray_norm2_b1hw = (self.rays_b3hw * self.rays_b3hw).sum(1, keepdim=True)
-        self.unit_rays_b3hw = self.rays_b3hw / torch.sqrt(self.ray_norm2_b1hw)
+        self.unit_rays_b3hw = unit_vectors(self.rays_b3hw)
         # source camera centres in the reference frame: ref_T_src translation = -R^T t
         R = self.src_T_ref[..., :3, :3]
         t = self.src_T_ref[..., :3, 3:4]

@@ -21,19 +21,16 @@ from __future__ import annotations
 
 import warnings
 
+import kornia
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..geometry import normals_from_depth, resize_intrinsics
+from ..geometry import normals_from_depth, resize_intrinsics, unit_vectors
 from ..io.errors import InputError
 from ..io.tflite import read_tflite
 from .base import MonoPrior, PriorOutput, file_digest, require_weights
 from .tflite_graph import TFLiteQuantizedGraph
-
-
-def _unit(v_b3hw: torch.Tensor) -> torch.Tensor:
-    return v_b3hw / torch.sqrt((v_b3hw * v_b3hw).sum(1, keepdim=True)).clamp(min=1e-12)
 
 
 def squash_to_uint8(image_b3hw: torch.Tensor, size_hw: tuple[int, int]) -> torch.Tensor:
@@ -44,15 +41,10 @@ def squash_to_uint8(image_b3hw: torch.Tensor, size_hw: tuple[int, int]) -> torch
 
 
 def gaussian_blur(depth_b1hw: torch.Tensor, sigma: float) -> torch.Tensor:
-    """Separable Gaussian blur with replicate padding (radius 3 sigma)."""
-    r = max(1, int(round(3 * sigma)))
-    t = torch.arange(-r, r + 1, device=depth_b1hw.device, dtype=depth_b1hw.dtype)
-    k = torch.exp(-0.5 * (t / sigma) ** 2)
-    k = k / k.sum()
-    x = F.pad(depth_b1hw, (r, r, 0, 0), mode="replicate")
-    x = F.conv2d(x, k.view(1, 1, 1, -1))
-    x = F.pad(x, (0, 0, r, r), mode="replicate")
-    return F.conv2d(x, k.view(1, 1, -1, 1))
+    """Gaussian blur of radius ``round(3 sigma)`` (at least 1) with replicate padding
+    (``kornia.filters.gaussian_blur2d``, separable)."""
+    k = 2 * max(1, int(round(3 * sigma))) + 1
+    return kornia.filters.gaussian_blur2d(depth_b1hw, (k, k), (float(sigma), float(sigma)), border_type="replicate")
 
 
 def depth_to_prior_output(depth_small_b1hw: torch.Tensor, K_b44: torch.Tensor, out_hw: tuple[int, int],
@@ -71,7 +63,7 @@ def depth_to_prior_output(depth_small_b1hw: torch.Tensor, K_b44: torch.Tensor, o
     d_n = gaussian_blur(depth_small_b1hw, normal_sigma) if normal_sigma > 0 else depth_small_b1hw
     n_small = normals_from_depth(d_n, K_small, exact=True)
     n_small = n_small * valid
-    n = _unit(F.interpolate(n_small, size=(H, W), mode="bilinear", align_corners=False))
+    n = unit_vectors(F.interpolate(n_small, size=(H, W), mode="bilinear", align_corners=False))
     n = n * (depth > 0)
     conf = torch.zeros(b, 2, H, W, device=depth.device, dtype=depth.dtype)
     return PriorOutput(depth, n, conf)

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from ..geometry import face_camera, invert_intrinsics
+from ..geometry import face_camera, invert_intrinsics, resize_nearest, unit_vectors
 from ..io.atomic import atomic_path
 from ..io.errors import InputError
 from .base import MonoPrior, PriorOutput, check_inputs, require_weights
@@ -78,15 +78,15 @@ class PrecomputedPrior(MonoPrior):
         d = torch.from_numpy(np.nan_to_num(d, nan=0.0))[None, None]
         npath, cpath = self.root / f"{frame_id}_normals.npy", self.root / f"{frame_id}_confidence.npy"
         if npath.is_file():
-            depth = F.interpolate(d, size=out_hw, mode="nearest")
+            depth = resize_nearest(d, out_hw)
             n = torch.from_numpy(_load_map(npath, 3))[None]
             n = F.interpolate(n, size=out_hw, mode="bilinear", align_corners=False)
-            n = n / torch.sqrt((n * n).sum(1, keepdim=True)).clamp(min=1e-12)
+            n = unit_vectors(n)
             n = face_camera(n, invert_intrinsics(K_144)) * (depth > 0)
             out = PriorOutput(depth, n, torch.zeros(1, 2, *out_hw))
         else:
             out = depth_to_prior_output(d, K_144, out_hw, self.normal_sigma)
-            out.depth_b1hw = F.interpolate(d, size=out_hw, mode="nearest")
+            out.depth_b1hw = resize_nearest(d, out_hw)
             out.normals_b3hw = out.normals_b3hw * (out.depth_b1hw > 0)
         if cpath.is_file():
             c = torch.from_numpy(_load_map(cpath, 2))[None]
