@@ -19,22 +19,41 @@ from monoprior.evaluation import (
     downsample_gt,
     mesh_metrics,
     multiscale_cost_volume_metrics,
-    upsample_nearest,
 )
 from monoprior.evaluation.tables import PUBLISHED_DEPTH, depth_table, mesh_table, results_markdown, write_results
-from monoprior.geometry import log_depth_planes
+from monoprior.geometry import log_depth_planes, resize_nearest
 
 # ----------------------------------------------------------------------------------------- depth
 
 
 def test_nearest_upsampling_indices():
     pred = torch.tensor([[1.0, 2.0], [3.0, 4.0]])
-    up = upsample_nearest(pred.double(), (4, 4))
+    up = resize_nearest(pred.double(), (4, 4))
     expected = torch.tensor([[1, 1, 2, 2], [1, 1, 2, 2], [3, 3, 4, 4], [3, 3, 4, 4]], dtype=torch.float64)
     assert torch.equal(up, expected)
     # non-integer ratio: source index floor(i * 3 / 4) = 0, 0, 1, 2
-    row = upsample_nearest(torch.tensor([[10.0, 20.0, 30.0]]).double(), (1, 4))
+    row = resize_nearest(torch.tensor([[10.0, 20.0, 30.0]]).double(), (1, 4))
     assert row.tolist() == [[10.0, 10.0, 20.0, 30.0]]
+    # 2x downsampling keeps the top-left pixel of each cell (not centre-aligned "nearest-exact")
+    grid = np.arange(16, dtype=np.uint16).reshape(4, 4)
+    assert resize_nearest(grid, (2, 2)).tolist() == [[0, 2], [8, 10]]
+
+
+def test_resize_nearest_numpy_and_torch_agree_and_keep_type():
+    rng = np.random.default_rng(0)
+    a = rng.random((2, 1, 7, 9)).astype(np.float32)
+    a[0, 0, 3, 4] = np.nan
+    for hw in ((14, 18), (3, 4), (7, 20), (5, 9)):
+        n = resize_nearest(a, hw)
+        t = resize_nearest(torch.from_numpy(a), hw)
+        assert isinstance(n, np.ndarray) and n.dtype == np.float32 and n.shape == (2, 1) + hw
+        assert isinstance(t, torch.Tensor) and t.dtype == torch.float32
+        np.testing.assert_array_equal(n, t.numpy())  # NaN in the same places, values copied
+        assert set(np.unique(n[np.isfinite(n)])) <= set(np.unique(a[np.isfinite(a)]))
+    mm = (rng.random((5, 6)) * 60000).astype(np.uint16)  # depth PNG values survive exactly
+    up = resize_nearest(mm, (10, 12))
+    assert up.dtype == np.uint16 and np.array_equal(up[::2, ::2], mm)
+    assert resize_nearest(mm, (5, 6)) is mm
 
 
 def test_depth_metrics_hand_computed_with_masking_and_upsampling():
@@ -95,6 +114,44 @@ def test_accumulator_frame_and_scene_averages():
     generic.add({"x": 1.0}, "s")
     generic.add({"x": 3.0}, "s")
     assert generic.frame_average() == {"x": 2.0}
+
+
+def test_training_metrics_are_the_protocol_and_skip_frames_without_gt():
+    """Validation metrics in training are depth_metrics' (its mask: 0.5 < GT < 10 m, its keys), and a
+    frame without valid GT is skipped and counted instead of turning the batch mean into NaN."""
+    from monoprior.evaluation import DEPTH_METRIC_KEYS
+    from monoprior.training.metrics import batch_depth_metrics
+
+    g = torch.Generator().manual_seed(0)
+    gt = 1.0 + 3.0 * torch.rand(3, 1, 8, 8, generator=g)
+    gt[0, 0, :2] = 0.3  # below the protocol's 0.5 m: not counted
+    gt[0, 0, 2, :4] = 12.0  # beyond 10 m: not counted
+    gt[1] = 0.0  # no valid GT at all
+    gt[2, 0, 0, 0] = float("nan")
+    pred = 1.0 + 3.0 * torch.rand(3, 1, 4, 4, generator=g)  # half resolution: nearest-upsampled
+    m = batch_depth_metrics(pred, gt)
+    assert m.num_frames == 2 and m.num_skipped == 1
+    assert set(m.metrics) == set(DEPTH_METRIC_KEYS)
+    assert all(math.isfinite(v) for v in m.metrics.values())
+    per = [depth_metrics(pred[i, 0], gt[i, 0]) for i in (0, 2)]
+    for k in DEPTH_METRIC_KEYS:
+        assert m.metrics[k] == pytest.approx((per[0][k] + per[1][k]) / 2, rel=1e-12), k
+    # a batch with no valid GT: no metrics, all frames counted
+    none = batch_depth_metrics(pred[1:2], gt[1:2])
+    assert none.metrics == {} and none.num_frames == 0 and none.num_skipped == 1
+
+
+def test_training_metrics_do_not_hide_errors(monkeypatch):
+    """No silent fallback to another implementation when the protocol's function fails."""
+    import monoprior.evaluation.depth as depth_mod
+    from monoprior.training.metrics import batch_depth_metrics
+
+    def broken(*a, **k):
+        raise RuntimeError("protocol failed")
+
+    monkeypatch.setattr(depth_mod, "depth_metrics", broken)
+    with pytest.raises(RuntimeError, match="protocol failed"):
+        batch_depth_metrics(torch.ones(1, 1, 4, 4), torch.ones(1, 1, 4, 4))
 
 
 # ----------------------------------------------------------------------------------- cost volume

@@ -22,7 +22,7 @@ import lightning as L
 import torch
 
 from .config import TrainConfig, train_config_to_dict
-from .metrics import batch_depth_metrics
+from .metrics import DEPTH_METRIC_KEYS, batch_depth_metrics
 
 
 class StepDecay:
@@ -143,9 +143,12 @@ class MPFTrainingModule(L.LightningModule):
         for k, v in losses.items():
             if k != "loss" and torch.is_tensor(v) and v.numel() == 1:
                 self.log(f"val/{k}", v.detach().float(), batch_size=bs, sync_dist=True)
-        pred = outputs["depth_pred_s0_b1hw"].detach().float()
-        for k, v in batch_depth_metrics(pred, batch["depth_b1hw"]).items():
-            self.log(f"val/{k}", v, batch_size=bs, sync_dist=True)
+        # the protocol's metrics over the frames with valid GT: weighted by that count (0 for a batch
+        # without any, so every rank logs the same keys), the frames without valid GT summed
+        m = batch_depth_metrics(outputs["depth_pred_s0_b1hw"].detach().float(), batch["depth_b1hw"])
+        for k in DEPTH_METRIC_KEYS:
+            self.log(f"val/{k}", float(m.metrics.get(k, 0.0)), batch_size=m.num_frames, sync_dist=True)
+        self.log("val/frames_without_gt", float(m.num_skipped), reduce_fx="sum", sync_dist=True)
 
     # ---------------------------------------------------------------- state for exact resume
     def on_save_checkpoint(self, checkpoint):
