@@ -197,7 +197,7 @@ to the GT, 0.5 m < GT < 10 m, no scaling, frame average). `icl_val`: the last qu
 
 ## Limits
 
-Trained for about a thousand steps at batch 2 on a 2-core CPU, on three small sources (one real-looking
+Trained for {total_steps} optimiser steps at batch 2 on a 2-core CPU, on three small sources (one real-looking
 room, procedural rooms, one scanned office). The paper's recipe is 110k steps at batch 16 on ScanNetV2.
 Expect much larger errors on real video than above, and rely on the prior ({prior_short}) for scale.
 This file is for the demo and for trying the tool; train your own (`monoprior train`,
@@ -303,12 +303,13 @@ def export(args) -> int:
                        f"python scripts/ship_weights.py finetune --prior learned --row {args.row} && "
                        f"python scripts/ship_weights.py export --fastdepth-source ablation --row {args.row}"),
             row=row, row_desc=ROW_DESC[args.row], row_why=ROW_WHY[args.row],
-            metrics=metrics_table(res), prior_short="FastDepth" if prior == "fastdepth" else "the learned prior")
+            metrics=metrics_table(res), prior_short="FastDepth" if prior == "fastdepth" else "the learned prior",
+            total_steps=total_steps)
         write_text_atomic(WEIGHTS_DIR / f"{name}.md", card)
         write_json_atomic(RUNS / "ship" / f"{name}.eval.json", res)
         registry[name] = {
             "file": dst.name, "sha256": sha256(dst), "kind": "mpf", "prior": prior,
-            "default_for_prior": prior, "card": f"{name}.md",
+            "default_for_prior": prior, "card": f"{name}.md", "training_steps": total_steps,
             "description": (f"MPF lite {row} for the FastDepth prior (supply fast_depth_224.tflite)" if prior == "fastdepth"
                             else f"MPF lite {row} for the learned prior ({PRIOR_NAME}); the self-contained default"),
         }
@@ -328,8 +329,27 @@ def export(args) -> int:
     old = json.loads(reg_path.read_text()) if reg_path.is_file() else {}
     old.update(registry)
     write_json_atomic(reg_path, old)
+    if NAMES["learned"] in registry:  # the demo's default changed: measure the demo with it
+        print("running monoprior demo with the new default ...", file=sys.stderr)
+        old[NAMES["learned"]]["demo_metrics"] = demo_metrics()
+        write_json_atomic(reg_path, old)
     print(f"registry: {reg_path}: {', '.join(old)}")
     return 0
+
+
+def demo_metrics() -> dict:
+    """``monoprior demo``'s depth metrics (whole built-in sample, shipped default, 1 thread), recorded in
+    registry.json: the README quotes them and tests/test_demo.py checks a fresh demo against them."""
+    import tempfile
+
+    from monoprior.cli.cmd_demo import run_demo
+
+    with tempfile.TemporaryDirectory() as d:
+        summary = run_demo(d, threads=1, progress=False)
+    depth = summary.metrics["depth"]
+    keys = ("abs_rel", "delta_125")
+    return {"command": "monoprior demo --threads 1", "num_frames": summary.metrics["num_frames"],
+            **{f"{who}_{k}": round(float(depth[who][k]), 4) for who in ("prediction", "prior") for k in keys}}
 
 
 def main(argv=None) -> int:

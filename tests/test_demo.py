@@ -10,12 +10,23 @@ import pytest
 
 from monoprior.cli import cmd_demo
 from monoprior.cli.main import main
-from monoprior.evaluation.weights_registry import registered_weights
+from monoprior.evaluation.weights_registry import registered_weights, resolve_run_defaults
+
+# A fresh demo must reproduce the numbers recorded in registry.json (which the README quotes) within
+# these tolerances: the same weights and sample, but float rounding differs between CPUs and torch
+# builds (AbsRel absolute, delta < 1.25 in percentage points).
+ABS_REL_TOL = 0.005
+DELTA_TOL = 1.0
+
+
+def _default_entry():
+    """The registry entry of the demo's default MPF weights, or None when none is installed."""
+    name = resolve_run_defaults(None, cmd_demo.DEFAULT_PRIOR, None)[0]
+    return registered_weights().get(name) if name else None
 
 
 def _shipped() -> bool:
-    reg = registered_weights()
-    return cmd_demo.DEFAULT_WEIGHTS in reg and cmd_demo.DEFAULT_PRIOR_WEIGHTS in reg
+    return _default_entry() is not None
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +39,7 @@ def demo_run(tmp_path_factory):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # untrained-model warnings in a checkout without weights
         with redirect_stdout(buf):
-            rc = main(["demo", "--out", str(out), "--max-frames", "14", "--no-progress", "--threads", "1"])
+            rc = main(["demo", "--out", str(out), "--no-progress", "--threads", "1"])  # the whole sample
     return rc, out, buf.getvalue()
 
 
@@ -54,33 +65,78 @@ def test_demo_writes_outputs_and_prints_the_table(demo_run):
 
 
 def test_demo_uses_the_shipped_default(demo_run):
-    """With the default weights installed the run is trained and beats a constant-depth guess."""
+    """With the default weights installed the run is trained and uses the learned prior."""
     if not _shipped():
         pytest.skip("default weights not installed in this checkout")
     rc, out, text = demo_run
     run = json.loads((out / "run" / "run.json").read_text())
     assert run["untrained"] is False
+    assert str(_default_entry().path) in run["fingerprint"]["weights"]
     assert "learned" in run["fingerprint"]["prior"]
-    m = json.loads((out / "run" / "metrics.json").read_text())["depth"]["prediction"]
-    assert m["abs_rel"] < 0.5  # an untrained model scores about 0.7 on these frames
     assert "UNTRAINED" not in text
 
 
-def test_demo_default_is_plausible(demo_run):
-    """The bar set before training: more than 30 % of the pixels within 25 % of the GT (the shipped
-    default measures 67 % on the whole 40-frame sample, where its learned prior alone gives 30 %)."""
+def test_demo_reproduces_the_recorded_numbers_and_beats_its_prior(demo_run):
+    """The demo's depth metrics are those recorded in registry.json (the README quotes them), within
+    ABS_REL_TOL / DELTA_TOL, and the model beats its prior alone on both."""
     if not _shipped():
         pytest.skip("default weights not installed in this checkout")
+    rec = _default_entry().meta["demo_metrics"]
     _, out, _ = demo_run
-    m = json.loads((out / "run" / "metrics.json").read_text())["depth"]["prediction"]
-    assert m["delta_125"] > 30.0
+    metrics = json.loads((out / "run" / "metrics.json").read_text())
+    assert metrics["num_frames"] == rec["num_frames"]
+    for who in ("prediction", "prior"):
+        m = metrics["depth"][who]
+        assert m["abs_rel"] == pytest.approx(rec[f"{who}_abs_rel"], abs=ABS_REL_TOL), who
+        assert m["delta_125"] == pytest.approx(rec[f"{who}_delta_125"], abs=DELTA_TOL), who
+    pred, prior = metrics["depth"]["prediction"], metrics["depth"]["prior"]
+    assert pred["abs_rel"] < prior["abs_rel"] and pred["delta_125"] > prior["delta_125"]
+
+
+def test_readme_quotes_the_recorded_demo_numbers_and_step_counts():
+    """The README's demo sentence and training-step counts are the registry's, as it prints them."""
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    reg = registered_weights()
+    if not reg:
+        pytest.skip("no weights installed in this checkout")
+    rec = _default_entry().meta["demo_metrics"]
+    quoted = (f"AbsRel {rec['prediction_abs_rel']:.3f}, δ<1.25 {rec['prediction_delta_125']:.1f} % "
+              f"(prior alone {rec['prior_abs_rel']:.3f}, {rec['prior_delta_125']:.1f} %)")
+    assert quoted in " ".join(readme.split()), quoted
+    cards = Path(__file__).resolve().parents[1] / "src" / "monoprior" / "weights"
+    for name, e in reg.items():
+        steps = (e.meta or {}).get("training_steps")
+        if steps is None:
+            continue
+        assert f"{steps:,} steps (`{name}`" in " ".join(readme.split()), name
+        card = (cards / e.meta["card"]).read_text(encoding="utf-8")
+        assert f"{steps} optimiser steps in total" in card and f"Trained for {steps} optimiser steps" in card, name
 
 
 def test_demo_defaults_fall_back_when_not_installed(monkeypatch):
     monkeypatch.setattr("monoprior.evaluation.weights_registry.registered_weights", lambda *a, **k: {})
-    with pytest.warns(UserWarning, match="not installed"):
-        w, p, pw = cmd_demo.resolve_defaults(cmd_demo.DEFAULT_WEIGHTS, cmd_demo.DEFAULT_PRIOR, cmd_demo.DEFAULT_PRIOR_WEIGHTS)
+    with pytest.warns(UserWarning, match="UNTRAINED"):
+        w, p, pw = cmd_demo.resolve_defaults(None, cmd_demo.DEFAULT_PRIOR, None)
     assert (w, p, pw) == (None, "learned", None)
     # an explicit path is passed through untouched
     assert cmd_demo.resolve_defaults("x.safetensors", "fastdepth", "/some/fast_depth.tflite") == (
         "x.safetensors", "fastdepth", "/some/fast_depth.tflite")
+
+
+def test_demo_defaults_are_the_registry_defaults(tmp_path, monkeypatch):
+    """The demo resolves its weights exactly as `monoprior run` does: whichever registered MPF entry
+    is the default for the learned prior, with the prior weights that entry names."""
+    import monoprior.evaluation.weights_registry as wr
+
+    for f in ("other.safetensors", "lp.safetensors"):
+        (tmp_path / f).write_bytes(b"x")
+    reg = tmp_path / "registry.json"
+    reg.write_text(json.dumps({
+        "other": {"file": "other.safetensors", "kind": "mpf", "default_for_prior": "learned", "prior_weights": "lp"},
+        "lp": {"file": "lp.safetensors", "kind": "prior"}}))
+    monkeypatch.setattr(wr, "REGISTRY_FILE", reg)
+    assert cmd_demo.resolve_defaults(None, cmd_demo.DEFAULT_PRIOR, None) == (
+        "other", "learned", str((tmp_path / "lp.safetensors").resolve()))
+    assert cmd_demo.resolve_defaults(None, cmd_demo.DEFAULT_PRIOR, None) == wr.resolve_run_defaults(None, "learned", None)[:3]

@@ -23,10 +23,10 @@ DESCRIPTION = (
     "minute on a 2-core CPU."
 )
 
-# The self-contained default (registry names in monoprior/weights/registry.json)
-DEFAULT_WEIGHTS = "mpf-lite-learned"
+# The demo's prior; its MPF weights and prior weights are the registry's default for it
+# (weights_registry.resolve_run_defaults: the entry with default_for_prior "learned", shipped
+# mpf-lite-learned + learned-prior-lite)
 DEFAULT_PRIOR = "learned"
-DEFAULT_PRIOR_WEIGHTS = "learned-prior-lite"
 
 _COLUMNS = (("abs_diff", "AbsDiff (m)", "{:.4f}"), ("abs_rel", "AbsRel", "{:.4f}"), ("sq_rel", "SqRel", "{:.4f}"),
             ("rmse", "RMSE (m)", "{:.4f}"), ("delta_105", "δ<1.05 %", "{:.1f}"), ("delta_125", "δ<1.25 %", "{:.1f}"))
@@ -34,45 +34,29 @@ _COLUMNS = (("abs_diff", "AbsDiff (m)", "{:.4f}"), ("abs_rel", "AbsRel", "{:.4f}
 
 def add_arguments(p) -> None:
     p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default out/demo)")
-    p.add_argument("--weights", default=DEFAULT_WEIGHTS, metavar="W",
-                   help=f"MPF weights: a registered name or a .safetensors file (default {DEFAULT_WEIGHTS})")
+    p.add_argument("--weights", default=None, metavar="W",
+                   help="MPF weights: a registered name or a .safetensors file (default: the shipped default for the prior)")
     p.add_argument("--prior", default=DEFAULT_PRIOR, metavar="P", help=f"monocular prior (default {DEFAULT_PRIOR})")
-    p.add_argument("--prior-weights", default=DEFAULT_PRIOR_WEIGHTS, metavar="W",
-                   help=f"prior weights: a registered name or a path (default {DEFAULT_PRIOR_WEIGHTS})")
+    p.add_argument("--prior-weights", default=None, metavar="W",
+                   help="prior weights: a registered name or a path (default: those the default weights were trained with)")
     p.add_argument("--device", default="auto", help="auto, cpu or cuda[:N] (default auto)")
     p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     p.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of the sample (quick checks)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
-def resolve_prior_weights(spec: str | None):
-    """A registered name -> its packaged file; anything else is passed to the prior as a path."""
-    from monoprior.evaluation.weights_registry import registered_weights
-
-    if spec is None or str(spec).strip() == "":
-        return None
-    reg = registered_weights()
-    if spec in reg:
-        from monoprior.evaluation.weights_registry import resolve_weights
-
-        return str(resolve_weights(spec))
-    return str(spec)
-
-
 def resolve_defaults(weights: str | None, prior: str | None, prior_weights: str | None):
-    """(weights, prior, prior_weights) to run with. When the default names are not installed (a
-    checkout without shipped weights) they fall back to None, with a warning: the run then uses an
-    untrained model, and the printed metrics say so."""
-    from monoprior.evaluation.weights_registry import registered_weights
+    """(weights, prior, prior_weights) to run with: :func:`~monoprior.evaluation.weights_registry.resolve_run_defaults`
+    (the one resolution of default weights, the same as ``monoprior run``'s). When no default is
+    installed (a checkout without shipped weights) the weights stay None, with a warning: the run
+    then uses an untrained model, and the printed metrics say so."""
+    from monoprior.evaluation.weights_registry import resolve_run_defaults
 
-    reg = registered_weights()
-    if weights == DEFAULT_WEIGHTS and DEFAULT_WEIGHTS not in reg:
-        warnings.warn(f"the default weights {DEFAULT_WEIGHTS!r} are not installed (monoprior/weights/registry.json): "
+    weights, prior, prior_weights, _ = resolve_run_defaults(weights, prior, prior_weights)
+    if weights is None:
+        warnings.warn(f"no default weights for the {prior!r} prior are installed (monoprior/weights/registry.json): "
                       "the demo runs an UNTRAINED model", stacklevel=2)
-        weights = None
-    if prior_weights == DEFAULT_PRIOR_WEIGHTS and DEFAULT_PRIOR_WEIGHTS not in reg:
-        prior_weights = None
-    return weights, prior, resolve_prior_weights(prior_weights)
+    return weights, prior, prior_weights
 
 
 def metrics_table(metrics: dict | None) -> str:
@@ -90,7 +74,7 @@ def metrics_table(metrics: dict | None) -> str:
     return "\n".join(lines)
 
 
-def run_demo(out: str | Path, weights=DEFAULT_WEIGHTS, prior=DEFAULT_PRIOR, prior_weights=DEFAULT_PRIOR_WEIGHTS,
+def run_demo(out: str | Path, weights=None, prior=DEFAULT_PRIOR, prior_weights=None,
              device: str = "auto", threads: int | None = None, max_frames: int | None = None, progress: bool = True):
     """Generate the sample under ``out/sample`` and run the main job into ``out/run``; returns the
     :class:`~monoprior.evaluation.runjob.RunSummary`."""
