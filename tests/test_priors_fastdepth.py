@@ -38,23 +38,37 @@ def frames(shared_data):
     return {p.parent.parent.name + "/" + p.name: _img(p) for p in paths if p.is_file()}
 
 
-def test_torch_port_matches_tflite_runtime(priors, frames):
-    """Within one quantisation step on real ICL-NUIM, 3DMatch and ScanNet frames (measured: identical)."""
+def _claimed_frames(shared_data):
+    """The 62 real frames docs/priors.md and the README name: every 20th ICL-NUIM kt2 frame (45),
+    the 5 3DMatch, 3 ScanNet, 5 Redwood and 4 Replica frames of ../shared/data."""
+    icl = shared_data / "icl_nuim" / "living_room_traj2" / "rgb"
+    paths = [icl / f"{i}.jpg" for i in range(0, 881, 20)]
+    paths += sorted((shared_data / "3dmatch" / "seq-01").glob("*.color.png"))
+    paths += sorted((shared_data / "scannet_sample" / "scans_test" / "scene0707_00" / "color").glob("*.jpg"))
+    paths += sorted((shared_data / "redwood_rgbd" / "color").glob("*.jpg"))
+    paths += sorted((shared_data / "replica" / "office0" / "results").glob("frame*.jpg"))
+    return [p for p in paths if p.is_file()]
+
+
+@pytest.mark.slow
+def test_torch_port_is_bit_identical_to_tflite_runtime(priors, shared_data):
+    """The claim of docs/priors.md and the README, checked as stated: on all 62 frames the torch
+    port's uint8 output equals the TFLite runtime's (XNNPACK) exactly, 0 steps anywhere."""
     torch_prior, ref = priors
     assert torch_prior.out_scale == pytest.approx(ref.out_scale) and ref.out_scale == pytest.approx(STEP, abs=1e-4)
-    assert len(frames) >= 4
-    worst = 0.0
-    for name, img in frames.items():
-        q_torch = torch_prior.raw_output(img)
-        q_ref = ref.raw_output(img)
+    paths = _claimed_frames(shared_data)
+    if len(paths) != 62:
+        pytest.skip(f"only {len(paths)} of the 62 frames of the claim are in ../shared/data")
+    differing = {}
+    for p in paths:
+        img = _img(p)
+        q_torch, q_ref = torch_prior.raw_output(img), ref.raw_output(img)
         assert q_torch.shape == q_ref.shape == (1, 1, 224, 224)
-        assert torch.equal(q_torch, torch.round(q_torch))  # integer-valued like the runtime's uint8
-        diff = (q_torch - q_ref).abs()
-        worst = max(worst, float(diff.max()))
-        assert float(diff.max()) <= 1.0, f"{name}: max {float(diff.max())} steps"
-        assert float(diff.mean()) < 0.01, name
         assert q_ref.std() > 1.0  # a real depth map, not a constant
-    assert worst <= 1.0
+        n = int((q_torch != q_ref).sum())
+        if n:
+            differing[f"{p.parent.name}/{p.name}"] = (n, float((q_torch - q_ref).abs().max()))
+    assert not differing, f"pixels differing (count, max steps) per frame: {differing}"
 
 
 def test_batched_equals_single(priors, frames):
