@@ -58,11 +58,14 @@ def _rot_y(deg: float) -> np.ndarray:
     return np.array([[math.cos(a), 0, math.sin(a)], [0, 1, 0], [-math.sin(a), 0, math.cos(a)]])
 
 
-def _check_depth(out: dict, cfg: ModelConfig = TINY):
+def _check_depth(out: dict):
+    """Finite, positive depth at every scale. (Not a range: the default ``depth_output="none"`` is
+    an unbounded exp, and an untrained net gives about 1 m whatever the geometry does; the bound of
+    ``"sigmoid"`` is tested on forced out-of-range output below.)"""
     for i in range(4):
         d = out[f"depth_pred_s{i}_b1hw"]
         assert torch.isfinite(d).all(), f"non-finite depth at scale {i}"
-        assert float(d.min()) >= cfg.min_depth * (1 - 1e-5) and float(d.max()) <= cfg.max_depth * (1 + 1e-5)
+        assert float(d.min()) > 0, f"non-positive depth at scale {i}"
 
 
 # ------------------------------------------------------------------------------------------------
@@ -181,15 +184,45 @@ def test_sources_behind_or_far_away_give_finite_depth(model):
 
 
 @pytest.mark.parametrize("scale", [1e-3, 1e3])
-def test_scene_outside_the_depth_planes_stays_in_range(model, scale):
-    """Motion scaled so the true depths fall far outside [min_depth, max_depth]: the prediction is
-    clamped to the plane range, never NaN or inf."""
+def test_scene_outside_the_depth_planes_gives_finite_depth(model, scale):
+    """Motion scaled so the true depths fall far outside [min_depth, max_depth]: no plane matches,
+    the depth is still finite and positive."""
     ref, s1, s2 = trajectory(3)
     Ts = [T.copy() for T in (ref, s1, s2)]
     for T in Ts:
         T[:3, 3] *= scale
     with torch.no_grad():
         _check_depth(model(_batch(Ts[0], Ts[1:])))
+
+
+@pytest.mark.parametrize("log_depth", [-30.0, 30.0])
+def test_sigmoid_output_clamps_depth_that_would_leave_the_range(log_depth):
+    """Decoder heads forced to a log depth of +-30 (exp: 1e-13 m or 1e13 m): ``depth_output="none"``
+    passes it through (so the forcing does leave the range), ``"sigmoid"`` keeps every scale inside
+    [min_depth, max_depth], at the bound the forcing pushes towards."""
+    from dataclasses import replace
+
+    ref, s1, s2 = trajectory(3)
+    batch = _batch(ref, [s1, s2])
+    depth = {}
+    for mode in ("none", "sigmoid"):
+        cfg = replace(TINY, depth_output=mode)
+        torch.manual_seed(0)
+        net = MPFModel(cfg).eval()
+        with torch.no_grad():
+            for head in net.depth_decoder.heads:
+                head.weight.zero_()
+                head.bias.fill_(log_depth)
+            out = net(batch)
+        _check_depth(out)
+        depth[mode] = torch.cat([out[f"depth_pred_s{i}_b1hw"].flatten().double() for i in range(4)])
+    lo, hi = TINY.min_depth, TINY.max_depth
+    unclamped = depth["none"]
+    assert (unclamped < 0.01 * lo).all() if log_depth < 0 else (unclamped > 100 * hi).all()
+    clamped = depth["sigmoid"]
+    assert float(clamped.min()) >= lo * (1 - 1e-5) and float(clamped.max()) <= hi * (1 + 1e-5)
+    bound = lo if log_depth < 0 else hi
+    assert torch.allclose(clamped, torch.full_like(clamped, bound), rtol=1e-4)
 
 
 def test_nonfinite_values_never_reach_depth_files(model, tmp_path, monkeypatch):
