@@ -280,6 +280,12 @@ def test_mesh_metrics_visibility_and_empty():
     empty = trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), int))
     e = mesh_metrics(empty, gt)
     assert e["acc"] == 1.0 and e["recall"] == 0.0 and e["fscore"] == 0.0 and e["precision"] == 1.0
+    # a mask under which nothing predicted is visible is an error, not a silent switch to all points
+    nothing = VisibilityVolume(np.zeros((40, 10, 10), np.float32), np.diag([10.0, 10.0, 10.0, 1.0]))
+    with pytest.raises(ValueError, match="no predicted point is visible"):
+        mesh_metrics(pred, gt, num_samples=2000, visibility=nothing)
+    with pytest.raises(ValueError, match="flags"):
+        mesh_metrics(pred, gt, num_samples=2000, visibility=lambda p: np.ones(3, bool))
 
 
 # ---------------------------------------------------------------------------------------- tables

@@ -4,7 +4,9 @@
 * GT points: the GT mesh's **vertices** (TF's choice; ``gt_points="sample"`` samples it instead),
   or a given (N, 3) point array (e.g. exact samples of analytic geometry).
 * Accuracy: mean NN distance pred -> GT over the *visible* predicted points (all of them without a
-  visibility mask, or when none is visible), each clamped at ``max_dist`` (1 m).
+  visibility mask), each clamped at ``max_dist`` (1 m). A mask under which no predicted point is
+  visible is an error (ValueError): accuracy and precision would be undefined, and falling back to
+  all points would score a different protocol.
 * Completeness: mean NN distance GT -> pred over all GT points, clamped at ``max_dist``.
 * Chamfer = (acc + comp) / 2; precision / recall = fraction of those distances <= ``threshold``
   (5 cm); F = 2PR / (P + R). Distances are in metres here (tables print cm).
@@ -81,9 +83,13 @@ def point_metrics(pred_pts, gt_pts, threshold: float = 0.05, max_dist: float = 1
                 "fscore": 0.0, "num_pred_points": 0, "num_gt_points": len(gt_pts), "num_visible_pred_points": 0}
     acc_pts = pred_pts
     if visibility is not None:
-        vis = np.asarray(visibility(pred_pts), dtype=bool)
-        if vis.any():
-            acc_pts = pred_pts[vis]
+        vis = np.asarray(visibility(pred_pts), dtype=bool).reshape(-1)
+        if vis.shape != (len(pred_pts),):
+            raise ValueError(f"visibility gave {vis.shape[0]} flags for {len(pred_pts)} predicted points")
+        if not vis.any():
+            raise ValueError(f"no predicted point is visible under the visibility mask ({len(pred_pts)} points): "
+                             "accuracy and precision are undefined (wrong mask or world_to_grid?)")
+        acc_pts = pred_pts[vis]
     d_acc = np.minimum(cKDTree(gt_pts).query(acc_pts, workers=1)[0], max_dist)
     d_comp = np.minimum(cKDTree(pred_pts).query(gt_pts, workers=1)[0], max_dist)
     acc, comp = float(d_acc.mean()), float(d_comp.mean())
