@@ -40,7 +40,12 @@ def test_evaluate_reproduces_run_metrics(sample_dir, tmp_path, capsys):
 
 
 def test_gt_as_prediction_scores_perfectly(sample_dir, tmp_path, capsys):
+    """GT depth PNGs as the prediction. The default GT mesh of `evaluate` is fused from GT depth by the
+    run's fuser, so its mesh score here checks only that the files are paired (same frames, same
+    fuser); that the fused mesh lies on the true surfaces is checked against the scene's exact
+    geometry below (and on the analytic box room in test_fusion.py)."""
     from monoprior.io.readers import read_sequence
+    from monoprior.synthetic.generate import sample_sequence
 
     pred = tmp_path / "pred"
     shutil.copytree(sample_dir / "depth", pred / "depth")  # the GT PNGs as "predictions"
@@ -51,7 +56,10 @@ def test_gt_as_prediction_scores_perfectly(sample_dir, tmp_path, capsys):
     for rec in seq.records:
         if (pred / "depth" / f"{rec.frame_id}.png").is_file():
             fuser.integrate(np.nan_to_num(seq.load_depth(rec), nan=0.0), rec.K_color, rec.world_T_cam)
-    fuser.extract_mesh().export(str(pred / "mesh.ply"))
+    mesh = fuser.extract_mesh()
+    exact = np.abs(sample_sequence().scene.distance_to_surfaces(mesh.vertices))  # analytic primitives
+    assert len(exact) > 1000 and np.median(exact) < 0.002 and (exact < 0.02).mean() > 0.98
+    mesh.export(str(pred / "mesh.ply"))
     rc = main(["evaluate", str(sample_dir), "--pred", str(pred), "--mesh-samples", "100000"])
     assert rc == 0
     md = capsys.readouterr().out

@@ -260,20 +260,30 @@ def test_chunked_meshing_equals_single_pass():
     assert (chunked.visual.vertex_colors[:, :3] == 77).all()
 
 
-def test_reference_mesh_from_gt_depth_ranks_noisy_depth_worse():
+def test_reference_mesh_from_gt_depth_against_the_analytic_room():
+    """The "GT" mesh fused from GT depth is scored against the box room's exact faces (not against
+    another mesh from the same fuser): it lies on them, and 4 % depth noise measurably moves it off."""
     from monoprior.evaluation import reference_mesh_from_depth
 
     room, frames = box_room_sequence(16, 80, 60)
     kw = dict(voxel_size=0.05, max_depth=3.0)
+    trunc = 3 * kw["voxel_size"]  # the fuser's default truncation
     ref = reference_mesh_from_depth(frames, **kw)
     rng = np.random.default_rng(0)
     noisy = [(d * (1 + 0.04 * rng.standard_normal(d.shape)).astype(np.float32), K, T) for d, K, T in frames]
     pred_noisy = reference_mesh_from_depth(noisy, **kw)
-    clean = mesh_metrics(ref, ref, num_samples=30_000, gt_points="sample")
-    bad = mesh_metrics(pred_noisy, ref, num_samples=30_000, gt_points="sample")
-    # the reference against itself differs only by point sampling (~1 cm at this density)
-    assert clean["chamfer"] < 0.015 and clean["fscore"] > 0.99
-    assert bad["chamfer"] > clean["chamfer"] + 0.003 and bad["fscore"] < clean["fscore"] - 0.02, (clean, bad)
+    # exact point-to-face distances of points sampled on each mesh (no GT sampling involved)
+    d_ref = room.distance(sample_mesh(ref, 30_000, seed=0))
+    d_noisy = room.distance(sample_mesh(pred_noisy, 30_000, seed=0))
+    assert np.median(d_ref) < 0.003 and (d_ref < 0.01).mean() > 0.9, (np.median(d_ref), (d_ref < 0.01).mean())
+    assert np.median(d_noisy) > 3 * np.median(d_ref)
+    # the TransformerFusion protocol against dense points on the faces the cameras observed
+    gt = room.sample_surface(400_000, seed=1)
+    seen = room.observed_mask(gt, frames, tol=0.01, max_depth=kw["max_depth"] - trunc)
+    clean = mesh_metrics(ref, gt[seen], num_samples=30_000)
+    bad = mesh_metrics(pred_noisy, gt[seen], num_samples=30_000)
+    assert clean["chamfer"] < 0.015 and clean["fscore"] > 0.97, clean
+    assert bad["chamfer"] > clean["chamfer"] + 0.005 and bad["fscore"] < clean["fscore"] - 0.01, (clean, bad)
 
 
 def test_icl_nuim_fused_gt_depth_predicts_held_out_views(icl_dir):
