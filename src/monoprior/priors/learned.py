@@ -32,7 +32,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from ..geometry import face_camera, invert_intrinsics, normals_from_depth, valid_sobel_mask
+from ..geometry import face_camera, invert_intrinsics, normals_from_depth, unit_vectors, valid_sobel_mask
 from ..io.atomic import atomic_path
 from ..io.errors import InputError
 from .base import MonoPrior, PriorOutput, file_digest, require_weights
@@ -148,7 +148,7 @@ class LearnedDepthNormalNet(nn.Module):
         lo, hi = math.log(self.cfg.min_depth), math.log(self.cfg.max_depth)
         log_depth = lo + (hi - lo) * torch.sigmoid(out[:, 0:1])
         n = out[:, 2:5]
-        n = n / torch.sqrt((n * n).sum(1, keepdim=True) + 1e-12)
+        n = unit_vectors(n)
         n = face_camera(n, invert_intrinsics(K_b44))
         return {
             "log_depth_b1hw": log_depth,

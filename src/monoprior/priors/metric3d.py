@@ -43,6 +43,7 @@ from pathlib import Path
 import torch
 import torch.nn.functional as F
 
+from ..geometry import unit_vectors
 from ..io.errors import InputError
 from .base import MonoPrior, PriorOutput, file_digest
 
@@ -179,7 +180,7 @@ def metric3d_postprocess(pred_depth, confidence, output_dict, K_b44, scale: floa
     if pn is not None:
         pn = unpad_resize(pn.float(), pad, out_hw)
         n = pn[:, :3] * normal_sign
-        n = n / torch.sqrt((n * n).sum(1, keepdim=True)).clamp(min=1e-12)
+        n = unit_vectors(n)
         kappa = pn[:, 3:4].clamp(min=1e-6)
         c1 = torch.log(kappa)
         _check_normal_sign(n, K_b44)
