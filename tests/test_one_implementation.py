@@ -10,7 +10,7 @@ PKG = Path(__file__).resolve().parents[1] / "src" / "monoprior"
 # depth-map resize (TFLite's RESIZE_NEAREST_NEIGHBOR, the learned prior's feature pyramid) and the
 # copies whose owners are replacing them with geometry.resize_nearest (runjob.py, losses/common.py).
 NEAREST_ALLOWED = {"geometry/resize.py", "priors/tflite_graph.py", "priors/learned.py", "evaluation/runjob.py",
-                   "pipeline/runjob.py", "losses/common.py"}
+                   "pipeline/runjob.py"}
 # torch.meshgrid: the pixel grid lives in geometry/camera.py; the TSDF's voxel lattice is 3-D
 MESHGRID_ALLOWED = {"geometry/camera.py", "fusion/tsdf.py"}
 # names of private copies that existed -> the shared helper

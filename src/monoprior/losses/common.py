@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from monoprior.geometry import resize_nearest  # noqa: F401 - re-exported: the one nearest resize
+
 
 def depth_valid_mask(depth_b1hw: torch.Tensor, min_depth: float = 1e-3, max_depth: float = 10.0) -> torch.Tensor:
     """Valid GT depth: finite and inside (min_depth, max_depth) (SimpleRecon: 1e-3 < d < 10 m)."""
@@ -21,13 +23,6 @@ def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     mask = mask.expand_as(x)
     xm = torch.where(mask, x, torch.zeros((), dtype=x.dtype, device=x.device))
     return xm.sum() / mask.sum().clamp(min=1).to(x.dtype)
-
-
-def resize_nearest(x_bchw: torch.Tensor, size_hw: tuple[int, int]) -> torch.Tensor:
-    """Nearest resize (keeps NaN as NaN, never blends valid with invalid depth). No-op at equal size."""
-    if tuple(x_bchw.shape[-2:]) == tuple(size_hw):
-        return x_bchw
-    return F.interpolate(x_bchw, size=tuple(size_hw), mode="nearest")
 
 
 def downsample_depth_aligned(depth_b1hw: torch.Tensor, size_hw: tuple[int, int], min_depth: float = 1e-3,

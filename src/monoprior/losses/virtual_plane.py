@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import torch
 
-from ..geometry import backproject, invert_intrinsics
+from ..geometry import backproject, invert_intrinsics, unit_vectors
 
 
 def sample_triplets(valid_b1hw: torch.Tensor, num: int, generator: torch.Generator | None = None):
@@ -85,7 +85,7 @@ def virtual_normals(pts_bt33: torch.Tensor) -> torch.Tensor:
     n = torch.stack([a[..., 1] * c[..., 2] - a[..., 2] * c[..., 1],
                      a[..., 2] * c[..., 0] - a[..., 0] * c[..., 2],
                      a[..., 0] * c[..., 1] - a[..., 1] * c[..., 0]], -1)
-    return n / torch.sqrt((n * n).sum(-1, keepdim=True) + 1e-12)
+    return unit_vectors(n, dim=-1)
 
 
 def virtual_plane_loss_from_points(gt_pts_bt33: torch.Tensor, pred_pts_bt33: torch.Tensor,

@@ -7,6 +7,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from monoprior.geometry import unit_vectors
+
 from .layers import BasicBlock, ChannelMLP, double_basic_block
 
 
@@ -23,7 +25,7 @@ def resize_prior_to_grid(depth_b1hw, normals_b3hw, confidence_b2hw, height: int,
 
     d = near(depth_b1hw)
     n = near(normals_b3hw)
-    n = n / torch.sqrt((n * n).sum(1, keepdim=True)).clamp(min=1e-6)
+    n = unit_vectors(n, dim=1)
     c = near(confidence_b2hw)
     return d, n, c
 
