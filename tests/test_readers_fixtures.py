@@ -11,7 +11,7 @@ import pytest
 
 from monoprior.io.errors import FrameSkippedWarning, InputError
 from monoprior.io.inspect import check_poses
-from monoprior.io.readers import FORMATS, detect_format, read_sequence
+from monoprior.io.readers import FORMATS, detect_format, read_sequence, sevenscenes
 from test_readers_helpers import (K, W, H, render_depth, trajectory, write_7scenes, write_colmap, write_dvmvs,
                                   write_manifest, write_nerfstudio, write_tum)
 
@@ -109,7 +109,16 @@ def test_colmap_round_trip(tmp_path, camera):
         seq = read_sequence(tmp_path / "proj")
     msgs = " ".join(str(x.message) for x in w)
     assert "arbitrary scale" in msgs and not seq.scale_known
-    assert ("distortion" in msgs) == (camera in ("OPENCV", "SIMPLE_RADIAL"))
+    distorted = camera in ("OPENCV", "SIMPLE_RADIAL")
+    assert "distortion" not in msgs  # removed by default, so nothing to warn about
+    assert any(n.startswith("undistorted: ") for n in seq.notes) == distorted
+    assert (seq.records[0].undistort is not None) == distorted
+    if distorted:
+        assert seq.records[0].undistort.coeffs[0] == 0.01  # k1 as written
+        with warnings.catch_warnings(record=True) as w:
+            warnings.simplefilter("always")
+            raw = read_sequence(tmp_path / "proj", undistort=False)
+        assert "NOT removed" in " ".join(str(x.message) for x in w) and raw.records[0].undistort is None
     assert seq.frame_ids == [f"img_{i:03d}" for i in range(5)]  # sorted by name, not file order
     expected_K = K.copy()
     if camera.startswith("SIMPLE"):
@@ -183,8 +192,16 @@ def test_7scenes_default_intrinsics(tmp_path):
         save_png(seq_dir / f"frame-{i:06d}.depth.png", np.full((480, 640), 2000, np.uint16))
         np.savetxt(seq_dir / f"frame-{i:06d}.pose.txt", np.eye(4))
     seq = read_sequence(seq_dir)
-    np.testing.assert_allclose(seq.records[0].K_color, [[585, 0, 320], [0, 585, 240], [0, 0, 1]])
-    assert any("default" in n for n in seq.notes)
+    # colour: the Kinect's RGB camera; depth: the depth camera's 585, registered into the colour camera
+    np.testing.assert_allclose(seq.records[0].K_color, [[525, 0, 320], [0, 525, 240], [0, 0, 1]])
+    np.testing.assert_allclose(seq.records[0].depth_sensor.K_33, [[585, 0, 320], [0, 585, 240], [0, 0, 1]])
+    assert seq.records[0].K_depth is None and any("7-Scenes Kinect" in n for n in seq.notes)
+    # the pose is the colour camera's: the depth camera's (identity here) moved by the Kinect offset
+    np.testing.assert_allclose(seq.records[0].world_T_cam, np.linalg.inv(sevenscenes.KINECT_COLOR_T_DEPTH), atol=1e-12)
+    d = seq[0].depth
+    # a wall 2 m away: the wider colour camera (f 525) sees depth only inside the depth camera's (f 585) view
+    assert d.shape == (480, 640) and abs(np.isfinite(d).mean() - (525 / 585) ** 2) < 0.01
+    assert np.nanmax(np.abs(d - 2.0)) < 0.04
 
 
 def test_gmu_kitchens_layout(tmp_path):

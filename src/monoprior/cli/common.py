@@ -33,6 +33,10 @@ def add_sequence_arguments(p: argparse.ArgumentParser, help_text: str = "sequenc
     g.add_argument("--max-frames", type=positive_int, default=None, help="keep at most this many frames")
     g.add_argument("--trajectory", default=None, help="Redwood .log / GMU .mat pose file")
     g.add_argument("--images", default=None, help="COLMAP image folder")
+    g.add_argument("--no-undistort", action="store_true",
+                   help="keep the images' lens distortion (TUM fr1/fr2, COLMAP RADIAL/OPENCV...; undistorted by default)")
+    g.add_argument("--no-register-depth", action="store_true",
+                   help="keep depth in its own camera where it differs from the colour camera (7-Scenes; registered by default)")
     g.add_argument("--allow-outside", action="store_true",
                    help="let file lists (manifest, TUM, COLMAP, nerfstudio...) point outside the sequence folder")
 
@@ -43,7 +47,9 @@ def reader_options(args) -> dict:
 
     opts = {"sequence": args.subsequence, "camera": args.camera, "scale": args.scale, "depth_scale": args.depth_scale,
             "tolerance": args.tolerance, "stride": args.stride, "max_frames": args.max_frames,
-            "trajectory": args.trajectory, "images": args.images, "allow_outside": args.allow_outside or None}
+            "trajectory": args.trajectory, "images": args.images, "allow_outside": args.allow_outside or None,
+            "undistort": False if getattr(args, "no_undistort", False) else None,
+            "register_depth": False if getattr(args, "no_register_depth", False) else None}
     if args.K:
         try:
             fx, fy, cx, cy = (float(v) for v in args.K.replace(" ", ",").strip(",").split(","))

@@ -16,6 +16,15 @@ from .camera import (
     scale_intrinsics,
     transform_points,
 )
+from .distortion import (
+    LensDistortion,
+    distort_pixels,
+    monotonic_radius,
+    remap_bilinear,
+    remap_nearest,
+    undistort_pixels,
+    undistortion_map,
+)
 from .normals import face_camera, normals_from_depth, normals_from_points, sobel_gradients, valid_sobel_mask
 from .planes import depth_to_plane_index, log_depth_planes
 from .poses import (
@@ -30,6 +39,7 @@ from .poses import (
     relative_pose,
     rigidity_error,
 )
+from .registration import register_depth
 from .warping import plane_sweep_warp, project_plane_points
 
 __all__ = [name for name in dir() if not name.startswith("_")]

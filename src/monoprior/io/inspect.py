@@ -13,10 +13,10 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..geometry.camera import scale_intrinsics
 from ..geometry.poses import GL_TO_CV_44
 from .errors import InputError
 from .images import image_size
+from .sensors import depth_intrinsics
 from .sequence import PosedSequence
 
 _F_Y = np.diag([1.0, -1.0, 1.0, 1.0])
@@ -51,17 +51,6 @@ class CheckResult:
         d = asdict(self)
         d["pairs"] = [list(p) for p in self.pairs]
         return d
-
-
-def _depth_K(rec, depth_shape) -> np.ndarray:
-    """Intrinsics of the depth map of ``rec`` at its actual resolution."""
-    if rec.K_depth is not None:
-        return rec.K_depth
-    h, w = depth_shape
-    cw, ch = rec.color_size if rec.color_size else image_size(rec.color_path)
-    if (cw, ch) == (w, h):
-        return rec.K_color
-    return scale_intrinsics(rec.K_color.copy(), w / cw, h / ch)
 
 
 def _bilinear_valid(depth: np.ndarray, u: np.ndarray, v: np.ndarray):
@@ -165,7 +154,7 @@ def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: lis
             r = seq.records[i]
             try:
                 d = seq.load_depth(r)
-                cache[i] = (d, _depth_K(r, d.shape))
+                cache[i] = (d, depth_intrinsics(r, d.shape))
             except InputError:
                 cache[i] = None  # an unreadable depth map drops its pairs
         return cache[i]
@@ -268,6 +257,9 @@ def summarize(seq: PosedSequence, depth_samples: int = 5) -> dict:
         "K": np.asarray(first.K_color).tolist(),
         "K_depth": None if first.K_depth is None else np.asarray(first.K_depth).tolist(),
         "has_depth": seq.has_depth,
+        # what the loaders do to the stored pixels (docs/formats.md "Lens distortion, two-camera sensors")
+        "undistortion": sorted({r.undistort.describe() for r in recs if r.undistort is not None and not r.undistort.is_identity}) or None,
+        "depth_registration": sorted({r.depth_sensor.describe() for r in recs if r.depth_sensor is not None}) or None,
         "scale_known": seq.scale_known,
         "notes": list(seq.notes),
     }

@@ -19,11 +19,15 @@ import dataclasses
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Callable, Iterator, Sequence
 
 import numpy as np
 
+from ..geometry.distortion import LensDistortion
 from .errors import FrameSkippedWarning, InputError
+
+if TYPE_CHECKING:
+    from .sensors import DepthSensor
 
 
 def frame_id_from_path(path: str | Path) -> str:
@@ -51,6 +55,12 @@ class FrameRecord:
     depth_invalid: tuple[float, ...] = (0.0,)  # raw values meaning "no depth"
     timestamp: float | None = None
     extra: dict = field(default_factory=dict)
+    # lens distortion the loaders remove from the colour image (and from depth registered to it);
+    # K_color is its pinhole part and describes the undistorted image (monoprior.io.sensors)
+    undistort: LensDistortion | None = None
+    # the raw depth image's own camera, when it is not the colour camera: the loaders register depth
+    # into the colour camera, so K_depth / depth maps always describe depth in the colour camera
+    depth_sensor: "DepthSensor | None" = None
 
 
 @dataclass
@@ -96,10 +106,10 @@ class PosedSequence:
 
     def __post_init__(self):
         if self.load_color is None or self.load_depth is None:
-            from .images import read_color, read_depth_record
+            from .sensors import load_color, load_depth
 
-            self.load_color = self.load_color or (lambda r: read_color(r.color_path))
-            self.load_depth = self.load_depth or read_depth_record
+            self.load_color = self.load_color or load_color
+            self.load_depth = self.load_depth or load_depth
 
     def __len__(self) -> int:
         return len(self.records)

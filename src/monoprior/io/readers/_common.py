@@ -45,6 +45,11 @@ class ReaderOptions:
     * ``allow_outside``: manifest paths may leave the manifest's folder.
     * ``strict``: per-frame faults raise :class:`InputError` instead of skipping the frame.
     * ``check_depth_scale``: read one depth map and refuse implausible depth scales (default on).
+    * ``undistort``: remove the known lens distortion of the colour images (TUM fr1/fr2, COLMAP
+      SIMPLE_RADIAL / RADIAL / OPENCV / FULL_OPENCV, nerfstudio OPENCV) and of depth registered to
+      them (default on; K is kept, see :mod:`monoprior.io.sensors`).
+    * ``register_depth``: re-project depth from its own camera into the colour camera where the
+      layout's depth and colour cameras differ (7-Scenes; default on).
     """
 
     K: object = None
@@ -66,6 +71,8 @@ class ReaderOptions:
     allow_outside: bool = False
     strict: bool = False
     check_depth_scale: bool = True
+    undistort: bool = True
+    register_depth: bool = True
 
     @classmethod
     def from_kwargs(cls, **kw) -> "ReaderOptions":
@@ -316,14 +323,17 @@ def finish(name: str, root: Path, fmt: str, candidates: Iterable[FrameRecord], o
     # (one header read per distinct K, no decoding)
     seen: set[tuple] = set()
     for r in records:
-        key = (r.K_color.tobytes(), None if r.K_depth is None else r.K_depth.tobytes())
+        key = (r.K_color.tobytes(), None if r.K_depth is None else r.K_depth.tobytes(),
+               None if r.depth_sensor is None else r.depth_sensor.K_33.tobytes())
         if key in seen:
             continue
         seen.add(key)
         if r.color_size is None:
             r.color_size = image_size(r.color_path)
         check_K(r.K_color, r.color_size, r.color_path)
-        if r.depth_path is not None and (r.K_depth is not None or r.depth_size is not None):
+        if r.depth_path is not None and r.depth_sensor is not None:
+            check_K(r.depth_sensor.K_33, image_size(r.depth_path), r.depth_path)
+        elif r.depth_path is not None and (r.K_depth is not None or r.depth_size is not None):
             if r.depth_size is None:
                 r.depth_size = image_size(r.depth_path)
             check_K(r.K_depth if r.K_depth is not None else r.K_color, r.depth_size, r.depth_path)

@@ -3,10 +3,12 @@
 2-D points, possibly empty). The quaternion and translation give ``cam_T_world`` (world to
 camera, OpenCV axes); we store its inverse.
 
-Cameras: SIMPLE_PINHOLE (f cx cy), PINHOLE (fx fy cx cy), SIMPLE_RADIAL / RADIAL (f cx cy k...),
-OPENCV / FULL_OPENCV (fx fy cx cy k1 k2 p1 p2 ...): the pinhole part is used and a warning says
-that distortion is ignored (undistort with ``colmap image_undistorter`` first). COLMAP puts
-pixel centres at +0.5, so ``cx_ours = cx - 0.5``. The model folder may be ``sparse/0``,
+Cameras: SIMPLE_PINHOLE (f cx cy), PINHOLE (fx fy cx cy), SIMPLE_RADIAL (f cx cy k), RADIAL
+(f cx cy k1 k2), OPENCV (fx fy cx cy k1 k2 p1 p2) and FULL_OPENCV (fx fy cx cy k1 k2 p1 p2 k3 k4
+k5 k6, OpenCV's rational model): the distortion of the last four is removed from the images at
+load time, keeping the pinhole part as K (``undistort=False`` / ``--no-undistort`` keeps it, with a
+warning). COLMAP puts pixel centres at +0.5, so ``cx_ours = cx - 0.5`` (distortion acts on
+normalised coordinates, which the shift leaves unchanged). The model folder may be ``sparse/0``,
 ``sparse`` or the project root; images are looked up in ``images=``, ``<model>/images``, or the
 ``images/`` folder of the model's parents. Scale is arbitrary unless ``scale=`` is given
 (translations are multiplied by it).
@@ -19,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...geometry.distortion import LensDistortion
 from ...geometry.poses import pose_from_tq_np
 from ..errors import InputError
 from ..paths import escapes
@@ -35,7 +38,22 @@ MODELS = {
     "OPENCV": (0, 1, 2, 3, 8),
     "FULL_OPENCV": (0, 1, 2, 3, 12),
 }
-DISTORTION_FREE = ("SIMPLE_PINHOLE", "PINHOLE")
+
+
+def distortion_of(model: str, params: list[float]) -> LensDistortion | None:
+    """OpenCV coefficients (k1 k2 p1 p2 [k3 k4 k5 k6]) of a COLMAP camera's distortion, or None."""
+    name = f"COLMAP {model}"
+    if model == "SIMPLE_RADIAL":
+        d = LensDistortion(name, (params[3], 0.0, 0.0, 0.0))
+    elif model == "RADIAL":
+        d = LensDistortion(name, (params[3], params[4], 0.0, 0.0))
+    elif model == "OPENCV":
+        d = LensDistortion(name, tuple(params[4:8]))
+    elif model == "FULL_OPENCV":
+        d = LensDistortion(name, tuple(params[4:12]))
+    else:
+        return None
+    return None if d.is_identity else d
 
 
 def model_dir(path: Path) -> Path | None:
@@ -66,7 +84,11 @@ def read_cameras(path: Path) -> dict[int, tuple[str, int, int, np.ndarray]]:
             raise InputError(path, f"camera {cid}: {model} needs {n} parameters, got {len(params)}")
         fx = params[ifx]
         fy = params[ify] if ify is not None else fx
-        cams[cid] = (model, w, h, K_from(fx, fy, params[icx] - 0.5, params[icy] - 0.5), params)
+        try:
+            dist = distortion_of(model, params)
+        except ValueError as e:
+            raise InputError(path, f"camera {cid}: {e}") from None
+        cams[cid] = (model, w, h, K_from(fx, fy, params[icx] - 0.5, params[icy] - 0.5), dist)
     if not cams:
         raise InputError(path, "no cameras")
     return cams
@@ -121,9 +143,16 @@ def read(path: Path, opts: ReaderOptions):
     img_root = _image_root(model, opts)
     K_opt = opts.explicit_K()
     notes = []
-    distorted = sorted({cams[c][0] for _, _, c, _ in images if c in cams and cams[c][0] not in DISTORTION_FREE})
-    if distorted and K_opt is None:
-        msg = f"COLMAP camera model(s) {', '.join(distorted)} have lens distortion that is ignored (pinhole part used); undistort the images for accurate depth"
+    used = sorted({c for _, _, c, _ in images if c in cams and cams[c][4] is not None})
+    if used and K_opt is not None:
+        msg = "explicit K given: the COLMAP cameras' lens distortion is not applied (images taken as undistorted)"
+        notes.append(msg)
+        warnings.warn(f"{model}: {msg}", UserWarning, stacklevel=3)
+    elif used and opts.undistort:
+        notes.append("undistorted: " + "; ".join(f"camera {c}: {cams[c][4].describe()}" for c in used) + " (K kept)")
+    elif used:
+        msg = (f"COLMAP camera model(s) {', '.join(sorted({cams[c][0] for c in used}))} have lens distortion that is "
+               f"NOT removed (undistort=False); depth from these images is inaccurate away from the centre")
         notes.append(msg)
         warnings.warn(f"{model}: {msg}", UserWarning, stacklevel=3)
     if opts.scale is None:
@@ -135,7 +164,7 @@ def read(path: Path, opts: ReaderOptions):
     for iid, cTw, cid, name in images:
         if cid not in cams:
             raise InputError(model / "images.txt", f"image {iid} ({name}) uses camera {cid}, which cameras.txt lacks")
-        _, w, h, K, _ = cams[cid]
+        _, w, h, K, dist = cams[cid]
         if not np.all(np.isfinite(cTw)):
             skips.add(frame_id_from_path(name), "pose has a zero or non-finite quaternion", model / "images.txt")
             continue
@@ -146,5 +175,6 @@ def read(path: Path, opts: ReaderOptions):
         c = img_root / name
         recs.append(FrameRecord(frame_id=frame_id_from_path(name), color_path=c, world_T_cam=T,
                                 K_color=K_opt if K_opt is not None else K, color_size=None if not recs else (w, h),
-                                extra={"colmap_image_id": iid, "colmap_camera_id": cid}))
+                                extra={"colmap_image_id": iid, "colmap_camera_id": cid},
+                                undistort=dist if (opts.undistort and K_opt is None) else None))
     return finish(model.name, model, NAME, recs, opts, skips=skips, notes=notes, scale_known=opts.scale is not None)

@@ -8,7 +8,10 @@ millimetres by default as in nerfstudio's ``depth_unit_scale_factor=1e-3``; ``de
 Conversions: poses ``world_T_cam_cv = world_T_cam_gl @ diag(1, -1, -1, 1)``
 (:func:`~monoprior.geometry.poses.opengl_to_opencv_pose_np`); nerfstudio puts pixel centres at
 +0.5 (its rays go through ``index + 0.5``), so ``cx_ours = cx - 0.5``, ``cy_ours = cy - 0.5``.
-Distortion coefficients (k1, k2, p1, p2...) are not applied (a warning note says so). Scale is
+Distortion: with ``camera_model`` OPENCV (the default) the coefficients ``k1 k2 k3 p1 p2`` (global or
+per frame) are OpenCV's Brown-Conrady model and are removed from colour and depth at load time, K
+kept (``undistort=False`` keeps them); a nonzero ``k4`` (nerfstudio's r^8 term, not OpenCV's) or
+a fisheye model is not applied (a note says so). Scale is
 whatever produced the file (COLMAP via ns-process-data: arbitrary) unless ``scale=`` is given.
 """
 
@@ -19,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...geometry.distortion import LensDistortion
 from ...geometry.poses import opengl_to_opencv_pose_np
 from ..errors import InputError
 from ..paths import escapes
@@ -78,6 +82,17 @@ def _K(d: dict, base: dict, where) -> np.ndarray:
     return K_from(fx, fy, get("cx") - 0.5, get("cy") - 0.5)
 
 
+def _distortion(d: dict, base: dict, where) -> tuple[LensDistortion | None, str | None]:
+    """(the frame's Brown-Conrady distortion or None, why a nonzero one is not applied or None)."""
+    c = {k: _number(d.get(k, base.get(k, 0)) or 0, f"distortion coefficient {k!r}", where) for k in DISTORTION_KEYS}
+    if not any(c.values()):
+        return None, None
+    model = str(d.get("camera_model", base.get("camera_model", "OPENCV")))
+    if model != "OPENCV" or c["k4"] != 0:
+        return None, f"camera model {model} has distortion coefficients that are not applied (only OPENCV k1 k2 k3 p1 p2 is)"
+    return LensDistortion("nerfstudio OPENCV", (c["k1"], c["k2"], c["p1"], c["p2"], c["k3"])), None
+
+
 def read(path: Path, opts: ReaderOptions):
     jp = _json_path(Path(path))
     meta = load_json(jp)
@@ -87,8 +102,7 @@ def read(path: Path, opts: ReaderOptions):
         raise InputError(jp, "has no 'frames' list")
     K_opt = opts.explicit_K()
     notes = ["poses converted from OpenGL to OpenCV camera axes; cx, cy shifted by -0.5 (nerfstudio pixel centres)"]
-    if any(_number(meta.get(k, 0) or 0, f"distortion coefficient {k!r}", jp) != 0 for k in DISTORTION_KEYS):
-        notes.append(f"camera model {meta.get('camera_model', '?')} has distortion coefficients that are not applied")
+    dist_notes: set[str] = set()
     ds = depth_scale(opts, 1000.0)
     skips = Skips(strict=opts.strict)
     recs = []
@@ -106,6 +120,15 @@ def read(path: Path, opts: ReaderOptions):
             raise InputError(jp, f"frame {i}: transform_matrix has shape {T_gl.shape}, expected 4x4")
         T = opengl_to_opencv_pose_np(T_gl)
         K = K_opt if K_opt is not None else _K(f, meta, where)
+        dist, why = _distortion(f, meta, where)
+        if why:
+            dist_notes.add(why)
+        elif dist is not None and K_opt is not None:
+            dist_notes.add("explicit K given: the distortion coefficients are not applied")
+            dist = None
+        elif dist is not None:
+            dist_notes.add(f"undistorted: {dist.describe()}, K kept" if opts.undistort else
+                           "distortion coefficients NOT removed (undistort=False)")
         dp = f.get("depth_file_path")
         if not isinstance(f["file_path"], str) or not f["file_path"] or not (dp is None or isinstance(dp, str)):
             raise InputError(jp, f"frame {i}: file_path / depth_file_path must be non-empty strings")
@@ -121,7 +144,9 @@ def read(path: Path, opts: ReaderOptions):
                 raise InputError(where, f"image size w={w!r} h={h!r} is not two positive integers")
             size = (int(w), int(h))
         recs.append(FrameRecord(frame_id=frame_id_from_path(c), color_path=c, world_T_cam=T, K_color=K,
-                                color_size=None if i == 0 else size, depth_path=root / dp if dp else None, depth_scale=ds))
+                                color_size=None if i == 0 else size, depth_path=root / dp if dp else None, depth_scale=ds,
+                                undistort=dist if opts.undistort else None))
     has_depth = any(r.depth_path is not None for r in recs)
+    notes += sorted(dist_notes)
     return finish(root.name, root, NAME, recs, opts, skips=skips, notes=notes,
                   scale_known=opts.scale is not None or has_depth)

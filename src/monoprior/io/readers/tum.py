@@ -5,7 +5,11 @@ axes). Colour, depth and pose are associated by nearest timestamp within ``toler
 
 Intrinsics: the published calibration of the Freiburg 1/2/3 Kinects, chosen from the sequence name
 (``freiburg1`` / ``fr1`` ...) or ``camera=fr1``, or explicit ``K=``. fr1 and fr2 images are
-distorted (TUM's undistortion coefficients are not applied; fr3 is already undistorted).
+distorted: their published OpenCV coefficients (d0..d4 = k1 k2 p1 p2 k3) are removed at load time,
+from colour and, with the same model (the released depth is registered to the distorted colour
+image), from depth by nearest-pixel sampling; K is kept (``undistort=False`` / ``--no-undistort``
+turns it off). fr3 is already undistorted. With an explicit ``K=`` the images are taken as they are
+unless ``camera=`` names the Kinect whose distortion to remove.
 """
 
 from __future__ import annotations
@@ -15,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...geometry.distortion import LensDistortion
 from ...geometry.poses import pose_from_tq_np
 from ..errors import InputError
 from ..paths import escapes
@@ -28,6 +33,11 @@ TUM_CAMERAS = {
     "fr1": K_from(517.3, 516.5, 318.6, 255.3),
     "fr2": K_from(520.9, 521.0, 325.1, 249.7),
     "fr3": K_from(535.4, 539.2, 320.1, 247.6),
+}
+# Their published distortion (OpenCV order k1 k2 p1 p2 k3); fr3's images are already undistorted.
+TUM_DISTORTION = {
+    "fr1": LensDistortion("TUM fr1", (0.2624, -0.9531, -0.0054, 0.0026, 1.1633)),
+    "fr2": LensDistortion("TUM fr2", (0.2312, -0.7849, -0.0033, -0.0001, 0.9172)),
 }
 
 
@@ -96,13 +106,20 @@ def read(path: Path, opts: ReaderOptions):
     root = Path(path)
     K = opts.explicit_K()
     notes = []
+    cam = (opts.camera or (camera_from_name(root.name) if K is None else None) or "").lower()
     if K is None:
-        cam = (opts.camera or camera_from_name(root.name) or "").lower()
         if cam not in TUM_CAMERAS:
             raise InputError(root, "cannot tell the TUM camera (fr1/fr2/fr3) from the folder name; "
                              "give camera='fr1'|'fr2'|'fr3' (--camera) or K=... (--K)")
         K = TUM_CAMERAS[cam]
-        notes.append(f"TUM {cam} intrinsics" + ("; images are not undistorted" if cam != "fr3" else ""))
+        notes.append(f"TUM {cam} intrinsics")
+    elif opts.camera is not None and cam not in TUM_CAMERAS:
+        raise InputError(root, f"unknown TUM camera {opts.camera!r}; give fr1, fr2 or fr3")
+    dist = TUM_DISTORTION.get(cam)
+    if dist is not None:
+        notes.append(f"undistorted: {dist.describe()}, colour and depth, K kept" if opts.undistort else
+                     f"NOT undistorted (undistort=False): the {cam} images keep their lens distortion")
+    dist = dist if opts.undistort else None
     rgb = read_file_list(root / "rgb.txt")
     depth = read_file_list(root / "depth.txt") if (root / "depth.txt").is_file() else []
     gt_stamps, gt_poses = read_trajectory(root / "groundtruth.txt")
@@ -133,5 +150,6 @@ def read(path: Path, opts: ReaderOptions):
             continue
         recs.append(FrameRecord(frame_id=fid, color_path=root / rel, world_T_cam=gt_poses[pi], K_color=K,
                                 depth_path=(root / depth[di][1]) if depth else None, depth_scale=scale, timestamp=t,
-                                extra={"pose_time": float(gt_stamps[pi]), "depth_time": float(depth[di][0]) if depth else None}))
+                                extra={"pose_time": float(gt_stamps[pi]), "depth_time": float(depth[di][0]) if depth else None},
+                                undistort=dist))
     return finish(root.name, root, NAME, recs, opts, skips=skips, notes=notes)

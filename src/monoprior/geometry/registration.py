@@ -1,0 +1,48 @@
+"""Depth registration: a depth map seen by one camera re-projected into another (two-camera RGB-D
+sensors such as the Kinect v1, whose depth camera sits beside the colour camera)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def register_depth(depth_hw: np.ndarray, K_depth_33: np.ndarray, color_T_depth_44: np.ndarray,
+                   K_color_33: np.ndarray, out_wh: tuple[int, int]) -> np.ndarray:
+    """The depth map of a camera with intrinsics ``K_color`` (output size ``out_wh`` = (width,
+    height)) placed at ``color_T_depth`` (maps depth-camera points into the colour camera) from the
+    depth image ``depth_hw`` (metres, NaN or <= 0 invalid) of a camera with ``K_depth``.
+
+    Every valid depth pixel (integer pixel centres) is back-projected, moved into the colour camera
+    and splatted to its nearest colour pixel; where several land on one pixel the nearest surface
+    wins (z-buffer), so surfaces the colour camera cannot see are not written. Values are never
+    blended or interpolated; pixels no depth sample reaches are NaN. Vectorised (no loop over
+    pixels). Returns float32 (height, width) z-depth in the colour camera.
+    """
+    d = np.asarray(depth_hw, dtype=np.float64)
+    Kd = np.asarray(K_depth_33, dtype=np.float64)
+    Kc = np.asarray(K_color_33, dtype=np.float64)
+    T = np.asarray(color_T_depth_44, dtype=np.float64)
+    w, h = int(out_wh[0]), int(out_wh[1])
+    vv, uu = np.nonzero(np.isfinite(d) & (d > 0))
+    z = d[vv, uu]
+    P = np.stack([(uu - Kd[0, 2]) / Kd[0, 0] * z, (vv - Kd[1, 2]) / Kd[1, 1] * z, z])
+    Q = T[:3, :3] @ P + T[:3, 3:4]
+    zc = Q[2]
+    front = zc > 1e-6
+    zs = np.where(front, zc, 1.0)
+    u = np.rint(Kc[0, 0] * Q[0] / zs + Kc[0, 1] * Q[1] / zs + Kc[0, 2])
+    v = np.rint(Kc[1, 1] * Q[1] / zs + Kc[1, 2])
+    ok = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
+    idx = (v[ok] * w + u[ok]).astype(np.int64)
+    zc = zc[ok]
+    out = np.full(w * h, np.nan, dtype=np.float32)
+    if idx.size:
+        order = np.lexsort((zc, idx))  # by pixel, then nearest first
+        idx_s = idx[order]
+        first = np.ones(idx_s.size, dtype=bool)
+        first[1:] = idx_s[1:] != idx_s[:-1]
+        out[idx_s[first]] = zc[order][first]
+    return out.reshape(h, w)
+
+
+__all__ = ["register_depth"]
