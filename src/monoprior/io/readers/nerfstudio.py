@@ -90,7 +90,10 @@ def _distortion(d: dict, base: dict, where) -> tuple[LensDistortion | None, str 
     model = str(d.get("camera_model", base.get("camera_model", "OPENCV")))
     if model != "OPENCV" or c["k4"] != 0:
         return None, f"camera model {model} has distortion coefficients that are not applied (only OPENCV k1 k2 k3 p1 p2 is)"
-    return LensDistortion("nerfstudio OPENCV", (c["k1"], c["k2"], c["p1"], c["p2"], c["k3"])), None
+    try:
+        return LensDistortion("nerfstudio OPENCV", (c["k1"], c["k2"], c["p1"], c["p2"], c["k3"])), None
+    except ValueError as e:
+        raise InputError(where, str(e)) from None
 
 
 def read(path: Path, opts: ReaderOptions):
