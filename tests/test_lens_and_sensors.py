@@ -229,3 +229,40 @@ def test_7scenes_with_camera_intrinsics_file_is_one_camera(kinect_7scenes, tmp_p
     assert r.depth_sensor is None and r.K_depth is None
     np.testing.assert_allclose(r.K_color, sevenscenes.DEPTH_K)
     np.testing.assert_allclose(r.world_T_cam, np.loadtxt(copy / "frame-000000.pose.txt"))
+
+
+# ------------------------------------------------------------------- COLMAP, nerfstudio models
+
+
+@pytest.mark.parametrize("model,params,coeffs", [
+    ("SIMPLE_RADIAL", [500, 320, 240, 0.02], (0.02, 0, 0, 0)),
+    ("RADIAL", [500, 320, 240, 0.02, -0.01], (0.02, -0.01, 0, 0)),
+    ("OPENCV", [500, 505, 320, 240, 0.02, -0.01, 0.001, 0.002], (0.02, -0.01, 0.001, 0.002)),
+    ("FULL_OPENCV", [500, 505, 320, 240, 0.02, -0.01, 0.001, 0.002, 0.003, 0.1, 0.01, 0.001],
+     (0.02, -0.01, 0.001, 0.002, 0.003, 0.1, 0.01, 0.001)),
+])
+def test_colmap_models_to_opencv_coefficients(model, params, coeffs):
+    from monoprior.io.readers.colmap import distortion_of
+
+    d = distortion_of(model, [float(v) for v in params])
+    assert d.model == f"COLMAP {model}" and d.coeffs == tuple(float(c) for c in coeffs)
+    assert distortion_of(model, [float(v) for v in params[: len(params) - len(coeffs)]] + [0.0] * len(coeffs)) is None
+    assert distortion_of("PINHOLE", [500.0, 500.0, 320.0, 240.0]) is None
+
+
+def test_nerfstudio_opencv_distortion_removed_and_k4_refused(tmp_path):
+    from test_readers_helpers import write_nerfstudio
+
+    write_nerfstudio(tmp_path / "ns", n=3, with_depth=False)
+    jp = tmp_path / "ns" / "transforms.json"
+    meta = json.loads(jp.read_text())
+    meta.update(k1=0.05, p2=0.001)
+    jp.write_text(json.dumps(meta))
+    seq = read_sequence(tmp_path / "ns")
+    assert seq.records[0].undistort.coeffs == (0.05, 0.0, 0.0, 0.001, 0.0)  # k1 k2 p1 p2 k3
+    assert seq[0].image.shape == (60, 80, 3) and any(n.startswith("undistorted: nerfstudio OPENCV") for n in seq.notes)
+    assert read_sequence(tmp_path / "ns", undistort=False).records[0].undistort is None
+    meta.update(k4=0.01)
+    jp.write_text(json.dumps(meta))
+    seq = read_sequence(tmp_path / "ns")
+    assert seq.records[0].undistort is None and any("not applied" in n for n in seq.notes)

@@ -9,7 +9,9 @@ Conventions:
 * ``K_color`` / ``K_depth``: 3x3 float64 intrinsics for the colour and depth images (integer pixel
   centres, see :mod:`monoprior.geometry.camera`); ``K_depth`` is None when it equals ``K_color`` at
   the same resolution.
-* depth: float32 metres, NaN where invalid.
+* depth: float32 metres, NaN where invalid, in the colour camera; images without lens distortion.
+  Readers record a known distortion (``undistort``) or a separate depth camera (``depth_sensor``)
+  and the default loaders (:mod:`monoprior.io.sensors`) undistort / register at load time.
 * frame id: the colour file's name without extension and without a trailing ``.color``.
 """
 
