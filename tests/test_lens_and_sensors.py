@@ -14,6 +14,7 @@ from monoprior.cli.main import main
 from monoprior.geometry.distortion import (LensDistortion, distort_pixels, monotonic_radius, remap_bilinear,
                                            remap_nearest, undistort_pixels, undistortion_map)
 from monoprior.geometry.registration import register_depth
+from monoprior.io.errors import InputError
 from monoprior.io.inspect import check_poses
 from monoprior.io.readers import read_sequence, sevenscenes, tum
 from test_readers_helpers import write_7scenes_two_camera
@@ -266,3 +267,27 @@ def test_nerfstudio_opencv_distortion_removed_and_k4_refused(tmp_path):
     jp.write_text(json.dumps(meta))
     seq = read_sequence(tmp_path / "ns")
     assert seq.records[0].undistort is None and any("not applied" in n for n in seq.notes)
+
+
+def test_manifest_distortion_and_depth_camera(kinect_7scenes, tmp_path):
+    # bring-your-own two-camera data: the synthetic Kinect written as a manifest with color_T_depth
+    seq_dir, color_poses, exact = kinect_7scenes
+    frames = [{"color": str(seq_dir / f"frame-{i:06d}.color.png"), "depth": str(seq_dir / f"frame-{i:06d}.depth.png"),
+               "world_T_cam": T.tolist()} for i, T in enumerate(color_poses[:2])]
+    meta = {"format": "monoprior-manifest", "K": sevenscenes.COLOR_K.tolist(), "K_depth": sevenscenes.DEPTH_K.tolist(),
+            "color_T_depth": sevenscenes.KINECT_COLOR_T_DEPTH.tolist(), "frames": frames}
+    path = tmp_path / "monoprior.json"
+    path.write_text(json.dumps(meta))
+    seq = read_sequence(path, allow_outside=True)
+    d = seq[1].depth
+    ok = np.isfinite(d) & np.isfinite(exact[1])
+    assert seq.records[1].K_depth is None and np.median(np.abs(d - exact[1])[ok]) < 0.002
+    meta.update(distortion=list(FR1.coeffs))
+    path.write_text(json.dumps(meta))
+    seq = read_sequence(path, allow_outside=True)
+    assert seq.records[0].undistort.coeffs == FR1.coeffs and any(n.startswith("undistorted: manifest") for n in seq.notes)
+    for bad in ("barrel", [0.1, 0.2], [0.1, "x", 0, 0]):
+        meta.update(distortion=bad)
+        path.write_text(json.dumps(meta))
+        with pytest.raises(InputError, match="distortion"):
+            read_sequence(path, allow_outside=True)

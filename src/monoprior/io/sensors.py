@@ -41,7 +41,7 @@ class DepthSensor:
 
     K_33: np.ndarray
     color_T_depth: np.ndarray
-    out_wh: tuple[int, int]
+    out_wh: tuple[int, int] | None
     model: str
     distortion: LensDistortion | None = None
 
@@ -106,7 +106,8 @@ def load_depth(record) -> np.ndarray | None:
         if sensor.distortion is not None and not sensor.distortion.is_identity:
             d = remap_nearest(d, cached_undistortion_map(sensor.K_33, sensor.distortion, d.shape[1], d.shape[0]))
         K_out = record.K_depth if record.K_depth is not None else record.K_color
-        return register_depth(d, sensor.K_33, sensor.color_T_depth, K_out, sensor.out_wh)
+        out_wh = sensor.out_wh or record.color_size or image_size(record.color_path)
+        return register_depth(d, sensor.K_33, sensor.color_T_depth, K_out, out_wh)
     dist = getattr(record, "undistort", None)
     if dist is None or dist.is_identity:
         return d

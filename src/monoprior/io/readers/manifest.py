@@ -7,6 +7,8 @@ Schema (docs/formats.md has the full description)::
       "name": "my_scan",                      # optional
       "K": [[fx, 0, cx], [0, fy, cy], [0, 0, 1]],   # colour intrinsics, integer pixel centres
       "K_depth": [[...]],                     # optional, when depth has other intrinsics
+      "distortion": [k1, k2, p1, p2, k3],     # optional, OpenCV lens distortion of the colour images
+      "color_T_depth": [[...4x4...]],         # optional: depth from its own camera (K_depth), registered
       "depth_scale": 1000.0,                  # raw PNG value / depth_scale = metres (default 1000)
       "depth_invalid": [0],                   # raw values meaning no depth (default [0])
       "pose_convention": "world_T_cam",       # or "cam_T_world" (default world_T_cam)
@@ -17,6 +19,10 @@ Schema (docs/formats.md has the full description)::
       ]
     }
 
+``distortion`` (4, 5 or 8 OpenCV coefficients) is removed from colour at load time, and from depth
+registered to the distorted colour image; ``color_T_depth`` (points of the depth camera into the
+colour camera) says depth comes from its own camera with intrinsics ``K_depth``: the loaders
+register it into the colour camera (``undistort=False`` / ``register_depth=False`` turn them off).
 Per-frame ``K``/``K_depth`` override the global ones; ``id`` defaults to the colour file's frame id;
 ``pose`` is accepted as a synonym of ``world_T_cam``. Paths are relative to the manifest's folder and
 must stay inside it unless ``allow_outside=True``. ``.npy`` depth is read as metres.
@@ -29,8 +35,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ...geometry.poses import GL_TO_CV_44
+from ...geometry.distortion import LensDistortion
+from ...geometry.poses import GL_TO_CV_44, rigidity_error
 from ..errors import InputError
+from ..sensors import DepthSensor
 from ..sequence import FrameRecord, frame_id_from_path
 from ._common import ReaderOptions, Skips, as_K, finish, read_text
 
@@ -120,6 +128,29 @@ def read(path: Path, opts: ReaderOptions):
         raise InputError(jp, "depth_scale / depth_invalid must be numbers") from None
     if not (np.isfinite(ds) and ds > 0):
         raise InputError(jp, f"depth_scale must be positive, got {ds}")
+    dist, sensor_T, notes = None, None, []
+    if meta.get("distortion") is not None:
+        raw = meta["distortion"]
+        try:
+            if not isinstance(raw, list):
+                raise ValueError(f"expected a list of 4, 5 or 8 numbers, got {type(raw).__name__}")
+            dist = LensDistortion("manifest", tuple(float(v) for v in raw))
+        except (TypeError, ValueError) as e:
+            raise InputError(jp, f"distortion: {e}"[:200]) from None
+        if dist.is_identity or K_opt is not None:
+            dist = None
+        elif opts.undistort:
+            notes.append(f"undistorted: {dist.describe()}, K kept")
+        else:
+            notes.append("distortion NOT removed (undistort=False)")
+            dist = None
+    if meta.get("color_T_depth") is not None:
+        sensor_T = _matrix(meta["color_T_depth"], (4, 4), f"{jp} color_T_depth")
+        why = rigidity_error(sensor_T)
+        if why is not None:
+            raise InputError(jp, f"color_T_depth is not a rigid transform: {why}")
+        if Kd_glob is None:
+            raise InputError(jp, "color_T_depth needs K_depth, the intrinsics of the depth camera")
     skips = Skips(strict=opts.strict)
     recs = []
     for i, f in enumerate(meta["frames"]):
@@ -150,12 +181,18 @@ def read(path: Path, opts: ReaderOptions):
                 ts = float(ts)
             except (TypeError, ValueError):
                 raise InputError(jp, f"frame {i}: timestamp {ts!r} is not a number") from None
+        sensor = None
+        if sensor_T is not None and d is not None and opts.register_depth:
+            sensor, Kd = DepthSensor(Kd, sensor_T, None, "manifest color_T_depth"), None
         recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=T, K_color=K, depth_path=d, K_depth=Kd,
                                 depth_size=None, depth_scale=ds, depth_invalid=invalid,
-                                timestamp=ts))
+                                timestamp=ts, undistort=dist, depth_sensor=sensor))
     ids = [r.frame_id for r in recs]
     if len(set(ids)) != len(ids):
         dup = next(x for x in ids if ids.count(x) > 1)
         raise InputError(jp, f"frame id {dup!r} appears more than once")
-    return finish(str(meta.get("name", root.name)), root, NAME, recs, opts, skips=skips,
+    if sensor_T is not None:
+        notes.append("depth registered to the colour camera (z-buffered, manifest color_T_depth)" if opts.register_depth
+                     else "depth NOT registered (register_depth=False): it stays in the depth camera")
+    return finish(str(meta.get("name", root.name)), root, NAME, recs, opts, skips=skips, notes=notes,
                   scale_known=bool(meta.get("metric", True)))
