@@ -18,6 +18,7 @@ from .camera import (
 )
 from .distortion import (
     LensDistortion,
+    Remap,
     distort_pixels,
     monotonic_radius,
     remap_bilinear,

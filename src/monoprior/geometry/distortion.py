@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from .camera import sample_at_pixels
+from .camera import pixels_to_grid_sample
 
 _LENGTHS = (4, 5, 8)
 
@@ -129,36 +129,62 @@ def undistortion_map(K_33: np.ndarray, dist, width: int, height: int, K_new_33: 
     return m.reshape(height, width, 2).astype(np.float32)
 
 
+class Remap:
+    """A sampling map ``map_hw2`` (for each output pixel the (u, v) to read in a source image of
+    ``src_hw``, integer pixel centres, NaN for none) prepared once to be applied to many images:
+    :meth:`bilinear` for colour, :meth:`nearest` for depth (values are never blended)."""
+
+    def __init__(self, map_hw2: np.ndarray, src_hw: tuple[int, int] | None = None):
+        m = np.asarray(map_hw2, dtype=np.float64)
+        self.out_hw = m.shape[:2]
+        self.src_hw = tuple(src_hw) if src_hw is not None else self.out_hw
+        h, w = self.src_hw
+        ok = np.isfinite(m).all(-1)
+        ui = np.rint(np.where(ok, m[..., 0], -1.0)).astype(np.int64)
+        vi = np.rint(np.where(ok, m[..., 1], -1.0)).astype(np.int64)
+        ok &= (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+        self._valid = ok.ravel()
+        self._flat = (vi * w + ui).ravel()[self._valid]
+        pix = np.moveaxis(np.where(np.isfinite(m), m, -1e6), -1, 0).astype(np.float32)
+        # grid_sample's normalised grid, once (zeros padding: no value outside the source)
+        self._grid = pixels_to_grid_sample(torch.from_numpy(np.ascontiguousarray(pix))[None], h, w)
+
+    def nearest(self, values_hw: np.ndarray, fill: float = np.nan) -> np.ndarray:
+        """Nearest-pixel sampling of a (H, W) map; ``fill`` where there is no source pixel. float32."""
+        d = np.asarray(values_hw)
+        if d.shape != self.src_hw:
+            raise ValueError(f"image is {d.shape}, the remap was prepared for {self.src_hw}")
+        out = np.full(self._valid.size, fill, dtype=np.float32)
+        out[self._valid] = d.ravel()[self._flat]
+        return out.reshape(self.out_hw)
+
+    def bilinear(self, image_hwc: np.ndarray) -> np.ndarray:
+        """Bilinear sampling of an (H, W) or (H, W, C) image, 0 outside; keeps the input's dtype."""
+        a = np.asarray(image_hwc)
+        chw = a[None].astype(np.float32) if a.ndim == 2 else np.moveaxis(a, -1, 0).astype(np.float32)
+        if a.shape[:2] != self.src_hw:
+            raise ValueError(f"image is {a.shape[:2]}, the remap was prepared for {self.src_hw}")
+        out = torch.nn.functional.grid_sample(torch.from_numpy(np.ascontiguousarray(chw))[None], self._grid, mode="bilinear",
+                                              padding_mode="zeros", align_corners=False)
+        o = out[0].numpy()
+        o = o[0] if a.ndim == 2 else np.moveaxis(o, 0, -1)
+        if np.issubdtype(a.dtype, np.integer):
+            info = np.iinfo(a.dtype)
+            o = np.clip(np.rint(o), info.min, info.max)
+        return np.ascontiguousarray(o.astype(a.dtype))
+
+
 def remap_bilinear(image_hwc: np.ndarray, map_hw2: np.ndarray) -> np.ndarray:
     """Sample an image (H, W) or (H, W, C) bilinearly at ``map_hw2`` (integer pixel centres);
     0 where the map is NaN or outside. The output has the map's size and the input's dtype."""
-    a = np.asarray(image_hwc)
-    chw = a[None].astype(np.float32) if a.ndim == 2 else np.moveaxis(a, -1, 0).astype(np.float32)
-    m = np.nan_to_num(np.asarray(map_hw2, dtype=np.float32), nan=-1e6)
-    pix = torch.from_numpy(np.ascontiguousarray(np.moveaxis(m, -1, 0)))[None]
-    out, _ = sample_at_pixels(torch.from_numpy(np.ascontiguousarray(chw))[None], pix, mode="bilinear", padding_mode="zeros")
-    o = out[0].numpy()
-    o = o[0] if a.ndim == 2 else np.moveaxis(o, 0, -1)
-    if np.issubdtype(a.dtype, np.integer):
-        info = np.iinfo(a.dtype)
-        o = np.clip(np.rint(o), info.min, info.max)
-    return np.ascontiguousarray(o.astype(a.dtype))
+    return Remap(map_hw2, np.asarray(image_hwc).shape[:2]).bilinear(image_hwc)
 
 
 def remap_nearest(values_hw: np.ndarray, map_hw2: np.ndarray, fill: float = np.nan) -> np.ndarray:
     """Nearest-pixel sampling of a (H, W) map (depth: values are never blended) at ``map_hw2``;
     ``fill`` where the map is NaN or falls outside. Returns float32 of the map's size."""
-    d = np.asarray(values_hw)
-    h, w = d.shape
-    m = np.asarray(map_hw2, dtype=np.float64)
-    ok = np.isfinite(m).all(-1)
-    ui = np.rint(np.where(ok, m[..., 0], -1)).astype(np.int64)
-    vi = np.rint(np.where(ok, m[..., 1], -1)).astype(np.int64)
-    ok &= (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
-    out = np.full(m.shape[:2], fill, dtype=np.float32)
-    out[ok] = d[vi[ok], ui[ok]]
-    return out
+    return Remap(map_hw2, np.asarray(values_hw).shape).nearest(values_hw, fill)
 
 
-__all__ = ["LensDistortion", "distort_pixels", "monotonic_radius", "remap_bilinear", "remap_nearest",
+__all__ = ["LensDistortion", "Remap", "distort_pixels", "monotonic_radius", "remap_bilinear", "remap_nearest",
            "undistort_pixels", "undistortion_map"]

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..geometry.camera import scale_intrinsics
-from ..geometry.distortion import LensDistortion, remap_bilinear, remap_nearest, undistortion_map
+from ..geometry.distortion import LensDistortion, Remap, undistortion_map
 from ..geometry.registration import register_depth
 from .images import image_size, read_color, read_depth_record
 
@@ -54,23 +54,23 @@ class DepthSensor:
                 f"({t[0]:+.4f}, {t[1]:+.4f}, {t[2]:+.4f}) m, rotation {ang:.2f} deg")
 
 
-_MAPS: OrderedDict = OrderedDict()
-_MAPS_MAX = 8
+_REMAPS: OrderedDict = OrderedDict()
+_REMAPS_MAX = 8
 
 
-def cached_undistortion_map(K_33: np.ndarray, dist: LensDistortion, width: int, height: int) -> np.ndarray:
-    """:func:`~monoprior.geometry.distortion.undistortion_map`, computed once per camera and size."""
+def undistortion_remap(K_33: np.ndarray, dist: LensDistortion, width: int, height: int) -> Remap:
+    """The :class:`~monoprior.geometry.distortion.Remap` that undistorts images of a camera (its
+    :func:`~monoprior.geometry.distortion.undistortion_map`), prepared once per camera and size."""
     key = (np.asarray(K_33, dtype=np.float64).tobytes(), dist.coeffs, int(width), int(height))
-    m = _MAPS.get(key)
-    if m is None:
-        m = undistortion_map(K_33, dist, int(width), int(height))
-        m.setflags(write=False)
-        _MAPS[key] = m
-        while len(_MAPS) > _MAPS_MAX:
-            _MAPS.popitem(last=False)
+    r = _REMAPS.get(key)
+    if r is None:
+        r = Remap(undistortion_map(K_33, dist, int(width), int(height)))
+        _REMAPS[key] = r
+        while len(_REMAPS) > _REMAPS_MAX:
+            _REMAPS.popitem(last=False)
     else:
-        _MAPS.move_to_end(key)
-    return m
+        _REMAPS.move_to_end(key)
+    return r
 
 
 def depth_intrinsics(record, depth_shape_hw) -> np.ndarray:
@@ -92,7 +92,7 @@ def load_color(record) -> np.ndarray:
     if dist is None or dist.is_identity:
         return img
     h, w = img.shape[:2]
-    return remap_bilinear(img, cached_undistortion_map(record.K_color, dist, w, h))
+    return undistortion_remap(record.K_color, dist, w, h).bilinear(img)
 
 
 def load_depth(record) -> np.ndarray | None:
@@ -104,14 +104,14 @@ def load_depth(record) -> np.ndarray | None:
     sensor = getattr(record, "depth_sensor", None)
     if sensor is not None:
         if sensor.distortion is not None and not sensor.distortion.is_identity:
-            d = remap_nearest(d, cached_undistortion_map(sensor.K_33, sensor.distortion, d.shape[1], d.shape[0]))
+            d = undistortion_remap(sensor.K_33, sensor.distortion, d.shape[1], d.shape[0]).nearest(d)
         K_out = record.K_depth if record.K_depth is not None else record.K_color
         out_wh = sensor.out_wh or record.color_size or image_size(record.color_path)
         return register_depth(d, sensor.K_33, sensor.color_T_depth, K_out, out_wh)
     dist = getattr(record, "undistort", None)
     if dist is None or dist.is_identity:
         return d
-    return remap_nearest(d, cached_undistortion_map(depth_intrinsics(record, d.shape), dist, d.shape[1], d.shape[0]))
+    return undistortion_remap(depth_intrinsics(record, d.shape), dist, d.shape[1], d.shape[0]).nearest(d)
 
 
-__all__ = ["DepthSensor", "cached_undistortion_map", "depth_intrinsics", "load_color", "load_depth"]
+__all__ = ["DepthSensor", "undistortion_remap", "depth_intrinsics", "load_color", "load_depth"]
