@@ -18,30 +18,29 @@ def register_depth(depth_hw: np.ndarray, K_depth_33: np.ndarray, color_T_depth_4
     blended or interpolated; pixels no depth sample reaches are NaN. Vectorised (no loop over
     pixels). Returns float32 (height, width) z-depth in the colour camera.
     """
-    d = np.asarray(depth_hw, dtype=np.float64)
+    d = np.asarray(depth_hw, dtype=np.float32)
     Kd = np.asarray(K_depth_33, dtype=np.float64)
     Kc = np.asarray(K_color_33, dtype=np.float64)
     T = np.asarray(color_T_depth_44, dtype=np.float64)
     w, h = int(out_wh[0]), int(out_wh[1])
     vv, uu = np.nonzero(np.isfinite(d) & (d > 0))
     z = d[vv, uu]
-    P = np.stack([(uu - Kd[0, 2]) / Kd[0, 0] * z, (vv - Kd[1, 2]) / Kd[1, 1] * z, z])
-    Q = T[:3, :3] @ P + T[:3, 3:4]
+    # float32 is ample here (1e-4 px, 1e-7 relative depth) and halves the memory traffic
+    P = np.empty((3, z.size), dtype=np.float32)
+    P[0] = (uu - Kd[0, 2]) * (1.0 / Kd[0, 0]) * z
+    P[1] = (vv - Kd[1, 2]) * (1.0 / Kd[1, 1]) * z
+    P[2] = z
+    Q = T[:3, :3].astype(np.float32) @ P + T[:3, 3:4].astype(np.float32)
     zc = Q[2]
     front = zc > 1e-6
-    zs = np.where(front, zc, 1.0)
-    u = np.rint(Kc[0, 0] * Q[0] / zs + Kc[0, 1] * Q[1] / zs + Kc[0, 2])
-    v = np.rint(Kc[1, 1] * Q[1] / zs + Kc[1, 2])
+    inv_z = 1.0 / np.where(front, zc, 1.0)
+    u = np.rint((Kc[0, 0] * Q[0] + Kc[0, 1] * Q[1]) * inv_z + Kc[0, 2])
+    v = np.rint(Kc[1, 1] * Q[1] * inv_z + Kc[1, 2])
     ok = front & (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    idx = (v[ok] * w + u[ok]).astype(np.int64)
-    zc = zc[ok]
-    out = np.full(w * h, np.nan, dtype=np.float32)
-    if idx.size:
-        order = np.lexsort((zc, idx))  # by pixel, then nearest first
-        idx_s = idx[order]
-        first = np.ones(idx_s.size, dtype=bool)
-        first[1:] = idx_s[1:] != idx_s[:-1]
-        out[idx_s[first]] = zc[order][first]
+    idx = v[ok].astype(np.int64) * w + u[ok].astype(np.int64)
+    zbuf = np.full(w * h, np.inf, dtype=np.float32)
+    np.minimum.at(zbuf, idx, zc[ok])  # z-buffer: the nearest surface of each pixel
+    out = np.where(np.isfinite(zbuf), zbuf, np.nan).astype(np.float32)
     return out.reshape(h, w)
 
 
