@@ -17,6 +17,16 @@ from .camera import (
     transform_points,
     unit_vectors,
 )
+from .distortion import (
+    LensDistortion,
+    Remap,
+    distort_pixels,
+    monotonic_radius,
+    remap_bilinear,
+    remap_nearest,
+    undistort_pixels,
+    undistortion_map,
+)
 from .resize import resize_nearest
 from .normals import face_camera, normals_from_depth, normals_from_points, sobel_gradients, valid_sobel_mask
 from .planes import depth_to_plane_index, log_depth_planes
@@ -32,6 +42,7 @@ from .poses import (
     relative_pose,
     rigidity_error,
 )
+from .registration import register_depth
 from .warping import plane_sweep_warp, project_plane_points
 
 __all__ = [name for name in dir() if not name.startswith("_")]
