@@ -51,6 +51,25 @@ def eval_sets(split: dict, root: Path) -> dict[str, list[Path]]:
     return {name: expand(root, entries) for name, entries in split["evaluation"]["sets"].items()}
 
 
+def temporal_sections(split: dict) -> dict[str, dict]:
+    """The split's real sequences cut in time (``temporal_splits``: ICL-NUIM, TUM fr1_xyz): a
+    training head and a validation tail (``val_tail_fraction``), never mixed."""
+    names = split.get("temporal_splits", ["icl_nuim"] if "icl_nuim" in split else [])
+    return {n: split[n] for n in names}
+
+
+def temporal_parts(section: dict, n: int) -> dict[str, range]:
+    """``{train_dir: head, val_dir: tail}`` frame-index ranges of a posed sequence of ``n`` frames."""
+    n_val = int(round(n * float(section["val_tail_fraction"])))
+    return {section["train_dir"]: range(0, n - n_val), section["val_dir"]: range(n - n_val, n)}
+
+
+def data_frame_id(section: dict, frame_id: str, index: int) -> str:
+    """The frame id a temporal split writes for source frame ``frame_id`` at posed index ``index``:
+    ``frame_ids`` "number..." keeps the source's integer id (ICL), "index..." the position (TUM)."""
+    return f"{int(frame_id):06d}" if str(section.get("frame_ids", "number")).startswith("number") else f"{index:06d}"
+
+
 def prior_cache_root(split: dict) -> Path:
     return repo_path(split["prior"]["cache"])
 

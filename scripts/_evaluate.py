@@ -5,7 +5,7 @@ Protocol: for every validation sequence, the online DeepVideoMVS keyframe tuples
 (``select_online_tuples``, 7 sources, seed 0, causal: the frames ``monoprior run`` predicts); the
 tuple is loaded as training loads it (``TupleDataset`` without augmentation, prior maps from the
 prior cache); the model's final depth (``depth_pred_s0_b1hw``, 1/2 input resolution) is upsampled
-with nearest to the GT (native 640x480 for ICL-NUIM, the data folder's 256x192 otherwise) and scored
+with nearest to the GT (native 640x480 for ICL-NUIM and TUM, the data folder's 256x192 otherwise) and scored
 with :func:`monoprior.evaluation.depth.depth_metrics` (0.5 m < GT < 10 m). The prior alone is scored
 on the same frames, and the cost volume before / after the Fusion MLP with
 :func:`monoprior.evaluation.cost_volume.multiscale_cost_volume_metrics` (paper Table 7).
@@ -24,9 +24,12 @@ DEPTH_KEYS = ("abs_diff", "abs_rel", "sq_rel", "delta_105", "delta_125")
 
 
 def _native_gt(split: dict, folder: Path):
-    """(sequence, {data frame id: native index}) for ICL-NUIM folders, else None."""
-    c = split.get("icl_nuim", {})
-    if folder.name not in (c.get("train_dir"), c.get("val_dir")):
+    """(sequence, {data frame id: native index}) for the folders of a temporal split (ICL-NUIM,
+    TUM fr1_xyz), else None."""
+    for c in ds.temporal_sections(split).values():
+        if folder.name in (c.get("train_dir"), c.get("val_dir")):
+            break
+    else:
         return None
     src = ds.repo_path(c["source"])
     if not src.is_dir():
@@ -38,7 +41,7 @@ def _native_gt(split: dict, folder: Path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         seq = read_sequence(src)
-    return seq, {f"{int(r.frame_id):06d}": i for i, r in enumerate(seq.records)}
+    return seq, {ds.data_frame_id(c, r.frame_id, i): i for i, r in enumerate(seq.records)}
 
 
 def _mean(dicts: list[dict]) -> dict:

@@ -10,6 +10,9 @@ nothing here is committed):
   split** (the last quarter of the posed trajectory is validation only). Images are resized with the
   training loader's antialiased bilinear resize, GT depth with its nearest resampling; frame ids are
   the ICL image numbers, zero-padded;
+* ``tum_fr1xyz_train`` / ``tum_fr1xyz_val``: TUM RGB-D fr1_xyz (real Kinect), the same way: the
+  first 70 % of its posed frames train, the last 30 % validate (read through the TUM reader, so its
+  undistortion applies); frame ids are positions, ``source_frames.txt`` maps them to timestamps;
 * ``synth_train/scene_*`` and ``synth_val/scene_*``: procedural rooms from ``monoprior synth``
   (validation scenes use other scene indices, so other rooms);
 * ``replica/office0_mesh``: the Replica office0 mesh ray cast along its trajectory (``monoprior synth
@@ -42,39 +45,67 @@ def _complete(folder: Path, frames: int) -> bool:
         len(list((folder / "images").glob("*.png"))) == frames
 
 
-def build_icl(split: dict, root: Path, width: int, height: int) -> dict:
+def write_real_frames(seq, indices, out: Path, width: int, height: int, frame_id) -> tuple[list[str], list]:
+    """Frames ``indices`` of a real sequence in the dvmvs layout at ``width`` x ``height``: images with
+    the training loader's antialiased bilinear resize, GT depth with its nearest resampling (through
+    the reader, so its undistortion and depth registration apply). ``source_frames.txt`` maps the
+    written ids to the source's. Returns (ids, skipped frame ids)."""
+    import warnings
+
     import numpy as np
 
-    from monoprior.io.readers import read_sequence
+    from monoprior.io.atomic import write_text_atomic
+    from monoprior.io.errors import InputError
     from monoprior.io.writers import write_dvmvs_frame, write_dvmvs_poses
     from monoprior.training.data import resample_depth
 
-    c = split["icl_nuim"]
-    src = ds.repo_path(c["source"])
-    if not src.is_dir():
-        print(f"ICL-NUIM not found at {src}: skipped", file=sys.stderr)
-        return {}
-    seq = read_sequence(src)
-    n = len(seq)
-    n_val = int(round(n * float(c["val_tail_fraction"])))
-    parts = {c["train_dir"]: range(0, n - n_val), c["val_dir"]: range(n - n_val, n)}
-    info = {}
-    for name, idx in parts.items():
-        out = root / name
-        info[name] = {"frames": len(idx), "source_frames": [seq.records[idx[0]].frame_id, seq.records[idx[-1]].frame_id]}
-        if _complete(out, len(idx)):
-            continue
-        ids, poses, K_out = [], [], None
-        for i in idx:
+    ids, poses, src_ids, skipped, K_out = [], [], [], [], None
+    for i in indices:
+        try:
             fr, image, K = ds.frame_tensors(seq, i, width, height)
-            img = (image.permute(1, 2, 0).numpy() * 255.0 + 0.5).clip(0, 255).astype(np.uint8)
-            depth = resample_depth(fr.depth, fr.depth_K, K[:3, :3].numpy(), width, height)[0].numpy()
-            fid = f"{int(fr.frame_id):06d}"
-            write_dvmvs_frame(out, fid, img, depth, None, compress_level=1)
-            ids.append(fid)
-            poses.append(fr.world_T_cam)
-            K_out = K[:3, :3].numpy()
+        except InputError as e:  # one corrupt frame is skipped with a warning
+            warnings.warn(f"{e}: frame skipped", stacklevel=2)
+            skipped.append(seq.records[i].frame_id)
+            continue
+        img = (image.permute(1, 2, 0).numpy() * 255.0 + 0.5).clip(0, 255).astype(np.uint8)
+        depth = resample_depth(fr.depth, fr.depth_K, K[:3, :3].numpy(), width, height)[0].numpy()
+        fid = frame_id(i, fr.frame_id)
+        write_dvmvs_frame(out, fid, img, depth, None, compress_level=1)
+        ids.append(fid)
+        poses.append(fr.world_T_cam)
+        src_ids.append(str(fr.frame_id))
+        K_out = K[:3, :3].numpy()
+    if ids:
         write_dvmvs_poses(out, ids, poses, K_out)
+        write_text_atomic(out / "source_frames.txt", "".join(f"{a} {b}\n" for a, b in zip(ids, src_ids)))
+    return ids, skipped
+
+
+def build_temporal(split: dict, root: Path, width: int, height: int) -> dict:
+    """The real sequences cut in time (ICL-NUIM kt2: last 25 % validation; TUM fr1_xyz: last 30 %)."""
+    import warnings
+
+    from monoprior.io.readers import read_sequence
+
+    info = {}
+    for key, c in ds.temporal_sections(split).items():
+        src = ds.repo_path(c["source"])
+        if not src.is_dir():
+            print(f"{key}: {src} not found: skipped", file=sys.stderr)
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # frames without a pose, reported by the reader
+            seq = read_sequence(src)
+        for name, idx in ds.temporal_parts(c, len(seq)).items():
+            out = root / name
+            info[name] = {"frames": len(idx), "source": key,
+                          "source_frames": [seq.records[idx[0]].frame_id, seq.records[idx[-1]].frame_id]}
+            if _complete(out, len(idx)):
+                continue
+            _, skipped = write_real_frames(seq, idx, out, width, height,
+                                           lambda i, fid, c=c: ds.data_frame_id(c, fid, i))
+            if skipped:
+                info[name].update(frames=len(idx) - len(skipped), skipped=skipped)
     return info
 
 
@@ -161,7 +192,7 @@ def main(argv=None) -> int:
     width, height = (int(v) for v in split["image_size"])
     t0 = time.perf_counter()
     manifest = {"split": str(Path(args.split).resolve()), "image_size": [width, height], "sequences": {}}
-    for step, fn in (("icl", lambda: build_icl(split, root, width, height)),
+    for step, fn in (("real (temporal splits)", lambda: build_temporal(split, root, width, height)),
                      ("synthetic", lambda: build_synthetic(split, root, width, height, args.threads)),
                      ("replica", lambda: build_replica(split, root, width, height, args.threads))):
         t = time.perf_counter()

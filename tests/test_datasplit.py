@@ -1,0 +1,66 @@
+"""The training-data split (configs/data_split.json, scripts/_datasplit.py): temporal splits of the
+real sequences never mix training and validation frames, and the builder's TUM part agrees with the
+real sequence."""
+
+from __future__ import annotations
+
+import sys
+import warnings
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+
+sys.path.insert(0, str(REPO / "scripts"))
+import _datasplit as ds  # noqa: E402
+
+
+def test_temporal_parts_are_a_head_and_a_disjoint_tail():
+    split = ds.load_split()
+    secs = ds.temporal_sections(split)
+    assert set(secs) == {"icl_nuim", "tum_fr1_xyz"}
+    tum = secs["tum_fr1_xyz"]
+    parts = ds.temporal_parts(tum, 398)
+    train, val = parts[tum["train_dir"]], parts[tum["val_dir"]]
+    assert list(train) + list(val) == list(range(398))  # ordered, disjoint, complete
+    assert len(val) == 119 and len(train) == 279  # 30 % tail
+    icl = ds.temporal_parts(secs["icl_nuim"], 880)
+    assert len(icl["icl_kt2_val"]) == 220 and max(icl["icl_kt2_train"]) < min(icl["icl_kt2_val"])
+    # every validation folder is listed for validation only, every training folder for training only
+    assert tum["train_dir"] in split["train"] and tum["val_dir"] in split["val"]
+    assert not set(split["train"]) & set(split["val"])
+
+
+def test_data_frame_ids():
+    secs = ds.temporal_sections(ds.load_split())
+    assert ds.data_frame_id(secs["icl_nuim"], "17", 16) == "000017"
+    assert ds.data_frame_id(secs["tum_fr1_xyz"], "1305031102.175304", 3) == "000003"
+
+
+def test_tum_split_written_like_the_source(tmp_path, shared_data):
+    """A few frames of the TUM head and tail through the builder: the same poses as the reader's, K
+    scaled to 256x192, depth the nearest resampling of the source's."""
+    import build_training_data as b
+
+    from monoprior.io.readers import read_sequence
+
+    src = ds.repo_path(ds.load_split()["tum_fr1_xyz"]["source"])
+    if not src.is_dir():
+        pytest.skip(f"real data not available: {src}")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        seq = read_sequence(src)
+    idx = [0, 1, len(seq) - 1]
+    ids, skipped = b.write_real_frames(seq, idx, tmp_path / "t", 256, 192, lambda i, fid: f"{i:06d}")
+    assert not skipped and ids == ["000000", "000001", f"{len(seq) - 1:06d}"]
+    out = read_sequence(tmp_path / "t", format="dvmvs")
+    assert (tmp_path / "t" / "source_frames.txt").read_text().split()[1] == seq.records[0].frame_id
+    for k, i in enumerate(idx):
+        np.testing.assert_allclose(out.records[k].world_T_cam, seq.records[i].world_T_cam, atol=1e-6)
+    K = out.records[0].K_color
+    np.testing.assert_allclose([K[0, 0], K[1, 1]], [seq.records[0].K_color[0, 0] * 0.4, seq.records[0].K_color[1, 1] * 0.4], rtol=1e-6)
+    d_out, d_src = out[0].depth, seq[0].depth
+    # pixel (u, v) at 256x192 sits at (2.5 u + 0.75, 2.5 v + 0.75) in the 640x480 source
+    v, u = 100, 128
+    assert d_out[v, u] == pytest.approx(d_src[int(round(2.5 * v + 0.75)), int(round(2.5 * u + 0.75))], abs=1e-3)
