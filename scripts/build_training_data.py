@@ -14,7 +14,8 @@ nothing here is committed):
   first 70 % of its posed frames train, the last 30 % validate (read through the TUM reader, so its
   undistortion applies); frame ids are positions, ``source_frames.txt`` maps them to timestamps;
 * ``synth_train/scene_*`` and ``synth_val/scene_*``: procedural rooms from ``monoprior synth``
-  (validation scenes use other scene indices, so other rooms);
+  (validation scenes use other scene indices, so other rooms), a share of their textured surfaces
+  with the real DTD photos of ../shared/data/textures_dtd (``--textures``, ``--photo-share``);
 * ``replica/office0_mesh``: the Replica office0 mesh ray cast along its trajectory (``monoprior synth
   --mesh --poses``), training only;
 * ``train_sequences.txt`` / ``val_sequences.txt``: sequence list files for ``data.sequences``;
@@ -109,19 +110,37 @@ def build_temporal(split: dict, root: Path, width: int, height: int) -> dict:
     return info
 
 
+def _synth_photo_dir(folder: Path):
+    """The photo folder a written room was textured with (None: procedural only; "?": not a room)."""
+    import json
+
+    try:
+        return json.loads((folder / "synth.json").read_text(encoding="utf-8")).get("photo_dir")
+    except (OSError, ValueError):
+        return "?"
+
+
 def build_synthetic(split: dict, root: Path, width: int, height: int, threads: int) -> dict:
     from monoprior.cli.main import main as cli
 
     c = split["synthetic"]
     info = {}
+    photos = []
+    if c.get("textures"):
+        tex = ds.repo_path(c["textures"])
+        if tex.is_dir():
+            photos = ["--textures", str(tex.resolve()), "--photo-share", str(c.get("photo_share", 0.3))]
+        else:
+            print(f"texture photos not found at {tex}: rooms use procedural textures only", file=sys.stderr)
     for part in ("train", "val"):
         out = root / c[f"{part}_dir"]
         n, start, frames = int(c[f"{part}_scenes"]), int(c[f"{part}_start_index"]), int(c[f"{part}_frames"])
         for i in range(start, start + n):
             folder = out / f"scene_{i:04d}"
-            if not _complete(folder, frames) or not (folder / "synth.json").is_file():
+            if not _complete(folder, frames) or _synth_photo_dir(folder) != (photos[1] if photos else None):
                 rc = cli(["synth", "--out", str(out), "--scenes", "1", "--start-index", str(i), "--frames", str(frames),
-                          "--seed", str(c["seed"]), "--size", f"{width}x{height}", "--threads", str(threads), "--quiet"])
+                          "--seed", str(c["seed"]), "--size", f"{width}x{height}", "--threads", str(threads), "--quiet"]
+                         + photos)
                 if rc:
                     raise SystemExit(f"monoprior synth failed ({rc}) for scene {i}")
             info[f"{out.name}/{folder.name}"] = {"frames": frames}

@@ -191,6 +191,36 @@ def test_photo_textures(tmp_path):
     assert len(tex) == 2 and tex[0].shape == (60, 80, 3)
     s = generate_scene(np.random.default_rng(1), SceneConfig(photo_dir=str(tmp_path), photo_prob=1.0))
     assert any(m.kind == "photo" for m in s.materials)
+    # share 1: every textured surface is a photo, only the plain walls / ceilings stay procedural
+    assert {m.kind for m in s.materials} <= {"photo", "plain"}
+
+
+def test_photo_share_mixes_real_photos_with_procedural_textures(shared_data, monkeypatch):
+    """The DTD photos: a seeded share of the textured surfaces, decoded lazily (300 photos in the folder)."""
+    import monoprior.synthetic.scene as scene_mod
+
+    folder = shared_data / "textures_dtd"
+    if not folder.is_dir():
+        pytest.skip(f"real data not available: {folder}")
+    kinds = {}
+    for share in (0.0, 0.5):
+        ks = []
+        for seed in range(6):
+            s = generate_scene(np.random.default_rng(seed), SceneConfig(photo_dir=str(folder), photo_prob=share))
+            ks += [m.kind for m in s.materials if m.kind != "plain"]
+        kinds[share] = ks
+    n_pictures = kinds[0.0].count("photo")  # share 0: photos only as pictures on walls
+    frac = kinds[0.5].count("photo") / len(kinds[0.5])
+    assert n_pictures < len(kinds[0.0]) and 0.35 < frac < 0.85, (n_pictures, frac)
+    assert set(kinds[0.5]) - {"photo"}  # procedural textures are still there
+    a = generate_scene(np.random.default_rng(3), SceneConfig(photo_dir=str(folder), photo_prob=0.5))
+    b = generate_scene(np.random.default_rng(3), SceneConfig(photo_dir=str(folder), photo_prob=0.5))
+    assert all(np.array_equal(x.texture, y.texture) for x, y in zip(a.materials, b.materials))  # seeded
+    calls = []
+    orig = scene_mod.load_photo_texture
+    monkeypatch.setattr(scene_mod, "load_photo_texture", lambda *a, **k: calls.append(a) or orig(*a, **k))
+    generate_scene(np.random.default_rng(3), SceneConfig(photo_dir=str(folder), photo_prob=0.5))
+    assert 0 < len(calls) < 40  # only the drawn photos are decoded
 
 
 def test_trajectory_speed_clearance_and_keyframes():

@@ -41,7 +41,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="camera speed range in m/s (default 0.3 0.5)")
     p.add_argument("--noise", type=float, default=1.0, help="image noise std in grey levels (default 1)")
     p.add_argument("--blur", type=float, default=0.0, help="Gaussian image blur sigma in pixels (default 0)")
-    p.add_argument("--textures", type=Path, default=None, help="folder of your own photos to texture surfaces with")
+    p.add_argument("--textures", type=Path, default=None,
+                   help="folder of photos (your own, or e.g. DTD texture photos) mixed with the procedural textures")
+    p.add_argument("--photo-share", type=float, default=0.3, metavar="P",
+                   help="with --textures: share of the textured surfaces (floors, accent walls, doors, furniture) "
+                        "that get a photo, drawn per surface from the seed; wall pictures always do (default 0.3)")
     p.add_argument("--no-normals", action="store_true", help="do not write normals/")
     p.add_argument("--no-mesh", action="store_true", help="do not write mesh.ply")
     g = p.add_argument_group("render a given mesh instead of procedural rooms")
@@ -72,16 +76,18 @@ def run(args: argparse.Namespace) -> int:
     if args.noise < 0 or args.blur < 0:
         raise InputError(None, "--noise and --blur must be non-negative")
     if args.textures is not None:
-        from monoprior.synthetic import load_photo_textures
+        from monoprior.synthetic.textures import list_photo_files
 
-        load_photo_textures(args.textures, limit=1)  # fail early with a one-line error
+        list_photo_files(args.textures)  # fail early with a one-line error
+    if not 0.0 <= args.photo_share <= 1.0:
+        raise InputError(None, f"--photo-share must be in [0, 1] (got {args.photo_share})")
     if args.out.exists() and not args.out.is_dir():
         raise InputError(args.out, "output exists and is not a folder")
     if args.mesh is not None or args.poses is not None:
         return _run_mesh(args, w, h)
     cfg = SynthConfig(
         width=w, height=h, frames=args.frames,
-        scene=SceneConfig(photo_dir=str(args.textures) if args.textures else None),
+        scene=SceneConfig(photo_dir=str(args.textures) if args.textures else None, photo_prob=args.photo_share),
         trajectory=TrajectoryConfig(fps=args.fps, speed=(lo, hi)),
         render=RenderConfig(noise_std=args.noise, blur_sigma=args.blur),
         write_normals=not args.no_normals, write_mesh=not args.no_mesh,

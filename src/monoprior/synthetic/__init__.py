@@ -27,7 +27,7 @@ from .mesh_render import MeshRenderer, read_poses_txt, render_mesh, write_mesh_s
 from .render import RenderConfig, Renderer, RenderOutput, camera_ray_grid
 from .scene import Material, PointLight, Scene, SceneConfig, generate_scene
 from .textures import KINDS as TEXTURE_KINDS
-from .textures import load_photo_textures, make_texture
+from .textures import list_photo_files, load_photo_texture, load_photo_textures, make_texture
 from .trajectory import TrajectoryConfig, look_rotation, make_trajectory
 
 __all__ = [n for n in dir() if not n.startswith("_")]

@@ -90,7 +90,9 @@ class SyntheticSequence:
                 "trajectory_mode": self.mode, "fps": self.cfg.trajectory.fps,
                 "primitives": len(self.scene.primitives), "room_height": round(float(self.scene.height), 6),
                 "footprint": [[round(float(v), 6) for v in r] for r in self.scene.footprint],
-                "depth_png": "uint16 millimetres, 0 = no surface", "normals": "float16 camera frame, facing the camera"}
+                "depth_png": "uint16 millimetres, 0 = no surface", "normals": "float16 camera frame, facing the camera",
+                **({"photo_dir": str(self.cfg.scene.photo_dir), "photo_share": float(self.cfg.scene.photo_prob)}
+                   if self.cfg.scene.photo_dir else {})}
 
 
 def make_sequence(seed: int, index: int = 0, cfg: SynthConfig | None = None) -> SyntheticSequence:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .primitives import Box, Cylinder, Primitive, Rect, Sphere, rot_z
-from .textures import load_photo_textures, make_texture
+from .textures import list_photo_files, load_photo_texture, make_texture
 
 
 @dataclass
@@ -43,8 +43,12 @@ class SceneConfig:
     door_prob: float = 0.8  # chance per room of at least one door/opening
     furniture: tuple[int, int] = (4, 9)
     texture_size: int = 256
-    photo_dir: str | None = None  # folder of user photos used as extra textures
-    photo_prob: float = 0.3  # chance that a furniture or picture material is a photo (when given)
+    photo_dir: str | None = None  # folder of photos (e.g. DTD textures) mixed with the procedural textures
+    # when photo_dir is given: the share of textured surfaces (floor, accent wall, doors, furniture; not
+    # the plain walls and ceilings) that get a photo instead of a procedural texture, drawn per surface
+    # from the scene's seed; pictures on the walls are always photos
+    photo_prob: float = 0.3
+    photo_max_side: int = 512  # a photo's seamless 2x2 tile is at most this many texels
 
 
 @dataclass
@@ -120,12 +124,21 @@ class _Builder:
         self.cfg = cfg
         self.prims: list[Primitive] = []
         self.materials: list[Material] = []
-        self.photos = load_photo_textures(cfg.photo_dir) if cfg.photo_dir else []
+        # photos are decoded only when a surface draws one (a folder may hold hundreds)
+        self.photos = list_photo_files(cfg.photo_dir) if cfg.photo_dir else []
+        self._photo_cache: dict[int, np.ndarray] = {}
+
+    def photo(self, i: int) -> np.ndarray:
+        if i not in self._photo_cache:
+            self._photo_cache[i] = load_photo_texture(self.photos[i], self.cfg.photo_max_side)
+        return self._photo_cache[i]
 
     def material(self, kind: str, texel_size: float | None = None) -> int:
         rng = self.rng
+        if self.photos and kind not in ("plain", "photo") and rng.uniform() < self.cfg.photo_prob:
+            kind = "photo"  # a seeded share of the textured surfaces
         if kind == "photo" and self.photos:
-            tex = self.photos[int(rng.integers(len(self.photos)))]
+            tex = self.photo(int(rng.integers(len(self.photos))))
             size = texel_size or rng.uniform(0.8, 1.6) / max(tex.shape[:2])
         else:
             if kind == "photo":
@@ -140,8 +153,6 @@ class _Builder:
 
     def furniture_material(self) -> int:
         rng = self.rng
-        if self.photos and rng.uniform() < self.cfg.photo_prob:
-            return self.material("photo")
         return self.material(str(rng.choice(["wood", "fabric", "noise", "stripes", "checkers", "plain"],
                                             p=[0.3, 0.2, 0.2, 0.1, 0.05, 0.15])))
 

@@ -97,30 +97,39 @@ def make_texture(kind: str, rng: np.random.Generator, size: int = 256) -> np.nda
     return np.clip(img, 0.0, 1.0).astype(np.float32)
 
 
-def load_photo_textures(folder: str | Path, max_side: int = 512, limit: int = 64) -> list[np.ndarray]:
-    """User photos from ``folder`` as float32 textures in [0, 1] (sorted by name, at most ``limit``).
+def list_photo_files(folder: str | Path, limit: int | None = None) -> list[Path]:
+    """Image files of a texture folder, sorted by name (at most ``limit``). Raises
+    :class:`InputError` when the folder is missing or has no images."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(folder, "texture folder not found" if not folder.exists() else "not a folder")
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in PHOTO_SUFFIXES and p.is_file())
+    if limit is not None:
+        files = files[:limit]
+    if not files:
+        raise InputError(folder, f"no images ({', '.join(PHOTO_SUFFIXES)}) in the texture folder")
+    return files
 
-    Each photo is mirrored into a 2x2 tile so that it wraps without seams, then resized so that the
-    longer side is at most ``max_side``. Raises :class:`InputError` when the folder has no images.
-    """
+
+def load_photo_texture(path: str | Path, max_side: int = 512) -> np.ndarray:
+    """One photo as a seamless float32 texture in [0, 1]: mirrored into a 2x2 tile so that it wraps
+    without seams, the photo resized first so that the tile's longer side is at most ``max_side``."""
     from PIL import Image
 
     from monoprior.io.images import read_color
 
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise InputError(folder, "texture folder not found" if not folder.exists() else "not a folder")
-    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in PHOTO_SUFFIXES and p.is_file())[:limit]
-    if not files:
-        raise InputError(folder, f"no images ({', '.join(PHOTO_SUFFIXES)}) in the texture folder")
-    out = []
-    for p in files:
-        img = read_color(p)
-        h, w = img.shape[:2]
-        s = min(1.0, max_side / 2 / max(h, w))
-        if s < 1.0:
-            img = np.asarray(Image.fromarray(img).resize((max(1, round(w * s)), max(1, round(h * s))), Image.BILINEAR))
-        tile = np.concatenate([img, img[:, ::-1]], 1)
-        tile = np.concatenate([tile, tile[::-1]], 0)
-        out.append(tile.astype(np.float32) / 255.0)
-    return out
+    img = read_color(path)
+    h, w = img.shape[:2]
+    s = min(1.0, max_side / 2 / max(h, w))
+    if s < 1.0:
+        img = np.asarray(Image.fromarray(img).resize((max(1, round(w * s)), max(1, round(h * s))), Image.BILINEAR))
+    tile = np.concatenate([img, img[:, ::-1]], 1)
+    tile = np.concatenate([tile, tile[::-1]], 0)
+    return tile.astype(np.float32) / 255.0
+
+
+def load_photo_textures(folder: str | Path, max_side: int = 512, limit: int = 64) -> list[np.ndarray]:
+    """User photos from ``folder`` as float32 textures in [0, 1] (sorted by name, at most ``limit``),
+    each as :func:`load_photo_texture` makes it. Raises :class:`InputError` when the folder has no
+    images."""
+    return [load_photo_texture(p, max_side) for p in list_photo_files(folder, limit)]
