@@ -81,28 +81,29 @@ def fastdepth_weights(split: dict) -> Path:
 def frame_tensors(seq, index: int, width: int, height: int):
     """(frame, image_3hw, K_44) as :class:`monoprior.training.data.TupleDataset` builds them (so the
     prior cache keys are the ones training looks up)."""
-    from monoprior.geometry import resize_intrinsics
-    from monoprior.training.data import _K44, image_to_tensor
+    from monoprior.training.data import load_frame_at_size
 
-    fr = seq[index]
-    h0, w0 = fr.image.shape[:2]
-    image = image_to_tensor(fr.image, width, height)
-    K = resize_intrinsics(_K44(fr.K_color), (w0, h0), (width, height))
+    fr, image, K, _ = load_frame_at_size(seq, index, width, height)
     return fr, image, K
 
 
 def fill_prior_cache(store, folders, width: int, height: int, progress: bool = True) -> int:
-    """Run ``store``'s prior on every frame of every folder missing from its cache; frames computed."""
+    """Run ``store``'s prior on every frame of every folder missing from its cache (only the keyframe
+    of a single-view tuple folder); frames computed."""
     from tqdm import tqdm
 
     from monoprior.io.readers import read_sequence
     from monoprior.training.data import sequence_cache_name
 
+    from monoprior.training.data import single_view_tuple
+
     before = store.computed
     for folder in folders:
         seq = read_sequence(folder, format="dvmvs")
         name = sequence_cache_name(seq)
-        for i in tqdm(range(len(seq)), desc=f"prior {store.name} {folder.name}", unit="frame", disable=not progress,
+        single = single_view_tuple(seq)  # a single-view tuple: only its keyframe's prior is ever read
+        idx = [single[0]] if single is not None else range(len(seq))
+        for i in tqdm(idx, desc=f"prior {store.name} {folder.name}", unit="frame", disable=not progress or single is not None,
                       leave=False):
             fr, image, K = frame_tensors(seq, i, width, height)
             store.get(name, fr.frame_id, image, K)

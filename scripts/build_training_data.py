@@ -18,6 +18,10 @@ nothing here is committed):
   with the real DTD photos of ../shared/data/textures_dtd (``--textures``, ``--photo-share``);
 * ``replica/office0_mesh``: the Replica office0 mesh ray cast along its trajectory (``monoprior synth
   --mesh --poses``), training only;
+* ``single_train/<source>_<frame>_v<k>``: multi-view tuples synthesised from single real RGB-D
+  frames (Watson et al.; ``monoprior synth --from-rgbd``): the training parts of TUM and ICL (every
+  k-th frame), Replica's 4, 3DMatch's 5, ScanNet's 3 and Redwood's 5 frames (several paths each);
+  each folder is one 8-view tuple (``single_view.json`` names its keyframe), training only;
 * ``train_sequences.txt`` / ``val_sequences.txt``: sequence list files for ``data.sequences``;
 * ``tuples_train.txt`` / ``tuples_val.txt``: the DeepVideoMVS crawler's training tuples (SimpleRecon
   format) and the online (test-protocol) keyframe tuples of the validation sequences;
@@ -53,23 +57,21 @@ def write_real_frames(seq, indices, out: Path, width: int, height: int, frame_id
     written ids to the source's. Returns (ids, skipped frame ids)."""
     import warnings
 
-    import numpy as np
-
     from monoprior.io.atomic import write_text_atomic
     from monoprior.io.errors import InputError
     from monoprior.io.writers import write_dvmvs_frame, write_dvmvs_poses
-    from monoprior.training.data import resample_depth
+    from monoprior.training.data import load_frame_at_size, tensor_to_image
 
     ids, poses, src_ids, skipped, K_out = [], [], [], [], None
     for i in indices:
         try:
-            fr, image, K = ds.frame_tensors(seq, i, width, height)
+            fr, image, K, depth = load_frame_at_size(seq, i, width, height)
         except InputError as e:  # one corrupt frame is skipped with a warning
             warnings.warn(f"{e}: frame skipped", stacklevel=2)
             skipped.append(seq.records[i].frame_id)
             continue
-        img = (image.permute(1, 2, 0).numpy() * 255.0 + 0.5).clip(0, 255).astype(np.uint8)
-        depth = resample_depth(fr.depth, fr.depth_K, K[:3, :3].numpy(), width, height)[0].numpy()
+        img = tensor_to_image(image)
+        depth = None if depth is None else depth[0].numpy()
         fid = frame_id(i, fr.frame_id)
         write_dvmvs_frame(out, fid, img, depth, None, compress_level=1)
         ids.append(fid)
@@ -168,6 +170,44 @@ def build_replica(split: dict, root: Path, width: int, height: int, threads: int
     return {f"{out.name}/{folder.name}": {"frames": frames}}
 
 
+def build_single_view(split: dict, root: Path, width: int, height: int) -> dict:
+    """Multi-view tuples from single real RGB-D frames (``single_view`` of the split): TUM / ICL frames
+    from their written training parts (never a validation tail), the small real sets whole."""
+    import warnings
+
+    from monoprior.io.readers import read_sequence
+    from monoprior.synthetic.from_rgbd import SingleViewConfig, write_tuples_from_frames
+    from monoprior.training.data import rgbd_frames_at_size
+
+    c = split.get("single_view")
+    if not c:
+        return {}
+    cfg = SingleViewConfig(views=int(c.get("views", 8)), baseline=tuple(float(v) for v in c.get("baseline_m", (0.03, 0.2))))
+    out = root / c["dir"]
+    info = {}
+    for s in c["sources"]:
+        if "train_part_of" in s:
+            src = root / ds.temporal_sections(split)[s["train_part_of"]]["train_dir"]
+            fmt = "dvmvs"
+        else:
+            src, fmt = ds.repo_path(s["source"]), None
+        if not src.is_dir():
+            print(f"single-view source {s['name']}: {src} not found: skipped", file=sys.stderr)
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            seq = read_sequence(src, format=fmt)
+        t = time.perf_counter()
+        frames = rgbd_frames_at_size(seq, range(0, len(seq), int(s.get("every", 1))), width, height, name=s["name"])
+        recs, counts = write_tuples_from_frames(frames, out, cfg, int(c.get("seed", 0)), int(s.get("variants", 1)))
+        info[f"{out.name}/{s['name']}_*"] = {"source_frames": counts["frames"], "tuples": counts["tuples"],
+                                             "frames": counts["tuples"] * cfg.views, "skipped": counts["skipped"],
+                                             "seconds": round(time.perf_counter() - t, 1)}
+        print(f"single-view {s['name']}: {counts['tuples']} tuples from {counts['frames']} frames in "
+              f"{time.perf_counter() - t:.1f} s", file=sys.stderr)
+    return info
+
+
 def write_tuples(split: dict, root: Path, num_sources: int = 7) -> dict:
     """Crawler tuples of the training sequences, online keyframe tuples of the validation ones."""
     from monoprior.io.frame_selection import select_online_tuples, tuples_to_records, write_tuple_file
@@ -178,8 +218,9 @@ def write_tuples(split: dict, root: Path, num_sources: int = 7) -> dict:
     recs = []
     for f in ds.train_folders(split, root):
         seq = read_sequence(f, format="dvmvs")
-        t = crawl_sequence(seq, num_sources)
-        counts[f"train/{f.name}"] = len(t)
+        t = crawl_sequence(seq, num_sources)  # a single-view tuple folder gives its own tuple
+        key = f"train/{f.parent.name}/*" if (f / "single_view.json").is_file() else f"train/{f.name}"
+        counts[key] = counts.get(key, 0) + len(t)
         recs += tuples_to_records(seq.name, t, seq.frame_ids)
     write_tuple_file(root / "tuples_train.txt", recs)
     recs = []
@@ -213,7 +254,8 @@ def main(argv=None) -> int:
     manifest = {"split": str(Path(args.split).resolve()), "image_size": [width, height], "sequences": {}}
     for step, fn in (("real (temporal splits)", lambda: build_temporal(split, root, width, height)),
                      ("synthetic", lambda: build_synthetic(split, root, width, height, args.threads)),
-                     ("replica", lambda: build_replica(split, root, width, height, args.threads))):
+                     ("replica", lambda: build_replica(split, root, width, height, args.threads)),
+                     ("single-view tuples", lambda: build_single_view(split, root, width, height))):
         t = time.perf_counter()
         manifest["sequences"].update(fn())
         print(f"{step}: {time.perf_counter() - t:.1f} s", file=sys.stderr)

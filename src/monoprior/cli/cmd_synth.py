@@ -15,7 +15,9 @@ DESCRIPTION = (
     "sequence is written to OUT/scene_XXXX in the dvmvs layout (images/, depth/ in mm, poses.txt, "
     "K.txt) plus normals/<id>.npy (float16, camera frame, facing the camera), mesh.ply and synth.json. "
     "The same --seed gives the same bytes. With --mesh and --poses, a given triangle mesh (e.g. a "
-    "scanned room) is ray cast along the poses instead and written the same way to OUT/<mesh name>."
+    "scanned room) is ray cast along the poses instead and written the same way to OUT/<mesh name>. "
+    "With --from-rgbd, real RGB-D frames become multi-view tuples (one mesh per frame, rendered along "
+    "a short hand-held path) in OUT/<seq>_<frame>_v<k>, listed in OUT/tuples.txt."
 )
 
 
@@ -54,6 +56,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--K", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
                    help="intrinsics at --size, integer pixel centres (default: 60 deg horizontal FOV, centred)")
     g.add_argument("--stride", type=_positive, default=1, help="use every N-th pose (default 1)")
+    g = p.add_argument_group("multi-view tuples from single real RGB-D frames (Watson et al., ECCV 2020)")
+    g.add_argument("--from-rgbd", type=Path, default=None, metavar="SEQ",
+                   help="posed RGB-D sequence (any layout the readers know): each used frame is lifted to a mesh "
+                        "(no triangles across depth edges) and rendered along a short hand-held path; writes "
+                        "OUT/<seq>_<frame>_v<k>/ (dvmvs layout, unseen pixels have no depth) and OUT/tuples.txt")
+    g.add_argument("--every", type=_positive, default=10, help="use every N-th frame of SEQ (default 10)")
+    g.add_argument("--variants", type=_positive, default=1, help="tuples (paths) per frame (default 1)")
+    g.add_argument("--views", type=_positive, default=8, help="views per tuple, keyframe included (default 8)")
+    g.add_argument("--baseline", type=float, nargs=2, default=(0.03, 0.20), metavar=("MIN", "MAX"),
+                   help="camera path length range in metres (default 0.03 0.20)")
+    g.add_argument("--renderer", choices=("auto", "open3d", "splat"), default="auto",
+                   help="open3d (RaycastingScene, exact), splat (numpy z-buffer), auto: open3d when importable")
     p.add_argument("--threads", type=int, default=None, help="CPU threads (torch/BLAS); rendering is single-threaded")
     p.add_argument("--workers", type=_positive, default=1, help="sequences rendered in parallel processes (default 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -83,6 +97,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(None, f"--photo-share must be in [0, 1] (got {args.photo_share})")
     if args.out.exists() and not args.out.is_dir():
         raise InputError(args.out, "output exists and is not a folder")
+    if args.from_rgbd is not None:
+        return _run_from_rgbd(args, w, h)
     if args.mesh is not None or args.poses is not None:
         return _run_mesh(args, w, h)
     cfg = SynthConfig(
@@ -131,4 +147,37 @@ def _run_mesh(args, w: int, h: int) -> int:
         write_mesh_sequence(args.mesh, poses, K, w, h, out, progress=bar.update)
     if not args.quiet:
         print(f"wrote {len(poses)} frames of {args.mesh.name} at {w}x{h} to {out}")
+    return 0
+
+
+def _run_from_rgbd(args, w: int, h: int) -> int:
+    from tqdm import tqdm
+
+    from monoprior.io.errors import InputError
+    from monoprior.io.frame_selection import write_tuple_file
+    from monoprior.io.readers import read_sequence
+    from monoprior.synthetic.from_rgbd import SingleViewConfig, read_single_view_record, write_tuples_from_frames
+    from monoprior.training.data import rgbd_frames_at_size
+
+    lo, hi = args.baseline
+    if not (0 < lo <= hi):
+        raise InputError(None, f"--baseline needs 0 < MIN <= MAX (got {lo} {hi})")
+    if args.views < 2:
+        raise InputError(None, f"--views must be at least 2 (got {args.views})")
+    seq = read_sequence(args.from_rgbd)
+    if not seq.has_depth:
+        raise InputError(args.from_rgbd, "the sequence has no depth maps (--from-rgbd needs RGB-D)")
+    cfg = SingleViewConfig(views=args.views, baseline=(lo, hi), renderer=args.renderer)
+    idx = range(0, len(seq), args.every)
+    t0 = time.perf_counter()
+    with tqdm(total=len(idx), unit="frame", disable=args.quiet, desc="from-rgbd") as bar:
+        recs, counts = write_tuples_from_frames(rgbd_frames_at_size(seq, idx, w, h), args.out, cfg, args.seed,
+                                                args.variants, progress=bar.update)
+    # the tuple file lists every tuple folder under OUT (earlier runs on other sequences too)
+    every = [read_single_view_record(f.parent) for f in sorted(args.out.glob("*/single_view.json"))]
+    write_tuple_file(args.out / "tuples.txt", every)
+    if not args.quiet:
+        print(f"wrote {counts['tuples']} tuple(s) of {args.views} views at {w}x{h} from {counts['frames']} frame(s) of "
+              f"{seq.name} to {args.out} in {time.perf_counter() - t0:.1f} s ({len(counts['skipped'])} skipped: too "
+              f"little valid depth in view); {args.out / 'tuples.txt'} lists {len(every)}")
     return 0

@@ -43,9 +43,31 @@ class TrainTuple:
 # --------------------------------------------------------------------------------------------- tuples
 
 
+def single_view_tuple(seq) -> tuple[int, list[int]] | None:
+    """The one tuple of a sequence synthesised from a single RGB-D frame (its ``single_view.json``,
+    :mod:`monoprior.synthetic.from_rgbd`), as frame indices; None for any other sequence."""
+    root = Path(str(seq.root))
+    if not (root / "single_view.json").is_file():
+        return None
+    from monoprior.synthetic.from_rgbd import read_single_view_record
+
+    r = read_single_view_record(root)
+    try:
+        return seq.index_of(r.kf_id), [seq.index_of(s) for s in r.src_ids]
+    except KeyError as e:
+        raise InputError(root / "single_view.json", f"frame {e.args[0]} is not in the sequence") from None
+
+
 def crawl_sequence(seq, num_sources: int, crawl_step: int = 3, max_uses: int = 2) -> list[tuple[int, list[int]]]:
-    """DeepVideoMVS training tuples of one sequence (frame indices)."""
+    """DeepVideoMVS training tuples of one sequence (frame indices). A sequence synthesised from one
+    RGB-D frame (a few cm of camera path, too short for the crawler) gives its recorded tuple, with
+    its sources cut to ``num_sources``."""
     from monoprior.io.frame_selection import CrawlConfig, crawl_training_tuples
+
+    single = single_view_tuple(seq)
+    if single is not None:
+        kf, srcs = single
+        return [(kf, srcs[:num_sources])] if len(srcs) >= num_sources else []
 
     cfg = CrawlConfig(tuple_length=num_sources + 1, crawl_step=crawl_step, max_uses=max_uses)
     return crawl_training_tuples(seq.poses(), cfg)
@@ -111,6 +133,11 @@ def image_to_tensor(image_hw3: np.ndarray, width: int, height: int) -> torch.Ten
     return t.clamp_(0.0, 1.0)
 
 
+def tensor_to_image(image_3hw: torch.Tensor) -> np.ndarray:
+    """float (3, H, W) in [0, 1] -> uint8 (H, W, 3), rounded (the inverse of :func:`image_to_tensor`'s scaling)."""
+    return (image_3hw.permute(1, 2, 0).numpy() * 255.0 + 0.5).clip(0, 255).astype(np.uint8)
+
+
 def resample_depth(depth_hw: np.ndarray, K_depth_33: np.ndarray, K_out_33: np.ndarray, width: int, height: int,
                    min_depth: float = 1e-3, max_depth: float = 10.0) -> torch.Tensor:
     """GT depth seen from the output camera ``K_out`` (same pose as the depth camera), nearest
@@ -139,6 +166,43 @@ def _K44(K_33) -> torch.Tensor:
     K = torch.eye(4, dtype=torch.float64)
     K[:3, :3] = torch.as_tensor(np.asarray(K_33, dtype=np.float64))
     return K
+
+
+def load_frame_at_size(seq, index: int, width: int, height: int, min_depth: float = 1e-3, max_depth: float = 10.0):
+    """Frame ``index`` of ``seq`` as training sees it: ``(frame, image_3hw, K_44, depth_1hw or None)``
+    with the image resized (antialiased bilinear), K scaled to match, and GT depth resampled into that
+    camera (nearest, NaN invalid)."""
+    fr = seq[index]
+    h0, w0 = fr.image.shape[:2]
+    image = image_to_tensor(fr.image, width, height)
+    K = resize_intrinsics(_K44(fr.K_color), (w0, h0), (width, height))
+    depth = None
+    if fr.depth is not None:
+        depth = resample_depth(fr.depth, fr.depth_K, K[:3, :3].numpy(), width, height, min_depth, max_depth)
+    return fr, image, K, depth
+
+
+def rgbd_frames_at_size(seq, indices, width: int, height: int, name: str | None = None):
+    """``(name, image_hw3 uint8, depth_hw, K_33, world_T_cam, info)`` of frames ``indices`` of ``seq``
+    at the training size (:func:`load_frame_at_size`), the input of
+    :func:`monoprior.synthetic.from_rgbd.write_tuples_from_frames`. Frames without depth, and corrupt
+    frames (with a warning), are left out."""
+    import re
+    import warnings
+
+    base = re.sub(r"[^A-Za-z0-9_.-]", "_", name or seq.name)
+    for i in indices:
+        try:
+            fr, image, K, depth = load_frame_at_size(seq, int(i), width, height)
+        except InputError as e:
+            warnings.warn(f"{e}: frame skipped", stacklevel=2)
+            continue
+        if depth is None:
+            continue
+        img = tensor_to_image(image)
+        fid = re.sub(r"[^A-Za-z0-9_.-]", "_", str(fr.frame_id))
+        yield (f"{base}_{fid}", img, depth[0].numpy(), K[:3, :3].numpy(), fr.world_T_cam,
+               {"sequence": str(seq.root), "frame_id": str(fr.frame_id)})
 
 
 # --------------------------------------------------------------------------------------------- priors
@@ -236,15 +300,7 @@ class TupleDataset(torch.utils.data.Dataset):
         return len(self.tuples)
 
     def _frame(self, seq, idx: int):
-        fr = seq[idx]
-        h0, w0 = fr.image.shape[:2]
-        image = image_to_tensor(fr.image, self.width, self.height)
-        K = resize_intrinsics(_K44(fr.K_color), (w0, h0), (self.width, self.height))
-        depth = None
-        if fr.depth is not None:
-            depth = resample_depth(fr.depth, fr.depth_K, K[:3, :3].numpy(), self.width, self.height,
-                                   self.gt_min_depth, self.gt_max_depth)
-        return fr, image, K, depth
+        return load_frame_at_size(seq, idx, self.width, self.height, self.gt_min_depth, self.gt_max_depth)
 
     def sample(self, index: int, sample_seed: int | None = None) -> dict:
         t = self.tuples[index]
@@ -385,6 +441,10 @@ __all__ = [
     "collate",
     "crawl_sequence",
     "image_to_tensor",
+    "load_frame_at_size",
+    "tensor_to_image",
+    "rgbd_frames_at_size",
+    "single_view_tuple",
     "resample_depth",
     "split_tuples",
     "tuples_from_file",
