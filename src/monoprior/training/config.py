@@ -21,6 +21,8 @@ from typing import Any
 
 from monoprior.io.errors import InputError
 
+from .augment import CameraRealismConfig, PriorFailureConfig
+
 # ---------------------------------------------------------------------------------------------
 # Sections owned by training
 # ---------------------------------------------------------------------------------------------
@@ -64,6 +66,10 @@ class DataConfig:
     jitter_contrast: float = 0.2
     jitter_saturation: float = 0.2
     jitter_hue: float = 0.2
+    # camera realism per frame (exposure, white balance, motion blur, vignetting, noise, JPEG) and
+    # prior failures on a share of the tuples (training/augment.py); probabilities 0 turn them off
+    camera_realism: CameraRealismConfig = field(default_factory=CameraRealismConfig)
+    prior_failures: PriorFailureConfig = field(default_factory=PriorFailureConfig)
     # frozen monocular prior (monoprior.priors.get_prior name); "none" for no prior maps
     prior: str = "none"
     prior_weights: str | None = None
