@@ -219,7 +219,8 @@ def write_tuples(split: dict, root: Path, num_sources: int = 7) -> dict:
     for f in ds.train_folders(split, root):
         seq = read_sequence(f, format="dvmvs")
         t = crawl_sequence(seq, num_sources)  # a single-view tuple folder gives its own tuple
-        key = f"train/{f.parent.name}/*" if (f / "single_view.json").is_file() else f"train/{f.name}"
+        rel = f.relative_to(root)
+        key = f"train/{rel.parent}/*" if (f / "single_view.json").is_file() else f"train/{rel}"
         counts[key] = counts.get(key, 0) + len(t)
         recs += tuples_to_records(seq.name, t, seq.frame_ids)
     write_tuple_file(root / "tuples_train.txt", recs)
@@ -227,10 +228,22 @@ def write_tuples(split: dict, root: Path, num_sources: int = 7) -> dict:
     for f in ds.val_folders(split, root):
         seq = read_sequence(f, format="dvmvs")
         t = [(kf, s) for kf, s in select_online_tuples(seq.poses(), num_sources=num_sources, seed=0)]
-        counts[f"val/{f.name}"] = len(t)
+        counts[f"val/{f.relative_to(root)}"] = len(t)
         recs += tuples_to_records(seq.name, t, seq.frame_ids)
     write_tuple_file(root / "tuples_val.txt", recs)
     return counts
+
+
+def kinds_summary(root: Path, tuples: dict) -> dict:
+    """Per top-level folder of ``root`` (a kind of data): sequences, frames, tuples, MB on disk."""
+    out = {}
+    for d in sorted(p for p in root.iterdir() if p.is_dir()):
+        files = [f for f in d.rglob("*") if f.is_file()]
+        seqs = {f.parent.parent for f in files if f.parent.name == "images"}
+        n_t = sum(v for k, v in tuples.items() if k.split("/")[1] == d.name)  # keys: train|val/<kind>[/...]
+        out[d.name] = {"sequences": len(seqs), "frames": sum(1 for f in files if f.parent.name == "images"),
+                       "tuples": n_t, "MB": round(sum(f.stat().st_size for f in files) / 2**20, 1)}
+    return out
 
 
 def main(argv=None) -> int:
@@ -278,6 +291,9 @@ def main(argv=None) -> int:
             manifest["prior_frames_computed"] = n
             print(f"prior cache: {n} frames computed in {time.perf_counter() - t:.1f} s", file=sys.stderr)
     manifest["seconds"] = round(time.perf_counter() - t0, 1)
+    manifest["kinds"] = kinds_summary(root, manifest["tuples"])
+    for k, v in manifest["kinds"].items():
+        print(f"{k:<18} {v['sequences']:>5} seq {v['frames']:>6} frames {v['tuples']:>5} tuples {v['MB']:>8.1f} MB")
     write_json_atomic(root / "manifest.json", manifest)
     print(f"data built under {root} in {manifest['seconds']} s: {len(train)} train and {len(val)} val sequences; "
           f"tuples {manifest['tuples']}")
