@@ -51,6 +51,25 @@ def eval_sets(split: dict, root: Path) -> dict[str, list[Path]]:
     return {name: expand(root, entries) for name, entries in split["evaluation"]["sets"].items()}
 
 
+def temporal_sections(split: dict) -> dict[str, dict]:
+    """The split's real sequences cut in time (``temporal_splits``: ICL-NUIM, TUM fr1_xyz): a
+    training head and a validation tail (``val_tail_fraction``), never mixed."""
+    names = split.get("temporal_splits", ["icl_nuim"] if "icl_nuim" in split else [])
+    return {n: split[n] for n in names}
+
+
+def temporal_parts(section: dict, n: int) -> dict[str, range]:
+    """``{train_dir: head, val_dir: tail}`` frame-index ranges of a posed sequence of ``n`` frames."""
+    n_val = int(round(n * float(section["val_tail_fraction"])))
+    return {section["train_dir"]: range(0, n - n_val), section["val_dir"]: range(n - n_val, n)}
+
+
+def data_frame_id(section: dict, frame_id: str, index: int) -> str:
+    """The frame id a temporal split writes for source frame ``frame_id`` at posed index ``index``:
+    ``frame_ids`` "number..." keeps the source's integer id (ICL), "index..." the position (TUM)."""
+    return f"{int(frame_id):06d}" if str(section.get("frame_ids", "number")).startswith("number") else f"{index:06d}"
+
+
 def prior_cache_root(split: dict) -> Path:
     return repo_path(split["prior"]["cache"])
 
@@ -62,28 +81,29 @@ def fastdepth_weights(split: dict) -> Path:
 def frame_tensors(seq, index: int, width: int, height: int):
     """(frame, image_3hw, K_44) as :class:`monoprior.training.data.TupleDataset` builds them (so the
     prior cache keys are the ones training looks up)."""
-    from monoprior.geometry import resize_intrinsics
-    from monoprior.training.data import _K44, image_to_tensor
+    from monoprior.training.data import load_frame_at_size
 
-    fr = seq[index]
-    h0, w0 = fr.image.shape[:2]
-    image = image_to_tensor(fr.image, width, height)
-    K = resize_intrinsics(_K44(fr.K_color), (w0, h0), (width, height))
+    fr, image, K, _ = load_frame_at_size(seq, index, width, height)
     return fr, image, K
 
 
 def fill_prior_cache(store, folders, width: int, height: int, progress: bool = True) -> int:
-    """Run ``store``'s prior on every frame of every folder missing from its cache; frames computed."""
+    """Run ``store``'s prior on every frame of every folder missing from its cache (only the keyframe
+    of a single-view tuple folder); frames computed."""
     from tqdm import tqdm
 
     from monoprior.io.readers import read_sequence
     from monoprior.training.data import sequence_cache_name
 
+    from monoprior.training.data import single_view_tuple
+
     before = store.computed
     for folder in folders:
         seq = read_sequence(folder, format="dvmvs")
         name = sequence_cache_name(seq)
-        for i in tqdm(range(len(seq)), desc=f"prior {store.name} {folder.name}", unit="frame", disable=not progress,
+        single = single_view_tuple(seq)  # a single-view tuple: only its keyframe's prior is ever read
+        idx = [single[0]] if single is not None else range(len(seq))
+        for i in tqdm(idx, desc=f"prior {store.name} {folder.name}", unit="frame", disable=not progress or single is not None,
                       leave=False):
             fr, image, K = frame_tensors(seq, i, width, height)
             store.get(name, fr.frame_id, image, K)
