@@ -309,8 +309,8 @@ def _mirror_symmetric_model(cfg):
         W[:, offs["ref_ray"]] = 0
         for s in range(S):
             W[:, offs["src_rays"] + 3 * s] = 0
-        first = next(mod for mod in m.prior_fusion.modules() if isinstance(mod, torch.nn.Conv2d) and mod.in_channels == 9)
-        first.weight[:, 1] = 0  # channel order: log depth, normals (x, y, z), confidence (2), rgb (3)
+        first = m.prior_fusion.confidencer.net[0]
+        first.weight[:, 1] = 0  # channel order: log depth, normals (x, y, z), confidence (2), rgb (3), validity
         g = torch.Generator().manual_seed(2)
         for mod in m.prior_fusion.modules():  # the zero-initialised last Fusion-MLP layer: make it act
             if isinstance(mod, torch.nn.Linear) and not mod.weight.any():
