@@ -1,11 +1,13 @@
 """monoprior.fusion: TSDF fusion of depth maps into a mesh.
 
 ``TSDFFuser`` (sparse voxel blocks in torch, any device) is the default; ``make_fuser("open3d")``
-gives Open3D's VoxelBlockGrid (optional dependency, imported lazily).
+gives Open3D's VoxelBlockGrid (optional dependency, imported lazily). ``ConsistencyFilter``
+(``consistency.py``) removes depth that neighbouring frames do not confirm, before fusion.
 """
 
 from __future__ import annotations
 
+from .consistency import ConsistencyConfig, ConsistencyFilter, filter_depth_sequence
 from .tsdf import TSDFConfig, TSDFFuser, cube_mask, mesh_from_grid
 
 
@@ -28,4 +30,4 @@ def fuse_frames(frames, backend: str = "torch", **kwargs):
     return fuser
 
 
-__all__ = ["TSDFConfig", "TSDFFuser", "cube_mask", "fuse_frames", "make_fuser", "mesh_from_grid"]
+__all__ = ["ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence", "TSDFConfig", "TSDFFuser", "cube_mask", "fuse_frames", "make_fuser", "mesh_from_grid"]

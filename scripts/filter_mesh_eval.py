@@ -1,0 +1,159 @@
+"""Mesh metrics of a ``monoprior run`` output with and without multi-view consistency filtering.
+
+    python scripts/filter_mesh_eval.py RUN_DIR [RUN_DIR ...] [--rel 0.05 --views 2 --window 3]
+        [--average] [--pictures DIR] [--sweep]
+
+For each run folder (its ``run.json`` names the sequence, reader options such as ``start`` and the
+fusion settings) the predicted depth PNGs of the run's frames are read in the run's order, resized
+to the fusion resolution exactly as the run fuses them, and fused three ways with the run's fuser:
+(a) unfiltered (the run's own behaviour), (b) filtered by :class:`monoprior.fusion.consistency.
+ConsistencyFilter` in streaming order, and the reference mesh from the GT depth of the same frames.
+Prints Accuracy / Completeness / Chamfer (cm), precision, recall and F-score at 5 cm of (a) and (b)
+against the reference, plus the share of predicted pixels kept. ``--pictures DIR`` writes a render of
+each mesh (``<run>_unfiltered.png``, ``<run>_filtered.png``, ``<run>_gt.png``). ``--sweep`` prints
+the table for a small grid of filter settings instead (for tuning on training data only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "src"))
+
+
+def load_run(run_dir: Path):
+    """(sequence, fuse_hw, voxel, max_depth, frame entries in run order) of a run folder."""
+    from monoprior.io.readers import read_sequence
+
+    fp = json.loads((run_dir / "run.json").read_text())["fingerprint"]
+    seq = read_sequence(fp["sequence"], format=fp.get("format"), **(fp.get("reader_options") or {}))
+    mc = fp["model_config"]
+    fuse_hw = (int(mc["image_height"]) // 2, int(mc["image_width"]) // 2)
+    entries = json.loads((run_dir / "frames.json").read_text())["frames"]
+    return seq, fuse_hw, float(fp["voxel_size"]), float(fp["fusion_max_depth"]), entries
+
+
+def prepare_frames(run_dir: Path):
+    """Per predicted frame: (frame_id, depth at fusion res (NaN none), K there, world_T_cam, colour, GT depth there)."""
+    from monoprior.evaluation.runjob import read_mm_png, resize_area_rgb, resize_nearest, scale_K
+
+    seq, fuse_hw, voxel, max_depth, entries = load_run(run_dir)
+    by_id = {r.frame_id: r for r in seq.records}
+    frames = []
+    for e in entries:
+        rec = by_id[e["frame_id"]]
+        mm = read_mm_png(run_dir / "depth" / f"{rec.frame_id}.png")
+        if mm is None:
+            continue
+        H, W = mm.shape
+        d = resize_nearest(mm, fuse_hw).astype(np.float32) / np.float32(1000.0)
+        d[d <= 0] = np.nan
+        K_f = scale_K(rec.K_color, (W, H), (fuse_hw[1], fuse_hw[0]))
+        color = resize_area_rgb(seq.load_color(rec), fuse_hw)
+        gt = seq.load_depth(rec) if rec.depth_path is not None else None
+        gt_f = K_g = None
+        if gt is not None:
+            gh, gw = gt.shape
+            K_g = scale_K(rec.K_color if rec.K_depth is None else rec.K_depth, (gw, gh), (fuse_hw[1], fuse_hw[0]))
+            gt_f = np.nan_to_num(resize_nearest(gt, fuse_hw), nan=0.0)
+        frames.append((rec.frame_id, d, K_f, rec.world_T_cam, color, gt_f, K_g))
+    return frames, voxel, max_depth
+
+
+def fuse(frames, depths, voxel, max_depth, with_color=True):
+    from monoprior.evaluation.runjob import make_run_fuser
+
+    fuser = make_run_fuser(voxel, max_depth, "cpu", with_color=with_color)
+    for fr, d in zip(frames, depths):
+        fuser.integrate(np.nan_to_num(d, nan=0.0), fr[2], fr[3], fr[4] if with_color else None)
+    return fuser.extract_mesh()
+
+
+def filtered_depths(frames, cfg):
+    """Streaming filter over the frames in run order; returns the filtered maps in the same order."""
+    from monoprior.fusion.consistency import ConsistencyFilter
+
+    filt = ConsistencyFilter(cfg)
+    out = {}
+    for fr in frames:
+        out.update(dict(filt.push(fr[0], fr[1], fr[2], fr[3])))
+    out.update(dict(filt.flush()))
+    return [out[fr[0]] for fr in frames]
+
+
+def metrics_row(mesh, ref, kept=None):
+    from monoprior.evaluation.mesh import mesh_metrics
+
+    m = mesh_metrics(mesh, ref)
+    return {"acc_cm": 100 * m["acc"], "comp_cm": 100 * m["comp"], "chamfer_cm": 100 * m["chamfer"],
+            "precision": m["precision"], "recall": m["recall"], "fscore": m["fscore"], "kept": kept}
+
+
+def print_table(rows: list[tuple[str, dict]]) -> None:
+    print("| run | depth | kept px | Acc cm | Comp cm | Chamfer cm | Prec | Recall | F@5cm |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name, r in rows:
+        kept = "" if r.get("kept") is None else f"{100 * r['kept']:.1f}%"
+        print(f"| {name} | {r['label']} | {kept} | {r['acc_cm']:.1f} | {r['comp_cm']:.1f} | {r['chamfer_cm']:.1f} | "
+              f"{r['precision']:.3f} | {r['recall']:.3f} | {r['fscore']:.3f} |")
+    sys.stdout.flush()
+
+
+def main(argv=None) -> int:
+    from monoprior.fusion.consistency import ConsistencyConfig
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="+", type=Path, help="output folders of monoprior run (with GT depth)")
+    d = ConsistencyConfig()
+    ap.add_argument("--rel", type=float, default=d.rel_threshold, help="relative depth threshold")
+    ap.add_argument("--views", type=int, default=d.min_views, help="agreeing neighbours needed (k)")
+    ap.add_argument("--window", type=int, default=d.window, help="neighbours before and after")
+    ap.add_argument("--average", action=argparse.BooleanOptionalAction, default=d.average, help="average agreeing depths")
+    ap.add_argument("--pictures", type=Path, default=None, help="write mesh renders (PNG) here")
+    ap.add_argument("--sweep", action="store_true", help="a grid of settings (tune on training data only)")
+    args = ap.parse_args(argv)
+
+    if args.sweep:
+        grid = [ConsistencyConfig(rel_threshold=r, min_views=k, window=w, average=a)
+                for r, k, w, a in itertools.product((0.02, 0.05, 0.1), (1, 2, 3), (2, 3, 4), (False, True)) if k <= 2 * w]
+    else:
+        grid = [ConsistencyConfig(rel_threshold=args.rel, min_views=args.views, window=args.window, average=args.average)]
+    rows = []
+    for run in args.runs:
+        frames, voxel, max_depth = prepare_frames(run)
+        if not frames or frames[0][5] is None:
+            print(f"{run}: no predicted frames with GT depth", file=sys.stderr)
+            continue
+        ref = fuse(frames, [fr[5] for fr in frames], voxel, max_depth, with_color=False)
+        raw = [fr[1] for fr in frames]
+        n_raw = sum(int(np.isfinite(x).sum()) for x in raw)
+        base = fuse(frames, raw, voxel, max_depth)
+        rows.append((run.name, {**metrics_row(base, ref, 1.0), "label": "unfiltered"}))
+        meshes = {"unfiltered": base, "gt": ref}
+        for cfg in grid:
+            filt = filtered_depths(frames, cfg)
+            mesh = fuse(frames, filt, voxel, max_depth)
+            kept = sum(int(np.isfinite(x).sum()) for x in filt) / max(n_raw, 1)
+            label = f"filtered (rel {cfg.rel_threshold}, k {cfg.min_views}, window {cfg.window}{', avg' if cfg.average else ''})"
+            rows.append((run.name, {**metrics_row(mesh, ref, kept), "label": label}))
+            meshes["filtered"] = mesh
+        if args.pictures is not None and not args.sweep:
+            from PIL import Image
+
+            from monoprior.evaluation.report import render_mesh_view
+
+            args.pictures.mkdir(parents=True, exist_ok=True)
+            for k, m in meshes.items():
+                Image.fromarray(render_mesh_view(m, size=(640, 480))).save(args.pictures / f"{run.name}_{k}.png")
+    print_table(rows)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,211 @@
+"""Multi-view geometric consistency filtering of predicted depth maps before TSDF fusion.
+
+The check MVS fusion pipelines use (Gipuma, MVSNet, COLMAP's fusion): every pixel of a depth map is
+lifted to 3-D, moved into each neighbouring frame's camera and projected; it *agrees* with that
+neighbour when the neighbour's own depth at the projected pixel (nearest pixel) is within a relative
+threshold of the point's depth in that camera::
+
+    |z_in_neighbour - depth_neighbour(u', v')| <= rel_threshold * depth_neighbour(u', v')
+
+A pixel is kept when it agrees with at least ``min_views`` neighbours (fewer when a frame has fewer
+neighbours, see below) and, optionally, when its confidence is at least ``confidence_threshold``.
+Projections outside the neighbour's image, behind its camera or onto a pixel without depth count as
+"no agreement" (the point cannot be confirmed there). With ``average=True`` a kept pixel's depth is
+replaced by the mean of its own depth and the agreeing neighbours' depths brought back into its
+camera along its ray (depth fusion as in Gipuma), which averages out per-frame noise.
+
+Neighbours of a frame are the ``window`` frames pushed before it and the ``window`` frames pushed
+after it (in the order given: keyframes of an online run). :class:`ConsistencyFilter` is the
+streaming form: ``push`` returns the frames whose window is complete, so each frame leaves after
+exactly ``window`` further pushes (bounded lag) and at most ``2 * window + 1`` frames are held
+(bounded memory); ``flush`` returns the rest at the end. :func:`filter_depth_sequence` is the batch
+form over a whole list and gives the same maps.
+
+Frames near the ends have fewer neighbours; a frame needs ``min(min_views, number of neighbours)``
+agreeing views, and a frame with no neighbour at all (a one-frame sequence) is passed through
+unchanged, since there is nothing to check it against.
+
+Depth: metres, float, 0 or NaN = no depth. Outputs are float32 (H, W) numpy maps with NaN where a
+pixel has no depth or was removed (the ``io`` convention); the fuser treats NaN as "no depth".
+All maths is batched in torch over the neighbours and reuses :mod:`monoprior.geometry`'s
+backprojection, transforms, projection and integer-centre sampling.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from monoprior.geometry import K_33_to_44, backproject, invert_intrinsics, invert_pose, project, sample_at_pixels, transform_points
+
+
+@dataclass
+class ConsistencyConfig:
+    """Options of the multi-view consistency filter (module docstring).
+
+    Defaults were chosen on the first 75 % of ICL-NUIM kt2 and on synthetic rooms (docs/filtering.md).
+    """
+
+    rel_threshold: float = 0.05  # |z - d_neighbour| / d_neighbour for one view to agree
+    min_views: int = 2  # agreeing neighbours needed to keep a pixel (k)
+    window: int = 3  # neighbours before and after each frame (in push order)
+    confidence_threshold: float | None = None  # keep only pixels with confidence >= this (when given)
+    average: bool = False  # replace kept depth by the mean over the agreeing views
+    device: str = "cpu"
+
+    def validate(self) -> None:
+        if not (self.rel_threshold > 0 and np.isfinite(self.rel_threshold)):
+            raise ValueError(f"rel_threshold must be a positive number, got {self.rel_threshold}")
+        if int(self.min_views) != self.min_views or self.min_views < 1:
+            raise ValueError(f"min_views must be a whole number >= 1, got {self.min_views}")
+        if int(self.window) != self.window or self.window < 1:
+            raise ValueError(f"window must be a whole number >= 1, got {self.window}")
+        if self.min_views > 2 * self.window:
+            raise ValueError(f"min_views ({self.min_views}) cannot exceed the 2 * window = {2 * self.window} neighbours")
+        if self.confidence_threshold is not None and not np.isfinite(self.confidence_threshold):
+            raise ValueError(f"confidence_threshold must be finite or None, got {self.confidence_threshold}")
+
+
+@dataclass
+class _View:
+    frame_id: object
+    depth_hw: torch.Tensor  # float32, 0 = no depth
+    K_44: torch.Tensor  # float64
+    world_T_cam_44: torch.Tensor  # float64
+    confidence_hw: torch.Tensor | None
+
+
+def _view(frame_id, depth_hw, K_33, world_T_cam, confidence_hw, device) -> _View:
+    d = torch.as_tensor(np.asarray(depth_hw, dtype=np.float32) if not isinstance(depth_hw, torch.Tensor) else depth_hw)
+    d = d.detach().to(device=device, dtype=torch.float32)
+    if d.dim() != 2:
+        raise ValueError(f"depth must be (H, W), got shape {tuple(d.shape)}")
+    d = torch.where(torch.isfinite(d) & (d > 0), d, torch.zeros_like(d))
+    K = torch.as_tensor(np.asarray(K_33, dtype=np.float64)).to(device)
+    if K.shape == (3, 3):
+        K = K_33_to_44(K)
+    T = torch.as_tensor(np.asarray(world_T_cam, dtype=np.float64)).to(device)
+    if K.shape != (4, 4) or T.shape != (4, 4):
+        raise ValueError(f"K must be 3x3 (or 4x4) and world_T_cam 4x4, got {tuple(K.shape)} and {tuple(T.shape)}")
+    c = None
+    if confidence_hw is not None:
+        c = torch.as_tensor(np.asarray(confidence_hw, dtype=np.float32)).to(device)
+        if c.shape != d.shape:
+            raise ValueError(f"confidence shape {tuple(c.shape)} differs from depth shape {tuple(d.shape)}")
+    return _View(frame_id, d, K, T, c)
+
+
+def _filter_one(ref: _View, neighbours: list[_View], cfg: ConsistencyConfig) -> np.ndarray:
+    """Filtered depth of ``ref`` (NaN = none) checked against ``neighbours`` (module docstring)."""
+    d_ref = ref.depth_hw
+    h, w = d_ref.shape
+    valid = d_ref > 0
+    if cfg.confidence_threshold is not None and ref.confidence_hw is not None:
+        valid &= ref.confidence_hw >= cfg.confidence_threshold
+    if neighbours and valid.any():
+        n = len(neighbours)
+        # points of ref in every neighbour's camera: nb_T_ref = cam_T_world(nb) @ world_T_cam(ref) (float64 poses)
+        nb_T_world = invert_pose(torch.stack([v.world_T_cam_44 for v in neighbours]))
+        nb_T_ref = (nb_T_world @ ref.world_T_cam_44).to(torch.float32)  # (N, 4, 4)
+        pts_13n = backproject(d_ref[None, None], invert_intrinsics(ref.K_44[None]).to(torch.float32)).reshape(1, 3, -1)
+        pts_n3m = transform_points(nb_T_ref, pts_13n.expand(n, 3, -1))
+        K_nb = torch.stack([v.K_44 for v in neighbours]).to(torch.float32)
+        pix_n2m, z_n1m = project(pts_n3m, K_nb)
+        # neighbour depth at the nearest pixel (integer centres); sizes may differ between frames
+        same_size = all(tuple(v.depth_hw.shape) == (h, w) for v in neighbours)
+        if same_size:
+            d_nb, inside = sample_at_pixels(torch.stack([v.depth_hw for v in neighbours])[:, None],
+                                            pix_n2m.reshape(n, 2, h, w), mode="nearest")
+        else:
+            outs = [sample_at_pixels(v.depth_hw[None, None], pix_n2m[i:i + 1].reshape(1, 2, h, w), mode="nearest")
+                    for i, v in enumerate(neighbours)]
+            d_nb, inside = torch.cat([o[0] for o in outs]), torch.cat([o[1] for o in outs])
+        d_nb = d_nb.reshape(n, h * w)
+        z = z_n1m.reshape(n, h * w)
+        ok = inside.reshape(n, h * w) & (z > 0) & (d_nb > 0)
+        agree = ok & ((z - d_nb).abs() <= cfg.rel_threshold * d_nb)
+        need = min(int(cfg.min_views), n)
+        keep = valid.reshape(-1) & (agree.sum(0) >= need)
+        out = torch.where(keep, d_ref.reshape(-1), torch.full_like(d_ref.reshape(-1), float("nan")))
+        if cfg.average:
+            # each agreeing neighbour's surface point (its depth at the projected pixel, along its own ray),
+            # brought back into the ref camera; its z there is that view's estimate of the ref depth
+            surf_n3m = pts_n3m * (d_nb / z.clamp(min=1e-6))[:, None]
+            z_ref = transform_points(invert_pose(nb_T_ref), surf_n3m)[:, 2]
+            est = torch.where(agree, z_ref, torch.zeros_like(z_ref))
+            mean = (d_ref.reshape(-1) + est.sum(0)) / (1.0 + agree.sum(0).to(est.dtype))
+            out = torch.where(keep, mean, out)
+        return out.reshape(h, w).cpu().numpy().astype(np.float32)
+    # nothing valid to check, or no neighbour at all (nothing to check against: passed through; the
+    # confidence test still applies)
+    return torch.where(valid, d_ref, torch.full_like(d_ref, float("nan"))).cpu().numpy().astype(np.float32)
+
+
+class ConsistencyFilter:
+    """Streaming multi-view consistency filter (module docstring).
+
+    ``push(frame_id, depth_hw, K_33, world_T_cam, confidence_hw=None)`` returns a list of
+    ``(frame_id, filtered_depth_hw)`` for the frames whose neighbour window became complete (in push
+    order; each frame ``window`` pushes after its own); ``flush()`` returns the remaining frames.
+    """
+
+    def __init__(self, cfg: ConsistencyConfig | None = None):
+        self.cfg = cfg or ConsistencyConfig()
+        self.cfg.validate()
+        self.device = torch.device(self.cfg.device)
+        self._buf: list[_View] = []
+        self._next = 0  # index in _buf of the next frame to emit
+
+    @property
+    def pending(self) -> int:
+        """Frames pushed but not yet emitted."""
+        return len(self._buf) - self._next
+
+    @property
+    def held(self) -> int:
+        """Frames held in memory (at most ``2 * window + 1``)."""
+        return len(self._buf)
+
+    def _emit(self, i: int) -> tuple[object, np.ndarray]:
+        w = int(self.cfg.window)
+        nbs = self._buf[max(0, i - w):i] + self._buf[i + 1:i + 1 + w]
+        v = self._buf[i]
+        return v.frame_id, _filter_one(v, nbs, self.cfg)
+
+    def _drop_old(self) -> None:
+        extra = self._next - int(self.cfg.window)
+        if extra > 0:
+            del self._buf[:extra]
+            self._next -= extra
+
+    def push(self, frame_id, depth_hw, K_33, world_T_cam, confidence_hw=None) -> list[tuple[object, np.ndarray]]:
+        self._buf.append(_view(frame_id, depth_hw, K_33, world_T_cam, confidence_hw, self.device))
+        out = []
+        w = int(self.cfg.window)
+        while self._next + w < len(self._buf):
+            out.append(self._emit(self._next))
+            self._next += 1
+            self._drop_old()
+        return out
+
+    def flush(self) -> list[tuple[object, np.ndarray]]:
+        out = [self._emit(i) for i in range(self._next, len(self._buf))]
+        self._buf.clear()
+        self._next = 0
+        return out
+
+
+def filter_depth_sequence(frames, cfg: ConsistencyConfig | None = None) -> list[tuple[object, np.ndarray]]:
+    """Batch form: ``frames`` is a list of ``(frame_id, depth_hw, K_33, world_T_cam[, confidence_hw])``;
+    returns ``(frame_id, filtered_depth_hw)`` for each, in order (the same maps as the streaming filter)."""
+    cfg = cfg or ConsistencyConfig()
+    cfg.validate()
+    device = torch.device(cfg.device)
+    views = [_view(f[0], f[1], f[2], f[3], f[4] if len(f) > 4 else None, device) for f in frames]
+    w = int(cfg.window)
+    return [(v.frame_id, _filter_one(v, views[max(0, i - w):i] + views[i + 1:i + 1 + w], cfg)) for i, v in enumerate(views)]
+
+
+__all__ = ["ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence"]

@@ -1,0 +1,175 @@
+"""Multi-view consistency filtering (monoprior.fusion.consistency): exact synthetic depth is kept,
+injected outliers are removed, the streaming filter equals the batch one with a bounded lag, and real
+ICL-NUIM GT depth (its poses read through our convention) passes the check."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from monoprior.fusion.consistency import ConsistencyConfig, ConsistencyFilter, filter_depth_sequence
+
+
+@pytest.fixture(scope="module")
+def synth_frames():
+    """12 frames of the built-in synthetic sample (exact float32 depth, 160x120)."""
+    from monoprior.synthetic import sample_sequence
+
+    seq = sample_sequence()
+    frames = []
+    for k in range(0, 24, 2):
+        r = seq.render(k)
+        frames.append((f"f{k:02d}", r.depth.astype(np.float32), seq.K.copy(), seq.poses[k].copy()))
+    return frames
+
+
+def _valid(d):
+    return np.isfinite(d) & (d > 0)
+
+
+def test_exact_depth_is_kept_unchanged(synth_frames):
+    out = filter_depth_sequence(synth_frames, ConsistencyConfig())
+    assert [fid for fid, _ in out] == [f[0] for f in synth_frames]
+    kept = []
+    for (fid, d, _, _), (_, f) in zip(synth_frames, out):
+        k = _valid(f)
+        assert not (k & ~_valid(d)).any()  # nothing invented
+        np.testing.assert_array_equal(f[k], d[k])  # kept depth untouched (average=False)
+        kept.append(k.sum() / _valid(d).sum())
+    # pixels that leave every neighbour's view can go; the bulk of a consistent scene stays
+    assert min(kept) > 0.85 and np.mean(kept) > 0.93, kept
+
+
+def _rot(axis, deg):
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(np.radians(deg) * np.asarray(axis, float)).as_matrix()
+
+
+@pytest.mark.parametrize("shift", [None, (1, 0), (0, -1)])
+def test_single_point_lands_on_the_analytic_pixel(shift):
+    """One ref pixel, two rotated and translated neighbours whose only depth sits at the pixel the point
+    projects to (computed here independently): kept; moved one pixel (or 10 % off) in one view: removed."""
+    h, w = 48, 64
+    K = np.array([[100.0, 0, 31.5], [0, 110.0, 23.5], [0, 0, 1]])
+    T_ref = np.eye(4)
+    T_ref[:3, :3] = _rot([0, 1, 0], 10)
+    T_ref[:3, 3] = [0.3, -0.1, 0.2]
+    u, v, d = 40, 20, 2.0
+    P_w = T_ref[:3, :3] @ (d * np.linalg.inv(K) @ [u, v, 1.0]) + T_ref[:3, 3]
+    ref = np.full((h, w), np.nan, np.float32)
+    ref[v, u] = d
+    frames = [("ref", ref, K, T_ref)]
+    for k, (axis, deg, t) in enumerate((([0, 1, 0], 5, [0.5, 0.0, 0.3]), ([1, 0.2, 0], 4, [0.2, 0.15, -0.1]))):
+        T = np.eye(4)
+        T[:3, :3] = _rot(axis, deg)
+        T[:3, 3] = t
+        p = T[:3, :3].T @ (P_w - T[:3, 3])
+        uu, vv = K[0, 0] * p[0] / p[2] + K[0, 2], K[1, 1] * p[1] / p[2] + K[1, 2]
+        assert min(abs(uu % 1 - 0.5), abs(vv % 1 - 0.5)) > 0.05  # not on a pixel border
+        iu, iv = int(round(uu)), int(round(vv))
+        dn = np.zeros((h, w), np.float32)
+        if k == 1 and shift is not None:
+            iu, iv = iu + shift[0], iv + shift[1]
+        assert 0 <= iu < w and 0 <= iv < h
+        dn[iv, iu] = p[2]
+        frames.append((f"n{k}", dn, K, T))
+    cfg = ConsistencyConfig(rel_threshold=0.01, min_views=2, window=2)
+    (_, out), = [x for x in filter_depth_sequence(frames, cfg) if x[0] == "ref"]
+    assert _valid(out).sum() == (1 if shift is None else 0)
+    if shift is None:
+        frames[2][1][frames[2][1] > 0] *= 1.1
+        (_, out), = [x for x in filter_depth_sequence(frames, cfg) if x[0] == "ref"]
+        assert not _valid(out).any()
+
+
+def test_injected_outliers_are_removed(synth_frames):
+    rng = np.random.default_rng(0)
+    noisy, masks = [], []
+    for fid, d, K, T in synth_frames:
+        m = _valid(d) & (rng.random(d.shape) < 0.05)
+        d2 = d.copy()
+        d2[m] *= rng.choice([0.75, 1.3], size=int(m.sum())).astype(np.float32)
+        noisy.append((fid, d2, K, T))
+        masks.append(m)
+    out = filter_depth_sequence(noisy, ConsistencyConfig(rel_threshold=0.05, min_views=2, window=3))
+    removed = np.concatenate([~_valid(f)[m] for (_, f), m in zip(out, masks)])
+    clean_kept = np.concatenate([_valid(f)[_valid(d) & ~m] for (_, f), (_, d, _, _), m in zip(out, synth_frames, masks)])
+    assert removed.mean() > 0.97, removed.mean()
+    assert clean_kept.mean() > 0.9, clean_kept.mean()
+
+
+def test_averaging_keeps_exact_depth_and_reduces_noise(synth_frames):
+    exact = filter_depth_sequence(synth_frames, ConsistencyConfig(average=True))
+    for (_, d, _, _), (_, f) in zip(synth_frames, exact):
+        k = _valid(f)
+        assert np.median(np.abs(f[k] / d[k] - 1)) < 2e-3
+    rng = np.random.default_rng(2)
+    noisy = [(fid, (d * (1 + 0.01 * rng.standard_normal(d.shape))).astype(np.float32), K, T) for fid, d, K, T in synth_frames]
+    avg = filter_depth_sequence(noisy, ConsistencyConfig(average=True, rel_threshold=0.05))
+    err_in = np.concatenate([np.abs(n[1] / d - 1)[_valid(d)] for n, (_, d, _, _) in zip(noisy, synth_frames)])
+    err_out = np.concatenate([np.abs(f / d - 1)[_valid(f)] for (_, f), (_, d, _, _) in zip(avg, synth_frames)])
+    assert np.median(err_out) < 0.7 * np.median(err_in)  # averaging ~7 views of independent 1 % noise
+
+
+@pytest.mark.parametrize("window", [1, 2, 4])
+def test_streaming_equals_batch_with_bounded_lag(synth_frames, window):
+    cfg = ConsistencyConfig(window=window, min_views=min(2, 2 * window))
+    rng = np.random.default_rng(3)
+    frames = [(fid, np.where(rng.random(d.shape) < 0.03, np.nan, d * np.float32(1.02) ** rng.integers(-3, 4)).astype(np.float32), K, T)
+              for fid, d, K, T in synth_frames]
+    filt = ConsistencyFilter(cfg)
+    streamed = []
+    for i, fr in enumerate(frames):
+        got = filt.push(*fr)
+        # exactly one frame leaves per push once the window is full: frame i - window
+        assert [fid for fid, _ in got] == ([frames[i - window][0]] if i >= window else [])
+        assert filt.held <= 2 * window + 1 and filt.pending == min(i + 1, window)
+        streamed += got
+    rest = filt.flush()
+    assert [fid for fid, _ in rest] == [f[0] for f in frames[-window:]]
+    streamed += rest
+    batch = filter_depth_sequence(frames, cfg)
+    assert [a[0] for a in streamed] == [b[0] for b in batch]
+    for (_, a), (_, b) in zip(streamed, batch):
+        np.testing.assert_array_equal(a, b)  # NaN where removed in both
+    assert filt.held == 0 and filt.flush() == []
+
+
+def test_confidence_threshold_and_edge_cases(synth_frames):
+    fid, d, K, T = synth_frames[0]
+    conf = np.zeros_like(d)
+    conf[:, : d.shape[1] // 2] = 1.0
+    f = ConsistencyFilter(ConsistencyConfig(confidence_threshold=0.5))
+    f.push(fid, d, K, T, confidence_hw=conf)
+    (out_id, out), = f.flush()  # a lone frame: nothing to check against, passed through ...
+    assert out_id == fid
+    assert _valid(out[:, : d.shape[1] // 2]).all() and not _valid(out[:, d.shape[1] // 2:]).any()  # ... but confidence applies
+    zero = [(a, np.zeros_like(b), c, e) for a, b, c, e in synth_frames[:3]]
+    assert all(not _valid(x).any() for _, x in filter_depth_sequence(zero))
+    for bad in (dict(min_views=0), dict(window=0), dict(rel_threshold=0.0), dict(min_views=5, window=2)):
+        with pytest.raises(ValueError):
+            ConsistencyFilter(ConsistencyConfig(**bad))
+    with pytest.raises(ValueError):
+        ConsistencyFilter().push("x", d[None], K, T)
+
+
+@pytest.mark.realdata
+def test_icl_nuim_gt_depth_is_consistent(icl_dir):
+    """Real GT depth of ICL-NUIM kt2 frames 10 apart (poses through the reader's left-handed fix) is kept;
+    the same maps scaled by 1.15 in every other frame are not."""
+    from monoprior.evaluation.runjob import resize_nearest, scale_K
+    from monoprior.io.readers import read_sequence
+
+    seq = read_sequence(icl_dir, start=100, stride=10, max_frames=7)
+    frames = []
+    for rec in seq.records:
+        gt = seq.load_depth(rec)
+        frames.append((rec.frame_id, resize_nearest(gt, (120, 160)), scale_K(rec.K_color, (640, 480), (160, 120)), rec.world_T_cam))
+    out = filter_depth_sequence(frames, ConsistencyConfig())
+    kept = [_valid(f).sum() / _valid(fr[1]).sum() for fr, (_, f) in zip(frames, out)]
+    assert np.mean(kept) > 0.9, kept
+    bad = [(a, b * (np.float32(1.15) if i % 2 else np.float32(1.0)), c, e) for i, (a, b, c, e) in enumerate(frames)]
+    out = filter_depth_sequence(bad, ConsistencyConfig(min_views=3))
+    kept_bad = [_valid(f).sum() / _valid(fr[1]).sum() for fr, (_, f) in zip(bad, out)]
+    assert np.mean(kept_bad[1:-1]) < 0.3, kept_bad
