@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from monoprior.evaluation.report import Report, ReportFrame, colorize_depth, render_html, render_mesh_view, turbo, write_report
+from monoprior.evaluation.report import (MeshView, Report, ReportFrame, colorize_depth, decimate_mesh, interactive_view_html,
+                                         render_html, render_mesh_view, turbo, write_report)
 
 
 def test_turbo_endpoints_and_depth_colours():
@@ -64,9 +65,83 @@ def test_html_is_self_contained_and_escaped():
 
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+NO_CHROMIUM = "chromium not installed (apt-get install chromium)"
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed")
+def _room_and_path():
+    """An open-topped box room (faces towards the inside, colours without red) and a half-circle camera
+    path looking outwards."""
+    import trimesh
+
+    room = trimesh.creation.box(extents=(4.0, 2.5, 3.0))
+    room.invert()
+    room = room.subdivide().subdivide().subdivide()
+    room.update_faces(room.vertices[room.faces][:, :, 1].max(1) > -1.2)  # no ceiling (world y down): seen from above
+    room.remove_unreferenced_vertices()
+    g = ((room.vertices + 2.0) / 4.0 * 200).clip(0, 255)
+    room.visual.vertex_colors = np.c_[np.full(len(g), 40), g[:, 0], g[:, 2], np.full(len(g), 255)].astype(np.uint8)  # no red
+    traj = []
+    for a in np.linspace(0, np.pi, 30):
+        T = np.eye(4)
+        fwd = np.array([np.cos(a), 0.0, np.sin(a)])
+        down = np.array([0.0, 1.0, 0.0])  # world y down, as OpenCV-style worlds
+        T[:3, :3] = np.stack([np.cross(down, fwd), down, fwd], 1)
+        T[:3, 3] = 0.8 * np.array([np.cos(a), 0.0, np.sin(a)]) + [0.0, 0.2, 0.0]
+        traj.append(T)
+    return room, traj
+
+
+def test_decimation_keeps_the_shape():
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=5)  # 20480 faces
+    colors = np.tile([[10, 200, 30]], (len(sphere.vertices), 1)).astype(np.uint8)
+    v, f, c = decimate_mesh(sphere.vertices, sphere.faces, colors, max_faces=4000)
+    assert 1000 < len(f) <= 4000 and len(c) == len(v) and (c == [10, 200, 30]).all()
+    r = np.linalg.norm(v, axis=1)
+    assert np.abs(r - 1).max() < 0.08  # snapped to a grid of a few cm on a unit sphere
+    assert abs(trimesh.Trimesh(v, f).area / sphere.area - 1) < 0.1
+    v2, f2, _ = decimate_mesh(sphere.vertices, sphere.faces, None, max_faces=30000)
+    assert len(f2) == len(sphere.faces)  # small enough: unchanged
+
+
+def test_interactive_view_is_inlined_once_and_offline():
+    pytest.importorskip("plotly", reason="plotly not installed (pip install 'monoprior-fusion[viewer]')")
+    room, traj = _room_and_path()
+    rep = _report(1)
+    rep.mesh_view = MeshView.from_trimesh(room, traj)
+    page = render_html(rep)
+    assert page.count("id=\"mesh3d\"") == 1 and "Mesh and camera path" in page
+    assert page.count("plotly.js v") == 1  # the library is inlined, once
+    assert not re.search(r"<(script|link|iframe)[^>]*\s(src|href)=", page)  # nothing loaded from elsewhere
+    # a second view on a page can reuse the inlined library
+    frag = interactive_view_html(MeshView.from_trimesh(room), include_plotlyjs=False, div_id="other")
+    assert "plotly.js v" not in frag and len(frag) < 200_000
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason=NO_CHROMIUM)
+def test_interactive_view_renders_offline_in_headless_chromium(tmp_path):
+    pytest.importorskip("plotly", reason="plotly not installed (pip install 'monoprior-fusion[viewer]')")
+    room, traj = _room_and_path()
+    page = tmp_path / "report.html"
+    write_report(page, Report(title="3-D view"), mesh=room, trajectory=traj)
+    base = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--hide-scrollbars",
+            f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=15000", "--window-size=1000,900"]
+    r = subprocess.run(base + ["--dump-dom", page.as_uri()], capture_output=True, timeout=120)
+    dom = r.stdout.decode(errors="replace")
+    assert "js-plotly-plot" in dom, r.stderr.decode(errors="replace")[-2000:]  # plotly drew its graph div
+    assert "<canvas" in dom and "gl-container" in dom  # with its WebGL scene
+    shot = tmp_path / "shot.png"
+    subprocess.run(base + [f"--screenshot={shot}", page.as_uri()], capture_output=True, timeout=120)
+    img = np.asarray(Image.open(shot).convert("RGB")).astype(np.int64)
+    plot = img[150:850]  # below the title: the 640 px plot
+    assert len(np.unique(plot.reshape(-1, 3), axis=0)) > 500  # a shaded, coloured mesh, not a blank div
+    inner = img[220:850, 200:]  # the scene, without the legend's red sample line
+    red = (inner[..., 0] > 180) & (inner[..., 1] < 110) & (inner[..., 2] < 90)
+    assert red.sum() > 50  # the camera path (red line and markers) is drawn, seen from above
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason=NO_CHROMIUM)
 def test_report_renders_in_headless_chromium(tmp_path):
     page = tmp_path / "report.html"
     write_report(page, _report())

@@ -182,6 +182,7 @@ def test_run_writes_every_output(run_out, sample_dir):
     assert all("cost_volume" in e for e in frames["frames"])
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") >= 1 + 3 * 4 and "UNTRAINED" in html.upper()
+    assert 'id="mesh3d"' in html or "mesh3d-missing" in html  # the interactive view (or why it is absent)
 
 
 def test_metrics_are_those_of_the_written_pngs(run_out, sample_dir):

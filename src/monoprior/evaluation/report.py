@@ -1,7 +1,10 @@
 """Self-contained HTML report of a run: thumbnails (colour, prior, prediction, GT and error maps),
-the metrics table, the timing breakdown and a rendered view of the mesh.
+the metrics table, the timing breakdown, a rendered view of the mesh and an interactive 3-D view of
+the (decimated) mesh with the camera path.
 
-Images are embedded as base64 PNG so the report is one file that can be copied or mailed.
+Images are embedded as base64 PNG and the interactive view's plotly.js is inlined once, so the
+report is one file that works offline and can be copied or mailed. The interactive view needs the
+``[viewer]`` extra (plotly); without it the report says so and keeps the still render.
 """
 
 from __future__ import annotations
@@ -119,6 +122,135 @@ def render_mesh_view(mesh, size: tuple[int, int] = (480, 360), num_points: int =
     return img
 
 
+MAX_VIEW_FACES = 100_000  # faces of the interactive view's mesh (file size: see interactive_view_html)
+
+
+@dataclass
+class MeshView:
+    """What the interactive 3-D view shows: a mesh (world metres) and the camera path.
+
+    ``colors_n3``: uint8 RGB per vertex (or None: grey); ``trajectory``: camera-to-world 4x4 poses
+    (``world_T_cam``, OpenCV camera axes) in order.
+    """
+
+    vertices_n3: np.ndarray
+    faces_m3: np.ndarray
+    colors_n3: np.ndarray | None = None
+    trajectory: list | None = None
+
+    @classmethod
+    def from_trimesh(cls, mesh, trajectory=None) -> MeshView:
+        v = np.zeros((0, 3)) if mesh is None else np.asarray(mesh.vertices, dtype=np.float64)
+        f = np.zeros((0, 3), np.int64) if mesh is None else np.asarray(mesh.faces, dtype=np.int64)
+        c = None
+        vc = getattr(getattr(mesh, "visual", None), "vertex_colors", None)
+        if vc is not None and len(vc) == len(v) and getattr(mesh.visual, "kind", None) == "vertex":
+            c = np.asarray(vc)[:, :3].astype(np.uint8)
+        return cls(v, f, c, None if trajectory is None else [np.asarray(T, dtype=np.float64) for T in trajectory])
+
+
+def decimate_mesh(vertices_n3, faces_m3, colors_n3=None, max_faces: int = MAX_VIEW_FACES):
+    """Vertex clustering (as Open3D's ``simplify_vertex_clustering``) down to at most ``max_faces``
+    faces: the vertices of each grid cell merge into their mean (colours averaged too), and the faces
+    that collapsed or became duplicates are dropped; the cell grows by 1.25x until few enough faces
+    remain. Returns ``(vertices, faces, colors)`` (unchanged when already small enough)."""
+    import trimesh
+
+    v = np.asarray(vertices_n3, dtype=np.float64)
+    f = np.asarray(faces_m3, dtype=np.int64)
+    if len(f) <= max_faces:
+        return v, f, colors_n3
+    # start from the cell that roughly divides the area into max_faces / 2 squares
+    cell = math.sqrt(2.0 * float(trimesh.Trimesh(v, f, process=False).area) / max(max_faces, 1))
+    while True:
+        _, inv, counts = np.unique(np.floor(v / cell).astype(np.int64), axis=0, return_inverse=True, return_counts=True)
+        inv = inv.reshape(-1)
+
+        def mean(a):
+            return np.stack([np.bincount(inv, weights=a[:, k], minlength=len(counts)) for k in range(a.shape[1])], 1) / counts[:, None]
+
+        m = trimesh.Trimesh(mean(v), inv[f], process=False)
+        m.update_faces(m.nondegenerate_faces())
+        m.update_faces(m.unique_faces())
+        if len(m.faces) <= max_faces:
+            c = None
+            if colors_n3 is not None:
+                c = np.round(mean(np.asarray(colors_n3, dtype=np.float64)[:, :3])).clip(0, 255).astype(np.uint8)
+            keep = np.zeros(len(m.vertices), bool)
+            keep[m.faces.reshape(-1)] = True
+            remap = np.cumsum(keep) - 1
+            return np.asarray(m.vertices)[keep], remap[m.faces], None if c is None else c[keep]
+        cell *= 1.25
+
+
+def _frustum_lines(trajectory, size: float):
+    """Line segments (x, y, z lists with None breaks) of a small pyramid per camera (OpenCV axes)."""
+    xs, ys, zs = [], [], []
+    corners = np.array([[-1, -0.75, 1.5], [1, -0.75, 1.5], [1, 0.75, 1.5], [-1, 0.75, 1.5]]) * size
+    for T in trajectory:
+        c = T[:3, 3]
+        w = corners @ T[:3, :3].T + c
+        for a, b in ((c, w[0]), (c, w[1]), (c, w[2]), (c, w[3]), (w[0], w[1]), (w[1], w[2]), (w[2], w[3]), (w[3], w[0])):
+            xs += [a[0], b[0], None]
+            ys += [a[1], b[1], None]
+            zs += [a[2], b[2], None]
+    return xs, ys, zs
+
+
+def interactive_view_html(view: MeshView, max_faces: int = MAX_VIEW_FACES, include_plotlyjs: bool = True,
+                          div_id: str = "mesh3d", height: int = 640, max_cameras: int = 60) -> str:
+    """An HTML fragment with an interactive plotly 3-D view of ``view`` (orbit, zoom, pan; hover shows
+    camera indices). The mesh is decimated to ``max_faces`` faces; the arrays are embedded as base64
+    typed arrays and plotly.js (about 4.6 MB) is inlined when ``include_plotlyjs`` (once per page), so
+    the file works offline: about 4.6 MB + 40 bytes per face. Raises ImportError without plotly."""
+    import plotly.graph_objects as go
+
+    traces = []
+    v, f, c = decimate_mesh(view.vertices_n3, view.faces_m3, view.colors_n3, max_faces)
+    if len(f):
+        v32 = v.astype(np.float32)
+        f32 = f.astype(np.int32)
+        mesh_kw = {}
+        if c is not None:
+            mesh_kw["vertexcolor"] = [f"rgb({r},{g},{b})" for r, g, b in np.asarray(c, dtype=np.uint8).tolist()]
+        else:
+            mesh_kw["color"] = "rgb(200,200,200)"
+        traces.append(go.Mesh3d(x=v32[:, 0], y=v32[:, 1], z=v32[:, 2], i=f32[:, 0], j=f32[:, 1], k=f32[:, 2],
+                                flatshading=False, hoverinfo="skip", name="mesh",
+                                lighting=dict(ambient=0.55, diffuse=0.6, specular=0.05), **mesh_kw))
+    up = dict(x=0, y=0, z=1)
+    eye = dict(x=1.25, y=1.25, z=1.25)  # plotly's default
+    traj = [np.asarray(T, dtype=np.float64) for T in (view.trajectory or [])]
+    if traj:
+        P = np.stack([T[:3, 3] for T in traj]).astype(np.float32)
+        traces.append(go.Scatter3d(x=P[:, 0], y=P[:, 1], z=P[:, 2], mode="lines+markers", name="camera path",
+                                   line=dict(color="rgb(230,60,40)", width=4), marker=dict(size=2, color="rgb(230,60,40)"),
+                                   text=[f"camera {k}" for k in range(len(P))], hoverinfo="text"))
+        step = max(1, math.ceil(len(traj) / max_cameras))
+        extent = float(np.ptp(v, axis=0).max()) if len(v) else float(np.ptp(P, axis=0).max() + 1.0)
+        xs, ys, zs = _frustum_lines(traj[::step], 0.03 * max(extent, 0.1))
+        traces.append(go.Scatter3d(x=xs, y=ys, z=zs, mode="lines", name="cameras", hoverinfo="skip",
+                                   line=dict(color="rgb(40,90,200)", width=2)))
+        # "up" = the cameras' mean -y axis (OpenCV cameras look with y down), whatever the world's axes;
+        # the initial eye is above and behind the cameras, looking down into the scene
+        u = -np.mean([T[:3, 1] for T in traj], axis=0)
+        if np.linalg.norm(u) > 1e-6:
+            u = u / np.linalg.norm(u)
+            up = dict(x=float(u[0]), y=float(u[1]), z=float(u[2]))
+            fwd = np.mean([T[:3, 2] for T in traj], axis=0)
+            fwd = fwd - (fwd @ u) * u
+            fwd = fwd / (np.linalg.norm(fwd) + 1e-12)
+            e = 1.6 * u - 0.9 * fwd
+            eye = dict(x=float(e[0]), y=float(e[1]), z=float(e[2]))
+    fig = go.Figure(traces)
+    fig.update_layout(height=height, margin=dict(l=0, r=0, t=0, b=0), showlegend=True,
+                      legend=dict(x=0.01, y=0.99), paper_bgcolor="#fafafa",
+                      scene=dict(aspectmode="data", camera=dict(up=up, eye=eye), xaxis_title="x (m)", yaxis_title="y (m)",
+                                 zaxis_title="z (m)"))
+    return fig.to_html(full_html=False, include_plotlyjs=bool(include_plotlyjs), div_id=div_id,
+                       config={"displaylogo": False, "responsive": True})
+
+
 def png_data_uri(image_hw3: np.ndarray, max_width: int = 320) -> str:
     im = Image.fromarray(np.ascontiguousarray(image_hw3.astype(np.uint8)))
     if im.width > max_width:
@@ -149,6 +281,7 @@ class Report:
     warnings: list[str] = field(default_factory=list)  # shown prominently at the top
     mesh_metrics: dict | None = None  # acc/comp/chamfer (m), precision/recall/fscore
     cost_volume: dict | None = None  # {"before"|"after": {"WxH": {metric: value}}} (evaluation.cost_volume)
+    mesh_view: MeshView | None = None  # the interactive 3-D view (mesh + camera path), needs plotly
 
 
 _CSS = """
@@ -217,6 +350,13 @@ def render_html(report: Report) -> str:
             parts.append(f"<p class='cap'>against: {e(str(mm['gt']))}; threshold {mm.get('threshold', 0.05) * 100:.0f} cm</p>")
     if report.mesh_image is not None:
         parts.append(f"<h2>Mesh</h2><img id='mesh' src='{png_data_uri(report.mesh_image, 640)}' width='640'>")
+    if report.mesh_view is not None:
+        try:
+            view = interactive_view_html(report.mesh_view)
+        except ImportError:
+            view = ("<p class='cap' id='mesh3d-missing'>The interactive 3-D view needs plotly: "
+                    "pip install 'monoprior-fusion[viewer]'.</p>")
+        parts.append("<h2>Mesh and camera path (interactive: drag to orbit, scroll to zoom)</h2>" + view)
     if report.frames:
         parts.append("<h2>Frames</h2><table class='frames'><tr><th>frame</th><th>colour</th><th>prior</th><th>prediction</th><th>GT</th><th>|pred - GT|</th><th>|prior - GT|</th></tr>")
         for fr in report.frames:
@@ -238,5 +378,11 @@ def render_html(report: Report) -> str:
     return "\n".join(parts)
 
 
-def write_report(path: str | Path, report: Report) -> None:
+def write_report(path: str | Path, report: Report, mesh=None, trajectory=None) -> None:
+    """Write ``report`` as one HTML file (atomically). ``mesh`` (trimesh) and/or ``trajectory`` (list of
+    ``world_T_cam``) set its interactive 3-D view (:class:`MeshView`) when given."""
+    if mesh is not None or trajectory is not None:
+        from dataclasses import replace
+
+        report = replace(report, mesh_view=MeshView.from_trimesh(mesh, trajectory))
     write_text_atomic(path, render_html(report))

@@ -11,7 +11,7 @@ and writes, under ``out``:
 * ``metrics.json`` when the sequence has GT depth: the protocol's depth metrics of the prediction
   and of the prior alone on the same frames, and mesh metrics against a mesh fused from GT depth
   with the same fuser (or a given GT mesh);
-* ``report.html``; ``run.json`` (the options, checked on ``--resume``).
+* ``report.html`` (with an interactive 3-D view of the mesh and the camera path when plotly is installed); ``run.json`` (the options, checked on ``--resume``).
 
 Determinism and resume: every downstream quantity (metrics, fusion, thumbnails) is computed from
 the millimetre values exactly as written to disk, and an untrained model is built from a fixed
@@ -393,7 +393,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     from monoprior.model import config_to_dict
 
     from .mesh import mesh_metrics
-    from .report import Report, render_mesh_view, write_report
+    from .report import MeshView, Report, render_mesh_view, write_report
 
     t_start = time.perf_counter()
     if cfg.threads:
@@ -651,7 +651,8 @@ def run_job(cfg: RunConfig) -> RunSummary:
                     info=info, warnings=(["The MPF weights are untrained (random initialisation): the predicted depth is "
                                           "meaningless. Pass --weights."] if untrained else []),
                     mesh_metrics=mesh_res, cost_volume=(metrics or {}).get("cost_volume"),
-                    mesh_image=render_mesh_view(mesh) if mesh is not None else None)
+                    mesh_image=render_mesh_view(mesh) if mesh is not None else None,
+                    mesh_view=MeshView.from_trimesh(mesh, [r.world_T_cam for r in seq.records]) if mesh is not None else None)
     write_report(out / "report.html", report)
     return summary
 
