@@ -166,9 +166,10 @@ def test_icl_nuim_gt_depth_is_consistent(icl_dir):
     for rec in seq.records:
         gt = seq.load_depth(rec)
         frames.append((rec.frame_id, resize_nearest(gt, (120, 160)), scale_K(rec.K_color, (640, 480), (160, 120)), rec.world_T_cam))
-    out = filter_depth_sequence(frames, ConsistencyConfig())
-    kept = [_valid(f).sum() / _valid(fr[1]).sum() for fr, (_, f) in zip(frames, out)]
-    assert np.mean(kept) > 0.9, kept
+    for cfg, least in ((ConsistencyConfig(min_views=2), 0.9), (ConsistencyConfig(), 0.8)):  # default k = 3 needs more overlap
+        out = filter_depth_sequence(frames, cfg)
+        kept = [_valid(f).sum() / _valid(fr[1]).sum() for fr, (_, f) in zip(frames, out)]
+        assert np.mean(kept) > least, (cfg, kept)
     bad = [(a, b * (np.float32(1.15) if i % 2 else np.float32(1.0)), c, e) for i, (a, b, c, e) in enumerate(frames)]
     out = filter_depth_sequence(bad, ConsistencyConfig(min_views=3))
     kept_bad = [_valid(f).sum() / _valid(fr[1]).sum() for fr, (_, f) in zip(bad, out)]

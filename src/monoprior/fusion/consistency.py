@@ -49,7 +49,7 @@ class ConsistencyConfig:
     """
 
     rel_threshold: float = 0.05  # |z - d_neighbour| / d_neighbour for one view to agree
-    min_views: int = 2  # agreeing neighbours needed to keep a pixel (k)
+    min_views: int = 3  # agreeing neighbours needed to keep a pixel (k): half of the 2 * window
     window: int = 3  # neighbours before and after each frame (in push order)
     confidence_threshold: float | None = None  # keep only pixels with confidence >= this (when given)
     average: bool = False  # replace kept depth by the mean over the agreeing views
