@@ -146,11 +146,12 @@ def main(argv=None) -> int:
         if args.pictures is not None and not args.sweep:
             from PIL import Image
 
-            from monoprior.evaluation.report import render_mesh_view
+            from monoprior.evaluation.report import render_mesh_view, up_from_trajectory
 
             args.pictures.mkdir(parents=True, exist_ok=True)
+            up = up_from_trajectory([fr[3] for fr in frames])
             for k, m in meshes.items():
-                Image.fromarray(render_mesh_view(m, size=(640, 480))).save(args.pictures / f"{run.name}_{k}.png")
+                Image.fromarray(render_mesh_view(m, size=(640, 480), up_world=up)).save(args.pictures / f"{run.name}_{k}.png")
     print_table(rows)
     return 0
 

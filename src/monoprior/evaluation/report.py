@@ -60,10 +60,23 @@ def colorize_error(err_hw: np.ndarray, vmax: float = 0.2) -> np.ndarray:
     return out
 
 
-def render_mesh_view(mesh, size: tuple[int, int] = (480, 360), num_points: int = 300_000, seed: int = 0) -> np.ndarray:
+def up_from_trajectory(trajectory) -> np.ndarray | None:
+    """The world's "up" seen by a camera path: the mean of the cameras' -y axes (OpenCV cameras have y
+    down), unit length; None without poses (or when they cancel out)."""
+    if not trajectory:
+        return None
+    u = -np.mean([np.asarray(T, dtype=np.float64)[:3, 1] for T in trajectory], axis=0)
+    n = float(np.linalg.norm(u))
+    return u / n if n > 1e-6 else None
+
+
+def render_mesh_view(mesh, size: tuple[int, int] = (480, 360), num_points: int = 300_000, seed: int = 0,
+                     up_world=None) -> np.ndarray:
     """A shaded overview render of a trimesh mesh from above and in front (point-splat z-buffer).
 
-    Needs no GL stack. Returns RGB uint8 (H, W, 3); a grey image for an empty mesh.
+    ``up_world``: the world's up direction (e.g. :func:`up_from_trajectory`); default: -y (OpenCV-style
+    worlds), or z for meshes much taller in y. Needs no GL stack. Returns RGB uint8 (H, W, 3); a grey
+    image for an empty mesh.
     """
     w, h = size
     img = np.full((h, w, 3), 40, np.uint8)
@@ -82,9 +95,12 @@ def render_mesh_view(mesh, size: tuple[int, int] = (480, 360), num_points: int =
     centre = (lo + hi) / 2
     radius = float(np.percentile(np.linalg.norm(pts - centre, axis=1), 97)) + 1e-6
     # camera: in front (-z of the scene, OpenCV world is arbitrary) and above, looking at the centre
-    up_world = np.array([0.0, -1.0, 0.0])  # OpenCV-style worlds usually have y down
-    if mesh.extents[1] > 1.5 * max(mesh.extents[0], mesh.extents[2]):
-        up_world = np.array([0.0, 0.0, 1.0])
+    if up_world is not None:
+        up_world = np.asarray(up_world, dtype=np.float64) / np.linalg.norm(up_world)
+    else:
+        up_world = np.array([0.0, -1.0, 0.0])  # OpenCV-style worlds usually have y down
+        if mesh.extents[1] > 1.5 * max(mesh.extents[0], mesh.extents[2]):
+            up_world = np.array([0.0, 0.0, 1.0])
     eye_dir = np.array([0.5, 0.0, -1.0]) + 0.9 * up_world
     eye = centre + eye_dir / np.linalg.norm(eye_dir) * radius * 2.05
     fwd = centre - eye
@@ -231,11 +247,10 @@ def interactive_view_html(view: MeshView, max_faces: int = MAX_VIEW_FACES, inclu
         xs, ys, zs = _frustum_lines(traj[::step], 0.03 * max(extent, 0.1))
         traces.append(go.Scatter3d(x=xs, y=ys, z=zs, mode="lines", name="cameras", hoverinfo="skip",
                                    line=dict(color="rgb(40,90,200)", width=2)))
-        # "up" = the cameras' mean -y axis (OpenCV cameras look with y down), whatever the world's axes;
-        # the initial eye is above and behind the cameras, looking down into the scene
-        u = -np.mean([T[:3, 1] for T in traj], axis=0)
-        if np.linalg.norm(u) > 1e-6:
-            u = u / np.linalg.norm(u)
+        # "up" as the cameras see it, whatever the world's axes; the initial eye is above and behind the
+        # cameras, looking down into the scene
+        u = up_from_trajectory(traj)
+        if u is not None:
             up = dict(x=float(u[0]), y=float(u[1]), z=float(u[2]))
             fwd = np.mean([T[:3, 2] for T in traj], axis=0)
             fwd = fwd - (fwd @ u) * u
