@@ -18,7 +18,7 @@ data:
   prior_cache: data/prior_cache
 optim:
   lr: 1.0e-4
-  max_steps: 700
+  max_steps: 500
   milestones: [0.7, 0.9]   # x0.1 at 70 %, x0.01 at 90 % of the row's own steps
 trainer:
   out_dir: runs/campaign/F

@@ -16,7 +16,7 @@ data:
   prior_cache: data/prior_cache
 optim:
   lr: 1.0e-4
-  max_steps: 300
+  max_steps: 250
   milestones: [0.7, 0.9]
 trainer:
   out_dir: runs/campaign/learned
