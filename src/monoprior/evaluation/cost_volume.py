@@ -25,6 +25,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from monoprior.geometry import subplane_argmax
+
 CV_METRIC_KEYS = ("rank_percentile", "depth_margin", "depth_margin_soft", "quadfit_mae")
 
 
@@ -116,17 +118,8 @@ def cost_volume_metrics(volume_bdhw, depth_planes, gt_depth, gt_downsample: str 
     dm = p_star - far_max
     dm_soft = (P * near).sum(1) - far_max
 
-    k_hat = S.argmax(1, keepdim=True)
-    km = (k_hat - 1).clamp(min=0)
-    kp = (k_hat + 1).clamp(max=d - 1)
-    s0, sm, sp = S.gather(1, k_hat), S.gather(1, km), S.gather(1, kp)
-    denom = sm - 2 * s0 + sp
-    interior = (k_hat > 0) & (k_hat < d - 1) & (denom < 0)
-    delta = torch.where(interior, (sm - sp) / (2 * torch.where(interior, denom, -torch.ones_like(denom))), torch.zeros_like(denom))
-    delta = delta.clamp(-0.5, 0.5)
-    lp0, lpm, lpp = log_p.gather(1, k_hat), log_p.gather(1, km), log_p.gather(1, kp)
-    step = torch.where(interior, (lpp - lpm) / 2, torch.zeros_like(lp0))
-    d_hat = torch.exp(lp0 + delta * step)[:, 0]
+    log_d_hat, _ = subplane_argmax(S, log_p)
+    d_hat = torch.exp(log_d_hat)[:, 0]
     qmae = (d_hat - g_safe).abs()
 
     out["rank_percentile"] = float(rp[valid].mean())

@@ -17,7 +17,7 @@ from .camera import (
     transform_points,
 )
 from .normals import face_camera, normals_from_depth, normals_from_points, sobel_gradients, valid_sobel_mask
-from .planes import depth_to_plane_index, log_depth_planes
+from .planes import depth_to_plane_index, log_depth_planes, subplane_argmax
 from .poses import (
     GL_TO_CV_44,
     flip_pose_horizontal,
@@ -30,6 +30,6 @@ from .poses import (
     relative_pose,
     rigidity_error,
 )
-from .warping import plane_sweep_warp, project_plane_points
+from .warping import plane_sweep_grid, plane_sweep_warp, project_plane_points
 
 __all__ = [name for name in dir() if not name.startswith("_")]

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import torch
 
-from .camera import pixel_grid, sample_at_pixels
+from .camera import pixel_grid
 
 
 def project_plane_points(
@@ -26,15 +26,46 @@ def project_plane_points(
     b, d = depths_bd.shape
     pix_3n = pixel_grid(height, width, depths_bd.device, depths_bd.dtype)
     rays_b3n = invK_ref_b44[:, :3, :3] @ pix_3n.unsqueeze(0)  # (B, 3, N)
-    R = src_T_ref_b44[:, :3, :3]
-    t = src_T_ref_b44[:, :3, 3:4]
-    Rr = R @ rays_b3n  # (B, 3, N)
-    # P_src = d * R r + t, for every plane: (B, D, 3, N)
-    P = depths_bd[:, :, None, None] * Rr[:, None] + t[:, None]
-    cam = K_src_b44[:, None, :3, :3] @ P
-    z = cam[:, :, 2:3]
+    K = K_src_b44[:, :3, :3]
+    # K (d R r + t) = d (K R r) + K t: one (3, N) product per view, then per plane only a scaled sum
+    # (a batched 3x3 product per plane is several times slower on the CPU)
+    KRr = (K @ src_T_ref_b44[:, :3, :3]) @ rays_b3n  # (B, 3, N)
+    Kt = K @ src_T_ref_b44[:, :3, 3:4]  # (B, 3, 1)
+    cam = depths_bd[:, :, None, None] * KRr[:, None] + Kt[:, None]  # (B, D, 3, N)
+    z = cam[:, :, 2:3]  # = source-camera depth (K's last row is 0 0 1)
     pix = cam[:, :, :2] / z.clamp(min=eps)
-    return pix.reshape(b, d, 2, height, width), P[:, :, 2:3].reshape(b, d, 1, height, width)
+    return pix.reshape(b, d, 2, height, width), z.reshape(b, d, 1, height, width)
+
+
+def plane_sweep_grid(
+    depths_bd: torch.Tensor,
+    invK_ref_b44: torch.Tensor,
+    K_src_b44: torch.Tensor,
+    src_T_ref_b44: torch.Tensor,
+    height: int,
+    width: int,
+    eps: float = 1e-6,
+):
+    """:func:`project_plane_points` as ``grid_sample`` coordinates (``align_corners=False``), made
+    for speed: the integer-centre to [-1, 1] mapping of :func:`~.camera.pixels_to_grid_sample` is
+    folded into the 3x3 matrix, and every plane costs one batched outer product and a division.
+
+    Returns ``grid_bdhw2`` (B, D, H, W, 2) and ``z_bdhw`` (B, D, H, W), the source-camera depth.
+    A grid point is inside the source image when both coordinates are in [-1, 1].
+    """
+    b, d = depths_bd.shape
+    pix_3n = pixel_grid(height, width, depths_bd.device, depths_bd.dtype)
+    rays_b3n = invK_ref_b44[:, :3, :3] @ pix_3n.unsqueeze(0)  # (B, 3, N)
+    # x_norm = (2u + 1) / W - 1 with u = cam_x / cam_z: rows x' = (2/W) x + (1/W - 1) z, likewise y
+    norm = torch.tensor([[2.0 / width, 0.0, 1.0 / width - 1.0], [0.0, 2.0 / height, 1.0 / height - 1.0], [0.0, 0.0, 1.0]],
+                        dtype=depths_bd.dtype, device=depths_bd.device)
+    NK = norm @ K_src_b44[:, :3, :3]
+    M = ((NK @ src_T_ref_b44[:, :3, :3]) @ rays_b3n).transpose(1, 2).reshape(b, 1, -1)  # (B, 1, N*3) [x y z] per pixel
+    t = (NK @ src_T_ref_b44[:, :3, 3:4]).reshape(b, 1, 3).repeat(1, 1, rays_b3n.shape[-1])  # (B, 1, N*3)
+    cam = torch.baddbmm(t, depths_bd[:, :, None], M).view(b, d, -1, 3)  # (B, D, N, 3): d (N K R r) + N K t
+    z = cam[..., 2:3]
+    grid = cam[..., :2] / z.clamp(min=eps)
+    return grid.view(b, d, height, width, 2), z.view(b, d, height, width)
 
 
 def plane_sweep_warp(
@@ -52,9 +83,9 @@ def plane_sweep_warp(
     """
     b, c, h, w = src_feats_bchw.shape
     d = depths_bd.shape[1]
-    pix, z = project_plane_points(depths_bd, invK_ref_b44, K_src_b44, src_T_ref_b44, h, w)
-    pix_b2_dh_w = pix.permute(0, 2, 1, 3, 4).reshape(b, 2, d * h, w)
-    warped, inside = sample_at_pixels(src_feats_bchw, pix_b2_dh_w)
+    grid, z = plane_sweep_grid(depths_bd, invK_ref_b44, K_src_b44, src_T_ref_b44, h, w)
+    grid = grid.view(b, d * h, w, 2)
+    warped = torch.nn.functional.grid_sample(src_feats_bchw, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
     warped = warped.reshape(b, c, d, h, w)
-    valid = inside.reshape(b, d, h, w) & (z[:, :, 0] > 0)
-    return warped, valid, z[:, :, 0]
+    valid = (grid.abs().amax(-1) <= 1.0).view(b, d, h, w) & (z > 0)
+    return warped, valid, z
