@@ -1,0 +1,331 @@
+"""A training-free geometric depth estimator: a drop-in for the MPF network with no weights.
+
+Per keyframe tuple (the same tuples, poses and log-spaced depth planes as the network):
+
+1. **Features**: the grey image at the matching resolution (half the input size, the network's s0
+   output size), computed once per frame (:meth:`compute_matching_features`).
+2. **Plane sweep + ZNCC**: every source is warped onto every plane with the project's plane-sweep
+   geometry (:func:`monoprior.geometry.plane_sweep_warp`); the zero-mean normalised cross-correlation
+   over a ``zncc_window`` box comes from box sums (``avg_pool2d``): means, second moments and the
+   cross moment, no Python loop over pixels or planes.
+3. **Sources**: per plane and pixel the mean of the best ``best_k`` valid sources (robust to
+   occlusion and to sources that do not see the pixel).
+4. **Edge-aware aggregation**: a guided filter of every plane's score with the reference grey
+   image as guide (``kornia.filters.guided_blur``).
+5. **Sub-plane refinement**: a parabola through the scores around the best plane
+   (:func:`monoprior.geometry.subplane_argmax`).
+6. **Confidence**: the peak ratio. With costs ``c = (1 - score) / 2``, ``c1`` the best and ``c2``
+   the best outside the best plane's neighbours (|k - k*| > 1), ``confidence = 1 - c1 / c2`` in
+   [0, 1]. A match is kept where confidence >= ``min_confidence``, its score >= ``min_score``, the
+   reference window has texture (grey std >= ``min_texture_std``) and >= ``min_sources`` sources
+   saw the pixel at the chosen depth.
+7. **Holes** (pixels without a kept match): from the prior (``prior_depth_b1hw``, when the batch has
+   it) scaled per frame by the median ratio matched depth / prior depth over the kept matches
+   (scale 1 when fewer than ``min_scale_pixels`` matches have a prior value). Without a prior, or
+   where the prior has no value: ``fill="pushpull"`` fills each hole with the mean log depth of the
+   kept matches of the finest pyramid cell (factor 2 per level) that contains any; ``fill="none"``
+   leaves it 0 (no depth).
+
+Outputs follow the network's key contract (docs/interfaces.md): ``depth_pred_s{i}_b1hw`` and
+``log_depth_pred_s{i}_b1hw`` (s0 at 1/2 input resolution, s1-s3 by 2x2 averaging of log depth),
+``cost_volume_bdhw`` (= ``fused_cost_volume_bdhw``, the aggregated ZNCC score, higher = better, at s0),
+``depth_planes_bdhw``, plus ``confidence_b1hw`` (peak-ratio confidence), ``match_mask_b1hw`` (kept
+matches, float 0/1), ``matched_depth_b1hw`` (refined winner everywhere, before filling) and
+``prior_scale_b`` (the per-frame prior scale; NaN without a prior).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from monoprior.geometry import (
+    invert_intrinsics,
+    invert_pose,
+    log_depth_planes,
+    plane_sweep_warp,
+    relative_pose,
+    resize_intrinsics,
+    subplane_argmax,
+)
+
+from .mpf import _Timer
+
+FILL_MODES = ("pushpull", "none")
+
+
+@dataclass(frozen=True)
+class GeometricConfig:
+    """Settings of :class:`GeometricDepthModel` (no trainable weights). Tuned on synthetic rooms and
+    the first 75 % of ICL-NUIM kt2 only (see docs/geometric.md)."""
+
+    name: str = "geometric"
+    # input size (as the network's: the online estimator resizes frames to it); matching and the s0
+    # output run at half of it, the network's s0 size
+    image_width: int = 256
+    image_height: int = 192
+    num_sources: int = 7
+    num_depth_planes: int = 32  # as the lite network's
+    min_depth: float = 0.25
+    max_depth: float = 5.0
+    zncc_window: int = 5  # odd box side, pixels at the matching resolution
+    zncc_eps: float = 1e-4  # added to each window variance (grey in [0, 1])
+    best_k: int = 3  # sources averaged per plane and pixel (the best-matching ones)
+    guided_window: int = 9  # odd box side of the guided filter; 0 or 1 = no aggregation
+    guided_eps: float = 1e-3  # guided filter regularisation (grey variance units)
+    min_confidence: float = 0.1  # peak-ratio confidence to keep a match
+    min_score: float = 0.3  # aggregated ZNCC to keep a match
+    min_texture_std: float = 0.01  # grey std in the ZNCC window to keep a match
+    min_sources: int = 2  # sources that see the pixel at the chosen depth
+    min_scale_pixels: int = 50  # kept matches with a prior value needed to scale the prior
+    fill: str = "pushpull"  # holes without a prior value: "pushpull" or "none" (0 = no depth)
+
+    def __post_init__(self):
+        problems = []
+        if self.image_width <= 0 or self.image_height <= 0 or self.image_width % 16 or self.image_height % 16:
+            problems.append(f"image size {self.image_width}x{self.image_height} must be positive multiples of 16 (s3 output)")
+        if self.num_sources < 1:
+            problems.append("num_sources must be >= 1")
+        if self.num_depth_planes < 4:
+            problems.append("num_depth_planes must be >= 4")
+        if not (0 < self.min_depth < self.max_depth):
+            problems.append(f"depth range must satisfy 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+        for k in ("zncc_window", "guided_window"):
+            v = getattr(self, k)
+            if v < 0 or (v > 1 and v % 2 == 0) or (k == "zncc_window" and v < 3):
+                problems.append(f"{k} must be odd (zncc_window >= 3), got {v}")
+        if not 1 <= self.best_k:
+            problems.append("best_k must be >= 1")
+        if self.fill not in FILL_MODES:
+            problems.append(f"fill must be one of {', '.join(FILL_MODES)}, got {self.fill!r}")
+        if problems:
+            raise ValueError("invalid GeometricConfig: " + "; ".join(problems))
+
+    @property
+    def ablation(self) -> str:
+        """Shown where the network's Table 6 row is: this is no row of it."""
+        return "training-free"
+
+    @property
+    def prior_fusion(self) -> bool:
+        """It uses a prior when the batch has one (to fill holes), never needs one."""
+        return False
+
+
+def _box_sum_1d(x: torch.Tensor, size: int, dim: int) -> torch.Tensor:
+    """Sums over ``size`` consecutive elements centred on each one along ``dim`` (-1 or -2), zero outside."""
+    r = size // 2
+    pad = (r + 1, r, 0, 0) if dim == -1 else (0, 0, r + 1, r)
+    c = F.pad(x, pad).cumsum(dim)
+    n = c.shape[dim]
+    return c.narrow(dim, size, n - size) - c.narrow(dim, 0, n - size)
+
+
+def box_mean(x_bchw: torch.Tensor, size: int) -> torch.Tensor:
+    """Mean over a ``size`` x ``size`` box around every pixel; at the borders over the part inside
+    (``avg_pool2d(..., count_include_pad=False)``, computed from running sums: a few passes per
+    pixel whatever the box size)."""
+    if size <= 1:
+        return x_bchw
+    h, w = x_bchw.shape[-2:]
+    s = _box_sum_1d(_box_sum_1d(x_bchw, size, -1), size, -2)
+    ones = torch.ones(1, 1, h, w, dtype=x_bchw.dtype, device=x_bchw.device)
+    n = _box_sum_1d(_box_sum_1d(ones, size, -1), size, -2)
+    return s / n
+
+
+def rgb_to_grey(image_b3hw: torch.Tensor) -> torch.Tensor:
+    """ITU-R 601 luma of RGB in [0, 1]: (B, 1, H, W)."""
+    w = image_b3hw.new_tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)
+    return (image_b3hw * w).sum(1, keepdim=True)
+
+
+def pushpull_fill(value_b1hw: torch.Tensor, mask_b1hw: torch.Tensor) -> torch.Tensor:
+    """Fill pixels outside ``mask`` with the mean of the masked values of the finest enclosing pyramid
+    cell (2x2 cells per level, as many levels as needed) that contains any; masked pixels keep their
+    value. Pixels of an image without any masked value stay 0."""
+    m = mask_b1hw.to(value_b1hw.dtype)
+    sums = [value_b1hw * m]
+    cnts = [m]
+    while min(sums[-1].shape[-2:]) > 1:
+        sums.append(F.avg_pool2d(sums[-1], 2, ceil_mode=True) * 4)
+        cnts.append(F.avg_pool2d(cnts[-1], 2, ceil_mode=True) * 4)
+    # pull: from coarse to fine, a cell without samples takes its parent's mean
+    mean = sums[-1] / cnts[-1].clamp(min=1e-12)
+    have = cnts[-1] > 0
+    for s, c in zip(reversed(sums[:-1]), reversed(cnts[:-1])):
+        up = F.interpolate(mean, size=s.shape[-2:], mode="nearest")
+        up_have = F.interpolate(have.to(s.dtype), size=s.shape[-2:], mode="nearest") > 0
+        own = c > 0
+        mean = torch.where(own, s / c.clamp(min=1e-12), up)
+        have = own | up_have
+    return torch.where(have, mean, torch.zeros_like(mean))
+
+
+class GeometricDepthModel(nn.Module):
+    """Plane-sweep ZNCC stereo over the keyframe tuple (module docstring); no trainable weights.
+
+    Same interface as :class:`monoprior.model.MPFModel` where the online estimator uses it:
+    ``cfg``, ``compute_matching_features(images_n3hw)`` and ``forward(batch, timings=None)``.
+    """
+
+    def __init__(self, cfg: GeometricConfig | None = None):
+        super().__init__()
+        self.cfg = cfg = cfg or GeometricConfig()
+        self.register_buffer("depth_planes_d", log_depth_planes(cfg.min_depth, cfg.max_depth, cfg.num_depth_planes), persistent=False)
+
+    @property
+    def match_size(self) -> tuple[int, int]:
+        """(height, width) of the matching grid and of the s0 output."""
+        return self.cfg.image_height // 2, self.cfg.image_width // 2
+
+    def compute_matching_features(self, images_n3hw: torch.Tensor) -> torch.Tensor:
+        """Grey images minus 0.5 at the matching resolution, (N, 1, h, w); cache these per frame online."""
+        h, w = images_n3hw.shape[-2:]
+        if (w, h) != (self.cfg.image_width, self.cfg.image_height):
+            raise ValueError(f"images are {w}x{h}, but the geometric config expects {self.cfg.image_width}x{self.cfg.image_height}")
+        g = rgb_to_grey(images_n3hw.float()) - 0.5  # centred: the box sums' float32 cancellation stays small
+        return F.interpolate(g, size=self.match_size, mode="area")
+
+    # ------------------------------------------------------------------------------------------
+    def matching_scores(self, ref_bchw, src_bschw, src_T_ref_bs44, K_b44, src_K_bs44) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-plane scores (B, D, h, w) (mean ZNCC of the ``best_k`` best valid sources, -1 where
+        no source sees the pixel) and the number of valid sources (B, D, h, w)."""
+        cfg = self.cfg
+        b, s, _, h, w = src_bschw.shape
+        d = cfg.num_depth_planes
+        depths = self.depth_planes_d.to(ref_bchw.dtype)[None].expand(b * s, d)
+        invK = invert_intrinsics(K_b44.float())
+        warped, valid, _ = plane_sweep_warp(
+            src_bschw.reshape(b * s, 1, h, w), depths, invK.repeat_interleave(s, 0),
+            src_K_bs44.reshape(b * s, 4, 4).float(), src_T_ref_bs44.reshape(b * s, 4, 4).float())
+        W = warped.reshape(b * s, d, h, w)  # one channel per plane: the box filters run over all at once
+        R = ref_bchw.repeat_interleave(s, 0)  # (BS, 1, h, w)
+        k = cfg.zncc_window
+        mu_r = box_mean(ref_bchw, k)
+        var_r = (box_mean(ref_bchw * ref_bchw, k) - mu_r * mu_r).clamp(min=0).repeat_interleave(s, 0)
+        mu_r = mu_r.repeat_interleave(s, 0)
+        mu_w = box_mean(W, k)
+        var_w = (box_mean(W * W, k) - mu_w * mu_w).clamp(min=0)
+        cov = box_mean(W * R, k) - mu_w * mu_r
+        zncc = (cov * torch.rsqrt((var_w + cfg.zncc_eps) * (var_r + cfg.zncc_eps))).clamp(-1.0, 1.0)
+        zncc = torch.where(valid, zncc, torch.full_like(zncc, -2.0)).reshape(b, s, d, h, w)
+        kk = min(cfg.best_k, s)
+        top = zncc.topk(kk, dim=1).values if kk < s else zncc
+        ok = top > -1.5
+        n_ok = ok.sum(1)
+        score = torch.where(ok, top, torch.zeros_like(top)).sum(1) / n_ok.clamp(min=1)
+        score = torch.where(n_ok > 0, score, torch.full_like(score, -1.0))
+        return score, valid.reshape(b, s, d, h, w).sum(1)
+
+    def forward(self, batch: dict, timings: dict | None = None) -> dict:
+        """``timings`` (optional dict) receives seconds per section: matching_features, cost_volume,
+        aggregation, refinement, fill."""
+        cfg = self.cfg
+        image = batch["image_b3hw"]
+        b, _, H, W = image.shape
+        if (W, H) != (cfg.image_width, cfg.image_height):
+            raise ValueError(f"image_b3hw is {W}x{H}, but the geometric config expects {cfg.image_width}x{cfg.image_height}")
+        h, w = self.match_size
+        timer = _Timer(timings, image.device)
+
+        with timer("matching_features"):
+            ref = batch.get("matching_feats_bchw")
+            if ref is None:
+                ref = self.compute_matching_features(image)
+            src = batch.get("src_matching_feats_bschw")
+            if src is None:
+                src = self.compute_matching_features(batch["src_images_bs3hw"].flatten(0, 1)).unflatten(0, (b, -1))
+        s = src.shape[1]
+        if s != cfg.num_sources:
+            raise ValueError(f"batch has {s} source views, the geometric config expects {cfg.num_sources}")
+
+        with timer("cost_volume"):
+            if "src_cam_T_world_bs44" in batch:
+                src_cam_T_world = batch["src_cam_T_world_bs44"].float()
+            else:
+                src_cam_T_world = invert_pose(batch["src_world_T_cam_bs44"].float())
+            src_T_ref = relative_pose(src_cam_T_world, batch["world_T_cam_b44"].float()[:, None])
+            K = resize_intrinsics(batch["K_b44"].float(), (W, H), (w, h))
+            srcK = resize_intrinsics(batch["src_K_bs44"].float(), (W, H), (w, h))
+            score, n_valid = self.matching_scores(ref, src, src_T_ref, K, srcK)
+
+        with timer("aggregation"):
+            if cfg.guided_window > 1:
+                from kornia.filters import guided_blur
+
+                score = guided_blur(ref, score, cfg.guided_window, cfg.guided_eps)
+
+        with timer("refinement"):
+            log_planes = torch.log(self.depth_planes_d.to(score.dtype))[None, :, None, None]
+            log_d, k_hat = subplane_argmax(score, log_planes)
+            matched = torch.exp(log_d)
+            best = score.gather(1, k_hat)
+            kidx = torch.arange(score.shape[1], device=score.device)[None, :, None, None]
+            far = (kidx - k_hat).abs() > 1
+            second = torch.where(far, score, torch.full_like(score, -1.0)).amax(1, keepdim=True)
+            c1 = (1.0 - best).clamp(min=0) / 2
+            c2 = (1.0 - second).clamp(min=0) / 2
+            conf = torch.where(c2 > 0, 1.0 - c1 / c2.clamp(min=1e-12), torch.zeros_like(c1)).clamp(0.0, 1.0)
+            mu = box_mean(ref, cfg.zncc_window)
+            std = torch.sqrt((box_mean(ref * ref, cfg.zncc_window) - mu * mu).clamp(min=0))
+            keep = ((conf >= cfg.min_confidence) & (best >= cfg.min_score) & (std >= cfg.min_texture_std)
+                    & (n_valid.gather(1, k_hat) >= min(cfg.min_sources, s)))
+
+        with timer("fill"):
+            depth, scale = self.fill_holes(matched, keep, batch.get("prior_depth_b1hw"))
+
+        out = {}
+        log_depth = torch.log(depth.clamp(min=1e-6))
+        for i in range(4):
+            if i:
+                ld = F.avg_pool2d(log_depth, 2**i)
+                has = F.avg_pool2d((depth > 0).to(depth.dtype), 2**i) > 0.999
+                di = torch.where(has, torch.exp(ld), torch.zeros_like(ld))
+            else:
+                ld, di = log_depth, depth
+            out[f"log_depth_pred_s{i}_b1hw"] = ld
+            out[f"depth_pred_s{i}_b1hw"] = di
+        out["cost_volume_bdhw"] = score
+        out["fused_cost_volume_bdhw"] = score
+        out["depth_planes_bdhw"] = self.depth_planes_d[None, :, None, None].expand(b, -1, h, w)
+        out["confidence_b1hw"] = conf
+        out["match_mask_b1hw"] = keep.to(score.dtype)
+        out["matched_depth_b1hw"] = matched
+        out["prior_scale_b"] = scale
+        return out
+
+    def fill_holes(self, matched_b1hw, keep_b1hw, prior_depth_b1hw=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(depth_b1hw, prior_scale_b)``: kept matches, the per-frame scaled prior in the holes, then
+        the ``fill`` rule where neither has a value (module docstring)."""
+        cfg = self.cfg
+        b = matched_b1hw.shape[0]
+        depth = torch.where(keep_b1hw, matched_b1hw, torch.zeros_like(matched_b1hw))
+        scale = torch.full((b,), math.nan, dtype=matched_b1hw.dtype, device=matched_b1hw.device)
+        have = keep_b1hw
+        if prior_depth_b1hw is not None:
+            p = prior_depth_b1hw.to(matched_b1hw.dtype)
+            if p.shape[-2:] != matched_b1hw.shape[-2:]:
+                p = F.interpolate(p, size=matched_b1hw.shape[-2:], mode="nearest-exact")
+            p_ok = torch.isfinite(p) & (p > 0)
+            for i in range(b):
+                both = keep_b1hw[i] & p_ok[i]
+                if int(both.sum()) >= cfg.min_scale_pixels:
+                    scale[i] = (matched_b1hw[i][both] / p[i][both]).median()
+                else:
+                    scale[i] = 1.0
+            scaled = torch.where(p_ok, p * scale[:, None, None, None], torch.zeros_like(p))
+            depth = torch.where(keep_b1hw, depth, scaled)
+            have = keep_b1hw | p_ok
+        if cfg.fill == "pushpull" and not bool(have.all()):
+            log_filled = pushpull_fill(torch.log(depth.clamp(min=1e-6)), have)
+            any_ = have.flatten(1).any(1)[:, None, None, None]
+            depth = torch.where(have, depth, torch.where(any_, torch.exp(log_filled), torch.zeros_like(depth)))
+        return depth, scale
+
+
+__all__ = ["FILL_MODES", "GeometricConfig", "GeometricDepthModel", "box_mean", "pushpull_fill", "rgb_to_grey"]
