@@ -25,6 +25,10 @@ def add_arguments(p) -> None:
                    help="MPF weights: a .safetensors file, a registered name, or 'untrained' (default: the shipped default "
                         "weights for the prior when installed, else an untrained model, with a warning)")
     p.add_argument("--config", default="lite", help="model preset used when no weights are given (default lite)")
+    p.add_argument("--model", choices=("mpf", "geometric"), default="mpf",
+                   help="mpf: the MPF network (default); geometric: the training-free plane-sweep ZNCC estimator "
+                        "(no weights; holes filled from the prior scaled per frame when --prior is given, else "
+                        "from the nearest matches)")
     p.add_argument("--prior", default=None, metavar="P",
                    help="monocular prior: fastdepth, metric3d, depth_anything_v2, learned, precomputed, none "
                         "(default: that of the shipped default weights; fastdepth when only --prior-weights is given; else none)")
@@ -50,7 +54,7 @@ def config_from_args(args):
     opts = reader_options(args)
     max_frames = opts.pop("max_frames", None)
     return RunConfig(sequence=args.sequence, out=args.out, format=args.format, reader_options=opts,
-                     weights=args.weights, model_config=args.config, prior=args.prior, prior_weights=args.prior_weights,
+                     weights=args.weights, model_config=args.config, model=args.model, prior=args.prior, prior_weights=args.prior_weights,
                      prior_cache=args.prior_cache, device=args.device, threads=args.threads, frames=args.frames,
                      fuse=not args.no_fuse, resume=args.resume, max_frames=max_frames, voxel_size=args.voxel_size,
                      fusion_max_depth=args.max_depth, gt_mesh=args.gt_mesh, progress=not args.no_progress)

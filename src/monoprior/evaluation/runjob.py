@@ -64,6 +64,8 @@ class RunConfig:
     weights: str | None = None  # .safetensors path or registered name; None: the shipped default for the
     # prior if installed (weights_registry.resolve_run_defaults), else untrained; "untrained": random init
     model_config: object = "lite"  # preset name or ModelConfig, used when there are no weights
+    model: str = "mpf"  # "mpf" (the network) or "geometric" (training-free plane sweep, model.geometric;
+    # takes no weights, a GeometricConfig as model_config, and no prior unless one is given)
     prior: str | None = None  # None: "fastdepth" when prior_weights is given, else "none"
     prior_weights: str | None = None
     prior_cache: str | None = None  # folder for a PriorCache (optional)
@@ -127,12 +129,22 @@ def resolve_device(device: str | None) -> torch.device:
         raise InputError(None, f"--device must be auto, cpu or cuda[:N], got {device!r}") from None
 
 
-def build_model(weights: str | None, model_config="lite", device="cpu", seed: int = 0):
-    """``(model, weights_path or None)``. No weights: a seeded random init of the preset (warned)."""
+def build_model(weights: str | None, model_config="lite", device="cpu", seed: int = 0, kind: str = "mpf"):
+    """``(model, weights_path or None)``. No weights: a seeded random init of the preset (warned).
+    ``kind="geometric"``: the training-free estimator (``model_config`` a GeometricConfig, else its defaults)."""
     from monoprior.model import MPFModel, ModelConfig, get_config, load_weights
 
     from .weights_registry import resolve_weights
 
+    if kind == "geometric":
+        from monoprior.model.geometric import GeometricConfig, GeometricDepthModel
+
+        if weights is not None:
+            raise InputError(None, "--model geometric is training-free: it takes no --weights")
+        gcfg = model_config if isinstance(model_config, GeometricConfig) else GeometricConfig()
+        return GeometricDepthModel(gcfg).to(device).eval(), None
+    if kind != "mpf":
+        raise InputError(None, f"--model must be 'mpf' or 'geometric', got {kind!r}")
     path = resolve_weights(weights)
     if path is not None:
         return load_weights(path, device=device).eval(), path
@@ -421,11 +433,17 @@ def run_job(cfg: RunConfig) -> RunSummary:
 
     from .weights_registry import resolve_run_defaults
 
-    weights_spec, prior_name, prior_weights, note = resolve_run_defaults(cfg.weights, cfg.prior, cfg.prior_weights)
+    geometric = cfg.model == "geometric"
+    if geometric:  # no MPF weights to default to; the prior only when asked for
+        from .weights_registry import resolve_prior_weights
+
+        weights_spec, prior_name, prior_weights, note = cfg.weights, cfg.prior, resolve_prior_weights(cfg.prior_weights), None
+    else:
+        weights_spec, prior_name, prior_weights, note = resolve_run_defaults(cfg.weights, cfg.prior, cfg.prior_weights)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UntrainedWarning)
-        model, weights_path = build_model(weights_spec, cfg.model_config, device, cfg.seed)
-    untrained = weights_path is None
+        model, weights_path = build_model(weights_spec, cfg.model_config, device, cfg.seed, kind=cfg.model)
+    untrained = weights_path is None and not geometric
     for w in caught:
         warnings.warn(str(w.message), w.category, stacklevel=2)
     prior = build_prior(prior_name, prior_weights, device)
@@ -439,7 +457,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
 
     fingerprint = {
         "sequence": str(Path(cfg.sequence).resolve()), "format": seq.format, "frames_available": n,
-        "reader_options": finite_json(opts), "weights": (f"{weights_path}#{file_sha256(weights_path)[:16]}" if weights_path else f"untrained-seed{cfg.seed}"),
+        "reader_options": finite_json(opts), "weights": (f"{weights_path}#{file_sha256(weights_path)[:16]}" if weights_path else "none (geometric)" if geometric else f"untrained-seed{cfg.seed}"),
         "model_config": config_to_dict(mcfg), "prior": prior.cache_key, "frames": cfg.frames,
         "voxel_size": cfg.voxel_size, "fusion_max_depth": cfg.fusion_max_depth, "fuse": cfg.fuse,
         "prior_cache": bool(cfg.prior_cache),
@@ -611,7 +629,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     metrics = None
     if evaluator is not None or mesh_res is not None:
         metrics = evaluator.results() if evaluator is not None else {"depth": {}}
-        metrics.update({"sequence": str(cfg.sequence), "dataset": guess_dataset(seq), "format": seq.format, "untrained": untrained,
+        metrics.update({"sequence": str(cfg.sequence), "dataset": guess_dataset(seq), "format": seq.format, "untrained": untrained, "model": cfg.model,
                         "protocol": "SimpleRecon: nearest upsampling to GT res, 0.5 < GT < 10 m, per-frame then frame average",
                         "gt_unreadable_frames": gt_unreadable})
         if mesh_res is not None:
@@ -633,6 +651,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     info = {"sequence": str(cfg.sequence), "format": seq.format, "frames read": summary.frames_read,
             "frames predicted": len(entries), "selection": cfg.frames, "skipped frames": summary.frames_skipped,
             "weights": "UNTRAINED (random init, seed %d): depth is meaningless" % cfg.seed if untrained
+            else "none: training-free geometric estimator (plane-sweep ZNCC)" if geometric
             else (f"{weights_spec} ({weights_path})" if str(weights_spec) != str(weights_path) else str(weights_path)),
             "model": f"{mcfg.name} ({mcfg.image_width}x{mcfg.image_height}, {mcfg.ablation})", "prior": prior.cache_key,
             "device": str(device), "run time": f"{elapsed:.1f} s ({summary.frames_read / max(elapsed, 1e-9):.2f} frames/s)"}
