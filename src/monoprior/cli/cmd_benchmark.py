@@ -33,6 +33,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--prior-weights", type=Path, default=None, help="FastDepth .tflite for the prior timing")
     p.add_argument("--no-cache", action="store_true", help="recompute all source matching features per keyframe")
     p.add_argument("--cost-volume-path", choices=("lean", "fast", "auto"), default=None, help="override the config's cost-volume path")
+    p.add_argument("--model", choices=("mpf", "geometric"), default="mpf",
+                   help="mpf: the network of --config/--ablation (default); geometric: the training-free estimator at "
+                        "that config's input size and sources")
+    p.add_argument("--compare", action="store_true",
+                   help="with --model geometric: time it and the --config/--ablation network keyframe by keyframe in one "
+                        "process (interleaved, so load changes hit both) and print the geometric / network ratio")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -75,8 +81,17 @@ def run(args) -> int:
     cfg = with_ablation(load_config(args.config), args.ablation)
     if args.cost_volume_path:
         cfg = replace(cfg, cost_volume_path=args.cost_volume_path)
-    res = benchmark_model(cfg, dev, repeats=args.repeats, warmup=args.warmup,
-                          prior_weights=str(args.prior_weights) if args.prior_weights else None, online=not args.no_cache)
+    prior_weights = str(args.prior_weights) if args.prior_weights else None
+    if args.model == "geometric":
+        from monoprior.model.geometric import GeometricConfig
+
+        gcfg = GeometricConfig(image_width=cfg.image_width, image_height=cfg.image_height, num_sources=cfg.num_sources)
+        if args.compare:
+            return _compare(gcfg, cfg, dev, args, prior_weights)
+        cfg = gcfg
+    elif args.compare:
+        raise InputError(None, "--compare needs --model geometric")
+    res = benchmark_model(cfg, dev, repeats=args.repeats, warmup=args.warmup, prior_weights=prior_weights, online=not args.no_cache)
     if args.json:
         print(json.dumps(res))
         return 0
@@ -91,5 +106,29 @@ def run(args) -> int:
     print(f"  total               {lat['total'] * 1000:8.1f} ms per keyframe (process CPU time {res['cpu_time_s'] * 1000:.1f} ms)")
     print("  sections: " + ", ".join(f"{k} {v * 1000:.1f} ms" for k, v in res["sections_s"].items() if v))
     print(f"  peak memory         {res['peak_memory_mb']:8.0f} MB ({res['peak_memory_kind']})")
+    sys.stdout.flush()
+    return 0
+
+
+def _compare(gcfg, cfg, dev, args, prior_weights) -> int:
+    """Geometric estimator vs the network, interleaved in one process; prints both and the ratios."""
+    import torch
+
+    from monoprior.evaluation.benchmark import interleaved_latency
+
+    geo, net = interleaved_latency([gcfg, cfg], dev, repeats=args.repeats, warmup=args.warmup, prior_weights=prior_weights)
+    ratio = {k: geo["latency_s"][k] / max(net["latency_s"][k], 1e-12) for k in ("model", "total")}
+    res = {"device": str(dev), "threads": torch.get_num_threads(), "repeats": args.repeats, "geometric": geo, "network": net,
+           "ratio_geometric_over_network": ratio}
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(f"geometric vs {net['config']} {net['ablation']} ({cfg.image_width}x{cfg.image_height}, {cfg.num_sources} sources), "
+          f"device {dev}, {res['threads']} threads, interleaved, median of {args.repeats}")
+    print(f"prior: {net['prior']}")
+    print(f"  {'':10s} {'model ms':>9s} {'total ms':>9s}  (total = model + prior)")
+    for name, r in (("geometric", geo), (net["config"], net)):
+        print(f"  {name:10s} {r['latency_s']['model'] * 1000:9.1f} {r['latency_s']['total'] * 1000:9.1f}")
+    print(f"  ratio      {ratio['model']:9.2f} {ratio['total']:9.2f}")
     sys.stdout.flush()
     return 0

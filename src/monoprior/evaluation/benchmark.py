@@ -19,10 +19,23 @@ from torch import nn
 from monoprior.geometry import invert_pose
 
 from monoprior.model.config import ModelConfig, config_to_dict
+from monoprior.model.geometric import GeometricConfig, GeometricDepthModel
 from monoprior.model.mpf import MPFModel
 
 COST_VOLUME_SECTIONS = ("matching_features", "cost_volume", "prior_fusion", "multiscale_fusion")
 REST_SECTIONS = ("image_encoder", "cv_encoder_decoder")
+GEOMETRIC_SECTIONS = ("aggregation", "refinement", "fill")  # the geometric estimator's, besides the first two
+
+
+def build_benchmark_model(cfg) -> nn.Module:
+    """The network for a ModelConfig, the training-free estimator for a GeometricConfig."""
+    return GeometricDepthModel(cfg) if isinstance(cfg, GeometricConfig) else MPFModel(cfg)
+
+
+def uses_prior(cfg) -> bool:
+    """Whether a keyframe runs the prior: the network with prior fusion; the geometric estimator
+    (its holes are filled from the prior)."""
+    return isinstance(cfg, GeometricConfig) or cfg.prior_fusion
 
 
 def synthetic_batch(cfg: ModelConfig, device="cpu", b: int = 1, seed: int = 0) -> dict:
@@ -114,13 +127,13 @@ class _PeakRSS:
 class _KeyframeRunner:
     """One model, one synthetic keyframe, optional prior; ``one()`` times a keyframe."""
 
-    def __init__(self, cfg: ModelConfig, device, prior_weights=None, online=True):
+    def __init__(self, cfg: ModelConfig | GeometricConfig, device, prior_weights=None, online=True):
         self.device = device = torch.device(device)
         torch.manual_seed(0)
-        self.model = MPFModel(cfg).to(device).eval()
+        self.model = build_benchmark_model(cfg).to(device).eval()
         self.batch = batch = synthetic_batch(cfg, device)
         self.prior_fn, self.prior_desc = (
-            make_prior(prior_weights, device) if cfg.prior_fusion else (None, "none (base = SimpleRecon uses no prior)")
+            make_prior(prior_weights, device) if uses_prior(cfg) else (None, "none (base = SimpleRecon uses no prior)")
         )
         if online:
             with torch.no_grad():
@@ -184,7 +197,8 @@ def _summarise(runs: list[dict]) -> dict:
             "model": med("model"),
             "total": med("total"),
         },
-        "sections_s": {k: med(k) for k in COST_VOLUME_SECTIONS + REST_SECTIONS},
+        "sections_s": {k: med(k) for k in COST_VOLUME_SECTIONS + REST_SECTIONS + GEOMETRIC_SECTIONS
+                       if k not in GEOMETRIC_SECTIONS or any(k in r for r in runs)},
         "cpu_time_s": med("cpu"),
     }
 
@@ -223,7 +237,7 @@ def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: in
         "image_size": [cfg.image_width, cfg.image_height],
         "num_depth_planes": cfg.num_depth_planes,
         "num_sources": cfg.num_sources,
-        "image_encoder": cfg.image_encoder,
+        "image_encoder": getattr(cfg, "image_encoder", "none"),
         "repeats": repeats,
         "online_cached_source_features": online,
         "prior": prior_desc,
