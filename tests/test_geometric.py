@@ -249,3 +249,31 @@ def test_run_model_geometric_refuses_weights(tmp_path):
     sample(seq)
     with pytest.raises(InputError, match="no --weights"):
         run_job(RunConfig(str(seq), str(tmp_path / "out"), model="geometric", weights="mpf-lite-fastdepth", progress=False))
+
+
+def test_local_prior_scale_follows_a_prior_whose_error_varies_across_the_image():
+    truth = torch.full((1, 1, 48, 64), 2.0)
+    ramp = torch.linspace(0.7, 1.3, 64).view(1, 1, 1, 64).expand(1, 1, 48, 64)
+    prior = truth * ramp  # off by -30 % on the left to +30 % on the right
+    keep = torch.zeros(1, 1, 48, 64, dtype=torch.bool)
+    keep[..., ::4, ::4] = True  # sparse matches everywhere
+    keep[..., 20:28, :] = False  # and a band of holes
+    holes = ~keep
+    err = {}
+    for mode in ("frame", "local"):
+        d, _ = GeometricDepthModel(GeometricConfig(prior_scale=mode, min_scale_pixels=10)).fill_holes(truth, keep, prior)
+        err[mode] = float(((d - truth).abs() / truth)[holes].mean())
+    assert err["frame"] > 0.1  # one scale cannot undo a ramp
+    assert err["local"] < 0.5 * err["frame"]  # (shrunk towards the frame scale where matches are few)
+
+
+def test_geometric_config_from_dict_round_trip_and_rejections():
+    from monoprior.model import config_to_dict
+    from monoprior.model.geometric import geometric_config_from_dict
+
+    cfg = GeometricConfig(fill="none", min_score=0.5, guided_eps=1)
+    assert geometric_config_from_dict(config_to_dict(cfg)) == cfg
+    with pytest.raises(ValueError, match="unknown geometric config key"):
+        geometric_config_from_dict({"zncc": 5})
+    with pytest.raises(ValueError, match="must be a int"):
+        geometric_config_from_dict({"zncc_window": 5.0})

@@ -24,7 +24,8 @@ def add_arguments(p) -> None:
     p.add_argument("--weights", default=None, metavar="W",
                    help="MPF weights: a .safetensors file, a registered name, or 'untrained' (default: the shipped default "
                         "weights for the prior when installed, else an untrained model, with a warning)")
-    p.add_argument("--config", default="lite", help="model preset used when no weights are given (default lite)")
+    p.add_argument("--config", default="lite", help="model preset used when no weights are given (default lite); with "
+                   "--model geometric, an optional JSON file of GeometricConfig fields")
     p.add_argument("--model", choices=("mpf", "geometric"), default="mpf",
                    help="mpf: the MPF network (default); geometric: the training-free plane-sweep ZNCC estimator "
                         "(no weights; holes filled from the prior scaled per frame when --prior is given, else "

@@ -30,6 +30,7 @@ def add_sequence_arguments(p: argparse.ArgumentParser, help_text: str = "sequenc
     g.add_argument("--depth-scale", type=float, default=None, help="raw depth value / this = metres")
     g.add_argument("--tolerance", type=float, default=None, help="TUM timestamp association tolerance in seconds")
     g.add_argument("--stride", type=positive_int, default=None, help="keep every k-th frame")
+    g.add_argument("--start", type=int, default=None, metavar="N", help="skip the first N valid frames (before --stride)")
     g.add_argument("--max-frames", type=positive_int, default=None, help="keep at most this many frames")
     g.add_argument("--trajectory", default=None, help="Redwood .log / GMU .mat pose file")
     g.add_argument("--images", default=None, help="COLMAP image folder")
@@ -42,7 +43,7 @@ def reader_options(args) -> dict:
     from monoprior.io.errors import InputError
 
     opts = {"sequence": args.subsequence, "camera": args.camera, "scale": args.scale, "depth_scale": args.depth_scale,
-            "tolerance": args.tolerance, "stride": args.stride, "max_frames": args.max_frames,
+            "tolerance": args.tolerance, "stride": args.stride, "start": args.start, "max_frames": args.max_frames,
             "trajectory": args.trajectory, "images": args.images, "allow_outside": args.allow_outside or None}
     if args.K:
         try:

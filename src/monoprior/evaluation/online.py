@@ -259,7 +259,7 @@ class OnlineDepthEstimator:
                 timings[f"model.{k}"] = v
 
         ok = torch.isfinite(depth) & (depth > 0)
-        nonfinite = int((~ok).sum())
+        nonfinite = int((~torch.isfinite(depth)).sum())  # 0 is a model's "no depth here", not an error
         depth = torch.where(ok, depth, torch.zeros_like(depth))
         ph, pw = depth.shape
         K_pred = resize_intrinsics(slot.K_b44[0].double().cpu(), (self.mcfg.image_width, self.mcfg.image_height), (pw, ph))

@@ -137,11 +137,16 @@ def build_model(weights: str | None, model_config="lite", device="cpu", seed: in
     from .weights_registry import resolve_weights
 
     if kind == "geometric":
-        from monoprior.model.geometric import GeometricConfig, GeometricDepthModel
+        from monoprior.model.geometric import GeometricConfig, GeometricDepthModel, geometric_config_from_dict
 
         if weights is not None:
             raise InputError(None, "--model geometric is training-free: it takes no --weights")
         gcfg = model_config if isinstance(model_config, GeometricConfig) else GeometricConfig()
+        if isinstance(model_config, (str, Path)) and str(model_config).lower().endswith(".json"):  # --config FILE.json
+            try:
+                gcfg = geometric_config_from_dict(json.loads(Path(model_config).read_text()))
+            except (OSError, ValueError) as e:
+                raise InputError(model_config, f"bad geometric config ({e})") from None
         return GeometricDepthModel(gcfg).to(device).eval(), None
     if kind != "mpf":
         raise InputError(None, f"--model must be 'mpf' or 'geometric', got {kind!r}")

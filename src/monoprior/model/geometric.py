@@ -20,11 +20,14 @@ Per keyframe tuple (the same tuples, poses and log-spaced depth planes as the ne
    reference window has texture (grey std >= ``min_texture_std``) and >= ``min_sources`` sources
    saw the pixel at the chosen depth.
 7. **Holes** (pixels without a kept match): from the prior (``prior_depth_b1hw``, when the batch has
-   it) scaled per frame by the median ratio matched depth / prior depth over the kept matches
-   (scale 1 when fewer than ``min_scale_pixels`` matches have a prior value). Without a prior, or
-   where the prior has no value: ``fill="pushpull"`` fills each hole with the mean log depth of the
-   kept matches of the finest pyramid cell (factor 2 per level) that contains any; ``fill="none"``
-   leaves it 0 (no depth).
+   it) scaled to the kept matches. The frame's scale is the median ratio matched depth / prior depth
+   over the kept matches (1 when fewer than ``min_scale_pixels`` of them have a prior value).
+   ``prior_scale="frame"`` uses it everywhere; ``"local"`` (default) uses per pixel the mean log ratio
+   of the kept matches in a ``prior_scale_window`` box, shrunk towards the frame's log scale by
+   ``prior_scale_shrink`` pseudo-matches (so the frame's scale where no match is near), which also
+   corrects the prior's low-frequency shape errors. Without a prior, or where the prior has no value:
+   ``fill="pushpull"`` fills each hole with the mean log depth of the kept matches of the finest
+   pyramid cell (factor 2 per level) that contains any; ``fill="none"`` leaves it 0 (no depth).
 
 Outputs follow the network's key contract (docs/interfaces.md): ``depth_pred_s{i}_b1hw`` and
 ``log_depth_pred_s{i}_b1hw`` (s0 at 1/2 input resolution, s1-s3 by 2x2 averaging of log depth),
@@ -37,7 +40,7 @@ matches, float 0/1), ``matched_depth_b1hw`` (refined winner everywhere, before f
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import torch
 from torch import nn
@@ -72,16 +75,21 @@ class GeometricConfig:
     num_depth_planes: int = 32  # as the lite network's
     min_depth: float = 0.25
     max_depth: float = 5.0
-    zncc_window: int = 5  # odd box side, pixels at the matching resolution
+    zncc_window: int = 7  # odd box side, pixels at the matching resolution
     zncc_eps: float = 1e-4  # added to each window variance (grey in [0, 1])
     best_k: int = 3  # sources averaged per plane and pixel (the best-matching ones)
     guided_window: int = 9  # odd box side of the guided filter; 0 or 1 = no aggregation
     guided_eps: float = 1e-3  # guided filter regularisation (grey variance units)
-    min_confidence: float = 0.1  # peak-ratio confidence to keep a match
+    min_confidence: float = 0.05  # peak-ratio confidence to keep a match
     min_score: float = 0.3  # aggregated ZNCC to keep a match
     min_texture_std: float = 0.01  # grey std in the ZNCC window to keep a match
     min_sources: int = 2  # sources that see the pixel at the chosen depth
     min_scale_pixels: int = 50  # kept matches with a prior value needed to scale the prior
+    # "frame": one scale per frame (the median ratio); "local": per pixel, the kept matches' mean log
+    # ratio in a prior_scale_window box, shrunk towards the frame's by prior_scale_shrink pseudo-matches
+    prior_scale: str = "local"
+    prior_scale_window: int = 31
+    prior_scale_shrink: float = 20.0
     fill: str = "pushpull"  # holes without a prior value: "pushpull" or "none" (0 = no depth)
 
     def __post_init__(self):
@@ -100,6 +108,10 @@ class GeometricConfig:
                 problems.append(f"{k} must be odd (zncc_window >= 3), got {v}")
         if not 1 <= self.best_k:
             problems.append("best_k must be >= 1")
+        if self.prior_scale not in ("frame", "local"):
+            problems.append(f"prior_scale must be 'frame' or 'local', got {self.prior_scale!r}")
+        if self.prior_scale_window < 1 or self.prior_scale_window % 2 == 0 or self.prior_scale_shrink <= 0:
+            problems.append("prior_scale_window must be odd and prior_scale_shrink positive")
         if self.fill not in FILL_MODES:
             problems.append(f"fill must be one of {', '.join(FILL_MODES)}, got {self.fill!r}")
         if problems:
@@ -116,6 +128,25 @@ class GeometricConfig:
         return False
 
 
+def geometric_config_from_dict(d: dict) -> GeometricConfig:
+    """A :class:`GeometricConfig` from a JSON-like dict; unknown keys and wrong types raise ValueError."""
+    if not isinstance(d, dict):
+        raise ValueError(f"geometric config must be a mapping, got {type(d).__name__}")
+    known = {f.name: f for f in fields(GeometricConfig)}
+    unknown = sorted(set(d) - set(known))
+    if unknown:
+        raise ValueError(f"unknown geometric config key(s): {', '.join(unknown)}; known keys: {', '.join(known)}")
+    defaults = GeometricConfig()
+    kw = {}
+    for k, v in d.items():
+        ref = getattr(defaults, k)
+        want = (int, float) if isinstance(ref, float) else type(ref)  # an int is fine where a float is expected
+        if isinstance(v, bool) or not isinstance(v, want):
+            raise ValueError(f"geometric config key {k!r} must be a {type(ref).__name__}, got {v!r}")
+        kw[k] = float(v) if isinstance(ref, float) else v
+    return GeometricConfig(**kw)
+
+
 def _box_sum_1d(x: torch.Tensor, size: int, dim: int) -> torch.Tensor:
     """Sums over ``size`` consecutive elements centred on each one along ``dim`` (-1 or -2), zero outside."""
     r = size // 2
@@ -125,17 +156,19 @@ def _box_sum_1d(x: torch.Tensor, size: int, dim: int) -> torch.Tensor:
     return c.narrow(dim, size, n - size) - c.narrow(dim, 0, n - size)
 
 
+def box_sum(x_bchw: torch.Tensor, size: int) -> torch.Tensor:
+    """Sum over a ``size`` x ``size`` box around every pixel (zero outside the image), from running
+    sums: a few passes per pixel whatever the box size."""
+    return _box_sum_1d(_box_sum_1d(x_bchw, size, -1), size, -2)
+
+
 def box_mean(x_bchw: torch.Tensor, size: int) -> torch.Tensor:
     """Mean over a ``size`` x ``size`` box around every pixel; at the borders over the part inside
-    (``avg_pool2d(..., count_include_pad=False)``, computed from running sums: a few passes per
-    pixel whatever the box size)."""
+    (``avg_pool2d(..., count_include_pad=False)``)."""
     if size <= 1:
         return x_bchw
     h, w = x_bchw.shape[-2:]
-    s = _box_sum_1d(_box_sum_1d(x_bchw, size, -1), size, -2)
-    ones = torch.ones(1, 1, h, w, dtype=x_bchw.dtype, device=x_bchw.device)
-    n = _box_sum_1d(_box_sum_1d(ones, size, -1), size, -2)
-    return s / n
+    return box_sum(x_bchw, size) / box_sum(torch.ones(1, 1, h, w, dtype=x_bchw.dtype, device=x_bchw.device), size)
 
 
 def rgb_to_grey(image_b3hw: torch.Tensor) -> torch.Tensor:
@@ -318,7 +351,13 @@ class GeometricDepthModel(nn.Module):
                     scale[i] = (matched_b1hw[i][both] / p[i][both]).median()
                 else:
                     scale[i] = 1.0
-            scaled = torch.where(p_ok, p * scale[:, None, None, None], torch.zeros_like(p))
+            log_s = torch.log(scale)[:, None, None, None].expand_as(p)
+            if cfg.prior_scale == "local":
+                both = (keep_b1hw & p_ok).to(p.dtype)
+                r = torch.where(both > 0, torch.log(matched_b1hw.clamp(min=1e-6) / p.clamp(min=1e-6)), torch.zeros_like(p))
+                k, n0 = cfg.prior_scale_window, cfg.prior_scale_shrink
+                log_s = (box_sum(r, k) + n0 * log_s) / (box_sum(both, k) + n0)
+            scaled = torch.where(p_ok, p * torch.exp(log_s), torch.zeros_like(p))
             depth = torch.where(keep_b1hw, depth, scaled)
             have = keep_b1hw | p_ok
         if cfg.fill == "pushpull" and not bool(have.all()):
@@ -328,4 +367,4 @@ class GeometricDepthModel(nn.Module):
         return depth, scale
 
 
-__all__ = ["FILL_MODES", "GeometricConfig", "GeometricDepthModel", "box_mean", "pushpull_fill", "rgb_to_grey"]
+__all__ = ["FILL_MODES", "GeometricConfig", "GeometricDepthModel", "geometric_config_from_dict", "box_mean", "box_sum", "pushpull_fill", "rgb_to_grey"]

@@ -1,0 +1,58 @@
+"""Geometric estimator vs the lite network: seconds per keyframe, timed in one run.
+
+Usage: ``python benchmarks/bench_geometric.py [--threads 2] [--repeats 9] [--ablation F]
+[--prior-weights ../shared/models/fast_depth_224.tflite]``.
+
+Runs ``monoprior benchmark --model geometric --compare --json`` in a child process with the given
+threads: the geometric estimator and the lite network (ablation ``F``, the shipped row) are timed
+keyframe by keyframe in turn (interleaved, online: cached source features), so a changing load on a
+shared machine hits both alike, and the script prints a Markdown table with the ratio. Target (issue
+12): geometric <= 2x the lite network per keyframe. The load average before and after is printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--repeats", type=int, default=9)
+    ap.add_argument("--ablation", default="F", help="the network's Table 6 row (default F, the shipped weights' row)")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--prior-weights", default=None, help="FastDepth .tflite (default: a stand-in of its cost)")
+    args = ap.parse_args(argv)
+    cmd = [sys.executable, "-m", "monoprior", "benchmark", "--config", "lite", "--ablation", args.ablation, "--model", "geometric",
+           "--compare", "--json", "--threads", str(args.threads), "--repeats", str(args.repeats), "--device", args.device]
+    if args.prior_weights:
+        cmd += ["--prior-weights", args.prior_weights]
+    env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), MKL_NUM_THREADS=str(args.threads))
+    load0 = os.getloadavg()
+    out = subprocess.run(cmd, capture_output=True, text=True, env=env)
+    load1 = os.getloadavg()
+    if out.returncode != 0:
+        raise SystemExit(f"benchmark failed:\n{out.stderr}")
+    res = json.loads(out.stdout.strip().splitlines()[-1])
+    geo, net, ratio = res["geometric"], res["network"], res["ratio_geometric_over_network"]
+    print(f"device {res['device']}, {res['threads']} threads, median of {res['repeats']} interleaved keyframes; "
+          f"load average {load0[0]:.2f} before, {load1[0]:.2f} after")
+    print(f"prior: {net['prior']}\n")
+    print("| estimator | model s/keyframe | prior s | total s/keyframe | main sections (s) |")
+    print("|---|---|---|---|---|")
+    for name, r in ((f"geometric ({geo['config']})", geo), (f"lite {net['ablation']} network", net)):
+        lat = r["latency_s"]
+        secs = ", ".join(f"{k} {v:.3f}" for k, v in r["sections_s"].items() if v > 0.002)
+        print(f"| {name} | {lat['model']:.3f} | {lat['prior']:.3f} | {lat['total']:.3f} | {secs} |")
+    ok = ratio["model"] <= 2.0
+    print(f"| **geometric / network** | **{ratio['model']:.2f}** | | **{ratio['total']:.2f}** | target <= 2.00: "
+          f"{'met' if ok else 'MISSED'} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
