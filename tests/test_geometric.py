@@ -277,3 +277,15 @@ def test_geometric_config_from_dict_round_trip_and_rejections():
         geometric_config_from_dict({"zncc": 5})
     with pytest.raises(ValueError, match="must be a int"):
         geometric_config_from_dict({"zncc_window": 5.0})
+
+
+def test_benchmark_compare_times_both_in_one_run(capsys):
+    from monoprior.cli.main import main
+
+    assert main(["benchmark", "--model", "geometric", "--compare", "--repeats", "1", "--warmup", "1", "--json"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    geo, net = res["geometric"], res["network"]
+    assert geo["config"] == "geometric" and net["config"] == "lite"
+    assert geo["sections_s"]["cost_volume"] > 0 and "aggregation" in geo["sections_s"]
+    r = res["ratio_geometric_over_network"]["model"]
+    assert math.isclose(r, geo["latency_s"]["model"] / net["latency_s"]["model"], rel_tol=1e-9)
