@@ -171,12 +171,6 @@ def box_mean(x_bchw: torch.Tensor, size: int) -> torch.Tensor:
     return box_sum(x_bchw, size) / box_sum(torch.ones(1, 1, h, w, dtype=x_bchw.dtype, device=x_bchw.device), size)
 
 
-def rgb_to_grey(image_b3hw: torch.Tensor) -> torch.Tensor:
-    """ITU-R 601 luma of RGB in [0, 1]: (B, 1, H, W)."""
-    w = image_b3hw.new_tensor([0.299, 0.587, 0.114]).view(1, 3, 1, 1)
-    return (image_b3hw * w).sum(1, keepdim=True)
-
-
 def pushpull_fill(value_b1hw: torch.Tensor, mask_b1hw: torch.Tensor) -> torch.Tensor:
     """Fill pixels outside ``mask`` with the mean of the masked values of the finest enclosing pyramid
     cell (2x2 cells per level, as many levels as needed) that contains any; masked pixels keep their
@@ -221,7 +215,9 @@ class GeometricDepthModel(nn.Module):
         h, w = images_n3hw.shape[-2:]
         if (w, h) != (self.cfg.image_width, self.cfg.image_height):
             raise ValueError(f"images are {w}x{h}, but the geometric config expects {self.cfg.image_width}x{self.cfg.image_height}")
-        g = rgb_to_grey(images_n3hw.float()) - 0.5  # centred: the box sums' float32 cancellation stays small
+        from kornia.color import rgb_to_grayscale  # kornia is imported lazily (CLI start-up time)
+
+        g = rgb_to_grayscale(images_n3hw.float()) - 0.5  # centred: the box sums' float32 cancellation stays small
         return F.interpolate(g, size=self.match_size, mode="area")
 
     # ------------------------------------------------------------------------------------------
@@ -367,4 +363,4 @@ class GeometricDepthModel(nn.Module):
         return depth, scale
 
 
-__all__ = ["FILL_MODES", "GeometricConfig", "GeometricDepthModel", "geometric_config_from_dict", "box_mean", "box_sum", "pushpull_fill", "rgb_to_grey"]
+__all__ = ["FILL_MODES", "GeometricConfig", "GeometricDepthModel", "geometric_config_from_dict", "box_mean", "box_sum", "pushpull_fill"]
