@@ -28,8 +28,8 @@ def add_arguments(p) -> None:
                    "--model geometric, an optional JSON file of GeometricConfig fields")
     p.add_argument("--model", choices=("mpf", "geometric"), default="mpf",
                    help="mpf: the MPF network (default); geometric: the training-free plane-sweep ZNCC estimator "
-                        "(no weights; holes filled from the prior scaled per frame when --prior is given, else "
-                        "from the nearest matches)")
+                        "(no weights, docs/geometric.md; its holes are filled from the prior scaled to the matches when --prior "
+                        "is given, else from the nearest matches)")
     p.add_argument("--prior", default=None, metavar="P",
                    help="monocular prior: fastdepth, metric3d, depth_anything_v2, learned, precomputed, none "
                         "(default: that of the shipped default weights; fastdepth when only --prior-weights is given; else none)")
