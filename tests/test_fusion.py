@@ -10,6 +10,7 @@ import torch
 from monoprior.evaluation import mesh_metrics, sample_mesh
 from monoprior.fusion import TSDFFuser, make_fuser, mesh_from_grid
 from monoprior.fusion.analytic import BoxRoom, box_room_sequence, intrinsics, look_at
+from test_system_deps import need_open3d
 
 
 @pytest.fixture(scope="module")
@@ -216,7 +217,7 @@ def test_colour_is_fused_onto_vertices():
 
 
 def test_open3d_backend_agrees_with_torch(room_frames, monkeypatch):
-    pytest.importorskip("open3d")
+    need_open3d()
     import monoprior.fusion.open3d_backend as ob
 
     room, frames = room_frames
@@ -279,7 +280,7 @@ def test_reference_mesh_from_gt_depth_ranks_noisy_depth_worse():
 def test_icl_nuim_fused_gt_depth_predicts_held_out_views(icl_dir):
     """Real data: fuse ICL-NUIM's exact depth of 30 frames and ray-cast the mesh into 6 held-out
     views; the rendered depth must match their GT depth to millimetres."""
-    o3d = pytest.importorskip("open3d")
+    o3d = need_open3d()
     import warnings
 
     from monoprior.geometry import OPEN3D_PIXEL_OFFSET

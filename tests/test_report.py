@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 
 import numpy as np
@@ -11,6 +10,7 @@ import pytest
 from PIL import Image
 
 from monoprior.evaluation.report import Report, ReportFrame, colorize_depth, render_html, render_mesh_view, turbo, write_report
+from test_system_deps import need_chromium
 
 
 def test_turbo_endpoints_and_depth_colours():
@@ -63,11 +63,8 @@ def test_html_is_self_contained_and_escaped():
     assert "AbsRel" in html and "Chamfer" in html and "untrained weights" in html
 
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-
-
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed")
 def test_report_renders_in_headless_chromium(tmp_path):
+    CHROMIUM = need_chromium()
     page = tmp_path / "report.html"
     write_report(page, _report())
     shot = tmp_path / "shot.png"

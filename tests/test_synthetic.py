@@ -27,6 +27,7 @@ from monoprior.synthetic.generate import SAMPLE_SEED
 from monoprior.synthetic.primitives import Box, Cylinder, Rect, Sphere
 from monoprior.synthetic.textures import KINDS, load_photo_textures
 from monoprior.synthetic.trajectory import look_rotation
+from test_system_deps import need_open3d
 
 SMALL = dict(width=64, height=48)
 
@@ -270,7 +271,7 @@ def test_sample_in_memory_and_written(tmp_path):
 
 
 def test_mesh_ply_matches_analytic_render(tmp_path):
-    pytest.importorskip("open3d")
+    need_open3d()
     import trimesh
 
     from monoprior.synthetic import MeshRenderer
@@ -317,7 +318,7 @@ def test_cli_synth_writes_readable_sequences(tmp_path, capsys):
 
 
 def test_mesh_renderer_texture_and_cli_mesh_mode(tmp_path):
-    pytest.importorskip("open3d")
+    need_open3d()
     import trimesh
     from PIL import Image
 

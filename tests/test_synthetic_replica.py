@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from monoprior.io.images import read_depth
+from test_system_deps import need_open3d
 
 STRIDE = 4  # render every 4th pixel of the 1200x680 grid (exact sub-grid: u = 4 u')
 
@@ -18,7 +19,7 @@ def replica(shared_data):
     root = shared_data / "replica"
     if not (root / "office0_mesh.ply").is_file():
         pytest.skip(f"real data not available: {root}")
-    pytest.importorskip("open3d")
+    need_open3d()
     return root
 
 

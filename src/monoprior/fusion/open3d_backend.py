@@ -16,18 +16,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..geometry.camera import OPEN3D_PIXEL_OFFSET
+from ..io.optional import import_open3d
 from .tsdf import TSDFConfig, _empty_mesh
-
-
-def _o3d():
-    try:
-        import open3d as o3d
-    except ImportError as e:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "the 'open3d' fusion backend needs open3d (pip install open3d-cpu; on Debian also "
-            f"apt-get install libusb-1.0-0): {e}"
-        ) from e
-    return o3d
 
 
 class Open3DTSDFFuser:
@@ -41,7 +31,7 @@ class Open3DTSDFFuser:
         if config.weighting != "uniform":
             raise ValueError("the open3d backend only supports weighting='uniform'")
         self.cfg = config
-        o3d = _o3d()
+        o3d = import_open3d("the 'open3d' fusion backend")
         self._o3d = o3d
         o3c = o3d.core
         self._dev = o3c.Device("CPU:0")

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from monoprior.io.errors import InputError
+from monoprior.io.optional import import_open3d
 
 from .render import camera_ray_grid
 
@@ -26,14 +27,6 @@ class MeshRenderOutput:
     image: np.ndarray  # (H, W, 3) uint8 interpolated vertex colours (0 where no hit)
 
 
-def _import_open3d():
-    try:
-        import open3d as o3d  # noqa: PLC0415
-    except Exception as e:  # ImportError, or OSError for a missing libusb
-        raise RuntimeError(f"mesh rendering needs open3d (pip install open3d-cpu): {type(e).__name__}: {e}") from None
-    return o3d
-
-
 class MeshRenderer:
     """Renders one triangle mesh from many views.
 
@@ -44,7 +37,7 @@ class MeshRenderer:
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray | None = None,
                  uvs: np.ndarray | None = None, texture: np.ndarray | None = None):
-        o3d = _import_open3d()
+        o3d = import_open3d("mesh rendering")
         self.vertices = np.ascontiguousarray(vertices, dtype=np.float32)
         self.faces = np.ascontiguousarray(faces, dtype=np.uint32)
         self.colors = None if colors is None else np.asarray(colors)[:, :3].astype(np.float32)
