@@ -34,7 +34,7 @@ def _child(args) -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    from monoprior.evaluation.runjob import RunConfig, run_job
+    from monoprior.pipeline import RunConfig, run_job
 
     warnings.simplefilter("ignore")
     t = time.perf_counter()

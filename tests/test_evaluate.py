@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from monoprior.cli.main import main
-from monoprior.evaluation.runjob import RunConfig, UntrainedWarning, make_run_fuser, run_job
+from monoprior.evaluation.protocol import make_run_fuser
+from monoprior.pipeline import RunConfig, UntrainedWarning, run_job
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +75,7 @@ def test_evaluate_bad_input_exit_2(sample_dir, tmp_path, capsys):
 
 
 def test_published_rows_only_for_a_matching_dataset(tmp_path):
-    from monoprior.evaluation.runjob import guess_dataset
+    from monoprior.evaluation.protocol import guess_dataset
     from monoprior.evaluation.tables import results_markdown
     from monoprior.io.sequence import PosedSequence
 

@@ -34,12 +34,6 @@ def _cli(*args) -> list[str]:
     return [sys.executable, "-m", "monoprior", *map(str, args)]
 
 
-def _has_command(name: str) -> bool:
-    import importlib.util
-
-    return importlib.util.find_spec(f"monoprior.cli.cmd_{name}") is not None
-
-
 def _check_no_half_written(root: Path, skip_dirs=("logs",)) -> list[str]:
     """Every file under its final name is complete (decodes/parses); returns the .tmp- leftovers."""
     from PIL import Image
@@ -116,8 +110,6 @@ N_FRAMES = 30
 
 @pytest.fixture(scope="module")
 def run_setup(tmp_path_factory):
-    if not _has_command("run"):
-        pytest.skip("monoprior run is not available yet")
     from monoprior.model import MPFModel, ModelConfig, save_weights
 
     root = tmp_path_factory.mktemp("killrun")
@@ -235,8 +227,6 @@ TRAIN_STEPS = 6
 
 
 def test_train_killed_then_resumed_equals_uninterrupted(tmp_path):
-    if not _has_command("train"):
-        pytest.skip("monoprior train is not available yet")
     from safetensors.torch import load_file
 
     from monoprior.training.config import load_config_file, train_config_from_dict

@@ -16,7 +16,9 @@ ALLOWED = {
     "fusion": {"geometry", "io"},
     "evaluation": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion"},
     "training": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion", "evaluation"},
-    "cli": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion", "evaluation", "training"},
+    # the main job (run_job) as stages, above the metrics it reports and below the CLI
+    "pipeline": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion", "evaluation"},
+    "cli": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion", "evaluation", "training", "pipeline"},
 }
 
 
@@ -66,6 +68,15 @@ def test_imports_only_point_down():
             if target == "cli" and stage != "cli":
                 bad.append(f"{path.relative_to(PKG)}:{line} imports cli")
     assert not bad, "imports that point up or sideways:\n" + "\n".join(bad)
+
+
+def test_evaluation_keeps_metrics_only():
+    """The main job lives in pipeline/: evaluation/ holds metrics, tables and reports, no run loop."""
+    assert not (PKG / "evaluation" / "runjob.py").exists() and not (PKG / "evaluation" / "online.py").exists()
+    assert (PKG / "pipeline" / "job.py").is_file()
+    bad = [f"{p.relative_to(PKG)}:{line} imports {t}" for p in sorted((PKG / "evaluation").rglob("*.py"))
+           for t, line in _imports(p, "evaluation") if t in ("pipeline", "training")]
+    assert not bad, bad
 
 
 def test_the_check_sees_a_violation(tmp_path, monkeypatch):

@@ -107,8 +107,8 @@ def test_model_far_from_origin_matches_near_origin_when_recentred(model):
 
 
 def test_online_estimator_invariant_to_world_offset(model):
-    """The run's batch builder (evaluation/online.py) re-centres: identical depth 6 km away."""
-    from monoprior.evaluation.online import OnlineConfig, OnlineDepthEstimator
+    """The run's batch builder (pipeline/online.py) re-centres: identical depth 6 km away."""
+    from monoprior.pipeline.online import OnlineConfig, OnlineDepthEstimator
     from monoprior.priors import get_prior
 
     poses = trajectory(6)
@@ -195,7 +195,7 @@ def test_scene_outside_the_depth_planes_stays_in_range(model, scale):
 def test_nonfinite_values_never_reach_depth_files(model, tmp_path, monkeypatch):
     """A NaN pose is never used as a source or keyframe; NaN network output (forced here) becomes 0
     (= no depth) with a count in the online estimator, and the PNG writer never writes NaN."""
-    from monoprior.evaluation.online import OnlineConfig, OnlineDepthEstimator
+    from monoprior.pipeline.online import OnlineConfig, OnlineDepthEstimator
     from monoprior.io.images import read_depth, write_depth_png
     from monoprior.priors import get_prior
 

@@ -93,9 +93,6 @@ def _disk(free):
 
 
 def test_run_refuses_to_start_without_disk_space(tmp_path, monkeypatch):
-    runjob = pytest.importorskip("monoprior.evaluation.runjob")
-    if not hasattr(runjob, "check_disk_space"):
-        pytest.skip("run job has no disk-space check yet")
     root = tmp_path / "seq"
     write_dvmvs(root, n=4)
     out = tmp_path / "out"
@@ -110,15 +107,14 @@ def test_run_refuses_to_start_without_disk_space(tmp_path, monkeypatch):
 
 
 def test_disk_space_estimate_scales_with_frames(tmp_path, monkeypatch):
-    runjob = pytest.importorskip("monoprior.evaluation.runjob")
-    if not hasattr(runjob, "check_disk_space"):
-        pytest.skip("run job has no disk-space check yet")
+    from monoprior.pipeline import check_disk_space
+
     monkeypatch.setattr(shutil, "disk_usage", _disk(200 * 2**20))
-    runjob.check_disk_space(tmp_path / "a" / "b", 100, 640, 480, "all")  # ~ 60 MiB + 64: fits
+    check_disk_space(tmp_path / "a" / "b", 100, 640, 480, "all")  # ~ 60 MiB + 64: fits
     with pytest.raises(InputError, match="MiB free"):
-        runjob.check_disk_space(tmp_path / "a" / "b", 10_000, 640, 480, "all")
+        check_disk_space(tmp_path / "a" / "b", 10_000, 640, 480, "all")
     monkeypatch.setattr(shutil, "disk_usage", _disk(10 * 2**30))
-    runjob.check_disk_space(tmp_path, 10_000, 640, 480, "all")
+    check_disk_space(tmp_path, 10_000, 640, 480, "all")
 
 
 # ------------------------------------------------------------------------------------------------

@@ -12,8 +12,8 @@ import torch
 from PIL import Image
 
 from monoprior.cli.main import main
-from monoprior.evaluation.online import OnlineConfig, OnlineDepthEstimator
-from monoprior.evaluation.runjob import RunConfig, UntrainedWarning, run_job
+from monoprior.pipeline.online import OnlineConfig, OnlineDepthEstimator
+from monoprior.pipeline import RunConfig, UntrainedWarning, run_job
 from monoprior.io.errors import FrameSkippedWarning, InputError
 from monoprior.io.frame_selection import select_online_tuples
 from monoprior.model import MPFModel, ModelConfig
@@ -237,7 +237,7 @@ def test_resume_refuses_other_options(run_out, sample_dir, tmp_path):
 
 
 def test_trained_weights_file_is_used_without_warning(sample_dir, tmp_path):
-    from monoprior.evaluation.runjob import build_model
+    from monoprior.pipeline import build_model
     from monoprior.model import save_weights
 
     torch.manual_seed(1)

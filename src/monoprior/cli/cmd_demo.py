@@ -1,7 +1,7 @@
 """``monoprior demo [--out DIR]``: the built-in synthetic sample through the main job, offline.
 
 Generates the built-in sample (:func:`monoprior.synthetic.sample`: 40 frames of a furnished room with
-exact depth), runs :func:`monoprior.evaluation.runjob.run_job` on it with the self-contained default
+exact depth), runs :func:`monoprior.pipeline.run_job` on it with the self-contained default
 weights shipped in the package (the MPF ``lite`` model trained with the project's own ``learned``
 prior, whose weights ship too), and prints the depth metrics table and where the report and the
 mesh are. Nothing outside the installed package is read; nothing is downloaded.
@@ -93,8 +93,8 @@ def metrics_table(metrics: dict | None) -> str:
 def run_demo(out: str | Path, weights=DEFAULT_WEIGHTS, prior=DEFAULT_PRIOR, prior_weights=DEFAULT_PRIOR_WEIGHTS,
              device: str = "auto", threads: int | None = None, max_frames: int | None = None, progress: bool = True):
     """Generate the sample under ``out/sample`` and run the main job into ``out/run``; returns the
-    :class:`~monoprior.evaluation.runjob.RunSummary`."""
-    from monoprior.evaluation.runjob import RunConfig, run_job
+    :class:`~monoprior.pipeline.RunSummary`."""
+    from monoprior.pipeline import RunConfig, run_job
     from monoprior.io.errors import InputError
     from monoprior.synthetic import sample, sample_config
     from monoprior.synthetic.generate import SAMPLE_SEED

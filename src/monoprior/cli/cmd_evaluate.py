@@ -29,7 +29,7 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
-    from monoprior.evaluation.runjob import evaluate_outputs
+    from monoprior.evaluation.protocol import evaluate_outputs
     from monoprior.evaluation.tables import results_markdown, write_results
 
     from monoprior.cli.common import print_result, reader_options

@@ -43,7 +43,7 @@ def add_arguments(p) -> None:
 
 
 def config_from_args(args):
-    from monoprior.evaluation.runjob import RunConfig
+    from monoprior.pipeline import RunConfig
 
     from monoprior.cli.common import reader_options
 
@@ -58,7 +58,7 @@ def config_from_args(args):
 
 def run(args) -> int:
     from monoprior.cli.main import set_threads
-    from monoprior.evaluation.runjob import run_job
+    from monoprior.pipeline import run_job
     from monoprior.io.errors import InputError
 
     set_threads(args.threads)

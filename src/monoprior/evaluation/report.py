@@ -142,7 +142,8 @@ class Report:
     title: str
     frames: list[ReportFrame] = field(default_factory=list)
     metrics: dict[str, dict[str, float]] = field(default_factory=dict)  # row name -> metric -> value
-    timings: dict[str, float] = field(default_factory=dict)  # stage -> seconds per frame
+    timings: dict[str, float] = field(default_factory=dict)  # stage -> seconds per frame (critical path: sums to the wall time)
+    work_timings: dict[str, float] = field(default_factory=dict)  # stage -> seconds of work per frame, in any thread
     info: dict[str, str] = field(default_factory=dict)
     mesh_image: np.ndarray | None = None
     sub_timings: dict[str, float] = field(default_factory=dict)  # model section -> seconds per frame
@@ -199,12 +200,20 @@ def render_html(report: Report) -> str:
         parts.append("</table><p class='cap'>Before / after the Fusion MLP (method.md §7), frame average over predicted frames with GT.</p>")
     if report.timings:
         total = sum(report.timings.values())
-        parts.append("<h2>Timing per predicted frame</h2><table id='timings'><tr><th>stage</th><th>seconds</th><th>share</th><th></th></tr>")
-        for k, v in report.timings.items():
+        wt = report.work_timings
+        parts.append("<h2>Timing per predicted frame</h2><table id='timings'><tr><th>stage</th><th>critical path (s)</th>"
+                     "<th>share</th><th></th>" + ("<th>work, any thread (s)</th>" if wt else "") + "</tr>")
+        for k in list(report.timings) + [k for k in wt if k not in report.timings]:
+            v = report.timings.get(k, 0.0)
             share = v / max(total, 1e-12)
             parts.append(f"<tr><td>{e(k)}</td><td>{v:.4f}</td><td>{100 * share:.0f}%</td>"
-                         f"<td style='text-align:left'><span class='bar' style='width:{200 * share:.0f}px'></span></td></tr>")
-        parts.append(f"<tr><th>total</th><th>{total:.4f}</th><th></th><th></th></tr></table>")
+                         f"<td style='text-align:left'><span class='bar' style='width:{200 * share:.0f}px'></span></td>"
+                         + (f"<td>{wt[k]:.4f}</td>" if k in wt else ("<td></td>" if wt else "")) + "</tr>")
+        parts.append(f"<tr><th>total (wall)</th><th>{total:.4f}</th><th></th><th></th>" + ("<th></th>" if wt else "") + "</tr></table>")
+        if wt:
+            parts.append("<p class='cap'>Critical path: the main loop's wall time per stage (waiting for the reader "
+                         "or the background sinks included); work: the time each stage took in whichever thread ran it "
+                         "(background stages overlap the network).</p>")
         if report.sub_timings:
             parts.append("<p class='cap'>model sections (s): " + ", ".join(f"{e(k)} {v:.4f}" for k, v in report.sub_timings.items()) + "</p>")
     if report.mesh_metrics:

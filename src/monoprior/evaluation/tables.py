@@ -107,6 +107,7 @@ DEPTH_COLUMNS = {
     "delta_125": ("δ<1.25↑", "{:.2f}", 1.0),
     "delta_125_2": ("δ<1.25²↑", "{:.2f}", 1.0),
     "delta_125_3": ("δ<1.25³↑", "{:.2f}", 1.0),
+    "coverage": ("Coverage %↑", "{:.1f}", 1.0),  # valid-GT pixels where the map has its own value
 }
 PAPER_DEPTH_KEYS = ("abs_diff", "abs_rel", "sq_rel", "delta_105", "delta_125")
 MESH_COLUMNS = {
@@ -146,6 +147,8 @@ def depth_table(ours: dict, dataset: str | None = None, keys=PAPER_DEPTH_KEYS, i
     """Tables 3-5 layout: one row per method. ``ours``: {row name: depth-metric dict (frame average)}.
     Published rows for ``dataset`` (ScanNet, 7Scenes) come first, ours last, in bold."""
     ds = canonical_dataset(dataset)
+    if any("coverage" in m for m in ours.values()) and "coverage" not in keys:
+        keys = (*keys, "coverage")  # ours only: published rows do not report it
     header = ["Method"] + [DEPTH_COLUMNS[k][0] for k in keys]
     rows = []
     if include_published:
@@ -220,7 +223,8 @@ def ablation_table(ours: dict, keys=PAPER_DEPTH_KEYS, include_published: bool = 
 
 
 def results_markdown(results: dict) -> str:
-    """Markdown of a results dict with optional sections ``depth`` ({name: metrics}), ``mesh``
+    """Markdown of a results dict with optional sections ``depth`` ({name: metrics}), ``depth_masked``
+    ({name: metrics on the map's own pixels}), ``mesh``
     ({name: metrics}), ``cost_volume`` (multiscale dict), ``ablation`` ({variant: metrics}) and
     ``dataset`` / ``mesh_masks`` strings."""
     ds = results.get("dataset")
@@ -228,6 +232,11 @@ def results_markdown(results: dict) -> str:
     if results.get("depth"):
         parts += ["## Depth (frame average)", depth_table(results["depth"], ds)]
         parts += ["### All depth metrics", depth_table(results["depth"], ds, keys=tuple(DEPTH_COLUMNS), include_published=False)]
+        if results.get("protocol"):
+            parts += [f"Protocol: {results['protocol']}."]
+    if results.get("depth_masked"):
+        parts += ["## Masked depth (scored on its own pixels only; not comparable with the rows above)",
+                  depth_table(results["depth_masked"], ds, keys=tuple(DEPTH_COLUMNS), include_published=False)]
     if results.get("mesh"):
         parts += ["## Mesh", mesh_table(results["mesh"], ds, masks=results.get("mesh_masks", "none"))]
     if results.get("cost_volume"):

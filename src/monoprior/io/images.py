@@ -128,9 +128,33 @@ def depth_to_uint16_mm(depth_m: np.ndarray) -> np.ndarray:
 
 def write_depth_png(path: str | Path, depth_m: np.ndarray) -> None:
     """Atomically write a uint16 millimetre PNG (0 = no depth). NaN is never written."""
-    mm = depth_to_uint16_mm(depth_m)
+    write_mm_png(path, depth_to_uint16_mm(depth_m))
+
+
+def write_mm_png(path: str | Path, mm_hw: np.ndarray) -> None:
+    """Atomically write uint16 millimetres (0 = no depth) as a 16-bit PNG."""
     with atomic_path(path) as tmp:
-        Image.fromarray(mm).save(tmp, format="PNG")
+        Image.fromarray(np.ascontiguousarray(mm_hw.astype(np.uint16))).save(tmp, format="PNG")
+
+
+def read_mm_png(path: str | Path) -> np.ndarray | None:
+    """uint16 millimetres of a single-channel PNG written by :func:`write_mm_png`, or None when it is
+    missing or unreadable (a run's own outputs: no InputError, the caller recomputes the frame)."""
+    try:
+        with Image.open(path) as im:
+            a = np.asarray(im)
+    except Exception:  # noqa: BLE001 - any unreadable file counts as not written
+        return None
+    if a.ndim != 2:
+        return None
+    return a.astype(np.uint16)
+
+
+def mm_to_m(mm_hw: np.ndarray) -> np.ndarray:
+    """uint16 mm -> float32 metres with NaN for 0."""
+    d = mm_hw.astype(np.float32) / np.float32(1000.0)
+    d[mm_hw == 0] = np.nan
+    return d
 
 
 def write_color(path: str | Path, image_hw3: np.ndarray, quality: int = 95) -> None:

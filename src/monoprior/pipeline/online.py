@@ -91,29 +91,28 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-class OnlineDepthEstimator:
-    """Causal keyframe selection + MPF inference with per-frame feature caching (module docstring)."""
+@dataclass(frozen=True)
+class Selection:
+    """The selector's decision for one frame: its sources (earlier frame indices) when it is to be
+    predicted, whether it became a buffer keyframe, and the frames that can still be sources after
+    it (the estimator keeps exactly these, plus this frame)."""
 
-    def __init__(self, model, prior, config: OnlineConfig | None = None, device: str | torch.device = "cpu",
-                 prior_cache=None, sequence_name: str = "sequence", keep_volumes: bool = False):
-        self.cfg = config or OnlineConfig()
-        self.keep_volumes = keep_volumes
-        self.device = torch.device(device)
-        self.model = model.to(self.device).eval()
-        self.mcfg = model.cfg
-        self.prior = prior
-        self.prior_cache = prior_cache
-        self.sequence_name = sequence_name
-        self.num_sources = int(self.mcfg.num_sources)
-        c = self.cfg
+    sources: list[int] | None
+    is_keyframe: bool
+    keep: frozenset
+
+
+class OnlineSelector:
+    """Causal frame selection (module docstring): the DVMVS keyframe buffer, padding of short tuples
+    and, for ``frames="all"``, ranked buffer sources. Poses only: no pixels, no model."""
+
+    def __init__(self, config: OnlineConfig | None = None, num_sources: int = 7):
+        self.cfg = c = config or OnlineConfig()
+        self.num_sources = int(num_sources)
         self.buffer = KeyframeBuffer(**dataclasses.asdict(c.buffer))
         self._rng = np.random.default_rng(c.seed)
         self._recent_valid: deque = deque()
-        self._slots: dict[int, _Slot] = {}
-        self.features_computed = 0
-        self.last_selection: tuple[list[int] | None, bool] = (None, False)  # of the last fed frame
 
-    # ------------------------------------------------------------------ selection
     def _pad(self, i: int, srcs: list[int]) -> list[int]:
         if not self.cfg.pad:
             return srcs
@@ -129,9 +128,8 @@ class OnlineDepthEstimator:
         scored.sort(key=lambda s: (s[0], s[1]))
         return [s[2] for s in scored[: self.num_sources]]
 
-    def select(self, index: int, world_T_cam: np.ndarray) -> tuple[list[int] | None, bool]:
-        """Offer frame ``index``'s pose to the buffer: ``(sources or None, is_keyframe)``. Sources
-        (frame indices, all earlier) are returned when this frame is to be predicted."""
+    def select(self, index: int, world_T_cam: np.ndarray) -> Selection:
+        """Offer frame ``index``'s pose to the buffer (frames must come in index order)."""
         T = np.asarray(world_T_cam, dtype=np.float64)
         code = self.buffer.try_new_keyframe(T, index)
         if code == TRACKING_LOST:
@@ -145,12 +143,40 @@ class OnlineDepthEstimator:
             self._recent_valid.append(index)
             while self._recent_valid and self._recent_valid[0] < index - self.cfg.pad_window:
                 self._recent_valid.popleft()
-        if srcs is not None and not srcs:
-            srcs = None
-        return srcs, code == NEW_KEYFRAME
+        keep = frozenset({idx for _, idx in self.buffer.buffer} | set(self._recent_valid) | {index})
+        return Selection(srcs or None, code == NEW_KEYFRAME, keep)
 
-    def _evict(self, keep_index: int) -> None:
-        keep = {idx for _, idx in self.buffer.buffer} | set(self._recent_valid) | {keep_index}
+
+class OnlineDepthEstimator:
+    """Causal keyframe selection + MPF inference with per-frame feature caching (module docstring)."""
+
+    def __init__(self, model, prior, config: OnlineConfig | None = None, device: str | torch.device = "cpu",
+                 prior_cache=None, sequence_name: str = "sequence", keep_volumes: bool = False):
+        self.cfg = config or OnlineConfig()
+        self.keep_volumes = keep_volumes
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.mcfg = model.cfg
+        self.prior = prior
+        self.prior_cache = prior_cache
+        self.sequence_name = sequence_name
+        self.num_sources = int(self.mcfg.num_sources)
+        self.selector = OnlineSelector(self.cfg, self.num_sources)
+        self._slots: dict[int, _Slot] = {}
+        self.features_computed = 0
+        self.last_selection: tuple[list[int] | None, bool] = (None, False)  # of the last fed frame
+
+    @property
+    def buffer(self) -> KeyframeBuffer:
+        return self.selector.buffer
+
+    def select(self, index: int, world_T_cam: np.ndarray) -> tuple[list[int] | None, bool]:
+        """Offer frame ``index``'s pose to the buffer: ``(sources or None, is_keyframe)``. Sources
+        (frame indices, all earlier) are returned when this frame is to be predicted."""
+        sel = self.selector.select(index, world_T_cam)
+        return sel.sources, sel.is_keyframe
+
+    def _evict(self, keep: frozenset) -> None:
         for k in [k for k in self._slots if k not in keep]:
             del self._slots[k]
 
@@ -179,28 +205,34 @@ class OnlineDepthEstimator:
         return s.feats_bchw
 
     # ------------------------------------------------------------------ main entry
-    def add_frame(self, index: int, frame_id: str, image_hw3: np.ndarray, K_33: np.ndarray, world_T_cam: np.ndarray) -> None:
-        img, K = self.prepare(image_hw3, K_33)
+    def add_frame(self, index: int, frame_id: str, image_hw3: np.ndarray, K_33: np.ndarray, world_T_cam: np.ndarray,
+                  prepared: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
+        img, K = self.prepare(image_hw3, K_33) if prepared is None else prepared
         self._slots[index] = _Slot(frame_id, np.asarray(world_T_cam, dtype=np.float64), img, K)
 
     @torch.no_grad()
     def feed(self, index: int, frame_id: str, image_hw3: np.ndarray, K_33: np.ndarray, world_T_cam: np.ndarray,
-             compute: bool = True, keep_volumes: bool | None = None) -> Prediction | None:
+             compute: bool = True, keep_volumes: bool | None = None, selection: Selection | None = None,
+             prepared: tuple[torch.Tensor, torch.Tensor] | None = None) -> Prediction | None:
         """Add a frame; returns its :class:`Prediction` when it is selected for prediction.
 
         ``compute=False`` (resuming: this frame's outputs exist already): the frame still enters the
         buffer and can serve as a source, but nothing is computed and None is returned.
+        ``selection``: this frame's :class:`Selection` when an :class:`OnlineSelector` fed with the
+        same frames made it elsewhere (the run's frame source selects ahead, in its reader thread);
+        by default this estimator's own selector decides. ``prepared``: :meth:`prepare`'s output for
+        this frame, when it was computed ahead (same values).
         :attr:`last_selection` is ``(sources or None, is_keyframe)`` of the frame just fed.
         """
         t0 = time.perf_counter()
-        self.add_frame(index, frame_id, image_hw3, K_33, world_T_cam)
-        srcs, is_kf = self.select(index, world_T_cam)
-        self.last_selection = (srcs, is_kf)
+        self.add_frame(index, frame_id, image_hw3, K_33, world_T_cam, prepared)
+        sel = self.selector.select(index, world_T_cam) if selection is None else selection
+        self.last_selection = (sel.sources, sel.is_keyframe)
         pred = None
-        if srcs is not None and compute:
+        if sel.sources is not None and compute:
             kv = self.keep_volumes if keep_volumes is None else keep_volumes
-            pred = self._predict(index, srcs, is_kf, prepare_s=time.perf_counter() - t0, keep_volumes=kv)
-        self._evict(index)
+            pred = self._predict(index, sel.sources, sel.is_keyframe, prepare_s=time.perf_counter() - t0, keep_volumes=kv)
+        self._evict(sel.keep)
         return pred
 
     def _predict(self, i: int, srcs: list[int], is_kf: bool, prepare_s: float = 0.0, keep_volumes: bool = False) -> Prediction:
@@ -276,4 +308,4 @@ class OnlineDepthEstimator:
         )
 
 
-__all__ = ["OnlineConfig", "OnlineDepthEstimator", "Prediction"]
+__all__ = ["OnlineConfig", "OnlineDepthEstimator", "OnlineSelector", "Prediction", "Selection"]

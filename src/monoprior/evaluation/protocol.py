@@ -1,0 +1,314 @@
+"""The evaluation protocol of a run's outputs, shared by ``monoprior run`` and ``monoprior evaluate``.
+
+Depth is scored from the millimetre maps exactly as written (``depth/`` and ``prior/`` PNGs, 0 = no
+value), nearest-resized to the GT's resolution, against the SimpleRecon protocol's valid GT
+(finite, 0.5 < GT < 10 m):
+
+* **Published-protocol rows** (``prediction``, ``prior``: the rows printed next to published
+  SimpleRecon numbers) score **every valid GT pixel**. A pixel where the map has no value (a hole)
+  is filled with the value of the nearest pixel that has one (Euclidean distance transform at the
+  GT resolution), so a hole costs what a nearest-neighbour guess costs instead of being dropped, and
+  both rows are scored on the same pixels: the GT's. A frame whose map has no value at all is
+  scored as a constant :data:`EMPTY_FILL_M` guess. **Coverage** (the share of valid-GT pixels where
+  the map has its own value) is reported in its own column.
+* **Masked rows** (``masked``: depth with a confidence mask, e.g. the ``--filter`` output) are
+  scored on their own pixels only and kept in their own rows (``depth_masked``), each with its
+  coverage: they answer "how good is what is kept", not the published question.
+
+A run also fuses a reference mesh from the GT depth with the same fuser (:func:`make_run_fuser`)
+for the mesh metrics.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from monoprior.io.errors import FrameSkippedWarning, InputError
+from monoprior.io.images import read_mm_png
+
+MIN_GT_M, MAX_GT_M = 0.5, 10.0  # SimpleRecon's valid GT
+EMPTY_FILL_M = 1.0  # the guess a map without any value is scored as
+PROTOCOL = ("SimpleRecon: nearest upsampling to GT res, 0.5 < GT < 10 m, every valid GT pixel scored "
+            "(holes filled by the nearest predicted value; coverage reported apart), per-frame then frame average")
+
+
+def resize_nearest(a_hw: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """Nearest resize as ``F.interpolate(mode="nearest")`` (the protocol's upsampling).
+    (A local copy: geometry gains one shared ``resize_nearest``; switch to it once it is on main.)"""
+    if tuple(a_hw.shape[:2]) == tuple(hw):
+        return a_hw
+    a = np.ascontiguousarray(a_hw)
+    t = torch.from_numpy(a if a.flags.writeable else a.copy())
+    dt = t.dtype
+    t = t.to(torch.float64) if dt != torch.float64 else t
+    out = F.interpolate(t[None, None], size=tuple(hw), mode="nearest")[0, 0]
+    return out.to(dt).numpy()
+
+
+def scale_K(K_33: np.ndarray, from_wh: tuple[int, int], to_wh: tuple[int, int]) -> np.ndarray:
+    from monoprior.geometry import resize_intrinsics
+
+    return resize_intrinsics(np.asarray(K_33, dtype=np.float64).copy(), from_wh, to_wh)
+
+
+def fill_holes_nearest(mm_hw: np.ndarray) -> np.ndarray:
+    """Every 0 (no value) replaced by the nearest non-zero value; all-zero maps by :data:`EMPTY_FILL_M`."""
+    holes = mm_hw == 0
+    if not holes.any():
+        return mm_hw
+    if holes.all():
+        return np.full_like(mm_hw, round(EMPTY_FILL_M * 1000))
+    from scipy.ndimage import distance_transform_edt
+
+    idx = distance_transform_edt(holes, return_distances=False, return_indices=True)
+    return mm_hw[tuple(idx)]
+
+
+def make_run_fuser(voxel_size: float, max_depth: float, device, with_color: bool = True):
+    from monoprior.fusion import make_fuser
+
+    return make_fuser("torch", voxel_size=voxel_size, max_depth=max_depth, with_color=with_color, device=str(device))
+
+
+def load_gt_mesh(path):
+    """A user's GT mesh, with a one-line InputError when it is missing or unreadable."""
+    import trimesh
+
+    p = Path(path)
+    if not p.is_file():
+        raise InputError(p, "GT mesh not found")
+    try:
+        return trimesh.load(str(p), force="mesh", process=False)
+    except Exception as e:  # noqa: BLE001
+        raise InputError(p, f"cannot read GT mesh ({type(e).__name__}: {e})") from None
+
+
+class FrameEvaluator:
+    """Per-frame depth metrics of the written maps (module docstring), accumulated over a sequence."""
+
+    def __init__(self, scene: str, with_prior: bool = True):
+        self.scene = scene
+        self.with_prior = with_prior
+        self.rows: dict = {}  # row name -> DepthMetricsAccumulator (published protocol)
+        self.masked: dict = {}  # row name -> DepthMetricsAccumulator (own pixels only)
+        self.coverage: dict[str, list[float]] = {}
+
+    @property
+    def prior(self):  # the "prior" row's accumulator, if any frame had one
+        return self.rows.get("prior")
+
+    def _acc(self, table: dict, name: str):
+        from .depth import DepthMetricsAccumulator
+
+        if name not in table:
+            table[name] = DepthMetricsAccumulator(MIN_GT_M, MAX_GT_M)
+        return table[name]
+
+    def add(self, frame_id: str, pred_mm: np.ndarray, gt_m: np.ndarray, prior_mm: np.ndarray | None = None,
+            masked: dict[str, np.ndarray] | None = None) -> dict:
+        """Metrics of one frame from the written millimetre maps (any resolution); returns the
+        prediction's. ``masked``: {row name: mm map} scored on its own pixels only."""
+        gt = np.asarray(gt_m, dtype=np.float32)
+        valid_gt = np.isfinite(gt) & (gt > MIN_GT_M) & (gt < MAX_GT_M)
+        maps = {"prediction": pred_mm, **({"prior": prior_mm} if self.with_prior and prior_mm is not None else {})}
+        out = None
+        for name, mm in maps.items():
+            m = self._score(self.rows, name, frame_id, resize_nearest(mm, gt.shape), gt, valid_gt, fill=True)
+            out = m if out is None else out
+        for name, mm in (masked or {}).items():
+            self._score(self.masked, name, frame_id, resize_nearest(mm, gt.shape), gt, valid_gt, fill=False)
+        return out
+
+    def _score(self, table, name, frame_id, mm, gt, valid_gt, fill: bool) -> dict:
+        has = mm > 0
+        if valid_gt.any():
+            self.coverage.setdefault(name, []).append(float((has & valid_gt).sum() / valid_gt.sum()))
+        acc = self._acc(table, name)
+        if fill:
+            return acc.add_frame(fill_holes_nearest(mm).astype(np.float32) / np.float32(1000.0), gt, self.scene, frame_id)
+        g = np.where(has, gt, np.float32(np.nan))
+        return acc.add_frame(np.where(has, mm.astype(np.float32) / np.float32(1000.0), np.float32(1.0)), g, self.scene, frame_id)
+
+    def _cov(self, name: str) -> float | None:
+        c = self.coverage.get(name)
+        return float(np.mean(c)) if c else None
+
+    def _rows(self, table: dict) -> dict:
+        return {k: {**acc.frame_average(), "coverage": 100.0 * (self._cov(k) or 0.0)} for k, acc in table.items() if len(acc)}
+
+    def results(self) -> dict:
+        pred = self.rows.get("prediction")
+        return {
+            "protocol": PROTOCOL,
+            "depth": self._rows(self.rows),
+            "depth_masked": self._rows(self.masked),
+            "depth_scene_avg": {k: acc.scene_average() for k, acc in self.rows.items() if len(acc)},
+            "num_frames": len(pred) if pred is not None else 0,
+            "num_frames_without_valid_gt": pred.skipped if pred is not None else 0,
+            "prediction_coverage": self._cov("prediction"),
+            "prior_coverage": self._cov("prior"),
+            "per_frame": {k: acc.to_dict()["frames"] for k, acc in {**self.rows, **self.masked}.items()},
+        }
+
+
+def mean_nested(dicts: list[dict]) -> dict:
+    """Element-wise mean of nested dicts of numbers (non-finite values and ``n_valid`` left out)."""
+    out: dict = {}
+    keys = list(dict.fromkeys(k for d in dicts for k in d))
+    for k in keys:
+        vals = [d[k] for d in dicts if k in d and d[k] is not None]
+        if not vals:
+            continue
+        if isinstance(vals[0], dict):
+            out[k] = mean_nested([v for v in vals if isinstance(v, dict)])
+        elif k != "n_valid":
+            fin = [float(v) for v in vals if isinstance(v, (int, float)) and math.isfinite(float(v))]
+            if fin:
+                out[k] = float(np.mean(fin))
+    return out
+
+
+def cost_volume_summary(entries: list[dict]) -> dict | None:
+    """Frame average of the per-frame cost-volume metrics stored in frames.json entries."""
+    cvs = [e["cost_volume"] for e in entries if isinstance(e.get("cost_volume"), dict)]
+    if not cvs:
+        return None
+    return {**mean_nested(cvs), "num_frames": len(cvs)}
+
+
+def guess_dataset(seq) -> str | None:
+    """The benchmark a sequence belongs to, for published rows: the layout where it names the data
+    (ScanNet, TUM, GMU), 7-Scenes only when its path says so (3DMatch uses the same layout)."""
+    if seq.format in ("scannet", "tum", "gmu"):
+        return seq.format
+    path = str(seq.root).lower().replace("-", "").replace("_", "")
+    if seq.format == "7scenes" and "7scenes" in path:
+        return "7scenes"
+    return None
+
+
+def integrate_gt(gt_fuser, rec, gt_m: np.ndarray, hw: tuple[int, int]) -> None:
+    """Fuse one frame's GT depth (its own intrinsics) at ``hw`` into the reference-mesh fuser."""
+    gh, gw = gt_m.shape
+    K_g = scale_K(rec.K_color if rec.K_depth is None else rec.K_depth, (gw, gh), (hw[1], hw[0]))
+    gt_fuser.integrate(np.nan_to_num(resize_nearest(gt_m, hw), nan=0.0), K_g, rec.world_T_cam)
+
+
+def mesh_result(mesh, gt_mesh_path, gt_fuser, mesh_samples: int) -> dict | None:
+    """Mesh metrics against the user's GT mesh or the one fused from GT depth (None without one)."""
+    from .mesh import mesh_metrics
+
+    ref = None
+    if gt_mesh_path:
+        ref = load_gt_mesh(gt_mesh_path)
+    elif gt_fuser is not None and gt_fuser.frames_integrated:
+        ref = gt_fuser.extract_mesh()
+    if ref is None or not len(getattr(ref, "vertices", [])):
+        return None
+    m = mesh_metrics(mesh, ref, num_samples=mesh_samples)
+    m["gt"] = str(gt_mesh_path) if gt_mesh_path else "fused from GT depth with the same fuser"
+    return m
+
+
+def _run_settings(pdir: Path) -> tuple[float, float, tuple[int, int] | None]:
+    """Voxel size, fusion max depth and fusion resolution of the run that wrote ``pdir``."""
+    voxel, max_depth, fuse_hw = 0.04, 3.0, None
+    rj = pdir / "run.json"
+    if rj.is_file():
+        try:
+            fp = json.loads(rj.read_text()).get("fingerprint", {})
+            voxel = float(fp.get("voxel_size", voxel))
+            max_depth = float(fp.get("fusion_max_depth", max_depth))
+            mc = fp.get("model_config") or {}
+            if "image_width" in mc:
+                fuse_hw = (int(mc["image_height"]) // 2, int(mc["image_width"]) // 2)
+        except (ValueError, TypeError, AttributeError):
+            pass
+    return voxel, max_depth, fuse_hw
+
+
+def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, reader_options: dict | None = None,
+                     gt_mesh: str | None = None, mesh_samples: int = 200_000, progress: bool = False,
+                     dataset: str | None = None) -> dict:
+    """Metrics of the depth PNGs in ``pred_dir/depth`` (and ``pred_dir/prior``; ``pred_dir/depth_filtered``
+    as masked rows) against the sequence's GT, exactly as ``monoprior run`` computes them, plus mesh
+    metrics of ``pred_dir/mesh.ply`` against ``gt_mesh`` or a mesh fused from the GT depth of the same
+    frames with the run's fuser settings (``pred_dir/run.json``; defaults 4 cm, 3 m). Returns a
+    results dict for :mod:`.tables`."""
+    from tqdm import tqdm
+
+    from monoprior.io.readers import read_sequence
+
+    pdir = Path(pred_dir)
+    ddir = pdir / "depth"
+    if not ddir.is_dir():
+        raise InputError(ddir, "no depth/ folder of predicted PNGs here (expected the --out folder of monoprior run)")
+    seq = read_sequence(sequence, format=format, **(reader_options or {}))
+    if not seq.has_depth:
+        raise InputError(sequence, "the sequence has no GT depth to evaluate against")
+    voxel, max_depth, fuse_hw = _run_settings(pdir)
+    has_mesh = (pdir / "mesh.ply").is_file()
+    ev = FrameEvaluator(seq.name, with_prior=(pdir / "prior").is_dir())
+    fdir = pdir / "depth_filtered"
+    gt_fuser = make_run_fuser(voxel, max_depth, "cpu") if (has_mesh and not gt_mesh) else None
+    n_pred = 0
+    unreadable = []
+    for rec in tqdm(seq.records, desc="monoprior evaluate", unit="frame", disable=not progress, file=sys.stderr, leave=False):
+        p = ddir / f"{rec.frame_id}.png"
+        if not p.is_file() or rec.depth_path is None:
+            continue
+        pred_mm = read_mm_png(p)
+        if pred_mm is None:
+            unreadable.append(rec.frame_id)
+            warnings.warn(f"{p}: unreadable prediction, frame skipped", FrameSkippedWarning, stacklevel=2)
+            continue
+        prior_mm = read_mm_png(pdir / "prior" / f"{rec.frame_id}.png") if ev.with_prior else None
+        if prior_mm is not None and not prior_mm.any():
+            prior_mm = None  # the "none" prior wrote zeros
+        filt = read_mm_png(fdir / f"{rec.frame_id}.png") if fdir.is_dir() else None
+        try:
+            gt = seq.load_depth(rec)
+        except InputError as e:
+            warnings.warn(f"frame {rec.frame_id}: GT depth unreadable, not evaluated ({e})", FrameSkippedWarning, stacklevel=2)
+            continue
+        n_pred += 1
+        ev.add(rec.frame_id, pred_mm, gt, prior_mm, masked={"prediction_filtered": filt} if filt is not None else None)
+        if gt_fuser is not None:
+            integrate_gt(gt_fuser, rec, gt, fuse_hw or pred_mm.shape)
+    if n_pred == 0:
+        raise InputError(ddir, "no predicted depth PNG matches a frame of the sequence that has GT depth")
+    res = ev.results()
+    results = {"dataset": dataset or guess_dataset(seq), "format": seq.format, "sequence": str(sequence), "pred": str(pdir),
+               **{k: res[k] for k in ("protocol", "depth", "depth_masked", "depth_scene_avg", "num_frames",
+                                      "prediction_coverage", "prior_coverage")},
+               "unreadable_predictions": unreadable}
+    fj = pdir / "frames.json"
+    if fj.is_file():
+        try:
+            ents = [e for e in json.loads(fj.read_text()).get("frames", []) if isinstance(e, dict)]
+        except (ValueError, AttributeError):
+            ents = []
+        cvs = cost_volume_summary([e for e in ents if (ddir / f"{e.get('frame_id')}.png").is_file()])
+        if cvs is not None:
+            results["cost_volume"] = cvs  # computed by the run from the model's volumes (not from PNGs)
+    if has_mesh:
+        import trimesh
+
+        mesh = trimesh.load(str(pdir / "mesh.ply"), force="mesh", process=False)
+        m = mesh_result(mesh, gt_mesh, gt_fuser, mesh_samples)
+        if m is not None:
+            results["mesh"] = {"prediction": m}
+    return results
+
+
+__all__ = ["EMPTY_FILL_M", "FrameEvaluator", "PROTOCOL", "cost_volume_summary", "evaluate_outputs", "fill_holes_nearest",
+           "guess_dataset", "integrate_gt", "load_gt_mesh", "make_run_fuser", "mean_nested", "mesh_result",
+           "resize_nearest", "scale_K"]

@@ -1,0 +1,150 @@
+"""The run's options (:class:`RunConfig`), its result (:class:`RunSummary`) and the construction of
+its model, prior and device (one function each, so a new ``--model`` choice is a local change)."""
+
+from __future__ import annotations
+
+import math
+import shutil
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import torch
+
+from monoprior.io.errors import InputError
+
+REPORT_FRAMES = 8
+
+
+class UntrainedWarning(UserWarning):
+    """The model has random weights: its depth means nothing."""
+
+
+@dataclass
+class RunConfig:
+    sequence: str
+    out: str
+    format: str | None = None
+    reader_options: dict = field(default_factory=dict)
+    weights: str | None = None  # .safetensors path or registered name; None: the shipped default for the
+    # prior if installed (weights_registry.resolve_run_defaults), else untrained; "untrained": random init
+    model_config: object = "lite"  # preset name or ModelConfig, used when there are no weights
+    prior: str | None = None  # None: "fastdepth" when prior_weights is given, else "none"
+    prior_weights: str | None = None
+    prior_cache: str | None = None  # folder for a PriorCache (optional)
+    device: str = "auto"
+    threads: int | None = None
+    frames: str = "keyframes"  # or "all"
+    fuse: bool = True
+    resume: bool = False
+    max_frames: int | None = None
+    voxel_size: float = 0.04
+    fusion_max_depth: float = 3.0
+    gt_mesh: str | None = None
+    report_frames: int = REPORT_FRAMES
+    mesh_samples: int = 200_000
+    progress: bool = True
+    seed: int = 0
+    serial: bool = False  # run every stage in the main thread, one after another (same files)
+    filter: bool = False  # depth-consistency filter: also write depth_filtered/ (fusion.consistency)
+    fuse_unfiltered: bool = False  # with filter: fuse the unfiltered depth (default: the filtered)
+
+    def check(self) -> None:
+        """InputError for options that cannot work (before anything is read or written)."""
+        if self.frames not in ("keyframes", "all"):
+            raise InputError(None, f"--frames must be 'keyframes' or 'all', got {self.frames!r}")
+        if self.voxel_size <= 0 or not math.isfinite(self.voxel_size):
+            raise InputError(None, f"--voxel-size must be a positive number of metres, got {self.voxel_size}")
+        if self.max_frames is not None and self.max_frames < 1:
+            raise InputError(None, f"--max-frames must be >= 1, got {self.max_frames}")
+
+
+@dataclass
+class RunSummary:
+    out: Path
+    frames_read: int
+    frames_predicted: int
+    frames_resumed: int
+    frames_skipped: int
+    seconds: float
+    timings: dict  # stage -> seconds per predicted frame on the critical path (the main loop's wall time)
+    metrics: dict | None
+    untrained: bool
+    mesh_vertices: int | None
+    note: str | None = None  # e.g. which shipped default weights were chosen
+
+    def line(self) -> str:
+        fps = self.frames_read / max(self.seconds, 1e-9)
+        per = self.seconds / max(self.frames_predicted - self.frames_resumed, 1)
+        s = (f"{self.frames_read} frames read, {self.frames_predicted} predicted"
+             f"{f' ({self.frames_resumed} resumed)' if self.frames_resumed else ''}"
+             f"{f', {self.frames_skipped} skipped' if self.frames_skipped else ''} in {self.seconds:.1f} s "
+             f"({fps:.2f} frames/s, {per:.3f} s per predicted frame end to end)")
+        if self.metrics and self.metrics.get("depth"):
+            d = self.metrics["depth"]
+            p, q = d.get("prediction", {}).get("abs_rel"), d.get("prior", {}).get("abs_rel")
+            if p is not None:
+                s += f"; AbsRel {p:.3f}" + (f" (prior {q:.3f})" if q is not None else "")
+        if self.mesh_vertices is not None:
+            s += f"; mesh {self.mesh_vertices} vertices"
+        if self.untrained:
+            s += "; UNTRAINED weights"
+        return s + f" -> {self.out}"
+
+
+def resolve_device(device: str | None) -> torch.device:
+    d = (device or "auto").lower()
+    if d == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if d.startswith("cuda") and not torch.cuda.is_available():
+        raise InputError(None, f"--device {device}: no CUDA device is available (use --device cpu)")
+    try:
+        return torch.device(d)
+    except RuntimeError:
+        raise InputError(None, f"--device must be auto, cpu or cuda[:N], got {device!r}") from None
+
+
+def build_model(weights: str | None, model_config="lite", device="cpu", seed: int = 0):
+    """``(model, weights_path or None)``. No weights: a seeded random init of the preset (warned)."""
+    from monoprior.evaluation.weights_registry import resolve_weights
+    from monoprior.model import MPFModel, ModelConfig, get_config, load_weights
+
+    path = resolve_weights(weights)
+    if path is not None:
+        return load_weights(path, device=device).eval(), path
+    cfg = model_config if isinstance(model_config, ModelConfig) else get_config(str(model_config))
+    warnings.warn("no trained MPF weights given (--weights): using a randomly initialised "
+                  f"'{cfg.name}' model, so the predicted depth is UNTRAINED and meaningless", UntrainedWarning, stacklevel=2)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        model = MPFModel(cfg)
+    return model.to(device).eval(), None
+
+
+def build_prior(name: str | None, weights: str | None, device):
+    from monoprior.priors import canonical_name, get_prior
+
+    if name is None:
+        name = "fastdepth" if weights else "none"
+    return get_prior(canonical_name(name), weights=weights, device=device)
+
+
+def check_disk_space(out: Path, frames: int, width: int, height: int, mode: str) -> None:
+    """InputError when the disk under ``out`` obviously cannot hold the run's outputs."""
+    probe = out
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    try:
+        free = shutil.disk_usage(probe).free
+    except OSError:
+        return
+    predicted = frames if mode == "all" else max(1, frames // 3)
+    # two uint16 PNGs per predicted frame (nearest-upsampled depth compresses to ~2-10 % of raw on
+    # ICL-NUIM; 15 % allows for noisy priors), plus the mesh and the report
+    need = int(predicted * 2 * width * height * 2 * 0.15 + 64 * 2**20)
+    if free < need:
+        raise InputError(out, f"only {free / 2**20:.0f} MiB free on this disk; this run needs about {need / 2**20:.0f} MiB")
+
+
+__all__ = ["REPORT_FRAMES", "RunConfig", "RunSummary", "UntrainedWarning", "build_model", "build_prior",
+           "check_disk_space", "resolve_device"]

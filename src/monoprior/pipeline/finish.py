@@ -1,0 +1,109 @@
+"""The end of a run: the mesh, ``metrics.json``, the timing summary, ``report.html``."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from monoprior.evaluation.protocol import cost_volume_summary, guess_dataset, mesh_result
+from monoprior.io.atomic import atomic_path, finite_json, write_json_atomic
+
+from .config import RunSummary
+from .workers import StageClock
+
+# the critical-path stages in the order a frame meets them
+CRITICAL_ORDER = ("load", "prepare", "matching_features", "prior", "model", "sinks (waiting)", "finish")
+
+
+def _export_mesh(mesh, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        mesh.export(str(tmp), file_type="ply")
+
+
+def mesh_and_metrics(cfg, seq, st, counts, untrained: bool):
+    """``(mesh as written or None, mesh metrics or None, metrics dict or None)``; writes mesh.ply and metrics.json."""
+    import trimesh
+
+    out = Path(cfg.out)
+    mesh = mesh_res = None
+    if st.fuser is not None:
+        _export_mesh(st.fuser.extract_mesh(), out / "mesh.ply")
+        # metrics and the render use the mesh as written (so `monoprior evaluate` gives the same numbers)
+        mesh = trimesh.load(str(out / "mesh.ply"), force="mesh", process=False)
+        mesh_res = mesh_result(mesh, cfg.gt_mesh, st.gt_fuser, cfg.mesh_samples)
+    if st.evaluator is None and mesh_res is None:
+        return mesh, None, None
+    metrics = st.evaluator.results() if st.evaluator is not None else {"depth": {}}
+    metrics.update({"sequence": str(cfg.sequence), "dataset": guess_dataset(seq), "format": seq.format,
+                    "untrained": untrained, "gt_unreadable_frames": counts.gt_unreadable})
+    if mesh_res is not None:
+        metrics["mesh"] = {"prediction": mesh_res}
+    cvs = cost_volume_summary(st.sinks.log.entries)
+    if cvs is not None:
+        metrics["cost_volume"] = cvs
+    write_json_atomic(out / "metrics.json", finite_json(metrics))
+    return mesh, mesh_res, metrics
+
+
+def timing_tables(clock: StageClock, n_computed: int) -> tuple[dict, dict, dict]:
+    """Per computed frame: critical-path seconds by stage (they sum to the wall time), work seconds by
+    stage (in any thread), and the network's sections."""
+    n = max(n_computed, 1)
+    crit = {k: clock.critical[k] / n for k in CRITICAL_ORDER if k in clock.critical}
+    crit.update({k: v / n for k, v in clock.critical.items() if k not in crit})
+    work = {k: v / n for k, v in clock.work.items() if not k.startswith("model.")}
+    sections = {k[6:]: v / n for k, v in clock.work.items() if k.startswith("model.")}
+    return crit, work, sections
+
+
+def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
+    mcfg = m.model.cfg
+    info = {"sequence": str(cfg.sequence), "format": seq.format, "frames read": summary.frames_read,
+            "frames predicted": summary.frames_predicted, "selection": cfg.frames, "skipped frames": summary.frames_skipped,
+            "weights": "UNTRAINED (random init, seed %d): depth is meaningless" % cfg.seed if m.untrained
+            else (f"{m.weights_spec} ({m.weights_path})" if str(m.weights_spec) != str(m.weights_path) else str(m.weights_path)),
+            "model": f"{mcfg.name} ({mcfg.image_width}x{mcfg.image_height}, {mcfg.ablation})", "prior": m.prior.cache_key,
+            "device": str(device), "threads": f"{cfg.threads or 'default'} torch threads; sinks "
+                                                f"{'in the main thread (serial)' if cfg.serial else 'in one background thread'}",
+            "run time": f"{summary.seconds:.1f} s ({summary.frames_read / max(summary.seconds, 1e-9):.2f} frames/s)"}
+    if metrics and metrics.get("prediction_coverage") is not None:
+        cov = f"prediction {100 * metrics['prediction_coverage']:.1f}%"
+        if metrics.get("prior_coverage") is not None:
+            cov += f", prior {100 * metrics['prior_coverage']:.1f}%"
+        info["valid-GT pixels with a value"] = cov
+    return info
+
+
+def write_run_report(cfg, seq, m, st, summary: RunSummary, device, mesh, mesh_res, metrics, work, sections) -> None:
+    from monoprior.evaluation.report import Report, render_mesh_view, write_report
+
+    rows = dict((metrics or {}).get("depth") or {})
+    rows.update({f"{k} (masked: own pixels only)": v for k, v in ((metrics or {}).get("depth_masked") or {}).items()})
+    report = Report(title=f"monoprior run: {seq.name}", frames=st.thumbs.frames, metrics=rows, timings=summary.timings,
+                    work_timings=work, sub_timings=sections, info=_info(cfg, seq, m, summary, device, metrics),
+                    warnings=(["The MPF weights are untrained (random initialisation): the predicted depth is "
+                               "meaningless. Pass --weights."] if m.untrained else []),
+                    mesh_metrics=mesh_res, cost_volume=(metrics or {}).get("cost_volume"),
+                    mesh_image=render_mesh_view(mesh) if mesh is not None else None)
+    write_report(Path(cfg.out) / "report.html", report)
+
+
+def finish_run(cfg, seq, m, st, counts, clock: StageClock, device, t_start: float) -> RunSummary:
+    t = time.perf_counter()
+    mesh, mesh_res, metrics = mesh_and_metrics(cfg, seq, st, counts, m.untrained)
+    entries = st.sinks.log.entries
+    n_computed = len(entries) - counts.resumed
+    clock.add_critical("finish", time.perf_counter() - t)  # the report below is left out of the table
+    crit, work, sections = timing_tables(clock, n_computed)
+    elapsed = time.perf_counter() - t_start
+    summary = RunSummary(Path(cfg.out), counts.read, len(entries), counts.resumed, len(counts.skipped) + len(seq.skipped),
+                         elapsed, crit, metrics, m.untrained, None if mesh is None else int(len(mesh.vertices)), m.note)
+    st.sinks.log.write(True, {"seconds": elapsed, "frames_per_second": summary.frames_read / max(elapsed, 1e-9),
+                              "seconds_per_computed_frame": elapsed / max(n_computed, 1), "critical_path_s": crit,
+                              "work_s": work, "model_sections_s": sections, "resumed": counts.resumed,
+                              "serial": bool(cfg.serial)})
+    write_run_report(cfg, seq, m, st, summary, device, mesh, mesh_res, metrics, work, sections)
+    return summary
+
+
+__all__ = ["CRITICAL_ORDER", "finish_run", "mesh_and_metrics", "timing_tables"]

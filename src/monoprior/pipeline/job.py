@@ -1,0 +1,226 @@
+"""The main job behind ``monoprior run`` (and ``monoprior demo``): online depth, TSDF mesh, report.
+
+:func:`run_job` composes the stages (docs/interfaces.md, "pipeline"):
+
+* :class:`~.source.FrameSource` reads the sequence in a prefetch thread, selects keyframes and
+  their sources (:class:`~.online.OnlineSelector`) and reads GT depth and resumable outputs;
+* :class:`~.online.OnlineDepthEstimator` runs the prior and the network in the main thread
+  (``--threads`` torch threads): the only stage on the critical path by design;
+* :class:`~.sinks.Sinks` (PNG writer, cost-volume metrics, optional depth filter, TSDF fuser,
+  depth metrics and thumbnails, the ``frames.json`` record) run in frame order in one background
+  thread (:class:`~.workers.Worker`), or inline with ``serial=True``: the files are identical;
+* :mod:`.finish` extracts the mesh and writes ``metrics.json`` and ``report.html``.
+
+Outputs under ``out``: ``depth/<frame_id>.png`` and ``prior/<frame_id>.png`` (uint16 mm at the
+colour resolution, 0 = no value), ``depth_filtered/`` with ``--filter``, ``frames.json`` (each
+predicted frame's id, sources and per-stage seconds; rewritten atomically every few frames),
+``mesh.ply``, ``metrics.json`` when the sequence has GT depth, ``report.html`` and ``run.json``
+(the options, checked on ``--resume``).
+
+Determinism and resume: every downstream quantity is computed from the millimetres as written, an
+untrained model is built from a fixed seed, and the sinks use one torch thread in both modes, so
+``resume=True`` (frames whose PNGs exist are re-read, not recomputed) gives the files of an
+uninterrupted run. Memory stays flat: the estimator keeps only frames that can still be sources,
+the source and the worker hold a few frames each.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from monoprior.io.errors import FrameSkippedWarning, InputError
+
+from .config import RunConfig, RunSummary, UntrainedWarning, build_model, build_prior, check_disk_space, resolve_device
+from .finish import finish_run
+from .online import OnlineConfig, OnlineDepthEstimator
+from .resume import ResumeState
+from .sinks import FrameResult
+from .stages import build_stages
+from .workers import StageClock
+
+MIN_BASELINE_M = 0.01  # below this camera travel to every source, a prediction has no multi-view signal
+
+
+@dataclass
+class Models:
+    model: object
+    prior: object
+    weights_spec: str | None
+    weights_path: Path | None
+    prior_cache: object = None
+    note: str | None = None
+
+    @property
+    def untrained(self) -> bool:
+        return self.weights_path is None
+
+
+@dataclass
+class Counts:
+    read: int = 0
+    resumed: int = 0
+    nonfinite: int = 0
+    small_baseline: int = 0
+    gt_unreadable: int = 0
+    skipped: list = field(default_factory=list)
+
+
+def open_sequence(cfg: RunConfig):
+    """The sequence and the reader options used (InputError when it cannot be run)."""
+    from monoprior.io.readers import read_sequence
+
+    opts = dict(cfg.reader_options)
+    if cfg.max_frames is not None:
+        opts["max_frames"] = int(cfg.max_frames)
+    seq = read_sequence(cfg.sequence, format=cfg.format, **opts)
+    if len(seq) == 0:
+        raise InputError(cfg.sequence, "the sequence has no readable frames")
+    out = Path(cfg.out)
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "--out exists and is not a folder")
+    w0, h0 = seq.records[0].color_size or (640, 480)
+    check_disk_space(out, len(seq), w0, h0, cfg.frames)
+    return seq, opts
+
+
+def load_models(cfg: RunConfig, device) -> Models:
+    from monoprior.evaluation.weights_registry import resolve_run_defaults
+
+    spec, prior_name, prior_weights, note = resolve_run_defaults(cfg.weights, cfg.prior, cfg.prior_weights)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UntrainedWarning)
+        model, path = build_model(spec, cfg.model_config, device, cfg.seed)
+    for w in caught:
+        warnings.warn(str(w.message), w.category, stacklevel=3)
+    cache = None
+    if cfg.prior_cache:
+        from monoprior.priors import PriorCache
+
+        cache = PriorCache(cfg.prior_cache)
+    return Models(model, build_prior(prior_name, prior_weights, device), spec, path, cache, note)
+
+
+def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
+    """The options that decide the outputs' bytes (``--resume`` refuses any change)."""
+    from monoprior.evaluation.weights_registry import file_sha256
+    from monoprior.io.atomic import finite_json
+    from monoprior.model import config_to_dict
+
+    fp = {"sequence": str(Path(cfg.sequence).resolve()), "format": seq.format, "frames_available": len(seq),
+          "reader_options": finite_json(opts),
+          "weights": (f"{m.weights_path}#{file_sha256(m.weights_path)[:16]}" if m.weights_path else f"untrained-seed{cfg.seed}"),
+          "model_config": config_to_dict(m.model.cfg), "prior": m.prior.cache_key, "frames": cfg.frames,
+          "voxel_size": cfg.voxel_size, "fusion_max_depth": cfg.fusion_max_depth, "fuse": cfg.fuse,
+          "prior_cache": bool(cfg.prior_cache)}
+    if cfg.filter:  # only then, so that runs without it resume as before
+        fp.update(filter=True, fuse_unfiltered=cfg.fuse_unfiltered)
+    return fp
+
+
+def predict_frames(st, est: OnlineDepthEstimator, seq, counts: Counts, clock: StageClock) -> None:
+    """The main loop: frames from the source, the network on the critical path, results to the sinks."""
+    source = iter(st.source)
+    while True:
+        with clock.critical_path("load"):
+            f = next(source, None)
+        if f is None:
+            return
+        st.bar.update(1)
+        rec = f.record
+        if f.image is None:
+            counts.skipped.append({"frame_id": rec.frame_id, "reason": f.skip_reason})
+            warnings.warn(f"skipping frame {rec.frame_id}: {f.skip_reason}", FrameSkippedWarning, stacklevel=3)
+            continue
+        counts.read += 1
+        if f.gt_error is not None:
+            counts.gt_unreadable += 1
+            warnings.warn(f"frame {rec.frame_id}: GT depth unreadable, not evaluated ({f.gt_error})", FrameSkippedWarning, stacklevel=3)
+        t = time.perf_counter()
+        pred = est.feed(f.index, rec.frame_id, f.image, rec.K_color, rec.world_T_cam, compute=f.resumed is None,
+                        keep_volumes=f.gt is not None, selection=f.selection, prepared=f.prepared)
+        _clock_network(clock, time.perf_counter() - t, pred)
+        clock.add_work("load", f.load_s)
+        if not f.predicted:
+            continue
+        r = _result(f, pred, seq, counts)
+        st.worker.submit(st.sinks.consume, r)
+        st.bar.set_postfix(predicted=len(st.sinks.log.entries), refresh=False)
+
+
+def _clock_network(clock: StageClock, wall: float, pred) -> None:
+    """The estimator's stages, all on the critical path (the main thread); the rest of ``feed``
+    (adding the frame, selection bookkeeping, eviction) counts as ``prepare``."""
+    stages = {k: v for k, v in (pred.timings if pred is not None else {}).items() if not k.startswith("model.")}
+    for k, v in (pred.timings if pred is not None else {}).items():
+        clock.add_work(k, v)
+    for k, v in stages.items():
+        clock.add_critical(k, v)
+    rest = max(0.0, wall - sum(stages.values()))
+    clock.add_critical("prepare", rest)
+    clock.add_work("prepare", rest)
+
+
+def _result(f, pred, seq, counts: Counts) -> FrameResult:
+    srcs = f.selection.sources
+    baseline = max(float(np.linalg.norm(f.record.world_T_cam[:3, 3] - seq.records[j].world_T_cam[:3, 3])) for j in srcs)
+    counts.small_baseline += baseline < MIN_BASELINE_M
+    entry = {"frame_id": f.record.frame_id, "index": f.index, "keyframe": bool(f.selection.is_keyframe),
+             "sources": [seq.records[j].frame_id for j in srcs], "max_baseline_m": baseline}
+    if f.resumed is not None:
+        counts.resumed += 1
+        pred_mm, prior_mm, old = f.resumed
+        entry.update(timings=old.get("timings"), **({"cost_volume": old["cost_volume"]} if "cost_volume" in old else {}),
+                     resumed=True)
+        return FrameResult(f, entry, None, pred_mm, prior_mm)
+    counts.nonfinite += pred.nonfinite
+    entry["timings"] = {"load": f.load_s, **{k: v for k, v in pred.timings.items()}}
+    return FrameResult(f, entry, pred)
+
+
+def _warn_counts(counts: Counts, n_predicted: int) -> None:
+    if not n_predicted:
+        warnings.warn("no frame was predicted (too few frames with valid poses, or no camera motion)", stacklevel=3)
+    if counts.small_baseline:
+        warnings.warn(f"{counts.small_baseline} predicted frame(s) had less than {100 * MIN_BASELINE_M:.0f} cm of camera "
+                      "motion to all their sources (pure rotation or a still camera): multi-view matching has nothing to "
+                      "work with there, so their depth rests on the monocular cues alone", stacklevel=3)
+    if counts.nonfinite:
+        warnings.warn(f"{counts.nonfinite} predicted pixels were not finite and were written as 0 (no depth)", stacklevel=3)
+
+
+def run_job(cfg: RunConfig) -> RunSummary:
+    """Run the main job (module docstring). Bad input raises InputError; bad frames are skipped."""
+    t_start = time.perf_counter()
+    cfg.check()
+    if cfg.threads:
+        torch.set_num_threads(int(cfg.threads))
+    device = resolve_device(cfg.device)
+    seq, opts = open_sequence(cfg)
+    m = load_models(cfg, device)
+    out = Path(cfg.out)
+    evaluated = (lambda rec: rec.depth_path is not None) if seq.has_depth else (lambda rec: False)
+    state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated)
+    state.prepare(m.untrained)
+    est = OnlineDepthEstimator(m.model, m.prior, OnlineConfig(frames=cfg.frames, seed=cfg.seed), device=device,
+                               prior_cache=m.prior_cache, sequence_name=str(Path(cfg.sequence).resolve()))
+    clock = StageClock()
+    counts = Counts()
+    st = build_stages(cfg, seq, m, est, state, clock)
+    st.sinks.log.skipped = counts.skipped
+    try:
+        predict_frames(st, est, seq, counts, clock)
+        st.worker.submit(st.sinks.close)
+        st.worker.drain()
+    finally:
+        st.close()
+    _warn_counts(counts, len(st.sinks.log.entries))
+    return finish_run(cfg, seq, m, st, counts, clock, device, t_start)
+
+
+__all__ = ["MIN_BASELINE_M", "run_job"]

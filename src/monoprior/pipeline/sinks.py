@@ -1,0 +1,249 @@
+"""The sinks of the run: everything done with a predicted frame after the network.
+
+Each sink has one contract, ``put(result)`` for each predicted frame in frame order (and
+``close()`` once at the end); :class:`Sinks` chains them for the background worker:
+
+1. :class:`DepthWriter`: the prediction and the prior as uint16 mm PNGs at the colour resolution
+   (nearest upsampling, 0 = no value). Every later stage uses the millimetres exactly as written,
+   so a resumed frame (re-read from its PNGs) gives the same downstream numbers.
+2. :class:`CostVolumeMetrics`: the Table 7 metrics of the network's volumes against GT.
+3. :class:`DepthFilterStage` (``--filter``): the depth-consistency filter; it may emit a frame later
+   (once its neighbour window is complete), so the stages after it receive frames when it lets them go.
+4. :class:`MeshFuser`: TSDF fusion of the predicted (or filtered) depth, and of the GT depth for the
+   reference mesh.
+5. :class:`FrameMetrics`: depth metrics (:class:`~monoprior.evaluation.protocol.FrameEvaluator`)
+   and the report's thumbnails.
+6. :class:`FramesLog`: ``frames.json``, rewritten atomically every few frames (the resume record).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from monoprior.evaluation.protocol import FrameEvaluator, integrate_gt, resize_nearest, scale_K
+from monoprior.io.atomic import finite_json, write_json_atomic
+from monoprior.io.images import depth_to_uint16_mm, mm_to_m, write_mm_png
+
+from .source import SourceFrame
+from .workers import StageClock
+
+FRAMES_JSON_EVERY = 10  # rewrite frames.json every this many predicted frames
+
+
+@dataclass
+class FrameResult:
+    """One predicted frame on its way through the sinks."""
+
+    frame: SourceFrame
+    entry: dict  # its frames.json entry; stages add their seconds to entry["timings"]
+    pred: object | None = None  # online.Prediction; None for a resumed frame
+    pred_mm: np.ndarray | None = None  # as written (colour resolution)
+    prior_mm: np.ndarray | None = None
+    filtered_mm: np.ndarray | None = None  # --filter output, as written
+    fuse_depth_m: np.ndarray | None = None  # the written prediction at the fusion resolution (metres, 0 = none)
+    fuse_K_33: np.ndarray | None = None
+
+    @property
+    def timings(self) -> dict | None:
+        return self.entry.get("timings") if not self.entry.get("resumed") else None
+
+
+def resize_area_rgb(img_hw3: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    if tuple(img_hw3.shape[:2]) == tuple(hw):
+        return img_hw3
+    t = torch.from_numpy(np.array(img_hw3, dtype=np.uint8, copy=True)).permute(2, 0, 1)[None].float()
+    mode = "area" if (hw[0] <= img_hw3.shape[0] and hw[1] <= img_hw3.shape[1]) else "bilinear"
+    out = F.interpolate(t, size=tuple(hw), mode=mode, **({} if mode == "area" else {"align_corners": False}))
+    return out[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
+
+
+class DepthWriter:
+    def __init__(self, out: Path, clock: StageClock, fuse_hw: tuple[int, int]):
+        self.out, self.clock, self.fuse_hw = out, clock, fuse_hw
+
+    def put(self, r: FrameResult) -> None:
+        f = r.frame
+        H, W = f.image.shape[:2]
+        if r.pred is not None:
+            with self.clock.working("write", r.timings):
+                r.pred_mm = depth_to_uint16_mm(resize_nearest(r.pred.depth_hw, (H, W)))
+                r.prior_mm = depth_to_uint16_mm(resize_nearest(r.pred.prior_depth_hw, (H, W)))
+                write_mm_png(self.out / "depth" / f"{f.record.frame_id}.png", r.pred_mm)
+                write_mm_png(self.out / "prior" / f"{f.record.frame_id}.png", r.prior_mm)
+        # what fusion (and the filter) see: the written millimetres at the model's output resolution
+        r.fuse_K_33 = scale_K(f.record.K_color, (W, H), (self.fuse_hw[1], self.fuse_hw[0]))
+        r.fuse_depth_m = resize_nearest(r.pred_mm, self.fuse_hw).astype(np.float32) / np.float32(1000.0)
+
+
+class CostVolumeMetrics:
+    def __init__(self, clock: StageClock):
+        self.clock = clock
+
+    def put(self, r: FrameResult) -> None:
+        from monoprior.evaluation.cost_volume import multiscale_cost_volume_metrics
+
+        if r.pred is None or r.pred.volumes is None or r.frame.gt is None:
+            return
+        with self.clock.working("metrics", r.timings):
+            cv = multiscale_cost_volume_metrics(r.pred.volumes, torch.from_numpy(np.array(r.frame.gt)))
+            r.entry["cost_volume"] = finite_json(cv)
+        r.pred.volumes = None  # release the volumes
+
+
+class DepthFilterStage:
+    """``--filter``: ``monoprior.fusion.consistency.ConsistencyFilter`` (push a frame, get the frames
+    whose neighbour window is complete); writes ``depth_filtered/<frame_id>.png``. Without a filter
+    every frame passes straight through."""
+
+    def __init__(self, out: Path, clock: StageClock, enabled: bool, config=None):
+        self.out, self.clock, self.filter = out, clock, None
+        self._pending: dict[str, FrameResult] = {}
+        if enabled:
+            from monoprior.fusion.consistency import ConsistencyFilter  # the filter branch's module
+
+            self.filter = ConsistencyFilter(config) if config is not None else ConsistencyFilter()
+            (out / "depth_filtered").mkdir(exist_ok=True)
+
+    def put(self, r: FrameResult) -> list[FrameResult]:
+        if self.filter is None:
+            return [r]
+        fid = r.frame.record.frame_id
+        self._pending[fid] = r
+        with self.clock.working("filter", r.timings):
+            ready = self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, r.frame.record.world_T_cam)
+        return self._emit(ready)
+
+    def _emit(self, ready) -> list[FrameResult]:
+        done = []
+        for fid, depth_hw in ready:
+            r = self._pending.pop(fid)
+            H, W = r.frame.image.shape[:2]
+            with self.clock.working("filter", r.timings):
+                r.filtered_mm = depth_to_uint16_mm(resize_nearest(np.asarray(depth_hw, np.float32), (H, W)))
+                write_mm_png(self.out / "depth_filtered" / f"{fid}.png", r.filtered_mm)
+            done.append(r)
+        return done
+
+    def flush(self) -> list[FrameResult]:
+        return self._emit(self.filter.flush()) if self.filter is not None else []
+
+
+class MeshFuser:
+    """TSDF fusion of the prediction (``filtered`` with --filter unless told otherwise) and of GT depth."""
+
+    def __init__(self, fuser, gt_fuser, clock: StageClock, fuse_hw: tuple[int, int], fuse_filtered: bool):
+        self.fuser, self.gt_fuser, self.clock, self.fuse_hw = fuser, gt_fuser, clock, fuse_hw
+        self.fuse_filtered = fuse_filtered
+
+    def put(self, r: FrameResult) -> None:
+        if self.fuser is None:
+            return
+        f = r.frame
+        with self.clock.working("fusion", r.timings):
+            d = r.fuse_depth_m
+            if self.fuse_filtered and r.filtered_mm is not None:
+                d = resize_nearest(r.filtered_mm, self.fuse_hw).astype(np.float32) / np.float32(1000.0)
+            self.fuser.integrate(d, r.fuse_K_33, f.record.world_T_cam, resize_area_rgb(f.image, self.fuse_hw))
+            if self.gt_fuser is not None and f.gt is not None:
+                integrate_gt(self.gt_fuser, f.record, f.gt, self.fuse_hw)
+
+
+class Thumbs:
+    """Keeps at most ``n`` report frames, spread evenly over the sequence (deterministically)."""
+
+    def __init__(self, num_frames: int, n: int, width: int = 256):
+        n = max(0, min(n, num_frames))
+        self.targets = sorted({round(k * (num_frames - 1) / max(n - 1, 1)) for k in range(n)}) if n else []
+        self.width = width
+        self.frames = []
+        self._next = 0
+
+    def wants(self, index: int) -> bool:
+        return self._next < len(self.targets) and index >= self.targets[self._next]
+
+    def add(self, index, frame_id, color, pred_mm, prior_mm, gt_m):
+        from monoprior.evaluation.report import ReportFrame
+
+        while self._next < len(self.targets) and self.targets[self._next] <= index:
+            self._next += 1
+        h, w = color.shape[:2]
+        tw = min(self.width, w)
+        th = max(1, round(h * tw / w))
+        gt = None if gt_m is None else resize_nearest(np.asarray(gt_m, np.float32), (th, tw))
+        self.frames.append(ReportFrame(frame_id, resize_area_rgb(color, (th, tw)),
+                                       pred=mm_to_m(resize_nearest(pred_mm, (th, tw))),
+                                       prior=None if prior_mm is None else mm_to_m(resize_nearest(prior_mm, (th, tw))),
+                                       gt=gt))
+
+
+class FrameMetrics:
+    """Depth metrics of the written maps (published protocol; the filtered map as a masked row) and thumbnails."""
+
+    def __init__(self, evaluator: FrameEvaluator | None, thumbs: Thumbs, clock: StageClock, with_prior: bool):
+        self.evaluator, self.thumbs, self.clock, self.with_prior = evaluator, thumbs, clock, with_prior
+
+    def put(self, r: FrameResult) -> None:
+        f = r.frame
+        prior_mm = r.prior_mm if self.with_prior else None
+        if self.evaluator is not None and f.gt is not None:
+            with self.clock.working("metrics", r.timings):
+                masked = {"prediction_filtered": r.filtered_mm} if r.filtered_mm is not None else None
+                self.evaluator.add(f.record.frame_id, r.pred_mm, f.gt, prior_mm, masked=masked)
+        if self.thumbs.wants(f.index):
+            with self.clock.working("thumbnails", r.timings):
+                self.thumbs.add(f.index, f.record.frame_id, f.image, r.pred_mm, prior_mm, f.gt)
+
+
+@dataclass
+class FramesLog:
+    """The ``frames.json`` record: predicted frames (with sources and timings) and skipped ones."""
+
+    path: Path
+    header: dict  # sequence, name, format, num_frames, untrained, selection
+    entries: list = field(default_factory=list)
+    skipped: list = field(default_factory=list)
+
+    def doc(self, complete: bool) -> dict:
+        return finite_json({**self.header, "complete": complete, "frames": self.entries, "skipped": self.skipped})
+
+    def put(self, r: FrameResult) -> None:
+        self.entries.append(r.entry)
+        if len(self.entries) % FRAMES_JSON_EVERY == 0:
+            self.write(False)
+
+    def write(self, complete: bool, summary: dict | None = None) -> None:
+        doc = self.doc(complete)
+        if summary is not None:
+            doc["summary"] = finite_json(summary)
+        write_json_atomic(self.path, doc)
+
+
+class Sinks:
+    """The chain above for one predicted frame (``consume``; run by the background worker)."""
+
+    def __init__(self, writer: DepthWriter, cost_volume: CostVolumeMetrics, depth_filter: DepthFilterStage,
+                 fuser: MeshFuser, metrics: FrameMetrics, log: FramesLog):
+        self.writer, self.cost_volume, self.depth_filter = writer, cost_volume, depth_filter
+        self.fuser, self.metrics, self.log = fuser, metrics, log
+
+    def consume(self, r: FrameResult) -> None:
+        self.writer.put(r)
+        self.cost_volume.put(r)
+        for ready in self.depth_filter.put(r):
+            self.fuser.put(ready)
+            self.metrics.put(ready)
+        self.log.put(r)
+
+    def close(self) -> None:
+        for ready in self.depth_filter.flush():
+            self.fuser.put(ready)
+            self.metrics.put(ready)
+
+
+__all__ = ["CostVolumeMetrics", "DepthFilterStage", "DepthWriter", "FRAMES_JSON_EVERY", "FrameMetrics", "FrameResult",
+           "FramesLog", "MeshFuser", "Sinks", "Thumbs", "resize_area_rgb"]

@@ -1,0 +1,66 @@
+"""Construction of a run's stages (the frame source, the sinks and their worker) from its options."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from monoprior.evaluation.protocol import FrameEvaluator, make_run_fuser
+
+from .sinks import CostVolumeMetrics, DepthFilterStage, DepthWriter, FrameMetrics, FramesLog, MeshFuser, Sinks, Thumbs
+from .source import FrameSource
+from .workers import StageClock, Worker
+
+PREFETCH_FRAMES = 4  # frames the source reads ahead
+MAX_PENDING_FRAMES = 6  # predicted frames the sinks may lag behind the network
+
+
+@dataclass
+class Stages:
+    source: FrameSource
+    sinks: Sinks
+    worker: Worker
+    bar: object  # tqdm
+    fuser: object | None
+    gt_fuser: object | None
+    evaluator: FrameEvaluator | None
+    thumbs: Thumbs
+
+    def close(self) -> None:
+        """Let the worker finish what it was given, close the progress bar, save frames.json."""
+        try:
+            self.worker.close()
+        finally:
+            self.bar.close()
+            if self.sinks.log.entries:
+                self.sinks.log.write(False)
+
+
+def build_stages(cfg, seq, m, est, state, clock: StageClock) -> Stages:
+    from tqdm import tqdm
+
+    out = Path(cfg.out)
+    mcfg = m.model.cfg
+    fuse_hw = (mcfg.image_height // 2, mcfg.image_width // 2)  # the model's s0 output size
+    has_gt = seq.has_depth
+    with_prior = m.prior.name != "none"
+    # the estimator's own selector, run ahead in the source's thread (the estimator gets each decision)
+    source = FrameSource(seq, est.selector, est.prepare, want_gt=state.evaluated,
+                         resume=state.lookup if cfg.resume else None, prefetch=0 if cfg.serial else PREFETCH_FRAMES)
+    evaluator = FrameEvaluator(seq.name, with_prior=with_prior) if has_gt else None
+    fuser = make_run_fuser(cfg.voxel_size, cfg.fusion_max_depth, est.device) if cfg.fuse else None
+    gt_fuser = make_run_fuser(cfg.voxel_size, cfg.fusion_max_depth, est.device) if (cfg.fuse and has_gt and not cfg.gt_mesh) else None
+    thumbs = Thumbs(len(seq), cfg.report_frames)
+    log = FramesLog(out / "frames.json", {"sequence": str(cfg.sequence), "name": seq.name, "format": seq.format,
+                                          "num_frames": len(seq), "untrained": m.untrained, "selection": cfg.frames})
+    sinks = Sinks(DepthWriter(out, clock, fuse_hw), CostVolumeMetrics(clock), DepthFilterStage(out, clock, cfg.filter),
+                  MeshFuser(fuser, gt_fuser, clock, fuse_hw, fuse_filtered=cfg.filter and not cfg.fuse_unfiltered),
+                  FrameMetrics(evaluator, thumbs, clock, with_prior), log)
+    worker = Worker(serial=cfg.serial, max_pending=MAX_PENDING_FRAMES, clock=clock)
+    bar = tqdm(total=len(seq), desc="monoprior run", unit="frame", disable=not cfg.progress, file=sys.stderr,
+               dynamic_ncols=True, leave=False)
+    return Stages(source, sinks, worker, bar, fuser, gt_fuser, evaluator, thumbs)
+
+
+__all__ = ["MAX_PENDING_FRAMES", "PREFETCH_FRAMES", "Stages", "build_stages"]

@@ -1,0 +1,151 @@
+"""Threads of the run: a background worker for the sinks, and the clock of each stage's time.
+
+The network runs in the main thread on ``--threads`` torch threads. Everything after it (PNG
+encoding, fusion, metrics, thumbnails, the resume record) runs in **one** background thread, in
+frame order, so the outputs are exactly those of running the same calls in the main thread
+(``serial=True``, the reference path). That thread
+
+* uses one torch thread (``torch.set_num_threads`` is per thread) in both modes, so fusion and
+  metrics do not depend on ``--threads``;
+* runs at a lower CPU priority (``nice`` + :data:`BACKGROUND_NICE`, Linux: per thread), so it fills
+  the cores' idle gaps around the network instead of taking a core the network's threads wait for;
+* takes at most ``max_pending`` frames ahead (memory stays flat; when full, the main loop waits and
+  that wait is counted on the critical path);
+* hands its first exception to the main thread at the next ``submit`` or at ``drain``.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import threading
+import time
+from collections import defaultdict
+from contextlib import contextmanager
+
+import torch
+
+BACKGROUND_NICE = 10
+
+
+class StageClock:
+    """Seconds per stage: ``work`` (time doing it, in any thread) and ``critical`` (main-loop wall
+    time spent on it, waits included: the sum over stages is the run's wall time)."""
+
+    def __init__(self):
+        self.work: dict[str, float] = defaultdict(float)
+        self.critical: dict[str, float] = defaultdict(float)
+        self._lock = threading.Lock()
+
+    def add_work(self, stage: str, seconds: float) -> None:
+        with self._lock:
+            self.work[stage] += seconds
+
+    def add_critical(self, stage: str, seconds: float) -> None:
+        self.critical[stage] += seconds
+
+    @contextmanager
+    def critical_path(self, stage: str):
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.critical[stage] += time.perf_counter() - t
+
+    @contextmanager
+    def working(self, stage: str, timings: dict | None = None):
+        """Time a piece of work (any thread); also adds it to ``timings[stage]`` when given."""
+        t = time.perf_counter()
+        try:
+            yield
+        finally:
+            dt = time.perf_counter() - t
+            self.add_work(stage, dt)
+            if timings is not None:
+                timings[stage] = timings.get(stage, 0.0) + dt
+
+
+def lower_this_threads_priority(increment: int = BACKGROUND_NICE) -> None:
+    """Raise the calling thread's nice value (Linux: per thread; elsewhere a no-op)."""
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + increment))
+    except (AttributeError, OSError):
+        pass
+
+
+@contextmanager
+def torch_threads(n: int):
+    """This thread's torch intra-op threads set to ``n`` for the block."""
+    old = torch.get_num_threads()
+    if old != n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if old != n:
+            torch.set_num_threads(old)
+
+
+class Worker:
+    """Runs submitted calls in order in one background thread (module docstring), or inline when
+    ``serial``. ``clock`` gets the main loop's waits as critical time of stage ``wait_stage``."""
+
+    _STOP = object()
+
+    def __init__(self, name: str = "monoprior-sinks", serial: bool = False, max_pending: int = 6,
+                 clock: StageClock | None = None, wait_stage: str = "sinks (waiting)"):
+        self.serial = serial
+        self.clock = clock or StageClock()
+        self.wait_stage = wait_stage
+        self._error: BaseException | None = None
+        if not serial:
+            self._q: queue.Queue = queue.Queue(maxsize=max_pending)
+            self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
+            self._thread.start()
+
+    def _loop(self) -> None:
+        lower_this_threads_priority()
+        torch.set_num_threads(1)
+        while True:
+            item = self._q.get()
+            try:
+                if item is self._STOP:
+                    return
+                if self._error is None:
+                    fn, args = item
+                    with torch.no_grad():
+                        fn(*args)
+            except BaseException as e:  # noqa: BLE001 - handed to the main thread
+                self._error = e
+            finally:
+                self._q.task_done()
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            e, self._error = self._error, None
+            raise e
+
+    def submit(self, fn, *args) -> None:
+        self._raise()
+        if self.serial:
+            with torch_threads(1), torch.no_grad():
+                fn(*args)
+            return
+        with self.clock.critical_path(self.wait_stage):
+            self._q.put((fn, args))
+
+    def drain(self) -> None:
+        """Wait until every submitted call has run; re-raise the first error."""
+        if not self.serial:
+            with self.clock.critical_path(self.wait_stage):
+                self._q.join()
+        self._raise()
+
+    def close(self) -> None:
+        if not self.serial and self._thread.is_alive():
+            self._q.put(self._STOP)
+            self._thread.join()
+
+
+__all__ = ["BACKGROUND_NICE", "StageClock", "Worker", "lower_this_threads_priority", "torch_threads"]
