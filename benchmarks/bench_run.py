@@ -9,7 +9,7 @@ Usage::
 Each configuration runs in a fresh subprocess (so peak RSS is that run's alone). Synthetic sequences
 (256x192, a walk in a furnished room, seed 0) are rendered to a temporary folder first; that time is
 not counted. Prints a Markdown table: frames read and predicted, wall time, frames/s (all frames fed)
-and seconds per predicted frame, the mean per-stage seconds per predicted frame, and peak RSS.
+and seconds per predicted frame, the per-stage seconds per predicted frame on the critical path (main-loop wall time), and peak RSS.
 The weights are untrained (random init): speed and memory do not depend on the weights' values.
 """
 
@@ -24,7 +24,7 @@ import tempfile
 import time
 from pathlib import Path
 
-STAGES = ("load", "prepare", "matching_features", "prior", "model", "write", "metrics", "fusion")
+STAGES = ("load", "prepare", "matching_features", "prior", "model", "sinks (waiting)", "finish")  # critical path
 
 
 def _child(args) -> int:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_PRIOR = HERE.parent.parent / "shared" / "models" / "fast_depth_224.tflite"
+ICL = HERE.parent.parent / "shared" / "data" / "icl_nuim" / "living_room_traj2"
 
 
 def _open3d_importable() -> bool:
@@ -38,6 +39,7 @@ def suites(args) -> dict[str, list[str]]:
     return {
         "model": ["bench_model.py", "--configs", "lite", "--ablations", "base,FMV", "--repeats", "3", *t, *prior],
         "run": ["bench_run.py", "--lengths", "40", *t, *(["--prior", "fastdepth", *prior] if prior else [])],
+        "pipeline": ["bench_pipeline.py", "--sequence", str(ICL), "--max-frames", "60", "--repeats", "3", *t, *prior],
         "fusion": ["bench_fusion.py", "--frames", "30", "--voxels", "0.04", "--repeats", "1",
                    "--backends", "torch,open3d" if _open3d_importable() else "torch"],
         "synth": ["bench_synth.py", "--frames", "30", "--scenes", "1"],
@@ -47,7 +49,7 @@ def suites(args) -> dict[str, list[str]]:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", default=None, help="comma-separated subset of: model, run, fusion, synth, train")
+    ap.add_argument("--only", default=None, help="comma-separated subset of: model, run, pipeline, fusion, synth, train")
     ap.add_argument("--threads", type=int, default=2, help="torch threads of the timed model/run benchmarks")
     ap.add_argument("--prior-weights", type=Path, default=DEFAULT_PRIOR if DEFAULT_PRIOR.is_file() else None,
                     help="FastDepth .tflite (default ../shared/models/fast_depth_224.tflite when present)")
@@ -57,6 +59,9 @@ def main(argv=None) -> int:
     unknown = [n for n in names if n not in table]
     if unknown:
         ap.error(f"unknown benchmark(s) {', '.join(unknown)}; choose from {', '.join(table)}")
+    if "pipeline" in names and (not args.prior_weights or not ICL.is_dir()):
+        names.remove("pipeline")  # needs the real sequence and FastDepth
+        print("(pipeline benchmark left out: it needs ../shared/data/icl_nuim and --prior-weights)")
     failed = []
     for name in names:
         cmd = [sys.executable, str(HERE / table[name][0]), *table[name][1:]]

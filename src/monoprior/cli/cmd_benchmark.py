@@ -17,15 +17,21 @@ DESCRIPTION = (
     "none for the base ablation), the cost volume and fusion (matching features of the new frame, "
     "plane sweep and matching MLP, prior fusion, multi-scale fusion volumes), and the rest (image "
     "encoder, cost-volume encoder, decoder). Source matching features are cached as in an online "
-    "pipeline unless --no-cache. Peak memory: RSS increase on the CPU, max allocated on CUDA."
+    "pipeline unless --no-cache. Peak memory: RSS increase on the CPU, max allocated on CUDA. "
+    "Without --config it times what `monoprior run` runs: the architecture of --weights (default: the "
+    "shipped default weights run would pick) with that weights' prior (the shipped learned prior is the real one)."
 )
 
 ABLATION_CHOICES = ("base", "F", "FM", "FMV")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", default="lite", help="model preset (lite, paper) or a JSON file of ModelConfig fields")
-    p.add_argument("--ablation", default="FMV", choices=ABLATION_CHOICES, help="Table 6 row (default FMV, the full model)")
+    p.add_argument("--config", default=None, help="model preset (lite, paper) or a JSON file of ModelConfig fields "
+                   "(default: the architecture of --weights)")
+    p.add_argument("--ablation", default=None, choices=ABLATION_CHOICES, help="Table 6 row with --config (default FMV, the full model)")
+    p.add_argument("--weights", default=None, metavar="W", help="time the architecture of these MPF weights (file or registered "
+                   "name) with their prior, as monoprior run uses them (default: the shipped default weights of run)")
+    p.add_argument("--prior", default=None, metavar="P", help="prior to time (default: that of the weights; fastdepth with --config)")
     p.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda:0")
     p.add_argument("--threads", type=_positive, default=None, help="torch CPU threads")
     p.add_argument("--repeats", type=_positive, default=5, help="timed runs (median reported)")
@@ -52,6 +58,29 @@ def load_config(spec: str):
         raise InputError(path, str(e)) from None
 
 
+def model_to_time(args, prior_weights: str | None):
+    """``(ModelConfig, prior name, description)``: --config (+ --ablation), or the architecture of
+    --weights, or of the weights ``monoprior run`` picks by default, with the prior they go with."""
+    from monoprior.evaluation.weights_registry import registered_weights, resolve_run_defaults, resolve_weights
+    from monoprior.io.errors import InputError
+    from monoprior.model import load_weights, with_ablation
+
+    if args.config is not None:
+        if args.weights is not None:
+            raise InputError(None, "--config and --weights go separately (the weights carry their architecture)")
+        return with_ablation(load_config(args.config), args.ablation or "FMV"), args.prior, f"--config {args.config}"
+    if args.ablation is not None:
+        raise InputError(None, "--ablation needs --config (--weights carry their own)")
+    spec, prior, _, _ = resolve_run_defaults(args.weights, args.prior, prior_weights)
+    if spec is None:  # nothing installed: the preset run would fall back to
+        return with_ablation(load_config("lite"), "FMV"), args.prior, "lite FMV (no shipped weights installed)"
+    entry = registered_weights().get(str(spec))
+    if prior is None and entry is not None:
+        prior = (entry.meta or {}).get("prior")
+    cfg = load_weights(resolve_weights(spec), device="cpu").cfg
+    return cfg, prior, f"architecture of {spec}" + ("" if args.weights else " (run's default)")
+
+
 def run(args) -> int:
     from dataclasses import replace
 
@@ -61,7 +90,6 @@ def run(args) -> int:
     set_threads(args.threads)
     import torch
 
-    from monoprior.model import with_ablation
     from monoprior.evaluation.benchmark import benchmark_model
 
     if args.prior_weights is not None and not args.prior_weights.is_file():
@@ -72,11 +100,13 @@ def run(args) -> int:
         raise InputError(None, f"bad --device {args.device!r}: {e}") from None
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise InputError(None, f"--device {args.device}: CUDA is not available")
-    cfg = with_ablation(load_config(args.config), args.ablation)
+    pw = str(args.prior_weights) if args.prior_weights else None
+    cfg, prior, source = model_to_time(args, pw)
     if args.cost_volume_path:
         cfg = replace(cfg, cost_volume_path=args.cost_volume_path)
-    res = benchmark_model(cfg, dev, repeats=args.repeats, warmup=args.warmup,
-                          prior_weights=str(args.prior_weights) if args.prior_weights else None, online=not args.no_cache)
+    res = benchmark_model(cfg, dev, repeats=args.repeats, warmup=args.warmup, prior_weights=pw, online=not args.no_cache,
+                          prior=prior)
+    res["model_source"] = source
     if args.json:
         print(json.dumps(res))
         return 0
@@ -84,7 +114,7 @@ def run(args) -> int:
     print(f"config {res['config']} ({res['image_size'][0]}x{res['image_size'][1]}, {res['num_depth_planes']} planes, "
           f"{res['num_sources']} sources, {res['image_encoder']}), ablation {res['ablation']}, device {res['device']}, "
           f"{res['threads']} threads, median of {res['repeats']}")
-    print(f"prior: {res['prior']}")
+    print(f"model: {res['model_source']}; prior: {res['prior']}")
     print(f"  prior               {lat['prior'] * 1000:8.1f} ms")
     print(f"  cost volume+fusion  {lat['cost_volume_fusion'] * 1000:8.1f} ms")
     print(f"  rest                {lat['rest'] * 1000:8.1f} ms")

@@ -40,6 +40,12 @@ def add_arguments(p) -> None:
     p.add_argument("--max-depth", type=float, default=3.0, help="TSDF fusion max depth in metres (default 3)")
     p.add_argument("--gt-mesh", default=None, help="GT mesh for the mesh metrics (default: fused from GT depth)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--serial", action="store_true",
+                   help="run writing, fusion and metrics in the main thread after each frame (the reference path: "
+                        "the same files, slower; by default they run in a background thread)")
+    p.add_argument("--filter", action="store_true",
+                   help="depth-consistency filter: also write DIR/depth_filtered/ and fuse the filtered depth")
+    p.add_argument("--fuse-unfiltered", action="store_true", help="with --filter: fuse the unfiltered depth")
 
 
 def config_from_args(args):
@@ -53,7 +59,8 @@ def config_from_args(args):
                      weights=args.weights, model_config=args.config, prior=args.prior, prior_weights=args.prior_weights,
                      prior_cache=args.prior_cache, device=args.device, threads=args.threads, frames=args.frames,
                      fuse=not args.no_fuse, resume=args.resume, max_frames=max_frames, voxel_size=args.voxel_size,
-                     fusion_max_depth=args.max_depth, gt_mesh=args.gt_mesh, progress=not args.no_progress)
+                     fusion_max_depth=args.max_depth, gt_mesh=args.gt_mesh, progress=not args.no_progress,
+                     serial=args.serial, filter=args.filter, fuse_unfiltered=args.fuse_unfiltered)
 
 
 def run(args) -> int:

@@ -72,14 +72,25 @@ class PriorStandIn(nn.Module):
         return torch.nn.functional.interpolate(d, size=image_b3hw.shape[-2:], mode="bilinear", align_corners=False)
 
 
-def make_prior(prior_weights: str | None, device):
-    """(predict callable, description). Uses monoprior.priors' FastDepth when weights are given and the
-    module provides it; otherwise the stand-in."""
-    if prior_weights:
-        from monoprior.priors import get_prior
+def make_prior(prior_weights: str | None, device, prior: str | None = None):
+    """(predict callable, description) of the prior a run would use: ``prior`` "learned" is the
+    project's own prior (its shipped weights unless ``prior_weights``), the real cost; otherwise
+    FastDepth through monoprior.priors when its weights are given, else the stand-in of its cost
+    (measured here: 51 ms against FastDepth's 57 ms of CPU time per frame, one thread)."""
+    from monoprior.priors import canonical_name, get_prior
 
-        prior = get_prior("fastdepth", weights=prior_weights, device=device)
-        return prior.predict, "fastdepth (monoprior.priors)"
+    name = canonical_name(prior) if prior else "fastdepth"
+    if name == "learned":
+        from .weights_registry import resolve_prior_weights
+
+        w = resolve_prior_weights(prior_weights or "learned-prior-lite")
+        return get_prior("learned", weights=w, device=device).predict, f"learned ({w})"
+    if name != "fastdepth":
+        p = get_prior(name, weights=prior_weights, device=device)
+        return p.predict, f"{name} (monoprior.priors)"
+    if prior_weights:
+        p = get_prior("fastdepth", weights=prior_weights, device=device)
+        return p.predict, "fastdepth (monoprior.priors)"
     standin = PriorStandIn().to(device).eval()
     return standin.predict, "stand-in of FastDepth's cost (MobileNetV2 @224 + NNConv-like decoder; no --prior-weights given)"
 
@@ -114,13 +125,13 @@ class _PeakRSS:
 class _KeyframeRunner:
     """One model, one synthetic keyframe, optional prior; ``one()`` times a keyframe."""
 
-    def __init__(self, cfg: ModelConfig, device, prior_weights=None, online=True):
+    def __init__(self, cfg: ModelConfig, device, prior_weights=None, online=True, prior: str | None = None):
         self.device = device = torch.device(device)
         torch.manual_seed(0)
         self.model = MPFModel(cfg).to(device).eval()
         self.batch = batch = synthetic_batch(cfg, device)
         self.prior_fn, self.prior_desc = (
-            make_prior(prior_weights, device) if cfg.prior_fusion else (None, "none (base = SimpleRecon uses no prior)")
+            make_prior(prior_weights, device, prior) if cfg.prior_fusion else (None, "none (base = SimpleRecon uses no prior)")
         )
         if online:
             with torch.no_grad():
@@ -189,7 +200,8 @@ def _summarise(runs: list[dict]) -> dict:
     }
 
 
-def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: int = 1, prior_weights: str | None = None, online: bool = True) -> dict:
+def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: int = 1, prior_weights: str | None = None,
+                    online: bool = True, prior: str | None = None) -> dict:
     """Median per-keyframe latency (s) by section, and peak memory (MB), batch 1, after warm-up."""
     device = torch.device(device)
     rss0 = None
@@ -200,7 +212,7 @@ def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: in
     else:
         torch.cuda.reset_peak_memory_stats(device)
         mem0 = torch.cuda.memory_allocated(device)
-    runner = _KeyframeRunner(cfg, device, prior_weights, online)
+    runner = _KeyframeRunner(cfg, device, prior_weights, online, prior)
     prior_desc, model, one = runner.prior_desc, runner.model, runner.one
 
     runs = []

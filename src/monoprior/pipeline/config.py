@@ -57,6 +57,12 @@ class RunConfig:
             raise InputError(None, f"--voxel-size must be a positive number of metres, got {self.voxel_size}")
         if self.max_frames is not None and self.max_frames < 1:
             raise InputError(None, f"--max-frames must be >= 1, got {self.max_frames}")
+        if self.filter:
+            try:
+                from monoprior.fusion.consistency import ConsistencyFilter  # noqa: F401
+            except ImportError:
+                raise InputError(None, "--filter needs the depth-consistency filter (monoprior.fusion.consistency), "
+                                 "which this installation does not have") from None
 
 
 @dataclass

@@ -71,8 +71,9 @@ class DepthWriter:
         H, W = f.image.shape[:2]
         if r.pred is not None:
             with self.clock.working("write", r.timings):
-                r.pred_mm = depth_to_uint16_mm(resize_nearest(r.pred.depth_hw, (H, W)))
-                r.prior_mm = depth_to_uint16_mm(resize_nearest(r.pred.prior_depth_hw, (H, W)))
+                # millimetres first, then nearest upsampling: the same values, 25x fewer conversions
+                r.pred_mm = resize_nearest(depth_to_uint16_mm(r.pred.depth_hw), (H, W))
+                r.prior_mm = resize_nearest(depth_to_uint16_mm(r.pred.prior_depth_hw), (H, W))
                 write_mm_png(self.out / "depth" / f"{f.record.frame_id}.png", r.pred_mm)
                 write_mm_png(self.out / "prior" / f"{f.record.frame_id}.png", r.prior_mm)
         # what fusion (and the filter) see: the written millimetres at the model's output resolution

@@ -25,7 +25,7 @@ from contextlib import contextmanager
 
 import torch
 
-BACKGROUND_NICE = 10
+BACKGROUND_NICE = int(os.environ.get("MONOPRIOR_BACKGROUND_NICE", "10"))  # added to the background threads' nice value
 
 
 class StageClock:

@@ -1,0 +1,138 @@
+"""``monoprior run`` end to end against the network + prior alone (issue 15.3): is the run as fast as its model?
+
+Usage::
+
+    python benchmarks/bench_pipeline.py --sequence ../shared/data/icl_nuim/living_room_traj2 \\
+        --sequence ../shared/data/tum/rgbd_dataset_freiburg1_xyz --weights mpf-lite-fastdepth \\
+        --prior-weights ../shared/models/fast_depth_224.tflite --threads 2 [--max-frames N] [--serial]
+
+For each sequence, back to back in fresh processes: ``monoprior benchmark --weights W`` (the same
+architecture and prior, synthetic inputs, median per keyframe), then the run, then the benchmark
+again. Prints, per sequence, the run's end-to-end seconds per predicted frame (its whole wall time,
+start-up, mesh and report included, over the frames it predicted), the benchmark's network + prior
+(mean of the two brackets), their ratio (target <= 1.3), the run's own network + prior seconds (the
+critical-path prior + matching features + model of the same run: a ratio immune to load changes
+between processes) and the per-stage table: critical path (main-loop wall time per frame; sums to
+the wall time) and work (time spent in that stage in any thread). ``--serial`` also runs the serial
+reference path and checks that it writes the same bytes. On a shared machine the absolute numbers
+move with the load (printed); compare the ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import filecmp
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+
+def _child(args) -> int:
+    import warnings
+
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from monoprior.pipeline import RunConfig, run_job
+
+    warnings.simplefilter("ignore")
+    t = time.perf_counter()
+    s = run_job(RunConfig(args.sequence[0], args.out, weights=args.weights, prior=args.prior, prior_weights=args.prior_weights,
+                          max_frames=args.max_frames, progress=False, threads=args.threads, serial=args.child_serial))
+    wall = time.perf_counter() - t
+    summ = json.loads((Path(args.out) / "frames.json").read_text())["summary"]
+    print(json.dumps({"read": s.frames_read, "predicted": s.frames_predicted, "wall": wall, "critical": summ["critical_path_s"],
+                      "work": summ["work_s"], "abs_rel": ((s.metrics or {}).get("depth", {}).get("prediction") or {}).get("abs_rel")}))
+    return 0
+
+
+def _benchmark(args) -> dict:
+    cmd = [sys.executable, "-m", "monoprior", "benchmark", "--json", "--threads", str(args.threads), "--repeats",
+           str(args.repeats), "--weights", args.weights]
+    if args.prior_weights:
+        cmd += ["--prior-weights", args.prior_weights]
+    r = subprocess.run(cmd, capture_output=True, text=True, check=True)
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _run(args, seq: str, out: Path, serial: bool) -> dict:
+    cmd = [sys.executable, __file__, "--child", "--sequence", seq, "--out", str(out), "--threads", str(args.threads),
+           "--weights", args.weights]
+    for flag, v in (("--prior", args.prior), ("--prior-weights", args.prior_weights), ("--max-frames", args.max_frames)):
+        if v is not None:
+            cmd += [flag, str(v)]
+    if serial:
+        cmd.append("--child-serial")
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(r.stderr[-3000:])
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _same_files(a: Path, b: Path) -> bool:
+    names = [p.relative_to(a) for p in sorted(a.rglob("*")) if p.is_file() and p.suffix in (".png", ".ply")]
+    return bool(names) and all(filecmp.cmp(a / n, b / n, shallow=False) for n in names)
+
+
+def _table(r: dict) -> str:
+    stages = list(r["critical"]) + [k for k in r["work"] if k not in r["critical"]]
+    lines = ["| stage | critical path s/frame | work s/frame |", "|---|---|---|"]
+    lines += [f"| {k} | {r['critical'].get(k, 0.0):.3f} | {r['work'].get(k, 0.0):.3f} |" for k in stages]
+    lines.append(f"| total | {sum(r['critical'].values()):.3f} | |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sequence", action="append", required=True)
+    ap.add_argument("--weights", default="mpf-lite-fastdepth")
+    ap.add_argument("--prior", default=None)
+    ap.add_argument("--prior-weights", default=None)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--max-frames", type=int, default=None)
+    ap.add_argument("--repeats", type=int, default=7, help="benchmark repeats (median)")
+    ap.add_argument("--serial", action="store_true", help="also run the serial reference path and compare its files")
+    ap.add_argument("--keep", default=None, help="keep the outputs under this folder")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--child-serial", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.child:
+        return _child(args)
+    os.environ["OMP_NUM_THREADS"] = str(args.threads)
+    tmp = tempfile.TemporaryDirectory() if args.keep is None else None
+    root = Path(args.keep or tmp.name)
+    for k, seq in enumerate(args.sequence):
+        load0 = os.getloadavg()[0]
+        b0 = _benchmark(args)
+        r = _run(args, seq, root / f"run_{k}", serial=False)
+        b1 = _benchmark(args)
+        bench = (b0["latency_s"]["total"] + b1["latency_s"]["total"]) / 2
+        per = r["wall"] / max(r["predicted"], 1)
+        own = sum(r["critical"].get(s, 0.0) for s in ("prior", "matching_features", "model"))
+        print(f"\n## {seq} ({r['read']} frames read, {r['predicted']} predicted; {args.weights}, {args.threads} threads; "
+              f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f})\n")
+        print(f"run end to end: {per:.3f} s per predicted frame; benchmark network + prior: {b0['latency_s']['total']:.3f} / "
+              f"{b1['latency_s']['total']:.3f} s (before / after) -> ratio {per / bench:.2f} (target <= 1.3)")
+        print(f"the run's own network + prior (critical path): {own:.3f} s -> end to end / own {per / max(own, 1e-9):.2f}; "
+              f"AbsRel {r['abs_rel']}")
+        print()
+        print(_table(r))
+        if args.serial:
+            s = _run(args, seq, root / f"serial_{k}", serial=True)
+            same = _same_files(root / f"run_{k}", root / f"serial_{k}")
+            print(f"\nserial path: {s['wall'] / max(s['predicted'], 1):.3f} s per predicted frame "
+                  f"({s['wall'] / max(r['wall'], 1e-9):.2f} x the threaded run); files identical: {same}")
+            print()
+            print(_table(s))
+    if tmp is not None:
+        tmp.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

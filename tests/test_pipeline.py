@@ -1,0 +1,180 @@
+"""The pipeline layer (monoprior.pipeline): the threaded run writes the serial path's bytes, errors in
+a background stage reach the caller, the source selects as the estimator does, the --filter seam
+works with a filter that emits late, and the timing record adds up."""
+
+from __future__ import annotations
+
+import ast
+import json
+import sys
+import types
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from monoprior.pipeline import OnlineConfig, OnlineSelector, RunConfig, UntrainedWarning, run_job
+from test_run import N_FRAMES, TINY
+
+PKG = Path(__file__).resolve().parents[1] / "src" / "monoprior"
+TIMING_KEYS = ("timings", "summary")
+
+
+def _run(seq, out, **kw):
+    kw.setdefault("model_config", TINY)
+    kw.setdefault("weights", "untrained")
+    kw.setdefault("frames", "all")
+    kw.setdefault("max_frames", N_FRAMES)
+    kw.setdefault("mesh_samples", 5000)
+    kw.setdefault("progress", False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UntrainedWarning)
+        return run_job(RunConfig(str(seq), str(out), **kw))
+
+
+@pytest.fixture(scope="module")
+def sample_dir(tmp_path_factory):
+    from monoprior.synthetic import sample
+
+    d = tmp_path_factory.mktemp("sample_pipe")
+    sample(d)
+    return d
+
+
+@pytest.fixture(scope="module")
+def threaded_and_serial(sample_dir, tmp_path_factory):
+    root = tmp_path_factory.mktemp("pipe")
+    return _run(sample_dir, root / "threaded"), _run(sample_dir, root / "serial", serial=True), root
+
+
+def _files(out: Path) -> dict:
+    return {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.suffix in (".png", ".ply")}
+
+
+def _no_timing(obj):
+    if isinstance(obj, dict):
+        return {k: _no_timing(v) for k, v in obj.items() if k not in TIMING_KEYS}
+    if isinstance(obj, list):
+        return [_no_timing(v) for v in obj]
+    return obj
+
+
+def test_threaded_run_writes_the_serial_paths_bytes(threaded_and_serial):
+    a, b, root = threaded_and_serial
+    fa, fb = _files(root / "threaded"), _files(root / "serial")
+    assert len([k for k in fa if k.startswith("depth/")]) == N_FRAMES - 1 and "mesh.ply" in fa
+    assert sorted(fa) == sorted(fb)
+    assert [k for k in fa if fa[k] != fb[k]] == []
+    ma, mb = (json.loads((root / d / "metrics.json").read_text()) for d in ("threaded", "serial"))
+    assert ma == mb
+    ja, jb = (json.loads((root / d / "frames.json").read_text()) for d in ("threaded", "serial"))
+    assert _no_timing(ja) == _no_timing(jb)
+    assert a.frames_predicted == b.frames_predicted == N_FRAMES - 1
+
+
+def test_timing_record_adds_up(threaded_and_serial):
+    a, _, root = threaded_and_serial
+    doc = json.loads((root / "threaded" / "frames.json").read_text())
+    s = doc["summary"]
+    crit, work = s["critical_path_s"], s["work_s"]
+    # the critical path per computed frame sums to (a little less than) the wall time per frame: model
+    # loading and the report are outside it
+    assert 0.5 * s["seconds_per_computed_frame"] < sum(crit.values()) <= s["seconds_per_computed_frame"]
+    assert {"load", "prior", "model"} <= set(crit) and {"write", "fusion", "metrics"} <= set(work)
+    assert not {"write", "fusion", "metrics"} & set(crit)  # off the critical path in the threaded run
+    assert a.timings == pytest.approx(crit)
+    for e in doc["frames"]:
+        assert {"load", "prior", "model", "write", "fusion", "metrics"} <= set(e["timings"])
+    html = (root / "threaded" / "report.html").read_text()
+    assert "critical path" in html and "work, any thread" in html
+
+
+def test_background_error_reaches_the_caller(sample_dir, tmp_path, monkeypatch):
+    from monoprior.pipeline import sinks
+
+    def broken(self, r):
+        raise RuntimeError("disk on fire")
+
+    monkeypatch.setattr(sinks.DepthWriter, "put", broken)
+    with pytest.raises(RuntimeError, match="disk on fire"):
+        _run(sample_dir, tmp_path / "out", max_frames=6)
+
+
+def test_source_selects_as_the_estimator_does(icl_dir):
+    """The frame source's selector (run ahead, in the reader thread) makes the estimator's decisions."""
+    from monoprior.io.readers import read_sequence
+    from monoprior.pipeline.source import FrameSource
+    from monoprior.pipeline.online import OnlineDepthEstimator
+    from monoprior.model import MPFModel
+
+    seq = read_sequence(icl_dir, max_frames=240)
+    est = OnlineDepthEstimator(MPFModel(TINY), prior=None, config=OnlineConfig(frames="keyframes"))
+    expected = [est.select(i, r.world_T_cam) for i, r in enumerate(seq.records)]
+    src = FrameSource(seq, OnlineSelector(OnlineConfig(frames="keyframes"), TINY.num_sources), lambda im, K: None, prefetch=3)
+    got = [(f.selection.sources, f.selection.is_keyframe) for f in src]
+    assert got == expected and sum(s is not None for s, _ in got) > 10
+
+
+class _LateFilter:
+    """Stands in for monoprior.fusion.consistency.ConsistencyFilter: emits each frame two frames late,
+    keeping the left half of its depth (a confidence mask)."""
+
+    def __init__(self, cfg=None):
+        self.pending = []
+
+    def push(self, frame_id, depth_hw, K_33, world_T_cam):
+        assert depth_hw.ndim == 2 and K_33.shape == (3, 3) and world_T_cam.shape == (4, 4)
+        d = np.array(depth_hw, np.float32)
+        d[:, d.shape[1] // 2:] = np.nan
+        self.pending.append((frame_id, d))
+        return [self.pending.pop(0)] if len(self.pending) > 2 else []
+
+    def flush(self):
+        out, self.pending = self.pending, []
+        return out
+
+
+def test_filter_seam_writes_fuses_and_scores_late_frames(sample_dir, tmp_path, monkeypatch, threaded_and_serial):
+    _, _, root = threaded_and_serial
+    mod = types.ModuleType("monoprior.fusion.consistency")
+    mod.ConsistencyFilter = _LateFilter
+    monkeypatch.setitem(sys.modules, "monoprior.fusion.consistency", mod)
+    out = tmp_path / "filtered"
+    _run(sample_dir, out, filter=True)
+    ref = root / "threaded"
+    ids = sorted(p.name for p in (ref / "depth").glob("*.png"))
+    assert sorted(p.name for p in (out / "depth_filtered").glob("*.png")) == ids
+    for name in ids:  # the unfiltered depth is always written, unchanged
+        assert (out / "depth" / name).read_bytes() == (ref / "depth" / name).read_bytes()
+    f = np.asarray(__import__("PIL.Image", fromlist=["Image"]).open(out / "depth_filtered" / ids[0]))
+    assert (f[:, f.shape[1] // 2 + 2:] == 0).all() and (f[:, : f.shape[1] // 2 - 2] > 0).all()
+    assert (out / "mesh.ply").read_bytes() != (ref / "mesh.ply").read_bytes()  # the filtered depth was fused
+    m = json.loads((out / "metrics.json").read_text())
+    masked = m["depth_masked"]["prediction_filtered"]
+    assert 40 < masked["coverage"] < 60 and m["depth"]["prediction"]["coverage"] > 99
+    assert m["depth"] == json.loads((ref / "metrics.json").read_text())["depth"]  # published rows unaffected
+    out2 = tmp_path / "unfiltered_mesh"
+    _run(sample_dir, out2, filter=True, fuse_unfiltered=True)
+    assert (out2 / "mesh.ply").read_bytes() == (ref / "mesh.ply").read_bytes()
+
+
+def test_filter_without_the_module_is_one_line_input_error(sample_dir, tmp_path, monkeypatch):
+    from monoprior.io.errors import InputError
+
+    monkeypatch.setitem(sys.modules, "monoprior.fusion.consistency", None)
+    with pytest.raises(InputError, match="--filter"):
+        _run(sample_dir, tmp_path / "o", filter=True, max_frames=4)
+
+
+def _functions(path: Path):
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            yield node.name, node.end_lineno - node.lineno + 1
+
+
+def test_run_job_is_a_short_composition():
+    sizes = dict(_functions(PKG / "pipeline" / "job.py"))
+    assert sizes["run_job"] < 60, sizes["run_job"]
+    long = [(p.name, n, k) for p in sorted((PKG / "pipeline").glob("*.py")) for n, k in _functions(p) if k > 80]
+    assert not long, long

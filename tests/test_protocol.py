@@ -1,0 +1,85 @@
+"""The published-protocol depth rows (issue 13.1): every valid GT pixel is scored, a hole costs the
+nearest predicted value instead of being dropped, the prediction and the prior are scored on the same
+pixels, coverage has its own column, masked depth has its own rows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from monoprior.evaluation.protocol import EMPTY_FILL_M, FrameEvaluator, fill_holes_nearest
+from monoprior.evaluation.tables import PUBLISHED_DEPTH, results_markdown
+
+
+def _gt():
+    gt = np.full((40, 60), 2.0, np.float32)
+    gt[:, 30:] = 4.0
+    gt[:4] = 0.3  # below the protocol's 0.5 m: not valid GT, scored by no row
+    return gt
+
+
+def test_a_hole_is_scored_with_the_nearest_value_not_dropped():
+    gt = _gt()
+    pred = np.zeros((40, 60), np.uint16)
+    pred[:, :30] = 2000  # exact on the left half; a hole over the whole right half
+    ev = FrameEvaluator("s", with_prior=True)
+    ev.add("f", pred, gt, prior_mm=np.full((40, 60), 3000, np.uint16))
+    r = ev.results()
+    p, q = r["depth"]["prediction"], r["depth"]["prior"]
+    # the old protocol dropped the hole and reported a perfect 0.0 on the left half alone
+    assert p["abs_rel"] == pytest.approx(0.25)  # right half filled with 2 m against 4 m: 0.5, over half the pixels
+    assert p["delta_125"] == pytest.approx(50.0)
+    assert p["coverage"] == pytest.approx(50.0) and q["coverage"] == pytest.approx(100.0)
+    assert q["abs_rel"] == pytest.approx((0.5 + 0.25) / 2)  # the prior on the same (all valid GT) pixels
+    assert r["prediction_coverage"] == pytest.approx(0.5)
+
+
+def test_both_rows_are_scored_on_the_same_pixels():
+    """Holes in different places change each map's coverage, never the pixel set it is scored on:
+    a map whose holes sit where its nearest neighbour is right scores as if it had no hole."""
+    gt = _gt()
+    full = np.where(gt > 3, 4000, 2000).astype(np.uint16)
+    a, b = full.copy(), full.copy()
+    a[10:20, 5:15] = 0
+    b[25:35, 40:55] = 0
+    ev = FrameEvaluator("s")
+    ev.add("f", a, gt, prior_mm=b)
+    r = ev.results()
+    assert r["depth"]["prediction"]["abs_rel"] == pytest.approx(0.0, abs=1e-12)
+    assert r["depth"]["prior"]["abs_rel"] == pytest.approx(0.0, abs=1e-12)
+    assert r["depth"]["prediction"]["coverage"] < 100 and r["depth"]["prior"]["coverage"] < 100
+
+
+def test_an_empty_map_is_a_constant_guess():
+    gt = _gt()
+    ev = FrameEvaluator("s", with_prior=False)
+    ev.add("f", np.zeros((40, 60), np.uint16), gt)
+    p = ev.results()["depth"]["prediction"]
+    valid = gt[gt > 0.5]
+    assert p["abs_rel"] == pytest.approx(float(np.mean(np.abs(EMPTY_FILL_M - valid) / valid)))
+    assert p["coverage"] == 0.0
+
+
+def test_masked_depth_has_its_own_rows_on_its_own_pixels():
+    gt = _gt()
+    pred = np.where(gt > 3, 4000, 2000).astype(np.uint16)
+    masked = pred.copy()
+    masked[:, 30:] = 0
+    masked[:, :30] = 2200  # 10 % too far where it kept a value
+    ev = FrameEvaluator("s", with_prior=False)
+    ev.add("f", pred, gt, masked={"prediction_filtered": masked})
+    r = ev.results()
+    assert set(r["depth"]) == {"prediction"} and set(r["depth_masked"]) == {"prediction_filtered"}
+    m = r["depth_masked"]["prediction_filtered"]
+    assert m["abs_rel"] == pytest.approx(0.1, rel=1e-5) and m["coverage"] == pytest.approx(50.0)
+    md = results_markdown({"dataset": "scannet", "depth": r["depth"], "depth_masked": r["depth_masked"],
+                           "protocol": r["protocol"]})
+    assert "Coverage" in md and "Masked depth" in md
+    published = [line for line in md.splitlines() if line.startswith(f"| {PUBLISHED_DEPTH['scannet'][0]['method']} ")]
+    assert published and published[0].rstrip(" |").endswith("–")  # published rows do not report coverage
+
+
+def test_fill_holes_nearest():
+    a = np.array([[0, 5, 0, 0, 9]], np.uint16)
+    assert fill_holes_nearest(a).tolist() == [[5, 5, 5, 9, 9]]
+    assert fill_holes_nearest(np.zeros((2, 2), np.uint16)).tolist() == [[1000, 1000], [1000, 1000]]
