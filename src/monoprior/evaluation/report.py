@@ -187,7 +187,9 @@ def render_html(report: Report) -> str:
         for name, row in report.metrics.items():
             parts.append(f"<tr><td>{e(name)}</td>" + "".join(f"<td>{_fmt(row.get(c, ''))}</td>" for c in cols) + "</tr>")
         parts.append("</table><p class='cap'>SimpleRecon protocol: nearest upsampling to GT resolution, 0.5 m &lt; GT &lt; 10 m, "
-                     "per-frame metrics averaged over frames; δ in %; pixels without a value (0) are left out and counted as coverage.</p>")
+                     "per-frame metrics averaged over frames; δ in %; every valid GT pixel is scored, a pixel without a value (0) "
+                     "taking the nearest predicted one, and coverage is the share of valid GT pixels with a value of their own; "
+                     "masked rows are scored on their own pixels.</p>")
     if report.cost_volume and (report.cost_volume.get("before") or report.cost_volume.get("after")):
         cv = report.cost_volume
         keys = [("rank_percentile", "Rank Percentile ↓"), ("depth_margin", "Depth Margin ↑"), ("quadfit_mae", "Quadfit MAE (m) ↓")]
