@@ -302,7 +302,6 @@ def chain_job(prior: str, runs: Path, chunk_steps: int) -> tuple | None:
     The chain starts from the committed file (and the cumulative steps its card records) and, within
     the runs folder, continues from the last chunk's weights whether or not they were exported
     (``runs/campaign/chain_<prior>.json``); each chunk draws a new sample order (seed = steps so far)."""
-    name = NAMES[prior]
     chain = read_chain(prior, runs)
     if chain is None:
         return None

@@ -41,7 +41,10 @@ def load_run(run_dir: Path):
 
 def prepare_frames(run_dir: Path):
     """Per predicted frame: (frame_id, depth at fusion res (NaN none), K there, world_T_cam, colour, GT depth there)."""
-    from monoprior.evaluation.runjob import read_mm_png, resize_area_rgb, resize_nearest, scale_K
+    from monoprior.evaluation.protocol import scale_K
+    from monoprior.geometry import resize_nearest
+    from monoprior.io.images import read_mm_png
+    from monoprior.pipeline.sinks import resize_area_rgb
 
     seq, fuse_hw, voxel, max_depth, entries = load_run(run_dir)
     by_id = {r.frame_id: r for r in seq.records}
@@ -67,7 +70,7 @@ def prepare_frames(run_dir: Path):
 
 
 def fuse(frames, depths, voxel, max_depth, with_color=True):
-    from monoprior.evaluation.runjob import make_run_fuser
+    from monoprior.evaluation.protocol import make_run_fuser
 
     fuser = make_run_fuser(voxel, max_depth, "cpu", with_color=with_color)
     for fr, d in zip(frames, depths):

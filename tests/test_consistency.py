@@ -158,7 +158,8 @@ def test_confidence_threshold_and_edge_cases(synth_frames):
 def test_icl_nuim_gt_depth_is_consistent(icl_dir):
     """Real GT depth of ICL-NUIM kt2 frames 10 apart (poses through the reader's left-handed fix) is kept;
     the same maps scaled by 1.15 in every other frame are not."""
-    from monoprior.evaluation.runjob import resize_nearest, scale_K
+    from monoprior.evaluation.protocol import scale_K
+    from monoprior.geometry import resize_nearest
     from monoprior.io.readers import read_sequence
 
     seq = read_sequence(icl_dir, start=100, stride=10, max_frames=7)

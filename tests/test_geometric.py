@@ -200,7 +200,7 @@ def test_fill_holes_scale_rule_and_no_prior_rules():
 
 # ------------------------------------------------------------------------------ end to end
 def test_online_estimator_drop_in_caches_grey_features():
-    from monoprior.evaluation.online import OnlineConfig, OnlineDepthEstimator
+    from monoprior.pipeline.online import OnlineConfig, OnlineDepthEstimator
     from monoprior.priors import get_prior
     from monoprior.synthetic import sample
 
@@ -241,7 +241,7 @@ def test_monoprior_run_model_geometric_end_to_end(tmp_path):
 
 
 def test_run_model_geometric_refuses_weights(tmp_path):
-    from monoprior.evaluation.runjob import RunConfig, run_job
+    from monoprior.pipeline import RunConfig, run_job
     from monoprior.io.errors import InputError
     from monoprior.synthetic import sample
 

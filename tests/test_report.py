@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import re
-import shutil
 import subprocess
 
 import numpy as np
@@ -12,6 +11,7 @@ from PIL import Image
 
 from monoprior.evaluation.report import (MeshView, Report, ReportFrame, colorize_depth, decimate_mesh, interactive_view_html,
                                          render_html, render_mesh_view, turbo, write_report)
+from test_system_deps import need_chromium
 
 
 def test_turbo_endpoints_and_depth_colours():
@@ -63,9 +63,6 @@ def test_html_is_self_contained_and_escaped():
     assert len(srcs) == 1 + 4 * 6  # mesh + per frame colour, prior, pred, GT, two error maps
     assert "AbsRel" in html and "Chamfer" in html and "untrained weights" in html
 
-
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-NO_CHROMIUM = "chromium not installed (apt-get install chromium)"
 
 
 def _room_and_path():
@@ -119,8 +116,8 @@ def test_interactive_view_is_inlined_once_and_offline():
     assert "plotly.js v" not in frag and len(frag) < 200_000
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason=NO_CHROMIUM)
 def test_interactive_view_renders_offline_in_headless_chromium(tmp_path):
+    CHROMIUM = need_chromium()
     pytest.importorskip("plotly", reason="plotly not installed (pip install 'monoprior-fusion[viewer]')")
     room, traj = _room_and_path()
     page = tmp_path / "report.html"
@@ -141,8 +138,8 @@ def test_interactive_view_renders_offline_in_headless_chromium(tmp_path):
     assert red.sum() > 50  # the camera path (red line and markers) is drawn, seen from above
 
 
-@pytest.mark.skipif(CHROMIUM is None, reason=NO_CHROMIUM)
 def test_report_renders_in_headless_chromium(tmp_path):
+    CHROMIUM = need_chromium()
     page = tmp_path / "report.html"
     write_report(page, _report())
     shot = tmp_path / "shot.png"

@@ -85,14 +85,25 @@ class PriorStandIn(nn.Module):
         return torch.nn.functional.interpolate(d, size=image_b3hw.shape[-2:], mode="bilinear", align_corners=False)
 
 
-def make_prior(prior_weights: str | None, device):
-    """(predict callable, description). Uses monoprior.priors' FastDepth when weights are given and the
-    module provides it; otherwise the stand-in."""
-    if prior_weights:
-        from monoprior.priors import get_prior
+def make_prior(prior_weights: str | None, device, prior: str | None = None):
+    """(predict callable, description) of the prior a run would use: ``prior`` "learned" is the
+    project's own prior (its shipped weights unless ``prior_weights``), the real cost; otherwise
+    FastDepth through monoprior.priors when its weights are given, else the stand-in of its cost
+    (measured here: 51 ms against FastDepth's 57 ms of CPU time per frame, one thread)."""
+    from monoprior.priors import canonical_name, get_prior
 
-        prior = get_prior("fastdepth", weights=prior_weights, device=device)
-        return prior.predict, "fastdepth (monoprior.priors)"
+    name = canonical_name(prior) if prior else "fastdepth"
+    if name == "learned":
+        from .weights_registry import resolve_prior_weights
+
+        w = resolve_prior_weights(prior_weights or "learned-prior-lite")
+        return get_prior("learned", weights=w, device=device).predict, f"learned ({w})"
+    if name != "fastdepth":
+        p = get_prior(name, weights=prior_weights, device=device)
+        return p.predict, f"{name} (monoprior.priors)"
+    if prior_weights:
+        p = get_prior("fastdepth", weights=prior_weights, device=device)
+        return p.predict, "fastdepth (monoprior.priors)"
     standin = PriorStandIn().to(device).eval()
     return standin.predict, "stand-in of FastDepth's cost (MobileNetV2 @224 + NNConv-like decoder; no --prior-weights given)"
 
@@ -127,13 +138,13 @@ class _PeakRSS:
 class _KeyframeRunner:
     """One model, one synthetic keyframe, optional prior; ``one()`` times a keyframe."""
 
-    def __init__(self, cfg: ModelConfig | GeometricConfig, device, prior_weights=None, online=True):
+    def __init__(self, cfg: ModelConfig | GeometricConfig, device, prior_weights=None, online=True, prior: str | None = None):
         self.device = device = torch.device(device)
         torch.manual_seed(0)
         self.model = build_benchmark_model(cfg).to(device).eval()
         self.batch = batch = synthetic_batch(cfg, device)
         self.prior_fn, self.prior_desc = (
-            make_prior(prior_weights, device) if uses_prior(cfg) else (None, "none (base = SimpleRecon uses no prior)")
+            make_prior(prior_weights, device, prior) if uses_prior(cfg) else (None, "none (base = SimpleRecon uses no prior)")
         )
         if online:
             with torch.no_grad():
@@ -165,11 +176,12 @@ class _KeyframeRunner:
         return t
 
 
-def interleaved_latency(cfgs: list[ModelConfig], device="cpu", repeats: int = 9, warmup: int = 1, prior_weights=None) -> list[dict]:
+def interleaved_latency(cfgs: list[ModelConfig], device="cpu", repeats: int = 9, warmup: int = 1, prior_weights=None,
+                        prior: str | None = None) -> list[dict]:
     """Median latency of several configs measured round-robin in one process (keyframe by keyframe),
     so that a changing machine load hits all of them alike: the fair way to compare ablations on a
     shared machine. No memory figures (use :func:`benchmark_model`)."""
-    runners = [_KeyframeRunner(c, device, prior_weights) for c in cfgs]
+    runners = [_KeyframeRunner(c, device, prior_weights, prior=prior) for c in cfgs]
     for _ in range(warmup):
         for r in runners:
             r.one()
@@ -203,7 +215,8 @@ def _summarise(runs: list[dict]) -> dict:
     }
 
 
-def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: int = 1, prior_weights: str | None = None, online: bool = True) -> dict:
+def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: int = 1, prior_weights: str | None = None,
+                    online: bool = True, prior: str | None = None) -> dict:
     """Median per-keyframe latency (s) by section, and peak memory (MB), batch 1, after warm-up."""
     device = torch.device(device)
     rss0 = None
@@ -214,7 +227,7 @@ def benchmark_model(cfg: ModelConfig, device="cpu", repeats: int = 5, warmup: in
     else:
         torch.cuda.reset_peak_memory_stats(device)
         mem0 = torch.cuda.memory_allocated(device)
-    runner = _KeyframeRunner(cfg, device, prior_weights, online)
+    runner = _KeyframeRunner(cfg, device, prior_weights, online, prior)
     prior_desc, model, one = runner.prior_desc, runner.model, runner.one
 
     runs = []
