@@ -78,6 +78,7 @@ def evaluate(weights: str | Path | None, split: dict, root: Path, prior: str = "
     import torch
     from tqdm import tqdm
 
+    from monoprior.evaluation.benchmark import uses_prior
     from monoprior.evaluation.cost_volume import multiscale_cost_volume_metrics
     from monoprior.evaluation.depth import DepthMetricsAccumulator
     from monoprior.io.frame_selection import select_online_tuples
@@ -90,6 +91,8 @@ def evaluate(weights: str | Path | None, split: dict, root: Path, prior: str = "
     if model is not None:
         model.eval()
     width, height = (int(v) for v in split["image_size"])
+    if model is not None:  # the model's own input size (e.g. the campaign's low-resolution stage)
+        width, height = int(model.cfg.image_width), int(model.cfg.image_height)
     store = None
     if prior and prior != "none":
         pw = prior_weights if prior_weights is not None else (ds.fastdepth_weights(split) if prior == "fastdepth" else None)
@@ -113,7 +116,7 @@ def evaluate(weights: str | Path | None, split: dict, root: Path, prior: str = "
                 out = None
                 if model is not None:
                     b = {k: (v.to(device) if torch.is_tensor(v) else v) for k, v in batch.items()}
-                    if not model.cfg.prior_fusion:
+                    if not uses_prior(model.cfg):
                         b = {k: v for k, v in b.items() if not k.startswith("prior_")}
                     with torch.no_grad():
                         out = model(b)

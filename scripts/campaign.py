@@ -376,6 +376,11 @@ def main(argv=None) -> int:
     if not (root / "train_sequences.txt").is_file():
         ap.error(f"no training data under {root}: run python scripts/build_training_data.py first")
     os.chdir(ds.REPO)
+    if args.tables:
+        import _tables
+
+        print(_tables.write_docs(runs, split, root))
+        return 0
     deadline = time.time() + args.hours * 3600
     if not args.tables:
         run_parallel([(CONFIGS / "shared.yaml", runs / "shared", [], args.shared_minutes * 60)], deadline, parallel=1)

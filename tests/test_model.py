@@ -404,9 +404,11 @@ def test_older_configs_load_as_the_architecture_they_were_saved_with():
     d = config_to_dict(get_config("lite"))
     for k in LEGACY_DEFAULTS:
         d.pop(k)
-    old = config_from_dict(d)
+    old = config_from_dict(d, stored=True)
     assert (old.matching_encoder, old.confidencer_validity, old.multiscale_residual) == ("resnet18", False, False)
-    new = config_from_dict(config_to_dict(get_config("lite")))
+    assert config_from_dict(d).matching_encoder == "resnet18"  # a partial user config: the dataclass defaults
+    assert config_from_dict(d).confidencer_validity and config_from_dict(d).multiscale_residual
+    new = config_from_dict(config_to_dict(get_config("lite")), stored=True)
     assert (new.matching_encoder, new.confidencer_validity, new.multiscale_residual) == ("mobilenet_v2", True, True)
 
 

@@ -284,10 +284,9 @@ def test_init_weights_starts_a_row_from_another_rows_weights(tmp_path, synth_seq
     file's (shared tensors) and the seeded initialisation (the +F additions); another architecture
     is a one-line InputError naming the file."""
     from monoprior.model import MPFModel, save_weights
-    from monoprior.model.config import config_from_dict, with_ablation
     from monoprior.training.run import fit, init_from_weights
 
-    base_cfg = with_ablation(config_from_dict(dict(TINY_MODEL)), "base")
+    base_cfg = _tiny_cfg(tmp_path / "base", ablation="base").model  # the architecture a run of it builds
     torch.manual_seed(123)
     base = MPFModel(base_cfg)
     save_weights(base, tmp_path / "base.safetensors")
@@ -305,6 +304,6 @@ def test_init_weights_starts_a_row_from_another_rows_weights(tmp_path, synth_seq
     assert added and all(torch.equal(out[k], ref[k]) for k in added)
     # and the check can fail: without init_weights the shared tensors differ from the file's
     assert not all(torch.equal(ref[k], v.detach()) for k, v in params.items())
-    other = MPFModel(config_from_dict(dict(TINY_MODEL, matching_mlp_hidden=[4, 4])))
+    other = MPFModel(dataclasses.replace(base_cfg, matching_mlp_hidden=(4, 4)))
     with pytest.raises(InputError, match="base.safetensors.*do not fit"):
         init_from_weights(other, tmp_path / "base.safetensors", quiet=True)

@@ -186,17 +186,17 @@ LEGACY_DEFAULTS = {
 }
 
 
-def config_from_dict(d: dict) -> ModelConfig:
+def config_from_dict(d: dict, stored: bool = False) -> ModelConfig:
     """Inverse of :func:`config_to_dict`. Unknown keys raise ``ValueError`` naming them; missing keys
-    take :data:`LEGACY_DEFAULTS` (fields newer than the stored config) or the dataclass defaults;
-    lists become tuples; values are type-checked."""
+    take the dataclass defaults, or with ``stored=True`` (a config a weights file recorded) the
+    :data:`LEGACY_DEFAULTS` for fields newer than the file; lists become tuples; values are type-checked."""
     if not isinstance(d, dict):
         raise ValueError(f"model config must be a mapping, got {type(d).__name__}")
     known = {f.name: f for f in fields(ModelConfig)}
     unknown = sorted(set(d) - set(known))
     if unknown:
         raise ValueError(f"unknown model config key(s): {', '.join(unknown)}; known keys: {', '.join(known)}")
-    kw = {k: v for k, v in LEGACY_DEFAULTS.items() if k not in d}
+    kw = {k: v for k, v in LEGACY_DEFAULTS.items() if k not in d} if stored else {}
     defaults = ModelConfig()
     for k, v in d.items():
         ref = getattr(defaults, k)

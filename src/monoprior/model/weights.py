@@ -44,7 +44,7 @@ def read_config(path: str | os.PathLike) -> ModelConfig:
     if CONFIG_KEY not in meta:
         raise InputError(path, "no MPF model config in the file's metadata (not saved by monoprior.model.save_weights?)")
     try:
-        return config_from_dict(json.loads(meta[CONFIG_KEY]))
+        return config_from_dict(json.loads(meta[CONFIG_KEY]), stored=True)
     except ValueError as e:
         raise InputError(path, f"stored model config is invalid: {e}") from None
 

@@ -1,0 +1,154 @@
+"""The per-source validation tables of docs/ablation.md (and the README's), from what the training
+campaign saved: every Table 6 row, the prior alone, the training-free geometric estimator and the
+shipped weights, for both shipped priors. Written by ``python scripts/campaign.py --tables``; every
+evaluation is cached beside the weights it measured (keyed by the file's SHA-256)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import _datasplit as ds
+
+SOURCES = (("tum_val", "TUM fr1_xyz val (real Kinect)"), ("icl_val", "ICL-NUIM kt2 val"),
+           ("synthetic_val", "synthetic rooms (unseen)"))
+ROW_LABELS = {"shared": "shared stage (base, 128x96)", "base": "base (SimpleRecon)", "F": "+F", "FM": "+F,M",
+              "FMV": "+F,M,V"}
+
+
+def _fmt(v, f="{:.3f}") -> str:
+    return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f.format(v)
+
+
+def _cell(res: dict, src: str, key: str = "prediction") -> str:
+    r = (res or {}).get(src) or {}
+    m = r.get(key) or {}
+    return f"{_fmt(m.get('abs_rel'))} / {_fmt(m.get('delta_125'), '{:.1f}')}"
+
+
+def _rank(res: dict, src: str) -> str:
+    cv = ((res or {}).get(src) or {}).get("cost_volume") or {}
+    after = cv.get("after") or {}
+    if not after:
+        return "–"
+    finest = max(after, key=lambda r: int(r.split("x")[0]))
+    return _fmt(after[finest].get("rank_percentile"))
+
+
+def geometric_results(prior: str, split: dict, root: Path, cache: Path) -> dict:
+    import campaign
+
+    from monoprior.model.geometric import GeometricConfig, GeometricDepthModel
+
+    return campaign.evaluate(None, prior, split, root, cache, model=GeometricDepthModel(GeometricConfig()))
+
+
+def collect(runs: Path, split: dict, root: Path) -> list[tuple[str, str, dict, str]]:
+    """(label, prior, results, key) rows in table order."""
+    import campaign
+
+    rows: list[tuple[str, str, dict, str]] = []
+    any_fd = None
+    evals = {}
+    for r in ("shared", "base", "F", "FM", "FMV"):
+        w = runs / r / "weights.safetensors"
+        if w.is_file():
+            evals[r] = campaign.evaluate(w, "fastdepth", split, root, runs / r / "eval_fastdepth.json")
+            if r in ("F", "FM", "FMV") and any_fd is None:
+                any_fd = evals[r]
+    if any_fd is not None:
+        rows.append(("FastDepth prior alone", "fastdepth", any_fd, "prior"))
+    rows.append(("geometric (plane sweep, FastDepth fills holes)", "fastdepth",
+                 geometric_results("fastdepth", split, root, runs / "geometric_fastdepth.eval.json"), "prediction"))
+    for r, e in evals.items():
+        rows.append((ROW_LABELS[r], "fastdepth", e, "prediction"))
+    for prior, name in (("fastdepth", campaign.NAMES["fastdepth"]), ("learned", campaign.NAMES["learned"])):
+        w = campaign.WEIGHTS_DIR / f"{name}.safetensors"
+        if w.is_file():
+            res = campaign.evaluate(w, prior, split, root, runs / f"shipped_{name}.eval.json")
+            if prior == "learned":
+                rows.append(("learned prior alone", "learned", res, "prior"))
+                rows.append(("geometric (plane sweep, learned prior fills holes)", "learned",
+                             geometric_results("learned", split, root, runs / "geometric_learned.eval.json"), "prediction"))
+            rows.append((f"shipped `{name}`", prior, res, "prediction"))
+    return rows
+
+
+def depth_table(rows) -> str:
+    head = "| method | prior | " + " | ".join(f"{t} AbsRel / δ<1.25 %" for _, t in SOURCES) + " | TUM val Rank Percentile (1/4, after fusion) |"
+    lines = [head, "|" + "---|" * (len(SOURCES) + 3)]
+    for label, prior, res, key in rows:
+        rank = _rank(res, "tum_val") if key == "prediction" else "–"
+        lines.append(f"| {label} | {prior} | " + " | ".join(_cell(res, s, key) for s, _ in SOURCES) + f" | {rank} |")
+    n = {s: next((r[2].get(s, {}).get("frames") for r in rows if r[2].get(s)), None) for s, _ in SOURCES}
+    return "\n".join(lines) + "\n\nKeyframes: " + ", ".join(f"{t} {n[s]}" for s, t in SOURCES) + "."
+
+
+def training_table(runs: Path) -> str:
+    import campaign
+
+    lines = ["| stage | row | input | batch | steps | tuples seen | train tuples | wall time | tuples/s |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for d in sorted(p for p in runs.iterdir() if p.is_dir() and (p / "train_summary.json").is_file()):
+        s = campaign.summary(d)
+        steps, b = s.get("global_step"), s.get("batch_size")
+        secs = s.get("seconds") or 0
+        lines.append(f"| {d.name} | {s.get('ablation')} | {'x'.join(str(v) for v in s.get('image_size') or [])} | {b} | "
+                     f"{steps} | {steps * b if steps and b else '–'} | {s.get('train_tuples')} | {secs / 60:.0f} min | "
+                     f"{_fmt(steps * b / secs if steps and b and secs else None, '{:.2f}')} |")
+    return "\n".join(lines)
+
+
+def val_curve(runs: Path) -> str:
+    """Validation loss / AbsRel logged during training (Lightning CSV), per stage."""
+    import csv
+
+    out = []
+    for d in sorted(p for p in runs.iterdir() if (p / "logs" / "metrics.csv").is_file()):
+        pts = []
+        with open(d / "logs" / "metrics.csv") as f:
+            for row in csv.DictReader(f):
+                if row.get("val/abs_rel"):
+                    pts.append((int(row["step"]) + 1, float(row["val/abs_rel"]), float(row.get("val/loss") or "nan")))
+        if pts:
+            out.append(f"| {d.name} | " + ", ".join(f"{s}: {a:.3f}" for s, a, _ in pts) + " |")
+    if not out:
+        return "(no validation logged)"
+    return "| stage | validation AbsRel (val tuples, during training) at step |\n|---|---|\n" + "\n".join(out)
+
+
+def write_docs(runs: Path, split: dict, root: Path) -> str:
+    from monoprior.io.atomic import write_json_atomic, write_text_atomic
+
+    rows = collect(runs, split, root)
+    write_json_atomic(runs / "tables.json", [{"label": a, "prior": b, "key": k, "results": c} for a, b, c, k in rows])
+    parts = [HEAD, "## Depth on the validation sources\n\n" + depth_table(rows),
+             "## Training (this machine, scripts/campaign.py)\n\n" + training_table(runs),
+             "## Validation during training\n\n" + val_curve(runs)]
+    notes = ds.REPO / "configs" / "campaign" / "notes.md"
+    if notes.is_file():
+        parts.append(notes.read_text(encoding="utf-8").strip())
+    text = "\n\n".join(parts) + "\n"
+    write_text_atomic(ds.REPO / "docs" / "ablation.md", text)
+    return text
+
+
+HEAD = """# Table 6 ablation and the shipped weights, on this machine's data
+
+Generated by `python scripts/campaign.py --tables` from the saved runs (`runs/campaign/`) and the
+shipped files; do not edit the numbers by hand (the findings at the end are hand-written).
+
+**Protocol.** Online DeepVideoMVS keyframes of each validation sequence (what `monoprior run`
+predicts), the final depth nearest-upsampled to the native GT (640x480 for TUM and ICL-NUIM), every
+GT pixel with 0.5 m < d < 10 m scored, no scaling, frame average (SimpleRecon's protocol). The
+network and the geometric estimator predict every pixel (coverage 100 %). TUM fr1_xyz and ICL-NUIM
+are split in time: their validation parts (last 30 % / 25 %) are never trained on, but they are the
+same desk / room as their training parts, so they are not proof of generalisation. Rank Percentile:
+the fused cost volume at 1/4 of the input against GT (0 = the GT plane scores best, 0.5 = chance).
+
+**Rows.** All Table 6 rows start from one shared stage (the base model from the ImageNet encoders,
+trained at 128x96), then train the same own steps at 256x192 with the same data, seed and schedule;
+the modules a row adds start as the identity (zero-initialised Fusion MLP and fusion-volume
+projection), so the rows differ only in what the paper ablates. The geometric estimator is
+training-free (`monoprior run --model geometric`, docs/geometric.md)."""
