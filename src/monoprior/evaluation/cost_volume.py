@@ -144,13 +144,18 @@ def _pool_planes(planes, factor: int):
 
 @torch.no_grad()
 def multiscale_cost_volume_metrics(
-    outputs: dict, gt_depth, factors=(1, 2, 4), gt_downsample: str = "nearest"
+    outputs: dict, gt_depth, factors=(1, 2, 4), gt_downsample: str = "median"
 ) -> dict:
-    """Metrics before (``cost_volume_bdhw``) and after (``fused_cost_volume_bdhw``) the Fusion MLP at
-    each resolution: ``{"before": {"128x96": {...}, ...}, "after": {...}}`` (keys are W x H)."""
+    """Metrics before fusion (``cost_volume_bdhw``, the matching scores) and after it (the volume the
+    CV encoder receives: ``fusion_volume_bdhw`` when the model returns it, i.e. after the Fusion MLP
+    and the multi-scale fusion volumes, else ``fused_cost_volume_bdhw``) at each resolution:
+    ``{"before": {"128x96": {...}, ...}, "after": {...}}`` (keys are W x H). GT is downsampled to
+    each volume by the median of each cell's valid pixels (centred on the cell, unlike nearest,
+    which takes its top-left pixel)."""
     planes = _planes_from_outputs(outputs)
     result: dict = {}
-    for stage, key in (("before", "cost_volume_bdhw"), ("after", "fused_cost_volume_bdhw")):
+    after = "fusion_volume_bdhw" if "fusion_volume_bdhw" in outputs else "fused_cost_volume_bdhw"
+    for stage, key in (("before", "cost_volume_bdhw"), ("after", after)):
         if key not in outputs:
             continue
         vol = outputs[key].detach().to(torch.float32)

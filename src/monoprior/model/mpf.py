@@ -193,5 +193,6 @@ class MPFModel(nn.Module):
             out[f"depth_pred_s{i}_b1hw"] = torch.exp(ld)
         out["cost_volume_bdhw"] = cost_volume
         out["fused_cost_volume_bdhw"] = fused
+        out["fusion_volume_bdhw"] = volume  # what the CV encoder receives (after F and M)
         out["depth_planes_bdhw"] = depths_bd[:, :, None, None].expand(b, -1, h4, w4)
         return out
