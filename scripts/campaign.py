@@ -54,7 +54,8 @@ ROWS = ("base", "F", "FM", "FMV")
 PRIOR_ROWS = ("F", "FM", "FMV")
 SCORE_SETS = ("tum_val", "icl_val", "synthetic_val")  # mean AbsRel over these (those present) ranks candidates
 SHARED_MINUTES = 60.0
-EVAL_RESERVE_S = 15 * 60  # time kept for evaluations and export after the last training chunk
+EVAL_RESERVE_S = 15 * 60
+EXTRA_OVERRIDES: list[tuple[str, str]] = []  # --device-overrides: applied to every training job  # time kept for evaluations and export after the last training chunk
 
 
 def log(msg: str) -> None:
@@ -104,7 +105,7 @@ def train_process(config: Path, out_dir: Path, overrides: list[tuple[str, str]],
         max_time_s = min(max_time_s, stage_budget_s - float(summary(out_dir).get("seconds", 0.0)))
     cmd = [sys.executable, str(Path(__file__).resolve()), "--train-one", str(config), "--out", str(out_dir),
            "--max-time-s", str(max(60.0, max_time_s)), "--stage-budget-s", str(stage_budget_s)]
-    for k, v in overrides:
+    for k, v in list(overrides) + EXTRA_OVERRIDES:
         cmd += ["--set", f"{k}={v}"]
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     logf = open(out_dir / "train.log", "a")
@@ -349,6 +350,9 @@ def main(argv=None) -> int:
     ap.add_argument("--tables", action="store_true", help="no training: evaluate what is saved, write the docs tables")
     ap.add_argument("--force-export", action="store_true", help="export the candidates even if not better")
     ap.add_argument("--chunk-steps", type=int, default=400, help="steps per continuation chunk (default 400)")
+    ap.add_argument("--device-overrides", default="",
+                    help="comma-separated key=value config overrides for every training job (e.g. on a GPU: "
+                         "trainer.accelerator=gpu,trainer.precision=16-mixed,data.batch_size=8)")
     ap.add_argument("--runs", default=str(RUNS))
     ap.add_argument("--split", default=str(ds.DEFAULT_SPLIT))
     ap.add_argument("--train-one", default=None, help=argparse.SUPPRESS)
@@ -362,6 +366,7 @@ def main(argv=None) -> int:
     if args.train_one:
         return train_one(args.train_one, args.out, args.set, args.max_time_s, args.stage_budget_s)
     runs = Path(args.runs).resolve()
+    EXTRA_OVERRIDES.extend(tuple(kv.split("=", 1)) for kv in args.device_overrides.split(",") if "=" in kv)
     split = ds.load_split(args.split)
     root = ds.data_root(split)
     if args.status:
