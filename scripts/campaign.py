@@ -350,6 +350,8 @@ def main(argv=None) -> int:
     ap.add_argument("--tables", action="store_true", help="no training: evaluate what is saved, write the docs tables")
     ap.add_argument("--force-export", action="store_true", help="export the candidates even if not better")
     ap.add_argument("--chunk-steps", type=int, default=400, help="steps per continuation chunk (default 400)")
+    ap.add_argument("--reserve-minutes", type=float, default=EVAL_RESERVE_S / 60,
+                    help="time kept for evaluation and export at the end (default 15)")
     ap.add_argument("--device-overrides", default="",
                     help="comma-separated key=value config overrides for every training job (e.g. on a GPU: "
                          "trainer.accelerator=gpu,trainer.precision=16-mixed,data.batch_size=8)")
@@ -366,6 +368,8 @@ def main(argv=None) -> int:
     if args.train_one:
         return train_one(args.train_one, args.out, args.set, args.max_time_s, args.stage_budget_s)
     runs = Path(args.runs).resolve()
+    global EVAL_RESERVE_S
+    EVAL_RESERVE_S = args.reserve_minutes * 60
     EXTRA_OVERRIDES.extend(tuple(kv.split("=", 1)) for kv in args.device_overrides.split(",") if "=" in kv)
     split = ds.load_split(args.split)
     root = ds.data_root(split)

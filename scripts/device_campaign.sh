@@ -38,7 +38,7 @@ ls -d data/synth_train/* data/tum_fr1xyz_train 2>/dev/null | sed 's#^data/##' > 
 ls -d data/synth_val/* | sed 's#^data/##' > data/val_sequences.txt
 # the campaign with the GPU: accelerator auto, larger batches, 16-bit mixed precision (configs unchanged
 # otherwise); its budget is the device minutes
-python3 scripts/campaign.py --hours "$(python3 -c "print($MINUTES / 60)")" --device-overrides \
+python3 scripts/campaign.py --hours "$(python3 -c "print($MINUTES / 60)")" --shared-minutes 3 --reserve-minutes 1 --device-overrides \
     "trainer.accelerator=gpu,trainer.precision=16-mixed,data.batch_size=8,data.num_workers=8,trainer.threads=8"
 mkdir -p "$OUT"
 cp src/monoprior/weights/*.safetensors src/monoprior/weights/*.card.json src/monoprior/weights/*.md "$OUT"/ 2>/dev/null || true
