@@ -54,7 +54,7 @@ ROWS = ("base", "F", "FM", "FMV")
 PRIOR_ROWS = ("F", "FM", "FMV")
 SCORE_SETS = ("tum_val", "icl_val", "synthetic_val")  # mean AbsRel over these (those present) ranks candidates
 SHARED_MINUTES = 60.0
-EVAL_RESERVE_S = 15 * 60
+SETTINGS = {"reserve_s": 15 * 60.0}  # time kept for evaluations and export after the last training chunk
 EXTRA_OVERRIDES: list[tuple[str, str]] = []  # --device-overrides: applied to every training job  # time kept for evaluations and export after the last training chunk
 
 
@@ -178,7 +178,7 @@ def run_parallel(jobs: list[tuple], deadline: float, parallel: int = 2) -> None:
     running: list[tuple[Path, subprocess.Popen]] = []
     while todo or running:
         while todo and len(running) < parallel:
-            left = deadline - time.time() - EVAL_RESERVE_S
+            left = deadline - time.time() - SETTINGS["reserve_s"]
             if left < 120:
                 todo = []
                 break
@@ -350,7 +350,7 @@ def main(argv=None) -> int:
     ap.add_argument("--tables", action="store_true", help="no training: evaluate what is saved, write the docs tables")
     ap.add_argument("--force-export", action="store_true", help="export the candidates even if not better")
     ap.add_argument("--chunk-steps", type=int, default=400, help="steps per continuation chunk (default 400)")
-    ap.add_argument("--reserve-minutes", type=float, default=EVAL_RESERVE_S / 60,
+    ap.add_argument("--reserve-minutes", type=float, default=SETTINGS["reserve_s"] / 60,
                     help="time kept for evaluation and export at the end (default 15)")
     ap.add_argument("--device-overrides", default="",
                     help="comma-separated key=value config overrides for every training job (e.g. on a GPU: "
@@ -368,8 +368,7 @@ def main(argv=None) -> int:
     if args.train_one:
         return train_one(args.train_one, args.out, args.set, args.max_time_s, args.stage_budget_s)
     runs = Path(args.runs).resolve()
-    global EVAL_RESERVE_S
-    EVAL_RESERVE_S = args.reserve_minutes * 60
+    SETTINGS["reserve_s"] = args.reserve_minutes * 60
     EXTRA_OVERRIDES.extend(tuple(kv.split("=", 1)) for kv in args.device_overrides.split(",") if "=" in kv)
     split = ds.load_split(args.split)
     root = ds.data_root(split)
@@ -413,7 +412,7 @@ def main(argv=None) -> int:
         learned = runs / "learned"
         # the learned-prior model (from the selected row) beside the FastDepth model's first chunk,
         # then continuation chunks of both while time remains; each exported when it is better
-        while time.time() < deadline - EVAL_RESERVE_S - 20 * 60:
+        while time.time() < deadline - SETTINGS["reserve_s"] - 20 * 60:
             heads: dict[str, tuple] = {}
             if not finished(learned):
                 start = {"weights": rel(runs / best / "weights.safetensors"), "row": best,
