@@ -73,7 +73,7 @@ def write_model_card(name: str) -> Path:
 * **Training data** (`configs/data_split.json`, built by `scripts/build_training_data.py`):
   {", ".join(f"`{d}`" for d in card.get("data", []))}. TUM fr1_xyz and ICL-NUIM are split in time (their
   validation parts are never trained on).
-* **Cumulative training**: {card.get('cumulative_steps')} optimiser steps (AdamW) on CPU threads by
+* **Cumulative training**: {card.get('cumulative_steps')} optimiser steps in total (AdamW) on CPU threads by
   `scripts/campaign.py` (configs/campaign/); a later session continues this count from this file.
 
 | stage | row | prior | input | batch | steps | minutes | tuples/s |
@@ -97,7 +97,7 @@ over the sources.
 
 ## Limits
 
-Thousands of steps at batch 2 on a 2-core CPU, on a few sources (one real Kinect desk sequence,
+Trained for {card.get('cumulative_steps')} optimiser steps (batch 2-4) on a 2-core CPU, on a few sources (one real Kinect desk sequence,
 renders, procedural rooms, multi-view tuples synthesised from single RGB-D frames); the paper trains
 110k steps at batch 16 on ScanNetV2. TUM fr1_xyz validation is a later part of the same desk
 sequence as its training part: it is not proof of generalisation to other rooms and sensors. Use it

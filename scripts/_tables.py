@@ -5,7 +5,6 @@ evaluation is cached beside the weights it measured (keyed by the file's SHA-256
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 

@@ -224,7 +224,6 @@ def export(candidate: Path, prior: str, row: str, results: dict, stages: list[di
     from ship_weights import to_fp16  # noqa: E402 - the one fp16 conversion
 
     from monoprior.evaluation.weights_registry import file_sha256
-    from monoprior.io.atomic import write_json_atomic
 
     name = NAMES[prior]
     card = read_card(name)
@@ -256,21 +255,42 @@ def export(candidate: Path, prior: str, row: str, results: dict, stages: list[di
                  "data": split.get("train", []), "sha256": file_sha256(dst), "exported": now_iso(),
                  "metrics": results})
     write_card(name, card)
-    reg_path = WEIGHTS_DIR / "registry.json"
-    reg = json.loads(reg_path.read_text()) if reg_path.is_file() else {}
-    reg[name] = {"file": dst.name, "sha256": file_sha256(dst), "kind": "mpf", "prior": prior,
-                 "default_for_prior": prior, "card": f"{name}.md",
-                 "description": f"MPF lite {row} for the {'FastDepth' if prior == 'fastdepth' else 'learned'} prior"
-                                + (" (supply fast_depth_224.tflite)" if prior == "fastdepth" else
-                                   f" ({PRIOR_NAME}); the self-contained default")}
-    if prior == "learned":
-        reg[name]["prior_weights"] = PRIOR_NAME
-    write_json_atomic(reg_path, reg)
-    import _cards
-
-    _cards.write_model_card(name)
+    recard(name)
     log(f"{name}: exported {rel(candidate)} (score {new:.4f}, was {old}); {cum} cumulative steps")
     return True
+
+
+def recard(name: str, demo: bool = True) -> None:
+    """Registry entry and markdown card of a shipped file from its ``<name>.card.json`` (and, for the
+    demo's default, ``monoprior demo``'s metrics measured now: tests/test_demo.py checks them)."""
+    import _cards
+
+    from monoprior.evaluation.weights_registry import file_sha256
+    from monoprior.io.atomic import write_json_atomic
+
+    card = read_card(name)
+    prior, row = card["prior"], card.get("row", "F")
+    dst = WEIGHTS_DIR / f"{name}.safetensors"
+    reg_path = WEIGHTS_DIR / "registry.json"
+    reg = json.loads(reg_path.read_text()) if reg_path.is_file() else {}
+    entry = {"file": dst.name, "sha256": file_sha256(dst), "kind": "mpf", "prior": prior,
+             "default_for_prior": prior, "card": f"{name}.md", "training_steps": int(card["cumulative_steps"]),
+             "description": f"MPF lite {row} for the {'FastDepth' if prior == 'fastdepth' else 'learned'} prior"
+                            + (" (supply fast_depth_224.tflite)" if prior == "fastdepth" else
+                               f" ({PRIOR_NAME}); the self-contained default")}
+    if prior == "learned":
+        entry["prior_weights"] = PRIOR_NAME
+        if demo:
+            from ship_weights import demo_metrics
+
+            reg[name] = entry  # the demo resolves the default through the registry
+            write_json_atomic(reg_path, reg)
+            entry["demo_metrics"] = demo_metrics()
+        elif "demo_metrics" in reg.get(name, {}):
+            entry["demo_metrics"] = reg[name]["demo_metrics"]
+    reg[name] = entry
+    write_json_atomic(reg_path, reg)
+    _cards.write_model_card(name)
 
 
 # ------------------------------------------------------------------------------------------ stages
@@ -349,6 +369,8 @@ def main(argv=None) -> int:
     ap.add_argument("--status", action="store_true", help="print where the campaign stands and exit")
     ap.add_argument("--tables", action="store_true", help="no training: evaluate what is saved, write the docs tables")
     ap.add_argument("--force-export", action="store_true", help="export the candidates even if not better")
+    ap.add_argument("--recard", action="store_true", help="rewrite the shipped files' registry entries and cards "
+                    "from their .card.json (and re-measure the demo); no training")
     ap.add_argument("--chunk-steps", type=int, default=400, help="steps per continuation chunk (default 400)")
     ap.add_argument("--reserve-minutes", type=float, default=SETTINGS["reserve_s"] / 60,
                     help="time kept for evaluation and export at the end (default 15)")
@@ -384,6 +406,11 @@ def main(argv=None) -> int:
     if not (root / "train_sequences.txt").is_file():
         ap.error(f"no training data under {root}: run python scripts/build_training_data.py first")
     os.chdir(ds.REPO)
+    if args.recard:
+        for name in NAMES.values():
+            if card_path(name).is_file():
+                recard(name)
+        return 0
     if args.tables:
         import _tables
 
