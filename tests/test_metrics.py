@@ -341,3 +341,21 @@ def test_multiscale_metrics_on_model_outputs():
     for stage in res.values():
         for r in stage.values():
             assert r["n_valid"] > 0 and 0.0 <= r["rank_percentile"] <= 1.0 and math.isfinite(r["quadfit_mae"])
+
+
+def test_cost_volume_gt_is_taken_at_the_cells_centres():
+    """The cost-volume metrics' default GT downsampling is centred on each cell: the cell median for
+    integer factors (nearest would take the top-left pixel, 1.5 px off at 1/4), the pixel nearest to
+    the centre otherwise (e.g. 160x120 GT against a 64x48 volume)."""
+    import torch
+
+    from monoprior.evaluation.cost_volume import downsample_gt
+
+    u = torch.arange(8, dtype=torch.float32).repeat(8, 1)[None, None] + 1  # depth = column + 1
+    c = downsample_gt(u, (2, 2))[0, 0, 0]
+    # a median of the cell's middle columns (torch takes the lower of the two): centres 2.5 and 6.5
+    assert 2.0 <= c[0] <= 3.0 and 6.0 <= c[1] <= 7.0
+    assert torch.allclose(downsample_gt(u, (2, 2), "nearest")[0, 0, 0], torch.tensor([1.0, 5.0]))
+    g = torch.arange(10, dtype=torch.float32).repeat(10, 1)[None, None]
+    c = downsample_gt(g, (4, 4))  # factor 2.5: the pixel nearest to each cell centre, 1.25 + 2.5 i
+    assert c[0, 0, 0].tolist() == [1.0, 3.0, 6.0, 8.0]

@@ -54,12 +54,19 @@ def _planes_bdhw(planes, b: int, d: int, h: int, w: int, device) -> torch.Tensor
     return p.expand(b, d, h, w)
 
 
-def downsample_gt(gt_b1hw: torch.Tensor, size_hw: tuple[int, int], mode: str = "nearest") -> torch.Tensor:
-    """GT at ``size_hw``: ``nearest`` (:func:`monoprior.geometry.resize_nearest`), or ``min`` / ``median`` of the valid pixels of
-    each cell (integer factors only). Invalid stays NaN."""
+def downsample_gt(gt_b1hw: torch.Tensor, size_hw: tuple[int, int], mode: str = "centre") -> torch.Tensor:
+    """GT at ``size_hw``: ``nearest`` (:func:`monoprior.geometry.resize_nearest`, the protocol's
+    resize: each cell's top-left pixel), ``min`` / ``median`` of the valid pixels of each cell
+    (integer factors only), or ``centre``: the median for integer factors, else the pixel nearest to
+    each cell's centre (``nearest-exact``). Invalid stays NaN."""
     h, w = gt_b1hw.shape[-2:]
     if (h, w) == tuple(size_hw):
         return gt_b1hw
+    if mode == "centre":
+        if h % size_hw[0] == 0 and w % size_hw[1] == 0:
+            mode = "median"
+        else:
+            return F.interpolate(gt_b1hw, size=tuple(size_hw), mode="nearest-exact")
     if mode == "nearest":
         return resize_nearest(gt_b1hw, size_hw)
     if h % size_hw[0] or w % size_hw[1]:
@@ -74,11 +81,11 @@ def downsample_gt(gt_b1hw: torch.Tensor, size_hw: tuple[int, int], mode: str = "
         return torch.where(torch.isinf(m), torch.full_like(m, float("nan")), m)
     if mode == "median":
         return cells.nanmedian(-1).values
-    raise ValueError(f"unknown GT downsampling {mode!r} (nearest, min, median)")
+    raise ValueError(f"unknown GT downsampling {mode!r} (centre, nearest, min, median)")
 
 
 @torch.no_grad()
-def cost_volume_metrics(volume_bdhw, depth_planes, gt_depth, gt_downsample: str = "nearest") -> dict:
+def cost_volume_metrics(volume_bdhw, depth_planes, gt_depth, gt_downsample: str = "centre") -> dict:
     """Rank Percentile, Depth Margin (plain and soft) and Quadfit MAE of one score volume.
 
     ``depth_planes``: (D,), (B, D), (B, D, 1, 1) or (B, D, H, W) metres; ``gt_depth`` at any
@@ -144,14 +151,14 @@ def _pool_planes(planes, factor: int):
 
 @torch.no_grad()
 def multiscale_cost_volume_metrics(
-    outputs: dict, gt_depth, factors=(1, 2, 4), gt_downsample: str = "median"
+    outputs: dict, gt_depth, factors=(1, 2, 4), gt_downsample: str = "centre"
 ) -> dict:
     """Metrics before fusion (``cost_volume_bdhw``, the matching scores) and after it (the volume the
     CV encoder receives: ``fusion_volume_bdhw`` when the model returns it, i.e. after the Fusion MLP
     and the multi-scale fusion volumes, else ``fused_cost_volume_bdhw``) at each resolution:
     ``{"before": {"128x96": {...}, ...}, "after": {...}}`` (keys are W x H). GT is downsampled to
-    each volume by the median of each cell's valid pixels (centred on the cell, unlike nearest,
-    which takes its top-left pixel)."""
+    each volume centred on its cells (:func:`downsample_gt` ``centre``; nearest would take each
+    cell's top-left pixel)."""
     planes = _planes_from_outputs(outputs)
     result: dict = {}
     after = "fusion_volume_bdhw" if "fusion_volume_bdhw" in outputs else "fused_cost_volume_bdhw"
