@@ -52,6 +52,8 @@ NAMES = {"fastdepth": "mpf-lite-fastdepth", "learned": "mpf-lite-learned"}
 PRIOR_NAME = "learned-prior-lite"
 ROWS = ("base", "F", "FM", "FMV")
 PRIOR_ROWS = ("F", "FM", "FMV")
+# bump when scripts/_evaluate.py or the metrics change what they measure (cached evaluations are redone)
+EVAL_PROTOCOL = "2: every valid GT pixel, cost-volume GT centred"
 SCORE_SETS = ("tum_val", "icl_val", "synthetic_val")  # mean AbsRel over these (those present) ranks candidates
 SHARED_MINUTES = 60.0
 SETTINGS = {"reserve_s": 15 * 60.0}  # time kept for evaluations and export after the last training chunk
@@ -207,12 +209,12 @@ def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: P
     digest = file_sha256(weights) if weights is not None else f"model:{type(model).__name__}"
     if cache.is_file():
         d = json.loads(cache.read_text())
-        if d.get("sha256") == digest and d.get("prior") == prior:
+        if d.get("sha256") == digest and d.get("prior") == prior and d.get("protocol") == EVAL_PROTOCOL:
             return d["results"]
     pw = ds.fastdepth_weights(split) if prior == "fastdepth" else WEIGHTS_DIR / f"{PRIOR_NAME}.safetensors"
     t = time.time()
     res = _evaluate.evaluate(weights, split, root, prior=prior, prior_weights=pw, model=model, progress=False)
-    write_json_atomic(cache, {"sha256": digest, "prior": prior, "results": res, "seconds": round(time.time() - t, 1),
+    write_json_atomic(cache, {"sha256": digest, "prior": prior, "protocol": EVAL_PROTOCOL, "results": res, "seconds": round(time.time() - t, 1),
                               "date": now_iso(), "weights": rel(weights) if weights is not None else None})
     return res
 
