@@ -1,5 +1,5 @@
 """Evaluate saved MPF weights on the validation sets of configs/data_split.json (used by
-scripts/ablation.py and scripts/ship_weights.py).
+scripts/campaign.py and scripts/_tables.py).
 
 Protocol: for every validation sequence, the online DeepVideoMVS keyframe tuples
 (``select_online_tuples``, 7 sources, seed 0, causal: the frames ``monoprior run`` predicts); the
