@@ -32,7 +32,10 @@ def _rank(res: dict, src: str) -> str:
     if not after:
         return "–"
     finest = max(after, key=lambda r: int(r.split("x")[0]))
-    return _fmt(after[finest].get("rank_percentile"))
+    rp = after[finest].get("rank_percentile")
+    # with ties counted half, RP of the negated volume is exactly 1 - RP: the second figure is the
+    # volume read as a cost (lowest = best), the orientation a trained matching MLP may settle on
+    return f"{_fmt(rp)} ({_fmt(None if rp is None else 1.0 - rp)})"
 
 
 def geometric_results(prior: str, split: dict, root: Path, cache: Path) -> dict:
@@ -75,7 +78,7 @@ def collect(runs: Path, split: dict, root: Path) -> list[tuple[str, str, dict, s
 
 
 def depth_table(rows) -> str:
-    head = "| method | prior | " + " | ".join(f"{t} AbsRel / δ<1.25 %" for _, t in SOURCES) + " | TUM val Rank Percentile (1/4, after fusion) |"
+    head = "| method | prior | " + " | ".join(f"{t} AbsRel / δ<1.25 %" for _, t in SOURCES) + " | TUM val Rank Percentile, 1/4, after fusion (as a cost) |"
     lines = [head, "|" + "---|" * (len(SOURCES) + 3)]
     for label, prior, res, key in rows:
         rank = _rank(res, "tum_val") if key == "prediction" else "–"
@@ -144,7 +147,11 @@ GT pixel with 0.5 m < d < 10 m scored, no scaling, frame average (SimpleRecon's 
 network and the geometric estimator predict every pixel (coverage 100 %). TUM fr1_xyz and ICL-NUIM
 are split in time: their validation parts (last 30 % / 25 %) are never trained on, but they are the
 same desk / room as their training parts, so they are not proof of generalisation. Rank Percentile:
-the fused cost volume at 1/4 of the input against GT (0 = the GT plane scores best, 0.5 = chance).
+the fused cost volume at 1/4 of the input against GT (0 = the GT plane scores best, 0.5 = chance,
+1 = it scores worst), as method.md defines it (higher score = better hypothesis); in brackets the
+same volume read as a cost (1 - RP, exact with ties counted half). Nothing in SimpleRecon's or MPF's
+losses fixes the sign of the matching MLP's output (the decoder reads the volume as features), and
+the trained networks here settled on the cost orientation: read the bracketed figure for them.
 
 **Rows.** All Table 6 rows start from one shared stage (the base model from the ImageNet encoders,
 trained at 128x96), then train the same own steps at 256x192 with the same data, seed and schedule;
