@@ -87,6 +87,27 @@ def depth_table(rows) -> str:
     return "\n".join(lines) + "\n\nKeyframes: " + ", ".join(f"{t} {n[s]}" for s, t in SOURCES) + "."
 
 
+def cost_volume_table(rows) -> str:
+    """Table 7's Rank Percentile before / after the Fusion MLP, every scale, read as a cost (1 - RP)."""
+    lines = ["| method | source | " + " | ".join(f"scale {i} before -> after" for i in (1, 2, 3)) + " |",
+             "|---|---|---|---|---|"]
+    for label, _prior, res, key in rows:
+        if key != "prediction":
+            continue
+        for src, title in SOURCES[:2]:
+            cv = ((res or {}).get(src) or {}).get("cost_volume") or {}
+            before, after = cv.get("before") or {}, cv.get("after") or {}
+            if not before:
+                continue
+            cells = []
+            for r in sorted(before, key=lambda r: -int(r.split("x")[0])):
+                b = before[r].get("rank_percentile")
+                a = (after.get(r) or {}).get("rank_percentile")
+                cells.append(f"{r}: {_fmt(None if b is None else 1 - b)} -> {_fmt(None if a is None else 1 - a)}")
+            lines.append(f"| {label} | {title} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def training_table(runs: Path) -> str:
     import campaign
 
@@ -126,6 +147,10 @@ def write_docs(runs: Path, split: dict, root: Path) -> str:
     rows = collect(runs, split, root)
     write_json_atomic(runs / "tables.json", [{"label": a, "prior": b, "key": k, "results": c} for a, b, c, k in rows])
     parts = [HEAD, "## Depth on the validation sources\n\n" + depth_table(rows),
+             "## Cost volume before and after the Fusion MLP (Table 7, Rank Percentile as a cost)\n\n"
+             + cost_volume_table(rows) + "\n\nDepth Margin and Quadfit MAE (method.md section 7) assume the score "
+             "orientation (argmax = best) and are kept in `runs/campaign/*/eval_*.json`; for these cost-oriented "
+             "volumes they are not meaningful, so they are not tabulated.",
              "## Training (this machine, scripts/campaign.py)\n\n" + training_table(runs),
              "## Validation during training\n\n" + val_curve(runs)]
     notes = ds.REPO / "configs" / "campaign" / "notes.md"
