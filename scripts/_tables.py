@@ -77,6 +77,68 @@ def collect(runs: Path, split: dict, root: Path) -> list[tuple[str, str, dict, s
     return rows
 
 
+FEW_FRAME = (("3dmatch", "3DMatch / SUN3D (5 frames)"),
+             ("scannet_sample/scans_test/scene0707_00", "ScanNet scene0707_00 (3 frames)"),
+             ("redwood_rgbd", "Redwood living room (5 frames)"))
+
+
+def few_frame_results(runs: Path, model: str, prior: str, weights: Path | None) -> dict:
+    """``monoprior run --frames all`` on each few-frame real set of ../shared/data (cached by the
+    weights' SHA-256): {set: {"prediction": abs_rel, delta, "prior": ..., "frames": n}}."""
+    import json
+    import tempfile
+
+    import campaign
+
+    from monoprior.evaluation.weights_registry import file_sha256
+    from monoprior.io.atomic import write_json_atomic
+    from monoprior.pipeline import RunConfig, run_job
+
+    key = f"{model}:{prior}:{file_sha256(weights) if weights else '-'}"
+    cache = runs / "few_frame.eval.json"
+    allc = json.loads(cache.read_text()) if cache.is_file() else {}
+    if key in allc:
+        return allc[key]
+    split = ds.load_split()
+    pw = str(ds.fastdepth_weights(split)) if prior == "fastdepth" else campaign.PRIOR_NAME
+    res = {}
+    for rel_path, _ in FEW_FRAME:
+        src = ds.REPO.parent / "shared" / "data" / rel_path
+        if not src.is_dir():
+            continue
+        with tempfile.TemporaryDirectory() as tmp:
+            run_job(RunConfig(str(src), tmp, weights=str(weights) if weights else None, model=model, prior=prior,
+                              prior_weights=pw, frames="all", threads=1, progress=False, report_frames=0))
+            m = json.loads((Path(tmp) / "metrics.json").read_text())
+        res[rel_path] = {"frames": m["num_frames"],
+                         **{k: {"abs_rel": m["depth"][k]["abs_rel"], "delta_125": m["depth"][k]["delta_125"]}
+                            for k in ("prediction", "prior") if k in m["depth"]}}
+    allc[key] = res
+    write_json_atomic(cache, allc)
+    return res
+
+
+def few_frame_table(runs: Path) -> str:
+    import campaign
+
+    from monoprior.model.geometric import GeometricConfig  # noqa: F401 - the geometric mode must import
+
+    rows = []
+    for prior in ("fastdepth", "learned"):
+        name = campaign.NAMES[prior]
+        w = campaign.WEIGHTS_DIR / f"{name}.safetensors"
+        geo = few_frame_results(runs, "geometric", prior, None)
+        rows.append((f"{prior} prior alone", geo, "prior"))
+        rows.append((f"geometric ({prior} fills holes)", geo, "prediction"))
+        if w.is_file():
+            rows.append((f"shipped `{name}`", few_frame_results(runs, "mpf", prior, w), "prediction"))
+    head = "| method | " + " | ".join(f"{t} AbsRel / δ<1.25 %" for _, t in FEW_FRAME) + " |"
+    lines = [head, "|" + "---|" * (len(FEW_FRAME) + 1)]
+    for label, res, key in rows:
+        lines.append(f"| {label} | " + " | ".join(_cell(res, s, key) for s, _ in FEW_FRAME) + " |")
+    return "\n".join(lines)
+
+
 def depth_table(rows) -> str:
     head = "| method | prior | " + " | ".join(f"{t} AbsRel / δ<1.25 %" for _, t in SOURCES) + " | TUM val Rank Percentile, 1/4, after fusion (as a cost) |"
     lines = [head, "|" + "---|" * (len(SOURCES) + 3)]
@@ -151,6 +213,10 @@ def write_docs(runs: Path, split: dict, root: Path) -> str:
              + cost_volume_table(rows) + "\n\nDepth Margin and Quadfit MAE (method.md section 7) assume the score "
              "orientation (argmax = best) and are kept in `runs/campaign/*/eval_*.json`; for these cost-oriented "
              "volumes they are not meaningful, so they are not tabulated.",
+             "## The few-frame real sets\n\n`monoprior run SET --frames all` on the real few-frame sets of "
+             "../shared/data (every frame with a preceding source is predicted; published protocol). Their frames "
+             "are also sources of the single-view training tuples (issue 12), so these are not unseen data, and with "
+             "2-4 predicted frames each they are anecdotes, not benchmarks.\n\n" + few_frame_table(runs),
              "## Training (this machine, scripts/campaign.py)\n\n" + training_table(runs),
              "## Validation during training\n\n" + val_curve(runs)]
     notes = ds.REPO / "configs" / "campaign" / "notes.md"
