@@ -15,14 +15,13 @@ from monoprior.synthetic.from_rgbd import (
     depth_grid_mesh,
     fill_unseen,
     make_single_view_tuple,
-    open3d_available,
     tuple_rng,
     write_tuples_from_frames,
 )
 from monoprior.synthetic.render import camera_ray_grid
+from test_system_deps import need_open3d
 
-RENDERERS = [pytest.param("open3d", marks=pytest.mark.skipif(not open3d_available(), reason="open3d not importable")),
-             "splat"]
+RENDERERS = ["open3d", "splat"]
 
 
 @pytest.fixture(scope="module")
@@ -69,6 +68,8 @@ def reprojection_agreement(depth_a, T_a, depth_b, T_b, K):
 
 @pytest.mark.parametrize("renderer", RENDERERS)
 def test_views_reproject_onto_each_other(rgbd_frame, renderer):
+    if renderer == "open3d":
+        need_open3d()  # skips naming the Debian package and its install command
     image, depth, K = rgbd_frame
     for variant in range(3):
         t = make_single_view_tuple(image, depth, K, tuple_rng(0, "room", variant), SingleViewConfig(renderer=renderer))
