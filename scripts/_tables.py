@@ -224,7 +224,15 @@ def write_docs(runs: Path, split: dict, root: Path) -> str:
         parts.append(notes.read_text(encoding="utf-8").strip())
     text = "\n\n".join(parts) + "\n"
     write_text_atomic(ds.REPO / "docs" / "ablation.md", text)
+    readme = ds.REPO / "README.md"
+    r = readme.read_text(encoding="utf-8")
+    if README_BEGIN in r and README_END in r:  # the README's copy of the depth table, between markers
+        a, b = r.index(README_BEGIN) + len(README_BEGIN), r.index(README_END)
+        write_text_atomic(readme, r[:a] + "\n" + depth_table(rows) + "\n" + r[b:])
     return text
+
+
+README_BEGIN, README_END = "<!-- campaign tables: begin (scripts/campaign.py --tables) -->", "<!-- campaign tables: end -->"
 
 
 HEAD = """# Table 6 ablation and the shipped weights, on this machine's data
