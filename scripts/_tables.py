@@ -121,8 +121,6 @@ def few_frame_results(runs: Path, model: str, prior: str, weights: Path | None) 
 def few_frame_table(runs: Path) -> str:
     import campaign
 
-    from monoprior.model.geometric import GeometricConfig  # noqa: F401 - the geometric mode must import
-
     rows = []
     for prior in ("fastdepth", "learned"):
         name = campaign.NAMES[prior]

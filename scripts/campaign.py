@@ -104,7 +104,7 @@ def train_process(config: Path, out_dir: Path, overrides: list[tuple[str, str]],
     ``stage_budget_s``: the stage is a wall-clock budget (summed over sessions) rather than its steps."""
     out_dir.mkdir(parents=True, exist_ok=True)
     if stage_budget_s:
-        max_time_s = min(max_time_s, stage_budget_s - float(summary(out_dir).get("seconds", 0.0)))
+        max_time_s = min(max_time_s, stage_budget_s - spent_seconds(out_dir))
     cmd = [sys.executable, str(Path(__file__).resolve()), "--train-one", str(config), "--out", str(out_dir),
            "--max-time-s", str(max(60.0, max_time_s)), "--stage-budget-s", str(stage_budget_s)]
     for k, v in list(overrides) + EXTRA_OVERRIDES:
@@ -113,6 +113,44 @@ def train_process(config: Path, out_dir: Path, overrides: list[tuple[str, str]],
     logf = open(out_dir / "train.log", "a")
     log(f"train {rel(out_dir)} (config {rel(config)}, budget {max_time_s / 60:.0f} min)")
     return subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=env, cwd=ds.REPO)
+
+
+class Heartbeat:
+    """Wall time of every training session of a run folder, kept in ``heartbeat.json`` and rewritten
+    every ``every_s`` seconds by a daemon thread, so that a session killed with its machine still
+    counts (a run's ``train_summary.json`` is only written when a session ends normally)."""
+
+    def __init__(self, out_dir: Path, every_s: float = 20.0):
+        import threading
+
+        self.path = out_dir / "heartbeat.json"
+        prev = json.loads(self.path.read_text()) if self.path.is_file() else {}
+        self.sessions = list(prev.get("sessions", []))
+        if not self.sessions and summary(out_dir).get("seconds"):  # a run from before heartbeats
+            self.sessions = [{"start": None, "seconds": float(summary(out_dir)["seconds"]), "note": "train_summary"}]
+        self.sessions.append({"start": now_iso(), "seconds": 0.0})
+        self.t0, self.every_s = time.monotonic(), every_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True)
+        self._write()
+        self._thread.start()
+
+    def _write(self) -> None:
+        from monoprior.io.atomic import write_json_atomic
+
+        self.sessions[-1]["seconds"] = round(time.monotonic() - self.t0, 1)
+        write_json_atomic(self.path, {"sessions": self.sessions})
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.every_s):
+            self._write()
+
+    def stop(self) -> float:
+        """Stops the thread; the run's total seconds over all its sessions."""
+        self._stop.set()
+        self._thread.join()
+        self._write()
+        return float(sum(x["seconds"] for x in self.sessions))
 
 
 def train_one(config: str, out: str, sets: list[str], max_time_s: float, stage_budget_s: float = 0.0) -> int:
@@ -131,21 +169,25 @@ def train_one(config: str, out: str, sets: list[str], max_time_s: float, stage_b
     out_dir = Path(cfg.trainer.out_dir)
     last = out_dir / "checkpoints" / "last.ckpt"
     summary_path = out_dir / "train_summary.json"
-    prev = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
-    res = fit(cfg, resume=last if last.is_file() else None, quiet=True)
+    beat = Heartbeat(out_dir)
+    try:
+        res = fit(cfg, resume=last if last.is_file() else None, quiet=True)
+    finally:
+        total_s = beat.stop()
     init = cfg.trainer.init_weights
     write_json_atomic(summary_path, {
         "config": rel(Path(config)), "overrides": dict(ov), "global_step": res.global_step,
         "max_steps": cfg.optim.max_steps, "batch_size": cfg.data.batch_size,
         "image_size": [cfg.model.image_width, cfg.model.image_height], "ablation": cfg.model.ablation,
         "prior": cfg.data.prior, "stopped_early": res.stopped_early, "nonfinite_steps": res.nonfinite_steps,
-        "train_tuples": res.train_tuples, "seconds": round(float(prev.get("seconds", 0.0)) + res.seconds, 1),
-        "sessions": int(prev.get("sessions", 0)) + 1, "weights": rel(res.weights) if res.weights else None,
+        "train_tuples": res.train_tuples, "seconds": round(total_s, 1),
+        "sessions": len(beat.sessions), "weights": rel(res.weights) if res.weights else None,
         "finished": ((not res.stopped_early) and res.global_step >= cfg.optim.max_steps)
-                    or (stage_budget_s > 0 and float(prev.get("seconds", 0.0)) + res.seconds >= stage_budget_s - 60),
+                    or (stage_budget_s > 0 and total_s >= stage_budget_s - 60),
         "stage_budget_s": stage_budget_s or None,
         "init_weights": init or None, "init_steps": cumulative_steps_of(Path(init)) if init else 0,
-        "tuples_per_s": round(res.global_step * cfg.data.batch_size / max(1.0, res.seconds), 3) if not prev else None,
+        # the run's kept steps over its wall time in every session (work redone after a kill counts as time)
+        "tuples_per_s": round(res.global_step * cfg.data.batch_size / max(1.0, total_s), 3),
     })
     print(f"step {res.global_step}/{cfg.optim.max_steps} in {res.seconds:.0f} s", file=sys.stderr)
     return 0
@@ -154,6 +196,14 @@ def train_one(config: str, out: str, sets: list[str], max_time_s: float, stage_b
 def summary(out_dir: Path) -> dict:
     p = out_dir / "train_summary.json"
     return json.loads(p.read_text()) if p.is_file() else {}
+
+
+def spent_seconds(out_dir: Path) -> float:
+    """Wall time a run folder has had over all its sessions, killed ones included (heartbeat.json)."""
+    hb = out_dir / "heartbeat.json"
+    if hb.is_file():
+        return float(sum(x.get("seconds", 0.0) for x in json.loads(hb.read_text()).get("sessions", [])))
+    return float(summary(out_dir).get("seconds", 0.0))
 
 
 def finished(out_dir: Path) -> bool:
@@ -400,7 +450,7 @@ def main(argv=None) -> int:
         for d in sorted(runs.glob("*/")):
             s = summary(d)
             print(f"{d.name:28s} step {s.get('global_step')}/{s.get('max_steps')} "
-                  f"{'finished' if s.get('finished') else ''} {s.get('seconds', 0) / 60:.0f} min")
+                  f"{'finished' if s.get('finished') else ''} {spent_seconds(d) / 60:.0f} min")
         for name in NAMES.values():
             c = read_card(name)
             print(f"{name}: {c.get('cumulative_steps')} cumulative steps, best score {c.get('best_score')}")

@@ -120,3 +120,26 @@ def test_a_run_starts_from_imagenet_encoders_when_asked():
     cfg.trainer.encoder_weights = ""
     scratch = build_initial_model(cfg, quiet=True)
     assert not torch.equal(scratch.encoder.features[5].conv[0][0].weight, ref.features[5].conv[0][0].weight)
+
+
+def test_heartbeat_counts_a_killed_session(tmp_path):
+    """A session killed before it writes train_summary.json still counts in the run's wall time:
+    the heartbeat file keeps it, and the next session adds its own."""
+    import campaign as c
+
+    b = c.Heartbeat(tmp_path, every_s=0.05)
+    import time
+
+    time.sleep(0.3)
+    # "killed": the thread stops writing without stop(); the file holds the time up to its last beat
+    b._stop.set()
+    b._thread.join()
+    first = json.loads((tmp_path / "heartbeat.json").read_text())["sessions"]
+    assert len(first) == 1 and 0.1 <= first[0]["seconds"] <= 1.0
+    b2 = c.Heartbeat(tmp_path, every_s=0.05)
+    time.sleep(0.1)
+    total = b2.stop()
+    sessions = json.loads((tmp_path / "heartbeat.json").read_text())["sessions"]
+    assert len(sessions) == 2 and total == pytest.approx(sum(x["seconds"] for x in sessions))
+    assert total >= first[0]["seconds"] + 0.1 - 1e-6
+    assert c.spent_seconds(tmp_path) == pytest.approx(total)
