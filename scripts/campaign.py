@@ -321,6 +321,9 @@ def recard(name: str, demo: bool = True) -> None:
     from monoprior.io.atomic import write_json_atomic
 
     card = read_card(name)
+    if card.get("stages"):
+        card["stages"] = refresh_stages(card["stages"], RUNS)
+        write_card(name, card)
     prior, row = card["prior"], card.get("row", "F")
     dst = WEIGHTS_DIR / f"{name}.safetensors"
     reg_path = WEIGHTS_DIR / "registry.json"
@@ -392,8 +395,19 @@ def read_chain(prior: str, runs: Path) -> dict | None:
     card = read_card(name)
     if (WEIGHTS_DIR / f"{name}.safetensors").is_file() and card.get("cumulative_steps"):
         return {"weights": rel(WEIGHTS_DIR / f"{name}.safetensors"), "cumulative_steps": int(card["cumulative_steps"]),
-                "row": card.get("row", "F"), "stages": card.get("stages", [])}
+                "row": card.get("row", "F"), "stages": refresh_stages(card.get("stages", []), runs)}
     return None
+
+
+def refresh_stages(stages: list[dict], runs: Path) -> list[dict]:
+    """Stage records re-read from their run folders where those are here (a record written before a
+    resumed or killed session was accounted keeps its steps, gets the folder's wall time)."""
+    out = []
+    for st in stages:
+        d = runs / str(st.get("stage", ""))
+        out.append(dict(st, **{k: v for k, v in stage_record(st["stage"], d).items() if k in ("seconds", "tuples_per_s")})
+                   if (d / "train_summary.json").is_file() else dict(st))
+    return out
 
 
 def stage_record(name: str, out: Path) -> dict:

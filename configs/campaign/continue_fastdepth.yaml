@@ -1,5 +1,5 @@
 # Campaign stage 5 (scripts/campaign.py): a continuation chunk of the shipped fastdepth model, from the
-# committed fp16 weights (or the chain's last chunk) at a constant reduced learning rate; exported
+# committed fp16 weights (or the chain's last chunk) from a reduced learning rate, decayed within the chunk; exported
 # only when the validation score improves. model.ablation, trainer.init_weights and optim.max_steps
 # are set by the campaign.
 model:
@@ -19,7 +19,7 @@ data:
 optim:
   lr: 3.0e-5
   max_steps: 400
-  milestones: []
+  milestones: [0.7, 0.9]   # x0.1 at 70 %, x0.01 at 90 % of the chunk: it ends annealed, as the rows do
 trainer:
   out_dir: runs/campaign/continue_fastdepth
   seed: 2
