@@ -152,7 +152,7 @@ def cost_volume_table(rows) -> str:
     lines = ["| method | source | " + " | ".join(f"scale {i} before -> after" for i in (1, 2, 3)) + " |",
              "|---|---|---|---|---|"]
     for label, _prior, res, key in rows:
-        if key != "prediction":
+        if key != "prediction" or label.startswith("geometric"):  # no Fusion MLP; a ZNCC score (see the depth table)
             continue
         for src, title in SOURCES[:2]:
             cv = ((res or {}).get(src) or {}).get("cost_volume") or {}
