@@ -42,3 +42,14 @@ def fastdepth_path() -> Path:
 @pytest.fixture(scope="session")
 def mobilenet_tflite_path() -> Path:
     return _need(MODELS / "tf2_mobilenet_v2_1.0_224_ptq.tflite")
+
+
+@pytest.fixture(scope="session")
+def sample_dir(tmp_path_factory) -> Path:
+    """The built-in synthetic sample sequence, generated once per test session (read-only: a test that
+    changes it works on a copy)."""
+    from monoprior.synthetic import sample
+
+    d = tmp_path_factory.mktemp("sample")
+    sample(d)
+    return d

@@ -7,20 +7,10 @@ import shutil
 import warnings
 
 import numpy as np
-import pytest
 
 from monoprior.cli.main import main
 from monoprior.evaluation.protocol import make_run_fuser
 from monoprior.pipeline import RunConfig, UntrainedWarning, run_job
-
-
-@pytest.fixture(scope="module")
-def sample_dir(tmp_path_factory):
-    from monoprior.synthetic import sample
-
-    d = tmp_path_factory.mktemp("sample_eval")
-    sample(d)
-    return d
 
 
 def test_evaluate_reproduces_run_metrics(sample_dir, tmp_path, capsys):

@@ -8,38 +8,16 @@ import ast
 import json
 import sys
 import types
-import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from monoprior.pipeline import OnlineConfig, OnlineSelector, RunConfig, UntrainedWarning, run_job
-from test_run import N_FRAMES, TINY
+from monoprior.pipeline import OnlineConfig, OnlineSelector
+from test_run import N_FRAMES, TINY, _run
 
 PKG = Path(__file__).resolve().parents[1] / "src" / "monoprior"
 TIMING_KEYS = ("timings", "summary")
-
-
-def _run(seq, out, **kw):
-    kw.setdefault("model_config", TINY)
-    kw.setdefault("weights", "untrained")
-    kw.setdefault("frames", "all")
-    kw.setdefault("max_frames", N_FRAMES)
-    kw.setdefault("mesh_samples", 5000)
-    kw.setdefault("progress", False)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UntrainedWarning)
-        return run_job(RunConfig(str(seq), str(out), **kw))
-
-
-@pytest.fixture(scope="module")
-def sample_dir(tmp_path_factory):
-    from monoprior.synthetic import sample
-
-    d = tmp_path_factory.mktemp("sample_pipe")
-    sample(d)
-    return d
 
 
 @pytest.fixture(scope="module")

@@ -38,15 +38,6 @@ def _run(seq, out, **kw):
 
 
 @pytest.fixture(scope="module")
-def sample_dir(tmp_path_factory):
-    from monoprior.synthetic import sample
-
-    d = tmp_path_factory.mktemp("sample")
-    sample(d)
-    return d
-
-
-@pytest.fixture(scope="module")
 def run_out(sample_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "out"
     summary = _run(sample_dir, out)
