@@ -57,7 +57,7 @@ EVAL_PROTOCOL = "2: every valid GT pixel, cost-volume GT centred"
 SCORE_SETS = ("tum_val", "icl_val", "synthetic_val")  # mean AbsRel over these (those present) ranks candidates
 SHARED_MINUTES = 60.0
 SETTINGS = {"reserve_s": 15 * 60.0}  # time kept for evaluations and export after the last training chunk
-EXTRA_OVERRIDES: list[tuple[str, str]] = []  # --device-overrides: applied to every training job  # time kept for evaluations and export after the last training chunk
+EXTRA_OVERRIDES: list[tuple[str, str]] = []  # --device-overrides: applied to every training job
 
 
 def log(msg: str) -> None:
@@ -124,11 +124,7 @@ class Heartbeat:
         import threading
 
         self.path = out_dir / "heartbeat.json"
-        prev = json.loads(self.path.read_text()) if self.path.is_file() else {}
-        self.sessions = list(prev.get("sessions", []))
-        if not self.sessions and summary(out_dir).get("seconds"):  # a run from before heartbeats
-            self.sessions = [{"start": None, "seconds": float(summary(out_dir)["seconds"]), "note": "train_summary"}]
-        self.sessions.append({"start": now_iso(), "seconds": 0.0})
+        self.sessions = sessions(out_dir) + [{"start": now_iso(), "seconds": 0.0}]
         self.t0, self.every_s = time.monotonic(), every_s
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, daemon=True)
@@ -198,12 +194,19 @@ def summary(out_dir: Path) -> dict:
     return json.loads(p.read_text()) if p.is_file() else {}
 
 
-def spent_seconds(out_dir: Path) -> float:
-    """Wall time a run folder has had over all its sessions, killed ones included (heartbeat.json)."""
+def sessions(out_dir: Path) -> list[dict]:
+    """The training sessions a run folder has had, killed ones included (``heartbeat.json``; a run from
+    before heartbeats: one session of its ``train_summary.json`` seconds)."""
     hb = out_dir / "heartbeat.json"
     if hb.is_file():
-        return float(sum(x.get("seconds", 0.0) for x in json.loads(hb.read_text()).get("sessions", [])))
-    return float(summary(out_dir).get("seconds", 0.0))
+        return list(json.loads(hb.read_text()).get("sessions", []))
+    secs = summary(out_dir).get("seconds")
+    return [{"start": None, "seconds": float(secs), "note": "train_summary"}] if secs else []
+
+
+def spent_seconds(out_dir: Path) -> float:
+    """Wall time a run folder has had over all its sessions."""
+    return float(sum(x.get("seconds", 0.0) for x in sessions(out_dir)))
 
 
 def finished(out_dir: Path) -> bool:
@@ -321,9 +324,6 @@ def recard(name: str, demo: bool = True) -> None:
     from monoprior.io.atomic import write_json_atomic
 
     card = read_card(name)
-    if card.get("stages"):
-        card["stages"] = refresh_stages(card["stages"], RUNS)
-        write_card(name, card)
     prior, row = card["prior"], card.get("row", "F")
     dst = WEIGHTS_DIR / f"{name}.safetensors"
     reg_path = WEIGHTS_DIR / "registry.json"
@@ -395,19 +395,8 @@ def read_chain(prior: str, runs: Path) -> dict | None:
     card = read_card(name)
     if (WEIGHTS_DIR / f"{name}.safetensors").is_file() and card.get("cumulative_steps"):
         return {"weights": rel(WEIGHTS_DIR / f"{name}.safetensors"), "cumulative_steps": int(card["cumulative_steps"]),
-                "row": card.get("row", "F"), "stages": refresh_stages(card.get("stages", []), runs)}
+                "row": card.get("row", "F"), "stages": card.get("stages", [])}
     return None
-
-
-def refresh_stages(stages: list[dict], runs: Path) -> list[dict]:
-    """Stage records re-read from their run folders where those are here (a record written before a
-    resumed or killed session was accounted keeps its steps, gets the folder's wall time)."""
-    out = []
-    for st in stages:
-        d = runs / str(st.get("stage", ""))
-        out.append(dict(st, **{k: v for k, v in stage_record(st["stage"], d).items() if k in ("seconds", "tuples_per_s")})
-                   if (d / "train_summary.json").is_file() else dict(st))
-    return out
 
 
 def stage_record(name: str, out: Path) -> dict:
