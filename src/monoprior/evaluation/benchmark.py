@@ -98,12 +98,8 @@ def make_prior(prior_weights: str | None, device, prior: str | None = None):
 
         w = resolve_prior_weights(prior_weights or "learned-prior-lite")
         return get_prior("learned", weights=w, device=device).predict, f"learned ({w})"
-    if name != "fastdepth":
-        p = get_prior(name, weights=prior_weights, device=device)
-        return p.predict, f"{name} (monoprior.priors)"
-    if prior_weights:
-        p = get_prior("fastdepth", weights=prior_weights, device=device)
-        return p.predict, "fastdepth (monoprior.priors)"
+    if name != "fastdepth" or prior_weights:
+        return get_prior(name, weights=prior_weights, device=device).predict, f"{name} (monoprior.priors)"
     standin = PriorStandIn().to(device).eval()
     return standin.predict, "stand-in of FastDepth's cost (MobileNetV2 @224 + NNConv-like decoder; no --prior-weights given)"
 
