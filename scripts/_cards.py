@@ -4,10 +4,11 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import _datasplit as ds
+
+from monoprior.evaluation.tables import format_value as fmt
 
 WEIGHTS_DIR = ds.REPO / "src" / "monoprior" / "weights"
 SET_NAMES = {"tum_val": "TUM fr1_xyz validation (last 30 %, real Kinect)",
@@ -19,10 +20,6 @@ ROW_DESC = {"base": "the SimpleRecon backbone alone", "F": "prior fusion into th
             "FMV": "prior fusion, the multi-scale fusion volumes and the virtual-plane loss (the paper's full model)"}
 COLS = (("abs_rel", "AbsRel", "{:.4f}"), ("abs_diff", "AbsDiff (m)", "{:.4f}"), ("sq_rel", "SqRel", "{:.4f}"),
         ("delta_105", "δ<1.05 (%)", "{:.1f}"), ("delta_125", "δ<1.25 (%)", "{:.1f}"))
-
-
-def fmt(v, f: str) -> str:
-    return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f.format(v)
 
 
 def metrics_rows(results: dict, label: str, key: str = "prediction") -> list[str]:

@@ -5,19 +5,16 @@ evaluation is cached beside the weights it measured (keyed by the file's SHA-256
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import _datasplit as ds
+
+from monoprior.evaluation.tables import format_value as _fmt
 
 SOURCES = (("tum_val", "TUM fr1_xyz val (real Kinect)"), ("icl_val", "ICL-NUIM kt2 val"),
            ("synthetic_val", "synthetic rooms (unseen)"))
 ROW_LABELS = {"shared": "shared stage (base, 128x96)", "base": "base (SimpleRecon)", "F": "+F", "FM": "+F,M",
               "FMV": "+F,M,V"}
-
-
-def _fmt(v, f="{:.3f}") -> str:
-    return "–" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f.format(v)
 
 
 def _cell(res: dict, src: str, key: str = "prediction") -> str:

@@ -131,7 +131,8 @@ def canonical_dataset(name: str | None) -> str | None:
     return DATASET_ALIASES.get(str(name).lower().replace(" ", "_"), str(name).lower())
 
 
-def _fmt(v, fmt: str) -> str:
+def format_value(v, fmt: str = "{:.3f}") -> str:
+    """A table cell: ``fmt`` of ``v``, or "–" for a missing or non-finite value."""
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "–"
     return fmt.format(v)
@@ -154,9 +155,9 @@ def depth_table(ours: dict, dataset: str | None = None, keys=PAPER_DEPTH_KEYS, i
     if include_published:
         for r in PUBLISHED_DEPTH.get(ds, []):
             name = r["method"] + (" †" if r.get("derived") else "")
-            rows.append([name] + [_fmt(r.get(k), DEPTH_COLUMNS[k][1]) for k in keys])
+            rows.append([name] + [format_value(r.get(k), DEPTH_COLUMNS[k][1]) for k in keys])
     for name, m in ours.items():
-        rows.append([f"**{name} (ours)**"] + [_fmt(m.get(k), DEPTH_COLUMNS[k][1]) for k in keys])
+        rows.append([f"**{name} (ours)**"] + [format_value(m.get(k), DEPTH_COLUMNS[k][1]) for k in keys])
     out = _md(header, rows)
     if include_published and any(r.get("derived") for r in PUBLISHED_DEPTH.get(ds, [])):
         out += "\n\n† derived from the MPF text's relative claims, not a printed row."
@@ -175,14 +176,14 @@ def mesh_table(ours: dict, dataset: str | None = None, include_published: bool =
     rows = []
     if include_published:
         for r in PUBLISHED_MESH.get(ds, []):
-            rows.append([r["method"]] + [_fmt(r.get(k), MESH_COLUMNS[k][1]) for k in keys])
+            rows.append([r["method"]] + [format_value(r.get(k), MESH_COLUMNS[k][1]) for k in keys])
     for name, m in ours.items():
         vals = []
         for k in keys:
             v = m.get(k)
             if k in ("acc", "comp", "chamfer") and v is not None:
                 v = v * 100.0
-            vals.append(_fmt(v, MESH_COLUMNS[k][1]))
+            vals.append(format_value(v, MESH_COLUMNS[k][1]))
         rows.append([f"**{name} (ours)**"] + vals)
     out = _md(header, rows)
     if include_published and PUBLISHED_MESH.get(ds):
@@ -203,21 +204,21 @@ def cost_volume_table(results: dict, include_published: bool = True) -> str:
     for res in before.keys() | after.keys():
         row = [res]
         for k, (_, fmt) in CV_COLUMNS.items():
-            row += [_fmt(before.get(res, {}).get(k), fmt), _fmt(after.get(res, {}).get(k), fmt)]
+            row += [format_value(before.get(res, {}).get(k), fmt), format_value(after.get(res, {}).get(k), fmt)]
         rows.append(row)
     rows.sort(key=lambda r: -int(r[0].split("x")[0]) if r[0].split("x")[0].isdigit() else 0)
     if include_published:
         p = PUBLISHED_RANK_PERCENTILE_128x96
-        rows.append(["128x96 (MPF paper)", _fmt(p["before"], "{:.3f}"), _fmt(p["after"], "{:.3f}")] + ["–"] * 4)
+        rows.append(["128x96 (MPF paper)", format_value(p["before"], "{:.3f}"), format_value(p["after"], "{:.3f}")] + ["–"] * 4)
     return _md(header, rows)
 
 
 def ablation_table(ours: dict, keys=PAPER_DEPTH_KEYS, include_published: bool = True) -> str:
     """Table 6 layout (7Scenes): rows base, w/ F, w/ F,M, w/ F,M,V in the order given."""
     header = ["Variant"] + [DEPTH_COLUMNS[k][0] for k in keys]
-    rows = [[f"**{n} (ours)**"] + [_fmt(m.get(k), DEPTH_COLUMNS[k][1]) for k in keys] for n, m in ours.items()]
+    rows = [[f"**{n} (ours)**"] + [format_value(m.get(k), DEPTH_COLUMNS[k][1]) for k in keys] for n, m in ours.items()]
     if include_published:
-        rows.insert(0, ["base (MPF paper)"] + [_fmt(PUBLISHED_ABLATION_BASE_ABS_REL if k == "abs_rel" else None,
+        rows.insert(0, ["base (MPF paper)"] + [format_value(PUBLISHED_ABLATION_BASE_ABS_REL if k == "abs_rel" else None,
                                                     DEPTH_COLUMNS[k][1]) for k in keys])
     return _md(header, rows)
 
