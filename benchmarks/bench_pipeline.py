@@ -4,17 +4,22 @@ Usage::
 
     python benchmarks/bench_pipeline.py --sequence ../shared/data/icl_nuim/living_room_traj2 \\
         --sequence ../shared/data/tum/rgbd_dataset_freiburg1_xyz --weights mpf-lite-fastdepth \\
-        --prior-weights ../shared/models/fast_depth_224.tflite --threads 2 [--max-frames N] [--serial]
+        --prior-weights ../shared/models/fast_depth_224.tflite --threads 2 [--max-frames N] [--compare serial,background]
 
 For each sequence, back to back in fresh processes: ``monoprior benchmark --weights W`` (the same
 architecture and prior, synthetic inputs, median per keyframe), then the run, then the benchmark
-again. Prints, per sequence, the run's end-to-end seconds per predicted frame (its whole wall time,
-start-up, mesh and report included, over the frames it predicted), the benchmark's network + prior
-(mean of the two brackets), their ratio (target <= 1.3), the run's own network + prior seconds (the
+again. Prints, per sequence, the run's median seconds per predicted frame in its main loop (the
+interval between frames leaving it: reading the frames in between, the network and any wait for
+the background sinks), the benchmark's network + prior (mean of the two brackets), their ratio
+(target <= 1.3); the run's whole wall time over the frames it predicted (start-up, mesh and report
+included) and its ratio; the run's own network + prior seconds (the
 critical-path prior + matching features + model of the same run: a ratio immune to load changes
 between processes) and the per-stage table: critical path (main-loop wall time per frame; sums to
-the wall time) and work (time spent in that stage in any thread). ``--serial`` also runs the serial
-reference path and checks that it writes the same bytes. On a shared machine the absolute numbers
+the loop's wall time), work wall (time spent in that stage in any thread) and work CPU (that
+thread's CPU seconds: what a background stage costs the cores the network shares). The run's
+stages are placed as ``monoprior run`` places them by default (``auto``: serial when the network
+keeps every core busy); ``--compare serial,background`` also runs the forced modes and checks that
+they write the same bytes. On a shared machine the absolute numbers
 move with the load (printed); compare the ratios.
 """
 
@@ -42,11 +47,13 @@ def _child(args) -> int:
     warnings.simplefilter("ignore")
     t = time.perf_counter()
     s = run_job(RunConfig(args.sequence[0], args.out, weights=args.weights, prior=args.prior, prior_weights=args.prior_weights,
-                          max_frames=args.max_frames, progress=False, threads=args.threads, serial=args.child_serial))
+                          max_frames=args.max_frames, progress=False, threads=args.threads,
+                          serial={"auto": None, "serial": True, "background": False}[args.child_mode]))
     wall = time.perf_counter() - t
     summ = json.loads((Path(args.out) / "frames.json").read_text())["summary"]
     print(json.dumps({"read": s.frames_read, "predicted": s.frames_predicted, "wall": wall, "critical": summ["critical_path_s"],
-                      "work": summ["work_s"], "abs_rel": ((s.metrics or {}).get("depth", {}).get("prediction") or {}).get("abs_rel")}))
+                      "work": summ["work_s"], "cpu": summ.get("cpu_s", {}), "median": summ.get("frame_interval_median_s"),
+                      "startup": summ.get("startup_s"), "serial": summ.get("serial"), "abs_rel": ((s.metrics or {}).get("depth", {}).get("prediction") or {}).get("abs_rel")}))
     return 0
 
 
@@ -59,14 +66,13 @@ def _benchmark(args) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def _run(args, seq: str, out: Path, serial: bool) -> dict:
+def _run(args, seq: str, out: Path, mode: str) -> dict:
     cmd = [sys.executable, __file__, "--child", "--sequence", seq, "--out", str(out), "--threads", str(args.threads),
            "--weights", args.weights]
     for flag, v in (("--prior", args.prior), ("--prior-weights", args.prior_weights), ("--max-frames", args.max_frames)):
         if v is not None:
             cmd += [flag, str(v)]
-    if serial:
-        cmd.append("--child-serial")
+    cmd += ["--child-mode", mode]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(r.stderr[-3000:])
@@ -80,9 +86,11 @@ def _same_files(a: Path, b: Path) -> bool:
 
 def _table(r: dict) -> str:
     stages = list(r["critical"]) + [k for k in r["work"] if k not in r["critical"]]
-    lines = ["| stage | critical path s/frame | work s/frame |", "|---|---|---|"]
-    lines += [f"| {k} | {r['critical'].get(k, 0.0):.3f} | {r['work'].get(k, 0.0):.3f} |" for k in stages]
-    lines.append(f"| total | {sum(r['critical'].values()):.3f} | |")
+    cpu = r.get("cpu", {})
+    lines = ["| stage | critical path s/frame | work wall s/frame | work CPU s/frame |", "|---|---|---|---|"]
+    lines += [f"| {k} | {r['critical'].get(k, 0.0):.3f} | {r['work'].get(k, 0.0):.3f} | "
+              f"{f'{cpu[k]:.3f}' if k in cpu else ''} |" for k in stages]
+    lines.append(f"| total | {sum(r['critical'].values()):.3f} | | {sum(cpu.values()):.3f} (background) |")
     return "\n".join(lines)
 
 
@@ -95,10 +103,11 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--repeats", type=int, default=7, help="benchmark repeats (median)")
-    ap.add_argument("--serial", action="store_true", help="also run the serial reference path and compare its files")
+    ap.add_argument("--compare", default="", help="also run these stage modes (comma-separated: serial, background) "
+                    "and check that they write the same bytes")
     ap.add_argument("--keep", default=None, help="keep the outputs under this folder")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--child-serial", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--child-mode", default="auto", help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
@@ -109,24 +118,30 @@ def main(argv=None) -> int:
     for k, seq in enumerate(args.sequence):
         load0 = os.getloadavg()[0]
         b0 = _benchmark(args)
-        r = _run(args, seq, root / f"run_{k}", serial=False)
+        r = _run(args, seq, root / f"run_{k}", "auto")
         b1 = _benchmark(args)
         bench = (b0["latency_s"]["total"] + b1["latency_s"]["total"]) / 2
         per = r["wall"] / max(r["predicted"], 1)
         own = sum(r["critical"].get(s, 0.0) for s in ("prior", "matching_features", "model"))
-        print(f"\n## {seq} ({r['read']} frames read, {r['predicted']} predicted; {args.weights}, {args.threads} threads; "
+        print(f"\n## {seq} ({r['read']} frames read, {r['predicted']} predicted; {args.weights}, {args.threads} threads, "
+              f"stages {'serial' if r['serial'] else 'in background threads'} (auto); "
               f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f})\n")
-        print(f"run end to end: {per:.3f} s per predicted frame; benchmark network + prior: {b0['latency_s']['total']:.3f} / "
-              f"{b1['latency_s']['total']:.3f} s (before / after) -> ratio {per / bench:.2f} (target <= 1.3)")
+        med = r["median"]
+        print(f"run, median seconds per predicted frame in its main loop: {med:.3f}; benchmark network + prior: "
+              f"{b0['latency_s']['total']:.3f} / {b1['latency_s']['total']:.3f} s (before / after) -> ratio {med / bench:.2f} "
+              f"(target <= 1.3)")
+        print(f"run end to end, whole wall time (start-up {r['startup']:.1f} s, mesh and report included) over the frames "
+              f"predicted: {per:.3f} s -> ratio {per / bench:.2f}")
         print(f"the run's own network + prior (critical path): {own:.3f} s -> end to end / own {per / max(own, 1e-9):.2f}; "
               f"AbsRel {r['abs_rel']}")
         print()
         print(_table(r))
-        if args.serial:
-            s = _run(args, seq, root / f"serial_{k}", serial=True)
-            same = _same_files(root / f"run_{k}", root / f"serial_{k}")
-            print(f"\nserial path: {s['wall'] / max(s['predicted'], 1):.3f} s per predicted frame "
-                  f"({s['wall'] / max(r['wall'], 1e-9):.2f} x the threaded run); files identical: {same}")
+        for mode in [m for m in args.compare.split(",") if m]:
+            s = _run(args, seq, root / f"{mode}_{k}", mode)
+            same = _same_files(root / f"run_{k}", root / f"{mode}_{k}")
+            print(f"\n{mode}: median {s['median']:.3f} s per predicted frame in the loop ({s['median'] / r['median']:.2f} x "
+                  f"auto), whole run {s['wall'] / max(s['predicted'], 1):.3f} s ({s['wall'] / max(r['wall'], 1e-9):.2f} x); "
+                  f"files identical: {same}")
             print()
             print(_table(s))
     if tmp is not None:

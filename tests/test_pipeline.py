@@ -23,7 +23,7 @@ TIMING_KEYS = ("timings", "summary")
 @pytest.fixture(scope="module")
 def threaded_and_serial(sample_dir, tmp_path_factory):
     root = tmp_path_factory.mktemp("pipe")
-    return _run(sample_dir, root / "threaded"), _run(sample_dir, root / "serial", serial=True), root
+    return _run(sample_dir, root / "threaded", serial=False), _run(sample_dir, root / "serial", serial=True), root
 
 
 def _files(out: Path) -> dict:
@@ -65,7 +65,8 @@ def test_timing_record_adds_up(threaded_and_serial):
     for e in doc["frames"]:
         assert {"load", "prior", "model", "write", "fusion", "metrics"} <= set(e["timings"])
     html = (root / "threaded" / "report.html").read_text()
-    assert "critical path" in html and "work, any thread" in html
+    assert "critical path" in html and "work wall, any thread" in html and "work CPU" in html
+    assert set(s["cpu_s"]) >= {"load", "write", "fusion", "metrics"} and s["frame_interval_median_s"] > 0
 
 
 def test_background_error_reaches_the_caller(sample_dir, tmp_path, monkeypatch):
@@ -77,6 +78,18 @@ def test_background_error_reaches_the_caller(sample_dir, tmp_path, monkeypatch):
     monkeypatch.setattr(sinks.DepthWriter, "put", broken)
     with pytest.raises(RuntimeError, match="disk on fire"):
         _run(sample_dir, tmp_path / "out", max_frames=6)
+
+
+def test_stages_go_in_threads_only_where_there_are_idle_cycles(monkeypatch):
+    import torch
+
+    from monoprior.pipeline import config
+
+    monkeypatch.setattr(config, "usable_cores", lambda: 4)
+    cpu, gpu = torch.device("cpu"), torch.device("cuda", 0)
+    assert config.serial_stages(None, cpu, threads=4) and config.serial_stages(None, cpu, threads=8)
+    assert not config.serial_stages(None, cpu, threads=2) and not config.serial_stages(None, gpu, threads=4)
+    assert config.serial_stages(True, gpu) and not config.serial_stages(False, cpu, threads=4)
 
 
 def test_source_selects_as_the_estimator_does(icl_dir):
@@ -92,6 +105,88 @@ def test_source_selects_as_the_estimator_does(icl_dir):
     src = FrameSource(seq, OnlineSelector(OnlineConfig(frames="keyframes"), TINY.num_sources), lambda im, K: None, prefetch=3)
     got = [(f.selection.sources, f.selection.is_keyframe) for f in src]
     assert got == expected and sum(s is not None for s, _ in got) > 10
+
+
+def test_source_decodes_only_the_frames_a_tuple_uses(icl_dir):
+    """Lazy decoding: a keyframe run decodes the predicted frames, the buffer's keyframes and the
+    pads, not the whole video, and every frame of every tuple reaches the consumer with the pixels
+    an eager reader gives."""
+    from monoprior.io.readers import read_sequence
+    from monoprior.pipeline.source import FrameSource
+
+    seq = read_sequence(icl_dir, max_frames=120)
+    prep = lambda im, K: int(im.astype(np.int64).sum())  # noqa: E731 - a checksum of the decoded pixels
+    src = FrameSource(seq, OnlineSelector(OnlineConfig(frames="keyframes"), TINY.num_sources), prep, prefetch=2)
+    held, n_pred = {}, 0
+    for f in src:
+        held.update(f.late)
+        if f.prepared is not None:
+            held[f.index] = f.prepared
+        if f.predicted:
+            n_pred += 1
+            for j in [f.index, *f.selection.sources]:
+                assert held[j] == prep(seq.load_color(seq.records[j]), None), j
+    assert n_pred >= 5 and src.decoded < len(seq) / 2, (n_pred, src.decoded)
+
+
+def test_source_takes_back_a_bad_keyframe_and_replaces_a_bad_pad(icl_dir):
+    """A frame that fails to decode after a good header: as a keyframe it is skipped and selection
+    goes on as without it; as a late pad it is reported once and replaced by repeats."""
+    from monoprior.io.errors import InputError
+    from monoprior.io.readers import read_sequence
+    from monoprior.pipeline.source import FrameSource
+
+    seq = read_sequence(icl_dir, max_frames=120)
+
+    def frames(bad: set, drop: set = frozenset()):
+        s = seq.subset([i for i in range(len(seq)) if i not in drop])
+        ids = {seq.records[i].frame_id for i in bad}
+        load = s.load_color
+
+        def failing(rec):
+            if rec.frame_id in ids:
+                raise InputError(rec.color_path, "damaged pixels")
+            return load(rec)
+
+        s.load_color = failing
+        src = FrameSource(s, OnlineSelector(OnlineConfig(frames="keyframes"), TINY.num_sources), lambda im, K: None, prefetch=0)
+        return [(f.record.frame_id, f.skip_reason, f.source_errors,
+                 [s.records[j].frame_id for j in f.selection.sources] if f.predicted else None) for f in src]
+
+    ref = frames(set())
+    kf = [i for i, r in enumerate(ref) if r[3] is not None][2]
+    got = frames({kf})
+    assert got[kf][1] == f"{seq.records[kf].color_path}: damaged pixels"
+    assert [r for i, r in enumerate(got) if i != kf] == frames(set(), drop={kf})
+    preds = {r[0] for r in ref if r[3] is not None} | {ref[0][0]}
+    pads = [fid for r in ref if r[3] for fid in r[3] if fid not in preds]
+    assert pads, "no padded tuple in this part"
+    pad = next(i for i, r in enumerate(ref) if r[0] == pads[0])
+    got = frames({pad})
+    errs = [e for r in got for e in r[2]]
+    assert errs == [(pads[0], f"{seq.records[pad].color_path}: damaged pixels")]
+    assert all(pads[0] not in (r[3] or []) and (r[3] is None or len(r[3]) == TINY.num_sources) for r in got)
+    assert [(r[0], r[1]) for r in got] == [(r[0], r[1]) for r in ref]
+
+
+def test_keyframe_run_is_the_same_with_eager_decoding(icl_dir, tmp_path, monkeypatch):
+    """The lazy source changes only what is decoded: the outputs equal those of decoding every frame."""
+    import monoprior.io.readers as readers
+
+    a = _run(icl_dir, tmp_path / "lazy", frames="keyframes", max_frames=60, fuse=False)
+    real = readers.read_sequence
+
+    def eager(*args, **kw):
+        s = real(*args, **kw)
+        s.probe_color = None
+        return s
+
+    monkeypatch.setattr(readers, "read_sequence", eager)
+    b = _run(icl_dir, tmp_path / "eager", frames="keyframes", max_frames=60, fuse=False)
+    assert a.frames_predicted == b.frames_predicted >= 3
+    assert _files(tmp_path / "lazy") == _files(tmp_path / "eager")
+    m = json.loads((tmp_path / "lazy" / "metrics.json").read_text())
+    assert "cost_volume" not in m  # opt-in (--cost-volume-metrics)
 
 
 class _LateFilter:

@@ -40,7 +40,7 @@ def _run(seq, out, **kw):
 @pytest.fixture(scope="module")
 def run_out(sample_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("run") / "out"
-    summary = _run(sample_dir, out)
+    summary = _run(sample_dir, out, cost_volume_metrics=True)
     return out, summary
 
 
@@ -207,7 +207,7 @@ def test_resume_gives_identical_files(run_out, sample_dir, tmp_path):
     fdoc = json.loads((res / "frames.json").read_text())
     del fdoc["frames"][3]["cost_volume"]  # written PNGs, but frames.json was not saved after them
     (res / "frames.json").write_text(json.dumps(fdoc))
-    s = _run(sample_dir, res, resume=True)
+    s = _run(sample_dir, res, resume=True, cost_volume_metrics=True)
     assert not list(res.rglob(".tmp-*"))
     assert s.frames_resumed == len(ids) // 2 - 3
     for fid in ids:

@@ -45,12 +45,20 @@ def add_arguments(p) -> None:
     p.add_argument("--max-depth", type=float, default=3.0, help="TSDF fusion max depth in metres (default 3)")
     p.add_argument("--gt-mesh", default=None, help="GT mesh for the mesh metrics (default: fused from GT depth)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--serial", action="store_true",
-                   help="run writing, fusion and metrics in the main thread after each frame (the reference path: "
-                        "the same files, slower; by default they run in a background thread)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--background", action="store_true",
+                   help="read ahead and run writing, fusion and metrics in background threads even when the network "
+                        "keeps every core busy (by default they run in threads only on a GPU or with --threads below "
+                        "the core count, where there are idle cycles to fill)")
+    g.add_argument("--serial", action="store_true",
+                   help="read and run writing, fusion and metrics in the main thread around each frame, whatever the "
+                        "device (the reference path: the same files as --background)")
     p.add_argument("--filter", action="store_true",
                    help="depth-consistency filter: also write DIR/depth_filtered/ and fuse the filtered depth")
     p.add_argument("--fuse-unfiltered", action="store_true", help="with --filter: fuse the unfiltered depth")
+    p.add_argument("--cost-volume-metrics", action="store_true",
+                   help="also score the network's cost volumes against GT depth (paper Table 7: Rank Percentile, "
+                        "Depth Margin, Quadfit MAE before and after the Fusion Network)")
 
 
 def config_from_args(args):
@@ -65,7 +73,8 @@ def config_from_args(args):
                      prior_cache=args.prior_cache, device=args.device, threads=args.threads, frames=args.frames,
                      fuse=not args.no_fuse, resume=args.resume, max_frames=max_frames, voxel_size=args.voxel_size,
                      fusion_max_depth=args.max_depth, gt_mesh=args.gt_mesh, progress=not args.no_progress,
-                     serial=args.serial, filter=args.filter, fuse_unfiltered=args.fuse_unfiltered)
+                     serial=True if args.serial else False if args.background else None, filter=args.filter, fuse_unfiltered=args.fuse_unfiltered,
+                     cost_volume_metrics=args.cost_volume_metrics)
 
 
 def run(args) -> int:

@@ -56,23 +56,28 @@ def depth_metrics(pred_hw, gt_hw, min_depth: float = 0.5, max_depth: float = 10.
     metric is NaN and ``n_valid`` is 0."""
     gt = _to_hw(gt_hw, "gt")
     pred = resize_nearest(_to_hw(pred_hw, "pred"), tuple(gt.shape))
-    valid = torch.isfinite(gt) & (gt > min_depth) & (gt < max_depth)
+    gt_n, pred_n = gt.numpy(), pred.numpy()  # numpy: its boolean indexing is ~5x torch's on CPU
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(gt_n) & (gt_n > min_depth) & (gt_n < max_depth)
     n = int(valid.sum())
     out: dict = {"n_valid": n}
     if n == 0:
         out.update({k: math.nan for k in DEPTH_METRIC_KEYS})
         return out
-    d = pred[valid]
-    g = gt[valid]
+    d = pred_n[valid]
+    g = gt_n[valid]
     diff = d - g
-    out["abs_diff"] = float(diff.abs().mean())
-    out["abs_rel"] = float((diff.abs() / g).mean())
-    out["sq_rel"] = float((diff**2 / g).mean())
-    out["rmse"] = float(torch.sqrt((diff**2).mean()))
-    out["log_rmse"] = float(torch.sqrt(((torch.log(d) - torch.log(g)) ** 2).mean()))
-    ratio = torch.maximum(d / g, g / d)
+    rel = d / g
+    with np.errstate(divide="ignore", invalid="ignore"):  # a prediction <= 0 gives inf/NaN, as before
+        log_r = np.log(rel)  # log d - log d*
+        ratio = np.maximum(rel, g / d)
+    out["abs_diff"] = float(np.abs(diff).mean())
+    out["abs_rel"] = float(np.abs(rel - 1.0).mean())
+    out["sq_rel"] = float((diff * (rel - 1.0)).mean())
+    out["rmse"] = float(np.sqrt(np.square(diff).mean()))
+    out["log_rmse"] = float(np.sqrt(np.square(log_r).mean()))
     for k, t in DELTA_THRESHOLDS.items():
-        out[k] = float((ratio < t).to(torch.float64).mean() * 100.0)
+        out[k] = float(np.count_nonzero(ratio < t)) * 100.0 / n
     return out
 
 

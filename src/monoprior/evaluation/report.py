@@ -271,7 +271,7 @@ def png_data_uri(image_hw3: np.ndarray, max_width: int = 320) -> str:
     if im.width > max_width:
         im = im.resize((max_width, max(1, round(im.height * max_width / im.width))), Image.NEAREST)
     buf = io.BytesIO()
-    im.save(buf, format="PNG", optimize=True)
+    im.save(buf, format="PNG", compress_level=3)  # 11x faster than optimize=True, 13 % larger
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
@@ -291,6 +291,7 @@ class Report:
     metrics: dict[str, dict[str, float]] = field(default_factory=dict)  # row name -> metric -> value
     timings: dict[str, float] = field(default_factory=dict)  # stage -> seconds per frame (critical path: sums to the wall time)
     work_timings: dict[str, float] = field(default_factory=dict)  # stage -> seconds of work per frame, in any thread
+    cpu_timings: dict[str, float] = field(default_factory=dict)  # stage -> CPU seconds of that work (its thread's)
     info: dict[str, str] = field(default_factory=dict)
     mesh_image: np.ndarray | None = None
     sub_timings: dict[str, float] = field(default_factory=dict)  # model section -> seconds per frame
@@ -350,20 +351,24 @@ def render_html(report: Report) -> str:
         parts.append("</table><p class='cap'>Before / after the Fusion MLP (method.md §7), frame average over predicted frames with GT.</p>")
     if report.timings:
         total = sum(report.timings.values())
-        wt = report.work_timings
+        wt, ct = report.work_timings, report.cpu_timings
         parts.append("<h2>Timing per predicted frame</h2><table id='timings'><tr><th>stage</th><th>critical path (s)</th>"
-                     "<th>share</th><th></th>" + ("<th>work, any thread (s)</th>" if wt else "") + "</tr>")
+                     "<th>share</th><th></th>" + ("<th>work wall, any thread (s)</th>" if wt else "")
+                     + ("<th>work CPU (s)</th>" if ct else "") + "</tr>")
         for k in list(report.timings) + [k for k in wt if k not in report.timings]:
             v = report.timings.get(k, 0.0)
             share = v / max(total, 1e-12)
             parts.append(f"<tr><td>{e(k)}</td><td>{v:.4f}</td><td>{100 * share:.0f}%</td>"
                          f"<td style='text-align:left'><span class='bar' style='width:{200 * share:.0f}px'></span></td>"
-                         + (f"<td>{wt[k]:.4f}</td>" if k in wt else ("<td></td>" if wt else "")) + "</tr>")
-        parts.append(f"<tr><th>total (wall)</th><th>{total:.4f}</th><th></th><th></th>" + ("<th></th>" if wt else "") + "</tr></table>")
+                         + (f"<td>{wt[k]:.4f}</td>" if k in wt else ("<td></td>" if wt else ""))
+                         + (f"<td>{ct[k]:.4f}</td>" if k in ct else ("<td></td>" if ct else "")) + "</tr>")
+        parts.append(f"<tr><th>total (wall)</th><th>{total:.4f}</th><th></th><th></th>" + ("<th></th>" if wt else "")
+                     + ("<th></th>" if ct else "") + "</tr></table>")
         if wt:
             parts.append("<p class='cap'>Critical path: the main loop's wall time per stage (waiting for the reader "
-                         "or the background sinks included); work: the time each stage took in whichever thread ran it "
-                         "(background stages overlap the network).</p>")
+                         "or the background sinks included); work wall: the time each stage took in whichever thread ran it "
+                         "(background stages overlap the network, and stretch while it holds the cores); work CPU: "
+                         "that thread's CPU time, what the stage really costs.</p>")
         if report.sub_timings:
             parts.append("<p class='cap'>model sections (s): " + ", ".join(f"{e(k)} {v:.4f}" for k, v in report.sub_timings.items()) + "</p>")
     if report.mesh_metrics:

@@ -291,27 +291,30 @@ class TSDFFuser:
         trunc = cfg.trunc
         sdf = d - z
         valid = inside & (d > 0) & (sdf > -trunc)
-        tsdf_new = (sdf / trunc).clamp(-1.0, 1.0)
-
-        w_old = self._weight.index_select(0, rows)
-        t_old = self._tsdf.index_select(0, rows)
+        if cfg.weighting == "simplerecon":
+            valid &= d < cfg.max_depth  # its confidence (below) is 0 from max_depth on
+        else:
+            valid &= d <= cfg.max_depth
+        # only the voxels that change: gathered from, and written back into, the flat storage
+        flat = valid.reshape(-1).nonzero().squeeze(1)
+        if flat.numel() == 0:
+            return
+        nvox = self._nvox
+        lin = rows[flat // nvox] * nvox + flat % nvox
+        d, tsdf_new = d.reshape(-1)[flat], (sdf.reshape(-1)[flat] / trunc).clamp(-1.0, 1.0)
+        tsdf_s, weight_s = self._tsdf.view(-1), self._weight.view(-1)
+        w_old, t_old = weight_s[lin], tsdf_s[lin]
         if cfg.weighting == "simplerecon":
             conf = (1.0 - (d - cfg.min_depth) / (cfg.max_depth - cfg.min_depth)).clamp(0.0, 1.0) ** 2
-            r = torch.where(conf < w_old, 2.0, 5.0)
-            w_new = conf * r / 100.0
-            valid = valid & (w_new > 0)
-            w_new = torch.where(valid, w_new, torch.zeros_like(w_new))
+            w_new = conf * torch.where(conf < w_old, 2.0, 5.0) / 100.0
             w_sum = w_old + w_new
             w_store = w_sum.clamp(max=1.0)
         else:
-            valid = valid & (d <= cfg.max_depth)
-            w_new = valid.to(torch.float32)
+            w_new = torch.ones_like(w_old)
             w_sum = w_old + w_new
             w_store = w_sum.clamp(max=cfg.max_weight)
-        denom = torch.where(valid, w_sum, torch.ones_like(w_sum))
-        t_upd = torch.where(valid, (t_old * w_old + tsdf_new * w_new) / denom, t_old)
-        self._tsdf.index_copy_(0, rows, t_upd)
-        self._weight.index_copy_(0, rows, torch.where(valid, w_store, w_old))
+        tsdf_s[lin] = (t_old * w_old + tsdf_new * w_new) / w_sum
+        weight_s[lin] = w_store
         if self._color is not None and color_hw3 is not None:
             col = _as_tensor(color_hw3, torch.float32, dev)
             if col.shape[:2] != (h, w):
@@ -320,10 +323,10 @@ class TSDFFuser:
                 isinstance(color_hw3, torch.Tensor) and color_hw3.dtype == torch.uint8
             ):
                 col = col / 255.0
-            c_new = col.reshape(-1, 3)[pix]  # (M, V, 3)
-            c_old = self._color.index_select(0, rows)
-            c_upd = (c_old * w_old[..., None] + c_new * w_new[..., None]) / denom[..., None]
-            self._color.index_copy_(0, rows, torch.where(valid[..., None], c_upd, c_old))
+            c_new = col.reshape(-1, 3)[pix.reshape(-1)[flat]]  # (n, 3)
+            color_s = self._color.view(-1, 3)
+            c_old = color_s[lin]
+            color_s[lin] = (c_old * w_old[:, None] + c_new * w_new[:, None]) / w_sum[:, None]
 
     # ------------------------------------------------------------------ extraction
     def dense_grid(self, weight_threshold: float = 0.0, block_x_range: tuple[int, int] | None = None):

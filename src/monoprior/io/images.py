@@ -132,9 +132,10 @@ def write_depth_png(path: str | Path, depth_m: np.ndarray) -> None:
 
 
 def write_mm_png(path: str | Path, mm_hw: np.ndarray) -> None:
-    """Atomically write uint16 millimetres (0 = no depth) as a 16-bit PNG."""
+    """Atomically write uint16 millimetres (0 = no depth) as a 16-bit PNG. zlib level 1: a depth map
+    upsampled from the network's grid encodes 2.6x faster than at the default 6, 16 % larger."""
     with atomic_path(path) as tmp:
-        Image.fromarray(np.ascontiguousarray(mm_hw.astype(np.uint16))).save(tmp, format="PNG")
+        Image.fromarray(np.ascontiguousarray(mm_hw.astype(np.uint16))).save(tmp, format="PNG", compress_level=1)
 
 
 def read_mm_png(path: str | Path) -> np.ndarray | None:

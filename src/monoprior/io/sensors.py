@@ -95,6 +95,12 @@ def load_color(record) -> np.ndarray:
     return undistortion_remap(record.K_color, dist, w, h).bilinear(img)
 
 
+def probe_color(record) -> None:
+    """:func:`load_color`'s cheap check: the colour file exists and its header reads (InputError if
+    not). Damaged pixel data behind a good header shows only when the frame is decoded."""
+    image_size(record.color_path)
+
+
 def load_depth(record) -> np.ndarray | None:
     """The record's depth in the colour camera: registered (``depth_sensor``) or undistorted with
     the colour lens (``undistort``), else as stored. Float32 metres, NaN invalid."""
@@ -114,4 +120,4 @@ def load_depth(record) -> np.ndarray | None:
     return undistortion_remap(depth_intrinsics(record, d.shape), dist, d.shape[1], d.shape[0]).nearest(d)
 
 
-__all__ = ["DepthSensor", "undistortion_remap", "depth_intrinsics", "load_color", "load_depth"]
+__all__ = ["DepthSensor", "undistortion_remap", "depth_intrinsics", "load_color", "load_depth", "probe_color"]

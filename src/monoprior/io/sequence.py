@@ -105,11 +105,16 @@ class PosedSequence:
     scale_known: bool = True  # False for e.g. COLMAP without --scale
     load_color: Callable[[FrameRecord], np.ndarray] | None = None
     load_depth: Callable[[FrameRecord], np.ndarray | None] | None = None
+    # a cheap check that a frame's colour image can be used, without decoding it (raises InputError);
+    # None: there is none, frames are decoded to find out. The default loader's checks the file header.
+    probe_color: Callable[[FrameRecord], None] | None = None
 
     def __post_init__(self):
         if self.load_color is None or self.load_depth is None:
-            from .sensors import load_color, load_depth
+            from .sensors import load_color, load_depth, probe_color
 
+            if self.load_color is None and self.probe_color is None:
+                self.probe_color = probe_color
             self.load_color = self.load_color or load_color
             self.load_depth = self.load_depth or load_depth
 

@@ -45,18 +45,29 @@ def mesh_and_metrics(cfg, seq, st, counts, untrained: bool, model: str = "mpf"):
     return mesh, mesh_res, metrics
 
 
-def timing_tables(clock: StageClock, n_computed: int) -> tuple[dict, dict, dict]:
-    """Per computed frame: critical-path seconds by stage (they sum to the wall time), work seconds by
-    stage (in any thread), and the network's sections."""
+def timing_tables(clock: StageClock, n_computed: int) -> tuple[dict, dict, dict, dict]:
+    """Per computed frame: critical-path seconds by stage (they sum to the loop's wall time), work
+    wall seconds by stage (in any thread), the network's sections, and the CPU seconds of the stages
+    that record them."""
     n = max(n_computed, 1)
     crit = {k: clock.critical[k] / n for k in CRITICAL_ORDER if k in clock.critical}
     crit.update({k: v / n for k, v in clock.critical.items() if k not in crit})
     work = {k: v / n for k, v in clock.work.items() if not k.startswith("model.")}
     sections = {k[6:]: v / n for k, v in clock.work.items() if k.startswith("model.")}
-    return crit, work, sections
+    cpu = {k: v / n for k, v in clock.cpu.items()}
+    return crit, work, sections, cpu
 
 
-def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
+def interval_stats(clock: StageClock, t_start: float) -> dict:
+    """The main loop's seconds per computed frame (median and mean of the intervals between frames
+    leaving it) and the start-up before it."""
+    iv = sorted(clock.frame_intervals())
+    med = (iv[len(iv) // 2] if len(iv) % 2 else 0.5 * (iv[len(iv) // 2 - 1] + iv[len(iv) // 2])) if iv else None
+    return {"frame_interval_median_s": med, "frame_interval_mean_s": sum(iv) / len(iv) if iv else None,
+            "startup_s": (clock.marks[0] - t_start) if clock.marks else None}
+
+
+def _info(cfg, seq, m, st, summary: RunSummary, device, metrics) -> dict:
     mcfg = m.model.cfg
     info = {"sequence": str(cfg.sequence), "format": seq.format, "frames read": summary.frames_read,
             "frames predicted": summary.frames_predicted, "selection": cfg.frames, "skipped frames": summary.frames_skipped,
@@ -65,7 +76,7 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
             else (f"{m.weights_spec} ({m.weights_path})" if str(m.weights_spec) != str(m.weights_path) else str(m.weights_path)),
             "model": f"{mcfg.name} ({mcfg.image_width}x{mcfg.image_height}, {mcfg.ablation})", "prior": m.prior.cache_key,
             "device": str(device), "threads": f"{cfg.threads or 'default'} torch threads; sinks "
-                                                f"{'in the main thread (serial)' if cfg.serial else 'in one background thread'}",
+                                                f"{'in the main thread (serial)' if st.serial else 'in one background thread'}",
             "run time": f"{summary.seconds:.1f} s ({summary.frames_read / max(summary.seconds, 1e-9):.2f} frames/s)"}
     if metrics and metrics.get("prediction_coverage") is not None:
         cov = f"prediction {100 * metrics['prediction_coverage']:.1f}%"
@@ -75,13 +86,13 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
     return info
 
 
-def write_run_report(cfg, seq, m, st, summary: RunSummary, device, mesh, mesh_res, metrics, work, sections) -> None:
+def write_run_report(cfg, seq, m, st, summary: RunSummary, device, mesh, mesh_res, metrics, work, sections, cpu=None) -> None:
     from monoprior.evaluation.report import MeshView, Report, render_mesh_view, write_report
 
     rows = dict((metrics or {}).get("depth") or {})
     rows.update({f"{k} (masked: own pixels only)": v for k, v in ((metrics or {}).get("depth_masked") or {}).items()})
     report = Report(title=f"monoprior run: {seq.name}", frames=st.thumbs.frames, metrics=rows, timings=summary.timings,
-                    work_timings=work, sub_timings=sections, info=_info(cfg, seq, m, summary, device, metrics),
+                    work_timings=work, cpu_timings=cpu or {}, sub_timings=sections, info=_info(cfg, seq, m, st, summary, device, metrics),
                     warnings=(["The MPF weights are untrained (random initialisation): the predicted depth is "
                                "meaningless. Pass --weights."] if m.untrained else []),
                     mesh_metrics=mesh_res, cost_volume=(metrics or {}).get("cost_volume"),
@@ -96,16 +107,16 @@ def finish_run(cfg, seq, m, st, counts, clock: StageClock, device, t_start: floa
     entries = st.sinks.log.entries
     n_computed = len(entries) - counts.resumed
     clock.add_critical("finish", time.perf_counter() - t)  # the report below is left out of the table
-    crit, work, sections = timing_tables(clock, n_computed)
+    crit, work, sections, cpu = timing_tables(clock, n_computed)
     elapsed = time.perf_counter() - t_start
     summary = RunSummary(Path(cfg.out), counts.read, len(entries), counts.resumed, len(counts.skipped) + len(seq.skipped),
                          elapsed, crit, metrics, m.untrained, None if mesh is None else int(len(mesh.vertices)), m.note)
     st.sinks.log.write(True, {"seconds": elapsed, "frames_per_second": summary.frames_read / max(elapsed, 1e-9),
                               "seconds_per_computed_frame": elapsed / max(n_computed, 1), "critical_path_s": crit,
-                              "work_s": work, "model_sections_s": sections, "resumed": counts.resumed,
-                              "serial": bool(cfg.serial)})
-    write_run_report(cfg, seq, m, st, summary, device, mesh, mesh_res, metrics, work, sections)
+                              "work_s": work, "cpu_s": cpu, "model_sections_s": sections, **interval_stats(clock, t_start),
+                              "resumed": counts.resumed, "serial": bool(st.serial)})
+    write_run_report(cfg, seq, m, st, summary, device, mesh, mesh_res, metrics, work, sections, cpu)
     return summary
 
 
-__all__ = ["CRITICAL_ORDER", "finish_run", "mesh_and_metrics", "timing_tables"]
+__all__ = ["CRITICAL_ORDER", "finish_run", "interval_stats", "mesh_and_metrics", "timing_tables"]

@@ -129,12 +129,15 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
           "prior_cache": bool(cfg.prior_cache)}
     if cfg.filter:  # only then, so that runs without it resume as before
         fp.update(filter=True, fuse_unfiltered=cfg.fuse_unfiltered)
+    if cfg.cost_volume_metrics:
+        fp.update(cost_volume_metrics=True)
     return fp
 
 
 def predict_frames(st, est: OnlineDepthEstimator, seq, counts: Counts, clock: StageClock) -> None:
     """The main loop: frames from the source, the network on the critical path, results to the sinks."""
     source = iter(st.source)
+    clock.mark()
     while True:
         with clock.critical_path("load"):
             f = next(source, None)
@@ -142,23 +145,28 @@ def predict_frames(st, est: OnlineDepthEstimator, seq, counts: Counts, clock: St
             return
         st.bar.update(1)
         rec = f.record
-        if f.image is None:
-            counts.skipped.append({"frame_id": rec.frame_id, "reason": f.skip_reason})
-            warnings.warn(f"skipping frame {rec.frame_id}: {f.skip_reason}", FrameSkippedWarning, stacklevel=3)
+        for fid, reason in [*f.source_errors, *([(rec.frame_id, f.skip_reason)] if f.skipped else [])]:
+            counts.skipped.append({"frame_id": fid, "reason": reason})
+            warnings.warn(f"skipping frame {fid}: {reason}", FrameSkippedWarning, stacklevel=3)
+        if f.skipped:
             continue
-        counts.read += 1
+        counts.read += 1 - len(f.source_errors)  # an earlier frame that failed late was counted as read
+        for j, prepared in f.late.items():
+            est.add_pixels(j, prepared)
         if f.gt_error is not None:
             counts.gt_unreadable += 1
             warnings.warn(f"frame {rec.frame_id}: GT depth unreadable, not evaluated ({f.gt_error})", FrameSkippedWarning, stacklevel=3)
         t = time.perf_counter()
         pred = est.feed(f.index, rec.frame_id, f.image, rec.K_color, rec.world_T_cam, compute=f.resumed is None,
-                        keep_volumes=f.gt is not None, selection=f.selection, prepared=f.prepared)
+                        keep_volumes=st.cost_volume_metrics and f.gt is not None, selection=f.selection, prepared=f.prepared)
         _clock_network(clock, time.perf_counter() - t, pred)
-        clock.add_work("load", f.load_s)
+        clock.add_work("load", f.load_s, f.load_cpu_s)
         if not f.predicted:
             continue
         r = _result(f, pred, seq, counts)
         st.worker.submit(st.sinks.consume, r)
+        if pred is not None:
+            clock.mark()
         st.bar.set_postfix(predicted=len(st.sinks.log.entries), refresh=False)
 
 
@@ -214,7 +222,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     m = load_models(cfg, device)
     out = Path(cfg.out)
     evaluated = (lambda rec: rec.depth_path is not None) if seq.has_depth else (lambda rec: False)
-    state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated)
+    state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated, cfg.cost_volume_metrics)
     state.prepare(m.untrained)
     est = OnlineDepthEstimator(m.model, m.prior, OnlineConfig(frames=cfg.frames, seed=cfg.seed), device=device,
                                prior_cache=m.prior_cache, sequence_name=str(Path(cfg.sequence).resolve()))

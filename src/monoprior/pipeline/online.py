@@ -62,8 +62,8 @@ class OnlineConfig:
 class _Slot:
     frame_id: str
     world_T_cam: np.ndarray  # (4, 4) float64
-    image_b3hw: torch.Tensor  # (1, 3, H, W) in [0, 1] at the model input size, on device
-    K_b44: torch.Tensor  # (1, 4, 4) at the model input size
+    image_b3hw: torch.Tensor | None  # (1, 3, H, W) in [0, 1] at the model input size, on device; None: not decoded yet
+    K_b44: torch.Tensor | None  # (1, 4, 4) at the model input size
     feats_bchw: torch.Tensor | None = None
 
 
@@ -100,6 +100,7 @@ class Selection:
     sources: list[int] | None
     is_keyframe: bool
     keep: frozenset
+    buffered: bool = False  # it entered the keyframe buffer (a keyframe, or the first frame of a track)
 
 
 class OnlineSelector:
@@ -144,7 +145,20 @@ class OnlineSelector:
             while self._recent_valid and self._recent_valid[0] < index - self.cfg.pad_window:
                 self._recent_valid.popleft()
         keep = frozenset({idx for _, idx in self.buffer.buffer} | set(self._recent_valid) | {index})
-        return Selection(srcs or None, code == NEW_KEYFRAME, keep)
+        return Selection(srcs or None, code == NEW_KEYFRAME, keep, buffered=code in (FIRST_FRAME, NEW_KEYFRAME))
+
+    def snapshot(self) -> tuple:
+        """The selector's state, for :meth:`restore` (to take back a frame offered by mistake)."""
+        b = self.buffer
+        return list(b.buffer), b._lost_counter, self._rng.bit_generator.state, list(self._recent_valid)
+
+    def restore(self, state: tuple) -> None:
+        buf, lost, rng, recent = state
+        self.buffer.buffer.clear()
+        self.buffer.buffer.extend(buf)
+        self.buffer._lost_counter = lost
+        self._rng.bit_generator.state = rng
+        self._recent_valid = deque(recent)
 
 
 class OnlineDepthEstimator:
@@ -205,10 +219,19 @@ class OnlineDepthEstimator:
         return s.feats_bchw
 
     # ------------------------------------------------------------------ main entry
-    def add_frame(self, index: int, frame_id: str, image_hw3: np.ndarray, K_33: np.ndarray, world_T_cam: np.ndarray,
+    def add_frame(self, index: int, frame_id: str, image_hw3: np.ndarray | None, K_33: np.ndarray, world_T_cam: np.ndarray,
                   prepared: tuple[torch.Tensor, torch.Tensor] | None = None) -> None:
-        img, K = self.prepare(image_hw3, K_33) if prepared is None else prepared
+        """Add a frame; with neither ``image_hw3`` nor ``prepared`` only its pose (a frame that will
+        probably never be a source): :meth:`add_pixels` gives its pixels if it becomes one."""
+        if prepared is None and image_hw3 is not None:
+            prepared = self.prepare(image_hw3, K_33)
+        img, K = prepared if prepared is not None else (None, None)
         self._slots[index] = _Slot(frame_id, np.asarray(world_T_cam, dtype=np.float64), img, K)
+
+    def add_pixels(self, index: int, prepared: tuple[torch.Tensor, torch.Tensor]) -> None:
+        """The model-size tensors (:meth:`prepare`) of a frame added with its pose only."""
+        s = self._slots[index]
+        s.image_b3hw, s.K_b44 = prepared
 
     @torch.no_grad()
     def feed(self, index: int, frame_id: str, image_hw3: np.ndarray, K_33: np.ndarray, world_T_cam: np.ndarray,
@@ -238,6 +261,9 @@ class OnlineDepthEstimator:
     def _predict(self, i: int, srcs: list[int], is_kf: bool, prepare_s: float = 0.0, keep_volumes: bool = False) -> Prediction:
         dev = self.device
         slot = self._slots[i]
+        missing = [j for j in [i, *srcs] if self._slots[j].image_b3hw is None]
+        if missing:
+            raise RuntimeError(f"frames {missing} were added without pixels but are needed for frame {i} (add_pixels)")
         timings: dict[str, float] = {"prepare": prepare_s}
 
         _sync(dev)

@@ -3,7 +3,7 @@ already written (``depth/`` and ``prior/`` PNGs with their ``frames.json`` entri
 clean-up of a killed run's leftovers.
 
 A frame counts as written when both PNGs decode at the colour image's size and, if the frame is
-evaluated, its ``frames.json`` entry kept its cost-volume metrics (those come from the network's
+evaluated with ``cost_volume_metrics``, its ``frames.json`` entry kept its cost-volume metrics (those come from the network's
 volumes, not from the PNGs: such a frame is recomputed, and deterministically gives the same bytes).
 """
 
@@ -23,10 +23,11 @@ OUTPUT_FILES = ("frames.json", "metrics.json", "mesh.ply", "report.html")
 class ResumeState:
     """Prepares ``out`` for a run with ``fingerprint`` and answers which frames are already written."""
 
-    def __init__(self, out: Path, fingerprint: dict, resume: bool, evaluated):
+    def __init__(self, out: Path, fingerprint: dict, resume: bool, evaluated, cost_volume: bool = False):
         self.out = out
         self.resume = resume
         self.evaluated = evaluated  # record -> whether the frame gets metrics (GT depth)
+        self.cost_volume = cost_volume  # whether evaluated frames carry cost-volume metrics
         self.old_entries = self._load(fingerprint) if resume else {}
         self.fingerprint = fingerprint
 
@@ -85,7 +86,7 @@ class ResumeState:
         if pred_mm is None or prior_mm is None or pred_mm.shape != tuple(hw) or prior_mm.shape != tuple(hw):
             return None
         old = self.old_entries.get(fid, {})
-        if self.evaluated(rec) and "cost_volume" not in old:
+        if self.cost_volume and self.evaluated(rec) and "cost_volume" not in old:
             return None  # its cost-volume metrics were lost with an unsaved frames.json: recompute
         return pred_mm, prior_mm, old
 

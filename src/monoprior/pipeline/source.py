@@ -1,11 +1,18 @@
 """The frame source: reads a posed sequence in order in a prefetch thread and selects frames.
 
-For every frame it decodes the colour image, offers the pose to the :class:`OnlineSelector` (poses
-only, so it can run ahead of the network), prepares the model-size tensors and, for the frames to
-be predicted, reads their GT depth (when the run evaluates) and the outputs a killed run already
-wrote (``resume``). The main loop receives :class:`SourceFrame` objects in frame order; a frame
-whose colour image is unreadable comes as one with ``image=None`` and the reason (the main loop
-warns and records it: warnings are raised in the main thread, in order).
+For every frame it checks that the colour image can be used (the sequence's ``probe_color``: the
+file header, not the pixels), offers the pose to the :class:`OnlineSelector` (poses only, so it can
+run ahead of the network) and decodes only the frames whose pixels are needed: those to be
+predicted, those that enter the keyframe buffer (every later tuple draws on them), and, late, an
+earlier frame the selector picks to pad a short tuple (``SourceFrame.late``). Most frames of a
+video are none of these and are never decoded. For the frames to be predicted it reads their GT
+depth (when the run evaluates) and the outputs a killed run already wrote (``resume``).
+
+The main loop receives :class:`SourceFrame` objects in frame order. A frame whose colour image is
+unreadable comes with ``skip_reason`` (the main loop warns and records it: warnings are raised in
+the main thread, in order); it is taken back from the selector, so selection is that of a sequence
+without it. An earlier frame that fails to decode when it is needed late is reported in
+``source_errors`` and replaced in the tuple by repeats of the others (never tried again).
 """
 
 from __future__ import annotations
@@ -13,7 +20,7 @@ from __future__ import annotations
 import queue
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from typing import Callable, Iterator
 
 import numpy as np
@@ -28,14 +35,21 @@ from .workers import lower_this_threads_priority, torch_threads
 class SourceFrame:
     index: int
     record: object  # monoprior.io.sequence.FrameRecord
-    image: np.ndarray | None = None  # uint8 HxWx3; None: skipped (see skip_reason)
-    skip_reason: str | None = None
+    image: np.ndarray | None = None  # uint8 HxWx3; None: not decoded (not needed) or skipped
+    skip_reason: str | None = None  # set: the frame is skipped (its colour image is unusable)
     selection: Selection | None = None
     prepared: tuple | None = None  # (image_b3hw, K_b44) at the model size (OnlineDepthEstimator.prepare)
+    late: dict = field(default_factory=dict)  # {earlier index: prepared} decoded now for this frame's tuple
+    source_errors: list = field(default_factory=list)  # [(earlier frame id, reason)] that failed to decode late
     gt: np.ndarray | None = None  # GT depth (metres, NaN invalid) of a frame to be predicted
     gt_error: str | None = None  # why a frame's GT depth could not be read
     resumed: tuple | None = None  # (pred_mm, prior_mm, old frames.json entry) already written
-    load_s: float = 0.0  # seconds spent reading and preparing this frame
+    load_s: float = 0.0  # seconds spent reading and preparing this frame (and its late sources)
+    load_cpu_s: float = 0.0  # the reader thread's CPU seconds of it
+
+    @property
+    def skipped(self) -> bool:
+        return self.skip_reason is not None
 
     @property
     def predicted(self) -> bool:
@@ -56,23 +70,43 @@ class FrameSource:
         self.want_gt = want_gt or (lambda rec: False)
         self.resume = resume
         self.prefetch = prefetch
+        self.decoded = 0  # colour images decoded so far
+        self._held: set[int] = set()  # frames whose pixels the consumer (the estimator) holds
+        self._bad: dict[int, str] = {}  # earlier frames that failed to decode late, and why
+
+    def _decode(self, rec) -> np.ndarray:
+        image = self.seq.load_color(rec)
+        self.decoded += 1
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise InputError(rec.color_path, f"colour image has shape {image.shape}")
+        return image
 
     def read(self, index: int) -> SourceFrame:
-        """One frame, fully read (called in order: selection is stateful)."""
+        """One frame (called in order: selection is stateful)."""
         rec = self.seq.records[index]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         f = SourceFrame(index, rec)
+        probe = getattr(self.seq, "probe_color", None)
         try:
-            image = self.seq.load_color(rec)
+            image = self._decode(rec) if probe is None else probe(rec)
         except InputError as e:
             f.skip_reason = str(e)
             return f
-        if image.ndim != 3 or image.shape[2] != 3:
-            f.skip_reason = f"colour image has shape {image.shape}"
-            return f
-        f.image = image
-        f.selection = self.selector.select(index, rec.world_T_cam)
-        f.prepared = self.prepare(image, rec.K_color)
+        state = self.selector.snapshot() if image is None else None
+        sel = self.selector.select(index, rec.world_T_cam)
+        if image is None and (sel.sources is not None or sel.buffered):
+            try:
+                image = self._decode(rec)
+            except InputError as e:  # a good header over bad pixels: as if the frame had not come
+                self.selector.restore(state)
+                f.skip_reason = str(e)
+                return f
+        self._held &= sel.keep
+        f.selection = sel
+        if image is not None:
+            f.image = image
+            f.prepared = self.prepare(image, rec.K_color)
+            self._held.add(index)
         if f.predicted:
             if self.want_gt(rec):
                 try:
@@ -81,8 +115,28 @@ class FrameSource:
                     f.gt_error = str(e)
             if self.resume is not None:
                 f.resumed = self.resume(rec, image.shape[:2])
-        f.load_s = time.perf_counter() - t0
+            if f.resumed is None:
+                self._late_sources(f)
+        f.load_s, f.load_cpu_s = time.perf_counter() - t0, time.thread_time() - c0
         return f
+
+    def _late_sources(self, f: SourceFrame) -> None:
+        """Decode the sources of ``f``'s tuple that were added without pixels (module docstring)."""
+        for j in dict.fromkeys(f.selection.sources):
+            if j in self._held or j in self._bad:
+                continue
+            rec = self.seq.records[j]
+            try:
+                f.late[j] = self.prepare(self._decode(rec), rec.K_color)
+                self._held.add(j)
+            except InputError as e:
+                self._bad[j] = str(e)
+                f.source_errors.append((rec.frame_id, str(e)))
+        srcs = f.selection.sources
+        if any(j in self._bad for j in srcs):
+            good = [j for j in srcs if j not in self._bad]
+            filled = [good[k % len(good)] for k in range(len(srcs))] if good else None
+            f.selection = replace(f.selection, sources=filled)
 
     def __iter__(self) -> Iterator[SourceFrame]:
         n = len(self.seq)

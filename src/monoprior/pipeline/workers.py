@@ -29,17 +29,30 @@ BACKGROUND_NICE = int(os.environ.get("MONOPRIOR_BACKGROUND_NICE", "10"))  # adde
 
 
 class StageClock:
-    """Seconds per stage: ``work`` (time doing it, in any thread) and ``critical`` (main-loop wall
-    time spent on it, waits included: the sum over stages is the run's wall time)."""
+    """Seconds per stage: ``work`` (wall time doing it, in any thread), ``cpu`` (that thread's CPU
+    time: a background stage's wall time stretches while the network holds the cores) and
+    ``critical`` (main-loop wall time spent on it, waits included: the sum over stages is the loop's
+    wall time). :meth:`mark` records when each computed frame left the main loop."""
 
     def __init__(self):
         self.work: dict[str, float] = defaultdict(float)
+        self.cpu: dict[str, float] = defaultdict(float)
         self.critical: dict[str, float] = defaultdict(float)
+        self.marks: list[float] = []
         self._lock = threading.Lock()
 
-    def add_work(self, stage: str, seconds: float) -> None:
+    def mark(self) -> None:
+        self.marks.append(time.perf_counter())
+
+    def frame_intervals(self) -> list[float]:
+        """Main-loop seconds between consecutive computed frames (the first from the loop's start)."""
+        return [b - a for a, b in zip(self.marks, self.marks[1:])]
+
+    def add_work(self, stage: str, seconds: float, cpu: float | None = None) -> None:
         with self._lock:
             self.work[stage] += seconds
+            if cpu is not None:
+                self.cpu[stage] += cpu
 
     def add_critical(self, stage: str, seconds: float) -> None:
         self.critical[stage] += seconds
@@ -55,12 +68,12 @@ class StageClock:
     @contextmanager
     def working(self, stage: str, timings: dict | None = None):
         """Time a piece of work (any thread); also adds it to ``timings[stage]`` when given."""
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.thread_time()
         try:
             yield
         finally:
             dt = time.perf_counter() - t
-            self.add_work(stage, dt)
+            self.add_work(stage, dt, time.thread_time() - c)
             if timings is not None:
                 timings[stage] = timings.get(stage, 0.0) + dt
 

@@ -211,7 +211,8 @@ def to_posed_sequence(seq: SyntheticSequence) -> PosedSequence:
     return PosedSequence(name=seq.name, root=root, format="synthetic", records=records,
                          notes=[f"synthetic: seed {seq.seed}, index {seq.index}, {seq.mode} trajectory"],
                          load_color=lambda rec: images[rec.frame_id].copy(),
-                         load_depth=lambda rec: depths[rec.frame_id].copy())
+                         load_depth=lambda rec: depths[rec.frame_id].copy(),
+                         probe_color=lambda rec: None)  # rendered in memory: every frame is there
 
 
 def sample_sequence() -> SyntheticSequence:
