@@ -85,7 +85,7 @@ def filtered_depths(frames, cfg):
     filt = ConsistencyFilter(cfg)
     out = {}
     for fr in frames:
-        out.update(dict(filt.push(fr[0], fr[1], fr[2], fr[3])))
+        out.update(dict(filt.push(fr[0], fr[1], fr[2], fr[3], image=fr[4])))
     out.update(dict(filt.flush()))
     return [out[fr[0]] for fr in frames]
 
@@ -118,15 +118,25 @@ def main(argv=None) -> int:
     ap.add_argument("--views", type=int, default=d.min_views, help="agreeing neighbours needed (k)")
     ap.add_argument("--window", type=int, default=d.window, help="neighbours before and after")
     ap.add_argument("--average", action=argparse.BooleanOptionalAction, default=d.average, help="average agreeing depths")
+    ap.add_argument("--photo", type=float, default=d.photometric_threshold,
+                    help="photometric check: ZNCC threshold (default: off)")
+    ap.add_argument("--min-texture", type=float, default=d.min_texture, help="photometric check: least grey-level std")
     ap.add_argument("--pictures", type=Path, default=None, help="write mesh renders (PNG) here")
     ap.add_argument("--sweep", action="store_true", help="a grid of settings (tune on training data only)")
+    ap.add_argument("--sweep-photo", action="store_true",
+                    help="a grid of photometric settings on the given geometric ones (tune on training data only)")
     args = ap.parse_args(argv)
 
     if args.sweep:
         grid = [ConsistencyConfig(rel_threshold=r, min_views=k, window=w, average=a)
                 for r, k, w, a in itertools.product((0.02, 0.05, 0.1), (1, 2, 3), (2, 3, 4), (False, True)) if k <= 2 * w]
+    elif args.sweep_photo:
+        grid = [ConsistencyConfig(rel_threshold=args.rel, min_views=k, window=args.window, average=args.average,
+                                  photometric_threshold=p, min_texture=t)
+                for p, t, k in itertools.product((None, 0.3, 0.5, 0.7), (0.01, 0.03), (2, 3)) if p is not None or t == 0.01]
     else:
-        grid = [ConsistencyConfig(rel_threshold=args.rel, min_views=args.views, window=args.window, average=args.average)]
+        grid = [ConsistencyConfig(rel_threshold=args.rel, min_views=args.views, window=args.window, average=args.average,
+                                  photometric_threshold=args.photo, min_texture=args.min_texture)]
     rows = []
     for run in args.runs:
         frames, voxel, max_depth = prepare_frames(run)
@@ -143,7 +153,8 @@ def main(argv=None) -> int:
             filt = filtered_depths(frames, cfg)
             mesh = fuse(frames, filt, voxel, max_depth)
             kept = sum(int(np.isfinite(x).sum()) for x in filt) / max(n_raw, 1)
-            label = f"filtered (rel {cfg.rel_threshold}, k {cfg.min_views}, window {cfg.window}{', avg' if cfg.average else ''})"
+            label = f"filtered (rel {cfg.rel_threshold}, k {cfg.min_views}, window {cfg.window}{', avg' if cfg.average else ''}"
+                     + (f", ZNCC {cfg.photometric_threshold} tex {cfg.min_texture}" if cfg.photometric_threshold is not None else "") + ")")
             rows.append((run.name, {**metrics_row(mesh, ref, kept), "label": label}))
             meshes["filtered"] = mesh
         if args.pictures is not None and not args.sweep:

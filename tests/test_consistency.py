@@ -175,3 +175,62 @@ def test_icl_nuim_gt_depth_is_consistent(icl_dir):
     out = filter_depth_sequence(bad, ConsistencyConfig(min_views=3))
     kept_bad = [_valid(f).sum() / _valid(fr[1]).sum() for fr, (_, f) in zip(bad, out)]
     assert np.mean(kept_bad[1:-1]) < 0.3, kept_bad
+
+
+def _plane_depth(K, world_T_cam, shape, n_w, d_w):
+    """Depth (z) of the world plane n . X = d seen from world_T_cam (NaN where behind or parallel)."""
+    h, w = shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    rays = np.linalg.inv(K) @ np.stack([u.ravel(), v.ravel(), np.ones(h * w)])  # z = 1 in the camera
+    R, t = world_T_cam[:3, :3], world_T_cam[:3, 3]
+    denom = np.asarray(n_w) @ (R @ rays)
+    z = (d_w - np.asarray(n_w) @ t) / np.where(np.abs(denom) > 1e-9, denom, np.nan)
+    return np.where(z > 0, z, np.nan).reshape(h, w).astype(np.float32)
+
+
+def _plane_views(n=9, depth=2.0, wrong=1.5, hw=(96, 128)):
+    """Cameras sliding sideways (8 cm apart) in front of a textured wall z = depth (world = first
+    camera); per view: true depth, the depth of a wrong plane z = wrong (consistent in every view:
+    1.3 px of parallax error per step) and the image (the wall's texture, an analytic sum of
+    sinusoids 5-13 cm long, 2.6-6.3 px)."""
+    h, w = hw
+    K = np.array([[100.0, 0, (w - 1) / 2], [0, 100.0, (h - 1) / 2], [0, 0, 1]])
+    rng = np.random.default_rng(3)
+    freq = rng.uniform(50, 120, size=(8, 1)) * np.stack([np.cos(a := rng.uniform(0, np.pi, 8)), np.sin(a)], 1)
+    phase = rng.uniform(0, 2 * np.pi, 8)
+    views = []
+    for i in range(n):
+        T = np.eye(4)
+        T[:3, 3] = [0.08 * i, 0.02 * (i % 3), 0.0]
+        d_true = _plane_depth(K, T, hw, [0, 0, 1], depth)
+        d_wrong = _plane_depth(K, T, hw, [0, 0, 1], wrong)
+        v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+        X = T[0, 3] + (u - K[0, 2]) / K[0, 0] * d_true
+        Y = T[1, 3] + (v - K[1, 2]) / K[1, 1] * d_true
+        tex = 0.5 + 0.05 * np.sin(X[..., None] * freq[:, 0] + Y[..., None] * freq[:, 1] + phase).sum(-1)
+        img = np.clip(tex * 255, 0, 255).astype(np.uint8)
+        views.append((f"v{i}", d_true, d_wrong, K, T, img))
+    return views
+
+
+def test_photometric_check_drops_consistent_depth_that_no_texture_confirms():
+    """A wrong surface that every view agrees on (a plane 25 % in front of the textured wall) passes
+    the depth test; warped through it the images disagree, so the photometric check drops it, while
+    the true depth stays; a blank image confirms nothing."""
+    views = _plane_views()
+    true = [(f, dt, K, T, None, im) for f, dt, dw, K, T, im in views]
+    wrong = [(f, dw, K, T, None, im) for f, dt, dw, K, T, im in views]
+    blank = [(f, dt, K, T, None, np.full_like(im, 128)) for f, dt, dw, K, T, im in views]
+    geo = ConsistencyConfig(rel_threshold=0.05, min_views=2, window=3)
+    photo = ConsistencyConfig(rel_threshold=0.05, min_views=2, window=3, photometric_threshold=0.5, min_texture=0.02)
+
+    def kept(frames, cfg):
+        out = filter_depth_sequence(frames, cfg)
+        return sum(_valid(f).sum() for _, f in out) / sum(_valid(fr[1]).sum() for fr in frames)
+
+    assert kept(wrong, geo) > 0.8 and kept(true, geo) > 0.8  # the depth test alone cannot tell
+    assert kept(true, photo) > 0.8 * kept(true, geo)
+    assert kept(wrong, photo) < 0.1
+    assert kept(blank, photo) == 0.0
+    with pytest.raises(ValueError, match="photometric_window"):
+        ConsistencyConfig(photometric_threshold=0.5, photometric_window=4).validate()

@@ -196,7 +196,7 @@ class _LateFilter:
     def __init__(self, cfg=None):
         self.pending = []
 
-    def push(self, frame_id, depth_hw, K_33, world_T_cam):
+    def push(self, frame_id, depth_hw, K_33, world_T_cam, image=None):
         assert depth_hw.ndim == 2 and K_33.shape == (3, 3) and world_T_cam.shape == (4, 4)
         d = np.array(depth_hw, np.float32)
         d[:, d.shape[1] // 2:] = np.nan

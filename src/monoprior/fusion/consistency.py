@@ -52,6 +52,14 @@ class ConsistencyConfig:
     min_views: int = 3  # agreeing neighbours needed to keep a pixel (k): half of the 2 * window
     window: int = 3  # neighbours before and after each frame (in push order)
     confidence_threshold: float | None = None  # keep only pixels with confidence >= this (when given)
+    # photometric check (when given and the frames come with images): a neighbour agrees only where,
+    # besides the depth test, its image warped into this frame by this frame's depth matches this
+    # frame's image: ZNCC over photometric_window^2 pixels >= photometric_threshold, both patches
+    # with a grey-level std >= min_texture (0-1 scale). Depth that several views agree on but that
+    # no texture confirms (a monocular guess on a blank wall) is dropped.
+    photometric_threshold: float | None = None
+    photometric_window: int = 5
+    min_texture: float = 0.02
     average: bool = False  # replace kept depth by the mean over the agreeing views
     device: str = "cpu"
 
@@ -66,6 +74,12 @@ class ConsistencyConfig:
             raise ValueError(f"min_views ({self.min_views}) cannot exceed the 2 * window = {2 * self.window} neighbours")
         if self.confidence_threshold is not None and not np.isfinite(self.confidence_threshold):
             raise ValueError(f"confidence_threshold must be finite or None, got {self.confidence_threshold}")
+        if self.photometric_threshold is not None and not -1.0 <= self.photometric_threshold <= 1.0:
+            raise ValueError(f"photometric_threshold is a ZNCC in [-1, 1] or None, got {self.photometric_threshold}")
+        if int(self.photometric_window) != self.photometric_window or self.photometric_window < 3 or self.photometric_window % 2 == 0:
+            raise ValueError(f"photometric_window must be an odd whole number >= 3, got {self.photometric_window}")
+        if not (self.min_texture >= 0 and np.isfinite(self.min_texture)):
+            raise ValueError(f"min_texture must be a non-negative number, got {self.min_texture}")
 
 
 @dataclass
@@ -75,9 +89,22 @@ class _View:
     K_44: torch.Tensor  # float64
     world_T_cam_44: torch.Tensor  # float64
     confidence_hw: torch.Tensor | None
+    gray_hw: torch.Tensor | None = None  # float32 in [0, 1], for the photometric check
 
 
-def _view(frame_id, depth_hw, K_33, world_T_cam, confidence_hw, device) -> _View:
+def _gray(image, shape, device) -> torch.Tensor:
+    a = torch.as_tensor(np.asarray(image)).to(device)
+    if a.dim() == 3:  # (H, W, 3) RGB
+        a = a.to(torch.float32) @ torch.tensor([0.299, 0.587, 0.114], device=device)
+    a = a.to(torch.float32)
+    if np.asarray(image).dtype == np.uint8:
+        a = a / 255.0
+    if tuple(a.shape) != tuple(shape):
+        raise ValueError(f"image shape {tuple(a.shape)} differs from depth shape {tuple(shape)}")
+    return a
+
+
+def _view(frame_id, depth_hw, K_33, world_T_cam, confidence_hw, device, image=None) -> _View:
     d = torch.as_tensor(np.asarray(depth_hw, dtype=np.float32) if not isinstance(depth_hw, torch.Tensor) else depth_hw)
     d = d.detach().to(device=device, dtype=torch.float32)
     if d.dim() != 2:
@@ -94,7 +121,30 @@ def _view(frame_id, depth_hw, K_33, world_T_cam, confidence_hw, device) -> _View
         c = torch.as_tensor(np.asarray(confidence_hw, dtype=np.float32)).to(device)
         if c.shape != d.shape:
             raise ValueError(f"confidence shape {tuple(c.shape)} differs from depth shape {tuple(d.shape)}")
-    return _View(frame_id, d, K, T, c)
+    return _View(frame_id, d, K, T, c, None if image is None else _gray(image, d.shape, device))
+
+
+def _photometric_agreement(ref: _View, neighbours: list[_View], pix_n2m: torch.Tensor, cfg: ConsistencyConfig) -> torch.Tensor:
+    """(N, H*W) bool: each neighbour's image, warped into ref by ref's depth (bilinear at the
+    projected pixels), matches ref's image by windowed ZNCC (ConsistencyConfig, photometric_*)."""
+    h, w = ref.depth_hw.shape
+    n = len(neighbours)
+    warped = torch.cat([sample_at_pixels(v.gray_hw[None, None], pix_n2m[i:i + 1].reshape(1, 2, h, w), mode="bilinear")[0]
+                        for i, v in enumerate(neighbours)])  # (N, 1, H, W)
+    r = ref.gray_hw[None, None].expand(n, 1, h, w)
+    k = int(cfg.photometric_window)
+
+    def box(x):
+        return torch.nn.functional.avg_pool2d(x, k, 1, k // 2, count_include_pad=False)
+
+    mr, mw = box(r), box(warped)
+    vr = (box(r * r) - mr * mr).clamp(min=0)
+    vw = (box(warped * warped) - mw * mw).clamp(min=0)
+    cov = box(r * warped) - mr * mw
+    t2 = float(cfg.min_texture) ** 2
+    zncc = cov / (vr * vw).clamp(min=1e-12).sqrt()
+    ok = (vr >= t2) & (vw >= t2) & (zncc >= float(cfg.photometric_threshold))
+    return ok.reshape(n, h * w)
 
 
 def _filter_one(ref: _View, neighbours: list[_View], cfg: ConsistencyConfig) -> np.ndarray:
@@ -126,6 +176,8 @@ def _filter_one(ref: _View, neighbours: list[_View], cfg: ConsistencyConfig) -> 
         z = z_n1m.reshape(n, h * w)
         ok = inside.reshape(n, h * w) & (z > 0) & (d_nb > 0)
         agree = ok & ((z - d_nb).abs() <= cfg.rel_threshold * d_nb)
+        if cfg.photometric_threshold is not None and ref.gray_hw is not None and all(v.gray_hw is not None for v in neighbours):
+            agree &= _photometric_agreement(ref, neighbours, pix_n2m, cfg)
         need = min(int(cfg.min_views), n)
         keep = valid.reshape(-1) & (agree.sum(0) >= need)
         out = torch.where(keep, d_ref.reshape(-1), torch.full_like(d_ref.reshape(-1), float("nan")))
@@ -146,7 +198,7 @@ def _filter_one(ref: _View, neighbours: list[_View], cfg: ConsistencyConfig) -> 
 class ConsistencyFilter:
     """Streaming multi-view consistency filter (module docstring).
 
-    ``push(frame_id, depth_hw, K_33, world_T_cam, confidence_hw=None)`` returns a list of
+    ``push(frame_id, depth_hw, K_33, world_T_cam, confidence_hw=None, image=None)`` returns a list of
     ``(frame_id, filtered_depth_hw)`` for the frames whose neighbour window became complete (in push
     order; each frame ``window`` pushes after its own); ``flush()`` returns the remaining frames.
     """
@@ -180,8 +232,10 @@ class ConsistencyFilter:
             del self._buf[:extra]
             self._next -= extra
 
-    def push(self, frame_id, depth_hw, K_33, world_T_cam, confidence_hw=None) -> list[tuple[object, np.ndarray]]:
-        self._buf.append(_view(frame_id, depth_hw, K_33, world_T_cam, confidence_hw, self.device))
+    def push(self, frame_id, depth_hw, K_33, world_T_cam, confidence_hw=None, image=None) -> list[tuple[object, np.ndarray]]:
+        """``image``: the frame's colour (uint8 RGB or grey, or float in [0, 1]) at the depth's size,
+        for the photometric check."""
+        self._buf.append(_view(frame_id, depth_hw, K_33, world_T_cam, confidence_hw, self.device, image))
         out = []
         w = int(self.cfg.window)
         while self._next + w < len(self._buf):
@@ -198,12 +252,13 @@ class ConsistencyFilter:
 
 
 def filter_depth_sequence(frames, cfg: ConsistencyConfig | None = None) -> list[tuple[object, np.ndarray]]:
-    """Batch form: ``frames`` is a list of ``(frame_id, depth_hw, K_33, world_T_cam[, confidence_hw])``;
+    """Batch form: ``frames`` is a list of ``(frame_id, depth_hw, K_33, world_T_cam[, confidence_hw[, image]])``;
     returns ``(frame_id, filtered_depth_hw)`` for each, in order (the same maps as the streaming filter)."""
     cfg = cfg or ConsistencyConfig()
     cfg.validate()
     device = torch.device(cfg.device)
-    views = [_view(f[0], f[1], f[2], f[3], f[4] if len(f) > 4 else None, device) for f in frames]
+    views = [_view(f[0], f[1], f[2], f[3], f[4] if len(f) > 4 else None, device, f[5] if len(f) > 5 else None)
+             for f in frames]
     w = int(cfg.window)
     return [(v.frame_id, _filter_one(v, views[max(0, i - w):i] + views[i + 1:i + 1 + w], cfg)) for i, v in enumerate(views)]
 

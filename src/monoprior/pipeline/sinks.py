@@ -109,6 +109,7 @@ class DepthFilterStage:
             from monoprior.fusion.consistency import ConsistencyFilter
 
             self.filter = ConsistencyFilter(config) if config is not None else ConsistencyFilter()
+            self.photometric = self.filter.cfg.photometric_threshold is not None
             (out / "depth_filtered").mkdir(exist_ok=True)
 
     def put(self, r: FrameResult) -> list[FrameResult]:
@@ -117,7 +118,8 @@ class DepthFilterStage:
         fid = r.frame.record.frame_id
         self._pending[fid] = r
         with self.clock.working("filter", r.timings):
-            ready = self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, r.frame.record.world_T_cam)
+            image = resize_area_rgb(r.frame.image, r.fuse_depth_m.shape) if self.photometric else None
+            ready = self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, r.frame.record.world_T_cam, image=image)
         return self._emit(ready)
 
     def _emit(self, ready) -> list[FrameResult]:
