@@ -4,7 +4,7 @@ Usage::
 
     python benchmarks/bench_pipeline.py --sequence ../shared/data/icl_nuim/living_room_traj2 \\
         --sequence ../shared/data/tum/rgbd_dataset_freiburg1_xyz --weights mpf-lite-fastdepth \\
-        --prior-weights ../shared/models/fast_depth_224.tflite --threads 2 [--max-frames N] [--compare serial,background]
+        --prior-weights ../shared/models/fast_depth_224.tflite --threads 2 [--max-frames N] [--compare serial]
 
 For each sequence, back to back in fresh processes: ``monoprior benchmark --weights W`` (the same
 architecture and prior, synthetic inputs, median per keyframe), then the run, then the benchmark
@@ -16,10 +16,9 @@ included) and its ratio; the run's own network + prior seconds (the
 critical-path prior + matching features + model of the same run: a ratio immune to load changes
 between processes) and the per-stage table: critical path (main-loop wall time per frame; sums to
 the loop's wall time), work wall (time spent in that stage in any thread) and work CPU (that
-thread's CPU seconds: what a background stage costs the cores the network shares). The run's
-stages are placed as ``monoprior run`` places them by default (``auto``: serial when the network
-keeps every core busy); ``--compare serial,background`` also runs the forced modes and checks that
-they write the same bytes. On a shared machine the absolute numbers
+thread's CPU seconds: what a background stage costs the cores the network shares).
+``--compare serial`` also runs the serial reference path (every stage in the main thread) and
+checks that it writes the same bytes. On a shared machine the absolute numbers
 move with the load (printed); compare the ratios.
 """
 
@@ -48,7 +47,7 @@ def _child(args) -> int:
     t = time.perf_counter()
     s = run_job(RunConfig(args.sequence[0], args.out, weights=args.weights, prior=args.prior, prior_weights=args.prior_weights,
                           max_frames=args.max_frames, progress=False, threads=args.threads,
-                          serial={"auto": None, "serial": True, "background": False}[args.child_mode]))
+                          serial=args.child_mode == "serial"))
     wall = time.perf_counter() - t
     summ = json.loads((Path(args.out) / "frames.json").read_text())["summary"]
     print(json.dumps({"read": s.frames_read, "predicted": s.frames_predicted, "wall": wall, "critical": summ["critical_path_s"],
@@ -103,11 +102,11 @@ def main(argv=None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--max-frames", type=int, default=None)
     ap.add_argument("--repeats", type=int, default=7, help="benchmark repeats (median)")
-    ap.add_argument("--compare", default="", help="also run these stage modes (comma-separated: serial, background) "
-                    "and check that they write the same bytes")
+    ap.add_argument("--compare", default="", help="also run these stage modes (comma-separated; serial: every stage in "
+                    "the main thread) and check that they write the same bytes")
     ap.add_argument("--keep", default=None, help="keep the outputs under this folder")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--child-mode", default="auto", help=argparse.SUPPRESS)
+    ap.add_argument("--child-mode", default="threaded", help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.child:
@@ -118,13 +117,13 @@ def main(argv=None) -> int:
     for k, seq in enumerate(args.sequence):
         load0 = os.getloadavg()[0]
         b0 = _benchmark(args)
-        r = _run(args, seq, root / f"run_{k}", "auto")
+        r = _run(args, seq, root / f"run_{k}", "threaded")
         b1 = _benchmark(args)
         bench = (b0["latency_s"]["total"] + b1["latency_s"]["total"]) / 2
         per = r["wall"] / max(r["predicted"], 1)
         own = sum(r["critical"].get(s, 0.0) for s in ("prior", "matching_features", "model"))
         print(f"\n## {seq} ({r['read']} frames read, {r['predicted']} predicted; {args.weights}, {args.threads} threads, "
-              f"stages {'serial' if r['serial'] else 'in background threads'} (auto); "
+              f"stages {'serial' if r['serial'] else 'in background threads'}; "
               f"load average {load0:.1f} -> {os.getloadavg()[0]:.1f})\n")
         med = r["median"]
         print(f"run, median seconds per predicted frame in its main loop: {med:.3f}; benchmark network + prior: "
@@ -140,7 +139,7 @@ def main(argv=None) -> int:
             s = _run(args, seq, root / f"{mode}_{k}", mode)
             same = _same_files(root / f"run_{k}", root / f"{mode}_{k}")
             print(f"\n{mode}: median {s['median']:.3f} s per predicted frame in the loop ({s['median'] / r['median']:.2f} x "
-                  f"auto), whole run {s['wall'] / max(s['predicted'], 1):.3f} s ({s['wall'] / max(r['wall'], 1e-9):.2f} x); "
+                  f"threaded), whole run {s['wall'] / max(s['predicted'], 1):.3f} s ({s['wall'] / max(r['wall'], 1e-9):.2f} x); "
                   f"files identical: {same}")
             print()
             print(_table(s))

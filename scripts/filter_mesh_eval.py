@@ -153,7 +153,7 @@ def main(argv=None) -> int:
             filt = filtered_depths(frames, cfg)
             mesh = fuse(frames, filt, voxel, max_depth)
             kept = sum(int(np.isfinite(x).sum()) for x in filt) / max(n_raw, 1)
-            label = f"filtered (rel {cfg.rel_threshold}, k {cfg.min_views}, window {cfg.window}{', avg' if cfg.average else ''}"
+            label = (f"filtered (rel {cfg.rel_threshold}, k {cfg.min_views}, window {cfg.window}{', avg' if cfg.average else ''}"
                      + (f", ZNCC {cfg.photometric_threshold} tex {cfg.min_texture}" if cfg.photometric_threshold is not None else "") + ")")
             rows.append((run.name, {**metrics_row(mesh, ref, kept), "label": label}))
             meshes["filtered"] = mesh

@@ -23,7 +23,7 @@ TIMING_KEYS = ("timings", "summary")
 @pytest.fixture(scope="module")
 def threaded_and_serial(sample_dir, tmp_path_factory):
     root = tmp_path_factory.mktemp("pipe")
-    return _run(sample_dir, root / "threaded", serial=False), _run(sample_dir, root / "serial", serial=True), root
+    return _run(sample_dir, root / "threaded"), _run(sample_dir, root / "serial", serial=True), root
 
 
 def _files(out: Path) -> dict:
@@ -78,18 +78,6 @@ def test_background_error_reaches_the_caller(sample_dir, tmp_path, monkeypatch):
     monkeypatch.setattr(sinks.DepthWriter, "put", broken)
     with pytest.raises(RuntimeError, match="disk on fire"):
         _run(sample_dir, tmp_path / "out", max_frames=6)
-
-
-def test_stages_go_in_threads_only_where_there_are_idle_cycles(monkeypatch):
-    import torch
-
-    from monoprior.pipeline import config
-
-    monkeypatch.setattr(config, "usable_cores", lambda: 4)
-    cpu, gpu = torch.device("cpu"), torch.device("cuda", 0)
-    assert config.serial_stages(None, cpu, threads=4) and config.serial_stages(None, cpu, threads=8)
-    assert not config.serial_stages(None, cpu, threads=2) and not config.serial_stages(None, gpu, threads=4)
-    assert config.serial_stages(True, gpu) and not config.serial_stages(False, cpu, threads=4)
 
 
 def test_source_selects_as_the_estimator_does(icl_dir):
@@ -212,6 +200,9 @@ def test_filter_seam_writes_fuses_and_scores_late_frames(sample_dir, tmp_path, m
     _, _, root = threaded_and_serial
     mod = types.ModuleType("monoprior.fusion.consistency")
     mod.ConsistencyFilter = _LateFilter
+    from monoprior.fusion.consistency import ConsistencyConfig
+
+    mod.ConsistencyConfig = ConsistencyConfig  # the run's fingerprint records the filter's settings
     monkeypatch.setitem(sys.modules, "monoprior.fusion.consistency", mod)
     out = tmp_path / "filtered"
     _run(sample_dir, out, filter=True)

@@ -300,6 +300,21 @@ def test_cli_run_no_fuse(sample_dir, tmp_path, capsys):
     assert frames and all((out / "depth" / f"{e['frame_id']}.png").is_file() for e in frames)
 
 
+def test_cli_filter_options_reach_the_filter_and_bad_ones_fail_in_one_line(sample_dir, tmp_path, capsys):
+    out = tmp_path / "f"
+    args = ["run", str(sample_dir), "--out", str(out), "--max-frames", "8", "--threads", "1", "--no-progress",
+            "--weights", "untrained", "--frames", "all", "--no-fuse"]
+    assert main([*args, "--filter-views", "2", "--filter-photometric", "0.5"]) == 0  # implies --filter
+    fc = json.loads((out / "run.json").read_text())["fingerprint"]["filter_config"]
+    assert fc["min_views"] == 2 and fc["photometric_threshold"] == 0.5 and fc["rel_threshold"] == 0.05
+    filtered = sorted(p.name for p in (out / "depth_filtered").glob("*.png"))
+    assert filtered == sorted(p.name for p in (out / "depth").glob("*.png")) and len(filtered) == 7
+    capsys.readouterr()
+    assert main([*args, "--filter-views", "9"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "min_views (9)" in err and len(err.splitlines()) == 1
+
+
 def test_cli_missing_folder_is_one_line_exit_2(tmp_path, capsys):
     rc = main(["run", str(tmp_path / "nope"), "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip()

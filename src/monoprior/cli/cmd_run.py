@@ -45,20 +45,35 @@ def add_arguments(p) -> None:
     p.add_argument("--max-depth", type=float, default=3.0, help="TSDF fusion max depth in metres (default 3)")
     p.add_argument("--gt-mesh", default=None, help="GT mesh for the mesh metrics (default: fused from GT depth)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--background", action="store_true",
-                   help="read ahead and run writing, fusion and metrics in background threads even when the network "
-                        "keeps every core busy (by default they run in threads only on a GPU or with --threads below "
-                        "the core count, where there are idle cycles to fill)")
-    g.add_argument("--serial", action="store_true",
-                   help="read and run writing, fusion and metrics in the main thread around each frame, whatever the "
-                        "device (the reference path: the same files as --background)")
+    p.add_argument("--serial", action="store_true",
+                   help="read, and run writing, fusion and metrics, in the main thread around each frame (the reference "
+                        "path: the same files; by default reading runs ahead in a thread and the rest follows in another)")
     p.add_argument("--filter", action="store_true",
                    help="depth-consistency filter: also write DIR/depth_filtered/ and fuse the filtered depth")
     p.add_argument("--fuse-unfiltered", action="store_true", help="with --filter: fuse the unfiltered depth")
+    f = p.add_argument_group("depth filter (docs/filtering.md; any of these implies --filter)")
+    f.add_argument("--filter-rel", type=float, default=None, metavar="R",
+                   help="relative depth difference for a neighbour to agree (default 0.05)")
+    f.add_argument("--filter-views", type=int, default=None, metavar="K", help="agreeing neighbours needed (default 3)")
+    f.add_argument("--filter-window", type=int, default=None, metavar="W", help="neighbours before and after (default 3)")
+    f.add_argument("--filter-photometric", type=float, default=None, metavar="ZNCC",
+                   help="also require the neighbour's image, warped by the depth, to match (windowed ZNCC >= this, "
+                        "e.g. 0.5): drops depth that no texture confirms (off by default)")
+    f.add_argument("--filter-min-texture", type=float, default=None, metavar="STD",
+                   help="with --filter-photometric: least grey-level std (0-1) of a patch that can confirm (default 0.02)")
     p.add_argument("--cost-volume-metrics", action="store_true",
                    help="also score the network's cost volumes against GT depth (paper Table 7: Rank Percentile, "
                         "Depth Margin, Quadfit MAE before and after the Fusion Network)")
+
+
+def filter_config_from_args(args):
+    """The ConsistencyConfig the --filter-* options ask for, or None (none given: the defaults)."""
+    from monoprior.fusion.consistency import ConsistencyConfig
+
+    given = {k: v for k, v in (("rel_threshold", args.filter_rel), ("min_views", args.filter_views),
+                               ("window", args.filter_window), ("photometric_threshold", args.filter_photometric),
+                               ("min_texture", args.filter_min_texture)) if v is not None}
+    return ConsistencyConfig(**given) if given else None
 
 
 def config_from_args(args):
@@ -68,12 +83,14 @@ def config_from_args(args):
 
     opts = reader_options(args)
     max_frames = opts.pop("max_frames", None)
+    filter_config = filter_config_from_args(args)
     return RunConfig(sequence=args.sequence, out=args.out, format=args.format, reader_options=opts,
                      weights=args.weights, model_config=args.config, model=args.model, prior=args.prior, prior_weights=args.prior_weights,
                      prior_cache=args.prior_cache, device=args.device, threads=args.threads, frames=args.frames,
                      fuse=not args.no_fuse, resume=args.resume, max_frames=max_frames, voxel_size=args.voxel_size,
                      fusion_max_depth=args.max_depth, gt_mesh=args.gt_mesh, progress=not args.no_progress,
-                     serial=True if args.serial else False if args.background else None, filter=args.filter, fuse_unfiltered=args.fuse_unfiltered,
+                     serial=args.serial,
+                     filter=args.filter or filter_config is not None, fuse_unfiltered=args.fuse_unfiltered, filter_config=filter_config,
                      cost_volume_metrics=args.cost_volume_metrics)
 
 

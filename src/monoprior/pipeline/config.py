@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import warnings
 from dataclasses import dataclass, field
@@ -49,10 +48,10 @@ class RunConfig:
     mesh_samples: int = 200_000
     progress: bool = True
     seed: int = 0
-    serial: bool | None = None  # True: every stage in the main thread, one after another; False: reading
-    # ahead and the sinks in background threads (same files either way); None: choose (serial_stages)
+    serial: bool = False  # run every stage in the main thread, one after another (same files)
     filter: bool = False  # depth-consistency filter: also write depth_filtered/ (fusion.consistency)
     fuse_unfiltered: bool = False  # with filter: fuse the unfiltered depth (default: the filtered)
+    filter_config: object = None  # with filter: a monoprior.fusion.ConsistencyConfig (None: its defaults)
     cost_volume_metrics: bool = False  # Table 7 metrics of the network's volumes against GT (frames.json,
     # metrics.json, the report); a research measurement that costs about as much as the depth metrics
 
@@ -64,6 +63,11 @@ class RunConfig:
             raise InputError(None, f"--voxel-size must be a positive number of metres, got {self.voxel_size}")
         if self.max_frames is not None and self.max_frames < 1:
             raise InputError(None, f"--max-frames must be >= 1, got {self.max_frames}")
+        if self.filter_config is not None:
+            try:
+                self.filter_config.validate()
+            except ValueError as e:
+                raise InputError(None, f"filter options: {e}") from None
 
 
 @dataclass
@@ -97,27 +101,6 @@ class RunSummary:
         if self.untrained:
             s += "; UNTRAINED weights"
         return s + f" -> {self.out}"
-
-
-def usable_cores() -> int:
-    try:
-        return len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        return os.cpu_count() or 1
-
-
-def serial_stages(serial: bool | None, device: torch.device, threads: int | None = None) -> bool:
-    """Whether the run's stages go in the main thread (``RunConfig.serial``; None: decide). Background
-    threads pay only where there are idle cycles: a GPU network, or fewer torch threads than cores.
-    When the network already keeps every core busy (CPU, as many torch threads as cores), a reader
-    and a sinks thread only take cycles from it, and preempting one of its threads stalls its whole
-    parallel region: measured on 2 cores, the threaded run was 4 % slower than the serial one, its
-    network 1.25x slower (docs/interfaces.md, "pipeline")."""
-    if serial is not None:
-        return bool(serial)
-    if device.type != "cpu":
-        return False
-    return int(threads or torch.get_num_threads()) >= usable_cores()
 
 
 def resolve_device(device: str | None) -> torch.device:
@@ -190,4 +173,4 @@ def check_disk_space(out: Path, frames: int, width: int, height: int, mode: str)
 
 
 __all__ = ["REPORT_FRAMES", "RunConfig", "RunSummary", "UntrainedWarning", "build_model", "build_prior",
-           "check_disk_space", "resolve_device", "serial_stages", "usable_cores"]
+           "check_disk_space", "resolve_device"]

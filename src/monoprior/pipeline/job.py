@@ -128,7 +128,12 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
           "voxel_size": cfg.voxel_size, "fusion_max_depth": cfg.fusion_max_depth, "fuse": cfg.fuse,
           "prior_cache": bool(cfg.prior_cache)}
     if cfg.filter:  # only then, so that runs without it resume as before
-        fp.update(filter=True, fuse_unfiltered=cfg.fuse_unfiltered)
+        from dataclasses import asdict
+
+        from monoprior.fusion.consistency import ConsistencyConfig
+
+        fc = {k: v for k, v in asdict(cfg.filter_config or ConsistencyConfig()).items() if k != "device"}
+        fp.update(filter=True, fuse_unfiltered=cfg.fuse_unfiltered, filter_config=fc)
     if cfg.cost_volume_metrics:
         fp.update(cost_volume_metrics=True)
     return fp

@@ -106,10 +106,11 @@ class DepthFilterStage:
         self.out, self.clock, self.filter = out, clock, None
         self._pending: dict[str, FrameResult] = {}
         if enabled:
-            from monoprior.fusion.consistency import ConsistencyFilter
+            from monoprior.fusion.consistency import ConsistencyConfig, ConsistencyFilter
 
-            self.filter = ConsistencyFilter(config) if config is not None else ConsistencyFilter()
-            self.photometric = self.filter.cfg.photometric_threshold is not None
+            config = config if config is not None else ConsistencyConfig()
+            self.filter = ConsistencyFilter(config)
+            self.photometric = config.photometric_threshold is not None  # it needs the frames' colour
             (out / "depth_filtered").mkdir(exist_ok=True)
 
     def put(self, r: FrameResult) -> list[FrameResult]:

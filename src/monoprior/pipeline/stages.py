@@ -8,7 +8,6 @@ from pathlib import Path
 
 from monoprior.evaluation.protocol import FrameEvaluator, make_run_fuser
 
-from .config import serial_stages
 from .sinks import CostVolumeMetrics, DepthFilterStage, DepthWriter, FrameMetrics, FramesLog, MeshFuser, Sinks, Thumbs
 from .source import FrameSource
 from .workers import StageClock, Worker
@@ -28,7 +27,7 @@ class Stages:
     evaluator: FrameEvaluator | None
     thumbs: Thumbs
     cost_volume_metrics: bool = False  # the estimator keeps the volumes of frames with GT for CostVolumeMetrics
-    serial: bool = False  # every stage in the main thread (config.serial_stages)
+    serial: bool = False  # every stage in the main thread (RunConfig.serial)
 
     def close(self) -> None:
         """Let the worker finish what it was given, close the progress bar, save frames.json."""
@@ -48,7 +47,7 @@ def build_stages(cfg, seq, m, est, state, clock: StageClock) -> Stages:
     fuse_hw = (mcfg.image_height // 2, mcfg.image_width // 2)  # the model's s0 output size
     has_gt = seq.has_depth
     with_prior = m.prior.name != "none"
-    serial = serial_stages(cfg.serial, est.device)
+    serial = bool(cfg.serial)
     # the estimator's own selector, run ahead in the source's thread (the estimator gets each decision)
     source = FrameSource(seq, est.selector, est.prepare, want_gt=state.evaluated,
                          resume=state.lookup if cfg.resume else None, prefetch=0 if serial else PREFETCH_FRAMES)
@@ -58,7 +57,7 @@ def build_stages(cfg, seq, m, est, state, clock: StageClock) -> Stages:
     thumbs = Thumbs(len(seq), cfg.report_frames)
     log = FramesLog(out / "frames.json", {"sequence": str(cfg.sequence), "name": seq.name, "format": seq.format,
                                           "num_frames": len(seq), "untrained": m.untrained, "selection": cfg.frames})
-    sinks = Sinks(DepthWriter(out, clock, fuse_hw), CostVolumeMetrics(clock), DepthFilterStage(out, clock, cfg.filter),
+    sinks = Sinks(DepthWriter(out, clock, fuse_hw), CostVolumeMetrics(clock), DepthFilterStage(out, clock, cfg.filter, cfg.filter_config),
                   MeshFuser(fuser, gt_fuser, clock, fuse_hw, fuse_filtered=cfg.filter and not cfg.fuse_unfiltered),
                   FrameMetrics(evaluator, thumbs, clock, with_prior), log)
     worker = Worker(serial=serial, max_pending=MAX_PENDING_FRAMES, clock=clock)
