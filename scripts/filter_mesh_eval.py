@@ -1,7 +1,8 @@
 """Mesh metrics of a ``monoprior run`` output with and without multi-view consistency filtering.
 
     python scripts/filter_mesh_eval.py RUN_DIR [RUN_DIR ...] [--rel 0.05 --views 2 --window 3]
-        [--average] [--pictures DIR] [--sweep]
+        [--average] [--photo ZNCC] [--pictures DIR] [--sweep | --sweep-photo]
+    python scripts/filter_mesh_eval.py --hybrid NET_RUN GEO_RUN [NET_RUN GEO_RUN ...]
 
 For each run folder (its ``run.json`` names the sequence, reader options such as ``start`` and the
 fusion settings) the predicted depth PNGs of the run's frames are read in the run's order, resized
@@ -12,6 +13,8 @@ Prints Accuracy / Completeness / Chamfer (cm), precision, recall and F-score at 
 against the reference, plus the share of predicted pixels kept. ``--pictures DIR`` writes a render of
 each mesh (``<run>_unfiltered.png``, ``<run>_filtered.png``, ``<run>_gt.png``). ``--sweep`` prints
 the table for a small grid of filter settings instead (for tuning on training data only).
+``--hybrid`` takes pairs of runs of the same part (the network, then ``--model geometric``) and
+fuses both filtered depth streams together (both integrated, or one with the other filling its holes).
 """
 
 from __future__ import annotations
@@ -108,6 +111,28 @@ def print_table(rows: list[tuple[str, dict]]) -> None:
     sys.stdout.flush()
 
 
+def hybrid_rows(net_dir: Path, geo_dir: Path, cfg) -> list[tuple[str, dict]]:
+    """Both estimators' filtered depth of the same keyframes fused together: each alone, both
+    integrated, and one per pixel with the other filling its holes (``--hybrid``)."""
+    from monoprior.evaluation.protocol import make_run_fuser
+
+    fn, voxel, max_depth = prepare_frames(net_dir)
+    fg = {f[0]: f for f in prepare_frames(geo_dir)[0]}
+    fn = [f for f in fn if f[0] in fg]
+    fg = [fg[f[0]] for f in fn]
+    ref = fuse(fn, [f[5] for f in fn], voxel, max_depth, with_color=False)
+    dn, dg = filtered_depths(fn, cfg), filtered_depths(fg, cfg)
+    both = make_run_fuser(voxel, max_depth, "cpu")
+    for f, a, b in zip(fn, dn, dg):
+        both.integrate(np.nan_to_num(a), f[2], f[3], f[4])
+        both.integrate(np.nan_to_num(b), f[2], f[3], f[4])
+    variants = [("network filtered", fuse(fn, dn, voxel, max_depth)), ("geometric filtered", fuse(fg, dg, voxel, max_depth)),
+                ("both integrated", both.extract_mesh()),
+                ("geometric, holes from the network", fuse(fn, [np.where(np.isfinite(b), b, a) for a, b in zip(dn, dg)], voxel, max_depth)),
+                ("network, holes from geometric", fuse(fn, [np.where(np.isfinite(a), a, b) for a, b in zip(dn, dg)], voxel, max_depth))]
+    return [(f"{net_dir.name} + {geo_dir.name}", {**metrics_row(m, ref), "label": k}) for k, m in variants]
+
+
 def main(argv=None) -> int:
     from monoprior.fusion.consistency import ConsistencyConfig
 
@@ -123,6 +148,9 @@ def main(argv=None) -> int:
     ap.add_argument("--min-texture", type=float, default=d.min_texture, help="photometric check: least grey-level std")
     ap.add_argument("--pictures", type=Path, default=None, help="write mesh renders (PNG) here")
     ap.add_argument("--sweep", action="store_true", help="a grid of settings (tune on training data only)")
+    ap.add_argument("--hybrid", action="store_true",
+                    help="runs come in pairs: NETWORK_RUN GEOMETRIC_RUN (monoprior run --model geometric) of the same "
+                         "sequence part; fuse both filtered depth streams together")
     ap.add_argument("--sweep-photo", action="store_true",
                     help="a grid of photometric settings on the given geometric ones (tune on training data only)")
     args = ap.parse_args(argv)
@@ -137,6 +165,12 @@ def main(argv=None) -> int:
     else:
         grid = [ConsistencyConfig(rel_threshold=args.rel, min_views=args.views, window=args.window, average=args.average,
                                   photometric_threshold=args.photo, min_texture=args.min_texture)]
+    if args.hybrid:
+        if len(args.runs) % 2:
+            ap.error("--hybrid takes the run folders in pairs: NETWORK_RUN GEOMETRIC_RUN ...")
+        rows = [r for a, b in zip(args.runs[::2], args.runs[1::2]) for r in hybrid_rows(a, b, grid[0])]
+        print_table(rows)
+        return 0
     rows = []
     for run in args.runs:
         frames, voxel, max_depth = prepare_frames(run)
