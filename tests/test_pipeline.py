@@ -177,6 +177,25 @@ def test_keyframe_run_is_the_same_with_eager_decoding(icl_dir, tmp_path, monkeyp
     assert "cost_volume" not in m  # opt-in (--cost-volume-metrics)
 
 
+def test_keyframe_run_resumes_to_the_same_bytes_with_late_pads(icl_dir, tmp_path):
+    """Keyframes with padded tuples: a resumed frame skips its late pads, so the next computed frame
+    decodes them; the resumed run writes the uninterrupted run's bytes."""
+    import shutil
+
+    ref = tmp_path / "ref"
+    _run(icl_dir, ref, frames="keyframes", max_frames=60, fuse=False)
+    ids = [e["frame_id"] for e in json.loads((ref / "frames.json").read_text())["frames"]]
+    assert len(ids) >= 3
+    res = tmp_path / "res"
+    shutil.copytree(ref, res)
+    for fid in ids[1:]:  # only the first predicted frame survives the "kill"
+        for sub in ("depth", "prior"):
+            (res / sub / f"{fid}.png").unlink()
+    s = _run(icl_dir, res, frames="keyframes", max_frames=60, fuse=False, resume=True)
+    assert s.frames_resumed == 1
+    assert _files(ref) == _files(res)
+
+
 class _LateFilter:
     """Stands in for monoprior.fusion.consistency.ConsistencyFilter: emits each frame two frames late,
     keeping the left half of its depth (a confidence mask)."""
