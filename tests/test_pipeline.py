@@ -196,6 +196,40 @@ def test_keyframe_run_resumes_to_the_same_bytes_with_late_pads(icl_dir, tmp_path
     assert _files(ref) == _files(res)
 
 
+def test_fuse_geometric_writes_both_and_fuses_the_plane_sweep_first(sample_dir, tmp_path):
+    """--fuse-geometric: the plane sweep's depth is written beside the network's, the filtered map
+    takes each pixel from one of the two as written (the plane sweep where its filter keeps it), the
+    serial path and a resumed run write the same bytes."""
+    import shutil
+
+    from PIL import Image
+
+    from monoprior.io.errors import InputError
+
+    a = _run(sample_dir, tmp_path / "a", fuse_geometric=True)
+    b = _run(sample_dir, tmp_path / "b", fuse_geometric=True, serial=True)
+    assert a.frames_predicted == b.frames_predicted >= 5 and _files(tmp_path / "a") == _files(tmp_path / "b")
+    out = tmp_path / "a"
+    ids = [e["frame_id"] for e in json.loads((out / "frames.json").read_text())["frames"]]
+    from_aux = 0
+    for fid in ids:
+        net, geo, filt = (np.asarray(Image.open(out / d / f"{fid}.png")) for d in ("depth", "depth_geometric", "depth_filtered"))
+        assert net.shape == geo.shape == filt.shape
+        assert ((filt == 0) | (filt == geo) | (filt == net)).all()
+        from_aux += int(((filt == geo) & (filt != net) & (filt > 0)).sum())
+    assert from_aux > 0
+    assert json.loads((out / "run.json").read_text())["fingerprint"]["fuse_geometric"] is True
+    res = tmp_path / "res"
+    shutil.copytree(out, res)
+    for fid in ids[len(ids) // 2:]:
+        (res / "depth" / f"{fid}.png").unlink()
+    (res / "depth_geometric" / f"{ids[1]}.png").unlink()  # a lost plane-sweep map is recomputed too
+    s = _run(sample_dir, res, fuse_geometric=True, resume=True)
+    assert s.frames_resumed == len(ids) // 2 - 1 and _files(res) == _files(out)
+    with pytest.raises(InputError, match="--model geometric"):
+        _run(sample_dir, tmp_path / "c", fuse_geometric=True, model="geometric", weights=None, model_config=None)
+
+
 class _LateFilter:
     """Stands in for monoprior.fusion.consistency.ConsistencyFilter: emits each frame two frames late,
     keeping the left half of its depth (a confidence mask)."""

@@ -51,6 +51,9 @@ def add_arguments(p) -> None:
     p.add_argument("--filter", action="store_true",
                    help="depth-consistency filter: also write DIR/depth_filtered/ and fuse the filtered depth")
     p.add_argument("--fuse-unfiltered", action="store_true", help="with --filter: fuse the unfiltered depth")
+    p.add_argument("--fuse-geometric", action="store_true",
+                   help="also run the training-free plane sweep on each tuple (+0.5-0.8x time), write DIR/depth_geometric/, "
+                        "and fuse its filtered depth with the network's filling its holes (implies --filter; docs/filtering.md)")
     f = p.add_argument_group("depth filter (docs/filtering.md; any of these implies --filter)")
     f.add_argument("--filter-rel", type=float, default=None, metavar="R",
                    help="relative depth difference for a neighbour to agree (default 0.05)")
@@ -91,7 +94,7 @@ def config_from_args(args):
                      fusion_max_depth=args.max_depth, gt_mesh=args.gt_mesh, progress=not args.no_progress,
                      serial=args.serial,
                      filter=args.filter or filter_config is not None, fuse_unfiltered=args.fuse_unfiltered, filter_config=filter_config,
-                     cost_volume_metrics=args.cost_volume_metrics)
+                     cost_volume_metrics=args.cost_volume_metrics, fuse_geometric=args.fuse_geometric)
 
 
 def run(args) -> int:

@@ -52,6 +52,12 @@ class RunConfig:
     filter: bool = False  # depth-consistency filter: also write depth_filtered/ (fusion.consistency)
     fuse_unfiltered: bool = False  # with filter: fuse the unfiltered depth (default: the filtered)
     filter_config: object = None  # with filter: a monoprior.fusion.ConsistencyConfig (None: its defaults)
+    fuse_geometric: bool = False  # also run the plane sweep (model.geometric) on each tuple and fuse its
+    # filtered depth, the network's filtered depth filling its holes (implies filter; writes depth_geometric/)
+
+    def __post_init__(self):
+        if self.fuse_geometric:
+            self.filter = True
     cost_volume_metrics: bool = False  # Table 7 metrics of the network's volumes against GT (frames.json,
     # metrics.json, the report); a research measurement that costs about as much as the depth metrics
 
@@ -63,6 +69,8 @@ class RunConfig:
             raise InputError(None, f"--voxel-size must be a positive number of metres, got {self.voxel_size}")
         if self.max_frames is not None and self.max_frames < 1:
             raise InputError(None, f"--max-frames must be >= 1, got {self.max_frames}")
+        if self.fuse_geometric and self.model != "mpf":
+            raise InputError(None, "--fuse-geometric adds the plane sweep beside the network; with --model geometric use --filter")
         if self.filter_config is not None:
             try:
                 self.filter_config.validate()
@@ -101,6 +109,14 @@ class RunSummary:
         if self.untrained:
             s += "; UNTRAINED weights"
         return s + f" -> {self.out}"
+
+
+def build_aux_model(mcfg, device):
+    """The plane sweep of ``--fuse-geometric``, at the network's input size and number of sources."""
+    from monoprior.model.geometric import GeometricConfig, GeometricDepthModel
+
+    return GeometricDepthModel(GeometricConfig(image_width=mcfg.image_width, image_height=mcfg.image_height,
+                                               num_sources=mcfg.num_sources)).to(device).eval()
 
 
 def resolve_device(device: str | None) -> torch.device:
@@ -173,4 +189,4 @@ def check_disk_space(out: Path, frames: int, width: int, height: int, mode: str)
 
 
 __all__ = ["REPORT_FRAMES", "RunConfig", "RunSummary", "UntrainedWarning", "build_model", "build_prior",
-           "check_disk_space", "resolve_device"]
+           "build_aux_model", "check_disk_space", "resolve_device"]

@@ -36,7 +36,8 @@ import torch
 
 from monoprior.io.errors import FrameSkippedWarning, InputError
 
-from .config import RunConfig, RunSummary, UntrainedWarning, build_model, build_prior, check_disk_space, resolve_device
+from .config import (RunConfig, RunSummary, UntrainedWarning, build_aux_model, build_model, build_prior, check_disk_space,
+                     resolve_device)
 from .finish import finish_run
 from .online import OnlineConfig, OnlineDepthEstimator
 from .resume import ResumeState
@@ -134,6 +135,8 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
 
         fc = {k: v for k, v in asdict(cfg.filter_config or ConsistencyConfig()).items() if k != "device"}
         fp.update(filter=True, fuse_unfiltered=cfg.fuse_unfiltered, filter_config=fc)
+    if cfg.fuse_geometric:
+        fp.update(fuse_geometric=True)
     if cfg.cost_volume_metrics:
         fp.update(cost_volume_metrics=True)
     return fp
@@ -196,10 +199,10 @@ def _result(f, pred, seq, counts: Counts) -> FrameResult:
              "sources": [seq.records[j].frame_id for j in srcs], "max_baseline_m": baseline}
     if f.resumed is not None:
         counts.resumed += 1
-        pred_mm, prior_mm, old = f.resumed
+        pred_mm, prior_mm, old, aux_mm = f.resumed
         entry.update(timings=old.get("timings"), **({"cost_volume": old["cost_volume"]} if "cost_volume" in old else {}),
                      resumed=True)
-        return FrameResult(f, entry, None, pred_mm, prior_mm)
+        return FrameResult(f, entry, None, pred_mm, prior_mm, aux_mm=aux_mm)
     counts.nonfinite += pred.nonfinite
     entry["timings"] = {"load": f.load_s, **{k: v for k, v in pred.timings.items()}}
     return FrameResult(f, entry, pred)
@@ -227,10 +230,12 @@ def run_job(cfg: RunConfig) -> RunSummary:
     m = load_models(cfg, device)
     out = Path(cfg.out)
     evaluated = (lambda rec: rec.depth_path is not None) if seq.has_depth else (lambda rec: False)
-    state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated, cfg.cost_volume_metrics)
+    state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated, cfg.cost_volume_metrics,
+                        aux=cfg.fuse_geometric)
     state.prepare(m.untrained)
     est = OnlineDepthEstimator(m.model, m.prior, OnlineConfig(frames=cfg.frames, seed=cfg.seed), device=device,
-                               prior_cache=m.prior_cache, sequence_name=str(Path(cfg.sequence).resolve()))
+                               prior_cache=m.prior_cache, sequence_name=str(Path(cfg.sequence).resolve()),
+                               aux_model=build_aux_model(m.model.cfg, device) if cfg.fuse_geometric else None)
     clock = StageClock()
     counts = Counts()
     st = build_stages(cfg, seq, m, est, state, clock)

@@ -84,6 +84,7 @@ class Prediction:
     nonfinite: int = 0  # predicted pixels that were not finite (written as 0)
     # with keep_volumes: cost_volume_bdhw / fused_cost_volume_bdhw / depth_planes_bdhw (CPU, 1/4 input res)
     volumes: dict | None = None
+    aux_depth_hw: np.ndarray | None = None  # the aux model's depth on depth_hw's grid (0 = none)
 
 
 def _sync(device: torch.device) -> None:
@@ -165,8 +166,12 @@ class OnlineDepthEstimator:
     """Causal keyframe selection + MPF inference with per-frame feature caching (module docstring)."""
 
     def __init__(self, model, prior, config: OnlineConfig | None = None, device: str | torch.device = "cpu",
-                 prior_cache=None, sequence_name: str = "sequence", keep_volumes: bool = False):
+                 prior_cache=None, sequence_name: str = "sequence", keep_volumes: bool = False, aux_model=None):
+        """``aux_model``: a second estimator with the same interface (the plane sweep of
+        ``--fuse-geometric``), run on the same tuple and prior from its own matching features;
+        its depth comes as ``Prediction.aux_depth_hw`` (it must share the model's s0 grid)."""
         self.cfg = config or OnlineConfig()
+        self.aux_model = aux_model.to(device).eval() if aux_model is not None else None
         self.keep_volumes = keep_volumes
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
@@ -258,6 +263,18 @@ class OnlineDepthEstimator:
         self._evict(sel.keep)
         return pred
 
+    def _aux_depth(self, batch: dict, shape: tuple, timings: dict) -> np.ndarray:
+        """The aux model's depth (0 = none) on the same tuple, from its own matching features."""
+        t = time.perf_counter()
+        own = {k: v for k, v in batch.items() if k not in ("matching_feats_bchw", "src_matching_feats_bschw")}
+        a = self.aux_model(own)["depth_pred_s0_b1hw"][0, 0].float()
+        if tuple(a.shape) != shape:
+            raise ValueError(f"the aux model's depth is {tuple(a.shape)}, the model's {shape}")
+        a = torch.where(torch.isfinite(a) & (a > 0), a, torch.zeros_like(a)).cpu().numpy().astype(np.float32)
+        _sync(self.device)
+        timings["aux_model"] = time.perf_counter() - t
+        return a
+
     def _predict(self, i: int, srcs: list[int], is_kf: bool, prepare_s: float = 0.0, keep_volumes: bool = False) -> Prediction:
         dev = self.device
         slot = self._slots[i]
@@ -316,6 +333,7 @@ class OnlineDepthEstimator:
             if k != "matching_features":
                 timings[f"model.{k}"] = v
 
+        aux = self._aux_depth(batch, tuple(depth.shape), timings) if self.aux_model is not None else None
         ok = torch.isfinite(depth) & (depth > 0)
         nonfinite = int((~torch.isfinite(depth)).sum())  # 0 is a model's "no depth here", not an error
         depth = torch.where(ok, depth, torch.zeros_like(depth))
@@ -331,6 +349,7 @@ class OnlineDepthEstimator:
             prior_K_33=slot.K_b44[0, :3, :3].double().cpu().numpy(), timings=timings, nonfinite=nonfinite,
             volumes={k: out[k].detach().float().cpu() for k in ("cost_volume_bdhw", "fused_cost_volume_bdhw", "depth_planes_bdhw")}
             if keep_volumes else None,
+            aux_depth_hw=aux,
         )
 
 

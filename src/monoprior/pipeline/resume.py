@@ -16,18 +16,19 @@ from monoprior.io.atomic import write_json_atomic
 from monoprior.io.errors import InputError
 from monoprior.io.images import read_mm_png
 
-OUTPUT_DIRS = ("depth", "prior", "depth_filtered")
+OUTPUT_DIRS = ("depth", "prior", "depth_filtered", "depth_geometric")
 OUTPUT_FILES = ("frames.json", "metrics.json", "mesh.ply", "report.html")
 
 
 class ResumeState:
     """Prepares ``out`` for a run with ``fingerprint`` and answers which frames are already written."""
 
-    def __init__(self, out: Path, fingerprint: dict, resume: bool, evaluated, cost_volume: bool = False):
+    def __init__(self, out: Path, fingerprint: dict, resume: bool, evaluated, cost_volume: bool = False, aux: bool = False):
         self.out = out
         self.resume = resume
         self.evaluated = evaluated  # record -> whether the frame gets metrics (GT depth)
         self.cost_volume = cost_volume  # whether evaluated frames carry cost-volume metrics
+        self.aux = aux  # whether frames have a depth_geometric/ map (--fuse-geometric)
         self.old_entries = self._load(fingerprint) if resume else {}
         self.fingerprint = fingerprint
 
@@ -75,7 +76,8 @@ class ResumeState:
             (out / d).mkdir(exist_ok=True)
 
     def lookup(self, rec, hw: tuple[int, int]):
-        """``(pred_mm, prior_mm, old entry)`` of a frame already written, or None (thread-safe: reads only)."""
+        """``(pred_mm, prior_mm, old entry, aux_mm or None)`` of a frame already written, or None
+        (thread-safe: reads only)."""
         if not self.resume:
             return None
         fid = rec.frame_id
@@ -88,7 +90,12 @@ class ResumeState:
         old = self.old_entries.get(fid, {})
         if self.cost_volume and self.evaluated(rec) and "cost_volume" not in old:
             return None  # its cost-volume metrics were lost with an unsaved frames.json: recompute
-        return pred_mm, prior_mm, old
+        aux_mm = None
+        if self.aux:
+            aux_mm = read_mm_png(self.out / "depth_geometric" / f"{fid}.png")
+            if aux_mm is None or aux_mm.shape != tuple(hw):
+                return None
+        return pred_mm, prior_mm, old, aux_mm
 
 
 __all__ = ["OUTPUT_DIRS", "OUTPUT_FILES", "ResumeState"]

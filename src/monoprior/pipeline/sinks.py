@@ -48,6 +48,8 @@ class FrameResult:
     filtered_mm: np.ndarray | None = None  # --filter output, as written
     fuse_depth_m: np.ndarray | None = None  # the written prediction at the fusion resolution (metres, 0 = none)
     fuse_K_33: np.ndarray | None = None
+    aux_mm: np.ndarray | None = None  # --fuse-geometric: the plane sweep's depth as written (depth_geometric/)
+    aux_fuse_m: np.ndarray | None = None  # and at the fusion resolution
 
     @property
     def timings(self) -> dict | None:
@@ -64,8 +66,10 @@ def resize_area_rgb(img_hw3: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
 
 
 class DepthWriter:
-    def __init__(self, out: Path, clock: StageClock, fuse_hw: tuple[int, int]):
+    def __init__(self, out: Path, clock: StageClock, fuse_hw: tuple[int, int], aux: bool = False):
         self.out, self.clock, self.fuse_hw = out, clock, fuse_hw
+        if aux:
+            (out / "depth_geometric").mkdir(exist_ok=True)
 
     def put(self, r: FrameResult) -> None:
         f = r.frame
@@ -77,9 +81,14 @@ class DepthWriter:
                 r.prior_mm = resize_nearest(depth_to_uint16_mm(r.pred.prior_depth_hw), (H, W))
                 write_mm_png(self.out / "depth" / f"{f.record.frame_id}.png", r.pred_mm)
                 write_mm_png(self.out / "prior" / f"{f.record.frame_id}.png", r.prior_mm)
+                if r.pred.aux_depth_hw is not None:
+                    r.aux_mm = resize_nearest(depth_to_uint16_mm(r.pred.aux_depth_hw), (H, W))
+                    write_mm_png(self.out / "depth_geometric" / f"{f.record.frame_id}.png", r.aux_mm)
         # what fusion (and the filter) see: the written millimetres at the model's output resolution
         r.fuse_K_33 = scale_K(f.record.K_color, (W, H), (self.fuse_hw[1], self.fuse_hw[0]))
         r.fuse_depth_m = resize_nearest(r.pred_mm, self.fuse_hw).astype(np.float32) / np.float32(1000.0)
+        if r.aux_mm is not None:
+            r.aux_fuse_m = resize_nearest(r.aux_mm, self.fuse_hw).astype(np.float32) / np.float32(1000.0)
 
 
 class CostVolumeMetrics:
@@ -100,16 +109,19 @@ class CostVolumeMetrics:
 class DepthFilterStage:
     """``--filter``: ``monoprior.fusion.consistency.ConsistencyFilter`` (push a frame, get the frames
     whose neighbour window is complete); writes ``depth_filtered/<frame_id>.png``. Without a filter
-    every frame passes straight through."""
+    every frame passes straight through. With ``aux`` (``--fuse-geometric``) the plane sweep's depth
+    goes through a second filter of the same settings (so the two emit the same frames together) and
+    the written map is the plane sweep's filtered depth, the network's filtered depth in its holes."""
 
-    def __init__(self, out: Path, clock: StageClock, enabled: bool, config=None):
-        self.out, self.clock, self.filter = out, clock, None
+    def __init__(self, out: Path, clock: StageClock, enabled: bool, config=None, aux: bool = False):
+        self.out, self.clock, self.filter, self.aux_filter = out, clock, None, None
         self._pending: dict[str, FrameResult] = {}
         if enabled:
             from monoprior.fusion.consistency import ConsistencyConfig, ConsistencyFilter
 
             config = config if config is not None else ConsistencyConfig()
             self.filter = ConsistencyFilter(config)
+            self.aux_filter = ConsistencyFilter(config) if aux else None
             self.photometric = config.photometric_threshold is not None  # it needs the frames' colour
             (out / "depth_filtered").mkdir(exist_ok=True)
 
@@ -120,10 +132,13 @@ class DepthFilterStage:
         self._pending[fid] = r
         with self.clock.working("filter", r.timings):
             image = resize_area_rgb(r.frame.image, r.fuse_depth_m.shape) if self.photometric else None
-            ready = self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, r.frame.record.world_T_cam, image=image)
-        return self._emit(ready)
+            T = r.frame.record.world_T_cam
+            ready = self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, T, image=image)
+            aux = self.aux_filter.push(fid, r.aux_fuse_m, r.fuse_K_33, T, image=image) if self.aux_filter else None
+        return self._emit(ready, aux)
 
-    def _emit(self, ready) -> list[FrameResult]:
+    def _emit(self, ready, aux=None) -> list[FrameResult]:
+        aux = dict(aux) if aux is not None else {}
         done = []
         for fid, depth_hw in ready:
             r = self._pending.pop(fid)
@@ -131,15 +146,22 @@ class DepthFilterStage:
             with self.clock.working("filter", r.timings):
                 # the filter decides at the fusion resolution; the written map keeps the written
                 # depth's own values where its (nearest-upsampled) verdict keeps them, 0 elsewhere
-                d = np.asarray(depth_hw, np.float32)
-                keep = resize_nearest((np.isfinite(d) & (d > 0)).astype(np.uint8), (H, W)) > 0
-                r.filtered_mm = np.where(keep, r.pred_mm, np.uint16(0)).astype(np.uint16)
+                r.filtered_mm = np.where(self._kept(depth_hw, (H, W)), r.pred_mm, np.uint16(0)).astype(np.uint16)
+                if fid in aux:  # the plane sweep first, the network in its holes
+                    r.filtered_mm = np.where(self._kept(aux[fid], (H, W)), r.aux_mm, r.filtered_mm).astype(np.uint16)
                 write_mm_png(self.out / "depth_filtered" / f"{fid}.png", r.filtered_mm)
             done.append(r)
         return done
 
+    @staticmethod
+    def _kept(depth_hw, hw) -> np.ndarray:
+        d = np.asarray(depth_hw, np.float32)
+        return resize_nearest((np.isfinite(d) & (d > 0)).astype(np.uint8), hw) > 0
+
     def flush(self) -> list[FrameResult]:
-        return self._emit(self.filter.flush()) if self.filter is not None else []
+        if self.filter is None:
+            return []
+        return self._emit(self.filter.flush(), self.aux_filter.flush() if self.aux_filter else None)
 
 
 class MeshFuser:

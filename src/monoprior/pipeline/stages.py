@@ -57,7 +57,9 @@ def build_stages(cfg, seq, m, est, state, clock: StageClock) -> Stages:
     thumbs = Thumbs(len(seq), cfg.report_frames)
     log = FramesLog(out / "frames.json", {"sequence": str(cfg.sequence), "name": seq.name, "format": seq.format,
                                           "num_frames": len(seq), "untrained": m.untrained, "selection": cfg.frames})
-    sinks = Sinks(DepthWriter(out, clock, fuse_hw), CostVolumeMetrics(clock), DepthFilterStage(out, clock, cfg.filter, cfg.filter_config),
+    aux = bool(cfg.fuse_geometric)
+    sinks = Sinks(DepthWriter(out, clock, fuse_hw, aux), CostVolumeMetrics(clock),
+                  DepthFilterStage(out, clock, cfg.filter, cfg.filter_config, aux),
                   MeshFuser(fuser, gt_fuser, clock, fuse_hw, fuse_filtered=cfg.filter and not cfg.fuse_unfiltered),
                   FrameMetrics(evaluator, thumbs, clock, with_prior), log)
     worker = Worker(serial=serial, max_pending=MAX_PENDING_FRAMES, clock=clock)
