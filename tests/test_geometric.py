@@ -10,8 +10,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from monoprior.geometry import invert_intrinsics, invert_pose, log_depth_planes, plane_sweep_grid, project_plane_points, sample_at_pixels
-from monoprior.model.geometric import GeometricConfig, GeometricDepthModel, box_mean, pushpull_fill
+from monoprior.geometry import (box_mean, invert_intrinsics, invert_pose, log_depth_planes, plane_sweep_grid,
+                                project_plane_points, sample_at_pixels)
+from monoprior.model.geometric import GeometricConfig, GeometricDepthModel, pushpull_fill
 from monoprior.synthetic import Material, PointLight, Renderer, Scene, make_texture
 from monoprior.synthetic.primitives import Rect
 

@@ -38,7 +38,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from monoprior.geometry import K_33_to_44, backproject, invert_intrinsics, invert_pose, project, sample_at_pixels, transform_points
+from monoprior.geometry import (K_33_to_44, backproject, invert_intrinsics, invert_pose, project, sample_at_pixels, transform_points,
+                                window_zncc)
 
 
 @dataclass
@@ -94,11 +95,11 @@ class _View:
 
 def _gray(image, shape, device) -> torch.Tensor:
     a = torch.as_tensor(np.asarray(image)).to(device)
+    a = a.to(torch.float32) / 255.0 if a.dtype == torch.uint8 else a.to(torch.float32)
     if a.dim() == 3:  # (H, W, 3) RGB
-        a = a.to(torch.float32) @ torch.tensor([0.299, 0.587, 0.114], device=device)
-    a = a.to(torch.float32)
-    if np.asarray(image).dtype == np.uint8:
-        a = a / 255.0
+        from kornia.color import rgb_to_grayscale  # lazily, as model.geometric (CLI start-up time)
+
+        a = rgb_to_grayscale(a.permute(2, 0, 1))[0]
     if tuple(a.shape) != tuple(shape):
         raise ValueError(f"image shape {tuple(a.shape)} differs from depth shape {tuple(shape)}")
     return a
@@ -124,26 +125,31 @@ def _view(frame_id, depth_hw, K_33, world_T_cam, confidence_hw, device, image=No
     return _View(frame_id, d, K, T, c, None if image is None else _gray(image, d.shape, device))
 
 
+def _sample_neighbours(maps: list[torch.Tensor], pix_n2m: torch.Tensor, hw: tuple[int, int], mode: str):
+    """Each neighbour's (H', W') map read at its projected pixels of the frame (integer centres):
+    ``(values (N, H*W), inside (N, H*W))``; one batched call when every map has the frame's size."""
+    h, w = hw
+    n = len(maps)
+    if all(tuple(m.shape) == (h, w) for m in maps):
+        vals, inside = sample_at_pixels(torch.stack(maps)[:, None], pix_n2m.reshape(n, 2, h, w), mode=mode)
+    else:
+        outs = [sample_at_pixels(m[None, None], pix_n2m[i:i + 1].reshape(1, 2, h, w), mode=mode) for i, m in enumerate(maps)]
+        vals, inside = torch.cat([o[0] for o in outs]), torch.cat([o[1] for o in outs])
+    return vals.reshape(n, h * w), inside.reshape(n, h * w)
+
+
 def _photometric_agreement(ref: _View, neighbours: list[_View], pix_n2m: torch.Tensor, cfg: ConsistencyConfig) -> torch.Tensor:
     """(N, H*W) bool: each neighbour's image, warped into ref by ref's depth (bilinear at the
     projected pixels), matches ref's image by windowed ZNCC (ConsistencyConfig, photometric_*)."""
     h, w = ref.depth_hw.shape
     n = len(neighbours)
-    warped = torch.cat([sample_at_pixels(v.gray_hw[None, None], pix_n2m[i:i + 1].reshape(1, 2, h, w), mode="bilinear")[0]
-                        for i, v in enumerate(neighbours)])  # (N, 1, H, W)
-    r = ref.gray_hw[None, None].expand(n, 1, h, w)
-    k = int(cfg.photometric_window)
-
-    def box(x):
-        return torch.nn.functional.avg_pool2d(x, k, 1, k // 2, count_include_pad=False)
-
-    mr, mw = box(r), box(warped)
-    vr = (box(r * r) - mr * mr).clamp(min=0)
-    vw = (box(warped * warped) - mw * mw).clamp(min=0)
-    cov = box(r * warped) - mr * mw
+    warped, _ = _sample_neighbours([v.gray_hw for v in neighbours], pix_n2m, (h, w), "bilinear")
+    # centred grey (ZNCC and variances do not change): the running box sums' float32 cancellation
+    # stays far below the texture floor; eps 1e-12 keeps a blank window's ZNCC near 0
+    zncc, var_r, var_w = window_zncc(ref.gray_hw[None, None] - 0.5, warped.reshape(n, 1, h, w) - 0.5,
+                                     int(cfg.photometric_window), 1e-12)
     t2 = float(cfg.min_texture) ** 2
-    zncc = cov / (vr * vw).clamp(min=1e-12).sqrt()
-    ok = (vr >= t2) & (vw >= t2) & (zncc >= float(cfg.photometric_threshold))
+    ok = (var_r >= t2) & (var_w >= t2) & (zncc >= float(cfg.photometric_threshold))
     return ok.reshape(n, h * w)
 
 
@@ -164,17 +170,9 @@ def _filter_one(ref: _View, neighbours: list[_View], cfg: ConsistencyConfig) -> 
         K_nb = torch.stack([v.K_44 for v in neighbours]).to(torch.float32)
         pix_n2m, z_n1m = project(pts_n3m, K_nb)
         # neighbour depth at the nearest pixel (integer centres); sizes may differ between frames
-        same_size = all(tuple(v.depth_hw.shape) == (h, w) for v in neighbours)
-        if same_size:
-            d_nb, inside = sample_at_pixels(torch.stack([v.depth_hw for v in neighbours])[:, None],
-                                            pix_n2m.reshape(n, 2, h, w), mode="nearest")
-        else:
-            outs = [sample_at_pixels(v.depth_hw[None, None], pix_n2m[i:i + 1].reshape(1, 2, h, w), mode="nearest")
-                    for i, v in enumerate(neighbours)]
-            d_nb, inside = torch.cat([o[0] for o in outs]), torch.cat([o[1] for o in outs])
-        d_nb = d_nb.reshape(n, h * w)
+        d_nb, inside = _sample_neighbours([v.depth_hw for v in neighbours], pix_n2m, (h, w), "nearest")
         z = z_n1m.reshape(n, h * w)
-        ok = inside.reshape(n, h * w) & (z > 0) & (d_nb > 0)
+        ok = inside & (z > 0) & (d_nb > 0)
         agree = ok & ((z - d_nb).abs() <= cfg.rel_threshold * d_nb)
         if cfg.photometric_threshold is not None and ref.gray_hw is not None and all(v.gray_hw is not None for v in neighbours):
             agree &= _photometric_agreement(ref, neighbours, pix_n2m, cfg)

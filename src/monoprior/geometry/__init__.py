@@ -44,5 +44,6 @@ from .poses import (
 )
 from .registration import register_depth
 from .warping import plane_sweep_grid, plane_sweep_warp, project_plane_points
+from .windows import box_mean, box_sum, window_mean_var, window_zncc
 
 __all__ = [name for name in dir() if not name.startswith("_")]

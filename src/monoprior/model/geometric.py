@@ -6,8 +6,8 @@ Per keyframe tuple (the same tuples, poses and log-spaced depth planes as the ne
    output size), computed once per frame (:meth:`compute_matching_features`).
 2. **Plane sweep + ZNCC**: every source is warped onto every plane with the project's plane-sweep
    geometry (:func:`monoprior.geometry.plane_sweep_warp`); the zero-mean normalised cross-correlation
-   over a ``zncc_window`` box comes from box sums (``avg_pool2d``): means, second moments and the
-   cross moment, no Python loop over pixels or planes.
+   over a ``zncc_window`` box comes from box sums (:func:`monoprior.geometry.window_zncc`): means,
+   second moments and the cross moment, no Python loop over pixels or planes.
 3. **Sources**: per plane and pixel the mean of the best ``best_k`` valid sources (robust to
    occlusion and to sources that do not see the pixel).
 4. **Edge-aware aggregation**: a guided filter of every plane's score with the reference grey
@@ -47,6 +47,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from monoprior.geometry import (
+    box_sum,
     resize_nearest,
     invert_intrinsics,
     invert_pose,
@@ -55,6 +56,8 @@ from monoprior.geometry import (
     relative_pose,
     resize_intrinsics,
     subplane_argmax,
+    window_mean_var,
+    window_zncc,
 )
 
 from .mpf import _section
@@ -148,30 +151,6 @@ def geometric_config_from_dict(d: dict) -> GeometricConfig:
     return GeometricConfig(**kw)
 
 
-def _box_sum_1d(x: torch.Tensor, size: int, dim: int) -> torch.Tensor:
-    """Sums over ``size`` consecutive elements centred on each one along ``dim`` (-1 or -2), zero outside."""
-    r = size // 2
-    pad = (r + 1, r, 0, 0) if dim == -1 else (0, 0, r + 1, r)
-    c = F.pad(x, pad).cumsum(dim)
-    n = c.shape[dim]
-    return c.narrow(dim, size, n - size) - c.narrow(dim, 0, n - size)
-
-
-def box_sum(x_bchw: torch.Tensor, size: int) -> torch.Tensor:
-    """Sum over a ``size`` x ``size`` box around every pixel (zero outside the image), from running
-    sums: a few passes per pixel whatever the box size."""
-    return _box_sum_1d(_box_sum_1d(x_bchw, size, -1), size, -2)
-
-
-def box_mean(x_bchw: torch.Tensor, size: int) -> torch.Tensor:
-    """Mean over a ``size`` x ``size`` box around every pixel; at the borders over the part inside
-    (``avg_pool2d(..., count_include_pad=False)``)."""
-    if size <= 1:
-        return x_bchw
-    h, w = x_bchw.shape[-2:]
-    return box_sum(x_bchw, size) / box_sum(torch.ones(1, 1, h, w, dtype=x_bchw.dtype, device=x_bchw.device), size)
-
-
 def pushpull_fill(value_b1hw: torch.Tensor, mask_b1hw: torch.Tensor) -> torch.Tensor:
     """Fill pixels outside ``mask`` with the mean of the masked values of the finest enclosing pyramid
     cell (2x2 cells per level, as many levels as needed) that contains any; masked pixels keep their
@@ -234,15 +213,7 @@ class GeometricDepthModel(nn.Module):
             src_bschw.reshape(b * s, 1, h, w), depths, invK.repeat_interleave(s, 0),
             src_K_bs44.reshape(b * s, 4, 4).float(), src_T_ref_bs44.reshape(b * s, 4, 4).float())
         W = warped.reshape(b * s, d, h, w)  # one channel per plane: the box filters run over all at once
-        R = ref_bchw.repeat_interleave(s, 0)  # (BS, 1, h, w)
-        k = cfg.zncc_window
-        mu_r = box_mean(ref_bchw, k)
-        var_r = (box_mean(ref_bchw * ref_bchw, k) - mu_r * mu_r).clamp(min=0).repeat_interleave(s, 0)
-        mu_r = mu_r.repeat_interleave(s, 0)
-        mu_w = box_mean(W, k)
-        var_w = (box_mean(W * W, k) - mu_w * mu_w).clamp(min=0)
-        cov = box_mean(W * R, k) - mu_w * mu_r
-        zncc = (cov * torch.rsqrt((var_w + cfg.zncc_eps) * (var_r + cfg.zncc_eps))).clamp(-1.0, 1.0)
+        zncc = window_zncc(ref_bchw, W, cfg.zncc_window, cfg.zncc_eps)[0]
         zncc = torch.where(valid, zncc, torch.full_like(zncc, -2.0)).reshape(b, s, d, h, w)
         kk = min(cfg.best_k, s)
         top = zncc.topk(kk, dim=1).values if kk < s else zncc
@@ -301,8 +272,7 @@ class GeometricDepthModel(nn.Module):
             c1 = (1.0 - best).clamp(min=0) / 2
             c2 = (1.0 - second).clamp(min=0) / 2
             conf = torch.where(c2 > 0, 1.0 - c1 / c2.clamp(min=1e-12), torch.zeros_like(c1)).clamp(0.0, 1.0)
-            mu = box_mean(ref, cfg.zncc_window)
-            std = torch.sqrt((box_mean(ref * ref, cfg.zncc_window) - mu * mu).clamp(min=0))
+            std = torch.sqrt(window_mean_var(ref, cfg.zncc_window)[1])
             keep = ((conf >= cfg.min_confidence) & (best >= cfg.min_score) & (std >= cfg.min_texture_std)
                     & (n_valid.gather(1, k_hat) >= min(cfg.min_sources, s)))
 
@@ -364,4 +334,4 @@ class GeometricDepthModel(nn.Module):
         return depth, scale
 
 
-__all__ = ["FILL_MODES", "GeometricConfig", "GeometricDepthModel", "geometric_config_from_dict", "box_mean", "box_sum", "pushpull_fill"]
+__all__ = ["FILL_MODES", "GeometricConfig", "GeometricDepthModel", "geometric_config_from_dict", "pushpull_fill"]
