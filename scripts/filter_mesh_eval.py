@@ -191,7 +191,7 @@ def main(argv=None) -> int:
                      + (f", ZNCC {cfg.photometric_threshold} tex {cfg.min_texture}" if cfg.photometric_threshold is not None else "") + ")")
             rows.append((run.name, {**metrics_row(mesh, ref, kept), "label": label}))
             meshes["filtered"] = mesh
-        if args.pictures is not None and not args.sweep:
+        if args.pictures is not None and len(grid) == 1:  # a sweep's meshes would overwrite each other
             from PIL import Image
 
             from monoprior.evaluation.report import render_mesh_view, up_from_trajectory

@@ -54,12 +54,12 @@ class RunConfig:
     filter_config: object = None  # with filter: a monoprior.fusion.ConsistencyConfig (None: its defaults)
     fuse_geometric: bool = False  # also run the plane sweep (model.geometric) on each tuple and fuse its
     # filtered depth, the network's filtered depth filling its holes (implies filter; writes depth_geometric/)
+    cost_volume_metrics: bool = False  # Table 7 metrics of the network's volumes against GT (frames.json,
+    # metrics.json, the report); a research measurement that costs about as much as the depth metrics
 
     def __post_init__(self):
         if self.fuse_geometric:
             self.filter = True
-    cost_volume_metrics: bool = False  # Table 7 metrics of the network's volumes against GT (frames.json,
-    # metrics.json, the report); a research measurement that costs about as much as the depth metrics
 
     def check(self) -> None:
         """InputError for options that cannot work (before anything is read or written)."""
@@ -111,12 +111,12 @@ class RunSummary:
         return s + f" -> {self.out}"
 
 
-def build_aux_model(mcfg, device):
+def build_aux_model(mcfg):
     """The plane sweep of ``--fuse-geometric``, at the network's input size and number of sources."""
     from monoprior.model.geometric import GeometricConfig, GeometricDepthModel
 
     return GeometricDepthModel(GeometricConfig(image_width=mcfg.image_width, image_height=mcfg.image_height,
-                                               num_sources=mcfg.num_sources)).to(device).eval()
+                                               num_sources=mcfg.num_sources))
 
 
 def resolve_device(device: str | None) -> torch.device:

@@ -235,7 +235,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     state.prepare(m.untrained)
     est = OnlineDepthEstimator(m.model, m.prior, OnlineConfig(frames=cfg.frames, seed=cfg.seed), device=device,
                                prior_cache=m.prior_cache, sequence_name=str(Path(cfg.sequence).resolve()),
-                               aux_model=build_aux_model(m.model.cfg, device) if cfg.fuse_geometric else None)
+                               aux_model=build_aux_model(m.model.cfg) if cfg.fuse_geometric else None)
     clock = StageClock()
     counts = Counts()
     st = build_stages(cfg, seq, m, est, state, clock)

@@ -171,10 +171,10 @@ class OnlineDepthEstimator:
         ``--fuse-geometric``), run on the same tuple and prior from its own matching features;
         its depth comes as ``Prediction.aux_depth_hw`` (it must share the model's s0 grid)."""
         self.cfg = config or OnlineConfig()
-        self.aux_model = aux_model.to(device).eval() if aux_model is not None else None
         self.keep_volumes = keep_volumes
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
+        self.aux_model = aux_model.to(self.device).eval() if aux_model is not None else None
         self.mcfg = model.cfg
         self.prior = prior
         self.prior_cache = prior_cache

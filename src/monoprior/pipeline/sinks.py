@@ -50,6 +50,13 @@ class FrameResult:
     fuse_K_33: np.ndarray | None = None
     aux_mm: np.ndarray | None = None  # --fuse-geometric: the plane sweep's depth as written (depth_geometric/)
     aux_fuse_m: np.ndarray | None = None  # and at the fusion resolution
+    fuse_rgb: np.ndarray | None = None  # the colour at the fusion resolution (fusion_colour)
+
+    def fusion_colour(self) -> np.ndarray:
+        """The colour image at the fusion resolution, made once for the filter and the fuser."""
+        if self.fuse_rgb is None:
+            self.fuse_rgb = resize_area_rgb(self.frame.image, self.fuse_depth_m.shape)
+        return self.fuse_rgb
 
     @property
     def timings(self) -> dict | None:
@@ -131,7 +138,7 @@ class DepthFilterStage:
         fid = r.frame.record.frame_id
         self._pending[fid] = r
         with self.clock.working("filter", r.timings):
-            image = resize_area_rgb(r.frame.image, r.fuse_depth_m.shape) if self.photometric else None
+            image = r.fusion_colour() if self.photometric else None
             T = r.frame.record.world_T_cam
             ready = self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, T, image=image)
             aux = self.aux_filter.push(fid, r.aux_fuse_m, r.fuse_K_33, T, image=image) if self.aux_filter else None
@@ -179,7 +186,7 @@ class MeshFuser:
             d = r.fuse_depth_m
             if self.fuse_filtered and r.filtered_mm is not None:
                 d = resize_nearest(r.filtered_mm, self.fuse_hw).astype(np.float32) / np.float32(1000.0)
-            self.fuser.integrate(d, r.fuse_K_33, f.record.world_T_cam, resize_area_rgb(f.image, self.fuse_hw))
+            self.fuser.integrate(d, r.fuse_K_33, f.record.world_T_cam, r.fusion_colour())
             if self.gt_fuser is not None and f.gt is not None:
                 integrate_gt(self.gt_fuser, f.record, f.gt, self.fuse_hw)
 
