@@ -218,7 +218,9 @@ def test_fuse_geometric_writes_both_and_fuses_the_plane_sweep_first(sample_dir, 
         assert ((filt == 0) | (filt == geo) | (filt == net)).all()
         from_aux += int(((filt == geo) & (filt != net) & (filt > 0)).sum())
     assert from_aux > 0
-    assert json.loads((out / "run.json").read_text())["fingerprint"]["fuse_geometric"] is True
+    fp = json.loads((out / "run.json").read_text())["fingerprint"]
+    assert fp["fuse_geometric"] is True
+    assert (fp["filter_config"]["window"], fp["geometric_filter_config"]["window"]) == (3, 2)  # each estimator's defaults
     res = tmp_path / "res"
     shutil.copytree(out, res)
     for fid in ids[len(ids) // 2:]:
@@ -249,6 +251,58 @@ class _LateFilter:
         return out
 
 
+class _LagFilter:
+    """Stands in for ConsistencyFilter: releases each frame ``config.window`` pushes late, keeping
+    the pixels ``config.confidence_threshold`` names ("left" or "top" half)."""
+
+    def __init__(self, config):
+        self.lag, self.half, self.pending = config.window, config.confidence_threshold, []
+
+    def push(self, frame_id, depth_hw, K_33, world_T_cam, image=None):
+        d = np.array(depth_hw, np.float32)
+        if self.half == "left":
+            d[:, d.shape[1] // 2:] = np.nan
+        else:
+            d[d.shape[0] // 2:] = np.nan
+        self.pending.append((frame_id, d))
+        return [self.pending.pop(0)] if len(self.pending) > self.lag else []
+
+    def flush(self):
+        out, self.pending = self.pending, []
+        return out
+
+
+def test_filter_stage_pairs_two_filters_of_different_lags(tmp_path, monkeypatch):
+    """--fuse-geometric's two filters may release a frame at different pushes (their windows differ):
+    each frame leaves once, in push order, after both verdicts, with the plane sweep's kept depth
+    and the network's in its holes."""
+    import monoprior.fusion.consistency as cons
+    from monoprior.io.images import read_mm_png
+    from monoprior.pipeline.sinks import DepthFilterStage
+    from monoprior.pipeline.workers import StageClock
+
+    monkeypatch.setattr(cons, "ConsistencyFilter", _LagFilter)
+    for main_lag, aux_lag in ((3, 1), (1, 3)):
+        out = tmp_path / f"{main_lag}{aux_lag}"
+        out.mkdir()
+        stage = DepthFilterStage(out, StageClock(), True, types.SimpleNamespace(window=main_lag, confidence_threshold="left",
+                                                                                photometric_threshold=None),
+                                 types.SimpleNamespace(window=aux_lag, confidence_threshold="top", photometric_threshold=None), aux=True)
+        left, emitted = [], []
+        for i in range(6):
+            net = np.full((4, 6), 1000 + i, np.uint16)
+            frame = types.SimpleNamespace(record=types.SimpleNamespace(frame_id=f"f{i}", world_T_cam=np.eye(4)), image=np.zeros((4, 6, 3)))
+            r = types.SimpleNamespace(frame=frame, timings={}, pred_mm=net, aux_mm=net + 500, fuse_K_33=np.eye(3),
+                                      fuse_depth_m=net / 1000.0, aux_fuse_m=(net + 500) / 1000.0, filtered_mm=None)
+            emitted += [x.frame.record.frame_id for x in stage.put(r)]
+            left.append(len(stage._pending))
+        emitted += [x.frame.record.frame_id for x in stage.flush()]
+        assert emitted == [f"f{i}" for i in range(6)]
+        assert left[-1] == max(main_lag, aux_lag)  # held until the slower filter releases it
+        f = read_mm_png(out / "depth_filtered" / "f2.png")
+        assert (f[:2] == 1502).all() and (f[2:, :3] == 1002).all() and (f[2:, 3:] == 0).all()
+
+
 def test_filter_seam_writes_fuses_and_scores_late_frames(sample_dir, tmp_path, monkeypatch, threaded_and_serial):
     _, _, root = threaded_and_serial
     mod = types.ModuleType("monoprior.fusion.consistency")
@@ -256,6 +310,7 @@ def test_filter_seam_writes_fuses_and_scores_late_frames(sample_dir, tmp_path, m
     from monoprior.fusion.consistency import ConsistencyConfig
 
     mod.ConsistencyConfig = ConsistencyConfig  # the run's fingerprint records the filter's settings
+    mod.plane_sweep_filter_config = lambda: ConsistencyConfig(window=2)
     monkeypatch.setitem(sys.modules, "monoprior.fusion.consistency", mod)
     out = tmp_path / "filtered"
     _run(sample_dir, out, filter=True)

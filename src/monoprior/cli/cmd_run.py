@@ -54,11 +54,11 @@ def add_arguments(p) -> None:
     p.add_argument("--fuse-geometric", action="store_true",
                    help="also run the training-free plane sweep on each tuple (+0.5-0.8x time), write DIR/depth_geometric/, "
                         "and fuse its filtered depth with the network's filling its holes (implies --filter; docs/filtering.md)")
-    f = p.add_argument_group("depth filter (docs/filtering.md; any of these implies --filter)")
+    f = p.add_argument_group("depth filter (docs/filtering.md; any of these implies --filter and applies to every filtered depth)")
     f.add_argument("--filter-rel", type=float, default=None, metavar="R",
-                   help="relative depth difference for a neighbour to agree (default 0.05)")
-    f.add_argument("--filter-views", type=int, default=None, metavar="K", help="agreeing neighbours needed (default 3)")
-    f.add_argument("--filter-window", type=int, default=None, metavar="W", help="neighbours before and after (default 3)")
+                   help="relative depth difference for a neighbour to agree (default 0.05; the plane sweep's 0.1)")
+    f.add_argument("--filter-views", type=int, default=None, metavar="K", help="agreeing neighbours needed (default 3; the plane sweep's 2)")
+    f.add_argument("--filter-window", type=int, default=None, metavar="W", help="neighbours before and after (default 3; the plane sweep's 2)")
     f.add_argument("--filter-photometric", type=float, default=None, metavar="ZNCC",
                    help="also require the neighbour's image, warped by the depth, to match (windowed ZNCC >= this, "
                         "e.g. 0.5): drops depth that no texture confirms (off by default)")
@@ -69,14 +69,12 @@ def add_arguments(p) -> None:
                         "Depth Margin, Quadfit MAE before and after the Fusion Network)")
 
 
-def filter_config_from_args(args):
-    """The ConsistencyConfig the --filter-* options ask for, or None (none given: the defaults)."""
-    from monoprior.fusion.consistency import ConsistencyConfig
-
+def filter_config_from_args(args) -> dict | None:
+    """The filter fields the --filter-* options set (replacing those of each estimator's defaults), or None."""
     given = {k: v for k, v in (("rel_threshold", args.filter_rel), ("min_views", args.filter_views),
                                ("window", args.filter_window), ("photometric_threshold", args.filter_photometric),
                                ("min_texture", args.filter_min_texture)) if v is not None}
-    return ConsistencyConfig(**given) if given else None
+    return given or None
 
 
 def config_from_args(args):

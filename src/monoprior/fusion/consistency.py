@@ -83,6 +83,18 @@ class ConsistencyConfig:
             raise ValueError(f"min_texture must be a non-negative number, got {self.min_texture}")
 
 
+def plane_sweep_filter_config() -> ConsistencyConfig:
+    """The defaults for the training-free plane sweep's depth (``--model geometric``, ``--fuse-geometric``).
+
+    Chosen as the best mean mesh F-score of a 54-setting sweep on the training parts of ICL-NUIM kt2
+    (first 75 %) and TUM fr1_xyz (first 70 %), which the plane sweep, having no training, has never
+    seen (docs/filtering.md). Its errors are independent from view to view (a wrong match in one
+    frame is rarely repeated by the next), so two neighbours within 10 % are strong evidence; the
+    network's errors are shared by neighbouring views and need the stricter :class:`ConsistencyConfig`
+    defaults."""
+    return ConsistencyConfig(rel_threshold=0.1, min_views=2, window=2)
+
+
 @dataclass
 class _View:
     frame_id: object
@@ -261,4 +273,4 @@ def filter_depth_sequence(frames, cfg: ConsistencyConfig | None = None) -> list[
     return [(v.frame_id, _filter_one(v, views[max(0, i - w):i] + views[i + 1:i + 1 + w], cfg)) for i, v in enumerate(views)]
 
 
-__all__ = ["ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence"]
+__all__ = ["ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence", "plane_sweep_filter_config"]

@@ -51,7 +51,10 @@ class RunConfig:
     serial: bool = False  # run every stage in the main thread, one after another (same files)
     filter: bool = False  # depth-consistency filter: also write depth_filtered/ (fusion.consistency)
     fuse_unfiltered: bool = False  # with filter: fuse the unfiltered depth (default: the filtered)
-    filter_config: object = None  # with filter: a monoprior.fusion.ConsistencyConfig (None: its defaults)
+    # with filter: a monoprior.fusion.ConsistencyConfig for every filtered depth stream, or a dict of its
+    # fields replacing those of each estimator's defaults (what the --filter-* options give), or None:
+    # the defaults, ConsistencyConfig() for the network, plane_sweep_filter_config() for the plane sweep
+    filter_config: object = None
     fuse_geometric: bool = False  # also run the plane sweep (model.geometric) on each tuple and fuse its
     # filtered depth, the network's filtered depth filling its holes (implies filter; writes depth_geometric/)
     cost_volume_metrics: bool = False  # Table 7 metrics of the network's volumes against GT (frames.json,
@@ -73,9 +76,29 @@ class RunConfig:
             raise InputError(None, "--fuse-geometric adds the plane sweep beside the network; with --model geometric use --filter")
         if self.filter_config is not None:
             try:
-                self.filter_config.validate()
-            except ValueError as e:
+                for fc in self.filter_configs():
+                    fc.validate()
+            except (ValueError, TypeError) as e:
                 raise InputError(None, f"filter options: {e}") from None
+
+    def filter_configs(self) -> tuple:
+        """``(the predicted depth's filter settings, those of the plane sweep beside it)``: with
+        ``--fuse-geometric`` the second filters the plane sweep's depth; each starts from its
+        estimator's defaults, which ``filter_config`` replaces (a ConsistencyConfig) or amends (a dict)."""
+        import dataclasses
+
+        from monoprior.fusion.consistency import ConsistencyConfig, plane_sweep_filter_config
+
+        def settle(default):
+            fc = self.filter_config
+            if fc is None:
+                return default
+            if isinstance(fc, dict):
+                return dataclasses.replace(default, **fc)
+            return fc
+
+        main = plane_sweep_filter_config() if self.model == "geometric" else ConsistencyConfig()
+        return settle(main), settle(plane_sweep_filter_config())
 
 
 @dataclass

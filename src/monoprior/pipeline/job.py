@@ -131,12 +131,10 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
     if cfg.filter:  # only then, so that runs without it resume as before
         from dataclasses import asdict
 
-        from monoprior.fusion.consistency import ConsistencyConfig
-
-        fc = {k: v for k, v in asdict(cfg.filter_config or ConsistencyConfig()).items() if k != "device"}
-        fp.update(filter=True, fuse_unfiltered=cfg.fuse_unfiltered, filter_config=fc)
+        main, aux = ({k: v for k, v in asdict(c).items() if k != "device"} for c in cfg.filter_configs())
+        fp.update(filter=True, fuse_unfiltered=cfg.fuse_unfiltered, filter_config=main)
     if cfg.fuse_geometric:
-        fp.update(fuse_geometric=True)
+        fp.update(fuse_geometric=True, geometric_filter_config=aux)
     if cfg.cost_volume_metrics:
         fp.update(cost_volume_metrics=True)
     return fp

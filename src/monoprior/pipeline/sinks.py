@@ -117,19 +117,24 @@ class DepthFilterStage:
     """``--filter``: ``monoprior.fusion.consistency.ConsistencyFilter`` (push a frame, get the frames
     whose neighbour window is complete); writes ``depth_filtered/<frame_id>.png``. Without a filter
     every frame passes straight through. With ``aux`` (``--fuse-geometric``) the plane sweep's depth
-    goes through a second filter of the same settings (so the two emit the same frames together) and
-    the written map is the plane sweep's filtered depth, the network's filtered depth in its holes."""
+    goes through a second filter (``aux_config``: the plane sweep's own settings) and the written map
+    is the plane sweep's filtered depth, the network's filtered depth in its holes; a frame leaves
+    when both filters have released it (their windows may differ), in the order frames came."""
 
-    def __init__(self, out: Path, clock: StageClock, enabled: bool, config=None, aux: bool = False):
+    def __init__(self, out: Path, clock: StageClock, enabled: bool, config=None, aux_config=None, aux: bool = False):
         self.out, self.clock, self.filter, self.aux_filter = out, clock, None, None
-        self._pending: dict[str, FrameResult] = {}
+        self._pending: dict[str, FrameResult] = {}  # in push order
+        self._done: dict[str, object] = {}  # frame_id -> the main filter's verdict
+        self._aux_done: dict[str, object] = {}  # frame_id -> the plane sweep filter's verdict
         if enabled:
-            from monoprior.fusion.consistency import ConsistencyConfig, ConsistencyFilter
+            from monoprior.fusion.consistency import ConsistencyConfig, ConsistencyFilter, plane_sweep_filter_config
 
             config = config if config is not None else ConsistencyConfig()
+            aux_config = aux_config if aux_config is not None else plane_sweep_filter_config()
             self.filter = ConsistencyFilter(config)
-            self.aux_filter = ConsistencyFilter(config) if aux else None
-            self.photometric = config.photometric_threshold is not None  # it needs the frames' colour
+            self.aux_filter = ConsistencyFilter(aux_config) if aux else None
+            # the photometric check needs the frames' colour
+            self.photometric = any(c.photometric_threshold is not None for c in ((config, aux_config) if aux else (config,)))
             (out / "depth_filtered").mkdir(exist_ok=True)
 
     def put(self, r: FrameResult) -> list[FrameResult]:
@@ -140,22 +145,26 @@ class DepthFilterStage:
         with self.clock.working("filter", r.timings):
             image = r.fusion_colour() if self.photometric else None
             T = r.frame.record.world_T_cam
-            ready = self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, T, image=image)
-            aux = self.aux_filter.push(fid, r.aux_fuse_m, r.fuse_K_33, T, image=image) if self.aux_filter else None
-        return self._emit(ready, aux)
+            self._done.update(self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, T, image=image))
+            if self.aux_filter is not None:
+                self._aux_done.update(self.aux_filter.push(fid, r.aux_fuse_m, r.fuse_K_33, T, image=image))
+        return self._emit()
 
-    def _emit(self, ready, aux=None) -> list[FrameResult]:
-        aux = dict(aux) if aux is not None else {}
+    def _emit(self) -> list[FrameResult]:
         done = []
-        for fid, depth_hw in ready:
+        while self._pending:
+            fid = next(iter(self._pending))
+            if fid not in self._done or (self.aux_filter is not None and fid not in self._aux_done):
+                break
             r = self._pending.pop(fid)
+            depth_hw, aux_hw = self._done.pop(fid), self._aux_done.pop(fid, None)
             H, W = r.frame.image.shape[:2]
             with self.clock.working("filter", r.timings):
                 # the filter decides at the fusion resolution; the written map keeps the written
                 # depth's own values where its (nearest-upsampled) verdict keeps them, 0 elsewhere
                 r.filtered_mm = np.where(self._kept(depth_hw, (H, W)), r.pred_mm, np.uint16(0)).astype(np.uint16)
-                if fid in aux:  # the plane sweep first, the network in its holes
-                    r.filtered_mm = np.where(self._kept(aux[fid], (H, W)), r.aux_mm, r.filtered_mm).astype(np.uint16)
+                if aux_hw is not None:  # the plane sweep first, the network in its holes
+                    r.filtered_mm = np.where(self._kept(aux_hw, (H, W)), r.aux_mm, r.filtered_mm).astype(np.uint16)
                 write_mm_png(self.out / "depth_filtered" / f"{fid}.png", r.filtered_mm)
             done.append(r)
         return done
@@ -168,7 +177,10 @@ class DepthFilterStage:
     def flush(self) -> list[FrameResult]:
         if self.filter is None:
             return []
-        return self._emit(self.filter.flush(), self.aux_filter.flush() if self.aux_filter else None)
+        self._done.update(self.filter.flush())
+        if self.aux_filter is not None:
+            self._aux_done.update(self.aux_filter.flush())
+        return self._emit()
 
 
 class MeshFuser:
