@@ -93,21 +93,41 @@ def filtered_depths(frames, cfg):
     return [out[fr[0]] for fr in frames]
 
 
+def reference(frames, voxel, max_depth):
+    """The GT-depth mesh of the frames (as `run` fuses it) and the visibility their GT depth gives."""
+    from monoprior.evaluation.mesh import DepthVisibility
+
+    vis = DepthVisibility()
+    for fr in frames:
+        if fr[5] is not None:
+            vis.add(fr[5], fr[6], fr[3])
+    return fuse(frames, [fr[5] for fr in frames], voxel, max_depth, with_color=False), vis
+
+
 def metrics_row(mesh, ref, kept=None):
+    """Mesh metrics against ``ref = (GT mesh, visibility)``: every predicted point, and (``vis_*``)
+    accuracy / precision / F over the points the GT depth sees (`run`'s metrics.json "visible")."""
     from monoprior.evaluation.mesh import mesh_metrics
 
-    m = mesh_metrics(mesh, ref)
-    return {"acc_cm": 100 * m["acc"], "comp_cm": 100 * m["comp"], "chamfer_cm": 100 * m["chamfer"],
-            "precision": m["precision"], "recall": m["recall"], "fscore": m["fscore"], "kept": kept}
+    gt, vis = ref
+    try:
+        m = mesh_metrics(mesh, gt, visibility=vis, with_all_points=True)
+        a, v = m["all_points"], m
+    except ValueError:  # nothing visible
+        a, v = mesh_metrics(mesh, gt), {"acc": float("nan"), "precision": float("nan"), "fscore": float("nan")}
+    return {"acc_cm": 100 * a["acc"], "comp_cm": 100 * a["comp"], "chamfer_cm": 100 * a["chamfer"],
+            "precision": a["precision"], "recall": a["recall"], "fscore": a["fscore"], "kept": kept,
+            "vis_acc_cm": 100 * v["acc"], "vis_precision": v["precision"], "vis_fscore": v["fscore"]}
 
 
 def print_table(rows: list[tuple[str, dict]]) -> None:
-    print("| run | depth | kept px | Acc cm | Comp cm | Chamfer cm | Prec | Recall | F@5cm |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("| run | depth | kept px | Acc cm | Comp cm | Chamfer cm | Prec | Recall | F@5cm | visible: Acc cm | Prec | F |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, r in rows:
         kept = "" if r.get("kept") is None else f"{100 * r['kept']:.1f}%"
         print(f"| {name} | {r['label']} | {kept} | {r['acc_cm']:.1f} | {r['comp_cm']:.1f} | {r['chamfer_cm']:.1f} | "
-              f"{r['precision']:.3f} | {r['recall']:.3f} | {r['fscore']:.3f} |")
+              f"{r['precision']:.3f} | {r['recall']:.3f} | {r['fscore']:.3f} | {r['vis_acc_cm']:.1f} | "
+              f"{r['vis_precision']:.3f} | {r['vis_fscore']:.3f} |")
     sys.stdout.flush()
 
 
@@ -120,7 +140,7 @@ def hybrid_rows(net_dir: Path, geo_dir: Path, cfg) -> list[tuple[str, dict]]:
     fg = {f[0]: f for f in prepare_frames(geo_dir)[0]}
     fn = [f for f in fn if f[0] in fg]
     fg = [fg[f[0]] for f in fn]
-    ref = fuse(fn, [f[5] for f in fn], voxel, max_depth, with_color=False)
+    ref = reference(fn, voxel, max_depth)
     dn, dg = filtered_depths(fn, cfg), filtered_depths(fg, cfg)
     both = make_run_fuser(voxel, max_depth, "cpu")
     for f, a, b in zip(fn, dn, dg):
@@ -177,12 +197,12 @@ def main(argv=None) -> int:
         if not frames or frames[0][5] is None:
             print(f"{run}: no predicted frames with GT depth", file=sys.stderr)
             continue
-        ref = fuse(frames, [fr[5] for fr in frames], voxel, max_depth, with_color=False)
+        ref = reference(frames, voxel, max_depth)
         raw = [fr[1] for fr in frames]
         n_raw = sum(int(np.isfinite(x).sum()) for x in raw)
         base = fuse(frames, raw, voxel, max_depth)
         rows.append((run.name, {**metrics_row(base, ref, 1.0), "label": "unfiltered"}))
-        meshes = {"unfiltered": base, "gt": ref}
+        meshes = {"unfiltered": base, "gt": ref[0]}
         for cfg in grid:
             filt = filtered_depths(frames, cfg)
             mesh = fuse(frames, filt, voxel, max_depth)

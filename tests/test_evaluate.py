@@ -28,6 +28,9 @@ def test_evaluate_reproduces_run_metrics(sample_dir, tmp_path, capsys):
     assert got["depth"] == ref["depth"] and got["num_frames"] == ref["num_frames"] == 7
     assert got["mesh"] == ref["mesh"] and got["cost_volume"] == ref["cost_volume"]
     assert (out / "evaluation.json").is_file() and "AbsRel" in (out / "evaluation.md").read_text()
+    vis = ref["mesh"]["prediction"]["visible"]  # the same mesh over the points the GT depth sees
+    assert vis["comp"] == ref["mesh"]["prediction"]["comp"] and 0 < vis["num_points"] <= ref["mesh"]["prediction"]["num_pred_points"]
+    assert "prediction, visible to GT depth" in (out / "evaluation.md").read_text()
 
 
 def test_gt_as_prediction_scores_perfectly(sample_dir, tmp_path, capsys):
@@ -61,6 +64,8 @@ def test_gt_as_prediction_scores_perfectly(sample_dir, tmp_path, capsys):
     assert d["abs_diff"] < 1e-3 and d["delta_105"] == 100.0  # GT PNGs are the same mm values
     m = res["mesh"]["prediction"]
     assert m["chamfer"] < 0.01 and m["fscore"] > 0.99
+    # the GT's own surface is all seen by the GT depth (up to the voxel-rounded rims)
+    assert m["visible"]["num_points"] > 0.97 * m["num_pred_points"] and m["visible"]["fscore"] > 0.99
 
 
 def test_evaluate_bad_input_exit_2(sample_dir, tmp_path, capsys):

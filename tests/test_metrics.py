@@ -12,6 +12,7 @@ import trimesh
 
 from monoprior.evaluation import (
     DepthMetricsAccumulator,
+    DepthVisibility,
     MetricsAccumulator,
     VisibilityVolume,
     cost_volume_metrics,
@@ -288,6 +289,51 @@ def test_mesh_metrics_visibility_and_empty():
         mesh_metrics(pred, gt, num_samples=2000, visibility=lambda p: np.ones(3, bool))
 
 
+def test_depth_visibility_sees_the_free_space_and_a_margin_behind_the_gt_only():
+    """A camera at the origin looking down +z at a wall 2 m away (GT depth 2 m, a hole in one
+    pixel): visible = in the view, on a pixel with GT, no further than 0.3 m behind the wall."""
+    K = np.array([[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]])
+    depth = np.full((24, 32), 2.0, np.float32)
+    depth[5, 7] = 0.0  # a GT hole
+    vis = DepthVisibility()
+    vis.add(depth, K, np.eye(4))
+
+    def at(u, v, z):  # the point that projects onto pixel (u, v) at camera depth z
+        return [(u - K[0, 2]) * z / K[0, 0], (v - K[1, 2]) * z / K[1, 1], z]
+
+    pts = np.array([at(3, 4, 2.0), at(3, 4, 1.0), at(3, 4, 2.29), at(3, 4, 2.31), at(3, 4, -1.0),
+                    at(7, 5, 2.0), at(40, 4, 2.0), at(31.49, 23.49, 2.0), at(31.51, 4, 2.0), at(-0.49, 4, 2.0)])
+    assert vis(pts).tolist() == [True, True, True, False, False, False, False, True, False, True]
+    # a second view that sees behind the wall makes those points visible; the original mask is a subset
+    behind = DepthVisibility()
+    behind.add(depth, K, np.eye(4))
+    T = np.eye(4)
+    T[2, 3] = -1.0  # a camera 1 m further back that sees 4 m deep (through a window in the wall)
+    behind.add(np.full((24, 32), 4.0, np.float32), K, T)
+    v2 = behind(pts)
+    assert v2[3] and (v2 | ~vis(pts)).all()
+    # GT outside the depth protocol's range (0.5 < d < 10 m) sees nothing
+    far = DepthVisibility()
+    far.add(np.full((24, 32), 12.0, np.float32), K, np.eye(4))
+    assert not far(pts).any()
+
+
+def test_masked_metrics_carry_the_unmasked_ones_from_the_same_samples():
+    gt = _plane(0.0, n=40)
+    blob = _plane(0.5)
+    blob.vertices[:, 0] += 2.0
+    pred = trimesh.util.concatenate([_plane(0.0), blob])
+    grid = np.zeros((40, 10, 10), np.float32)
+    grid[:15] = 1.0
+    vis = VisibilityVolume(grid, np.diag([10.0, 10.0, 10.0, 1.0]), threshold=0.5)
+    both = mesh_metrics(pred, gt, num_samples=20_000, visibility=vis, with_all_points=True)
+    alone = mesh_metrics(pred, gt, num_samples=20_000, visibility=vis)
+    plain = mesh_metrics(pred, gt, num_samples=20_000)
+    assert {k: both[k] for k in alone if k != "all_points"} == alone
+    assert both["all_points"] == {k: plain[k] for k in ("acc", "comp", "chamfer", "precision", "recall", "fscore")}
+    assert both["all_points"]["precision"] < 0.7 < both["precision"]
+
+
 # ---------------------------------------------------------------------------------------- tables
 
 
@@ -359,3 +405,28 @@ def test_cost_volume_gt_is_taken_at_the_cells_centres():
     g = torch.arange(10, dtype=torch.float32).repeat(10, 1)[None, None]
     c = downsample_gt(g, (4, 4))  # factor 2.5: the pixel nearest to each cell centre, 1.25 + 2.5 i
     assert c[0, 0, 0].tolist() == [1.0, 3.0, 6.0, 8.0]
+
+
+def test_depth_visibility_on_real_kinect_frames_sees_the_gt_mesh_and_not_behind_it(shared_data):
+    """TUM fr1_xyz, 6 frames 0.5 s apart: the mesh fused from their GT depth lies where that depth
+    sees (its vertices are visible), the same surface pushed 0.5 m away from the cameras is not
+    (mostly: it is hidden behind the GT), and pulled 0.5 m towards them it is (free space in front of GT)."""
+    from monoprior.evaluation.protocol import GTReference
+    from monoprior.io.readers import read_sequence
+
+    p = shared_data / "tum" / "rgbd_dataset_freiburg1_xyz"
+    if not p.is_dir():
+        pytest.skip(f"real data not available: {p}")
+    seq = read_sequence(p, max_frames=90)
+    ref = GTReference(0.04, 3.0, "cpu")
+    for rec in seq.records[::15]:
+        ref.integrate(rec, seq.load_depth(rec), (120, 160))
+    mesh = ref.extract_mesh()
+    v = np.asarray(mesh.vertices)
+    assert len(ref.visibility) == 6 and len(v) > 2000
+    centre = np.mean([r.world_T_cam[:3, 3] for r in seq.records[::15]], axis=0)
+    away = (v - centre) / np.linalg.norm(v - centre, axis=1, keepdims=True)
+    seen, behind, front = (ref.visibility(v + s * away).mean() for s in (0.0, 0.5, -0.5))
+    # measured 0.994 / 0.287 / 0.988: a pushed-back point stays visible only where some view sees
+    # further (the room behind the desk), i.e. it lies in free space there
+    assert seen > 0.95 and behind < 0.4 and front > 0.9

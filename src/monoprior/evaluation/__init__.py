@@ -14,6 +14,7 @@ from .depth import (
 )
 from .mesh import (
     MESH_METRIC_KEYS,
+    DepthVisibility,
     VisibilityVolume,
     mesh_metrics,
     point_metrics,

@@ -70,8 +70,64 @@ def sample_mesh(mesh, n: int = 200_000, seed: int = 0) -> np.ndarray:
     return np.asarray(pts, dtype=np.float64)
 
 
-def point_metrics(pred_pts, gt_pts, threshold: float = 0.05, max_dist: float = 1.0, visibility=None) -> dict:
-    """The protocol's metrics between two point sets (see the module docstring)."""
+class DepthVisibility:
+    """DoubleTake's visibility rule (method.md Part B 1.10: visible up to the GT depth + 0.3 m, over all
+    frames) from the GT depth maps themselves, for data whose GT is depth rather than a mesh.
+
+    ``add`` one view's GT depth (metres, 0 / NaN = none), intrinsics and pose; a point is *visible*
+    when in some view it projects (OpenCV, integer pixel centres) onto a pixel with valid GT depth
+    ``d`` (``min_depth < d < max_depth``, the depth protocol's range) at a camera depth
+    ``0 < z <= d + margin``. Predicted surface in the free space in front of the GT is visible (and
+    scored); surface hidden behind every view's GT by more than ``margin``, in a GT hole, or outside
+    every view is not (the GT says nothing there). Views are kept at the resolution given (float16)."""
+
+    def __init__(self, margin: float = 0.3, min_depth: float = 0.5, max_depth: float = 10.0):
+        self.margin, self.min_depth, self.max_depth = float(margin), float(min_depth), float(max_depth)
+        self.views: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def __len__(self) -> int:
+        return len(self.views)
+
+    def add(self, depth_hw, K_33, world_T_cam_44) -> None:
+        d = np.nan_to_num(np.asarray(depth_hw, dtype=np.float32), nan=0.0)
+        d[(d <= self.min_depth) | (d >= self.max_depth)] = 0.0
+        cam_T_world = np.linalg.inv(np.asarray(world_T_cam_44, dtype=np.float64))
+        self.views.append((d.astype(np.float16), np.asarray(K_33, dtype=np.float64)[:3, :3].copy(), cam_T_world))
+
+    def __call__(self, points_n3: np.ndarray) -> np.ndarray:
+        p = np.asarray(points_n3, dtype=np.float64).reshape(-1, 3)
+        vis = np.zeros(len(p), dtype=bool)
+        for depth, K, cam_T_world in self.views:
+            todo = np.flatnonzero(~vis)
+            if not len(todo):
+                break
+            q = p[todo] @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
+            z = q[:, 2]
+            ok = z > 1e-6
+            zs = np.where(ok, z, 1.0)
+            u = np.rint(K[0, 0] * q[:, 0] / zs + K[0, 2])
+            v = np.rint(K[1, 1] * q[:, 1] / zs + K[1, 2])
+            H, W = depth.shape
+            ok &= (u >= 0) & (u < W) & (v >= 0) & (v < H)
+            d = np.zeros(len(todo), dtype=np.float32)
+            d[ok] = depth[v[ok].astype(np.intp), u[ok].astype(np.intp)]
+            vis[todo[ok & (d > 0) & (z <= d + self.margin)]] = True
+        return vis
+
+
+def _scores(d_acc: np.ndarray, d_comp: np.ndarray, threshold: float) -> dict:
+    acc, comp = float(d_acc.mean()), float(d_comp.mean())
+    prec = float((d_acc <= threshold).mean())
+    rec = float((d_comp <= threshold).mean())
+    f = 2 * prec * rec / (prec + rec) if prec + rec > 0 else 0.0
+    return {"acc": acc, "comp": comp, "chamfer": (acc + comp) / 2, "precision": prec, "recall": rec, "fscore": f}
+
+
+def point_metrics(pred_pts, gt_pts, threshold: float = 0.05, max_dist: float = 1.0, visibility=None,
+                  with_all_points: bool = False) -> dict:
+    """The protocol's metrics between two point sets (see the module docstring). With a
+    ``visibility`` and ``with_all_points``, also ``"all_points"``: the same metrics with every
+    predicted point scored (from the same distances)."""
     from scipy.spatial import cKDTree
 
     pred_pts = np.asarray(pred_pts, dtype=np.float64).reshape(-1, 3)
@@ -79,9 +135,12 @@ def point_metrics(pred_pts, gt_pts, threshold: float = 0.05, max_dist: float = 1
     if len(gt_pts) == 0:
         raise ValueError("no GT points")
     if len(pred_pts) == 0:
-        return {"acc": max_dist, "comp": max_dist, "chamfer": max_dist, "precision": 1.0, "recall": 0.0,
-                "fscore": 0.0, "num_pred_points": 0, "num_gt_points": len(gt_pts), "num_visible_pred_points": 0}
-    acc_pts = pred_pts
+        out = {"acc": max_dist, "comp": max_dist, "chamfer": max_dist, "precision": 1.0, "recall": 0.0,
+               "fscore": 0.0, "num_pred_points": 0, "num_gt_points": len(gt_pts), "num_visible_pred_points": 0}
+        if with_all_points and visibility is not None:
+            out["all_points"] = {k: out[k] for k in MESH_METRIC_KEYS}
+        return out
+    vis = None
     if visibility is not None:
         vis = np.asarray(visibility(pred_pts), dtype=bool).reshape(-1)
         if vis.shape != (len(pred_pts),):
@@ -89,15 +148,16 @@ def point_metrics(pred_pts, gt_pts, threshold: float = 0.05, max_dist: float = 1
         if not vis.any():
             raise ValueError(f"no predicted point is visible under the visibility mask ({len(pred_pts)} points): "
                              "accuracy and precision are undefined (wrong mask or world_to_grid?)")
-        acc_pts = pred_pts[vis]
-    d_acc = np.minimum(cKDTree(gt_pts).query(acc_pts, workers=1)[0], max_dist)
+    keep_all = vis is None or with_all_points
+    acc_pts = pred_pts if keep_all else pred_pts[vis]
+    d_pred = np.minimum(cKDTree(gt_pts).query(acc_pts, workers=1)[0], max_dist)
     d_comp = np.minimum(cKDTree(pred_pts).query(gt_pts, workers=1)[0], max_dist)
-    acc, comp = float(d_acc.mean()), float(d_comp.mean())
-    prec = float((d_acc <= threshold).mean())
-    rec = float((d_comp <= threshold).mean())
-    f = 2 * prec * rec / (prec + rec) if prec + rec > 0 else 0.0
-    return {"acc": acc, "comp": comp, "chamfer": (acc + comp) / 2, "precision": prec, "recall": rec, "fscore": f,
-            "num_pred_points": len(pred_pts), "num_gt_points": len(gt_pts), "num_visible_pred_points": len(acc_pts)}
+    d_acc = d_pred[vis] if (vis is not None and keep_all) else d_pred
+    out = {**_scores(d_acc, d_comp, threshold), "num_pred_points": len(pred_pts), "num_gt_points": len(gt_pts),
+           "num_visible_pred_points": len(d_acc)}
+    if vis is not None and with_all_points:
+        out["all_points"] = _scores(d_pred, d_comp, threshold)
+    return out
 
 
 def mesh_metrics(
@@ -109,14 +169,16 @@ def mesh_metrics(
     max_dist: float = 1.0,
     gt_points: str = "vertices",
     visibility=None,
+    with_all_points: bool = False,
 ) -> dict:
     """TransformerFusion mesh metrics of ``pred_mesh`` (trimesh or (N, 3) points) against
-    ``gt_mesh`` (trimesh: its vertices, or ``gt_points="sample"``; or (N, 3) points)."""
+    ``gt_mesh`` (trimesh: its vertices, or ``gt_points="sample"``; or (N, 3) points); with a
+    ``visibility`` and ``with_all_points`` also the unmasked metrics (:func:`point_metrics`)."""
     if gt_points not in ("vertices", "sample"):
         raise ValueError(f"gt_points must be 'vertices' or 'sample', got {gt_points!r}")
     pred_pts = _points(pred_mesh, num_samples, seed, "sample")
     gt_pts = _points(gt_mesh, num_samples, seed + 1, gt_points)
-    out = point_metrics(pred_pts, gt_pts, threshold, max_dist, visibility)
+    out = point_metrics(pred_pts, gt_pts, threshold, max_dist, visibility, with_all_points)
     out["threshold"] = threshold
     return out
 

@@ -182,25 +182,61 @@ def guess_dataset(seq) -> str | None:
     return None
 
 
-def integrate_gt(gt_fuser, rec, gt_m: np.ndarray, hw: tuple[int, int]) -> None:
-    """Fuse one frame's GT depth (its own intrinsics) at ``hw`` into the reference-mesh fuser."""
-    gh, gw = gt_m.shape
-    K_g = scale_K(rec.K_color if rec.K_depth is None else rec.K_depth, (gw, gh), (hw[1], hw[0]))
-    gt_fuser.integrate(np.nan_to_num(resize_nearest(gt_m, hw), nan=0.0), K_g, rec.world_T_cam)
+class GTReference:
+    """What a run's mesh is scored against without a user GT mesh: the mesh fused from the GT depth
+    of the fused frames with the run's fuser settings, and the visibility those depths give
+    (:class:`~monoprior.evaluation.mesh.DepthVisibility`, DoubleTake's rule)."""
+
+    def __init__(self, voxel_size: float, max_depth: float, device):
+        from .mesh import DepthVisibility
+
+        self.fuser = make_run_fuser(voxel_size, max_depth, device)
+        self.visibility = DepthVisibility()
+
+    @property
+    def frames_integrated(self) -> int:
+        return self.fuser.frames_integrated
+
+    def integrate(self, rec, gt_m: np.ndarray, hw: tuple[int, int]) -> None:
+        """One frame's GT depth (its own intrinsics) at ``hw``."""
+        gh, gw = gt_m.shape
+        K_g = scale_K(rec.K_color if rec.K_depth is None else rec.K_depth, (gw, gh), (hw[1], hw[0]))
+        d = np.nan_to_num(resize_nearest(gt_m, hw), nan=0.0)
+        self.fuser.integrate(d, K_g, rec.world_T_cam)
+        self.visibility.add(d, K_g, rec.world_T_cam)
+
+    def extract_mesh(self):
+        return self.fuser.extract_mesh()
 
 
-def mesh_result(mesh, gt_mesh_path, gt_fuser, mesh_samples: int) -> dict | None:
-    """Mesh metrics against the user's GT mesh or the one fused from GT depth (None without one)."""
-    from .mesh import mesh_metrics
+VISIBLE_NOTE = ("visible: accuracy and precision over the predicted points that the GT depth sees (up to 0.3 m "
+                "behind it, in some fused frame; DoubleTake's visibility rule), as the published mesh protocol does")
 
-    ref = None
+
+def mesh_result(mesh, gt_mesh_path, gt_ref: GTReference | None, mesh_samples: int) -> dict | None:
+    """Mesh metrics against the user's GT mesh or the one fused from GT depth (None without one); the
+    latter also under the GT depth's visibility (``"visible"``: every point still counts for completeness)."""
+    from .mesh import MESH_METRIC_KEYS, mesh_metrics
+
+    ref = vis = None
     if gt_mesh_path:
         ref = load_gt_mesh(gt_mesh_path)
-    elif gt_fuser is not None and gt_fuser.frames_integrated:
-        ref = gt_fuser.extract_mesh()
+    elif gt_ref is not None and gt_ref.frames_integrated:
+        ref, vis = gt_ref.extract_mesh(), gt_ref.visibility
     if ref is None or not len(getattr(ref, "vertices", [])):
         return None
-    m = mesh_metrics(mesh, ref, num_samples=mesh_samples)
+    if vis is None:
+        m = mesh_metrics(mesh, ref, num_samples=mesh_samples)
+    else:
+        try:
+            masked = mesh_metrics(mesh, ref, num_samples=mesh_samples, visibility=vis, with_all_points=True)
+        except ValueError:  # no predicted point is seen by the GT: the unmasked figures only
+            m = mesh_metrics(mesh, ref, num_samples=mesh_samples)
+        else:
+            m = {**masked.pop("all_points"), **{k: masked[k] for k in masked if k not in MESH_METRIC_KEYS}}
+            m["num_visible_pred_points"] = m["num_pred_points"]
+            m["visible"] = {**{k: masked[k] for k in MESH_METRIC_KEYS}, "num_points": masked["num_visible_pred_points"],
+                            "note": VISIBLE_NOTE}
     m["gt"] = str(gt_mesh_path) if gt_mesh_path else "fused from GT depth with the same fuser"
     return m
 
@@ -245,7 +281,7 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
     has_mesh = (pdir / "mesh.ply").is_file()
     ev = FrameEvaluator(seq.name, with_prior=(pdir / "prior").is_dir())
     fdir = pdir / "depth_filtered"
-    gt_fuser = make_run_fuser(voxel, max_depth, "cpu") if (has_mesh and not gt_mesh) else None
+    gt_ref = GTReference(voxel, max_depth, "cpu") if (has_mesh and not gt_mesh) else None
     n_pred = 0
     unreadable = []
     for rec in tqdm(seq.records, desc="monoprior evaluate", unit="frame", disable=not progress, file=sys.stderr, leave=False):
@@ -268,8 +304,8 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
             continue
         n_pred += 1
         ev.add(rec.frame_id, pred_mm, gt, prior_mm, masked={"prediction_filtered": filt} if filt is not None else None)
-        if gt_fuser is not None:
-            integrate_gt(gt_fuser, rec, gt, fuse_hw or pred_mm.shape)
+        if gt_ref is not None:
+            gt_ref.integrate(rec, gt, fuse_hw or pred_mm.shape)
     if n_pred == 0:
         raise InputError(ddir, "no predicted depth PNG matches a frame of the sequence that has GT depth")
     res = ev.results()
@@ -290,12 +326,12 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
         import trimesh
 
         mesh = trimesh.load(str(pdir / "mesh.ply"), force="mesh", process=False)
-        m = mesh_result(mesh, gt_mesh, gt_fuser, mesh_samples)
+        m = mesh_result(mesh, gt_mesh, gt_ref, mesh_samples)
         if m is not None:
             results["mesh"] = {"prediction": m}
     return results
 
 
 __all__ = ["EMPTY_FILL_M", "FrameEvaluator", "PROTOCOL", "cost_volume_summary", "evaluate_outputs", "fill_holes_nearest",
-           "guess_dataset", "integrate_gt", "load_gt_mesh", "make_run_fuser", "mean_nested", "mesh_result",
+           "GTReference", "guess_dataset", "load_gt_mesh", "make_run_fuser", "mean_nested", "mesh_result",
            "scale_K"]

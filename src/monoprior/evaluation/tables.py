@@ -239,7 +239,14 @@ def results_markdown(results: dict) -> str:
         parts += ["## Masked depth (scored on its own pixels only; not comparable with the rows above)",
                   depth_table(results["depth_masked"], ds, keys=tuple(DEPTH_COLUMNS), include_published=False)]
     if results.get("mesh"):
-        parts += ["## Mesh", mesh_table(results["mesh"], ds, masks=results.get("mesh_masks", "none"))]
+        rows, masks = {}, results.get("mesh_masks", "none")
+        for name, m in results["mesh"].items():
+            rows[name] = m
+            if isinstance(m.get("visible"), dict):  # the same mesh scored over the points the GT depth sees
+                rows[f"{name}, visible to GT depth"] = m["visible"]
+                masks = ("none, and in the 'visible' rows accuracy and precision over the points the GT depth sees "
+                         "(DoubleTake's rule from the GT depth maps, 0.3 m)")
+        parts += ["## Mesh", mesh_table(rows, ds, masks=masks)]
     if results.get("cost_volume"):
         parts += ["## Cost-volume discriminability", cost_volume_table(results["cost_volume"])]
     if results.get("ablation"):

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from monoprior.evaluation.protocol import FrameEvaluator, integrate_gt, scale_K
+from monoprior.evaluation.protocol import FrameEvaluator, scale_K
 from monoprior.geometry import resize_nearest
 from monoprior.io.atomic import finite_json, write_json_atomic
 from monoprior.io.images import depth_to_uint16_mm, mm_to_m, write_mm_png
@@ -184,7 +184,8 @@ class DepthFilterStage:
 
 
 class MeshFuser:
-    """TSDF fusion of the prediction (``filtered`` with --filter unless told otherwise) and of GT depth."""
+    """TSDF fusion of the prediction (``filtered`` with --filter unless told otherwise) and of GT depth
+    (``gt_fuser``: an ``evaluation.protocol.GTReference``)."""
 
     def __init__(self, fuser, gt_fuser, clock: StageClock, fuse_hw: tuple[int, int], fuse_filtered: bool):
         self.fuser, self.gt_fuser, self.clock, self.fuse_hw = fuser, gt_fuser, clock, fuse_hw
@@ -200,7 +201,7 @@ class MeshFuser:
                 d = resize_nearest(r.filtered_mm, self.fuse_hw).astype(np.float32) / np.float32(1000.0)
             self.fuser.integrate(d, r.fuse_K_33, f.record.world_T_cam, r.fusion_colour())
             if self.gt_fuser is not None and f.gt is not None:
-                integrate_gt(self.gt_fuser, f.record, f.gt, self.fuse_hw)
+                self.gt_fuser.integrate(f.record, f.gt, self.fuse_hw)
 
 
 class Thumbs:
