@@ -49,7 +49,8 @@ def add_arguments(p) -> None:
                    help="read, and run writing, fusion and metrics, in the main thread around each frame (the reference "
                         "path: the same files; by default reading runs ahead in a thread and the rest follows in another)")
     p.add_argument("--filter", action="store_true",
-                   help="depth-consistency filter: also write DIR/depth_filtered/ and fuse the filtered depth")
+                   help="depth-consistency filter: also write DIR/depth_filtered/ and fuse the filtered depth "
+                        "(with --model geometric: the most accurate meshes measured here, docs/filtering.md)")
     p.add_argument("--fuse-unfiltered", action="store_true", help="with --filter: fuse the unfiltered depth")
     p.add_argument("--fuse-geometric", action="store_true",
                    help="also run the training-free plane sweep on each tuple (+0.5-0.8x time), write DIR/depth_geometric/, "
