@@ -251,6 +251,27 @@ class _LateFilter:
         return out
 
 
+def test_each_estimator_starts_from_its_own_filter_defaults_and_options_amend_both():
+    from monoprior.fusion.consistency import ConsistencyConfig, plane_sweep_filter_config
+    from monoprior.io.errors import InputError
+    from monoprior.pipeline import RunConfig
+
+    net, geo = ConsistencyConfig(), plane_sweep_filter_config()
+    assert (net.rel_threshold, net.min_views, net.window) == (0.05, 3, 3)
+    assert (geo.rel_threshold, geo.min_views, geo.window) == (0.1, 2, 2)
+    assert RunConfig("s", "o", filter=True).filter_configs() == (net, geo)
+    assert RunConfig("s", "o", filter=True, model="geometric").filter_configs()[0] == geo
+    main, aux = RunConfig("s", "o", fuse_geometric=True, filter_config={"rel_threshold": 0.07}).filter_configs()
+    assert (main.rel_threshold, main.window, aux.rel_threshold, aux.window) == (0.07, 3, 0.07, 2)
+    given = ConsistencyConfig(rel_threshold=0.2)
+    assert RunConfig("s", "o", fuse_geometric=True, filter_config=given).filter_configs() == (given, given)
+    RunConfig("s", "o", filter=True, filter_config={"min_views": 5}).check()  # the network's window 3: 6 neighbours
+    with pytest.raises(InputError, match="plane sweep's depth: min_views"):  # its window 2: 4 neighbours
+        RunConfig("s", "o", fuse_geometric=True, filter_config={"min_views": 5}).check()
+    with pytest.raises(InputError, match="filter options: .*bogus"):
+        RunConfig("s", "o", filter=True, filter_config={"bogus": 1}).check()
+
+
 class _LagFilter:
     """Stands in for ConsistencyFilter: releases each frame ``config.window`` pushes late, keeping
     the pixels ``config.confidence_threshold`` names ("left" or "top" half)."""

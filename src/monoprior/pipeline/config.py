@@ -76,10 +76,17 @@ class RunConfig:
             raise InputError(None, "--fuse-geometric adds the plane sweep beside the network; with --model geometric use --filter")
         if self.filter_config is not None:
             try:
-                for fc in self.filter_configs():
-                    fc.validate()
-            except (ValueError, TypeError) as e:
+                main, aux = self.filter_configs()
+            except TypeError as e:  # a field ConsistencyConfig does not have
                 raise InputError(None, f"filter options: {e}") from None
+            streams = [("filter options", main)]
+            if self.fuse_geometric:
+                streams.append(("filter options, for the plane sweep's depth", aux))
+            for label, fc in streams:
+                try:
+                    fc.validate()
+                except (ValueError, TypeError) as e:
+                    raise InputError(None, f"{label}: {e}") from None
 
     def filter_configs(self) -> tuple:
         """``(the predicted depth's filter settings, those of the plane sweep beside it)``: with
