@@ -85,6 +85,15 @@ class KeyframeBuffer:
     def clear(self) -> None:
         self.buffer.clear()
 
+    def state(self) -> tuple:
+        """Everything :meth:`try_new_keyframe` changes, for :meth:`set_state` (to take a frame back)."""
+        return list(self.buffer), self._lost_counter
+
+    def set_state(self, state: tuple) -> None:
+        buf, self._lost_counter = state
+        self.buffer.clear()
+        self.buffer.extend(buf)
+
     def penalty(self, t_measure: float, R_measure: float) -> float:
         c = self.cfg
         r_pen = (R_measure - c.optimal_R_measure) ** 2

@@ -150,14 +150,11 @@ class OnlineSelector:
 
     def snapshot(self) -> tuple:
         """The selector's state, for :meth:`restore` (to take back a frame offered by mistake)."""
-        b = self.buffer
-        return list(b.buffer), b._lost_counter, self._rng.bit_generator.state, list(self._recent_valid)
+        return self.buffer.state(), self._rng.bit_generator.state, list(self._recent_valid)
 
     def restore(self, state: tuple) -> None:
-        buf, lost, rng, recent = state
-        self.buffer.buffer.clear()
-        self.buffer.buffer.extend(buf)
-        self.buffer._lost_counter = lost
+        buf, rng, recent = state
+        self.buffer.set_state(buf)
         self._rng.bit_generator.state = rng
         self._recent_valid = deque(recent)
 
