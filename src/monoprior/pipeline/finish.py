@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import statistics
 import time
 from pathlib import Path
 
@@ -61,13 +62,13 @@ def timing_tables(clock: StageClock, n_computed: int) -> tuple[dict, dict, dict,
 def interval_stats(clock: StageClock, t_start: float) -> dict:
     """The main loop's seconds per computed frame (median and mean of the intervals between frames
     leaving it) and the start-up before it."""
-    iv = sorted(clock.frame_intervals())
-    med = (iv[len(iv) // 2] if len(iv) % 2 else 0.5 * (iv[len(iv) // 2 - 1] + iv[len(iv) // 2])) if iv else None
-    return {"frame_interval_median_s": med, "frame_interval_mean_s": sum(iv) / len(iv) if iv else None,
+    iv = clock.frame_intervals()
+    return {"frame_interval_median_s": statistics.median(iv) if iv else None,
+            "frame_interval_mean_s": statistics.fmean(iv) if iv else None,
             "startup_s": (clock.marks[0] - t_start) if clock.marks else None}
 
 
-def _info(cfg, seq, m, st, summary: RunSummary, device, metrics) -> dict:
+def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
     mcfg = m.model.cfg
     info = {"sequence": str(cfg.sequence), "format": seq.format, "frames read": summary.frames_read,
             "frames predicted": summary.frames_predicted, "selection": cfg.frames, "skipped frames": summary.frames_skipped,
@@ -76,7 +77,7 @@ def _info(cfg, seq, m, st, summary: RunSummary, device, metrics) -> dict:
             else (f"{m.weights_spec} ({m.weights_path})" if str(m.weights_spec) != str(m.weights_path) else str(m.weights_path)),
             "model": f"{mcfg.name} ({mcfg.image_width}x{mcfg.image_height}, {mcfg.ablation})", "prior": m.prior.cache_key,
             "device": str(device), "threads": f"{cfg.threads or 'default'} torch threads; sinks "
-                                                f"{'in the main thread (serial)' if st.serial else 'in one background thread'}",
+                                                f"{'in the main thread (serial)' if cfg.serial else 'in one background thread'}",
             "run time": f"{summary.seconds:.1f} s ({summary.frames_read / max(summary.seconds, 1e-9):.2f} frames/s)"}
     if metrics and metrics.get("prediction_coverage") is not None:
         cov = f"prediction {100 * metrics['prediction_coverage']:.1f}%"
@@ -92,7 +93,7 @@ def write_run_report(cfg, seq, m, st, summary: RunSummary, device, mesh, mesh_re
     rows = dict((metrics or {}).get("depth") or {})
     rows.update({f"{k} (masked: own pixels only)": v for k, v in ((metrics or {}).get("depth_masked") or {}).items()})
     report = Report(title=f"monoprior run: {seq.name}", frames=st.thumbs.frames, metrics=rows, timings=summary.timings,
-                    work_timings=work, cpu_timings=cpu or {}, sub_timings=sections, info=_info(cfg, seq, m, st, summary, device, metrics),
+                    work_timings=work, cpu_timings=cpu or {}, sub_timings=sections, info=_info(cfg, seq, m, summary, device, metrics),
                     warnings=(["The MPF weights are untrained (random initialisation): the predicted depth is "
                                "meaningless. Pass --weights."] if m.untrained else []),
                     mesh_metrics=mesh_res, cost_volume=(metrics or {}).get("cost_volume"),
@@ -114,7 +115,7 @@ def finish_run(cfg, seq, m, st, counts, clock: StageClock, device, t_start: floa
     st.sinks.log.write(True, {"seconds": elapsed, "frames_per_second": summary.frames_read / max(elapsed, 1e-9),
                               "seconds_per_computed_frame": elapsed / max(n_computed, 1), "critical_path_s": crit,
                               "work_s": work, "cpu_s": cpu, "model_sections_s": sections, **interval_stats(clock, t_start),
-                              "resumed": counts.resumed, "serial": bool(st.serial)})
+                              "resumed": counts.resumed, "serial": bool(cfg.serial)})
     write_run_report(cfg, seq, m, st, summary, device, mesh, mesh_res, metrics, work, sections, cpu)
     return summary
 

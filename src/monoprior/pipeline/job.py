@@ -133,8 +133,8 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
 
         main, aux = ({k: v for k, v in asdict(c).items() if k != "device"} for c in cfg.filter_configs())
         fp.update(filter=True, fuse_unfiltered=cfg.fuse_unfiltered, filter_config=main)
-    if cfg.fuse_geometric:
-        fp.update(fuse_geometric=True, geometric_filter_config=aux)
+        if cfg.fuse_geometric:  # (it implies the filter)
+            fp.update(fuse_geometric=True, geometric_filter_config=aux)
     if cfg.cost_volume_metrics:
         fp.update(cost_volume_metrics=True)
     return fp

@@ -72,6 +72,12 @@ def resize_area_rgb(img_hw3: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
     return out[0].permute(1, 2, 0).round().clamp(0, 255).to(torch.uint8).numpy()
 
 
+def mm_at(mm_hw: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+    """Written millimetres, nearest-resized to ``hw``, as float32 metres (0 = none): what the filter
+    and the fuser see."""
+    return resize_nearest(mm_hw, hw).astype(np.float32) / np.float32(1000.0)
+
+
 class DepthWriter:
     def __init__(self, out: Path, clock: StageClock, fuse_hw: tuple[int, int], aux: bool = False):
         self.out, self.clock, self.fuse_hw = out, clock, fuse_hw
@@ -93,9 +99,9 @@ class DepthWriter:
                     write_mm_png(self.out / "depth_geometric" / f"{f.record.frame_id}.png", r.aux_mm)
         # what fusion (and the filter) see: the written millimetres at the model's output resolution
         r.fuse_K_33 = scale_K(f.record.K_color, (W, H), (self.fuse_hw[1], self.fuse_hw[0]))
-        r.fuse_depth_m = resize_nearest(r.pred_mm, self.fuse_hw).astype(np.float32) / np.float32(1000.0)
+        r.fuse_depth_m = mm_at(r.pred_mm, self.fuse_hw)
         if r.aux_mm is not None:
-            r.aux_fuse_m = resize_nearest(r.aux_mm, self.fuse_hw).astype(np.float32) / np.float32(1000.0)
+            r.aux_fuse_m = mm_at(r.aux_mm, self.fuse_hw)
 
 
 class CostVolumeMetrics:
@@ -198,7 +204,7 @@ class MeshFuser:
         with self.clock.working("fusion", r.timings):
             d = r.fuse_depth_m
             if self.fuse_filtered and r.filtered_mm is not None:
-                d = resize_nearest(r.filtered_mm, self.fuse_hw).astype(np.float32) / np.float32(1000.0)
+                d = mm_at(r.filtered_mm, self.fuse_hw)
             self.fuser.integrate(d, r.fuse_K_33, f.record.world_T_cam, r.fusion_colour())
             if self.gt_fuser is not None and f.gt is not None:
                 self.gt_fuser.integrate(f.record, f.gt, self.fuse_hw)

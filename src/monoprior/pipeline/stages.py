@@ -27,7 +27,6 @@ class Stages:
     evaluator: FrameEvaluator | None
     thumbs: Thumbs
     cost_volume_metrics: bool = False  # the estimator keeps the volumes of frames with GT for CostVolumeMetrics
-    serial: bool = False  # every stage in the main thread (RunConfig.serial)
 
     def close(self) -> None:
         """Let the worker finish what it was given, close the progress bar, save frames.json."""
@@ -47,10 +46,9 @@ def build_stages(cfg, seq, m, est, state, clock: StageClock) -> Stages:
     fuse_hw = (mcfg.image_height // 2, mcfg.image_width // 2)  # the model's s0 output size
     has_gt = seq.has_depth
     with_prior = m.prior.name != "none"
-    serial = bool(cfg.serial)
     # the estimator's own selector, run ahead in the source's thread (the estimator gets each decision)
     source = FrameSource(seq, est.selector, est.prepare, want_gt=state.evaluated,
-                         resume=state.lookup if cfg.resume else None, prefetch=0 if serial else PREFETCH_FRAMES)
+                         resume=state.lookup if cfg.resume else None, prefetch=0 if cfg.serial else PREFETCH_FRAMES)
     evaluator = FrameEvaluator(seq.name, with_prior=with_prior) if has_gt else None
     fuser = make_run_fuser(cfg.voxel_size, cfg.fusion_max_depth, est.device) if cfg.fuse else None
     gt_fuser = GTReference(cfg.voxel_size, cfg.fusion_max_depth, est.device) if (cfg.fuse and has_gt and not cfg.gt_mesh) else None
@@ -62,10 +60,10 @@ def build_stages(cfg, seq, m, est, state, clock: StageClock) -> Stages:
                   DepthFilterStage(out, clock, cfg.filter, *cfg.filter_configs(), aux=aux),
                   MeshFuser(fuser, gt_fuser, clock, fuse_hw, fuse_filtered=cfg.filter and not cfg.fuse_unfiltered),
                   FrameMetrics(evaluator, thumbs, clock, with_prior), log)
-    worker = Worker(serial=serial, max_pending=MAX_PENDING_FRAMES, clock=clock)
+    worker = Worker(serial=cfg.serial, max_pending=MAX_PENDING_FRAMES, clock=clock)
     bar = tqdm(total=len(seq), desc="monoprior run", unit="frame", disable=not cfg.progress, file=sys.stderr,
                dynamic_ncols=True, leave=False)
-    return Stages(source, sinks, worker, bar, fuser, gt_fuser, evaluator, thumbs, cfg.cost_volume_metrics, serial)
+    return Stages(source, sinks, worker, bar, fuser, gt_fuser, evaluator, thumbs, cfg.cost_volume_metrics)
 
 
 __all__ = ["MAX_PENDING_FRAMES", "PREFETCH_FRAMES", "Stages", "build_stages"]
