@@ -43,10 +43,11 @@ def load_run(run_dir: Path):
 
 
 def prepare_frames(run_dir: Path):
-    """Per predicted frame: (frame_id, depth at fusion res (NaN none), K there, world_T_cam, colour, GT depth there)."""
+    """Per predicted frame: (frame_id, depth at fusion res (NaN none), K there, world_T_cam, colour
+    there, record, GT depth (as read, None without))."""
     from monoprior.evaluation.protocol import scale_K
     from monoprior.geometry import resize_nearest
-    from monoprior.io.images import read_mm_png
+    from monoprior.io.images import mm_to_m, read_mm_png
     from monoprior.pipeline.sinks import resize_area_rgb
 
     seq, fuse_hw, voxel, max_depth, entries = load_run(run_dir)
@@ -58,17 +59,10 @@ def prepare_frames(run_dir: Path):
         if mm is None:
             continue
         H, W = mm.shape
-        d = resize_nearest(mm, fuse_hw).astype(np.float32) / np.float32(1000.0)
-        d[d <= 0] = np.nan
         K_f = scale_K(rec.K_color, (W, H), (fuse_hw[1], fuse_hw[0]))
-        color = resize_area_rgb(seq.load_color(rec), fuse_hw)
         gt = seq.load_depth(rec) if rec.depth_path is not None else None
-        gt_f = K_g = None
-        if gt is not None:
-            gh, gw = gt.shape
-            K_g = scale_K(rec.K_color if rec.K_depth is None else rec.K_depth, (gw, gh), (fuse_hw[1], fuse_hw[0]))
-            gt_f = np.nan_to_num(resize_nearest(gt, fuse_hw), nan=0.0)
-        frames.append((rec.frame_id, d, K_f, rec.world_T_cam, color, gt_f, K_g))
+        frames.append((rec.frame_id, mm_to_m(resize_nearest(mm, fuse_hw)), K_f, rec.world_T_cam,
+                       resize_area_rgb(seq.load_color(rec), fuse_hw), rec, gt))
     return frames, voxel, max_depth
 
 
@@ -94,27 +88,24 @@ def filtered_depths(frames, cfg):
 
 
 def reference(frames, voxel, max_depth):
-    """The GT-depth mesh of the frames (as `run` fuses it) and the visibility their GT depth gives."""
-    from monoprior.evaluation.mesh import DepthVisibility
+    """What `run` scores its mesh against: ``(the GT-depth mesh of the frames, their visibility)``."""
+    from monoprior.evaluation.protocol import GTReference
 
-    vis = DepthVisibility()
+    ref = GTReference(voxel, max_depth, "cpu")
     for fr in frames:
-        if fr[5] is not None:
-            vis.add(fr[5], fr[6], fr[3])
-    return fuse(frames, [fr[5] for fr in frames], voxel, max_depth, with_color=False), vis
+        if fr[6] is not None:
+            ref.integrate(fr[5], fr[6], fr[1].shape)
+    return ref.extract_mesh(), ref.visibility
 
 
 def metrics_row(mesh, ref, kept=None):
-    """Mesh metrics against ``ref = (GT mesh, visibility)``: every predicted point, and (``vis_*``)
-    accuracy / precision / F over the points the GT depth sees (`run`'s metrics.json "visible")."""
+    """Mesh metrics as `run` computes them (``protocol.mesh_result``) against ``ref`` (:func:`reference`): every predicted point, and
+    (``vis_*``) accuracy / precision / F over the points the GT depth sees (metrics.json "visible")."""
     from monoprior.evaluation.mesh import mesh_metrics
 
     gt, vis = ref
-    try:
-        m = mesh_metrics(mesh, gt, visibility=vis, with_all_points=True)
-        a, v = m["all_points"], m
-    except ValueError:  # nothing visible
-        a, v = mesh_metrics(mesh, gt), {"acc": float("nan"), "precision": float("nan"), "fscore": float("nan")}
+    a = mesh_metrics(mesh, gt, visibility=vis, visible_also=True)
+    v = a.get("visible", {"acc": float("nan"), "precision": float("nan"), "fscore": float("nan")})
     return {"acc_cm": 100 * a["acc"], "comp_cm": 100 * a["comp"], "chamfer_cm": 100 * a["chamfer"],
             "precision": a["precision"], "recall": a["recall"], "fscore": a["fscore"], "kept": kept,
             "vis_acc_cm": 100 * v["acc"], "vis_precision": v["precision"], "vis_fscore": v["fscore"]}
@@ -194,7 +185,7 @@ def main(argv=None) -> int:
     rows = []
     for run in args.runs:
         frames, voxel, max_depth = prepare_frames(run)
-        if not frames or frames[0][5] is None:
+        if not frames or frames[0][6] is None:
             print(f"{run}: no predicted frames with GT depth", file=sys.stderr)
             continue
         ref = reference(frames, voxel, max_depth)

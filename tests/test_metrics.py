@@ -326,12 +326,17 @@ def test_masked_metrics_carry_the_unmasked_ones_from_the_same_samples():
     grid = np.zeros((40, 10, 10), np.float32)
     grid[:15] = 1.0
     vis = VisibilityVolume(grid, np.diag([10.0, 10.0, 10.0, 1.0]), threshold=0.5)
-    both = mesh_metrics(pred, gt, num_samples=20_000, visibility=vis, with_all_points=True)
+    both = mesh_metrics(pred, gt, num_samples=20_000, visibility=vis, visible_also=True)
     alone = mesh_metrics(pred, gt, num_samples=20_000, visibility=vis)
     plain = mesh_metrics(pred, gt, num_samples=20_000)
-    assert {k: both[k] for k in alone if k != "all_points"} == alone
-    assert both["all_points"] == {k: plain[k] for k in ("acc", "comp", "chamfer", "precision", "recall", "fscore")}
-    assert both["all_points"]["precision"] < 0.7 < both["precision"]
+    keys = ("acc", "comp", "chamfer", "precision", "recall", "fscore")
+    assert {k: both[k] for k in plain} == plain  # every point scored, as without a mask
+    assert {k: both["visible"][k] for k in keys} == {k: alone[k] for k in keys}  # the masked metrics beside
+    assert both["visible"]["num_points"] == alone["num_visible_pred_points"] < both["num_pred_points"]
+    assert both["precision"] < 0.7 < both["visible"]["precision"]
+    nothing = VisibilityVolume(np.zeros((40, 10, 10), np.float32), np.diag([10.0, 10.0, 10.0, 1.0]))
+    none_seen = mesh_metrics(pred, gt, num_samples=20_000, visibility=nothing, visible_also=True)
+    assert "visible" not in none_seen and {k: none_seen[k] for k in plain} == plain
 
 
 # ---------------------------------------------------------------------------------------- tables

@@ -75,44 +75,46 @@ class DepthVisibility:
     frames) from the GT depth maps themselves, for data whose GT is depth rather than a mesh.
 
     ``add`` one view's GT depth (metres, 0 / NaN = none), intrinsics and pose; a point is *visible*
-    when in some view it projects (OpenCV, integer pixel centres) onto a pixel with valid GT depth
-    ``d`` (``min_depth < d < max_depth``, the depth protocol's range) at a camera depth
-    ``0 < z <= d + margin``. Predicted surface in the free space in front of the GT is visible (and
-    scored); surface hidden behind every view's GT by more than ``margin``, in a GT hole, or outside
-    every view is not (the GT says nothing there). Views are kept at the resolution given (float16)."""
+    when in some view it projects (:mod:`monoprior.geometry`: OpenCV, integer pixel centres, nearest
+    pixel) onto valid GT depth ``d`` (``min_depth < d < max_depth``, the depth protocol's range) at a
+    camera depth ``0 < z <= d + margin``. Predicted surface in the free space in front of the GT is
+    visible (and scored); surface hidden behind every view's GT by more than ``margin``, in a GT
+    hole, or outside every view is not (the GT says nothing there). Views are kept at the resolution
+    given."""
 
     def __init__(self, margin: float = 0.3, min_depth: float = 0.5, max_depth: float = 10.0):
         self.margin, self.min_depth, self.max_depth = float(margin), float(min_depth), float(max_depth)
-        self.views: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.views: list[tuple] = []  # (depth (1, 1, H, W) float32, K (1, 4, 4), cam_T_world (1, 4, 4)) float64
 
     def __len__(self) -> int:
         return len(self.views)
 
     def add(self, depth_hw, K_33, world_T_cam_44) -> None:
-        d = np.nan_to_num(np.asarray(depth_hw, dtype=np.float32), nan=0.0)
+        import torch
+
+        from monoprior.geometry import K_33_to_44, invert_pose
+
+        d = torch.as_tensor(np.nan_to_num(np.asarray(depth_hw, dtype=np.float32), nan=0.0))
         d[(d <= self.min_depth) | (d >= self.max_depth)] = 0.0
-        cam_T_world = np.linalg.inv(np.asarray(world_T_cam_44, dtype=np.float64))
-        self.views.append((d.astype(np.float16), np.asarray(K_33, dtype=np.float64)[:3, :3].copy(), cam_T_world))
+        K = K_33_to_44(torch.as_tensor(np.asarray(K_33, dtype=np.float64)[:3, :3])[None])
+        self.views.append((d[None, None], K, invert_pose(torch.as_tensor(np.asarray(world_T_cam_44, dtype=np.float64))[None])))
 
     def __call__(self, points_n3: np.ndarray) -> np.ndarray:
-        p = np.asarray(points_n3, dtype=np.float64).reshape(-1, 3)
-        vis = np.zeros(len(p), dtype=bool)
+        import torch
+
+        from monoprior.geometry import project, sample_at_pixels, transform_points
+
+        p = torch.as_tensor(np.asarray(points_n3, dtype=np.float64).reshape(-1, 3))
+        vis = torch.zeros(len(p), dtype=torch.bool)
         for depth, K, cam_T_world in self.views:
-            todo = np.flatnonzero(~vis)
+            todo = (~vis).nonzero().squeeze(1)
             if not len(todo):
                 break
-            q = p[todo] @ cam_T_world[:3, :3].T + cam_T_world[:3, 3]
-            z = q[:, 2]
-            ok = z > 1e-6
-            zs = np.where(ok, z, 1.0)
-            u = np.rint(K[0, 0] * q[:, 0] / zs + K[0, 2])
-            v = np.rint(K[1, 1] * q[:, 1] / zs + K[1, 2])
-            H, W = depth.shape
-            ok &= (u >= 0) & (u < W) & (v >= 0) & (v < H)
-            d = np.zeros(len(todo), dtype=np.float32)
-            d[ok] = depth[v[ok].astype(np.intp), u[ok].astype(np.intp)]
-            vis[todo[ok & (d > 0) & (z <= d + self.margin)]] = True
-        return vis
+            pix_12n, z_11n = project(transform_points(cam_T_world, p[todo].T[None]), K)
+            d, inside = sample_at_pixels(depth, pix_12n.float()[:, :, None], mode="nearest")
+            d, z = d.reshape(-1).double(), z_11n.reshape(-1)
+            vis[todo[inside.reshape(-1) & (z > 0) & (d > 0) & (z <= d + self.margin)]] = True
+        return vis.numpy()
 
 
 def _scores(d_acc: np.ndarray, d_comp: np.ndarray, threshold: float) -> dict:
@@ -124,10 +126,11 @@ def _scores(d_acc: np.ndarray, d_comp: np.ndarray, threshold: float) -> dict:
 
 
 def point_metrics(pred_pts, gt_pts, threshold: float = 0.05, max_dist: float = 1.0, visibility=None,
-                  with_all_points: bool = False) -> dict:
-    """The protocol's metrics between two point sets (see the module docstring). With a
-    ``visibility`` and ``with_all_points``, also ``"all_points"``: the same metrics with every
-    predicted point scored (from the same distances)."""
+                  visible_also: bool = False) -> dict:
+    """The protocol's metrics between two point sets (see the module docstring). With
+    ``visible_also`` the ``visibility`` does not restrict the metrics: every predicted point is
+    scored, and ``"visible"`` holds the same metrics over the visible ones (from the same distances;
+    absent when none is visible)."""
     from scipy.spatial import cKDTree
 
     pred_pts = np.asarray(pred_pts, dtype=np.float64).reshape(-1, 3)
@@ -135,28 +138,23 @@ def point_metrics(pred_pts, gt_pts, threshold: float = 0.05, max_dist: float = 1
     if len(gt_pts) == 0:
         raise ValueError("no GT points")
     if len(pred_pts) == 0:
-        out = {"acc": max_dist, "comp": max_dist, "chamfer": max_dist, "precision": 1.0, "recall": 0.0,
-               "fscore": 0.0, "num_pred_points": 0, "num_gt_points": len(gt_pts), "num_visible_pred_points": 0}
-        if with_all_points and visibility is not None:
-            out["all_points"] = {k: out[k] for k in MESH_METRIC_KEYS}
-        return out
+        return {"acc": max_dist, "comp": max_dist, "chamfer": max_dist, "precision": 1.0, "recall": 0.0,
+                "fscore": 0.0, "num_pred_points": 0, "num_gt_points": len(gt_pts), "num_visible_pred_points": 0}
     vis = None
     if visibility is not None:
         vis = np.asarray(visibility(pred_pts), dtype=bool).reshape(-1)
         if vis.shape != (len(pred_pts),):
             raise ValueError(f"visibility gave {vis.shape[0]} flags for {len(pred_pts)} predicted points")
-        if not vis.any():
+        if not vis.any() and not visible_also:
             raise ValueError(f"no predicted point is visible under the visibility mask ({len(pred_pts)} points): "
                              "accuracy and precision are undefined (wrong mask or world_to_grid?)")
-    keep_all = vis is None or with_all_points
-    acc_pts = pred_pts if keep_all else pred_pts[vis]
-    d_pred = np.minimum(cKDTree(gt_pts).query(acc_pts, workers=1)[0], max_dist)
+    acc_pts = pred_pts if (vis is None or visible_also) else pred_pts[vis]
+    d_acc = np.minimum(cKDTree(gt_pts).query(acc_pts, workers=1)[0], max_dist)
     d_comp = np.minimum(cKDTree(pred_pts).query(gt_pts, workers=1)[0], max_dist)
-    d_acc = d_pred[vis] if (vis is not None and keep_all) else d_pred
     out = {**_scores(d_acc, d_comp, threshold), "num_pred_points": len(pred_pts), "num_gt_points": len(gt_pts),
            "num_visible_pred_points": len(d_acc)}
-    if vis is not None and with_all_points:
-        out["all_points"] = _scores(d_pred, d_comp, threshold)
+    if visible_also and vis is not None and vis.any():
+        out["visible"] = {**_scores(d_acc[vis], d_comp, threshold), "num_points": int(vis.sum())}
     return out
 
 
@@ -169,16 +167,16 @@ def mesh_metrics(
     max_dist: float = 1.0,
     gt_points: str = "vertices",
     visibility=None,
-    with_all_points: bool = False,
+    visible_also: bool = False,
 ) -> dict:
     """TransformerFusion mesh metrics of ``pred_mesh`` (trimesh or (N, 3) points) against
-    ``gt_mesh`` (trimesh: its vertices, or ``gt_points="sample"``; or (N, 3) points); with a
-    ``visibility`` and ``with_all_points`` also the unmasked metrics (:func:`point_metrics`)."""
+    ``gt_mesh`` (trimesh: its vertices, or ``gt_points="sample"``; or (N, 3) points); with
+    ``visible_also`` every point scored and the ``visibility``'s metrics beside (:func:`point_metrics`)."""
     if gt_points not in ("vertices", "sample"):
         raise ValueError(f"gt_points must be 'vertices' or 'sample', got {gt_points!r}")
     pred_pts = _points(pred_mesh, num_samples, seed, "sample")
     gt_pts = _points(gt_mesh, num_samples, seed + 1, gt_points)
-    out = point_metrics(pred_pts, gt_pts, threshold, max_dist, visibility, with_all_points)
+    out = point_metrics(pred_pts, gt_pts, threshold, max_dist, visibility, visible_also)
     out["threshold"] = threshold
     return out
 

@@ -216,7 +216,7 @@ VISIBLE_NOTE = ("visible: accuracy and precision over the predicted points that 
 def mesh_result(mesh, gt_mesh_path, gt_ref: GTReference | None, mesh_samples: int) -> dict | None:
     """Mesh metrics against the user's GT mesh or the one fused from GT depth (None without one); the
     latter also under the GT depth's visibility (``"visible"``: every point still counts for completeness)."""
-    from .mesh import MESH_METRIC_KEYS, mesh_metrics
+    from .mesh import mesh_metrics
 
     ref = vis = None
     if gt_mesh_path:
@@ -225,18 +225,9 @@ def mesh_result(mesh, gt_mesh_path, gt_ref: GTReference | None, mesh_samples: in
         ref, vis = gt_ref.extract_mesh(), gt_ref.visibility
     if ref is None or not len(getattr(ref, "vertices", [])):
         return None
-    if vis is None:
-        m = mesh_metrics(mesh, ref, num_samples=mesh_samples)
-    else:
-        try:
-            masked = mesh_metrics(mesh, ref, num_samples=mesh_samples, visibility=vis, with_all_points=True)
-        except ValueError:  # no predicted point is seen by the GT: the unmasked figures only
-            m = mesh_metrics(mesh, ref, num_samples=mesh_samples)
-        else:
-            m = {**masked.pop("all_points"), **{k: masked[k] for k in masked if k not in MESH_METRIC_KEYS}}
-            m["num_visible_pred_points"] = m["num_pred_points"]
-            m["visible"] = {**{k: masked[k] for k in MESH_METRIC_KEYS}, "num_points": masked["num_visible_pred_points"],
-                            "note": VISIBLE_NOTE}
+    m = mesh_metrics(mesh, ref, num_samples=mesh_samples, visibility=vis, visible_also=True)
+    if "visible" in m:
+        m["visible"]["note"] = VISIBLE_NOTE
     m["gt"] = str(gt_mesh_path) if gt_mesh_path else "fused from GT depth with the same fuser"
     return m
 
