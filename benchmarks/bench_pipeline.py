@@ -106,9 +106,11 @@ def main(argv=None) -> int:
                     "the main thread) and check that they write the same bytes")
     ap.add_argument("--keep", default=None, help="keep the outputs under this folder")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
-    ap.add_argument("--child-mode", default="threaded", help=argparse.SUPPRESS)
+    ap.add_argument("--child-mode", default="threaded", choices=("threaded", "serial"), help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if any(m not in ("serial",) for m in args.compare.split(",") if m):
+        ap.error(f"--compare takes 'serial', got {args.compare!r}")
     if args.child:
         return _child(args)
     os.environ["OMP_NUM_THREADS"] = str(args.threads)
