@@ -59,9 +59,12 @@ def temporal_sections(split: dict) -> dict[str, dict]:
 
 
 def temporal_parts(section: dict, n: int) -> dict[str, range]:
-    """``{train_dir: head, val_dir: tail}`` frame-index ranges of a posed sequence of ``n`` frames."""
+    """``{train_dir: head, val_dir: tail}`` frame-index ranges of a posed sequence of ``n`` frames.
+    ``guard_frames`` (at least 2 s of the copy's frame rate) between them belong to neither, so no
+    training frame is a near-duplicate of the first validation frames."""
     n_val = int(round(n * float(section["val_tail_fraction"])))
-    return {section["train_dir"]: range(0, n - n_val), section["val_dir"]: range(n - n_val, n)}
+    guard = int(section.get("guard_frames", 0))
+    return {section["train_dir"]: range(0, max(n - n_val - guard, 0)), section["val_dir"]: range(n - n_val, n)}
 
 
 def data_frame_id(section: dict, frame_id: str, index: int) -> str:

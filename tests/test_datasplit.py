@@ -23,13 +23,20 @@ def test_temporal_parts_are_a_head_and_a_disjoint_tail():
     tum = secs["tum_fr1_xyz"]
     parts = ds.temporal_parts(tum, 398)
     train, val = parts[tum["train_dir"]], parts[tum["val_dir"]]
-    assert list(train) + list(val) == list(range(398))  # ordered, disjoint, complete
-    assert len(val) == 119 and len(train) == 279  # 30 % tail
+    assert len(val) == 119 and list(val) == list(range(279, 398))  # 30 % tail
+    assert list(train) == list(range(279 - 30))  # a 2 s guard band (30 frames at 15 Hz) in neither
     icl = ds.temporal_parts(secs["icl_nuim"], 880)
-    assert len(icl["icl_kt2_val"]) == 220 and max(icl["icl_kt2_train"]) < min(icl["icl_kt2_val"])
+    assert len(icl["icl_kt2_val"]) == 220 and max(icl["icl_kt2_train"]) + 60 < min(icl["icl_kt2_val"])
     # every validation folder is listed for validation only, every training folder for training only
     assert tum["train_dir"] in split["train"] and tum["val_dir"] in split["val"]
     assert not set(split["train"]) & set(split["val"])
+
+
+def test_test_only_room_is_not_a_training_source():
+    """sun3d_studyroom is test only; 3dmatch shows the same room, so neither is a single-view source."""
+    names = {s["name"] for s in ds.load_split()["single_view"]["sources"]}
+    paths = " ".join(str(s.get("source", "")) for s in ds.load_split()["single_view"]["sources"])
+    assert "3dmatch" not in names and "3dmatch" not in paths and "sun3d" not in paths
 
 
 def test_data_frame_ids():
