@@ -143,3 +143,19 @@ def test_heartbeat_counts_a_killed_session(tmp_path):
     assert len(sessions) == 2 and total == pytest.approx(sum(x["seconds"] for x in sessions))
     assert total >= first[0]["seconds"] + 0.1 - 1e-6
     assert c.spent_seconds(tmp_path) == pytest.approx(total)
+
+
+def test_base_row_and_shared_stage_train_with_simplerecon_losses():
+    """The Table 6 base row is SimpleRecon: it and the shared stage every row starts from train with
+    SimpleRecon's objective; the +F rows with MPF's (Sobel normal loss; +V adds the virtual plane)."""
+    from monoprior.losses.total import LossConfig
+    from monoprior.training.config import load_config_file, train_config_from_dict
+
+    def loss(name):
+        return train_config_from_dict(load_config_file(REPO / "configs" / "campaign" / f"{name}.yaml")).loss
+
+    assert loss("shared") == LossConfig.simplerecon() and loss("base") == LossConfig.simplerecon()
+    for row, vp in (("F", False), ("FM", False), ("FMV", True)):
+        lc = loss(row)
+        assert lc.normal_weight == 1.0 and lc.sr_normal_weight == 0.0 and lc.virtual_plane is vp, row
+        assert lc.mv_sample_at == "gt"

@@ -424,3 +424,34 @@ def test_aligned_downsampling_is_the_block_mean_and_drops_incomplete_blocks():
     assert torch.isnan(out[0, 0, 1, 1]) and torch.isfinite(out[0, 0, 1, 0])
     with pytest.raises(ValueError, match="integer multiple"):
         L.common.downsample_depth_aligned(d, (3, 3))
+
+
+def test_multiview_sample_at_gt_is_simplerecon_target():
+    """SimpleRecon's target is the source GT where the keyframe's *GT* point projects, i.e. (unoccluded)
+    that GT point's own depth in the source: on a tilted plane the loss of a scaled prediction equals
+    mean |log z_gt_src - log z_pred_src| computed directly. The reprojection variant samples where the
+    *predicted* point lands instead, which is another number."""
+    from monoprior.geometry import backproject, invert_intrinsics, scale_intrinsics, transform_points
+
+    srcs = [_pose(tx=0.5, ry=-6.0)]
+    plane = ((0.8, -0.3, 1.0), 3.0)
+    batch, outputs = _scene(srcs, box=False, plane=plane, cur=CUR, scale=2)
+    s = 1.3
+    pred = outputs["depth_pred_s0_b1hw"] * s
+    h, w = pred.shape[-2:]
+    in_h, in_w = batch["depth_b1hw"].shape[-2:]
+    K0 = scale_intrinsics(batch["K_b44"].float(), w / in_w, h / in_h)
+    src_T_cur = batch["src_cam_T_world_bs44"][:, 0] @ batch["world_T_cam_b44"]
+    gt = outputs["depth_pred_s0_b1hw"]
+    z_gt = transform_points(src_T_cur, backproject(gt, invert_intrinsics(K0)).reshape(1, 3, -1))[:, 2]
+    z_pr = transform_points(src_T_cur, backproject(pred, invert_intrinsics(K0)).reshape(1, 3, -1))[:, 2]
+    direct = (torch.log(z_gt) - torch.log(z_pr)).abs()
+    got = {at: L.compute_losses({"depth_pred_s0_b1hw": pred}, batch,
+                                _mv_cfg(mv_sample_mode="bilinear", mv_sample_at=at))["mv"].item()
+           for at in ("gt", "prediction")}
+    # the mask drops a few border pixels: compare with the mean over the pixels inside (most of them)
+    assert got["gt"] == pytest.approx(direct.mean().item(), rel=0.03)
+    assert abs(got["prediction"] - got["gt"]) > 0.1 * got["gt"]
+    with pytest.raises(ValueError, match="mv_sample_at"):
+        L.LossConfig(mv_sample_at="pred")
+    assert L.LossConfig.simplerecon().mv_sample_at == "gt" and L.LossConfig().mv_sample_at == "gt"

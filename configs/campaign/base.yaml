@@ -5,7 +5,9 @@
 model:
   preset: lite
   ablation: base
-loss: {}
+loss:                      # SimpleRecon's objective (LossConfig.simplerecon()): its normals loss, no MPF Sobel
+  normal_weight: 0.0       # normal loss; the virtual-plane term follows model.ablation (off for base)
+  sr_normal_weight: 1.0
 data:
   sequences: [data/train_sequences.txt]
   val_sequences: [data/val_sequences.txt]

@@ -25,7 +25,7 @@ import torch
 from ..geometry import scale_intrinsics
 from .common import depth_valid_mask, downsample_depth_aligned
 from .depth import DEPTH_LOSS_FORMS, multiscale_depth_loss, multiscale_gradient_loss
-from .multiview import multiview_depth_loss
+from .multiview import MV_SAMPLE_AT, multiview_depth_loss
 from .normals import sobel_normal_loss, sr_normal_loss
 from .virtual_plane import virtual_plane_loss
 
@@ -51,10 +51,12 @@ class LossConfig:
     # SimpleRecon's normals loss (NormalGenerator); off by default in the MPF objective
     sr_normal_weight: float = 0.0
     sr_normal_blur: bool = True
-    # multi-view depth term (SimpleRecon MVDepthLoss)
+    # multi-view depth term (SimpleRecon MVDepthLoss): the source GT sampled where the keyframe's GT
+    # point projects ("gt", SimpleRecon) or where the predicted point does ("prediction", our variant)
     mv_weight: float = 0.2
     mv_occlusion_ratio: float = 1.05
     mv_sample_mode: str = "nearest"
+    mv_sample_at: str = "gt"
     # virtual-plane term (Eq. 11-14)
     virtual_plane: bool = True
     vp_weight: float = 0.5
@@ -75,6 +77,8 @@ class LossConfig:
             raise ValueError(f"depth_loss must be one of {DEPTH_LOSS_FORMS}, got {self.depth_loss!r}")
         if self.mv_sample_mode not in ("nearest", "bilinear"):
             raise ValueError(f"mv_sample_mode must be 'nearest' or 'bilinear', got {self.mv_sample_mode!r}")
+        if self.mv_sample_at not in MV_SAMPLE_AT:
+            raise ValueError(f"mv_sample_at must be one of {MV_SAMPLE_AT}, got {self.mv_sample_at!r}")
         if self.vp_proximity not in ("vnl", "euclidean"):
             raise ValueError(f"vp_proximity must be 'vnl' or 'euclidean', got {self.vp_proximity!r}")
         if self.depth_num_scales < 1 or self.grad_num_scales < 1:
@@ -84,8 +88,9 @@ class LossConfig:
 
     @classmethod
     def simplerecon(cls, **kw) -> "LossConfig":
-        """SimpleRecon's objective (the "MPF-base = SR" ablation row): ms log-L1 + grad + SR normals
-        + 0.2 mv, no MPF normal loss, no virtual-plane loss."""
+        """SimpleRecon's objective (the Table 6 base row and the campaign's shared stage): ms log-L1 +
+        grad + SimpleRecon's normals loss + 0.2 SimpleRecon multi-view loss, no MPF Sobel normal loss,
+        no virtual-plane loss."""
         base = cls(normal_weight=0.0, sr_normal_weight=1.0, virtual_plane=False)
         return replace(base, **kw)
 
@@ -150,7 +155,7 @@ def _compute(outputs, batch, cfg: LossConfig, generator) -> dict[str, torch.Tens
         b, s = src_depth.shape[:2]
         mv = multiview_depth_loss(pred0, gt, valid, K0, batch["world_T_cam_b44"].float(),
                                   batch["src_cam_T_world_bs44"].float(), src_depth.reshape(b, s, 1, sh, sw),
-                                  src_K, cfg.mv_occlusion_ratio, cfg.mv_sample_mode)
+                                  src_K, cfg.mv_occlusion_ratio, cfg.mv_sample_mode, cfg.mv_sample_at)
         add("mv", mv, cfg.mv_weight)
     if want(cfg.vp_weight, cfg.virtual_plane or cfg.compute_all):
         gen = generator
