@@ -1,10 +1,10 @@
-# The paper's recipe (method.md §5, Part B 1.5): ScanNetV2, SimpleRecon's schedule, 2 GPUs x batch 16 (DDP).
+# The paper's recipe (docs/method.md §5.1): ScanNetV2, SimpleRecon's schedule, 2 GPUs x batch 16 (DDP).
 #   monoprior train --config configs/train_paper_scannet.yaml \
 #       --data.sequences '[/data/scannet/train_scans.txt]' --data.val_sequences '[/data/scannet/val_scans.txt]' \
 #       --data.prior_weights /models/metric3d_vit_small.pth --data.prior_options '{repo: /src/Metric3D}'
 # A data.sequences entry may be a sequence folder, a glob ("/data/scannet/scans/scene*_00") or a .txt
 # file listing one folder per line (relative paths are relative to the list file). Tuples come from the
-# DeepVideoMVS crawler (SimpleRecon's train/val tuple files are regenerated, method.md Part B 1.5).
+# DeepVideoMVS crawler (SimpleRecon's train/val tuple files are regenerated, docs/method.md §5.4).
 model:
   preset: paper          # 512x384, 64 planes, 7 sources, EfficientNetV2-S, MLP 202-128-128-1
   ablation: FMV          # full MPF (Table 6: base, F, FM, FMV)

@@ -1,4 +1,4 @@
-"""Test set-up: one torch thread (see pitfalls.md), paths to ../shared/data."""
+"""Test set-up: one torch thread (see docs/method.md §9.1), paths to ../shared/data."""
 
 from __future__ import annotations
 

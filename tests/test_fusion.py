@@ -124,7 +124,7 @@ def test_only_touched_blocks_are_allocated_and_all_band_voxels_covered(vs, w, h,
 
 
 def _dense_reference(frames, vs, trunc, max_depth, min_depth, grid_lo, grid_hi):
-    """Straightforward dense SimpleRecon-style update (method.md Part B 1.9) over a voxel box."""
+    """Straightforward dense SimpleRecon-style update (docs/method.md §6.3) over a voxel box."""
     g = np.stack(np.meshgrid(*[np.arange(a, b) for a, b in zip(grid_lo, grid_hi)], indexing="ij"), -1).reshape(-1, 3)
     tsdf = np.ones(len(g))
     weight = np.zeros(len(g))

@@ -1,4 +1,4 @@
-"""Cost-volume discriminability (method.md §7, the paper's Table 7).
+"""Cost-volume discriminability (docs/method.md §7, the paper's Table 7).
 
 For a score volume ``S`` (B, D, H, W; higher = better, SimpleRecon's argmax convention), its depth
 planes and GT depth:

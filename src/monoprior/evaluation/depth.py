@@ -1,4 +1,4 @@
-"""Depth metrics, SimpleRecon's test protocol (method.md §6, Part B 1.7).
+"""Depth metrics, SimpleRecon's test protocol (docs/method.md §6.2).
 
 * The prediction is upsampled to the GT resolution with **nearest** (:func:`monoprior.geometry.resize_nearest`,
   i.e. ``F.interpolate(mode="nearest")`` as SimpleRecon's ``test.py``); it is neither clipped nor median-scaled.

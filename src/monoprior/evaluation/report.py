@@ -348,7 +348,7 @@ def render_html(report: Report) -> str:
         for r in res_names:
             cells = "".join(f"<td>{_fmt(cv.get(st, {}).get(r, {}).get(k, float('nan')))}</td>" for k, _ in keys for st in ("before", "after"))
             parts.append(f"<tr><td>{e(r)}</td>{cells}</tr>")
-        parts.append("</table><p class='cap'>Before / after the Fusion MLP (method.md §7), frame average over predicted frames with GT.</p>")
+        parts.append("</table><p class='cap'>Before / after the Fusion MLP (docs/method.md §7), frame average over predicted frames with GT.</p>")
     if report.timings:
         total = sum(report.timings.values())
         wt, ct = report.work_timings, report.cpu_timings

@@ -1,6 +1,6 @@
 """Result tables laid out like the paper's Tables 3-8, with published rows beside ours.
 
-Published numbers are data here (method.md §9; sources in each row's ``source``). Our results are
+Published numbers are data here (docs/method.md §8.1; sources in each row's ``source``). Our results are
 dicts of metric name -> value as produced by :mod:`.depth` (deltas in %), :mod:`.mesh` (metres;
 printed in cm) and :mod:`.cost_volume`. :func:`write_results` writes ``results.json`` and
 ``results.md`` atomically.
@@ -80,7 +80,7 @@ PUBLISHED_MESH = {
     ],
 }
 
-# Paper statements that are not full rows (method.md §8).
+# Paper statements that are not full rows (docs/method.md §8.2).
 PUBLISHED_NOTES = {
     "table5_gmu": "MPF text: multi-frame baselines AbsDiff > 0.27 m, MPF AbsDiff ~ 0.09 m on GMU Kitchens.",
     "table6_ablation": "MPF text: base (w/o F, M, V) AbsRel 0.0630 on 7Scenes (40% ScanNet training); each step improves.",
@@ -164,7 +164,7 @@ def depth_table(ours: dict, dataset: str | None = None, keys=PAPER_DEPTH_KEYS, i
     if include_published and ds == "gmu":
         out += "\n\n" + PUBLISHED_NOTES["table5_gmu"]
     if include_published and ds not in PUBLISHED_DEPTH:
-        out += "\n\nNo published rows for this dataset under this protocol (method.md §9.3)."
+        out += "\n\nNo published rows for this dataset under this protocol (docs/method.md §8.3)."
     return out
 
 

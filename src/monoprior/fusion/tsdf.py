@@ -4,7 +4,7 @@ Storage: voxel blocks of ``block_size``^3 voxels (default 8^3). Voxel ``(i, j, k
 index) has its centre at ``(i, j, k) * voxel_size`` in world coordinates (as in Open3D's
 VoxelBlockGrid). A block is identified by a 1-D linear key built from its integer block
 coordinates; the table of allocated blocks is a sorted key array searched with
-:func:`torch.searchsorted` (pitfalls.md: ``torch.unique`` on (N, 3) coordinates is ~20x slower than
+:func:`torch.searchsorted` (docs/method.md §9.3: ``torch.unique`` on (N, 3) coordinates is ~20x slower than
 on a 1-D key). The blocks a frame touches are found without any sort: samples along each pixel's
 band mark half-block cells on a small bitmap over the frame's extent, which is dilated by one cell
 and pooled to blocks. The number of samples is chosen so that every voxel whose centre lies in the
@@ -14,7 +14,7 @@ brute force).
 
 Per frame only those blocks are allocated and updated; every voxel of them is projected into the
 depth map (nearest pixel, integer pixel centres as in :mod:`monoprior.geometry.camera`), exactly as
-SimpleRecon's dense fuser does for its whole grid (method.md Part B 1.9):
+SimpleRecon's dense fuser does for its whole grid (docs/method.md §6.3):
 
 * ``sdf = d_sampled - z_voxel``, ``tsdf = clamp(sdf / trunc, -1, 1)``;
 * valid: ``z_voxel > 0``, ``sdf > -trunc``, ``d_sampled > 0``, ``z_voxel < max_depth``, weight > 0;
@@ -25,7 +25,7 @@ SimpleRecon's dense fuser does for its whole grid (method.md Part B 1.9):
 
 Meshing uses :func:`skimage.measure.marching_cubes` with an observed-voxel mask that is eroded
 over each cube's eight corners and shifted by one voxel (skimage reads the mask at the cube's
-upper corner; see pitfalls.md "Meshes"). Without that, a false wall appears one truncation
+upper corner; see docs/method.md §9.4). Without that, a false wall appears one truncation
 behind every surface, where observed voxels (tsdf = -1) meet unobserved ones.
 """
 

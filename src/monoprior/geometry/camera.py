@@ -86,7 +86,7 @@ def flip_intrinsics_horizontal(K: torch.Tensor, width: int) -> torch.Tensor:
 def unit_vectors(v: torch.Tensor, dim: int = 1, eps: float = 1e-12) -> torch.Tensor:
     """``v / |v|`` along ``dim`` (zero vectors stay zero; ``eps`` inside the square root keeps the
     gradient finite there). Written out because ``F.normalize`` over a non-last size-3 dimension is
-    about 60x slower on the CPU (pitfalls.md)."""
+    about 60x slower on the CPU (docs/method.md §9.2)."""
     return v / torch.sqrt((v * v).sum(dim, keepdim=True) + eps)
 
 

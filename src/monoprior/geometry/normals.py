@@ -18,14 +18,14 @@ from .camera import backproject, camera_rays, unit_vectors
 
 def sobel_gradients(depth_b1hw: torch.Tensor):
     """Sobel derivatives ``(G_u, G_v)`` of a depth map in per-pixel units (kernels / 8, replicate
-    padding), method.md Eq. 8: ``kornia.filters.spatial_gradient`` (normalised Sobel). Works per
+    padding), docs/method.md §4.2, Eq. 8: ``kornia.filters.spatial_gradient`` (normalised Sobel). Works per
     channel, so (B, C, H, W) gives (B, C, H, W) each."""
     g = kornia.filters.spatial_gradient(depth_b1hw, mode="sobel", order=1, normalized=True)  # (B, C, 2, H, W)
     return g[:, :, 0], g[:, :, 1]
 
 
 def normals_from_depth(depth_b1hw: torch.Tensor, K_b44: torch.Tensor, exact: bool = False) -> torch.Tensor:
-    """Unit normals (B, 3, H, W) of a depth map from Sobel gradients (method.md Eq. 8-9).
+    """Unit normals (B, 3, H, W) of a depth map from Sobel gradients (docs/method.md §4.2, Eqs. 8-9).
 
     Small-angle form (default): ``n ~ [-fx G_u / D, -fy G_v / D, 1]``. Exact form: the cross product
     of the back-projected tangents, ``[-fx G_u, -fy G_v, D + (u - cx) G_u + (v - cy) G_v]``. Both are

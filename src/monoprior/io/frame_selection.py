@@ -1,7 +1,7 @@
 """Frame selection: which source frames accompany each keyframe.
 
 * :class:`KeyframeBuffer` / :func:`select_online_tuples`: the DeepVideoMVS online keyframe buffer, the
-  test protocol of SimpleRecon, DoubleTake and MPF (method.md Part B 1.6). A frame becomes a keyframe
+  test protocol of SimpleRecon, DoubleTake and MPF (docs/method.md §6.1). A frame becomes a keyframe
   when its DVMVS combined pose distance to the last keyframe is >= 0.1; the buffer holds the last 30
   keyframes; the sources of a keyframe are the (up to) 7 earlier keyframes in the buffer with the
   lowest penalty ``(R - R*)^2 + w (t - t*)^2`` with ``R* = 0``, ``t* = 0.15`` and ``w = 5`` when
@@ -11,7 +11,7 @@
   sources always precede their keyframe.
 * :func:`stride_tuples`: the "7 preceding frames with stride k" protocol (MPF's text says stride 1).
 * :func:`crawl_training_tuples`: the DeepVideoMVS training crawler (SimpleRecon's train/val tuples,
-  Part B 1.5): chains of 8 frames whose consecutive members satisfy
+  docs/method.md §5.4): chains of 8 frames whose consecutive members satisfy
   ``0.125 m <= combined distance <= 0.325 m`` and ``||t|| >= 0.0625 m``, 10 passes of
   (offset, multiplier m, direction), start every 3 frames, each frame used at most twice.
 * Tuple files in SimpleRecon's text format: one tuple per line, ``scan_id kf_id src_id ...``.

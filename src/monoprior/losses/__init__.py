@@ -1,4 +1,4 @@
-"""Training losses (method.md §4-5, Part B 1.4 and 5): :class:`LossConfig` and :func:`compute_losses`,
+"""Training losses (docs/method.md §4): :class:`LossConfig` and :func:`compute_losses`,
 plus each term as a function of depth maps."""
 
 from .common import depth_valid_mask, masked_mean, resize_nearest

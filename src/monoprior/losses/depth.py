@@ -1,5 +1,5 @@
 """SimpleRecon's depth terms: multi-scale log-depth L1 (or inverse-depth L1) and the multi-scale
-Sobel gradient loss (method.md Part B 1.4 items 1-2, Eq. 15)."""
+Sobel gradient loss (docs/method.md §4.1)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""SimpleRecon's multi-view depth loss (``MVDepthLoss``, docs/method.md "Losses").
+"""SimpleRecon's multi-view depth loss (``MVDepthLoss``, docs/method.md §4.3).
 
 For each source view, the keyframe's **GT** depth is back-projected, moved into the source camera
 and projected; the source GT depth is sampled there (nearest, as SimpleRecon). A pixel counts only

@@ -30,7 +30,7 @@ def cosine_loss(n_pred_b3hw: torch.Tensor, n_gt_b3hw: torch.Tensor, mask_b1hw: t
 
 def sobel_normal_loss(pred_b1hw: torch.Tensor, gt_b1hw: torch.Tensor, valid_b1hw: torch.Tensor, K_b44: torch.Tensor,
                       exact: bool = False) -> torch.Tensor:
-    """MPF's normal loss (method.md Eq. 8-10). ``K_b44`` at the resolution of the depth maps."""
+    """MPF's normal loss (docs/method.md §4.2, Eqs. 8-10). ``K_b44`` at the resolution of the depth maps."""
     one = torch.ones((), dtype=gt_b1hw.dtype, device=gt_b1hw.device)
     gt = torch.where(valid_b1hw, gt_b1hw, one)
     mask = valid_sobel_mask(valid_b1hw)

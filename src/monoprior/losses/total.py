@@ -1,4 +1,4 @@
-"""The training objective (method.md Eq. 15): ``L = L_d + l_g L_grad + l_mv L_mv + l_n L_n + l_vp L_vp``.
+"""The training objective (docs/method.md §4.5, Eq. 15): ``L = L_d + l_g L_grad + l_mv L_mv + l_n L_n + l_vp L_vp``.
 
 :func:`compute_losses` follows the batch/outputs contract of docs/interfaces.md. All terms are
 computed in float32. The depth term compares every decoder scale, nearest-upsampled, with the GT
@@ -32,12 +32,12 @@ from .virtual_plane import virtual_plane_loss
 
 @dataclass
 class LossConfig:
-    """Every weight and switch of the objective. Defaults: the MPF paper's objective (method.md §5):
+    """Every weight and switch of the objective. Defaults: the MPF paper's objective (docs/method.md §4.5):
     SimpleRecon's depth, gradient and multi-view terms with SimpleRecon's weights, MPF's Sobel normal
     loss in place of SimpleRecon's normal loss (weight 1; not both, to avoid double counting), and the
     virtual-plane loss with the chosen weight 0.5 (the paper's value is lost)."""
 
-    # depth term: "log_l1" (SimpleRecon's code) or "inv_l1" (the MPF text, method.md §10.1)
+    # depth term: "log_l1" (SimpleRecon's code) or "inv_l1" (the MPF text, docs/method.md §4.1)
     depth_loss: str = "log_l1"
     depth_num_scales: int = 4  # SimpleRecon's ms_loss over s0..s3 (/2^i); 1 = s0 only (MPF's text)
     depth_weight: float = 1.0

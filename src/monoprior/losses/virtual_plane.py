@@ -1,4 +1,4 @@
-"""Virtual-plane (virtual-normal) loss, MPF Eq. 11-14 adapted from VNL (method.md §4.2, Part B 5).
+"""Virtual-plane (virtual-normal) loss, MPF Eq. 11-14 adapted from VNL (docs/method.md §4.4).
 
 Random pixel triplets are drawn per image among valid GT pixels (Metric3D-style), the triplets whose
 GT points are degenerate are dropped (near-collinear: some pair of edges with ``|cos| > 0.867``;
@@ -52,7 +52,7 @@ def _edges(pts_bt33: torch.Tensor) -> torch.Tensor:
 
 def non_degenerate(gt_pts_bt33: torch.Tensor, cos_threshold: float = 0.867, distance_threshold: float = 0.005,
                    proximity: str = "vnl", min_depth: float | None = 1e-4) -> torch.Tensor:
-    """Which triplets of GT points are usable (method.md Eq. 12), (B, T) bool.
+    """Which triplets of GT points are usable (docs/method.md §4.4, Eq. 12), (B, T) bool.
 
     (a) no pair of edges with ``|cos| > cos_threshold`` (all angles in about [30, 150] degrees);
     (b) ``proximity="vnl"``: rejected when some edge has ``|dx| < thr`` and some edge ``|dy| < thr`` and

@@ -58,15 +58,15 @@ class ModelConfig:
     prior_fusion: bool = True  # F
     multiscale_fusion: bool = True  # M
     virtual_plane_loss: bool = True  # V (used by the loss, recorded here)
-    # --- prior fusion details (method.md section 2) ---
+    # --- prior fusion details (docs/method.md §2) ---
     fusion_mlp_hidden: tuple[int, ...] = (16, 16, 16)
     confidencer_channels: int = 32
     # the Confidencer also sees a prior-validity channel (1 = the prior has a depth there); without it a
     # missing prior (log-depth 0) looks exactly like a valid 1 m one
     confidencer_validity: bool = True
     # multi-scale fusion volumes as a residual on the fused score volume, F1' = S' + P(refined) with
-    # the 1x1 projection P zero-initialised: a +F,M model starts as the +F model it extends (method.md
-    # [CHOICE] in docs/method.md); False = the paper's literal F1' (replaces S' at the CV encoder)
+    # the 1x1 projection P zero-initialised: a +F,M model starts as the +F model it extends (a choice,
+    # docs/method.md §3); False = the paper's literal F1' (replaces S' at the CV encoder)
     multiscale_residual: bool = True
     fusion_residual: str = "add"  # "add": s' = s + r ; "confidence": s' = s + c r
     prior_discrepancy: str = "abs"  # "abs": |D - d_k| metres ; "log": |log D - log d_k|
@@ -127,7 +127,7 @@ class ModelConfig:
 PRESETS: dict[str, ModelConfig] = {
     # The paper / SimpleRecon hero configuration.
     "paper": ModelConfig(name="paper"),
-    # Sized for a 2-core CPU (see docs/method.md and benchmarks/bench_model.py for the measurements).
+    # Sized for a 2-core CPU (see docs/method.md §10.3 and benchmarks/bench_model.py for the measurements).
     "lite": ModelConfig(
         name="lite",
         image_width=256,

@@ -23,7 +23,7 @@ efficientnet_v2_s  [24, 48, 64, 160, 256]       features.1, .2, .3, .5, .6 (stag
 =================  ===========================  ==========================================
 
 EfficientNetV2-S taps give SimpleRecon's ``cur_feats`` channels: 48/64/160 at 1/4, 1/8, 1/16
-(and 24 at 1/2, 256 at 1/32), as method.md Part B 1.3 states.
+(and 24 at 1/2, 256 at 1/32), as docs/method.md §1.1 states.
 
 MobileNetV2 from TFLite
 -----------------------

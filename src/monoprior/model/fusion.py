@@ -1,5 +1,5 @@
-"""MPF's additions to SimpleRecon: pixel-wise prior fusion (method.md section 2) and multi-scale
-fusion volumes (section 3)."""
+"""MPF's additions to SimpleRecon: pixel-wise prior fusion (docs/method.md §2) and multi-scale
+fusion volumes (§3)."""
 
 from __future__ import annotations
 
@@ -31,7 +31,7 @@ def resize_prior_to_grid(depth_b1hw, normals_b3hw, confidence_b2hw, height: int,
 
 
 class Confidencer(nn.Module):
-    """Reliability score c in (0, 1) of the prior, per cost-volume pixel (method.md 2.2).
+    """Reliability score c in (0, 1) of the prior, per cost-volume pixel (docs/method.md §2.3).
 
     Input 9 channels: log prior depth (0 where invalid), prior normals (3), prior confidence (2:
     tanh(depth confidence), log kappa), RGB at 1/4 (3); with ``validity`` a 10th channel, 1 where

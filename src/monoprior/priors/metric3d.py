@@ -15,7 +15,7 @@ device-aware version and (re)registers ``depth_expectation_anchor`` on the input
 current batch size before each call, so the model runs on the CPU (or any device) without editing
 the clone.
 
-Pre/post-processing (method.md Part B 4.2), batched, in torch:
+Pre/post-processing (docs/method.md §2.1), batched, in torch:
 
 1. keep-ratio resize to fit (616, 1064): ``s = min(616 / h, 1064 / w)``, size ``(int(h s), int(w s))``
    (bilinear); pad symmetrically (``pad // 2`` before) with the mean colour;
@@ -27,7 +27,7 @@ Pre/post-processing (method.md Part B 4.2), batched, in torch:
    normals are camera-frame and face the camera (its sky target is (0, 0, -1)), which is the project
    convention, so ``normal_sign=+1``; a warning is issued if most pixels face away, which would mean
    the convention assumption is wrong for the checkpoint used. ``[:, 3]`` is kappa
-   ``= elu(x) + 1.01 > 0.01`` (method.md says >= 1.01, but elu >= -1): confidence channel 1 =
+   ``= elu(x) + 1.01 > 0.01`` (not >= 1.01: elu >= -1): confidence channel 1 =
    ``log kappa``; channel 0 = ``tanh(confidence)``.
 
 Focal length matters (it sets the metric scale), so ``K_b44`` must be the frame's own intrinsics.

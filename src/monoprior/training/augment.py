@@ -1,4 +1,4 @@
-"""Training augmentation as SimpleRecon (method.md Part B 1.5): colour jitter drawn independently for
+"""Training augmentation as SimpleRecon (docs/method.md §5.2): colour jitter drawn independently for
 every frame of a tuple, and a geometric horizontal flip of the whole tuple.
 
 The flip mirrors the world: images, depths and prior maps are flipped left-right, every intrinsics

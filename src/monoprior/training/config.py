@@ -49,7 +49,7 @@ class DataConfig:
     synthetic_seed: int = 0
     synthetic_size: tuple[int, int] = (256, 192)
     synthetic_dir: str = "data/synthetic_train"
-    # the DeepVideoMVS training-tuple crawler (method.md Part B 1.5); num_sources comes from the model
+    # the DeepVideoMVS training-tuple crawler (docs/method.md §5.4); num_sources comes from the model
     crawl_step: int = 3
     max_node_uses: int = 2
     # GT validity (SimpleRecon: 1e-3 < d < 10 m); invalid becomes NaN

@@ -419,7 +419,7 @@ class StepBatchSampler(torch.utils.data.Sampler):
 
 
 def worker_init_fn(worker_id: int) -> None:
-    """One torch thread per DataLoader worker (the thread budget, pitfalls.md)."""
+    """One torch thread per DataLoader worker (the thread budget, docs/method.md §9.1)."""
     torch.set_num_threads(1)
     os.environ["OMP_NUM_THREADS"] = "1"
 
