@@ -83,3 +83,82 @@ def test_fill_holes_nearest():
     a = np.array([[0, 5, 0, 0, 9]], np.uint16)
     assert fill_holes_nearest(a).tolist() == [[5, 5, 5, 9, 9]]
     assert fill_holes_nearest(np.zeros((2, 2), np.uint16)).tolist() == [[1000, 1000], [1000, 1000]]
+
+
+# --- GT depth in its own camera (ScanNet's K_depth): the prediction is sampled through the intrinsics
+
+def _write_scannet_like(root, n: int = 3):
+    """A ScanNet SensReader export of the tests' box room: colour 160x120 with K_color, depth 80x60
+    from the same optical centre with its own K_depth (a wider field of view, shifted centre)."""
+    from test_readers_helpers import depth_u16, render_color, render_depth, save_png, trajectory
+
+    Kc = np.array([[128.0, 0.0, 79.5], [0.0, 124.0, 59.5], [0.0, 0.0, 1.0]])
+    Kd = np.array([[60.0, 0.0, 42.0], [0.0, 58.0, 27.0], [0.0, 0.0, 1.0]])
+    (root / "intrinsic").mkdir(parents=True)
+    for name, K in (("color", Kc), ("depth", Kd)):
+        K44 = np.eye(4)
+        K44[:3, :3] = K
+        np.savetxt(root / "intrinsic" / f"intrinsic_{name}.txt", K44)
+    poses = trajectory(n)
+    for i, T in enumerate(poses):
+        save_png(root / "color" / f"{i}.png", render_color(T, Kc, 160, 120))
+        save_png(root / "depth" / f"{i}.png", depth_u16(render_depth(T, Kd, 80, 60), 1000.0))
+        (root / "pose").mkdir(exist_ok=True)
+        np.savetxt(root / "pose" / f"{i}.txt", T)
+    return Kc, Kd, poses
+
+
+def test_gt_in_another_camera_is_sampled_through_the_intrinsics(tmp_path):
+    """The true depth of the colour camera, written as the prediction, scores ~0 against GT taken by
+    a depth camera with other intrinsics; the old nearest resize onto the GT's grid does not."""
+    import warnings
+
+    from test_readers_helpers import depth_u16, render_depth
+
+    from monoprior.evaluation.protocol import evaluate_outputs, frame_cameras
+    from monoprior.io.images import write_mm_png
+    from monoprior.io.readers import read_sequence
+
+    scan = tmp_path / "scene0000_00"
+    Kc, Kd, poses = _write_scannet_like(scan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        seq = read_sequence(scan, format="scannet")
+    assert seq.records[0].K_depth is not None
+    pred_dir = tmp_path / "pred"
+    preds = {}
+    for rec, T in zip(seq.records, poses):
+        preds[rec.frame_id] = depth_u16(render_depth(T, Kc, 160, 120), 1000.0)
+        write_mm_png(pred_dir / "depth" / f"{rec.frame_id}.png", preds[rec.frame_id])
+    res = evaluate_outputs(str(scan), str(pred_dir), format="scannet")
+    assert res["num_frames"] == len(poses)
+    assert res["depth"]["prediction"]["abs_rel"] < 0.005
+    assert res["depth"]["prediction"]["delta_125"] > 99.5
+    # the depth camera sees a little beyond the colour image on one side: not scored, counted
+    assert res["gt_pixels_outside_prediction"] > 0
+    old, new = FrameEvaluator("s", with_prior=False), FrameEvaluator("s", with_prior=False)
+    for rec in seq.records:
+        gt = seq.load_depth(rec)
+        old.add(rec.frame_id, preds[rec.frame_id], gt)  # the nearest resize the evaluator did before
+        pK, gK = frame_cameras(rec, preds[rec.frame_id].shape, gt.shape)
+        new.add(rec.frame_id, preds[rec.frame_id], gt, pred_K_33=pK, gt_K_33=gK)
+    assert old.results()["depth"]["prediction"]["abs_rel"] > 0.03  # 0.055 here, against 0.002
+    assert new.results()["depth"]["prediction"]["abs_rel"] == pytest.approx(res["depth"]["prediction"]["abs_rel"])
+
+
+def test_one_camera_at_two_sizes_is_the_nearest_resize():
+    """Intrinsics that only rescale (K_depth None, or the colour K at the GT's size) give exactly the
+    figures of the plain nearest resize, and nothing is outside."""
+    from monoprior.evaluation.protocol import scale_K
+
+    gt = _gt()
+    rng = np.random.default_rng(0)
+    pred = rng.integers(500, 6000, size=(120, 90)).astype(np.uint16)
+    pred[5:20, 10:30] = 0
+    prior = rng.integers(500, 6000, size=(120, 90)).astype(np.uint16)
+    Kp = np.array([[100.0, 0.0, 44.5], [0.0, 100.0, 59.5], [0.0, 0.0, 1.0]])
+    a, b = FrameEvaluator("s"), FrameEvaluator("s")
+    a.add("f", pred, gt, prior)
+    b.add("f", pred, gt, prior, pred_K_33=Kp, gt_K_33=scale_K(Kp, (90, 120), (60, 40)))
+    ra, rb = a.results(), b.results()
+    assert ra["depth"] == rb["depth"] and rb["gt_pixels_outside_prediction"] == 0

@@ -1,8 +1,16 @@
 """The evaluation protocol of a run's outputs, shared by ``monoprior run`` and ``monoprior evaluate``.
 
 Depth is scored from the millimetre maps exactly as written (``depth/`` and ``prior/`` PNGs, 0 = no
-value), nearest-resized to the GT's resolution, against the SimpleRecon protocol's valid GT
-(finite, 0.5 < GT < 10 m):
+value), brought onto the GT's pixel grid, against the SimpleRecon protocol's valid GT (finite,
+0.5 < GT < 10 m):
+
+* **The GT's grid.** When the GT depth is the colour camera's (``K_depth`` None, or the colour
+  intrinsics rescaled to the GT's size), the map is nearest-resized to the GT's resolution
+  (:func:`~monoprior.geometry.resize_nearest`). When the depth image has its own intrinsics
+  (``K_depth``, e.g. ScanNet's 640x480 depth beside its 1296x968 colour, same optical centre), the
+  map is sampled at each GT pixel through the two intrinsics (nearest, integer pixel centres); a
+  valid GT pixel whose ray leaves the prediction's image is not scored by any row and is counted
+  (``gt_pixels_outside_prediction``).
 
 * **Published-protocol rows** (``prediction``, ``prior``: the rows printed next to published
   SimpleRecon numbers) score **every valid GT pixel**. A pixel where the map has no value (a hole)
@@ -29,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from monoprior.geometry import resize_nearest
+from monoprior.geometry import Remap, intrinsics_pixel_map, resize_nearest
 
 from monoprior.io.errors import FrameSkippedWarning, InputError
 from monoprior.io.images import read_mm_png
@@ -37,7 +45,10 @@ from monoprior.io.images import read_mm_png
 MIN_GT_M, MAX_GT_M = 0.5, 10.0  # SimpleRecon's valid GT
 EMPTY_FILL_M = 1.0  # the guess a map without any value is scored as
 PROTOCOL = ("SimpleRecon: nearest upsampling to GT res, 0.5 < GT < 10 m, every valid GT pixel scored "
-            "(holes filled by the nearest predicted value; coverage reported apart), per-frame then frame average")
+            "(holes filled by the nearest predicted value; coverage reported apart), per-frame then frame average; "
+            "GT depth in its own camera (K_depth): the prediction sampled at each GT pixel through the two "
+            "intrinsics (nearest), valid GT pixels outside the prediction's image not scored "
+            "(counted: gt_pixels_outside_prediction)")
 
 
 def scale_K(K_33: np.ndarray, from_wh: tuple[int, int], to_wh: tuple[int, int]) -> np.ndarray:
@@ -78,6 +89,19 @@ def load_gt_mesh(path):
         raise InputError(p, f"cannot read GT mesh ({type(e).__name__}: {e})") from None
 
 
+def frame_cameras(rec, pred_hw: tuple[int, int], gt_hw: tuple[int, int]):
+    """``(pred_K_33, gt_K_33)`` for :meth:`FrameEvaluator.add`: the colour intrinsics at the map's
+    resolution and the depth image's (``K_depth``) at the GT's; ``(None, None)`` when the record's
+    depth is the colour camera's (``K_depth`` None: a nearest resize)."""
+    if rec.K_depth is None:
+        return None, None
+    from monoprior.io.images import image_size
+    from monoprior.io.sensors import depth_intrinsics
+
+    cw, ch = rec.color_size if rec.color_size else image_size(rec.color_path)
+    return scale_K(rec.K_color, (cw, ch), (pred_hw[1], pred_hw[0])), depth_intrinsics(rec, gt_hw)
+
+
 class FrameEvaluator:
     """Per-frame depth metrics of the written maps (module docstring), accumulated over a sequence."""
 
@@ -87,6 +111,9 @@ class FrameEvaluator:
         self.rows: dict = {}  # row name -> DepthMetricsAccumulator (published protocol)
         self.masked: dict = {}  # row name -> DepthMetricsAccumulator (own pixels only)
         self.coverage: dict[str, list[float]] = {}
+        self.gt_pixels_outside = 0  # valid GT pixels outside the prediction's image (K_depth), not scored
+        self.frames_with_gt_outside = 0
+        self._remaps: dict = {}  # (K_pred, K_gt, map hw, GT hw) -> Remap, one per camera pair
 
     @property
     def prior(self):  # the "prior" row's accumulator, if any frame had one
@@ -100,19 +127,52 @@ class FrameEvaluator:
         return table[name]
 
     def add(self, frame_id: str, pred_mm: np.ndarray, gt_m: np.ndarray, prior_mm: np.ndarray | None = None,
-            masked: dict[str, np.ndarray] | None = None) -> dict:
+            masked: dict[str, np.ndarray] | None = None, pred_K_33: np.ndarray | None = None,
+            gt_K_33: np.ndarray | None = None) -> dict:
         """Metrics of one frame from the written millimetre maps (any resolution); returns the
-        prediction's. ``masked``: {row name: mm map} scored on its own pixels only."""
+        prediction's. ``masked``: {row name: mm map} scored on its own pixels only. ``pred_K_33``:
+        the colour camera's intrinsics at ``pred_mm``'s resolution, ``gt_K_33``: the GT depth's at its
+        own (:func:`frame_cameras`); without them, or when they are one camera at two sizes, the maps
+        are nearest-resized to the GT (module docstring)."""
         gt = np.asarray(gt_m, dtype=np.float32)
         valid_gt = np.isfinite(gt) & (gt > MIN_GT_M) & (gt < MAX_GT_M)
+        remap = self._remap(pred_mm.shape, gt.shape, pred_K_33, gt_K_33)
+        if remap is not None:
+            outside = ~remap.inside_hw
+            n_out = int((valid_gt & outside).sum())
+            self.gt_pixels_outside += n_out
+            self.frames_with_gt_outside += n_out > 0
+            valid_gt &= ~outside
+            gt = np.where(outside, np.float32(np.nan), gt)
         maps = {"prediction": pred_mm, **({"prior": prior_mm} if self.with_prior and prior_mm is not None else {})}
         out = None
         for name, mm in maps.items():
-            m = self._score(self.rows, name, frame_id, resize_nearest(mm, gt.shape), gt, valid_gt, fill=True)
+            m = self._score(self.rows, name, frame_id, self._on_gt(mm, remap, gt.shape), gt, valid_gt, fill=True)
             out = m if out is None else out
         for name, mm in (masked or {}).items():
-            self._score(self.masked, name, frame_id, resize_nearest(mm, gt.shape), gt, valid_gt, fill=False)
+            self._score(self.masked, name, frame_id, self._on_gt(mm, remap, gt.shape), gt, valid_gt, fill=False)
         return out
+
+    def _remap(self, pred_hw, gt_hw, pred_K_33, gt_K_33) -> Remap | None:
+        """The sampling of a ``pred_hw`` map at each pixel of the GT's grid through the intrinsics;
+        None when the GT is the colour camera (a nearest resize)."""
+        if pred_K_33 is None or gt_K_33 is None:
+            return None
+        Kp, Kg = np.asarray(pred_K_33, dtype=np.float64), np.asarray(gt_K_33, dtype=np.float64)
+        key = (Kp.tobytes(), Kg.tobytes(), tuple(pred_hw), tuple(gt_hw))
+        if key not in self._remaps:
+            same = np.allclose(scale_K(Kp, (pred_hw[1], pred_hw[0]), (gt_hw[1], gt_hw[0])), Kg, rtol=0.0, atol=1e-6)
+            self._remaps[key] = None if same else Remap(intrinsics_pixel_map(Kp, Kg, gt_hw), tuple(pred_hw))
+        return self._remaps[key]
+
+    @staticmethod
+    def _on_gt(mm: np.ndarray, remap: Remap | None, gt_hw) -> np.ndarray:
+        """A mm map (0 = no value) on the GT's grid; 0 outside the map's image."""
+        if remap is None:
+            return resize_nearest(mm, gt_hw)
+        if tuple(mm.shape) != remap.src_hw:  # every map of a frame is written at the colour resolution
+            raise ValueError(f"map of shape {mm.shape} beside a prediction of shape {remap.src_hw}")
+        return np.nan_to_num(remap.nearest(mm, fill=0.0), nan=0.0).astype(mm.dtype)
 
     def _score(self, table, name, frame_id, mm, gt, valid_gt, fill: bool) -> dict:
         has = mm > 0
@@ -142,6 +202,8 @@ class FrameEvaluator:
             "num_frames_without_valid_gt": pred.skipped if pred is not None else 0,
             "prediction_coverage": self._cov("prediction"),
             "prior_coverage": self._cov("prior"),
+            "gt_pixels_outside_prediction": self.gt_pixels_outside,
+            "frames_with_gt_outside_prediction": self.frames_with_gt_outside,
             "per_frame": {k: acc.to_dict()["frames"] for k, acc in {**self.rows, **self.masked}.items()},
         }
 
@@ -294,7 +356,9 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
             warnings.warn(f"frame {rec.frame_id}: GT depth unreadable, not evaluated ({e})", FrameSkippedWarning, stacklevel=2)
             continue
         n_pred += 1
-        ev.add(rec.frame_id, pred_mm, gt, prior_mm, masked={"prediction_filtered": filt} if filt is not None else None)
+        pred_K, gt_K = frame_cameras(rec, pred_mm.shape, gt.shape)
+        ev.add(rec.frame_id, pred_mm, gt, prior_mm, masked={"prediction_filtered": filt} if filt is not None else None,
+               pred_K_33=pred_K, gt_K_33=gt_K)
         if gt_ref is not None:
             gt_ref.integrate(rec, gt, fuse_hw or pred_mm.shape)
     if n_pred == 0:
@@ -302,7 +366,8 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
     res = ev.results()
     results = {"dataset": dataset or guess_dataset(seq), "format": seq.format, "sequence": str(sequence), "pred": str(pdir),
                **{k: res[k] for k in ("protocol", "depth", "depth_masked", "depth_scene_avg", "num_frames",
-                                      "prediction_coverage", "prior_coverage")},
+                                      "prediction_coverage", "prior_coverage", "gt_pixels_outside_prediction",
+                                      "frames_with_gt_outside_prediction")},
                "unreadable_predictions": unreadable}
     fj = pdir / "frames.json"
     if fj.is_file():
@@ -324,5 +389,6 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
 
 
 __all__ = ["EMPTY_FILL_M", "FrameEvaluator", "PROTOCOL", "cost_volume_summary", "evaluate_outputs", "fill_holes_nearest",
+           "frame_cameras",
            "GTReference", "guess_dataset", "load_gt_mesh", "make_run_fuser", "mean_nested", "mesh_result",
            "scale_K"]

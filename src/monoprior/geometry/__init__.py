@@ -42,7 +42,7 @@ from .poses import (
     relative_pose,
     rigidity_error,
 )
-from .registration import register_depth
+from .registration import intrinsics_pixel_map, register_depth
 from .warping import plane_sweep_grid, plane_sweep_warp, project_plane_points
 from .windows import box_mean, box_sum, window_mean_var, window_zncc
 

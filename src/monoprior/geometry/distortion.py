@@ -149,6 +149,11 @@ class Remap:
         # grid_sample's normalised grid, once (zeros padding: no value outside the source)
         self._grid = pixels_to_grid_sample(torch.from_numpy(np.ascontiguousarray(pix))[None], h, w)
 
+    @property
+    def inside_hw(self) -> np.ndarray:
+        """(H, W) bool of the output: True where the map reads a pixel of the source image."""
+        return self._valid.reshape(self.out_hw)
+
     def nearest(self, values_hw: np.ndarray, fill: float = np.nan) -> np.ndarray:
         """Nearest-pixel sampling of a (H, W) map; ``fill`` where there is no source pixel. float32."""
         d = np.asarray(values_hw)

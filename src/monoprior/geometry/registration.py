@@ -44,4 +44,17 @@ def register_depth(depth_hw: np.ndarray, K_depth_33: np.ndarray, color_T_depth_4
     return out.reshape(h, w)
 
 
-__all__ = ["register_depth"]
+def intrinsics_pixel_map(K_from_33: np.ndarray, K_to_33: np.ndarray, to_hw: tuple[int, int]) -> np.ndarray:
+    """(height, width, 2) float64: for each pixel of an image of ``to_hw`` = (height, width) taken
+    with intrinsics ``K_to``, the (u, v) where the same ray meets an image taken with ``K_from`` from
+    the same optical centre and orientation (two pinholes of one camera, e.g. ScanNet's colour and
+    depth images). Integer pixel centres; feed it to :class:`~monoprior.geometry.distortion.Remap` to
+    sample (nearest for depth)."""
+    h, w = int(to_hw[0]), int(to_hw[1])
+    M = np.asarray(K_from_33, dtype=np.float64) @ np.linalg.inv(np.asarray(K_to_33, dtype=np.float64))
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    p = M @ np.stack([u.ravel(), v.ravel(), np.ones(u.size)])
+    return np.stack([p[0] / p[2], p[1] / p[2]], -1).reshape(h, w, 2)
+
+
+__all__ = ["intrinsics_pixel_map", "register_depth"]

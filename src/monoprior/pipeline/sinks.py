@@ -25,7 +25,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from monoprior.evaluation.protocol import FrameEvaluator, scale_K
+from monoprior.evaluation.protocol import FrameEvaluator, frame_cameras, scale_K
 from monoprior.geometry import resize_nearest
 from monoprior.io.atomic import finite_json, write_json_atomic
 from monoprior.io.images import depth_to_uint16_mm, mm_to_m, write_mm_png
@@ -250,7 +250,8 @@ class FrameMetrics:
         if self.evaluator is not None and f.gt is not None:
             with self.clock.working("metrics", r.timings):
                 masked = {"prediction_filtered": r.filtered_mm} if r.filtered_mm is not None else None
-                self.evaluator.add(f.record.frame_id, r.pred_mm, f.gt, prior_mm, masked=masked)
+                pred_K, gt_K = frame_cameras(f.record, r.pred_mm.shape, f.gt.shape)
+                self.evaluator.add(f.record.frame_id, r.pred_mm, f.gt, prior_mm, masked=masked, pred_K_33=pred_K, gt_K_33=gt_K)
         if self.thumbs.wants(f.index):
             with self.clock.working("thumbnails", r.timings):
                 self.thumbs.add(f.index, f.record.frame_id, f.image, r.pred_mm, prior_mm, f.gt)
