@@ -52,8 +52,10 @@ NAMES = {"fastdepth": "mpf-lite-fastdepth", "learned": "mpf-lite-learned"}
 PRIOR_NAME = "learned-prior-lite"
 ROWS = ("base", "F", "FM", "FMV")
 PRIOR_ROWS = ("F", "FM", "FMV")
-# bump when scripts/_evaluate.py or the metrics change what they measure (cached evaluations are redone)
-EVAL_PROTOCOL = "2: every valid GT pixel, cost-volume GT centred"
+# bump when monoprior.pipeline.validation, the run's protocol (evaluation/protocol.py) or the metrics change
+# what they measure (cached evaluations are redone)
+EVAL_PROTOCOL = ("3: monoprior run on the native validation sequences (pipeline.validation), the run's protocol: "
+                 "written mm maps, every valid GT pixel, holes filled by the nearest value, coverage measured")
 SCORE_SETS = ("tum_val", "icl_val", "synthetic_val")  # mean AbsRel over these (those present) ranks candidates
 SHARED_MINUTES = 60.0
 SETTINGS = {"reserve_s": 15 * 60.0}  # time kept for evaluations and export after the last training chunk
@@ -252,23 +254,31 @@ def run_parallel(jobs: list[tuple], deadline: float, parallel: int = 2) -> None:
 
 
 # ------------------------------------------------------------------------------------------ evaluation
-def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: Path, model=None) -> dict:
-    """Validation results of ``weights`` with ``prior`` (cached in ``cache`` by the file's SHA-256)."""
-    import _evaluate
-
+def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: Path, model: str = "mpf") -> dict:
+    """Validation results of ``weights`` (``model="geometric"``: the training-free estimator, no
+    weights) with ``prior``, by :func:`monoprior.pipeline.validation.evaluate` (``monoprior run`` on
+    each validation sequence, scored by the run's protocol; Table 7 metrics for the network); cached
+    in ``cache`` by the file's SHA-256 and :data:`EVAL_PROTOCOL`."""
     from monoprior.evaluation.weights_registry import file_sha256
     from monoprior.io.atomic import write_json_atomic
+    from monoprior.pipeline.validation import Estimator, validation_sets
+    from monoprior.pipeline.validation import evaluate as validate
 
-    digest = file_sha256(weights) if weights is not None else f"model:{type(model).__name__}"
+    digest = file_sha256(weights) if weights is not None else f"model:{model}"
     if cache.is_file():
         d = json.loads(cache.read_text())
         if d.get("sha256") == digest and d.get("prior") == prior and d.get("protocol") == EVAL_PROTOCOL:
             return d["results"]
     pw = ds.fastdepth_weights(split) if prior == "fastdepth" else WEIGHTS_DIR / f"{PRIOR_NAME}.safetensors"
+    est = Estimator(weights=str(weights) if weights is not None else None, model=model, prior=prior, prior_weights=str(pw))
+    sets = validation_sets(split, ds.REPO, root)
+    for note in sets.notes:
+        log(note)
     t = time.time()
-    res = _evaluate.evaluate(weights, split, root, prior=prior, prior_weights=pw, model=model, progress=False)
+    res = validate(est, sets, threads=1, cost_volume_metrics=model == "mpf", log=log)
     write_json_atomic(cache, {"sha256": digest, "prior": prior, "protocol": EVAL_PROTOCOL, "results": res, "seconds": round(time.time() - t, 1),
-                              "date": now_iso(), "weights": rel(weights) if weights is not None else None})
+                              "date": now_iso(), "weights": rel(weights) if weights is not None else None,
+                              "model": model, "skipped_sets": sets.notes})
     return res
 
 

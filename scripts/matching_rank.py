@@ -4,8 +4,9 @@ volume built from the matching encoder alone, pretrained (ImageNet) vs randomly 
 
     python scripts/matching_rank.py [--max-keyframes 30] [--sets icl_val,tum_val] [--json OUT]
 
-For every online keyframe tuple of the validation sequences (configs/data_split.json, as
-scripts/_evaluate.py loads them), the keyframe's and sources' matching features (1/4 resolution) are
+For every online keyframe tuple of the validation folders (configs/data_split.json's evaluation
+sets under data/: ``select_online_tuples``, 7 sources, seed 0, loaded as training loads them with
+``TupleDataset``), the keyframe's and sources' matching features (1/4 resolution) are
 L2-normalised per pixel and warped exactly as the network's cost volume does
 (:meth:`monoprior.model.cost_volume.FeatureVolume.metadata_parts`); the volume is the mean cosine
 over the valid sources, per depth plane. No MLP is involved, so the figure measures the features.

@@ -1,0 +1,218 @@
+"""Validation of MPF weights, the geometric estimator or a prior on the validation sets of a data
+split (``configs/data_split.json``), by the path of ``monoprior run`` and its protocol.
+
+One evaluation path for the campaign's tables and the product: each validation sequence is run
+with :func:`~monoprior.pipeline.job.run_job` (online keyframes, the prior and the model as the run
+builds them, fusion off unless asked) into a folder, and scored by the run's own
+:class:`~monoprior.evaluation.protocol.FrameEvaluator` (its ``metrics.json``): the millimetre maps as
+written, every valid GT pixel (holes filled by the nearest value), measured coverage. ``monoprior
+evaluate`` on the same folder gives the same figures.
+
+The sets (:func:`validation_sets`): ``evaluation.sets`` of the split. A folder that is a temporal
+split's validation tail (``temporal_splits``: ICL-NUIM kt2, TUM fr1_xyz) is evaluated on the
+**native** sequence (``source``) from the tail's first frame, ``n - round(n * val_tail_fraction)``
+over the ``n`` posed frames the reader returns (the reader's ``start``), so the GT is the native
+640x480 depth; any other entry (``synth_val/*``) names dvmvs folders under the data root, each
+evaluated whole. A set with no folder on this machine is left out and named in the notes.
+
+A prior alone is the ``prior`` row of any evaluation with that prior (the prior's maps on the same
+keyframes, written beside the prediction).
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROWS = ("prediction", "prior")
+
+
+@dataclass(frozen=True)
+class ValSequence:
+    """One sequence of a validation set, as ``monoprior run`` reads it."""
+
+    sequence: Path
+    format: str | None = None
+    start: int = 0  # the reader's start: the first validation frame among the posed frames
+    frames: int | None = None  # posed frames from ``start`` on (None: not counted)
+
+    @property
+    def reader_options(self) -> dict:
+        return {"start": int(self.start)} if self.start else {}
+
+    def command(self) -> str:
+        """The ``monoprior run`` arguments that read this sequence."""
+        return f"{self.sequence}" + (f" --format {self.format}" if self.format else "") + (f" --start {self.start}" if self.start else "")
+
+
+@dataclass
+class ValidationSets:
+    sets: dict[str, list[ValSequence]] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)  # sets left out, and why
+
+
+def val_tail_start(section: dict, n: int) -> int:
+    """Index of the first validation frame of a temporal split of ``n`` posed frames."""
+    return n - int(round(n * float(section["val_tail_fraction"])))
+
+
+def _resolve(repo: Path, p: str | Path) -> Path:
+    p = Path(p)
+    return (p if p.is_absolute() else (repo / p)).resolve()
+
+
+def _count_posed(source: Path) -> int:
+    from monoprior.io.readers import read_sequence
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return len(read_sequence(source))
+
+
+def validation_sets(split: dict, repo: str | Path, data_root: str | Path | None = None,
+                    only: list[str] | None = None) -> ValidationSets:
+    """The split's ``evaluation.sets`` as sequences to run (module docstring). Relative paths are the
+    split's: ``source`` under ``repo``, data folders under ``data_root`` (default: the split's ``root``
+    under ``repo``). ``only``: these set names."""
+    repo = Path(repo)
+    root = _resolve(repo, data_root if data_root is not None else split.get("root", "data"))
+    tails = {split[n]["val_dir"]: split[n] for n in split.get("temporal_splits", []) if n in split}
+    out = ValidationSets()
+    for name, entries in split["evaluation"]["sets"].items():
+        if only is not None and name not in only:
+            continue
+        seqs: list[ValSequence] = []
+        for e in entries:
+            if e in tails:
+                src = _resolve(repo, tails[e]["source"])
+                if not src.is_dir():
+                    out.notes.append(f"{name}: {src} not found, left out")
+                    continue
+                n = _count_posed(src)
+                start = val_tail_start(tails[e], n)
+                seqs.append(ValSequence(src, None, start, n - start))
+            else:
+                pat = str(root / e)
+                found = [Path(h) for h in sorted(glob.glob(pat))] if any(c in e for c in "*?[") else [Path(pat)]
+                found = [f for f in found if f.is_dir()]
+                if not found:
+                    out.notes.append(f"{name}: no folder {pat} (build it with scripts/build_training_data.py), left out")
+                seqs.extend(ValSequence(f, "dvmvs") for f in found)
+        if seqs:
+            out.sets[name] = seqs
+    return out
+
+
+@dataclass
+class Estimator:
+    """What is evaluated: the RunConfig fields that choose the model and the prior."""
+
+    weights: str | None = None  # .safetensors or a registered name ("mpf" only)
+    model: str = "mpf"  # or "geometric"
+    prior: str | None = None
+    prior_weights: str | None = None
+
+    def run_args(self) -> str:
+        a = [f"--model {self.model}"] if self.model != "mpf" else []
+        a += [f"--weights {self.weights}"] if self.weights else []
+        a += [f"--prior {self.prior}"] if self.prior else []
+        a += [f"--prior-weights {self.prior_weights}"] if self.prior_weights else []
+        return " ".join(a)
+
+
+def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu", threads: int | None = 1,
+                 cost_volume_metrics: bool = False, max_frames: int | None = None, fuse: bool = False):
+    """``monoprior run`` of one validation sequence into ``out``: ``(RunSummary, metrics.json dict)``."""
+    from .config import RunConfig
+    from .job import run_job
+
+    cfg = RunConfig(str(vs.sequence), str(out), format=vs.format, reader_options=vs.reader_options, weights=est.weights,
+                    model=est.model, prior=est.prior, prior_weights=est.prior_weights, device=device, threads=threads,
+                    fuse=fuse, max_frames=max_frames, report_frames=0, progress=False,
+                    cost_volume_metrics=cost_volume_metrics)
+    summary = run_job(cfg)
+    mj = Path(out) / "metrics.json"
+    metrics = json.loads(mj.read_text()) if mj.is_file() else {}
+    return summary, metrics
+
+
+def _weighted(rows: list[tuple[dict, int]]) -> dict:
+    """Frame-weighted mean of per-sequence frame averages (= the frame average over the set)."""
+    rows = [(r, n) for r, n in rows if r and n]
+    if len(rows) == 1:
+        return dict(rows[0][0])
+    tot = sum(n for _, n in rows)
+    keys = list(dict.fromkeys(k for r, _ in rows for k in r))
+    out = {}
+    for k in keys:
+        vals = [(r[k], n) for r, n in rows if isinstance(r.get(k), (int, float))]
+        if vals:
+            out[k] = sum(v * n for v, n in vals) / sum(n for _, n in vals)
+    return out if tot else {}
+
+
+def set_row(runs: list[tuple[ValSequence, object, dict, list]], cost_volume: bool) -> dict:
+    """One set's row from its sequences' ``(ValSequence, RunSummary, metrics, frames.json entries)``."""
+    from monoprior.evaluation.protocol import PROTOCOL, cost_volume_summary
+
+    row: dict = {"sequences": [vs.command() for vs, *_ in runs], "protocol": PROTOCOL}
+    for key in ROWS:
+        parts = [((m.get("depth") or {}).get(key), len((m.get("per_frame") or {}).get(key) or [])) for _, _, m, _ in runs]
+        merged = _weighted(parts)
+        if merged:
+            row[key] = merged
+    row["coverage"] = {k: row[k].get("coverage") for k in ROWS if k in row}  # % of valid-GT pixels, measured
+    row["frames"] = sum(int(m.get("num_frames") or 0) for _, _, m, _ in runs)  # scored keyframes
+    row["keyframes"] = sum(int(s.frames_predicted) for _, s, _, _ in runs)
+    secs = sum(float(s.seconds) for _, s, _, _ in runs)
+    row["seconds"] = round(secs, 2)
+    row["seconds_per_keyframe"] = secs / max(row["keyframes"], 1)
+    row["gt_pixels_outside_prediction"] = sum(int(m.get("gt_pixels_outside_prediction") or 0) for _, _, m, _ in runs)
+    if cost_volume:
+        cvs = cost_volume_summary([e for *_, ents in runs for e in ents])
+        if cvs is not None:
+            row["cost_volume"] = cvs
+    return row
+
+
+def evaluate(est: Estimator, sets: ValidationSets | dict, out_root: str | Path | None = None, device: str = "cpu",
+             threads: int | None = 1, cost_volume_metrics: bool = False, max_frames: int | None = None,
+             log=None) -> dict:
+    """``{set: row}`` of ``est`` on ``sets`` (:func:`validation_sets`): per row ``prediction`` and
+    ``prior`` (the protocol's frame averages: abs_rel, delta_125, ..., coverage), ``coverage``,
+    ``frames`` (scored), ``keyframes``, ``seconds``, ``seconds_per_keyframe``, ``sequences`` (the
+    ``monoprior run`` arguments), and ``cost_volume`` (Table 7) with ``cost_volume_metrics``. The run
+    folders go under ``out_root`` (``<set>/<k>_<sequence name>``), else a temporary folder."""
+    sets = sets.sets if isinstance(sets, ValidationSets) else sets
+    tmp = None
+    if out_root is None:
+        tmp = tempfile.TemporaryDirectory(prefix="monoprior-validation-")
+        out_root = tmp.name
+    try:
+        results = {}
+        for name, seqs in sets.items():
+            runs = []
+            for k, vs in enumerate(seqs):
+                out = Path(out_root) / name / f"{k}_{vs.sequence.name}"
+                t = time.perf_counter()
+                summary, metrics = run_sequence(est, vs, out, device, threads, cost_volume_metrics, max_frames)
+                fj = out / "frames.json"
+                ents = [e for e in json.loads(fj.read_text()).get("frames", []) if isinstance(e, dict)] if fj.is_file() else []
+                runs.append((vs, summary, metrics, ents))
+                if log is not None:
+                    log(f"{name}: {vs.command()} {est.run_args()}: {summary.frames_predicted} keyframes in "
+                        f"{time.perf_counter() - t:.0f} s")
+            results[name] = set_row(runs, cost_volume_metrics)
+        return results
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+
+
+__all__ = ["Estimator", "ValSequence", "ValidationSets", "evaluate", "run_sequence", "set_row", "val_tail_start",
+           "validation_sets"]

@@ -1,0 +1,71 @@
+"""One evaluation path (monoprior.pipeline.validation): the campaign's tables are `monoprior run` on
+each validation sequence scored by the run's protocol, so they give the figures of `monoprior run` +
+`monoprior evaluate`; the validation sets are the split's temporal tails on the native sequences."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import pytest
+
+from conftest import DATA, REPO
+
+sys.path.insert(0, str(REPO / "scripts"))
+import _datasplit as ds  # noqa: E402
+
+from monoprior.cli.main import main  # noqa: E402
+from monoprior.pipeline.validation import val_tail_start, validation_sets  # noqa: E402
+
+
+def test_tail_starts_agree_with_the_data_split():
+    split = ds.load_split()
+    for name, section in ds.temporal_sections(split).items():
+        for n in (1, 7, 100, 398, 880, 881, 1001):
+            assert val_tail_start(section, n) == ds.temporal_parts(section, n)[section["val_dir"]].start, (name, n)
+
+
+def test_validation_sets_are_the_native_tails():
+    split = ds.load_split()
+    want = {"tum_val": (DATA / "tum" / "rgbd_dataset_freiburg1_xyz", 279), "icl_val": (DATA / "icl_nuim" / "living_room_traj2", 660)}
+    if not all(p.is_dir() for p, _ in want.values()):
+        pytest.skip(f"real data not available: {DATA}")
+    vs = validation_sets(split, REPO, data_root=REPO / "no-such-data", only=list(want))
+    for name, (path, start) in want.items():
+        (s,) = vs.sets[name]
+        assert s.sequence == path.resolve() and s.start == start and s.format is None
+    # the data folder's validation copy holds exactly those frames
+    for name, section in ds.temporal_sections(split).items():
+        n = start = None
+        for set_name, (path, st) in want.items():
+            if path.resolve() == ds.repo_path(section["source"]).resolve():
+                n, start = st + vs.sets[set_name][0].frames, st
+        assert ds.temporal_parts(section, n)[section["val_dir"]] == range(start, n)
+    # a set whose folders are absent is left out, with a note
+    vs = validation_sets(split, REPO, data_root=REPO / "no-such-data", only=["synthetic_val"])
+    assert not vs.sets and "synthetic_val" in vs.notes[0]
+
+
+def test_the_table_path_gives_the_figures_of_run_and_evaluate(sample_dir, tmp_path, capsys, monkeypatch):
+    """campaign.evaluate (the tables' path, cached by weights and protocol) on the built-in sample, the
+    geometric estimator with the shipped learned prior, against `monoprior run` + `monoprior evaluate`."""
+    import campaign
+
+    split = {"root": str(tmp_path), "evaluation": {"sets": {"sample": [str(sample_dir)]}}}
+    cache = tmp_path / "geometric_learned.eval.json"
+    res = campaign.evaluate(None, "learned", split, tmp_path, cache, model="geometric")["sample"]
+    out = tmp_path / "run"
+    assert main(["run", str(sample_dir), "--out", str(out), "--model", "geometric", "--prior", "learned",
+                 "--prior-weights", "learned-prior-lite", "--no-fuse", "--threads", "1", "--no-progress"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(sample_dir), "--pred", str(out), "--json", "--no-write"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert res["prediction"] == got["depth"]["prediction"] and res["prior"] == got["depth"]["prior"]
+    assert res["frames"] == got["num_frames"] > 3 and res["keyframes"] == res["frames"]
+    assert res["coverage"]["prediction"] == pytest.approx(100 * got["prediction_coverage"])
+    assert res["coverage"]["prior"] == pytest.approx(100 * got["prior_coverage"])
+    assert res["seconds_per_keyframe"] > 0 and "cost_volume" not in res
+    # cached by the weights' digest and the protocol: no second run
+    monkeypatch.setattr("monoprior.pipeline.validation.run_sequence", lambda *a, **k: pytest.fail("not cached"))
+    assert campaign.evaluate(None, "learned", split, tmp_path, cache, model="geometric")["sample"] == json.loads(
+        json.dumps(res))
