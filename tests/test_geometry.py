@@ -127,3 +127,19 @@ def test_sobel_and_unit_vectors():
     assert torch.equal(n[0, :, 1, 0], torch.zeros(3))
     n.sum().backward()
     assert torch.isfinite(x.grad).all()
+
+
+def test_intrinsics_pixel_map_follows_the_rays():
+    import numpy as np
+
+    from monoprior.geometry import intrinsics_pixel_map, resize_intrinsics
+
+    K = np.array([[100.0, 0.0, 31.5], [0.0, 90.0, 23.5], [0.0, 0.0, 1.0]])
+    m = intrinsics_pixel_map(K, K, (48, 64))
+    v, u = np.mgrid[0:48, 0:64]
+    np.testing.assert_allclose(m[..., 0], u, atol=1e-9)
+    np.testing.assert_allclose(m[..., 1], v, atol=1e-9)
+    # the same camera at half the size: pixel centres map to 2u + 0.5 (integer pixel centres)
+    half = resize_intrinsics(K.copy(), (64, 48), (32, 24))
+    m = intrinsics_pixel_map(K, half, (24, 32))
+    np.testing.assert_allclose(m[3, 5], [2 * 5 + 0.5, 2 * 3 + 0.5], atol=1e-9)
