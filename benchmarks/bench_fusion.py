@@ -1,10 +1,11 @@
 """Fusion throughput: frames per second of TSDF integration on an analytic box room.
 
 Usage: ``python benchmarks/bench_fusion.py [--frames 60] [--width 256 --height 192] [--threads 1]
-[--backends torch,open3d] [--voxels 0.04,0.02]``. Prints a Markdown table: integration fps
+[--backends torch,open3d] [--voxels 0.04,0.02] [--save [DIR]]``. Prints a Markdown table: integration fps
 (excluding the first, warm-up frame; fastest of ``--repeats`` runs) by wall clock and by process CPU time (steadier when other
 processes share the cores; with 1 thread the two agree on an idle machine), mesh extraction time, blocks allocated and mesh size.
 Depth is the exact ray-cast depth of monoprior.fusion.analytic.BoxRoom (256x192, 3 m max depth).
+``--save`` also writes the table as the result file ``results/bench_fusion.json``.
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from __future__ import annotations
 import argparse
 import os
 import time
+
+from _save import add_save_option, save_benchmark
 
 
 def main(argv=None) -> int:
@@ -26,6 +29,7 @@ def main(argv=None) -> int:
     ap.add_argument("--color", action="store_true", help="also fuse colour")
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--repeats", type=int, default=3, help="report the fastest of N runs")
+    add_save_option(ap, "bench_fusion")
     args = ap.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
     import numpy as np
@@ -76,12 +80,16 @@ def main(argv=None) -> int:
             blocks = getattr(fuser, "num_blocks", float("nan"))
             acc = float(room.distance(mesh.vertices).mean()) * 100 if len(mesh.vertices) else float("nan")
             rows.append((f"{backend} ({bsz}^3 blocks)" if backend == "torch" else backend, vs, n / dt, n / dc, 1000 * dt / n, t_mesh, blocks, len(mesh.vertices), acc))
+    load = os.getloadavg()[0]
     print(f"\nTSDF fusion, {args.width}x{args.height} depth, {len(frames)} frames, {args.threads} thread(s), "
-          f"colour={'on' if args.color else 'off'}, load avg {os.getloadavg()[0]:.2f}\n")
+          f"colour={'on' if args.color else 'off'}, load avg {load:.2f}\n")
     print("| backend | voxel (cm) | fps (wall) | fps (CPU time) | ms/frame (wall) | mesh (s) | blocks | vertices | vertex err (cm) |")
     print("|---|---|---|---|---|---|---|---|---|")
     for b, vs, fps, fpsc, ms, tm, nb, nv, acc in rows:
         print(f"| {b} | {vs * 100:.0f} | {fps:.1f} | {fpsc:.1f} | {ms:.1f} | {tm:.2f} | {nb} | {nv} | {acc:.2f} |")
+    save_benchmark(args, {"frames": len(frames), "frames_timed": len(frames) - 1, "load_after": load, "rows": [
+        {"backend": b, "voxel_cm": vs * 100, "fps": fps, "fps_cpu_time": fpsc, "ms_per_frame": ms, "mesh_s": tm,
+         "blocks": nb, "vertices": nv, "vertex_err_cm": acc} for b, vs, fps, fpsc, ms, tm, nb, nv, acc in rows]})
     return 0
 
 

@@ -1,11 +1,13 @@
 """MPF network latency and memory per keyframe: a table over configs x Table 6 ablations.
 
 Usage: ``python benchmarks/bench_model.py [--configs lite,paper] [--ablations base,F,FM,FMV]
-[--threads 2] [--repeats 5] [--device cpu] [--prior-weights ../shared/models/fast_depth_224.tflite]``.
+[--threads 2] [--repeats 5] [--device cpu] [--prior-weights ../shared/models/fast_depth_224.tflite] [--interleaved]
+[--save [DIR]]``.
 Each cell runs ``monoprior benchmark --json`` in its own process (clean peak-memory figures) and the
 script prints a Markdown table with the targets of issue 4: lite FMV <= 0.35 s per keyframe
 (prior included), FMV / base latency <= 1.25, paper peak memory <= 3 GB. Timings on a shared
 machine are noisy: the load average before and after is printed; take the median of several runs.
+``--save`` also writes the table as the result file ``results/bench_model.json``.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import json
 import os
 import subprocess
 import sys
+
+from _save import add_save_option, save_benchmark
 
 
 def run_cell(cfg, ablation, args) -> dict:
@@ -29,6 +33,24 @@ def run_cell(cfg, ablation, args) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _rows(rows: list[dict]) -> list[dict]:
+    """The table's rows for a result file: seconds per keyframe (medians) and the ratios to the config's base."""
+    base = {r["config"]: r for r in rows if r["ablation"] == "base"}
+    out = []
+    for r in rows:
+        lat, b = r["latency_s"], base.get(r["config"])
+        row = {"config": r["config"], "ablation": r["ablation"], "prior": r["prior"], "prior_s": lat["prior"],
+               "cost_volume_fusion_s": lat["cost_volume_fusion"], "rest_s": lat["rest"], "model_s": lat["model"],
+               "total_s": lat["total"], "cpu_s": r["cpu_time_s"],
+               "total_over_base_ratio": lat["total"] / b["latency_s"]["total"] if b else None,
+               "model_over_base_ratio": lat["model"] / b["latency_s"]["model"] if b else None,
+               "cpu_over_base_ratio": r["cpu_time_s"] / b["cpu_time_s"] if b else None}
+        if "image_size" in r:
+            row.update(image_size=r["image_size"], depth_planes=r["num_depth_planes"], peak_mib=r["peak_memory_mb"])
+        out.append(row)
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--configs", default="lite,paper")
@@ -40,6 +62,7 @@ def main(argv=None) -> int:
     ap.add_argument("--json-out", default=None, help="also write all results to this JSON file")
     ap.add_argument("--interleaved", action="store_true",
                     help="time the ablations of each config round-robin in one process (fair ratios on a loaded machine; no memory column)")
+    add_save_option(ap, "bench_model")
     args = ap.parse_args(argv)
     if args.interleaved:
         return interleaved(args)
@@ -65,6 +88,8 @@ def main(argv=None) -> int:
     print()
     print("targets: lite FMV total <= 0.35 s; FMV / base <= 1.25; paper peak memory <= 3072 MB")
     print("total / base includes the prior (base has none); model / base compares the networks alone. CPU s: process CPU time")
+    save_benchmark(args, {"mode": "one process per cell", "load_before": load0[0], "load_after": load1[0],
+                          "rows": _rows(rows)})
     if args.json_out:
         with open(args.json_out, "w") as f:
             json.dump({"load_before": load0, "load_after": load1, "rows": rows}, f, indent=2)
@@ -98,6 +123,7 @@ def interleaved(args) -> int:
         cratio = f"{r['cpu_time_s'] / b['cpu_time_s']:.2f}" if b else "-"
         print(f"| {r['config']} | {r['ablation']} | {lat['prior']:.3f} | {lat['cost_volume_fusion']:.3f} | {lat['rest']:.3f} | "
               f"{lat['total']:.3f} | {r['cpu_time_s']:.3f} | {ratio} | {cratio} |")
+    save_benchmark(args, {"mode": "interleaved", "load_before": load0[0], "load_after": load1[0], "rows": _rows(rows)})
     if args.json_out:
         with open(args.json_out, "w") as f:
             json.dump({"load_before": load0, "load_after": load1, "rows": rows}, f, indent=2)

@@ -4,7 +4,8 @@ Usage::
 
     python benchmarks/bench_pipeline.py --sequence ../shared/data/icl_nuim/living_room_traj2 \\
         --sequence ../shared/data/tum/rgbd_dataset_freiburg1_xyz --weights mpf-lite-fastdepth \\
-        --prior-weights ../shared/models/fast_depth_224.tflite --threads 2 [--max-frames N] [--compare serial]
+        --prior-weights ../shared/models/fast_depth_224.tflite --threads 2 [--max-frames N] [--compare serial] \\
+        [--save [DIR]]
 
 For each sequence, back to back in fresh processes: ``monoprior benchmark --weights W`` (the same
 architecture and prior, synthetic inputs, median per keyframe), then the run, then the benchmark
@@ -19,7 +20,8 @@ the loop's wall time), work wall (time spent in that stage in any thread) and wo
 thread's CPU seconds: what a background stage costs the cores the network shares).
 ``--compare serial`` also runs the serial reference path (every stage in the main thread) and
 checks that it writes the same bytes. On a shared machine the absolute numbers
-move with the load (printed); compare the ratios.
+move with the load (printed); compare the ratios. ``--save`` also writes the figures as the result
+file ``results/bench_pipeline.json``.
 """
 
 from __future__ import annotations
@@ -33,6 +35,8 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+
+from _save import add_save_option, save_benchmark
 
 
 def _child(args) -> int:
@@ -93,6 +97,13 @@ def _table(r: dict) -> str:
     return "\n".join(lines)
 
 
+def _stages(r: dict) -> list[dict]:
+    cpu = r.get("cpu", {})
+    stages = list(r["critical"]) + [k for k in r["work"] if k not in r["critical"]]
+    return [{"stage": k, "critical_path_s_per_frame": r["critical"].get(k, 0.0), "work_wall_s_per_frame": r["work"].get(k, 0.0),
+             "work_cpu_s_per_frame": cpu.get(k)} for k in stages]
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sequence", action="append", required=True)
@@ -105,6 +116,7 @@ def main(argv=None) -> int:
     ap.add_argument("--compare", default="", help="also run these stage modes (comma-separated; serial: every stage in "
                     "the main thread) and check that they write the same bytes")
     ap.add_argument("--keep", default=None, help="keep the outputs under this folder")
+    add_save_option(ap, "bench_pipeline")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--child-mode", default="threaded", choices=("threaded", "serial"), help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
@@ -116,6 +128,7 @@ def main(argv=None) -> int:
     os.environ["OMP_NUM_THREADS"] = str(args.threads)
     tmp = tempfile.TemporaryDirectory() if args.keep is None else None
     root = Path(args.keep or tmp.name)
+    rows = []
     for k, seq in enumerate(args.sequence):
         load0 = os.getloadavg()[0]
         b0 = _benchmark(args)
@@ -137,6 +150,14 @@ def main(argv=None) -> int:
               f"AbsRel {r['abs_rel']}")
         print()
         print(_table(r))
+        row = {"sequence": seq, "frames_read": r["read"], "frames_predicted": r["predicted"], "serial": r["serial"],
+               "load_before": load0, "load_after": os.getloadavg()[0],
+               "run_median_s_per_frame": med, "benchmark_before_s": b0["latency_s"]["total"],
+               "benchmark_after_s": b1["latency_s"]["total"], "benchmark_mean_s": bench, "median_ratio": med / bench,
+               "target_median_ratio_max": 1.3, "startup_s": r["startup"], "run_wall_s": r["wall"],
+               "whole_wall_s_per_frame": per, "whole_wall_ratio": per / bench, "own_network_prior_s": own,
+               "whole_over_own_ratio": per / max(own, 1e-9), "abs_rel": r["abs_rel"], "stages": _stages(r), "compare": []}
+        rows.append(row)
         for mode in [m for m in args.compare.split(",") if m]:
             s = _run(args, seq, root / f"{mode}_{k}", mode)
             same = _same_files(root / f"run_{k}", root / f"{mode}_{k}")
@@ -145,6 +166,12 @@ def main(argv=None) -> int:
                   f"files identical: {same}")
             print()
             print(_table(s))
+            row["compare"].append({"mode": mode, "run_median_s_per_frame": s["median"],
+                                   "median_over_threaded_ratio": s["median"] / r["median"],
+                                   "whole_wall_s_per_frame": s["wall"] / max(s["predicted"], 1),
+                                   "wall_over_threaded_ratio": s["wall"] / max(r["wall"], 1e-9), "files_identical": same,
+                                   "stages": _stages(s)})
+    save_benchmark(args, {"rows": rows}, drop=("child", "child_mode", "out"))
     if tmp is not None:
         tmp.cleanup()
     return 0

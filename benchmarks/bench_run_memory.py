@@ -5,14 +5,15 @@ Usage::
 
     python benchmarks/bench_run_memory.py [--lengths 100,1000] [--frames keyframes|all] [--no-fuse]
                                           [--config lite] [--weights W] [--sequence PATH] [--size 256x192]
-                                          [--threads 1] [--keep DIR]
+                                          [--threads 1] [--keep DIR] [--save [DIR]]
 
 Renders one synthetic sequence (``monoprior synth``, seed 0, ``--size``) long enough for the longest
 run (not timed), then runs ``monoprior run --max-frames L`` for each length in a fresh process. For
 each run it reports the kernel's peak RSS of that process (``wait4`` rusage) and the RSS sampled
 every 0.2 s at 25 / 50 / 75 / 100 % of the run's wall time, so growth over the sequence is visible,
 plus frames read and predicted and wall time. Untrained weights unless ``--weights``: memory does
-not depend on weight values. Prints a Markdown table.
+not depend on weight values. Prints a Markdown table; ``--save`` also writes it as the result file
+``results/bench_run_memory.json``.
 """
 
 from __future__ import annotations
@@ -29,6 +30,8 @@ import time
 from pathlib import Path
 
 import psutil
+
+from _save import add_save_option, save_benchmark
 
 
 def _cli(*args) -> list[str]:
@@ -80,7 +83,7 @@ def run_one(seq: Path, out: Path, length: int, args) -> dict:
             "line": line}
 
 
-def main() -> None:
+def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--lengths", default="100,1000")
     ap.add_argument("--frames", choices=("keyframes", "all"), default="keyframes")
@@ -91,7 +94,8 @@ def main() -> None:
     ap.add_argument("--size", default="256x192")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--keep", default=None, help="keep the rendered sequence and outputs here")
-    args = ap.parse_args()
+    add_save_option(ap, "bench_run_memory")
+    args = ap.parse_args(argv)
     lengths = [int(v) for v in args.lengths.split(",")]
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench-run-mem-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -122,6 +126,14 @@ def main() -> None:
         if len(rows) > 1:
             a, b = rows[0], rows[-1]
             print(f"\npeak RSS ratio {b['length']} / {a['length']} frames: {b['peak_mib'] / a['peak_mib']:.2f}")
+        save_benchmark(args, {
+            "load_after": load[0],
+            "rows": [{"max_frames": r["length"], "frames_read": r["read"], "frames_predicted": r["predicted"],
+                      "wall_s": r["wall_s"], "peak_rss_mib": r["peak_mib"], "rss_mib_at_25pct": r["rss25"],
+                      "rss_mib_at_50pct": r["rss50"], "rss_mib_at_75pct": r["rss75"], "rss_mib_at_100pct": r["rss100"],
+                      "run_line": r["line"]} for r in rows],
+            "peak_rss_ratio_longest_over_shortest": rows[-1]["peak_mib"] / rows[0]["peak_mib"] if len(rows) > 1 else None,
+        })
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)

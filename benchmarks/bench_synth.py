@@ -1,10 +1,11 @@
 """Benchmark of the synthetic generator: frames per second, rendering alone and rendering + writing.
 
-    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_synth.py [--frames 150] [--scenes 4] [--size 256x192]
+    OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_synth.py [--frames 150] [--scenes 4] [--size 256x192] [--save [DIR]]
 
 Prints a table with frames/s by wall clock and by this process's CPU time (the CPU-time figure is
 what an idle core would give; on a shared, oversubscribed machine the wall figure is lower).
-Target: >= 20 frames/s written at 256x192 on one core of the 2-core dev machine.
+Target: >= 20 frames/s written at 256x192 on one core of the 2-core dev machine. ``--save`` also
+writes the table as the result file ``results/bench_synth.json``.
 """
 
 from __future__ import annotations
@@ -14,16 +15,19 @@ import os
 import tempfile
 import time
 
+from _save import add_save_option, save_benchmark
+
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.strip().splitlines()[0])
     ap.add_argument("--frames", type=int, default=150)
     ap.add_argument("--scenes", type=int, default=4)
     ap.add_argument("--size", default="256x192")
     ap.add_argument("--seed", type=int, default=0)
-    a = ap.parse_args()
+    add_save_option(ap, "bench_synth")
+    a = ap.parse_args(argv)
     w, h = (int(v) for v in a.size.split("x"))
 
     from monoprior.synthetic import SynthConfig, make_sequence, write_sequence
@@ -56,6 +60,13 @@ def main() -> None:
     sr = [sum(r[4][j] for r in rows) for j in (0, 1)]
     sw = [sum(r[5][j] for r in rows) for j in (0, 1)]
     print(f"{'all':<12}{'':>6}{'':>7}{'':>9}{tot / sr[0]:>12.1f}{tot / sr[1]:>8.1f}{tot / sw[0]:>13.1f}{tot / sw[1]:>8.1f}")
+    save_benchmark(a, {
+        "threads": 1, "load_before": load0, "load_after": load1,
+        "rows": [{"scene": name, "primitives": prims, "mode": mode, "setup_s": s[0], "render_fps": n / r[0],
+                  "render_fps_cpu_time": n / r[1], "written_fps": n / wr[0], "written_fps_cpu_time": n / wr[1]}
+                 for name, prims, mode, s, r, wr in rows],
+        "all": {"frames": tot, "render_fps": tot / sr[0], "render_fps_cpu_time": tot / sr[1], "written_fps": tot / sw[0],
+                "written_fps_cpu_time": tot / sw[1]}})
 
 
 if __name__ == "__main__":

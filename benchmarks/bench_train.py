@@ -1,7 +1,7 @@
 """Training throughput (tuples per second) of a model config on this machine.
 
 Usage: ``python benchmarks/bench_train.py [--config lite] [--ablation FMV] [--batch-size 2]
-[--steps 12] [--threads 1] [--device cpu] [--workers 0] [--json]``.
+[--steps 12] [--threads 1] [--device cpu] [--workers 0] [--json] [--save [DIR]]``.
 
 Measures three things on synthetic tuples (monoprior.synthetic, rendered in memory at the config's
 input size, learned prior cached before timing, so the frozen prior is not part of the figure):
@@ -11,7 +11,8 @@ input size, learned prior cached before timing, so the frozen prior is not part 
 * ``fit``:  tuples/s of ``monoprior.training.fit`` through Lightning (data loading, logging, NaN
   guards, clipping, checkpointing off), timed from the 3rd to the last step.
 
-Timings on a shared machine are noisy: the load average is printed with the table.
+Timings on a shared machine are noisy: the load average is printed with the table. ``--save`` also
+writes the figures as the result file ``results/bench_train.json``.
 """
 
 from __future__ import annotations
@@ -24,6 +25,8 @@ import sys
 import tempfile
 import time
 
+from _save import add_save_option, save_benchmark
+
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -35,6 +38,7 @@ def main(argv=None) -> int:
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--json", action="store_true")
+    add_save_option(ap, "bench_train")
     args = ap.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
 
@@ -114,6 +118,7 @@ def main(argv=None) -> int:
     }
     if args.json:
         print(json.dumps(res))
+        save_benchmark(args, res)
         return 0
     print(f"training throughput: {args.config} / {args.ablation}, input {w}x{h}, batch {args.batch_size}, "
           f"{args.threads} thread(s), {args.device}, {args.workers} workers (load avg {load:.2f})")
@@ -122,6 +127,7 @@ def main(argv=None) -> int:
     print(f"| data (Dataset only) | {data_tps:.2f} | read, resize, GT resample, jitter + flip |")
     print(f"| training step | {step_tps:.2f} | {step_s:.2f} s per step: forward + losses + backward + AdamW |")
     print(f"| fit (Lightning) | {fit_tps:.2f} | end to end, steps 3..{args.steps} |")
+    save_benchmark(args, res)
     return 0
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import json
+import math
 import os
 import platform
 import shlex
@@ -62,7 +63,7 @@ def command_line(argv: list[str] | None = None) -> str:
 
 
 def save_result(path: str | Path, name: str, data, command: str | None = None) -> Path:
-    """Write ``data`` as the result file ``path`` (a folder: ``path/name.json``), atomically."""
+    """Write ``data`` (made :func:`plain`) as the result file ``path`` (a folder: ``path/name.json``), atomically."""
     from monoprior.io.atomic import write_json_atomic
 
     p = Path(path)
@@ -70,9 +71,24 @@ def save_result(path: str | Path, name: str, data, command: str | None = None) -
         p = p / f"{name}.json"
     p.parent.mkdir(parents=True, exist_ok=True)
     payload = {"name": name, "command": command or command_line(),
-               "machine": machine_info(), "date": _dt.date.today().isoformat(), "data": data}
+               "machine": machine_info(), "date": _dt.date.today().isoformat(), "data": plain(data)}
     write_json_atomic(p, payload)
     return p
+
+
+def plain(obj):
+    """``obj`` as plain JSON: tuples to lists, paths to strings, numpy scalars to numbers, NaN / inf to None."""
+    if isinstance(obj, dict):
+        return {str(k): plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [plain(v) for v in obj]
+    if isinstance(obj, os.PathLike):
+        return os.fspath(obj)
+    if hasattr(obj, "tolist") and callable(obj.tolist):  # numpy / torch scalars and arrays
+        return plain(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
 
 
 def load_results(folder: str | Path) -> dict[str, dict]:
@@ -89,4 +105,4 @@ def load_results(folder: str | Path) -> dict[str, dict]:
     return out
 
 
-__all__ = ["RESULTS_DIRNAME", "command_line", "load_results", "machine_info", "save_result"]
+__all__ = ["RESULTS_DIRNAME", "command_line", "load_results", "machine_info", "plain", "save_result"]
