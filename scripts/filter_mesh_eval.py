@@ -88,37 +88,39 @@ def filtered_depths(frames, cfg):
 
 
 def reference(frames, voxel, max_depth):
-    """What `run` scores its mesh against: ``(the GT-depth mesh of the frames, their visibility)``."""
+    """What `run` scores its mesh against: ``(the mesh of the frames' full-resolution GT depth at the
+    reference voxel size, their visibility)`` (``voxel``, the run's, is not used for it)."""
     from monoprior.evaluation.protocol import GTReference
 
-    ref = GTReference(voxel, max_depth, "cpu")
+    ref = GTReference(max_depth, "cpu")
     for fr in frames:
         if fr[6] is not None:
-            ref.integrate(fr[5], fr[6], fr[1].shape)
+            ref.integrate(fr[5], fr[6])
     return ref.extract_mesh(), ref.visibility
 
 
 def metrics_row(mesh, ref, kept=None):
-    """Mesh metrics as `run` computes them (``protocol.mesh_result``) against ``ref`` (:func:`reference`): every predicted point, and
-    (``vis_*``) accuracy / precision / F over the points the GT depth sees (metrics.json "visible")."""
-    from monoprior.evaluation.mesh import mesh_metrics
+    """Mesh metrics as `run` computes them (``protocol.mesh_result``: accuracy, precision and F over the
+    predicted points the GT depth sees) against ``ref`` (:func:`reference`), and (``all_*``) accuracy /
+    precision / F over every predicted point (metrics.json "all_points")."""
+    from monoprior.evaluation.mesh import sampled_mesh_metrics
 
     gt, vis = ref
-    a = mesh_metrics(mesh, gt, visibility=vis, visible_also=True)
-    v = a.get("visible", {"acc": float("nan"), "precision": float("nan"), "fscore": float("nan")})
+    a = sampled_mesh_metrics(mesh, gt, vis)
+    v = a["all_points"]
     return {"acc_cm": 100 * a["acc"], "comp_cm": 100 * a["comp"], "chamfer_cm": 100 * a["chamfer"],
             "precision": a["precision"], "recall": a["recall"], "fscore": a["fscore"], "kept": kept,
-            "vis_acc_cm": 100 * v["acc"], "vis_precision": v["precision"], "vis_fscore": v["fscore"]}
+            "all_acc_cm": 100 * v["acc"], "all_precision": v["precision"], "all_fscore": v["fscore"]}
 
 
 def print_table(rows: list[tuple[str, dict]]) -> None:
-    print("| run | depth | kept px | Acc cm | Comp cm | Chamfer cm | Prec | Recall | F@5cm | visible: Acc cm | Prec | F |")
+    print("| run | depth | kept px | Acc cm | Comp cm | Chamfer cm | Prec | Recall | F@5cm | every point: Acc cm | Prec | F |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for name, r in rows:
         kept = "" if r.get("kept") is None else f"{100 * r['kept']:.1f}%"
         print(f"| {name} | {r['label']} | {kept} | {r['acc_cm']:.1f} | {r['comp_cm']:.1f} | {r['chamfer_cm']:.1f} | "
-              f"{r['precision']:.3f} | {r['recall']:.3f} | {r['fscore']:.3f} | {r['vis_acc_cm']:.1f} | "
-              f"{r['vis_precision']:.3f} | {r['vis_fscore']:.3f} |")
+              f"{r['precision']:.3f} | {r['recall']:.3f} | {r['fscore']:.3f} | {r['all_acc_cm']:.1f} | "
+              f"{r['all_precision']:.3f} | {r['all_fscore']:.3f} |")
     sys.stdout.flush()
 
 

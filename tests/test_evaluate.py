@@ -9,7 +9,7 @@ import warnings
 import numpy as np
 
 from monoprior.cli.main import main
-from monoprior.evaluation.protocol import make_run_fuser
+from monoprior.evaluation.protocol import MESH_PROTOCOL, REFERENCE_VOXEL_M, make_run_fuser
 from monoprior.pipeline import RunConfig, UntrainedWarning, run_job
 
 
@@ -28,16 +28,20 @@ def test_evaluate_reproduces_run_metrics(sample_dir, tmp_path, capsys):
     assert got["depth"] == ref["depth"] and got["num_frames"] == ref["num_frames"] == 7
     assert got["mesh"] == ref["mesh"] and got["cost_volume"] == ref["cost_volume"]
     assert (out / "evaluation.json").is_file() and "AbsRel" in (out / "evaluation.md").read_text()
-    vis = ref["mesh"]["prediction"]["visible"]  # the same mesh over the points the GT depth sees
-    assert vis["comp"] == ref["mesh"]["prediction"]["comp"] and 0 < vis["num_points"] <= ref["mesh"]["prediction"]["num_pred_points"]
-    assert "prediction, visible to GT depth" in (out / "evaluation.md").read_text()
+    m = ref["mesh"]["prediction"]  # the published protocol: accuracy over the points the GT depth sees
+    every = m["all_points"]  # the same mesh with every predicted point scored
+    assert every["comp"] == m["comp"] and 0 < m["num_visible_pred_points"] <= every["num_points"] == m["num_pred_points"]
+    assert m["reference"]["voxel_size"] == REFERENCE_VOXEL_M and m["protocol"] == MESH_PROTOCOL
+    md = (out / "evaluation.md").read_text()
+    assert "prediction, every predicted point" in md and f"Mesh protocol: {MESH_PROTOCOL}." in md
 
 
 def test_gt_as_prediction_scores_perfectly(sample_dir, tmp_path, capsys):
-    """GT depth PNGs as the prediction. The default GT mesh of `evaluate` is fused from GT depth by the
-    run's fuser, so its mesh score here checks only that the files are paired (same frames, same
-    fuser); that the fused mesh lies on the true surfaces is checked against the scene's exact
-    geometry below (and on the analytic box room in test_fusion.py)."""
+    """GT depth PNGs as the prediction, fused at the run's 4 cm. The default reference of `evaluate` is
+    fused from the same frames' GT depth (at 2 cm), so its mesh score here checks that the files are
+    paired (same frames) and that the protocol scores a right surface as right; that the fused mesh
+    lies on the true surfaces is checked against the scene's exact geometry below (and on the
+    analytic box room in test_fusion.py)."""
     from monoprior.io.readers import read_sequence
     from monoprior.synthetic.generate import sample_sequence
 
@@ -65,7 +69,7 @@ def test_gt_as_prediction_scores_perfectly(sample_dir, tmp_path, capsys):
     m = res["mesh"]["prediction"]
     assert m["chamfer"] < 0.01 and m["fscore"] > 0.99
     # the GT's own surface is all seen by the GT depth (up to the voxel-rounded rims)
-    assert m["visible"]["num_points"] > 0.97 * m["num_pred_points"] and m["visible"]["fscore"] > 0.99
+    assert m["num_visible_pred_points"] > 0.97 * m["num_pred_points"] and m["all_points"]["fscore"] > 0.99
 
 
 def test_evaluate_bad_input_exit_2(sample_dir, tmp_path, capsys):

@@ -423,9 +423,9 @@ def test_depth_visibility_on_real_kinect_frames_sees_the_gt_mesh_and_not_behind_
     if not p.is_dir():
         pytest.skip(f"real data not available: {p}")
     seq = read_sequence(p, max_frames=90)
-    ref = GTReference(0.04, 3.0, "cpu")
+    ref = GTReference(3.0, "cpu", voxel_size=0.04)
     for rec in seq.records[::15]:
-        ref.integrate(rec, seq.load_depth(rec), (120, 160))
+        ref.integrate(rec, seq.load_depth(rec))
     mesh = ref.extract_mesh()
     v = np.asarray(mesh.vertices)
     assert len(ref.visibility) == 6 and len(v) > 2000

@@ -1,8 +1,19 @@
-"""Mesh metrics of the TransformerFusion protocol (method.md §6, Part B 1.10).
+"""Mesh metrics of the TransformerFusion / DoubleTake protocols (method.md §6, Part B 1.10).
 
-* Prediction points: ``num_samples`` (200k) points sampled uniformly on the predicted mesh (seed 0).
-* GT points: the GT mesh's **vertices** (TF's choice; ``gt_points="sample"`` samples it instead),
-  or a given (N, 3) point array (e.g. exact samples of analytic geometry).
+Two ways to score a predicted mesh, both at ``threshold`` (5 cm):
+
+* :func:`sampled_mesh_metrics` (the published protocol against a reference fused from GT depth):
+  points sampled uniformly on **both** meshes' triangles (``num_samples`` = 200k on the prediction,
+  seed 0; :data:`REFERENCE_POINTS_PER_M2` per m² of the reference's area, seed 1, at most
+  :data:`REFERENCE_MAX_POINTS`); accuracy and precision over the predicted points the GT depth
+  sees (:class:`DepthVisibility`, DoubleTake's rule), completeness and recall over every reference
+  point. The same figures over every predicted point sit beside them (``"all_points"``).
+* :func:`mesh_metrics` (TransformerFusion's rule against a given GT mesh): its **vertices** (e.g.
+  ScanNet's dense ``vh_clean`` mesh; ``gt_points="sample"`` samples it instead) or a given (N, 3)
+  point array (e.g. exact samples of analytic geometry).
+
+The metrics of :func:`point_metrics`:
+
 * Accuracy: mean NN distance pred -> GT over the *visible* predicted points (all of them without a
   visibility mask), each clamped at ``max_dist`` (1 m). A mask under which no predicted point is
   visible is an error (ValueError): accuracy and precision would be undefined, and falling back to
@@ -24,6 +35,11 @@ from dataclasses import dataclass
 import numpy as np
 
 MESH_METRIC_KEYS = ("acc", "comp", "chamfer", "precision", "recall", "fscore")
+# points sampled on a reference mesh per m² of its area (mean spacing about 3 mm, so the sampling
+# itself adds under 2 mm to a perfect surface's accuracy), and at most this many
+REFERENCE_POINTS_PER_M2 = 100_000
+REFERENCE_MAX_POINTS = 4_000_000
+REFERENCE_MIN_POINTS = 10_000
 
 
 @dataclass
@@ -117,6 +133,51 @@ class DepthVisibility:
         return vis.numpy()
 
 
+NEAR_EXACT_M = 0.06  # distances up to this (beyond the 5 cm threshold) are exact nearest-neighbour distances
+FAR_GRID_M = 0.04  # the grid that finds a near reference point for the points beyond NEAR_EXACT_M
+
+
+def nearest_distances(tree_pts, query_pts, max_dist: float = 1.0) -> np.ndarray:
+    """Distance from each query point to the nearest tree point, clamped at ``max_dist``. Exact up to
+    :data:`NEAR_EXACT_M` (a k-d tree search bounded there); a query point with no tree point that
+    near gets its distance to the tree point of the nearest occupied cell of a :data:`FAR_GRID_M`
+    grid (Euclidean distance transform): at least the exact distance and at most about two cell
+    diagonals more. A k-d tree's unbounded search from points far inside surfaces that enclose them
+    (a room around a wrong prediction) visits most of a dense tree's leaves (minutes for 200k points);
+    every threshold decision (5 cm) stays exact."""
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(tree_pts, dtype=np.float64).reshape(-1, 3)
+    q = np.asarray(query_pts, dtype=np.float64).reshape(-1, 3)
+    near = min(NEAR_EXACT_M, max_dist)
+    d = cKDTree(p).query(q, distance_upper_bound=near, workers=1)[0]
+    far = np.nonzero(~np.isfinite(d))[0]
+    if len(far):
+        d[far] = _grid_distances(p, q[far], max_dist, FAR_GRID_M)
+    return np.minimum(d, max_dist)
+
+
+def _grid_distances(p_n3: np.ndarray, q_m3: np.ndarray, max_dist: float, cell: float) -> np.ndarray:
+    from scipy.ndimage import distance_transform_edt
+
+    lo = p_n3.min(0) - max_dist - cell
+    shape = tuple(int(x) for x in np.ceil((p_n3.max(0) + max_dist + cell - lo) / cell) + 1)
+    pc = np.floor((p_n3 - lo) / cell).astype(np.int64)
+    lin = np.ravel_multi_index(pc.T, shape)
+    rep = np.full(int(np.prod(shape)), -1, dtype=np.int64)
+    rep[lin] = np.arange(len(p_n3))  # one tree point per occupied cell
+    empty = (rep < 0).reshape(shape)
+    idx = distance_transform_edt(empty, return_distances=False, return_indices=True)
+    out = np.full(len(q_m3), float(max_dist))
+    qc = np.floor((q_m3 - lo) / cell).astype(np.int64)
+    inside = np.all((qc >= 0) & (qc < np.array(shape)), axis=1)  # outside: farther than max_dist
+    qi = qc[inside]
+    nearest = tuple(idx[k][qi[:, 0], qi[:, 1], qi[:, 2]] for k in range(3))
+    r = rep[np.ravel_multi_index(nearest, shape)]
+    out[inside] = np.linalg.norm(q_m3[inside] - p_n3[r], axis=1)
+    return out
+
+
 def _scores(d_acc: np.ndarray, d_comp: np.ndarray, threshold: float) -> dict:
     acc, comp = float(d_acc.mean()), float(d_comp.mean())
     prec = float((d_acc <= threshold).mean())
@@ -131,8 +192,6 @@ def point_metrics(pred_pts, gt_pts, threshold: float = 0.05, max_dist: float = 1
     ``visible_also`` the ``visibility`` does not restrict the metrics: every predicted point is
     scored, and ``"visible"`` holds the same metrics over the visible ones (from the same distances;
     absent when none is visible)."""
-    from scipy.spatial import cKDTree
-
     pred_pts = np.asarray(pred_pts, dtype=np.float64).reshape(-1, 3)
     gt_pts = np.asarray(gt_pts, dtype=np.float64).reshape(-1, 3)
     if len(gt_pts) == 0:
@@ -149,8 +208,8 @@ def point_metrics(pred_pts, gt_pts, threshold: float = 0.05, max_dist: float = 1
             raise ValueError(f"no predicted point is visible under the visibility mask ({len(pred_pts)} points): "
                              "accuracy and precision are undefined (wrong mask or world_to_grid?)")
     acc_pts = pred_pts if (vis is None or visible_also) else pred_pts[vis]
-    d_acc = np.minimum(cKDTree(gt_pts).query(acc_pts, workers=1)[0], max_dist)
-    d_comp = np.minimum(cKDTree(pred_pts).query(gt_pts, workers=1)[0], max_dist)
+    d_acc = nearest_distances(gt_pts, acc_pts, max_dist)
+    d_comp = nearest_distances(pred_pts, gt_pts, max_dist)
     out = {**_scores(d_acc, d_comp, threshold), "num_pred_points": len(pred_pts), "num_gt_points": len(gt_pts),
            "num_visible_pred_points": len(d_acc)}
     if visible_also and vis is not None and vis.any():
@@ -179,6 +238,41 @@ def mesh_metrics(
     out = point_metrics(pred_pts, gt_pts, threshold, max_dist, visibility, visible_also)
     out["threshold"] = threshold
     return out
+
+
+def reference_point_count(area_m2: float, points_per_m2: float = REFERENCE_POINTS_PER_M2,
+                          max_points: int = REFERENCE_MAX_POINTS, min_points: int = REFERENCE_MIN_POINTS) -> int:
+    """How many points :func:`sampled_mesh_metrics` samples on a reference of ``area_m2``."""
+    return int(min(max(round(float(area_m2) * points_per_m2), min_points), max_points))
+
+
+def sampled_mesh_metrics(pred_mesh, ref_mesh, visibility=None, threshold: float = 0.05, num_samples: int = 200_000,
+                         seed: int = 0, ref_seed: int = 1, points_per_m2: float = REFERENCE_POINTS_PER_M2,
+                         max_dist: float = 1.0) -> dict:
+    """The published protocol (module docstring) of ``pred_mesh`` against ``ref_mesh`` (trimesh
+    meshes): points sampled on both; accuracy, precision (and so chamfer and F) over the predicted
+    points ``visibility`` sees (every one without it), completeness and recall over every reference
+    point; ``"all_points"``: accuracy, chamfer, precision and F over every predicted point. A
+    prediction none of whose points is visible scores accuracy ``max_dist`` and precision 0 (like a
+    missing one). ``"reference"`` says how the reference was sampled."""
+    pred_pts = sample_mesh(pred_mesh, num_samples, seed)
+    area = float(ref_mesh.area) if ref_mesh is not None and len(ref_mesh.faces) else 0.0
+    n_ref = reference_point_count(area, points_per_m2)
+    ref_pts = sample_mesh(ref_mesh, n_ref, ref_seed)
+    m = point_metrics(pred_pts, ref_pts, threshold, max_dist, visibility, visible_also=visibility is not None)
+    every = {k: m[k] for k in MESH_METRIC_KEYS}
+    if visibility is not None and len(pred_pts):
+        vis = m.pop("visible", None)
+        n_vis = vis.pop("num_points") if vis is not None else 0
+        if vis is None:  # nothing visible: scored as a missing prediction under the mask
+            vis = {"acc": max_dist, "comp": m["comp"], "chamfer": (max_dist + m["comp"]) / 2, "precision": 0.0,
+                   "recall": m["recall"], "fscore": 0.0}
+        m.update({k: vis[k] for k in MESH_METRIC_KEYS}, num_visible_pred_points=int(n_vis))
+    m["all_points"] = {**every, "num_points": len(pred_pts)}
+    m["threshold"] = threshold
+    m["reference_sampling"] = {"points": int(len(ref_pts)), "points_per_m2": float(points_per_m2), "area_m2": area,
+                               "seed": ref_seed, "max_points": REFERENCE_MAX_POINTS}
+    return m
 
 
 def reference_mesh_from_depth(frames, backend: str = "torch", weight_threshold: float | None = None, **fuser_kwargs):

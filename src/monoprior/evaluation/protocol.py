@@ -15,8 +15,13 @@ value), nearest-resized to the GT's resolution, against the SimpleRecon protocol
   scored on their own pixels only and kept in their own rows (``depth_masked``), each with its
   coverage: they answer "how good is what is kept", not the published question.
 
-A run also fuses a reference mesh from the GT depth with the same fuser (:func:`make_run_fuser`)
-for the mesh metrics.
+Mesh (:data:`MESH_PROTOCOL`): without a user GT mesh a run also fuses a reference mesh from the
+**full-resolution** GT depth of the frames it fuses, each with its own intrinsics (:func:`gt_depth_K`),
+at :data:`REFERENCE_VOXEL_M` voxels up to the run's fusion max depth (:class:`GTReference`), and
+scores its mesh by points sampled on both meshes (:func:`~monoprior.evaluation.mesh.sampled_mesh_metrics`):
+accuracy and precision over the predicted points the GT depth sees (DoubleTake's visibility rule),
+completeness and recall over every reference point, at 5 cm. A user GT mesh (``--gt-mesh``) is scored
+by TransformerFusion's rule (:data:`MESH_PROTOCOL_GT_MESH`: its vertices, every predicted point).
 """
 
 from __future__ import annotations
@@ -36,8 +41,31 @@ from monoprior.io.images import read_mm_png
 
 MIN_GT_M, MAX_GT_M = 0.5, 10.0  # SimpleRecon's valid GT
 EMPTY_FILL_M = 1.0  # the guess a map without any value is scored as
+# voxel size of the mesh reference fused from full-resolution GT depth, chosen by measurement: GT
+# depth given as the prediction (fused at the run's 4 cm from the fusion-resolution maps) scores
+# F 0.991 / 0.993 and accuracy 0.85 / 0.68 cm against it on the TUM fr1_xyz / ICL-NUIM kt2
+# validation parts (results/mesh_val.json); at 1 cm TUM's Kinect noise and thin structures, which a
+# 4 cm TSDF cannot hold, bring that to F 0.969, accuracy 1.04 cm
+REFERENCE_VOXEL_M = 0.02
+MESH_THRESHOLD_M = 0.05
 PROTOCOL = ("SimpleRecon: nearest upsampling to GT res, 0.5 < GT < 10 m, every valid GT pixel scored "
             "(holes filled by the nearest predicted value; coverage reported apart), per-frame then frame average")
+
+
+def mesh_protocol(voxel_m: float = REFERENCE_VOXEL_M) -> str:
+    """The published mesh protocol against the reference fused from GT depth, in words."""
+    from .mesh import REFERENCE_POINTS_PER_M2
+
+    return (f"DoubleTake / TransformerFusion: 200k points sampled on the predicted mesh (seed 0) and "
+            f"{REFERENCE_POINTS_PER_M2 // 1000}k per m2 on the reference (seed 1), the reference a TSDF of the "
+            f"fused frames' full-resolution GT depth at {voxel_m * 100:g} cm voxels; accuracy and precision "
+            f"over the predicted points the GT depth sees (DoubleTake's rule, 0.3 m), completeness and recall "
+            f"over every reference point, threshold {MESH_THRESHOLD_M * 100:g} cm")
+
+
+MESH_PROTOCOL = mesh_protocol()
+MESH_PROTOCOL_GT_MESH = ("TransformerFusion: 200k points sampled on the predicted mesh (seed 0) against the GT mesh's "
+                         f"vertices, every predicted point scored, threshold {MESH_THRESHOLD_M * 100:g} cm")
 
 
 def scale_K(K_33: np.ndarray, from_wh: tuple[int, int], to_wh: tuple[int, int]) -> np.ndarray:
@@ -57,6 +85,25 @@ def fill_holes_nearest(mm_hw: np.ndarray) -> np.ndarray:
 
     idx = distance_transform_edt(holes, return_distances=False, return_indices=True)
     return mm_hw[tuple(idx)]
+
+
+def gt_depth_K(rec, gt_hw: tuple[int, int]) -> np.ndarray:
+    """Intrinsics of the record's GT depth map as loaded, of shape ``gt_hw``: ``rec.K_depth`` (the
+    depth camera, at ``rec.depth_size`` when known) or else ``rec.K_color`` (at the colour image's
+    size), resized to the map's own size with integer pixel centres (:func:`scale_K`)."""
+    from monoprior.io.images import image_size
+
+    h, w = int(gt_hw[0]), int(gt_hw[1])
+    if rec.K_depth is not None:
+        K = rec.K_depth
+        sensor = getattr(rec, "depth_sensor", None)  # registered depth: K_depth is at the registered size
+        wh = (sensor.out_wh if sensor is not None else rec.depth_size) or (w, h)
+    else:
+        K = rec.K_color
+        wh = rec.color_size or image_size(rec.color_path)
+    if tuple(wh) == (w, h):
+        return np.asarray(K, dtype=np.float64).copy()
+    return scale_K(K, tuple(wh), (w, h))
 
 
 def make_run_fuser(voxel_size: float, max_depth: float, device, with_color: bool = True):
@@ -183,70 +230,124 @@ def guess_dataset(seq) -> str | None:
 
 
 class GTReference:
-    """What a run's mesh is scored against without a user GT mesh: the mesh fused from the GT depth
-    of the fused frames with the run's fuser settings, and the visibility those depths give
-    (:class:`~monoprior.evaluation.mesh.DepthVisibility`, DoubleTake's rule)."""
+    """What a run's mesh is scored against without a user GT mesh: the TSDF mesh of the fused frames'
+    full-resolution GT depth, each with its own intrinsics (:func:`gt_depth_K`), at ``voxel_size``
+    (:data:`REFERENCE_VOXEL_M`) up to ``max_depth`` (the run's fusion max depth), and the visibility
+    those depths give (:class:`~monoprior.evaluation.mesh.DepthVisibility`, DoubleTake's rule, at
+    full resolution). ``seconds``: the time spent integrating so far."""
 
-    def __init__(self, voxel_size: float, max_depth: float, device):
+    def __init__(self, max_depth: float, device, voxel_size: float = REFERENCE_VOXEL_M):
         from .mesh import DepthVisibility
 
-        self.fuser = make_run_fuser(voxel_size, max_depth, device)
+        self.voxel_size, self.max_depth = float(voxel_size), float(max_depth)
+        self.fuser = make_run_fuser(self.voxel_size, self.max_depth, device, with_color=False)
         self.visibility = DepthVisibility()
+        self.seconds = 0.0
 
     @property
     def frames_integrated(self) -> int:
         return self.fuser.frames_integrated
 
-    def integrate(self, rec, gt_m: np.ndarray, hw: tuple[int, int]) -> None:
-        """One frame's GT depth (its own intrinsics) at ``hw``."""
-        gh, gw = gt_m.shape
-        K_g = scale_K(rec.K_color if rec.K_depth is None else rec.K_depth, (gw, gh), (hw[1], hw[0]))
-        d = np.nan_to_num(resize_nearest(gt_m, hw), nan=0.0)
+    def integrate(self, rec, gt_m: np.ndarray) -> None:
+        """One frame's GT depth (metres, NaN / 0 none) at its own resolution."""
+        import time
+
+        t0 = time.perf_counter()
+        K_g = gt_depth_K(rec, gt_m.shape)
+        d = np.nan_to_num(np.asarray(gt_m, dtype=np.float32), nan=0.0)
         self.fuser.integrate(d, K_g, rec.world_T_cam)
         self.visibility.add(d, K_g, rec.world_T_cam)
+        self.seconds += time.perf_counter() - t0
 
     def extract_mesh(self):
         return self.fuser.extract_mesh()
 
+    def describe(self) -> dict:
+        return {"source": "TSDF of the fused frames' full-resolution GT depth (their own intrinsics)",
+                "voxel_size": self.voxel_size, "max_depth": self.max_depth, "frames": self.frames_integrated}
 
-VISIBLE_NOTE = ("visible: accuracy and precision over the predicted points that the GT depth sees (up to 0.3 m "
-                "behind it, in some fused frame; DoubleTake's visibility rule), as the published mesh protocol does")
+
+VISIBLE_NOTE = ("accuracy and precision over the predicted points that the GT depth sees (up to 0.3 m behind it, "
+                "in some fused frame; DoubleTake's visibility rule); all_points: the same over every predicted point")
 
 
 def mesh_result(mesh, gt_mesh_path, gt_ref: GTReference | None, mesh_samples: int) -> dict | None:
-    """Mesh metrics against the user's GT mesh or the one fused from GT depth (None without one); the
-    latter also under the GT depth's visibility (``"visible"``: every point still counts for completeness)."""
-    from .mesh import mesh_metrics
+    """Mesh metrics (None without a reference): against the user's GT mesh by TransformerFusion's rule
+    (:data:`MESH_PROTOCOL_GT_MESH`), else against ``gt_ref`` by the published protocol
+    (:data:`MESH_PROTOCOL`; ``"all_points"``: the same over every predicted point)."""
+    from .mesh import mesh_metrics, sampled_mesh_metrics
 
-    ref = vis = None
     if gt_mesh_path:
         ref = load_gt_mesh(gt_mesh_path)
-    elif gt_ref is not None and gt_ref.frames_integrated:
-        ref, vis = gt_ref.extract_mesh(), gt_ref.visibility
-    if ref is None or not len(getattr(ref, "vertices", [])):
+        if not len(getattr(ref, "vertices", [])):
+            return None
+        m = mesh_metrics(mesh, ref, threshold=MESH_THRESHOLD_M, num_samples=mesh_samples)
+        return {"protocol": MESH_PROTOCOL_GT_MESH, **m, "gt": str(gt_mesh_path)}
+    if gt_ref is None or not gt_ref.frames_integrated:
         return None
-    m = mesh_metrics(mesh, ref, num_samples=mesh_samples, visibility=vis, visible_also=True)
-    if "visible" in m:
-        m["visible"]["note"] = VISIBLE_NOTE
-    m["gt"] = str(gt_mesh_path) if gt_mesh_path else "fused from GT depth with the same fuser"
-    return m
+    ref = gt_ref.extract_mesh()
+    if not len(ref.faces):
+        return None
+    m = sampled_mesh_metrics(mesh, ref, gt_ref.visibility, threshold=MESH_THRESHOLD_M, num_samples=mesh_samples)
+    ref_info = {**gt_ref.describe(), **{f"sampled_{k}": v for k, v in m.pop("reference_sampling").items()}}
+    return {"protocol": mesh_protocol(gt_ref.voxel_size), **m, "visibility": VISIBLE_NOTE, "reference": ref_info,
+            "gt": f"fused from the full-resolution GT depth at {gt_ref.voxel_size * 100:g} cm voxels"}
 
 
-def _run_settings(pdir: Path) -> tuple[float, float, tuple[int, int] | None]:
-    """Voxel size, fusion max depth and fusion resolution of the run that wrote ``pdir``."""
-    voxel, max_depth, fuse_hw = 0.04, 3.0, None
+def _run_fingerprint(pdir: Path) -> dict:
     rj = pdir / "run.json"
     if rj.is_file():
         try:
             fp = json.loads(rj.read_text()).get("fingerprint", {})
-            voxel = float(fp.get("voxel_size", voxel))
-            max_depth = float(fp.get("fusion_max_depth", max_depth))
-            mc = fp.get("model_config") or {}
-            if "image_width" in mc:
-                fuse_hw = (int(mc["image_height"]) // 2, int(mc["image_width"]) // 2)
-        except (ValueError, TypeError, AttributeError):
+            return fp if isinstance(fp, dict) else {}
+        except (ValueError, AttributeError):
             pass
-    return voxel, max_depth, fuse_hw
+    return {}
+
+
+def _run_max_depth(pdir: Path) -> float:
+    """The fusion max depth of the run that wrote ``pdir`` (default 3 m): the reference's max depth."""
+    try:
+        return float(_run_fingerprint(pdir).get("fusion_max_depth", 3.0))
+    except (ValueError, TypeError):
+        return 3.0
+
+
+def gt_as_prediction(run_dir, out_dir) -> Path:
+    """A run folder whose prediction is the GT depth, for ``evaluate_outputs``: for each frame of the
+    run in ``run_dir`` (its ``frames.json`` order) the GT depth as ``out_dir/depth/<frame_id>.png`` (mm,
+    at the GT's resolution), and ``out_dir/mesh.ply`` fused from those PNGs as ``monoprior run`` fuses
+    its predictions: nearest-resized to the run's fusion resolution (the model's s0 size), the GT's
+    intrinsics scaled there, the run's voxel size and fusion max depth (``run.json``, copied)."""
+    import shutil
+
+    from monoprior.io.atomic import atomic_path
+    from monoprior.io.images import depth_to_uint16_mm, write_mm_png
+    from monoprior.io.readers import read_sequence
+
+    rdir, odir = Path(run_dir), Path(out_dir)
+    fp = _run_fingerprint(rdir)
+    if "sequence" not in fp or not (rdir / "frames.json").is_file():
+        raise InputError(rdir, "not a monoprior run folder (run.json with a fingerprint and frames.json expected)")
+    mc = fp.get("model_config") or {}
+    fuse_hw = (int(mc.get("image_height", 192)) // 2, int(mc.get("image_width", 256)) // 2)
+    seq = read_sequence(fp["sequence"], format=fp.get("format"), **(fp.get("reader_options") or {}))
+    by_id = {r.frame_id: r for r in seq.records}
+    (odir / "depth").mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(rdir / "run.json", odir / "run.json")
+    fuser = make_run_fuser(float(fp.get("voxel_size", 0.04)), float(fp.get("fusion_max_depth", 3.0)), "cpu", with_color=False)
+    for e in json.loads((rdir / "frames.json").read_text()).get("frames", []):
+        rec = by_id.get(e.get("frame_id"))
+        if rec is None or rec.depth_path is None:
+            continue
+        gt = seq.load_depth(rec)
+        mm = depth_to_uint16_mm(gt)
+        write_mm_png(odir / "depth" / f"{rec.frame_id}.png", mm)
+        K_f = scale_K(gt_depth_K(rec, gt.shape), (gt.shape[1], gt.shape[0]), (fuse_hw[1], fuse_hw[0]))
+        fuser.integrate(resize_nearest(mm, fuse_hw).astype(np.float32) / np.float32(1000.0), K_f, rec.world_T_cam)
+    with atomic_path(odir / "mesh.ply") as tmp:
+        fuser.extract_mesh().export(str(tmp), file_type="ply")
+    return odir
 
 
 def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, reader_options: dict | None = None,
@@ -254,9 +355,9 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
                      dataset: str | None = None) -> dict:
     """Metrics of the depth PNGs in ``pred_dir/depth`` (and ``pred_dir/prior``; ``pred_dir/depth_filtered``
     as masked rows) against the sequence's GT, exactly as ``monoprior run`` computes them, plus mesh
-    metrics of ``pred_dir/mesh.ply`` against ``gt_mesh`` or a mesh fused from the GT depth of the same
-    frames with the run's fuser settings (``pred_dir/run.json``; defaults 4 cm, 3 m). Returns a
-    results dict for :mod:`.tables`."""
+    metrics of ``pred_dir/mesh.ply`` against ``gt_mesh`` (:data:`MESH_PROTOCOL_GT_MESH`) or the
+    :class:`GTReference` of the same frames' full-resolution GT depth up to the run's fusion max depth
+    (``pred_dir/run.json``; default 3 m) by :data:`MESH_PROTOCOL`. Returns a results dict for :mod:`.tables`."""
     from tqdm import tqdm
 
     from monoprior.io.readers import read_sequence
@@ -268,11 +369,11 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
     seq = read_sequence(sequence, format=format, **(reader_options or {}))
     if not seq.has_depth:
         raise InputError(sequence, "the sequence has no GT depth to evaluate against")
-    voxel, max_depth, fuse_hw = _run_settings(pdir)
+    max_depth = _run_max_depth(pdir)
     has_mesh = (pdir / "mesh.ply").is_file()
     ev = FrameEvaluator(seq.name, with_prior=(pdir / "prior").is_dir())
     fdir = pdir / "depth_filtered"
-    gt_ref = GTReference(voxel, max_depth, "cpu") if (has_mesh and not gt_mesh) else None
+    gt_ref = GTReference(max_depth, "cpu") if (has_mesh and not gt_mesh) else None
     n_pred = 0
     unreadable = []
     for rec in tqdm(seq.records, desc="monoprior evaluate", unit="frame", disable=not progress, file=sys.stderr, leave=False):
@@ -296,7 +397,7 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
         n_pred += 1
         ev.add(rec.frame_id, pred_mm, gt, prior_mm, masked={"prediction_filtered": filt} if filt is not None else None)
         if gt_ref is not None:
-            gt_ref.integrate(rec, gt, fuse_hw or pred_mm.shape)
+            gt_ref.integrate(rec, gt)
     if n_pred == 0:
         raise InputError(ddir, "no predicted depth PNG matches a frame of the sequence that has GT depth")
     res = ev.results()
@@ -323,6 +424,7 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
     return results
 
 
-__all__ = ["EMPTY_FILL_M", "FrameEvaluator", "PROTOCOL", "cost_volume_summary", "evaluate_outputs", "fill_holes_nearest",
-           "GTReference", "guess_dataset", "load_gt_mesh", "make_run_fuser", "mean_nested", "mesh_result",
-           "scale_K"]
+__all__ = ["EMPTY_FILL_M", "FrameEvaluator", "MESH_PROTOCOL", "MESH_PROTOCOL_GT_MESH", "MESH_THRESHOLD_M", "PROTOCOL",
+           "REFERENCE_VOXEL_M", "cost_volume_summary", "evaluate_outputs", "fill_holes_nearest", "gt_depth_K",
+           "GTReference", "gt_as_prediction", "guess_dataset", "load_gt_mesh", "make_run_fuser", "mean_nested", "mesh_protocol",
+           "mesh_result", "scale_K"]

@@ -375,13 +375,16 @@ def render_html(report: Report) -> str:
         mm = report.mesh_metrics
         cols = [("acc", "Acc (cm)", 100.0), ("comp", "Comp (cm)", 100.0), ("chamfer", "Chamfer (cm)", 100.0),
                 ("precision", "Prec", 1.0), ("recall", "Recall", 1.0), ("fscore", "F-score", 1.0)]
-        rows = [("every predicted point", mm)] + ([("visible to the GT depth", mm["visible"])] if mm.get("visible") else [])
+        rows = ([("visible to the GT depth (published)", mm), ("every predicted point", mm["all_points"])]
+                if mm.get("all_points") else [("every predicted point", mm)])
         parts.append("<h2>Mesh metrics</h2><table id='mesh_metrics'><tr><th>scored</th>" + "".join(f"<th>{c[1]}</th>" for c in cols) + "</tr>"
                      + "".join(f"<tr><td>{e(label)}</td>" + "".join(f"<td>{_fmt(float(r[c[0]]) * c[2]) if r.get(c[0]) is not None else ''}</td>"
                                                                    for c in cols) + "</tr>" for label, r in rows) + "</table>")
         if mm.get("gt"):
             parts.append(f"<p class='cap'>against: {e(str(mm['gt']))}; threshold {mm.get('threshold', 0.05) * 100:.0f} cm"
-                         + (f"; {e(mm['visible'].get('note', ''))}" if mm.get("visible") else "") + "</p>")
+                         + (f"; {e(mm['visibility'])}" if mm.get("visibility") else "") + "</p>")
+        if mm.get("protocol"):
+            parts.append(f"<p class='cap' id='mesh_protocol'>protocol: {e(mm['protocol'])}</p>")
     if report.mesh_image is not None:
         parts.append(f"<h2>Mesh</h2><img id='mesh' src='{png_data_uri(report.mesh_image, 640)}' width='640'>")
     if report.mesh_view is not None:

@@ -239,14 +239,17 @@ def results_markdown(results: dict) -> str:
         parts += ["## Masked depth (scored on its own pixels only; not comparable with the rows above)",
                   depth_table(results["depth_masked"], ds, keys=tuple(DEPTH_COLUMNS), include_published=False)]
     if results.get("mesh"):
-        rows, masks = {}, results.get("mesh_masks", "none")
+        rows, masks, protocols = {}, results.get("mesh_masks", "none"), []
         for name, m in results["mesh"].items():
             rows[name] = m
-            if isinstance(m.get("visible"), dict):  # the same mesh scored over the points the GT depth sees
-                rows[f"{name}, visible to GT depth"] = m["visible"]
-                masks = ("none, and in the 'visible' rows accuracy and precision over the points the GT depth sees "
-                         "(DoubleTake's rule from the GT depth maps, 0.3 m)")
+            if isinstance(m.get("all_points"), dict):  # the same mesh with every predicted point scored
+                rows[f"{name}, every predicted point"] = m["all_points"]
+                masks = ("accuracy and precision over the predicted points the GT depth sees (DoubleTake's rule from "
+                         "the GT depth maps, 0.3 m); in the 'every predicted point' rows none")
+            if m.get("protocol") and m["protocol"] not in protocols:
+                protocols.append(m["protocol"])
         parts += ["## Mesh", mesh_table(rows, ds, masks=masks)]
+        parts += [f"Mesh protocol: {p}." for p in protocols]
     if results.get("cost_volume"):
         parts += ["## Cost-volume discriminability", cost_volume_table(results["cost_volume"])]
     if results.get("ablation"):

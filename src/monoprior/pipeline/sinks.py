@@ -191,7 +191,7 @@ class DepthFilterStage:
 
 class MeshFuser:
     """TSDF fusion of the prediction (``filtered`` with --filter unless told otherwise) and of GT depth
-    (``gt_fuser``: an ``evaluation.protocol.GTReference``)."""
+    (``gt_fuser``: an ``evaluation.protocol.GTReference``, at the GT's full resolution)."""
 
     def __init__(self, fuser, gt_fuser, clock: StageClock, fuse_hw: tuple[int, int], fuse_filtered: bool):
         self.fuser, self.gt_fuser, self.clock, self.fuse_hw = fuser, gt_fuser, clock, fuse_hw
@@ -207,7 +207,7 @@ class MeshFuser:
                 d = mm_at(r.filtered_mm, self.fuse_hw)
             self.fuser.integrate(d, r.fuse_K_33, f.record.world_T_cam, r.fusion_colour())
             if self.gt_fuser is not None and f.gt is not None:
-                self.gt_fuser.integrate(f.record, f.gt, self.fuse_hw)
+                self.gt_fuser.integrate(f.record, f.gt)
 
 
 class Thumbs:
