@@ -19,14 +19,8 @@ SUFFIXES = {".py", ".yaml", ".yml", ".md", ".txt", ".toml", ".json", ".cfg", ".s
 # Files other engineers are changing on their branches; their citations of the design notes are
 # replaced there (with the docs/method.md sections listed in the report of the docs branch).
 # Remove an entry once its file is clean: the test then guards it too.
-NOT_YET_CLEAN = {
-    "src/monoprior/evaluation/mesh.py",
-    "src/monoprior/evaluation/protocol.py",
-    "scripts/_tables.py",
-    "scripts/campaign.py",
-    "scripts/_evaluate.py",
-}
-NOT_YET_CLEAN_DIRS = ("benchmarks/",)
+NOT_YET_CLEAN: set[str] = set()
+NOT_YET_CLEAN_DIRS: tuple[str, ...] = ()
 
 # a design note: pitfalls.md, style.md, or method.md not preceded by "docs/"
 EXTERNAL = re.compile(r"pitfalls\.md|style\.md|(?<!docs/)\bmethod\.md")
