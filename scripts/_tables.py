@@ -5,16 +5,17 @@ evaluation is cached beside the weights it measured (keyed by the file's SHA-256
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import _datasplit as ds
 
+from monoprior.evaluation.result_tables import VALIDATION_SETS as SOURCES
 from monoprior.evaluation.tables import format_value as _fmt
 
-SOURCES = (("tum_val", "TUM fr1_xyz val (real Kinect)"), ("icl_val", "ICL-NUIM kt2 val"),
-           ("synthetic_val", "synthetic rooms (unseen)"))
 ROW_LABELS = {"shared": "shared stage (base, 128x96)", "base": "base (SimpleRecon)", "F": "+F", "FM": "+F,M",
               "FMV": "+F,M,V"}
+ROW_ORDER = ("shared", "base", "F", "FM", "FMV")
 
 
 def _cell(res: dict, src: str, key: str = "prediction", coverage: bool = False) -> str:
@@ -131,15 +132,9 @@ def few_frame_table(runs: Path) -> str:
 
 
 def depth_table(rows) -> str:
-    head = ("| method | prior | " + " | ".join(f"{t} AbsRel / δ<1.25 % / coverage %" for _, t in SOURCES)
-            + " | TUM val Rank Percentile, 1/4, after fusion (as a cost) |")
-    lines = [head, "|" + "---|" * (len(SOURCES) + 3)]
-    for label, prior, res, key in rows:
-        rank = _rank(res, "tum_val") if key == "prediction" else "–"
-        lines.append(f"| {label} | {prior} | " + " | ".join(_cell(res, s, key, coverage=True) for s, _ in SOURCES)
-                     + f" | {rank} |")
-    n = {s: next((r[2].get(s, {}).get("frames") for r in rows if r[2].get(s)), None) for s, _ in SOURCES}
-    return "\n".join(lines) + "\n\nKeyframes: " + ", ".join(f"{t} {n[s]}" for s, t in SOURCES) + "."
+    from monoprior.evaluation.result_tables import depth_table as table, validation_row
+
+    return table([validation_row(label, prior, key, res) for label, prior, res, key in rows])
 
 
 def cost_volume_table(rows) -> str:
@@ -199,17 +194,27 @@ def val_curve(runs: Path) -> str:
 def write_docs(runs: Path, split: dict, root: Path) -> str:
     from monoprior.io.atomic import write_json_atomic, write_text_atomic
 
+    from monoprior.evaluation.result_tables import MissingResult, render_blocks, validation_row
+    from monoprior.evaluation.results import load_results, save_result
+
     rows = collect(runs, split, root)
     write_json_atomic(runs / "tables.json", [{"label": a, "prior": b, "key": k, "results": c} for a, b, c, k in rows])
+    have = {a for a, _, _, _ in rows}
+    missing = [f"Not in this table yet: the rows {', '.join(ROW_LABELS[r] for r in ROW_ORDER if ROW_LABELS[r] not in have)} "
+               "(no weights of theirs under runs/campaign/ on the machine that wrote it)."] \
+        if any(ROW_LABELS[r] not in have for r in ROW_ORDER) else []
+    save_result(ds.REPO / "results", "validation",
+                {"rows": [validation_row(a, b, k, c) for a, b, c, k in rows], "missing": missing,
+                 "sets": {s: t for s, t in SOURCES}}, command="python scripts/campaign.py --tables")
     parts = [HEAD, "## Depth on the validation sources\n\n" + depth_table(rows),
              "## Cost volume before and after the Fusion MLP (Table 7, Rank Percentile as a cost)\n\n"
-             + cost_volume_table(rows) + "\n\nDepth Margin and Quadfit MAE (method.md section 7) assume the score "
+             + cost_volume_table(rows) + "\n\nDepth Margin and Quadfit MAE (docs/method.md §7) assume the score "
              "orientation (argmax = best) and are kept in `runs/campaign/*/eval_*.json`; for these cost-oriented "
              "volumes they are not meaningful, so they are not tabulated.",
              "## The few-frame real sets\n\n`monoprior run SET --frames all` on the real few-frame sets of "
              "../shared/data (every frame with a preceding source is predicted; published protocol). Their frames "
-             "are also sources of the single-view training tuples (issue 12), so these are not unseen data, and with "
-             "2-4 predicted frames each they are anecdotes, not benchmarks.\n\n" + few_frame_table(runs),
+             "are also sources of the single-view training tuples (except 3DMatch, the test-only study room), so "
+             "they are not unseen data, and with 2-4 predicted frames each they are anecdotes, not benchmarks.\n\n" + few_frame_table(runs),
              "## Training (this machine, scripts/campaign.py)\n\n" + training_table(runs),
              "## Validation during training\n\n" + val_curve(runs)]
     notes = ds.REPO / "configs" / "campaign" / "notes.md"
@@ -219,13 +224,14 @@ def write_docs(runs: Path, split: dict, root: Path) -> str:
     write_text_atomic(ds.REPO / "docs" / "ablation.md", text)
     readme = ds.REPO / "README.md"
     r = readme.read_text(encoding="utf-8")
-    if README_BEGIN in r and README_END in r:  # the README's copy of the depth table, between markers
-        a, b = r.index(README_BEGIN) + len(README_BEGIN), r.index(README_END)
-        write_text_atomic(readme, r[:a] + "\n" + depth_table(rows) + "\n" + r[b:])
+    try:
+        new = render_blocks(r, load_results(ds.REPO / "results"))  # the README's generated tables
+    except MissingResult as e:
+        print(f"README.md not rewritten: {e}", file=sys.stderr)
+        return text
+    if new != r:
+        write_text_atomic(readme, new)
     return text
-
-
-README_BEGIN, README_END = "<!-- campaign tables: begin (scripts/campaign.py --tables) -->", "<!-- campaign tables: end -->"
 
 
 HEAD = """# Table 6 ablation and the shipped weights, on this machine's data
@@ -242,7 +248,7 @@ with 0.5 m < d < 10 m scored (a hole takes the nearest predicted value), no scal
 own value. TUM fr1_xyz and ICL-NUIM are split in time: their validation parts (last 30 % / 25 %) are never trained on, but they are the
 same desk / room as their training parts, so they are not proof of generalisation. Rank Percentile:
 the fused cost volume at 1/4 of the input against GT (0 = the GT plane scores best, 0.5 = chance,
-1 = it scores worst), as method.md defines it (higher score = better hypothesis); in brackets the
+1 = it scores worst), as docs/method.md §7 defines it (higher score = better hypothesis); in brackets the
 same volume read as a cost (1 - RP, exact with ties counted half). Nothing in SimpleRecon's or MPF's
 losses fixes the sign of the matching MLP's output (the decoder reads the volume as features), and
 the trained networks here settled on the cost orientation: read the bracketed figure for them.

@@ -17,9 +17,7 @@ predicted point) and its wall time. Needs ``../shared/data`` and ``../shared/mod
 from __future__ import annotations
 
 import argparse
-import datetime
 import json
-import subprocess
 import time
 from pathlib import Path
 
@@ -76,11 +74,9 @@ def main() -> None:
                f"monoprior evaluate {seq} --start {start} --pred {gt_dir}")
         rows.append(row(set_name, "gt_depth", cmd, m, time.perf_counter() - t0))
         print(json.dumps({k: rows[-1][k] for k in ("set", "run", "acc_cm", "comp_cm", "precision", "recall", "fscore")}), flush=True)
-    cpu = subprocess.run("lscpu | grep 'Model name'", shell=True, capture_output=True, text=True).stdout.strip()
-    rows.append({"machine": " ".join(cpu.split()), "date": datetime.date.today().isoformat()})
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(rows, indent=1) + "\n")
-    print(f"wrote {args.out}")
+    from monoprior.evaluation.results import save_result
+
+    print(f"wrote {save_result(args.out, 'mesh_val', {'rows': rows})}")
 
 
 if __name__ == "__main__":

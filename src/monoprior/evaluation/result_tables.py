@@ -1,0 +1,298 @@
+"""The README's measured tables, generated from the result files under ``results/``
+(:mod:`.results`) and the shipped weights' registry.
+
+A generated block is::
+
+    <!-- results:NAME -->
+    ... (the renderer NAME's Markdown) ...
+    <!-- /results:NAME -->
+
+:func:`render_blocks` rewrites every block from the results; ``python scripts/update_readme.py``
+writes it into README.md, and the tests fail when a block differs from what the results give (a
+figure edited by hand) or when a measured figure (a number with two or more decimals) stands
+outside a block (:func:`loose_figures`).
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Callable
+
+from .tables import format_value as fmt
+
+BLOCK_RE = re.compile(r"(?P<open><!-- results:(?P<name>[\w-]+) -->\n)(?P<body>.*?)(?P<close>\n?<!-- /results:(?P=name) -->)",
+                      re.S)
+RENDERERS: dict[str, Callable[[dict], str]] = {}
+
+
+def renderer(name: str):
+    def register(fn):
+        RENDERERS[name] = fn
+        return fn
+
+    return register
+
+
+class MissingResult(KeyError):
+    """A block needs a result file that is not there."""
+
+
+def need(results: dict, name: str) -> dict:
+    if name not in results:
+        raise MissingResult(f"results/{name}.json is missing (its command is in the README next to the table)")
+    return results[name]
+
+
+def source_line(*res: dict) -> str:
+    """Where the figures come from: each result file's command, machine and date."""
+    parts = []
+    for r in res:
+        m = r.get("machine") or {}
+        where = ", ".join(str(x) for x in (m.get("cpu"), f"{m.get('cores')} cores" if m.get("cores") else None,
+                                           f"load {m['load_1min']}" if "load_1min" in m else None) if x)
+        parts.append(f"`{r.get('command')}` ({where}; {r.get('date')})")
+    return "Measured by " + "; ".join(parts) + "."
+
+
+ABLATION_LABELS = {"base": "base (SimpleRecon)", "F": "+F", "FM": "+F,M", "FMV": "+F,M,V (full)"}
+
+
+@renderer("latency")
+def latency_table(results: dict) -> str:
+    """Per-keyframe latency per config and Table 6 row (``bench_model``), with the speed targets."""
+    r = need(results, "bench_model")
+    rows = r["data"]["rows"]
+    lines = ["| config | ablation | prior s | cost volume + fusion s | rest s | total s | total / base |",
+             "|---|---|---|---|---|---|---|"]
+    for x in rows:
+        cfg = x["config"]
+        if x.get("image_size"):
+            cfg += f" {x['image_size'][0]}x{x['image_size'][1]}, {x.get('depth_planes')} planes"
+        lines.append(f"| {cfg} | {ABLATION_LABELS.get(x['ablation'], x['ablation'])} | {fmt(x['prior_s'])} | "
+                     f"{fmt(x['cost_volume_fusion_s'])} | {fmt(x['rest_s'])} | {fmt(x['total_s'])} | "
+                     f"{fmt(x.get('total_over_base_ratio'), '{:.2f}')} |")
+    full = next((x for x in rows if x["config"] == "lite" and x["ablation"] == "FMV"), None)
+    notes = []
+    if full is not None:
+        t, q = full["total_s"], full.get("total_over_base_ratio")
+        notes.append(f"Targets: lite full model <= 0.35 s per keyframe, prior included: "
+                     f"{'met' if t <= 0.35 else 'missed'} ({fmt(t, '{:.2f}')} s)")
+        base = next((x for x in rows if x["config"] == "lite" and x["ablation"] == "base"), None)
+        if q is not None and base is not None:
+            extra = t - base["total_s"]
+            share = f"; the prior is {100 * full['prior_s'] / extra:.0f} % of the difference" if extra > 0 else ""
+            notes.append(f"full / base <= 1.25: {'met' if q <= 1.25 else 'missed'} ({fmt(q, '{:.2f}')}{share})")
+    d = r["data"]
+    settings = ", ".join(f"{k} {d[k]}" for k in ("mode", "threads", "repeats") if k in d)
+    return "\n".join(lines) + "\n\n" + "; ".join(notes) + ".\n\n" + (f"Settings: {settings}. " if settings else "") \
+        + source_line(r)
+
+
+VALIDATION_SETS = (("tum_val", "TUM fr1_xyz val (real Kinect)"), ("icl_val", "ICL-NUIM kt2 val"),
+                   ("synthetic_val", "synthetic rooms (unseen)"))
+METRIC_KEYS = ("abs_diff", "abs_rel", "sq_rel", "delta_105", "delta_125", "coverage")
+
+
+def validation_row(label: str, prior: str, key: str, res: dict) -> dict:
+    """One table row for ``results/validation.json`` from :func:`monoprior.pipeline.validation.evaluate`'s
+    per-set results (``key``: the ``prediction`` or the ``prior`` row of those runs)."""
+    sets = {}
+    for s, r in (res or {}).items():
+        m = (r or {}).get(key) or {}
+        if not m:
+            continue
+        cell = {k: m.get(k) for k in METRIC_KEYS}
+        cell.update(keyframes=r.get("keyframes", r.get("frames")), seconds_per_keyframe=r.get("seconds_per_keyframe"))
+        cv = ((r.get("cost_volume") or {}).get("after") or {}) if key == "prediction" else {}
+        if cv:
+            finest = max(cv, key=lambda x: int(x.split("x")[0]))
+            cell["rank_percentile"] = cv[finest].get("rank_percentile")
+            cell["rank_percentile_scale"] = finest
+        sets[s] = cell
+    return {"label": label, "prior": prior, "row": key, "sets": sets}
+
+
+def depth_table(rows: list[dict], sets=VALIDATION_SETS) -> str:
+    """The Table 6 depth table (AbsRel / δ<1.25 / measured coverage per set, the fused cost volume's
+    Rank Percentile on TUM val) from :func:`validation_row` rows."""
+    lines = ["| method | prior | " + " | ".join(f"{t} AbsRel / δ<1.25 % / coverage %" for _, t in sets)
+             + " | TUM val Rank Percentile, 1/4, after fusion (as a cost) |", "|" + "---|" * (len(sets) + 3)]
+    for r in rows:
+        cells = []
+        for s, _ in sets:
+            c = r["sets"].get(s)
+            cells.append("–" if not c else f"{fmt(c.get('abs_rel'))} / {fmt(c.get('delta_125'), '{:.1f}')} / "
+                                           f"{fmt(c.get('coverage'), '{:.1f}')}")
+        rp = (r["sets"].get("tum_val") or {}).get("rank_percentile")
+        # with ties counted half, RP of the negated volume is exactly 1 - RP: the bracketed figure reads
+        # the volume as a cost (lowest = best), the orientation a trained matching MLP may settle on
+        rank = "–" if rp is None else f"{fmt(rp)} ({fmt(1.0 - rp)})"
+        lines.append(f"| {r['label']} | {r['prior']} | " + " | ".join(cells) + f" | {rank} |")
+    n = {s: next((r["sets"][s].get("keyframes") for r in rows if r["sets"].get(s)), None) for s, _ in sets}
+    return "\n".join(lines) + "\n\nKeyframes: " + ", ".join(f"{t} {n[s]}" for s, t in sets if n[s]) + "."
+
+
+@renderer("validation")
+def validation_table(results: dict) -> str:
+    r = need(results, "validation")
+    d = r["data"]
+    out = depth_table(d["rows"])
+    if d.get("missing"):
+        out += "\n\n" + " ".join(d["missing"])
+    return out + "\n\n" + source_line(r)
+
+
+def _load(r: dict) -> str:
+    m = r.get("machine") or {}
+    return f"load {m['load_1min']}" if "load_1min" in m else ""
+
+
+def _bench_rows(results: dict) -> list[tuple[str, str, str]]:
+    """(what, figure, command) rows of the benchmark summary, one per result file."""
+    out = []
+    r = need(results, "bench_geometric")
+    cells = [f"{fmt(x['model_ratio'], '{:.2f}')}x at {x['threads']} thread{'s' if x['threads'] > 1 else ''}"
+             for x in r["data"]["rows"]]
+    out.append(("geometric / lite +F network time per keyframe, interleaved in one run (FastDepth prior)",
+                ", ".join(cells) + f" (target <= 2x: {'met' if all(x['model_ratio'] <= 2 for x in r['data']['rows']) else 'missed'})",
+                r["command"]))
+    r = need(results, "bench_pipeline")
+    cells = []
+    for x in r["data"]["rows"]:
+        name = x["sequence"].rstrip("/").split("/")[-1]
+        cells.append(f"{name} ({x['frames_read']} frames, {x['frames_predicted']} predicted) {fmt(x['median_ratio'], '{:.2f}')}x "
+                     f"(whole wall time {fmt(x['whole_wall_ratio'], '{:.2f}')}x)")
+    out.append(("`monoprior run`'s median seconds per predicted frame over `monoprior benchmark`'s network + prior "
+                "(the mean of runs before and after), lite +F,M,V, FastDepth, 2 threads (target <= 1.3x)",
+                "; ".join(cells), r["command"]))
+    r = need(results, "bench_run_memory")
+    cells = [f"{x['max_frames']} frames ({x['frames_predicted']} predicted): {x['peak_rss_mib']:.0f} MiB" for x in r["data"]["rows"]]
+    out.append(("peak RSS of `monoprior run` (synthetic sequence, keyframes, lite, 1 thread)", ", ".join(cells), r["command"]))
+    r = need(results, "bench_fusion")
+    cells = [f"{x['backend']} {x['voxel_cm']:g} cm: {x['fps']:.0f} fps ({x['fps_cpu_time']:.0f} per CPU second)"
+             for x in r["data"]["rows"]]
+    st = r["data"].get("settings", {})
+    out.append((f"TSDF fusion, {st.get('width')}x{st.get('height')} depth, {st.get('threads')} thread", "; ".join(cells),
+                r["command"]))
+    r = need(results, "bench_synth")
+    a = r["data"]["all"]
+    out.append(("synthetic generator, 256x192, 1 thread",
+                f"{a['render_fps']:.0f} fps rendered, {a['written_fps']:.0f} written to disk "
+                f"({a['render_fps_cpu_time']:.0f} / {a['written_fps_cpu_time']:.0f} per CPU second)", r["command"]))
+    r = need(results, "bench_train")
+    d = r["data"]
+    out.append((f"training step, {d['config']} {d['ablation']} {d['input']} batch {d['batch_size']}, {d['threads']} thread",
+                f"{fmt(d['step_tuples_per_s'], '{:.2f}')} tuples/s ({fmt(d['step_s'], '{:.1f}')} s per step); data loading "
+                f"alone {fmt(d['data_tuples_per_s'], '{:.1f}')} tuples/s", r["command"]))
+    return out
+
+
+@renderer("benchmarks")
+def benchmarks_table(results: dict) -> str:
+    lines = ["| what | figure | command | machine |", "|---|---|---|---|"]
+    names = ("bench_geometric", "bench_pipeline", "bench_run_memory", "bench_fusion", "bench_synth", "bench_train")
+    for (what, fig, cmd), name in zip(_bench_rows(results), names):
+        r = results[name]
+        m = r.get("machine") or {}
+        lines.append(f"| {what} | {fig} | `{cmd}` | {m.get('cpu')}, {m.get('cores')} cores, {_load(r)}, {r.get('date')} |")
+    return "\n".join(lines)
+
+
+MESH_SETS = {"tum_val": "TUM fr1_xyz val", "icl_val": "ICL-NUIM kt2 val"}
+MESH_RUNS = {"gt_depth": "GT depth as the prediction (the protocol's floor)",
+             "plane_sweep": "`--model geometric --filter`", "network": "`mpf-lite-fastdepth --filter`"}
+
+
+@renderer("mesh")
+def mesh_table(results: dict) -> str:
+    """Mesh metrics of the validation runs (``scripts/mesh_val.py``) under the published protocol."""
+    r = need(results, "mesh_val")
+    rows = r["data"]["rows"]
+    lines = ["| set | run | Acc cm | Comp cm | Prec | Recall | F@5cm | every predicted point: Acc cm / Prec / F |",
+             "|---|---|---|---|---|---|---|---|"]
+    order = {k: i for i, k in enumerate(MESH_RUNS)}
+    for x in sorted(rows, key=lambda x: (list(MESH_SETS).index(x["set"]) if x["set"] in MESH_SETS else 9,
+                                         order.get(x["run"], 9))):
+        a = x.get("all_points") or {}
+        lines.append(f"| {MESH_SETS.get(x['set'], x['set'])} | {MESH_RUNS.get(x['run'], x['run'])} | "
+                     f"{fmt(x['acc_cm'], '{:.2f}')} | {fmt(x['comp_cm'], '{:.2f}')} | {fmt(x['precision'])} | "
+                     f"{fmt(x['recall'])} | {fmt(x['fscore'])} | {fmt(a.get('acc_cm'), '{:.2f}')} / "
+                     f"{fmt(a.get('precision'))} / {fmt(a.get('fscore'))} |")
+    ref = next((x.get("reference") for x in rows if x.get("reference")), {}) or {}
+    out = "\n".join(lines)
+    if ref:
+        out += (f"\n\nReference: {ref.get('source')}, {100 * ref.get('voxel_size', 0):g} cm voxels up to "
+                f"{ref.get('max_depth')} m, {ref.get('sampled_points_per_m2', 0) / 1000:g}k points per m² sampled on it.")
+    return out + "\n\n" + source_line(r)
+
+
+def _weights_dir():
+    from pathlib import Path
+
+    return Path(__file__).resolve().parents[1] / "weights"
+
+
+@renderer("weights")
+def weights_table(results: dict) -> str:
+    """The shipped MPF weights from their cards (steps, stages) and the registry (the demo's metrics)."""
+    import json
+
+    wd = _weights_dir()
+    reg = json.loads((wd / "registry.json").read_text())
+    lines = ["| weights | cumulative steps | stages (steps at batch and input size) | tuples seen |", "|---|---|---|---|"]
+    for name, e in reg.items():
+        card = wd / f"{name}.card.json"
+        if e.get("kind") != "mpf" or not card.is_file():
+            continue
+        c = json.loads(card.read_text())
+        st = c.get("stages") or []
+        stages = ", ".join(f"{x['stage']} {x['steps']} at {x['batch_size']} x {x['image_size'][0]}x{x['image_size'][1]}"
+                           for x in st)
+        seen = sum(int(x["steps"]) * int(x["batch_size"]) for x in st)
+        lines.append(f"| `{name}` | {c.get('cumulative_steps')} | {stages} | {seen:,} |")
+    demo = [(n, e["demo_metrics"]) for n, e in reg.items() if e.get("demo_metrics")]
+    for n, d in demo:
+        lines.append("")
+        lines.append(f"`{d.get('command')}` with `{n}` on the built-in sample ({d.get('num_frames')} keyframes): AbsRel "
+                     f"{fmt(d.get('prediction_abs_rel'))}, δ<1.25 {fmt(d.get('prediction_delta_125'), '{:.1f}')} % (its prior "
+                     f"alone {fmt(d.get('prior_abs_rel'))}, {fmt(d.get('prior_delta_125'), '{:.1f}')} %), as "
+                     "`src/monoprior/weights/registry.json` records.")
+    return "\n".join(lines)
+
+
+def render_blocks(text: str, results: dict) -> str:
+    """``text`` with every generated block rewritten from ``results`` (an unknown block name is an error)."""
+    def sub(m: re.Match) -> str:
+        name = m.group("name")
+        if name not in RENDERERS:
+            raise KeyError(f"no renderer for README block {name!r}; known: {', '.join(sorted(RENDERERS))}")
+        body = RENDERERS[name](results).strip("\n")
+        return f"{m.group('open')}{body}\n<!-- /results:{name} -->"
+
+    return BLOCK_RE.sub(sub, text)
+
+
+def block_names(text: str) -> list[str]:
+    return [m.group("name") for m in BLOCK_RE.finditer(text)]
+
+
+_FIGURE = re.compile(r"(?<![\w.])\d+\.\d{2,}(?![\d.+]*[\d+])")  # 0.069, 1.25, 12.50 (not 2.13.0, not 3.10+)
+_VERSION = re.compile(r"\d+\.\d+\.\d+")
+
+
+def loose_figures(text: str) -> list[str]:
+    """Measured-looking numbers (two or more decimals) outside generated blocks, code fences and
+    inline code: a figure typed by hand. Returns the offending lines."""
+    text = BLOCK_RE.sub("", text)
+    text = re.sub(r"```.*?```", "", text, flags=re.S)
+    out = []
+    for line in text.splitlines():
+        bare = re.sub(r"`[^`]*`", "", line)
+        bare = _VERSION.sub("", re.sub(r"δ\s*<\s*[\d.]+", "δ", bare))  # metric names (δ<1.25), versions
+        if _FIGURE.search(bare):
+            out.append(line.strip())
+    return out
+
+
+__all__ = ["BLOCK_RE", "MissingResult", "RENDERERS", "block_names", "fmt", "loose_figures", "need", "render_blocks",
+           "renderer", "source_line"]
