@@ -46,6 +46,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _datasplit as ds  # noqa: E402
 
 RUNS = ds.REPO / "runs" / "campaign"
+# finished campaign stages kept in the repository (fp16, with their train summaries) so that a later
+# session on a fresh machine continues from them instead of training them again
+KEPT = ds.REPO / "weights" / "campaign"
 WEIGHTS_DIR = ds.REPO / "src" / "monoprior" / "weights"
 CONFIGS = ds.REPO / "configs" / "campaign"
 NAMES = {"fastdepth": "mpf-lite-fastdepth", "learned": "mpf-lite-learned"}
@@ -409,6 +412,43 @@ def read_chain(prior: str, runs: Path) -> dict | None:
     return None
 
 
+def keep_stages(runs: Path, stages=("shared", *ROWS)) -> list[str]:
+    """Copy each finished stage's weights (fp16) and train summary into :data:`KEPT` (committed)."""
+    from ship_weights import to_fp16  # noqa: E402 - the one fp16 conversion
+
+    from monoprior.io.atomic import write_json_atomic
+
+    kept = []
+    for st in stages:
+        d = runs / st
+        if not finished(d):
+            continue
+        to_fp16(d / "weights.safetensors", KEPT / f"{st}.safetensors", {"campaign_stage": st})
+        write_json_atomic(KEPT / f"{st}.summary.json", {**summary(d), "kept_as": "float16", "weights": rel(KEPT / f"{st}.safetensors")})
+        kept.append(st)
+    return kept
+
+
+def restore_stages(runs: Path) -> list[str]:
+    """Stages kept in :data:`KEPT` that ``runs`` lacks, laid out as finished run folders."""
+    import shutil
+
+    from monoprior.io.atomic import write_json_atomic
+
+    restored = []
+    for sj in sorted(KEPT.glob("*.summary.json")) if KEPT.is_dir() else []:
+        st = sj.name[: -len(".summary.json")]
+        d = runs / st
+        if (d / "weights.safetensors").is_file():
+            continue
+        d.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(KEPT / f"{st}.safetensors", d / "weights.safetensors")
+        s = json.loads(sj.read_text())
+        write_json_atomic(d / "train_summary.json", {**s, "weights": rel(d / "weights.safetensors"), "restored_from": rel(sj)})
+        restored.append(st)
+    return restored
+
+
 def stage_record(name: str, out: Path) -> dict:
     s = summary(out)
     return {"stage": name, "steps": int(s.get("global_step", 0)), "batch_size": s.get("batch_size"),
@@ -433,6 +473,8 @@ def main(argv=None) -> int:
     ap.add_argument("--hours", type=float, default=3.0, help="wall-clock budget of this invocation (default 3)")
     ap.add_argument("--status", action="store_true", help="print where the campaign stands and exit")
     ap.add_argument("--tables", action="store_true", help="no training: evaluate what is saved, write the docs tables")
+    ap.add_argument("--keep", action="store_true", help="copy the finished stages (fp16) into weights/campaign/ "
+                    "to commit, so a fresh machine's campaign continues from them")
     ap.add_argument("--force-export", action="store_true", help="export the candidates even if not better")
     ap.add_argument("--recard", action="store_true", help="rewrite the shipped files' registry entries and cards "
                     "from their .card.json (and re-measure the demo); no training")
@@ -468,6 +510,12 @@ def main(argv=None) -> int:
             c = read_card(name)
             print(f"{name}: {c.get('cumulative_steps')} cumulative steps, best score {c.get('best_score')}")
         return 0
+    if args.keep:
+        print("kept in weights/campaign/:", ", ".join(keep_stages(runs)) or "nothing finished")
+        return 0
+    restored = restore_stages(runs)
+    if restored:
+        log(f"restored the kept stages {', '.join(restored)} from weights/campaign/")
     if not (root / "train_sequences.txt").is_file():
         ap.error(f"no training data under {root}: run python scripts/build_training_data.py first")
     os.chdir(ds.REPO)

@@ -159,3 +159,26 @@ def test_base_row_and_shared_stage_train_with_simplerecon_losses():
         lc = loss(row)
         assert lc.normal_weight == 1.0 and lc.sr_normal_weight == 0.0 and lc.virtual_plane is vp, row
         assert lc.mv_sample_at == "gt"
+
+
+def test_kept_stages_restore_as_finished_runs(campaign, tmp_path, monkeypatch):
+    """A finished stage kept (fp16) in weights/campaign/ comes back on a fresh machine as a finished run
+    folder, so the campaign continues from it; a stage not finished is not kept."""
+    from monoprior.model import load_weights
+
+    c = campaign
+    monkeypatch.setattr(c, "KEPT", tmp_path / "kept")
+    runs = tmp_path / "runs"
+    (runs / "shared").mkdir(parents=True)
+    _weights(tmp_path, "w", 0.3).rename(runs / "shared" / "weights.safetensors")
+    (runs / "shared" / "train_summary.json").write_text(json.dumps({"global_step": 710, "finished": True, "batch_size": 4}))
+    (runs / "base").mkdir()
+    (runs / "base" / "train_summary.json").write_text(json.dumps({"global_step": 10, "finished": False}))
+    assert c.keep_stages(runs) == ["shared"]
+    fresh = tmp_path / "fresh"
+    assert c.restore_stages(fresh) == ["shared"] and c.finished(fresh / "shared")
+    assert c.summary(fresh / "shared")["global_step"] == 710
+    a = load_weights(runs / "shared" / "weights.safetensors").state_dict()
+    b = load_weights(fresh / "shared" / "weights.safetensors").state_dict()
+    assert all(torch.allclose(a[k].float(), b[k].float(), rtol=1e-3, atol=1e-4) for k in a)
+    assert c.restore_stages(fresh) == []  # already there

@@ -94,23 +94,27 @@ def test_demo_reproduces_the_recorded_numbers_and_beats_its_prior(demo_run):
 
 
 def test_readme_quotes_the_recorded_demo_numbers_and_step_counts():
-    """The README's demo sentence and training-step counts are the registry's, as it prints them."""
+    """The README's generated weights block (tests/test_readme_results.py keeps it equal to its
+    renderer) quotes the registry's demo figures and each card's cumulative steps, and the cards'
+    Markdown agrees with the registry's step counts."""
     from pathlib import Path
 
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    from monoprior.evaluation.result_tables import weights_table
+
     reg = registered_weights()
     if not reg:
         pytest.skip("no weights installed in this checkout")
+    block = " ".join(weights_table({}).split())
     rec = _default_entry().meta["demo_metrics"]
     quoted = (f"AbsRel {rec['prediction_abs_rel']:.3f}, δ<1.25 {rec['prediction_delta_125']:.1f} % "
-              f"(prior alone {rec['prior_abs_rel']:.3f}, {rec['prior_delta_125']:.1f} %)")
-    assert quoted in " ".join(readme.split()), quoted
+              f"(its prior alone {rec['prior_abs_rel']:.3f}, {rec['prior_delta_125']:.1f} %)")
+    assert quoted in block, quoted
     cards = Path(__file__).resolve().parents[1] / "src" / "monoprior" / "weights"
     for name, e in reg.items():
         steps = (e.meta or {}).get("training_steps")
         if steps is None:
             continue
-        assert f"{steps:,} steps (`{name}`" in " ".join(readme.split()), name
+        assert f"| `{name}` | {steps} |" in block, name
         card = (cards / e.meta["card"]).read_text(encoding="utf-8")
         assert f"{steps} optimiser steps in total" in card and f"Trained for {steps} optimiser steps" in card, name
 
