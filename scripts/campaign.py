@@ -421,7 +421,9 @@ def keep_stages(runs: Path, stages=("shared", *ROWS)) -> list[str]:
     kept = []
     for st in stages:
         d = runs / st
-        if not finished(d):
+        kept_summary = KEPT / f"{st}.summary.json"
+        if not finished(d) or (kept_summary.is_file() and (KEPT / f"{st}.safetensors").is_file()
+                               and json.loads(kept_summary.read_text()).get("global_step") == summary(d).get("global_step")):
             continue
         to_fp16(d / "weights.safetensors", KEPT / f"{st}.safetensors", {"campaign_stage": st})
         write_json_atomic(KEPT / f"{st}.summary.json", {**summary(d), "kept_as": "float16", "weights": rel(KEPT / f"{st}.safetensors")})
