@@ -18,23 +18,9 @@ ROW_LABELS = {"shared": "shared stage (base, 128x96)", "base": "base (SimpleReco
 ROW_ORDER = ("shared", "base", "F", "FM", "FMV")
 
 
-def _cell(res: dict, src: str, key: str = "prediction", coverage: bool = False) -> str:
-    r = (res or {}).get(src) or {}
-    m = r.get(key) or {}
-    cell = f"{_fmt(m.get('abs_rel'))} / {_fmt(m.get('delta_125'), '{:.1f}')}"
-    return cell + (f" / {_fmt(m.get('coverage'), '{:.1f}')}" if coverage else "")
-
-
-def _rank(res: dict, src: str) -> str:
-    cv = ((res or {}).get(src) or {}).get("cost_volume") or {}
-    after = cv.get("after") or {}
-    if not after:
-        return "–"
-    finest = max(after, key=lambda r: int(r.split("x")[0]))
-    rp = after[finest].get("rank_percentile")
-    # with ties counted half, RP of the negated volume is exactly 1 - RP: the second figure is the
-    # volume read as a cost (lowest = best), the orientation a trained matching MLP may settle on
-    return f"{_fmt(rp)} ({_fmt(None if rp is None else 1.0 - rp)})"
+def _cell(res: dict, src: str, key: str = "prediction") -> str:
+    m = ((res or {}).get(src) or {}).get(key) or {}
+    return f"{_fmt(m.get('abs_rel'))} / {_fmt(m.get('delta_125'), '{:.1f}')}"
 
 
 def geometric_results(prior: str, split: dict, root: Path, cache: Path) -> dict:
