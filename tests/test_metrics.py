@@ -435,3 +435,17 @@ def test_depth_visibility_on_real_kinect_frames_sees_the_gt_mesh_and_not_behind_
     # measured 0.994 / 0.287 / 0.988: a pushed-back point stays visible only where some view sees
     # further (the room behind the desk), i.e. it lies in free space there
     assert seen > 0.95 and behind < 0.4 and front > 0.9
+
+
+def test_scale_ratio_and_spread():
+    """A prediction off by a known factor has that per-frame scale ratio; the spread is the MAD."""
+    from monoprior.evaluation.depth import depth_metrics, scale_spread
+
+    rng = np.random.default_rng(0)
+    gt = rng.uniform(1.0, 4.0, (24, 32)).astype(np.float32)
+    assert depth_metrics(gt / 1.2, gt)["scale_ratio"] == pytest.approx(1.2, rel=1e-5)
+    assert depth_metrics(gt, gt)["scale_ratio"] == pytest.approx(1.0)
+    s = scale_spread([1.0, 1.1, 0.9, 1.05, float("nan")])
+    assert s["scale_ratio_median"] == pytest.approx(1.025)
+    assert s["scale_ratio_mad"] == pytest.approx(0.05)
+    assert scale_spread([float("nan")]) == {}

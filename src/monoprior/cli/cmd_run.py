@@ -26,10 +26,14 @@ def add_arguments(p) -> None:
                         "weights for the prior when installed, else an untrained model, with a warning)")
     p.add_argument("--config", default="lite", help="model preset used when no weights are given (default lite); with "
                    "--model geometric, an optional JSON file of GeometricConfig fields")
-    p.add_argument("--model", choices=("mpf", "geometric"), default="mpf",
+    p.add_argument("--model", choices=("mpf", "geometric", "hybrid"), default="mpf",
                    help="mpf: the MPF network (default); geometric: the training-free plane-sweep ZNCC estimator "
                         "(no weights, docs/geometric.md; its holes are filled from the prior scaled to the matches when --prior "
-                        "is given, else from the nearest matches)")
+                        "is given, else from the nearest matches); hybrid: the plane sweep's matches, the network's depth "
+                        "rescaled to them everywhere else (docs/geometric.md)")
+    p.add_argument("--hybrid-mode", choices=("fill", "local", "frame", "blend"), default=None,
+                   help="with --model hybrid, how the plane sweep and the network combine (default fill; "
+                        "monoprior.model.hybrid.HybridConfig)")
     p.add_argument("--prior", default=None, metavar="P",
                    help="monocular prior: fastdepth, metric3d, depth_anything_v2, learned, precomputed, none "
                         "(default: that of the shipped default weights; fastdepth when only --prior-weights is given; else none)")
@@ -86,8 +90,17 @@ def config_from_args(args):
     opts = reader_options(args)
     max_frames = opts.pop("max_frames", None)
     filter_config = filter_config_from_args(args)
+    model_config = args.config
+    if args.hybrid_mode is not None:
+        if args.model != "hybrid":
+            from monoprior.io.errors import InputError
+
+            raise InputError(None, "--hybrid-mode needs --model hybrid")
+        from monoprior.model.hybrid import HybridConfig
+
+        model_config = HybridConfig(mode=args.hybrid_mode)
     return RunConfig(sequence=args.sequence, out=args.out, format=args.format, reader_options=opts,
-                     weights=args.weights, model_config=args.config, model=args.model, prior=args.prior, prior_weights=args.prior_weights,
+                     weights=args.weights, model_config=model_config, model=args.model, prior=args.prior, prior_weights=args.prior_weights,
                      prior_cache=args.prior_cache, device=args.device, threads=args.threads, frames=args.frames,
                      fuse=not args.no_fuse, resume=args.resume, max_frames=max_frames, voxel_size=args.voxel_size,
                      fusion_max_depth=args.max_depth, gt_mesh=args.gt_mesh, progress=not args.no_progress,

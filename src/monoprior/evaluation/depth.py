@@ -7,6 +7,9 @@
 * Per-frame metrics: AbsDiff, AbsRel, SqRel, RMSE, logRMSE, and the percentage of pixels with
   ``max(d / d*, d* / d)`` below 1.05, 1.10, 1.25, 1.25², 1.25³. The headline is the average over all
   frames; the per-scene averages averaged over scenes are reported beside it.
+* ``scale_ratio``: the frame's median of ``d* / d`` over its valid pixels, how far the frame's metric
+  scale is off (1 = right); :func:`scale_spread` gives the median absolute deviation of these
+  ratios over a set of frames, the per-frame scale spread (0 = one consistent scale).
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ DEPTH_METRIC_KEYS = (
     "delta_125",
     "delta_125_2",
     "delta_125_3",
+    "scale_ratio",
 )
 DELTA_THRESHOLDS = {
     "delta_105": 1.05,
@@ -78,7 +82,20 @@ def depth_metrics(pred_hw, gt_hw, min_depth: float = 0.5, max_depth: float = 10.
     out["log_rmse"] = float(np.sqrt(np.square(log_r).mean()))
     for k, t in DELTA_THRESHOLDS.items():
         out[k] = float(np.count_nonzero(ratio < t)) * 100.0 / n
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out["scale_ratio"] = float(np.median(g / d))
     return out
+
+
+def scale_spread(ratios) -> dict:
+    """``{"scale_ratio_median", "scale_ratio_mad"}`` of per-frame ``scale_ratio`` values (non-finite
+    left out): their median and median absolute deviation from it; empty without a finite value."""
+    r = np.asarray([float(x) for x in ratios], dtype=np.float64)
+    r = r[np.isfinite(r)]
+    if not len(r):
+        return {}
+    med = float(np.median(r))
+    return {"scale_ratio_median": med, "scale_ratio_mad": float(np.median(np.abs(r - med)))}
 
 
 def _mean_dicts(dicts: list[dict], keys=None) -> dict:
@@ -120,6 +137,10 @@ class MetricsAccumulator:
 
     def scene_average(self) -> dict:
         return _mean_dicts(list(self.per_scene().values()), self.keys)
+
+    def scale_spread(self) -> dict:
+        """:func:`scale_spread` of the frames' ``scale_ratio`` (empty when not a metric here)."""
+        return scale_spread([m["scale_ratio"] for _, _, m in self.frames if "scale_ratio" in m])
 
     def to_dict(self, include_frames: bool = True) -> dict:
         out = {

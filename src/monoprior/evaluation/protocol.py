@@ -236,7 +236,8 @@ class FrameEvaluator:
         return float(np.mean(c)) if c else None
 
     def _rows(self, table: dict) -> dict:
-        return {k: {**acc.frame_average(), "coverage": 100.0 * (self._cov(k) or 0.0)} for k, acc in table.items() if len(acc)}
+        return {k: {**acc.frame_average(), **acc.scale_spread(), "coverage": 100.0 * (self._cov(k) or 0.0)}
+                for k, acc in table.items() if len(acc)}
 
     def results(self) -> dict:
         pred = self.rows.get("prediction")

@@ -173,6 +173,24 @@ def pushpull_fill(value_b1hw: torch.Tensor, mask_b1hw: torch.Tensor) -> torch.Te
     return torch.where(have, mean, torch.zeros_like(mean))
 
 
+def depth_pyramid(depth_b1hw: torch.Tensor, scales: int = 4) -> dict:
+    """The network's output keys for a depth map (0 = none) at s0: ``depth_pred_s{i}_b1hw`` and
+    ``log_depth_pred_s{i}_b1hw``, s_i the geometric mean over 2^i x 2^i blocks (0 where a block has a
+    pixel without depth)."""
+    out = {}
+    log_depth = torch.log(depth_b1hw.clamp(min=1e-6))
+    for i in range(scales):
+        if i:
+            ld = F.avg_pool2d(log_depth, 2**i)
+            has = F.avg_pool2d((depth_b1hw > 0).to(depth_b1hw.dtype), 2**i) > 0.999
+            di = torch.where(has, torch.exp(ld), torch.zeros_like(ld))
+        else:
+            ld, di = log_depth, depth_b1hw
+        out[f"log_depth_pred_s{i}_b1hw"] = ld
+        out[f"depth_pred_s{i}_b1hw"] = di
+    return out
+
+
 class GeometricDepthModel(nn.Module):
     """Plane-sweep ZNCC stereo over the keyframe tuple (module docstring); no trainable weights.
 
@@ -279,17 +297,7 @@ class GeometricDepthModel(nn.Module):
         with _section("fill", timings, dev):
             depth, scale = self.fill_holes(matched, keep, batch.get("prior_depth_b1hw"))
 
-        out = {}
-        log_depth = torch.log(depth.clamp(min=1e-6))
-        for i in range(4):
-            if i:
-                ld = F.avg_pool2d(log_depth, 2**i)
-                has = F.avg_pool2d((depth > 0).to(depth.dtype), 2**i) > 0.999
-                di = torch.where(has, torch.exp(ld), torch.zeros_like(ld))
-            else:
-                ld, di = log_depth, depth
-            out[f"log_depth_pred_s{i}_b1hw"] = ld
-            out[f"depth_pred_s{i}_b1hw"] = di
+        out = depth_pyramid(depth)
         out["cost_volume_bdhw"] = score
         out["fused_cost_volume_bdhw"] = score
         out["depth_planes_bdhw"] = self.depth_planes_d[None, :, None, None].expand(b, -1, h, w)
@@ -299,31 +307,42 @@ class GeometricDepthModel(nn.Module):
         out["prior_scale_b"] = scale
         return out
 
+    def prior_scale(self, matched_b1hw, keep_b1hw, prior_depth_b1hw) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(log_scale_b1hw, scale_b, prior_b1hw)``: the factor that brings the prior to the kept matches
+        (``prior_scale``: the frame's median ratio, or its local version), per pixel as a log, per frame
+        (1 with fewer than ``min_scale_pixels`` kept matches that have a prior value), and the prior on
+        the matches' grid (0 = none)."""
+        cfg = self.cfg
+        b = matched_b1hw.shape[0]
+        p = prior_depth_b1hw.to(matched_b1hw.dtype)
+        if p.shape[-2:] != matched_b1hw.shape[-2:]:
+            p = F.interpolate(p, size=matched_b1hw.shape[-2:], mode="nearest-exact")
+        p_ok = torch.isfinite(p) & (p > 0)
+        p = torch.where(p_ok, p, torch.zeros_like(p))
+        scale = torch.ones((b,), dtype=matched_b1hw.dtype, device=matched_b1hw.device)
+        for i in range(b):
+            both = keep_b1hw[i] & p_ok[i]
+            if int(both.sum()) >= cfg.min_scale_pixels:
+                scale[i] = (matched_b1hw[i][both] / p[i][both]).median()
+        log_s = torch.log(scale)[:, None, None, None].expand_as(p)
+        if cfg.prior_scale == "local":
+            both = (keep_b1hw & p_ok).to(p.dtype)
+            r = torch.where(both > 0, torch.log(matched_b1hw.clamp(min=1e-6) / p.clamp(min=1e-6)), torch.zeros_like(p))
+            k, n0 = cfg.prior_scale_window, cfg.prior_scale_shrink
+            log_s = (box_sum(r, k) + n0 * log_s) / (box_sum(both, k) + n0)
+        return log_s, scale, p
+
     def fill_holes(self, matched_b1hw, keep_b1hw, prior_depth_b1hw=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(depth_b1hw, prior_scale_b)``: kept matches, the per-frame scaled prior in the holes, then
-        the ``fill`` rule where neither has a value (module docstring)."""
+        """``(depth_b1hw, prior_scale_b)``: kept matches, the scaled prior (:meth:`prior_scale`) in the
+        holes, then the ``fill`` rule where neither has a value (module docstring)."""
         cfg = self.cfg
         b = matched_b1hw.shape[0]
         depth = torch.where(keep_b1hw, matched_b1hw, torch.zeros_like(matched_b1hw))
         scale = torch.full((b,), math.nan, dtype=matched_b1hw.dtype, device=matched_b1hw.device)
         have = keep_b1hw
         if prior_depth_b1hw is not None:
-            p = prior_depth_b1hw.to(matched_b1hw.dtype)
-            if p.shape[-2:] != matched_b1hw.shape[-2:]:
-                p = F.interpolate(p, size=matched_b1hw.shape[-2:], mode="nearest-exact")
-            p_ok = torch.isfinite(p) & (p > 0)
-            for i in range(b):
-                both = keep_b1hw[i] & p_ok[i]
-                if int(both.sum()) >= cfg.min_scale_pixels:
-                    scale[i] = (matched_b1hw[i][both] / p[i][both]).median()
-                else:
-                    scale[i] = 1.0
-            log_s = torch.log(scale)[:, None, None, None].expand_as(p)
-            if cfg.prior_scale == "local":
-                both = (keep_b1hw & p_ok).to(p.dtype)
-                r = torch.where(both > 0, torch.log(matched_b1hw.clamp(min=1e-6) / p.clamp(min=1e-6)), torch.zeros_like(p))
-                k, n0 = cfg.prior_scale_window, cfg.prior_scale_shrink
-                log_s = (box_sum(r, k) + n0 * log_s) / (box_sum(both, k) + n0)
+            log_s, scale, p = self.prior_scale(matched_b1hw, keep_b1hw, prior_depth_b1hw)
+            p_ok = p > 0
             scaled = torch.where(p_ok, p * torch.exp(log_s), torch.zeros_like(p))
             depth = torch.where(keep_b1hw, depth, scaled)
             have = keep_b1hw | p_ok
@@ -334,4 +353,4 @@ class GeometricDepthModel(nn.Module):
         return depth, scale
 
 
-__all__ = ["FILL_MODES", "GeometricConfig", "GeometricDepthModel", "geometric_config_from_dict", "pushpull_fill"]
+__all__ = ["FILL_MODES", "GeometricConfig", "GeometricDepthModel", "depth_pyramid", "geometric_config_from_dict", "pushpull_fill"]

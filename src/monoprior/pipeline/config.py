@@ -30,8 +30,9 @@ class RunConfig:
     weights: str | None = None  # .safetensors path or registered name; None: the shipped default for the
     # prior if installed (weights_registry.resolve_run_defaults), else untrained; "untrained": random init
     model_config: object = "lite"  # preset name or ModelConfig, used when there are no weights
-    model: str = "mpf"  # "mpf" (the network) or "geometric" (training-free plane sweep, model.geometric;
-    # takes no weights, a GeometricConfig as model_config, and no prior unless one is given)
+    model: str = "mpf"  # "mpf" (the network), "geometric" (training-free plane sweep, model.geometric;
+    # takes no weights, a GeometricConfig as model_config, and no prior unless one is given) or "hybrid"
+    # (model.hybrid: the plane sweep's matches, the network's depth rescaled to them in its holes)
     prior: str | None = None  # None: "fastdepth" when prior_weights is given, else "none"
     prior_weights: str | None = None
     prior_cache: str | None = None  # folder for a PriorCache (optional)
@@ -73,7 +74,7 @@ class RunConfig:
         if self.max_frames is not None and self.max_frames < 1:
             raise InputError(None, f"--max-frames must be >= 1, got {self.max_frames}")
         if self.fuse_geometric and self.model != "mpf":
-            raise InputError(None, "--fuse-geometric adds the plane sweep beside the network; with --model geometric use --filter")
+            raise InputError(None, f"--fuse-geometric adds the plane sweep beside the network; with --model {self.model} use --filter")
         if self.filter_config is not None:
             try:
                 main, aux = self.filter_configs()
@@ -163,7 +164,8 @@ def resolve_device(device: str | None) -> torch.device:
 
 def build_model(weights: str | None, model_config="lite", device="cpu", seed: int = 0, kind: str = "mpf"):
     """``(model, weights_path or None)``. No weights: a seeded random init of the preset (warned).
-    ``kind="geometric"``: the training-free estimator (``model_config`` a GeometricConfig, else its defaults)."""
+    ``kind="geometric"``: the training-free estimator (``model_config`` a GeometricConfig, else its defaults);
+    ``kind="hybrid"``: the plane sweep with the network's depth in its holes (:mod:`monoprior.model.hybrid`)."""
     from monoprior.evaluation.weights_registry import resolve_weights
     from monoprior.model import MPFModel, ModelConfig, get_config, load_weights
 
@@ -179,17 +181,28 @@ def build_model(weights: str | None, model_config="lite", device="cpu", seed: in
             except (OSError, ValueError) as e:
                 raise InputError(model_config, f"bad geometric config ({e})") from None
         return GeometricDepthModel(gcfg).to(device).eval(), None
-    if kind != "mpf":
-        raise InputError(None, f"--model must be 'mpf' or 'geometric', got {kind!r}")
+    if kind not in ("mpf", "hybrid"):
+        raise InputError(None, f"--model must be 'mpf', 'hybrid' or 'geometric', got {kind!r}")
+    hcfg = None
+    if kind == "hybrid":
+        from monoprior.model.hybrid import HybridConfig, HybridDepthModel
+
+        if isinstance(model_config, HybridConfig):  # the combination's settings; the network's are its weights'
+            hcfg, model_config = model_config, "lite"
     path = resolve_weights(weights)
     if path is not None:
-        return load_weights(path, device=device).eval(), path
+        net = load_weights(path, device=device).eval()
+        if kind == "hybrid":
+            return HybridDepthModel(net, config=hcfg).to(device).eval(), path
+        return net, path
     cfg = model_config if isinstance(model_config, ModelConfig) else get_config(str(model_config))
     warnings.warn("no trained MPF weights given (--weights): using a randomly initialised "
                   f"'{cfg.name}' model, so the predicted depth is UNTRAINED and meaningless", UntrainedWarning, stacklevel=2)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         model = MPFModel(cfg)
+    if kind == "hybrid":
+        model = HybridDepthModel(model, config=hcfg)
     return model.to(device).eval(), None
 
 

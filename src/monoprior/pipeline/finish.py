@@ -68,6 +68,16 @@ def interval_stats(clock: StageClock, t_start: float) -> dict:
             "startup_s": (clock.marks[0] - t_start) if clock.marks else None}
 
 
+def estimator_line(m) -> str:
+    """Which estimator ran (``--model``), in words."""
+    if m.kind == "geometric":
+        return "geometric: the training-free plane sweep (--model geometric)"
+    if m.kind == "hybrid":
+        return (f"hybrid ({m.model.hybrid_cfg.mode}): the plane sweep's matches give the metric scale, the network's depth "
+                "the structure where nothing matched (--model hybrid)")
+    return "mpf: the MPF network alone (--model mpf)"
+
+
 def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
     mcfg = m.model.cfg
     info = {"sequence": str(cfg.sequence), "format": seq.format, "frames read": summary.frames_read,
@@ -75,6 +85,7 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
             "weights": "UNTRAINED (random init, seed %d): depth is meaningless" % cfg.seed if m.untrained
             else "none: training-free geometric estimator (plane-sweep ZNCC)" if m.geometric
             else (f"{m.weights_spec} ({m.weights_path})" if str(m.weights_spec) != str(m.weights_path) else str(m.weights_path)),
+            "estimator": estimator_line(m),
             "model": f"{mcfg.name} ({mcfg.image_width}x{mcfg.image_height}, {mcfg.ablation})", "prior": m.prior.cache_key,
             "device": str(device), "threads": f"{cfg.threads or 'default'} torch threads; sinks "
                                                 f"{'in the main thread (serial)' if cfg.serial else 'in one background thread'}",

@@ -137,6 +137,8 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
             fp.update(fuse_geometric=True, geometric_filter_config=aux)
     if cfg.cost_volume_metrics:
         fp.update(cost_volume_metrics=True)
+    if cfg.model == "hybrid":  # only then, so that network runs resume as before
+        fp.update(model="hybrid", sweep_config=config_to_dict(m.model.sweep.cfg), hybrid_config=config_to_dict(m.model.hybrid_cfg))
     return fp
 
 

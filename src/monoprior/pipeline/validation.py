@@ -75,20 +75,28 @@ def _count_posed(source: Path) -> int:
 
 
 def validation_sets(split: dict, repo: str | Path, data_root: str | Path | None = None,
-                    only: list[str] | None = None) -> ValidationSets:
+                    only: list[str] | None = None, test: bool = False) -> ValidationSets:
     """The split's ``evaluation.sets`` as sequences to run (module docstring). Relative paths are the
     split's: ``source`` under ``repo``, data folders under ``data_root`` (default: the split's ``root``
-    under ``repo``). ``only``: these set names."""
+    under ``repo``). ``only``: these set names. ``test=True``: the split's ``evaluation.test_sets``
+    instead, sequence folders relative to ``repo`` read natively (test only: a table's own column,
+    never a selection)."""
     repo = Path(repo)
     root = _resolve(repo, data_root if data_root is not None else split.get("root", "data"))
     tails = {split[n]["val_dir"]: split[n] for n in split.get("temporal_splits", []) if n in split}
     out = ValidationSets()
-    for name, entries in split["evaluation"]["sets"].items():
+    for name, entries in split["evaluation"]["test_sets" if test else "sets"].items():
         if only is not None and name not in only:
             continue
         seqs: list[ValSequence] = []
         for e in entries:
-            if e in tails:
+            if test:
+                src = _resolve(repo, e)
+                if src.is_dir():
+                    seqs.append(ValSequence(src, None, 0, None))
+                else:
+                    out.notes.append(f"{name}: {src} not found, left out")
+            elif e in tails:
                 src = _resolve(repo, tails[e]["source"])
                 if not src.is_dir():
                     out.notes.append(f"{name}: {src} not found, left out")
@@ -116,12 +124,16 @@ class Estimator:
     model: str = "mpf"  # or "geometric"
     prior: str | None = None
     prior_weights: str | None = None
+    model_config: object = None  # RunConfig.model_config (None: its default); e.g. a HybridConfig
+    filter: bool = False  # score the consistency-filtered depth (--filter) as well: the "filtered" row
 
     def run_args(self) -> str:
         a = [f"--model {self.model}"] if self.model != "mpf" else []
         a += [f"--weights {self.weights}"] if self.weights else []
         a += [f"--prior {self.prior}"] if self.prior else []
         a += [f"--prior-weights {self.prior_weights}"] if self.prior_weights else []
+        a += [f"--hybrid-mode {self.model_config.mode}"] if getattr(self.model_config, "mode", None) else []
+        a += ["--filter"] if self.filter else []
         return " ".join(a)
 
 
@@ -131,8 +143,10 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
     from .config import RunConfig
     from .job import run_job
 
+    extra = {"model_config": est.model_config} if est.model_config is not None else {}
     cfg = RunConfig(str(vs.sequence), str(out), format=vs.format, reader_options=vs.reader_options, weights=est.weights,
                     model=est.model, prior=est.prior, prior_weights=est.prior_weights, device=device, threads=threads,
+                    filter=est.filter, **extra,
                     fuse=fuse, max_frames=max_frames, report_frames=0, progress=False,
                     cost_volume_metrics=cost_volume_metrics)
     summary = run_job(cfg)
@@ -158,6 +172,7 @@ def _weighted(rows: list[tuple[dict, int]]) -> dict:
 
 def set_row(runs: list[tuple[ValSequence, object, dict, list]], cost_volume: bool) -> dict:
     """One set's row from its sequences' ``(ValSequence, RunSummary, metrics, frames.json entries)``."""
+    from monoprior.evaluation.depth import scale_spread
     from monoprior.evaluation.protocol import PROTOCOL, cost_volume_summary
 
     row: dict = {"sequences": [vs.command() for vs, *_ in runs], "protocol": PROTOCOL}
@@ -165,6 +180,9 @@ def set_row(runs: list[tuple[ValSequence, object, dict, list]], cost_volume: boo
         parts = [((m.get("depth") or {}).get(key), len((m.get("per_frame") or {}).get(key) or [])) for _, _, m, _ in runs]
         merged = _weighted(parts)
         if merged:
+            # the spread of the per-frame scale over the whole set (a median is no mean of medians)
+            merged.update(scale_spread(f.get("scale_ratio") for _, _, m, _ in runs
+                                       for f in ((m.get("per_frame") or {}).get(key) or []) if isinstance(f, dict)))
             row[key] = merged
     row["coverage"] = {k: row[k].get("coverage") for k in ROWS if k in row}  # % of valid-GT pixels, measured
     row["frames"] = sum(int(m.get("num_frames") or 0) for _, _, m, _ in runs)  # scored keyframes

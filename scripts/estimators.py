@@ -1,0 +1,92 @@
+"""Depth of each estimator that ``monoprior run`` offers, on the validation sets and the test set, by
+the run's own protocol (:mod:`monoprior.pipeline.validation`): the table that chooses ``run``'s
+default estimator (on the validation sets only) and reports the test set beside it.
+
+    python scripts/estimators.py                       # every estimator, results/estimators.json
+    python scripts/estimators.py --only hybrid-fill --sets tum_val
+
+Each row is a ``monoprior run`` option set (``ESTIMATORS``); each run's folder is kept under
+``--runs`` (default runs/estimators/<row>/<set>/) and its figures are reused while the row's
+options and the weights are unchanged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "scripts"))
+
+
+def estimators() -> dict:
+    from monoprior.evaluation.weights_registry import resolve_run_defaults
+    from monoprior.model.hybrid import HybridConfig
+    from monoprior.pipeline.validation import Estimator
+
+    spec, prior, prior_weights, _ = resolve_run_defaults(None, None, None)
+    net = dict(weights=spec, prior=prior, prior_weights=str(prior_weights) if prior_weights else None)
+    rows = {
+        "geometric": Estimator(model="geometric", prior=prior, prior_weights=net["prior_weights"]),
+        "network": Estimator(**net),
+    }
+    for mode in ("fill", "local", "frame", "blend"):
+        rows[f"hybrid-{mode}"] = Estimator(model="hybrid", model_config=HybridConfig(mode=mode), **net)
+    return rows
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--only", default=None, help="comma-separated rows (default: all)")
+    ap.add_argument("--sets", default=None, help="comma-separated set names (default: every validation set and the test set)")
+    ap.add_argument("--runs", default=str(REPO / "runs" / "estimators"))
+    ap.add_argument("--out", default=str(REPO / "results"))
+    ap.add_argument("--no-test", action="store_true", help="validation sets only")
+    args = ap.parse_args(argv)
+
+    from monoprior.evaluation.results import save_result
+    from monoprior.evaluation.weights_registry import file_sha256
+    from monoprior.io.atomic import write_json_atomic
+    from monoprior.pipeline.validation import evaluate, validation_sets
+
+    split = json.loads((REPO / "configs" / "data_split.json").read_text())
+    sets = validation_sets(split, REPO).sets
+    if not args.no_test:
+        sets.update(validation_sets(split, REPO, test=True).sets)
+    if args.sets:
+        sets = {k: v for k, v in sets.items() if k in args.sets.split(",")}
+    rows = estimators()
+    if args.only:
+        rows = {k: v for k, v in rows.items() if k in args.only.split(",")}
+    results = {}
+    prev = Path(args.out) / "estimators.json"
+    old = json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else {}
+    for name, est in rows.items():
+        key = {**{k: (asdict(v) if hasattr(v, "__dataclass_fields__") else v) for k, v in vars(est).items()},
+               "weights_sha256": file_sha256(est.weights) if est.weights and Path(est.weights).is_file() else est.weights}
+        row = dict(old.get(name) or {})
+        if row.get("key") != json.loads(json.dumps(key, default=str)):
+            row = {"key": key, "sets": {}}
+        for s, seqs in sets.items():
+            if s in row["sets"]:
+                continue
+            t = time.time()
+            r = evaluate(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1)
+            row["sets"][s] = r[s]
+            p = r[s].get("prediction", {})
+            print(f"{name:14s} {s:14s} AbsRel {p.get('abs_rel', float('nan')):.3f} d<1.25 {p.get('delta_125', float('nan')):.1f} "
+                  f"scale MAD {p.get('scale_ratio_mad', float('nan')):.3f} ({time.time() - t:.0f} s)", flush=True)
+            old[name] = row
+            write_json_atomic(Path(args.runs) / "partial.json", json.loads(json.dumps(old, default=str)))
+        results[name] = json.loads(json.dumps({**row, "run_args": est.run_args()}, default=str))
+    merged = {**{k: v for k, v in old.items() if k not in results}, **results}
+    save_result(Path(args.out), "estimators", {"rows": merged}, command="python scripts/estimators.py")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

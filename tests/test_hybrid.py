@@ -1,0 +1,97 @@
+"""The hybrid estimator (monoprior.model.hybrid, `monoprior run --model hybrid`): its metric scale comes
+from the plane sweep's matches, whatever the network's scale; its depth is the network's where nothing
+matches."""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import pytest
+import torch
+from test_geometric import CFG, _batch, _plane_scene, _rel_err
+from torch import nn
+
+from monoprior.model.geometric import GeometricDepthModel
+from monoprior.model.hybrid import HYBRID_MODES, HybridConfig, HybridDepthModel
+
+
+class ScaledGT(nn.Module):
+    """A stand-in network that predicts the GT depth times ``factor`` (right structure, wrong scale)."""
+
+    def __init__(self, gt_b1hw: torch.Tensor, factor: float):
+        super().__init__()
+        self.cfg = SimpleNamespace(image_width=256, image_height=192, num_sources=CFG.num_sources)
+        self.gt, self.factor = gt_b1hw, factor
+
+    def forward(self, batch, timings=None):
+        return {"depth_pred_s0_b1hw": self.gt * self.factor, "cost_volume_bdhw": torch.zeros(1, 2, *self.gt.shape[-2:])}
+
+
+@pytest.fixture(scope="module")
+def half_plain():
+    """A textured left half and a textureless right half of one plane at 2 m."""
+    return _batch(_plane_scene(0.0, depth=2.0, plain_half=True))
+
+
+@torch.no_grad()
+def _hybrid(batch, gt, factor, mode):
+    return HybridDepthModel(ScaledGT(gt, factor), GeometricDepthModel(CFG), HybridConfig(mode=mode))(batch)
+
+
+@pytest.mark.parametrize("mode", HYBRID_MODES)
+def test_scale_comes_from_the_matches_not_the_network(half_plain, mode):
+    batch, gt = half_plain
+    outs = {f: _hybrid(batch, gt, f, mode) for f in (0.7, 1.3)}
+    for f, out in outs.items():
+        keep = out["match_mask_b1hw"] > 0.5
+        assert 0.2 < keep.float().mean() < 0.8  # the textured half matches, the plain half does not
+        assert out["prior_scale_b"].item() == pytest.approx(1.0 / f, rel=0.02)
+        err = _rel_err(out["depth_pred_s0_b1hw"], gt)
+        assert err.median() < 0.02, (mode, f)
+        plain = ~keep
+        assert _rel_err(out["depth_pred_s0_b1hw"], gt, plain).median() < 0.03  # scale carried into the holes
+    a, b = (outs[f]["depth_pred_s0_b1hw"] for f in (0.7, 1.3))
+    assert ((a - b).abs() / b).median() < 0.01  # the network's scale does not reach the output
+
+
+def test_fill_keeps_the_matches_and_no_match_gives_the_network(half_plain):
+    batch, gt = half_plain
+    out = _hybrid(batch, gt, 1.3, "fill")
+    keep = out["match_mask_b1hw"] > 0.5
+    assert torch.equal(out["depth_pred_s0_b1hw"][keep], out["matched_depth_b1hw"][keep])
+    net = ScaledGT(gt, 1.3)
+    model = HybridDepthModel(net, GeometricDepthModel(CFG))
+    none = torch.zeros_like(keep)
+    for mode in HYBRID_MODES:
+        model.hybrid_cfg = HybridConfig(mode=mode)
+        d, s = model.combine(gt * 1.3, out["matched_depth_b1hw"], none, out["confidence_b1hw"])
+        assert s.item() == 1.0 and torch.allclose(d, gt * 1.3)  # nothing matched: the network's depth
+
+
+def test_config_and_size_checks():
+    with pytest.raises(ValueError, match="hybrid mode"):
+        HybridConfig(mode="average")
+    gt = torch.ones(1, 1, 96, 128)
+    net = ScaledGT(gt, 1.0)
+    net.cfg = SimpleNamespace(image_width=320, image_height=240, num_sources=4)
+    with pytest.raises(ValueError, match="plane sweep runs at 256x192"):
+        HybridDepthModel(net, GeometricDepthModel(CFG))
+
+
+def test_monoprior_run_model_hybrid_end_to_end(tmp_path):
+    from monoprior.cli.main import main
+    from monoprior.synthetic import sample
+
+    seq = tmp_path / "seq"
+    sample(seq)
+    out = tmp_path / "out"
+    rc = main(["run", str(seq), "--out", str(out), "--model", "hybrid", "--hybrid-mode", "local",
+               "--max-frames", "8", "--no-progress", "--frames", "all", "--no-fuse"])
+    assert rc == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["fingerprint"]["model"] == "hybrid" and run["fingerprint"]["hybrid_config"] == {"mode": "local"}
+    assert "hybrid (local): the plane sweep" in (out / "report.html").read_text()
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["depth"]["prediction"]["abs_rel"] < 0.2  # measured 0.131 with the shipped weights; the sweep alone 0.248
+    assert main(["run", str(seq), "--out", str(tmp_path / "o2"), "--hybrid-mode", "fill", "--no-progress"]) == 2
