@@ -36,7 +36,24 @@ def estimators() -> dict:
     }
     for mode in ("fill", "local", "frame", "blend"):
         rows[f"hybrid-{mode}"] = Estimator(model="hybrid", model_config=HybridConfig(mode=mode), **net)
+    rows["hybrid-local-wide"] = Estimator(model="hybrid", model_config=HybridConfig(mode="local", scale_window=63, scale_shrink=200.0), **net)
     return rows
+
+
+def same_key(stored: dict | None, key: dict, est) -> bool:
+    """Whether a stored row measured ``key``: equal, or equal but for config fields added since, which
+    ``est`` leaves at their defaults (a new option that changes nothing by default reuses the row)."""
+    if stored is None:
+        return False
+    if stored == key:
+        return True
+    mc = est.model_config
+    if not hasattr(mc, "__dataclass_fields__") or not isinstance(stored.get("model_config"), dict):
+        return False
+    defaults = asdict(type(mc)())
+    filled = {**stored, "model_config": {**{k: v for k, v in defaults.items() if k not in stored["model_config"]},
+                                         **stored["model_config"]}}
+    return json.loads(json.dumps(filled, default=str)) == key
 
 
 def main(argv=None) -> int:
@@ -69,7 +86,7 @@ def main(argv=None) -> int:
         key = {**{k: (asdict(v) if hasattr(v, "__dataclass_fields__") else v) for k, v in vars(est).items()},
                "weights_sha256": file_sha256(est.weights) if est.weights and Path(est.weights).is_file() else est.weights}
         row = dict(old.get(name) or {})
-        if row.get("key") != json.loads(json.dumps(key, default=str)):
+        if not same_key(row.get("key"), json.loads(json.dumps(key, default=str)), est):
             row = {"key": key, "sets": {}}
         for s, seqs in sets.items():
             if s in row["sets"]:

@@ -5,8 +5,9 @@ results/mesh_val.json.
     PYTHONPATH=src OMP_NUM_THREADS=1 python scripts/mesh_val.py [--work /tmp/mesh_val] [--out results/mesh_val.json]
 
 For TUM fr1_xyz val (``--start 279``) and ICL-NUIM kt2 val (``--start 660``): ``monoprior run`` with
-the plane sweep (``--model geometric --filter``) and with the network (``--prior fastdepth --weights
-mpf-lite-fastdepth --filter``), each ``--threads 1``, and GT depth given as the prediction for the
+the plane sweep (``--model geometric --filter``), the network (``--prior fastdepth --weights
+mpf-lite-fastdepth --filter``) and the hybrid (``--model hybrid --filter``, the shipped default
+weights), each ``--threads 1``, and GT depth given as the prediction for the
 same keyframes (:func:`monoprior.evaluation.protocol.gt_as_prediction`: the GT written as the run's
 depth PNGs and fused as the run fuses, then ``evaluate_outputs``). Each row holds the run's
 ``metrics.json`` mesh figures (:data:`monoprior.evaluation.protocol.MESH_PROTOCOL`; ``visible``: the
@@ -27,7 +28,8 @@ WEIGHTS = REPO.parent / "shared" / "models" / "fast_depth_224.tflite"
 SETS = {"tum_val": (DATA / "tum" / "rgbd_dataset_freiburg1_xyz", 279),
         "icl_val": (DATA / "icl_nuim" / "living_room_traj2", 660)}
 RUNS = {"plane_sweep": ["--model", "geometric", "--filter", "--prior-weights", str(WEIGHTS)],
-        "network": ["--prior", "fastdepth", "--prior-weights", str(WEIGHTS), "--weights", "mpf-lite-fastdepth", "--filter"]}
+        "network": ["--prior", "fastdepth", "--prior-weights", str(WEIGHTS), "--weights", "mpf-lite-fastdepth", "--filter"],
+        "hybrid": ["--model", "hybrid", "--filter"]}
 
 
 def row(set_name: str, run: str, command: str, m: dict, wall_s: float) -> dict:
@@ -52,13 +54,20 @@ def main() -> None:
     ap.add_argument("--work", default="/tmp/mesh_val", help="folder for the run outputs")
     ap.add_argument("--out", default=str(REPO / "results" / "mesh_val.json"))
     ap.add_argument("--sets", default=",".join(SETS))
+    ap.add_argument("--runs", default=",".join([*RUNS, "gt_depth"]),
+                    help="comma-separated rows to re-run (default all; the others are kept from --out)")
     args = ap.parse_args()
     torch.set_num_threads(1)
     work = Path(args.work)
-    rows = []
+    only = set(args.runs.split(","))
+    prev = Path(args.out)
+    rows = [r for r in (json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else [])
+            if not (r["set"] in args.sets.split(",") and r["run"] in only)]
     for set_name in args.sets.split(","):
         seq, start = SETS[set_name]
         for run, extra in RUNS.items():
+            if run not in only and not (run == "plane_sweep" and "gt_depth" in only):
+                continue
             out = work / f"{set_name}_{run}"
             argv = ["run", str(seq), "--start", str(start), *extra, "--threads", "1", "--no-progress", "--out", str(out)]
             t0 = time.perf_counter()
@@ -67,6 +76,8 @@ def main() -> None:
             m = json.loads((out / "metrics.json").read_text())["mesh"]["prediction"]
             rows.append(row(set_name, run, "monoprior " + " ".join(argv), m, time.perf_counter() - t0))
             print(json.dumps({k: rows[-1][k] for k in ("set", "run", "acc_cm", "comp_cm", "precision", "recall", "fscore")}), flush=True)
+        if "gt_depth" not in only:
+            continue
         t0 = time.perf_counter()
         gt_dir = gt_as_prediction(work / f"{set_name}_plane_sweep", work / f"{set_name}_gt")
         m = evaluate_outputs(str(seq), str(gt_dir), reader_options={"start": start})["mesh"]["prediction"]

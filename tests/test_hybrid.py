@@ -95,3 +95,37 @@ def test_monoprior_run_model_hybrid_end_to_end(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["depth"]["prediction"]["abs_rel"] < 0.2  # measured 0.131 with the shipped weights; the sweep alone 0.248
     assert main(["run", str(seq), "--out", str(tmp_path / "o2"), "--hybrid-mode", "fill", "--no-progress"]) == 2
+
+
+def _identical_sources(batch: dict) -> dict:
+    """Every source is the keyframe itself (same image, same pose): the views decide nothing."""
+    b = dict(batch)
+    s = batch["src_images_bs3hw"].shape[1]
+    b["src_images_bs3hw"] = batch["image_b3hw"][:, None].expand(-1, s, -1, -1, -1).clone()
+    b["src_world_T_cam_bs44"] = batch["world_T_cam_b44"][:, None].expand(-1, s, -1, -1).clone()
+    b["src_cam_T_world_bs44"] = batch["cam_T_world_b44"][:, None].expand(-1, s, -1, -1).clone()
+    return b
+
+
+@pytest.mark.parametrize("mode", ["blend", "frame"])
+def test_the_prior_sets_the_scale_only_where_the_views_cannot(half_plain, mode):
+    """Ambiguous views (identical sources): the output follows a prior scaled by 1.2 to 1.2 +- 0.05.
+    Decisive views (the textured half seen from 4 sources): a prior off by 1.5x moves it by < 5 %."""
+    batch, gt = half_plain
+    model = HybridDepthModel(ScaledGT(gt, 0.8), GeometricDepthModel(CFG), HybridConfig(mode=mode))
+    amb = _identical_sources(batch)
+    with torch.no_grad():
+        base = model({**amb, "prior_depth_b1hw": gt})
+        assert (base["match_mask_b1hw"] > 0).sum() < CFG.min_scale_pixels  # nothing to match on
+        up = model({**amb, "prior_depth_b1hw": gt * 1.2})
+        r = (up["depth_pred_s0_b1hw"] / base["depth_pred_s0_b1hw"]).median().item()
+        assert r == pytest.approx(1.2, abs=0.05)
+        assert _rel_err(base["depth_pred_s0_b1hw"], gt).median() < 0.01  # the prior's metric scale, the network's shape
+        dec = model({**batch, "prior_depth_b1hw": gt})
+        off = model({**batch, "prior_depth_b1hw": gt * 1.5})
+    moved = ((off["depth_pred_s0_b1hw"] - dec["depth_pred_s0_b1hw"]).abs() / dec["depth_pred_s0_b1hw"]).median().item()
+    assert moved < 0.05
+    net_only = HybridDepthModel(ScaledGT(gt, 0.8), GeometricDepthModel(CFG), HybridConfig(mode=mode, fallback_scale="network"))
+    with torch.no_grad():
+        own = net_only({**amb, "prior_depth_b1hw": gt * 1.2})["depth_pred_s0_b1hw"]
+    assert torch.allclose(own, gt * 0.8)  # fallback "network": its own scale, the prior ignored

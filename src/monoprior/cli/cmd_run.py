@@ -32,7 +32,7 @@ def add_arguments(p) -> None:
                         "is given, else from the nearest matches); hybrid: the plane sweep's matches, the network's depth "
                         "rescaled to them everywhere else (docs/geometric.md)")
     p.add_argument("--hybrid-mode", choices=("fill", "local", "frame", "blend"), default=None,
-                   help="with --model hybrid, how the plane sweep and the network combine (default fill; "
+                   help="with --model hybrid, how the plane sweep and the network combine (default blend; "
                         "monoprior.model.hybrid.HybridConfig)")
     p.add_argument("--prior", default=None, metavar="P",
                    help="monocular prior: fastdepth, metric3d, depth_anything_v2, learned, precomputed, none "

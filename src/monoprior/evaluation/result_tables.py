@@ -200,7 +200,8 @@ def benchmarks_table(results: dict) -> str:
 
 MESH_SETS = {"tum_val": "TUM fr1_xyz val", "icl_val": "ICL-NUIM kt2 val"}
 MESH_RUNS = {"gt_depth": "GT depth as the prediction (the protocol's floor)",
-             "plane_sweep": "`--model geometric --filter`", "network": "`mpf-lite-fastdepth --filter`"}
+             "plane_sweep": "`--model geometric --filter`", "network": "`mpf-lite-fastdepth --filter`",
+             "hybrid": "`--model hybrid --filter`"}
 
 
 @renderer("mesh")
@@ -258,6 +259,34 @@ def weights_table(results: dict) -> str:
                      f"alone {fmt(d.get('prior_abs_rel'))}, {fmt(d.get('prior_delta_125'), '{:.1f}')} %), as "
                      "`src/monoprior/weights/registry.json` records.")
     return "\n".join(lines)
+
+
+ESTIMATOR_SETS = (("tum_val", "TUM fr1_xyz val"), ("icl_val", "ICL-NUIM kt2 val"), ("synthetic_val", "synthetic rooms"),
+                  ("sun3d_test", "SUN3D study room (test only)"))
+ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network": "`--model mpf` (the network alone)"}
+
+
+@renderer("estimators")
+def estimators_table(results: dict) -> str:
+    """``run``'s estimators (``scripts/estimators.py``): per set AbsRel / δ<1.25 % / per-frame scale
+    spread (MAD of GT / prediction), and seconds per keyframe over all sets."""
+    r = need(results, "estimators")
+    rows = r["data"]["rows"]
+    sets = [(s, t) for s, t in ESTIMATOR_SETS if any(s in (x.get("sets") or {}) for x in rows.values())]
+    lines = ["| estimator | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in sets) + " | s / keyframe |",
+             "|" + "---|" * (len(sets) + 2)]
+    for name, x in rows.items():
+        cells, secs, kfs = [], 0.0, 0
+        for s, _ in sets:
+            c = (x.get("sets") or {}).get(s) or {}
+            p = c.get("prediction") or {}
+            cells.append("–" if not p else f"{fmt(p.get('abs_rel'))} / {fmt(p.get('delta_125'), '{:.1f}')} / "
+                                           f"{fmt(p.get('scale_ratio_mad'))}")
+            secs += float(c.get("seconds") or 0.0)
+            kfs += int(c.get("keyframes") or 0)
+        label = ESTIMATOR_LABELS.get(name, f"`{x.get('run_args', name)}`")
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {fmt(secs / kfs if kfs else None, '{:.2f}')} |")
+    return "\n".join(lines) + "\n\n" + source_line(r)
 
 
 def render_blocks(text: str, results: dict) -> str:

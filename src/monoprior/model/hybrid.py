@@ -4,14 +4,20 @@ rescaled to those matches everywhere else (``monoprior run --model hybrid``).
 Neither estimator is good everywhere: the training-free plane sweep (:mod:`.geometric`) has its metric
 scale from the poses and is exact where it matches, but has holes on textureless surfaces and small
 baselines; the network fills every pixel with structure but takes its metric scale from appearance
-learned on a few rooms. :class:`HybridDepthModel` runs both on the same tuple and gives the network's
-depth to the plane sweep as the "prior" that fills its holes (:meth:`GeometricDepthModel.fill_holes`):
-kept matches stay as they are; the network's depth fills the rest, multiplied per pixel by the local
-geometric mean of the kept matches' sweep / network ratios (``prior_scale="local"``: a box of
-``prior_scale_window`` pixels, shrunk towards the frame's median ratio). So the output's scale comes
-from the geometry of the poses wherever some pixel of the frame matched, and its structure from the
-network where nothing matched. With no kept match in a frame (scale factor 1) the output is the
-network's depth.
+learned on a few rooms. :class:`HybridDepthModel` runs both on the same tuple (the sweep on its own
+grey-level features, without the prior) and combines them (:attr:`HybridConfig.mode`):
+
+* the network's depth is rescaled to the sweep's kept matches (:meth:`GeometricDepthModel.prior_scale`):
+  per pixel by the local geometric mean of the matches' sweep / network ratios (a box of
+  ``prior_scale_window`` pixels shrunk towards the frame's median ratio), or per frame (``"frame"``);
+* ``"blend"`` (the default) mixes, on each kept match, the log of the match and of the rescaled
+  network depth with the match's peak-ratio confidence as weight; ``"fill"`` keeps the matches as
+  they are; ``"local"`` and ``"frame"`` keep the rescaled network depth everywhere.
+
+So the output's metric scale comes from the geometry of the poses wherever the frame matched, and its
+structure from the network where nothing matched. A frame whose views decide nothing (fewer kept
+matches than ``min_scale_pixels``: a textureless wall, no baseline) takes the monocular prior's metric
+scale (:attr:`HybridConfig.fallback_scale`): the network's depth times the median prior / network ratio.
 
 Outputs: the sweep's depth keys (``depth_pred_s{i}_b1hw``, ``log_depth_pred_s{i}_b1hw``), its
 ``match_mask_b1hw`` and ``confidence_b1hw``, ``prior_scale_b`` (the frame's sweep / network median
@@ -22,6 +28,7 @@ its own grey-level features from the images in the batch.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -42,11 +49,21 @@ class HybridConfig:
     ``"blend"`` as ``fill``, but on kept matches the log-depths mix with the match's confidence as its
     weight. The local scale is the sweep's (``GeometricConfig.prior_scale*``)."""
 
-    mode: str = "fill"
+    mode: str = "blend"  # chosen on the validation sets (docs/geometric.md, "The hybrid estimator")
+    # a frame with too few kept matches to give a scale (GeometricConfig.min_scale_pixels): "prior" the
+    # monocular prior's metric scale (median prior / network ratio; the network's own without a prior),
+    # "network" the network's own scale
+    fallback_scale: str = "prior"
+    # the local scale's box side (pixels at s0) and shrinkage (pseudo-matches at the frame's scale);
+    # None: the plane sweep's (GeometricConfig.prior_scale_window / prior_scale_shrink)
+    scale_window: int | None = None
+    scale_shrink: float | None = None
 
     def __post_init__(self):
         if self.mode not in HYBRID_MODES:
             raise ValueError(f"hybrid mode must be one of {', '.join(HYBRID_MODES)}, got {self.mode!r}")
+        if self.fallback_scale not in ("prior", "network"):
+            raise ValueError(f"hybrid fallback_scale must be 'prior' or 'network', got {self.fallback_scale!r}")
 
 
 def hybrid_geometric_config(network_cfg, **overrides) -> GeometricConfig:
@@ -62,8 +79,14 @@ class HybridDepthModel(nn.Module):
     def __init__(self, network: MPFModel, sweep: GeometricDepthModel | None = None, config: HybridConfig | None = None):
         super().__init__()
         self.network = network
-        self.sweep = sweep if sweep is not None else GeometricDepthModel(hybrid_geometric_config(network.cfg))
         self.hybrid_cfg = config or HybridConfig()
+        over = {k: v for k, v in (("prior_scale_window", self.hybrid_cfg.scale_window),
+                                  ("prior_scale_shrink", self.hybrid_cfg.scale_shrink)) if v is not None}
+        if sweep is None:
+            sweep = GeometricDepthModel(hybrid_geometric_config(network.cfg, **over))
+        elif over:
+            sweep = GeometricDepthModel(dataclasses.replace(sweep.cfg, **over))
+        self.sweep = sweep
         scfg, ncfg = self.sweep.cfg, network.cfg
         if (scfg.image_width, scfg.image_height, scfg.num_sources) != (ncfg.image_width, ncfg.image_height, ncfg.num_sources):
             raise ValueError(f"the plane sweep runs at {scfg.image_width}x{scfg.image_height} with {scfg.num_sources} sources, "
@@ -77,10 +100,13 @@ class HybridDepthModel(nn.Module):
     def compute_matching_features(self, images_n3hw):
         return self.network.compute_matching_features(images_n3hw)
 
-    def combine(self, network_b1hw, matched_b1hw, keep_b1hw, confidence_b1hw) -> tuple[torch.Tensor, torch.Tensor]:
+    def combine(self, network_b1hw, matched_b1hw, keep_b1hw, confidence_b1hw, prior_b1hw=None) -> tuple[torch.Tensor, torch.Tensor]:
         """``(depth_b1hw, scale_b)``: the network's depth and the sweep's kept matches combined by
-        ``mode`` (:class:`HybridConfig`); ``scale_b`` the frame's median sweep / network ratio."""
+        ``mode`` (:class:`HybridConfig`); ``scale_b`` the frame's median sweep / network ratio, or in a
+        frame without enough matches the fallback's (``prior_b1hw``: the monocular prior's depth)."""
         log_s, scale, net = self.sweep.prior_scale(matched_b1hw, keep_b1hw, network_b1hw)
+        if self.hybrid_cfg.fallback_scale == "prior" and prior_b1hw is not None:
+            log_s, scale = self._prior_fallback(log_s, scale, net, keep_b1hw & (matched_b1hw > 0), prior_b1hw)
         mode = self.hybrid_cfg.mode
         if mode == "frame":
             return net * scale[:, None, None, None], scale
@@ -94,13 +120,29 @@ class HybridDepthModel(nn.Module):
         mixed = torch.exp(w * torch.log(matched_b1hw.clamp(min=1e-6)) + (1 - w) * torch.log(scaled.clamp(min=1e-6)))
         return torch.where(keep & (scaled > 0), mixed, torch.where(keep, matched_b1hw, scaled)), scale
 
+    def _prior_fallback(self, log_s, scale, net_b1hw, keep_b1hw, prior_b1hw):
+        """In frames with fewer than ``min_scale_pixels`` kept matches on the network's depth, the
+        scale is the prior's: the median prior / network ratio over the pixels both have."""
+        p = prior_b1hw.to(net_b1hw.dtype)
+        if p.shape[-2:] != net_b1hw.shape[-2:]:
+            p = torch.nn.functional.interpolate(p, size=net_b1hw.shape[-2:], mode="nearest-exact")
+        both_p = torch.isfinite(p) & (p > 0) & (net_b1hw > 0)
+        log_s, scale = log_s.clone(), scale.clone()
+        for i in range(net_b1hw.shape[0]):
+            if int((keep_b1hw[i] & (net_b1hw[i] > 0)).sum()) >= self.sweep.cfg.min_scale_pixels or not bool(both_p[i].any()):
+                continue
+            scale[i] = (p[i][both_p[i]] / net_b1hw[i][both_p[i]]).median()
+            log_s[i] = torch.log(scale[i])
+        return log_s, scale
+
     def forward(self, batch: dict, timings: dict | None = None) -> dict:
         net = self.network(batch, timings=timings)
         own = {k: v for k, v in batch.items() if k not in NETWORK_FEATURE_KEYS and not k.startswith("prior_")}
         with _section("plane_sweep", timings, batch["image_b3hw"].device):
             geo = self.sweep(own)
             net_d = net["depth_pred_s0_b1hw"].detach()
-            depth, scale = self.combine(net_d, geo["matched_depth_b1hw"], geo["match_mask_b1hw"] > 0, geo["confidence_b1hw"])
+            depth, scale = self.combine(net_d, geo["matched_depth_b1hw"], geo["match_mask_b1hw"] > 0, geo["confidence_b1hw"],
+                                        batch.get("prior_depth_b1hw"))
         out = {k: v for k, v in net.items() if not k.startswith(("depth_pred_s", "log_depth_pred_s"))}
         out.update(depth_pyramid(depth))
         for k in ("match_mask_b1hw", "confidence_b1hw", "matched_depth_b1hw"):
