@@ -3,6 +3,9 @@
 Batch and output keys follow docs/interfaces.md. Optional batch keys for an online pipeline:
 ``matching_feats_bchw`` (keyframe) and ``src_matching_feats_bschw`` (sources), as returned by
 :meth:`MPFModel.compute_matching_features`; when present the matching encoder is not run for them.
+``image_feats`` (the keyframe's image-encoder features, as returned by
+:meth:`MPFModel.compute_image_features`): when present the image encoder is not run (test-time
+adaptation caches the frozen encoders' outputs, training/adapt.py).
 """
 
 from __future__ import annotations
@@ -106,6 +109,11 @@ class MPFModel(nn.Module):
         self._check_size(images_n3hw, "images")
         return self.matching_encoder(self.normalise(images_n3hw))
 
+    def compute_image_features(self, image_b3hw: torch.Tensor) -> list[torch.Tensor]:
+        """The image encoder's five feature maps (1/2 ... 1/32) of RGB images in [0, 1]."""
+        self._check_size(image_b3hw, "images")
+        return list(self.encoder(self.normalise(image_b3hw)))
+
     def _check_size(self, img, name):
         h, w = img.shape[-2:]
         if (w, h) != (self.cfg.image_width, self.cfg.image_height):
@@ -174,7 +182,9 @@ class MPFModel(nn.Module):
                 out["confidence_b1hw"] = conf
 
         with _section("image_encoder", timings, dev):
-            enc = self.encoder(self.normalise(image))
+            enc = batch.get("image_feats")
+            if enc is None:
+                enc = self.encoder(self.normalise(image))
 
         volume = fused
         if self.multiscale_fusion is not None:
