@@ -92,6 +92,20 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
+def prepare_frame(image_hw3: np.ndarray, K_33: np.ndarray, width: int, height: int,
+                  device: torch.device | str = "cpu") -> tuple[torch.Tensor, torch.Tensor]:
+    """Colour image (uint8 HxWx3) and its K -> ``image_b3hw`` in [0, 1] at ``width x height`` and its ``K_b44``."""
+    h, w = image_hw3.shape[:2]
+    W, H = int(width), int(height)
+    img = torch.from_numpy(np.array(image_hw3, dtype=np.uint8, copy=True)).to(device).permute(2, 0, 1)[None].float() / 255.0
+    if (w, h) != (W, H):
+        img = F.interpolate(img, size=(H, W), mode="bilinear", align_corners=False, antialias=(w > W or h > H))
+        img = img.clamp(0.0, 1.0)
+    K = K_33_to_44(torch.as_tensor(np.asarray(K_33, dtype=np.float64)))
+    K = resize_intrinsics(K, (w, h), (W, H)).to(torch.float32)[None].to(device)
+    return img, K
+
+
 @dataclass(frozen=True)
 class Selection:
     """The selector's decision for one frame: its sources (earlier frame indices) when it is to be
@@ -203,15 +217,7 @@ class OnlineDepthEstimator:
     # ------------------------------------------------------------------ tensors
     def prepare(self, image_hw3: np.ndarray, K_33: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         """Colour image (uint8 HxWx3) and its K -> model-size ``image_b3hw`` in [0, 1] and ``K_b44``."""
-        h, w = image_hw3.shape[:2]
-        W, H = self.mcfg.image_width, self.mcfg.image_height
-        img = torch.from_numpy(np.array(image_hw3, dtype=np.uint8, copy=True)).to(self.device).permute(2, 0, 1)[None].float() / 255.0
-        if (w, h) != (W, H):
-            img = F.interpolate(img, size=(H, W), mode="bilinear", align_corners=False, antialias=(w > W or h > H))
-            img = img.clamp(0.0, 1.0)
-        K = K_33_to_44(torch.as_tensor(np.asarray(K_33, dtype=np.float64)))
-        K = resize_intrinsics(K, (w, h), (W, H)).to(torch.float32)[None].to(self.device)
-        return img, K
+        return prepare_frame(image_hw3, K_33, self.mcfg.image_width, self.mcfg.image_height, self.device)
 
     def _features(self, i: int) -> torch.Tensor:
         s = self._slots[i]
@@ -350,4 +356,4 @@ class OnlineDepthEstimator:
         )
 
 
-__all__ = ["OnlineConfig", "OnlineDepthEstimator", "OnlineSelector", "Prediction", "Selection"]
+__all__ = ["OnlineConfig", "OnlineDepthEstimator", "OnlineSelector", "Prediction", "Selection", "prepare_frame"]
