@@ -59,6 +59,8 @@ class RunConfig:
     # filtered depth, the network's filtered depth filling its holes (implies filter; writes depth_geometric/)
     cost_volume_metrics: bool = False  # Table 7 metrics of the network's volumes against GT (frames.json,
     # metrics.json, the report); a research measurement that costs about as much as the depth metrics
+    adaptation: dict | None = None  # the figures of the test-time adaptation that made `weights` (run --adapt):
+    # recorded in run.json, metrics.json and the report
 
     def __post_init__(self):
         if self.fuse_geometric:

@@ -37,6 +37,8 @@ def mesh_and_metrics(cfg, seq, st, counts, untrained: bool, model: str = "mpf"):
     metrics = st.evaluator.results() if st.evaluator is not None else {"depth": {}}
     metrics.update({"sequence": str(cfg.sequence), "dataset": guess_dataset(seq), "format": seq.format,
                     "untrained": untrained, "model": model, "gt_unreadable_frames": counts.gt_unreadable})
+    if cfg.adaptation:
+        metrics["adaptation"] = cfg.adaptation
     if mesh_res is not None:
         metrics["mesh"] = {"prediction": mesh_res}
     cvs = cost_volume_summary(st.sinks.log.entries)
@@ -79,6 +81,15 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
             "device": str(device), "threads": f"{cfg.threads or 'default'} torch threads; sinks "
                                                 f"{'in the main thread (serial)' if cfg.serial else 'in one background thread'}",
             "run time": f"{summary.seconds:.1f} s ({summary.frames_read / max(summary.seconds, 1e-9):.2f} frames/s)"}
+    a = cfg.adaptation
+    if a:
+        def f(v):
+            return "n/a" if v is None else f"{v:.4f}"
+
+        info["test-time adaptation"] = (f"{a.get('steps')} steps in {a.get('seconds', 0):.0f} s on {a.get('tuples')} tuples "
+                                        f"({a.get('stop_reason')}); held-out pseudo-label log-L1 "
+                                        f"{f(a.get('held_out_pseudo_l1_before'))} -> {f(a.get('held_out_pseudo_l1_after'))}; "
+                                        f"from {(a.get('base') or {}).get('weights')}")
     if metrics and metrics.get("prediction_coverage") is not None:
         cov = f"prediction {100 * metrics['prediction_coverage']:.1f}%"
         if metrics.get("prior_coverage") is not None:

@@ -230,7 +230,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     evaluated = (lambda rec: rec.depth_path is not None) if seq.has_depth else (lambda rec: False)
     state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated, cfg.cost_volume_metrics,
                         aux=cfg.fuse_geometric)
-    state.prepare(m.untrained)
+    state.prepare(m.untrained, extra={"adaptation": cfg.adaptation} if cfg.adaptation else None)
     est = OnlineDepthEstimator(m.model, m.prior, OnlineConfig(frames=cfg.frames, seed=cfg.seed), device=device,
                                prior_cache=m.prior_cache, sequence_name=str(Path(cfg.sequence).resolve()),
                                aux_model=build_aux_model(m.model.cfg) if cfg.fuse_geometric else None)

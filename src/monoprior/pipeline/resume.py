@@ -55,9 +55,9 @@ class ResumeState:
                 entries = {}
         return entries
 
-    def prepare(self, untrained: bool, subdirs=("depth", "prior")) -> None:
+    def prepare(self, untrained: bool, subdirs=("depth", "prior"), extra: dict | None = None) -> None:
         """Remove leftovers of killed atomic writes (and, without resume, a previous run's outputs);
-        write run.json; create the output folders."""
+        write run.json (``extra``: more top-level entries, e.g. ``adaptation``); create the output folders."""
         out = self.out
         out.mkdir(parents=True, exist_ok=True)
         for sub in (out, *(out / d for d in OUTPUT_DIRS)):
@@ -71,7 +71,7 @@ class ResumeState:
                         p.unlink()
             for name in OUTPUT_FILES:
                 (out / name).unlink(missing_ok=True)
-        write_json_atomic(out / "run.json", {"fingerprint": self.fingerprint, "untrained": untrained})
+        write_json_atomic(out / "run.json", {"fingerprint": self.fingerprint, "untrained": untrained, **(extra or {})})
         for d in subdirs:
             (out / d).mkdir(exist_ok=True)
 
