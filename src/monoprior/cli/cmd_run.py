@@ -68,6 +68,9 @@ def add_arguments(p) -> None:
     p.add_argument("--cost-volume-metrics", action="store_true",
                    help="also score the network's cost volumes against GT depth (paper Table 7: Rank Percentile, "
                         "Depth Margin, Quadfit MAE before and after the Fusion Network)")
+    from monoprior.cli.cmd_adapt import add_adapt_options
+
+    add_adapt_options(p, with_switch=True)
 
 
 def filter_config_from_args(args) -> dict | None:
@@ -96,6 +99,29 @@ def config_from_args(args):
                      cost_volume_metrics=args.cost_volume_metrics, fuse_geometric=args.fuse_geometric)
 
 
+ADAPT_DIR = "adapt"  # OUT/adapt/: the adapted weights and their card (run --adapt)
+
+
+def adapt_then_configure(cfg, args):
+    """``run --adapt``: adapt the run's weights to its sequence into OUT/adapt/ (reused or continued
+    with --resume), then the run's config with the adapted weights, their prior and the figures."""
+    import dataclasses
+    from pathlib import Path
+
+    from monoprior.cli.cmd_adapt import adapt_config_from_args, run_adaptation, summary_line
+
+    acfg = adapt_config_from_args(args)
+    out = Path(cfg.out) / ADAPT_DIR
+    card = run_adaptation(cfg, acfg, out, resume=cfg.resume, progress=cfg.progress)
+    print(f"monoprior run: adaptation: {summary_line(card)}", file=sys.stderr)
+    keep = ("base", "steps", "chosen_step", "stop_reason", "seconds", "budget_s", "seconds_preparing", "seconds_per_step",
+            "resumed_from_step", "keyframes", "tuples", "stride", "training_tuples", "held_out_tuples", "pseudo_labels",
+            "losses_before", "losses_after", "held_out_pseudo_l1_before", "held_out_pseudo_l1_after", "sha256", "reused")
+    figures = {"ran": True, "weights": str(out / card["weights_file"]), **{k: card.get(k) for k in keep}}
+    return dataclasses.replace(cfg, weights=str(out / card["weights_file"]), prior=card["prior_name"],
+                               prior_weights=card["prior_weights"], adaptation=figures)
+
+
 def run(args) -> int:
     from monoprior.cli.main import set_threads
     from monoprior.pipeline import run_job
@@ -106,6 +132,8 @@ def run(args) -> int:
         cfg = config_from_args(args)
     except ValueError as e:
         raise InputError(None, str(e)) from None
+    if args.adapt:
+        cfg = adapt_then_configure(cfg, args)
     summary = run_job(cfg)
     if summary.note:
         print(f"monoprior run: {summary.note}")

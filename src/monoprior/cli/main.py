@@ -12,7 +12,7 @@ import os
 import sys
 import warnings
 
-COMMANDS = ["inspect", "synth", "run", "evaluate", "benchmark", "train", "demo"]
+COMMANDS = ["inspect", "synth", "run", "adapt", "evaluate", "benchmark", "train", "demo"]
 
 
 def _load_commands():
