@@ -1,0 +1,280 @@
+"""Test-time adaptation (``monoprior adapt``, ``run --adapt``; docs/adapt.md) on the built-in synthetic
+sample (40 frames, 5 keyframe tuples) with a tiny MPF model: the photometric loss falls, a wrong
+global scale comes back, rejected pixels never become pseudo-labels, and a killed adaptation
+leaves its folder readable and completes on ``--resume``."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+
+from monoprior.cli.cmd_adapt import run_adaptation
+from monoprior.fusion.consistency import filter_depth_sequence
+from monoprior.geometry import resize_nearest
+from monoprior.io.readers import read_sequence
+from monoprior.losses.selfsup import pseudo_label_loss, reprojection_loss
+from monoprior.model import MPFModel, ModelConfig, load_weights, save_weights
+from monoprior.model.geometric import GeometricConfig, GeometricDepthModel
+from monoprior.pipeline import RunConfig
+from monoprior.pipeline.adapt_data import _pseudo_raw, gather_tuples, prepare_tuples, pseudo_label_filter_config
+from monoprior.priors import get_prior
+from monoprior.training.adapt import (CARD_FILE, STATE_FILE, WEIGHTS_FILE, AdaptConfig, FeatureCache, adaptation_losses,
+                                      read_card, read_state, split_tuples, trained_parameters)
+
+TINY = ModelConfig(name="tiny", image_width=128, image_height=96, num_sources=3, num_depth_planes=16,
+                   image_encoder="mobilenet_v2", matching_feat_dim=8, matching_stem_channels=16, matching_mlp_hidden=(16,),
+                   cv_encoder_channels=(16, 16, 32, 32), decoder_channels=(8, 16, 16, 32), confidencer_channels=8,
+                   cost_volume_path="fast", prior_fusion=False, multiscale_fusion=True, virtual_plane_loss=False)
+
+
+def _adapt(seq, weights, out, **kw):
+    resume = kw.pop("resume", False)
+    hook = kw.pop("step_hook", None)
+    kw.setdefault("time_s", 120.0)
+    cfg = RunConfig(str(seq), str(out), weights=str(weights), prior="none", progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return run_adaptation(cfg, AdaptConfig(**kw), out, resume=resume, progress=False, step_hook=hook)
+
+
+@pytest.fixture(scope="module")
+def setup(sample_dir, tmp_path_factory):
+    root = tmp_path_factory.mktemp("adapt")
+    torch.manual_seed(0)
+    weights = root / "tiny.safetensors"
+    save_weights(MPFModel(TINY), weights)
+    seq = read_sequence(sample_dir)
+    data = gather_tuples(seq, TINY.image_width, TINY.image_height, TINY.num_sources)
+    prepare_tuples(data, get_prior("none"))
+    gt = {t.index: torch.from_numpy(resize_nearest(seq.load_depth(seq.records[t.index]), data.s0_hw)) for t in data.tuples}
+    return root, weights, sample_dir, data, gt
+
+
+def _log_ratios(model, data, gt, where=None) -> torch.Tensor:
+    """log(pred / GT) at s0 over the tuples' valid GT pixels (``where(t, ok)``: a narrower pixel set)."""
+    cache = FeatureCache(model.eval(), data, "cpu")
+    out = []
+    with torch.no_grad():
+        for t in data.tuples:
+            d = model(cache.batch(data, t))["depth_pred_s0_b1hw"][0, 0]
+            g = gt[t.index]
+            ok = torch.isfinite(g) & (g > 0.1)
+            if where is not None:
+                ok = where(t, ok)
+            out.append(torch.log(d[ok] / g[ok]))
+    return torch.cat(out)
+
+
+def _scale(model, data, gt, where=None) -> float:
+    return float(torch.exp(_log_ratios(model, data, gt, where).median()))
+
+
+# ------------------------------------------------------------------------------------------ losses
+def test_photometric_loss_prefers_the_true_depth_to_a_mis_scaled_one(setup):
+    _, _, _, data, gt = setup
+    from monoprior.training.adapt import _s0
+
+    t = data.tuples[2]
+    b = data.batch(t)
+    g = _s0(b, data.s0_hw)
+    d = gt[t.index][None, None].clone()
+    d = torch.where(torch.isfinite(d) & (d > 0), d, torch.full_like(d, 3.0))
+    true, used = reprojection_loss(d, g["image"], g["src"], g["K"], g["src_K"], g["src_T_ref"], automask=False)
+    wrong, _ = reprojection_loss(d * 1.3, g["image"], g["src"], g["K"], g["src_K"], g["src_T_ref"], automask=False)
+    assert used.float().mean() > 0.5
+    assert true < 0.8 * wrong
+
+
+def test_automask_drops_pixels_a_still_camera_explains():
+    # every source equals the keyframe: the un-warped error is 0 everywhere, so no pixel is used
+    img = torch.rand(1, 3, 24, 32)
+    K = torch.eye(4)[None]
+    K[0, 0, 0] = K[0, 1, 1] = 30.0
+    K[0, 0, 2], K[0, 1, 2] = 15.5, 11.5
+    T = torch.eye(4)[None, None].repeat(1, 2, 1, 1)
+    T[:, :, 0, 3] = 0.05
+    loss, used = reprojection_loss(torch.full((1, 1, 24, 32), 2.0), img, img[:, None].repeat(1, 2, 1, 1, 1), K,
+                                   K[:, None].repeat(1, 2, 1, 1), T)
+    assert not used.any() and float(loss) == 0.0
+
+
+def test_rejected_pixels_get_no_loss_and_no_gradient():
+    label = torch.full((1, 1, 8, 8), 2.0)
+    label[..., :4, :] = float("nan")  # the filter rejected the top half
+    pred = torch.zeros(1, 1, 8, 8, requires_grad=True)
+    loss, n = pseudo_label_loss(pred, label)
+    loss.backward()
+    assert n == 32
+    assert torch.all(pred.grad[..., :4, :] == 0) and torch.all(pred.grad[..., 4:, :] != 0)
+    # whatever the prediction is at rejected pixels, the loss is the same
+    other = pred.detach().clone()
+    other[..., :4, :] = 100.0
+    assert float(pseudo_label_loss(other, label)[0]) == float(loss.detach())
+
+
+def test_pseudo_labels_are_exactly_the_filter_output(setup):
+    """Every labelled pixel passed the consistency filter; every pixel it rejected (or the plane
+    sweep did not match) is NaN in the labels, and the training losses never read it."""
+    _, _, _, data, _ = setup
+    geo = GeometricDepthModel(GeometricConfig(image_width=data.width, image_height=data.height, num_sources=data.num_sources)).eval()
+    frames, raws = [], []
+    with torch.no_grad():
+        for pos, t in enumerate(data.tuples):
+            raw = _pseudo_raw(geo, data.batch(t)).numpy()
+            raws.append(raw)
+            frames.append((pos, raw, data.pseudo_K_33(t), data.frames[t.index][2]))
+    filtered = filter_depth_sequence(frames, pseudo_label_filter_config())
+    rejected_total = 0
+    for (pos, f), raw, t in zip(filtered, raws, data.tuples):
+        lab = t.pseudo_depth_b1hw[0, 0].float().numpy()
+        kept = np.isfinite(f)
+        assert np.array_equal(np.isfinite(lab), kept)  # labels exist exactly where the filter kept a pixel
+        np.testing.assert_allclose(lab[kept], f[kept], rtol=1e-3)  # (float16 storage)
+        rejected_total += int(((raw > 0) & ~kept).sum())
+    assert rejected_total > 0, "the test needs pixels the filter rejected"
+    assert data.label_stats()["labelled_share"] > 0.02
+    # the adaptation loss of a tuple ignores the prediction at unlabelled pixels entirely
+    torch.manual_seed(0)
+    model = MPFModel(TINY).eval()
+    cache = FeatureCache(model, data, "cpu")
+    t = data.tuples[2]
+    b = cache.batch(data, t)
+    outs = model(b)
+    ld = outs["log_depth_pred_s0_b1hw"].detach().clone().requires_grad_(True)
+    cfg = AdaptConfig(photometric_weight=0.0, smoothness_weight=0.0, scales=1)
+    adaptation_losses({"log_depth_pred_s0_b1hw": ld}, b, t.pseudo_depth_b1hw, cfg)["loss"].backward()
+    unlabelled = ~torch.isfinite(t.pseudo_depth_b1hw.float())
+    assert unlabelled.any() and torch.all(ld.grad[unlabelled] == 0)
+
+
+def test_split_holds_out_inner_keyframes():
+    assert split_tuples(4) == ([0, 1, 2, 3], [])
+    train, held = split_tuples(20)
+    assert len(held) == 2 and 0 not in held and 19 not in held and not set(train) & set(held)
+    assert len(split_tuples(300)[1]) == 8
+
+
+# ------------------------------------------------------------------------------------------ adaptation
+def test_adaptation_lowers_the_photometric_loss(setup, tmp_path):
+    _, weights, seq, *_ = setup
+    card = _adapt(seq, weights, tmp_path / "out", lr=1e-3, max_epochs=4, holdout=0, pseudo_weight=0.0)
+    assert card["complete"] and card["steps"] == 4 * card["training_tuples"]
+    before, after = card["losses_before"]["photometric"], card["losses_after"]["photometric"]
+    assert after < 0.9 * before, (before, after)
+    m = load_weights(tmp_path / "out" / WEIGHTS_FILE)
+    assert m.cfg == TINY
+
+
+@pytest.fixture(scope="module")
+def wrong_scale(setup):
+    """A tiny model fitted to the sample's GT depth for a few steps (so its depth has the scene's
+    shape), then made wrong by exactly 1.3 in scale: log(1.3 / its scale) added to every output
+    head's bias (the output is exp of the heads, so every scale is multiplied by the same factor)."""
+    root, _, _, data, gt = setup
+    torch.manual_seed(0)
+    model = MPFModel(TINY).eval()
+    cache = FeatureCache(model, data, "cpu")
+    params = trained_parameters(model)
+    opt = torch.optim.Adam([p for _, p in params], 3e-3)
+    for i in range(40):
+        t = data.tuples[i % len(data.tuples)]
+        out = model(cache.batch(data, t))
+        g = gt[t.index][None, None]
+        ok = torch.isfinite(g) & (g > 0.1)
+        loss = (out["log_depth_pred_s0_b1hw"] - torch.log(torch.where(ok, g, torch.ones_like(g)))).abs()[ok].mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    s = _scale(model, data, gt)
+    with torch.no_grad():
+        for h in model.depth_decoder.heads:
+            h.bias += math.log(1.3 / s)
+    path = root / "wrong_scale.safetensors"
+    save_weights(model, path)
+    assert _scale(model, data, gt) == pytest.approx(1.3, rel=1e-3)
+    return path
+
+
+@pytest.mark.slow
+def test_pseudo_labels_and_photometric_loss_recover_a_wrong_scale(setup, wrong_scale, tmp_path):
+    """GT is used only to measure the scale. With the default losses (photometric + pseudo-labels)
+    the scale where the plane sweep gives labels on the held-out keyframe (never trained on) returns
+    from 1.3+ to within 10 % of 1. (On the unlabelled pixels this tiny model overshoots: docs/adapt.md.)"""
+    root, _, seq, data, gt = setup
+    _, held = split_tuples(len(data.tuples), 1)
+    held_ids = {data.tuples[p].index for p in held}
+
+    def labelled_held_out(t, ok):
+        lab = t.pseudo_depth_b1hw[0, 0].float()
+        return ok & torch.isfinite(lab) if t.index in held_ids else torch.zeros_like(ok)
+
+    start = _scale(load_weights(wrong_scale), data, gt, labelled_held_out)
+    assert start > 1.25
+    card = _adapt(seq, wrong_scale, tmp_path / "both", lr=5e-4, max_epochs=6, holdout=1, patience=100, eval_every=4)
+    assert card["held_out_pseudo_l1_after"] < card["held_out_pseudo_l1_before"]
+    end = _scale(load_weights(tmp_path / "both" / WEIGHTS_FILE), data, gt, labelled_held_out)
+    assert abs(math.log(end)) < 0.1, (start, end)
+
+
+@pytest.mark.slow
+def test_killed_adaptation_leaves_out_readable_and_resume_completes(setup, tmp_path):
+    root, weights, seq, *_ = setup
+    out = tmp_path / "out"
+
+    def kill(step):
+        if step == 5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        _adapt(seq, weights, out, lr=1e-3, max_epochs=2, holdout=1, eval_every=3, checkpoint_every_s=0.0, step_hook=kill)
+    assert not list(out.glob(".tmp-*"))
+    assert not (out / CARD_FILE).exists() and not (out / WEIGHTS_FILE).exists()
+    st = read_state(out)
+    assert st is not None and st["step"] == 5
+    # a write killed half-way leaves a temporary file behind: the next start removes it
+    (out / f".tmp-{STATE_FILE}-x.pt").write_bytes(b"half")
+    card = _adapt(seq, weights, out, lr=1e-3, max_epochs=2, holdout=1, eval_every=3, checkpoint_every_s=0.0, resume=True)
+    assert card["complete"] and card["resumed_from_step"] == 5 and card["steps"] == 2 * card["training_tuples"]
+    assert not list(out.glob(".tmp-*")) and not (out / STATE_FILE).exists()
+    assert read_card(out)["sha256"] == card["sha256"]
+    load_weights(out / WEIGHTS_FILE)
+    # resuming a complete adaptation reuses it; other options restart cleanly
+    assert _adapt(seq, weights, out, lr=1e-3, max_epochs=2, holdout=1, eval_every=3, resume=True)["reused"]
+    card2 = _adapt(seq, weights, out, lr=1e-3, max_epochs=1, holdout=1, eval_every=3, resume=True)
+    assert not card2["reused"] and card2["resumed_from_step"] is None and card2["steps"] == card2["training_tuples"]
+
+
+def test_run_adapt_records_the_adaptation(setup, tmp_path, capsys):
+    from monoprior.cli.main import main
+
+    root, weights, seq, *_ = setup
+    out = tmp_path / "run"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        rc = main(["run", str(seq), "--out", str(out), "--weights", str(weights), "--prior", "none", "--adapt",
+                   "--adapt-time", "10", "--no-fuse", "--no-progress", "--threads", "1"])
+    assert rc == 0
+    run_json = json.loads((out / "run.json").read_text())
+    a = run_json["adaptation"]
+    assert a["ran"] and a["steps"] >= 1 and a["seconds"] <= 10 + 5
+    assert str(out / "adapt" / WEIGHTS_FILE) in run_json["fingerprint"]["weights"]
+    assert json.loads((out / "metrics.json").read_text())["adaptation"]["steps"] == a["steps"]
+    assert "test-time adaptation" in (out / "report.html").read_text()
+
+
+def test_bad_adaptation_input_is_one_line(setup, tmp_path, capsys):
+    from monoprior.cli.main import main
+
+    _, _, seq, *_ = setup
+    assert main(["adapt", str(seq), "--out", str(tmp_path / "o"), "--adapt-time", "-1"]) == 2
+    assert "--adapt-time" in capsys.readouterr().err
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["adapt", str(seq), "--out", str(tmp_path / "o"), "--weights", "untrained"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "trained MPF weights" in err
