@@ -81,7 +81,7 @@ def reprojection_loss(depth_b1hw: torch.Tensor, image_b3hw: torch.Tensor, src_im
     if automask:
         with torch.no_grad():
             ident = photometric_error(src_images_bs3hw.reshape(b * s, 3, h, w), target).reshape(b, s, 1, h, w).min(1).values
-            # Monodepth2 breaks ties with a tiny noise on the identity error; a strict test does the same
+            # strict: a tie (a source identical to the keyframe) counts as explained, as Monodepth2's tiny noise on the identity error makes it
             used = used & (min_err.detach() < ident)
     loss = torch.where(used, min_err, torch.zeros_like(min_err)).sum() / used.sum().clamp(min=1).to(err.dtype)
     return loss, used
