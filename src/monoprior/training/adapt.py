@@ -335,6 +335,9 @@ def adapt_model(model, data, cfg: AdaptConfig, out, fingerprint: dict, base: dic
     opt = torch.optim.Adam([p for _, p in params], lr=cfg.lr)
     gen = torch.Generator().manual_seed(int(cfg.seed))
 
+    te = time.perf_counter()
+    if state is not None:  # a resumed run times one forward (its "before" figures come from the state)
+        evaluate(model, data, cache, probe[:1], cfg)
     if state is None:
         before = evaluate(model, data, cache, probe, cfg)
         held_before = evaluate(model, data, cache, held_pos, cfg)["pseudo_l1"] if held_pos else None
@@ -353,11 +356,13 @@ def adapt_model(model, data, cfg: AdaptConfig, out, fingerprint: dict, base: dic
         bad, order, epoch_pos = int(state["bad"]), list(state["order"]), int(state["epoch_pos"])
         resumed_from, stop_reason = step, None
     used_before = float(state["used_s"]) if state is not None else 0.0  # seconds of the killed runs
+    # one forward (with the losses) measured on the evaluations above: a step costs about 3 of them
+    fwd_s = (time.perf_counter() - te) / max(1 if state is not None else len(probe) + len(held_pos), 1)
     init_params = [(n, init[n].to(device)) for n, _ in params]
     max_steps = int(math.ceil(cfg.max_epochs * max(len(train_pos), 1)))
     deadline = started + cfg.time_s - used_before
-    step_s = None  # running estimate of one step
-    eval_s = None  # of one held-out evaluation
+    step_s = 3.0 * fwd_s  # running estimate of one step
+    eval_s = fwd_s * len(held_pos)  # of one held-out evaluation
     last_ckpt = time.perf_counter()
 
     def elapsed() -> float:
@@ -372,7 +377,6 @@ def adapt_model(model, data, cfg: AdaptConfig, out, fingerprint: dict, base: dic
                            "before": json.dumps(finite_json(before)), "held_before": held_before,
                            "history": json.dumps(finite_json(history))})
 
-    # the end of the run needs one probe evaluation and the writes: keep that much time in reserve
     bar = tqdm(total=max_steps, initial=step, desc="adapt", unit="step", disable=not progress, leave=False)
     try:
         while True:
@@ -382,8 +386,9 @@ def adapt_model(model, data, cfg: AdaptConfig, out, fingerprint: dict, base: dic
             if step >= max_steps:
                 stop_reason = "max_epochs"
                 break
-            reserve = (step_s or 1.0) * (len(probe) + 1) * 0.5 + (eval_s or 0.0)
-            if time.perf_counter() + (step_s or 0.0) + reserve > deadline:
+            # the end needs a held-out and a probe evaluation and the writes: keep that in reserve
+            reserve = fwd_s * len(probe) + eval_s + 2.0
+            if time.perf_counter() + step_s + reserve > deadline:
                 stop_reason = "time budget"
                 break
             if epoch_pos >= len(order):
@@ -405,7 +410,7 @@ def adapt_model(model, data, cfg: AdaptConfig, out, fingerprint: dict, base: dic
                     opt.step()
             step += 1
             dt = time.perf_counter() - t0
-            step_s = dt if step_s is None else 0.9 * step_s + 0.1 * dt
+            step_s = dt if step == 1 else 0.9 * step_s + 0.1 * dt
             bar.update(1)
             bar.set_postfix(loss=f"{float(total.detach()):.4f}", held=f"{best_err:.4f}" if best_err is not None else "-", refresh=False)
             if held_pos and step % int(cfg.eval_every) == 0:
