@@ -90,7 +90,7 @@ def test_monoprior_run_model_hybrid_end_to_end(tmp_path):
                "--max-frames", "8", "--no-progress", "--frames", "all", "--no-fuse"])
     assert rc == 0
     run = json.loads((out / "run.json").read_text())
-    assert run["fingerprint"]["model"] == "hybrid" and run["fingerprint"]["hybrid_config"] == {"mode": "local"}
+    assert run["fingerprint"]["model"] == "hybrid" and run["fingerprint"]["hybrid_config"]["mode"] == "local"
     assert "hybrid (local): the plane sweep" in (out / "report.html").read_text()
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["depth"]["prediction"]["abs_rel"] < 0.2  # measured 0.131 with the shipped weights; the sweep alone 0.248

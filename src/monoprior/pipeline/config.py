@@ -107,7 +107,9 @@ class RunConfig:
                 return dataclasses.replace(default, **fc)
             return fc
 
-        main = plane_sweep_filter_config() if self.model == "geometric" else ConsistencyConfig()
+        # the hybrid's depth is the plane sweep's where it matched, whose errors are independent from view
+        # to view: the sweep's looser filter (docs/filtering.md)
+        main = plane_sweep_filter_config() if self.model in ("geometric", "hybrid") else ConsistencyConfig()
         return settle(main), settle(plane_sweep_filter_config())
 
 
