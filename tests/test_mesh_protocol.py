@@ -132,3 +132,50 @@ def test_gt_as_prediction_on_real_tum_frames_scores_near_perfect(shared_data, tm
     assert m["protocol"] == MESH_PROTOCOL and m["reference"]["voxel_size"] == REFERENCE_VOXEL_M
     assert m["reference"]["frames"] == len(ids)
     assert m["fscore"] > 0.98 and m["acc"] < 0.01 and m["comp"] < 0.015
+
+
+# the figures of a 3 %-too-far prediction (4 cm TSDF of the GT at half size, depth x 1.03) against the
+# reference of every second frame of the built-in sample, 20k predicted points, as they were when the
+# reference kept every full-resolution map and fused it during the run
+SAMPLE_REFERENCE_FIGURES = {"acc": 0.04795997974962793, "comp": 0.052663225505249614, "precision": 0.7128425685137028,
+                            "recall": 0.5707125960359497, "fscore": 0.6339084506494572, "num_gt_points": 484454,
+                            "num_visible_pred_points": 19996, "all_acc": 0.047961584136237176, "all_precision": 0.7128,
+                            "area_m2": 4.844542007004996}
+
+
+@pytest.mark.parametrize("queued", [False, True])
+def test_reference_figures_do_not_depend_on_how_the_reference_keeps_its_frames(sample_dir, queued):
+    """Frames fused at once (maps kept for the visibility) or queued and re-read (``load_depth``:
+    what a run does) give the same mesh figures, and those recorded above."""
+    from monoprior.evaluation.protocol import make_run_fuser, scale_K
+    from monoprior.geometry import resize_nearest
+    from monoprior.io.readers import read_sequence
+
+    seq = read_sequence(sample_dir)
+    ref = GTReference(3.0, "cpu", load_depth=seq.load_depth if queued else None)
+    pred = make_run_fuser(0.04, 3.0, "cpu", with_color=False)
+    for r in seq.records[::2]:
+        gt = seq.load_depth(r)
+        ref.add(r) if queued else ref.integrate(r, gt)
+        h, w = gt.shape[0] // 2, gt.shape[1] // 2
+        small = resize_nearest(np.nan_to_num(gt, nan=0.0), (h, w)) * np.float32(1.03)
+        pred.integrate(small, scale_K(gt_depth_K(r, gt.shape), (gt.shape[1], gt.shape[0]), (w, h)), r.world_T_cam)
+    assert ref.frames_integrated == len(seq.records[::2]) and len(ref.visibility) == ref.frames_integrated
+    if queued:  # nothing fused, no map kept, until the mesh is asked for
+        assert ref.fuser.frames_integrated == 0 and all(callable(v) for v in ref.visibility.views)
+    m = mesh_result(pred.extract_mesh(), None, ref, 20_000)
+    got = {**{k: m[k] for k in ("acc", "comp", "precision", "recall", "fscore", "num_gt_points", "num_visible_pred_points")},
+           "all_acc": m["all_points"]["acc"], "all_precision": m["all_points"]["precision"],
+           "area_m2": m["reference"]["sampled_area_m2"]}
+    assert got == pytest.approx(SAMPLE_REFERENCE_FIGURES, rel=1e-9, abs=1e-12)
+    assert m["reference"]["frames"] == len(seq.records[::2])
+
+
+def test_sample_mesh_places_trimesh_s_points_a_chunk_at_a_time():
+    import trimesh
+
+    from monoprior.evaluation.mesh import sample_mesh
+
+    m = trimesh.creation.icosphere(3)
+    for n, chunk in ((1000, 7), (5000, 1000), (3000, 10_000)):
+        assert np.array_equal(sample_mesh(m, n, 1, chunk=chunk), trimesh.sample.sample_surface(m, n, seed=1)[0])

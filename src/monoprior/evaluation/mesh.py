@@ -76,14 +76,34 @@ def _points(obj, n: int, seed: int, mode: str) -> np.ndarray:
     return sample_mesh(obj, n, seed)
 
 
-def sample_mesh(mesh, n: int = 200_000, seed: int = 0) -> np.ndarray:
-    """``n`` points uniformly (by area) on a trimesh mesh; empty array for an empty mesh."""
-    import trimesh
+SAMPLE_CHUNK = 250_000  # points :func:`sample_mesh` places at a time (its memory is bounded by this, not by n)
 
+
+def sample_mesh(mesh, n: int = 200_000, seed: int = 0, chunk: int = SAMPLE_CHUNK) -> np.ndarray:
+    """``n`` points uniformly (by area) on a trimesh mesh; empty array for an empty mesh.
+
+    The points of ``trimesh.sample.sample_surface(mesh, n, seed=seed)`` (the same generator draws
+    in the same order: the faces for all ``n`` points, then two barycentric lengths per point), placed
+    ``chunk`` points at a time: besides the (n, 3) result and the (n,) face indices, memory holds
+    one chunk's triangles instead of every point's (hundreds of MiB for a reference's 4M points)."""
     if mesh is None or len(mesh.faces) == 0 or mesh.area <= 0:
         return np.zeros((0, 3))
-    pts, _ = trimesh.sample.sample_surface(mesh, int(n), seed=seed)
-    return np.asarray(pts, dtype=np.float64)
+    n = int(n)
+    weight_cum = np.cumsum(mesh.area_faces)
+    rng = np.random.default_rng(seed)
+    face_n = np.searchsorted(weight_cum, rng.random(n) * weight_cum[-1])
+    verts_v3 = np.asarray(mesh.vertices, dtype=np.float64)
+    faces_f3 = np.asarray(mesh.faces)
+    origin_f3 = verts_v3[faces_f3[:, 0]]
+    edges_f23 = verts_v3[faces_f3[:, 1:]] - origin_f3[:, None, :]
+    out_n3 = np.empty((n, 3))
+    for a in range(0, n, max(1, int(chunk))):
+        f_c = face_n[a:a + chunk]
+        lengths_c21 = rng.random((len(f_c), 2, 1))
+        lengths_c21[lengths_c21.sum(axis=1).reshape(-1) > 1.0] -= 1.0  # fold the parallelogram onto the triangle
+        lengths_c21 = np.abs(lengths_c21)
+        out_n3[a:a + len(f_c)] = (edges_f23[f_c] * lengths_c21).sum(axis=1) + origin_f3[f_c]
+    return out_n3
 
 
 class DepthVisibility:
@@ -96,16 +116,18 @@ class DepthVisibility:
     camera depth ``0 < z <= d + margin``. Predicted surface in the free space in front of the GT is
     visible (and scored); surface hidden behind every view's GT by more than ``margin``, in a GT
     hole, or outside every view is not (the GT says nothing there). Views are kept at the resolution
-    given."""
+    given. ``add_lazy`` adds a view by a callable returning ``(depth_hw, K_33, world_T_cam_44)``,
+    called when the view is needed (once per call of the visibility): memory then holds one map
+    at a time, however many views there are."""
 
     def __init__(self, margin: float = 0.3, min_depth: float = 0.5, max_depth: float = 10.0):
         self.margin, self.min_depth, self.max_depth = float(margin), float(min_depth), float(max_depth)
-        self.views: list[tuple] = []  # (depth (1, 1, H, W) float32, K (1, 4, 4), cam_T_world (1, 4, 4)) float64
+        self.views: list = []  # (depth (1, 1, H, W) float32, K (1, 4, 4), cam_T_world (1, 4, 4)) float64, or a loader
 
     def __len__(self) -> int:
         return len(self.views)
 
-    def add(self, depth_hw, K_33, world_T_cam_44) -> None:
+    def _view(self, depth_hw, K_33, world_T_cam_44) -> tuple:
         import torch
 
         from monoprior.geometry import K_33_to_44, invert_pose
@@ -113,7 +135,14 @@ class DepthVisibility:
         d = torch.as_tensor(np.nan_to_num(np.asarray(depth_hw, dtype=np.float32), nan=0.0))
         d[(d <= self.min_depth) | (d >= self.max_depth)] = 0.0
         K = K_33_to_44(torch.as_tensor(np.asarray(K_33, dtype=np.float64)[:3, :3])[None])
-        self.views.append((d[None, None], K, invert_pose(torch.as_tensor(np.asarray(world_T_cam_44, dtype=np.float64))[None])))
+        return d[None, None], K, invert_pose(torch.as_tensor(np.asarray(world_T_cam_44, dtype=np.float64))[None])
+
+    def add(self, depth_hw, K_33, world_T_cam_44) -> None:
+        self.views.append(self._view(depth_hw, K_33, world_T_cam_44))
+
+    def add_lazy(self, load) -> None:
+        """A view whose ``(depth_hw, K_33, world_T_cam_44)`` ``load()`` gives when it is needed."""
+        self.views.append(load)
 
     def __call__(self, points_n3: np.ndarray) -> np.ndarray:
         import torch
@@ -122,10 +151,11 @@ class DepthVisibility:
 
         p = torch.as_tensor(np.asarray(points_n3, dtype=np.float64).reshape(-1, 3))
         vis = torch.zeros(len(p), dtype=torch.bool)
-        for depth, K, cam_T_world in self.views:
+        for view in self.views:
             todo = (~vis).nonzero().squeeze(1)
             if not len(todo):
                 break
+            depth, K, cam_T_world = self._view(*view()) if callable(view) else view
             pix_12n, z_11n = project(transform_points(cam_T_world, p[todo].T[None]), K)
             d, inside = sample_at_pixels(depth, pix_12n.float()[:, :, None], mode="nearest")
             d, z = d.reshape(-1).double(), z_11n.reshape(-1)

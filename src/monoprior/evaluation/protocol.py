@@ -296,32 +296,70 @@ class GTReference:
     full-resolution GT depth, each with its own intrinsics (:func:`gt_depth_K`), at ``voxel_size``
     (:data:`REFERENCE_VOXEL_M`) up to ``max_depth`` (the run's fusion max depth), and the visibility
     those depths give (:class:`~monoprior.evaluation.mesh.DepthVisibility`, DoubleTake's rule, at
-    full resolution). ``seconds``: the time spent integrating so far."""
+    full resolution).
 
-    def __init__(self, max_depth: float, device, voxel_size: float = REFERENCE_VOXEL_M):
+    With ``load_depth`` (``record -> GT depth``, the sequence's own loader) nothing of a frame is kept
+    but its record: :meth:`add` queues it, the TSDF integrates the queued frames in their order when
+    the mesh is first asked for (:meth:`extract_mesh`), and the visibility reads each frame's depth
+    again when it is evaluated. Memory is then the TSDF's (the scene's surface) and one map, however
+    many frames are fused, and a run's network does not share the cores with 2 cm fusion of full-size
+    maps while it runs. :meth:`integrate` fuses a map at hand at once (keeping it for the visibility
+    when there is no ``load_depth``). ``seconds``: the time spent integrating so far."""
+
+    def __init__(self, max_depth: float, device, voxel_size: float = REFERENCE_VOXEL_M, load_depth=None):
         from .mesh import DepthVisibility
 
         self.voxel_size, self.max_depth = float(voxel_size), float(max_depth)
         self.fuser = make_run_fuser(self.voxel_size, self.max_depth, device, with_color=False)
         self.visibility = DepthVisibility()
+        self.load_depth = load_depth
+        self._queued: list = []  # records added but not yet integrated, in frame order
         self.seconds = 0.0
 
     @property
     def frames_integrated(self) -> int:
-        return self.fuser.frames_integrated
+        """The frames the reference holds (queued ones included)."""
+        return self.fuser.frames_integrated + len(self._queued)
+
+    def _lazy_view(self, rec):
+        def load():
+            gt = self.load_depth(rec)
+            return gt, gt_depth_K(rec, gt.shape), rec.world_T_cam
+        return load
+
+    def add(self, rec) -> None:
+        """Queue one frame whose GT depth ``load_depth`` reads (integrated by :meth:`extract_mesh`)."""
+        if self.load_depth is None:
+            raise ValueError("GTReference.add needs load_depth; integrate() a map at hand instead")
+        self._queued.append(rec)
+        self.visibility.add_lazy(self._lazy_view(rec))
 
     def integrate(self, rec, gt_m: np.ndarray) -> None:
-        """One frame's GT depth (metres, NaN / 0 none) at its own resolution."""
+        """One frame's GT depth (metres, NaN / 0 none) at its own resolution, fused now (after any
+        queued frames)."""
+        self._integrate_queued()
+        self._fuse(rec, gt_m)
+        if self.load_depth is not None:
+            self.visibility.add_lazy(self._lazy_view(rec))
+        else:
+            self.visibility.add(np.nan_to_num(np.asarray(gt_m, dtype=np.float32), nan=0.0), gt_depth_K(rec, gt_m.shape),
+                                rec.world_T_cam)
+
+    def _fuse(self, rec, gt_m: np.ndarray) -> None:
         import time
 
         t0 = time.perf_counter()
-        K_g = gt_depth_K(rec, gt_m.shape)
         d = np.nan_to_num(np.asarray(gt_m, dtype=np.float32), nan=0.0)
-        self.fuser.integrate(d, K_g, rec.world_T_cam)
-        self.visibility.add(d, K_g, rec.world_T_cam)
+        self.fuser.integrate(d, gt_depth_K(rec, gt_m.shape), rec.world_T_cam)
         self.seconds += time.perf_counter() - t0
 
+    def _integrate_queued(self) -> None:
+        queued, self._queued = self._queued, []
+        for rec in queued:
+            self._fuse(rec, self.load_depth(rec))
+
     def extract_mesh(self):
+        self._integrate_queued()
         return self.fuser.extract_mesh()
 
     def describe(self) -> dict:
@@ -435,7 +473,7 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
     has_mesh = (pdir / "mesh.ply").is_file()
     ev = FrameEvaluator(seq.name, with_prior=(pdir / "prior").is_dir())
     fdir = pdir / "depth_filtered"
-    gt_ref = GTReference(max_depth, "cpu") if (has_mesh and not gt_mesh) else None
+    gt_ref = GTReference(max_depth, "cpu", load_depth=seq.load_depth) if (has_mesh and not gt_mesh) else None
     n_pred = 0
     unreadable = []
     for rec in tqdm(seq.records, desc="monoprior evaluate", unit="frame", disable=not progress, file=sys.stderr, leave=False):

@@ -9,8 +9,8 @@ Each sink has one contract, ``put(result)`` for each predicted frame in frame or
 2. :class:`CostVolumeMetrics`: the Table 7 metrics of the network's volumes against GT.
 3. :class:`DepthFilterStage` (``--filter``): the depth-consistency filter; it may emit a frame later
    (once its neighbour window is complete), so the stages after it receive frames when it lets them go.
-4. :class:`MeshFuser`: TSDF fusion of the predicted (or filtered) depth, and of the GT depth for the
-   reference mesh.
+4. :class:`MeshFuser`: TSDF fusion of the predicted (or filtered) depth; the frames whose GT depth
+   makes the reference mesh are queued (the reference is fused from them at the end of the run).
 5. :class:`FrameMetrics`: depth metrics (:class:`~monoprior.evaluation.protocol.FrameEvaluator`)
    and the report's thumbnails.
 6. :class:`FramesLog`: ``frames.json``, rewritten atomically every few frames (the resume record).
@@ -191,7 +191,8 @@ class DepthFilterStage:
 
 class MeshFuser:
     """TSDF fusion of the prediction (``filtered`` with --filter unless told otherwise) and of GT depth
-    (``gt_fuser``: an ``evaluation.protocol.GTReference``, at the GT's full resolution)."""
+    (``gt_fuser``: an ``evaluation.protocol.GTReference``, at the GT's full resolution; it queues each
+    frame with readable GT and fuses them when the run asks for the reference mesh)."""
 
     def __init__(self, fuser, gt_fuser, clock: StageClock, fuse_hw: tuple[int, int], fuse_filtered: bool):
         self.fuser, self.gt_fuser, self.clock, self.fuse_hw = fuser, gt_fuser, clock, fuse_hw
@@ -207,7 +208,7 @@ class MeshFuser:
                 d = mm_at(r.filtered_mm, self.fuse_hw)
             self.fuser.integrate(d, r.fuse_K_33, f.record.world_T_cam, r.fusion_colour())
             if self.gt_fuser is not None and f.gt is not None:
-                self.gt_fuser.integrate(f.record, f.gt)
+                self.gt_fuser.add(f.record)  # queued: integrated at the end of the run
 
 
 class Thumbs:
