@@ -165,6 +165,8 @@ class DepthVisibility:
 
 NEAR_EXACT_M = 0.06  # distances up to this (beyond the 5 cm threshold) are exact nearest-neighbour distances
 FAR_GRID_M = 0.04  # the grid that finds a near reference point for the points beyond NEAR_EXACT_M
+QUERY_ORDER_M = 0.1  # query points are searched cell by cell of this grid (neighbours one after another)
+FAR_CHUNK = 500_000  # query points searched (and far ones placed on the grid) at a time
 
 
 def nearest_distances(tree_pts, query_pts, max_dist: float = 1.0) -> np.ndarray:
@@ -174,17 +176,41 @@ def nearest_distances(tree_pts, query_pts, max_dist: float = 1.0) -> np.ndarray:
     grid (Euclidean distance transform): at least the exact distance and at most about two cell
     diagonals more. A k-d tree's unbounded search from points far inside surfaces that enclose them
     (a room around a wrong prediction) visits most of a dense tree's leaves (minutes for 200k points);
-    every threshold decision (5 cm) stays exact."""
+    every threshold decision (5 cm) stays exact.
+
+    The distances do not depend on how the tree is built or in which order points are searched, so
+    the tree is the one built and searched fastest for millions of sampled points (sliding midpoint
+    splits, no shrunk node boxes: 2-5x faster than scipy's default here) and the query points are
+    searched in the order of the :data:`QUERY_ORDER_M` cells they lie in (consecutive searches then
+    visit the same leaves: about 2x faster for a reference's 4M random-order samples)."""
     from scipy.spatial import cKDTree
 
     p = np.asarray(tree_pts, dtype=np.float64).reshape(-1, 3)
     q = np.asarray(query_pts, dtype=np.float64).reshape(-1, 3)
+    if not len(q):
+        return np.zeros(0)
     near = min(NEAR_EXACT_M, max_dist)
-    d = cKDTree(p).query(q, distance_upper_bound=near, workers=1)[0]
+    order = _spatial_order(q, QUERY_ORDER_M)
+    tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
+    d = np.empty(len(q))
+    for a in range(0, len(q), FAR_CHUNK):  # bounded temporaries for millions of query points
+        o = order[a:a + FAR_CHUNK]
+        d[o] = tree.query(q[o], distance_upper_bound=near, workers=1)[0]
     far = np.nonzero(~np.isfinite(d))[0]
     if len(far):
         d[far] = _grid_distances(p, q[far], max_dist, FAR_GRID_M)
     return np.minimum(d, max_dist)
+
+
+def _spatial_order(q_n3: np.ndarray, cell: float) -> np.ndarray:
+    """A permutation of the points that lists them cell by cell of a ``cell`` grid."""
+    lo, hi = q_n3.min(0), q_n3.max(0)
+    dims = tuple(int(x) for x in np.floor((hi - lo) / cell).astype(np.int64) + 1)
+    key_n = np.empty(len(q_n3), dtype=np.int64)
+    for a in range(0, len(q_n3), FAR_CHUNK):
+        c_c3 = np.floor((q_n3[a:a + FAR_CHUNK] - lo) / cell).astype(np.int64)
+        key_n[a:a + FAR_CHUNK] = np.ravel_multi_index(c_c3.T, dims)
+    return np.argsort(key_n, kind="stable")
 
 
 def _grid_distances(p_n3: np.ndarray, q_m3: np.ndarray, max_dist: float, cell: float) -> np.ndarray:
@@ -194,17 +220,20 @@ def _grid_distances(p_n3: np.ndarray, q_m3: np.ndarray, max_dist: float, cell: f
     shape = tuple(int(x) for x in np.ceil((p_n3.max(0) + max_dist + cell - lo) / cell) + 1)
     pc = np.floor((p_n3 - lo) / cell).astype(np.int64)
     lin = np.ravel_multi_index(pc.T, shape)
-    rep = np.full(int(np.prod(shape)), -1, dtype=np.int64)
+    rep = np.full(int(np.prod(shape)), -1, dtype=np.int64 if len(p_n3) >= 2**31 else np.int32)
     rep[lin] = np.arange(len(p_n3))  # one tree point per occupied cell
     empty = (rep < 0).reshape(shape)
     idx = distance_transform_edt(empty, return_distances=False, return_indices=True)
+    del empty
     out = np.full(len(q_m3), float(max_dist))
-    qc = np.floor((q_m3 - lo) / cell).astype(np.int64)
-    inside = np.all((qc >= 0) & (qc < np.array(shape)), axis=1)  # outside: farther than max_dist
-    qi = qc[inside]
-    nearest = tuple(idx[k][qi[:, 0], qi[:, 1], qi[:, 2]] for k in range(3))
-    r = rep[np.ravel_multi_index(nearest, shape)]
-    out[inside] = np.linalg.norm(q_m3[inside] - p_n3[r], axis=1)
+    for a in range(0, len(q_m3), FAR_CHUNK):  # bounded temporaries for millions of far points
+        q_c3 = q_m3[a:a + FAR_CHUNK]
+        qc = np.floor((q_c3 - lo) / cell).astype(np.int64)
+        inside = np.all((qc >= 0) & (qc < np.array(shape)), axis=1)  # outside: farther than max_dist
+        qi = qc[inside]
+        nearest = tuple(idx[k][qi[:, 0], qi[:, 1], qi[:, 2]] for k in range(3))
+        r = rep[np.ravel_multi_index(nearest, shape)]
+        out[a:a + FAR_CHUNK][inside] = np.linalg.norm(q_c3[inside] - p_n3[r], axis=1)
     return out
 
 
