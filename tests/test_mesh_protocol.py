@@ -179,3 +179,21 @@ def test_sample_mesh_places_trimesh_s_points_a_chunk_at_a_time():
     m = trimesh.creation.icosphere(3)
     for n, chunk in ((1000, 7), (5000, 1000), (3000, 10_000)):
         assert np.array_equal(sample_mesh(m, n, 1, chunk=chunk), trimesh.sample.sample_surface(m, n, seed=1)[0])
+
+
+def test_nearest_distances_are_the_exact_ones_up_to_the_near_bound():
+    """Whatever the tree's build and the search order: scipy's default tree's distances up to
+    NEAR_EXACT_M, and beyond it never less than the exact distance."""
+    from scipy.spatial import cKDTree
+
+    from monoprior.evaluation.mesh import NEAR_EXACT_M, nearest_distances
+
+    rng = np.random.default_rng(0)
+    p = rng.random((20_000, 3)) * [3.0, 3.0, 0.05]
+    q = rng.random((30_000, 3)) * [3.2, 3.2, 0.4]
+    d = nearest_distances(p, q, max_dist=1.0)
+    exact = cKDTree(p).query(q)[0]
+    near = exact <= NEAR_EXACT_M
+    assert near.sum() > 1000 and (~near).sum() > 1000
+    assert np.array_equal(d[near], exact[near]) and (d[~near] >= exact[~near] - 1e-12).all()
+    assert nearest_distances(p, np.zeros((0, 3))).shape == (0,)
