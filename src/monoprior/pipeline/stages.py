@@ -51,7 +51,8 @@ def build_stages(cfg, seq, m, est, state, clock: StageClock) -> Stages:
                          resume=state.lookup if cfg.resume else None, prefetch=0 if cfg.serial else PREFETCH_FRAMES)
     evaluator = FrameEvaluator(seq.name, with_prior=with_prior) if has_gt else None
     fuser = make_run_fuser(cfg.voxel_size, cfg.fusion_max_depth, est.device) if cfg.fuse else None
-    gt_fuser = GTReference(cfg.fusion_max_depth, est.device, load_depth=seq.load_depth) if (cfg.fuse and has_gt and not cfg.gt_mesh) else None
+    gt_fuser = (GTReference(cfg.fusion_max_depth, est.device, load_depth=seq.load_depth)
+                if (cfg.fuse and has_gt and not cfg.gt_mesh) else None)  # fused at the end of the run
     thumbs = Thumbs(len(seq), cfg.report_frames)
     log = FramesLog(out / "frames.json", {"sequence": str(cfg.sequence), "name": seq.name, "format": seq.format,
                                           "num_frames": len(seq), "untrained": m.untrained, "selection": cfg.frames})
