@@ -76,14 +76,34 @@ def _points(obj, n: int, seed: int, mode: str) -> np.ndarray:
     return sample_mesh(obj, n, seed)
 
 
-def sample_mesh(mesh, n: int = 200_000, seed: int = 0) -> np.ndarray:
-    """``n`` points uniformly (by area) on a trimesh mesh; empty array for an empty mesh."""
-    import trimesh
+SAMPLE_CHUNK = 250_000  # points :func:`sample_mesh` places at a time (its memory is bounded by this, not by n)
 
+
+def sample_mesh(mesh, n: int = 200_000, seed: int = 0, chunk: int = SAMPLE_CHUNK) -> np.ndarray:
+    """``n`` points uniformly (by area) on a trimesh mesh; empty array for an empty mesh.
+
+    The points of ``trimesh.sample.sample_surface(mesh, n, seed=seed)`` (the same generator draws
+    in the same order: the faces for all ``n`` points, then two barycentric lengths per point), placed
+    ``chunk`` points at a time: besides the (n, 3) result and the (n,) face indices, memory holds
+    one chunk's triangles instead of every point's (hundreds of MiB for a reference's 4M points)."""
     if mesh is None or len(mesh.faces) == 0 or mesh.area <= 0:
         return np.zeros((0, 3))
-    pts, _ = trimesh.sample.sample_surface(mesh, int(n), seed=seed)
-    return np.asarray(pts, dtype=np.float64)
+    n = int(n)
+    weight_cum = np.cumsum(mesh.area_faces)
+    rng = np.random.default_rng(seed)
+    face_n = np.searchsorted(weight_cum, rng.random(n) * weight_cum[-1])
+    verts_v3 = np.asarray(mesh.vertices, dtype=np.float64)
+    faces_f3 = np.asarray(mesh.faces)
+    origin_f3 = verts_v3[faces_f3[:, 0]]
+    edges_f23 = verts_v3[faces_f3[:, 1:]] - origin_f3[:, None, :]
+    out_n3 = np.empty((n, 3))
+    for a in range(0, n, max(1, int(chunk))):
+        f_c = face_n[a:a + chunk]
+        lengths_c21 = rng.random((len(f_c), 2, 1))
+        lengths_c21[lengths_c21.sum(axis=1).reshape(-1) > 1.0] -= 1.0  # fold the parallelogram onto the triangle
+        lengths_c21 = np.abs(lengths_c21)
+        out_n3[a:a + len(f_c)] = (edges_f23[f_c] * lengths_c21).sum(axis=1) + origin_f3[f_c]
+    return out_n3
 
 
 class DepthVisibility:
@@ -96,16 +116,18 @@ class DepthVisibility:
     camera depth ``0 < z <= d + margin``. Predicted surface in the free space in front of the GT is
     visible (and scored); surface hidden behind every view's GT by more than ``margin``, in a GT
     hole, or outside every view is not (the GT says nothing there). Views are kept at the resolution
-    given."""
+    given. ``add_lazy`` adds a view by a callable returning ``(depth_hw, K_33, world_T_cam_44)``,
+    called when the view is needed (once per call of the visibility): memory then holds one map
+    at a time, however many views there are."""
 
     def __init__(self, margin: float = 0.3, min_depth: float = 0.5, max_depth: float = 10.0):
         self.margin, self.min_depth, self.max_depth = float(margin), float(min_depth), float(max_depth)
-        self.views: list[tuple] = []  # (depth (1, 1, H, W) float32, K (1, 4, 4), cam_T_world (1, 4, 4)) float64
+        self.views: list = []  # (depth (1, 1, H, W) float32, K (1, 4, 4), cam_T_world (1, 4, 4)) float64, or a loader
 
     def __len__(self) -> int:
         return len(self.views)
 
-    def add(self, depth_hw, K_33, world_T_cam_44) -> None:
+    def _view(self, depth_hw, K_33, world_T_cam_44) -> tuple:
         import torch
 
         from monoprior.geometry import K_33_to_44, invert_pose
@@ -113,7 +135,14 @@ class DepthVisibility:
         d = torch.as_tensor(np.nan_to_num(np.asarray(depth_hw, dtype=np.float32), nan=0.0))
         d[(d <= self.min_depth) | (d >= self.max_depth)] = 0.0
         K = K_33_to_44(torch.as_tensor(np.asarray(K_33, dtype=np.float64)[:3, :3])[None])
-        self.views.append((d[None, None], K, invert_pose(torch.as_tensor(np.asarray(world_T_cam_44, dtype=np.float64))[None])))
+        return d[None, None], K, invert_pose(torch.as_tensor(np.asarray(world_T_cam_44, dtype=np.float64))[None])
+
+    def add(self, depth_hw, K_33, world_T_cam_44) -> None:
+        self.views.append(self._view(depth_hw, K_33, world_T_cam_44))
+
+    def add_lazy(self, load) -> None:
+        """A view whose ``(depth_hw, K_33, world_T_cam_44)`` ``load()`` gives when it is needed."""
+        self.views.append(load)
 
     def __call__(self, points_n3: np.ndarray) -> np.ndarray:
         import torch
@@ -122,10 +151,11 @@ class DepthVisibility:
 
         p = torch.as_tensor(np.asarray(points_n3, dtype=np.float64).reshape(-1, 3))
         vis = torch.zeros(len(p), dtype=torch.bool)
-        for depth, K, cam_T_world in self.views:
+        for view in self.views:
             todo = (~vis).nonzero().squeeze(1)
             if not len(todo):
                 break
+            depth, K, cam_T_world = self._view(*view()) if callable(view) else view
             pix_12n, z_11n = project(transform_points(cam_T_world, p[todo].T[None]), K)
             d, inside = sample_at_pixels(depth, pix_12n.float()[:, :, None], mode="nearest")
             d, z = d.reshape(-1).double(), z_11n.reshape(-1)
@@ -135,6 +165,8 @@ class DepthVisibility:
 
 NEAR_EXACT_M = 0.06  # distances up to this (beyond the 5 cm threshold) are exact nearest-neighbour distances
 FAR_GRID_M = 0.04  # the grid that finds a near reference point for the points beyond NEAR_EXACT_M
+QUERY_ORDER_M = 0.1  # query points are searched cell by cell of this grid (neighbours one after another)
+FAR_CHUNK = 500_000  # query points searched (and far ones placed on the grid) at a time
 
 
 def nearest_distances(tree_pts, query_pts, max_dist: float = 1.0) -> np.ndarray:
@@ -144,17 +176,41 @@ def nearest_distances(tree_pts, query_pts, max_dist: float = 1.0) -> np.ndarray:
     grid (Euclidean distance transform): at least the exact distance and at most about two cell
     diagonals more. A k-d tree's unbounded search from points far inside surfaces that enclose them
     (a room around a wrong prediction) visits most of a dense tree's leaves (minutes for 200k points);
-    every threshold decision (5 cm) stays exact."""
+    every threshold decision (5 cm) stays exact.
+
+    The distances do not depend on how the tree is built or in which order points are searched, so
+    the tree is the one built and searched fastest for millions of sampled points (sliding midpoint
+    splits, no shrunk node boxes: 2-5x faster than scipy's default here) and the query points are
+    searched in the order of the :data:`QUERY_ORDER_M` cells they lie in (consecutive searches then
+    visit the same leaves: about 2x faster for a reference's 4M random-order samples)."""
     from scipy.spatial import cKDTree
 
     p = np.asarray(tree_pts, dtype=np.float64).reshape(-1, 3)
     q = np.asarray(query_pts, dtype=np.float64).reshape(-1, 3)
+    if not len(q):
+        return np.zeros(0)
     near = min(NEAR_EXACT_M, max_dist)
-    d = cKDTree(p).query(q, distance_upper_bound=near, workers=1)[0]
+    order = _spatial_order(q, QUERY_ORDER_M)
+    tree = cKDTree(p, balanced_tree=False, compact_nodes=False)
+    d = np.empty(len(q))
+    for a in range(0, len(q), FAR_CHUNK):  # bounded temporaries for millions of query points
+        o = order[a:a + FAR_CHUNK]
+        d[o] = tree.query(q[o], distance_upper_bound=near, workers=1)[0]
     far = np.nonzero(~np.isfinite(d))[0]
     if len(far):
         d[far] = _grid_distances(p, q[far], max_dist, FAR_GRID_M)
     return np.minimum(d, max_dist)
+
+
+def _spatial_order(q_n3: np.ndarray, cell: float) -> np.ndarray:
+    """A permutation of the points that lists them cell by cell of a ``cell`` grid."""
+    lo, hi = q_n3.min(0), q_n3.max(0)
+    dims = tuple(int(x) for x in np.floor((hi - lo) / cell).astype(np.int64) + 1)
+    key_n = np.empty(len(q_n3), dtype=np.int64)
+    for a in range(0, len(q_n3), FAR_CHUNK):
+        c_c3 = np.floor((q_n3[a:a + FAR_CHUNK] - lo) / cell).astype(np.int64)
+        key_n[a:a + FAR_CHUNK] = np.ravel_multi_index(c_c3.T, dims)
+    return np.argsort(key_n, kind="stable")
 
 
 def _grid_distances(p_n3: np.ndarray, q_m3: np.ndarray, max_dist: float, cell: float) -> np.ndarray:
@@ -164,17 +220,20 @@ def _grid_distances(p_n3: np.ndarray, q_m3: np.ndarray, max_dist: float, cell: f
     shape = tuple(int(x) for x in np.ceil((p_n3.max(0) + max_dist + cell - lo) / cell) + 1)
     pc = np.floor((p_n3 - lo) / cell).astype(np.int64)
     lin = np.ravel_multi_index(pc.T, shape)
-    rep = np.full(int(np.prod(shape)), -1, dtype=np.int64)
+    rep = np.full(int(np.prod(shape)), -1, dtype=np.int64 if len(p_n3) >= 2**31 else np.int32)
     rep[lin] = np.arange(len(p_n3))  # one tree point per occupied cell
     empty = (rep < 0).reshape(shape)
     idx = distance_transform_edt(empty, return_distances=False, return_indices=True)
+    del empty
     out = np.full(len(q_m3), float(max_dist))
-    qc = np.floor((q_m3 - lo) / cell).astype(np.int64)
-    inside = np.all((qc >= 0) & (qc < np.array(shape)), axis=1)  # outside: farther than max_dist
-    qi = qc[inside]
-    nearest = tuple(idx[k][qi[:, 0], qi[:, 1], qi[:, 2]] for k in range(3))
-    r = rep[np.ravel_multi_index(nearest, shape)]
-    out[inside] = np.linalg.norm(q_m3[inside] - p_n3[r], axis=1)
+    for a in range(0, len(q_m3), FAR_CHUNK):  # bounded temporaries for millions of far points
+        q_c3 = q_m3[a:a + FAR_CHUNK]
+        qc = np.floor((q_c3 - lo) / cell).astype(np.int64)
+        inside = np.all((qc >= 0) & (qc < np.array(shape)), axis=1)  # outside: farther than max_dist
+        qi = qc[inside]
+        nearest = tuple(idx[k][qi[:, 0], qi[:, 1], qi[:, 2]] for k in range(3))
+        r = rep[np.ravel_multi_index(nearest, shape)]
+        out[a:a + FAR_CHUNK][inside] = np.linalg.norm(q_c3[inside] - p_n3[r], axis=1)
     return out
 
 
