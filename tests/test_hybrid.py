@@ -94,7 +94,7 @@ def test_monoprior_run_model_hybrid_end_to_end(tmp_path):
     assert "hybrid (local): the plane sweep" in (out / "report.html").read_text()
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["depth"]["prediction"]["abs_rel"] < 0.2  # measured 0.131 with the shipped weights; the sweep alone 0.248
-    assert main(["run", str(seq), "--out", str(tmp_path / "o2"), "--hybrid-mode", "fill", "--no-progress"]) == 2
+    assert main(["run", str(seq), "--out", str(tmp_path / "o2"), "--model", "mpf", "--hybrid-mode", "fill", "--no-progress"]) == 2
 
 
 def _identical_sources(batch: dict) -> dict:

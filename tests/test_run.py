@@ -303,7 +303,7 @@ def test_cli_run_no_fuse(sample_dir, tmp_path, capsys):
 def test_cli_filter_options_reach_the_filter_and_bad_ones_fail_in_one_line(sample_dir, tmp_path, capsys):
     out = tmp_path / "f"
     args = ["run", str(sample_dir), "--out", str(out), "--max-frames", "8", "--threads", "1", "--no-progress",
-            "--weights", "untrained", "--frames", "all", "--no-fuse"]
+            "--weights", "untrained", "--frames", "all", "--no-fuse", "--model", "mpf"]  # the network's filter defaults
     assert main([*args, "--filter-views", "2", "--filter-photometric", "0.5"]) == 0  # implies --filter
     fc = json.loads((out / "run.json").read_text())["fingerprint"]["filter_config"]
     assert fc["min_views"] == 2 and fc["photometric_threshold"] == 0.5 and fc["rel_threshold"] == 0.05

@@ -8,6 +8,7 @@ run --adapt`` calls it before its final pass.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -64,8 +65,13 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     started = time.perf_counter()
     acfg.validate()
     run_cfg.check()
-    if run_cfg.model != "mpf":
+    if run_cfg.model == "geometric":
         raise InputError(None, "adaptation fine-tunes the MPF network: --model geometric has no weights to adapt")
+    if run_cfg.model == "hybrid":  # the hybrid's network is what adapts; the run then combines the adapted network
+        from monoprior.model.hybrid import HybridConfig
+
+        mc = run_cfg.model_config
+        run_cfg = dataclasses.replace(run_cfg, model="mpf", model_config="lite" if isinstance(mc, HybridConfig) else mc)
     if run_cfg.threads:
         import torch
 

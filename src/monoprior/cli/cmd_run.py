@@ -26,11 +26,12 @@ def add_arguments(p) -> None:
                         "weights for the prior when installed, else an untrained model, with a warning)")
     p.add_argument("--config", default="lite", help="model preset used when no weights are given (default lite); with "
                    "--model geometric, an optional JSON file of GeometricConfig fields")
-    p.add_argument("--model", choices=("mpf", "geometric", "hybrid"), default="mpf",
-                   help="mpf: the MPF network (default); geometric: the training-free plane-sweep ZNCC estimator "
+    p.add_argument("--model", choices=("hybrid", "mpf", "geometric"), default=None,
+                   help="hybrid (default, the best measured on the validation sets; README): the plane sweep's matches "
+                        "give the metric scale, the MPF network's depth rescaled to them the structure (docs/geometric.md); "
+                        "mpf: the MPF network alone (the default with --fuse-geometric); geometric: the training-free plane-sweep ZNCC estimator "
                         "(no weights, docs/geometric.md; its holes are filled from the prior scaled to the matches when --prior "
-                        "is given, else from the nearest matches); hybrid: the plane sweep's matches, the network's depth "
-                        "rescaled to them everywhere else (docs/geometric.md)")
+                        "is given, else from the nearest matches)")
     p.add_argument("--hybrid-mode", choices=("fill", "local", "frame", "blend"), default=None,
                    help="with --model hybrid, how the plane sweep and the network combine (default blend; "
                         "monoprior.model.hybrid.HybridConfig)")
@@ -94,8 +95,9 @@ def config_from_args(args):
     max_frames = opts.pop("max_frames", None)
     filter_config = filter_config_from_args(args)
     model_config = args.config
+    model = args.model or ("mpf" if args.fuse_geometric else "hybrid")
     if args.hybrid_mode is not None:
-        if args.model != "hybrid":
+        if model != "hybrid":
             from monoprior.io.errors import InputError
 
             raise InputError(None, "--hybrid-mode needs --model hybrid")
@@ -103,7 +105,7 @@ def config_from_args(args):
 
         model_config = HybridConfig(mode=args.hybrid_mode)
     return RunConfig(sequence=args.sequence, out=args.out, format=args.format, reader_options=opts,
-                     weights=args.weights, model_config=model_config, model=args.model, prior=args.prior, prior_weights=args.prior_weights,
+                     weights=args.weights, model_config=model_config, model=model, prior=args.prior, prior_weights=args.prior_weights,
                      prior_cache=args.prior_cache, device=args.device, threads=args.threads, frames=args.frames,
                      fuse=not args.no_fuse, resume=args.resume, max_frames=max_frames, voxel_size=args.voxel_size,
                      fusion_max_depth=args.max_depth, gt_mesh=args.gt_mesh, progress=not args.no_progress,

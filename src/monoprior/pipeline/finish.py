@@ -76,7 +76,8 @@ def estimator_line(m) -> str:
         return "geometric: the training-free plane sweep (--model geometric)"
     if m.kind == "hybrid":
         return (f"hybrid ({m.model.hybrid_cfg.mode}): the plane sweep's matches give the metric scale, the network's depth "
-                "the structure where nothing matched (--model hybrid)")
+                "the structure where nothing matched (--model hybrid, run's default: the best of the estimators measured on "
+                "the validation sets, README)")
     return "mpf: the MPF network alone (--model mpf)"
 
 
