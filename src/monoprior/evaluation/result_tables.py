@@ -263,29 +263,30 @@ def weights_table(results: dict) -> str:
 
 ESTIMATOR_SETS = (("tum_val", "TUM fr1_xyz val"), ("icl_val", "ICL-NUIM kt2 val"), ("synthetic_val", "synthetic rooms"),
                   ("sun3d_test", "SUN3D study room (test only)"))
-ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network": "`--model mpf` (the network alone)"}
+ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network": "`--model mpf` (the network alone)",
+                    "hybrid-fill": "`--hybrid-mode fill`", "hybrid-local": "`--hybrid-mode local`",
+                    "hybrid-frame": "`--hybrid-mode frame`", "hybrid-blend": "`--hybrid-mode blend` (run's default)",
+                    "hybrid-local-wide": "`--hybrid-mode local`, 63-pixel scale window"}
 
 
 @renderer("estimators")
 def estimators_table(results: dict) -> str:
     """``run``'s estimators (``scripts/estimators.py``): per set AbsRel / δ<1.25 % / per-frame scale
-    spread (MAD of GT / prediction), and seconds per keyframe over all sets."""
+    spread (MAD of GT / prediction). No timings: the runs are sequential on a shared machine, so their
+    seconds measure the load (the benchmarks time estimators interleaved)."""
     r = need(results, "estimators")
     rows = r["data"]["rows"]
     sets = [(s, t) for s, t in ESTIMATOR_SETS if any(s in (x.get("sets") or {}) for x in rows.values())]
-    lines = ["| estimator | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in sets) + " | s / keyframe |",
-             "|" + "---|" * (len(sets) + 2)]
+    lines = ["| estimator | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in sets) + " |",
+             "|" + "---|" * (len(sets) + 1)]
     for name, x in rows.items():
-        cells, secs, kfs = [], 0.0, 0
+        cells = []
         for s, _ in sets:
-            c = (x.get("sets") or {}).get(s) or {}
-            p = c.get("prediction") or {}
+            p = ((x.get("sets") or {}).get(s) or {}).get("prediction") or {}
             cells.append("–" if not p else f"{fmt(p.get('abs_rel'))} / {fmt(p.get('delta_125'), '{:.1f}')} / "
                                            f"{fmt(p.get('scale_ratio_mad'))}")
-            secs += float(c.get("seconds") or 0.0)
-            kfs += int(c.get("keyframes") or 0)
         label = ESTIMATOR_LABELS.get(name, f"`{x.get('run_args', name)}`")
-        lines.append(f"| {label} | " + " | ".join(cells) + f" | {fmt(secs / kfs if kfs else None, '{:.2f}')} |")
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n\n" + source_line(r)
 
 
