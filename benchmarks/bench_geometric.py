@@ -1,11 +1,12 @@
-"""Geometric estimator vs the lite network: seconds per keyframe, timed in one run.
+"""Geometric estimator and the hybrid vs the lite network: seconds per keyframe, timed in one run.
 
 Usage: ``python benchmarks/bench_geometric.py [--threads 2[,1]] [--repeats 9] [--ablation F]
 [--prior-weights ../shared/models/fast_depth_224.tflite] [--save [DIR]]``.
 
 Runs ``monoprior benchmark --model geometric --compare --json`` in a child process with the given
 threads: the geometric estimator and the lite network (ablation ``F``, the shipped row) are timed
-keyframe by keyframe in turn (interleaved, online: cached source features), so a changing load on a
+keyframe by keyframe in turn, with the hybrid of both (``run``'s default estimator; interleaved,
+online: cached source features), so a changing load on a
 shared machine hits both alike, and the script prints a Markdown table with the ratio. Target (issue
 12): geometric <= 2x the lite network per keyframe. The load average before and after is printed.
 ``--threads 2,1`` runs one child per thread count, one after the other. ``--save`` also writes the
@@ -42,7 +43,11 @@ def run_threads(threads: int, args) -> dict:
     print("| estimator | model s/keyframe | prior s | total s/keyframe | main sections (s) |")
     print("|---|---|---|---|---|")
     rows = []
-    for name, r in ((f"geometric ({geo['config']})", geo), (f"lite {net['ablation']} network", net)):
+    hyb = res.get("hybrid")
+    timed = [(f"geometric ({geo['config']})", geo), (f"lite {net['ablation']} network", net)]
+    if hyb:
+        timed.append((f"hybrid (plane sweep + lite {net['ablation']} network)", hyb))
+    for name, r in timed:
         lat = r["latency_s"]
         secs = ", ".join(f"{k} {v:.3f}" for k, v in r["sections_s"].items() if v > 0.002)
         print(f"| {name} | {lat['model']:.3f} | {lat['prior']:.3f} | {lat['total']:.3f} | {secs} |")
@@ -51,7 +56,11 @@ def run_threads(threads: int, args) -> dict:
     ok = ratio["model"] <= 2.0
     print(f"| **geometric / network** | **{ratio['model']:.2f}** | | **{ratio['total']:.2f}** | target <= 2.00: "
           f"{'met' if ok else 'MISSED'} |")
-    return {"threads": res["threads"], "repeats": res["repeats"], "device": res["device"], "prior": net["prior"],
+    hr = res.get("ratio_hybrid_over_network")
+    if hr:
+        print(f"| **hybrid / network** | **{hr['model']:.2f}** | | **{hr['total']:.2f}** | |")
+    return {"hybrid_model_ratio": hr["model"] if hr else None, "hybrid_total_ratio": hr["total"] if hr else None,
+            "threads": res["threads"], "repeats": res["repeats"], "device": res["device"], "prior": net["prior"],
             "load_before": load0[0], "load_after": load1[0], "estimators": rows,
             "model_ratio": ratio["model"], "total_ratio": ratio["total"], "target_model_ratio_max": 2.0, "target_met": ok}
 

@@ -43,8 +43,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="mpf: the network of --config/--ablation (default); geometric: the training-free estimator at "
                         "that config's input size and sources")
     p.add_argument("--compare", action="store_true",
-                   help="with --model geometric: time it and the --config/--ablation network keyframe by keyframe in one "
-                        "process (interleaved, so load changes hit both) and print the geometric / network ratio")
+                   help="with --model geometric: time it, the --config/--ablation network and the hybrid of both keyframe "
+                        "by keyframe in one process (interleaved, so load changes hit all alike) and print the ratios to the network")
     p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -141,16 +141,21 @@ def run(args) -> int:
 
 
 def _compare(gcfg, cfg, dev, args, prior_weights, prior=None) -> int:
-    """Geometric estimator vs the network, interleaved in one process; prints both and the ratios."""
+    """Geometric estimator, the network and the hybrid of both, interleaved in one process; prints
+    all three and the ratios to the network."""
     import torch
 
-    from monoprior.evaluation.benchmark import interleaved_latency
+    from monoprior.evaluation.benchmark import HybridTimed, interleaved_latency
 
-    geo, net = interleaved_latency([gcfg, cfg], dev, repeats=args.repeats, warmup=args.warmup, prior_weights=prior_weights,
-                                   prior=prior)
-    ratio = {k: geo["latency_s"][k] / max(net["latency_s"][k], 1e-12) for k in ("model", "total")}
+    geo, net, hyb = interleaved_latency([gcfg, cfg, HybridTimed(cfg)], dev, repeats=args.repeats, warmup=args.warmup,
+                                        prior_weights=prior_weights, prior=prior)
+
+    def ratio_of(r):
+        return {k: r["latency_s"][k] / max(net["latency_s"][k], 1e-12) for k in ("model", "total")}
+
+    ratio = ratio_of(geo)
     res = {"device": str(dev), "threads": torch.get_num_threads(), "repeats": args.repeats, "geometric": geo, "network": net,
-           "ratio_geometric_over_network": ratio}
+           "hybrid": hyb, "ratio_geometric_over_network": ratio, "ratio_hybrid_over_network": ratio_of(hyb)}
     if args.json:
         print(json.dumps(res))
         return 0
@@ -158,8 +163,10 @@ def _compare(gcfg, cfg, dev, args, prior_weights, prior=None) -> int:
           f"device {dev}, {res['threads']} threads, interleaved, median of {args.repeats}")
     print(f"prior: {net['prior']}")
     print(f"  {'':10s} {'model ms':>9s} {'total ms':>9s}  (total = model + prior)")
-    for name, r in (("geometric", geo), (net["config"], net)):
+    for name, r in (("geometric", geo), (net["config"], net), ("hybrid", hyb)):
         print(f"  {name:10s} {r['latency_s']['model'] * 1000:9.1f} {r['latency_s']['total'] * 1000:9.1f}")
-    print(f"  ratio      {ratio['model']:9.2f} {ratio['total']:9.2f}")
+    print(f"  geometric / network {ratio['model']:9.2f} {ratio['total']:9.2f}")
+    hr = res["ratio_hybrid_over_network"]
+    print(f"  hybrid / network    {hr['model']:9.2f} {hr['total']:9.2f}")
     sys.stdout.flush()
     return 0

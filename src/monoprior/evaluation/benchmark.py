@@ -12,6 +12,7 @@ from __future__ import annotations
 import statistics
 import threading
 import time
+from dataclasses import dataclass
 
 import torch
 from torch import nn
@@ -20,6 +21,7 @@ from monoprior.geometry import invert_pose
 
 from monoprior.model.config import ModelConfig, config_to_dict
 from monoprior.model.geometric import GeometricConfig, GeometricDepthModel
+from monoprior.model.hybrid import HybridConfig, HybridDepthModel
 from monoprior.model.mpf import MPFModel
 
 COST_VOLUME_SECTIONS = ("matching_features", "cost_volume", "prior_fusion", "multiscale_fusion")
@@ -27,15 +29,38 @@ REST_SECTIONS = ("image_encoder", "cv_encoder_decoder")
 GEOMETRIC_SECTIONS = ("aggregation", "refinement", "fill")  # the geometric estimator's, besides the first two
 
 
+@dataclass(frozen=True)
+class HybridTimed:
+    """What to time for ``run --model hybrid``: the network of ``network`` and the plane sweep at its
+    size, combined by ``hybrid``. The size attributes are the network's."""
+
+    network: ModelConfig
+    hybrid: HybridConfig = HybridConfig()
+
+    name = "hybrid"
+
+    @property
+    def ablation(self) -> str:
+        return self.network.ablation
+
+    def __getattr__(self, key):  # image_width, image_height, num_sources, prior_fusion, ...
+        if key.startswith("__"):
+            raise AttributeError(key)
+        return getattr(self.network, key)
+
+
 def build_benchmark_model(cfg) -> nn.Module:
-    """The network for a ModelConfig, the training-free estimator for a GeometricConfig."""
+    """The network for a ModelConfig, the training-free estimator for a GeometricConfig, both
+    combined for a :class:`HybridTimed`."""
+    if isinstance(cfg, HybridTimed):
+        return HybridDepthModel(MPFModel(cfg.network), config=cfg.hybrid)
     return GeometricDepthModel(cfg) if isinstance(cfg, GeometricConfig) else MPFModel(cfg)
 
 
 def uses_prior(cfg) -> bool:
     """Whether a keyframe runs the prior: the network with prior fusion; the geometric estimator
-    (its holes are filled from the prior)."""
-    return isinstance(cfg, GeometricConfig) or cfg.prior_fusion
+    (its holes are filled from the prior); the hybrid (its fallback scale)."""
+    return isinstance(cfg, (GeometricConfig, HybridTimed)) or cfg.prior_fusion
 
 
 def synthetic_batch(cfg: ModelConfig, device="cpu", b: int = 1, seed: int = 0) -> dict:
@@ -146,7 +171,8 @@ class _KeyframeRunner:
             with torch.no_grad():
                 feats = self.model.compute_matching_features(batch["src_images_bs3hw"].flatten(0, 1))
             batch["src_matching_feats_bschw"] = feats.unflatten(0, (1, cfg.num_sources))
-            del batch["src_images_bs3hw"]
+            if not isinstance(cfg, HybridTimed):  # the hybrid's sweep reads the source images (its own features)
+                del batch["src_images_bs3hw"]
 
     def _sync(self):
         if self.device.type == "cuda":

@@ -152,8 +152,9 @@ def _bench_rows(results: dict) -> list[tuple[str, str, str]]:
     out = []
     r = need(results, "bench_geometric")
     cells = [f"{fmt(x['model_ratio'], '{:.2f}')}x at {x['threads']} thread{'s' if x['threads'] > 1 else ''}"
+             + (f" (hybrid / network {fmt(x['hybrid_model_ratio'], '{:.2f}')}x)" if x.get("hybrid_model_ratio") else "")
              for x in r["data"]["rows"]]
-    out.append(("geometric / lite +F network time per keyframe, interleaved in one run (FastDepth prior)",
+    out.append(("geometric (and hybrid) / lite +F network time per keyframe, interleaved in one run (FastDepth prior)",
                 ", ".join(cells) + f" (target <= 2x: {'met' if all(x['model_ratio'] <= 2 for x in r['data']['rows']) else 'missed'})",
                 r["command"]))
     r = need(results, "bench_pipeline")
