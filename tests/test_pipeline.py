@@ -232,6 +232,30 @@ def test_fuse_geometric_writes_both_and_fuses_the_plane_sweep_first(sample_dir, 
         _run(sample_dir, tmp_path / "c", fuse_geometric=True, model="geometric", weights=None, model_config=None)
 
 
+def test_hybrid_fuse_geometric_fuses_its_own_plane_sweep_as_model_geometric_predicts_it(sample_dir, tmp_path):
+    """The hybrid's --fuse-geometric stream is its own plane sweep, holes filled from the prior: the
+    same depth maps as a --model geometric run with the same prior (the sweep is not run twice)."""
+    from PIL import Image
+
+    from monoprior.model.geometric import GeometricConfig
+
+    from monoprior.evaluation.weights_registry import resolve_prior_weights
+
+    prior = dict(prior="learned", prior_weights=str(resolve_prior_weights("learned-prior-lite")), fuse=False)
+    h = tmp_path / "h"
+    _run(sample_dir, h, fuse_geometric=True, model="hybrid", **prior)
+    g = tmp_path / "g"
+    _run(sample_dir, g, model="geometric", weights=None, **prior,
+         model_config=GeometricConfig(image_width=TINY.image_width, image_height=TINY.image_height, num_sources=TINY.num_sources))
+    ids = [e["frame_id"] for e in json.loads((h / "frames.json").read_text())["frames"]]
+    assert ids == [e["frame_id"] for e in json.loads((g / "frames.json").read_text())["frames"]] and len(ids) >= 3
+    for fid in ids:
+        a, b = (np.asarray(Image.open(d / f"{fid}.png")).astype(np.int32) for d in (h / "depth_geometric", g / "depth"))
+        assert np.abs(a - b).max() <= 1 and (a > 0).mean() > 0.5  # 1 mm: float rounding between the two graphs
+    fp = json.loads((h / "run.json").read_text())["fingerprint"]
+    assert fp["fuse_geometric"] is True and fp["model"] == "hybrid"
+
+
 class _LateFilter:
     """Stands in for monoprior.fusion.consistency.ConsistencyFilter: emits each frame two frames late,
     keeping the left half of its depth (a confidence mask)."""

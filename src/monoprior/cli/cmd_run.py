@@ -29,7 +29,7 @@ def add_arguments(p) -> None:
     p.add_argument("--model", choices=("hybrid", "mpf", "geometric"), default=None,
                    help="hybrid (default, the best measured on the validation sets; README): the plane sweep's matches "
                         "give the metric scale, the MPF network's depth rescaled to them the structure (docs/geometric.md); "
-                        "mpf: the MPF network alone (the default with --fuse-geometric); geometric: the training-free plane-sweep ZNCC estimator "
+                        "mpf: the MPF network alone; geometric: the training-free plane-sweep ZNCC estimator "
                         "(no weights, docs/geometric.md; its holes are filled from the prior scaled to the matches when --prior "
                         "is given, else from the nearest matches)")
     p.add_argument("--hybrid-mode", choices=("fill", "local", "frame", "blend"), default=None,
@@ -58,8 +58,9 @@ def add_arguments(p) -> None:
                         "(with --model geometric: the most accurate meshes measured here, docs/filtering.md)")
     p.add_argument("--fuse-unfiltered", action="store_true", help="with --filter: fuse the unfiltered depth")
     p.add_argument("--fuse-geometric", action="store_true",
-                   help="also run the training-free plane sweep on each tuple (+0.5-0.8x time), write DIR/depth_geometric/, "
-                        "and fuse its filtered depth with the network's filling its holes (implies --filter; docs/filtering.md)")
+                   help="also run the training-free plane sweep on each tuple (+0.5-0.8x time; the hybrid's own, at no cost), "
+                        "write DIR/depth_geometric/, and fuse its filtered depth with the estimator's filling its holes "
+                        "(implies --filter; docs/filtering.md)")
     f = p.add_argument_group("depth filter (docs/filtering.md; any of these implies --filter and applies to every filtered depth)")
     f.add_argument("--filter-rel", type=float, default=None, metavar="R",
                    help="relative depth difference for a neighbour to agree (default 0.05; the plane sweep's 0.1)")
@@ -95,7 +96,7 @@ def config_from_args(args):
     max_frames = opts.pop("max_frames", None)
     filter_config = filter_config_from_args(args)
     model_config = args.config
-    model = args.model or ("mpf" if args.fuse_geometric else "hybrid")
+    model = args.model or "hybrid"
     if args.hybrid_mode is not None:
         if model != "hybrid":
             from monoprior.io.errors import InputError

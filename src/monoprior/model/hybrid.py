@@ -21,8 +21,9 @@ scale (:attr:`HybridConfig.fallback_scale`): the network's depth times the media
 
 Outputs: the sweep's depth keys (``depth_pred_s{i}_b1hw``, ``log_depth_pred_s{i}_b1hw``), its
 ``match_mask_b1hw`` and ``confidence_b1hw``, ``prior_scale_b`` (the frame's sweep / network median
-ratio), ``network_depth_s0_b1hw`` (the network's own depth), and the network's cost volumes (for the
-cost-volume metrics). Matching features for the online cache are the network's; the sweep computes
+ratio), ``network_depth_s0_b1hw`` (the network's own depth), ``sweep_depth_s0_b1hw`` (the plane sweep's
+depth with its holes filled from the prior as ``--model geometric`` fills them: the stream that
+``--fuse-geometric`` fuses first), and the network's cost volumes (for the cost-volume metrics). Matching features for the online cache are the network's; the sweep computes
 its own grey-level features from the images in the batch.
 """
 
@@ -149,6 +150,9 @@ class HybridDepthModel(nn.Module):
             out[k] = geo[k]
         out["prior_scale_b"] = scale
         out["network_depth_s0_b1hw"] = net["depth_pred_s0_b1hw"]
+        with _section("plane_sweep", timings, batch["image_b3hw"].device):  # what --model geometric predicts on this tuple
+            out["sweep_depth_s0_b1hw"] = self.sweep.fill_holes(geo["matched_depth_b1hw"], geo["match_mask_b1hw"] > 0,
+                                                               batch.get("prior_depth_b1hw"))[0]
         return out
 
 

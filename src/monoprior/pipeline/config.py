@@ -56,8 +56,9 @@ class RunConfig:
     # fields replacing those of each estimator's defaults (what the --filter-* options give), or None:
     # the defaults, ConsistencyConfig() for the network, plane_sweep_filter_config() for the plane sweep
     filter_config: object = None
-    fuse_geometric: bool = False  # also run the plane sweep (model.geometric) on each tuple and fuse its
-    # filtered depth, the network's filtered depth filling its holes (implies filter; writes depth_geometric/)
+    fuse_geometric: bool = False  # also run the plane sweep (model.geometric) on each tuple (the hybrid: take
+    # its own) and fuse its filtered depth, the model's filtered depth filling its holes (implies filter;
+    # writes depth_geometric/)
     cost_volume_metrics: bool = False  # Table 7 metrics of the network's volumes against GT (frames.json,
     # metrics.json, the report); a research measurement that costs about as much as the depth metrics
     adaptation: dict | None = None  # the figures of the test-time adaptation that made `weights` (run --adapt):
@@ -75,8 +76,8 @@ class RunConfig:
             raise InputError(None, f"--voxel-size must be a positive number of metres, got {self.voxel_size}")
         if self.max_frames is not None and self.max_frames < 1:
             raise InputError(None, f"--max-frames must be >= 1, got {self.max_frames}")
-        if self.fuse_geometric and self.model != "mpf":
-            raise InputError(None, f"--fuse-geometric adds the plane sweep beside the network; with --model {self.model} use --filter")
+        if self.fuse_geometric and self.model == "geometric":
+            raise InputError(None, "--fuse-geometric adds the plane sweep beside the network; with --model geometric use --filter")
         if self.filter_config is not None:
             try:
                 main, aux = self.filter_configs()

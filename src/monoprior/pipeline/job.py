@@ -235,7 +235,8 @@ def run_job(cfg: RunConfig) -> RunSummary:
     state.prepare(m.untrained, extra={"adaptation": cfg.adaptation} if cfg.adaptation else None)
     est = OnlineDepthEstimator(m.model, m.prior, OnlineConfig(frames=cfg.frames, seed=cfg.seed), device=device,
                                prior_cache=m.prior_cache, sequence_name=str(Path(cfg.sequence).resolve()),
-                               aux_model=build_aux_model(m.model.cfg) if cfg.fuse_geometric else None)
+                               aux_model=build_aux_model(m.model.cfg) if cfg.fuse_geometric and cfg.model == "mpf" else None,
+                               aux_output="sweep_depth_s0_b1hw" if cfg.fuse_geometric and cfg.model == "hybrid" else None)
     clock = StageClock()
     counts = Counts()
     st = build_stages(cfg, seq, m, est, state, clock)

@@ -177,10 +177,16 @@ class OnlineDepthEstimator:
     """Causal keyframe selection + MPF inference with per-frame feature caching (module docstring)."""
 
     def __init__(self, model, prior, config: OnlineConfig | None = None, device: str | torch.device = "cpu",
-                 prior_cache=None, sequence_name: str = "sequence", keep_volumes: bool = False, aux_model=None):
+                 prior_cache=None, sequence_name: str = "sequence", keep_volumes: bool = False, aux_model=None,
+                 aux_output: str | None = None):
         """``aux_model``: a second estimator with the same interface (the plane sweep of
         ``--fuse-geometric``), run on the same tuple and prior from its own matching features;
-        its depth comes as ``Prediction.aux_depth_hw`` (it must share the model's s0 grid)."""
+        its depth comes as ``Prediction.aux_depth_hw`` (it must share the model's s0 grid).
+        ``aux_output``: instead, the model's own output of that name is the aux depth (the hybrid's
+        ``sweep_depth_s0_b1hw``: its plane sweep, not run twice)."""
+        if aux_model is not None and aux_output is not None:
+            raise ValueError("give aux_model or aux_output, not both")
+        self.aux_output = aux_output
         self.cfg = config or OnlineConfig()
         self.keep_volumes = keep_volumes
         self.device = torch.device(device)
@@ -270,13 +276,16 @@ class OnlineDepthEstimator:
         """The aux model's depth (0 = none) on the same tuple, from its own matching features."""
         t = time.perf_counter()
         own = {k: v for k, v in batch.items() if k not in ("matching_feats_bchw", "src_matching_feats_bschw")}
-        a = self.aux_model(own)["depth_pred_s0_b1hw"][0, 0].float()
-        if tuple(a.shape) != shape:
-            raise ValueError(f"the aux model's depth is {tuple(a.shape)}, the model's {shape}")
-        a = torch.where(torch.isfinite(a) & (a > 0), a, torch.zeros_like(a)).cpu().numpy().astype(np.float32)
+        a = self._valid_aux(self.aux_model(own)["depth_pred_s0_b1hw"][0, 0].float(), shape)
         _sync(self.device)
         timings["aux_model"] = time.perf_counter() - t
         return a
+
+    @staticmethod
+    def _valid_aux(a: torch.Tensor, shape: tuple) -> np.ndarray:
+        if tuple(a.shape) != shape:
+            raise ValueError(f"the aux depth is {tuple(a.shape)}, the model's {shape}")
+        return torch.where(torch.isfinite(a) & (a > 0), a, torch.zeros_like(a)).cpu().numpy().astype(np.float32)
 
     def _predict(self, i: int, srcs: list[int], is_kf: bool, prepare_s: float = 0.0, keep_volumes: bool = False) -> Prediction:
         dev = self.device
@@ -337,6 +346,8 @@ class OnlineDepthEstimator:
                 timings[f"model.{k}"] = v
 
         aux = self._aux_depth(batch, tuple(depth.shape), timings) if self.aux_model is not None else None
+        if self.aux_output is not None:
+            aux = self._valid_aux(out[self.aux_output][0, 0].float(), tuple(depth.shape))
         ok = torch.isfinite(depth) & (depth > 0)
         nonfinite = int((~torch.isfinite(depth)).sum())  # 0 is a model's "no depth here", not an error
         depth = torch.where(ok, depth, torch.zeros_like(depth))
