@@ -268,21 +268,27 @@ def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: P
     from monoprior.pipeline.validation import evaluate as validate
 
     digest = file_sha256(weights) if weights is not None else f"model:{model}"
-    if cache.is_file():
-        d = json.loads(cache.read_text())
-        if d.get("sha256") == digest and d.get("prior") == prior and d.get("protocol") == EVAL_PROTOCOL:
-            return d["results"]
     pw = ds.fastdepth_weights(split) if prior == "fastdepth" else WEIGHTS_DIR / f"{PRIOR_NAME}.safetensors"
     est = Estimator(weights=str(weights) if weights is not None else None, model=model, prior=prior, prior_weights=str(pw))
-    sets = validation_sets(split, ds.REPO, root)
-    for note in sets.notes:
-        log(note)
-    t = time.time()
-    res = validate(est, sets, threads=1, cost_volume_metrics=model == "mpf", log=log)
-    write_json_atomic(cache, {"sha256": digest, "prior": prior, "protocol": EVAL_PROTOCOL, "results": res, "seconds": round(time.time() - t, 1),
-                              "date": now_iso(), "weights": rel(weights) if weights is not None else None,
-                              "model": model, "skipped_sets": sets.notes})
-    return res
+    d = json.loads(cache.read_text()) if cache.is_file() else {}
+    if not (d.get("sha256") == digest and d.get("prior") == prior and d.get("protocol") == EVAL_PROTOCOL):
+        sets = validation_sets(split, ds.REPO, root)
+        for note in sets.notes:
+            log(note)
+        t = time.time()
+        res = validate(est, sets, threads=1, cost_volume_metrics=model == "mpf", log=log)
+        d = {"sha256": digest, "prior": prior, "protocol": EVAL_PROTOCOL, "results": res, "seconds": round(time.time() - t, 1),
+             "date": now_iso(), "weights": rel(weights) if weights is not None else None, "model": model,
+             "skipped_sets": sets.notes}
+        write_json_atomic(cache, d)
+    if "test_results" not in d:  # the test sets: a table column only, never in score() (SCORE_SETS)
+        tsets = validation_sets(split, ds.REPO, root, test=True)
+        for note in tsets.notes:
+            log(note)
+        d["test_results"] = validate(est, tsets, threads=1, cost_volume_metrics=False, log=log) if tsets.sets else {}
+        write_json_atomic(cache, d)
+    assert not set(d["test_results"]) & set(SCORE_SETS), "a test set may never rank candidates"
+    return {**d["results"], **d["test_results"]}
 
 
 # ------------------------------------------------------------------------------------------ export

@@ -89,7 +89,7 @@ def latency_table(results: dict) -> str:
 
 
 VALIDATION_SETS = (("tum_val", "TUM fr1_xyz val (real Kinect)"), ("icl_val", "ICL-NUIM kt2 val"),
-                   ("synthetic_val", "synthetic rooms (unseen)"))
+                   ("synthetic_val", "synthetic rooms (unseen)"), ("sun3d_test", "SUN3D study room (test only)"))
 METRIC_KEYS = ("abs_diff", "abs_rel", "sq_rel", "delta_105", "delta_125", "coverage")
 
 
