@@ -38,6 +38,8 @@ def add_sequence_arguments(p: argparse.ArgumentParser, help_text: str = "sequenc
                    help="keep the images' lens distortion (TUM fr1/fr2, COLMAP RADIAL/OPENCV...; undistorted by default)")
     g.add_argument("--no-register-depth", action="store_true",
                    help="keep depth in its own camera where it differs from the colour camera (7-Scenes; registered by default)")
+    g.add_argument("--min-confidence", type=int, choices=(0, 1, 2), default=None,
+                   help="Record3D / Stray Scanner: drop LiDAR depth whose ARKit confidence is below this (default 2; 0 keeps all)")
     g.add_argument("--allow-outside", action="store_true",
                    help="let file lists (manifest, TUM, COLMAP, nerfstudio...) point outside the sequence folder")
 
@@ -50,7 +52,8 @@ def reader_options(args) -> dict:
             "tolerance": args.tolerance, "stride": args.stride, "start": args.start, "max_frames": args.max_frames,
             "trajectory": args.trajectory, "images": args.images, "allow_outside": args.allow_outside or None,
             "undistort": False if getattr(args, "no_undistort", False) else None,
-            "register_depth": False if getattr(args, "no_register_depth", False) else None}
+            "register_depth": False if getattr(args, "no_register_depth", False) else None,
+            "min_confidence": getattr(args, "min_confidence", None)}
     if args.K:
         try:
             fx, fy, cx, cy = (float(v) for v in args.K.replace(" ", ",").strip(",").split(","))

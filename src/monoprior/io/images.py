@@ -57,6 +57,10 @@ def image_size(path: str | Path) -> tuple[int, int]:
     path = Path(path)
     if not is_file(path):
         raise InputError(path, _missing(path))
+    if path.suffix.lower() == ".exr":
+        from .phone import exr_size
+
+        return exr_size(path)
     try:
         with Image.open(path) as im:
             return im.size
@@ -77,9 +81,13 @@ def read_color(path: str | Path) -> np.ndarray:
 
 
 def read_depth(path: str | Path, scale: float, invalid: tuple[float, ...] = (0.0,)) -> np.ndarray:
-    """Depth in metres (float32, NaN invalid) from a 16-bit PNG (raw / ``scale``), a float TIFF, or a
-    ``.npy`` array in metres."""
+    """Depth in metres (float32, NaN invalid) from a 16-bit PNG (raw / ``scale``), a float TIFF, a
+    ``.npy`` array in metres, or a float EXR (raw / ``scale``; needs the ``openexr`` package)."""
     path = Path(path)
+    if path.suffix.lower() == ".exr":
+        from .phone import read_exr_depth
+
+        return read_exr_depth(path, path, scale, invalid)
     if path.suffix.lower() == ".npy":
         if not is_file(path):
             raise InputError(path, _missing(path))

@@ -50,6 +50,8 @@ class ReaderOptions:
       them (default on; K is kept, see :mod:`monoprior.io.sensors`).
     * ``register_depth``: re-project depth from its own camera into the colour camera where the
       layout's depth and colour cameras differ (7-Scenes; default on).
+    * ``min_confidence``: phone LiDAR layouts (Record3D, Stray Scanner): depth whose ARKit confidence
+      (0 low, 1 medium, 2 high) is below this is invalid (default 2; 0 keeps all depth).
     """
 
     K: object = None
@@ -73,6 +75,7 @@ class ReaderOptions:
     check_depth_scale: bool = True
     undistort: bool = True
     register_depth: bool = True
+    min_confidence: int = 2
 
     @classmethod
     def from_kwargs(cls, **kw) -> "ReaderOptions":
@@ -87,6 +90,8 @@ class ReaderOptions:
             raise InputError(None, f"start must be >= 0, got {opts.start}")
         if opts.max_frames is not None and opts.max_frames < 1:
             raise InputError(None, f"max_frames must be >= 1, got {opts.max_frames}")
+        if isinstance(opts.min_confidence, bool) or opts.min_confidence not in (0, 1, 2):
+            raise InputError(None, f"min_confidence must be 0, 1 or 2 (ARKit confidence levels), got {opts.min_confidence!r}")
         for name in ("scale", "depth_scale", "tolerance"):
             v = getattr(opts, name)
             if v is not None and not (np.isfinite(v) and v > 0):
@@ -285,8 +290,13 @@ def check_depth_plausible(depth_m: np.ndarray, path: Path, depth_scale: float) -
 
 def finish(name: str, root: Path, fmt: str, candidates: Iterable[FrameRecord], opts: ReaderOptions,
            skips: Skips | None = None, notes: list[str] | None = None, scale_known: bool = True,
-           check_files: bool = True, scale_applied: bool = False) -> PosedSequence:
+           check_files: bool = True, scale_applied: bool = False, load_color=None, load_depth=None,
+           probe_color=None) -> PosedSequence:
     """Validate poses and files, apply start/stride/max_frames, check K and depth scale once.
+
+    ``load_color`` / ``load_depth`` / ``probe_color``: the sequence's loaders where the layout's pixels
+    are not one image file per frame (video, archives) or need more than the default loaders
+    (confidence masks); the depth-scale check then reads its depth map with ``load_depth``.
 
     ``opts.scale`` multiplies every translation here (unless the reader already applied it).
     Per-frame faults (non-rigid or non-finite pose, missing colour/depth file) drop the frame with a
@@ -340,11 +350,12 @@ def finish(name: str, root: Path, fmt: str, candidates: Iterable[FrameRecord], o
         if len(seen) > 64:  # per-frame intrinsics (e.g. zooming cameras): the first 64 suffice
             break
     seq = PosedSequence(name=name, root=root, format=fmt, records=records, skipped=list(skips.items),
-                        notes=list(notes or []), scale_known=scale_known)
+                        notes=list(notes or []), scale_known=scale_known, load_color=load_color,
+                        load_depth=load_depth, probe_color=probe_color)
     with_depth = [r for r in records if r.depth_path is not None]
     if opts.check_depth_scale and with_depth:
         mid = with_depth[len(with_depth) // 2]
-        d = read_depth(mid.depth_path, mid.depth_scale, mid.depth_invalid)
+        d = load_depth(mid) if load_depth is not None else read_depth(mid.depth_path, mid.depth_scale, mid.depth_invalid)
         check_depth_plausible(d, mid.depth_path, mid.depth_scale)
     return seq
 
