@@ -1,4 +1,4 @@
-"""Phone RGB-D readers (Record3D) on small captures the tests write, and on the real
+"""Phone RGB-D readers (Record3D, Stray Scanner) on small captures the tests write, and on the real
 Record3D sample in ../shared/data/record3d_door.
 
 The synthetic captures are rendered with ARKit's own camera model (x right, y up, z backwards: a
@@ -24,6 +24,7 @@ from monoprior.io.inspect import check_poses, pair_disagreement
 from monoprior.io.readers import detect_format, read_sequence
 
 EXR_REASON = "openexr not installed (pip install 'monoprior-fusion[phone]')"
+AV_REASON = "PyAV not installed (pip install 'monoprior-fusion[phone]')"
 LZFSE_REASON = "pyliblzfse not installed (pip install 'monoprior-fusion[phone]')"
 
 # a phone-scale box around the cameras: the wall they face 0.15-0.2 m away (Record3D's door is at 0.15-0.3 m)
@@ -284,6 +285,161 @@ def test_record3d_r3d_archive(tmp_path):
                 zo.writestr(name, zi.read(name))
     with pytest.warns(FrameSkippedWarning, match="depth member missing"):
         assert "4" not in read_sequence(bad).frame_ids
+
+
+# ---------------------------------------------------------------------------------------------
+# Stray Scanner
+
+
+SW, SH, SDW, SDH = 128, 96, 64, 48  # landscape, depth at half the video's size (1920x1440 -> 256x192 in the app)
+S_K = np.array([[100.0, 0.0, 63.2], [0.0, 103.0, 47.9], [0.0, 0.0, 1.0]])
+S_FRAMES = [0, 1, 2, 4, 5, 8]  # odometry rows; the video holds 9 frames (3, 6 and 7 have no row)
+
+
+def code_image(i: int) -> np.ndarray:
+    """A frame whose top row of 16x16 blocks spells i in binary (survives lossy video coding)."""
+    img = np.full((SH, SW, 3), 128, np.uint8)
+    for b in range(8):
+        img[:16, 16 * b : 16 * (b + 1)] = 255 if (i >> b) & 1 else 0
+    return img
+
+
+def read_code(img: np.ndarray) -> int:
+    return sum(1 << b for b in range(8) if img[2:14, 16 * b + 2 : 16 * b + 14].mean() > 128)
+
+
+def write_mp4(path, n: int) -> None:
+    av = pytest.importorskip("av", reason=AV_REASON)
+    out = av.open(str(path), "w")
+    s = out.add_stream("libx264" if "libx264" in av.codecs_available else "mpeg4", rate=30)
+    s.width, s.height, s.pix_fmt = SW, SH, "yuv420p"
+    s.codec_context.gop_size = 3  # several key frames: seeking is exercised
+    for i in range(n):
+        for p in s.encode(av.VideoFrame.from_ndarray(code_image(i), format="rgb24")):
+            out.mux(p)
+    for p in s.encode():
+        out.mux(p)
+    out.close()
+
+
+def write_stray(root, row_K: dict | None = None, conf: np.ndarray | None = None, camera_matrix: bool = True,
+                frames=S_FRAMES, n_video: int = 9) -> dict[int, np.ndarray]:
+    """A Stray Scanner folder; ``row_K``: {frame: K} written as fx, fy, cx, cy columns. Depth is rendered
+    with the intrinsics the reader should use (row K, else camera_matrix.csv)."""
+    poses = _poses(n_video)
+    root.mkdir(parents=True)
+    write_mp4(root / "rgb.mp4", n_video)
+    (root / "depth").mkdir()
+    (root / "confidence").mkdir()
+    head = "timestamp, frame, x, y, z, qx, qy, qz, qw" + (", fx, fy, cx, cy" if row_K else "")
+    lines = [head]
+    for n in frames:
+        T = poses[n]
+        q = Rotation.from_matrix(T[:3, :3]).as_quat()
+        vals = [n / 30.0, n, *T[:3, 3], *q] + (list(row_K[n][[0, 1, 0, 1], [0, 1, 2, 2]]) if row_K else [])
+        lines.append(", ".join(f"{v:.17g}" if not isinstance(v, int) else str(v) for v in vals))
+        K = row_K[n] if row_K else S_K
+        z = arkit_depth(T, half_pixel_scaled(K, SDW / SW), SDW, SDH)
+        Image.fromarray(np.round(z * 1000).astype(np.uint16)).save(root / "depth" / f"{n:06d}.png")
+        c = np.full((SDH, SDW), 2, np.uint8) if conf is None else conf
+        Image.fromarray(c).save(root / "confidence" / f"{n:06d}.png")
+    (root / "odometry.csv").write_text("\n".join(lines) + "\n")
+    if camera_matrix:
+        (root / "camera_matrix.csv").write_text("\n".join(",".join(f"{v:.10g}" for v in row) for row in S_K) + "\n")
+    return poses
+
+
+def test_stray_axes_frame_numbers_and_video(tmp_path):
+    root = tmp_path / "stray"
+    poses = write_stray(root)
+    assert detect_format(root) == "stray"
+    seq = read_sequence(root)
+    assert seq.frame_ids == [f"{n:06d}" for n in S_FRAMES]
+    r = seq.records[0]
+    np.testing.assert_allclose(r.K_color, S_K)
+    np.testing.assert_allclose(r.K_depth, half_pixel_scaled(S_K, 0.5), atol=1e-12)
+    for r in seq.records:
+        n = int(r.frame_id)
+        np.testing.assert_allclose(r.world_T_cam, poses[n] @ np.diag([1.0, -1, -1, 1]), atol=1e-9)
+        np.testing.assert_allclose(opencv_pixel(r, X_WORLD), arkit_pixel(poses[n], S_K, X_WORLD), atol=1e-6)
+        assert r.timestamp == pytest.approx(n / 30.0)
+    # frames 4 and 8 see X at the same pixel
+    np.testing.assert_allclose(opencv_pixel(seq.records[3], X_WORLD), opencv_pixel(seq.records[5], X_WORLD), atol=1e-6)
+    # video frames matched by the frame number, in any access order (seeks back and forth)
+    for i in [5, 0, 3, 4, 1, 2, 5, 0]:
+        f = seq[i]
+        assert f.image.shape == (SH, SW, 3)
+        assert read_code(f.image) == S_FRAMES[i], (i, read_code(f.image))
+    # depth in mm, confidence all high: it reprojects as given; unconverted ARKit axes do worse
+    res = check_poses(seq, n_pairs=4)
+    assert res.best == "as_given" and res.medians_m["as_given"] < 2e-3, res.medians_m
+    assert np.nanmin(seq[2].depth) < 0.2  # close depth kept
+
+
+def test_stray_intrinsics_columns_take_precedence(tmp_path):
+    row_K = {n: np.array([[96.0 + n, 0, 64.1], [0, 97.0 + n, 48.2], [0, 0, 1]]) for n in S_FRAMES}
+    root = tmp_path / "s"
+    poses = write_stray(root, row_K=row_K)  # camera_matrix.csv (S_K) is there too
+    seq = read_sequence(root)
+    for r in seq.records:
+        n = int(r.frame_id)
+        np.testing.assert_allclose(r.K_color, row_K[n])
+        np.testing.assert_allclose(r.K_depth, half_pixel_scaled(row_K[n], 0.5), atol=1e-12)
+        np.testing.assert_allclose(opencv_pixel(r, X_WORLD), arkit_pixel(poses[n], row_K[n], X_WORLD), atol=1e-6)
+    res = check_poses(seq, n_pairs=4)
+    assert res.best == "as_given" and res.medians_m["as_given"] < 2e-3
+    # explicit K beats both
+    seq = read_sequence(root, fx=90.0, fy=91.0, cx=63.5, cy=47.5)
+    np.testing.assert_allclose(seq.records[0].K_color, [[90, 0, 63.5], [0, 91, 47.5], [0, 0, 1]])
+    # without camera_matrix.csv the columns alone suffice; without both it is an error
+    (root / "camera_matrix.csv").unlink()
+    assert len(read_sequence(root)) == len(S_FRAMES)
+    root2 = tmp_path / "s2"
+    write_stray(root2, camera_matrix=False)
+    with pytest.raises(InputError, match=r"camera_matrix\.csv: file not found"):
+        read_sequence(root2)
+
+
+def test_stray_confidence_masking(tmp_path):
+    conf = np.full((SDH, SDW), 2, np.uint8)
+    conf[:, :8] = 0
+    conf[:, 8:16] = 1
+    root = tmp_path / "c"
+    write_stray(root, conf=conf)
+    d = read_sequence(root)[1].depth
+    assert np.isnan(d[:, :16]).all() and np.isfinite(d[:, 16:]).all()
+    d = read_sequence(root, min_confidence=1)[1].depth
+    assert np.isnan(d[:, :8]).all() and np.isfinite(d[:, 8:]).all()
+    assert np.isfinite(read_sequence(root, min_confidence=0)[1].depth).all()
+
+
+def test_stray_bad_input(tmp_path):
+    root = tmp_path / "b"
+    write_stray(root)
+    odo = root / "odometry.csv"
+    text = odo.read_text()
+    odo.write_text(text.replace(", qw", ", qq"))
+    with pytest.raises(InputError, match=r"odometry\.csv: header has no column\(s\) qw"):
+        read_sequence(root, format="stray")
+    lines = text.splitlines()
+    lines[2] = lines[2].rsplit(",", 1)[0]
+    odo.write_text("\n".join(lines))
+    with pytest.raises(InputError, match=r"odometry\.csv: line 3 has 8 fields, the header 9"):
+        read_sequence(root)
+    odo.write_text(text)
+    (root / "depth" / "000004.png").unlink()
+    with pytest.warns(FrameSkippedWarning, match="depth file missing"):
+        seq = read_sequence(root)
+    assert "000004" not in seq.frame_ids and len(seq) == len(S_FRAMES) - 1
+
+
+def test_stray_needs_av_named(tmp_path, monkeypatch):
+    root = tmp_path / "x"
+    write_stray(root)
+    monkeypatch.setitem(sys.modules, "av", None)
+    with pytest.raises(InputError, match=r"rgb\.mp4: .*pip install av") as e:
+        read_sequence(root)
+    assert "\n" not in str(e.value)
 
 
 # ---------------------------------------------------------------------------------------------

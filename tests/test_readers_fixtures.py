@@ -24,7 +24,7 @@ def _poses_close(seq, poses, atol=1e-6):
 
 def test_every_format_is_registered():
     assert set(FORMATS) == {"dvmvs", "7scenes", "tum", "icl", "scannet", "replica", "redwood", "nerfstudio", "colmap",
-                            "gmu", "manifest", "record3d"}
+                            "gmu", "manifest", "record3d", "stray"}
 
 
 def test_dvmvs_round_trip_and_depth(tmp_path):

@@ -12,13 +12,13 @@ from pathlib import Path
 
 from ..errors import InputError
 from ..sequence import PosedSequence
-from . import colmap, dvmvs, gmu, icl, manifest, nerfstudio, record3d, redwood, replica, scannet, sevenscenes, tum
+from . import colmap, dvmvs, gmu, icl, manifest, nerfstudio, record3d, redwood, replica, scannet, sevenscenes, stray, tum
 from ._common import ReaderOptions
 
 # Detection order: the most specific layouts first (a manifest or transforms.json names itself;
-# Record3D's metadata.json + rgb/ is its app's own layout;
+# Record3D's metadata.json + rgb/ and Stray Scanner's odometry.csv are named files of their apps;
 # ICL-NUIM is a TUM variant; dvmvs's poses.txt + K.txt is the most generic).
-_ORDER = [manifest, nerfstudio, colmap, record3d, icl, tum, gmu, scannet, replica, redwood, sevenscenes, dvmvs]
+_ORDER = [manifest, nerfstudio, colmap, record3d, stray, icl, tum, gmu, scannet, replica, redwood, sevenscenes, dvmvs]
 READERS = {m.NAME: m for m in _ORDER}
 FORMATS = list(READERS)
 
