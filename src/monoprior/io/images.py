@@ -81,13 +81,13 @@ def read_color(path: str | Path) -> np.ndarray:
 
 
 def read_depth(path: str | Path, scale: float, invalid: tuple[float, ...] = (0.0,)) -> np.ndarray:
-    """Depth in metres (float32, NaN invalid) from a 16-bit PNG (raw / ``scale``), a float TIFF, a
-    ``.npy`` array in metres, or a float EXR (raw / ``scale``; needs the ``openexr`` package)."""
+    """Depth in metres (float32, NaN invalid) from a 16-bit PNG (raw / ``scale``), a float TIFF, or a
+    ``.npy`` array or float EXR in metres (``scale`` does not apply; EXR needs the ``openexr`` package)."""
     path = Path(path)
     if path.suffix.lower() == ".exr":
         from .phone import read_exr_depth
 
-        return read_exr_depth(path, path, scale, invalid)
+        return read_exr_depth(path, path)
     if path.suffix.lower() == ".npy":
         if not is_file(path):
             raise InputError(path, _missing(path))

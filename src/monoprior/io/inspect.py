@@ -306,7 +306,7 @@ def summarize(seq: PosedSequence, depth_samples: int = 5) -> dict:
 def _units(scale: float, path) -> str:
     if str(path).lower().endswith(".npy"):
         return "metres (float array)"
-    if str(path).lower().endswith((".exr", ".r3d")) and scale == 1.0:
+    if str(path).lower().endswith((".exr", ".r3d")):
         return "metres (float)"
     names = {1000.0: "millimetres", 5000.0: "1/5000 m (TUM / ICL-NUIM)", 6553.5: "1/6553.5 m (Replica)", 1.0: "metres"}
     return f"raw / {scale:g} = metres" + (f" ({names[scale]})" if scale in names else "")

@@ -18,8 +18,8 @@ gaps.
 Intrinsics: ``K`` belongs to ``w x h``; when the stored colour images have another size of the same
 aspect (a downscaled copy) K is rescaled to it (a note says so). The depth intrinsics are K scaled to
 the depth image's size with integer pixel centres (``c_depth = (c + 0.5) * s - 0.5``). Depth is
-metres as stored (``depth_scale`` divides it); only non-finite and <= 0 values are invalid, close
-depth (the LiDAR sees from about 0.1 m) is kept. Confidence (ARKit 0 low / 1 medium / 2 high): depth
+metres as stored (float, like ``.npy`` depth: ``depth_scale`` does not apply); only non-finite and
+<= 0 values are invalid, close depth (the LiDAR sees from about 0.1 m) is kept. Confidence (ARKit 0 low / 1 medium / 2 high): depth
 below ``min_confidence`` (default 2) is NaN; ``min_confidence=0`` keeps all of it.
 
 Assumed, not checked on a real file of that kind: the ``.r3d`` member names and encodings above and a
@@ -45,7 +45,7 @@ from ..errors import InputError
 from ..images import image_size
 from ..phone import arkit_to_opencv, confidence_from_array, load_depth_confident, mask_low_confidence, need, read_exr_depth
 from ..sequence import FrameRecord
-from ._common import IMAGE_EXTS, ReaderOptions, Skips, as_K, check_K, depth_scale, finish, list_images
+from ._common import IMAGE_EXTS, ReaderOptions, Skips, as_K, check_K, finish, list_images
 
 NAME = "record3d"
 CONF_DIRS = ("conf", "confidence")
@@ -168,6 +168,10 @@ def _frame_number(stem: str) -> int | None:
     return int(stem) if stem.isdigit() else None
 
 
+def _scale_notes(opts: ReaderOptions) -> list[str]:
+    return [] if opts.depth_scale is None else [f"depth_scale={opts.depth_scale:g} ignored: Record3D depth is float metres"]
+
+
 def _min_conf_note(opts: ReaderOptions, found: bool) -> str:
     if not found:
         return "no confidence maps: all depth kept"
@@ -187,7 +191,7 @@ def _read_folder(root: Path, opts: ReaderOptions):
     poses = metadata_poses(meta, meta_path)
     K = metadata_K(meta, meta_path)
     ts, fps = _timestamps(meta)
-    notes = ["Record3D EXR + JPG export; ARKit camera axes converted to OpenCV"]
+    notes = ["Record3D EXR + JPG export; ARKit camera axes converted to OpenCV"] + _scale_notes(opts)
     colours = list_images(root / "rgb")
     if not colours:
         raise InputError(root / "rgb", "holds no .jpg / .png colour images")
@@ -199,7 +203,7 @@ def _read_folder(root: Path, opts: ReaderOptions):
         K = colour_K(K, _size_entry(meta, "w", "h", meta_path), colour_wh, colours[0], notes)
     conf_dir = next((root / d for d in CONF_DIRS if (root / d).is_dir()), None)
     notes.append(_min_conf_note(opts, conf_dir is not None))
-    scale = depth_scale(opts, 1.0)
+    scale = 1.0  # float metres
     skips = Skips(strict=opts.strict)
     cands = []
     for c in colours:
@@ -232,6 +236,9 @@ def _read_folder(root: Path, opts: ReaderOptions):
             Kd = scale_intrinsics(K, dw / colour_wh[0], dh / colour_wh[1])
         for r in cands:
             r.K_depth, r.depth_size = Kd, (dw, dh)
+        meta_dwh = _size_entry(meta, "dw", "dh", meta_path)
+        if meta_dwh is not None and meta_dwh != (dw, dh):
+            notes.append(f"depth images are {dw}x{dh}, the metadata says {meta_dwh[0]}x{meta_dwh[1]}: the images' size is used")
     return finish(root.name, root, NAME, cands, opts, skips=skips, notes=notes, load_depth=load_depth_confident)
 
 
@@ -361,7 +368,7 @@ def _read_r3d(path: Path, opts: ReaderOptions):
                 frames[int(stem)] = n
     if not frames:
         raise InputError(path, "holds no rgbd/N.jpg colour frames")
-    notes = ["Record3D .r3d archive; ARKit camera axes converted to OpenCV"]
+    notes = ["Record3D .r3d archive; ARKit camera axes converted to OpenCV"] + _scale_notes(opts)
     has_conf = any(f"rgbd/{n}.conf" in names for n in frames)
     notes.append(_min_conf_note(opts, has_conf))
     # the first frame's colour header: the size K belongs to (w x h), else rescale
@@ -381,7 +388,7 @@ def _read_r3d(path: Path, opts: ReaderOptions):
     if Kd is None:
         Kd = scale_intrinsics(K, dwh[0] / actual[0], dwh[1] / actual[1])
     check_K(Kd, dwh, where_meta)
-    scale = depth_scale(opts, 1.0)
+    scale = 1.0  # float metres
     skips = Skips(strict=opts.strict)
     cands = []
     for n in sorted(frames):
