@@ -43,12 +43,13 @@ DEFAULT_MIN_CONFIDENCE = 2
 def need(module: str, where: str | Path | None):
     """Import an optional package of the ``phone`` extra, or an InputError naming ``where`` (the file
     that needs it) and the install command."""
+    pypi, what = PACKAGES.get(module, (module, module))
     try:
         return importlib.import_module(module)
     except ImportError as e:
-        if getattr(e, "name", module) not in (module, None):
-            raise
-        pypi, what = PACKAGES.get(module, (module, module))
+        if getattr(e, "name", module) not in (module, None):  # installed, but one of its own imports fails
+            raise InputError(where, f"reading this needs the Python package '{pypi}' ({what}), which is installed but "
+                             f"cannot be imported ({type(e).__name__}: {e}): pip install --force-reinstall {pypi}") from None
         raise InputError(where, f"reading this needs the Python package '{pypi}' ({what}), which is not installed: "
                          f"pip install {pypi} (or {PHONE_EXTRA})") from None
 

@@ -107,9 +107,10 @@ def metadata_poses(meta: dict, where) -> list:
         raise InputError(where, f"'poses' must be a non-empty list of [qx, qy, qz, qw, tx, ty, tz], got {str(poses)[:60]}")
     out = []
     for i, row in enumerate(poses):
-        if not isinstance(row, list) or len(row) != 7:
-            n = len(row) if isinstance(row, list) else type(row).__name__
-            raise InputError(where, f"poses[{i}] has {n} values, expected 7 (qx, qy, qz, qw, tx, ty, tz)")
+        if not isinstance(row, list):
+            raise InputError(where, f"poses[{i}] is not a list of 7 numbers (qx, qy, qz, qw, tx, ty, tz): {json.dumps(row)[:60]}")
+        if len(row) != 7:
+            raise InputError(where, f"poses[{i}] has {len(row)} values, expected 7 (qx, qy, qz, qw, tx, ty, tz)")
         try:
             out.append([float(x) for x in row])
         except (TypeError, ValueError):

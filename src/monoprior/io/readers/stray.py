@@ -65,7 +65,7 @@ def read_odometry(path: Path) -> tuple[list[str], list[dict]]:
         raise InputError(path, f"header has only some of the intrinsics columns fx, fy, cx, cy: {', '.join(head)[:120]}")
     rows = []
     for lineno, s in lines[1:]:
-        fields = next(csv.reader(io.StringIO(s)))
+        fields = next(csv.reader(io.StringIO(s), skipinitialspace=True))
         if len(fields) != len(head):
             raise InputError(path, f"line {lineno} has {len(fields)} fields, the header {len(head)}")
         try:
