@@ -25,7 +25,7 @@ from monoprior.io.readers import detect_format, read_sequence
 
 EXR_REASON = "openexr not installed (pip install 'monoprior-fusion[phone]')"
 AV_REASON = "PyAV not installed (pip install 'monoprior-fusion[phone]')"
-LZFSE_REASON = "pyliblzfse not installed (pip install 'monoprior-fusion[phone]')"
+LZFSE_REASON = "lzfse not installed (pip install 'monoprior-fusion[phone]')"
 
 # a phone-scale box around the cameras: the wall they face 0.15-0.2 m away (Record3D's door is at 0.15-0.3 m)
 BOX_MIN = np.array([-0.30, -0.28, -0.18])
@@ -230,7 +230,7 @@ def test_record3d_needs_openexr_named(tmp_path, monkeypatch):
 
 def write_r3d(path, conf: np.ndarray | None = None) -> dict[int, np.ndarray]:
     """A ``.r3d`` archive: metadata, rgbd/N.jpg, rgbd/N.depth (lzfse float32), rgbd/N.conf (lzfse uint8)."""
-    lzfse = pytest.importorskip("liblzfse", reason=LZFSE_REASON)
+    lzfse = pytest.importorskip("lzfse", reason=LZFSE_REASON)
     from io import BytesIO
 
     poses = _poses(14)

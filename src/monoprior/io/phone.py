@@ -2,7 +2,7 @@
 ARKit camera axes and ARKit's per-pixel depth confidence.
 
 * **Optional packages** (the ``phone`` extra, ``pip install 'monoprior-fusion[phone]'``): ``openexr``
-  for EXR depth, ``av`` (PyAV) for ``.mp4`` colour, ``pyliblzfse`` for the lzfse-compressed depth of
+  for EXR depth, ``av`` (PyAV) for ``.mp4`` colour, ``lzfse`` for the lzfse-compressed depth of
   a ``.r3d`` file. A missing one is an :class:`~monoprior.io.errors.InputError` naming the file that
   needs it and the ``pip install`` command (:func:`need`).
 * **EXR depth** (:func:`read_exr_depth`, :func:`exr_size`): one float channel in metres (``R``, as
@@ -32,7 +32,7 @@ PHONE_EXTRA = "pip install 'monoprior-fusion[phone]'"
 PACKAGES = {
     "OpenEXR": ("openexr", "EXR depth"),
     "av": ("av", "video colour (PyAV)"),
-    "liblzfse": ("pyliblzfse", "lzfse-compressed .r3d depth"),
+    "lzfse": ("lzfse", "lzfse-compressed .r3d depth"),
 }
 
 ARKIT_TO_OPENCV_44 = GL_TO_CV_44  # right-multiply a camera-to-world pose: ARKit (GL) camera axes -> OpenCV

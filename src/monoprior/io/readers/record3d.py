@@ -5,7 +5,7 @@
   them, confidence maps ``conf/N.png`` (or ``confidence/N.png``) at the depth resolution;
 * the **``.r3d`` file**: a zip of ``metadata`` (the same JSON), ``rgbd/N.jpg``, ``rgbd/N.depth``
   (lzfse-compressed float32 metres, ``dh x dw``, row-major) and ``rgbd/N.conf`` (lzfse uint8
-  confidence); ``rgbd/N.exr`` depth is read too. The lzfse members need the ``pyliblzfse`` package.
+  confidence); ``rgbd/N.exr`` depth is read too. The lzfse members need the ``lzfse`` package.
 
 ``metadata.json``: ``K`` (9 numbers, **column-major**: ``[fx, 0, 0, 0, fy, 0, cx, cy, 1]``) for the
 colour image of ``w x h``; ``dw``, ``dh`` the depth size; ``fps``; ``frameTimestamps`` (optional, per
@@ -285,12 +285,12 @@ def _member(record, key: str) -> bytes:
 def _decoded(record, key: str, dtype) -> np.ndarray:
     """An lzfse member as a (dh, dw) array."""
     where = f"{record.color_path}:{record.extra[key]}"
-    lzfse = need("liblzfse", where)
+    lzfse = need("lzfse", where)
     try:
         raw = lzfse.decompress(_member(record, key))
     except InputError:
         raise
-    except Exception as e:  # liblzfse raises its own error type on damaged data
+    except Exception as e:  # lzfse raises its own error type on damaged data
         raise InputError(where, f"cannot lzfse-decompress ({type(e).__name__}: {e})") from None
     w, h = record.depth_size
     a = np.frombuffer(raw, dtype=dtype)
