@@ -91,10 +91,33 @@ def test_monoprior_run_model_hybrid_end_to_end(tmp_path):
     assert rc == 0
     run = json.loads((out / "run.json").read_text())
     assert run["fingerprint"]["model"] == "hybrid" and run["fingerprint"]["hybrid_config"]["mode"] == "local"
+    assert "geometric_mesh_only" not in run["fingerprint"]  # --no-fuse: no mesh, so no filter by default
     assert "hybrid (local): the plane sweep" in (out / "report.html").read_text()
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["depth"]["prediction"]["abs_rel"] < 0.2  # measured 0.131 with the shipped weights; the sweep alone 0.248
     assert main(["run", str(seq), "--out", str(tmp_path / "o2"), "--model", "mpf", "--hybrid-mode", "fill", "--no-progress"]) == 2
+
+
+def test_run_default_mesh_is_the_plane_sweeps_filtered_depth(tmp_path, capsys):
+    """``monoprior run SEQ``: the hybrid, its mesh from its plane sweep's filtered depth (--mesh-from
+    sweep); --mesh-from chooses, --fuse-geometric is --mesh-from both, and contradictions are one line."""
+    from monoprior.cli.main import main
+    from monoprior.synthetic import sample
+
+    seq = tmp_path / "seq"
+    sample(seq)
+    out = tmp_path / "out"
+    assert main(["run", str(seq), "--out", str(out), "--max-frames", "10", "--no-progress", "--threads", "1"]) == 0
+    fp = json.loads((out / "run.json").read_text())["fingerprint"]
+    assert fp["model"] == "hybrid" and fp["geometric_mesh_only"] is True and fp["filter"] is True
+    assert (out / "mesh.ply").is_file() and any((out / "depth_geometric").iterdir())
+    assert "the plane sweep&#x27;s filtered depth alone" in (out / "report.html").read_text() or \
+        "the plane sweep's filtered depth alone" in (out / "report.html").read_text()
+    args = ["run", str(seq), "--out", str(tmp_path / "x"), "--no-progress"]
+    assert main([*args, "--fuse-geometric", "--mesh-from", "sweep"]) == 2
+    assert "--fuse-geometric is --mesh-from both" in capsys.readouterr().err
+    assert main([*args, "--model", "geometric", "--mesh-from", "sweep"]) == 2
+    assert "use --filter" in capsys.readouterr().err
 
 
 def _identical_sources(batch: dict) -> dict:

@@ -253,7 +253,20 @@ def test_hybrid_fuse_geometric_fuses_its_own_plane_sweep_as_model_geometric_pred
         a, b = (np.asarray(Image.open(d / f"{fid}.png")).astype(np.int32) for d in (h / "depth_geometric", g / "depth"))
         assert np.abs(a - b).max() <= 1 and (a > 0).mean() > 0.5  # 1 mm: float rounding between the two graphs
     fp = json.loads((h / "run.json").read_text())["fingerprint"]
-    assert fp["fuse_geometric"] is True and fp["model"] == "hybrid"
+    assert fp["fuse_geometric"] is True and fp["model"] == "hybrid" and "geometric_mesh_only" not in fp
+    # --mesh-from sweep: the fused (filtered) map is the sweep's filtered depth alone, 0 in its holes
+    o = tmp_path / "o"
+    _run(sample_dir, o, geometric_mesh_only=True, model="hybrid", **prior)
+    assert json.loads((o / "run.json").read_text())["fingerprint"]["geometric_mesh_only"] is True
+    kept = holes = 0
+    for fid in ids:
+        geo, filt, both, net = (np.asarray(Image.open(d / f"{fid}.png")) for d in
+                                (o / "depth_geometric", o / "depth_filtered", h / "depth_filtered", o / "depth"))
+        assert ((filt == 0) | (filt == geo)).all()
+        assert (filt[filt > 0] == both[filt > 0]).all()  # where the sweep's filter keeps it, as --mesh-from both
+        kept += int((filt > 0).sum())
+        holes += int(((filt == 0) & (both > 0)).sum())  # there --mesh-from both takes the estimator's depth
+    assert kept > 0 and holes > 0
 
 
 class _LateFilter:

@@ -16,6 +16,9 @@ DESCRIPTION = (
 )
 
 
+MESH_FROM = ("sweep", "estimator", "both")
+
+
 def add_arguments(p) -> None:
     from monoprior.cli.common import add_sequence_arguments
 
@@ -57,6 +60,11 @@ def add_arguments(p) -> None:
                    help="depth-consistency filter: also write DIR/depth_filtered/ and fuse the filtered depth "
                         "(with --model geometric: the most accurate meshes measured here, docs/filtering.md)")
     p.add_argument("--fuse-unfiltered", action="store_true", help="with --filter: fuse the unfiltered depth")
+    p.add_argument("--mesh-from", choices=MESH_FROM, default=None,
+                   help="what the mesh fuses: sweep, the plane sweep's filtered depth alone (the hybrid's default: the "
+                        "best meshes measured, README); estimator, the estimator's depth (filtered with --filter; the "
+                        "default of --model mpf / geometric); both, the sweep's filtered depth and the estimator's in its "
+                        "holes (= --fuse-geometric). sweep and both imply --filter and write DIR/depth_geometric/")
     p.add_argument("--fuse-geometric", action="store_true",
                    help="also run the training-free plane sweep on each tuple (+0.5-0.8x time; the hybrid's own, at no cost), "
                         "write DIR/depth_geometric/, and fuse its filtered depth with the estimator's filling its holes "
@@ -97,6 +105,16 @@ def config_from_args(args):
     filter_config = filter_config_from_args(args)
     model_config = args.config
     model = args.model or "hybrid"
+    mesh_from = args.mesh_from or ("both" if args.fuse_geometric else "sweep" if model == "hybrid" and not args.no_fuse
+                                   else "estimator")
+    if args.fuse_geometric and mesh_from != "both":
+        from monoprior.io.errors import InputError
+
+        raise InputError(None, f"--fuse-geometric is --mesh-from both, not --mesh-from {mesh_from}")
+    if model == "geometric" and args.mesh_from in ("sweep", "both"):
+        from monoprior.io.errors import InputError
+
+        raise InputError(None, "--model geometric is the plane sweep: use --filter (its mesh is the sweep's already)")
     if args.hybrid_mode is not None:
         if model != "hybrid":
             from monoprior.io.errors import InputError
@@ -112,7 +130,8 @@ def config_from_args(args):
                      fusion_max_depth=args.max_depth, gt_mesh=args.gt_mesh, progress=not args.no_progress,
                      serial=args.serial,
                      filter=args.filter or filter_config is not None, fuse_unfiltered=args.fuse_unfiltered, filter_config=filter_config,
-                     cost_volume_metrics=args.cost_volume_metrics, fuse_geometric=args.fuse_geometric)
+                     cost_volume_metrics=args.cost_volume_metrics, fuse_geometric=mesh_from in ("sweep", "both"),
+                     geometric_mesh_only=mesh_from == "sweep")
 
 
 ADAPT_DIR = "adapt"  # OUT/adapt/: the adapted weights and their card (run --adapt)

@@ -59,12 +59,16 @@ class RunConfig:
     fuse_geometric: bool = False  # also run the plane sweep (model.geometric) on each tuple (the hybrid: take
     # its own) and fuse its filtered depth, the model's filtered depth filling its holes (implies filter;
     # writes depth_geometric/)
+    geometric_mesh_only: bool = False  # with fuse_geometric: fuse the plane sweep's filtered depth alone (the
+    # estimator's depth maps are written, but no estimator depth fills the sweep's holes in the mesh)
     cost_volume_metrics: bool = False  # Table 7 metrics of the network's volumes against GT (frames.json,
     # metrics.json, the report); a research measurement that costs about as much as the depth metrics
     adaptation: dict | None = None  # the figures of the test-time adaptation that made `weights` (run --adapt):
     # recorded in run.json, metrics.json and the report
 
     def __post_init__(self):
+        if self.geometric_mesh_only:
+            self.fuse_geometric = True
         if self.fuse_geometric:
             self.filter = True
 

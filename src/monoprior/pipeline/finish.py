@@ -81,6 +81,20 @@ def estimator_line(m) -> str:
     return "mpf: the MPF network alone (--model mpf)"
 
 
+def mesh_line(cfg) -> str:
+    """What the mesh fuses (``--mesh-from``), in words."""
+    if not cfg.fuse:
+        return "none (--no-fuse)"
+    if cfg.geometric_mesh_only:
+        return ("the plane sweep's filtered depth alone (--mesh-from sweep, the hybrid's default: the best mean mesh F "
+                "over the validation sets, README)")
+    if cfg.fuse_geometric:
+        return "the plane sweep's filtered depth, the estimator's filtered depth in its holes (--mesh-from both)"
+    if cfg.filter and not cfg.fuse_unfiltered:
+        return "the estimator's filtered depth (--filter)"
+    return "the estimator's depth"
+
+
 def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
     mcfg = m.model.cfg
     info = {"sequence": str(cfg.sequence), "format": seq.format, "frames read": summary.frames_read,
@@ -88,7 +102,7 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
             "weights": "UNTRAINED (random init, seed %d): depth is meaningless" % cfg.seed if m.untrained
             else "none: training-free geometric estimator (plane-sweep ZNCC)" if m.geometric
             else (f"{m.weights_spec} ({m.weights_path})" if str(m.weights_spec) != str(m.weights_path) else str(m.weights_path)),
-            "estimator": estimator_line(m),
+            "estimator": estimator_line(m), "mesh": mesh_line(cfg),
             "model": f"{mcfg.name} ({mcfg.image_width}x{mcfg.image_height}, {mcfg.ablation})", "prior": m.prior.cache_key,
             "device": str(device), "threads": f"{cfg.threads or 'default'} torch threads; sinks "
                                                 f"{'in the main thread (serial)' if cfg.serial else 'in one background thread'}",

@@ -135,6 +135,8 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
         fp.update(filter=True, fuse_unfiltered=cfg.fuse_unfiltered, filter_config=main)
         if cfg.fuse_geometric:  # (it implies the filter)
             fp.update(fuse_geometric=True, geometric_filter_config=aux)
+            if cfg.geometric_mesh_only:
+                fp.update(geometric_mesh_only=True)
     if cfg.cost_volume_metrics:
         fp.update(cost_volume_metrics=True)
     if cfg.model == "hybrid":  # only then, so that network runs resume as before

@@ -125,10 +125,16 @@ class DepthFilterStage:
     every frame passes straight through. With ``aux`` (``--fuse-geometric``) the plane sweep's depth
     goes through a second filter (``aux_config``: the plane sweep's own settings) and the written map
     is the plane sweep's filtered depth, the network's filtered depth in its holes; a frame leaves
-    when both filters have released it (their windows may differ), in the order frames came."""
+    when both filters have released it (their windows may differ), in the order frames came. With
+    ``aux_only`` the written map is the plane sweep's filtered depth alone (0 in its holes) and the
+    estimator's own depth is not filtered."""
 
-    def __init__(self, out: Path, clock: StageClock, enabled: bool, config=None, aux_config=None, aux: bool = False):
+    def __init__(self, out: Path, clock: StageClock, enabled: bool, config=None, aux_config=None, aux: bool = False,
+                 aux_only: bool = False):
+        if aux_only and not aux:
+            raise ValueError("aux_only needs aux (the plane sweep's stream)")
         self.out, self.clock, self.filter, self.aux_filter = out, clock, None, None
+        self.aux_only = aux_only
         self._pending: dict[str, FrameResult] = {}  # in push order
         self._done: dict[str, object] = {}  # frame_id -> the main filter's verdict
         self._aux_done: dict[str, object] = {}  # frame_id -> the plane sweep filter's verdict
@@ -151,7 +157,10 @@ class DepthFilterStage:
         with self.clock.working("filter", r.timings):
             image = r.fusion_colour() if self.photometric else None
             T = r.frame.record.world_T_cam
-            self._done.update(self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, T, image=image))
+            if self.aux_only:  # no verdict needed on the estimator's depth
+                self._done[fid] = None
+            else:
+                self._done.update(self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, T, image=image))
             if self.aux_filter is not None:
                 self._aux_done.update(self.aux_filter.push(fid, r.aux_fuse_m, r.fuse_K_33, T, image=image))
         return self._emit()
@@ -168,7 +177,8 @@ class DepthFilterStage:
             with self.clock.working("filter", r.timings):
                 # the filter decides at the fusion resolution; the written map keeps the written
                 # depth's own values where its (nearest-upsampled) verdict keeps them, 0 elsewhere
-                r.filtered_mm = np.where(self._kept(depth_hw, (H, W)), r.pred_mm, np.uint16(0)).astype(np.uint16)
+                r.filtered_mm = (np.zeros_like(r.pred_mm) if self.aux_only else
+                                 np.where(self._kept(depth_hw, (H, W)), r.pred_mm, np.uint16(0)).astype(np.uint16))
                 if aux_hw is not None:  # the plane sweep first, the network in its holes
                     r.filtered_mm = np.where(self._kept(aux_hw, (H, W)), r.aux_mm, r.filtered_mm).astype(np.uint16)
                 write_mm_png(self.out / "depth_filtered" / f"{fid}.png", r.filtered_mm)
@@ -183,7 +193,8 @@ class DepthFilterStage:
     def flush(self) -> list[FrameResult]:
         if self.filter is None:
             return []
-        self._done.update(self.filter.flush())
+        if not self.aux_only:
+            self._done.update(self.filter.flush())
         if self.aux_filter is not None:
             self._aux_done.update(self.aux_filter.flush())
         return self._emit()

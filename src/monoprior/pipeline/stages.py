@@ -58,7 +58,7 @@ def build_stages(cfg, seq, m, est, state, clock: StageClock) -> Stages:
                                           "num_frames": len(seq), "untrained": m.untrained, "selection": cfg.frames})
     aux = bool(cfg.fuse_geometric)
     sinks = Sinks(DepthWriter(out, clock, fuse_hw, aux), CostVolumeMetrics(clock),
-                  DepthFilterStage(out, clock, cfg.filter, *cfg.filter_configs(), aux=aux),
+                  DepthFilterStage(out, clock, cfg.filter, *cfg.filter_configs(), aux=aux, aux_only=cfg.geometric_mesh_only),
                   MeshFuser(fuser, gt_fuser, clock, fuse_hw, fuse_filtered=cfg.filter and not cfg.fuse_unfiltered),
                   FrameMetrics(evaluator, thumbs, clock, with_prior), log)
     worker = Worker(serial=cfg.serial, max_pending=MAX_PENDING_FRAMES, clock=clock)
