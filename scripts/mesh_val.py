@@ -7,8 +7,8 @@ results/mesh_val.json.
 For TUM fr1_xyz val (``--start 279``) and ICL-NUIM kt2 val (``--start 660``): ``monoprior run`` with
 the plane sweep (``--model geometric --filter``), the network (``--prior fastdepth --weights
 mpf-lite-fastdepth --filter``) and the hybrid (``--model hybrid --filter``, the shipped default
-weights; ``--model hybrid --fuse-geometric``: its plane sweep's filtered depth fused first), the plane
-sweep with the default (learned) prior, and ``monoprior run`` with no options (the hybrid, its mesh
+weights; ``--model hybrid --fuse-geometric``: its plane sweep's filtered depth fused first), and
+``monoprior run`` with no options (the hybrid, its mesh
 from its plane sweep's filtered depth, ``--mesh-from sweep``), each ``--threads 1``, and GT depth given as the prediction for the
 same keyframes (:func:`monoprior.evaluation.protocol.gt_as_prediction`: the GT written as the run's
 depth PNGs and fused as the run fuses, then ``evaluate_outputs``). Each row holds the run's
@@ -33,7 +33,6 @@ RUNS = {"plane_sweep": ["--model", "geometric", "--filter", "--prior-weights", s
         "network": ["--prior", "fastdepth", "--prior-weights", str(WEIGHTS), "--weights", "mpf-lite-fastdepth", "--filter"],
         "hybrid": ["--model", "hybrid", "--filter"],
         "hybrid_fuse": ["--model", "hybrid", "--fuse-geometric"],
-        "plane_sweep_learned": ["--model", "geometric", "--filter", "--prior", "learned"],
         "default": []}
 
 

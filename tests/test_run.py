@@ -384,3 +384,14 @@ def test_still_camera_warns_and_writes_finite_depth(sample_dir, tmp_path):
     assert all(e["max_baseline_m"] == 0.0 for e in entries)
     d, _ = _png(tmp_path / "out" / "depth" / f"{entries[-1]['frame_id']}.png")
     assert (d > 0).all()
+
+
+def test_a_prior_that_ships_its_weights_is_never_random_by_default(sample_dir, tmp_path):
+    """``--model geometric --prior learned`` (and the network's defaults) load the shipped learned prior,
+    not a randomly initialised one."""
+    from monoprior.pipeline.job import load_models
+
+    m = load_models(RunConfig(str(sample_dir), str(tmp_path / "o"), model="geometric", prior="learned", model_config=None), "cpu")
+    assert m.prior.name == "learned" and "random" not in m.prior.cache_key
+    m = load_models(RunConfig(str(sample_dir), str(tmp_path / "o"), prior="learned"), "cpu")
+    assert "random" not in m.prior.cache_key

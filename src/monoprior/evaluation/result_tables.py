@@ -203,7 +203,6 @@ MESH_SETS = {"tum_val": "TUM fr1_xyz val", "icl_val": "ICL-NUIM kt2 val"}
 MESH_RUNS = {"gt_depth": "GT depth as the prediction (the protocol's floor)",
              "plane_sweep": "`--model geometric --filter`", "network": "`mpf-lite-fastdepth --filter`",
              "hybrid": "`--model hybrid --filter`", "hybrid_fuse": "`--model hybrid --fuse-geometric` (= `--mesh-from both`)",
-             "plane_sweep_learned": "`--model geometric --filter --prior learned`",
              "default": "`monoprior run SEQ` (hybrid, `--mesh-from sweep`)"}
 
 

@@ -102,6 +102,21 @@ def resolve_prior_weights(spec: str | None, registry_file: Path | None = None) -
     return str(spec)
 
 
+def default_prior_weights(prior: str | None, registry_file: Path | None = None) -> str | None:
+    """The registered weights of a prior that ships its own (``learned``: ``learned-prior-lite``), as a
+    path; None when the prior has none installed (e.g. FastDepth, whose file the user gives)."""
+    from monoprior.priors import canonical_name
+
+    if not prior:
+        return None
+    want = canonical_name(prior)
+    for name, e in sorted(registered_weights(registry_file).items()):
+        m = e.meta or {}
+        if m.get("kind") == "prior" and m.get("prior") == want:
+            return str(resolve_weights(name, registry_file))
+    return None
+
+
 def resolve_run_defaults(weights: str | None, prior: str | None, prior_weights: str | None,
                          registry_file: Path | None = None) -> tuple[str | None, str | None, str | None, str | None]:
     """``(weights, prior, prior_weights, note)`` for a run.
@@ -134,7 +149,9 @@ def resolve_run_defaults(weights: str | None, prior: str | None, prior_weights: 
             weights, prior, prior_weights = name, want, pw
             note = f"using the shipped default weights {name!r} with the {want!r} prior"
             break
+    if prior_weights is None:  # a prior that ships its weights never runs randomly initialised by default
+        prior_weights = default_prior_weights(prior, registry_file)
     return weights, prior, resolve_prior_weights(prior_weights, registry_file), note
 
 
-__all__ = ["REGISTRY_FILE", "UNTRAINED_NAMES", "resolve_prior_weights", "resolve_run_defaults", "WEIGHTS_DIR", "WeightsEntry", "file_sha256", "registered_weights", "resolve_weights"]
+__all__ = ["REGISTRY_FILE", "UNTRAINED_NAMES", "default_prior_weights", "resolve_prior_weights", "resolve_run_defaults", "WEIGHTS_DIR", "WeightsEntry", "file_sha256", "registered_weights", "resolve_weights"]

@@ -96,10 +96,11 @@ def open_sequence(cfg: RunConfig):
 
 
 def load_models(cfg: RunConfig, device) -> Models:
-    from monoprior.evaluation.weights_registry import resolve_prior_weights, resolve_run_defaults
+    from monoprior.evaluation.weights_registry import default_prior_weights, resolve_prior_weights, resolve_run_defaults
 
-    if cfg.model == "geometric":  # no MPF weights to default to; the prior only when asked for
-        spec, prior_name, prior_weights, note = cfg.weights, cfg.prior, resolve_prior_weights(cfg.prior_weights), None
+    if cfg.model == "geometric":  # no MPF weights to default to; the prior only when asked for (with its own weights)
+        spec, prior_name, note = cfg.weights, cfg.prior, None
+        prior_weights = resolve_prior_weights(cfg.prior_weights) or default_prior_weights(cfg.prior)
     else:
         spec, prior_name, prior_weights, note = resolve_run_defaults(cfg.weights, cfg.prior, cfg.prior_weights)
     with warnings.catch_warnings(record=True) as caught:
