@@ -7,9 +7,9 @@ results/mesh_val.json.
 For TUM fr1_xyz val (``--start 279``) and ICL-NUIM kt2 val (``--start 660``): ``monoprior run`` with
 the plane sweep (``--model geometric --filter``), the network (``--prior fastdepth --weights
 mpf-lite-fastdepth --filter``) and the hybrid (``--model hybrid --filter``, the shipped default
-weights; ``--model hybrid --fuse-geometric``: its plane sweep's filtered depth fused first), and
-``monoprior run`` with no options (the hybrid, its mesh
-from its plane sweep's filtered depth, ``--mesh-from sweep``), each ``--threads 1``, and GT depth given as the prediction for the
+weights; ``--model hybrid --fuse-geometric``: its plane sweep's filtered depth fused first, the
+hybrid's in its holes, what ``monoprior run`` does with no options; ``--mesh-from sweep``: the plane
+sweep's filtered depth alone), each ``--threads 1``, and GT depth given as the prediction for the
 same keyframes (:func:`monoprior.evaluation.protocol.gt_as_prediction`: the GT written as the run's
 depth PNGs and fused as the run fuses, then ``evaluate_outputs``). Each row holds the run's
 ``metrics.json`` mesh figures (:data:`monoprior.evaluation.protocol.MESH_PROTOCOL`; ``visible``: the
@@ -33,7 +33,7 @@ RUNS = {"plane_sweep": ["--model", "geometric", "--filter", "--prior-weights", s
         "network": ["--prior", "fastdepth", "--prior-weights", str(WEIGHTS), "--weights", "mpf-lite-fastdepth", "--filter"],
         "hybrid": ["--model", "hybrid", "--filter"],
         "hybrid_fuse": ["--model", "hybrid", "--fuse-geometric"],
-        "default": []}
+        "hybrid_sweep": ["--mesh-from", "sweep"]}
 
 
 def row(set_name: str, run: str, command: str, m: dict, wall_s: float) -> dict:

@@ -98,9 +98,10 @@ def test_monoprior_run_model_hybrid_end_to_end(tmp_path):
     assert main(["run", str(seq), "--out", str(tmp_path / "o2"), "--model", "mpf", "--hybrid-mode", "fill", "--no-progress"]) == 2
 
 
-def test_run_default_mesh_is_the_plane_sweeps_filtered_depth(tmp_path, capsys):
-    """``monoprior run SEQ``: the hybrid, its mesh from its plane sweep's filtered depth (--mesh-from
-    sweep); --mesh-from chooses, --fuse-geometric is --mesh-from both, and contradictions are one line."""
+def test_run_default_mesh_fuses_the_plane_sweep_first(tmp_path, capsys):
+    """``monoprior run SEQ``: the hybrid, its mesh from its plane sweep's filtered depth with the
+    hybrid's in its holes (--mesh-from both); --mesh-from chooses, --fuse-geometric is --mesh-from
+    both, and contradictions are one line."""
     from monoprior.cli.main import main
     from monoprior.synthetic import sample
 
@@ -109,10 +110,14 @@ def test_run_default_mesh_is_the_plane_sweeps_filtered_depth(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["run", str(seq), "--out", str(out), "--max-frames", "10", "--no-progress", "--threads", "1"]) == 0
     fp = json.loads((out / "run.json").read_text())["fingerprint"]
-    assert fp["model"] == "hybrid" and fp["geometric_mesh_only"] is True and fp["filter"] is True
+    assert fp["model"] == "hybrid" and fp["fuse_geometric"] is True and "geometric_mesh_only" not in fp
     assert (out / "mesh.ply").is_file() and any((out / "depth_geometric").iterdir())
-    assert "the plane sweep&#x27;s filtered depth alone" in (out / "report.html").read_text() or \
-        "the plane sweep's filtered depth alone" in (out / "report.html").read_text()
+    report = (out / "report.html").read_text().replace("&#x27;", "'")
+    assert "the estimator's filtered depth in its holes (--mesh-from both" in report
+    o2 = tmp_path / "o2"
+    assert main(["run", str(seq), "--out", str(o2), "--max-frames", "10", "--no-progress", "--threads", "1", "--no-fuse",
+                 "--mesh-from", "sweep"]) == 0
+    assert json.loads((o2 / "run.json").read_text())["fingerprint"]["geometric_mesh_only"] is True
     args = ["run", str(seq), "--out", str(tmp_path / "x"), "--no-progress"]
     assert main([*args, "--fuse-geometric", "--mesh-from", "sweep"]) == 2
     assert "--fuse-geometric is --mesh-from both" in capsys.readouterr().err

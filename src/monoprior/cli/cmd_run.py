@@ -61,10 +61,11 @@ def add_arguments(p) -> None:
                         "(with --model geometric: the most accurate meshes measured here, docs/filtering.md)")
     p.add_argument("--fuse-unfiltered", action="store_true", help="with --filter: fuse the unfiltered depth")
     p.add_argument("--mesh-from", choices=MESH_FROM, default=None,
-                   help="what the mesh fuses: sweep, the plane sweep's filtered depth alone (the hybrid's default: the "
-                        "best meshes measured, README); estimator, the estimator's depth (filtered with --filter; the "
-                        "default of --model mpf / geometric); both, the sweep's filtered depth and the estimator's in its "
-                        "holes (= --fuse-geometric). sweep and both imply --filter and write DIR/depth_geometric/")
+                   help="what the mesh fuses: both, the plane sweep's filtered depth and the estimator's filtered depth in "
+                        "its holes (= --fuse-geometric; the hybrid's default, chosen on the validation meshes, README); "
+                        "sweep, the plane sweep's filtered depth alone; estimator, the estimator's depth (filtered with "
+                        "--filter; the default of --model mpf / geometric). sweep and both imply --filter and write "
+                        "DIR/depth_geometric/")
     p.add_argument("--fuse-geometric", action="store_true",
                    help="also run the training-free plane sweep on each tuple (+0.5-0.8x time; the hybrid's own, at no cost), "
                         "write DIR/depth_geometric/, and fuse its filtered depth with the estimator's filling its holes "
@@ -105,8 +106,7 @@ def config_from_args(args):
     filter_config = filter_config_from_args(args)
     model_config = args.config
     model = args.model or "hybrid"
-    mesh_from = args.mesh_from or ("both" if args.fuse_geometric else "sweep" if model == "hybrid" and not args.no_fuse
-                                   else "estimator")
+    mesh_from = args.mesh_from or ("both" if args.fuse_geometric or (model == "hybrid" and not args.no_fuse) else "estimator")
     if args.fuse_geometric and mesh_from != "both":
         from monoprior.io.errors import InputError
 

@@ -201,9 +201,9 @@ def benchmarks_table(results: dict) -> str:
 
 MESH_SETS = {"tum_val": "TUM fr1_xyz val", "icl_val": "ICL-NUIM kt2 val"}
 MESH_RUNS = {"gt_depth": "GT depth as the prediction (the protocol's floor)",
-             "plane_sweep": "`--model geometric --filter`", "network": "`mpf-lite-fastdepth --filter`",
-             "hybrid": "`--model hybrid --filter`", "hybrid_fuse": "`--model hybrid --fuse-geometric` (= `--mesh-from both`)",
-             "default": "`monoprior run SEQ` (hybrid, `--mesh-from sweep`)"}
+             "plane_sweep": "`--model geometric --filter`, FastDepth fills its holes", "network": "`mpf-lite-fastdepth --filter`",
+             "hybrid": "`--model hybrid --filter`", "hybrid_fuse": "`monoprior run SEQ` (the default: hybrid, `--mesh-from both`)",
+             "hybrid_sweep": "hybrid, `--mesh-from sweep`"}
 
 
 @renderer("mesh")

@@ -86,10 +86,10 @@ def mesh_line(cfg) -> str:
     if not cfg.fuse:
         return "none (--no-fuse)"
     if cfg.geometric_mesh_only:
-        return ("the plane sweep's filtered depth alone (--mesh-from sweep, the hybrid's default: the best mean mesh F "
-                "over the validation sets, README)")
+        return "the plane sweep's filtered depth alone (--mesh-from sweep)"
     if cfg.fuse_geometric:
-        return "the plane sweep's filtered depth, the estimator's filtered depth in its holes (--mesh-from both)"
+        return ("the plane sweep's filtered depth, the estimator's filtered depth in its holes (--mesh-from both; the "
+                "hybrid's default, chosen on the validation meshes, README)")
     if cfg.filter and not cfg.fuse_unfiltered:
         return "the estimator's filtered depth (--filter)"
     return "the estimator's depth"
