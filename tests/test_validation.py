@@ -53,7 +53,9 @@ def test_the_table_path_gives_the_figures_of_run_and_evaluate(sample_dir, tmp_pa
 
     split = {"root": str(tmp_path), "evaluation": {"sets": {"sample": [str(sample_dir)]}}}
     cache = tmp_path / "geometric_learned.eval.json"
-    res = campaign.evaluate(None, "learned", split, tmp_path, cache, model="geometric")["sample"]
+    both = campaign.evaluate(None, "learned", split, tmp_path, cache, model="geometric")
+    assert set(both) == {"sample"}  # a split without test sets adds none
+    res = both["sample"]
     out = tmp_path / "run"
     assert main(["run", str(sample_dir), "--out", str(out), "--model", "geometric", "--prior", "learned",
                  "--prior-weights", "learned-prior-lite", "--no-fuse", "--threads", "1", "--no-progress"]) == 0
@@ -69,3 +71,14 @@ def test_the_table_path_gives_the_figures_of_run_and_evaluate(sample_dir, tmp_pa
     monkeypatch.setattr("monoprior.pipeline.validation.run_sequence", lambda *a, **k: pytest.fail("not cached"))
     assert campaign.evaluate(None, "learned", split, tmp_path, cache, model="geometric")["sample"] == json.loads(
         json.dumps(res))
+
+
+def test_a_test_set_never_ranks_candidates():
+    """The campaign's score (selection, export gating) reads the validation sets only: a test set's
+    figures, however good, change nothing."""
+    import campaign
+
+    val = {s: {"prediction": {"abs_rel": 0.2}} for s in campaign.SCORE_SETS}
+    assert "sun3d_test" not in campaign.SCORE_SETS
+    assert campaign.score({**val, "sun3d_test": {"prediction": {"abs_rel": 0.01}}}) == pytest.approx(0.2)
+    assert campaign.score({"sun3d_test": {"prediction": {"abs_rel": 0.01}}}) is None

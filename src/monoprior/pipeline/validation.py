@@ -85,7 +85,7 @@ def validation_sets(split: dict, repo: str | Path, data_root: str | Path | None 
     root = _resolve(repo, data_root if data_root is not None else split.get("root", "data"))
     tails = {split[n]["val_dir"]: split[n] for n in split.get("temporal_splits", []) if n in split}
     out = ValidationSets()
-    for name, entries in split["evaluation"]["test_sets" if test else "sets"].items():
+    for name, entries in (split["evaluation"].get("test_sets", {}) if test else split["evaluation"]["sets"]).items():
         if only is not None and name not in only:
             continue
         seqs: list[ValSequence] = []
