@@ -12,9 +12,11 @@ import torch
 
 from monoprior.geometry import normals_from_depth
 from monoprior.training.augment import (
+    AmbiguousTupleConfig,
     AugmentConfig,
     CameraRealismConfig,
     PriorFailureConfig,
+    ambiguous_tuple,
     augment_sample,
     camera_realism,
     flip_sample,
@@ -192,3 +194,30 @@ def test_flip_after_prior_failure_and_realism_is_exact():
                            torch.Generator().manual_seed(1))
     batch = torch.utils.data.default_collate([plain, other])
     assert batch["prior_failure"].shape == (2, 4) and not batch["prior_failure"][1].any()
+
+
+def test_ambiguous_tuple_has_no_parallax_and_scales_gt_with_the_prior():
+    """Sources become the keyframe (image, pose, K, depth), and GT and prior scale by one factor, so
+    the prior is the only metric cue; no prior failure on top; every sample carries its scale."""
+    from monoprior.training.module import FUSION_MODULES, fusion_param_groups
+
+    s = make_sample()
+    out = ambiguous_tuple(s, AmbiguousTupleConfig(prob=1.0, scale_range=(1.2, 1.2)), torch.Generator().manual_seed(0))
+    assert torch.equal(out["src_images_bs3hw"], s["image_b3hw"][None].expand(7, -1, -1, -1))
+    assert torch.equal(out["src_world_T_cam_bs44"], s["world_T_cam_b44"][None].expand(7, -1, -1))
+    assert torch.allclose(out["depth_b1hw"], 1.2 * s["depth_b1hw"]) and torch.allclose(out["src_depth_bs1hw"][3], out["depth_b1hw"])
+    assert torch.allclose(out["prior_depth_b1hw"] / s["prior_depth_b1hw"], torch.tensor(1.2))
+    assert torch.equal(out["prior_normals_b3hw"], s["prior_normals_b3hw"]) and float(out["ambiguous_scale"]) == pytest.approx(1.2)
+    cfg = AugmentConfig(flip_prob=0.0, camera=CameraRealismConfig.off(), prior_failure=PriorFailureConfig(prob=1.0),
+                        ambiguous=AmbiguousTupleConfig(prob=1.0, scale_range=(0.8, 1.25)))
+    a = augment_sample(make_sample(), cfg, torch.Generator().manual_seed(3))
+    assert not a["prior_failure"].any() and 0.8 <= float(a["ambiguous_scale"]) <= 1.25
+    assert float(augment_sample(make_sample(), AugmentConfig(), torch.Generator().manual_seed(3))["ambiguous_scale"]) == 1.0
+    # the fusion modules' own learning rate
+    from monoprior.model import MPFModel, get_config
+
+    m = MPFModel(get_config("lite"))
+    g = fusion_param_groups(m, 1e-4, 10.0)
+    fused = {id(p) for n, p in m.named_parameters() if n.startswith(FUSION_MODULES)}
+    assert g[1]["lr"] == pytest.approx(1e-3) and {id(p) for p in g[1]["params"]} == fused and fused
+    assert len(fusion_param_groups(m, 1e-4, 1.0)) == 1

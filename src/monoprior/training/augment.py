@@ -85,6 +85,39 @@ class PriorFailureConfig:
 
 
 @dataclass
+class AmbiguousTupleConfig:
+    """Share of tuples made undecidable by the views: every source becomes the keyframe itself (its
+    image, pose, intrinsics and depth: no parallax, matching gives no depth) and the whole scene is
+    scaled by a log-uniform factor, GT and prior together, so the prior is the tuple's only metric
+    cue. Teaches the network to follow its prior where the views cannot decide (the prior-failure
+    tuples teach the opposite where they can). Such tuples get no prior failure."""
+
+    prob: float = 0.0
+    scale_range: tuple[float, float] = (0.8, 1.25)
+
+
+def ambiguous_tuple(sample: dict, cfg: AmbiguousTupleConfig, gen: torch.Generator) -> dict:
+    """The tuple with its sources replaced by the keyframe and the scene scaled (:class:`AmbiguousTupleConfig`)."""
+    out = dict(sample)
+    n = out["src_images_bs3hw"].shape[0]
+    s = _log_uniform(gen, *cfg.scale_range)
+
+    def rep(k):
+        return out[k][None].expand(n, *out[k].shape).clone()
+
+    out["src_images_bs3hw"] = rep("image_b3hw")
+    out["src_K_bs44"] = rep("K_b44")
+    out["src_world_T_cam_bs44"] = rep("world_T_cam_b44")
+    out["src_cam_T_world_bs44"] = rep("cam_T_world_b44")
+    out["depth_b1hw"] = out["depth_b1hw"] * s  # NaN (no GT) stays NaN
+    out["src_depth_bs1hw"] = rep("depth_b1hw")
+    if "prior_depth_b1hw" in out:
+        out["prior_depth_b1hw"] = out["prior_depth_b1hw"] * s  # normals and confidence are scale-free
+    out["ambiguous_scale"] = torch.tensor(float(s))
+    return out
+
+
+@dataclass
 class AugmentConfig:
     flip_prob: float = 0.5
     brightness: float = 0.2
@@ -93,6 +126,7 @@ class AugmentConfig:
     hue: float = 0.2  # fraction of the colour circle, as torchvision's ColorJitter (max 0.5)
     camera: CameraRealismConfig = field(default_factory=CameraRealismConfig)
     prior_failure: PriorFailureConfig = field(default_factory=PriorFailureConfig)
+    ambiguous: AmbiguousTupleConfig = field(default_factory=AmbiguousTupleConfig)
 
 
 def _uniform(gen: torch.Generator, lo: float, hi: float) -> float:
@@ -379,11 +413,14 @@ def augment_sample(sample: dict, cfg: AugmentConfig, gen: torch.Generator) -> di
     ``flip_prob``. Every sample gets a ``prior_failure`` entry (4 flags) when it has prior maps, so
     batches collate."""
     out = dict(sample)
+    ambiguous = cfg.ambiguous.prob > 0 and _chance(gen, cfg.ambiguous.prob)
+    # every sample gets the entry (1 = not ambiguous), so batches collate
+    out = ambiguous_tuple(out, cfg.ambiguous, gen) if ambiguous else {**out, "ambiguous_scale": torch.tensor(1.0)}
     out["image_b3hw"] = color_jitter(out["image_b3hw"], cfg, gen)
     out["src_images_bs3hw"] = torch.stack([color_jitter(im, cfg, gen) for im in out["src_images_bs3hw"]])
     out = tuple_camera_realism(out, cfg.camera, gen)
     if "prior_depth_b1hw" in out:
-        if _chance(gen, cfg.prior_failure.prob):
+        if not ambiguous and _chance(gen, cfg.prior_failure.prob):
             out = prior_failure(out, cfg.prior_failure, gen)
         else:
             out["prior_failure"] = torch.zeros(4, dtype=torch.bool)

@@ -21,7 +21,7 @@ from typing import Any
 
 from monoprior.io.errors import InputError
 
-from .augment import CameraRealismConfig, PriorFailureConfig
+from .augment import AmbiguousTupleConfig, CameraRealismConfig, PriorFailureConfig
 
 # ---------------------------------------------------------------------------------------------
 # Sections owned by training
@@ -70,6 +70,8 @@ class DataConfig:
     # prior failures on a share of the tuples (training/augment.py); probabilities 0 turn them off
     camera_realism: CameraRealismConfig = field(default_factory=CameraRealismConfig)
     prior_failures: PriorFailureConfig = field(default_factory=PriorFailureConfig)
+    # tuples whose views cannot decide depth (sources = the keyframe, scene scaled with the prior)
+    ambiguous_tuples: AmbiguousTupleConfig = field(default_factory=AmbiguousTupleConfig)
     # frozen monocular prior (monoprior.priors.get_prior name); "none" for no prior maps
     prior: str = "none"
     prior_weights: str | None = None
@@ -95,6 +97,9 @@ class OptimConfig:
     gamma: float = 0.1
     # gradient clipping by global norm (0 = off)
     grad_clip_norm: float = 1.0
+    # learning-rate factor of the prior-fusion modules (Fusion MLP, Confidencer, fusion volumes), which
+    # start as the identity and barely leave it at the backbone's rate
+    fusion_lr_mult: float = 1.0
 
 
 @dataclass

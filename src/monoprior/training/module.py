@@ -25,6 +25,20 @@ from .config import TrainConfig, train_config_to_dict
 from .metrics import DEPTH_METRIC_KEYS, batch_depth_metrics
 
 
+FUSION_MODULES = ("prior_fusion.", "multiscale_fusion.")  # MPFModel's prior-fusion modules
+
+
+def fusion_param_groups(model, lr: float, fusion_lr_mult: float = 1.0) -> list[dict]:
+    """AdamW parameter groups: the prior-fusion modules (:data:`FUSION_MODULES`) at ``lr *
+    fusion_lr_mult``, everything else at ``lr`` (one group when the factor is 1)."""
+    params = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
+    if fusion_lr_mult == 1.0:
+        return [{"params": [p for _, p in params], "lr": lr}]
+    fusion = [p for n, p in params if n.startswith(FUSION_MODULES)]
+    rest = [p for n, p in params if not n.startswith(FUSION_MODULES)]
+    return [{"params": rest, "lr": lr}, {"params": fusion, "lr": lr * fusion_lr_mult}]
+
+
 class StepDecay:
     """LR factor: 1 until ``milestones[0] * max_steps``, then ``gamma`` per milestone passed
     (SimpleRecon: x0.1 at 70k and x0.01 at 80k of 110k steps). A picklable callable, so LambdaLR
@@ -67,7 +81,8 @@ class MPFTrainingModule(L.LightningModule):
     # ---------------------------------------------------------------- optimisation
     def configure_optimizers(self):
         o = self.cfg.optim
-        opt = torch.optim.AdamW(self.model.parameters(), lr=o.lr, betas=tuple(o.betas), eps=o.eps, weight_decay=o.weight_decay)
+        groups = fusion_param_groups(self.model, o.lr, o.fusion_lr_mult)
+        opt = torch.optim.AdamW(groups, lr=o.lr, betas=tuple(o.betas), eps=o.eps, weight_decay=o.weight_decay)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, StepDecay(o.max_steps, o.milestones, o.gamma))
         return [opt], [{"scheduler": sched, "interval": "step"}]
 
