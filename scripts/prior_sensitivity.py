@@ -67,14 +67,14 @@ class Probe(torch.nn.Module):
         return out
 
 
-def measure(kind: str, seq_path: Path, start: int, keyframes: int) -> dict:
+def measure(kind: str, seq_path: Path, start: int, keyframes: int, weights: str | None = None) -> dict:
     from monoprior.evaluation.weights_registry import resolve_run_defaults
     from monoprior.io.readers import read_sequence
     from monoprior.pipeline.config import build_model, build_prior
     from monoprior.pipeline.online import OnlineDepthEstimator
 
-    spec, prior_name, prior_weights, _ = resolve_run_defaults(None, None, None)
-    model, _ = build_model(spec, "lite", "cpu", kind=kind)
+    spec, prior_name, prior_weights, _ = resolve_run_defaults(None, None, None)  # the default learned prior
+    model, _ = build_model(weights or spec, "lite", "cpu", kind=kind)
     probe = Probe(model)
     est = OnlineDepthEstimator(probe, build_prior(prior_name, prior_weights, "cpu"))
     seq = read_sequence(seq_path, start=start) if start else read_sequence(seq_path)
@@ -93,6 +93,8 @@ def main(argv=None) -> int:
     ap.add_argument("--sets", default="tum_val,icl_val")
     ap.add_argument("--estimators", default="mpf,hybrid")
     ap.add_argument("--out", default=str(REPO / "results"))
+    ap.add_argument("--weights", default=None, help="MPF weights to probe (default: the shipped default), with the default prior")
+    ap.add_argument("--name", default="prior_sensitivity", help="result file name under --out")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     from monoprior.evaluation.results import save_result
@@ -105,10 +107,12 @@ def main(argv=None) -> int:
         for name, seqs in sets.items():
             vs = seqs[0]
             for kind in args.estimators.split(","):
-                r = {"set": name, "estimator": kind, "sequence": vs.command(), **measure(kind, vs.sequence, vs.start, args.keyframes)}
+                r = {"set": name, "estimator": kind, "weights": args.weights or "shipped default", "sequence": vs.command(),
+                     **measure(kind, vs.sequence, vs.start, args.keyframes, args.weights)}
                 print(json.dumps(r), flush=True)
                 rows.append(r)
-    save_result(Path(args.out), "prior_sensitivity", {"rows": rows}, command="python scripts/prior_sensitivity.py")
+    cmd = "python scripts/prior_sensitivity.py" + "".join(f" {a}" for a in (argv if argv is not None else sys.argv[1:]))
+    save_result(Path(args.out), args.name, {"rows": rows}, command=cmd)
     return 0
 
 
