@@ -126,6 +126,17 @@ FORMATS = {
     "gmu": (_write_gmu, "gmu_scene_002", dict(K_OPT)),
     "manifest": (lambda r, n: write_manifest(r, n), ".", {}),
 }
+try:  # the phone readers' fixture needs the optional EXR writer (the 'phone' extra)
+    import OpenEXR  # noqa: F401
+
+    def _write_record3d(root: Path, n: int) -> None:
+        from test_phone_readers import write_record3d
+
+        write_record3d(root, frames=[2 * k for k in range(n)], n_poses=2 * n)
+
+    FORMATS["record3d"] = (_write_record3d, ".", {})
+except ImportError:
+    pass
 
 
 def build_fixture(fmt: str, root: Path, n: int = N_FRAMES) -> Path:

@@ -82,7 +82,10 @@ def exr_size(src, where=None) -> tuple[int, int]:
     """(width, height) of an EXR from its header (no pixels decoded)."""
     where = src if where is None else where
     with _exr_file(src, where, header_only=True) as f:
-        lo, hi = f.header()["dataWindow"]
+        try:
+            lo, hi = f.header()["dataWindow"]
+        except Exception as e:  # a damaged file can open and still fail here (no parts, no header)
+            raise InputError(where, f"cannot read EXR header ({type(e).__name__}: {str(e)[:120]})") from None
     return int(hi[0] - lo[0] + 1), int(hi[1] - lo[1] + 1)
 
 
@@ -94,13 +97,19 @@ def read_exr_depth(src, where=None, scale: float = 1.0, invalid: tuple[float, ..
     raw value is non-finite, <= 0 or one of ``invalid``."""
     where = src if where is None else where
     with _exr_file(src, where, header_only=False) as f:
-        ch = f.channels()
+        try:
+            ch = f.channels()
+        except Exception as e:  # a damaged file can open and still fail here (no parts, bad chunks)
+            raise InputError(where, f"cannot read EXR pixels ({type(e).__name__}: {str(e)[:120]})") from None
         names = list(ch)
         name = next((n for n in _DEPTH_CHANNELS if n in ch), names[0] if len(names) == 1 else None)
         if name is None:
             raise InputError(where, f"EXR has channels {', '.join(names)}; none of them is a depth channel "
                              f"({', '.join(_DEPTH_CHANNELS)})")
-        a = np.asarray(ch[name].pixels)
+        try:
+            a = np.asarray(ch[name].pixels)
+        except Exception as e:
+            raise InputError(where, f"cannot read EXR pixels ({type(e).__name__}: {str(e)[:120]})") from None
     if a.ndim == 3 and a.shape[-1] >= 1:
         a = a[..., 0]
     if a.ndim != 2 or not np.issubdtype(a.dtype, np.number):
