@@ -26,7 +26,7 @@ def _cell(res: dict, src: str, key: str = "prediction") -> str:
 def geometric_results(prior: str, split: dict, root: Path, cache: Path) -> dict:
     import campaign
 
-    return campaign.evaluate(None, prior, split, root, cache, model="geometric")
+    return campaign.evaluate(None, prior, split, root, cache, model="geometric", test=True)
 
 
 def collect(runs: Path, split: dict, root: Path) -> list[tuple[str, str, dict, str]]:
@@ -38,7 +38,7 @@ def collect(runs: Path, split: dict, root: Path) -> list[tuple[str, str, dict, s
     for r in ("shared", "base", "F", "FM", "FMV"):
         w = runs / r / "weights.safetensors"
         if w.is_file():
-            evals[r] = campaign.evaluate(w, "fastdepth", split, root, runs / r / "eval_fastdepth.json")
+            evals[r] = campaign.evaluate(w, "fastdepth", split, root, runs / r / "eval_fastdepth.json", test=True)
     geo = geometric_results("fastdepth", split, root, runs / "geometric_fastdepth.eval.json")
     rows.append(("FastDepth prior alone", "fastdepth", geo, "prior"))  # its maps on the same keyframes
     rows.append(("geometric (plane sweep, FastDepth fills holes)", "fastdepth", geo, "prediction"))
@@ -47,7 +47,7 @@ def collect(runs: Path, split: dict, root: Path) -> list[tuple[str, str, dict, s
     for prior, name in (("fastdepth", campaign.NAMES["fastdepth"]), ("learned", campaign.NAMES["learned"])):
         w = campaign.WEIGHTS_DIR / f"{name}.safetensors"
         if w.is_file():
-            res = campaign.evaluate(w, prior, split, root, runs / f"shipped_{name}.eval.json")
+            res = campaign.evaluate(w, prior, split, root, runs / f"shipped_{name}.eval.json", test=True)
             if prior == "learned":
                 rows.append(("learned prior alone", "learned", res, "prior"))
                 rows.append(("geometric (plane sweep, learned prior fills holes)", "learned",

@@ -257,11 +257,13 @@ def run_parallel(jobs: list[tuple], deadline: float, parallel: int = 2) -> None:
 
 
 # ------------------------------------------------------------------------------------------ evaluation
-def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: Path, model: str = "mpf") -> dict:
+def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: Path, model: str = "mpf",
+             test: bool = False) -> dict:
     """Validation results of ``weights`` (``model="geometric"``: the training-free estimator, no
     weights) with ``prior``, by :func:`monoprior.pipeline.validation.evaluate` (``monoprior run`` on
     each validation sequence, scored by the run's protocol; Table 7 metrics for the network); cached
-    in ``cache`` by the file's SHA-256 and :data:`EVAL_PROTOCOL`."""
+    in ``cache`` by the file's SHA-256 and :data:`EVAL_PROTOCOL`. ``test=True`` (the tables only,
+    never a selection or an export): the split's test sets too, cached beside them."""
     from monoprior.evaluation.weights_registry import file_sha256
     from monoprior.io.atomic import write_json_atomic
     from monoprior.pipeline.validation import Estimator, validation_sets
@@ -281,13 +283,14 @@ def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: P
              "date": now_iso(), "weights": rel(weights) if weights is not None else None, "model": model,
              "skipped_sets": sets.notes}
         write_json_atomic(cache, d)
-    if "test_results" not in d:  # the test sets: a table column only, never in score() (SCORE_SETS)
+    if not test:
+        return d["results"]
+    if "test_results" not in d:
         tsets = validation_sets(split, ds.REPO, root, test=True)
         for note in tsets.notes:
             log(note)
         d["test_results"] = validate(est, tsets, threads=1, cost_volume_metrics=False, log=log) if tsets.sets else {}
         write_json_atomic(cache, d)
-    assert not set(d["test_results"]) & set(SCORE_SETS), "a test set may never rank candidates"
     return {**d["results"], **d["test_results"]}
 
 
