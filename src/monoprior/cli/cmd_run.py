@@ -111,10 +111,6 @@ def config_from_args(args):
         from monoprior.io.errors import InputError
 
         raise InputError(None, f"--fuse-geometric is --mesh-from both, not --mesh-from {mesh_from}")
-    if model == "geometric" and args.mesh_from in ("sweep", "both"):
-        from monoprior.io.errors import InputError
-
-        raise InputError(None, "--model geometric is the plane sweep: use --filter (its mesh is the sweep's already)")
     if args.hybrid_mode is not None:
         if model != "hybrid":
             from monoprior.io.errors import InputError

@@ -5,7 +5,7 @@ Neither estimator is good everywhere: the training-free plane sweep (:mod:`.geom
 scale from the poses and is exact where it matches, but has holes on textureless surfaces and small
 baselines; the network fills every pixel with structure but takes its metric scale from appearance
 learned on a few rooms. :class:`HybridDepthModel` runs both on the same tuple (the sweep on its own
-grey-level features, without the prior) and combines them (:attr:`HybridConfig.mode`):
+grey-level features; the prior only fills its holes, never its matches) and combines them (:attr:`HybridConfig.mode`):
 
 * the network's depth is rescaled to the sweep's kept matches (:meth:`GeometricDepthModel.prior_scale`):
   per pixel by the local geometric mean of the matches' sweep / network ratios (a box of
@@ -138,7 +138,9 @@ class HybridDepthModel(nn.Module):
 
     def forward(self, batch: dict, timings: dict | None = None) -> dict:
         net = self.network(batch, timings=timings)
-        own = {k: v for k, v in batch.items() if k not in NETWORK_FEATURE_KEYS and not k.startswith("prior_")}
+        # the sweep's matches come from the views alone; the prior depth only fills its holes (its depth
+        # output: what --model geometric predicts on this tuple, the --fuse-geometric stream)
+        own = {k: v for k, v in batch.items() if k not in NETWORK_FEATURE_KEYS and (k == "prior_depth_b1hw" or not k.startswith("prior_"))}
         with _section("plane_sweep", timings, batch["image_b3hw"].device):
             geo = self.sweep(own)
             net_d = net["depth_pred_s0_b1hw"].detach()
@@ -150,9 +152,7 @@ class HybridDepthModel(nn.Module):
             out[k] = geo[k]
         out["prior_scale_b"] = scale
         out["network_depth_s0_b1hw"] = net["depth_pred_s0_b1hw"]
-        with _section("plane_sweep", timings, batch["image_b3hw"].device):  # what --model geometric predicts on this tuple
-            out["sweep_depth_s0_b1hw"] = self.sweep.fill_holes(geo["matched_depth_b1hw"], geo["match_mask_b1hw"] > 0,
-                                                               batch.get("prior_depth_b1hw"))[0]
+        out["sweep_depth_s0_b1hw"] = geo["depth_pred_s0_b1hw"]
         return out
 
 

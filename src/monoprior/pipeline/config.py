@@ -81,7 +81,8 @@ class RunConfig:
         if self.max_frames is not None and self.max_frames < 1:
             raise InputError(None, f"--max-frames must be >= 1, got {self.max_frames}")
         if self.fuse_geometric and self.model == "geometric":
-            raise InputError(None, "--fuse-geometric adds the plane sweep beside the network; with --model geometric use --filter")
+            raise InputError(None, "--mesh-from sweep / both (--fuse-geometric) add the plane sweep beside the estimator; "
+                             "--model geometric is the plane sweep: use --filter")
         if self.filter_config is not None:
             try:
                 main, aux = self.filter_configs()
