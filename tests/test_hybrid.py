@@ -39,7 +39,7 @@ def _hybrid(batch, gt, factor, mode):
     return HybridDepthModel(ScaledGT(gt, factor), GeometricDepthModel(CFG), HybridConfig(mode=mode))(batch)
 
 
-@pytest.mark.parametrize("mode", HYBRID_MODES)
+@pytest.mark.parametrize("mode", [m for m in HYBRID_MODES if m != "network"])
 def test_scale_comes_from_the_matches_not_the_network(half_plain, mode):
     batch, gt = half_plain
     outs = {f: _hybrid(batch, gt, f, mode) for f in (0.7, 1.3)}

@@ -70,6 +70,10 @@ class ModelConfig:
     multiscale_residual: bool = True
     fusion_residual: str = "add"  # "add": s' = s + r ; "confidence": s' = s + c r
     prior_discrepancy: str = "abs"  # "abs": |D - d_k| metres ; "log": |log D - log d_k|
+    # --- plane-sweep hints (model/hints.py): the training-free sweep's kept matches as a residual cue
+    # on the score volume (DoubleTake-style); the batch may omit them ("no hint") ---
+    sweep_hints: bool = False
+    hint_channels: int = 16
     # --- runtime only ---
     cost_volume_path: str = "auto"  # "lean" (plane by plane), "fast" (all planes at once), "auto"
     cost_volume_memory_mb: float = 768.0  # budget used by "auto" to choose the chunk size
@@ -94,6 +98,8 @@ class ModelConfig:
             problems.append(f"matching_encoder must be 'resnet18' or 'mobilenet_v2', got {self.matching_encoder!r}")
         if self.cost_volume_path not in ("lean", "fast", "auto"):
             problems.append(f"cost_volume_path must be 'lean', 'fast' or 'auto', got {self.cost_volume_path!r}")
+        if self.hint_channels < 1:
+            problems.append(f"hint_channels must be >= 1, got {self.hint_channels}")
         if len(self.cv_encoder_channels) != 4 or len(self.decoder_channels) != 4:
             problems.append("cv_encoder_channels and decoder_channels need 4 entries each")
         if problems:

@@ -36,10 +36,11 @@ import torch
 from torch import nn
 
 from .geometric import GeometricConfig, GeometricDepthModel, depth_pyramid
+from .hints import sweep_hints
 from .mpf import MPFModel, _section
 
 NETWORK_FEATURE_KEYS = ("matching_feats_bchw", "src_matching_feats_bschw")
-HYBRID_MODES = ("fill", "local", "frame", "blend")
+HYBRID_MODES = ("fill", "local", "frame", "blend", "network")
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,8 @@ class HybridConfig:
     locally to them in the holes; ``"local"`` the network's depth scaled locally to the kept matches
     everywhere; ``"frame"`` the network's depth times the frame's median sweep / network ratio;
     ``"blend"`` as ``fill``, but on kept matches the log-depths mix with the match's confidence as its
-    weight. The local scale is the sweep's (``GeometricConfig.prior_scale*``)."""
+    weight; ``"network"`` the network's depth as it is (for a network with ``sweep_hints``, which
+    then receives the sweep's matches as its hints). The local scale is the sweep's (``GeometricConfig.prior_scale*``)."""
 
     mode: str = "blend"  # chosen on the validation sets (docs/geometric.md, "The hybrid estimator")
     # a frame with too few kept matches to give a scale (GeometricConfig.min_scale_pixels): "prior" the
@@ -109,6 +111,8 @@ class HybridDepthModel(nn.Module):
         if self.hybrid_cfg.fallback_scale == "prior" and prior_b1hw is not None:
             log_s, scale = self._prior_fallback(log_s, scale, net, keep_b1hw & (matched_b1hw > 0), prior_b1hw)
         mode = self.hybrid_cfg.mode
+        if mode == "network":
+            return network_b1hw, scale
         if mode == "frame":
             return net * scale[:, None, None, None], scale
         scaled = net * torch.exp(log_s)
@@ -137,12 +141,15 @@ class HybridDepthModel(nn.Module):
         return log_s, scale
 
     def forward(self, batch: dict, timings: dict | None = None) -> dict:
-        net = self.network(batch, timings=timings)
         # the sweep's matches come from the views alone; the prior depth only fills its holes (its depth
         # output: what --model geometric predicts on this tuple, the --fuse-geometric stream)
         own = {k: v for k, v in batch.items() if k not in NETWORK_FEATURE_KEYS and (k == "prior_depth_b1hw" or not k.startswith("prior_"))}
         with _section("plane_sweep", timings, batch["image_b3hw"].device):
             geo = self.sweep(own)
+        if getattr(self.network.cfg, "sweep_hints", False):  # a network trained with the sweep's matches as hints gets them
+            batch = {**batch, **sweep_hints(geo)}
+        net = self.network(batch, timings=timings)
+        with _section("combine", timings, batch["image_b3hw"].device):
             net_d = net["depth_pred_s0_b1hw"].detach()
             depth, scale = self.combine(net_d, geo["matched_depth_b1hw"], geo["match_mask_b1hw"] > 0, geo["confidence_b1hw"],
                                         batch.get("prior_depth_b1hw"))

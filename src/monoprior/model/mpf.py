@@ -3,7 +3,8 @@
 Batch and output keys follow docs/interfaces.md. Optional batch keys for an online pipeline:
 ``matching_feats_bchw`` (keyframe) and ``src_matching_feats_bschw`` (sources), as returned by
 :meth:`MPFModel.compute_matching_features`; when present the matching encoder is not run for them.
-``image_feats`` (the keyframe's image-encoder features, as returned by
+``hint_depth_b1hw`` / ``hint_confidence_b1hw`` (a model with ``sweep_hints``: the plane sweep's
+matches, :mod:`.hints`; absent = no hint). ``image_feats`` (the keyframe's image-encoder features, as returned by
 :meth:`MPFModel.compute_image_features`): when present the image encoder is not run (test-time
 adaptation caches the frozen encoders' outputs, training/adapt.py).
 """
@@ -26,6 +27,7 @@ from .cost_volume import CostVolumeGeometry, FeatureVolume
 from .decoder import CVEncoder, DepthDecoderPP
 from .encoders import IMAGENET_MEAN, IMAGENET_STD, build_encoder
 from .fusion import MultiScaleFusion, PriorFusion, resize_prior_to_grid
+from .hints import HintEncoder
 from .matching import MatchingEncoder
 
 PRIOR_KEYS = ("prior_depth_b1hw", "prior_normals_b3hw", "prior_confidence_b2hw")
@@ -93,6 +95,7 @@ class MPFModel(nn.Module):
         self.multiscale_fusion = (
             MultiScaleFusion(D, cfg.matching_feat_dim, tuple(enc_ch[1:4]), cfg.multiscale_residual) if cfg.multiscale_fusion else None
         )
+        self.hint_encoder = HintEncoder(D, cfg.hint_channels) if cfg.sweep_hints else None
         self.cv_encoder = CVEncoder(D, tuple(enc_ch[1:5]), cfg.cv_encoder_channels)
         self.depth_decoder = DepthDecoderPP((enc_ch[0], *cfg.cv_encoder_channels), cfg.decoder_channels)
         self.register_buffer("depth_planes_d", log_depth_planes(cfg.min_depth, cfg.max_depth, D), persistent=False)
@@ -187,6 +190,11 @@ class MPFModel(nn.Module):
                 enc = self.encoder(self.normalise(image))
 
         volume = fused
+        if self.hint_encoder is not None and batch.get("hint_depth_b1hw") is not None:
+            with _section("hints", timings, dev):
+                conf = batch.get("hint_confidence_b1hw")
+                hint = batch["hint_depth_b1hw"]
+                volume = self.hint_encoder(volume, depths_bd, hint, conf if conf is not None else (hint > 0).to(hint.dtype))
         if self.multiscale_fusion is not None:
             with _section("multiscale_fusion", timings, dev):
                 volume = self.multiscale_fusion(volume, ref_match, enc[1:4])
@@ -203,6 +211,6 @@ class MPFModel(nn.Module):
             out[f"depth_pred_s{i}_b1hw"] = torch.exp(ld)
         out["cost_volume_bdhw"] = cost_volume
         out["fused_cost_volume_bdhw"] = fused
-        out["fusion_volume_bdhw"] = volume  # what the CV encoder receives (after F and M)
+        out["fusion_volume_bdhw"] = volume  # what the CV encoder receives (after F, the hints and M)
         out["depth_planes_bdhw"] = depths_bd[:, :, None, None].expand(b, -1, h4, w4)
         return out

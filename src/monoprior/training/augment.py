@@ -85,6 +85,54 @@ class PriorFailureConfig:
 
 
 @dataclass
+class HintFailureConfig:
+    """How the plane sweep's hints (model/hints.py) fail in training, per tuple, beside the sweep's own
+    real failures: no hint at all (``missing_prob``: the network must still work alone), boxes
+    without hints (``holes_prob``), outliers (a share of the hinted pixels at a log-uniform random
+    depth in the planes' range) and multiplicative log-normal noise."""
+
+    missing_prob: float = 0.2
+    holes_prob: float = 0.5
+    holes: tuple[int, int] = (1, 3)
+    hole_size: tuple[float, float] = (0.15, 0.5)  # box side as a share of the image side
+    outlier_prob: float = 0.3
+    outlier_share: tuple[float, float] = (0.01, 0.1)
+    noise_prob: float = 0.3
+    noise_sigma: float = 0.03  # of log depth
+
+    @classmethod
+    def off(cls) -> "HintFailureConfig":
+        return cls(missing_prob=0.0, holes_prob=0.0, outlier_prob=0.0, noise_prob=0.0)
+
+
+def hint_failure(hint_depth_1hw: torch.Tensor, hint_confidence_1hw: torch.Tensor, cfg: HintFailureConfig,
+                 gen: torch.Generator, depth_range: tuple[float, float]) -> tuple[torch.Tensor, torch.Tensor]:
+    """One tuple's hints (``(1, H, W)`` depth, 0 = none, and confidence) failed as
+    :class:`HintFailureConfig` says; returns new tensors."""
+    depth, conf = hint_depth_1hw.clone(), hint_confidence_1hw.clone()
+    if _chance(gen, cfg.missing_prob):
+        return torch.zeros_like(depth), torch.zeros_like(conf)
+    h, w = depth.shape[-2:]
+    if _chance(gen, cfg.holes_prob):
+        lo, hi = cfg.holes
+        for _ in range(int(torch.randint(int(lo), int(hi) + 1, (), generator=gen))):
+            y0, y1, x0, x1 = _random_box(gen, h, w, cfg.hole_size)
+            depth[..., y0:y1, x0:x1] = 0.0
+            conf[..., y0:y1, x0:x1] = 0.0
+    valid = depth > 0
+    if _chance(gen, cfg.noise_prob):
+        noise = torch.randn(depth.shape, generator=gen, dtype=depth.dtype) * cfg.noise_sigma
+        depth = torch.where(valid, depth * torch.exp(noise), depth)
+    if _chance(gen, cfg.outlier_prob) and bool(valid.any()):
+        share = _uniform(gen, *cfg.outlier_share)
+        pick = valid & (torch.rand(depth.shape, generator=gen) < share)
+        lo, hi = math.log(depth_range[0]), math.log(depth_range[1])
+        rnd = torch.exp(lo + (hi - lo) * torch.rand(depth.shape, generator=gen, dtype=depth.dtype))
+        depth = torch.where(pick, rnd, depth)
+    return depth, conf
+
+
+@dataclass
 class AmbiguousTupleConfig:
     """Share of tuples made undecidable by the views: every source becomes the keyframe itself (its
     image, pose, intrinsics and depth: no parallax, matching gives no depth) and the whole scene is

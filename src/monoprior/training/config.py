@@ -21,7 +21,7 @@ from typing import Any
 
 from monoprior.io.errors import InputError
 
-from .augment import AmbiguousTupleConfig, CameraRealismConfig, PriorFailureConfig
+from .augment import AmbiguousTupleConfig, CameraRealismConfig, HintFailureConfig, PriorFailureConfig
 
 # ---------------------------------------------------------------------------------------------
 # Sections owned by training
@@ -72,6 +72,9 @@ class DataConfig:
     prior_failures: PriorFailureConfig = field(default_factory=PriorFailureConfig)
     # tuples whose views cannot decide depth (sources = the keyframe, scene scaled with the prior)
     ambiguous_tuples: AmbiguousTupleConfig = field(default_factory=AmbiguousTupleConfig)
+    # a model with sweep hints (model.sweep_hints): the plane sweep runs on every training and
+    # validation tuple, and in training its hints fail as this says
+    hint_failures: HintFailureConfig = field(default_factory=HintFailureConfig)
     # frozen monocular prior (monoprior.priors.get_prior name); "none" for no prior maps
     prior: str = "none"
     prior_weights: str | None = None
@@ -100,6 +103,8 @@ class OptimConfig:
     # learning-rate factor of the prior-fusion modules (Fusion MLP, Confidencer, fusion volumes), which
     # start as the identity and barely leave it at the backbone's rate
     fusion_lr_mult: float = 1.0
+    # learning-rate factor of the hint encoder (model.sweep_hints), new tensors in a trained model
+    hint_lr_mult: float = 1.0
 
 
 @dataclass

@@ -26,17 +26,19 @@ from .metrics import DEPTH_METRIC_KEYS, batch_depth_metrics
 
 
 FUSION_MODULES = ("prior_fusion.", "multiscale_fusion.")  # MPFModel's prior-fusion modules
+HINT_MODULES = ("hint_encoder.",)  # MPFModel's plane-sweep hint encoder
 
 
-def fusion_param_groups(model, lr: float, fusion_lr_mult: float = 1.0) -> list[dict]:
+def fusion_param_groups(model, lr: float, fusion_lr_mult: float = 1.0, hint_lr_mult: float = 1.0) -> list[dict]:
     """AdamW parameter groups: the prior-fusion modules (:data:`FUSION_MODULES`) at ``lr *
-    fusion_lr_mult``, everything else at ``lr`` (one group when the factor is 1)."""
+    fusion_lr_mult``, the hint encoder (:data:`HINT_MODULES`) at ``lr * hint_lr_mult``, everything
+    else at ``lr``; groups with the factor 1 merge into the first, empty groups are left out."""
     params = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
-    if fusion_lr_mult == 1.0:
-        return [{"params": [p for _, p in params], "lr": lr}]
-    fusion = [p for n, p in params if n.startswith(FUSION_MODULES)]
-    rest = [p for n, p in params if not n.startswith(FUSION_MODULES)]
-    return [{"params": rest, "lr": lr}, {"params": fusion, "lr": lr * fusion_lr_mult}]
+    groups = {1.0: []}
+    for n, p in params:
+        mult = fusion_lr_mult if n.startswith(FUSION_MODULES) else hint_lr_mult if n.startswith(HINT_MODULES) else 1.0
+        groups.setdefault(float(mult), []).append(p)
+    return [{"params": ps, "lr": lr * m} for m, ps in groups.items() if ps or m == 1.0]
 
 
 class StepDecay:
@@ -81,7 +83,7 @@ class MPFTrainingModule(L.LightningModule):
     # ---------------------------------------------------------------- optimisation
     def configure_optimizers(self):
         o = self.cfg.optim
-        groups = fusion_param_groups(self.model, o.lr, o.fusion_lr_mult)
+        groups = fusion_param_groups(self.model, o.lr, o.fusion_lr_mult, o.hint_lr_mult)
         opt = torch.optim.AdamW(groups, lr=o.lr, betas=tuple(o.betas), eps=o.eps, weight_decay=o.weight_decay)
         sched = torch.optim.lr_scheduler.LambdaLR(opt, StepDecay(o.max_steps, o.milestones, o.gamma))
         return [opt], [{"scheduler": sched, "interval": "step"}]
@@ -89,7 +91,35 @@ class MPFTrainingModule(L.LightningModule):
     def forward(self, batch):
         return self.model(batch)
 
+    def add_sweep_hints(self, batch: dict) -> dict:
+        """A model with ``sweep_hints`` trains on the plane sweep's matches of each tuple (computed
+        here, without gradients, after the data's augmentation, so they follow its flips and colour
+        changes), failed in training as ``data.hint_failures`` says, from a generator seeded by the
+        run's seed and the batch count (a resumed run sees the same hints)."""
+        mcfg = getattr(self.model, "cfg", None)
+        if not getattr(mcfg, "sweep_hints", False) or "hint_depth_b1hw" in batch:
+            return batch
+        from monoprior.model.geometric import GeometricDepthModel
+        from monoprior.model.hints import sweep_hints
+        from monoprior.model.hybrid import hybrid_geometric_config
+
+        if getattr(self, "_sweep", None) is None:
+            self._sweep = [GeometricDepthModel(hybrid_geometric_config(mcfg)).to(self.device)]  # a list: not a submodule
+        own = {k: v for k, v in batch.items() if not k.startswith("prior_")}
+        with torch.no_grad(), torch.autocast(device_type=self.device.type, enabled=False):
+            hints = sweep_hints(self._sweep[0](own))
+        if self.training:
+            from .augment import hint_failure
+
+            gen = torch.Generator().manual_seed(int(self.cfg.trainer.seed) * 1_000_003 + int(self.batches_seen))
+            d, c = hints["hint_depth_b1hw"].cpu(), hints["hint_confidence_b1hw"].cpu()
+            out = [hint_failure(d[i], c[i], self.cfg.data.hint_failures, gen, (mcfg.min_depth, mcfg.max_depth)) for i in range(d.shape[0])]
+            hints = {"hint_depth_b1hw": torch.stack([o[0] for o in out]).to(self.device),
+                     "hint_confidence_b1hw": torch.stack([o[1] for o in out]).to(self.device)}
+        return {**batch, **hints}
+
     def _losses(self, batch):
+        batch = self.add_sweep_hints(batch)
         outputs = self.model(batch)
         with torch.autocast(device_type=self.device.type, enabled=False):
             losses = self.loss_fn(_float32(outputs), batch, self.cfg.loss)
