@@ -78,7 +78,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
         torch.set_num_threads(int(run_cfg.threads))
     device = resolve_device(run_cfg.device)
     seq, opts = open_sequence(run_cfg)
-    m = load_models(run_cfg, device)
+    m = load_models(run_cfg, device, seq)
     if m.untrained or m.weights_path is None:
         raise InputError(None, "adaptation needs trained MPF weights to start from (--weights, or the shipped default for the prior)")
     out = Path(out)

@@ -39,8 +39,12 @@ def add_arguments(p) -> None:
                    help="with --model hybrid, how the plane sweep and the network combine (default blend; "
                         "monoprior.model.hybrid.HybridConfig)")
     p.add_argument("--prior", default=None, metavar="P",
-                   help="monocular prior: fastdepth, metric3d, depth_anything_v2, learned, precomputed, none "
-                        "(default: that of the shipped default weights; fastdepth when only --prior-weights is given; else none)")
+                   help="monocular prior: fastdepth, metric3d, depth_anything_v2, learned, precomputed, sensor (the "
+                        "capture's own depth maps: LiDAR, Kinect), none (default: that of the shipped default weights; "
+                        "fastdepth when only --prior-weights is given; else none)")
+    p.add_argument("--sensor-holdout", type=float, nargs="?", const=0.1, default=0.0, metavar="CELL",
+                   help="with --prior sensor: withhold a checkerboard of cells (side CELL in normalised image units, "
+                        "default 0.1) from the prior and score only those pixels, when the sensor is also the GT")
     p.add_argument("--prior-weights", default=None, metavar="PATH", help="weights file/folder of the prior, or a registered name")
     p.add_argument("--prior-cache", default=None, metavar="DIR", help="cache prior outputs in this folder")
     p.add_argument("--device", default="auto", help="auto, cpu or cuda[:N] (default auto)")
@@ -49,8 +53,15 @@ def add_arguments(p) -> None:
                    help="predict DVMVS keyframes (the test protocol, default) or every frame")
     p.add_argument("--no-fuse", action="store_true", help="do not fuse a mesh")
     p.add_argument("--resume", action="store_true", help="skip frames whose outputs are already written")
-    p.add_argument("--voxel-size", type=float, default=0.04, help="TSDF voxel size in metres (default 0.04)")
-    p.add_argument("--max-depth", type=float, default=3.0, help="TSDF fusion max depth in metres (default 3)")
+    p.add_argument("--voxel-size", type=float, default=None,
+                   help="TSDF voxel size in metres (default 0.04, divided by the scene scale of --depth-range)")
+    p.add_argument("--max-depth", type=float, default=None,
+                   help="TSDF fusion max depth in metres (default 3, divided by the scene scale of --depth-range)")
+    p.add_argument("--depth-range", nargs="+", default=["auto"], metavar="R",
+                   help="the depths the estimator's planes cover: auto (default: from the prior's depth; as trained, "
+                        "25 cm to 5 m, for room-scale scenes), fixed (as trained), or MIN MAX in metres")
+    p.add_argument("--eval-range", nargs=2, type=float, default=None, metavar=("MIN", "MAX"),
+                   help="GT depths the depth metrics score (default SimpleRecon's 0.5 10; labelled in the outputs)")
     p.add_argument("--gt-mesh", default=None, help="GT mesh for the mesh metrics (default: fused from GT depth)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--serial", action="store_true",
@@ -121,8 +132,9 @@ def config_from_args(args):
         model_config = HybridConfig(mode=args.hybrid_mode)
     return RunConfig(sequence=args.sequence, out=args.out, format=args.format, reader_options=opts,
                      weights=args.weights, model_config=model_config, model=model, prior=args.prior, prior_weights=args.prior_weights,
-                     prior_cache=args.prior_cache, device=args.device, threads=args.threads, frames=args.frames,
+                     prior_cache=args.prior_cache, sensor_holdout=getattr(args, "sensor_holdout", 0.0), device=args.device, threads=args.threads, frames=args.frames,
                      fuse=not args.no_fuse, resume=args.resume, max_frames=max_frames, voxel_size=args.voxel_size,
+                     depth_range=" ".join(args.depth_range), eval_range=tuple(args.eval_range) if args.eval_range else None,
                      fusion_max_depth=args.max_depth, gt_mesh=args.gt_mesh, progress=not args.no_progress,
                      serial=args.serial,
                      filter=args.filter or filter_config is not None, fuse_unfiltered=args.fuse_unfiltered, filter_config=filter_config,

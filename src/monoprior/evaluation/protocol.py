@@ -56,11 +56,21 @@ EMPTY_FILL_M = 1.0  # the guess a map without any value is scored as
 # 4 cm TSDF cannot hold, bring that to F 0.969, accuracy 1.04 cm
 REFERENCE_VOXEL_M = 0.02
 MESH_THRESHOLD_M = 0.05
-PROTOCOL = ("SimpleRecon: nearest upsampling to GT res, 0.5 < GT < 10 m, every valid GT pixel scored "
+
+
+def depth_protocol(min_gt_m: float = MIN_GT_M, max_gt_m: float = MAX_GT_M) -> str:
+    """The depth protocol in words; a GT range other than SimpleRecon's is labelled as such."""
+    rng = f"{min_gt_m:g} < GT < {max_gt_m:g} m"
+    if (min_gt_m, max_gt_m) != (MIN_GT_M, MAX_GT_M):
+        rng += f" (a stated range, not SimpleRecon's {MIN_GT_M:g}-{MAX_GT_M:g} m)"
+    return ("SimpleRecon: nearest upsampling to GT res, " + rng + ", every valid GT pixel scored "
             "(holes filled by the nearest predicted value; coverage reported apart), per-frame then frame average; "
             "GT depth in its own camera (K_depth): the prediction sampled at each GT pixel through the two "
             "intrinsics (nearest), valid GT pixels outside the prediction's image not scored "
             "(counted: gt_pixels_outside_prediction)")
+
+
+PROTOCOL = depth_protocol()
 
 
 def mesh_protocol(voxel_m: float = REFERENCE_VOXEL_M) -> str:
@@ -120,7 +130,10 @@ def gt_depth_K(rec, gt_hw: tuple[int, int]) -> np.ndarray:
 def make_run_fuser(voxel_size: float, max_depth: float, device, with_color: bool = True):
     from monoprior.fusion import make_fuser
 
-    return make_fuser("torch", voxel_size=voxel_size, max_depth=max_depth, with_color=with_color, device=str(device))
+    # SimpleRecon's weight ramps from 0.5 m to the 3 m limit: the ramp follows the limit (a close-range
+    # run's limit of 48 cm would otherwise lie below its start and weigh every depth 0)
+    return make_fuser("torch", voxel_size=voxel_size, max_depth=max_depth, min_depth=0.5 * float(max_depth) / 3.0,
+                      with_color=with_color, device=str(device))
 
 
 def load_gt_mesh(path):
@@ -152,9 +165,14 @@ def frame_cameras(rec, pred_hw: tuple[int, int], gt_hw: tuple[int, int]):
 class FrameEvaluator:
     """Per-frame depth metrics of the written maps (module docstring), accumulated over a sequence."""
 
-    def __init__(self, scene: str, with_prior: bool = True):
+    def __init__(self, scene: str, with_prior: bool = True, score_mask=None, gt_range_m: tuple[float, float] | None = None):
         self.scene = scene
         self.with_prior = with_prior
+        # the valid GT depths (SimpleRecon's 0.5-10 m unless a run states another: a close-range capture)
+        self.min_gt, self.max_gt = (float(gt_range_m[0]), float(gt_range_m[1])) if gt_range_m else (MIN_GT_M, MAX_GT_M)
+        # optional ``(gt_K_33, gt_hw) -> bool (H, W)``: only these GT pixels are scored (e.g. those a
+        # sensor prior was not given, monoprior.priors.sensor); the caller passes ``gt_K_33``
+        self.score_mask = score_mask
         self.rows: dict = {}  # row name -> DepthMetricsAccumulator (published protocol)
         self.masked: dict = {}  # row name -> DepthMetricsAccumulator (own pixels only)
         self.coverage: dict[str, list[float]] = {}
@@ -170,7 +188,7 @@ class FrameEvaluator:
         from .depth import DepthMetricsAccumulator
 
         if name not in table:
-            table[name] = DepthMetricsAccumulator(MIN_GT_M, MAX_GT_M)
+            table[name] = DepthMetricsAccumulator(self.min_gt, self.max_gt)
         return table[name]
 
     def add(self, frame_id: str, pred_mm: np.ndarray, gt_m: np.ndarray, prior_mm: np.ndarray | None = None,
@@ -182,7 +200,13 @@ class FrameEvaluator:
         own (:func:`frame_cameras`); without them, or when they are one camera at two sizes, the maps
         are nearest-resized to the GT (module docstring)."""
         gt = np.asarray(gt_m, dtype=np.float32)
-        valid_gt = np.isfinite(gt) & (gt > MIN_GT_M) & (gt < MAX_GT_M)
+        valid_gt = np.isfinite(gt) & (gt > self.min_gt) & (gt < self.max_gt)
+        if self.score_mask is not None:
+            if gt_K_33 is None:
+                raise ValueError("an evaluator with a score_mask needs the GT's intrinsics (gt_K_33)")
+            keep = np.asarray(self.score_mask(gt_K_33, gt.shape), dtype=bool)
+            valid_gt &= keep
+            gt = np.where(keep, gt, np.float32(np.nan))
         remap = self._remap(pred_mm.shape, gt.shape, pred_K_33, gt_K_33)
         if remap is not None:
             outside = ~remap.inside_hw
@@ -242,7 +266,7 @@ class FrameEvaluator:
     def results(self) -> dict:
         pred = self.rows.get("prediction")
         return {
-            "protocol": PROTOCOL,
+            "protocol": depth_protocol(self.min_gt, self.max_gt),
             "depth": self._rows(self.rows),
             "depth_masked": self._rows(self.masked),
             "depth_scene_avg": {k: acc.scene_average() for k, acc in self.rows.items() if len(acc)},

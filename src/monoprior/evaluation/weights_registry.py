@@ -117,6 +117,11 @@ def default_prior_weights(prior: str | None, registry_file: Path | None = None) 
     return None
 
 
+# priors that have no network trained with them -> the prior whose network they run with: the sensor's
+# depth is a metric depth map with holes and noise, the kind FastDepth's is
+NETWORK_FOR_PRIOR = {"sensor": "fastdepth"}
+
+
 def resolve_run_defaults(weights: str | None, prior: str | None, prior_weights: str | None,
                          registry_file: Path | None = None) -> tuple[str | None, str | None, str | None, str | None]:
     """``(weights, prior, prior_weights, note)`` for a run.
@@ -135,23 +140,27 @@ def resolve_run_defaults(weights: str | None, prior: str | None, prior_weights: 
     reg = registered_weights(registry_file)
     if weights is None and reg:
         want = canonical_name(prior) if prior else ("fastdepth" if prior_weights else "learned")
+        # a prior without a network of its own runs the network trained with the nearest kind of prior
+        net_prior = NETWORK_FOR_PRIOR.get(want, want)
         for name, e in sorted(reg.items()):
             m = e.meta or {}
-            if m.get("kind", "mpf") != "mpf" or m.get("default_for_prior") != want or want == "none":
+            if m.get("kind", "mpf") != "mpf" or m.get("default_for_prior") != net_prior or want == "none":
                 continue
             pw = prior_weights
-            if pw is None and m.get("prior_weights"):
-                if m["prior_weights"] not in reg:
-                    continue  # its prior is not installed
-                pw = m["prior_weights"]
-            if pw is None and want != "learned":
-                continue  # e.g. FastDepth: the user supplies the .tflite; without it this default cannot run
+            if want == net_prior:
+                if pw is None and m.get("prior_weights"):
+                    if m["prior_weights"] not in reg:
+                        continue  # its prior is not installed
+                    pw = m["prior_weights"]
+                if pw is None and want != "learned":
+                    continue  # e.g. FastDepth: the user supplies the .tflite; without it this default cannot run
             weights, prior, prior_weights = name, want, pw
-            note = f"using the shipped default weights {name!r} with the {want!r} prior"
+            note = f"using the shipped default weights {name!r} with the {want!r} prior" + (
+                f" (the network trained with the {net_prior!r} prior)" if net_prior != want else "")
             break
     if prior_weights is None:  # a prior that ships its weights never runs randomly initialised by default
         prior_weights = default_prior_weights(prior, registry_file)
     return weights, prior, resolve_prior_weights(prior_weights, registry_file), note
 
 
-__all__ = ["REGISTRY_FILE", "UNTRAINED_NAMES", "default_prior_weights", "resolve_prior_weights", "resolve_run_defaults", "WEIGHTS_DIR", "WeightsEntry", "file_sha256", "registered_weights", "resolve_weights"]
+__all__ = ["NETWORK_FOR_PRIOR", "REGISTRY_FILE", "UNTRAINED_NAMES", "default_prior_weights", "resolve_prior_weights", "resolve_run_defaults", "WEIGHTS_DIR", "WeightsEntry", "file_sha256", "registered_weights", "resolve_weights"]

@@ -69,6 +69,8 @@ class TSDFConfig:
             raise ValueError(f"truncation must be > 0, got {self.trunc}")
         if self.max_depth <= 0:
             raise ValueError(f"max_depth must be > 0, got {self.max_depth}")
+        if self.weighting == "simplerecon" and not self.min_depth < self.max_depth:
+            raise ValueError(f"the SimpleRecon weight needs min_depth < max_depth, got {self.min_depth} and {self.max_depth}")
         if self.weighting not in ("simplerecon", "uniform"):
             raise ValueError(f"weighting must be 'simplerecon' or 'uniform', got {self.weighting!r}")
         if self.block_size < 2:

@@ -21,6 +21,10 @@ class UntrainedWarning(UserWarning):
     """The model has random weights: its depth means nothing."""
 
 
+VOXEL_M = 0.04  # the TSDF's voxel for a scene at the trained planes' scale (scene scale 1)
+FUSION_MAX_DEPTH_M = 3.0  # the depth limit of fusion at scene scale 1
+
+
 @dataclass
 class RunConfig:
     sequence: str
@@ -36,14 +40,22 @@ class RunConfig:
     prior: str | None = None  # None: "fastdepth" when prior_weights is given, else "none"
     prior_weights: str | None = None
     prior_cache: str | None = None  # folder for a PriorCache (optional)
+    # prior "sensor" (the sequence's own depth maps as the prior): withhold a checkerboard of cells of
+    # this side (normalised image units) from it and score only those pixels (0: give it everything)
+    sensor_holdout: float = 0.0
     device: str = "auto"
     threads: int | None = None
     frames: str = "keyframes"  # or "all"
     fuse: bool = True
     resume: bool = False
     max_frames: int | None = None
-    voxel_size: float = 0.04
-    fusion_max_depth: float = 3.0
+    voxel_size: float | None = None  # metres; None: VOXEL_M divided by the run's scene scale (depth_range)
+    fusion_max_depth: float | None = None  # metres; None: FUSION_MAX_DEPTH_M divided by the scene scale
+    # the real depths the estimator's planes cover (pipeline.depth_range): "auto" (from the prior's depth;
+    # as trained for room-scale scenes), "fixed" (as trained), or (min, max) metres
+    depth_range: object = "auto"
+    # the GT depths the depth metrics score, (min, max) metres; None: SimpleRecon's 0.5-10 m
+    eval_range: tuple | None = None
     gt_mesh: str | None = None
     report_frames: int = REPORT_FRAMES
     mesh_samples: int = 200_000
@@ -76,10 +88,29 @@ class RunConfig:
         """InputError for options that cannot work (before anything is read or written)."""
         if self.frames not in ("keyframes", "all"):
             raise InputError(None, f"--frames must be 'keyframes' or 'all', got {self.frames!r}")
-        if self.voxel_size <= 0 or not math.isfinite(self.voxel_size):
+        if self.voxel_size is not None and (self.voxel_size <= 0 or not math.isfinite(self.voxel_size)):
             raise InputError(None, f"--voxel-size must be a positive number of metres, got {self.voxel_size}")
+        if self.fusion_max_depth is not None and (self.fusion_max_depth <= 0 or not math.isfinite(self.fusion_max_depth)):
+            raise InputError(None, f"--max-depth must be a positive number of metres, got {self.fusion_max_depth}")
+        from .depth_range import parse_depth_range
+
+        try:
+            parse_depth_range(self.depth_range)
+        except ValueError as e:
+            raise InputError(None, f"--depth-range: {e}") from None
+        if self.eval_range is not None:
+            try:
+                lo, hi = (float(x) for x in self.eval_range)
+            except (TypeError, ValueError):
+                raise InputError(None, f"--eval-range must be MIN MAX in metres, got {self.eval_range!r}") from None
+            if not (0 <= lo < hi and math.isfinite(hi)):
+                raise InputError(None, f"--eval-range needs 0 <= MIN < MAX, got {lo:g} {hi:g}")
         if self.max_frames is not None and self.max_frames < 1:
             raise InputError(None, f"--max-frames must be >= 1, got {self.max_frames}")
+        if not (self.sensor_holdout >= 0 and math.isfinite(self.sensor_holdout)):
+            raise InputError(None, f"--sensor-holdout must be a cell size >= 0, got {self.sensor_holdout}")
+        if self.sensor_holdout and (self.prior or "").strip().lower() not in ("sensor", "lidar"):
+            raise InputError(None, "--sensor-holdout withholds the sensor's depth from --prior sensor; it needs --prior sensor")
         if self.fuse_geometric and self.model == "geometric":
             raise InputError(None, "--mesh-from sweep / both (--fuse-geometric) add the plane sweep beside the estimator; "
                              "--model geometric is the plane sweep: use --filter")
@@ -96,6 +127,13 @@ class RunConfig:
                     fc.validate()
                 except (ValueError, TypeError) as e:
                     raise InputError(None, f"{label}: {e}") from None
+
+    def fusion_settings(self, scene_scale: float = 1.0) -> tuple[float, float]:
+        """``(voxel size, fusion max depth)`` in metres: the given ones, else the defaults divided by
+        the run's scene scale (a close-range capture scaled up by 6 fuses at 6x finer voxels)."""
+        v = self.voxel_size if self.voxel_size is not None else VOXEL_M / scene_scale
+        d = self.fusion_max_depth if self.fusion_max_depth is not None else FUSION_MAX_DEPTH_M / scene_scale
+        return float(v), float(d)
 
     def filter_configs(self) -> tuple:
         """``(the predicted depth's filter settings, those of the plane sweep beside it)``: with
@@ -216,12 +254,22 @@ def build_model(weights: str | None, model_config="lite", device="cpu", seed: in
     return model.to(device).eval(), None
 
 
-def build_prior(name: str | None, weights: str | None, device):
+def build_prior(name: str | None, weights: str | None, device, seq=None, sensor_holdout: float = 0.0):
+    """The run's prior; ``"sensor"`` reads ``seq``'s own depth maps (InputError when it has none)."""
     from monoprior.priors import canonical_name, get_prior
 
     if name is None:
         name = "fastdepth" if weights else "none"
-    return get_prior(canonical_name(name), weights=weights, device=device)
+    name = canonical_name(name)
+    if name == "sensor":
+        from monoprior.priors.sensor import sequence_depth_lookup
+
+        if seq is None or not seq.has_depth:
+            raise InputError(getattr(seq, "root", None), "--prior sensor uses the capture's own depth maps, but this "
+                             "sequence has none (use a prior model: --prior learned or fastdepth)")
+        return get_prior(name, device=device, depth_of=sequence_depth_lookup(seq), holdout_cell=sensor_holdout,
+                         source=str(seq.root))
+    return get_prior(name, weights=weights, device=device)
 
 
 def check_disk_space(out: Path, frames: int, width: int, height: int, mode: str) -> None:
@@ -241,5 +289,5 @@ def check_disk_space(out: Path, frames: int, width: int, height: int, mode: str)
         raise InputError(out, f"only {free / 2**20:.0f} MiB free on this disk; this run needs about {need / 2**20:.0f} MiB")
 
 
-__all__ = ["REPORT_FRAMES", "RunConfig", "RunSummary", "UntrainedWarning", "build_model", "build_prior",
+__all__ = ["FUSION_MAX_DEPTH_M", "VOXEL_M", "REPORT_FRAMES", "RunConfig", "RunSummary", "UntrainedWarning", "build_model", "build_prior",
            "build_aux_model", "check_disk_space", "resolve_device"]

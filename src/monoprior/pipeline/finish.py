@@ -21,7 +21,7 @@ def _export_mesh(mesh, path: Path) -> None:
         mesh.export(str(tmp), file_type="ply")
 
 
-def mesh_and_metrics(cfg, seq, st, counts, untrained: bool, model: str = "mpf"):
+def mesh_and_metrics(cfg, seq, st, counts, untrained: bool, model: str = "mpf", depth_range=None):
     """``(mesh as written or None, mesh metrics or None, metrics dict or None)``; writes mesh.ply and metrics.json."""
     import trimesh
 
@@ -39,6 +39,8 @@ def mesh_and_metrics(cfg, seq, st, counts, untrained: bool, model: str = "mpf"):
                     "untrained": untrained, "model": model, "gt_unreadable_frames": counts.gt_unreadable})
     if cfg.adaptation:
         metrics["adaptation"] = cfg.adaptation
+    if depth_range is not None:
+        metrics["depth_range"] = depth_range.as_dict()
     if mesh_res is not None:
         metrics["mesh"] = {"prediction": mesh_res}
     cvs = cost_volume_summary(st.sinks.log.entries)
@@ -95,6 +97,20 @@ def mesh_line(cfg) -> str:
     return "the estimator's depth"
 
 
+def sensor_prior_line(prior, has_gt: bool) -> str:
+    """What ``--prior sensor`` gave the network and what the scores mean, in words."""
+    cell = float(getattr(prior, "holdout_cell", 0.0) or 0.0)
+    s = "the capture's own depth maps (sensor)"
+    if cell > 0:
+        return (s + f", a checkerboard of cells ({cell:g} in normalised image units) withheld from it; the depth "
+                "metrics score the withheld pixels only, where the network had no sensor depth (the prior row: the "
+                "nearest given sensor value)")
+    if has_gt:
+        return (s + "; the same maps are the ground truth, so the depth metrics score the network on what it was "
+                "given (not an accuracy: use --sensor-holdout)")
+    return s
+
+
 def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
     mcfg = m.model.cfg
     info = {"sequence": str(cfg.sequence), "format": seq.format, "frames read": summary.frames_read,
@@ -107,6 +123,12 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
             "device": str(device), "threads": f"{cfg.threads or 'default'} torch threads; sinks "
                                                 f"{'in the main thread (serial)' if cfg.serial else 'in one background thread'}",
             "run time": f"{summary.seconds:.1f} s ({summary.frames_read / max(summary.seconds, 1e-9):.2f} frames/s)"}
+    if m.prior.name == "sensor":
+        info["prior"] = sensor_prior_line(m.prior, seq.has_depth)
+    if m.depth_range is not None:
+        info["depth range"] = m.depth_range.line() + f"; TSDF voxel {100 * cfg.voxel_size:.3g} cm up to {cfg.fusion_max_depth:.3g} m"
+    if cfg.eval_range is not None:
+        info["depth metrics"] = f"GT between {cfg.eval_range[0]:g} and {cfg.eval_range[1]:g} m (a stated range, not SimpleRecon's 0.5-10 m)"
     a = cfg.adaptation
     if a:
         def f(v):
@@ -141,7 +163,7 @@ def write_run_report(cfg, seq, m, st, summary: RunSummary, device, mesh, mesh_re
 
 def finish_run(cfg, seq, m, st, counts, clock: StageClock, device, t_start: float) -> RunSummary:
     t = time.perf_counter()
-    mesh, mesh_res, metrics = mesh_and_metrics(cfg, seq, st, counts, m.untrained, m.kind)
+    mesh, mesh_res, metrics = mesh_and_metrics(cfg, seq, st, counts, m.untrained, m.kind, m.depth_range)
     entries = st.sinks.log.entries
     n_computed = len(entries) - counts.resumed
     clock.add_critical("finish", time.perf_counter() - t)  # the report below is left out of the table

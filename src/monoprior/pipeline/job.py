@@ -26,6 +26,7 @@ the source and the worker hold a few frames each.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import warnings
 from dataclasses import dataclass, field
@@ -57,6 +58,7 @@ class Models:
     prior_cache: object = None
     note: str | None = None
     kind: str = "mpf"  # RunConfig.model
+    depth_range: object = None  # pipeline.depth_range.DepthRange, chosen by run_job
 
     @property
     def geometric(self) -> bool:
@@ -95,7 +97,7 @@ def open_sequence(cfg: RunConfig):
     return seq, opts
 
 
-def load_models(cfg: RunConfig, device) -> Models:
+def load_models(cfg: RunConfig, device, seq=None) -> Models:
     from monoprior.evaluation.weights_registry import default_prior_weights, resolve_prior_weights, resolve_run_defaults
 
     if cfg.model == "geometric":  # no MPF weights to default to; the prior only when asked for (with its own weights)
@@ -113,7 +115,8 @@ def load_models(cfg: RunConfig, device) -> Models:
         from monoprior.priors import PriorCache
 
         cache = PriorCache(cfg.prior_cache)
-    return Models(model, build_prior(prior_name, prior_weights, device), spec, path, cache, note, cfg.model)
+    prior = build_prior(prior_name, prior_weights, device, seq=seq, sensor_holdout=cfg.sensor_holdout)
+    return Models(model, prior, spec, path, cache, note, cfg.model)
 
 
 def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
@@ -129,6 +132,11 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
           "model_config": config_to_dict(m.model.cfg), "prior": m.prior.cache_key, "frames": cfg.frames,
           "voxel_size": cfg.voxel_size, "fusion_max_depth": cfg.fusion_max_depth, "fuse": cfg.fuse,
           "prior_cache": bool(cfg.prior_cache)}
+    dr = m.depth_range
+    if dr is not None and dr.scale != 1.0:  # only then, so that runs at the trained scale resume as before
+        fp["scene_scale"] = dr.scale
+    if cfg.eval_range is not None:
+        fp["eval_range"] = [float(x) for x in cfg.eval_range]
     if cfg.filter:  # only then, so that runs without it resume as before
         from dataclasses import asdict
 
@@ -222,6 +230,21 @@ def _warn_counts(counts: Counts, n_predicted: int) -> None:
         warnings.warn(f"{counts.nonfinite} predicted pixels were not finite and were written as 0 (no depth)", stacklevel=3)
 
 
+def run_depth_range(cfg: RunConfig, seq, m: Models, device):
+    """The run's :class:`~.depth_range.DepthRange` (``cfg.depth_range``; ``auto`` reads the prior on
+    three frames)."""
+    from .depth_range import choose_depth_range, prior_median_depth
+    from .online import prepare_frame
+
+    mc = m.model.cfg
+    planes = (float(getattr(mc, "min_depth", 0.25)), float(getattr(mc, "max_depth", 5.0)))
+
+    def prepare(img, K):
+        return prepare_frame(img, K, mc.image_width, mc.image_height, device)
+
+    return choose_depth_range(cfg.depth_range, planes, lambda: prior_median_depth(seq, m.prior, prepare))
+
+
 def run_job(cfg: RunConfig) -> RunSummary:
     """Run the main job (module docstring). Bad input raises InputError; bad frames are skipped."""
     t_start = time.perf_counter()
@@ -230,13 +253,20 @@ def run_job(cfg: RunConfig) -> RunSummary:
         torch.set_num_threads(int(cfg.threads))
     device = resolve_device(cfg.device)
     seq, opts = open_sequence(cfg)
-    m = load_models(cfg, device)
+    m = load_models(cfg, device, seq)
+    m.depth_range = run_depth_range(cfg, seq, m, device)
+    voxel, max_depth = cfg.fusion_settings(m.depth_range.scale)
+    cfg = dataclasses.replace(cfg, voxel_size=voxel, fusion_max_depth=max_depth)  # concrete from here on
     out = Path(cfg.out)
     evaluated = (lambda rec: rec.depth_path is not None) if seq.has_depth else (lambda rec: False)
     state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated, cfg.cost_volume_metrics,
                         aux=cfg.fuse_geometric)
-    state.prepare(m.untrained, extra={"adaptation": cfg.adaptation} if cfg.adaptation else None)
-    est = OnlineDepthEstimator(m.model, m.prior, OnlineConfig(frames=cfg.frames, seed=cfg.seed), device=device,
+    extra = {"depth_range": m.depth_range.as_dict(), "voxel_size": cfg.voxel_size, "fusion_max_depth": cfg.fusion_max_depth}
+    if cfg.adaptation:
+        extra["adaptation"] = cfg.adaptation
+    state.prepare(m.untrained, extra=extra)
+    est = OnlineDepthEstimator(m.model, m.prior, OnlineConfig(frames=cfg.frames, seed=cfg.seed, scene_scale=m.depth_range.scale),
+                               device=device,
                                prior_cache=m.prior_cache, sequence_name=str(Path(cfg.sequence).resolve()),
                                aux_model=build_aux_model(m.model.cfg) if cfg.fuse_geometric and cfg.model == "mpf" else None,
                                aux_output="sweep_depth_s0_b1hw" if cfg.fuse_geometric and cfg.model == "hybrid" else None)

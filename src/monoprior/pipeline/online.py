@@ -52,10 +52,17 @@ class OnlineConfig:
     pad: bool = True
     pad_window: int = 30
     seed: int = 0
+    # the scene in the estimator's units: camera translations and prior depth times this factor before
+    # frame selection and the model, predicted depth divided by it (so the model's depth planes and the
+    # buffer's metric thresholds cover [min_depth, max_depth] / scene_scale of the real scene;
+    # pipeline.depth_range chooses it). 1: the scene as it is
+    scene_scale: float = 1.0
 
     def __post_init__(self):
         if self.frames not in ("keyframes", "all"):
             raise ValueError(f"frames must be 'keyframes' or 'all', got {self.frames!r}")
+        if not (self.scene_scale > 0 and np.isfinite(self.scene_scale)):
+            raise ValueError(f"scene_scale must be a positive number, got {self.scene_scale}")
 
 
 @dataclass
@@ -118,6 +125,14 @@ class Selection:
     buffered: bool = False  # it entered the keyframe buffer (a keyframe, or the first frame of a track)
 
 
+def scaled_pose(world_T_cam: np.ndarray, scale: float) -> np.ndarray:
+    """The camera-to-world pose of a scene scaled by ``scale`` about the world origin (float64)."""
+    T = np.array(world_T_cam, dtype=np.float64, copy=True)
+    if scale != 1.0:
+        T[:3, 3] *= scale
+    return T
+
+
 class OnlineSelector:
     """Causal frame selection (module docstring): the DVMVS keyframe buffer, padding of short tuples
     and, for ``frames="all"``, ranked buffer sources. Poses only: no pixels, no model."""
@@ -146,7 +161,7 @@ class OnlineSelector:
 
     def select(self, index: int, world_T_cam: np.ndarray) -> Selection:
         """Offer frame ``index``'s pose to the buffer (frames must come in index order)."""
-        T = np.asarray(world_T_cam, dtype=np.float64)
+        T = scaled_pose(world_T_cam, self.cfg.scene_scale)
         code = self.buffer.try_new_keyframe(T, index)
         if code == TRACKING_LOST:
             self._recent_valid.clear()
@@ -171,6 +186,10 @@ class OnlineSelector:
         self.buffer.set_state(buf)
         self._rng.bit_generator.state = rng
         self._recent_valid = deque(recent)
+
+
+# model outputs that are depths (divided by the scene scale on the way out)
+DEPTH_OUTPUT_PREFIXES = ("depth_pred_s", "network_depth_s", "sweep_depth_s", "matched_depth")
 
 
 class OnlineDepthEstimator:
@@ -240,7 +259,7 @@ class OnlineDepthEstimator:
         if prepared is None and image_hw3 is not None:
             prepared = self.prepare(image_hw3, K_33)
         img, K = prepared if prepared is not None else (None, None)
-        self._slots[index] = _Slot(frame_id, np.asarray(world_T_cam, dtype=np.float64), img, K)
+        self._slots[index] = _Slot(frame_id, scaled_pose(world_T_cam, self.cfg.scene_scale), img, K)
 
     def add_pixels(self, index: int, prepared: tuple[torch.Tensor, torch.Tensor]) -> None:
         """The model-size tensors (:meth:`prepare`) of a frame added with its pose only."""
@@ -276,7 +295,7 @@ class OnlineDepthEstimator:
         """The aux model's depth (0 = none) on the same tuple, from its own matching features."""
         t = time.perf_counter()
         own = {k: v for k, v in batch.items() if k not in ("matching_feats_bchw", "src_matching_feats_bschw")}
-        a = self._valid_aux(self.aux_model(own)["depth_pred_s0_b1hw"][0, 0].float(), shape)
+        a = self._valid_aux(self.aux_model(own)["depth_pred_s0_b1hw"][0, 0].float() / float(self.cfg.scene_scale), shape)
         _sync(self.device)
         timings["aux_model"] = time.perf_counter() - t
         return a
@@ -286,6 +305,41 @@ class OnlineDepthEstimator:
         if tuple(a.shape) != shape:
             raise ValueError(f"the aux depth is {tuple(a.shape)}, the model's {shape}")
         return torch.where(torch.isfinite(a) & (a > 0), a, torch.zeros_like(a)).cpu().numpy().astype(np.float32)
+
+    def _unscaled(self, out: dict) -> dict:
+        """The model's depth outputs back in the real scene's metres (:attr:`OnlineConfig.scene_scale`)."""
+        scale = float(self.cfg.scene_scale)
+        if scale == 1.0:
+            return out
+        return {k: (v / scale if k.startswith(DEPTH_OUTPUT_PREFIXES) or k == "depth_planes_bdhw" else v) for k, v in out.items()}
+
+    def _tuple_batch(self, slot, srcs: list[int], ref_f, src_f, prior_batch: dict) -> dict:
+        """The model's batch of one tuple (docs/interfaces.md keys)."""
+        dev = self.device
+        # Poses re-centred on this frame's camera centre in float64 before the float32 cast: the
+        # network only uses relative poses, and this keeps them exact kilometres from the origin.
+        origin = slot.world_T_cam[:3, 3].copy()
+
+        def centred(T44):
+            T44 = np.array(T44, dtype=np.float64, copy=True)
+            T44[:3, 3] -= origin
+            return T44
+
+        src_T = torch.as_tensor(np.stack([centred(self._slots[j].world_T_cam) for j in srcs]), dtype=torch.float32, device=dev)[None]
+        T = torch.as_tensor(centred(slot.world_T_cam), dtype=torch.float32, device=dev)[None]
+        return {
+            "image_b3hw": slot.image_b3hw,
+            "src_images_bs3hw": torch.cat([self._slots[j].image_b3hw for j in srcs])[None],
+            "K_b44": slot.K_b44,
+            "src_K_bs44": torch.cat([self._slots[j].K_b44 for j in srcs])[None],
+            "world_T_cam_b44": T,
+            "cam_T_world_b44": torch.linalg.inv(T),
+            "src_world_T_cam_bs44": src_T,
+            "src_cam_T_world_bs44": torch.linalg.inv(src_T),
+            "matching_feats_bchw": ref_f,
+            "src_matching_feats_bschw": src_f,
+            **prior_batch,
+        }
 
     def _predict(self, i: int, srcs: list[int], is_kf: bool, prepare_s: float = 0.0, keep_volumes: bool = False) -> Prediction:
         dev = self.device
@@ -310,34 +364,15 @@ class OnlineDepthEstimator:
         pout = pout.to(dev, torch.float32)
         _sync(dev)
         timings["prior"] = time.perf_counter() - t
+        scale = float(self.cfg.scene_scale)
+        prior_batch = pout.as_batch()
+        if scale != 1.0:  # the prior in the scaled scene's units (what the model sees); written unscaled
+            prior_batch["prior_depth_b1hw"] = prior_batch["prior_depth_b1hw"] * scale
 
-        # Poses re-centred on this frame's camera centre in float64 before the float32 cast: the
-        # network only uses relative poses, and this keeps them exact kilometres from the origin.
-        origin = slot.world_T_cam[:3, 3].copy()
-
-        def centred(T44):
-            T44 = np.array(T44, dtype=np.float64, copy=True)
-            T44[:3, 3] -= origin
-            return T44
-
-        src_T = torch.as_tensor(np.stack([centred(self._slots[j].world_T_cam) for j in srcs]), dtype=torch.float32, device=dev)[None]
-        T = torch.as_tensor(centred(slot.world_T_cam), dtype=torch.float32, device=dev)[None]
-        batch = {
-            "image_b3hw": slot.image_b3hw,
-            "src_images_bs3hw": torch.cat([self._slots[j].image_b3hw for j in srcs])[None],
-            "K_b44": slot.K_b44,
-            "src_K_bs44": torch.cat([self._slots[j].K_b44 for j in srcs])[None],
-            "world_T_cam_b44": T,
-            "cam_T_world_b44": torch.linalg.inv(T),
-            "src_world_T_cam_bs44": src_T,
-            "src_cam_T_world_bs44": torch.linalg.inv(src_T),
-            "matching_feats_bchw": ref_f,
-            "src_matching_feats_bschw": src_f,
-            **pout.as_batch(),
-        }
+        batch = self._tuple_batch(slot, srcs, ref_f, src_f, prior_batch)
         t = time.perf_counter()
         model_t: dict[str, float] = {}
-        out = self.model(batch, timings=model_t)
+        out = self._unscaled(self.model(batch, timings=model_t))
         depth = out["depth_pred_s0_b1hw"][0, 0].float()
         _sync(dev)
         timings["model"] = time.perf_counter() - t
@@ -367,4 +402,4 @@ class OnlineDepthEstimator:
         )
 
 
-__all__ = ["OnlineConfig", "OnlineDepthEstimator", "OnlineSelector", "Prediction", "Selection", "prepare_frame"]
+__all__ = ["OnlineConfig", "OnlineDepthEstimator", "OnlineSelector", "Prediction", "Selection", "prepare_frame", "scaled_pose"]

@@ -263,6 +263,10 @@ class FrameMetrics:
             with self.clock.working("metrics", r.timings):
                 masked = {"prediction_filtered": r.filtered_mm} if r.filtered_mm is not None else None
                 pred_K, gt_K = frame_cameras(f.record, r.pred_mm.shape, f.gt.shape)
+                if gt_K is None and self.evaluator.score_mask is not None:  # the mask needs the GT's camera
+                    from monoprior.io.sensors import depth_intrinsics
+
+                    gt_K = depth_intrinsics(f.record, f.gt.shape)
                 self.evaluator.add(f.record.frame_id, r.pred_mm, f.gt, prior_mm, masked=masked, pred_K_33=pred_K, gt_K_33=gt_K)
         if self.thumbs.wants(f.index):
             with self.clock.working("thumbnails", r.timings):

@@ -6,7 +6,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from monoprior.evaluation.protocol import FrameEvaluator, GTReference, make_run_fuser
+from monoprior.evaluation.protocol import REFERENCE_VOXEL_M, FrameEvaluator, GTReference, make_run_fuser
 
 from .sinks import CostVolumeMetrics, DepthFilterStage, DepthWriter, FrameMetrics, FramesLog, MeshFuser, Sinks, Thumbs
 from .source import FrameSource
@@ -49,9 +49,17 @@ def build_stages(cfg, seq, m, est, state, clock: StageClock) -> Stages:
     # the estimator's own selector, run ahead in the source's thread (the estimator gets each decision)
     source = FrameSource(seq, est.selector, est.prepare, want_gt=state.evaluated,
                          resume=state.lookup if cfg.resume else None, prefetch=0 if cfg.serial else PREFETCH_FRAMES)
-    evaluator = FrameEvaluator(seq.name, with_prior=with_prior) if has_gt else None
+    holdout = float(getattr(m.prior, "holdout_cell", 0.0) or 0.0)  # the sensor prior's withheld cells: scored alone
+    score_mask = None
+    if holdout > 0:
+        from monoprior.priors.sensor import holdout_mask_hw
+
+        def score_mask(K_33, hw, cell=holdout):
+            return holdout_mask_hw(K_33, hw, cell)
+    evaluator = FrameEvaluator(seq.name, with_prior=with_prior, score_mask=score_mask, gt_range_m=cfg.eval_range) if has_gt else None
     fuser = make_run_fuser(cfg.voxel_size, cfg.fusion_max_depth, est.device) if cfg.fuse else None
-    gt_fuser = (GTReference(cfg.fusion_max_depth, est.device, load_depth=seq.load_depth)
+    scale = float(getattr(m.depth_range, "scale", 1.0) or 1.0)  # the GT reference's voxel follows the scene's scale
+    gt_fuser = (GTReference(cfg.fusion_max_depth, est.device, voxel_size=REFERENCE_VOXEL_M / scale, load_depth=seq.load_depth)
                 if (cfg.fuse and has_gt and not cfg.gt_mesh) else None)  # fused at the end of the run
     thumbs = Thumbs(len(seq), cfg.report_frames)
     log = FramesLog(out / "frames.json", {"sequence": str(cfg.sequence), "name": seq.name, "format": seq.format,

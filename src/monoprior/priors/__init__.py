@@ -11,6 +11,7 @@ K_b44) -> PriorOutput`` at the image's resolution. See docs/priors.md.
 | ``depth_anything_v2`` | metric DA-V2 transformers folder                | zeros               |
 | ``learned``         | our safetensors (optional: random init if None)   | tanh(c), log k      |
 | ``precomputed``     | folder of ``<frame_id>.png`` (mm) [+ normals]     | from files or zeros |
+| ``sensor``          | none: the sequence's own depth maps (LiDAR, Kinect) | zeros             |
 | ``none``            | none                                              | zeros               |
 
 Heavy dependencies (transformers, the TFLite runtime, torch.hub clones) are imported only when the
@@ -62,6 +63,12 @@ def _precomputed(**kw):
     return PrecomputedPrior(**kw)
 
 
+def _sensor(**kw):
+    from .sensor import SensorPrior
+
+    return SensorPrior(**kw)
+
+
 def _none(**kw):
     from .precomputed import NoPrior
 
@@ -75,11 +82,12 @@ PRIORS: dict[str, Callable[..., MonoPrior]] = {
     "depth_anything_v2": _depth_anything,
     "learned": _learned,
     "precomputed": _precomputed,
+    "sensor": _sensor,
     "none": _none,
 }
 
 _ALIASES = {"fastdepth_tflite": "fastdepth-tflite", "depth-anything-v2": "depth_anything_v2",
-            "depth_anything": "depth_anything_v2", "metric3dv2": "metric3d", "": "none"}
+            "depth_anything": "depth_anything_v2", "metric3dv2": "metric3d", "lidar": "sensor", "": "none"}
 
 
 def available_priors() -> list[str]:

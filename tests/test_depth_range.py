@@ -1,0 +1,97 @@
+"""The run's depth range (monoprior.pipeline.depth_range, ``run --depth-range``): a scene outside the
+trained planes is scaled into them, which is exactly planes over the scaled range; the choice, its
+parsing and what a run records."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from test_run import TINY, _run
+
+from monoprior.io.errors import InputError
+from monoprior.model import MPFModel
+from monoprior.pipeline.config import RunConfig, UntrainedWarning
+from monoprior.pipeline.depth_range import AUTO_TARGET, choose_depth_range, parse_depth_range
+from monoprior.pipeline.online import OnlineConfig, OnlineDepthEstimator
+from monoprior.priors.sensor import SensorPrior
+
+
+def test_choice_of_the_range():
+    planes = (0.25, 5.0)
+    assert choose_depth_range("fixed", planes, 0.2).scale == 1.0
+    room = choose_depth_range("auto", planes, 2.0)
+    assert room.scale == 1.0 and room.planes_m == planes  # room-scale scenes run as trained
+    close = choose_depth_range("auto", planes, 0.24)
+    assert close.scale == pytest.approx(AUTO_TARGET / 0.24) and close.planes_m[0] < 0.15 < 0.35 < close.planes_m[1]
+    assert choose_depth_range("auto", planes, 40.0).scale == pytest.approx(AUTO_TARGET / 40.0)
+    assert choose_depth_range("auto", planes, None).scale == 1.0  # no prior depth: as trained
+    given = choose_depth_range("0.1 0.4", planes)
+    assert math.sqrt(given.planes_m[0] * given.planes_m[1]) == pytest.approx(0.2)  # centred on the given range
+    assert given.planes_m[1] / given.planes_m[0] == pytest.approx(20.0)  # the trained planes' ratio kept
+    calls = []
+    choose_depth_range("fixed", planes, lambda: calls.append(1))
+    assert not calls  # the prior is read only for "auto"
+    for bad in ("near", "0.3 0.1", "0 1", "1 2 3", ("a", 1)):
+        with pytest.raises(ValueError):
+            parse_depth_range(bad)
+    with pytest.raises(InputError, match="--depth-range"):
+        RunConfig("s", "o", depth_range="0.5").check()
+    with pytest.raises(InputError, match="--eval-range"):
+        RunConfig("s", "o", eval_range=(2.0, 1.0)).check()
+
+
+@torch.no_grad()
+def test_a_scaled_scene_with_its_scale_gives_the_same_depth_scaled(sample_dir):
+    """A scene 5x smaller (poses and sensor depth) run with scene_scale 5 sees exactly the original
+    inputs: the same keyframes, and depth 5x smaller. So the planes cover the scaled scene as the
+    original's are covered."""
+    from monoprior.io.readers import read_sequence
+
+    seq = read_sequence(sample_dir)
+    frames = list(seq.iter_frames())
+    outs = {}
+    for shrink, scale in ((1.0, 1.0), (5.0, 5.0), (5.0, 1.0)):
+        depth_of = {f.frame_id: (f.depth / shrink, f.depth_K) for f in frames}
+        torch.manual_seed(0)
+        est = OnlineDepthEstimator(MPFModel(TINY), SensorPrior(depth_of.get), OnlineConfig(scene_scale=scale))
+        preds = []
+        for i, f in enumerate(frames):
+            T = f.world_T_cam.copy()
+            T[:3, 3] /= shrink
+            p = est.feed(i, f.frame_id, f.image, f.K_color, T)
+            if p is not None:
+                preds.append((i, p.depth_hw * shrink, p.prior_depth_hw * shrink))
+        outs[shrink, scale] = preds
+    kf = {k: [p[0] for p in v] for k, v in outs.items()}
+    assert kf[1.0, 1.0] == kf[5.0, 5.0] and len(kf[1.0, 1.0]) >= 3  # the same keyframes
+    assert len(kf[5.0, 1.0]) < len(kf[1.0, 1.0])  # unscaled, the small scene's motion looks too small for keyframes
+    for a, b in zip(outs[1.0, 1.0], outs[5.0, 5.0]):
+        np.testing.assert_allclose(b[1], a[1], rtol=1e-4)
+        np.testing.assert_allclose(b[2], a[2], rtol=1e-6)  # the prior written in the real scene's metres
+
+
+def test_run_records_its_range_and_scales_fusion(sample_dir, tmp_path):
+    out = tmp_path / "near"
+    _run(sample_dir, out, prior="sensor", depth_range="0.05 0.6", max_frames=8, eval_range=(0.1, 20.0))
+    run = json.loads((out / "run.json").read_text())
+    dr = run["depth_range"]
+    assert dr["scene_scale"] > 1 and run["fingerprint"]["scene_scale"] == dr["scene_scale"]
+    assert run["voxel_size"] == pytest.approx(0.04 / dr["scene_scale"]) and run["fusion_max_depth"] == pytest.approx(3.0 / dr["scene_scale"])
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["depth_range"] == dr and "a stated range" in metrics["protocol"]
+    report = (out / "report.html").read_text()
+    assert "scaled by" in report and "depth range" in report
+    # at the trained scale nothing is recorded in the fingerprint (earlier runs resume as before)
+    out2 = tmp_path / "room"
+    _run(sample_dir, out2, max_frames=6, depth_range="fixed")
+    run2 = json.loads((out2 / "run.json").read_text())
+    assert "scene_scale" not in run2["fingerprint"] and run2["voxel_size"] == 0.04
+    # a given voxel size is kept as given
+    out3 = tmp_path / "given"
+    _run(sample_dir, out3, prior="sensor", depth_range="0.05 0.6", max_frames=6, voxel_size=0.01)
+    assert json.loads((out3 / "run.json").read_text())["voxel_size"] == 0.01
