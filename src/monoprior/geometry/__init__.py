@@ -32,6 +32,8 @@ from .normals import face_camera, normals_from_depth, normals_from_points, sobel
 from .planes import depth_to_plane_index, log_depth_planes, subplane_argmax
 from .poses import (
     GL_TO_CV_44,
+    absolute_trajectory_error_np,
+    umeyama_sim3_np,
     flip_pose_horizontal,
     invert_pose,
     opengl_to_opencv_pose_np,

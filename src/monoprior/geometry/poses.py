@@ -111,3 +111,34 @@ def flip_pose_horizontal(world_T_cam_b44: torch.Tensor) -> torch.Tensor:
     """
     F = torch.diag(torch.tensor([-1.0, 1.0, 1.0, 1.0], dtype=world_T_cam_b44.dtype, device=world_T_cam_b44.device))
     return F @ world_T_cam_b44 @ F
+
+
+def umeyama_sim3_np(src_n3: np.ndarray, dst_n3: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """The similarity ``(s, R, t)`` minimising ``sum |dst - (s R src + t)|^2`` (Umeyama 1991), for
+    ``N >= 3`` point pairs not all on a line; ``R`` a proper rotation."""
+    src = np.asarray(src_n3, dtype=np.float64)
+    dst = np.asarray(dst_n3, dtype=np.float64)
+    if src.shape != dst.shape or src.ndim != 2 or src.shape[1] != 3 or src.shape[0] < 3:
+        raise ValueError(f"need two (N >= 3, 3) arrays of the same shape, got {src.shape} and {dst.shape}")
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    xs, xd = src - mu_s, dst - mu_d
+    cov = xd.T @ xs / len(src)
+    U, S, Vt = np.linalg.svd(cov)
+    D = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        D[2, 2] = -1.0
+    R = U @ D @ Vt
+    var_s = (xs ** 2).sum() / len(src)
+    s = float(np.trace(np.diag(S) @ D) / var_s)
+    t = mu_d - s * R @ mu_s
+    return s, R, t
+
+
+def absolute_trajectory_error_np(est_positions_n3: np.ndarray, gt_positions_n3: np.ndarray) -> dict:
+    """ATE after a similarity alignment of the estimated camera centres to the true ones (TUM's
+    protocol): RMSE, median and max in the true units, and the alignment's scale."""
+    s, R, t = umeyama_sim3_np(est_positions_n3, gt_positions_n3)
+    aligned = s * (np.asarray(est_positions_n3, dtype=np.float64) @ R.T) + t
+    err = np.linalg.norm(aligned - np.asarray(gt_positions_n3, dtype=np.float64), axis=1)
+    return {"rmse": float(np.sqrt((err ** 2).mean())), "median": float(np.median(err)), "max": float(err.max()),
+            "scale": s, "frames": int(len(err))}

@@ -21,7 +21,7 @@ def _export_mesh(mesh, path: Path) -> None:
         mesh.export(str(tmp), file_type="ply")
 
 
-def mesh_and_metrics(cfg, seq, st, counts, untrained: bool, model: str = "mpf", depth_range=None):
+def mesh_and_metrics(cfg, seq, st, counts, untrained: bool, model: str = "mpf", depth_range=None, sfm=None):
     """``(mesh as written or None, mesh metrics or None, metrics dict or None)``; writes mesh.ply and metrics.json."""
     import trimesh
 
@@ -41,6 +41,8 @@ def mesh_and_metrics(cfg, seq, st, counts, untrained: bool, model: str = "mpf", 
         metrics["adaptation"] = cfg.adaptation
     if depth_range is not None:
         metrics["depth_range"] = depth_range.as_dict()
+    if sfm is not None:
+        metrics["sfm"] = sfm.as_dict()
     if mesh_res is not None:
         metrics["mesh"] = {"prediction": mesh_res}
     cvs = cost_volume_summary(st.sinks.log.entries)
@@ -125,6 +127,8 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
             "run time": f"{summary.seconds:.1f} s ({summary.frames_read / max(summary.seconds, 1e-9):.2f} frames/s)"}
     if m.prior.name == "sensor":
         info["prior"] = sensor_prior_line(m.prior, seq.has_depth)
+    if m.sfm is not None:
+        info["poses"] = m.sfm.line()
     if m.depth_range is not None:
         info["depth range"] = m.depth_range.line() + f"; TSDF voxel {100 * cfg.voxel_size:.3g} cm up to {cfg.fusion_max_depth:.3g} m"
     if cfg.eval_range is not None:
@@ -163,7 +167,7 @@ def write_run_report(cfg, seq, m, st, summary: RunSummary, device, mesh, mesh_re
 
 def finish_run(cfg, seq, m, st, counts, clock: StageClock, device, t_start: float) -> RunSummary:
     t = time.perf_counter()
-    mesh, mesh_res, metrics = mesh_and_metrics(cfg, seq, st, counts, m.untrained, m.kind, m.depth_range)
+    mesh, mesh_res, metrics = mesh_and_metrics(cfg, seq, st, counts, m.untrained, m.kind, m.depth_range, m.sfm)
     entries = st.sinks.log.entries
     n_computed = len(entries) - counts.resumed
     clock.add_critical("finish", time.perf_counter() - t)  # the report below is left out of the table

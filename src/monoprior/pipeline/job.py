@@ -59,6 +59,7 @@ class Models:
     note: str | None = None
     kind: str = "mpf"  # RunConfig.model
     depth_range: object = None  # pipeline.depth_range.DepthRange, chosen by run_job
+    sfm: object = None  # pipeline.sfm.SfMRun when the poses came from SfM
 
     @property
     def geometric(self) -> bool:
@@ -95,6 +96,26 @@ def open_sequence(cfg: RunConfig):
     w0, h0 = seq.records[0].color_size or (640, 480)
     check_disk_space(out, len(seq), w0, h0, cfg.frames)
     return seq, opts
+
+
+def open_input(cfg: RunConfig):
+    """``(sequence, reader options, SfMRun or None)``: a posed sequence as :func:`open_sequence`
+    reads it, or a video / image folder without poses through SfM (:mod:`.sfm`)."""
+    from monoprior.io.sfm import is_unposed_input
+
+    if cfg.format is None and is_unposed_input(cfg.sequence):
+        import sys
+
+        from .sfm import open_unposed
+
+        out = Path(cfg.out)
+        if out.exists() and not out.is_dir():
+            raise InputError(out, "--out exists and is not a folder")
+        log = (lambda s: print(f"monoprior run: {s}", file=sys.stderr)) if cfg.progress else None
+        seq, sfm = open_unposed(cfg, log=log)
+        return seq, dict(cfg.reader_options), sfm
+    seq, opts = open_sequence(cfg)
+    return seq, opts, None
 
 
 def load_models(cfg: RunConfig, device, seq=None) -> Models:
@@ -135,6 +156,8 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
     dr = m.depth_range
     if dr is not None and dr.scale != 1.0:  # only then, so that runs at the trained scale resume as before
         fp["scene_scale"] = dr.scale
+    if m.sfm is not None and m.sfm.scale is not None:
+        fp["sfm_scale"] = m.sfm.scale
     if cfg.eval_range is not None:
         fp["eval_range"] = [float(x) for x in cfg.eval_range]
     if cfg.filter:  # only then, so that runs without it resume as before
@@ -252,8 +275,13 @@ def run_job(cfg: RunConfig) -> RunSummary:
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
     device = resolve_device(cfg.device)
-    seq, opts = open_sequence(cfg)
+    seq, opts, sfm = open_input(cfg)
     m = load_models(cfg, device, seq)
+    if sfm is not None:
+        from .sfm import set_metric_scale
+
+        seq = set_metric_scale(seq, sfm, m.prior, m.model.cfg, device)
+        m.sfm = sfm
     m.depth_range = run_depth_range(cfg, seq, m, device)
     voxel, max_depth = cfg.fusion_settings(m.depth_range.scale)
     cfg = dataclasses.replace(cfg, voxel_size=voxel, fusion_max_depth=max_depth)  # concrete from here on
@@ -262,6 +290,8 @@ def run_job(cfg: RunConfig) -> RunSummary:
     state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated, cfg.cost_volume_metrics,
                         aux=cfg.fuse_geometric)
     extra = {"depth_range": m.depth_range.as_dict(), "voxel_size": cfg.voxel_size, "fusion_max_depth": cfg.fusion_max_depth}
+    if m.sfm is not None:
+        extra["sfm"] = m.sfm.as_dict()
     if cfg.adaptation:
         extra["adaptation"] = cfg.adaptation
     state.prepare(m.untrained, extra=extra)
