@@ -95,3 +95,28 @@ def test_run_records_its_range_and_scales_fusion(sample_dir, tmp_path):
     out3 = tmp_path / "given"
     _run(sample_dir, out3, prior="sensor", depth_range="0.05 0.6", max_frames=6, voxel_size=0.01)
     assert json.loads((out3 / "run.json").read_text())["voxel_size"] == 0.01
+
+
+def test_the_sweep_probe_measures_the_scene_from_the_poses(sample_dir, shared_data):
+    """On real Kinect frames the probe's median depth is the scene's (TUM fr1_xyz's validation part:
+    1.04 m against the GT's 0.94 m; it favours the textured surfaces it can match), and it follows the
+    poses' scale exactly."""
+    import dataclasses
+
+    from monoprior.io.readers import read_sequence
+    from monoprior.pipeline.depth_range import sweep_median_depth
+
+    tum = shared_data / "tum" / "rgbd_dataset_freiburg1_xyz"
+    if tum.is_dir():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            seq = read_sequence(tum, start=279)
+            n = len(seq)
+            gt = float(np.nanmedian(np.concatenate([seq[int(i)].depth.ravel() for i in np.linspace(6, n - 7, 3)])))
+        assert sweep_median_depth(seq, 256, 192) == pytest.approx(gt, rel=0.2)
+    seq = read_sequence(sample_dir)
+    d = sweep_median_depth(seq, 160, 128)
+    small = dataclasses.replace(seq, records=[dataclasses.replace(r, world_T_cam=r.world_T_cam.copy()) for r in seq.records])
+    for r in small.records:
+        r.world_T_cam[:3, 3] *= 0.2
+    assert sweep_median_depth(small, 160, 128) == pytest.approx(0.2 * d, rel=0.05)

@@ -10,10 +10,12 @@ a buffer whose thresholds shrink with it; the TSDF's voxel and its depth limit s
 
 ``--depth-range`` (:func:`choose_depth_range`):
 
-* ``auto`` (default): from the prior's depth (with ``--prior sensor`` the capture's own) on three
-  frames spread over the sequence: ``scale = 1`` while its median lies in [``AUTO_LOW``,
-  ``AUTO_HIGH``] (the rooms the network was trained on, so these runs are unchanged), else the scale
-  that puts the median at ``AUTO_TARGET``;
+* ``auto`` (default): the scene's median depth on three keyframes spread over the sequence, from
+  the capture's own depth with ``--prior sensor``, else from a wide plane sweep
+  (:func:`sweep_median_depth`: the poses' geometry, 3 cm to 30 m), else (no match: a textureless or
+  still capture) from the prior: ``scale = 1`` while it lies in [``AUTO_LOW``, ``AUTO_HIGH``] (the
+  rooms the network was trained on, so these runs are unchanged), else the scale that puts it at
+  ``AUTO_TARGET``;
 * ``fixed``: scale 1, the planes as trained;
 * ``MIN MAX`` (metres): the scale whose planes' log-centre is that of [MIN, MAX] (the planes' ratio
   max/min stays the trained one).
@@ -100,6 +102,59 @@ def prior_median_depth(seq, prior, prepare, frames: int = 3) -> float | None:
     return float(np.median(np.concatenate(values)))
 
 
+SWEEP_RANGE_M = (0.03, 30.0)  # the probe's planes: every scene a handheld camera films
+SWEEP_MIN_KEPT = 0.05  # share of the probe's pixels that must match for its median to count
+
+
+def sweep_median_depth(seq, width: int, height: int, device="cpu", frames: int = 3, offset: int = 6) -> float | None:
+    """The median depth of the training-free plane sweep's kept matches (:mod:`monoprior.model.geometric`,
+    planes over :data:`SWEEP_RANGE_M`) on ``frames`` keyframes spread over ``seq``, each with the
+    frames ``offset`` before and after it as sources: the scene's depth from the poses alone. None
+    when fewer than :data:`SWEEP_MIN_KEPT` of the pixels match (a textureless or still capture)."""
+    import torch
+
+    from monoprior.geometry import invert_pose
+    from monoprior.io.errors import InputError
+    from monoprior.model.geometric import GeometricConfig, GeometricDepthModel
+
+    from .online import prepare_frame
+
+    n = len(seq)
+    if n < 3:
+        return None
+    off = max(1, min(offset, (n - 1) // 2))
+    model = GeometricDepthModel(GeometricConfig(image_width=width, image_height=height, num_sources=2, num_depth_planes=64,
+                                                min_depth=SWEEP_RANGE_M[0], max_depth=SWEEP_RANGE_M[1])).to(device).eval()
+    values = []
+    for i in sorted({int(round(x)) for x in np.linspace(off, n - 1 - off, min(frames, n - 2 * off))}):
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                fr = [seq[j] for j in (i, i - off, i + off)]
+        except InputError:
+            continue
+        prep = [prepare_frame(f.image, f.K_color, width, height, device) for f in fr]
+        origin = fr[0].world_T_cam[:3, 3]
+        T = []
+        for f in fr:
+            t = np.array(f.world_T_cam, dtype=np.float64, copy=True)
+            t[:3, 3] -= origin
+            T.append(torch.as_tensor(t, dtype=torch.float32, device=device))
+        src_T = torch.stack(T[1:])[None]
+        batch = {"image_b3hw": prep[0][0], "src_images_bs3hw": torch.cat([p[0] for p in prep[1:]])[None],
+                 "K_b44": prep[0][1], "src_K_bs44": torch.cat([p[1] for p in prep[1:]])[None],
+                 "world_T_cam_b44": T[0][None], "cam_T_world_b44": invert_pose(T[0][None]),
+                 "src_world_T_cam_bs44": src_T, "src_cam_T_world_bs44": invert_pose(src_T)}
+        with torch.no_grad():
+            out = model(batch)
+        keep = (out["match_mask_b1hw"] > 0) & (out["matched_depth_b1hw"] > 0)
+        if float(keep.float().mean()) >= SWEEP_MIN_KEPT:
+            values.append(out["matched_depth_b1hw"][keep].float().cpu().numpy())
+    if not values:
+        return None
+    return float(np.median(np.concatenate(values)))
+
+
 def choose_depth_range(mode, planes_m: tuple[float, float], median_m=None) -> DepthRange:
     """The :class:`DepthRange` of ``mode`` (``"auto"``, ``"fixed"``, ``(min, max)``) for a model whose
     planes are ``planes_m``; ``median_m``: the prior's median depth (a callable is called only for
@@ -113,13 +168,17 @@ def choose_depth_range(mode, planes_m: tuple[float, float], median_m=None) -> De
         scale = math.sqrt(p0 * p1) / math.sqrt(lo * hi)
         return DepthRange(scale, (p0 / scale, p1 / scale), f"centred on the given {_fmt(lo)}-{_fmt(hi)} (--depth-range)")
     med = median_m() if callable(median_m) else median_m
+    what = "the prior's"
+    if isinstance(med, tuple):  # (value, whose)
+        med, what = med
     if med is None or not (med > 0 and math.isfinite(med)):
-        return DepthRange(1.0, (p0, p1), "as trained (no prior depth to choose from)", None)
+        return DepthRange(1.0, (p0, p1), "as trained (no depth to choose from)", None)
     if AUTO_LOW <= med <= AUTO_HIGH:
-        return DepthRange(1.0, (p0, p1), f"as trained: the prior's median depth {_fmt(med)} is inside "
+        return DepthRange(1.0, (p0, p1), f"as trained: {what} median depth {_fmt(med)} is inside "
                           f"{_fmt(AUTO_LOW)}-{_fmt(AUTO_HIGH)}", med)
     scale = AUTO_TARGET / med
-    return DepthRange(scale, (p0 / scale, p1 / scale), f"from the prior's median depth {_fmt(med)} (--depth-range auto)", med)
+    return DepthRange(scale, (p0 / scale, p1 / scale), f"from {what} median depth {_fmt(med)} (--depth-range auto)", med)
 
 
-__all__ = ["AUTO_HIGH", "AUTO_LOW", "AUTO_TARGET", "DepthRange", "choose_depth_range", "parse_depth_range", "prior_median_depth"]
+__all__ = ["AUTO_HIGH", "AUTO_LOW", "AUTO_TARGET", "SWEEP_RANGE_M", "DepthRange", "choose_depth_range", "parse_depth_range",
+           "prior_median_depth", "sweep_median_depth"]

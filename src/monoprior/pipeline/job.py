@@ -256,7 +256,7 @@ def _warn_counts(counts: Counts, n_predicted: int) -> None:
 def run_depth_range(cfg: RunConfig, seq, m: Models, device):
     """The run's :class:`~.depth_range.DepthRange` (``cfg.depth_range``; ``auto`` reads the prior on
     three frames)."""
-    from .depth_range import choose_depth_range, prior_median_depth
+    from .depth_range import choose_depth_range, prior_median_depth, sweep_median_depth
     from .online import prepare_frame
 
     mc = m.model.cfg
@@ -265,7 +265,14 @@ def run_depth_range(cfg: RunConfig, seq, m: Models, device):
     def prepare(img, K):
         return prepare_frame(img, K, mc.image_width, mc.image_height, device)
 
-    return choose_depth_range(cfg.depth_range, planes, lambda: prior_median_depth(seq, m.prior, prepare))
+    def median():
+        if m.prior.name != "sensor":
+            d = sweep_median_depth(seq, mc.image_width, mc.image_height, device)
+            if d is not None:
+                return d, "the plane sweep's"
+        return prior_median_depth(seq, m.prior, prepare), "the sensor's" if m.prior.name == "sensor" else "the prior's"
+
+    return choose_depth_range(cfg.depth_range, planes, median)
 
 
 def run_job(cfg: RunConfig) -> RunSummary:
