@@ -37,6 +37,12 @@ def estimators() -> dict:
     for mode in ("fill", "local", "frame", "blend"):
         rows[f"hybrid-{mode}"] = Estimator(model="hybrid", model_config=HybridConfig(mode=mode), **net)
     rows["hybrid-local-wide"] = Estimator(model="hybrid", model_config=HybridConfig(mode="local", scale_window=63, scale_shrink=200.0), **net)
+    # the plane-sweep hint network of configs/experiments/sweep_hints.yaml, when trained here (issue "Generalise")
+    hinted = REPO / "runs" / "experiments" / "sweep_hints" / "weights.safetensors"
+    if hinted.is_file():
+        hint = {**net, "weights": str(hinted)}
+        rows["hinted-network"] = Estimator(model="hybrid", model_config=HybridConfig(mode="network"), **hint)
+        rows["hinted-blend"] = Estimator(model="hybrid", model_config=HybridConfig(mode="blend"), **hint)
     return rows
 
 

@@ -289,7 +289,10 @@ def run_job(cfg: RunConfig) -> RunSummary:
 
         seq = set_metric_scale(seq, sfm, m.prior, m.model.cfg, device)
         m.sfm = sfm
+        m.note = "; ".join(x for x in (m.note, sfm.line()) if x)
     m.depth_range = run_depth_range(cfg, seq, m, device)
+    if m.depth_range.scale != 1.0:
+        m.note = "; ".join(x for x in (m.note, "depth range: " + m.depth_range.line()) if x)
     voxel, max_depth = cfg.fusion_settings(m.depth_range.scale)
     cfg = dataclasses.replace(cfg, voxel_size=voxel, fusion_max_depth=max_depth)  # concrete from here on
     out = Path(cfg.out)
