@@ -43,21 +43,26 @@ def test_what_counts_as_unposed_input(sample_dir, tmp_path):
     assert is_unposed_input(tmp_path / "clip.mp4") and not is_unposed_input(tmp_path / "nothing")
 
 
-@pytest.fixture(scope="module")
-def room(tmp_path_factory, shared_data):
-    """The built-in sample's room and walk at 320x240 with DTD photo textures (SIFT needs more pixels
-    and more texture than the sample's 160x120 procedural walls)."""
+def _photo_room_config(shared_data):
     import dataclasses
 
-    from monoprior.synthetic.generate import make_sequence, sample_config, write_sequence
+    from monoprior.synthetic.generate import sample_config
 
     dtd = shared_data / "textures_dtd"
     if not dtd.is_dir():
         pytest.skip(f"needs {dtd}")
     base = sample_config()
-    cfg = dataclasses.replace(base, width=320, height=240, scene=dataclasses.replace(base.scene, photo_dir=str(dtd), photo_prob=1.0))
+    return dataclasses.replace(base, width=320, height=240, scene=dataclasses.replace(base.scene, photo_dir=str(dtd), photo_prob=1.0))
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory, shared_data):
+    """The built-in sample's room and walk at 320x240 with DTD photo textures (SIFT needs more pixels
+    and more texture than the sample's 160x120 procedural walls)."""
+    from monoprior.synthetic.generate import make_sequence, write_sequence
+
     d = tmp_path_factory.mktemp("room")
-    write_sequence(make_sequence(0, 0, cfg), d)
+    write_sequence(make_sequence(0, 0, _photo_room_config(shared_data)), d)
     return next(p for p in d.iterdir() if p.is_dir()) if not (d / "images").is_dir() else d
 
 
@@ -140,3 +145,30 @@ def test_video_frames_are_kept_by_motion(tmp_path):
     slow = len([i for i in idx if 20 <= i < 140]) / 120
     fast = len([i for i in idx if i >= 140]) / 120
     assert slow < 1 / 3 and 2.0 < fast / slow < 4.5, (slow, fast)
+
+
+@pytest.mark.slow
+def test_a_run_on_photos_of_two_rooms_runs_each_model(shared_data, tmp_path):
+    """Photos of two real rooms in one folder (TUM fr1_xyz's desk, ICL-NUIM's living room) give two
+    SfM models; model 0 runs into OUT, model 1 into OUT/models/1, each in its own world frame."""
+    import json
+
+    from test_run import _run
+
+    tum, icl = shared_data / "tum" / "rgbd_dataset_freiburg1_xyz" / "rgb", shared_data / "icl_nuim" / "living_room_traj2" / "rgb"
+    if not (tum.is_dir() and icl.is_dir()):
+        pytest.skip("needs TUM fr1_xyz and ICL-NUIM kt2 in ../shared/data")
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for k, p in enumerate(sorted(tum.iterdir())[:40:2]):
+        shutil.copy(p, photos / f"a_{k:03d}.jpg")
+    for k in range(20):
+        shutil.copy(icl / f"{100 + 3 * k}.jpg", photos / f"b_{k:03d}.jpg")
+    out = tmp_path / "out"
+    _run(photos, out, prior="none", max_frames=None, frames="keyframes", fuse=False)
+    run = json.loads((out / "run.json").read_text())
+    models = run["sfm"]["models"]
+    assert len(models) == 2 and all(m["frames"] >= 15 for m in models), models
+    assert (out / "depth").is_dir() and (out / "models" / "1" / "run.json").is_file()
+    sub = json.loads((out / "models" / "1" / "run.json").read_text())
+    assert sub["fingerprint"]["format"] == "colmap"

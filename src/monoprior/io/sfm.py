@@ -80,7 +80,7 @@ class SfMResult:
         sizes = " + ".join(str(len(m["frames"])) for m in self.models)
         s = f"SfM posed {len(self.models[0]['frames'])} of {len(self.frames)} frames in model 0"
         if len(self.models) > 1:
-            s += f" (models: {sizes}; the run uses model 0, the others are in {self.root / 'sparse'})"
+            s += f" (models: {sizes}, in {self.root / 'sparse'}; model 0 runs in OUT, each other one in OUT/models/<k>)"
         if self.unposed:
             s += f"; {len(self.unposed)} frame(s) got no pose"
         return s + f" ({sum(self.seconds.values()):.0f} s)"

@@ -321,7 +321,13 @@ def run_job(cfg: RunConfig) -> RunSummary:
     finally:
         st.close()
     _warn_counts(counts, len(st.sinks.log.entries))
-    return finish_run(cfg, seq, m, st, counts, clock, device, t_start)
+    summary = finish_run(cfg, seq, m, st, counts, clock, device, t_start)
+    if m.sfm is not None and len(m.sfm.result.models) > 1:  # the SfM's other models, each its own run
+        from .sfm import run_other_models
+
+        others = run_other_models(cfg, m.sfm, m.prior, m.model.cfg, device, run_job)
+        summary.note = "; ".join(x for x in (summary.note, f"{len(others)} more SfM model(s) run in {out / 'models'}") if x)
+    return summary
 
 
 __all__ = ["MIN_BASELINE_M", "run_job"]

@@ -132,4 +132,38 @@ def set_metric_scale(seq, sfm: SfMRun, prior, model_cfg, device):
     return seq if scale is None else scaled_sequence(seq, scale)
 
 
-__all__ = ["SfMRun", "metric_scale", "open_unposed", "scaled_sequence", "set_metric_scale", "sfm_config"]
+def run_other_models(cfg, sfm: SfMRun, prior, model_cfg, device, run) -> list[dict]:
+    """Run each SfM model after model 0 on its own (``OUT/models/<k>/``: its own world frame and
+    metric scale from the prior), with the run's options; ``run`` is the job function. Returns one
+    entry per model (its folder, frames, scale, and the run's summary line)."""
+    import warnings
+    from pathlib import Path
+
+    from monoprior.io.readers import read_sequence
+    from monoprior.io.sfm import sparse_depths
+
+    from .online import prepare_frame
+
+    def prepare(img, K):
+        return prepare_frame(img, K, model_cfg.image_width, model_cfg.image_height, device)
+
+    done = []
+    res = sfm.result
+    for k in range(1, len(res.models)):
+        mdir = res.model_dir(k)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            seq = read_sequence(mdir, format="colmap", scale=1.0, images=str(res.image_dir))
+        scale, spread, n = metric_scale(seq, sparse_depths(mdir), prior, prepare)
+        out = Path(cfg.out) / "models" / str(k)
+        opts = {"images": str(res.image_dir), "scale": 1.0 if scale is None else scale}
+        sub = dataclasses.replace(cfg, sequence=str(mdir), out=str(out), format="colmap", reader_options=opts, max_frames=None)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            summary = run(sub)
+        done.append({"model": k, "dir": str(out), "frames": len(res.models[k]["frames"]), "metric_scale": scale,
+                     "scale_spread": spread, "summary": summary.line()})
+    return done
+
+
+__all__ = ["SfMRun", "run_other_models", "metric_scale", "open_unposed", "scaled_sequence", "set_metric_scale", "sfm_config"]
