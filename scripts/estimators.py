@@ -4,6 +4,7 @@ default estimator (on the validation sets only) and reports the test set beside 
 
     python scripts/estimators.py                       # every estimator, results/estimators.json
     python scripts/estimators.py --only hybrid-fill --sets tum_val
+    python scripts/estimators.py --experiments         # the hint networks trained here, results/hint_experiments.json
 
 Each row is a ``monoprior run`` option set (``ESTIMATORS``); each run's folder is kept under
 ``--runs`` (default runs/estimators/<row>/<set>/) and its figures are reused while the row's
@@ -37,12 +38,27 @@ def estimators() -> dict:
     for mode in ("fill", "local", "frame", "blend"):
         rows[f"hybrid-{mode}"] = Estimator(model="hybrid", model_config=HybridConfig(mode=mode), **net)
     rows["hybrid-local-wide"] = Estimator(model="hybrid", model_config=HybridConfig(mode="local", scale_window=63, scale_shrink=200.0), **net)
-    # the plane-sweep hint network of configs/experiments/sweep_hints.yaml, when trained here (issue "Generalise")
-    hinted = REPO / "runs" / "experiments" / "sweep_hints" / "weights.safetensors"
-    if hinted.is_file():
-        hint = {**net, "weights": str(hinted)}
-        rows["hinted-network"] = Estimator(model="hybrid", model_config=HybridConfig(mode="network"), **hint)
-        rows["hinted-blend"] = Estimator(model="hybrid", model_config=HybridConfig(mode="blend"), **hint)
+    return rows
+
+
+def experiment_rows() -> dict:
+    """The plane-sweep hint networks of configs/experiments/sweep_hints*.yaml, when trained here
+    (issue "Generalise"; not shipped): each with the sweep's hints alone, blended as the default
+    hybrid blends, and without hints (the network alone: no sweep, so no hint)."""
+    from monoprior.evaluation.weights_registry import resolve_run_defaults
+    from monoprior.model.hybrid import HybridConfig
+    from monoprior.pipeline.validation import Estimator
+
+    spec, prior, prior_weights, _ = resolve_run_defaults(None, None, None)
+    rows = {}
+    for tag, run in (("hinted", "sweep_hints"), ("hinted-scale", "sweep_hints_scale")):
+        w = REPO / "runs" / "experiments" / run / "weights.safetensors"
+        if not w.is_file():
+            continue
+        hint = dict(weights=str(w), prior=prior, prior_weights=str(prior_weights) if prior_weights else None)
+        rows[f"{tag}-network"] = Estimator(model="hybrid", model_config=HybridConfig(mode="network"), **hint)
+        rows[f"{tag}-no-hint"] = Estimator(**hint)
+        rows[f"{tag}-blend"] = Estimator(model="hybrid", model_config=HybridConfig(mode="blend"), **hint)
     return rows
 
 
@@ -69,6 +85,8 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default=str(REPO / "runs" / "estimators"))
     ap.add_argument("--out", default=str(REPO / "results"))
     ap.add_argument("--no-test", action="store_true", help="validation sets only")
+    ap.add_argument("--experiments", action="store_true",
+                    help="the hint experiments' rows instead (results/hint_experiments.json)")
     args = ap.parse_args(argv)
 
     from monoprior.evaluation.results import save_result
@@ -82,11 +100,12 @@ def main(argv=None) -> int:
         sets.update(validation_sets(split, REPO, test=True).sets)
     if args.sets:
         sets = {k: v for k, v in sets.items() if k in args.sets.split(",")}
-    rows = estimators()
+    rows = experiment_rows() if args.experiments else estimators()
+    name_out = "hint_experiments" if args.experiments else "estimators"
     if args.only:
         rows = {k: v for k, v in rows.items() if k in args.only.split(",")}
     results = {}
-    prev = Path(args.out) / "estimators.json"
+    prev = Path(args.out) / f"{name_out}.json"
     old = json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else {}
     for name, est in rows.items():
         key = {**{k: (asdict(v) if hasattr(v, "__dataclass_fields__") else v) for k, v in vars(est).items()},
@@ -107,7 +126,8 @@ def main(argv=None) -> int:
             write_json_atomic(Path(args.runs) / "partial.json", json.loads(json.dumps(old, default=str)))
         results[name] = json.loads(json.dumps({**row, "run_args": est.run_args()}, default=str))
     merged = {**{k: v for k, v in old.items() if k not in results}, **results}
-    save_result(Path(args.out), "estimators", {"rows": merged}, command="python scripts/estimators.py")
+    save_result(Path(args.out), name_out, {"rows": merged},
+                command="python scripts/estimators.py" + (" --experiments" if args.experiments else ""))
     return 0
 
 

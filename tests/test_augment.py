@@ -221,3 +221,24 @@ def test_ambiguous_tuple_has_no_parallax_and_scales_gt_with_the_prior():
     fused = {id(p) for n, p in m.named_parameters() if n.startswith(FUSION_MODULES)}
     assert g[1]["lr"] == pytest.approx(1e-3) and {id(p) for p in g[1]["params"]} == fused and fused
     assert len(fusion_param_groups(m, 1e-4, 1.0)) == 1
+
+
+def test_scene_scale_scales_poses_and_depths_together():
+    """A scaled scene: translations, GT and prior depth by one factor, the inverses still inverse,
+    rotations, images and intrinsics untouched; every sample records its factor."""
+    from monoprior.training.augment import SceneScaleConfig, scale_scene
+
+    s = make_sample()
+    out = scale_scene(s, 1.5)
+    assert torch.allclose(out["world_T_cam_b44"][:3, 3], 1.5 * s["world_T_cam_b44"][:3, 3])
+    assert torch.allclose(out["world_T_cam_b44"][:3, :3], s["world_T_cam_b44"][:3, :3])
+    assert torch.allclose(out["cam_T_world_b44"] @ out["world_T_cam_b44"], torch.eye(4), atol=1e-5)
+    assert torch.allclose(out["src_cam_T_world_bs44"] @ out["src_world_T_cam_bs44"], torch.eye(4).expand(7, 4, 4), atol=1e-5)
+    assert torch.allclose(out["depth_b1hw"], 1.5 * s["depth_b1hw"], equal_nan=True)
+    assert torch.allclose(out["prior_depth_b1hw"], 1.5 * s["prior_depth_b1hw"])
+    assert torch.equal(out["image_b3hw"], s["image_b3hw"]) and torch.equal(out["K_b44"], s["K_b44"])
+    cfg = AugmentConfig(flip_prob=0.0, camera=CameraRealismConfig.off(), prior_failure=PriorFailureConfig(prob=0.0),
+                        scene_scale=SceneScaleConfig(prob=1.0, scale_range=(0.7, 0.7)))
+    a = augment_sample(make_sample(), cfg, torch.Generator().manual_seed(0))
+    assert float(a["scene_scale"]) == pytest.approx(0.7)
+    assert float(augment_sample(make_sample(), AugmentConfig(), torch.Generator().manual_seed(0))["scene_scale"]) == 1.0

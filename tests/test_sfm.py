@@ -172,3 +172,31 @@ def test_a_run_on_photos_of_two_rooms_runs_each_model(shared_data, tmp_path):
     assert (out / "depth").is_dir() and (out / "models" / "1" / "run.json").is_file()
     sub = json.loads((out / "models" / "1" / "run.json").read_text())
     assert sub["fingerprint"]["format"] == "colmap"
+
+
+@pytest.mark.slow
+def test_a_video_without_poses_runs_end_to_end(room, tmp_path):
+    """``monoprior run clip.mp4``: frames chosen by motion, SfM poses, depth maps and a mesh; the
+    report names the SfM and the run's note says how many frames it posed."""
+    import json
+
+    av = pytest.importorskip("av", reason="the sfm extra (PyAV)")
+    import imageio.v3 as iio
+    from test_run import _run
+
+    clip = tmp_path / "clip.mp4"
+    with av.open(str(clip), "w") as c:
+        st = c.add_stream("mpeg4", rate=15)
+        st.width, st.height, st.pix_fmt = 320, 240, "yuv420p"
+        st.bit_rate = 4_000_000
+        for p in sorted((room / "images").iterdir()):
+            for pkt in st.encode(av.VideoFrame.from_ndarray(iio.imread(p)[..., :3], format="rgb24")):
+                c.mux(pkt)
+        for pkt in st.encode():
+            c.mux(pkt)
+    out = tmp_path / "out"
+    summary = _run(clip, out, prior="none", max_frames=None, frames="keyframes")
+    sfm = json.loads((out / "run.json").read_text())["sfm"]
+    assert sfm["models"][0]["frames"] >= 10 and 10 <= sfm["frames"] <= 40
+    assert summary.frames_predicted >= 2 and (out / "mesh.ply").is_file()
+    assert "SfM posed" in summary.note and "SfM posed" in (out / "report.html").read_text()

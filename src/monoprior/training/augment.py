@@ -144,6 +144,37 @@ class AmbiguousTupleConfig:
     scale_range: tuple[float, float] = (0.8, 1.25)
 
 
+@dataclass
+class SceneScaleConfig:
+    """Share of tuples whose whole scene is scaled by a log-uniform factor: camera translations, GT
+    and prior depth together (images unchanged), so the same pictures come at another metric size.
+    The metric scale then cannot come from appearance; it comes from the poses (the cost volume, the
+    plane-sweep hints) or the prior."""
+
+    prob: float = 0.0
+    scale_range: tuple[float, float] = (0.6, 1.6)
+
+
+def scale_scene(sample: dict, s: float) -> dict:
+    """The tuple of a scene ``s`` times as large: every pose's translation, GT and prior depth times
+    ``s`` (normals, confidence, images and intrinsics are scale-free)."""
+    out = dict(sample)
+    for k in ("world_T_cam_b44", "src_world_T_cam_bs44"):
+        if k in out:
+            T = out[k].clone()
+            T[..., :3, 3] = T[..., :3, 3] * s
+            out[k] = T
+    for k in ("cam_T_world_b44", "src_cam_T_world_bs44"):
+        if k in out:
+            T = out[k].clone()
+            T[..., :3, 3] = T[..., :3, 3] * s  # [R | t] of the inverse: t scales with the scene too
+            out[k] = T
+    for k in ("depth_b1hw", "src_depth_bs1hw", "prior_depth_b1hw", "src_prior_depth_bs1hw"):
+        if k in out:
+            out[k] = out[k] * s  # NaN (no GT) stays NaN, 0 (no prior) stays 0
+    return out
+
+
 def ambiguous_tuple(sample: dict, cfg: AmbiguousTupleConfig, gen: torch.Generator) -> dict:
     """The tuple with its sources replaced by the keyframe and the scene scaled (:class:`AmbiguousTupleConfig`)."""
     out = dict(sample)
@@ -157,10 +188,8 @@ def ambiguous_tuple(sample: dict, cfg: AmbiguousTupleConfig, gen: torch.Generato
     out["src_K_bs44"] = rep("K_b44")
     out["src_world_T_cam_bs44"] = rep("world_T_cam_b44")
     out["src_cam_T_world_bs44"] = rep("cam_T_world_b44")
-    out["depth_b1hw"] = out["depth_b1hw"] * s  # NaN (no GT) stays NaN
     out["src_depth_bs1hw"] = rep("depth_b1hw")
-    if "prior_depth_b1hw" in out:
-        out["prior_depth_b1hw"] = out["prior_depth_b1hw"] * s  # normals and confidence are scale-free
+    out = scale_scene(out, s)
     out["ambiguous_scale"] = torch.tensor(float(s))
     return out
 
@@ -175,6 +204,7 @@ class AugmentConfig:
     camera: CameraRealismConfig = field(default_factory=CameraRealismConfig)
     prior_failure: PriorFailureConfig = field(default_factory=PriorFailureConfig)
     ambiguous: AmbiguousTupleConfig = field(default_factory=AmbiguousTupleConfig)
+    scene_scale: SceneScaleConfig = field(default_factory=SceneScaleConfig)
 
 
 def _uniform(gen: torch.Generator, lo: float, hi: float) -> float:
@@ -464,6 +494,11 @@ def augment_sample(sample: dict, cfg: AugmentConfig, gen: torch.Generator) -> di
     ambiguous = cfg.ambiguous.prob > 0 and _chance(gen, cfg.ambiguous.prob)
     # every sample gets the entry (1 = not ambiguous), so batches collate
     out = ambiguous_tuple(out, cfg.ambiguous, gen) if ambiguous else {**out, "ambiguous_scale": torch.tensor(1.0)}
+    scale = 1.0
+    if not ambiguous and cfg.scene_scale.prob > 0 and _chance(gen, cfg.scene_scale.prob):
+        scale = _log_uniform(gen, *cfg.scene_scale.scale_range)
+        out = scale_scene(out, scale)
+    out["scene_scale"] = torch.tensor(float(scale))  # every sample has it, so batches collate
     out["image_b3hw"] = color_jitter(out["image_b3hw"], cfg, gen)
     out["src_images_bs3hw"] = torch.stack([color_jitter(im, cfg, gen) for im in out["src_images_bs3hw"]])
     out = tuple_camera_realism(out, cfg.camera, gen)

@@ -21,7 +21,7 @@ from typing import Any
 
 from monoprior.io.errors import InputError
 
-from .augment import AmbiguousTupleConfig, CameraRealismConfig, HintFailureConfig, PriorFailureConfig
+from .augment import AmbiguousTupleConfig, CameraRealismConfig, HintFailureConfig, PriorFailureConfig, SceneScaleConfig
 
 # ---------------------------------------------------------------------------------------------
 # Sections owned by training
@@ -72,6 +72,8 @@ class DataConfig:
     prior_failures: PriorFailureConfig = field(default_factory=PriorFailureConfig)
     # tuples whose views cannot decide depth (sources = the keyframe, scene scaled with the prior)
     ambiguous_tuples: AmbiguousTupleConfig = field(default_factory=AmbiguousTupleConfig)
+    # tuples whose whole scene is scaled (poses, GT and prior together): metric scale not from appearance
+    scene_scale: SceneScaleConfig = field(default_factory=SceneScaleConfig)
     # a model with sweep hints (model.sweep_hints): the plane sweep runs on every training and
     # validation tuple, and in training its hints fail as this says
     hint_failures: HintFailureConfig = field(default_factory=HintFailureConfig)

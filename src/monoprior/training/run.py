@@ -150,7 +150,8 @@ def build_datasets(cfg: TrainConfig, sequences=None, val_sequences=None, out_dir
     aug = None
     if d.augment:
         aug = AugmentConfig(d.flip_prob, d.jitter_brightness, d.jitter_contrast, d.jitter_saturation, d.jitter_hue,
-                            camera=d.camera_realism, prior_failure=d.prior_failures, ambiguous=d.ambiguous_tuples)
+                            camera=d.camera_realism, prior_failure=d.prior_failures, ambiguous=d.ambiguous_tuples,
+                            scene_scale=d.scene_scale)
     kw = dict(width=m.image_width, height=m.image_height, prior_store=store, gt_min_depth=d.gt_min_depth,
               gt_max_depth=d.gt_max_depth, seed=cfg.trainer.seed)
     train = TupleDataset(sequences, train_tuples, augment=aug, **kw)
