@@ -61,7 +61,8 @@ def add_arguments(p) -> None:
                    help="the depths the estimator's planes cover: auto (default: from the prior's depth; as trained, "
                         "25 cm to 5 m, for room-scale scenes), fixed (as trained), or MIN MAX in metres")
     p.add_argument("--eval-range", nargs=2, type=float, default=None, metavar=("MIN", "MAX"),
-                   help="GT depths the depth metrics score (default SimpleRecon's 0.5 10; labelled in the outputs)")
+                   help="GT depths the depth metrics score (default SimpleRecon's 0.5 10, divided by the scene scale of "
+                        "--depth-range; labelled in the outputs)")
     p.add_argument("--gt-mesh", default=None, help="GT mesh for the mesh metrics (default: fused from GT depth)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--serial", action="store_true",

@@ -132,7 +132,8 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
     if m.depth_range is not None:
         info["depth range"] = m.depth_range.line() + f"; TSDF voxel {100 * cfg.voxel_size:.3g} cm up to {cfg.fusion_max_depth:.3g} m"
     if cfg.eval_range is not None:
-        info["depth metrics"] = f"GT between {cfg.eval_range[0]:g} and {cfg.eval_range[1]:g} m (a stated range, not SimpleRecon's 0.5-10 m)"
+        info["depth metrics"] = (f"GT between {cfg.eval_range[0]:.3g} and {cfg.eval_range[1]:.3g} m, not SimpleRecon's 0.5-10 m "
+                                 "(given with --eval-range, or SimpleRecon's scaled with the scene's depth range)")
     a = cfg.adaptation
     if a:
         def f(v):

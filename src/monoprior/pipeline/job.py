@@ -294,7 +294,12 @@ def run_job(cfg: RunConfig) -> RunSummary:
     if m.depth_range.scale != 1.0:
         m.note = "; ".join(x for x in (m.note, "depth range: " + m.depth_range.line()) if x)
     voxel, max_depth = cfg.fusion_settings(m.depth_range.scale)
-    cfg = dataclasses.replace(cfg, voxel_size=voxel, fusion_max_depth=max_depth)  # concrete from here on
+    eval_range = cfg.eval_range
+    if eval_range is None and m.depth_range.scale != 1.0:  # SimpleRecon's 0.5-10 m, scaled with the scene
+        from monoprior.evaluation.protocol import MAX_GT_M, MIN_GT_M
+
+        eval_range = (MIN_GT_M / m.depth_range.scale, MAX_GT_M / m.depth_range.scale)
+    cfg = dataclasses.replace(cfg, voxel_size=voxel, fusion_max_depth=max_depth, eval_range=eval_range)  # concrete from here on
     out = Path(cfg.out)
     evaluated = (lambda rec: rec.depth_path is not None) if seq.has_depth else (lambda rec: False)
     state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated, cfg.cost_volume_metrics,
