@@ -45,7 +45,7 @@ def write_model_card(name: str) -> Path:
     head = "| Source | Method | " + " | ".join(c[1] for c in COLS) + " | keyframes |\n|" + "---|" * (len(COLS) + 3)
     table = "\n".join([head] + metrics_rows(res, "this model") + metrics_rows(res, f"{prior} prior alone", "prior"))
     stages = "\n".join(
-        f"| {st.get('stage')} | {st.get('ablation') or ROW_LABELS.get(row, row)} | {st.get('prior')} | "
+        f"| {st.get('stage')} (`{st.get('config', '–')}`) | {st.get('ablation') or ROW_LABELS.get(row, row)} | {st.get('prior')} | "
         f"{'x'.join(str(v) for v in st.get('image_size') or []) or '–'} | {st.get('batch_size')} | {st.get('steps')} | "
         f"{fmt((st.get('seconds') or 0) / 60 if st.get('seconds') else None, '{:.0f}')} | {fmt(st.get('tuples_per_s'), '{:.2f}')} |"
         for st in card.get("stages", []))
@@ -55,6 +55,8 @@ def write_model_card(name: str) -> Path:
         + " | ".join(fmt((h.get("metrics", {}).get(s) or {}).get("abs_rel"), "{:.4f}") for s in ("tum_val", "icl_val", "synthetic_val"))
         + f" | {'yes' if h.get('exported') else 'no'} |" for h in card.get("validation", []))
     usage = "--prior fastdepth --prior-weights fast_depth_224.tflite" if prior == "fastdepth" else "(the default)"
+    hints = ("; the plane sweep's kept matches as hints on the score volume (`sweep_hints`, docs/geometric.md), "
+             "given by `--model hybrid` (run's default)" if any(st.get("sweep_hints") for st in card.get("stages", [])) else "")
     text = f"""# {name}
 
 {"The MPF model for the FastDepth prior (the NYU-trained `fast_depth_224.tflite`, which you supply at run time; it is not shipped)." if prior == "fastdepth" else "The self-contained default: the MPF model for the project's own `learned` prior (`learned-prior-lite`, shipped beside it), so `monoprior run SEQ` and `monoprior demo` need nothing outside the repository."}
@@ -63,7 +65,7 @@ def write_model_card(name: str) -> Path:
   `{card.get('sha256')}`), loaded with `monoprior run SEQ {usage}`.
 * **Architecture**: MPF `lite` preset, Table 6 row `{ROW_LABELS.get(row, row)}` ({ROW_DESC.get(row, '')}): 256x192 input,
   32 depth planes 0.25-5 m, 7 source frames, MobileNetV2 image encoder and MobileNetV2 (blocks to
-  stride 4) matching trunk. Full config in the file's metadata (`monoprior_model_config`).
+  stride 4) matching trunk{hints}. Full config in the file's metadata (`monoprior_model_config`).
 * **Initialisation**: the image encoder and the matching trunk started from the ImageNet MobileNetV2
   1.0 weights of TensorFlow's model zoo (`tf2_mobilenet_v2_1.0_224_ptq.tflite`, Apache-2.0), dequantised
   by `monoprior.model.encoders`; every tensor was then trained by this project (stages below).
@@ -71,7 +73,7 @@ def write_model_card(name: str) -> Path:
   {", ".join(f"`{d}`" for d in card.get("data", []))}. TUM fr1_xyz and ICL-NUIM are split in time (their
   validation parts are never trained on).
 * **Cumulative training**: {card.get('cumulative_steps')} optimiser steps in total (AdamW) on CPU threads by
-  `scripts/campaign.py` (configs/campaign/); a later session continues this count from this file.
+  `scripts/campaign.py` (the configs named below); a later session continues this count from this file.
 
 | stage | row | prior | input | batch | steps | minutes | tuples/s |
 |---|---|---|---|---|---|---|---|

@@ -460,6 +460,41 @@ def restore_stages(runs: Path) -> list[str]:
     return restored
 
 
+def experiment_stage(out: Path) -> dict:
+    """A stage record of an experiment run (``monoprior train --config configs/experiments/...``), from
+    its resolved config, its tuple file and the train log's last line."""
+    import re
+
+    import yaml
+
+    cfg = yaml.safe_load((out / "config.yaml").read_text())
+    m, d = cfg["model"], cfg["data"]
+    log_text = (out.parent / f"{out.name}.log").read_text(errors="replace") if (out.parent / f"{out.name}.log").is_file() else ""
+    hit = re.findall(r"finished at step (\d+) .*? in ([\d.]+) s", log_text)
+    steps, seconds = (int(hit[-1][0]), float(hit[-1][1])) if hit else (int(cfg["optim"]["max_steps"]), None)
+    tuples = sum(1 for ln in (out / "tuples_train.txt").read_text().splitlines() if ln.strip())
+    return {"stage": out.name, "steps": steps, "batch_size": d["batch_size"], "image_size": [m["image_width"], m["image_height"]],
+            "ablation": "FMV" if m.get("virtual_plane_loss") else m.get("ablation"), "prior": d["prior"], "seconds": seconds,
+            "train_tuples": tuples, "config": f"configs/experiments/{out.name}.yaml",
+            "tuples_per_s": round(steps * d["batch_size"] / seconds, 3) if seconds else None,
+            "sweep_hints": bool(m.get("sweep_hints")), "scene_scale": d.get("scene_scale")}
+
+
+def export_experiment(dirs: list[Path], split: dict, root: Path, force: bool = False) -> int:
+    """``--export-experiment``: evaluate the last run's weights on the validation sets and export them
+    as the shipped file of their prior when they score better (:func:`export`)."""
+    import yaml
+
+    prior = yaml.safe_load((dirs[-1] / "config.yaml").read_text())["data"]["prior"]
+    name = NAMES[prior]
+    stages = list(read_card(name).get("stages", [])) + [experiment_stage(d) for d in dirs]
+    cand = dirs[-1] / "weights.safetensors"
+    res = evaluate(cand, prior, split, root, RUNS / f"experiment_{dirs[-1].name}.eval.json")
+    exported = export(cand, prior, "+".join(d.name for d in dirs), res, stages, split, force)
+    print(f"{name}: {'exported' if exported else 'kept the shipped file'} (candidate score {score(res):.4f})")
+    return 0
+
+
 def stage_record(name: str, out: Path) -> dict:
     s = summary(out)
     return {"stage": name, "steps": int(s.get("global_step", 0)), "batch_size": s.get("batch_size"),
@@ -495,6 +530,10 @@ def main(argv=None) -> int:
     ap.add_argument("--device-overrides", default="",
                     help="comma-separated key=value config overrides for every training job (e.g. on a GPU: "
                          "trainer.accelerator=gpu,trainer.precision=16-mixed,data.batch_size=8)")
+    ap.add_argument("--export-experiment", nargs="+", default=None, metavar="RUN_DIR",
+                    help="export the last of these experiment runs (each continued from the one before, the first "
+                         "from the shipped file of its prior) as the shipped file of its prior, if its validation "
+                         "score beats the shipped card's; the card gets their stages")
     ap.add_argument("--runs", default=str(RUNS))
     ap.add_argument("--split", default=str(ds.DEFAULT_SPLIT))
     ap.add_argument("--train-one", default=None, help=argparse.SUPPRESS)
@@ -535,6 +574,8 @@ def main(argv=None) -> int:
             if card_path(name).is_file():
                 recard(name)
         return 0
+    if args.export_experiment:
+        return export_experiment([Path(d) for d in args.export_experiment], split, root, args.force_export)
     if args.tables:
         import _tables
 

@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from monoprior.evaluation.results import save_result
-    from monoprior.evaluation.weights_registry import file_sha256
+    from monoprior.evaluation.weights_registry import file_sha256, resolve_weights
     from monoprior.io.atomic import write_json_atomic
     from monoprior.pipeline.validation import evaluate, validation_sets
 
@@ -108,8 +108,9 @@ def main(argv=None) -> int:
     prev = Path(args.out) / f"{name_out}.json"
     old = json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else {}
     for name, est in rows.items():
+        wpath = resolve_weights(est.weights) if est.weights else None  # a registered name -> its file
         key = {**{k: (asdict(v) if hasattr(v, "__dataclass_fields__") else v) for k, v in vars(est).items()},
-               "weights_sha256": file_sha256(est.weights) if est.weights and Path(est.weights).is_file() else est.weights}
+               "weights_sha256": file_sha256(wpath) if wpath and Path(wpath).is_file() else est.weights}
         row = dict(old.get(name) or {})
         if not same_key(row.get("key"), json.loads(json.dumps(key, default=str)), est):
             row = {"key": key, "sets": {}}

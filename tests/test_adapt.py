@@ -263,7 +263,7 @@ def test_run_adapt_records_the_adaptation(setup, tmp_path, capsys):
     a = run_json["adaptation"]
     assert a["ran"] and a["steps"] >= 1 and a["seconds"] <= 10 + 5
     assert str(out / "adapt" / WEIGHTS_FILE) in run_json["fingerprint"]["weights"]
-    assert run_json["fingerprint"]["hybrid_config"]["mode"] == "blend"  # run's default: the hybrid around the adapted network
+    assert run_json["fingerprint"]["hybrid_config"]["mode"] == "frame"  # run's default: the hybrid around the adapted network
     assert json.loads((out / "metrics.json").read_text())["adaptation"]["steps"] == a["steps"]
     assert "test-time adaptation" in (out / "report.html").read_text()
 

@@ -35,8 +35,8 @@ def add_arguments(p) -> None:
                         "mpf: the MPF network alone; geometric: the training-free plane-sweep ZNCC estimator "
                         "(no weights, docs/geometric.md; its holes are filled from the prior scaled to the matches when --prior "
                         "is given, else from the nearest matches)")
-    p.add_argument("--hybrid-mode", choices=("fill", "local", "frame", "blend"), default=None,
-                   help="with --model hybrid, how the plane sweep and the network combine (default blend; "
+    p.add_argument("--hybrid-mode", choices=("fill", "local", "frame", "blend", "network"), default=None,
+                   help="with --model hybrid, how the plane sweep and the network combine (default frame; "
                         "monoprior.model.hybrid.HybridConfig)")
     p.add_argument("--prior", default=None, metavar="P",
                    help="monocular prior: fastdepth, metric3d, depth_anything_v2, learned, precomputed, sensor (the "

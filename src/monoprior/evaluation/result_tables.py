@@ -267,7 +267,7 @@ ESTIMATOR_SETS = (("tum_val", "TUM fr1_xyz val"), ("icl_val", "ICL-NUIM kt2 val"
                   ("sun3d_test", "SUN3D study room (test only)"))
 ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network": "`--model mpf` (the network alone)",
                     "hybrid-fill": "`--hybrid-mode fill`", "hybrid-local": "`--hybrid-mode local`",
-                    "hybrid-frame": "`--hybrid-mode frame`", "hybrid-blend": "`--hybrid-mode blend` (run's default)",
+                    "hybrid-frame": "`--hybrid-mode frame` (run's default)", "hybrid-blend": "`--hybrid-mode blend`",
                     "hybrid-local-wide": "`--hybrid-mode local`, 63-pixel scale window"}
 
 

@@ -10,7 +10,9 @@ grey-level features; the prior only fills its holes, never its matches) and comb
 * the network's depth is rescaled to the sweep's kept matches (:meth:`GeometricDepthModel.prior_scale`):
   per pixel by the local geometric mean of the matches' sweep / network ratios (a box of
   ``prior_scale_window`` pixels shrunk towards the frame's median ratio), or per frame (``"frame"``);
-* ``"blend"`` (the default) mixes, on each kept match, the log of the match and of the rescaled
+* ``"frame"`` (the default, by the selection rule on the validation sets) keeps the network's depth
+  times the frame's median sweep / network ratio: the structure of the network, the scale of the poses;
+* ``"blend"`` mixes, on each kept match, the log of the match and of the rescaled
   network depth with the match's peak-ratio confidence as weight; ``"fill"`` keeps the matches as
   they are; ``"local"`` and ``"frame"`` keep the rescaled network depth everywhere.
 
@@ -52,7 +54,7 @@ class HybridConfig:
     weight; ``"network"`` the network's depth as it is (for a network with ``sweep_hints``, which
     then receives the sweep's matches as its hints). The local scale is the sweep's (``GeometricConfig.prior_scale*``)."""
 
-    mode: str = "blend"  # chosen on the validation sets (docs/geometric.md, "The hybrid estimator")
+    mode: str = "frame"  # chosen on the validation sets by the rule of docs/geometric.md ("The hybrid estimator")
     # a frame with too few kept matches to give a scale (GeometricConfig.min_scale_pixels): "prior" the
     # monocular prior's metric scale (median prior / network ratio; the network's own without a prior),
     # "network" the network's own scale
