@@ -31,7 +31,8 @@ def _plane_depth(h, w, K, n=(0.3, -0.2, -1.0), dist=2.0):
 
 def test_registry():
     assert set(available_priors()) == {"fastdepth", "fastdepth-tflite", "metric3d", "depth_anything_v2", "learned",
-                                       "precomputed", "none"}
+                                       "precomputed", "sensor", "none"}
+    assert canonical_name("LiDAR") == "sensor"
     assert canonical_name("Depth-Anything-V2") == "depth_anything_v2" and canonical_name(None) == "none"
     with pytest.raises(InputError, match="unknown prior"):
         get_prior("midas")
