@@ -258,15 +258,16 @@ def run_parallel(jobs: list[tuple], deadline: float, parallel: int = 2) -> None:
 
 # ------------------------------------------------------------------------------------------ evaluation
 def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: Path, model: str = "mpf",
-             test: bool = False) -> dict:
+             test: bool = False, test_file: Path | None = None) -> dict:
     """Validation results of ``weights`` (``model="geometric"``: the training-free estimator, no
     weights) with ``prior``, by :func:`monoprior.pipeline.validation.evaluate` (``monoprior run`` on
     each validation sequence, scored by the run's protocol; Table 7 metrics for the network); cached
     in ``cache`` by the file's SHA-256 and :data:`EVAL_PROTOCOL`. ``test=True`` (the tables only,
-    never a selection or an export): the split's test sets too, cached beside them."""
+    never a selection or an export): the test sets too (``configs/test_sets.json``, or ``test_file``;
+    not the split's), cached beside them."""
     from monoprior.evaluation.weights_registry import file_sha256
     from monoprior.io.atomic import write_json_atomic
-    from monoprior.pipeline.validation import Estimator, validation_sets
+    from monoprior.pipeline.validation import Estimator, load_test_sets, validation_sets
     from monoprior.pipeline.validation import evaluate as validate
 
     digest = file_sha256(weights) if weights is not None else f"model:{model}"
@@ -286,7 +287,7 @@ def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: P
     if not test:
         return d["results"]
     if "test_results" not in d:
-        tsets = validation_sets(split, ds.REPO, root, test=True)
+        tsets = load_test_sets(ds.REPO, test_file)
         for note in tsets.notes:
             log(note)
         d["test_results"] = validate(est, tsets, threads=1, cost_volume_metrics=False, log=log) if tsets.sets else {}

@@ -92,12 +92,12 @@ def main(argv=None) -> int:
     from monoprior.evaluation.results import save_result
     from monoprior.evaluation.weights_registry import file_sha256, resolve_weights
     from monoprior.io.atomic import write_json_atomic
-    from monoprior.pipeline.validation import evaluate, validation_sets
+    from monoprior.pipeline.validation import evaluate, load_test_sets, validation_sets
 
     split = json.loads((REPO / "configs" / "data_split.json").read_text())
     sets = validation_sets(split, REPO).sets
     if not args.no_test:
-        sets.update(validation_sets(split, REPO, test=True).sets)
+        sets.update(load_test_sets(REPO).sets)  # the table's own column: the default is chosen on the validation sets
     if args.sets:
         sets = {k: v for k, v in sets.items() if k in args.sets.split(",")}
     rows = experiment_rows() if args.experiments else estimators()

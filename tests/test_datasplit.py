@@ -4,6 +4,7 @@ real sequence."""
 
 from __future__ import annotations
 
+import json
 import sys
 import warnings
 
@@ -37,6 +38,13 @@ def test_test_only_room_is_not_a_training_source():
     names = {s["name"] for s in ds.load_split()["single_view"]["sources"]}
     paths = " ".join(str(s.get("source", "")) for s in ds.load_split()["single_view"]["sources"])
     assert "3dmatch" not in names and "3dmatch" not in paths and "sun3d" not in paths
+    # the test set lives in its own file: the split that training, selection and export read never names it
+    split_text = (ds.REPO / "configs" / "data_split.json").read_text()
+    assert "sun3d" not in split_text and "studyroom" not in split_text
+    from monoprior.pipeline.validation import load_test_sets
+
+    assert "sun3d_test" in json.loads((ds.REPO / "configs" / "test_sets.json").read_text())["sets"]
+    assert set(load_test_sets(ds.REPO, ds.REPO / "configs" / "test_sets.json").sets) <= {"sun3d_test"}
 
 
 def test_data_frame_ids():

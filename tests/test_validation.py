@@ -51,12 +51,14 @@ def test_the_table_path_gives_the_figures_of_run_and_evaluate(sample_dir, tmp_pa
     geometric estimator with the shipped learned prior, against `monoprior run` + `monoprior evaluate`."""
     import campaign
 
-    split = {"root": str(tmp_path), "evaluation": {"sets": {"sample": [str(sample_dir)]},
-                                                  "test_sets": {"held": [str(sample_dir)]}}}
+    split = {"root": str(tmp_path), "evaluation": {"sets": {"sample": [str(sample_dir)]}}}
+    tests = tmp_path / "test_sets.json"
+    tests.write_text(json.dumps({"sets": {"held": [str(sample_dir)]}}))
     cache = tmp_path / "geometric_learned.eval.json"
-    val = campaign.evaluate(None, "learned", split, tmp_path, cache, model="geometric")
+    val = campaign.evaluate(None, "learned", split, tmp_path, cache, model="geometric", test_file=tests)
     assert set(val) == {"sample"}  # what selection and export read: never a test set
-    assert set(campaign.evaluate(None, "learned", split, tmp_path, cache, model="geometric", test=True)) == {"sample", "held"}
+    assert set(campaign.evaluate(None, "learned", split, tmp_path, cache, model="geometric", test=True,
+                                 test_file=tests)) == {"sample", "held"}
     res = val["sample"]
     out = tmp_path / "run"
     assert main(["run", str(sample_dir), "--out", str(out), "--model", "geometric", "--prior", "learned",

@@ -74,29 +74,47 @@ def _count_posed(source: Path) -> int:
         return len(read_sequence(source))
 
 
+TEST_SETS_FILE = "configs/test_sets.json"  # the test sets, apart from the split that training and selection read
+
+
+def load_test_sets(repo: str | Path, path: str | Path | None = None) -> ValidationSets:
+    """The test sets (``configs/test_sets.json``, or ``path``): sequence folders relative to ``repo``,
+    each read natively. Test only: a table's own column, never a training source or a selection; the
+    data split (:func:`validation_sets`) does not name them."""
+    repo = Path(repo)
+    f = _resolve(repo, path if path is not None else TEST_SETS_FILE)
+    out = ValidationSets()
+    if not f.is_file():
+        out.notes.append(f"no test sets: {f} not found")
+        return out
+    for name, entries in json.loads(f.read_text())["sets"].items():
+        seqs = []
+        for e in entries:
+            src = _resolve(repo, e)
+            if src.is_dir():
+                seqs.append(ValSequence(src, None, 0, None))
+            else:
+                out.notes.append(f"{name}: {src} not found, left out")
+        if seqs:
+            out.sets[name] = seqs
+    return out
+
+
 def validation_sets(split: dict, repo: str | Path, data_root: str | Path | None = None,
-                    only: list[str] | None = None, test: bool = False) -> ValidationSets:
+                    only: list[str] | None = None) -> ValidationSets:
     """The split's ``evaluation.sets`` as sequences to run (module docstring). Relative paths are the
     split's: ``source`` under ``repo``, data folders under ``data_root`` (default: the split's ``root``
-    under ``repo``). ``only``: these set names. ``test=True``: the split's ``evaluation.test_sets``
-    instead, sequence folders relative to ``repo`` read natively (test only: a table's own column,
-    never a selection)."""
+    under ``repo``). ``only``: these set names. The test sets are not the split's: :func:`load_test_sets`."""
     repo = Path(repo)
     root = _resolve(repo, data_root if data_root is not None else split.get("root", "data"))
     tails = {split[n]["val_dir"]: split[n] for n in split.get("temporal_splits", []) if n in split}
     out = ValidationSets()
-    for name, entries in (split["evaluation"].get("test_sets", {}) if test else split["evaluation"]["sets"]).items():
+    for name, entries in split["evaluation"]["sets"].items():
         if only is not None and name not in only:
             continue
         seqs: list[ValSequence] = []
         for e in entries:
-            if test:
-                src = _resolve(repo, e)
-                if src.is_dir():
-                    seqs.append(ValSequence(src, None, 0, None))
-                else:
-                    out.notes.append(f"{name}: {src} not found, left out")
-            elif e in tails:
+            if e in tails:
                 src = _resolve(repo, tails[e]["source"])
                 if not src.is_dir():
                     out.notes.append(f"{name}: {src} not found, left out")
@@ -232,5 +250,5 @@ def evaluate(est: Estimator, sets: ValidationSets | dict, out_root: str | Path |
             tmp.cleanup()
 
 
-__all__ = ["Estimator", "ValSequence", "ValidationSets", "evaluate", "run_sequence", "set_row", "val_tail_start",
+__all__ = ["TEST_SETS_FILE", "Estimator", "ValSequence", "ValidationSets", "evaluate", "load_test_sets", "run_sequence", "set_row", "val_tail_start",
            "validation_sets"]
