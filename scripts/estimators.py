@@ -24,13 +24,19 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
 
-def estimators() -> dict:
+def default_network() -> dict:
+    """``run``'s default network and prior, as Estimator fields."""
     from monoprior.evaluation.weights_registry import resolve_run_defaults
+
+    spec, prior, prior_weights, _ = resolve_run_defaults(None, None, None)
+    return dict(weights=spec, prior=prior, prior_weights=str(prior_weights) if prior_weights else None)
+
+
+def estimators() -> dict:
     from monoprior.model.hybrid import HybridConfig
     from monoprior.pipeline.validation import Estimator
 
-    spec, prior, prior_weights, _ = resolve_run_defaults(None, None, None)
-    net = dict(weights=spec, prior=prior, prior_weights=str(prior_weights) if prior_weights else None)
+    net = default_network()
     rows = {
         "geometric": Estimator(model="geometric", prior=prior, prior_weights=net["prior_weights"]),
         "network": Estimator(**net),
@@ -45,17 +51,15 @@ def experiment_rows() -> dict:
     """The plane-sweep hint networks of configs/experiments/sweep_hints*.yaml, when trained here
     (issue "Generalise"; not shipped): each with the sweep's hints alone, blended as the default
     hybrid blends, and without hints (the network alone: no sweep, so no hint)."""
-    from monoprior.evaluation.weights_registry import resolve_run_defaults
     from monoprior.model.hybrid import HybridConfig
     from monoprior.pipeline.validation import Estimator
 
-    spec, prior, prior_weights, _ = resolve_run_defaults(None, None, None)
     rows = {}
     for tag, run in (("hinted", "sweep_hints"), ("hinted-scale", "sweep_hints_scale")):
         w = REPO / "runs" / "experiments" / run / "weights.safetensors"
         if not w.is_file():
             continue
-        hint = dict(weights=str(w), prior=prior, prior_weights=str(prior_weights) if prior_weights else None)
+        hint = {**default_network(), "weights": str(w)}
         rows[f"{tag}-network"] = Estimator(model="hybrid", model_config=HybridConfig(mode="network"), **hint)
         rows[f"{tag}-no-hint"] = Estimator(**hint)
         rows[f"{tag}-blend"] = Estimator(model="hybrid", model_config=HybridConfig(mode="blend"), **hint)

@@ -188,3 +188,11 @@ def test_invalid_poses_never_selected():
     assert len(online) > 15 and len(crawled) > 5
     for kf, srcs in online + crawled:
         assert kf not in bad and not bad & set(srcs)
+
+
+def test_evenly_spaced_keeps_the_ends_and_the_order():
+    from monoprior.io.frame_selection import evenly_spaced
+
+    assert evenly_spaced(list(range(10)), 3) == [0, 4, 9]  # 0, 4.5 -> 4 (round half to even), 9
+    assert evenly_spaced("abc", 5) == ["a", "b", "c"] and evenly_spaced([], 3) == [] and evenly_spaced([1, 2], 0) == []
+    assert evenly_spaced(range(5, 20), 2) == [5, 19]

@@ -79,7 +79,7 @@ def test_sfm_on_a_synthetic_sequence_recovers_the_trajectory_and_the_prior_its_s
     from monoprior.io.readers import read_sequence
     from monoprior.io.sfm import sparse_depths
     from monoprior.pipeline.online import prepare_frame
-    from monoprior.pipeline.sfm import metric_scale, scaled_sequence
+    from monoprior.pipeline.sfm import metric_scale, read_model
     from monoprior.priors.sensor import SensorPrior
 
     torch.set_num_threads(1)
@@ -96,7 +96,7 @@ def test_sfm_on_a_synthetic_sequence_recovers_the_trajectory_and_the_prior_its_s
     scale, spread, n = metric_scale(est, sparse_depths(res.model_dir(0)), prior,
                                     lambda img, K: prepare_frame(img, K, 320, 240))
     assert n >= 10 and spread < 0.05
-    metric = scaled_sequence(est, scale)
+    metric = read_model(res, 0, scale)  # the reader's own scale=, as a run reads it
     gt_pos = {r.frame_id: r.world_T_cam[:3, 3] for r in gt.records}
     ids = [r.frame_id for r in metric.records]
     ate = absolute_trajectory_error_np(np.stack([r.world_T_cam[:3, 3] for r in metric.records]), np.stack([gt_pos[i] for i in ids]))

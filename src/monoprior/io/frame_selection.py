@@ -34,6 +34,15 @@ from ..geometry import pose_distance_np
 from .atomic import write_text_atomic
 from .errors import InputError
 
+
+def evenly_spaced(items: Sequence, n: int) -> list:
+    """At most ``n`` of ``items`` spread evenly from the first to the last (all of them when there
+    are no more than ``n``), in their order."""
+    if n <= 0 or not len(items):
+        return []
+    idx = sorted({int(round(x)) for x in np.linspace(0, len(items) - 1, min(int(n), len(items)))})
+    return [items[i] for i in idx]
+
 # return codes of KeyframeBuffer.try_new_keyframe (DeepVideoMVS's numbering)
 FIRST_FRAME = 0  # pose valid, buffer was empty: stored as the first keyframe (nothing to predict)
 NEW_KEYFRAME = 1  # pose valid, far enough from the last keyframe: a new keyframe

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..geometry.poses import GL_TO_CV_44
 from .errors import InputError
+from .frame_selection import evenly_spaced
 from .images import image_size
 from .sensors import depth_intrinsics
 from .sequence import PosedSequence
@@ -265,7 +266,7 @@ def summarize(seq: PosedSequence, depth_samples: int = 5) -> dict:
     }
     if seq.has_depth:
         drecs = [r for r in recs if r.depth_path is not None]
-        pick = [drecs[i] for i in sorted({int(round(x)) for x in np.linspace(0, len(drecs) - 1, min(depth_samples, len(drecs)))})]
+        pick = evenly_spaced(drecs, depth_samples)
         fracs, vals = [], []
         dsize = None
         unreadable = 0

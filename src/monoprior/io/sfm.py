@@ -31,6 +31,7 @@ import numpy as np
 
 from .atomic import atomic_path, write_json_atomic
 from .errors import InputError
+from .frame_selection import evenly_spaced
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".avi", ".mkv", ".webm")
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
@@ -161,7 +162,7 @@ def sample_video(path: Path, out_dir: Path, cfg: SfMConfig, log=None) -> list[st
         if cfg.first is not None and len(kept) >= cfg.first:
             break
     if len(kept) > cfg.max_frames:
-        kept = [kept[int(round(k))] for k in np.linspace(0, len(kept) - 1, cfg.max_frames)]
+        kept = evenly_spaced(kept, cfg.max_frames)
     names = []
     for i in kept:
         name = f"frame_{i:06d}.jpg"
@@ -186,7 +187,7 @@ def link_images(folder: Path, out_dir: Path, cfg: SfMConfig) -> list[str]:
     if len(files) < 3:
         raise InputError(folder, f"has {len(files)} image(s): SfM needs a moving camera over at least 3")
     if len(files) > cfg.max_frames:
-        files = [files[int(round(k))] for k in np.linspace(0, len(files) - 1, cfg.max_frames)]
+        files = evenly_spaced(files, cfg.max_frames)
     out_dir.mkdir(parents=True, exist_ok=True)
     for q in files:
         dst = out_dir / q.name

@@ -107,9 +107,11 @@ class RunConfig:
                 raise InputError(None, f"--eval-range needs 0 <= MIN < MAX, got {lo:g} {hi:g}")
         if self.max_frames is not None and self.max_frames < 1:
             raise InputError(None, f"--max-frames must be >= 1, got {self.max_frames}")
+        from monoprior.priors import canonical_name
+
         if not (self.sensor_holdout >= 0 and math.isfinite(self.sensor_holdout)):
             raise InputError(None, f"--sensor-holdout must be a cell size >= 0, got {self.sensor_holdout}")
-        if self.sensor_holdout and (self.prior or "").strip().lower() not in ("sensor", "lidar"):
+        if self.sensor_holdout and canonical_name(self.prior) != "sensor":
             raise InputError(None, "--sensor-holdout withholds the sensor's depth from --prior sensor; it needs --prior sensor")
         if self.fuse_geometric and self.model == "geometric":
             raise InputError(None, "--mesh-from sweep / both (--fuse-geometric) add the plane sweep beside the estimator; "

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from monoprior.io.frame_selection import evenly_spaced
+
 AUTO_LOW, AUTO_HIGH = 0.5, 4.0  # metres: prior medians for which the planes stay as trained
 AUTO_TARGET = 1.5  # metres: where a scene outside that band has its median put
 
@@ -83,7 +85,7 @@ def prior_median_depth(seq, prior, prepare, frames: int = 3) -> float | None:
 
     if getattr(prior, "name", "none") == "none" or len(seq) == 0:
         return None
-    picks = sorted({int(round(x)) for x in np.linspace(0, len(seq) - 1, min(frames, len(seq)))})
+    picks = evenly_spaced(range(len(seq)), frames)
     values = []
     for i in picks:
         try:
@@ -113,11 +115,10 @@ def sweep_median_depth(seq, width: int, height: int, device="cpu", frames: int =
     when fewer than :data:`SWEEP_MIN_KEPT` of the pixels match (a textureless or still capture)."""
     import torch
 
-    from monoprior.geometry import invert_pose
     from monoprior.io.errors import InputError
     from monoprior.model.geometric import GeometricConfig, GeometricDepthModel
 
-    from .online import prepare_frame
+    from .online import prepare_frame, tuple_batch
 
     n = len(seq)
     if n < 3:
@@ -126,7 +127,7 @@ def sweep_median_depth(seq, width: int, height: int, device="cpu", frames: int =
     model = GeometricDepthModel(GeometricConfig(image_width=width, image_height=height, num_sources=2, num_depth_planes=64,
                                                 min_depth=SWEEP_RANGE_M[0], max_depth=SWEEP_RANGE_M[1])).to(device).eval()
     values = []
-    for i in sorted({int(round(x)) for x in np.linspace(off, n - 1 - off, min(frames, n - 2 * off))}):
+    for i in evenly_spaced(range(off, n - off), frames):
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -134,17 +135,7 @@ def sweep_median_depth(seq, width: int, height: int, device="cpu", frames: int =
         except InputError:
             continue
         prep = [prepare_frame(f.image, f.K_color, width, height, device) for f in fr]
-        origin = fr[0].world_T_cam[:3, 3]
-        T = []
-        for f in fr:
-            t = np.array(f.world_T_cam, dtype=np.float64, copy=True)
-            t[:3, 3] -= origin
-            T.append(torch.as_tensor(t, dtype=torch.float32, device=device))
-        src_T = torch.stack(T[1:])[None]
-        batch = {"image_b3hw": prep[0][0], "src_images_bs3hw": torch.cat([p[0] for p in prep[1:]])[None],
-                 "K_b44": prep[0][1], "src_K_bs44": torch.cat([p[1] for p in prep[1:]])[None],
-                 "world_T_cam_b44": T[0][None], "cam_T_world_b44": invert_pose(T[0][None]),
-                 "src_world_T_cam_bs44": src_T, "src_cam_T_world_bs44": invert_pose(src_T)}
+        batch = tuple_batch([p[0] for p in prep], [p[1] for p in prep], [f.world_T_cam for f in fr], device)
         with torch.no_grad():
             out = model(batch)
         keep = (out["match_mask_b1hw"] > 0) & (out["matched_depth_b1hw"] > 0)

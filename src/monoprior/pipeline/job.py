@@ -78,6 +78,7 @@ class Counts:
     small_baseline: int = 0
     gt_unreadable: int = 0
     skipped: list = field(default_factory=list)
+    scene_scale: float = 1.0  # the run's depth range (MIN_BASELINE_M holds in the scaled scene, as the buffer's threshold)
 
 
 def open_sequence(cfg: RunConfig):
@@ -228,7 +229,7 @@ def _clock_network(clock: StageClock, wall: float, pred) -> None:
 def _result(f, pred, seq, counts: Counts) -> FrameResult:
     srcs = f.selection.sources
     baseline = max(float(np.linalg.norm(f.record.world_T_cam[:3, 3] - seq.records[j].world_T_cam[:3, 3])) for j in srcs)
-    counts.small_baseline += baseline < MIN_BASELINE_M
+    counts.small_baseline += baseline * counts.scene_scale < MIN_BASELINE_M
     entry = {"frame_id": f.record.frame_id, "index": f.index, "keyframe": bool(f.selection.is_keyframe),
              "sources": [seq.records[j].frame_id for j in srcs], "max_baseline_m": baseline}
     if f.resumed is not None:
@@ -246,7 +247,7 @@ def _warn_counts(counts: Counts, n_predicted: int) -> None:
     if not n_predicted:
         warnings.warn("no frame was predicted (too few frames with valid poses, or no camera motion)", stacklevel=3)
     if counts.small_baseline:
-        warnings.warn(f"{counts.small_baseline} predicted frame(s) had less than {100 * MIN_BASELINE_M:.0f} cm of camera "
+        warnings.warn(f"{counts.small_baseline} predicted frame(s) had less than {100 * MIN_BASELINE_M / counts.scene_scale:.2g} cm of camera "
                       "motion to all their sources (pure rotation or a still camera): multi-view matching has nothing to "
                       "work with there, so their depth rests on the monocular cues alone", stacklevel=3)
     if counts.nonfinite:
@@ -316,7 +317,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
                                aux_model=build_aux_model(m.model.cfg) if cfg.fuse_geometric and cfg.model == "mpf" else None,
                                aux_output="sweep_depth_s0_b1hw" if cfg.fuse_geometric and cfg.model == "hybrid" else None)
     clock = StageClock()
-    counts = Counts()
+    counts = Counts(scene_scale=m.depth_range.scale)
     st = build_stages(cfg, seq, m, est, state, clock)
     st.sinks.log.skipped = counts.skipped
     try:

@@ -125,6 +125,32 @@ class Selection:
     buffered: bool = False  # it entered the keyframe buffer (a keyframe, or the first frame of a track)
 
 
+def tuple_batch(images_b3hw: list, Ks_b44: list, world_T_cams: list, device) -> dict:
+    """The image and pose keys of a tuple's batch (docs/interfaces.md), the first frame the keyframe:
+    ``image_b3hw`` / ``K_b44`` (1, ...) tensors per frame, camera-to-world poses (4x4, float64).
+    Poses are re-centred on the keyframe's camera centre in float64 before the float32 cast: the
+    models only use relative poses, and this keeps them exact kilometres from the origin."""
+    origin = np.asarray(world_T_cams[0], dtype=np.float64)[:3, 3].copy()
+
+    def centred(T44):
+        T44 = np.array(T44, dtype=np.float64, copy=True)
+        T44[:3, 3] -= origin
+        return T44
+
+    src_T = torch.as_tensor(np.stack([centred(T) for T in world_T_cams[1:]]), dtype=torch.float32, device=device)[None]
+    T = torch.as_tensor(centred(world_T_cams[0]), dtype=torch.float32, device=device)[None]
+    return {
+        "image_b3hw": images_b3hw[0],
+        "src_images_bs3hw": torch.cat(list(images_b3hw[1:]))[None],
+        "K_b44": Ks_b44[0],
+        "src_K_bs44": torch.cat(list(Ks_b44[1:]))[None],
+        "world_T_cam_b44": T,
+        "cam_T_world_b44": torch.linalg.inv(T),
+        "src_world_T_cam_bs44": src_T,
+        "src_cam_T_world_bs44": torch.linalg.inv(src_T),
+    }
+
+
 def scaled_pose(world_T_cam: np.ndarray, scale: float) -> np.ndarray:
     """The camera-to-world pose of a scene scaled by ``scale`` about the world origin (float64)."""
     T = np.array(world_T_cam, dtype=np.float64, copy=True)
@@ -314,32 +340,11 @@ class OnlineDepthEstimator:
         return {k: (v / scale if k.startswith(DEPTH_OUTPUT_PREFIXES) or k == "depth_planes_bdhw" else v) for k, v in out.items()}
 
     def _tuple_batch(self, slot, srcs: list[int], ref_f, src_f, prior_batch: dict) -> dict:
-        """The model's batch of one tuple (docs/interfaces.md keys)."""
-        dev = self.device
-        # Poses re-centred on this frame's camera centre in float64 before the float32 cast: the
-        # network only uses relative poses, and this keeps them exact kilometres from the origin.
-        origin = slot.world_T_cam[:3, 3].copy()
-
-        def centred(T44):
-            T44 = np.array(T44, dtype=np.float64, copy=True)
-            T44[:3, 3] -= origin
-            return T44
-
-        src_T = torch.as_tensor(np.stack([centred(self._slots[j].world_T_cam) for j in srcs]), dtype=torch.float32, device=dev)[None]
-        T = torch.as_tensor(centred(slot.world_T_cam), dtype=torch.float32, device=dev)[None]
-        return {
-            "image_b3hw": slot.image_b3hw,
-            "src_images_bs3hw": torch.cat([self._slots[j].image_b3hw for j in srcs])[None],
-            "K_b44": slot.K_b44,
-            "src_K_bs44": torch.cat([self._slots[j].K_b44 for j in srcs])[None],
-            "world_T_cam_b44": T,
-            "cam_T_world_b44": torch.linalg.inv(T),
-            "src_world_T_cam_bs44": src_T,
-            "src_cam_T_world_bs44": torch.linalg.inv(src_T),
-            "matching_feats_bchw": ref_f,
-            "src_matching_feats_bschw": src_f,
-            **prior_batch,
-        }
+        """The model's batch of one tuple (docs/interfaces.md keys), with the cached matching features."""
+        frames = [slot] + [self._slots[j] for j in srcs]
+        return {**tuple_batch([f.image_b3hw for f in frames], [f.K_b44 for f in frames], [f.world_T_cam for f in frames],
+                              self.device),
+                "matching_feats_bchw": ref_f, "src_matching_feats_bschw": src_f, **prior_batch}
 
     def _predict(self, i: int, srcs: list[int], is_kf: bool, prepare_s: float = 0.0, keep_volumes: bool = False) -> Prediction:
         dev = self.device
@@ -402,4 +407,4 @@ class OnlineDepthEstimator:
         )
 
 
-__all__ = ["OnlineConfig", "OnlineDepthEstimator", "OnlineSelector", "Prediction", "Selection", "prepare_frame", "scaled_pose"]
+__all__ = ["OnlineConfig", "OnlineDepthEstimator", "OnlineSelector", "Prediction", "Selection", "prepare_frame", "scaled_pose", "tuple_batch"]

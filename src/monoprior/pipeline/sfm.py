@@ -17,6 +17,7 @@ import dataclasses
 import numpy as np
 
 from monoprior.io.errors import InputError
+from monoprior.io.frame_selection import evenly_spaced
 
 
 @dataclasses.dataclass
@@ -54,21 +55,32 @@ def sfm_config(cfg):
                      seed=int(cfg.seed), **kw)
 
 
-def open_unposed(cfg, log=None):
-    """``(PosedSequence of model 0 at the SfM's scale, SfMRun)`` for a video or an image folder."""
-    from pathlib import Path
+def read_model(result, k: int = 0, scale: float | None = None):
+    """SfM model ``k`` as a sequence, by the COLMAP reader (its distortion removed at load), its
+    translations times ``scale`` (the reader's own ``scale=``); without one, in the model's units."""
+    import warnings
 
     from monoprior.io.readers import read_sequence
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the arbitrary-scale warning: the scale comes from the prior
+        seq = read_sequence(result.model_dir(k), format="colmap", scale=1.0 if scale is None else float(scale),
+                            images=str(result.image_dir))
+    if scale is None:
+        seq.scale_known = False
+    else:
+        seq.notes = [n for n in seq.notes if "arbitrary scale" not in n] + [f"metric scale {scale:.4g} from the prior (SfM poses)"]
+    return seq
+
+
+def open_unposed(cfg, log=None):
+    """``(PosedSequence of model 0 in the SfM's units, SfMRun)`` for a video or an image folder."""
+    from pathlib import Path
+
     from monoprior.io.sfm import run_sfm
 
     res = run_sfm(cfg.sequence, Path(cfg.out) / "sfm", sfm_config(cfg), log=log)
-    import warnings
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # the arbitrary-scale warning: the scale is set from the prior next
-        seq = read_sequence(res.root, format="colmap", scale=1.0, images=str(res.image_dir))
-    seq.scale_known = False
-    return seq, SfMRun(res)
+    return read_model(res, 0), SfMRun(res)
 
 
 def metric_scale(seq, sparse: dict, prior, prepare, frames: int = 30) -> tuple[float | None, float | None, int]:
@@ -79,7 +91,7 @@ def metric_scale(seq, sparse: dict, prior, prepare, frames: int = 30) -> tuple[f
     idx = [i for i, r in enumerate(seq.records) if r.color_path.name in sparse and len(sparse[r.color_path.name][1]) >= 10]
     if not idx:
         return None, None, 0
-    picks = sorted({idx[int(round(k))] for k in np.linspace(0, len(idx) - 1, min(frames, len(idx)))})
+    picks = evenly_spaced(idx, frames)
     per_frame = []
     for i in picks:
         try:
@@ -106,20 +118,8 @@ def metric_scale(seq, sparse: dict, prior, prepare, frames: int = 30) -> tuple[f
     return m, spread, len(per_frame)
 
 
-def scaled_sequence(seq, scale: float):
-    """The sequence with its camera translations multiplied by ``scale`` (metric from here on)."""
-    recs = []
-    for r in seq.records:
-        T = np.array(r.world_T_cam, dtype=np.float64, copy=True)
-        T[:3, 3] *= scale
-        recs.append(dataclasses.replace(r, world_T_cam=T))
-    notes = [n for n in seq.notes if "arbitrary scale" not in n] + [f"metric scale {scale:.4g} from the prior (SfM poses)"]
-    return dataclasses.replace(seq, records=recs, notes=notes, scale_known=True)
-
-
-def set_metric_scale(seq, sfm: SfMRun, prior, model_cfg, device):
-    """Scale an SfM sequence from the prior (module docstring); returns the sequence (unchanged
-    without a metric cue) and fills ``sfm``'s scale fields."""
+def model_scale(result, k: int, prior, model_cfg, device) -> tuple[float | None, float | None, int]:
+    """:func:`metric_scale` of SfM model ``k`` with the run's prior, at the model's input size."""
     from monoprior.io.sfm import sparse_depths
 
     from .online import prepare_frame
@@ -127,9 +127,15 @@ def set_metric_scale(seq, sfm: SfMRun, prior, model_cfg, device):
     def prepare(img, K):
         return prepare_frame(img, K, model_cfg.image_width, model_cfg.image_height, device)
 
-    scale, spread, n = metric_scale(seq, sparse_depths(sfm.result.model_dir(0)), prior, prepare)
+    return metric_scale(read_model(result, k), sparse_depths(result.model_dir(k)), prior, prepare)
+
+
+def set_metric_scale(seq, sfm: SfMRun, prior, model_cfg, device):
+    """Model 0 at the prior's metric scale (module docstring); unchanged without a metric cue. Fills
+    ``sfm``'s scale fields."""
+    scale, spread, n = model_scale(sfm.result, 0, prior, model_cfg, device)
     sfm.scale, sfm.scale_spread, sfm.scale_frames = scale, spread, n
-    return seq if scale is None else scaled_sequence(seq, scale)
+    return seq if scale is None else read_model(sfm.result, 0, scale)
 
 
 def run_other_models(cfg, sfm: SfMRun, prior, model_cfg, device, run) -> list[dict]:
@@ -139,22 +145,11 @@ def run_other_models(cfg, sfm: SfMRun, prior, model_cfg, device, run) -> list[di
     import warnings
     from pathlib import Path
 
-    from monoprior.io.readers import read_sequence
-    from monoprior.io.sfm import sparse_depths
-
-    from .online import prepare_frame
-
-    def prepare(img, K):
-        return prepare_frame(img, K, model_cfg.image_width, model_cfg.image_height, device)
-
     done = []
     res = sfm.result
     for k in range(1, len(res.models)):
         mdir = res.model_dir(k)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            seq = read_sequence(mdir, format="colmap", scale=1.0, images=str(res.image_dir))
-        scale, spread, n = metric_scale(seq, sparse_depths(mdir), prior, prepare)
+        scale, spread, n = model_scale(res, k, prior, model_cfg, device)
         out = Path(cfg.out) / "models" / str(k)
         opts = {"images": str(res.image_dir), "scale": 1.0 if scale is None else scale}
         sub = dataclasses.replace(cfg, sequence=str(mdir), out=str(out), format="colmap", reader_options=opts, max_frames=None)
@@ -166,4 +161,5 @@ def run_other_models(cfg, sfm: SfMRun, prior, model_cfg, device, run) -> list[di
     return done
 
 
-__all__ = ["SfMRun", "run_other_models", "metric_scale", "open_unposed", "scaled_sequence", "set_metric_scale", "sfm_config"]
+__all__ = ["SfMRun", "metric_scale", "model_scale", "open_unposed", "read_model", "run_other_models", "set_metric_scale",
+           "sfm_config"]

@@ -52,10 +52,11 @@ def build_stages(cfg, seq, m, est, state, clock: StageClock) -> Stages:
     holdout = float(getattr(m.prior, "holdout_cell", 0.0) or 0.0)  # the sensor prior's withheld cells: scored alone
     score_mask = None
     if holdout > 0:
+        from functools import partial
+
         from monoprior.priors.sensor import holdout_mask_hw
 
-        def score_mask(K_33, hw, cell=holdout):
-            return holdout_mask_hw(K_33, hw, cell)
+        score_mask = partial(holdout_mask_hw, cell=holdout)
     evaluator = FrameEvaluator(seq.name, with_prior=with_prior, score_mask=score_mask, gt_range_m=cfg.eval_range) if has_gt else None
     fuser = make_run_fuser(cfg.voxel_size, cfg.fusion_max_depth, est.device) if cfg.fuse else None
     scale = float(getattr(m.depth_range, "scale", 1.0) or 1.0)  # the GT reference's voxel follows the scene's scale

@@ -23,6 +23,7 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
+from ..geometry import Remap, intrinsics_pixel_map
 from .base import MonoPrior, PriorOutput, check_inputs
 from .fastdepth import depth_to_prior_output
 
@@ -44,20 +45,16 @@ def holdout_mask_hw(K_33: np.ndarray, hw: tuple[int, int], cell: float) -> np.nd
     return ((cy[:, None] + cx[None, :]) % 2) == 1
 
 
-def resample_depth(depth_hw: np.ndarray, K_depth_33: np.ndarray, K_33: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
+def resample_depth(depth_hw: np.ndarray, K_depth_33: np.ndarray, K_33: np.ndarray, hw: tuple[int, int],
+                   remap: Remap | None = None) -> np.ndarray:
     """A depth map of one camera (``K_depth_33`` at its own size) sampled at the pixel centres of a
-    ``hw`` image of the same camera with intrinsics ``K_33`` (nearest); 0 where invalid or outside."""
-    Kd, K = np.asarray(K_depth_33, dtype=np.float64), np.asarray(K_33, dtype=np.float64)
-    h, w = int(hw[0]), int(hw[1])
-    xn = (np.arange(w) - K[0, 2]) / K[0, 0]
-    yn = (np.arange(h) - K[1, 2]) / K[1, 1]
-    u = np.rint(Kd[0, 0] * xn + Kd[0, 2]).astype(np.int64)
-    v = np.rint(Kd[1, 1] * yn + Kd[1, 2]).astype(np.int64)
-    dh, dw = depth_hw.shape
-    ok_u, ok_v = (u >= 0) & (u < dw), (v >= 0) & (v < dh)
-    out = depth_hw[np.clip(v, 0, dh - 1)[:, None], np.clip(u, 0, dw - 1)[None, :]].astype(np.float32)
-    out = np.where(ok_v[:, None] & ok_u[None, :] & np.isfinite(out) & (out > 0), out, np.float32(0.0))
-    return out
+    ``hw`` image of the same camera with intrinsics ``K_33`` (nearest, through
+    :func:`~monoprior.geometry.intrinsics_pixel_map`); 0 where invalid or outside. ``remap``: the
+    prepared :class:`~monoprior.geometry.Remap` of that camera pair, when the caller keeps one."""
+    if remap is None:
+        remap = Remap(intrinsics_pixel_map(K_depth_33, K_33, hw), depth_hw.shape)
+    out = remap.nearest(depth_hw, fill=0.0)
+    return np.where(np.isfinite(out) & (out > 0), out, np.float32(0.0)).astype(np.float32)
 
 
 class SensorPrior(MonoPrior):
@@ -76,6 +73,7 @@ class SensorPrior(MonoPrior):
             raise ValueError(f"holdout_cell must be >= 0, got {holdout_cell}")
         self.depth_of = depth_of
         self.holdout_cell = float(holdout_cell)
+        self._remaps: dict = {}  # (K_depth, K, sizes) -> Remap: one per camera pair, not per frame
         self.normal_sigma = normal_sigma
         tag = f"{source}|holdout={self.holdout_cell:g}|sigma={normal_sigma:g}"
         self.weights_id = "sensor-" + hashlib.sha256(tag.encode()).hexdigest()[:12]
@@ -92,7 +90,10 @@ class SensorPrior(MonoPrior):
             if got is None:
                 maps.append(np.zeros((h, w), np.float32))
                 continue
-            d = resample_depth(got[0], got[1], K, (h, w))
+            key = (np.asarray(got[1], np.float64).tobytes(), K.tobytes(), got[0].shape, (h, w))
+            if key not in self._remaps:
+                self._remaps[key] = Remap(intrinsics_pixel_map(got[1], K, (h, w)), got[0].shape)
+            d = resample_depth(got[0], got[1], K, (h, w), self._remaps[key])
             if self.holdout_cell > 0:
                 d = np.where(holdout_mask_hw(K, (h, w), self.holdout_cell), np.float32(0.0), d)
             maps.append(d)
