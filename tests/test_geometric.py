@@ -274,10 +274,10 @@ def test_geometric_config_from_dict_round_trip_and_rejections():
 
     cfg = GeometricConfig(fill="none", min_score=0.5, guided_eps=1)
     assert geometric_config_from_dict(config_to_dict(cfg)) == cfg
-    with pytest.raises(ValueError, match="unknown geometric config key"):
+    with pytest.raises(ValueError, match=r"geometric\.zncc: unknown key"):
         geometric_config_from_dict({"zncc": 5})
-    with pytest.raises(ValueError, match="must be a int"):
-        geometric_config_from_dict({"zncc_window": 5.0})
+    with pytest.raises(ValueError, match=r"geometric\.zncc_window: expected a whole number, got 5\.5"):
+        geometric_config_from_dict({"zncc_window": 5.5})
 
 
 def test_benchmark_compare_times_both_in_one_run(capsys):

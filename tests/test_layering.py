@@ -7,6 +7,8 @@ PKG = Path(__file__).resolve().parents[1] / "src" / "monoprior"
 
 # stage -> stages it may import (besides itself)
 ALLOWED = {
+    # the typed config mechanics (monoprior.config): at the bottom beside the maths, usable by all
+    "config": set(),
     "geometry": set(),
     "io": {"geometry"},
     "synthetic": {"geometry", "io"},
@@ -20,6 +22,9 @@ ALLOWED = {
     "pipeline": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion", "evaluation"},
     "cli": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion", "evaluation", "training", "pipeline"},
 }
+for _stage, _allowed in ALLOWED.items():
+    if _stage != "config":
+        _allowed.add("config")
 
 
 def _imports(path: Path, stage: str):

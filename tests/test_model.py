@@ -305,9 +305,9 @@ def test_config_round_trip_and_rejections():
     for cfg in (get_config("paper"), get_config("lite"), TINY, with_ablation(TINY, "base")):
         d = json.loads(json.dumps(config_to_dict(cfg)))
         assert config_from_dict(d) == cfg
-    with pytest.raises(ValueError, match="unknown model config key.*num_planes"):
+    with pytest.raises(ValueError, match=r"model\.num_planes: unknown key"):
         config_from_dict({"num_planes": 32})
-    with pytest.raises(ValueError, match="must be an integer"):
+    with pytest.raises(ValueError, match=r"model\.num_depth_planes: expected a whole number, got 32\.5"):
         config_from_dict({"num_depth_planes": 32.5})
     with pytest.raises(ValueError, match="true or false"):
         config_from_dict({"prior_fusion": 1})

@@ -32,4 +32,4 @@ def test_benchmark_bad_input_exits_2(tmp_path, capsys):
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"num_planes": 3}))
     assert main(["benchmark", "--config", str(bad)]) == 2
-    assert "unknown model config key" in capsys.readouterr().err
+    assert "model.num_planes: unknown key" in capsys.readouterr().err

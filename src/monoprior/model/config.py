@@ -193,38 +193,16 @@ LEGACY_DEFAULTS = {
 
 
 def config_from_dict(d: dict, stored: bool = False) -> ModelConfig:
-    """Inverse of :func:`config_to_dict`. Unknown keys raise ``ValueError`` naming them; missing keys
-    take the dataclass defaults, or with ``stored=True`` (a config a weights file recorded) the
-    :data:`LEGACY_DEFAULTS` for fields newer than the file; lists become tuples; values are type-checked."""
+    """Inverse of :func:`config_to_dict` (through :func:`monoprior.config.from_dict`: unknown keys and
+    values of the wrong type raise a ConfigError, a ValueError naming the field). Missing keys take
+    the dataclass defaults, or with ``stored=True`` (a config a weights file recorded) the
+    :data:`LEGACY_DEFAULTS` for fields newer than the file; lists become tuples."""
+    from monoprior.config import from_dict
+
     if not isinstance(d, dict):
         raise ValueError(f"model config must be a mapping, got {type(d).__name__}")
-    known = {f.name: f for f in fields(ModelConfig)}
-    unknown = sorted(set(d) - set(known))
-    if unknown:
-        raise ValueError(f"unknown model config key(s): {', '.join(unknown)}; known keys: {', '.join(known)}")
-    kw = {k: v for k, v in LEGACY_DEFAULTS.items() if k not in d} if stored else {}
-    defaults = ModelConfig()
-    for k, v in d.items():
-        ref = getattr(defaults, k)
-        if isinstance(ref, tuple):
-            if not isinstance(v, (list, tuple)) or not all(isinstance(x, int) and not isinstance(x, bool) for x in v):
-                raise ValueError(f"model config key {k!r} must be a list of integers, got {v!r}")
-            v = tuple(int(x) for x in v)
-        elif isinstance(ref, bool):
-            if not isinstance(v, bool):
-                raise ValueError(f"model config key {k!r} must be true or false, got {v!r}")
-        elif isinstance(ref, int):
-            if not isinstance(v, int) or isinstance(v, bool):
-                raise ValueError(f"model config key {k!r} must be an integer, got {v!r}")
-        elif isinstance(ref, float):
-            if not isinstance(v, (int, float)) or isinstance(v, bool):
-                raise ValueError(f"model config key {k!r} must be a number, got {v!r}")
-            v = float(v)
-        elif isinstance(ref, str):
-            if not isinstance(v, str):
-                raise ValueError(f"model config key {k!r} must be a string, got {v!r}")
-        kw[k] = v
-    return ModelConfig(**kw)
+    legacy = {k: v for k, v in LEGACY_DEFAULTS.items() if k not in d} if stored else {}
+    return from_dict(ModelConfig, {**legacy, **d}, "model")
 
 
 def config_differences(a: ModelConfig, b: ModelConfig, ignore=RUNTIME_FIELDS + ("name",)) -> dict:

@@ -133,22 +133,11 @@ class GeometricConfig:
 
 
 def geometric_config_from_dict(d: dict) -> GeometricConfig:
-    """A :class:`GeometricConfig` from a JSON-like dict; unknown keys and wrong types raise ValueError."""
-    if not isinstance(d, dict):
-        raise ValueError(f"geometric config must be a mapping, got {type(d).__name__}")
-    known = {f.name: f for f in fields(GeometricConfig)}
-    unknown = sorted(set(d) - set(known))
-    if unknown:
-        raise ValueError(f"unknown geometric config key(s): {', '.join(unknown)}; known keys: {', '.join(known)}")
-    defaults = GeometricConfig()
-    kw = {}
-    for k, v in d.items():
-        ref = getattr(defaults, k)
-        want = (int, float) if isinstance(ref, float) else type(ref)  # an int is fine where a float is expected
-        if isinstance(v, bool) or not isinstance(v, want):
-            raise ValueError(f"geometric config key {k!r} must be a {type(ref).__name__}, got {v!r}")
-        kw[k] = float(v) if isinstance(ref, float) else v
-    return GeometricConfig(**kw)
+    """A :class:`GeometricConfig` from a JSON-like dict (:func:`monoprior.config.from_dict`); unknown keys
+    and wrong types raise a ConfigError (a ValueError) naming the field."""
+    from monoprior.config import from_dict
+
+    return from_dict(GeometricConfig, d, "geometric")
 
 
 def pushpull_fill(value_b1hw: torch.Tensor, mask_b1hw: torch.Tensor) -> torch.Tensor:

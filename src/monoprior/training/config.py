@@ -11,14 +11,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
-import json
-import types
-import typing
-from dataclasses import dataclass, field, fields, is_dataclass
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from monoprior import config as tree
+from monoprior.config import ConfigError, flatten, to_dict
 from monoprior.io.errors import InputError
 
 from .augment import AmbiguousTupleConfig, CameraRealismConfig, HintFailureConfig, PriorFailureConfig, SceneScaleConfig
@@ -247,125 +247,23 @@ def model_from_dict(d: dict | None, base=None, where: str = "model"):
 
 
 # ---------------------------------------------------------------------------------------------
-# Generic dataclass <-> dict with type checking
+# The generic tree mechanics (monoprior.config), with their errors as the CLI's InputError
 # ---------------------------------------------------------------------------------------------
 
 
-def to_dict(obj) -> Any:
-    """Plain JSON/YAML-able structure of a (nested) dataclass; tuples become lists."""
-    if is_dataclass(obj) and not isinstance(obj, type):
-        return {f.name: to_dict(getattr(obj, f.name)) for f in fields(obj)}
-    if isinstance(obj, (list, tuple)):
-        return [to_dict(v) for v in obj]
-    if isinstance(obj, dict):
-        return {str(k): to_dict(v) for k, v in obj.items()}
-    return obj
-
-
-def _hints(cls) -> dict:
+@contextlib.contextmanager
+def _input_errors():
+    """ConfigError (a field's name and problem) -> InputError, which the CLI prints as one line."""
     try:
-        return typing.get_type_hints(cls)
-    except Exception:  # pragma: no cover - unresolved annotations: fall back to raw
-        return {f.name: f.type for f in fields(cls)}
-
-
-def _type_name(tp) -> str:
-    return getattr(tp, "__name__", None) or str(tp).replace("typing.", "")
-
-
-def coerce(value, tp, where: str):
-    """Check / convert ``value`` to the annotated type ``tp``; raise InputError naming ``where``."""
-    origin = typing.get_origin(tp)
-    args = typing.get_args(tp)
-    if tp is Any:
-        return value
-    if origin in (typing.Union, types.UnionType):
-        if value is None and type(None) in args:
-            return None
-        errors = []
-        # try the non-None members in declaration order; exact type match first
-        members = [a for a in args if a is not type(None)]
-        for a in members:
-            if isinstance(a, type) and not is_dataclass(a) and type(value) is a:
-                return value
-        for a in members:
-            try:
-                return coerce(value, a, where)
-            except InputError as e:
-                errors.append(e.problem)
-        raise InputError(None, f"{where}: {value!r} is not a valid {_type_name(tp)}")
-    if is_dataclass(tp):
-        if is_dataclass(value):
-            return value
-        if not isinstance(value, dict):
-            raise InputError(None, f"{where}: expected a mapping, got {value!r}")
-        return from_dict(tp, value, where)
-    if origin in (tuple,):
-        if not isinstance(value, (list, tuple)):
-            raise InputError(None, f"{where}: expected a list, got {value!r}")
-        if len(args) == 2 and args[1] is Ellipsis:
-            return tuple(coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
-        if args and len(args) != len(value):
-            raise InputError(None, f"{where}: expected {len(args)} values, got {len(value)}")
-        return tuple(coerce(v, a, f"{where}[{i}]") for i, (v, a) in enumerate(zip(value, args or [Any] * len(value))))
-    if origin in (list,):
-        if not isinstance(value, (list, tuple)):
-            raise InputError(None, f"{where}: expected a list, got {value!r}")
-        a = args[0] if args else Any
-        return [coerce(v, a, f"{where}[{i}]") for i, v in enumerate(value)]
-    if origin in (dict,) or tp is dict:
-        if not isinstance(value, dict):
-            raise InputError(None, f"{where}: expected a mapping, got {value!r}")
-        return dict(value)
-    if origin is typing.Literal:
-        if value not in args:
-            raise InputError(None, f"{where}: {value!r} is not one of {list(args)}")
-        return value
-    if tp is bool:
-        if isinstance(value, bool):
-            return value
-        raise InputError(None, f"{where}: expected true or false, got {value!r}")
-    if tp is int:
-        if isinstance(value, int) and not isinstance(value, bool):
-            return value
-        if isinstance(value, float) and value.is_integer():
-            return int(value)
-        raise InputError(None, f"{where}: expected an integer, got {value!r}")
-    if tp is float:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return float(value)
-        if isinstance(value, str):
-            try:
-                return float(value)
-            except ValueError:
-                pass
-        raise InputError(None, f"{where}: expected a number, got {value!r}")
-    if tp is str:
-        if isinstance(value, str):
-            return value
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return str(value)
-        raise InputError(None, f"{where}: expected a string, got {value!r}")
-    return value
+        yield
+    except ConfigError as e:
+        raise InputError(None, str(e)) from None
 
 
 def from_dict(cls, d: dict, where: str = ""):
-    """Build dataclass ``cls`` from a mapping: unknown keys are errors, missing keys take defaults."""
-    if not isinstance(d, dict):
-        raise InputError(None, f"{where or cls.__name__}: expected a mapping, got {type(d).__name__}")
-    hints = _hints(cls)
-    known = {f.name for f in fields(cls)}
-    unknown = sorted(set(d) - known)
-    if unknown:
-        pre = f"{where}." if where else ""
-        raise InputError(None, f"unknown config key(s) {', '.join(pre + k for k in unknown)}; known: {', '.join(sorted(known))}")
-    kw = {}
-    for k, v in d.items():
-        kw[k] = coerce(v, hints.get(k, Any), f"{where}.{k}" if where else k)
-    try:
-        return cls(**kw)
-    except (ValueError, TypeError) as e:
-        raise InputError(None, f"{where or cls.__name__}: {e}") from None
+    """Dataclass ``cls`` from a mapping (:func:`monoprior.config.from_dict`), InputError on a bad key or value."""
+    with _input_errors():
+        return tree.from_dict(cls, d, where)
 
 
 def train_config_from_dict(d: dict | None) -> TrainConfig:
@@ -377,7 +275,7 @@ def train_config_from_dict(d: dict | None) -> TrainConfig:
     model = model_from_dict(d.pop("model", None))
     loss_d = d.pop("loss", None)
     loss = from_dict(_loss_config_cls(), loss_d or {}, "loss")
-    rest = {k: from_dict(_hints(TrainConfig)[k], v or {}, k) for k, v in d.items()}
+    rest = {k: from_dict(tree.hints(TrainConfig)[k], v or {}, k) for k, v in d.items()}
     return TrainConfig(model=model, loss=_sync_loss(loss, model, loss_d), **rest)
 
 
@@ -403,39 +301,18 @@ def train_config_to_dict(cfg: TrainConfig) -> dict:
 
 def load_config_file(path: str | Path) -> dict:
     """Read a JSON or YAML config (YAML with ``safe_load`` only) into a mapping."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "config file not found")
     try:
-        text = path.read_text(encoding="utf-8")
-        if path.suffix.lower() == ".json":
-            data = json.loads(text)
-        else:
-            import yaml
-
-            data = yaml.safe_load(text)
-    except Exception as e:
-        raise InputError(path, f"cannot parse config ({type(e).__name__}: {' '.join(str(e).split())})") from None
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise InputError(path, f"config must be a mapping of sections, got {type(data).__name__}")
-    return data
+        return tree.load_file(path)
+    except ConfigError as e:
+        raise InputError(path, e.problem) from None
 
 
 def save_config(cfg: TrainConfig, path: str | Path) -> None:
     """Write the resolved config (JSON if the name ends .json, else YAML), atomically."""
     from monoprior.io.atomic import write_text_atomic
 
-    d = train_config_to_dict(cfg)
     path = Path(path)
-    if path.suffix.lower() == ".json":
-        text = json.dumps(d, indent=2) + "\n"
-    else:
-        import yaml
-
-        text = yaml.safe_dump(d, sort_keys=False)
-    write_text_atomic(path, text)
+    write_text_atomic(path, tree.dumps(cfg, "json" if path.suffix.lower() == ".json" else "yaml"))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -446,67 +323,31 @@ def save_config(cfg: TrainConfig, path: str | Path) -> None:
 def field_type(cfg: TrainConfig, dotted: str):
     """Declared type of a dotted key (``optim.lr``), or raise InputError for unknown keys."""
     parts = dotted.split(".")
-    obj: Any = cfg
-    tp: Any = type(cfg)
-    for i, p in enumerate(parts):
-        if not is_dataclass(obj):
-            raise InputError(None, f"unknown config key {dotted!r}")
-        if i == 1 and parts[0] == "model" and p in MODEL_PSEUDO_KEYS and len(parts) == 2:
-            return str
-        names = {f.name for f in fields(obj)}
-        if p not in names:
-            pre = ".".join(parts[:i])
-            raise InputError(None, f"unknown config key {dotted!r}; {pre or 'top level'} has: {', '.join(sorted(names))}")
-        tp = _hints(type(obj))[p]
-        obj = getattr(obj, p)
-    if tp is Any and obj is not None:  # model / loss sections typed Any
-        return type(obj)
-    return tp
-
-
-def parse_cli_value(text: str, tp) -> Any:
-    """Parse a command-line string for a field of type ``tp`` (YAML syntax for lists and mappings)."""
-    import yaml
-
-    base = [a for a in typing.get_args(tp) if a is not type(None)] if typing.get_origin(tp) in (typing.Union, types.UnionType) else [tp]
-    if text.lower() in ("none", "null", "~") and typing.get_origin(tp) in (typing.Union, types.UnionType) and type(None) in typing.get_args(tp):
-        return None
-    if base == [str]:
-        return text
-    if base == [float]:
-        try:
-            return float(text)
-        except ValueError:
-            raise InputError(None, f"expected a number, got {text!r}") from None
-    try:
-        return yaml.safe_load(text)
-    except Exception:
-        return text
+    if len(parts) == 2 and parts[0] == "model" and parts[1] in MODEL_PSEUDO_KEYS:
+        return str
+    with _input_errors():
+        return tree.field_type(cfg, dotted)
 
 
 def apply_overrides(cfg: TrainConfig, overrides: list[tuple[str, Any]], parse: bool = True) -> TrainConfig:
     """A new config with ``(dotted_key, value)`` pairs applied in order (values parsed from strings
-    when ``parse``). ``model.preset`` and ``model.ablation`` are applied before other model keys."""
-    d = train_config_to_dict(cfg)
+    when ``parse``). ``model.preset`` and ``model.ablation`` are applied before other model keys (the
+    model section is a preset plus a Table 6 row plus fields); the rest through
+    :func:`monoprior.config.apply_overrides`."""
     model_updates: dict = {}
+    rest: list[tuple[str, Any]] = []
     order = sorted(overrides, key=lambda kv: 0 if kv[0] == "model.preset" else (1 if kv[0] == "model.ablation" else 2))
     for key, value in order:
         tp = field_type(cfg, key)
         if parse and isinstance(value, str):
-            try:
-                value = parse_cli_value(value, tp)
-            except InputError as e:
-                raise InputError(None, f"--{key}: {e.problem}") from None
+            value = tree.parse_value(value, tp)
         parts = key.split(".")
         if parts[0] == "model":
             if len(parts) != 2:
                 raise InputError(None, f"unknown config key {key!r}")
             model_updates[parts[1]] = value
-            continue
-        node = d
-        for p in parts[:-1]:
-            node = node[p]
-        node[parts[-1]] = value
+        else:
+            rest.append((key, value))
     model = cfg.model
     if model_updates:
         preset = model_updates.pop("preset", None)
@@ -518,37 +359,17 @@ def apply_overrides(cfg: TrainConfig, overrides: list[tuple[str, Any]], parse: b
             model = model_from_dict(model_updates, base=model)
         if ablation is not None:
             model = model_from_dict({"ablation": ablation}, base=model)
-    d["model"] = model
-    loss_given = {k.split(".", 1)[1]: d["loss"][k.split(".", 1)[1]] for k, _ in overrides if k.startswith("loss.")}
-    loss = from_dict(type(cfg.loss), d.pop("loss"), "loss")
-    rest = {k: from_dict(_hints(TrainConfig)[k], d[k], k) for k in ("data", "optim", "trainer")}
-    return TrainConfig(model=model, loss=_sync_loss(loss, model, loss_given), **rest)
-
-
-def flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        key = f"{prefix}.{k}" if prefix else k
-        if isinstance(v, dict) and v:
-            out.update(flatten(v, key))
-        else:
-            out[key] = v
-    return out
+    with _input_errors():
+        out = tree.apply_overrides(dataclasses.replace(cfg, model=model), rest, parse=False)
+    loss_given = {k.split(".", 1)[1]: v for k, v in rest if k.startswith("loss.")}
+    return dataclasses.replace(out, loss=_sync_loss(out.loss, model, loss_given))
 
 
 def config_differences(a: TrainConfig, b: TrainConfig) -> dict[str, tuple[Any, Any]]:
     """``{dotted_key: (a_value, b_value)}`` for every leaf that differs (model name ignored)."""
-    fa, fb = flatten(train_config_to_dict(a)), flatten(train_config_to_dict(b))
-    out = {}
-    for k in sorted(set(fa) | set(fb)):
-        if k == "model.name":
-            continue
-        if fa.get(k) != fb.get(k):
-            out[k] = (fa.get(k), fb.get(k))
-    return out
+    return tree.differences(a, b, ignore=("model.name",))
 
 
 def all_keys(cfg: TrainConfig) -> list[str]:
     """Every overridable dotted key (for ``--help``)."""
     return sorted(flatten(train_config_to_dict(cfg))) + [f"model.{k}" for k in MODEL_PSEUDO_KEYS]
-
