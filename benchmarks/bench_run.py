@@ -38,9 +38,9 @@ def _child(args) -> int:
 
     warnings.simplefilter("ignore")
     t = time.perf_counter()
-    s = run_job(RunConfig(args.sequence, args.out, model_config=args.config, prior=args.prior,
-                          prior_weights=args.prior_weights, frames=args.frames, fuse=not args.no_fuse,
-                          max_frames=args.max_frames, progress=False, device=args.device))
+    s = run_job(RunConfig.from_options(args.sequence, args.out, model="mpf", preset=args.config, prior=args.prior,
+                                       prior_weights=args.prior_weights, frames=args.frames, fuse=not args.no_fuse,
+                                       max_frames=args.max_frames, progress=False, device=args.device))
     wall = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB -> MiB on Linux
     print(json.dumps({"read": s.frames_read, "predicted": s.frames_predicted, "wall": wall, "timings": s.timings,

@@ -86,9 +86,9 @@ def few_frame_results(runs: Path, model: str, prior: str, weights: Path | None) 
         if not src.is_dir():
             continue
         with tempfile.TemporaryDirectory() as tmp:
-            run_job(RunConfig(str(src), tmp, weights=str(weights) if weights else None, model=model, prior=prior,
-                              prior_weights=pw, frames="all", threads=1, progress=False, report_frames=0,
-                              fuse=False))  # depth metrics only: no mesh
+            run_job(RunConfig.from_options(str(src), tmp, weights=str(weights) if weights else None, model=model, prior=prior,
+                                           prior_weights=pw, frames="all", threads=1, progress=False, report_frames=0,
+                                           fuse=False))  # depth metrics only: no mesh
             m = json.loads((Path(tmp) / "metrics.json").read_text())
         res[rel_path] = {"frames": m["num_frames"],
                          **{k: {"abs_rel": m["depth"][k]["abs_rel"], "delta_125": m["depth"][k]["delta_125"]}

@@ -24,11 +24,11 @@ FASTDEPTH = REPO.parent / "shared" / "models" / "fast_depth_224.tflite"
 
 ROWS = {
     "default (hybrid, learned prior, range auto)": {},
-    "default, planes as trained (--depth-range fixed)": {"depth_range": "fixed"},
+    "default, planes as trained (--depth-range fixed)": {"depth_range": ("fixed",)},
     "--prior fastdepth": {"prior": "fastdepth", "prior_weights": str(FASTDEPTH)},
     "--prior sensor --sensor-holdout": {"prior": "sensor", "sensor_holdout": 0.1},
-    "--prior sensor --sensor-holdout, planes as trained": {"prior": "sensor", "sensor_holdout": 0.1, "depth_range": "fixed"},
-    "--model geometric (range auto)": {"model": "geometric", "fuse_geometric": False},
+    "--prior sensor --sensor-holdout, planes as trained": {"prior": "sensor", "sensor_holdout": 0.1, "depth_range": ("fixed",)},
+    "--model geometric (range auto)": {"model": "geometric", "mesh_from": "estimator"},
 }
 
 
@@ -50,12 +50,12 @@ def main(argv=None) -> int:
     for i, (name, kw) in enumerate(ROWS.items()):
         if kw.get("prior") == "fastdepth" and not FASTDEPTH.is_file():
             continue
-        kw = {"model": "hybrid", "fuse_geometric": True, **kw}
+        kw = {"model": "hybrid", "mesh_from": "both", **kw}
         out = Path(args.out) / f"row{i}"
         t = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            run_job(RunConfig(str(DOOR), str(out), threads=args.threads, progress=False, eval_range=(0.1, 3.0), **kw))
+            run_job(RunConfig.from_options(str(DOOR), str(out), threads=args.threads, progress=False, eval_range=(0.1, 3.0), **kw))
         m = json.loads((out / "metrics.json").read_text())
         dr = json.loads((out / "run.json").read_text())["depth_range"]
         p, q = m["depth"]["prediction"], m["depth"].get("prior") or {}

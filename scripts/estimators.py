@@ -48,14 +48,15 @@ def estimators() -> dict:
 
 
 def experiment_rows() -> dict:
-    """The plane-sweep hint networks of configs/experiments/sweep_hints*.yaml, when trained here
-    (issue "Generalise"; not shipped): each with the sweep's hints alone, blended as the default
-    hybrid blends, and without hints (the network alone: no sweep, so no hint)."""
+    """The plane-sweep hint networks of configs/experiments/sweep_hints*.yaml and the prior-pathway
+    network of configs/experiments/prior_gain.yaml, when trained here (issue "Generalise"; not shipped):
+    each with the sweep's hints alone, blended as the hybrid blends, and without hints (the network
+    alone: no sweep, so no hint)."""
     from monoprior.model.hybrid import HybridConfig
     from monoprior.pipeline.validation import Estimator
 
     rows = {}
-    for tag, run in (("hinted", "sweep_hints"), ("hinted-scale", "sweep_hints_scale")):
+    for tag, run in (("hinted", "sweep_hints"), ("hinted-scale", "sweep_hints_scale"), ("prior-gain", "prior_gain")):
         w = REPO / "runs" / "experiments" / run / "weights.safetensors"
         if not w.is_file():
             continue
@@ -63,6 +64,8 @@ def experiment_rows() -> dict:
         rows[f"{tag}-network"] = Estimator(model="hybrid", model_config=HybridConfig(mode="network"), **hint)
         rows[f"{tag}-no-hint"] = Estimator(**hint)
         rows[f"{tag}-blend"] = Estimator(model="hybrid", model_config=HybridConfig(mode="blend"), **hint)
+        if tag == "prior-gain":  # the run's default combination around it
+            rows[f"{tag}-frame"] = Estimator(model="hybrid", model_config=HybridConfig(mode="frame"), **hint)
     return rows
 
 

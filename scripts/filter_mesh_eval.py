@@ -34,12 +34,13 @@ def load_run(run_dir: Path):
     """(sequence, fuse_hw, voxel, max_depth, frame entries in run order) of a run folder."""
     from monoprior.io.readers import read_sequence
 
-    fp = json.loads((run_dir / "run.json").read_text())["fingerprint"]
+    run = json.loads((run_dir / "run.json").read_text())
+    fp = run["fingerprint"]
     seq = read_sequence(fp["sequence"], format=fp.get("format"), **(fp.get("reader_options") or {}))
     mc = fp["model_config"]
     fuse_hw = (int(mc["image_height"]) // 2, int(mc["image_width"]) // 2)
     entries = json.loads((run_dir / "frames.json").read_text())["frames"]
-    return seq, fuse_hw, float(fp["voxel_size"]), float(fp["fusion_max_depth"]), entries
+    return seq, fuse_hw, float(run["voxel_size"]), float(run["fusion_max_depth"]), entries
 
 
 def prepare_frames(run_dir: Path):

@@ -74,7 +74,7 @@ def measure(kind: str, seq_path: Path, start: int, keyframes: int, weights: str 
     from monoprior.pipeline.online import OnlineDepthEstimator
 
     spec, prior_name, prior_weights, _ = resolve_run_defaults(None, None, None)  # the default learned prior
-    model, _ = build_model(weights or spec, "lite", "cpu", kind=kind)
+    model, _ = build_model(weights or spec, None, "cpu", kind=kind)
     probe = Probe(model)
     est = OnlineDepthEstimator(probe, build_prior(prior_name, prior_weights, "cpu"))
     seq = read_sequence(seq_path, start=start) if start else read_sequence(seq_path)

@@ -50,8 +50,8 @@ def main(argv=None) -> int:
         t = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            run_job(RunConfig(str(seq), str(out / name), max_frames=args.frames, threads=args.threads, progress=False,
-                              model="hybrid", fuse_geometric=True))
+            run_job(RunConfig.from_options(str(seq), str(out / name), max_frames=args.frames, threads=args.threads,
+                                           progress=False, model="hybrid", mesh_from="both"))
         runs[name] = time.perf_counter() - t
     run = json.loads((out / "sfm" / "run.json").read_text())
     sfm = run["sfm"]

@@ -36,7 +36,7 @@ def _adapt(seq, weights, out, **kw):
     resume = kw.pop("resume", False)
     hook = kw.pop("step_hook", None)
     kw.setdefault("time_s", 120.0)
-    cfg = RunConfig(str(seq), str(out), weights=str(weights), prior="none", progress=False)
+    cfg = RunConfig.from_options(str(seq), str(out), model="mpf", weights=str(weights), prior="none", progress=False)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return run_adaptation(cfg, AdaptConfig(**kw), out, resume=resume, progress=False, step_hook=hook)
@@ -273,7 +273,7 @@ def test_bad_adaptation_input_is_one_line(setup, tmp_path, capsys):
 
     _, _, seq, *_ = setup
     assert main(["adapt", str(seq), "--out", str(tmp_path / "o"), "--adapt-time", "-1"]) == 2
-    assert "--adapt-time" in capsys.readouterr().err
+    assert "--adapt.time: must be a positive number of seconds" in capsys.readouterr().err
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert main(["adapt", str(seq), "--out", str(tmp_path / "o"), "--weights", "untrained"]) == 2

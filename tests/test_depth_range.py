@@ -40,9 +40,9 @@ def test_choice_of_the_range():
         with pytest.raises(ValueError):
             parse_depth_range(bad)
     with pytest.raises(InputError, match="--depth-range"):
-        RunConfig("s", "o", depth_range="0.5").check()
+        RunConfig("s", "o", depth_range=("0.5",)).check()
     with pytest.raises(InputError, match="--eval-range"):
-        RunConfig("s", "o", eval_range=(2.0, 1.0)).check()
+        RunConfig.from_options("s", "o", eval_range=(2.0, 1.0)).check()
 
 
 @torch.no_grad()

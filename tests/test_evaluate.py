@@ -19,7 +19,7 @@ def test_evaluate_reproduces_run_metrics(sample_dir, tmp_path, capsys):
     out = tmp_path / "run"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UntrainedWarning)
-        run_job(RunConfig(str(sample_dir), str(out), weights="untrained", model_config=TINY, frames="all", max_frames=8, mesh_samples=5000,
+        run_job(RunConfig.from_options(str(sample_dir), str(out), model="mpf", weights="untrained", network=TINY, frames="all", max_frames=8, mesh_samples=5000,
                           progress=False, cost_volume_metrics=True))
     rc = main(["evaluate", str(sample_dir), "--pred", str(out), "--json", "--mesh-samples", "5000"])
     assert rc == 0

@@ -249,7 +249,8 @@ def test_run_model_geometric_refuses_weights(tmp_path):
     seq = tmp_path / "seq"
     sample(seq)
     with pytest.raises(InputError, match="no --weights"):
-        run_job(RunConfig(str(seq), str(tmp_path / "out"), model="geometric", weights="mpf-lite-fastdepth", progress=False))
+        run_job(RunConfig.from_options(str(seq), str(tmp_path / "out"), model="geometric", weights="mpf-lite-fastdepth",
+                                           progress=False))
 
 
 def test_local_prior_scale_follows_a_prior_whose_error_varies_across_the_image():

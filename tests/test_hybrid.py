@@ -91,7 +91,7 @@ def test_monoprior_run_model_hybrid_end_to_end(tmp_path):
     assert rc == 0
     run = json.loads((out / "run.json").read_text())
     assert run["fingerprint"]["model"] == "hybrid" and run["fingerprint"]["hybrid_config"]["mode"] == "local"
-    assert "geometric_mesh_only" not in run["fingerprint"]  # --no-fuse: no mesh, so no filter by default
+    assert run["fingerprint"]["mesh_from"] == "estimator" and "filter_config" not in run["fingerprint"]  # --no-fuse: no filter by default
     assert "hybrid (local): the plane sweep" in (out / "report.html").read_text()
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["depth"]["prediction"]["abs_rel"] < 0.2  # measured 0.131 with the shipped weights; the sweep alone 0.248
@@ -110,14 +110,14 @@ def test_run_default_mesh_fuses_the_plane_sweep_first(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["run", str(seq), "--out", str(out), "--max-frames", "10", "--no-progress", "--threads", "1"]) == 0
     fp = json.loads((out / "run.json").read_text())["fingerprint"]
-    assert fp["model"] == "hybrid" and fp["fuse_geometric"] is True and "geometric_mesh_only" not in fp
+    assert fp["model"] == "hybrid" and fp["mesh_from"] == "both" and fp["mesh_from"] != "sweep"
     assert (out / "mesh.ply").is_file() and any((out / "depth_geometric").iterdir())
     report = (out / "report.html").read_text().replace("&#x27;", "'")
     assert "the estimator's filtered depth in its holes (--mesh-from both" in report
     o2 = tmp_path / "o2"
     assert main(["run", str(seq), "--out", str(o2), "--max-frames", "10", "--no-progress", "--threads", "1", "--no-fuse",
                  "--mesh-from", "sweep"]) == 0
-    assert json.loads((o2 / "run.json").read_text())["fingerprint"]["geometric_mesh_only"] is True
+    assert json.loads((o2 / "run.json").read_text())["fingerprint"]["mesh_from"] == "sweep"
     args = ["run", str(seq), "--out", str(tmp_path / "x"), "--no-progress"]
     assert main([*args, "--fuse-geometric", "--mesh-from", "sweep"]) == 2
     assert "--fuse-geometric is --mesh-from both" in capsys.readouterr().err

@@ -206,8 +206,8 @@ def test_fuse_geometric_writes_both_and_fuses_the_plane_sweep_first(sample_dir, 
 
     from monoprior.io.errors import InputError
 
-    a = _run(sample_dir, tmp_path / "a", fuse_geometric=True)
-    b = _run(sample_dir, tmp_path / "b", fuse_geometric=True, serial=True)
+    a = _run(sample_dir, tmp_path / "a", mesh_from="both")
+    b = _run(sample_dir, tmp_path / "b", mesh_from="both", serial=True)
     assert a.frames_predicted == b.frames_predicted >= 5 and _files(tmp_path / "a") == _files(tmp_path / "b")
     out = tmp_path / "a"
     ids = [e["frame_id"] for e in json.loads((out / "frames.json").read_text())["frames"]]
@@ -219,17 +219,17 @@ def test_fuse_geometric_writes_both_and_fuses_the_plane_sweep_first(sample_dir, 
         from_aux += int(((filt == geo) & (filt != net) & (filt > 0)).sum())
     assert from_aux > 0
     fp = json.loads((out / "run.json").read_text())["fingerprint"]
-    assert fp["fuse_geometric"] is True
+    assert fp["mesh_from"] == "both"
     assert (fp["filter_config"]["window"], fp["geometric_filter_config"]["window"]) == (3, 2)  # each estimator's defaults
     res = tmp_path / "res"
     shutil.copytree(out, res)
     for fid in ids[len(ids) // 2:]:
         (res / "depth" / f"{fid}.png").unlink()
     (res / "depth_geometric" / f"{ids[1]}.png").unlink()  # a lost plane-sweep map is recomputed too
-    s = _run(sample_dir, res, fuse_geometric=True, resume=True)
+    s = _run(sample_dir, res, mesh_from="both", resume=True)
     assert s.frames_resumed == len(ids) // 2 - 1 and _files(res) == _files(out)
     with pytest.raises(InputError, match="--model geometric"):
-        _run(sample_dir, tmp_path / "c", fuse_geometric=True, model="geometric", weights=None, model_config=None)
+        _run(sample_dir, tmp_path / "c", mesh_from="both", model="geometric", weights=None, network=None)
 
 
 def test_hybrid_fuse_geometric_fuses_its_own_plane_sweep_as_model_geometric_predicts_it(sample_dir, tmp_path):
@@ -243,21 +243,21 @@ def test_hybrid_fuse_geometric_fuses_its_own_plane_sweep_as_model_geometric_pred
 
     prior = dict(prior="learned", prior_weights=str(resolve_prior_weights("learned-prior-lite")), fuse=False)
     h = tmp_path / "h"
-    _run(sample_dir, h, fuse_geometric=True, model="hybrid", **prior)
+    _run(sample_dir, h, mesh_from="both", model="hybrid", **prior)
     g = tmp_path / "g"
     _run(sample_dir, g, model="geometric", weights=None, **prior,
-         model_config=GeometricConfig(image_width=TINY.image_width, image_height=TINY.image_height, num_sources=TINY.num_sources))
+         geometric=GeometricConfig(image_width=TINY.image_width, image_height=TINY.image_height, num_sources=TINY.num_sources))
     ids = [e["frame_id"] for e in json.loads((h / "frames.json").read_text())["frames"]]
     assert ids == [e["frame_id"] for e in json.loads((g / "frames.json").read_text())["frames"]] and len(ids) >= 3
     for fid in ids:
         a, b = (np.asarray(Image.open(d / f"{fid}.png")).astype(np.int32) for d in (h / "depth_geometric", g / "depth"))
         assert np.abs(a - b).max() <= 1 and (a > 0).mean() > 0.5  # 1 mm: float rounding between the two graphs
     fp = json.loads((h / "run.json").read_text())["fingerprint"]
-    assert fp["fuse_geometric"] is True and fp["model"] == "hybrid" and "geometric_mesh_only" not in fp
+    assert fp["mesh_from"] == "both" and fp["model"] == "hybrid" and fp["mesh_from"] != "sweep"
     # --mesh-from sweep: the fused (filtered) map is the sweep's filtered depth alone, 0 in its holes
     o = tmp_path / "o"
-    _run(sample_dir, o, geometric_mesh_only=True, model="hybrid", **prior)
-    assert json.loads((o / "run.json").read_text())["fingerprint"]["geometric_mesh_only"] is True
+    _run(sample_dir, o, mesh_from="sweep", model="hybrid", **prior)
+    assert json.loads((o / "run.json").read_text())["fingerprint"]["mesh_from"] == "sweep"
     kept = holes = 0
     for fid in ids:
         geo, filt, both, net = (np.asarray(Image.open(d / f"{fid}.png")) for d in
@@ -289,6 +289,7 @@ class _LateFilter:
 
 
 def test_each_estimator_starts_from_its_own_filter_defaults_and_options_amend_both():
+    from monoprior.config import ConfigError
     from monoprior.fusion.consistency import ConsistencyConfig, plane_sweep_filter_config
     from monoprior.io.errors import InputError
     from monoprior.pipeline import RunConfig
@@ -296,17 +297,22 @@ def test_each_estimator_starts_from_its_own_filter_defaults_and_options_amend_bo
     net, geo = ConsistencyConfig(), plane_sweep_filter_config()
     assert (net.rel_threshold, net.min_views, net.window) == (0.05, 3, 3)
     assert (geo.rel_threshold, geo.min_views, geo.window) == (0.1, 2, 2)
-    assert RunConfig("s", "o", filter=True).filter_configs() == (net, geo)
-    assert RunConfig("s", "o", filter=True, model="geometric").filter_configs()[0] == geo
-    main, aux = RunConfig("s", "o", fuse_geometric=True, filter_config={"rel_threshold": 0.07}).filter_configs()
+    def cfg(**kw):
+        return RunConfig.from_options("s", "o", **kw)
+
+    assert cfg(model="mpf", filter=True).filter_configs() == (net, geo)
+    assert cfg(filter=True, model="geometric").filter_configs()[0] == geo
+    assert cfg(filter=True).filter_configs() == (geo, geo)  # the hybrid's depth is the sweep's where it matched
+    main, aux = cfg(model="mpf", mesh_from="both", filter_rel=0.07).filter_configs()
     assert (main.rel_threshold, main.window, aux.rel_threshold, aux.window) == (0.07, 3, 0.07, 2)
-    given = ConsistencyConfig(rel_threshold=0.2)
-    assert RunConfig("s", "o", fuse_geometric=True, filter_config=given).filter_configs() == (given, given)
-    RunConfig("s", "o", filter=True, filter_config={"min_views": 5}).check()  # the network's window 3: 6 neighbours
+    assert cfg(filter_rel=0.07).filtering and not cfg(mesh_from="estimator").filtering  # a threshold turns it on
+    cfg(model="mpf", filter=True, filter_views=5).check()  # the network's window 3: 6 neighbours
     with pytest.raises(InputError, match="plane sweep's depth: min_views"):  # its window 2: 4 neighbours
-        RunConfig("s", "o", fuse_geometric=True, filter_config={"min_views": 5}).check()
-    with pytest.raises(InputError, match="filter options: .*bogus"):
-        RunConfig("s", "o", filter=True, filter_config={"bogus": 1}).check()
+        cfg(model="mpf", mesh_from="both", filter_views=5).check()
+    with pytest.raises(InputError, match=r"^--filter\.rel: must be in \(0, 1\), got 2$"):
+        cfg(filter_rel=2.0).check()
+    with pytest.raises(ConfigError, match="filter_bogus: not an option"):
+        cfg(filter_bogus=1)
 
 
 class _LagFilter:

@@ -26,15 +26,19 @@ N_FRAMES = 14
 
 
 def _run(seq, out, **kw):
-    kw.setdefault("model_config", TINY)
+    """run_job with the command line's option names (RunConfig.from_options), a tiny untrained network."""
+    kw.setdefault("model", "mpf")  # the network alone (the command line's default is the hybrid)
+    kw.setdefault("network", TINY)
     kw.setdefault("weights", "untrained")  # never the shipped defaults, so the tests do not depend on them
     kw.setdefault("frames", "all")
     kw.setdefault("max_frames", N_FRAMES)
     kw.setdefault("mesh_samples", 5000)
     kw.setdefault("progress", False)
+    if isinstance(kw.get("depth_range"), str):
+        kw["depth_range"] = tuple(kw["depth_range"].split())
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UntrainedWarning)
-        return run_job(RunConfig(str(seq), str(out), **kw))
+        return run_job(RunConfig.from_options(str(seq), str(out), **kw))
 
 
 @pytest.fixture(scope="module")
@@ -391,7 +395,7 @@ def test_a_prior_that_ships_its_weights_is_never_random_by_default(sample_dir, t
     not a randomly initialised one."""
     from monoprior.pipeline.job import load_models
 
-    m = load_models(RunConfig(str(sample_dir), str(tmp_path / "o"), model="geometric", prior="learned", model_config=None), "cpu")
+    m = load_models(RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), model="geometric", prior="learned"), "cpu")
     assert m.prior.name == "learned" and "random" not in m.prior.cache_key
-    m = load_models(RunConfig(str(sample_dir), str(tmp_path / "o"), prior="learned"), "cpu")
+    m = load_models(RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), model="mpf", prior="learned"), "cpu")
     assert "random" not in m.prior.cache_key

@@ -242,7 +242,8 @@ def test_lightning_resume_path_is_weights_only(tmp_path, marker):
 
 
 def test_yaml_object_tags_are_refused(tmp_path, marker):
-    from monoprior.training.config import load_config_file, parse_cli_value
+    from monoprior.config import parse_value
+    from monoprior.training.config import load_config_file
 
     for tag in (f"!!python/object/apply:builtins.open [{json.dumps(str(marker))}, w]",
                 f"!!python/object/new:builtins.open [{json.dumps(str(marker))}, w]"):
@@ -251,7 +252,7 @@ def test_yaml_object_tags_are_refused(tmp_path, marker):
         with pytest.raises(InputError) as e:
             load_config_file(cfg)
         assert "\n" not in str(e.value)
-        parse_cli_value(tag, list)  # command-line values are YAML too: safe_load, never constructed
+        parse_value(tag, list)  # command-line values are YAML too: safe_load, never constructed
 
 
 def test_train_cli_refuses_yaml_object_tag(tmp_path, marker):

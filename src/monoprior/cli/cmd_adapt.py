@@ -22,29 +22,18 @@ DESCRIPTION = (
     "the multi-view consistency filter, edge-aware smoothness and a pull towards the initial weights; early stopping "
     "on held-out keyframes. Writes OUT/adapted.safetensors and OUT/adapted.card.json (use them with "
     "`monoprior run --weights OUT/adapted.safetensors --prior ...`, or run `monoprior run --adapt`). "
-    "--resume continues a killed adaptation."
+    "--resume continues a killed adaptation. Takes `monoprior run`'s options (the reader, --weights, --prior, "
+    "--adapt-time, --adapt-lr, --adapt-fp32...); those of the depth filter, fusion and evaluation do nothing here."
 )
 
 
-def add_adapt_options(p, with_switch: bool = False) -> None:
-    from monoprior.training.adapt import DEFAULT_TIME_S
-
-    g = p.add_argument_group("test-time adaptation (docs/adapt.md)")
-    if with_switch:
-        g.add_argument("--adapt", action="store_true",
-                       help="fine-tune the weights on this sequence first (self-supervised, no GT; OUT/adapt/), then run with them")
-    g.add_argument("--adapt-time", type=float, default=DEFAULT_TIME_S, metavar="S",
-                   help=f"seconds the whole adaptation may take (default {DEFAULT_TIME_S:.0f}: 300 keyframes on 2 CPU cores)")
-    g.add_argument("--adapt-lr", type=float, default=None, metavar="LR", help="Adam learning rate (default 5e-5)")
-    g.add_argument("--adapt-fp32", action="store_true", help="write the adapted weights in float32 (default float16)")
-
-
-def adapt_config_from_args(args):
+def adapt_config(options):
+    """training.adapt.AdaptConfig from the run tree's ``adapt`` section (AdaptOptions)."""
     from monoprior.training.adapt import AdaptConfig
 
-    kw = {"time_s": float(args.adapt_time), "dtype": "float32" if args.adapt_fp32 else "float16"}
-    if args.adapt_lr is not None:
-        kw["lr"] = float(args.adapt_lr)
+    kw = {"time_s": float(options.time), "dtype": "float32" if options.fp32 else "float16"}
+    if options.lr is not None:
+        kw["lr"] = float(options.lr)
     cfg = AdaptConfig(**kw)
     cfg.validate()
     return cfg
@@ -68,10 +57,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     if run_cfg.model == "geometric":
         raise InputError(None, "adaptation fine-tunes the MPF network: --model geometric has no weights to adapt")
     if run_cfg.model == "hybrid":  # the hybrid's network is what adapts; the run then combines the adapted network
-        from monoprior.model.hybrid import HybridConfig
-
-        mc = run_cfg.model_config
-        run_cfg = dataclasses.replace(run_cfg, model="mpf", model_config="lite" if isinstance(mc, HybridConfig) else mc)
+        run_cfg = dataclasses.replace(run_cfg, estimator=dataclasses.replace(run_cfg.estimator, model="mpf"))
     if run_cfg.threads:
         import torch
 
@@ -114,7 +100,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
 def _prior_weights(run_cfg, m) -> str | None:
     from monoprior.evaluation.weights_registry import resolve_run_defaults
 
-    _, _, pw, _ = resolve_run_defaults(run_cfg.weights, run_cfg.prior, run_cfg.prior_weights)
+    _, _, pw, _ = resolve_run_defaults(run_cfg.estimator.weights, run_cfg.prior.name, run_cfg.prior.weights)
     return pw
 
 
@@ -130,36 +116,21 @@ def summary_line(card: dict) -> str:
             f"(photometric {f(lb.get('photometric'))} -> {f(la.get('photometric'))})")
 
 
-def add_arguments(p) -> None:
-    from monoprior.cli.common import add_sequence_arguments
-
-    add_sequence_arguments(p)
-    p.add_argument("--out", required=True, metavar="OUT", help="output folder (adapted.safetensors, adapted.card.json)")
-    p.add_argument("--weights", default=None, metavar="W",
-                   help="MPF weights to start from: a .safetensors file or a registered name (default: the shipped default "
-                        "weights for the prior)")
-    p.add_argument("--prior", default=None, metavar="P", help="monocular prior (default: that of the shipped default weights)")
-    p.add_argument("--prior-weights", default=None, metavar="PATH", help="weights file/folder of the prior, or a registered name")
-    p.add_argument("--device", default="auto", help="auto, cpu or cuda[:N] (default auto)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
-    p.add_argument("--resume", action="store_true", help="continue a killed adaptation in OUT (or reuse a complete one)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_adapt_options(p)
+TREE = True  # the command line is generated from the run's config tree (its reader, estimator, prior, adapt sections)
 
 
-def run(args) -> int:
-    from monoprior.cli.common import reader_options
+def parse_argv(argv: list[str]):
+    from monoprior.cli.cmd_run import config_from_argv
+
+    return config_from_argv(argv, prog="monoprior adapt", description=DESCRIPTION)
+
+
+def main(argv: list[str]) -> int:
     from monoprior.cli.main import set_threads
-    from monoprior.pipeline import RunConfig
 
-    set_threads(args.threads)
-    opts = reader_options(args)
-    max_frames = opts.pop("max_frames", None)
-    acfg = adapt_config_from_args(args)
-    cfg = RunConfig(sequence=args.sequence, out=args.out, format=args.format, reader_options=opts, weights=args.weights,
-                    prior=args.prior, prior_weights=args.prior_weights, device=args.device,
-                    threads=args.threads, max_frames=max_frames, progress=not args.no_progress)
-    card = run_adaptation(cfg, acfg, args.out, resume=args.resume, progress=not args.no_progress)
-    print(f"monoprior adapt: {summary_line(card)} -> {Path(args.out) / card['weights_file']}")
+    cfg = parse_argv(argv)
+    set_threads(cfg.threads)
+    card = run_adaptation(cfg, adapt_config(cfg.adapt), cfg.out, resume=cfg.resume, progress=cfg.progress)
+    print(f"monoprior adapt: {summary_line(card)} -> {Path(cfg.out) / card['weights_file']}")
     sys.stdout.flush()
     return 0

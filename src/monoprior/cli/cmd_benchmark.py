@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated, Literal
 
-from monoprior.cli.common import positive_int as _positive
+from tyro.conf import arg
+
+from monoprior.config import ConfigError
 
 NAME = "benchmark"
 HELP = "time the MPF network per keyframe (batch 1, after warm-up, median of repeats)"
@@ -22,30 +25,50 @@ DESCRIPTION = (
     "shipped default weights run would pick) with that weights' prior (the shipped learned prior is the real one)."
 )
 
-ABLATION_CHOICES = ("base", "F", "FM", "FMV")
+TREE = True  # the command line is generated from BenchmarkCommand
 
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", default=None, help="model preset (lite, paper) or a JSON file of ModelConfig fields "
-                   "(default: the architecture of --weights)")
-    p.add_argument("--ablation", default=None, choices=ABLATION_CHOICES, help="Table 6 row with --config (default FMV, the full model)")
-    p.add_argument("--weights", default=None, metavar="W", help="time the architecture of these MPF weights (file or registered "
-                   "name) with their prior, as monoprior run uses them (default: the shipped default weights of run)")
-    p.add_argument("--prior", default=None, metavar="P", help="prior to time (default: that of the weights; fastdepth with --config)")
-    p.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda:0")
-    p.add_argument("--threads", type=_positive, default=None, help="torch CPU threads")
-    p.add_argument("--repeats", type=_positive, default=5, help="timed runs (median reported)")
-    p.add_argument("--warmup", type=_positive, default=1, help="untimed warm-up runs")
-    p.add_argument("--prior-weights", type=Path, default=None, help="FastDepth .tflite for the prior timing")
-    p.add_argument("--no-cache", action="store_true", help="recompute all source matching features per keyframe")
-    p.add_argument("--cost-volume-path", choices=("lean", "fast", "auto"), default=None, help="override the config's cost-volume path")
-    p.add_argument("--model", choices=("mpf", "geometric"), default="mpf",
-                   help="mpf: the network of --config/--ablation (default); geometric: the training-free estimator at "
-                        "that config's input size and sources")
-    p.add_argument("--compare", action="store_true",
-                   help="with --model geometric: time it, the --config/--ablation network and the hybrid of both keyframe "
-                        "by keyframe in one process (interleaved, so load changes hit all alike) and print the ratios to the network")
-    p.add_argument("--json", action="store_true", help="print one JSON object")
+@dataclass
+class BenchmarkCommand:
+    """``monoprior benchmark``'s options."""
+
+    config: str | None = None
+    """model preset (lite, paper) or a JSON file of ModelConfig fields (default: the architecture of --weights)"""
+    ablation: Literal["base", "F", "FM", "FMV"] | None = None
+    """Table 6 row with --config (default FMV, the full model)"""
+    weights: Annotated[str | None, arg(metavar="W")] = None
+    """time the architecture of these MPF weights (file or registered name) with their prior, as monoprior run
+    uses them (default: the shipped default weights of run)"""
+    prior: Annotated[str | None, arg(metavar="P")] = None
+    """prior to time (default: that of the weights; fastdepth with --config)"""
+    device: str = "cpu"
+    """torch device, e.g. cpu or cuda:0"""
+    threads: int | None = None
+    """torch CPU threads"""
+    repeats: int = 5
+    """timed runs (median reported)"""
+    warmup: int = 1
+    """untimed warm-up runs"""
+    prior_weights: Path | None = None
+    """FastDepth .tflite for the prior timing"""
+    cache: bool = True
+    """cache source matching features as an online pipeline does (--no-cache: recompute them per keyframe)"""
+    cost_volume_path: Literal["lean", "fast", "auto"] | None = None
+    """override the config's cost-volume path"""
+    model: Literal["mpf", "geometric"] = "mpf"
+    """mpf: the network of --config/--ablation; geometric: the training-free estimator at that config's input size
+    and sources"""
+    compare: bool = False
+    """with --model geometric: time it, the --config/--ablation network and the hybrid of both keyframe by keyframe in
+    one process (interleaved, so load changes hit all alike) and print the ratios to the network"""
+    json: bool = False
+    """print one JSON object"""
+
+    def validate(self) -> None:
+        for key in ("repeats", "warmup", "threads"):
+            v = getattr(self, key)
+            if v is not None and v < 1:
+                raise ConfigError(key, f"must be at least 1, got {v}")
 
 
 def load_config(spec: str):
@@ -87,12 +110,19 @@ def model_to_time(args, prior_weights: str | None):
     return cfg, prior, f"architecture of {spec}" + ("" if args.weights else " (run's default)")
 
 
-def run(args) -> int:
+def parse_argv(argv: list[str]) -> BenchmarkCommand:
+    from monoprior.cli.tree import check_tree, parse
+
+    return parse(BenchmarkCommand, argv, prog="monoprior benchmark", description=DESCRIPTION, check=check_tree)
+
+
+def main(argv: list[str]) -> int:
     from dataclasses import replace
 
     from monoprior.cli.main import set_threads
     from monoprior.io.errors import InputError
 
+    args = parse_argv(argv)
     set_threads(args.threads)
     import torch
 
@@ -119,7 +149,7 @@ def run(args) -> int:
         cfg, source = gcfg, "the training-free geometric estimator"
     elif args.compare:
         raise InputError(None, "--compare needs --model geometric")
-    res = benchmark_model(cfg, dev, repeats=args.repeats, warmup=args.warmup, prior_weights=pw, online=not args.no_cache,
+    res = benchmark_model(cfg, dev, repeats=args.repeats, warmup=args.warmup, prior_weights=pw, online=args.cache,
                           prior=prior)
     res["model_source"] = source
     if args.json:

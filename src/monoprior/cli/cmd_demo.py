@@ -11,7 +11,11 @@ from __future__ import annotations
 
 import sys
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated
+
+from tyro.conf import arg
 
 NAME = "demo"
 HELP = "run the built-in synthetic sample end to end with the shipped default weights (offline)"
@@ -32,17 +36,29 @@ _COLUMNS = (("abs_diff", "AbsDiff (m)", "{:.4f}"), ("abs_rel", "AbsRel", "{:.4f}
             ("rmse", "RMSE (m)", "{:.4f}"), ("delta_105", "δ<1.05 %", "{:.1f}"), ("delta_125", "δ<1.25 %", "{:.1f}"))
 
 
-def add_arguments(p) -> None:
-    p.add_argument("--out", default="out/demo", metavar="DIR", help="output folder (default out/demo)")
-    p.add_argument("--weights", default=None, metavar="W",
-                   help="MPF weights: a registered name or a .safetensors file (default: the shipped default for the prior)")
-    p.add_argument("--prior", default=DEFAULT_PRIOR, metavar="P", help=f"monocular prior (default {DEFAULT_PRIOR})")
-    p.add_argument("--prior-weights", default=None, metavar="W",
-                   help="prior weights: a registered name or a path (default: those the default weights were trained with)")
-    p.add_argument("--device", default="auto", help="auto, cpu or cuda[:N] (default auto)")
-    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
-    p.add_argument("--max-frames", type=int, default=None, help="use only the first N frames of the sample (quick checks)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+TREE = True  # the command line is generated from DemoCommand
+
+
+@dataclass
+class DemoCommand:
+    """``monoprior demo``'s options."""
+
+    out: Annotated[str, arg(metavar="DIR")] = "out/demo"
+    """output folder"""
+    weights: Annotated[str | None, arg(metavar="W")] = None
+    """MPF weights: a registered name or a .safetensors file (default: the shipped default for the prior)"""
+    prior: Annotated[str, arg(metavar="P")] = DEFAULT_PRIOR
+    """monocular prior"""
+    prior_weights: Annotated[str | None, arg(metavar="W")] = None
+    """prior weights: a registered name or a path (default: those the default weights were trained with)"""
+    device: str = "auto"
+    """auto, cpu or cuda[:N]"""
+    threads: int | None = None
+    """torch CPU threads"""
+    max_frames: int | None = None
+    """use only the first N frames of the sample (quick checks)"""
+    progress: bool = True
+    """show a progress bar"""
 
 
 def resolve_defaults(weights: str | None, prior: str | None, prior_weights: str | None):
@@ -101,18 +117,25 @@ def run_demo(out: str | Path, weights=None, prior=DEFAULT_PRIOR, prior_weights=N
             SAMPLE_SEED, want.frames, want.width, want.height):
         sample(sample_dir)  # missing, stale or foreign: (re)generate (deterministic)
     weights, prior, prior_weights = resolve_defaults(weights, prior, prior_weights)
-    cfg = RunConfig(sequence=str(sample_dir), out=str(out / "run"), format="dvmvs", weights=weights, prior=prior,
-                    prior_weights=prior_weights, device=device, threads=threads, max_frames=max_frames,
-                    progress=progress)
+    cfg = RunConfig.from_options(str(sample_dir), str(out / "run"), format="dvmvs", model="mpf", weights=weights, prior=prior,
+                                 prior_weights=prior_weights, device=device, threads=threads, max_frames=max_frames,
+                                 progress=progress)
     return run_job(cfg)
 
 
-def run(args) -> int:
+def parse_argv(argv: list[str]) -> DemoCommand:
+    from monoprior.cli.tree import parse
+
+    return parse(DemoCommand, argv, prog="monoprior demo", description=DESCRIPTION)
+
+
+def main(argv: list[str]) -> int:
     from monoprior.cli.main import set_threads
 
+    args = parse_argv(argv)
     set_threads(args.threads)
     summary = run_demo(args.out, args.weights, args.prior, args.prior_weights, args.device, args.threads,
-                       args.max_frames, progress=not args.no_progress)
+                       args.max_frames, progress=args.progress)
     out = Path(summary.out)
     print(f"monoprior demo: {summary.line()}")
     print()

@@ -3,6 +3,15 @@
 from __future__ import annotations
 
 import sys
+from dataclasses import dataclass, field
+from typing import Annotated
+
+from tyro import conf
+from tyro.conf import arg
+
+from monoprior.cli.tree import check_tree
+from monoprior.config import ConfigError
+from monoprior.io.readers.options import ReaderConfig
 
 NAME = "evaluate"
 HELP = "depth and mesh metrics of predicted depth PNGs (a monoprior run --out folder) against the sequence's GT"
@@ -15,30 +24,50 @@ DESCRIPTION = (
 )
 
 
-def add_arguments(p) -> None:
-    from monoprior.cli.common import add_sequence_arguments
-
-    add_sequence_arguments(p, help_text="the sequence the predictions were made for")
-    p.add_argument("--pred", required=True, metavar="DIR", help="output folder of monoprior run (with depth/)")
-    p.add_argument("--json", action="store_true", help="print the results as one JSON object instead of Markdown")
-    p.add_argument("--mesh", default=None, metavar="GT_MESH", help="GT mesh (default: fused from GT depth)")
-    p.add_argument("--mesh-samples", type=int, default=200_000, help="points sampled on the predicted mesh (default 200k)")
-    p.add_argument("--dataset", default=None, help="benchmark whose published rows to show (scannet, 7scenes, tum, gmu); "
-                   "default: guessed from the layout")
-    p.add_argument("--no-write", action="store_true", help="do not write DIR/evaluation.{json,md}")
+TREE = True  # the command line is generated from EvaluateConfig
 
 
-def run(args) -> int:
+@dataclass
+class EvaluateConfig:
+    """``monoprior evaluate``'s options."""
+
+    sequence: conf.Positional[Annotated[str, arg(metavar="SEQUENCE")]]
+    """the sequence the predictions were made for"""
+    pred: Annotated[str, arg(metavar="DIR")]
+    """output folder of monoprior run (with depth/)"""
+    reader: conf.OmitArgPrefixes[ReaderConfig] = field(default_factory=ReaderConfig)
+    json: bool = False
+    """print the results as one JSON object instead of Markdown"""
+    mesh: Annotated[str | None, arg(metavar="GT_MESH")] = None
+    """GT mesh (default: fused from GT depth)"""
+    mesh_samples: int = 200_000
+    """points sampled on the predicted mesh"""
+    dataset: str | None = None
+    """benchmark whose published rows to show (scannet, 7scenes, tum, gmu); default: guessed from the layout"""
+    write: bool = True
+    """write DIR/evaluation.{json,md} (--no-write: do not)"""
+
+    def validate(self) -> None:
+        if self.mesh_samples < 1:
+            raise ConfigError("mesh_samples", f"must be at least 1, got {self.mesh_samples}")
+
+
+def parse_argv(argv: list[str]) -> EvaluateConfig:
+    from monoprior.cli.tree import parse
+
+    return parse(EvaluateConfig, argv, prog="monoprior evaluate", description=DESCRIPTION, check=check_tree)
+
+
+def main(argv: list[str]) -> int:
+    from monoprior.cli.common import print_result
     from monoprior.evaluation.protocol import evaluate_outputs
     from monoprior.evaluation.tables import results_markdown, write_results
 
-    from monoprior.cli.common import print_result, reader_options
-
-    opts = reader_options(args)
-    results = evaluate_outputs(args.sequence, args.pred, format=args.format, reader_options=opts, gt_mesh=args.mesh,
-                               mesh_samples=args.mesh_samples, progress=sys.stderr.isatty(),
-                               dataset=args.dataset)
-    if not args.no_write:
-        write_results(args.pred, results, stem="evaluation")
-    print_result(results, args.json, results_markdown)
+    cfg = parse_argv(argv)
+    results = evaluate_outputs(cfg.sequence, cfg.pred, format=cfg.reader.format, reader_options=cfg.reader.read_options(),
+                               gt_mesh=cfg.mesh, mesh_samples=cfg.mesh_samples, progress=sys.stderr.isatty(),
+                               dataset=cfg.dataset)
+    if cfg.write:
+        write_results(cfg.pred, results, stem="evaluation")
+    print_result(results, cfg.json, results_markdown)
     return 0

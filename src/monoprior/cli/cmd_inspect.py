@@ -2,6 +2,15 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+from typing import Annotated
+
+from tyro import conf
+from tyro.conf import arg
+
+from monoprior.cli.tree import check_tree
+from monoprior.config import ConfigError
+from monoprior.io.readers.options import ReaderConfig
 
 NAME = "inspect"
 HELP = "describe a posed sequence (format, frames, intrinsics, depth, trajectory); --check tests the poses"
@@ -13,29 +22,49 @@ DESCRIPTION = (
 )
 
 
-def add_arguments(p) -> None:
-    from monoprior.cli.common import add_sequence_arguments
-
-    add_sequence_arguments(p)
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
-    p.add_argument("--check", action="store_true", help="reproject GT depth between frame pairs to test the poses")
-    p.add_argument("--pairs", type=int, default=10, help="frame pairs for --check (default 10)")
+TREE = True  # the command line is generated from InspectConfig
 
 
-def run(args) -> int:
+@dataclass
+class InspectConfig:
+    """``monoprior inspect``'s options."""
+
+    sequence: conf.Positional[Annotated[str, arg(metavar="SEQUENCE")]]
+    """sequence folder or manifest / transforms.json file"""
+    reader: conf.OmitArgPrefixes[ReaderConfig] = field(default_factory=ReaderConfig)
+    json: bool = False
+    """print one JSON object instead of the report"""
+    check: bool = False
+    """reproject GT depth between frame pairs to test the poses"""
+    pairs: int = 10
+    """frame pairs for --check"""
+
+    def validate(self) -> None:
+        if self.pairs < 1:
+            raise ConfigError("pairs", f"must be at least 1, got {self.pairs}")
+
+
+def parse_argv(argv: list[str]) -> InspectConfig:
+    from monoprior.cli.tree import parse
+
+    return parse(InspectConfig, argv, prog="monoprior inspect", description=DESCRIPTION, check=check_tree)
+
+
+def main(argv: list[str]) -> int:
+    from monoprior.cli.common import print_result
     from monoprior.io.inspect import check_poses, format_report, summarize
-    from monoprior.cli.common import print_result, reader_options
     from monoprior.io.readers import read_sequence
 
-    seq = read_sequence(args.sequence, format=args.format, **reader_options(args))
+    cfg = parse_argv(argv)
+    seq = read_sequence(cfg.sequence, format=cfg.reader.format, **cfg.reader.read_options())
     info = summarize(seq)
-    if args.check:
-        res = check_poses(seq, n_pairs=max(1, args.pairs))
+    if cfg.check:
+        res = check_poses(seq, n_pairs=cfg.pairs)
         info["check"] = None if res is None else res.to_dict()
         if res is not None:
             info["reprojection_median_m"] = res.medians_m["as_given"]
             info["reprojection_median_inverted_m"] = res.medians_m["inverted"]
             info["check_verdict"] = res.verdict
             info["check_ok"] = res.ok
-    print_result(info, args.json, format_report)
+    print_result(info, cfg.json, format_report)
     return 0

@@ -1,7 +1,10 @@
 """``monoprior`` entry point: one sub-command per module in this package.
 
-Each command module defines ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``.
-Bad input (:class:`~monoprior.io.errors.InputError`) prints one line ``error: ...`` and exits 2.
+Each command module defines ``NAME`` and ``HELP``, and either ``TREE = True`` with ``parse_argv(argv)`` (its
+config) and ``main(argv) -> int``
+(its command line generated from a typed config tree, :mod:`monoprior.cli.tree`) or
+``add_arguments(parser)`` and ``run(args) -> int``. Bad input (:class:`~monoprior.io.errors.InputError`,
+:class:`~monoprior.config.ConfigError`) prints one line ``error: ...`` and exits 2.
 """
 
 from __future__ import annotations
@@ -34,10 +37,21 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"monoprior {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for mod in _load_commands():
+        if getattr(mod, "TREE", False):  # parsed by its own generated parser (main() hands it argv)
+            sub.add_parser(mod.NAME, help=mod.HELP, add_help=False)
+            continue
         p = sub.add_parser(mod.NAME, help=mod.HELP, description=getattr(mod, "DESCRIPTION", mod.HELP))
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
     return parser
+
+
+def _tree_command(argv: list[str]):
+    """The module of a tree-generated command named by ``argv[0]``, or None."""
+    if not argv or argv[0] not in COMMANDS:
+        return None
+    mod = importlib.import_module(f"monoprior.cli.cmd_{argv[0]}")
+    return mod if getattr(mod, "TREE", False) else None
 
 
 def set_threads(threads: int | None) -> None:
@@ -54,17 +68,24 @@ def _format_warning(message, category, filename, lineno, line=None):
 
 
 def main(argv: list[str] | None = None) -> int:
+    from monoprior.config import ConfigError
     from monoprior.io.errors import InputError
 
     warnings.formatwarning = _format_warning
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "_run", None):
-        parser.print_help()
-        return 2
+    argv = list(sys.argv[1:] if argv is None else argv)
+    tree = _tree_command(argv)
+    if tree is not None:
+        run = lambda: tree.main(argv[1:])  # noqa: E731
+    else:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if not getattr(args, "_run", None):
+            parser.print_help()
+            return 2
+        run = lambda: args._run(args)  # noqa: E731
     try:
-        rc = args._run(args)
-    except InputError as e:
+        rc = run()
+    except (InputError, ConfigError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -9,10 +9,19 @@ import shutil
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Annotated, Literal
 
 import torch
+from tyro import conf
+from tyro.conf import arg
 
+from monoprior.config import ConfigError
+from monoprior.config import from_dict as tree_from_dict
+from monoprior.config import validate as validate_tree
 from monoprior.io.errors import InputError
+from monoprior.io.readers.options import ReaderConfig
+from monoprior.model.geometric import GeometricConfig
+from monoprior.model.hybrid import HybridConfig
 
 REPORT_FRAMES = 8
 
@@ -25,105 +34,260 @@ VOXEL_M = 0.04  # the TSDF's voxel for a scene at the trained planes' scale (sce
 FUSION_MAX_DEPTH_M = 3.0  # the depth limit of fusion at scene scale 1
 
 
+def _positive(key: str, value, unit: str = "") -> None:
+    if value is not None and not (value > 0 and math.isfinite(value)):
+        raise ConfigError(key, f"must be a positive number{unit}, got {value}")
+
+
+ESTIMATORS = ("hybrid", "mpf", "geometric")
+
+
 @dataclass
-class RunConfig:
-    sequence: str
-    out: str
-    format: str | None = None
-    reader_options: dict = field(default_factory=dict)
-    weights: str | None = None  # .safetensors path or registered name; None: the shipped default for the
-    # prior if installed (weights_registry.resolve_run_defaults), else untrained; "untrained": random init
-    model_config: object = "lite"  # preset name or ModelConfig, used when there are no weights
-    model: str = "mpf"  # "mpf" (the network), "geometric" (training-free plane sweep, model.geometric;
-    # takes no weights, a GeometricConfig as model_config, and no prior unless one is given) or "hybrid"
-    # (model.hybrid: the plane sweep's matches, the network's depth rescaled to them in its holes)
-    prior: str | None = None  # None: "fastdepth" when prior_weights is given, else "none"
-    prior_weights: str | None = None
-    prior_cache: str | None = None  # folder for a PriorCache (optional)
-    # prior "sensor" (the sequence's own depth maps as the prior): withhold a checkerboard of cells of
-    # this side (normalised image units) from it and score only those pixels (0: give it everything)
-    sensor_holdout: float = 0.0
-    device: str = "auto"
-    threads: int | None = None
-    frames: str = "keyframes"  # or "all"
-    fuse: bool = True
-    resume: bool = False
-    max_frames: int | None = None
-    voxel_size: float | None = None  # metres; None: VOXEL_M divided by the run's scene scale (depth_range)
-    fusion_max_depth: float | None = None  # metres; None: FUSION_MAX_DEPTH_M divided by the scene scale
-    # the real depths the estimator's planes cover (pipeline.depth_range): "auto" (from the prior's depth;
-    # as trained for room-scale scenes), "fixed" (as trained), or (min, max) metres
-    depth_range: object = "auto"
-    # the GT depths the depth metrics score, (min, max) metres; None: SimpleRecon's 0.5-10 m
-    eval_range: tuple | None = None
-    gt_mesh: str | None = None
-    report_frames: int = REPORT_FRAMES
-    mesh_samples: int = 200_000
-    progress: bool = True
-    seed: int = 0
-    serial: bool = False  # run every stage in the main thread, one after another (same files)
-    filter: bool = False  # depth-consistency filter: also write depth_filtered/ (fusion.consistency)
-    fuse_unfiltered: bool = False  # with filter: fuse the unfiltered depth (default: the filtered)
-    # with filter: a monoprior.fusion.ConsistencyConfig for every filtered depth stream, or a dict of its
-    # fields replacing those of each estimator's defaults (what the --filter-* options give), or None:
-    # the defaults, ConsistencyConfig() for the network, plane_sweep_filter_config() for the plane sweep
-    filter_config: object = None
-    fuse_geometric: bool = False  # also run the plane sweep (model.geometric) on each tuple (the hybrid: take
-    # its own) and fuse its filtered depth, the model's filtered depth filling its holes (implies filter;
-    # writes depth_geometric/)
-    geometric_mesh_only: bool = False  # with fuse_geometric: fuse the plane sweep's filtered depth alone (the
-    # estimator's depth maps are written, but no estimator depth fills the sweep's holes in the mesh)
-    cost_volume_metrics: bool = False  # Table 7 metrics of the network's volumes against GT (frames.json,
-    # metrics.json, the report); a research measurement that costs about as much as the depth metrics
-    adaptation: dict | None = None  # the figures of the test-time adaptation that made `weights` (run --adapt):
-    # recorded in run.json, metrics.json and the report
+class EstimatorConfig:
+    """What predicts the depth: the hybrid (the plane sweep's matches give the metric scale, the MPF
+    network's depth rescaled to them the structure), the MPF network alone, or the training-free plane
+    sweep (docs/geometric.md)."""
 
-    def __post_init__(self):
-        if self.geometric_mesh_only:
-            self.fuse_geometric = True
-        if self.fuse_geometric:
-            self.filter = True
+    model: Annotated[Literal["hybrid", "mpf", "geometric"], arg(aliases=("--model",))] = "hybrid"
+    """hybrid (default, the best measured on the validation sets), mpf (the network alone) or geometric (the plane sweep)"""
+    weights: Annotated[str | None, arg(aliases=("--weights",))] = None
+    """MPF weights: a .safetensors file, a registered name, or 'untrained' (default: the shipped default
+    weights for the prior when installed, else an untrained model, with a warning)"""
+    preset: str = "lite"
+    """the architecture of an untrained network (no weights): a preset of monoprior.model"""
+    hybrid: HybridConfig = field(default_factory=HybridConfig)
+    """how the hybrid combines the plane sweep and the network"""
+    geometric: Annotated[GeometricConfig, conf.arg(help_behavior_hint="")] = field(default_factory=GeometricConfig)
+    """the plane sweep's settings (--model geometric)"""
+    # a custom architecture for an untrained network (programmatic use, e.g. tests); None: ``preset``
+    network: conf.Suppress[object] = None
 
-    def check(self) -> None:
-        """InputError for options that cannot work (before anything is read or written)."""
-        if self.frames not in ("keyframes", "all"):
-            raise InputError(None, f"--frames must be 'keyframes' or 'all', got {self.frames!r}")
-        if self.voxel_size is not None and (self.voxel_size <= 0 or not math.isfinite(self.voxel_size)):
-            raise InputError(None, f"--voxel-size must be a positive number of metres, got {self.voxel_size}")
-        if self.fusion_max_depth is not None and (self.fusion_max_depth <= 0 or not math.isfinite(self.fusion_max_depth)):
-            raise InputError(None, f"--max-depth must be a positive number of metres, got {self.fusion_max_depth}")
-        from .depth_range import parse_depth_range
+    def validate(self) -> None:
+        from monoprior.model import PRESETS
 
-        try:
-            parse_depth_range(self.depth_range)
-        except ValueError as e:
-            raise InputError(None, f"--depth-range: {e}") from None
-        if self.eval_range is not None:
-            try:
-                lo, hi = (float(x) for x in self.eval_range)
-            except (TypeError, ValueError):
-                raise InputError(None, f"--eval-range must be MIN MAX in metres, got {self.eval_range!r}") from None
-            if not (0 <= lo < hi and math.isfinite(hi)):
-                raise InputError(None, f"--eval-range needs 0 <= MIN < MAX, got {lo:g} {hi:g}")
-        if self.max_frames is not None and self.max_frames < 1:
-            raise InputError(None, f"--max-frames must be >= 1, got {self.max_frames}")
+        if self.network is None and self.preset not in PRESETS:
+            raise ConfigError("preset", f"must be one of {', '.join(PRESETS)}, got {self.preset!r}")
+
+
+@dataclass
+class PriorConfig:
+    """The monocular prior (docs/priors.md)."""
+
+    name: Annotated[str | None, arg(aliases=("--prior",))] = None
+    """fastdepth, metric3d, depth_anything_v2, learned, precomputed, sensor (the capture's own depth maps:
+    LiDAR, Kinect), none (default: that of the shipped default weights; fastdepth when only weights are given)"""
+    weights: Annotated[str | None, arg(aliases=("--prior-weights",))] = None
+    """weights file / folder of the prior, or a registered name"""
+    cache: Annotated[str | None, arg(aliases=("--prior-cache",))] = None
+    """cache prior outputs in this folder"""
+    sensor_holdout: Annotated[float, arg(aliases=("--sensor-holdout",))] = 0.0
+    """with --prior sensor: withhold a checkerboard of cells of this side (normalised image units; 0.1 when
+    given without a value) from the prior and score only those pixels"""
+
+    def validate(self) -> None:
         from monoprior.priors import canonical_name
 
         if not (self.sensor_holdout >= 0 and math.isfinite(self.sensor_holdout)):
-            raise InputError(None, f"--sensor-holdout must be a cell size >= 0, got {self.sensor_holdout}")
-        if self.sensor_holdout and canonical_name(self.prior) != "sensor":
-            raise InputError(None, "--sensor-holdout withholds the sensor's depth from --prior sensor; it needs --prior sensor")
-        if self.fuse_geometric and self.model == "geometric":
-            raise InputError(None, "--mesh-from sweep / both (--fuse-geometric) add the plane sweep beside the estimator; "
-                             "--model geometric is the plane sweep: use --filter")
-        if self.filter_config is not None:
-            try:
-                main, aux = self.filter_configs()
-            except TypeError as e:  # a field ConsistencyConfig does not have
-                raise InputError(None, f"filter options: {e}") from None
-            streams = [("filter options", main)]
+            raise ConfigError("sensor_holdout", f"must be a cell size >= 0, got {self.sensor_holdout}")
+        if self.sensor_holdout and canonical_name(self.name) != "sensor":
+            raise ConfigError("sensor_holdout", "withholds the sensor's depth from --prior sensor; it needs --prior sensor")
+
+
+@dataclass
+class FilterConfig:
+    """The multi-view depth-consistency filter (docs/filtering.md): also write depth_filtered/ and fuse it.
+    A threshold given here replaces that of each estimator's defaults (and turns the filter on)."""
+
+    enabled: Annotated[bool, arg(aliases=("--filter",))] = False
+    """filter the depth (with --model geometric: the most accurate meshes measured here)"""
+    rel: Annotated[float | None, arg(aliases=("--filter-rel",))] = None
+    """relative depth difference for a neighbour to agree (default 0.05; the plane sweep's 0.1)"""
+    views: Annotated[int | None, arg(aliases=("--filter-views",))] = None
+    """agreeing neighbours needed (default 3; the plane sweep's 2)"""
+    window: Annotated[int | None, arg(aliases=("--filter-window",))] = None
+    """neighbours before and after (default 3; the plane sweep's 2)"""
+    photometric: Annotated[float | None, arg(aliases=("--filter-photometric",))] = None
+    """also require the neighbour's image, warped by the depth, to match (windowed ZNCC >= this, e.g. 0.5)"""
+    min_texture: Annotated[float | None, arg(aliases=("--filter-min-texture",))] = None
+    """with photometric: least grey-level std (0-1) of a patch that can confirm (default 0.02)"""
+    fuse_unfiltered: Annotated[bool, arg(aliases=("--fuse-unfiltered",))] = False
+    """fuse the unfiltered depth"""
+
+    def overrides(self) -> dict:
+        """The ConsistencyConfig fields this section sets."""
+        pairs = (("rel_threshold", self.rel), ("min_views", self.views), ("window", self.window),
+                 ("photometric_threshold", self.photometric), ("min_texture", self.min_texture))
+        return {k: v for k, v in pairs if v is not None}
+
+    def validate(self) -> None:
+        if self.rel is not None and not 0 < self.rel < 1:
+            raise ConfigError("rel", f"must be in (0, 1), got {self.rel:g}")
+        for key in ("views", "window"):
+            v = getattr(self, key)
+            if v is not None and v < 1:
+                raise ConfigError(key, f"must be at least 1, got {v}")
+        if self.photometric is not None and not -1 <= self.photometric <= 1:
+            raise ConfigError("photometric", f"is a ZNCC threshold in [-1, 1], got {self.photometric:g}")
+        if self.min_texture is not None and not 0 <= self.min_texture < 1:
+            raise ConfigError("min_texture", f"is a grey-level std in [0, 1), got {self.min_texture:g}")
+
+
+MESH_FROM = ("sweep", "estimator", "both")
+
+
+@dataclass
+class FusionConfig:
+    """The TSDF mesh."""
+
+    fuse: bool = True
+    """fuse a mesh (--no-fuse: none)"""
+    voxel_size: float | None = None
+    """TSDF voxel size in metres (default 0.04, divided by the scene scale of --depth-range)"""
+    max_depth: float | None = None
+    """TSDF fusion max depth in metres (default 3, divided by the scene scale of --depth-range)"""
+    mesh_from: Literal["sweep", "estimator", "both"] | None = None
+    """what the mesh fuses: both (the plane sweep's filtered depth, the estimator's filtered depth in its holes;
+    the hybrid's default, = --fuse-geometric), sweep (the plane sweep's filtered depth alone), estimator (the
+    estimator's depth, filtered with --filter; the default of mpf / geometric). sweep and both imply the filter
+    and write depth_geometric/"""
+
+    def validate(self) -> None:
+        _positive("voxel_size", self.voxel_size, " of metres")
+        _positive("max_depth", self.max_depth, " of metres")
+
+
+@dataclass
+class EvaluationConfig:
+    """Metrics against GT (when the sequence has it) and the report."""
+
+    eval_range: Annotated[tuple[float, float] | None, arg(metavar="MIN MAX")] = None
+    """GT depths the depth metrics score, metres (default SimpleRecon's 0.5 10, divided by the scene scale)"""
+    gt_mesh: str | None = None
+    """GT mesh for the mesh metrics (default: fused from GT depth)"""
+    cost_volume_metrics: bool = False
+    """also score the network's cost volumes against GT (paper Table 7: Rank Percentile, Depth Margin, Quadfit MAE)"""
+    report_frames: int = REPORT_FRAMES
+    """frames pictured in report.html"""
+    mesh_samples: int = 200_000
+    """points sampled per mesh for the mesh metrics"""
+
+    def validate(self) -> None:
+        if self.eval_range is not None:
+            lo, hi = self.eval_range
+            if not (0 <= lo < hi and math.isfinite(hi)):
+                raise ConfigError("eval_range", f"needs 0 <= MIN < MAX, got {lo:g} {hi:g}")
+
+
+@dataclass
+class AdaptOptions:
+    """Test-time adaptation before the final pass (docs/adapt.md; monoprior.training.adapt.AdaptConfig)."""
+
+    enabled: Annotated[bool, arg(aliases=("--adapt",))] = False
+    """fine-tune the weights on this sequence first (self-supervised, no GT; OUT/adapt/), then run with them"""
+    time: Annotated[float, arg(aliases=("--adapt-time",))] = 300.0
+    """seconds the whole adaptation may take (300 keyframes on 2 CPU cores)"""
+    lr: Annotated[float | None, arg(aliases=("--adapt-lr",))] = None
+    """Adam learning rate (default 5e-5)"""
+    fp32: Annotated[bool, arg(aliases=("--adapt-fp32",))] = False
+    """write the adapted weights in float32 (default float16)"""
+
+    def validate(self) -> None:
+        _positive("time", self.time, " of seconds")
+        _positive("lr", self.lr)
+
+
+@dataclass
+class RunConfig:
+    """Everything ``monoprior run`` is told: one typed tree, read from a file (``--config``, e.g. a
+    previous run's ``OUT/run.json``) and the command line (every field by its dotted name)."""
+
+    sequence: conf.Positional[Annotated[str, arg(metavar="SEQUENCE")]]
+    """sequence folder, manifest / transforms.json file, video or image folder"""
+    out: Annotated[str, arg(metavar="DIR")]
+    """output folder"""
+    reader: conf.OmitArgPrefixes[ReaderConfig] = field(default_factory=ReaderConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    prior: PriorConfig = field(default_factory=PriorConfig)
+    filter: FilterConfig = field(default_factory=FilterConfig)
+    fusion: conf.OmitArgPrefixes[FusionConfig] = field(default_factory=FusionConfig)
+    evaluation: conf.OmitArgPrefixes[EvaluationConfig] = field(default_factory=EvaluationConfig)
+    adapt: AdaptOptions = field(default_factory=AdaptOptions)
+    depth_range: tuple[str, ...] = ("auto",)
+    """the depths the estimator's planes cover: auto (from the data; as trained, 25 cm to 5 m, for room-scale
+    scenes), fixed (as trained), or MIN MAX in metres"""
+    frames: Literal["keyframes", "all"] = "keyframes"
+    """predict DVMVS keyframes (the test protocol) or every frame"""
+    device: str = "auto"
+    """auto, cpu or cuda[:N]"""
+    threads: int | None = None
+    """torch CPU threads"""
+    resume: bool = False
+    """skip frames whose outputs are already written"""
+    progress: bool = True
+    """show a progress bar"""
+    serial: bool = False
+    """read, and run writing, fusion and metrics, in the main thread around each frame (the reference path:
+    the same files; by default reading runs ahead in a thread and the rest follows in another)"""
+    seed: int = 0
+    """the seed of an untrained network and of the frame sampling"""
+    # the figures of the test-time adaptation that made the weights (run --adapt): recorded in run.json,
+    # metrics.json and the report; not an option
+    adaptation: conf.Suppress[dict | None] = None
+
+    # -- derived -------------------------------------------------------------------------------
+
+    @property
+    def model(self) -> str:
+        return self.estimator.model
+
+    @property
+    def mesh_from(self) -> str:
+        """What the mesh fuses (``fusion.mesh_from``; by default both for the hybrid, else the estimator's)."""
+        if self.fusion.mesh_from is not None:
+            return self.fusion.mesh_from
+        return "both" if self.model == "hybrid" and self.fusion.fuse else "estimator"
+
+    @property
+    def fuse_geometric(self) -> bool:
+        """Also run the plane sweep on each tuple (the hybrid: its own) and fuse its filtered depth."""
+        return self.mesh_from in ("sweep", "both")
+
+    @property
+    def geometric_mesh_only(self) -> bool:
+        return self.mesh_from == "sweep"
+
+    @property
+    def filtering(self) -> bool:
+        """Whether depth_filtered/ is written (the filter asked for, a threshold given, or the sweep fused)."""
+        return self.filter.enabled or bool(self.filter.overrides()) or self.fuse_geometric
+
+    def validate(self) -> None:
+        from .depth_range import parse_depth_range
+
+        try:
+            parse_depth_range(" ".join(self.depth_range))
+        except ValueError as e:
+            raise ConfigError("depth_range", str(e)) from None
+        if self.fusion.mesh_from in ("sweep", "both") and self.model == "geometric":
+            raise ConfigError("fusion.mesh_from", "sweep / both add the plane sweep beside the estimator; "
+                              "--model geometric is the plane sweep: use --filter")
+        if self.model != "hybrid" and self.estimator.hybrid != HybridConfig():
+            raise ConfigError("estimator.hybrid", f"settings of --model hybrid, but --model is {self.model}")
+        if self.model != "geometric" and self.estimator.geometric != GeometricConfig():
+            raise ConfigError("estimator.geometric", f"settings of --model geometric, but --model is {self.model}")
+        if self.threads is not None and self.threads < 1:
+            raise ConfigError("threads", f"must be at least 1, got {self.threads}")
+
+    def check(self) -> None:
+        """InputError naming the field for options that cannot work (before anything is read or written)."""
+        try:
+            validate_tree(self)
+        except ConfigError as e:
+            raise InputError(None, f"{option_flag(e.key)}: {e.problem}" if e.key else e.problem) from None
+        if self.filtering:
+            streams = [("--filter", self.filter_configs()[0])]
             if self.fuse_geometric:
-                streams.append(("filter options, for the plane sweep's depth", aux))
+                streams.append(("--filter, for the plane sweep's depth", self.filter_configs()[1]))
             for label, fc in streams:
                 try:
                     fc.validate()
@@ -133,30 +297,107 @@ class RunConfig:
     def fusion_settings(self, scene_scale: float = 1.0) -> tuple[float, float]:
         """``(voxel size, fusion max depth)`` in metres: the given ones, else the defaults divided by
         the run's scene scale (a close-range capture scaled up by 6 fuses at 6x finer voxels)."""
-        v = self.voxel_size if self.voxel_size is not None else VOXEL_M / scene_scale
-        d = self.fusion_max_depth if self.fusion_max_depth is not None else FUSION_MAX_DEPTH_M / scene_scale
+        v = self.fusion.voxel_size if self.fusion.voxel_size is not None else VOXEL_M / scene_scale
+        d = self.fusion.max_depth if self.fusion.max_depth is not None else FUSION_MAX_DEPTH_M / scene_scale
         return float(v), float(d)
 
     def filter_configs(self) -> tuple:
-        """``(the predicted depth's filter settings, those of the plane sweep beside it)``: with
-        ``--fuse-geometric`` the second filters the plane sweep's depth; each starts from its
-        estimator's defaults, which ``filter_config`` replaces (a ConsistencyConfig) or amends (a dict)."""
+        """``(the predicted depth's filter settings, those of the plane sweep beside it)``: each starts
+        from its estimator's defaults, which the ``filter`` section's thresholds replace."""
         import dataclasses
 
         from monoprior.fusion.consistency import ConsistencyConfig, plane_sweep_filter_config
 
-        def settle(default):
-            fc = self.filter_config
-            if fc is None:
-                return default
-            if isinstance(fc, dict):
-                return dataclasses.replace(default, **fc)
-            return fc
-
+        given = self.filter.overrides()
         # the hybrid's depth is the plane sweep's where it matched, whose errors are independent from view
         # to view: the sweep's looser filter (docs/filtering.md)
         main = plane_sweep_filter_config() if self.model in ("geometric", "hybrid") else ConsistencyConfig()
-        return settle(main), settle(plane_sweep_filter_config())
+        return dataclasses.replace(main, **given), dataclasses.replace(plane_sweep_filter_config(), **given)
+
+    @classmethod
+    def from_options(cls, sequence: str, out: str, **options) -> "RunConfig":
+        """A RunConfig from the command line's option names (``RunConfig.from_options(seq, out,
+        weights=W, prior="learned", voxel_size=0.02, stride=2)``) or dotted fields (as a ``**{...}``
+        mapping); values are checked as a config file's are. Programmatic runs, scripts and tests."""
+        from monoprior.config import apply_overrides
+
+        paths = option_paths(cls)
+        pairs = []
+        for key, value in options.items():
+            path = key if "." in key else paths.get(key)
+            if path is None:
+                raise ConfigError(key, "not an option of monoprior run (see monoprior run --help)")
+            pairs.append((path, value))
+        return apply_overrides(cls(sequence=str(sequence), out=str(out)), pairs, parse=False)
+
+    def network_config(self):
+        """The architecture of an untrained network: ``estimator.network`` or the preset's."""
+        from monoprior.model import get_config
+
+        return self.estimator.network if self.estimator.network is not None else get_config(self.estimator.preset)
+
+
+def option_flag(key: str) -> str:
+    """The command line's name of a dotted field (``filter.rel`` -> ``--filter.rel``; ``reader.stride`` ->
+    ``--stride``: the reader's, fusion's and evaluation's options have no prefix)."""
+    import typing
+
+    section, _, rest = key.partition(".")
+    if rest:
+        tp = typing.get_type_hints(RunConfig, include_extras=True).get(section)
+        omit = typing.get_args(conf.OmitArgPrefixes[int])[1:]
+        if tp is not None and any(m in omit for m in getattr(tp, "__metadata__", ())):
+            key = rest
+    return "--" + key.replace("_", "-")
+
+
+def option_paths(cls=None) -> dict[str, str]:
+    """``{option name: dotted field}`` for every command-line name of the tree (``prior_weights`` ->
+    ``prior.weights``, ``voxel_size`` -> ``fusion.voxel_size``, ``stride`` -> ``reader.stride``): each
+    field's aliases and, where unambiguous, its own name (read from the annotations, so the command line
+    and :meth:`RunConfig.from_options` cannot drift apart)."""
+    import dataclasses
+    import typing
+
+    cls = cls or RunConfig
+    given: dict[str, list[str]] = {}  # the command line's names (aliases, renames): these win
+    names: dict[str, list[str]] = {}  # the fields' own names, where unambiguous
+
+    def walk(c, prefix):
+        for f in dataclasses.fields(c):
+            tp = typing.get_type_hints(c, include_extras=True)[f.name]
+            meta = getattr(tp, "__metadata__", ())
+            base = typing.get_args(tp)[0] if meta else tp
+            path = f"{prefix}{f.name}"
+            if dataclasses.is_dataclass(base):  # a section: its name sets it whole
+                names.setdefault(f.name, []).append(path)
+                walk(base, path + ".")
+                continue
+            for m in meta:
+                for a in getattr(m, "aliases", None) or ():
+                    given.setdefault(a.lstrip("-").replace("-", "_"), []).append(path)
+                if getattr(m, "name", None):
+                    given.setdefault(m.name.replace("-", "_"), []).append(path)
+            names.setdefault(f.name, []).append(path)
+
+    walk(cls, "")
+    unique = {k: v[0] for k, v in names.items() if len(set(v)) == 1}
+    return {**unique, **{k: v[0] for k, v in given.items() if len(set(v)) == 1}}
+
+
+# fields of the tree that change how a run goes, not its outputs' bytes (left out of the resume fingerprint)
+RUNTIME_FIELDS = ("out", "resume", "progress", "serial", "threads", "device", "prior.cache", "adapt", "adaptation",
+                  "evaluation.report_frames")
+
+
+def run_config_from_dict(data: dict, base: RunConfig | None = None) -> RunConfig:
+    """A RunConfig from a mapping (a config file's, or a run.json's ``config``), ConfigError naming the field."""
+    if base is None:
+        if "sequence" not in data or "out" not in data:
+            missing = [k for k in ("sequence", "out") if k not in data]
+            raise ConfigError(missing[0], "missing (a run config needs the sequence and the output folder)")
+        base = RunConfig(sequence=str(data["sequence"]), out=str(data["out"]))
+    return tree_from_dict(RunConfig, data, base=base)
 
 
 @dataclass
@@ -212,48 +453,41 @@ def resolve_device(device: str | None) -> torch.device:
         raise InputError(None, f"--device must be auto, cpu or cuda[:N], got {device!r}") from None
 
 
-def build_model(weights: str | None, model_config="lite", device="cpu", seed: int = 0, kind: str = "mpf"):
-    """``(model, weights_path or None)``. No weights: a seeded random init of the preset (warned).
-    ``kind="geometric"``: the training-free estimator (``model_config`` a GeometricConfig, else its defaults);
-    ``kind="hybrid"``: the plane sweep with the network's depth in its holes (:mod:`monoprior.model.hybrid`)."""
+def build_model(weights: str | None, network=None, device="cpu", seed: int = 0, kind: str = "mpf",
+                hybrid: HybridConfig | None = None, geometric: GeometricConfig | None = None):
+    """``(model, weights_path or None)``. No weights: a seeded random init of ``network`` (a ModelConfig,
+    default the lite preset; warned). ``kind="geometric"``: the training-free estimator with ``geometric``'s
+    settings; ``kind="hybrid"``: the plane sweep with the network's depth in its holes, combined as
+    ``hybrid`` says (:mod:`monoprior.model.hybrid`)."""
     from monoprior.evaluation.weights_registry import resolve_weights
-    from monoprior.model import MPFModel, ModelConfig, get_config, load_weights
+    from monoprior.model import MPFModel, get_config, load_weights
 
     if kind == "geometric":
-        from monoprior.model.geometric import GeometricConfig, GeometricDepthModel, geometric_config_from_dict
+        from monoprior.model.geometric import GeometricDepthModel
 
         if weights is not None:
             raise InputError(None, "--model geometric is training-free: it takes no --weights")
-        gcfg = model_config if isinstance(model_config, GeometricConfig) else GeometricConfig()
-        if isinstance(model_config, (str, Path)) and str(model_config).lower().endswith(".json"):  # --config FILE.json
-            try:
-                gcfg = geometric_config_from_dict(json.loads(Path(model_config).read_text()))
-            except (OSError, ValueError) as e:
-                raise InputError(model_config, f"bad geometric config ({e})") from None
-        return GeometricDepthModel(gcfg).to(device).eval(), None
-    if kind not in ("mpf", "hybrid"):
-        raise InputError(None, f"--model must be 'mpf', 'hybrid' or 'geometric', got {kind!r}")
-    hcfg = None
-    if kind == "hybrid":
-        from monoprior.model.hybrid import HybridConfig, HybridDepthModel
+        return GeometricDepthModel(geometric or GeometricConfig()).to(device).eval(), None
+    if kind not in ESTIMATORS:
+        raise InputError(None, f"--model must be one of {', '.join(ESTIMATORS)}, got {kind!r}")
 
-        if isinstance(model_config, HybridConfig):  # the combination's settings; the network's are its weights'
-            hcfg, model_config = model_config, "lite"
+    def wrap(net):
+        if kind != "hybrid":
+            return net
+        from monoprior.model.hybrid import HybridDepthModel
+
+        return HybridDepthModel(net, config=hybrid)
+
     path = resolve_weights(weights)
     if path is not None:
-        net = load_weights(path, device=device).eval()
-        if kind == "hybrid":
-            return HybridDepthModel(net, config=hcfg).to(device).eval(), path
-        return net, path
-    cfg = model_config if isinstance(model_config, ModelConfig) else get_config(str(model_config))
+        return wrap(load_weights(path, device=device).eval()).to(device).eval(), path
+    cfg = network if network is not None else get_config("lite")
     warnings.warn("no trained MPF weights given (--weights): using a randomly initialised "
                   f"'{cfg.name}' model, so the predicted depth is UNTRAINED and meaningless", UntrainedWarning, stacklevel=2)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed)
         model = MPFModel(cfg)
-    if kind == "hybrid":
-        model = HybridDepthModel(model, config=hcfg)
-    return model.to(device).eval(), None
+    return wrap(model).to(device).eval(), None
 
 
 def build_prior(name: str | None, weights: str | None, device, seq=None, sensor_holdout: float = 0.0):
@@ -291,5 +525,7 @@ def check_disk_space(out: Path, frames: int, width: int, height: int, mode: str)
         raise InputError(out, f"only {free / 2**20:.0f} MiB free on this disk; this run needs about {need / 2**20:.0f} MiB")
 
 
-__all__ = ["FUSION_MAX_DEPTH_M", "VOXEL_M", "REPORT_FRAMES", "RunConfig", "RunSummary", "UntrainedWarning", "build_model", "build_prior",
-           "build_aux_model", "check_disk_space", "resolve_device"]
+__all__ = ["ESTIMATORS", "FUSION_MAX_DEPTH_M", "MESH_FROM", "REPORT_FRAMES", "RUNTIME_FIELDS", "VOXEL_M", "AdaptOptions",
+           "EstimatorConfig", "EvaluationConfig", "FilterConfig", "FusionConfig", "PriorConfig", "ReaderConfig", "RunConfig",
+           "RunSummary", "UntrainedWarning", "build_aux_model", "build_model", "build_prior", "check_disk_space", "resolve_device",
+           "option_flag", "option_paths", "run_config_from_dict"]

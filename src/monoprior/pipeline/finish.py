@@ -31,7 +31,7 @@ def mesh_and_metrics(cfg, seq, st, counts, untrained: bool, model: str = "mpf", 
         _export_mesh(st.fuser.extract_mesh(), out / "mesh.ply")
         # metrics and the render use the mesh as written (so `monoprior evaluate` gives the same numbers)
         mesh = trimesh.load(str(out / "mesh.ply"), force="mesh", process=False)
-        mesh_res = mesh_result(mesh, cfg.gt_mesh, st.gt_fuser, cfg.mesh_samples)
+        mesh_res = mesh_result(mesh, cfg.evaluation.gt_mesh, st.gt_fuser, cfg.evaluation.mesh_samples)
     if st.evaluator is None and mesh_res is None:
         return mesh, None, None
     metrics = st.evaluator.results() if st.evaluator is not None else {"depth": {}}
@@ -87,14 +87,14 @@ def estimator_line(m) -> str:
 
 def mesh_line(cfg) -> str:
     """What the mesh fuses (``--mesh-from``), in words."""
-    if not cfg.fuse:
+    if not cfg.fusion.fuse:
         return "none (--no-fuse)"
     if cfg.geometric_mesh_only:
         return "the plane sweep's filtered depth alone (--mesh-from sweep)"
     if cfg.fuse_geometric:
         return ("the plane sweep's filtered depth, the estimator's filtered depth in its holes (--mesh-from both; the "
                 "hybrid's default, chosen on the validation meshes, README)")
-    if cfg.filter and not cfg.fuse_unfiltered:
+    if cfg.filtering and not cfg.filter.fuse_unfiltered:
         return "the estimator's filtered depth (--filter)"
     return "the estimator's depth"
 
@@ -130,9 +130,9 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
     if m.sfm is not None:
         info["poses"] = m.sfm.line()
     if m.depth_range is not None:
-        info["depth range"] = m.depth_range.line() + f"; TSDF voxel {100 * cfg.voxel_size:.3g} cm up to {cfg.fusion_max_depth:.3g} m"
-    if cfg.eval_range is not None:
-        info["depth metrics"] = (f"GT between {cfg.eval_range[0]:.3g} and {cfg.eval_range[1]:.3g} m, not SimpleRecon's 0.5-10 m "
+        info["depth range"] = m.depth_range.line() + f"; TSDF voxel {100 * cfg.fusion.voxel_size:.3g} cm up to {cfg.fusion.max_depth:.3g} m"
+    if cfg.evaluation.eval_range is not None:
+        info["depth metrics"] = (f"GT between {cfg.evaluation.eval_range[0]:.3g} and {cfg.evaluation.eval_range[1]:.3g} m, not SimpleRecon's 0.5-10 m "
                                  "(given with --eval-range, or SimpleRecon's scaled with the scene's depth range)")
     a = cfg.adaptation
     if a:

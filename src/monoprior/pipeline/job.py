@@ -35,9 +35,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from monoprior.config import to_dict
+from monoprior.evaluation.protocol import MAX_GT_M, MIN_GT_M
 from monoprior.io.errors import FrameSkippedWarning, InputError
 
-from .config import (RunConfig, RunSummary, UntrainedWarning, build_aux_model, build_model, build_prior, check_disk_space,
+from .config import (RUNTIME_FIELDS, RunConfig, RunSummary, UntrainedWarning, build_aux_model, build_model, build_prior, check_disk_space,
                      resolve_device)
 from .finish import finish_run
 from .online import OnlineConfig, OnlineDepthEstimator
@@ -85,10 +87,10 @@ def open_sequence(cfg: RunConfig):
     """The sequence and the reader options used (InputError when it cannot be run)."""
     from monoprior.io.readers import read_sequence
 
-    opts = dict(cfg.reader_options)
-    if cfg.max_frames is not None:
-        opts["max_frames"] = int(cfg.max_frames)
-    seq = read_sequence(cfg.sequence, format=cfg.format, **opts)
+    opts = cfg.reader.options()
+    if cfg.reader.max_frames is not None:
+        opts["max_frames"] = int(cfg.reader.max_frames)
+    seq = read_sequence(cfg.sequence, format=cfg.reader.format, **opts)
     if len(seq) == 0:
         raise InputError(cfg.sequence, "the sequence has no readable frames")
     out = Path(cfg.out)
@@ -104,7 +106,7 @@ def open_input(cfg: RunConfig):
     reads it, or a video / image folder without poses through SfM (:mod:`.sfm`)."""
     from monoprior.io.sfm import is_unposed_input
 
-    if cfg.format is None and is_unposed_input(cfg.sequence):
+    if cfg.reader.format is None and is_unposed_input(cfg.sequence):
         import sys
 
         from .sfm import open_unposed
@@ -114,7 +116,7 @@ def open_input(cfg: RunConfig):
             raise InputError(out, "--out exists and is not a folder")
         log = (lambda s: print(f"monoprior run: {s}", file=sys.stderr)) if cfg.progress else None
         seq, sfm = open_unposed(cfg, log=log)
-        return seq, dict(cfg.reader_options), sfm
+        return seq, cfg.reader.options(), sfm
     seq, opts = open_sequence(cfg)
     return seq, opts, None
 
@@ -123,58 +125,58 @@ def load_models(cfg: RunConfig, device, seq=None) -> Models:
     from monoprior.evaluation.weights_registry import default_prior_weights, resolve_prior_weights, resolve_run_defaults
 
     if cfg.model == "geometric":  # no MPF weights to default to; the prior only when asked for (with its own weights)
-        spec, prior_name, note = cfg.weights, cfg.prior, None
-        prior_weights = resolve_prior_weights(cfg.prior_weights) or default_prior_weights(cfg.prior)
+        spec, prior_name, note = cfg.estimator.weights, cfg.prior.name, None
+        prior_weights = resolve_prior_weights(cfg.prior.weights) or default_prior_weights(cfg.prior.name)
     else:
-        spec, prior_name, prior_weights, note = resolve_run_defaults(cfg.weights, cfg.prior, cfg.prior_weights)
+        spec, prior_name, prior_weights, note = resolve_run_defaults(cfg.estimator.weights, cfg.prior.name, cfg.prior.weights)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UntrainedWarning)
-        model, path = build_model(spec, cfg.model_config, device, cfg.seed, kind=cfg.model)
+        model, path = build_model(spec, cfg.network_config(), device, cfg.seed, kind=cfg.model,
+                                  hybrid=cfg.estimator.hybrid, geometric=cfg.estimator.geometric)
     for w in caught:
         warnings.warn(str(w.message), w.category, stacklevel=3)
     cache = None
-    if cfg.prior_cache:
+    if cfg.prior.cache:
         from monoprior.priors import PriorCache
 
-        cache = PriorCache(cfg.prior_cache)
-    prior = build_prior(prior_name, prior_weights, device, seq=seq, sensor_holdout=cfg.sensor_holdout)
+        cache = PriorCache(cfg.prior.cache)
+    prior = build_prior(prior_name, prior_weights, device, seq=seq, sensor_holdout=cfg.prior.sensor_holdout)
     return Models(model, prior, spec, path, cache, note, cfg.model)
 
 
 def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
-    """The options that decide the outputs' bytes (``--resume`` refuses any change)."""
+    """What decides the outputs' bytes (``--resume`` refuses any change): the run's resolved config
+    tree without its runtime-only fields (:data:`~.config.RUNTIME_FIELDS`), and what the options
+    resolved to (the sequence's path, layout and frames, the weights' hash, the model's and the
+    prior's settings, the scene and SfM scales)."""
+    from monoprior.config import flatten, to_dict
     from monoprior.evaluation.weights_registry import file_sha256
     from monoprior.io.atomic import finite_json
     from monoprior.model import config_to_dict
 
-    fp = {"sequence": str(Path(cfg.sequence).resolve()), "format": seq.format, "frames_available": len(seq),
-          "reader_options": finite_json(opts),
-          "weights": (f"{m.weights_path}#{file_sha256(m.weights_path)[:16]}" if m.weights_path
-                      else "none (geometric)" if m.geometric else f"untrained-seed{cfg.seed}"),
-          "model_config": config_to_dict(m.model.cfg), "prior": m.prior.cache_key, "frames": cfg.frames,
-          "voxel_size": cfg.voxel_size, "fusion_max_depth": cfg.fusion_max_depth, "fuse": cfg.fuse,
-          "prior_cache": bool(cfg.prior_cache)}
-    dr = m.depth_range
-    if dr is not None and dr.scale != 1.0:  # only then, so that runs at the trained scale resume as before
-        fp["scene_scale"] = dr.scale
+    tree = {k: v for k, v in flatten(to_dict(cfg)).items()
+            if not any(k == f or k.startswith(f + ".") for f in RUNTIME_FIELDS)}
+    tree.pop("sequence", None)
+    resolved = {"sequence": str(Path(cfg.sequence).resolve()), "format": seq.format, "frames_available": len(seq),
+                "reader_options": finite_json(opts),
+                "weights": (f"{m.weights_path}#{file_sha256(m.weights_path)[:16]}" if m.weights_path
+                            else "none (geometric)" if m.geometric else f"untrained-seed{cfg.seed}"),
+                "model": cfg.model, "model_config": config_to_dict(m.model.cfg), "prior": m.prior.cache_key,
+                "prior_cache": bool(cfg.prior.cache), "mesh_from": cfg.mesh_from}
+    if m.depth_range is not None and m.depth_range.scale != 1.0:
+        resolved["scene_scale"] = m.depth_range.scale
     if m.sfm is not None and m.sfm.scale is not None:
-        fp["sfm_scale"] = m.sfm.scale
-    if cfg.eval_range is not None:
-        fp["eval_range"] = [float(x) for x in cfg.eval_range]
-    if cfg.filter:  # only then, so that runs without it resume as before
+        resolved["sfm_scale"] = m.sfm.scale
+    if cfg.filtering:
         from dataclasses import asdict
 
         main, aux = ({k: v for k, v in asdict(c).items() if k != "device"} for c in cfg.filter_configs())
-        fp.update(filter=True, fuse_unfiltered=cfg.fuse_unfiltered, filter_config=main)
-        if cfg.fuse_geometric:  # (it implies the filter)
-            fp.update(fuse_geometric=True, geometric_filter_config=aux)
-            if cfg.geometric_mesh_only:
-                fp.update(geometric_mesh_only=True)
-    if cfg.cost_volume_metrics:
-        fp.update(cost_volume_metrics=True)
-    if cfg.model == "hybrid":  # only then, so that network runs resume as before
-        fp.update(model="hybrid", sweep_config=config_to_dict(m.model.sweep.cfg), hybrid_config=config_to_dict(m.model.hybrid_cfg))
-    return fp
+        resolved["filter_config"] = main
+        if cfg.fuse_geometric:
+            resolved["geometric_filter_config"] = aux
+    if cfg.model == "hybrid":
+        resolved.update(sweep_config=config_to_dict(m.model.sweep.cfg), hybrid_config=config_to_dict(m.model.hybrid_cfg))
+    return finite_json({"config": tree, **resolved})
 
 
 def predict_frames(st, est: OnlineDepthEstimator, seq, counts: Counts, clock: StageClock) -> None:
@@ -273,13 +275,14 @@ def run_depth_range(cfg: RunConfig, seq, m: Models, device):
                 return d, "the plane sweep's"
         return prior_median_depth(seq, m.prior, prepare), "the sensor's" if m.prior.name == "sensor" else "the prior's"
 
-    return choose_depth_range(cfg.depth_range, planes, median)
+    return choose_depth_range(" ".join(cfg.depth_range), planes, median)
 
 
 def run_job(cfg: RunConfig) -> RunSummary:
     """Run the main job (module docstring). Bad input raises InputError; bad frames are skipped."""
     t_start = time.perf_counter()
     cfg.check()
+    given = {**to_dict(cfg), "sequence": str(Path(cfg.sequence).resolve())}  # run.json's "config": --config repeats the run
     if cfg.threads:
         torch.set_num_threads(int(cfg.threads))
     device = resolve_device(cfg.device)
@@ -295,17 +298,17 @@ def run_job(cfg: RunConfig) -> RunSummary:
     if m.depth_range.scale != 1.0:
         m.note = "; ".join(x for x in (m.note, "depth range: " + m.depth_range.line()) if x)
     voxel, max_depth = cfg.fusion_settings(m.depth_range.scale)
-    eval_range = cfg.eval_range
+    eval_range = cfg.evaluation.eval_range
     if eval_range is None and m.depth_range.scale != 1.0:  # SimpleRecon's 0.5-10 m, scaled with the scene
-        from monoprior.evaluation.protocol import MAX_GT_M, MIN_GT_M
-
         eval_range = (MIN_GT_M / m.depth_range.scale, MAX_GT_M / m.depth_range.scale)
-    cfg = dataclasses.replace(cfg, voxel_size=voxel, fusion_max_depth=max_depth, eval_range=eval_range)  # concrete from here on
+    # concrete from here on
+    cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, voxel_size=voxel, max_depth=max_depth),
+                              evaluation=dataclasses.replace(cfg.evaluation, eval_range=eval_range))
     out = Path(cfg.out)
     evaluated = (lambda rec: rec.depth_path is not None) if seq.has_depth else (lambda rec: False)
-    state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated, cfg.cost_volume_metrics,
+    state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated, cfg.evaluation.cost_volume_metrics,
                         aux=cfg.fuse_geometric)
-    extra = {"depth_range": m.depth_range.as_dict(), "voxel_size": cfg.voxel_size, "fusion_max_depth": cfg.fusion_max_depth}
+    extra = {"config": given, "depth_range": m.depth_range.as_dict(), "voxel_size": cfg.fusion.voxel_size, "fusion_max_depth": cfg.fusion.max_depth}
     if m.sfm is not None:
         extra["sfm"] = m.sfm.as_dict()
     if cfg.adaptation:

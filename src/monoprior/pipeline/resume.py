@@ -41,8 +41,10 @@ class ResumeState:
         except ValueError:
             raise InputError(run_json, "unreadable run.json: cannot resume; rerun without --resume") from None
         if old.get("fingerprint") != fingerprint:
-            diff = sorted(k for k in set(old.get("fingerprint", {})) | set(fingerprint)
-                          if old.get("fingerprint", {}).get(k) != fingerprint.get(k))
+            from monoprior.config import flatten
+
+            a, b = flatten(old.get("fingerprint") or {}), flatten(fingerprint)
+            diff = sorted(k.removeprefix("config.") for k in set(a) | set(b) if a.get(k) != b.get(k))
             raise InputError(self.out, f"cannot resume: the outputs there were made with other options ({', '.join(diff)}); "
                              "rerun without --resume or choose another --out")
         entries = {}
@@ -71,7 +73,9 @@ class ResumeState:
                         p.unlink()
             for name in OUTPUT_FILES:
                 (out / name).unlink(missing_ok=True)
-        write_json_atomic(out / "run.json", {"fingerprint": self.fingerprint, "untrained": untrained, **(extra or {})})
+        extra = dict(extra or {})
+        head = {"config": extra.pop("config")} if "config" in extra else {}  # the options first, for a reader
+        write_json_atomic(out / "run.json", {**head, "fingerprint": self.fingerprint, "untrained": untrained, **extra})
         for d in subdirs:
             (out / d).mkdir(exist_ok=True)
 

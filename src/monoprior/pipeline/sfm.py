@@ -48,9 +48,9 @@ def sfm_config(cfg):
     from monoprior.io.readers._common import ReaderOptions
     from monoprior.io.sfm import SfMConfig
 
-    opts = dict(cfg.reader_options)
+    opts = cfg.reader.options()
     K = ReaderOptions.from_kwargs(**{k: v for k, v in opts.items() if k in ("K", "fx", "fy", "cx", "cy")}).explicit_K()
-    kw = {} if cfg.max_frames is None else {"first": max(3, int(cfg.max_frames))}
+    kw = {} if cfg.reader.max_frames is None else {"first": max(3, int(cfg.reader.max_frames))}
     return SfMConfig(K=None if K is None else (K[0, 0], K[1, 1], K[0, 2], K[1, 2]), threads=int(cfg.threads or 1),
                      seed=int(cfg.seed), **kw)
 
@@ -151,8 +151,10 @@ def run_other_models(cfg, sfm: SfMRun, prior, model_cfg, device, run) -> list[di
         mdir = res.model_dir(k)
         scale, spread, n = model_scale(res, k, prior, model_cfg, device)
         out = Path(cfg.out) / "models" / str(k)
-        opts = {"images": str(res.image_dir), "scale": 1.0 if scale is None else scale}
-        sub = dataclasses.replace(cfg, sequence=str(mdir), out=str(out), format="colmap", reader_options=opts, max_frames=None)
+        from .config import ReaderConfig
+
+        reader = ReaderConfig(format="colmap", images=str(res.image_dir), scale=1.0 if scale is None else scale)
+        sub = dataclasses.replace(cfg, sequence=str(mdir), out=str(out), reader=reader)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             summary = run(sub)

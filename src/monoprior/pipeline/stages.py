@@ -57,23 +57,23 @@ def build_stages(cfg, seq, m, est, state, clock: StageClock) -> Stages:
         from monoprior.priors.sensor import holdout_mask_hw
 
         score_mask = partial(holdout_mask_hw, cell=holdout)
-    evaluator = FrameEvaluator(seq.name, with_prior=with_prior, score_mask=score_mask, gt_range_m=cfg.eval_range) if has_gt else None
-    fuser = make_run_fuser(cfg.voxel_size, cfg.fusion_max_depth, est.device) if cfg.fuse else None
+    evaluator = FrameEvaluator(seq.name, with_prior=with_prior, score_mask=score_mask, gt_range_m=cfg.evaluation.eval_range) if has_gt else None
+    fuser = make_run_fuser(cfg.fusion.voxel_size, cfg.fusion.max_depth, est.device) if cfg.fusion.fuse else None
     scale = float(getattr(m.depth_range, "scale", 1.0) or 1.0)  # the GT reference's voxel follows the scene's scale
-    gt_fuser = (GTReference(cfg.fusion_max_depth, est.device, voxel_size=REFERENCE_VOXEL_M / scale, load_depth=seq.load_depth)
-                if (cfg.fuse and has_gt and not cfg.gt_mesh) else None)  # fused at the end of the run
-    thumbs = Thumbs(len(seq), cfg.report_frames)
+    gt_fuser = (GTReference(cfg.fusion.max_depth, est.device, voxel_size=REFERENCE_VOXEL_M / scale, load_depth=seq.load_depth)
+                if (cfg.fusion.fuse and has_gt and not cfg.evaluation.gt_mesh) else None)  # fused at the end of the run
+    thumbs = Thumbs(len(seq), cfg.evaluation.report_frames)
     log = FramesLog(out / "frames.json", {"sequence": str(cfg.sequence), "name": seq.name, "format": seq.format,
                                           "num_frames": len(seq), "untrained": m.untrained, "selection": cfg.frames})
     aux = bool(cfg.fuse_geometric)
     sinks = Sinks(DepthWriter(out, clock, fuse_hw, aux), CostVolumeMetrics(clock),
-                  DepthFilterStage(out, clock, cfg.filter, *cfg.filter_configs(), aux=aux, aux_only=cfg.geometric_mesh_only),
-                  MeshFuser(fuser, gt_fuser, clock, fuse_hw, fuse_filtered=cfg.filter and not cfg.fuse_unfiltered),
+                  DepthFilterStage(out, clock, cfg.filtering, *cfg.filter_configs(), aux=aux, aux_only=cfg.geometric_mesh_only),
+                  MeshFuser(fuser, gt_fuser, clock, fuse_hw, fuse_filtered=cfg.filtering and not cfg.filter.fuse_unfiltered),
                   FrameMetrics(evaluator, thumbs, clock, with_prior), log)
     worker = Worker(serial=cfg.serial, max_pending=MAX_PENDING_FRAMES, clock=clock)
     bar = tqdm(total=len(seq), desc="monoprior run", unit="frame", disable=not cfg.progress, file=sys.stderr,
                dynamic_ncols=True, leave=False)
-    return Stages(source, sinks, worker, bar, fuser, gt_fuser, evaluator, thumbs, cfg.cost_volume_metrics)
+    return Stages(source, sinks, worker, bar, fuser, gt_fuser, evaluator, thumbs, cfg.evaluation.cost_volume_metrics)
 
 
 __all__ = ["MAX_PENDING_FRAMES", "PREFETCH_FRAMES", "Stages", "build_stages"]

@@ -161,12 +161,17 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
     from .config import RunConfig
     from .job import run_job
 
-    extra = {"model_config": est.model_config} if est.model_config is not None else {}
-    cfg = RunConfig(str(vs.sequence), str(out), format=vs.format, reader_options=vs.reader_options, weights=est.weights,
-                    model=est.model, prior=est.prior, prior_weights=est.prior_weights, device=device, threads=threads,
-                    filter=est.filter, **extra,
-                    fuse=fuse, max_frames=max_frames, report_frames=0, progress=False,
-                    cost_volume_metrics=cost_volume_metrics)
+    import dataclasses
+
+    from .config import ReaderConfig
+
+    reader = dataclasses.replace(ReaderConfig.from_options(vs.format, vs.reader_options), max_frames=max_frames)
+    cfg = RunConfig.from_options(str(vs.sequence), str(out), reader=reader, weights=est.weights, model=est.model,
+                                 prior=est.prior, prior_weights=est.prior_weights, device=device, threads=threads,
+                                 filter=est.filter, fuse=fuse, report_frames=0, progress=False,
+                                 cost_volume_metrics=cost_volume_metrics)
+    if est.model_config is not None:  # a HybridConfig
+        cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, hybrid=est.model_config))
     summary = run_job(cfg)
     mj = Path(out) / "metrics.json"
     metrics = json.loads(mj.read_text()) if mj.is_file() else {}
