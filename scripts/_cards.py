@@ -6,11 +6,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import _datasplit as ds
+from monoprior.training import datasplit as ds  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SPLIT = REPO / ds.SPLIT_FILE
 
 from monoprior.evaluation.tables import format_value as fmt
 
-WEIGHTS_DIR = ds.REPO / "src" / "monoprior" / "weights"
+WEIGHTS_DIR = REPO / "src" / "monoprior" / "weights"
 SET_NAMES = {"tum_val": "TUM fr1_xyz validation (last 30 %, real Kinect)",
              "icl_val": "ICL-NUIM kt2 validation (last 25 %)",
              "synthetic_val": "synthetic rooms never trained on"}

@@ -8,7 +8,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import _datasplit as ds
+from monoprior.training import datasplit as ds  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+SPLIT = REPO / ds.SPLIT_FILE
 
 from monoprior.evaluation.result_tables import VALIDATION_SETS as SOURCES
 from monoprior.evaluation.tables import format_value as _fmt
@@ -23,13 +26,13 @@ def _cell(res: dict, src: str, key: str = "prediction") -> str:
     return f"{_fmt(m.get('abs_rel'))} / {_fmt(m.get('delta_125'), '{:.1f}')}"
 
 
-def geometric_results(prior: str, split: dict, root: Path, cache: Path) -> dict:
+def geometric_results(prior: str, split: ds.DataSplit, root: Path, cache: Path) -> dict:
     import campaign
 
     return campaign.evaluate(None, prior, split, root, cache, model="geometric", test=True)
 
 
-def collect(runs: Path, split: dict, root: Path) -> list[tuple[str, str, dict, str]]:
+def collect(runs: Path, split: ds.DataSplit, root: Path) -> list[tuple[str, str, dict, str]]:
     """(label, prior, results, key) rows in table order."""
     import campaign
 
@@ -78,11 +81,11 @@ def few_frame_results(runs: Path, model: str, prior: str, weights: Path | None) 
     allc = json.loads(cache.read_text()) if cache.is_file() else {}
     if key in allc:
         return allc[key]
-    split = ds.load_split()
-    pw = str(ds.fastdepth_weights(split)) if prior == "fastdepth" else campaign.PRIOR_NAME
+    split = ds.load_split(SPLIT)
+    pw = str(ds.resolve(REPO, split.prior.weights)) if prior == "fastdepth" else campaign.PRIOR_NAME
     res = {}
     for rel_path, _ in FEW_FRAME:
-        src = ds.REPO.parent / "shared" / "data" / rel_path
+        src = REPO.parent / "shared" / "data" / rel_path
         if not src.is_dir():
             continue
         with tempfile.TemporaryDirectory() as tmp:
@@ -177,7 +180,7 @@ def val_curve(runs: Path) -> str:
     return "| stage | validation AbsRel (val tuples, during training) at step |\n|---|---|\n" + "\n".join(out)
 
 
-def write_docs(runs: Path, split: dict, root: Path) -> str:
+def write_docs(runs: Path, split: ds.DataSplit, root: Path) -> str:
     from monoprior.io.atomic import write_json_atomic, write_text_atomic
 
     from monoprior.evaluation.result_tables import MissingResult, render_blocks, validation_row
@@ -189,7 +192,7 @@ def write_docs(runs: Path, split: dict, root: Path) -> str:
     missing = [f"Not in this table yet: the rows {', '.join(ROW_LABELS[r] for r in ROW_ORDER if ROW_LABELS[r] not in have)} "
                "(no weights of theirs under runs/campaign/ on the machine that wrote it)."] \
         if any(ROW_LABELS[r] not in have for r in ROW_ORDER) else []
-    save_result(ds.REPO / "results", "validation",
+    save_result(REPO / "results", "validation",
                 {"rows": [validation_row(a, b, k, c) for a, b, c, k in rows], "missing": missing,
                  "sets": {s: t for s, t in SOURCES}}, command="python scripts/campaign.py --tables")
     parts = [HEAD, "## Depth on the validation sources\n\n" + depth_table(rows),
@@ -203,15 +206,15 @@ def write_docs(runs: Path, split: dict, root: Path) -> str:
              "they are not unseen data, and with 2-4 predicted frames each they are anecdotes, not benchmarks.\n\n" + few_frame_table(runs),
              "## Training (this machine, scripts/campaign.py)\n\n" + training_table(runs),
              "## Validation during training\n\n" + val_curve(runs)]
-    notes = ds.REPO / "configs" / "campaign" / "notes.md"
+    notes = REPO / "configs" / "campaign" / "notes.md"
     if notes.is_file():
         parts.append(notes.read_text(encoding="utf-8").strip())
     text = "\n\n".join(parts) + "\n"
-    write_text_atomic(ds.REPO / "docs" / "ablation.md", text)
-    readme = ds.REPO / "README.md"
+    write_text_atomic(REPO / "docs" / "ablation.md", text)
+    readme = REPO / "README.md"
     r = readme.read_text(encoding="utf-8")
     try:
-        new = render_blocks(r, load_results(ds.REPO / "results"))  # the README's generated tables
+        new = render_blocks(r, load_results(REPO / "results"))  # the README's generated tables
     except MissingResult as e:
         print(f"README.md not rewritten: {e}", file=sys.stderr)
         return text

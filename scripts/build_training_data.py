@@ -40,9 +40,10 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from monoprior.training import datasplit as ds  # noqa: E402
 
-import _datasplit as ds  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
+SPLIT = REPO / ds.SPLIT_FILE
 
 
 def _complete(folder: Path, frames: int) -> bool:
@@ -84,29 +85,29 @@ def write_real_frames(seq, indices, out: Path, width: int, height: int, frame_id
     return ids, skipped
 
 
-def build_temporal(split: dict, root: Path, width: int, height: int) -> dict:
+def build_temporal(split: ds.DataSplit, root: Path, width: int, height: int) -> dict:
     """The real sequences cut in time (ICL-NUIM kt2: last 25 % validation; TUM fr1_xyz: last 30 %)."""
     import warnings
 
     from monoprior.io.readers import read_sequence
 
     info = {}
-    for key, c in ds.temporal_sections(split).items():
-        src = ds.repo_path(c["source"])
+    for key, c in split.temporal.items():
+        src = ds.resolve(REPO, c.source)
         if not src.is_dir():
             print(f"{key}: {src} not found: skipped", file=sys.stderr)
             continue
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # frames without a pose, reported by the reader
             seq = read_sequence(src)
-        for name, idx in ds.temporal_parts(c, len(seq)).items():
+        for name, idx in c.parts(len(seq)).items():
             out = root / name
             info[name] = {"frames": len(idx), "source": key,
                           "source_frames": [seq.records[idx[0]].frame_id, seq.records[idx[-1]].frame_id]}
             if _complete(out, len(idx)):
                 continue
             _, skipped = write_real_frames(seq, idx, out, width, height,
-                                           lambda i, fid, c=c: ds.data_frame_id(c, fid, i))
+                                           lambda i, fid, c=c: c.data_frame_id(fid, i))
             if skipped:
                 info[name].update(frames=len(idx) - len(skipped), skipped=skipped)
     return info
@@ -122,26 +123,28 @@ def _synth_photo_dir(folder: Path):
         return "?"
 
 
-def build_synthetic(split: dict, root: Path, width: int, height: int, threads: int) -> dict:
+def build_synthetic(split: ds.DataSplit, root: Path, width: int, height: int, threads: int) -> dict:
     from monoprior.cli.main import main as cli
 
-    c = split["synthetic"]
+    c = split.synthetic
+    if c is None:
+        return {}
     info = {}
     photos = []
-    if c.get("textures"):
-        tex = ds.repo_path(c["textures"])
+    if c.textures:
+        tex = ds.resolve(REPO, c.textures)
         if tex.is_dir():
-            photos = ["--textures", str(tex.resolve()), "--photo-share", str(c.get("photo_share", 0.3))]
+            photos = ["--textures", str(tex.resolve()), "--photo-share", str(c.photo_share)]
         else:
             print(f"texture photos not found at {tex}: rooms use procedural textures only", file=sys.stderr)
     for part in ("train", "val"):
-        out = root / c[f"{part}_dir"]
-        n, start, frames = int(c[f"{part}_scenes"]), int(c[f"{part}_start_index"]), int(c[f"{part}_frames"])
+        out = root / getattr(c, f"{part}_dir")
+        n, start, frames = (int(getattr(c, f"{part}_{k}")) for k in ("scenes", "start_index", "frames"))
         for i in range(start, start + n):
             folder = out / f"scene_{i:04d}"
             if not _complete(folder, frames) or _synth_photo_dir(folder) != (photos[1] if photos else None):
                 rc = cli(["synth", "--out", str(out), "--scenes", "1", "--start-index", str(i), "--frames", str(frames),
-                          "--seed", str(c["seed"]), "--size", f"{width}x{height}", "--threads", str(threads), "--quiet"]
+                          "--seed", str(c.seed), "--size", f"{width}x{height}", "--threads", str(threads), "--quiet"]
                          + photos)
                 if rc:
                     raise SystemExit(f"monoprior synth failed ({rc}) for scene {i}")
@@ -149,28 +152,30 @@ def build_synthetic(split: dict, root: Path, width: int, height: int, threads: i
     return info
 
 
-def build_replica(split: dict, root: Path, width: int, height: int, threads: int) -> dict:
+def build_replica(split: ds.DataSplit, root: Path, width: int, height: int, threads: int) -> dict:
     from monoprior.cli.main import main as cli
 
-    c = split["replica"]
-    mesh, poses = ds.repo_path(c["mesh"]), ds.repo_path(c["poses"])
+    c = split.replica
+    if c is None:
+        return {}
+    mesh, poses = ds.resolve(REPO, c.mesh), ds.resolve(REPO, c.poses)
     if not (mesh.is_file() and poses.is_file()):
         print(f"Replica mesh/poses not found ({mesh}, {poses}): skipped", file=sys.stderr)
         return {}
-    out = root / c["dir"]
+    out = root / c.dir
     folder = out / mesh.stem
-    frames = int(c["frames"])
+    frames = int(c.frames)
     if not _complete(folder, frames):
-        fx, fy, cx, cy = (str(v) for v in c["K_at_size"])
+        fx, fy, cx, cy = (str(v) for v in c.K_at_size)
         rc = cli(["synth", "--mesh", str(mesh), "--poses", str(poses), "--out", str(out), "--size", f"{width}x{height}",
-                  "--K", fx, fy, cx, cy, "--stride", str(c["stride"]), "--frames", str(frames), "--threads", str(threads),
+                  "--K", fx, fy, cx, cy, "--stride", str(c.stride), "--frames", str(frames), "--threads", str(threads),
                   "--quiet"])
         if rc:
             raise SystemExit(f"monoprior synth --mesh failed ({rc})")
     return {f"{out.name}/{folder.name}": {"frames": frames}}
 
 
-def build_single_view(split: dict, root: Path, width: int, height: int) -> dict:
+def build_single_view(split: ds.DataSplit, root: Path, width: int, height: int) -> dict:
     """Multi-view tuples from single real RGB-D frames (``single_view`` of the split): TUM / ICL frames
     from their written training parts (never a validation tail), the small real sets whole."""
     import warnings
@@ -179,36 +184,36 @@ def build_single_view(split: dict, root: Path, width: int, height: int) -> dict:
     from monoprior.synthetic.from_rgbd import SingleViewConfig, write_tuples_from_frames
     from monoprior.training.data import rgbd_frames_at_size
 
-    c = split.get("single_view")
-    if not c:
+    c = split.single_view
+    if c is None:
         return {}
-    cfg = SingleViewConfig(views=int(c.get("views", 8)), baseline=tuple(float(v) for v in c.get("baseline_m", (0.03, 0.2))))
-    out = root / c["dir"]
+    cfg = SingleViewConfig(views=int(c.views), baseline=tuple(float(v) for v in c.baseline_m))
+    out = root / c.dir
     info = {}
-    for s in c["sources"]:
-        if "train_part_of" in s:
-            src = root / ds.temporal_sections(split)[s["train_part_of"]]["train_dir"]
+    for s in c.sources:
+        if s.train_part_of is not None:
+            src = root / split.temporal[s.train_part_of].train_dir
             fmt = "dvmvs"
         else:
-            src, fmt = ds.repo_path(s["source"]), None
+            src, fmt = ds.resolve(REPO, s.source), None
         if not src.is_dir():
-            print(f"single-view source {s['name']}: {src} not found: skipped", file=sys.stderr)
+            print(f"single-view source {s.name}: {src} not found: skipped", file=sys.stderr)
             continue
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             seq = read_sequence(src, format=fmt)
         t = time.perf_counter()
-        frames = rgbd_frames_at_size(seq, range(0, len(seq), int(s.get("every", 1))), width, height, name=s["name"])
-        recs, counts = write_tuples_from_frames(frames, out, cfg, int(c.get("seed", 0)), int(s.get("variants", 1)))
-        info[f"{out.name}/{s['name']}_*"] = {"source_frames": counts["frames"], "tuples": counts["tuples"],
+        frames = rgbd_frames_at_size(seq, range(0, len(seq), int(s.every)), width, height, name=s.name)
+        recs, counts = write_tuples_from_frames(frames, out, cfg, int(c.seed), int(s.variants))
+        info[f"{out.name}/{s.name}_*"] = {"source_frames": counts["frames"], "tuples": counts["tuples"],
                                              "frames": counts["tuples"] * cfg.views, "skipped": counts["skipped"],
                                              "seconds": round(time.perf_counter() - t, 1)}
-        print(f"single-view {s['name']}: {counts['tuples']} tuples from {counts['frames']} frames in "
+        print(f"single-view {s.name}: {counts['tuples']} tuples from {counts['frames']} frames in "
               f"{time.perf_counter() - t:.1f} s", file=sys.stderr)
     return info
 
 
-def write_tuples(split: dict, root: Path, num_sources: int = 7) -> dict:
+def write_tuples(split: ds.DataSplit, root: Path, num_sources: int = 7) -> dict:
     """Crawler tuples of the training sequences, online keyframe tuples of the validation ones."""
     from monoprior.io.frame_selection import select_online_tuples, tuples_to_records, write_tuple_file
     from monoprior.io.readers import read_sequence
@@ -216,7 +221,7 @@ def write_tuples(split: dict, root: Path, num_sources: int = 7) -> dict:
 
     counts = {}
     recs = []
-    for f in ds.train_folders(split, root):
+    for f in split.train_folders(root):
         seq = read_sequence(f, format="dvmvs")
         t = crawl_sequence(seq, num_sources)  # a single-view tuple folder gives its own tuple
         rel = f.relative_to(root)
@@ -225,7 +230,7 @@ def write_tuples(split: dict, root: Path, num_sources: int = 7) -> dict:
         recs += tuples_to_records(seq.name, t, seq.frame_ids)
     write_tuple_file(root / "tuples_train.txt", recs)
     recs = []
-    for f in ds.val_folders(split, root):
+    for f in split.val_folders(root):
         seq = read_sequence(f, format="dvmvs")
         t = [(kf, s) for kf, s in select_online_tuples(seq.poses(), num_sources=num_sources, seed=0)]
         counts[f"val/{f.relative_to(root)}"] = len(t)
@@ -248,7 +253,7 @@ def kinds_summary(root: Path, tuples: dict) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[1].strip())
-    ap.add_argument("--split", default=str(ds.DEFAULT_SPLIT), help="split config (default configs/data_split.json)")
+    ap.add_argument("--split", default=str(SPLIT), help="split config (default configs/data_split.json)")
     ap.add_argument("--out", default=None, help="output folder (default: the split's root, data/)")
     ap.add_argument("--no-prior", action="store_true", help="do not fill the FastDepth prior cache")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
@@ -260,9 +265,9 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(args.threads)
     split = ds.load_split(args.split)
-    root = ds.data_root(split, args.out)
+    root = split.data_root(REPO, args.out)
     root.mkdir(parents=True, exist_ok=True)
-    width, height = (int(v) for v in split["image_size"])
+    width, height = (int(v) for v in split.image_size)
     t0 = time.perf_counter()
     manifest = {"split": str(Path(args.split).resolve()), "image_size": [width, height], "sequences": {}}
     for step, fn in (("real (temporal splits)", lambda: build_temporal(split, root, width, height)),
@@ -272,7 +277,7 @@ def main(argv=None) -> int:
         t = time.perf_counter()
         manifest["sequences"].update(fn())
         print(f"{step}: {time.perf_counter() - t:.1f} s", file=sys.stderr)
-    train, val = ds.train_folders(split, root), ds.val_folders(split, root)
+    train, val = split.train_folders(root), split.val_folders(root)
     ds.write_list(root / "train_sequences.txt", train)
     ds.write_list(root / "val_sequences.txt", val)
     manifest["train"] = [str(p.relative_to(root)) for p in train]
@@ -281,12 +286,12 @@ def main(argv=None) -> int:
     if not args.no_prior:
         from monoprior.training.data import PriorStore
 
-        w = ds.fastdepth_weights(split)
+        w = ds.resolve(REPO, split.prior.weights)
         if not w.is_file():
             print(f"FastDepth weights not found at {w}: prior cache not filled", file=sys.stderr)
         else:
             t = time.perf_counter()
-            store = PriorStore(split["prior"]["name"], ds.prior_cache_root(split), width, height, str(w), "cpu")
+            store = PriorStore(split.prior.name, ds.resolve(REPO, split.prior.cache), width, height, str(w), "cpu")
             n = ds.fill_prior_cache(store, train + val, width, height)
             manifest["prior_frames_computed"] = n
             print(f"prior cache: {n} frames computed in {time.perf_counter() - t:.1f} s", file=sys.stderr)

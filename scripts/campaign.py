@@ -41,16 +41,17 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from monoprior.training import datasplit as ds  # noqa: E402
 
-import _datasplit as ds  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
+SPLIT = REPO / ds.SPLIT_FILE
 
-RUNS = ds.REPO / "runs" / "campaign"
+RUNS = REPO / "runs" / "campaign"
 # finished campaign stages kept in the repository (fp16, with their train summaries) so that a later
 # session on a fresh machine continues from them instead of training them again
-KEPT = ds.REPO / "weights" / "campaign"
-WEIGHTS_DIR = ds.REPO / "src" / "monoprior" / "weights"
-CONFIGS = ds.REPO / "configs" / "campaign"
+KEPT = REPO / "weights" / "campaign"
+WEIGHTS_DIR = REPO / "src" / "monoprior" / "weights"
+CONFIGS = REPO / "configs" / "campaign"
 NAMES = {"fastdepth": "mpf-lite-fastdepth", "learned": "mpf-lite-learned"}
 PRIOR_NAME = "learned-prior-lite"
 ROWS = ("base", "F", "FM", "FMV")
@@ -75,7 +76,7 @@ def now_iso() -> str:
 
 def rel(p: Path) -> str:
     p = Path(p).resolve()
-    return str(p.relative_to(ds.REPO)) if p.is_relative_to(ds.REPO) else str(p)
+    return str(p.relative_to(REPO)) if p.is_relative_to(REPO) else str(p)
 
 
 # ------------------------------------------------------------------------------------------ scores
@@ -117,7 +118,7 @@ def train_process(config: Path, out_dir: Path, overrides: list[tuple[str, str]],
     env = dict(os.environ, OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     logf = open(out_dir / "train.log", "a")
     log(f"train {rel(out_dir)} (config {rel(config)}, budget {max_time_s / 60:.0f} min)")
-    return subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=env, cwd=ds.REPO)
+    return subprocess.Popen(cmd, stdout=logf, stderr=subprocess.STDOUT, env=env, cwd=REPO)
 
 
 class Heartbeat:
@@ -163,7 +164,7 @@ def train_one(config: str, out: str, sets: list[str], max_time_s: float, stage_b
     from monoprior.training.run import fit
 
     torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", "1")))
-    os.chdir(ds.REPO)
+    os.chdir(REPO)
     cfg = train_config_from_dict(load_config_file(config))
     ov = [tuple(s.split("=", 1)) for s in sets] + [("trainer.out_dir", out), ("trainer.max_time_s", str(max_time_s))]
     cfg = apply_overrides(cfg, ov)
@@ -257,7 +258,7 @@ def run_parallel(jobs: list[tuple], deadline: float, parallel: int = 2) -> None:
 
 
 # ------------------------------------------------------------------------------------------ evaluation
-def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: Path, model: str = "mpf",
+def evaluate(weights: Path | None, prior: str, split: ds.DataSplit, root: Path, cache: Path, model: str = "mpf",
              test: bool = False, test_file: Path | None = None) -> dict:
     """Validation results of ``weights`` (``model="geometric"``: the training-free estimator, no
     weights) with ``prior``, by :func:`monoprior.pipeline.validation.evaluate` (``monoprior run`` on
@@ -271,11 +272,11 @@ def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: P
     from monoprior.pipeline.validation import evaluate as validate
 
     digest = file_sha256(weights) if weights is not None else f"model:{model}"
-    pw = ds.fastdepth_weights(split) if prior == "fastdepth" else WEIGHTS_DIR / f"{PRIOR_NAME}.safetensors"
+    pw = ds.resolve(REPO, split.prior.weights) if prior == "fastdepth" else WEIGHTS_DIR / f"{PRIOR_NAME}.safetensors"
     est = Estimator(weights=str(weights) if weights is not None else None, model=model, prior=prior, prior_weights=str(pw))
     d = json.loads(cache.read_text()) if cache.is_file() else {}
     if not (d.get("sha256") == digest and d.get("prior") == prior and d.get("protocol") == EVAL_PROTOCOL):
-        sets = validation_sets(split, ds.REPO, root)
+        sets = validation_sets(split, REPO, root)
         for note in sets.notes:
             log(note)
         t = time.time()
@@ -287,7 +288,7 @@ def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: P
     if not test:
         return d["results"]
     if "test_results" not in d:
-        tsets = load_test_sets(ds.REPO, test_file)
+        tsets = load_test_sets(REPO, test_file)
         for note in tsets.notes:
             log(note)
         d["test_results"] = validate(est, tsets, threads=1, cost_volume_metrics=False, log=log) if tsets.sets else {}
@@ -296,7 +297,7 @@ def evaluate(weights: Path | None, prior: str, split: dict, root: Path, cache: P
 
 
 # ------------------------------------------------------------------------------------------ export
-def export(candidate: Path, prior: str, row: str, results: dict, stages: list[dict], split: dict,
+def export(candidate: Path, prior: str, row: str, results: dict, stages: list[dict], split: ds.DataSplit,
            force: bool = False) -> bool:
     """Ship ``candidate`` as NAMES[prior] if its validation score beats the committed card's."""
     from ship_weights import to_fp16  # noqa: E402 - the one fp16 conversion
@@ -309,7 +310,7 @@ def export(candidate: Path, prior: str, row: str, results: dict, stages: list[di
     old = card.get("best_score")
     committed = WEIGHTS_DIR / f"{name}.safetensors"
     if old is None and committed.is_file():  # a file shipped before cards kept scores: measure it the same way
-        prev = evaluate(committed, prior, split, ds.data_root(split), RUNS / f"committed_{name}.eval.json")
+        prev = evaluate(committed, prior, split, split.data_root(REPO), RUNS / f"committed_{name}.eval.json")
         old = score(prev)
         card.setdefault("validation", []).append({"date": now_iso(), "note": "the file shipped before this campaign",
                                                   "score": old, "exported": True, "cumulative_steps": None})
@@ -330,7 +331,7 @@ def export(candidate: Path, prior: str, row: str, results: dict, stages: list[di
     to_fp16(candidate, dst, {"shipped_name": name, "prior": prior, "cumulative_steps": cum})
     card.update({"name": name, "row": row, "prior": prior, "cumulative_steps": cum, "stages": stages,
                  "best_score": new, "score_sets": list(SCORE_SETS), "validation": history,
-                 "data": split.get("train", []), "sha256": file_sha256(dst), "exported": now_iso(),
+                 "data": split.train, "sha256": file_sha256(dst), "exported": now_iso(),
                  "metrics": results})
     write_card(name, card)
     recard(name)
@@ -536,7 +537,7 @@ def main(argv=None) -> int:
                          "from the shipped file of its prior) as the shipped file of its prior, if its validation "
                          "score beats the shipped card's; the card gets their stages")
     ap.add_argument("--runs", default=str(RUNS))
-    ap.add_argument("--split", default=str(ds.DEFAULT_SPLIT))
+    ap.add_argument("--split", default=str(SPLIT))
     ap.add_argument("--train-one", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--out", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--set", action="append", default=[], help=argparse.SUPPRESS)
@@ -551,7 +552,7 @@ def main(argv=None) -> int:
     SETTINGS["reserve_s"] = args.reserve_minutes * 60
     EXTRA_OVERRIDES.extend(tuple(kv.split("=", 1)) for kv in args.device_overrides.split(",") if "=" in kv)
     split = ds.load_split(args.split)
-    root = ds.data_root(split)
+    root = split.data_root(REPO)
     if args.status:
         for d in sorted(runs.glob("*/")):
             s = summary(d)
@@ -569,7 +570,7 @@ def main(argv=None) -> int:
         log(f"restored the kept stages {', '.join(restored)} from weights/campaign/")
     if not (root / "train_sequences.txt").is_file():
         ap.error(f"no training data under {root}: run python scripts/build_training_data.py first")
-    os.chdir(ds.REPO)
+    os.chdir(REPO)
     if args.recard:
         for name in NAMES.values():
             if card_path(name).is_file():

@@ -101,7 +101,9 @@ def main(argv=None) -> int:
     from monoprior.io.atomic import write_json_atomic
     from monoprior.pipeline.validation import evaluate, load_test_sets, validation_sets
 
-    split = json.loads((REPO / "configs" / "data_split.json").read_text())
+    from monoprior.io.datasplit import load_split
+
+    split = load_split(REPO / "configs" / "data_split.json")
     sets = validation_sets(split, REPO).sets
     if not args.no_test:
         sets.update(load_test_sets(REPO).sets)  # the table's own column: the default is chosen on the validation sets

@@ -24,11 +24,12 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from monoprior.training import datasplit as ds  # noqa: E402
 
-import _datasplit as ds  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
+SPLIT = REPO / ds.SPLIT_FILE
 
-TFLITE = ds.REPO / ".." / "shared" / "models" / "tf2_mobilenet_v2_1.0_224_ptq.tflite"
+TFLITE = REPO / ".." / "shared" / "models" / "tf2_mobilenet_v2_1.0_224_ptq.tflite"
 
 
 def correlation_volume(model, batch, feats_fn):
@@ -62,11 +63,11 @@ def main(argv=None) -> int:
     ap.add_argument("--max-keyframes", type=int, default=30, help="keyframes per sequence (default 30)")
     ap.add_argument("--sets", default="icl_val,tum_val")
     ap.add_argument("--json", default=None)
-    ap.add_argument("--split", default=str(ds.DEFAULT_SPLIT))
+    ap.add_argument("--split", default=str(SPLIT))
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     split = ds.load_split(args.split)
-    root = ds.data_root(split)
+    root = split.data_root(REPO)
     cfg = get_config("lite")
     torch.manual_seed(0)
     pre = MPFModel(cfg, image_encoder_weights=TFLITE).eval()
@@ -81,7 +82,7 @@ def main(argv=None) -> int:
         "MobileNetV2 trunk, random init + random head (16-ch)": (scratch, scratch.matching_encoder),
         "ResNet stem (SimpleRecon layout), random init + random head (16-ch)": (resnet, resnet.matching_encoder),
     }
-    sets = ds.eval_sets(split, root)
+    sets = split.eval_sets(root)
     out = {}
     for set_name in [s.strip() for s in args.sets.split(",") if s.strip()]:
         acc = {v: [] for v in variants}

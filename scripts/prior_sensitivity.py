@@ -100,7 +100,9 @@ def main(argv=None) -> int:
     from monoprior.evaluation.results import save_result
     from monoprior.pipeline.validation import validation_sets
 
-    split = json.loads((REPO / "configs" / "data_split.json").read_text())
+    from monoprior.io.datasplit import load_split
+
+    split = load_split(REPO / "configs" / "data_split.json")
     sets = validation_sets(split, REPO, only=args.sets.split(",")).sets
     rows = []
     with torch.no_grad():

@@ -17,12 +17,13 @@ import json
 import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from monoprior.training import datasplit as ds  # noqa: E402
 
-import _datasplit as ds  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
+SPLIT = REPO / ds.SPLIT_FILE
 
-WEIGHTS_DIR = ds.REPO / "src" / "monoprior" / "weights"
-RUNS = ds.REPO / "runs"
+WEIGHTS_DIR = REPO / "src" / "monoprior" / "weights"
+RUNS = REPO / "runs"
 PRIOR_NAME = "learned-prior-lite"
 
 PRIOR_CARD = """# {name}

@@ -24,9 +24,10 @@ import sys
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
+from monoprior.training import datasplit as ds  # noqa: E402
 
-import _datasplit as ds  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
+SPLIT = REPO / ds.SPLIT_FILE
 
 
 class FrameDataset:
@@ -116,8 +117,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--max-time", type=float, default=0.0, help="wall-clock budget (s) of this session; 0 = none")
     ap.add_argument("--save-every", type=int, default=50)
-    ap.add_argument("--out", default=str(ds.REPO / "runs" / "learned_prior"))
-    ap.add_argument("--split", default=str(ds.DEFAULT_SPLIT))
+    ap.add_argument("--out", default=str(REPO / "runs" / "learned_prior"))
+    ap.add_argument("--split", default=str(SPLIT))
     ap.add_argument("--data", default=None)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--no-val", action="store_true")
@@ -130,11 +131,11 @@ def main(argv=None) -> int:
 
     torch.set_num_threads(args.threads)
     split = ds.load_split(args.split)
-    root = ds.data_root(split, args.data)
-    width, height = (int(v) for v in split["image_size"])
+    root = split.data_root(REPO, args.data)
+    width, height = (int(v) for v in split.image_size)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    train = FrameDataset(ds.train_folders(split, root), width, height)
+    train = FrameDataset(split.train_folders(root), width, height)
     if not len(train):
         raise SystemExit(f"no training frames under {root}: run scripts/build_training_data.py first")
 
@@ -200,7 +201,7 @@ def main(argv=None) -> int:
                "train_frames": len(train), "nonfinite_steps": nonfinite, "parameters": net.num_parameters,
                "weights": str(weights)}
     if not args.no_val:
-        summary["val"] = validate(net, ds.val_folders(split, root), width, height)
+        summary["val"] = validate(net, split.val_folders(root), width, height)
     write_json_atomic(out / "summary.json", summary)
     print(json.dumps(summary, indent=1, default=lambda v: None if isinstance(v, float) and not math.isfinite(v) else v))
     return 0

@@ -24,6 +24,13 @@ def _results(abs_rel: float) -> dict:
     return {s: {"prediction": dict(m), "prior": dict(m, abs_rel=0.5), "frames": 3} for s in ("tum_val", "icl_val")}
 
 
+def _split(train: list[str]):
+    from monoprior.io.datasplit import DataSplit, EvaluationSplit, PriorSplit
+
+    return DataSplit(image_size=(256, 192), train=train, val=[], prior=PriorSplit("fastdepth", "", ""),
+                     evaluation=EvaluationSplit(sets={}))
+
+
 @pytest.fixture
 def campaign(tmp_path, monkeypatch):
     import _cards
@@ -61,7 +68,7 @@ def test_score_is_the_mean_abs_rel_over_the_sources_present():
 
 def test_export_only_when_validation_improves(campaign, tmp_path):
     c = campaign
-    split = {"train": ["a", "b"]}
+    split = _split(["a", "b"])
     stages = [{"stage": "shared", "steps": 100}, {"stage": "F", "steps": 50}]
     a = _weights(tmp_path, "a", 0.1)
     assert c.export(a, "fastdepth", "F", _results(0.30), stages, split)
@@ -95,7 +102,7 @@ def test_a_chain_continues_from_the_committed_card(campaign, tmp_path):
     runs.mkdir()
     assert c.read_chain("fastdepth", runs) is None
     a = _weights(tmp_path, "a", 0.1)
-    c.export(a, "fastdepth", "FMV", _results(0.3), [{"stage": "shared", "steps": 1200}], {"train": []})
+    c.export(a, "fastdepth", "FMV", _results(0.3), [{"stage": "shared", "steps": 1200}], _split([]))
     chain = c.read_chain("fastdepth", runs)
     assert chain["cumulative_steps"] == 1200 and chain["row"] == "FMV"
     job = c.chain_job("fastdepth", runs, 400)

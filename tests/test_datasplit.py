@@ -1,6 +1,6 @@
-"""The training-data split (configs/data_split.json, scripts/_datasplit.py): temporal splits of the
-real sequences never mix training and validation frames, and the builder's TUM part agrees with the
-real sequence."""
+"""The training-data split (configs/data_split.json, monoprior.io.datasplit): temporal splits of the
+real sequences never mix training and validation frames, the file is read as a typed tree, and the
+builder's TUM part agrees with the real sequence."""
 
 from __future__ import annotations
 
@@ -13,54 +13,70 @@ import pytest
 
 from conftest import REPO
 
-sys.path.insert(0, str(REPO / "scripts"))
-import _datasplit as ds  # noqa: E402
+from monoprior.config import ConfigError
+from monoprior.io.datasplit import load_split, resolve
+from monoprior.training.datasplit import SPLIT_FILE
+
+SPLIT = REPO / SPLIT_FILE
 
 
 def test_temporal_parts_are_a_head_and_a_disjoint_tail():
-    split = ds.load_split()
-    secs = ds.temporal_sections(split)
+    split = load_split(SPLIT)
+    secs = split.temporal
     assert set(secs) == {"icl_nuim", "tum_fr1_xyz"}
     tum = secs["tum_fr1_xyz"]
-    parts = ds.temporal_parts(tum, 398)
-    train, val = parts[tum["train_dir"]], parts[tum["val_dir"]]
-    assert len(val) == 119 and list(val) == list(range(279, 398))  # 30 % tail
+    parts = tum.parts(398)
+    train, val = parts[tum.train_dir], parts[tum.val_dir]
+    assert len(val) == 119 and list(val) == list(range(279, 398)) and tum.val_start(398) == 279  # 30 % tail
     assert list(train) == list(range(279 - 30))  # a 2 s guard band (30 frames at 15 Hz) in neither
-    icl = ds.temporal_parts(secs["icl_nuim"], 880)
+    icl = secs["icl_nuim"].parts(880)
     assert len(icl["icl_kt2_val"]) == 220 and max(icl["icl_kt2_train"]) + 60 < min(icl["icl_kt2_val"])
     # every validation folder is listed for validation only, every training folder for training only
-    assert tum["train_dir"] in split["train"] and tum["val_dir"] in split["val"]
-    assert not set(split["train"]) & set(split["val"])
+    assert tum.train_dir in split.train and tum.val_dir in split.val
+    assert not set(split.train) & set(split.val)
+
+
+def test_the_split_file_is_checked_by_field(tmp_path):
+    data = json.loads(SPLIT.read_text())
+    bad = {**data, "temporal": {**data["temporal"], "icl_nuim": {**data["temporal"]["icl_nuim"], "val_tail_fraction": 1.5}}}
+    (tmp_path / "s.json").write_text(json.dumps(bad))
+    with pytest.raises(ConfigError, match=r"s\.json: temporal\.icl_nuim\.val_tail_fraction: must be in \(0, 1\), got 1\.5"):
+        load_split(tmp_path / "s.json")
+    (tmp_path / "t.json").write_text(json.dumps({**data, "trian": []}))
+    with pytest.raises(ConfigError, match="trian: unknown key"):
+        load_split(tmp_path / "t.json")
 
 
 def test_test_only_room_is_not_a_training_source():
     """sun3d_studyroom is test only; 3dmatch shows the same room, so neither is a single-view source."""
-    names = {s["name"] for s in ds.load_split()["single_view"]["sources"]}
-    paths = " ".join(str(s.get("source", "")) for s in ds.load_split()["single_view"]["sources"])
+    sources = load_split(SPLIT).single_view.sources
+    names = {s.name for s in sources}
+    paths = " ".join(str(s.source or "") for s in sources)
     assert "3dmatch" not in names and "3dmatch" not in paths and "sun3d" not in paths
     # the test set lives in its own file: the split that training, selection and export read never names it
-    split_text = (ds.REPO / "configs" / "data_split.json").read_text()
+    split_text = SPLIT.read_text()
     assert "sun3d" not in split_text and "studyroom" not in split_text
     from monoprior.pipeline.validation import load_test_sets
 
-    assert "sun3d_test" in json.loads((ds.REPO / "configs" / "test_sets.json").read_text())["sets"]
-    assert set(load_test_sets(ds.REPO, ds.REPO / "configs" / "test_sets.json").sets) <= {"sun3d_test"}
+    assert "sun3d_test" in json.loads((REPO / "configs" / "test_sets.json").read_text())["sets"]
+    assert set(load_test_sets(REPO, REPO / "configs" / "test_sets.json").sets) <= {"sun3d_test"}
 
 
 def test_data_frame_ids():
-    secs = ds.temporal_sections(ds.load_split())
-    assert ds.data_frame_id(secs["icl_nuim"], "17", 16) == "000017"
-    assert ds.data_frame_id(secs["tum_fr1_xyz"], "1305031102.175304", 3) == "000003"
+    secs = load_split(SPLIT).temporal
+    assert secs["icl_nuim"].data_frame_id("17", 16) == "000017"
+    assert secs["tum_fr1_xyz"].data_frame_id("1305031102.175304", 3) == "000003"
 
 
 def test_tum_split_written_like_the_source(tmp_path, shared_data):
     """A few frames of the TUM head and tail through the builder: the same poses as the reader's, K
     scaled to 256x192, depth the nearest resampling of the source's."""
+    sys.path.insert(0, str(REPO / "scripts"))
     import build_training_data as b
 
     from monoprior.io.readers import read_sequence
 
-    src = ds.repo_path(ds.load_split()["tum_fr1_xyz"]["source"])
+    src = resolve(REPO, load_split(SPLIT).temporal["tum_fr1_xyz"].source)
     if not src.is_dir():
         pytest.skip(f"real data not available: {src}")
     with warnings.catch_warnings():

@@ -12,21 +12,21 @@ import pytest
 from conftest import DATA, REPO
 
 sys.path.insert(0, str(REPO / "scripts"))
-import _datasplit as ds  # noqa: E402
 
 from monoprior.cli.main import main  # noqa: E402
-from monoprior.pipeline.validation import val_tail_start, validation_sets  # noqa: E402
+from monoprior.io.datasplit import DataSplit, EvaluationSplit, PriorSplit, load_split, resolve  # noqa: E402
+from monoprior.pipeline.validation import validation_sets  # noqa: E402
+
+SPLIT = REPO / "configs" / "data_split.json"
 
 
-def test_tail_starts_agree_with_the_data_split():
-    split = ds.load_split()
-    for name, section in ds.temporal_sections(split).items():
-        for n in (1, 7, 100, 398, 880, 881, 1001):
-            assert val_tail_start(section, n) == ds.temporal_parts(section, n)[section["val_dir"]].start, (name, n)
+def _split_of(root, sets: dict) -> DataSplit:
+    return DataSplit(image_size=(256, 192), train=[], val=[], prior=PriorSplit("learned", "", ""),
+                     evaluation=EvaluationSplit(sets=sets), root=str(root))
 
 
 def test_validation_sets_are_the_native_tails():
-    split = ds.load_split()
+    split = load_split(SPLIT)
     want = {"tum_val": (DATA / "tum" / "rgbd_dataset_freiburg1_xyz", 279), "icl_val": (DATA / "icl_nuim" / "living_room_traj2", 660)}
     if not all(p.is_dir() for p, _ in want.values()):
         pytest.skip(f"real data not available: {DATA}")
@@ -35,12 +35,12 @@ def test_validation_sets_are_the_native_tails():
         (s,) = vs.sets[name]
         assert s.sequence == path.resolve() and s.start == start and s.format is None
     # the data folder's validation copy holds exactly those frames
-    for name, section in ds.temporal_sections(split).items():
+    for name, section in split.temporal.items():
         n = start = None
         for set_name, (path, st) in want.items():
-            if path.resolve() == ds.repo_path(section["source"]).resolve():
+            if path.resolve() == resolve(REPO, section.source).resolve():
                 n, start = st + vs.sets[set_name][0].frames, st
-        assert ds.temporal_parts(section, n)[section["val_dir"]] == range(start, n)
+        assert section.parts(n)[section.val_dir] == range(start, n)
     # a set whose folders are absent is left out, with a note
     vs = validation_sets(split, REPO, data_root=REPO / "no-such-data", only=["synthetic_val"])
     assert not vs.sets and "synthetic_val" in vs.notes[0]
@@ -51,7 +51,7 @@ def test_the_table_path_gives_the_figures_of_run_and_evaluate(sample_dir, tmp_pa
     geometric estimator with the shipped learned prior, against `monoprior run` + `monoprior evaluate`."""
     import campaign
 
-    split = {"root": str(tmp_path), "evaluation": {"sets": {"sample": [str(sample_dir)]}}}
+    split = _split_of(tmp_path, {"sample": [str(sample_dir)]})
     tests = tmp_path / "test_sets.json"
     tests.write_text(json.dumps({"sets": {"held": [str(sample_dir)]}}))
     cache = tmp_path / "geometric_learned.eval.json"

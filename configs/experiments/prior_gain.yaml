@@ -1,7 +1,9 @@
 # Issue "Generalise", item 2: the prior pathway again, now on the shipped hint + scene-scale network
 # (mpf-lite-learned). The first try (prior_pathway.yaml: fusion modules at 10x) grew the Fusion MLP's
 # last layer from 0.010 to 0.033 mean |w| and moved the depth by 0.2 % for a 20 % prior change: the
-# residual stayed far smaller than the matching scores. Here the fusion modules learn at 100x, a fifth
+# residual stayed far smaller than the matching scores. At 100x this run diverged (every loss non-finite
+# from step ~340, validation AbsRel 0.41 at step 250 vs 0.25 for the shipped run). Here the fusion
+# modules learn at 30x, a fifth
 # of the tuples are ambiguous (every source = the keyframe, GT and prior scaled together: only the
 # prior gives the scale) and half of the rest keep the scene-scale augmentation, so the prior stays a
 # correct metric cue in training while the prior-failure tuples teach ignoring it where views decide.
@@ -26,7 +28,7 @@ data:
   ambiguous_tuples: {prob: 0.2, scale_range: [0.8, 1.25]}
 optim:
   lr: 5.0e-5
-  fusion_lr_mult: 100.0
+  fusion_lr_mult: 30.0
   hint_lr_mult: 20.0
   max_steps: 500
   milestones: [0.7, 0.9]

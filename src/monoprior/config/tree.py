@@ -162,6 +162,14 @@ def validate(obj, where: str = "") -> None:
     """Run every node's ``validate()`` (a method that raises ValueError for bad values), depth first;
     the message gets the node's dotted path in front (a ConfigError from a node keeps its own key
     under the node's path)."""
+    if isinstance(obj, dict):  # a mapping of nodes: each under its key
+        for k, v in obj.items():
+            validate(v, _join(where, str(k)))
+        return
+    if isinstance(obj, (list, tuple)):
+        for i, v in enumerate(obj):
+            validate(v, f"{where}[{i}]")
+        return
     if not (is_dataclass(obj) and not isinstance(obj, type)):
         return
     for f in fields(obj):

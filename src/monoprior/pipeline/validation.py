@@ -9,7 +9,7 @@ written, every valid GT pixel (holes filled by the nearest value), measured cove
 evaluate`` on the same folder gives the same figures.
 
 The sets (:func:`validation_sets`): ``evaluation.sets`` of the split. A folder that is a temporal
-split's validation tail (``temporal_splits``: ICL-NUIM kt2, TUM fr1_xyz) is evaluated on the
+split's validation tail (``temporal``: ICL-NUIM kt2, TUM fr1_xyz) is evaluated on the
 **native** sequence (``source``) from the tail's first frame, ``n - round(n * val_tail_fraction)``
 over the ``n`` posed frames the reader returns (the reader's ``start``), so the GT is the native
 640x480 depth; any other entry (``synth_val/*``) names dvmvs folders under the data root, each
@@ -56,11 +56,6 @@ class ValidationSets:
     notes: list[str] = field(default_factory=list)  # sets left out, and why
 
 
-def val_tail_start(section: dict, n: int) -> int:
-    """Index of the first validation frame of a temporal split of ``n`` posed frames."""
-    return n - int(round(n * float(section["val_tail_fraction"])))
-
-
 def _resolve(repo: Path, p: str | Path) -> Path:
     p = Path(p)
     return (p if p.is_absolute() else (repo / p)).resolve()
@@ -100,27 +95,28 @@ def load_test_sets(repo: str | Path, path: str | Path | None = None) -> Validati
     return out
 
 
-def validation_sets(split: dict, repo: str | Path, data_root: str | Path | None = None,
+def validation_sets(split, repo: str | Path, data_root: str | Path | None = None,
                     only: list[str] | None = None) -> ValidationSets:
-    """The split's ``evaluation.sets`` as sequences to run (module docstring). Relative paths are the
-    split's: ``source`` under ``repo``, data folders under ``data_root`` (default: the split's ``root``
-    under ``repo``). ``only``: these set names. The test sets are not the split's: :func:`load_test_sets`."""
+    """The split's (a :class:`monoprior.io.datasplit.DataSplit`) ``evaluation.sets`` as sequences to run
+    (module docstring). Relative paths are the split's: ``source`` under ``repo``, data folders under
+    ``data_root`` (default: the split's ``root`` under ``repo``). ``only``: these set names. The test sets
+    are not the split's: :func:`load_test_sets`."""
     repo = Path(repo)
-    root = _resolve(repo, data_root if data_root is not None else split.get("root", "data"))
-    tails = {split[n]["val_dir"]: split[n] for n in split.get("temporal_splits", []) if n in split}
+    root = _resolve(repo, data_root if data_root is not None else split.root)
+    tails = split.tails()
     out = ValidationSets()
-    for name, entries in split["evaluation"]["sets"].items():
+    for name, entries in split.evaluation.sets.items():
         if only is not None and name not in only:
             continue
         seqs: list[ValSequence] = []
         for e in entries:
             if e in tails:
-                src = _resolve(repo, tails[e]["source"])
+                src = _resolve(repo, tails[e].source)
                 if not src.is_dir():
                     out.notes.append(f"{name}: {src} not found, left out")
                     continue
                 n = _count_posed(src)
-                start = val_tail_start(tails[e], n)
+                start = tails[e].val_start(n)
                 seqs.append(ValSequence(src, None, start, n - start))
             else:
                 pat = str(root / e)
@@ -255,5 +251,5 @@ def evaluate(est: Estimator, sets: ValidationSets | dict, out_root: str | Path |
             tmp.cleanup()
 
 
-__all__ = ["TEST_SETS_FILE", "Estimator", "ValSequence", "ValidationSets", "evaluate", "load_test_sets", "run_sequence", "set_row", "val_tail_start",
+__all__ = ["TEST_SETS_FILE", "Estimator", "ValSequence", "ValidationSets", "evaluate", "load_test_sets", "run_sequence", "set_row",
            "validation_sets"]

@@ -1,0 +1,186 @@
+"""The training / validation data split (``configs/data_split.json``) as a typed tree (:class:`DataSplit`),
+read through :mod:`monoprior.config` (unknown keys and wrong types are one-line errors naming the field).
+
+Paths in the split are relative to the repository root (``../shared/...`` for the real data,
+``data/...`` for what ``scripts/build_training_data.py`` builds); the functions that resolve them take
+that root. The test sets are not part of it (``configs/test_sets.json``, read only by
+:func:`monoprior.pipeline.validation.load_test_sets`). It lives in ``io`` because both the training
+data builder and the run's validation (``pipeline``) read it.
+"""
+
+from __future__ import annotations
+
+import glob
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from monoprior.config import ConfigError, from_dict, load_file
+
+
+@dataclass
+class TemporalSplit:
+    """A real sequence cut in time: a training head and a validation tail, ``guard_frames`` (at least 2 s
+    of the copy's frame rate) between them in neither, so no training frame nearly repeats a validation one."""
+
+    source: str
+    train_dir: str
+    val_dir: str
+    val_tail_fraction: float
+    guard_frames: int = 0
+    # "number: ..." the data keeps the source's integer frame id (ICL), "index: ..." its position (TUM)
+    frame_ids: str = "number"
+    split: str = ""
+    guard_note: str = ""
+
+    def validate(self) -> None:
+        if not 0 < self.val_tail_fraction < 1:
+            raise ConfigError("val_tail_fraction", f"must be in (0, 1), got {self.val_tail_fraction:g}")
+        if self.guard_frames < 0:
+            raise ConfigError("guard_frames", f"must be >= 0, got {self.guard_frames}")
+
+    def val_start(self, n: int) -> int:
+        """Index of the first validation frame of a posed sequence of ``n`` frames."""
+        return n - int(round(n * float(self.val_tail_fraction)))
+
+    def parts(self, n: int) -> dict[str, range]:
+        """``{train_dir: head, val_dir: tail}`` frame-index ranges of a posed sequence of ``n`` frames."""
+        start = self.val_start(n)
+        return {self.train_dir: range(0, max(start - self.guard_frames, 0)), self.val_dir: range(start, n)}
+
+    def data_frame_id(self, frame_id: str, index: int) -> str:
+        """The frame id the split writes for source frame ``frame_id`` at posed index ``index``."""
+        return f"{int(frame_id):06d}" if self.frame_ids.startswith("number") else f"{index:06d}"
+
+
+@dataclass
+class SyntheticSplit:
+    train_dir: str
+    val_dir: str
+    seed: int = 0
+    textures: str | None = None
+    photo_share: float = 0.3
+    train_scenes: int = 0
+    train_start_index: int = 0
+    train_frames: int = 150
+    val_scenes: int = 0
+    val_start_index: int = 1000
+    val_frames: int = 100
+    command: str = ""
+    textures_note: str = ""
+
+
+@dataclass
+class ReplicaSplit:
+    mesh: str
+    poses: str
+    K_at_size: tuple[float, float, float, float]
+    dir: str
+    stride: int = 1
+    frames: int = 0
+    split: str = "train"
+    command: str = ""
+
+
+@dataclass
+class SingleViewSource:
+    name: str
+    train_part_of: str | None = None  # the temporal split whose training head it reads
+    source: str | None = None  # else: a sequence of its own
+    every: int = 10
+    variants: int = 1
+
+
+@dataclass
+class SingleViewSplit:
+    dir: str
+    sources: list[SingleViewSource] = field(default_factory=list)
+    seed: int = 0
+    views: int = 8
+    baseline_m: tuple[float, float] = (0.03, 0.2)
+    command: str = ""
+    description: str = ""
+    excluded: str = ""
+
+
+@dataclass
+class PriorSplit:
+    name: str
+    weights: str
+    cache: str
+    cached_frames: str = ""
+
+
+@dataclass
+class EvaluationSplit:
+    sets: dict[str, list[str]]
+    tuples: str = ""
+    icl_gt: str = ""
+
+
+@dataclass
+class DataSplit:
+    """``configs/data_split.json``."""
+
+    image_size: tuple[int, int]
+    train: list[str]
+    val: list[str]
+    prior: PriorSplit
+    evaluation: EvaluationSplit
+    root: str = "data"
+    temporal: dict[str, TemporalSplit] = field(default_factory=dict)
+    synthetic: SyntheticSplit | None = None
+    replica: ReplicaSplit | None = None
+    single_view: SingleViewSplit | None = None
+    description: str = ""
+
+    # -- folders ---------------------------------------------------------------------------------
+
+    def data_root(self, repo: str | Path, override: str | Path | None = None) -> Path:
+        return resolve(repo, override or self.root)
+
+    def train_folders(self, root: Path) -> list[Path]:
+        return expand(root, self.train)
+
+    def val_folders(self, root: Path) -> list[Path]:
+        return expand(root, self.val)
+
+    def eval_sets(self, root: Path) -> dict[str, list[Path]]:
+        return {name: expand(root, entries) for name, entries in self.evaluation.sets.items()}
+
+    def tails(self) -> dict[str, TemporalSplit]:
+        """``{val_dir: its temporal split}``."""
+        return {t.val_dir: t for t in self.temporal.values()}
+
+
+def resolve(repo: str | Path, p: str | Path) -> Path:
+    p = Path(p)
+    return p if p.is_absolute() else Path(repo) / p
+
+
+def expand(root: Path, entries) -> list[Path]:
+    """Folders of ``entries`` (relative to ``root``; glob patterns allowed), sorted, existing only."""
+    out: list[Path] = []
+    for e in entries:
+        pat = str(Path(root) / e)
+        if any(c in e for c in "*?["):
+            out.extend(Path(h) for h in sorted(glob.glob(pat)) if Path(h).is_dir())
+        elif Path(pat).is_dir():
+            out.append(Path(pat))
+    return out
+
+
+def load_split(path: str | Path) -> DataSplit:
+    """The split file as a :class:`DataSplit` (ConfigError naming the file and the field)."""
+    from monoprior.config import validate
+
+    data = load_file(path)
+    try:
+        split = from_dict(DataSplit, data, "")
+        validate(split)
+    except ConfigError as e:
+        raise ConfigError(str(path), str(e)) from None
+    return split
+
+
+__all__ = ["DataSplit", "EvaluationSplit", "PriorSplit", "ReplicaSplit", "SingleViewSource", "SingleViewSplit",
+           "SyntheticSplit", "TemporalSplit", "expand", "load_split", "resolve"]
