@@ -8,6 +8,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from monoprior import campaign as lib  # noqa: E402
+from monoprior.evaluation.weights_registry import WEIGHTS_DIR  # noqa: E402
 from monoprior.training import datasplit as ds  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -26,31 +28,31 @@ def _cell(res: dict, src: str, key: str = "prediction") -> str:
     return f"{_fmt(m.get('abs_rel'))} / {_fmt(m.get('delta_125'), '{:.1f}')}"
 
 
-def geometric_results(prior: str, split: ds.DataSplit, root: Path, cache: Path) -> dict:
-    import campaign
+def _evaluate(weights, prior: str, split: ds.DataSplit, root: Path, cache: Path, **kw) -> dict:
+    return lib.evaluate(weights, prior, split, REPO, root, cache, **kw)
 
-    return campaign.evaluate(None, prior, split, root, cache, model="geometric", test=True)
+
+def geometric_results(prior: str, split: ds.DataSplit, root: Path, cache: Path) -> dict:
+    return _evaluate(None, prior, split, root, cache, model="geometric", test=True)
 
 
 def collect(runs: Path, split: ds.DataSplit, root: Path) -> list[tuple[str, str, dict, str]]:
     """(label, prior, results, key) rows in table order."""
-    import campaign
-
     rows: list[tuple[str, str, dict, str]] = []
     evals = {}
     for r in ("shared", "base", "F", "FM", "FMV"):
         w = runs / r / "weights.safetensors"
         if w.is_file():
-            evals[r] = campaign.evaluate(w, "fastdepth", split, root, runs / r / "eval_fastdepth.json", test=True)
+            evals[r] = _evaluate(w, "fastdepth", split, root, runs / r / "eval_fastdepth.json", test=True)
     geo = geometric_results("fastdepth", split, root, runs / "geometric_fastdepth.eval.json")
     rows.append(("FastDepth prior alone", "fastdepth", geo, "prior"))  # its maps on the same keyframes
     rows.append(("geometric (plane sweep, FastDepth fills holes)", "fastdepth", geo, "prediction"))
     for r, e in evals.items():
         rows.append((ROW_LABELS[r], "fastdepth", e, "prediction"))
-    for prior, name in (("fastdepth", campaign.NAMES["fastdepth"]), ("learned", campaign.NAMES["learned"])):
-        w = campaign.WEIGHTS_DIR / f"{name}.safetensors"
+    for prior, name in (("fastdepth", lib.NAMES["fastdepth"]), ("learned", lib.NAMES["learned"])):
+        w = WEIGHTS_DIR / f"{name}.safetensors"
         if w.is_file():
-            res = campaign.evaluate(w, prior, split, root, runs / f"shipped_{name}.eval.json", test=True)
+            res = _evaluate(w, prior, split, root, runs / f"shipped_{name}.eval.json", test=True)
             if prior == "learned":
                 rows.append(("learned prior alone", "learned", res, "prior"))
                 rows.append(("geometric (plane sweep, learned prior fills holes)", "learned",
@@ -70,8 +72,6 @@ def few_frame_results(runs: Path, model: str, prior: str, weights: Path | None) 
     import json
     import tempfile
 
-    import campaign
-
     from monoprior.evaluation.weights_registry import file_sha256
     from monoprior.io.atomic import write_json_atomic
     from monoprior.pipeline import RunConfig, run_job
@@ -82,7 +82,7 @@ def few_frame_results(runs: Path, model: str, prior: str, weights: Path | None) 
     if key in allc:
         return allc[key]
     split = ds.load_split(SPLIT)
-    pw = str(ds.resolve(REPO, split.prior.weights)) if prior == "fastdepth" else campaign.PRIOR_NAME
+    pw = str(ds.resolve(REPO, split.prior.weights)) if prior == "fastdepth" else lib.PRIOR_NAME
     res = {}
     for rel_path, _ in FEW_FRAME:
         src = REPO.parent / "shared" / "data" / rel_path
@@ -102,12 +102,10 @@ def few_frame_results(runs: Path, model: str, prior: str, weights: Path | None) 
 
 
 def few_frame_table(runs: Path) -> str:
-    import campaign
-
     rows = []
     for prior in ("fastdepth", "learned"):
-        name = campaign.NAMES[prior]
-        w = campaign.WEIGHTS_DIR / f"{name}.safetensors"
+        name = lib.NAMES[prior]
+        w = WEIGHTS_DIR / f"{name}.safetensors"
         geo = few_frame_results(runs, "geometric", prior, None)
         rows.append((f"{prior} prior alone", geo, "prior"))
         rows.append((f"geometric ({prior} fills holes)", geo, "prediction"))
@@ -148,12 +146,10 @@ def cost_volume_table(rows) -> str:
 
 
 def training_table(runs: Path) -> str:
-    import campaign
-
     lines = ["| stage | row | input | batch | steps | tuples seen | train tuples | wall time | tuples/s |",
              "|---|---|---|---|---|---|---|---|---|"]
     for d in sorted(p for p in runs.iterdir() if p.is_dir() and (p / "train_summary.json").is_file()):
-        s = campaign.summary(d)
+        s = lib.run_summary(d)
         steps, b = s.get("global_step"), s.get("batch_size")
         secs = s.get("seconds") or 0
         lines.append(f"| {d.name} | {s.get('ablation')} | {'x'.join(str(v) for v in s.get('image_size') or [])} | {b} | "

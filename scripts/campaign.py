@@ -41,6 +41,7 @@ import sys
 import time
 from pathlib import Path
 
+from monoprior import campaign as lib  # noqa: E402
 from monoprior.training import datasplit as ds  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -52,15 +53,9 @@ RUNS = REPO / "runs" / "campaign"
 KEPT = REPO / "weights" / "campaign"
 WEIGHTS_DIR = REPO / "src" / "monoprior" / "weights"
 CONFIGS = REPO / "configs" / "campaign"
-NAMES = {"fastdepth": "mpf-lite-fastdepth", "learned": "mpf-lite-learned"}
-PRIOR_NAME = "learned-prior-lite"
+NAMES, PRIOR_NAME, SCORE_SETS, EVAL_PROTOCOL, score = lib.NAMES, lib.PRIOR_NAME, lib.SCORE_SETS, lib.EVAL_PROTOCOL, lib.score
 ROWS = ("base", "F", "FM", "FMV")
 PRIOR_ROWS = ("F", "FM", "FMV")
-# bump when monoprior.pipeline.validation, the run's protocol (evaluation/protocol.py) or the metrics change
-# what they measure (cached evaluations are redone)
-EVAL_PROTOCOL = ("3: monoprior run on the native validation sequences (pipeline.validation), the run's protocol: "
-                 "written mm maps, every valid GT pixel, holes filled by the nearest value, coverage measured")
-SCORE_SETS = ("tum_val", "icl_val", "synthetic_val")  # mean AbsRel over these (those present) ranks candidates
 SHARED_MINUTES = 60.0
 SETTINGS = {"reserve_s": 15 * 60.0}  # time kept for evaluations and export after the last training chunk
 EXTRA_OVERRIDES: list[tuple[str, str]] = []  # --device-overrides: applied to every training job
@@ -77,14 +72,6 @@ def now_iso() -> str:
 def rel(p: Path) -> str:
     p = Path(p).resolve()
     return str(p.relative_to(REPO)) if p.is_relative_to(REPO) else str(p)
-
-
-# ------------------------------------------------------------------------------------------ scores
-def score(results: dict, key: str = "prediction") -> float | None:
-    """Mean AbsRel over the validation sources present (lower is better); None if none."""
-    vals = [results[s][key]["abs_rel"] for s in SCORE_SETS if s in results and results[s].get(key)
-            and results[s][key].get("abs_rel") is not None]
-    return float(sum(vals) / len(vals)) if vals else None
 
 
 # ------------------------------------------------------------------------------------------ cards
@@ -195,9 +182,7 @@ def train_one(config: str, out: str, sets: list[str], max_time_s: float, stage_b
     return 0
 
 
-def summary(out_dir: Path) -> dict:
-    p = out_dir / "train_summary.json"
-    return json.loads(p.read_text()) if p.is_file() else {}
+summary = lib.run_summary
 
 
 def sessions(out_dir: Path) -> list[dict]:
@@ -260,40 +245,8 @@ def run_parallel(jobs: list[tuple], deadline: float, parallel: int = 2) -> None:
 # ------------------------------------------------------------------------------------------ evaluation
 def evaluate(weights: Path | None, prior: str, split: ds.DataSplit, root: Path, cache: Path, model: str = "mpf",
              test: bool = False, test_file: Path | None = None) -> dict:
-    """Validation results of ``weights`` (``model="geometric"``: the training-free estimator, no
-    weights) with ``prior``, by :func:`monoprior.pipeline.validation.evaluate` (``monoprior run`` on
-    each validation sequence, scored by the run's protocol; Table 7 metrics for the network); cached
-    in ``cache`` by the file's SHA-256 and :data:`EVAL_PROTOCOL`. ``test=True`` (the tables only,
-    never a selection or an export): the test sets too (``configs/test_sets.json``, or ``test_file``;
-    not the split's), cached beside them."""
-    from monoprior.evaluation.weights_registry import file_sha256
-    from monoprior.io.atomic import write_json_atomic
-    from monoprior.pipeline.validation import Estimator, load_test_sets, validation_sets
-    from monoprior.pipeline.validation import evaluate as validate
-
-    digest = file_sha256(weights) if weights is not None else f"model:{model}"
-    pw = ds.resolve(REPO, split.prior.weights) if prior == "fastdepth" else WEIGHTS_DIR / f"{PRIOR_NAME}.safetensors"
-    est = Estimator(weights=str(weights) if weights is not None else None, model=model, prior=prior, prior_weights=str(pw))
-    d = json.loads(cache.read_text()) if cache.is_file() else {}
-    if not (d.get("sha256") == digest and d.get("prior") == prior and d.get("protocol") == EVAL_PROTOCOL):
-        sets = validation_sets(split, REPO, root)
-        for note in sets.notes:
-            log(note)
-        t = time.time()
-        res = validate(est, sets, threads=1, cost_volume_metrics=model == "mpf", log=log)
-        d = {"sha256": digest, "prior": prior, "protocol": EVAL_PROTOCOL, "results": res, "seconds": round(time.time() - t, 1),
-             "date": now_iso(), "weights": rel(weights) if weights is not None else None, "model": model,
-             "skipped_sets": sets.notes}
-        write_json_atomic(cache, d)
-    if not test:
-        return d["results"]
-    if "test_results" not in d:
-        tsets = load_test_sets(REPO, test_file)
-        for note in tsets.notes:
-            log(note)
-        d["test_results"] = validate(est, tsets, threads=1, cost_volume_metrics=False, log=log) if tsets.sets else {}
-        write_json_atomic(cache, d)
-    return {**d["results"], **d["test_results"]}
+    """:func:`monoprior.campaign.evaluate` in this repository (cached validation figures of ``weights``)."""
+    return lib.evaluate(weights, prior, split, REPO, root, cache, model=model, test=test, test_file=test_file, log=log)
 
 
 # ------------------------------------------------------------------------------------------ export

@@ -8,7 +8,7 @@ sensors"), printed as a table:
   from a 585 depth camera 2.6 cm beside it): the depth the reader gives compared pixel by pixel with
   the colour camera's exact depth, registered and not, and ``inspect --check`` on both.
 
-    PYTHONPATH=src OMP_NUM_THREADS=1 python scripts/sensor_figures.py [--frames 12] [--out /tmp/kinect7]
+    OMP_NUM_THREADS=1 python scripts/sensor_figures.py [--frames 12] [--out /tmp/kinect7]
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tests"))
 
 
 def _mm(v) -> str:
@@ -38,7 +37,7 @@ def main() -> int:
     from monoprior.io.images import read_depth
     from monoprior.io.inspect import check_poses
     from monoprior.io.readers import read_sequence
-    from test_readers_helpers import write_7scenes_two_camera
+    from monoprior.synthetic.kinect import write_7scenes_two_camera
 
     rows = []
     if Path(a.tum).is_dir():

@@ -20,6 +20,8 @@ ALLOWED = {
     "training": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion", "evaluation"},
     # the main job (run_job) as stages, above the metrics it reports and below the CLI
     "pipeline": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion", "evaluation"},
+    # the training campaign's library (scripts/campaign.py's): it trains and evaluates through run_job
+    "campaign": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion", "evaluation", "training", "pipeline"},
     "cli": {"geometry", "io", "synthetic", "priors", "model", "losses", "fusion", "evaluation", "training", "pipeline"},
 }
 for _stage, _allowed in ALLOWED.items():
@@ -96,3 +98,24 @@ def test_the_check_sees_a_violation(tmp_path, monkeypatch):
         assert {t for t, _ in _imports(p, "geometry")} == {"model", "io", "priors"}
     finally:
         p.unlink()
+
+
+def test_scripts_edit_no_sys_path_and_import_no_tests():
+    """The maintainer's scripts reach the package as installed: no sys.path edits, nothing from tests/,
+    and no two of them import each other both ways."""
+    import re
+
+    scripts = PKG.parents[1] / "scripts"
+    bad, imports = [], {}
+    for p in sorted(scripts.glob("*.py")):
+        text = p.read_text(encoding="utf-8")
+        if "sys.path" in text:
+            bad.append(f"{p.name} edits sys.path")
+        if re.search(r"^\s*(from|import) (test_|conftest)", text, flags=re.M):
+            bad.append(f"{p.name} imports from tests/")
+        imports[p.stem] = set(re.findall(r"^\s*import (_?\w+)\s*$", text, flags=re.M))
+    for a, deps in imports.items():
+        for b in deps:
+            if a in imports.get(b, set()):
+                bad.append(f"{a} and {b} import each other")
+    assert not bad, bad

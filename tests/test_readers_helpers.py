@@ -191,25 +191,8 @@ def write_7scenes(seq_dir: Path, n: int = 6, intrinsics_in_parent: bool = True, 
 
 
 def write_7scenes_two_camera(seq_dir: Path, n: int = 6, step: int = 6, seed: int = 3):
-    """A 7-Scenes sequence as the real Kinect records it, rendered with monoprior.synthetic: colour
-    from the RGB camera (f 525), depth (uint16 mm) from the depth camera (f 585) and the depth
-    camera's poses, the cameras related by the published Kinect depth-to-RGB calibration.
+    """monoprior.synthetic.kinect's two-camera 7-Scenes sequence (kept here for the tests' imports)."""
+    from monoprior.synthetic.kinect import write_7scenes_two_camera as write
 
-    Returns (world_T_color poses, the colour camera's exact depth maps), frame by frame."""
-    from monoprior.io.readers.sevenscenes import COLOR_K, DEPTH_K, KINECT_COLOR_T_DEPTH
-    from monoprior.synthetic import RenderConfig, SynthConfig, make_sequence
+    return write(seq_dir, n=n, step=step, seed=seed)
 
-    syn = make_sequence(seed, 0, SynthConfig(width=640, height=480, frames=n * step, render=RenderConfig(noise_std=0.0)))
-    seq_dir.mkdir(parents=True, exist_ok=True)
-    color_poses, color_depths = [], []
-    for i in range(n):
-        world_T_depth = syn.poses[i * step]
-        world_T_color = world_T_depth @ np.linalg.inv(KINECT_COLOR_T_DEPTH)
-        col = syn.renderer.render(COLOR_K, world_T_color, 640, 480)
-        dep = syn.renderer.render(DEPTH_K, world_T_depth, 640, 480)
-        save_png(seq_dir / f"frame-{i:06d}.color.png", col.image)
-        save_png(seq_dir / f"frame-{i:06d}.depth.png", depth_u16(dep.depth, 1000.0))
-        np.savetxt(seq_dir / f"frame-{i:06d}.pose.txt", world_T_depth)
-        color_poses.append(world_T_color)
-        color_depths.append(col.depth)
-    return color_poses, color_depths

@@ -2,7 +2,7 @@
 
 SciPy's MATLAB reader can crash the interpreter on a corrupt file: a four-byte change in a valid
 GMU ``*_reconstruct_info_frame_sort.mat`` makes ``scipy.io.loadmat`` (SciPy 1.17) read out of
-bounds and die with SIGSEGV (found by scripts/fuzz_atheris.py; reproducer in
+bounds and die with SIGSEGV (found by tests/fuzz_atheris.py; reproducer in
 tests/fuzz_corpus/files/gmu_loadmat_segfault.mat). A crash there would take ``monoprior run`` down
 with no message, so the file is parsed by this module run as a script (``python -I _matfile.py
 FILE``; it imports only numpy and scipy) and the frames come back as JSON. A crashed or failing

@@ -7,15 +7,15 @@ chosen format (tests/test_fuzz_helpers.py), rewrites it from the fuzzer's bytes 
 overwrite in place, or UTF-8 text), reads the sequence and every frame, and checks the bad-input
 contract: InputError (one line) or frames that load or are skipped with FrameSkippedWarning. Any
 other exception is reported by atheris as a crash, with the input saved as ``crash-<sha1>``; replay
-it with ``python scripts/fuzz_atheris.py --format F crash-...``, minimise it and add the case to
+it with ``python tests/fuzz_atheris.py --format F crash-...``, minimise it and add the case to
 tests/fuzz_corpus/cases.json.
 
 Install: ``.venv/bin/pip install atheris`` (a binary wheel exists for CPython 3.11 on x86-64 Linux).
 
 Usage::
 
-    python scripts/fuzz_atheris.py --format dvmvs -atheris_runs=20000
-    python scripts/fuzz_atheris.py --format manifest -max_total_time=600 corpus_dir/
+    python tests/fuzz_atheris.py --format dvmvs -atheris_runs=20000
+    python tests/fuzz_atheris.py --format manifest -max_total_time=600 corpus_dir/
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # run as a script: the tests folder holds its helpers
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 
