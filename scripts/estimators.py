@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from dataclasses import asdict
 from pathlib import Path
@@ -37,7 +36,7 @@ def estimators() -> dict:
 
     net = default_network()
     rows = {
-        "geometric": Estimator(model="geometric", prior=prior, prior_weights=net["prior_weights"]),
+        "geometric": Estimator(model="geometric", prior=net["prior"], prior_weights=net["prior_weights"]),
         "network": Estimator(**net),
     }
     for mode in ("fill", "local", "frame", "blend"):

@@ -14,7 +14,6 @@ sensors"), printed as a table:
 from __future__ import annotations
 
 import argparse
-import sys
 import warnings
 from pathlib import Path
 

@@ -15,7 +15,7 @@ from test_run import TINY, _run
 
 from monoprior.io.errors import InputError
 from monoprior.model import MPFModel
-from monoprior.pipeline.config import RunConfig, UntrainedWarning
+from monoprior.pipeline.config import RunConfig
 from monoprior.pipeline.depth_range import AUTO_TARGET, choose_depth_range, parse_depth_range
 from monoprior.pipeline.online import OnlineConfig, OnlineDepthEstimator
 from monoprior.priors.sensor import SensorPrior

@@ -10,7 +10,6 @@ report is one file that works offline and can be copied or mailed. The interacti
 from __future__ import annotations
 
 import base64
-import html
 import io
 import math
 from dataclasses import dataclass, field
@@ -314,105 +313,97 @@ th{background:#eee}td:first-child,th:first-child{text-align:left}
 
 
 def _fmt(v) -> str:
+    """A table cell: floats to 4 decimals (1 from 100 up), the rest as text (the template escapes it)."""
     if isinstance(v, float):
         return "nan" if not math.isfinite(v) else (f"{v:.4f}" if abs(v) < 100 else f"{v:.1f}")
-    return html.escape(str(v))
+    return str(v)
+
+
+def _metrics_view(metrics: dict) -> dict | None:
+    if not metrics:
+        return None
+    from .tables import DEPTH_COLUMNS
+
+    cols = list(dict.fromkeys(k for row in metrics.values() for k in row))
+    return {"heads": [DEPTH_COLUMNS[c][0] if c in DEPTH_COLUMNS else c for c in cols],
+            "rows": [(name, [_fmt(row.get(c, "")) for c in cols]) for name, row in metrics.items()]}
+
+
+def _cost_volume_view(cv: dict | None) -> dict | None:
+    if not cv or not (cv.get("before") or cv.get("after")):
+        return None
+    keys = [("rank_percentile", "Rank Percentile ↓"), ("depth_margin", "Depth Margin ↑"), ("quadfit_mae", "Quadfit MAE (m) ↓")]
+    names = list(dict.fromkeys(list(cv.get("before", {})) + list(cv.get("after", {}))))
+    return {"heads": [h for _, h in keys],
+            "rows": [(r, [_fmt(cv.get(st, {}).get(r, {}).get(k, float("nan"))) for k, _ in keys for st in ("before", "after")])
+                     for r in names]}
+
+
+def _timings_view(report: Report) -> dict | None:
+    if not report.timings:
+        return None
+    total = sum(report.timings.values())
+    wt, ct = report.work_timings, report.cpu_timings
+    rows = [{"stage": k, "critical": report.timings.get(k, 0.0), "share": report.timings.get(k, 0.0) / max(total, 1e-12),
+             "work": f"{wt[k]:.4f}" if k in wt else "", "cpu": f"{ct[k]:.4f}" if k in ct else ""}
+            for k in list(report.timings) + [k for k in wt if k not in report.timings]]
+    sections = ", ".join(f"{k} {v:.4f}" for k, v in report.sub_timings.items())
+    return {"rows": rows, "total": total, "work": bool(wt), "cpu": bool(ct), "sections": sections}
+
+
+def _mesh_metrics_view(mm: dict | None) -> dict | None:
+    if not mm:
+        return None
+    cols = [("acc", "Acc (cm)", 100.0), ("comp", "Comp (cm)", 100.0), ("chamfer", "Chamfer (cm)", 100.0),
+            ("precision", "Prec", 1.0), ("recall", "Recall", 1.0), ("fscore", "F-score", 1.0)]
+    rows = ([("visible to the GT depth (published)", mm), ("every predicted point", mm["all_points"])]
+            if mm.get("all_points") else [("every predicted point", mm)])
+    against = None
+    if mm.get("gt"):
+        against = (f"{mm['gt']}; threshold {mm.get('threshold', 0.05) * 100:.0f} cm"
+                   + (f"; {mm['visibility']}" if mm.get("visibility") else ""))
+    return {"heads": [c[1] for c in cols], "against": against, "protocol": mm.get("protocol"),
+            "rows": [(label, [_fmt(float(r[k]) * f) if r.get(k) is not None else "" for k, _, f in cols]) for label, r in rows]}
+
+
+def _frame_view(fr: ReportFrame) -> dict:
+    """The row of one pictured frame: colour, prior, prediction, GT (one shared depth range), the errors."""
+    valid = [x for x in (fr.gt, fr.pred, fr.prior) if x is not None]
+    dv = np.concatenate([x[np.isfinite(x) & (x > 0)].ravel() for x in valid]) if valid else np.zeros(0)
+    lo, hi = (np.percentile(dv, 2), np.percentile(dv, 98)) if dv.size else (None, None)
+    images = [png_data_uri(fr.color)]
+    images += [png_data_uri(colorize_depth(d, lo, hi)) if d is not None else None for d in (fr.prior, fr.pred, fr.gt)]
+    for d in (fr.pred, fr.prior):
+        if d is not None and fr.gt is not None and d.shape == fr.gt.shape:
+            err = np.where(np.isfinite(fr.gt) & (fr.gt > 0) & (d > 0), np.abs(d - fr.gt), np.nan)
+            images.append(png_data_uri(colorize_error(err)))
+        else:
+            images.append(None)
+    return {"frame_id": fr.frame_id, "images": images}
+
+
+def _mesh_view_html(view: MeshView | None) -> str | None:
+    if view is None:
+        return None
+    try:
+        return interactive_view_html(view)
+    except ImportError:
+        return ("<p class='cap' id='mesh3d-missing'>The interactive 3-D view needs plotly: "
+                "pip install 'monoprior-fusion[viewer]'.</p>")
 
 
 def render_html(report: Report) -> str:
-    e = html.escape
-    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>{e(report.title)}</title>"
-             f"<style>{_CSS}</style></head><body><h1>{e(report.title)}</h1>"]
-    for w in report.warnings:
-        parts.append(f"<div class='warn'>{e(w)}</div>")
-    if report.info:
-        parts.append("<table class='info'>" + "".join(f"<tr><td>{e(k)}</td><td>{e(str(v))}</td></tr>" for k, v in report.info.items()) + "</table>")
-    if report.metrics:
-        cols = list(dict.fromkeys(k for row in report.metrics.values() for k in row))
-        from .tables import DEPTH_COLUMNS
+    """The report page: ``templates/report.html.j2`` (jinja2, every value escaped) filled from ``report``."""
+    import jinja2
 
-        heads = [DEPTH_COLUMNS[c][0] if c in DEPTH_COLUMNS else c for c in cols]
-        parts.append("<h2>Depth metrics (frame average)</h2><table id='metrics'><tr><th></th>" + "".join(f"<th>{e(h)}</th>" for h in heads) + "</tr>")
-        for name, row in report.metrics.items():
-            parts.append(f"<tr><td>{e(name)}</td>" + "".join(f"<td>{_fmt(row.get(c, ''))}</td>" for c in cols) + "</tr>")
-        parts.append("</table><p class='cap'>SimpleRecon protocol: nearest upsampling to GT resolution, 0.5 m &lt; GT &lt; 10 m, "
-                     "per-frame metrics averaged over frames; δ in %; every valid GT pixel is scored, a pixel without a value (0) "
-                     "taking the nearest predicted one, and coverage is the share of valid GT pixels with a value of their own; "
-                     "masked rows are scored on their own pixels.</p>")
-    if report.cost_volume and (report.cost_volume.get("before") or report.cost_volume.get("after")):
-        cv = report.cost_volume
-        keys = [("rank_percentile", "Rank Percentile ↓"), ("depth_margin", "Depth Margin ↑"), ("quadfit_mae", "Quadfit MAE (m) ↓")]
-        res_names = list(dict.fromkeys(list(cv.get("before", {})) + list(cv.get("after", {}))))
-        parts.append("<h2>Cost-volume discriminability</h2><table id='cost_volume'><tr><th>resolution</th>"
-                     + "".join(f"<th>{e(h)} before</th><th>{e(h)} after</th>" for _, h in keys) + "</tr>")
-        for r in res_names:
-            cells = "".join(f"<td>{_fmt(cv.get(st, {}).get(r, {}).get(k, float('nan')))}</td>" for k, _ in keys for st in ("before", "after"))
-            parts.append(f"<tr><td>{e(r)}</td>{cells}</tr>")
-        parts.append("</table><p class='cap'>Before / after the Fusion MLP (docs/method.md §7), frame average over predicted frames with GT.</p>")
-    if report.timings:
-        total = sum(report.timings.values())
-        wt, ct = report.work_timings, report.cpu_timings
-        parts.append("<h2>Timing per predicted frame</h2><table id='timings'><tr><th>stage</th><th>critical path (s)</th>"
-                     "<th>share</th><th></th>" + ("<th>work wall, any thread (s)</th>" if wt else "")
-                     + ("<th>work CPU (s)</th>" if ct else "") + "</tr>")
-        for k in list(report.timings) + [k for k in wt if k not in report.timings]:
-            v = report.timings.get(k, 0.0)
-            share = v / max(total, 1e-12)
-            parts.append(f"<tr><td>{e(k)}</td><td>{v:.4f}</td><td>{100 * share:.0f}%</td>"
-                         f"<td style='text-align:left'><span class='bar' style='width:{200 * share:.0f}px'></span></td>"
-                         + (f"<td>{wt[k]:.4f}</td>" if k in wt else ("<td></td>" if wt else ""))
-                         + (f"<td>{ct[k]:.4f}</td>" if k in ct else ("<td></td>" if ct else "")) + "</tr>")
-        parts.append(f"<tr><th>total (wall)</th><th>{total:.4f}</th><th></th><th></th>" + ("<th></th>" if wt else "")
-                     + ("<th></th>" if ct else "") + "</tr></table>")
-        if wt:
-            parts.append("<p class='cap'>Critical path: the main loop's wall time per stage (waiting for the reader "
-                         "or the background sinks included); work wall: the time each stage took in whichever thread ran it "
-                         "(background stages overlap the network, and stretch while it holds the cores); work CPU: "
-                         "that thread's CPU time, what the stage really costs.</p>")
-        if report.sub_timings:
-            parts.append("<p class='cap'>model sections (s): " + ", ".join(f"{e(k)} {v:.4f}" for k, v in report.sub_timings.items()) + "</p>")
-    if report.mesh_metrics:
-        mm = report.mesh_metrics
-        cols = [("acc", "Acc (cm)", 100.0), ("comp", "Comp (cm)", 100.0), ("chamfer", "Chamfer (cm)", 100.0),
-                ("precision", "Prec", 1.0), ("recall", "Recall", 1.0), ("fscore", "F-score", 1.0)]
-        rows = ([("visible to the GT depth (published)", mm), ("every predicted point", mm["all_points"])]
-                if mm.get("all_points") else [("every predicted point", mm)])
-        parts.append("<h2>Mesh metrics</h2><table id='mesh_metrics'><tr><th>scored</th>" + "".join(f"<th>{c[1]}</th>" for c in cols) + "</tr>"
-                     + "".join(f"<tr><td>{e(label)}</td>" + "".join(f"<td>{_fmt(float(r[c[0]]) * c[2]) if r.get(c[0]) is not None else ''}</td>"
-                                                                   for c in cols) + "</tr>" for label, r in rows) + "</table>")
-        if mm.get("gt"):
-            parts.append(f"<p class='cap'>against: {e(str(mm['gt']))}; threshold {mm.get('threshold', 0.05) * 100:.0f} cm"
-                         + (f"; {e(mm['visibility'])}" if mm.get("visibility") else "") + "</p>")
-        if mm.get("protocol"):
-            parts.append(f"<p class='cap' id='mesh_protocol'>protocol: {e(mm['protocol'])}</p>")
-    if report.mesh_image is not None:
-        parts.append(f"<h2>Mesh</h2><img id='mesh' src='{png_data_uri(report.mesh_image, 640)}' width='640'>")
-    if report.mesh_view is not None:
-        try:
-            view = interactive_view_html(report.mesh_view)
-        except ImportError:
-            view = ("<p class='cap' id='mesh3d-missing'>The interactive 3-D view needs plotly: "
-                    "pip install 'monoprior-fusion[viewer]'.</p>")
-        parts.append("<h2>Mesh and camera path (interactive: drag to orbit, scroll to zoom)</h2>" + view)
-    if report.frames:
-        parts.append("<h2>Frames</h2><table class='frames'><tr><th>frame</th><th>colour</th><th>prior</th><th>prediction</th><th>GT</th><th>|pred - GT|</th><th>|prior - GT|</th></tr>")
-        for fr in report.frames:
-            valid = [x for x in (fr.gt, fr.pred, fr.prior) if x is not None]
-            dv = np.concatenate([x[np.isfinite(x) & (x > 0)].ravel() for x in valid]) if valid else np.zeros(0)
-            lo, hi = (np.percentile(dv, 2), np.percentile(dv, 98)) if dv.size else (None, None)
-            cells = [f"<td class='cap'>{e(fr.frame_id)}</td>", f"<td><img src='{png_data_uri(fr.color)}'></td>"]
-            for d in (fr.prior, fr.pred, fr.gt):
-                cells.append(f"<td><img src='{png_data_uri(colorize_depth(d, lo, hi))}'></td>" if d is not None else "<td></td>")
-            for d in (fr.pred, fr.prior):
-                if d is not None and fr.gt is not None and d.shape == fr.gt.shape:
-                    err = np.where(np.isfinite(fr.gt) & (fr.gt > 0) & (d > 0), np.abs(d - fr.gt), np.nan)
-                    cells.append(f"<td><img src='{png_data_uri(colorize_error(err))}'></td>")
-                else:
-                    cells.append("<td></td>")
-            parts.append("<tr>" + "".join(cells) + "</tr>")
-        parts.append("</table><p class='cap'>Depth colour: turbo, near = blue, per-row shared range; error: 0 (blue) to 0.2 m (red); black = no value.</p>")
-    parts.append("</body></html>")
-    return "\n".join(parts)
+    env = jinja2.Environment(loader=jinja2.PackageLoader("monoprior.evaluation", "templates"),
+                             autoescape=True, trim_blocks=False, lstrip_blocks=False, undefined=jinja2.StrictUndefined)
+    return env.get_template("report.html.j2").render(
+        title=report.title, css=_CSS, warnings=report.warnings, info=[(k, str(v)) for k, v in report.info.items()],
+        metrics=_metrics_view(report.metrics), cost_volume=_cost_volume_view(report.cost_volume),
+        timings=_timings_view(report), mesh_metrics=_mesh_metrics_view(report.mesh_metrics),
+        mesh_image=png_data_uri(report.mesh_image, 640) if report.mesh_image is not None else None,
+        mesh_view=_mesh_view_html(report.mesh_view), frames=[_frame_view(fr) for fr in report.frames])
 
 
 def write_report(path: str | Path, report: Report, mesh=None, trajectory=None) -> None:

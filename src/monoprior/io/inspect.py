@@ -142,95 +142,106 @@ def choose_pairs(poses: np.ndarray, n_pairs: int = 10, min_rot_deg: float = 5.0,
     return sorted(set(out))
 
 
-def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: list[tuple[int, int]] | None = None) -> CheckResult | None:
-    """Reproject GT depth between frame pairs under each pose convention; None without depth."""
-    if not seq.has_depth:
-        return None
-    poses = seq.poses()
-    pairs = pairs if pairs is not None else choose_pairs(poses, n_pairs)
-    cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+class _PairScorer:
+    """The median reprojection disagreement of GT depth over frame pairs under a pose convention and a
+    translation scale (depth maps loaded once; a pair whose depth is unreadable is dropped)."""
 
-    def depth(i):
-        if i not in cache:
-            r = seq.records[i]
+    def __init__(self, seq: PosedSequence, pairs: list[tuple[int, int]], step: int):
+        self.seq, self.poses, self.step = seq, seq.poses(), step
+        self._depth: dict[int, tuple[np.ndarray, np.ndarray] | None] = {}
+        self.pairs = [(i, j) for i, j in pairs if seq.records[i].depth_path is not None and seq.records[j].depth_path is not None
+                      and self.depth(i) is not None and self.depth(j) is not None]
+        self.points = {(i, s): backproject_sampled(*self.depth(i), s) for i, _ in self.pairs for s in (step, 2 * step)}
+
+    def depth(self, i: int):
+        if i not in self._depth:
+            r = self.seq.records[i]
             try:
-                d = seq.load_depth(r)
-                cache[i] = (d, depth_intrinsics(r, d.shape))
+                d = self.seq.load_depth(r)
+                self._depth[i] = (d, depth_intrinsics(r, d.shape))
             except InputError:
-                cache[i] = None  # an unreadable depth map drops its pairs
-        return cache[i]
+                self._depth[i] = None  # an unreadable depth map drops its pairs
+        return self._depth[i]
 
-    pairs = [(i, j) for i, j in pairs if seq.records[i].depth_path is not None and seq.records[j].depth_path is not None
-             and depth(i) is not None and depth(j) is not None]
-    if not pairs:
-        return None
-    points = {(i, s): backproject_sampled(*depth(i), s) for i, _ in pairs for s in (step, 2 * step)}
-
-    def evaluate(fn, scale=1.0, per_pair=False, coarse=False):
+    def __call__(self, fn, scale: float = 1.0, coarse: bool = False):
+        """``(median disagreement or None, mean overlap, per-pair medians)`` under convention ``fn``."""
         diffs, overlaps, pm = [], [], []
-        for i, j in pairs:
-            dj, Kj = depth(j)
-            Ti, Tj = fn(poses[i]).copy(), fn(poses[j]).copy()
-            if scale != 1.0:
-                Ti[:3, 3] *= scale
-                Tj[:3, 3] *= scale
-            d, ov = points_disagreement(points[(i, 2 * step if coarse else step)], np.linalg.inv(Tj) @ Ti, dj, Kj)
+        for i, j in self.pairs:
+            dj, Kj = self.depth(j)
+            Ti, Tj = fn(self.poses[i]).copy(), fn(self.poses[j]).copy()
+            Ti[:3, 3] *= scale
+            Tj[:3, 3] *= scale
+            d, ov = points_disagreement(self.points[(i, 2 * self.step if coarse else self.step)], np.linalg.inv(Tj) @ Ti, dj, Kj)
             diffs.append(d)
             overlaps.append(ov)
             pm.append(float(np.median(d)) if d.size >= 20 else None)
         alld = np.concatenate(diffs) if diffs else np.zeros(0)
         ov = float(np.mean(overlaps)) if overlaps else 0.0
-        med = float(np.median(alld)) if alld.size >= 50 and ov >= 0.01 else None
-        return (med, ov, pm) if per_pair else (med, ov)
+        return (float(np.median(alld)) if alld.size >= 50 and ov >= 0.01 else None), ov, pm
 
-    medians, overlap = {}, {}
-    pair_medians = []
+    def valid_depths(self) -> np.ndarray:
+        return np.concatenate([self.points[(i, self.step)][2] for i, _ in self.pairs])
+
+
+def _best_scale(scorer: _PairScorer, fn, e0: float) -> tuple[float, float]:
+    """``(scale, its disagreement)``: the translation scale that agrees best, a coarse log grid over
+    1e-3..1e3 refined around its best; (1, ``e0``) when none beats the poses as they are."""
+    grid = 10.0 ** np.linspace(-3, 3, 25)
+    coarse = [(e, s) for s in grid if (e := scorer(fn, s, coarse=True)[0]) is not None]
+    s_coarse = min(coarse)[1] if coarse else 1.0
+    e_best, s_best = e0, 1.0
+    for s in s_coarse * 10.0 ** np.linspace(-0.25, 0.25, 9):
+        e = scorer(fn, float(s))[0]
+        if e is not None and e < e_best:
+            e_best, s_best = e, float(s)
+    return s_best, e_best
+
+
+def _verdict(score, best: str, s_best: float, e_best: float, depth_med: float) -> tuple[str, bool]:
+    """The one-line verdict of a check and whether the poses can be used as they are."""
+    tol = max(0.02, 0.01 * depth_med) if math.isfinite(depth_med) else 0.02
+    given = score("as_given")
+    if best != "as_given" and score(best) < 0.5 * given:
+        return CONVENTIONS[best][1] + f" (median disagreement {_fmt(score(best))} vs {_fmt(given)} as given)", False
+    if e_best < 0.5 * score(best) and not (0.8 <= s_best <= 1.25):
+        return (f"poses look MIS-SCALED relative to depth: translations x {s_best:.3g} agree best "
+                f"(median {_fmt(e_best)} vs {_fmt(score(best))}); check the depth units or give scale="), False
+    if given <= tol:
+        inv = score("inverted")
+        verdict = f"poses and depth agree (median disagreement {_fmt(given)}; inverted poses: {_fmt(inv)})"
+        if inv < 2.0 * given:
+            verdict += "; the baselines are too small to rule out inverted poses"
+        return verdict, True
+    return (f"poses and depth DISAGREE (median {_fmt(given)} at median depth {depth_med:.2f} m) under every "
+            f"convention tried; check intrinsics, depth scale and pose source"), False
+
+
+def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: list[tuple[int, int]] | None = None) -> CheckResult | None:
+    """Reproject GT depth between frame pairs under each pose convention; None without depth."""
+    if not seq.has_depth:
+        return None
+    scorer = _PairScorer(seq, pairs if pairs is not None else choose_pairs(seq.poses(), n_pairs), step)
+    if not scorer.pairs:
+        return None
+    medians, overlap, pair_medians = {}, {}, []
     for name, (fn, _) in CONVENTIONS.items():
+        medians[name], overlap[name], pm = scorer(fn)
         if name == "as_given":
-            med, ov, pair_medians = evaluate(fn, per_pair=True)
-        else:
-            med, ov = evaluate(fn)
-        medians[name], overlap[name] = med, ov
-    valid_depths = np.concatenate([points[(i, step)][2] for i, _ in pairs])
+            pair_medians = pm
+    valid_depths = scorer.valid_depths()
     depth_med = float(np.median(valid_depths)) if valid_depths.size else float("nan")
 
     def score(name):
-        m = medians[name]
-        return math.inf if m is None else m
+        return math.inf if medians[name] is None else medians[name]
 
     best = min(CONVENTIONS, key=score)
     if not math.isfinite(score(best)):
         why = ("no valid depth in the chosen frames" if valid_depths.size == 0
                else "the frame pairs do not overlap under any pose convention")
-        return CheckResult(pairs, medians, overlap, best, 1.0, None, depth_med, f"cannot check: {why}", False, pair_medians)
-    # translation scale: coarse log grid, then refine around the best
-    fn = CONVENTIONS[best][0]
-    grid = 10.0 ** np.linspace(-3, 3, 25)
-    coarse = [(e, s) for s in grid if (e := evaluate(fn, s, coarse=True)[0]) is not None]
-    s_coarse = min(coarse)[1] if coarse else 1.0
-    e_best, s_best = score(best), 1.0
-    for s in s_coarse * 10.0 ** np.linspace(-0.25, 0.25, 9):
-        e = evaluate(fn, float(s))[0]
-        if e is not None and e < e_best:
-            e_best, s_best = e, float(s)
-    tol = max(0.02, 0.01 * depth_med) if math.isfinite(depth_med) else 0.02
-    given = score("as_given")
-    if best != "as_given" and score(best) < 0.5 * given:
-        verdict, ok = CONVENTIONS[best][1] + f" (median disagreement {_fmt(score(best))} vs {_fmt(given)} as given)", False
-    elif e_best < 0.5 * score(best) and not (0.8 <= s_best <= 1.25):
-        verdict = (f"poses look MIS-SCALED relative to depth: translations x {s_best:.3g} agree best "
-                   f"(median {_fmt(e_best)} vs {_fmt(score(best))}); check the depth units or give scale=")
-        ok = False
-    elif given <= tol:
-        inv = score("inverted")
-        verdict, ok = f"poses and depth agree (median disagreement {_fmt(given)}; inverted poses: {_fmt(inv)})", True
-        if inv < 2.0 * given:
-            verdict += "; the baselines are too small to rule out inverted poses"
-    else:
-        verdict = (f"poses and depth DISAGREE (median {_fmt(given)} at median depth {depth_med:.2f} m) under every "
-                   f"convention tried; check intrinsics, depth scale and pose source")
-        ok = False
-    return CheckResult(pairs, medians, overlap, best, float(s_best), float(e_best), depth_med, verdict, ok, pair_medians)
+        return CheckResult(scorer.pairs, medians, overlap, best, 1.0, None, depth_med, f"cannot check: {why}", False, pair_medians)
+    s_best, e_best = _best_scale(scorer, CONVENTIONS[best][0], score(best))
+    verdict, ok = _verdict(score, best, s_best, e_best, depth_med)
+    return CheckResult(scorer.pairs, medians, overlap, best, float(s_best), float(e_best), depth_med, verdict, ok, pair_medians)
 
 
 def _fmt(m: float | None) -> str:

@@ -40,7 +40,7 @@ matches, float 0/1), ``matched_depth_b1hw`` (refined winner everywhere, before f
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import torch
 from torch import nn

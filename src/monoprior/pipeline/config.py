@@ -3,7 +3,6 @@ its model, prior and device (one function each, so a new ``--model`` choice is a
 
 from __future__ import annotations
 
-import json
 import math
 import shutil
 import warnings

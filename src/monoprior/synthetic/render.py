@@ -137,18 +137,45 @@ class Renderer:
         K = np.asarray(K_33, dtype=np.float64)
         T = np.asarray(world_T_cam, dtype=np.float64)
         R, o = T[:3, :3], T[:3, 3]
-        cam_T_world = np.linalg.inv(T)
+        rx, ry = self._camera_rays(K, width, height)
+        R32 = R.astype(np.float32)
+        d = np.stack([R32[j, 0] * rx + R32[j, 1] * ry + R32[j, 2] for j in range(3)])  # (3, H, W) world dirs
+        tbest, ids = self._cast(o, d, np.linalg.inv(T), K, width, height)
+        valid = ids >= 0
+        order, n_all, uv_all, col_all = self._surfaces(ids, tbest, o, d, K)
+
+        def scatter(vals_nc):
+            out = np.zeros((vals_nc.shape[1], height * width), dtype=np.float32)
+            for c in range(vals_nc.shape[1]):
+                out[c][order] = vals_nc[:, c]
+            return out.reshape(-1, height, width)
+
+        nx, ny, nz = scatter(n_all)  # world-frame normals, component planes
+        uv = np.stack(list(scatter(uv_all)), -1)
+        albedo = np.stack(list(scatter(col_all)), -1)
+
+        # normals in the camera frame (R^T n), facing the camera
+        nc = [R32[0, j] * nx + R32[1, j] * ny + R32[2, j] * nz for j in range(3)]
+        sign = np.where(nc[0] * rx + nc[1] * ry + nc[2] > 0, np.float32(-1.0), np.float32(1.0))  # ray = (rx, ry, 1)
+        normals = np.stack([c * sign for c in nc], -1)
+        depth = np.where(valid, tbest, np.float32(np.nan))
+        image = self._shade(albedo, (nx, ny, nz), sign, tbest, valid, o, d, rng)
+        return RenderOutput(depth=depth, normals=normals, primitive_ids=ids, uv=uv, albedo=albedo, image=image)
+
+    def _camera_rays(self, K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+        """The camera-frame ray directions (x, y components at z = 1) of every pixel centre, cached per K and size."""
         key = (K.tobytes(), width, height)
         if self._rays_key != key:
             rays_cam = camera_ray_grid(K, width, height)  # (H, W, 3), z = 1
             self._rays = (rays_cam[..., 0].astype(np.float32), rays_cam[..., 1].astype(np.float32))
             self._rays_key = key
-        rx, ry = self._rays
-        R32 = R.astype(np.float32)
-        d = np.stack([R32[j, 0] * rx + R32[j, 1] * ry + R32[j, 2] for j in range(3)])  # (3, H, W) world dirs
+        return self._rays
+
+    def _cast(self, o, d, cam_T_world, K, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(ray length to the nearest hit, its primitive index or -1)`` per pixel; each primitive is
+        intersected only inside its projected screen window."""
         tbest = np.full((height, width), np.inf, dtype=np.float32)
         ids = np.full((height, width), -1, dtype=np.int32)
-        windows = {}
         for i, prim in enumerate(self.scene.primitives):
             win = _screen_window(self._corners[i], cam_T_world, K, width, height)
             if win is None:
@@ -160,9 +187,10 @@ class Renderer:
             if closer.any():
                 np.copyto(tb, t, where=closer)
                 np.copyto(ids[v0:v1, u0:u1], np.int32(i), where=closer)
-                windows[i] = win
+        return tbest, ids
 
-        valid = ids >= 0
+    def _surfaces(self, ids, tbest, o, d, K):
+        """``(hit pixels in primitive order, their world normals, texture coordinates, albedo)``."""
         # gather the hit pixels grouped by primitive (one sort instead of a mask per primitive)
         flat_ids = ids.reshape(-1)
         small = flat_ids.astype(np.int16) if len(self.scene.primitives) < 32000 else flat_ids
@@ -185,48 +213,38 @@ class Renderer:
             tc = tc + np.asarray(prim.uv_offset)
             n_all[s0:s1] = n
             uv_all[s0:s1] = tc
-            mat = self.scene.materials[prim.material]
-            mips = self._mip(prim.material)
-            x = tc[:, 0] / mat.texel_size - 0.5
-            y = tc[:, 1] / mat.texel_size - 0.5
-            if mat.kind == "plain":
-                # textureless: only a faint low-frequency tint, so one coarse mip level is exact enough
-                col_all[s0:s1] = mips.sample(min(len(mips.levels) - 1, 4), x, y)
-            elif self.cfg.mipmap and len(mips.levels) > 1:
-                dd = d_all[s0:s1]
-                dn = np.sqrt(np.einsum("ij,ij->i", dd, dd))
-                cos = np.abs(np.einsum("ij,ij->i", n, dd)) / dn
-                footprint = t_all[s0:s1] * dn * pixel_angle / np.maximum(cos, 0.3) / mat.texel_size  # texels per pixel
-                level = np.clip(np.round(np.log2(np.maximum(footprint, 1e-6))), 0, len(mips.levels) - 1).astype(np.int64)
-                lo, hi = int(level.min()), int(level.max())
-                if lo == hi:
-                    col_all[s0:s1] = mips.sample(lo, x, y)
-                else:
-                    col = np.empty((s1 - s0, 3), dtype=np.float32)
-                    for lv in range(lo, hi + 1):
-                        sel = level == lv
-                        if sel.any():
-                            col[sel] = mips.sample(lv, x[sel], y[sel])
-                    col_all[s0:s1] = col
-            else:
-                col_all[s0:s1] = mips.sample(0, x, y)
-        def scatter(vals_nc):
-            out = np.zeros((vals_nc.shape[1], height * width), dtype=np.float32)
-            for c in range(vals_nc.shape[1]):
-                out[c][order] = vals_nc[:, c]
-            return out.reshape(-1, height, width)
+            col_all[s0:s1] = self._albedo(prim.material, tc, n, d_all[s0:s1], t_all[s0:s1], pixel_angle)
+        return order, n_all, uv_all, col_all
 
-        nx, ny, nz = scatter(n_all)  # world-frame normals, component planes
-        uv = np.stack(list(scatter(uv_all)), -1)
-        albedo = np.stack(list(scatter(col_all)), -1)
+    def _albedo(self, material: str, tc, n, dd, t, pixel_angle: float) -> np.ndarray:
+        """Texture colour at texture coordinates ``tc``, from the mip level of each pixel's footprint."""
+        mat = self.scene.materials[material]
+        mips = self._mip(material)
+        x = tc[:, 0] / mat.texel_size - 0.5
+        y = tc[:, 1] / mat.texel_size - 0.5
+        if mat.kind == "plain":
+            # textureless: only a faint low-frequency tint, so one coarse mip level is exact enough
+            return mips.sample(min(len(mips.levels) - 1, 4), x, y)
+        if not (self.cfg.mipmap and len(mips.levels) > 1):
+            return mips.sample(0, x, y)
+        dn = np.sqrt(np.einsum("ij,ij->i", dd, dd))
+        cos = np.abs(np.einsum("ij,ij->i", n, dd)) / dn
+        footprint = t * dn * pixel_angle / np.maximum(cos, 0.3) / mat.texel_size  # texels per pixel
+        level = np.clip(np.round(np.log2(np.maximum(footprint, 1e-6))), 0, len(mips.levels) - 1).astype(np.int64)
+        lo, hi = int(level.min()), int(level.max())
+        if lo == hi:
+            return mips.sample(lo, x, y)
+        col = np.empty((len(x), 3), dtype=np.float32)
+        for lv in range(lo, hi + 1):
+            sel = level == lv
+            if sel.any():
+                col[sel] = mips.sample(lv, x[sel], y[sel])
+        return col
 
-        # normals in the camera frame (R^T n), facing the camera
-        nc = [R32[0, j] * nx + R32[1, j] * ny + R32[2, j] * nz for j in range(3)]
-        sign = np.where(nc[0] * rx + nc[1] * ry + nc[2] > 0, np.float32(-1.0), np.float32(1.0))  # ray = (rx, ry, 1)
-        normals = np.stack([c * sign for c in nc], -1)
-        depth = np.where(valid, tbest, np.float32(np.nan))
-
-        # shading: ambient + Lambertian point light with distance falloff (no shadows)
+    def _shade(self, albedo, normals_world, sign, tbest, valid, o, d, rng) -> np.ndarray:
+        """The 8-bit image: ambient + Lambertian point light with distance falloff (no shadows), then the
+        sensor's blur and noise."""
+        nx, ny, nz = normals_world
         light = self.scene.light
         tz = np.where(valid, tbest, np.float32(0.0))
         lx, ly, lz = (np.float32(light.position[j] - o[j]) - tz * d[j] for j in range(3))
@@ -243,5 +261,4 @@ class Renderer:
             if rng is None:
                 raise ValueError("RenderConfig.noise_std > 0 needs an rng")
             rgb = rgb + rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(self.cfg.noise_std)
-        image = np.clip(np.round(rgb), 0, 255).astype(np.uint8)
-        return RenderOutput(depth=depth, normals=normals, primitive_ids=ids, uv=uv, albedo=albedo, image=image)
+        return np.clip(np.round(rgb), 0, 255).astype(np.uint8)

@@ -327,7 +327,6 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
     notebooks); ``model`` / ``loss_fn``: replace MPFModel(cfg.model) / compute_losses;
     ``extra_callbacks``: more Lightning callbacks (e.g. timing in benchmarks/bench_train.py)."""
     import lightning as L
-    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
     from .module import MPFTrainingModule
 
@@ -340,19 +339,7 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
     if cfg.trainer.deterministic:
         torch.use_deterministic_algorithms(True, warn_only=True)
 
-    train_ds, val_ds = build_datasets(cfg, sequences, val_sequences, out_dir)
-    n_prior = train_ds.fill_prior_cache(progress=not quiet)
-    if val_ds is not None:
-        n_prior += val_ds.fill_prior_cache(progress=False)
-    save_config(cfg, out_dir / "config.yaml")
-    write_tuples(train_ds, out_dir / "tuples_train.txt")
-    if val_ds is not None:
-        write_tuples(val_ds, out_dir / "tuples_val.txt")
-    if not quiet:
-        print(f"training tuples: {len(train_ds)}, validation tuples: {0 if val_ds is None else len(val_ds)}, "
-              f"prior frames computed: {n_prior}, steps: {cfg.optim.max_steps} x batch {cfg.data.batch_size} per device "
-              f"(about {epochs_equivalent(cfg.optim.max_steps, cfg.data.batch_size, _world_size(cfg), len(train_ds)):.1f} "
-              f"epochs)", file=sys.stderr)
+    train_ds, val_ds = _prepare_data(cfg, sequences, val_sequences, out_dir, quiet)
 
     # the model must be built after seeding so the initial weights are a function of the seed
     L.seed_everything(cfg.trainer.seed, workers=True, verbose=False)
@@ -363,39 +350,8 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
         init_from_weights(module.model, cfg.trainer.init_weights, quiet=quiet)
     _make_datamodule_hooks(module, cfg, train_ds, val_ds)
 
-    accelerator = resolve_accelerator(cfg)
-    loggers = [CSVLogger(str(out_dir), name="logs", version="")]
-    if cfg.trainer.tensorboard:
-        loggers.append(TensorBoardLogger(str(out_dir), name="tensorboard", version=""))
-    budget = float(cfg.trainer.max_time_s or 0.0)
-    cb = _callbacks(cfg, out_dir, budget, t_start)
-    callbacks = [cb, *(extra_callbacks or [])]
-    if cfg.trainer.progress_bar and not quiet:
-        from lightning.pytorch.callbacks import TQDMProgressBar
-
-        callbacks.append(TQDMProgressBar(refresh_rate=1))
-    val_every = max(1, min(cfg.trainer.val_every_steps, cfg.optim.max_steps))
-    trainer = L.Trainer(
-        accelerator=accelerator,
-        devices=cfg.trainer.devices,
-        num_nodes=cfg.trainer.num_nodes,
-        strategy=cfg.trainer.strategy,
-        precision=resolve_precision(cfg, accelerator),
-        max_epochs=1,
-        max_steps=-1,
-        val_check_interval=val_every if val_ds is not None else None,
-        limit_val_batches=cfg.trainer.val_batches if val_ds is not None else 0,
-        num_sanity_val_steps=0,
-        logger=loggers,
-        log_every_n_steps=max(1, cfg.trainer.log_every_steps),
-        callbacks=callbacks,
-        enable_progress_bar=bool(cfg.trainer.progress_bar and not quiet),
-        enable_checkpointing=False,
-        enable_model_summary=not quiet,
-        use_distributed_sampler=False,
-        default_root_dir=str(out_dir),
-        benchmark=accelerator != "cpu",
-    )
+    cb = _callbacks(cfg, out_dir, float(cfg.trainer.max_time_s or 0.0), t_start)
+    trainer = _trainer(cfg, out_dir, val_ds is not None, [cb, *(extra_callbacks or [])], quiet)
     if resume is not None and not Path(resume).is_file():
         raise InputError(resume, "checkpoint not found")
     # weights_only: a checkpoint is data, never code (a user-given file must not run pickled objects)
@@ -418,6 +374,62 @@ def fit(cfg: TrainConfig, resume: str | Path | None = None, sequences=None, val_
         val_tuples=0 if val_ds is None else len(val_ds),
         seconds=time.monotonic() - t_start,
         rank=int(trainer.global_rank),
+    )
+
+
+def _prepare_data(cfg: TrainConfig, sequences, val_sequences, out_dir: Path, quiet: bool):
+    """The datasets, their prior cache filled, and the run folder's config.yaml and tuple lists."""
+    train_ds, val_ds = build_datasets(cfg, sequences, val_sequences, out_dir)
+    n_prior = train_ds.fill_prior_cache(progress=not quiet)
+    if val_ds is not None:
+        n_prior += val_ds.fill_prior_cache(progress=False)
+    save_config(cfg, out_dir / "config.yaml")
+    write_tuples(train_ds, out_dir / "tuples_train.txt")
+    if val_ds is not None:
+        write_tuples(val_ds, out_dir / "tuples_val.txt")
+    if not quiet:
+        print(f"training tuples: {len(train_ds)}, validation tuples: {0 if val_ds is None else len(val_ds)}, "
+              f"prior frames computed: {n_prior}, steps: {cfg.optim.max_steps} x batch {cfg.data.batch_size} per device "
+              f"(about {epochs_equivalent(cfg.optim.max_steps, cfg.data.batch_size, _world_size(cfg), len(train_ds)):.1f} "
+              f"epochs)", file=sys.stderr)
+    return train_ds, val_ds
+
+
+def _trainer(cfg: TrainConfig, out_dir: Path, validate: bool, callbacks: list, quiet: bool):
+    """The Lightning Trainer of a run: one pass over the step-sized sampler, CSV (and TensorBoard) logs,
+    validation every ``trainer.val_every_steps``, checkpoints written by the run's own callback."""
+    import lightning as L
+    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+
+    accelerator = resolve_accelerator(cfg)
+    loggers = [CSVLogger(str(out_dir), name="logs", version="")]
+    if cfg.trainer.tensorboard:
+        loggers.append(TensorBoardLogger(str(out_dir), name="tensorboard", version=""))
+    if cfg.trainer.progress_bar and not quiet:
+        from lightning.pytorch.callbacks import TQDMProgressBar
+
+        callbacks = [*callbacks, TQDMProgressBar(refresh_rate=1)]
+    val_every = max(1, min(cfg.trainer.val_every_steps, cfg.optim.max_steps))
+    return L.Trainer(
+        accelerator=accelerator,
+        devices=cfg.trainer.devices,
+        num_nodes=cfg.trainer.num_nodes,
+        strategy=cfg.trainer.strategy,
+        precision=resolve_precision(cfg, accelerator),
+        max_epochs=1,
+        max_steps=-1,
+        val_check_interval=val_every if validate else None,
+        limit_val_batches=cfg.trainer.val_batches if validate else 0,
+        num_sanity_val_steps=0,
+        logger=loggers,
+        log_every_n_steps=max(1, cfg.trainer.log_every_steps),
+        callbacks=callbacks,
+        enable_progress_bar=bool(cfg.trainer.progress_bar and not quiet),
+        enable_checkpointing=False,
+        enable_model_summary=not quiet,
+        use_distributed_sampler=False,
+        default_root_dir=str(out_dir),
+        benchmark=accelerator != "cpu",
     )
 
 

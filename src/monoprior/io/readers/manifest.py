@@ -31,6 +31,7 @@ must stay inside it unless ``allow_outside=True``. ``.npy`` depth is read as met
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -97,10 +98,8 @@ def _matrix(v, shape, where: str) -> np.ndarray:
     return a
 
 
-def read(path: Path, opts: ReaderOptions):
-    jp = _json_path(Path(path))
-    if jp is None:
-        raise InputError(path, f"no manifest ({' or '.join(DEFAULT_NAMES)})")
+def _load_meta(jp: Path) -> dict:
+    """The manifest's JSON object, its header checked (InputError naming the file)."""
     try:
         meta = json.loads(read_text(jp))
     except json.JSONDecodeError as e:
@@ -111,16 +110,15 @@ def read(path: Path, opts: ReaderOptions):
         raise InputError(jp, "manifest must be a JSON object with a 'frames' list")
     if meta.get("format", FORMAT_TAG) != FORMAT_TAG:
         raise InputError(jp, f"format is {meta.get('format')!r}, expected {FORMAT_TAG!r}")
-    root = jp.parent
-    conv = meta.get("pose_convention", "world_T_cam")
-    axes = meta.get("camera_axes", "opencv")
-    if conv not in ("world_T_cam", "cam_T_world"):
-        raise InputError(jp, f"pose_convention {conv!r} must be 'world_T_cam' or 'cam_T_world'")
-    if axes not in ("opencv", "opengl"):
-        raise InputError(jp, f"camera_axes {axes!r} must be 'opencv' or 'opengl'")
-    K_opt = opts.explicit_K()
-    K_glob = as_K(meta["K"], f"{jp} K") if meta.get("K") is not None else None
-    Kd_glob = as_K(meta["K_depth"], f"{jp} K_depth") if meta.get("K_depth") is not None else None
+    if meta.get("pose_convention", "world_T_cam") not in ("world_T_cam", "cam_T_world"):
+        raise InputError(jp, f"pose_convention {meta.get('pose_convention')!r} must be 'world_T_cam' or 'cam_T_world'")
+    if meta.get("camera_axes", "opencv") not in ("opencv", "opengl"):
+        raise InputError(jp, f"camera_axes {meta.get('camera_axes')!r} must be 'opencv' or 'opengl'")
+    return meta
+
+
+def _depth_units(meta: dict, jp: Path, opts: ReaderOptions) -> tuple[float, tuple[float, ...]]:
+    """``(raw value / metre, invalid raw values)``."""
     try:
         ds = float(opts.depth_scale if opts.depth_scale is not None else meta.get("depth_scale", 1000.0))
         invalid = tuple(float(v) for v in meta.get("depth_invalid", [0]))
@@ -128,71 +126,116 @@ def read(path: Path, opts: ReaderOptions):
         raise InputError(jp, "depth_scale / depth_invalid must be numbers") from None
     if not (np.isfinite(ds) and ds > 0):
         raise InputError(jp, f"depth_scale must be positive, got {ds}")
-    dist, sensor_T, notes = None, None, []
-    if meta.get("distortion") is not None:
-        raw = meta["distortion"]
+    return ds, invalid
+
+
+def _distortion(meta: dict, jp: Path, opts: ReaderOptions, K_given: bool, notes: list[str]) -> LensDistortion | None:
+    """The lens model to undo (None: none, an identity, an explicit K, or undistort=False)."""
+    if meta.get("distortion") is None:
+        return None
+    raw = meta["distortion"]
+    try:
+        if not isinstance(raw, list):
+            raise ValueError(f"expected a list of 4, 5 or 8 numbers, got {type(raw).__name__}")
+        dist = LensDistortion("manifest", tuple(float(v) for v in raw))
+    except (TypeError, ValueError) as e:
+        raise InputError(jp, f"distortion: {e}"[:200]) from None
+    if dist.is_identity or K_given:
+        return None
+    if not opts.undistort:
+        notes.append("distortion NOT removed (undistort=False)")
+        return None
+    notes.append(f"undistorted: {dist.describe()}, K kept")
+    return dist
+
+
+def _color_T_depth(meta: dict, jp: Path, Kd_glob) -> np.ndarray | None:
+    """The rigid depth-to-colour transform of a two-camera sensor (it needs K_depth)."""
+    if meta.get("color_T_depth") is None:
+        return None
+    sensor_T = _matrix(meta["color_T_depth"], (4, 4), f"{jp} color_T_depth")
+    why = rigidity_error(sensor_T)
+    if why is not None:
+        raise InputError(jp, f"color_T_depth is not a rigid transform: {why}")
+    if Kd_glob is None:
+        raise InputError(jp, "color_T_depth needs K_depth, the intrinsics of the depth camera")
+    return sensor_T
+
+
+@dataclass
+class _Common:
+    """What every frame of a manifest shares."""
+
+    jp: Path
+    opts: ReaderOptions
+    cam_T_world: bool
+    opengl: bool
+    K_opt: np.ndarray | None
+    K_glob: np.ndarray | None
+    Kd_glob: np.ndarray | None
+    depth_scale: float
+    invalid: tuple[float, ...]
+    dist: LensDistortion | None
+    sensor_T: np.ndarray | None
+
+
+def _frame_record(i: int, f, c: _Common) -> FrameRecord:
+    jp, where = c.jp, f"{c.jp} frame {i}"
+    if not isinstance(f, dict) or "color" not in f:
+        raise InputError(jp, f"frame {i} has no 'color' path")
+    color = _resolve(jp.parent, f["color"], where, c.opts.allow_outside)
+    depth = _resolve(jp.parent, f["depth"], where, c.opts.allow_outside) if f.get("depth") else None
+    pose = f.get("world_T_cam", f.get("pose"))
+    if pose is None:
+        raise InputError(jp, f"frame {i} has no 'world_T_cam'")
+    T = _matrix(pose, (4, 4), f"{where} world_T_cam")
+    if c.cam_T_world and np.all(np.isfinite(T)):
         try:
-            if not isinstance(raw, list):
-                raise ValueError(f"expected a list of 4, 5 or 8 numbers, got {type(raw).__name__}")
-            dist = LensDistortion("manifest", tuple(float(v) for v in raw))
-        except (TypeError, ValueError) as e:
-            raise InputError(jp, f"distortion: {e}"[:200]) from None
-        if dist.is_identity or K_opt is not None:
-            dist = None
-        elif opts.undistort:
-            notes.append(f"undistorted: {dist.describe()}, K kept")
-        else:
-            notes.append("distortion NOT removed (undistort=False)")
-            dist = None
-    if meta.get("color_T_depth") is not None:
-        sensor_T = _matrix(meta["color_T_depth"], (4, 4), f"{jp} color_T_depth")
-        why = rigidity_error(sensor_T)
-        if why is not None:
-            raise InputError(jp, f"color_T_depth is not a rigid transform: {why}")
-        if Kd_glob is None:
-            raise InputError(jp, "color_T_depth needs K_depth, the intrinsics of the depth camera")
-    skips = Skips(strict=opts.strict)
-    recs = []
-    for i, f in enumerate(meta["frames"]):
-        where = f"{jp} frame {i}"
-        if not isinstance(f, dict) or "color" not in f:
-            raise InputError(jp, f"frame {i} has no 'color' path")
-        c = _resolve(root, f["color"], where, opts.allow_outside)
-        d = _resolve(root, f["depth"], where, opts.allow_outside) if f.get("depth") else None
-        pose = f.get("world_T_cam", f.get("pose"))
-        if pose is None:
-            raise InputError(jp, f"frame {i} has no 'world_T_cam'")
-        T = _matrix(pose, (4, 4), f"{where} world_T_cam")
-        if conv == "cam_T_world" and np.all(np.isfinite(T)):
-            try:
-                T = np.linalg.inv(T)
-            except np.linalg.LinAlgError:
-                T = np.full((4, 4), np.nan)
-        if axes == "opengl":
-            T = T @ GL_TO_CV_44
-        K = K_opt if K_opt is not None else (as_K(f["K"], f"{where} K") if f.get("K") is not None else K_glob)
-        if K is None:
-            raise InputError(jp, f"frame {i} has no K and the manifest has no global K")
-        Kd = as_K(f["K_depth"], f"{where} K_depth") if f.get("K_depth") is not None else Kd_glob
-        fid = str(f["id"]) if f.get("id") is not None else frame_id_from_path(c)
-        ts = f.get("timestamp")
-        if ts is not None:
-            try:
-                ts = float(ts)
-            except (TypeError, ValueError):
-                raise InputError(jp, f"frame {i}: timestamp {ts!r} is not a number") from None
-        sensor = None
-        if sensor_T is not None and d is not None and opts.register_depth:
-            sensor, Kd = DepthSensor(Kd, sensor_T, None, "manifest color_T_depth"), None
-        recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=T, K_color=K, depth_path=d, K_depth=Kd,
-                                depth_size=None, depth_scale=ds, depth_invalid=invalid,
-                                timestamp=ts, undistort=dist, depth_sensor=sensor))
+            T = np.linalg.inv(T)
+        except np.linalg.LinAlgError:
+            T = np.full((4, 4), np.nan)
+    if c.opengl:
+        T = T @ GL_TO_CV_44
+    K = c.K_opt if c.K_opt is not None else (as_K(f["K"], f"{where} K") if f.get("K") is not None else c.K_glob)
+    if K is None:
+        raise InputError(jp, f"frame {i} has no K and the manifest has no global K")
+    Kd = as_K(f["K_depth"], f"{where} K_depth") if f.get("K_depth") is not None else c.Kd_glob
+    ts = f.get("timestamp")
+    if ts is not None:
+        try:
+            ts = float(ts)
+        except (TypeError, ValueError):
+            raise InputError(jp, f"frame {i}: timestamp {ts!r} is not a number") from None
+    sensor = None
+    if c.sensor_T is not None and depth is not None and c.opts.register_depth:
+        sensor, Kd = DepthSensor(Kd, c.sensor_T, None, "manifest color_T_depth"), None
+    fid = str(f["id"]) if f.get("id") is not None else frame_id_from_path(color)
+    return FrameRecord(frame_id=fid, color_path=color, world_T_cam=T, K_color=K, depth_path=depth, K_depth=Kd,
+                       depth_size=None, depth_scale=c.depth_scale, depth_invalid=c.invalid, timestamp=ts,
+                       undistort=c.dist, depth_sensor=sensor)
+
+
+def read(path: Path, opts: ReaderOptions):
+    jp = _json_path(Path(path))
+    if jp is None:
+        raise InputError(path, f"no manifest ({' or '.join(DEFAULT_NAMES)})")
+    meta = _load_meta(jp)
+    root = jp.parent
+    K_opt = opts.explicit_K()
+    Kd_glob = as_K(meta["K_depth"], f"{jp} K_depth") if meta.get("K_depth") is not None else None
+    notes: list[str] = []
+    ds, invalid = _depth_units(meta, jp, opts)
+    common = _Common(jp, opts, meta.get("pose_convention", "world_T_cam") == "cam_T_world",
+                     meta.get("camera_axes", "opencv") == "opengl", K_opt,
+                     as_K(meta["K"], f"{jp} K") if meta.get("K") is not None else None, Kd_glob, ds, invalid,
+                     _distortion(meta, jp, opts, K_opt is not None, notes), _color_T_depth(meta, jp, Kd_glob))
+    recs = [_frame_record(i, f, common) for i, f in enumerate(meta["frames"])]
     ids = [r.frame_id for r in recs]
     if len(set(ids)) != len(ids):
         dup = next(x for x in ids if ids.count(x) > 1)
         raise InputError(jp, f"frame id {dup!r} appears more than once")
-    if sensor_T is not None:
+    if common.sensor_T is not None:
         notes.append("depth registered to the colour camera (z-buffered, manifest color_T_depth)" if opts.register_depth
                      else "depth NOT registered (register_depth=False): it stays in the depth camera")
-    return finish(str(meta.get("name", root.name)), root, NAME, recs, opts, skips=skips, notes=notes,
+    return finish(str(meta.get("name", root.name)), root, NAME, recs, opts, skips=Skips(strict=opts.strict), notes=notes,
                   scale_known=bool(meta.get("metric", True)))
