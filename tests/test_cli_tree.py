@@ -62,7 +62,7 @@ def test_a_type_error_names_the_option(capsys, tmp_path):
     assert e.value.code == 2 and "--filter-rel" in capsys.readouterr().err
 
 
-TREE_COMMANDS = ("run", "adapt", "inspect", "evaluate", "synth", "benchmark", "demo")
+TREE_COMMANDS = ("run", "adapt", "inspect", "evaluate", "synth", "benchmark", "demo", "train")
 NEEDS_SEQUENCE = ("run", "adapt", "inspect", "evaluate")
 
 

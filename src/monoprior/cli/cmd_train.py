@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 import re
 import sys
+from dataclasses import dataclass, field
+from typing import Annotated
+
+from tyro import conf
+from tyro.conf import arg
 
 NAME = "train"
 HELP = "train the MPF network (Lightning; resumable; every config option overridable)"
@@ -17,7 +21,26 @@ DESCRIPTION = (
     "options that change the run's maths are refused unless --override-checkpoint-config is given."
 )
 
-_OV_PREFIX = "ov:"
+TREE = True  # the command line is generated from TrainCommand; --SECTION.KEY VALUE set TrainConfig fields
+
+
+@dataclass
+class TrainCommand:
+    """``monoprior train``'s own options (the run's settings are TrainConfig's, given as --SECTION.KEY VALUE)."""
+
+    config: Annotated[str | None, arg(metavar="FILE")] = None
+    """JSON or YAML training config (configs/train_*.yaml)"""
+    resume: Annotated[str | None, arg(metavar="CKPT")] = None
+    """continue a run from its checkpoint (e.g. OUT/checkpoints/last.ckpt)"""
+    max_time: Annotated[str | None, arg(metavar="T")] = None
+    """wall-clock budget, seconds or HH:MM:SS; checkpoints and stops cleanly"""
+    override_checkpoint_config: bool = False
+    """on --resume, apply options that differ from the checkpoint's config (each is printed)"""
+    print_config: bool = False
+    """print the resolved config (YAML) and exit"""
+    quiet: bool = False
+    """no progress bar or summary"""
+    overrides: conf.Suppress[list] = field(default_factory=list)  # the --SECTION.KEY VALUE pairs, in order
 
 
 def parse_duration(text: str) -> float:
@@ -32,29 +55,37 @@ def parse_duration(text: str) -> float:
     return float(sum(v * mult[i] for i, v in enumerate(reversed(parts))))
 
 
-def _keys():
-    from monoprior.training.config import TrainConfig, all_keys
+def dotted_overrides(words: list[str]) -> list[tuple[str, str]]:
+    """``--SECTION.KEY VALUE`` / ``--SECTION.KEY=VALUE`` pairs (InputError for anything else); the keys
+    are checked against TrainConfig when applied."""
+    from monoprior.io.errors import InputError
 
-    return all_keys(TrainConfig())
+    out, i = [], 0
+    while i < len(words):
+        w = words[i]
+        if not (w.startswith("--") and "." in w.split("=", 1)[0]):
+            raise InputError(None, f"unrecognised argument {w!r} (options: monoprior train --help; config keys: "
+                             "--SECTION.KEY VALUE, --print-config lists them)")
+        key, eq, val = w[2:].partition("=")
+        if not eq:
+            if i + 1 >= len(words):
+                raise InputError(None, f"--{key} needs a value")
+            val, i = words[i + 1], i + 1
+        out.append((key, val))
+        i += 1
+    return out
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="FILE", help="JSON or YAML training config (configs/train_*.yaml)")
-    parser.add_argument("--resume", metavar="CKPT", help="continue a run from its checkpoint (e.g. OUT/checkpoints/last.ckpt)")
-    parser.add_argument("--max-time", metavar="T", help="wall-clock budget, seconds or HH:MM:SS; checkpoints and stops cleanly")
-    parser.add_argument("--override-checkpoint-config", action="store_true",
-                        help="on --resume, apply options that differ from the checkpoint's config (each is printed)")
-    parser.add_argument("--print-config", action="store_true", help="print the resolved config (YAML) and exit")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary")
-    group = parser.add_argument_group("config overrides (--SECTION.KEY VALUE)")
-    for key in _keys():
-        group.add_argument(f"--{key}", dest=_OV_PREFIX + key, metavar="V", default=argparse.SUPPRESS, help=argparse.SUPPRESS)
-    group.description = ("any config key, e.g. --model.num_depth_planes 32 --optim.lr 2e-4 --trainer.out_dir runs/x; "
-                         "--print-config lists every key with its value")
+def parse_argv(argv: list[str]) -> TrainCommand:
+    import dataclasses
 
+    import tyro
 
-def _overrides(args) -> list[tuple[str, str]]:
-    return [(k[len(_OV_PREFIX):], v) for k, v in vars(args).items() if k.startswith(_OV_PREFIX)]
+    epilog = ("Config overrides: any TrainConfig key as --SECTION.KEY VALUE, e.g. --model.num_depth_planes 32 "
+              "--optim.lr 2e-4 --trainer.out_dir runs/x; --print-config lists every key with its value.")
+    cmd, rest = tyro.cli(TrainCommand, args=list(argv), prog="monoprior train", description=DESCRIPTION + " " + epilog,
+                         return_unknown_args=True)
+    return dataclasses.replace(cmd, overrides=dotted_overrides(list(rest)))
 
 
 def resolve_config(args):
@@ -70,7 +101,7 @@ def resolve_config(args):
     )
     from monoprior.training.run import checkpoint_config
 
-    overrides = _overrides(args)
+    overrides = list(args.overrides)
     if args.max_time is not None:
         overrides.append(("trainer.max_time_s", str(parse_duration(args.max_time))))
     if args.resume:
@@ -95,9 +126,10 @@ def resolve_config(args):
     return apply_overrides(base, overrides)
 
 
-def run(args) -> int:
+def main(argv: list[str]) -> int:
     from monoprior.training.config import train_config_to_dict
 
+    args = parse_argv(argv)
     cfg = resolve_config(args)
     if args.print_config:
         import yaml
