@@ -4,6 +4,7 @@ matches."""
 
 from __future__ import annotations
 
+import html
 import json
 from types import SimpleNamespace
 
@@ -112,7 +113,7 @@ def test_run_default_mesh_fuses_the_plane_sweep_first(tmp_path, capsys):
     fp = json.loads((out / "run.json").read_text())["fingerprint"]
     assert fp["model"] == "hybrid" and fp["mesh_from"] == "both" and fp["mesh_from"] != "sweep"
     assert (out / "mesh.ply").is_file() and any((out / "depth_geometric").iterdir())
-    report = (out / "report.html").read_text().replace("&#x27;", "'")
+    report = html.unescape((out / "report.html").read_text())
     assert "the estimator's filtered depth in its holes (--mesh-from both" in report
     o2 = tmp_path / "o2"
     assert main(["run", str(seq), "--out", str(o2), "--max-frames", "10", "--no-progress", "--threads", "1", "--no-fuse",
