@@ -295,7 +295,7 @@ def export(candidate: Path, prior: str, row: str, results: dict, stages: list[di
 def recard(name: str, demo: bool = True) -> None:
     """Registry entry and markdown card of a shipped file from its ``<name>.card.json`` (and, for the
     demo's default, ``monoprior demo``'s metrics measured now: tests/test_demo.py checks them)."""
-    import _cards
+    from monoprior.campaign.cards import write_model_card
 
     from monoprior.evaluation.weights_registry import file_sha256
     from monoprior.io.atomic import write_json_atomic
@@ -322,7 +322,7 @@ def recard(name: str, demo: bool = True) -> None:
             entry["demo_metrics"] = reg[name]["demo_metrics"]
     reg[name] = entry
     write_json_atomic(reg_path, reg)
-    _cards.write_model_card(name)
+    write_model_card(name, WEIGHTS_DIR)
 
 
 # ------------------------------------------------------------------------------------------ stages
@@ -532,9 +532,9 @@ def main(argv=None) -> int:
     if args.export_experiment:
         return export_experiment([Path(d) for d in args.export_experiment], split, root, args.force_export)
     if args.tables:
-        import _tables
+        from monoprior.campaign.tables import write_docs
 
-        print(_tables.write_docs(runs, split, root))
+        print(write_docs(REPO, runs, split, root))
         return 0
     deadline = time.time() + args.hours * 3600
     if not args.tables:

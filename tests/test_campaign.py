@@ -33,11 +33,9 @@ def _split(train: list[str]):
 
 @pytest.fixture
 def campaign(tmp_path, monkeypatch):
-    import _cards
     import campaign as c
 
     monkeypatch.setattr(c, "WEIGHTS_DIR", tmp_path / "weights")
-    monkeypatch.setattr(_cards, "WEIGHTS_DIR", tmp_path / "weights")
     monkeypatch.setattr(c, "RUNS", tmp_path / "runs")
     (tmp_path / "weights").mkdir()
     return c

@@ -1,19 +1,15 @@
 """Model cards of the shipped MPF weights, written from their machine-readable ``<name>.card.json``
-(kept by scripts/campaign.py: cumulative steps, data, stages, validation history)."""
+(kept by scripts/campaign.py: cumulative steps, data, stages, validation history), beside them in the
+weights folder (default: the package's, :data:`monoprior.evaluation.weights_registry.WEIGHTS_DIR`)."""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
 
-from monoprior.training import datasplit as ds  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
-SPLIT = REPO / ds.SPLIT_FILE
-
 from monoprior.evaluation.tables import format_value as fmt
+from monoprior.evaluation.weights_registry import WEIGHTS_DIR
 
-WEIGHTS_DIR = REPO / "src" / "monoprior" / "weights"
 SET_NAMES = {"tum_val": "TUM fr1_xyz validation (last 30 %, real Kinect)",
              "icl_val": "ICL-NUIM kt2 validation (last 25 %)",
              "synthetic_val": "synthetic rooms never trained on"}
@@ -37,13 +33,13 @@ def metrics_rows(results: dict, label: str, key: str = "prediction") -> list[str
     return out
 
 
-def write_model_card(name: str) -> Path:
+def write_model_card(name: str, weights_dir: Path = WEIGHTS_DIR) -> Path:
     from monoprior.io.atomic import write_text_atomic
 
-    card = json.loads((WEIGHTS_DIR / f"{name}.card.json").read_text())
+    card = json.loads((weights_dir / f"{name}.card.json").read_text())
     prior = card["prior"]
     row = card.get("row", "F")
-    f = WEIGHTS_DIR / f"{name}.safetensors"
+    f = weights_dir / f"{name}.safetensors"
     res = card.get("metrics", {})
     head = "| Source | Method | " + " | ".join(c[1] for c in COLS) + " | keyframes |\n|" + "---|" * (len(COLS) + 3)
     table = "\n".join([head] + metrics_rows(res, "this model") + metrics_rows(res, f"{prior} prior alone", "prior"))
@@ -105,6 +101,6 @@ renders, procedural rooms, multi-view tuples synthesised from single RGB-D frame
 sequence as its training part: it is not proof of generalisation to other rooms and sensors. Use it
 to try the tool; train the paper recipe (`configs/train_paper_scannet.yaml`) for real use.
 """
-    dst = WEIGHTS_DIR / f"{name}.md"
+    dst = weights_dir / f"{name}.md"
     write_text_atomic(dst, text)
     return dst

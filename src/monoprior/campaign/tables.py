@@ -1,22 +1,21 @@
 """The per-source validation tables of docs/ablation.md (and the README's), from what the training
 campaign saved: every Table 6 row, the prior alone, the training-free geometric estimator and the
-shipped weights, for both shipped priors. Written by ``python scripts/campaign.py --tables``; every
-evaluation is cached beside the weights it measured (keyed by the file's SHA-256)."""
+shipped weights, for both shipped priors. Written by ``python scripts/campaign.py --tables`` (into the
+repository ``repo``); every evaluation is cached beside the weights it measured (keyed by the file's
+SHA-256)."""
 
 from __future__ import annotations
 
 import sys
 from pathlib import Path
 
-from monoprior import campaign as lib  # noqa: E402
-from monoprior.evaluation.weights_registry import WEIGHTS_DIR  # noqa: E402
-from monoprior.training import datasplit as ds  # noqa: E402
-
-REPO = Path(__file__).resolve().parents[1]
-SPLIT = REPO / ds.SPLIT_FILE
-
 from monoprior.evaluation.result_tables import VALIDATION_SETS as SOURCES
 from monoprior.evaluation.tables import format_value as _fmt
+from monoprior.evaluation.weights_registry import WEIGHTS_DIR
+from monoprior.io.datasplit import DataSplit, load_split, resolve
+from monoprior.training.datasplit import SPLIT_FILE
+
+from .evaluation import NAMES, PRIOR_NAME, evaluate, run_summary
 
 ROW_LABELS = {"shared": "shared stage (base, 128x96)", "base": "base (SimpleRecon)", "F": "+F", "FM": "+F,M",
               "FMV": "+F,M,V"}
@@ -28,35 +27,32 @@ def _cell(res: dict, src: str, key: str = "prediction") -> str:
     return f"{_fmt(m.get('abs_rel'))} / {_fmt(m.get('delta_125'), '{:.1f}')}"
 
 
-def _evaluate(weights, prior: str, split: ds.DataSplit, root: Path, cache: Path, **kw) -> dict:
-    return lib.evaluate(weights, prior, split, REPO, root, cache, **kw)
+def geometric_results(repo: Path, prior: str, split: DataSplit, root: Path, cache: Path) -> dict:
+    return evaluate(None, prior, split, repo, root, cache, model="geometric", test=True)
 
 
-def geometric_results(prior: str, split: ds.DataSplit, root: Path, cache: Path) -> dict:
-    return _evaluate(None, prior, split, root, cache, model="geometric", test=True)
-
-
-def collect(runs: Path, split: ds.DataSplit, root: Path) -> list[tuple[str, str, dict, str]]:
+def collect(repo: Path, runs: Path, split: DataSplit, root: Path) -> list[tuple[str, str, dict, str]]:
     """(label, prior, results, key) rows in table order."""
     rows: list[tuple[str, str, dict, str]] = []
     evals = {}
     for r in ("shared", "base", "F", "FM", "FMV"):
         w = runs / r / "weights.safetensors"
         if w.is_file():
-            evals[r] = _evaluate(w, "fastdepth", split, root, runs / r / "eval_fastdepth.json", test=True)
-    geo = geometric_results("fastdepth", split, root, runs / "geometric_fastdepth.eval.json")
+            evals[r] = evaluate(w, "fastdepth", split, repo, root, runs / r / "eval_fastdepth.json", test=True)
+    geo = geometric_results(repo, "fastdepth", split, root, runs / "geometric_fastdepth.eval.json")
     rows.append(("FastDepth prior alone", "fastdepth", geo, "prior"))  # its maps on the same keyframes
     rows.append(("geometric (plane sweep, FastDepth fills holes)", "fastdepth", geo, "prediction"))
     for r, e in evals.items():
         rows.append((ROW_LABELS[r], "fastdepth", e, "prediction"))
-    for prior, name in (("fastdepth", lib.NAMES["fastdepth"]), ("learned", lib.NAMES["learned"])):
+    for prior, name in (("fastdepth", NAMES["fastdepth"]), ("learned", NAMES["learned"])):
         w = WEIGHTS_DIR / f"{name}.safetensors"
         if w.is_file():
-            res = _evaluate(w, prior, split, root, runs / f"shipped_{name}.eval.json", test=True)
+            res = evaluate(w, prior, split, repo, root, runs / f"shipped_{name}.eval.json", test=True)
             if prior == "learned":
                 rows.append(("learned prior alone", "learned", res, "prior"))
                 rows.append(("geometric (plane sweep, learned prior fills holes)", "learned",
-                             geometric_results("learned", split, root, runs / "geometric_learned.eval.json"), "prediction"))
+                             geometric_results(repo, "learned", split, root, runs / "geometric_learned.eval.json"),
+                             "prediction"))
             rows.append((f"shipped `{name}`", prior, res, "prediction"))
     return rows
 
@@ -66,7 +62,7 @@ FEW_FRAME = (("3dmatch", "3DMatch / SUN3D (5 frames)"),
              ("redwood_rgbd", "Redwood living room (5 frames)"))
 
 
-def few_frame_results(runs: Path, model: str, prior: str, weights: Path | None) -> dict:
+def few_frame_results(repo: Path, runs: Path, model: str, prior: str, weights: Path | None) -> dict:
     """``monoprior run --frames all`` on each few-frame real set of ../shared/data (cached by the
     weights' SHA-256): {set: {"prediction": abs_rel, delta, "prior": ..., "frames": n}}."""
     import json
@@ -81,11 +77,11 @@ def few_frame_results(runs: Path, model: str, prior: str, weights: Path | None) 
     allc = json.loads(cache.read_text()) if cache.is_file() else {}
     if key in allc:
         return allc[key]
-    split = ds.load_split(SPLIT)
-    pw = str(ds.resolve(REPO, split.prior.weights)) if prior == "fastdepth" else lib.PRIOR_NAME
+    split = load_split(repo / SPLIT_FILE)
+    pw = str(resolve(repo, split.prior.weights)) if prior == "fastdepth" else PRIOR_NAME
     res = {}
     for rel_path, _ in FEW_FRAME:
-        src = REPO.parent / "shared" / "data" / rel_path
+        src = repo.parent / "shared" / "data" / rel_path
         if not src.is_dir():
             continue
         with tempfile.TemporaryDirectory() as tmp:
@@ -101,16 +97,16 @@ def few_frame_results(runs: Path, model: str, prior: str, weights: Path | None) 
     return res
 
 
-def few_frame_table(runs: Path) -> str:
+def few_frame_table(repo: Path, runs: Path) -> str:
     rows = []
     for prior in ("fastdepth", "learned"):
-        name = lib.NAMES[prior]
+        name = NAMES[prior]
         w = WEIGHTS_DIR / f"{name}.safetensors"
-        geo = few_frame_results(runs, "geometric", prior, None)
+        geo = few_frame_results(repo, runs, "geometric", prior, None)
         rows.append((f"{prior} prior alone", geo, "prior"))
         rows.append((f"geometric ({prior} fills holes)", geo, "prediction"))
         if w.is_file():
-            rows.append((f"shipped `{name}`", few_frame_results(runs, "mpf", prior, w), "prediction"))
+            rows.append((f"shipped `{name}`", few_frame_results(repo, runs, "mpf", prior, w), "prediction"))
     head = "| method | " + " | ".join(f"{t} AbsRel / δ<1.25 %" for _, t in FEW_FRAME) + " |"
     lines = [head, "|" + "---|" * (len(FEW_FRAME) + 1)]
     for label, res, key in rows:
@@ -149,7 +145,7 @@ def training_table(runs: Path) -> str:
     lines = ["| stage | row | input | batch | steps | tuples seen | train tuples | wall time | tuples/s |",
              "|---|---|---|---|---|---|---|---|---|"]
     for d in sorted(p for p in runs.iterdir() if p.is_dir() and (p / "train_summary.json").is_file()):
-        s = lib.run_summary(d)
+        s = run_summary(d)
         steps, b = s.get("global_step"), s.get("batch_size")
         secs = s.get("seconds") or 0
         lines.append(f"| {d.name} | {s.get('ablation')} | {'x'.join(str(v) for v in s.get('image_size') or [])} | {b} | "
@@ -176,19 +172,20 @@ def val_curve(runs: Path) -> str:
     return "| stage | validation AbsRel (val tuples, during training) at step |\n|---|---|\n" + "\n".join(out)
 
 
-def write_docs(runs: Path, split: ds.DataSplit, root: Path) -> str:
+def write_docs(repo: Path, runs: Path, split: DataSplit, root: Path) -> str:
+    """docs/ablation.md, results/validation.json and the README's generated tables of ``repo``."""
     from monoprior.io.atomic import write_json_atomic, write_text_atomic
 
     from monoprior.evaluation.result_tables import MissingResult, render_blocks, validation_row
     from monoprior.evaluation.results import load_results, save_result
 
-    rows = collect(runs, split, root)
+    rows = collect(repo, runs, split, root)
     write_json_atomic(runs / "tables.json", [{"label": a, "prior": b, "key": k, "results": c} for a, b, c, k in rows])
     have = {a for a, _, _, _ in rows}
     missing = [f"Not in this table yet: the rows {', '.join(ROW_LABELS[r] for r in ROW_ORDER if ROW_LABELS[r] not in have)} "
                "(no weights of theirs under runs/campaign/ on the machine that wrote it)."] \
         if any(ROW_LABELS[r] not in have for r in ROW_ORDER) else []
-    save_result(REPO / "results", "validation",
+    save_result(repo / "results", "validation",
                 {"rows": [validation_row(a, b, k, c) for a, b, c, k in rows], "missing": missing,
                  "sets": {s: t for s, t in SOURCES}}, command="python scripts/campaign.py --tables")
     parts = [HEAD, "## Depth on the validation sources\n\n" + depth_table(rows),
@@ -199,18 +196,18 @@ def write_docs(runs: Path, split: ds.DataSplit, root: Path) -> str:
              "## The few-frame real sets\n\n`monoprior run SET --frames all` on the real few-frame sets of "
              "../shared/data (every frame with a preceding source is predicted; published protocol). Their frames "
              "are also sources of the single-view training tuples (except 3DMatch, the test-only study room), so "
-             "they are not unseen data, and with 2-4 predicted frames each they are anecdotes, not benchmarks.\n\n" + few_frame_table(runs),
+             "they are not unseen data, and with 2-4 predicted frames each they are anecdotes, not benchmarks.\n\n" + few_frame_table(repo, runs),
              "## Training (this machine, scripts/campaign.py)\n\n" + training_table(runs),
              "## Validation during training\n\n" + val_curve(runs)]
-    notes = REPO / "configs" / "campaign" / "notes.md"
+    notes = repo / "configs" / "campaign" / "notes.md"
     if notes.is_file():
         parts.append(notes.read_text(encoding="utf-8").strip())
     text = "\n\n".join(parts) + "\n"
-    write_text_atomic(REPO / "docs" / "ablation.md", text)
-    readme = REPO / "README.md"
+    write_text_atomic(repo / "docs" / "ablation.md", text)
+    readme = repo / "README.md"
     r = readme.read_text(encoding="utf-8")
     try:
-        new = render_blocks(r, load_results(REPO / "results"))  # the README's generated tables
+        new = render_blocks(r, load_results(repo / "results"))  # the README's generated tables
     except MissingResult as e:
         print(f"README.md not rewritten: {e}", file=sys.stderr)
         return text
