@@ -469,7 +469,7 @@ def chain_advance(prior: str, runs: Path, out: Path, start: dict) -> dict:
     return chain
 
 
-def main(argv=None) -> int:
+def _parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--hours", type=float, default=3.0, help="wall-clock budget of this invocation (default 3)")
     ap.add_argument("--status", action="store_true", help="print where the campaign stands and exit")
@@ -498,6 +498,65 @@ def main(argv=None) -> int:
     ap.add_argument("--stage-budget-s", type=float, default=0.0, help=argparse.SUPPRESS)
     ap.add_argument("--shared-minutes", type=float, default=SHARED_MINUTES,
                     help=f"wall-clock budget of the shared low-resolution stage, summed over sessions (default {SHARED_MINUTES:.0f})")
+    return ap
+
+
+def _status(runs: Path) -> None:
+    for d in sorted(runs.glob("*/")):
+        s = summary(d)
+        print(f"{d.name:28s} step {s.get('global_step')}/{s.get('max_steps')} "
+              f"{'finished' if s.get('finished') else ''} {spent_seconds(d) / 60:.0f} min")
+    for name in NAMES.values():
+        c = read_card(name)
+        print(f"{name}: {c.get('cumulative_steps')} cumulative steps, best score {c.get('best_score')}")
+
+
+def _select_row_and_export(runs: Path, split: ds.DataSplit, root: Path, force: bool) -> None:
+    """Once every Table 6 row has trained: the best on validation, exported as the FastDepth model and
+    the head of its continuation chain."""
+    from monoprior.io.atomic import write_json_atomic
+
+    best, evals = select_row(runs, split, root)
+    write_json_atomic(runs / "selected.json", {"row": best, "scores": {r: score(e) for r, e in evals.items()}})
+    export(runs / best / "weights.safetensors", "fastdepth", best, evals[best], row_stages(runs, best), split, force)
+    write_json_atomic(runs / "chain_fastdepth.json", {"weights": rel(runs / best / "weights.safetensors"), "row": best,
+                                                      "cumulative_steps": sum(r["steps"] for r in row_stages(runs, best)),
+                                                      "stages": row_stages(runs, best)})
+
+
+def _continue_chains(runs: Path, split: ds.DataSplit, root: Path, deadline: float, chunk_steps: int, force: bool) -> None:
+    """The learned-prior model (from the selected row) beside the FastDepth model's first chunk, then
+    continuation chunks of both while time remains; each exported when it is better."""
+    best = json.loads((runs / "selected.json").read_text())["row"]
+    learned = runs / "learned"
+    while time.time() < deadline - SETTINGS["reserve_s"] - 20 * 60:
+        heads: dict[str, tuple] = {}
+        if not finished(learned):
+            start = {"weights": rel(runs / best / "weights.safetensors"), "row": best,
+                     "cumulative_steps": sum(r["steps"] for r in row_stages(runs, best)), "stages": row_stages(runs, best)}
+            heads["learned"] = ((CONFIGS / "learned.yaml", learned, [("trainer.init_weights", start["weights"]),
+                                                                     ("model.ablation", best)]), start)
+        for prior in ("fastdepth", "learned"):
+            if prior not in heads and read_chain(prior, runs) is not None:
+                heads[prior] = (chain_job(prior, runs, chunk_steps), read_chain(prior, runs))
+        if not heads:
+            return
+        run_parallel([job for job, _ in heads.values()], deadline, parallel=2)
+        progressed = False
+        for prior, (job, start) in heads.items():
+            out = job[1]
+            if not finished(out):
+                continue
+            progressed = True
+            chain = chain_advance(prior, runs, out, start)
+            res = evaluate(out / "weights.safetensors", prior, split, root, out / f"eval_{prior}.json")
+            export(out / "weights.safetensors", prior, chain["row"], res, chain["stages"], split, force)
+        if not progressed:
+            return
+
+
+def main(argv=None) -> int:
+    ap = _parser()
     args = ap.parse_args(argv)
     if args.train_one:
         return train_one(args.train_one, args.out, args.set, args.max_time_s, args.stage_budget_s)
@@ -507,13 +566,7 @@ def main(argv=None) -> int:
     split = ds.load_split(args.split)
     root = split.data_root(REPO)
     if args.status:
-        for d in sorted(runs.glob("*/")):
-            s = summary(d)
-            print(f"{d.name:28s} step {s.get('global_step')}/{s.get('max_steps')} "
-                  f"{'finished' if s.get('finished') else ''} {spent_seconds(d) / 60:.0f} min")
-        for name in NAMES.values():
-            c = read_card(name)
-            print(f"{name}: {c.get('cumulative_steps')} cumulative steps, best score {c.get('best_score')}")
+        _status(runs)
         return 0
     if args.keep:
         print("kept in weights/campaign/:", ", ".join(keep_stages(runs)) or "nothing finished")
@@ -537,52 +590,13 @@ def main(argv=None) -> int:
         print(write_docs(REPO, runs, split, root))
         return 0
     deadline = time.time() + args.hours * 3600
-    if not args.tables:
-        run_parallel([(CONFIGS / "shared.yaml", runs / "shared", [], args.shared_minutes * 60)], deadline, parallel=1)
-        if finished(runs / "shared"):
-            run_parallel(row_jobs(runs), deadline, parallel=2)
-    rows_done = all(finished(runs / r) for r in ROWS)
-    if rows_done and not (runs / "selected.json").is_file():
-        best, evals = select_row(runs, split, root)
-        from monoprior.io.atomic import write_json_atomic
-
-        write_json_atomic(runs / "selected.json", {"row": best, "scores": {r: score(e) for r, e in evals.items()}})
-        export(runs / best / "weights.safetensors", "fastdepth", best, evals[best], row_stages(runs, best), split,
-               args.force_export)
-        from monoprior.io.atomic import write_json_atomic as _w
-
-        _w(runs / "chain_fastdepth.json", {"weights": rel(runs / best / "weights.safetensors"), "row": best,
-                                           "cumulative_steps": sum(r["steps"] for r in row_stages(runs, best)),
-                                           "stages": row_stages(runs, best)})
-    if (runs / "selected.json").is_file() and not args.tables:
-        best = json.loads((runs / "selected.json").read_text())["row"]
-        learned = runs / "learned"
-        # the learned-prior model (from the selected row) beside the FastDepth model's first chunk,
-        # then continuation chunks of both while time remains; each exported when it is better
-        while time.time() < deadline - SETTINGS["reserve_s"] - 20 * 60:
-            heads: dict[str, tuple] = {}
-            if not finished(learned):
-                start = {"weights": rel(runs / best / "weights.safetensors"), "row": best,
-                         "cumulative_steps": sum(r["steps"] for r in row_stages(runs, best)), "stages": row_stages(runs, best)}
-                heads["learned"] = ((CONFIGS / "learned.yaml", learned, [("trainer.init_weights", start["weights"]),
-                                                                         ("model.ablation", best)]), start)
-            for prior in ("fastdepth", "learned"):
-                if prior not in heads and read_chain(prior, runs) is not None:
-                    heads[prior] = (chain_job(prior, runs, args.chunk_steps), read_chain(prior, runs))
-            if not heads:
-                break
-            run_parallel([job for job, _ in heads.values()], deadline, parallel=2)
-            progressed = False
-            for prior, (job, start) in heads.items():
-                out = job[1]
-                if not finished(out):
-                    continue
-                progressed = True
-                chain = chain_advance(prior, runs, out, start)
-                res = evaluate(out / "weights.safetensors", prior, split, root, out / f"eval_{prior}.json")
-                export(out / "weights.safetensors", prior, chain["row"], res, chain["stages"], split, args.force_export)
-            if not progressed:
-                break
+    run_parallel([(CONFIGS / "shared.yaml", runs / "shared", [], args.shared_minutes * 60)], deadline, parallel=1)
+    if finished(runs / "shared"):
+        run_parallel(row_jobs(runs), deadline, parallel=2)
+    if all(finished(runs / r) for r in ROWS) and not (runs / "selected.json").is_file():
+        _select_row_and_export(runs, split, root, args.force_export)
+    if (runs / "selected.json").is_file():
+        _continue_chains(runs, split, root, deadline, args.chunk_steps, args.force_export)
     log("campaign: done for this invocation (python scripts/campaign.py --status)")
     return 0
 
