@@ -152,3 +152,14 @@ def test_run_json_repeats_the_run_byte_for_byte(sample_dir, tmp_path):
         from monoprior.pipeline import run_job
 
         run_job(config_from_argv(["--config", str(tmp_path / "c.json"), "--out", str(b), "--resume"]))
+
+
+def test_the_run_trees_adapt_defaults_are_the_adaptations():
+    """pipeline cannot import training: the run tree's adapt section repeats AdaptConfig's defaults."""
+    from monoprior.cli.cmd_adapt import adapt_config
+    from monoprior.pipeline.config import AdaptOptions
+    from monoprior.training.adapt import DEFAULT_TIME_S, AdaptConfig
+
+    a = adapt_config(AdaptOptions())
+    assert AdaptOptions().time == DEFAULT_TIME_S and a == AdaptConfig(time_s=DEFAULT_TIME_S)
+    assert adapt_config(AdaptOptions(fp32=True, lr=1e-4)).dtype == "float32"
