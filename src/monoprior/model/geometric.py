@@ -71,30 +71,49 @@ class GeometricConfig:
     the first 75 % of ICL-NUIM kt2 only (see docs/geometric.md)."""
 
     name: str = "geometric"
-    # input size (as the network's: the online estimator resizes frames to it); matching and the s0
-    # output run at half of it, the network's s0 size
+    """the estimator's name in tables and run.json"""
     image_width: int = 256
+    """input width (as the network's: the online estimator resizes frames to it); matching and the s0
+    output run at half of it"""
     image_height: int = 192
+    """input height (as image_width)"""
     num_sources: int = 7
-    num_depth_planes: int = 32  # as the lite network's
+    """source frames per keyframe"""
+    num_depth_planes: int = 32
+    """depth hypotheses (as the lite network's)"""
     min_depth: float = 0.25
+    """nearest plane, metres"""
     max_depth: float = 5.0
-    zncc_window: int = 7  # odd box side, pixels at the matching resolution
-    zncc_eps: float = 1e-4  # added to each window variance (grey in [0, 1])
-    best_k: int = 3  # sources averaged per plane and pixel (the best-matching ones)
-    guided_window: int = 9  # odd box side of the guided filter; 0 or 1 = no aggregation
-    guided_eps: float = 1e-3  # guided filter regularisation (grey variance units)
-    min_confidence: float = 0.05  # peak-ratio confidence to keep a match
-    min_score: float = 0.3  # aggregated ZNCC to keep a match
-    min_texture_std: float = 0.01  # grey std in the ZNCC window to keep a match
-    min_sources: int = 2  # sources that see the pixel at the chosen depth
-    min_scale_pixels: int = 50  # kept matches with a prior value needed to scale the prior
-    # "frame": one scale per frame (the median ratio); "local": per pixel, the kept matches' mean log
-    # ratio in a prior_scale_window box, shrunk towards the frame's by prior_scale_shrink pseudo-matches
+    """farthest plane, metres"""
+    zncc_window: int = 7
+    """odd box side of the ZNCC window, pixels at the matching resolution"""
+    zncc_eps: float = 1e-4
+    """added to each window variance (grey in [0, 1])"""
+    best_k: int = 3
+    """sources averaged per plane and pixel (the best-matching ones)"""
+    guided_window: int = 9
+    """odd box side of the guided filter; 0 or 1 = no aggregation"""
+    guided_eps: float = 1e-3
+    """guided filter regularisation (grey variance units)"""
+    min_confidence: float = 0.05
+    """peak-ratio confidence to keep a match"""
+    min_score: float = 0.3
+    """aggregated ZNCC to keep a match"""
+    min_texture_std: float = 0.01
+    """grey std in the ZNCC window to keep a match"""
+    min_sources: int = 2
+    """sources that see the pixel at the chosen depth"""
+    min_scale_pixels: int = 50
+    """kept matches with a prior value needed to scale the prior"""
     prior_scale: str = "local"
+    """"frame": one prior scale per frame (the median ratio); "local": per pixel, the kept matches' mean
+    log ratio in a prior_scale_window box, shrunk towards the frame's"""
     prior_scale_window: int = 31
+    """box side of the local prior scale, pixels at s0"""
     prior_scale_shrink: float = 20.0
-    fill: str = "pushpull"  # holes without a prior value: "pushpull" or "none" (0 = no depth)
+    """pseudo-matches at the frame's scale the local scale is shrunk with"""
+    fill: str = "pushpull"
+    """holes without a prior value: "pushpull" or "none" (0 = no depth)"""
 
     def __post_init__(self):
         problems = []

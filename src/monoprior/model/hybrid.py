@@ -54,15 +54,15 @@ class HybridConfig:
     weight; ``"network"`` the network's depth as it is (for a network with ``sweep_hints``, which
     then receives the sweep's matches as its hints). The local scale is the sweep's (``GeometricConfig.prior_scale*``)."""
 
-    mode: str = "frame"  # chosen on the validation sets by the rule of docs/geometric.md ("The hybrid estimator")
-    # a frame with too few kept matches to give a scale (GeometricConfig.min_scale_pixels): "prior" the
-    # monocular prior's metric scale (median prior / network ratio; the network's own without a prior),
-    # "network" the network's own scale
+    mode: str = "frame"
+    """fill, local, frame (default, chosen on the validation sets by the rule of docs/geometric.md), blend or network"""
     fallback_scale: str = "prior"
-    # the local scale's box side (pixels at s0) and shrinkage (pseudo-matches at the frame's scale);
-    # None: the plane sweep's (GeometricConfig.prior_scale_window / prior_scale_shrink)
+    """a frame with too few kept matches to give a scale (GeometricConfig.min_scale_pixels): "prior" the
+    monocular prior's metric scale (the network's own without a prior), "network" the network's own"""
     scale_window: int | None = None
+    """the local scale's box side (pixels at s0); None: the plane sweep's (GeometricConfig.prior_scale_window)"""
     scale_shrink: float | None = None
+    """the local scale's shrinkage (pseudo-matches at the frame's scale); None: the plane sweep's"""
 
     def __post_init__(self):
         if self.mode not in HYBRID_MODES:
