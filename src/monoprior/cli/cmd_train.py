@@ -81,8 +81,15 @@ def parse_argv(argv: list[str]) -> TrainCommand:
 
     import tyro
 
+    from monoprior.training.config import TrainConfig, all_keys
+
+    sections: dict[str, list[str]] = {}
+    for key in all_keys(TrainConfig()):
+        head, _, leaf = key.partition(".")
+        sections.setdefault(head, []).append(leaf)
+    keys = " ".join(f"[{head}] " + ", ".join(leaves) + "." for head, leaves in sections.items())
     epilog = ("Config overrides: any TrainConfig key as --SECTION.KEY VALUE, e.g. --model.num_depth_planes 32 "
-              "--optim.lr 2e-4 --trainer.out_dir runs/x; --print-config lists every key with its value.")
+              "--optim.lr 2e-4 --trainer.out_dir runs/x (--print-config shows every value). The keys: " + keys)
     cmd, rest = tyro.cli(TrainCommand, args=list(argv), prog="monoprior train", description=DESCRIPTION + " " + epilog,
                          return_unknown_args=True)
     return dataclasses.replace(cmd, overrides=dotted_overrides(list(rest)))
