@@ -42,6 +42,7 @@ import time
 from pathlib import Path
 
 from monoprior import campaign as lib  # noqa: E402
+from monoprior.campaign import export as shipping  # noqa: E402
 from monoprior.training import datasplit as ds  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -76,18 +77,11 @@ def rel(p: Path) -> str:
 
 # ------------------------------------------------------------------------------------------ cards
 def card_path(name: str) -> Path:
-    return WEIGHTS_DIR / f"{name}.card.json"
+    return shipping.card_path(name, WEIGHTS_DIR)
 
 
 def read_card(name: str) -> dict:
-    p = card_path(name)
-    return json.loads(p.read_text()) if p.is_file() else {}
-
-
-def write_card(name: str, card: dict) -> None:
-    from monoprior.io.atomic import write_json_atomic
-
-    write_json_atomic(card_path(name), card)
+    return shipping.read_card(name, WEIGHTS_DIR)
 
 
 # ------------------------------------------------------------------------------------------ training
@@ -252,77 +246,23 @@ def evaluate(weights: Path | None, prior: str, split: ds.DataSplit, root: Path, 
 # ------------------------------------------------------------------------------------------ export
 def export(candidate: Path, prior: str, row: str, results: dict, stages: list[dict], split: ds.DataSplit,
            force: bool = False) -> bool:
-    """Ship ``candidate`` as NAMES[prior] if its validation score beats the committed card's."""
-    from ship_weights import to_fp16  # noqa: E402 - the one fp16 conversion
+    """Ship ``candidate`` as NAMES[prior] if its validation score beats the committed card's
+    (:func:`monoprior.campaign.export.export` into this repository's weights), then its cards."""
+    def committed_score(path: Path) -> float | None:
+        return score(evaluate(path, prior, split, split.data_root(REPO), RUNS / f"committed_{NAMES[prior]}.eval.json"))
 
-    from monoprior.evaluation.weights_registry import file_sha256
-
-    name = NAMES[prior]
-    card = read_card(name)
-    new = score(results)
-    old = card.get("best_score")
-    committed = WEIGHTS_DIR / f"{name}.safetensors"
-    if old is None and committed.is_file():  # a file shipped before cards kept scores: measure it the same way
-        prev = evaluate(committed, prior, split, split.data_root(REPO), RUNS / f"committed_{name}.eval.json")
-        old = score(prev)
-        card.setdefault("validation", []).append({"date": now_iso(), "note": "the file shipped before this campaign",
-                                                  "score": old, "exported": True, "cumulative_steps": None})
-    history = list(card.get("validation", []))
-    cum = sum(int(st.get("steps", 0)) for st in stages)
-    entry = {"date": now_iso(), "cumulative_steps": cum, "row": row, "score": new,
-             "metrics": {s: {k: results[s]["prediction"].get(k) for k in ("abs_rel", "abs_diff", "delta_125")}
-                         for s in results if results[s].get("prediction")}}
-    better = new is not None and (old is None or new < old)
-    entry["exported"] = bool(better or force)
-    history.append(entry)
-    if not (better or force):
-        log(f"{name}: candidate {rel(candidate)} scores {new:.4f}, not better than the shipped {old:.4f}: kept the shipped file")
-        card["validation"] = history
-        write_card(name, card)
-        return False
-    dst = WEIGHTS_DIR / f"{name}.safetensors"
-    to_fp16(candidate, dst, {"shipped_name": name, "prior": prior, "cumulative_steps": cum})
-    card.update({"name": name, "row": row, "prior": prior, "cumulative_steps": cum, "stages": stages,
-                 "best_score": new, "score_sets": list(SCORE_SETS), "validation": history,
-                 "data": split.train, "sha256": file_sha256(dst), "exported": now_iso(),
-                 "metrics": results})
-    write_card(name, card)
-    recard(name)
-    log(f"{name}: exported {rel(candidate)} (score {new:.4f}, was {old}); {cum} cumulative steps")
-    return True
+    done = shipping.export(candidate, prior, row, results, stages, split.train, WEIGHTS_DIR, committed_score, force, log)
+    if done:
+        recard(NAMES[prior])
+    return done
 
 
 def recard(name: str, demo: bool = True) -> None:
-    """Registry entry and markdown card of a shipped file from its ``<name>.card.json`` (and, for the
-    demo's default, ``monoprior demo``'s metrics measured now: tests/test_demo.py checks them)."""
-    from monoprior.campaign.cards import write_model_card
+    """Registry entry and markdown card of a shipped file (and, for the demo's default, ``monoprior
+    demo``'s metrics measured now: tests/test_demo.py checks them)."""
+    from ship_weights import demo_metrics
 
-    from monoprior.evaluation.weights_registry import file_sha256
-    from monoprior.io.atomic import write_json_atomic
-
-    card = read_card(name)
-    prior, row = card["prior"], card.get("row", "F")
-    dst = WEIGHTS_DIR / f"{name}.safetensors"
-    reg_path = WEIGHTS_DIR / "registry.json"
-    reg = json.loads(reg_path.read_text()) if reg_path.is_file() else {}
-    entry = {"file": dst.name, "sha256": file_sha256(dst), "kind": "mpf", "prior": prior,
-             "default_for_prior": prior, "card": f"{name}.md", "training_steps": int(card["cumulative_steps"]),
-             "description": f"MPF lite {row} for the {'FastDepth' if prior == 'fastdepth' else 'learned'} prior"
-                            + (" (supply fast_depth_224.tflite)" if prior == "fastdepth" else
-                               f" ({PRIOR_NAME}); the self-contained default")}
-    if prior == "learned":
-        entry["prior_weights"] = PRIOR_NAME
-        if demo:
-            from ship_weights import demo_metrics
-
-            reg[name] = entry  # the demo resolves the default through the registry
-            write_json_atomic(reg_path, reg)
-            entry["demo_metrics"] = demo_metrics()
-        elif "demo_metrics" in reg.get(name, {}):
-            entry["demo_metrics"] = reg[name]["demo_metrics"]
-    reg[name] = entry
-    write_json_atomic(reg_path, reg)
-    write_model_card(name, WEIGHTS_DIR)
+    shipping.recard(name, WEIGHTS_DIR, demo_metrics if demo else None)
 
 
 # ------------------------------------------------------------------------------------------ stages
@@ -378,8 +318,6 @@ def read_chain(prior: str, runs: Path) -> dict | None:
 
 def keep_stages(runs: Path, stages=("shared", *ROWS)) -> list[str]:
     """Copy each finished stage's weights (fp16) and train summary into :data:`KEPT` (committed)."""
-    from ship_weights import to_fp16  # noqa: E402 - the one fp16 conversion
-
     from monoprior.io.atomic import write_json_atomic
 
     kept = []
@@ -389,7 +327,7 @@ def keep_stages(runs: Path, stages=("shared", *ROWS)) -> list[str]:
         if not finished(d) or (kept_summary.is_file() and (KEPT / f"{st}.safetensors").is_file()
                                and json.loads(kept_summary.read_text()).get("global_step") == summary(d).get("global_step")):
             continue
-        to_fp16(d / "weights.safetensors", KEPT / f"{st}.safetensors", {"campaign_stage": st})
+        shipping.to_fp16(d / "weights.safetensors", KEPT / f"{st}.safetensors", {"campaign_stage": st})
         write_json_atomic(KEPT / f"{st}.summary.json", {**summary(d), "kept_as": "float16", "weights": rel(KEPT / f"{st}.safetensors")})
         kept.append(st)
     return kept

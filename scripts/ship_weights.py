@@ -65,26 +65,10 @@ def sha256(path: Path) -> str:
 
 
 def to_fp16(src: Path, dst: Path, extra: dict | None = None) -> None:
-    """Copy a safetensors file with floating tensors in float16 (metadata kept, plus ``extra``)."""
-    import torch
-    from safetensors import safe_open
-    from safetensors.torch import save_file
+    """:func:`monoprior.campaign.export.to_fp16` (the one fp16 conversion)."""
+    from monoprior.campaign.export import to_fp16 as convert
 
-    from monoprior.io.atomic import atomic_path
-
-    with safe_open(str(src), framework="pt") as f:
-        meta = dict(f.metadata() or {})
-        tensors = {k: f.get_tensor(k) for k in f.keys()}
-    for k, v in tensors.items():
-        if v.is_floating_point():
-            if v.abs().max() > 60000:
-                raise SystemExit(f"{src}: tensor {k} does not fit float16")
-            tensors[k] = v.to(torch.float16).contiguous()
-    meta.update({str(k): (v if isinstance(v, str) else json.dumps(v)) for k, v in (extra or {}).items()})
-    meta["dtype"] = "float16"
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(dst) as tmp:
-        save_file(tensors, str(tmp), metadata=meta)
+    convert(src, dst, extra)
 
 
 def ship_prior(args) -> int:
