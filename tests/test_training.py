@@ -307,3 +307,27 @@ def test_init_weights_starts_a_row_from_another_rows_weights(tmp_path, synth_seq
     other = MPFModel(dataclasses.replace(base_cfg, matching_mlp_hidden=(4, 4)))
     with pytest.raises(InputError, match="base.safetensors.*do not fit"):
         init_from_weights(other, tmp_path / "base.safetensors", quiet=True)
+
+
+def test_a_runs_config_yaml_repeats_the_training(tmp_path):
+    """``monoprior train --config OUT/config.yaml`` (the resolved tree a run writes) trains the same
+    weights, tensor for tensor, with only the output folder overridden."""
+    import yaml
+    from safetensors.torch import load_file
+
+    from monoprior.cli.main import main
+
+    cfg = {"model": dict(TINY_MODEL, ablation="base"),
+           "data": {"synthetic_scenes": 1, "synthetic_frames": 24, "synthetic_size": [96, 96], "synthetic_seed": 0,
+                    "synthetic_dir": str(tmp_path / "synth"), "batch_size": 2, "prior": "none"},
+           "optim": {"max_steps": 2},
+           "trainer": {"out_dir": str(tmp_path / "a"), "val_every_steps": 100, "checkpoint_every_steps": 0,
+                       "progress_bar": False, "threads": 1, "deterministic": True, "seed": 5}}
+    (tmp_path / "cfg.yaml").write_text(yaml.safe_dump(cfg))
+    assert main(["train", "--config", str(tmp_path / "cfg.yaml"), "--quiet"]) == 0
+    assert main(["train", "--config", str(tmp_path / "a" / "config.yaml"), "--trainer.out_dir", str(tmp_path / "b"),
+                 "--quiet"]) == 0
+    a, b = (load_file(str(tmp_path / d / "weights.safetensors")) for d in ("a", "b"))
+    assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+    init = load_file(str(tmp_path / "a" / "weights.safetensors"))
+    assert any(init[k].abs().sum() > 0 for k in init)
