@@ -47,14 +47,15 @@ def estimators() -> dict:
 
 def experiment_rows() -> dict:
     """The plane-sweep hint networks of configs/experiments/sweep_hints*.yaml and the prior-pathway
-    network of configs/experiments/prior_gain.yaml, when trained here (issue "Generalise"; not shipped):
+    networks of configs/experiments/prior_gain.yaml and prior_decisive.yaml, when trained here (issue "Generalise"; not shipped):
     each with the sweep's hints alone, blended as the hybrid blends, and without hints (the network
     alone: no sweep, so no hint)."""
     from monoprior.model.hybrid import HybridConfig
     from monoprior.pipeline.validation import Estimator
 
     rows = {}
-    for tag, run in (("hinted", "sweep_hints"), ("hinted-scale", "sweep_hints_scale"), ("prior-gain", "prior_gain")):
+    for tag, run in (("hinted", "sweep_hints"), ("hinted-scale", "sweep_hints_scale"), ("prior-gain", "prior_gain"),
+                     ("prior-decisive", "prior_decisive")):
         w = REPO / "runs" / "experiments" / run / "weights.safetensors"
         if not w.is_file():
             continue
@@ -62,7 +63,7 @@ def experiment_rows() -> dict:
         rows[f"{tag}-network"] = Estimator(model="hybrid", model_config=HybridConfig(mode="network"), **hint)
         rows[f"{tag}-no-hint"] = Estimator(**hint)
         rows[f"{tag}-blend"] = Estimator(model="hybrid", model_config=HybridConfig(mode="blend"), **hint)
-        if tag == "prior-gain":  # the run's default combination around it
+        if tag.startswith("prior-"):  # the run's default combination around it
             rows[f"{tag}-frame"] = Estimator(model="hybrid", model_config=HybridConfig(mode="frame"), **hint)
     return rows
 

@@ -133,6 +133,44 @@ def test_zero_init_fusion_makes_F_equal_base(tmp_path):
         assert not torch.equal(plus_f(batch)["depth_pred_s0_b1hw"], ob["depth_pred_s0_b1hw"])
 
 
+def test_the_decisiveness_cue_starts_as_the_model_it_extends_and_reads_the_scores_spread(tmp_path):
+    """ModelConfig.fusion_decisiveness: weights without the cue load into it (one new, zero tensor) and
+    predict the same bytes; once its weight is non-zero the residual follows the scores' spread over the
+    planes, and a pixel whose scores are all equal (spread 0) gets exactly the four-cue residual."""
+    from monoprior.model.fusion import PriorFusion
+
+    torch.manual_seed(2)
+    f = MPFModel(with_ablation(TINY, "F")).eval()
+    save_weights(f, tmp_path / "f.safetensors")
+    g = MPFModel(replace(with_ablation(TINY, "F"), fusion_decisiveness=True)).eval()
+    missing, unexpected = load_state_into(g, tmp_path / "f.safetensors", strict=False)
+    assert missing == ["prior_fusion.decisiveness_weight"] and not unexpected
+    batch = make_batch(TINY)
+    with torch.no_grad():
+        of, og = f(batch), g(batch)
+    for i in range(4):
+        assert torch.equal(of[f"depth_pred_s{i}_b1hw"], og[f"depth_pred_s{i}_b1hw"])
+    # the module alone: a flat score volume (every plane alike) gives the four-cue residual, a peaked one does not
+    torch.manual_seed(3)
+    four = PriorFusion((4, 8, 8, 1), confidencer_channels=4)
+    five = PriorFusion((4, 8, 8, 1), confidencer_channels=4, decisiveness=True)
+    five.load_state_dict(four.state_dict(), strict=False)
+    with torch.no_grad():
+        for m in (four, five):
+            m.mlp.layers[-1].weight.normal_()
+        five.mlp.layers[-1].weight.copy_(four.mlp.layers[-1].weight)
+        five.decisiveness_weight.fill_(1.0)
+    b, d, h, w = 1, 6, 4, 5
+    args = (torch.linspace(0.5, 3.0, d)[None], torch.full((b, 1, h, w), 1.5), torch.nn.functional.normalize(torch.randn(b, 3, h, w), dim=1),
+            torch.rand(b, 2, h, w), torch.rand(b, 3, h, w), torch.nn.functional.normalize(torch.randn(b, 3, h, w), dim=1))
+    flat = torch.full((b, d, h, w), 0.3)
+    peaked = flat.clone()
+    peaked[:, 2] = 3.0
+    with torch.no_grad():
+        assert torch.allclose(five(flat, *args)[0], four(flat, *args)[0], atol=1e-6)
+        assert not torch.allclose(five(peaked, *args)[0], four(peaked, *args)[0], atol=1e-3)
+
+
 def test_metadata_has_202_channels_for_7_sources():
     cfg = get_config("paper")
     assert cfg.matching_mlp_channels == (202, 128, 128, 1)

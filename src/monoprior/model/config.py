@@ -70,6 +70,10 @@ class ModelConfig:
     multiscale_residual: bool = True
     fusion_residual: str = "add"  # "add": s' = s + r ; "confidence": s' = s + c r
     prior_discrepancy: str = "abs"  # "abs": |D - d_k| metres ; "log": |log D - log d_k|
+    # a fifth Fusion MLP cue beyond the paper's four: the per-pixel spread (std over the planes) of the
+    # matching scores, how decisive the views are there (a flat volume: 0), through a zero-initialised
+    # weight, so that weights without it load and predict unchanged (docs/geometric.md, hint run 4)
+    fusion_decisiveness: bool = False
     # --- plane-sweep hints (model/hints.py): the training-free sweep's kept matches as a residual cue
     # on the score volume (DoubleTake-style); the batch may omit them ("no hint") ---
     sweep_hints: bool = False

@@ -69,12 +69,15 @@ class PriorFusion(nn.Module):
     """
 
     def __init__(self, mlp_channels=(4, 16, 16, 16, 1), confidencer_channels: int = 32, residual: str = "add",
-                 discrepancy: str = "abs", confidencer_validity: bool = True):
+                 discrepancy: str = "abs", confidencer_validity: bool = True, decisiveness: bool = False):
         super().__init__()
         self.confidencer = Confidencer(confidencer_channels, confidencer_validity)
         self.mlp = ChannelMLP(tuple(mlp_channels), zero_init_last=True)
         self.residual = residual
         self.discrepancy = discrepancy
+        # ModelConfig.fusion_decisiveness: the scores' spread over the planes as a fifth cue, its first-layer
+        # weight zero-initialised (a model loaded from weights without it is the model it extends)
+        self.decisiveness_weight = nn.Parameter(torch.zeros(mlp_channels[1])) if decisiveness else None
 
     def forward(self, scores_bdhw, depths_bd, prior_depth_b1hw, prior_normals_b3hw, prior_conf_b2hw, rgb_b3hw, unit_rays_b3hw):
         """All maps at the cost-volume grid. Returns (fused scores (B, D, H, W), confidence (B, 1, H, W))."""
@@ -91,7 +94,14 @@ class PriorFusion(nn.Module):
         delta = torch.where(valid.expand_as(delta), delta, torch.full_like(delta, -1.0))  # (B, D, H, W)
         g = (prior_normals_b3hw * unit_rays_b3hw.to(prior_normals_b3hw.dtype)).sum(1, keepdim=True).abs()
         cue = torch.stack([scores_bdhw, delta, g.expand(b, d, h, w), c.expand(b, d, h, w)], 1)  # (B, 4, D, H, W)
-        r = self.mlp(cue)[:, 0]
+        if self.decisiveness_weight is None:
+            r = self.mlp(cue)[:, 0]
+        else:
+            spread = scores_bdhw.std(dim=1, keepdim=True)  # (B, 1, H, W): 0 where every plane matches alike
+            first = self.mlp.layers[0]
+            pre = torch.einsum("oc,bcdhw->bodhw", first.weight.to(cue.dtype), cue) + first.bias.to(cue.dtype)[:, None, None, None]
+            pre = pre + self.decisiveness_weight.to(cue.dtype)[:, None, None, None] * spread[:, :, None]
+            r = self.mlp.forward_hidden(pre)[:, 0]
         fused = scores_bdhw + (r if self.residual == "add" else c * r)
         return fused, c
 

@@ -88,7 +88,7 @@ class MPFModel(nn.Module):
         D = cfg.num_depth_planes
         self.prior_fusion = (
             PriorFusion(cfg.fusion_mlp_channels, cfg.confidencer_channels, cfg.fusion_residual, cfg.prior_discrepancy,
-                        cfg.confidencer_validity)
+                        cfg.confidencer_validity, cfg.fusion_decisiveness)
             if cfg.prior_fusion
             else None
         )
