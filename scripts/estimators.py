@@ -5,6 +5,7 @@ default estimator (on the validation sets only) and reports the test set beside 
     python scripts/estimators.py                       # every estimator, results/estimators.json
     python scripts/estimators.py --only hybrid-fill --sets tum_val
     python scripts/estimators.py --experiments         # the hint networks trained here, results/hint_experiments.json
+                                                       # (validation sets only: experiments never read the test set)
 
 Each row is a ``monoprior run`` option set (``ESTIMATORS``); each run's folder is kept under
 ``--runs`` (default runs/estimators/<row>/<set>/) and its figures are reused while the row's
@@ -104,8 +105,10 @@ def main(argv=None) -> int:
 
     split = load_split(REPO / "configs" / "data_split.json")
     sets = validation_sets(split, REPO).sets
-    if not args.no_test:
-        sets.update(load_test_sets(REPO).sets)  # the table's own column: the default is chosen on the validation sets
+    if not (args.no_test or args.experiments):
+        # the shipped estimators' table gets the test set's column (the default is chosen on the validation
+        # sets); an experiment is development, and never reads the test set
+        sets.update(load_test_sets(REPO).sets)
     if args.sets:
         sets = {k: v for k, v in sets.items() if k in args.sets.split(",")}
     rows = experiment_rows() if args.experiments else estimators()

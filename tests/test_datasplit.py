@@ -95,3 +95,21 @@ def test_tum_split_written_like_the_source(tmp_path, shared_data):
     # pixel (u, v) at 256x192 sits at (2.5 u + 0.75, 2.5 v + 0.75) in the 640x480 source
     v, u = 100, 128
     assert d_out[v, u] == pytest.approx(d_src[int(round(2.5 * v + 0.75)), int(round(2.5 * u + 0.75))], abs=1e-3)
+
+
+def test_experiments_never_read_the_test_set(monkeypatch, tmp_path):
+    """scripts/estimators.py --experiments (development rows) runs on the validation sets only; only the
+    shipped estimators' table (without --experiments) gets the test set's column."""
+    import monoprior.pipeline.validation as validation
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    import estimators
+
+    calls = []
+    monkeypatch.setattr(validation, "load_test_sets", lambda *a, **k: calls.append(a) or validation.ValidationSets())
+    monkeypatch.setattr(estimators, "experiment_rows", lambda: {})
+    monkeypatch.setattr(estimators, "estimators", lambda: {})
+    assert estimators.main(["--experiments", "--out", str(tmp_path), "--runs", str(tmp_path / "r")]) == 0
+    assert not calls
+    assert estimators.main(["--out", str(tmp_path), "--runs", str(tmp_path / "r")]) == 0
+    assert len(calls) == 1
