@@ -17,6 +17,7 @@ import json
 import sys
 from pathlib import Path
 
+from monoprior.campaign.export import to_fp16  # noqa: E402 - the one fp16 conversion
 from monoprior.training import datasplit as ds  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -62,13 +63,6 @@ def sha256(path: Path) -> str:
     from monoprior.evaluation.weights_registry import file_sha256
 
     return file_sha256(path)
-
-
-def to_fp16(src: Path, dst: Path, extra: dict | None = None) -> None:
-    """:func:`monoprior.campaign.export.to_fp16` (the one fp16 conversion)."""
-    from monoprior.campaign.export import to_fp16 as convert
-
-    convert(src, dst, extra)
 
 
 def ship_prior(args) -> int:

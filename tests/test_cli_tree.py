@@ -49,6 +49,8 @@ def test_old_spellings_reach_the_same_fields():
     (["--model", "mpf", "--hybrid-mode", "fill"], "--estimator.hybrid: settings of --model hybrid, but --model is mpf"),
     (["--fuse-geometric", "--mesh-from", "sweep"], "--fuse-geometric is --mesh-from both, not --mesh-from sweep"),
     (["--sensor-holdout"], "--prior.sensor-holdout: withholds the sensor's depth"),
+    (["--stride", "0"], "--stride: must be >= 1, got 0"),  # the readers' own check, named as the option
+    (["--scale", "-2"], "--scale: must be a positive number, got -2.0"),
 ])
 def test_bad_values_are_one_line_naming_the_field(argv, message, capsys, tmp_path):
     assert main(["run", str(tmp_path), "--out", str(tmp_path / "o"), *argv]) == 2
@@ -163,3 +165,13 @@ def test_the_run_trees_adapt_defaults_are_the_adaptations():
     a = adapt_config(AdaptOptions())
     assert AdaptOptions().time == DEFAULT_TIME_S and a == AdaptConfig(time_s=DEFAULT_TIME_S)
     assert adapt_config(AdaptOptions(fp32=True, lr=1e-4)).dtype == "float32"
+
+
+def test_option_flags_follow_the_trees_prefixes():
+    from monoprior.cli.cmd_synth import SynthCommand
+    from monoprior.config import option_flag
+
+    assert [option_flag(RunConfig, k) for k in ("filter.rel", "reader.stride", "reader.subsequence", "fusion.voxel_size",
+                                                "estimator.hybrid.mode", "depth_range")] == \
+        ["--filter.rel", "--stride", "--sequence", "--voxel-size", "--estimator.hybrid.mode", "--depth-range"]
+    assert option_flag(SynthCommand, "rgbd.views") == "--views" and option_flag(SynthCommand, "photo_share") == "--photo-share"

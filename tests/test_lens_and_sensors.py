@@ -17,7 +17,7 @@ from monoprior.geometry.registration import register_depth
 from monoprior.io.errors import InputError
 from monoprior.io.inspect import check_poses
 from monoprior.io.readers import read_sequence, sevenscenes, tum
-from test_readers_helpers import write_7scenes_two_camera
+from monoprior.synthetic.kinect import write_7scenes_two_camera
 
 W, H = 640, 480
 K_FR1 = tum.TUM_CAMERAS["fr1"]

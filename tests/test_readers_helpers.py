@@ -188,11 +188,3 @@ def write_7scenes(seq_dir: Path, n: int = 6, intrinsics_in_parent: bool = True, 
     kdir = seq_dir.parent if intrinsics_in_parent else seq_dir
     np.savetxt(kdir / "camera-intrinsics.txt", K)
     return poses
-
-
-def write_7scenes_two_camera(seq_dir: Path, n: int = 6, step: int = 6, seed: int = 3):
-    """monoprior.synthetic.kinect's two-camera 7-Scenes sequence (kept here for the tests' imports)."""
-    from monoprior.synthetic.kinect import write_7scenes_two_camera as write
-
-    return write(seq_dir, n=n, step=step, seed=seed)
-

@@ -61,11 +61,9 @@ def config_from_argv(argv: list[str], prog: str = "monoprior run", description: 
     from monoprior.model import PRESETS
     from monoprior.pipeline.config import RunConfig
 
-    if "--fuse-geometric" in argv and any(a == "--mesh-from" or a.startswith("--mesh-from=") for a in argv):
-        given = next((argv[i + 1] if a == "--mesh-from" and i + 1 < len(argv) else a.partition("=")[2])
-                     for i, a in enumerate(argv) if a == "--mesh-from" or a.startswith("--mesh-from="))
-        if given != "both":
-            raise InputError(None, f"--fuse-geometric is --mesh-from both, not --mesh-from {given}")
+    given = [b for a, b in zip(argv, argv[1:]) if a == "--mesh-from"] + [a[12:] for a in argv if a.startswith("--mesh-from=")]
+    if "--fuse-geometric" in argv and any(m != "both" for m in given):
+        raise InputError(None, f"--fuse-geometric is --mesh-from both, not --mesh-from {given[0]}")
     path, argv = config_file_argument(rewrite(argv, RENAMES, OPTIONAL_VALUES))
     default = None
     if path in PRESETS:

@@ -159,7 +159,7 @@ def parse_argv(argv: list[str]) -> SynthCommand:
     from monoprior.cli.tree import check_tree, parse, rewrite
 
     return parse(SynthCommand, _legacy_size(rewrite(argv, RENAMES, {})), prog="monoprior synth", description=DESCRIPTION,
-                 check=lambda c: check_tree(c, flag=lambda k: "--" + k.split(".")[-1].replace("_", "-")))
+                 check=check_tree)
 
 
 def main(argv: list[str]) -> int:

@@ -53,15 +53,13 @@ def parse(cls, argv: Sequence[str], prog: str, description: str, default=None,
     return cfg
 
 
-def check_tree(cfg, flag=None) -> None:
+def check_tree(cfg) -> None:
     """:func:`monoprior.config.validate` of a parsed tree, its ConfigError as an InputError naming the
-    option (``flag(key)``: the command line's name of a dotted field; default ``--`` + the field's last part
-    when its section has no prefix)."""
-    from monoprior.config import ConfigError, validate
+    option as the command line spells it (:func:`monoprior.config.option_flag`)."""
+    from monoprior.config import ConfigError, option_flag, validate
     from monoprior.io.errors import InputError
 
     try:
         validate(cfg)
     except ConfigError as e:
-        name = flag(e.key) if flag else "--" + e.key.removeprefix("reader.").replace("_", "-")
-        raise InputError(None, f"{name}: {e.problem}") from None
+        raise InputError(None, f"{option_flag(type(cfg), e.key)}: {e.problem}" if e.key else e.problem) from None

@@ -184,6 +184,55 @@ def validate(obj, where: str = "") -> None:
             raise ConfigError(where, str(e)) from None
 
 
+def option_flag(cls, key: str) -> str:
+    """The command-line name of the dotted field ``key`` of tree ``cls`` as a generated parser spells it:
+    ``--`` + the path in kebab case, every section up to one marked ``tyro.conf.OmitArgPrefixes`` left out
+    (``filter.rel`` -> ``--filter.rel``, ``reader.stride`` -> ``--stride``)."""
+    parts, node, keep = key.split("."), cls, []
+    for i, part in enumerate(parts):
+        tp = hints_with_extras(node).get(part) if is_dataclass(node) else None
+        if tp is not None and i < len(parts) - 1 and _omits_prefix(tp):
+            keep = []  # everything up to here has no prefix on the command line
+        else:
+            keep.append(_cli_name(tp) or part)
+        node = _base(tp) if tp is not None else None
+    return "--" + ".".join(keep).replace("_", "-")
+
+
+def _cli_name(tp) -> str | None:
+    """A field's own command-line name (``tyro.conf.arg(name=...)``), if it has one."""
+    return next((m.name for m in getattr(tp, "__metadata__", ()) if getattr(m, "name", None)), None)
+
+
+def hints_with_extras(cls) -> dict:
+    try:
+        return typing.get_type_hints(cls, include_extras=True)
+    except Exception:  # pragma: no cover
+        return {}
+
+
+def _base(tp):
+    """The type under ``Annotated[...]`` (and an Optional's non-None member)."""
+    if getattr(tp, "__metadata__", None) is not None:
+        tp = typing.get_args(tp)[0]
+    if _is_union(tp):
+        members = [a for a in typing.get_args(tp) if a is not type(None)]
+        tp = members[0] if len(members) == 1 else tp
+    return tp
+
+
+def _omits_prefix(tp) -> bool:
+    meta = getattr(tp, "__metadata__", ())
+    if not meta:
+        return False
+    try:
+        from tyro import conf
+    except ImportError:  # pragma: no cover - tyro is a dependency
+        return False
+    marker = typing.get_args(conf.OmitArgPrefixes[int])[1:]
+    return any(m in marker for m in meta)
+
+
 def field_type(obj, dotted: str):
     """The declared type of a dotted field of the tree ``obj`` (ConfigError for an unknown name)."""
     parts = dotted.split(".")

@@ -14,8 +14,7 @@ import torch
 from tyro import conf
 from tyro.conf import arg
 
-from monoprior.config import ConfigError
-from monoprior.config import from_dict as tree_from_dict
+from monoprior.config import ConfigError, option_flag
 from monoprior.config import validate as validate_tree
 from monoprior.io.errors import InputError
 from monoprior.io.readers.options import ReaderConfig
@@ -56,7 +55,7 @@ class EstimatorConfig:
     """the architecture of an untrained network (no weights): a preset of monoprior.model"""
     hybrid: HybridConfig = field(default_factory=HybridConfig)
     """how the hybrid combines the plane sweep and the network"""
-    geometric: Annotated[GeometricConfig, conf.arg(help_behavior_hint="")] = field(default_factory=GeometricConfig)
+    geometric: GeometricConfig = field(default_factory=GeometricConfig)
     """the plane sweep's settings (--model geometric)"""
     # a custom architecture for an untrained network (programmatic use, e.g. tests); None: ``preset``
     network: conf.Suppress[object] = None
@@ -129,9 +128,6 @@ class FilterConfig:
             raise ConfigError("photometric", f"is a ZNCC threshold in [-1, 1], got {self.photometric:g}")
         if self.min_texture is not None and not 0 <= self.min_texture < 1:
             raise ConfigError("min_texture", f"is a grey-level std in [0, 1), got {self.min_texture:g}")
-
-
-MESH_FROM = ("sweep", "estimator", "both")
 
 
 @dataclass
@@ -282,11 +278,10 @@ class RunConfig:
         try:
             validate_tree(self)
         except ConfigError as e:
-            raise InputError(None, f"{option_flag(e.key)}: {e.problem}" if e.key else e.problem) from None
+            raise InputError(None, f"{option_flag(RunConfig, e.key)}: {e.problem}" if e.key else e.problem) from None
         if self.filtering:
-            streams = [("--filter", self.filter_configs()[0])]
-            if self.fuse_geometric:
-                streams.append(("--filter, for the plane sweep's depth", self.filter_configs()[1]))
+            main, aux = self.filter_configs()
+            streams = [("--filter", main)] + ([("--filter, for the plane sweep's depth", aux)] if self.fuse_geometric else [])
             for label, fc in streams:
                 try:
                     fc.validate()
@@ -336,20 +331,6 @@ class RunConfig:
         return self.estimator.network if self.estimator.network is not None else get_config(self.estimator.preset)
 
 
-def option_flag(key: str) -> str:
-    """The command line's name of a dotted field (``filter.rel`` -> ``--filter.rel``; ``reader.stride`` ->
-    ``--stride``: the reader's, fusion's and evaluation's options have no prefix)."""
-    import typing
-
-    section, _, rest = key.partition(".")
-    if rest:
-        tp = typing.get_type_hints(RunConfig, include_extras=True).get(section)
-        omit = typing.get_args(conf.OmitArgPrefixes[int])[1:]
-        if tp is not None and any(m in omit for m in getattr(tp, "__metadata__", ())):
-            key = rest
-    return "--" + key.replace("_", "-")
-
-
 def option_paths(cls=None) -> dict[str, str]:
     """``{option name: dotted field}`` for every command-line name of the tree (``prior_weights`` ->
     ``prior.weights``, ``voxel_size`` -> ``fusion.voxel_size``, ``stride`` -> ``reader.stride``): each
@@ -387,16 +368,6 @@ def option_paths(cls=None) -> dict[str, str]:
 # fields of the tree that change how a run goes, not its outputs' bytes (left out of the resume fingerprint)
 RUNTIME_FIELDS = ("out", "resume", "progress", "serial", "threads", "device", "prior.cache", "adapt", "adaptation",
                   "evaluation.report_frames")
-
-
-def run_config_from_dict(data: dict, base: RunConfig | None = None) -> RunConfig:
-    """A RunConfig from a mapping (a config file's, or a run.json's ``config``), ConfigError naming the field."""
-    if base is None:
-        if "sequence" not in data or "out" not in data:
-            missing = [k for k in ("sequence", "out") if k not in data]
-            raise ConfigError(missing[0], "missing (a run config needs the sequence and the output folder)")
-        base = RunConfig(sequence=str(data["sequence"]), out=str(data["out"]))
-    return tree_from_dict(RunConfig, data, base=base)
 
 
 @dataclass
@@ -524,7 +495,7 @@ def check_disk_space(out: Path, frames: int, width: int, height: int, mode: str)
         raise InputError(out, f"only {free / 2**20:.0f} MiB free on this disk; this run needs about {need / 2**20:.0f} MiB")
 
 
-__all__ = ["ESTIMATORS", "FUSION_MAX_DEPTH_M", "MESH_FROM", "REPORT_FRAMES", "RUNTIME_FIELDS", "VOXEL_M", "AdaptOptions",
+__all__ = ["ESTIMATORS", "FUSION_MAX_DEPTH_M", "REPORT_FRAMES", "RUNTIME_FIELDS", "VOXEL_M", "AdaptOptions",
            "EstimatorConfig", "EvaluationConfig", "FilterConfig", "FusionConfig", "PriorConfig", "ReaderConfig", "RunConfig",
            "RunSummary", "UntrainedWarning", "build_aux_model", "build_model", "build_prior", "check_disk_space", "resolve_device",
-           "option_flag", "option_paths", "run_config_from_dict"]
+           "option_paths"]

@@ -51,17 +51,24 @@ class ReaderConfig:
     """let file lists (manifest, TUM, COLMAP, nerfstudio...) point outside the sequence folder"""
 
     def validate(self) -> None:
+        """The readers' own checks (:meth:`ReaderOptions.from_kwargs`, the one place that knows the valid
+        values), their message's leading option name as the field."""
+        from dataclasses import fields
+
+        from monoprior.io.errors import InputError
         from monoprior.io.readers import FORMATS
+
+        from ._common import ReaderOptions
 
         if self.format is not None and self.format not in FORMATS:
             raise ConfigError("format", f"must be one of {', '.join(FORMATS)}, got {self.format!r}")
-        for key in ("stride", "max_frames"):
-            v = getattr(self, key)
-            if v is not None and v < 1:
-                raise ConfigError(key, f"must be at least 1, got {v}")
-        if self.min_confidence is not None and self.min_confidence not in (0, 1, 2):
-            raise ConfigError("min_confidence", f"must be 0, 1 or 2, got {self.min_confidence}")
-        self.intrinsics()
+        try:
+            ReaderOptions.from_kwargs(**self.read_options())
+        except InputError as e:
+            head, _, rest = e.problem.partition(" ")
+            if head in {f.name for f in fields(self)}:
+                raise ConfigError(head, rest) from None
+            raise ConfigError("", e.problem) from None
 
     @classmethod
     def from_options(cls, format: str | None = None, options: dict | None = None) -> "ReaderConfig":
