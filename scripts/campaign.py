@@ -55,6 +55,7 @@ KEPT = REPO / "weights" / "campaign"
 WEIGHTS_DIR = REPO / "src" / "monoprior" / "weights"
 CONFIGS = REPO / "configs" / "campaign"
 NAMES, PRIOR_NAME, SCORE_SETS, EVAL_PROTOCOL, score = lib.NAMES, lib.PRIOR_NAME, lib.SCORE_SETS, lib.EVAL_PROTOCOL, lib.score
+now_iso = lib.evaluation.now_iso
 ROWS = ("base", "F", "FM", "FMV")
 PRIOR_ROWS = ("F", "FM", "FMV")
 SHARED_MINUTES = 60.0
@@ -64,10 +65,6 @@ EXTRA_OVERRIDES: list[tuple[str, str]] = []  # --device-overrides: applied to ev
 
 def log(msg: str) -> None:
     print(f"[{_dt.datetime.now().strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True)
-
-
-def now_iso() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def rel(p: Path) -> str:

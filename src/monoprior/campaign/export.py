@@ -5,18 +5,13 @@ score beats the shipped card's (or when forced)."""
 
 from __future__ import annotations
 
-import datetime as _dt
 import json
 from collections.abc import Callable
 from pathlib import Path
 
 from monoprior.evaluation.weights_registry import WEIGHTS_DIR
 
-from .evaluation import NAMES, PRIOR_NAME, SCORE_SETS, score
-
-
-def now_iso() -> str:
-    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+from .evaluation import NAMES, PRIOR_NAME, SCORE_SETS, now_iso, score
 
 
 def to_fp16(src: Path, dst: Path, extra: dict | None = None) -> None:
