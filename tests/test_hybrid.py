@@ -64,10 +64,10 @@ def test_fill_keeps_the_matches_and_no_match_gives_the_network(half_plain):
     net = ScaledGT(gt, 1.3)
     model = HybridDepthModel(net, GeometricDepthModel(CFG))
     none = torch.zeros_like(keep)
+    ds, s = model.combine(gt * 1.3, out["matched_depth_b1hw"], none, out["confidence_b1hw"], modes=HYBRID_MODES)
+    assert s.item() == 1.0 and set(ds) == set(HYBRID_MODES)
     for mode in HYBRID_MODES:
-        model.hybrid_cfg = HybridConfig(mode=mode)
-        d, s = model.combine(gt * 1.3, out["matched_depth_b1hw"], none, out["confidence_b1hw"])
-        assert s.item() == 1.0 and torch.allclose(d, gt * 1.3)  # nothing matched: the network's depth
+        assert torch.allclose(ds[mode], gt * 1.3), mode  # nothing matched: the network's depth
 
 
 def test_config_and_size_checks():
@@ -99,10 +99,10 @@ def test_monoprior_run_model_hybrid_end_to_end(tmp_path):
     assert main(["run", str(seq), "--out", str(tmp_path / "o2"), "--model", "mpf", "--hybrid-mode", "fill", "--no-progress"]) == 2
 
 
-def test_run_default_mesh_fuses_the_plane_sweep_first(tmp_path, capsys):
-    """``monoprior run SEQ``: the hybrid, its mesh from its plane sweep's filtered depth with the
-    hybrid's in its holes (--mesh-from both); --mesh-from chooses, --fuse-geometric is --mesh-from
-    both, and contradictions are one line."""
+def test_run_default_mesh_fuses_the_matches_stream(tmp_path, capsys):
+    """``monoprior run SEQ``: the hybrid, its mesh from its matches and its network's depth rescaled to
+    them (--mesh-from matches); --mesh-from chooses, --fuse-geometric is --mesh-from both, and
+    contradictions are one line."""
     from monoprior.cli.main import main
     from monoprior.synthetic import sample
 
@@ -111,10 +111,10 @@ def test_run_default_mesh_fuses_the_plane_sweep_first(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["run", str(seq), "--out", str(out), "--max-frames", "10", "--no-progress", "--threads", "1"]) == 0
     fp = json.loads((out / "run.json").read_text())["fingerprint"]
-    assert fp["model"] == "hybrid" and fp["mesh_from"] == "both" and fp["mesh_from"] != "sweep"
+    assert fp["model"] == "hybrid" and fp["mesh_from"] == "matches"
     assert (out / "mesh.ply").is_file() and any((out / "depth_geometric").iterdir())
     report = html.unescape((out / "report.html").read_text())
-    assert "the estimator's filtered depth in its holes (--mesh-from both" in report
+    assert "rescaled locally to them in their holes, filtered (--mesh-from matches" in report
     o2 = tmp_path / "o2"
     assert main(["run", str(seq), "--out", str(o2), "--max-frames", "10", "--no-progress", "--threads", "1", "--no-fuse",
                  "--mesh-from", "sweep"]) == 0

@@ -269,6 +269,35 @@ def test_hybrid_fuse_geometric_fuses_its_own_plane_sweep_as_model_geometric_pred
     assert kept > 0 and holes > 0
 
 
+def test_hybrid_default_mesh_fuses_its_matches_and_rescaled_network(sample_dir, tmp_path):
+    """The hybrid's default mesh stream (--mesh-from matches) is its "fill" combination whatever its
+    depth mode: the kept matches, the network's depth locally rescaled to them in the holes, exactly
+    the depth and filtered depth of a ``--hybrid-mode fill --filter`` run; the run's own depth stays its
+    mode's (frame). Other estimators have no such stream: a one-line error."""
+    from PIL import Image
+
+    from monoprior.io.errors import InputError
+
+    h, f = tmp_path / "h", tmp_path / "f"
+    _run(sample_dir, h, model="hybrid")  # the defaults: frame mode, mesh from its matches
+    _run(sample_dir, f, model="hybrid", filter=True, mesh_from="estimator", **{"estimator.hybrid.mode": "fill"})
+    fp = json.loads((h / "run.json").read_text())["fingerprint"]
+    assert fp["mesh_from"] == "matches" and fp["hybrid_config"]["mode"] == "frame"
+    ids = [e["frame_id"] for e in json.loads((h / "frames.json").read_text())["frames"]]
+    assert ids == [e["frame_id"] for e in json.loads((f / "frames.json").read_text())["frames"]] and len(ids) >= 5
+    differ = 0
+    for fid in ids:
+        stream, filt, own = (np.asarray(Image.open(h / d / f"{fid}.png")) for d in ("depth_geometric", "depth_filtered", "depth"))
+        fill, fill_filt = (np.asarray(Image.open(f / d / f"{fid}.png")) for d in ("depth", "depth_filtered"))
+        assert np.array_equal(stream, fill) and np.array_equal(filt, fill_filt)
+        assert ((filt == 0) | (filt == stream)).all()
+        differ += int((own != stream).sum())
+    assert differ > 0  # the written depth is the frame mode's, not the mesh stream
+    assert (h / "mesh.ply").is_file()
+    with pytest.raises(InputError, match="--mesh-from: matches is the hybrid's stream"):
+        _run(sample_dir, tmp_path / "m", mesh_from="matches")
+
+
 class _LateFilter:
     """Stands in for monoprior.fusion.consistency.ConsistencyFilter: emits each frame two frames late,
     keeping the left half of its depth (a confidence mask)."""

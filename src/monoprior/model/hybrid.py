@@ -25,7 +25,9 @@ Outputs: the sweep's depth keys (``depth_pred_s{i}_b1hw``, ``log_depth_pred_s{i}
 ``match_mask_b1hw`` and ``confidence_b1hw``, ``prior_scale_b`` (the frame's sweep / network median
 ratio), ``network_depth_s0_b1hw`` (the network's own depth), ``sweep_depth_s0_b1hw`` (the plane sweep's
 depth with its holes filled from the prior as ``--model geometric`` fills them: the stream that
-``--fuse-geometric`` fuses first), and the network's cost volumes (for the cost-volume metrics). Matching features for the online cache are the network's; the sweep computes
+``--mesh-from both`` / ``sweep`` fuse), ``fill_depth_s0_b1hw`` (the ``"fill"`` combination whatever the mode:
+the kept matches, the network's depth locally rescaled to them in the holes; the stream of ``--mesh-from
+matches``, the hybrid's default mesh), and the network's cost volumes (for the cost-volume metrics). Matching features for the online cache are the network's; the sweep computes
 its own grey-level features from the images in the batch.
 """
 
@@ -105,27 +107,32 @@ class HybridDepthModel(nn.Module):
     def compute_matching_features(self, images_n3hw):
         return self.network.compute_matching_features(images_n3hw)
 
-    def combine(self, network_b1hw, matched_b1hw, keep_b1hw, confidence_b1hw, prior_b1hw=None) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(depth_b1hw, scale_b)``: the network's depth and the sweep's kept matches combined by
-        ``mode`` (:class:`HybridConfig`); ``scale_b`` the frame's median sweep / network ratio, or in a
-        frame without enough matches the fallback's (``prior_b1hw``: the monocular prior's depth)."""
+    def combine(self, network_b1hw, matched_b1hw, keep_b1hw, confidence_b1hw, prior_b1hw=None,
+                modes: tuple[str, ...] | None = None) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """``({mode: depth_b1hw}, scale_b)``: the network's depth and the sweep's kept matches combined by
+        each of ``modes`` (default: the configured :attr:`HybridConfig.mode`); ``scale_b`` the frame's
+        median sweep / network ratio, or in a frame without enough matches the fallback's
+        (``prior_b1hw``: the monocular prior's depth)."""
         log_s, scale, net = self.sweep.prior_scale(matched_b1hw, keep_b1hw, network_b1hw)
         if self.hybrid_cfg.fallback_scale == "prior" and prior_b1hw is not None:
             log_s, scale = self._prior_fallback(log_s, scale, net, keep_b1hw & (matched_b1hw > 0), prior_b1hw)
-        mode = self.hybrid_cfg.mode
-        if mode == "network":
-            return network_b1hw, scale
-        if mode == "frame":
-            return net * scale[:, None, None, None], scale
         scaled = net * torch.exp(log_s)
-        if mode == "local":
-            return scaled, scale
         keep = keep_b1hw & (matched_b1hw > 0)
-        if mode == "fill":
-            return torch.where(keep, matched_b1hw, scaled), scale
-        w = confidence_b1hw.clamp(0.0, 1.0)
-        mixed = torch.exp(w * torch.log(matched_b1hw.clamp(min=1e-6)) + (1 - w) * torch.log(scaled.clamp(min=1e-6)))
-        return torch.where(keep & (scaled > 0), mixed, torch.where(keep, matched_b1hw, scaled)), scale
+        out = {}
+        for mode in modes or (self.hybrid_cfg.mode,):
+            if mode == "network":
+                out[mode] = network_b1hw
+            elif mode == "frame":
+                out[mode] = net * scale[:, None, None, None]
+            elif mode == "local":
+                out[mode] = scaled
+            elif mode == "fill":
+                out[mode] = torch.where(keep, matched_b1hw, scaled)
+            else:
+                w = confidence_b1hw.clamp(0.0, 1.0)
+                mixed = torch.exp(w * torch.log(matched_b1hw.clamp(min=1e-6)) + (1 - w) * torch.log(scaled.clamp(min=1e-6)))
+                out[mode] = torch.where(keep & (scaled > 0), mixed, torch.where(keep, matched_b1hw, scaled))
+        return out, scale
 
     def _prior_fallback(self, log_s, scale, net_b1hw, keep_b1hw, prior_b1hw):
         """In frames with fewer than ``min_scale_pixels`` kept matches on the network's depth, the
@@ -153,8 +160,10 @@ class HybridDepthModel(nn.Module):
         net = self.network(batch, timings=timings)
         with _section("combine", timings, batch["image_b3hw"].device):
             net_d = net["depth_pred_s0_b1hw"].detach()
-            depth, scale = self.combine(net_d, geo["matched_depth_b1hw"], geo["match_mask_b1hw"] > 0, geo["confidence_b1hw"],
-                                        batch.get("prior_depth_b1hw"))
+            mode = self.hybrid_cfg.mode
+            depths, scale = self.combine(net_d, geo["matched_depth_b1hw"], geo["match_mask_b1hw"] > 0, geo["confidence_b1hw"],
+                                         batch.get("prior_depth_b1hw"), modes=tuple(dict.fromkeys((mode, "fill"))))
+            depth = depths[mode]
         out = {k: v for k, v in net.items() if not k.startswith(("depth_pred_s", "log_depth_pred_s"))}
         out.update(depth_pyramid(depth))
         for k in ("match_mask_b1hw", "confidence_b1hw", "matched_depth_b1hw"):
@@ -162,6 +171,7 @@ class HybridDepthModel(nn.Module):
         out["prior_scale_b"] = scale
         out["network_depth_s0_b1hw"] = net["depth_pred_s0_b1hw"]
         out["sweep_depth_s0_b1hw"] = geo["depth_pred_s0_b1hw"]
+        out["fill_depth_s0_b1hw"] = depths["fill"]
         return out
 
 

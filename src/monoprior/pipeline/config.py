@@ -140,11 +140,13 @@ class FusionConfig:
     """TSDF voxel size in metres (default 0.04, divided by the scene scale of --depth-range)"""
     max_depth: float | None = None
     """TSDF fusion max depth in metres (default 3, divided by the scene scale of --depth-range)"""
-    mesh_from: Literal["sweep", "estimator", "both"] | None = None
-    """what the mesh fuses: both (the plane sweep's filtered depth, the estimator's filtered depth in its holes;
-    the hybrid's default, = --fuse-geometric), sweep (the plane sweep's filtered depth alone), estimator (the
-    estimator's depth, filtered with --filter; the default of mpf / geometric). sweep and both imply the filter
-    and write depth_geometric/"""
+    mesh_from: Literal["matches", "sweep", "estimator", "both"] | None = None
+    """what the mesh fuses: matches (the hybrid's default: the plane sweep's kept matches, the network's depth
+    rescaled locally to them in their holes, filtered as the plane sweep's depth), both (the plane sweep's
+    filtered depth, the estimator's filtered depth in its holes; = --fuse-geometric), sweep (the plane sweep's
+    filtered depth alone, its holes filled from the prior as --model geometric fills them), estimator (the
+    estimator's depth, filtered with --filter; the default of mpf / geometric). matches, sweep and both imply
+    the filter and write that stream to depth_geometric/"""
 
     def validate(self) -> None:
         _positive("voxel_size", self.voxel_size, " of metres")
@@ -237,19 +239,27 @@ class RunConfig:
 
     @property
     def mesh_from(self) -> str:
-        """What the mesh fuses (``fusion.mesh_from``; by default both for the hybrid, else the estimator's)."""
+        """What the mesh fuses (``fusion.mesh_from``; by default the matches stream for the hybrid, else the
+        estimator's depth)."""
         if self.fusion.mesh_from is not None:
             return self.fusion.mesh_from
-        return "both" if self.model == "hybrid" and self.fusion.fuse else "estimator"
+        return "matches" if self.model == "hybrid" and self.fusion.fuse else "estimator"
 
     @property
     def fuse_geometric(self) -> bool:
-        """Also run the plane sweep on each tuple (the hybrid: its own) and fuse its filtered depth."""
-        return self.mesh_from in ("sweep", "both")
+        """Also run the plane sweep on each tuple (the hybrid: its own) and fuse a filtered stream of it
+        (``depth_geometric/``: the sweep's depth, or with ``matches`` the hybrid's fill combination)."""
+        return self.mesh_from in ("matches", "sweep", "both")
 
     @property
     def geometric_mesh_only(self) -> bool:
-        return self.mesh_from == "sweep"
+        """The mesh fuses the plane sweep's stream alone (``matches`` or ``sweep``), not the estimator's depth."""
+        return self.mesh_from in ("matches", "sweep")
+
+    @property
+    def aux_output(self) -> str:
+        """The hybrid's output that is the ``depth_geometric/`` stream."""
+        return "fill_depth_s0_b1hw" if self.mesh_from == "matches" else "sweep_depth_s0_b1hw"
 
     @property
     def filtering(self) -> bool:
@@ -266,6 +276,9 @@ class RunConfig:
         if self.fusion.mesh_from in ("sweep", "both") and self.model == "geometric":
             raise ConfigError("fusion.mesh_from", "sweep / both add the plane sweep beside the estimator; "
                               "--model geometric is the plane sweep: use --filter")
+        if self.fusion.mesh_from == "matches" and self.model != "hybrid":
+            raise ConfigError("fusion.mesh_from", f"matches is the hybrid's stream (its matches and its network's depth "
+                              f"rescaled to them); --model {self.model} has none: use estimator, sweep or both")
         if self.model != "hybrid" and self.estimator.hybrid != HybridConfig():
             raise ConfigError("estimator.hybrid", f"settings of --model hybrid, but --model is {self.model}")
         if self.model != "geometric" and self.estimator.geometric != GeometricConfig():
@@ -303,8 +316,8 @@ class RunConfig:
         from monoprior.fusion.consistency import ConsistencyConfig, plane_sweep_filter_config
 
         given = self.filter.overrides()
-        # the hybrid's depth is the plane sweep's where it matched, whose errors are independent from view
-        # to view: the sweep's looser filter (docs/filtering.md)
+        # the hybrid's depth: the plane sweep's looser filter (docs/filtering.md), as for its fill and blend modes, which
+        # keep the sweep's matches (errors independent from view to view); the frame mode's depth is the network's
         main = plane_sweep_filter_config() if self.model in ("geometric", "hybrid") else ConsistencyConfig()
         return dataclasses.replace(main, **given), dataclasses.replace(plane_sweep_filter_config(), **given)
 

@@ -89,11 +89,13 @@ def mesh_line(cfg) -> str:
     """What the mesh fuses (``--mesh-from``), in words."""
     if not cfg.fusion.fuse:
         return "none (--no-fuse)"
+    if cfg.mesh_from == "matches":
+        return ("the plane sweep's kept matches and the network's depth rescaled locally to them in their holes, "
+                "filtered (--mesh-from matches; the hybrid's default, chosen on the validation meshes, README)")
     if cfg.geometric_mesh_only:
         return "the plane sweep's filtered depth alone (--mesh-from sweep)"
     if cfg.fuse_geometric:
-        return ("the plane sweep's filtered depth, the estimator's filtered depth in its holes (--mesh-from both; the "
-                "hybrid's default, chosen on the validation meshes, README)")
+        return "the plane sweep's filtered depth, the estimator's filtered depth in its holes (--mesh-from both)"
     if cfg.filtering and not cfg.filter.fuse_unfiltered:
         return "the estimator's filtered depth (--filter)"
     return "the estimator's depth"

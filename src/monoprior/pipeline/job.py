@@ -318,7 +318,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
                                device=device,
                                prior_cache=m.prior_cache, sequence_name=str(Path(cfg.sequence).resolve()),
                                aux_model=build_aux_model(m.model.cfg) if cfg.fuse_geometric and cfg.model == "mpf" else None,
-                               aux_output="sweep_depth_s0_b1hw" if cfg.fuse_geometric and cfg.model == "hybrid" else None)
+                               aux_output=cfg.aux_output if cfg.fuse_geometric and cfg.model == "hybrid" else None)
     clock = StageClock()
     counts = Counts(scene_scale=m.depth_range.scale)
     st = build_stages(cfg, seq, m, est, state, clock)
