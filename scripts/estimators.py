@@ -43,6 +43,8 @@ def estimators() -> dict:
     for mode in ("fill", "local", "frame", "blend"):
         rows[f"hybrid-{mode}"] = Estimator(model="hybrid", model_config=HybridConfig(mode=mode), **net)
     rows["hybrid-local-wide"] = Estimator(model="hybrid", model_config=HybridConfig(mode="local", scale_window=63, scale_shrink=200.0), **net)
+    # run's default: test-time adaptation (its default budget and rule) before the frame combination
+    rows["hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=HybridConfig(mode="frame"), adapt=True, **net)
     return rows
 
 
@@ -72,16 +74,19 @@ def experiment_rows() -> dict:
 def same_key(stored: dict | None, key: dict, est) -> bool:
     """Whether a stored row measured ``key``: equal, or equal but for config fields added since, which
     ``est`` leaves at their defaults (a new option that changes nothing by default reuses the row)."""
+    from dataclasses import fields
+
     if stored is None:
         return False
     if stored == key:
         return True
+    # Estimator fields added since, at their defaults
+    filled = {**{f.name: f.default for f in fields(type(est)) if f.name not in stored}, **stored}
     mc = est.model_config
-    if not hasattr(mc, "__dataclass_fields__") or not isinstance(stored.get("model_config"), dict):
-        return False
-    defaults = asdict(type(mc)())
-    filled = {**stored, "model_config": {**{k: v for k, v in defaults.items() if k not in stored["model_config"]},
-                                         **stored["model_config"]}}
+    if hasattr(mc, "__dataclass_fields__") and isinstance(stored.get("model_config"), dict):
+        defaults = asdict(type(mc)())
+        filled["model_config"] = {**{k: v for k, v in defaults.items() if k not in stored["model_config"]},
+                                  **stored["model_config"]}
     return json.loads(json.dumps(filled, default=str)) == key
 
 
@@ -96,6 +101,8 @@ def main(argv=None) -> int:
                     help="the hint experiments' rows instead (results/hint_experiments.json)")
     args = ap.parse_args(argv)
 
+    from monoprior.cli.cmd_run import adapt_or_skip
+    from monoprior.training.adapt import AdaptConfig
     from monoprior.evaluation.results import save_result
     from monoprior.evaluation.weights_registry import file_sha256, resolve_weights
     from monoprior.io.atomic import write_json_atomic
@@ -122,6 +129,8 @@ def main(argv=None) -> int:
         wpath = resolve_weights(est.weights) if est.weights else None  # a registered name -> its file
         key = {**{k: (asdict(v) if hasattr(v, "__dataclass_fields__") else v) for k, v in vars(est).items()},
                "weights_sha256": file_sha256(wpath) if wpath and Path(wpath).is_file() else est.weights}
+        if est.adapt:  # the adaptation's options are part of what was measured
+            key["adapt_config"] = asdict(AdaptConfig())
         row = dict(old.get(name) or {})
         if not same_key(row.get("key"), json.loads(json.dumps(key, default=str)), est):
             row = {"key": key, "sets": {}}
@@ -129,7 +138,7 @@ def main(argv=None) -> int:
             if s in row["sets"]:
                 continue
             t = time.time()
-            r = evaluate(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1)
+            r = evaluate(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1, configure=adapt_or_skip)
             row["sets"][s] = r[s]
             p = r[s].get("prediction", {})
             print(f"{name:14s} {s:14s} AbsRel {p.get('abs_rel', float('nan')):.3f} d<1.25 {p.get('delta_125', float('nan')):.1f} "

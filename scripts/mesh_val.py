@@ -6,10 +6,12 @@ results/mesh_val.json.
 
 For TUM fr1_xyz val (``--start 279``) and ICL-NUIM kt2 val (``--start 660``): ``monoprior run`` with
 the plane sweep (``--model geometric --filter``), the network (``--prior fastdepth --weights
-mpf-lite-fastdepth --filter``) and the hybrid (``--model hybrid --filter``, the shipped default
-weights; ``--model hybrid --fuse-geometric``: its plane sweep's filtered depth fused first, the
-hybrid's in its holes, what ``monoprior run`` does with no options; ``--mesh-from sweep``: the plane
-sweep's filtered depth alone), each ``--threads 1``, and GT depth given as the prediction for the
+mpf-lite-fastdepth --filter --no-adapt``) and the hybrid with the shipped default weights: its own depth
+filtered (``--mesh-from estimator``), ``--fuse-geometric`` (= ``--mesh-from both``: its plane sweep's
+filtered depth, the hybrid's in its holes), ``--mesh-from sweep`` (the plane sweep's filtered depth
+alone), ``--online`` (no adaptation; the default mesh stream, ``--mesh-from matches``: the sweep's kept
+matches, the network's depth rescaled to them in their holes) and no option at all (``monoprior run SEQ``:
+adaptation, then the same), each ``--threads 1``, and GT depth given as the prediction for the
 same keyframes (:func:`monoprior.evaluation.protocol.gt_as_prediction`: the GT written as the run's
 depth PNGs and fused as the run fuses, then ``evaluate_outputs``). Each row holds the run's
 ``metrics.json`` mesh figures (:data:`monoprior.evaluation.protocol.MESH_PROTOCOL`; ``visible``: the
@@ -30,10 +32,13 @@ WEIGHTS = REPO.parent / "shared" / "models" / "fast_depth_224.tflite"
 SETS = {"tum_val": (DATA / "tum" / "rgbd_dataset_freiburg1_xyz", 279),
         "icl_val": (DATA / "icl_nuim" / "living_room_traj2", 660)}
 RUNS = {"plane_sweep": ["--model", "geometric", "--filter", "--prior-weights", str(WEIGHTS)],
-        "network": ["--prior", "fastdepth", "--prior-weights", str(WEIGHTS), "--weights", "mpf-lite-fastdepth", "--filter"],
-        "hybrid": ["--model", "hybrid", "--filter"],
-        "hybrid_fuse": ["--model", "hybrid", "--fuse-geometric"],
-        "hybrid_sweep": ["--mesh-from", "sweep"]}
+        "network": ["--prior", "fastdepth", "--prior-weights", str(WEIGHTS), "--weights", "mpf-lite-fastdepth", "--filter",
+                    "--no-adapt"],
+        "hybrid": ["--model", "hybrid", "--filter", "--mesh-from", "estimator", "--no-adapt"],
+        "hybrid_fuse": ["--model", "hybrid", "--fuse-geometric", "--no-adapt"],
+        "hybrid_sweep": ["--mesh-from", "sweep", "--no-adapt"],
+        "online": ["--online"],
+        "default": []}
 
 
 def row(set_name: str, run: str, command: str, m: dict, wall_s: float) -> dict:

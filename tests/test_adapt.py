@@ -16,6 +16,7 @@ import torch
 from monoprior.cli.cmd_adapt import run_adaptation
 from monoprior.fusion.consistency import filter_depth_sequence
 from monoprior.geometry import resize_nearest
+from monoprior.io.errors import InputError
 from monoprior.io.readers import read_sequence
 from monoprior.losses.selfsup import pseudo_label_loss, reprojection_loss
 from monoprior.model import MPFModel, ModelConfig, load_weights, save_weights
@@ -200,6 +201,21 @@ def wrong_scale(setup):
     return path
 
 
+def test_a_small_held_out_gain_keeps_the_initial_weights(setup, wrong_scale, tmp_path):
+    """The same adaptation as above, with a gain the held-out labels cannot show (min_gain 0.99): the
+    initial weights are written, the card says so, and the held-out error reported is the initial one."""
+    root, _, seq, *_ = setup
+    card = _adapt(seq, wrong_scale, tmp_path / "kept", lr=5e-4, max_epochs=2, holdout=1, patience=100, eval_every=4,
+                  min_gain=0.99)
+    assert card["steps"] > 0 and card["chosen_step"] == 0 and "initial weights kept" in card["stop_reason"]
+    assert card["held_out_pseudo_l1_after"] == card["held_out_pseudo_l1_before"]
+    a, b = load_weights(wrong_scale), load_weights(tmp_path / "kept" / WEIGHTS_FILE)
+    sa, sb = a.state_dict(), b.state_dict()
+    assert all(torch.equal(sa[k].half(), sb[k].half()) for k in sa)
+    with pytest.raises(InputError, match="min_gain"):
+        AdaptConfig(min_gain=1.0).validate()
+
+
 @pytest.mark.slow
 def test_pseudo_labels_and_photometric_loss_recover_a_wrong_scale(setup, wrong_scale, tmp_path):
     """GT is used only to measure the scale. With the default losses (photometric + pseudo-labels)
@@ -266,6 +282,38 @@ def test_run_adapt_records_the_adaptation(setup, tmp_path, capsys):
     assert run_json["fingerprint"]["hybrid_config"]["mode"] == "frame"  # run's default: the hybrid around the adapted network
     assert json.loads((out / "metrics.json").read_text())["adaptation"]["steps"] == a["steps"]
     assert "test-time adaptation" in (out / "report.html").read_text()
+
+
+def test_run_adapts_by_default_only_where_the_held_out_check_can_run(setup, tmp_path, capsys):
+    """``monoprior run`` adapts by default when its network is trained and the sequence gives enough
+    keyframe tuples to hold some out (HOLDOUT_MIN_TUPLES); with fewer it runs the network as given and
+    says why (run.json, the report); --online (= --no-adapt) never adapts; --adapt adapts whatever the tuples."""
+    from monoprior.cli.main import main
+    from monoprior.training.adapt import HOLDOUT_MIN_TUPLES
+
+    root, weights, seq, data, _ = setup
+    assert len(data.tuples) < HOLDOUT_MIN_TUPLES  # the sample's keyframes
+    common = ["--weights", str(weights), "--prior", "none", "--no-fuse", "--no-progress", "--threads", "1", "--adapt-time", "10"]
+    from test_readers_helpers import write_dvmvs
+
+    long_seq = tmp_path / "long"
+    write_dvmvs(long_seq, n=12)  # every frame moves enough to be a keyframe
+    runs = {"few": seq, "online": seq, "many": long_seq}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for name, s in runs.items():
+            extra = ["--online"] if name == "online" else []
+            assert main(["run", str(s), "--out", str(tmp_path / name), *common, *extra]) == 0
+    few = json.loads((tmp_path / "few" / "run.json").read_text())
+    assert few["adaptation"]["ran"] is False and f"needs {HOLDOUT_MIN_TUPLES}" in few["adaptation"]["why"]
+    assert str(weights) in few["fingerprint"]["weights"] and not (tmp_path / "few" / "adapt").exists()
+    assert "test-time adaptation</td><td>none: " in (tmp_path / "few" / "report.html").read_text()
+    assert "no test-time adaptation" in capsys.readouterr().err
+    online = json.loads((tmp_path / "online" / "run.json").read_text())
+    assert "adaptation" not in online and online["config"]["adapt"]["enabled"] is False
+    many = json.loads((tmp_path / "many" / "run.json").read_text())
+    assert many["adaptation"]["ran"] and many["adaptation"]["tuples"] >= HOLDOUT_MIN_TUPLES
+    assert many["adaptation"]["held_out_tuples"] >= 2 and "adapt" in many["fingerprint"]["weights"]
 
 
 def test_bad_adaptation_input_is_one_line(setup, tmp_path, capsys):

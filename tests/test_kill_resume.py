@@ -122,8 +122,9 @@ def run_setup(tmp_path_factory):
                       prior_fusion=False, multiscale_fusion=False, virtual_plane_loss=False)
     weights = root / "tiny.safetensors"
     save_weights(MPFModel(cfg), weights)
+    # the run's own kill and resume (an adaptation's are tests/test_adapt.py's): the causal single pass
     args = [seq, "--frames", "all", "--weights", weights, "--voxel-size", "0.2", "--no-progress", "--device", "cpu",
-            "--threads", "1"]
+            "--threads", "1", "--no-adapt"]
     ref = root / "ref"
     assert _main("run", *args, "--out", ref) == 0
     return root, args, ref

@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+from monoprior.io.errors import InputError
+
 NAME = "adapt"
 HELP = "fine-tune MPF weights on a posed sequence without GT (photometric + plane-sweep pseudo-labels)"
 DESCRIPTION = (
@@ -39,10 +41,17 @@ def adapt_config(options):
     return cfg
 
 
-def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = True, step_hook=None) -> dict:
+class NothingToAdapt(InputError):
+    """The run has nothing adaptation could fine-tune (no network, untrained weights, no keyframe tuple):
+    ``monoprior adapt`` fails with it, ``monoprior run`` (which adapts by default) runs without."""
+
+
+def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = True, step_hook=None,
+                   min_tuples: int = 1) -> dict:
     """Adapt ``run_cfg``'s weights to ``run_cfg``'s sequence into ``out``; returns the card (with
     ``prior`` and ``prior_weights``, what a run with the adapted weights must use). With ``resume``, a
-    complete adaptation of the same inputs is reused and a killed one continued."""
+    complete adaptation of the same inputs is reused and a killed one continued. Fewer than
+    ``min_tuples`` keyframe tuples: :class:`NothingToAdapt`."""
     from monoprior.evaluation.weights_registry import file_sha256
     from monoprior.io.atomic import finite_json
     from monoprior.io.errors import InputError
@@ -55,7 +64,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     acfg.validate()
     run_cfg.check()
     if run_cfg.model == "geometric":
-        raise InputError(None, "adaptation fine-tunes the MPF network: --model geometric has no weights to adapt")
+        raise NothingToAdapt(None, "adaptation fine-tunes the MPF network: --model geometric has no weights to adapt")
     if run_cfg.model == "hybrid":  # the hybrid's network is what adapts; the run then combines the adapted network
         run_cfg = dataclasses.replace(run_cfg, estimator=dataclasses.replace(run_cfg.estimator, model="mpf"))
     if run_cfg.threads:
@@ -66,7 +75,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     seq, opts = open_sequence(run_cfg)
     m = load_models(run_cfg, device, seq)
     if m.untrained or m.weights_path is None:
-        raise InputError(None, "adaptation needs trained MPF weights to start from (--weights, or the shipped default for the prior)")
+        raise NothingToAdapt(None, "adaptation needs trained MPF weights to start from (--weights, or the shipped default for the prior)")
     out = Path(out)
     sha = file_sha256(m.weights_path)
     base = {"weights": str(m.weights_spec), "path": str(m.weights_path), "sha256": sha, "prior": m.prior.cache_key}
@@ -87,7 +96,10 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     mcfg = m.model.cfg
     data = gather_tuples(seq, mcfg.image_width, mcfg.image_height, mcfg.num_sources, run_cfg.seed, progress)
     if not data.tuples:
-        raise InputError(run_cfg.sequence, "no keyframe tuple to adapt on (too few frames with valid poses, or no camera motion)")
+        raise NothingToAdapt(run_cfg.sequence, "no keyframe tuple to adapt on (too few frames with valid poses, or no camera motion)")
+    if len(data.tuples) < min_tuples:
+        raise NothingToAdapt(run_cfg.sequence, f"{len(data.tuples)} keyframe tuple(s): too few to hold some out and check "
+                             f"the adaptation (needs {min_tuples}; monoprior adapt adapts without the check)")
     remaining = acfg.time_s - (time.perf_counter() - started)
     stride = int(state["stride"]) if state is not None and "stride" in state else None
     prepare_tuples(data, m.prior, device, filter_cfg=pseudo_label_filter_config(),

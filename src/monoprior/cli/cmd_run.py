@@ -24,8 +24,10 @@ TREE = True  # the command line is generated from its config tree (cli.main hand
 
 
 # old spellings of options, rewritten to the tree's names before parsing
-RENAMES = {"--hybrid-mode": ("--estimator.hybrid.mode",), "--fuse-geometric": ("--mesh-from", "both")}
-OPTIONAL_VALUES = {"--sensor-holdout": "0.1", "--prior.sensor-holdout": "0.1"}  # given bare: the default cell
+RENAMES = {"--hybrid-mode": ("--estimator.hybrid.mode",), "--fuse-geometric": ("--mesh-from", "both"),
+           "--online": ("--adapt", "False"), "--no-adapt": ("--adapt", "False")}
+# given bare: the sensor prior's default cell; --adapt: adapt whatever the tuples
+OPTIONAL_VALUES = {"--sensor-holdout": "0.1", "--prior.sensor-holdout": "0.1", "--adapt": "True"}
 
 
 def read_config_file(path: str) -> dict:
@@ -81,7 +83,7 @@ def config_from_argv(argv: list[str], prog: str = "monoprior run", description: 
 ADAPT_DIR = "adapt"  # OUT/adapt/: the adapted weights and their card (run --adapt)
 
 
-def adapt_then_configure(cfg):
+def adapt_then_configure(cfg, min_tuples: int = 1):
     """``run --adapt``: adapt the run's weights to its sequence into OUT/adapt/ (reused or continued
     with --resume), then the run's config with the adapted weights, their prior and the figures."""
     import dataclasses
@@ -91,7 +93,7 @@ def adapt_then_configure(cfg):
 
     acfg = adapt_config(cfg.adapt)
     out = Path(cfg.out) / ADAPT_DIR
-    card = run_adaptation(cfg, acfg, out, resume=cfg.resume, progress=cfg.progress)
+    card = run_adaptation(cfg, acfg, out, resume=cfg.resume, progress=cfg.progress, min_tuples=min_tuples)
     print(f"monoprior run: adaptation: {summary_line(card)}", file=sys.stderr)
     keep = ("base", "steps", "chosen_step", "stop_reason", "seconds", "budget_s", "seconds_preparing", "seconds_per_step",
             "resumed_from_step", "keyframes", "tuples", "stride", "training_tuples", "held_out_tuples", "pseudo_labels",
@@ -101,6 +103,25 @@ def adapt_then_configure(cfg):
     return dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, weights=str(out / card["weights_file"])),
                                prior=dataclasses.replace(cfg.prior, name=card["prior_name"], weights=card["prior_weights"]),
                                adapt=dataclasses.replace(cfg.adapt, enabled=False), adaptation=figures)
+
+
+def adapt_or_skip(cfg):
+    """Adapt first (:func:`adapt_then_configure`). By default (``adapt.enabled`` None) a run with nothing to
+    adapt (``--model geometric``, untrained weights, fewer keyframe tuples than the held-out check needs)
+    goes on without, saying why; ``--adapt`` adapts whatever the tuples, or fails in one line."""
+    import dataclasses
+
+    from monoprior.cli.cmd_adapt import NothingToAdapt
+    from monoprior.training.adapt import HOLDOUT_MIN_TUPLES
+
+    if cfg.adapt.enabled:  # asked for: adapt, or fail in one line
+        return adapt_then_configure(cfg)
+    try:
+        return adapt_then_configure(cfg, min_tuples=HOLDOUT_MIN_TUPLES)
+    except NothingToAdapt as e:
+        print(f"monoprior run: no test-time adaptation: {e.problem}", file=sys.stderr)
+        return dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=False),
+                                   adaptation={"ran": False, "why": e.problem})
 
 
 def parse_argv(argv: list[str]):
@@ -113,8 +134,8 @@ def main(argv: list[str]) -> int:
 
     cfg = parse_argv(argv)
     set_threads(cfg.threads)
-    if cfg.adapt.enabled:
-        cfg = adapt_then_configure(cfg)
+    if cfg.adapt.enabled is not False:
+        cfg = adapt_or_skip(cfg)
     summary = run_job(cfg)
     if summary.note:
         print(f"monoprior run: {summary.note}")

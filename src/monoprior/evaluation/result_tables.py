@@ -202,8 +202,10 @@ def benchmarks_table(results: dict) -> str:
 MESH_SETS = {"tum_val": "TUM fr1_xyz val", "icl_val": "ICL-NUIM kt2 val"}
 MESH_RUNS = {"gt_depth": "GT depth as the prediction (the protocol's floor)",
              "plane_sweep": "`--model geometric --filter`, FastDepth fills its holes", "network": "`mpf-lite-fastdepth --filter`",
-             "hybrid": "`--model hybrid --filter`", "hybrid_fuse": "`monoprior run SEQ` (the default: hybrid, `--mesh-from both`)",
-             "hybrid_sweep": "hybrid, `--mesh-from sweep`"}
+             "hybrid": "hybrid, `--filter --mesh-from estimator` (its own depth)", "hybrid_fuse": "hybrid, `--mesh-from both`",
+             "hybrid_sweep": "hybrid, `--mesh-from sweep`",
+             "online": "`--online`: hybrid, `--mesh-from matches`, no adaptation",
+             "default": "`monoprior run SEQ` (the default: adaptation, hybrid, `--mesh-from matches`)"}
 
 
 @renderer("mesh")
@@ -267,28 +269,35 @@ ESTIMATOR_SETS = (("tum_val", "TUM fr1_xyz val"), ("icl_val", "ICL-NUIM kt2 val"
                   ("sun3d_test", "SUN3D study room (test only)"))
 ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network": "`--model mpf` (the network alone)",
                     "hybrid-fill": "`--hybrid-mode fill`", "hybrid-local": "`--hybrid-mode local`",
-                    "hybrid-frame": "`--hybrid-mode frame` (run's default)", "hybrid-blend": "`--hybrid-mode blend`",
-                    "hybrid-local-wide": "`--hybrid-mode local`, 63-pixel scale window"}
+                    "hybrid-frame": "`--hybrid-mode frame` (`--online`: run's default without adaptation)",
+                    "hybrid-blend": "`--hybrid-mode blend`",
+                    "hybrid-local-wide": "`--hybrid-mode local`, 63-pixel scale window",
+                    "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, then `--hybrid-mode frame`)"}
 
 
 @renderer("estimators")
 def estimators_table(results: dict) -> str:
     """``run``'s estimators (``scripts/estimators.py``): per set AbsRel / δ<1.25 % / per-frame scale
-    spread (MAD of GT / prediction). No timings: the runs are sequential on a shared machine, so their
+    spread (MAD of GT / prediction), and the test-time adaptation's seconds (its budget is time: what it
+    did depends on the load). No per-keyframe timings: the runs are sequential on a shared machine, so their
     seconds measure the load (the benchmarks time estimators interleaved)."""
     r = need(results, "estimators")
     rows = r["data"]["rows"]
     sets = [(s, t) for s, t in ESTIMATOR_SETS if any(s in (x.get("sets") or {}) for x in rows.values())]
-    lines = ["| estimator | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in sets) + " |",
-             "|" + "---|" * (len(sets) + 1)]
+    lines = ["| estimator | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in sets)
+             + " | adaptation per sequence: s (steps), by set |", "|" + "---|" * (len(sets) + 2)]
     for name, x in rows.items():
-        cells = []
+        cells, adapt = [], []
         for s, _ in sets:
-            p = ((x.get("sets") or {}).get(s) or {}).get("prediction") or {}
+            row = (x.get("sets") or {}).get(s) or {}
+            p = row.get("prediction") or {}
             cells.append("–" if not p else f"{fmt(p.get('abs_rel'))} / {fmt(p.get('delta_125'), '{:.1f}')} / "
                                            f"{fmt(p.get('scale_ratio_mad'))}")
+            if row.get("adapt_seconds") is not None:
+                n = max(len(row.get("adapt_steps") or []), 1)
+                adapt.append(f"{row['adapt_seconds'] / n:.0f} ({', '.join(str(k) for k in row.get('adapt_steps') or [])})")
         label = ESTIMATOR_LABELS.get(name, f"`{x.get('run_args', name)}`")
-        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {' / '.join(adapt) if adapt else '–'} |")
     return "\n".join(lines) + "\n\n" + source_line(r)
 
 

@@ -179,8 +179,11 @@ class EvaluationConfig:
 class AdaptOptions:
     """Test-time adaptation before the final pass (docs/adapt.md; monoprior.training.adapt.AdaptConfig)."""
 
-    enabled: Annotated[bool, arg(aliases=("--adapt",))] = False
-    """fine-tune the weights on this sequence first (self-supervised, no GT; OUT/adapt/), then run with them"""
+    enabled: Annotated[bool | None, arg(aliases=("--adapt",), metavar="{True,False}")] = None
+    """fine-tune the network on this sequence first (self-supervised, no GT; OUT/adapt/), then run with it. Default
+    (None): adapt whenever a trained network and enough keyframe tuples for the held-out check (6) are there, the
+    best path on the validation sets (README); --adapt (True) adapts whatever the tuples; --no-adapt (= --online,
+    False) is the causal single pass for live use"""
     time: Annotated[float, arg(aliases=("--adapt-time",))] = 300.0
     """seconds the whole adaptation may take (300 keyframes on 2 CPU cores)"""
     lr: Annotated[float | None, arg(aliases=("--adapt-lr",))] = None

@@ -137,7 +137,9 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
         info["depth metrics"] = (f"GT between {cfg.evaluation.eval_range[0]:.3g} and {cfg.evaluation.eval_range[1]:.3g} m, not SimpleRecon's 0.5-10 m "
                                  "(given with --eval-range, or SimpleRecon's scaled with the scene's depth range)")
     a = cfg.adaptation
-    if a:
+    if a and a.get("ran") is False:
+        info["test-time adaptation"] = f"none: {a.get('why')}"
+    elif a:
         def f(v):
             return "n/a" if v is None else f"{v:.4f}"
 

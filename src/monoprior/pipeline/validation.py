@@ -140,6 +140,7 @@ class Estimator:
     prior_weights: str | None = None
     model_config: object = None  # RunConfig.model_config (None: its default); e.g. a HybridConfig
     filter: bool = False  # score the consistency-filtered depth (--filter) as well: the "filtered" row
+    adapt: bool = False  # test-time adaptation first, by run's default rule (evaluate() needs its ``configure`` hook)
 
     def run_args(self) -> str:
         a = [f"--model {self.model}"] if self.model != "mpf" else []
@@ -148,12 +149,15 @@ class Estimator:
         a += [f"--prior-weights {self.prior_weights}"] if self.prior_weights else []
         a += [f"--hybrid-mode {self.model_config.mode}"] if getattr(self.model_config, "mode", None) else []
         a += ["--filter"] if self.filter else []
+        a += [] if self.adapt else ["--no-adapt"]
         return " ".join(a)
 
 
 def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu", threads: int | None = 1,
-                 cost_volume_metrics: bool = False, max_frames: int | None = None, fuse: bool = False):
-    """``monoprior run`` of one validation sequence into ``out``: ``(RunSummary, metrics.json dict)``."""
+                 cost_volume_metrics: bool = False, max_frames: int | None = None, fuse: bool = False, configure=None):
+    """``monoprior run`` of one validation sequence into ``out``: ``(RunSummary, metrics.json dict)``.
+    ``configure``: ``RunConfig -> RunConfig`` before the run (the CLI's default adaptation,
+    ``monoprior.cli.cmd_run.adapt_or_skip``; required when ``est.adapt``)."""
     from .config import RunConfig
     from .job import run_job
 
@@ -168,6 +172,11 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
                                  cost_volume_metrics=cost_volume_metrics)
     if est.model_config is not None:  # a HybridConfig
         cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, hybrid=est.model_config))
+    cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=None if est.adapt else False))
+    if est.adapt:
+        if configure is None:
+            raise ValueError("an adapted estimator needs the configure hook that adapts (the CLI's adapt_or_skip)")
+        cfg = configure(cfg)
     summary = run_job(cfg)
     mj = Path(out) / "metrics.json"
     metrics = json.loads(mj.read_text()) if mj.is_file() else {}
@@ -209,6 +218,10 @@ def set_row(runs: list[tuple[ValSequence, object, dict, list]], cost_volume: boo
     secs = sum(float(s.seconds) for _, s, _, _ in runs)
     row["seconds"] = round(secs, 2)
     row["seconds_per_keyframe"] = secs / max(row["keyframes"], 1)
+    adapted = [m["adaptation"] for _, _, m, _ in runs if isinstance(m.get("adaptation"), dict) and m["adaptation"].get("ran")]
+    if adapted:  # the test-time adaptation before each run (run --adapt)
+        row["adapt_seconds"] = round(sum(float(a.get("seconds") or 0) for a in adapted), 1)
+        row["adapt_steps"] = [a.get("steps") for a in adapted]
     row["gt_pixels_outside_prediction"] = sum(int(m.get("gt_pixels_outside_prediction") or 0) for _, _, m, _ in runs)
     if cost_volume:
         cvs = cost_volume_summary([e for *_, ents in runs for e in ents])
@@ -219,7 +232,7 @@ def set_row(runs: list[tuple[ValSequence, object, dict, list]], cost_volume: boo
 
 def evaluate(est: Estimator, sets: ValidationSets | dict, out_root: str | Path | None = None, device: str = "cpu",
              threads: int | None = 1, cost_volume_metrics: bool = False, max_frames: int | None = None,
-             log=None) -> dict:
+             log=None, configure=None) -> dict:
     """``{set: row}`` of ``est`` on ``sets`` (:func:`validation_sets`): per row ``prediction`` and
     ``prior`` (the protocol's frame averages: abs_rel, delta_125, ..., coverage), ``coverage``,
     ``frames`` (scored), ``keyframes``, ``seconds``, ``seconds_per_keyframe``, ``sequences`` (the
@@ -237,7 +250,7 @@ def evaluate(est: Estimator, sets: ValidationSets | dict, out_root: str | Path |
             for k, vs in enumerate(seqs):
                 out = Path(out_root) / name / f"{k}_{vs.sequence.name}"
                 t = time.perf_counter()
-                summary, metrics = run_sequence(est, vs, out, device, threads, cost_volume_metrics, max_frames)
+                summary, metrics = run_sequence(est, vs, out, device, threads, cost_volume_metrics, max_frames, configure=configure)
                 fj = out / "frames.json"
                 ents = [e for e in json.loads(fj.read_text()).get("frames", []) if isinstance(e, dict)] if fj.is_file() else []
                 runs.append((vs, summary, metrics, ents))

@@ -58,6 +58,8 @@ STATE_VERSION = 1
 DEFAULT_TIME_S = 300.0
 
 
+HOLDOUT_MIN_TUPLES = 6  # fewer keyframe tuples: none held out, so no early stopping checks the adaptation
+
 @dataclass
 class AdaptConfig:
     """Options of :func:`adapt_model` (module docstring)."""
@@ -75,6 +77,10 @@ class AdaptConfig:
     eval_every: int = 20  # steps between held-out evaluations
     patience: int = 4  # held-out evaluations without improvement before stopping
     min_improvement: float = 1e-4  # of the held-out log-depth L1 to count as better
+    # the relative drop of the held-out pseudo-label error the chosen weights must give over the initial ones,
+    # or the initial weights are written: two held-out keyframes are a small sample, and a network that
+    # already agrees with the plane sweep gains little and may lose elsewhere (docs/adapt.md)
+    min_gain: float = 0.25
     probe_tuples: int = 8  # training tuples whose losses are reported before and after
     prepare_share: float = 0.35  # share of the budget the pseudo-labels may take (the caller's stride)
     checkpoint_every_s: float = 30.0
@@ -87,6 +93,8 @@ class AdaptConfig:
             raise InputError(None, f"--adapt-time must be a positive number of seconds, got {self.time_s}")
         if self.dtype not in ("float16", "float32"):
             raise InputError(None, f"adapted weights dtype must be float16 or float32, got {self.dtype!r}")
+        if not 0 <= self.min_gain < 1:
+            raise InputError(None, f"adaptation option min_gain must be in [0, 1), got {self.min_gain}")
         if not 1 <= int(self.scales) <= 4:
             raise InputError(None, f"scales must be 1-4, got {self.scales}")
         for k in ("lr", "max_epochs", "eval_every", "patience", "prepare_share"):
@@ -189,7 +197,7 @@ def trained_parameters(model) -> list[tuple[str, torch.nn.Parameter]]:
 
 def split_tuples(n: int, holdout: int | None = None) -> tuple[list[int], list[int]]:
     """``(training positions, held-out positions)`` of ``n`` tuples; held-out evenly spaced, never the ends."""
-    k = (0 if n < 6 else min(8, max(2, round(n / 8)))) if holdout is None else int(holdout)
+    k = (0 if n < HOLDOUT_MIN_TUPLES else min(8, max(2, round(n / 8)))) if holdout is None else int(holdout)
     k = max(0, min(k, n - 1))
     held = sorted({int(round(x)) for x in np.linspace(0, n - 1, k + 2)[1:-1]}) if k else []
     return [i for i in range(n) if i not in set(held)], held
@@ -439,6 +447,10 @@ def adapt_model(model, data, cfg: AdaptConfig, out, fingerprint: dict, base: dic
             history.append({"step": step, "held_out_pseudo_l1": err, "seconds": round(elapsed(), 2)})
             if err is not None and (best_err is None or err < best_err - cfg.min_improvement):
                 best_err, best_step, best = err, step, _state_dict_of(params)
+        if best_step and held_before and best_err is not None and best_err > (1.0 - cfg.min_gain) * held_before:
+            stop_reason = (stop_reason or "stopped") + (f"; initial weights kept: held-out gain {100 * (1 - best_err / held_before):.0f} % "
+                            f"< {100 * cfg.min_gain:.0f} %")
+            best_err, best_step, best = held_before, 0, init
         _load_into(params, best)
     else:
         best_step = step  # nothing held out: the last weights
