@@ -275,6 +275,16 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, then `--hybrid-mode frame`)"}
 
 
+def _adaptation_cell(a) -> str:
+    """One sequence's test-time adaptation in a table cell."""
+    if not a:
+        return "–"
+    if not a.get("ran"):
+        return "none (too few tuples)" if "too few" in str(a.get("why")) else "none"
+    cell = f"{a.get('seconds') or 0:.0f} s, {a.get('steps')} steps"
+    return cell + (", initial weights kept" if a.get("chosen_step") == 0 else "")
+
+
 @renderer("estimators")
 def estimators_table(results: dict) -> str:
     """``run``'s estimators (``scripts/estimators.py``): per set AbsRel / δ<1.25 % / per-frame scale
@@ -285,7 +295,7 @@ def estimators_table(results: dict) -> str:
     rows = r["data"]["rows"]
     sets = [(s, t) for s, t in ESTIMATOR_SETS if any(s in (x.get("sets") or {}) for x in rows.values())]
     lines = ["| estimator | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in sets)
-             + " | adaptation per sequence: s (steps), by set |", "|" + "---|" * (len(sets) + 2)]
+             + " | adaptation per sequence, by set |", "|" + "---|" * (len(sets) + 2)]
     for name, x in rows.items():
         cells, adapt = [], []
         for s, _ in sets:
@@ -293,9 +303,8 @@ def estimators_table(results: dict) -> str:
             p = row.get("prediction") or {}
             cells.append("–" if not p else f"{fmt(p.get('abs_rel'))} / {fmt(p.get('delta_125'), '{:.1f}')} / "
                                            f"{fmt(p.get('scale_ratio_mad'))}")
-            if row.get("adapt_seconds") is not None:
-                n = max(len(row.get("adapt_steps") or []), 1)
-                adapt.append(f"{row['adapt_seconds'] / n:.0f} ({', '.join(str(k) for k in row.get('adapt_steps') or [])})")
+            if row.get("adaptation"):
+                adapt.append(", ".join(_adaptation_cell(a) for a in row["adaptation"]))
         label = ESTIMATOR_LABELS.get(name, f"`{x.get('run_args', name)}`")
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {' / '.join(adapt) if adapt else '–'} |")
     return "\n".join(lines) + "\n\n" + source_line(r)

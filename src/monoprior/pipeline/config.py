@@ -141,12 +141,7 @@ class FusionConfig:
     max_depth: float | None = None
     """TSDF fusion max depth in metres (default 3, divided by the scene scale of --depth-range)"""
     mesh_from: Literal["matches", "sweep", "estimator", "both"] | None = None
-    """what the mesh fuses: matches (the hybrid's default: the plane sweep's kept matches, the network's depth
-    rescaled locally to them in their holes, filtered as the plane sweep's depth), both (the plane sweep's
-    filtered depth, the estimator's filtered depth in its holes; = --fuse-geometric), sweep (the plane sweep's
-    filtered depth alone, its holes filled from the prior as --model geometric fills them), estimator (the
-    estimator's depth, filtered with --filter; the default of mpf / geometric). matches, sweep and both imply
-    the filter and write that stream to depth_geometric/"""
+    """what the mesh fuses: matches (the hybrid's default: its sweep's kept matches, its network's depth rescaled to them in their holes), sweep (the sweep's depth alone, holes from the prior), both (= --fuse-geometric: the sweep's, the estimator's in its holes), estimator (its own depth; the default of mpf and geometric); all but estimator filter and write depth_geometric/"""
 
     def validate(self) -> None:
         _positive("voxel_size", self.voxel_size, " of metres")
@@ -180,10 +175,7 @@ class AdaptOptions:
     """Test-time adaptation before the final pass (docs/adapt.md; monoprior.training.adapt.AdaptConfig)."""
 
     enabled: Annotated[bool | None, arg(aliases=("--adapt",), metavar="{True,False}")] = None
-    """fine-tune the network on this sequence first (self-supervised, no GT; OUT/adapt/), then run with it. Default
-    (None): adapt whenever a trained network and enough keyframe tuples for the held-out check (6) are there, the
-    best path on the validation sets (README); --adapt (True) adapts whatever the tuples; --no-adapt (= --online,
-    False) is the causal single pass for live use"""
+    """fine-tune the network on this sequence first (no GT; OUT/adapt/), then run with it. Default (None): when the network is trained and the sequence gives 6+ keyframe tuples for the held-out check, the best path on the validation sets (README); True (--adapt): whatever the tuples; False (--no-adapt, --online): the causal single pass"""
     time: Annotated[float, arg(aliases=("--adapt-time",))] = 300.0
     """seconds the whole adaptation may take (300 keyframes on 2 CPU cores)"""
     lr: Annotated[float | None, arg(aliases=("--adapt-lr",))] = None

@@ -198,6 +198,17 @@ def _weighted(rows: list[tuple[dict, int]]) -> dict:
     return out if tot else {}
 
 
+def _adaptation_summary(a) -> dict | None:
+    """What one sequence's test-time adaptation did (``metrics.json`` ``adaptation``), for the tables."""
+    if not isinstance(a, dict):
+        return None
+    if not a.get("ran"):
+        return {"ran": False, "why": a.get("why")}
+    return {"ran": True, "seconds": a.get("seconds"), "steps": a.get("steps"), "chosen_step": a.get("chosen_step"),
+            "stop_reason": a.get("stop_reason"), "held_out_pseudo_l1_before": a.get("held_out_pseudo_l1_before"),
+            "held_out_pseudo_l1_after": a.get("held_out_pseudo_l1_after")}
+
+
 def set_row(runs: list[tuple[ValSequence, object, dict, list]], cost_volume: bool) -> dict:
     """One set's row from its sequences' ``(ValSequence, RunSummary, metrics, frames.json entries)``."""
     from monoprior.evaluation.depth import scale_spread
@@ -218,10 +229,8 @@ def set_row(runs: list[tuple[ValSequence, object, dict, list]], cost_volume: boo
     secs = sum(float(s.seconds) for _, s, _, _ in runs)
     row["seconds"] = round(secs, 2)
     row["seconds_per_keyframe"] = secs / max(row["keyframes"], 1)
-    adapted = [m["adaptation"] for _, _, m, _ in runs if isinstance(m.get("adaptation"), dict) and m["adaptation"].get("ran")]
-    if adapted:  # the test-time adaptation before each run (run --adapt)
-        row["adapt_seconds"] = round(sum(float(a.get("seconds") or 0) for a in adapted), 1)
-        row["adapt_steps"] = [a.get("steps") for a in adapted]
+    if any(isinstance(m.get("adaptation"), dict) for _, _, m, _ in runs):  # test-time adaptation before the runs
+        row["adaptation"] = [_adaptation_summary(m.get("adaptation")) for _, _, m, _ in runs]
     row["gt_pixels_outside_prediction"] = sum(int(m.get("gt_pixels_outside_prediction") or 0) for _, _, m, _ in runs)
     if cost_volume:
         cvs = cost_volume_summary([e for *_, ents in runs for e in ents])
