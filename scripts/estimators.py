@@ -36,15 +36,22 @@ def estimators() -> dict:
     from monoprior.pipeline.validation import Estimator
 
     net = default_network()
+    avg = dict(view_window=None)  # the run's default view averaging, as every row's run has it
     rows = {
-        "geometric": Estimator(model="geometric", prior=net["prior"], prior_weights=net["prior_weights"]),
-        "network": Estimator(**net),
+        "geometric": Estimator(model="geometric", prior=net["prior"], prior_weights=net["prior_weights"], **avg),
+        "network": Estimator(**net, **avg),
     }
     for mode in ("fill", "local", "frame", "blend"):
-        rows[f"hybrid-{mode}"] = Estimator(model="hybrid", model_config=HybridConfig(mode=mode), **net)
-    rows["hybrid-local-wide"] = Estimator(model="hybrid", model_config=HybridConfig(mode="local", scale_window=63, scale_shrink=200.0), **net)
-    # run's default: test-time adaptation (its default budget and rule) before the frame combination
-    rows["hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=HybridConfig(mode="frame"), adapt=True, **net)
+        rows[f"hybrid-{mode}"] = Estimator(model="hybrid", model_config=HybridConfig(mode=mode), **net, **avg)
+    rows["hybrid-local-wide"] = Estimator(model="hybrid", model_config=HybridConfig(mode="local", scale_window=63, scale_shrink=200.0),
+                                          **net, **avg)
+    frame = HybridConfig(mode="frame")
+    # --online: the causal single pass (no adaptation, no averaging over later keyframes)
+    rows["hybrid-frame-online"] = Estimator(model="hybrid", model_config=frame, view_window=0, **net)
+    # run's default: test-time adaptation (its default budget and rule) before the frame combination, then the
+    # view averaging; and the adaptation without the averaging (the ablation of each)
+    rows["hybrid-frame-adapt-single"] = Estimator(model="hybrid", model_config=frame, adapt=True, view_window=0, **net)
+    rows["hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=frame, adapt=True, **net, **avg)
     return rows
 
 

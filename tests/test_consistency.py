@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from monoprior.fusion.consistency import ConsistencyConfig, ConsistencyFilter, filter_depth_sequence
+from monoprior.fusion.consistency import ConsistencyConfig, ConsistencyFilter, filter_depth_sequence, view_average_config
 
 
 @pytest.fixture(scope="module")
@@ -110,6 +110,30 @@ def test_averaging_keeps_exact_depth_and_reduces_noise(synth_frames):
     err_in = np.concatenate([np.abs(n[1] / d - 1)[_valid(d)] for n, (_, d, _, _) in zip(noisy, synth_frames)])
     err_out = np.concatenate([np.abs(f / d - 1)[_valid(f)] for (_, f), (_, d, _, _) in zip(avg, synth_frames)])
     assert np.median(err_out) < 0.7 * np.median(err_in)  # averaging ~7 views of independent 1 % noise
+
+
+def test_view_averaging_is_dense_and_averages_only_agreeing_views(synth_frames):
+    """The run's averaging (view_average_config): every valid pixel keeps a depth; a frame 10 % off is
+    averaged with its exact neighbours (pulled towards them), one 50 % off is left as it is, and
+    independent noise in every frame shrinks."""
+    cfg = view_average_config(window=8)
+    assert cfg.dense and cfg.average and cfg.min_views == 1 and cfg.rel_threshold == 0.3
+    for factor, pulled in ((1.1, True), (1.5, False)):
+        frames = [(fid, d * (factor if i == 5 else 1.0), K, T) for i, (fid, d, K, T) in enumerate(synth_frames)]
+        out = dict(filter_depth_sequence(frames, cfg))
+        d_in, d_out = frames[5][1], out[frames[5][0]]
+        assert np.array_equal(_valid(d_out), _valid(d_in))  # dense: nothing removed, nothing invented
+        r = np.median(d_out[_valid(d_in)] / synth_frames[5][1][_valid(d_in)])
+        if pulled:  # mean of its own 1.1 and up to 8 exact views
+            assert 1.0 < r < 1.04, r
+        else:  # no neighbour within 30 %: its own depth
+            assert r == pytest.approx(1.5, abs=1e-5)
+    rng = np.random.default_rng(3)
+    noisy = [(fid, (d * (1 + 0.05 * rng.standard_normal(d.shape))).astype(np.float32), K, T) for fid, d, K, T in synth_frames]
+    avg = filter_depth_sequence(noisy, cfg)
+    err_in = np.concatenate([np.abs(n[1] / d - 1)[_valid(d)] for n, (_, d, _, _) in zip(noisy, synth_frames)])
+    err_out = np.concatenate([np.abs(f / d - 1)[_valid(d)] for (_, f), (_, d, _, _) in zip(avg, synth_frames)])
+    assert np.isfinite(err_out).all() and np.median(err_out) < 0.6 * np.median(err_in)
 
 
 @pytest.mark.parametrize("window", [1, 2, 4])

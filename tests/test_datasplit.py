@@ -113,3 +113,19 @@ def test_experiments_never_read_the_test_set(monkeypatch, tmp_path):
     assert not calls
     assert estimators.main(["--out", str(tmp_path), "--runs", str(tmp_path / "r")]) == 0
     assert len(calls) == 1
+
+
+def test_the_view_averaging_sweep_never_reads_the_test_set(tmp_path):
+    """scripts/view_average_sweep.py chooses the averaging's settings: a test set's run folders
+    (configs/test_sets.json) are skipped unread (here, one that would fail to parse)."""
+    from monoprior.pipeline.validation import test_set_names
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    import view_average_sweep
+
+    test_set = sorted(test_set_names(REPO))[0]
+    bad = tmp_path / "runs" / "hybrid-frame" / test_set / "0_seq"
+    bad.mkdir(parents=True)
+    (bad / "run.json").write_text("not json")
+    assert view_average_sweep.main(["--runs", str(tmp_path / "runs"), "--rows", "hybrid-frame", "--out", str(tmp_path)]) == 0
+    assert json.loads((tmp_path / "view_average.json").read_text())["data"]["rows"] == []

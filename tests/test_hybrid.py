@@ -94,9 +94,28 @@ def test_monoprior_run_model_hybrid_end_to_end(tmp_path):
     assert run["fingerprint"]["model"] == "hybrid" and run["fingerprint"]["hybrid_config"]["mode"] == "local"
     assert run["fingerprint"]["mesh_from"] == "estimator" and "filter_config" not in run["fingerprint"]  # --no-fuse: no filter by default
     assert "hybrid (local): the plane sweep" in (out / "report.html").read_text()
+    frames = json.loads((out / "frames.json").read_text())["frames"]
+    scales = [f["scale"] for f in frames]  # where each frame's metric scale came from
+    assert all(s["from"] in ("sweep", "fallback") and s["pixels"] >= 0 and s["factor"] > 0 for s in scales)
+    assert any(s["from"] == "sweep" for s in scales)
+    summary = json.loads((out / "frames.json").read_text())["summary"]["scale"]
+    assert summary["frames"] == len(frames) and summary["from_sweep"] == sum(s["from"] == "sweep" for s in scales)
+    assert "metric scale" in html.unescape((out / "report.html").read_text())
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["depth"]["prediction"]["abs_rel"] < 0.2  # measured 0.131 with the shipped weights; the sweep alone 0.248
     assert main(["run", str(seq), "--out", str(tmp_path / "o2"), "--model", "mpf", "--hybrid-mode", "fill", "--no-progress"]) == 2
+
+
+def test_the_scale_record_says_where_each_frame_got_its_scale():
+    from monoprior.pipeline.finish import scale_line, scale_summary
+
+    assert scale_summary([{"frame_id": "0"}]) is None and scale_line(None) is None  # a model that does not rescale
+    ents = [{"scale": {"factor": f, "pixels": n, "from": w}} for f, n, w in
+            ((0.9, 900, "sweep"), (1.1, 800, "sweep"), (1.0, 700, "sweep"), (2.0, 10, "fallback"))]
+    s = scale_summary(ents)
+    assert s == {"frames": 4, "from_sweep": 3, "fallback": 1, "median_factor": 1.0, "min_factor": 0.9, "max_factor": 1.1}
+    line = scale_line(s)
+    assert "on 3 of 4 predicted frames" in line and "times 1.000" in line and "1 with too few matches took the monocular prior's" in line
 
 
 def test_run_default_mesh_fuses_the_matches_stream(tmp_path, capsys):
@@ -146,12 +165,14 @@ def test_the_prior_sets_the_scale_only_where_the_views_cannot(half_plain, mode):
     with torch.no_grad():
         base = model({**amb, "prior_depth_b1hw": gt})
         assert (base["match_mask_b1hw"] > 0).sum() < CFG.min_scale_pixels  # nothing to match on
+        assert not bool(base["scale_from_sweep_b"][0]) and int(base["scale_pixels_b"][0]) < CFG.min_scale_pixels
         up = model({**amb, "prior_depth_b1hw": gt * 1.2})
         r = (up["depth_pred_s0_b1hw"] / base["depth_pred_s0_b1hw"]).median().item()
         assert r == pytest.approx(1.2, abs=0.05)
         assert _rel_err(base["depth_pred_s0_b1hw"], gt).median() < 0.01  # the prior's metric scale, the network's shape
         dec = model({**batch, "prior_depth_b1hw": gt})
         off = model({**batch, "prior_depth_b1hw": gt * 1.5})
+    assert bool(dec["scale_from_sweep_b"][0]) and int(dec["scale_pixels_b"][0]) == int((dec["match_mask_b1hw"] > 0).sum())
     moved = ((off["depth_pred_s0_b1hw"] - dec["depth_pred_s0_b1hw"]).abs() / dec["depth_pred_s0_b1hw"]).median().item()
     assert moved < 0.05
     net_only = HybridDepthModel(ScaledGT(gt, 0.8), GeometricDepthModel(CFG), HybridConfig(mode=mode, fallback_scale="network"))

@@ -5,6 +5,7 @@ works with a filter that emits late, and the timing record adds up."""
 from __future__ import annotations
 
 import ast
+import html
 import json
 import sys
 import types
@@ -224,7 +225,7 @@ def test_fuse_geometric_writes_both_and_fuses_the_plane_sweep_first(sample_dir, 
     res = tmp_path / "res"
     shutil.copytree(out, res)
     for fid in ids[len(ids) // 2:]:
-        (res / "depth" / f"{fid}.png").unlink()
+        (res / "depth_single" / f"{fid}.png").unlink()  # each frame's own map: the resume record
     (res / "depth_geometric" / f"{ids[1]}.png").unlink()  # a lost plane-sweep map is recomputed too
     s = _run(sample_dir, res, mesh_from="both", resume=True)
     assert s.frames_resumed == len(ids) // 2 - 1 and _files(res) == _files(out)
@@ -250,7 +251,7 @@ def test_hybrid_fuse_geometric_fuses_its_own_plane_sweep_as_model_geometric_pred
     ids = [e["frame_id"] for e in json.loads((h / "frames.json").read_text())["frames"]]
     assert ids == [e["frame_id"] for e in json.loads((g / "frames.json").read_text())["frames"]] and len(ids) >= 3
     for fid in ids:
-        a, b = (np.asarray(Image.open(d / f"{fid}.png")).astype(np.int32) for d in (h / "depth_geometric", g / "depth"))
+        a, b = (np.asarray(Image.open(d / f"{fid}.png")).astype(np.int32) for d in (h / "depth_geometric", g / "depth_single"))
         assert np.abs(a - b).max() <= 1 and (a > 0).mean() > 0.5  # 1 mm: float rounding between the two graphs
     fp = json.loads((h / "run.json").read_text())["fingerprint"]
     assert fp["mesh_from"] == "both" and fp["model"] == "hybrid" and fp["mesh_from"] != "sweep"
@@ -280,7 +281,7 @@ def test_hybrid_default_mesh_fuses_its_matches_and_rescaled_network(sample_dir, 
 
     h, f = tmp_path / "h", tmp_path / "f"
     _run(sample_dir, h, model="hybrid")  # the defaults: frame mode, mesh from its matches
-    _run(sample_dir, f, model="hybrid", filter=True, mesh_from="estimator", **{"estimator.hybrid.mode": "fill"})
+    _run(sample_dir, f, model="hybrid", filter=True, mesh_from="estimator", view_window=0, **{"estimator.hybrid.mode": "fill"})
     fp = json.loads((h / "run.json").read_text())["fingerprint"]
     assert fp["mesh_from"] == "matches" and fp["hybrid_config"]["mode"] == "frame"
     ids = [e["frame_id"] for e in json.loads((h / "frames.json").read_text())["frames"]]
@@ -296,6 +297,57 @@ def test_hybrid_default_mesh_fuses_its_matches_and_rescaled_network(sample_dir, 
     assert (h / "mesh.ply").is_file()
     with pytest.raises(InputError, match="--mesh-from: matches is the hybrid's stream"):
         _run(sample_dir, tmp_path / "m", mesh_from="matches")
+
+
+def test_written_depth_is_each_keyframes_own_averaged_with_its_agreeing_neighbours(sample_dir, tmp_path):
+    """By default depth/ is the view-averaged map (monoprior.fusion.consistency.view_average_config over
+    the estimator's own maps, kept in depth_single/, at the model's output grid) and every later stage
+    (metrics, filter, mesh) sees it; --view-window 0 writes each keyframe's own map to depth/ alone."""
+    from monoprior.evaluation.protocol import evaluate_outputs, scale_K
+    from monoprior.fusion.consistency import filter_depth_sequence, view_average_config
+    from monoprior.geometry import resize_nearest
+    from monoprior.io.images import depth_to_uint16_mm, read_mm_png
+    from monoprior.io.readers import read_sequence
+
+    a, o = tmp_path / "avg", tmp_path / "own"
+    _run(sample_dir, a, model="hybrid", frames="keyframes", max_frames=40, fuse=False, weights=None, network=None)
+    _run(sample_dir, o, model="hybrid", frames="keyframes", max_frames=40, fuse=False, weights=None, network=None, view_window=0)
+    assert not (o / "depth_single").exists()
+    fp = json.loads((a / "run.json").read_text())["fingerprint"]
+    assert fp["view_average_config"]["window"] == 8 and fp["view_average_config"]["dense"]
+    ids = [e["frame_id"] for e in json.loads((a / "frames.json").read_text())["frames"]]
+    assert len(ids) >= 4
+    seq = {r.frame_id: r for r in read_sequence(str(sample_dir)).records}
+    single = [read_mm_png(a / "depth_single" / f"{i}.png") for i in ids]
+    for i, m in zip(ids, single):
+        assert np.array_equal(m, read_mm_png(o / "depth" / f"{i}.png"))  # the estimator's own map, as --view-window 0 writes it
+    H, W = single[0].shape
+    hw = (96, 128)  # the shipped lite network's s0 grid (half its 256x192 input)
+    frames = [(i, resize_nearest(m, hw).astype(np.float32) / 1000.0, scale_K(seq[i].K_color, (W, H), (hw[1], hw[0])),
+               seq[i].world_T_cam) for i, m in zip(ids, single)]
+    changed = 0
+    for (i, d), m in zip(filter_depth_sequence(frames, view_average_config()), single):
+        expect = resize_nearest(depth_to_uint16_mm(np.nan_to_num(d, nan=0.0)), (H, W))
+        got = read_mm_png(a / "depth" / f"{i}.png")
+        assert np.array_equal(got, expect)
+        assert np.array_equal(got > 0, m > 0)  # dense: the same pixels have depth
+        changed += int((got != m).sum())
+    assert changed > 0
+    m_run = json.loads((a / "metrics.json").read_text())["depth"]["prediction"]["abs_rel"]
+    assert evaluate_outputs(str(sample_dir), str(a))["depth"]["prediction"]["abs_rel"] == pytest.approx(m_run, abs=1e-9)
+    m_own = json.loads((o / "metrics.json").read_text())["depth"]["prediction"]["abs_rel"]
+    assert m_run < m_own  # the trained network's depth on the sample: averaging lowers its error
+    assert "each keyframe's depth averaged with those of the 8 keyframes" in html.unescape((a / "report.html").read_text())
+    assert "view averaging</" in (o / "report.html").read_text() and "off (--view-window 0" in html.unescape((o / "report.html").read_text())
+    # the plane sweep's filter and mesh keep each keyframe's own map (its errors are independent between views)
+    g = tmp_path / "geo"
+    _run(sample_dir, g, model="geometric", frames="keyframes", max_frames=40, weights=None, network=None, filter=True)
+    averaged = 0
+    for i in [e["frame_id"] for e in json.loads((g / "frames.json").read_text())["frames"]]:
+        own, avg, filt = (read_mm_png(g / d / f"{i}.png") for d in ("depth_single", "depth", "depth_filtered"))
+        assert ((filt == 0) | (filt == own)).all() and (filt > 0).any()
+        averaged += int((avg != own).sum())
+    assert averaged > 0
 
 
 class _LateFilter:
@@ -386,7 +438,7 @@ def test_filter_stage_pairs_two_filters_of_different_lags(tmp_path, monkeypatch)
             net = np.full((4, 6), 1000 + i, np.uint16)
             frame = types.SimpleNamespace(record=types.SimpleNamespace(frame_id=f"f{i}", world_T_cam=np.eye(4)), image=np.zeros((4, 6, 3)))
             r = types.SimpleNamespace(frame=frame, timings={}, pred_mm=net, aux_mm=net + 500, fuse_K_33=np.eye(3),
-                                      fuse_depth_m=net / 1000.0, aux_fuse_m=(net + 500) / 1000.0, filtered_mm=None)
+                                      fuse_depth_m=net / 1000.0, aux_fuse_m=(net + 500) / 1000.0, filtered_mm=None, mesh_mm=None)
             emitted += [x.frame.record.frame_id for x in stage.put(r)]
             left.append(len(stage._pending))
         emitted += [x.frame.record.frame_id for x in stage.flush()]
@@ -399,9 +451,11 @@ def test_filter_stage_pairs_two_filters_of_different_lags(tmp_path, monkeypatch)
 def test_filter_seam_writes_fuses_and_scores_late_frames(sample_dir, tmp_path, monkeypatch, threaded_and_serial):
     _, _, root = threaded_and_serial
     mod = types.ModuleType("monoprior.fusion.consistency")
-    mod.ConsistencyFilter = _LateFilter
-    from monoprior.fusion.consistency import ConsistencyConfig
+    from monoprior.fusion.consistency import ConsistencyConfig, ConsistencyFilter, view_average_config
 
+    # the stand-in replaces the filter; the view averaging before it (a dense config) stays the real one
+    mod.ConsistencyFilter = lambda cfg=None: ConsistencyFilter(cfg) if cfg is not None and cfg.dense else _LateFilter(cfg)
+    mod.view_average_config = view_average_config
     mod.ConsistencyConfig = ConsistencyConfig  # the run's fingerprint records the filter's settings
     mod.plane_sweep_filter_config = lambda: ConsistencyConfig(window=2)
     monkeypatch.setitem(sys.modules, "monoprior.fusion.consistency", mod)

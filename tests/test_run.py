@@ -201,10 +201,10 @@ def test_resume_gives_identical_files(run_out, sample_dir, tmp_path):
     shutil.copytree(out, res)
     ids = [e["frame_id"] for e in json.loads((out / "frames.json").read_text())["frames"]]
     for fid in ids[len(ids) // 2:]:  # as if killed halfway (and the prior of one more frame lost)
-        (res / "depth" / f"{fid}.png").unlink()
-        (res / "prior" / f"{fid}.png").unlink()
+        for d in ("depth_single", "depth", "prior"):  # depth_single/: each frame's own map, the resume record
+            (res / d / f"{fid}.png").unlink(missing_ok=d == "depth")
     (res / "prior" / f"{ids[2]}.png").unlink()
-    (res / "depth" / f"{ids[1]}.png").write_bytes(b"\x89PNG truncated")  # a corrupt leftover is redone
+    (res / "depth_single" / f"{ids[1]}.png").write_bytes(b"\x89PNG truncated")  # a corrupt leftover is redone
     for name in ("mesh.ply", "metrics.json", "report.html"):
         (res / name).unlink()
     (res / "depth" / f".tmp-{ids[-1]}-x1y2.png").write_bytes(b"half")  # a killed atomic write
@@ -215,7 +215,7 @@ def test_resume_gives_identical_files(run_out, sample_dir, tmp_path):
     assert not list(res.rglob(".tmp-*"))
     assert s.frames_resumed == len(ids) // 2 - 3
     for fid in ids:
-        for sub in ("depth", "prior"):
+        for sub in ("depth_single", "depth", "prior"):
             assert (res / sub / f"{fid}.png").read_bytes() == (out / sub / f"{fid}.png").read_bytes(), (sub, fid)
     assert (res / "mesh.ply").read_bytes() == (out / "mesh.ply").read_bytes()
     a, b = (json.loads((d / "metrics.json").read_text()) for d in (out, res))

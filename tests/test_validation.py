@@ -62,7 +62,8 @@ def test_the_table_path_gives_the_figures_of_run_and_evaluate(sample_dir, tmp_pa
     res = val["sample"]
     out = tmp_path / "run"
     assert main(["run", str(sample_dir), "--out", str(out), "--model", "geometric", "--prior", "learned",
-                 "--prior-weights", "learned-prior-lite", "--no-fuse", "--threads", "1", "--no-progress"]) == 0
+                 "--prior-weights", "learned-prior-lite", "--no-fuse", "--threads", "1", "--no-progress",
+                 "--view-window", "0"]) == 0  # the campaign's tables score each keyframe's own map
     capsys.readouterr()
     assert main(["evaluate", str(sample_dir), "--pred", str(out), "--json", "--no-write"]) == 0
     got = json.loads(capsys.readouterr().out)

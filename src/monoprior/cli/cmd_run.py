@@ -25,7 +25,7 @@ TREE = True  # the command line is generated from its config tree (cli.main hand
 
 # old spellings of options, rewritten to the tree's names before parsing
 RENAMES = {"--hybrid-mode": ("--estimator.hybrid.mode",), "--fuse-geometric": ("--mesh-from", "both"),
-           "--online": ("--adapt", "False"), "--no-adapt": ("--adapt", "False")}
+           "--online": ("--adapt", "False", "--view-window", "0"), "--no-adapt": ("--adapt", "False")}
 # given bare: the sensor prior's default cell; --adapt: adapt whatever the tuples
 OPTIONAL_VALUES = {"--sensor-holdout": "0.1", "--prior.sensor-holdout": "0.1", "--adapt": "True"}
 

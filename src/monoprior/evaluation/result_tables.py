@@ -269,10 +269,12 @@ ESTIMATOR_SETS = (("tum_val", "TUM fr1_xyz val"), ("icl_val", "ICL-NUIM kt2 val"
                   ("sun3d_test", "SUN3D study room (test only)"))
 ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network": "`--model mpf` (the network alone)",
                     "hybrid-fill": "`--hybrid-mode fill`", "hybrid-local": "`--hybrid-mode local`",
-                    "hybrid-frame": "`--hybrid-mode frame` (`--online`: run's default without adaptation)",
+                    "hybrid-frame": "`--hybrid-mode frame` (the default's combination, no adaptation)",
                     "hybrid-blend": "`--hybrid-mode blend`",
                     "hybrid-local-wide": "`--hybrid-mode local`, 63-pixel scale window",
-                    "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, then `--hybrid-mode frame`)"}
+                    "hybrid-frame-online": "`--online` (`--hybrid-mode frame`, no adaptation, no view averaging: the causal single pass)",
+                    "hybrid-frame-adapt-single": "test-time adaptation, then `--hybrid-mode frame`, no view averaging (`--view-window 0`)",
+                    "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, `--hybrid-mode frame`, view averaging)"}
 
 
 def _adaptation_cell(a) -> str:
@@ -307,8 +309,51 @@ def estimators_table(results: dict) -> str:
                 adapt.append(", ".join(_adaptation_cell(a) for a in row["adaptation"]))
         label = ESTIMATOR_LABELS.get(name, f"`{x.get('run_args', name)}`")
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {' / '.join(adapt) if adapt else '–'} |")
-    return "\n".join(lines) + "\n\n" + source_line(r)
+    note = ("Every row but `--online` and `--view-window 0` averages each keyframe's depth with its agreeing neighbours "
+            "(the run's default view averaging, docs/filtering.md).")
+    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
+
+
+VIEW_SETS = (("tum_val", "TUM val"), ("icl_val", "ICL val"), ("synthetic_val", "rooms"))
+
+
+def _view_set_means(rows: list[dict]) -> dict:
+    """``{(row, window, rel): {set: frame-weighted AbsRel}}`` of ``scripts/view_average_sweep.py``'s rows."""
+    acc: dict = {}
+    for x in rows:
+        a = acc.setdefault((x["row"], x["window"], x["rel"]), {}).setdefault(x["set"], [0.0, 0])
+        a[0] += x["abs_rel"] * x["frames"]
+        a[1] += x["frames"]
+    return {k: {s: v[0] / v[1] for s, v in d.items() if v[1]} for k, d in acc.items()}
+
+
+@renderer("view_average")
+def view_average_table(results: dict) -> str:
+    """The view averaging's window x threshold on the validation sets (``scripts/view_average_sweep.py``):
+    the mean over the sets of AbsRel for the frame mode's own maps (``--online``'s), then each estimator off / at the default."""
+    r = need(results, "view_average")
+    means = _view_set_means(r["data"]["rows"])
+    base = "hybrid-frame"
+    windows = sorted({w for (row, w, _) in means if row == base and w})
+    rels = sorted({rel for (row, w, rel) in means if row == base and w})
+    off = means.get((base, 0, 0.0), {})
+
+    def mean(d):
+        v = [d[s] for s, _ in VIEW_SETS if s in d]
+        return sum(v) / len(v) if len(v) == len(VIEW_SETS) else None
+
+    lines = ["| `--view-window` \\ `--view-rel` | " + " | ".join(f"{x:g}" for x in rels) + " |", "|" + "---|" * (len(rels) + 1),
+             f"| 0 (off) | {fmt(mean(off))} |" + " |" * (len(rels) - 1)]
+    for w in windows:
+        lines.append(f"| {w} | " + " | ".join(fmt(mean(means.get((base, w, x), {}))) for x in rels) + " |")
+    lines += ["", "| estimator's own maps | " + " | ".join(f"{t}: off -> 8 / 0.3" for _, t in VIEW_SETS) + " |",
+              "|" + "---|" * (len(VIEW_SETS) + 1)]
+    for row in dict.fromkeys(k[0] for k in means):
+        a, b = means.get((row, 0, 0.0), {}), means.get((row, 8, 0.3), {})
+        lines.append(f"| {ESTIMATOR_LABELS.get(row, row)} | " + " | ".join(
+            f"{fmt(a.get(s))} -> {fmt(b.get(s))}" for s, _ in VIEW_SETS) + " |")
+    return "\n".join(lines) + "\n\n" + source_line(r)
 
 def render_blocks(text: str, results: dict) -> str:
     """``text`` with every generated block rewritten from ``results`` (an unknown block name is an error)."""

@@ -7,7 +7,7 @@ gives Open3D's VoxelBlockGrid (optional dependency, imported lazily). ``Consiste
 
 from __future__ import annotations
 
-from .consistency import ConsistencyConfig, ConsistencyFilter, filter_depth_sequence, plane_sweep_filter_config
+from .consistency import ConsistencyConfig, ConsistencyFilter, filter_depth_sequence, plane_sweep_filter_config, view_average_config
 from .tsdf import TSDFConfig, TSDFFuser, cube_mask, mesh_from_grid
 
 
@@ -30,4 +30,4 @@ def fuse_frames(frames, backend: str = "torch", **kwargs):
     return fuser
 
 
-__all__ = ["ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence", "plane_sweep_filter_config", "TSDFConfig", "TSDFFuser", "cube_mask", "fuse_frames", "make_fuser", "mesh_from_grid"]
+__all__ = ["ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence", "plane_sweep_filter_config", "view_average_config", "TSDFConfig", "TSDFFuser", "cube_mask", "fuse_frames", "make_fuser", "mesh_from_grid"]

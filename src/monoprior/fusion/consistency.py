@@ -12,7 +12,10 @@ neighbours, see below) and, optionally, when its confidence is at least ``confid
 Projections outside the neighbour's image, behind its camera or onto a pixel without depth count as
 "no agreement" (the point cannot be confirmed there). With ``average=True`` a kept pixel's depth is
 replaced by the mean of its own depth and the agreeing neighbours' depths brought back into its
-camera along its ray (depth fusion as in Gipuma), which averages out per-frame noise.
+camera along its ray (depth fusion as in Gipuma), which averages out per-frame noise. With
+``dense=True`` a pixel that too few views confirm keeps its own depth instead of being removed: with
+``average`` a dense map, averaged where the views agree (:func:`view_average_config`, the run's
+averaging of each keyframe's depth over its neighbours).
 
 Neighbours of a frame are the ``window`` frames pushed before it and the ``window`` frames pushed
 after it (in the order given: keyframes of an online run). :class:`ConsistencyFilter` is the
@@ -62,6 +65,7 @@ class ConsistencyConfig:
     photometric_window: int = 5
     min_texture: float = 0.02
     average: bool = False  # replace kept depth by the mean over the agreeing views
+    dense: bool = False  # a pixel that too few views confirm keeps its own depth instead of NaN (with average: a dense averaged map)
     device: str = "cpu"
 
     def validate(self) -> None:
@@ -93,6 +97,18 @@ def plane_sweep_filter_config() -> ConsistencyConfig:
     network's errors are shared by neighbouring views and need the stricter :class:`ConsistencyConfig`
     defaults."""
     return ConsistencyConfig(rel_threshold=0.1, min_views=2, window=2)
+
+
+def view_average_config(window: int = 8, rel_threshold: float = 0.3) -> ConsistencyConfig:
+    """The run's multi-view depth averaging (``monoprior run``'s default, ``--view-window``; docs/filtering.md):
+    each keyframe's depth becomes the mean of its own and that of every one of the ``window`` keyframes
+    before and after it whose surface projects within ``rel_threshold`` of it, and stays its own where none
+    does (nothing is removed). Chosen on the validation sets (TUM fr1_xyz and ICL-NUIM kt2 validation
+    parts, the procedural rooms) among windows of 2-16 and thresholds of 0.05-1: a network's error in one
+    keyframe is partly its own, so its neighbours' views of the same surface average it out; the loose
+    threshold keeps the other side of an occlusion edge out while admitting a network's 10-20 %
+    errors."""
+    return ConsistencyConfig(rel_threshold=rel_threshold, min_views=1, window=window, average=True, dense=True)
 
 
 @dataclass
@@ -190,7 +206,9 @@ def _filter_one(ref: _View, neighbours: list[_View], cfg: ConsistencyConfig) -> 
             agree &= _photometric_agreement(ref, neighbours, pix_n2m, cfg)
         need = min(int(cfg.min_views), n)
         keep = valid.reshape(-1) & (agree.sum(0) >= need)
-        out = torch.where(keep, d_ref.reshape(-1), torch.full_like(d_ref.reshape(-1), float("nan")))
+        rejected = d_ref.reshape(-1) if cfg.dense else torch.full_like(d_ref.reshape(-1), float("nan"))
+        out = torch.where(keep, d_ref.reshape(-1), rejected)
+        out = torch.where(valid.reshape(-1), out, torch.full_like(out, float("nan")))
         if cfg.average:
             # each agreeing neighbour's surface point (its depth at the projected pixel, along its own ray),
             # brought back into the ref camera; its z there is that view's estimate of the ref depth
@@ -273,4 +291,4 @@ def filter_depth_sequence(frames, cfg: ConsistencyConfig | None = None) -> list[
     return [(v.frame_id, _filter_one(v, views[max(0, i - w):i] + views[i + 1:i + 1 + w], cfg)) for i, v in enumerate(views)]
 
 
-__all__ = ["ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence", "plane_sweep_filter_config"]
+__all__ = ["ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence", "plane_sweep_filter_config", "view_average_config"]

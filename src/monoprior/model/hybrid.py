@@ -23,7 +23,8 @@ scale (:attr:`HybridConfig.fallback_scale`): the network's depth times the media
 
 Outputs: the sweep's depth keys (``depth_pred_s{i}_b1hw``, ``log_depth_pred_s{i}_b1hw``), its
 ``match_mask_b1hw`` and ``confidence_b1hw``, ``prior_scale_b`` (the frame's sweep / network median
-ratio), ``network_depth_s0_b1hw`` (the network's own depth), ``sweep_depth_s0_b1hw`` (the plane sweep's
+ratio), ``scale_pixels_b`` (the kept matches it was measured on) and ``scale_from_sweep_b`` (whether they
+were enough, ``min_scale_pixels``; else the scale is the fallback's), ``network_depth_s0_b1hw`` (the network's own depth), ``sweep_depth_s0_b1hw`` (the plane sweep's
 depth with its holes filled from the prior as ``--model geometric`` fills them: the stream that
 ``--mesh-from both`` / ``sweep`` fuse), ``fill_depth_s0_b1hw`` (the ``"fill"`` combination whatever the mode:
 the kept matches, the network's depth locally rescaled to them in the holes; the stream of ``--mesh-from
@@ -169,6 +170,8 @@ class HybridDepthModel(nn.Module):
         for k in ("match_mask_b1hw", "confidence_b1hw", "matched_depth_b1hw"):
             out[k] = geo[k]
         out["prior_scale_b"] = scale
+        out["scale_pixels_b"] = ((geo["match_mask_b1hw"] > 0) & (geo["matched_depth_b1hw"] > 0) & (net_d > 0)).flatten(1).sum(1)
+        out["scale_from_sweep_b"] = out["scale_pixels_b"] >= self.sweep.cfg.min_scale_pixels
         out["network_depth_s0_b1hw"] = net["depth_pred_s0_b1hw"]
         out["sweep_depth_s0_b1hw"] = geo["depth_pred_s0_b1hw"]
         out["fill_depth_s0_b1hw"] = depths["fill"]

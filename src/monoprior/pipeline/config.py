@@ -131,6 +131,23 @@ class FilterConfig:
 
 
 @dataclass
+class ViewAverageConfig:
+    """Multi-view depth averaging (docs/filtering.md): each keyframe's written depth is the mean of its own and
+    that of its neighbouring keyframes that agree with it (their surface within --view-rel), its own elsewhere."""
+
+    window: Annotated[int | None, arg(aliases=("--view-window",))] = None
+    """keyframes before and after each one averaged into it (default 8; 0: off, each keyframe's own depth, as --online: it waits for later keyframes)"""
+    rel: Annotated[float | None, arg(aliases=("--view-rel",))] = None
+    """relative depth difference within which a neighbour's depth is averaged in (default 0.3)"""
+
+    def validate(self) -> None:
+        if self.window is not None and self.window < 0:
+            raise ConfigError("window", f"must be 0 (off) or more, got {self.window}")
+        if self.rel is not None and not 0 < self.rel <= 1:
+            raise ConfigError("rel", f"must be in (0, 1], got {self.rel:g}")
+
+
+@dataclass
 class FusionConfig:
     """The TSDF mesh."""
 
@@ -204,6 +221,7 @@ class RunConfig:
     fusion: conf.OmitArgPrefixes[FusionConfig] = field(default_factory=FusionConfig)
     evaluation: conf.OmitArgPrefixes[EvaluationConfig] = field(default_factory=EvaluationConfig)
     adapt: AdaptOptions = field(default_factory=AdaptOptions)
+    views: ViewAverageConfig = field(default_factory=ViewAverageConfig)
     depth_range: tuple[str, ...] = ("auto",)
     """the depths the estimator's planes cover: auto (from the data; as trained, 25 cm to 5 m, for room-scale
     scenes), fixed (as trained), or MIN MAX in metres"""
@@ -302,6 +320,22 @@ class RunConfig:
         v = self.fusion.voxel_size if self.fusion.voxel_size is not None else VOXEL_M / scene_scale
         d = self.fusion.max_depth if self.fusion.max_depth is not None else FUSION_MAX_DEPTH_M / scene_scale
         return float(v), float(d)
+
+    @property
+    def fuse_single_view(self) -> bool:
+        """Whether the filter and the mesh take each keyframe's own depth rather than its view average
+        (the plane sweep: its errors are independent from view to view, which its filter relies on;
+        averaged first, its ICL-NUIM kt2 val mesh F@5cm fell from 0.505 to 0.448, docs/filtering.md)."""
+        return self.model == "geometric"
+
+    def view_average_config(self):
+        """The multi-view averaging's :class:`~monoprior.fusion.consistency.ConsistencyConfig`, or None when off."""
+        window = 8 if self.views.window is None else int(self.views.window)
+        if window == 0:
+            return None
+        from monoprior.fusion.consistency import view_average_config
+
+        return view_average_config(window, **({"rel_threshold": self.views.rel} if self.views.rel is not None else {}))
 
     def filter_configs(self) -> tuple:
         """``(the predicted depth's filter settings, those of the plane sweep beside it)``: each starts

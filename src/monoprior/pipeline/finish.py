@@ -101,6 +101,35 @@ def mesh_line(cfg) -> str:
     return "the estimator's depth"
 
 
+def scale_summary(entries: list[dict]) -> dict | None:
+    """Where the predicted frames' metric scale came from (their ``frames.json`` ``scale``: the hybrid),
+    or None for a model that does not rescale."""
+    import numpy as np
+
+    sc = [e["scale"] for e in entries if isinstance(e.get("scale"), dict)]
+    if not sc:
+        return None
+    sweep = np.array([s["factor"] for s in sc if s.get("from") == "sweep"], dtype=float)
+    out = {"frames": len(sc), "from_sweep": int(len(sweep)), "fallback": len(sc) - int(len(sweep))}
+    if len(sweep):
+        out.update(median_factor=float(np.median(sweep)), min_factor=float(sweep.min()), max_factor=float(sweep.max()))
+    return out
+
+
+def scale_line(summary: dict | None, fallback: str = "prior") -> str | None:
+    """The report's line for :func:`scale_summary`."""
+    if not summary:
+        return None
+    line = f"from the plane sweep's kept matches on {summary['from_sweep']} of {summary['frames']} predicted frames"
+    if summary["from_sweep"]:
+        line += (f" (the network's depth times {summary['median_factor']:.3f}, median; "
+                 f"{summary['min_factor']:.3f}-{summary['max_factor']:.3f})")
+    if summary["fallback"]:
+        line += (f"; {summary['fallback']} with too few matches took the "
+                 + ("monocular prior's scale" if fallback == "prior" else "network's own scale"))
+    return line
+
+
 def sensor_prior_line(prior, has_gt: bool) -> str:
     """What ``--prior sensor`` gave the network and what the scores mean, in words."""
     cell = float(getattr(prior, "holdout_cell", 0.0) or 0.0)
@@ -115,7 +144,7 @@ def sensor_prior_line(prior, has_gt: bool) -> str:
     return s
 
 
-def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
+def _info(cfg, seq, m, summary: RunSummary, device, metrics, st_entries=()) -> dict:
     mcfg = m.model.cfg
     info = {"sequence": str(cfg.sequence), "format": seq.format, "frames read": summary.frames_read,
             "frames predicted": summary.frames_predicted, "selection": cfg.frames, "skipped frames": summary.frames_skipped,
@@ -136,6 +165,13 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics) -> dict:
     if cfg.evaluation.eval_range is not None:
         info["depth metrics"] = (f"GT between {cfg.evaluation.eval_range[0]:.3g} and {cfg.evaluation.eval_range[1]:.3g} m, not SimpleRecon's 0.5-10 m "
                                  "(given with --eval-range, or SimpleRecon's scaled with the scene's depth range)")
+    va = cfg.view_average_config()
+    info["view averaging"] = (f"each keyframe's depth averaged with those of the {va.window} keyframes before and after it that agree "
+                              f"within {100 * va.rel_threshold:.0f} % (OUT/depth_single/: each keyframe's own)" if va is not None
+                              else "off (--view-window 0, --online): each keyframe's own depth")
+    sl = scale_line(scale_summary(st_entries), getattr(getattr(m.model, "hybrid_cfg", None), "fallback_scale", "prior"))
+    if sl:
+        info["metric scale"] = sl
     a = cfg.adaptation
     if a and a.get("ran") is False:
         info["test-time adaptation"] = f"none: {a.get('why')}"
@@ -161,7 +197,7 @@ def write_run_report(cfg, seq, m, st, summary: RunSummary, device, mesh, mesh_re
     rows = dict((metrics or {}).get("depth") or {})
     rows.update({f"{k} (masked: own pixels only)": v for k, v in ((metrics or {}).get("depth_masked") or {}).items()})
     report = Report(title=f"monoprior run: {seq.name}", frames=st.thumbs.frames, metrics=rows, timings=summary.timings,
-                    work_timings=work, cpu_timings=cpu or {}, sub_timings=sections, info=_info(cfg, seq, m, summary, device, metrics),
+                    work_timings=work, cpu_timings=cpu or {}, sub_timings=sections, info=_info(cfg, seq, m, summary, device, metrics, st.sinks.log.entries),
                     warnings=(["The MPF weights are untrained (random initialisation): the predicted depth is "
                                "meaningless. Pass --weights."] if m.untrained else []),
                     mesh_metrics=mesh_res, cost_volume=(metrics or {}).get("cost_volume"),
@@ -183,9 +219,10 @@ def finish_run(cfg, seq, m, st, counts, clock: StageClock, device, t_start: floa
     st.sinks.log.write(True, {"seconds": elapsed, "frames_per_second": summary.frames_read / max(elapsed, 1e-9),
                               "seconds_per_computed_frame": elapsed / max(n_computed, 1), "critical_path_s": crit,
                               "work_s": work, "cpu_s": cpu, "model_sections_s": sections, **interval_stats(clock, t_start),
-                              "resumed": counts.resumed, "serial": bool(cfg.serial)})
+                              "resumed": counts.resumed, "serial": bool(cfg.serial),
+                              **({"scale": sc} if (sc := scale_summary(entries)) else {})})
     write_run_report(cfg, seq, m, st, summary, device, mesh, mesh_res, metrics, work, sections, cpu)
     return summary
 
 
-__all__ = ["CRITICAL_ORDER", "finish_run", "interval_stats", "mesh_and_metrics", "timing_tables"]
+__all__ = ["CRITICAL_ORDER", "finish_run", "interval_stats", "mesh_and_metrics", "scale_line", "scale_summary", "timing_tables"]

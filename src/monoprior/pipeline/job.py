@@ -12,8 +12,10 @@
 * :mod:`.finish` extracts the mesh and writes ``metrics.json`` and ``report.html``.
 
 Outputs under ``out``: ``depth/<frame_id>.png`` and ``prior/<frame_id>.png`` (uint16 mm at the
-colour resolution, 0 = no value), ``depth_filtered/`` with ``--filter``, ``frames.json`` (each
-predicted frame's id, sources and per-stage seconds; rewritten atomically every few frames),
+colour resolution, 0 = no value; ``depth/`` averaged over neighbouring keyframes by default, each
+keyframe's own estimate in ``depth_single/``), ``depth_filtered/`` with ``--filter``, ``frames.json`` (each
+predicted frame's id, sources and per-stage seconds, and for the hybrid where its metric scale came
+from; rewritten atomically every few frames),
 ``mesh.ply``, ``metrics.json`` when the sequence has GT depth, ``report.html`` and ``run.json``
 (the options, checked on ``--resume``).
 
@@ -174,6 +176,10 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
         resolved["filter_config"] = main
         if cfg.fuse_geometric:
             resolved["geometric_filter_config"] = aux
+    if cfg.view_average_config() is not None:
+        from dataclasses import asdict
+
+        resolved["view_average_config"] = {k: v for k, v in asdict(cfg.view_average_config()).items() if k != "device"}
     if cfg.model == "hybrid":
         resolved.update(sweep_config=config_to_dict(m.model.sweep.cfg), hybrid_config=config_to_dict(m.model.hybrid_cfg))
     return finite_json({"config": tree, **resolved})
@@ -237,11 +243,12 @@ def _result(f, pred, seq, counts: Counts) -> FrameResult:
     if f.resumed is not None:
         counts.resumed += 1
         pred_mm, prior_mm, old, aux_mm = f.resumed
-        entry.update(timings=old.get("timings"), **({"cost_volume": old["cost_volume"]} if "cost_volume" in old else {}),
-                     resumed=True)
+        entry.update(timings=old.get("timings"), **{k: old[k] for k in ("cost_volume", "scale") if k in old}, resumed=True)
         return FrameResult(f, entry, None, pred_mm, prior_mm, aux_mm=aux_mm)
     counts.nonfinite += pred.nonfinite
     entry["timings"] = {"load": f.load_s, **{k: v for k, v in pred.timings.items()}}
+    if pred.scale is not None:  # the hybrid: where this frame's metric scale came from
+        entry["scale"] = pred.scale
     return FrameResult(f, entry, pred)
 
 
@@ -307,7 +314,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     out = Path(cfg.out)
     evaluated = (lambda rec: rec.depth_path is not None) if seq.has_depth else (lambda rec: False)
     state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated, cfg.evaluation.cost_volume_metrics,
-                        aux=cfg.fuse_geometric)
+                        aux=cfg.fuse_geometric, pred_dir="depth_single" if cfg.view_average_config() else "depth")
     extra = {"config": given, "depth_range": m.depth_range.as_dict(), "voxel_size": cfg.fusion.voxel_size, "fusion_max_depth": cfg.fusion.max_depth}
     if m.sfm is not None:
         extra["sfm"] = m.sfm.as_dict()

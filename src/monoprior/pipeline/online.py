@@ -92,6 +92,9 @@ class Prediction:
     # with keep_volumes: cost_volume_bdhw / fused_cost_volume_bdhw / depth_planes_bdhw (CPU, 1/4 input res)
     volumes: dict | None = None
     aux_depth_hw: np.ndarray | None = None  # the aux model's depth on depth_hw's grid (0 = none)
+    # where the frame's metric scale came from (the hybrid: factor on the network's depth, the kept matches
+    # it was measured on, "sweep" or the fallback's "fallback"); None for a model that does not rescale
+    scale: dict | None = None
 
 
 def _sync(device: torch.device) -> None:
@@ -403,8 +406,17 @@ class OnlineDepthEstimator:
             prior_K_33=slot.K_b44[0, :3, :3].double().cpu().numpy(), timings=timings, nonfinite=nonfinite,
             volumes={k: out[k].detach().float().cpu() for k in ("cost_volume_bdhw", "fused_cost_volume_bdhw", "depth_planes_bdhw")}
             if keep_volumes else None,
-            aux_depth_hw=aux,
+            aux_depth_hw=aux, scale=_frame_scale(out),
         )
+
+
+def _frame_scale(out: dict) -> dict | None:
+    """The hybrid's per-frame metric scale (``prior_scale_b``, ``scale_pixels_b``, ``scale_from_sweep_b``)
+    as a ``frames.json`` record, or None for a model without them."""
+    if "scale_pixels_b" not in out:
+        return None
+    return {"factor": float(out["prior_scale_b"][0]), "pixels": int(out["scale_pixels_b"][0]),
+            "from": "sweep" if bool(out["scale_from_sweep_b"][0]) else "fallback"}
 
 
 __all__ = ["OnlineConfig", "OnlineDepthEstimator", "OnlineSelector", "Prediction", "Selection", "prepare_frame", "scaled_pose", "tuple_batch"]

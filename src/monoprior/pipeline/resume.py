@@ -1,5 +1,6 @@
 """Resume state of a run's output folder: the options it was made with (``run.json``), the frames
-already written (``depth/`` and ``prior/`` PNGs with their ``frames.json`` entries), and the
+already written (the estimator's maps, ``depth/`` or with view averaging ``depth_single/``, and ``prior/``
+PNGs with their ``frames.json`` entries), and the
 clean-up of a killed run's leftovers.
 
 A frame counts as written when both PNGs decode at the colour image's size and, if the frame is
@@ -16,15 +17,17 @@ from monoprior.io.atomic import write_json_atomic
 from monoprior.io.errors import InputError
 from monoprior.io.images import read_mm_png
 
-OUTPUT_DIRS = ("depth", "prior", "depth_filtered", "depth_geometric")
+OUTPUT_DIRS = ("depth", "depth_single", "prior", "depth_filtered", "depth_geometric")
 OUTPUT_FILES = ("frames.json", "metrics.json", "mesh.ply", "report.html")
 
 
 class ResumeState:
     """Prepares ``out`` for a run with ``fingerprint`` and answers which frames are already written."""
 
-    def __init__(self, out: Path, fingerprint: dict, resume: bool, evaluated, cost_volume: bool = False, aux: bool = False):
+    def __init__(self, out: Path, fingerprint: dict, resume: bool, evaluated, cost_volume: bool = False, aux: bool = False,
+                 pred_dir: str = "depth"):
         self.out = out
+        self.pred_dir = pred_dir  # where the estimator's own maps are (depth_single with view averaging)
         self.resume = resume
         self.evaluated = evaluated  # record -> whether the frame gets metrics (GT depth)
         self.cost_volume = cost_volume  # whether evaluated frames carry cost-volume metrics
@@ -85,7 +88,7 @@ class ResumeState:
         if not self.resume:
             return None
         fid = rec.frame_id
-        dpath, ppath = self.out / "depth" / f"{fid}.png", self.out / "prior" / f"{fid}.png"
+        dpath, ppath = self.out / self.pred_dir / f"{fid}.png", self.out / "prior" / f"{fid}.png"
         if not (dpath.is_file() and ppath.is_file()):
             return None
         pred_mm, prior_mm = read_mm_png(dpath), read_mm_png(ppath)

@@ -6,14 +6,19 @@ Each sink has one contract, ``put(result)`` for each predicted frame in frame or
 1. :class:`DepthWriter`: the prediction and the prior as uint16 mm PNGs at the colour resolution
    (nearest upsampling, 0 = no value). Every later stage uses the millimetres exactly as written,
    so a resumed frame (re-read from its PNGs) gives the same downstream numbers.
+   With view averaging (the default; ``--view-window 0`` / ``--online`` turn it off) the estimator's
+   own map goes to ``depth_single/`` (the resume record) and ``depth/`` is written by the next stage.
 2. :class:`CostVolumeMetrics`: the Table 7 metrics of the network's volumes against GT.
-3. :class:`DepthFilterStage` (``--filter``): the depth-consistency filter; it may emit a frame later
+3. :class:`ViewAverageStage`: each keyframe's depth averaged with its neighbours' where they agree
+   (:func:`monoprior.fusion.consistency.view_average_config`); it releases a frame once the ``window``
+   keyframes after it have come, writes ``depth/`` and hands it on: every stage after it sees the averaged map.
+4. :class:`DepthFilterStage` (``--filter``): the depth-consistency filter; it may emit a frame later
    (once its neighbour window is complete), so the stages after it receive frames when it lets them go.
-4. :class:`MeshFuser`: TSDF fusion of the predicted (or filtered) depth; the frames whose GT depth
+5. :class:`MeshFuser`: TSDF fusion of the predicted (or filtered) depth; the frames whose GT depth
    makes the reference mesh are queued (the reference is fused from them at the end of the run).
-5. :class:`FrameMetrics`: depth metrics (:class:`~monoprior.evaluation.protocol.FrameEvaluator`)
+6. :class:`FrameMetrics`: depth metrics (:class:`~monoprior.evaluation.protocol.FrameEvaluator`)
    and the report's thumbnails.
-6. :class:`FramesLog`: ``frames.json``, rewritten atomically every few frames (the resume record).
+7. :class:`FramesLog`: ``frames.json``, rewritten atomically every few frames (the resume record).
 """
 
 from __future__ import annotations
@@ -46,6 +51,7 @@ class FrameResult:
     pred_mm: np.ndarray | None = None  # as written (colour resolution)
     prior_mm: np.ndarray | None = None
     filtered_mm: np.ndarray | None = None  # --filter output, as written
+    mesh_mm: np.ndarray | None = None  # what the filter keeps from when not pred_mm (the sweep's own map beside its average)
     fuse_depth_m: np.ndarray | None = None  # the written prediction at the fusion resolution (metres, 0 = none)
     fuse_K_33: np.ndarray | None = None
     aux_mm: np.ndarray | None = None  # --fuse-geometric: the plane sweep's depth as written (depth_geometric/)
@@ -79,8 +85,12 @@ def mm_at(mm_hw: np.ndarray, hw: tuple[int, int]) -> np.ndarray:
 
 
 class DepthWriter:
-    def __init__(self, out: Path, clock: StageClock, fuse_hw: tuple[int, int], aux: bool = False):
-        self.out, self.clock, self.fuse_hw = out, clock, fuse_hw
+    """Writes the estimator's map to ``pred_dir`` (``depth``, or ``depth_single`` when a later stage
+    writes ``depth/``), the prior to ``prior/`` and the plane sweep's stream to ``depth_geometric/``."""
+
+    def __init__(self, out: Path, clock: StageClock, fuse_hw: tuple[int, int], aux: bool = False, pred_dir: str = "depth"):
+        self.out, self.clock, self.fuse_hw, self.pred_dir = out, clock, fuse_hw, pred_dir
+        (out / pred_dir).mkdir(exist_ok=True)
         if aux:
             (out / "depth_geometric").mkdir(exist_ok=True)
 
@@ -92,7 +102,7 @@ class DepthWriter:
                 # millimetres first, then nearest upsampling: the same values, 25x fewer conversions
                 r.pred_mm = resize_nearest(depth_to_uint16_mm(r.pred.depth_hw), (H, W))
                 r.prior_mm = resize_nearest(depth_to_uint16_mm(r.pred.prior_depth_hw), (H, W))
-                write_mm_png(self.out / "depth" / f"{f.record.frame_id}.png", r.pred_mm)
+                write_mm_png(self.out / self.pred_dir / f"{f.record.frame_id}.png", r.pred_mm)
                 write_mm_png(self.out / "prior" / f"{f.record.frame_id}.png", r.prior_mm)
                 if r.pred.aux_depth_hw is not None:
                     r.aux_mm = resize_nearest(depth_to_uint16_mm(r.pred.aux_depth_hw), (H, W))
@@ -117,6 +127,50 @@ class CostVolumeMetrics:
             cv = multiscale_cost_volume_metrics(r.pred.volumes, torch.from_numpy(np.array(r.frame.gt)))
             r.entry["cost_volume"] = finite_json(cv)
         r.pred.volumes = None  # release the volumes
+
+
+class ViewAverageStage:
+    """Multi-view depth averaging (``config``: a dense averaging :class:`~monoprior.fusion.consistency.ConsistencyConfig`;
+    None: every frame passes straight through, its map already in ``depth/``). Works on the written
+    millimetres at the fusion resolution, as the filter does, so a resumed run (re-read from
+    ``depth_single/``) writes the same ``depth/``. The stages after it see the averaged map, but with
+    ``fuse_single`` (the plane sweep) the filter and the mesh keep the frame's own one."""
+
+    def __init__(self, out: Path, clock: StageClock, config=None, fuse_single: bool = False):
+        from monoprior.fusion.consistency import ConsistencyFilter
+
+        self.out, self.clock, self.fuse_single = out, clock, fuse_single
+        self.filter = ConsistencyFilter(config) if config is not None else None
+        self._pending: dict[str, FrameResult] = {}
+
+    def put(self, r: FrameResult) -> list[FrameResult]:
+        if self.filter is None:
+            return [r]
+        fid = r.frame.record.frame_id
+        self._pending[fid] = r
+        with self.clock.working("view_average", r.timings):
+            ready = self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, r.frame.record.world_T_cam)
+        return self._emit(ready)
+
+    def flush(self) -> list[FrameResult]:
+        return self._emit(self.filter.flush()) if self.filter is not None else []
+
+    def _emit(self, ready) -> list[FrameResult]:
+        done = []
+        for fid, depth_hw in ready:
+            r = self._pending.pop(fid)
+            H, W = r.frame.image.shape[:2]
+            with self.clock.working("view_average", r.timings):
+                d = np.nan_to_num(np.asarray(depth_hw, np.float32), nan=0.0)
+                single = r.pred_mm
+                r.pred_mm = resize_nearest(depth_to_uint16_mm(d), (H, W))
+                write_mm_png(self.out / "depth" / f"{fid}.png", r.pred_mm)
+                if self.fuse_single:  # the filter and the mesh keep the frame's own map
+                    r.mesh_mm = single
+                else:
+                    r.fuse_depth_m = mm_at(r.pred_mm, d.shape)
+            done.append(r)
+        return done
 
 
 class DepthFilterStage:
@@ -177,8 +231,9 @@ class DepthFilterStage:
             with self.clock.working("filter", r.timings):
                 # the filter decides at the fusion resolution; the written map keeps the written
                 # depth's own values where its (nearest-upsampled) verdict keeps them, 0 elsewhere
-                r.filtered_mm = (np.zeros_like(r.pred_mm) if self.aux_only else
-                                 np.where(self._kept(depth_hw, (H, W)), r.pred_mm, np.uint16(0)).astype(np.uint16))
+                base = r.mesh_mm if r.mesh_mm is not None else r.pred_mm
+                r.filtered_mm = (np.zeros_like(base) if self.aux_only else
+                                 np.where(self._kept(depth_hw, (H, W)), base, np.uint16(0)).astype(np.uint16))
                 if aux_hw is not None:  # the plane sweep first, the network in its holes
                     r.filtered_mm = np.where(self._kept(aux_hw, (H, W)), r.aux_mm, r.filtered_mm).astype(np.uint16)
                 write_mm_png(self.out / "depth_filtered" / f"{fid}.png", r.filtered_mm)
@@ -301,23 +356,28 @@ class Sinks:
     """The chain above for one predicted frame (``consume``; run by the background worker)."""
 
     def __init__(self, writer: DepthWriter, cost_volume: CostVolumeMetrics, depth_filter: DepthFilterStage,
-                 fuser: MeshFuser, metrics: FrameMetrics, log: FramesLog):
+                 fuser: MeshFuser, metrics: FrameMetrics, log: FramesLog, view_average: ViewAverageStage | None = None):
         self.writer, self.cost_volume, self.depth_filter = writer, cost_volume, depth_filter
         self.fuser, self.metrics, self.log = fuser, metrics, log
+        self.view_average = view_average if view_average is not None else ViewAverageStage(writer.out, writer.clock)
 
     def consume(self, r: FrameResult) -> None:
         self.writer.put(r)
         self.cost_volume.put(r)
-        for ready in self.depth_filter.put(r):
-            self.fuser.put(ready)
-            self.metrics.put(ready)
+        for averaged in self.view_average.put(r):
+            self._filtered(self.depth_filter.put(averaged))
         self.log.put(r)
 
+    def _filtered(self, ready: list[FrameResult]) -> None:
+        for r in ready:
+            self.fuser.put(r)
+            self.metrics.put(r)
+
     def close(self) -> None:
-        for ready in self.depth_filter.flush():
-            self.fuser.put(ready)
-            self.metrics.put(ready)
+        for averaged in self.view_average.flush():
+            self._filtered(self.depth_filter.put(averaged))
+        self._filtered(self.depth_filter.flush())
 
 
 __all__ = ["CostVolumeMetrics", "DepthFilterStage", "DepthWriter", "FRAMES_JSON_EVERY", "FrameMetrics", "FrameResult",
-           "FramesLog", "MeshFuser", "Sinks", "Thumbs", "resize_area_rgb"]
+           "FramesLog", "MeshFuser", "Sinks", "Thumbs", "ViewAverageStage", "resize_area_rgb"]

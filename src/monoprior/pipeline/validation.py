@@ -72,6 +72,13 @@ def _count_posed(source: Path) -> int:
 TEST_SETS_FILE = "configs/test_sets.json"  # the test sets, apart from the split that training and selection read
 
 
+def test_set_names(repo: str | Path) -> set[str]:
+    """The test sets' names (``configs/test_sets.json``), whether or not their folders are here: what a
+    tool that chooses settings must skip."""
+    f = _resolve(Path(repo), TEST_SETS_FILE)
+    return set(json.loads(f.read_text())["sets"]) if f.is_file() else set()
+
+
 def load_test_sets(repo: str | Path, path: str | Path | None = None) -> ValidationSets:
     """The test sets (``configs/test_sets.json``, or ``path``): sequence folders relative to ``repo``,
     each read natively. Test only: a table's own column, never a training source or a selection; the
@@ -141,6 +148,9 @@ class Estimator:
     model_config: object = None  # RunConfig.model_config (None: its default); e.g. a HybridConfig
     filter: bool = False  # score the consistency-filtered depth (--filter) as well: the "filtered" row
     adapt: bool = False  # test-time adaptation first, by run's default rule (evaluate() needs its ``configure`` hook)
+    # keyframes averaged into each one (run's --view-window): 0 each keyframe's own depth (what the campaign's
+    # selection has always scored), None the run's default averaging
+    view_window: int | None = 0
 
     def run_args(self) -> str:
         a = [f"--model {self.model}"] if self.model != "mpf" else []
@@ -150,6 +160,7 @@ class Estimator:
         a += [f"--hybrid-mode {self.model_config.mode}"] if getattr(self.model_config, "mode", None) else []
         a += ["--filter"] if self.filter else []
         a += [] if self.adapt else ["--no-adapt"]
+        a += [f"--view-window {self.view_window}"] if self.view_window is not None else []
         return " ".join(a)
 
 
@@ -169,7 +180,7 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
     cfg = RunConfig.from_options(str(vs.sequence), str(out), reader=reader, weights=est.weights, model=est.model,
                                  prior=est.prior, prior_weights=est.prior_weights, device=device, threads=threads,
                                  filter=est.filter, fuse=fuse, report_frames=0, progress=False,
-                                 cost_volume_metrics=cost_volume_metrics)
+                                 cost_volume_metrics=cost_volume_metrics, view_window=est.view_window)
     if est.model_config is not None:  # a HybridConfig
         cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, hybrid=est.model_config))
     cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=None if est.adapt else False))
@@ -273,5 +284,5 @@ def evaluate(est: Estimator, sets: ValidationSets | dict, out_root: str | Path |
             tmp.cleanup()
 
 
-__all__ = ["TEST_SETS_FILE", "Estimator", "ValSequence", "ValidationSets", "evaluate", "load_test_sets", "run_sequence", "set_row",
+__all__ = ["TEST_SETS_FILE", "Estimator", "ValSequence", "ValidationSets", "evaluate", "load_test_sets", "run_sequence", "set_row", "test_set_names",
            "validation_sets"]
