@@ -44,6 +44,7 @@ def score(run: Path, window: int, rel: float) -> dict:
     from monoprior.io.images import depth_to_uint16_mm, read_mm_png, write_mm_png
     from monoprior.io.readers import read_sequence
     from monoprior.io.readers.options import ReaderConfig
+    from monoprior.pipeline.sinks import mm_at
 
     run_json = json.loads((run / "run.json").read_text())
     cfg, fp = run_json["config"], run_json["fingerprint"]
@@ -56,8 +57,8 @@ def score(run: Path, window: int, rel: float) -> dict:
     hw = (int(mc["image_height"]) // 2, int(mc["image_width"]) // 2)  # the run's fusion grid (the model's s0)
     if window:
         H, W = maps[0].shape
-        frames = [(i, resize_nearest(m, hw).astype(np.float32) / 1000.0, scale_K(recs[i].K_color, (W, H), (hw[1], hw[0])),
-                   recs[i].world_T_cam) for i, m in zip(ids, maps)]
+        frames = [(i, mm_at(m, hw), scale_K(recs[i].K_color, (W, H), (hw[1], hw[0])), recs[i].world_T_cam)
+                  for i, m in zip(ids, maps)]  # what the run's ViewAverageStage is given
         maps = [resize_nearest(depth_to_uint16_mm(np.nan_to_num(d, nan=0.0)), (H, W))
                 for _, d in filter_depth_sequence(frames, view_average_config(window, rel))]
     with tempfile.TemporaryDirectory() as td:

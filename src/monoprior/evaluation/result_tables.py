@@ -315,7 +315,7 @@ def estimators_table(results: dict) -> str:
 
 
 
-VIEW_SETS = (("tum_val", "TUM val"), ("icl_val", "ICL val"), ("synthetic_val", "rooms"))
+VIEW_SETS = tuple((s, t) for s, t in ESTIMATOR_SETS if s != "sun3d_test")  # the settings' choice: validation sets only
 
 
 def _view_set_means(rows: list[dict]) -> dict:

@@ -206,9 +206,8 @@ def _filter_one(ref: _View, neighbours: list[_View], cfg: ConsistencyConfig) -> 
             agree &= _photometric_agreement(ref, neighbours, pix_n2m, cfg)
         need = min(int(cfg.min_views), n)
         keep = valid.reshape(-1) & (agree.sum(0) >= need)
-        rejected = d_ref.reshape(-1) if cfg.dense else torch.full_like(d_ref.reshape(-1), float("nan"))
-        out = torch.where(keep, d_ref.reshape(-1), rejected)
-        out = torch.where(valid.reshape(-1), out, torch.full_like(out, float("nan")))
+        shown = valid.reshape(-1) if cfg.dense else keep  # dense: every valid pixel keeps a depth
+        out = torch.where(shown, d_ref.reshape(-1), torch.full_like(d_ref.reshape(-1), float("nan")))
         if cfg.average:
             # each agreeing neighbour's surface point (its depth at the projected pixel, along its own ray),
             # brought back into the ref camera; its z there is that view's estimate of the ref depth

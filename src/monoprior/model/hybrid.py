@@ -135,6 +135,15 @@ class HybridDepthModel(nn.Module):
                 out[mode] = torch.where(keep & (scaled > 0), mixed, torch.where(keep, matched_b1hw, scaled))
         return out, scale
 
+    @staticmethod
+    def scale_pixels(keep_b1hw, net_b1hw) -> torch.Tensor:
+        """``(B,)`` the kept matches with a network depth: what the frame's scale is measured on."""
+        return (keep_b1hw & (net_b1hw > 0)).flatten(1).sum(1)
+
+    def scale_from_sweep(self, keep_b1hw, net_b1hw) -> torch.Tensor:
+        """``(B,)`` bool: enough of them (``min_scale_pixels``) for the sweep to give the frame's scale."""
+        return self.scale_pixels(keep_b1hw, net_b1hw) >= self.sweep.cfg.min_scale_pixels
+
     def _prior_fallback(self, log_s, scale, net_b1hw, keep_b1hw, prior_b1hw):
         """In frames with fewer than ``min_scale_pixels`` kept matches on the network's depth, the
         scale is the prior's: the median prior / network ratio over the pixels both have."""
@@ -143,8 +152,9 @@ class HybridDepthModel(nn.Module):
             p = torch.nn.functional.interpolate(p, size=net_b1hw.shape[-2:], mode="nearest-exact")
         both_p = torch.isfinite(p) & (p > 0) & (net_b1hw > 0)
         log_s, scale = log_s.clone(), scale.clone()
+        from_sweep = self.scale_from_sweep(keep_b1hw, net_b1hw)
         for i in range(net_b1hw.shape[0]):
-            if int((keep_b1hw[i] & (net_b1hw[i] > 0)).sum()) >= self.sweep.cfg.min_scale_pixels or not bool(both_p[i].any()):
+            if bool(from_sweep[i]) or not bool(both_p[i].any()):
                 continue
             scale[i] = (p[i][both_p[i]] / net_b1hw[i][both_p[i]]).median()
             log_s[i] = torch.log(scale[i])
@@ -170,8 +180,9 @@ class HybridDepthModel(nn.Module):
         for k in ("match_mask_b1hw", "confidence_b1hw", "matched_depth_b1hw"):
             out[k] = geo[k]
         out["prior_scale_b"] = scale
-        out["scale_pixels_b"] = ((geo["match_mask_b1hw"] > 0) & (geo["matched_depth_b1hw"] > 0) & (net_d > 0)).flatten(1).sum(1)
-        out["scale_from_sweep_b"] = out["scale_pixels_b"] >= self.sweep.cfg.min_scale_pixels
+        keep = (geo["match_mask_b1hw"] > 0) & (geo["matched_depth_b1hw"] > 0)
+        out["scale_pixels_b"] = self.scale_pixels(keep, net_d)
+        out["scale_from_sweep_b"] = self.scale_from_sweep(keep, net_d)
         out["network_depth_s0_b1hw"] = net["depth_pred_s0_b1hw"]
         out["sweep_depth_s0_b1hw"] = geo["depth_pred_s0_b1hw"]
         out["fill_depth_s0_b1hw"] = depths["fill"]

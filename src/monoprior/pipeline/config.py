@@ -328,6 +328,12 @@ class RunConfig:
         averaged first, its ICL-NUIM kt2 val mesh F@5cm fell from 0.505 to 0.448, docs/filtering.md)."""
         return self.model == "geometric"
 
+    @property
+    def own_depth_dir(self) -> str:
+        """Where each keyframe's own depth is written (the resume record): depth_single/ when the view
+        averaging writes depth/, else depth/."""
+        return "depth_single" if self.view_average_config() is not None else "depth"
+
     def view_average_config(self):
         """The multi-view averaging's :class:`~monoprior.fusion.consistency.ConsistencyConfig`, or None when off."""
         window = 8 if self.views.window is None else int(self.views.window)

@@ -144,7 +144,7 @@ def sensor_prior_line(prior, has_gt: bool) -> str:
     return s
 
 
-def _info(cfg, seq, m, summary: RunSummary, device, metrics, st_entries=()) -> dict:
+def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None = None) -> dict:
     mcfg = m.model.cfg
     info = {"sequence": str(cfg.sequence), "format": seq.format, "frames read": summary.frames_read,
             "frames predicted": summary.frames_predicted, "selection": cfg.frames, "skipped frames": summary.frames_skipped,
@@ -169,9 +169,8 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics, st_entries=()) -> d
     info["view averaging"] = (f"each keyframe's depth averaged with those of the {va.window} keyframes before and after it that agree "
                               f"within {100 * va.rel_threshold:.0f} % (OUT/depth_single/: each keyframe's own)" if va is not None
                               else "off (--view-window 0, --online): each keyframe's own depth")
-    sl = scale_line(scale_summary(st_entries), getattr(getattr(m.model, "hybrid_cfg", None), "fallback_scale", "prior"))
-    if sl:
-        info["metric scale"] = sl
+    if scale:  # the hybrid's
+        info["metric scale"] = scale_line(scale, m.model.hybrid_cfg.fallback_scale)
     a = cfg.adaptation
     if a and a.get("ran") is False:
         info["test-time adaptation"] = f"none: {a.get('why')}"
@@ -191,13 +190,14 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics, st_entries=()) -> d
     return info
 
 
-def write_run_report(cfg, seq, m, st, summary: RunSummary, device, mesh, mesh_res, metrics, work, sections, cpu=None) -> None:
+def write_run_report(cfg, seq, m, st, summary: RunSummary, device, mesh, mesh_res, metrics, work, sections, cpu=None,
+                     scale: dict | None = None) -> None:
     from monoprior.evaluation.report import MeshView, Report, render_mesh_view, write_report
 
     rows = dict((metrics or {}).get("depth") or {})
     rows.update({f"{k} (masked: own pixels only)": v for k, v in ((metrics or {}).get("depth_masked") or {}).items()})
     report = Report(title=f"monoprior run: {seq.name}", frames=st.thumbs.frames, metrics=rows, timings=summary.timings,
-                    work_timings=work, cpu_timings=cpu or {}, sub_timings=sections, info=_info(cfg, seq, m, summary, device, metrics, st.sinks.log.entries),
+                    work_timings=work, cpu_timings=cpu or {}, sub_timings=sections, info=_info(cfg, seq, m, summary, device, metrics, scale),
                     warnings=(["The MPF weights are untrained (random initialisation): the predicted depth is "
                                "meaningless. Pass --weights."] if m.untrained else []),
                     mesh_metrics=mesh_res, cost_volume=(metrics or {}).get("cost_volume"),
@@ -210,6 +210,7 @@ def finish_run(cfg, seq, m, st, counts, clock: StageClock, device, t_start: floa
     t = time.perf_counter()
     mesh, mesh_res, metrics = mesh_and_metrics(cfg, seq, st, counts, m.untrained, m.kind, m.depth_range, m.sfm)
     entries = st.sinks.log.entries
+    scale = scale_summary(entries)  # where the hybrid's frames got their metric scale (frames.json, the report)
     n_computed = len(entries) - counts.resumed
     clock.add_critical("finish", time.perf_counter() - t)  # the report below is left out of the table
     crit, work, sections, cpu = timing_tables(clock, n_computed)
@@ -220,8 +221,8 @@ def finish_run(cfg, seq, m, st, counts, clock: StageClock, device, t_start: floa
                               "seconds_per_computed_frame": elapsed / max(n_computed, 1), "critical_path_s": crit,
                               "work_s": work, "cpu_s": cpu, "model_sections_s": sections, **interval_stats(clock, t_start),
                               "resumed": counts.resumed, "serial": bool(cfg.serial),
-                              **({"scale": sc} if (sc := scale_summary(entries)) else {})})
-    write_run_report(cfg, seq, m, st, summary, device, mesh, mesh_res, metrics, work, sections, cpu)
+                              **({"scale": scale} if scale else {})})
+    write_run_report(cfg, seq, m, st, summary, device, mesh, mesh_res, metrics, work, sections, cpu, scale)
     return summary
 
 

@@ -176,10 +176,10 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
         resolved["filter_config"] = main
         if cfg.fuse_geometric:
             resolved["geometric_filter_config"] = aux
-    if cfg.view_average_config() is not None:
+    if (va := cfg.view_average_config()) is not None:
         from dataclasses import asdict
 
-        resolved["view_average_config"] = {k: v for k, v in asdict(cfg.view_average_config()).items() if k != "device"}
+        resolved["view_average_config"] = {k: v for k, v in asdict(va).items() if k != "device"}
     if cfg.model == "hybrid":
         resolved.update(sweep_config=config_to_dict(m.model.sweep.cfg), hybrid_config=config_to_dict(m.model.hybrid_cfg))
     return finite_json({"config": tree, **resolved})
@@ -314,7 +314,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     out = Path(cfg.out)
     evaluated = (lambda rec: rec.depth_path is not None) if seq.has_depth else (lambda rec: False)
     state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated, cfg.evaluation.cost_volume_metrics,
-                        aux=cfg.fuse_geometric, pred_dir="depth_single" if cfg.view_average_config() else "depth")
+                        aux=cfg.fuse_geometric, pred_dir=cfg.own_depth_dir)
     extra = {"config": given, "depth_range": m.depth_range.as_dict(), "voxel_size": cfg.fusion.voxel_size, "fusion_max_depth": cfg.fusion.max_depth}
     if m.sfm is not None:
         extra["sfm"] = m.sfm.as_dict()

@@ -356,10 +356,9 @@ class Sinks:
     """The chain above for one predicted frame (``consume``; run by the background worker)."""
 
     def __init__(self, writer: DepthWriter, cost_volume: CostVolumeMetrics, depth_filter: DepthFilterStage,
-                 fuser: MeshFuser, metrics: FrameMetrics, log: FramesLog, view_average: ViewAverageStage | None = None):
+                 fuser: MeshFuser, metrics: FrameMetrics, log: FramesLog, view_average: ViewAverageStage):
         self.writer, self.cost_volume, self.depth_filter = writer, cost_volume, depth_filter
-        self.fuser, self.metrics, self.log = fuser, metrics, log
-        self.view_average = view_average if view_average is not None else ViewAverageStage(writer.out, writer.clock)
+        self.fuser, self.metrics, self.log, self.view_average = fuser, metrics, log, view_average
 
     def consume(self, r: FrameResult) -> None:
         self.writer.put(r)
@@ -380,4 +379,4 @@ class Sinks:
 
 
 __all__ = ["CostVolumeMetrics", "DepthFilterStage", "DepthWriter", "FRAMES_JSON_EVERY", "FrameMetrics", "FrameResult",
-           "FramesLog", "MeshFuser", "Sinks", "Thumbs", "ViewAverageStage", "resize_area_rgb"]
+           "FramesLog", "MeshFuser", "mm_at", "Sinks", "Thumbs", "ViewAverageStage", "resize_area_rgb"]

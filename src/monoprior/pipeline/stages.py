@@ -66,11 +66,10 @@ def build_stages(cfg, seq, m, est, state, clock: StageClock) -> Stages:
     log = FramesLog(out / "frames.json", {"sequence": str(cfg.sequence), "name": seq.name, "format": seq.format,
                                           "num_frames": len(seq), "untrained": m.untrained, "selection": cfg.frames})
     aux = bool(cfg.fuse_geometric)
-    averaging = cfg.view_average_config()
-    sinks = Sinks(DepthWriter(out, clock, fuse_hw, aux, pred_dir="depth_single" if averaging else "depth"), CostVolumeMetrics(clock),
+    sinks = Sinks(DepthWriter(out, clock, fuse_hw, aux, pred_dir=cfg.own_depth_dir), CostVolumeMetrics(clock),
                   DepthFilterStage(out, clock, cfg.filtering, *cfg.filter_configs(), aux=aux, aux_only=cfg.geometric_mesh_only),
                   MeshFuser(fuser, gt_fuser, clock, fuse_hw, fuse_filtered=cfg.filtering and not cfg.filter.fuse_unfiltered),
-                  FrameMetrics(evaluator, thumbs, clock, with_prior), log, ViewAverageStage(out, clock, averaging, fuse_single=cfg.fuse_single_view))
+                  FrameMetrics(evaluator, thumbs, clock, with_prior), log, ViewAverageStage(out, clock, cfg.view_average_config(), fuse_single=cfg.fuse_single_view))
     worker = Worker(serial=cfg.serial, max_pending=MAX_PENDING_FRAMES, clock=clock)
     bar = tqdm(total=len(seq), desc="monoprior run", unit="frame", disable=not cfg.progress, file=sys.stderr,
                dynamic_ncols=True, leave=False)
