@@ -23,17 +23,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def default_network() -> dict:
-    """``run``'s default network and prior, as Estimator fields."""
-    from monoprior.evaluation.weights_registry import resolve_run_defaults
-
-    spec, prior, prior_weights, _ = resolve_run_defaults(None, None, None)
-    return dict(weights=spec, prior=prior, prior_weights=str(prior_weights) if prior_weights else None)
-
-
 def estimators() -> dict:
     from monoprior.model.hybrid import HybridConfig
-    from monoprior.pipeline.validation import Estimator
+    from monoprior.pipeline.validation import Estimator, default_network
 
     net = default_network()
     avg = dict(view_window=None)  # the run's default view averaging, as every row's run has it
@@ -61,7 +53,7 @@ def experiment_rows() -> dict:
     each with the sweep's hints alone, blended as the hybrid blends, and without hints (the network
     alone: no sweep, so no hint)."""
     from monoprior.model.hybrid import HybridConfig
-    from monoprior.pipeline.validation import Estimator
+    from monoprior.pipeline.validation import Estimator, default_network
 
     rows = {}
     for tag, run in (("hinted", "sweep_hints"), ("hinted-scale", "sweep_hints_scale"), ("prior-gain", "prior_gain"),

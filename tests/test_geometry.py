@@ -143,3 +143,27 @@ def test_intrinsics_pixel_map_follows_the_rays():
     half = resize_intrinsics(K.copy(), (64, 48), (32, 24))
     m = intrinsics_pixel_map(K, half, (24, 32))
     np.testing.assert_allclose(m[3, 5], [2 * 5 + 0.5, 2 * 3 + 0.5], atol=1e-9)
+
+
+@pytest.mark.parametrize("wh", [(640, 480), (1280, 720), (480, 640), (1920, 1080), (360, 480), (1296, 968), (720, 1280), (500, 500)])
+def test_aspect_size_keeps_the_aspect_at_about_the_pixel_count(wh):
+    """The size keeps the frame's shape much better than squashing it to 256x192, within a quarter of
+    the pixel count, in multiples; 4:3 is the trained size itself; a portrait frame gets the transposed
+    size of its landscape twin."""
+    w, h = wh
+    W, H = g.aspect_size(w, h, 256 * 192, 32)
+    assert W % 32 == 0 and H % 32 == 0
+    err = abs(math.log(W / H / (w / h)))
+    assert err <= abs(math.log(256 / 192 / (w / h))) and err < 0.1
+    assert 0.75 < W * H / (256 * 192) < 1.25
+    assert g.aspect_size(h, w, 256 * 192, 32) == (H, W)
+    if w * 3 == h * 4:
+        assert (W, H) == (256, 192)
+
+
+def test_aspect_size_known_answers_and_bad_input():
+    assert g.aspect_size(1280, 720, 256 * 192, 32) == (288, 160)
+    assert g.aspect_size(480, 640, 256 * 192, 32) == (192, 256)
+    assert g.aspect_size(640, 480, 128 * 96, 16) == (128, 96)
+    with pytest.raises(ValueError):
+        g.aspect_size(0, 480, 1000, 32)

@@ -188,3 +188,31 @@ def write_7scenes(seq_dir: Path, n: int = 6, intrinsics_in_parent: bool = True, 
     kdir = seq_dir.parent if intrinsics_in_parent else seq_dir
     np.savetxt(kdir / "camera-intrinsics.txt", K)
     return poses
+
+
+def test_crop_moves_K_with_the_pixels_and_keeps_depth_whole(tmp_path):
+    """--crop: the cropped image is the slice of the original, a world point projects to the same
+    place minus the crop's corner, and the depth map (GT, a sensor prior) is the whole map seen through
+    the uncropped camera; a crop outside the image is a one-line error naming the file."""
+    import pytest
+
+    from monoprior.io.errors import InputError
+    from monoprior.io.readers import read_sequence
+    from monoprior.io.sensors import depth_intrinsics
+    from monoprior.synthetic import sample
+
+    sample(tmp_path / "s")
+    whole = read_sequence(tmp_path / "s")
+    crop = read_sequence(tmp_path / "s", crop="10,20,90,100")
+    assert len(crop) == len(whole) and crop.records[0].color_size == (90, 100)
+    a, b = whole[3], crop[3]
+    assert np.array_equal(b.image, a.image[20:120, 10:100])
+    X = np.array([0.3, -0.2, 2.0])
+    pa, pb = a.K_color @ X, b.K_color @ X
+    assert np.allclose(pb[:2] / pb[2], pa[:2] / pa[2] - [10, 20])
+    assert np.array_equal(b.depth, a.depth, equal_nan=True)
+    assert np.allclose(b.K_depth, depth_intrinsics(whole.records[3], a.depth.shape))
+    with pytest.raises(InputError, match="leaves the 160x120 colour image"):
+        read_sequence(tmp_path / "s", crop="100,0,90,100")
+    with pytest.raises(InputError, match="crop must be"):
+        read_sequence(tmp_path / "s", crop="1,2,3")

@@ -399,3 +399,43 @@ def test_a_prior_that_ships_its_weights_is_never_random_by_default(sample_dir, t
     assert m.prior.name == "learned" and "random" not in m.prior.cache_key
     m = load_models(RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), model="mpf", prior="learned"), "cpu")
     assert "random" not in m.prior.cache_key
+
+
+def test_size_auto_runs_a_portrait_crop_unsquashed(sample_dir, tmp_path):
+    """--size auto (the default) runs a portrait frame at the trained pixel count in its own shape (the
+    tiny 128x96 network at 96x128, the hybrid's plane sweep with it); --size trained squashes it to
+    128x96; both are scored against the whole GT through its own camera; a bad size is one line."""
+    from monoprior.io.errors import InputError
+
+    runs = {}
+    for size in ("auto", "trained"):
+        out = tmp_path / size
+        summary = _run(sample_dir, out, model="hybrid", crop="35,0,90,120", size=size, max_frames=8)
+        assert ("input size 96x128 (the 90x120 frames' shape" in (summary.note or "")) == (size == "auto")
+        fp = json.loads((out / "run.json").read_text())["fingerprint"]
+        runs[size] = fp
+        m = json.loads((out / "metrics.json").read_text())
+        assert m["num_frames"] >= 3 and np.isfinite(m["depth"]["prediction"]["abs_rel"])
+        with Image.open(next(iter(sorted((out / "depth").glob("*.png"))))) as im:
+            assert im.size == (90, 120)  # written at the cropped frame's size
+    mc, sc = runs["auto"]["model_config"], runs["auto"]["sweep_config"]
+    assert (mc["image_width"], mc["image_height"]) == (96, 128) == (sc["image_width"], sc["image_height"])
+    mc = runs["trained"]["model_config"]
+    assert (mc["image_width"], mc["image_height"]) == (128, 96)
+    with pytest.raises(InputError, match="size: must be auto, trained or WxH"):
+        _run(sample_dir, tmp_path / "bad", size="100x7")
+    with pytest.raises(InputError, match="multiples of 32"):
+        _run(sample_dir, tmp_path / "bad2", size="144x96")
+
+
+def test_crop_of_frames_without_poses_is_one_line(tmp_path):
+    """SfM reads a video or photo folder whole, so --crop there is refused before anything runs."""
+    from monoprior.io.errors import InputError
+
+    photos = tmp_path / "photos"
+    photos.mkdir()
+    for i in range(3):
+        Image.fromarray(np.full((48, 64, 3), 40 * i, np.uint8)).save(photos / f"{i}.png")
+    with pytest.raises(InputError, match="--crop needs posed frames"):
+        _run(photos, tmp_path / "out", crop="0,0,32,32")
+    assert not (tmp_path / "out").exists()

@@ -355,6 +355,26 @@ def view_average_table(results: dict) -> str:
             f"{fmt(a.get(s))} -> {fmt(b.get(s))}" for s, _ in VIEW_SETS) + " |")
     return "\n".join(lines) + "\n\n" + source_line(r)
 
+@renderer("aspect")
+def aspect_table(results: dict) -> str:
+    """``--size trained`` vs ``auto`` on frames of other shapes (``scripts/aspect_val.py``): AbsRel per set,
+    the 4:3 sets once (the two sizes are the same there), and the mean over the cropped and portrait sets."""
+    r = need(results, "aspect")
+    rows = r["data"]["rows"]
+    sets = list(dict.fromkeys(s for v in rows.values() for s in v))
+    shaped = [s for s in sets if not s.endswith("4:3") or "door" in s]
+    lines = ["| run | " + " | ".join(sets) + " | mean of the other shapes |", "|" + "---|" * (len(sets) + 2)]
+    order = {e: i for i, e in enumerate(ESTIMATOR_LABELS)}
+    for key, v in sorted(rows.items(), key=lambda kv: (order.get(kv[0].partition(" --size ")[0], 99), kv[0].endswith("auto"))):
+        est, _, size = key.partition(" --size ")
+        label = f"{ESTIMATOR_LABELS.get(est, est)}, `--size {size}`"
+        vals = [v.get(s, rows.get(f"{est} --size trained", {}).get(s) if s not in shaped else None) for s in sets]
+        cells = [fmt(x["abs_rel"]) if x else "" for x in vals]
+        m = [v[s]["abs_rel"] for s in shaped if s in v]
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {fmt(sum(m) / len(m)) if len(m) == len(shaped) else ''} |")
+    return "\n".join(lines) + "\n\n" + source_line(r)
+
+
 def render_blocks(text: str, results: dict) -> str:
     """``text`` with every generated block rewritten from ``results`` (an unknown block name is an error)."""
     def sub(m: re.Match) -> str:

@@ -27,7 +27,7 @@ from .distortion import (
     undistort_pixels,
     undistortion_map,
 )
-from .resize import resize_nearest
+from .resize import aspect_size, resize_nearest
 from .normals import face_camera, normals_from_depth, normals_from_points, sobel_gradients, valid_sobel_mask
 from .planes import depth_to_plane_index, log_depth_planes, subplane_argmax
 from .poses import (

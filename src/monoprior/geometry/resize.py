@@ -39,3 +39,28 @@ def resize_nearest(x, size_hw: tuple[int, int]):
     a = np.ascontiguousarray(x)
     t = torch.from_numpy(a if a.flags.writeable else a.copy())
     return _resize_tensor(t, size_hw).numpy()
+
+
+def aspect_size(width: int, height: int, pixels: int, multiple: int) -> tuple[int, int]:
+    """``(W, H)``, both positive multiples of ``multiple``, for resizing a ``width x height`` image to
+    about ``pixels`` pixels without distorting it: of the sizes around the exact
+    ``sqrt(pixels * a) x sqrt(pixels / a)`` (``a = width / height``), the one with the least
+    ``|log(W / H / a)| + |log(W * H / pixels)|`` (relative aspect error plus relative pixel-count
+    error; ties to the smaller). A size whose aspect is already exact at that pixel count is returned
+    unchanged: ``aspect_size(640, 480, 256 * 192, 32) == (256, 192)``."""
+    import math
+
+    width, height, pixels, multiple = int(width), int(height), int(pixels), int(multiple)
+    if min(width, height, pixels, multiple) <= 0:
+        raise ValueError(f"aspect_size needs positive sizes, got {width}x{height}, {pixels} pixels, multiple {multiple}")
+    a = width / height
+    h0, w0 = math.sqrt(pixels / a) / multiple, math.sqrt(pixels * a) / multiple
+    best = None
+    for hm in {max(1, math.floor(h0)), max(1, math.ceil(h0))}:
+        for wm in {max(1, math.floor(w0)), max(1, math.ceil(w0)), max(1, round(hm * a))}:
+            W, H = wm * multiple, hm * multiple
+            cost = abs(math.log(W / H / a)) + abs(math.log(W * H / pixels))
+            key = (round(cost, 12), W * H, W)
+            if best is None or key < best[0]:
+                best = (key, (W, H))
+    return best[1]

@@ -169,3 +169,64 @@ class PosedSequence:
     def subset(self, indices: Sequence[int]) -> "PosedSequence":
         """A sequence of the given frames (same loaders)."""
         return dataclasses.replace(self, records=[self.records[i] for i in indices], skipped=list(self.skipped))
+
+
+def parse_crop(value) -> tuple[int, int, int, int] | None:
+    """``"x,y,w,h"`` (or a 4-sequence) of a colour-image crop -> ints; None for None. InputError when
+    it is not four integers with positive width and height and a non-negative corner."""
+    if value is None:
+        return None
+    parts = value.replace(" ", ",").strip(",").split(",") if isinstance(value, str) else list(value)
+    try:
+        x, y, w, h = (int(str(v).strip()) for v in parts if str(v).strip() != "")
+    except ValueError:
+        raise InputError(None, f"crop must be 'x,y,w,h' in colour pixels, got {value!r}") from None
+    if x < 0 or y < 0 or w < 1 or h < 1:
+        raise InputError(None, f"crop must have x, y >= 0 and w, h >= 1, got {value!r}")
+    return x, y, w, h
+
+
+def crop_sequence(seq: PosedSequence, crop: tuple[int, int, int, int]) -> PosedSequence:
+    """The sequence with every colour image cropped to ``crop = (x, y, w, h)`` (after undistortion) and
+    ``K_color`` moved with it (``cx - x``, ``cy - y``). Depth is not cropped: each record's ``K_depth``
+    and ``depth_size`` become the uncropped depth camera's, so a depth map (GT, a sensor prior) is
+    still read whole and seen through its own intrinsics. InputError when the crop leaves the first
+    frame's image."""
+    from .images import image_size
+    from .sensors import depth_intrinsics
+
+    x, y, w, h = crop
+    if not seq.records:
+        return seq
+    r0 = seq.records[0]
+    cw, ch = r0.color_size or image_size(r0.color_path)
+    if x + w > cw or y + h > ch:
+        raise InputError(r0.color_path, f"crop {x},{y},{w},{h} leaves the {cw}x{ch} colour image")
+    depth_hw = None
+    if seq.has_depth:
+        first = next((r for r in seq.records if r.depth_path is not None), None)
+        if first.K_depth is None:
+            d = seq.load_depth(first)
+            depth_hw = None if d is None else d.shape[:2]
+    original = {r.frame_id: r for r in seq.records}
+    recs = []
+    for r in seq.records:
+        K = r.K_color.copy()
+        K[0, 2] -= x
+        K[1, 2] -= y
+        kw = {}
+        if r.depth_path is not None and r.K_depth is None and depth_hw is not None:
+            kw = dict(K_depth=depth_intrinsics(r, depth_hw), depth_size=(int(depth_hw[1]), int(depth_hw[0])))
+        recs.append(dataclasses.replace(r, K_color=K, color_size=(w, h), **kw))
+    load_color, load_depth, probe = seq.load_color, seq.load_depth, seq.probe_color
+
+    def cropped_color(rec):
+        img = load_color(original.get(rec.frame_id, rec))
+        if img.shape[0] < y + h or img.shape[1] < x + w:
+            raise InputError(rec.color_path, f"is {img.shape[1]}x{img.shape[0]}: crop {x},{y},{w},{h} leaves it")
+        return np.ascontiguousarray(img[y:y + h, x:x + w])
+
+    return dataclasses.replace(
+        seq, records=recs, load_color=cropped_color, load_depth=lambda rec: load_depth(original.get(rec.frame_id, rec)),
+        probe_color=None if probe is None else (lambda rec: probe(original.get(rec.frame_id, rec))),
+        notes=[*seq.notes, f"colour images cropped to {w}x{h} at ({x}, {y}) (--crop); depth read whole"])

@@ -117,6 +117,15 @@ class MPFModel(nn.Module):
         self._check_size(image_b3hw, "images")
         return list(self.encoder(self.normalise(image_b3hw)))
 
+    def set_input_size(self, width: int, height: int) -> "MPFModel":
+        """Run at ``width x height`` (positive multiples of 32) instead of the size it was built or trained
+        at: every layer is convolutional or per pixel, so the weights do not depend on it; only the
+        config's size (what inputs are checked against) changes. Returns the model."""
+        import dataclasses
+
+        self.cfg = dataclasses.replace(self.cfg, image_width=int(width), image_height=int(height))
+        return self
+
     def _check_size(self, img, name):
         h, w = img.shape[-2:]
         if (w, h) != (self.cfg.image_width, self.cfg.image_height):

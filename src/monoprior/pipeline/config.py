@@ -57,6 +57,10 @@ class EstimatorConfig:
     """how the hybrid combines the plane sweep and the network"""
     geometric: GeometricConfig = field(default_factory=GeometricConfig)
     """the plane sweep's settings (--model geometric)"""
+    size: Annotated[str, arg(aliases=("--size",))] = "auto"
+    """the estimator's input size: auto (the trained size's pixel count at the frames' own aspect ratio, so
+    that a portrait or 16:9 frame is not squashed: 192x256, 288x160), trained (the size it was trained at,
+    256x192, whatever the frames' shape), or WxH (multiples of 32; 16 for --model geometric)"""
     # a custom architecture for an untrained network (programmatic use, e.g. tests); None: ``preset``
     network: conf.Suppress[object] = None
 
@@ -65,6 +69,31 @@ class EstimatorConfig:
 
         if self.network is None and self.preset not in PRESETS:
             raise ConfigError("preset", f"must be one of {', '.join(PRESETS)}, got {self.preset!r}")
+        self.input_size()
+
+    def input_size(self) -> str | tuple[int, int]:
+        """``size`` parsed: ``"auto"``, ``"trained"`` or ``(W, H)``."""
+        s = str(self.size).strip().lower()
+        if s in ("auto", "trained"):
+            return s
+        w, sep, h = s.partition("x")
+        if sep and w.isdigit() and h.isdigit() and int(w) > 0 and int(h) > 0 and int(w) % 16 == 0 and int(h) % 16 == 0:
+            return int(w), int(h)
+        raise ConfigError("size", f"must be auto, trained or WxH in positive multiples of 16 (32 for the network), got {self.size!r}")
+
+    def chosen_size(self, trained_wh: tuple[int, int], frame_wh: tuple[int, int] | None, multiple: int) -> tuple[int, int]:
+        """The input size to run at (:meth:`input_size`) for an estimator trained at ``trained_wh`` whose
+        sizes are multiples of ``multiple``, on frames of ``frame_wh`` (None: unknown, the trained size)."""
+        from monoprior.geometry import aspect_size
+
+        spec = self.input_size()
+        if spec == "trained" or (spec == "auto" and frame_wh is None):
+            return tuple(int(v) for v in trained_wh)
+        if spec == "auto":
+            return aspect_size(frame_wh[0], frame_wh[1], int(trained_wh[0]) * int(trained_wh[1]), multiple)
+        if spec[0] % multiple or spec[1] % multiple:
+            raise InputError(None, f"--size {spec[0]}x{spec[1]}: this estimator's input size must be multiples of {multiple}")
+        return spec
 
 
 @dataclass
@@ -472,24 +501,33 @@ def resolve_device(device: str | None) -> torch.device:
 
 
 def build_model(weights: str | None, network=None, device="cpu", seed: int = 0, kind: str = "mpf",
-                hybrid: HybridConfig | None = None, geometric: GeometricConfig | None = None):
+                hybrid: HybridConfig | None = None, geometric: GeometricConfig | None = None, size=None):
     """``(model, weights_path or None)``. No weights: a seeded random init of ``network`` (a ModelConfig,
     default the lite preset; warned). ``kind="geometric"``: the training-free estimator with ``geometric``'s
     settings; ``kind="hybrid"``: the plane sweep with the network's depth in its holes, combined as
-    ``hybrid`` says (:mod:`monoprior.model.hybrid`)."""
+    ``hybrid`` says (:mod:`monoprior.model.hybrid`). ``size``: ``(trained (W, H), multiple) -> (W, H)``,
+    the input size to run at (:meth:`EstimatorConfig.chosen_size`); None: the trained size."""
+    import dataclasses
+
     from monoprior.evaluation.weights_registry import resolve_weights
     from monoprior.model import MPFModel, get_config, load_weights
+
+    def sized(trained_wh, multiple):
+        return tuple(trained_wh) if size is None else tuple(size(tuple(trained_wh), multiple))
 
     if kind == "geometric":
         from monoprior.model.geometric import GeometricDepthModel
 
         if weights is not None:
             raise InputError(None, "--model geometric is training-free: it takes no --weights")
-        return GeometricDepthModel(geometric or GeometricConfig()).to(device).eval(), None
+        g = geometric or GeometricConfig()
+        w, h = sized((g.image_width, g.image_height), 16)
+        return GeometricDepthModel(dataclasses.replace(g, image_width=w, image_height=h)).to(device).eval(), None
     if kind not in ESTIMATORS:
         raise InputError(None, f"--model must be one of {', '.join(ESTIMATORS)}, got {kind!r}")
 
-    def wrap(net):
+    def wrap(net):  # at the chosen input size first: the hybrid's plane sweep takes the network's
+        net.set_input_size(*sized((net.cfg.image_width, net.cfg.image_height), 32))
         if kind != "hybrid":
             return net
         from monoprior.model.hybrid import HybridDepthModel

@@ -113,6 +113,9 @@ def open_input(cfg: RunConfig):
 
         from .sfm import open_unposed
 
+        if cfg.reader.crop is not None:
+            raise InputError(cfg.sequence, "--crop needs posed frames: a video or an image folder without poses is "
+                             "read whole by SfM (crop the images first)")
         out = Path(cfg.out)
         if out.exists() and not out.is_dir():
             raise InputError(out, "--out exists and is not a folder")
@@ -121,6 +124,27 @@ def open_input(cfg: RunConfig):
         return seq, cfg.reader.options(), sfm
     seq, opts = open_sequence(cfg)
     return seq, opts, None
+
+
+def frame_size(seq) -> tuple[int, int] | None:
+    """``(width, height)`` of the sequence's first frame whose size can be known (its record's, its file's
+    header, else the decoded image); None when no frame can be read."""
+    from monoprior.io.images import image_size
+
+    for r in seq.records[:8]:
+        if r.color_size:
+            return tuple(int(v) for v in r.color_size)
+        try:
+            return image_size(r.color_path)
+        except Exception:  # noqa: BLE001 -- not an image file (a video frame): decode it
+            pass
+    for i in range(min(len(seq), 8)):
+        try:
+            h, w = seq[i].image.shape[:2]
+            return int(w), int(h)
+        except InputError:
+            continue
+    return None
 
 
 def load_models(cfg: RunConfig, device, seq=None) -> Models:
@@ -133,8 +157,15 @@ def load_models(cfg: RunConfig, device, seq=None) -> Models:
         spec, prior_name, prior_weights, note = resolve_run_defaults(cfg.estimator.weights, cfg.prior.name, cfg.prior.weights)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", UntrainedWarning)
+        frame_wh = frame_size(seq) if seq is not None else None
+        sizes = []  # (trained, chosen)
+
+        def size(trained, multiple):
+            sizes.append((tuple(trained), cfg.estimator.chosen_size(trained, frame_wh, multiple)))
+            return sizes[-1][1]
+
         model, path = build_model(spec, cfg.network_config(), device, cfg.seed, kind=cfg.model,
-                                  hybrid=cfg.estimator.hybrid, geometric=cfg.estimator.geometric)
+                                  hybrid=cfg.estimator.hybrid, geometric=cfg.estimator.geometric, size=size)
     for w in caught:
         warnings.warn(str(w.message), w.category, stacklevel=3)
     cache = None
@@ -143,6 +174,11 @@ def load_models(cfg: RunConfig, device, seq=None) -> Models:
 
         cache = PriorCache(cfg.prior.cache)
     prior = build_prior(prior_name, prior_weights, device, seq=seq, sensor_holdout=cfg.prior.sensor_holdout)
+    if sizes and sizes[-1][0] != sizes[-1][1]:
+        (tw, th), (w, h) = sizes[-1]
+        why = (f"the {frame_wh[0]}x{frame_wh[1]} frames' shape at the trained {tw}x{th}'s pixel count, --size auto"
+               if cfg.estimator.input_size() == "auto" else "--size")
+        note = "; ".join(x for x in (note, f"input size {w}x{h} ({why})") if x)
     return Models(model, prior, spec, path, cache, note, cfg.model)
 
 

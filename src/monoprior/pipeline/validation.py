@@ -40,14 +40,16 @@ class ValSequence:
     format: str | None = None
     start: int = 0  # the reader's start: the first validation frame among the posed frames
     frames: int | None = None  # posed frames from ``start`` on (None: not counted)
+    crop: str | None = None  # the reader's crop of the colour images, "x,y,w,h" (another aspect ratio)
 
     @property
     def reader_options(self) -> dict:
-        return {"start": int(self.start)} if self.start else {}
+        return {**({"start": int(self.start)} if self.start else {}), **({"crop": self.crop} if self.crop else {})}
 
     def command(self) -> str:
         """The ``monoprior run`` arguments that read this sequence."""
-        return f"{self.sequence}" + (f" --format {self.format}" if self.format else "") + (f" --start {self.start}" if self.start else "")
+        return (f"{self.sequence}" + (f" --format {self.format}" if self.format else "") + (f" --start {self.start}" if self.start else "")
+                + (f" --crop {self.crop}" if self.crop else ""))
 
 
 @dataclass
@@ -151,6 +153,7 @@ class Estimator:
     # keyframes averaged into each one (run's --view-window): 0 each keyframe's own depth (what the campaign's
     # selection has always scored), None the run's default averaging
     view_window: int | None = 0
+    size: str | None = None  # run's --size (None: its default, auto)
 
     def run_args(self) -> str:
         a = [f"--model {self.model}"] if self.model != "mpf" else []
@@ -161,7 +164,16 @@ class Estimator:
         a += ["--filter"] if self.filter else []
         a += [] if self.adapt else ["--no-adapt"]
         a += [f"--view-window {self.view_window}"] if self.view_window is not None else []
+        a += [f"--size {self.size}"] if self.size is not None else []
         return " ".join(a)
+
+
+def default_network() -> dict:
+    """``run``'s default network and prior (the shipped default weights), as :class:`Estimator` fields."""
+    from monoprior.evaluation.weights_registry import resolve_run_defaults
+
+    spec, prior, prior_weights, _ = resolve_run_defaults(None, None, None)
+    return dict(weights=spec, prior=prior, prior_weights=str(prior_weights) if prior_weights else None)
 
 
 def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu", threads: int | None = 1,
@@ -180,7 +192,8 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
     cfg = RunConfig.from_options(str(vs.sequence), str(out), reader=reader, weights=est.weights, model=est.model,
                                  prior=est.prior, prior_weights=est.prior_weights, device=device, threads=threads,
                                  filter=est.filter, fuse=fuse, report_frames=0, progress=False,
-                                 cost_volume_metrics=cost_volume_metrics, view_window=est.view_window)
+                                 cost_volume_metrics=cost_volume_metrics, view_window=est.view_window,
+                                 **({"size": est.size} if est.size is not None else {}))
     if est.model_config is not None:  # a HybridConfig
         cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, hybrid=est.model_config))
     cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=None if est.adapt else False))
@@ -284,5 +297,5 @@ def evaluate(est: Estimator, sets: ValidationSets | dict, out_root: str | Path |
             tmp.cleanup()
 
 
-__all__ = ["TEST_SETS_FILE", "Estimator", "ValSequence", "ValidationSets", "evaluate", "load_test_sets", "run_sequence", "set_row", "test_set_names",
+__all__ = ["TEST_SETS_FILE", "Estimator", "ValSequence", "ValidationSets", "default_network", "evaluate", "load_test_sets", "run_sequence", "set_row", "test_set_names",
            "validation_sets"]

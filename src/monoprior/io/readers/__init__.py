@@ -55,7 +55,12 @@ def read_sequence(path: str | Path, format: str | None = None, **options) -> Pos
     if key not in READERS:
         raise InputError(None, f"unknown format {format!r}; known: {', '.join(FORMATS)}")
     try:
-        return READERS[key].read(p, opts)
+        seq = READERS[key].read(p, opts)
+        if opts.crop is not None:
+            from ..sequence import crop_sequence
+
+            seq = crop_sequence(seq, opts.crop)
+        return seq
     except OSError as e:  # e.g. a file name from a list file that is too long, a permission error
         raise InputError(e.filename or p, f"cannot read ({e.strerror or type(e).__name__})") from None
     except RecursionError:
