@@ -44,6 +44,9 @@ def estimators() -> dict:
     # view averaging; and the adaptation without the averaging (the ablation of each)
     rows["hybrid-frame-adapt-single"] = Estimator(model="hybrid", model_config=frame, adapt=True, view_window=0, **net)
     rows["hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=frame, adapt=True, **net, **avg)
+    # the test-time flip average (--flip) on the frame combination, without and with adaptation
+    rows["hybrid-frame-flip"] = Estimator(model="hybrid", model_config=frame, flip=True, **net, **avg)
+    rows["hybrid-frame-adapt-flip"] = Estimator(model="hybrid", model_config=frame, adapt=True, flip=True, **net, **avg)
     return rows
 
 
@@ -86,6 +89,11 @@ def same_key(stored: dict | None, key: dict, est) -> bool:
         defaults = asdict(type(mc)())
         filled["model_config"] = {**{k: v for k, v in defaults.items() if k not in stored["model_config"]},
                                   **stored["model_config"]}
+    if isinstance(stored.get("adapt_config"), dict) and isinstance(key.get("adapt_config"), dict):
+        from monoprior.training.adapt import AdaptConfig  # adaptation options added since, at their defaults
+
+        filled["adapt_config"] = {**{k: v for k, v in asdict(AdaptConfig()).items() if k not in stored["adapt_config"]},
+                                  **stored["adapt_config"]}
     return json.loads(json.dumps(filled, default=str)) == key
 
 

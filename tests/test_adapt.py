@@ -327,3 +327,49 @@ def test_bad_adaptation_input_is_one_line(setup, tmp_path, capsys):
         assert main(["adapt", str(seq), "--out", str(tmp_path / "o"), "--weights", "untrained"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "trained MPF weights" in err
+
+
+def test_adaptation_fits_the_network_itself_under_flip(setup, tmp_path, monkeypatch):
+    """With --flip the adaptation still fits (and checks) the plain network: the flip average is the run's,
+    applied to the adapted weights, never part of the adaptation's forward passes."""
+    import monoprior.training.adapt as adapt_mod
+
+    root, weights, seq, *_ = setup
+    seen = []
+    real = adapt_mod.adapt_model
+
+    def spy(model, *a, **kw):
+        seen.append(model.flip_average)
+        return real(model, *a, **kw)
+
+    monkeypatch.setattr(adapt_mod, "adapt_model", spy)
+    cfg = RunConfig.from_options(str(seq), str(tmp_path / "o"), model="mpf", weights=str(weights), prior="none",
+                                 progress=False, flip=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        card = run_adaptation(cfg, AdaptConfig(time_s=5.0, max_epochs=1, holdout=1), tmp_path / "o", progress=False)
+    assert seen == [False] and card["steps"] >= 1
+
+
+def test_mirrored_adaptation_tuples_are_the_mirror_images(setup, tmp_path):
+    """With --flip half the adaptation steps see the tuple's mirror image: the cache's mirrored batch (its
+    mirrored images' features cached) predicts what the network predicts on the mirrored tuple itself, and
+    a --flip run's adaptation records mirror_share 0.5 and runs."""
+    from monoprior.model.flip import flip_batch
+
+    root, weights, seq, data, _ = setup
+    model = load_weights(weights).eval()
+    cache = FeatureCache(model, data, "cpu")
+    t = data.tuples[2]
+    with torch.no_grad():
+        got = model(cache.batch(data, t, mirrored=True))["depth_pred_s0_b1hw"]
+        want = model(flip_batch(data.batch(t)))["depth_pred_s0_b1hw"]
+        plain = model(cache.batch(data, t))["depth_pred_s0_b1hw"]
+    # equal up to the cache's float16 features, far closer than to the unmirrored prediction
+    assert (got - want).abs().max() < 0.1 * (got - plain).abs().max()
+    cfg = RunConfig.from_options(str(seq), str(tmp_path / "o"), model="mpf", weights=str(weights), prior="none",
+                                 progress=False, flip=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        card = run_adaptation(cfg, AdaptConfig(time_s=20.0, max_epochs=2, holdout=1), tmp_path / "o", progress=False)
+    assert card["steps"] >= 2 and card["config"]["mirror_share"] == 0.5

@@ -491,3 +491,49 @@ def test_paper_matching_trunk_loads_a_torchvision_resnet18(tmp_path):
         MatchingEncoder(16, 32, "resnet18").load_pretrained(tmp_path / "resnet18.pth")
     with pytest.raises(InputError, match="not found"):
         m.load_pretrained(tmp_path / "missing.pth")
+
+
+def test_flip_average_is_the_mean_of_both_mirror_images_and_mirror_equivariant():
+    """--flip: each depth is the geometric mean of the tuple's and of its mirror image's (mirrored back),
+    so the flip average of a mirrored tuple is exactly the mirror of the flip average, which the
+    network alone is not; cached features of the unmirrored images never reach the mirrored pass."""
+    from monoprior.model.flip import flip_batch
+
+    torch.manual_seed(3)
+    model = MPFModel(TINY).eval()
+    batch = make_batch(TINY)
+    with torch.no_grad():
+        plain = model(batch)["depth_pred_s0_b1hw"]
+        mirror = torch.flip(model(flip_batch(batch))["depth_pred_s0_b1hw"], dims=(-1,))
+        model.flip_average = True
+        timings = {}
+        out = model(batch, timings=timings)
+        avg, avg_of_mirror = out["depth_pred_s0_b1hw"], model(flip_batch(batch))["depth_pred_s0_b1hw"]
+        feats = model.compute_matching_features(torch.cat([batch["image_b3hw"], batch["src_images_bs3hw"][0]], 0))
+        cached = model(dict(batch, matching_feats_bchw=feats[:1], src_matching_feats_bschw=feats[1:][None]))
+    assert not torch.allclose(plain, mirror, rtol=1e-3)  # an untrained network is not symmetric
+    assert torch.allclose(avg, torch.sqrt(plain * mirror), rtol=1e-4)
+    assert torch.allclose(out["log_depth_pred_s0_b1hw"], torch.log(avg), atol=1e-4)
+    assert torch.allclose(torch.flip(avg_of_mirror, dims=(-1,)), avg, rtol=1e-4)
+    assert torch.allclose(cached["depth_pred_s0_b1hw"], avg, rtol=1e-4)
+    assert timings["flip"] > 0 and "cost_volume" in timings
+
+
+def test_cached_mirror_features_give_the_flip_average():
+    """The online estimator caches each frame's mirrored matching features: given them, the flip average
+    is the one it computes from the images."""
+    from monoprior.model.flip import flip_batch
+
+    torch.manual_seed(4)
+    model = MPFModel(TINY).eval()
+    model.flip_average = True
+    batch = make_batch(TINY)
+    with torch.no_grad():
+        ref = model(batch)["depth_pred_s0_b1hw"]
+        imgs = torch.cat([batch["image_b3hw"], batch["src_images_bs3hw"][0]], 0)
+        f, fm = model.compute_matching_features(imgs), model.compute_matching_features(torch.flip(imgs, dims=(-1,)))
+        cached = dict(batch, matching_feats_bchw=f[:1], src_matching_feats_bschw=f[1:][None],
+                      mirror_matching_feats_bchw=fm[:1], mirror_src_matching_feats_bschw=fm[1:][None])
+        assert torch.allclose(model(cached)["depth_pred_s0_b1hw"], ref, rtol=1e-4)
+    back = flip_batch(flip_batch(cached))
+    assert all(torch.equal(back[k], cached[k]) for k in cached)

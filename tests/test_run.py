@@ -439,3 +439,39 @@ def test_crop_of_frames_without_poses_is_one_line(tmp_path):
     with pytest.raises(InputError, match="--crop needs posed frames"):
         _run(photos, tmp_path / "out", crop="0,0,32,32")
     assert not (tmp_path / "out").exists()
+
+
+def test_flip_runs_the_mirrored_tuple_too(sample_dir, tmp_path):
+    """--flip changes the network's depth (the mean with its mirror image's), records the mirrored
+    pass's time per keyframe, and is refused by --model geometric, which has no network."""
+    from monoprior.io.errors import InputError
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    _run(sample_dir, a, max_frames=6)
+    _run(sample_dir, b, max_frames=6, flip=True)
+    ents = json.loads((b / "frames.json").read_text())["frames"]
+    assert all(e["timings"]["model.flip"] > 0 for e in ents)
+    assert json.loads((b / "run.json").read_text())["config"]["estimator"]["flip"] is True
+    differ = [fid for fid in (e["frame_id"] for e in ents)
+              if not np.array_equal(_png(a / "depth" / f"{fid}.png")[0], _png(b / "depth" / f"{fid}.png")[0])]
+    assert len(differ) == len(ents) >= 3
+    with pytest.raises(InputError, match="--flip averages the network"):
+        _run(sample_dir, tmp_path / "g", model="geometric", weights=None, flip=True)
+
+
+def test_evaluating_a_cropped_run_needs_its_crop(sample_dir, tmp_path):
+    """monoprior evaluate of a --crop run scores the same figures as the run given the same crop, and
+    says in one line why it cannot without it (the maps would be misaligned)."""
+    from monoprior.evaluation.protocol import evaluate_outputs
+    from monoprior.io.errors import InputError
+
+    out = tmp_path / "c"
+    _run(sample_dir, out, crop="20,10,120,100", max_frames=6, fuse=False)
+    m = json.loads((out / "metrics.json").read_text())
+    again = evaluate_outputs(str(sample_dir), str(out), reader_options={"crop": "20,10,120,100", "max_frames": 6})
+    assert again["depth"]["prediction"]["abs_rel"] == pytest.approx(m["depth"]["prediction"]["abs_rel"], rel=1e-6)
+    with pytest.raises(InputError, match=r"the run cropped the frames with --crop 20,10,120,100"):
+        evaluate_outputs(str(sample_dir), str(out), reader_options={"max_frames": 6})
+    (out / "run.json").unlink()  # without the run's record, the shape still tells
+    with pytest.raises(InputError, match=r"is 120x100 but the sequence's colour frames are 160x120"):
+        evaluate_outputs(str(sample_dir), str(out), reader_options={"max_frames": 6})

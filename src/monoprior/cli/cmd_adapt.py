@@ -61,6 +61,8 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     from monoprior.training.adapt import adapt_model, read_card, read_state
 
     started = time.perf_counter()
+    # the network a --flip run predicts with sees both orientations: adapt it on both (half the steps mirrored)
+    acfg = dataclasses.replace(acfg, mirror_share=0.5 if run_cfg.estimator.flip else 0.0)
     acfg.validate()
     run_cfg.check()
     if run_cfg.model == "geometric":
@@ -74,6 +76,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     device = resolve_device(run_cfg.device)
     seq, opts = open_sequence(run_cfg)
     m = load_models(run_cfg, device, seq)
+    m.model.flip_average = False  # the adaptation fits the network itself; a run's --flip averages the adapted one
     if m.untrained or m.weights_path is None:
         raise NothingToAdapt(None, "adaptation needs trained MPF weights to start from (--weights, or the shipped default for the prior)")
     out = Path(out)

@@ -475,6 +475,18 @@ def gt_as_prediction(run_dir, out_dir) -> Path:
     return odir
 
 
+def _check_prediction_shape(path, pred_hw, rec) -> None:
+    """InputError when a prediction has another shape than the colour frame it is of (the run read the
+    frames with other options, e.g. ``--crop``): scoring it would misalign every pixel."""
+    from monoprior.io.images import image_size
+
+    cw, ch = rec.color_size if rec.color_size else image_size(rec.color_path)
+    h, w = pred_hw
+    if abs(w * ch - h * cw) > 0.01 * cw * ch:
+        raise InputError(path, f"is {w}x{h} but the sequence's colour frames are {cw}x{ch}: read the sequence with "
+                         "the run's own reader options (its run.json 'config.reader', e.g. --crop)")
+
+
 def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, reader_options: dict | None = None,
                      gt_mesh: str | None = None, mesh_samples: int = 200_000, progress: bool = False,
                      dataset: str | None = None) -> dict:
@@ -491,6 +503,12 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
     ddir = pdir / "depth"
     if not ddir.is_dir():
         raise InputError(ddir, "no depth/ folder of predicted PNGs here (expected the --out folder of monoprior run)")
+    from monoprior.io.sequence import parse_crop
+
+    ran = (_run_fingerprint(pdir).get("reader_options") or {}).get("crop")
+    if parse_crop(ran) != parse_crop((reader_options or {}).get("crop")):
+        raise InputError(pdir / "run.json", f"the run cropped the frames with --crop {ran}" if ran else
+                         "the run read the frames whole: evaluate them without --crop")
     seq = read_sequence(sequence, format=format, **(reader_options or {}))
     if not seq.has_depth:
         raise InputError(sequence, "the sequence has no GT depth to evaluate against")
@@ -520,6 +538,7 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
             warnings.warn(f"frame {rec.frame_id}: GT depth unreadable, not evaluated ({e})", FrameSkippedWarning, stacklevel=2)
             continue
         n_pred += 1
+        _check_prediction_shape(p, pred_mm.shape, rec)
         pred_K, gt_K = frame_cameras(rec, pred_mm.shape, gt.shape)
         ev.add(rec.frame_id, pred_mm, gt, prior_mm, masked={"prediction_filtered": filt} if filt is not None else None,
                pred_K_33=pred_K, gt_K_33=gt_K)

@@ -180,6 +180,14 @@ def _bench_rows(results: dict) -> list[tuple[str, str, str]]:
     out.append(("synthetic generator, 256x192, 1 thread",
                 f"{a['render_fps']:.0f} fps rendered, {a['written_fps']:.0f} written to disk "
                 f"({a['render_fps_cpu_time']:.0f} / {a['written_fps_cpu_time']:.0f} per CPU second)", r["command"]))
+    r = need(results, "bench_flip")
+    d = r["data"]
+    w, f = d["rows"]["without"], d["rows"]["flip"]
+    st = d.get("settings", {})
+    out.append((f"`--flip` (test-time flip average): the estimator's seconds per keyframe without / with it, "
+                f"`--model {st.get('model', 'hybrid')}`, shipped default weights, {st.get('threads', 1)} thread",
+                f"{fmt(w['model'])} / {fmt(f['model'])} s ({fmt(d['estimator_ratio'], '{:.2f}')}x; the mirrored pass "
+                f"{fmt(f['mirrored'])} s)", r["command"]))
     r = need(results, "bench_train")
     d = r["data"]
     out.append((f"training step, {d['config']} {d['ablation']} {d['input']} batch {d['batch_size']}, {d['threads']} thread",
@@ -191,7 +199,7 @@ def _bench_rows(results: dict) -> list[tuple[str, str, str]]:
 @renderer("benchmarks")
 def benchmarks_table(results: dict) -> str:
     lines = ["| what | figure | command | machine |", "|---|---|---|---|"]
-    names = ("bench_geometric", "bench_pipeline", "bench_run_memory", "bench_fusion", "bench_synth", "bench_train")
+    names = ("bench_geometric", "bench_pipeline", "bench_run_memory", "bench_fusion", "bench_synth", "bench_flip", "bench_train")
     for (what, fig, cmd), name in zip(_bench_rows(results), names):
         r = results[name]
         m = r.get("machine") or {}
@@ -274,7 +282,9 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-local-wide": "`--hybrid-mode local`, 63-pixel scale window",
                     "hybrid-frame-online": "`--online` (`--hybrid-mode frame`, no adaptation, no view averaging: the causal single pass)",
                     "hybrid-frame-adapt-single": "test-time adaptation, then `--hybrid-mode frame`, no view averaging (`--view-window 0`)",
-                    "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, `--hybrid-mode frame`, view averaging)"}
+                    "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, `--hybrid-mode frame`, view averaging)",
+                    "hybrid-frame-flip": "`--hybrid-mode frame --flip` (test-time flip average, no adaptation)",
+                    "hybrid-frame-adapt-flip": "the default with `--flip` (test-time flip average)"}
 
 
 def _adaptation_cell(a) -> str:

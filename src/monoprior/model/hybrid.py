@@ -105,6 +105,11 @@ class HybridDepthModel(nn.Module):
         """The network's config (input size, sources, prior use): what the online estimator reads."""
         return self.network.cfg
 
+    @property
+    def flip_average(self) -> bool:
+        """Whether the network predicts with the test-time flip average (``MPFModel.flip_average``)."""
+        return bool(getattr(self.network, "flip_average", False))
+
     def compute_matching_features(self, images_n3hw):
         return self.network.compute_matching_features(images_n3hw)
 

@@ -152,10 +152,22 @@ class MPFModel(nn.Module):
         return geo, self.depth_planes_d[None].expand(b, -1)
 
     # ------------------------------------------------------------------------------------------
+    # test-time flip average (``--flip``): in eval mode, each depth output is the mean in log depth of this
+    # tuple's and of its mirror image's (:func:`.flip.flip_average`); a run option, never stored with weights
+    flip_average: bool = False
+
     def forward(self, batch: dict, timings: dict | None = None) -> dict:
         """``timings`` (optional dict) receives seconds per section: matching_features, cost_volume,
-        prior_fusion, multiscale_fusion, image_encoder, cv_encoder_decoder. (The flip augmentation is
-        the data's: training.augment.flip_sample mirrors the whole tuple.)"""
+        prior_fusion, multiscale_fusion, image_encoder, cv_encoder_decoder (and ``flip``, the mirrored
+        pass, with :attr:`flip_average`). (The flip augmentation is the data's: model.flip.flip_batch
+        mirrors the whole tuple.)"""
+        if self.flip_average and not self.training:
+            from .flip import flip_average
+
+            return flip_average(self._forward, batch, timings)
+        return self._forward(batch, timings)
+
+    def _forward(self, batch: dict, timings: dict | None = None) -> dict:
         cfg = self.cfg
         image = batch["image_b3hw"]
         self._check_size(image, "image_b3hw")

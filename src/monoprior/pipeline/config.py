@@ -61,6 +61,9 @@ class EstimatorConfig:
     """the estimator's input size: auto (the trained size's pixel count at the frames' own aspect ratio, so
     that a portrait or 16:9 frame is not squashed: 192x256, 288x160), trained (the size it was trained at,
     256x192, whatever the frames' shape), or WxH (multiples of 32; 16 for --model geometric)"""
+    flip: Annotated[bool, arg(aliases=("--flip",))] = False
+    """test-time flip average: the network also predicts the tuple's mirror image, and each depth is the
+    mean of both in log depth (twice the network's time)"""
     # a custom architecture for an untrained network (programmatic use, e.g. tests); None: ``preset``
     network: conf.Suppress[object] = None
 
@@ -501,12 +504,14 @@ def resolve_device(device: str | None) -> torch.device:
 
 
 def build_model(weights: str | None, network=None, device="cpu", seed: int = 0, kind: str = "mpf",
-                hybrid: HybridConfig | None = None, geometric: GeometricConfig | None = None, size=None):
+                hybrid: HybridConfig | None = None, geometric: GeometricConfig | None = None, size=None,
+                flip: bool = False):
     """``(model, weights_path or None)``. No weights: a seeded random init of ``network`` (a ModelConfig,
     default the lite preset; warned). ``kind="geometric"``: the training-free estimator with ``geometric``'s
     settings; ``kind="hybrid"``: the plane sweep with the network's depth in its holes, combined as
     ``hybrid`` says (:mod:`monoprior.model.hybrid`). ``size``: ``(trained (W, H), multiple) -> (W, H)``,
-    the input size to run at (:meth:`EstimatorConfig.chosen_size`); None: the trained size."""
+    the input size to run at (:meth:`EstimatorConfig.chosen_size`); None: the trained size. ``flip``: the
+    network's test-time flip average (``MPFModel.flip_average``; the plane sweep has none)."""
     import dataclasses
 
     from monoprior.evaluation.weights_registry import resolve_weights
@@ -520,6 +525,8 @@ def build_model(weights: str | None, network=None, device="cpu", seed: int = 0, 
 
         if weights is not None:
             raise InputError(None, "--model geometric is training-free: it takes no --weights")
+        if flip:
+            raise InputError(None, "--flip averages the network's prediction with its mirror image's: --model geometric has no network")
         g = geometric or GeometricConfig()
         w, h = sized((g.image_width, g.image_height), 16)
         return GeometricDepthModel(dataclasses.replace(g, image_width=w, image_height=h)).to(device).eval(), None
@@ -528,6 +535,7 @@ def build_model(weights: str | None, network=None, device="cpu", seed: int = 0, 
 
     def wrap(net):  # at the chosen input size first: the hybrid's plane sweep takes the network's
         net.set_input_size(*sized((net.cfg.image_width, net.cfg.image_height), 32))
+        net.flip_average = bool(flip)
         if kind != "hybrid":
             return net
         from monoprior.model.hybrid import HybridDepthModel

@@ -165,7 +165,8 @@ def load_models(cfg: RunConfig, device, seq=None) -> Models:
             return sizes[-1][1]
 
         model, path = build_model(spec, cfg.network_config(), device, cfg.seed, kind=cfg.model,
-                                  hybrid=cfg.estimator.hybrid, geometric=cfg.estimator.geometric, size=size)
+                                  hybrid=cfg.estimator.hybrid, geometric=cfg.estimator.geometric, size=size,
+                                  flip=cfg.estimator.flip)
     for w in caught:
         warnings.warn(str(w.message), w.category, stacklevel=3)
     cache = None

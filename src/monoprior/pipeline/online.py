@@ -72,6 +72,7 @@ class _Slot:
     image_b3hw: torch.Tensor | None  # (1, 3, H, W) in [0, 1] at the model input size, on device; None: not decoded yet
     K_b44: torch.Tensor | None  # (1, 4, 4) at the model input size
     feats_bchw: torch.Tensor | None = None
+    mirror_feats_bchw: torch.Tensor | None = None  # those of the mirrored image (a network with --flip)
 
 
 @dataclass
@@ -241,6 +242,8 @@ class OnlineDepthEstimator:
         self.model = model.to(self.device).eval()
         self.aux_model = aux_model.to(self.device).eval() if aux_model is not None else None
         self.mcfg = model.cfg
+        # a network with the test-time flip average also gets each frame's mirrored matching features, cached
+        self.flips = bool(getattr(model, "flip_average", False))
         self.prior = prior
         self.prior_cache = prior_cache
         self.sequence_name = sequence_name
@@ -279,6 +282,13 @@ class OnlineDepthEstimator:
             s.feats_bchw = self.model.compute_matching_features(s.image_b3hw)
             self.features_computed += 1
         return s.feats_bchw
+
+    def _mirror_features(self, i: int) -> torch.Tensor:
+        """The matching features of frame ``i``'s mirror image (the flip average's mirrored pass)."""
+        s = self._slots[i]
+        if s.mirror_feats_bchw is None:
+            s.mirror_feats_bchw = self.model.compute_matching_features(torch.flip(s.image_b3hw, dims=(-1,)))
+        return s.mirror_feats_bchw
 
     # ------------------------------------------------------------------ main entry
     def add_frame(self, index: int, frame_id: str, image_hw3: np.ndarray | None, K_33: np.ndarray, world_T_cam: np.ndarray,
@@ -361,6 +371,10 @@ class OnlineDepthEstimator:
         t = time.perf_counter()
         ref_f = self._features(i)
         src_f = torch.stack([self._features(j)[0] for j in srcs])[None]
+        mirror = {}
+        if self.flips:
+            mirror = {"mirror_matching_feats_bchw": self._mirror_features(i),
+                      "mirror_src_matching_feats_bschw": torch.stack([self._mirror_features(j)[0] for j in srcs])[None]}
         _sync(dev)
         timings["matching_features"] = time.perf_counter() - t
 
@@ -377,7 +391,7 @@ class OnlineDepthEstimator:
         if scale != 1.0:  # the prior in the scaled scene's units (what the model sees); written unscaled
             prior_batch["prior_depth_b1hw"] = prior_batch["prior_depth_b1hw"] * scale
 
-        batch = self._tuple_batch(slot, srcs, ref_f, src_f, prior_batch)
+        batch = {**self._tuple_batch(slot, srcs, ref_f, src_f, prior_batch), **mirror}
         t = time.perf_counter()
         model_t: dict[str, float] = {}
         out = self._unscaled(self.model(batch, timings=model_t))

@@ -154,6 +154,7 @@ class Estimator:
     # selection has always scored), None the run's default averaging
     view_window: int | None = 0
     size: str | None = None  # run's --size (None: its default, auto)
+    flip: bool = False  # run's --flip (test-time flip average)
 
     def run_args(self) -> str:
         a = [f"--model {self.model}"] if self.model != "mpf" else []
@@ -165,6 +166,7 @@ class Estimator:
         a += [] if self.adapt else ["--no-adapt"]
         a += [f"--view-window {self.view_window}"] if self.view_window is not None else []
         a += [f"--size {self.size}"] if self.size is not None else []
+        a += ["--flip"] if self.flip else []
         return " ".join(a)
 
 
@@ -193,7 +195,7 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
                                  prior=est.prior, prior_weights=est.prior_weights, device=device, threads=threads,
                                  filter=est.filter, fuse=fuse, report_frames=0, progress=False,
                                  cost_volume_metrics=cost_volume_metrics, view_window=est.view_window,
-                                 **({"size": est.size} if est.size is not None else {}))
+                                 flip=est.flip, **({"size": est.size} if est.size is not None else {}))
     if est.model_config is not None:  # a HybridConfig
         cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, hybrid=est.model_config))
     cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=None if est.adapt else False))

@@ -87,6 +87,9 @@ class AdaptConfig:
     grad_clip: float = 1.0
     dtype: str = "float16"  # of the written weights: float16 or float32
     seed: int = 0
+    # share of the steps on the tuple's mirror image (monoprior.model.flip): a run with --flip predicts both
+    # orientations, so its adaptation fits both (0.5); 0 fits the tuples as given
+    mirror_share: float = 0.0
 
     def validate(self) -> None:
         if not (self.time_s > 0 and math.isfinite(self.time_s)):
@@ -100,6 +103,8 @@ class AdaptConfig:
         for k in ("lr", "max_epochs", "eval_every", "patience", "prepare_share"):
             if not getattr(self, k) > 0:
                 raise InputError(None, f"adaptation option {k} must be positive, got {getattr(self, k)}")
+        if not 0 <= self.mirror_share <= 1:
+            raise InputError(None, f"adaptation option mirror_share must be in [0, 1], got {self.mirror_share}")
         for k in ("photometric_weight", "pseudo_weight", "smoothness_weight", "pull_weight"):
             if not getattr(self, k) >= 0:
                 raise InputError(None, f"adaptation option {k} must be >= 0, got {getattr(self, k)}")
@@ -116,8 +121,11 @@ class FeatureCache:
 
     def __init__(self, model, data, device):
         self.device = torch.device(device)
+        self.model = model
         self.matching: dict[int, torch.Tensor] = {}
         self.image: dict[int, list[torch.Tensor]] = {}
+        self.mirror_matching: dict[int, torch.Tensor] = {}  # of the mirrored images, when a step needs them
+        self.mirror_image: dict[int, list[torch.Tensor]] = {}
         with torch.no_grad():
             for t in data.tuples:
                 for j in (t.index, *t.sources):
@@ -128,13 +136,30 @@ class FeatureCache:
                     enc = model.compute_image_features(data.image(t.index).to(self.device))
                     self.image[t.index] = [e.to("cpu", torch.float16) for e in enc]
 
-    def batch(self, data, t) -> dict:
+    def batch(self, data, t, mirrored: bool = False) -> dict:
+        """The tuple's batch with its cached features; ``mirrored``: its mirror image
+        (:func:`monoprior.model.flip.flip_batch`) with the mirrored images' features, computed once."""
         d = self.device
         b = data.batch(t, d)
         b["matching_feats_bchw"] = self.matching[t.index].float().to(d)
         b["src_matching_feats_bschw"] = torch.cat([self.matching[j] for j in t.sources]).float()[None].to(d)
         b["image_feats"] = [e.float().to(d) for e in self.image[t.index]]
-        return b
+        if not mirrored:
+            return b
+        from monoprior.model.flip import flip_batch
+
+        with torch.no_grad():
+            for j in (t.index, *t.sources):
+                if j not in self.mirror_matching:
+                    img = torch.flip(data.image(j).to(d), dims=(-1,))
+                    self.mirror_matching[j] = self.model.compute_matching_features(img).to("cpu", torch.float16)
+            if t.index not in self.mirror_image:
+                img = torch.flip(data.image(t.index).to(d), dims=(-1,))
+                self.mirror_image[t.index] = [e.to("cpu", torch.float16) for e in self.model.compute_image_features(img)]
+        b["mirror_matching_feats_bchw"] = self.mirror_matching[t.index].float().to(d)
+        b["mirror_src_matching_feats_bschw"] = torch.cat([self.mirror_matching[j] for j in t.sources]).float()[None].to(d)
+        b["mirror_image_feats"] = [e.float().to(d) for e in self.mirror_image[t.index]]
+        return flip_batch(b)
 
 
 # ------------------------------------------------------------------------------------------ losses
@@ -405,9 +430,13 @@ def adapt_model(model, data, cfg: AdaptConfig, out, fingerprint: dict, base: dic
             t = data.tuples[order[epoch_pos]]
             epoch_pos += 1
             t0 = time.perf_counter()
-            b = cache.batch(data, t)
+            mirrored = cfg.mirror_share > 0 and torch.rand((), generator=gen).item() < cfg.mirror_share
+            b = cache.batch(data, t, mirrored=mirrored)
             outs = model(b)
-            ls = adaptation_losses(outs, b, t.pseudo_depth_b1hw, cfg)
+            label = t.pseudo_depth_b1hw
+            if mirrored and label is not None:
+                label = torch.flip(label, dims=(-1,))
+            ls = adaptation_losses(outs, b, label, cfg)
             pull = sum(((p - p0) ** 2).sum() for (_, p), (_, p0) in zip(params, init_params))
             total = ls["loss"] + cfg.pull_weight * pull
             opt.zero_grad(set_to_none=True)

@@ -1,13 +1,11 @@
 """Training augmentation as SimpleRecon (docs/method.md §5.2): colour jitter drawn independently for
 every frame of a tuple, and a geometric horizontal flip of the whole tuple.
 
-The flip mirrors the world: images, depths and prior maps are flipped left-right, every intrinsics
-matrix gets ``cx' = W - 1 - cx`` (:func:`~monoprior.geometry.flip_intrinsics_horizontal`), every
-pose becomes ``F world_T_cam F`` with ``F = diag(-1, 1, 1, 1)``
-(:func:`~monoprior.geometry.flip_pose_horizontal`), and camera-frame normals get their x component
-negated. Relative poses stay rigid (det +1) and the flipped tuple is exactly the mirror image of the
-original one: a point that projects to ``u`` in a view projects to ``W - 1 - u`` in the flipped view
-at the same depth (tests/test_data.py checks this with plane-sweep warps).
+The flip mirrors the world (:func:`monoprior.model.flip.flip_batch`, also the test-time flip
+average's): images, depths and prior maps left-right, every ``cx' = W - 1 - cx``, every pose
+``F world_T_cam F`` with ``F = diag(-1, 1, 1, 1)``, camera-frame normals' x negated; the flipped
+tuple is exactly the mirror image of the original one (tests/test_data.py checks this with
+plane-sweep warps).
 
 **Camera realism** (:func:`camera_realism`, per frame, after the jitter): exposure and white-balance
 changes, motion blur along the camera's image-space motion (towards the nearest other camera of the
@@ -37,7 +35,7 @@ from dataclasses import dataclass, field, fields
 
 import torch
 
-from monoprior.geometry import flip_intrinsics_horizontal, flip_pose_horizontal, invert_intrinsics, invert_pose
+from monoprior.model.flip import flip_batch as flip_sample  # the mirror of a whole tuple (monoprior.model.flip)
 
 
 @dataclass
@@ -438,49 +436,6 @@ def prior_failure(sample: dict, cfg: PriorFailureConfig, gen: torch.Generator) -
     if conf is not None:
         out["prior_confidence_b2hw"] = conf
     out["prior_failure"] = torch.tensor(flags)
-    return out
-
-
-# keys holding (..., C, H, W) maps that flip left-right; normals additionally negate x
-_MAP_KEYS = ("image_b3hw", "src_images_bs3hw", "depth_b1hw", "src_depth_bs1hw", "prior_depth_b1hw",
-             "prior_confidence_b2hw", "src_prior_depth_bs1hw", "src_prior_confidence_bs2hw")
-_NORMAL_KEYS = ("prior_normals_b3hw", "normals_b3hw", "src_prior_normals_bs3hw")
-_K_KEYS = ("K_b44", "src_K_bs44")
-_POSE_KEYS = (("world_T_cam_b44", "cam_T_world_b44"), ("src_world_T_cam_bs44", "src_cam_T_world_bs44"))
-
-
-def flip_sample(sample: dict) -> dict:
-    """Mirror a sample (one tuple, without the batch dimension, or a batch) left-right.
-
-    Works on both an unbatched sample (``image_b3hw`` of shape (3, H, W)) and a batch (B, 3, H, W):
-    only the last axis of maps and the last two of matrices are used.
-    """
-    out = dict(sample)
-    width = None
-    for k in _MAP_KEYS + _NORMAL_KEYS:
-        if k in out and out[k] is not None:
-            out[k] = torch.flip(out[k], dims=(-1,))
-            width = out[k].shape[-1]
-    for k in _NORMAL_KEYS:
-        if k in out and out[k] is not None:
-            n = out[k].clone()
-            n[..., 0, :, :] = -n[..., 0, :, :]
-            out[k] = n
-    if width is None:
-        raise ValueError("flip_sample needs at least one image-like entry")
-    for k in _K_KEYS:
-        if k in out:
-            out[k] = flip_intrinsics_horizontal(out[k], width)
-    if "invK_b44" in out and "K_b44" in out:
-        out["invK_b44"] = invert_intrinsics(out["K_b44"].double()).to(out["K_b44"].dtype)
-    for pose_key, inv_key in _POSE_KEYS:
-        if pose_key in out:
-            shape = out[pose_key].shape
-            flipped = flip_pose_horizontal(out[pose_key].reshape(-1, 4, 4)).reshape(shape)
-            out[pose_key] = flipped
-            out[inv_key] = invert_pose(flipped.double()).to(flipped.dtype)
-    if "flipped" in out:
-        out["flipped"] = torch.logical_not(torch.as_tensor(out["flipped"]))
     return out
 
 
