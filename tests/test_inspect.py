@@ -133,3 +133,16 @@ def test_inspect_survives_invalid_and_unreadable_depth(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "valid 0.0%" in out and "no valid depth" in out and "unreadable depth" in out and "000003.png" in out
     assert "cannot check: no valid depth" in out
+
+
+def test_inspect_says_the_input_size_run_will_use(sample_dir, capsys):
+    """inspect names the network input size of `run --size auto` for the frames' shape: the shipped default
+    weights' 256x192 for 4:3 frames, 192x256 for a portrait crop of them."""
+    info = _json(capsys, sample_dir)
+    assert info["network_input"] == info["network_trained"] == [256, 192]
+    info = _json(capsys, sample_dir, "--crop", "35,0,90,120")
+    assert info["width"] == 90 and info["network_input"] == [192, 256]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["inspect", str(sample_dir), "--crop", "35,0,90,120"]) == 0
+    assert "run's input 192x256 (--size auto" in capsys.readouterr().out

@@ -50,6 +50,23 @@ def parse_argv(argv: list[str]) -> InspectConfig:
     return parse(InspectConfig, argv, prog="monoprior inspect", description=DESCRIPTION, check=check_tree)
 
 
+def network_input(width: int, height: int) -> dict:
+    """``{"network_input": [W, H], "network_trained": [W, H]}``: the size ``monoprior run`` (``--size auto``)
+    runs the shipped default weights at for frames of ``width x height``; empty when they are not installed."""
+    from monoprior.evaluation.weights_registry import resolve_run_defaults, resolve_weights
+    from monoprior.model.weights import read_config
+    from monoprior.pipeline.config import EstimatorConfig
+
+    try:
+        path = resolve_weights(resolve_run_defaults(None, None, None)[0])
+        mc = read_config(path)
+    except Exception:  # noqa: BLE001 -- no default weights here: nothing to say
+        return {}
+    trained = (int(mc.image_width), int(mc.image_height))
+    return {"network_input": list(EstimatorConfig().chosen_size(trained, (int(width), int(height)), 32)),
+            "network_trained": list(trained)}
+
+
 def main(argv: list[str]) -> int:
     from monoprior.cli.common import print_result
     from monoprior.io.inspect import check_poses, format_report, summarize
@@ -58,6 +75,7 @@ def main(argv: list[str]) -> int:
     cfg = parse_argv(argv)
     seq = read_sequence(cfg.sequence, format=cfg.reader.format, **cfg.reader.read_options())
     info = summarize(seq)
+    info.update(network_input(info["width"], info["height"]))
     if cfg.check:
         res = check_poses(seq, n_pairs=cfg.pairs)
         info["check"] = None if res is None else res.to_dict()

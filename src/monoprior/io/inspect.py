@@ -332,6 +332,10 @@ def format_report(info: dict) -> str:
          "K_color     " + _kstr(info["K"])]
     if info.get("K_depth") is not None:
         L.append("K_depth     " + _kstr(info["K_depth"]))
+    if info.get("network_input"):
+        (a, b), (c, d) = info["network_input"], info["network_trained"]
+        L.append(f"network     run's input {a}x{b} (--size auto: the frames' shape at the trained {c}x{d}'s pixel count)"
+                 if (a, b) != (c, d) else f"network     run's input {a}x{b}, as trained")
     if info.get("has_depth"):
         stats = (f", median {info['depth_median_m']:.3f} m, 5-95% {info['depth_p05_m']:.3f}-{info['depth_p95_m']:.3f} m"
                  if info.get("depth_median_m") is not None else ", no valid depth in the sampled frames")
