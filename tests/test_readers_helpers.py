@@ -216,3 +216,31 @@ def test_crop_moves_K_with_the_pixels_and_keeps_depth_whole(tmp_path):
         read_sequence(tmp_path / "s", crop="100,0,90,100")
     with pytest.raises(InputError, match="crop must be"):
         read_sequence(tmp_path / "s", crop="1,2,3")
+
+
+def test_pose_noise_is_seeded_rigid_and_of_the_given_size(tmp_path):
+    """--pose-noise T,R: every pose stays a rigid transform, the centre offsets and rotation angles have the
+    given per-axis spread, the same seed gives the same poses, pixels and depth are untouched."""
+    import pytest
+
+    from monoprior.io.errors import InputError
+    from monoprior.io.readers import read_sequence
+    from monoprior.io.sequence import perturb_poses
+    from monoprior.synthetic import sample
+
+    sample(tmp_path / "s")
+    whole = read_sequence(tmp_path / "s")
+    noisy = read_sequence(tmp_path / "s", pose_noise="0.01,0.5")
+    again = read_sequence(tmp_path / "s", pose_noise="0.01,0.5")
+    assert all(np.array_equal(a.world_T_cam, b.world_T_cam) for a, b in zip(noisy.records, again.records))
+    big = perturb_poses(whole.subset(list(range(len(whole))) * 25), 0.01, 0.5, seed=1)
+    base = whole.subset(list(range(len(whole))) * 25)
+    dt = np.stack([b.world_T_cam[:3, 3] - a.world_T_cam[:3, 3] for a, b in zip(base.records, big.records)])
+    R = np.stack([a.world_T_cam[:3, :3].T @ b.world_T_cam[:3, :3] for a, b in zip(base.records, big.records)])
+    assert np.allclose(np.linalg.det(R), 1.0) and np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-5)
+    angle = np.degrees(np.arccos(np.clip((np.trace(R, axis1=1, axis2=2) - 1) / 2, -1, 1)))
+    assert dt.std() == pytest.approx(0.01, rel=0.1)
+    assert np.sqrt(np.mean(angle ** 2)) == pytest.approx(0.5 * np.sqrt(3), rel=0.1)  # |w| of 3 axes
+    assert np.array_equal(noisy[2].image, whole[2].image) and np.array_equal(noisy[2].depth, whole[2].depth, equal_nan=True)
+    with pytest.raises(InputError, match="pose_noise must be"):
+        read_sequence(tmp_path / "s", pose_noise="0.01")

@@ -385,6 +385,31 @@ def aspect_table(results: dict) -> str:
     return "\n".join(lines) + "\n\n" + source_line(r)
 
 
+@renderer("pose_noise")
+def pose_noise_table(results: dict) -> str:
+    """Each estimator under seeded pose noise (``scripts/pose_noise_val.py``): AbsRel and the median per-frame
+    GT / prediction ratio per validation set and noise level."""
+    r = need(results, "pose_noise")
+    rows = r["data"]["rows"]
+    labels = {"frame": ESTIMATOR_LABELS["hybrid-frame"], "network": ESTIMATOR_LABELS["network"],
+              "geometric": ESTIMATOR_LABELS["geometric"]}
+    levels = list(dict.fromkeys(lv for v in rows.values() for lv in v))
+    sets = [s for s, _ in ESTIMATOR_SETS if any(s in x for v in rows.values() for x in v.values())]
+
+    def head(lv):
+        t, a = (float(x) for x in lv.split(","))
+        return "exact poses" if t == 0 and a == 0 else f"{1000 * t:g} mm, {a:g}°"
+
+    lines = ["| estimator | set | " + " | ".join(head(lv) for lv in levels) + " |", "|" + "---|" * (len(levels) + 2)]
+    names = dict(ESTIMATOR_SETS)
+    for est, v in rows.items():
+        for s in sets:
+            cells = [(f"{fmt(v[lv][s]['abs_rel'])} (ratio {fmt(v[lv][s]['scale_ratio_median'])})" if s in v.get(lv, {}) else "")
+                     for lv in levels]
+            lines.append(f"| {labels.get(est, est)} | {names.get(s, s)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n\n" + source_line(r)
+
+
 def render_blocks(text: str, results: dict) -> str:
     """``text`` with every generated block rewritten from ``results`` (an unknown block name is an error)."""
     def sub(m: re.Match) -> str:

@@ -230,3 +230,41 @@ def crop_sequence(seq: PosedSequence, crop: tuple[int, int, int, int]) -> PosedS
         seq, records=recs, load_color=cropped_color, load_depth=lambda rec: load_depth(original.get(rec.frame_id, rec)),
         probe_color=None if probe is None else (lambda rec: probe(original.get(rec.frame_id, rec))),
         notes=[*seq.notes, f"colour images cropped to {w}x{h} at ({x}, {y}) (--crop); depth read whole"])
+
+
+def parse_pose_noise(value) -> tuple[float, float] | None:
+    """``"t_m,r_deg"`` (or a 2-sequence) of :func:`perturb_poses` -> floats; None for None."""
+    if value is None:
+        return None
+    parts = value.replace(" ", ",").strip(",").split(",") if isinstance(value, str) else list(value)
+    try:
+        t, r = (float(str(v).strip()) for v in parts if str(v).strip() != "")
+    except ValueError:
+        raise InputError(None, f"pose_noise must be 'metres,degrees', got {value!r}") from None
+    if not (np.isfinite(t) and np.isfinite(r) and t >= 0 and r >= 0):
+        raise InputError(None, f"pose_noise must be two numbers >= 0, got {value!r}")
+    return t, r
+
+
+def perturb_poses(seq: PosedSequence, sigma_t_m: float, sigma_r_deg: float, seed: int = 0) -> PosedSequence:
+    """The sequence with seeded Gaussian noise on every pose, independently per frame (a robustness study:
+    how an estimator degrades with tracking or SfM error): each camera centre moves by ``sigma_t_m``
+    metres per axis, each camera rotates by a random axis-angle of ``sigma_r_deg`` degrees per component
+    (``world_T_cam[:3, :3] @ R``). The pixels and GT depth are untouched."""
+    rng = np.random.default_rng(int(seed))
+    recs = []
+    for r in seq.records:
+        w = np.deg2rad(float(sigma_r_deg)) * rng.standard_normal(3)
+        dt = float(sigma_t_m) * rng.standard_normal(3)
+        th = float(np.linalg.norm(w))
+        R = np.eye(3)
+        if th > 0:
+            k = w / th
+            Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+            R = np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * Kx @ Kx
+        T = np.array(r.world_T_cam, dtype=np.float64, copy=True)
+        T[:3, :3] = T[:3, :3] @ R
+        T[:3, 3] += dt
+        recs.append(dataclasses.replace(r, world_T_cam=T))
+    return dataclasses.replace(seq, records=recs, notes=[*seq.notes, f"poses perturbed: {sigma_t_m:g} m, {sigma_r_deg:g} deg "
+                                                       f"per axis, seed {seed} (--pose-noise)"])

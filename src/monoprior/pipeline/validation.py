@@ -41,15 +41,17 @@ class ValSequence:
     start: int = 0  # the reader's start: the first validation frame among the posed frames
     frames: int | None = None  # posed frames from ``start`` on (None: not counted)
     crop: str | None = None  # the reader's crop of the colour images, "x,y,w,h" (another aspect ratio)
+    pose_noise: str | None = None  # the reader's seeded pose noise, "metres,degrees" (a robustness study)
 
     @property
     def reader_options(self) -> dict:
-        return {**({"start": int(self.start)} if self.start else {}), **({"crop": self.crop} if self.crop else {})}
+        return {**({"start": int(self.start)} if self.start else {}), **({"crop": self.crop} if self.crop else {}),
+                **({"pose_noise": self.pose_noise} if self.pose_noise else {})}
 
     def command(self) -> str:
         """The ``monoprior run`` arguments that read this sequence."""
         return (f"{self.sequence}" + (f" --format {self.format}" if self.format else "") + (f" --start {self.start}" if self.start else "")
-                + (f" --crop {self.crop}" if self.crop else ""))
+                + (f" --crop {self.crop}" if self.crop else "") + (f" --pose-noise {self.pose_noise}" if self.pose_noise else ""))
 
 
 @dataclass

@@ -52,6 +52,8 @@ class ReaderOptions:
       layout's depth and colour cameras differ (7-Scenes; default on).
     * ``crop``: ``"x,y,w,h"``: crop every colour image (after undistortion) to this box, its K with it;
       depth stays whole in its own camera (:func:`monoprior.io.sequence.crop_sequence`).
+    * ``pose_noise``: ``"t_m,r_deg"``: seeded Gaussian noise on every pose (a robustness study,
+      :func:`monoprior.io.sequence.perturb_poses`).
     * ``min_confidence``: phone LiDAR layouts (Record3D, Stray Scanner): depth whose ARKit confidence
       (0 low, 1 medium, 2 high) is below this is invalid (default 2; 0 keeps all depth).
     """
@@ -79,6 +81,7 @@ class ReaderOptions:
     register_depth: bool = True
     min_confidence: int = 2
     crop: object = None
+    pose_noise: object = None
 
     @classmethod
     def from_kwargs(cls, **kw) -> "ReaderOptions":
@@ -95,9 +98,10 @@ class ReaderOptions:
             raise InputError(None, f"max_frames must be >= 1, got {opts.max_frames}")
         if isinstance(opts.min_confidence, bool) or opts.min_confidence not in (0, 1, 2):
             raise InputError(None, f"min_confidence must be 0, 1 or 2 (ARKit confidence levels), got {opts.min_confidence!r}")
-        from ..sequence import parse_crop
+        from ..sequence import parse_crop, parse_pose_noise
 
         opts.crop = parse_crop(opts.crop)
+        opts.pose_noise = parse_pose_noise(opts.pose_noise)
         for name in ("scale", "depth_scale", "tolerance"):
             v = getattr(opts, name)
             if v is not None and not (np.isfinite(v) and v > 0):

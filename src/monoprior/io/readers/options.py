@@ -49,6 +49,8 @@ class ReaderConfig:
     """Record3D / Stray Scanner: drop LiDAR depth whose ARKit confidence is below this (0-2; default 2)"""
     crop: str | None = None
     """crop the colour images to 'x,y,w,h' (pixels, after undistortion; K follows, depth is read whole)"""
+    pose_noise: str | None = None
+    """robustness study: seeded Gaussian noise 'metres,degrees' per axis on every pose (pixels and GT untouched)"""
     allow_outside: bool = False
     """let file lists (manifest, TUM, COLMAP, nerfstudio...) point outside the sequence folder"""
 
@@ -102,7 +104,8 @@ class ReaderConfig:
                 "tolerance": self.tolerance, "stride": self.stride, "start": self.start, "trajectory": self.trajectory,
                 "images": self.images, "allow_outside": self.allow_outside or None,
                 "undistort": None if self.undistort else False, "register_depth": None if self.register_depth else False,
-                "min_confidence": self.min_confidence, "crop": self.crop, **self.intrinsics()}
+                "min_confidence": self.min_confidence, "crop": self.crop, "pose_noise": self.pose_noise,
+                **self.intrinsics()}
         return {k: v for k, v in opts.items() if v is not None}
 
     def read_options(self) -> dict:

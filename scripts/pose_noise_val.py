@@ -1,0 +1,61 @@
+#!/usr/bin/env python
+"""How each estimator degrades with pose error: seeded Gaussian noise on every pose of the validation
+tails (``monoprior run --pose-noise T,R``: T metres per axis on each camera centre, R degrees per axis of
+rotation, independently per frame), the run's protocol, view averaging, no adaptation, no mesh.
+
+    OMP_NUM_THREADS=1 python scripts/pose_noise_val.py [--levels 0,0 0.005,0 0,0.2 0.005,0.2] [--rows frame,network,geometric]
+
+Writes results/pose_noise.json: per row, level and set, AbsRel, the median and the spread (MAD) of the
+per-frame GT / prediction ratio. Validation sets only (TUM fr1_xyz and ICL-NUIM kt2 tails); the test
+sets are never read. Real poses carry such errors (SfM, device tracking); the ones here are exact
+(motion capture, renders), so this is where a pose-error regime can be studied without the test set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import warnings
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--levels", nargs="+", default=["0,0", "0.005,0", "0,0.2", "0.005,0.2"])
+    ap.add_argument("--rows", default="frame,network,geometric")
+    ap.add_argument("--out", default=str(REPO / "runs" / "pose_noise"))
+    ap.add_argument("--results", default=str(REPO / "results" / "pose_noise.json"))
+    args = ap.parse_args(argv)
+
+    from monoprior.evaluation.results import save_result
+    from monoprior.io.datasplit import load_split
+    from monoprior.model.hybrid import HybridConfig
+    from monoprior.pipeline.validation import Estimator, default_network, evaluate, validation_sets
+
+    net = default_network()
+    ests = {"frame": Estimator(model="hybrid", model_config=HybridConfig(mode="frame"), view_window=None, **net),
+            "network": Estimator(view_window=None, **net),
+            "geometric": Estimator(model="geometric", prior=net["prior"], prior_weights=net["prior_weights"], view_window=None)}
+    base = validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO, only=["tum_val", "icl_val"]).sets
+    rows = {}
+    for name in args.rows.split(","):
+        for level in args.levels:
+            noisy = level.replace(" ", "") not in ("0,0", "0.0,0.0")
+            sets = {s: [dataclasses.replace(v, pose_noise=level if noisy else None) for v in seqs] for s, seqs in base.items()}
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                r = evaluate(ests[name], sets, out_root=Path(args.out) / name / level.replace(",", "_"), threads=1)
+            rows.setdefault(name, {})[level] = {
+                s: {"abs_rel": v["prediction"]["abs_rel"], "scale_ratio_median": v["prediction"]["scale_ratio_median"],
+                    "scale_ratio_mad": v["prediction"]["scale_ratio_mad"], "keyframes": v["keyframes"], "sequences": v["sequences"]}
+                for s, v in r.items()}
+            print(name, level, {s: (round(x["abs_rel"], 4), round(x["scale_ratio_median"], 3)) for s, x in rows[name][level].items()},
+                  flush=True)
+            save_result(Path(args.results), "pose_noise", {"rows": rows, "run_args": {k: e.run_args() for k, e in ests.items()}})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
