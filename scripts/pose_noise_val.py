@@ -3,8 +3,9 @@
 tails (``monoprior run --pose-noise T,R``: T metres per axis on each camera centre, R degrees per axis of
 rotation, independently per frame), the run's protocol, view averaging, no adaptation, no mesh.
 
-    OMP_NUM_THREADS=1 python scripts/pose_noise_val.py [--levels 0,0 0.005,0 0,0.2 0.005,0.2] [--rows frame,network,geometric]
+    OMP_NUM_THREADS=1 python scripts/pose_noise_val.py [--levels 0,0 0.005,0 0,0.2 0.005,0.2] [--rows frame,frame-smooth,network,geometric]
 
+``frame-smooth`` is the frame row with ``--smooth-poses 3`` (each pose a local quadratic fit over 7 frames).
 Writes results/pose_noise.json: per row, level and set, AbsRel, the median and the spread (MAD) of the
 per-frame GT / prediction ratio. Validation sets only (TUM fr1_xyz and ICL-NUIM kt2 tails); the test
 sets are never read. Real poses carry such errors (SfM, device tracking); the ones here are exact
@@ -24,7 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--levels", nargs="+", default=["0,0", "0.005,0", "0,0.2", "0.005,0.2"])
-    ap.add_argument("--rows", default="frame,network,geometric")
+    ap.add_argument("--rows", default="frame,frame-smooth,network,geometric")
     ap.add_argument("--out", default=str(REPO / "runs" / "pose_noise"))
     ap.add_argument("--results", default=str(REPO / "results" / "pose_noise.json"))
     args = ap.parse_args(argv)
@@ -35,7 +36,9 @@ def main(argv=None) -> int:
     from monoprior.pipeline.validation import Estimator, default_network, evaluate, validation_sets
 
     net = default_network()
-    ests = {"frame": Estimator(model="hybrid", model_config=HybridConfig(mode="frame"), view_window=None, **net),
+    frame = Estimator(model="hybrid", model_config=HybridConfig(mode="frame"), view_window=None, **net)
+    smooth = {"frame-smooth": 3}  # rows whose sequences are read with --smooth-poses K
+    ests = {"frame": frame, "frame-smooth": frame,
             "network": Estimator(view_window=None, **net),
             "geometric": Estimator(model="geometric", prior=net["prior"], prior_weights=net["prior_weights"], view_window=None)}
     base = validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO, only=["tum_val", "icl_val"]).sets
@@ -43,7 +46,8 @@ def main(argv=None) -> int:
     for name in args.rows.split(","):
         for level in args.levels:
             noisy = level.replace(" ", "") not in ("0,0", "0.0,0.0")
-            sets = {s: [dataclasses.replace(v, pose_noise=level if noisy else None) for v in seqs] for s, seqs in base.items()}
+            sets = {s: [dataclasses.replace(v, pose_noise=level if noisy else None, smooth_poses=smooth.get(name, 0)) for v in seqs]
+                    for s, seqs in base.items()}
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 r = evaluate(ests[name], sets, out_root=Path(args.out) / name / level.replace(",", "_"), threads=1)
@@ -53,7 +57,13 @@ def main(argv=None) -> int:
                 for s, v in r.items()}
             print(name, level, {s: (round(x["abs_rel"], 4), round(x["scale_ratio_median"], 3)) for s, x in rows[name][level].items()},
                   flush=True)
-            save_result(Path(args.results), "pose_noise", {"rows": rows, "run_args": {k: e.run_args() for k, e in ests.items()}})
+            prev = Path(args.results)
+            if prev.is_file():  # rows of an earlier run with other --rows are kept
+                import json
+
+                rows = {**json.loads(prev.read_text())["data"]["rows"], **rows}
+            save_result(prev, "pose_noise", command="python scripts/pose_noise_val.py", data={"rows": rows, "run_args": {k: e.run_args() + (f" --smooth-poses {smooth[k]}" if k in smooth else "")
+                                                                       for k, e in ests.items()}})
     return 0
 
 

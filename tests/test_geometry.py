@@ -167,3 +167,32 @@ def test_aspect_size_known_answers_and_bad_input():
     assert g.aspect_size(640, 480, 128 * 96, 16) == (128, 96)
     with pytest.raises(ValueError):
         g.aspect_size(0, 480, 1000, 32)
+
+
+def test_trajectory_smoothing_keeps_smooth_motion_and_shrinks_jitter():
+    """smooth_trajectory_np: a camera at constant acceleration turning at constant angular velocity comes
+    back exactly; independent per-pose noise on it shrinks to well under its size; half-window 0 is the
+    identity."""
+    from monoprior.geometry.poses import smooth_trajectory_np, so3_exp_np, so3_log_np
+
+    n = 40
+    t = np.arange(n, dtype=np.float64)
+    T = np.tile(np.eye(4), (n, 1, 1))
+    w = np.array([0.01, -0.02, 0.005])
+    for i in range(n):
+        T[i, :3, :3] = so3_exp_np(w * i) @ so3_exp_np(np.array([0.3, 0.1, -0.2]))
+        T[i, :3, 3] = [0.01 * t[i] + 0.0005 * t[i] ** 2, -0.02 * t[i], 1.0 + 0.0002 * t[i] ** 2]
+    S = smooth_trajectory_np(T, 3)
+    assert np.allclose(S, T, atol=1e-9)
+    assert np.allclose(smooth_trajectory_np(T, 0), T)
+    rng = np.random.default_rng(0)
+    noisy = T.copy()
+    for i in range(n):
+        noisy[i, :3, 3] += 0.005 * rng.standard_normal(3)
+        noisy[i, :3, :3] = noisy[i, :3, :3] @ so3_exp_np(np.deg2rad(0.2) * rng.standard_normal(3))
+    S = smooth_trajectory_np(noisy, 3)
+    inner = slice(3, n - 3)
+    err_t = lambda A: np.sqrt(np.mean((A[inner, :3, 3] - T[inner, :3, 3]) ** 2))
+    err_r = lambda A: np.sqrt(np.mean([np.sum(so3_log_np(A[i, :3, :3].T @ T[i, :3, :3]) ** 2) for i in range(3, n - 3)]))
+    assert err_t(S) < 0.7 * err_t(noisy) and err_r(S) < 0.7 * err_r(noisy)
+    assert np.allclose(np.linalg.det(S[:, :3, :3]), 1.0)

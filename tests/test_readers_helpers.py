@@ -244,3 +244,24 @@ def test_pose_noise_is_seeded_rigid_and_of_the_given_size(tmp_path):
     assert np.array_equal(noisy[2].image, whole[2].image) and np.array_equal(noisy[2].depth, whole[2].depth, equal_nan=True)
     with pytest.raises(InputError, match="pose_noise must be"):
         read_sequence(tmp_path / "s", pose_noise="0.01")
+
+
+def test_smooth_poses_undoes_most_of_the_pose_noise(tmp_path):
+    """--smooth-poses K after --pose-noise brings the centres of a smooth hand-held path back towards the
+    exact ones; a bad half-window is one line."""
+    import pytest
+
+    from monoprior.io.errors import InputError
+    from monoprior.io.readers import read_sequence
+    from monoprior.synthetic import sample
+
+    sample(tmp_path / "s")
+    exact = read_sequence(tmp_path / "s")
+    noisy = read_sequence(tmp_path / "s", pose_noise="0.005,0")
+    fixed = read_sequence(tmp_path / "s", pose_noise="0.005,0", smooth_poses=3)
+    err = lambda s: np.sqrt(np.mean([np.sum((a.world_T_cam[:3, 3] - b.world_T_cam[:3, 3]) ** 2)
+                                     for a, b in zip(exact.records[3:-3], s.records[3:-3])]))
+    assert err(fixed) < 0.7 * err(noisy)
+    assert "smoothed over 7 frames" in fixed.notes[-1]
+    with pytest.raises(InputError, match="smooth_poses must be"):
+        read_sequence(tmp_path / "s", smooth_poses=-1)

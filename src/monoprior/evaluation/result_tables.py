@@ -391,7 +391,8 @@ def pose_noise_table(results: dict) -> str:
     GT / prediction ratio per validation set and noise level."""
     r = need(results, "pose_noise")
     rows = r["data"]["rows"]
-    labels = {"frame": ESTIMATOR_LABELS["hybrid-frame"], "network": ESTIMATOR_LABELS["network"],
+    labels = {"frame": ESTIMATOR_LABELS["hybrid-frame"], "frame-smooth": "`--hybrid-mode frame`, poses read with `--smooth-poses 3`",
+              "network": ESTIMATOR_LABELS["network"],
               "geometric": ESTIMATOR_LABELS["geometric"]}
     levels = list(dict.fromkeys(lv for v in rows.values() for lv in v))
     sets = [s for s, _ in ESTIMATOR_SETS if any(s in x for v in rows.values() for x in v.values())]
@@ -402,7 +403,8 @@ def pose_noise_table(results: dict) -> str:
 
     lines = ["| estimator | set | " + " | ".join(head(lv) for lv in levels) + " |", "|" + "---|" * (len(levels) + 2)]
     names = dict(ESTIMATOR_SETS)
-    for est, v in rows.items():
+    order = {k: i for i, k in enumerate(labels)}
+    for est, v in sorted(rows.items(), key=lambda kv: order.get(kv[0], 99)):
         for s in sets:
             cells = [(f"{fmt(v[lv][s]['abs_rel'])} (ratio {fmt(v[lv][s]['scale_ratio_median'])})" if s in v.get(lv, {}) else "")
                      for lv in levels]

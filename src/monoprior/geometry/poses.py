@@ -142,3 +142,46 @@ def absolute_trajectory_error_np(est_positions_n3: np.ndarray, gt_positions_n3: 
     err = np.linalg.norm(aligned - np.asarray(gt_positions_n3, dtype=np.float64), axis=1)
     return {"rmse": float(np.sqrt((err ** 2).mean())), "median": float(np.median(err)), "max": float(err.max()),
             "scale": s, "frames": int(len(err))}
+
+
+def so3_exp_np(w_3: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the axis-angle vector ``w_3`` (radians; Rodrigues)."""
+    w = np.asarray(w_3, dtype=np.float64)
+    th = float(np.linalg.norm(w))
+    if th < 1e-12:
+        return np.eye(3)
+    k = w / th
+    Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + np.sin(th) * Kx + (1.0 - np.cos(th)) * Kx @ Kx
+
+
+def so3_log_np(R_33: np.ndarray) -> np.ndarray:
+    """Axis-angle vector (radians) of a rotation matrix, for angles below pi."""
+    R = np.asarray(R_33, dtype=np.float64)
+    th = float(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return 0.5 * v if th < 1e-9 else th / (2.0 * np.sin(th)) * v
+
+
+def smooth_trajectory_np(world_T_cams_n44: np.ndarray, half_window: int) -> np.ndarray:
+    """Each pose replaced by a local quadratic fit over the ``2 * half_window + 1`` poses around it
+    (Savitzky-Golay, value at the centre): camera centres component-wise, rotations in the tangent space of
+    the centre's (``log(R_i^T R_j)``). Motion of constant acceleration (and rotation at constant angular
+    velocity) is kept exactly; independent per-pose noise shrinks. Poses are taken as equally spaced in
+    time; ends use the poses they have (fewer than 4: unchanged)."""
+    T = np.asarray(world_T_cams_n44, dtype=np.float64)
+    out = T.copy()
+    k = int(half_window)
+    if k <= 0:
+        return out
+    for i in range(len(T)):
+        lo, hi = max(0, i - k), min(len(T), i + k + 1)
+        if hi - lo < 4:
+            continue
+        x = np.arange(lo, hi, dtype=np.float64) - i
+        A = np.stack([np.ones_like(x), x, x * x], 1)
+        fit = np.linalg.lstsq(A, np.concatenate([T[lo:hi, :3, 3], np.stack([so3_log_np(T[i, :3, :3].T @ T[j, :3, :3])
+                                                                            for j in range(lo, hi)])], 1), rcond=None)[0][0]
+        out[i, :3, 3] = fit[:3]
+        out[i, :3, :3] = T[i, :3, :3] @ so3_exp_np(fit[3:])
+    return out

@@ -268,3 +268,17 @@ def perturb_poses(seq: PosedSequence, sigma_t_m: float, sigma_r_deg: float, seed
         recs.append(dataclasses.replace(r, world_T_cam=T))
     return dataclasses.replace(seq, records=recs, notes=[*seq.notes, f"poses perturbed: {sigma_t_m:g} m, {sigma_r_deg:g} deg "
                                                        f"per axis, seed {seed} (--pose-noise)"])
+
+
+def smooth_poses(seq: PosedSequence, half_window: int) -> PosedSequence:
+    """The sequence with each pose replaced by a local quadratic fit over its ``2 * half_window + 1``
+    neighbouring frames (:func:`monoprior.geometry.poses.smooth_trajectory_np`): independent per-frame jitter
+    of tracked or reconstructed poses shrinks, smooth motion is kept (``--smooth-poses``)."""
+    from ..geometry.poses import smooth_trajectory_np
+
+    if int(half_window) <= 0 or len(seq.records) < 4:
+        return seq
+    T = smooth_trajectory_np(np.stack([r.world_T_cam for r in seq.records]), int(half_window))
+    recs = [dataclasses.replace(r, world_T_cam=T[i]) for i, r in enumerate(seq.records)]
+    return dataclasses.replace(seq, records=recs, notes=[*seq.notes, f"poses smoothed over {2 * int(half_window) + 1} frames "
+                                                       "(--smooth-poses)"])

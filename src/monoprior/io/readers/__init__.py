@@ -64,6 +64,10 @@ def read_sequence(path: str | Path, format: str | None = None, **options) -> Pos
             from ..sequence import perturb_poses
 
             seq = perturb_poses(seq, *opts.pose_noise)
+        if opts.smooth_poses:
+            from ..sequence import smooth_poses
+
+            seq = smooth_poses(seq, opts.smooth_poses)
         return seq
     except OSError as e:  # e.g. a file name from a list file that is too long, a permission error
         raise InputError(e.filename or p, f"cannot read ({e.strerror or type(e).__name__})") from None

@@ -54,6 +54,8 @@ class ReaderOptions:
       depth stays whole in its own camera (:func:`monoprior.io.sequence.crop_sequence`).
     * ``pose_noise``: ``"t_m,r_deg"``: seeded Gaussian noise on every pose (a robustness study,
       :func:`monoprior.io.sequence.perturb_poses`).
+    * ``smooth_poses``: half-window K: each pose replaced by a local quadratic fit over its 2K + 1
+      neighbouring frames (:func:`monoprior.io.sequence.smooth_poses`), after ``pose_noise``.
     * ``min_confidence``: phone LiDAR layouts (Record3D, Stray Scanner): depth whose ARKit confidence
       (0 low, 1 medium, 2 high) is below this is invalid (default 2; 0 keeps all depth).
     """
@@ -82,6 +84,7 @@ class ReaderOptions:
     min_confidence: int = 2
     crop: object = None
     pose_noise: object = None
+    smooth_poses: int = 0
 
     @classmethod
     def from_kwargs(cls, **kw) -> "ReaderOptions":
@@ -102,6 +105,8 @@ class ReaderOptions:
 
         opts.crop = parse_crop(opts.crop)
         opts.pose_noise = parse_pose_noise(opts.pose_noise)
+        if isinstance(opts.smooth_poses, bool) or not isinstance(opts.smooth_poses, int) or opts.smooth_poses < 0:
+            raise InputError(None, f"smooth_poses must be a half-window of frames >= 0, got {opts.smooth_poses!r}")
         for name in ("scale", "depth_scale", "tolerance"):
             v = getattr(opts, name)
             if v is not None and not (np.isfinite(v) and v > 0):

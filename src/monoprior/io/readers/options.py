@@ -51,6 +51,9 @@ class ReaderConfig:
     """crop the colour images to 'x,y,w,h' (pixels, after undistortion; K follows, depth is read whole)"""
     pose_noise: str | None = None
     """robustness study: seeded Gaussian noise 'metres,degrees' per axis on every pose (pixels and GT untouched)"""
+    smooth_poses: int | None = None
+    """replace each pose by a local quadratic fit over its 2K+1 neighbouring frames (K; 0: off): tracked or
+    reconstructed poses with per-frame jitter (README "Pose error")"""
     allow_outside: bool = False
     """let file lists (manifest, TUM, COLMAP, nerfstudio...) point outside the sequence folder"""
 
@@ -105,6 +108,7 @@ class ReaderConfig:
                 "images": self.images, "allow_outside": self.allow_outside or None,
                 "undistort": None if self.undistort else False, "register_depth": None if self.register_depth else False,
                 "min_confidence": self.min_confidence, "crop": self.crop, "pose_noise": self.pose_noise,
+                "smooth_poses": self.smooth_poses,
                 **self.intrinsics()}
         return {k: v for k, v in opts.items() if v is not None}
 
