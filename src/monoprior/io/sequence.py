@@ -251,19 +251,15 @@ def perturb_poses(seq: PosedSequence, sigma_t_m: float, sigma_r_deg: float, seed
     how an estimator degrades with tracking or SfM error): each camera centre moves by ``sigma_t_m``
     metres per axis, each camera rotates by a random axis-angle of ``sigma_r_deg`` degrees per component
     (``world_T_cam[:3, :3] @ R``). The pixels and GT depth are untouched."""
+    from ..geometry.poses import so3_exp_np
+
     rng = np.random.default_rng(int(seed))
     recs = []
     for r in seq.records:
         w = np.deg2rad(float(sigma_r_deg)) * rng.standard_normal(3)
         dt = float(sigma_t_m) * rng.standard_normal(3)
-        th = float(np.linalg.norm(w))
-        R = np.eye(3)
-        if th > 0:
-            k = w / th
-            Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
-            R = np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * Kx @ Kx
         T = np.array(r.world_T_cam, dtype=np.float64, copy=True)
-        T[:3, :3] = T[:3, :3] @ R
+        T[:3, :3] = T[:3, :3] @ so3_exp_np(w)
         T[:3, 3] += dt
         recs.append(dataclasses.replace(r, world_T_cam=T))
     return dataclasses.replace(seq, records=recs, notes=[*seq.notes, f"poses perturbed: {sigma_t_m:g} m, {sigma_r_deg:g} deg "

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from monoprior.geometry.poses import so3_exp_np
 from .scene import Scene
 
 
@@ -49,12 +50,7 @@ def look_rotation(forward: np.ndarray, roll: float = 0.0) -> np.ndarray:
 
 
 def _rotvec_to_matrix(w: np.ndarray) -> np.ndarray:
-    th = float(np.linalg.norm(w))
-    if th < 1e-12:
-        return np.eye(3)
-    k = w / th
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(th) * Kx + (1 - np.cos(th)) * Kx @ Kx
+    return so3_exp_np(w)
 
 
 def _smooth_noise(rng, n: int, fps: float, dims: int, amp: float, freqs=(0.3, 3.0), k: int = 4) -> np.ndarray:
