@@ -47,6 +47,8 @@ def estimators() -> dict:
     # the test-time flip average (--flip) on the frame combination, without and with adaptation
     rows["hybrid-frame-flip"] = Estimator(model="hybrid", model_config=frame, flip=True, **net, **avg)
     rows["hybrid-frame-adapt-flip"] = Estimator(model="hybrid", model_config=frame, adapt=True, flip=True, **net, **avg)
+    # the default with the poses smoothed (--smooth-poses 3: README "Pose error")
+    rows["hybrid-frame-adapt-smooth"] = Estimator(model="hybrid", model_config=frame, adapt=True, smooth_poses=3, **net, **avg)
     return rows
 
 

@@ -284,7 +284,8 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-frame-adapt-single": "test-time adaptation, then `--hybrid-mode frame`, no view averaging (`--view-window 0`)",
                     "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, `--hybrid-mode frame`, view averaging)",
                     "hybrid-frame-flip": "`--hybrid-mode frame --flip` (test-time flip average, no adaptation)",
-                    "hybrid-frame-adapt-flip": "the default with `--flip` (test-time flip average)"}
+                    "hybrid-frame-adapt-flip": "the default with `--flip` (test-time flip average)",
+                    "hybrid-frame-adapt-smooth": "the default with `--smooth-poses 3` (poses smoothed over 7 frames)"}
 
 
 def _adaptation_cell(a) -> str:

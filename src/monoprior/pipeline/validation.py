@@ -160,6 +160,7 @@ class Estimator:
     view_window: int | None = 0
     size: str | None = None  # run's --size (None: its default, auto)
     flip: bool = False  # run's --flip (test-time flip average)
+    smooth_poses: int = 0  # run's --smooth-poses K (the reader's pose smoothing)
 
     def run_args(self) -> str:
         a = [f"--model {self.model}"] if self.model != "mpf" else []
@@ -172,6 +173,7 @@ class Estimator:
         a += [f"--view-window {self.view_window}"] if self.view_window is not None else []
         a += [f"--size {self.size}"] if self.size is not None else []
         a += ["--flip"] if self.flip else []
+        a += [f"--smooth-poses {self.smooth_poses}"] if self.smooth_poses else []
         return " ".join(a)
 
 
@@ -196,6 +198,8 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
     from .config import ReaderConfig
 
     reader = dataclasses.replace(ReaderConfig.from_options(vs.format, vs.reader_options), max_frames=max_frames)
+    if est.smooth_poses:
+        reader = dataclasses.replace(reader, smooth_poses=int(est.smooth_poses))
     cfg = RunConfig.from_options(str(vs.sequence), str(out), reader=reader, weights=est.weights, model=est.model,
                                  prior=est.prior, prior_weights=est.prior_weights, device=device, threads=threads,
                                  filter=est.filter, fuse=fuse, report_frames=0, progress=False,
