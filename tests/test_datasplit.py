@@ -129,3 +129,22 @@ def test_the_view_averaging_sweep_never_reads_the_test_set(tmp_path):
     (bad / "run.json").write_text("not json")
     assert view_average_sweep.main(["--runs", str(tmp_path / "runs"), "--rows", "hybrid-frame", "--out", str(tmp_path)]) == 0
     assert json.loads((tmp_path / "view_average.json").read_text())["data"]["rows"] == []
+
+
+def test_the_default_rule_reads_no_test_column():
+    """The default estimator's rule (README "Estimators") picks from the validation sets alone: the shipped
+    table's pick is run's default, and no figure of a test column can change it."""
+    import copy
+
+    from monoprior.evaluation.result_tables import RULE_SETS, default_rule_pick
+    from monoprior.pipeline.validation import test_set_names
+
+    rows = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
+    assert default_rule_pick(rows) == "hybrid-frame-adapt"
+    assert not set(RULE_SETS) & test_set_names(REPO)
+    doctored = copy.deepcopy(rows)
+    for name, x in doctored.items():
+        for s in test_set_names(REPO):
+            if s in x["sets"]:
+                x["sets"][s]["prediction"]["abs_rel"] = 0.0 if name == "geometric" else 9.9
+    assert default_rule_pick(doctored) == "hybrid-frame-adapt"

@@ -298,6 +298,24 @@ def _adaptation_cell(a) -> str:
     return cell + (", initial weights kept" if a.get("chosen_step") == 0 else "")
 
 
+RULE_SETS = ("tum_val", "icl_val", "synthetic_val")  # the default rule's sets: validation only, never a test set
+
+
+def default_rule_pick(rows: dict) -> str | None:
+    """The row the default rule picks (README "Estimators"): among the rows with every set of
+    :data:`RULE_SETS`, those whose mean AbsRel is within 5 % of the best mean, then the best on the
+    unseen procedural rooms. It reads the validation sets alone: a test column cannot move it."""
+    means = {}
+    for name, x in rows.items():
+        v = [((x.get("sets") or {}).get(s) or {}).get("prediction", {}).get("abs_rel") for s in RULE_SETS]
+        if all(a is not None for a in v):
+            means[name] = (sum(v) / len(v), v[-1])
+    if not means:
+        return None
+    best = min(m for m, _ in means.values())
+    return min((n for n, (m, _) in means.items() if m <= 1.05 * best), key=lambda n: means[n][1])
+
+
 @renderer("estimators")
 def estimators_table(results: dict) -> str:
     """``run``'s estimators (``scripts/estimators.py``): per set AbsRel / δ<1.25 % / per-frame scale
@@ -322,6 +340,9 @@ def estimators_table(results: dict) -> str:
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {' / '.join(adapt) if adapt else '–'} |")
     note = ("Every row but `--online` and `--view-window 0` averages each keyframe's depth with its agreeing neighbours "
             "(the run's default view averaging, docs/filtering.md).")
+    pick = default_rule_pick(rows)
+    if pick is not None:
+        note += f" The default rule, on the validation sets alone, picks: {ESTIMATOR_LABELS.get(pick, pick)}."
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
