@@ -48,7 +48,7 @@ def sets() -> dict:
     out = {}
     for name, seqs in base.items():
         for shape, crop in CROPS.items():
-            out[f"{name} {shape}"] = [dataclasses.replace(s, crop=crop) for s in seqs]
+            out[f"{name} {shape}"] = [dataclasses.replace(s, options=(("crop", crop),) if crop else ()) for s in seqs]
     if DOOR.is_dir():
         out["record3d_door 3:4"] = [ValSequence(DOOR)]
     return out

@@ -46,8 +46,8 @@ def main(argv=None) -> int:
     for name in args.rows.split(","):
         for level in args.levels:
             noisy = level.replace(" ", "") not in ("0,0", "0.0,0.0")
-            sets = {s: [dataclasses.replace(v, pose_noise=level if noisy else None, smooth_poses=smooth.get(name, 0)) for v in seqs]
-                    for s, seqs in base.items()}
+            opts = ((("pose_noise", level),) if noisy else ()) + ((("smooth_poses", smooth[name]),) if name in smooth else ())
+            sets = {s: [dataclasses.replace(v, options=opts) for v in seqs] for s, seqs in base.items()}
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 r = evaluate(ests[name], sets, out_root=Path(args.out) / name / level.replace(",", "_"), threads=1)

@@ -171,14 +171,23 @@ class PosedSequence:
         return dataclasses.replace(self, records=[self.records[i] for i in indices], skipped=list(self.skipped))
 
 
+def parse_numbers(value, count: int, what: str, form: str) -> list[str]:
+    """The ``count`` comma- or space-separated fields of an option (a string or a sequence); InputError
+    naming ``what`` and its ``form`` otherwise."""
+    parts = value.replace(" ", ",").strip(",").split(",") if isinstance(value, str) else list(value)
+    parts = [str(v).strip() for v in parts if str(v).strip() != ""]
+    if len(parts) != count:
+        raise InputError(None, f"{what} must be '{form}', got {value!r}")
+    return parts
+
+
 def parse_crop(value) -> tuple[int, int, int, int] | None:
     """``"x,y,w,h"`` (or a 4-sequence) of a colour-image crop -> ints; None for None. InputError when
     it is not four integers with positive width and height and a non-negative corner."""
     if value is None:
         return None
-    parts = value.replace(" ", ",").strip(",").split(",") if isinstance(value, str) else list(value)
     try:
-        x, y, w, h = (int(str(v).strip()) for v in parts if str(v).strip() != "")
+        x, y, w, h = (int(v) for v in parse_numbers(value, 4, "crop", "x,y,w,h"))
     except ValueError:
         raise InputError(None, f"crop must be 'x,y,w,h' in colour pixels, got {value!r}") from None
     if x < 0 or y < 0 or w < 1 or h < 1:
@@ -236,9 +245,8 @@ def parse_pose_noise(value) -> tuple[float, float] | None:
     """``"t_m,r_deg"`` (or a 2-sequence) of :func:`perturb_poses` -> floats; None for None."""
     if value is None:
         return None
-    parts = value.replace(" ", ",").strip(",").split(",") if isinstance(value, str) else list(value)
     try:
-        t, r = (float(str(v).strip()) for v in parts if str(v).strip() != "")
+        t, r = (float(v) for v in parse_numbers(value, 2, "pose_noise", "metres,degrees"))
     except ValueError:
         raise InputError(None, f"pose_noise must be 'metres,degrees', got {value!r}") from None
     if not (np.isfinite(t) and np.isfinite(r) and t >= 0 and r >= 0):

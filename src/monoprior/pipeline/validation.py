@@ -40,21 +40,17 @@ class ValSequence:
     format: str | None = None
     start: int = 0  # the reader's start: the first validation frame among the posed frames
     frames: int | None = None  # posed frames from ``start`` on (None: not counted)
-    crop: str | None = None  # the reader's crop of the colour images, "x,y,w,h" (another aspect ratio)
-    pose_noise: str | None = None  # the reader's seeded pose noise, "metres,degrees" (a robustness study)
-    smooth_poses: int = 0  # the reader's pose smoothing half-window
+    # further reader options of ``monoprior run`` (name, value): ("crop", "x,y,w,h"), ("pose_noise", "m,deg"), ...
+    options: tuple = ()
 
     @property
     def reader_options(self) -> dict:
-        return {**({"start": int(self.start)} if self.start else {}), **({"crop": self.crop} if self.crop else {}),
-                **({"pose_noise": self.pose_noise} if self.pose_noise else {}),
-                **({"smooth_poses": int(self.smooth_poses)} if self.smooth_poses else {})}
+        return {**({"start": int(self.start)} if self.start else {}), **dict(self.options)}
 
     def command(self) -> str:
         """The ``monoprior run`` arguments that read this sequence."""
         return (f"{self.sequence}" + (f" --format {self.format}" if self.format else "") + (f" --start {self.start}" if self.start else "")
-                + (f" --crop {self.crop}" if self.crop else "") + (f" --pose-noise {self.pose_noise}" if self.pose_noise else "")
-                + (f" --smooth-poses {self.smooth_poses}" if self.smooth_poses else ""))
+                + "".join(f" --{k.replace('_', '-')} {v}" for k, v in self.options))
 
 
 @dataclass
