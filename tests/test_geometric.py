@@ -295,3 +295,27 @@ def test_benchmark_compare_times_both_in_one_run(capsys):
     assert hyb["config"] == "hybrid" and hyb["sections_s"]["cost_volume"] > 0  # the network's sections ran inside it
     assert math.isclose(res["ratio_hybrid_over_network"]["model"], hyb["latency_s"]["model"] / net["latency_s"]["model"],
                         rel_tol=1e-9)
+
+
+def test_a_source_with_a_stretched_baseline_sees_the_scene_farther_by_that_factor():
+    """Per-source offsets (the log ratio of the depth each source alone matches to the combined match):
+    with exact poses every source agrees; a source whose translation is 1.25x its true one matches the
+    scene 1.25x farther (depth scales with the assumed baseline), the others stay put, and the spread
+    rises to about log(1.25) / sqrt(S)."""
+    from monoprior.model.geometric import scale_spread
+
+    batch, _ = _batch(_plane_scene(0.0, depth=2.0))
+    cfg = GeometricConfig(num_sources=4)
+    exact = _run(batch, cfg)
+    assert exact["source_log_offsets_bs"].abs().max() < 0.02
+    assert exact["scale_spread_b"].item() < 0.02
+    T = batch["src_world_T_cam_bs44"].clone()
+    T[0, 1, :3, 3] *= 1.25  # the keyframe is at the origin: source 1's baseline, stretched
+    bad = {**batch, "src_world_T_cam_bs44": T, "src_cam_T_world_bs44": invert_pose(T)}
+    out = _run(bad, cfg)
+    off = out["source_log_offsets_bs"][0]
+    assert off[1].item() == pytest.approx(math.log(1.25), abs=0.03)
+    assert off[[0, 2, 3]].abs().max() < 0.02
+    assert out["scale_spread_b"].item() == pytest.approx(math.log(1.25) / 2, abs=0.02)
+    assert scale_spread(torch.tensor([[math.nan, 0.3, -0.4]])).item() == pytest.approx(math.sqrt(0.125))
+    assert math.isnan(scale_spread(torch.full((1, 3), math.nan)).item())

@@ -64,7 +64,7 @@ def test_fill_keeps_the_matches_and_no_match_gives_the_network(half_plain):
     net = ScaledGT(gt, 1.3)
     model = HybridDepthModel(net, GeometricDepthModel(CFG))
     none = torch.zeros_like(keep)
-    ds, s = model.combine(gt * 1.3, out["matched_depth_b1hw"], none, out["confidence_b1hw"], modes=HYBRID_MODES)
+    ds, s, _ = model.combine(gt * 1.3, out["matched_depth_b1hw"], none, out["confidence_b1hw"], modes=HYBRID_MODES)
     assert s.item() == 1.0 and set(ds) == set(HYBRID_MODES)
     for mode in HYBRID_MODES:
         assert torch.allclose(ds[mode], gt * 1.3), mode  # nothing matched: the network's depth
@@ -116,6 +116,12 @@ def test_the_scale_record_says_where_each_frame_got_its_scale():
     assert s == {"frames": 4, "from_sweep": 3, "fallback": 1, "median_factor": 1.0, "min_factor": 0.9, "max_factor": 1.1}
     line = scale_line(s)
     assert "on 3 of 4 predicted frames" in line and "times 1.000" in line and "1 with too few matches took the monocular prior's" in line
+    assert "weighed" not in line
+    for e, w in zip(ents, (1.0, 0.2, 0.4, None)):
+        e["scale"]["sweep_weight"] = w
+    s = scale_summary(ents)
+    assert s["median_sweep_weight"] == pytest.approx(0.4) and s["frames_leaning_on_network"] == 2
+    assert "the sweep's weight 0.40 (median), under 0.5 on 2 frames" in scale_line(s)
 
 
 def test_run_default_mesh_fuses_the_matches_stream(tmp_path, capsys):
@@ -179,3 +185,32 @@ def test_the_prior_sets_the_scale_only_where_the_views_cannot(half_plain, mode):
     with torch.no_grad():
         own = net_only({**amb, "prior_depth_b1hw": gt * 1.2})["depth_pred_s0_b1hw"]
     assert torch.allclose(own, gt * 0.8)  # fallback "network": its own scale, the prior ignored
+
+
+def test_sources_that_disagree_hand_the_scale_to_the_fallback(half_plain):
+    """network_scale_sigma: the frame's log scale is the inverse-variance mean of the sweep's (its error
+    the sources' spread) and the fallback's (its error sigma). Agreeing sources keep the sweep's scale;
+    a source whose baseline is off by 1.5x moves the scale towards the network's own by the weight."""
+    from monoprior.geometry import invert_pose
+
+    batch, gt = half_plain
+    sweep = GeometricDepthModel(CFG)
+    plain = HybridDepthModel(ScaledGT(gt, 0.8), sweep, HybridConfig(mode="frame"))
+    trust = HybridDepthModel(ScaledGT(gt, 0.8), sweep, HybridConfig(mode="frame", network_scale_sigma=0.05))
+    T = batch["src_world_T_cam_bs44"].clone()
+    T[0, 1, :3, 3] *= 1.5
+    bad = {**batch, "src_world_T_cam_bs44": T, "src_cam_T_world_bs44": invert_pose(T)}
+    with torch.no_grad():
+        a, b = plain(batch), trust(batch)
+        assert "sweep_weight_b" not in a and b["sweep_weight_b"].item() > 0.9  # agreeing sources
+        assert b["prior_scale_b"].item() == pytest.approx(1 / 0.8, rel=0.02)
+        p, t = plain(bad), trust(bad)
+    spread = t["scale_spread_b"].item()
+    assert spread > 0.1  # one of four sources 1.5x off
+    w = 0.05 ** 2 / (0.05 ** 2 + spread ** 2)
+    assert t["sweep_weight_b"].item() == pytest.approx(w, rel=1e-4) and p["scale_spread_b"].item() == pytest.approx(spread)
+    s_sweep = p["prior_scale_b"].item()  # the sweep's own scale; the fallback's is 1 (the network's own)
+    assert t["prior_scale_b"].item() == pytest.approx(s_sweep ** w, rel=1e-4)
+    assert torch.allclose(t["depth_pred_s0_b1hw"], gt * 0.8 * s_sweep ** w, rtol=1e-4)
+    with pytest.raises(ValueError, match="network_scale_sigma"):
+        HybridConfig(network_scale_sigma=0.0)

@@ -34,7 +34,9 @@ Outputs follow the network's key contract (docs/interfaces.md): ``depth_pred_s{i
 ``cost_volume_bdhw`` (= ``fused_cost_volume_bdhw``, the aggregated ZNCC score, higher = better, at s0),
 ``depth_planes_bdhw``, plus ``confidence_b1hw`` (peak-ratio confidence), ``match_mask_b1hw`` (kept
 matches, float 0/1), ``matched_depth_b1hw`` (refined winner everywhere, before filling) and
-``prior_scale_b`` (the per-frame prior scale; NaN without a prior).
+``prior_scale_b`` (the per-frame prior scale; NaN without a prior), ``source_log_offsets_bs`` (per source, the
+median log ratio of its own matches to the combined ones: :meth:`GeometricDepthModel.source_log_offsets`) and
+``scale_spread_b`` (their root mean square: how far the sources disagree, a pose-consistency check).
 """
 
 from __future__ import annotations
@@ -63,6 +65,18 @@ from monoprior.geometry import (
 from .mpf import _section
 
 FILL_MODES = ("pushpull", "none")
+SOURCE_OFFSET_WINDOW = 0.4
+"""a source's match counts towards its offset only within this log ratio (x1.5) of the combined match:
+beyond it, a wrong peak, not a shifted one"""
+
+
+def scale_spread(offsets_bs: torch.Tensor) -> torch.Tensor:
+    """``(B,)`` the root mean square of the sources' log offsets (:meth:`GeometricDepthModel.source_log_offsets`,
+    NaN ones left out): 0 when every source's matches agree; NaN when no source has an offset."""
+    ok = torch.isfinite(offsets_bs)
+    sq = torch.where(ok, offsets_bs, torch.zeros_like(offsets_bs)) ** 2
+    n = ok.sum(1)
+    return torch.where(n > 0, torch.sqrt(sq.sum(1) / n.clamp(min=1)), torch.full_like(sq[:, 0], math.nan))
 
 
 @dataclass(frozen=True)
@@ -227,9 +241,11 @@ class GeometricDepthModel(nn.Module):
         return F.interpolate(g, size=self.match_size, mode="area")
 
     # ------------------------------------------------------------------------------------------
-    def matching_scores(self, ref_bchw, src_bschw, src_T_ref_bs44, K_b44, src_K_bs44) -> tuple[torch.Tensor, torch.Tensor]:
+    def matching_scores(self, ref_bchw, src_bschw, src_T_ref_bs44, K_b44, src_K_bs44,
+                        per_source: bool = False) -> tuple[torch.Tensor, ...]:
         """Per-plane scores (B, D, h, w) (mean ZNCC of the ``best_k`` best valid sources, -1 where
-        no source sees the pixel) and the number of valid sources (B, D, h, w)."""
+        no source sees the pixel) and the number of valid sources (B, D, h, w); with ``per_source``
+        also each source's own ZNCC (B, S, D, h, w; -2 where it does not see the pixel)."""
         cfg = self.cfg
         b, s, _, h, w = src_bschw.shape
         d = cfg.num_depth_planes
@@ -247,6 +263,8 @@ class GeometricDepthModel(nn.Module):
         n_ok = ok.sum(1)
         score = torch.where(ok, top, torch.zeros_like(top)).sum(1) / n_ok.clamp(min=1)
         score = torch.where(n_ok > 0, score, torch.full_like(score, -1.0))
+        if per_source:
+            return score, valid.reshape(b, s, d, h, w).sum(1), zncc
         return score, valid.reshape(b, s, d, h, w).sum(1)
 
     def forward(self, batch: dict, timings: dict | None = None) -> dict:
@@ -279,7 +297,7 @@ class GeometricDepthModel(nn.Module):
             src_T_ref = relative_pose(src_cam_T_world, batch["world_T_cam_b44"].float()[:, None])
             K = resize_intrinsics(batch["K_b44"].float(), (W, H), (w, h))
             srcK = resize_intrinsics(batch["src_K_bs44"].float(), (W, H), (w, h))
-            score, n_valid = self.matching_scores(ref, src, src_T_ref, K, srcK)
+            score, n_valid, zncc_bsdhw = self.matching_scores(ref, src, src_T_ref, K, srcK, per_source=True)
 
         with _section("aggregation", timings, dev):
             if cfg.guided_window > 1:
@@ -302,6 +320,8 @@ class GeometricDepthModel(nn.Module):
             keep = ((conf >= cfg.min_confidence) & (best >= cfg.min_score) & (std >= cfg.min_texture_std)
                     & (n_valid.gather(1, k_hat) >= min(cfg.min_sources, s)))
 
+            offsets_bs = self.source_log_offsets(zncc_bsdhw, log_planes, log_d, keep)
+
         with _section("fill", timings, dev):
             depth, scale = self.fill_holes(matched, keep, batch.get("prior_depth_b1hw"))
 
@@ -313,6 +333,31 @@ class GeometricDepthModel(nn.Module):
         out["match_mask_b1hw"] = keep.to(score.dtype)
         out["matched_depth_b1hw"] = matched
         out["prior_scale_b"] = scale
+        out["source_log_offsets_bs"] = offsets_bs
+        out["scale_spread_b"] = scale_spread(offsets_bs)
+        return out
+
+    def source_log_offsets(self, zncc_bsdhw, log_planes, log_depth_b1hw, keep_b1hw) -> torch.Tensor:
+        """``(B, S)``: per source, the median log ratio of the depth that source alone matches
+        (sub-plane maximum of its own ZNCC) to the combined match, over the kept matches that source
+        sees with a score >= ``min_score`` and within ``SOURCE_OFFSET_WINDOW`` (NaN with fewer than
+        ``min_scale_pixels``). With exact poses and parallax every source agrees (offsets near 0); a
+        source whose pose is off, or whose baseline is too short for its pose error, sees the scene
+        nearer or farther, so their spread (:func:`scale_spread`) measures how far the frame's metric
+        scale from the sweep can be trusted."""
+        cfg = self.cfg
+        b, s, d, h, w = zncc_bsdhw.shape
+        z = zncc_bsdhw.reshape(b * s, d, h, w)
+        log_j, k_j = subplane_argmax(z, log_planes)
+        peak = z.gather(1, k_j)
+        delta = (log_j - log_depth_b1hw.repeat_interleave(s, 0)).reshape(b, s, h, w)
+        ok = (keep_b1hw.repeat_interleave(s, 0) & (peak >= cfg.min_score)).reshape(b, s, h, w) & (delta.abs() < SOURCE_OFFSET_WINDOW)
+        out = torch.full((b, s), math.nan, dtype=delta.dtype, device=delta.device)
+        for i in range(b):
+            for j in range(s):
+                m = ok[i, j]
+                if int(m.sum()) >= cfg.min_scale_pixels:
+                    out[i, j] = delta[i, j][m].median()
         return out
 
     def prior_scale(self, matched_b1hw, keep_b1hw, prior_depth_b1hw) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -361,4 +406,4 @@ class GeometricDepthModel(nn.Module):
         return depth, scale
 
 
-__all__ = ["FILL_MODES", "GeometricConfig", "GeometricDepthModel", "depth_pyramid", "geometric_config_from_dict", "pushpull_fill"]
+__all__ = ["FILL_MODES", "GeometricConfig", "GeometricDepthModel", "depth_pyramid", "geometric_config_from_dict", "pushpull_fill", "scale_spread"]

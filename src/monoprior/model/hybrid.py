@@ -16,6 +16,13 @@ grey-level features; the prior only fills its holes, never its matches) and comb
   network depth with the match's peak-ratio confidence as weight; ``"fill"`` keeps the matches as
   they are; ``"local"`` and ``"frame"`` keep the rescaled network depth everywhere.
 
+How far the sweep's scale is trusted can follow the sweep's own evidence
+(:attr:`HybridConfig.network_scale_sigma`): each source's matches alone give a depth, and their log ratios
+to the combined match (``source_log_offsets_bs``) agree when the poses are right and the baselines long
+enough for their error; pose error against a short baseline makes each source see the scene nearer or
+farther. Their spread (``scale_spread_b``) is taken as the sweep's log-scale error, ``network_scale_sigma``
+as the network's, and the frame's log scale is the inverse-variance mean of both (``sweep_weight_b``).
+
 So the output's metric scale comes from the geometry of the poses wherever the frame matched, and its
 structure from the network where nothing matched. A frame whose views decide nothing (fewer kept
 matches than ``min_scale_pixels``: a textureless wall, no baseline) takes the monocular prior's metric
@@ -24,7 +31,8 @@ scale (:attr:`HybridConfig.fallback_scale`): the network's depth times the media
 Outputs: the sweep's depth keys (``depth_pred_s{i}_b1hw``, ``log_depth_pred_s{i}_b1hw``), its
 ``match_mask_b1hw`` and ``confidence_b1hw``, ``prior_scale_b`` (the frame's sweep / network median
 ratio), ``scale_pixels_b`` (the kept matches it was measured on) and ``scale_from_sweep_b`` (whether they
-were enough, ``min_scale_pixels``; else the scale is the fallback's), ``network_depth_s0_b1hw`` (the network's own depth), ``sweep_depth_s0_b1hw`` (the plane sweep's
+were enough, ``min_scale_pixels``; else the scale is the fallback's), the sweep's ``source_log_offsets_bs`` and
+``scale_spread_b``, ``sweep_weight_b`` (with ``network_scale_sigma`` only), ``network_depth_s0_b1hw`` (the network's own depth), ``sweep_depth_s0_b1hw`` (the plane sweep's
 depth with its holes filled from the prior as ``--model geometric`` fills them: the stream that
 ``--mesh-from both`` / ``sweep`` fuse), ``fill_depth_s0_b1hw`` (the ``"fill"`` combination whatever the mode:
 the kept matches, the network's depth locally rescaled to them in the holes; the stream of ``--mesh-from
@@ -66,10 +74,20 @@ class HybridConfig:
     """the local scale's box side (pixels at s0); None: the plane sweep's (GeometricConfig.prior_scale_window)"""
     scale_shrink: float | None = None
     """the local scale's shrinkage (pseudo-matches at the frame's scale); None: the plane sweep's"""
+    network_scale_sigma: float | None = None
+    """the network's own per-frame log-scale error: each frame's sweep scale is weighed against it by how
+    far the sweep's sources disagree (inverse-variance, docs/geometric.md); None (default): the sweep's
+    scale whenever it has enough matches"""
+    trust_towards: str = "network"
+    """what a distrusted sweep scale leans on: network (its own metric scale, measured best) or prior"""
 
     def __post_init__(self):
         if self.mode not in HYBRID_MODES:
             raise ValueError(f"hybrid mode must be one of {', '.join(HYBRID_MODES)}, got {self.mode!r}")
+        if self.network_scale_sigma is not None and not self.network_scale_sigma > 0:
+            raise ValueError(f"hybrid network_scale_sigma must be positive or None, got {self.network_scale_sigma!r}")
+        if self.trust_towards not in ("prior", "network"):
+            raise ValueError(f"hybrid trust_towards must be 'prior' or 'network', got {self.trust_towards!r}")
         if self.fallback_scale not in ("prior", "network"):
             raise ValueError(f"hybrid fallback_scale must be 'prior' or 'network', got {self.fallback_scale!r}")
 
@@ -114,16 +132,26 @@ class HybridDepthModel(nn.Module):
         return self.network.compute_matching_features(images_n3hw)
 
     def combine(self, network_b1hw, matched_b1hw, keep_b1hw, confidence_b1hw, prior_b1hw=None,
-                modes: tuple[str, ...] | None = None) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-        """``({mode: depth_b1hw}, scale_b)``: the network's depth and the sweep's kept matches combined by
-        each of ``modes`` (default: the configured :attr:`HybridConfig.mode`); ``scale_b`` the frame's
-        median sweep / network ratio, or in a frame without enough matches the fallback's
+                modes: tuple[str, ...] | None = None, spread_b=None) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
+        """``({mode: depth_b1hw}, scale_b, weight_b)``: the network's depth and the sweep's kept matches
+        combined by each of ``modes`` (default: the configured :attr:`HybridConfig.mode`); ``scale_b`` the
+        frame's metric scale: the median sweep / network ratio, weighed by ``weight_b`` against the
+        ``trust_towards`` scale (:meth:`sweep_weight` of the sweep's ``spread_b``; 1 without
+        ``network_scale_sigma``); in a frame without enough matches (weight 0) the ``fallback_scale``'s
         (``prior_b1hw``: the monocular prior's depth)."""
         log_s, scale, net = self.sweep.prior_scale(matched_b1hw, keep_b1hw, network_b1hw)
-        if self.hybrid_cfg.fallback_scale == "prior" and prior_b1hw is not None:
-            log_s, scale = self._prior_fallback(log_s, scale, net, keep_b1hw & (matched_b1hw > 0), prior_b1hw)
-        scaled = net * torch.exp(log_s)
         keep = keep_b1hw & (matched_b1hw > 0)
+        from_sweep = self.scale_from_sweep(keep, net)
+        weight = self.sweep_weight(spread_b, scale) * from_sweep.to(scale.dtype)
+        cfg = self.hybrid_cfg
+        fallback = self.fallback_scale(net, prior_b1hw, cfg.fallback_scale)
+        if cfg.trust_towards != cfg.fallback_scale:  # a matched frame's weak scale leans on trust_towards
+            fallback = torch.where(from_sweep, self.fallback_scale(net, prior_b1hw, cfg.trust_towards), fallback)
+        log_frame = weight * torch.log(scale) + (1 - weight) * torch.log(fallback)
+        shift = torch.where(weight > 0, log_frame - torch.log(scale), torch.zeros_like(scale))[:, None, None, None]
+        log_s = torch.where(weight[:, None, None, None] > 0, log_s + shift, log_frame[:, None, None, None].expand_as(log_s))
+        scale = torch.exp(log_frame)
+        scaled = net * torch.exp(log_s)
         out = {}
         for mode in modes or (self.hybrid_cfg.mode,):
             if mode == "network":
@@ -138,7 +166,7 @@ class HybridDepthModel(nn.Module):
                 w = confidence_b1hw.clamp(0.0, 1.0)
                 mixed = torch.exp(w * torch.log(matched_b1hw.clamp(min=1e-6)) + (1 - w) * torch.log(scaled.clamp(min=1e-6)))
                 out[mode] = torch.where(keep & (scaled > 0), mixed, torch.where(keep, matched_b1hw, scaled))
-        return out, scale
+        return out, scale, weight
 
     @staticmethod
     def scale_pixels(keep_b1hw, net_b1hw) -> torch.Tensor:
@@ -149,21 +177,35 @@ class HybridDepthModel(nn.Module):
         """``(B,)`` bool: enough of them (``min_scale_pixels``) for the sweep to give the frame's scale."""
         return self.scale_pixels(keep_b1hw, net_b1hw) >= self.sweep.cfg.min_scale_pixels
 
-    def _prior_fallback(self, log_s, scale, net_b1hw, keep_b1hw, prior_b1hw):
-        """In frames with fewer than ``min_scale_pixels`` kept matches on the network's depth, the
-        scale is the prior's: the median prior / network ratio over the pixels both have."""
+    def sweep_weight(self, spread_b, scale_b) -> torch.Tensor:
+        """``(B,)`` the weight of the sweep's scale against the fallback's: ``sigma^2 / (sigma^2 +
+        spread^2)`` with ``sigma`` = :attr:`HybridConfig.network_scale_sigma` (inverse-variance weights:
+        the sweep's log-scale error taken as the sources' spread, the fallback's as sigma); 1 without
+        sigma or spread, or where the spread is unknown."""
+        one = torch.ones_like(scale_b)
+        sigma = self.hybrid_cfg.network_scale_sigma
+        if sigma is None or spread_b is None:
+            return one
+        sp = spread_b.to(scale_b.dtype)
+        w = sigma ** 2 / (sigma ** 2 + sp ** 2)
+        return torch.where(torch.isfinite(sp), w, one)
+
+    @staticmethod
+    def fallback_scale(net_b1hw, prior_b1hw, rule: str) -> torch.Tensor:
+        """``(B,)`` the frame's scale without the sweep (``rule``, as :attr:`HybridConfig.fallback_scale`): "prior" the
+        median prior / network ratio over the pixels both have (1 where none, or without a prior),
+        "network" 1 (the network's own metric depth)."""
+        scale = torch.ones((net_b1hw.shape[0],), dtype=net_b1hw.dtype, device=net_b1hw.device)
+        if rule != "prior" or prior_b1hw is None:
+            return scale
         p = prior_b1hw.to(net_b1hw.dtype)
         if p.shape[-2:] != net_b1hw.shape[-2:]:
             p = torch.nn.functional.interpolate(p, size=net_b1hw.shape[-2:], mode="nearest-exact")
         both_p = torch.isfinite(p) & (p > 0) & (net_b1hw > 0)
-        log_s, scale = log_s.clone(), scale.clone()
-        from_sweep = self.scale_from_sweep(keep_b1hw, net_b1hw)
         for i in range(net_b1hw.shape[0]):
-            if bool(from_sweep[i]) or not bool(both_p[i].any()):
-                continue
-            scale[i] = (p[i][both_p[i]] / net_b1hw[i][both_p[i]]).median()
-            log_s[i] = torch.log(scale[i])
-        return log_s, scale
+            if bool(both_p[i].any()):
+                scale[i] = (p[i][both_p[i]] / net_b1hw[i][both_p[i]]).median()
+        return scale
 
     def forward(self, batch: dict, timings: dict | None = None) -> dict:
         # the sweep's matches come from the views alone; the prior depth only fills its holes (its depth
@@ -177,14 +219,17 @@ class HybridDepthModel(nn.Module):
         with _section("combine", timings, batch["image_b3hw"].device):
             net_d = net["depth_pred_s0_b1hw"].detach()
             mode = self.hybrid_cfg.mode
-            depths, scale = self.combine(net_d, geo["matched_depth_b1hw"], geo["match_mask_b1hw"] > 0, geo["confidence_b1hw"],
-                                         batch.get("prior_depth_b1hw"), modes=tuple(dict.fromkeys((mode, "fill"))))
+            depths, scale, weight = self.combine(net_d, geo["matched_depth_b1hw"], geo["match_mask_b1hw"] > 0, geo["confidence_b1hw"],
+                                                 batch.get("prior_depth_b1hw"), modes=tuple(dict.fromkeys((mode, "fill"))),
+                                                 spread_b=geo.get("scale_spread_b"))
             depth = depths[mode]
         out = {k: v for k, v in net.items() if not k.startswith(("depth_pred_s", "log_depth_pred_s"))}
         out.update(depth_pyramid(depth))
-        for k in ("match_mask_b1hw", "confidence_b1hw", "matched_depth_b1hw"):
+        for k in ("match_mask_b1hw", "confidence_b1hw", "matched_depth_b1hw", "scale_spread_b", "source_log_offsets_bs"):
             out[k] = geo[k]
         out["prior_scale_b"] = scale
+        if self.hybrid_cfg.network_scale_sigma is not None:  # the frame's scale was weighed (else the sweep's alone)
+            out["sweep_weight_b"] = weight
         keep = (geo["match_mask_b1hw"] > 0) & (geo["matched_depth_b1hw"] > 0)
         out["scale_pixels_b"] = self.scale_pixels(keep, net_d)
         out["scale_from_sweep_b"] = self.scale_from_sweep(keep, net_d)

@@ -113,6 +113,9 @@ def scale_summary(entries: list[dict]) -> dict | None:
     out = {"frames": len(sc), "from_sweep": int(len(sweep)), "fallback": len(sc) - int(len(sweep))}
     if len(sweep):
         out.update(median_factor=float(np.median(sweep)), min_factor=float(sweep.min()), max_factor=float(sweep.max()))
+    w = np.array([s["sweep_weight"] for s in sc if s.get("from") == "sweep" and s.get("sweep_weight") is not None], dtype=float)
+    if len(w):  # HybridConfig.network_scale_sigma: how far the sweep's scale was trusted against the network's
+        out.update(median_sweep_weight=float(np.median(w)), frames_leaning_on_network=int((w < 0.5).sum()))
     return out
 
 
@@ -124,6 +127,9 @@ def scale_line(summary: dict | None, fallback: str = "prior") -> str | None:
     if summary["from_sweep"]:
         line += (f" (the network's depth times {summary['median_factor']:.3f}, median; "
                  f"{summary['min_factor']:.3f}-{summary['max_factor']:.3f})")
+    if summary.get("median_sweep_weight") is not None:
+        line += (f"; weighed against the network's own scale by the sources' agreement: the sweep's weight "
+                 f"{summary['median_sweep_weight']:.2f} (median), under 0.5 on {summary['frames_leaning_on_network']} frames")
     if summary["fallback"]:
         line += (f"; {summary['fallback']} with too few matches took the "
                  + ("monocular prior's scale" if fallback == "prior" else "network's own scale"))

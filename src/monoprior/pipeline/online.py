@@ -22,6 +22,8 @@ Usage::
 
 from __future__ import annotations
 
+import math
+
 import time
 from collections import deque
 import dataclasses
@@ -429,8 +431,14 @@ def _frame_scale(out: dict) -> dict | None:
     as a ``frames.json`` record, or None for a model without them."""
     if "scale_pixels_b" not in out:
         return None
-    return {"factor": float(out["prior_scale_b"][0]), "pixels": int(out["scale_pixels_b"][0]),
-            "from": "sweep" if bool(out["scale_from_sweep_b"][0]) else "fallback"}
+    rec = {"factor": float(out["prior_scale_b"][0]), "pixels": int(out["scale_pixels_b"][0]),
+           "from": "sweep" if bool(out["scale_from_sweep_b"][0]) else "fallback"}
+    if "scale_spread_b" in out:  # how far the sweep's sources disagree (log units; a pose-consistency check)
+        spread = float(out["scale_spread_b"][0])
+        rec["source_spread"] = round(spread, 4) if math.isfinite(spread) else None
+    if "sweep_weight_b" in out:  # how far the sweep's scale was trusted (HybridConfig.network_scale_sigma)
+        rec["sweep_weight"] = round(float(out["sweep_weight_b"][0]), 4)
+    return rec
 
 
 __all__ = ["OnlineConfig", "OnlineDepthEstimator", "OnlineSelector", "Prediction", "Selection", "prepare_frame", "scaled_pose", "tuple_batch"]
