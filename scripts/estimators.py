@@ -49,6 +49,11 @@ def estimators() -> dict:
     rows["hybrid-frame-adapt-flip"] = Estimator(model="hybrid", model_config=frame, adapt=True, flip=True, **net, **avg)
     # the default with the poses smoothed (--smooth-poses 3: README "Pose error")
     rows["hybrid-frame-adapt-smooth"] = Estimator(model="hybrid", model_config=frame, adapt=True, smooth_poses=3, **net, **avg)
+    # the frame's scale weighed against the network's own by the sweep's sources' agreement
+    # (--estimator.hybrid.network-scale-sigma 0.1: chosen on the validation sets, exact and with pose error)
+    trust = HybridConfig(mode="frame", network_scale_sigma=0.1)
+    rows["hybrid-frame-trust"] = Estimator(model="hybrid", model_config=trust, **net, **avg)
+    rows["hybrid-frame-adapt-trust"] = Estimator(model="hybrid", model_config=trust, adapt=True, **net, **avg)
     return rows
 
 

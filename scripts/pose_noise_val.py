@@ -1,11 +1,14 @@
 #!/usr/bin/env python
 """How each estimator degrades with pose error: seeded Gaussian noise on every pose of the validation
-tails (``monoprior run --pose-noise T,R``: T metres per axis on each camera centre, R degrees per axis of
-rotation, independently per frame), the run's protocol, view averaging, no adaptation, no mesh.
+tails (``monoprior run --pose-noise T,R[,L]``: T metres per axis on each camera centre, R degrees per axis of
+rotation, independently per frame or correlated over about L frames), the run's protocol, view averaging,
+no adaptation, no mesh.
 
-    OMP_NUM_THREADS=1 python scripts/pose_noise_val.py [--levels 0,0 0.005,0 0,0.2 0.005,0.2] [--rows frame,frame-smooth,network,geometric]
+    OMP_NUM_THREADS=1 python scripts/pose_noise_val.py [--levels 0,0 0.005,0 0,0.2 0.005,0.2 0.005,0.2,3] [--rows frame,frame-smooth,frame-trust,network,geometric]
 
-``frame-smooth`` is the frame row with ``--smooth-poses 3`` (each pose a local quadratic fit over 7 frames).
+``frame-smooth`` is the frame row with ``--smooth-poses 3`` (each pose a local quadratic fit over 7 frames);
+``frame-trust`` the frame row with the sweep's scale weighed by its sources' agreement
+(``--estimator.hybrid.network-scale-sigma 0.1``).
 Writes results/pose_noise.json: per row, level and set, AbsRel, the median and the spread (MAD) of the
 per-frame GT / prediction ratio. Validation sets only (TUM fr1_xyz and ICL-NUIM kt2 tails); the test
 sets are never read. Real poses carry such errors (SfM, device tracking); the ones here are exact
@@ -24,8 +27,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--levels", nargs="+", default=["0,0", "0.005,0", "0,0.2", "0.005,0.2"])
-    ap.add_argument("--rows", default="frame,frame-smooth,network,geometric")
+    ap.add_argument("--levels", nargs="+", default=["0,0", "0.005,0", "0,0.2", "0.005,0.2", "0.005,0.2,3"])
+    ap.add_argument("--rows", default="frame,frame-smooth,frame-trust,network,geometric")
     ap.add_argument("--out", default=str(REPO / "runs" / "pose_noise"))
     ap.add_argument("--results", default=str(REPO / "results" / "pose_noise.json"))
     args = ap.parse_args(argv)
@@ -38,7 +41,8 @@ def main(argv=None) -> int:
     net = default_network()
     frame = Estimator(model="hybrid", model_config=HybridConfig(mode="frame"), view_window=None, **net)
     smooth = {"frame-smooth": 3}  # rows whose sequences are read with --smooth-poses K
-    ests = {"frame": frame, "frame-smooth": frame,
+    trust = Estimator(model="hybrid", model_config=HybridConfig(mode="frame", network_scale_sigma=0.1), view_window=None, **net)
+    ests = {"frame": frame, "frame-smooth": frame, "frame-trust": trust,
             "network": Estimator(view_window=None, **net),
             "geometric": Estimator(model="geometric", prior=net["prior"], prior_weights=net["prior_weights"], view_window=None)}
     base = validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO, only=["tum_val", "icl_val"]).sets

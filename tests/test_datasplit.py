@@ -148,3 +148,23 @@ def test_the_default_rule_reads_no_test_column():
             if s in x["sets"]:
                 x["sets"][s]["prediction"]["abs_rel"] = 0.0 if name == "geometric" else 9.9
     assert default_rule_pick(doctored) == "hybrid-frame-adapt"
+
+
+def test_the_default_rule_compares_the_rooms_at_the_tables_precision():
+    """Within 5 % of the best mean, the best on the rooms wins; rooms equal to three decimals tie, and a
+    tie keeps the incumbent (run's default) if it is tied, else goes to the lower mean; a row without
+    every rule set is no candidate."""
+    from monoprior.evaluation.result_tables import RULE_SETS, default_rule_pick
+
+    def row(mean, rooms):
+        return {"sets": {s: {"prediction": {"abs_rel": rooms if s == "synthetic_val" else
+                                            (mean * len(RULE_SETS) - rooms) / (len(RULE_SETS) - 1)}} for s in RULE_SETS}}
+
+    rows = {"old": row(0.0640, 0.03861087), "new": row(0.0620, 0.03861080), "far": row(0.0700, 0.0300),
+            "clear": row(0.0650, 0.0400)}
+    assert default_rule_pick(rows, incumbent="old") == "old"  # a 7e-8 tie on the rooms keeps the default
+    assert default_rule_pick(rows, incumbent="clear") == "new"  # a tie without the incumbent: the lower mean
+    rows["better"] = row(0.0645, 0.0371)
+    assert default_rule_pick(rows, incumbent="old") == "better"  # a visible gain on the rooms wins
+    del rows["better"]["sets"]["tum_val"]
+    assert default_rule_pick(rows, incumbent="old") == "old"

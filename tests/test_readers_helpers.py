@@ -246,6 +246,31 @@ def test_pose_noise_is_seeded_rigid_and_of_the_given_size(tmp_path):
         read_sequence(tmp_path / "s", pose_noise="0.01")
 
 
+def test_correlated_pose_noise_drifts_has_the_given_size_and_survives_smoothing():
+    """--pose-noise T,R,L: per-frame spread T as for independent noise, but neighbouring frames share most
+    of it (lag-1 correlation exp(-1 / (4 L^2)) of a Gaussian filter of L frames), so the error between
+    frames a few apart is far below the independent noise's; a 7-frame quadratic smoother removes two
+    thirds of independent noise and a third of the correlated (over 3 frames)."""
+    import pytest
+
+    from monoprior.geometry.poses import smooth_trajectory_np
+    from monoprior.io.sequence import correlated_noise, parse_pose_noise
+
+    rng = np.random.default_rng(0)
+    iid, cor = correlated_noise(rng, 20000, 0.0), correlated_noise(rng, 20000, 3.0)
+    assert iid.std() == pytest.approx(1.0, rel=0.03) and cor.std() == pytest.approx(1.0, rel=0.05)
+    lag1 = np.mean([np.corrcoef(cor[:-1, a], cor[1:, a])[0, 1] for a in range(3)])
+    assert lag1 == pytest.approx(np.exp(-1 / (4 * 9.0)), abs=0.02) and abs(np.corrcoef(iid[:-1, 0], iid[1:, 0])[0, 1]) < 0.03
+    T = np.tile(np.eye(4), (400, 1, 1))
+    left = {}
+    for name, x in (("iid", iid[:400]), ("correlated", cor[:400])):
+        Tn = T.copy()
+        Tn[:, :3, 3] = 0.005 * x
+        left[name] = np.abs(smooth_trajectory_np(Tn, 3)[:, :3, 3]).std() / 0.005
+    assert left["iid"] < 0.4 and left["correlated"] > 0.6
+    assert parse_pose_noise("0.005,0.2") == (0.005, 0.2, 0.0) and parse_pose_noise("0.005,0.2,3") == (0.005, 0.2, 3.0)
+
+
 def test_smooth_poses_undoes_most_of_the_pose_noise(tmp_path):
     """--smooth-poses K after --pose-noise brings the centres of a smooth hand-held path back towards the
     exact ones; a bad half-window is one line."""

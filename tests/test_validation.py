@@ -87,3 +87,19 @@ def test_a_test_set_never_ranks_candidates():
     assert "sun3d_test" not in campaign.SCORE_SETS
     assert campaign.score({**val, "sun3d_test": {"prediction": {"abs_rel": 0.01}}}) == pytest.approx(0.2)
     assert campaign.score({"sun3d_test": {"prediction": {"abs_rel": 0.01}}}) is None
+
+
+def test_a_perturbed_set_is_its_base_read_with_pose_noise():
+    """evaluation.perturbed: the base set's sequences with --pose-noise added (same frames, same start),
+    left out with a note when the base is absent; selection's path (perturbed=False) never has them."""
+    split = load_split(SPLIT)
+    assert {p.base for p in split.evaluation.perturbed.values()} <= set(split.evaluation.sets)
+    name, p = next(iter(split.evaluation.perturbed.items()))
+    vs = validation_sets(split, REPO, only=[name])
+    if not vs.sets:
+        assert p.base in vs.notes[0]
+        pytest.skip(f"the base set {p.base} is not here")
+    base = validation_sets(split, REPO, only=[p.base]).sets[p.base]
+    assert [(v.sequence, v.start, v.frames) for v in vs.sets[name]] == [(v.sequence, v.start, v.frames) for v in base]
+    assert all(dict(v.options)["pose_noise"] == p.pose_noise and f"--pose-noise {p.pose_noise}" in v.command() for v in vs.sets[name])
+    assert name not in validation_sets(split, REPO, only=[name, p.base], perturbed=False).sets

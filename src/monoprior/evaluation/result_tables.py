@@ -274,6 +274,7 @@ def weights_table(results: dict) -> str:
 
 
 ESTIMATOR_SETS = (("tum_val", "TUM fr1_xyz val"), ("icl_val", "ICL-NUIM kt2 val"), ("synthetic_val", "synthetic rooms"),
+                  ("tum_val_posenoise", "TUM val, pose jitter"), ("icl_val_posedrift", "ICL val, pose drift"),
                   ("sun3d_test", "SUN3D study room (test only)"))
 ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network": "`--model mpf` (the network alone)",
                     "hybrid-fill": "`--hybrid-mode fill`", "hybrid-local": "`--hybrid-mode local`",
@@ -285,7 +286,9 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, `--hybrid-mode frame`, view averaging)",
                     "hybrid-frame-flip": "`--hybrid-mode frame --flip` (test-time flip average, no adaptation)",
                     "hybrid-frame-adapt-flip": "the default with `--flip` (test-time flip average)",
-                    "hybrid-frame-adapt-smooth": "the default with `--smooth-poses 3` (poses smoothed over 7 frames)"}
+                    "hybrid-frame-adapt-smooth": "the default with `--smooth-poses 3` (poses smoothed over 7 frames)",
+                    "hybrid-frame-trust": "`--hybrid-mode frame`, the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`, no adaptation)",
+                    "hybrid-frame-adapt-trust": "the default with the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`)"}
 
 
 def _adaptation_cell(a) -> str:
@@ -298,22 +301,32 @@ def _adaptation_cell(a) -> str:
     return cell + (", initial weights kept" if a.get("chosen_step") == 0 else "")
 
 
-RULE_SETS = ("tum_val", "icl_val", "synthetic_val")  # the default rule's sets: validation only, never a test set
+# the default rule's sets: validation only, never a test set; the two tails also read with pose error (jitter, drift)
+RULE_SETS = ("tum_val", "icl_val", "tum_val_posenoise", "icl_val_posedrift", "synthetic_val")
 
 
-def default_rule_pick(rows: dict) -> str | None:
+DEFAULT_ROW = "hybrid-frame-adapt"  # the estimators table's row that is run's default (what a tie keeps)
+
+
+def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW) -> str | None:
     """The row the default rule picks (README "Estimators"): among the rows with every set of
     :data:`RULE_SETS`, those whose mean AbsRel is within 5 % of the best mean, then the best on the
-    unseen procedural rooms. It reads the validation sets alone: a test column cannot move it."""
+    unseen procedural rooms, compared at the table's precision (three decimals: a smaller difference is
+    not a measurement, e.g. two rows whose adaptation ran a different number of steps in its time
+    budget); a tie keeps ``incumbent`` (run's current default) when it is among the tied, else goes to
+    the lower mean. It reads the validation sets alone: a test column cannot move it."""
     means = {}
     for name, x in rows.items():
         v = [((x.get("sets") or {}).get(s) or {}).get("prediction", {}).get("abs_rel") for s in RULE_SETS]
         if all(a is not None for a in v):
-            means[name] = (sum(v) / len(v), v[-1])
+            means[name] = (sum(v) / len(v), round(v[RULE_SETS.index("synthetic_val")], 3))
     if not means:
         return None
     best = min(m for m, _ in means.values())
-    return min((n for n, (m, _) in means.items() if m <= 1.05 * best), key=lambda n: means[n][1])
+    band = {n: mr for n, mr in means.items() if mr[0] <= 1.05 * best}
+    rooms = min(r for _, r in band.values())
+    tied = [n for n, (_, r) in band.items() if r == rooms]
+    return incumbent if incumbent in tied else min(tied, key=lambda n: band[n][0])
 
 
 @renderer("estimators")
@@ -347,7 +360,7 @@ def estimators_table(results: dict) -> str:
 
 
 
-VIEW_SETS = tuple((s, t) for s, t in ESTIMATOR_SETS if s != "sun3d_test")  # the settings' choice: validation sets only
+VIEW_SETS = tuple((s, t) for s, t in ESTIMATOR_SETS if s in ("tum_val", "icl_val", "synthetic_val"))  # the settings' choice: exact-pose validation sets only
 
 
 def _view_set_means(rows: list[dict]) -> dict:
@@ -414,14 +427,14 @@ def pose_noise_table(results: dict) -> str:
     r = need(results, "pose_noise")
     rows = r["data"]["rows"]
     labels = {"frame": ESTIMATOR_LABELS["hybrid-frame"], "frame-smooth": "`--hybrid-mode frame`, poses read with `--smooth-poses 3`",
-              "network": ESTIMATOR_LABELS["network"],
+              "frame-trust": ESTIMATOR_LABELS["hybrid-frame-trust"], "network": ESTIMATOR_LABELS["network"],
               "geometric": ESTIMATOR_LABELS["geometric"]}
     levels = list(dict.fromkeys(lv for v in rows.values() for lv in v))
     sets = [s for s, _ in ESTIMATOR_SETS if any(s in x for v in rows.values() for x in v.values())]
 
     def head(lv):
-        t, a = (float(x) for x in lv.split(","))
-        return "exact poses" if t == 0 and a == 0 else f"{1000 * t:g} mm, {a:g}°"
+        t, a, c = (*(float(x) for x in lv.split(",")), 0.0)[:3]
+        return ("exact poses" if t == 0 and a == 0 else f"{1000 * t:g} mm, {a:g}°") + (f", over {c:g} frames" if c else "")
 
     lines = ["| estimator | set | " + " | ".join(head(lv) for lv in levels) + " |", "|" + "---|" * (len(levels) + 2)]
     names = dict(ESTIMATOR_SETS)

@@ -111,10 +111,24 @@ class PriorSplit:
 
 
 @dataclass
+class PerturbedSet:
+    """A validation set read again with pose error (``monoprior run --pose-noise``): the same frames
+    and GT, seeded noise on every pose, so that the default is not chosen on exact poses alone."""
+
+    base: str
+    """the set it copies (a name of ``evaluation.sets``)"""
+    pose_noise: str
+    """the reader's --pose-noise T,R (metres, degrees per axis)"""
+    description: str = ""
+
+
+@dataclass
 class EvaluationSplit:
     sets: dict[str, list[str]]
     tuples: str = ""
     icl_gt: str = ""
+    perturbed: dict[str, PerturbedSet] = field(default_factory=dict)
+    """copies of sets read with pose error (:class:`PerturbedSet`)"""
 
 
 @dataclass
@@ -182,5 +196,5 @@ def load_split(path: str | Path) -> DataSplit:
     return split
 
 
-__all__ = ["DataSplit", "EvaluationSplit", "PriorSplit", "ReplicaSplit", "SingleViewSource", "SingleViewSplit",
+__all__ = ["DataSplit", "EvaluationSplit", "PerturbedSet", "PriorSplit", "ReplicaSplit", "SingleViewSource", "SingleViewSplit",
            "SyntheticSplit", "TemporalSplit", "expand", "load_split", "resolve"]

@@ -171,12 +171,12 @@ class PosedSequence:
         return dataclasses.replace(self, records=[self.records[i] for i in indices], skipped=list(self.skipped))
 
 
-def parse_numbers(value, count: int, what: str, form: str) -> list[str]:
-    """The ``count`` comma- or space-separated fields of an option (a string or a sequence); InputError
-    naming ``what`` and its ``form`` otherwise."""
+def parse_numbers(value, count: int | tuple[int, ...], what: str, form: str) -> list[str]:
+    """The ``count`` (or one of the counts) comma- or space-separated fields of an option (a string or a
+    sequence); InputError naming ``what`` and its ``form`` otherwise."""
     parts = value.replace(" ", ",").strip(",").split(",") if isinstance(value, str) else list(value)
     parts = [str(v).strip() for v in parts if str(v).strip() != ""]
-    if len(parts) != count:
+    if len(parts) not in ((count,) if isinstance(count, int) else tuple(count)):
         raise InputError(None, f"{what} must be '{form}', got {value!r}")
     return parts
 
@@ -241,37 +241,66 @@ def crop_sequence(seq: PosedSequence, crop: tuple[int, int, int, int]) -> PosedS
         notes=[*seq.notes, f"colour images cropped to {w}x{h} at ({x}, {y}) (--crop); depth read whole"])
 
 
-def parse_pose_noise(value) -> tuple[float, float] | None:
-    """``"t_m,r_deg"`` (or a 2-sequence) of :func:`perturb_poses` -> floats; None for None."""
+def parse_pose_noise(value) -> tuple[float, float, float] | None:
+    """``"t_m,r_deg[,frames]"`` (or a 2- or 3-sequence) of :func:`perturb_poses` -> floats (frames 0 when
+    not given); None for None."""
     if value is None:
         return None
+    form = "metres,degrees[,frames]"
     try:
-        t, r = (float(v) for v in parse_numbers(value, 2, "pose_noise", "metres,degrees"))
+        vals = [float(v) for v in parse_numbers(value, (2, 3), "pose_noise", form)]
     except ValueError:
-        raise InputError(None, f"pose_noise must be 'metres,degrees', got {value!r}") from None
-    if not (np.isfinite(t) and np.isfinite(r) and t >= 0 and r >= 0):
-        raise InputError(None, f"pose_noise must be two numbers >= 0, got {value!r}")
-    return t, r
+        raise InputError(None, f"pose_noise must be '{form}', got {value!r}") from None
+    t, r, c = (*vals, 0.0)[:3]
+    if not all(np.isfinite(v) and v >= 0 for v in (t, r, c)):
+        raise InputError(None, f"pose_noise must be numbers >= 0 ('{form}'), got {value!r}")
+    return t, r, c
 
 
-def perturb_poses(seq: PosedSequence, sigma_t_m: float, sigma_r_deg: float, seed: int = 0) -> PosedSequence:
-    """The sequence with seeded Gaussian noise on every pose, independently per frame (a robustness study:
-    how an estimator degrades with tracking or SfM error): each camera centre moves by ``sigma_t_m``
-    metres per axis, each camera rotates by a random axis-angle of ``sigma_r_deg`` degrees per component
-    (``world_T_cam[:3, :3] @ R``). The pixels and GT depth are untouched."""
+def correlated_noise(rng, n: int, corr_frames: float) -> np.ndarray:
+    """``(n, 3)`` standard Gaussian noise, independent per frame (``corr_frames`` 0) or correlated along
+    the frames: white noise filtered by a Gaussian of ``corr_frames`` frames (std), rescaled so that
+    each frame's noise stays standard (unit variance per axis)."""
+    x = rng.standard_normal((n, 3))
+    if corr_frames <= 0 or n < 2:
+        return x
+    half = int(np.ceil(4 * corr_frames))
+    k = np.exp(-0.5 * (np.arange(-half, half + 1) / corr_frames) ** 2)
+    k /= np.sqrt((k ** 2).sum())
+    pad = rng.standard_normal((n + 2 * half, 3))
+    return np.stack([np.convolve(pad[:, a], k, mode="valid") for a in range(3)], axis=1)
+
+
+def perturb_poses(seq: PosedSequence, sigma_t_m: float, sigma_r_deg: float, corr_frames: float = 0.0,
+                  seed: int = 0) -> PosedSequence:
+    """The sequence with seeded Gaussian noise on every pose (a robustness study: how an estimator
+    degrades with tracking or SfM error): each camera centre moves by ``sigma_t_m`` metres per axis,
+    each camera rotates by a random axis-angle of ``sigma_r_deg`` degrees per component
+    (``world_T_cam[:3, :3] @ R``); independently per frame, or with ``corr_frames`` > 0 correlated over
+    about that many frames (:func:`correlated_noise`: a tracker's error drifts rather than jitters, so
+    nearby frames share most of it and trajectory smoothing cannot remove it). The pixels and GT depth
+    are untouched."""
     from ..geometry.poses import so3_exp_np
 
     rng = np.random.default_rng(int(seed))
+    n = len(seq.records)
+    if corr_frames > 0:
+        w_all = np.deg2rad(float(sigma_r_deg)) * correlated_noise(rng, n, corr_frames)
+        t_all = float(sigma_t_m) * correlated_noise(rng, n, corr_frames)
     recs = []
-    for r in seq.records:
-        w = np.deg2rad(float(sigma_r_deg)) * rng.standard_normal(3)
-        dt = float(sigma_t_m) * rng.standard_normal(3)
+    for i, r in enumerate(seq.records):
+        if corr_frames > 0:
+            w, dt = w_all[i], t_all[i]
+        else:  # the independent case draws as it always has (same seed, same poses)
+            w = np.deg2rad(float(sigma_r_deg)) * rng.standard_normal(3)
+            dt = float(sigma_t_m) * rng.standard_normal(3)
         T = np.array(r.world_T_cam, dtype=np.float64, copy=True)
         T[:3, :3] = T[:3, :3] @ so3_exp_np(w)
         T[:3, 3] += dt
         recs.append(dataclasses.replace(r, world_T_cam=T))
+    how = f", correlated over {corr_frames:g} frames" if corr_frames > 0 else ""
     return dataclasses.replace(seq, records=recs, notes=[*seq.notes, f"poses perturbed: {sigma_t_m:g} m, {sigma_r_deg:g} deg "
-                                                       f"per axis, seed {seed} (--pose-noise)"])
+                                                       f"per axis{how}, seed {seed} (--pose-noise)"])
 
 
 def smooth_poses(seq: PosedSequence, half_window: int) -> PosedSequence:

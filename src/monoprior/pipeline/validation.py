@@ -21,6 +21,7 @@ keyframes, written beside the prediction).
 
 from __future__ import annotations
 
+import dataclasses
 import glob
 import json
 import tempfile
@@ -106,11 +107,12 @@ def load_test_sets(repo: str | Path, path: str | Path | None = None) -> Validati
 
 
 def validation_sets(split, repo: str | Path, data_root: str | Path | None = None,
-                    only: list[str] | None = None) -> ValidationSets:
+                    only: list[str] | None = None, perturbed: bool = True) -> ValidationSets:
     """The split's (a :class:`monoprior.io.datasplit.DataSplit`) ``evaluation.sets`` as sequences to run
     (module docstring). Relative paths are the split's: ``source`` under ``repo``, data folders under
     ``data_root`` (default: the split's ``root`` under ``repo``). ``only``: these set names. The test sets
-    are not the split's: :func:`load_test_sets`."""
+    are not the split's: :func:`load_test_sets`. ``perturbed``: also the split's copies of sets read with pose
+    error (``evaluation.perturbed``, :class:`monoprior.io.datasplit.PerturbedSet`)."""
     repo = Path(repo)
     root = _resolve(repo, data_root if data_root is not None else split.root)
     tails = split.tails()
@@ -137,6 +139,15 @@ def validation_sets(split, repo: str | Path, data_root: str | Path | None = None
                 seqs.extend(ValSequence(f, "dvmvs") for f in found)
         if seqs:
             out.sets[name] = seqs
+    for name, p in split.evaluation.perturbed.items() if perturbed else ():  # copies read with pose error (--pose-noise)
+        if only is not None and name not in only:
+            continue
+        base = out.sets.get(p.base) if (only is None or p.base in only) else \
+            validation_sets(split, repo, data_root, only=[p.base]).sets.get(p.base)
+        if not base:
+            out.notes.append(f"{name}: its set {p.base} is not here, left out")
+            continue
+        out.sets[name] = [dataclasses.replace(v, options=(*v.options, ("pose_noise", p.pose_noise))) for v in base]
     return out
 
 
@@ -164,6 +175,11 @@ class Estimator:
         a += [f"--prior {self.prior}"] if self.prior else []
         a += [f"--prior-weights {self.prior_weights}"] if self.prior_weights else []
         a += [f"--hybrid-mode {self.model_config.mode}"] if getattr(self.model_config, "mode", None) else []
+        if self.model_config is not None and dataclasses.is_dataclass(self.model_config):
+            default = type(self.model_config)()
+            a += [f"--estimator.hybrid.{f.name.replace('_', '-')} {getattr(self.model_config, f.name)}"
+                  for f in dataclasses.fields(self.model_config)
+                  if f.name != "mode" and getattr(self.model_config, f.name) != getattr(default, f.name)]
         a += ["--filter"] if self.filter else []
         a += [] if self.adapt else ["--no-adapt"]
         a += [f"--view-window {self.view_window}"] if self.view_window is not None else []

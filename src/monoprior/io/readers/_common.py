@@ -52,8 +52,8 @@ class ReaderOptions:
       layout's depth and colour cameras differ (7-Scenes; default on).
     * ``crop``: ``"x,y,w,h"``: crop every colour image (after undistortion) to this box, its K with it;
       depth stays whole in its own camera (:func:`monoprior.io.sequence.crop_sequence`).
-    * ``pose_noise``: ``"t_m,r_deg"``: seeded Gaussian noise on every pose (a robustness study,
-      :func:`monoprior.io.sequence.perturb_poses`).
+    * ``pose_noise``: ``"t_m,r_deg[,frames]"``: seeded Gaussian noise on every pose (a robustness study,
+      :func:`monoprior.io.sequence.perturb_poses`), independent per frame or correlated over ``frames``.
     * ``smooth_poses``: half-window K: each pose replaced by a local quadratic fit over its 2K + 1
       neighbouring frames (:func:`monoprior.io.sequence.smooth_poses`), after ``pose_noise``.
     * ``min_confidence``: phone LiDAR layouts (Record3D, Stray Scanner): depth whose ARKit confidence

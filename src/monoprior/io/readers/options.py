@@ -50,7 +50,8 @@ class ReaderConfig:
     crop: str | None = None
     """crop the colour images to 'x,y,w,h' (pixels, after undistortion; K follows, depth is read whole)"""
     pose_noise: str | None = None
-    """robustness study: seeded Gaussian noise 'metres,degrees' per axis on every pose (pixels and GT untouched)"""
+    """robustness study: seeded Gaussian noise 'metres,degrees' per axis on every pose (pixels and GT untouched);
+    'metres,degrees,frames': correlated over about that many frames (drift rather than jitter)"""
     smooth_poses: int | None = None
     """replace each pose by a local quadratic fit over its 2K+1 neighbouring frames (K; 0: off): tracked or
     reconstructed poses with per-frame jitter (README "Pose error")"""
