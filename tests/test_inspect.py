@@ -146,3 +146,21 @@ def test_inspect_says_the_input_size_run_will_use(sample_dir, capsys):
         warnings.simplefilter("ignore")
         assert main(["inspect", str(sample_dir), "--crop", "35,0,90,120"]) == 0
     assert "run's input 192x256 (--size auto" in capsys.readouterr().out
+
+
+def test_inspect_measures_pose_jitter_and_suggests_smoothing(sample_dir, capsys):
+    """The trajectory's residual against a 7-frame quadratic fit: the built-in sample's smooth path leaves
+    well under a millimetre; 5 mm of independent noise about 0.8x of it (and the hint); the same noise
+    correlated over 3 frames (drift) is invisible to it."""
+    exact = _json(capsys, sample_dir)
+    jit = _json(capsys, sample_dir, "--pose-noise", "0.005,0")
+    drift = _json(capsys, sample_dir, "--pose-noise", "0.005,0,3")
+    assert exact["jitter_centre_m"] < 0.0005 and drift["jitter_centre_m"] < 0.001
+    assert 0.003 < jit["jitter_centre_m"] < 0.0055
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["inspect", str(sample_dir), "--pose-noise", "0.005,0"]) == 0
+        out = capsys.readouterr().out
+        assert "pose jitter 4." in out and "try --smooth-poses 3" in out
+        assert main(["inspect", str(sample_dir)]) == 0
+        assert "try --smooth-poses" not in capsys.readouterr().out

@@ -13,7 +13,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..geometry.poses import GL_TO_CV_44
+from ..geometry.poses import GL_TO_CV_44, smooth_trajectory_np
 from .errors import InputError
 from .frame_selection import evenly_spaced
 from .images import image_size
@@ -312,7 +312,29 @@ def summarize(seq: PosedSequence, depth_samples: int = 5) -> dict:
     ts = [r.timestamp for r in recs if r.timestamp is not None]
     if len(ts) > 1:
         out["duration_s"] = float(max(ts) - min(ts))
+    out.update(pose_jitter(P))
     return out
+
+
+JITTER_HALF_WINDOW = 3  # the fit of --smooth-poses 3: 7 frames
+JITTER_HINT_M = 0.002
+"""a centre residual above this (per axis, RMS) is more than smooth hand-held motion leaves: exact poses
+measured 0.18 mm (ARKit phone), 0.75 mm (TUM motion capture, 15 fps), 1.2 mm (ICL-NUIM); 5 mm of
+independent jitter leaves 4.1-4.3 mm (README "Pose error")"""
+
+
+def pose_jitter(world_T_cams_n44: np.ndarray) -> dict:
+    """How far each pose is from a local quadratic fit over its 7 neighbouring frames (the fit of
+    ``--smooth-poses 3``): the camera centres' residual per axis (RMS, ``jitter_centre_m``) and the median
+    rotation residual (``jitter_rotation_deg``). Smooth motion leaves little; independent per-frame
+    tracking noise about 0.8x its size; drift (correlated noise) none. Empty below 8 poses."""
+    T = np.asarray(world_T_cams_n44, dtype=np.float64)
+    if len(T) < 2 * JITTER_HALF_WINDOW + 2:
+        return {}
+    S = smooth_trajectory_np(T, JITTER_HALF_WINDOW)
+    r = (T[:, :3, 3] - S[:, :3, 3])[JITTER_HALF_WINDOW:-JITTER_HALF_WINDOW]  # the ends are extrapolated fits
+    rot = [_rotation_angle_deg(a[:3, :3].T @ b[:3, :3]) for a, b in zip(T, S)][JITTER_HALF_WINDOW:-JITTER_HALF_WINDOW]
+    return {"jitter_centre_m": float(np.sqrt(np.mean(r ** 2))), "jitter_rotation_deg": float(np.median(rot))}
 
 
 def _units(scale: float, path) -> str:
@@ -346,6 +368,14 @@ def format_report(info: dict) -> str:
     ex = info["trajectory_extent_m"]
     L.append(f"trajectory  length {info['trajectory_length_m']:.3f} m, extent {ex[0]:.3f} x {ex[1]:.3f} x {ex[2]:.3f} m, "
              f"largest step {info['max_step_m']:.3f} m" + ("" if info["scale_known"] else "   (scale ARBITRARY)"))
+    if info.get("jitter_centre_m") is not None:
+        j = info["jitter_centre_m"]
+        unit = f"{1000 * j:.2f} mm" if info["scale_known"] else f"{j:.4g} units"
+        L.append(f"pose jitter {unit} per axis (centres' RMS residual of a quadratic fit over 7 frames), rotation "
+                 f"{info['jitter_rotation_deg']:.3f} deg (median)"
+                 + (f"   (above the {1000 * JITTER_HINT_M:g} mm smooth hand-held motion leaves: per-frame tracking noise, "
+                    "which biases the plane sweep's scale on short baselines; try --smooth-poses 3)"
+                    if info["scale_known"] and j > JITTER_HINT_M else ""))
     for n in info["notes"]:
         L.append(f"note        {n}")
     chk = info.get("check")
