@@ -39,16 +39,14 @@ def estimators() -> dict:
 
 def sets() -> dict:
     """``{set name: [ValSequence]}``: each validation tail at each crop, and the door."""
-    import dataclasses
-
     from monoprior.io.datasplit import load_split
-    from monoprior.pipeline.validation import ValSequence, validation_sets
+    from monoprior.pipeline.validation import ValSequence, validation_sets, with_reader_option
 
     base = validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO, only=["tum_val", "icl_val"]).sets
     out = {}
     for name, seqs in base.items():
         for shape, crop in CROPS.items():
-            out[f"{name} {shape}"] = [dataclasses.replace(s, options=(("crop", crop),) if crop else ()) for s in seqs]
+            out[f"{name} {shape}"] = with_reader_option(seqs, "crop", crop) if crop else seqs
     if DOOR.is_dir():
         out["record3d_door 3:4"] = [ValSequence(DOOR)]
     return out

@@ -9,7 +9,9 @@ default estimator (on the validation sets only) and reports the test set beside 
 
 Each row is a ``monoprior run`` option set (``ESTIMATORS``); each run's folder is kept under
 ``--runs`` (default runs/estimators/<row>/<set>/) and its figures are reused while the row's
-options and the weights are unchanged.
+options and the weights are unchanged. Every row's validation cells come first, then the default
+rule's pick is printed, then the test cells; the table is saved after each cell, so a killed run
+resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -116,52 +118,59 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from monoprior.cli.cmd_run import adapt_or_skip
+    from monoprior.evaluation.result_tables import default_rule_pick
     from monoprior.training.adapt import AdaptConfig
     from monoprior.evaluation.results import save_result
     from monoprior.evaluation.weights_registry import file_sha256, resolve_weights
-    from monoprior.io.atomic import write_json_atomic
     from monoprior.pipeline.validation import evaluate, load_test_sets, validation_sets
 
     from monoprior.io.datasplit import load_split
 
     split = load_split(REPO / "configs" / "data_split.json")
-    sets = validation_sets(split, REPO).sets
-    if not (args.no_test or args.experiments):
-        # the shipped estimators' table gets the test set's column (the default is chosen on the validation
-        # sets); an experiment is development, and never reads the test set
-        sets.update(load_test_sets(REPO).sets)
+    val_sets = validation_sets(split, REPO).sets
+    # the shipped estimators' table gets the test set's column (the default is chosen on the validation
+    # sets); an experiment is development, and never reads the test set
+    test_sets = {} if (args.no_test or args.experiments) else load_test_sets(REPO).sets
     if args.sets:
-        sets = {k: v for k, v in sets.items() if k in args.sets.split(",")}
+        val_sets, test_sets = ({k: v for k, v in d.items() if k in args.sets.split(",")} for d in (val_sets, test_sets))
     rows = experiment_rows() if args.experiments else estimators()
     name_out = "hint_experiments" if args.experiments else "estimators"
     if args.only:
         rows = {k: v for k, v in rows.items() if k in args.only.split(",")}
-    results = {}
     prev = Path(args.out) / f"{name_out}.json"
-    old = json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else {}
+    table = json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else {}
     for name, est in rows.items():
         wpath = resolve_weights(est.weights) if est.weights else None  # a registered name -> its file
         key = {**{k: (asdict(v) if hasattr(v, "__dataclass_fields__") else v) for k, v in vars(est).items()},
                "weights_sha256": file_sha256(wpath) if wpath and Path(wpath).is_file() else est.weights}
         if est.adapt:  # the adaptation's options are part of what was measured
             key["adapt_config"] = asdict(AdaptConfig())
-        row = dict(old.get(name) or {})
+        row = dict(table.get(name) or {})
         if not same_key(row.get("key"), json.loads(json.dumps(key, default=str)), est):
             row = {"key": key, "sets": {}}
-        for s, seqs in sets.items():
-            if s in row["sets"]:
-                continue
-            t = time.time()
-            r = evaluate(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1, configure=adapt_or_skip)
-            row["sets"][s] = r[s]
-            p = r[s].get("prediction", {})
-            print(f"{name:14s} {s:14s} AbsRel {p.get('abs_rel', float('nan')):.3f} d<1.25 {p.get('delta_125', float('nan')):.1f} "
-                  f"scale MAD {p.get('scale_ratio_mad', float('nan')):.3f} ({time.time() - t:.0f} s)", flush=True)
-            old[name] = row
-            write_json_atomic(Path(args.runs) / "partial.json", json.loads(json.dumps(old, default=str)))
-        results[name] = json.loads(json.dumps({**row, "run_args": est.run_args()}, default=str))
-    merged = {**{k: v for k, v in old.items() if k not in results}, **results}
-    save_result(Path(args.out), name_out, {"rows": merged},
+        table[name] = json.loads(json.dumps({**row, "run_args": est.run_args()}, default=str))
+
+    def measure(sets: dict) -> None:
+        """The missing cells of ``sets`` for every row; the table is saved after each (a killed run keeps them)."""
+        for name, est in rows.items():
+            for s, seqs in sets.items():
+                if s in table[name]["sets"]:
+                    continue
+                t = time.time()
+                r = evaluate(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1, configure=adapt_or_skip)
+                table[name]["sets"][s] = json.loads(json.dumps(r[s], default=str))
+                p = r[s].get("prediction", {})
+                print(f"{name:14s} {s:14s} AbsRel {p.get('abs_rel', float('nan')):.3f} d<1.25 {p.get('delta_125', float('nan')):.1f} "
+                      f"scale MAD {p.get('scale_ratio_mad', float('nan')):.3f} ({time.time() - t:.0f} s)", flush=True)
+                save_result(Path(args.out), name_out, {"rows": table},
+                            command="python scripts/estimators.py" + (" --experiments" if args.experiments else ""))
+
+    measure(val_sets)
+    if test_sets:  # every validation cell first: the rule has picked before any test figure exists in this run
+        if not args.experiments:
+            print(f"the default rule, on the validation sets, picks: {default_rule_pick(table)}", flush=True)
+        measure(test_sets)
+    save_result(Path(args.out), name_out, {"rows": table},
                 command="python scripts/estimators.py" + (" --experiments" if args.experiments else ""))
     return 0
 

@@ -18,7 +18,6 @@ sets are never read. Real poses carry such errors (SfM, device tracking); the on
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import warnings
 from pathlib import Path
 
@@ -36,22 +35,21 @@ def main(argv=None) -> int:
     from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
     from monoprior.model.hybrid import HybridConfig
-    from monoprior.pipeline.validation import Estimator, default_network, evaluate, validation_sets
+    from monoprior.io.sequence import parse_pose_noise
+    from monoprior.pipeline.validation import Estimator, default_network, evaluate, validation_sets, with_reader_option
 
     net = default_network()
-    frame = Estimator(model="hybrid", model_config=HybridConfig(mode="frame"), view_window=None, **net)
-    smooth = {"frame-smooth": 3}  # rows whose sequences are read with --smooth-poses K
+    frame = dict(model="hybrid", model_config=HybridConfig(mode="frame"), view_window=None, **net)
     trust = Estimator(model="hybrid", model_config=HybridConfig(mode="frame", network_scale_sigma=0.1), view_window=None, **net)
-    ests = {"frame": frame, "frame-smooth": frame, "frame-trust": trust,
+    ests = {"frame": Estimator(**frame), "frame-smooth": Estimator(**frame, smooth_poses=3), "frame-trust": trust,
             "network": Estimator(view_window=None, **net),
             "geometric": Estimator(model="geometric", prior=net["prior"], prior_weights=net["prior_weights"], view_window=None)}
     base = validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO, only=["tum_val", "icl_val"]).sets
     rows = {}
     for name in args.rows.split(","):
         for level in args.levels:
-            noisy = level.replace(" ", "") not in ("0,0", "0.0,0.0")
-            opts = ((("pose_noise", level),) if noisy else ()) + ((("smooth_poses", smooth[name]),) if name in smooth else ())
-            sets = {s: [dataclasses.replace(v, options=opts) for v in seqs] for s, seqs in base.items()}
+            noisy = any(parse_pose_noise(level)[:2])
+            sets = {s: with_reader_option(seqs, "pose_noise", level) if noisy else seqs for s, seqs in base.items()}
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 r = evaluate(ests[name], sets, out_root=Path(args.out) / name / level.replace(",", "_"), threads=1)
@@ -66,8 +64,7 @@ def main(argv=None) -> int:
                 import json
 
                 rows = {**json.loads(prev.read_text())["data"]["rows"], **rows}
-            save_result(prev, "pose_noise", command="python scripts/pose_noise_val.py", data={"rows": rows, "run_args": {k: e.run_args() + (f" --smooth-poses {smooth[k]}" if k in smooth else "")
-                                                                       for k, e in ests.items()}})
+            save_result(prev, "pose_noise", command="python scripts/pose_noise_val.py", data={"rows": rows, "run_args": {k: e.run_args() for k, e in ests.items()}})
     return 0
 
 

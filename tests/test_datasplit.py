@@ -115,6 +115,36 @@ def test_experiments_never_read_the_test_set(monkeypatch, tmp_path):
     assert len(calls) == 1
 
 
+def test_the_estimators_table_fills_every_validation_cell_before_any_test_cell(monkeypatch, tmp_path, capsys):
+    """scripts/estimators.py: all rows' validation cells, then the rule's pick, then the test cells; the
+    table is on disk after each cell (a killed run keeps what it measured)."""
+    import monoprior.pipeline.validation as validation
+    from monoprior.pipeline.validation import Estimator, ValidationSets, ValSequence
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    import estimators
+
+    seq = [ValSequence(tmp_path)]
+    monkeypatch.setattr(validation, "validation_sets", lambda *a, **k: ValidationSets(sets={"tum_val": seq, "icl_val": seq}))
+    monkeypatch.setattr(validation, "load_test_sets", lambda *a, **k: ValidationSets(sets={"sun3d_test": seq}))
+    monkeypatch.setattr(estimators, "estimators", lambda: {"a": Estimator(model="geometric"), "b": Estimator(model="geometric", view_window=None)})
+    order = []
+
+    def fake(est, sets, **k):
+        (s,) = sets
+        order.append((s, (tmp_path / "o" / "estimators.json").is_file()))
+        return {s: {"prediction": {"abs_rel": 0.1}}}
+
+    monkeypatch.setattr(validation, "evaluate", fake)
+    assert estimators.main(["--out", str(tmp_path / "o"), "--runs", str(tmp_path / "r")]) == 0
+    assert [s for s, _ in order] == ["tum_val", "icl_val", "tum_val", "icl_val", "sun3d_test", "sun3d_test"]
+    assert [saved for _, saved in order] == [False] + [True] * 5
+    out = capsys.readouterr().out
+    assert out.index("the default rule") < out.index("sun3d_test")
+    rows = json.loads((tmp_path / "o" / "estimators.json").read_text())["data"]["rows"]
+    assert set(rows["a"]["sets"]) == set(rows["b"]["sets"]) == {"tum_val", "icl_val", "sun3d_test"}
+
+
 def test_the_view_averaging_sweep_never_reads_the_test_set(tmp_path):
     """scripts/view_average_sweep.py chooses the averaging's settings: a test set's run folders
     (configs/test_sets.json) are skipped unread (here, one that would fail to parse)."""

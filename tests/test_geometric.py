@@ -306,13 +306,17 @@ def test_a_source_with_a_stretched_baseline_sees_the_scene_farther_by_that_facto
 
     batch, _ = _batch(_plane_scene(0.0, depth=2.0))
     cfg = GeometricConfig(num_sources=4)
-    exact = _run(batch, cfg)
+    assert "scale_spread_b" not in _run(batch, cfg)  # measured only when asked (the hybrid's sweep)
+    sweep = GeometricDepthModel(cfg, source_offsets=True)
+    with torch.no_grad():
+        exact = sweep(batch)
     assert exact["source_log_offsets_bs"].abs().max() < 0.02
     assert exact["scale_spread_b"].item() < 0.02
     T = batch["src_world_T_cam_bs44"].clone()
     T[0, 1, :3, 3] *= 1.25  # the keyframe is at the origin: source 1's baseline, stretched
     bad = {**batch, "src_world_T_cam_bs44": T, "src_cam_T_world_bs44": invert_pose(T)}
-    out = _run(bad, cfg)
+    with torch.no_grad():
+        out = sweep(bad)
     off = out["source_log_offsets_bs"][0]
     assert off[1].item() == pytest.approx(math.log(1.25), abs=0.03)
     assert off[[0, 2, 3]].abs().max() < 0.02

@@ -432,8 +432,10 @@ def pose_noise_table(results: dict) -> str:
     levels = list(dict.fromkeys(lv for v in rows.values() for lv in v))
     sets = [s for s, _ in ESTIMATOR_SETS if any(s in x for v in rows.values() for x in v.values())]
 
+    from monoprior.io.sequence import parse_pose_noise
+
     def head(lv):
-        t, a, c = (*(float(x) for x in lv.split(",")), 0.0)[:3]
+        t, a, c = parse_pose_noise(lv)
         return ("exact poses" if t == 0 and a == 0 else f"{1000 * t:g} mm, {a:g}°") + (f", over {c:g} frames" if c else "")
 
     lines = ["| estimator | set | " + " | ".join(head(lv) for lv in levels) + " |", "|" + "---|" * (len(levels) + 2)]

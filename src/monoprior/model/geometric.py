@@ -34,9 +34,10 @@ Outputs follow the network's key contract (docs/interfaces.md): ``depth_pred_s{i
 ``cost_volume_bdhw`` (= ``fused_cost_volume_bdhw``, the aggregated ZNCC score, higher = better, at s0),
 ``depth_planes_bdhw``, plus ``confidence_b1hw`` (peak-ratio confidence), ``match_mask_b1hw`` (kept
 matches, float 0/1), ``matched_depth_b1hw`` (refined winner everywhere, before filling) and
-``prior_scale_b`` (the per-frame prior scale; NaN without a prior), ``source_log_offsets_bs`` (per source, the
-median log ratio of its own matches to the combined ones: :meth:`GeometricDepthModel.source_log_offsets`) and
-``scale_spread_b`` (their root mean square: how far the sources disagree, a pose-consistency check).
+``prior_scale_b`` (the per-frame prior scale; NaN without a prior); with ``source_offsets`` (the hybrid's sweep)
+also ``source_log_offsets_bs`` (per source, the median log ratio of its own matches to the combined ones:
+:meth:`GeometricDepthModel.source_log_offsets`) and ``scale_spread_b`` (their root mean square: how far the
+sources disagree, a pose-consistency check).
 """
 
 from __future__ import annotations
@@ -220,9 +221,11 @@ class GeometricDepthModel(nn.Module):
     ``cfg``, ``compute_matching_features(images_n3hw)`` and ``forward(batch, timings=None)``.
     """
 
-    def __init__(self, cfg: GeometricConfig | None = None):
+    def __init__(self, cfg: GeometricConfig | None = None, source_offsets: bool = False):
         super().__init__()
         self.cfg = cfg = cfg or GeometricConfig()
+        # also measure each source's agreement (source_log_offsets_bs, scale_spread_b): the hybrid asks for it
+        self.source_offsets = bool(source_offsets)
         self.register_buffer("depth_planes_d", log_depth_planes(cfg.min_depth, cfg.max_depth, cfg.num_depth_planes), persistent=False)
 
     @property
@@ -297,7 +300,7 @@ class GeometricDepthModel(nn.Module):
             src_T_ref = relative_pose(src_cam_T_world, batch["world_T_cam_b44"].float()[:, None])
             K = resize_intrinsics(batch["K_b44"].float(), (W, H), (w, h))
             srcK = resize_intrinsics(batch["src_K_bs44"].float(), (W, H), (w, h))
-            score, n_valid, zncc_bsdhw = self.matching_scores(ref, src, src_T_ref, K, srcK, per_source=True)
+            score, n_valid, *per_source = self.matching_scores(ref, src, src_T_ref, K, srcK, per_source=self.source_offsets)
 
         with _section("aggregation", timings, dev):
             if cfg.guided_window > 1:
@@ -320,7 +323,7 @@ class GeometricDepthModel(nn.Module):
             keep = ((conf >= cfg.min_confidence) & (best >= cfg.min_score) & (std >= cfg.min_texture_std)
                     & (n_valid.gather(1, k_hat) >= min(cfg.min_sources, s)))
 
-            offsets_bs = self.source_log_offsets(zncc_bsdhw, log_planes, log_d, keep)
+            offsets_bs = self.source_log_offsets(per_source[0], log_planes, log_d, keep) if per_source else None
 
         with _section("fill", timings, dev):
             depth, scale = self.fill_holes(matched, keep, batch.get("prior_depth_b1hw"))
@@ -333,8 +336,9 @@ class GeometricDepthModel(nn.Module):
         out["match_mask_b1hw"] = keep.to(score.dtype)
         out["matched_depth_b1hw"] = matched
         out["prior_scale_b"] = scale
-        out["source_log_offsets_bs"] = offsets_bs
-        out["scale_spread_b"] = scale_spread(offsets_bs)
+        if offsets_bs is not None:
+            out["source_log_offsets_bs"] = offsets_bs
+            out["scale_spread_b"] = scale_spread(offsets_bs)
         return out
 
     def source_log_offsets(self, zncc_bsdhw, log_planes, log_depth_b1hw, keep_b1hw) -> torch.Tensor:
@@ -352,13 +356,8 @@ class GeometricDepthModel(nn.Module):
         peak = z.gather(1, k_j)
         delta = (log_j - log_depth_b1hw.repeat_interleave(s, 0)).reshape(b, s, h, w)
         ok = (keep_b1hw.repeat_interleave(s, 0) & (peak >= cfg.min_score)).reshape(b, s, h, w) & (delta.abs() < SOURCE_OFFSET_WINDOW)
-        out = torch.full((b, s), math.nan, dtype=delta.dtype, device=delta.device)
-        for i in range(b):
-            for j in range(s):
-                m = ok[i, j]
-                if int(m.sum()) >= cfg.min_scale_pixels:
-                    out[i, j] = delta[i, j][m].median()
-        return out
+        med = torch.where(ok, delta, torch.full_like(delta, math.nan)).flatten(2).nanmedian(dim=2).values
+        return torch.where(ok.flatten(2).sum(2) >= cfg.min_scale_pixels, med, torch.full_like(med, math.nan))
 
     def prior_scale(self, matched_b1hw, keep_b1hw, prior_depth_b1hw) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``(log_scale_b1hw, scale_b, prior_b1hw)``: the factor that brings the prior to the kept matches

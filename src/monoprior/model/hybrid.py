@@ -78,16 +78,12 @@ class HybridConfig:
     """the network's own per-frame log-scale error: each frame's sweep scale is weighed against it by how
     far the sweep's sources disagree (inverse-variance, docs/geometric.md); None (default): the sweep's
     scale whenever it has enough matches"""
-    trust_towards: str = "network"
-    """what a distrusted sweep scale leans on: network (its own metric scale, measured best) or prior"""
 
     def __post_init__(self):
         if self.mode not in HYBRID_MODES:
             raise ValueError(f"hybrid mode must be one of {', '.join(HYBRID_MODES)}, got {self.mode!r}")
         if self.network_scale_sigma is not None and not self.network_scale_sigma > 0:
             raise ValueError(f"hybrid network_scale_sigma must be positive or None, got {self.network_scale_sigma!r}")
-        if self.trust_towards not in ("prior", "network"):
-            raise ValueError(f"hybrid trust_towards must be 'prior' or 'network', got {self.trust_towards!r}")
         if self.fallback_scale not in ("prior", "network"):
             raise ValueError(f"hybrid fallback_scale must be 'prior' or 'network', got {self.fallback_scale!r}")
 
@@ -112,6 +108,7 @@ class HybridDepthModel(nn.Module):
             sweep = GeometricDepthModel(hybrid_geometric_config(network.cfg, **over))
         elif over:
             sweep = GeometricDepthModel(dataclasses.replace(sweep.cfg, **over))
+        sweep.source_offsets = True  # each source's agreement: frames.json's source_spread, network_scale_sigma
         self.sweep = sweep
         scfg, ncfg = self.sweep.cfg, network.cfg
         if (scfg.image_width, scfg.image_height, scfg.num_sources) != (ncfg.image_width, ncfg.image_height, ncfg.num_sources):
@@ -136,21 +133,20 @@ class HybridDepthModel(nn.Module):
         """``({mode: depth_b1hw}, scale_b, weight_b)``: the network's depth and the sweep's kept matches
         combined by each of ``modes`` (default: the configured :attr:`HybridConfig.mode`); ``scale_b`` the
         frame's metric scale: the median sweep / network ratio, weighed by ``weight_b`` against the
-        ``trust_towards`` scale (:meth:`sweep_weight` of the sweep's ``spread_b``; 1 without
+        network's own (:meth:`sweep_weight` of the sweep's ``spread_b``; 1 without
         ``network_scale_sigma``); in a frame without enough matches (weight 0) the ``fallback_scale``'s
         (``prior_b1hw``: the monocular prior's depth)."""
         log_s, scale, net = self.sweep.prior_scale(matched_b1hw, keep_b1hw, network_b1hw)
         keep = keep_b1hw & (matched_b1hw > 0)
-        from_sweep = self.scale_from_sweep(keep, net)
-        weight = self.sweep_weight(spread_b, scale) * from_sweep.to(scale.dtype)
-        cfg = self.hybrid_cfg
-        fallback = self.fallback_scale(net, prior_b1hw, cfg.fallback_scale)
-        if cfg.trust_towards != cfg.fallback_scale:  # a matched frame's weak scale leans on trust_towards
-            fallback = torch.where(from_sweep, self.fallback_scale(net, prior_b1hw, cfg.trust_towards), fallback)
-        log_frame = weight * torch.log(scale) + (1 - weight) * torch.log(fallback)
-        shift = torch.where(weight > 0, log_frame - torch.log(scale), torch.zeros_like(scale))[:, None, None, None]
-        log_s = torch.where(weight[:, None, None, None] > 0, log_s + shift, log_frame[:, None, None, None].expand_as(log_s))
-        scale = torch.exp(log_frame)
+        weight = self.sweep_weight(spread_b, scale) * self.scale_from_sweep(keep, net).to(scale.dtype)
+        if bool((weight < 1).any()):  # a frame that takes (part of) its scale elsewhere
+            # without enough matches (weight 0): the fallback's; a matched frame whose sources disagree leans
+            # on the network's own scale (log 1: the learned prior's was far worse, docs/geometric.md)
+            other = torch.where(weight > 0, torch.ones_like(scale), self._fallback(net, prior_b1hw, weight == 0))
+            log_frame = weight * torch.log(scale) + (1 - weight) * torch.log(other)
+            shift = (log_frame - torch.log(scale))[:, None, None, None]
+            log_s = torch.where(weight[:, None, None, None] > 0, log_s + shift, log_frame[:, None, None, None].expand_as(log_s))
+            scale = torch.exp(log_frame)
         scaled = net * torch.exp(log_s)
         out = {}
         for mode in modes or (self.hybrid_cfg.mode,):
@@ -178,9 +174,9 @@ class HybridDepthModel(nn.Module):
         return self.scale_pixels(keep_b1hw, net_b1hw) >= self.sweep.cfg.min_scale_pixels
 
     def sweep_weight(self, spread_b, scale_b) -> torch.Tensor:
-        """``(B,)`` the weight of the sweep's scale against the fallback's: ``sigma^2 / (sigma^2 +
+        """``(B,)`` the weight of the sweep's scale against the network's own: ``sigma^2 / (sigma^2 +
         spread^2)`` with ``sigma`` = :attr:`HybridConfig.network_scale_sigma` (inverse-variance weights:
-        the sweep's log-scale error taken as the sources' spread, the fallback's as sigma); 1 without
+        the sweep's log-scale error taken as the sources' spread, the network's as sigma); 1 without
         sigma or spread, or where the spread is unknown."""
         one = torch.ones_like(scale_b)
         sigma = self.hybrid_cfg.network_scale_sigma
@@ -190,20 +186,19 @@ class HybridDepthModel(nn.Module):
         w = sigma ** 2 / (sigma ** 2 + sp ** 2)
         return torch.where(torch.isfinite(sp), w, one)
 
-    @staticmethod
-    def fallback_scale(net_b1hw, prior_b1hw, rule: str) -> torch.Tensor:
-        """``(B,)`` the frame's scale without the sweep (``rule``, as :attr:`HybridConfig.fallback_scale`): "prior" the
-        median prior / network ratio over the pixels both have (1 where none, or without a prior),
-        "network" 1 (the network's own metric depth)."""
+    def _fallback(self, net_b1hw, prior_b1hw, frames_b) -> torch.Tensor:
+        """``(B,)`` the scale of the frames ``frames_b`` without the sweep's (:attr:`HybridConfig.fallback_scale`):
+        "prior" the median prior / network ratio over the pixels both have (1 where none, or without a
+        prior), "network" 1 (the network's own metric depth); 1 for the other frames."""
         scale = torch.ones((net_b1hw.shape[0],), dtype=net_b1hw.dtype, device=net_b1hw.device)
-        if rule != "prior" or prior_b1hw is None:
+        if self.hybrid_cfg.fallback_scale != "prior" or prior_b1hw is None:
             return scale
         p = prior_b1hw.to(net_b1hw.dtype)
         if p.shape[-2:] != net_b1hw.shape[-2:]:
             p = torch.nn.functional.interpolate(p, size=net_b1hw.shape[-2:], mode="nearest-exact")
         both_p = torch.isfinite(p) & (p > 0) & (net_b1hw > 0)
         for i in range(net_b1hw.shape[0]):
-            if bool(both_p[i].any()):
+            if bool(frames_b[i]) and bool(both_p[i].any()):
                 scale[i] = (p[i][both_p[i]] / net_b1hw[i][both_p[i]]).median()
         return scale
 

@@ -117,8 +117,10 @@ def validation_sets(split, repo: str | Path, data_root: str | Path | None = None
     root = _resolve(repo, data_root if data_root is not None else split.root)
     tails = split.tails()
     out = ValidationSets()
+    copies = {n: p for n, p in (split.evaluation.perturbed.items() if perturbed else ()) if only is None or n in only}
+    bases = {p.base for p in copies.values()}  # read once, for themselves and for their perturbed copies
     for name, entries in split.evaluation.sets.items():
-        if only is not None and name not in only:
+        if only is not None and name not in only and name not in bases:
             continue
         seqs: list[ValSequence] = []
         for e in entries:
@@ -139,16 +141,19 @@ def validation_sets(split, repo: str | Path, data_root: str | Path | None = None
                 seqs.extend(ValSequence(f, "dvmvs") for f in found)
         if seqs:
             out.sets[name] = seqs
-    for name, p in split.evaluation.perturbed.items() if perturbed else ():  # copies read with pose error (--pose-noise)
-        if only is not None and name not in only:
-            continue
-        base = out.sets.get(p.base) if (only is None or p.base in only) else \
-            validation_sets(split, repo, data_root, only=[p.base]).sets.get(p.base)
-        if not base:
+    for name, p in copies.items():  # copies read with pose error (--pose-noise)
+        if not out.sets.get(p.base):
             out.notes.append(f"{name}: its set {p.base} is not here, left out")
             continue
-        out.sets[name] = [dataclasses.replace(v, options=(*v.options, ("pose_noise", p.pose_noise))) for v in base]
+        out.sets[name] = with_reader_option(out.sets[p.base], "pose_noise", p.pose_noise)
+    if only is not None:  # a base read only for its copies
+        out.sets = {k: v for k, v in out.sets.items() if k in only}
     return out
+
+
+def with_reader_option(seqs: list[ValSequence], name: str, value) -> list[ValSequence]:
+    """The sequences read with one more reader option (e.g. ``("pose_noise", "T,R")``)."""
+    return [dataclasses.replace(v, options=(*v.options, (name, value))) for v in seqs]
 
 
 @dataclass
@@ -320,5 +325,5 @@ def evaluate(est: Estimator, sets: ValidationSets | dict, out_root: str | Path |
             tmp.cleanup()
 
 
-__all__ = ["TEST_SETS_FILE", "Estimator", "ValSequence", "ValidationSets", "default_network", "evaluate", "load_test_sets", "run_sequence", "set_row", "test_set_names",
+__all__ = ["TEST_SETS_FILE", "Estimator", "ValSequence", "ValidationSets", "default_network", "evaluate", "load_test_sets", "run_sequence", "set_row", "test_set_names", "with_reader_option",
            "validation_sets"]
