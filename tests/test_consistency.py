@@ -136,6 +136,25 @@ def test_view_averaging_is_dense_and_averages_only_agreeing_views(synth_frames):
     assert np.isfinite(err_out).all() and np.median(err_out) < 0.6 * np.median(err_in)
 
 
+def test_inverse_averaging_is_unbiased_under_a_per_frame_scale_error_symmetric_in_inverse_depth(synth_frames):
+    """Pose jitter against a short baseline gives each keyframe a scale error that is symmetric in inverse
+    depth (its disparity is off by a zero-mean amount): frames at depth / (1 +- 0.1) alternately. The
+    arithmetic mean of their views puts the scene about 1 % too far, the geometric half that, the
+    harmonic (``space="inverse"``) none; exact depth stays exact in every space."""
+    shift = {}
+    for space in ("depth", "log", "inverse"):
+        frames = [(fid, d / (1 + (0.1 if i % 2 else -0.1)), K, T) for i, (fid, d, K, T) in enumerate(synth_frames)]
+        out = filter_depth_sequence(frames, view_average_config(window=8, space=space))
+        ratios = [np.median(f[_valid(f) & _valid(d)] / d[_valid(f) & _valid(d)]) for (_, f), (_, d, _, _) in zip(out, synth_frames)]
+        shift[space] = float(np.mean(np.log(ratios)))
+        exact = filter_depth_sequence(synth_frames, view_average_config(window=8, space=space))
+        for (_, d, _, _), (_, f) in zip(synth_frames, exact):
+            assert np.median(np.abs(f[_valid(f)] / d[_valid(f)] - 1)) < 2e-3
+    assert shift["depth"] > 0.008 and 0.004 < shift["log"] < 0.007 and abs(shift["inverse"]) < 0.002, shift
+    with pytest.raises(ValueError, match="average_space"):
+        ConsistencyConfig(average=True, average_space="median").validate()
+
+
 @pytest.mark.parametrize("window", [1, 2, 4])
 def test_streaming_equals_batch_with_bounded_lag(synth_frames, window):
     cfg = ConsistencyConfig(window=window, min_views=min(2, 2 * window))

@@ -339,6 +339,16 @@ def test_written_depth_is_each_keyframes_own_averaged_with_its_agreeing_neighbou
     assert m_run < m_own  # the trained network's depth on the sample: averaging lowers its error
     assert "each keyframe's depth averaged with those of the 8 keyframes" in html.unescape((a / "report.html").read_text())
     assert "view averaging</" in (o / "report.html").read_text() and "off (--view-window 0" in html.unescape((o / "report.html").read_text())
+    # --view-space inverse: the harmonic mean of the same agreeing views (its own fingerprint: no resume across spaces)
+    h = tmp_path / "harmonic"
+    _run(sample_dir, h, model="hybrid", frames="keyframes", max_frames=40, fuse=False, weights=None, network=None, view_space="inverse")
+    assert json.loads((h / "run.json").read_text())["fingerprint"]["view_average_config"]["average_space"] == "inverse"
+    assert fp["view_average_config"]["average_space"] == "depth"
+    for (i, d), m in zip(filter_depth_sequence(frames, view_average_config(space="inverse")), single):
+        assert np.array_equal(read_mm_png(h / "depth" / f"{i}.png"), resize_nearest(depth_to_uint16_mm(np.nan_to_num(d, nan=0.0)), (H, W)))
+        assert np.array_equal(read_mm_png(h / "depth_single" / f"{i}.png"), m)
+    assert sum(int((read_mm_png(h / "depth" / f"{i}.png") != read_mm_png(a / "depth" / f"{i}.png")).sum()) for i in ids) > 0
+    assert "a harmonic mean" in html.unescape((h / "report.html").read_text())
     # the plane sweep's filter and mesh keep each keyframe's own map (its errors are independent between views)
     g = tmp_path / "geo"
     _run(sample_dir, g, model="geometric", frames="keyframes", max_frames=40, weights=None, network=None, filter=True)

@@ -45,6 +45,18 @@ from monoprior.geometry import (K_33_to_44, backproject, invert_intrinsics, inve
                                 window_zncc)
 
 
+AVERAGE_SPACES = ("depth", "log", "inverse")
+DEFAULT_VIEW_SPACE = "depth"  # the run's view averaging (view_average_config): chosen on the validation sets
+
+
+def _to_space(d: torch.Tensor, space: str) -> torch.Tensor:
+    return d if space == "depth" else (torch.log(d.clamp(min=1e-6)) if space == "log" else 1.0 / d.clamp(min=1e-6))
+
+
+def _from_space(v: torch.Tensor, space: str) -> torch.Tensor:
+    return v if space == "depth" else (torch.exp(v) if space == "log" else 1.0 / v.clamp(min=1e-12))
+
+
 @dataclass
 class ConsistencyConfig:
     """Options of the multi-view consistency filter (module docstring).
@@ -65,6 +77,9 @@ class ConsistencyConfig:
     photometric_window: int = 5
     min_texture: float = 0.02
     average: bool = False  # replace kept depth by the mean over the agreeing views
+    # the mean's space: "depth" arithmetic, "log" geometric, "inverse" harmonic (the mean of inverse depths,
+    # where a frame's scale error from pose jitter against its baseline is symmetric: docs/filtering.md)
+    average_space: str = "depth"
     dense: bool = False  # a pixel that too few views confirm keeps its own depth instead of NaN (with average: a dense averaged map)
     device: str = "cpu"
 
@@ -83,6 +98,8 @@ class ConsistencyConfig:
             raise ValueError(f"photometric_threshold is a ZNCC in [-1, 1] or None, got {self.photometric_threshold}")
         if int(self.photometric_window) != self.photometric_window or self.photometric_window < 3 or self.photometric_window % 2 == 0:
             raise ValueError(f"photometric_window must be an odd whole number >= 3, got {self.photometric_window}")
+        if self.average_space not in AVERAGE_SPACES:
+            raise ValueError(f"average_space must be one of {', '.join(AVERAGE_SPACES)}, got {self.average_space!r}")
         if not (self.min_texture >= 0 and np.isfinite(self.min_texture)):
             raise ValueError(f"min_texture must be a non-negative number, got {self.min_texture}")
 
@@ -99,7 +116,7 @@ def plane_sweep_filter_config() -> ConsistencyConfig:
     return ConsistencyConfig(rel_threshold=0.1, min_views=2, window=2)
 
 
-def view_average_config(window: int = 8, rel_threshold: float = 0.3) -> ConsistencyConfig:
+def view_average_config(window: int = 8, rel_threshold: float = 0.3, space: str = DEFAULT_VIEW_SPACE) -> ConsistencyConfig:
     """The run's multi-view depth averaging (``monoprior run``'s default, ``--view-window``; docs/filtering.md):
     each keyframe's depth becomes the mean of its own and that of every one of the ``window`` keyframes
     before and after it whose surface projects within ``rel_threshold`` of it, and stays its own where none
@@ -108,7 +125,8 @@ def view_average_config(window: int = 8, rel_threshold: float = 0.3) -> Consiste
     keyframe is partly its own, so its neighbours' views of the same surface average it out; the loose
     threshold keeps the other side of an occlusion edge out while admitting a network's 10-20 %
     errors."""
-    return ConsistencyConfig(rel_threshold=rel_threshold, min_views=1, window=window, average=True, dense=True)
+    return ConsistencyConfig(rel_threshold=rel_threshold, min_views=1, window=window, average=True, dense=True,
+                             average_space=space)
 
 
 @dataclass
@@ -213,9 +231,10 @@ def _filter_one(ref: _View, neighbours: list[_View], cfg: ConsistencyConfig) -> 
             # brought back into the ref camera; its z there is that view's estimate of the ref depth
             surf_n3m = pts_n3m * (d_nb / z.clamp(min=1e-6))[:, None]
             z_ref = transform_points(invert_pose(nb_T_ref), surf_n3m)[:, 2]
-            est = torch.where(agree, z_ref, torch.zeros_like(z_ref))
-            mean = (d_ref.reshape(-1) + est.sum(0)) / (1.0 + agree.sum(0).to(est.dtype))
-            out = torch.where(keep, mean, out)
+            sp = cfg.average_space
+            est = torch.where(agree, _to_space(z_ref, sp), torch.zeros_like(z_ref))
+            mean = (_to_space(d_ref.reshape(-1), sp) + est.sum(0)) / (1.0 + agree.sum(0).to(est.dtype))
+            out = torch.where(keep, _from_space(mean, sp), out)
         return out.reshape(h, w).cpu().numpy().astype(np.float32)
     # nothing valid to check, or no neighbour at all (nothing to check against: passed through; the
     # confidence test still applies)
@@ -290,4 +309,4 @@ def filter_depth_sequence(frames, cfg: ConsistencyConfig | None = None) -> list[
     return [(v.frame_id, _filter_one(v, views[max(0, i - w):i] + views[i + 1:i + 1 + w], cfg)) for i, v in enumerate(views)]
 
 
-__all__ = ["ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence", "plane_sweep_filter_config", "view_average_config"]
+__all__ = ["AVERAGE_SPACES", "ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence", "plane_sweep_filter_config", "view_average_config"]

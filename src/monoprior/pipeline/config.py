@@ -171,6 +171,9 @@ class ViewAverageConfig:
     """keyframes before and after each one averaged into it (default 8; 0: off, each keyframe's own depth, as --online: it waits for later keyframes)"""
     rel: Annotated[float | None, arg(aliases=("--view-rel",))] = None
     """relative depth difference within which a neighbour's depth is averaged in (default 0.3)"""
+    space: Annotated[Literal["depth", "log", "inverse"] | None, arg(aliases=("--view-space",))] = None
+    """the mean's space: depth (arithmetic), log (geometric) or inverse (harmonic: the mean of inverse depths,
+    unbiased under the scale error that pose jitter gives each keyframe; docs/filtering.md); default depth"""
 
     def validate(self) -> None:
         if self.window is not None and self.window < 0:
@@ -373,7 +376,8 @@ class RunConfig:
             return None
         from monoprior.fusion.consistency import view_average_config
 
-        return view_average_config(window, **({"rel_threshold": self.views.rel} if self.views.rel is not None else {}))
+        return view_average_config(window, **({"rel_threshold": self.views.rel} if self.views.rel is not None else {}),
+                                   **({"space": self.views.space} if self.views.space is not None else {}))
 
     def filter_configs(self) -> tuple:
         """``(the predicted depth's filter settings, those of the plane sweep beside it)``: each starts

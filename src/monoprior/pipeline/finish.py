@@ -173,7 +173,8 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None 
                                  "(given with --eval-range, or SimpleRecon's scaled with the scene's depth range)")
     va = cfg.view_average_config()
     info["view averaging"] = (f"each keyframe's depth averaged with those of the {va.window} keyframes before and after it that agree "
-                              f"within {100 * va.rel_threshold:.0f} % (OUT/depth_single/: each keyframe's own)" if va is not None
+                              f"within {100 * va.rel_threshold:.0f} %" + ({"depth": "", "log": ", a geometric mean", "inverse": ", a harmonic mean "
+                              "(of inverse depths)"}[va.average_space]) + " (OUT/depth_single/: each keyframe's own)" if va is not None
                               else "off (--view-window 0, --online): each keyframe's own depth")
     if scale:  # the hybrid's
         info["metric scale"] = scale_line(scale, m.model.hybrid_cfg.fallback_scale)

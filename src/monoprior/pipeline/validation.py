@@ -170,6 +170,7 @@ class Estimator:
     # keyframes averaged into each one (run's --view-window): 0 each keyframe's own depth (what the campaign's
     # selection has always scored), None the run's default averaging
     view_window: int | None = 0
+    view_space: str | None = None  # run's --view-space (None: its default)
     size: str | None = None  # run's --size (None: its default, auto)
     flip: bool = False  # run's --flip (test-time flip average)
     smooth_poses: int = 0  # run's --smooth-poses K (the reader's pose smoothing)
@@ -188,6 +189,7 @@ class Estimator:
         a += ["--filter"] if self.filter else []
         a += [] if self.adapt else ["--no-adapt"]
         a += [f"--view-window {self.view_window}"] if self.view_window is not None else []
+        a += [f"--view-space {self.view_space}"] if self.view_space is not None else []
         a += [f"--size {self.size}"] if self.size is not None else []
         a += ["--flip"] if self.flip else []
         a += [f"--smooth-poses {self.smooth_poses}"] if self.smooth_poses else []
@@ -221,7 +223,8 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
                                  prior=est.prior, prior_weights=est.prior_weights, device=device, threads=threads,
                                  filter=est.filter, fuse=fuse, report_frames=0, progress=False,
                                  cost_volume_metrics=cost_volume_metrics, view_window=est.view_window,
-                                 flip=est.flip, **({"size": est.size} if est.size is not None else {}))
+                                 flip=est.flip, **({"size": est.size} if est.size is not None else {}),
+                                 **({"view_space": est.view_space} if est.view_space is not None else {}))
     if est.model_config is not None:  # a HybridConfig
         cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, hybrid=est.model_config))
     cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=None if est.adapt else False))
