@@ -56,6 +56,9 @@ def estimators() -> dict:
     trust = HybridConfig(mode="frame", network_scale_sigma=0.1)
     rows["hybrid-frame-trust"] = Estimator(model="hybrid", model_config=trust, **net, **avg)
     rows["hybrid-frame-adapt-trust"] = Estimator(model="hybrid", model_config=trust, adapt=True, **net, **avg)
+    # the default with the views averaged in inverse depth (--view-space inverse: unbiased under a keyframe's
+    # scale error from pose jitter, docs/filtering.md)
+    rows["hybrid-frame-adapt-harmonic"] = Estimator(model="hybrid", model_config=frame, adapt=True, view_space="inverse", **net, **avg)
     return rows
 
 

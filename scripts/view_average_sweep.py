@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 
@@ -36,8 +37,9 @@ def single_maps(run: Path) -> tuple[str, list[str]]:
     return folder, ids
 
 
-def score(run: Path, window: int, rel: float) -> dict:
-    """The run's depth metrics of ``run``'s own maps averaged with ``window`` / ``rel`` (window 0: as they are)."""
+def score(run: Path, window: int, rel: float, space: str = "depth") -> dict:
+    """The run's depth metrics of ``run``'s own maps averaged with ``window`` / ``rel`` in ``space``
+    (window 0: as they are)."""
     from monoprior.evaluation.protocol import evaluate_outputs, scale_K
     from monoprior.fusion.consistency import filter_depth_sequence, view_average_config
     from monoprior.geometry import resize_nearest
@@ -60,7 +62,7 @@ def score(run: Path, window: int, rel: float) -> dict:
         frames = [(i, mm_at(m, hw), scale_K(recs[i].K_color, (W, H), (hw[1], hw[0])), recs[i].world_T_cam)
                   for i, m in zip(ids, maps)]  # what the run's ViewAverageStage is given
         maps = [resize_nearest(depth_to_uint16_mm(np.nan_to_num(d, nan=0.0)), (H, W))
-                for _, d in filter_depth_sequence(frames, view_average_config(window, rel))]
+                for _, d in filter_depth_sequence(frames, view_average_config(window, rel, space))]
     with tempfile.TemporaryDirectory() as td:
         td = Path(td)
         (td / "depth").mkdir()
@@ -85,7 +87,10 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", default="hybrid-frame", help="the row that gets every window and threshold")
     ap.add_argument("--windows", default="0,2,3,5,8,12,16")
     ap.add_argument("--rels", default="0.05,0.1,0.2,0.3,0.5,1.0")
+    ap.add_argument("--spaces", default="depth",
+                    help="comma-separated spaces of the mean (depth, log, inverse: ConsistencyConfig.average_space)")
     ap.add_argument("--out", default=str(REPO / "results"))
+    ap.add_argument("--name", default="view_average", help="the result's name (results/NAME.json)")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     test_sets = test_set_names(REPO)
@@ -97,11 +102,18 @@ def main(argv=None) -> int:
             for run in sorted(p for p in set_dir.iterdir() if (p / "run.json").is_file()):
                 settings = [(int(w), float(rel)) for w in args.windows.split(",") for rel in
                             (args.rels.split(",") if int(w) else ["0"])] if row == args.grid else [(0, 0.0), (8, 0.3)]
-                for w, rel in settings:
+                spaces = args.spaces.split(",")
+                for w, rel, space in [(w, rel, sp) for w, rel in settings for sp in (spaces if w else spaces[:1])]:
                     out.append({"row": row, "set": set_dir.name, "sequence": run.name, "window": w, "rel": rel,
-                                **score(run, w, rel)})
+                                **({"space": space} if w else {}), **score(run, w, rel, space)})
                     print(json.dumps(out[-1]), flush=True)
-    save_result(Path(args.out), "view_average", {"rows": out}, command="python scripts/view_average_sweep.py")
+    given, skip = [], False  # the command as given, less where it read and wrote
+    for a in sys.argv[1:] if argv is None else argv:
+        if skip or a.startswith(("--out", "--runs")):
+            skip = not skip and "=" not in a
+            continue
+        given.append(a)
+    save_result(Path(args.out), args.name, {"rows": out}, command=" ".join(["python scripts/view_average_sweep.py", *given]))
     return 0
 
 

@@ -39,3 +39,23 @@ def test_a_hand_edited_figure_is_caught(results):
 def test_no_measured_figure_outside_the_generated_blocks():
     assert loose_figures(README.read_text(encoding="utf-8")) == []
     assert loose_figures("AbsRel 0.069 here") and not loose_figures("torch 2.13.0, Python 3.10+, `0.069`, 0.5-10 m")
+
+
+def test_the_view_tables_keep_the_averaging_spaces_apart():
+    """scripts/view_average_sweep.py --spaces writes one row per space: the window x threshold table reads
+    the depth-space ones (and those off), the spaces' table each space on its own row, frame-weighted."""
+    from monoprior.evaluation.result_tables import VIEW_SPACE_SETS, view_average_table, view_spaces_table
+
+    rows = []
+    for s, _ in VIEW_SPACE_SETS:
+        rows.append({"row": "hybrid-frame", "set": s, "sequence": "a", "window": 0, "rel": 0.0, "abs_rel": 0.1, "frames": 1})
+        for sp, v in (("depth", 0.08), ("inverse", 0.02)):
+            rows += [{"row": "hybrid-frame", "set": s, "sequence": q, "window": 8, "rel": 0.3, "space": sp,
+                      "abs_rel": v + dv, "frames": f} for q, dv, f in (("a", -0.015, 1), ("b", 0.005, 3))]
+    res = {"data": {"rows": rows}, "command": "c", "date": "d"}
+    avg = view_average_table({"view_average": res})
+    assert "0.080" in avg and "0.020" not in avg
+    spaces = view_spaces_table({"view_spaces": res}).splitlines()
+    assert any("off" in ln and ln.count("0.1000") == len(VIEW_SPACE_SETS) + 1 for ln in spaces)
+    assert any("inverse" in ln and ln.count("0.0200") == len(VIEW_SPACE_SETS) + 1 for ln in spaces)
+    assert any("depth" in ln and ln.count("0.0800") == len(VIEW_SPACE_SETS) + 1 for ln in spaces)

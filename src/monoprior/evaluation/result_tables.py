@@ -288,7 +288,8 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-frame-adapt-flip": "the default with `--flip` (test-time flip average)",
                     "hybrid-frame-adapt-smooth": "the default with `--smooth-poses 3` (poses smoothed over 7 frames)",
                     "hybrid-frame-trust": "`--hybrid-mode frame`, the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`, no adaptation)",
-                    "hybrid-frame-adapt-trust": "the default with the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`)"}
+                    "hybrid-frame-adapt-trust": "the default with the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`)",
+                    "hybrid-frame-adapt-harmonic": "the default with the views averaged in inverse depth (`--view-space inverse`)"}
 
 
 def _adaptation_cell(a) -> str:
@@ -363,11 +364,17 @@ def estimators_table(results: dict) -> str:
 VIEW_SETS = tuple((s, t) for s, t in ESTIMATOR_SETS if s in ("tum_val", "icl_val", "synthetic_val"))  # the settings' choice: exact-pose validation sets only
 
 
-def _view_set_means(rows: list[dict]) -> dict:
-    """``{(row, window, rel): {set: frame-weighted AbsRel}}`` of ``scripts/view_average_sweep.py``'s rows."""
+def _view_set_means(rows: list[dict], space: str | None = "depth") -> dict:
+    """``{(row, window, rel): {set: frame-weighted AbsRel}}`` of ``scripts/view_average_sweep.py``'s rows
+    averaged in ``space`` (and those left as they are, window 0); ``space=None``: keyed
+    ``(row, window, rel, space)`` over every space."""
     acc: dict = {}
     for x in rows:
-        a = acc.setdefault((x["row"], x["window"], x["rel"]), {}).setdefault(x["set"], [0.0, 0])
+        sp = x.get("space", "depth") if x["window"] else None
+        if space is not None and sp not in (None, space):
+            continue
+        k = (x["row"], x["window"], x["rel"]) + ((sp,) if space is None else ())
+        a = acc.setdefault(k, {}).setdefault(x["set"], [0.0, 0])
         a[0] += x["abs_rel"] * x["frames"]
         a[1] += x["frames"]
     return {k: {s: v[0] / v[1] for s, v in d.items() if v[1]} for k, d in acc.items()}
@@ -399,6 +406,35 @@ def view_average_table(results: dict) -> str:
         lines.append(f"| {ESTIMATOR_LABELS.get(row, row)} | " + " | ".join(
             f"{fmt(a.get(s))} -> {fmt(b.get(s))}" for s, _ in VIEW_SETS) + " |")
     return "\n".join(lines) + "\n\n" + source_line(r)
+
+VIEW_SPACE_SETS = tuple((s, t) for s, t in ESTIMATOR_SETS if s != "sun3d_test")  # the five validation columns
+# whose own maps a row's runs hold, where its estimators-table label names its averaging instead
+VIEW_SPACE_LABELS = {"hybrid-frame-adapt-harmonic": "the default's adapted maps (`monoprior run SEQ`'s `OUT/depth_single/`: "
+                                                    "the `--view-space inverse` row's runs)"}
+
+
+@renderer("view_spaces")
+def view_spaces_table(results: dict) -> str:
+    """The view averaging's mean taken in depth, log or inverse depth (``scripts/view_average_sweep.py
+    --spaces depth,log,inverse --name view_spaces``): each estimator's own maps, AbsRel per validation set
+    and the mean over the five, off and at the default window and threshold in each space (four decimals:
+    the spaces differ in the fourth)."""
+    r = need(results, "view_spaces")
+    means = _view_set_means(r["data"]["rows"], space=None)
+    names = {"depth": "depth (arithmetic, the default)", "log": "log (geometric)", "inverse": "inverse (harmonic)"}
+    lines = ["| estimator's own maps | averaged | " + " | ".join(t for _, t in VIEW_SPACE_SETS) + " | mean of the five |",
+             "|" + "---|" * (len(VIEW_SPACE_SETS) + 3)]
+    for row in dict.fromkeys(k[0] for k in means):
+        for k in sorted((k for k in means if k[0] == row), key=lambda k: (k[1], ("depth", "log", "inverse").index(k[3]) if k[3] else -1)):
+            d = means[k]
+            v = [d.get(s) for s, _ in VIEW_SPACE_SETS]
+            m = sum(v) / len(v) if all(x is not None for x in v) else None
+            how = "off" if not k[1] else f"{k[1]} / {k[2]:g}, {names.get(k[3], k[3])}"
+            label = VIEW_SPACE_LABELS.get(row) or ESTIMATOR_LABELS.get(row, row)
+            lines.append(f"| {label} | {how} | " + " | ".join(fmt(x, "{:.4f}") for x in v)
+                         + f" | {fmt(m, '{:.4f}')} |")
+    return "\n".join(lines) + "\n\n" + source_line(r)
+
 
 @renderer("aspect")
 def aspect_table(results: dict) -> str:
