@@ -517,3 +517,27 @@ def test_run_job_is_a_short_composition():
     assert sizes["run_job"] < 60, sizes["run_job"]
     long = [(p.name, n, k) for p in sorted((PKG / "pipeline").glob("*.py")) for n, k in _functions(p) if k > 80]
     assert not long, long
+
+
+def test_the_run_reports_the_poses_jitter_and_warns_above_what_smooth_motion_leaves(sample_dir, tmp_path, capsys):
+    """The report gives monoprior inspect's "pose jitter" of the poses as read; 5 mm of seeded jitter
+    (--pose-noise) is above the 2 mm hint and warns (report and stderr) with the two answers; the exact
+    sample's smooth motion, and a run that already smooths or picks the view space, do not warn."""
+    from monoprior.io.readers import read_sequence
+    from monoprior.pipeline.config import RunConfig
+    from monoprior.pipeline.finish import pose_jitter_line
+
+    cfg = RunConfig.from_options(str(sample_dir), str(tmp_path / "x"))
+    exact = read_sequence(str(sample_dir))
+    line, warn = pose_jitter_line(cfg, exact)
+    assert "mm per axis" in line and warn is None
+    jittered = read_sequence(str(sample_dir), pose_noise="0.005,0")
+    line, warn = pose_jitter_line(cfg, jittered)
+    assert float(line.split(" mm")[0]) > 2.0 and "--smooth-poses 3 or --view-space inverse" in warn
+    for opts in ({"smooth_poses": 3}, {"view_space": "depth"}):
+        assert pose_jitter_line(RunConfig.from_options(str(sample_dir), str(tmp_path / "x"), **opts), jittered)[1] is None
+    o = tmp_path / "jit"
+    _run(sample_dir, o, pose_noise="0.005,0", fuse=False)
+    page = html.unescape((o / "report.html").read_text())
+    assert "pose jitter" in page and "Try --smooth-poses 3 or --view-space inverse" in page
+    assert "monoprior run: warning: The poses jitter" in capsys.readouterr().err

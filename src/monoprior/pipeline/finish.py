@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import statistics
+import sys
 import time
 from pathlib import Path
 
@@ -150,6 +151,27 @@ def sensor_prior_line(prior, has_gt: bool) -> str:
     return s
 
 
+def pose_jitter_line(cfg, seq) -> tuple[str, str | None] | None:
+    """``(the report's line, a warning or None)`` on the poses' jitter as read (``monoprior inspect``'s
+    "pose jitter": the camera centres' residual against the quadratic fit of ``--smooth-poses 3``);
+    the warning above :data:`monoprior.io.inspect.JITTER_HINT_M` with metric poses, where neither
+    ``--smooth-poses`` nor ``--view-space`` answers it. None below 8 poses."""
+    from monoprior.io.inspect import JITTER_HINT_M, pose_jitter
+
+    j = pose_jitter(seq.poses()).get("jitter_centre_m") if len(seq.records) else None
+    if j is None:
+        return None
+    if not seq.scale_known:
+        return f"{j:.4g} units per axis (poses of arbitrary scale)", None
+    line = (f"{1000 * j:.2f} mm per axis (the camera centres' RMS residual of a quadratic fit over 7 frames"
+            + (f", after --smooth-poses {cfg.reader.smooth_poses}" if cfg.reader.smooth_poses else "") + ")")
+    if j <= JITTER_HINT_M or cfg.reader.smooth_poses or cfg.views.space is not None:
+        return line, None
+    return line, (f"The poses jitter by {1000 * j:.1f} mm per axis, above the {1000 * JITTER_HINT_M:g} mm that smooth "
+                  "hand-held motion leaves: per-frame tracking noise biases the plane sweep's scale, and the default's, "
+                  "on short baselines. Try --smooth-poses 3 or --view-space inverse (README \"Pose error\").")
+
+
 def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None = None) -> dict:
     mcfg = m.model.cfg
     info = {"sequence": str(cfg.sequence), "format": seq.format, "frames read": summary.frames_read,
@@ -166,6 +188,9 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None 
         info["prior"] = sensor_prior_line(m.prior, seq.has_depth)
     if m.sfm is not None:
         info["poses"] = m.sfm.line()
+    jitter = pose_jitter_line(cfg, seq)
+    if jitter is not None:
+        info["pose jitter"] = jitter[0]
     if m.depth_range is not None:
         info["depth range"] = m.depth_range.line() + f"; TSDF voxel {100 * cfg.fusion.voxel_size:.3g} cm up to {cfg.fusion.max_depth:.3g} m"
     if cfg.evaluation.eval_range is not None:
@@ -201,12 +226,16 @@ def write_run_report(cfg, seq, m, st, summary: RunSummary, device, mesh, mesh_re
                      scale: dict | None = None) -> None:
     from monoprior.evaluation.report import MeshView, Report, render_mesh_view, write_report
 
+    jitter_warning = (pose_jitter_line(cfg, seq) or ("", None))[1]
+    if jitter_warning:
+        print(f"monoprior run: warning: {jitter_warning}", file=sys.stderr)
     rows = dict((metrics or {}).get("depth") or {})
     rows.update({f"{k} (masked: own pixels only)": v for k, v in ((metrics or {}).get("depth_masked") or {}).items()})
     report = Report(title=f"monoprior run: {seq.name}", frames=st.thumbs.frames, metrics=rows, timings=summary.timings,
                     work_timings=work, cpu_timings=cpu or {}, sub_timings=sections, info=_info(cfg, seq, m, summary, device, metrics, scale),
                     warnings=(["The MPF weights are untrained (random initialisation): the predicted depth is "
-                               "meaningless. Pass --weights."] if m.untrained else []),
+                               "meaningless. Pass --weights."] if m.untrained else [])
+                    + ([jitter_warning] if jitter_warning else []),
                     mesh_metrics=mesh_res, cost_volume=(metrics or {}).get("cost_volume"),
                     mesh_image=render_mesh_view(mesh) if mesh is not None else None,
                     mesh_view=MeshView.from_trimesh(mesh, [r.world_T_cam for r in seq.records]) if mesh is not None else None)
