@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
@@ -107,12 +106,8 @@ def main(argv=None) -> int:
                     out.append({"row": row, "set": set_dir.name, "sequence": run.name, "window": w, "rel": rel,
                                 **({"space": space} if w else {}), **score(run, w, rel, space)})
                     print(json.dumps(out[-1]), flush=True)
-    given, skip = [], False  # the command as given, less where it read and wrote
-    for a in sys.argv[1:] if argv is None else argv:
-        if skip or a.startswith(("--out", "--runs")):
-            skip = not skip and "=" not in a
-            continue
-        given.append(a)
+    given = [f"--{k} {getattr(args, k)}" for k in ("rows", "grid", "windows", "rels", "spaces", "name")
+             if getattr(args, k) != ap.get_default(k)]  # the options that chose what was measured (not where it read and wrote)
     save_result(Path(args.out), args.name, {"rows": out}, command=" ".join(["python scripts/view_average_sweep.py", *given]))
     return 0
 

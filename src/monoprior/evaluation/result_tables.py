@@ -407,7 +407,7 @@ def view_average_table(results: dict) -> str:
             f"{fmt(a.get(s))} -> {fmt(b.get(s))}" for s, _ in VIEW_SETS) + " |")
     return "\n".join(lines) + "\n\n" + source_line(r)
 
-VIEW_SPACE_SETS = tuple((s, t) for s, t in ESTIMATOR_SETS if s != "sun3d_test")  # the five validation columns
+VIEW_SPACE_SETS = tuple((s, t) for s, t in ESTIMATOR_SETS if s in RULE_SETS)  # the rule's five validation columns
 # whose own maps a row's runs hold, where its estimators-table label names its averaging instead
 VIEW_SPACE_LABELS = {"hybrid-frame-adapt-harmonic": "the default's adapted maps (`monoprior run SEQ`'s `OUT/depth_single/`: "
                                                     "the `--view-space inverse` row's runs)"}

@@ -151,6 +151,9 @@ def sensor_prior_line(prior, has_gt: bool) -> str:
     return s
 
 
+_MEAN_WORDS = {"depth": "", "log": ", a geometric mean", "inverse": ", a harmonic mean (of inverse depths)"}  # --view-space
+
+
 def pose_jitter_line(cfg, seq) -> tuple[str, str | None] | None:
     """``(the report's line, a warning or None)`` on the poses' jitter as read (``monoprior inspect``'s
     "pose jitter": the camera centres' residual against the quadratic fit of ``--smooth-poses 3``);
@@ -172,7 +175,7 @@ def pose_jitter_line(cfg, seq) -> tuple[str, str | None] | None:
                   "on short baselines. Try --smooth-poses 3 or --view-space inverse (README \"Pose error\").")
 
 
-def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None = None) -> dict:
+def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None = None, jitter: str | None = None) -> dict:
     mcfg = m.model.cfg
     info = {"sequence": str(cfg.sequence), "format": seq.format, "frames read": summary.frames_read,
             "frames predicted": summary.frames_predicted, "selection": cfg.frames, "skipped frames": summary.frames_skipped,
@@ -188,9 +191,8 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None 
         info["prior"] = sensor_prior_line(m.prior, seq.has_depth)
     if m.sfm is not None:
         info["poses"] = m.sfm.line()
-    jitter = pose_jitter_line(cfg, seq)
     if jitter is not None:
-        info["pose jitter"] = jitter[0]
+        info["pose jitter"] = jitter
     if m.depth_range is not None:
         info["depth range"] = m.depth_range.line() + f"; TSDF voxel {100 * cfg.fusion.voxel_size:.3g} cm up to {cfg.fusion.max_depth:.3g} m"
     if cfg.evaluation.eval_range is not None:
@@ -198,8 +200,8 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None 
                                  "(given with --eval-range, or SimpleRecon's scaled with the scene's depth range)")
     va = cfg.view_average_config()
     info["view averaging"] = (f"each keyframe's depth averaged with those of the {va.window} keyframes before and after it that agree "
-                              f"within {100 * va.rel_threshold:.0f} %" + ({"depth": "", "log": ", a geometric mean", "inverse": ", a harmonic mean "
-                              "(of inverse depths)"}[va.average_space]) + " (OUT/depth_single/: each keyframe's own)" if va is not None
+                              f"within {100 * va.rel_threshold:.0f} %{_MEAN_WORDS[va.average_space]} (OUT/depth_single/: each keyframe's own)"
+                              if va is not None
                               else "off (--view-window 0, --online): each keyframe's own depth")
     if scale:  # the hybrid's
         info["metric scale"] = scale_line(scale, m.model.hybrid_cfg.fallback_scale)
@@ -226,13 +228,13 @@ def write_run_report(cfg, seq, m, st, summary: RunSummary, device, mesh, mesh_re
                      scale: dict | None = None) -> None:
     from monoprior.evaluation.report import MeshView, Report, render_mesh_view, write_report
 
-    jitter_warning = (pose_jitter_line(cfg, seq) or ("", None))[1]
+    jitter_line, jitter_warning = pose_jitter_line(cfg, seq) or (None, None)
     if jitter_warning:
         print(f"monoprior run: warning: {jitter_warning}", file=sys.stderr)
     rows = dict((metrics or {}).get("depth") or {})
     rows.update({f"{k} (masked: own pixels only)": v for k, v in ((metrics or {}).get("depth_masked") or {}).items()})
     report = Report(title=f"monoprior run: {seq.name}", frames=st.thumbs.frames, metrics=rows, timings=summary.timings,
-                    work_timings=work, cpu_timings=cpu or {}, sub_timings=sections, info=_info(cfg, seq, m, summary, device, metrics, scale),
+                    work_timings=work, cpu_timings=cpu or {}, sub_timings=sections, info=_info(cfg, seq, m, summary, device, metrics, scale, jitter_line),
                     warnings=(["The MPF weights are untrained (random initialisation): the predicted depth is "
                                "meaningless. Pass --weights."] if m.untrained else [])
                     + ([jitter_warning] if jitter_warning else []),
