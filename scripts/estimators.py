@@ -6,10 +6,18 @@ default estimator (on the validation sets only) and reports the test set beside 
     python scripts/estimators.py --only hybrid-fill --sets tum_val
     python scripts/estimators.py --experiments         # the hint networks trained here, results/hint_experiments.json
                                                        # (validation sets only: experiments never read the test set)
+    python scripts/estimators.py --seeds 0,1,2         # the default row with each adaptation seed, results/adapt_spread.json
+                                                       # (validation sets only: the adaptation's run-to-run spread)
 
 Each row is a ``monoprior run`` option set (``ESTIMATORS``); each run's folder is kept under
 ``--runs`` (default runs/estimators/<row>/<set>/) and its figures are reused while the row's
-options and the weights are unchanged. Every row's validation cells come first, then the default
+options and the weights are unchanged (``--redo ROWS`` measures those rows again).
+
+Adapted rows whose adaptation is one and the same (same weights, prior, poses, flip and size: the
+options they differ in act after it, e.g. the hybrid's scale rule or the view averaging's mean) share
+it: the group's first row adapts each sequence, the others reuse its adapted weights
+(:func:`adaptation_group`), so their differences are paired and the adaptation's run-to-run spread
+(docs/adapt.md "Run to run") does not enter them. A cell records whose adaptation it used. Every row's validation cells come first, then the default
 rule's pick is printed, then the test cells; the table is saved after each cell, so a killed run
 resumes where it stopped.
 """
@@ -85,6 +93,53 @@ def experiment_rows() -> dict:
     return rows
 
 
+def adaptation_group(est) -> str | None:
+    """What an adapted row's test-time adaptation depends on (None: the row does not adapt). The
+    adaptation fine-tunes the network alone on the sequence as read, so it depends on the weights, the
+    prior, the reader's poses (``smooth_poses``), ``flip`` (mirrored steps) and ``size``; not on the
+    hybrid's combination nor on the view averaging. The adaptation's own fingerprint is checked again
+    when its weights are reused (``run_adaptation``), so a wrong grouping adapts afresh, never mixes."""
+    if not est.adapt:
+        return None
+    return json.dumps({k: getattr(est, k) for k in ("weights", "prior", "prior_weights", "flip", "smooth_poses", "size",
+                                                  "adapt_seed")},
+                      sort_keys=True, default=str)
+
+
+def shared_adaptation(rows: dict, name: str, runs_root: Path, used: dict):
+    """The ``configure`` hook of row ``name``: the run's default adaptation (``adapt_or_skip``), but
+    reusing the complete adaptation of its :func:`adaptation_group`'s first row (the default row when
+    it is in the group) for the same set and sequence when that row's run folder holds one. ``used`` gets, per run folder, the row whose
+    adaptation it used (``name`` itself when it adapted)."""
+    import dataclasses
+    import shutil
+
+    from monoprior.cli.cmd_run import ADAPT_DIR, adapt_or_skip
+    from monoprior.evaluation.result_tables import DEFAULT_ROW
+    from monoprior.training.adapt import CARD_FILE, WEIGHTS_FILE, read_card
+
+    group = adaptation_group(rows[name])
+    members = [n for n, e in rows.items() if group is not None and adaptation_group(e) == group]
+    leader = DEFAULT_ROW if DEFAULT_ROW in members else (members[0] if members else name)
+
+    def configure(cfg):
+        out = Path(cfg.out)
+        src = Path(runs_root) / leader / out.relative_to(Path(runs_root) / name) / ADAPT_DIR
+        if leader == name or read_card(src) is None or not (src / WEIGHTS_FILE).is_file():
+            used[str(out)] = name
+            return adapt_or_skip(cfg)
+        dst = out / ADAPT_DIR
+        shutil.rmtree(dst, ignore_errors=True)
+        dst.mkdir(parents=True)
+        for f in (WEIGHTS_FILE, CARD_FILE):  # the complete adaptation only, no checkpoint of a killed one
+            shutil.copy2(src / f, dst / f)
+        new = adapt_or_skip(dataclasses.replace(cfg, resume=True))  # resume: reuse it if its fingerprint matches
+        used[str(out)] = leader if (new.adaptation or {}).get("reused") else name
+        return dataclasses.replace(new, resume=False)
+
+    return configure
+
+
 def same_key(stored: dict | None, key: dict, est) -> bool:
     """Whether a stored row measured ``key``: equal, or equal but for config fields added since, which
     ``est`` leaves at their defaults (a new option that changes nothing by default reuses the row)."""
@@ -116,12 +171,14 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default=str(REPO / "runs" / "estimators"))
     ap.add_argument("--out", default=str(REPO / "results"))
     ap.add_argument("--no-test", action="store_true", help="validation sets only")
+    ap.add_argument("--seeds", default=None,
+                    help="comma-separated adaptation seeds: the default row with each (results/adapt_spread.json, validation sets only)")
+    ap.add_argument("--redo", default=None, help="comma-separated rows whose stored cells are measured again")
     ap.add_argument("--experiments", action="store_true",
                     help="the hint experiments' rows instead (results/hint_experiments.json)")
     args = ap.parse_args(argv)
 
-    from monoprior.cli.cmd_run import adapt_or_skip
-    from monoprior.evaluation.result_tables import default_rule_pick
+    from monoprior.evaluation.result_tables import DEFAULT_ROW, default_rule_pick
     from monoprior.training.adapt import AdaptConfig
     from monoprior.evaluation.results import save_result
     from monoprior.evaluation.weights_registry import file_sha256, resolve_weights
@@ -133,11 +190,19 @@ def main(argv=None) -> int:
     val_sets = validation_sets(split, REPO).sets
     # the shipped estimators' table gets the test set's column (the default is chosen on the validation
     # sets); an experiment is development, and never reads the test set
-    test_sets = {} if (args.no_test or args.experiments) else load_test_sets(REPO).sets
+    test_sets = {} if (args.no_test or args.experiments or args.seeds) else load_test_sets(REPO).sets
     if args.sets:
         val_sets, test_sets = ({k: v for k, v in d.items() if k in args.sets.split(",")} for d in (val_sets, test_sets))
     rows = experiment_rows() if args.experiments else estimators()
     name_out = "hint_experiments" if args.experiments else "estimators"
+    if args.seeds:  # seed 0 is the default row's own adaptation (shared below), the others adapt afresh
+        from dataclasses import replace
+
+        default = rows[DEFAULT_ROW]
+        rows = {f"seed{int(k)}": replace(default, adapt_seed=int(k)) for k in args.seeds.split(",")}
+        name_out = "adapt_spread"
+    all_rows = {**(estimators() if args.seeds else {}), **rows}  # the adaptation groups' first rows, whatever --only says
+    redo = set(args.redo.split(",")) if args.redo else set()
     if args.only:
         rows = {k: v for k, v in rows.items() if k in args.only.split(",")}
     prev = Path(args.out) / f"{name_out}.json"
@@ -149,32 +214,41 @@ def main(argv=None) -> int:
         if est.adapt:  # the adaptation's options are part of what was measured
             key["adapt_config"] = asdict(AdaptConfig())
         row = dict(table.get(name) or {})
-        if not same_key(row.get("key"), json.loads(json.dumps(key, default=str)), est):
+        if name in redo or not same_key(row.get("key"), json.loads(json.dumps(key, default=str)), est):
             row = {"key": key, "sets": {}}
         table[name] = json.loads(json.dumps({**row, "run_args": est.run_args()}, default=str))
 
+    command = "python scripts/estimators.py" + (" --experiments" if args.experiments else "") + (
+        f" --seeds {args.seeds}" if args.seeds else "")
+
     def measure(sets: dict) -> None:
-        """The missing cells of ``sets`` for every row; the table is saved after each (a killed run keeps them)."""
-        for name, est in rows.items():
+        """The missing cells of ``sets`` for every row; the table is saved after each (a killed run keeps them).
+        The default row first: the rows of its adaptation group reuse its adaptation."""
+        for name, est in sorted(rows.items(), key=lambda kv: kv[0] != DEFAULT_ROW):
             for s, seqs in sets.items():
                 if s in table[name]["sets"]:
                     continue
                 t = time.time()
-                r = evaluate(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1, configure=adapt_or_skip)
+                used: dict = {}
+                r = evaluate(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1,
+                             configure=shared_adaptation(all_rows, name, Path(args.runs), used))
+                if est.adapt:  # per sequence, whose adaptation the run used (this row's own, or its group's first row's)
+                    r[s]["adaptation_from"] = [used.get(str(Path(args.runs) / name / s / f"{k}_{vs.sequence.name}"))
+                                               for k, vs in enumerate(seqs)]
                 table[name]["sets"][s] = json.loads(json.dumps(r[s], default=str))
                 p = r[s].get("prediction", {})
                 print(f"{name:14s} {s:14s} AbsRel {p.get('abs_rel', float('nan')):.3f} d<1.25 {p.get('delta_125', float('nan')):.1f} "
                       f"scale MAD {p.get('scale_ratio_mad', float('nan')):.3f} ({time.time() - t:.0f} s)", flush=True)
                 save_result(Path(args.out), name_out, {"rows": table},
-                            command="python scripts/estimators.py" + (" --experiments" if args.experiments else ""))
+                            command=command)
 
     measure(val_sets)
     if test_sets:  # every validation cell first: the rule has picked before any test figure exists in this run
-        if not args.experiments:
+        if not args.experiments and not args.seeds:
             print(f"the default rule, on the validation sets, picks: {default_rule_pick(table)}", flush=True)
         measure(test_sets)
     save_result(Path(args.out), name_out, {"rows": table},
-                command="python scripts/estimators.py" + (" --experiments" if args.experiments else ""))
+                command=command)
     return 0
 
 

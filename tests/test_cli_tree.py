@@ -165,6 +165,9 @@ def test_the_run_trees_adapt_defaults_are_the_adaptations():
     a = adapt_config(AdaptOptions())
     assert AdaptOptions().time == DEFAULT_TIME_S and a == AdaptConfig(time_s=DEFAULT_TIME_S)
     assert adapt_config(AdaptOptions(fp32=True, lr=1e-4)).dtype == "float32"
+    assert AdaptOptions().seed == AdaptConfig().seed
+    seeded = config_from_argv(["seq", "--out", "o", "--adapt-seed", "3"])
+    assert seeded.adapt.seed == 3 and adapt_config(seeded.adapt).seed == 3
 
 
 def test_option_flags_follow_the_trees_prefixes():

@@ -145,6 +145,105 @@ def test_the_estimators_table_fills_every_validation_cell_before_any_test_cell(m
     assert set(rows["a"]["sets"]) == set(rows["b"]["sets"]) == {"tum_val", "icl_val", "sun3d_test"}
 
 
+def test_the_seeds_table_runs_the_default_row_per_adaptation_seed_on_the_validation_sets_only(monkeypatch, tmp_path):
+    """scripts/estimators.py --seeds: the default row once per adaptation seed, into adapt_spread.json, never
+    the test set, and the estimators table untouched."""
+    import monoprior.pipeline.validation as validation
+    from monoprior.evaluation.result_tables import DEFAULT_ROW
+    from monoprior.pipeline.validation import Estimator, ValidationSets, ValSequence
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    import estimators
+
+    seq = [ValSequence(tmp_path)]
+    tests = []
+    monkeypatch.setattr(validation, "validation_sets", lambda *a, **k: ValidationSets(sets={"tum_val": seq}))
+    monkeypatch.setattr(validation, "load_test_sets", lambda *a, **k: tests.append(1) or ValidationSets(sets={"sun3d_test": seq}))
+    monkeypatch.setattr(estimators, "estimators", lambda: {DEFAULT_ROW: Estimator(model="hybrid", adapt=True), "x": Estimator()})
+    seen = []
+
+    def fake(est, sets, **k):
+        seen.append((est.adapt_seed, *sets))
+        return {s: {"prediction": {"abs_rel": 0.25 * (1 + est.adapt_seed)}} for s in sets}
+
+    monkeypatch.setattr(validation, "evaluate", fake)
+    assert estimators.main(["--seeds", "0,2", "--out", str(tmp_path / "o"), "--runs", str(tmp_path / "r")]) == 0
+    assert seen == [(0, "tum_val"), (2, "tum_val")] and not tests
+    assert not (tmp_path / "o" / "estimators.json").exists()
+    res = json.loads((tmp_path / "o" / "adapt_spread.json").read_text())
+    assert res["command"].endswith("--seeds 0,2")
+    assert {k: v["sets"]["tum_val"]["prediction"]["abs_rel"] for k, v in res["data"]["rows"].items()} == {"seed0": 0.25, "seed2": 0.75}
+    assert "--adapt-seed 2" in res["data"]["rows"]["seed2"]["run_args"] and "--adapt-seed" not in res["data"]["rows"]["seed0"]["run_args"]
+
+
+def test_adapted_rows_of_one_group_share_the_first_rows_adaptation(monkeypatch, tmp_path):
+    """scripts/estimators.py: rows whose adaptation is the same (they differ after it) reuse the default
+    row's adapted weights for the same set and sequence, and record it; a row that adapts otherwise
+    (--flip mirrors steps), a leader without a complete adaptation, or a reuse the adaptation's own
+    fingerprint check refuses, adapt by themselves."""
+    import dataclasses
+    from pathlib import Path
+
+    import monoprior.cli.cmd_run as cmd_run
+    from monoprior.evaluation.result_tables import DEFAULT_ROW
+    from monoprior.model.hybrid import HybridConfig
+    from monoprior.pipeline.validation import Estimator
+    from monoprior.training.adapt import CARD_FILE, WEIGHTS_FILE
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    import estimators
+
+    @dataclasses.dataclass
+    class Cfg:
+        out: str
+        resume: bool = False
+        adaptation: dict | None = None
+
+    fingerprint_ok = {"value": True}
+
+    def fake_adapt(cfg):  # run_adaptation's reuse: with resume, a complete adaptation whose fingerprint matches
+        card = Path(cfg.out) / "adapt" / CARD_FILE
+        reused = cfg.resume and card.is_file() and fingerprint_ok["value"]
+        return dataclasses.replace(cfg, adaptation={"reused": bool(reused)})
+
+    monkeypatch.setattr(cmd_run, "adapt_or_skip", fake_adapt)
+    rows = {"other": Estimator(model="hybrid", adapt=True, model_config=HybridConfig(mode="frame", network_scale_sigma=0.1)),
+            DEFAULT_ROW: Estimator(model="hybrid", adapt=True, model_config=HybridConfig(mode="frame")),
+            "flip": Estimator(model="hybrid", adapt=True, flip=True), "plain": Estimator(model="hybrid")}
+    assert estimators.adaptation_group(rows["other"]) == estimators.adaptation_group(rows[DEFAULT_ROW])
+    assert estimators.adaptation_group(rows["flip"]) != estimators.adaptation_group(rows[DEFAULT_ROW])
+    assert estimators.adaptation_group(rows["plain"]) is None
+    runs, used = tmp_path / "runs", {}
+    rel = Path("tum_val") / "0_seq"
+
+    def run(name):
+        out = runs / name / rel
+        out.mkdir(parents=True, exist_ok=True)
+        cfg = estimators.shared_adaptation(rows, name, runs, used)(Cfg(str(out)))
+        return cfg, used[str(out)]
+
+    cfg, who = run("other")  # the default row has not adapted yet: its own adaptation
+    assert who == "other" and not cfg.adaptation["reused"]
+    cfg, who = run(DEFAULT_ROW)
+    assert who == DEFAULT_ROW and not cfg.resume
+    lead = runs / DEFAULT_ROW / rel / "adapt"
+    lead.mkdir(parents=True)
+    (lead / WEIGHTS_FILE).write_bytes(b"weights")
+    (lead / CARD_FILE).write_text(json.dumps({"complete": True, "weights_file": WEIGHTS_FILE}))
+    (runs / "other" / rel / "adapt").mkdir(parents=True)
+    (runs / "other" / rel / "adapt" / "state.pt").write_bytes(b"a killed adaptation's checkpoint")
+    cfg, who = run("other")
+    assert who == DEFAULT_ROW and cfg.adaptation["reused"] and not cfg.resume  # the run itself does not resume
+    got = runs / "other" / rel / "adapt"
+    assert sorted(p.name for p in got.iterdir()) == sorted([WEIGHTS_FILE, CARD_FILE])
+    assert (got / WEIGHTS_FILE).read_bytes() == b"weights"
+    assert run("flip")[1] == "flip"
+    fingerprint_ok["value"] = False
+    assert run("other")[1] == "other"  # refused by the fingerprint: adapted afresh, and said so
+    (lead / CARD_FILE).write_text(json.dumps({"complete": False}))
+    assert run("other")[1] == "other"
+
+
 def test_the_view_averaging_sweep_never_reads_the_test_set(tmp_path):
     """scripts/view_average_sweep.py chooses the averaging's settings: a test set's run folders
     (configs/test_sets.json) are skipped unread (here, one that would fail to parse)."""

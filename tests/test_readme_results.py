@@ -59,3 +59,34 @@ def test_the_view_tables_keep_the_averaging_spaces_apart():
     assert any("off" in ln and ln.count("0.1000") == len(VIEW_SPACE_SETS) + 1 for ln in spaces)
     assert any("inverse" in ln and ln.count("0.0200") == len(VIEW_SPACE_SETS) + 1 for ln in spaces)
     assert any("depth" in ln and ln.count("0.0800") == len(VIEW_SPACE_SETS) + 1 for ln in spaces)
+
+
+def test_the_estimators_table_marks_the_rows_that_reused_the_defaults_adaptation():
+    """A row whose every adapted sequence ran on the default row's adapted weights gets ‡ and the note;
+    one that adapted by itself on any sequence does not (its difference carries the run-to-run spread)."""
+    from monoprior.evaluation.result_tables import DEFAULT_ROW, estimators_table
+
+    def row(frm):
+        return {"sets": {"tum_val": {"prediction": {"abs_rel": 0.05}, "adaptation": [{"ran": True, "steps": 9, "seconds": 1}],
+                                     "adaptation_from": [frm]}}}
+
+    res = {"estimators": {"data": {"rows": {DEFAULT_ROW: row(DEFAULT_ROW), "paired": row(DEFAULT_ROW), "own": row("own")}},
+                          "command": "c", "date": "d"}}
+    lines = estimators_table(res).splitlines()
+    marked = [ln.split("|")[1].strip() for ln in lines if ln.startswith("|") and "‡" in ln]
+    assert len(marked) == 1 and "paired" in marked[0]
+    assert "‡: the default row's adaptation, reused" in estimators_table(res)
+
+
+def test_the_adaptation_spread_table_gives_each_seed_and_the_range():
+    from monoprior.evaluation.result_tables import VIEW_SPACE_SETS, adapt_spread_table
+
+    def row(v):
+        return {"sets": {s: {"prediction": {"abs_rel": v + i / 100}, "adaptation": [{"ran": True, "steps": 20, "chosen_step": 0}]}
+                         for i, (s, _) in enumerate(VIEW_SPACE_SETS)}}
+
+    res = {"adapt_spread": {"data": {"rows": {"seed0": row(0.05), "seed1": row(0.06), "seed2": row(0.052)}}, "command": "c", "date": "d"}}
+    lines = adapt_spread_table(res).splitlines()
+    rng = next(ln for ln in lines if ln.startswith("| range"))
+    assert rng.count("0.0100") == len(VIEW_SPACE_SETS) + 1  # per set and for the mean: 0.06 - 0.05
+    assert any(ln.startswith("| 1 |") and "0.0600" in ln and "20 kept" in ln for ln in lines)

@@ -33,7 +33,7 @@ def adapt_config(options):
     """training.adapt.AdaptConfig from the run tree's ``adapt`` section (AdaptOptions)."""
     from monoprior.training.adapt import AdaptConfig
 
-    kw = {"time_s": float(options.time), "dtype": "float32" if options.fp32 else "float16"}
+    kw = {"time_s": float(options.time), "dtype": "float32" if options.fp32 else "float16", "seed": int(options.seed)}
     if options.lr is not None:
         kw["lr"] = float(options.lr)
     cfg = AdaptConfig(**kw)

@@ -341,8 +341,9 @@ def estimators_table(results: dict) -> str:
     sets = [(s, t) for s, t in ESTIMATOR_SETS if any(s in (x.get("sets") or {}) for x in rows.values())]
     lines = ["| estimator | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in sets)
              + " | adaptation per sequence, by set |", "|" + "---|" * (len(sets) + 2)]
+    shared_rows = []
     for name, x in rows.items():
-        cells, adapt = [], []
+        cells, adapt, shared = [], [], []
         for s, _ in sets:
             row = (x.get("sets") or {}).get(s) or {}
             p = row.get("prediction") or {}
@@ -350,10 +351,18 @@ def estimators_table(results: dict) -> str:
                                            f"{fmt(p.get('scale_ratio_mad'))}")
             if row.get("adaptation"):
                 adapt.append(", ".join(_adaptation_cell(a) for a in row["adaptation"]))
+                shared += [f for f, a in zip(row.get("adaptation_from") or [], row["adaptation"]) if (a or {}).get("ran")]
         label = ESTIMATOR_LABELS.get(name, f"`{x.get('run_args', name)}`")
+        if shared and all(f == DEFAULT_ROW for f in shared) and name != DEFAULT_ROW:
+            label += " ‡"
+            shared_rows.append(name)
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {' / '.join(adapt) if adapt else '–'} |")
     note = ("Every row but `--online` and `--view-window 0` averages each keyframe's depth with its agreeing neighbours "
             "(the run's default view averaging, docs/filtering.md).")
+    if shared_rows:
+        note += (" ‡: the default row's adaptation, reused (the same adapted weights on every sequence): the row differs "
+                 "from the default only after it, so their difference is paired and the adaptation's run-to-run spread "
+                 "(docs/adapt.md) is not in it.")
     pick = default_rule_pick(rows)
     if pick is not None:
         note += f" The default rule, on the validation sets alone, picks: {ESTIMATOR_LABELS.get(pick, pick)}."
@@ -433,6 +442,41 @@ def view_spaces_table(results: dict) -> str:
             label = VIEW_SPACE_LABELS.get(row) or ESTIMATOR_LABELS.get(row, row)
             lines.append(f"| {label} | {how} | " + " | ".join(fmt(x, "{:.4f}") for x in v)
                          + f" | {fmt(m, '{:.4f}')} |")
+    return "\n".join(lines) + "\n\n" + source_line(r)
+
+
+def _steps_cell(a) -> str:
+    """One sequence's adaptation steps ("kept": it wrote the initial weights, docs/adapt.md)."""
+    a = a or {}
+    return "–" if not a.get("ran") else f"{a.get('steps')}" + (" kept" if a.get("chosen_step") == 0 else "")
+
+
+@renderer("adapt_spread")
+def adapt_spread_table(results: dict) -> str:
+    """The default estimator with each adaptation seed (``scripts/estimators.py --seeds``): AbsRel per
+    validation set and seed (four decimals), the seeds' range, and the mean of the five sets; each seed's
+    adaptation steps per sequence in the last column. The range is the adaptation's run-to-run spread on
+    one machine: a difference between adapted rows of the estimators table smaller than it is not one."""
+    r = need(results, "adapt_spread")
+    rows = r["data"]["rows"]
+    lines = ["| adaptation seed | " + " | ".join(t for _, t in VIEW_SPACE_SETS) + " | mean of the five | steps per sequence, by set |",
+             "|" + "---|" * (len(VIEW_SPACE_SETS) + 3)]
+    per = {}
+    for name, x in sorted(rows.items(), key=lambda kv: int(kv[0].removeprefix("seed")) if kv[0].removeprefix("seed").isdigit() else 99):
+        sets = x.get("sets") or {}
+        v = [((sets.get(s) or {}).get("prediction") or {}).get("abs_rel") for s, _ in VIEW_SPACE_SETS]
+        for (s, _), a in zip(VIEW_SPACE_SETS, v):
+            if a is not None:
+                per.setdefault(s, []).append(a)
+        m = sum(v) / len(v) if all(a is not None for a in v) else None
+        if m is not None:
+            per.setdefault("mean", []).append(m)
+        steps = " / ".join(", ".join(_steps_cell(a) for a in (sets.get(s) or {}).get("adaptation") or [])
+                           for s, _ in VIEW_SPACE_SETS if s in sets)
+        lines.append(f"| {name.removeprefix('seed')} | " + " | ".join(fmt(a, "{:.4f}") for a in v) + f" | {fmt(m, '{:.4f}')} | {steps} |")
+    rng = [max(per[s]) - min(per[s]) if len(per.get(s, [])) > 1 else None for s, _ in VIEW_SPACE_SETS]
+    mr = max(per["mean"]) - min(per["mean"]) if len(per.get("mean", [])) > 1 else None
+    lines.append("| range (max - min) | " + " | ".join(fmt(a, "{:.4f}") for a in rng) + f" | {fmt(mr, '{:.4f}')} | |")
     return "\n".join(lines) + "\n\n" + source_line(r)
 
 

@@ -234,6 +234,8 @@ class AdaptOptions:
     """Adam learning rate (default 5e-5)"""
     fp32: Annotated[bool, arg(aliases=("--adapt-fp32",))] = False
     """write the adapted weights in float32 (default float16)"""
+    seed: Annotated[int, arg(aliases=("--adapt-seed",))] = 0
+    """seed of the adaptation's order of training tuples (and mirrored steps): another seed measures its run-to-run spread (docs/adapt.md)"""
 
     def validate(self) -> None:
         _positive("time", self.time, " of seconds")

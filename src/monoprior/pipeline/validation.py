@@ -174,6 +174,7 @@ class Estimator:
     size: str | None = None  # run's --size (None: its default, auto)
     flip: bool = False  # run's --flip (test-time flip average)
     smooth_poses: int = 0  # run's --smooth-poses K (the reader's pose smoothing)
+    adapt_seed: int = 0  # run's --adapt-seed (the adaptation's tuple order)
 
     def run_args(self) -> str:
         a = [f"--model {self.model}"] if self.model != "mpf" else []
@@ -193,6 +194,7 @@ class Estimator:
         a += [f"--size {self.size}"] if self.size is not None else []
         a += ["--flip"] if self.flip else []
         a += [f"--smooth-poses {self.smooth_poses}"] if self.smooth_poses else []
+        a += [f"--adapt-seed {self.adapt_seed}"] if self.adapt and self.adapt_seed else []
         return " ".join(a)
 
 
@@ -227,7 +229,8 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
                                  **({"view_space": est.view_space} if est.view_space is not None else {}))
     if est.model_config is not None:  # a HybridConfig
         cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, hybrid=est.model_config))
-    cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=None if est.adapt else False))
+    cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=None if est.adapt else False,
+                                                             seed=int(est.adapt_seed)))
     if est.adapt:
         if configure is None:
             raise ValueError("an adapted estimator needs the configure hook that adapts (the CLI's adapt_or_skip)")
@@ -261,7 +264,7 @@ def _adaptation_summary(a) -> dict | None:
         return {"ran": False, "why": a.get("why")}
     return {"ran": True, "seconds": a.get("seconds"), "steps": a.get("steps"), "chosen_step": a.get("chosen_step"),
             "stop_reason": a.get("stop_reason"), "held_out_pseudo_l1_before": a.get("held_out_pseudo_l1_before"),
-            "held_out_pseudo_l1_after": a.get("held_out_pseudo_l1_after")}
+            "held_out_pseudo_l1_after": a.get("held_out_pseudo_l1_after"), "sha256": a.get("sha256"), "reused": a.get("reused")}
 
 
 def set_row(runs: list[tuple[ValSequence, object, dict, list]], cost_volume: bool) -> dict:
