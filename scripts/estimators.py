@@ -11,7 +11,7 @@ default estimator (on the validation sets only) and reports the test set beside 
 
 Each row is a ``monoprior run`` option set (``ESTIMATORS``); each run's folder is kept under
 ``--runs`` (default runs/estimators/<row>/<set>/) and its figures are reused while the row's
-options and the weights are unchanged (``--redo ROWS`` measures those rows again).
+options and the weights are unchanged (``--redo ROWS`` measures those rows' cells of ``--sets`` again).
 
 Adapted rows whose adaptation is one and the same (same weights, prior, poses, flip and size: the
 options they differ in act after it, e.g. the hybrid's scale rule or the view averaging's mean) share
@@ -173,7 +173,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-test", action="store_true", help="validation sets only")
     ap.add_argument("--seeds", default=None,
                     help="comma-separated adaptation seeds: the default row with each (results/adapt_spread.json, validation sets only)")
-    ap.add_argument("--redo", default=None, help="comma-separated rows whose stored cells are measured again")
+    ap.add_argument("--redo", default=None, help="comma-separated rows whose stored cells of the sets measured (--sets) are measured again")
     ap.add_argument("--experiments", action="store_true",
                     help="the hint experiments' rows instead (results/hint_experiments.json)")
     args = ap.parse_args(argv)
@@ -214,8 +214,10 @@ def main(argv=None) -> int:
         if est.adapt:  # the adaptation's options are part of what was measured
             key["adapt_config"] = asdict(AdaptConfig())
         row = dict(table.get(name) or {})
-        if name in redo or not same_key(row.get("key"), json.loads(json.dumps(key, default=str)), est):
+        if not same_key(row.get("key"), json.loads(json.dumps(key, default=str)), est):
             row = {"key": key, "sets": {}}
+        elif name in redo:  # the cells of the sets this run measures, the others kept
+            row["sets"] = {s: c for s, c in (row.get("sets") or {}).items() if s not in {**val_sets, **test_sets}}
         table[name] = json.loads(json.dumps({**row, "run_args": est.run_args()}, default=str))
 
     command = "python scripts/estimators.py" + (" --experiments" if args.experiments else "") + (

@@ -176,6 +176,37 @@ def test_the_seeds_table_runs_the_default_row_per_adaptation_seed_on_the_validat
     assert "--adapt-seed 2" in res["data"]["rows"]["seed2"]["run_args"] and "--adapt-seed" not in res["data"]["rows"]["seed0"]["run_args"]
 
 
+def test_redo_measures_again_only_the_cells_of_the_sets_asked_for(monkeypatch, tmp_path):
+    """scripts/estimators.py --redo ROWS --sets S: those rows' cells of S again, their other cells and the
+    other rows kept."""
+    import monoprior.pipeline.validation as validation
+    from monoprior.pipeline.validation import Estimator, ValidationSets, ValSequence
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    import estimators
+
+    seq = [ValSequence(tmp_path)]
+    monkeypatch.setattr(validation, "validation_sets", lambda *a, **k: ValidationSets(sets={"tum_val": seq, "icl_val": seq}))
+    monkeypatch.setattr(validation, "load_test_sets", lambda *a, **k: ValidationSets())
+    monkeypatch.setattr(estimators, "estimators", lambda: {"a": Estimator(model="geometric"), "b": Estimator()})
+    value = {"v": 0.25}
+    calls = []
+
+    def fake(est, sets, **k):
+        calls.append((est.model, *sets))
+        return {s: {"prediction": {"abs_rel": value["v"]}} for s in sets}
+
+    monkeypatch.setattr(validation, "evaluate", fake)
+    args = ["--out", str(tmp_path / "o"), "--runs", str(tmp_path / "r")]
+    assert estimators.main(args) == 0 and len(calls) == 4
+    value["v"], calls[:] = 0.5, []
+    assert estimators.main([*args, "--redo", "a", "--sets", "tum_val"]) == 0
+    assert calls == [("geometric", "tum_val")]
+    rows = json.loads((tmp_path / "o" / "estimators.json").read_text())["data"]["rows"]
+    got = {(n, s): c["prediction"]["abs_rel"] for n, r in rows.items() for s, c in r["sets"].items()}
+    assert got == {("a", "tum_val"): 0.5, ("a", "icl_val"): 0.25, ("b", "tum_val"): 0.25, ("b", "icl_val"): 0.25}
+
+
 def test_adapted_rows_of_one_group_share_the_first_rows_adaptation(monkeypatch, tmp_path):
     """scripts/estimators.py: rows whose adaptation is the same (they differ after it) reuse the default
     row's adapted weights for the same set and sequence, and record it; a row that adapts otherwise

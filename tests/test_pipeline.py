@@ -541,3 +541,32 @@ def test_the_run_reports_the_poses_jitter_and_warns_above_what_smooth_motion_lea
     page = html.unescape((o / "report.html").read_text())
     assert "pose jitter" in page and "Try --smooth-poses 3 or --view-space inverse" in page
     assert "monoprior run: warning: The poses jitter" in capsys.readouterr().err
+
+
+def test_the_default_adaptation_skips_poses_that_jitter_above_the_hint(sample_dir, tmp_path, monkeypatch):
+    """By default (no --adapt) a run whose metric poses jitter above inspect's 2 mm hint goes on without
+    adaptation and says why (the sweep's pseudo-labels carry the pose error: docs/adapt.md); the exact
+    sample, the same jitter smoothed (--smooth-poses 3) and an explicit --adapt get past the check."""
+    import dataclasses
+
+    import monoprior.pipeline.job as job
+    from monoprior.cli.cmd_run import adapt_or_skip
+    from monoprior.pipeline.config import RunConfig
+
+    out = adapt_or_skip(RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0"))
+    assert out.adapt.enabled is False and not out.adaptation["ran"]
+    assert "the poses jitter by" in out.adaptation["why"] and "--smooth-poses 3" in out.adaptation["why"]
+
+    class Reached(Exception):
+        pass
+
+    def reached(*a, **k):
+        raise Reached
+
+    monkeypatch.setattr(job, "load_models", reached)  # past the jitter check: the adaptation would load the network
+    jittered = RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0")
+    for cfg in (RunConfig.from_options(str(sample_dir), str(tmp_path / "o")),
+                RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0", smooth_poses=3),
+                dataclasses.replace(jittered, adapt=dataclasses.replace(jittered.adapt, enabled=True))):
+        with pytest.raises(Reached):
+            adapt_or_skip(cfg)

@@ -47,11 +47,12 @@ class NothingToAdapt(InputError):
 
 
 def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = True, step_hook=None,
-                   min_tuples: int = 1) -> dict:
+                   min_tuples: int = 1, max_jitter_m: float | None = None) -> dict:
     """Adapt ``run_cfg``'s weights to ``run_cfg``'s sequence into ``out``; returns the card (with
     ``prior`` and ``prior_weights``, what a run with the adapted weights must use). With ``resume``, a
     complete adaptation of the same inputs is reused and a killed one continued. Fewer than
-    ``min_tuples`` keyframe tuples: :class:`NothingToAdapt`."""
+    ``min_tuples`` keyframe tuples, or metric poses that jitter by more than ``max_jitter_m`` per axis
+    as read (``monoprior inspect``'s "pose jitter", after any ``--smooth-poses``): :class:`NothingToAdapt`."""
     from monoprior.evaluation.weights_registry import file_sha256
     from monoprior.io.atomic import finite_json
     from monoprior.io.errors import InputError
@@ -75,6 +76,15 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
         torch.set_num_threads(int(run_cfg.threads))
     device = resolve_device(run_cfg.device)
     seq, opts = open_sequence(run_cfg)
+    if max_jitter_m is not None and seq.scale_known and len(seq.records):
+        from monoprior.io.inspect import pose_jitter
+
+        j = pose_jitter(seq.poses()).get("jitter_centre_m")
+        if j is not None and j > max_jitter_m:
+            raise NothingToAdapt(run_cfg.sequence, f"the poses jitter by {1000 * j:.1f} mm per axis, above "
+                                 f"{1000 * max_jitter_m:g} mm: the plane sweep's pseudo-labels carry the pose error, "
+                                 "and fitting them can raise the depth error (docs/adapt.md, \"Run to run\"); "
+                                 "--smooth-poses 3 smooths the poses first, --adapt adapts anyway")
     m = load_models(run_cfg, device, seq)
     m.model.flip_average = False  # the adaptation fits the network itself; a run's --flip averages the adapted one
     if m.untrained or m.weights_path is None:

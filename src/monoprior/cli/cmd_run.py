@@ -86,7 +86,7 @@ def config_from_argv(argv: list[str], prog: str = "monoprior run", description: 
 ADAPT_DIR = "adapt"  # OUT/adapt/: the adapted weights and their card (run --adapt)
 
 
-def adapt_then_configure(cfg, min_tuples: int = 1):
+def adapt_then_configure(cfg, min_tuples: int = 1, max_jitter_m: float | None = None):
     """``run --adapt``: adapt the run's weights to its sequence into OUT/adapt/ (reused or continued
     with --resume), then the run's config with the adapted weights, their prior and the figures."""
     import dataclasses
@@ -96,7 +96,8 @@ def adapt_then_configure(cfg, min_tuples: int = 1):
 
     acfg = adapt_config(cfg.adapt)
     out = Path(cfg.out) / ADAPT_DIR
-    card = run_adaptation(cfg, acfg, out, resume=cfg.resume, progress=cfg.progress, min_tuples=min_tuples)
+    card = run_adaptation(cfg, acfg, out, resume=cfg.resume, progress=cfg.progress, min_tuples=min_tuples,
+                          max_jitter_m=max_jitter_m)
     print(f"monoprior run: adaptation: {summary_line(card)}", file=sys.stderr)
     keep = ("base", "steps", "chosen_step", "stop_reason", "seconds", "budget_s", "seconds_preparing", "seconds_per_step",
             "resumed_from_step", "keyframes", "tuples", "stride", "training_tuples", "held_out_tuples", "pseudo_labels",
@@ -111,16 +112,19 @@ def adapt_then_configure(cfg, min_tuples: int = 1):
 def adapt_or_skip(cfg):
     """Adapt first (:func:`adapt_then_configure`). By default (``adapt.enabled`` None) a run with nothing to
     adapt (``--model geometric``, untrained weights, fewer keyframe tuples than the held-out check needs)
-    goes on without, saying why; ``--adapt`` adapts whatever the tuples, or fails in one line."""
+    or with metric poses that jitter above ``monoprior inspect``'s hint (the pseudo-labels would carry the
+    pose error) goes on without, saying why; ``--adapt`` adapts whatever the tuples and poses, or fails
+    in one line."""
     import dataclasses
 
     from monoprior.cli.cmd_adapt import NothingToAdapt
+    from monoprior.io.inspect import JITTER_HINT_M
     from monoprior.training.adapt import HOLDOUT_MIN_TUPLES
 
     if cfg.adapt.enabled:  # asked for: adapt, or fail in one line
         return adapt_then_configure(cfg)
     try:
-        return adapt_then_configure(cfg, min_tuples=HOLDOUT_MIN_TUPLES)
+        return adapt_then_configure(cfg, min_tuples=HOLDOUT_MIN_TUPLES, max_jitter_m=JITTER_HINT_M)
     except NothingToAdapt as e:
         print(f"monoprior run: no test-time adaptation: {e.problem}", file=sys.stderr)
         return dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=False),
