@@ -448,7 +448,7 @@ def view_spaces_table(results: dict) -> str:
 def _steps_cell(a) -> str:
     """One sequence's adaptation steps ("kept": it wrote the initial weights, docs/adapt.md)."""
     a = a or {}
-    return "–" if not a.get("ran") else f"{a.get('steps')}" + (" kept" if a.get("chosen_step") == 0 else "")
+    return "none" if not a.get("ran") else f"{a.get('steps')}" + (" kept" if a.get("chosen_step") == 0 else "")
 
 
 @renderer("adapt_spread")
