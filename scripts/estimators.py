@@ -106,11 +106,11 @@ def adaptation_group(est) -> str | None:
                       sort_keys=True, default=str)
 
 
-def shared_adaptation(rows: dict, name: str, runs_root: Path, used: dict):
+def shared_adaptation(rows: dict, name: str, runs_root: Path, used: list):
     """The ``configure`` hook of row ``name``: the run's default adaptation (``adapt_or_skip``), but
     reusing the complete adaptation of its :func:`adaptation_group`'s first row (the default row when
-    it is in the group) for the same set and sequence when that row's run folder holds one. ``used`` gets, per run folder, the row whose
-    adaptation it used (``name`` itself when it adapted)."""
+    it is in the group) for the same set and sequence when that row's run folder holds one. ``used``
+    gets, for each run in turn, the row whose adaptation it used (``name`` itself when it adapted)."""
     import dataclasses
     import shutil
 
@@ -126,7 +126,7 @@ def shared_adaptation(rows: dict, name: str, runs_root: Path, used: dict):
         out = Path(cfg.out)
         src = Path(runs_root) / leader / out.relative_to(Path(runs_root) / name) / ADAPT_DIR
         if leader == name or read_card(src) is None or not (src / WEIGHTS_FILE).is_file():
-            used[str(out)] = name
+            used.append(name)
             return adapt_or_skip(cfg)
         dst = out / ADAPT_DIR
         shutil.rmtree(dst, ignore_errors=True)
@@ -134,7 +134,7 @@ def shared_adaptation(rows: dict, name: str, runs_root: Path, used: dict):
         for f in (WEIGHTS_FILE, CARD_FILE):  # the complete adaptation only, no checkpoint of a killed one
             shutil.copy2(src / f, dst / f)
         new = adapt_or_skip(dataclasses.replace(cfg, resume=True))  # resume: reuse it if its fingerprint matches
-        used[str(out)] = leader if (new.adaptation or {}).get("reused") else name
+        used.append(leader if (new.adaptation or {}).get("reused") else name)
         return dataclasses.replace(new, resume=False)
 
     return configure
@@ -195,13 +195,13 @@ def main(argv=None) -> int:
         val_sets, test_sets = ({k: v for k, v in d.items() if k in args.sets.split(",")} for d in (val_sets, test_sets))
     rows = experiment_rows() if args.experiments else estimators()
     name_out = "hint_experiments" if args.experiments else "estimators"
+    all_rows = dict(rows)  # the adaptation groups' first rows are found among all, whatever --only says
     if args.seeds:  # seed 0 is the default row's own adaptation (shared below), the others adapt afresh
         from dataclasses import replace
 
-        default = rows[DEFAULT_ROW]
-        rows = {f"seed{int(k)}": replace(default, adapt_seed=int(k)) for k in args.seeds.split(",")}
+        rows = {f"seed{int(k)}": replace(rows[DEFAULT_ROW], adapt_seed=int(k)) for k in args.seeds.split(",")}
         name_out = "adapt_spread"
-    all_rows = {**(estimators() if args.seeds else {}), **rows}  # the adaptation groups' first rows, whatever --only says
+        all_rows.update(rows)
     redo = set(args.redo.split(",")) if args.redo else set()
     if args.only:
         rows = {k: v for k, v in rows.items() if k in args.only.split(",")}
@@ -231,12 +231,11 @@ def main(argv=None) -> int:
                 if s in table[name]["sets"]:
                     continue
                 t = time.time()
-                used: dict = {}
+                used: list = []
                 r = evaluate(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1,
                              configure=shared_adaptation(all_rows, name, Path(args.runs), used))
                 if est.adapt:  # per sequence, whose adaptation the run used (this row's own, or its group's first row's)
-                    r[s]["adaptation_from"] = [used.get(str(Path(args.runs) / name / s / f"{k}_{vs.sequence.name}"))
-                                               for k, vs in enumerate(seqs)]
+                    r[s]["adaptation_from"] = used
                 table[name]["sets"][s] = json.loads(json.dumps(r[s], default=str))
                 p = r[s].get("prediction", {})
                 print(f"{name:14s} {s:14s} AbsRel {p.get('abs_rel', float('nan')):.3f} d<1.25 {p.get('delta_125', float('nan')):.1f} "

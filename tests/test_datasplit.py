@@ -244,14 +244,16 @@ def test_adapted_rows_of_one_group_share_the_first_rows_adaptation(monkeypatch, 
     assert estimators.adaptation_group(rows["other"]) == estimators.adaptation_group(rows[DEFAULT_ROW])
     assert estimators.adaptation_group(rows["flip"]) != estimators.adaptation_group(rows[DEFAULT_ROW])
     assert estimators.adaptation_group(rows["plain"]) is None
-    runs, used = tmp_path / "runs", {}
+    runs, used = tmp_path / "runs", []
     rel = Path("tum_val") / "0_seq"
 
     def run(name):
         out = runs / name / rel
         out.mkdir(parents=True, exist_ok=True)
+        n = len(used)
         cfg = estimators.shared_adaptation(rows, name, runs, used)(Cfg(str(out)))
-        return cfg, used[str(out)]
+        assert len(used) == n + 1  # one record per run, in order
+        return cfg, used[-1]
 
     cfg, who = run("other")  # the default row has not adapted yet: its own adaptation
     assert who == "other" and not cfg.adaptation["reused"]

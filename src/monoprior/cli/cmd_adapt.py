@@ -76,10 +76,10 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
         torch.set_num_threads(int(run_cfg.threads))
     device = resolve_device(run_cfg.device)
     seq, opts = open_sequence(run_cfg)
-    if max_jitter_m is not None and seq.scale_known and len(seq.records):
-        from monoprior.io.inspect import pose_jitter
+    if max_jitter_m is not None and seq.scale_known:
+        from monoprior.io.inspect import centre_jitter_m
 
-        j = pose_jitter(seq.poses()).get("jitter_centre_m")
+        j = centre_jitter_m(seq)
         if j is not None and j > max_jitter_m:
             raise NothingToAdapt(run_cfg.sequence, f"the poses jitter by {1000 * j:.1f} mm per axis, above "
                                  f"{1000 * max_jitter_m:g} mm: the plane sweep's pseudo-labels carry the pose error, "

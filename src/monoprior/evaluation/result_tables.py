@@ -462,7 +462,7 @@ def adapt_spread_table(results: dict) -> str:
     lines = ["| adaptation seed | " + " | ".join(t for _, t in VIEW_SPACE_SETS) + " | mean of the five | steps per sequence, by set |",
              "|" + "---|" * (len(VIEW_SPACE_SETS) + 3)]
     per = {}
-    for name, x in sorted(rows.items(), key=lambda kv: int(kv[0].removeprefix("seed")) if kv[0].removeprefix("seed").isdigit() else 99):
+    for name, x in sorted(rows.items(), key=lambda kv: int(kv[0].removeprefix("seed"))):  # rows "seed<K>"
         sets = x.get("sets") or {}
         v = [((sets.get(s) or {}).get("prediction") or {}).get("abs_rel") for s, _ in VIEW_SPACE_SETS]
         for (s, _), a in zip(VIEW_SPACE_SETS, v):

@@ -337,6 +337,12 @@ def pose_jitter(world_T_cams_n44: np.ndarray) -> dict:
     return {"jitter_centre_m": float(np.sqrt(np.mean(r ** 2))), "jitter_rotation_deg": float(np.median(rot))}
 
 
+def centre_jitter_m(seq) -> float | None:
+    """A read sequence's camera-centre jitter (:func:`pose_jitter`'s ``jitter_centre_m``, in the poses'
+    units; None below 8 poses): what ``monoprior run``'s report gives and its default adaptation checks."""
+    return pose_jitter(seq.poses()).get("jitter_centre_m") if len(seq.records) else None
+
+
 def _units(scale: float, path) -> str:
     if str(path).lower().endswith(".npy"):
         return "metres (float array)"

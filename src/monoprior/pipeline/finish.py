@@ -159,9 +159,9 @@ def pose_jitter_line(cfg, seq) -> tuple[str, str | None] | None:
     "pose jitter": the camera centres' residual against the quadratic fit of ``--smooth-poses 3``);
     the warning above :data:`monoprior.io.inspect.JITTER_HINT_M` with metric poses, where neither
     ``--smooth-poses`` nor ``--view-space`` answers it. None below 8 poses."""
-    from monoprior.io.inspect import JITTER_HINT_M, pose_jitter
+    from monoprior.io.inspect import JITTER_HINT_M, centre_jitter_m
 
-    j = pose_jitter(seq.poses()).get("jitter_centre_m") if len(seq.records) else None
+    j = centre_jitter_m(seq)
     if j is None:
         return None
     if not seq.scale_known:
