@@ -78,6 +78,11 @@ class ModelConfig:
     # on the score volume (DoubleTake-style); the batch may omit them ("no hint") ---
     sweep_hints: bool = False
     hint_channels: int = 16
+    # --- the prior anchor (model/anchor.py): the output pulled in log depth towards the prior where the
+    # raw matching scores hardly vary over the planes (the views cannot decide); needs prior_fusion ---
+    prior_anchor: bool = False
+    prior_anchor_spread: float = 0.16  # the initial threshold on the scores' spread (views decide above it)
+    prior_anchor_sharpness: float = 10.0  # the initial gate slope per unit of log spread
     # --- runtime only ---
     cost_volume_path: str = "auto"  # "lean" (plane by plane), "fast" (all planes at once), "auto"
     cost_volume_memory_mb: float = 768.0  # budget used by "auto" to choose the chunk size
@@ -102,6 +107,10 @@ class ModelConfig:
             problems.append(f"matching_encoder must be 'resnet18' or 'mobilenet_v2', got {self.matching_encoder!r}")
         if self.cost_volume_path not in ("lean", "fast", "auto"):
             problems.append(f"cost_volume_path must be 'lean', 'fast' or 'auto', got {self.cost_volume_path!r}")
+        if self.prior_anchor and not self.prior_fusion:
+            problems.append("prior_anchor needs prior_fusion (the prior and its Confidencer)")
+        if self.prior_anchor_spread <= 0 or self.prior_anchor_sharpness <= 0:
+            problems.append("prior_anchor_spread and prior_anchor_sharpness must be > 0")
         if self.hint_channels < 1:
             problems.append(f"hint_channels must be >= 1, got {self.hint_channels}")
         if len(self.cv_encoder_channels) != 4 or len(self.decoder_channels) != 4:

@@ -24,6 +24,7 @@ from monoprior.geometry import invert_intrinsics, invert_pose, log_depth_planes,
 
 from .config import ModelConfig
 from .cost_volume import CostVolumeGeometry, FeatureVolume
+from .anchor import PriorAnchor
 from .decoder import CVEncoder, DepthDecoderPP
 from .encoders import IMAGENET_MEAN, IMAGENET_STD, build_encoder
 from .fusion import MultiScaleFusion, PriorFusion, resize_prior_to_grid
@@ -96,6 +97,7 @@ class MPFModel(nn.Module):
             MultiScaleFusion(D, cfg.matching_feat_dim, tuple(enc_ch[1:4]), cfg.multiscale_residual) if cfg.multiscale_fusion else None
         )
         self.hint_encoder = HintEncoder(D, cfg.hint_channels) if cfg.sweep_hints else None
+        self.prior_anchor = PriorAnchor(cfg.prior_anchor_spread, cfg.prior_anchor_sharpness) if cfg.prior_anchor else None
         self.cv_encoder = CVEncoder(D, tuple(enc_ch[1:5]), cfg.cv_encoder_channels)
         self.depth_decoder = DepthDecoderPP((enc_ch[0], *cfg.cv_encoder_channels), cfg.decoder_channels)
         self.register_buffer("depth_planes_d", log_depth_planes(cfg.min_depth, cfg.max_depth, D), persistent=False)
@@ -158,7 +160,7 @@ class MPFModel(nn.Module):
 
     def forward(self, batch: dict, timings: dict | None = None) -> dict:
         """``timings`` (optional dict) receives seconds per section: matching_features, cost_volume,
-        prior_fusion, multiscale_fusion, image_encoder, cv_encoder_decoder (and ``flip``, the mirrored
+        prior_fusion, multiscale_fusion, image_encoder, cv_encoder_decoder, prior_anchor (and ``flip``, the mirrored
         pass, with :attr:`flip_average`). (The flip augmentation is the data's: model.flip.flip_batch
         mirrors the whole tuple.)"""
         if self.flip_average and not self.training:
@@ -225,9 +227,17 @@ class MPFModel(nn.Module):
             log_depths = self.depth_decoder([enc[0], *cv_feats])
 
         lo, hi = math.log(cfg.min_depth), math.log(cfg.max_depth)
+        if cfg.depth_output == "sigmoid":
+            log_depths = [lo + (hi - lo) * torch.sigmoid(ld) for ld in log_depths]
+        if self.prior_anchor is not None:
+            with _section("prior_anchor", timings, dev):
+                valid = torch.isfinite(pd) & (pd > 0)
+                gate = self.prior_anchor.gate(cost_volume, out["confidence_b1hw"], valid)
+                offset, g, delta = self.prior_anchor.frame_offset(log_depths[0], batch["prior_depth_b1hw"], gate,
+                                                                  (cfg.min_depth, cfg.max_depth))
+                out.update(anchor_gate_b1hw=gate, anchor_frame_gate_b=g, anchor_log_offset_b=delta)
+                log_depths = [self.prior_anchor(ld, offset).clamp(lo, hi) for ld in log_depths]
         for i, ld in enumerate(log_depths):
-            if cfg.depth_output == "sigmoid":
-                ld = lo + (hi - lo) * torch.sigmoid(ld)
             out[f"log_depth_pred_s{i}_b1hw"] = ld
             out[f"depth_pred_s{i}_b1hw"] = torch.exp(ld)
         out["cost_volume_bdhw"] = cost_volume

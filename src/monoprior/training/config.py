@@ -107,6 +107,9 @@ class OptimConfig:
     fusion_lr_mult: float = 1.0
     # learning-rate factor of the hint encoder (model.sweep_hints), new tensors in a trained model
     hint_lr_mult: float = 1.0
+    # train only the parameters whose names start with one of these prefixes (e.g. "prior_anchor."),
+    # the rest of the network frozen (no gradients, its normalisation layers in eval mode); empty: all
+    train_only: tuple[str, ...] = ()
 
 
 @dataclass

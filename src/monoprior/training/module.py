@@ -67,6 +67,13 @@ class MPFTrainingModule(L.LightningModule):
 
             model = MPFModel(cfg.model)
         self.model = model
+        self._train_only = tuple(cfg.optim.train_only)
+        if self._train_only:
+            names = [n for n, p in model.named_parameters() if p.requires_grad]
+            if not any(n.startswith(self._train_only) for n in names):
+                raise ValueError(f"optim.train_only {list(self._train_only)} names no parameter of the model")
+            for n, p in model.named_parameters():
+                p.requires_grad_(n.startswith(self._train_only))
         if loss_fn is None:
             from monoprior.losses import compute_losses
 
@@ -125,8 +132,17 @@ class MPFTrainingModule(L.LightningModule):
             losses = self.loss_fn(_float32(outputs), batch, self.cfg.loss)
         return outputs, losses
 
+    def _frozen_in_eval(self):
+        """With ``optim.train_only``, every module without a trainable parameter of its own runs in eval
+        mode (batch-norm statistics and dropout of the frozen network stay as they were)."""
+        if not self._train_only:
+            return
+        for m in self.model.modules():
+            m.train(any(p.requires_grad for p in m.parameters(recurse=False)))
+
     def training_step(self, batch, batch_idx):
         self.batches_seen += 1
+        self._frozen_in_eval()
         opt = self.optimizers()
         sched = self.lr_schedulers()
         _, losses = self._losses(batch)
