@@ -71,8 +71,9 @@ def estimators() -> dict:
 
 
 def experiment_rows() -> dict:
-    """The plane-sweep hint networks of configs/experiments/sweep_hints*.yaml and the prior-pathway
-    networks of configs/experiments/prior_gain.yaml and prior_decisive.yaml, when trained here (issue "Generalise"; not shipped):
+    """The plane-sweep hint networks of configs/experiments/sweep_hints*.yaml, the prior-pathway
+    networks of configs/experiments/prior_gain.yaml and prior_decisive.yaml and the prior anchor of
+    prior_anchor.yaml, when trained here (issue "Generalise"; not shipped):
     each with the sweep's hints alone, blended as the hybrid blends, and without hints (the network
     alone: no sweep, so no hint)."""
     from monoprior.model.hybrid import HybridConfig
@@ -90,6 +91,15 @@ def experiment_rows() -> dict:
         rows[f"{tag}-blend"] = Estimator(model="hybrid", model_config=HybridConfig(mode="blend"), **hint)
         if tag.startswith("prior-"):  # the run's default combination around it
             rows[f"{tag}-frame"] = Estimator(model="hybrid", model_config=HybridConfig(mode="frame"), **hint)
+    # the prior anchor (configs/experiments/prior_anchor.yaml): the shipped network frozen, the anchor's gate
+    # trained on top; as the estimators table runs the network, the default's combination and the default
+    # itself (with the run's view averaging and adaptation), so each row pairs with that table's row of the name
+    w = REPO / "runs" / "experiments" / "prior_anchor" / "weights.safetensors"
+    if w.is_file():
+        anchored, avg, frame = {**default_network(), "weights": str(w)}, dict(view_window=None), HybridConfig(mode="frame")
+        rows["prior-anchor-network"] = Estimator(**anchored, **avg)
+        rows["prior-anchor-hybrid-frame"] = Estimator(model="hybrid", model_config=frame, **anchored, **avg)
+        rows["prior-anchor-hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=frame, adapt=True, **anchored, **avg)
     return rows
 
 
