@@ -90,3 +90,23 @@ def test_the_adaptation_spread_table_gives_each_seed_and_the_range():
     rng = next(ln for ln in lines if ln.startswith("| range"))
     assert rng.count("0.0100") == len(VIEW_SPACE_SETS) + 1  # per set and for the mean: 0.06 - 0.05
     assert any(ln.startswith("| 1 |") and "0.0600" in ln and "20 kept" in ln for ln in lines)
+
+
+def test_the_prior_sensitivity_table_checks_both_targets_on_every_set():
+    """A row meets the targets only when on every set the ambiguous ratio is 1.2 +- 0.05 and the
+    decisive one within 5 % of 1; the shipped file's rows come before the experiments'."""
+    from monoprior.evaluation.result_tables import prior_sensitivity_table
+
+    def res(rows):
+        return {"data": {"rows": [{"set": s, "estimator": e, "ambiguous_x1.2": a, "decisive_x1.5": d} for s, e, a, d in rows]},
+                "command": "c", "date": "d"}
+
+    table = prior_sensitivity_table({
+        "prior_anchor_sensitivity": res([("icl_val", "mpf", 1.19, 1.01), ("tum_val", "mpf", 1.21, 1.04)]),
+        "prior_sensitivity": res([("icl_val", "mpf", 1.01, 1.0), ("tum_val", "mpf", 1.2, 1.0),
+                                  ("icl_val", "hybrid", 1.2, 1.06), ("tum_val", "hybrid", 1.2, 1.0)]),
+    }).splitlines()
+    body = [ln for ln in table if ln.startswith("| ") and "estimator |" not in ln]
+    assert [ln.endswith("| yes |") for ln in body] == [False, False, True]  # ambiguous 1.01; decisive 1.06; both met
+    assert "shipped" in body[0] and "anchor" in body[2] and "x1.210 / x1.040" in body[2]
+    assert table[0].index("TUM") < table[0].index("ICL")  # the estimators table's set order

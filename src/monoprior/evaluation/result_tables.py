@@ -544,6 +544,49 @@ def render_blocks(text: str, results: dict) -> str:
 def block_names(text: str) -> list[str]:
     return [m.group("name") for m in BLOCK_RE.finditer(text)]
 
+# scripts/prior_sensitivity.py's result files, in the table's order: the shipped weights, then the experiments'
+PRIOR_SENSITIVITY_FILES = {
+    "prior_sensitivity": "shipped `mpf-lite-learned`",
+    "prior_gain_sensitivity": "prior run 3: the prior pathway at 30x (configs/experiments/prior_gain.yaml)",
+    "prior_decisive_sensitivity": "prior run 4: a decisiveness cue (prior_decisive.yaml)",
+    "prior_anchor_sensitivity": "prior run 5: the prior anchor (prior_anchor.yaml, `model.prior_anchor`)",
+}
+PRIOR_SENSITIVITY_ESTIMATORS = {"mpf": "`--model mpf` (the network alone)", "hybrid": "`--model hybrid` (`run`'s estimator)"}
+# the issue's acceptance: x1.2 +- 0.05 where the views cannot decide, within 5 % where they can
+AMBIGUOUS_TARGET, AMBIGUOUS_TOL, DECISIVE_TOL = 1.2, 0.05, 0.05
+
+
+@renderer("prior_sensitivity")
+def prior_sensitivity_table(results: dict) -> str:
+    """How far the depth follows a scaled prior on real keyframes (``scripts/prior_sensitivity.py``): per
+    weights, estimator and validation set the median ratio of the outputs with the prior x1.2 on ambiguous
+    views (every source the keyframe itself) and x1.5 on the tuple's own views, and whether both meet
+    the targets (x1.2 +- 0.05; within 5 %) on every set."""
+    found = [(name, label) for name, label in PRIOR_SENSITIVITY_FILES.items() if name in results]
+    if not found:
+        need(results, "prior_sensitivity")
+    names = dict(ESTIMATOR_SETS)
+    measured = set(row["set"] for name, _ in found for row in results[name]["data"]["rows"])
+    sets = [s for s, _ in ESTIMATOR_SETS if s in measured] + sorted(measured - set(names))
+    lines = ["| weights | estimator | " + " | ".join(f"{names.get(s, s)}: ambiguous x1.2 / decisive x1.5" for s in sets)
+             + " | both targets on every set |", "|" + "---|" * (len(sets) + 3)]
+    for name, label in found:
+        rows = results[name]["data"]["rows"]
+        for est in dict.fromkeys(row["estimator"] for row in rows):
+            by_set = {row["set"]: row for row in rows if row["estimator"] == est}
+            cells, ok = [], len(by_set) == len(sets)
+            for s in sets:
+                row = by_set.get(s)
+                if row is None:
+                    cells.append("")
+                    continue
+                a, d = row["ambiguous_x1.2"], row["decisive_x1.5"]
+                ok &= abs(a - AMBIGUOUS_TARGET) <= AMBIGUOUS_TOL and abs(d - 1.0) < DECISIVE_TOL
+                cells.append(f"x{a:.3f} / x{d:.3f}")
+            lines.append(f"| {label} | {PRIOR_SENSITIVITY_ESTIMATORS.get(est, est)} | " + " | ".join(cells)
+                         + f" | {'yes' if ok else 'no'} |")
+    return "\n".join(lines) + "\n\n" + source_line(*(results[name] for name, _ in found))
+
 
 _FIGURE = re.compile(r"(?<![\w.])\d+\.\d{2,}(?![\d.+]*[\d+])")  # 0.069, 1.25, 12.50 (not 2.13.0, not 3.10+)
 _VERSION = re.compile(r"\d+\.\d+\.\d+")
@@ -565,3 +608,4 @@ def loose_figures(text: str) -> list[str]:
 
 __all__ = ["BLOCK_RE", "MissingResult", "RENDERERS", "block_names", "fmt", "loose_figures", "need", "render_blocks",
            "renderer", "source_line"]
+
