@@ -75,6 +75,46 @@ def test_a_scaled_scene_with_its_scale_gives_the_same_depth_scaled(sample_dir):
         np.testing.assert_allclose(b[2], a[2], rtol=1e-6)  # the prior written in the real scene's metres
 
 
+@torch.no_grad()
+def test_every_depth_stream_of_the_hybrid_comes_back_in_metres(sample_dir):
+    """The hybrid on a scene 5x smaller with scene_scale 5: its depth, its matches-filled stream (the
+    default mesh's, ``fill_depth_s0_b1hw``), the sweep's stream and the log depth are the original
+    scene's divided by 5, so the mesh lies where the scene is."""
+    from monoprior.io.readers import read_sequence
+    from monoprior.model.geometric import GeometricDepthModel
+    from monoprior.model.hybrid import HybridConfig, HybridDepthModel, hybrid_geometric_config
+    from monoprior.pipeline.online import DEPTH_OUTPUT_PREFIXES, LOG_DEPTH_OUTPUT_PREFIXES
+
+    seq = read_sequence(sample_dir)
+    frames = list(seq.iter_frames())
+    outs = {}
+    for shrink in (1.0, 5.0):
+        torch.manual_seed(0)
+        net = MPFModel(TINY).eval()
+        model = HybridDepthModel(net, GeometricDepthModel(hybrid_geometric_config(TINY)), HybridConfig())
+        depth_of = {f.frame_id: (f.depth / shrink, f.depth_K) for f in frames}
+        seen = []
+
+        est = OnlineDepthEstimator(model, SensorPrior(depth_of.get), OnlineConfig(scene_scale=shrink))
+        unscaled = est._unscaled  # record the outputs as the estimator hands them on
+        est._unscaled = lambda out: seen.append(unscaled(out)) or seen[-1]
+        for i, f in enumerate(frames):
+            T = f.world_T_cam.copy()
+            T[:3, 3] /= shrink
+            est.feed(i, f.frame_id, f.image, f.K_color, T)
+        outs[shrink] = seen
+    assert len(outs[1.0]) == len(outs[5.0]) >= 2
+    keys = [k for k in outs[1.0][0] if "depth" in k and k.endswith("_b1hw")]
+    assert "fill_depth_s0_b1hw" in keys and "log_depth_pred_s0_b1hw" in keys
+    for a, b in zip(outs[1.0], outs[5.0]):
+        for k in keys:
+            if k.startswith(LOG_DEPTH_OUTPUT_PREFIXES):
+                torch.testing.assert_close(b[k] + math.log(5.0), a[k], rtol=0, atol=1e-3)  # log metres
+            else:
+                assert k.startswith(DEPTH_OUTPUT_PREFIXES), k  # every metric depth stream is unscaled
+                torch.testing.assert_close(b[k] * 5.0, a[k], rtol=1e-3, atol=1e-4)
+
+
 def test_run_records_its_range_and_scales_fusion(sample_dir, tmp_path):
     out = tmp_path / "near"
     _run(sample_dir, out, prior="sensor", depth_range="0.05 0.6", max_frames=8, eval_range=(0.1, 20.0))

@@ -23,7 +23,6 @@ Usage::
 from __future__ import annotations
 
 import math
-
 import time
 from collections import deque
 import dataclasses
@@ -221,7 +220,9 @@ class OnlineSelector:
 
 
 # model outputs that are depths (divided by the scene scale on the way out)
-DEPTH_OUTPUT_PREFIXES = ("depth_pred_s", "network_depth_s", "sweep_depth_s", "matched_depth")
+# the model outputs in metres (the hybrid's streams included: ``fill_depth_s0`` is the default mesh's) and in log metres
+DEPTH_OUTPUT_PREFIXES = ("depth_pred_s", "network_depth_s", "sweep_depth_s", "fill_depth_s", "matched_depth")
+LOG_DEPTH_OUTPUT_PREFIXES = ("log_depth_pred_s",)
 
 
 class OnlineDepthEstimator:
@@ -352,7 +353,14 @@ class OnlineDepthEstimator:
         scale = float(self.cfg.scene_scale)
         if scale == 1.0:
             return out
-        return {k: (v / scale if k.startswith(DEPTH_OUTPUT_PREFIXES) or k == "depth_planes_bdhw" else v) for k, v in out.items()}
+        log_scale = math.log(scale)
+
+        def back(k, v):
+            if k.startswith(DEPTH_OUTPUT_PREFIXES) or k == "depth_planes_bdhw":
+                return v / scale
+            return v - log_scale if k.startswith(LOG_DEPTH_OUTPUT_PREFIXES) else v
+
+        return {k: back(k, v) for k, v in out.items()}
 
     def _tuple_batch(self, slot, srcs: list[int], ref_f, src_f, prior_batch: dict) -> dict:
         """The model's batch of one tuple (docs/interfaces.md keys), with the cached matching features."""
