@@ -5,6 +5,7 @@ leaves its folder readable and completes on ``--resume``."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import warnings
@@ -73,6 +74,32 @@ def _log_ratios(model, data, gt, where=None) -> torch.Tensor:
 
 def _scale(model, data, gt, where=None) -> float:
     return float(torch.exp(_log_ratios(model, data, gt, where).median()))
+
+
+def test_tuples_and_pseudo_labels_follow_the_runs_scene_scale(setup):
+    """With the run's depth-range scale (run --depth-range: a close-up scaled up to the planes), the
+    adaptation sees the scene as the run's network does: the buffer selects on the scaled translations,
+    the poses are scaled, and the plane sweep's pseudo-labels come out in the scaled units."""
+    _, _, sample, data, _ = setup
+    seq = read_sequence(sample)
+    half = gather_tuples(seq, TINY.image_width, TINY.image_height, TINY.num_sources, scene_scale=0.5)
+    assert half.scene_scale == 0.5 and 0 < len(half.tuples) < len(data.tuples)  # half the motion: fewer keyframes
+    for k, (_, _, T) in half.frames.items():
+        want = np.asarray(seq.records[k].world_T_cam, dtype=np.float64)
+        assert np.allclose(T[:3, :3], want[:3, :3]) and np.allclose(T[:3, 3], 0.5 * want[:3, 3])
+    # a tuple's pseudo-labels in the scaled units: half those of the same tuple in the real scene's metres
+    geo = GeometricDepthModel(GeometricConfig(image_width=TINY.image_width, image_height=TINY.image_height,
+                                              num_sources=TINY.num_sources, min_depth=0.1, max_depth=5.0)).eval()
+    scaled = half.batch(half.tuples[len(half.tuples) // 2])
+    real = dict(scaled)
+    for k in ("world_T_cam_b44", "src_world_T_cam_bs44"):
+        real[k] = scaled[k].clone()
+        real[k][..., :3, 3] *= 2.0
+    real["cam_T_world_b44"], real["src_cam_T_world_bs44"] = torch.linalg.inv(real["world_T_cam_b44"]), torch.linalg.inv(real["src_world_T_cam_bs44"])
+    with torch.no_grad():
+        a, b = _pseudo_raw(geo, scaled), _pseudo_raw(geo, real)
+    both = (a > 0) & (b > 0)
+    assert both.float().mean() > 0.2 and float((a[both] / b[both]).median()) == pytest.approx(0.5, rel=0.02)
 
 
 # ------------------------------------------------------------------------------------------ losses

@@ -58,7 +58,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     from monoprior.io.errors import InputError
     from monoprior.pipeline.adapt_data import gather_tuples, prepare_tuples, pseudo_label_filter_config
     from monoprior.pipeline.config import resolve_device
-    from monoprior.pipeline.job import load_models, open_sequence
+    from monoprior.pipeline.job import load_models, open_sequence, run_depth_range
     from monoprior.training.adapt import adapt_model, read_card, read_state
 
     started = time.perf_counter()
@@ -95,6 +95,11 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     fingerprint = {"sequence": str(Path(run_cfg.sequence).resolve()), "format": seq.format, "frames_available": len(seq),
                    "reader_options": finite_json(opts), "weights": f"{m.weights_path}#{sha[:16]}", "prior": m.prior.cache_key,
                    "seed": run_cfg.seed}
+    # the run's depth range (the same choice run_job makes): the tuples, the prior and the pseudo-labels in
+    # the units the run's network sees; scale 1 (room-scale scenes) leaves the fingerprint as it was
+    depth_range = run_depth_range(run_cfg, seq, m, device)
+    if depth_range.scale != 1.0:
+        fingerprint["scene_scale"] = depth_range.scale
     prior_name = m.prior.name
     prior_weights = _prior_weights(run_cfg, m)
     if resume:
@@ -107,7 +112,8 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
             return {**card, "prior_name": prior_name, "prior_weights": prior_weights, "reused": True}
     state = read_state(out) if resume else None
     mcfg = m.model.cfg
-    data = gather_tuples(seq, mcfg.image_width, mcfg.image_height, mcfg.num_sources, run_cfg.seed, progress)
+    data = gather_tuples(seq, mcfg.image_width, mcfg.image_height, mcfg.num_sources, run_cfg.seed, progress,
+                         scene_scale=depth_range.scale)
     if not data.tuples:
         raise NothingToAdapt(run_cfg.sequence, "no keyframe tuple to adapt on (too few frames with valid poses, or no camera motion)")
     if len(data.tuples) < min_tuples:

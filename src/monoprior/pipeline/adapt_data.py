@@ -3,9 +3,11 @@
 Two steps, both without GT:
 
 1. :func:`gather_tuples`: the keyframe tuples exactly as ``monoprior run`` selects them (the same
-   :class:`~.source.FrameSource` and :class:`~.online.OnlineSelector`, keyframes, the run's seed),
-   and the model-size pixels of every frame a tuple uses (decoded once; about 1.2 frames per
-   keyframe). Corrupt frames are skipped as the run skips them.
+   :class:`~.source.FrameSource` and :class:`~.online.OnlineSelector`, keyframes, the run's seed and
+   its depth range's scene scale), and the model-size pixels of every frame a tuple uses (decoded
+   once; about 1.2 frames per keyframe). Corrupt frames are skipped as the run skips them. With a
+   scene scale (``run --depth-range``, :mod:`.depth_range`) the tuples are in the model's units, as
+   the run's: camera translations and prior depth times the scale, so the pseudo-labels are too.
 2. :func:`prepare_tuples`: for the tuples chosen (every ``stride``-th; the first one's cost sets
    the stride when a time budget is given), the monocular prior's maps and the **pseudo-labels**:
    the training-free plane sweep (:class:`monoprior.model.geometric.GeometricDepthModel`) on the
@@ -33,7 +35,7 @@ from monoprior.fusion.consistency import ConsistencyConfig, ConsistencyFilter
 from monoprior.geometry import resize_intrinsics
 from monoprior.io.errors import FrameSkippedWarning, InputError
 
-from .online import OnlineConfig, OnlineSelector, prepare_frame
+from .online import OnlineConfig, OnlineSelector, prepare_frame, scaled_pose
 from .source import FrameSource
 
 
@@ -59,7 +61,8 @@ class AdaptTuple:
 @dataclass
 class AdaptData:
     """A sequence's adaptation tuples (module docstring). ``frames[index] = (image_b3hw float16 in
-    [0, 1], K_b44 float32, world_T_cam (4, 4) float64)`` at the model input size."""
+    [0, 1], K_b44 float32, world_T_cam (4, 4) float64)`` at the model input size; poses (and the
+    prepared prior depth) in the model's units, the real scene's times ``scene_scale``."""
 
     width: int
     height: int
@@ -70,6 +73,7 @@ class AdaptData:
     stride: int = 1
     frames_skipped: int = 0
     prepare_s: float = 0.0
+    scene_scale: float = 1.0
 
     @property
     def s0_hw(self) -> tuple[int, int]:
@@ -113,12 +117,15 @@ class AdaptData:
         return {"tuples": len(maps), "labelled_share": lab}
 
 
-def gather_tuples(seq, width: int, height: int, num_sources: int, seed: int = 0, progress: bool = False) -> AdaptData:
-    """Step 1 of the module docstring: keyframe tuples as ``monoprior run`` selects them, and their frames."""
+def gather_tuples(seq, width: int, height: int, num_sources: int, seed: int = 0, progress: bool = False,
+                  scene_scale: float = 1.0) -> AdaptData:
+    """Step 1 of the module docstring: keyframe tuples as ``monoprior run`` selects them, and their frames
+    (``scene_scale``: the run's, :class:`~.online.OnlineConfig.scene_scale`)."""
     from tqdm import tqdm
 
-    data = AdaptData(int(width), int(height), int(num_sources))
-    selector = OnlineSelector(OnlineConfig(frames="keyframes", seed=seed), num_sources)
+    scale = float(scene_scale)
+    data = AdaptData(int(width), int(height), int(num_sources), scene_scale=scale)
+    selector = OnlineSelector(OnlineConfig(frames="keyframes", seed=seed, scene_scale=scale), num_sources)
 
     def prepare(image, K):
         img, Kb = prepare_frame(image, K, width, height, "cpu")
@@ -136,9 +143,9 @@ def gather_tuples(seq, width: int, height: int, num_sources: int, seed: int = 0,
                 continue
             rec = f.record
             if f.prepared is not None:
-                data.frames[f.index] = (*f.prepared, np.asarray(rec.world_T_cam, dtype=np.float64))
+                data.frames[f.index] = (*f.prepared, scaled_pose(rec.world_T_cam, scale))
             for j, prepared in f.late.items():
-                data.frames[j] = (*prepared, np.asarray(seq.records[j].world_T_cam, dtype=np.float64))
+                data.frames[j] = (*prepared, scaled_pose(seq.records[j].world_T_cam, scale))
             if f.predicted:
                 srcs = list(f.selection.sources)
                 data.tuples.append(AdaptTuple(f.index, rec.frame_id, srcs))
@@ -194,7 +201,10 @@ def prepare_tuples(data: AdaptData, prior, device="cpu", geometric_cfg=None, fil
         t = data.tuples[pos]
         img, K, _ = data.frames[t.index]
         pout = prior.predict(img.float().to(device), K.to(device), frame_ids=[t.frame_id]).to(device, torch.float32)
-        t.prior = {k: v.detach().to("cpu", torch.float16) for k, v in pout.as_batch().items()}
+        prior_batch = pout.as_batch()
+        if data.scene_scale != 1.0:  # the prior in the model's units, as the run gives it
+            prior_batch["prior_depth_b1hw"] = prior_batch["prior_depth_b1hw"] * data.scene_scale
+        t.prior = {k: v.detach().to("cpu", torch.float16) for k, v in prior_batch.items()}
         raws[pos] = _pseudo_raw(geo, data.batch(t, device)).cpu()
 
     bar = tqdm(total=n, desc="adapt: pseudo-labels", unit="keyframe", disable=not progress, leave=False)
