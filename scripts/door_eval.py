@@ -23,12 +23,13 @@ DOOR = REPO.parent / "shared" / "data" / "record3d_door"
 FASTDEPTH = REPO.parent / "shared" / "models" / "fast_depth_224.tflite"
 
 ROWS = {
-    "default (hybrid, learned prior, range auto)": {},
+    "default (`monoprior run`: adaptation by its rule, hybrid, view averaging, mesh from matches)": {},
+    "--online (hybrid, no adaptation, no view averaging)": {"adapt.enabled": False, "view_window": 0},
     "default, planes as trained (--depth-range fixed)": {"depth_range": ("fixed",)},
     "--prior fastdepth": {"prior": "fastdepth", "prior_weights": str(FASTDEPTH)},
     "--prior sensor --sensor-holdout": {"prior": "sensor", "sensor_holdout": 0.1},
     "--prior sensor --sensor-holdout, planes as trained": {"prior": "sensor", "sensor_holdout": 0.1, "depth_range": ("fixed",)},
-    "--model geometric (range auto)": {"model": "geometric", "mesh_from": "estimator"},
+    "--model geometric (range auto)": {"model": "geometric"},
 }
 
 
@@ -41,6 +42,8 @@ def main(argv=None) -> int:
 
     import torch
 
+    from monoprior.cli.cmd_run import adapt_or_skip
+    from monoprior.evaluation.result_tables import adaptation_cell
     from monoprior.evaluation.results import machine_info
     from monoprior.pipeline.config import RunConfig
     from monoprior.pipeline.job import run_job
@@ -50,18 +53,21 @@ def main(argv=None) -> int:
     for i, (name, kw) in enumerate(ROWS.items()):
         if kw.get("prior") == "fastdepth" and not FASTDEPTH.is_file():
             continue
-        kw = {"model": "hybrid", "mesh_from": "both", **kw}
         out = Path(args.out) / f"row{i}"
         t = time.perf_counter()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            run_job(RunConfig.from_options(str(DOOR), str(out), threads=args.threads, progress=False, eval_range=(0.1, 3.0), **kw))
+            cfg = RunConfig.from_options(str(DOOR), str(out), threads=args.threads, progress=False, eval_range=(0.1, 3.0), **kw)
+            if cfg.adapt.enabled is not False:  # as `monoprior run` does: adapt by the default's rule first
+                cfg = adapt_or_skip(cfg)
+            run_job(cfg)
         m = json.loads((out / "metrics.json").read_text())
         dr = json.loads((out / "run.json").read_text())["depth_range"]
         p, q = m["depth"]["prediction"], m["depth"].get("prior") or {}
         rows[name] = {"abs_rel": p["abs_rel"], "delta_125": p["delta_125"], "prior_abs_rel": q.get("abs_rel"),
                       "keyframes": m["num_frames"], "planes_m": dr["planes_m"], "range_source": dr["source"],
                       "mesh_fscore_5cm": ((m.get("mesh") or {}).get("prediction") or {}).get("fscore"),
+                      "adaptation": adaptation_cell(cfg.adaptation), "mesh_from": cfg.mesh_from,
                       "seconds": round(time.perf_counter() - t, 1), "options": kw}
     doc = {"name": "record3d_door", "command": "python scripts/door_eval.py " + " ".join(argv or sys.argv[1:]),
            "machine": machine_info(), "date": time.strftime("%Y-%m-%d"),
@@ -69,13 +75,13 @@ def main(argv=None) -> int:
            "data": rows}
     Path(args.results).parent.mkdir(parents=True, exist_ok=True)
     Path(args.results).write_text(json.dumps(doc, indent=2) + "\n")
-    print("| run | AbsRel | δ<1.25 % | prior AbsRel | keyframes | planes | mesh F (5 cm) | s |")
-    print("|---|---|---|---|---|---|---|---|")
+    print("| run | AbsRel | δ<1.25 % | prior AbsRel | keyframes | planes | mesh F (5 cm) | adaptation | s |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for name, r in rows.items():
         pa = "–" if r["prior_abs_rel"] is None else f"{r['prior_abs_rel']:.3f}"
         lo, hi = r["planes_m"]
         f = "–" if r["mesh_fscore_5cm"] is None else f"{r['mesh_fscore_5cm']:.2f}"
-        print(f"| {name} | {r['abs_rel']:.3f} | {r['delta_125']:.1f} | {pa} | {r['keyframes']} | {100 * lo:.0f}-{100 * hi:.0f} cm | {f} | {r['seconds']:.0f} |")
+        print(f"| {name} | {r['abs_rel']:.3f} | {r['delta_125']:.1f} | {pa} | {r['keyframes']} | {100 * lo:.0f}-{100 * hi:.0f} cm | {f} | {r['adaptation']} | {r['seconds']:.0f} |")
     return 0
 
 

@@ -292,7 +292,7 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-frame-adapt-harmonic": "the default with the views averaged in inverse depth (`--view-space inverse`)"}
 
 
-def _adaptation_cell(a) -> str:
+def adaptation_cell(a) -> str:
     """One sequence's test-time adaptation in a table cell."""
     if not a:
         return "–"
@@ -350,7 +350,7 @@ def estimators_table(results: dict) -> str:
             cells.append("–" if not p else f"{fmt(p.get('abs_rel'))} / {fmt(p.get('delta_125'), '{:.1f}')} / "
                                            f"{fmt(p.get('scale_ratio_mad'))}")
             if row.get("adaptation"):
-                adapt.append(", ".join(_adaptation_cell(a) for a in row["adaptation"]))
+                adapt.append(", ".join(adaptation_cell(a) for a in row["adaptation"]))
                 shared += [f for f, a in zip(row.get("adaptation_from") or [], row["adaptation"]) if (a or {}).get("ran")]
         label = ESTIMATOR_LABELS.get(name, f"`{x.get('run_args', name)}`")
         if shared and all(f == DEFAULT_ROW for f in shared) and name != DEFAULT_ROW:
@@ -606,6 +606,6 @@ def loose_figures(text: str) -> list[str]:
     return out
 
 
-__all__ = ["BLOCK_RE", "MissingResult", "RENDERERS", "block_names", "fmt", "loose_figures", "need", "render_blocks",
+__all__ = ["BLOCK_RE", "MissingResult", "RENDERERS", "adaptation_cell", "block_names", "fmt", "loose_figures", "need", "render_blocks",
            "renderer", "source_line"]
 
