@@ -546,10 +546,11 @@ def test_the_run_reports_the_poses_jitter_and_warns_above_what_smooth_motion_lea
 def test_the_default_adaptation_skips_poses_that_jitter_above_the_hint(sample_dir, tmp_path, monkeypatch):
     """By default (no --adapt) a run whose metric poses jitter above inspect's 2 mm hint goes on without
     adaptation and says why (the sweep's pseudo-labels carry the pose error: docs/adapt.md); the exact
-    sample, the same jitter smoothed (--smooth-poses 3) and an explicit --adapt get past the check."""
+    sample, the same jitter smoothed (--smooth-poses 3) and an explicit --adapt get past the check. The
+    jitter counts at the run's depth-range scale (the buffer picks its baselines in the network's units)."""
     import dataclasses
 
-    import monoprior.pipeline.job as job
+    import monoprior.pipeline.adapt_data as adapt_data
     from monoprior.cli.cmd_run import adapt_or_skip
     from monoprior.pipeline.config import RunConfig
 
@@ -563,9 +564,15 @@ def test_the_default_adaptation_skips_poses_that_jitter_above_the_hint(sample_di
     def reached(*a, **k):
         raise Reached
 
-    monkeypatch.setattr(job, "load_models", reached)  # past the jitter check: the adaptation would load the network
+    # a close-up scaled into the planes feels its jitter scaled: 1 mm at the scale of a 5-60 cm range is above the hint
+    near = adapt_or_skip(RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.001,0",
+                                                depth_range=("0.05", "0.6")))
+    assert not near.adaptation["ran"] and "at the run's depth-range scale" in near.adaptation["why"]
+
+    monkeypatch.setattr(adapt_data, "gather_tuples", reached)  # past the jitter check: the adaptation gathers its tuples
     jittered = RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0")
     for cfg in (RunConfig.from_options(str(sample_dir), str(tmp_path / "o")),
+                RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.001,0"),
                 RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0", smooth_poses=3),
                 dataclasses.replace(jittered, adapt=dataclasses.replace(jittered.adapt, enabled=True))):
         with pytest.raises(Reached):

@@ -52,7 +52,8 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     ``prior`` and ``prior_weights``, what a run with the adapted weights must use). With ``resume``, a
     complete adaptation of the same inputs is reused and a killed one continued. Fewer than
     ``min_tuples`` keyframe tuples, or metric poses that jitter by more than ``max_jitter_m`` per axis
-    as read (``monoprior inspect``'s "pose jitter", after any ``--smooth-poses``): :class:`NothingToAdapt`."""
+    as read (``monoprior inspect``'s "pose jitter", after any ``--smooth-poses``), times the run's depth-range
+    scale: :class:`NothingToAdapt`."""
     from monoprior.evaluation.weights_registry import file_sha256
     from monoprior.io.atomic import finite_json
     from monoprior.io.errors import InputError
@@ -76,15 +77,6 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
         torch.set_num_threads(int(run_cfg.threads))
     device = resolve_device(run_cfg.device)
     seq, opts = open_sequence(run_cfg)
-    if max_jitter_m is not None and seq.scale_known:
-        from monoprior.io.inspect import centre_jitter_m
-
-        j = centre_jitter_m(seq)
-        if j is not None and j > max_jitter_m:
-            raise NothingToAdapt(run_cfg.sequence, f"the poses jitter by {1000 * j:.1f} mm per axis, above "
-                                 f"{1000 * max_jitter_m:g} mm: the plane sweep's pseudo-labels carry the pose error, "
-                                 "and fitting them can raise the depth error (docs/adapt.md, \"Run to run\"); "
-                                 "--smooth-poses 3 smooths the poses first, --adapt adapts anyway")
     m = load_models(run_cfg, device, seq)
     m.model.flip_average = False  # the adaptation fits the network itself; a run's --flip averages the adapted one
     if m.untrained or m.weights_path is None:
@@ -100,6 +92,19 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     depth_range = run_depth_range(run_cfg, seq, m, device)
     if depth_range.scale != 1.0:
         fingerprint["scene_scale"] = depth_range.scale
+    if max_jitter_m is not None and seq.scale_known:
+        from monoprior.io.inspect import centre_jitter_m
+
+        j = centre_jitter_m(seq)
+        # what the pseudo-labels feel is the jitter against the keyframes' baselines, which the buffer picks in
+        # the network's units: the jitter times the run's scale (a close-up scaled up feels its jitter scaled up)
+        if j is not None and j * depth_range.scale > max_jitter_m:
+            scaled = f" ({1000 * j * depth_range.scale:.1f} mm at the run's depth-range scale {depth_range.scale:.3g})" \
+                if depth_range.scale != 1.0 else ""
+            raise NothingToAdapt(run_cfg.sequence, f"the poses jitter by {1000 * j:.1f} mm per axis{scaled}, above "
+                                 f"{1000 * max_jitter_m:g} mm: the plane sweep's pseudo-labels carry the pose error, "
+                                 "and fitting them can raise the depth error (docs/adapt.md, \"Run to run\"); "
+                                 "--smooth-poses 3 smooths the poses first, --adapt adapts anyway")
     prior_name = m.prior.name
     prior_weights = _prior_weights(run_cfg, m)
     if resume:
