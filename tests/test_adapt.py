@@ -37,8 +37,9 @@ TINY = ModelConfig(name="tiny", image_width=128, image_height=96, num_sources=3,
 def _adapt(seq, weights, out, **kw):
     resume = kw.pop("resume", False)
     hook = kw.pop("step_hook", None)
+    run_opts = kw.pop("run_opts", {})
     kw.setdefault("time_s", 120.0)
-    cfg = RunConfig.from_options(str(seq), str(out), model="mpf", weights=str(weights), prior="none", progress=False)
+    cfg = RunConfig.from_options(str(seq), str(out), model="mpf", weights=str(weights), prior="none", progress=False, **run_opts)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         return run_adaptation(cfg, AdaptConfig(**kw), out, resume=resume, progress=False, step_hook=hook)
@@ -100,6 +101,29 @@ def test_tuples_and_pseudo_labels_follow_the_runs_scene_scale(setup):
         a, b = _pseudo_raw(geo, scaled), _pseudo_raw(geo, real)
     both = (a > 0) & (b > 0)
     assert both.float().mean() > 0.2 and float((a[both] / b[both]).median()) == pytest.approx(0.5, rel=0.02)
+
+
+def test_a_scene_5x_smaller_at_a_5x_smaller_depth_range_adapts_as_the_original(setup, tmp_path):
+    """The sample with every camera translation divided by 5, run at a depth range 5x smaller (scale 5),
+    is the original in the network's units: the same tuples and the same adapted weights."""
+    import shutil
+
+    root, weights, sample, _, _ = setup
+    small = tmp_path / "small"
+    shutil.copytree(sample, small)
+    rows = np.loadtxt(small / "poses.txt")
+    rows[:, [3, 7, 11]] /= 5.0
+    np.savetxt(small / "poses.txt", rows, fmt="%.9g")
+    kw = dict(time_s=600.0, max_epochs=2.0, min_gain=0.0, lr=1e-3, dtype="float32")
+    a = _adapt(sample, weights, tmp_path / "a", run_opts={"depth_range": ("0.25", "5.0")}, **kw)
+    b = _adapt(small, weights, tmp_path / "b", run_opts={"depth_range": ("0.05", "1.0")}, **kw)
+    assert "scene_scale" not in a["fingerprint"] and b["fingerprint"]["scene_scale"] == pytest.approx(5.0)
+    assert a["tuples"] == b["tuples"] and a["steps"] == b["steps"] > 0
+    wa, wb = load_weights(tmp_path / "a" / WEIGHTS_FILE).state_dict(), load_weights(tmp_path / "b" / WEIGHTS_FILE).state_dict()
+    start = load_weights(weights).state_dict()
+    moved = max(float((wa[k] - start[k]).abs().max()) for k in wa if wa[k].is_floating_point())
+    differ = max(float((wa[k] - wb[k]).abs().max()) for k in wa if wa[k].is_floating_point())
+    assert moved > 5e-3 and differ < 0.01 * moved, (moved, differ)  # both adapted, and alike
 
 
 # ------------------------------------------------------------------------------------------ losses
