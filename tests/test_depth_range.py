@@ -115,6 +115,34 @@ def test_every_depth_stream_of_the_hybrid_comes_back_in_metres(sample_dir):
                 torch.testing.assert_close(b[k] * 5.0, a[k], rtol=1e-3, atol=1e-4)
 
 
+def test_a_run_of_a_5x_smaller_scene_at_its_range_writes_every_stream_scaled(sample_dir, tmp_path):
+    """``run --model hybrid`` on the sample with its translations divided by 5 at a 5x smaller depth range
+    (scale 5) writes the same keyframes, and each written stream (the depth, the matches-filled stream
+    that the default mesh fuses, the prior-free filtered depth) is the original's divided by 5."""
+    import shutil
+
+    from monoprior.io.images import read_depth
+
+    small = tmp_path / "small"
+    shutil.copytree(sample_dir, small)
+    rows = np.loadtxt(small / "poses.txt")
+    rows[:, [3, 7, 11]] /= 5.0
+    np.savetxt(small / "poses.txt", rows, fmt="%.9g")
+    shutil.rmtree(small / "depth")  # no GT: nothing to score, only the streams to compare
+    kw = dict(model="hybrid", frames="keyframes", max_frames=40)
+    _run(sample_dir, tmp_path / "a", depth_range="0.25 5.0", **kw)
+    _run(small, tmp_path / "b", depth_range="0.05 1.0", **kw)
+    for stream in ("depth", "depth_geometric"):
+        names = sorted(p.name for p in (tmp_path / "a" / stream).glob("*.png"))
+        assert names and names == sorted(p.name for p in (tmp_path / "b" / stream).glob("*.png"))
+        for n in names:
+            a, b = (read_depth(tmp_path / r / stream / n, 1000.0) for r in ("a", "b"))
+            a, b = np.nan_to_num(a), np.nan_to_num(b)
+            ok = (a > 0) & (b > 0)
+            assert ok.mean() > 0.5 and np.array_equal(a > 0, b > 0), (stream, n)
+            np.testing.assert_allclose(5.0 * b[ok], a[ok], rtol=0.01, atol=0.006)  # millimetre PNGs
+
+
 def test_run_records_its_range_and_scales_fusion(sample_dir, tmp_path):
     out = tmp_path / "near"
     _run(sample_dir, out, prior="sensor", depth_range="0.05 0.6", max_frames=8, eval_range=(0.1, 20.0))
