@@ -9,6 +9,7 @@ import math
 import pytest
 import torch
 from test_geometric import W, _batch, _plane_scene
+from test_hybrid import _identical_sources
 
 from monoprior.model import MPFModel, load_state_into
 from monoprior.model.anchor import PriorAnchor
@@ -48,8 +49,14 @@ def test_frame_offset_is_the_gated_prior_scale():
         assert g[0].item() == pytest.approx(want_g, rel=1e-5) and delta[0].item() == pytest.approx(math.log(1.5), rel=1e-5)
         assert off[0].item() == pytest.approx(want_g * math.log(1.5), rel=1e-5)
         assert off[1].item() == 0.0 and g[1].item() == 0.0
-    shifted = PriorAnchor.forward(ld, off)
+    (shifted,) = PriorAnchor.shift([ld], off, (0.25, 5.0))
     assert torch.allclose(shifted[0].exp(), torch.full((1, 8, 8), 2.0 * 1.5 ** want_g)) and torch.equal(shifted[1], ld[1])
+
+
+def _shipped() -> MPFModel:
+    model = MPFModel(read_config(SHIPPED))
+    load_state_into(model, SHIPPED)
+    return model.eval()
 
 
 def _anchored(spread: float = 0.16) -> MPFModel:
@@ -74,15 +81,6 @@ def plane():
     return _batch(_plane_scene(0.0, depth=2.0), num_sources=7)
 
 
-def _identical_sources(batch: dict) -> dict:
-    s = batch["src_images_bs3hw"].shape[1]
-    out = dict(batch)
-    out["src_images_bs3hw"] = batch["image_b3hw"][:, None].expand(-1, s, -1, -1, -1).clone()
-    for k, r in (("src_world_T_cam_bs44", "world_T_cam_b44"), ("src_cam_T_world_bs44", "cam_T_world_b44"), ("src_K_bs44", "K_b44")):
-        out[k] = batch[r][:, None].expand(-1, s, -1, -1).clone()
-    return out
-
-
 @torch.no_grad()
 def test_the_prior_scales_the_output_only_where_the_views_cannot_decide(plane):
     """Identical sources: a prior x1.2 scales the network's depth by 1.2 +- 0.05 (without the anchor
@@ -91,9 +89,7 @@ def test_the_prior_scales_the_output_only_where_the_views_cannot_decide(plane):
     batch, gt = plane
     full_gt = torch.nn.functional.interpolate(gt, scale_factor=2, mode="nearest")
     model = _anchored()
-    plain = MPFModel(read_config(SHIPPED))
-    load_state_into(plain, SHIPPED)
-    plain.eval()
+    plain = _shipped()
     d = lambda m, b, f: m(_with_prior(b, full_gt * f))["depth_pred_s0_b1hw"]  # noqa: E731
     amb = _identical_sources(batch)
     ratio = (d(model, amb, 1.2) / d(model, amb, 1.0)).median().item()
@@ -113,9 +109,7 @@ def test_the_prior_scales_the_output_only_where_the_views_cannot_decide(plane):
 def test_no_prior_gives_the_network_without_the_anchor(plane):
     batch, gt = plane
     model = _anchored()
-    plain = MPFModel(read_config(SHIPPED))
-    load_state_into(plain, SHIPPED)
-    plain.eval()
+    plain = _shipped()
     none = _with_prior(batch, torch.zeros(1, 1, gt.shape[-2] * 2, W))
     a, b = model(none), plain(none)
     assert float(a["anchor_gate_b1hw"].max()) == 0.0

@@ -40,8 +40,9 @@ ANCHOR_EPS = 1e-6
 
 
 class PriorAnchor(nn.Module):
-    """``gate(scores_bdhw, confidence_b1hw, valid_b1hw) -> a (B, 1, h, w)``;
-    ``forward(log_depth_b1hw, prior_depth_b1hw, gate_b1hw) -> anchored log depth`` (module doc)."""
+    """``forward(scores_bdhw, confidence_b1hw, valid_b1hw, prior_depth_b1hw, log_depths, depth_range) ->
+    (log_depths shifted by the frame's offset, outputs)`` (module doc): :meth:`gate` per pixel, then
+    :meth:`frame_offset` per frame, then :meth:`shift` on every scale."""
 
     def __init__(self, spread_threshold: float = 0.16, sharpness: float = 10.0, window: int = 5):
         super().__init__()
@@ -86,6 +87,17 @@ class PriorAnchor(nn.Module):
         return g * delta, g, delta
 
     @staticmethod
-    def forward(log_depth_b1hw: torch.Tensor, offset_b: torch.Tensor) -> torch.Tensor:
-        """Shift a log-depth map of any scale by the frame's offset ``g delta``."""
-        return log_depth_b1hw + offset_b.to(log_depth_b1hw.dtype)[:, None, None, None]
+    def shift(log_depths: list[torch.Tensor], offset_b: torch.Tensor, depth_range: tuple[float, float]) -> list[torch.Tensor]:
+        """Every scale's log depth shifted by the frame's offset ``g delta``, kept inside the planes' range."""
+        lo, hi = math.log(depth_range[0]), math.log(depth_range[1])
+        return [(ld + offset_b.to(ld.dtype)[:, None, None, None]).clamp(lo, hi) for ld in log_depths]
+
+    def forward(self, scores_bdhw: torch.Tensor, confidence_b1hw: torch.Tensor, valid_b1hw: torch.Tensor,
+                prior_depth_b1hw: torch.Tensor, log_depths: list[torch.Tensor], depth_range: tuple[float, float]):
+        """``scores_bdhw``, ``confidence_b1hw``, ``valid_b1hw`` at the cost-volume grid; ``prior_depth_b1hw`` at
+        any size; ``log_depths`` the decoder's scales, s0 first. Returns the shifted scales and the outputs
+        ``anchor_gate_b1hw`` (a), ``anchor_frame_gate_b`` (g) and ``anchor_log_offset_b`` (delta)."""
+        a = self.gate(scores_bdhw, confidence_b1hw, valid_b1hw)
+        offset, g, delta = self.frame_offset(log_depths[0], prior_depth_b1hw, a, depth_range)
+        return self.shift(log_depths, offset, depth_range), {"anchor_gate_b1hw": a, "anchor_frame_gate_b": g,
+                                                             "anchor_log_offset_b": delta}

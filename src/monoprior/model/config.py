@@ -78,8 +78,8 @@ class ModelConfig:
     # on the score volume (DoubleTake-style); the batch may omit them ("no hint") ---
     sweep_hints: bool = False
     hint_channels: int = 16
-    # --- the prior anchor (model/anchor.py): the output pulled in log depth towards the prior where the
-    # raw matching scores hardly vary over the planes (the views cannot decide); needs prior_fusion ---
+    # --- the prior anchor (model/anchor.py): a frame whose raw matching scores hardly vary over the planes
+    # (the views cannot decide) takes the prior's scale (its log offset to the output); needs prior_fusion ---
     prior_anchor: bool = False
     prior_anchor_spread: float = 0.16  # the initial threshold on the scores' spread (views decide above it)
     prior_anchor_sharpness: float = 10.0  # the initial gate slope per unit of log spread

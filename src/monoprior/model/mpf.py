@@ -22,9 +22,9 @@ from torch.nn import functional as F
 
 from monoprior.geometry import invert_intrinsics, invert_pose, log_depth_planes, relative_pose, resize_intrinsics
 
+from .anchor import PriorAnchor
 from .config import ModelConfig
 from .cost_volume import CostVolumeGeometry, FeatureVolume
-from .anchor import PriorAnchor
 from .decoder import CVEncoder, DepthDecoderPP
 from .encoders import IMAGENET_MEAN, IMAGENET_STD, build_encoder
 from .fusion import MultiScaleFusion, PriorFusion, resize_prior_to_grid
@@ -231,12 +231,9 @@ class MPFModel(nn.Module):
             log_depths = [lo + (hi - lo) * torch.sigmoid(ld) for ld in log_depths]
         if self.prior_anchor is not None:
             with _section("prior_anchor", timings, dev):
-                valid = torch.isfinite(pd) & (pd > 0)
-                gate = self.prior_anchor.gate(cost_volume, out["confidence_b1hw"], valid)
-                offset, g, delta = self.prior_anchor.frame_offset(log_depths[0], batch["prior_depth_b1hw"], gate,
-                                                                  (cfg.min_depth, cfg.max_depth))
-                out.update(anchor_gate_b1hw=gate, anchor_frame_gate_b=g, anchor_log_offset_b=delta)
-                log_depths = [self.prior_anchor(ld, offset).clamp(lo, hi) for ld in log_depths]
+                log_depths, anchored = self.prior_anchor(cost_volume, out["confidence_b1hw"], torch.isfinite(pd) & (pd > 0),
+                                                         batch["prior_depth_b1hw"], log_depths, (cfg.min_depth, cfg.max_depth))
+                out.update(anchored)
         for i, ld in enumerate(log_depths):
             out[f"log_depth_pred_s{i}_b1hw"] = ld
             out[f"depth_pred_s{i}_b1hw"] = torch.exp(ld)
