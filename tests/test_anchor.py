@@ -135,10 +135,11 @@ def test_train_only_freezes_the_rest_of_the_network():
     module = MPFTrainingModule(cfg)
     trained = [n for n, p in module.model.named_parameters() if p.requires_grad]
     assert trained == ["prior_anchor.weight", "prior_anchor.bias", "prior_anchor.frame_weight", "prior_anchor.frame_bias"]
-    module.train()
-    module._frozen_in_eval()
     frozen = [m for n, m in module.model.named_modules() if not n.startswith("prior_anchor")]
     assert len(frozen) > 100 and not any(m.training for m in frozen) and module.model.prior_anchor.training
+    module.eval()
+    module.train()  # a later switch back to training keeps the frozen network in eval mode
+    assert not any(m.training for m in frozen) and module.model.prior_anchor.training
     groups = module.configure_optimizers()[0][0].param_groups
     assert sum(len(g["params"]) for g in groups) == 4
     cfg.optim.train_only = ("no_such_module.",)

@@ -74,6 +74,7 @@ class MPFTrainingModule(L.LightningModule):
                 raise ValueError(f"optim.train_only {list(self._train_only)} names no parameter of the model")
             for n, p in model.named_parameters():
                 p.requires_grad_(n.startswith(self._train_only))
+            self.train(self.training)  # the frozen modules' eval mode from the start (Lightning keeps the modes it finds)
         if loss_fn is None:
             from monoprior.losses import compute_losses
 
@@ -132,17 +133,19 @@ class MPFTrainingModule(L.LightningModule):
             losses = self.loss_fn(_float32(outputs), batch, self.cfg.loss)
         return outputs, losses
 
-    def _frozen_in_eval(self):
-        """With ``optim.train_only``, every module without a trainable parameter of its own runs in eval
-        mode (batch-norm statistics and dropout of the frozen network stay as they were)."""
-        if not self._train_only:
-            return
-        for m in self.model.modules():
-            m.train(any(p.requires_grad for p in m.parameters(recurse=False)))
+    def train(self, mode: bool = True):
+        """With ``optim.train_only``, training mode reaches only the modules with a trainable parameter of
+        their own: the frozen network stays in eval mode (its batch-norm statistics and dropout as they
+        were). Set once at construction; Lightning keeps each module's mode through validation, and a
+        later ``train()`` keeps it too."""
+        super().train(mode)
+        if mode and getattr(self, "_train_only", ()):
+            for m in self.model.modules():
+                m.train(any(p.requires_grad for p in m.parameters(recurse=False)))
+        return self
 
     def training_step(self, batch, batch_idx):
         self.batches_seen += 1
-        self._frozen_in_eval()
         opt = self.optimizers()
         sched = self.lr_schedulers()
         _, losses = self._losses(batch)
