@@ -57,7 +57,9 @@ def estimators() -> dict:
     # the test-time flip average (--flip) on the frame combination, without and with adaptation
     rows["hybrid-frame-flip"] = Estimator(model="hybrid", model_config=frame, flip=True, **net, **avg)
     rows["hybrid-frame-adapt-flip"] = Estimator(model="hybrid", model_config=frame, adapt=True, flip=True, **net, **avg)
-    # the default with the poses smoothed (--smooth-poses 3: README "Pose error")
+    # the default smooths poses that jitter above 2 mm (--smooth-poses auto); read as they are (--smooth-poses 0)
+    # and always smoothed (--smooth-poses 3: README "Pose error")
+    rows["hybrid-frame-adapt-as-read"] = Estimator(model="hybrid", model_config=frame, adapt=True, smooth_poses=0, **net, **avg)
     rows["hybrid-frame-adapt-smooth"] = Estimator(model="hybrid", model_config=frame, adapt=True, smooth_poses=3, **net, **avg)
     # the frame's scale weighed against the network's own by the sweep's sources' agreement
     # (--estimator.hybrid.network-scale-sigma 0.1: chosen on the validation sets, exact and with pose error)
@@ -94,9 +96,11 @@ def experiment_rows() -> dict:
     # the prior anchor (configs/experiments/prior_anchor.yaml): the shipped network frozen, the anchor's gate
     # trained on top; as the estimators table runs the network, the default's combination and the default
     # itself (with the run's view averaging and adaptation), so each row pairs with that table's row of the name
+    # (on the jittered tail: with the default's as-read row, hybrid-frame-adapt-as-read)
     w = REPO / "runs" / "experiments" / "prior_anchor" / "weights.safetensors"
     if w.is_file():
-        anchored, avg, frame = {**default_network(), "weights": str(w)}, dict(view_window=None), HybridConfig(mode="frame")
+        # the poses as read (--smooth-poses 0): the anchor was measured beside the default's as-read row
+        anchored, avg, frame = {**default_network(), "weights": str(w), "smooth_poses": 0}, dict(view_window=None), HybridConfig(mode="frame")
         rows["prior-anchor-network"] = Estimator(**anchored, **avg)
         rows["prior-anchor-hybrid-frame"] = Estimator(model="hybrid", model_config=frame, **anchored, **avg)
         rows["prior-anchor-hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=frame, adapt=True, **anchored, **avg)

@@ -39,11 +39,15 @@ def main(argv=None) -> int:
     from monoprior.pipeline.validation import Estimator, default_network, evaluate, validation_sets, with_reader_option
 
     net = default_network()
+    # every row reads the poses as given (--smooth-poses 0: run's default, auto, would smooth the 5 mm levels,
+    # as the frame-smooth row does) but frame-smooth, which always smooths them
     frame = dict(model="hybrid", model_config=HybridConfig(mode="frame"), view_window=None, **net)
-    trust = Estimator(model="hybrid", model_config=HybridConfig(mode="frame", network_scale_sigma=0.1), view_window=None, **net)
-    ests = {"frame": Estimator(**frame), "frame-smooth": Estimator(**frame, smooth_poses=3), "frame-trust": trust,
-            "network": Estimator(view_window=None, **net),
-            "geometric": Estimator(model="geometric", prior=net["prior"], prior_weights=net["prior_weights"], view_window=None)}
+    trust = Estimator(model="hybrid", model_config=HybridConfig(mode="frame", network_scale_sigma=0.1), view_window=None,
+                      smooth_poses=0, **net)
+    ests = {"frame": Estimator(**frame, smooth_poses=0), "frame-smooth": Estimator(**frame, smooth_poses=3), "frame-trust": trust,
+            "network": Estimator(view_window=None, smooth_poses=0, **net),
+            "geometric": Estimator(model="geometric", prior=net["prior"], prior_weights=net["prior_weights"], view_window=None,
+                                   smooth_poses=0)}
     base = validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO, only=["tum_val", "icl_val"]).sets
     rows = {}
     for name in args.rows.split(","):
@@ -60,10 +64,11 @@ def main(argv=None) -> int:
             print(name, level, {s: (round(x["abs_rel"], 4), round(x["scale_ratio_median"], 3)) for s, x in rows[name][level].items()},
                   flush=True)
             prev = Path(args.results)
-            if prev.is_file():  # rows of an earlier run with other --rows are kept
+            if prev.is_file():  # the rows and levels of an earlier run with other --rows or --levels are kept
                 import json
 
-                rows = {**json.loads(prev.read_text())["data"]["rows"], **rows}
+                stored = json.loads(prev.read_text())["data"]["rows"]
+                rows = {**stored, **{n: {**stored.get(n, {}), **levels} for n, levels in rows.items()}}
             save_result(prev, "pose_noise", command="python scripts/pose_noise_val.py", data={"rows": rows, "run_args": {k: e.run_args() for k, e in ests.items()}})
     return 0
 

@@ -50,7 +50,9 @@ def score(run: Path, window: int, rel: float, space: str = "depth") -> dict:
     run_json = json.loads((run / "run.json").read_text())
     cfg, fp = run_json["config"], run_json["fingerprint"]
     rc = ReaderConfig(**cfg.get("reader", {}))
-    seq = read_sequence(cfg["sequence"], format=rc.format, **rc.read_options())
+    # the poses the run used: its resolved reader options (--smooth-poses auto resolved), else the given ones
+    opts = fp["reader_options"] if isinstance(fp.get("reader_options"), dict) else rc.read_options()
+    seq = read_sequence(cfg["sequence"], format=rc.format, **opts)
     recs = {r.frame_id: r for r in seq.records}
     folder, ids = single_maps(run)
     maps = [read_mm_png(run / folder / f"{i}.png") for i in ids]
@@ -95,7 +97,8 @@ def main(argv=None) -> int:
     test_sets = test_set_names(REPO)
     out = []
     for row in args.rows.split(","):
-        for set_dir in sorted(p for p in (Path(args.runs) / row).iterdir() if p.is_dir()):
+        row_dir = Path(args.runs) / row
+        for set_dir in sorted(p for p in (row_dir.iterdir() if row_dir.is_dir() else ()) if p.is_dir()):
             if set_dir.name in test_sets:
                 continue  # the test set chooses nothing
             for run in sorted(p for p in set_dir.iterdir() if (p / "run.json").is_file()):
@@ -108,7 +111,15 @@ def main(argv=None) -> int:
                     print(json.dumps(out[-1]), flush=True)
     given = [f"--{k} {getattr(args, k)}" for k in ("rows", "grid", "windows", "rels", "spaces", "name")
              if getattr(args, k) != ap.get_default(k)]  # the options that chose what was measured (not where it read and wrote)
-    save_result(Path(args.out), args.name, {"rows": out}, command=" ".join(["python scripts/view_average_sweep.py", *given]))
+    # a (row, set) whose run folders are not under --runs keeps its stored entries (e.g. only one set's runs
+    # were measured again); the ones read here replace theirs
+    prev = Path(args.out) / f"{args.name}.json"
+    read = {(e["row"], e["set"]) for e in out}
+    kept = [e for e in (json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else [])
+            if (e["row"], e["set"]) not in read and e["row"] in args.rows.split(",")]
+    if kept:
+        print(f"kept the stored entries of {sorted({(e['row'], e['set']) for e in kept})} (no run folders here)", flush=True)
+    save_result(Path(args.out), args.name, {"rows": kept + out}, command=" ".join(["python scripts/view_average_sweep.py", *given]))
     return 0
 
 

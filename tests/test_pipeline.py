@@ -533,20 +533,59 @@ def test_the_run_reports_the_poses_jitter_and_warns_above_what_smooth_motion_lea
     assert "mm per axis" in line and warn is None
     jittered = read_sequence(str(sample_dir), pose_noise="0.005,0")
     line, warn = pose_jitter_line(cfg, jittered)
-    assert float(line.split(" mm")[0]) > 2.0 and "--smooth-poses 3 or --view-space inverse" in warn
+    assert float(line.split(" mm")[0]) > 2.0 and "Without --smooth-poses 0 the run smooths them" in warn and "--view-space inverse" in warn
     for opts in ({"smooth_poses": 3}, {"view_space": "depth"}):
         assert pose_jitter_line(RunConfig.from_options(str(sample_dir), str(tmp_path / "x"), **opts), jittered)[1] is None
-    o = tmp_path / "jit"
-    _run(sample_dir, o, pose_noise="0.005,0", fuse=False)
+    o = tmp_path / "jit"  # read as they are (--smooth-poses 0; by default the run smooths them: the next test)
+    _run(sample_dir, o, pose_noise="0.005,0", smooth_poses=0, fuse=False)
     page = html.unescape((o / "report.html").read_text())
-    assert "pose jitter" in page and "Try --smooth-poses 3 or --view-space inverse" in page
+    assert "pose jitter" in page and "Without --smooth-poses 0 the run smooths them" in page
     assert "monoprior run: warning: The poses jitter" in capsys.readouterr().err
 
 
-def test_the_default_adaptation_skips_poses_that_jitter_above_the_hint(sample_dir, tmp_path, monkeypatch):
+def test_smooth_poses_auto_smooths_jitter_above_the_hint_and_keeps_other_poses(sample_dir, tmp_path, capsys):
+    """--smooth-poses auto (the run's default): poses whose centres jitter above inspect's 2 mm hint
+    (5 mm of seeded jitter) are read exactly as --smooth-poses 3 reads them, and the options, the report
+    and the run's note say so; the exact sample, the same jitter with --smooth-poses 0 and poses of
+    arbitrary scale (whose millimetres mean nothing) are read as they are."""
+    import dataclasses
+
+    from monoprior.io.readers import read_sequence
+    from monoprior.pipeline.config import RunConfig
+    from monoprior.pipeline.job import auto_smooth, open_sequence
+
+    def poses(**kw):
+        seq, opts = open_sequence(RunConfig.from_options(str(sample_dir), str(tmp_path / "x"), **kw))
+        return seq.poses(), opts
+
+    auto, opts = poses(pose_noise="0.005,0")
+    assert opts["smooth_poses"] == 3
+    np.testing.assert_array_equal(auto, read_sequence(str(sample_dir), pose_noise="0.005,0", smooth_poses=3).poses())
+    as_read, opts = poses(pose_noise="0.005,0", smooth_poses=0)
+    assert opts["smooth_poses"] == 0
+    np.testing.assert_array_equal(as_read, read_sequence(str(sample_dir), pose_noise="0.005,0").poses())
+    assert np.abs(auto[:, :3, 3] - as_read[:, :3, 3]).max() > 1e-3  # the smoothing moved the centres
+    exact, opts = poses()
+    assert "smooth_poses" not in opts
+    np.testing.assert_array_equal(exact, read_sequence(str(sample_dir)).poses())
+    unknown = dataclasses.replace(read_sequence(str(sample_dir), pose_noise="0.005,0"), scale_known=False)
+    assert auto_smooth(unknown, {})[1] == {}
+
+    o = tmp_path / "auto"
+    summary = _run(sample_dir, o, pose_noise="0.005,0", fuse=False)
+    assert "--smooth-poses auto" in summary.note and "jitter by" in summary.note
+    page = html.unescape((o / "report.html").read_text())
+    assert "after --smooth-poses 3" in page and "Without --smooth-poses 0" not in page
+    assert "warning: The poses jitter" not in capsys.readouterr().err
+    run_json = json.loads((o / "run.json").read_text())
+    assert run_json["config"]["reader"]["smooth_poses"] is None  # --config OUT/run.json repeats the automatic choice
+    assert run_json["fingerprint"]["reader_options"]["smooth_poses"] == 3
+
+
+def test_the_default_adaptation_skips_poses_read_as_they_are_that_jitter_above_the_hint(sample_dir, tmp_path, monkeypatch):
     """By default (no --adapt) a run whose metric poses jitter above inspect's 2 mm hint goes on without
     adaptation and says why (the sweep's pseudo-labels carry the pose error: docs/adapt.md); the exact
-    sample, the same jitter smoothed (--smooth-poses 3) and an explicit --adapt get past the check. The
+    sample, the same jitter smoothed (--smooth-poses 3, or auto: the default) and an explicit --adapt get past the check. The
     jitter counts at the run's depth-range scale (the buffer picks its baselines in the network's units)."""
     import dataclasses
 
@@ -554,7 +593,7 @@ def test_the_default_adaptation_skips_poses_that_jitter_above_the_hint(sample_di
     from monoprior.cli.cmd_run import adapt_or_skip
     from monoprior.pipeline.config import RunConfig
 
-    out = adapt_or_skip(RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0"))
+    out = adapt_or_skip(RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0", smooth_poses=0))
     assert out.adapt.enabled is False and not out.adaptation["ran"]
     assert "the poses jitter by" in out.adaptation["why"] and "--smooth-poses 3" in out.adaptation["why"]
 
@@ -570,10 +609,11 @@ def test_the_default_adaptation_skips_poses_that_jitter_above_the_hint(sample_di
     assert not near.adaptation["ran"] and "at the run's depth-range scale" in near.adaptation["why"]
 
     monkeypatch.setattr(adapt_data, "gather_tuples", reached)  # past the jitter check: the adaptation gathers its tuples
-    jittered = RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0")
+    jittered = RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0", smooth_poses=0)
     for cfg in (RunConfig.from_options(str(sample_dir), str(tmp_path / "o")),
                 RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.001,0"),
                 RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0", smooth_poses=3),
+                RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0"),  # auto: smoothed
                 dataclasses.replace(jittered, adapt=dataclasses.replace(jittered.adapt, enabled=True))):
         with pytest.raises(Reached):
             adapt_or_skip(cfg)

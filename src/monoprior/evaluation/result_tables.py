@@ -283,10 +283,11 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-local-wide": "`--hybrid-mode local`, 63-pixel scale window",
                     "hybrid-frame-online": "`--online` (`--hybrid-mode frame`, no adaptation, no view averaging: the causal single pass)",
                     "hybrid-frame-adapt-single": "test-time adaptation, then `--hybrid-mode frame`, no view averaging (`--view-window 0`)",
-                    "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, `--hybrid-mode frame`, view averaging)",
+                    "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, `--hybrid-mode frame`, view averaging, poses smoothed when they jitter above 2 mm)",
+                    "hybrid-frame-adapt-as-read": "the default with the poses as read (`--smooth-poses 0`)",
                     "hybrid-frame-flip": "`--hybrid-mode frame --flip` (test-time flip average, no adaptation)",
                     "hybrid-frame-adapt-flip": "the default with `--flip` (test-time flip average)",
-                    "hybrid-frame-adapt-smooth": "the default with `--smooth-poses 3` (poses smoothed over 7 frames)",
+                    "hybrid-frame-adapt-smooth": "the default with `--smooth-poses 3` (poses always smoothed over 7 frames)",
                     "hybrid-frame-trust": "`--hybrid-mode frame`, the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`, no adaptation)",
                     "hybrid-frame-adapt-trust": "the default with the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`)",
                     "hybrid-frame-adapt-harmonic": "the default with the views averaged in inverse depth (`--view-space inverse`)"}
@@ -506,9 +507,10 @@ def pose_noise_table(results: dict) -> str:
     GT / prediction ratio per validation set and noise level."""
     r = need(results, "pose_noise")
     rows = r["data"]["rows"]
-    labels = {"frame": ESTIMATOR_LABELS["hybrid-frame"], "frame-smooth": "`--hybrid-mode frame`, poses read with `--smooth-poses 3`",
-              "frame-trust": ESTIMATOR_LABELS["hybrid-frame-trust"], "network": ESTIMATOR_LABELS["network"],
-              "geometric": ESTIMATOR_LABELS["geometric"]}
+    as_read = ", poses as read (`--smooth-poses 0`)"
+    labels = {"frame": ESTIMATOR_LABELS["hybrid-frame"] + as_read, "frame-smooth": "`--hybrid-mode frame`, poses read with `--smooth-poses 3`",
+              "frame-trust": ESTIMATOR_LABELS["hybrid-frame-trust"] + as_read, "network": ESTIMATOR_LABELS["network"] + as_read,
+              "geometric": ESTIMATOR_LABELS["geometric"] + as_read}
     levels = list(dict.fromkeys(lv for v in rows.values() for lv in v))
     sets = [s for s, _ in ESTIMATOR_SETS if any(s in x for v in rows.values() for x in v.values())]
 

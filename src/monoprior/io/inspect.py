@@ -343,6 +343,16 @@ def centre_jitter_m(seq) -> float | None:
     return pose_jitter(seq.poses()).get("jitter_centre_m") if len(seq.records) else None
 
 
+def auto_smoothing(seq) -> tuple[int, float | None]:
+    """``(half-window, jitter)``: what ``--smooth-poses auto`` (``monoprior run``'s and ``adapt``'s default)
+    does to a read sequence: the fit of ``--smooth-poses 3`` when its metric camera centres jitter by more
+    than :data:`JITTER_HINT_M` per axis (per-frame tracking noise, not hand-held motion), else 0 (poses as
+    read: exact, smooth or drifting ones, and poses of arbitrary scale, whose millimetres mean nothing).
+    The jitter is :func:`centre_jitter_m` as read (None below 8 poses)."""
+    j = centre_jitter_m(seq)
+    return (JITTER_HALF_WINDOW if j is not None and seq.scale_known and j > JITTER_HINT_M else 0), j
+
+
 def _units(scale: float, path) -> str:
     if str(path).lower().endswith(".npy"):
         return "metres (float array)"
@@ -380,7 +390,8 @@ def format_report(info: dict) -> str:
         L.append(f"pose jitter {unit} per axis (centres' RMS residual of a quadratic fit over 7 frames), rotation "
                  f"{info['jitter_rotation_deg']:.3f} deg (median)"
                  + (f"   (above the {1000 * JITTER_HINT_M:g} mm smooth hand-held motion leaves: per-frame tracking noise, "
-                    "which biases the plane sweep's scale on short baselines; try --smooth-poses 3 or --view-space inverse)"
+                    "which biases the plane sweep's scale on short baselines; monoprior run smooths them by default, --smooth-poses auto; "
+                    "try --smooth-poses 3 or --view-space inverse elsewhere)"
                     if info["scale_known"] and j > JITTER_HINT_M else ""))
     for n in info["notes"]:
         L.append(f"note        {n}")

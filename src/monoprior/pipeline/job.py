@@ -95,12 +95,39 @@ def open_sequence(cfg: RunConfig):
     seq = read_sequence(cfg.sequence, format=cfg.reader.format, **opts)
     if len(seq) == 0:
         raise InputError(cfg.sequence, "the sequence has no readable frames")
+    if cfg.reader.smooth_poses is None:  # --smooth-poses auto: smooth per-frame tracking jitter, keep other poses
+        seq, opts = auto_smooth(seq, opts)
     out = Path(cfg.out)
     if out.exists() and not out.is_dir():
         raise InputError(out, "--out exists and is not a folder")
     w0, h0 = seq.records[0].color_size or (640, 480)
     check_disk_space(out, len(seq), w0, h0, cfg.frames)
     return seq, opts
+
+
+def auto_smooth(seq, opts: dict):
+    """``(sequence, reader options)`` after ``--smooth-poses auto`` (:func:`monoprior.io.inspect.auto_smoothing`):
+    poses whose centres jitter by more than 2 mm per axis are read as ``--smooth-poses 3`` reads them
+    (the options say so, as the fingerprints of the run and of its adaptation record), others as they are."""
+    from monoprior.io.inspect import JITTER_HINT_M, auto_smoothing
+    from monoprior.io.sequence import smooth_poses
+
+    k, j = auto_smoothing(seq)
+    if not k:
+        return seq, opts
+    note = (f"poses smoothed over {2 * k + 1} frames (--smooth-poses auto: their centres jitter by {1000 * j:.1f} mm per axis "
+            f"as read, above the {1000 * JITTER_HINT_M:g} mm smooth motion leaves; --smooth-poses 0 keeps them)")
+    return dataclasses.replace(smooth_poses(seq, k), notes=[*seq.notes, note]), {**opts, "smooth_poses": k}
+
+
+def resolve_auto_smoothing(cfg: RunConfig, seq, opts: dict, m: Models) -> RunConfig:
+    """The run's config once ``--smooth-poses auto`` has smoothed the poses (:func:`auto_smooth`): the run
+    that asks for it from here on (the report's jitter line says so), with the reason in the run's note;
+    otherwise ``cfg`` as it is."""
+    if cfg.reader.smooth_poses is not None or not opts.get("smooth_poses"):
+        return cfg
+    m.note = "; ".join(x for x in (m.note, seq.notes[-1]) if x)
+    return dataclasses.replace(cfg, reader=dataclasses.replace(cfg.reader, smooth_poses=int(opts["smooth_poses"])))
 
 
 def open_input(cfg: RunConfig):
@@ -332,12 +359,11 @@ def run_job(cfg: RunConfig) -> RunSummary:
     device = resolve_device(cfg.device)
     seq, opts, sfm = open_input(cfg)
     m = load_models(cfg, device, seq)
+    cfg = resolve_auto_smoothing(cfg, seq, opts, m)
     if sfm is not None:
         from .sfm import set_metric_scale
 
-        seq = set_metric_scale(seq, sfm, m.prior, m.model.cfg, device)
-        m.sfm = sfm
-        m.note = "; ".join(x for x in (m.note, sfm.line()) if x)
+        seq = set_metric_scale(seq, sfm, m, device)
     m.depth_range = run_depth_range(cfg, seq, m, device)
     if m.depth_range.scale != 1.0:
         m.note = "; ".join(x for x in (m.note, "depth range: " + m.depth_range.line()) if x)

@@ -130,11 +130,13 @@ def model_scale(result, k: int, prior, model_cfg, device) -> tuple[float | None,
     return metric_scale(read_model(result, k), sparse_depths(result.model_dir(k)), prior, prepare)
 
 
-def set_metric_scale(seq, sfm: SfMRun, prior, model_cfg, device):
+def set_metric_scale(seq, sfm: SfMRun, m, device):
     """Model 0 at the prior's metric scale (module docstring); unchanged without a metric cue. Fills
-    ``sfm``'s scale fields."""
-    scale, spread, n = model_scale(sfm.result, 0, prior, model_cfg, device)
+    ``sfm``'s scale fields and records the SfM run on the run's models ``m`` (``job.Models``: its note)."""
+    scale, spread, n = model_scale(sfm.result, 0, m.prior, m.model.cfg, device)
     sfm.scale, sfm.scale_spread, sfm.scale_frames = scale, spread, n
+    m.sfm = sfm
+    m.note = "; ".join(x for x in (m.note, sfm.line()) if x)
     return seq if scale is None else read_model(sfm.result, 0, scale)
 
 

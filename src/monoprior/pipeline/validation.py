@@ -173,7 +173,7 @@ class Estimator:
     view_space: str | None = None  # run's --view-space (None: its default)
     size: str | None = None  # run's --size (None: its default, auto)
     flip: bool = False  # run's --flip (test-time flip average)
-    smooth_poses: int = 0  # run's --smooth-poses K (the reader's pose smoothing)
+    smooth_poses: int | None = None  # run's --smooth-poses K (0: poses as read; None: its default, auto)
     adapt_seed: int = 0  # run's --adapt-seed (the adaptation's tuple order)
 
     def run_args(self) -> str:
@@ -193,7 +193,7 @@ class Estimator:
         a += [f"--view-space {self.view_space}"] if self.view_space is not None else []
         a += [f"--size {self.size}"] if self.size is not None else []
         a += ["--flip"] if self.flip else []
-        a += [f"--smooth-poses {self.smooth_poses}"] if self.smooth_poses else []
+        a += [f"--smooth-poses {self.smooth_poses}"] if self.smooth_poses is not None else []
         a += [f"--adapt-seed {self.adapt_seed}"] if self.adapt and self.adapt_seed else []
         return " ".join(a)
 
@@ -219,7 +219,7 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
     from .config import ReaderConfig
 
     reader = dataclasses.replace(ReaderConfig.from_options(vs.format, vs.reader_options), max_frames=max_frames)
-    if est.smooth_poses:
+    if est.smooth_poses is not None:
         reader = dataclasses.replace(reader, smooth_poses=int(est.smooth_poses))
     cfg = RunConfig.from_options(str(vs.sequence), str(out), reader=reader, weights=est.weights, model=est.model,
                                  prior=est.prior, prior_weights=est.prior_weights, device=device, threads=threads,

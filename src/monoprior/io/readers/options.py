@@ -54,7 +54,9 @@ class ReaderConfig:
     'metres,degrees,frames': correlated over about that many frames (drift rather than jitter)"""
     smooth_poses: int | None = None
     """replace each pose by a local quadratic fit over its 2K+1 neighbouring frames (K; 0: off): tracked or
-    reconstructed poses with per-frame jitter (README "Pose error")"""
+    reconstructed poses with per-frame jitter (README "Pose error"). Default: off, except in run and adapt,
+    which smooth with K = 3 when the metric camera centres jitter by more than 2 mm per axis (inspect's
+    "pose jitter")"""
     allow_outside: bool = False
     """let file lists (manifest, TUM, COLMAP, nerfstudio...) point outside the sequence folder"""
 
