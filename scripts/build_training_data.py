@@ -137,7 +137,8 @@ def build_synthetic(split: ds.DataSplit, root: Path, width: int, height: int, th
             photos = ["--textures", str(tex.resolve()), "--photo-share", str(c.photo_share)]
         else:
             print(f"texture photos not found at {tex}: rooms use procedural textures only", file=sys.stderr)
-    for part in ("train", "val"):
+    halls = ["--room-size", *map(str, c.far_room_size), "--room-height", *map(str, c.far_room_height)]
+    for part in ("train", "val") + (("far_val",) if c.far_val_dir else ()):
         out = root / getattr(c, f"{part}_dir")
         n, start, frames = (int(getattr(c, f"{part}_{k}")) for k in ("scenes", "start_index", "frames"))
         for i in range(start, start + n):
@@ -145,7 +146,7 @@ def build_synthetic(split: ds.DataSplit, root: Path, width: int, height: int, th
             if not _complete(folder, frames) or _synth_photo_dir(folder) != (photos[1] if photos else None):
                 rc = cli(["synth", "--out", str(out), "--scenes", "1", "--start-index", str(i), "--frames", str(frames),
                           "--seed", str(c.seed), "--size", f"{width}x{height}", "--threads", str(threads), "--quiet"]
-                         + photos)
+                         + photos + (halls if part == "far_val" else []))
                 if rc:
                     raise SystemExit(f"monoprior synth failed ({rc}) for scene {i}")
             info[f"{out.name}/{folder.name}"] = {"frames": frames}

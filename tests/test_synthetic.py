@@ -347,6 +347,27 @@ def test_cli_synth_writes_readable_sequences(tmp_path, capsys):
     assert e.value.code == 2
 
 
+def test_cli_synth_room_size_makes_halls(tmp_path, capsys):
+    """--room-size / --room-height: the rooms' floor spans and height lie in the given ranges (the data
+    split's far-range halls, 9-14 m across); an empty or inverted range is a one-line error."""
+    import json
+
+    from monoprior.cli.main import main
+
+    out = tmp_path / "halls"
+    assert main(["synth", "--out", str(out), "--scenes", "2", "--frames", "3", "--size", "64x48", "--quiet",
+                 "--room-size", "9", "14", "--room-height", "2.8", "3.6", "--no-normals", "--no-write-mesh"]) == 0
+    scenes = sorted(out.glob("scene_*"))
+    assert len(scenes) == 2
+    for sc in scenes:
+        meta = json.loads((sc / "synth.json").read_text())
+        fp = np.array(meta["footprint"])  # free-floor rectangles (x0, y0, x1, y1): the room's outline
+        width, depth = fp[:, 2].max() - fp[:, 0].min(), fp[:, 3].max() - fp[:, 1].min()
+        assert 9.0 <= width <= 14.0 and 9.0 <= depth <= 14.0 and 2.8 <= meta["room_height"] <= 3.6, meta
+    assert main(["synth", "--out", str(tmp_path / "x"), "--room-size", "9", "4", "--quiet"]) == 2
+    assert "--room-size: needs" in capsys.readouterr().err
+
+
 def test_mesh_renderer_texture_and_cli_mesh_mode(tmp_path):
     need_open3d()
     import trimesh

@@ -97,6 +97,10 @@ class SynthCommand:
     """video frame rate the poses are spaced for"""
     speed: Annotated[tuple[float, float], arg(metavar="MIN MAX")] = (0.3, 0.5)
     """camera speed range in m/s"""
+    room_size: Annotated[tuple[float, float], arg(metavar="MIN MAX")] = (3.0, 7.0)
+    """range of the rooms' width and depth in metres (e.g. 9 14: halls whose far walls lie beyond 5 m)"""
+    room_height: Annotated[tuple[float, float], arg(metavar="MIN MAX")] = (2.4, 3.1)
+    """range of the rooms' height in metres"""
     noise: float = 1.0
     """image noise std in grey levels"""
     blur: float = 0.0
@@ -127,8 +131,10 @@ class SynthCommand:
             raise ConfigError("size", f"{w}x{h} out of range (8..8192 per side)")
         if self.fps <= 0:
             raise ConfigError("fps", f"must be positive, got {self.fps:g}")
-        if not 0 < self.speed[0] <= self.speed[1]:
-            raise ConfigError("speed", f"needs 0 < MIN <= MAX, got {self.speed[0]:g} {self.speed[1]:g}")
+        for key, low in (("speed", 0.0), ("room_size", 2.0), ("room_height", 2.0)):
+            lo, hi = getattr(self, key)
+            if not low < lo <= hi:
+                raise ConfigError(key, f"needs {low:g} < MIN <= MAX, got {lo:g} {hi:g}")
         for key in ("noise", "blur"):
             if getattr(self, key) < 0:
                 raise ConfigError(key, f"must be non-negative, got {getattr(self, key):g}")
@@ -184,7 +190,8 @@ def main(argv: list[str]) -> int:
         return _run_mesh(cfg, w, h)
     scfg = SynthConfig(
         width=w, height=h, frames=cfg.frames,
-        scene=SceneConfig(photo_dir=str(cfg.textures) if cfg.textures else None, photo_prob=cfg.photo_share),
+        scene=SceneConfig(room_size=tuple(cfg.room_size), room_height=tuple(cfg.room_height),
+                          photo_dir=str(cfg.textures) if cfg.textures else None, photo_prob=cfg.photo_share),
         trajectory=TrajectoryConfig(fps=cfg.fps, speed=cfg.speed),
         render=RenderConfig(noise_std=cfg.noise, blur_sigma=cfg.blur),
         write_normals=cfg.normals, write_mesh=cfg.write_mesh,

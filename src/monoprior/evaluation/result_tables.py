@@ -275,6 +275,7 @@ def weights_table(results: dict) -> str:
 
 ESTIMATOR_SETS = (("tum_val", "TUM fr1_xyz val"), ("icl_val", "ICL-NUIM kt2 val"), ("synthetic_val", "synthetic rooms"),
                   ("tum_val_posenoise", "TUM val, pose jitter"), ("icl_val_posedrift", "ICL val, pose drift"),
+                  ("synthetic_far_val", "synthetic halls (far range; not in the rule)"),
                   ("sun3d_test", "SUN3D study room (test only)"))
 ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network": "`--model mpf` (the network alone)",
                     "hybrid-fill": "`--hybrid-mode fill`", "hybrid-local": "`--hybrid-mode local`",
@@ -303,7 +304,8 @@ def adaptation_cell(a) -> str:
     return cell + (", initial weights kept" if a.get("chosen_step") == 0 else "")
 
 
-# the default rule's sets: validation only, never a test set; the two tails also read with pose error (jitter, drift)
+# the default rule's sets: validation only, never a test set; the two tails also read with pose error (jitter, drift).
+# The halls (synthetic_far_val, the far range) came after the rule was fixed: a column of the table, not of the rule
 RULE_SETS = ("tum_val", "icl_val", "tum_val_posenoise", "icl_val_posedrift", "synthetic_val")
 
 

@@ -65,8 +65,17 @@ class SyntheticSplit:
     val_scenes: int = 0
     val_start_index: int = 1000
     val_frames: int = 100
+    # procedural halls (validation only): rooms --room-size / --room-height this large, whose far walls lie
+    # beyond the trained planes' 5 m (the far range of an office or a hall)
+    far_val_dir: str | None = None
+    far_val_scenes: int = 0
+    far_val_start_index: int = 3000
+    far_val_frames: int = 100
+    far_room_size: tuple[float, float] = (9.0, 14.0)
+    far_room_height: tuple[float, float] = (2.8, 3.6)
     command: str = ""
     textures_note: str = ""
+    far_val_note: str = ""
 
 
 @dataclass
