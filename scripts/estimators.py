@@ -48,8 +48,8 @@ def estimators() -> dict:
     rows["hybrid-local-wide"] = Estimator(model="hybrid", model_config=HybridConfig(mode="local", scale_window=63, scale_shrink=200.0),
                                           **net, **avg)
     frame = HybridConfig(mode="frame")
-    # --online: the causal single pass (no adaptation, no averaging over later keyframes)
-    rows["hybrid-frame-online"] = Estimator(model="hybrid", model_config=frame, view_window=0, **net)
+    # --online: the causal single pass (no adaptation, no averaging over later keyframes, poses as read)
+    rows["hybrid-frame-online"] = Estimator(model="hybrid", model_config=frame, view_window=0, smooth_poses=0, **net)
     # run's default: test-time adaptation (its default budget and rule) before the frame combination, then the
     # view averaging; and the adaptation without the averaging (the ablation of each)
     rows["hybrid-frame-adapt-single"] = Estimator(model="hybrid", model_config=frame, adapt=True, view_window=0, **net)

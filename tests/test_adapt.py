@@ -362,6 +362,8 @@ def test_run_adapts_by_default_only_where_the_held_out_check_can_run(setup, tmp_
     assert "no test-time adaptation" in capsys.readouterr().err
     online = json.loads((tmp_path / "online" / "run.json").read_text())
     assert "adaptation" not in online and online["config"]["adapt"]["enabled"] is False
+    # causal: no averaging over later keyframes, no pose smoothing (its fit looks 3 frames ahead)
+    assert online["config"]["views"]["window"] == 0 and online["config"]["reader"]["smooth_poses"] == 0
     many = json.loads((tmp_path / "many" / "run.json").read_text())
     assert many["adaptation"]["ran"] and many["adaptation"]["tuples"] >= HOLDOUT_MIN_TUPLES
     assert many["adaptation"]["held_out_tuples"] >= 2 and "adapt" in many["fingerprint"]["weights"]

@@ -533,13 +533,13 @@ def test_the_run_reports_the_poses_jitter_and_warns_above_what_smooth_motion_lea
     assert "mm per axis" in line and warn is None
     jittered = read_sequence(str(sample_dir), pose_noise="0.005,0")
     line, warn = pose_jitter_line(cfg, jittered)
-    assert float(line.split(" mm")[0]) > 2.0 and "Without --smooth-poses 0 the run smooths them" in warn and "--view-space inverse" in warn
+    assert float(line.split(" mm")[0]) > 2.0 and "Smooth them with --smooth-poses 3 (what the default run does" in warn and "--view-space inverse" in warn
     for opts in ({"smooth_poses": 3}, {"view_space": "depth"}):
         assert pose_jitter_line(RunConfig.from_options(str(sample_dir), str(tmp_path / "x"), **opts), jittered)[1] is None
     o = tmp_path / "jit"  # read as they are (--smooth-poses 0; by default the run smooths them: the next test)
     _run(sample_dir, o, pose_noise="0.005,0", smooth_poses=0, fuse=False)
     page = html.unescape((o / "report.html").read_text())
-    assert "pose jitter" in page and "Without --smooth-poses 0 the run smooths them" in page
+    assert "pose jitter" in page and "Smooth them with --smooth-poses 3" in page
     assert "monoprior run: warning: The poses jitter" in capsys.readouterr().err
 
 
@@ -575,7 +575,7 @@ def test_smooth_poses_auto_smooths_jitter_above_the_hint_and_keeps_other_poses(s
     summary = _run(sample_dir, o, pose_noise="0.005,0", fuse=False)
     assert "--smooth-poses auto" in summary.note and "jitter by" in summary.note
     page = html.unescape((o / "report.html").read_text())
-    assert "after --smooth-poses 3" in page and "Without --smooth-poses 0" not in page
+    assert "after --smooth-poses 3" in page and "Smooth them with" not in page
     assert "warning: The poses jitter" not in capsys.readouterr().err
     run_json = json.loads((o / "run.json").read_text())
     assert run_json["config"]["reader"]["smooth_poses"] is None  # --config OUT/run.json repeats the automatic choice

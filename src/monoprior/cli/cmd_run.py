@@ -28,7 +28,9 @@ TREE = True  # the command line is generated from its config tree (cli.main hand
 
 # old spellings of options, rewritten to the tree's names before parsing
 RENAMES = {"--hybrid-mode": ("--estimator.hybrid.mode",), "--fuse-geometric": ("--mesh-from", "both"),
-           "--online": ("--adapt", "False", "--view-window", "0"), "--no-adapt": ("--adapt", "False")}
+           # --online, the causal single pass: no adaptation, no averaging over later keyframes, and no pose
+           # smoothing by default (its fit looks 3 frames ahead; --smooth-poses K after --online still smooths)
+           "--online": ("--adapt", "False", "--view-window", "0", "--smooth-poses", "0"), "--no-adapt": ("--adapt", "False")}
 # given bare: the sensor prior's default cell; --adapt: adapt whatever the tuples
 OPTIONAL_VALUES = {"--sensor-holdout": "0.1", "--prior.sensor-holdout": "0.1", "--adapt": "True"}
 

@@ -282,7 +282,7 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-frame": "`--hybrid-mode frame` (the default's combination, no adaptation)",
                     "hybrid-blend": "`--hybrid-mode blend`",
                     "hybrid-local-wide": "`--hybrid-mode local`, 63-pixel scale window",
-                    "hybrid-frame-online": "`--online` (`--hybrid-mode frame`, no adaptation, no view averaging: the causal single pass)",
+                    "hybrid-frame-online": "`--online` (`--hybrid-mode frame`, no adaptation, no view averaging, poses as read: the causal single pass)",
                     "hybrid-frame-adapt-single": "test-time adaptation, then `--hybrid-mode frame`, no view averaging (`--view-window 0`)",
                     "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, `--hybrid-mode frame`, view averaging, poses smoothed when they jitter above 2 mm)",
                     "hybrid-frame-adapt-as-read": "the default with the poses as read (`--smooth-poses 0`)",

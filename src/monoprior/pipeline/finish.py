@@ -172,8 +172,8 @@ def pose_jitter_line(cfg, seq) -> tuple[str, str | None] | None:
         return line, None
     return line, (f"The poses jitter by {1000 * j:.1f} mm per axis, above the {1000 * JITTER_HINT_M:g} mm that smooth "
                   "hand-held motion leaves: per-frame tracking noise biases the plane sweep's scale, and the default's, "
-                  "on short baselines. Without --smooth-poses 0 the run smooths them (--smooth-poses auto, the default); or try "
-                  "--view-space inverse (README \"Pose error\").")
+                  "on short baselines. Smooth them with --smooth-poses 3 (what the default run does above this; --online and "
+                  "--smooth-poses 0 read them as given) or try --view-space inverse (README \"Pose error\").")
 
 
 def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None = None, jitter: str | None = None) -> dict:
