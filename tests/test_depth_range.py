@@ -33,6 +33,14 @@ def test_choice_of_the_range():
     given = choose_depth_range("0.1 0.4", planes)
     assert math.sqrt(given.planes_m[0] * given.planes_m[1]) == pytest.approx(0.2)  # centred on the given range
     assert given.planes_m[1] / given.planes_m[0] == pytest.approx(20.0)  # the trained planes' ratio kept
+    # the sweep's far end is reported, never rescaled for: a room whose 95th percentile lies beyond 4 m keeps
+    # its planes and says that depth beyond 5 m is cut; a room whose far end fits says nothing
+    hall = choose_depth_range("auto", planes, (3.4, "the plane sweep's", 5.1))
+    assert hall.scale == 1.0 and hall.far_cut and "beyond 5 m is cut" in hall.line() and hall.as_dict()["far_m"] == 5.1
+    room = choose_depth_range("auto", planes, (2.0, "the plane sweep's", 3.0))
+    assert not room.far_cut and "cut" not in room.line()
+    near = choose_depth_range("auto", planes, (0.24, "the plane sweep's", 0.34))  # scaled: its far end at 2.1 m fits
+    assert near.scale == pytest.approx(AUTO_TARGET / 0.24) and not near.far_cut
     calls = []
     choose_depth_range("fixed", planes, lambda: calls.append(1))
     assert not calls  # the prior is read only for "auto"
@@ -188,3 +196,22 @@ def test_the_sweep_probe_measures_the_scene_from_the_poses(sample_dir, shared_da
     for r in small.records:
         r.world_T_cam[:3, 3] *= 0.2
     assert sweep_median_depth(small, 160, 128) == pytest.approx(0.2 * d, rel=0.05)
+
+
+def test_a_run_says_when_the_planes_cut_a_halls_far_end(tmp_path):
+    """A procedural hall (9-14 m across) whose sweep median lies in the room band keeps the planes as
+    trained, and the run's note and report say that the sweep's far end lies beyond them (depth past 5 m is
+    cut); the room-scale sample says nothing of it."""
+    from monoprior.pipeline.job import run_job
+    from monoprior.synthetic import SceneConfig, SynthConfig, generate_dataset
+
+    cfg = SynthConfig(width=128, height=96, frames=40, scene=SceneConfig(room_size=(9.0, 14.0), room_height=(2.8, 3.6)),
+                      write_normals=False, write_mesh=False)
+    hall = generate_dataset(tmp_path / "hall", 1, seed=3, cfg=cfg)[0]
+    rc = RunConfig.from_options(str(hall), str(tmp_path / "out"), format="dvmvs", model="geometric", fuse=False, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        summary = run_job(rc)
+    rng = json.loads((tmp_path / "out" / "run.json").read_text())["depth_range"]
+    assert rng["scene_scale"] == 1.0 and rng["far_m"] > 4.0
+    assert "beyond 5 m is cut" in summary.note and "beyond 5 m is cut" in (tmp_path / "out" / "report.html").read_text()

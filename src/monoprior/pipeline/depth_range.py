@@ -33,6 +33,7 @@ from monoprior.io.frame_selection import evenly_spaced
 
 AUTO_LOW, AUTO_HIGH = 0.5, 4.0  # metres: prior medians for which the planes stay as trained
 AUTO_TARGET = 1.5  # metres: where a scene outside that band has its median put
+FAR_QUANTILE = 95  # percentile of the sweep's matched depths that the run reports as the scene's far end
 
 
 @dataclass(frozen=True)
@@ -43,16 +44,31 @@ class DepthRange:
     planes_m: tuple[float, float]  # the real depths the planes cover: (min_depth, max_depth) / scale
     source: str  # how it was chosen, in words
     median_m: float | None = None  # the prior's median depth, when it was measured
+    far_m: float | None = None  # the sweep's FAR_QUANTILE percentile, when the sweep measured the scene
+
+    @property
+    def far_cut(self) -> bool:
+        """Whether the scene's far end, as the sweep measured it, lies beyond ``AUTO_HIGH`` in the planes'
+        units: GT reached up to 1.7x the sweep's 95th percentile on procedural halls (far walls match
+        least), so part of such a scene lies beyond the planes' max, where the depth stops. A note, not a
+        rescale: scaling such scenes by their far end cost a real room-scale test scene far more than it
+        gained (docs/capture.md, "Depth range")."""
+        return self.far_m is not None and self.far_m * self.scale > AUTO_HIGH
 
     def as_dict(self) -> dict:
-        return {"scene_scale": self.scale, "planes_m": list(self.planes_m), "source": self.source, "prior_median_m": self.median_m}
+        return {"scene_scale": self.scale, "planes_m": list(self.planes_m), "source": self.source, "prior_median_m": self.median_m,
+                **({"far_m": self.far_m} if self.far_m is not None else {})}
 
     def line(self) -> str:
         lo, hi = self.planes_m
         s = f"planes {_fmt(lo)}-{_fmt(hi)}"
         if self.scale != 1.0:
             s += f" (the scene scaled by {self.scale:.3g} into the trained planes)"
-        return s + f"; {self.source}"
+        s += f"; {self.source}"
+        if self.far_cut:
+            s += (f"; the sweep's {FAR_QUANTILE}th percentile {_fmt(self.far_m)} lies near the planes' far end, so depth "
+                  f"beyond {_fmt(hi)} is cut there (--depth-range MIN MAX covers more)")
+        return s
 
 
 def _fmt(m: float) -> str:
@@ -109,7 +125,13 @@ SWEEP_MIN_KEPT = 0.05  # share of the probe's pixels that must match for its med
 
 
 def sweep_median_depth(seq, width: int, height: int, device="cpu", frames: int = 3, offset: int = 6) -> float | None:
-    """The median depth of the training-free plane sweep's kept matches (:mod:`monoprior.model.geometric`,
+    """The median of :func:`sweep_depths` (None without matches)."""
+    d = sweep_depths(seq, width, height, device, frames, offset)
+    return None if d is None else float(np.median(d))
+
+
+def sweep_depths(seq, width: int, height: int, device="cpu", frames: int = 3, offset: int = 6) -> np.ndarray | None:
+    """The depths of the training-free plane sweep's kept matches (:mod:`monoprior.model.geometric`,
     planes over :data:`SWEEP_RANGE_M`) on ``frames`` keyframes spread over ``seq``, each with the
     frames ``offset`` before and after it as sources: the scene's depth from the poses alone. None
     when fewer than :data:`SWEEP_MIN_KEPT` of the pixels match (a textureless or still capture)."""
@@ -143,13 +165,13 @@ def sweep_median_depth(seq, width: int, height: int, device="cpu", frames: int =
             values.append(out["matched_depth_b1hw"][keep].float().cpu().numpy())
     if not values:
         return None
-    return float(np.median(np.concatenate(values)))
+    return np.concatenate(values)
 
 
 def choose_depth_range(mode, planes_m: tuple[float, float], median_m=None) -> DepthRange:
     """The :class:`DepthRange` of ``mode`` (``"auto"``, ``"fixed"``, ``(min, max)``) for a model whose
-    planes are ``planes_m``; ``median_m``: the prior's median depth (a callable is called only for
-    ``auto``)."""
+    planes are ``planes_m``; ``median_m``: the scene's median depth, or ``(median, whose)`` or
+    ``(median, whose, far end)`` (a callable giving one is called only for ``auto``)."""
     p0, p1 = float(planes_m[0]), float(planes_m[1])
     mode = parse_depth_range(mode)
     if mode == "fixed":
@@ -159,17 +181,17 @@ def choose_depth_range(mode, planes_m: tuple[float, float], median_m=None) -> De
         scale = math.sqrt(p0 * p1) / math.sqrt(lo * hi)
         return DepthRange(scale, (p0 / scale, p1 / scale), f"centred on the given {_fmt(lo)}-{_fmt(hi)} (--depth-range)")
     med = median_m() if callable(median_m) else median_m
-    what = "the prior's"
-    if isinstance(med, tuple):  # (value, whose)
-        med, what = med
+    what, far = "the prior's", None
+    if isinstance(med, tuple):  # (value, whose[, far end])
+        med, what, far = (*med, None)[:3]
     if med is None or not (med > 0 and math.isfinite(med)):
         return DepthRange(1.0, (p0, p1), "as trained (no depth to choose from)", None)
     if AUTO_LOW <= med <= AUTO_HIGH:
         return DepthRange(1.0, (p0, p1), f"as trained: {what} median depth {_fmt(med)} is inside "
-                          f"{_fmt(AUTO_LOW)}-{_fmt(AUTO_HIGH)}", med)
+                          f"{_fmt(AUTO_LOW)}-{_fmt(AUTO_HIGH)}", med, far)
     scale = AUTO_TARGET / med
-    return DepthRange(scale, (p0 / scale, p1 / scale), f"from {what} median depth {_fmt(med)} (--depth-range auto)", med)
+    return DepthRange(scale, (p0 / scale, p1 / scale), f"from {what} median depth {_fmt(med)} (--depth-range auto)", med, far)
 
 
-__all__ = ["AUTO_HIGH", "AUTO_LOW", "AUTO_TARGET", "SWEEP_RANGE_M", "DepthRange", "choose_depth_range", "parse_depth_range",
-           "prior_median_depth", "sweep_median_depth"]
+__all__ = ["AUTO_HIGH", "AUTO_LOW", "AUTO_TARGET", "FAR_QUANTILE", "SWEEP_RANGE_M", "DepthRange", "choose_depth_range",
+           "parse_depth_range", "prior_median_depth", "sweep_depths", "sweep_median_depth"]

@@ -330,7 +330,7 @@ def _warn_counts(counts: Counts, n_predicted: int) -> None:
 def run_depth_range(cfg: RunConfig, seq, m: Models, device):
     """The run's :class:`~.depth_range.DepthRange` (``cfg.depth_range``; ``auto`` reads the prior on
     three frames)."""
-    from .depth_range import choose_depth_range, prior_median_depth, sweep_median_depth
+    from .depth_range import FAR_QUANTILE, choose_depth_range, prior_median_depth, sweep_depths
     from .online import prepare_frame
 
     mc = m.model.cfg
@@ -341,9 +341,9 @@ def run_depth_range(cfg: RunConfig, seq, m: Models, device):
 
     def median():
         if m.prior.name != "sensor":
-            d = sweep_median_depth(seq, mc.image_width, mc.image_height, device)
+            d = sweep_depths(seq, mc.image_width, mc.image_height, device)
             if d is not None:
-                return d, "the plane sweep's"
+                return float(np.median(d)), "the plane sweep's", float(np.percentile(d, FAR_QUANTILE))
         return prior_median_depth(seq, m.prior, prepare), "the sensor's" if m.prior.name == "sensor" else "the prior's"
 
     return choose_depth_range(" ".join(cfg.depth_range), planes, median)
@@ -365,7 +365,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
 
         seq = set_metric_scale(seq, sfm, m, device)
     m.depth_range = run_depth_range(cfg, seq, m, device)
-    if m.depth_range.scale != 1.0:
+    if m.depth_range.scale != 1.0 or m.depth_range.far_cut:  # a scaled scene, or one whose far end the planes cut
         m.note = "; ".join(x for x in (m.note, "depth range: " + m.depth_range.line()) if x)
     voxel, max_depth = cfg.fusion_settings(m.depth_range.scale)
     eval_range = cfg.evaluation.eval_range
