@@ -180,7 +180,10 @@ def test_the_sweep_probe_measures_the_scene_from_the_poses(sample_dir, shared_da
     import dataclasses
 
     from monoprior.io.readers import read_sequence
-    from monoprior.pipeline.depth_range import sweep_median_depth
+    from monoprior.pipeline.depth_range import sweep_depths
+
+    def sweep_median_depth(seq, width, height):
+        return float(np.median(sweep_depths(seq, width, height)))
 
     tum = shared_data / "tum" / "rgbd_dataset_freiburg1_xyz"
     if tum.is_dir():

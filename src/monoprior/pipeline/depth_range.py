@@ -12,7 +12,7 @@ a buffer whose thresholds shrink with it; the TSDF's voxel and its depth limit s
 
 * ``auto`` (default): the scene's median depth on three keyframes spread over the sequence, from
   the capture's own depth with ``--prior sensor``, else from a wide plane sweep
-  (:func:`sweep_median_depth`: the poses' geometry, 3 cm to 30 m), else (no match: a textureless or
+  (the median of :func:`sweep_depths`: the poses' geometry, 3 cm to 30 m), else (no match: a textureless or
   still capture) from the prior: ``scale = 1`` while it lies in [``AUTO_LOW``, ``AUTO_HIGH``] (the
   rooms the network was trained on, so these runs are unchanged), else the scale that puts it at
   ``AUTO_TARGET``;
@@ -124,12 +124,6 @@ SWEEP_RANGE_M = (0.03, 30.0)  # the probe's planes: every scene a handheld camer
 SWEEP_MIN_KEPT = 0.05  # share of the probe's pixels that must match for its median to count
 
 
-def sweep_median_depth(seq, width: int, height: int, device="cpu", frames: int = 3, offset: int = 6) -> float | None:
-    """The median of :func:`sweep_depths` (None without matches)."""
-    d = sweep_depths(seq, width, height, device, frames, offset)
-    return None if d is None else float(np.median(d))
-
-
 def sweep_depths(seq, width: int, height: int, device="cpu", frames: int = 3, offset: int = 6) -> np.ndarray | None:
     """The depths of the training-free plane sweep's kept matches (:mod:`monoprior.model.geometric`,
     planes over :data:`SWEEP_RANGE_M`) on ``frames`` keyframes spread over ``seq``, each with the
@@ -194,4 +188,4 @@ def choose_depth_range(mode, planes_m: tuple[float, float], median_m=None) -> De
 
 
 __all__ = ["AUTO_HIGH", "AUTO_LOW", "AUTO_TARGET", "FAR_QUANTILE", "SWEEP_RANGE_M", "DepthRange", "choose_depth_range",
-           "parse_depth_range", "prior_median_depth", "sweep_depths", "sweep_median_depth"]
+           "parse_depth_range", "prior_median_depth", "sweep_depths"]

@@ -105,6 +105,9 @@ def open_sequence(cfg: RunConfig):
     return seq, opts
 
 
+AUTO_SMOOTH_NOTE = "--smooth-poses auto"  # marks the sequence's note that says why auto smoothed its poses
+
+
 def auto_smooth(seq, opts: dict):
     """``(sequence, reader options)`` after ``--smooth-poses auto`` (:func:`monoprior.io.inspect.auto_smoothing`):
     poses whose centres jitter by more than 2 mm per axis are read as ``--smooth-poses 3`` reads them
@@ -115,7 +118,7 @@ def auto_smooth(seq, opts: dict):
     k, j = auto_smoothing(seq)
     if not k:
         return seq, opts
-    note = (f"poses smoothed over {2 * k + 1} frames (--smooth-poses auto: their centres jitter by {1000 * j:.1f} mm per axis "
+    note = (f"poses smoothed over {2 * k + 1} frames ({AUTO_SMOOTH_NOTE}: their centres jitter by {1000 * j:.1f} mm per axis "
             f"as read, above the {1000 * JITTER_HINT_M:g} mm smooth motion leaves; --smooth-poses 0 keeps them)")
     return dataclasses.replace(smooth_poses(seq, k), notes=[*seq.notes, note]), {**opts, "smooth_poses": k}
 
@@ -126,7 +129,8 @@ def resolve_auto_smoothing(cfg: RunConfig, seq, opts: dict, m: Models) -> RunCon
     otherwise ``cfg`` as it is."""
     if cfg.reader.smooth_poses is not None or not opts.get("smooth_poses"):
         return cfg
-    m.note = "; ".join(x for x in (m.note, seq.notes[-1]) if x)
+    why = next((n for n in reversed(seq.notes) if AUTO_SMOOTH_NOTE in n), None)
+    m.note = "; ".join(x for x in (m.note, why) if x)
     return dataclasses.replace(cfg, reader=dataclasses.replace(cfg.reader, smooth_poses=int(opts["smooth_poses"])))
 
 
