@@ -41,6 +41,10 @@ def test_choice_of_the_range():
     assert not room.far_cut and "cut" not in room.line()
     near = choose_depth_range("auto", planes, (0.24, "the plane sweep's", 0.34))  # scaled: its far end at 2.1 m fits
     assert near.scale == pytest.approx(AUTO_TARGET / 0.24) and not near.far_cut
+    # the far end is judged against the model's own planes: planes to 20 m hold the hall's 5.1 m, to 6 m do not
+    wide = choose_depth_range("auto", (0.25, 20.0), (3.4, "the plane sweep's", 5.1))
+    assert wide.scale == 1.0 and not wide.far_cut and "cut" not in wide.line()
+    assert choose_depth_range("auto", (0.25, 6.0), (3.4, "the plane sweep's", 5.1)).far_cut
     calls = []
     choose_depth_range("fixed", planes, lambda: calls.append(1))
     assert not calls  # the prior is read only for "auto"

@@ -34,6 +34,7 @@ from monoprior.io.frame_selection import evenly_spaced
 AUTO_LOW, AUTO_HIGH = 0.5, 4.0  # metres: prior medians for which the planes stay as trained
 AUTO_TARGET = 1.5  # metres: where a scene outside that band has its median put
 FAR_QUANTILE = 95  # percentile of the sweep's matched depths that the run reports as the scene's far end
+FAR_CUT_FRACTION = 0.8  # of the planes' far end (4 m of the trained 5 m): a far end beyond it is reported as cut
 
 
 @dataclass(frozen=True)
@@ -48,12 +49,12 @@ class DepthRange:
 
     @property
     def far_cut(self) -> bool:
-        """Whether the scene's far end, as the sweep measured it, lies beyond ``AUTO_HIGH`` in the planes'
-        units: GT reached up to 1.7x the sweep's 95th percentile on procedural halls (far walls match
-        least), so part of such a scene lies beyond the planes' max, where the depth stops. A note, not a
-        rescale: scaling such scenes by their far end cost a real room-scale test scene far more than it
-        gained (docs/capture.md, "Depth range")."""
-        return self.far_m is not None and self.far_m * self.scale > AUTO_HIGH
+        """Whether the scene's far end, as the sweep measured it, lies beyond ``FAR_CUT_FRACTION`` of the
+        planes' far end (4 m of the trained 5 m; of whatever planes the model has): GT reached up to 1.7x
+        the sweep's 95th percentile on procedural halls (far walls match least), so part of such a scene
+        lies beyond the planes' max, where the depth stops. A note, not a rescale: scaling such scenes by
+        their far end cost a real room-scale test scene far more than it gained (docs/capture.md, "Depth range")."""
+        return self.far_m is not None and self.far_m > FAR_CUT_FRACTION * self.planes_m[1]
 
     def as_dict(self) -> dict:
         return {"scene_scale": self.scale, "planes_m": list(self.planes_m), "source": self.source, "prior_median_m": self.median_m,
@@ -187,5 +188,5 @@ def choose_depth_range(mode, planes_m: tuple[float, float], median_m=None) -> De
     return DepthRange(scale, (p0 / scale, p1 / scale), f"from {what} median depth {_fmt(med)} (--depth-range auto)", med, far)
 
 
-__all__ = ["AUTO_HIGH", "AUTO_LOW", "AUTO_TARGET", "FAR_QUANTILE", "SWEEP_RANGE_M", "DepthRange", "choose_depth_range",
+__all__ = ["AUTO_HIGH", "AUTO_LOW", "AUTO_TARGET", "FAR_CUT_FRACTION", "FAR_QUANTILE", "SWEEP_RANGE_M", "DepthRange", "choose_depth_range",
            "parse_depth_range", "prior_median_depth", "sweep_depths"]
