@@ -20,9 +20,14 @@ nothing here is committed):
   --mesh --poses``), training only;
 * ``single_train/<source>_<frame>_v<k>``: multi-view tuples synthesised from single real RGB-D
   frames (Watson et al.; ``monoprior synth --from-rgbd``): the training parts of TUM and ICL (every
-  k-th frame), Replica's 4, 3DMatch's 5, ScanNet's 3 and Redwood's 5 frames (several paths each);
-  each folder is one 8-view tuple (``single_view.json`` names its keyframe), training only;
-* ``train_sequences.txt`` / ``val_sequences.txt``: sequence list files for ``data.sequences``;
+  k-th frame), Replica's 4, ScanNet's 3 and Redwood's 5 frames (several paths each; not 3DMatch's,
+  which show the test room); each folder is one 8-view tuple (``single_view.json`` names its
+  keyframe), training only;
+* ``synth_far_val/scene_*`` (validation only) and ``synth_far_train/scene_*`` (the far-planes
+  experiment's training only): procedural halls 9-14 m across, other scene indices each;
+* ``train_sequences.txt`` / ``val_sequences.txt``: sequence list files for ``data.sequences``, and one
+  ``<name>.txt`` per ``experiment_lists`` entry (an experiment's training list, e.g.
+  ``train_sequences_far.txt``);
 * ``tuples_train.txt`` / ``tuples_val.txt``: the DeepVideoMVS crawler's training tuples (SimpleRecon
   format) and the online (test-protocol) keyframe tuples of the validation sequences;
 * ``prior_cache/``: the FastDepth prior of **every** frame (a :class:`monoprior.priors.PriorCache`,
@@ -138,7 +143,7 @@ def build_synthetic(split: ds.DataSplit, root: Path, width: int, height: int, th
         else:
             print(f"texture photos not found at {tex}: rooms use procedural textures only", file=sys.stderr)
     halls = ["--room-size", *map(str, c.far_room_size), "--room-height", *map(str, c.far_room_height)]
-    for part in ("train", "val") + (("far_val",) if c.far_val_dir else ()):
+    for part in ("train", "val") + tuple(p for p in ("far_val", "far_train") if getattr(c, f"{p}_dir")):
         out = root / getattr(c, f"{part}_dir")
         n, start, frames = (int(getattr(c, f"{part}_{k}")) for k in ("scenes", "start_index", "frames"))
         for i in range(start, start + n):
@@ -146,7 +151,7 @@ def build_synthetic(split: ds.DataSplit, root: Path, width: int, height: int, th
             if not _complete(folder, frames) or _synth_photo_dir(folder) != (photos[1] if photos else None):
                 rc = cli(["synth", "--out", str(out), "--scenes", "1", "--start-index", str(i), "--frames", str(frames),
                           "--seed", str(c.seed), "--size", f"{width}x{height}", "--threads", str(threads), "--quiet"]
-                         + photos + (halls if part == "far_val" else []))
+                         + photos + (halls if part.startswith("far_") else []))
                 if rc:
                     raise SystemExit(f"monoprior synth failed ({rc}) for scene {i}")
             info[f"{out.name}/{folder.name}"] = {"frames": frames}
@@ -281,6 +286,8 @@ def main(argv=None) -> int:
     train, val = split.train_folders(root), split.val_folders(root)
     ds.write_list(root / "train_sequences.txt", train)
     ds.write_list(root / "val_sequences.txt", val)
+    for name, entries in split.experiment_lists.items():  # an experiment's training list (never the shipped one)
+        ds.write_list(root / f"{name}.txt", ds.expand(root, entries))
     manifest["train"] = [str(p.relative_to(root)) for p in train]
     manifest["val"] = [str(p.relative_to(root)) for p in val]
     manifest["tuples"] = write_tuples(split, root)

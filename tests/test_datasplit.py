@@ -36,6 +36,20 @@ def test_temporal_parts_are_a_head_and_a_disjoint_tail():
     assert not set(split.train) & set(split.val)
 
 
+def test_experiment_lists_add_to_the_shipped_training_list_and_never_take_validation_scenes():
+    """The far-planes experiment trains on the shipped list plus halls of other scene indices than the
+    validation halls; its list is not the shipped one."""
+    split = load_split(SPLIT)
+    c = split.synthetic
+    far = split.experiment_lists["train_sequences_far"]
+    assert far[: len(split.train)] == split.train and f"{c.far_train_dir}/*" in far and f"{c.far_train_dir}/*" not in split.train
+    train_ix = set(range(c.far_train_start_index, c.far_train_start_index + c.far_train_scenes))
+    for part in ("far_val", "val", "train"):
+        start, n = getattr(c, f"{part}_start_index"), getattr(c, f"{part}_scenes")
+        assert not train_ix & set(range(start, start + n)), part
+    assert not set(far) & set(split.val)
+
+
 def test_the_split_file_is_checked_by_field(tmp_path):
     data = json.loads(SPLIT.read_text())
     bad = {**data, "temporal": {**data["temporal"], "icl_nuim": {**data["temporal"]["icl_nuim"], "val_tail_fraction": 1.5}}}

@@ -71,11 +71,17 @@ class SyntheticSplit:
     far_val_scenes: int = 0
     far_val_start_index: int = 3000
     far_val_frames: int = 100
+    # procedural halls for training an experiment (``DataSplit.experiment_lists``), never the shipped weights'
+    far_train_dir: str | None = None
+    far_train_scenes: int = 0
+    far_train_start_index: int = 4000
+    far_train_frames: int = 150
     far_room_size: tuple[float, float] = (9.0, 14.0)
     far_room_height: tuple[float, float] = (2.8, 3.6)
     command: str = ""
     textures_note: str = ""
     far_val_note: str = ""
+    far_train_note: str = ""
 
 
 @dataclass
@@ -154,6 +160,9 @@ class DataSplit:
     synthetic: SyntheticSplit | None = None
     replica: ReplicaSplit | None = None
     single_view: SingleViewSplit | None = None
+    experiment_lists: dict[str, list[str]] = field(default_factory=dict)
+    """further training lists, ``{name: entries}``, written as ``<name>.txt`` beside train_sequences.txt
+    (an experiment's ``data.sequences``; the shipped weights train on ``train``)"""
     description: str = ""
 
     # -- folders ---------------------------------------------------------------------------------
