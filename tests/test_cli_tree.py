@@ -47,6 +47,7 @@ def test_old_spellings_reach_the_same_fields():
     (["--depth-range", "0.5"], "--depth-range: depth range must be"),
     (["--format", "kitti"], "--format: must be one of"),
     (["--model", "mpf", "--hybrid-mode", "fill"], "--estimator.hybrid: settings of --model hybrid, but --model is mpf"),
+    (["--model", "mpf", "--estimator.geometric.min-score", "0.5"], "--estimator.geometric: settings of the plane sweep"),
     (["--fuse-geometric", "--mesh-from", "sweep"], "--fuse-geometric is --mesh-from both, not --mesh-from sweep"),
     (["--sensor-holdout"], "--prior.sensor-holdout: withholds the sensor's depth"),
     (["--stride", "0"], "--stride: must be >= 1, got 0"),  # the readers' own check, named as the option

@@ -214,3 +214,24 @@ def test_sources_that_disagree_hand_the_scale_to_the_fallback(half_plain):
     assert torch.allclose(t["depth_pred_s0_b1hw"], gt * 0.8 * s_sweep ** w, rtol=1e-4)
     with pytest.raises(ValueError, match="network_scale_sigma"):
         HybridConfig(network_scale_sigma=0.0)
+
+
+def test_the_runs_plane_sweep_options_reach_the_hybrids_sweep_at_the_networks_size():
+    """--estimator.geometric.* set the hybrid's own plane sweep (and so its scale and the adaptation's
+    pseudo-labels); its input size and sources stay the network's. Without them it is the default sweep."""
+    import warnings
+
+    from monoprior.model import get_config
+    from monoprior.model.geometric import GeometricConfig
+    from monoprior.model.hybrid import hybrid_geometric_config
+    from monoprior.pipeline.config import build_model
+
+    net_cfg = get_config("lite")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # untrained weights: only the sweep's settings are looked at
+        tuned, _ = build_model(None, net_cfg, kind="hybrid", geometric=GeometricConfig(min_score=0.5, image_width=64, num_sources=2))
+        plain, _ = build_model(None, net_cfg, kind="hybrid")
+    g = tuned.sweep.cfg
+    assert g.min_score == 0.5 and (g.image_width, g.image_height, g.num_sources) == (net_cfg.image_width, net_cfg.image_height, net_cfg.num_sources)
+    assert plain.sweep.cfg == hybrid_geometric_config(net_cfg) == GeometricConfig(
+        image_width=net_cfg.image_width, image_height=net_cfg.image_height, num_sources=net_cfg.num_sources)

@@ -105,6 +105,14 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
                                  f"{1000 * max_jitter_m:g} mm: the plane sweep's pseudo-labels carry the pose error, "
                                  "and fitting them can raise the depth error (docs/adapt.md, \"Run to run\"); "
                                  "--smooth-poses 3 smooths the poses first, --adapt adapts anyway")
+    # the pseudo-labels' plane sweep: the run's --estimator.geometric.* at the network's size and sources (the
+    # hybrid's own sweep); in the fingerprint only when set, so default runs keep theirs
+    from monoprior.model.geometric import GeometricConfig
+    from monoprior.model.hybrid import hybrid_geometric_config
+
+    if run_cfg.estimator.geometric != GeometricConfig():
+        fingerprint["geometric"] = dataclasses.asdict(run_cfg.estimator.geometric)
+    geometric_cfg = hybrid_geometric_config(m.model.cfg, run_cfg.estimator.geometric)
     prior_name = m.prior.name
     prior_weights = _prior_weights(run_cfg, m)
     if resume:
@@ -126,7 +134,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
                              f"the adaptation (needs {min_tuples}; monoprior adapt adapts without the check)")
     remaining = acfg.time_s - (time.perf_counter() - started)
     stride = int(state["stride"]) if state is not None and "stride" in state else None
-    prepare_tuples(data, m.prior, device, filter_cfg=pseudo_label_filter_config(),
+    prepare_tuples(data, m.prior, device, geometric_cfg=geometric_cfg, filter_cfg=pseudo_label_filter_config(),
                    budget_s=max(acfg.prepare_share * remaining, 1e-3), stride=stride, progress=progress)
     res = adapt_model(m.model, data, acfg, out, fingerprint, base, started=started, resume=resume, device=device,
                       progress=progress, step_hook=step_hook)

@@ -88,10 +88,11 @@ class HybridConfig:
             raise ValueError(f"hybrid fallback_scale must be 'prior' or 'network', got {self.fallback_scale!r}")
 
 
-def hybrid_geometric_config(network_cfg, **overrides) -> GeometricConfig:
-    """The plane sweep's settings for a network: its input size and number of sources."""
-    return GeometricConfig(image_width=network_cfg.image_width, image_height=network_cfg.image_height,
-                           num_sources=network_cfg.num_sources, **overrides)
+def hybrid_geometric_config(network_cfg, base: GeometricConfig | None = None, **overrides) -> GeometricConfig:
+    """The plane sweep's settings beside a network: ``base`` (the run's ``--estimator.geometric.*``;
+    default :class:`GeometricConfig`) at the network's input size and number of sources."""
+    return dataclasses.replace(base or GeometricConfig(), image_width=network_cfg.image_width,
+                               image_height=network_cfg.image_height, num_sources=network_cfg.num_sources, **overrides)
 
 
 class HybridDepthModel(nn.Module):

@@ -331,8 +331,9 @@ class RunConfig:
                               f"rescaled to them); --model {self.model} has none: use estimator, sweep or both")
         if self.model != "hybrid" and self.estimator.hybrid != HybridConfig():
             raise ConfigError("estimator.hybrid", f"settings of --model hybrid, but --model is {self.model}")
-        if self.model != "geometric" and self.estimator.geometric != GeometricConfig():
-            raise ConfigError("estimator.geometric", f"settings of --model geometric, but --model is {self.model}")
+        if self.model == "mpf" and not self.fuse_geometric and self.estimator.geometric != GeometricConfig():
+            raise ConfigError("estimator.geometric", "settings of the plane sweep (--model geometric, the hybrid's sweep, "
+                              "--mesh-from sweep / both), but this run has none")
         if self.threads is not None and self.threads < 1:
             raise ConfigError("threads", f"must be at least 1, got {self.threads}")
 
@@ -489,12 +490,13 @@ class RunSummary:
         return s + f" -> {self.out}"
 
 
-def build_aux_model(mcfg):
-    """The plane sweep of ``--fuse-geometric``, at the network's input size and number of sources."""
-    from monoprior.model.geometric import GeometricConfig, GeometricDepthModel
+def build_aux_model(mcfg, geometric: GeometricConfig | None = None):
+    """The plane sweep of ``--fuse-geometric``: ``geometric`` (the run's ``--estimator.geometric.*``) at the
+    network's input size and number of sources."""
+    from monoprior.model.geometric import GeometricDepthModel
+    from monoprior.model.hybrid import hybrid_geometric_config
 
-    return GeometricDepthModel(GeometricConfig(image_width=mcfg.image_width, image_height=mcfg.image_height,
-                                               num_sources=mcfg.num_sources))
+    return GeometricDepthModel(hybrid_geometric_config(mcfg, geometric))
 
 
 def resolve_device(device: str | None) -> torch.device:
@@ -544,9 +546,11 @@ def build_model(weights: str | None, network=None, device="cpu", seed: int = 0, 
         net.flip_average = bool(flip)
         if kind != "hybrid":
             return net
-        from monoprior.model.hybrid import HybridDepthModel
+        from monoprior.model.geometric import GeometricDepthModel
+        from monoprior.model.hybrid import HybridDepthModel, hybrid_geometric_config
 
-        return HybridDepthModel(net, config=hybrid)
+        # the run's --estimator.geometric.* options, at the network's (chosen) size and sources
+        return HybridDepthModel(net, sweep=GeometricDepthModel(hybrid_geometric_config(net.cfg, geometric)), config=hybrid)
 
     path = resolve_weights(weights)
     if path is not None:

@@ -391,7 +391,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     est = OnlineDepthEstimator(m.model, m.prior, OnlineConfig(frames=cfg.frames, seed=cfg.seed, scene_scale=m.depth_range.scale),
                                device=device,
                                prior_cache=m.prior_cache, sequence_name=str(Path(cfg.sequence).resolve()),
-                               aux_model=build_aux_model(m.model.cfg) if cfg.fuse_geometric and cfg.model == "mpf" else None,
+                               aux_model=build_aux_model(m.model.cfg, cfg.estimator.geometric) if cfg.fuse_geometric and cfg.model == "mpf" else None,
                                aux_output=cfg.aux_output if cfg.fuse_geometric and cfg.model == "hybrid" else None)
     clock = StageClock()
     counts = Counts(scene_scale=m.depth_range.scale)

@@ -165,6 +165,7 @@ class Estimator:
     prior: str | None = None
     prior_weights: str | None = None
     model_config: object = None  # RunConfig.model_config (None: its default); e.g. a HybridConfig
+    geometric: dict | None = None  # --estimator.geometric.* overrides ({field: value}; None: the defaults)
     filter: bool = False  # score the consistency-filtered depth (--filter) as well: the "filtered" row
     adapt: bool = False  # test-time adaptation first, by run's default rule (evaluate() needs its ``configure`` hook)
     # keyframes averaged into each one (run's --view-window): 0 each keyframe's own depth (what the campaign's
@@ -187,6 +188,7 @@ class Estimator:
             a += [f"--estimator.hybrid.{f.name.replace('_', '-')} {getattr(self.model_config, f.name)}"
                   for f in dataclasses.fields(self.model_config)
                   if f.name != "mode" and getattr(self.model_config, f.name) != getattr(default, f.name)]
+        a += [f"--estimator.geometric.{k.replace('_', '-')} {v}" for k, v in (self.geometric or {}).items()]
         a += ["--filter"] if self.filter else []
         a += [] if self.adapt else ["--no-adapt"]
         a += [f"--view-window {self.view_window}"] if self.view_window is not None else []
@@ -229,6 +231,9 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
                                  **({"view_space": est.view_space} if est.view_space is not None else {}))
     if est.model_config is not None:  # a HybridConfig
         cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, hybrid=est.model_config))
+    if est.geometric:
+        cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(
+            cfg.estimator, geometric=dataclasses.replace(cfg.estimator.geometric, **est.geometric)))
     cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=None if est.adapt else False,
                                                              seed=int(est.adapt_seed)))
     if est.adapt:
