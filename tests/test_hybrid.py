@@ -235,3 +235,25 @@ def test_the_runs_plane_sweep_options_reach_the_hybrids_sweep_at_the_networks_si
     assert g.min_score == 0.5 and (g.image_width, g.image_height, g.num_sources) == (net_cfg.image_width, net_cfg.image_height, net_cfg.num_sources)
     assert plain.sweep.cfg == hybrid_geometric_config(net_cfg) == GeometricConfig(
         image_width=net_cfg.image_width, image_height=net_cfg.image_height, num_sources=net_cfg.num_sources)
+
+
+def test_the_frames_scale_leaves_out_matches_the_network_puts_beyond_the_sweeps_planes():
+    """scale_far_fraction: a far wall that the network puts at 6 m and the sweep's 5 m planes can only
+    "match" at 4.5 m is no measurement of the scale; the near half (network and sweep agree) sets it."""
+    gt = torch.full((1, 1, 96, 128), 2.0)
+    net = gt.clone()
+    net[..., 64:] = 6.0
+    matched = gt.clone()
+    matched[..., 64:] = 4.5  # censored by the planes' far end
+    keep = torch.ones_like(gt, dtype=torch.bool)
+    conf = torch.ones_like(gt)
+    sweep = GeometricDepthModel(CFG)
+    scales = {}
+    for frac in (None, 0.8):
+        model = HybridDepthModel(ScaledGT(gt, 1.0), sweep, HybridConfig(mode="frame", scale_far_fraction=frac))
+        out, scale, _ = model.combine(net, matched, keep, conf)
+        scales[frac] = float(scale[0])
+    assert scales[0.8] == pytest.approx(1.0)  # the matches inside the planes agree with the network
+    assert scales[None] < 0.9  # every match: the far wall's censored matches pull the frame nearer
+    with pytest.raises(ValueError, match="scale_far_fraction"):
+        HybridConfig(scale_far_fraction=1.5)

@@ -23,6 +23,11 @@ enough for their error; pose error against a short baseline makes each source se
 farther. Their spread (``scale_spread_b``) is taken as the sweep's log-scale error, ``network_scale_sigma``
 as the network's, and the frame's log scale is the inverse-variance mean of both (``sweep_weight_b``).
 
+The sweep's planes end at 5 m, so a far wall can only "match" on one of its last planes: with
+:attr:`HybridConfig.scale_far_fraction` the frame's scale is measured only on the kept matches where the
+network's depth lies inside that fraction of the sweep's far plane (the rest are censored, not
+measurements of the scale).
+
 So the output's metric scale comes from the geometry of the poses wherever the frame matched, and its
 structure from the network where nothing matched. A frame whose views decide nothing (fewer kept
 matches than ``min_scale_pixels``: a textureless wall, no baseline) takes the monocular prior's metric
@@ -30,7 +35,7 @@ scale (:attr:`HybridConfig.fallback_scale`): the network's depth times the media
 
 Outputs: the sweep's depth keys (``depth_pred_s{i}_b1hw``, ``log_depth_pred_s{i}_b1hw``), its
 ``match_mask_b1hw`` and ``confidence_b1hw``, ``prior_scale_b`` (the frame's sweep / network median
-ratio), ``scale_pixels_b`` (the kept matches it was measured on) and ``scale_from_sweep_b`` (whether they
+ratio), ``scale_pixels_b`` (the kept matches it was measured on: :meth:`HybridDepthModel.scale_matches`) and ``scale_from_sweep_b`` (whether they
 were enough, ``min_scale_pixels``; else the scale is the fallback's), the sweep's ``source_log_offsets_bs`` and
 ``scale_spread_b``, ``sweep_weight_b`` (with ``network_scale_sigma`` only), ``network_depth_s0_b1hw`` (the network's own depth), ``sweep_depth_s0_b1hw`` (the plane sweep's
 depth with its holes filled from the prior as ``--model geometric`` fills them: the stream that
@@ -74,6 +79,10 @@ class HybridConfig:
     """the local scale's box side (pixels at s0); None: the plane sweep's (GeometricConfig.prior_scale_window)"""
     scale_shrink: float | None = None
     """the local scale's shrinkage (pseudo-matches at the frame's scale); None: the plane sweep's"""
+    scale_far_fraction: float | None = None
+    """the frame's scale measured only on kept matches where the network's depth lies below this fraction
+    of the sweep's far plane (a surface the network puts beyond the sweep's planes is one the sweep
+    cannot measure: its match is censored); None (default): on every kept match"""
     network_scale_sigma: float | None = None
     """the network's own per-frame log-scale error: each frame's sweep scale is weighed against it by how
     far the sweep's sources disagree (inverse-variance, docs/geometric.md); None (default): the sweep's
@@ -82,6 +91,8 @@ class HybridConfig:
     def __post_init__(self):
         if self.mode not in HYBRID_MODES:
             raise ValueError(f"hybrid mode must be one of {', '.join(HYBRID_MODES)}, got {self.mode!r}")
+        if self.scale_far_fraction is not None and not 0 < self.scale_far_fraction <= 1:
+            raise ValueError(f"hybrid scale_far_fraction must be in (0, 1] or None, got {self.scale_far_fraction!r}")
         if self.network_scale_sigma is not None and not self.network_scale_sigma > 0:
             raise ValueError(f"hybrid network_scale_sigma must be positive or None, got {self.network_scale_sigma!r}")
         if self.fallback_scale not in ("prior", "network"):
@@ -137,9 +148,10 @@ class HybridDepthModel(nn.Module):
         network's own (:meth:`sweep_weight` of the sweep's ``spread_b``; 1 without
         ``network_scale_sigma``); in a frame without enough matches (weight 0) the ``fallback_scale``'s
         (``prior_b1hw``: the monocular prior's depth)."""
-        log_s, scale, net = self.sweep.prior_scale(matched_b1hw, keep_b1hw, network_b1hw)
+        measure = self.scale_matches(keep_b1hw, network_b1hw)
+        log_s, scale, net = self.sweep.prior_scale(matched_b1hw, measure, network_b1hw)
         keep = keep_b1hw & (matched_b1hw > 0)
-        weight = self.sweep_weight(spread_b, scale) * self.scale_from_sweep(keep, net).to(scale.dtype)
+        weight = self.sweep_weight(spread_b, scale) * self.scale_from_sweep(measure & (matched_b1hw > 0), net).to(scale.dtype)
         if bool((weight < 1).any()):  # a frame that takes (part of) its scale elsewhere
             # without enough matches (weight 0): the fallback's; a matched frame whose sources disagree leans
             # on the network's own scale (log 1: the learned prior's was far worse, docs/geometric.md)
@@ -164,6 +176,17 @@ class HybridDepthModel(nn.Module):
                 mixed = torch.exp(w * torch.log(matched_b1hw.clamp(min=1e-6)) + (1 - w) * torch.log(scaled.clamp(min=1e-6)))
                 out[mode] = torch.where(keep & (scaled > 0), mixed, torch.where(keep, matched_b1hw, scaled))
         return out, scale, weight
+
+    def scale_matches(self, keep_b1hw, network_b1hw) -> torch.Tensor:
+        """The kept matches that measure the frame's scale: all of them, or with ``scale_far_fraction``
+        those where the network's depth lies below that fraction of the sweep's far plane."""
+        frac = self.hybrid_cfg.scale_far_fraction
+        if frac is None:
+            return keep_b1hw
+        n = network_b1hw
+        if n.shape[-2:] != keep_b1hw.shape[-2:]:
+            n = torch.nn.functional.interpolate(n, size=keep_b1hw.shape[-2:], mode="nearest-exact")
+        return keep_b1hw & (n < frac * self.sweep.cfg.max_depth)
 
     @staticmethod
     def scale_pixels(keep_b1hw, net_b1hw) -> torch.Tensor:
@@ -226,7 +249,7 @@ class HybridDepthModel(nn.Module):
         out["prior_scale_b"] = scale
         if self.hybrid_cfg.network_scale_sigma is not None:  # the frame's scale was weighed (else the sweep's alone)
             out["sweep_weight_b"] = weight
-        keep = (geo["match_mask_b1hw"] > 0) & (geo["matched_depth_b1hw"] > 0)
+        keep = self.scale_matches((geo["match_mask_b1hw"] > 0) & (geo["matched_depth_b1hw"] > 0), net_d)
         out["scale_pixels_b"] = self.scale_pixels(keep, net_d)
         out["scale_from_sweep_b"] = self.scale_from_sweep(keep, net_d)
         out["network_depth_s0_b1hw"] = net["depth_pred_s0_b1hw"]
