@@ -69,13 +69,19 @@ def estimators() -> dict:
     # the default with the views averaged in inverse depth (--view-space inverse: unbiased under a keyframe's
     # scale error from pose jitter, docs/filtering.md)
     rows["hybrid-frame-adapt-harmonic"] = Estimator(model="hybrid", model_config=frame, adapt=True, view_space="inverse", **net, **avg)
+    # the frame's scale measured only on the kept matches whose network depth lies inside 80 % of the sweep's
+    # planes (--estimator.hybrid.scale-far-fraction 0.8): a surface the network puts beyond them is one the
+    # sweep's 5 m planes cannot measure (docs/geometric.md)
+    inside = HybridConfig(mode="frame", scale_far_fraction=0.8)
+    rows["hybrid-frame-inside"] = Estimator(model="hybrid", model_config=inside, **net, **avg)
+    rows["hybrid-frame-adapt-inside"] = Estimator(model="hybrid", model_config=inside, adapt=True, **net, **avg)
     return rows
 
 
 def experiment_rows() -> dict:
     """The plane-sweep hint networks of configs/experiments/sweep_hints*.yaml, the prior-pathway
     networks of configs/experiments/prior_gain.yaml and prior_decisive.yaml and the prior anchor of
-    prior_anchor.yaml, when trained here (issue "Generalise"; not shipped):
+    prior_anchor.yaml and the far-planes network of far_planes.yaml, when trained here (issue "Generalise"; not shipped):
     each with the sweep's hints alone, blended as the hybrid blends, and without hints (the network
     alone: no sweep, so no hint)."""
     from monoprior.model.hybrid import HybridConfig
@@ -104,19 +110,43 @@ def experiment_rows() -> dict:
         rows["prior-anchor-network"] = Estimator(**anchored, **avg)
         rows["prior-anchor-hybrid-frame"] = Estimator(model="hybrid", model_config=frame, **anchored, **avg)
         rows["prior-anchor-hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=frame, adapt=True, **anchored, **avg)
+    # the far range (configs/experiments/far_planes.yaml, then far_planes_continue.yaml): the shipped network
+    # continued with planes to 10 m on the shipped tuples plus training halls; beside it the shipped weights with the same planes declared
+    # and no training for them (zero shot), so the table shows what the training did
+    for tag, run in (("far-planes-zero-shot", "far_planes_zero_shot"), ("far-planes", "far_planes"),
+                     ("far-planes-2", "far_planes_continue")):
+        w = REPO / "runs" / "experiments" / run / "weights.safetensors"
+        if not w.is_file():
+            continue
+        far, avg, frame = {**default_network(), "weights": str(w)}, dict(view_window=None), HybridConfig(mode="frame")
+        rows[f"{tag}-network"] = Estimator(**far, **avg)
+        rows[f"{tag}-hybrid-frame"] = Estimator(model="hybrid", model_config=frame, **far, **avg)
+        if tag != "far-planes-zero-shot":
+            rows[f"{tag}-hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=frame, adapt=True, **far, **avg)
+            # the frame's scale weighed against the network's own by the sweep's sources' agreement (the estimators
+            # table's trust rows, --estimator.hybrid.network-scale-sigma 0.1)
+            trust = HybridConfig(mode="frame", network_scale_sigma=0.1)
+            rows[f"{tag}-hybrid-frame-trust"] = Estimator(model="hybrid", model_config=trust, **far, **avg)
+            rows[f"{tag}-hybrid-frame-adapt-trust"] = Estimator(model="hybrid", model_config=trust, adapt=True, **far, **avg)
+            # the frame's scale from the kept matches the network puts inside 80 % of the sweep's 5 m planes
+            # (--estimator.hybrid.scale-far-fraction 0.8): beyond, the sweep cannot measure
+            inside = HybridConfig(mode="frame", scale_far_fraction=0.8)
+            rows[f"{tag}-hybrid-frame-inside"] = Estimator(model="hybrid", model_config=inside, **far, **avg)
+            rows[f"{tag}-hybrid-frame-adapt-inside"] = Estimator(model="hybrid", model_config=inside, adapt=True, **far, **avg)
     return rows
 
 
 def adaptation_group(est) -> str | None:
     """What an adapted row's test-time adaptation depends on (None: the row does not adapt). The
     adaptation fine-tunes the network alone on the sequence as read, so it depends on the weights, the
-    prior, the reader's poses (``smooth_poses``), ``flip`` (mirrored steps) and ``size``; not on the
+    prior, the reader's poses (``smooth_poses``), ``flip`` (mirrored steps), ``size`` and the plane sweep's
+    settings (``geometric``: the pseudo-labels); not on the
     hybrid's combination nor on the view averaging. The adaptation's own fingerprint is checked again
     when its weights are reused (``run_adaptation``), so a wrong grouping adapts afresh, never mixes."""
     if not est.adapt:
         return None
     return json.dumps({k: getattr(est, k) for k in ("weights", "prior", "prior_weights", "flip", "smooth_poses", "size",
-                                                  "adapt_seed")},
+                                                  "adapt_seed", "geometric")},
                       sort_keys=True, default=str)
 
 

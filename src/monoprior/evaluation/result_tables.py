@@ -291,7 +291,9 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-frame-adapt-smooth": "the default with `--smooth-poses 3` (poses always smoothed over 7 frames)",
                     "hybrid-frame-trust": "`--hybrid-mode frame`, the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`, no adaptation)",
                     "hybrid-frame-adapt-trust": "the default with the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`)",
-                    "hybrid-frame-adapt-harmonic": "the default with the views averaged in inverse depth (`--view-space inverse`)"}
+                    "hybrid-frame-adapt-harmonic": "the default with the views averaged in inverse depth (`--view-space inverse`)",
+                    "hybrid-frame-inside": "`--hybrid-mode frame`, the frame's scale from the matches the network puts inside 80 % of the sweep's planes (`--estimator.hybrid.scale-far-fraction 0.8`, no adaptation)",
+                    "hybrid-frame-adapt-inside": "the default with the frame's scale from the matches the network puts inside 80 % of the sweep's planes (`--estimator.hybrid.scale-far-fraction 0.8`)"}
 
 
 def adaptation_cell(a) -> str:
