@@ -133,6 +133,11 @@ def experiment_rows() -> dict:
             inside = HybridConfig(mode="frame", scale_far_fraction=0.8)
             rows[f"{tag}-hybrid-frame-inside"] = Estimator(model="hybrid", model_config=inside, **far, **avg)
             rows[f"{tag}-hybrid-frame-adapt-inside"] = Estimator(model="hybrid", model_config=inside, adapt=True, **far, **avg)
+            # and the adaptation's pseudo-labels censored the same way (--adapt-pseudo-far 0.8)
+            rows[f"{tag}-hybrid-frame-adapt-far"] = Estimator(model="hybrid", model_config=frame, adapt=True, adapt_pseudo_far=0.8,
+                                                              **far, **avg)
+            rows[f"{tag}-hybrid-frame-adapt-far-inside"] = Estimator(model="hybrid", model_config=inside, adapt=True,
+                                                                     adapt_pseudo_far=0.8, **far, **avg)
     return rows
 
 
@@ -146,7 +151,7 @@ def adaptation_group(est) -> str | None:
     if not est.adapt:
         return None
     return json.dumps({k: getattr(est, k) for k in ("weights", "prior", "prior_weights", "flip", "smooth_poses", "size",
-                                                  "adapt_seed", "geometric")},
+                                                  "adapt_seed", "adapt_pseudo_far", "geometric")},
                       sort_keys=True, default=str)
 
 

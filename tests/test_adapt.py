@@ -103,6 +103,26 @@ def test_tuples_and_pseudo_labels_follow_the_runs_scene_scale(setup):
     assert both.float().mean() > 0.2 and float((a[both] / b[both]).median()) == pytest.approx(0.5, rel=0.02)
 
 
+def test_pseudo_labels_stop_short_of_the_sweeps_far_plane_when_asked(setup):
+    """--adapt-pseudo-far: no pseudo-label at or beyond that share of the sweep's far plane; the labels
+    inside it are the same matches."""
+    _, _, _, data, _ = setup
+    geo = GeometricDepthModel(GeometricConfig(image_width=TINY.image_width, image_height=TINY.image_height,
+                                              num_sources=TINY.num_sources)).eval()
+    batch = data.batch(data.tuples[len(data.tuples) // 2])
+    with torch.no_grad():
+        every = _pseudo_raw(geo, batch)
+        far_m = float(every[every > 0].quantile(0.5))  # a cut inside the sample's depths, so both sides are populated
+        cut = _pseudo_raw(geo, batch, far_m)
+    assert (every >= far_m).any() and not (cut >= far_m).any()
+    inside = (every > 0) & (every < far_m)
+    assert torch.equal(cut[inside], every[inside]) and (cut > 0).sum() == inside.sum()
+    assert AdaptConfig().fingerprint() == {k: v for k, v in AdaptConfig(pseudo_far_fraction=0.8).fingerprint().items()
+                                           if k != "pseudo_far_fraction"}  # unset: the fingerprint of older adaptations
+    with pytest.raises(InputError, match="--adapt-pseudo-far"):
+        AdaptConfig(pseudo_far_fraction=1.5).validate()
+
+
 def test_a_scene_5x_smaller_at_a_5x_smaller_depth_range_adapts_as_the_original(setup, tmp_path):
     """The sample with every camera translation divided by 5, run at a depth range 5x smaller (scale 5),
     is the original in the network's units: the same tuples and the same adapted weights."""

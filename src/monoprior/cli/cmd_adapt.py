@@ -36,6 +36,8 @@ def adapt_config(options):
     kw = {"time_s": float(options.time), "dtype": "float32" if options.fp32 else "float16", "seed": int(options.seed)}
     if options.lr is not None:
         kw["lr"] = float(options.lr)
+    if getattr(options, "pseudo_far", None) is not None:
+        kw["pseudo_far_fraction"] = float(options.pseudo_far)
     cfg = AdaptConfig(**kw)
     cfg.validate()
     return cfg
@@ -135,6 +137,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     remaining = acfg.time_s - (time.perf_counter() - started)
     stride = int(state["stride"]) if state is not None and "stride" in state else None
     prepare_tuples(data, m.prior, device, geometric_cfg=geometric_cfg, filter_cfg=pseudo_label_filter_config(),
+                   far_fraction=acfg.pseudo_far_fraction,
                    budget_s=max(acfg.prepare_share * remaining, 1e-3), stride=stride, progress=progress)
     res = adapt_model(m.model, data, acfg, out, fingerprint, base, started=started, resume=resume, device=device,
                       progress=progress, step_hook=step_hook)

@@ -162,23 +162,27 @@ def gather_tuples(seq, width: int, height: int, num_sources: int, seed: int = 0,
     return data
 
 
-def _pseudo_raw(geo_model, batch: dict) -> torch.Tensor:
-    """The plane sweep's kept matches (metres, 0 where it kept none), s0 grid, (h, w) float32."""
+def _pseudo_raw(geo_model, batch: dict, far_m: float | None = None) -> torch.Tensor:
+    """The plane sweep's kept matches (metres, 0 where it kept none; with ``far_m`` also where they lie
+    at or beyond it), s0 grid, (h, w) float32."""
     own = {k: v for k, v in batch.items() if not k.startswith("prior_")}  # matches only: no prior-filled holes
     out = geo_model(own)
     keep = out["match_mask_b1hw"][0, 0] > 0.5
     d = out["matched_depth_b1hw"][0, 0].float()
+    if far_m is not None:
+        keep = keep & (d < far_m)
     return torch.where(keep & torch.isfinite(d) & (d > 0), d, torch.zeros_like(d))
 
 
 @torch.no_grad()
 def prepare_tuples(data: AdaptData, prior, device="cpu", geometric_cfg=None, filter_cfg: ConsistencyConfig | None = None,
                    budget_s: float | None = None, max_tuples: int | None = None, stride: int | None = None,
-                   progress: bool = False) -> AdaptData:
+                   progress: bool = False, far_fraction: float | None = None) -> AdaptData:
     """Step 2 of the module docstring, in place. ``budget_s``: seconds this step may take; the
     first tuple's cost sets the stride over the tuples so that the rest fits (1 when it does).
     ``max_tuples``: at most this many tuples, evenly spaced. ``stride``: this stride, whatever the
-    budget (a resumed adaptation keeps its own). The tuples not chosen are dropped."""
+    budget (a resumed adaptation keeps its own). The tuples not chosen are dropped.``far_fraction``: pseudo-labels only below that fraction of the sweep's far plane
+    (``AdaptConfig.pseudo_far_fraction``)."""
     from tqdm import tqdm
 
     from monoprior.model.geometric import GeometricConfig, GeometricDepthModel
@@ -189,6 +193,7 @@ def prepare_tuples(data: AdaptData, prior, device="cpu", geometric_cfg=None, fil
     device = torch.device(device)
     gcfg = geometric_cfg or GeometricConfig(image_width=data.width, image_height=data.height, num_sources=data.num_sources)
     geo = GeometricDepthModel(gcfg).to(device).eval()
+    far_m = None if far_fraction is None else float(far_fraction) * gcfg.max_depth  # labels only inside the planes' far end
     filt = ConsistencyFilter(filter_cfg or pseudo_label_filter_config())
     n = len(data.tuples)
     forced = stride is not None
@@ -205,7 +210,7 @@ def prepare_tuples(data: AdaptData, prior, device="cpu", geometric_cfg=None, fil
         if data.scene_scale != 1.0:  # the prior in the model's units, as the run gives it
             prior_batch["prior_depth_b1hw"] = prior_batch["prior_depth_b1hw"] * data.scene_scale
         t.prior = {k: v.detach().to("cpu", torch.float16) for k, v in prior_batch.items()}
-        raws[pos] = _pseudo_raw(geo, data.batch(t, device)).cpu()
+        raws[pos] = _pseudo_raw(geo, data.batch(t, device), far_m).cpu()
 
     bar = tqdm(total=n, desc="adapt: pseudo-labels", unit="keyframe", disable=not progress, leave=False)
     try:

@@ -236,6 +236,8 @@ class AdaptOptions:
     """write the adapted weights in float32 (default float16)"""
     seed: Annotated[int, arg(aliases=("--adapt-seed",))] = 0
     """seed of the adaptation's order of training tuples (and mirrored steps): another seed measures its run-to-run spread (docs/adapt.md)"""
+    pseudo_far: Annotated[float | None, arg(aliases=("--adapt-pseudo-far",))] = None
+    """pseudo-labels only below this fraction of the plane sweep's far plane (e.g. 0.8: 4 m of its 5 m), for a network whose planes reach farther than the sweep's; default: every consistent match"""
 
     def validate(self) -> None:
         _positive("time", self.time, " of seconds")

@@ -176,6 +176,7 @@ class Estimator:
     flip: bool = False  # run's --flip (test-time flip average)
     smooth_poses: int | None = None  # run's --smooth-poses K (0: poses as read; None: its default, auto)
     adapt_seed: int = 0  # run's --adapt-seed (the adaptation's tuple order)
+    adapt_pseudo_far: float | None = None  # run's --adapt-pseudo-far (pseudo-labels inside that share of the sweep's planes)
 
     def run_args(self) -> str:
         a = [f"--model {self.model}"] if self.model != "mpf" else []
@@ -197,6 +198,7 @@ class Estimator:
         a += ["--flip"] if self.flip else []
         a += [f"--smooth-poses {self.smooth_poses}"] if self.smooth_poses is not None else []
         a += [f"--adapt-seed {self.adapt_seed}"] if self.adapt and self.adapt_seed else []
+        a += [f"--adapt-pseudo-far {self.adapt_pseudo_far}"] if self.adapt and self.adapt_pseudo_far is not None else []
         return " ".join(a)
 
 
@@ -235,7 +237,7 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
         cfg = dataclasses.replace(cfg, estimator=dataclasses.replace(
             cfg.estimator, geometric=dataclasses.replace(cfg.estimator.geometric, **est.geometric)))
     cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=None if est.adapt else False,
-                                                             seed=int(est.adapt_seed)))
+                                                             seed=int(est.adapt_seed), pseudo_far=est.adapt_pseudo_far))
     if est.adapt:
         if configure is None:
             raise ValueError("an adapted estimator needs the configure hook that adapts (the CLI's adapt_or_skip)")

@@ -90,6 +90,10 @@ class AdaptConfig:
     # share of the steps on the tuple's mirror image (monoprior.model.flip): a run with --flip predicts both
     # orientations, so its adaptation fits both (0.5); 0 fits the tuples as given
     mirror_share: float = 0.0
+    # pseudo-labels only below this fraction of the plane sweep's far plane (None: every consistent match): a
+    # surface beyond the sweep's planes can only match on an end plane, so such labels would pull a network
+    # whose planes reach farther back to the sweep's far end (docs/geometric.md, "Planes to 10 m")
+    pseudo_far_fraction: float | None = None
 
     def validate(self) -> None:
         if not (self.time_s > 0 and math.isfinite(self.time_s)):
@@ -103,6 +107,8 @@ class AdaptConfig:
         for k in ("lr", "max_epochs", "eval_every", "patience", "prepare_share"):
             if not getattr(self, k) > 0:
                 raise InputError(None, f"adaptation option {k} must be positive, got {getattr(self, k)}")
+        if self.pseudo_far_fraction is not None and not 0 < self.pseudo_far_fraction <= 1:
+            raise InputError(None, f"--adapt-pseudo-far must be in (0, 1], got {self.pseudo_far_fraction}")
         if not 0 <= self.mirror_share <= 1:
             raise InputError(None, f"adaptation option mirror_share must be in [0, 1], got {self.mirror_share}")
         for k in ("photometric_weight", "pseudo_weight", "smoothness_weight", "pull_weight"):
@@ -111,7 +117,10 @@ class AdaptConfig:
 
     def fingerprint(self) -> dict:
         """The options a resumed adaptation must share (the budget may change)."""
-        return {k: v for k, v in asdict(self).items() if k not in ("time_s", "checkpoint_every_s")}
+        out = {k: v for k, v in asdict(self).items() if k not in ("time_s", "checkpoint_every_s")}
+        if out.get("pseudo_far_fraction") is None:  # unset: the fingerprint of adaptations made before it existed
+            out.pop("pseudo_far_fraction", None)
+        return out
 
 
 # ------------------------------------------------------------------------------------------ features
