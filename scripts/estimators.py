@@ -121,6 +121,11 @@ def experiment_rows() -> dict:
         far, avg, frame = {**default_network(), "weights": str(w)}, dict(view_window=None), HybridConfig(mode="frame")
         rows[f"{tag}-network"] = Estimator(**far, **avg)
         rows[f"{tag}-hybrid-frame"] = Estimator(model="hybrid", model_config=frame, **far, **avg)
+        # the network inside the hybrid, as it is (--hybrid-mode network): given the sweep's matches as hints
+        rows[f"{tag}-hinted-network"] = Estimator(model="hybrid", model_config=HybridConfig(mode="network"), **far, **avg)
+        # the frame combination around the network without the sweep's hints (--estimator.hybrid.hints False)
+        rows[f"{tag}-hybrid-frame-no-hints"] = Estimator(model="hybrid", model_config=HybridConfig(mode="frame", hints=False),
+                                                         **far, **avg)
         if tag != "far-planes-zero-shot":
             rows[f"{tag}-hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=frame, adapt=True, **far, **avg)
             # the frame's scale weighed against the network's own by the sweep's sources' agreement (the estimators

@@ -127,6 +127,10 @@ def test_hybrid_gives_a_hint_network_the_sweeps_matches(hints):
         keep = out["match_mask_b1hw"] > 0
         assert torch.equal(net.seen["hint_depth_b1hw"] > 0, keep & (out["matched_depth_b1hw"] > 0))
     assert torch.equal(out["depth_pred_s0_b1hw"], net(batch)["depth_pred_s0_b1hw"])  # mode "network": its depth as it is
+    # --estimator.hybrid.hints False: a hint network inside the hybrid gets no hints
+    off = _Recorder(hints)
+    HybridDepthModel(off, config=HybridConfig(mode="network", hints=False))(batch)
+    assert "hint_depth_b1hw" not in off.seen
 
 
 def test_training_runs_the_sweep_and_fails_its_hints_reproducibly():

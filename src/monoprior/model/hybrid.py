@@ -79,6 +79,9 @@ class HybridConfig:
     """the local scale's box side (pixels at s0); None: the plane sweep's (GeometricConfig.prior_scale_window)"""
     scale_shrink: float | None = None
     """the local scale's shrinkage (pseudo-matches at the frame's scale); None: the plane sweep's"""
+    hints: bool = True
+    """give a network trained with the sweep's hints (``sweep_hints``) the sweep's matches; False: none
+    (the hint encoder then leaves the volume as the network without it has it)"""
     scale_far_fraction: float | None = None
     """the frame's scale measured only on kept matches where the network's depth lies below this fraction
     of the sweep's far plane (a surface the network puts beyond the sweep's planes is one the sweep
@@ -232,7 +235,7 @@ class HybridDepthModel(nn.Module):
         own = {k: v for k, v in batch.items() if k not in NETWORK_FEATURE_KEYS and (k == "prior_depth_b1hw" or not k.startswith("prior_"))}
         with _section("plane_sweep", timings, batch["image_b3hw"].device):
             geo = self.sweep(own)
-        if getattr(self.network.cfg, "sweep_hints", False):  # a network trained with the sweep's matches as hints gets them
+        if getattr(self.network.cfg, "sweep_hints", False) and self.hybrid_cfg.hints:  # a hint network gets the sweep's matches
             batch = {**batch, **sweep_hints(geo)}
         net = self.network(batch, timings=timings)
         with _section("combine", timings, batch["image_b3hw"].device):
