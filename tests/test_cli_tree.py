@@ -41,6 +41,18 @@ def test_old_spellings_reach_the_same_fields():
     assert dotted.filter.rel == 0.2 and dotted.estimator.geometric.zncc_window == 9
 
 
+def test_an_estimator_rows_options_are_its_run_command_line():
+    """The estimators table prints each row's options as `monoprior run` takes them (bools as flags)."""
+    from monoprior.model.hybrid import HybridConfig
+    from monoprior.pipeline.validation import Estimator
+
+    est = Estimator(model="hybrid", model_config=HybridConfig(mode="frame", hints=False, scale_far_fraction=0.8),
+                    geometric={"min_score": 0.5}, adapt=True, adapt_pseudo_far=0.8, view_window=None)
+    cfg = config_from_argv(["S", "--out", "O", *shlex.split(est.run_args())])
+    assert cfg.model == "hybrid" and cfg.estimator.hybrid == est.model_config and cfg.estimator.geometric.min_score == 0.5
+    assert cfg.adapt.pseudo_far == 0.8
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--filter.rel", "2"], "--filter.rel: must be in (0, 1), got 2"),
     (["--eval-range", "2", "1"], "--eval-range: needs 0 <= MIN < MAX, got 2 1"),

@@ -186,10 +186,10 @@ class Estimator:
         a += [f"--hybrid-mode {self.model_config.mode}"] if getattr(self.model_config, "mode", None) else []
         if self.model_config is not None and dataclasses.is_dataclass(self.model_config):
             default = type(self.model_config)()
-            a += [f"--estimator.hybrid.{f.name.replace('_', '-')} {getattr(self.model_config, f.name)}"
+            a += [_flag("estimator.hybrid", f.name, getattr(self.model_config, f.name))
                   for f in dataclasses.fields(self.model_config)
                   if f.name != "mode" and getattr(self.model_config, f.name) != getattr(default, f.name)]
-        a += [f"--estimator.geometric.{k.replace('_', '-')} {v}" for k, v in (self.geometric or {}).items()]
+        a += [_flag("estimator.geometric", k, v) for k, v in (self.geometric or {}).items()]
         a += ["--filter"] if self.filter else []
         a += [] if self.adapt else ["--no-adapt"]
         a += [f"--view-window {self.view_window}"] if self.view_window is not None else []
@@ -200,6 +200,14 @@ class Estimator:
         a += [f"--adapt-seed {self.adapt_seed}"] if self.adapt and self.adapt_seed else []
         a += [f"--adapt-pseudo-far {self.adapt_pseudo_far}"] if self.adapt and self.adapt_pseudo_far is not None else []
         return " ".join(a)
+
+
+def _flag(section: str, name: str, value) -> str:
+    """The command-line option that sets ``section.name`` to ``value`` (a bool as its flag, as tyro spells it)."""
+    opt = name.replace("_", "-")
+    if isinstance(value, bool):
+        return f"--{section}.{opt}" if value else f"--{section}.no-{opt}"
+    return f"--{section}.{opt} {value}"
 
 
 def default_network() -> dict:
