@@ -36,7 +36,7 @@ def adapt_config(options):
     kw = {"time_s": float(options.time), "dtype": "float32" if options.fp32 else "float16", "seed": int(options.seed)}
     if options.lr is not None:
         kw["lr"] = float(options.lr)
-    if getattr(options, "pseudo_far", None) is not None:
+    if options.pseudo_far is not None:
         kw["pseudo_far_fraction"] = float(options.pseudo_far)
     cfg = AdaptConfig(**kw)
     cfg.validate()

@@ -203,11 +203,17 @@ class Estimator:
 
 
 def _flag(section: str, name: str, value) -> str:
-    """The command-line option that sets ``section.name`` to ``value`` (a bool as its flag, as tyro spells it)."""
-    opt = name.replace("_", "-")
+    """The command-line option that sets ``section.name`` of the run's tree to ``value`` (its
+    :func:`~monoprior.config.option_flag`; a bool as tyro's flag, ``--x.no-name`` for False)."""
+    from monoprior.config import option_flag
+
+    from .config import RunConfig
+
+    flag = option_flag(RunConfig, f"{section}.{name}")
     if isinstance(value, bool):
-        return f"--{section}.{opt}" if value else f"--{section}.no-{opt}"
-    return f"--{section}.{opt} {value}"
+        head, _, opt = flag.rpartition(".")
+        return flag if value else f"{head}.no-{opt}"
+    return f"{flag} {value}"
 
 
 def default_network() -> dict:
