@@ -36,6 +36,29 @@ def test_temporal_parts_are_a_head_and_a_disjoint_tail():
     assert not set(split.train) & set(split.val)
 
 
+def test_training_refuses_the_test_sets_folders(tmp_path):
+    """A test set's folder (or one inside it) is refused as training or validation data, by name; the
+    shipped repo's test set is SUN3D's."""
+    from types import SimpleNamespace
+
+    from monoprior.io.datasplit import REPO_ROOT, refuse_test_folders, test_set_folders
+    from monoprior.io.errors import InputError
+    from monoprior.training.config import TrainConfig
+    from monoprior.training.run import build_datasets
+
+    (tmp_path / "configs").mkdir()
+    (tmp_path / "configs" / "test_sets.json").write_text(json.dumps({"sets": {"t": ["data/room"]}}))
+    refuse_test_folders([tmp_path / "data" / "other", tmp_path / "data" / "roomy"], "trained on", tmp_path)
+    with pytest.raises(InputError, match="is in the test set 't'.*never trained on"):
+        refuse_test_folders([tmp_path / "data" / "room" / "seq-01"], "trained on", tmp_path)
+    assert REPO_ROOT == REPO.resolve() and set(test_set_folders()) == {"sun3d_test"}
+    sun3d = test_set_folders()["sun3d_test"][0]
+    for kw in ({"sequences": [SimpleNamespace(root=sun3d, name="s")], "val_sequences": []},
+               {"sequences": [SimpleNamespace(root=tmp_path, name="a")], "val_sequences": [SimpleNamespace(root=sun3d, name="s")]}):
+        with pytest.raises(InputError, match="sun3d_test"):
+            build_datasets(TrainConfig(), **kw)
+
+
 def test_experiment_lists_add_to_the_shipped_training_list_and_never_take_validation_scenes():
     """The far-planes experiment trains on the shipped list plus halls of other scene indices than the
     validation halls; its list is not the shipped one."""

@@ -189,6 +189,34 @@ def resolve(repo: str | Path, p: str | Path) -> Path:
     return p if p.is_absolute() else Path(repo) / p
 
 
+TEST_SETS_FILE = "configs/test_sets.json"  # the test sets, apart from the split that training and selection read
+REPO_ROOT = Path(__file__).resolve().parents[3]  # the source checkout this package runs from (src/monoprior/io/...)
+
+
+def test_set_folders(repo: str | Path = REPO_ROOT, path: str | Path | None = None) -> dict[str, list[Path]]:
+    """``{test set: its sequence folders}`` of ``repo``'s ``configs/test_sets.json`` (or of ``path``),
+    resolved against ``repo`` whether or not they exist; ``{}`` without the file (an installed package)."""
+    import json
+
+    f = resolve(repo, path if path is not None else TEST_SETS_FILE)
+    if not f.is_file():
+        return {}
+    return {name: [resolve(repo, e).resolve() for e in entries] for name, entries in json.loads(f.read_text())["sets"].items()}
+
+
+def refuse_test_folders(folders, what: str, repo: str | Path = REPO_ROOT) -> None:
+    """InputError naming the folder when one of ``folders`` is (or lies inside) a test set's folder:
+    test sets are never trained on nor selected with (``what``: the use, e.g. "training data")."""
+    tests = [(name, t) for name, ts in test_set_folders(repo).items() for t in ts]
+    for f in folders:
+        p = Path(f).resolve()
+        for name, t in tests:
+            if p == t or t in p.parents:
+                from monoprior.io.errors import InputError
+
+                raise InputError(f, f"is in the test set {name!r} ({TEST_SETS_FILE}): test sets are never {what}")
+
+
 def expand(root: Path, entries) -> list[Path]:
     """Folders of ``entries`` (relative to ``root``; glob patterns allowed), sorted, existing only."""
     out: list[Path] = []
@@ -214,5 +242,6 @@ def load_split(path: str | Path) -> DataSplit:
     return split
 
 
-__all__ = ["DataSplit", "EvaluationSplit", "PerturbedSet", "PriorSplit", "ReplicaSplit", "SingleViewSource", "SingleViewSplit",
-           "SyntheticSplit", "TemporalSplit", "expand", "load_split", "resolve"]
+__all__ = ["REPO_ROOT", "TEST_SETS_FILE", "DataSplit", "EvaluationSplit", "PerturbedSet", "PriorSplit", "ReplicaSplit",
+           "SingleViewSource", "SingleViewSplit", "SyntheticSplit", "TemporalSplit", "expand", "load_split", "refuse_test_folders",
+           "resolve", "test_set_folders"]

@@ -30,6 +30,8 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from monoprior.io.datasplit import TEST_SETS_FILE, test_set_folders
+
 ROWS = ("prediction", "prior")
 
 
@@ -73,14 +75,10 @@ def _count_posed(source: Path) -> int:
         return len(read_sequence(source))
 
 
-TEST_SETS_FILE = "configs/test_sets.json"  # the test sets, apart from the split that training and selection read
-
-
 def test_set_names(repo: str | Path) -> set[str]:
     """The test sets' names (``configs/test_sets.json``), whether or not their folders are here: what a
     tool that chooses settings must skip."""
-    f = _resolve(Path(repo), TEST_SETS_FILE)
-    return set(json.loads(f.read_text())["sets"]) if f.is_file() else set()
+    return set(test_set_folders(repo))
 
 
 def load_test_sets(repo: str | Path, path: str | Path | None = None) -> ValidationSets:
@@ -88,15 +86,14 @@ def load_test_sets(repo: str | Path, path: str | Path | None = None) -> Validati
     each read natively. Test only: a table's own column, never a training source or a selection; the
     data split (:func:`validation_sets`) does not name them."""
     repo = Path(repo)
-    f = _resolve(repo, path if path is not None else TEST_SETS_FILE)
     out = ValidationSets()
-    if not f.is_file():
-        out.notes.append(f"no test sets: {f} not found")
+    folders = test_set_folders(repo, path)
+    if not folders:
+        out.notes.append(f"no test sets: {_resolve(repo, path if path is not None else TEST_SETS_FILE)} not found")
         return out
-    for name, entries in json.loads(f.read_text())["sets"].items():
+    for name, srcs in folders.items():
         seqs = []
-        for e in entries:
-            src = _resolve(repo, e)
+        for src in srcs:
             if src.is_dir():
                 seqs.append(ValSequence(src, None, 0, None))
             else:

@@ -119,6 +119,10 @@ def build_datasets(cfg: TrainConfig, sequences=None, val_sequences=None, out_dir
     if val_sequences is None:
         val_sequences = load_sequences(d.val_sequences, d.format)
     sequences, val_sequences = list(sequences), list(val_sequences)
+    from monoprior.io.datasplit import refuse_test_folders  # the test sets are never trained on nor selected with
+
+    refuse_test_folders([s.root for s in sequences], "trained on")
+    refuse_test_folders([s.root for s in val_sequences], "used to select or stop training (validation data)")
     if not sequences:
         raise InputError(None, "no training data: set data.sequences and/or data.synthetic_scenes")
     names = [s.name for s in sequences + val_sequences]
