@@ -47,6 +47,8 @@ def run_threads(threads: int, args) -> dict:
     timed = [(f"geometric ({geo['config']})", geo), (f"lite {net['ablation']} network", net)]
     if hyb:
         timed.append((f"hybrid (plane sweep + lite {net['ablation']} network)", hyb))
+    if res.get("hybrid_far"):  # run's default: the hybrid with its far-range network (a second lite network)
+        timed.append((f"hybrid + far-range network (run's default: a second lite {net['ablation']} network, planes to 10 m)", res["hybrid_far"]))
     for name, r in timed:
         lat = r["latency_s"]
         secs = ", ".join(f"{k} {v:.3f}" for k, v in r["sections_s"].items() if v > 0.002)
@@ -59,7 +61,11 @@ def run_threads(threads: int, args) -> dict:
     hr = res.get("ratio_hybrid_over_network")
     if hr:
         print(f"| **hybrid / network** | **{hr['model']:.2f}** | | **{hr['total']:.2f}** | |")
+    hf = res.get("ratio_hybrid_far_over_network")
+    if hf:
+        print(f"| **hybrid + far / network** | **{hf['model']:.2f}** | | **{hf['total']:.2f}** | |")
     return {"hybrid_model_ratio": hr["model"] if hr else None, "hybrid_total_ratio": hr["total"] if hr else None,
+            "hybrid_far_model_ratio": hf["model"] if hf else None, "hybrid_far_total_ratio": hf["total"] if hf else None,
             "threads": res["threads"], "repeats": res["repeats"], "device": res["device"], "prior": net["prior"],
             "load_before": load0[0], "load_after": load1[0], "estimators": rows,
             "model_ratio": ratio["model"], "total_ratio": ratio["total"], "target_model_ratio_max": 2.0, "target_met": ok}

@@ -53,7 +53,14 @@ def estimators() -> dict:
     # run's default: test-time adaptation (its default budget and rule) before the frame combination, then the
     # view averaging; and the adaptation without the averaging (the ablation of each)
     rows["hybrid-frame-adapt-single"] = Estimator(model="hybrid", model_config=frame, adapt=True, view_window=0, **net)
-    rows["hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=frame, adapt=True, **net, **avg)
+    # run's default hybrid extends the frame combination beyond the network's 5 m planes with the registered far-range
+    # network (mpf-lite-far) where either network puts a pixel beyond 4 m (--estimator.hybrid.far-weights auto,
+    # docs/geometric.md "Planes to 10 m"); the default without it (--estimator.hybrid.far-weights none), and the other
+    # rows, which leave it out: it changes no room-scale cell (paired rows equal to four decimals)
+    far = HybridConfig(mode="frame", far_weights="auto")
+    rows["hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=far, adapt=True, **net, **avg)
+    rows["hybrid-frame-adapt-no-far"] = Estimator(model="hybrid", model_config=frame, adapt=True, **net, **avg)
+    rows["hybrid-frame-far"] = Estimator(model="hybrid", model_config=far, **net, **avg)
     # the test-time flip average (--flip) on the frame combination, without and with adaptation
     rows["hybrid-frame-flip"] = Estimator(model="hybrid", model_config=frame, flip=True, **net, **avg)
     rows["hybrid-frame-adapt-flip"] = Estimator(model="hybrid", model_config=frame, adapt=True, flip=True, **net, **avg)
@@ -235,7 +242,7 @@ def main(argv=None) -> int:
     from monoprior.evaluation.result_tables import DEFAULT_ROW, default_rule_pick
     from monoprior.training.adapt import AdaptConfig
     from monoprior.evaluation.results import save_result
-    from monoprior.evaluation.weights_registry import file_sha256, resolve_weights
+    from monoprior.evaluation.weights_registry import FAR_AUTO, far_weights_for, file_sha256, resolve_weights
     from monoprior.pipeline.validation import evaluate, load_test_sets, validation_sets
 
     from monoprior.io.datasplit import load_split
@@ -249,7 +256,9 @@ def main(argv=None) -> int:
         val_sets, test_sets = ({k: v for k, v in d.items() if k in args.sets.split(",")} for d in (val_sets, test_sets))
     rows = experiment_rows() if args.experiments else estimators()
     name_out = "hint_experiments" if args.experiments else "estimators"
-    all_rows = dict(rows)  # the adaptation groups' first rows are found among all, whatever --only says
+    # the adaptation groups' first rows are found among all, whatever --only says (an experiment's row around the
+    # shipped network shares the estimators table's default adaptation)
+    all_rows = {**estimators(), **rows} if args.experiments else dict(rows)
     if args.seeds:  # seed 0 is the default row's own adaptation (shared below), the others adapt afresh
         from dataclasses import replace
 
@@ -267,6 +276,10 @@ def main(argv=None) -> int:
                "weights_sha256": file_sha256(wpath) if wpath and Path(wpath).is_file() else est.weights}
         if est.adapt:  # the adaptation's options are part of what was measured
             key["adapt_config"] = asdict(AdaptConfig())
+        far_spec = getattr(est.model_config, "far_weights", None)
+        if far_spec is not None:  # the far-range network's file (only where there is one: other rows' keys as before)
+            far_path = resolve_weights(far_weights_for(est.prior) if far_spec == FAR_AUTO else far_spec)
+            key["far_weights_sha256"] = file_sha256(far_path) if far_path else None
         row = dict(table.get(name) or {})
         if not same_key(row.get("key"), json.loads(json.dumps(key, default=str)), est):
             row = {"key": key, "sets": {}}

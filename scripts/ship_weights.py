@@ -4,10 +4,13 @@ weights with: the fp16 conversion and the demo's recorded metrics.
 
     python scripts/train_learned_prior.py --out runs/learned_prior      # the learned prior
     python scripts/ship_weights.py prior [--src runs/learned_prior/learned_prior.safetensors]
+    python -m monoprior train --config configs/experiments/far_planes.yaml --max-time 4800   # the far network
+    python scripts/ship_weights.py far [--src runs/experiments/far_planes/weights.safetensors]
 
 Shipped (package data, safetensors, fp16, each well under 25 MB): ``mpf-lite-fastdepth`` and the
 default ``mpf-lite-learned`` (scripts/campaign.py, with their ``.card.json``), ``learned-prior-lite``
-(this script, its card from the training run's summary).
+(this script, its card from the training run's summary), ``mpf-lite-far`` (this script: the far-range
+network that extends the default hybrid's depth beyond its network's 5 m planes, ``--estimator.hybrid.far-weights``).
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 from monoprior.campaign.export import to_fp16  # noqa: E402 - the one fp16 conversion
@@ -93,6 +97,107 @@ def ship_prior(args) -> int:
     return 0
 
 
+FAR_NAME = "mpf-lite-far"
+FAR_CONFIG = "configs/experiments/far_planes.yaml"
+
+FAR_CARD = """# {name}
+
+MPF `lite` (+F,M,V, with the plane sweep's hints) whose 32 planes and sigmoid output reach 0.25-10 m
+instead of the default network's 0.25-5 m. It is not a depth estimator of its own in `run`: the default
+hybrid runs it beside `mpf-lite-learned` and takes its depth only where either network puts a pixel
+beyond 4 m (80 % of the default network's planes, which cut the far range there), aligned per frame to
+the default's output on the pixels both put inside (`--estimator.hybrid.far-weights`, default `auto`:
+this file for the `learned` prior; `none` turns it off). docs/geometric.md, "Planes to 10 m", has the
+measurements.
+
+* **File**: `{file}` ({size:.1f} MiB, safetensors, float16; SHA-256 `{sha}`).
+* **Training** (`python -m monoprior train --config {config}`, one CPU thread, {seconds}): the shipped
+  `mpf-lite-learned` ({base_steps} steps, its card) continued for {steps} steps at 5e-5 (batch 2) with
+  its planes widened to 10 m, on the shipped training list plus six procedural halls 9-14 m across
+  (`configs/data_split.json` `synthetic.far_train_*`, scenes 4000-4005, built by
+  `scripts/build_training_data.py`), with scene-scale augmentation (x0.6-1.6, half the tuples) and the
+  `learned` prior (`learned-prior-lite`). {cumulative} optimiser steps in total.
+* **Selection**: chosen over its 1,400-step continuation (`far_planes_continue.yaml`) on the validation sets only
+  (`python scripts/estimators.py --experiments`, the halls `synth_far_val` are scenes 3000-3001).
+
+## Validation (`run`'s protocol, AbsRel; results/hint_experiments.json)
+
+{table}
+
+## Limits
+
+Trained for {cumulative} optimiser steps (batch 2-4) on a 2-core CPU, the last {steps} of them (about half an hour) the far range it learned comes from six procedural halls,
+not from real far-range video, which none of the project's real training sources has. Alone it is no
+better than the default network at room scale, and inside the hybrid's frame combination it is worse
+on TUM (its hints): that is why it only extends the default's output.
+"""
+
+
+def ship_far(args) -> int:
+    """The far-range network (``mpf-lite-far``): fp16 copy, card and registry entry."""
+    from monoprior.io.atomic import write_json_atomic, write_text_atomic
+    from monoprior.model import load_weights
+
+    src = Path(args.src or RUNS / "experiments" / "far_planes" / "weights.safetensors")
+    if not src.is_file():
+        raise SystemExit(f"{src} not found: train it first (python -m monoprior train --config {FAR_CONFIG})")
+    dst = WEIGHTS_DIR / f"{FAR_NAME}.safetensors"
+    model = load_weights(src)
+    steps = int(model_meta(src).get("global_step", 0))
+    reg_path = WEIGHTS_DIR / "registry.json"
+    reg = json.loads(reg_path.read_text()) if reg_path.is_file() else {}
+    base_steps = int(reg["mpf-lite-learned"]["training_steps"])
+    to_fp16(src, dst, {"trained_by": f"python -m monoprior train --config {FAR_CONFIG}", "base": "mpf-lite-learned",
+                       "cumulative_steps": str(base_steps + steps)})
+    log = src.parent.parent / f"{src.parent.name}.log"
+    import re
+
+    found = re.findall(r"finished at step \d+ .*? in ([\d.]+) s", log.read_text()) if log.is_file() else []
+    seconds = f"{float(found[-1]):,.0f} s" if found else ""
+    rows = ["| row | TUM val | ICL val | rooms | TUM jitter | ICL drift | halls |", "|---|---|---|---|---|---|---|"]
+    sets = ("tum_val", "icl_val", "synthetic_val", "tum_val_posenoise", "icl_val_posedrift", "synthetic_far_val")
+    for file, name, label in (("hint_experiments", "far-planes-network", "this network alone (float32, before export)"),
+                              ("hint_experiments", "far-planes-hybrid-frame", "its own hybrid frame combination (float32)"),
+                              ("estimators", "hybrid-frame-adapt-no-far", "the default without it (`--estimator.hybrid.far-weights none`)"),
+                              ("estimators", "hybrid-frame-adapt", "the default, extended by it")):
+        res = REPO / "results" / f"{file}.json"
+        table = json.loads(res.read_text())["data"]["rows"] if res.is_file() else {}
+        if name in table:
+            cells = [((table[name].get("sets") or {}).get(k) or {}).get("prediction", {}).get("abs_rel") for k in sets]
+            rows.append(f"| {label} | " + " | ".join("–" if c is None else f"{c:.3f}" for c in cells) + " |")
+    base_card = json.loads((WEIGHTS_DIR / "mpf-lite-learned.card.json").read_text())
+    tuples = src.parent / "tuples_train.txt"
+    stage = {"stage": "far_planes", "steps": steps, "batch_size": 2, "image_size": [model.cfg.image_width, model.cfg.image_height],
+             "ablation": model.cfg.ablation, "prior": "learned", "seconds": float(found[-1]) if found else None,
+             "train_tuples": sum(1 for ln in tuples.read_text().splitlines() if ln.strip()) if tuples.is_file() else None,
+             "config": FAR_CONFIG, "sweep_hints": True, "scene_scale": {"prob": 0.5, "scale_range": [0.6, 1.6]},
+             "max_depth": float(model.cfg.max_depth)}
+    card = {"name": FAR_NAME, "row": base_card.get("row"), "prior": "learned", "base": "mpf-lite-learned",
+            "cumulative_steps": base_steps + steps, "stages": [*base_card.get("stages", []), stage],
+            "data": [*base_card.get("data", []), "synthetic.far_train_* (data/synth_far_train)"],
+            "sha256": None, "exported": None}
+    write_text_atomic(WEIGHTS_DIR / f"{FAR_NAME}.md", FAR_CARD.format(
+        name=FAR_NAME, file=f"monoprior/weights/{dst.name}", size=dst.stat().st_size / 2**20, sha=sha256(dst), config=FAR_CONFIG,
+        seconds=seconds or "about 30 minutes", base_steps=base_steps, steps=steps, cumulative=base_steps + steps,
+        table="\n".join(rows)))
+    card["sha256"], card["exported"] = sha256(dst), time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    write_json_atomic(WEIGHTS_DIR / f"{FAR_NAME}.card.json", card)
+    reg[FAR_NAME] = {"file": dst.name, "sha256": sha256(dst), "kind": "mpf", "prior": "learned", "far_for_prior": "learned",
+                     "prior_weights": "learned-prior-lite", "card": f"{FAR_NAME}.md", "training_steps": base_steps + steps,
+                     "max_depth_m": float(model.cfg.max_depth),
+                     "description": "MPF lite with planes to 10 m: extends the default hybrid's depth beyond its network's 5 m planes"}
+    write_json_atomic(reg_path, reg)
+    print(f"shipped {dst} ({dst.stat().st_size / 2**20:.1f} MiB, {base_steps + steps} cumulative steps)")
+    return 0
+
+
+def model_meta(path: Path) -> dict:
+    from safetensors import safe_open
+
+    with safe_open(str(path), framework="pt") as f:
+        return dict(f.metadata() or {})
+
+
 def demo_metrics() -> dict:
     """``monoprior demo``'s depth metrics (whole built-in sample, shipped default, 1 thread), recorded in
     registry.json: the README quotes them and tests/test_demo.py checks a fresh demo against them."""
@@ -113,8 +218,10 @@ def main(argv=None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("prior", help="ship the learned prior (fp16), its card and registry entry")
     p.add_argument("--src", default=None)
+    p = sub.add_parser("far", help="ship the far-range network mpf-lite-far (fp16), its card and registry entry")
+    p.add_argument("--src", default=None)
     args = ap.parse_args(argv)
-    return ship_prior(args)
+    return ship_prior(args) if args.cmd == "prior" else ship_far(args)
 
 
 if __name__ == "__main__":

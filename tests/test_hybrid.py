@@ -257,3 +257,109 @@ def test_the_frames_scale_leaves_out_matches_the_network_puts_beyond_the_sweeps_
     assert scales[None] < 0.9  # every match: the far wall's censored matches pull the frame nearer
     with pytest.raises(ValueError, match="scale_far_fraction"):
         HybridConfig(scale_far_fraction=1.5)
+
+
+class CutGT(nn.Module):
+    """A stand-in network with planes to ``max_depth``: the GT depth times ``factor``, cut at ``cut_m``."""
+
+    def __init__(self, gt_b1hw: torch.Tensor, factor: float, max_depth: float, cut_m: float | None = None):
+        super().__init__()
+        self.cfg = SimpleNamespace(image_width=256, image_height=192, num_sources=CFG.num_sources, max_depth=max_depth)
+        self.gt, self.factor, self.cut = gt_b1hw, factor, cut_m
+
+    def forward(self, batch, timings=None):
+        d = self.gt * self.factor
+        if self.cut is not None:
+            d = d.clamp(max=self.cut)
+        return {"depth_pred_s0_b1hw": d, "cost_volume_bdhw": torch.zeros(1, 2, *self.gt.shape[-2:])}
+
+
+def test_the_far_network_extends_the_output_only_where_the_networks_depth_is_cut():
+    """far_weights: a hall whose back half lies at 8 m, beyond the network's 5 m planes (its depth stops at
+    4.9 m there); the far network (planes to 10 m) has the structure but a 25 % wrong scale. Where both
+    networks are inside 80 % of the network's planes the output is unchanged to the bit; where either is
+    beyond, the far depth aligned to the output on the pixels both put inside: 8 m, not 4.9 m nor 10 m."""
+    gt = torch.full((1, 1, 96, 128), 2.0)
+    gt[..., 64:] = 8.0
+    net = gt.clamp(max=4.9)
+    far = gt * 1.25
+    cfg = HybridConfig(mode="frame", far_weights="far.safetensors")
+    model = HybridDepthModel(CutGT(gt, 1.0, 5.0, 4.9), GeometricDepthModel(CFG), cfg, far_network=CutGT(gt, 1.25, 10.0))
+    out, far_scale, share = model.extend_far(net, net, far, torch.ones(1))
+    assert torch.equal(out[..., :64], net[..., :64])
+    assert far_scale.item() == pytest.approx(0.8)
+    assert torch.allclose(out[..., 64:], gt[..., 64:])
+    assert share.item() == pytest.approx(0.5)
+    # compressed short of the cut (3.9 m): the far network, which sees the wall beyond it, marks it cut
+    squeezed = gt.clamp(max=3.9)
+    out, far_scale, _ = model.extend_far(squeezed, squeezed, far, torch.ones(1))
+    assert far_scale.item() == pytest.approx(0.8) and torch.allclose(out[..., 64:], gt[..., 64:])
+    # a far network that puts the cut pixels nearer than the network's cut never pulls them in
+    out, _, _ = model.extend_far(net, net, torch.where(gt > 5, torch.full_like(gt, 3.0), far), torch.ones(1))
+    assert torch.equal(out, net)
+    # no uncut pixel to align on: the far depth takes the frame's metric scale (what scaled the network)
+    out, far_scale, share = model.extend_far(net[..., 64:] * 1.1, net[..., 64:], far[..., 64:], torch.full((1,), 1.1))
+    assert far_scale.item() == pytest.approx(1.1) and share.item() == 1.0
+    with pytest.raises(ValueError, match="far_fraction"):
+        HybridConfig(far_fraction=0.0)
+    with pytest.raises(ValueError, match="no farther"):
+        HybridDepthModel(CutGT(gt, 1.0, 5.0), GeometricDepthModel(CFG), cfg, far_network=CutGT(gt, 1.0, 5.0))
+
+
+def test_a_room_inside_the_networks_planes_gets_exactly_the_depth_it_had_without_the_far_network(half_plain):
+    """The whole forward pass: a plane at 2 m that both networks put inside the network's planes (the far
+    one at another scale, 3 m) gets no pixel changed; the far network only records its own depth and that it
+    extended nothing."""
+    batch, gt = half_plain
+    with torch.no_grad():
+        plain = HybridDepthModel(CutGT(gt, 0.8, 5.0), GeometricDepthModel(CFG), HybridConfig(mode="frame"))(batch)
+        ext = HybridDepthModel(CutGT(gt, 0.8, 5.0), GeometricDepthModel(CFG), HybridConfig(mode="frame", far_weights="x"),
+                               far_network=CutGT(gt, 1.5, 10.0))(batch)
+    assert torch.equal(ext["depth_pred_s0_b1hw"], plain["depth_pred_s0_b1hw"])
+    assert ext["far_extended_b"].item() == 0.0 and torch.equal(ext["far_depth_s0_b1hw"], gt * 1.5)
+    assert "far_depth_s0_b1hw" not in plain
+    from monoprior.pipeline.online import _frame_scale  # frames.json says what the far network did, frame by frame
+
+    rec = _frame_scale(ext)
+    assert rec["far_extended"] == 0.0 and rec["far_scale"] == pytest.approx(ext["far_scale_b"].item(), abs=1e-4)
+    assert "far_extended" not in _frame_scale(plain)
+
+
+def test_build_model_loads_the_far_network_at_the_networks_size_and_refuses_one_that_reaches_no_farther(tmp_path):
+    import dataclasses
+    import warnings
+
+    from monoprior.io.errors import InputError
+    from monoprior.model import MPFModel, get_config, save_weights
+    from monoprior.pipeline.config import build_model
+
+    lite = get_config("lite")
+    for name, depth in (("far", 10.0), ("near", 5.0)):
+        torch.manual_seed(0)
+        save_weights(MPFModel(dataclasses.replace(lite, max_depth=depth)), tmp_path / f"{name}.safetensors")
+    size = lambda wh, multiple: (wh[0] // 2 // multiple * multiple, wh[1] // 2 // multiple * multiple)  # noqa: E731
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # untrained network: only the far network's loading is looked at
+        model, _ = build_model(None, lite, kind="hybrid", size=size,
+                               hybrid=HybridConfig(far_weights=str(tmp_path / "far.safetensors")))
+        assert model.far_network.cfg.max_depth == 10.0
+        assert (model.far_network.cfg.image_width, model.far_network.cfg.image_height) == (model.cfg.image_width, model.cfg.image_height) \
+            == size((lite.image_width, lite.image_height), 32)
+        with pytest.raises(InputError, match="must reach beyond"):
+            build_model(None, lite, kind="hybrid", hybrid=HybridConfig(far_weights=str(tmp_path / "near.safetensors")))
+
+
+def test_runs_default_hybrid_takes_the_registered_far_network_for_its_prior_and_none_leaves_it_out():
+    """`monoprior run SEQ` extends its hybrid with the far-range network registered for its prior
+    (mpf-lite-far for the learned prior; none for FastDepth, which has none); `--estimator.hybrid.far-weights
+    none` turns it off, and `--model mpf` with the default hybrid settings is no conflict."""
+    from monoprior.cli.cmd_run import config_from_argv
+    from monoprior.evaluation.weights_registry import FAR_AUTO, far_weights_for, registered_weights
+    from monoprior.pipeline.config import RUN_HYBRID
+
+    assert config_from_argv(["seq", "--out", "o"]).estimator.hybrid == RUN_HYBRID and RUN_HYBRID.far_weights == FAR_AUTO
+    assert config_from_argv(["seq", "--out", "o", "--estimator.hybrid.far-weights", "none"]).estimator.hybrid.far_weights is None
+    config_from_argv(["seq", "--out", "o", "--model", "mpf"]).check()  # the default hybrid settings are not "set"
+    assert far_weights_for("fastdepth") is None and far_weights_for(None) is None
+    if "mpf-lite-far" in registered_weights():
+        assert far_weights_for("learned") == "mpf-lite-far"

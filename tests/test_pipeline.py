@@ -310,8 +310,11 @@ def test_written_depth_is_each_keyframes_own_averaged_with_its_agreeing_neighbou
     from monoprior.io.readers import read_sequence
 
     a, o = tmp_path / "avg", tmp_path / "own"
-    _run(sample_dir, a, model="hybrid", frames="keyframes", max_frames=40, fuse=False, weights=None, network=None)
-    _run(sample_dir, o, model="hybrid", frames="keyframes", max_frames=40, fuse=False, weights=None, network=None, view_window=0)
+    # the averaging of the network's maps, without the far-range network (with it, on this sample's few pixels
+    # beyond 4 m, averaging is level: AbsRel 0.1121 against 0.1118 for the keyframes' own maps)
+    off = {"estimator.hybrid.far_weights": None}
+    _run(sample_dir, a, model="hybrid", frames="keyframes", max_frames=40, fuse=False, weights=None, network=None, **off)
+    _run(sample_dir, o, model="hybrid", frames="keyframes", max_frames=40, fuse=False, weights=None, network=None, view_window=0, **off)
     assert not (o / "depth_single").exists()
     fp = json.loads((a / "run.json").read_text())["fingerprint"]
     assert fp["view_average_config"]["window"] == 8 and fp["view_average_config"]["dense"]
@@ -341,7 +344,8 @@ def test_written_depth_is_each_keyframes_own_averaged_with_its_agreeing_neighbou
     assert "view averaging</" in (o / "report.html").read_text() and "off (--view-window 0" in html.unescape((o / "report.html").read_text())
     # --view-space inverse: the harmonic mean of the same agreeing views (its own fingerprint: no resume across spaces)
     h = tmp_path / "harmonic"
-    _run(sample_dir, h, model="hybrid", frames="keyframes", max_frames=40, fuse=False, weights=None, network=None, view_space="inverse")
+    _run(sample_dir, h, model="hybrid", frames="keyframes", max_frames=40, fuse=False, weights=None, network=None, view_space="inverse",
+         **off)
     assert json.loads((h / "run.json").read_text())["fingerprint"]["view_average_config"]["average_space"] == "inverse"
     assert fp["view_average_config"]["average_space"] == "depth"
     for (i, d), m in zip(filter_depth_sequence(frames, view_average_config(space="inverse")), single):

@@ -177,15 +177,16 @@ def _compare(gcfg, cfg, dev, args, prior_weights, prior=None) -> int:
 
     from monoprior.evaluation.benchmark import HybridTimed, interleaved_latency
 
-    geo, net, hyb = interleaved_latency([gcfg, cfg, HybridTimed(cfg)], dev, repeats=args.repeats, warmup=args.warmup,
-                                        prior_weights=prior_weights, prior=prior)
+    geo, net, hyb, hyb_far = interleaved_latency([gcfg, cfg, HybridTimed(cfg), HybridTimed(cfg, far=True)], dev,
+                                                 repeats=args.repeats, warmup=args.warmup, prior_weights=prior_weights, prior=prior)
 
     def ratio_of(r):
         return {k: r["latency_s"][k] / max(net["latency_s"][k], 1e-12) for k in ("model", "total")}
 
     ratio = ratio_of(geo)
     res = {"device": str(dev), "threads": torch.get_num_threads(), "repeats": args.repeats, "geometric": geo, "network": net,
-           "hybrid": hyb, "ratio_geometric_over_network": ratio, "ratio_hybrid_over_network": ratio_of(hyb)}
+           "hybrid": hyb, "hybrid_far": hyb_far, "ratio_geometric_over_network": ratio, "ratio_hybrid_over_network": ratio_of(hyb),
+           "ratio_hybrid_far_over_network": ratio_of(hyb_far)}
     if args.json:
         print(json.dumps(res))
         return 0
@@ -193,10 +194,11 @@ def _compare(gcfg, cfg, dev, args, prior_weights, prior=None) -> int:
           f"device {dev}, {res['threads']} threads, interleaved, median of {args.repeats}")
     print(f"prior: {net['prior']}")
     print(f"  {'':10s} {'model ms':>9s} {'total ms':>9s}  (total = model + prior)")
-    for name, r in (("geometric", geo), (net["config"], net), ("hybrid", hyb)):
+    for name, r in (("geometric", geo), (net["config"], net), ("hybrid", hyb), ("hybrid+far", hyb_far)):
         print(f"  {name:10s} {r['latency_s']['model'] * 1000:9.1f} {r['latency_s']['total'] * 1000:9.1f}")
     print(f"  geometric / network {ratio['model']:9.2f} {ratio['total']:9.2f}")
-    hr = res["ratio_hybrid_over_network"]
-    print(f"  hybrid / network    {hr['model']:9.2f} {hr['total']:9.2f}")
+    for name in ("hybrid", "hybrid_far"):
+        hr = res[f"ratio_{name}_over_network"]
+        print(f"  {name.replace('_far', '+far') + ' / network':19s} {hr['model']:9.2f} {hr['total']:9.2f}")
     sys.stdout.flush()
     return 0

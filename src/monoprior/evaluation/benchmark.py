@@ -9,6 +9,8 @@ the new frame (not for ``base``, which is SimpleRecon and uses no prior).
 
 from __future__ import annotations
 
+import dataclasses
+
 import statistics
 import threading
 import time
@@ -27,6 +29,7 @@ from monoprior.model.mpf import MPFModel
 COST_VOLUME_SECTIONS = ("matching_features", "cost_volume", "prior_fusion", "multiscale_fusion")
 REST_SECTIONS = ("image_encoder", "cv_encoder_decoder")
 GEOMETRIC_SECTIONS = ("aggregation", "refinement", "fill")  # the geometric estimator's, besides the first two
+HYBRID_SECTIONS = ("plane_sweep", "far_network", "combine")  # the hybrid's own (with its far-range network)
 
 
 @dataclass(frozen=True)
@@ -36,8 +39,13 @@ class HybridTimed:
 
     network: ModelConfig
     hybrid: HybridConfig = HybridConfig()
+    far: bool = False
+    """also the far-range network (the network's architecture, planes to twice its far plane) that run's
+    default hybrid extends its depth with (``--estimator.hybrid.far-weights auto``)"""
 
-    name = "hybrid"
+    @property
+    def name(self) -> str:
+        return "hybrid+far" if self.far else "hybrid"
 
     @property
     def ablation(self) -> str:
@@ -53,7 +61,8 @@ def build_benchmark_model(cfg) -> nn.Module:
     """The network for a ModelConfig, the training-free estimator for a GeometricConfig, both
     combined for a :class:`HybridTimed`."""
     if isinstance(cfg, HybridTimed):
-        return HybridDepthModel(MPFModel(cfg.network), config=cfg.hybrid)
+        far = MPFModel(dataclasses.replace(cfg.network, max_depth=2 * cfg.network.max_depth)) if cfg.far else None
+        return HybridDepthModel(MPFModel(cfg.network), config=cfg.hybrid, far_network=far)
     return GeometricDepthModel(cfg) if isinstance(cfg, GeometricConfig) else MPFModel(cfg)
 
 
@@ -231,8 +240,8 @@ def _summarise(runs: list[dict]) -> dict:
             "model": med("model"),
             "total": med("total"),
         },
-        "sections_s": {k: med(k) for k in COST_VOLUME_SECTIONS + REST_SECTIONS + GEOMETRIC_SECTIONS
-                       if k not in GEOMETRIC_SECTIONS or any(k in r for r in runs)},
+        "sections_s": {k: med(k) for k in COST_VOLUME_SECTIONS + REST_SECTIONS + GEOMETRIC_SECTIONS + HYBRID_SECTIONS
+                       if k not in GEOMETRIC_SECTIONS + HYBRID_SECTIONS or any(k in r for r in runs)},
         "cpu_time_s": med("cpu"),
     }
 

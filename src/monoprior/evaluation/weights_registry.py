@@ -122,6 +122,21 @@ def default_prior_weights(prior: str | None, registry_file: Path | None = None) 
 NETWORK_FOR_PRIOR = {"sensor": "fastdepth"}
 
 
+FAR_AUTO = "auto"  # --estimator.hybrid.far-weights: the registered far-range network for the run's prior
+
+
+def far_weights_for(prior: str | None, registry_file: Path | None = None) -> str | None:
+    """The registered far-range network for runs with ``prior`` (an entry whose ``far_for_prior`` names
+    it: ``mpf-lite-far`` for the ``learned`` prior), or None when none is installed."""
+    from monoprior.priors import canonical_name
+
+    if not prior:
+        return None
+    want = canonical_name(prior)
+    return next((name for name, e in sorted(registered_weights(registry_file).items())
+                 if (e.meta or {}).get("far_for_prior") == want), None)
+
+
 def resolve_run_defaults(weights: str | None, prior: str | None, prior_weights: str | None,
                          registry_file: Path | None = None) -> tuple[str | None, str | None, str | None, str | None]:
     """``(weights, prior, prior_weights, note)`` for a run.

@@ -28,6 +28,15 @@ The sweep's planes end at 5 m, so a far wall can only "match" on one of its last
 network's depth lies inside that fraction of the sweep's far plane (the rest are censored, not
 measurements of the scale).
 
+The network's planes (and its sigmoid output) end at its own far plane, so a surface beyond it is cut
+there (and compressed before it). With a second network whose planes reach farther (``far_network``,
+:attr:`HybridConfig.far_weights`) the output is extended beyond the cut (:meth:`HybridDepthModel.extend_far`):
+where either network puts a pixel at or beyond :attr:`HybridConfig.far_fraction` of the network's far plane
+(the network can say only "at least there"), the output takes the far network's depth, aligned per frame
+to the output on the pixels that both put inside, and never nearer than the output was. Elsewhere the
+output is unchanged to the bit: a room that both networks see inside the cut gets exactly the depth it
+had without the far network.
+
 So the output's metric scale comes from the geometry of the poses wherever the frame matched, and its
 structure from the network where nothing matched. A frame whose views decide nothing (fewer kept
 matches than ``min_scale_pixels``: a textureless wall, no baseline) takes the monocular prior's metric
@@ -39,7 +48,8 @@ ratio), ``scale_pixels_b`` (the kept matches it was measured on: :meth:`HybridDe
 were enough, ``min_scale_pixels``; else the scale is the fallback's), the sweep's ``source_log_offsets_bs`` and
 ``scale_spread_b``, ``sweep_weight_b`` (with ``network_scale_sigma`` only), ``network_depth_s0_b1hw`` (the network's own depth), ``sweep_depth_s0_b1hw`` (the plane sweep's
 depth with its holes filled from the prior as ``--model geometric`` fills them: the stream that
-``--mesh-from both`` / ``sweep`` fuse), ``fill_depth_s0_b1hw`` (the ``"fill"`` combination whatever the mode:
+``--mesh-from both`` / ``sweep`` fuse), with a far network ``far_depth_s0_b1hw`` (its own depth),
+``far_scale_b`` (its alignment to the output) and ``far_extended_b`` (the share of pixels it extended), ``fill_depth_s0_b1hw`` (the ``"fill"`` combination whatever the mode:
 the kept matches, the network's depth locally rescaled to them in the holes; the stream of ``--mesh-from
 matches``, the hybrid's default mesh), and the network's cost volumes (for the cost-volume metrics). Matching features for the online cache are the network's; the sweep computes
 its own grey-level features from the images in the batch.
@@ -86,16 +96,28 @@ class HybridConfig:
     """the frame's scale measured only on kept matches where the network's depth lies below this fraction
     of the sweep's far plane (a surface the network puts beyond the sweep's planes is one the sweep
     cannot measure: its match is censored); None (default): on every kept match"""
+    far_weights: str | None = None
+    """weights of a second network whose planes reach beyond the network's (a path, a registered name, or
+    "auto": the registered far-range network for the run's prior, resolved by ``build_model``):
+    where either network puts a pixel beyond ``far_fraction`` of the network's far plane, the output takes
+    that network's depth (:meth:`HybridDepthModel.extend_far`); None (default): the output stops at the network's planes"""
+    far_fraction: float = 0.8
+    """with ``far_weights``: the share of the network's far plane from which a pixel counts as cut (where
+    either network puts it)"""
     network_scale_sigma: float | None = None
     """the network's own per-frame log-scale error: each frame's sweep scale is weighed against it by how
     far the sweep's sources disagree (inverse-variance, docs/geometric.md); None (default): the sweep's
     scale whenever it has enough matches"""
 
     def __post_init__(self):
+        if isinstance(self.far_weights, str) and self.far_weights.strip().lower() in ("", "none", "null"):
+            object.__setattr__(self, "far_weights", None)  # --estimator.hybrid.far-weights none: without
         if self.mode not in HYBRID_MODES:
             raise ValueError(f"hybrid mode must be one of {', '.join(HYBRID_MODES)}, got {self.mode!r}")
         if self.scale_far_fraction is not None and not 0 < self.scale_far_fraction <= 1:
             raise ValueError(f"hybrid scale_far_fraction must be in (0, 1] or None, got {self.scale_far_fraction!r}")
+        if not 0 < self.far_fraction <= 1:
+            raise ValueError(f"hybrid far_fraction must be in (0, 1], got {self.far_fraction!r}")
         if self.network_scale_sigma is not None and not self.network_scale_sigma > 0:
             raise ValueError(f"hybrid network_scale_sigma must be positive or None, got {self.network_scale_sigma!r}")
         if self.fallback_scale not in ("prior", "network"):
@@ -110,12 +132,24 @@ def hybrid_geometric_config(network_cfg, base: GeometricConfig | None = None, **
 
 
 class HybridDepthModel(nn.Module):
-    """``HybridDepthModel(network, sweep=None, config=None)``: ``forward(batch) -> outputs`` (module
-    docstring). ``sweep`` defaults to :func:`hybrid_geometric_config` of the network's config."""
+    """``HybridDepthModel(network, sweep=None, config=None, far_network=None)``: ``forward(batch) -> outputs``
+    (module docstring). ``sweep`` defaults to :func:`hybrid_geometric_config` of the network's config;
+    ``far_network`` (the network that ``config.far_weights`` names, loaded by the caller) extends the
+    output beyond the network's planes."""
 
-    def __init__(self, network: MPFModel, sweep: GeometricDepthModel | None = None, config: HybridConfig | None = None):
+    def __init__(self, network: MPFModel, sweep: GeometricDepthModel | None = None, config: HybridConfig | None = None,
+                 far_network: MPFModel | None = None):
         super().__init__()
         self.network = network
+        if far_network is not None:
+            fc, nc = far_network.cfg, network.cfg
+            if (fc.image_width, fc.image_height, fc.num_sources) != (nc.image_width, nc.image_height, nc.num_sources):
+                raise ValueError(f"the far network runs at {fc.image_width}x{fc.image_height} with {fc.num_sources} sources, "
+                                 f"the network at {nc.image_width}x{nc.image_height} with {nc.num_sources}")
+            if not fc.max_depth > nc.max_depth:
+                raise ValueError(f"the far network's planes end at {fc.max_depth:g} m, no farther than the network's ({nc.max_depth:g} m)")
+        self.far_network = far_network
+        self.far_weights_path = None  # the far network's file, set by whoever loaded it (pipeline.config.build_model)
         self.hybrid_cfg = config or HybridConfig()
         over = {k: v for k, v in (("prior_scale_window", self.hybrid_cfg.scale_window),
                                   ("prior_scale_shrink", self.hybrid_cfg.scale_shrink)) if v is not None}
@@ -180,6 +214,27 @@ class HybridDepthModel(nn.Module):
                 out[mode] = torch.where(keep & (scaled > 0), mixed, torch.where(keep, matched_b1hw, scaled))
         return out, scale, weight
 
+    def extend_far(self, depth_b1hw, network_b1hw, far_b1hw, scale_b) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``(depth_b1hw, far_scale_b, extended_b)``: ``depth_b1hw`` (the combination, from the network's
+        depth ``network_b1hw``) extended by the far network's ``far_b1hw`` where the network's depth is cut:
+        where either network's depth lies at or beyond :attr:`HybridConfig.far_fraction` of the network's far
+        plane (the network's depth is cut at its far plane and compressed before it; the far network sees
+        past it). There the output is the larger of itself and the far depth times the frame's
+        ``far_scale_b``, the median output / far ratio over the pixels that both networks put inside (at
+        least ``min_scale_pixels`` of them; else the frame's metric scale ``scale_b``, which multiplies the
+        network's depth); ``extended_b`` the share of cut pixels."""
+        frac = self.hybrid_cfg.far_fraction
+        reach = frac * self.network.cfg.max_depth
+        cut = (network_b1hw >= reach) | (far_b1hw >= reach)
+        inside = (~cut) & (far_b1hw > 0) & (depth_b1hw > 0)
+        far_scale = scale_b.to(depth_b1hw.dtype).clone()
+        for i in range(depth_b1hw.shape[0]):
+            if int(inside[i].sum()) >= self.sweep.cfg.min_scale_pixels:
+                far_scale[i] = (depth_b1hw[i][inside[i]] / far_b1hw[i][inside[i]]).median()
+        far = far_b1hw * far_scale[:, None, None, None]
+        out = torch.where(cut, torch.maximum(depth_b1hw, far), depth_b1hw)
+        return out, far_scale, cut.flatten(1).float().mean(1)
+
     def scale_matches(self, keep_b1hw, network_b1hw) -> torch.Tensor:
         """The kept matches that measure the frame's scale: all of them, or with ``scale_far_fraction``
         those where the network's depth lies below that fraction of the sweep's far plane."""
@@ -235,9 +290,16 @@ class HybridDepthModel(nn.Module):
         own = {k: v for k, v in batch.items() if k not in NETWORK_FEATURE_KEYS and (k == "prior_depth_b1hw" or not k.startswith("prior_"))}
         with _section("plane_sweep", timings, batch["image_b3hw"].device):
             geo = self.sweep(own)
-        if getattr(self.network.cfg, "sweep_hints", False) and self.hybrid_cfg.hints:  # a hint network gets the sweep's matches
-            batch = {**batch, **sweep_hints(geo)}
-        net = self.network(batch, timings=timings)
+        hints = sweep_hints(geo) if self.hybrid_cfg.hints else {}
+        # a hint network gets the sweep's matches
+        net = self.network({**batch, **hints} if getattr(self.network.cfg, "sweep_hints", False) else batch, timings=timings)
+        far = None
+        if self.far_network is not None:
+            with _section("far_network", timings, batch["image_b3hw"].device):
+                # its own matching features (the batch's cached ones are the network's)
+                mine = {k: v for k, v in batch.items() if "matching_feats" not in k}  # also --flip's mirrored ones
+                far = self.far_network({**mine, **hints} if getattr(self.far_network.cfg, "sweep_hints", False) else mine)
+            far = far["depth_pred_s0_b1hw"].detach()
         with _section("combine", timings, batch["image_b3hw"].device):
             net_d = net["depth_pred_s0_b1hw"].detach()
             mode = self.hybrid_cfg.mode
@@ -245,6 +307,8 @@ class HybridDepthModel(nn.Module):
                                                  batch.get("prior_depth_b1hw"), modes=tuple(dict.fromkeys((mode, "fill"))),
                                                  spread_b=geo.get("scale_spread_b"))
             depth = depths[mode]
+            if far is not None:
+                depth, far_scale, extended = self.extend_far(depth, net_d, far, scale)
         out = {k: v for k, v in net.items() if not k.startswith(("depth_pred_s", "log_depth_pred_s"))}
         out.update(depth_pyramid(depth))
         for k in ("match_mask_b1hw", "confidence_b1hw", "matched_depth_b1hw", "scale_spread_b", "source_log_offsets_bs"):
@@ -258,6 +322,8 @@ class HybridDepthModel(nn.Module):
         out["network_depth_s0_b1hw"] = net["depth_pred_s0_b1hw"]
         out["sweep_depth_s0_b1hw"] = geo["depth_pred_s0_b1hw"]
         out["fill_depth_s0_b1hw"] = depths["fill"]
+        if far is not None:
+            out["far_depth_s0_b1hw"], out["far_scale_b"], out["far_extended_b"] = far, far_scale, extended
         return out
 
 

@@ -16,6 +16,7 @@ from tyro.conf import arg
 
 from monoprior.config import ConfigError, option_flag
 from monoprior.config import validate as validate_tree
+from monoprior.evaluation.weights_registry import FAR_AUTO
 from monoprior.io.errors import InputError
 from monoprior.io.readers.options import ReaderConfig
 from monoprior.model.geometric import GeometricConfig
@@ -38,6 +39,9 @@ def _positive(key: str, value, unit: str = "") -> None:
 
 
 ESTIMATORS = ("hybrid", "mpf", "geometric")
+# run's hybrid: the frame combination, extended beyond the network's planes by the registered far-range
+# network for the run's prior (mpf-lite-far for the learned prior; --estimator.hybrid.far-weights none: without)
+RUN_HYBRID = HybridConfig(far_weights=FAR_AUTO)
 
 
 @dataclass
@@ -53,8 +57,9 @@ class EstimatorConfig:
     weights for the prior when installed, else an untrained model, with a warning)"""
     preset: str = "lite"
     """the architecture of an untrained network (no weights): a preset of monoprior.model"""
-    hybrid: HybridConfig = field(default_factory=HybridConfig)
-    """how the hybrid combines the plane sweep and the network"""
+    hybrid: HybridConfig = field(default_factory=lambda: RUN_HYBRID)
+    """how the hybrid combines the plane sweep and the network (default: the frame combination, extended
+    beyond the network's planes by the registered far-range network for the prior, far_weights auto)"""
     geometric: GeometricConfig = field(default_factory=GeometricConfig)
     """the plane sweep's settings (--model geometric)"""
     size: Annotated[str, arg(aliases=("--size",))] = "auto"
@@ -331,7 +336,7 @@ class RunConfig:
         if self.fusion.mesh_from == "matches" and self.model != "hybrid":
             raise ConfigError("fusion.mesh_from", f"matches is the hybrid's stream (its matches and its network's depth "
                               f"rescaled to them); --model {self.model} has none: use estimator, sweep or both")
-        if self.model != "hybrid" and self.estimator.hybrid != HybridConfig():
+        if self.model != "hybrid" and self.estimator.hybrid != RUN_HYBRID:
             raise ConfigError("estimator.hybrid", f"settings of --model hybrid, but --model is {self.model}")
         if self.model == "mpf" and not self.fuse_geometric and self.estimator.geometric != GeometricConfig():
             raise ConfigError("estimator.geometric", "settings of the plane sweep (--model geometric, the hybrid's sweep, "
@@ -515,16 +520,17 @@ def resolve_device(device: str | None) -> torch.device:
 
 def build_model(weights: str | None, network=None, device="cpu", seed: int = 0, kind: str = "mpf",
                 hybrid: HybridConfig | None = None, geometric: GeometricConfig | None = None, size=None,
-                flip: bool = False):
+                flip: bool = False, prior: str | None = None):
     """``(model, weights_path or None)``. No weights: a seeded random init of ``network`` (a ModelConfig,
     default the lite preset; warned). ``kind="geometric"``: the training-free estimator with ``geometric``'s
     settings; ``kind="hybrid"``: the plane sweep with the network's depth in its holes, combined as
     ``hybrid`` says (:mod:`monoprior.model.hybrid`). ``size``: ``(trained (W, H), multiple) -> (W, H)``,
     the input size to run at (:meth:`EstimatorConfig.chosen_size`); None: the trained size. ``flip``: the
-    network's test-time flip average (``MPFModel.flip_average``; the plane sweep has none)."""
+    network's test-time flip average (``MPFModel.flip_average``; the plane sweep has none). ``prior``: the
+    run's prior, which ``hybrid.far_weights`` "auto" picks the registered far-range network for."""
     import dataclasses
 
-    from monoprior.evaluation.weights_registry import resolve_weights
+    from monoprior.evaluation.weights_registry import FAR_AUTO, far_weights_for, resolve_weights
     from monoprior.model import MPFModel, get_config, load_weights
 
     def sized(trained_wh, multiple):
@@ -552,7 +558,24 @@ def build_model(weights: str | None, network=None, device="cpu", seed: int = 0, 
         from monoprior.model.hybrid import HybridDepthModel, hybrid_geometric_config
 
         # the run's --estimator.geometric.* options, at the network's (chosen) size and sources
-        return HybridDepthModel(net, sweep=GeometricDepthModel(hybrid_geometric_config(net.cfg, geometric)), config=hybrid)
+        far = None
+        auto = hybrid is not None and hybrid.far_weights == FAR_AUTO
+        far_spec = None if hybrid is None else far_weights_for(prior) if auto else hybrid.far_weights
+        if far_spec is not None:  # the network that extends the output beyond its planes
+            far_path = resolve_weights(far_spec)
+            far = load_weights(far_path, device=device).eval()
+            far.set_input_size(net.cfg.image_width, net.cfg.image_height)
+            far.flip_average = bool(flip)
+            if not far.cfg.max_depth > net.cfg.max_depth or far.cfg.num_sources != net.cfg.num_sources:
+                if not auto:
+                    raise InputError(far_path, f"--estimator.hybrid.far-weights: its planes end at {far.cfg.max_depth:g} m with "
+                                     f"{far.cfg.num_sources} sources; it must reach beyond the network's {net.cfg.max_depth:g} m "
+                                     f"with its {net.cfg.num_sources} sources")
+                far = None  # auto: the registered far network fits no network of other sources or planes as far
+        hy = HybridDepthModel(net, sweep=GeometricDepthModel(hybrid_geometric_config(net.cfg, geometric)), config=hybrid,
+                              far_network=far)
+        hy.far_weights_path = far_path if far is not None else None  # what the run's fingerprint and note record
+        return hy
 
     path = resolve_weights(weights)
     if path is not None:
@@ -601,7 +624,7 @@ def check_disk_space(out: Path, frames: int, width: int, height: int, mode: str)
         raise InputError(out, f"only {free / 2**20:.0f} MiB free on this disk; this run needs about {need / 2**20:.0f} MiB")
 
 
-__all__ = ["ESTIMATORS", "FUSION_MAX_DEPTH_M", "REPORT_FRAMES", "RUNTIME_FIELDS", "VOXEL_M", "AdaptOptions",
+__all__ = ["ESTIMATORS", "FUSION_MAX_DEPTH_M", "RUN_HYBRID", "REPORT_FRAMES", "RUNTIME_FIELDS", "VOXEL_M", "AdaptOptions",
            "EstimatorConfig", "EvaluationConfig", "FilterConfig", "FusionConfig", "PriorConfig", "ReaderConfig", "RunConfig",
            "RunSummary", "UntrainedWarning", "build_aux_model", "build_model", "build_prior", "check_disk_space", "resolve_device",
            "option_paths"]

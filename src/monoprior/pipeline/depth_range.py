@@ -46,6 +46,7 @@ class DepthRange:
     source: str  # how it was chosen, in words
     median_m: float | None = None  # the prior's median depth, when it was measured
     far_m: float | None = None  # the sweep's FAR_QUANTILE percentile, when the sweep measured the scene
+    extended_m: float | None = None  # the far-range network's far plane (real metres), when the hybrid extends its depth
 
     @property
     def far_cut(self) -> bool:
@@ -58,7 +59,8 @@ class DepthRange:
 
     def as_dict(self) -> dict:
         return {"scene_scale": self.scale, "planes_m": list(self.planes_m), "source": self.source, "prior_median_m": self.median_m,
-                **({"far_m": self.far_m} if self.far_m is not None else {})}
+                **({"far_m": self.far_m} if self.far_m is not None else {}),
+                **({"extended_m": self.extended_m} if self.extended_m is not None else {})}
 
     def line(self) -> str:
         lo, hi = self.planes_m
@@ -66,7 +68,10 @@ class DepthRange:
         if self.scale != 1.0:
             s += f" (the scene scaled by {self.scale:.3g} into the trained planes)"
         s += f"; {self.source}"
-        if self.far_cut:
+        if self.far_cut and self.extended_m is not None:
+            s += (f"; the sweep's {FAR_QUANTILE}th percentile {_fmt(self.far_m)} lies near the planes' far end: depth beyond "
+                  f"{_fmt(FAR_CUT_FRACTION * hi)} comes from the far-range network (planes to {_fmt(self.extended_m)})")
+        elif self.far_cut:
             s += (f"; the sweep's {FAR_QUANTILE}th percentile {_fmt(self.far_m)} lies near the planes' far end, so depth "
                   f"beyond {_fmt(hi)} is cut there (--depth-range MIN MAX covers more)")
         return s

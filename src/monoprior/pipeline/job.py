@@ -197,9 +197,13 @@ def load_models(cfg: RunConfig, device, seq=None) -> Models:
 
         model, path = build_model(spec, cfg.network_config(), device, cfg.seed, kind=cfg.model,
                                   hybrid=cfg.estimator.hybrid, geometric=cfg.estimator.geometric, size=size,
-                                  flip=cfg.estimator.flip)
+                                  flip=cfg.estimator.flip, prior=prior_name)
     for w in caught:
         warnings.warn(str(w.message), w.category, stacklevel=3)
+    far = getattr(model, "far_weights_path", None)
+    if far is not None:  # the default hybrid's far-range network (--estimator.hybrid.far-weights)
+        share = f"{100 * cfg.estimator.hybrid.far_fraction:g} %"
+        note = "; ".join(x for x in (note, f"the far-range network {Path(far).stem!r} extends the depth beyond {share} of the planes") if x)
     cache = None
     if cfg.prior.cache:
         from monoprior.priors import PriorCache
@@ -233,6 +237,9 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
                             else "none (geometric)" if m.geometric else f"untrained-seed{cfg.seed}"),
                 "model": cfg.model, "model_config": config_to_dict(m.model.cfg), "prior": m.prior.cache_key,
                 "prior_cache": bool(cfg.prior.cache), "mesh_from": cfg.mesh_from}
+    far = getattr(m.model, "far_weights_path", None)
+    if far is not None:  # the far-range network "auto" resolved to (absent without one: fingerprints as before)
+        resolved["far_weights"] = f"{far}#{file_sha256(far)[:16]}"
     if m.depth_range is not None and m.depth_range.scale != 1.0:
         resolved["scene_scale"] = m.depth_range.scale
     if m.sfm is not None and m.sfm.scale is not None:
@@ -350,7 +357,11 @@ def run_depth_range(cfg: RunConfig, seq, m: Models, device):
                 return float(np.median(d)), "the plane sweep's", float(np.percentile(d, FAR_QUANTILE))
         return prior_median_depth(seq, m.prior, prepare), "the sensor's" if m.prior.name == "sensor" else "the prior's"
 
-    return choose_depth_range(" ".join(cfg.depth_range), planes, median)
+    chosen = choose_depth_range(" ".join(cfg.depth_range), planes, median)
+    far_net = getattr(m.model, "far_network", None)
+    if far_net is not None:  # the hybrid's far-range network reaches past the planes (in the scene's real metres)
+        chosen = dataclasses.replace(chosen, extended_m=far_net.cfg.max_depth / chosen.scale)
+    return chosen
 
 
 def run_job(cfg: RunConfig) -> RunSummary:

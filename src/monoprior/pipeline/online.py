@@ -435,8 +435,9 @@ class OnlineDepthEstimator:
 
 
 def _frame_scale(out: dict) -> dict | None:
-    """The hybrid's per-frame metric scale (``prior_scale_b``, ``scale_pixels_b``, ``scale_from_sweep_b``)
-    as a ``frames.json`` record, or None for a model without them."""
+    """The hybrid's per-frame metric scale (``prior_scale_b``, ``scale_pixels_b``, ``scale_from_sweep_b``;
+    with a far-range network the share of pixels it extended and its alignment) as a ``frames.json``
+    record, or None for a model without them."""
     if "scale_pixels_b" not in out:
         return None
     rec = {"factor": float(out["prior_scale_b"][0]), "pixels": int(out["scale_pixels_b"][0]),
@@ -446,6 +447,9 @@ def _frame_scale(out: dict) -> dict | None:
         rec["source_spread"] = round(spread, 4) if math.isfinite(spread) else None
     if "sweep_weight_b" in out:  # how far the sweep's scale was trusted (HybridConfig.network_scale_sigma)
         rec["sweep_weight"] = round(float(out["sweep_weight_b"][0]), 4)
+    if "far_extended_b" in out:  # the share of pixels the far-range network extended, and its alignment
+        rec["far_extended"] = round(float(out["far_extended_b"][0]), 4)
+        rec["far_scale"] = round(float(out["far_scale_b"][0]), 4)
     return rec
 
 
