@@ -170,8 +170,10 @@ def adaptation_group(est) -> str | None:
 def shared_adaptation(rows: dict, name: str, runs_root: Path, used: list):
     """The ``configure`` hook of row ``name``: the run's default adaptation (``adapt_or_skip``), but
     reusing the complete adaptation of its :func:`adaptation_group`'s first row (the default row when
-    it is in the group) for the same set and sequence when that row's run folder holds one. ``used``
-    gets, for each run in turn, the row whose adaptation it used (``name`` itself when it adapted)."""
+    it is in the group) for the same set and sequence when that row's run folder holds one; the first
+    row itself, measured again (e.g. with other far-range weights), reuses the group's adaptation from
+    another member's folder, so the rows stay paired. ``used`` gets, for each run in turn, the row whose
+    adaptation it used (``name`` itself when it adapted)."""
     import dataclasses
     import shutil
 
@@ -183,19 +185,26 @@ def shared_adaptation(rows: dict, name: str, runs_root: Path, used: list):
     members = [n for n, e in rows.items() if group is not None and adaptation_group(e) == group]
     leader = DEFAULT_ROW if DEFAULT_ROW in members else (members[0] if members else name)
 
+    def complete(row: str, rel: Path) -> Path | None:
+        src = Path(runs_root) / row / rel / ADAPT_DIR
+        return src if read_card(src) is not None and (src / WEIGHTS_FILE).is_file() else None
+
     def configure(cfg):
         out = Path(cfg.out)
-        src = Path(runs_root) / leader / out.relative_to(Path(runs_root) / name) / ADAPT_DIR
-        if leader == name or read_card(src) is None or not (src / WEIGHTS_FILE).is_file():
+        rel = out.relative_to(Path(runs_root) / name)
+        donors = [leader] if leader != name else [m for m in members if m != name]
+        donor = next((m for m in donors if complete(m, rel) is not None), None)
+        if donor is None:
             used.append(name)
             return adapt_or_skip(cfg)
+        src = complete(donor, rel)
         dst = out / ADAPT_DIR
         shutil.rmtree(dst, ignore_errors=True)
         dst.mkdir(parents=True)
         for f in (WEIGHTS_FILE, CARD_FILE):  # the complete adaptation only, no checkpoint of a killed one
             shutil.copy2(src / f, dst / f)
         new = adapt_or_skip(dataclasses.replace(cfg, resume=True))  # resume: reuse it if its fingerprint matches
-        used.append(leader if (new.adaptation or {}).get("reused") else name)
+        used.append(donor if (new.adaptation or {}).get("reused") else name)
         return dataclasses.replace(new, resume=False)
 
     return configure

@@ -308,6 +308,12 @@ def test_adapted_rows_of_one_group_share_the_first_rows_adaptation(monkeypatch, 
     assert sorted(p.name for p in got.iterdir()) == sorted([WEIGHTS_FILE, CARD_FILE])
     assert (got / WEIGHTS_FILE).read_bytes() == b"weights"
     assert run("flip")[1] == "flip"
+    # the default row measured again (its folder emptied): the group's adaptation from another member's folder
+    import shutil
+
+    shutil.rmtree(lead)
+    cfg, who = run(DEFAULT_ROW)
+    assert who == "other" and cfg.adaptation["reused"] and (lead / WEIGHTS_FILE).read_bytes() == b"weights"
     fingerprint_ok["value"] = False
     assert run("other")[1] == "other"  # refused by the fingerprint: adapted afresh, and said so
     (lead / CARD_FILE).write_text(json.dumps({"complete": False}))
