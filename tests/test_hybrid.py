@@ -363,3 +363,39 @@ def test_runs_default_hybrid_takes_the_registered_far_network_for_its_prior_and_
     assert far_weights_for("fastdepth") is None and far_weights_for(None) is None
     if "mpf-lite-far" in registered_weights():
         assert far_weights_for("learned") == "mpf-lite-far"
+
+
+def test_the_far_networks_cached_features_are_its_own_and_give_the_depth_it_computes_without_them():
+    """With a far network the online cache holds both networks' matching features, joined on the channels:
+    each network gets its own part, so the output equals the pass that computes every feature itself, and
+    features of the network alone (a cache without the far part) leave the far network to compute its own."""
+    import dataclasses
+
+    from monoprior.model import MPFModel, get_config
+
+    lite = dataclasses.replace(get_config("lite"), image_width=128, image_height=96, num_sources=2)
+    torch.manual_seed(0)
+    net, far = MPFModel(lite).eval(), MPFModel(dataclasses.replace(lite, max_depth=10.0)).eval()
+    model = HybridDepthModel(net, config=HybridConfig(far_weights="x"), far_network=far).eval()
+    g = torch.Generator().manual_seed(1)
+    K = torch.tensor([[100.0, 0, 64, 0], [0, 100.0, 48, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    poses = [torch.eye(4) for _ in range(3)]
+    for k, p in enumerate(poses[1:]):
+        p[0, 3] = 0.05 * (k + 1)
+    batch = {"image_b3hw": torch.rand(1, 3, 96, 128, generator=g), "K_b44": K[None],
+             "src_images_bs3hw": torch.rand(1, 2, 3, 96, 128, generator=g), "src_K_bs44": K[None, None].expand(1, 2, 4, 4),
+             "world_T_cam_b44": poses[0][None], "cam_T_world_b44": poses[0][None],
+             "src_world_T_cam_bs44": torch.stack(poses[1:])[None], "src_cam_T_world_bs44": torch.stack([p.inverse() for p in poses[1:]])[None],
+             "prior_depth_b1hw": 1 + 2 * torch.rand(1, 1, 96, 128, generator=g),
+             "prior_normals_b3hw": torch.nn.functional.normalize(torch.rand(1, 3, 96, 128, generator=g) - 0.5, dim=1),
+             "prior_confidence_b2hw": torch.rand(1, 2, 96, 128, generator=g)}
+    with torch.no_grad():
+        plain = model(batch)["depth_pred_s0_b1hw"]
+        joined = model.compute_matching_features(torch.cat([batch["image_b3hw"], batch["src_images_bs3hw"][0]]))
+        assert joined.shape[1] == 2 * lite.matching_feat_dim
+        cached = model({**batch, "matching_feats_bchw": joined[:1], "src_matching_feats_bschw": joined[1:][None]})
+        own = net.compute_matching_features(torch.cat([batch["image_b3hw"], batch["src_images_bs3hw"][0]]))
+        alone = model({**batch, "matching_feats_bchw": own[:1], "src_matching_feats_bschw": own[1:][None]})
+    assert torch.allclose(cached["depth_pred_s0_b1hw"], plain, atol=1e-5)
+    assert torch.allclose(alone["depth_pred_s0_b1hw"], plain, atol=1e-5)
+    assert torch.allclose(cached["far_depth_s0_b1hw"], alone["far_depth_s0_b1hw"], atol=1e-5)

@@ -51,8 +51,9 @@ depth with its holes filled from the prior as ``--model geometric`` fills them: 
 ``--mesh-from both`` / ``sweep`` fuse), with a far network ``far_depth_s0_b1hw`` (its own depth),
 ``far_scale_b`` (its alignment to the output) and ``far_extended_b`` (the share of pixels it extended), ``fill_depth_s0_b1hw`` (the ``"fill"`` combination whatever the mode:
 the kept matches, the network's depth locally rescaled to them in the holes; the stream of ``--mesh-from
-matches``, the hybrid's default mesh), and the network's cost volumes (for the cost-volume metrics). Matching features for the online cache are the network's; the sweep computes
-its own grey-level features from the images in the batch.
+matches``, the hybrid's default mesh), and the network's cost volumes (for the cost-volume metrics). Matching features for the online cache are the network's (with a
+far network, its own concatenated after them); the sweep computes its own grey-level features from the
+images in the batch.
 """
 
 from __future__ import annotations
@@ -175,7 +176,28 @@ class HybridDepthModel(nn.Module):
         return bool(getattr(self.network, "flip_average", False))
 
     def compute_matching_features(self, images_n3hw):
-        return self.network.compute_matching_features(images_n3hw)
+        """The network's matching features (the online cache's), with a far network's concatenated after
+        them on the channels (:meth:`split_features` parts them again)."""
+        feats = self.network.compute_matching_features(images_n3hw)
+        if self.far_network is None:
+            return feats
+        return torch.cat([feats, self.far_network.compute_matching_features(images_n3hw)], dim=1)
+
+    def split_features(self, batch: dict) -> tuple[dict, dict]:
+        """``(network_batch, far_batch)``: ``batch`` with each cached matching-feature key (``*matching_feats*``,
+        the flip average's mirrored ones too) parted into the network's and the far network's channels, as
+        :meth:`compute_matching_features` joined them; features of the network alone go to the network, and the
+        far network computes its own."""
+        c = self.network.cfg.matching_feat_dim
+        net, far = dict(batch), dict(batch)
+        for k, v in batch.items():
+            if "matching_feats" not in k:
+                continue
+            if v.shape[-3] > c:
+                net[k], far[k] = v[..., :c, :, :], v[..., c:, :, :]
+            else:
+                del far[k]
+        return net, far
 
     def combine(self, network_b1hw, matched_b1hw, keep_b1hw, confidence_b1hw, prior_b1hw=None,
                 modes: tuple[str, ...] | None = None, spread_b=None) -> tuple[dict[str, torch.Tensor], torch.Tensor, torch.Tensor]:
@@ -291,14 +313,13 @@ class HybridDepthModel(nn.Module):
         with _section("plane_sweep", timings, batch["image_b3hw"].device):
             geo = self.sweep(own)
         hints = sweep_hints(geo) if self.hybrid_cfg.hints else {}
+        net_batch, far_batch = self.split_features(batch) if self.far_network is not None else (batch, None)
         # a hint network gets the sweep's matches
-        net = self.network({**batch, **hints} if getattr(self.network.cfg, "sweep_hints", False) else batch, timings=timings)
+        net = self.network({**net_batch, **hints} if getattr(self.network.cfg, "sweep_hints", False) else net_batch, timings=timings)
         far = None
         if self.far_network is not None:
             with _section("far_network", timings, batch["image_b3hw"].device):
-                # its own matching features (the batch's cached ones are the network's)
-                mine = {k: v for k, v in batch.items() if "matching_feats" not in k}  # also --flip's mirrored ones
-                far = self.far_network({**mine, **hints} if getattr(self.far_network.cfg, "sweep_hints", False) else mine)
+                far = self.far_network({**far_batch, **hints} if getattr(self.far_network.cfg, "sweep_hints", False) else far_batch)
             far = far["depth_pred_s0_b1hw"].detach()
         with _section("combine", timings, batch["image_b3hw"].device):
             net_d = net["depth_pred_s0_b1hw"].detach()
