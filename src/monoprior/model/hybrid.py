@@ -188,12 +188,12 @@ class HybridDepthModel(nn.Module):
         the flip average's mirrored ones too) parted into the network's and the far network's channels, as
         :meth:`compute_matching_features` joined them; features of the network alone go to the network, and the
         far network computes its own."""
-        c = self.network.cfg.matching_feat_dim
+        c = getattr(self.network.cfg, "matching_feat_dim", None)
         net, far = dict(batch), dict(batch)
         for k, v in batch.items():
             if "matching_feats" not in k:
                 continue
-            if v.shape[-3] > c:
+            if c is not None and v.shape[-3] > c:
                 net[k], far[k] = v[..., :c, :, :], v[..., c:, :, :]
             else:
                 del far[k]
