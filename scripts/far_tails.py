@@ -1,0 +1,68 @@
+#!/usr/bin/env python
+"""Real validation video at the far range: the TUM fr1_xyz and ICL-NUIM kt2 validation tails read with
+their translations and GT doubled (``--scale 2 --depth-scale 2500``: the same images of a room twice the
+size, GT to about 8 m), the default run against the same run without its far-range network
+(``--estimator.hybrid.far-weights none``) and, with ``--far-weights W``, with other far-range weights,
+all on the default's own adapted weights (adapted once per set, so the rows are paired).
+
+    OMP_NUM_THREADS=1 python scripts/far_tails.py [--far-weights runs/experiments/far_planes_real/weights.safetensors]
+
+Writes results/far_tails.json (AbsRel, δ<1.25, scale MAD, keyframes per row and set). Validation sets
+only: docs/geometric.md ("The far-range network in the default") reads it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SCALE = "--scale 2 --depth-scale 2500"  # both tails store depth as metres x 5000
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", default=str(REPO / "runs" / "far_tails"))
+    ap.add_argument("--out", default=str(REPO / "results"))
+    ap.add_argument("--far-weights", action="append", default=[],
+                    help="other far-range weights to run as the default's far network (repeatable)")
+    args = ap.parse_args(argv)
+
+    from monoprior.evaluation.results import save_result
+    from monoprior.io.datasplit import load_split
+    from monoprior.pipeline.validation import validation_sets
+
+    sets = validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO, only=["tum_val", "icl_val"]).sets
+    prev = Path(args.out) / "far_tails.json"
+    rows: dict = json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else {}
+    command = "python scripts/far_tails.py" + "".join(f" --far-weights {w}" for w in args.far_weights)
+    for s, seqs in sets.items():
+        v = seqs[0]
+        base = f"{sys.executable} -m monoprior run {v.command()} {SCALE} --threads 1 --no-progress --no-fuse"
+        default = Path(args.runs) / s / "default"
+        variants = {"default": "", "no-far": "--estimator.hybrid.far-weights none",
+                    **{f"far:{w}": f"--estimator.hybrid.far-weights {w}" for w in args.far_weights}}
+        for row, extra in variants.items():
+            if s in rows.get(row, {}):
+                continue
+            out = Path(args.runs) / s / row.replace(":", "_").replace("/", "_")
+            if row == "default":
+                cmd = f"{base} --out {out}"
+            else:  # the default's adapted weights, no second adaptation: paired with the default
+                adapted = next((default / "adapt").glob("*.safetensors"))
+                cmd = f"{base} --out {out} --weights {adapted} --prior learned --no-adapt {extra}"
+            subprocess.run(cmd, shell=True, check=True, capture_output=True, cwd=REPO)
+            p = json.loads((out / "metrics.json").read_text())["depth"]["prediction"]
+            rows.setdefault(row, {})[s] = {"abs_rel": p["abs_rel"], "delta_125": p["delta_125"], "scale_ratio_mad": p["scale_ratio_mad"],
+                                           "keyframes": json.loads((out / "metrics.json").read_text()).get("num_frames"),
+                                           "run_args": f"{SCALE} {extra}".strip()}
+            print(s, row, round(p["abs_rel"], 4), flush=True)
+            save_result(Path(args.out), "far_tails", {"rows": rows}, command=command)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
