@@ -150,6 +150,14 @@ def experiment_rows() -> dict:
                                                               **far, **avg)
             rows[f"{tag}-hybrid-frame-adapt-far-inside"] = Estimator(model="hybrid", model_config=inside, adapt=True,
                                                                      adapt_pseudo_far=0.8, **far, **avg)
+    # the far-range network continued on real rooms scaled 1-2.5x (configs/experiments/far_planes_real.yaml) as the
+    # default's far network, without and with the default's adaptation (shared with the estimators table's default)
+    w = REPO / "runs" / "experiments" / "far_planes_real" / "weights.safetensors"
+    if w.is_file():
+        net, avg = default_network(), dict(view_window=None)
+        real = HybridConfig(mode="frame", far_weights=str(w))
+        rows["far-real-frame"] = Estimator(model="hybrid", model_config=real, **net, **avg)
+        rows["far-real-default"] = Estimator(model="hybrid", model_config=real, adapt=True, **net, **avg)
     return rows
 
 
