@@ -122,6 +122,15 @@ def test_the_scale_record_says_where_each_frame_got_its_scale():
     s = scale_summary(ents)
     assert s["median_sweep_weight"] == pytest.approx(0.4) and s["frames_leaning_on_network"] == 2
     assert "the sweep's weight 0.40 (median), under 0.5 on 2 frames" in scale_line(s)
+    from monoprior.pipeline.finish import far_line
+
+    assert far_line(s, None) is None  # no far-range network
+    for e, x in zip(ents, (0.0, 0.2, 0.1, 0.0)):
+        e["scale"]["far_extended"] = x
+    s = scale_summary(ents)
+    assert s["far_extended_mean"] == pytest.approx(0.075) and s["far_frames"] == 2
+    assert "'mpf-lite-far' gave the depth of 7.5 % of the pixels" in far_line(s, "/w/mpf-lite-far.safetensors")
+    assert "2 of 4 frames had any" in far_line(s, None)
 
 
 def test_run_default_mesh_fuses_the_matches_stream(tmp_path, capsys):

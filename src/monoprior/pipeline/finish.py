@@ -117,7 +117,20 @@ def scale_summary(entries: list[dict]) -> dict | None:
     w = np.array([s["sweep_weight"] for s in sc if s.get("from") == "sweep" and s.get("sweep_weight") is not None], dtype=float)
     if len(w):  # HybridConfig.network_scale_sigma: how far the sweep's scale was trusted against the network's
         out.update(median_sweep_weight=float(np.median(w)), frames_leaning_on_network=int((w < 0.5).sum()))
+    far = np.array([s["far_extended"] for s in sc if s.get("far_extended") is not None], dtype=float)
+    if len(far):  # HybridConfig.far_weights: the share of pixels the far-range network extended
+        out.update(far_extended_mean=float(far.mean()), far_frames=int((far > 0).sum()))
     return out
+
+
+def far_line(summary: dict | None, weights: str | None) -> str | None:
+    """The report's line for the far-range network's part of :func:`scale_summary` (None without one)."""
+    if not summary or summary.get("far_extended_mean") is None:
+        return None
+    name = f" {Path(weights).stem!r}" if weights else ""
+    return (f"the far-range network{name} gave the depth of {100 * summary['far_extended_mean']:.1f} % of the pixels (mean over "
+            f"the predicted frames; {summary['far_frames']} of {summary['frames']} frames had any), where either network put "
+            "them beyond 80 % of the network's planes (--estimator.hybrid.far-weights none: without)")
 
 
 def scale_line(summary: dict | None, fallback: str = "prior") -> str | None:
@@ -206,6 +219,9 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None 
                               else "off (--view-window 0, --online): each keyframe's own depth")
     if scale:  # the hybrid's
         info["metric scale"] = scale_line(scale, m.model.hybrid_cfg.fallback_scale)
+        far = far_line(scale, getattr(m.model, "far_weights_path", None))
+        if far:
+            info["far range"] = far
     a = cfg.adaptation
     if a and a.get("ran") is False:
         info["test-time adaptation"] = f"none: {a.get('why')}"
