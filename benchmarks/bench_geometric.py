@@ -47,8 +47,9 @@ def run_threads(threads: int, args) -> dict:
     timed = [(f"geometric ({geo['config']})", geo), (f"lite {net['ablation']} network", net)]
     if hyb:
         timed.append((f"hybrid (plane sweep + lite {net['ablation']} network)", hyb))
-    if res.get("hybrid_far"):  # run's default: the hybrid with its far-range network (a second lite network)
-        timed.append((f"hybrid + far-range network (run's default: a second lite {net['ablation']} network, planes to 10 m)", res["hybrid_far"]))
+    if res.get("hybrid_far"):  # --estimator.hybrid.far-weights auto: the hybrid with a far-range network (a second lite network)
+        timed.append((f"hybrid + far-range network (--estimator.hybrid.far-weights auto: a second lite {net['ablation']} network, "
+                      "planes to 10 m)", res["hybrid_far"]))
     for name, r in timed:
         lat = r["latency_s"]
         secs = ", ".join(f"{k} {v:.3f}" for k, v in r["sections_s"].items() if v > 0.002)

@@ -53,13 +53,12 @@ def estimators() -> dict:
     # run's default: test-time adaptation (its default budget and rule) before the frame combination, then the
     # view averaging; and the adaptation without the averaging (the ablation of each)
     rows["hybrid-frame-adapt-single"] = Estimator(model="hybrid", model_config=frame, adapt=True, view_window=0, **net)
-    # run's default hybrid extends the frame combination beyond the network's 5 m planes with the registered far-range
-    # network (mpf-lite-far) where either network puts a pixel beyond 4 m (--estimator.hybrid.far-weights auto,
-    # docs/geometric.md "Planes to 10 m"); the default without it (--estimator.hybrid.far-weights none), and the other
-    # rows, which leave it out: it changes no room-scale cell (paired rows equal to four decimals)
+    rows["hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=frame, adapt=True, **net, **avg)
+    # the frame combination extended beyond the network's 5 m planes by the registered far-range network
+    # (mpf-lite-far) where either network puts a pixel beyond 4 m (--estimator.hybrid.far-weights auto,
+    # docs/geometric.md "Planes to 10 m"), with and without the default's adaptation
     far = HybridConfig(mode="frame", far_weights="auto")
-    rows["hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=far, adapt=True, **net, **avg)
-    rows["hybrid-frame-adapt-no-far"] = Estimator(model="hybrid", model_config=frame, adapt=True, **net, **avg)
+    rows["hybrid-frame-adapt-far"] = Estimator(model="hybrid", model_config=far, adapt=True, **net, **avg)
     rows["hybrid-frame-far"] = Estimator(model="hybrid", model_config=far, **net, **avg)
     # the test-time flip average (--flip) on the frame combination, without and with adaptation
     rows["hybrid-frame-flip"] = Estimator(model="hybrid", model_config=frame, flip=True, **net, **avg)

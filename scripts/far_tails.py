@@ -1,9 +1,11 @@
 #!/usr/bin/env python
 """Real validation video at the far range: the TUM fr1_xyz and ICL-NUIM kt2 validation tails read with
 their translations and GT doubled (``--scale 2 --depth-scale 2500``: the same images of a room twice the
-size, GT to about 8 m), the default run against the same run without its far-range network
-(``--estimator.hybrid.far-weights none``) and, with ``--far-weights W``, with other far-range weights,
-all on the default's own adapted weights (adapted once per set, so the rows are paired).
+size, GT to about 8 m), the default run with the far-range network (``--estimator.hybrid.far-weights
+auto``) against the same run without it (``none``, run's default) and, with ``--far-weights W``, with other
+far-range weights, all on one adaptation per set (the first run's, so the rows are paired). The
+built-in sample (``monoprior.synthetic.sample``: a furnished room of seed 8, which no training saw, its
+far wall near 5 m; 5 keyframes, too few to adapt) is read as it is, as set ``sample``.
 
     OMP_NUM_THREADS=1 python scripts/far_tails.py [--far-weights runs/experiments/far_planes_real/weights.safetensors]
 
@@ -35,30 +37,35 @@ def main(argv=None) -> int:
     from monoprior.io.datasplit import load_split
     from monoprior.pipeline.validation import validation_sets
 
+    from monoprior.synthetic import sample
+
     sets = validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO, only=["tum_val", "icl_val"]).sets
+    sample_dir = Path(args.runs) / "sample_sequence"
+    if not (sample_dir / "synth.json").is_file():
+        sample(sample_dir)
     prev = Path(args.out) / "far_tails.json"
     rows: dict = json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else {}
     command = "python scripts/far_tails.py" + "".join(f" --far-weights {w}" for w in args.far_weights)
-    for s, seqs in sets.items():
-        v = seqs[0]
-        base = f"{sys.executable} -m monoprior run {v.command()} {SCALE} --threads 1 --no-progress --no-fuse"
-        default = Path(args.runs) / s / "default"
-        variants = {"default": "", "no-far": "--estimator.hybrid.far-weights none",
+    runs = [(s, f"{seqs[0].command()} {SCALE}") for s, seqs in sets.items()] + [("sample", str(sample_dir))]
+    for s, read in runs:
+        base = f"{sys.executable} -m monoprior run {read} --threads 1 --no-progress --no-fuse"
+        first = Path(args.runs) / s / "far"
+        variants = {"far": "--estimator.hybrid.far-weights auto", "no-far": "--estimator.hybrid.far-weights none",
                     **{f"far:{w}": f"--estimator.hybrid.far-weights {w}" for w in args.far_weights}}
         for row, extra in variants.items():
             if s in rows.get(row, {}):
                 continue
             out = Path(args.runs) / s / row.replace(":", "_").replace("/", "_")
-            if row == "default":
-                cmd = f"{base} --out {out}"
-            else:  # the default's adapted weights, no second adaptation: paired with the default
-                adapted = next((default / "adapt").glob("*.safetensors"))
+            adapted = next((first / "adapt").glob("*.safetensors"), None)
+            if row == "far" or adapted is None:  # (the sample: too few keyframes to adapt, every row as it is)
+                cmd = f"{base} --out {out} {extra}"
+            else:  # the first run's adapted weights, no second adaptation: paired with it
                 cmd = f"{base} --out {out} --weights {adapted} --prior learned --no-adapt {extra}"
             subprocess.run(cmd, shell=True, check=True, capture_output=True, cwd=REPO)
             p = json.loads((out / "metrics.json").read_text())["depth"]["prediction"]
             rows.setdefault(row, {})[s] = {"abs_rel": p["abs_rel"], "delta_125": p["delta_125"], "scale_ratio_mad": p["scale_ratio_mad"],
                                            "keyframes": json.loads((out / "metrics.json").read_text()).get("num_frames"),
-                                           "run_args": f"{SCALE} {extra}".strip()}
+                                           "run_args": (f"{SCALE} {extra}" if s != "sample" else extra).strip()}
             print(s, row, round(p["abs_rel"], 4), flush=True)
             save_result(Path(args.out), "far_tails", {"rows": rows}, command=command)
     return 0

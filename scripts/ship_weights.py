@@ -5,12 +5,12 @@ weights with: the fp16 conversion and the demo's recorded metrics.
     python scripts/train_learned_prior.py --out runs/learned_prior      # the learned prior
     python scripts/ship_weights.py prior [--src runs/learned_prior/learned_prior.safetensors]
     python -m monoprior train --config configs/experiments/far_planes.yaml --max-time 4800   # the far network
-    python scripts/ship_weights.py far [--src runs/experiments/far_planes/weights.safetensors]
+    python scripts/ship_weights.py far [--src runs/experiments/far_planes/weights.safetensors] [--cards-only]
 
 Shipped (package data, safetensors, fp16, each well under 25 MB): ``mpf-lite-fastdepth`` and the
 default ``mpf-lite-learned`` (scripts/campaign.py, with their ``.card.json``), ``learned-prior-lite``
 (this script, its card from the training run's summary), ``mpf-lite-far`` (this script: the far-range
-network that extends the default hybrid's depth beyond its network's 5 m planes, ``--estimator.hybrid.far-weights``).
+network that extends the hybrid's depth beyond its network's 5 m planes, ``--estimator.hybrid.far-weights auto``).
 """
 
 from __future__ import annotations
@@ -103,12 +103,12 @@ FAR_CONFIG = "configs/experiments/far_planes.yaml"
 FAR_CARD = """# {name}
 
 MPF `lite` (+F,M,V, with the plane sweep's hints) whose 32 planes and sigmoid output reach 0.25-10 m
-instead of the default network's 0.25-5 m. It is not a depth estimator of its own in `run`: the default
-hybrid runs it beside `mpf-lite-learned` and takes its depth only where either network puts a pixel
-beyond 4 m (80 % of the default network's planes, which cut the far range there), aligned per frame to
-the default's output on the pixels both put inside (`--estimator.hybrid.far-weights`, default `auto`:
-this file for the `learned` prior; `none` turns it off). docs/geometric.md, "Planes to 10 m", has the
-measurements.
+instead of the default network's 0.25-5 m. It is not a depth estimator of its own in `run`: with
+`--estimator.hybrid.far-weights auto` (this file for the `learned` prior; off by default) the hybrid runs
+it beside `mpf-lite-learned` and takes its depth only where either network puts a pixel beyond 4 m (80 %
+of the default network's planes, which cut the far range there), aligned per frame to the hybrid's
+output on the pixels both put inside. For halls and large rooms; it costs rooms whose far wall lies near
+5 m. docs/geometric.md, "Planes to 10 m", has the measurements.
 
 * **File**: `{file}` ({size:.1f} MiB, safetensors, float16; SHA-256 `{sha}`).
 * **Training** (`python -m monoprior train --config {config}`, one CPU thread, {seconds}): the shipped
@@ -126,10 +126,12 @@ measurements.
 
 ## Limits
 
-Trained for {cumulative} optimiser steps (batch 2-4) on a 2-core CPU, the last {steps} of them (about half an hour) the far range it learned comes from six procedural halls,
+Trained for {cumulative} optimiser steps (batch 2-4) on a 2-core CPU, the last {steps} of them (about half an hour); the far range it learned comes from six procedural halls,
 not from real far-range video, which none of the project's real training sources has. Alone it is no
 better than the default network at room scale, and inside the hybrid's frame combination it is worse
-on TUM (its hints): that is why it only extends the default's output.
+on TUM (its hints): that is why it only extends the hybrid's output. On the built-in sample (a room
+no training saw, its far wall near 5 m) it puts the 4-5 m wall too far: the hybrid's AbsRel there
+0.096 without it, 0.112 with it; the default leaves it out.
 """
 
 
@@ -147,8 +149,9 @@ def ship_far(args) -> int:
     reg_path = WEIGHTS_DIR / "registry.json"
     reg = json.loads(reg_path.read_text()) if reg_path.is_file() else {}
     base_steps = int(reg["mpf-lite-learned"]["training_steps"])
-    to_fp16(src, dst, {"trained_by": f"python -m monoprior train --config {FAR_CONFIG}", "base": "mpf-lite-learned",
-                       "cumulative_steps": str(base_steps + steps)})
+    if not (args.cards_only and dst.is_file()):  # (a re-export changes the file's hash: the metadata's order is not fixed)
+        to_fp16(src, dst, {"trained_by": f"python -m monoprior train --config {FAR_CONFIG}", "base": "mpf-lite-learned",
+                           "cumulative_steps": str(base_steps + steps)})
     log = src.parent.parent / f"{src.parent.name}.log"
     import re
 
@@ -158,13 +161,20 @@ def ship_far(args) -> int:
     sets = ("tum_val", "icl_val", "synthetic_val", "tum_val_posenoise", "icl_val_posedrift", "synthetic_far_val")
     for file, name, label in (("hint_experiments", "far-planes-network", "this network alone (float32, before export)"),
                               ("hint_experiments", "far-planes-hybrid-frame", "its own hybrid frame combination (float32)"),
-                              ("estimators", "hybrid-frame-adapt-no-far", "the default without it (`--estimator.hybrid.far-weights none`)"),
-                              ("estimators", "hybrid-frame-adapt", "the default, extended by it")):
+                              ("estimators", "hybrid-frame-adapt", "the default (without it)"),
+                              ("estimators", "hybrid-frame-adapt-far", "the default extended by it (`--estimator.hybrid.far-weights auto`)")):
         res = REPO / "results" / f"{file}.json"
         table = json.loads(res.read_text())["data"]["rows"] if res.is_file() else {}
         if name in table:
             cells = [((table[name].get("sets") or {}).get(k) or {}).get("prediction", {}).get("abs_rel") for k in sets]
             rows.append(f"| {label} | " + " | ".join("–" if c is None else f"{c:.3f}" for c in cells) + " |")
+    tails = REPO / "results" / "far_tails.json"
+    if tails.is_file():  # the built-in sample and the doubled tails (scripts/far_tails.py)
+        t = json.loads(tails.read_text())["data"]["rows"]
+        rows += ["", "| `scripts/far_tails.py` | built-in sample | TUM val x2 | ICL val x2 |", "|---|---|---|---|"]
+        for name, label in (("no-far", "the default (without it)"), ("far", "with it")):
+            rows.append(f"| {label} | " + " | ".join(f"{t[name][k]['abs_rel']:.3f}" if k in t.get(name, {}) else "–"
+                                                      for k in ("sample", "tum_val", "icl_val")) + " |")
     base_card = json.loads((WEIGHTS_DIR / "mpf-lite-learned.card.json").read_text())
     tuples = src.parent / "tuples_train.txt"
     stage = {"stage": "far_planes", "steps": steps, "batch_size": 2, "image_size": [model.cfg.image_width, model.cfg.image_height],
@@ -185,7 +195,7 @@ def ship_far(args) -> int:
     reg[FAR_NAME] = {"file": dst.name, "sha256": sha256(dst), "kind": "mpf", "prior": "learned", "far_for_prior": "learned",
                      "prior_weights": "learned-prior-lite", "card": f"{FAR_NAME}.md", "training_steps": base_steps + steps,
                      "max_depth_m": float(model.cfg.max_depth),
-                     "description": "MPF lite with planes to 10 m: extends the default hybrid's depth beyond its network's 5 m planes"}
+                     "description": "MPF lite with planes to 10 m: extends the hybrid's depth beyond its network's 5 m planes (--estimator.hybrid.far-weights auto)"}
     write_json_atomic(reg_path, reg)
     print(f"shipped {dst} ({dst.stat().st_size / 2**20:.1f} MiB, {base_steps + steps} cumulative steps)")
     return 0
@@ -220,6 +230,7 @@ def main(argv=None) -> int:
     p.add_argument("--src", default=None)
     p = sub.add_parser("far", help="ship the far-range network mpf-lite-far (fp16), its card and registry entry")
     p.add_argument("--src", default=None)
+    p.add_argument("--cards-only", action="store_true", help="keep the shipped file, rewrite its card and registry entry")
     args = ap.parse_args(argv)
     return ship_prior(args) if args.cmd == "prior" else ship_far(args)
 

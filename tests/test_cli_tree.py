@@ -51,9 +51,9 @@ def test_an_estimator_rows_options_are_its_run_command_line():
     cfg = config_from_argv(["S", "--out", "O", *shlex.split(est.run_args())])
     assert cfg.model == "hybrid" and cfg.estimator.hybrid == est.model_config and cfg.estimator.geometric.min_score == 0.5
     assert cfg.adapt.pseudo_far == 0.8
-    assert "--estimator.hybrid.far-weights none" in est.run_args()  # run's default has the far-range network
+    assert "far-weights" not in est.run_args()  # run's default has no far-range network
     auto = Estimator(model="hybrid", model_config=HybridConfig(mode="frame", far_weights="auto"))
-    assert "far-weights" not in auto.run_args()
+    assert "--estimator.hybrid.far-weights auto" in auto.run_args()
     assert config_from_argv(["S", "--out", "O", *shlex.split(auto.run_args())]).estimator.hybrid == auto.model_config
 
 

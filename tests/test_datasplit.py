@@ -374,23 +374,3 @@ def test_the_default_rule_compares_the_rooms_at_the_tables_precision():
     del rows["better"]["sets"]["tum_val"]
     assert default_rule_pick(rows, incumbent="old") == "old"
 
-
-def test_the_rules_second_stage_takes_a_row_no_worse_anywhere_and_better_on_the_halls():
-    """The second stage: a row equal to the first stage's pick on every room-scale column (three decimals)
-    and better on the far-range halls replaces it; one that buys the halls with a room column does not,
-    nor one whose gain is below the table's precision, nor one without a halls cell."""
-    from monoprior.evaluation.result_tables import FAR_SET, RULE_SETS, default_rule_pick
-
-    def row(halls, **over):
-        cells = {s: 0.06 for s in RULE_SETS} | {FAR_SET: halls} | over
-        return {"sets": {s: {"prediction": {"abs_rel": v}} for s, v in cells.items() if v is not None}}
-
-    rows = {"old": row(0.194), "tiny": row(0.1937), "trade": row(0.120, icl_val=0.0616), "no-halls": row(None)}
-    assert default_rule_pick(rows, incumbent="old") == "old"
-    rows["far"] = row(0.119, tum_val=0.0604)  # 0.060 at three decimals: equal
-    rows["farther"] = row(0.110, tum_val=0.0596)
-    assert default_rule_pick(rows, incumbent="old") == "farther"  # of several, the best on the halls
-    del rows["farther"]
-    assert default_rule_pick(rows, incumbent="old") == "far"
-    rows["old"]["sets"][FAR_SET]["prediction"]["abs_rel"] = 0.119
-    assert default_rule_pick(rows, incumbent="old") == "old"  # equal everywhere: the incumbent stays

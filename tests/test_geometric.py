@@ -291,7 +291,7 @@ def test_benchmark_compare_times_both_in_one_run(capsys):
     assert geo["sections_s"]["cost_volume"] > 0 and "aggregation" in geo["sections_s"]
     r = res["ratio_geometric_over_network"]["model"]
     assert math.isclose(r, geo["latency_s"]["model"] / net["latency_s"]["model"], rel_tol=1e-9)
-    hyb = res["hybrid"]  # the hybrid without and with run's default far-range network, timed in the same round robin
+    hyb = res["hybrid"]  # the hybrid without and with a far-range network, timed in the same round robin
     assert hyb["config"] == "hybrid" and hyb["sections_s"]["cost_volume"] > 0  # the network's sections ran inside it
     assert math.isclose(res["ratio_hybrid_over_network"]["model"], hyb["latency_s"]["model"] / net["latency_s"]["model"],
                         rel_tol=1e-9)

@@ -358,15 +358,16 @@ def test_build_model_loads_the_far_network_at_the_networks_size_and_refuses_one_
             build_model(None, lite, kind="hybrid", hybrid=HybridConfig(far_weights=str(tmp_path / "near.safetensors")))
 
 
-def test_runs_default_hybrid_takes_the_registered_far_network_for_its_prior_and_none_leaves_it_out():
-    """`monoprior run SEQ` extends its hybrid with the far-range network registered for its prior
-    (mpf-lite-far for the learned prior; none for FastDepth, which has none); `--estimator.hybrid.far-weights
-    none` turns it off, and `--model mpf` with the default hybrid settings is no conflict."""
+def test_far_weights_auto_takes_the_registered_far_network_for_the_prior_and_none_leaves_it_out():
+    """`--estimator.hybrid.far-weights auto` names the far-range network registered for the run's prior
+    (mpf-lite-far for the learned prior; none for FastDepth, which has none); `none` (and run's default)
+    leaves it out, and `--model mpf` with the default hybrid settings is no conflict."""
     from monoprior.cli.cmd_run import config_from_argv
     from monoprior.evaluation.weights_registry import FAR_AUTO, far_weights_for, registered_weights
     from monoprior.pipeline.config import RUN_HYBRID
 
-    assert config_from_argv(["seq", "--out", "o"]).estimator.hybrid == RUN_HYBRID and RUN_HYBRID.far_weights == FAR_AUTO
+    assert config_from_argv(["seq", "--out", "o"]).estimator.hybrid == RUN_HYBRID and RUN_HYBRID.far_weights is None
+    assert config_from_argv(["seq", "--out", "o", "--estimator.hybrid.far-weights", "auto"]).estimator.hybrid.far_weights == FAR_AUTO
     assert config_from_argv(["seq", "--out", "o", "--estimator.hybrid.far-weights", "none"]).estimator.hybrid.far_weights is None
     config_from_argv(["seq", "--out", "o", "--model", "mpf"]).check()  # the default hybrid settings are not "set"
     assert far_weights_for("fastdepth") is None and far_weights_for(None) is None

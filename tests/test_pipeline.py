@@ -310,9 +310,7 @@ def test_written_depth_is_each_keyframes_own_averaged_with_its_agreeing_neighbou
     from monoprior.io.readers import read_sequence
 
     a, o = tmp_path / "avg", tmp_path / "own"
-    # the averaging of the network's maps, without the far-range network (with it, on this sample's few pixels
-    # beyond 4 m, averaging is level: AbsRel 0.1121 against 0.1118 for the keyframes' own maps)
-    off = {"estimator.hybrid.far_weights": None}
+    off = {"estimator.hybrid.far_weights": None}  # run's default (the far-range network is an option)
     _run(sample_dir, a, model="hybrid", frames="keyframes", max_frames=40, fuse=False, weights=None, network=None, **off)
     _run(sample_dir, o, model="hybrid", frames="keyframes", max_frames=40, fuse=False, weights=None, network=None, view_window=0, **off)
     assert not (o / "depth_single").exists()

@@ -40,8 +40,8 @@ class HybridTimed:
     network: ModelConfig
     hybrid: HybridConfig = HybridConfig()
     far: bool = False
-    """also the far-range network (the network's architecture, planes to twice its far plane) that run's
-    default hybrid extends its depth with (``--estimator.hybrid.far-weights auto``)"""
+    """also a far-range network (the network's architecture, planes to twice its far plane) that extends the
+    hybrid's depth (``--estimator.hybrid.far-weights auto``)"""
 
     @property
     def name(self) -> str:

@@ -153,7 +153,7 @@ def _bench_rows(results: dict) -> list[tuple[str, str, str]]:
     r = need(results, "bench_geometric")
     cells = [f"{fmt(x['model_ratio'], '{:.2f}')}x at {x['threads']} thread{'s' if x['threads'] > 1 else ''}"
              + (f" (hybrid / network {fmt(x['hybrid_model_ratio'], '{:.2f}')}x" if x.get("hybrid_model_ratio") else "")
-             + (f", with run's far-range network {fmt(x['hybrid_far_model_ratio'], '{:.2f}')}x" if x.get("hybrid_far_model_ratio") else "")
+             + (f", with the far-range network {fmt(x['hybrid_far_model_ratio'], '{:.2f}')}x" if x.get("hybrid_far_model_ratio") else "")
              + (")" if x.get("hybrid_model_ratio") else "")
              for x in r["data"]["rows"]]
     out.append(("geometric (and hybrid) / lite +F network time per keyframe, interleaved in one run (FastDepth prior)",
@@ -281,14 +281,14 @@ ESTIMATOR_SETS = (("tum_val", "TUM fr1_xyz val"), ("icl_val", "ICL-NUIM kt2 val"
                   ("sun3d_test", "SUN3D study room (test only)"))
 ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network": "`--model mpf` (the network alone)",
                     "hybrid-fill": "`--hybrid-mode fill`", "hybrid-local": "`--hybrid-mode local`",
-                    "hybrid-frame": "`--hybrid-mode frame` (the default's combination, no adaptation, no far-range network)",
+                    "hybrid-frame": "`--hybrid-mode frame` (the default's combination, no adaptation)",
                     "hybrid-blend": "`--hybrid-mode blend`",
                     "hybrid-local-wide": "`--hybrid-mode local`, 63-pixel scale window",
                     "hybrid-frame-online": "`--online` (`--hybrid-mode frame`, no adaptation, no view averaging, poses as read: the causal single pass)",
                     "hybrid-frame-adapt-single": "test-time adaptation, then `--hybrid-mode frame`, no view averaging (`--view-window 0`)",
-                    "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, `--hybrid-mode frame` extended beyond 4 m by the far-range network `mpf-lite-far`, view averaging, poses smoothed when they jitter above 2 mm)",
-                    "hybrid-frame-adapt-no-far": "the default without the far-range network (`--estimator.hybrid.far-weights none`)",
-                    "hybrid-frame-far": "`--hybrid-mode frame` with the far-range network (no adaptation)",
+                    "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, `--hybrid-mode frame`, view averaging, poses smoothed when they jitter above 2 mm)",
+                    "hybrid-frame-adapt-far": "the default with the far-range network beyond 4 m (`--estimator.hybrid.far-weights auto`: `mpf-lite-far`)",
+                    "hybrid-frame-far": "`--hybrid-mode frame` with the far-range network beyond 4 m (`--estimator.hybrid.far-weights auto`, no adaptation)",
                     "hybrid-frame-adapt-as-read": "the default with the poses as read (`--smooth-poses 0`)",
                     "hybrid-frame-flip": "`--hybrid-mode frame --flip` (test-time flip average, no adaptation)",
                     "hybrid-frame-adapt-flip": "the default with `--flip` (test-time flip average)",
@@ -318,9 +318,6 @@ RULE_SETS = ("tum_val", "icl_val", "tum_val_posenoise", "icl_val_posedrift", "sy
 DEFAULT_ROW = "hybrid-frame-adapt"  # the estimators table's row that is run's default (what a tie keeps)
 
 
-FAR_SET = "synthetic_far_val"  # the far-range validation column: the rule's second stage only
-
-
 def _cells(row: dict, sets) -> list | None:
     v = [((row.get("sets") or {}).get(s) or {}).get("prediction", {}).get("abs_rel") for s in sets]
     return None if any(a is None for a in v) else v
@@ -332,38 +329,7 @@ def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW) -> str | 
     unseen procedural rooms, compared at the table's precision (three decimals: a smaller difference is
     not a measurement, e.g. two rows whose adaptation ran a different number of steps in its time
     budget); a tie keeps ``incumbent`` (run's current default) when it is among the tied, else goes to
-    the lower mean. Second stage (:func:`dominating_pick`): a row no worse than that pick on every
-    validation column, the far-range halls included, and better on one, replaces it. It reads the
-    validation sets alone: a test column cannot move it."""
-    return dominating_pick(rows, _first_stage_pick(rows, incumbent))
-
-
-def dominating_pick(rows: dict, pick: str | None) -> str | None:
-    """``pick``, or the row that dominates it at the table's three decimals on every validation column
-    (:data:`RULE_SETS` and the far-range :data:`FAR_SET`): no worse on any, better on at least one; of
-    several, the best on the far range, then the lower mean. A row that changes nothing at room scale
-    (every room-scale cell equal) is told apart from the pick by the halls alone; one that trades a room
-    column for the halls is not (the first stage's mean and rooms already weighed it)."""
-    if pick is None or pick not in rows:
-        return pick
-    sets = RULE_SETS + (FAR_SET,)
-    base = _cells(rows[pick], sets)
-    if base is None:
-        return pick
-    base = [round(a, 3) for a in base]
-    better = {}
-    for name, x in rows.items():
-        c = _cells(x, sets)
-        if c is None or name == pick:
-            continue
-        r = [round(a, 3) for a in c]
-        if all(a <= b for a, b in zip(r, base)) and any(a < b for a, b in zip(r, base)):
-            better[name] = (r[-1], sum(c[:-1]) / len(RULE_SETS))
-    return min(better, key=better.get) if better else pick
-
-
-def _first_stage_pick(rows: dict, incumbent: str | None) -> str | None:
-    """The first stage of :func:`default_rule_pick`: the five-column band, then the rooms."""
+    the lower mean. It reads the validation sets alone: a test column cannot move it."""
     means = {}
     for name, x in rows.items():
         v = _cells(x, RULE_SETS)
@@ -407,11 +373,6 @@ def estimators_table(results: dict) -> str:
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {' / '.join(adapt) if adapt else '–'} |")
     note = ("Every row but `--online` and `--view-window 0` averages each keyframe's depth with its agreeing neighbours "
             "(the run's default view averaging, docs/filtering.md).")
-    if "hybrid-frame-adapt-no-far" in rows:
-        note += (" Only the default and the rows that say so extend the depth with the far-range network (`mpf-lite-far`, "
-                 "where either network puts a pixel beyond 4 m); the others leave it out, which changes none of the "
-                 "room-scale columns (the default and its row without it agree there to four decimals), only the halls "
-                 "and the test room.")
     if shared_rows:
         note += (" ‡: the default row's adaptation, reused (the same adapted weights on every sequence): the row differs "
                  "from the default only after it, so their difference is paired and the adaptation's run-to-run spread "

@@ -16,7 +16,6 @@ from tyro.conf import arg
 
 from monoprior.config import ConfigError, option_flag
 from monoprior.config import validate as validate_tree
-from monoprior.evaluation.weights_registry import FAR_AUTO
 from monoprior.io.errors import InputError
 from monoprior.io.readers.options import ReaderConfig
 from monoprior.model.geometric import GeometricConfig
@@ -39,9 +38,9 @@ def _positive(key: str, value, unit: str = "") -> None:
 
 
 ESTIMATORS = ("hybrid", "mpf", "geometric")
-# run's hybrid: the frame combination, extended beyond the network's planes by the registered far-range
-# network for the run's prior (mpf-lite-far for the learned prior; --estimator.hybrid.far-weights none: without)
-RUN_HYBRID = HybridConfig(far_weights=FAR_AUTO)
+# run's hybrid: the frame combination, without a far-range network (--estimator.hybrid.far-weights auto adds the
+# registered one for the run's prior, mpf-lite-far for the learned prior: docs/geometric.md "Planes to 10 m")
+RUN_HYBRID = HybridConfig()
 
 
 @dataclass
@@ -58,8 +57,8 @@ class EstimatorConfig:
     preset: str = "lite"
     """the architecture of an untrained network (no weights): a preset of monoprior.model"""
     hybrid: HybridConfig = field(default_factory=lambda: RUN_HYBRID)
-    """how the hybrid combines the plane sweep and the network (default: the frame combination, extended
-    beyond the network's planes by the registered far-range network for the prior, far_weights auto)"""
+    """how the hybrid combines the plane sweep and the network (default: the frame combination; far_weights
+    auto extends it beyond the network's planes with the registered far-range network for the prior)"""
     geometric: GeometricConfig = field(default_factory=GeometricConfig)
     """the plane sweep's settings (--model geometric)"""
     size: Annotated[str, arg(aliases=("--size",))] = "auto"

@@ -130,7 +130,7 @@ def far_line(summary: dict | None, weights: str | None) -> str | None:
     name = f" {Path(weights).stem!r}" if weights else ""
     return (f"the far-range network{name} gave the depth of {100 * summary['far_extended_mean']:.1f} % of the pixels (mean over "
             f"the predicted frames; {summary['far_frames']} of {summary['frames']} frames had any), where either network put "
-            "them beyond 80 % of the network's planes (--estimator.hybrid.far-weights none: without)")
+            "them beyond 80 % of the network's planes (--estimator.hybrid.far-weights)")
 
 
 def scale_line(summary: dict | None, fallback: str = "prior") -> str | None:

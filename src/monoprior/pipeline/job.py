@@ -201,7 +201,7 @@ def load_models(cfg: RunConfig, device, seq=None) -> Models:
     for w in caught:
         warnings.warn(str(w.message), w.category, stacklevel=3)
     far = getattr(model, "far_weights_path", None)
-    if far is not None:  # the default hybrid's far-range network (--estimator.hybrid.far-weights)
+    if far is not None:  # the hybrid's far-range network (--estimator.hybrid.far-weights)
         share = f"{100 * cfg.estimator.hybrid.far_fraction:g} %"
         note = "; ".join(x for x in (note, f"the far-range network {Path(far).stem!r} extends the depth beyond {share} of the planes") if x)
     cache = None
