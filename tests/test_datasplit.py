@@ -374,3 +374,37 @@ def test_the_default_rule_compares_the_rooms_at_the_tables_precision():
     del rows["better"]["sets"]["tum_val"]
     assert default_rule_pick(rows, incumbent="old") == "old"
 
+
+
+def test_the_far_range_check_reads_validation_video_and_the_sample_never_the_test_set(monkeypatch, tmp_path, shared_data):
+    """scripts/far_tails.py (which, with the built-in sample, decided that the far-range network is an
+    option and not the default) runs `monoprior run` on the TUM and ICL-NUIM validation tails and the
+    sample alone: no command names a test set's folder."""
+    import shlex
+    import subprocess
+    from pathlib import Path
+
+    from monoprior.io.datasplit import test_set_folders
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    import far_tails
+
+    cmds, real_run = [], subprocess.run
+
+    def fake_run(cmd, **kw):  # a run's outputs: metrics, and the first run's adapted weights
+        if not isinstance(cmd, str):  # not the script's `monoprior run` (e.g. the result file's machine facts)
+            return real_run(cmd, **kw)
+        cmds.append(cmd)
+        out = Path(shlex.split(cmd)[shlex.split(cmd).index("--out") + 1])
+        (out / "adapt").mkdir(parents=True, exist_ok=True)
+        (out / "adapt" / "adapted.safetensors").write_bytes(b"w")
+        (out / "metrics.json").write_text(json.dumps({"num_frames": 3, "depth": {"prediction": {
+            "abs_rel": 0.1, "delta_125": 90.0, "scale_ratio_mad": 0.01}}}))
+        return subprocess.CompletedProcess(cmd, 0)
+
+    monkeypatch.setattr(far_tails.subprocess, "run", fake_run)
+    assert far_tails.main(["--runs", str(tmp_path / "runs"), "--out", str(tmp_path)]) == 0
+    rows = json.loads((tmp_path / "far_tails.json").read_text())["data"]["rows"]
+    assert set(rows) == {"far", "no-far"} and all(set(r) == {"tum_val", "icl_val", "sample"} for r in rows.values())
+    tests = [str(f) for fs in test_set_folders().values() for f in fs]
+    assert len(cmds) == 6 and tests and not any(t in c or "sun3d" in c for c in cmds for t in tests)
