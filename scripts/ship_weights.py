@@ -138,14 +138,14 @@ no training saw, its far wall near 5 m) it puts the 4-5 m wall too far: the hybr
 def ship_far(args) -> int:
     """The far-range network (``mpf-lite-far``): fp16 copy, card and registry entry."""
     from monoprior.io.atomic import write_json_atomic, write_text_atomic
-    from monoprior.model import load_weights
+    from monoprior.model.weights import read_config
 
     src = Path(args.src or RUNS / "experiments" / "far_planes" / "weights.safetensors")
     if not src.is_file():
         raise SystemExit(f"{src} not found: train it first (python -m monoprior train --config {FAR_CONFIG})")
     dst = WEIGHTS_DIR / f"{FAR_NAME}.safetensors"
-    model = load_weights(src)
-    steps = int(model_meta(src).get("global_step", 0))
+    mcfg = read_config(src)
+    steps = ds.weights_global_step(src) or 0
     reg_path = WEIGHTS_DIR / "registry.json"
     reg = json.loads(reg_path.read_text()) if reg_path.is_file() else {}
     base_steps = int(reg["mpf-lite-learned"]["training_steps"])
@@ -177,11 +177,11 @@ def ship_far(args) -> int:
                                                       for k in ("sample", "tum_val", "icl_val")) + " |")
     base_card = json.loads((WEIGHTS_DIR / "mpf-lite-learned.card.json").read_text())
     tuples = src.parent / "tuples_train.txt"
-    stage = {"stage": "far_planes", "steps": steps, "batch_size": 2, "image_size": [model.cfg.image_width, model.cfg.image_height],
-             "ablation": model.cfg.ablation, "prior": "learned", "seconds": float(found[-1]) if found else None,
+    stage = {"stage": "far_planes", "steps": steps, "batch_size": 2, "image_size": [mcfg.image_width, mcfg.image_height],
+             "ablation": mcfg.ablation, "prior": "learned", "seconds": float(found[-1]) if found else None,
              "train_tuples": sum(1 for ln in tuples.read_text().splitlines() if ln.strip()) if tuples.is_file() else None,
              "config": FAR_CONFIG, "sweep_hints": True, "scene_scale": {"prob": 0.5, "scale_range": [0.6, 1.6]},
-             "max_depth": float(model.cfg.max_depth)}
+             "max_depth": float(mcfg.max_depth)}
     card = {"name": FAR_NAME, "row": base_card.get("row"), "prior": "learned", "base": "mpf-lite-learned",
             "cumulative_steps": base_steps + steps, "stages": [*base_card.get("stages", []), stage],
             "data": [*base_card.get("data", []), "synthetic.far_train_* (data/synth_far_train)"],
@@ -190,22 +190,17 @@ def ship_far(args) -> int:
         name=FAR_NAME, file=f"monoprior/weights/{dst.name}", size=dst.stat().st_size / 2**20, sha=sha256(dst), config=FAR_CONFIG,
         seconds=seconds or "about 30 minutes", base_steps=base_steps, steps=steps, cumulative=base_steps + steps,
         table="\n".join(rows)))
-    card["sha256"], card["exported"] = sha256(dst), time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    old = WEIGHTS_DIR / f"{FAR_NAME}.card.json"
+    kept = json.loads(old.read_text()).get("exported") if args.cards_only and old.is_file() else None
+    card["sha256"], card["exported"] = sha256(dst), kept or time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     write_json_atomic(WEIGHTS_DIR / f"{FAR_NAME}.card.json", card)
     reg[FAR_NAME] = {"file": dst.name, "sha256": sha256(dst), "kind": "mpf", "prior": "learned", "far_for_prior": "learned",
                      "prior_weights": "learned-prior-lite", "card": f"{FAR_NAME}.md", "training_steps": base_steps + steps,
-                     "max_depth_m": float(model.cfg.max_depth),
+                     "max_depth_m": float(mcfg.max_depth),
                      "description": "MPF lite with planes to 10 m: extends the hybrid's depth beyond its network's 5 m planes (--estimator.hybrid.far-weights auto)"}
     write_json_atomic(reg_path, reg)
-    print(f"shipped {dst} ({dst.stat().st_size / 2**20:.1f} MiB, {base_steps + steps} cumulative steps)")
+    print(f"{'kept' if args.cards_only else 'shipped'} {dst} ({dst.stat().st_size / 2**20:.1f} MiB, {base_steps + steps} cumulative steps), its card rewritten")
     return 0
-
-
-def model_meta(path: Path) -> dict:
-    from safetensors import safe_open
-
-    with safe_open(str(path), framework="pt") as f:
-        return dict(f.metadata() or {})
 
 
 def demo_metrics() -> dict:

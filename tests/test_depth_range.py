@@ -40,7 +40,7 @@ def test_choice_of_the_range():
     assert hall.scale == 1.0 and hall.far_cut and "beyond 5 m is cut" in hall.line() and hall.as_dict()["far_m"] == 5.1
     # with run's far-range network the same hall's far end is not cut but extended, and the note says from where
     ext = dataclasses.replace(hall, extended_m=10.0)
-    assert "is cut" not in ext.line() and "beyond 4 m comes from the far-range network (planes to 10 m)" in ext.line()
+    assert "is cut" not in ext.line() and "depth there comes from the far-range network (planes to 10 m)" in ext.line()
     assert ext.as_dict()["extended_m"] == 10.0 and "extended_m" not in hall.as_dict()
     room = choose_depth_range("auto", planes, (2.0, "the plane sweep's", 3.0))
     assert not room.far_cut and "cut" not in room.line()

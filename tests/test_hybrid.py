@@ -354,7 +354,7 @@ def test_build_model_loads_the_far_network_at_the_networks_size_and_refuses_one_
         assert model.far_network.cfg.max_depth == 10.0
         assert (model.far_network.cfg.image_width, model.far_network.cfg.image_height) == (model.cfg.image_width, model.cfg.image_height) \
             == size((lite.image_width, lite.image_height), 32)
-        with pytest.raises(InputError, match="must reach beyond"):
+        with pytest.raises(InputError, match="far-weights: the far network's planes end at 5 m, no farther"):
             build_model(None, lite, kind="hybrid", hybrid=HybridConfig(far_weights=str(tmp_path / "near.safetensors")))
 
 
@@ -364,9 +364,7 @@ def test_far_weights_auto_takes_the_registered_far_network_for_the_prior_and_non
     leaves it out, and `--model mpf` with the default hybrid settings is no conflict."""
     from monoprior.cli.cmd_run import config_from_argv
     from monoprior.evaluation.weights_registry import FAR_AUTO, far_weights_for, registered_weights
-    from monoprior.pipeline.config import RUN_HYBRID
-
-    assert config_from_argv(["seq", "--out", "o"]).estimator.hybrid == RUN_HYBRID and RUN_HYBRID.far_weights is None
+    assert config_from_argv(["seq", "--out", "o"]).estimator.hybrid == HybridConfig() and HybridConfig().far_weights is None
     assert config_from_argv(["seq", "--out", "o", "--estimator.hybrid.far-weights", "auto"]).estimator.hybrid.far_weights == FAR_AUTO
     assert config_from_argv(["seq", "--out", "o", "--estimator.hybrid.far-weights", "none"]).estimator.hybrid.far_weights is None
     config_from_argv(["seq", "--out", "o", "--model", "mpf"]).check()  # the default hybrid settings are not "set"

@@ -318,11 +318,6 @@ RULE_SETS = ("tum_val", "icl_val", "tum_val_posenoise", "icl_val_posedrift", "sy
 DEFAULT_ROW = "hybrid-frame-adapt"  # the estimators table's row that is run's default (what a tie keeps)
 
 
-def _cells(row: dict, sets) -> list | None:
-    v = [((row.get("sets") or {}).get(s) or {}).get("prediction", {}).get("abs_rel") for s in sets]
-    return None if any(a is None for a in v) else v
-
-
 def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW) -> str | None:
     """The row the default rule picks (README "Estimators"): among the rows with every set of
     :data:`RULE_SETS`, those whose mean AbsRel is within 5 % of the best mean, then the best on the
@@ -332,8 +327,8 @@ def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW) -> str | 
     the lower mean. It reads the validation sets alone: a test column cannot move it."""
     means = {}
     for name, x in rows.items():
-        v = _cells(x, RULE_SETS)
-        if v is not None:
+        v = [((x.get("sets") or {}).get(s) or {}).get("prediction", {}).get("abs_rel") for s in RULE_SETS]
+        if all(a is not None for a in v):
             means[name] = (sum(v) / len(v), round(v[RULE_SETS.index("synthetic_val")], 3))
     if not means:
         return None

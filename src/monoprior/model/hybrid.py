@@ -133,13 +133,14 @@ def hybrid_geometric_config(network_cfg, base: GeometricConfig | None = None, **
 
 
 class HybridDepthModel(nn.Module):
-    """``HybridDepthModel(network, sweep=None, config=None, far_network=None)``: ``forward(batch) -> outputs``
-    (module docstring). ``sweep`` defaults to :func:`hybrid_geometric_config` of the network's config;
-    ``far_network`` (the network that ``config.far_weights`` names, loaded by the caller) extends the
-    output beyond the network's planes."""
+    """``HybridDepthModel(network, sweep=None, config=None, far_network=None, far_weights_path=None)``:
+    ``forward(batch) -> outputs`` (module docstring). ``sweep`` defaults to :func:`hybrid_geometric_config`
+    of the network's config; ``far_network`` (the network that ``config.far_weights`` names, loaded by the
+    caller from ``far_weights_path``, which the run records) extends the output beyond the network's
+    planes; ValueError when it does not fit the network."""
 
     def __init__(self, network: MPFModel, sweep: GeometricDepthModel | None = None, config: HybridConfig | None = None,
-                 far_network: MPFModel | None = None):
+                 far_network: MPFModel | None = None, far_weights_path=None):
         super().__init__()
         self.network = network
         if far_network is not None:
@@ -150,7 +151,7 @@ class HybridDepthModel(nn.Module):
             if not fc.max_depth > nc.max_depth:
                 raise ValueError(f"the far network's planes end at {fc.max_depth:g} m, no farther than the network's ({nc.max_depth:g} m)")
         self.far_network = far_network
-        self.far_weights_path = None  # the far network's file, set by whoever loaded it (pipeline.config.build_model)
+        self.far_weights_path = far_weights_path if far_network is not None else None
         self.hybrid_cfg = config or HybridConfig()
         over = {k: v for k, v in (("prior_scale_window", self.hybrid_cfg.scale_window),
                                   ("prior_scale_shrink", self.hybrid_cfg.scale_shrink)) if v is not None}
@@ -312,15 +313,19 @@ class HybridDepthModel(nn.Module):
         own = {k: v for k, v in batch.items() if k not in NETWORK_FEATURE_KEYS and (k == "prior_depth_b1hw" or not k.startswith("prior_"))}
         with _section("plane_sweep", timings, batch["image_b3hw"].device):
             geo = self.sweep(own)
-        hints = sweep_hints(geo) if self.hybrid_cfg.hints else {}
+        nets = [m for m in (self.network, self.far_network) if m is not None]
+        # a network trained with the sweep's hints gets its matches
+        hints = sweep_hints(geo) if self.hybrid_cfg.hints and any(getattr(m.cfg, "sweep_hints", False) for m in nets) else {}
+
+        def with_hints(model, b):
+            return {**b, **hints} if getattr(model.cfg, "sweep_hints", False) else b
+
         net_batch, far_batch = self.split_features(batch) if self.far_network is not None else (batch, None)
-        # a hint network gets the sweep's matches
-        net = self.network({**net_batch, **hints} if getattr(self.network.cfg, "sweep_hints", False) else net_batch, timings=timings)
+        net = self.network(with_hints(self.network, net_batch), timings=timings)
         far = None
         if self.far_network is not None:
             with _section("far_network", timings, batch["image_b3hw"].device):
-                far = self.far_network({**far_batch, **hints} if getattr(self.far_network.cfg, "sweep_hints", False) else far_batch)
-            far = far["depth_pred_s0_b1hw"].detach()
+                far = self.far_network(with_hints(self.far_network, far_batch))["depth_pred_s0_b1hw"].detach()
         with _section("combine", timings, batch["image_b3hw"].device):
             net_d = net["depth_pred_s0_b1hw"].detach()
             mode = self.hybrid_cfg.mode

@@ -38,9 +38,6 @@ def _positive(key: str, value, unit: str = "") -> None:
 
 
 ESTIMATORS = ("hybrid", "mpf", "geometric")
-# run's hybrid: the frame combination, without a far-range network (--estimator.hybrid.far-weights auto adds the
-# registered one for the run's prior, mpf-lite-far for the learned prior: docs/geometric.md "Planes to 10 m")
-RUN_HYBRID = HybridConfig()
 
 
 @dataclass
@@ -56,7 +53,7 @@ class EstimatorConfig:
     weights for the prior when installed, else an untrained model, with a warning)"""
     preset: str = "lite"
     """the architecture of an untrained network (no weights): a preset of monoprior.model"""
-    hybrid: HybridConfig = field(default_factory=lambda: RUN_HYBRID)
+    hybrid: HybridConfig = field(default_factory=HybridConfig)
     """how the hybrid combines the plane sweep and the network (default: the frame combination; far_weights
     auto extends it beyond the network's planes with the registered far-range network for the prior)"""
     geometric: GeometricConfig = field(default_factory=GeometricConfig)
@@ -335,7 +332,7 @@ class RunConfig:
         if self.fusion.mesh_from == "matches" and self.model != "hybrid":
             raise ConfigError("fusion.mesh_from", f"matches is the hybrid's stream (its matches and its network's depth "
                               f"rescaled to them); --model {self.model} has none: use estimator, sweep or both")
-        if self.model != "hybrid" and self.estimator.hybrid != RUN_HYBRID:
+        if self.model != "hybrid" and self.estimator.hybrid != HybridConfig():
             raise ConfigError("estimator.hybrid", f"settings of --model hybrid, but --model is {self.model}")
         if self.model == "mpf" and not self.fuse_geometric and self.estimator.geometric != GeometricConfig():
             raise ConfigError("estimator.geometric", "settings of the plane sweep (--model geometric, the hybrid's sweep, "
@@ -557,7 +554,7 @@ def build_model(weights: str | None, network=None, device="cpu", seed: int = 0, 
         from monoprior.model.hybrid import HybridDepthModel, hybrid_geometric_config
 
         # the run's --estimator.geometric.* options, at the network's (chosen) size and sources
-        far = None
+        far = far_path = None
         auto = hybrid is not None and hybrid.far_weights == FAR_AUTO
         far_spec = None if hybrid is None else far_weights_for(prior) if auto else hybrid.far_weights
         if far_spec is not None:  # the network that extends the output beyond its planes
@@ -565,16 +562,16 @@ def build_model(weights: str | None, network=None, device="cpu", seed: int = 0, 
             far = load_weights(far_path, device=device).eval()
             far.set_input_size(net.cfg.image_width, net.cfg.image_height)
             far.flip_average = bool(flip)
-            if not far.cfg.max_depth > net.cfg.max_depth or far.cfg.num_sources != net.cfg.num_sources:
-                if not auto:
-                    raise InputError(far_path, f"--estimator.hybrid.far-weights: its planes end at {far.cfg.max_depth:g} m with "
-                                     f"{far.cfg.num_sources} sources; it must reach beyond the network's {net.cfg.max_depth:g} m "
-                                     f"with its {net.cfg.num_sources} sources")
-                far = None  # auto: the registered far network fits no network of other sources or planes as far
-        hy = HybridDepthModel(net, sweep=GeometricDepthModel(hybrid_geometric_config(net.cfg, geometric)), config=hybrid,
-                              far_network=far)
-        hy.far_weights_path = far_path if far is not None else None  # what the run's fingerprint and note record
-        return hy
+        sweep = GeometricDepthModel(hybrid_geometric_config(net.cfg, geometric))
+        try:
+            return HybridDepthModel(net, sweep=sweep, config=hybrid, far_network=far, far_weights_path=far_path)
+        except ValueError as e:  # a far network that does not fit the network (HybridDepthModel's check)
+            if far is None:
+                raise
+            if not auto:
+                raise InputError(far_path, f"--estimator.hybrid.far-weights: {e}") from None
+        # auto: the registered far network fits no network of other sources or planes as far
+        return HybridDepthModel(net, sweep=sweep, config=hybrid)
 
     path = resolve_weights(weights)
     if path is not None:
@@ -623,7 +620,7 @@ def check_disk_space(out: Path, frames: int, width: int, height: int, mode: str)
         raise InputError(out, f"only {free / 2**20:.0f} MiB free on this disk; this run needs about {need / 2**20:.0f} MiB")
 
 
-__all__ = ["ESTIMATORS", "FUSION_MAX_DEPTH_M", "RUN_HYBRID", "REPORT_FRAMES", "RUNTIME_FIELDS", "VOXEL_M", "AdaptOptions",
+__all__ = ["ESTIMATORS", "FUSION_MAX_DEPTH_M", "REPORT_FRAMES", "RUNTIME_FIELDS", "VOXEL_M", "AdaptOptions",
            "EstimatorConfig", "EvaluationConfig", "FilterConfig", "FusionConfig", "PriorConfig", "ReaderConfig", "RunConfig",
            "RunSummary", "UntrainedWarning", "build_aux_model", "build_model", "build_prior", "check_disk_space", "resolve_device",
            "option_paths"]

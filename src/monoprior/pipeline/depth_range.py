@@ -69,8 +69,8 @@ class DepthRange:
             s += f" (the scene scaled by {self.scale:.3g} into the trained planes)"
         s += f"; {self.source}"
         if self.far_cut and self.extended_m is not None:
-            s += (f"; the sweep's {FAR_QUANTILE}th percentile {_fmt(self.far_m)} lies near the planes' far end: depth beyond "
-                  f"{_fmt(FAR_CUT_FRACTION * hi)} comes from the far-range network (planes to {_fmt(self.extended_m)})")
+            s += (f"; the sweep's {FAR_QUANTILE}th percentile {_fmt(self.far_m)} lies near the planes' far end: depth there "
+                  f"comes from the far-range network (planes to {_fmt(self.extended_m)})")
         elif self.far_cut:
             s += (f"; the sweep's {FAR_QUANTILE}th percentile {_fmt(self.far_m)} lies near the planes' far end, so depth "
                   f"beyond {_fmt(hi)} is cut there (--depth-range MIN MAX covers more)")

@@ -123,14 +123,15 @@ def scale_summary(entries: list[dict]) -> dict | None:
     return out
 
 
-def far_line(summary: dict | None, weights: str | None) -> str | None:
-    """The report's line for the far-range network's part of :func:`scale_summary` (None without one)."""
+def far_line(summary: dict | None, weights: str | None, fraction: float = 0.8) -> str | None:
+    """The report's line for the far-range network's part of :func:`scale_summary` (None without one);
+    ``fraction``: the hybrid's ``far_fraction``."""
     if not summary or summary.get("far_extended_mean") is None:
         return None
     name = f" {Path(weights).stem!r}" if weights else ""
     return (f"the far-range network{name} gave the depth of {100 * summary['far_extended_mean']:.1f} % of the pixels (mean over "
             f"the predicted frames; {summary['far_frames']} of {summary['frames']} frames had any), where either network put "
-            "them beyond 80 % of the network's planes (--estimator.hybrid.far-weights)")
+            f"them beyond {100 * fraction:g} % of the network's planes (--estimator.hybrid.far-weights)")
 
 
 def scale_line(summary: dict | None, fallback: str = "prior") -> str | None:
@@ -219,7 +220,7 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None 
                               else "off (--view-window 0, --online): each keyframe's own depth")
     if scale:  # the hybrid's
         info["metric scale"] = scale_line(scale, m.model.hybrid_cfg.fallback_scale)
-        far = far_line(scale, getattr(m.model, "far_weights_path", None))
+        far = far_line(scale, getattr(m.model, "far_weights_path", None), m.model.hybrid_cfg.far_fraction)
         if far:
             info["far range"] = far
     a = cfg.adaptation

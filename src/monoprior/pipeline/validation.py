@@ -182,9 +182,7 @@ class Estimator:
         a += [f"--prior-weights {self.prior_weights}"] if self.prior_weights else []
         a += [f"--hybrid-mode {self.model_config.mode}"] if getattr(self.model_config, "mode", None) else []
         if self.model_config is not None and dataclasses.is_dataclass(self.model_config):
-            from .config import RUN_HYBRID  # run's own hybrid settings (its far-range network): what needs no option
-
-            default = RUN_HYBRID if isinstance(self.model_config, type(RUN_HYBRID)) else type(self.model_config)()
+            default = type(self.model_config)()
             a += [_flag("estimator.hybrid", f.name, getattr(self.model_config, f.name))
                   for f in dataclasses.fields(self.model_config)
                   if f.name != "mode" and getattr(self.model_config, f.name) != getattr(default, f.name)]
