@@ -107,7 +107,7 @@ instead of the default network's 0.25-5 m. It is not a depth estimator of its ow
 `--estimator.hybrid.far-weights auto` (this file for the `learned` prior; off by default) the hybrid runs
 it beside `mpf-lite-learned` and takes its depth only where either network puts a pixel beyond 4 m (80 %
 of the default network's planes, which cut the far range there), aligned per frame to the hybrid's
-output on the pixels both put inside. For halls and large rooms; it costs rooms whose far wall lies near
+output on the pixels both put inside. For halls (walls well beyond 5 m); it costs rooms whose far wall lies near
 5 m. docs/geometric.md, "Planes to 10 m", has the measurements.
 
 * **File**: `{file}` ({size:.1f} MiB, safetensors, float16; SHA-256 `{sha}`).
