@@ -355,25 +355,29 @@ def test_the_default_rule_reads_no_test_column():
     assert default_rule_pick(doctored) == "hybrid-frame-adapt"
 
 
-def test_the_default_rule_compares_the_rooms_at_the_tables_precision():
-    """Within 5 % of the best mean, the best on the rooms wins; rooms equal to three decimals tie, and a
-    tie keeps the incumbent (run's default) if it is tied, else goes to the lower mean; a row without
-    every rule set is no candidate."""
-    from monoprior.evaluation.result_tables import RULE_SETS, default_rule_pick
+def test_the_default_rule_compares_the_held_out_sources_at_the_tables_precision():
+    """Within 5 % of the best mean, the best mean over the held-out sources (the procedural rooms and the
+    real iPhone capture) wins; held-out means equal to three decimals tie, and a tie keeps the incumbent
+    (run's default) if it is tied, else goes to the lower mean; a row without every rule set is no
+    candidate."""
+    from monoprior.evaluation.result_tables import HELD_OUT_SETS, RULE_SETS, default_rule_pick
 
-    def row(mean, rooms):
-        return {"sets": {s: {"prediction": {"abs_rel": rooms if s == "synthetic_val" else
-                                            (mean * len(RULE_SETS) - rooms) / (len(RULE_SETS) - 1)}} for s in RULE_SETS}}
+    assert set(HELD_OUT_SETS) < set(RULE_SETS) and {"synthetic_val", "record3d_door"} == set(HELD_OUT_SETS)
 
-    rows = {"old": row(0.0640, 0.03861087), "new": row(0.0620, 0.03861080), "far": row(0.0700, 0.0300),
-            "clear": row(0.0650, 0.0400)}
-    assert default_rule_pick(rows, incumbent="old") == "old"  # a 7e-8 tie on the rooms keeps the default
+    def row(mean, held, door_minus_rooms=0.02):
+        # the held-out sets average to ``held`` (the door above the rooms), the others make up the mean
+        h = {"synthetic_val": held - door_minus_rooms / 2, "record3d_door": held + door_minus_rooms / 2}
+        rest = (mean * len(RULE_SETS) - 2 * held) / (len(RULE_SETS) - 2)
+        return {"sets": {s: {"prediction": {"abs_rel": h.get(s, rest)}} for s in RULE_SETS}}
+
+    rows = {"old": row(0.0640, 0.05861087), "new": row(0.0620, 0.05861080), "far": row(0.0700, 0.0400),
+            "clear": row(0.0650, 0.0600)}
+    assert default_rule_pick(rows, incumbent="old") == "old"  # a 7e-8 tie on the held-out sources keeps the default
     assert default_rule_pick(rows, incumbent="clear") == "new"  # a tie without the incumbent: the lower mean
-    rows["better"] = row(0.0645, 0.0371)
-    assert default_rule_pick(rows, incumbent="old") == "better"  # a visible gain on the rooms wins
-    del rows["better"]["sets"]["tum_val"]
+    rows["better"] = row(0.0645, 0.0571, door_minus_rooms=-0.01)
+    assert default_rule_pick(rows, incumbent="old") == "better"  # a visible gain on the held-out sources wins
+    del rows["better"]["sets"]["record3d_door"]
     assert default_rule_pick(rows, incumbent="old") == "old"
-
 
 
 def test_the_far_range_check_reads_validation_video_and_the_sample_never_the_test_set(monkeypatch, tmp_path, shared_data):

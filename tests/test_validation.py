@@ -4,6 +4,7 @@ each validation sequence scored by the run's protocol, so they give the figures 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 
@@ -103,3 +104,27 @@ def test_a_perturbed_set_is_its_base_read_with_pose_noise():
     assert [(v.sequence, v.start, v.frames) for v in vs.sets[name]] == [(v.sequence, v.start, v.frames) for v in base]
     assert all(dict(v.options)["pose_noise"] == p.pose_noise and f"--pose-noise {p.pose_noise}" in v.command() for v in vs.sets[name])
     assert name not in validation_sets(split, REPO, only=[name, p.base], perturbed=False).sets
+
+
+def test_a_native_set_is_a_held_out_real_sequence_read_whole(tmp_path):
+    """evaluation.native: a real sequence read whole (no start, no format: its own reader), left out with a
+    note when absent, never among the campaign's selection sets (native=False); and a held-out source: no
+    training list, temporal split or single-view source of the split names its folder, nor is it a test set."""
+    from monoprior.io.datasplit import EvaluationSplit, test_set_folders
+
+    split = load_split(SPLIT)
+    assert "record3d_door" in split.evaluation.native
+    native = {resolve(REPO, f).resolve() for fs in split.evaluation.native.values() for f in fs}
+    trained = [json.dumps(x) for x in (split.train, split.val, split.experiment_lists)]
+    trained += [t.source for t in split.temporal.values()]
+    trained += [s.source or "" for s in (split.single_view.sources if split.single_view else [])]
+    assert not any(f.name in t for f in native for t in trained)
+    assert not native & {t for ts in test_set_folders(REPO).values() for t in ts}
+    vs = validation_sets(split, REPO, only=["record3d_door"])
+    if vs.sets:
+        (seq,) = vs.sets["record3d_door"]
+        assert (seq.start, seq.format, seq.options) == (0, None, ()) and seq.command() == str(seq.sequence)
+    assert "record3d_door" not in validation_sets(split, REPO, perturbed=False, native=False).sets
+    missing = dataclasses.replace(split, evaluation=EvaluationSplit(sets={}, native={"gone": [str(tmp_path / "no-such")]}))
+    got = validation_sets(missing, REPO)
+    assert "gone" not in got.sets and "no-such" in got.notes[0]

@@ -56,7 +56,7 @@ def evaluate(weights: Path | None, prior: str, split: DataSplit, repo: Path, roo
     est = Estimator(weights=str(weights) if weights is not None else None, model=model, prior=prior, prior_weights=str(pw))
     d = json.loads(cache.read_text()) if cache.is_file() else {}
     if not (d.get("sha256") == digest and d.get("prior") == prior and d.get("protocol") == EVAL_PROTOCOL):
-        sets = validation_sets(split, repo, root, perturbed=False)  # selection's sets: the exact-pose ones
+        sets = validation_sets(split, repo, root, perturbed=False, native=False)  # selection's sets: the exact-pose ones of the split's sources
         for note in sets.notes:
             log(note)
         t = time.time()

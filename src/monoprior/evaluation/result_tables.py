@@ -278,6 +278,7 @@ def weights_table(results: dict) -> str:
 ESTIMATOR_SETS = (("tum_val", "TUM fr1_xyz val"), ("icl_val", "ICL-NUIM kt2 val"), ("synthetic_val", "synthetic rooms"),
                   ("tum_val_posenoise", "TUM val, pose jitter"), ("icl_val_posedrift", "ICL val, pose drift"),
                   ("synthetic_far_val", "synthetic halls (far range; not in the rule)"),
+                  ("record3d_door", "iPhone LiDAR door (real, held-out source)"),
                   ("sun3d_test", "SUN3D study room (test only)"))
 ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network": "`--model mpf` (the network alone)",
                     "hybrid-fill": "`--hybrid-mode fill`", "hybrid-local": "`--hybrid-mode local`",
@@ -310,9 +311,11 @@ def adaptation_cell(a) -> str:
     return cell + (", initial weights kept" if a.get("chosen_step") == 0 else "")
 
 
-# the default rule's sets: validation only, never a test set; the two tails also read with pose error (jitter, drift).
-# The halls (synthetic_far_val, the far range) came after the rule was fixed: a column of the table, not of the rule
-RULE_SETS = ("tum_val", "icl_val", "tum_val_posenoise", "icl_val_posedrift", "synthetic_val")
+# the default rule's sets: validation only, never a test set; the two tails also read with pose error (jitter, drift),
+# and the real iPhone capture of a source no training reads (record3d_door). The halls (synthetic_far_val, the far
+# range) came after the rule was fixed: a column of the table, not of the rule
+RULE_SETS = ("tum_val", "icl_val", "tum_val_posenoise", "icl_val_posedrift", "synthetic_val", "record3d_door")
+HELD_OUT_SETS = ("synthetic_val", "record3d_door")  # the rule's sets whose source no training read: its tie-break
 
 
 DEFAULT_ROW = "hybrid-frame-adapt"  # the estimators table's row that is run's default (what a tie keeps)
@@ -320,22 +323,23 @@ DEFAULT_ROW = "hybrid-frame-adapt"  # the estimators table's row that is run's d
 
 def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW) -> str | None:
     """The row the default rule picks (README "Estimators"): among the rows with every set of
-    :data:`RULE_SETS`, those whose mean AbsRel is within 5 % of the best mean, then the best on the
-    unseen procedural rooms, compared at the table's precision (three decimals: a smaller difference is
-    not a measurement, e.g. two rows whose adaptation ran a different number of steps in its time
-    budget); a tie keeps ``incumbent`` (run's current default) when it is among the tied, else goes to
-    the lower mean. It reads the validation sets alone: a test column cannot move it."""
+    :data:`RULE_SETS`, those whose mean AbsRel is within 5 % of the best mean, then the best mean AbsRel
+    over the held-out sources (:data:`HELD_OUT_SETS`: the unseen procedural rooms and the real iPhone
+    capture), compared at the table's precision (three decimals: a smaller difference is not a
+    measurement, e.g. two rows whose adaptation ran a different number of steps in its time budget); a
+    tie keeps ``incumbent`` (run's current default) when it is among the tied, else goes to the lower
+    mean. It reads the validation sets alone: a test column cannot move it."""
     means = {}
     for name, x in rows.items():
-        v = [((x.get("sets") or {}).get(s) or {}).get("prediction", {}).get("abs_rel") for s in RULE_SETS]
-        if all(a is not None for a in v):
-            means[name] = (sum(v) / len(v), round(v[RULE_SETS.index("synthetic_val")], 3))
+        v = dict(zip(RULE_SETS, (((x.get("sets") or {}).get(s) or {}).get("prediction", {}).get("abs_rel") for s in RULE_SETS)))
+        if all(a is not None for a in v.values()):
+            means[name] = (sum(v.values()) / len(v), round(sum(v[s] for s in HELD_OUT_SETS) / len(HELD_OUT_SETS), 3))
     if not means:
         return None
     best = min(m for m, _ in means.values())
     band = {n: mr for n, mr in means.items() if mr[0] <= 1.05 * best}
-    rooms = min(r for _, r in band.values())
-    tied = [n for n, (_, r) in band.items() if r == rooms]
+    held = min(r for _, r in band.values())
+    tied = [n for n, (_, r) in band.items() if r == held]
     return incumbent if incumbent in tied else min(tied, key=lambda n: band[n][0])
 
 

@@ -144,6 +144,9 @@ class EvaluationSplit:
     icl_gt: str = ""
     perturbed: dict[str, PerturbedSet] = field(default_factory=dict)
     """copies of sets read with pose error (:class:`PerturbedSet`)"""
+    native: dict[str, list[str]] = field(default_factory=dict)
+    """real sequences of a source that no training list names (a held-out source), each folder (relative to
+    the repository) read whole by its own reader, as ``monoprior run FOLDER`` reads it"""
 
 
 @dataclass

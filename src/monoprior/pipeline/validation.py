@@ -104,12 +104,14 @@ def load_test_sets(repo: str | Path, path: str | Path | None = None) -> Validati
 
 
 def validation_sets(split, repo: str | Path, data_root: str | Path | None = None,
-                    only: list[str] | None = None, perturbed: bool = True) -> ValidationSets:
+                    only: list[str] | None = None, perturbed: bool = True, native: bool = True) -> ValidationSets:
     """The split's (a :class:`monoprior.io.datasplit.DataSplit`) ``evaluation.sets`` as sequences to run
     (module docstring). Relative paths are the split's: ``source`` under ``repo``, data folders under
     ``data_root`` (default: the split's ``root`` under ``repo``). ``only``: these set names. The test sets
     are not the split's: :func:`load_test_sets`. ``perturbed``: also the split's copies of sets read with pose
-    error (``evaluation.perturbed``, :class:`monoprior.io.datasplit.PerturbedSet`)."""
+    error (``evaluation.perturbed``, :class:`monoprior.io.datasplit.PerturbedSet`). ``native``: also the
+    split's real held-out sequences (``evaluation.native``: folders relative to ``repo``, each read whole by
+    its own reader)."""
     repo = Path(repo)
     root = _resolve(repo, data_root if data_root is not None else split.root)
     tails = split.tails()
@@ -138,6 +140,13 @@ def validation_sets(split, repo: str | Path, data_root: str | Path | None = None
                 seqs.extend(ValSequence(f, "dvmvs") for f in found)
         if seqs:
             out.sets[name] = seqs
+    for name, folders in (split.evaluation.native.items() if native else ()):
+        if only is not None and name not in only:
+            continue
+        found = [_resolve(repo, f) for f in folders]
+        out.notes += [f"{name}: {f} not found, left out" for f in found if not f.is_dir()]
+        if any(f.is_dir() for f in found):
+            out.sets[name] = [ValSequence(f) for f in found if f.is_dir()]
     for name, p in copies.items():  # copies read with pose error (--pose-noise)
         if not out.sets.get(p.base):
             out.notes.append(f"{name}: its set {p.base} is not here, left out")
