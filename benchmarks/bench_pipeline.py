@@ -51,7 +51,8 @@ def _child(args) -> int:
     t = time.perf_counter()
     s = run_job(RunConfig.from_options(args.sequence[0], args.out, model="mpf", weights=args.weights, prior=args.prior,
                                        prior_weights=args.prior_weights, max_frames=args.max_frames, progress=False,
-                                       threads=args.threads, serial=args.child_mode == "serial"))
+                                       threads=args.threads, serial=args.child_mode == "serial",
+                                       flip=False))  # one network pass: what `monoprior benchmark` times
     wall = time.perf_counter() - t
     summ = json.loads((Path(args.out) / "frames.json").read_text())["summary"]
     print(json.dumps({"read": s.frames_read, "predicted": s.frames_predicted, "wall": wall, "critical": summ["critical_path_s"],

@@ -40,7 +40,8 @@ def _child(args) -> int:
     t = time.perf_counter()
     s = run_job(RunConfig.from_options(args.sequence, args.out, model="mpf", preset=args.config, prior=args.prior,
                                        prior_weights=args.prior_weights, frames=args.frames, fuse=not args.no_fuse,
-                                       max_frames=args.max_frames, progress=False, device=args.device))
+                                       max_frames=args.max_frames, progress=False, device=args.device,
+                                       flip=False))  # one network pass (bench_flip.py times the flip average)
     wall = time.perf_counter() - t
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB -> MiB on Linux
     print(json.dumps({"read": s.frames_read, "predicted": s.frames_predicted, "wall": wall, "timings": s.timings,

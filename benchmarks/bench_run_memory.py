@@ -40,7 +40,7 @@ def _cli(*args) -> list[str]:
 
 def run_one(seq: Path, out: Path, length: int, args) -> dict:
     cmd = _cli("run", seq, "--out", out, "--max-frames", length, "--frames", args.frames, "--device", "cpu",
-               "--threads", args.threads, "--no-progress", "--config", args.config)
+               "--threads", args.threads, "--no-progress", "--config", args.config, "--no-flip")  # one network pass
     if args.no_fuse:
         cmd.append("--no-fuse")
     if args.weights:

@@ -3,6 +3,7 @@
 3 m (a stated range: SimpleRecon's 0.5 m lower bound excludes the whole capture).
 
     python scripts/door_eval.py            # every row, results/record3d_door.json
+    python scripts/door_eval.py --rows 1   # only these rows (0-based, as listed), the others kept from the results file
 
 Rows with ``--prior sensor`` withhold a checkerboard of cells from the prior and score only those
 pixels (``--sensor-holdout``), since the LiDAR depth is also the GT. The mesh F-score uses the
@@ -24,7 +25,7 @@ FASTDEPTH = REPO.parent / "shared" / "models" / "fast_depth_224.tflite"
 
 ROWS = {
     "default (`monoprior run`: adaptation by its rule, hybrid, view averaging, mesh from matches)": {},
-    "--online (hybrid, no adaptation, no view averaging)": {"adapt.enabled": False, "view_window": 0},
+    "--online (hybrid, no adaptation, no view averaging, one network pass)": {"adapt.enabled": False, "view_window": 0, "flip": False},
     "default, planes as trained (--depth-range fixed)": {"depth_range": ("fixed",)},
     "--prior fastdepth": {"prior": "fastdepth", "prior_weights": str(FASTDEPTH)},
     "--prior sensor --sensor-holdout": {"prior": "sensor", "sensor_holdout": 0.1},
@@ -38,6 +39,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(REPO / "runs" / "door"))
     ap.add_argument("--results", default=str(REPO / "results" / "record3d_door.json"))
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--rows", default=None, help="comma-separated row numbers to run (default all); the others are kept from --results")
     args = ap.parse_args(argv)
 
     import torch
@@ -49,8 +51,14 @@ def main(argv=None) -> int:
     from monoprior.pipeline.job import run_job
 
     torch.set_num_threads(args.threads)
+    only = None if args.rows is None else {int(k) for k in args.rows.split(",")}
+    prev = json.loads(Path(args.results).read_text())["data"] if only is not None and Path(args.results).is_file() else {}
     rows = {}
     for i, (name, kw) in enumerate(ROWS.items()):
+        if only is not None and i not in only:
+            if name in prev:
+                rows[name] = prev[name]
+            continue
         if kw.get("prior") == "fastdepth" and not FASTDEPTH.is_file():
             continue
         out = Path(args.out) / f"row{i}"

@@ -50,17 +50,19 @@ def estimators() -> dict:
     frame = HybridConfig(mode="frame")
     # --online: the causal single pass (no adaptation, no averaging over later keyframes, poses as read)
     rows["hybrid-frame-online"] = Estimator(model="hybrid", model_config=frame, view_window=0, smooth_poses=0, **net)
-    # run's default: test-time adaptation (its default budget and rule) before the frame combination, then the
-    # view averaging; and the adaptation without the averaging (the ablation of each)
-    rows["hybrid-frame-adapt-single"] = Estimator(model="hybrid", model_config=frame, adapt=True, view_window=0, **net)
+    # test-time adaptation (run's default budget and rule) before the frame combination, then the view averaging,
+    # without the flip average (--no-flip: run's default until the rule read the door, README "Estimators"); and the
+    # adaptation without the averaging. The no-flip row first: it leads its adaptation group (the rows below
+    # that differ from it only after the adaptation reuse its adaptation, so they pair with it)
     rows["hybrid-frame-adapt"] = Estimator(model="hybrid", model_config=frame, adapt=True, **net, **avg)
+    rows["hybrid-frame-adapt-single"] = Estimator(model="hybrid", model_config=frame, adapt=True, view_window=0, **net)
     # the frame combination extended beyond the network's 5 m planes by the registered far-range network
     # (mpf-lite-far) where either network puts a pixel beyond 4 m (--estimator.hybrid.far-weights auto,
     # docs/geometric.md "Planes to 10 m"), with and without the default's adaptation
     far = HybridConfig(mode="frame", far_weights="auto")
     rows["hybrid-frame-adapt-far"] = Estimator(model="hybrid", model_config=far, adapt=True, **net, **avg)
     rows["hybrid-frame-far"] = Estimator(model="hybrid", model_config=far, **net, **avg)
-    # the test-time flip average (--flip) on the frame combination, without and with adaptation
+    # the test-time flip average (--flip) on the frame combination, without and with adaptation (with: run's default)
     rows["hybrid-frame-flip"] = Estimator(model="hybrid", model_config=frame, flip=True, **net, **avg)
     rows["hybrid-frame-adapt-flip"] = Estimator(model="hybrid", model_config=frame, adapt=True, flip=True, **net, **avg)
     # the default smooths poses that jitter above 2 mm (--smooth-poses auto); read as they are (--smooth-poses 0)

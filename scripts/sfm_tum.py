@@ -51,7 +51,7 @@ def main(argv=None) -> int:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             run_job(RunConfig.from_options(str(seq), str(out / name), max_frames=args.frames, threads=args.threads,
-                                           progress=False, model="hybrid", mesh_from="both"))
+                                           progress=False, model="hybrid", mesh_from="both", flip=False))  # one network pass, as recorded
         runs[name] = time.perf_counter() - t
     run = json.loads((out / "sfm" / "run.json").read_text())
     sfm = run["sfm"]

@@ -161,8 +161,8 @@ def ship_far(args) -> int:
     sets = ("tum_val", "icl_val", "synthetic_val", "tum_val_posenoise", "icl_val_posedrift", "synthetic_far_val")
     for file, name, label in (("hint_experiments", "far-planes-network", "this network alone (float32, before export)"),
                               ("hint_experiments", "far-planes-hybrid-frame", "its own hybrid frame combination (float32)"),
-                              ("estimators", "hybrid-frame-adapt", "the default (without it)"),
-                              ("estimators", "hybrid-frame-adapt-far", "the default extended by it (`--estimator.hybrid.far-weights auto`)")):
+                              ("estimators", "hybrid-frame-adapt", "the default without the flip average (`--no-flip`), without it"),
+                              ("estimators", "hybrid-frame-adapt-far", "the same extended by it (`--no-flip --estimator.hybrid.far-weights auto`)")):
         res = REPO / "results" / f"{file}.json"
         table = json.loads(res.read_text())["data"]["rows"] if res.is_file() else {}
         if name in table:

@@ -41,6 +41,19 @@ def test_old_spellings_reach_the_same_fields():
     assert dotted.filter.rel == 0.2 and dotted.estimator.geometric.zncc_window == 9
 
 
+def test_the_flip_average_is_on_for_a_network_by_default_and_off_for_the_live_pass():
+    """--flip is tri-state: the default (None) flips a network and not the plane sweep; --flip / --no-flip
+    force it; --online (the live pass) runs the network once unless --flip follows it."""
+    def flip(*a):
+        e = config_from_argv(["S", "--out", "O", *a]).estimator
+        return e.flip, e.flipped()
+
+    assert flip() == (None, True) and flip("--model", "mpf") == (None, True)
+    assert flip("--model", "geometric") == (None, False)
+    assert flip("--flip") == (True, True) and flip("--no-flip") == (False, False) and flip("--flip", "False") == (False, False)
+    assert flip("--online") == (False, False) and flip("--online", "--flip") == (True, True)
+
+
 def test_an_estimator_rows_options_are_its_run_command_line():
     """The estimators table prints each row's options as `monoprior run` takes them (bools as flags)."""
     from monoprior.model.hybrid import HybridConfig
@@ -51,6 +64,8 @@ def test_an_estimator_rows_options_are_its_run_command_line():
     cfg = config_from_argv(["S", "--out", "O", *shlex.split(est.run_args())])
     assert cfg.model == "hybrid" and cfg.estimator.hybrid == est.model_config and cfg.estimator.geometric.min_score == 0.5
     assert cfg.adapt.pseudo_far == 0.8
+    assert not cfg.estimator.flipped() and "--no-flip" in est.run_args()  # a row without the flip average, whatever run's default
+    assert "flip" not in Estimator(model="geometric").run_args()
     assert "far-weights" not in est.run_args()  # run's default has no far-range network
     auto = Estimator(model="hybrid", model_config=HybridConfig(mode="frame", far_weights="auto"))
     assert "--estimator.hybrid.far-weights auto" in auto.run_args()

@@ -341,18 +341,20 @@ def test_the_default_rule_reads_no_test_column():
     table's pick is run's default, and no figure of a test column can change it."""
     import copy
 
-    from monoprior.evaluation.result_tables import RULE_SETS, default_rule_pick
+    from monoprior.evaluation.result_tables import DEFAULT_ROW, RULE_SETS, default_rule_pick
+    from monoprior.pipeline.config import EstimatorConfig
     from monoprior.pipeline.validation import test_set_names
 
     rows = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
-    assert default_rule_pick(rows) == "hybrid-frame-adapt"
+    assert default_rule_pick(rows) == DEFAULT_ROW == "hybrid-frame-adapt-flip"
+    assert EstimatorConfig().flipped() and rows[DEFAULT_ROW]["key"]["flip"]  # run's default is the row it picks
     assert not set(RULE_SETS) & test_set_names(REPO)
     doctored = copy.deepcopy(rows)
     for name, x in doctored.items():
         for s in test_set_names(REPO):
             if s in x["sets"]:
                 x["sets"][s]["prediction"]["abs_rel"] = 0.0 if name == "geometric" else 9.9
-    assert default_rule_pick(doctored) == "hybrid-frame-adapt"
+    assert default_rule_pick(doctored) == DEFAULT_ROW
 
 
 def test_the_default_rule_compares_the_held_out_sources_at_the_tables_precision():

@@ -75,20 +75,22 @@ def test_the_estimators_table_marks_the_rows_that_reused_the_defaults_adaptation
     lines = estimators_table(res).splitlines()
     marked = [ln.split("|")[1].strip() for ln in lines if ln.startswith("|") and "‡" in ln]
     assert len(marked) == 1 and "paired" in marked[0]
-    assert "‡: the default row's adaptation, reused" in estimators_table(res)
+    assert "‡: the adaptation of the row `monoprior run SEQ`, reused" in estimators_table(res)  # the donor named
 
 
 def test_the_adaptation_spread_table_gives_each_seed_and_the_range():
-    from monoprior.evaluation.result_tables import VIEW_SPACE_SETS, adapt_spread_table
+    """One column per set of the default rule (the iPhone capture among them) and the mean over them."""
+    from monoprior.evaluation.result_tables import RULE_SETS, adapt_spread_table
 
     def row(v):
         return {"sets": {s: {"prediction": {"abs_rel": v + i / 100}, "adaptation": [{"ran": True, "steps": 20, "chosen_step": 0}]}
-                         for i, (s, _) in enumerate(VIEW_SPACE_SETS)}}
+                         for i, s in enumerate(RULE_SETS)}}
 
     res = {"adapt_spread": {"data": {"rows": {"seed0": row(0.05), "seed1": row(0.06), "seed2": row(0.052)}}, "command": "c", "date": "d"}}
     lines = adapt_spread_table(res).splitlines()
+    assert "iPhone" in lines[0] and f"mean of the {len(RULE_SETS)}" in lines[0]
     rng = next(ln for ln in lines if ln.startswith("| range"))
-    assert rng.count("0.0100") == len(VIEW_SPACE_SETS) + 1  # per set and for the mean: 0.06 - 0.05
+    assert rng.count("0.0100") == len(RULE_SETS) + 1  # per set and for the mean: 0.06 - 0.05
     assert any(ln.startswith("| 1 |") and "0.0600" in ln and "20 kept" in ln for ln in lines)
 
 

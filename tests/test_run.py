@@ -442,16 +442,19 @@ def test_crop_of_frames_without_poses_is_one_line(tmp_path):
 
 
 def test_flip_runs_the_mirrored_tuple_too(sample_dir, tmp_path):
-    """--flip changes the network's depth (the mean with its mirror image's), records the mirrored
-    pass's time per keyframe, and is refused by --model geometric, which has no network."""
+    """The network's flip average is run's default (flip None: on for a network): it changes the depth (the
+    mean with its mirror image's) and records the mirrored pass's time per keyframe; --no-flip (False) runs
+    one pass; --flip (True) is refused by --model geometric, which has no network, whose default runs."""
     from monoprior.io.errors import InputError
 
     a, b = tmp_path / "a", tmp_path / "b"
-    _run(sample_dir, a, max_frames=6)
-    _run(sample_dir, b, max_frames=6, flip=True)
+    _run(sample_dir, a, max_frames=6, flip=False)
+    _run(sample_dir, b, max_frames=6)
     ents = json.loads((b / "frames.json").read_text())["frames"]
     assert all(e["timings"]["model.flip"] > 0 for e in ents)
-    assert json.loads((b / "run.json").read_text())["config"]["estimator"]["flip"] is True
+    assert not any("model.flip" in e["timings"] for e in json.loads((a / "frames.json").read_text())["frames"])
+    assert json.loads((b / "run.json").read_text())["config"]["estimator"]["flip"] is None
+    assert "(the test-time flip average" in (b / "report.html").read_text() and "no flip average" in (a / "report.html").read_text()
     differ = [fid for fid in (e["frame_id"] for e in ents)
               if not np.array_equal(_png(a / "depth" / f"{fid}.png")[0], _png(b / "depth" / f"{fid}.png")[0])]
     assert len(differ) == len(ents) >= 3

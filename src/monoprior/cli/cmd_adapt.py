@@ -66,7 +66,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
 
     started = time.perf_counter()
     # the network a --flip run predicts with sees both orientations: adapt it on both (half the steps mirrored)
-    acfg = dataclasses.replace(acfg, mirror_share=0.5 if run_cfg.estimator.flip else 0.0)
+    acfg = dataclasses.replace(acfg, mirror_share=0.5 if run_cfg.estimator.flipped() else 0.0)
     acfg.validate()
     run_cfg.check()
     if run_cfg.model == "geometric":

@@ -29,10 +29,12 @@ TREE = True  # the command line is generated from its config tree (cli.main hand
 # old spellings of options, rewritten to the tree's names before parsing
 RENAMES = {"--hybrid-mode": ("--estimator.hybrid.mode",), "--fuse-geometric": ("--mesh-from", "both"),
            # --online, the causal single pass: no adaptation, no averaging over later keyframes, and no pose
-           # smoothing by default (its fit looks 3 frames ahead; --smooth-poses K after --online still smooths)
-           "--online": ("--adapt", "False", "--view-window", "0", "--smooth-poses", "0"), "--no-adapt": ("--adapt", "False")}
-# given bare: the sensor prior's default cell; --adapt: adapt whatever the tuples
-OPTIONAL_VALUES = {"--sensor-holdout": "0.1", "--prior.sensor-holdout": "0.1", "--adapt": "True"}
+           # smoothing by default (its fit looks 3 frames ahead; --smooth-poses K after --online still smooths), and
+           # one pass of the network (no flip average: live use; --flip after --online still flips)
+           "--online": ("--adapt", "False", "--view-window", "0", "--smooth-poses", "0", "--flip", "False"),
+           "--no-adapt": ("--adapt", "False"), "--no-flip": ("--flip", "False")}
+# given bare: the sensor prior's default cell; --adapt: adapt whatever the tuples; --flip: always flip
+OPTIONAL_VALUES = {"--sensor-holdout": "0.1", "--prior.sensor-holdout": "0.1", "--adapt": "True", "--flip": "True"}
 
 
 def read_config_file(path: str) -> dict:

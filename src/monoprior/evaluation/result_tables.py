@@ -214,8 +214,8 @@ MESH_RUNS = {"gt_depth": "GT depth as the prediction (the protocol's floor)",
              "plane_sweep": "`--model geometric --filter`, FastDepth fills its holes", "network": "`mpf-lite-fastdepth --filter`",
              "hybrid": "hybrid, `--filter --mesh-from estimator` (its own depth)", "hybrid_fuse": "hybrid, `--mesh-from both`",
              "hybrid_sweep": "hybrid, `--mesh-from sweep`",
-             "online": "`--online`: hybrid, `--mesh-from matches`, no adaptation",
-             "default": "`monoprior run SEQ` (the default: adaptation, hybrid, `--mesh-from matches`)"}
+             "online": "`--online`: hybrid, `--mesh-from matches`, no adaptation, one network pass",
+             "default": "`monoprior run SEQ` (the default: adaptation, hybrid with the flip average, `--mesh-from matches`)"}
 
 
 @renderer("mesh")
@@ -280,25 +280,25 @@ ESTIMATOR_SETS = (("tum_val", "TUM fr1_xyz val"), ("icl_val", "ICL-NUIM kt2 val"
                   ("synthetic_far_val", "synthetic halls (far range; not in the rule)"),
                   ("record3d_door", "iPhone LiDAR door (real, held-out source)"),
                   ("sun3d_test", "SUN3D study room (test only)"))
-ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network": "`--model mpf` (the network alone)",
+ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network": "`--model mpf --no-flip` (the network alone, one pass)",
                     "hybrid-fill": "`--hybrid-mode fill`", "hybrid-local": "`--hybrid-mode local`",
-                    "hybrid-frame": "`--hybrid-mode frame` (the default's combination, no adaptation)",
+                    "hybrid-frame": "`--hybrid-mode frame --no-flip` (the default's combination, no adaptation, no flip average)",
                     "hybrid-blend": "`--hybrid-mode blend`",
                     "hybrid-local-wide": "`--hybrid-mode local`, 63-pixel scale window",
-                    "hybrid-frame-online": "`--online` (`--hybrid-mode frame`, no adaptation, no view averaging, poses as read: the causal single pass)",
-                    "hybrid-frame-adapt-single": "test-time adaptation, then `--hybrid-mode frame`, no view averaging (`--view-window 0`)",
-                    "hybrid-frame-adapt": "`monoprior run SEQ` (the default: test-time adaptation, `--hybrid-mode frame`, view averaging, poses smoothed when they jitter above 2 mm)",
-                    "hybrid-frame-adapt-far": "the default with the far-range network beyond 4 m (`--estimator.hybrid.far-weights auto`: `mpf-lite-far`)",
-                    "hybrid-frame-far": "`--hybrid-mode frame` with the far-range network beyond 4 m (`--estimator.hybrid.far-weights auto`, no adaptation)",
-                    "hybrid-frame-adapt-as-read": "the default with the poses as read (`--smooth-poses 0`)",
+                    "hybrid-frame-online": "`--online` (`--hybrid-mode frame`, no adaptation, no view averaging, poses as read, one network pass: the causal single pass)",
+                    "hybrid-frame-adapt-single": "`--no-flip`, no view averaging (`--view-window 0`): test-time adaptation, then `--hybrid-mode frame`",
+                    "hybrid-frame-adapt": "`--no-flip` (the default without the flip average: test-time adaptation, `--hybrid-mode frame`, view averaging, poses smoothed when they jitter above 2 mm)",
+                    "hybrid-frame-adapt-far": "`--no-flip` with the far-range network beyond 4 m (`--estimator.hybrid.far-weights auto`: `mpf-lite-far`)",
+                    "hybrid-frame-far": "`--hybrid-mode frame --no-flip` with the far-range network beyond 4 m (`--estimator.hybrid.far-weights auto`, no adaptation)",
+                    "hybrid-frame-adapt-as-read": "`--no-flip` with the poses as read (`--smooth-poses 0`)",
                     "hybrid-frame-flip": "`--hybrid-mode frame --flip` (test-time flip average, no adaptation)",
-                    "hybrid-frame-adapt-flip": "the default with `--flip` (test-time flip average)",
-                    "hybrid-frame-adapt-smooth": "the default with `--smooth-poses 3` (poses always smoothed over 7 frames)",
-                    "hybrid-frame-trust": "`--hybrid-mode frame`, the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`, no adaptation)",
-                    "hybrid-frame-adapt-trust": "the default with the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`)",
-                    "hybrid-frame-adapt-harmonic": "the default with the views averaged in inverse depth (`--view-space inverse`)",
-                    "hybrid-frame-inside": "`--hybrid-mode frame`, the frame's scale from the matches the network puts inside 80 % of the sweep's planes (`--estimator.hybrid.scale-far-fraction 0.8`, no adaptation)",
-                    "hybrid-frame-adapt-inside": "the default with the frame's scale from the matches the network puts inside 80 % of the sweep's planes (`--estimator.hybrid.scale-far-fraction 0.8`)"}
+                    "hybrid-frame-adapt-flip": "`monoprior run SEQ` (the default: test-time adaptation, half its steps on mirrored tuples, `--hybrid-mode frame`, the test-time flip average, view averaging, poses smoothed when they jitter above 2 mm)",
+                    "hybrid-frame-adapt-smooth": "`--no-flip --smooth-poses 3` (poses always smoothed over 7 frames)",
+                    "hybrid-frame-trust": "`--hybrid-mode frame --no-flip`, the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`, no adaptation)",
+                    "hybrid-frame-adapt-trust": "`--no-flip` with the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`)",
+                    "hybrid-frame-adapt-harmonic": "`--no-flip` with the views averaged in inverse depth (`--view-space inverse`)",
+                    "hybrid-frame-inside": "`--hybrid-mode frame --no-flip`, the frame's scale from the matches the network puts inside 80 % of the sweep's planes (`--estimator.hybrid.scale-far-fraction 0.8`, no adaptation)",
+                    "hybrid-frame-adapt-inside": "`--no-flip` with the frame's scale from the matches the network puts inside 80 % of the sweep's planes (`--estimator.hybrid.scale-far-fraction 0.8`)"}
 
 
 def adaptation_cell(a) -> str:
@@ -318,7 +318,7 @@ RULE_SETS = ("tum_val", "icl_val", "tum_val_posenoise", "icl_val_posedrift", "sy
 HELD_OUT_SETS = ("synthetic_val", "record3d_door")  # the rule's sets whose source no training read: its tie-break
 
 
-DEFAULT_ROW = "hybrid-frame-adapt"  # the estimators table's row that is run's default (what a tie keeps)
+DEFAULT_ROW = "hybrid-frame-adapt-flip"  # the estimators table's row that is run's default (what a tie keeps)
 
 
 def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW) -> str | None:
@@ -366,16 +366,16 @@ def estimators_table(results: dict) -> str:
                 adapt.append(", ".join(adaptation_cell(a) for a in row["adaptation"]))
                 shared += [f for f, a in zip(row.get("adaptation_from") or [], row["adaptation"]) if (a or {}).get("ran")]
         label = ESTIMATOR_LABELS.get(name, f"`{x.get('run_args', name)}`")
-        if shared and all(f == DEFAULT_ROW for f in shared) and name != DEFAULT_ROW:
+        if shared and len(set(shared)) == 1 and shared[0] != name:  # every adaptation it ran on is one other row's
             label += " ‡"
-            shared_rows.append(name)
+            shared_rows.append(shared[0])
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {' / '.join(adapt) if adapt else '–'} |")
     note = ("Every row but `--online` and `--view-window 0` averages each keyframe's depth with its agreeing neighbours "
             "(the run's default view averaging, docs/filtering.md).")
-    if shared_rows:
-        note += (" ‡: the default row's adaptation, reused (the same adapted weights on every sequence): the row differs "
-                 "from the default only after it, so their difference is paired and the adaptation's run-to-run spread "
-                 "(docs/adapt.md) is not in it.")
+    for donor in dict.fromkeys(shared_rows):
+        note += (f" ‡: the adaptation of the row {ESTIMATOR_LABELS.get(donor, donor).partition(' (')[0]}, reused (the same "
+                 "adapted weights on every sequence): the row differs from it only after the adaptation, so their "
+                 "difference is paired and the adaptation's run-to-run spread (docs/adapt.md) is not in it.")
     pick = default_rule_pick(rows)
     if pick is not None:
         note += f" The default rule, on the validation sets alone, picks: {ESTIMATOR_LABELS.get(pick, pick)}."
@@ -429,10 +429,11 @@ def view_average_table(results: dict) -> str:
             f"{fmt(a.get(s))} -> {fmt(b.get(s))}" for s, _ in VIEW_SETS) + " |")
     return "\n".join(lines) + "\n\n" + source_line(r)
 
-VIEW_SPACE_SETS = tuple((s, t) for s, t in ESTIMATOR_SETS if s in RULE_SETS)  # the rule's five validation columns
+# the five validation columns the view averaging's space was measured on (the rule's before the door joined it)
+VIEW_SPACE_SETS = tuple((s, t) for s, t in ESTIMATOR_SETS if s in RULE_SETS and s != "record3d_door")
 # whose own maps a row's runs hold, where its estimators-table label names its averaging instead
-VIEW_SPACE_LABELS = {"hybrid-frame-adapt-harmonic": "the default's adapted maps (`monoprior run SEQ`'s `OUT/depth_single/`: "
-                                                    "the `--view-space inverse` row's runs)"}
+VIEW_SPACE_LABELS = {"hybrid-frame-adapt-harmonic": "the `--no-flip` default's adapted maps (`monoprior run SEQ --no-flip`'s "
+                                                    "`OUT/depth_single/`: the `--view-space inverse` row's runs)"}
 
 
 @renderer("view_spaces")
@@ -467,27 +468,28 @@ def _steps_cell(a) -> str:
 @renderer("adapt_spread")
 def adapt_spread_table(results: dict) -> str:
     """The default estimator with each adaptation seed (``scripts/estimators.py --seeds``): AbsRel per
-    validation set and seed (four decimals), the seeds' range, and the mean of the five sets; each seed's
+    set of the default rule and seed (four decimals), the seeds' range, and the mean over those sets; each seed's
     adaptation steps per sequence in the last column. The range is the adaptation's run-to-run spread on
     one machine: a difference between adapted rows of the estimators table smaller than it is not one."""
     r = need(results, "adapt_spread")
     rows = r["data"]["rows"]
-    lines = ["| adaptation seed | " + " | ".join(t for _, t in VIEW_SPACE_SETS) + " | mean of the five | steps per sequence, by set |",
-             "|" + "---|" * (len(VIEW_SPACE_SETS) + 3)]
+    cols = tuple((s, t) for s, t in ESTIMATOR_SETS if s in RULE_SETS)
+    lines = ["| adaptation seed | " + " | ".join(t for _, t in cols) + f" | mean of the {len(cols)} | steps per sequence, by set |",
+             "|" + "---|" * (len(cols) + 3)]
     per = {}
     for name, x in sorted(rows.items(), key=lambda kv: int(kv[0].removeprefix("seed"))):  # rows "seed<K>"
         sets = x.get("sets") or {}
-        v = [((sets.get(s) or {}).get("prediction") or {}).get("abs_rel") for s, _ in VIEW_SPACE_SETS]
-        for (s, _), a in zip(VIEW_SPACE_SETS, v):
+        v = [((sets.get(s) or {}).get("prediction") or {}).get("abs_rel") for s, _ in cols]
+        for (s, _), a in zip(cols, v):
             if a is not None:
                 per.setdefault(s, []).append(a)
         m = sum(v) / len(v) if all(a is not None for a in v) else None
         if m is not None:
             per.setdefault("mean", []).append(m)
         steps = " / ".join(", ".join(_steps_cell(a) for a in (sets.get(s) or {}).get("adaptation") or [])
-                           for s, _ in VIEW_SPACE_SETS if s in sets)
+                           for s, _ in cols if s in sets)
         lines.append(f"| {name.removeprefix('seed')} | " + " | ".join(fmt(a, "{:.4f}") for a in v) + f" | {fmt(m, '{:.4f}')} | {steps} |")
-    rng = [max(per[s]) - min(per[s]) if len(per.get(s, [])) > 1 else None for s, _ in VIEW_SPACE_SETS]
+    rng = [max(per[s]) - min(per[s]) if len(per.get(s, [])) > 1 else None for s, _ in cols]
     mr = max(per["mean"]) - min(per["mean"]) if len(per.get("mean", [])) > 1 else None
     lines.append("| range (max - min) | " + " | ".join(fmt(a, "{:.4f}") for a in rng) + f" | {fmt(mr, '{:.4f}')} | |")
     return "\n".join(lines) + "\n\n" + source_line(r)

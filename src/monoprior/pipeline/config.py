@@ -62,9 +62,11 @@ class EstimatorConfig:
     """the estimator's input size: auto (the trained size's pixel count at the frames' own aspect ratio, so
     that a portrait or 16:9 frame is not squashed: 192x256, 288x160), trained (the size it was trained at,
     256x192, whatever the frames' shape), or WxH (multiples of 32; 16 for --model geometric)"""
-    flip: Annotated[bool, arg(aliases=("--flip",))] = False
+    flip: Annotated[bool | None, arg(aliases=("--flip",), metavar="{True,False}")] = None
     """test-time flip average: the network also predicts the tuple's mirror image, and each depth is the
-    mean of both in log depth (twice the network's time)"""
+    mean of both in log depth (a second pass of the network). Default (None): on where a network runs
+    (the default rule's pick on the validation sets, README "Estimators"), off for --model geometric and
+    --online; --flip / --no-flip: always / never"""
     # a custom architecture for an untrained network (programmatic use, e.g. tests); None: ``preset``
     network: conf.Suppress[object] = None
 
@@ -74,6 +76,11 @@ class EstimatorConfig:
         if self.network is None and self.preset not in PRESETS:
             raise ConfigError("preset", f"must be one of {', '.join(PRESETS)}, got {self.preset!r}")
         self.input_size()
+
+    def flipped(self) -> bool:
+        """Whether the network predicts with the test-time flip average (:attr:`flip` resolved: None is on
+        for a network, off for the plane sweep, which has none)."""
+        return self.model != "geometric" if self.flip is None else bool(self.flip)
 
     def input_size(self) -> str | tuple[int, int]:
         """``size`` parsed: ``"auto"``, ``"trained"`` or ``(W, H)``."""

@@ -79,11 +79,14 @@ def estimator_line(m) -> str:
     """Which estimator ran (``--model``), in words."""
     if m.kind == "geometric":
         return "geometric: the training-free plane sweep (--model geometric)"
+    flip = ("; the network's depth is the mean of its predictions for the tuple and its mirror image (the test-time flip "
+            "average, run's default; --no-flip: one pass)" if getattr(m.model, "flip_average", False) else
+            "; one pass of the network (no flip average)")
     if m.kind == "hybrid":
         return (f"hybrid ({m.model.hybrid_cfg.mode}): the plane sweep's matches give the metric scale, the network's depth "
                 "the structure where nothing matched (--model hybrid, run's default: the best of the estimators measured on "
-                "the validation sets, README)")
-    return "mpf: the MPF network alone (--model mpf)"
+                "the validation sets, README)" + flip)
+    return "mpf: the MPF network alone (--model mpf)" + flip
 
 
 def mesh_line(cfg) -> str:

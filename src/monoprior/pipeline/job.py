@@ -197,7 +197,7 @@ def load_models(cfg: RunConfig, device, seq=None) -> Models:
 
         model, path = build_model(spec, cfg.network_config(), device, cfg.seed, kind=cfg.model,
                                   hybrid=cfg.estimator.hybrid, geometric=cfg.estimator.geometric, size=size,
-                                  flip=cfg.estimator.flip, prior=prior_name)
+                                  flip=cfg.estimator.flipped(), prior=prior_name)
     for w in caught:
         warnings.warn(str(w.message), w.category, stacklevel=3)
     far = getattr(model, "far_weights_path", None)

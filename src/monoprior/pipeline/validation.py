@@ -179,7 +179,7 @@ class Estimator:
     view_window: int | None = 0
     view_space: str | None = None  # run's --view-space (None: its default)
     size: str | None = None  # run's --size (None: its default, auto)
-    flip: bool = False  # run's --flip (test-time flip average)
+    flip: bool = False  # run's --flip (test-time flip average; False is --no-flip, whatever run's default)
     smooth_poses: int | None = None  # run's --smooth-poses K (0: poses as read; None: its default, auto)
     adapt_seed: int = 0  # run's --adapt-seed (the adaptation's tuple order)
     adapt_pseudo_far: float | None = None  # run's --adapt-pseudo-far (pseudo-labels inside that share of the sweep's planes)
@@ -201,7 +201,7 @@ class Estimator:
         a += [f"--view-window {self.view_window}"] if self.view_window is not None else []
         a += [f"--view-space {self.view_space}"] if self.view_space is not None else []
         a += [f"--size {self.size}"] if self.size is not None else []
-        a += ["--flip"] if self.flip else []
+        a += ["--flip"] if self.flip else [] if self.model == "geometric" else ["--no-flip"]  # run flips a network by default
         a += [f"--smooth-poses {self.smooth_poses}"] if self.smooth_poses is not None else []
         a += [f"--adapt-seed {self.adapt_seed}"] if self.adapt and self.adapt_seed else []
         a += [f"--adapt-pseudo-far {self.adapt_pseudo_far}"] if self.adapt and self.adapt_pseudo_far is not None else []
