@@ -87,7 +87,7 @@ class AdaptConfig:
     grad_clip: float = 1.0
     dtype: str = "float16"  # of the written weights: float16 or float32
     seed: int = 0
-    # share of the steps on the tuple's mirror image (monoprior.model.flip): a run with --flip predicts both
+    # share of the steps on the tuple's mirror image (monoprior.model.flip): a run with the flip average (the default) predicts both
     # orientations, so its adaptation fits both (0.5); 0 fits the tuples as given
     mirror_share: float = 0.0
     # pseudo-labels only below this fraction of the plane sweep's far plane (None: every consistent match): a
