@@ -83,6 +83,11 @@ def estimators() -> dict:
     inside = HybridConfig(mode="frame", scale_far_fraction=0.8)
     rows["hybrid-frame-inside"] = Estimator(model="hybrid", model_config=inside, **net, **avg)
     rows["hybrid-frame-adapt-inside"] = Estimator(model="hybrid", model_config=inside, adapt=True, **net, **avg)
+    # the same three variants of the flip default (they reuse its adaptation, so they pair with it)
+    rows["hybrid-frame-adapt-flip-trust"] = Estimator(model="hybrid", model_config=trust, adapt=True, flip=True, **net, **avg)
+    rows["hybrid-frame-adapt-flip-harmonic"] = Estimator(model="hybrid", model_config=frame, adapt=True, flip=True,
+                                                         view_space="inverse", **net, **avg)
+    rows["hybrid-frame-adapt-flip-inside"] = Estimator(model="hybrid", model_config=inside, adapt=True, flip=True, **net, **avg)
     return rows
 
 

@@ -298,7 +298,10 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-frame-adapt-trust": "`--no-flip` with the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`)",
                     "hybrid-frame-adapt-harmonic": "`--no-flip` with the views averaged in inverse depth (`--view-space inverse`)",
                     "hybrid-frame-inside": "`--hybrid-mode frame --no-flip`, the frame's scale from the matches the network puts inside 80 % of the sweep's planes (`--estimator.hybrid.scale-far-fraction 0.8`, no adaptation)",
-                    "hybrid-frame-adapt-inside": "`--no-flip` with the frame's scale from the matches the network puts inside 80 % of the sweep's planes (`--estimator.hybrid.scale-far-fraction 0.8`)"}
+                    "hybrid-frame-adapt-inside": "`--no-flip` with the frame's scale from the matches the network puts inside 80 % of the sweep's planes (`--estimator.hybrid.scale-far-fraction 0.8`)",
+                    "hybrid-frame-adapt-flip-trust": "the default with the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`)",
+                    "hybrid-frame-adapt-flip-harmonic": "the default with the views averaged in inverse depth (`--view-space inverse`)",
+                    "hybrid-frame-adapt-flip-inside": "the default with the frame's scale from the matches the network puts inside 80 % of the sweep's planes (`--estimator.hybrid.scale-far-fraction 0.8`)"}
 
 
 def adaptation_cell(a) -> str:
