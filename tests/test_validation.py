@@ -128,3 +128,18 @@ def test_a_native_set_is_a_held_out_real_sequence_read_whole(tmp_path):
     missing = dataclasses.replace(split, evaluation=EvaluationSplit(sets={}, native={"gone": [str(tmp_path / "no-such")]}))
     got = validation_sets(missing, REPO)
     assert "gone" not in got.sets and "no-such" in got.notes[0]
+
+
+def test_a_validation_set_never_names_a_test_folder(tmp_path):
+    """validation_sets refuses, naming the folder, a split whose validation sets (here a native one) read a
+    test set's folder (configs/test_sets.json): what selection reads can never be the test set."""
+    from monoprior.io.datasplit import EvaluationSplit, test_set_folders
+    from monoprior.io.errors import InputError
+
+    tests = [t for ts in test_set_folders(REPO).values() for t in ts]
+    if not tests or not tests[0].is_dir():
+        pytest.skip("the test set is not here")
+    split = dataclasses.replace(load_split(SPLIT), evaluation=EvaluationSplit(sets={}, native={"leak": [str(tests[0])]}))
+    with pytest.raises(InputError, match="test set 'sun3d_test'"):
+        validation_sets(split, REPO)
+    assert "leak" not in validation_sets(split, REPO, native=False).sets

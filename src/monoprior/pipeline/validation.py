@@ -30,7 +30,7 @@ import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from monoprior.io.datasplit import TEST_SETS_FILE, test_set_folders
+from monoprior.io.datasplit import TEST_SETS_FILE, refuse_test_folders, test_set_folders
 
 ROWS = ("prediction", "prior")
 
@@ -111,7 +111,8 @@ def validation_sets(split, repo: str | Path, data_root: str | Path | None = None
     are not the split's: :func:`load_test_sets`. ``perturbed``: also the split's copies of sets read with pose
     error (``evaluation.perturbed``, :class:`monoprior.io.datasplit.PerturbedSet`). ``native``: also the
     split's real held-out sequences (``evaluation.native``: folders relative to ``repo``, each read whole by
-    its own reader)."""
+    its own reader). A set that names a test set's folder (``configs/test_sets.json`` under ``repo``) is an
+    InputError: test sets are never selected on."""
     repo = Path(repo)
     root = _resolve(repo, data_root if data_root is not None else split.root)
     tails = split.tails()
@@ -154,6 +155,8 @@ def validation_sets(split, repo: str | Path, data_root: str | Path | None = None
         out.sets[name] = with_reader_option(out.sets[p.base], "pose_noise", p.pose_noise)
     if only is not None:  # a base read only for its copies
         out.sets = {k: v for k, v in out.sets.items() if k in only}
+    # selection and gating read these sets: a test set's folder among them is an InputError naming it
+    refuse_test_folders([v.sequence for seqs in out.sets.values() for v in seqs], "validation data (selected on)", repo)
     return out
 
 
