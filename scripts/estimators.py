@@ -25,6 +25,7 @@ resumes where it stopped.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from dataclasses import asdict
@@ -84,10 +85,8 @@ def estimators() -> dict:
     rows["hybrid-frame-inside"] = Estimator(model="hybrid", model_config=inside, **net, **avg)
     rows["hybrid-frame-adapt-inside"] = Estimator(model="hybrid", model_config=inside, adapt=True, **net, **avg)
     # the same three variants of the flip default (they reuse its adaptation, so they pair with it)
-    rows["hybrid-frame-adapt-flip-trust"] = Estimator(model="hybrid", model_config=trust, adapt=True, flip=True, **net, **avg)
-    rows["hybrid-frame-adapt-flip-harmonic"] = Estimator(model="hybrid", model_config=frame, adapt=True, flip=True,
-                                                         view_space="inverse", **net, **avg)
-    rows["hybrid-frame-adapt-flip-inside"] = Estimator(model="hybrid", model_config=inside, adapt=True, flip=True, **net, **avg)
+    for variant in ("trust", "harmonic", "inside"):
+        rows[f"hybrid-frame-adapt-flip-{variant}"] = dataclasses.replace(rows[f"hybrid-frame-adapt-{variant}"], flip=True)
     return rows
 
 
