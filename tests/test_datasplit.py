@@ -357,6 +357,27 @@ def test_the_default_rule_reads_no_test_column():
     assert default_rule_pick(doctored) == DEFAULT_ROW
 
 
+def test_where_run_cannot_adapt_it_takes_the_rules_pick_over_the_rows_without_adaptation():
+    """The fallback (a sequence too short to check an adaptation): the default rule over the shipped rows
+    that do not adapt picks the default row without its adaptation, which is what run does then."""
+    from monoprior.evaluation.result_tables import DEFAULT_ROW, FALLBACK_ROW, fallback_rule_pick
+    from monoprior.model.hybrid import HybridConfig
+
+    rows = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
+    assert fallback_rule_pick(rows) == FALLBACK_ROW
+    fallback, default = (dict(rows[n]["key"]) for n in (FALLBACK_ROW, DEFAULT_ROW))
+    assert not fallback.pop("adapt") and default.pop("adapt")
+    assert HybridConfig(**fallback.pop("model_config")) == HybridConfig(**default.pop("model_config"))
+    for k in ("adapt_seed", "adapt_config", "adapt_pseudo_far"):  # the adaptation's own options
+        fallback.pop(k, None), default.pop(k, None)
+    unset = lambda key: {k: v for k, v in key.items() if v is not None}  # fields newer than a key: unset
+    assert unset(fallback) == unset(default)
+    # the rule reads only rows that do not adapt: an adapted row, however good, is no fallback
+    better = {**rows, "adapted": {"key": {"adapt": True}, "sets": {s: {"prediction": {"abs_rel": 0.0}} for s in
+                                                                     rows[DEFAULT_ROW]["sets"]}}}
+    assert fallback_rule_pick(better) == FALLBACK_ROW
+
+
 def test_the_default_rule_compares_the_held_out_sources_at_the_tables_precision():
     """Within 5 % of the best mean, the best mean over the held-out sources (the procedural rooms and the
     real iPhone capture) wins; held-out means equal to three decimals tie, and a tie keeps the incumbent

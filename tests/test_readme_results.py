@@ -76,6 +76,11 @@ def test_the_estimators_table_marks_the_rows_that_reused_the_defaults_adaptation
     marked = [ln.split("|")[1].strip() for ln in lines if ln.startswith("|") and "‡" in ln]
     assert len(marked) == 1 and "paired" in marked[0]
     assert "‡: the adaptation of the row `monoprior run SEQ`, reused" in estimators_table(res)  # the donor named
+    # rows reusing another donor's adaptation get their own mark, so each names its donor
+    res["estimators"]["data"]["rows"].update(other=row("own"))
+    lines = estimators_table(res).splitlines()
+    assert [ln.split("|")[1].strip()[-1] for ln in lines if ln.startswith("|") and ("‡" in ln or "§" in ln)] == ["‡", "§"]
+    assert "§: the adaptation of the row own, reused" in lines[-3]
 
 
 def test_the_adaptation_spread_table_gives_each_seed_and_the_range():

@@ -322,6 +322,9 @@ HELD_OUT_SETS = ("synthetic_val", "record3d_door")  # the rule's sets whose sour
 
 
 DEFAULT_ROW = "hybrid-frame-adapt-flip"  # the estimators table's row that is run's default (what a tie keeps)
+# run's default where the sequence cannot adapt (too few keyframe tuples for the held-out check, jittering
+# poses, no trained weights): the default row without its adaptation
+FALLBACK_ROW = "hybrid-frame-flip"
 
 
 def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW) -> str | None:
@@ -346,6 +349,16 @@ def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW) -> str | 
     return incumbent if incumbent in tied else min(tied, key=lambda n: band[n][0])
 
 
+def fallback_rule_pick(rows: dict, incumbent: str | None = FALLBACK_ROW) -> str | None:
+    """The default rule (:func:`default_rule_pick`) over the rows that do not adapt: what ``run`` should do
+    where its adaptation is skipped, as measured. Run then takes its default without the adaptation
+    (:data:`FALLBACK_ROW`); a table whose fallback pick is another row asks for another fallback."""
+    return default_rule_pick({n: x for n, x in rows.items() if not (x.get("key") or {}).get("adapt")}, incumbent)
+
+
+SHARED_MARKS = ("‡", "§", "¶")  # the estimators table's marks of the rows run on another row's adapted weights
+
+
 @renderer("estimators")
 def estimators_table(results: dict) -> str:
     """``run``'s estimators (``scripts/estimators.py``): per set AbsRel / δ<1.25 % / per-frame scale
@@ -357,7 +370,7 @@ def estimators_table(results: dict) -> str:
     sets = [(s, t) for s, t in ESTIMATOR_SETS if any(s in (x.get("sets") or {}) for x in rows.values())]
     lines = ["| estimator | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in sets)
              + " | adaptation per sequence, by set |", "|" + "---|" * (len(sets) + 2)]
-    shared_rows = []
+    marks: dict = {}  # donor row -> its mark: one per donor, so a row says whose adaptation it reused
     for name, x in rows.items():
         cells, adapt, shared = [], [], []
         for s, _ in sets:
@@ -370,18 +383,21 @@ def estimators_table(results: dict) -> str:
                 shared += [f for f, a in zip(row.get("adaptation_from") or [], row["adaptation"]) if (a or {}).get("ran")]
         label = ESTIMATOR_LABELS.get(name, f"`{x.get('run_args', name)}`")
         if shared and len(set(shared)) == 1 and shared[0] != name:  # every adaptation it ran on is one other row's
-            label += " ‡"
-            shared_rows.append(shared[0])
+            label += " " + marks.setdefault(shared[0], SHARED_MARKS[len(marks) % len(SHARED_MARKS)])
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {' / '.join(adapt) if adapt else '–'} |")
     note = ("Every row but `--online` and `--view-window 0` averages each keyframe's depth with its agreeing neighbours "
             "(the run's default view averaging, docs/filtering.md).")
-    for donor in dict.fromkeys(shared_rows):
-        note += (f" ‡: the adaptation of the row {ESTIMATOR_LABELS.get(donor, donor).partition(' (')[0]}, reused (the same "
+    for donor, mark in marks.items():
+        note += (f" {mark}: the adaptation of the row {ESTIMATOR_LABELS.get(donor, donor).partition(' (')[0]}, reused (the same "
                  "adapted weights on every sequence): the row differs from it only after the adaptation, so their "
                  "difference is paired and the adaptation's run-to-run spread (docs/adapt.md) is not in it.")
     pick = default_rule_pick(rows)
     if pick is not None:
         note += f" The default rule, on the validation sets alone, picks: {ESTIMATOR_LABELS.get(pick, pick)}."
+    fallback = fallback_rule_pick(rows)
+    if fallback is not None:
+        note += (" Over the rows without adaptation (run's path where it cannot adapt, e.g. too few keyframe tuples to "
+                 f"check the adaptation) it picks: {ESTIMATOR_LABELS.get(fallback, fallback)}.")
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
