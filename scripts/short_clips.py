@@ -5,9 +5,9 @@ By default run adapts only from 6 keyframe tuples (``HOLDOUT_MIN_TUPLES``: some 
 early and to gate the adapted weights); a clip of a few seconds gives fewer and runs without
 adaptation (the fallback, docs/geometric.md "Where the sequence cannot adapt"). ``--adapt`` adapts
 whatever the tuple count: below 6 on every tuple, for ``max_epochs`` passes, with no held-out check.
-This measures both on clips of the default rule's validation sequences (``RULE_SETS``: consecutive,
-non-overlapping windows of ``--frames`` posed frames from each validation start, as many whole ones as
-fit), the sets named as the rule names them:
+This measures both on clips of the default rule's validation sequences (``RULE_SETS``): consecutive
+clips from each validation start, each the shortest that gives 5, then 3, then 5... keyframe tuples
+as run selects them (a clip ends at its last keyframe), the sets named as the rule names them:
 
 - ``default``: ``monoprior run CLIP`` (adapts where the clip has 6 tuples or more, else the fallback);
 - ``short``: ``monoprior run CLIP --adapt`` (adapts every clip; from 6 tuples the same as ``default``).
@@ -16,7 +16,7 @@ The decision, fixed before any clip was measured: run adapts clips with 2-5 tupl
 default rule (``default_rule_pick``, incumbent ``default``) over these two rows on the clip sets picks
 ``short``; otherwise the gate stays at 6. Validation sets only (no test set is read).
 
-    OMP_NUM_THREADS=1 python scripts/short_clips.py [--frames 50]
+    OMP_NUM_THREADS=1 python scripts/short_clips.py
 
 Writes results/short_clips.json (per row and set the protocol's AbsRel, δ<1.25, scale MAD, and per
 clip its tuples and whether it adapted) and prints the rule's pick. Resumes: a measured cell is kept.
@@ -33,19 +33,48 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 
-def clips(seqs: list, frames: int, count_posed) -> list:
-    """The whole ``frames``-frame windows of each validation sequence, from its start on."""
+TUPLES = (5, 3)  # the clips' keyframe tuples, alternating: the top of the range the gate refuses, and fewer
+
+
+def keyframe_tuples(est, vs) -> list[int]:
+    """The posed-frame positions (from ``vs.start``) of the frames ``monoprior run`` predicts, in order,
+    as its keyframe selection picks them on the sequence read as run reads it (its poses, its depth
+    range's scale)."""
+    from monoprior.pipeline.config import ReaderConfig, RunConfig
+    from monoprior.pipeline.job import load_models, open_sequence, run_depth_range
+    from monoprior.pipeline.online import OnlineConfig, OnlineSelector
+
+    reader = ReaderConfig.from_options(vs.format, vs.reader_options)
+    cfg = RunConfig.from_options(str(vs.sequence), "unused", reader=reader, weights=est.weights, model=est.model,
+                                 prior=est.prior, prior_weights=est.prior_weights, threads=1, progress=False)
+    seq, _ = open_sequence(cfg)
+    m = load_models(cfg, "cpu", seq)
+    selector = OnlineSelector(OnlineConfig(frames="keyframes", seed=cfg.seed, scene_scale=run_depth_range(cfg, seq, m, "cpu").scale),
+                              m.model.cfg.num_sources)
+    return [i for i, rec in enumerate(seq.records) if selector.select(i, rec.world_T_cam).sources]
+
+
+def clips(est, seqs: list) -> list:
+    """Consecutive clips of each validation sequence, each the shortest from its start that gives
+    :data:`TUPLES` keyframe tuples in turn (the selection starts afresh at a clip's first frame)."""
     out = []
     for vs in seqs:
-        n = vs.frames if vs.frames is not None else count_posed(vs.sequence) - vs.start
-        for i in range(n // frames):
-            out.append(dataclasses.replace(vs, start=vs.start + i * frames, options=tuple(vs.options) + (("max_frames", frames),)))
+        n = vs.frames
+        start, k = 0, 0
+        while True:
+            sub = dataclasses.replace(vs, start=vs.start + start, options=tuple(vs.options))
+            picked = [i for i in keyframe_tuples(est, sub) if n is None or start + i < n]
+            want = TUPLES[k % len(TUPLES)]
+            if len(picked) < want:
+                break
+            length = picked[want - 1] + 1
+            out.append(dataclasses.replace(sub, options=tuple(vs.options) + (("max_frames", length),)))
+            start, k = start + length, k + 1
     return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--frames", type=int, default=50, help="posed frames per clip")
     ap.add_argument("--runs", default=str(REPO / "runs" / "short_clips"))
     ap.add_argument("--out", default=str(REPO / "results"))
     args = ap.parse_args(argv)
@@ -55,22 +84,22 @@ def main(argv=None) -> int:
     from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
     from monoprior.model.hybrid import HybridConfig
-    from monoprior.pipeline.validation import Estimator, _count_posed, default_network, evaluate, validation_sets
+    from monoprior.pipeline.validation import Estimator, default_network, evaluate, validation_sets
 
     # the estimators table's default row (scripts/estimators.py): run's default, as its flags say
     est = Estimator(model="hybrid", model_config=HybridConfig(mode="frame"), adapt=True, flip=True, view_window=None,
                     **default_network())
-    sets = {s: clips(seqs, args.frames, _count_posed) for s, seqs in
+    sets = {s: clips(est, seqs) for s, seqs in
             validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO, only=list(RULE_SETS)).sets.items()}
     hooks = {"default": adapt_or_skip, "short": adapt_then_configure}
     prev = Path(args.out) / "short_clips.json"
     rows: dict = json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else {}
-    if rows and any(r.get("frames") != args.frames for r in rows.values()):
-        rows = {}  # another clip length: measured afresh
-    command = f"python scripts/short_clips.py --frames {args.frames}"
+    if rows and any(r.get("tuples") != list(TUPLES) for r in rows.values()):
+        rows = {}  # other clips: measured afresh
+    command = "python scripts/short_clips.py"
     for s, seqs in sets.items():
         for row, hook in hooks.items():
-            r = rows.setdefault(row, {"frames": args.frames, "run_args": est.run_args() + (" --adapt" if row == "short" else ""),
+            r = rows.setdefault(row, {"tuples": list(TUPLES), "run_args": est.run_args() + (" --adapt" if row == "short" else ""),
                                       "sets": {}})
             if s in r["sets"] or not seqs:
                 continue

@@ -143,3 +143,17 @@ def test_a_validation_set_never_names_a_test_folder(tmp_path):
     with pytest.raises(InputError, match="test set 'sun3d_test'"):
         validation_sets(split, REPO)
     assert "leak" not in validation_sets(split, REPO, native=False).sets
+
+
+def test_a_sequences_own_frame_cap_is_kept_unless_the_caller_caps_it(sample_dir, tmp_path):
+    """A clip of a validation sequence (its reader option ``max_frames``, as scripts/short_clips.py cuts
+    them) runs only its frames: the same keyframes as the caller's cap, fewer than the whole sequence."""
+    from monoprior.pipeline.validation import Estimator, ValSequence, run_sequence
+
+    est = Estimator(model="geometric", prior="learned", prior_weights="learned-prior-lite")
+    whole, _ = run_sequence(est, ValSequence(sample_dir), tmp_path / "whole")
+    clip = ValSequence(sample_dir, options=(("max_frames", 6),))
+    own, _ = run_sequence(est, clip, tmp_path / "own")
+    capped, _ = run_sequence(est, ValSequence(sample_dir), tmp_path / "capped", max_frames=6)
+    assert "--max-frames 6" in clip.command()
+    assert own.frames_predicted == capped.frames_predicted < whole.frames_predicted

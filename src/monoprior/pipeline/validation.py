@@ -245,7 +245,9 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
 
     from .config import ReaderConfig
 
-    reader = dataclasses.replace(ReaderConfig.from_options(vs.format, vs.reader_options), max_frames=max_frames)
+    reader = ReaderConfig.from_options(vs.format, vs.reader_options)
+    if max_frames is not None:  # the caller's cap, else the sequence's own (a clip's --max-frames)
+        reader = dataclasses.replace(reader, max_frames=max_frames)
     if est.smooth_poses is not None:
         reader = dataclasses.replace(reader, smooth_poses=int(est.smooth_poses))
     cfg = RunConfig.from_options(str(vs.sequence), str(out), reader=reader, weights=est.weights, model=est.model,
