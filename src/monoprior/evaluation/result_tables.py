@@ -514,6 +514,37 @@ def adapt_spread_table(results: dict) -> str:
     return "\n".join(lines) + "\n\n" + source_line(r)
 
 
+SHORT_CLIP_LABELS = {"default": "`monoprior run CLIP` (the default: clips under 6 keyframe tuples not adapted)",
+                     "short": "`monoprior run CLIP --adapt` (every clip adapted, without the held-out check)"}
+
+
+@renderer("short_clips")
+def short_clips_table(results: dict) -> str:
+    """Clips too short for the adaptation's held-out check (``scripts/short_clips.py``): per set of the
+    default rule AbsRel / δ<1.25 % / scale MAD over its clips, the mean over the sets and over the held-out
+    sources, the clips each row adapted, and the default rule's pick between the rows."""
+    r = need(results, "short_clips")
+    rows = r["data"]["rows"]
+    cols = tuple((s, t) for s, t in ESTIMATOR_SETS if s in RULE_SETS)
+    lines = ["| clips | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in cols)
+             + f" | mean of the {len(cols)} / held-out sources | clips adapted |", "|" + "---|" * (len(cols) + 3)]
+    for name, x in rows.items():
+        sets = x.get("sets") or {}
+        cells, v, ran, n = [], {}, 0, 0
+        for s, _ in cols:
+            p = (sets.get(s) or {}).get("prediction") or {}
+            v[s] = p.get("abs_rel")
+            cells.append("–" if not p else f"{fmt(p.get('abs_rel'))} / {fmt(p.get('delta_125'), '{:.1f}')} / {fmt(p.get('scale_ratio_mad'))}")
+            clips = (sets.get(s) or {}).get("clips") or []
+            ran, n = ran + sum(bool(c.get("ran")) for c in clips), n + len(clips)
+        done = all(a is not None for a in v.values())
+        mean = f"{sum(v.values()) / len(v):.4f} / {sum(v[s] for s in HELD_OUT_SETS) / len(HELD_OUT_SETS):.4f}" if done else "–"
+        lines.append(f"| {SHORT_CLIP_LABELS.get(name, name)} | " + " | ".join(cells) + f" | {mean} | {ran} of {n} |")
+    pick = default_rule_pick(rows, incumbent="default")
+    note = f"The default rule over the two rows picks: {SHORT_CLIP_LABELS.get(pick, pick)}." if pick else ""
+    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+
+
 @renderer("aspect")
 def aspect_table(results: dict) -> str:
     """``--size trained`` vs ``auto`` on frames of other shapes (``scripts/aspect_val.py``): AbsRel per set,
