@@ -5,7 +5,7 @@ size, GT to about 8 m), the default run with the far-range network (``--estimato
 auto``) against the same run without it (``none``, run's default) and, with ``--far-weights W``, with other
 far-range weights, all on one adaptation per set (the first run's, so the rows are paired). The
 built-in sample (``monoprior.synthetic.sample``: a furnished room of seed 8, which no training saw, its
-far wall near 5 m; 5 keyframes, too few to adapt) is read as it is, as set ``sample``.
+far wall near 5 m; 5 keyframes) is read as it is, without adaptation (``--no-adapt``), as set ``sample``.
 
     OMP_NUM_THREADS=1 python scripts/far_tails.py [--far-weights runs/experiments/far_planes_real/weights.safetensors]
 
@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     prev = Path(args.out) / "far_tails.json"
     rows: dict = json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else {}
     command = "python scripts/far_tails.py" + "".join(f" --far-weights {w}" for w in args.far_weights)
-    runs = [(s, f"{seqs[0].command()} {SCALE}") for s, seqs in sets.items()] + [("sample", str(sample_dir))]
+    runs = [(s, f"{seqs[0].command()} {SCALE}") for s, seqs in sets.items()] + [("sample", f"{sample_dir} --no-adapt")]
     for s, read in runs:
         base = f"{sys.executable} -m monoprior run {read} --threads 1 --no-progress --no-fuse"
         first = Path(args.runs) / s / "far"
@@ -57,7 +57,7 @@ def main(argv=None) -> int:
                 continue
             out = Path(args.runs) / s / row.replace(":", "_").replace("/", "_")
             adapted = next((first / "adapt").glob("*.safetensors"), None)
-            if row == "far" or adapted is None:  # (the sample: too few keyframes to adapt, every row as it is)
+            if row == "far" or adapted is None:  # (the sample: not adapted, every row as it is)
                 cmd = f"{base} --out {out} {extra}"
             else:  # the first run's adapted weights, no second adaptation: paired with it
                 cmd = f"{base} --out {out} --weights {adapted} --prior learned --no-adapt {extra}"

@@ -1,20 +1,21 @@
 #!/usr/bin/env python
-"""Short clips: should ``monoprior run`` adapt a sequence too short for the adaptation's held-out check?
+"""Short clips: does ``monoprior run`` gain by adapting a sequence too short for the adaptation's held-out check?
 
-By default run adapts only from 6 keyframe tuples (``HOLDOUT_MIN_TUPLES``: some are held out to stop
-early and to gate the adapted weights); a clip of a few seconds gives fewer and runs without
-adaptation (the fallback, docs/geometric.md "Where the sequence cannot adapt"). ``--adapt`` adapts
-whatever the tuple count: below 6 on every tuple, for ``max_epochs`` passes, with no held-out check.
-This measures both on clips of the default rule's validation sequences (``RULE_SETS``): consecutive
-clips from each validation start, each the shortest that gives 5, then 3, then 5... keyframe tuples
-as run selects them (a clip ends at its last keyframe), the sets named as the rule names them:
+The adaptation holds some keyframe tuples out to stop early and to gate the adapted weights only from
+6 tuples (``HOLDOUT_MIN_TUPLES``); a clip of a few seconds gives fewer. Below that, run's default
+adapts on every tuple for ``max_epochs`` passes, unchecked, from 2 tuples (``RUN_MIN_TUPLES``, chosen by
+this table). This measures, on clips of the default rule's validation sequences (``RULE_SETS``:
+consecutive clips from each validation start, each the shortest that gives 5, then 3, then 5...
+keyframe tuples as run selects them, ending at its last keyframe; the sets named as the rule names
+them), two rows:
 
-- ``default``: ``monoprior run CLIP`` (adapts where the clip has 6 tuples or more, else the fallback);
-- ``short``: ``monoprior run CLIP --adapt`` (adapts every clip; from 6 tuples the same as ``default``).
+- ``none``: the default without adaptation (``monoprior run CLIP --no-adapt``);
+- ``adapt``: the default with it (``monoprior run CLIP --adapt``: every clip adapted, none held out).
 
-The decision, fixed before any clip was measured: run adapts clips with 2-5 tuples by default if the
-default rule (``default_rule_pick``, incumbent ``default``) over these two rows on the clip sets picks
-``short``; otherwise the gate stays at 6. Validation sets only (no test set is read).
+The decision was fixed before any clip was measured (the run's default then adapted only from 6
+tuples): adapt clips of 2-5 tuples by default if the default rule (``default_rule_pick``) over the two
+rows on the clip sets picks ``adapt``; it did, and run's default now does (the rule's incumbent is
+``adapt`` since). Validation sets only (no test set is read).
 
     OMP_NUM_THREADS=1 python scripts/short_clips.py
 
@@ -79,7 +80,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(REPO / "results"))
     args = ap.parse_args(argv)
 
-    from monoprior.cli.cmd_run import adapt_or_skip, adapt_then_configure
+    from monoprior.cli.cmd_run import adapt_then_configure
     from monoprior.evaluation.result_tables import RULE_SETS, default_rule_pick
     from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
@@ -91,7 +92,11 @@ def main(argv=None) -> int:
                     **default_network())
     sets = {s: clips(est, seqs) for s, seqs in
             validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO, only=list(RULE_SETS)).sets.items()}
-    hooks = {"default": adapt_or_skip, "short": adapt_then_configure}
+    def no_adaptation(cfg):
+        return dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=False),
+                                   adaptation={"ran": False, "why": "--no-adapt"})
+
+    hooks = {"none": no_adaptation, "adapt": adapt_then_configure}
     prev = Path(args.out) / "short_clips.json"
     rows: dict = json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else {}
     if rows and any(r.get("tuples") != list(TUPLES) for r in rows.values()):
@@ -99,7 +104,7 @@ def main(argv=None) -> int:
     command = "python scripts/short_clips.py"
     for s, seqs in sets.items():
         for row, hook in hooks.items():
-            r = rows.setdefault(row, {"tuples": list(TUPLES), "run_args": est.run_args() + (" --adapt" if row == "short" else ""),
+            r = rows.setdefault(row, {"tuples": list(TUPLES), "run_args": est.run_args() + (" --adapt" if row == "adapt" else " --no-adapt"),
                                       "sets": {}})
             if s in r["sets"] or not seqs:
                 continue
@@ -118,7 +123,7 @@ def main(argv=None) -> int:
             print(f"{row:8s} {s:18s} {len(seqs)} clips AbsRel {p.get('abs_rel', float('nan')):.4f} "
                   f"adapted {sum(c['ran'] for c in ran)}/{len(ran)} ({time.time() - t:.0f} s)", flush=True)
             save_result(Path(args.out), "short_clips", {"rows": rows}, command=command)
-    pick = default_rule_pick(rows, incumbent="default")
+    pick = default_rule_pick(rows, incumbent="adapt")
     print(f"the default rule over the clip sets picks: {pick}", flush=True)
     save_result(Path(args.out), "short_clips", {"rows": rows, "pick": pick}, command=command)
     return 0

@@ -355,31 +355,37 @@ def test_run_adapt_records_the_adaptation(setup, tmp_path, capsys):
     assert "test-time adaptation" in (out / "report.html").read_text()
 
 
-def test_run_adapts_by_default_only_where_the_held_out_check_can_run(setup, tmp_path, capsys):
-    """``monoprior run`` adapts by default when its network is trained and the sequence gives enough
-    keyframe tuples to hold some out (HOLDOUT_MIN_TUPLES); with fewer it runs the network as given and
-    says why (run.json, the report); --online (= --no-adapt) never adapts; --adapt adapts whatever the tuples."""
+def test_run_adapts_by_default_from_two_tuples_and_checks_from_six(setup, tmp_path, capsys):
+    """``monoprior run`` adapts by default when its network is trained and the sequence gives at least
+    RUN_MIN_TUPLES keyframe tuples: from HOLDOUT_MIN_TUPLES with some held out (early stopping, the gate),
+    below on every tuple, unchecked; with a single tuple it runs the network as given and says why
+    (run.json, the report); --online (= --no-adapt) never adapts."""
     from monoprior.cli.main import main
-    from monoprior.training.adapt import HOLDOUT_MIN_TUPLES
+    from monoprior.training.adapt import HOLDOUT_MIN_TUPLES, RUN_MIN_TUPLES
 
     root, weights, seq, data, _ = setup
-    assert len(data.tuples) < HOLDOUT_MIN_TUPLES  # the sample's keyframes
+    assert RUN_MIN_TUPLES <= len(data.tuples) < HOLDOUT_MIN_TUPLES  # the sample's keyframes
     common = ["--weights", str(weights), "--prior", "none", "--no-fuse", "--no-progress", "--threads", "1", "--adapt-time", "10"]
     from test_readers_helpers import write_dvmvs
 
     long_seq = tmp_path / "long"
     write_dvmvs(long_seq, n=12)  # every frame moves enough to be a keyframe
-    runs = {"few": seq, "online": seq, "many": long_seq}
+    # the sample up to its second keyframe tuple's frame: one tuple
+    runs = {"one": (seq, ["--max-frames", str(data.tuples[1].index)]), "short": (seq, []), "online": (seq, ["--online"]),
+            "many": (long_seq, [])}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        for name, s in runs.items():
-            extra = ["--online"] if name == "online" else []
+        for name, (s, extra) in runs.items():
             assert main(["run", str(s), "--out", str(tmp_path / name), *common, *extra]) == 0
-    few = json.loads((tmp_path / "few" / "run.json").read_text())
-    assert few["adaptation"]["ran"] is False and f"needs {HOLDOUT_MIN_TUPLES}" in few["adaptation"]["why"]
-    assert str(weights) in few["fingerprint"]["weights"] and not (tmp_path / "few" / "adapt").exists()
-    assert "test-time adaptation</td><td>none: " in (tmp_path / "few" / "report.html").read_text()
-    assert "no test-time adaptation" in capsys.readouterr().err
+    one = json.loads((tmp_path / "one" / "run.json").read_text())
+    assert one["adaptation"]["ran"] is False and f"needs {RUN_MIN_TUPLES}" in one["adaptation"]["why"]
+    assert str(weights) in one["fingerprint"]["weights"] and not (tmp_path / "one" / "adapt").exists()
+    assert "test-time adaptation</td><td>none: " in (tmp_path / "one" / "report.html").read_text()
+    err = capsys.readouterr().err
+    assert "no test-time adaptation" in err and "no check of the adapted weights" in err  # the short clip's line
+    short = json.loads((tmp_path / "short" / "run.json").read_text())["adaptation"]
+    assert short["ran"] and short["tuples"] == len(data.tuples) and short["held_out_tuples"] == 0
+    assert short["training_tuples"] == len(data.tuples)
     online = json.loads((tmp_path / "online" / "run.json").read_text())
     assert "adaptation" not in online and online["config"]["adapt"]["enabled"] is False
     # causal: no averaging over later keyframes, no pose smoothing (its fit looks 3 frames ahead)

@@ -132,8 +132,8 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     if not data.tuples:
         raise NothingToAdapt(run_cfg.sequence, "no keyframe tuple to adapt on (too few frames with valid poses, or no camera motion)")
     if len(data.tuples) < min_tuples:
-        raise NothingToAdapt(run_cfg.sequence, f"{len(data.tuples)} keyframe tuple(s): too few to hold some out and check "
-                             f"the adaptation (needs {min_tuples}; monoprior adapt adapts without the check)")
+        raise NothingToAdapt(run_cfg.sequence, f"{len(data.tuples)} keyframe tuple(s): too few to adapt on by default "
+                             f"(needs {min_tuples}; --adapt adapts anyway)")
     remaining = acfg.time_s - (time.perf_counter() - started)
     stride = int(state["stride"]) if state is not None and "stride" in state else None
     prepare_tuples(data, m.prior, device, geometric_cfg=geometric_cfg, filter_cfg=pseudo_label_filter_config(),
@@ -157,9 +157,10 @@ def summary_line(card: dict) -> str:
         return "n/a" if v is None else fmt.format(v)
 
     lb, la = card.get("losses_before") or {}, card.get("losses_after") or {}
+    held = (f"held-out pseudo-label log-L1 {f(card.get('held_out_pseudo_l1_before'))} -> {f(card.get('held_out_pseudo_l1_after'))}"
+            if card.get("held_out_tuples") else "too few to hold some out: no early stopping, no check of the adapted weights")
     return (f"{card['steps']} steps in {card['seconds']:.0f} s ({card['stop_reason']}), {card['tuples']} tuples "
-            f"({card['held_out_tuples']} held out); held-out pseudo-label log-L1 {f(card.get('held_out_pseudo_l1_before'))} -> "
-            f"{f(card.get('held_out_pseudo_l1_after'))}; probe loss {f(lb.get('loss'))} -> {f(la.get('loss'))} "
+            f"({card['held_out_tuples']} held out); {held}; probe loss {f(lb.get('loss'))} -> {f(la.get('loss'))} "
             f"(photometric {f(lb.get('photometric'))} -> {f(la.get('photometric'))})")
 
 

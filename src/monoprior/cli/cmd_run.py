@@ -123,12 +123,12 @@ def adapt_or_skip(cfg):
 
     from monoprior.cli.cmd_adapt import NothingToAdapt
     from monoprior.io.inspect import JITTER_HINT_M
-    from monoprior.training.adapt import HOLDOUT_MIN_TUPLES
+    from monoprior.training.adapt import RUN_MIN_TUPLES
 
     if cfg.adapt.enabled:  # asked for: adapt, or fail in one line
         return adapt_then_configure(cfg)
     try:
-        return adapt_then_configure(cfg, min_tuples=HOLDOUT_MIN_TUPLES, max_jitter_m=JITTER_HINT_M)
+        return adapt_then_configure(cfg, min_tuples=RUN_MIN_TUPLES, max_jitter_m=JITTER_HINT_M)
     except NothingToAdapt as e:
         print(f"monoprior run: no test-time adaptation: {e.problem}", file=sys.stderr)
         return dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=False),

@@ -322,8 +322,8 @@ HELD_OUT_SETS = ("synthetic_val", "record3d_door")  # the rule's sets whose sour
 
 
 DEFAULT_ROW = "hybrid-frame-adapt-flip"  # the estimators table's row that is run's default (what a tie keeps)
-# run's default where the sequence cannot adapt (too few keyframe tuples for the held-out check, jittering
-# poses, no trained weights): the default row without its adaptation
+# run's default where the sequence cannot adapt (a single keyframe tuple, poses that jitter, no trained
+# weights): the default row without its adaptation
 FALLBACK_ROW = "hybrid-frame-flip"
 
 
@@ -396,8 +396,8 @@ def estimators_table(results: dict) -> str:
         note += f" The default rule, on the validation sets alone, picks: {ESTIMATOR_LABELS.get(pick, pick)}."
     fallback = fallback_rule_pick(rows)
     if fallback is not None:
-        note += (" Over the rows without adaptation (run's path where it cannot adapt, e.g. too few keyframe tuples to "
-                 f"check the adaptation) it picks: {ESTIMATOR_LABELS.get(fallback, fallback)}.")
+        note += (" Over the rows without adaptation (run's path where it cannot adapt, e.g. poses that jitter) it "
+                 f"picks: {ESTIMATOR_LABELS.get(fallback, fallback)}.")
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
@@ -514,8 +514,8 @@ def adapt_spread_table(results: dict) -> str:
     return "\n".join(lines) + "\n\n" + source_line(r)
 
 
-SHORT_CLIP_LABELS = {"default": "`monoprior run CLIP` (the default: clips under 6 keyframe tuples not adapted)",
-                     "short": "`monoprior run CLIP --adapt` (every clip adapted, without the held-out check)"}
+SHORT_CLIP_LABELS = {"none": "`monoprior run CLIP --no-adapt` (not adapted)",
+                     "adapt": "`monoprior run CLIP` (the default: adapted on every tuple, none held out)"}
 
 
 @renderer("short_clips")
@@ -540,7 +540,7 @@ def short_clips_table(results: dict) -> str:
         done = all(a is not None for a in v.values())
         mean = f"{sum(v.values()) / len(v):.4f} / {sum(v[s] for s in HELD_OUT_SETS) / len(HELD_OUT_SETS):.4f}" if done else "–"
         lines.append(f"| {SHORT_CLIP_LABELS.get(name, name)} | " + " | ".join(cells) + f" | {mean} | {ran} of {n} |")
-    pick = default_rule_pick(rows, incumbent="default")
+    pick = default_rule_pick(rows, incumbent="adapt")
     note = f"The default rule over the two rows picks: {SHORT_CLIP_LABELS.get(pick, pick)}." if pick else ""
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 

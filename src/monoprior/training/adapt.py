@@ -59,6 +59,10 @@ DEFAULT_TIME_S = 300.0
 
 
 HOLDOUT_MIN_TUPLES = 6  # fewer keyframe tuples: none held out, so no early stopping checks the adaptation
+# run's default adapts from this many keyframe tuples; below HOLDOUT_MIN_TUPLES on every tuple, for max_epochs
+# passes, unchecked: on short clips of the validation sequences that was better than not adapting
+# (scripts/short_clips.py, docs/adapt.md "Short clips")
+RUN_MIN_TUPLES = 2
 
 @dataclass
 class AdaptConfig:
