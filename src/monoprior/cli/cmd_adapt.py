@@ -38,6 +38,8 @@ def adapt_config(options):
         kw["lr"] = float(options.lr)
     if options.pseudo_far is not None:
         kw["pseudo_far_fraction"] = float(options.pseudo_far)
+    if options.holdout is not None:
+        kw["holdout"] = int(options.holdout)
     cfg = AdaptConfig(**kw)
     cfg.validate()
     return cfg

@@ -515,7 +515,8 @@ def adapt_spread_table(results: dict) -> str:
 
 
 SHORT_CLIP_LABELS = {"none": "`monoprior run CLIP --no-adapt` (not adapted)",
-                     "adapt": "`monoprior run CLIP` (the default: adapted on every tuple, none held out)"}
+                     "adapt": "`monoprior run CLIP` (the default: adapted on every tuple, none held out)",
+                     "adapt-check1": "`monoprior run CLIP --adapt-holdout 1` (one tuple held out: early stopping and the gate)"}
 
 
 @renderer("short_clips")

@@ -235,7 +235,7 @@ class AdaptOptions:
     """Test-time adaptation before the final pass (docs/adapt.md; monoprior.training.adapt.AdaptConfig)."""
 
     enabled: Annotated[bool | None, arg(aliases=("--adapt",), metavar="{True,False}")] = None
-    """fine-tune the network on this sequence first (no GT; OUT/adapt/), then run with it. Default (None): when the network is trained, the sequence gives 6+ keyframe tuples for the held-out check and its metric poses jitter by at most 2 mm (inspect's pose jitter, times the depth range's scale), the best path on the validation sets (README); True (--adapt): whatever the tuples; False (--no-adapt, --online): the causal single pass"""
+    """fine-tune the network on this sequence first (no GT; OUT/adapt/), then run with it. Default (None): when the network is trained, the sequence gives 2+ keyframe tuples (some held out to check it from 6) and its metric poses jitter by at most 2 mm (inspect's pose jitter, times the depth range's scale), the best path on the validation sets (README); True (--adapt): whatever the tuples and poses; False (--no-adapt, --online): the causal single pass"""
     time: Annotated[float, arg(aliases=("--adapt-time",))] = 300.0
     """seconds the whole adaptation may take (300 keyframes on 2 CPU cores)"""
     lr: Annotated[float | None, arg(aliases=("--adapt-lr",))] = None
@@ -244,12 +244,16 @@ class AdaptOptions:
     """write the adapted weights in float32 (default float16)"""
     seed: Annotated[int, arg(aliases=("--adapt-seed",))] = 0
     """seed of the adaptation's order of training tuples (and mirrored steps): another seed measures its run-to-run spread (docs/adapt.md)"""
+    holdout: Annotated[int | None, arg(aliases=("--adapt-holdout",))] = None
+    """keyframe tuples held out to stop early and to gate the adapted weights; default: none below 6 tuples, else N / 8 (2 to 8)"""
     pseudo_far: Annotated[float | None, arg(aliases=("--adapt-pseudo-far",))] = None
     """pseudo-labels only below this fraction of the plane sweep's far plane (e.g. 0.8: 4 m of its 5 m), for a network whose planes reach farther than the sweep's; default: every consistent match"""
 
     def validate(self) -> None:
         _positive("time", self.time, " of seconds")
         _positive("lr", self.lr)
+        if self.holdout is not None and self.holdout < 0:
+            raise ConfigError("holdout", f"must be 0 or more tuples, got {self.holdout}")
 
 
 @dataclass
