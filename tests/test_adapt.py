@@ -395,6 +395,25 @@ def test_run_adapts_by_default_from_two_tuples_and_checks_from_six(setup, tmp_pa
     assert many["adaptation"]["held_out_tuples"] >= 2 and "adapt" in many["fingerprint"]["weights"]
 
 
+def test_adapt_holdout_sets_the_held_out_tuples_and_is_checked(setup, tmp_path, capsys):
+    """``--adapt-holdout K`` holds K tuples out whatever the count (a short clip gets its check); a
+    negative count is one line naming the option."""
+    from monoprior.cli.main import main
+
+    root, weights, seq, data, _ = setup
+    common = ["--weights", str(weights), "--prior", "none", "--no-fuse", "--no-progress", "--threads", "1", "--adapt-time", "10"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["run", str(seq), "--out", str(tmp_path / "h1"), *common, "--adapt-holdout", "1"]) == 0
+    a = json.loads((tmp_path / "h1" / "run.json").read_text())["adaptation"]
+    assert a["ran"] and a["held_out_tuples"] == 1 and a["training_tuples"] == len(data.tuples) - 1
+    assert a["held_out_pseudo_l1_before"] is not None  # the check ran
+    capsys.readouterr()
+    assert main(["run", str(seq), "--out", str(tmp_path / "bad"), *common, "--adapt-holdout", "-1"]) != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "holdout" in err[0] and "Traceback" not in err[0]
+
+
 def test_bad_adaptation_input_is_one_line(setup, tmp_path, capsys):
     from monoprior.cli.main import main
 
