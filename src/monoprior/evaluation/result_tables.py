@@ -531,18 +531,19 @@ def short_clips_table(results: dict) -> str:
              + f" | mean of the {len(cols)} / held-out sources | clips adapted |", "|" + "---|" * (len(cols) + 3)]
     for name, x in rows.items():
         sets = x.get("sets") or {}
-        cells, v, ran, n = [], {}, 0, 0
+        cells, v, ran, n, kept = [], {}, 0, 0, 0
         for s, _ in cols:
             p = (sets.get(s) or {}).get("prediction") or {}
             v[s] = p.get("abs_rel")
             cells.append("–" if not p else f"{fmt(p.get('abs_rel'))} / {fmt(p.get('delta_125'), '{:.1f}')} / {fmt(p.get('scale_ratio_mad'))}")
             clips = (sets.get(s) or {}).get("clips") or []
             ran, n = ran + sum(bool(c.get("ran")) for c in clips), n + len(clips)
+            kept += sum(bool(c.get("ran")) and c.get("chosen_step") == 0 for c in clips)
         done = all(a is not None for a in v.values())
         mean = f"{sum(v.values()) / len(v):.4f} / {sum(v[s] for s in HELD_OUT_SETS) / len(HELD_OUT_SETS):.4f}" if done else "–"
-        lines.append(f"| {SHORT_CLIP_LABELS.get(name, name)} | " + " | ".join(cells) + f" | {mean} | {ran} of {n} |")
+        lines.append(f"| {SHORT_CLIP_LABELS.get(name, name)} | " + " | ".join(cells) + f" | {mean} | {ran} of {n}" + (f" ({kept} kept the initial weights)" if kept else "") + " |")
     pick = default_rule_pick(rows, incumbent="adapt")
-    note = f"The default rule over the two rows picks: {SHORT_CLIP_LABELS.get(pick, pick)}." if pick else ""
+    note = f"The default rule over the rows picks: {SHORT_CLIP_LABELS.get(pick, pick)}." if pick else ""
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
