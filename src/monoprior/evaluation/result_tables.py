@@ -356,6 +356,11 @@ def fallback_rule_pick(rows: dict, incumbent: str | None = FALLBACK_ROW) -> str 
     return default_rule_pick({n: x for n, x in rows.items() if not (x.get("key") or {}).get("adapt")}, incumbent)
 
 
+def depth_cell(p: dict) -> str:
+    """A run-protocol row's cell: AbsRel / δ<1.25 % / scale MAD ("–" when not measured)."""
+    return "–" if not p else f"{fmt(p.get('abs_rel'))} / {fmt(p.get('delta_125'), '{:.1f}')} / {fmt(p.get('scale_ratio_mad'))}"
+
+
 SHARED_MARKS = ("‡", "§", "¶")  # the estimators table's marks of the rows run on another row's adapted weights
 
 
@@ -376,8 +381,7 @@ def estimators_table(results: dict) -> str:
         for s, _ in sets:
             row = (x.get("sets") or {}).get(s) or {}
             p = row.get("prediction") or {}
-            cells.append("–" if not p else f"{fmt(p.get('abs_rel'))} / {fmt(p.get('delta_125'), '{:.1f}')} / "
-                                           f"{fmt(p.get('scale_ratio_mad'))}")
+            cells.append(depth_cell(p))
             if row.get("adaptation"):
                 adapt.append(", ".join(adaptation_cell(a) for a in row["adaptation"]))
                 shared += [f for f, a in zip(row.get("adaptation_from") or [], row["adaptation"]) if (a or {}).get("ran")]
@@ -535,13 +539,14 @@ def short_clips_table(results: dict) -> str:
         for s, _ in cols:
             p = (sets.get(s) or {}).get("prediction") or {}
             v[s] = p.get("abs_rel")
-            cells.append("–" if not p else f"{fmt(p.get('abs_rel'))} / {fmt(p.get('delta_125'), '{:.1f}')} / {fmt(p.get('scale_ratio_mad'))}")
+            cells.append(depth_cell(p))
             clips = (sets.get(s) or {}).get("clips") or []
             ran, n = ran + sum(bool(c.get("ran")) for c in clips), n + len(clips)
             kept += sum(bool(c.get("ran")) and c.get("chosen_step") == 0 for c in clips)
         done = all(a is not None for a in v.values())
         mean = f"{sum(v.values()) / len(v):.4f} / {sum(v[s] for s in HELD_OUT_SETS) / len(HELD_OUT_SETS):.4f}" if done else "–"
-        lines.append(f"| {SHORT_CLIP_LABELS.get(name, name)} | " + " | ".join(cells) + f" | {mean} | {ran} of {n}" + (f" ({kept} kept the initial weights)" if kept else "") + " |")
+        adapted = f"{ran} of {n}" + (f" ({kept} kept the initial weights)" if kept else "")
+        lines.append(f"| {SHORT_CLIP_LABELS.get(name, name)} | " + " | ".join(cells) + f" | {mean} | {adapted} |")
     pick = default_rule_pick(rows, incumbent="adapt")
     note = f"The default rule over the rows picks: {SHORT_CLIP_LABELS.get(pick, pick)}." if pick else ""
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)

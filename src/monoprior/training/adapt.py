@@ -64,6 +64,7 @@ HOLDOUT_MIN_TUPLES = 6  # fewer keyframe tuples: none held out, so no early stop
 # (scripts/short_clips.py, docs/adapt.md "Short clips")
 RUN_MIN_TUPLES = 2
 
+
 @dataclass
 class AdaptConfig:
     """Options of :func:`adapt_model` (module docstring)."""
