@@ -386,6 +386,7 @@ def test_run_adapts_by_default_from_two_tuples_and_checks_from_six(setup, tmp_pa
     short = json.loads((tmp_path / "short" / "run.json").read_text())["adaptation"]
     assert short["ran"] and short["tuples"] == len(data.tuples) and short["held_out_tuples"] == 0
     assert short["training_tuples"] == len(data.tuples)
+    assert "none held out (too few tuples)" in (tmp_path / "short" / "report.html").read_text()
     online = json.loads((tmp_path / "online" / "run.json").read_text())
     assert "adaptation" not in online and online["config"]["adapt"]["enabled"] is False
     # causal: no averaging over later keyframes, no pose smoothing (its fit looks 3 frames ahead)

@@ -159,10 +159,10 @@ def summary_line(card: dict) -> str:
         return "n/a" if v is None else fmt.format(v)
 
     lb, la = card.get("losses_before") or {}, card.get("losses_after") or {}
-    held = (f"held-out pseudo-label log-L1 {f(card.get('held_out_pseudo_l1_before'))} -> {f(card.get('held_out_pseudo_l1_after'))}"
-            if card.get("held_out_tuples") else "too few to hold some out: no early stopping, no check of the adapted weights")
+    from monoprior.pipeline.finish import held_out_phrase
+
     return (f"{card['steps']} steps in {card['seconds']:.0f} s ({card['stop_reason']}), {card['tuples']} tuples "
-            f"({card['held_out_tuples']} held out); {held}; probe loss {f(lb.get('loss'))} -> {f(la.get('loss'))} "
+            f"({card['held_out_tuples']} held out); {held_out_phrase(card)}; probe loss {f(lb.get('loss'))} -> {f(la.get('loss'))} "
             f"(photometric {f(lb.get('photometric'))} -> {f(la.get('photometric'))})")
 
 

@@ -193,6 +193,17 @@ def pose_jitter_line(cfg, seq) -> tuple[str, str | None] | None:
                   "--smooth-poses 0 read them as given) or try --view-space inverse (README \"Pose error\").")
 
 
+def held_out_phrase(card: dict) -> str:
+    """What an adaptation's card (or run.json's ``adaptation``) says of its held-out check, in words."""
+    if not card.get("held_out_tuples"):
+        return "none held out (too few tuples): no early stopping, no check of the adapted weights"
+
+    def f(v):
+        return "n/a" if v is None else f"{v:.4f}"
+
+    return f"held-out pseudo-label log-L1 {f(card.get('held_out_pseudo_l1_before'))} -> {f(card.get('held_out_pseudo_l1_after'))}"
+
+
 def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None = None, jitter: str | None = None) -> dict:
     mcfg = m.model.cfg
     info = {"sequence": str(cfg.sequence), "format": seq.format, "frames read": summary.frames_read,
@@ -230,12 +241,8 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None 
     if a and a.get("ran") is False:
         info["test-time adaptation"] = f"none: {a.get('why')}"
     elif a:
-        def f(v):
-            return "n/a" if v is None else f"{v:.4f}"
-
         info["test-time adaptation"] = (f"{a.get('steps')} steps in {a.get('seconds', 0):.0f} s on {a.get('tuples')} tuples "
-                                        f"({a.get('stop_reason')}); held-out pseudo-label log-L1 "
-                                        f"{f(a.get('held_out_pseudo_l1_before'))} -> {f(a.get('held_out_pseudo_l1_after'))}; "
+                                        f"({a.get('stop_reason')}); {held_out_phrase(a)}; "
                                         f"from {(a.get('base') or {}).get('weights')}")
     if metrics and metrics.get("prediction_coverage") is not None:
         cov = f"prediction {100 * metrics['prediction_coverage']:.1f}%"
