@@ -85,16 +85,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(REPO / "results"))
     args = ap.parse_args(argv)
 
+    from estimators import estimators  # scripts/estimators.py, beside this script
     from monoprior.cli.cmd_run import adapt_then_configure
-    from monoprior.evaluation.result_tables import RULE_SETS, default_rule_pick
+    from monoprior.evaluation.result_tables import DEFAULT_ROW, RULE_SETS, SHORT_CLIPS_DEFAULT, default_rule_pick
     from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
-    from monoprior.model.hybrid import HybridConfig
-    from monoprior.pipeline.validation import Estimator, default_network, evaluate, validation_sets
+    from monoprior.pipeline.validation import evaluate, validation_sets
 
-    # the estimators table's default row (scripts/estimators.py): run's default, as its flags say
-    est = Estimator(model="hybrid", model_config=HybridConfig(mode="frame"), adapt=True, flip=True, view_window=None,
-                    **default_network())
+    est = estimators()[DEFAULT_ROW]  # the estimators table's default row: run's default, as its flags say
     sets = {s: clips(est, seqs) for s, seqs in
             validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO, only=list(RULE_SETS)).sets.items()}
     def no_adaptation(cfg):
@@ -134,7 +132,7 @@ def main(argv=None) -> int:
             print(f"{row:8s} {s:18s} {len(seqs)} clips AbsRel {p.get('abs_rel', float('nan')):.4f} "
                   f"adapted {sum(c['ran'] for c in ran)}/{len(ran)} ({time.time() - t:.0f} s)", flush=True)
             save_result(Path(args.out), "short_clips", {"rows": rows}, command=command)
-    pick = default_rule_pick(rows, incumbent="adapt")
+    pick = default_rule_pick(rows, incumbent=SHORT_CLIPS_DEFAULT)
     print(f"the default rule over the clip sets picks: {pick}", flush=True)
     save_result(Path(args.out), "short_clips", {"rows": rows, "pick": pick}, command=command)
     return 0

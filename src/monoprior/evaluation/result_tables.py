@@ -518,6 +518,7 @@ def adapt_spread_table(results: dict) -> str:
     return "\n".join(lines) + "\n\n" + source_line(r)
 
 
+SHORT_CLIPS_DEFAULT = "adapt"  # the short-clips table's row that is run's default on clips (what a tie keeps)
 SHORT_CLIP_LABELS = {"none": "`monoprior run CLIP --no-adapt` (not adapted)",
                      "adapt": "`monoprior run CLIP` (the default: adapted on every tuple, none held out)",
                      "adapt-check1": "`monoprior run CLIP --adapt-holdout 1` (one tuple held out: early stopping and the gate)"}
@@ -547,7 +548,7 @@ def short_clips_table(results: dict) -> str:
         mean = f"{sum(v.values()) / len(v):.4f} / {sum(v[s] for s in HELD_OUT_SETS) / len(HELD_OUT_SETS):.4f}" if done else "–"
         adapted = f"{ran} of {n}" + (f" ({kept} kept the initial weights)" if kept else "")
         lines.append(f"| {SHORT_CLIP_LABELS.get(name, name)} | " + " | ".join(cells) + f" | {mean} | {adapted} |")
-    pick = default_rule_pick(rows, incumbent="adapt")
+    pick = default_rule_pick(rows, incumbent=SHORT_CLIPS_DEFAULT)
     note = f"The default rule over the rows picks: {SHORT_CLIP_LABELS.get(pick, pick)}." if pick else ""
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
