@@ -262,6 +262,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from monoprior.evaluation.result_tables import DEFAULT_ROW, default_rule_pick
+    from monoprior.training import adapt as adapt_module
     from monoprior.training.adapt import AdaptConfig
     from monoprior.evaluation.results import save_result
     from monoprior.evaluation.weights_registry import FAR_AUTO, far_weights_for, file_sha256, resolve_weights
@@ -298,6 +299,7 @@ def main(argv=None) -> int:
                "weights_sha256": file_sha256(wpath) if wpath and Path(wpath).is_file() else est.weights}
         if est.adapt:  # the adaptation's options are part of what was measured
             key["adapt_config"] = asdict(AdaptConfig())
+            key["adapt_min_tuples"] = adapt_module.RUN_MIN_TUPLES  # run's gate: which sequences adapt at all
         far_spec = getattr(est.model_config, "far_weights", None)
         if far_spec is not None:  # the far-range network's file (only where there is one: other rows' keys as before)
             far_path = resolve_weights(far_weights_for(est.prior) if far_spec == FAR_AUTO else far_spec)

@@ -244,6 +244,31 @@ def test_redo_measures_again_only_the_cells_of_the_sets_asked_for(monkeypatch, t
     assert got == {("a", "tum_val"): 0.5, ("a", "icl_val"): 0.25, ("b", "tum_val"): 0.25, ("b", "icl_val"): 0.25}
 
 
+def test_an_adapted_rows_cells_are_stale_when_runs_adaptation_gate_changes(monkeypatch, tmp_path):
+    """scripts/estimators.py keys an adapted row by run's gate too (RUN_MIN_TUPLES: which sequences adapt at
+    all): another gate measures the adapted rows again, the single passes are kept."""
+    import monoprior.pipeline.validation as validation
+    import monoprior.training.adapt as adapt
+    from monoprior.pipeline.validation import Estimator, ValidationSets, ValSequence
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    import estimators
+
+    seq = [ValSequence(tmp_path)]
+    monkeypatch.setattr(validation, "validation_sets", lambda *a, **k: ValidationSets(sets={"tum_val": seq}))
+    monkeypatch.setattr(validation, "load_test_sets", lambda *a, **k: ValidationSets())
+    monkeypatch.setattr(estimators, "estimators", lambda: {"adapted": Estimator(model="hybrid", adapt=True), "single": Estimator()})
+    calls = []
+    monkeypatch.setattr(validation, "evaluate", lambda est, sets, **k: calls.append(est.adapt) or
+                        {s: {"prediction": {"abs_rel": 0.25}} for s in sets})
+    args = ["--out", str(tmp_path / "o"), "--runs", str(tmp_path / "r")]
+    assert estimators.main(args) == 0 and calls == [True, False]
+    calls.clear()
+    assert estimators.main(args) == 0 and calls == []  # the same gate: nothing to measure
+    monkeypatch.setattr(adapt, "RUN_MIN_TUPLES", adapt.RUN_MIN_TUPLES + 4)
+    assert estimators.main(args) == 0 and calls == [True]
+
+
 def test_adapted_rows_of_one_group_share_the_first_rows_adaptation(monkeypatch, tmp_path):
     """scripts/estimators.py: rows whose adaptation is the same (they differ after it) reuse the default
     row's adapted weights for the same set and sequence, and record it; a row that adapts otherwise
@@ -368,7 +393,7 @@ def test_where_run_cannot_adapt_it_takes_the_rules_pick_over_the_rows_without_ad
     fallback, default = (dict(rows[n]["key"]) for n in (FALLBACK_ROW, DEFAULT_ROW))
     assert not fallback.pop("adapt") and default.pop("adapt")
     assert HybridConfig(**fallback.pop("model_config")) == HybridConfig(**default.pop("model_config"))
-    for k in ("adapt_seed", "adapt_config", "adapt_pseudo_far"):  # the adaptation's own options
+    for k in ("adapt_seed", "adapt_config", "adapt_pseudo_far", "adapt_min_tuples"):  # the adaptation's own options
         fallback.pop(k, None), default.pop(k, None)
     unset = lambda key: {k: v for k, v in key.items() if v is not None}  # fields newer than a key: unset
     assert unset(fallback) == unset(default)
