@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import time
 from dataclasses import asdict
@@ -266,7 +267,7 @@ def main(argv=None) -> int:
     from monoprior.training.adapt import AdaptConfig
     from monoprior.evaluation.results import save_result
     from monoprior.evaluation.weights_registry import FAR_AUTO, far_weights_for, file_sha256, resolve_weights
-    from monoprior.pipeline.validation import evaluate, load_test_sets, validation_sets
+    from monoprior.pipeline.validation import evaluate, evaluate_test_sets, load_test_sets, validation_sets
 
     from monoprior.io.datasplit import load_split
 
@@ -314,17 +315,19 @@ def main(argv=None) -> int:
     command = "python scripts/estimators.py" + (" --experiments" if args.experiments else "") + (
         f" --seeds {args.seeds}" if args.seeds else "")
 
-    def measure(sets: dict) -> None:
+    def measure(sets: dict, test: bool = False) -> None:
         """The missing cells of ``sets`` for every row; the table is saved after each (a killed run keeps them).
-        The default row first: the rows of its adaptation group reuse its adaptation."""
+        The default row first: the rows of its adaptation group reuse its adaptation. A test set's runs print
+        into ``RUNS/<row>/test_runs.log``, not here (:func:`evaluate_test_sets`)."""
         for name, est in sorted(rows.items(), key=lambda kv: kv[0] != DEFAULT_ROW):
             for s, seqs in sets.items():
                 if s in table[name]["sets"]:
                     continue
                 t = time.time()
                 used: list = []
-                r = evaluate(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1,
-                             configure=shared_adaptation(all_rows, name, Path(args.runs), used))
+                run = functools.partial(evaluate_test_sets, log_file=Path(args.runs) / name / "test_runs.log") if test else evaluate
+                r = run(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1,
+                        configure=shared_adaptation(all_rows, name, Path(args.runs), used))
                 if est.adapt:  # per sequence, whose adaptation the run used (this row's own, or its group's first row's)
                     r[s]["adaptation_from"] = used
                 table[name]["sets"][s] = json.loads(json.dumps(r[s], default=str))
@@ -338,7 +341,7 @@ def main(argv=None) -> int:
     if test_sets:  # every validation cell first: the rule has picked before any test figure exists in this run
         if not args.experiments and not args.seeds:
             print(f"the default rule, on the validation sets, picks: {default_rule_pick(table)}", flush=True)
-        measure(test_sets)
+        measure(test_sets, test=True)
     save_result(Path(args.out), name_out, {"rows": table},
                 command=command)
     return 0

@@ -157,3 +157,23 @@ def test_a_sequences_own_frame_cap_is_kept_unless_the_caller_caps_it(sample_dir,
     capped, _ = run_sequence(est, ValSequence(sample_dir), tmp_path / "capped", max_frames=6)
     assert "--max-frames 6" in clip.command()
     assert own.frames_predicted == capped.frames_predicted < whole.frames_predicted
+
+
+def test_a_test_sets_runs_print_into_their_log_not_the_console(sample_dir, tmp_path, capsys):
+    """evaluate_test_sets: the same cells as evaluate, and what the runs print (keyframes, adaptation,
+    warnings) goes to the log file: a test sequence reaches its measurer as table cells alone."""
+    from monoprior.cli.cmd_run import adapt_or_skip
+    from monoprior.pipeline.validation import Estimator, ValSequence, evaluate, evaluate_test_sets
+
+    # run's adaptation rule says why it does not adapt (the plane sweep has no weights), on stderr
+    est = Estimator(model="geometric", prior="learned", prior_weights="learned-prior-lite", adapt=True)
+    sets = {"held": [ValSequence(sample_dir)]}
+    seen = evaluate(est, sets, out_root=tmp_path / "open", log=print, configure=adapt_or_skip)
+    out = capsys.readouterr()
+    assert "keyframes" in out.out and "no test-time adaptation" in out.err
+    log = tmp_path / "quiet" / "test_runs.log"
+    quiet = evaluate_test_sets(est, sets, log, out_root=tmp_path / "quiet", log=print, configure=adapt_or_skip)
+    out = capsys.readouterr()
+    assert out.out == "" and out.err == ""
+    assert "no test-time adaptation" in log.read_text()
+    assert quiet["held"]["prediction"] == seen["held"]["prediction"]

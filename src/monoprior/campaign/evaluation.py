@@ -47,7 +47,7 @@ def evaluate(weights: Path | None, prior: str, split: DataSplit, repo: Path, roo
     ``test_file``; not the split's), cached beside them."""
     from monoprior.evaluation.weights_registry import file_sha256
     from monoprior.io.atomic import write_json_atomic
-    from monoprior.pipeline.validation import Estimator, load_test_sets, validation_sets
+    from monoprior.pipeline.validation import Estimator, evaluate_test_sets, load_test_sets, validation_sets
     from monoprior.pipeline.validation import evaluate as validate
 
     repo = Path(repo)
@@ -72,6 +72,7 @@ def evaluate(weights: Path | None, prior: str, split: DataSplit, repo: Path, roo
         tsets = load_test_sets(repo, test_file)
         for note in tsets.notes:
             log(note)
-        d["test_results"] = validate(est, tsets, threads=1, cost_volume_metrics=False, log=log) if tsets.sets else {}
+        log_file = cache.with_name(cache.stem + ".test_runs.log")  # what the test runs print: not the console
+        d["test_results"] = evaluate_test_sets(est, tsets, log_file, threads=1, cost_volume_metrics=False) if tsets.sets else {}
         write_json_atomic(cache, d)
     return {**d["results"], **d["test_results"]}

@@ -363,5 +363,17 @@ def evaluate(est: Estimator, sets: ValidationSets | dict, out_root: str | Path |
             tmp.cleanup()
 
 
-__all__ = ["TEST_SETS_FILE", "Estimator", "ValSequence", "ValidationSets", "default_network", "evaluate", "load_test_sets", "run_sequence", "set_row", "test_set_names", "with_reader_option",
+def evaluate_test_sets(est: Estimator, sets: ValidationSets | dict, log_file: str | Path, **kwargs) -> dict:
+    """:func:`evaluate` on test sets, what the runs print (their adaptation, keyframes, warnings) going to
+    ``log_file`` instead of the console: a test sequence reaches whoever measures it as its table cells
+    alone, so what it looks like cannot prompt a choice (configs/test_sets.json). Errors still raise."""
+    import contextlib
+
+    log_file = Path(log_file)
+    log_file.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_file, "a", encoding="utf-8") as f, contextlib.redirect_stderr(f), contextlib.redirect_stdout(f):
+        return evaluate(est, sets, **{**kwargs, "log": None})
+
+
+__all__ = ["TEST_SETS_FILE", "Estimator", "ValSequence", "ValidationSets", "default_network", "evaluate", "evaluate_test_sets", "load_test_sets", "run_sequence", "set_row", "test_set_names", "with_reader_option",
            "validation_sets"]
