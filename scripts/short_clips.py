@@ -7,7 +7,7 @@ adapts on every tuple for ``max_epochs`` passes, unchecked, from 2 tuples (``RUN
 this table). This measures, on clips of the default rule's validation sequences (``RULE_SETS``:
 consecutive clips from each validation start, each the shortest that gives 5, then 3, then 5...
 keyframe tuples as run selects them, ending at its last keyframe; the sets named as the rule names
-them), two rows:
+them), the rows:
 
 - ``none``: the default without adaptation (``monoprior run CLIP --no-adapt``);
 - ``adapt``: the default with it (``monoprior run CLIP --adapt``: every clip adapted, none held out);
@@ -21,6 +21,11 @@ rows on the clip sets picks ``adapt``; it did, and run's default now does (the r
 SUN3D test cells of the adapted default read (docs/adapt.md "Short clips"): the default takes one
 held-out tuple on clips if the rule over the three rows (incumbent ``adapt``) picks it. Validation
 sets only (no test set is read).
+
+A fourth row, ``adapt-labelled`` (no adaptation where nothing is held out and the pseudo-labels cover
+less than 5 % of the pixels), was designed from these clips' adaptation records (which clips lost), so
+it is shown here but not decided here: its rule and its clips are ``scripts/clip_gate.py``'s
+(:data:`DECIDED_HERE` are the rows this table's rule picks between).
 
     OMP_NUM_THREADS=1 python scripts/short_clips.py
 
@@ -63,13 +68,15 @@ def keyframe_tuples(est, vs) -> list[int]:
 def clips(est, seqs: list) -> list:
     """Consecutive clips of each validation sequence, each the shortest from its start that gives
     :data:`TUPLES` keyframe tuples in turn (the selection starts afresh at a clip's first frame)."""
+    from monoprior.pipeline.validation import posed_frames
+
     out = []
     for vs in seqs:
-        n = vs.frames
+        n = posed_frames(vs)
         start, k = 0, 0
-        while True:
+        while start < n:
             sub = dataclasses.replace(vs, start=vs.start + start, options=tuple(vs.options))
-            picked = [i for i in keyframe_tuples(est, sub) if n is None or start + i < n]
+            picked = [i for i in keyframe_tuples(est, sub) if start + i < n]
             want = TUPLES[k % len(TUPLES)]
             if len(picked) < want:
                 break
@@ -79,6 +86,82 @@ def clips(est, seqs: list) -> list:
     return out
 
 
+def no_adaptation(cfg):
+    """``--no-adapt``."""
+    return dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=False),
+                               adaptation={"ran": False, "why": "--no-adapt"})
+
+
+def labelled_gate(share: float):
+    """Adapt as ``--adapt`` does, unless nothing is held out and the pseudo-labels cover less than
+    ``share`` of the pixels: then not adapted, saying why (``run_adaptation``'s ``min_unchecked_labelled``)."""
+    def hook(cfg):
+        from monoprior.cli.cmd_adapt import NothingToAdapt
+        from monoprior.cli.cmd_run import adapt_then_configure
+
+        try:
+            return adapt_then_configure(cfg, min_unchecked_labelled=share)
+        except NothingToAdapt as e:
+            return dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=False),
+                                       adaptation={"ran": False, "why": e.problem})
+    return hook
+
+
+DECIDED_HERE = ("none", "adapt", "adapt-check1")  # the rows this table's rule picks between (module docstring)
+GATE_SHARE = 0.05  # the labelled-share gate's threshold (scripts/clip_gate.py, where it is decided)
+
+
+def row_hooks() -> dict:
+    """Row name -> (the run's config hook, the ``monoprior run`` flags it stands for)."""
+    from monoprior.cli.cmd_run import adapt_then_configure
+
+    return {"none": (no_adaptation, " --no-adapt"), "adapt": (adapt_then_configure, " --adapt"),
+            "adapt-check1": (lambda cfg: adapt_then_configure(dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, holdout=1))),
+                             " --adapt --adapt-holdout 1"),
+            "adapt-labelled": (labelled_gate(GATE_SHARE), f" (adapted unless the pseudo-labels cover < {100 * GATE_SHARE:g} % of the pixels)")}
+
+
+def measure(est, sets: dict, names: list[str], runs: Path, out: Path, result: str, command: str) -> dict:
+    """Each row of ``names`` (:func:`row_hooks`) on each set of clips; resumes from ``out/result.json``
+    (a measured cell is kept; other clips are measured afresh), which it re-reads before adding a cell:
+    processes measuring other rows into the same file keep each other's cells. Returns the rows."""
+    from monoprior.evaluation.results import save_result
+    from monoprior.pipeline.validation import evaluate
+
+    hooks = row_hooks()
+    prev = out / f"{result}.json"
+
+    def stored() -> dict:
+        rows = json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else {}
+        return {} if any(r.get("tuples") != list(TUPLES) for r in rows.values()) else rows  # other clips: afresh
+
+    for s, seqs in sets.items():
+        for row in names:
+            hook, flags = hooks[row]
+            if s in (stored().get(row) or {}).get("sets", {}) or not seqs:
+                continue
+            t = time.time()
+            ran: list = []
+
+            def configure(cfg, hook=hook):
+                new = hook(cfg)
+                a = new.adaptation or {}
+                ran.append({"tuples": a.get("tuples"), "ran": bool(a.get("ran")), "why": a.get("why"), "steps": a.get("steps"),
+                            "chosen_step": a.get("chosen_step"), "stop_reason": a.get("stop_reason"),
+                            "labelled_share": (a.get("pseudo_labels") or {}).get("labelled_share")})
+                return new
+
+            cell = evaluate(est, {s: seqs}, out_root=runs / row, threads=1, configure=configure)[s]
+            rows = stored()
+            r = rows.setdefault(row, {"tuples": list(TUPLES), "run_args": est.run_args() + flags, "sets": {}})
+            r["sets"][s] = json.loads(json.dumps({**cell, "clips": ran}, default=str))
+            p = cell.get("prediction", {})
+            print(f"{row:14s} {s:18s} {len(seqs)} clips AbsRel {p.get('abs_rel', float('nan')):.4f} "
+                  f"adapted {sum(c['ran'] for c in ran)}/{len(ran)} ({time.time() - t:.0f} s)", flush=True)
+            save_result(out, result, {"rows": rows}, command=command)
+    return stored()
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", default=str(REPO / "runs" / "short_clips"))
@@ -86,54 +169,19 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from estimators import estimators  # scripts/estimators.py, beside this script
-    from monoprior.cli.cmd_run import adapt_then_configure
     from monoprior.evaluation.result_tables import DEFAULT_ROW, RULE_SETS, SHORT_CLIPS_DEFAULT, default_rule_pick
     from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
-    from monoprior.pipeline.validation import evaluate, validation_sets
+    from monoprior.pipeline.validation import validation_sets
 
     est = estimators()[DEFAULT_ROW]  # the estimators table's default row: run's default, as its flags say
     sets = {s: clips(est, seqs) for s, seqs in
             validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO, only=list(RULE_SETS)).sets.items()}
-    def no_adaptation(cfg):
-        return dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=False),
-                                   adaptation={"ran": False, "why": "--no-adapt"})
-
-    def check1(cfg):
-        return adapt_then_configure(dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, holdout=1)))
-
-    hooks = {"none": no_adaptation, "adapt": adapt_then_configure, "adapt-check1": check1}
-    prev = Path(args.out) / "short_clips.json"
-    rows: dict = json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else {}
-    if rows and any(r.get("tuples") != list(TUPLES) for r in rows.values()):
-        rows = {}  # other clips: measured afresh
     command = "python scripts/short_clips.py"
-    for s, seqs in sets.items():
-        for row, hook in hooks.items():
-            r = rows.setdefault(row, {"tuples": list(TUPLES), "run_args": est.run_args() + {"none": " --no-adapt", "adapt": " --adapt",
-                                                                   "adapt-check1": " --adapt --adapt-holdout 1"}[row],
-                                      "sets": {}})
-            if s in r["sets"] or not seqs:
-                continue
-            t = time.time()
-            ran: list = []
-
-            def configure(cfg, hook=hook):
-                new = hook(cfg)
-                ran.append({"tuples": (new.adaptation or {}).get("tuples"), "ran": bool((new.adaptation or {}).get("ran")),
-                            "why": (new.adaptation or {}).get("why"), "steps": (new.adaptation or {}).get("steps"),
-                            "chosen_step": (new.adaptation or {}).get("chosen_step"),
-                            "stop_reason": (new.adaptation or {}).get("stop_reason")})
-                return new
-
-            cell = evaluate(est, {s: seqs}, out_root=Path(args.runs) / row, threads=1, configure=configure)[s]
-            r["sets"][s] = json.loads(json.dumps({**cell, "clips": ran}, default=str))
-            p = cell.get("prediction", {})
-            print(f"{row:8s} {s:18s} {len(seqs)} clips AbsRel {p.get('abs_rel', float('nan')):.4f} "
-                  f"adapted {sum(c['ran'] for c in ran)}/{len(ran)} ({time.time() - t:.0f} s)", flush=True)
-            save_result(Path(args.out), "short_clips", {"rows": rows}, command=command)
-    pick = default_rule_pick(rows, incumbent=SHORT_CLIPS_DEFAULT)
-    print(f"the default rule over the clip sets picks: {pick}", flush=True)
+    rows = measure(est, sets, ["none", "adapt", "adapt-check1", "adapt-labelled"], Path(args.runs), Path(args.out),
+                   "short_clips", command)
+    pick = default_rule_pick({n: rows[n] for n in DECIDED_HERE if n in rows}, incumbent=SHORT_CLIPS_DEFAULT)
+    print(f"the default rule over the clip sets picks: {pick} (of {', '.join(DECIDED_HERE)})", flush=True)
     save_result(Path(args.out), "short_clips", {"rows": rows, "pick": pick}, command=command)
     return 0
 

@@ -51,20 +51,22 @@ class NothingToAdapt(InputError):
 
 
 def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = True, step_hook=None,
-                   min_tuples: int = 1, max_jitter_m: float | None = None) -> dict:
+                   min_tuples: int = 1, max_jitter_m: float | None = None, min_unchecked_labelled: float | None = None) -> dict:
     """Adapt ``run_cfg``'s weights to ``run_cfg``'s sequence into ``out``; returns the card (with
     ``prior`` and ``prior_weights``, what a run with the adapted weights must use). With ``resume``, a
     complete adaptation of the same inputs is reused and a killed one continued. Fewer than
     ``min_tuples`` keyframe tuples, or metric poses that jitter by more than ``max_jitter_m`` per axis
     as read (``monoprior inspect``'s "pose jitter", after any ``--smooth-poses``), times the run's depth-range
-    scale: :class:`NothingToAdapt`."""
+    scale: :class:`NothingToAdapt`; so is an adaptation that would hold no tuple out (nothing checks it)
+    with pseudo-labels on less than ``min_unchecked_labelled`` of the pixels (it would fit the photometric
+    loss alone, which carries any pose error)."""
     from monoprior.evaluation.weights_registry import file_sha256
     from monoprior.io.atomic import finite_json
     from monoprior.io.errors import InputError
     from monoprior.pipeline.adapt_data import gather_tuples, prepare_tuples, pseudo_label_filter_config
     from monoprior.pipeline.config import resolve_device
     from monoprior.pipeline.job import load_models, open_sequence, run_depth_range
-    from monoprior.training.adapt import adapt_model, read_card, read_state
+    from monoprior.training.adapt import adapt_model, read_card, read_state, split_tuples
 
     started = time.perf_counter()
     # the network a --flip run predicts with sees both orientations: adapt it on both (half the steps mirrored)
@@ -141,6 +143,12 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     prepare_tuples(data, m.prior, device, geometric_cfg=geometric_cfg, filter_cfg=pseudo_label_filter_config(),
                    far_fraction=acfg.pseudo_far_fraction,
                    budget_s=max(acfg.prepare_share * remaining, 1e-3), stride=stride, progress=progress)
+    if min_unchecked_labelled is not None and not split_tuples(len(data.tuples), acfg.holdout)[1]:
+        share = data.label_stats()["labelled_share"]
+        if share < min_unchecked_labelled:
+            raise NothingToAdapt(run_cfg.sequence, f"pseudo-labels on {100 * share:.1f} % of the pixels of {len(data.tuples)} "
+                                 f"keyframe tuple(s), none held out: an unchecked adaptation needs "
+                                 f"{100 * min_unchecked_labelled:g} % (docs/adapt.md \"Short clips\"; --adapt adapts anyway)")
     res = adapt_model(m.model, data, acfg, out, fingerprint, base, started=started, resume=resume, device=device,
                       progress=progress, step_hook=step_hook)
     return {**res.card, "prior_name": prior_name, "prior_weights": prior_weights, "reused": False}

@@ -90,7 +90,8 @@ def config_from_argv(argv: list[str], prog: str = "monoprior run", description: 
 ADAPT_DIR = "adapt"  # OUT/adapt/: the adapted weights and their card (run --adapt)
 
 
-def adapt_then_configure(cfg, min_tuples: int = 1, max_jitter_m: float | None = None):
+def adapt_then_configure(cfg, min_tuples: int = 1, max_jitter_m: float | None = None,
+                         min_unchecked_labelled: float | None = None):
     """``run --adapt``: adapt the run's weights to its sequence into OUT/adapt/ (reused or continued
     with --resume), then the run's config with the adapted weights, their prior and the figures."""
     import dataclasses
@@ -101,7 +102,7 @@ def adapt_then_configure(cfg, min_tuples: int = 1, max_jitter_m: float | None = 
     acfg = adapt_config(cfg.adapt)
     out = Path(cfg.out) / ADAPT_DIR
     card = run_adaptation(cfg, acfg, out, resume=cfg.resume, progress=cfg.progress, min_tuples=min_tuples,
-                          max_jitter_m=max_jitter_m)
+                          max_jitter_m=max_jitter_m, min_unchecked_labelled=min_unchecked_labelled)
     print(f"monoprior run: adaptation: {summary_line(card)}", file=sys.stderr)
     keep = ("base", "steps", "chosen_step", "stop_reason", "seconds", "budget_s", "seconds_preparing", "seconds_per_step",
             "resumed_from_step", "keyframes", "tuples", "stride", "training_tuples", "held_out_tuples", "pseudo_labels",

@@ -327,19 +327,21 @@ DEFAULT_ROW = "hybrid-frame-adapt-flip"  # the estimators table's row that is ru
 FALLBACK_ROW = "hybrid-frame-flip"
 
 
-def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW) -> str | None:
+def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW, sets: tuple = RULE_SETS,
+                      held_out: tuple = HELD_OUT_SETS) -> str | None:
     """The row the default rule picks (README "Estimators"): among the rows with every set of
     :data:`RULE_SETS`, those whose mean AbsRel is within 5 % of the best mean, then the best mean AbsRel
     over the held-out sources (:data:`HELD_OUT_SETS`: the unseen procedural rooms and the real iPhone
     capture), compared at the table's precision (three decimals: a smaller difference is not a
     measurement, e.g. two rows whose adaptation ran a different number of steps in its time budget); a
     tie keeps ``incumbent`` (run's current default) when it is among the tied, else goes to the lower
-    mean. It reads the validation sets alone: a test column cannot move it."""
+    mean. It reads the validation sets alone: a test column cannot move it. Another question's rule
+    names its own ``sets`` and ``held_out`` (both the same: the best mean at three decimals)."""
     means = {}
     for name, x in rows.items():
-        v = dict(zip(RULE_SETS, (((x.get("sets") or {}).get(s) or {}).get("prediction", {}).get("abs_rel") for s in RULE_SETS)))
+        v = dict(zip(sets, (((x.get("sets") or {}).get(s) or {}).get("prediction", {}).get("abs_rel") for s in sets)))
         if all(a is not None for a in v.values()):
-            means[name] = (sum(v.values()) / len(v), round(sum(v[s] for s in HELD_OUT_SETS) / len(HELD_OUT_SETS), 3))
+            means[name] = (sum(v.values()) / len(v), round(sum(v[s] for s in held_out) / len(held_out), 3))
     if not means:
         return None
     best = min(m for m, _ in means.values())

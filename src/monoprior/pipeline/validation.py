@@ -75,6 +75,11 @@ def _count_posed(source: Path) -> int:
         return len(read_sequence(source))
 
 
+def posed_frames(vs: ValSequence) -> int:
+    """The posed frames ``monoprior run`` reads of ``vs``: its ``frames``, else all from its ``start``."""
+    return int(vs.frames) if vs.frames is not None else max(_count_posed(vs.sequence) - int(vs.start), 0)
+
+
 def test_set_names(repo: str | Path) -> set[str]:
     """The test sets' names (``configs/test_sets.json``), whether or not their folders are here: what a
     tool that chooses settings must skip."""

@@ -1,0 +1,93 @@
+#!/usr/bin/env python
+"""Clip gate: should ``monoprior run`` skip an unchecked clip adaptation whose pseudo-labels are scarce?
+
+Run adapts a clip of 2-5 keyframe tuples on every tuple, with nothing held out to stop it early or
+check it (``scripts/short_clips.py``). On the short-clips table's 27 validation clips that lost where
+the plane sweep's consistent matches cover almost nothing (1-2 % of the pixels: ICL-NUIM under drift,
+the last door clip), so that the adaptation fits the photometric loss alone, which carries any pose
+error. The gate ``adapt-labelled`` (``run_adaptation``'s ``min_unchecked_labelled``) does not adapt such
+a clip: pseudo-labels on less than 5 % of the pixels (:data:`short_clips.GATE_SHARE`; the clips of
+that table have either at most 2 % or at least 7 %). The threshold and the hypothesis come from those
+clips, so their table (its fourth row) cannot judge them; this script measures the gate on clips no
+choice has seen, cut the same way (:func:`short_clips.clips`) from:
+
+- ``synthetic_far_val``: the two validation halls (far range; in no rule so far);
+- ``fresh_rooms``: six procedural rooms of the validation rooms' generator that nothing has read
+  (scene indices 7000-7005, seed 0, 100 frames, the DTD photos mixed in as for every room:
+  ``monoprior synth --out data/synth_fresh --scenes 6 --start-index 7000 --frames 100 --seed 0
+  --size 256x192 --textures ../shared/data/textures_dtd --photo-share 0.3``);
+- ``fresh_rooms_posedrift``: the same rooms read with ``icl_val_posedrift``'s correlated pose error
+  (5 mm, 0.2 degrees over about 3 frames).
+
+Rows: ``none`` (``--no-adapt``), ``adapt`` (run's default on clips now), ``adapt-labelled``. The decision,
+written down before any of these clips was measured: the row with the lowest mean AbsRel over the three
+sets, compared at three decimals, becomes run's default on clips (a tie keeps ``adapt``): that is
+:func:`~monoprior.evaluation.result_tables.default_rule_pick` with the three sets as both its sets and
+its held-out sources. ``adapt-labelled`` picked: run's default gets the gate; ``none`` picked: run adapts
+from 6 tuples again (``RUN_MIN_TUPLES``). No test set is read.
+
+    OMP_NUM_THREADS=1 python scripts/clip_gate.py
+
+Writes results/clip_gate.json (per row and set the protocol's AbsRel, δ<1.25, scale MAD, and per clip
+its tuples, labelled share and whether it adapted) and prints the pick. Resumes: a measured cell is kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+FRESH = REPO / "data" / "synth_fresh"  # the fresh rooms (the command above; data/ is not committed)
+FRESH_SCENES = tuple(f"scene_{i}" for i in range(7000, 7006))
+SETS = ("synthetic_far_val", "fresh_rooms", "fresh_rooms_posedrift")
+ROWS = ("none", "adapt", "adapt-labelled")
+INCUMBENT = "adapt"
+
+
+def fresh_sets(split, repo: Path) -> dict:
+    """The three sets of the module docstring, as ``monoprior run`` reads them."""
+    from monoprior.io.errors import InputError
+    from monoprior.pipeline.validation import validation_sets, with_reader_option
+
+    v = validation_sets(split, repo, only=["synthetic_val", "synthetic_far_val", "icl_val_posedrift"]).sets
+    missing = [s for s in FRESH_SCENES if not (FRESH / s / "poses.txt").is_file()]
+    if missing:
+        raise InputError(FRESH, f"fresh rooms missing ({', '.join(missing)}): make them with the command in this script's docstring")
+    room = v["synthetic_val"][0]  # a validation room's reading, on the fresh rooms' folders
+    rooms = [dataclasses.replace(room, sequence=(FRESH / s).resolve()) for s in FRESH_SCENES]
+    drift = dict(v["icl_val_posedrift"][0].options)["pose_noise"]
+    return {"synthetic_far_val": v["synthetic_far_val"], "fresh_rooms": rooms,
+            "fresh_rooms_posedrift": with_reader_option(rooms, "pose_noise", drift)}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", default=str(REPO / "runs" / "clip_gate"))
+    ap.add_argument("--out", default=str(REPO / "results"))
+    ap.add_argument("--rows", default=",".join(ROWS), help="rows to measure (comma-separated; processes measuring "
+                    "different rows may share --out); the pick is printed once every row is measured")
+    args = ap.parse_args(argv)
+
+    from estimators import estimators  # scripts/estimators.py, beside this script
+    from short_clips import clips, measure  # scripts/short_clips.py
+    from monoprior.evaluation.result_tables import DEFAULT_ROW, default_rule_pick
+    from monoprior.evaluation.results import save_result
+    from monoprior.io.datasplit import load_split
+
+    est = estimators()[DEFAULT_ROW]
+    sets = {s: clips(est, seqs) for s, seqs in fresh_sets(load_split(REPO / "configs" / "data_split.json"), REPO).items()}
+    command = "python scripts/clip_gate.py"
+    rows = measure(est, sets, [r for r in args.rows.split(",") if r], Path(args.runs), Path(args.out), "clip_gate", command)
+    if any(s not in (rows.get(r) or {}).get("sets", {}) for r in ROWS for s in SETS):
+        print("not every row measured yet: no pick", flush=True)
+        return 0
+    pick = default_rule_pick(rows, incumbent=INCUMBENT, sets=SETS, held_out=SETS)
+    print(f"the rule over the fresh clips picks: {pick}", flush=True)
+    save_result(Path(args.out), "clip_gate", {"rows": rows, "pick": pick, "sets": list(SETS)}, command=command)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
