@@ -24,7 +24,8 @@ written down before any of these clips was measured: the row with the lowest mea
 sets, compared at three decimals, becomes run's default on clips (a tie keeps ``adapt``): that is
 :func:`~monoprior.evaluation.result_tables.default_rule_pick` with the three sets as both its sets and
 its held-out sources. ``adapt-labelled`` picked: run's default gets the gate; ``none`` picked: run adapts
-from 6 tuples again (``RUN_MIN_TUPLES``). No test set is read.
+from 6 tuples again (``RUN_MIN_TUPLES``). No test set is read. It picked ``adapt`` (mean 0.160 against
+0.175 gated and 0.197 not adapted; docs/adapt.md): run's default is unchanged.
 
     OMP_NUM_THREADS=1 python scripts/clip_gate.py
 
@@ -41,9 +42,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 FRESH = REPO / "data" / "synth_fresh"  # the fresh rooms (the command above; data/ is not committed)
 FRESH_SCENES = tuple(f"scene_{i}" for i in range(7000, 7006))
-SETS = ("synthetic_far_val", "fresh_rooms", "fresh_rooms_posedrift")
 ROWS = ("none", "adapt", "adapt-labelled")
-INCUMBENT = "adapt"
 
 
 def fresh_sets(split, repo: Path) -> dict:
@@ -72,20 +71,21 @@ def main(argv=None) -> int:
 
     from estimators import estimators  # scripts/estimators.py, beside this script
     from short_clips import clips, measure  # scripts/short_clips.py
-    from monoprior.evaluation.result_tables import DEFAULT_ROW, default_rule_pick
+    from monoprior.evaluation.result_tables import CLIP_GATE_SETS, DEFAULT_ROW, SHORT_CLIPS_DEFAULT, default_rule_pick
     from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
 
     est = estimators()[DEFAULT_ROW]
+    sets_ = tuple(s for s, _ in CLIP_GATE_SETS)  # the three sets of the module docstring
     sets = {s: clips(est, seqs) for s, seqs in fresh_sets(load_split(REPO / "configs" / "data_split.json"), REPO).items()}
     command = "python scripts/clip_gate.py"
     rows = measure(est, sets, [r for r in args.rows.split(",") if r], Path(args.runs), Path(args.out), "clip_gate", command)
-    if any(s not in (rows.get(r) or {}).get("sets", {}) for r in ROWS for s in SETS):
+    if any(s not in (rows.get(r) or {}).get("sets", {}) for r in ROWS for s in sets_):
         print("not every row measured yet: no pick", flush=True)
         return 0
-    pick = default_rule_pick(rows, incumbent=INCUMBENT, sets=SETS, held_out=SETS)
+    pick = default_rule_pick(rows, incumbent=SHORT_CLIPS_DEFAULT, sets=sets_, held_out=sets_)
     print(f"the rule over the fresh clips picks: {pick}", flush=True)
-    save_result(Path(args.out), "clip_gate", {"rows": rows, "pick": pick, "sets": list(SETS)}, command=command)
+    save_result(Path(args.out), "clip_gate", {"rows": rows, "pick": pick, "sets": list(sets_)}, command=command)
     return 0
 
 

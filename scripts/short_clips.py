@@ -25,7 +25,7 @@ sets only (no test set is read).
 A fourth row, ``adapt-labelled`` (no adaptation where nothing is held out and the pseudo-labels cover
 less than 5 % of the pixels), was designed from these clips' adaptation records (which clips lost), so
 it is shown here but not decided here: its rule and its clips are ``scripts/clip_gate.py``'s
-(:data:`DECIDED_HERE` are the rows this table's rule picks between).
+(``result_tables.SHORT_CLIPS_RULE_ROWS`` are the rows this table's rule picks between).
 
     OMP_NUM_THREADS=1 python scripts/short_clips.py
 
@@ -107,7 +107,6 @@ def labelled_gate(share: float):
     return hook
 
 
-DECIDED_HERE = ("none", "adapt", "adapt-check1")  # the rows this table's rule picks between (module docstring)
 GATE_SHARE = 0.05  # the labelled-share gate's threshold (scripts/clip_gate.py, where it is decided)
 
 
@@ -169,7 +168,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from estimators import estimators  # scripts/estimators.py, beside this script
-    from monoprior.evaluation.result_tables import DEFAULT_ROW, RULE_SETS, SHORT_CLIPS_DEFAULT, default_rule_pick
+    from monoprior.evaluation.result_tables import DEFAULT_ROW, RULE_SETS, SHORT_CLIPS_DEFAULT, SHORT_CLIPS_RULE_ROWS, default_rule_pick
     from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
     from monoprior.pipeline.validation import validation_sets
@@ -180,8 +179,8 @@ def main(argv=None) -> int:
     command = "python scripts/short_clips.py"
     rows = measure(est, sets, ["none", "adapt", "adapt-check1", "adapt-labelled"], Path(args.runs), Path(args.out),
                    "short_clips", command)
-    pick = default_rule_pick({n: rows[n] for n in DECIDED_HERE if n in rows}, incumbent=SHORT_CLIPS_DEFAULT)
-    print(f"the default rule over the clip sets picks: {pick} (of {', '.join(DECIDED_HERE)})", flush=True)
+    pick = default_rule_pick({n: rows[n] for n in SHORT_CLIPS_RULE_ROWS if n in rows}, incumbent=SHORT_CLIPS_DEFAULT)
+    print(f"the default rule over the clip sets picks: {pick} (of {', '.join(SHORT_CLIPS_RULE_ROWS)})", flush=True)
     save_result(Path(args.out), "short_clips", {"rows": rows, "pick": pick}, command=command)
     return 0
 

@@ -396,6 +396,31 @@ def test_run_adapts_by_default_from_two_tuples_and_checks_from_six(setup, tmp_pa
     assert many["adaptation"]["held_out_tuples"] >= 2 and "adapt" in many["fingerprint"]["weights"]
 
 
+def test_an_unchecked_adaptation_with_scarce_pseudo_labels_is_refused_and_a_checked_one_is_not(setup, tmp_path):
+    """``min_unchecked_labelled``: with no tuple held out and pseudo-labels on less than that share of the
+    pixels, nothing to adapt (one line with the share, the tuples and the way round); the same share
+    with a tuple held out (the check acts) adapts; a share below the sample's adapts unchecked."""
+    from monoprior.cli.cmd_adapt import NothingToAdapt, run_adaptation
+
+    root, weights, seq, data, _ = setup
+    cfg = RunConfig.from_options(str(seq), str(tmp_path / "o"), model="mpf", weights=str(weights), prior="none", progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        with pytest.raises(NothingToAdapt) as e:
+            run_adaptation(cfg, AdaptConfig(time_s=5.0, max_epochs=1), tmp_path / "a", progress=False, min_unchecked_labelled=1.0)
+        checked = run_adaptation(cfg, AdaptConfig(time_s=30.0, max_epochs=1, holdout=1), tmp_path / "b", progress=False,
+                                 min_unchecked_labelled=1.0)
+        share = checked["pseudo_labels"]["labelled_share"]
+        assert 0 < share < 1
+        low = run_adaptation(cfg, AdaptConfig(time_s=30.0, max_epochs=1), tmp_path / "c", progress=False,
+                             min_unchecked_labelled=0.9 * share)
+    msg = e.value.problem
+    assert f"{100 * share:.1f} % of the pixels of {len(data.tuples)} keyframe tuple(s), none held out" in msg
+    assert "needs 100 %" in msg and "--adapt adapts anyway" in msg and not (tmp_path / "a" / WEIGHTS_FILE).exists()
+    assert checked["held_out_tuples"] == 1 and checked["steps"] >= 1
+    assert low["held_out_tuples"] == 0 and low["steps"] >= 1 and (tmp_path / "c" / WEIGHTS_FILE).is_file()
+
+
 def test_adapt_holdout_sets_the_held_out_tuples_and_is_checked(setup, tmp_path, capsys):
     """``--adapt-holdout K`` holds K tuples out whatever the count (a short clip gets its check); a
     negative count is one line naming the option."""

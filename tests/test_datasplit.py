@@ -403,6 +403,35 @@ def test_where_run_cannot_adapt_it_takes_the_rules_pick_over_the_rows_without_ad
     assert fallback_rule_pick(better) == FALLBACK_ROW
 
 
+def test_on_clips_run_does_what_the_two_clip_tables_picked(monkeypatch, tmp_path):
+    """scripts/short_clips.py (its decided rows) and scripts/clip_gate.py both pick adapting every clip
+    (``SHORT_CLIPS_DEFAULT``), so run's default adapts from RUN_MIN_TUPLES (below the held-out check's
+    HOLDOUT_MIN_TUPLES) and passes no pseudo-label gate; a table that picks otherwise fails here."""
+    from monoprior.cli import cmd_adapt, cmd_run
+    from monoprior.evaluation.result_tables import (CLIP_GATE_SETS, SHORT_CLIPS_DEFAULT, SHORT_CLIPS_RULE_ROWS,
+                                                    default_rule_pick)
+    from monoprior.pipeline import RunConfig
+    from monoprior.training.adapt import HOLDOUT_MIN_TUPLES, RUN_MIN_TUPLES
+
+    short = json.loads((REPO / "results" / "short_clips.json").read_text())["data"]["rows"]
+    assert default_rule_pick({n: short[n] for n in SHORT_CLIPS_RULE_ROWS}, incumbent=None) == SHORT_CLIPS_DEFAULT == "adapt"
+    gate = json.loads((REPO / "results" / "clip_gate.json").read_text())["data"]["rows"]
+    sets = tuple(s for s, _ in CLIP_GATE_SETS)
+    assert set(gate) == {"none", "adapt", "adapt-labelled"}
+    assert default_rule_pick(gate, incumbent=None, sets=sets, held_out=sets) == SHORT_CLIPS_DEFAULT
+    seen = {}
+
+    def spy(cfg, acfg, out, **kw):
+        seen.update(kw)
+        raise cmd_adapt.NothingToAdapt(None, "spied")
+
+    monkeypatch.setattr(cmd_adapt, "run_adaptation", spy)
+    cfg = RunConfig.from_options("seq", str(tmp_path), progress=False)
+    assert cmd_run.adapt_or_skip(cfg).adaptation == {"ran": False, "why": "spied"}
+    assert 2 <= seen["min_tuples"] == RUN_MIN_TUPLES < HOLDOUT_MIN_TUPLES
+    assert seen.get("min_unchecked_labelled") is None
+
+
 def test_the_default_rule_compares_the_held_out_sources_at_the_tables_precision():
     """Within 5 % of the best mean, the best mean over the held-out sources (the procedural rooms and the
     real iPhone capture) wins; held-out means equal to three decimals tie, and a tie keeps the incumbent
@@ -426,6 +455,25 @@ def test_the_default_rule_compares_the_held_out_sources_at_the_tables_precision(
     assert default_rule_pick(rows, incumbent="old") == "better"  # a visible gain on the held-out sources wins
     del rows["better"]["sets"]["record3d_door"]
     assert default_rule_pick(rows, incumbent="old") == "old"
+
+
+def test_a_rule_over_its_own_sets_with_every_set_held_out_is_the_best_mean_at_three_decimals():
+    """``default_rule_pick(sets=S, held_out=S)`` (scripts/clip_gate.py's rule): the lowest mean over S,
+    means equal to three decimals tie and keep the incumbent; the rule's own sets are not read."""
+    from monoprior.evaluation.result_tables import default_rule_pick
+
+    sets = ("a", "b", "c")
+
+    def row(*v, **other):
+        return {"sets": {s: {"prediction": {"abs_rel": x}} for s, x in [*zip(sets, v), *other.items()]}}
+
+    rows = {"inc": row(0.10, 0.20, 0.30), "new": row(0.10, 0.20, 0.2990), "none": row(0.30, 0.30, 0.30, tum_val=0.0)}
+    assert default_rule_pick(rows, incumbent="inc", sets=sets, held_out=sets) == "inc"  # 0.2000 vs 0.1997: a tie
+    rows["new"] = row(0.10, 0.20, 0.2950)
+    assert default_rule_pick(rows, incumbent="inc", sets=sets, held_out=sets) == "new"
+    rows["none"] = row(0.05, 0.10, 0.20)
+    assert default_rule_pick(rows, incumbent="inc", sets=sets, held_out=sets) == "none"
+    assert default_rule_pick(rows, incumbent="inc") is None  # none has the default rule's sets
 
 
 def test_the_far_range_check_reads_validation_video_and_the_sample_never_the_test_set(monkeypatch, tmp_path, shared_data):

@@ -177,3 +177,17 @@ def test_a_test_sets_runs_print_into_their_log_not_the_console(sample_dir, tmp_p
     assert out.out == "" and out.err == ""
     assert "no test-time adaptation" in log.read_text()
     assert quiet["held"]["prediction"] == seen["held"]["prediction"]
+
+
+def test_posed_frames_counts_what_run_reads_of_a_validation_sequence(tmp_path):
+    """A sequence's ``frames`` when set, else its posed frames from ``start`` (what scripts/short_clips.py
+    cuts clips from: a clip never starts past the last posed frame)."""
+    from test_readers_helpers import write_dvmvs
+
+    from monoprior.pipeline.validation import ValSequence, posed_frames
+
+    write_dvmvs(tmp_path / "s", n=12)
+    assert posed_frames(ValSequence(tmp_path / "s")) == 12
+    assert posed_frames(ValSequence(tmp_path / "s", start=5)) == 7
+    assert posed_frames(ValSequence(tmp_path / "s", start=5, frames=3)) == 3
+    assert posed_frames(ValSequence(tmp_path / "s", start=20)) == 0

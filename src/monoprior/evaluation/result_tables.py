@@ -521,38 +521,64 @@ def adapt_spread_table(results: dict) -> str:
 
 
 SHORT_CLIPS_DEFAULT = "adapt"  # the short-clips table's row that is run's default on clips (what a tie keeps)
+SHORT_CLIPS_RULE_ROWS = ("none", "adapt", "adapt-check1")  # the rows its rule picks between (scripts/short_clips.py)
 SHORT_CLIP_LABELS = {"none": "`monoprior run CLIP --no-adapt` (not adapted)",
-                     "adapt": "`monoprior run CLIP` (the default: adapted on every tuple, none held out)",
-                     "adapt-check1": "`monoprior run CLIP --adapt-holdout 1` (one tuple held out: early stopping and the gate)"}
+                     "adapt": "`monoprior run CLIP --adapt` (adapted on every tuple, none held out)",
+                     "adapt-check1": "`monoprior run CLIP --adapt-holdout 1` (one tuple held out: early stopping and the gate)",
+                     "adapt-labelled": "adapted unless the pseudo-labels cover < 5 % of the pixels (none held out: "
+                                       "`min_unchecked_labelled`, scripts/clip_gate.py)"}
+# scripts/clip_gate.py's clips: no choice had seen them (the halls, six fresh procedural rooms exact and under drift)
+CLIP_GATE_SETS = (("synthetic_far_val", "synthetic halls (far range)"), ("fresh_rooms", "fresh procedural rooms"),
+                  ("fresh_rooms_posedrift", "fresh rooms, pose drift"))
+
+
+def _clips_table(r: dict, cols: tuple, held_out: tuple, rule_rows: tuple, incumbent: str) -> str:
+    """Rows of clip runs (per set AbsRel / δ<1.25 % / scale MAD over its clips, the means, the clips each
+    row adapted) and the pick of :func:`default_rule_pick` over ``rule_rows`` on ``cols``."""
+    rows = r["data"]["rows"]
+    sets = tuple(s for s, _ in cols)
+    both = f"mean of the {len(cols)} / held-out sources" if set(held_out) != set(sets) else f"mean of the {len(cols)}"
+    lines = ["| clips | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in cols) + f" | {both} | clips adapted |",
+             "|" + "---|" * (len(cols) + 3)]
+    order = {n: i for i, n in enumerate(SHORT_CLIP_LABELS)}
+    for name, x in sorted(rows.items(), key=lambda kv: order.get(kv[0], len(order))):
+        cells, v, ran, n, kept = [], {}, 0, 0, 0
+        for s in sets:
+            cell = (x.get("sets") or {}).get(s) or {}
+            v[s] = (cell.get("prediction") or {}).get("abs_rel")
+            cells.append(depth_cell(cell.get("prediction") or {}))
+            clips = cell.get("clips") or []
+            ran, n = ran + sum(bool(c.get("ran")) for c in clips), n + len(clips)
+            kept += sum(bool(c.get("ran")) and c.get("chosen_step") == 0 for c in clips)
+        mean = "–"
+        if all(a is not None for a in v.values()):
+            mean = f"{sum(v.values()) / len(v):.4f}"
+            if set(held_out) != set(sets):
+                mean += f" / {sum(v[s] for s in held_out) / len(held_out):.4f}"
+        adapted = f"{ran} of {n}" + (f" ({kept} kept the initial weights)" if kept else "")
+        label = SHORT_CLIP_LABELS.get(name, name) + ("" if name in rule_rows else " (not decided here)")
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {mean} | {adapted} |")
+    pick = default_rule_pick({n: rows[n] for n in rule_rows if n in rows}, incumbent=incumbent, sets=sets, held_out=held_out)
+    note = f"The rule over {', '.join(f'`{n}`' for n in rule_rows)} picks: {SHORT_CLIP_LABELS.get(pick, pick)}." if pick else ""
+    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
 @renderer("short_clips")
 def short_clips_table(results: dict) -> str:
     """Clips too short for the adaptation's held-out check (``scripts/short_clips.py``): per set of the
     default rule AbsRel / δ<1.25 % / scale MAD over its clips, the mean over the sets and over the held-out
-    sources, the clips each row adapted, and the default rule's pick between the rows."""
-    r = need(results, "short_clips")
-    rows = r["data"]["rows"]
+    sources, the clips each row adapted, and the default rule's pick between its rows."""
     cols = tuple((s, t) for s, t in ESTIMATOR_SETS if s in RULE_SETS)
-    lines = ["| clips | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in cols)
-             + f" | mean of the {len(cols)} / held-out sources | clips adapted |", "|" + "---|" * (len(cols) + 3)]
-    for name, x in rows.items():
-        sets = x.get("sets") or {}
-        cells, v, ran, n, kept = [], {}, 0, 0, 0
-        for s, _ in cols:
-            p = (sets.get(s) or {}).get("prediction") or {}
-            v[s] = p.get("abs_rel")
-            cells.append(depth_cell(p))
-            clips = (sets.get(s) or {}).get("clips") or []
-            ran, n = ran + sum(bool(c.get("ran")) for c in clips), n + len(clips)
-            kept += sum(bool(c.get("ran")) and c.get("chosen_step") == 0 for c in clips)
-        done = all(a is not None for a in v.values())
-        mean = f"{sum(v.values()) / len(v):.4f} / {sum(v[s] for s in HELD_OUT_SETS) / len(HELD_OUT_SETS):.4f}" if done else "–"
-        adapted = f"{ran} of {n}" + (f" ({kept} kept the initial weights)" if kept else "")
-        lines.append(f"| {SHORT_CLIP_LABELS.get(name, name)} | " + " | ".join(cells) + f" | {mean} | {adapted} |")
-    pick = default_rule_pick(rows, incumbent=SHORT_CLIPS_DEFAULT)
-    note = f"The default rule over the rows picks: {SHORT_CLIP_LABELS.get(pick, pick)}." if pick else ""
-    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+    return _clips_table(need(results, "short_clips"), cols, HELD_OUT_SETS, SHORT_CLIPS_RULE_ROWS, SHORT_CLIPS_DEFAULT)
+
+
+@renderer("clip_gate")
+def clip_gate_table(results: dict) -> str:
+    """The clip gate on clips no choice had seen (``scripts/clip_gate.py``): the same cells over its three
+    sets, and its rule's pick (the lowest mean at three decimals)."""
+    r = need(results, "clip_gate")
+    sets = tuple(s for s, _ in CLIP_GATE_SETS)
+    return _clips_table(r, CLIP_GATE_SETS, sets, tuple(n for n in SHORT_CLIP_LABELS if n in r["data"]["rows"]), SHORT_CLIPS_DEFAULT)
 
 
 @renderer("aspect")
