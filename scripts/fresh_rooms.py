@@ -1,0 +1,77 @@
+#!/usr/bin/env python
+"""Fresh rooms: does run's default, picked by the default rule on the validation sets, stay the best on
+whole sequences that no choice has read?
+
+The six procedural rooms of ``scripts/clip_gate.py`` (scene indices 7000-7005, the validation rooms'
+generator; made by the command in its docstring), read whole, exact and with ``icl_val_posedrift``'s
+correlated pose error. Rows of the estimators table (``scripts/estimators.py``, same flags): run's
+default (``DEFAULT_ROW``), its fallback where it cannot adapt (``FALLBACK_ROW``), the network alone and
+the plane sweep. A confirmation, written down before any room was measured: it chooses nothing (the
+rule's sets are fixed); a row other than the default with the lowest mean is reported as such, for
+the rule's next revision to weigh. No test set is read.
+
+    OMP_NUM_THREADS=1 python scripts/fresh_rooms.py [--rows a,b]
+
+Writes results/fresh_rooms.json (per row and set the protocol's AbsRel, δ<1.25, scale MAD, seconds per
+keyframe, and the adaptation's record per room). Resumes: a measured cell is kept; processes measuring
+other rows into the same file keep each other's cells.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SETS = ("fresh_rooms", "fresh_rooms_posedrift")
+
+
+def main(argv=None) -> int:
+    from monoprior.evaluation.result_tables import DEFAULT_ROW, FALLBACK_ROW
+
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", default=str(REPO / "runs" / "fresh_rooms"))
+    ap.add_argument("--out", default=str(REPO / "results"))
+    ap.add_argument("--rows", default=",".join((DEFAULT_ROW, FALLBACK_ROW, "network", "geometric")))
+    args = ap.parse_args(argv)
+
+    from clip_gate import fresh_sets  # scripts/clip_gate.py, beside this script
+    from estimators import estimators  # scripts/estimators.py
+    from monoprior.evaluation.results import save_result
+    from monoprior.io.datasplit import load_split
+    from monoprior.pipeline.validation import evaluate
+
+    ests = estimators()
+    sets = {s: v for s, v in fresh_sets(load_split(REPO / "configs" / "data_split.json"), REPO).items() if s in SETS}
+    out = Path(args.out)
+    path = out / "fresh_rooms.json"
+
+    def stored() -> dict:
+        return json.loads(path.read_text())["data"]["rows"] if path.is_file() else {}
+
+    for name in [r for r in args.rows.split(",") if r]:
+        est = ests[name]
+        for s, seqs in sets.items():
+            if s in (stored().get(name) or {}).get("sets", {}):
+                continue
+            t = time.time()
+            cell = evaluate(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1)[s]
+            adapted = []
+            for k, vs in enumerate(seqs):
+                run_json = Path(args.runs) / name / s / f"{k}_{vs.sequence.name}" / "run.json"
+                a = json.loads(run_json.read_text()).get("adaptation") if run_json.is_file() else None
+                if a is not None:
+                    adapted.append({k2: a.get(k2) for k2 in ("ran", "why", "tuples", "held_out_tuples", "chosen_step", "stop_reason")})
+            rows = stored()
+            rows.setdefault(name, {"run_args": est.run_args(), "sets": {}})["sets"][s] = json.loads(
+                json.dumps({**cell, "adaptation": adapted}, default=str))
+            p = cell.get("prediction", {})
+            print(f"{name:26s} {s:22s} AbsRel {p.get('abs_rel', float('nan')):.4f} ({time.time() - t:.0f} s)", flush=True)
+            save_result(out, "fresh_rooms", {"rows": rows, "sets": list(SETS)}, command="python scripts/fresh_rooms.py")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
