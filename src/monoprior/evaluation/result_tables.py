@@ -581,6 +581,33 @@ def clip_gate_table(results: dict) -> str:
     return _clips_table(r, CLIP_GATE_SETS, sets, tuple(n for n in SHORT_CLIP_LABELS if n in r["data"]["rows"]), SHORT_CLIPS_DEFAULT)
 
 
+@renderer("fresh_rooms")
+def fresh_rooms_table(results: dict) -> str:
+    """Estimators-table rows on the fresh rooms read whole (``scripts/fresh_rooms.py``): per set AbsRel /
+    δ<1.25 % / scale MAD, the mean, the rooms adapted, and which row has the lowest mean (it chooses nothing)."""
+    r = need(results, "fresh_rooms")
+    rows = r["data"]["rows"]
+    cols = CLIP_GATE_SETS[1:]
+    lines = ["| estimator | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in cols) + " | mean | rooms adapted |",
+             "|" + "---|" * (len(cols) + 3)]
+    means = {}
+    order = {e: i for i, e in enumerate(ESTIMATOR_LABELS)}
+    for name, x in sorted(rows.items(), key=lambda kv: order.get(kv[0], len(order))):
+        cells = [(x["sets"].get(s) or {}).get("prediction") or {} for s, _ in cols]
+        v = [c.get("abs_rel") for c in cells]
+        if all(a is not None for a in v):
+            means[name] = sum(v) / len(v)
+        runs = [a for s, _ in cols for a in ((x["sets"].get(s) or {}).get("adaptation") or [])]
+        kept = sum(bool(a.get("ran")) and a.get("chosen_step") == 0 for a in runs)
+        adapted = (f"{sum(bool(a.get('ran')) for a in runs)} of {len(runs)}" + (f" ({kept} kept the initial weights)" if kept else "")
+                   if runs else "–")
+        lines.append(f"| {ESTIMATOR_LABELS.get(name, name)} | "
+                     + " | ".join(depth_cell(c) for c in cells) + f" | {fmt(means.get(name), '{:.4f}')} | {adapted} |")
+    best = min(means, key=means.get) if means else None
+    note = f"Lowest mean: {ESTIMATOR_LABELS.get(best, best)}." if best else ""
+    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+
+
 @renderer("aspect")
 def aspect_table(results: dict) -> str:
     """``--size trained`` vs ``auto`` on frames of other shapes (``scripts/aspect_val.py``): AbsRel per set,
