@@ -13,9 +13,8 @@ choice has seen, cut the same way (:func:`short_clips.clips`) from:
 
 - ``synthetic_far_val``: the two validation halls (far range; in no rule so far);
 - ``fresh_rooms``: six procedural rooms of the validation rooms' generator that nothing has read
-  (scene indices 7000-7005, seed 0, 100 frames, the DTD photos mixed in as for every room:
-  ``monoprior synth --out data/synth_fresh --scenes 6 --start-index 7000 --frames 100 --seed 0
-  --size 256x192 --textures ../shared/data/textures_dtd --photo-share 0.3``);
+  (scene indices 7000-7005, seed 0, 100 frames, the DTD photos mixed in as for every room; made on
+  first use, about three minutes: :func:`synth_args`);
 - ``fresh_rooms_posedrift``: the same rooms read with ``icl_val_posedrift``'s correlated pose error
   (5 mm, 0.2 degrees over about 3 frames).
 
@@ -40,8 +39,22 @@ import dataclasses
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-FRESH = REPO / "data" / "synth_fresh"  # the fresh rooms (the command above; data/ is not committed)
+FRESH = REPO / "data" / "synth_fresh"  # the fresh rooms (made by synth_args on first use; data/ is not committed)
 FRESH_SCENES = tuple(f"scene_{i}" for i in range(7000, 7006))
+
+
+def synth_args(split) -> list[str]:
+    """The fresh rooms' ``monoprior synth`` arguments: the validation rooms' seed, size and photos
+    (configs/data_split.json ``synthetic``), scene indices 7000-7005 (one room per index)."""
+    from monoprior.io.datasplit import resolve
+
+    c = split.synthetic
+    w, h = split.image_size
+    photos = ["--textures", str(resolve(REPO, c.textures).resolve()), "--photo-share", str(c.photo_share)] if c.textures else []
+    return ["synth", "--out", str(FRESH), "--scenes", str(len(FRESH_SCENES)), "--start-index", FRESH_SCENES[0].split("_")[1],
+            "--frames", "100", "--seed", str(c.seed), "--size", f"{w}x{h}", "--threads", "1", "--quiet", *photos]
+
+
 ROWS = ("none", "adapt", "adapt-labelled")
 
 
@@ -51,9 +64,11 @@ def fresh_sets(split, repo: Path) -> dict:
     from monoprior.pipeline.validation import validation_sets, with_reader_option
 
     v = validation_sets(split, repo, only=["synthetic_val", "synthetic_far_val", "icl_val_posedrift"]).sets
-    missing = [s for s in FRESH_SCENES if not (FRESH / s / "poses.txt").is_file()]
-    if missing:
-        raise InputError(FRESH, f"fresh rooms missing ({', '.join(missing)}): make them with the command in this script's docstring")
+    if any(not (FRESH / s / "poses.txt").is_file() for s in FRESH_SCENES):
+        from monoprior.cli.main import main as cli
+
+        if cli(synth_args(split)) != 0:
+            raise InputError(FRESH, f"could not make the fresh rooms: monoprior {' '.join(synth_args(split))}")
     room = v["synthetic_val"][0]  # a validation room's reading, on the fresh rooms' folders
     rooms = [dataclasses.replace(room, sequence=(FRESH / s).resolve()) for s in FRESH_SCENES]
     drift = dict(v["icl_val_posedrift"][0].options)["pose_noise"]
