@@ -39,6 +39,7 @@ def main(argv=None) -> int:
 
     from clip_gate import fresh_sets  # scripts/clip_gate.py, beside this script
     from estimators import estimators  # scripts/estimators.py
+    from monoprior.cli.cmd_run import adapt_or_skip
     from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
     from monoprior.pipeline.validation import evaluate
@@ -57,7 +58,9 @@ def main(argv=None) -> int:
             if s in (stored().get(name) or {}).get("sets", {}):
                 continue
             t = time.time()
-            cell = evaluate(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1)[s]
+            # an adapted row adapts as run does by default (adapt_or_skip: the held-out check from 6 tuples)
+            cell = evaluate(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1,
+                            configure=adapt_or_skip if est.adapt else None)[s]
             adapted = []
             for k, vs in enumerate(seqs):
                 run_json = Path(args.runs) / name / s / f"{k}_{vs.sequence.name}" / "run.json"
