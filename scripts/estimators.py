@@ -88,6 +88,9 @@ def estimators() -> dict:
     # the same three variants of the flip default (they reuse its adaptation, so they pair with it)
     for variant in ("trust", "harmonic", "inside"):
         rows[f"hybrid-frame-adapt-flip-{variant}"] = dataclasses.replace(rows[f"hybrid-frame-adapt-{variant}"], flip=True)
+    # the default with the other combinations (its adaptation reused: paired with it)
+    for mode in ("fill", "local", "blend"):
+        rows[f"hybrid-{mode}-adapt-flip"] = dataclasses.replace(rows["hybrid-frame-adapt-flip"], model_config=HybridConfig(mode=mode))
     return rows
 
 
