@@ -559,7 +559,8 @@ def _clips_table(r: dict, cols: tuple, held_out: tuple, rule_rows: tuple, incumb
             if set(held_out) != set(sets):
                 mean += f" / {sum(v[s] for s in held_out) / len(held_out):.4f}"
         adapted = f"{ran} of {n}" + (f" ({kept} kept the initial weights)" if kept else "")
-        label = SHORT_CLIP_LABELS.get(name, name) + ("" if name in rule_rows else " (not decided here)")
+        label = (SHORT_CLIP_LABELS.get(name, name) + (": run's default on clips" if name == SHORT_CLIPS_DEFAULT else "")
+                 + ("" if name in rule_rows else " (not decided here)"))
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {mean} | {adapted} |")
     pick = default_rule_pick({n: rows[n] for n in rule_rows if n in rows}, incumbent=incumbent, sets=sets, held_out=held_out)
     note = f"The rule over {', '.join(f'`{n}`' for n in rule_rows)} picks: {SHORT_CLIP_LABELS.get(pick, pick)}." if pick else ""
