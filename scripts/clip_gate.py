@@ -40,40 +40,46 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 FRESH = REPO / "data" / "synth_fresh"  # the fresh rooms (made by synth_args on first use; data/ is not committed)
-FRESH_SCENES = tuple(f"scene_{i}" for i in range(7000, 7006))
+FRESH_FIRST, FRESH_COUNT = 7000, 6  # the fresh rooms' scene indices (7000-7005)
 
 
-def synth_args(split) -> list[str]:
-    """The fresh rooms' ``monoprior synth`` arguments: the validation rooms' seed, size and photos
-    (configs/data_split.json ``synthetic``), scene indices 7000-7005 (one room per index)."""
+def synth_args(split, first: int = FRESH_FIRST, count: int = FRESH_COUNT) -> list[str]:
+    """``monoprior synth`` arguments of fresh rooms ``first`` .. ``first + count - 1``: the validation
+    rooms' seed, size and photos (configs/data_split.json ``synthetic``), one room per scene index."""
     from monoprior.io.datasplit import resolve
 
     c = split.synthetic
     w, h = split.image_size
     photos = ["--textures", str(resolve(REPO, c.textures).resolve()), "--photo-share", str(c.photo_share)] if c.textures else []
-    return ["synth", "--out", str(FRESH), "--scenes", str(len(FRESH_SCENES)), "--start-index", FRESH_SCENES[0].split("_")[1],
+    return ["synth", "--out", str(FRESH), "--scenes", str(count), "--start-index", str(first),
             "--frames", "100", "--seed", str(c.seed), "--size", f"{w}x{h}", "--threads", "1", "--quiet", *photos]
 
 
 ROWS = ("none", "adapt", "adapt-labelled")
 
 
-def fresh_sets(split, repo: Path) -> dict:
-    """The three sets of the module docstring, as ``monoprior run`` reads them."""
+def room_sets(split, repo: Path, first: int = FRESH_FIRST, count: int = FRESH_COUNT) -> tuple[list, list]:
+    """Fresh rooms ``first`` .. (made when missing) as ``monoprior run`` reads a validation room: exact,
+    and with ``icl_val_posedrift``'s pose error."""
+    from monoprior.cli.main import main as cli
     from monoprior.io.errors import InputError
     from monoprior.pipeline.validation import validation_sets, with_reader_option
 
-    v = validation_sets(split, repo, only=["synthetic_val", "synthetic_far_val", "icl_val_posedrift"]).sets
-    if any(not (FRESH / s / "poses.txt").is_file() for s in FRESH_SCENES):
-        from monoprior.cli.main import main as cli
+    scenes = [FRESH / f"scene_{i}" for i in range(first, first + count)]
+    if any(not (d / "poses.txt").is_file() for d in scenes) and cli(synth_args(split, first, count)) != 0:
+        raise InputError(FRESH, f"could not make the fresh rooms: monoprior {' '.join(synth_args(split, first, count))}")
+    v = validation_sets(split, repo, only=["synthetic_val", "icl_val_posedrift"]).sets
+    rooms = [dataclasses.replace(v["synthetic_val"][0], sequence=d.resolve()) for d in scenes]
+    return rooms, with_reader_option(rooms, "pose_noise", dict(v["icl_val_posedrift"][0].options)["pose_noise"])
 
-        if cli(synth_args(split)) != 0:
-            raise InputError(FRESH, f"could not make the fresh rooms: monoprior {' '.join(synth_args(split))}")
-    room = v["synthetic_val"][0]  # a validation room's reading, on the fresh rooms' folders
-    rooms = [dataclasses.replace(room, sequence=(FRESH / s).resolve()) for s in FRESH_SCENES]
-    drift = dict(v["icl_val_posedrift"][0].options)["pose_noise"]
-    return {"synthetic_far_val": v["synthetic_far_val"], "fresh_rooms": rooms,
-            "fresh_rooms_posedrift": with_reader_option(rooms, "pose_noise", drift)}
+
+def fresh_sets(split, repo: Path) -> dict:
+    """The three sets of the module docstring, as ``monoprior run`` reads them."""
+    from monoprior.pipeline.validation import validation_sets
+
+    rooms, drift = room_sets(split, repo)
+    return {"synthetic_far_val": validation_sets(split, repo, only=["synthetic_far_val"]).sets["synthetic_far_val"],
+            "fresh_rooms": rooms, "fresh_rooms_posedrift": drift}
 
 
 def main(argv=None) -> int:

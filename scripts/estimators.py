@@ -88,6 +88,9 @@ def estimators() -> dict:
     # the same three variants of the flip default (they reuse its adaptation, so they pair with it)
     for variant in ("trust", "harmonic", "inside"):
         rows[f"hybrid-frame-adapt-flip-{variant}"] = dataclasses.replace(rows[f"hybrid-frame-adapt-{variant}"], flip=True)
+    # the fallback (the default without adaptation) with the other combinations (scripts/fallback_check.py)
+    for mode in ("fill", "blend"):
+        rows[f"hybrid-{mode}-flip"] = dataclasses.replace(rows["hybrid-frame-flip"], model_config=HybridConfig(mode=mode))
     # the default with the other combinations (its adaptation reused: paired with it)
     for mode in ("fill", "local", "blend"):
         rows[f"hybrid-{mode}-adapt-flip"] = dataclasses.replace(rows["hybrid-frame-adapt-flip"], model_config=HybridConfig(mode=mode))

@@ -301,6 +301,8 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-frame-adapt-inside": "`--no-flip` with the frame's scale from the matches the network puts inside 80 % of the sweep's planes (`--estimator.hybrid.scale-far-fraction 0.8`)",
                     "hybrid-frame-adapt-flip-trust": "the default with the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`)",
                     "hybrid-frame-adapt-flip-harmonic": "the default with the views averaged in inverse depth (`--view-space inverse`)",
+                    "hybrid-fill-flip": "`--hybrid-mode fill --flip` (test-time flip average, no adaptation)",
+                    "hybrid-blend-flip": "`--hybrid-mode blend --flip` (test-time flip average, no adaptation)",
                     "hybrid-fill-adapt-flip": "the default with `--hybrid-mode fill`",
                     "hybrid-local-adapt-flip": "the default with `--hybrid-mode local`",
                     "hybrid-blend-adapt-flip": "the default with `--hybrid-mode blend`",
