@@ -21,6 +21,10 @@ run's fallback; the rule's six sets are reported beside it and decide nothing. A
 run's fallback path takes that combination (a change of its own, with ``fallback_rule_pick``). No test
 set is read.
 
+It picked ``hybrid-blend-flip`` (held-out mean 0.111 against 0.127 for frame, 0.116 for fill). Run's
+fallback path does not take it yet: run must then choose the combination once it knows whether it
+adapted (the next change; ``--hybrid-mode blend --no-adapt`` gives it meanwhile).
+
     OMP_NUM_THREADS=1 python scripts/fallback_check.py
 
 Writes results/fallback_check.json and prints the pick. Resumes: a measured cell is kept.

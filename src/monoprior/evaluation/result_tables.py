@@ -614,6 +614,31 @@ def fresh_rooms_table(results: dict) -> str:
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
+FALLBACK_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"),
+                       ("fresh_rooms_b", "fresh rooms B"), ("fresh_rooms_b_posedrift", "fresh rooms B, pose drift"))
+
+
+@renderer("fallback_check")
+def fallback_check_table(results: dict) -> str:
+    """Run's fallback decided on held-out data (``scripts/fallback_check.py``): per held-out set AbsRel /
+    δ<1.25 % / scale MAD, their mean (the rule's), the default rule's six-set mean beside it, the pick."""
+    r = need(results, "fallback_check")
+    rows = r["data"]["rows"]
+    sets = tuple(s for s, _ in FALLBACK_CHECK_SETS)
+    lines = ["| estimator (no adaptation) | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in FALLBACK_CHECK_SETS)
+             + " | mean of the 4 held-out | mean of the default rule's 6 |", "|" + "---|" * (len(sets) + 3)]
+    for name, x in rows.items():
+        p = {s: (x["sets"].get(s) or {}).get("prediction") or {} for s in set(sets) | set(RULE_SETS)}
+        held = [p[s].get("abs_rel") for s in sets]
+        six = [p[s].get("abs_rel") for s in RULE_SETS]
+        mean = lambda v: fmt(sum(v) / len(v), "{:.4f}") if all(a is not None for a in v) else "–"
+        lines.append(f"| {ESTIMATOR_LABELS.get(name, name)} | " + " | ".join(depth_cell(p[s]) for s in sets)
+                     + f" | {mean(held)} | {mean(six)} |")
+    pick = default_rule_pick(rows, incumbent=FALLBACK_ROW, sets=sets, held_out=sets)
+    note = f"The lowest held-out mean (three decimals, a tie keeping the fallback): {ESTIMATOR_LABELS.get(pick, pick)}." if pick else ""
+    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+
+
 @renderer("aspect")
 def aspect_table(results: dict) -> str:
     """``--size trained`` vs ``auto`` on frames of other shapes (``scripts/aspect_val.py``): AbsRel per set,
