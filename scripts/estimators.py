@@ -270,6 +270,7 @@ def main(argv=None) -> int:
 
     from monoprior.evaluation.result_tables import DEFAULT_ROW, default_rule_pick
     from monoprior.training import adapt as adapt_module
+    from monoprior.cli.cmd_run import FALLBACK_MODE
     from monoprior.training.adapt import AdaptConfig
     from monoprior.evaluation.results import save_result
     from monoprior.evaluation.weights_registry import FAR_AUTO, far_weights_for, file_sha256, resolve_weights
@@ -307,6 +308,7 @@ def main(argv=None) -> int:
         if est.adapt:  # the adaptation's options are part of what was measured
             key["adapt_config"] = asdict(AdaptConfig())
             key["adapt_min_tuples"] = adapt_module.RUN_MIN_TUPLES  # run's gate: which sequences adapt at all
+            key["adapt_fallback_mode"] = FALLBACK_MODE  # the combination of a sequence the gate does not adapt
         far_spec = getattr(est.model_config, "far_weights", None)
         if far_spec is not None:  # the far-range network's file (only where there is one: other rows' keys as before)
             far_path = resolve_weights(far_weights_for(est.prior) if far_spec == FAR_AUTO else far_spec)

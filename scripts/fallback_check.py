@@ -21,6 +21,14 @@ run's fallback; the rule's six sets are reported beside it and decide nothing. A
 run's fallback path takes that combination (a change of its own, with ``fallback_rule_pick``). No test
 set is read.
 
+A guard, written down after that pick and after the first sequence where the switch acted had been
+measured (the TUM tail read with jitter and without smoothing, ``hybrid-frame-adapt-as-read``: 0.105
+with blend), and before this was: the fallback acts mostly where poses jitter above 2 mm after
+smoothing, and the held-out sets above have exact poses or drift. So ``fresh_rooms_b_posenoise`` (the
+same rooms with ``tum_val_posenoise``'s independent jitter, read as run reads them: smoothed when they
+jitter) is measured for every row too: blend stays run's fallback only if its AbsRel there is not
+worse than frame's at three decimals; else the fallback stays frame.
+
 It picked ``hybrid-blend-flip`` (held-out mean 0.111 against 0.127 for frame, 0.116 for fill). Run's
 fallback path does not take it yet: run must then choose the combination once it knows whether it
 adapted (the next change; ``--hybrid-mode blend --no-adapt`` gives it meanwhile).
@@ -52,12 +60,11 @@ def main(argv=None) -> int:
 
     from clip_gate import room_sets  # scripts/clip_gate.py, beside this script
     from estimators import estimators  # scripts/estimators.py
-    from monoprior.evaluation.result_tables import FALLBACK_ROW, RULE_SETS, default_rule_pick
+    from monoprior.evaluation.result_tables import RULE_SETS, fallback_rule_pick
     from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
     from monoprior.pipeline.validation import evaluate
 
-    assert FALLBACK_ROW == ROWS[0]
     ests = estimators()
     table = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
     missing = [f"{n} {s}" for n in ROWS for s in set(HELD_OUT) | set(RULE_SETS) if s not in (table.get(n) or {}).get("sets", {})]
@@ -65,7 +72,12 @@ def main(argv=None) -> int:
         raise SystemExit(f"results/estimators.json lacks {', '.join(missing)}: python scripts/estimators.py --only "
                          f"{','.join(ROWS)} --no-test")
     rooms, drift = room_sets(load_split(REPO / "configs" / "data_split.json"), REPO, *FRESH_B)
-    fresh = {"fresh_rooms_b": rooms, "fresh_rooms_b_posedrift": drift}
+    from monoprior.pipeline.validation import validation_sets, with_reader_option
+
+    jitter = dict(validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO,
+                                  only=["tum_val_posenoise"]).sets["tum_val_posenoise"][0].options)["pose_noise"]
+    fresh = {"fresh_rooms_b": rooms, "fresh_rooms_b_posedrift": drift,
+             "fresh_rooms_b_posenoise": with_reader_option(rooms, "pose_noise", jitter)}
     path = Path(args.out) / "fallback_check.json"
     rows = json.loads(path.read_text())["data"]["rows"] if path.is_file() else {}
     for name in ROWS:
@@ -80,8 +92,11 @@ def main(argv=None) -> int:
                                                  default=str))
             print(f"{name:20s} {s:26s} AbsRel {r['sets'][s]['prediction']['abs_rel']:.4f} ({time.time() - t:.0f} s)", flush=True)
             save_result(Path(args.out), "fallback_check", {"rows": rows, "sets": list(SETS)}, command="python scripts/fallback_check.py")
-    pick = default_rule_pick(rows, incumbent=FALLBACK_ROW, sets=SETS, held_out=SETS)
+    pick = fallback_rule_pick(rows, incumbent=ROWS[0])  # the fallback when this was written down
     print(f"the rule over the held-out sets picks: {pick}", flush=True)
+    guard = {n: round(rows[n]["sets"]["fresh_rooms_b_posenoise"]["prediction"]["abs_rel"], 3) for n in ("hybrid-frame-flip", pick)}
+    print(f"the jitter guard (fresh rooms B with jitter, AbsRel at three decimals): {guard}: "
+          f"{'kept' if guard[pick] <= guard['hybrid-frame-flip'] else 'the fallback stays hybrid-frame-flip'}", flush=True)
     save_result(Path(args.out), "fallback_check", {"rows": rows, "sets": list(SETS), "pick": pick}, command="python scripts/fallback_check.py")
     return 0
 

@@ -88,6 +88,9 @@ def config_from_argv(argv: list[str], prog: str = "monoprior run", description: 
 
 
 ADAPT_DIR = "adapt"  # OUT/adapt/: the adapted weights and their card (run --adapt)
+# the hybrid's combination where run's default cannot adapt (the default combination, frame, is the adapted
+# network's): blend, the lowest mean on held-out data (scripts/fallback_check.py; result_tables.FALLBACK_ROW)
+FALLBACK_MODE = "blend"
 
 
 def adapt_then_configure(cfg, min_tuples: int = 1, max_jitter_m: float | None = None,
@@ -124,6 +127,7 @@ def adapt_or_skip(cfg):
 
     from monoprior.cli.cmd_adapt import NothingToAdapt
     from monoprior.io.inspect import JITTER_HINT_M
+    from monoprior.model.hybrid import HybridConfig
     from monoprior.training.adapt import RUN_MIN_TUPLES
 
     if cfg.adapt.enabled:  # asked for: adapt, or fail in one line
@@ -131,9 +135,16 @@ def adapt_or_skip(cfg):
     try:
         return adapt_then_configure(cfg, min_tuples=RUN_MIN_TUPLES, max_jitter_m=JITTER_HINT_M)
     except NothingToAdapt as e:
-        print(f"monoprior run: no test-time adaptation: {e.problem}", file=sys.stderr)
-        return dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=False),
-                                   adaptation={"ran": False, "why": e.problem})
+        why = e.problem
+        estimator = cfg.estimator
+        if cfg.model == "hybrid" and estimator.hybrid.mode == HybridConfig().mode != FALLBACK_MODE:
+            # the default combination suits the adapted network; without adaptation the fallback's does
+            estimator = dataclasses.replace(estimator, hybrid=dataclasses.replace(estimator.hybrid, mode=FALLBACK_MODE))
+            why += (f"; without adaptation the hybrid combines as {FALLBACK_MODE} (the fallback on held-out data, README; "
+                    f"--no-adapt keeps --hybrid-mode)")
+        print(f"monoprior run: no test-time adaptation: {why}", file=sys.stderr)
+        return dataclasses.replace(cfg, estimator=estimator, adapt=dataclasses.replace(cfg.adapt, enabled=False),
+                                   adaptation={"ran": False, "why": why})
 
 
 def parse_argv(argv: list[str]):

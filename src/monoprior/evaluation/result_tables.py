@@ -328,8 +328,11 @@ HELD_OUT_SETS = ("synthetic_val", "record3d_door")  # the rule's sets whose sour
 
 DEFAULT_ROW = "hybrid-frame-adapt-flip"  # the estimators table's row that is run's default (what a tie keeps)
 # run's default where the sequence cannot adapt (a single keyframe tuple, poses that jitter, no trained
-# weights): the default row without its adaptation
-FALLBACK_ROW = "hybrid-frame-flip"
+# weights): the default row without its adaptation, combined as blend (scripts/fallback_check.py: the
+# lowest mean over held-out data, :func:`fallback_rule_pick`)
+FALLBACK_ROW = "hybrid-blend-flip"
+FALLBACK_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"),
+                       ("fresh_rooms_b", "fresh rooms B"), ("fresh_rooms_b_posedrift", "fresh rooms B, pose drift"))
 
 
 def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW, sets: tuple = RULE_SETS,
@@ -357,10 +360,14 @@ def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW, sets: tup
 
 
 def fallback_rule_pick(rows: dict, incumbent: str | None = FALLBACK_ROW) -> str | None:
-    """The default rule (:func:`default_rule_pick`) over the rows that do not adapt: what ``run`` should do
-    where its adaptation is skipped, as measured. Run then takes its default without the adaptation
-    (:data:`FALLBACK_ROW`); a table whose fallback pick is another row asks for another fallback."""
-    return default_rule_pick({n: x for n, x in rows.items() if not (x.get("key") or {}).get("adapt")}, incumbent)
+    """What ``run`` should do where its adaptation is skipped: over the rows that do not adapt, the lowest
+    mean AbsRel over held-out data alone (:data:`FALLBACK_CHECK_SETS`: the default rule's held-out sources
+    and fresh procedural rooms, ``scripts/fallback_check.py``), at three decimals, a tie keeping
+    ``incumbent``. Run takes :data:`FALLBACK_ROW`; a table whose fallback pick is another row asks for
+    another fallback. Rows without every one of those sets (the estimators table's): None."""
+    sets = tuple(s for s, _ in FALLBACK_CHECK_SETS)
+    return default_rule_pick({n: x for n, x in rows.items() if not (x.get("key") or {}).get("adapt")}, incumbent,
+                             sets=sets, held_out=sets)
 
 
 def depth_cell(p: dict) -> str:
@@ -405,10 +412,8 @@ def estimators_table(results: dict) -> str:
     pick = default_rule_pick(rows)
     if pick is not None:
         note += f" The default rule, on the validation sets alone, picks: {ESTIMATOR_LABELS.get(pick, pick)}."
-    fallback = fallback_rule_pick(rows)
-    if fallback is not None:
-        note += (" Over the rows without adaptation (run's path where it cannot adapt, e.g. poses that jitter) it "
-                 f"picks: {ESTIMATOR_LABELS.get(fallback, fallback)}.")
+    note += (" Where run cannot adapt (e.g. poses that jitter) it takes "
+             f"{ESTIMATOR_LABELS.get(FALLBACK_ROW, FALLBACK_ROW)}, decided on held-out data (README, \"The fallback on held-out data\").")
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
@@ -614,10 +619,6 @@ def fresh_rooms_table(results: dict) -> str:
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
-FALLBACK_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"),
-                       ("fresh_rooms_b", "fresh rooms B"), ("fresh_rooms_b_posedrift", "fresh rooms B, pose drift"))
-
-
 @renderer("fallback_check")
 def fallback_check_table(results: dict) -> str:
     """Run's fallback decided on held-out data (``scripts/fallback_check.py``): per held-out set AbsRel /
@@ -634,7 +635,7 @@ def fallback_check_table(results: dict) -> str:
         mean = lambda v: fmt(sum(v) / len(v), "{:.4f}") if all(a is not None for a in v) else "–"
         lines.append(f"| {ESTIMATOR_LABELS.get(name, name)} | " + " | ".join(depth_cell(p[s]) for s in sets)
                      + f" | {mean(held)} | {mean(six)} |")
-    pick = default_rule_pick(rows, incumbent=FALLBACK_ROW, sets=sets, held_out=sets)
+    pick = fallback_rule_pick(rows, incumbent="hybrid-frame-flip")  # the fallback when the check was written down
     note = f"The lowest held-out mean (three decimals, a tie keeping the fallback): {ESTIMATOR_LABELS.get(pick, pick)}." if pick else ""
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
