@@ -5,7 +5,7 @@ whole sequences that no choice has read?
 The six procedural rooms of ``scripts/clip_gate.py`` (scene indices 7000-7005, the validation rooms'
 generator; made by the command in its docstring), read whole, exact and with ``icl_val_posedrift``'s
 correlated pose error. Rows of the estimators table (``scripts/estimators.py``, same flags): run's
-default (``DEFAULT_ROW``), its fallback where it cannot adapt (``FALLBACK_ROW``), the network alone and
+default (``DEFAULT_ROW``), its fallback where it cannot adapt when this was written (``hybrid-frame-flip``), the network alone and
 the plane sweep. A confirmation, written down before any room was measured: it chooses nothing (the
 rule's sets are fixed); a row other than the default with the lowest mean is reported as such, for
 the rule's next revision to weigh. No test set is read.
@@ -29,12 +29,12 @@ SETS = ("fresh_rooms", "fresh_rooms_posedrift")
 
 
 def main(argv=None) -> int:
-    from monoprior.evaluation.result_tables import DEFAULT_ROW, FALLBACK_ROW
+    from monoprior.evaluation.result_tables import DEFAULT_ROW
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--runs", default=str(REPO / "runs" / "fresh_rooms"))
     ap.add_argument("--out", default=str(REPO / "results"))
-    ap.add_argument("--rows", default=",".join((DEFAULT_ROW, FALLBACK_ROW, "network", "geometric")))
+    ap.add_argument("--rows", default=",".join((DEFAULT_ROW, "hybrid-frame-flip", "network", "geometric")))
     args = ap.parse_args(argv)
 
     from clip_gate import fresh_sets  # scripts/clip_gate.py, beside this script

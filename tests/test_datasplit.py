@@ -382,25 +382,47 @@ def test_the_default_rule_reads_no_test_column():
     assert default_rule_pick(doctored) == DEFAULT_ROW
 
 
-def test_where_run_cannot_adapt_it_takes_the_rules_pick_over_the_rows_without_adaptation():
-    """The fallback (a sequence too short to check an adaptation): the default rule over the shipped rows
-    that do not adapt picks the default row without its adaptation, which is what run does then."""
+def test_where_run_cannot_adapt_it_takes_the_fallback_picked_on_held_out_data(monkeypatch, tmp_path):
+    """The fallback (a sequence run's default cannot adapt): scripts/fallback_check.py's rule (the lowest
+    held-out mean over the rows without adaptation) picks FALLBACK_ROW, which is the default row without
+    its adaptation, combined as FALLBACK_MODE, and passes the jitter guard; adapt_or_skip takes that mode
+    where the run could not adapt and the combination is the default one, and keeps any other."""
+    import dataclasses
+
+    from monoprior.cli import cmd_adapt, cmd_run
     from monoprior.evaluation.result_tables import DEFAULT_ROW, FALLBACK_ROW, fallback_rule_pick
     from monoprior.model.hybrid import HybridConfig
+    from monoprior.pipeline import RunConfig
 
+    check = json.loads((REPO / "results" / "fallback_check.json").read_text())["data"]["rows"]
+    assert fallback_rule_pick(check, incumbent="hybrid-frame-flip") == FALLBACK_ROW
+    guard = {n: round(check[n]["sets"]["fresh_rooms_b_posenoise"]["prediction"]["abs_rel"], 3) for n in check}
+    assert guard[FALLBACK_ROW] <= guard["hybrid-frame-flip"]
     rows = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
-    assert fallback_rule_pick(rows) == FALLBACK_ROW
+    assert fallback_rule_pick(rows) is None  # the estimators table has no fresh rooms: it cannot decide the fallback
     fallback, default = (dict(rows[n]["key"]) for n in (FALLBACK_ROW, DEFAULT_ROW))
     assert not fallback.pop("adapt") and default.pop("adapt")
-    assert HybridConfig(**fallback.pop("model_config")) == HybridConfig(**default.pop("model_config"))
+    fb_cfg, def_cfg = HybridConfig(**fallback.pop("model_config")), HybridConfig(**default.pop("model_config"))
+    assert fb_cfg.mode == cmd_run.FALLBACK_MODE and def_cfg.mode == HybridConfig().mode
+    assert dataclasses.replace(fb_cfg, mode=def_cfg.mode) == def_cfg
+    assert default.pop("adapt_fallback_mode") == cmd_run.FALLBACK_MODE
     for k in ("adapt_seed", "adapt_config", "adapt_pseudo_far", "adapt_min_tuples"):  # the adaptation's own options
         fallback.pop(k, None), default.pop(k, None)
     unset = lambda key: {k: v for k, v in key.items() if v is not None}  # fields newer than a key: unset
     assert unset(fallback) == unset(default)
-    # the rule reads only rows that do not adapt: an adapted row, however good, is no fallback
-    better = {**rows, "adapted": {"key": {"adapt": True}, "sets": {s: {"prediction": {"abs_rel": 0.0}} for s in
-                                                                     rows[DEFAULT_ROW]["sets"]}}}
-    assert fallback_rule_pick(better) == FALLBACK_ROW
+
+    def cannot(*a, **kw):
+        raise cmd_adapt.NothingToAdapt(None, "one tuple")
+
+    monkeypatch.setattr(cmd_adapt, "run_adaptation", cannot)
+    cfg = RunConfig.from_options("seq", str(tmp_path), progress=False)
+    out = cmd_run.adapt_or_skip(cfg)
+    assert out.estimator.hybrid.mode == cmd_run.FALLBACK_MODE and out.adaptation["ran"] is False
+    assert out.adaptation["why"].startswith("one tuple; without adaptation the hybrid combines as blend")
+    local = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, hybrid=HybridConfig(mode="local")))
+    assert cmd_run.adapt_or_skip(local).estimator.hybrid.mode == "local"  # a combination asked for is kept
+    net = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, model="mpf"))
+    assert cmd_run.adapt_or_skip(net).estimator == net.estimator
 
 
 def test_on_clips_run_does_what_the_two_clip_tables_picked(monkeypatch, tmp_path):
@@ -427,7 +449,7 @@ def test_on_clips_run_does_what_the_two_clip_tables_picked(monkeypatch, tmp_path
 
     monkeypatch.setattr(cmd_adapt, "run_adaptation", spy)
     cfg = RunConfig.from_options("seq", str(tmp_path), progress=False)
-    assert cmd_run.adapt_or_skip(cfg).adaptation == {"ran": False, "why": "spied"}
+    assert cmd_run.adapt_or_skip(cfg).adaptation["why"].startswith("spied")
     assert 2 <= seen["min_tuples"] == RUN_MIN_TUPLES < HOLDOUT_MIN_TUPLES
     assert seen.get("min_unchecked_labelled") is None
 

@@ -121,8 +121,9 @@ def adapt_or_skip(cfg):
     """Adapt first (:func:`adapt_then_configure`). By default (``adapt.enabled`` None) a run with nothing to
     adapt (``--model geometric``, untrained weights, fewer keyframe tuples than the held-out check needs)
     or with metric poses that jitter above ``monoprior inspect``'s hint (the pseudo-labels would carry the
-    pose error) goes on without, saying why; ``--adapt`` adapts whatever the tuples and poses, or fails
-    in one line."""
+    pose error) goes on without, saying why, and the hybrid's default combination then becomes
+    :data:`FALLBACK_MODE` (another ``--hybrid-mode`` is kept); ``--adapt`` adapts whatever the tuples and
+    poses, or fails in one line."""
     import dataclasses
 
     from monoprior.cli.cmd_adapt import NothingToAdapt

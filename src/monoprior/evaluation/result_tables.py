@@ -626,15 +626,17 @@ def fallback_check_table(results: dict) -> str:
     r = need(results, "fallback_check")
     rows = r["data"]["rows"]
     sets = tuple(s for s, _ in FALLBACK_CHECK_SETS)
+    guard = "fresh_rooms_b_posenoise"  # the jitter guard's set (scripts/fallback_check.py)
     lines = ["| estimator (no adaptation) | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in FALLBACK_CHECK_SETS)
-             + " | mean of the 4 held-out | mean of the default rule's 6 |", "|" + "---|" * (len(sets) + 3)]
+             + " | mean of the 4 held-out | fresh rooms B, pose jitter (the guard) | mean of the default rule's 6 |",
+             "|" + "---|" * (len(sets) + 4)]
     for name, x in rows.items():
-        p = {s: (x["sets"].get(s) or {}).get("prediction") or {} for s in set(sets) | set(RULE_SETS)}
+        p = {s: (x["sets"].get(s) or {}).get("prediction") or {} for s in set(sets) | set(RULE_SETS) | {guard}}
         held = [p[s].get("abs_rel") for s in sets]
         six = [p[s].get("abs_rel") for s in RULE_SETS]
         mean = lambda v: fmt(sum(v) / len(v), "{:.4f}") if all(a is not None for a in v) else "–"
         lines.append(f"| {ESTIMATOR_LABELS.get(name, name)} | " + " | ".join(depth_cell(p[s]) for s in sets)
-                     + f" | {mean(held)} | {mean(six)} |")
+                     + f" | {mean(held)} | {depth_cell(p[guard])} | {mean(six)} |")
     pick = fallback_rule_pick(rows, incumbent="hybrid-frame-flip")  # the fallback when the check was written down
     note = f"The lowest held-out mean (three decimals, a tie keeping the fallback): {ESTIMATOR_LABELS.get(pick, pick)}." if pick else ""
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
