@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -60,10 +59,11 @@ def main(argv=None) -> int:
 
     from clip_gate import room_sets  # scripts/clip_gate.py, beside this script
     from estimators import estimators  # scripts/estimators.py
+    from fresh_rooms import measure_rows  # scripts/fresh_rooms.py
     from monoprior.evaluation.result_tables import RULE_SETS, fallback_rule_pick
     from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
-    from monoprior.pipeline.validation import evaluate
+    from monoprior.pipeline.validation import validation_sets, with_reader_option
 
     ests = estimators()
     table = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
@@ -71,33 +71,26 @@ def main(argv=None) -> int:
     if missing:
         raise SystemExit(f"results/estimators.json lacks {', '.join(missing)}: python scripts/estimators.py --only "
                          f"{','.join(ROWS)} --no-test")
-    rooms, drift = room_sets(load_split(REPO / "configs" / "data_split.json"), REPO, *FRESH_B)
-    from monoprior.pipeline.validation import validation_sets, with_reader_option
-
-    jitter = dict(validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO,
-                                  only=["tum_val_posenoise"]).sets["tum_val_posenoise"][0].options)["pose_noise"]
+    split = load_split(REPO / "configs" / "data_split.json")
+    rooms, drift = room_sets(split, REPO, *FRESH_B)
+    jitter = dict(validation_sets(split, REPO, only=["tum_val_posenoise"]).sets["tum_val_posenoise"][0].options)["pose_noise"]
     fresh = {"fresh_rooms_b": rooms, "fresh_rooms_b_posedrift": drift,
              "fresh_rooms_b_posenoise": with_reader_option(rooms, "pose_noise", jitter)}
-    path = Path(args.out) / "fallback_check.json"
+    out, command = Path(args.out), "python scripts/fallback_check.py"
+    path = out / "fallback_check.json"
     rows = json.loads(path.read_text())["data"]["rows"] if path.is_file() else {}
-    for name in ROWS:
+    for name in ROWS:  # the estimators table's cells, as stored
         r = rows.setdefault(name, {"run_args": ests[name].run_args(), "sets": {}})
-        for s in set(HELD_OUT) | set(RULE_SETS):  # the estimators table's cells, as stored
+        for s in set(HELD_OUT) | set(RULE_SETS):
             r["sets"][s] = {"prediction": table[name]["sets"][s]["prediction"], "from": "results/estimators.json"}
-        for s, seqs in fresh.items():
-            if s in r["sets"]:
-                continue
-            t = time.time()
-            r["sets"][s] = json.loads(json.dumps(evaluate(ests[name], {s: seqs}, out_root=Path(args.runs) / name, threads=1)[s],
-                                                 default=str))
-            print(f"{name:20s} {s:26s} AbsRel {r['sets'][s]['prediction']['abs_rel']:.4f} ({time.time() - t:.0f} s)", flush=True)
-            save_result(Path(args.out), "fallback_check", {"rows": rows, "sets": list(SETS)}, command="python scripts/fallback_check.py")
+    save_result(out, "fallback_check", {"rows": rows, "sets": list(SETS)}, command=command)
+    rows = measure_rows({n: ests[n] for n in ROWS}, fresh, Path(args.runs), out, "fallback_check", {"sets": list(SETS)}, command)
     pick = fallback_rule_pick(rows, incumbent=ROWS[0])  # the fallback when this was written down
     print(f"the rule over the held-out sets picks: {pick}", flush=True)
     guard = {n: round(rows[n]["sets"]["fresh_rooms_b_posenoise"]["prediction"]["abs_rel"], 3) for n in ("hybrid-frame-flip", pick)}
     print(f"the jitter guard (fresh rooms B with jitter, AbsRel at three decimals): {guard}: "
           f"{'kept' if guard[pick] <= guard['hybrid-frame-flip'] else 'the fallback stays hybrid-frame-flip'}", flush=True)
-    save_result(Path(args.out), "fallback_check", {"rows": rows, "sets": list(SETS), "pick": pick}, command="python scripts/fallback_check.py")
+    save_result(out, "fallback_check", {"rows": rows, "sets": list(SETS), "pick": pick}, command=command)
     return 0
 
 

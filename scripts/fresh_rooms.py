@@ -28,6 +28,41 @@ REPO = Path(__file__).resolve().parents[1]
 SETS = ("fresh_rooms", "fresh_rooms_posedrift")
 
 
+def measure_rows(ests: dict, sets: dict, runs: Path, out: Path, result: str, data: dict, command: str) -> dict:
+    """The missing cells of each row of ``ests`` (name -> estimator of the estimators table) on each of
+    ``sets``, into ``out/result.json`` (``data`` beside the rows), one cell at a time; the file is re-read
+    before each cell, so processes measuring other rows into it keep each other's cells. An adapted row
+    adapts as run does by default (``adapt_or_skip``); its cells record each sequence's adaptation."""
+    from monoprior.cli.cmd_run import adapt_or_skip
+    from monoprior.evaluation.results import save_result
+    from monoprior.pipeline.validation import evaluate
+
+    path = out / f"{result}.json"
+
+    def stored() -> dict:
+        return json.loads(path.read_text())["data"]["rows"] if path.is_file() else {}
+
+    for name, est in ests.items():
+        for s, seqs in sets.items():
+            if s in (stored().get(name) or {}).get("sets", {}):
+                continue
+            t = time.time()
+            cell = evaluate(est, {s: seqs}, out_root=runs / name, threads=1, configure=adapt_or_skip if est.adapt else None)[s]
+            adapted = []
+            for k, vs in enumerate(seqs):
+                run_json = runs / name / s / f"{k}_{vs.sequence.name}" / "run.json"
+                a = json.loads(run_json.read_text()).get("adaptation") if run_json.is_file() else None
+                if a is not None:
+                    adapted.append({k2: a.get(k2) for k2 in ("ran", "why", "tuples", "held_out_tuples", "chosen_step", "stop_reason")})
+            rows = stored()
+            rows.setdefault(name, {"run_args": est.run_args(), "sets": {}})["sets"][s] = json.loads(
+                json.dumps({**cell, **({"adaptation": adapted} if adapted else {})}, default=str))
+            p = cell.get("prediction", {})
+            print(f"{name:26s} {s:26s} AbsRel {p.get('abs_rel', float('nan')):.4f} ({time.time() - t:.0f} s)", flush=True)
+            save_result(out, result, {"rows": rows, **data}, command=command)
+    return stored()
+
+
 def main(argv=None) -> int:
     from monoprior.evaluation.result_tables import DEFAULT_ROW
 
@@ -39,40 +74,12 @@ def main(argv=None) -> int:
 
     from clip_gate import fresh_sets  # scripts/clip_gate.py, beside this script
     from estimators import estimators  # scripts/estimators.py
-    from monoprior.cli.cmd_run import adapt_or_skip
-    from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
-    from monoprior.pipeline.validation import evaluate
 
     ests = estimators()
     sets = {s: v for s, v in fresh_sets(load_split(REPO / "configs" / "data_split.json"), REPO).items() if s in SETS}
-    out = Path(args.out)
-    path = out / "fresh_rooms.json"
-
-    def stored() -> dict:
-        return json.loads(path.read_text())["data"]["rows"] if path.is_file() else {}
-
-    for name in [r for r in args.rows.split(",") if r]:
-        est = ests[name]
-        for s, seqs in sets.items():
-            if s in (stored().get(name) or {}).get("sets", {}):
-                continue
-            t = time.time()
-            # an adapted row adapts as run does by default (adapt_or_skip: the held-out check from 6 tuples)
-            cell = evaluate(est, {s: seqs}, out_root=Path(args.runs) / name, threads=1,
-                            configure=adapt_or_skip if est.adapt else None)[s]
-            adapted = []
-            for k, vs in enumerate(seqs):
-                run_json = Path(args.runs) / name / s / f"{k}_{vs.sequence.name}" / "run.json"
-                a = json.loads(run_json.read_text()).get("adaptation") if run_json.is_file() else None
-                if a is not None:
-                    adapted.append({k2: a.get(k2) for k2 in ("ran", "why", "tuples", "held_out_tuples", "chosen_step", "stop_reason")})
-            rows = stored()
-            rows.setdefault(name, {"run_args": est.run_args(), "sets": {}})["sets"][s] = json.loads(
-                json.dumps({**cell, "adaptation": adapted}, default=str))
-            p = cell.get("prediction", {})
-            print(f"{name:26s} {s:22s} AbsRel {p.get('abs_rel', float('nan')):.4f} ({time.time() - t:.0f} s)", flush=True)
-            save_result(out, "fresh_rooms", {"rows": rows, "sets": list(SETS)}, command="python scripts/fresh_rooms.py")
+    measure_rows({r: ests[r] for r in args.rows.split(",") if r}, sets, Path(args.runs), Path(args.out), "fresh_rooms",
+                 {"sets": list(SETS)}, "python scripts/fresh_rooms.py")
     return 0
 
 
