@@ -530,3 +530,18 @@ def test_the_far_range_check_reads_validation_video_and_the_sample_never_the_tes
     assert set(rows) == {"far", "no-far"} and all(set(r) == {"tum_val", "icl_val", "sample"} for r in rows.values())
     tests = [str(f) for fs in test_set_folders().values() for f in fs]
     assert len(cmds) == 6 and tests and not any(t in c or "sun3d" in c for c in cmds for t in tests)
+
+
+def test_the_clip_fresh_room_and_fallback_checks_never_read_a_test_set():
+    """scripts/short_clips.py, clip_gate.py, fresh_rooms.py and fallback_check.py choose run's behaviour
+    (or confirm it): none of them loads a test set, and none of their stored results holds a test set's
+    name or folder (configs/test_sets.json: the SUN3D study room is test only)."""
+    from monoprior.io.datasplit import test_set_folders
+
+    tests = set(json.loads((REPO / "configs" / "test_sets.json").read_text())["sets"])
+    folders = [f.parent.name for fs in test_set_folders().values() for f in fs]  # sun3d_studyroom
+    for script in ("short_clips", "clip_gate", "fresh_rooms", "fallback_check"):
+        text = (REPO / "scripts" / f"{script}.py").read_text()
+        assert not any(t in text for t in ("load_test_sets", "evaluate_test_sets", "test_sets.json", *tests)), script
+        result = (REPO / "results" / f"{script}.json").read_text()
+        assert not any(t in result for t in (*tests, *folders)), script
