@@ -91,6 +91,9 @@ def estimators() -> dict:
     # the fallback (the default without adaptation) with the other combinations (scripts/fallback_check.py)
     for mode in ("fill", "blend"):
         rows[f"hybrid-{mode}-flip"] = dataclasses.replace(rows["hybrid-frame-flip"], model_config=HybridConfig(mode=mode))
+    # --online with the other combinations (scripts/online_check.py)
+    for mode in ("fill", "blend"):
+        rows[f"hybrid-{mode}-online"] = dataclasses.replace(rows["hybrid-frame-online"], model_config=HybridConfig(mode=mode))
     # the default with the other combinations (its adaptation reused: paired with it)
     for mode in ("fill", "local", "blend"):
         rows[f"hybrid-{mode}-adapt-flip"] = dataclasses.replace(rows["hybrid-frame-adapt-flip"], model_config=HybridConfig(mode=mode))

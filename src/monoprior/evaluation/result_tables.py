@@ -303,6 +303,8 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-frame-adapt-flip-harmonic": "the default with the views averaged in inverse depth (`--view-space inverse`)",
                     "hybrid-fill-flip": "`--hybrid-mode fill --flip` (test-time flip average, no adaptation)",
                     "hybrid-blend-flip": "`--hybrid-mode blend --flip` (test-time flip average, no adaptation)",
+                    "hybrid-fill-online": "`--online --hybrid-mode fill` (the causal single pass, combined as fill)",
+                    "hybrid-blend-online": "`--online --hybrid-mode blend` (the causal single pass, combined as blend)",
                     "hybrid-fill-adapt-flip": "the default with `--hybrid-mode fill`",
                     "hybrid-local-adapt-flip": "the default with `--hybrid-mode local`",
                     "hybrid-blend-adapt-flip": "the default with `--hybrid-mode blend`",

@@ -1,0 +1,82 @@
+#!/usr/bin/env python
+"""Online check: which combination should ``monoprior run --online`` (the causal single pass) use?
+
+``--online`` combines as frame (``hybrid-frame-online``: no adaptation, no averaging over later keyframes,
+poses as read, one network pass). Where run cannot adapt, it now combines as blend, the lowest mean on
+held-out data without adaptation (``scripts/fallback_check.py``: rows with the view averaging, smoothed
+poses and the flip average). Those rows are not the online pass, so that check does not decide this one.
+This decides it on held-out data only:
+
+- ``synthetic_val`` and ``record3d_door``: the default rule's held-out sources (cells of the estimators
+  table, ``python scripts/estimators.py --only hybrid-fill-online,hybrid-blend-online --no-test``);
+- ``fresh_rooms_c``, ``fresh_rooms_c_posedrift`` and ``fresh_rooms_c_posenoise``: six more procedural rooms
+  that nothing has read (scene indices 7012-7017, made on first use as ``scripts/clip_gate.py`` makes its
+  rooms), exact, under ``icl_val_posedrift``'s drift and under ``tum_val_posenoise``'s independent jitter
+  (the online pass reads poses as they are: live poses jitter, so the jitter set is one of the five).
+
+Rows: ``hybrid-frame-online`` (``--online`` now), ``hybrid-fill-online``, ``hybrid-blend-online``. The
+decision, written down before any of the new cells was measured: the row with the lowest mean AbsRel over
+the five sets, at three decimals (a tie keeps frame), is ``--online``'s combination; the default rule's
+six sets are reported beside it and decide nothing. Another row picked: ``--online`` takes that
+combination (a change of its own). No test set is read.
+
+    OMP_NUM_THREADS=1 python scripts/online_check.py
+
+Writes results/online_check.json and prints the pick. Resumes: a measured cell is kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+ROWS = ("hybrid-frame-online", "hybrid-fill-online", "hybrid-blend-online")
+FRESH_C = (7012, 6)  # scene indices 7012-7017
+HELD_OUT = ("synthetic_val", "record3d_door")  # the default rule's held-out sources (estimators table cells)
+SETS = HELD_OUT + ("fresh_rooms_c", "fresh_rooms_c_posedrift", "fresh_rooms_c_posenoise")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", default=str(REPO / "runs" / "online_check"))
+    ap.add_argument("--out", default=str(REPO / "results"))
+    args = ap.parse_args(argv)
+
+    from clip_gate import room_sets  # scripts/clip_gate.py, beside this script
+    from estimators import estimators  # scripts/estimators.py
+    from fresh_rooms import measure_rows  # scripts/fresh_rooms.py
+    from monoprior.evaluation.result_tables import RULE_SETS, default_rule_pick
+    from monoprior.evaluation.results import save_result
+    from monoprior.io.datasplit import load_split
+    from monoprior.pipeline.validation import validation_sets, with_reader_option
+
+    ests = estimators()
+    table = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
+    missing = [f"{n} {s}" for n in ROWS for s in set(HELD_OUT) | set(RULE_SETS) if s not in (table.get(n) or {}).get("sets", {})]
+    if missing:
+        raise SystemExit(f"results/estimators.json lacks {', '.join(missing)}: python scripts/estimators.py --only "
+                         f"{','.join(ROWS)} --no-test")
+    split = load_split(REPO / "configs" / "data_split.json")
+    rooms, drift = room_sets(split, REPO, *FRESH_C)
+    jitter = dict(validation_sets(split, REPO, only=["tum_val_posenoise"]).sets["tum_val_posenoise"][0].options)["pose_noise"]
+    fresh = {"fresh_rooms_c": rooms, "fresh_rooms_c_posedrift": drift,
+             "fresh_rooms_c_posenoise": with_reader_option(rooms, "pose_noise", jitter)}
+    out, command = Path(args.out), "python scripts/online_check.py"
+    path = out / "online_check.json"
+    rows = json.loads(path.read_text())["data"]["rows"] if path.is_file() else {}
+    for name in ROWS:  # the estimators table's cells, as stored
+        r = rows.setdefault(name, {"run_args": ests[name].run_args(), "sets": {}})
+        for s in set(HELD_OUT) | set(RULE_SETS):
+            r["sets"][s] = {"prediction": table[name]["sets"][s]["prediction"], "from": "results/estimators.json"}
+    save_result(out, "online_check", {"rows": rows, "sets": list(SETS)}, command=command)
+    rows = measure_rows({n: ests[n] for n in ROWS}, fresh, Path(args.runs), out, "online_check", {"sets": list(SETS)}, command)
+    pick = default_rule_pick(rows, incumbent=ROWS[0], sets=SETS, held_out=SETS)
+    print(f"the rule over the held-out sets picks: {pick}", flush=True)
+    save_result(out, "online_check", {"rows": rows, "sets": list(SETS), "pick": pick}, command=command)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
