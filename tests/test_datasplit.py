@@ -386,7 +386,8 @@ def test_where_run_cannot_adapt_it_takes_the_fallback_picked_on_held_out_data(mo
     """The fallback (a sequence run's default cannot adapt): scripts/fallback_check.py's rule (the lowest
     held-out mean over the rows without adaptation) picks FALLBACK_ROW, which is the default row without
     its adaptation, combined as FALLBACK_MODE, and passes the jitter guard; adapt_or_skip takes that mode
-    where the run could not adapt and the combination is the default one, and keeps any other."""
+    where the run could not adapt and the combination is the default one not asked for, and keeps any
+    other (and the default one where the command line names it)."""
     import dataclasses
 
     from monoprior.cli import cmd_adapt, cmd_run
@@ -421,6 +422,15 @@ def test_where_run_cannot_adapt_it_takes_the_fallback_picked_on_held_out_data(mo
     assert out.adaptation["why"].startswith("one tuple; without adaptation the hybrid combines as blend")
     local = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, hybrid=HybridConfig(mode="local")))
     assert cmd_run.adapt_or_skip(local).estimator.hybrid.mode == "local"  # a combination asked for is kept
+    # ... the default one too, when the command line (or its --config file) names it
+    assert cmd_run.adapt_or_skip(cfg, keep_mode=True).estimator.hybrid.mode == HybridConfig().mode
+    (tmp_path / "c.json").write_text(json.dumps({"estimator": {"hybrid": {"mode": "frame"}}}))
+    (tmp_path / "d.json").write_text(json.dumps({"estimator": {"hybrid": {"far_weights": "auto"}}}))
+    assert cmd_run.hybrid_mode_given(["SEQ", "--hybrid-mode", "frame"])
+    assert cmd_run.hybrid_mode_given(["SEQ", "--estimator.hybrid.mode=frame"])
+    assert cmd_run.hybrid_mode_given(["SEQ", "--config", str(tmp_path / "c.json")])
+    assert not cmd_run.hybrid_mode_given(["SEQ", "--config", str(tmp_path / "d.json"), "--no-flip"])
+    assert not cmd_run.hybrid_mode_given(["SEQ", "--config", "lite", "--estimator.hybrid.far-weights", "auto"])
     net = dataclasses.replace(cfg, estimator=dataclasses.replace(cfg.estimator, model="mpf"))
     assert cmd_run.adapt_or_skip(net).estimator == net.estimator
 

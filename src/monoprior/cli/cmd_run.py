@@ -117,13 +117,30 @@ def adapt_then_configure(cfg, min_tuples: int = 1, max_jitter_m: float | None = 
                                adapt=dataclasses.replace(cfg.adapt, enabled=False), adaptation=figures)
 
 
-def adapt_or_skip(cfg):
+def hybrid_mode_given(argv: list[str]) -> bool:
+    """Whether a ``run`` command line sets the hybrid's combination: ``--hybrid-mode`` /
+    ``--estimator.hybrid.mode``, or ``--config FILE`` with ``estimator.hybrid.mode`` (a run's run.json
+    records it). The parser takes no abbreviations, so these are its only spellings."""
+    from monoprior.cli.tree import config_file_argument
+    from monoprior.model import PRESETS
+
+    flags = ("--hybrid-mode", "--estimator.hybrid.mode")
+    if any(a in flags or a.startswith(tuple(f + "=" for f in flags)) for a in argv):
+        return True
+    path, _ = config_file_argument(argv)
+    if path is None or path in PRESETS:
+        return False
+    hybrid = (read_config_file(path).get("estimator") or {}).get("hybrid") or {}
+    return isinstance(hybrid, dict) and "mode" in hybrid
+
+
+def adapt_or_skip(cfg, keep_mode: bool = False):
     """Adapt first (:func:`adapt_then_configure`). By default (``adapt.enabled`` None) a run with nothing to
     adapt (``--model geometric``, untrained weights, fewer keyframe tuples than the held-out check needs)
     or with metric poses that jitter above ``monoprior inspect``'s hint (the pseudo-labels would carry the
     pose error) goes on without, saying why, and the hybrid's default combination then becomes
-    :data:`FALLBACK_MODE` (another ``--hybrid-mode`` is kept); ``--adapt`` adapts whatever the tuples and
-    poses, or fails in one line."""
+    :data:`FALLBACK_MODE`, unless ``keep_mode`` (the user gave ``--hybrid-mode``, :func:`hybrid_mode_given`,
+    whichever mode); ``--adapt`` adapts whatever the tuples and poses, or fails in one line."""
     import dataclasses
 
     from monoprior.cli.cmd_adapt import NothingToAdapt
@@ -138,11 +155,11 @@ def adapt_or_skip(cfg):
     except NothingToAdapt as e:
         why = e.problem
         estimator = cfg.estimator
-        if cfg.model == "hybrid" and estimator.hybrid.mode == HybridConfig().mode != FALLBACK_MODE:
+        if cfg.model == "hybrid" and not keep_mode and estimator.hybrid.mode == HybridConfig().mode != FALLBACK_MODE:
             # the default combination suits the adapted network; without adaptation the fallback's does
             estimator = dataclasses.replace(estimator, hybrid=dataclasses.replace(estimator.hybrid, mode=FALLBACK_MODE))
             why += (f"; without adaptation the hybrid combines as {FALLBACK_MODE} (the fallback on held-out data, README; "
-                    f"--no-adapt keeps --hybrid-mode)")
+                    f"--hybrid-mode or --no-adapt keeps the combination)")
         print(f"monoprior run: no test-time adaptation: {why}", file=sys.stderr)
         return dataclasses.replace(cfg, estimator=estimator, adapt=dataclasses.replace(cfg.adapt, enabled=False),
                                    adaptation={"ran": False, "why": why})
@@ -159,7 +176,7 @@ def main(argv: list[str]) -> int:
     cfg = parse_argv(argv)
     set_threads(cfg.threads)
     if cfg.adapt.enabled is not False:
-        cfg = adapt_or_skip(cfg)
+        cfg = adapt_or_skip(cfg, keep_mode=hybrid_mode_given(argv))
     summary = run_job(cfg)
     if summary.note:
         print(f"monoprior run: {summary.note}")
