@@ -46,7 +46,7 @@ def main(argv=None) -> int:
     prev = Path(args.out) / "far_tails.json"
     rows: dict = json.loads(prev.read_text())["data"]["rows"] if prev.is_file() else {}
     command = "python scripts/far_tails.py" + "".join(f" --far-weights {w}" for w in args.far_weights)
-    runs = [(s, f"{seqs[0].command()} {SCALE}") for s, seqs in sets.items()] + [("sample", f"{sample_dir} --no-adapt")]
+    runs = [(s, f"{seqs[0].command()} {SCALE}") for s, seqs in sets.items()] + [("sample", f"{sample_dir} --no-adapt --hybrid-mode frame")]
     for s, read in runs:
         base = f"{sys.executable} -m monoprior run {read} --threads 1 --no-progress --no-fuse"
         first = Path(args.runs) / s / "far"
@@ -60,7 +60,7 @@ def main(argv=None) -> int:
             if row == "far" or adapted is None:  # (the sample: not adapted, every row as it is)
                 cmd = f"{base} --out {out} {extra}"
             else:  # the first run's adapted weights, no second adaptation: paired with it
-                cmd = f"{base} --out {out} --weights {adapted} --prior learned --no-adapt {extra}"
+                cmd = f"{base} --out {out} --weights {adapted} --prior learned --no-adapt --hybrid-mode frame {extra}"
             subprocess.run(cmd, shell=True, check=True, capture_output=True, cwd=REPO)
             p = json.loads((out / "metrics.json").read_text())["depth"]["prediction"]
             rows.setdefault(row, {})[s] = {"abs_rel": p["abs_rel"], "delta_125": p["delta_125"], "scale_ratio_mad": p["scale_ratio_mad"],

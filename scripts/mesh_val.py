@@ -6,10 +6,11 @@ results/mesh_val.json.
 
 For TUM fr1_xyz val (``--start 279``) and ICL-NUIM kt2 val (``--start 660``): ``monoprior run`` with
 the plane sweep (``--model geometric --filter``), the network (``--prior fastdepth --weights
-mpf-lite-fastdepth --filter --no-adapt``) and the hybrid with the shipped default weights: its own depth
+mpf-lite-fastdepth --filter --no-adapt``) and the hybrid with the shipped default weights (``--no-adapt
+--hybrid-mode frame``, the default's combination): its own depth
 filtered (``--mesh-from estimator``), ``--fuse-geometric`` (= ``--mesh-from both``: its plane sweep's
 filtered depth, the hybrid's in its holes), ``--mesh-from sweep`` (the plane sweep's filtered depth
-alone), ``--online`` (no adaptation; the default mesh stream, ``--mesh-from matches``: the sweep's kept
+alone), ``--online`` (no adaptation, combined as blend; the default mesh stream, ``--mesh-from matches``: the sweep's kept
 matches, the network's depth rescaled to them in their holes) and no option at all (``monoprior run SEQ``:
 adaptation, then the same), each ``--threads 1``, and GT depth given as the prediction for the
 same keyframes (:func:`monoprior.evaluation.protocol.gt_as_prediction`: the GT written as the run's
@@ -34,9 +35,9 @@ SETS = {"tum_val": (DATA / "tum" / "rgbd_dataset_freiburg1_xyz", 279),
 RUNS = {"plane_sweep": ["--model", "geometric", "--filter", "--prior-weights", str(WEIGHTS)],
         "network": ["--prior", "fastdepth", "--prior-weights", str(WEIGHTS), "--weights", "mpf-lite-fastdepth", "--filter",
                     "--no-adapt"],
-        "hybrid": ["--model", "hybrid", "--filter", "--mesh-from", "estimator", "--no-adapt"],
-        "hybrid_fuse": ["--model", "hybrid", "--fuse-geometric", "--no-adapt"],
-        "hybrid_sweep": ["--mesh-from", "sweep", "--no-adapt"],
+        "hybrid": ["--model", "hybrid", "--hybrid-mode", "frame", "--filter", "--mesh-from", "estimator", "--no-adapt"],
+        "hybrid_fuse": ["--model", "hybrid", "--hybrid-mode", "frame", "--fuse-geometric", "--no-adapt"],
+        "hybrid_sweep": ["--mesh-from", "sweep", "--no-adapt", "--hybrid-mode", "frame"],
         "online": ["--online"],
         "default": []}
 

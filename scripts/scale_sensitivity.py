@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-ROWS = {"default": "", "frame": "--no-adapt", "network": "--model mpf --no-adapt"}
+ROWS = {"default": "", "frame": "--no-adapt --hybrid-mode frame", "network": "--model mpf --no-adapt"}
 RANGES = ("auto", "0.39 7.8")
 
 

@@ -435,6 +435,34 @@ def test_where_run_cannot_adapt_it_takes_the_fallback_picked_on_held_out_data(mo
     assert cmd_run.adapt_or_skip(net).estimator == net.estimator
 
 
+def test_without_adaptation_run_combines_as_the_held_out_checks_picked(monkeypatch, tmp_path):
+    """--no-adapt runs the fallback check's rows and --online the online check's: scripts/online_check.py's
+    rule (the lowest held-out mean) picks ONLINE_ROW, which is --online's row of the estimators table combined
+    as FALLBACK_MODE; run's --no-adapt and --online then combine so, unless the command line names a mode."""
+    from monoprior.cli import cmd_adapt, cmd_run
+    from monoprior.evaluation.result_tables import ONLINE_CHECK_SETS, ONLINE_ROW, fallback_rule_pick
+    from monoprior.model.hybrid import HybridConfig
+
+    check = json.loads((REPO / "results" / "online_check.json").read_text())["data"]["rows"]
+    assert fallback_rule_pick(check, incumbent="hybrid-frame-online", cols=ONLINE_CHECK_SETS) == ONLINE_ROW
+    rows = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
+    online, frame = (dict(rows[n]["key"]) for n in (ONLINE_ROW, "hybrid-frame-online"))
+    assert HybridConfig(**online.pop("model_config")).mode == cmd_run.FALLBACK_MODE
+    unset = lambda key: {k: v for k, v in key.items() if v is not None}  # fields newer than a key: unset
+    assert HybridConfig(**frame.pop("model_config")).mode == "frame" and unset(online) == unset(frame)
+
+    def never(*a, **kw):
+        raise AssertionError("adapted")
+
+    monkeypatch.setattr(cmd_adapt, "run_adaptation", never)
+    for flags, mode in ((["--online"], cmd_run.FALLBACK_MODE), (["--no-adapt"], cmd_run.FALLBACK_MODE),
+                        (["--online", "--hybrid-mode", "frame"], "frame"), (["--hybrid-mode", "frame", "--no-adapt"], "frame"),
+                        (["--no-adapt", "--hybrid-mode", "local"], "local"), (["--online", "--model", "mpf"], "frame")):
+        argv = ["SEQ", "--out", str(tmp_path), *flags]
+        cfg = cmd_run.configure_adaptation(cmd_run.config_from_argv(argv), argv)
+        assert cfg.estimator.hybrid.mode == mode and not cfg.adapt.enabled, flags
+
+
 def test_on_clips_run_does_what_the_two_clip_tables_picked(monkeypatch, tmp_path):
     """scripts/short_clips.py (its decided rows) and scripts/clip_gate.py both pick adapting every clip
     (``SHORT_CLIPS_DEFAULT``), so run's default adapts from RUN_MIN_TUPLES (below the held-out check's
@@ -543,14 +571,14 @@ def test_the_far_range_check_reads_validation_video_and_the_sample_never_the_tes
 
 
 def test_the_clip_fresh_room_and_fallback_checks_never_read_a_test_set():
-    """scripts/short_clips.py, clip_gate.py, fresh_rooms.py and fallback_check.py choose run's behaviour
+    """scripts/short_clips.py, clip_gate.py, fresh_rooms.py, fallback_check.py and online_check.py choose run's behaviour
     (or confirm it): none of them loads a test set, and none of their stored results holds a test set's
     name or folder (configs/test_sets.json: the SUN3D study room is test only)."""
     from monoprior.io.datasplit import test_set_folders
 
     tests = set(json.loads((REPO / "configs" / "test_sets.json").read_text())["sets"])
     folders = [f.parent.name for fs in test_set_folders().values() for f in fs]  # sun3d_studyroom
-    for script in ("short_clips", "clip_gate", "fresh_rooms", "fallback_check"):
+    for script in ("short_clips", "clip_gate", "fresh_rooms", "fallback_check", "online_check"):
         text = (REPO / "scripts" / f"{script}.py").read_text()
         assert not any(t in text for t in ("load_test_sets", "evaluate_test_sets", "test_sets.json", *tests)), script
         result = (REPO / "results" / f"{script}.json").read_text()

@@ -88,9 +88,27 @@ def config_from_argv(argv: list[str], prog: str = "monoprior run", description: 
 
 
 ADAPT_DIR = "adapt"  # OUT/adapt/: the adapted weights and their card (run --adapt)
-# the hybrid's combination where run's default cannot adapt (the default combination, frame, is the adapted
-# network's): blend, the lowest mean on held-out data (scripts/fallback_check.py; result_tables.FALLBACK_ROW)
+# the hybrid's combination in a run without adaptation (the default combination, frame, is the adapted
+# network's): blend, the lowest mean on held-out data, where run cannot adapt and with --no-adapt
+# (scripts/fallback_check.py; result_tables.FALLBACK_ROW) and in the online pass (scripts/online_check.py)
 FALLBACK_MODE = "blend"
+
+
+def unadapted_combination(cfg, keep_mode: bool = False):
+    """``(cfg, note)`` of a run that goes on without adaptation: a hybrid whose combination is the default
+    one (frame, the adapted network's) and not asked for (``keep_mode``: :func:`hybrid_mode_given`)
+    combines as :data:`FALLBACK_MODE` and ``note`` says so; otherwise ``cfg`` as it is and no note."""
+    import dataclasses
+
+    from monoprior.model.hybrid import HybridConfig
+
+    hybrid = cfg.estimator.hybrid
+    if cfg.model != "hybrid" or keep_mode or hybrid.mode != HybridConfig().mode or hybrid.mode == FALLBACK_MODE:
+        return cfg, None
+    estimator = dataclasses.replace(cfg.estimator, hybrid=dataclasses.replace(hybrid, mode=FALLBACK_MODE))
+    return dataclasses.replace(cfg, estimator=estimator), (
+        f"without adaptation the hybrid combines as {FALLBACK_MODE} (the best on held-out data without adaptation, "
+        f"README; --hybrid-mode {hybrid.mode} keeps {hybrid.mode})")
 
 
 def adapt_then_configure(cfg, min_tuples: int = 1, max_jitter_m: float | None = None,
@@ -138,14 +156,12 @@ def adapt_or_skip(cfg, keep_mode: bool = False):
     """Adapt first (:func:`adapt_then_configure`). By default (``adapt.enabled`` None) a run with nothing to
     adapt (``--model geometric``, untrained weights, fewer keyframe tuples than the held-out check needs)
     or with metric poses that jitter above ``monoprior inspect``'s hint (the pseudo-labels would carry the
-    pose error) goes on without, saying why, and the hybrid's default combination then becomes
-    :data:`FALLBACK_MODE`, unless ``keep_mode`` (the user gave ``--hybrid-mode``, :func:`hybrid_mode_given`,
-    whichever mode); ``--adapt`` adapts whatever the tuples and poses, or fails in one line."""
+    pose error) goes on without, saying why, combined as :func:`unadapted_combination` says (``keep_mode``:
+    the user gave ``--hybrid-mode``); ``--adapt`` adapts whatever the tuples and poses, or fails in one line."""
     import dataclasses
 
     from monoprior.cli.cmd_adapt import NothingToAdapt
     from monoprior.io.inspect import JITTER_HINT_M
-    from monoprior.model.hybrid import HybridConfig
     from monoprior.training.adapt import RUN_MIN_TUPLES
 
     if cfg.adapt.enabled:  # asked for: adapt, or fail in one line
@@ -153,20 +169,27 @@ def adapt_or_skip(cfg, keep_mode: bool = False):
     try:
         return adapt_then_configure(cfg, min_tuples=RUN_MIN_TUPLES, max_jitter_m=JITTER_HINT_M)
     except NothingToAdapt as e:
-        why = e.problem
-        estimator = cfg.estimator
-        if cfg.model == "hybrid" and not keep_mode and estimator.hybrid.mode == HybridConfig().mode != FALLBACK_MODE:
-            # the default combination suits the adapted network; without adaptation the fallback's does
-            estimator = dataclasses.replace(estimator, hybrid=dataclasses.replace(estimator.hybrid, mode=FALLBACK_MODE))
-            why += (f"; without adaptation the hybrid combines as {FALLBACK_MODE} (the fallback on held-out data, README; "
-                    f"--hybrid-mode or --no-adapt keeps the combination)")
+        cfg, note = unadapted_combination(cfg, keep_mode)
+        why = e.problem + (f"; {note}" if note else "")
         print(f"monoprior run: no test-time adaptation: {why}", file=sys.stderr)
-        return dataclasses.replace(cfg, estimator=estimator, adapt=dataclasses.replace(cfg.adapt, enabled=False),
+        return dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=False),
                                    adaptation={"ran": False, "why": why})
 
 
 def parse_argv(argv: list[str]):
     return config_from_argv(argv)
+
+
+def configure_adaptation(cfg, argv: list[str]):
+    """The config ``run`` goes on with: adapted (or not) by :func:`adapt_or_skip`; with ``--no-adapt`` /
+    ``--online``, combined as :func:`unadapted_combination` says. A ``--hybrid-mode`` in ``argv`` is kept."""
+    keep_mode = hybrid_mode_given(argv)
+    if cfg.adapt.enabled is not False:
+        return adapt_or_skip(cfg, keep_mode=keep_mode)
+    cfg, note = unadapted_combination(cfg, keep_mode)
+    if note:
+        print(f"monoprior run: {note}", file=sys.stderr)
+    return cfg
 
 
 def main(argv: list[str]) -> int:
@@ -175,8 +198,7 @@ def main(argv: list[str]) -> int:
 
     cfg = parse_argv(argv)
     set_threads(cfg.threads)
-    if cfg.adapt.enabled is not False:
-        cfg = adapt_or_skip(cfg, keep_mode=hybrid_mode_given(argv))
+    cfg = configure_adaptation(cfg, argv)
     summary = run_job(cfg)
     if summary.note:
         print(f"monoprior run: {summary.note}")

@@ -212,9 +212,10 @@ def benchmarks_table(results: dict) -> str:
 MESH_SETS = {"tum_val": "TUM fr1_xyz val", "icl_val": "ICL-NUIM kt2 val"}
 MESH_RUNS = {"gt_depth": "GT depth as the prediction (the protocol's floor)",
              "plane_sweep": "`--model geometric --filter`, FastDepth fills its holes", "network": "`mpf-lite-fastdepth --filter`",
-             "hybrid": "hybrid, `--filter --mesh-from estimator` (its own depth)", "hybrid_fuse": "hybrid, `--mesh-from both`",
+             "hybrid": "hybrid (`--hybrid-mode frame`, no adaptation), `--filter --mesh-from estimator` (its own depth)",
+             "hybrid_fuse": "hybrid (`--hybrid-mode frame`, no adaptation), `--mesh-from both`",
              "hybrid_sweep": "hybrid, `--mesh-from sweep`",
-             "online": "`--online`: hybrid, `--mesh-from matches`, no adaptation, one network pass",
+             "online": "`--online`: hybrid combined as blend, `--mesh-from matches`, no adaptation, one network pass",
              "default": "`monoprior run SEQ` (the default: adaptation, hybrid with the flip average, `--mesh-from matches`)"}
 
 
@@ -285,7 +286,7 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-frame": "`--hybrid-mode frame --no-flip` (the default's combination, no adaptation, no flip average)",
                     "hybrid-blend": "`--hybrid-mode blend`",
                     "hybrid-local-wide": "`--hybrid-mode local`, 63-pixel scale window",
-                    "hybrid-frame-online": "`--online` (`--hybrid-mode frame`, no adaptation, no view averaging, poses as read, one network pass: the causal single pass)",
+                    "hybrid-frame-online": "`--online --hybrid-mode frame` (the causal single pass: no adaptation, no view averaging, poses as read, one network pass; combined as frame)",
                     "hybrid-frame-adapt-single": "`--no-flip`, no view averaging (`--view-window 0`): test-time adaptation, then `--hybrid-mode frame`",
                     "hybrid-frame-adapt": "`--no-flip` (the default without the flip average: test-time adaptation, `--hybrid-mode frame`, view averaging, poses smoothed when they jitter above 2 mm)",
                     "hybrid-frame-adapt-far": "`--no-flip` with the far-range network beyond 4 m (`--estimator.hybrid.far-weights auto`: `mpf-lite-far`)",
@@ -304,7 +305,7 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-fill-flip": "`--hybrid-mode fill --flip` (test-time flip average, no adaptation)",
                     "hybrid-blend-flip": "`--hybrid-mode blend --flip` (test-time flip average, no adaptation)",
                     "hybrid-fill-online": "`--online --hybrid-mode fill` (the causal single pass, combined as fill)",
-                    "hybrid-blend-online": "`--online --hybrid-mode blend` (the causal single pass, combined as blend)",
+                    "hybrid-blend-online": "`--online` (the causal single pass: no adaptation, no view averaging, poses as read, one network pass; combined as blend)",
                     "hybrid-fill-adapt-flip": "the default with `--hybrid-mode fill`",
                     "hybrid-local-adapt-flip": "the default with `--hybrid-mode local`",
                     "hybrid-blend-adapt-flip": "the default with `--hybrid-mode blend`",
@@ -335,6 +336,11 @@ DEFAULT_ROW = "hybrid-frame-adapt-flip"  # the estimators table's row that is ru
 FALLBACK_ROW = "hybrid-blend-flip"
 FALLBACK_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"),
                        ("fresh_rooms_b", "fresh rooms B"), ("fresh_rooms_b_posedrift", "fresh rooms B, pose drift"))
+# --online's combination (scripts/online_check.py: the lowest mean over held-out data, as the fallback's): blend
+ONLINE_ROW = "hybrid-blend-online"
+ONLINE_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"),
+                     ("fresh_rooms_c", "fresh rooms C"), ("fresh_rooms_c_posedrift", "fresh rooms C, pose drift"),
+                     ("fresh_rooms_c_posenoise", "fresh rooms C, pose jitter"))
 
 
 def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW, sets: tuple = RULE_SETS,
@@ -361,13 +367,14 @@ def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW, sets: tup
     return incumbent if incumbent in tied else min(tied, key=lambda n: band[n][0])
 
 
-def fallback_rule_pick(rows: dict, incumbent: str | None = FALLBACK_ROW) -> str | None:
+def fallback_rule_pick(rows: dict, incumbent: str | None = FALLBACK_ROW, cols: tuple = FALLBACK_CHECK_SETS) -> str | None:
     """What ``run`` should do where its adaptation is skipped: over the rows that do not adapt, the lowest
-    mean AbsRel over held-out data alone (:data:`FALLBACK_CHECK_SETS`: the default rule's held-out sources
-    and fresh procedural rooms, ``scripts/fallback_check.py``), at three decimals, a tie keeping
-    ``incumbent``. Run takes :data:`FALLBACK_ROW`; a table whose fallback pick is another row asks for
-    another fallback. Rows without every one of those sets (the estimators table's): None."""
-    sets = tuple(s for s, _ in FALLBACK_CHECK_SETS)
+    mean AbsRel over held-out data alone (``cols``, by default :data:`FALLBACK_CHECK_SETS`: the default
+    rule's held-out sources and fresh procedural rooms, ``scripts/fallback_check.py``; --online's:
+    :data:`ONLINE_CHECK_SETS`), at three decimals, a tie keeping ``incumbent``. Run takes
+    :data:`FALLBACK_ROW` (and :data:`ONLINE_ROW`); a table that picks another row asks for another choice.
+    Rows without every one of those sets (the estimators table's): None."""
+    sets = tuple(s for s, _ in cols)
     return default_rule_pick({n: x for n, x in rows.items() if not (x.get("key") or {}).get("adapt")}, incumbent,
                              sets=sets, held_out=sets)
 
@@ -534,7 +541,7 @@ def adapt_spread_table(results: dict) -> str:
 
 SHORT_CLIPS_DEFAULT = "adapt"  # the short-clips table's row that is run's default on clips (what a tie keeps)
 SHORT_CLIPS_RULE_ROWS = ("none", "adapt", "adapt-check1")  # the rows its rule picks between (scripts/short_clips.py)
-SHORT_CLIP_LABELS = {"none": "`monoprior run CLIP --no-adapt` (not adapted)",
+SHORT_CLIP_LABELS = {"none": "`monoprior run CLIP --no-adapt --hybrid-mode frame` (not adapted)",
                      "adapt": "`monoprior run CLIP --adapt` (adapted on every tuple, none held out)",
                      "adapt-check1": "`monoprior run CLIP --adapt-holdout 1` (one tuple held out: early stopping and the gate)",
                      "adapt-labelled": "adapted unless the pseudo-labels cover < 5 % of the pixels (none held out: "
@@ -621,27 +628,40 @@ def fresh_rooms_table(results: dict) -> str:
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
+def _held_out_check_table(r: dict, cols: tuple, incumbent: str, guard: tuple | None = None) -> str:
+    """Rows without adaptation decided on held-out data alone (:func:`fallback_rule_pick`'s rule over
+    ``cols``): per set AbsRel / δ<1.25 % / scale MAD, their mean (the rule's), a ``guard`` column
+    ((set, title), or None), the default rule's six-set mean beside it (deciding nothing), the pick."""
+    rows = r["data"]["rows"]
+    sets = tuple(s for s, _ in cols)
+    extra = [guard[0]] if guard else []
+    lines = ["| estimator (no adaptation) | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in cols)
+             + f" | mean of the {len(sets)} held-out | " + (f"{guard[1]} | " if guard else "")
+             + "mean of the default rule's 6 |", "|" + "---|" * (len(sets) + 3 + len(extra))]
+    mean = lambda v: fmt(sum(v) / len(v), "{:.4f}") if all(a is not None for a in v) else "–"
+    for name, x in rows.items():
+        p = {s: (x["sets"].get(s) or {}).get("prediction") or {} for s in set(sets) | set(RULE_SETS) | set(extra)}
+        lines.append(f"| {ESTIMATOR_LABELS.get(name, name)} | " + " | ".join(depth_cell(p[s]) for s in sets)
+                     + f" | {mean([p[s].get('abs_rel') for s in sets])} | " + "".join(f"{depth_cell(p[s])} | " for s in extra)
+                     + f"{mean([p[s].get('abs_rel') for s in RULE_SETS])} |")
+    pick = fallback_rule_pick(rows, incumbent, cols=cols)
+    note = (f"The lowest held-out mean (three decimals, a tie keeping {ESTIMATOR_LABELS.get(incumbent, incumbent).partition(' (')[0]}): "
+            f"{ESTIMATOR_LABELS.get(pick, pick)}.") if pick else ""
+    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+
+
 @renderer("fallback_check")
 def fallback_check_table(results: dict) -> str:
-    """Run's fallback decided on held-out data (``scripts/fallback_check.py``): per held-out set AbsRel /
-    δ<1.25 % / scale MAD, their mean (the rule's), the default rule's six-set mean beside it, the pick."""
-    r = need(results, "fallback_check")
-    rows = r["data"]["rows"]
-    sets = tuple(s for s, _ in FALLBACK_CHECK_SETS)
-    guard = "fresh_rooms_b_posenoise"  # the jitter guard's set (scripts/fallback_check.py)
-    lines = ["| estimator (no adaptation) | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in FALLBACK_CHECK_SETS)
-             + " | mean of the 4 held-out | fresh rooms B, pose jitter (the guard) | mean of the default rule's 6 |",
-             "|" + "---|" * (len(sets) + 4)]
-    for name, x in rows.items():
-        p = {s: (x["sets"].get(s) or {}).get("prediction") or {} for s in set(sets) | set(RULE_SETS) | {guard}}
-        held = [p[s].get("abs_rel") for s in sets]
-        six = [p[s].get("abs_rel") for s in RULE_SETS]
-        mean = lambda v: fmt(sum(v) / len(v), "{:.4f}") if all(a is not None for a in v) else "–"
-        lines.append(f"| {ESTIMATOR_LABELS.get(name, name)} | " + " | ".join(depth_cell(p[s]) for s in sets)
-                     + f" | {mean(held)} | {depth_cell(p[guard])} | {mean(six)} |")
-    pick = fallback_rule_pick(rows, incumbent="hybrid-frame-flip")  # the fallback when the check was written down
-    note = f"The lowest held-out mean (three decimals, a tie keeping the fallback): {ESTIMATOR_LABELS.get(pick, pick)}." if pick else ""
-    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+    """Run's combination without adaptation decided on held-out data (``scripts/fallback_check.py``), with
+    its jitter guard; the incumbent is the fallback when the check was written down."""
+    return _held_out_check_table(need(results, "fallback_check"), FALLBACK_CHECK_SETS, "hybrid-frame-flip",
+                                 guard=("fresh_rooms_b_posenoise", "fresh rooms B, pose jitter (the guard)"))
+
+
+@renderer("online_check")
+def online_check_table(results: dict) -> str:
+    """``--online``'s combination decided on held-out data (``scripts/online_check.py``)."""
+    return _held_out_check_table(need(results, "online_check"), ONLINE_CHECK_SETS, "hybrid-frame-online")
 
 
 @renderer("aspect")

@@ -82,7 +82,8 @@ class HybridConfig:
     then receives the sweep's matches as its hints). The local scale is the sweep's (``GeometricConfig.prior_scale*``)."""
 
     mode: str = "frame"
-    """fill, local, frame (default, chosen on the validation sets by the rule of docs/geometric.md), blend or network"""
+    """fill, local, frame (default, chosen on the validation sets by the rule of docs/geometric.md: run's adapted
+    network; a run without adaptation combines as blend unless this is given), blend or network"""
     fallback_scale: str = "prior"
     """a frame with too few kept matches to give a scale (GeometricConfig.min_scale_pixels): "prior" the
     monocular prior's metric scale (the network's own without a prior), "network" the network's own"""

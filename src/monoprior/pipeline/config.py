@@ -235,7 +235,7 @@ class AdaptOptions:
     """Test-time adaptation before the final pass (docs/adapt.md; monoprior.training.adapt.AdaptConfig)."""
 
     enabled: Annotated[bool | None, arg(aliases=("--adapt",), metavar="{True,False}")] = None
-    """fine-tune the network on this sequence first (no GT; OUT/adapt/), then run with it. Default (None): when the network is trained, the sequence gives 2+ keyframe tuples (some held out to check it from 6) and its metric poses jitter by at most 2 mm (inspect's pose jitter, times the depth range's scale), the best path on the validation sets (README); True (--adapt): whatever the tuples and poses; False (--no-adapt, --online): the causal single pass"""
+    """fine-tune the network on this sequence first (no GT; OUT/adapt/), then run with it. Default (None): when the network is trained, the sequence gives 2+ keyframe tuples (some held out to check it from 6) and its metric poses jitter by at most 2 mm (inspect's pose jitter, times the depth range's scale), the best path on the validation sets (README); True (--adapt): whatever the tuples and poses; False (--no-adapt; --online, the causal single pass): no adaptation, the hybrid then combining as blend unless --hybrid-mode is given"""
     time: Annotated[float, arg(aliases=("--adapt-time",))] = 300.0
     """seconds the whole adaptation may take (300 keyframes on 2 CPU cores)"""
     lr: Annotated[float | None, arg(aliases=("--adapt-lr",))] = None

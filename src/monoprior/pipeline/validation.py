@@ -197,7 +197,9 @@ class Estimator:
         a += [f"--weights {self.weights}"] if self.weights else []
         a += [f"--prior {self.prior}"] if self.prior else []
         a += [f"--prior-weights {self.prior_weights}"] if self.prior_weights else []
-        a += [f"--hybrid-mode {self.model_config.mode}"] if getattr(self.model_config, "mode", None) else []
+        mode = getattr(self.model_config, "mode", None)
+        # an adapted row with the default combination is run's default (blend where it cannot adapt): no --hybrid-mode
+        a += [f"--hybrid-mode {mode}"] if mode and not (self.adapt and mode == type(self.model_config)().mode) else []
         if self.model_config is not None and dataclasses.is_dataclass(self.model_config):
             default = type(self.model_config)()
             a += [_flag("estimator.hybrid", f.name, getattr(self.model_config, f.name))
