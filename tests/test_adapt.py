@@ -388,7 +388,9 @@ def test_run_adapts_by_default_from_two_tuples_and_checks_from_six(setup, tmp_pa
     assert short["training_tuples"] == len(data.tuples)
     assert "none held out (too few tuples)" in (tmp_path / "short" / "report.html").read_text()
     online = json.loads((tmp_path / "online" / "run.json").read_text())
-    assert "adaptation" not in online and online["config"]["adapt"]["enabled"] is False
+    assert online["adaptation"]["ran"] is False and online["config"]["adapt"]["enabled"] is False
+    assert online["adaptation"]["why"].startswith("--online; without adaptation the hybrid combines as blend")
+    assert online["config"]["estimator"]["hybrid"]["mode"] == "blend"
     # causal: no averaging over later keyframes, no pose smoothing (its fit looks 3 frames ahead)
     assert online["config"]["views"]["window"] == 0 and online["config"]["reader"]["smooth_poses"] == 0
     many = json.loads((tmp_path / "many" / "run.json").read_text())

@@ -461,6 +461,8 @@ def test_without_adaptation_run_combines_as_the_held_out_checks_picked(monkeypat
         argv = ["SEQ", "--out", str(tmp_path), *flags]
         cfg = cmd_run.configure_adaptation(cmd_run.config_from_argv(argv), argv)
         assert cfg.estimator.hybrid.mode == mode and not cfg.adapt.enabled, flags
+        assert not cfg.adaptation["ran"] and cfg.adaptation["why"].startswith("--online" if "--online" in flags else "--no-adapt")
+        assert ("combines as blend" in cfg.adaptation["why"]) == (mode == "blend"), flags  # the report says why
 
 
 def test_on_clips_run_does_what_the_two_clip_tables_picked(monkeypatch, tmp_path):

@@ -182,13 +182,20 @@ def parse_argv(argv: list[str]):
 
 def configure_adaptation(cfg, argv: list[str]):
     """The config ``run`` goes on with: adapted (or not) by :func:`adapt_or_skip`; with ``--no-adapt`` /
-    ``--online``, combined as :func:`unadapted_combination` says. A ``--hybrid-mode`` in ``argv`` is kept."""
+    ``--online``, combined as :func:`unadapted_combination` says, and run.json's ``adaptation`` (the report)
+    saying so unless the config already records one (a run.json given as ``--config``). A ``--hybrid-mode``
+    in ``argv`` is kept."""
+    import dataclasses
+
     keep_mode = hybrid_mode_given(argv)
     if cfg.adapt.enabled is not False:
         return adapt_or_skip(cfg, keep_mode=keep_mode)
     cfg, note = unadapted_combination(cfg, keep_mode)
     if note:
         print(f"monoprior run: {note}", file=sys.stderr)
+    if cfg.adaptation is None:
+        why = ("--online" if "--online" in argv else "--no-adapt") + (f"; {note}" if note else "")
+        cfg = dataclasses.replace(cfg, adaptation={"ran": False, "why": why})
     return cfg
 
 
