@@ -41,7 +41,6 @@ Writes results/fallback_check.json and prints the pick. Resumes: a measured cell
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -57,34 +56,12 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(REPO / "results"))
     args = ap.parse_args(argv)
 
-    from clip_gate import room_sets  # scripts/clip_gate.py, beside this script
-    from estimators import estimators  # scripts/estimators.py
-    from fresh_rooms import measure_rows  # scripts/fresh_rooms.py
-    from monoprior.evaluation.result_tables import RULE_SETS, fallback_rule_pick
+    from fresh_rooms import held_out_check  # scripts/fresh_rooms.py, beside this script
+    from monoprior.evaluation.result_tables import fallback_rule_pick
     from monoprior.evaluation.results import save_result
-    from monoprior.io.datasplit import load_split
-    from monoprior.pipeline.validation import validation_sets, with_reader_option
 
-    ests = estimators()
-    table = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
-    missing = [f"{n} {s}" for n in ROWS for s in set(HELD_OUT) | set(RULE_SETS) if s not in (table.get(n) or {}).get("sets", {})]
-    if missing:
-        raise SystemExit(f"results/estimators.json lacks {', '.join(missing)}: python scripts/estimators.py --only "
-                         f"{','.join(ROWS)} --no-test")
-    split = load_split(REPO / "configs" / "data_split.json")
-    rooms, drift = room_sets(split, REPO, *FRESH_B)
-    jitter = dict(validation_sets(split, REPO, only=["tum_val_posenoise"]).sets["tum_val_posenoise"][0].options)["pose_noise"]
-    fresh = {"fresh_rooms_b": rooms, "fresh_rooms_b_posedrift": drift,
-             "fresh_rooms_b_posenoise": with_reader_option(rooms, "pose_noise", jitter)}
     out, command = Path(args.out), "python scripts/fallback_check.py"
-    path = out / "fallback_check.json"
-    rows = json.loads(path.read_text())["data"]["rows"] if path.is_file() else {}
-    for name in ROWS:  # the estimators table's cells, as stored
-        r = rows.setdefault(name, {"run_args": ests[name].run_args(), "sets": {}})
-        for s in set(HELD_OUT) | set(RULE_SETS):
-            r["sets"][s] = {"prediction": table[name]["sets"][s]["prediction"], "from": "results/estimators.json"}
-    save_result(out, "fallback_check", {"rows": rows, "sets": list(SETS)}, command=command)
-    rows = measure_rows({n: ests[n] for n in ROWS}, fresh, Path(args.runs), out, "fallback_check", {"sets": list(SETS)}, command)
+    rows = held_out_check(ROWS, HELD_OUT, ("fresh_rooms_b", *FRESH_B), Path(args.runs), out, "fallback_check", SETS, command)
     pick = fallback_rule_pick(rows, incumbent=ROWS[0])  # the fallback when this was written down
     print(f"the rule over the held-out sets picks: {pick}", flush=True)
     guard = {n: round(rows[n]["sets"]["fresh_rooms_b_posenoise"]["prediction"]["abs_rel"], 3) for n in ("hybrid-frame-flip", pick)}

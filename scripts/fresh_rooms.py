@@ -63,6 +63,44 @@ def measure_rows(ests: dict, sets: dict, runs: Path, out: Path, result: str, dat
     return stored()
 
 
+def held_out_check(names: tuple, held_out: tuple, fresh: tuple, runs: Path, out: Path, result: str, sets: tuple,
+                   command: str) -> dict:
+    """The rows of a check decided on held-out data alone (``scripts/fallback_check.py``,
+    ``scripts/online_check.py``): for each estimators-table row of ``names``, its stored cells of the
+    ``held_out`` sets and of the default rule's sets (results/estimators.json; missing ones: exit, naming
+    the command that measures them), then its cells of fresh rooms ``fresh`` = (prefix, first scene index,
+    count), made on first use as ``scripts/clip_gate.py`` makes its rooms: exact (``prefix``), under
+    ``icl_val_posedrift``'s drift (``prefix_posedrift``) and ``tum_val_posenoise``'s jitter
+    (``prefix_posenoise``), measured by :func:`measure_rows` into ``out/result.json``."""
+    from clip_gate import room_sets  # scripts/clip_gate.py, beside this script
+    from estimators import estimators  # scripts/estimators.py
+    from monoprior.evaluation.result_tables import RULE_SETS
+    from monoprior.evaluation.results import save_result
+    from monoprior.io.datasplit import load_split
+    from monoprior.pipeline.validation import validation_sets, with_reader_option
+
+    ests = estimators()
+    table = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
+    stored = set(held_out) | set(RULE_SETS)
+    missing = [f"{n} {s}" for n in names for s in stored if s not in (table.get(n) or {}).get("sets", {})]
+    if missing:
+        raise SystemExit(f"results/estimators.json lacks {', '.join(missing)}: python scripts/estimators.py --only "
+                         f"{','.join(names)} --no-test")
+    split = load_split(REPO / "configs" / "data_split.json")
+    prefix, first, count = fresh
+    rooms, drift = room_sets(split, REPO, first, count)
+    jitter = dict(validation_sets(split, REPO, only=["tum_val_posenoise"]).sets["tum_val_posenoise"][0].options)["pose_noise"]
+    made = {prefix: rooms, f"{prefix}_posedrift": drift, f"{prefix}_posenoise": with_reader_option(rooms, "pose_noise", jitter)}
+    path = out / f"{result}.json"
+    rows = json.loads(path.read_text())["data"]["rows"] if path.is_file() else {}
+    for name in names:  # the estimators table's cells, as stored
+        r = rows.setdefault(name, {"run_args": ests[name].run_args(), "sets": {}})
+        for s in stored:
+            r["sets"][s] = {"prediction": table[name]["sets"][s]["prediction"], "from": "results/estimators.json"}
+    save_result(out, result, {"rows": rows, "sets": list(sets)}, command=command)
+    return measure_rows({n: ests[n] for n in names}, made, runs, out, result, {"sets": list(sets)}, command)
+
+
 def main(argv=None) -> int:
     from monoprior.evaluation.result_tables import DEFAULT_ROW
 
