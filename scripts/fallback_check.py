@@ -29,9 +29,9 @@ same rooms with ``tum_val_posenoise``'s independent jitter, read as run reads th
 jitter) is measured for every row too: blend stays run's fallback only if its AbsRel there is not
 worse than frame's at three decimals; else the fallback stays frame.
 
-It picked ``hybrid-blend-flip`` (held-out mean 0.111 against 0.127 for frame, 0.116 for fill). Run's
-fallback path does not take it yet: run must then choose the combination once it knows whether it
-adapted (the next change; ``--hybrid-mode blend --no-adapt`` gives it meanwhile).
+It picked ``hybrid-blend-flip`` (held-out mean 0.111 against 0.127 for frame, 0.116 for fill) and the
+guard kept it: where run cannot adapt, and with ``--no-adapt`` (these rows are its runs), the hybrid
+combines as blend unless ``--hybrid-mode`` is given (``cmd_run.FALLBACK_MODE``).
 
     OMP_NUM_THREADS=1 python scripts/fallback_check.py
 
