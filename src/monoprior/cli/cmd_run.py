@@ -194,7 +194,8 @@ def configure_adaptation(cfg, argv: list[str]):
     if note:
         print(f"monoprior run: {note}", file=sys.stderr)
     if cfg.adaptation is None:
-        why = ("--online" if "--online" in argv else "--no-adapt") + (f"; {note}" if note else "")
+        asked = next((f for f in ("--online", "--no-adapt") if f in argv), "adapt.enabled false")
+        why = asked + (f"; {note}" if note else "")
         cfg = dataclasses.replace(cfg, adaptation={"ran": False, "why": why})
     return cfg
 
