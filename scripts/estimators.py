@@ -94,6 +94,9 @@ def estimators() -> dict:
     # --online with the other combinations (scripts/online_check.py)
     for mode in ("fill", "blend"):
         rows[f"hybrid-{mode}-online"] = dataclasses.replace(rows["hybrid-frame-online"], model_config=HybridConfig(mode=mode))
+    # --online with its poses smoothed by trailing fits over 7 / 15 frames (scripts/online_smooth_check.py)
+    for k in (3, 7):
+        rows[f"hybrid-blend-online-causal{k}"] = dataclasses.replace(rows["hybrid-blend-online"], smooth_poses=k, smooth_causal=True)
     # the default with the other combinations (its adaptation reused: paired with it)
     for mode in ("fill", "local", "blend"):
         rows[f"hybrid-{mode}-adapt-flip"] = dataclasses.replace(rows["hybrid-frame-adapt-flip"], model_config=HybridConfig(mode=mode))
@@ -186,7 +189,7 @@ def adaptation_group(est) -> str | None:
     if not est.adapt:
         return None
     return json.dumps({k: getattr(est, k) for k in ("weights", "prior", "prior_weights", "flip", "smooth_poses", "size",
-                                                  "adapt_seed", "adapt_pseudo_far", "geometric")},
+                                                  "adapt_seed", "adapt_pseudo_far", "geometric", "smooth_causal")},
                       sort_keys=True, default=str)
 
 

@@ -1,0 +1,62 @@
+#!/usr/bin/env python
+"""Online smoothing check: should ``monoprior run --online`` smooth its poses with a trailing fit?
+
+``--online`` reads the poses as they are (``--smooth-poses 0``): the default's smoothing fits each pose
+over the 7 frames around it, 3 of them after it, which a causal pass does not have. Poses that jitter
+cost the online pass much (``scripts/online_check.py``: fresh rooms 0.155 exact, 0.218 with TUM-style
+jitter). ``--smooth-causal`` fits each pose over the 2K + 1 frames up to it instead (a quadratic fit
+evaluated at its last frame: constant acceleration kept exactly, independent jitter shrinks by a
+little over a tenth for K = 3 and about a third for K = 7; drift is left). This decides whether
+``--online`` takes it, on held-out data only:
+
+- ``synthetic_val`` and ``record3d_door``: the default rule's held-out sources (cells of the estimators
+  table, ``python scripts/estimators.py --only hybrid-blend-online-causal3,hybrid-blend-online-causal7 --no-test``);
+- ``fresh_rooms_d``, ``fresh_rooms_d_posedrift`` and ``fresh_rooms_d_posenoise``: six more procedural rooms
+  that nothing has read (scene indices 7018-7023, made on first use as ``scripts/clip_gate.py`` makes its
+  rooms), exact, under ``icl_val_posedrift``'s drift and under ``tum_val_posenoise``'s jitter.
+
+Rows: ``hybrid-blend-online`` (``--online`` now: poses as read), ``hybrid-blend-online-causal3`` and
+``hybrid-blend-online-causal7`` (``--smooth-poses 3`` / ``7 --smooth-causal``: trailing fits over 7 / 15
+frames). The decision, written down before any cell of the two new rows was measured: the row with the
+lowest mean AbsRel over the five sets, at three decimals (a tie keeps the poses as read), is what
+``--online`` does with its poses; the default rule's six sets are reported beside it and decide nothing.
+No test set is read.
+
+    OMP_NUM_THREADS=1 python scripts/online_smooth_check.py
+
+Writes results/online_smooth_check.json and prints the pick. Resumes: a measured cell is kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+ROWS = ("hybrid-blend-online", "hybrid-blend-online-causal3", "hybrid-blend-online-causal7")
+FRESH_D = (7018, 6)  # scene indices 7018-7023
+HELD_OUT = ("synthetic_val", "record3d_door")  # the default rule's held-out sources (estimators table cells)
+SETS = HELD_OUT + ("fresh_rooms_d", "fresh_rooms_d_posedrift", "fresh_rooms_d_posenoise")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", default=str(REPO / "runs" / "online_smooth_check"))
+    ap.add_argument("--out", default=str(REPO / "results"))
+    args = ap.parse_args(argv)
+
+    from fresh_rooms import held_out_check  # scripts/fresh_rooms.py, beside this script
+    from monoprior.evaluation.result_tables import default_rule_pick
+    from monoprior.evaluation.results import save_result
+
+    out, command = Path(args.out), "python scripts/online_smooth_check.py"
+    rows = held_out_check(ROWS, HELD_OUT, ("fresh_rooms_d", *FRESH_D), Path(args.runs), out, "online_smooth_check", SETS,
+                          command)
+    pick = default_rule_pick(rows, incumbent=ROWS[0], sets=SETS, held_out=SETS)
+    print(f"the rule over the held-out sets picks: {pick}", flush=True)
+    save_result(out, "online_smooth_check", {"rows": rows, "sets": list(SETS), "pick": pick}, command=command)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
