@@ -169,30 +169,77 @@ def test_aspect_size_known_answers_and_bad_input():
         g.aspect_size(0, 480, 1000, 32)
 
 
-def test_trajectory_smoothing_keeps_smooth_motion_and_shrinks_jitter():
-    """smooth_trajectory_np: a camera at constant acceleration turning at constant angular velocity comes
-    back exactly; independent per-pose noise on it shrinks to well under its size; half-window 0 is the
-    identity."""
-    from monoprior.geometry.poses import smooth_trajectory_np, so3_exp_np, so3_log_np
+def _smooth_motion(n: int) -> np.ndarray:
+    """``(n, 4, 4)`` world_T_cam of a camera at constant acceleration turning at constant angular velocity."""
+    from monoprior.geometry.poses import so3_exp_np
 
-    n = 40
     t = np.arange(n, dtype=np.float64)
     T = np.tile(np.eye(4), (n, 1, 1))
     w = np.array([0.01, -0.02, 0.005])
     for i in range(n):
         T[i, :3, :3] = so3_exp_np(w * i) @ so3_exp_np(np.array([0.3, 0.1, -0.2]))
         T[i, :3, 3] = [0.01 * t[i] + 0.0005 * t[i] ** 2, -0.02 * t[i], 1.0 + 0.0002 * t[i] ** 2]
+    return T
+
+
+def _jittered(T: np.ndarray, seed: int = 0) -> np.ndarray:
+    """``T`` with independent per-pose noise: 5 mm and 0.2 degrees per axis."""
+    from monoprior.geometry.poses import so3_exp_np
+
+    rng = np.random.default_rng(seed)
+    noisy = T.copy()
+    for i in range(len(T)):
+        noisy[i, :3, 3] += 0.005 * rng.standard_normal(3)
+        noisy[i, :3, :3] = noisy[i, :3, :3] @ so3_exp_np(np.deg2rad(0.2) * rng.standard_normal(3))
+    return noisy
+
+
+def _pose_errors(A: np.ndarray, T: np.ndarray, frames) -> tuple[float, float]:
+    """RMS translation (m) and rotation (rad) error of ``A`` against ``T`` over ``frames``."""
+    from monoprior.geometry.poses import so3_log_np
+
+    t = np.sqrt(np.mean([np.sum((A[i, :3, 3] - T[i, :3, 3]) ** 2) / 3 for i in frames]))
+    r = np.sqrt(np.mean([np.sum(so3_log_np(A[i, :3, :3].T @ T[i, :3, :3]) ** 2) for i in frames]))
+    return float(t), float(r)
+
+
+def test_trajectory_smoothing_keeps_smooth_motion_and_shrinks_jitter():
+    """smooth_trajectory_np: a camera at constant acceleration turning at constant angular velocity comes
+    back exactly; independent per-pose noise on it shrinks to well under its size; half-window 0 is the
+    identity."""
+    from monoprior.geometry.poses import smooth_trajectory_np
+
+    n = 40
+    T = _smooth_motion(n)
     S = smooth_trajectory_np(T, 3)
     assert np.allclose(S, T, atol=1e-9)
     assert np.allclose(smooth_trajectory_np(T, 0), T)
-    rng = np.random.default_rng(0)
-    noisy = T.copy()
-    for i in range(n):
-        noisy[i, :3, 3] += 0.005 * rng.standard_normal(3)
-        noisy[i, :3, :3] = noisy[i, :3, :3] @ so3_exp_np(np.deg2rad(0.2) * rng.standard_normal(3))
+    noisy = _jittered(T)
     S = smooth_trajectory_np(noisy, 3)
-    inner = slice(3, n - 3)
-    err_t = lambda A: np.sqrt(np.mean((A[inner, :3, 3] - T[inner, :3, 3]) ** 2))
-    err_r = lambda A: np.sqrt(np.mean([np.sum(so3_log_np(A[i, :3, :3].T @ T[i, :3, :3]) ** 2) for i in range(3, n - 3)]))
-    assert err_t(S) < 0.7 * err_t(noisy) and err_r(S) < 0.7 * err_r(noisy)
+    inner = range(3, n - 3)
+    (st, sr), (nt, nr) = _pose_errors(S, T, inner), _pose_errors(noisy, T, inner)
+    assert st < 0.7 * nt and sr < 0.7 * nr
     assert np.allclose(np.linalg.det(S[:, :3, :3]), 1.0)
+
+
+def test_causal_trajectory_smoothing_reads_no_later_pose():
+    """smooth_trajectory_np(causal=True): each pose from the 2K+1 poses up to it, so changing every later
+    pose changes none before; smooth motion comes back exactly; independent noise shrinks by about the
+    quadratic fit's end-point factor (sqrt of its leverage: 0.87 for 7 poses, 0.68 for 15), less than
+    the centred fit's 0.58."""
+    from monoprior.geometry.poses import smooth_trajectory_np
+
+    n = 300
+    T = _smooth_motion(n)
+    assert np.allclose(smooth_trajectory_np(T, 3, causal=True), T, atol=1e-9)
+    noisy = _jittered(T, seed=1)
+    S = smooth_trajectory_np(noisy, 7, causal=True)
+    later = noisy.copy()
+    later[150:, :3, 3] += 1.0
+    assert np.array_equal(smooth_trajectory_np(later, 7, causal=True)[:150], S[:150])
+    assert not np.allclose(smooth_trajectory_np(noisy, 7)[:150], S[:150])  # the centred fit reads ahead
+    frames = range(14, n)
+    for k, factor in ((7, 0.68), (3, 0.87)):
+        st, sr = _pose_errors(smooth_trajectory_np(noisy, k, causal=True), T, frames)
+        nt, nr = _pose_errors(noisy, T, frames)
+        assert factor - 0.1 < st / nt < factor + 0.1 and factor - 0.1 < sr / nr < factor + 0.1, (k, st / nt, sr / nr)

@@ -567,6 +567,13 @@ def test_smooth_poses_auto_smooths_jitter_above_the_hint_and_keeps_other_poses(s
     assert opts["smooth_poses"] == 0
     np.testing.assert_array_equal(as_read, read_sequence(str(sample_dir), pose_noise="0.005,0").poses())
     assert np.abs(auto[:, :3, 3] - as_read[:, :3, 3]).max() > 1e-3  # the smoothing moved the centres
+    # --smooth-causal: the same jitter fitted over the frames up to each pose, given K or by auto
+    from monoprior.geometry.poses import smooth_trajectory_np
+
+    causal, opts = poses(pose_noise="0.005,0", smooth_poses=3, smooth_causal=True)
+    np.testing.assert_allclose(causal, smooth_trajectory_np(as_read, 3, causal=True), atol=1e-12)
+    assert np.abs(causal[:, :3, 3] - auto[:, :3, 3]).max() > 1e-4 and opts["smooth_causal"] is True
+    np.testing.assert_array_equal(poses(pose_noise="0.005,0", smooth_causal=True)[0], causal)
     exact, opts = poses()
     assert "smooth_poses" not in opts
     np.testing.assert_array_equal(exact, read_sequence(str(sample_dir)).poses())

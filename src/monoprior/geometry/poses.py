@@ -163,19 +163,21 @@ def so3_log_np(R_33: np.ndarray) -> np.ndarray:
     return 0.5 * v if th < 1e-9 else th / (2.0 * np.sin(th)) * v
 
 
-def smooth_trajectory_np(world_T_cams_n44: np.ndarray, half_window: int) -> np.ndarray:
+def smooth_trajectory_np(world_T_cams_n44: np.ndarray, half_window: int, causal: bool = False) -> np.ndarray:
     """Each pose replaced by a local quadratic fit over the ``2 * half_window + 1`` poses around it
-    (Savitzky-Golay, value at the centre): camera centres component-wise, rotations in the tangent space of
-    the centre's (``log(R_i^T R_j)``). Motion of constant acceleration (and rotation at constant angular
-    velocity) is kept exactly; independent per-pose noise shrinks. Poses are taken as equally spaced in
-    time; ends use the poses they have (fewer than 4: unchanged)."""
+    (Savitzky-Golay, value at the centre), or with ``causal`` over the ``2 * half_window + 1`` poses up to
+    it (value at the last: no later pose is read, as a live tracker's output): camera centres
+    component-wise, rotations in the tangent space of the pose's own (``log(R_i^T R_j)``). Motion of
+    constant acceleration (and rotation at constant angular velocity) is kept exactly; independent
+    per-pose noise shrinks (less at the end of a window than at its centre). Poses are taken as equally
+    spaced in time; ends use the poses they have (fewer than 4: unchanged)."""
     T = np.asarray(world_T_cams_n44, dtype=np.float64)
     out = T.copy()
     k = int(half_window)
     if k <= 0:
         return out
     for i in range(len(T)):
-        lo, hi = max(0, i - k), min(len(T), i + k + 1)
+        lo, hi = (max(0, i - 2 * k), i + 1) if causal else (max(0, i - k), min(len(T), i + k + 1))
         if hi - lo < 4:
             continue
         x = np.arange(lo, hi, dtype=np.float64) - i

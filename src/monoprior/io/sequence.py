@@ -303,15 +303,17 @@ def perturb_poses(seq: PosedSequence, sigma_t_m: float, sigma_r_deg: float, corr
                                                        f"per axis{how}, seed {seed} (--pose-noise)"])
 
 
-def smooth_poses(seq: PosedSequence, half_window: int) -> PosedSequence:
+def smooth_poses(seq: PosedSequence, half_window: int, causal: bool = False) -> PosedSequence:
     """The sequence with each pose replaced by a local quadratic fit over its ``2 * half_window + 1``
-    neighbouring frames (:func:`monoprior.geometry.poses.smooth_trajectory_np`): independent per-frame jitter
-    of tracked or reconstructed poses shrinks, smooth motion is kept (``--smooth-poses``)."""
+    neighbouring frames, or with ``causal`` the ``2 * half_window + 1`` frames up to it
+    (:func:`monoprior.geometry.poses.smooth_trajectory_np`): independent per-frame jitter of tracked or
+    reconstructed poses shrinks, smooth motion is kept (``--smooth-poses``, ``--smooth-causal``)."""
     from ..geometry.poses import smooth_trajectory_np
 
     if int(half_window) <= 0 or len(seq.records) < 4:
         return seq
-    T = smooth_trajectory_np(np.stack([r.world_T_cam for r in seq.records]), int(half_window))
+    T = smooth_trajectory_np(np.stack([r.world_T_cam for r in seq.records]), int(half_window), causal=causal)
     recs = [dataclasses.replace(r, world_T_cam=T[i]) for i, r in enumerate(seq.records)]
-    return dataclasses.replace(seq, records=recs, notes=[*seq.notes, f"poses smoothed over {2 * int(half_window) + 1} frames "
-                                                       "(--smooth-poses)"])
+    how = f"the {2 * int(half_window) + 1} frames up to each (--smooth-poses, --smooth-causal)" if causal else \
+        f"{2 * int(half_window) + 1} frames (--smooth-poses)"
+    return dataclasses.replace(seq, records=recs, notes=[*seq.notes, f"poses smoothed over {how}"])

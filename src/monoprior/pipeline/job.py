@@ -120,7 +120,8 @@ def auto_smooth(seq, opts: dict):
         return seq, opts
     note = (f"poses smoothed over {2 * k + 1} frames ({AUTO_SMOOTH_NOTE}: their centres jitter by {1000 * j:.1f} mm per axis "
             f"as read, above the {1000 * JITTER_HINT_M:g} mm smooth motion leaves; --smooth-poses 0 keeps them)")
-    return dataclasses.replace(smooth_poses(seq, k), notes=[*seq.notes, note]), {**opts, "smooth_poses": k}
+    causal = bool(opts.get("smooth_causal"))
+    return dataclasses.replace(smooth_poses(seq, k, causal=causal), notes=[*seq.notes, note]), {**opts, "smooth_poses": k}
 
 
 def resolve_auto_smoothing(cfg: RunConfig, seq, opts: dict, m: Models) -> RunConfig:

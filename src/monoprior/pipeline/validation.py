@@ -189,6 +189,7 @@ class Estimator:
     size: str | None = None  # run's --size (None: its default, auto)
     flip: bool = False  # run's --flip (test-time flip average; False is --no-flip, whatever run's default)
     smooth_poses: int | None = None  # run's --smooth-poses K (0: poses as read; None: its default, auto)
+    smooth_causal: bool | None = None  # run's --smooth-causal (None: its default, fits around each pose)
     adapt_seed: int = 0  # run's --adapt-seed (the adaptation's tuple order)
     adapt_pseudo_far: float | None = None  # run's --adapt-pseudo-far (pseudo-labels inside that share of the sweep's planes)
 
@@ -213,6 +214,7 @@ class Estimator:
         a += [f"--size {self.size}"] if self.size is not None else []
         a += ["--flip"] if self.flip else [] if self.model == "geometric" else ["--no-flip"]  # run flips a network by default
         a += [f"--smooth-poses {self.smooth_poses}"] if self.smooth_poses is not None else []
+        a += ["--smooth-causal"] if self.smooth_causal else []
         a += [f"--adapt-seed {self.adapt_seed}"] if self.adapt and self.adapt_seed else []
         a += [f"--adapt-pseudo-far {self.adapt_pseudo_far}"] if self.adapt and self.adapt_pseudo_far is not None else []
         return " ".join(a)
@@ -257,6 +259,8 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
         reader = dataclasses.replace(reader, max_frames=max_frames)
     if est.smooth_poses is not None:
         reader = dataclasses.replace(reader, smooth_poses=int(est.smooth_poses))
+    if est.smooth_causal is not None:
+        reader = dataclasses.replace(reader, smooth_causal=bool(est.smooth_causal))
     cfg = RunConfig.from_options(str(vs.sequence), str(out), reader=reader, weights=est.weights, model=est.model,
                                  prior=est.prior, prior_weights=est.prior_weights, device=device, threads=threads,
                                  filter=est.filter, fuse=fuse, report_frames=0, progress=False,

@@ -67,7 +67,7 @@ def read_sequence(path: str | Path, format: str | None = None, **options) -> Pos
         if opts.smooth_poses:
             from ..sequence import smooth_poses
 
-            seq = smooth_poses(seq, opts.smooth_poses)
+            seq = smooth_poses(seq, opts.smooth_poses, causal=opts.smooth_causal)
         return seq
     except OSError as e:  # e.g. a file name from a list file that is too long, a permission error
         raise InputError(e.filename or p, f"cannot read ({e.strerror or type(e).__name__})") from None

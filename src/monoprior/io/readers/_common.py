@@ -56,6 +56,7 @@ class ReaderOptions:
       :func:`monoprior.io.sequence.perturb_poses`), independent per frame or correlated over ``frames``.
     * ``smooth_poses``: half-window K: each pose replaced by a local quadratic fit over its 2K + 1
       neighbouring frames (:func:`monoprior.io.sequence.smooth_poses`), after ``pose_noise``.
+    * ``smooth_causal``: the ``smooth_poses`` fit over the 2K + 1 frames up to each pose (no later frame).
     * ``min_confidence``: phone LiDAR layouts (Record3D, Stray Scanner): depth whose ARKit confidence
       (0 low, 1 medium, 2 high) is below this is invalid (default 2; 0 keeps all depth).
     """
@@ -85,6 +86,7 @@ class ReaderOptions:
     crop: object = None
     pose_noise: object = None
     smooth_poses: int = 0
+    smooth_causal: bool = False
 
     @classmethod
     def from_kwargs(cls, **kw) -> "ReaderOptions":
@@ -107,6 +109,8 @@ class ReaderOptions:
         opts.pose_noise = parse_pose_noise(opts.pose_noise)
         if isinstance(opts.smooth_poses, bool) or not isinstance(opts.smooth_poses, int) or opts.smooth_poses < 0:
             raise InputError(None, f"smooth_poses must be a half-window of frames >= 0, got {opts.smooth_poses!r}")
+        if not isinstance(opts.smooth_causal, bool):
+            raise InputError(None, f"smooth_causal must be true or false, got {opts.smooth_causal!r}")
         for name in ("scale", "depth_scale", "tolerance"):
             v = getattr(opts, name)
             if v is not None and not (np.isfinite(v) and v > 0):

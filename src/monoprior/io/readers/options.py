@@ -57,6 +57,8 @@ class ReaderConfig:
     reconstructed poses with per-frame jitter (README "Pose error"). Default: off, except in run and adapt,
     which smooth with K = 3 when the metric camera centres jitter by more than 2 mm per axis (inspect's
     "pose jitter")"""
+    smooth_causal: bool = False
+    """fit each pose over the 2K+1 frames up to it (no later frame, as a live tracker has) instead of around it"""
     allow_outside: bool = False
     """let file lists (manifest, TUM, COLMAP, nerfstudio...) point outside the sequence folder"""
 
@@ -111,7 +113,7 @@ class ReaderConfig:
                 "images": self.images, "allow_outside": self.allow_outside or None,
                 "undistort": None if self.undistort else False, "register_depth": None if self.register_depth else False,
                 "min_confidence": self.min_confidence, "crop": self.crop, "pose_noise": self.pose_noise,
-                "smooth_poses": self.smooth_poses,
+                "smooth_poses": self.smooth_poses, "smooth_causal": self.smooth_causal or None,
                 **self.intrinsics()}
         return {k: v for k, v in opts.items() if v is not None}
 
