@@ -306,6 +306,8 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-blend-flip": "`--hybrid-mode blend --flip` (test-time flip average, no adaptation)",
                     "hybrid-fill-online": "`--online --hybrid-mode fill` (the causal single pass, combined as fill)",
                     "hybrid-blend-online": "`--online` (the causal single pass: no adaptation, no view averaging, poses as read, one network pass; combined as blend)",
+                    "hybrid-blend-online-causal3": "`--online --smooth-poses 3 --smooth-causal` (its poses fitted over the 7 frames up to each)",
+                    "hybrid-blend-online-causal7": "`--online --smooth-poses 7 --smooth-causal` (its poses fitted over the 15 frames up to each)",
                     "hybrid-fill-adapt-flip": "the default with `--hybrid-mode fill`",
                     "hybrid-local-adapt-flip": "the default with `--hybrid-mode local`",
                     "hybrid-blend-adapt-flip": "the default with `--hybrid-mode blend`",
@@ -341,6 +343,10 @@ ONLINE_ROW = "hybrid-blend-online"
 ONLINE_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"),
                      ("fresh_rooms_c", "fresh rooms C"), ("fresh_rooms_c_posedrift", "fresh rooms C, pose drift"),
                      ("fresh_rooms_c_posenoise", "fresh rooms C, pose jitter"))
+# what --online does with its poses (scripts/online_smooth_check.py: as read, the lowest held-out mean)
+ONLINE_SMOOTH_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"),
+                            ("fresh_rooms_d", "fresh rooms D"), ("fresh_rooms_d_posedrift", "fresh rooms D, pose drift"),
+                            ("fresh_rooms_d_posenoise", "fresh rooms D, pose jitter"))
 
 
 def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW, sets: tuple = RULE_SETS,
@@ -662,6 +668,12 @@ def fallback_check_table(results: dict) -> str:
 def online_check_table(results: dict) -> str:
     """``--online``'s combination decided on held-out data (``scripts/online_check.py``)."""
     return _held_out_check_table(need(results, "online_check"), ONLINE_CHECK_SETS, "hybrid-frame-online")
+
+
+@renderer("online_smooth_check")
+def online_smooth_check_table(results: dict) -> str:
+    """``--online``'s poses as read or smoothed by trailing fits, decided on held-out data (``scripts/online_smooth_check.py``)."""
+    return _held_out_check_table(need(results, "online_smooth_check"), ONLINE_SMOOTH_CHECK_SETS, "hybrid-blend-online")
 
 
 @renderer("aspect")
