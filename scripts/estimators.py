@@ -97,6 +97,8 @@ def estimators() -> dict:
     # --online with its poses smoothed by trailing fits over 7 / 15 frames (scripts/online_smooth_check.py)
     for k in (3, 7):
         rows[f"hybrid-blend-online-causal{k}"] = dataclasses.replace(rows["hybrid-blend-online"], smooth_poses=k, smooth_causal=True)
+    # ... only where they jitter above 2 mm (--smooth-poses auto --smooth-causal: scripts/online_jitter_check.py)
+    rows["hybrid-blend-online-causal-auto"] = dataclasses.replace(rows["hybrid-blend-online"], smooth_poses=None, smooth_causal=True)
     # the default with the other combinations (its adaptation reused: paired with it)
     for mode in ("fill", "local", "blend"):
         rows[f"hybrid-{mode}-adapt-flip"] = dataclasses.replace(rows["hybrid-frame-adapt-flip"], model_config=HybridConfig(mode=mode))
