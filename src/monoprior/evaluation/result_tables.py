@@ -308,6 +308,7 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-blend-online": "`--online` (the causal single pass: no adaptation, no view averaging, poses as read, one network pass; combined as blend)",
                     "hybrid-blend-online-causal3": "`--online --smooth-poses 3 --smooth-causal` (its poses fitted over the 7 frames up to each)",
                     "hybrid-blend-online-causal7": "`--online --smooth-poses 7 --smooth-causal` (its poses fitted over the 15 frames up to each)",
+                    "hybrid-blend-online-causal-auto": "`--online --smooth-poses auto --smooth-causal` (the 7-frame trailing fit where its poses jitter above 2 mm)",
                     "hybrid-fill-adapt-flip": "the default with `--hybrid-mode fill`",
                     "hybrid-local-adapt-flip": "the default with `--hybrid-mode local`",
                     "hybrid-blend-adapt-flip": "the default with `--hybrid-mode blend`",
@@ -347,6 +348,10 @@ ONLINE_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iP
 ONLINE_SMOOTH_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"),
                             ("fresh_rooms_d", "fresh rooms D"), ("fresh_rooms_d_posedrift", "fresh rooms D, pose drift"),
                             ("fresh_rooms_d_posenoise", "fresh rooms D, pose jitter"))
+# ... and with the trailing fit only where they jitter (scripts/online_jitter_check.py)
+ONLINE_JITTER_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"),
+                            ("fresh_rooms_e", "fresh rooms E"), ("fresh_rooms_e_posedrift", "fresh rooms E, pose drift"),
+                            ("fresh_rooms_e_posenoise", "fresh rooms E, pose jitter"))
 
 
 def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW, sets: tuple = RULE_SETS,
@@ -674,6 +679,12 @@ def online_check_table(results: dict) -> str:
 def online_smooth_check_table(results: dict) -> str:
     """``--online``'s poses as read or smoothed by trailing fits, decided on held-out data (``scripts/online_smooth_check.py``)."""
     return _held_out_check_table(need(results, "online_smooth_check"), ONLINE_SMOOTH_CHECK_SETS, "hybrid-blend-online")
+
+
+@renderer("online_jitter_check")
+def online_jitter_check_table(results: dict) -> str:
+    """``--online``'s poses as read or smoothed by the trailing fit where they jitter (``scripts/online_jitter_check.py``)."""
+    return _held_out_check_table(need(results, "online_jitter_check"), ONLINE_JITTER_CHECK_SETS, "hybrid-blend-online")
 
 
 @renderer("aspect")

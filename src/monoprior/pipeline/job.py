@@ -110,17 +110,19 @@ AUTO_SMOOTH_NOTE = "--smooth-poses auto"  # marks the sequence's note that says 
 
 def auto_smooth(seq, opts: dict):
     """``(sequence, reader options)`` after ``--smooth-poses auto`` (:func:`monoprior.io.inspect.auto_smoothing`):
-    poses whose centres jitter by more than 2 mm per axis are read as ``--smooth-poses 3`` reads them
-    (the options say so, as the fingerprints of the run and of its adaptation record), others as they are."""
+    poses whose centres jitter by more than 2 mm per axis are read as ``--smooth-poses 3`` reads them (with
+    ``--smooth-causal``, its trailing fit; the options say so, as the fingerprints of the run and of its
+    adaptation record), others as they are. The jitter is measured on the whole sequence."""
     from monoprior.io.inspect import JITTER_HINT_M, auto_smoothing
     from monoprior.io.sequence import smooth_poses
 
     k, j = auto_smoothing(seq)
     if not k:
         return seq, opts
-    note = (f"poses smoothed over {2 * k + 1} frames ({AUTO_SMOOTH_NOTE}: their centres jitter by {1000 * j:.1f} mm per axis "
-            f"as read, above the {1000 * JITTER_HINT_M:g} mm smooth motion leaves; --smooth-poses 0 keeps them)")
     causal = bool(opts.get("smooth_causal"))
+    window = f"the {2 * k + 1} frames up to each" if causal else f"{2 * k + 1} frames"
+    note = (f"poses smoothed over {window} ({AUTO_SMOOTH_NOTE}: their centres jitter by {1000 * j:.1f} mm per axis "
+            f"as read, above the {1000 * JITTER_HINT_M:g} mm smooth motion leaves; --smooth-poses 0 keeps them)")
     return dataclasses.replace(smooth_poses(seq, k, causal=causal), notes=[*seq.notes, note]), {**opts, "smooth_poses": k}
 
 
