@@ -440,14 +440,16 @@ def test_without_adaptation_run_combines_as_the_held_out_checks_picked(monkeypat
     rule (the lowest held-out mean) picks ONLINE_ROW, which is --online's row of the estimators table combined
     as FALLBACK_MODE; run's --no-adapt and --online then combine so, unless the command line names a mode."""
     from monoprior.cli import cmd_adapt, cmd_run
-    from monoprior.evaluation.result_tables import (ONLINE_CHECK_SETS, ONLINE_ROW, ONLINE_SMOOTH_CHECK_SETS,
-                                                    fallback_rule_pick)
+    from monoprior.evaluation.result_tables import (ONLINE_CHECK_SETS, ONLINE_JITTER_CHECK_SETS, ONLINE_ROW,
+                                                    ONLINE_SMOOTH_CHECK_SETS, fallback_rule_pick)
     from monoprior.model.hybrid import HybridConfig
 
     check = json.loads((REPO / "results" / "online_check.json").read_text())["data"]["rows"]
     assert fallback_rule_pick(check, incumbent="hybrid-frame-online", cols=ONLINE_CHECK_SETS) == ONLINE_ROW
     smooth = json.loads((REPO / "results" / "online_smooth_check.json").read_text())["data"]["rows"]
     assert fallback_rule_pick(smooth, incumbent=ONLINE_ROW, cols=ONLINE_SMOOTH_CHECK_SETS) == ONLINE_ROW  # poses as read
+    jitter = json.loads((REPO / "results" / "online_jitter_check.json").read_text())["data"]["rows"]
+    assert fallback_rule_pick(jitter, incumbent=ONLINE_ROW, cols=ONLINE_JITTER_CHECK_SETS) == ONLINE_ROW  # ... as well
     online_cfg = cmd_run.config_from_argv(["SEQ", "--out", str(tmp_path), "--online"]).reader
     assert online_cfg.smooth_poses == 0 and not online_cfg.smooth_causal
     rows = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
@@ -579,14 +581,15 @@ def test_the_far_range_check_reads_validation_video_and_the_sample_never_the_tes
 
 def test_the_clip_fresh_room_and_fallback_checks_never_read_a_test_set():
     """scripts/short_clips.py, clip_gate.py, fresh_rooms.py, fallback_check.py, online_check.py and
-    online_smooth_check.py choose run's behaviour
+    online_smooth_check.py and online_jitter_check.py choose run's behaviour
     (or confirm it): none of them loads a test set, and none of their stored results holds a test set's
     name or folder (configs/test_sets.json: the SUN3D study room is test only)."""
     from monoprior.io.datasplit import test_set_folders
 
     tests = set(json.loads((REPO / "configs" / "test_sets.json").read_text())["sets"])
     folders = [f.parent.name for fs in test_set_folders().values() for f in fs]  # sun3d_studyroom
-    for script in ("short_clips", "clip_gate", "fresh_rooms", "fallback_check", "online_check", "online_smooth_check"):
+    for script in ("short_clips", "clip_gate", "fresh_rooms", "fallback_check", "online_check", "online_smooth_check",
+                   "online_jitter_check"):
         text = (REPO / "scripts" / f"{script}.py").read_text()
         assert not any(t in text for t in ("load_test_sets", "evaluate_test_sets", "test_sets.json", *tests)), script
         result = (REPO / "results" / f"{script}.json").read_text()
