@@ -40,7 +40,6 @@ Writes results/fallback_check.json and prints the pick. Resumes: a measured cell
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -51,23 +50,13 @@ SETS = HELD_OUT + ("fresh_rooms_b", "fresh_rooms_b_posedrift")
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--runs", default=str(REPO / "runs" / "fallback_check"))
-    ap.add_argument("--out", default=str(REPO / "results"))
-    args = ap.parse_args(argv)
+    from fresh_rooms import held_out_main  # scripts/fresh_rooms.py, beside this script
 
-    from fresh_rooms import held_out_check  # scripts/fresh_rooms.py, beside this script
-    from monoprior.evaluation.result_tables import fallback_rule_pick
-    from monoprior.evaluation.results import save_result
-
-    out, command = Path(args.out), "python scripts/fallback_check.py"
-    rows = held_out_check(ROWS, HELD_OUT, ("fresh_rooms_b", *FRESH_B), Path(args.runs), out, "fallback_check", SETS, command)
-    pick = fallback_rule_pick(rows, incumbent=ROWS[0])  # the fallback when this was written down
-    print(f"the rule over the held-out sets picks: {pick}", flush=True)
+    # the rule: fallback_rule_pick's over these sets (the rows do not adapt), a tie keeping ROWS[0], the fallback then
+    rows, pick = held_out_main(__doc__, "fallback_check", ROWS, HELD_OUT, ("fresh_rooms_b", *FRESH_B), SETS, argv)
     guard = {n: round(rows[n]["sets"]["fresh_rooms_b_posenoise"]["prediction"]["abs_rel"], 3) for n in ("hybrid-frame-flip", pick)}
     print(f"the jitter guard (fresh rooms B with jitter, AbsRel at three decimals): {guard}: "
           f"{'kept' if guard[pick] <= guard['hybrid-frame-flip'] else 'the fallback stays hybrid-frame-flip'}", flush=True)
-    save_result(out, "fallback_check", {"rows": rows, "sets": list(SETS), "pick": pick}, command=command)
     return 0
 
 

@@ -101,6 +101,25 @@ def held_out_check(names: tuple, held_out: tuple, fresh: tuple, runs: Path, out:
     return measure_rows({n: ests[n] for n in names}, made, runs, out, result, {"sets": list(sets)}, command)
 
 
+def held_out_main(doc: str, result: str, names: tuple, held_out: tuple, fresh: tuple, sets: tuple, argv=None) -> tuple[dict, str]:
+    """A held-out check's command line (``--runs``, ``--out``): :func:`held_out_check`, then the pick of its
+    rule (the lowest mean AbsRel over ``sets`` at three decimals, a tie keeping ``names[0]``, the incumbent)
+    printed and saved with the rows into ``out/result.json``. ``(rows, pick)``."""
+    from monoprior.evaluation.result_tables import default_rule_pick
+    from monoprior.evaluation.results import save_result
+
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("--runs", default=str(REPO / "runs" / result))
+    ap.add_argument("--out", default=str(REPO / "results"))
+    args = ap.parse_args(argv)
+    out, command = Path(args.out), f"python scripts/{result}.py"
+    rows = held_out_check(names, held_out, fresh, Path(args.runs), out, result, sets, command)
+    pick = default_rule_pick(rows, incumbent=names[0], sets=sets, held_out=sets)
+    print(f"the rule over the held-out sets picks: {pick}", flush=True)
+    save_result(out, result, {"rows": rows, "sets": list(sets), "pick": pick}, command=command)
+    return rows, pick
+
+
 def main(argv=None) -> int:
     from monoprior.evaluation.result_tables import DEFAULT_ROW
 

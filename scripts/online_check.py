@@ -27,7 +27,6 @@ Writes results/online_check.json and prints the pick. Resumes: a measured cell i
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -38,20 +37,9 @@ SETS = HELD_OUT + ("fresh_rooms_c", "fresh_rooms_c_posedrift", "fresh_rooms_c_po
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--runs", default=str(REPO / "runs" / "online_check"))
-    ap.add_argument("--out", default=str(REPO / "results"))
-    args = ap.parse_args(argv)
+    from fresh_rooms import held_out_main  # scripts/fresh_rooms.py, beside this script
 
-    from fresh_rooms import held_out_check  # scripts/fresh_rooms.py, beside this script
-    from monoprior.evaluation.result_tables import default_rule_pick
-    from monoprior.evaluation.results import save_result
-
-    out, command = Path(args.out), "python scripts/online_check.py"
-    rows = held_out_check(ROWS, HELD_OUT, ("fresh_rooms_c", *FRESH_C), Path(args.runs), out, "online_check", SETS, command)
-    pick = default_rule_pick(rows, incumbent=ROWS[0], sets=SETS, held_out=SETS)
-    print(f"the rule over the held-out sets picks: {pick}", flush=True)
-    save_result(out, "online_check", {"rows": rows, "sets": list(SETS), "pick": pick}, command=command)
+    held_out_main(__doc__, "online_check", ROWS, HELD_OUT, ("fresh_rooms_c", *FRESH_C), SETS, argv)
     return 0
 
 

@@ -30,7 +30,6 @@ Writes results/online_jitter_check.json and prints the pick. Resumes: a measured
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -41,21 +40,9 @@ SETS = HELD_OUT + ("fresh_rooms_e", "fresh_rooms_e_posedrift", "fresh_rooms_e_po
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--runs", default=str(REPO / "runs" / "online_jitter_check"))
-    ap.add_argument("--out", default=str(REPO / "results"))
-    args = ap.parse_args(argv)
+    from fresh_rooms import held_out_main  # scripts/fresh_rooms.py, beside this script
 
-    from fresh_rooms import held_out_check  # scripts/fresh_rooms.py, beside this script
-    from monoprior.evaluation.result_tables import default_rule_pick
-    from monoprior.evaluation.results import save_result
-
-    out, command = Path(args.out), "python scripts/online_jitter_check.py"
-    rows = held_out_check(ROWS, HELD_OUT, ("fresh_rooms_e", *FRESH_E), Path(args.runs), out, "online_jitter_check", SETS,
-                          command)
-    pick = default_rule_pick(rows, incumbent=ROWS[0], sets=SETS, held_out=SETS)
-    print(f"the rule over the held-out sets picks: {pick}", flush=True)
-    save_result(out, "online_jitter_check", {"rows": rows, "sets": list(SETS), "pick": pick}, command=command)
+    held_out_main(__doc__, "online_jitter_check", ROWS, HELD_OUT, ("fresh_rooms_e", *FRESH_E), SETS, argv)
     return 0
 
 
