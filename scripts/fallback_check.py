@@ -44,16 +44,15 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 ROWS = ("hybrid-frame-flip", "hybrid-fill-flip", "hybrid-blend-flip")
-FRESH_B = (7006, 6)  # scene indices 7006-7011
-HELD_OUT = ("synthetic_val", "record3d_door")  # the default rule's held-out sources (estimators table cells)
-SETS = HELD_OUT + ("fresh_rooms_b", "fresh_rooms_b_posedrift")
+FRESH_B = (7006, 6)  # scene indices 7006-7011: "fresh rooms B" (result_tables.FALLBACK_CHECK_SETS)
 
 
 def main(argv=None) -> int:
     from fresh_rooms import held_out_main  # scripts/fresh_rooms.py, beside this script
+    from monoprior.evaluation.result_tables import FALLBACK_CHECK_SETS
 
     # the rule: fallback_rule_pick's over these sets (the rows do not adapt), a tie keeping ROWS[0], the fallback then
-    rows, pick = held_out_main(__doc__, "fallback_check", ROWS, HELD_OUT, ("fresh_rooms_b", *FRESH_B), SETS, argv)
+    rows, pick = held_out_main(__doc__, "fallback_check", ROWS, FALLBACK_CHECK_SETS, FRESH_B, argv)
     guard = {n: round(rows[n]["sets"]["fresh_rooms_b_posenoise"]["prediction"]["abs_rel"], 3) for n in ("hybrid-frame-flip", pick)}
     print(f"the jitter guard (fresh rooms B with jitter, AbsRel at three decimals): {guard}: "
           f"{'kept' if guard[pick] <= guard['hybrid-frame-flip'] else 'the fallback stays hybrid-frame-flip'}", flush=True)

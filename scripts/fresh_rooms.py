@@ -63,34 +63,35 @@ def measure_rows(ests: dict, sets: dict, runs: Path, out: Path, result: str, dat
     return stored()
 
 
-def held_out_check(names: tuple, held_out: tuple, fresh: tuple, runs: Path, out: Path, result: str, sets: tuple,
-                   command: str) -> dict:
-    """The rows of a check decided on held-out data alone (``scripts/fallback_check.py``,
-    ``scripts/online_check.py``): for each estimators-table row of ``names``, its stored cells of the
-    ``held_out`` sets and of the default rule's sets (results/estimators.json; missing ones: exit, naming
-    the command that measures them), then its cells of fresh rooms ``fresh`` = (prefix, first scene index,
-    count), made on first use as ``scripts/clip_gate.py`` makes its rooms: exact (``prefix``), under
-    ``icl_val_posedrift``'s drift (``prefix_posedrift``) and ``tum_val_posenoise``'s jitter
-    (``prefix_posenoise``), measured by :func:`measure_rows` into ``out/result.json``."""
+def held_out_check(names: tuple, cols: tuple, rooms: tuple, runs: Path, out: Path, result: str, command: str) -> dict:
+    """The rows of a check decided on held-out data alone (``scripts/fallback_check.py`` and the online
+    checks; ``cols``: :func:`monoprior.evaluation.result_tables.held_out_check_sets`): for each
+    estimators-table row of ``names``, its stored cells of the rule's held-out sources and of the default
+    rule's sets (results/estimators.json; missing ones: exit, naming the command that measures them),
+    then its cells of the fresh rooms of ``cols`` (scene indices ``rooms`` = (first, count), made on first
+    use as ``scripts/clip_gate.py`` makes its rooms): exact, under ``icl_val_posedrift``'s drift and
+    ``tum_val_posenoise``'s jitter (``<prefix>_posedrift``, ``<prefix>_posenoise``), measured by
+    :func:`measure_rows` into ``out/result.json``."""
     from clip_gate import room_sets  # scripts/clip_gate.py, beside this script
     from estimators import estimators  # scripts/estimators.py
-    from monoprior.evaluation.result_tables import RULE_SETS
+    from monoprior.evaluation.result_tables import HELD_OUT_SETS, RULE_SETS
     from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
     from monoprior.pipeline.validation import validation_sets, with_reader_option
 
+    sets = tuple(s for s, _ in cols)
     ests = estimators()
     table = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
-    stored = set(held_out) | set(RULE_SETS)
+    stored = set(HELD_OUT_SETS) | set(RULE_SETS)
     missing = [f"{n} {s}" for n in names for s in stored if s not in (table.get(n) or {}).get("sets", {})]
     if missing:
         raise SystemExit(f"results/estimators.json lacks {', '.join(missing)}: python scripts/estimators.py --only "
                          f"{','.join(names)} --no-test")
     split = load_split(REPO / "configs" / "data_split.json")
-    prefix, first, count = fresh
-    rooms, drift = room_sets(split, REPO, first, count)
+    prefix = next(s for s in sets if s not in stored)  # the fresh rooms, exact
+    exact, drift = room_sets(split, REPO, *rooms)
     jitter = dict(validation_sets(split, REPO, only=["tum_val_posenoise"]).sets["tum_val_posenoise"][0].options)["pose_noise"]
-    made = {prefix: rooms, f"{prefix}_posedrift": drift, f"{prefix}_posenoise": with_reader_option(rooms, "pose_noise", jitter)}
+    made = {prefix: exact, f"{prefix}_posedrift": drift, f"{prefix}_posenoise": with_reader_option(exact, "pose_noise", jitter)}
     path = out / f"{result}.json"
     rows = json.loads(path.read_text())["data"]["rows"] if path.is_file() else {}
     for name in names:  # the estimators table's cells, as stored
@@ -101,11 +102,12 @@ def held_out_check(names: tuple, held_out: tuple, fresh: tuple, runs: Path, out:
     return measure_rows({n: ests[n] for n in names}, made, runs, out, result, {"sets": list(sets)}, command)
 
 
-def held_out_main(doc: str, result: str, names: tuple, held_out: tuple, fresh: tuple, sets: tuple, argv=None) -> tuple[dict, str]:
+def held_out_main(doc: str, result: str, names: tuple, cols: tuple, rooms: tuple, argv=None) -> tuple[dict, str]:
     """A held-out check's command line (``--runs``, ``--out``): :func:`held_out_check`, then the pick of its
-    rule (the lowest mean AbsRel over ``sets`` at three decimals, a tie keeping ``names[0]``, the incumbent)
-    printed and saved with the rows into ``out/result.json``. ``(rows, pick)``."""
-    from monoprior.evaluation.result_tables import default_rule_pick
+    rule (the lowest mean AbsRel over ``cols`` at three decimals, a tie keeping ``names[0]``, the incumbent:
+    :func:`monoprior.evaluation.result_tables.fallback_rule_pick`) printed and saved with the rows into
+    ``out/result.json``. ``(rows, pick)``."""
+    from monoprior.evaluation.result_tables import fallback_rule_pick
     from monoprior.evaluation.results import save_result
 
     ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
@@ -113,10 +115,10 @@ def held_out_main(doc: str, result: str, names: tuple, held_out: tuple, fresh: t
     ap.add_argument("--out", default=str(REPO / "results"))
     args = ap.parse_args(argv)
     out, command = Path(args.out), f"python scripts/{result}.py"
-    rows = held_out_check(names, held_out, fresh, Path(args.runs), out, result, sets, command)
-    pick = default_rule_pick(rows, incumbent=names[0], sets=sets, held_out=sets)
+    rows = held_out_check(names, cols, rooms, Path(args.runs), out, result, command)
+    pick = fallback_rule_pick(rows, incumbent=names[0], cols=cols)
     print(f"the rule over the held-out sets picks: {pick}", flush=True)
-    save_result(out, result, {"rows": rows, "sets": list(sets), "pick": pick}, command=command)
+    save_result(out, result, {"rows": rows, "sets": [s for s, _ in cols], "pick": pick}, command=command)
     return rows, pick
 
 

@@ -31,15 +31,14 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 ROWS = ("hybrid-frame-online", "hybrid-fill-online", "hybrid-blend-online")
-FRESH_C = (7012, 6)  # scene indices 7012-7017
-HELD_OUT = ("synthetic_val", "record3d_door")  # the default rule's held-out sources (estimators table cells)
-SETS = HELD_OUT + ("fresh_rooms_c", "fresh_rooms_c_posedrift", "fresh_rooms_c_posenoise")
+FRESH_C = (7012, 6)  # scene indices 7012-7017: "fresh rooms C" (result_tables.ONLINE_CHECK_SETS)
 
 
 def main(argv=None) -> int:
     from fresh_rooms import held_out_main  # scripts/fresh_rooms.py, beside this script
+    from monoprior.evaluation.result_tables import ONLINE_CHECK_SETS
 
-    held_out_main(__doc__, "online_check", ROWS, HELD_OUT, ("fresh_rooms_c", *FRESH_C), SETS, argv)
+    held_out_main(__doc__, "online_check", ROWS, ONLINE_CHECK_SETS, FRESH_C, argv)
     return 0
 
 

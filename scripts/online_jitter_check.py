@@ -34,15 +34,14 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 ROWS = ("hybrid-blend-online", "hybrid-blend-online-causal-auto")
-FRESH_E = (7024, 6)  # scene indices 7024-7029
-HELD_OUT = ("synthetic_val", "record3d_door")  # the default rule's held-out sources (estimators table cells)
-SETS = HELD_OUT + ("fresh_rooms_e", "fresh_rooms_e_posedrift", "fresh_rooms_e_posenoise")
+FRESH_E = (7024, 6)  # scene indices 7024-7029: "fresh rooms E" (result_tables.ONLINE_JITTER_CHECK_SETS)
 
 
 def main(argv=None) -> int:
     from fresh_rooms import held_out_main  # scripts/fresh_rooms.py, beside this script
+    from monoprior.evaluation.result_tables import ONLINE_JITTER_CHECK_SETS
 
-    held_out_main(__doc__, "online_jitter_check", ROWS, HELD_OUT, ("fresh_rooms_e", *FRESH_E), SETS, argv)
+    held_out_main(__doc__, "online_jitter_check", ROWS, ONLINE_JITTER_CHECK_SETS, FRESH_E, argv)
     return 0
 
 

@@ -33,15 +33,14 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 ROWS = ("hybrid-blend-online", "hybrid-blend-online-causal3", "hybrid-blend-online-causal7")
-FRESH_D = (7018, 6)  # scene indices 7018-7023
-HELD_OUT = ("synthetic_val", "record3d_door")  # the default rule's held-out sources (estimators table cells)
-SETS = HELD_OUT + ("fresh_rooms_d", "fresh_rooms_d_posedrift", "fresh_rooms_d_posenoise")
+FRESH_D = (7018, 6)  # scene indices 7018-7023: "fresh rooms D" (result_tables.ONLINE_SMOOTH_CHECK_SETS)
 
 
 def main(argv=None) -> int:
     from fresh_rooms import held_out_main  # scripts/fresh_rooms.py, beside this script
+    from monoprior.evaluation.result_tables import ONLINE_SMOOTH_CHECK_SETS
 
-    held_out_main(__doc__, "online_smooth_check", ROWS, HELD_OUT, ("fresh_rooms_d", *FRESH_D), SETS, argv)
+    held_out_main(__doc__, "online_smooth_check", ROWS, ONLINE_SMOOTH_CHECK_SETS, FRESH_D, argv)
     return 0
 
 

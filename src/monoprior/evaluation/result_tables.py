@@ -337,21 +337,25 @@ DEFAULT_ROW = "hybrid-frame-adapt-flip"  # the estimators table's row that is ru
 # weights): the default row without its adaptation, combined as blend (scripts/fallback_check.py: the
 # lowest mean over held-out data, :func:`fallback_rule_pick`)
 FALLBACK_ROW = "hybrid-blend-flip"
-FALLBACK_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"),
-                       ("fresh_rooms_b", "fresh rooms B"), ("fresh_rooms_b_posedrift", "fresh rooms B, pose drift"))
+
+
+def held_out_check_sets(batch: str, jitter: bool = True) -> tuple:
+    """``(set, title)`` of a check decided on held-out data alone: the rule's held-out sources
+    (:data:`HELD_OUT_SETS`) and the fresh procedural rooms of ``batch`` (a letter: ``fresh_rooms_<b>``,
+    exact and under drift, and with ``jitter`` under TUM-style jitter; made by ``scripts/fresh_rooms.py``)."""
+    name, title = f"fresh_rooms_{batch.lower()}", f"fresh rooms {batch.upper()}"
+    return (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"), (name, title),
+            (f"{name}_posedrift", f"{title}, pose drift")) + (((f"{name}_posenoise", f"{title}, pose jitter"),) if jitter else ())
+
+
+# the checks' sets (each script's rule reads these; the fallback's jitter set is its guard, apart)
+FALLBACK_CHECK_SETS = held_out_check_sets("B", jitter=False)  # scripts/fallback_check.py
 # --online's combination (scripts/online_check.py: the lowest mean over held-out data, as the fallback's): blend
 ONLINE_ROW = "hybrid-blend-online"
-ONLINE_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"),
-                     ("fresh_rooms_c", "fresh rooms C"), ("fresh_rooms_c_posedrift", "fresh rooms C, pose drift"),
-                     ("fresh_rooms_c_posenoise", "fresh rooms C, pose jitter"))
-# what --online does with its poses (scripts/online_smooth_check.py: as read, the lowest held-out mean)
-ONLINE_SMOOTH_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"),
-                            ("fresh_rooms_d", "fresh rooms D"), ("fresh_rooms_d_posedrift", "fresh rooms D, pose drift"),
-                            ("fresh_rooms_d_posenoise", "fresh rooms D, pose jitter"))
-# ... and with the trailing fit only where they jitter (scripts/online_jitter_check.py)
-ONLINE_JITTER_CHECK_SETS = (("synthetic_val", "synthetic rooms"), ("record3d_door", "iPhone LiDAR door"),
-                            ("fresh_rooms_e", "fresh rooms E"), ("fresh_rooms_e_posedrift", "fresh rooms E, pose drift"),
-                            ("fresh_rooms_e_posenoise", "fresh rooms E, pose jitter"))
+ONLINE_CHECK_SETS = held_out_check_sets("C")
+# what --online does with its poses (scripts/online_smooth_check.py, then scripts/online_jitter_check.py: as read)
+ONLINE_SMOOTH_CHECK_SETS = held_out_check_sets("D")
+ONLINE_JITTER_CHECK_SETS = held_out_check_sets("E")
 
 
 def default_rule_pick(rows: dict, incumbent: str | None = DEFAULT_ROW, sets: tuple = RULE_SETS,
