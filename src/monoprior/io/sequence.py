@@ -303,6 +303,12 @@ def perturb_poses(seq: PosedSequence, sigma_t_m: float, sigma_r_deg: float, corr
                                                        f"per axis{how}, seed {seed} (--pose-noise)"])
 
 
+def smoothing_window(half_window: int, causal: bool = False) -> str:
+    """The smoothing's window in words (the sequence's notes): ``"7 frames"``, causal ``"the 7 frames up to each"``."""
+    n = f"{2 * int(half_window) + 1} frames"
+    return f"the {n} up to each" if causal else n
+
+
 def smooth_poses(seq: PosedSequence, half_window: int, causal: bool = False) -> PosedSequence:
     """The sequence with each pose replaced by a local quadratic fit over its ``2 * half_window + 1``
     neighbouring frames, or with ``causal`` the ``2 * half_window + 1`` frames up to it
@@ -314,6 +320,6 @@ def smooth_poses(seq: PosedSequence, half_window: int, causal: bool = False) -> 
         return seq
     T = smooth_trajectory_np(np.stack([r.world_T_cam for r in seq.records]), int(half_window), causal=causal)
     recs = [dataclasses.replace(r, world_T_cam=T[i]) for i, r in enumerate(seq.records)]
-    how = f"the {2 * int(half_window) + 1} frames up to each (--smooth-poses, --smooth-causal)" if causal else \
-        f"{2 * int(half_window) + 1} frames (--smooth-poses)"
-    return dataclasses.replace(seq, records=recs, notes=[*seq.notes, f"poses smoothed over {how}"])
+    flags = "--smooth-poses, --smooth-causal" if causal else "--smooth-poses"
+    note = f"poses smoothed over {smoothing_window(half_window, causal)} ({flags})"
+    return dataclasses.replace(seq, records=recs, notes=[*seq.notes, note])

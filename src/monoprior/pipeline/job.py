@@ -114,14 +114,13 @@ def auto_smooth(seq, opts: dict):
     ``--smooth-causal``, its trailing fit; the options say so, as the fingerprints of the run and of its
     adaptation record), others as they are. The jitter is measured on the whole sequence."""
     from monoprior.io.inspect import JITTER_HINT_M, auto_smoothing
-    from monoprior.io.sequence import smooth_poses
+    from monoprior.io.sequence import smooth_poses, smoothing_window
 
     k, j = auto_smoothing(seq)
     if not k:
         return seq, opts
     causal = bool(opts.get("smooth_causal"))
-    window = f"the {2 * k + 1} frames up to each" if causal else f"{2 * k + 1} frames"
-    note = (f"poses smoothed over {window} ({AUTO_SMOOTH_NOTE}: their centres jitter by {1000 * j:.1f} mm per axis "
+    note = (f"poses smoothed over {smoothing_window(k, causal)} ({AUTO_SMOOTH_NOTE}: their centres jitter by {1000 * j:.1f} mm per axis "
             f"as read, above the {1000 * JITTER_HINT_M:g} mm smooth motion leaves; --smooth-poses 0 keeps them)")
     return dataclasses.replace(smooth_poses(seq, k, causal=causal), notes=[*seq.notes, note]), {**opts, "smooth_poses": k}
 
