@@ -580,10 +580,11 @@ def test_the_far_range_check_reads_validation_video_and_the_sample_never_the_tes
 
 
 def test_the_clip_fresh_room_and_fallback_checks_never_read_a_test_set():
-    """scripts/short_clips.py, clip_gate.py, fresh_rooms.py, fallback_check.py, online_check.py and
-    online_smooth_check.py and online_jitter_check.py choose run's behaviour
-    (or confirm it): none of them loads a test set, and none of their stored results holds a test set's
-    name or folder (configs/test_sets.json: the SUN3D study room is test only)."""
+    """scripts/short_clips.py, clip_gate.py, fresh_rooms.py, fallback_check.py, online_check.py,
+    online_smooth_check.py and online_jitter_check.py choose run's behaviour (or confirm it), and
+    frame_blend_split.py informed one choice not to build: none of them loads a test set or names one, and
+    none of the stored results of the first seven holds a test set's name or folder (configs/test_sets.json:
+    the SUN3D study room is test only)."""
     from monoprior.io.datasplit import test_set_folders
 
     tests = set(json.loads((REPO / "configs" / "test_sets.json").read_text())["sets"])
@@ -594,3 +595,5 @@ def test_the_clip_fresh_room_and_fallback_checks_never_read_a_test_set():
         assert not any(t in text for t in ("load_test_sets", "evaluate_test_sets", "test_sets.json", *tests)), script
         result = (REPO / "results" / f"{script}.json").read_text()
         assert not any(t in result for t in (*tests, *folders)), script
+    text = (REPO / "scripts" / "frame_blend_split.py").read_text()  # reads validation run folders, writes no result
+    assert not any(t in text for t in ("load_test_sets", "evaluate_test_sets", "test_sets.json", *tests, *folders))
