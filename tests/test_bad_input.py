@@ -58,6 +58,19 @@ def test_cli_subprocess_no_traceback(tmp_path):
     assert p.stderr.strip().startswith("error: ") and "cannot tell the sequence layout" in p.stderr and len(p.stderr.strip().splitlines()) == 1
 
 
+def test_a_folder_above_sequences_names_them(tmp_path, capsys):
+    """Pointed one or two levels above a sequence, the error names the folders below that read (nearest first), and
+    nothing else is listed: the empty folder beside them and a plain folder stay out."""
+    write_dvmvs(tmp_path / "captures" / "b_desk", n=3)
+    write_dvmvs(tmp_path / "captures" / "a_office" / "seq", n=3)
+    (tmp_path / "captures" / "empty").mkdir()
+    rc, err = _cli(capsys, tmp_path / "captures")
+    assert rc == 2 and err.count("\n") == 1
+    assert "below it: b_desk (dvmvs), a_office/seq (dvmvs); pass that folder" in err and "empty" not in err
+    rc, err = _cli(capsys, tmp_path / "captures" / "empty")
+    assert rc == 2 and "cannot tell the sequence layout" in err and "below it" not in err
+
+
 def test_missing_required_file(dvmvs):
     (dvmvs / "K.txt").unlink()
     with pytest.raises(InputError) as e:

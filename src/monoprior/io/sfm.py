@@ -97,7 +97,7 @@ def is_unposed_input(path: str | Path) -> bool:
     from .readers import detect_format
 
     try:
-        detect_format(p)
+        detect_format(p, look_below=False)
         return False
     except InputError:
         return any(q.suffix.lower() in IMAGE_SUFFIXES for q in p.iterdir() if q.is_file())

@@ -23,19 +23,55 @@ READERS = {m.NAME: m for m in _ORDER}
 FORMATS = list(READERS)
 
 
-def detect_format(path: str | Path) -> str:
-    """Name of the layout at ``path``; InputError when none matches."""
+def detect_format(path: str | Path, look_below: bool = True) -> str:
+    """Name of the layout at ``path``; InputError when none matches (``look_below``: naming the folders
+    up to two levels below it whose layout is detected, for a user who passed the folder above)."""
     p = Path(path)
     if not p.exists():
         raise InputError(p, "file or folder not found")
+    name = _detect(p)
+    if name is not None:
+        return name
+    below = _sequences_below(p) if look_below and p.is_dir() else []
+    if below:
+        raise InputError(p, "no sequence layout here, but below it: "
+                         f"{', '.join(f'{q.relative_to(p).as_posix()} ({n})' for q, n in below)}; pass that folder")
+    raise InputError(p, f"cannot tell the sequence layout (known formats: {', '.join(FORMATS)}); "
+                     f"pass format=... (--format) or write a manifest (docs/formats.md)")
+
+
+def _detect(p: Path) -> str | None:
     for m in _ORDER:
         try:
             if m.detect(p):
                 return m.NAME
         except OSError:
             continue
-    raise InputError(p, f"cannot tell the sequence layout (known formats: {', '.join(FORMATS)}); "
-                     f"pass format=... (--format) or write a manifest (docs/formats.md)")
+    return None
+
+
+def _sequences_below(p: Path, depth: int = 2, most: int = 3, budget: int = 64) -> list[tuple[Path, str]]:
+    """Up to ``most`` folders at most ``depth`` levels below ``p`` (``budget`` folders looked at, in name
+    order) whose layout is detected: where to point a user who passed the folder above a sequence."""
+    found, frontier, seen = [], [p], 0
+    for _ in range(depth):
+        nxt = []
+        for d in frontier:
+            try:
+                subs = sorted(q for q in d.iterdir() if q.is_dir() and not q.name.startswith("."))
+            except OSError:
+                continue
+            for q in subs:
+                if seen >= budget or len(found) >= most:
+                    return found
+                seen += 1
+                name = _detect(q)
+                if name is None:
+                    nxt.append(q)
+                else:
+                    found.append((q, name))
+        frontier = nxt
+    return found
 
 
 def read_sequence(path: str | Path, format: str | None = None, **options) -> PosedSequence:
