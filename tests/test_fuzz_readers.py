@@ -10,6 +10,7 @@ set it higher for a longer local run (``FUZZ_EXAMPLES=2000 pytest tests/test_fuz
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
 from pathlib import Path
@@ -96,13 +97,20 @@ def mutation(draw, files: list[str], dirs: list[str]) -> dict:
     return m
 
 
-def _run_case(bases, fmt, muts):
+@contextlib.contextmanager
+def _mutated(bases, fmt, muts):
+    """A fresh copy of ``fmt``'s valid sequence with ``muts`` applied: ``(sequence path, reader options)``."""
     root, rel, opts, _, _ = bases[fmt]
     with tempfile.TemporaryDirectory() as td:
         work = fresh_copy(root, Path(td) / "seq")
         for m in muts:
             apply_mutation(work, m)
-        return check_clean(work / rel, fmt, **opts)
+        yield work / rel, opts
+
+
+def _run_case(bases, fmt, muts):
+    with _mutated(bases, fmt, muts) as (path, opts):
+        return check_clean(path, fmt, **opts)
 
 
 @pytest.mark.parametrize("fmt", list(FORMATS))
@@ -126,12 +134,8 @@ def test_fuzz_autodetect(bases, fmt):
     @settings(FUZZ, max_examples=max(5, EXAMPLES // 3))
     @given(st.lists(mutation(files, dirs), min_size=1, max_size=2))
     def inner(muts):
-        root, rel, opts, _, _ = bases[fmt]
-        with tempfile.TemporaryDirectory() as td:
-            work = fresh_copy(root, Path(td) / "seq")
-            for m in muts:
-                apply_mutation(work, m)
-            check_clean(work / rel, None, **opts)
+        with _mutated(bases, fmt, muts) as (path, opts):
+            check_clean(path, None, **opts)
 
     inner()
 
@@ -140,7 +144,6 @@ def test_fuzz_autodetect(bases, fmt):
 def test_fuzz_inspect_cli(bases, fmt):
     """``monoprior inspect --json --check`` on mutated sequences: exit 0 with one JSON object, or exit 2
     with one 'error:' line; never an exception."""
-    import contextlib
     import io
     import json
     import warnings
@@ -152,12 +155,8 @@ def test_fuzz_inspect_cli(bases, fmt):
     @settings(FUZZ, max_examples=max(5, EXAMPLES // 2))
     @given(st.lists(mutation(files, dirs), min_size=1, max_size=2))
     def inner(muts):
-        root, rel, opts, _, _ = bases[fmt]
-        with tempfile.TemporaryDirectory() as td:
-            work = fresh_copy(root, Path(td) / "seq")
-            for m in muts:
-                apply_mutation(work, m)
-            argv = ["inspect", str(work / rel), "--format", fmt, "--json", "--check", "--pairs", "2"]
+        with _mutated(bases, fmt, muts) as (path, opts):
+            argv = ["inspect", str(path), "--format", fmt, "--json", "--check", "--pairs", "2"]
             if "fx" in opts:
                 argv += ["--K", f"{opts['fx']},{opts['fy']},{opts['cx']},{opts['cy']}"]
             out, err = io.StringIO(), io.StringIO()

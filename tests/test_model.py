@@ -24,6 +24,7 @@ from monoprior.model import (
     save_weights,
     with_ablation,
 )
+from monoprior.evaluation.benchmark import synthetic_batch
 from monoprior.model.cost_volume import CostVolumeGeometry, FeatureVolume
 from monoprior.model.fusion import resize_prior_to_grid
 
@@ -43,28 +44,16 @@ TINY = ModelConfig(
 
 
 def make_batch(cfg: ModelConfig, b: int = 1, seed: int = 0) -> dict:
-    g = torch.Generator().manual_seed(seed)
-    H, W, S = cfg.image_height, cfg.image_width, cfg.num_sources
-    K = torch.tensor([[0.9 * W, 0, W / 2 - 0.5, 0], [0, 0.9 * W, H / 2 - 0.5, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
-    K = K.expand(b, 4, 4).clone()
-    wTc = torch.eye(4).expand(b, 4, 4).clone()
-    wTc[:, :3, 3] = torch.tensor([0.3, -0.2, 1.0])
-    src = wTc[:, None].repeat(1, S, 1, 1)
-    src[:, :, 0, 3] += torch.linspace(-0.1, -0.3, S)
-    src[:, :, 1, 3] += 0.05
-    return dict(
-        image_b3hw=torch.rand(b, 3, H, W, generator=g),
-        src_images_bs3hw=torch.rand(b, S, 3, H, W, generator=g),
-        K_b44=K,
-        src_K_bs44=K[:, None].expand(b, S, 4, 4).clone(),
-        world_T_cam_b44=wTc,
-        cam_T_world_b44=invert_pose(wTc),
-        src_world_T_cam_bs44=src,
-        src_cam_T_world_bs44=invert_pose(src),
-        prior_depth_b1hw=torch.rand(b, 1, H, W, generator=g) * 3 + 0.5,
-        prior_normals_b3hw=torch.nn.functional.normalize(torch.randn(b, 3, H, W, generator=g), dim=1),
-        prior_confidence_b2hw=torch.rand(b, 2, H, W, generator=g),
-    )
+    """The benchmark's tuple (random images and prior maps, sources 5-30 cm apart), moved off the
+    world origin so that no test leans on an identity pose."""
+    batch = synthetic_batch(cfg, b=b, seed=seed)
+    offset = torch.eye(4)
+    offset[:3, 3] = torch.tensor([0.3, -0.2, 1.0])
+    for name in ("world_T_cam_b44", "src_world_T_cam_bs44"):
+        batch[name] = offset @ batch[name]
+    batch["cam_T_world_b44"] = invert_pose(batch["world_T_cam_b44"])
+    batch["src_cam_T_world_bs44"] = invert_pose(batch["src_world_T_cam_bs44"])
+    return batch
 
 
 @pytest.mark.parametrize("ablation", list(ABLATIONS))
