@@ -1,19 +1,29 @@
 #!/usr/bin/env python
-"""Can a run tell, frame by frame, whether the frame or the blend combination will be closer to GT?
+"""Can a run tell, frame by frame, which of two estimators will be closer to GT?
 
-Reads the estimators table's run folders of ``--online --hybrid-mode frame`` and ``--online`` (blend)
-on the validation sets (``python scripts/estimators.py`` writes them under runs/estimators/), and per
-keyframe takes ``d`` = the median |log(blend depth / frame depth)| over the pixels both predict: how
-far blend moves the frame output, which a run can compute without GT. It prints, per set, the mean
-per-frame AbsRel of each combination over the frames with the lower and the higher half of ``d``, and
-the correlation of ``d`` with (frame AbsRel - blend AbsRel). A switch on ``d`` would need frame to win
-the low half and blend the high half on every set. Validation sets only; it chooses nothing.
+Reads the estimators table's run folders of two rows on the validation sets (``python
+scripts/estimators.py`` writes them under runs/estimators/) and, per keyframe, a statistic that a run
+can compute without GT:
 
-    python scripts/frame_blend_split.py
+* ``--by blend-move`` (the default): rows ``--online --hybrid-mode frame`` and ``--online`` (blend);
+  ``d`` = the median |log(blend depth / frame depth)| over the pixels both predict: how far blend
+  moves the frame output. A switch on it would need frame to win the low half and blend the high half
+  on every set.
+* ``--by parallax``: rows run's default and the network alone; ``d`` = the keyframe's widest source
+  baseline over the median of the default's depth (the views' parallax). A switch to the network
+  where the views barely triangulate would need the network to win the low half on the held-out sets.
+
+It prints, per set, the mean per-frame AbsRel of each row over the frames with the lower and the higher
+half of ``d``, and the correlation of ``d`` with (first row's AbsRel - second's). Sets whose run
+folders are missing are named with the command that makes them. Validation sets only; it chooses
+nothing.
+
+    python scripts/frame_blend_split.py [--by blend-move|parallax]
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -21,32 +31,54 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 SETS = ("tum_val", "icl_val", "synthetic_val", "record3d_door", "tum_val_posenoise", "icl_val_posedrift", "synthetic_far_val")
-ROWS = ("hybrid-frame-online", "hybrid-blend-online")
 
 
-def frame_rows(run_f: Path, run_b: Path) -> list[tuple[float, float, float]]:
-    """``(d, frame AbsRel, blend AbsRel)`` per keyframe of one sequence's two runs."""
+def _depth_mm(run: Path, fid: str) -> np.ndarray:
     from PIL import Image
 
-    per = [json.loads((r / "metrics.json").read_text())["per_frame"]["prediction"] for r in (run_f, run_b)]
-    out = []
-    for ef, eb in zip(*per):
-        a, c = (np.asarray(Image.open(r / "depth" / f"{ef['frame_id']}.png"), dtype=np.float64) for r in (run_f, run_b))
-        both = (a > 0) & (c > 0)
-        out.append((float(np.median(np.abs(np.log(c[both] / a[both])))), ef["abs_rel"], eb["abs_rel"]))
-    return out
+    return np.asarray(Image.open(run / "depth" / f"{fid}.png"), dtype=np.float64)
 
 
-def main() -> int:
+def blend_move(run_a: Path, run_b: Path, fid: str) -> float:
+    a, b = _depth_mm(run_a, fid), _depth_mm(run_b, fid)
+    both = (a > 0) & (b > 0)
+    return float(np.median(np.abs(np.log(b[both] / a[both]))))
+
+
+def parallax(run_a: Path, run_b: Path, fid: str) -> float:
+    frame = next(f for f in json.loads((run_a / "frames.json").read_text())["frames"] if f["frame_id"] == fid)
+    d = _depth_mm(run_a, fid)
+    return float(frame["max_baseline_m"] / (np.median(d[d > 0]) / 1000.0))
+
+
+SPLITS = {  # statistic, (first row, second row), the rows' words
+    "blend-move": (blend_move, ("hybrid-frame-online", "hybrid-blend-online"), ("frame", "blend")),
+    "parallax": (parallax, ("hybrid-frame-adapt-flip", "network"), ("default", "network")),
+}
+
+
+def frame_rows(run_a: Path, run_b: Path, stat) -> list[tuple[float, float, float]]:
+    """``(d, first row's AbsRel, second row's AbsRel)`` per keyframe that both runs scored."""
+    per = [{e["frame_id"]: e["abs_rel"] for e in json.loads((r / "metrics.json").read_text())["per_frame"]["prediction"]}
+           for r in (run_a, run_b)]
+    return [(stat(run_a, run_b, fid), ea, per[1][fid]) for fid, ea in per[0].items() if fid in per[1]]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--by", choices=list(SPLITS), default="blend-move")
+    args = ap.parse_args(argv)
+    stat, rows, words = SPLITS[args.by]
     root = REPO / "runs" / "estimators"
-    print("| set | keyframes | median d | low-d half: frame / blend AbsRel | high-d half: frame / blend AbsRel | corr(d, frame - blend) |")
+    print(f"| set | keyframes | median d | low-d half: {' / '.join(words)} AbsRel | high-d half: {' / '.join(words)} AbsRel "
+          f"| corr(d, {' - '.join(words)}) |")
     print("|---|---|---|---|---|---|")
     for s in SETS:
-        runs = [sorted(p for p in (root / row / s).glob("*") if (p / "metrics.json").is_file()) for row in ROWS]
-        if not runs[0] or len(runs[0]) != len(runs[1]):
-            print(f"| {s} | not measured: python scripts/estimators.py --only {','.join(ROWS)} --no-test | | | | |")
+        runs = [sorted(p for p in (root / row / s).glob("*") if (p / "metrics.json").is_file()) for row in rows]
+        if not runs[0] or [p.name for p in runs[0]] != [p.name for p in runs[1]]:
+            print(f"| {s} | not measured: python scripts/estimators.py --only {','.join(rows)} --no-test | | | | |")
             continue
-        r = np.array([x for f, b in zip(*runs) for x in frame_rows(f, b)])
+        r = np.array([x for a, b in zip(*runs) for x in frame_rows(a, b, stat)])
         order = np.argsort(r[:, 0])
         lo, hi = r[order[: len(r) // 2]], r[order[len(r) // 2:]]
         print(f"| {s} | {len(r)} | {np.median(r[:, 0]):.3f} | {lo[:, 1].mean():.3f} / {lo[:, 2].mean():.3f} | "

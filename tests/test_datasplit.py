@@ -582,7 +582,7 @@ def test_the_far_range_check_reads_validation_video_and_the_sample_never_the_tes
 def test_the_clip_fresh_room_and_fallback_checks_never_read_a_test_set():
     """scripts/short_clips.py, clip_gate.py, fresh_rooms.py, fallback_check.py, online_check.py,
     online_smooth_check.py and online_jitter_check.py choose run's behaviour (or confirm it), and
-    frame_blend_split.py informed one choice not to build: none of them loads a test set or names one, and
+    frame_blend_split.py informed two choices not to build: none of them loads a test set or names one, and
     none of the stored results of the first seven holds a test set's name or folder (configs/test_sets.json:
     the SUN3D study room is test only)."""
     from monoprior.io.datasplit import test_set_folders
