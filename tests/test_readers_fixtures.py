@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import re
 import warnings
 
 import numpy as np
@@ -204,38 +205,64 @@ def test_7scenes_default_intrinsics(tmp_path):
     assert np.nanmax(np.abs(d - 2.0)) < 0.04
 
 
-def test_gmu_kitchens_layout(tmp_path):
-    """GMU's Rw2c/Tw2c (COLMAP units, mirrored x) -> rigid OpenCV poses in metres."""
+def _write_gmu(tmp_path, poses, axes: str, depth_mm) -> Path:
+    """A GMU scene 2 whose .mat holds ``poses`` (OpenCV, metres) as the reconstruction would under
+    ``axes`` (the reader's two readings, gmu.camera_to_world inverted), ``depth_mm(T)`` its depth PNGs."""
     from scipy.io import savemat
 
-    from monoprior.io.readers.gmu import GMU_K, SCENE_SCALES
+    from monoprior.io.readers.gmu import AXES_MIRRORED, F_X, GL_TO_CV, SCENE_SCALES
+    from test_readers_helpers import save_png
 
     root = tmp_path / "gmu_scene_002"
-    poses = trajectory(4)
-    F = np.diag([-1.0, 1, 1, 1])
-    s = SCENE_SCALES[2]
     frames = []
     for i, T in enumerate(poses):
-        from test_readers_helpers import save_png
-
         save_png(root / "Images" / f"rgb_{i + 1}.png", np.zeros((1080, 1920, 3), np.uint8))
-        save_png(root / "Depths" / f"depth_{i + 1}.png", np.full((1080, 1920), 1500, np.uint16))
-        Tm = T.copy()
-        Tm[:3, 3] *= s
-        c = np.linalg.inv(F @ Tm @ F)  # the inverse of the reader's conversion
-        frames.append({"intr": np.array([1048.0, 0.0, 0.0]), "Rw2c": c[:3, :3], "Tw2c": c[:3, 3][None], "imgName": f"rgb_{i + 1}.png"})
+        save_png(root / "Depths" / f"depth_{i + 1}.png", depth_mm(T))
+        Tm = F_X @ T @ F_X if axes == AXES_MIRRORED else T @ GL_TO_CV
+        Tm[:3, 3] *= SCENE_SCALES[2]
+        c = np.linalg.inv(Tm)
+        frames.append((np.array([1048.0, 0.0, 0.0]), c[:3, :3], c[:3, 3][None], f"rgb_{i + 1}.png"))
     info = tmp_path / "gmu-kitchens_info" / "scene_pose_info"
     info.mkdir(parents=True)
     arr = np.empty((1, len(frames)), dtype=[("intr", object), ("Rw2c", object), ("Tw2c", object), ("imgName", object)])
     for k, fr in enumerate(frames):
-        arr[0, k] = (fr["intr"], fr["Rw2c"], fr["Tw2c"], fr["imgName"])
+        arr[0, k] = fr
     savemat(info / "scene_2_reconstruct_info_frame_sort.mat", {"frames": arr})
+    return root
+
+
+def test_gmu_kitchens_layout(tmp_path):
+    """GMU's Rw2c/Tw2c (reconstruction units) -> rigid OpenCV poses in metres; a flat depth map cannot
+    tell the two camera-axes readings apart, so the mirrored one is kept and the note says why."""
+    from monoprior.io.readers.gmu import AXES_MIRRORED, GMU_K
+
+    poses = trajectory(4)
+    root = _write_gmu(tmp_path, poses, AXES_MIRRORED, lambda T: np.full((1080, 1920), 1500, np.uint16))
     assert detect_format(root) == "gmu"
     seq = read_sequence(root)
     assert seq.frame_ids == ["rgb_1", "rgb_2", "rgb_3", "rgb_4"]
     _poses_close(seq, poses, atol=1e-9)
     np.testing.assert_allclose(seq.records[0].K_color, GMU_K)
     assert abs(float(np.nanmedian(seq[0].depth)) - 1.5) < 1e-6
+    assert any(n.startswith("camera axes: mirrored x") and "neither clearly agrees" in n for n in seq.notes)
+
+
+@pytest.mark.parametrize("axes", ["mirrored x", "OpenGL"])
+def test_gmu_camera_axes_from_the_depth(tmp_path, axes):
+    """Both readings of GMU's cameras (mirrored x with a positive scale, OpenGL axes with a negative one)
+    give the same rotations between frames and opposite translations; with the box room's depth the
+    reader takes the one that written the file, and the other reprojects the depth far worse."""
+    from monoprior.io.readers.gmu import GMU_K
+
+    poses = trajectory(4)
+    root = _write_gmu(tmp_path, poses, axes, lambda T: np.round(render_depth(T, GMU_K, 1920, 1080) * 1000).astype(np.uint16))
+    seq = read_sequence(root)
+    _poses_close(seq, poses, atol=1e-9)
+    note = next(n for n in seq.notes if n.startswith("camera axes: "))
+    assert note.startswith(f"camera axes: {axes} (") and "neither" not in note
+    mm = dict(re.findall(r"(\d+) mm (mirrored|OpenGL)", note)[k][::-1] for k in range(2))
+    right, wrong = int(mm["OpenGL" if axes == "OpenGL" else "mirrored"]), int(mm["mirrored" if axes == "OpenGL" else "OpenGL"])
+    assert right <= 2 and wrong >= 20, note
 
 
 def test_scale_option_applies_to_every_layout(tmp_path):

@@ -2,20 +2,29 @@
 
 Known layout: ``gmu_scene_00N/Images/rgb_K.png`` (1920x1080 Kinect v2 colour),
 ``gmu_scene_00N/Depths/depth_K.png`` (uint16 mm, 0 invalid, registered to colour), and the poses of
-a COLMAP reconstruction in ``gmu-kitchens_info/scene_pose_info/scene_N_reconstruct_info_frame_sort.mat``
-(MATLAB struct array ``frames`` with fields including ``Rw2c`` (3x3), ``Tw2c`` (1x3) and ``imgName``;
-some scenes lack the first, ignored field). Colour intrinsics (``calib_color.yaml``, an OpenCV
-calibration, so 0-based integer pixel centres like ours): fx = 1047.76, fy = 1051.17, cx = 959.26,
-cy = 529.12 (the authors' MATLAB script applies them to 1-based pixel indices, a one-pixel shift we
-do not copy). The dataset's own scripts flip the camera x axis (``X_cam = -x (u - cx) / fx``), so
-the COLMAP frames are mirrored: we apply ``F = diag(-1, 1, 1, 1)`` on both sides (world and camera),
-which gives rigid OpenCV poses of a mirrored world. COLMAP units are converted to metres with the
-published per-scene factors (COLMAP z = depth_m * s): s = 6.238, 2.6919, 6.9887, 6.1620, 6.1817,
-7.7468, 5.8562, 6.1502, 5.9528 for scenes 1..9.
+the reconstruction in ``gmu-kitchens_info/scene_pose_info/scene_N_reconstruct_info_frame_sort.mat``
+(MATLAB struct array ``frames`` with fields including ``[f, k1, k2]``, ``Rw2c`` (3x3), ``Tw2c`` (1x3)
+and ``imgName``; some scenes lack the first, ignored field). Colour intrinsics (``calib_color.yaml``,
+an OpenCV calibration, so 0-based integer pixel centres like ours): fx = 1047.76, fy = 1051.17,
+cx = 959.26, cy = 529.12 (the authors' MATLAB script applies them to 1-based pixel indices, a
+one-pixel shift we do not copy).
 
-Not verified on the real release (no copy here): the field layout, the mirroring and the
-principal-point convention; see docs/formats.md. Pass ``trajectory=PATH`` for the .mat file if it lives
-elsewhere, ``K=`` / ``scale=`` to override.
+The camera axes. The authors' scripts map a pixel to the reconstruction's camera frame as
+``(-(u - cx) / fx, (v - cy) / fy, 1) * depth_m * s`` with a per-scene factor ``s`` (and project back
+the same way), which fits two readings: ``s > 0``, a camera whose x axis is mirrored (then
+``F = diag(-1, 1, 1, 1)`` on both sides gives rigid OpenCV poses of a mirrored world:
+``AXES_MIRRORED``), or ``s < 0`` (as third-party loaders write the published factors), a camera with
+OpenGL axes, x right, y up, z backward, as Bundler-style ``[f, k1, k2]`` cameras have (then
+``inv([Rw2c | Tw2c]) @ diag(1, -1, -1, 1)``: ``AXES_OPENGL``). The two give the same rotations
+between frames but opposite translations, so the depth maps tell them apart: where the sequence has
+depth, the reader reprojects it between a few frame pairs under both and takes the reading that
+agrees (by at least a factor 2; else the mirrored one, with a note); the note says which and the
+disagreement of each. Reconstruction units are converted to metres with the published per-scene
+factors ``|s|`` = 6.238, 2.6919, 6.9887, 6.1620, 6.1817, 7.7468, 5.8562, 6.1502, 5.9528 for scenes 1..9.
+
+Not verified on the real release (no copy here): the field layout and the principal-point
+convention; see docs/formats.md. Pass ``trajectory=PATH`` for the .mat file if it lives elsewhere,
+``K=`` / ``scale=`` to override.
 """
 
 from __future__ import annotations
@@ -35,6 +44,8 @@ NAME = "gmu"
 GMU_K = K_from(1047.7637710998533, 1051.1749325842486, 959.26120509632392, 529.11546499433564)
 SCENE_SCALES = {1: 6.238, 2: 2.6919, 3: 6.9887, 4: 6.1620, 5: 6.1817, 6: 7.7468, 7: 5.8562, 8: 6.1502, 9: 5.9528}
 F_X = np.diag([-1.0, 1.0, 1.0, 1.0])
+GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
+AXES_MIRRORED, AXES_OPENGL = "mirrored x", "OpenGL"
 
 
 def detect(path: Path) -> bool:
@@ -75,13 +86,13 @@ def read(path: Path, opts: ReaderOptions):
     n = _scene_number(root)
     poses = read_mat_poses(_pose_file(root, n, opts))
     K = resolve_K(opts, None, root, GMU_K)
-    s = opts.scale if opts.scale is not None else (1.0 / SCENE_SCALES[n] if n in SCENE_SCALES else None)
+    unit = opts.scale if opts.scale is not None else (1.0 / SCENE_SCALES[n] if n in SCENE_SCALES else None)  # metres per unit
     notes = ["GMU Kitchens reader built from the release's documentation, not checked on the real data"]
-    if s is None:
+    if unit is None:
         notes.append("no per-scene scale known for this folder name: poses are in COLMAP units")
     ds = depth_scale(opts, 1000.0)
     skips = Skips(strict=opts.strict)
-    recs = []
+    recs, gl = [], {}
     for c in list_images(root / "Images", "rgb_*"):
         fid = frame_id_from_path(c)
         if c.name not in poses:
@@ -95,11 +106,57 @@ def read(path: Path, opts: ReaderOptions):
         if why is not None:  # e.g. a singular Rw2c, which np.linalg.inv cannot invert
             skips.add(fid, f"Rw2c/Tw2c is not a rigid transform: {why}", c)
             continue
-        world_T_cam = F_X @ np.linalg.inv(cam_T_world) @ F_X
-        if s is not None:
-            world_T_cam[:3, 3] *= s
         d = root / "Depths" / c.name.replace("rgb_", "depth_")
-        recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=world_T_cam, K_color=K,
-                                depth_path=d if (root / "Depths").is_dir() else None, depth_scale=ds))
-    return finish(root.name, root, NAME, recs, opts, skips=skips, notes=notes, scale_known=s is not None,
-                  scale_applied=True)
+        recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=camera_to_world(cam_T_world, AXES_MIRRORED, unit),
+                                K_color=K, depth_path=d if (root / "Depths").is_dir() else None, depth_scale=ds))
+        gl[fid] = camera_to_world(cam_T_world, AXES_OPENGL, unit)
+    seq = finish(root.name, root, NAME, recs, opts, skips=skips, notes=notes, scale_known=unit is not None,
+                 scale_applied=True)
+    axes, why = choose_axes(seq, gl)
+    if axes == AXES_OPENGL:
+        for r in seq.records:
+            r.world_T_cam = gl[r.frame_id]
+    seq.notes.append(f"camera axes: {axes} ({why})")
+    return seq
+
+
+def camera_to_world(cam_T_world: np.ndarray, axes: str, metres_per_unit: float | None) -> np.ndarray:
+    """The OpenCV ``world_T_cam`` of one frame's ``[Rw2c | Tw2c]`` read with the given camera axes (the
+    module's docstring), its translation times ``metres_per_unit`` (1 / |s|) where that is known."""
+    c_T_w = np.linalg.inv(cam_T_world)
+    world_T_cam = F_X @ c_T_w @ F_X if axes == AXES_MIRRORED else c_T_w @ GL_TO_CV
+    if metres_per_unit is not None:
+        world_T_cam[:3, 3] *= metres_per_unit
+    return world_T_cam
+
+
+def choose_axes(seq, gl: dict, pairs: int = 3, step: int = 8) -> tuple[str, str]:
+    """The camera axes under which the sequence's depth agrees between frames (``seq`` read as
+    mirrored, ``gl`` its OpenGL-axes poses by frame id): the median |depth reprojected from i - depth
+    of j| over up to ``pairs`` frame pairs under each; OpenGL where it is at most half the mirrored
+    reading's, else mirrored. ``(axes, why)``."""
+    from ..inspect import choose_pairs, pair_disagreement
+
+    recs = [r for r in seq.records if r.depth_path is not None]
+    if len(recs) < 2:
+        return AXES_MIRRORED, "no depth to tell the readings apart: as the authors' scripts with a positive scale"
+    chosen = choose_pairs(np.stack([r.world_T_cam for r in recs]), pairs)
+    errs = {AXES_MIRRORED: [], AXES_OPENGL: []}
+    for i, j in chosen:
+        try:
+            di, dj = seq.load_depth(recs[i]), seq.load_depth(recs[j])
+        except InputError:
+            continue
+        for axes, Ti, Tj in ((AXES_MIRRORED, recs[i].world_T_cam, recs[j].world_T_cam),
+                             (AXES_OPENGL, gl[recs[i].frame_id], gl[recs[j].frame_id])):
+            e, _ = pair_disagreement(di, recs[i].K_color, Ti, dj, recs[j].K_color, Tj, step=step)
+            if e.size:
+                errs[axes].append(e)
+    med = {a: float(np.median(np.concatenate(e))) if e else float("inf") for a, e in errs.items()}
+    said = f"depth reprojected between {len(chosen)} frame pairs: median {med[AXES_MIRRORED] * 1000:.0f} mm mirrored, " \
+           f"{med[AXES_OPENGL] * 1000:.0f} mm OpenGL"
+    if med[AXES_OPENGL] <= 0.5 * med[AXES_MIRRORED]:
+        return AXES_OPENGL, said
+    if med[AXES_MIRRORED] <= 0.5 * med[AXES_OPENGL]:
+        return AXES_MIRRORED, said
+    return AXES_MIRRORED, said + "; neither clearly agrees (kept mirrored: check with monoprior inspect --check)"
