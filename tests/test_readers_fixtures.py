@@ -210,7 +210,8 @@ def _write_gmu(tmp_path, poses, axes: str, depth_mm) -> Path:
     ``axes`` (the reader's two readings, gmu.camera_to_world inverted), ``depth_mm(T)`` its depth PNGs."""
     from scipy.io import savemat
 
-    from monoprior.io.readers.gmu import AXES_MIRRORED, F_X, GL_TO_CV, SCENE_SCALES
+    from monoprior.geometry.poses import GL_TO_CV_44
+    from monoprior.io.readers.gmu import AXES_MIRRORED, F_X, SCENE_SCALES
     from test_readers_helpers import save_png
 
     root = tmp_path / "gmu_scene_002"
@@ -218,7 +219,7 @@ def _write_gmu(tmp_path, poses, axes: str, depth_mm) -> Path:
     for i, T in enumerate(poses):
         save_png(root / "Images" / f"rgb_{i + 1}.png", np.zeros((1080, 1920, 3), np.uint8))
         save_png(root / "Depths" / f"depth_{i + 1}.png", depth_mm(T))
-        Tm = F_X @ T @ F_X if axes == AXES_MIRRORED else T @ GL_TO_CV
+        Tm = F_X @ T @ F_X if axes == AXES_MIRRORED else T @ GL_TO_CV_44
         Tm[:3, 3] *= SCENE_SCALES[2]
         c = np.linalg.inv(Tm)
         frames.append((np.array([1048.0, 0.0, 0.0]), c[:3, :3], c[:3, 3][None], f"rgb_{i + 1}.png"))
@@ -251,7 +252,7 @@ def test_gmu_kitchens_layout(tmp_path):
 def test_gmu_camera_axes_from_the_depth(tmp_path, axes):
     """Both readings of GMU's cameras (mirrored x with a positive scale, OpenGL axes with a negative one)
     give the same rotations between frames and opposite translations; with the box room's depth the
-    reader takes the one that written the file, and the other reprojects the depth far worse."""
+    reader takes the one that wrote the file, and the other reprojects the depth far worse."""
     from monoprior.io.readers.gmu import GMU_K
 
     poses = trajectory(4)

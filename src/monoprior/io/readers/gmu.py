@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ...geometry.poses import rigidity_error
+from ...geometry.poses import GL_TO_CV_44, rigidity_error
 from ..errors import InputError
 from ..sequence import FrameRecord, frame_id_from_path
 from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, list_images, resolve_K
@@ -44,7 +44,6 @@ NAME = "gmu"
 GMU_K = K_from(1047.7637710998533, 1051.1749325842486, 959.26120509632392, 529.11546499433564)
 SCENE_SCALES = {1: 6.238, 2: 2.6919, 3: 6.9887, 4: 6.1620, 5: 6.1817, 6: 7.7468, 7: 5.8562, 8: 6.1502, 9: 5.9528}
 F_X = np.diag([-1.0, 1.0, 1.0, 1.0])
-GL_TO_CV = np.diag([1.0, -1.0, -1.0, 1.0])
 AXES_MIRRORED, AXES_OPENGL = "mirrored x", "OpenGL"
 
 
@@ -124,7 +123,7 @@ def camera_to_world(cam_T_world: np.ndarray, axes: str, metres_per_unit: float |
     """The OpenCV ``world_T_cam`` of one frame's ``[Rw2c | Tw2c]`` read with the given camera axes (the
     module's docstring), its translation times ``metres_per_unit`` (1 / |s|) where that is known."""
     c_T_w = np.linalg.inv(cam_T_world)
-    world_T_cam = F_X @ c_T_w @ F_X if axes == AXES_MIRRORED else c_T_w @ GL_TO_CV
+    world_T_cam = F_X @ c_T_w @ F_X if axes == AXES_MIRRORED else c_T_w @ GL_TO_CV_44
     if metres_per_unit is not None:
         world_T_cam[:3, 3] *= metres_per_unit
     return world_T_cam
