@@ -248,6 +248,18 @@ def test_gmu_kitchens_layout(tmp_path):
     assert any(n.startswith("camera axes: mirrored x") and "neither clearly agrees" in n for n in seq.notes)
 
 
+def test_gmu_without_usable_depth_keeps_the_mirrored_reading(tmp_path):
+    """No valid depth (all zero): no pair overlaps under either reading, and the mirrored one is kept."""
+    from monoprior.io.readers.gmu import AXES_MIRRORED
+
+    poses = trajectory(4)
+    root = _write_gmu(tmp_path, poses, AXES_MIRRORED, lambda T: np.zeros((1080, 1920), np.uint16))
+    seq = read_sequence(root, check_depth_scale=False)
+    _poses_close(seq, poses, atol=1e-9)
+    assert any(n.startswith("camera axes: mirrored x") and "no overlap mirrored, no overlap OpenGL" in n
+               and "neither clearly agrees" in n for n in seq.notes)
+
+
 @pytest.mark.parametrize("axes", ["mirrored x", "OpenGL"])
 def test_gmu_camera_axes_from_the_depth(tmp_path, axes):
     """Both readings of GMU's cameras (mirrored x with a positive scale, OpenGL axes with a negative one)

@@ -151,11 +151,14 @@ def choose_axes(seq, gl: dict, pairs: int = 3, step: int = 8) -> tuple[str, str]
             e, _ = pair_disagreement(di, recs[i].K_color, Ti, dj, recs[j].K_color, Tj, step=step)
             if e.size:
                 errs[axes].append(e)
-    med = {a: float(np.median(np.concatenate(e))) if e else float("inf") for a, e in errs.items()}
-    said = f"depth reprojected between {len(chosen)} frame pairs: median {med[AXES_MIRRORED] * 1000:.0f} mm mirrored, " \
-           f"{med[AXES_OPENGL] * 1000:.0f} mm OpenGL"
-    if med[AXES_OPENGL] <= 0.5 * med[AXES_MIRRORED]:
-        return AXES_OPENGL, said
-    if med[AXES_MIRRORED] <= 0.5 * med[AXES_OPENGL]:
-        return AXES_MIRRORED, said
+    cat = {a: np.concatenate(e) if e else np.zeros(0) for a, e in errs.items()}
+    med = {a: float(np.median(e)) if e.size >= 50 else float("inf") for a, e in cat.items()}  # inf: no overlap
+
+    def mm(a):
+        return f"{med[a] * 1000:.0f} mm" if np.isfinite(med[a]) else "no overlap"
+
+    said = f"depth reprojected between {len(chosen)} frame pairs: median {mm(AXES_MIRRORED)} mirrored, {mm(AXES_OPENGL)} OpenGL"
+    for axes, other in ((AXES_OPENGL, AXES_MIRRORED), (AXES_MIRRORED, AXES_OPENGL)):
+        if np.isfinite(med[axes]) and med[axes] < 0.5 * med[other]:
+            return axes, said
     return AXES_MIRRORED, said + "; neither clearly agrees (kept mirrored: check with monoprior inspect --check)"
