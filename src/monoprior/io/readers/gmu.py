@@ -132,14 +132,15 @@ def camera_to_world(cam_T_world: np.ndarray, axes: str, metres_per_unit: float |
 def choose_axes(seq, gl: dict, pairs: int = 3, step: int = 8) -> tuple[str, str]:
     """The camera axes under which the sequence's depth agrees between frames (``seq`` read as
     mirrored, ``gl`` its OpenGL-axes poses by frame id): the median |depth reprojected from i - depth
-    of j| over up to ``pairs`` frame pairs under each; OpenGL where it is at most half the mirrored
+    of j| over up to ``pairs`` frame pairs under each; OpenGL where it is under half the mirrored
     reading's, else mirrored. ``(axes, why)``."""
     from ..inspect import choose_pairs, pair_disagreement
 
     recs = [r for r in seq.records if r.depth_path is not None]
     if len(recs) < 2:
         return AXES_MIRRORED, "no depth to tell the readings apart: as the authors' scripts with a positive scale"
-    chosen = choose_pairs(np.stack([r.world_T_cam for r in recs]), pairs)
+    # wide pairs: the readings differ in the translations' sign only, so their disagreement grows with the baseline
+    chosen = choose_pairs(np.stack([r.world_T_cam for r in recs]), pairs, min_rot_deg=20.0, min_dist=0.25, max_gap=60)
     errs = {AXES_MIRRORED: [], AXES_OPENGL: []}
     for i, j in chosen:
         try:
