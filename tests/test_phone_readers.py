@@ -20,7 +20,7 @@ from scipy.spatial.transform import Rotation
 
 from monoprior.geometry.poses import pose_from_tq_np
 from monoprior.io.errors import FrameSkippedWarning, InputError
-from monoprior.io.inspect import check_poses, pair_disagreement
+from monoprior.io.inspect import check_poses, pair_disagreement, summarize
 from monoprior.io.readers import detect_format, read_sequence
 
 EXR_REASON = "openexr not installed (pip install 'monoprior-fusion[phone]')"
@@ -323,9 +323,11 @@ def write_mp4(path, n: int) -> None:
 
 
 def write_stray(root, row_K: dict | None = None, conf: np.ndarray | None = None, camera_matrix: bool = True,
-                frames=S_FRAMES, n_video: int = 9) -> dict[int, np.ndarray]:
-    """A Stray Scanner folder; ``row_K``: {frame: K} written as fx, fy, cx, cy columns. Depth is rendered
-    with the intrinsics the reader should use (row K, else camera_matrix.csv)."""
+                frames=S_FRAMES, n_video: int = 9, raw_arkit: bool = False) -> dict[int, np.ndarray]:
+    """A Stray Scanner folder with the ARKit poses of ``_poses`` (returned), written as the app writes
+    them (the rotation times a half turn about x: OpenCV camera axes), or as ARKit's own axes with
+    ``raw_arkit``; ``row_K``: {frame: K} written as fx, fy, cx, cy columns. Depth is rendered with the
+    intrinsics the reader should use (row K, else camera_matrix.csv)."""
     poses = _poses(n_video)
     root.mkdir(parents=True)
     write_mp4(root / "rgb.mp4", n_video)
@@ -335,7 +337,7 @@ def write_stray(root, row_K: dict | None = None, conf: np.ndarray | None = None,
     lines = [head]
     for n in frames:
         T = poses[n]
-        q = Rotation.from_matrix(T[:3, :3]).as_quat()
+        q = Rotation.from_matrix(T[:3, :3] if raw_arkit else T[:3, :3] @ np.diag([1.0, -1, -1])).as_quat()
         vals = [n / 30.0, n, *T[:3, 3], *q] + (list(row_K[n][[0, 1, 0, 1], [0, 1, 2, 2]]) if row_K else [])
         lines.append(", ".join(f"{v:.17g}" if not isinstance(v, int) else str(v) for v in vals))
         K = row_K[n] if row_K else S_K
@@ -347,6 +349,40 @@ def write_stray(root, row_K: dict | None = None, conf: np.ndarray | None = None,
     if camera_matrix:
         (root / "camera_matrix.csv").write_text("\n".join(",".join(f"{v:.10g}" for v in row) for row in S_K) + "\n")
     return poses
+
+
+@pytest.mark.parametrize("raw_arkit", [False, True])
+def test_stray_axes_read_as_the_app_writes_them_checked_by_the_depth(tmp_path, raw_arkit):
+    """The app writes OpenCV camera axes (ARKit's rotation times a half turn about x); a capture in
+    ARKit's own axes is told apart by its depth: either way the same OpenCV poses come back."""
+    from monoprior.io.readers.stray import AXES_ARKIT, AXES_OPENCV
+
+    root = tmp_path / "stray"
+    poses = write_stray(root, raw_arkit=raw_arkit)
+    seq = read_sequence(root)
+    for r in seq.records:
+        np.testing.assert_allclose(r.world_T_cam, poses[int(r.frame_id)] @ np.diag([1.0, -1, -1, 1]), atol=1e-9)
+    note = next(n for n in seq.notes if n.startswith("camera axes: "))
+    assert note.startswith(f"camera axes: {AXES_ARKIT if raw_arkit else AXES_OPENCV} (") and "neither" not in note, note
+
+
+def test_stray_npy_depth_of_earlier_app_versions(tmp_path):
+    """Earlier app versions wrote depth/NNNNNN.npy (uint16 millimetres, as its NPYArrayWrapper): read
+    as the PNGs are, with the same size, units and poses."""
+    root = tmp_path / "stray"
+    write_stray(root)
+    png = read_sequence(root)
+    png_depth = png[1].depth
+    for f in sorted((root / "depth").glob("*.png")):
+        np.save(f.with_suffix(".npy"), np.asarray(Image.open(f), dtype=np.uint16))
+        f.unlink()
+    seq = read_sequence(root)
+    assert seq.frame_ids == png.frame_ids and seq.records[0].depth_path.suffix == ".npy"
+    assert seq.records[0].depth_size == png.records[0].depth_size
+    np.testing.assert_allclose(seq.records[0].K_depth, png.records[0].K_depth)
+    np.testing.assert_allclose(seq.poses(), png.poses())
+    np.testing.assert_array_equal(seq[1].depth, png_depth)
+    assert "millimetres" in summarize(seq)["depth_units"]
 
 
 def test_stray_axes_frame_numbers_and_video(tmp_path):

@@ -256,7 +256,7 @@ def test_gmu_without_usable_depth_keeps_the_mirrored_reading(tmp_path):
     root = _write_gmu(tmp_path, poses, AXES_MIRRORED, lambda T: np.zeros((1080, 1920), np.uint16))
     seq = read_sequence(root, check_depth_scale=False)
     _poses_close(seq, poses, atol=1e-9)
-    assert any(n.startswith("camera axes: mirrored x") and "no overlap mirrored, no overlap OpenGL" in n
+    assert any(n.startswith("camera axes: mirrored x") and "no overlap mirrored x, no overlap OpenGL" in n
                and "neither clearly agrees" in n for n in seq.notes)
 
 
@@ -273,8 +273,8 @@ def test_gmu_camera_axes_from_the_depth(tmp_path, axes):
     _poses_close(seq, poses, atol=1e-9)
     note = next(n for n in seq.notes if n.startswith("camera axes: "))
     assert note.startswith(f"camera axes: {axes} (") and "neither" not in note
-    mm = dict(re.findall(r"(\d+) mm (mirrored|OpenGL)", note)[k][::-1] for k in range(2))
-    right, wrong = int(mm["OpenGL" if axes == "OpenGL" else "mirrored"]), int(mm["mirrored" if axes == "OpenGL" else "OpenGL"])
+    mm = {name: float(v) for v, name in re.findall(r"([\d.]+) mm (mirrored x|OpenGL)", note)}
+    right, wrong = mm[axes], mm["mirrored x" if axes == "OpenGL" else "OpenGL"]
     assert right <= 2 and wrong >= 20, note
 
 

@@ -61,6 +61,14 @@ def image_size(path: str | Path) -> tuple[int, int]:
         from .phone import exr_size
 
         return exr_size(path)
+    if path.suffix.lower() == ".npy":
+        try:
+            shape = np.load(path, mmap_mode="r", allow_pickle=False).shape
+        except Exception as e:
+            raise InputError(path, f"cannot read array header ({type(e).__name__}: {e})") from None
+        if len(shape) not in (2, 3):
+            raise InputError(path, f"depth array has shape {shape}, expected a 2-D array")
+        return int(shape[1]), int(shape[0])
     try:
         with Image.open(path) as im:
             return im.size
@@ -81,8 +89,10 @@ def read_color(path: str | Path) -> np.ndarray:
 
 
 def read_depth(path: str | Path, scale: float, invalid: tuple[float, ...] = (0.0,)) -> np.ndarray:
-    """Depth in metres (float32, NaN invalid) from a 16-bit PNG (raw / ``scale``), a float TIFF, or a
-    ``.npy`` array or float EXR in metres (``scale`` does not apply; EXR needs the ``openexr`` package)."""
+    """Depth in metres (float32, NaN invalid) from a 16-bit PNG (raw / ``scale``), a float TIFF, a float
+    EXR in metres (``scale`` does not apply; EXR needs the ``openexr`` package), or a ``.npy`` array:
+    float values are metres, integer values raw units like a PNG's (raw / ``scale``, ``invalid``
+    values NaN; e.g. Stray Scanner's uint16 millimetres)."""
     path = Path(path)
     if path.suffix.lower() == ".exr":
         from .phone import read_exr_depth
@@ -100,6 +110,10 @@ def read_depth(path: str | Path, scale: float, invalid: tuple[float, ...] = (0.0
         if a.ndim != 2 or not np.issubdtype(a.dtype, np.number):
             raise InputError(path, f"depth array has shape {a.shape} / dtype {a.dtype}, expected a 2-D number array")
         d = a.astype(np.float32)
+        if np.issubdtype(a.dtype, np.integer):
+            bad = np.isin(d, np.asarray(invalid, dtype=np.float32))
+            d /= np.float32(scale)
+            d[bad] = np.nan
         d[~np.isfinite(d) | (d <= 0)] = np.nan
         return d
     im = _open(path)

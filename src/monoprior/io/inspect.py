@@ -244,6 +244,30 @@ def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: lis
     return CheckResult(scorer.pairs, medians, overlap, best, float(s_best), float(e_best), depth_med, verdict, ok, pair_medians)
 
 
+def choose_reading(seq: PosedSequence, readings: dict, n_pairs: int = 3, step: int = 8, margin: float = 0.5) -> tuple[str, str]:
+    """Which of a layout's candidate readings of its poses its depth agrees with, for readers whose
+    documentation leaves the camera axes open. ``readings`` maps a name to a function of a pose as read
+    (the first: the reading the reader trusts without depth). The depth is reprojected between up to
+    ``n_pairs`` wide frame pairs (25 cm or 20 degrees apart, within 60 frames: readings that differ
+    in the translations' sign disagree more with the baseline) under each; the reading with the
+    lowest median wins where it is under ``margin`` times every other's, else the first is kept.
+    ``(name, why)``: ``why`` gives each reading's median ("no overlap" under 50 reprojected pixels)."""
+    names = list(readings)
+    if not seq.has_depth:
+        return names[0], "no depth to tell the readings apart"
+    scorer = _PairScorer(seq, choose_pairs(seq.poses(), n_pairs, min_rot_deg=20.0, min_dist=0.25, max_gap=60), step)
+    med = {}
+    for name, fn in readings.items():
+        m = scorer(fn)[0] if scorer.pairs else None
+        med[name] = math.inf if m is None else m
+    said = (f"depth reprojected between {len(scorer.pairs)} frame pairs: median "
+            + ", ".join(f"{_fmt(med[n]) if math.isfinite(med[n]) else 'no overlap'} {n}" for n in names))
+    best = min(names, key=lambda n: med[n])
+    if math.isfinite(med[best]) and all(med[best] < margin * med[n] for n in names if n != best):
+        return best, said
+    return names[0], said + f"; neither clearly agrees (kept {names[0]}: check with monoprior inspect --check)"
+
+
 def _fmt(m: float | None) -> str:
     if m is None or not math.isfinite(m):
         return "n/a (no overlap)"
@@ -355,7 +379,12 @@ def auto_smoothing(seq) -> tuple[int, float | None]:
 
 def _units(scale: float, path) -> str:
     if str(path).lower().endswith(".npy"):
-        return "metres (float array)"
+        try:
+            integer = np.issubdtype(np.load(path, mmap_mode="r", allow_pickle=False).dtype, np.integer)
+        except (OSError, ValueError):
+            integer = False
+        if not integer:
+            return "metres (float array)"
     if str(path).lower().endswith((".exr", ".r3d")):
         return "metres (float)"
     names = {1000.0: "millimetres", 5000.0: "1/5000 m (TUM / ICL-NUIM)", 6553.5: "1/6553.5 m (Replica)", 1.0: "metres"}

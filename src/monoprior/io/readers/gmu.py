@@ -36,6 +36,7 @@ import numpy as np
 
 from ...geometry.poses import GL_TO_CV_44, rigidity_error
 from ..errors import InputError
+from ..inspect import choose_reading
 from ..sequence import FrameRecord, frame_id_from_path
 from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, list_images, resolve_K
 from ._matfile import parse_isolated
@@ -45,6 +46,8 @@ GMU_K = K_from(1047.7637710998533, 1051.1749325842486, 959.26120509632392, 529.1
 SCENE_SCALES = {1: 6.238, 2: 2.6919, 3: 6.9887, 4: 6.1620, 5: 6.1817, 6: 7.7468, 7: 5.8562, 8: 6.1502, 9: 5.9528}
 F_X = np.diag([-1.0, 1.0, 1.0, 1.0])
 AXES_MIRRORED, AXES_OPENGL = "mirrored x", "OpenGL"
+# the OpenGL reading of a pose read as mirrored (both: camera_to_world); the first is kept without depth
+READINGS = {AXES_MIRRORED: lambda T: T, AXES_OPENGL: lambda T: F_X @ T @ F_X @ GL_TO_CV_44}
 
 
 def detect(path: Path) -> bool:
@@ -91,7 +94,7 @@ def read(path: Path, opts: ReaderOptions):
         notes.append("no per-scene scale known for this folder name: poses are in COLMAP units")
     ds = depth_scale(opts, 1000.0)
     skips = Skips(strict=opts.strict)
-    recs, gl = [], {}
+    recs = []
     for c in list_images(root / "Images", "rgb_*"):
         fid = frame_id_from_path(c)
         if c.name not in poses:
@@ -108,13 +111,11 @@ def read(path: Path, opts: ReaderOptions):
         d = root / "Depths" / c.name.replace("rgb_", "depth_")
         recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=camera_to_world(cam_T_world, AXES_MIRRORED, unit),
                                 K_color=K, depth_path=d if (root / "Depths").is_dir() else None, depth_scale=ds))
-        gl[fid] = camera_to_world(cam_T_world, AXES_OPENGL, unit)
     seq = finish(root.name, root, NAME, recs, opts, skips=skips, notes=notes, scale_known=unit is not None,
                  scale_applied=True)
-    axes, why = choose_axes(seq, gl)
-    if axes == AXES_OPENGL:
-        for r in seq.records:
-            r.world_T_cam = gl[r.frame_id]
+    axes, why = choose_reading(seq, READINGS)
+    for r in seq.records:
+        r.world_T_cam = READINGS[axes](r.world_T_cam)
     seq.notes.append(f"camera axes: {axes} ({why})")
     return seq
 
@@ -127,39 +128,3 @@ def camera_to_world(cam_T_world: np.ndarray, axes: str, metres_per_unit: float |
     if metres_per_unit is not None:
         world_T_cam[:3, 3] *= metres_per_unit
     return world_T_cam
-
-
-def choose_axes(seq, gl: dict, pairs: int = 3, step: int = 8) -> tuple[str, str]:
-    """The camera axes under which the sequence's depth agrees between frames (``seq`` read as
-    mirrored, ``gl`` its OpenGL-axes poses by frame id): the median |depth reprojected from i - depth
-    of j| over up to ``pairs`` frame pairs under each; OpenGL where it is under half the mirrored
-    reading's, else mirrored. ``(axes, why)``."""
-    from ..inspect import choose_pairs, pair_disagreement
-
-    recs = [r for r in seq.records if r.depth_path is not None]
-    if len(recs) < 2:
-        return AXES_MIRRORED, "no depth to tell the readings apart: as the authors' scripts with a positive scale"
-    # wide pairs: the readings differ in the translations' sign only, so their disagreement grows with the baseline
-    chosen = choose_pairs(np.stack([r.world_T_cam for r in recs]), pairs, min_rot_deg=20.0, min_dist=0.25, max_gap=60)
-    errs = {AXES_MIRRORED: [], AXES_OPENGL: []}
-    for i, j in chosen:
-        try:
-            di, dj = seq.load_depth(recs[i]), seq.load_depth(recs[j])
-        except InputError:
-            continue
-        for axes, Ti, Tj in ((AXES_MIRRORED, recs[i].world_T_cam, recs[j].world_T_cam),
-                             (AXES_OPENGL, gl[recs[i].frame_id], gl[recs[j].frame_id])):
-            e, _ = pair_disagreement(di, recs[i].K_color, Ti, dj, recs[j].K_color, Tj, step=step)
-            if e.size:
-                errs[axes].append(e)
-    cat = {a: np.concatenate(e) if e else np.zeros(0) for a, e in errs.items()}
-    med = {a: float(np.median(e)) if e.size >= 50 else float("inf") for a, e in cat.items()}  # inf: no overlap
-
-    def mm(a):
-        return f"{med[a] * 1000:.0f} mm" if np.isfinite(med[a]) else "no overlap"
-
-    said = f"depth reprojected between {len(chosen)} frame pairs: median {mm(AXES_MIRRORED)} mirrored, {mm(AXES_OPENGL)} OpenGL"
-    for axes, other in ((AXES_OPENGL, AXES_MIRRORED), (AXES_MIRRORED, AXES_OPENGL)):
-        if np.isfinite(med[axes]) and med[axes] < 0.5 * med[other]:
-            return axes, said
-    return AXES_MIRRORED, said + "; neither clearly agrees (kept mirrored: check with monoprior inspect --check)"

@@ -25,7 +25,7 @@ colour camera) says depth comes from its own camera with intrinsics ``K_depth``:
 register it into the colour camera (``undistort=False`` / ``register_depth=False`` turn them off).
 Per-frame ``K``/``K_depth`` override the global ones; ``id`` defaults to the colour file's frame id;
 ``pose`` is accepted as a synonym of ``world_T_cam``. Paths are relative to the manifest's folder and
-must stay inside it unless ``allow_outside=True``. ``.npy`` depth is read as metres.
+must stay inside it unless ``allow_outside=True``. ``.npy`` depth is read as metres when it holds floats, as raw units / ``depth_scale`` when it holds integers.
 """
 
 from __future__ import annotations

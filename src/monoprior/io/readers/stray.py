@@ -4,13 +4,17 @@ format (not checked on a real capture here):
 * ``rgb.mp4``: the colour video (full resolution, e.g. 1920x1440 landscape), decoded lazily with
   PyAV (the ``phone`` extra; :mod:`monoprior.io.video`): frame ``k`` of the video is row ``frame = k``;
 * ``depth/NNNNNN.png``: uint16 millimetres at the LiDAR resolution (256x192), NNNNNN the frame number
-  zero-padded to 6 digits;
+  zero-padded to 6 digits (earlier app versions: ``NNNNNN.npy``, the same uint16 millimetres);
 * ``confidence/NNNNNN.png``: uint8 ARKit confidence 0 (low) / 1 (medium) / 2 (high) at the depth size;
 * ``odometry.csv``: a header ``timestamp, frame, x, y, z, qx, qy, qz, qw`` (spaces after commas
   allowed, columns found by name) and one row per frame: camera-to-world, translation ``x y z`` and
-  quaternion ``qx qy qz qw`` in ARKit's camera axes (x right, y up, z backwards), converted to OpenCV
-  with ``world_T_cam @ diag(1, -1, -1, 1)``. Newer app versions add ``fx, fy, cx, cy`` columns: the
-  colour intrinsics of that frame;
+  quaternion ``qx qy qz qw``. The app writes ARKit's camera transform already turned to OpenCV
+  camera axes (its OdometryEncoder multiplies the ARKit rotation by a half turn about x: x right,
+  y down, z forward), so the poses are read as they are; where a capture has depth, the reader checks
+  that against the raw ARKit reading (``world_T_cam @ diag(1, -1, -1, 1)``) by reprojecting the depth
+  between frames (:func:`monoprior.io.inspect.choose_reading`) and takes the one that agrees, saying
+  which in a note. Newer app versions may add ``fx, fy, cx, cy`` columns: the colour intrinsics of
+  that frame;
 * ``camera_matrix.csv``: the 3x3 colour intrinsics for the full-resolution video (rows
   comma-separated), used where ``odometry.csv`` has no intrinsics columns.
 
@@ -35,6 +39,7 @@ from ...geometry.camera import scale_intrinsics
 from ...geometry.poses import pose_from_tq_np
 from ..errors import InputError
 from ..images import image_size
+from ..inspect import choose_reading
 from ..phone import arkit_to_opencv, load_depth_confident
 from ..sequence import FrameRecord
 from ..video import load_video_color, probe_video_color, video_header
@@ -43,6 +48,8 @@ from ._common import K_from, ReaderOptions, Skips, as_K, depth_scale, finish, re
 NAME = "stray"
 POSE_COLUMNS = ("frame", "x", "y", "z", "qx", "qy", "qz", "qw")
 K_COLUMNS = ("fx", "fy", "cx", "cy")
+AXES_OPENCV, AXES_ARKIT = "OpenCV (as the app writes them)", "ARKit (converted)"
+READINGS = {AXES_OPENCV: lambda T: T, AXES_ARKIT: arkit_to_opencv}  # the first is kept without depth
 
 
 def detect(path: Path) -> bool:
@@ -95,7 +102,7 @@ def read(path: Path, opts: ReaderOptions):
         raise InputError(video, "file not found (the Stray Scanner colour video)")
     vh = video_header(video)
     W, H = vh["width"], vh["height"]
-    notes = [f"Stray Scanner capture, colour from rgb.mp4 ({W}x{H}); ARKit camera axes converted to OpenCV"]
+    notes = [f"Stray Scanner capture, colour from rgb.mp4 ({W}x{H})"]
     explicit = opts.explicit_K()
     per_row = all(c in head for c in K_COLUMNS)
     cm_path = root / "camera_matrix.csv"
@@ -136,7 +143,7 @@ def read(path: Path, opts: ReaderOptions):
             skips.add(fid, f"no video frame {n} (rgb.mp4 has {vh['frames']})", video)
             continue
         try:
-            T = arkit_to_opencv(pose_from_tq_np([row["x"], row["y"], row["z"]], [row["qx"], row["qy"], row["qz"], row["qw"]]))
+            T = pose_from_tq_np([row["x"], row["y"], row["z"]], [row["qx"], row["qy"], row["qz"], row["qw"]])
         except ValueError:
             skips.add(fid, "pose has a zero or non-finite quaternion", odo)
             continue
@@ -150,6 +157,8 @@ def read(path: Path, opts: ReaderOptions):
         extra = {"video_frame": n, "frame_number": n, "min_confidence": opts.min_confidence}
         if has_depth:
             d = depth_dir / f"{fid}.png"
+            if not d.is_file() and (depth_dir / f"{fid}.npy").is_file():  # the app's versions before PNG depth
+                d = depth_dir / f"{fid}.npy"
             if depth_wh is None and d.is_file():
                 depth_wh = image_size(d)
             c = conf_dir / f"{fid}.png"
@@ -167,5 +176,10 @@ def read(path: Path, opts: ReaderOptions):
                     cache[key] = Kd_opt if Kd_opt is not None else scale_intrinsics(r.K_color, depth_wh[0] / W, depth_wh[1] / H)
                 r.K_depth = cache[key]
                 r.depth_size = depth_wh
-    return finish(root.name, root, NAME, cands, opts, skips=skips, notes=notes, load_color=load_video_color,
-                  load_depth=load_depth_confident, probe_color=probe_video_color)
+    seq = finish(root.name, root, NAME, cands, opts, skips=skips, notes=notes, load_color=load_video_color,
+                 load_depth=load_depth_confident, probe_color=probe_video_color)
+    axes, why = choose_reading(seq, READINGS)
+    for r in seq.records:
+        r.world_T_cam = READINGS[axes](r.world_T_cam)
+    seq.notes.append(f"camera axes: {axes} ({why})")
+    return seq
