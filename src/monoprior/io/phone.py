@@ -9,7 +9,8 @@ ARKit camera axes and ARKit's per-pixel depth confidence.
   Record3D writes it, else ``Z`` / ``Y`` / ``depth`` / the only channel); non-finite and <= 0 values
   are invalid (NaN). Nothing is clipped: depth closer than any model's range is kept as it is.
 * **ARKit axes**: ARKit's camera is x right, y up, z backwards (OpenGL's); a camera-to-world pose is
-  brought to OpenCV axes by ``world_T_cam @ diag(1, -1, -1, 1)`` (:func:`arkit_to_opencv`).
+  brought to OpenCV axes by ``world_T_cam @ diag(1, -1, -1, 1)`` (:func:`arkit_to_opencv`). Record3D
+  writes ARKit's axes; Stray Scanner writes OpenCV's already (its reader's docstring).
 * **Confidence** (:func:`load_depth_confident`): ARKit rates each LiDAR depth pixel 0 (low),
   1 (medium) or 2 (high); depth whose confidence is below ``record.extra["min_confidence"]`` is NaN.
   The confidence map is ``record.extra["confidence_path"]`` (an 8-bit PNG at the depth resolution;
