@@ -18,7 +18,7 @@ gaps.
 Intrinsics: ``K`` belongs to ``w x h``; when the stored colour images have another size of the same
 aspect (a downscaled copy) K is rescaled to it (a note says so). The depth intrinsics are K scaled to
 the depth image's size with integer pixel centres (``c_depth = (c + 0.5) * s - 0.5``). Depth is
-metres as stored (float, like ``.npy`` depth: ``depth_scale`` does not apply); only non-finite and
+metres as stored (float, like float ``.npy`` depth: ``depth_scale`` does not apply); only non-finite and
 <= 0 values are invalid, close depth (the LiDAR sees from about 0.1 m) is kept. Confidence (ARKit 0 low / 1 medium / 2 high): depth
 below ``min_confidence`` (default 2) is NaN; ``min_confidence=0`` keeps all of it.
 
