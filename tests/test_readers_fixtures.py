@@ -207,7 +207,7 @@ def test_7scenes_default_intrinsics(tmp_path):
 
 def _write_gmu(tmp_path, poses, axes: str, depth_mm) -> Path:
     """A GMU scene 2 whose .mat holds ``poses`` (OpenCV, metres) as the reconstruction would under
-    ``axes`` (the reader's two readings, gmu.camera_to_world inverted), ``depth_mm(T)`` its depth PNGs."""
+    ``axes`` (the reader's two readings, gmu.READINGS, inverted), ``depth_mm(T)`` its depth PNGs."""
     from scipy.io import savemat
 
     from monoprior.geometry.poses import GL_TO_CV_44

@@ -46,7 +46,8 @@ GMU_K = K_from(1047.7637710998533, 1051.1749325842486, 959.26120509632392, 529.1
 SCENE_SCALES = {1: 6.238, 2: 2.6919, 3: 6.9887, 4: 6.1620, 5: 6.1817, 6: 7.7468, 7: 5.8562, 8: 6.1502, 9: 5.9528}
 F_X = np.diag([-1.0, 1.0, 1.0, 1.0])
 AXES_MIRRORED, AXES_OPENGL = "mirrored x", "OpenGL"
-# the OpenGL reading of a pose read as mirrored (both: camera_to_world); the first is kept without depth
+# the readings of a pose read as mirrored (mirrored_world_T_cam): as it is, or with OpenGL camera axes
+# (inv([Rw2c | Tw2c]) diag(1, -1, -1, 1)); the first is kept without depth
 READINGS = {AXES_MIRRORED: lambda T: T, AXES_OPENGL: lambda T: F_X @ T @ F_X @ GL_TO_CV_44}
 
 
@@ -109,7 +110,7 @@ def read(path: Path, opts: ReaderOptions):
             skips.add(fid, f"Rw2c/Tw2c is not a rigid transform: {why}", c)
             continue
         d = root / "Depths" / c.name.replace("rgb_", "depth_")
-        recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=camera_to_world(cam_T_world, AXES_MIRRORED, unit),
+        recs.append(FrameRecord(frame_id=fid, color_path=c, world_T_cam=mirrored_world_T_cam(cam_T_world, unit),
                                 K_color=K, depth_path=d if (root / "Depths").is_dir() else None, depth_scale=ds))
     seq = finish(root.name, root, NAME, recs, opts, skips=skips, notes=notes, scale_known=unit is not None,
                  scale_applied=True)
@@ -120,11 +121,11 @@ def read(path: Path, opts: ReaderOptions):
     return seq
 
 
-def camera_to_world(cam_T_world: np.ndarray, axes: str, metres_per_unit: float | None) -> np.ndarray:
-    """The OpenCV ``world_T_cam`` of one frame's ``[Rw2c | Tw2c]`` read with the given camera axes (the
-    module's docstring), its translation times ``metres_per_unit`` (1 / |s|) where that is known."""
-    c_T_w = np.linalg.inv(cam_T_world)
-    world_T_cam = F_X @ c_T_w @ F_X if axes == AXES_MIRRORED else c_T_w @ GL_TO_CV_44
+def mirrored_world_T_cam(cam_T_world: np.ndarray, metres_per_unit: float | None) -> np.ndarray:
+    """The OpenCV ``world_T_cam`` of one frame's ``[Rw2c | Tw2c]`` read with a mirrored camera x axis
+    (``F inv([Rw2c | Tw2c]) F``; ``READINGS`` turns it into the OpenGL reading), its translation times
+    ``metres_per_unit`` (1 / |s|) where that is known."""
+    world_T_cam = F_X @ np.linalg.inv(cam_T_world) @ F_X
     if metres_per_unit is not None:
         world_T_cam[:3, 3] *= metres_per_unit
     return world_T_cam
