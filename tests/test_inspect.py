@@ -81,6 +81,21 @@ def test_check_flags_opengl_axes(tmp_path):
     assert res.best == "opengl" and not res.ok and "OpenGL" in res.verdict
 
 
+def test_check_flags_negated_translations(tmp_path):
+    """Rotations right, translations negated: the relative translations between frames flip sign (a
+    camera read with one axis mirrored does this), which no axis flip of each pose undoes."""
+    path, poses = write_manifest(tmp_path / "m", n=10)
+    meta = json.loads(path.read_text())
+    for f, T in zip(meta["frames"], poses):
+        T = np.array(T)
+        T[:3, 3] *= -1
+        f["world_T_cam"] = T.tolist()
+    path.write_text(json.dumps(meta))
+    res = check_poses(read_sequence(path))
+    assert res.best == "negated_translation" and not res.ok and "NEGATED" in res.verdict
+    assert res.medians_m["negated_translation"] < 1e-3 < res.medians_m["as_given"]
+
+
 def test_check_flags_mis_scaled_poses(tmp_path):
     path, _ = write_manifest(tmp_path / "m", n=10)
     res = check_poses(read_sequence(path, scale=3.0))  # translations 3x too long for the depth
