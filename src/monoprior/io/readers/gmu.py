@@ -17,9 +17,9 @@ the same way), which fits two readings: ``s > 0``, a camera whose x axis is mirr
 OpenGL axes, x right, y up, z backward, as Bundler-style ``[f, k1, k2]`` cameras have (then
 ``inv([Rw2c | Tw2c]) @ diag(1, -1, -1, 1)``: ``AXES_OPENGL``). The two give the same rotations
 between frames but opposite translations, so the depth maps tell them apart: where the sequence has
-depth, the reader reprojects it between a few frame pairs under both and takes the reading that
-agrees (by at least a factor 2; else the mirrored one, with a note); the note says which and the
-disagreement of each. Reconstruction units are converted to metres with the published per-scene
+depth, the reader reprojects it between a few wide frame pairs under both
+(:func:`monoprior.io.inspect.choose_reading`) and takes the reading whose disagreement is under half
+the other's (else the mirrored one); the note says which and the disagreement of each. Reconstruction units are converted to metres with the published per-scene
 factors ``|s|`` = 6.238, 2.6919, 6.9887, 6.1620, 6.1817, 7.7468, 5.8562, 6.1502, 5.9528 for scenes 1..9.
 
 Not verified on the real release (no copy here): the field layout and the principal-point
