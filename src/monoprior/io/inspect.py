@@ -22,13 +22,13 @@ from .sequence import PosedSequence
 
 _F_Y = np.diag([1.0, -1.0, 1.0, 1.0])
 
-# name -> (function of a camera-to-world pose, plain-words diagnosis when it fits best)
 def _negate_translation(T: np.ndarray) -> np.ndarray:
     out = np.array(T, dtype=np.float64)
     out[:3, 3] *= -1.0
     return out
 
 
+# name -> (function of a camera-to-world pose, plain-words diagnosis when it fits best)
 CONVENTIONS = {
     "as_given": (lambda T: T, "poses and depth agree"),
     "inverted": (lambda T: np.linalg.inv(T), "poses look INVERTED: they are probably cam_T_world (world-to-camera); "
@@ -38,7 +38,7 @@ CONVENTIONS = {
     "inverted_opengl": (lambda T: np.linalg.inv(T) @ GL_TO_CV_44, "poses look INVERTED and in OpenGL camera axes"),
     "left_handed": (lambda T: _F_Y @ T @ _F_Y, "poses look left-handed (y flipped, as ICL-NUIM's raw poses): "
                     "use F @ T @ F with F = diag(1, -1, 1, 1)"),
-    "negated_translation": (lambda T: _negate_translation(T), "poses' translations look NEGATED (rotations right, "
+    "negated_translation": (_negate_translation, "poses' translations look NEGATED (rotations right, "
                             "the camera centres mirrored through the origin, as a camera read with one axis mirrored "
                             "gives): negate the translation of each world_T_cam"),
 }
