@@ -40,7 +40,14 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 FRESH = REPO / "data" / "synth_fresh"  # the fresh rooms (made by synth_args on first use; data/ is not committed)
-FRESH_FIRST, FRESH_COUNT = 7000, 6  # the fresh rooms' scene indices (7000-7005)
+FRESH_FIRST, FRESH_COUNT = 7000, 6  # the fresh rooms' scene indices (7000-7005): batch A of fresh_batch
+
+
+def fresh_batch(letter: str) -> tuple[int, int]:
+    """``(first scene index, count)`` of fresh-room batch ``letter``: A 7000-7005 (this script's rooms),
+    B 7006-7011, C 7012-7017, ...; each batch answers one question (the held-out checks' sets name it:
+    ``fresh_rooms_<letter>``, monoprior.evaluation.result_tables.held_out_check_sets)."""
+    return FRESH_FIRST + FRESH_COUNT * (ord(letter.upper()) - ord("A")), FRESH_COUNT
 
 
 def synth_args(split, first: int = FRESH_FIRST, count: int = FRESH_COUNT) -> list[str]:

@@ -40,11 +40,7 @@ Writes results/fallback_check.json and prints the pick. Resumes: a measured cell
 
 from __future__ import annotations
 
-from pathlib import Path
-
-REPO = Path(__file__).resolve().parents[1]
 ROWS = ("hybrid-frame-flip", "hybrid-fill-flip", "hybrid-blend-flip")
-FRESH_B = (7006, 6)  # scene indices 7006-7011: "fresh rooms B" (result_tables.FALLBACK_CHECK_SETS)
 
 
 def main(argv=None) -> int:
@@ -52,7 +48,7 @@ def main(argv=None) -> int:
     from monoprior.evaluation.result_tables import FALLBACK_CHECK_SETS
 
     # the rule: fallback_rule_pick's over these sets (the rows do not adapt), a tie keeping ROWS[0], the fallback then
-    rows, pick = held_out_main(__doc__, "fallback_check", ROWS, FALLBACK_CHECK_SETS, FRESH_B, argv)
+    rows, pick = held_out_main(__doc__, "fallback_check", ROWS, FALLBACK_CHECK_SETS, argv)
     guard = {n: round(rows[n]["sets"]["fresh_rooms_b_posenoise"]["prediction"]["abs_rel"], 3) for n in ("hybrid-frame-flip", pick)}
     print(f"the jitter guard (fresh rooms B with jitter, AbsRel at three decimals): {guard}: "
           f"{'kept' if guard[pick] <= guard['hybrid-frame-flip'] else 'the fallback stays hybrid-frame-flip'}", flush=True)

@@ -63,16 +63,16 @@ def measure_rows(ests: dict, sets: dict, runs: Path, out: Path, result: str, dat
     return stored()
 
 
-def held_out_check(names: tuple, cols: tuple, rooms: tuple, runs: Path, out: Path, result: str, command: str) -> dict:
+def held_out_check(names: tuple, cols: tuple, runs: Path, out: Path, result: str, command: str) -> dict:
     """The rows of a check decided on held-out data alone (``scripts/fallback_check.py`` and the online
     checks; ``cols``: :func:`monoprior.evaluation.result_tables.held_out_check_sets`): for each
     estimators-table row of ``names``, its stored cells of the rule's held-out sources and of the default
     rule's sets (results/estimators.json; missing ones: exit, naming the command that measures them),
-    then its cells of the fresh rooms of ``cols`` (scene indices ``rooms`` = (first, count), made on first
-    use as ``scripts/clip_gate.py`` makes its rooms): exact, under ``icl_val_posedrift``'s drift and
+    then its cells of the fresh rooms of ``cols`` (``fresh_rooms_<batch>``: the scene indices of
+    ``clip_gate.fresh_batch(batch)``, made on first use as ``scripts/clip_gate.py`` makes its rooms): exact, under ``icl_val_posedrift``'s drift and
     ``tum_val_posenoise``'s jitter (``<prefix>_posedrift``, ``<prefix>_posenoise``), measured by
     :func:`measure_rows` into ``out/result.json``."""
-    from clip_gate import room_sets  # scripts/clip_gate.py, beside this script
+    from clip_gate import fresh_batch, room_sets  # scripts/clip_gate.py, beside this script
     from estimators import estimators  # scripts/estimators.py
     from monoprior.evaluation.result_tables import HELD_OUT_SETS, RULE_SETS
     from monoprior.evaluation.results import save_result
@@ -89,7 +89,7 @@ def held_out_check(names: tuple, cols: tuple, rooms: tuple, runs: Path, out: Pat
                          f"{','.join(names)} --no-test")
     split = load_split(REPO / "configs" / "data_split.json")
     prefix = next(s for s in sets if s not in stored)  # the fresh rooms, exact
-    exact, drift = room_sets(split, REPO, *rooms)
+    exact, drift = room_sets(split, REPO, *fresh_batch(prefix.rsplit("_", 1)[-1]))
     jitter = dict(validation_sets(split, REPO, only=["tum_val_posenoise"]).sets["tum_val_posenoise"][0].options)["pose_noise"]
     made = {prefix: exact, f"{prefix}_posedrift": drift, f"{prefix}_posenoise": with_reader_option(exact, "pose_noise", jitter)}
     path = out / f"{result}.json"
@@ -102,7 +102,7 @@ def held_out_check(names: tuple, cols: tuple, rooms: tuple, runs: Path, out: Pat
     return measure_rows({n: ests[n] for n in names}, made, runs, out, result, {"sets": list(sets)}, command)
 
 
-def held_out_main(doc: str, result: str, names: tuple, cols: tuple, rooms: tuple, argv=None) -> tuple[dict, str]:
+def held_out_main(doc: str, result: str, names: tuple, cols: tuple, argv=None) -> tuple[dict, str]:
     """A held-out check's command line (``--runs``, ``--out``): :func:`held_out_check`, then the pick of its
     rule (the lowest mean AbsRel over ``cols`` at three decimals, a tie keeping ``names[0]``, the incumbent:
     :func:`monoprior.evaluation.result_tables.fallback_rule_pick`) printed and saved with the rows into
@@ -115,7 +115,7 @@ def held_out_main(doc: str, result: str, names: tuple, cols: tuple, rooms: tuple
     ap.add_argument("--out", default=str(REPO / "results"))
     args = ap.parse_args(argv)
     out, command = Path(args.out), f"python scripts/{result}.py"
-    rows = held_out_check(names, cols, rooms, Path(args.runs), out, result, command)
+    rows = held_out_check(names, cols, Path(args.runs), out, result, command)
     pick = fallback_rule_pick(rows, incumbent=names[0], cols=cols)
     print(f"the rule over the held-out sets picks: {pick}", flush=True)
     save_result(out, result, {"rows": rows, "sets": [s for s, _ in cols], "pick": pick}, command=command)

@@ -27,18 +27,14 @@ Writes results/online_check.json and prints the pick. Resumes: a measured cell i
 
 from __future__ import annotations
 
-from pathlib import Path
-
-REPO = Path(__file__).resolve().parents[1]
 ROWS = ("hybrid-frame-online", "hybrid-fill-online", "hybrid-blend-online")
-FRESH_C = (7012, 6)  # scene indices 7012-7017: "fresh rooms C" (result_tables.ONLINE_CHECK_SETS)
 
 
 def main(argv=None) -> int:
     from fresh_rooms import held_out_main  # scripts/fresh_rooms.py, beside this script
     from monoprior.evaluation.result_tables import ONLINE_CHECK_SETS
 
-    held_out_main(__doc__, "online_check", ROWS, ONLINE_CHECK_SETS, FRESH_C, argv)
+    held_out_main(__doc__, "online_check", ROWS, ONLINE_CHECK_SETS, argv)
     return 0
 
 

@@ -30,18 +30,14 @@ Writes results/online_jitter_check.json and prints the pick. Resumes: a measured
 
 from __future__ import annotations
 
-from pathlib import Path
-
-REPO = Path(__file__).resolve().parents[1]
 ROWS = ("hybrid-blend-online", "hybrid-blend-online-causal-auto")
-FRESH_E = (7024, 6)  # scene indices 7024-7029: "fresh rooms E" (result_tables.ONLINE_JITTER_CHECK_SETS)
 
 
 def main(argv=None) -> int:
     from fresh_rooms import held_out_main  # scripts/fresh_rooms.py, beside this script
     from monoprior.evaluation.result_tables import ONLINE_JITTER_CHECK_SETS
 
-    held_out_main(__doc__, "online_jitter_check", ROWS, ONLINE_JITTER_CHECK_SETS, FRESH_E, argv)
+    held_out_main(__doc__, "online_jitter_check", ROWS, ONLINE_JITTER_CHECK_SETS, argv)
     return 0
 
 

@@ -29,18 +29,14 @@ Writes results/online_smooth_check.json and prints the pick. Resumes: a measured
 
 from __future__ import annotations
 
-from pathlib import Path
-
-REPO = Path(__file__).resolve().parents[1]
 ROWS = ("hybrid-blend-online", "hybrid-blend-online-causal3", "hybrid-blend-online-causal7")
-FRESH_D = (7018, 6)  # scene indices 7018-7023: "fresh rooms D" (result_tables.ONLINE_SMOOTH_CHECK_SETS)
 
 
 def main(argv=None) -> int:
     from fresh_rooms import held_out_main  # scripts/fresh_rooms.py, beside this script
     from monoprior.evaluation.result_tables import ONLINE_SMOOTH_CHECK_SETS
 
-    held_out_main(__doc__, "online_smooth_check", ROWS, ONLINE_SMOOTH_CHECK_SETS, FRESH_D, argv)
+    held_out_main(__doc__, "online_smooth_check", ROWS, ONLINE_SMOOTH_CHECK_SETS, argv)
     return 0
 
 
