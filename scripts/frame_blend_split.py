@@ -24,6 +24,7 @@ nothing.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 from pathlib import Path
 
@@ -45,10 +46,16 @@ def blend_move(run_a: Path, run_b: Path, fid: str) -> float:
     return float(np.median(np.abs(np.log(b[both] / a[both]))))
 
 
+@functools.lru_cache(maxsize=None)
+def _baselines(run: Path) -> dict[str, float]:
+    """{frame id: widest source baseline in metres} of a run folder's frames.json (read once per run)."""
+    return {f["frame_id"]: f["max_baseline_m"] for f in json.loads((run / "frames.json").read_text())["frames"]
+            if "max_baseline_m" in f}
+
+
 def parallax(run_a: Path, run_b: Path, fid: str) -> float:
-    frame = next(f for f in json.loads((run_a / "frames.json").read_text())["frames"] if f["frame_id"] == fid)
     d = _depth_mm(run_a, fid)
-    return float(frame["max_baseline_m"] / (np.median(d[d > 0]) / 1000.0))
+    return float(_baselines(run_a)[fid] / (np.median(d[d > 0]) / 1000.0))
 
 
 SPLITS = {  # statistic, (first row, second row), the rows' words
