@@ -287,6 +287,26 @@ def test_record3d_r3d_archive(tmp_path):
         assert "4" not in read_sequence(bad).frame_ids
 
 
+def test_r3d_depth_through_pyliblzfse_or_a_one_line_error(tmp_path, monkeypatch):
+    """The public .r3d loaders use pyliblzfse (``import liblzfse``): without ``lzfse`` it reads the same
+    depth through it; with neither, one line names both packages and the member that needs them."""
+    import types
+
+    lzfse = pytest.importorskip("lzfse", reason=LZFSE_REASON)
+    path = tmp_path / "scan.r3d"
+    write_r3d(path)
+    want = read_sequence(path)[0].depth
+    stand_in = types.ModuleType("liblzfse")
+    stand_in.decompress = lzfse.decompress
+    monkeypatch.setitem(sys.modules, "lzfse", None)  # import fails as if not installed
+    monkeypatch.setitem(sys.modules, "liblzfse", stand_in)
+    np.testing.assert_array_equal(read_sequence(path)[0].depth, want)
+    monkeypatch.setitem(sys.modules, "liblzfse", None)
+    with pytest.raises(InputError, match=r"scan\.r3d:rgbd/\d+\.depth: .*'lzfse' or 'pyliblzfse'.*pip install lzfse") as e:
+        read_sequence(path)[0]
+    assert "\n" not in str(e.value)
+
+
 # ---------------------------------------------------------------------------------------------
 # Stray Scanner
 

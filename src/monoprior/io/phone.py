@@ -3,7 +3,8 @@ ARKit camera axes and ARKit's per-pixel depth confidence.
 
 * **Optional packages** (the ``phone`` extra, ``pip install 'monoprior-fusion[phone]'``): ``openexr``
   for EXR depth, ``av`` (PyAV) for ``.mp4`` colour, ``lzfse`` for the lzfse-compressed depth of
-  a ``.r3d`` file. A missing one is an :class:`~monoprior.io.errors.InputError` naming the file that
+  a ``.r3d`` file (or ``pyliblzfse``, imported as ``liblzfse``, which the public ``.r3d`` loaders use:
+  the same ``decompress``). A missing one is an :class:`~monoprior.io.errors.InputError` naming the file that
   needs it and the ``pip install`` command (:func:`need`).
 * **EXR depth** (:func:`read_exr_depth`, :func:`exr_size`): one float channel in metres (``R``, as
   Record3D writes it, else ``Z`` / ``Y`` / ``depth`` / the only channel); non-finite and <= 0 values
@@ -35,6 +36,8 @@ PACKAGES = {
     "av": ("av", "video colour (PyAV)"),
     "lzfse": ("lzfse", "lzfse-compressed .r3d depth"),
 }
+# import name -> other packages of the same API, tried in turn when it is not installed (PyPI name, import name)
+STAND_INS = {"lzfse": (("pyliblzfse", "liblzfse"),)}
 
 ARKIT_TO_OPENCV_44 = GL_TO_CV_44  # right-multiply a camera-to-world pose: ARKit (GL) camera axes -> OpenCV
 CONFIDENCE_LEVELS = (0, 1, 2)  # ARKit: low, medium, high
@@ -45,14 +48,16 @@ def need(module: str, where: str | Path | None):
     """Import an optional package of the ``phone`` extra, or an InputError naming ``where`` (the file
     that needs it) and the install command."""
     pypi, what = PACKAGES.get(module, (module, module))
-    try:
-        return importlib.import_module(module)
-    except ImportError as e:
-        if getattr(e, "name", module) not in (module, None):  # installed, but one of its own imports fails
-            raise InputError(where, f"reading this needs the Python package '{pypi}' ({what}), which is installed but "
-                             f"cannot be imported ({type(e).__name__}: {e}): pip install --force-reinstall {pypi}") from None
-        raise InputError(where, f"reading this needs the Python package '{pypi}' ({what}), which is not installed: "
-                         f"pip install {pypi} (or {PHONE_EXTRA})") from None
+    for name, mod in ((pypi, module), *STAND_INS.get(module, ())):
+        try:
+            return importlib.import_module(mod)
+        except ImportError as e:
+            if getattr(e, "name", mod) not in (mod, None):  # installed, but one of its own imports fails
+                raise InputError(where, f"reading this needs the Python package '{name}' ({what}), which is installed but "
+                                 f"cannot be imported ({type(e).__name__}: {e}): pip install --force-reinstall {name}") from None
+    others = "".join(f" or '{n}'" for n, _ in STAND_INS.get(module, ()))
+    raise InputError(where, f"reading this needs the Python package '{pypi}'{others} ({what}), which is not installed: "
+                     f"pip install {pypi} (or {PHONE_EXTRA})")
 
 
 def arkit_to_opencv(world_T_cam_arkit: np.ndarray) -> np.ndarray:
