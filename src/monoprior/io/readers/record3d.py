@@ -22,7 +22,9 @@ metres as stored (float, like float ``.npy`` depth: ``depth_scale`` does not app
 <= 0 values are invalid, close depth (the LiDAR sees from about 0.1 m) is kept. Confidence (ARKit 0 low / 1 medium / 2 high): depth
 below ``min_confidence`` (default 2) is NaN; ``min_confidence=0`` keeps all of it.
 
-Assumed, not checked on a real file of that kind: the ``.r3d`` member names and encodings above and a
+Not checked on a real file of that kind: the ``.r3d`` member names and encodings above (they agree with
+the public loaders of such files, e.g. USA-Net's: ``metadata`` JSON with ``K`` column-major and the same
+poses and axes, ``rgbd/N.depth`` lzfse float32 of ``dh x dw``, ``rgbd/N.conf`` uint8 with 2 high) and a
 ``conf/`` folder in the EXR export (its maps hold 0/1/2 or, 8-bit scaled, 0/127/255); the sample this
 reader was checked on (an EXR + JPG export) has no confidence maps.
 """
