@@ -36,7 +36,12 @@ the sets where it fires are measured again. No test set is read. The SUN3D test 
 estimators table has had an always-smoothed row (``--no-flip --smooth-poses 3``) since before this was
 written, and it is better there than the rows as read: known, and not a column here.
 
-    OMP_NUM_THREADS=1 python scripts/rotation_jitter_check.py [--rows default-as-read,default-smoothed]
+It picked ``default-as-read`` (the jittered rooms 0.120 as read, 0.123 smoothed; the TUM tail 0.056
+both): ``--smooth-poses auto`` is unchanged. After the pick, ``--diagnostic`` measured the same two
+readings without adaptation (run's fallback, ``FALLBACK_ROW``) on the jittered rooms: 0.128 as read,
+0.122 smoothed, so the adaptation takes the smoothing's place (README "Pose error").
+
+    OMP_NUM_THREADS=1 python scripts/rotation_jitter_check.py [--rows default-as-read,default-smoothed] [--diagnostic]
 
 Writes results/rotation_jitter_check.json (the residuals of each sequence, the cells, the pick) and
 prints the pick. Resumes: a measured cell is kept; processes measuring other rows into it keep each
@@ -52,6 +57,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 ROTATION_HINT_DEG = 0.15
 ROWS = {"default-as-read": 0, "default-smoothed": 3}  # row -> --smooth-poses
+# after the pick: the same without adaptation (run's fallback, FALLBACK_ROW), on the jittered rooms alone;
+# they decide nothing (does the adaptation take the place of the smoothing?)
+DIAGNOSTIC_ROWS = {"no-adapt-as-read": 0, "no-adapt-smoothed": 3}
 SETS = ("fresh_rooms_f_rotjitter", "tum_val")
 JITTER = "0,0.2"  # --pose-noise: 0 m on the centres, 0.2 degrees per rotation axis, independent per frame
 
@@ -76,12 +84,13 @@ def main(argv=None) -> int:
     ap.add_argument("--runs", default=str(REPO / "runs" / "rotation_jitter_check"))
     ap.add_argument("--out", default=str(REPO / "results"))
     ap.add_argument("--rows", default=",".join(ROWS))
+    ap.add_argument("--diagnostic", action="store_true", help="measure DIAGNOSTIC_ROWS (on the jittered rooms) instead")
     args = ap.parse_args(argv)
 
     from clip_gate import fresh_batch, room_sets  # scripts/clip_gate.py, beside this script
     from estimators import estimators  # scripts/estimators.py
     from fresh_rooms import measure_rows  # scripts/fresh_rooms.py
-    from monoprior.evaluation.result_tables import DEFAULT_ROW
+    from monoprior.evaluation.result_tables import DEFAULT_ROW, FALLBACK_ROW
     from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
     from monoprior.io.inspect import JITTER_HINT_M
@@ -99,10 +108,16 @@ def main(argv=None) -> int:
             if r["jitter_centre_m"] > JITTER_HINT_M:
                 raise SystemExit(f"{r['sequence']}: its centres jitter above {1000 * JITTER_HINT_M:g} mm, so run's default "
                                  "smooths it already: not a set of this check")
-    base = estimators()[DEFAULT_ROW]
-    ests = {n: dataclasses.replace(base, smooth_poses=ROWS[n]) for n in args.rows.split(",") if n}
     out, command = Path(args.out), "python scripts/rotation_jitter_check.py"
     data = {"sets": list(SETS), "residuals": res, "rotation_hint_deg": ROTATION_HINT_DEG, "pose_noise": JITTER}
+    if args.diagnostic:
+        base = estimators()[FALLBACK_ROW]
+        wanted = [n for n in args.rows.split(",") if n in DIAGNOSTIC_ROWS] or list(DIAGNOSTIC_ROWS)
+        ests = {n: dataclasses.replace(base, smooth_poses=DIAGNOSTIC_ROWS[n]) for n in wanted}
+        measure_rows(ests, {SETS[0]: sets[SETS[0]]}, Path(args.runs), out, "rotation_jitter_check", data, command)
+        return 0
+    base = estimators()[DEFAULT_ROW]
+    ests = {n: dataclasses.replace(base, smooth_poses=ROWS[n]) for n in args.rows.split(",") if n}
     rows = measure_rows(ests, sets, Path(args.runs), out, "rotation_jitter_check", data, command)
     if any(s not in (rows.get(n) or {}).get("sets", {}) for n in ROWS for s in SETS):
         print("not every row measured yet: no pick", flush=True)

@@ -691,6 +691,42 @@ def online_jitter_check_table(results: dict) -> str:
     return _held_out_check_table(need(results, "online_jitter_check"), ONLINE_JITTER_CHECK_SETS, "hybrid-blend-online")
 
 
+ROTATION_CHECK_LABELS = {"default-as-read": "`monoprior run SEQ --smooth-poses 0` (the default, poses as read: what it does on these sets)",
+                         "default-smoothed": "`monoprior run SEQ --smooth-poses 3` (the default, poses smoothed: what a rotation trigger would do)",
+                         "no-adapt-as-read": "`monoprior run SEQ --no-adapt --smooth-poses 0` (without adaptation, poses as read; after the pick)",
+                         "no-adapt-smoothed": "`monoprior run SEQ --no-adapt --smooth-poses 3` (without adaptation, poses smoothed; after the pick)"}
+ROTATION_CHECK_SETS = (("fresh_rooms_f_rotjitter", "fresh rooms F, 0.2° rotation jitter"), ("tum_val", "TUM fr1_xyz val"))
+
+
+@renderer("rotation_jitter_check")
+def rotation_jitter_check_table(results: dict) -> str:
+    """Run's default with its poses as read or smoothed where only the rotations jitter
+    (``scripts/rotation_jitter_check.py``): per set AbsRel / δ<1.25 % / scale MAD, the steps each room's
+    adaptation kept, the sets' median rotation residual as read, and the script's pick."""
+    r = need(results, "rotation_jitter_check")
+    d = r["data"]
+    rows = d["rows"]
+    lines = ["| run | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in ROTATION_CHECK_SETS) + " | adaptation's chosen step, by fresh room |",
+             "|" + "---|" * (len(ROTATION_CHECK_SETS) + 2)]
+    for name, label in ROTATION_CHECK_LABELS.items():
+        x = rows.get(name)
+        if x is None:
+            continue
+        cells = [(x["sets"].get(s) or {}) for s, _ in ROTATION_CHECK_SETS]
+        steps = ", ".join(str(a.get("chosen_step")) for a in cells[0].get("adaptation") or [])
+        lines.append(f"| {label} | " + " | ".join(depth_cell(c.get("prediction") or {}) for c in cells) + f" | {steps or '–'} |")
+    res = d.get("residuals") or {}
+    rot = {s: [v["jitter_rotation_deg"] for v in res.get(s, [])] for s, _ in ROTATION_CHECK_SETS}
+    note = ("Median rotation residual as read (the 7-frame fit): " + "; ".join(
+        f"{t} {fmt(min(rot[s]), '{:.3f}')}-{fmt(max(rot[s]), '{:.3f}')}°" if len(rot[s]) > 1 else f"{t} {fmt(rot[s][0], '{:.3f}')}°"
+        for s, t in ROTATION_CHECK_SETS if rot[s]) + ".")
+    pick = d.get("pick")
+    if pick:
+        note += f" The rule picks {ROTATION_CHECK_LABELS[pick].partition(' (')[0]}: " + (
+            "the rotation trigger joins `--smooth-poses auto`." if pick == "default-smoothed" else "`--smooth-poses auto` stays as it is.")
+    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+
+
 @renderer("aspect")
 def aspect_table(results: dict) -> str:
     """``--size trained`` vs ``auto`` on frames of other shapes (``scripts/aspect_val.py``): AbsRel per set,
