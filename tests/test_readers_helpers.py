@@ -218,6 +218,41 @@ def test_crop_moves_K_with_the_pixels_and_keeps_depth_whole(tmp_path):
         read_sequence(tmp_path / "s", crop="1,2,3")
 
 
+def test_focal_error_scales_the_focal_lengths_and_leaves_the_pixels_as_read(tmp_path, shared_data):
+    """--focal-error F: fx and fy of the colour (and a depth camera's) K times F about the same principal
+    point; the images and depth load exactly as read, undistorted through the true K (TUM fr1's lens);
+    a layout that registers depth from a separate sensor, and a factor <= 0, are one-line errors."""
+    import dataclasses
+
+    import pytest
+
+    from monoprior.io.errors import InputError
+    from monoprior.io.readers import read_sequence
+    from monoprior.io.sequence import misstate_focal
+    from monoprior.synthetic import sample
+
+    sample(tmp_path / "s")
+    whole, wrong = read_sequence(tmp_path / "s"), read_sequence(tmp_path / "s", focal_error=1.05)
+    for a, b in zip(whole.records, wrong.records):
+        assert np.allclose(np.diag(b.K_color)[:2], 1.05 * np.diag(a.K_color)[:2]) and np.array_equal(b.K_color[:, 2], a.K_color[:, 2])
+        assert b.K_depth is None and np.array_equal(b.world_T_cam, a.world_T_cam)
+    assert np.array_equal(wrong[2].image, whole[2].image) and np.array_equal(wrong[2].depth, whole[2].depth, equal_nan=True)
+    assert "--focal-error" in wrong.notes[-1]
+    tum = shared_data / "tum" / "rgbd_dataset_freiburg1_xyz"
+    if tum.is_dir():  # undistortion needs the true K: the loaded image is the one read without the error
+        a, b = read_sequence(tum, max_frames=2), read_sequence(tum, max_frames=2, focal_error=0.95)
+        assert a.records[0].undistort is not None and np.array_equal(b[1].image, a[1].image)
+        assert np.isclose(b.records[1].K_color[0, 0], 0.95 * a.records[1].K_color[0, 0])
+    depth_cam = dataclasses.replace(whole, records=[dataclasses.replace(r, K_depth=r.K_color / 2 + np.diag([0, 0, 0.5]))
+                                                    for r in whole.records])
+    assert np.allclose(misstate_focal(depth_cam, 0.9).records[0].K_depth[0, 0], 0.9 * depth_cam.records[0].K_depth[0, 0])
+    sensor = dataclasses.replace(whole, records=[dataclasses.replace(whole.records[0], depth_sensor=object())])
+    with pytest.raises(InputError, match="focal_error needs depth in the colour camera"):
+        misstate_focal(sensor, 1.05)
+    with pytest.raises(InputError, match="focal_error must be a positive number"):
+        read_sequence(tmp_path / "s", focal_error=0)
+
+
 def test_pose_noise_is_seeded_rigid_and_of_the_given_size(tmp_path):
     """--pose-noise T,R: every pose stays a rigid transform, the centre offsets and rotation angles have the
     given per-axis spread, the same seed gives the same poses, pixels and depth are untouched."""

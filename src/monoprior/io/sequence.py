@@ -217,7 +217,6 @@ def crop_sequence(seq: PosedSequence, crop: tuple[int, int, int, int]) -> PosedS
         if first.K_depth is None:
             d = seq.load_depth(first)
             depth_hw = None if d is None else d.shape[:2]
-    original = {r.frame_id: r for r in seq.records}
     recs = []
     for r in seq.records:
         K = r.K_color.copy()
@@ -227,18 +226,32 @@ def crop_sequence(seq: PosedSequence, crop: tuple[int, int, int, int]) -> PosedS
         if r.depth_path is not None and r.K_depth is None and depth_hw is not None:
             kw = dict(K_depth=depth_intrinsics(r, depth_hw), depth_size=(int(depth_hw[1]), int(depth_hw[0])))
         recs.append(dataclasses.replace(r, K_color=K, color_size=(w, h), **kw))
-    load_color, load_depth, probe = seq.load_color, seq.load_depth, seq.probe_color
+    load_color = seq.load_color
 
     def cropped_color(rec):
-        img = load_color(original.get(rec.frame_id, rec))
+        img = load_color(rec)
         if img.shape[0] < y + h or img.shape[1] < x + w:
             raise InputError(rec.color_path, f"is {img.shape[1]}x{img.shape[0]}: crop {x},{y},{w},{h} leaves it")
         return np.ascontiguousarray(img[y:y + h, x:x + w])
 
+    return _with_records(seq, recs, f"colour images cropped to {w}x{h} at ({x}, {y}) (--crop); depth read whole", cropped_color)
+
+
+def _with_records(seq: PosedSequence, recs: list, note: str, load_color=None) -> PosedSequence:
+    """The sequence with ``recs`` (the same frames, described otherwise) in place of its records, each
+    frame's pixels loaded through its record as read (its undistortion and depth registration unchanged):
+    by ``load_color`` (a loader of the record as read; default the sequence's own) and the sequence's
+    depth loader and probe; ``note`` added to its notes."""
+    as_read = {r.frame_id: r for r in seq.records}
+    load_color = load_color or seq.load_color
+    load_depth, probe = seq.load_depth, seq.probe_color
+
+    def original(rec):
+        return as_read.get(rec.frame_id, rec)
+
     return dataclasses.replace(
-        seq, records=recs, load_color=cropped_color, load_depth=lambda rec: load_depth(original.get(rec.frame_id, rec)),
-        probe_color=None if probe is None else (lambda rec: probe(original.get(rec.frame_id, rec))),
-        notes=[*seq.notes, f"colour images cropped to {w}x{h} at ({x}, {y}) (--crop); depth read whole"])
+        seq, records=recs, load_color=lambda rec: load_color(original(rec)), load_depth=lambda rec: load_depth(original(rec)),
+        probe_color=None if probe is None else (lambda rec: probe(original(rec))), notes=[*seq.notes, note])
 
 
 def parse_pose_noise(value) -> tuple[float, float, float] | None:
@@ -269,6 +282,31 @@ def correlated_noise(rng, n: int, corr_frames: float) -> np.ndarray:
     k /= np.sqrt((k ** 2).sum())
     pad = rng.standard_normal((n + 2 * half, 3))
     return np.stack([np.convolve(pad[:, a], k, mode="valid") for a in range(3)], axis=1)
+
+
+def misstate_focal(seq: PosedSequence, factor: float) -> PosedSequence:
+    """The sequence as an estimator sees it with wrong focal lengths (a robustness study: nominal instead
+    of calibrated intrinsics): every record's ``K_color`` and ``K_depth`` with fx and fy times ``factor``
+    about their principal points. The pixels load as read (undistortion and depth registration through
+    the records as read), and since both cameras scale alike the GT's pixels still meet the colour
+    image's where they did (a depth map in the colour camera is compared by a resize; one in its own
+    camera, e.g. a phone's LiDAR map, through the two K, whose ratio is kept). InputError for a separate
+    depth sensor (7-Scenes' raw depth: its registration needs the true intrinsics)."""
+    if any(r.depth_sensor is not None for r in seq.records):
+        raise InputError(seq.root, "focal_error needs depth in the colour camera (or none): this layout registers "
+                         "depth from a separate sensor")
+    f = float(factor)
+
+    def scaled(K):
+        if K is None:
+            return None
+        K = np.array(K, dtype=np.float64, copy=True)
+        K[0, 0] *= f
+        K[1, 1] *= f
+        return K
+
+    recs = [dataclasses.replace(r, K_color=scaled(r.K_color), K_depth=scaled(r.K_depth)) for r in seq.records]
+    return _with_records(seq, recs, f"focal lengths given times {f:g} (--focal-error; pixels and GT as read)")
 
 
 def perturb_poses(seq: PosedSequence, sigma_t_m: float, sigma_r_deg: float, corr_frames: float = 0.0,

@@ -96,6 +96,10 @@ def read_sequence(path: str | Path, format: str | None = None, **options) -> Pos
             from ..sequence import crop_sequence
 
             seq = crop_sequence(seq, opts.crop)
+        if opts.focal_error is not None:
+            from ..sequence import misstate_focal
+
+            seq = misstate_focal(seq, opts.focal_error)
         if opts.pose_noise is not None:
             from ..sequence import perturb_poses
 

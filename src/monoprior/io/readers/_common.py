@@ -54,6 +54,8 @@ class ReaderOptions:
       depth stays whole in its own camera (:func:`monoprior.io.sequence.crop_sequence`).
     * ``pose_noise``: ``"t_m,r_deg[,frames]"``: seeded Gaussian noise on every pose (a robustness study,
       :func:`monoprior.io.sequence.perturb_poses`), independent per frame or correlated over ``frames``.
+    * ``focal_error``: a factor: every record's focal lengths (``K_color``'s and ``K_depth``'s fx, fy) times
+      it, the pixels loaded as read (a robustness study, :func:`monoprior.io.sequence.misstate_focal`).
     * ``smooth_poses``: half-window K: each pose replaced by a local quadratic fit over its 2K + 1
       neighbouring frames (:func:`monoprior.io.sequence.smooth_poses`), after ``pose_noise``.
     * ``smooth_causal``: the ``smooth_poses`` fit over the 2K + 1 frames up to each pose (no later frame).
@@ -85,6 +87,7 @@ class ReaderOptions:
     min_confidence: int = 2
     crop: object = None
     pose_noise: object = None
+    focal_error: float | None = None
     smooth_poses: int = 0
     smooth_causal: bool = False
 
@@ -111,7 +114,7 @@ class ReaderOptions:
             raise InputError(None, f"smooth_poses must be a half-window of frames >= 0, got {opts.smooth_poses!r}")
         if not isinstance(opts.smooth_causal, bool):
             raise InputError(None, f"smooth_causal must be true or false, got {opts.smooth_causal!r}")
-        for name in ("scale", "depth_scale", "tolerance"):
+        for name in ("scale", "depth_scale", "tolerance", "focal_error"):
             v = getattr(opts, name)
             if v is not None and not (np.isfinite(v) and v > 0):
                 raise InputError(None, f"{name} must be a positive number, got {v}")

@@ -52,6 +52,9 @@ class ReaderConfig:
     pose_noise: str | None = None
     """robustness study: seeded Gaussian noise 'metres,degrees' per axis on every pose (pixels and GT untouched);
     'metres,degrees,frames': correlated over about that many frames (drift rather than jitter)"""
+    focal_error: float | None = None
+    """robustness study: the estimator is given every focal length (fx, fy, of colour and depth) times this
+    factor, as with nominal intrinsics (pixels, poses and GT untouched)"""
     smooth_poses: int | None = None
     """replace each pose by a local quadratic fit over its 2K+1 neighbouring frames (K; 0: off): tracked or
     reconstructed poses with per-frame jitter (README "Pose error"). Default: off, except in run and adapt,
@@ -112,7 +115,7 @@ class ReaderConfig:
                 "tolerance": self.tolerance, "stride": self.stride, "start": self.start, "trajectory": self.trajectory,
                 "images": self.images, "allow_outside": self.allow_outside or None,
                 "undistort": None if self.undistort else False, "register_depth": None if self.register_depth else False,
-                "min_confidence": self.min_confidence, "crop": self.crop, "pose_noise": self.pose_noise,
+                "min_confidence": self.min_confidence, "crop": self.crop, "pose_noise": self.pose_noise, "focal_error": self.focal_error,
                 "smooth_poses": self.smooth_poses, "smooth_causal": self.smooth_causal or None,
                 **self.intrinsics()}
         return {k: v for k, v in opts.items() if v is not None}
