@@ -777,6 +777,33 @@ def pose_noise_table(results: dict) -> str:
     return "\n".join(lines) + "\n\n" + source_line(r)
 
 
+@renderer("focal_error")
+def focal_error_table(results: dict) -> str:
+    """Estimators-table rows given wrong focal lengths (``scripts/focal_error_val.py``): per row and set the
+    AbsRel and median per-frame GT / prediction ratio at each factor, the exact column the estimators
+    table's cell."""
+    r = need(results, "focal_error")
+    d = r["data"]
+    rows = d["rows"]
+    factors = sorted({*d.get("factors", ()), 1.0})
+
+    def key(s, f):
+        return s if f == 1.0 else f"{s}_focal{f:g}"
+
+    def cell(x, s, f):
+        p = ((x["sets"].get(key(s, f)) or {}).get("prediction")) or {}
+        return f"{fmt(p['abs_rel'])} (ratio {fmt(p.get('scale_ratio_median'))})" if p.get("abs_rel") is not None else "–"
+
+    lines = ["| estimator | set | " + " | ".join("focal lengths as calibrated" if f == 1.0 else f"focal lengths x {f:g}" for f in factors) + " |",
+             "|" + "---|" * (len(factors) + 2)]
+    names = dict(ESTIMATOR_SETS)
+    order = {e: i for i, e in enumerate(ESTIMATOR_LABELS)}
+    for est, x in sorted(rows.items(), key=lambda kv: order.get(kv[0], len(order))):
+        for s in d["sets"]:
+            lines.append(f"| {ESTIMATOR_LABELS.get(est, est)} | {names.get(s, s)} | " + " | ".join(cell(x, s, f) for f in factors) + " |")
+    return "\n".join(lines) + "\n\n" + source_line(r)
+
+
 def render_blocks(text: str, results: dict) -> str:
     """``text`` with every generated block rewritten from ``results`` (an unknown block name is an error)."""
     def sub(m: re.Match) -> str:
