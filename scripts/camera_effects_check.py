@@ -24,6 +24,10 @@ three decimals; then nothing changes. Otherwise the photometric term is flagged:
 per-source brightness and colour fit before the loss) is to be decided on another batch. It chooses
 nothing else, and no test set is read.
 
+It kept the adaptation: its gain 0.021 on the rooms as rendered, 0.027 with the effects (the default 0.139
+and 0.127, ``--no-adapt`` 0.160 and 0.154; every row is a little better with the effects, the sweep
+included: the noise textures the rooms' flat walls). Nothing changes.
+
     OMP_NUM_THREADS=1 python scripts/camera_effects_check.py [--rows a,b] [--sets fresh_rooms_g,fresh_rooms_g_effects]
 
 Writes results/camera_effects_check.json (per row and set the protocol's AbsRel, δ<1.25, scale MAD, and

@@ -727,6 +727,29 @@ def rotation_jitter_check_table(results: dict) -> str:
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
+CAMERA_EFFECTS_SETS = (("fresh_rooms_g", "fresh rooms G, as rendered"), ("fresh_rooms_g_effects", "fresh rooms G, camera effects"))
+
+
+@renderer("camera_effects_check")
+def camera_effects_check_table(results: dict) -> str:
+    """Run's default, ``--no-adapt`` and the sweep on fresh rooms as rendered and with a camera's effects
+    (``scripts/camera_effects_check.py``): per set AbsRel / δ<1.25 % / scale MAD, the adaptation's gain per
+    set (``--no-adapt`` minus the default, three decimals) and the rule's outcome."""
+    r = need(results, "camera_effects_check")
+    d = r["data"]
+    lines = ["| estimator | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in CAMERA_EFFECTS_SETS) + " |",
+             "|" + "---|" * (len(CAMERA_EFFECTS_SETS) + 1)]
+    order = {e: i for i, e in enumerate(ESTIMATOR_LABELS)}
+    for name, x in sorted(d["rows"].items(), key=lambda kv: order.get(kv[0], len(order))):
+        cells = [((x["sets"].get(s) or {}).get("prediction")) or {} for s, _ in CAMERA_EFFECTS_SETS]
+        lines.append(f"| {ESTIMATOR_LABELS.get(name, name)} | " + " | ".join(depth_cell(c) for c in cells) + " |")
+    note = ""
+    if d.get("gain"):
+        note = ("The adaptation's gain (`--no-adapt` minus the default): " + "; ".join(
+            f"{t} {fmt(d['gain'].get(s))}" for s, t in CAMERA_EFFECTS_SETS) + f". The rule: {d.get('outcome')}.")
+    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+
+
 @renderer("aspect")
 def aspect_table(results: dict) -> str:
     """``--size trained`` vs ``auto`` on frames of other shapes (``scripts/aspect_val.py``): AbsRel per set,
