@@ -191,3 +191,20 @@ def test_posed_frames_counts_what_run_reads_of_a_validation_sequence(tmp_path):
     assert posed_frames(ValSequence(tmp_path / "s", start=5)) == 7
     assert posed_frames(ValSequence(tmp_path / "s", start=5, frames=3)) == 3
     assert posed_frames(ValSequence(tmp_path / "s", start=20)) == 0
+
+
+def test_camera_effects_drift_in_exposure_within_their_bounds_and_are_seeded():
+    """scripts/camera_effects_check.py's frames: the same seed gives the same frames, the exposure drifts
+    from frame to frame (a flat grey scene's brightness changes) but stays within +-0.7 stops of the
+    input (in linear light, the centre pixels, where vignetting is nearly nothing), shape and type kept."""
+    import numpy as np
+
+    from camera_effects_check import GAMMA, camera_effects
+
+    frames = [np.full((48, 64, 3), 128, np.uint8)] * 30
+    a, b, c = camera_effects(frames, 1), camera_effects(frames, 1), camera_effects(frames, 2)
+    assert all(x.shape == (48, 64, 3) and x.dtype == np.uint8 for x in a)
+    assert all(np.array_equal(x, y) for x, y in zip(a, b)) and not all(np.array_equal(x, y) for x, y in zip(a, c))
+    lin = lambda im: float(np.mean((im[20:28, 28:36].astype(float) / 255) ** GAMMA))  # noqa: E731
+    stops = np.log2([lin(x) / lin(frames[0]) for x in a])
+    assert np.all(np.abs(stops) < 0.8) and np.abs(np.diff(stops)).mean() > 0.03 and np.ptp(stops) > 0.2
