@@ -179,3 +179,16 @@ def test_inspect_measures_pose_jitter_and_suggests_smoothing(sample_dir, capsys)
         assert "pose jitter 4." in out and "monoprior run smooths them by default" in out
         assert main(["inspect", str(sample_dir)]) == 0
         assert "try --smooth-poses" not in capsys.readouterr().out
+
+
+def test_check_tells_focal_lengths_that_are_off(sample_dir, capsys):
+    """--check reprojects the depth with the focal lengths scaled too: the built-in sample as rendered
+    reports no better factor; given 5 % too long it names x0.95, 5 % too short x1.05 (README "Focal length
+    error"), and the JSON holds each factor's median."""
+    exact = _json(capsys, sample_dir, "--check")["check"]
+    assert exact["focal_verdict"].startswith("no other focal length fits the depth clearly better")
+    assert min(v for v in exact["focal_medians_m"].values()) == exact["focal_medians_m"]["1.0"]
+    for f, told, word in (("1.05", "times 0.95", "too long"), ("0.95", "times 1.05", "too short")):
+        chk = _json(capsys, sample_dir, "--check", "--focal-error", f)["check"]
+        assert told in chk["focal_verdict"] and word in chk["focal_verdict"], chk["focal_verdict"]
+        assert chk["ok"]  # the poses themselves are fine: the focal line does not fail the check

@@ -56,6 +56,9 @@ class CheckResult:
     verdict: str
     ok: bool
     pair_medians_m: list[float | None] = field(default_factory=list)
+    # the focal lengths (check_focal): factor -> median disagreement with fx, fy times it; its verdict
+    focal_medians_m: dict[float, float | None] = field(default_factory=dict)
+    focal_verdict: str | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -155,8 +158,11 @@ class _PairScorer:
     """The median reprojection disagreement of GT depth over frame pairs under a pose convention and a
     translation scale (depth maps loaded once; a pair whose depth is unreadable is dropped)."""
 
-    def __init__(self, seq: PosedSequence, pairs: list[tuple[int, int]], step: int):
+    def __init__(self, seq: PosedSequence, pairs: list[tuple[int, int]], step: int, maps: dict | None = None):
+        """``maps``: depth maps already loaded (frame index -> array or None), e.g. another scorer's
+        ``maps`` over the same frames with other intrinsics (:func:`check_focal`)."""
         self.seq, self.poses, self.step = seq, seq.poses(), step
+        self.maps: dict[int, np.ndarray | None] = {} if maps is None else maps
         self._depth: dict[int, tuple[np.ndarray, np.ndarray] | None] = {}
         self.pairs = [(i, j) for i, j in pairs if seq.records[i].depth_path is not None and seq.records[j].depth_path is not None
                       and self.depth(i) is not None and self.depth(j) is not None]
@@ -165,11 +171,13 @@ class _PairScorer:
     def depth(self, i: int):
         if i not in self._depth:
             r = self.seq.records[i]
-            try:
-                d = self.seq.load_depth(r)
-                self._depth[i] = (d, depth_intrinsics(r, d.shape))
-            except InputError:
-                self._depth[i] = None  # an unreadable depth map drops its pairs
+            if i not in self.maps:
+                try:
+                    self.maps[i] = self.seq.load_depth(r)
+                except InputError:
+                    self.maps[i] = None  # an unreadable depth map drops its pairs
+            d = self.maps[i]
+            self._depth[i] = None if d is None else (d, depth_intrinsics(r, d.shape))
         return self._depth[i]
 
     def __call__(self, fn, scale: float = 1.0, coarse: bool = False):
@@ -250,7 +258,42 @@ def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: lis
         return CheckResult(scorer.pairs, medians, overlap, best, 1.0, None, depth_med, f"cannot check: {why}", False, pair_medians)
     s_best, e_best = _best_scale(scorer, CONVENTIONS[best][0], score(best))
     verdict, ok = _verdict(score, best, s_best, e_best, depth_med)
-    return CheckResult(scorer.pairs, medians, overlap, best, float(s_best), float(e_best), depth_med, verdict, ok, pair_medians)
+    focal, focal_verdict = check_focal(seq, scorer.pairs, step, CONVENTIONS[best][0], score(best), scorer.maps) if ok else ({}, None)
+    return CheckResult(scorer.pairs, medians, overlap, best, float(s_best), float(e_best), depth_med, verdict, ok, pair_medians,
+                       focal, focal_verdict)
+
+
+FOCAL_FACTORS = (0.9, 0.95, 0.97, 1.03, 1.05, 1.1)
+FOCAL_MARGIN = 0.75
+"""a factor is reported where its median disagreement is below this share of the given focal lengths'.
+Measured with ``monoprior inspect SEQ --check --focal-error F``: as calibrated, nothing is reported on
+ICL-NUIM kt2, TUM fr1_xyz or the iPhone door; 5 % too long is told on ICL-NUIM (0.4 against 4.1 mm) and
+the built-in sample, not on TUM (its depth noise hides it: 7.3 mm as given) nor on the door (close range:
+flat); 10 % off is told on TUM too (6.2 against 10.9 / 9.8 mm), still not on the door"""
+
+
+def check_focal(seq: PosedSequence, pairs: list, step: int, fn, given_m: float, maps: dict | None = None) -> tuple[dict, str | None]:
+    """The depth reprojected between ``pairs`` (under the pose convention ``fn``, whose median with the
+    focal lengths as given is ``given_m``) with every frame's fx and fy times each of :data:`FOCAL_FACTORS`
+    (:func:`monoprior.io.sequence.misstate_focal`; ``maps``: the depth maps already loaded, as the check's
+    scorer holds them). ``(factor -> median, verdict)``: the verdict names
+    the best factor where its median is under :data:`FOCAL_MARGIN` of ``given_m``, else says the depth
+    agrees with the focal lengths given; None where they cannot be scaled (a separate depth sensor)."""
+    from .sequence import misstate_focal
+
+    try:
+        medians = {f: _PairScorer(misstate_focal(seq, f), pairs, step, maps)(fn)[0] for f in FOCAL_FACTORS}
+    except InputError:
+        return {}, None
+    medians[1.0] = given_m
+    best = min(medians, key=lambda f: math.inf if medians[f] is None else medians[f])
+    if best != 1.0 and medians[best] is not None and medians[best] < FOCAL_MARGIN * given_m:
+        return medians, (f"the focal lengths look too {'long' if best < 1 else 'short'}: the depth agrees best with them times "
+                         f"{best:g} ({_fmt(medians[best])} against {_fmt(given_m)} as given); calibrated ones "
+                         "(--K fx,fy,cx,cy) matter as much as the poses (README \"Focal length error\")")
+    return medians, (f"no other focal length fits the depth clearly better (times {', '.join(f'{f:g}' for f in FOCAL_FACTORS)}: "
+                     f"none under {FOCAL_MARGIN:g} of the {_fmt(given_m)} as given); a few per cent off can hide in a real "
+                     "sensor's depth noise")
 
 
 def choose_reading(seq: PosedSequence, readings: dict, n_pairs: int = 3, step: int = 8, margin: float = 0.5) -> tuple[str, str]:
@@ -439,6 +482,8 @@ def format_report(info: dict) -> str:
         for name, m in chk["medians_m"].items():
             L.append(f"              {name:<16} {_fmt(m):>18}   overlap {100 * chk['overlap'][name]:.0f}%")
         L.append(f"verdict     {chk['verdict']}")
+        if chk.get("focal_verdict"):
+            L.append(f"focal       {chk['focal_verdict']}")
     elif "check" in info:
         L.append("check       not possible (no depth)")
     return "\n".join(L)
