@@ -24,6 +24,8 @@ def test_readme_blocks_are_generated_from_results(results):
     names = block_names(text)
     assert names and len(names) == len(set(names)), names
     assert set(names) <= set(RENDERERS), set(names) - set(RENDERERS)
+    closers = re.findall(r"<!-- /results:([\w-]+) -->", text)
+    assert sorted(closers) == sorted(names), "a block's closing marker without its opening one (or twice)"
     assert render_blocks(text, results) == text, "README.md differs from results/: run python scripts/update_readme.py"
 
 
