@@ -182,13 +182,15 @@ def test_inspect_measures_pose_jitter_and_suggests_smoothing(sample_dir, capsys)
 
 
 def test_check_tells_focal_lengths_that_are_off(sample_dir, capsys):
-    """--check reprojects the depth with the focal lengths scaled too: the built-in sample as rendered
-    reports no better factor; given 5 % too long it names x0.95, 5 % too short x1.05 (README "Focal length
-    error"), and the JSON holds each factor's median."""
+    """--check reprojects the depth with the focal lengths scaled too (half to twice, then finer): the
+    built-in sample as rendered reports no better factor; given 5 % too long it names about x0.95, too
+    short about x1.05, twice too long x0.5 (README "Focal length error"); the JSON holds each factor's median."""
+    import re
+
     exact = _json(capsys, sample_dir, "--check")["check"]
     assert exact["focal_verdict"].startswith("no other focal length fits the depth clearly better")
-    assert min(v for v in exact["focal_medians_m"].values()) == exact["focal_medians_m"]["1.0"]
-    for f, told, word in (("1.05", "times 0.95", "too long"), ("0.95", "times 1.05", "too short")):
+    assert min(exact["focal_medians_m"].values()) == exact["focal_medians_m"]["1.0"]
+    for f, want, word in (("1.05", 1 / 1.05, "too long"), ("0.95", 1 / 0.95, "too short"), ("2", 0.5, "too long")):
         chk = _json(capsys, sample_dir, "--check", "--focal-error", f)["check"]
-        assert told in chk["focal_verdict"] and word in chk["focal_verdict"], chk["focal_verdict"]
-        assert chk["ok"]  # the poses themselves are fine: the focal line does not fail the check
+        told = float(re.search(r"agrees best with them times ([\d.]+)", chk["focal_verdict"]).group(1))
+        assert abs(told / want - 1) < 0.03 and word in chk["focal_verdict"], chk["focal_verdict"]

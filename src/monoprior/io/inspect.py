@@ -258,40 +258,57 @@ def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: lis
         return CheckResult(scorer.pairs, medians, overlap, best, 1.0, None, depth_med, f"cannot check: {why}", False, pair_medians)
     s_best, e_best = _best_scale(scorer, CONVENTIONS[best][0], score(best))
     verdict, ok = _verdict(score, best, s_best, e_best, depth_med)
-    focal, focal_verdict = check_focal(seq, scorer.pairs, step, CONVENTIONS[best][0], score(best), scorer.maps) if ok else ({}, None)
+    # the focal lengths: what a wrong K looks like (an agreeing check's factor; a failed one's other explanation)
+    focal, focal_verdict = check_focal(seq, scorer.pairs, step, CONVENTIONS[best][0], score(best), scorer.maps,
+                                       rival_m=None if ok else e_best)
     return CheckResult(scorer.pairs, medians, overlap, best, float(s_best), float(e_best), depth_med, verdict, ok, pair_medians,
                        focal, focal_verdict)
 
 
-FOCAL_FACTORS = (0.9, 0.95, 0.97, 1.03, 1.05, 1.1)
+FOCAL_COARSE = tuple(2.0 ** (k / 4) for k in range(-4, 5) if k)  # 0.5 .. 2: a K of another image size, a wrong lens
+FOCAL_FINE = tuple(2.0 ** (k / 16) for k in (-3, -2, -1, 1, 2, 3))  # about 4 % steps around the coarse best
 FOCAL_MARGIN = 0.75
-"""a factor is reported where its median disagreement is below this share of the given focal lengths'.
-Measured with ``monoprior inspect SEQ --check --focal-error F``: as calibrated, nothing is reported on
-ICL-NUIM kt2, TUM fr1_xyz or the iPhone door; 5 % too long is told on ICL-NUIM (0.4 against 4.1 mm) and
-the built-in sample, not on TUM (its depth noise hides it: 7.3 mm as given) nor on the door (close range:
-flat); 10 % off is told on TUM too (6.2 against 10.9 / 9.8 mm), still not on the door"""
+"""a factor is reported where its median disagreement is below this share of the given focal lengths'
+(or, on a failed check, of the best translation scale's too). Measured with ``monoprior inspect SEQ
+--check --focal-error F``: as calibrated, nothing is reported on ICL-NUIM kt2, TUM fr1_xyz or the iPhone
+door; 5 % too long is told on ICL-NUIM and the built-in sample, not on TUM (its depth noise hides it) nor
+on the door (close range: flat); 10 % off is told on TUM too, still not on the door; twice is told on
+TUM and the sample, where the check's own verdict says the translations look mis-scaled or agree"""
 
 
-def check_focal(seq: PosedSequence, pairs: list, step: int, fn, given_m: float, maps: dict | None = None) -> tuple[dict, str | None]:
+def check_focal(seq: PosedSequence, pairs: list, step: int, fn, given_m: float, maps: dict | None = None,
+                rival_m: float | None = None) -> tuple[dict, str | None]:
     """The depth reprojected between ``pairs`` (under the pose convention ``fn``, whose median with the
-    focal lengths as given is ``given_m``) with every frame's fx and fy times each of :data:`FOCAL_FACTORS`
-    (:func:`monoprior.io.sequence.misstate_focal`; ``maps``: the depth maps already loaded, as the check's
-    scorer holds them). ``(factor -> median, verdict)``: the verdict names
-    the best factor where its median is under :data:`FOCAL_MARGIN` of ``given_m``, else says the depth
-    agrees with the focal lengths given; None where they cannot be scaled (a separate depth sensor)."""
+    focal lengths as given is ``given_m``) with every frame's fx and fy times other factors
+    (:func:`monoprior.io.sequence.misstate_focal`): :data:`FOCAL_COARSE` from half to twice, then
+    :data:`FOCAL_FINE` around the best of them. ``maps``: the depth maps already loaded, as the check's
+    scorer holds them; ``rival_m``: a failed check's median with its best translation scale, which the
+    focal lengths' must beat too. ``(factor -> median, verdict)``: the verdict names the best factor where
+    its median is under :data:`FOCAL_MARGIN` of ``given_m`` (and of ``rival_m``), else says none fits
+    clearly better; None where the focal lengths cannot be scaled (a separate depth sensor)."""
     from .sequence import misstate_focal
 
+    def at(f):
+        return _PairScorer(misstate_focal(seq, f), pairs, step, maps)(fn)[0]
+
+    def key(f):
+        return math.inf if medians[f] is None else medians[f]
+
+    medians = {1.0: given_m}
     try:
-        medians = {f: _PairScorer(misstate_focal(seq, f), pairs, step, maps)(fn)[0] for f in FOCAL_FACTORS}
+        medians.update({f: at(f) for f in FOCAL_COARSE})
+        centre = min(medians, key=key)
+        medians.update({centre * f: at(centre * f) for f in FOCAL_FINE})
     except InputError:
         return {}, None
-    medians[1.0] = given_m
-    best = min(medians, key=lambda f: math.inf if medians[f] is None else medians[f])
-    if best != 1.0 and medians[best] is not None and medians[best] < FOCAL_MARGIN * given_m:
+    best = min(medians, key=key)
+    bar = FOCAL_MARGIN * min(given_m, math.inf if rival_m is None else rival_m)
+    if best != 1.0 and medians[best] is not None and medians[best] < bar:
+        rival = "" if rival_m is None else f", {_fmt(rival_m)} with the best translation scale"
         return medians, (f"the focal lengths look too {'long' if best < 1 else 'short'}: the depth agrees best with them times "
-                         f"{best:g} ({_fmt(medians[best])} against {_fmt(given_m)} as given); calibrated ones "
+                         f"{best:.2f} ({_fmt(medians[best])} against {_fmt(given_m)} as given{rival}); calibrated ones "
                          "(--K fx,fy,cx,cy) matter as much as the poses (README \"Focal length error\")")
-    return medians, (f"no other focal length fits the depth clearly better (times {', '.join(f'{f:g}' for f in FOCAL_FACTORS)}: "
+    return medians, (f"no other focal length fits the depth clearly better (times {min(medians):.2f} to {max(medians):.2f}: "
                      f"none under {FOCAL_MARGIN:g} of the {_fmt(given_m)} as given); a few per cent off can hide in a real "
                      "sensor's depth noise")
 
