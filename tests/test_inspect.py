@@ -194,3 +194,13 @@ def test_check_tells_focal_lengths_that_are_off(sample_dir, capsys):
         chk = _json(capsys, sample_dir, "--check", "--focal-error", f)["check"]
         told = float(re.search(r"agrees best with them times ([\d.]+)", chk["focal_verdict"]).group(1))
         assert abs(told / want - 1) < 0.03 and word in chk["focal_verdict"], chk["focal_verdict"]
+        assert chk["ok"] and not chk["verdict"].startswith("FOCAL")  # the poses themselves agree on the sample
+
+
+def test_a_failed_check_that_a_wrong_focal_length_explains_says_so_first(icl_dir, capsys):
+    """ICL-NUIM kt2 given a K twice too long: under every pose convention the depth disagrees, and the
+    focal search finds x0.5 agreeing far better, so the verdict begins with the focal lengths (README
+    "Focal length error")."""
+    chk = _json(capsys, icl_dir, "--check", "--focal-error", "2")["check"]
+    assert not chk["ok"] and chk["verdict"].startswith("FOCAL LENGTHS look wrong rather than the poses")
+    assert "times 0.50" in chk["focal_verdict"]

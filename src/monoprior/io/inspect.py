@@ -261,6 +261,9 @@ def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: lis
     # the focal lengths: what a wrong K looks like (an agreeing check's factor; a failed one's other explanation)
     focal, focal_verdict = check_focal(seq, scorer.pairs, step, CONVENTIONS[best][0], score(best), scorer.maps,
                                        rival_m=None if ok else e_best)
+    if not ok and focal_verdict and focal_verdict.startswith(FOCAL_TOLD):
+        # the depth's disagreement is a wrong K's, not the poses': say so first (the focal line gives the factor)
+        verdict = "FOCAL LENGTHS look wrong rather than the poses (the focal line below); " + verdict
     return CheckResult(scorer.pairs, medians, overlap, best, float(s_best), float(e_best), depth_med, verdict, ok, pair_medians,
                        focal, focal_verdict)
 
@@ -273,7 +276,11 @@ FOCAL_MARGIN = 0.75
 --check --focal-error F``: as calibrated, nothing is reported on ICL-NUIM kt2, TUM fr1_xyz or the iPhone
 door; 5 % too long is told on ICL-NUIM and the built-in sample, not on TUM (its depth noise hides it) nor
 on the door (close range: flat); 10 % off is told on TUM too, still not on the door; twice is told on
-TUM and the sample, where the check's own verdict says the translations look mis-scaled or agree"""
+all four, also where the poses' verdict alone reads it as mis-scaled translations (TUM) or disagreeing
+poses (ICL-NUIM): such a verdict then begins by saying the focal lengths look wrong"""
+
+
+FOCAL_TOLD = "the focal lengths look too"  # how check_focal's verdict begins where it names a factor
 
 
 def check_focal(seq: PosedSequence, pairs: list, step: int, fn, given_m: float, maps: dict | None = None,
@@ -305,7 +312,7 @@ def check_focal(seq: PosedSequence, pairs: list, step: int, fn, given_m: float, 
     bar = FOCAL_MARGIN * min(given_m, math.inf if rival_m is None else rival_m)
     if best != 1.0 and medians[best] is not None and medians[best] < bar:
         rival = "" if rival_m is None else f", {_fmt(rival_m)} with the best translation scale"
-        return medians, (f"the focal lengths look too {'long' if best < 1 else 'short'}: the depth agrees best with them times "
+        return medians, (f"{FOCAL_TOLD} {'long' if best < 1 else 'short'}: the depth agrees best with them times "
                          f"{best:.2f} ({_fmt(medians[best])} against {_fmt(given_m)} as given{rival}); calibrated ones "
                          "(--K fx,fy,cx,cy) matter as much as the poses (README \"Focal length error\")")
     return medians, (f"no other focal length fits the depth clearly better (times {min(medians):.2f} to {max(medians):.2f}: "
