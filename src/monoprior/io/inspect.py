@@ -344,6 +344,17 @@ def choose_reading(seq: PosedSequence, readings: dict, n_pairs: int = 3, step: i
     return names[0], said + f"; neither clearly agrees (kept {names[0]}: check with monoprior inspect --check)"
 
 
+def read_as_depth_agrees(seq: PosedSequence, readings: dict) -> PosedSequence:
+    """``seq``, read with the first of ``readings``, in place with the reading :func:`choose_reading`
+    finds its depth agreeing with, and a note saying which and why: the last step of a reader whose
+    layout leaves the camera axes open (GMU Kitchens, Stray Scanner)."""
+    name, why = choose_reading(seq, readings)
+    for r in seq.records:
+        r.world_T_cam = readings[name](r.world_T_cam)
+    seq.notes.append(f"camera axes: {name} ({why})")
+    return seq
+
+
 def _fmt(m: float | None) -> str:
     if m is None or not math.isfinite(m):
         return "n/a (no overlap)"

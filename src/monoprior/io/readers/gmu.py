@@ -36,7 +36,7 @@ import numpy as np
 
 from ...geometry.poses import GL_TO_CV_44, rigidity_error
 from ..errors import InputError
-from ..inspect import choose_reading
+from ..inspect import read_as_depth_agrees
 from ..sequence import FrameRecord, frame_id_from_path
 from ._common import K_from, ReaderOptions, Skips, depth_scale, finish, list_images, resolve_K
 from ._matfile import parse_isolated
@@ -114,11 +114,7 @@ def read(path: Path, opts: ReaderOptions):
                                 K_color=K, depth_path=d if (root / "Depths").is_dir() else None, depth_scale=ds))
     seq = finish(root.name, root, NAME, recs, opts, skips=skips, notes=notes, scale_known=unit is not None,
                  scale_applied=True)
-    axes, why = choose_reading(seq, READINGS)
-    for r in seq.records:
-        r.world_T_cam = READINGS[axes](r.world_T_cam)
-    seq.notes.append(f"camera axes: {axes} ({why})")
-    return seq
+    return read_as_depth_agrees(seq, READINGS)
 
 
 def mirrored_world_T_cam(cam_T_world: np.ndarray, metres_per_unit: float | None) -> np.ndarray:

@@ -39,7 +39,7 @@ from ...geometry.camera import scale_intrinsics
 from ...geometry.poses import pose_from_tq_np
 from ..errors import InputError
 from ..images import image_size
-from ..inspect import choose_reading
+from ..inspect import read_as_depth_agrees
 from ..phone import arkit_to_opencv, load_depth_confident
 from ..sequence import FrameRecord
 from ..video import load_video_color, probe_video_color, video_header
@@ -178,8 +178,4 @@ def read(path: Path, opts: ReaderOptions):
                 r.depth_size = depth_wh
     seq = finish(root.name, root, NAME, cands, opts, skips=skips, notes=notes, load_color=load_video_color,
                  load_depth=load_depth_confident, probe_color=probe_video_color)
-    axes, why = choose_reading(seq, READINGS)
-    for r in seq.records:
-        r.world_T_cam = READINGS[axes](r.world_T_cam)
-    seq.notes.append(f"camera axes: {axes} ({why})")
-    return seq
+    return read_as_depth_agrees(seq, READINGS)
