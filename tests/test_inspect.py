@@ -188,12 +188,13 @@ def test_check_tells_focal_lengths_that_are_off(sample_dir, capsys):
     import re
 
     exact = _json(capsys, sample_dir, "--check")["check"]
-    assert exact["focal_verdict"].startswith("no other focal length fits the depth clearly better")
+    assert exact["focal_verdict"].startswith("no other focal length fits the depth clearly better") and exact["focal_factor"] is None
     assert min(exact["focal_medians_m"].values()) == exact["focal_medians_m"]["1.0"]
     for f, want, word in (("1.05", 1 / 1.05, "too long"), ("0.95", 1 / 0.95, "too short"), ("2", 0.5, "too long")):
         chk = _json(capsys, sample_dir, "--check", "--focal-error", f)["check"]
         told = float(re.search(r"agrees best with them times ([\d.]+)", chk["focal_verdict"]).group(1))
         assert abs(told / want - 1) < 0.03 and word in chk["focal_verdict"], chk["focal_verdict"]
+        assert abs(chk["focal_factor"] - told) < 0.005
         assert chk["ok"] and not chk["verdict"].startswith("FOCAL")  # the poses themselves agree on the sample
 
 

@@ -56,8 +56,10 @@ class CheckResult:
     verdict: str
     ok: bool
     pair_medians_m: list[float | None] = field(default_factory=list)
-    # the focal lengths (check_focal): factor -> median disagreement with fx, fy times it; its verdict
+    # the focal lengths (check_focal): factor -> median disagreement with fx, fy times it; the factor it
+    # names (None: none fits clearly better, or not checked); its verdict
     focal_medians_m: dict[float, float | None] = field(default_factory=dict)
+    focal_factor: float | None = None
     focal_verdict: str | None = None
 
     def to_dict(self) -> dict:
@@ -259,13 +261,13 @@ def check_poses(seq: PosedSequence, n_pairs: int = 10, step: int = 4, pairs: lis
     s_best, e_best = _best_scale(scorer, CONVENTIONS[best][0], score(best))
     verdict, ok = _verdict(score, best, s_best, e_best, depth_med)
     # the focal lengths: what a wrong K looks like (an agreeing check's factor; a failed one's other explanation)
-    focal, focal_verdict = check_focal(seq, scorer.pairs, step, CONVENTIONS[best][0], score(best), scorer.maps,
-                                       rival_m=None if ok else e_best)
-    if not ok and focal_verdict and focal_verdict.startswith(FOCAL_TOLD):
+    focal, factor, focal_verdict = check_focal(seq, scorer.pairs, step, CONVENTIONS[best][0], score(best), scorer.maps,
+                                               rival_m=None if ok else e_best)
+    if not ok and factor is not None:
         # the depth's disagreement is a wrong K's, not the poses': say so first (the focal line gives the factor)
         verdict = "FOCAL LENGTHS look wrong rather than the poses (the focal line below); " + verdict
     return CheckResult(scorer.pairs, medians, overlap, best, float(s_best), float(e_best), depth_med, verdict, ok, pair_medians,
-                       focal, focal_verdict)
+                       focal, factor, focal_verdict)
 
 
 FOCAL_COARSE = tuple(2.0 ** (k / 4) for k in range(-4, 5) if k)  # 0.5 .. 2: a K of another image size, a wrong lens
@@ -280,19 +282,17 @@ all four, also where the poses' verdict alone reads it as mis-scaled translation
 poses (ICL-NUIM): such a verdict then begins by saying the focal lengths look wrong"""
 
 
-FOCAL_TOLD = "the focal lengths look too"  # how check_focal's verdict begins where it names a factor
-
-
 def check_focal(seq: PosedSequence, pairs: list, step: int, fn, given_m: float, maps: dict | None = None,
-                rival_m: float | None = None) -> tuple[dict, str | None]:
+                rival_m: float | None = None) -> tuple[dict, float | None, str | None]:
     """The depth reprojected between ``pairs`` (under the pose convention ``fn``, whose median with the
     focal lengths as given is ``given_m``) with every frame's fx and fy times other factors
     (:func:`monoprior.io.sequence.misstate_focal`): :data:`FOCAL_COARSE` from half to twice, then
     :data:`FOCAL_FINE` around the best of them. ``maps``: the depth maps already loaded, as the check's
     scorer holds them; ``rival_m``: a failed check's median with its best translation scale, which the
-    focal lengths' must beat too. ``(factor -> median, verdict)``: the verdict names the best factor where
-    its median is under :data:`FOCAL_MARGIN` of ``given_m`` (and of ``rival_m``), else says none fits
-    clearly better; None where the focal lengths cannot be scaled (a separate depth sensor)."""
+    focal lengths' must beat too. ``(factor -> median, the factor named, verdict)``: the best factor where
+    its median is under :data:`FOCAL_MARGIN` of ``given_m`` (and of ``rival_m``), else None and a verdict
+    saying none fits clearly better; ``({}, None, None)`` where the focal lengths cannot be scaled (a
+    separate depth sensor)."""
     from .sequence import misstate_focal
 
     def at(f):
@@ -307,15 +307,15 @@ def check_focal(seq: PosedSequence, pairs: list, step: int, fn, given_m: float, 
         centre = min(medians, key=key)
         medians.update({centre * f: at(centre * f) for f in FOCAL_FINE})
     except InputError:
-        return {}, None
+        return {}, None, None
     best = min(medians, key=key)
     bar = FOCAL_MARGIN * min(given_m, math.inf if rival_m is None else rival_m)
     if best != 1.0 and medians[best] is not None and medians[best] < bar:
         rival = "" if rival_m is None else f", {_fmt(rival_m)} with the best translation scale"
-        return medians, (f"{FOCAL_TOLD} {'long' if best < 1 else 'short'}: the depth agrees best with them times "
+        return medians, best, (f"the focal lengths look too {'long' if best < 1 else 'short'}: the depth agrees best with them times "
                          f"{best:.2f} ({_fmt(medians[best])} against {_fmt(given_m)} as given{rival}); calibrated ones "
                          "(--K fx,fy,cx,cy) matter as much as the poses (README \"Focal length error\")")
-    return medians, (f"no other focal length fits the depth clearly better (times {min(medians):.2f} to {max(medians):.2f}: "
+    return medians, None, (f"no other focal length fits the depth clearly better (times {min(medians):.2f} to {max(medians):.2f}: "
                      f"none under {FOCAL_MARGIN:g} of the {_fmt(given_m)} as given); a few per cent off can hide in a real "
                      "sensor's depth noise")
 
