@@ -20,7 +20,6 @@ the same file keep each other's cells.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -43,8 +42,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     from estimators import estimators  # scripts/estimators.py, beside this script
-    from fresh_rooms import measure_rows  # scripts/fresh_rooms.py
-    from monoprior.evaluation.results import save_result
+    from fresh_rooms import copy_estimator_cells, measure_rows  # scripts/fresh_rooms.py
     from monoprior.io.datasplit import load_split
     from monoprior.pipeline.validation import validation_sets, with_reader_option
 
@@ -54,15 +52,8 @@ def main(argv=None) -> int:
     base = validation_sets(load_split(REPO / "configs" / "data_split.json"), REPO, only=list(SETS), perturbed=False).sets
     sets = {set_name(s, f): with_reader_option(base[s], "focal_error", f) for f in factors for s in SETS}
     out, command = Path(args.out), "python scripts/focal_error_val.py"
-    table = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
-    path = out / "focal_error.json"
-    rows = json.loads(path.read_text())["data"]["rows"] if path.is_file() else {}
-    for n in names:  # the exact cells, as the estimators table stores them
-        r = rows.setdefault(n, {"run_args": ests[n].run_args(), "sets": {}})
-        for s in SETS:
-            r["sets"][s] = {"prediction": table[n]["sets"][s]["prediction"], "from": "results/estimators.json"}
     data = {"sets": list(SETS), "factors": sorted({*FACTORS, *factors})}
-    save_result(out, "focal_error", {"rows": rows, **data}, command=command)
+    copy_estimator_cells({n: ests[n] for n in names}, SETS, out, "focal_error", data, command)  # the calibrated column
     measure_rows({n: ests[n] for n in names}, sets, Path(args.runs), out, "focal_error", data, command)
     return 0
 

@@ -67,7 +67,7 @@ def held_out_check(names: tuple, cols: tuple, runs: Path, out: Path, result: str
     """The rows of a check decided on held-out data alone (``scripts/fallback_check.py`` and the online
     checks; ``cols``: :func:`monoprior.evaluation.result_tables.held_out_check_sets`): for each
     estimators-table row of ``names``, its stored cells of the rule's held-out sources and of the default
-    rule's sets (results/estimators.json; missing ones: exit, naming the command that measures them),
+    rule's sets (:func:`copy_estimator_cells`),
     then its cells of the fresh rooms of ``cols`` (``fresh_rooms_<batch>``: the scene indices of
     ``clip_gate.fresh_batch(batch)``, made on first use as ``scripts/clip_gate.py`` makes its rooms): exact, under ``icl_val_posedrift``'s drift and
     ``tum_val_posenoise``'s jitter (``<prefix>_posedrift``, ``<prefix>_posenoise``), measured by
@@ -75,31 +75,39 @@ def held_out_check(names: tuple, cols: tuple, runs: Path, out: Path, result: str
     from clip_gate import fresh_batch, room_sets  # scripts/clip_gate.py, beside this script
     from estimators import estimators  # scripts/estimators.py
     from monoprior.evaluation.result_tables import HELD_OUT_SETS, RULE_SETS
-    from monoprior.evaluation.results import save_result
     from monoprior.io.datasplit import load_split
     from monoprior.pipeline.validation import validation_sets, with_reader_option
 
     sets = tuple(s for s, _ in cols)
     ests = estimators()
-    table = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
     stored = set(HELD_OUT_SETS) | set(RULE_SETS)
-    missing = [f"{n} {s}" for n in names for s in stored if s not in (table.get(n) or {}).get("sets", {})]
-    if missing:
-        raise SystemExit(f"results/estimators.json lacks {', '.join(missing)}: python scripts/estimators.py --only "
-                         f"{','.join(names)} --no-test")
     split = load_split(REPO / "configs" / "data_split.json")
     prefix = next(s for s in sets if s not in stored)  # the fresh rooms, exact
     exact, drift = room_sets(split, REPO, *fresh_batch(prefix.rsplit("_", 1)[-1]))
     jitter = dict(validation_sets(split, REPO, only=["tum_val_posenoise"]).sets["tum_val_posenoise"][0].options)["pose_noise"]
     made = {prefix: exact, f"{prefix}_posedrift": drift, f"{prefix}_posenoise": with_reader_option(exact, "pose_noise", jitter)}
+    copy_estimator_cells({n: ests[n] for n in names}, stored, out, result, {"sets": list(sets)}, command)
+    return measure_rows({n: ests[n] for n in names}, made, runs, out, result, {"sets": list(sets)}, command)
+
+
+def copy_estimator_cells(ests: dict, sets, out: Path, result: str, data: dict, command: str) -> None:
+    """Each row's (name -> estimator) cells of ``sets`` as results/estimators.json stores them, into
+    ``out/result.json`` beside its own (``data`` beside the rows); a missing one: exit, naming the
+    command that measures it."""
+    from monoprior.evaluation.results import save_result
+
+    table = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
+    missing = [f"{n} {s}" for n in ests for s in sets if s not in (table.get(n) or {}).get("sets", {})]
+    if missing:
+        raise SystemExit(f"results/estimators.json lacks {', '.join(missing)}: python scripts/estimators.py --only "
+                         f"{','.join(ests)} --no-test")
     path = out / f"{result}.json"
     rows = json.loads(path.read_text())["data"]["rows"] if path.is_file() else {}
-    for name in names:  # the estimators table's cells, as stored
-        r = rows.setdefault(name, {"run_args": ests[name].run_args(), "sets": {}})
-        for s in stored:
+    for name, est in ests.items():
+        r = rows.setdefault(name, {"run_args": est.run_args(), "sets": {}})
+        for s in sets:
             r["sets"][s] = {"prediction": table[name]["sets"][s]["prediction"], "from": "results/estimators.json"}
-    save_result(out, result, {"rows": rows, "sets": list(sets)}, command=command)
-    return measure_rows({n: ests[n] for n in names}, made, runs, out, result, {"sets": list(sets)}, command)
+    save_result(out, result, {"rows": rows, **data}, command=command)
 
 
 def held_out_main(doc: str, result: str, names: tuple, cols: tuple, argv=None) -> tuple[dict, str]:
