@@ -36,13 +36,14 @@ def single_maps(run: Path) -> tuple[str, list[str]]:
     return folder, ids
 
 
-def score(run: Path, window: int, rel: float, space: str = "depth") -> dict:
-    """The run's depth metrics of ``run``'s own maps averaged with ``window`` / ``rel`` in ``space``
-    (window 0: as they are)."""
-    from monoprior.evaluation.protocol import evaluate_outputs, scale_K
-    from monoprior.fusion.consistency import filter_depth_sequence, view_average_config
-    from monoprior.geometry import resize_nearest
-    from monoprior.io.images import depth_to_uint16_mm, read_mm_png, write_mm_png
+def run_views(run: Path) -> dict:
+    """What one run folder's view averaging was given, read back: ``seq`` (the sequence as the run read
+    it: its resolved reader options, so ``--smooth-poses auto`` as resolved), ``reader`` (its
+    ReaderConfig), ``recs`` (frame id -> record), ``ids`` (the keyframes in order), ``maps`` (each
+    keyframe's own mm map), ``hw`` (the run's fusion grid, the model's s0) and ``frames`` (the
+    ``(frame_id, depth_m, K_33, world_T_cam)`` that the run's ViewAverageStage was pushed)."""
+    from monoprior.evaluation.protocol import scale_K
+    from monoprior.io.images import read_mm_png
     from monoprior.io.readers import read_sequence
     from monoprior.io.readers.options import ReaderConfig
     from monoprior.pipeline.sinks import mm_at
@@ -58,12 +59,26 @@ def score(run: Path, window: int, rel: float, space: str = "depth") -> dict:
     maps = [read_mm_png(run / folder / f"{i}.png") for i in ids]
     mc = fp["model_config"]
     hw = (int(mc["image_height"]) // 2, int(mc["image_width"]) // 2)  # the run's fusion grid (the model's s0)
+    H, W = maps[0].shape
+    frames = [(i, mm_at(m, hw), scale_K(recs[i].K_color, (W, H), (hw[1], hw[0])), recs[i].world_T_cam)
+              for i, m in zip(ids, maps)]
+    return {"seq": seq, "reader": rc, "config": cfg, "recs": recs, "ids": ids, "maps": maps, "hw": hw, "frames": frames}
+
+
+def score(run: Path, window: int, rel: float, space: str = "depth") -> dict:
+    """The run's depth metrics of ``run``'s own maps averaged with ``window`` / ``rel`` in ``space``
+    (window 0: as they are)."""
+    from monoprior.evaluation.protocol import evaluate_outputs
+    from monoprior.fusion.consistency import filter_depth_sequence, view_average_config
+    from monoprior.geometry import resize_nearest
+    from monoprior.io.images import depth_to_uint16_mm, write_mm_png
+
+    v = run_views(run)
+    cfg, rc, ids, maps = v["config"], v["reader"], v["ids"], v["maps"]
     if window:
         H, W = maps[0].shape
-        frames = [(i, mm_at(m, hw), scale_K(recs[i].K_color, (W, H), (hw[1], hw[0])), recs[i].world_T_cam)
-                  for i, m in zip(ids, maps)]  # what the run's ViewAverageStage is given
         maps = [resize_nearest(depth_to_uint16_mm(np.nan_to_num(d, nan=0.0)), (H, W))
-                for _, d in filter_depth_sequence(frames, view_average_config(window, rel, space))]
+                for _, d in filter_depth_sequence(v["frames"], view_average_config(window, rel, space))]
     with tempfile.TemporaryDirectory() as td:
         td = Path(td)
         (td / "depth").mkdir()

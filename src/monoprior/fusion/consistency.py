@@ -24,6 +24,15 @@ exactly ``window`` further pushes (bounded lag) and at most ``2 * window + 1`` f
 (bounded memory); ``flush`` returns the rest at the end. :func:`filter_depth_sequence` is the batch
 form over a whole list and gives the same maps.
 
+With ``confidence_sigma`` (and ``average``) each kept pixel also gets a *view confidence* in [0, 1]::
+
+    c = (1 + n) / (1 + 2 * window) / (1 + s / confidence_sigma)
+
+``n`` the agreeing neighbours, ``s`` the standard deviation of log depth over the pixel's own estimate
+and theirs (the spread of the views that were averaged): 1 where every neighbour agrees exactly, lower
+the fewer views confirm the surface and the more they scatter; 0 where the map has no depth
+(:attr:`ConsistencyFilter.confidence`; the run writes it as ``OUT/confidence/``, docs/filtering.md).
+
 Frames near the ends have fewer neighbours; a frame needs ``min(min_views, number of neighbours)``
 agreeing views, and a frame with no neighbour at all (a one-frame sequence) is passed through
 unchanged, since there is nothing to check it against.
@@ -47,6 +56,8 @@ from monoprior.geometry import (K_33_to_44, backproject, invert_intrinsics, inve
 
 AVERAGE_SPACES = ("depth", "log", "inverse")
 DEFAULT_VIEW_SPACE = "depth"  # the run's view averaging (view_average_config): chosen on the validation sets
+# the spread scale of the run's view confidence (view_average_config; scripts/confidence_check.py)
+VIEW_CONFIDENCE_SIGMA = 0.02
 
 
 def _to_space(d: torch.Tensor, space: str) -> torch.Tensor:
@@ -81,6 +92,8 @@ class ConsistencyConfig:
     # where a frame's scale error from pose jitter against its baseline is symmetric: docs/filtering.md)
     average_space: str = "depth"
     dense: bool = False  # a pixel that too few views confirm keeps its own depth instead of NaN (with average: a dense averaged map)
+    # with average: also each pixel's view confidence (module docstring), its spread term's scale (None: not computed)
+    confidence_sigma: float | None = None
     device: str = "cpu"
 
     def validate(self) -> None:
@@ -100,6 +113,8 @@ class ConsistencyConfig:
             raise ValueError(f"photometric_window must be an odd whole number >= 3, got {self.photometric_window}")
         if self.average_space not in AVERAGE_SPACES:
             raise ValueError(f"average_space must be one of {', '.join(AVERAGE_SPACES)}, got {self.average_space!r}")
+        if self.confidence_sigma is not None and not (self.confidence_sigma > 0 and np.isfinite(self.confidence_sigma)):
+            raise ValueError(f"confidence_sigma must be a positive number or None, got {self.confidence_sigma}")
         if not (self.min_texture >= 0 and np.isfinite(self.min_texture)):
             raise ValueError(f"min_texture must be a non-negative number, got {self.min_texture}")
 
@@ -116,7 +131,8 @@ def plane_sweep_filter_config() -> ConsistencyConfig:
     return ConsistencyConfig(rel_threshold=0.1, min_views=2, window=2)
 
 
-def view_average_config(window: int = 8, rel_threshold: float = 0.3, space: str = DEFAULT_VIEW_SPACE) -> ConsistencyConfig:
+def view_average_config(window: int = 8, rel_threshold: float = 0.3, space: str = DEFAULT_VIEW_SPACE,
+                        confidence_sigma: float | None = VIEW_CONFIDENCE_SIGMA) -> ConsistencyConfig:
     """The run's multi-view depth averaging (``monoprior run``'s default, ``--view-window``; docs/filtering.md):
     each keyframe's depth becomes the mean of its own and that of every one of the ``window`` keyframes
     before and after it whose surface projects within ``rel_threshold`` of it, and stays its own where none
@@ -124,9 +140,9 @@ def view_average_config(window: int = 8, rel_threshold: float = 0.3, space: str 
     parts, the procedural rooms) among windows of 2-16 and thresholds of 0.05-1: a network's error in one
     keyframe is partly its own, so its neighbours' views of the same surface average it out; the loose
     threshold keeps the other side of an occlusion edge out while admitting a network's 10-20 %
-    errors."""
+    errors. It also gives each pixel's view confidence (``confidence_sigma``, module docstring)."""
     return ConsistencyConfig(rel_threshold=rel_threshold, min_views=1, window=window, average=True, dense=True,
-                             average_space=space)
+                             average_space=space, confidence_sigma=confidence_sigma)
 
 
 @dataclass
@@ -199,8 +215,21 @@ def _photometric_agreement(ref: _View, neighbours: list[_View], pix_n2m: torch.T
     return ok.reshape(n, h * w)
 
 
-def _filter_one(ref: _View, neighbours: list[_View], cfg: ConsistencyConfig) -> np.ndarray:
-    """Filtered depth of ``ref`` (NaN = none) checked against ``neighbours`` (module docstring)."""
+def _view_confidence(d_ref_m: torch.Tensor, z_ref_nm: torch.Tensor, agree_nm: torch.Tensor, window: int,
+                     sigma: float) -> torch.Tensor:
+    """The view confidence of the module docstring per pixel (0 where ``d_ref_m`` has no depth)."""
+    n = agree_nm.sum(0).to(torch.float32)
+    own = torch.log(d_ref_m.clamp(min=1e-6))
+    lz = torch.log(z_ref_nm.clamp(min=1e-6))
+    mean = (own + torch.where(agree_nm, lz, 0.0).sum(0)) / (1.0 + n)
+    var = ((own - mean) ** 2 + torch.where(agree_nm, (lz - mean) ** 2, 0.0).sum(0)) / (1.0 + n)
+    c = (1.0 + n) / (1.0 + 2.0 * window) / (1.0 + var.clamp(min=0.0).sqrt() / sigma)
+    return torch.where(d_ref_m > 0, c, 0.0)
+
+
+def _filter_one(ref: _View, neighbours: list[_View], cfg: ConsistencyConfig) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(filtered depth, view confidence)`` of ``ref`` (NaN = no depth) checked against ``neighbours``
+    (module docstring); the confidence is None unless ``cfg`` asks for it."""
     d_ref = ref.depth_hw
     h, w = d_ref.shape
     valid = d_ref > 0
@@ -235,10 +264,21 @@ def _filter_one(ref: _View, neighbours: list[_View], cfg: ConsistencyConfig) -> 
             est = torch.where(agree, _to_space(z_ref, sp), torch.zeros_like(z_ref))
             mean = (_to_space(d_ref.reshape(-1), sp) + est.sum(0)) / (1.0 + agree.sum(0).to(est.dtype))
             out = torch.where(keep, _from_space(mean, sp), out)
-        return out.reshape(h, w).cpu().numpy().astype(np.float32)
+            if cfg.confidence_sigma is not None:
+                conf = _view_confidence(torch.where(shown, d_ref.reshape(-1), 0.0), z_ref, agree, int(cfg.window),
+                                        float(cfg.confidence_sigma))
+                return _np(out.reshape(h, w)), _np(conf.reshape(h, w))
+        return _np(out.reshape(h, w)), None
     # nothing valid to check, or no neighbour at all (nothing to check against: passed through; the
-    # confidence test still applies)
-    return torch.where(valid, d_ref, torch.full_like(d_ref, float("nan"))).cpu().numpy().astype(np.float32)
+    # confidence test still applies; the view confidence is that of a pixel no neighbour confirms)
+    out = torch.where(valid, d_ref, torch.full_like(d_ref, float("nan")))
+    if cfg.average and cfg.confidence_sigma is not None:
+        return _np(out), _np(torch.where(valid, 1.0 / (1.0 + 2.0 * int(cfg.window)), 0.0))
+    return _np(out), None
+
+
+def _np(t: torch.Tensor) -> np.ndarray:
+    return t.cpu().numpy().astype(np.float32)
 
 
 class ConsistencyFilter:
@@ -246,7 +286,9 @@ class ConsistencyFilter:
 
     ``push(frame_id, depth_hw, K_33, world_T_cam, confidence_hw=None, image=None)`` returns a list of
     ``(frame_id, filtered_depth_hw)`` for the frames whose neighbour window became complete (in push
-    order; each frame ``window`` pushes after its own); ``flush()`` returns the remaining frames.
+    order; each frame ``window`` pushes after its own); ``flush()`` returns the remaining frames. With
+    ``confidence_sigma`` each emitted frame's view confidence waits in :attr:`confidence`
+    (``frame_id -> float32 (H, W)``) until the caller pops it.
     """
 
     def __init__(self, cfg: ConsistencyConfig | None = None):
@@ -255,6 +297,7 @@ class ConsistencyFilter:
         self.device = torch.device(self.cfg.device)
         self._buf: list[_View] = []
         self._next = 0  # index in _buf of the next frame to emit
+        self.confidence: dict = {}  # frame_id -> view confidence of an emitted frame (with confidence_sigma)
 
     @property
     def pending(self) -> int:
@@ -270,7 +313,10 @@ class ConsistencyFilter:
         w = int(self.cfg.window)
         nbs = self._buf[max(0, i - w):i] + self._buf[i + 1:i + 1 + w]
         v = self._buf[i]
-        return v.frame_id, _filter_one(v, nbs, self.cfg)
+        depth, conf = _filter_one(v, nbs, self.cfg)
+        if conf is not None:
+            self.confidence[v.frame_id] = conf
+        return v.frame_id, depth
 
     def _drop_old(self) -> None:
         extra = self._next - int(self.cfg.window)
@@ -306,7 +352,7 @@ def filter_depth_sequence(frames, cfg: ConsistencyConfig | None = None) -> list[
     views = [_view(f[0], f[1], f[2], f[3], f[4] if len(f) > 4 else None, device, f[5] if len(f) > 5 else None)
              for f in frames]
     w = int(cfg.window)
-    return [(v.frame_id, _filter_one(v, views[max(0, i - w):i] + views[i + 1:i + 1 + w], cfg)) for i, v in enumerate(views)]
+    return [(v.frame_id, _filter_one(v, views[max(0, i - w):i] + views[i + 1:i + 1 + w], cfg)[0]) for i, v in enumerate(views)]
 
 
-__all__ = ["AVERAGE_SPACES", "ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence", "plane_sweep_filter_config", "view_average_config"]
+__all__ = ["AVERAGE_SPACES", "VIEW_CONFIDENCE_SIGMA", "ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence", "plane_sweep_filter_config", "view_average_config"]

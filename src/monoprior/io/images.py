@@ -173,6 +173,22 @@ def read_mm_png(path: str | Path) -> np.ndarray | None:
     return a.astype(np.uint16)
 
 
+def write_confidence_png(path: str | Path, confidence_hw: np.ndarray) -> None:
+    """Atomically write a confidence in [0, 1] as an 8-bit PNG (``round(255 * c)``; NaN as 0)."""
+    c = np.clip(np.nan_to_num(np.asarray(confidence_hw, dtype=np.float64), nan=0.0), 0.0, 1.0)
+    with atomic_path(path) as tmp:
+        Image.fromarray(np.round(255.0 * c).astype(np.uint8)).save(tmp, format="PNG", compress_level=1)
+
+
+def read_confidence_png(path: str | Path) -> np.ndarray:
+    """A confidence written by :func:`write_confidence_png` as float32 in [0, 1]."""
+    with Image.open(path) as im:
+        a = np.asarray(im)
+    if a.ndim != 2 or a.dtype != np.uint8:
+        raise InputError(path, f"not an 8-bit single-channel confidence PNG (shape {a.shape}, {a.dtype})")
+    return a.astype(np.float32) / np.float32(255.0)
+
+
 def mm_to_m(mm_hw: np.ndarray) -> np.ndarray:
     """uint16 mm -> float32 metres with NaN for 0."""
     d = mm_hw.astype(np.float32) / np.float32(1000.0)

@@ -17,7 +17,7 @@ from monoprior.io.atomic import write_json_atomic
 from monoprior.io.errors import InputError
 from monoprior.io.images import read_mm_png
 
-OUTPUT_DIRS = ("depth", "depth_single", "prior", "depth_filtered", "depth_geometric")
+OUTPUT_DIRS = ("depth", "depth_single", "prior", "depth_filtered", "depth_geometric", "confidence")
 OUTPUT_FILES = ("frames.json", "metrics.json", "mesh.ply", "report.html")
 
 

@@ -11,7 +11,8 @@ Each sink has one contract, ``put(result)`` for each predicted frame in frame or
 2. :class:`CostVolumeMetrics`: the Table 7 metrics of the network's volumes against GT.
 3. :class:`ViewAverageStage`: each keyframe's depth averaged with its neighbours' where they agree
    (:func:`monoprior.fusion.consistency.view_average_config`); it releases a frame once the ``window``
-   keyframes after it have come, writes ``depth/`` and hands it on: every stage after it sees the averaged map.
+   keyframes after it have come, writes ``depth/`` (and each pixel's view confidence, ``confidence/``) and
+   hands it on: every stage after it sees the averaged map.
 4. :class:`DepthFilterStage` (``--filter``): the depth-consistency filter; it may emit a frame later
    (once its neighbour window is complete), so the stages after it receive frames when it lets them go.
 5. :class:`MeshFuser`: TSDF fusion of the predicted (or filtered) depth; the frames whose GT depth
@@ -33,10 +34,12 @@ import torch.nn.functional as F
 from monoprior.evaluation.protocol import FrameEvaluator, frame_cameras, scale_K
 from monoprior.geometry import resize_nearest
 from monoprior.io.atomic import finite_json, write_json_atomic
-from monoprior.io.images import depth_to_uint16_mm, mm_to_m, write_mm_png
+from monoprior.io.images import depth_to_uint16_mm, mm_to_m, write_confidence_png, write_mm_png
 
 from .source import SourceFrame
 from .workers import StageClock
+
+CONFIDENCE_DIR = "confidence"  # the view averaging's per-pixel view confidence (uint8 PNG, 255 = 1)
 
 FRAMES_JSON_EVERY = 10  # rewrite frames.json every this many predicted frames
 
@@ -142,6 +145,8 @@ class ViewAverageStage:
         self.out, self.clock, self.fuse_single = out, clock, fuse_single
         self.filter = ConsistencyFilter(config) if config is not None else None
         self._pending: dict[str, FrameResult] = {}
+        if config is not None and config.confidence_sigma is not None:
+            (out / CONFIDENCE_DIR).mkdir(exist_ok=True)
 
     def put(self, r: FrameResult) -> list[FrameResult]:
         if self.filter is None:
@@ -165,6 +170,9 @@ class ViewAverageStage:
                 single = r.pred_mm
                 r.pred_mm = resize_nearest(depth_to_uint16_mm(d), (H, W))
                 write_mm_png(self.out / "depth" / f"{fid}.png", r.pred_mm)
+                conf = self.filter.confidence.pop(fid, None)
+                if conf is not None:  # the view confidence, on the written depth's grid
+                    write_confidence_png(self.out / CONFIDENCE_DIR / f"{fid}.png", resize_nearest(conf, (H, W)))
                 if self.fuse_single:  # the filter and the mesh keep the frame's own map
                     r.mesh_mm = single
                 else:
