@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from monoprior.fusion.consistency import ConsistencyConfig, ConsistencyFilter, filter_depth_sequence, view_average_config
+from monoprior.fusion.consistency import (VIEW_CONFIDENCE_SIGMA, ConsistencyConfig, ConsistencyFilter, filter_depth_sequence,
+                                         view_average_config)
 
 
 @pytest.fixture(scope="module")
@@ -153,6 +154,47 @@ def test_inverse_averaging_is_unbiased_under_a_per_frame_scale_error_symmetric_i
     assert shift["depth"] > 0.008 and 0.004 < shift["log"] < 0.007 and abs(shift["inverse"]) < 0.002, shift
     with pytest.raises(ValueError, match="average_space"):
         ConsistencyConfig(average=True, average_space="median").validate()
+
+
+def _confidences(frames, cfg):
+    filt = ConsistencyFilter(cfg)
+    for f in frames:
+        filt.push(*f)
+    filt.flush()
+    return filt.confidence
+
+
+def test_view_confidence_counts_the_agreeing_views_and_falls_with_their_spread(synth_frames):
+    """The view confidence (1 + n) / (1 + 2 window) / (1 + s / sigma): on exact frames every view that sees
+    a pixel agrees with no spread, so it is (1 + n) / 17 with n at most the frame's neighbours; a patch made
+    50 % too far in one frame agrees with none of them (1 / 17 there, exactly); a pixel without depth gets
+    0; independent 5 % noise in every frame spreads the views and lowers it, the more the smaller sigma;
+    a frame with no neighbour gets 1 / 17."""
+    cfg = view_average_config(window=8)
+    assert cfg.confidence_sigma == VIEW_CONFIDENCE_SIGMA
+    frames = [list(f) for f in synth_frames]
+    d5 = frames[5][1].copy()
+    d5[10:30, 10:40] *= 1.5
+    d5[60:70, 60:70] = 0.0
+    frames[5][1] = d5
+    conf = _confidences([tuple(f) for f in frames], cfg)
+    c5, n5 = conf[frames[5][0]], 5 + 6  # frame 5 of 12: 5 neighbours before it, 6 after
+    assert c5.shape == d5.shape and c5.dtype == np.float32
+    assert np.all(c5[60:70, 60:70] == 0) and np.all(c5[d5 > 0] > 0)
+    assert np.allclose(c5[10:30, 10:40], 1 / 17, atol=1e-6)
+    rest = np.ones(d5.shape, bool)
+    rest[10:30, 10:40] = rest[60:70, 60:70] = False
+    assert c5.max() <= (1 + n5) / 17 + 1e-6 and np.median(c5[rest]) > 0.8 * (1 + n5) / 17
+    exact = _confidences(synth_frames, cfg)
+    rng = np.random.default_rng(4)
+    noisy = [(fid, (d * (1 + 0.05 * rng.standard_normal(d.shape))).astype(np.float32), K, T) for fid, d, K, T in synth_frames]
+    med = {s: np.median(_confidences(noisy, view_average_config(window=8, confidence_sigma=s))[frames[5][0]]) for s in (0.01, 0.05)}
+    assert med[0.01] < med[0.05] < np.median(exact[frames[5][0]])
+    alone = _confidences(synth_frames[:1], cfg)[synth_frames[0][0]]
+    assert np.allclose(alone[_valid(synth_frames[0][1])], 1 / 17)
+    assert not _confidences(synth_frames, ConsistencyConfig(average=True))  # not asked for: none kept
+    with pytest.raises(ValueError, match="confidence_sigma"):
+        ConsistencyConfig(average=True, confidence_sigma=0.0).validate()
 
 
 @pytest.mark.parametrize("window", [1, 2, 4])

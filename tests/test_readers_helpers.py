@@ -11,6 +11,7 @@ import math
 from pathlib import Path
 
 import numpy as np
+import pytest
 from PIL import Image
 
 from monoprior.geometry.poses import GL_TO_CV_44
@@ -325,3 +326,21 @@ def test_smooth_poses_undoes_most_of_the_pose_noise(tmp_path):
     assert "smoothed over 7 frames" in fixed.notes[-1]
     with pytest.raises(InputError, match="smooth_poses must be"):
         read_sequence(tmp_path / "s", smooth_poses=-1)
+
+
+def test_confidence_png_round_trips_to_8_bits_and_refuses_a_depth_png(tmp_path):
+    """A view confidence in [0, 1] (NaN and out-of-range values clipped) is written as round(255 c) and read
+    back within half a level; a 16-bit depth PNG is not a confidence (one line naming the file)."""
+    from monoprior.io.errors import InputError
+    from monoprior.io.images import read_confidence_png, write_confidence_png, write_mm_png
+
+    rng = np.random.default_rng(0)
+    c = rng.random((7, 9)).astype(np.float32)
+    c[0, 0], c[0, 1], c[0, 2] = np.nan, -0.5, 2.0
+    write_confidence_png(tmp_path / "c.png", c)
+    back = read_confidence_png(tmp_path / "c.png")
+    assert back.shape == c.shape and back[0, 0] == 0 and back[0, 1] == 0 and back[0, 2] == 1
+    assert np.abs(back - c)[1:].max() <= 0.5 / 255 + 1e-7
+    write_mm_png(tmp_path / "d.png", np.full((4, 4), 1500, np.uint16))
+    with pytest.raises(InputError, match="d.png.*8-bit"):
+        read_confidence_png(tmp_path / "d.png")

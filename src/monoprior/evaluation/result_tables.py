@@ -750,6 +750,38 @@ def camera_effects_check_table(results: dict) -> str:
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
+CONFIDENCE_SETS = (*((s, t) for s, t in ESTIMATOR_SETS if s in RULE_SETS),
+                   ("fresh_rooms", "fresh rooms A (held out)"), ("fresh_rooms_posedrift", "fresh rooms A, pose drift (held out)"))
+
+
+@renderer("confidence_check")
+def confidence_check_table(results: dict) -> str:
+    """The default's depth on each frame's most confident pixels by ``OUT/confidence/``
+    (``scripts/confidence_check.py``): per set the AbsRel of every pixel, of the most confident 75 / 50 /
+    25 % with the picked spread scale, of a random half and of the half with most agreeing views alone;
+    then each scale's mean sparsification area over the validation sets and the rule's outcome."""
+    r = need(results, "confidence_check")
+    d = r["data"]
+    pick = d["pick"]
+    lines = ["| set | every pixel | most confident 75 % | 50 % | 25 % | a random 50 % | 50 % with most agreeing views (no spread term) |",
+             "|---|---|---|---|---|---|---|"]
+    for s, t in CONFIDENCE_SETS:
+        c = d["sets"].get(s)
+        if c is None:
+            continue
+        rows = c["rows"]
+        lines.append(f"| {t} | {fmt(c['all']['abs_rel'])} | " + " | ".join(fmt(rows[pick][f'abs_rel@{q}']) for q in (0.75, 0.5, 0.25))
+                     + f" | {fmt(rows['random']['abs_rel@0.5'])} | {fmt(rows['count']['abs_rel@0.5'])} |")
+    areas = ", ".join(f"{'agreeing views alone' if k == 'count' else 'sigma ' + k} {fmt(v)}" for k, v in d["mean_area"].items())
+    acts = d.get("acts") or {}
+    titles = dict(CONFIDENCE_SETS)
+    note = (f"AbsRel of each frame's pixels ranked by the view confidence with sigma {pick}, scored on those pixels alone. "
+            f"Mean sparsification area (the mean of the three shares' AbsRel) over the six validation sets: {areas}; the rule picks "
+            f"sigma {pick}. On the held-out sets its most confident half is "
+            + "; ".join(f"{'below' if ok else 'not below'} a random half on {titles[s]}" for s, ok in acts.items()) + ".")
+    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+
+
 @renderer("aspect")
 def aspect_table(results: dict) -> str:
     """``--size trained`` vs ``auto`` on frames of other shapes (``scripts/aspect_val.py``): AbsRel per set,
