@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from monoprior.evaluation.report import (MeshView, Report, ReportFrame, colorize_depth, decimate_mesh, interactive_view_html,
-                                         render_html, render_mesh_view, turbo, write_report)
+from monoprior.evaluation.report import (MeshView, Report, ReportFrame, colorize_confidence, colorize_depth, decimate_mesh,
+                                         interactive_view_html, render_html, render_mesh_view, turbo, write_report)
 from test_system_deps import need_chromium
 
 
@@ -62,6 +62,14 @@ def test_html_is_self_contained_and_escaped():
     assert srcs and all(s.startswith("data:image/png;base64,") for s in srcs)  # nothing external
     assert len(srcs) == 1 + 4 * 6  # mesh + per frame colour, prior, pred, GT, two error maps
     assert "AbsRel" in html and "Chamfer" in html and "untrained weights" in html
+    assert "view confidence" not in html  # no frame has one (a run without view averaging)
+    rep = _report()
+    conf = np.linspace(0.0, 1.0, 96 * 128, dtype=np.float32).reshape(96, 128)
+    rep.frames[1].confidence = conf
+    html = render_html(rep)
+    assert "<th>view confidence</th>" in html and len(re.findall(r"src='([^']*)'", html)) == 1 + 4 * 6 + 1
+    grey = colorize_confidence(conf)
+    assert grey.shape == (96, 128, 3) and grey[0, 0].tolist() == [0, 0, 0] and grey[-1, -1].tolist() == [255, 255, 255]
 
 
 

@@ -59,6 +59,12 @@ def colorize_error(err_hw: np.ndarray, vmax: float = 0.2) -> np.ndarray:
     return out
 
 
+def colorize_confidence(conf_hw: np.ndarray) -> np.ndarray:
+    """A confidence in [0, 1] -> grey levels (white = 1); 0 (no depth) black."""
+    g = np.round(255.0 * np.clip(np.nan_to_num(np.asarray(conf_hw, dtype=np.float64), nan=0.0), 0.0, 1.0)).astype(np.uint8)
+    return np.repeat(g[..., None], 3, axis=2)
+
+
 def up_from_trajectory(trajectory) -> np.ndarray | None:
     """The world's "up" seen by a camera path: the mean of the cameras' -y axes (OpenCV cameras have y
     down), unit length; None without poses (or when they cancel out)."""
@@ -281,6 +287,7 @@ class ReportFrame:
     pred: np.ndarray | None = None
     prior: np.ndarray | None = None
     gt: np.ndarray | None = None  # at the prediction's resolution
+    confidence: np.ndarray | None = None  # the view confidence in [0, 1] (OUT/confidence/), at the prediction's resolution
 
 
 @dataclass
@@ -379,6 +386,7 @@ def _frame_view(fr: ReportFrame) -> dict:
             images.append(png_data_uri(colorize_error(err)))
         else:
             images.append(None)
+    images.append(png_data_uri(colorize_confidence(fr.confidence)) if fr.confidence is not None else None)
     return {"frame_id": fr.frame_id, "images": images}
 
 
@@ -403,7 +411,8 @@ def render_html(report: Report) -> str:
         metrics=_metrics_view(report.metrics), cost_volume=_cost_volume_view(report.cost_volume),
         timings=_timings_view(report), mesh_metrics=_mesh_metrics_view(report.mesh_metrics),
         mesh_image=png_data_uri(report.mesh_image, 640) if report.mesh_image is not None else None,
-        mesh_view=_mesh_view_html(report.mesh_view), frames=[_frame_view(fr) for fr in report.frames])
+        mesh_view=_mesh_view_html(report.mesh_view), frames=[_frame_view(fr) for fr in report.frames],
+        has_confidence=any(fr.confidence is not None for fr in report.frames))
 
 
 def write_report(path: str | Path, report: Report, mesh=None, trajectory=None) -> None:

@@ -60,6 +60,7 @@ class FrameResult:
     aux_mm: np.ndarray | None = None  # --fuse-geometric: the plane sweep's depth as written (depth_geometric/)
     aux_fuse_m: np.ndarray | None = None  # and at the fusion resolution
     fuse_rgb: np.ndarray | None = None  # the colour at the fusion resolution (fusion_colour)
+    confidence: np.ndarray | None = None  # the view confidence as written (confidence/, float32 in [0, 1])
 
     def fusion_colour(self) -> np.ndarray:
         """The colour image at the fusion resolution, made once for the filter and the fuser."""
@@ -172,7 +173,8 @@ class ViewAverageStage:
                 write_mm_png(self.out / "depth" / f"{fid}.png", r.pred_mm)
                 conf = self.filter.confidence.pop(fid, None)
                 if conf is not None:  # the view confidence, on the written depth's grid
-                    write_confidence_png(self.out / CONFIDENCE_DIR / f"{fid}.png", resize_nearest(conf, (H, W)))
+                    r.confidence = resize_nearest(conf, (H, W))
+                    write_confidence_png(self.out / CONFIDENCE_DIR / f"{fid}.png", r.confidence)
                 if self.fuse_single:  # the filter and the mesh keep the frame's own map
                     r.mesh_mm = single
                 else:
@@ -298,7 +300,7 @@ class Thumbs:
     def wants(self, index: int) -> bool:
         return self._next < len(self.targets) and index >= self.targets[self._next]
 
-    def add(self, index, frame_id, color, pred_mm, prior_mm, gt_m):
+    def add(self, index, frame_id, color, pred_mm, prior_mm, gt_m, confidence=None):
         from monoprior.evaluation.report import ReportFrame
 
         while self._next < len(self.targets) and self.targets[self._next] <= index:
@@ -310,7 +312,7 @@ class Thumbs:
         self.frames.append(ReportFrame(frame_id, resize_area_rgb(color, (th, tw)),
                                        pred=mm_to_m(resize_nearest(pred_mm, (th, tw))),
                                        prior=None if prior_mm is None else mm_to_m(resize_nearest(prior_mm, (th, tw))),
-                                       gt=gt))
+                                       gt=gt, confidence=None if confidence is None else resize_nearest(confidence, (th, tw))))
 
 
 class FrameMetrics:
@@ -333,7 +335,7 @@ class FrameMetrics:
                 self.evaluator.add(f.record.frame_id, r.pred_mm, f.gt, prior_mm, masked=masked, pred_K_33=pred_K, gt_K_33=gt_K)
         if self.thumbs.wants(f.index):
             with self.clock.working("thumbnails", r.timings):
-                self.thumbs.add(f.index, f.record.frame_id, f.image, r.pred_mm, prior_mm, f.gt)
+                self.thumbs.add(f.index, f.record.frame_id, f.image, r.pred_mm, prior_mm, f.gt, r.confidence)
 
 
 @dataclass
