@@ -750,6 +750,44 @@ def camera_effects_check_table(results: dict) -> str:
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
+MESH_STREAM_LABELS = {"matches": "`--mesh-from matches` (run's default: the sweep's kept matches, the network's depth rescaled to them in their holes)",
+                      "estimator": "`--mesh-from estimator --filter` (the default's own depth, view-averaged, filtered)",
+                      "both": "`--mesh-from both` (the sweep's filtered depth, the default's filtered depth in its holes)"}
+MESH_STREAM_SETS = (("synthetic_val", "synthetic rooms"), ("fresh_rooms_h", "fresh rooms H"), ("tum_val", "TUM fr1_xyz val"),
+                    ("icl_val", "ICL-NUIM kt2 val"))
+
+
+@renderer("mesh_stream_check")
+def mesh_stream_check_table(results: dict) -> str:
+    """Run's default with each mesh stream on the same adapted weights (``scripts/mesh_stream_check.py``):
+    per set the mean F@5cm (accuracy / completeness in cm), the held-out mean, and the rule's pick."""
+    r = need(results, "mesh_stream_check")
+    d = r["data"]
+    held = d["held_out"]
+    lines = ["| mesh of `monoprior run SEQ` | " + " | ".join(f"{t}: F@5cm (Acc / Comp cm)" for _, t in MESH_STREAM_SETS)
+             + " | mean F of the held-out sets |", "|" + "---|" * (len(MESH_STREAM_SETS) + 2)]
+    for name, label in MESH_STREAM_LABELS.items():
+        sets = (d["rows"].get(name) or {}).get("sets", {})
+        cells, f = [], {}
+        for s, _ in MESH_STREAM_SETS:
+            c = sets.get(s)
+            if not c:
+                cells.append("–")
+                continue
+            f[s] = sum(x["fscore"] for x in c) / len(c)
+            acc, comp = (100 * sum(x[k] for x in c) / len(c) for k in ("acc", "comp"))
+            cells.append(f"{fmt(f[s])} ({fmt(acc, '{:.1f}')} / {fmt(comp, '{:.1f}')})")
+        mean = fmt(sum(f[s] for s in held) / len(held)) if all(s in f for s in held) else "–"
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {mean} |")
+    ps = d.get("plane_sweep_fscore") or {}
+    note = ("`--model geometric --filter` on the tails (README mesh table, the guard): "
+            + ", ".join(f"{t} {fmt(ps[s])}" for s, t in MESH_STREAM_SETS if s in ps) + ".")
+    if d.get("pick"):
+        note += f" The rule picks {MESH_STREAM_LABELS[d['pick']].partition(' (')[0]}" + (
+            ": run's mesh stays as it is." if d["pick"] == "matches" else ": the hybrid fuses it by default.")
+    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+
+
 CONFIDENCE_SETS = (*((s, t) for s, t in ESTIMATOR_SETS if s in RULE_SETS),
                    ("fresh_rooms", "fresh rooms A (held out)"), ("fresh_rooms_posedrift", "fresh rooms A, pose drift (held out)"))
 
