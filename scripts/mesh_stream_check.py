@@ -53,6 +53,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 ROWS = {"matches": ("matches", False), "estimator": ("estimator", True), "both": ("both", False)}  # mesh_from, --filter
+# further rows of other checks (scripts/mesh_confidence_check.py): name -> (mesh_from, --filter, --filter-min-confidence)
 LEADER = "matches"  # the row that adapts; the others reuse its adaptation
 HELD_OUT = ("synthetic_val", "fresh_rooms_h")
 GUARD = ("tum_val", "icl_val")
@@ -61,23 +62,26 @@ RESULT = "mesh_stream_check"
 KEYS = ("acc", "comp", "precision", "recall", "fscore")
 
 
-def check_sets(repo: Path) -> dict:
-    """The check's sets as ``monoprior run`` reads them (``{name: [ValSequence]}``)."""
+def check_sets(repo: Path, batch: str = "H") -> dict:
+    """The check's sets as ``monoprior run`` reads them (``{name: [ValSequence]}``; the fresh rooms of
+    ``batch`` as ``fresh_rooms_<batch>``)."""
     from clip_gate import fresh_batch, room_sets  # scripts/, beside this script
     from mesh_val import SETS as MESH_VAL_SETS
     from monoprior.io.datasplit import load_split
     from monoprior.pipeline.validation import ValSequence, validation_sets
 
     split = load_split(repo / "configs" / "data_split.json")
-    rooms, _ = room_sets(split, repo, *fresh_batch("H"))
+    rooms, _ = room_sets(split, repo, *fresh_batch(batch))
     val = validation_sets(split, repo, only=["synthetic_val"], perturbed=False, native=False).sets
-    return {"synthetic_val": val["synthetic_val"], "fresh_rooms_h": rooms,
+    return {"synthetic_val": val["synthetic_val"], f"fresh_rooms_{batch.lower()}": rooms,
             **{s: [ValSequence(sequence=MESH_VAL_SETS[s][0], start=MESH_VAL_SETS[s][1])] for s in GUARD}}
 
 
-def measure(row: str, set_name: str, k: int, vs, runs: Path) -> dict:
-    """Run's default on sequence ``k`` of ``set_name`` with row ``row``'s mesh stream, fused and scored;
-    a row other than :data:`LEADER` reuses the leader's adaptation of the same sequence."""
+def measure(row: str, set_name: str, k: int, vs, runs: Path, stream: tuple | None = None, donors: Path | None = None) -> dict:
+    """Run's default on sequence ``k`` of ``set_name`` with row ``row``'s mesh stream (``stream``:
+    ``(mesh_from, --filter[, --filter-min-confidence])``, by default ``ROWS[row]``), fused and scored; a row
+    other than :data:`LEADER` reuses the leader's adaptation of the same sequence (from ``donors``, by
+    default ``runs``)."""
     from estimators import estimators  # scripts/estimators.py
     from monoprior.cli.cmd_run import ADAPT_DIR, adapt_or_skip
     from monoprior.evaluation.result_tables import DEFAULT_ROW
@@ -85,12 +89,12 @@ def measure(row: str, set_name: str, k: int, vs, runs: Path) -> dict:
     from monoprior.training.adapt import CARD_FILE, WEIGHTS_FILE, read_card
 
     rel = Path(set_name) / f"{k}_{vs.sequence.name}"
-    out, donor = runs / row / rel, runs / LEADER / rel
-    mesh_from, filtered = ROWS[row]
+    out, donor = runs / row / rel, (donors or runs) / LEADER / rel
+    mesh_from, filtered, *gate = stream or ROWS[row]
 
     def configure(cfg):
         cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, mesh_from=mesh_from),
-                                  filter=dataclasses.replace(cfg.filter, enabled=filtered))
+                                  filter=dataclasses.replace(cfg.filter, enabled=filtered, min_confidence=(gate or [None])[0]))
         if row == LEADER:
             return adapt_or_skip(cfg)
         leader_run = json.loads((donor / "run.json").read_text()) if (donor / "run.json").is_file() else None
@@ -118,20 +122,22 @@ def measure(row: str, set_name: str, k: int, vs, runs: Path) -> dict:
             "adaptation": {k2: a.get(k2) for k2 in ("ran", "why", "reused", "chosen_step", "stop_reason")}}
 
 
-def pick(rows: dict, plane_sweep: dict) -> tuple[str | None, dict]:
-    """The rule of the module docstring: ``(row, summary)``; ``row`` None while a cell is missing."""
+def pick(rows: dict, plane_sweep: dict, names=ROWS, held_out=HELD_OUT) -> tuple[str | None, dict]:
+    """The rule of the module docstring over rows ``names`` and sets ``held_out`` (the guard: :data:`GUARD`):
+    ``(row, summary)``; ``row`` None while a cell is missing."""
     def mean(xs):
         return sum(xs) / len(xs)
 
     summary = {}
-    for r in ROWS:
+    sets = (*held_out, *GUARD)
+    for r in names:
         cells = (rows.get(r) or {}).get("sets", {})
-        if any(s not in cells for s in SETS):
+        if any(s not in cells for s in sets):
             return None, summary
-        f = {s: mean([c["fscore"] for c in cells[s]]) for s in SETS}
-        summary[r] = {**{s: round(f[s], 4) for s in SETS}, "held_out_mean": round(mean([f[s] for s in HELD_OUT]), 4),
+        f = {s: mean([c["fscore"] for c in cells[s]]) for s in sets}
+        summary[r] = {**{s: round(f[s], 4) for s in sets}, "held_out_mean": round(mean([f[s] for s in held_out]), 4),
                       "guard_ok": all(round(f[s], 3) >= round(plane_sweep[s], 3) for s in GUARD)}
-    best = max(ROWS, key=lambda r: (round(summary[r]["held_out_mean"], 3), r == LEADER))
+    best = max(names, key=lambda r: (round(summary[r]["held_out_mean"], 3), r == LEADER))
     return (best if summary[best]["guard_ok"] else LEADER), summary
 
 

@@ -197,6 +197,37 @@ def test_keyframe_run_resumes_to_the_same_bytes_with_late_pads(icl_dir, tmp_path
     assert _files(ref) == _files(res)
 
 
+def test_filter_min_confidence_drops_every_pixel_below_the_view_confidence(sample_dir, tmp_path):
+    """--filter-min-confidence C (0.15: the sample gives few keyframes, hence few views to agree):
+    depth_filtered/ (what is fused) keeps no pixel whose view confidence is below C (on the fusion grid),
+    keeps fewer than without it, and a run that does not average over views is refused in one line naming
+    the option."""
+    from monoprior.geometry import resize_nearest
+    from monoprior.io.errors import InputError
+    from monoprior.io.images import read_confidence_png, read_mm_png
+
+    off = {"estimator.hybrid.far_weights": None}
+    a, b = tmp_path / "plain", tmp_path / "gated"
+    kw = dict(model="hybrid", frames="keyframes", max_frames=40, weights=None, network=None, filter=True, **off)
+    _run(sample_dir, a, **kw)
+    _run(sample_dir, b, filter_min_confidence=0.15, **kw)
+    ids = [e["frame_id"] for e in json.loads((b / "frames.json").read_text())["frames"]]
+    kept = {"plain": 0, "gated": 0}
+    low = 0
+    for i in ids:
+        conf = read_confidence_png(b / "confidence" / f"{i}.png")
+        filt = read_mm_png(b / "depth_filtered" / f"{i}.png")
+        grid = resize_nearest(conf, (96, 128))  # the fusion grid, as the filter saw it (up to the PNG's 8 bits)
+        up = resize_nearest(grid, filt.shape)
+        assert not ((filt > 0) & (up < 0.15 - 0.5 / 255)).any()
+        low += int((up < 0.15).sum())
+        kept["gated"] += int((filt > 0).sum())
+        kept["plain"] += int((read_mm_png(a / "depth_filtered" / f"{i}.png") > 0).sum())
+    assert low > 0 and 0 < kept["gated"] < kept["plain"]
+    with pytest.raises(InputError, match="filter.min-confidence"):
+        _run(sample_dir, tmp_path / "c", filter_min_confidence=0.3, view_window=0, **kw)
+
+
 def test_fuse_geometric_writes_both_and_fuses_the_plane_sweep_first(sample_dir, tmp_path):
     """--fuse-geometric: the plane sweep's depth is written beside the network's, the filtered map
     takes each pixel from one of the two as written (the plane sweep where its filter keeps it), the

@@ -148,13 +148,16 @@ class FilterConfig:
     """also require the neighbour's image, warped by the depth, to match (windowed ZNCC >= this, e.g. 0.5)"""
     min_texture: Annotated[float | None, arg(aliases=("--filter-min-texture",))] = None
     """with photometric: least grey-level std (0-1) of a patch that can confirm (default 0.02)"""
+    min_confidence: Annotated[float | None, arg(aliases=("--filter-min-confidence",))] = None
+    """also drop every pixel whose view confidence (OUT/confidence/, 0-1) is below this (needs the view averaging)"""
     fuse_unfiltered: Annotated[bool, arg(aliases=("--fuse-unfiltered",))] = False
     """fuse the unfiltered depth"""
 
     def overrides(self) -> dict:
         """The ConsistencyConfig fields this section sets."""
         pairs = (("rel_threshold", self.rel), ("min_views", self.views), ("window", self.window),
-                 ("photometric_threshold", self.photometric), ("min_texture", self.min_texture))
+                 ("photometric_threshold", self.photometric), ("min_texture", self.min_texture),
+                 ("confidence_threshold", self.min_confidence))
         return {k: v for k, v in pairs if v is not None}
 
     def validate(self) -> None:
@@ -168,6 +171,8 @@ class FilterConfig:
             raise ConfigError("photometric", f"is a ZNCC threshold in [-1, 1], got {self.photometric:g}")
         if self.min_texture is not None and not 0 <= self.min_texture < 1:
             raise ConfigError("min_texture", f"is a grey-level std in [0, 1), got {self.min_texture:g}")
+        if self.min_confidence is not None and not 0 <= self.min_confidence <= 1:
+            raise ConfigError("min_confidence", f"is a view confidence in [0, 1], got {self.min_confidence:g}")
 
 
 @dataclass
@@ -350,6 +355,9 @@ class RunConfig:
                               "--mesh-from sweep / both), but this run has none")
         if self.threads is not None and self.threads < 1:
             raise ConfigError("threads", f"must be at least 1, got {self.threads}")
+        if self.filter.min_confidence is not None and self.view_average_config() is None:
+            raise ConfigError("filter.min_confidence", "the view confidence comes from the view averaging, which this run "
+                              "leaves out (--online or --view-window 0)")
 
     def check(self) -> None:
         """InputError naming the field for options that cannot work (before anything is read or written)."""

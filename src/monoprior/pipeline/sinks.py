@@ -221,12 +221,14 @@ class DepthFilterStage:
         with self.clock.working("filter", r.timings):
             image = r.fusion_colour() if self.photometric else None
             T = r.frame.record.world_T_cam
+            # the view confidence on the fusion grid, for a filter with a confidence threshold (--filter.min-confidence)
+            conf = None if r.confidence is None else resize_nearest(r.confidence, r.fuse_depth_m.shape)
             if self.aux_only:  # no verdict needed on the estimator's depth
                 self._done[fid] = None
             else:
-                self._done.update(self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, T, image=image))
+                self._done.update(self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, T, confidence_hw=conf, image=image))
             if self.aux_filter is not None:
-                self._aux_done.update(self.aux_filter.push(fid, r.aux_fuse_m, r.fuse_K_33, T, image=image))
+                self._aux_done.update(self.aux_filter.push(fid, r.aux_fuse_m, r.fuse_K_33, T, confidence_hw=conf, image=image))
         return self._emit()
 
     def _emit(self) -> list[FrameResult]:
