@@ -757,20 +757,18 @@ MESH_STREAM_SETS = (("synthetic_val", "synthetic rooms"), ("fresh_rooms_h", "fre
                     ("icl_val", "ICL-NUIM kt2 val"))
 
 
-@renderer("mesh_stream_check")
-def mesh_stream_check_table(results: dict) -> str:
-    """Run's default with each mesh stream on the same adapted weights (``scripts/mesh_stream_check.py``):
-    per set the mean F@5cm (accuracy / completeness in cm), the held-out mean, and the rule's pick."""
-    r = need(results, "mesh_stream_check")
+def _mesh_check_table(r: dict, labels: dict, sets: tuple) -> str:
+    """A mesh check's table (``scripts/mesh_stream_check.py`` and its kin): per row and set the mean F@5cm
+    (accuracy / completeness in cm), the held-out sets' mean, the guard's plane-sweep figures and the pick."""
     d = r["data"]
     held = d["held_out"]
-    lines = ["| mesh of `monoprior run SEQ` | " + " | ".join(f"{t}: F@5cm (Acc / Comp cm)" for _, t in MESH_STREAM_SETS)
-             + " | mean F of the held-out sets |", "|" + "---|" * (len(MESH_STREAM_SETS) + 2)]
-    for name, label in MESH_STREAM_LABELS.items():
-        sets = (d["rows"].get(name) or {}).get("sets", {})
+    lines = ["| mesh of `monoprior run SEQ` | " + " | ".join(f"{t}: F@5cm (Acc / Comp cm)" for _, t in sets)
+             + " | mean F of the held-out sets |", "|" + "---|" * (len(sets) + 2)]
+    for name, label in labels.items():
+        cells_of = (d["rows"].get(name) or {}).get("sets", {})
         cells, f = [], {}
-        for s, _ in MESH_STREAM_SETS:
-            c = sets.get(s)
+        for s, _ in sets:
+            c = cells_of.get(s)
             if not c:
                 cells.append("–")
                 continue
@@ -781,11 +779,31 @@ def mesh_stream_check_table(results: dict) -> str:
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {mean} |")
     ps = d.get("plane_sweep_fscore") or {}
     note = ("`--model geometric --filter` on the tails (README mesh table, the guard): "
-            + ", ".join(f"{t} {fmt(ps[s])}" for s, t in MESH_STREAM_SETS if s in ps) + ".")
+            + ", ".join(f"{t} {fmt(ps[s])}" for s, t in sets if s in ps) + ".")
     if d.get("pick"):
-        note += f" The rule picks {MESH_STREAM_LABELS[d['pick']].partition(' (')[0]}" + (
-            ": run's mesh stays as it is." if d["pick"] == "matches" else ": the hybrid fuses it by default.")
+        note += f" The rule picks {labels[d['pick']].partition(' (')[0]}" + (
+            ": run's mesh stays as it is." if d["pick"] == "matches" else ": run's default mesh takes it.")
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+
+
+@renderer("mesh_stream_check")
+def mesh_stream_check_table(results: dict) -> str:
+    """Run's default with each mesh stream on the same adapted weights (``scripts/mesh_stream_check.py``)."""
+    return _mesh_check_table(need(results, "mesh_stream_check"), MESH_STREAM_LABELS, MESH_STREAM_SETS)
+
+
+MESH_CONFIDENCE_LABELS = {"matches": MESH_STREAM_LABELS["matches"],
+                          "matches-conf": "`--filter-min-confidence 0.2` (the same stream, its pixels of view confidence below 0.2 dropped)",
+                          "estimator-conf": "`--mesh-from estimator --filter --filter-min-confidence 0.2` (the default's own depth, "
+                                            "filtered, its pixels below 0.2 dropped)"}
+MESH_CONFIDENCE_SETS = (("synthetic_val", "synthetic rooms"), ("fresh_rooms_i", "fresh rooms I"), ("tum_val", "TUM fr1_xyz val"),
+                        ("icl_val", "ICL-NUIM kt2 val"))
+
+
+@renderer("mesh_confidence_check")
+def mesh_confidence_check_table(results: dict) -> str:
+    """Run's default mesh with its stream gated by the view confidence (``scripts/mesh_confidence_check.py``)."""
+    return _mesh_check_table(need(results, "mesh_confidence_check"), MESH_CONFIDENCE_LABELS, MESH_CONFIDENCE_SETS)
 
 
 CONFIDENCE_SETS = (*((s, t) for s, t in ESTIMATOR_SETS if s in RULE_SETS),
