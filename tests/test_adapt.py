@@ -330,8 +330,13 @@ def test_killed_adaptation_leaves_out_readable_and_resume_completes(setup, tmp_p
     assert not list(out.glob(".tmp-*")) and not (out / STATE_FILE).exists()
     assert read_card(out)["sha256"] == card["sha256"]
     load_weights(out / WEIGHTS_FILE)
-    # resuming a complete adaptation reuses it; other options restart cleanly
+    # resuming a complete adaptation reuses it, also from the same weights file at another path (another
+    # checkout or install); other options restart cleanly
     assert _adapt(seq, weights, out, lr=1e-3, max_epochs=2, holdout=1, eval_every=3, resume=True)["reused"]
+    moved = tmp_path / "elsewhere" / weights.name
+    moved.parent.mkdir()
+    moved.write_bytes(weights.read_bytes())
+    assert _adapt(seq, moved, out, lr=1e-3, max_epochs=2, holdout=1, eval_every=3, resume=True)["reused"]
     card2 = _adapt(seq, weights, out, lr=1e-3, max_epochs=1, holdout=1, eval_every=3, resume=True)
     assert not card2["reused"] and card2["resumed_from_step"] is None and card2["steps"] == card2["training_tuples"]
 

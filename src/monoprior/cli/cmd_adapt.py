@@ -66,7 +66,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     from monoprior.pipeline.adapt_data import gather_tuples, prepare_tuples, pseudo_label_filter_config
     from monoprior.pipeline.config import resolve_device
     from monoprior.pipeline.job import load_models, open_sequence, run_depth_range
-    from monoprior.training.adapt import adapt_model, read_card, read_state, split_tuples
+    from monoprior.training.adapt import adapt_model, comparable_fingerprint, read_card, read_state, split_tuples
 
     started = time.perf_counter()
     # the network a --flip run predicts with sees both orientations: adapt it on both (half the steps mirrored)
@@ -123,8 +123,9 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     prior_weights = _prior_weights(run_cfg, m)
     if resume:
         card = read_card(out)
-        same = card is not None and {k: v for k, v in card.get("fingerprint", {}).items() if k not in ("tuples", "stride")} \
-            == finite_json({"adapt_config": acfg.fingerprint(), **fingerprint})
+        same = card is not None and comparable_fingerprint(
+            {k: v for k, v in card.get("fingerprint", {}).items() if k not in ("tuples", "stride")}) \
+            == comparable_fingerprint(finite_json({"adapt_config": acfg.fingerprint(), **fingerprint}))
         if same and (out / card.get("weights_file", "")).is_file() and file_sha256(out / card["weights_file"]) == card.get("sha256"):
             if progress:
                 print(f"monoprior adapt: reusing the complete adaptation in {out}", file=sys.stderr)

@@ -344,6 +344,21 @@ class AdaptResult:
     resumed_from_step: int | None
 
 
+def comparable_fingerprint(fp: dict | str | None) -> dict | None:
+    """An adaptation's fingerprint (a dict, or its JSON as a checkpoint stores it) as two are compared: the
+    base weights by their content alone (``PATH#SHA`` -> ``#SHA``), so the same file at another path (another
+    checkout or install) is the same adaptation; stored fingerprints keep their form."""
+    if isinstance(fp, str):
+        try:
+            fp = json.loads(fp)
+        except ValueError:
+            return None
+    if not isinstance(fp, dict):
+        return None
+    w = fp.get("weights")
+    return {**fp, "weights": "#" + w.rpartition("#")[2]} if isinstance(w, str) and "#" in w else dict(fp)
+
+
 def adapt_model(model, data, cfg: AdaptConfig, out, fingerprint: dict, base: dict, started: float | None = None,
                 resume: bool = False, device="cpu", progress: bool = False, step_hook=None) -> AdaptResult:
     """Adapt ``model`` (in place) to ``data`` and write OUT's weights and card (module docstring).
@@ -368,7 +383,7 @@ def adapt_model(model, data, cfg: AdaptConfig, out, fingerprint: dict, base: dic
           "stride": int(data.stride)}
 
     state = read_state(out) if resume else None
-    if state is not None and state.get("fingerprint") != json.dumps(fp, sort_keys=True):
+    if state is not None and comparable_fingerprint(state.get("fingerprint")) != comparable_fingerprint(json.loads(json.dumps(fp))):
         state = None  # another sequence, other weights or options: restart cleanly
     if state is None:
         clean_outputs(out)
