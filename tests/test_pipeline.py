@@ -487,7 +487,8 @@ def test_filter_stage_pairs_two_filters_of_different_lags(tmp_path, monkeypatch)
             net = np.full((4, 6), 1000 + i, np.uint16)
             frame = types.SimpleNamespace(record=types.SimpleNamespace(frame_id=f"f{i}", world_T_cam=np.eye(4)), image=np.zeros((4, 6, 3)))
             r = types.SimpleNamespace(frame=frame, timings={}, pred_mm=net, aux_mm=net + 500, fuse_K_33=np.eye(3),
-                                      fuse_depth_m=net / 1000.0, aux_fuse_m=(net + 500) / 1000.0, filtered_mm=None, mesh_mm=None)
+                                      fuse_depth_m=net / 1000.0, aux_fuse_m=(net + 500) / 1000.0, filtered_mm=None, mesh_mm=None,
+                                      confidence=None)
             emitted += [x.frame.record.frame_id for x in stage.put(r)]
             left.append(len(stage._pending))
         emitted += [x.frame.record.frame_id for x in stage.flush()]

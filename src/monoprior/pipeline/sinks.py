@@ -211,6 +211,8 @@ class DepthFilterStage:
             self.aux_filter = ConsistencyFilter(aux_config) if aux else None
             # the photometric check needs the frames' colour
             self.photometric = any(c.photometric_threshold is not None for c in ((config, aux_config) if aux else (config,)))
+            # --filter-min-confidence: the filters also get the view confidence
+            self.gated = any(c.confidence_threshold is not None for c in ((config, aux_config) if aux else (config,)))
             (out / "depth_filtered").mkdir(exist_ok=True)
 
     def put(self, r: FrameResult) -> list[FrameResult]:
@@ -222,13 +224,13 @@ class DepthFilterStage:
             image = r.fusion_colour() if self.photometric else None
             T = r.frame.record.world_T_cam
             # the view confidence on the fusion grid, for a filter with a confidence threshold (--filter.min-confidence)
-            conf = None if r.confidence is None else resize_nearest(r.confidence, r.fuse_depth_m.shape)
+            gate = {"confidence_hw": resize_nearest(r.confidence, r.fuse_depth_m.shape)} if self.gated and r.confidence is not None else {}
             if self.aux_only:  # no verdict needed on the estimator's depth
                 self._done[fid] = None
             else:
-                self._done.update(self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, T, confidence_hw=conf, image=image))
+                self._done.update(self.filter.push(fid, r.fuse_depth_m, r.fuse_K_33, T, image=image, **gate))
             if self.aux_filter is not None:
-                self._aux_done.update(self.aux_filter.push(fid, r.aux_fuse_m, r.fuse_K_33, T, confidence_hw=conf, image=image))
+                self._aux_done.update(self.aux_filter.push(fid, r.aux_fuse_m, r.fuse_K_33, T, image=image, **gate))
         return self._emit()
 
     def _emit(self) -> list[FrameResult]:
