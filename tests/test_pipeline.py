@@ -199,10 +199,9 @@ def test_keyframe_run_resumes_to_the_same_bytes_with_late_pads(icl_dir, tmp_path
 
 def test_filter_min_confidence_drops_every_pixel_below_the_view_confidence(sample_dir, tmp_path):
     """--filter-min-confidence C (0.15: the sample gives few keyframes, hence few views to agree):
-    depth_filtered/ (what is fused) keeps no pixel whose view confidence is below C (on the fusion grid),
+    depth_filtered/ (what is fused) keeps no pixel whose view confidence is below C,
     keeps fewer than without it, and a run that does not average over views is refused in one line naming
     the option."""
-    from monoprior.geometry import resize_nearest
     from monoprior.io.errors import InputError
     from monoprior.io.images import read_confidence_png, read_mm_png
 
@@ -217,10 +216,9 @@ def test_filter_min_confidence_drops_every_pixel_below_the_view_confidence(sampl
     for i in ids:
         conf = read_confidence_png(b / "confidence" / f"{i}.png")
         filt = read_mm_png(b / "depth_filtered" / f"{i}.png")
-        grid = resize_nearest(conf, (96, 128))  # the fusion grid, as the filter saw it (up to the PNG's 8 bits)
-        up = resize_nearest(grid, filt.shape)
-        assert not ((filt > 0) & (up < 0.15 - 0.5 / 255)).any()
-        low += int((up < 0.15).sum())
+        # both maps are the fusion grid's cells upsampled alike: compared pixel by pixel (up to the PNG's 8 bits)
+        assert conf.shape == filt.shape and not ((filt > 0) & (conf < 0.15 - 0.5 / 255)).any()
+        low += int((conf < 0.15).sum())
         kept["gated"] += int((filt > 0).sum())
         kept["plain"] += int((read_mm_png(a / "depth_filtered" / f"{i}.png") > 0).sum())
     assert low > 0 and 0 < kept["gated"] < kept["plain"]

@@ -60,7 +60,7 @@ class FrameResult:
     aux_mm: np.ndarray | None = None  # --fuse-geometric: the plane sweep's depth as written (depth_geometric/)
     aux_fuse_m: np.ndarray | None = None  # and at the fusion resolution
     fuse_rgb: np.ndarray | None = None  # the colour at the fusion resolution (fusion_colour)
-    confidence: np.ndarray | None = None  # the view confidence as written (confidence/, float32 in [0, 1])
+    confidence: np.ndarray | None = None  # the view confidence (float32 in [0, 1]) at the fusion resolution; confidence/ upsampled
 
     def fusion_colour(self) -> np.ndarray:
         """The colour image at the fusion resolution, made once for the filter and the fuser."""
@@ -171,10 +171,9 @@ class ViewAverageStage:
                 single = r.pred_mm
                 r.pred_mm = resize_nearest(depth_to_uint16_mm(d), (H, W))
                 write_mm_png(self.out / "depth" / f"{fid}.png", r.pred_mm)
-                conf = self.filter.confidence.pop(fid, None)
-                if conf is not None:  # the view confidence, on the written depth's grid
-                    r.confidence = resize_nearest(conf, (H, W))
-                    write_confidence_png(self.out / CONFIDENCE_DIR / f"{fid}.png", r.confidence)
+                r.confidence = self.filter.confidence.pop(fid, None)  # on the fusion grid, as the filter sees it
+                if r.confidence is not None:  # written on the written depth's grid
+                    write_confidence_png(self.out / CONFIDENCE_DIR / f"{fid}.png", resize_nearest(r.confidence, (H, W)))
                 if self.fuse_single:  # the filter and the mesh keep the frame's own map
                     r.mesh_mm = single
                 else:
@@ -224,7 +223,7 @@ class DepthFilterStage:
             image = r.fusion_colour() if self.photometric else None
             T = r.frame.record.world_T_cam
             # the view confidence on the fusion grid, for a filter with a confidence threshold (--filter.min-confidence)
-            gate = {"confidence_hw": resize_nearest(r.confidence, r.fuse_depth_m.shape)} if self.gated and r.confidence is not None else {}
+            gate = {"confidence_hw": r.confidence} if self.gated and r.confidence is not None else {}
             if self.aux_only:  # no verdict needed on the estimator's depth
                 self._done[fid] = None
             else:
