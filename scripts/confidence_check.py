@@ -52,17 +52,11 @@ WINDOW, REL = 8, 0.3  # run's view averaging (--view-window 8 --view-rel 0.3)
 
 def confidences(frames: list, sigma: float) -> tuple[dict, dict]:
     """``({frame_id: averaged depth}, {frame_id: view confidence})`` of the run's view averaging."""
-    import dataclasses
+    from monoprior.fusion.consistency import filter_depth_sequence_with_confidence, view_average_config
 
-    from monoprior.fusion.consistency import ConsistencyFilter, view_average_config
-
-    cfg = view_average_config(WINDOW, REL)
-    cfg = dataclasses.replace(cfg, confidence_sigma=1e30 if not np.isfinite(sigma) else sigma)
-    filt, depth = ConsistencyFilter(cfg), {}
-    for f in frames:
-        depth.update(filt.push(*f))
-    depth.update(filt.flush())
-    return depth, filt.confidence
+    cfg = view_average_config(WINDOW, REL, confidence_sigma=1e30 if not np.isfinite(sigma) else sigma)
+    out = filter_depth_sequence_with_confidence(frames, cfg)
+    return {fid: d for fid, d, _ in out}, {fid: c for fid, _, c in out}
 
 
 def top_share(conf_hw: np.ndarray, has_hw: np.ndarray, share: float, rng) -> np.ndarray:

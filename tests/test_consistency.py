@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from monoprior.fusion.consistency import (VIEW_CONFIDENCE_SIGMA, ConsistencyConfig, ConsistencyFilter, filter_depth_sequence,
-                                         view_average_config)
+                                         filter_depth_sequence_with_confidence, view_average_config)
 
 
 @pytest.fixture(scope="module")
@@ -157,10 +157,13 @@ def test_inverse_averaging_is_unbiased_under_a_per_frame_scale_error_symmetric_i
 
 
 def _confidences(frames, cfg):
+    """Each frame's view confidence, from the streaming filter; the batch form gives the same maps."""
     filt = ConsistencyFilter(cfg)
     for f in frames:
         filt.push(*f)
     filt.flush()
+    batch = {fid: c for fid, _, c in filter_depth_sequence_with_confidence(frames, cfg) if c is not None}
+    assert batch.keys() == filt.confidence.keys() and all(np.array_equal(batch[k], filt.confidence[k]) for k in batch)
     return filt.confidence
 
 

@@ -333,7 +333,7 @@ def test_written_depth_is_each_keyframes_own_averaged_with_its_agreeing_neighbou
     the estimator's own maps, kept in depth_single/, at the model's output grid) and every later stage
     (metrics, filter, mesh) sees it; --view-window 0 writes each keyframe's own map to depth/ alone."""
     from monoprior.evaluation.protocol import evaluate_outputs, scale_K
-    from monoprior.fusion.consistency import ConsistencyFilter, filter_depth_sequence, view_average_config
+    from monoprior.fusion.consistency import filter_depth_sequence, filter_depth_sequence_with_confidence, view_average_config
     from monoprior.geometry import resize_nearest
     from monoprior.io.images import depth_to_uint16_mm, read_confidence_png, read_mm_png
     from monoprior.io.readers import read_sequence
@@ -356,18 +356,16 @@ def test_written_depth_is_each_keyframes_own_averaged_with_its_agreeing_neighbou
     frames = [(i, resize_nearest(m, hw).astype(np.float32) / 1000.0, scale_K(seq[i].K_color, (W, H), (hw[1], hw[0])),
                seq[i].world_T_cam) for i, m in zip(ids, single)]
     changed = 0
-    filt = ConsistencyFilter(view_average_config())  # the streaming form also gives each pixel's view confidence
-    streamed = dict([*(x for f in frames for x in filt.push(*f)), *filt.flush()])
-    for (i, d), m in zip(filter_depth_sequence(frames, view_average_config()), single):
+    for (i, d, c), m in zip(filter_depth_sequence_with_confidence(frames, view_average_config()), single):
         expect = resize_nearest(depth_to_uint16_mm(np.nan_to_num(d, nan=0.0)), (H, W))
         got = read_mm_png(a / "depth" / f"{i}.png")
-        assert np.array_equal(got, expect) and np.array_equal(streamed[i], d, equal_nan=True)
+        assert np.array_equal(got, expect)
         assert np.array_equal(got > 0, m > 0)  # dense: the same pixels have depth
         changed += int((got != m).sum())
         # confidence/: the view confidence on the written depth's grid, 8 bits, 0 exactly where there is no depth
         conf = read_confidence_png(a / "confidence" / f"{i}.png")
         assert conf.shape == got.shape and np.array_equal(conf > 0, got > 0)
-        assert np.abs(conf - resize_nearest(filt.confidence[i], (H, W))).max() <= 0.5 / 255 + 1e-6
+        assert np.abs(conf - resize_nearest(c, (H, W))).max() <= 0.5 / 255 + 1e-6
     assert changed > 0 and not (o / "confidence").exists()  # --view-window 0: no views, no view confidence
     m_run = json.loads((a / "metrics.json").read_text())["depth"]["prediction"]["abs_rel"]
     assert evaluate_outputs(str(sample_dir), str(a))["depth"]["prediction"]["abs_rel"] == pytest.approx(m_run, abs=1e-9)

@@ -343,16 +343,23 @@ class ConsistencyFilter:
         return out
 
 
-def filter_depth_sequence(frames, cfg: ConsistencyConfig | None = None) -> list[tuple[object, np.ndarray]]:
-    """Batch form: ``frames`` is a list of ``(frame_id, depth_hw, K_33, world_T_cam[, confidence_hw[, image]])``;
-    returns ``(frame_id, filtered_depth_hw)`` for each, in order (the same maps as the streaming filter)."""
+def filter_depth_sequence_with_confidence(frames, cfg: ConsistencyConfig | None = None) -> list[tuple]:
+    """Batch form with the view confidence: ``frames`` is a list of ``(frame_id, depth_hw, K_33,
+    world_T_cam[, confidence_hw[, image]])``; returns ``(frame_id, filtered_depth_hw, view confidence or
+    None)`` for each, in order (the same maps as the streaming filter and its :attr:`ConsistencyFilter.confidence`)."""
     cfg = cfg or ConsistencyConfig()
     cfg.validate()
     device = torch.device(cfg.device)
     views = [_view(f[0], f[1], f[2], f[3], f[4] if len(f) > 4 else None, device, f[5] if len(f) > 5 else None)
              for f in frames]
     w = int(cfg.window)
-    return [(v.frame_id, _filter_one(v, views[max(0, i - w):i] + views[i + 1:i + 1 + w], cfg)[0]) for i, v in enumerate(views)]
+    return [(v.frame_id, *_filter_one(v, views[max(0, i - w):i] + views[i + 1:i + 1 + w], cfg)) for i, v in enumerate(views)]
 
 
-__all__ = ["AVERAGE_SPACES", "VIEW_CONFIDENCE_SIGMA", "ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence", "plane_sweep_filter_config", "view_average_config"]
+def filter_depth_sequence(frames, cfg: ConsistencyConfig | None = None) -> list[tuple[object, np.ndarray]]:
+    """Batch form: ``(frame_id, filtered_depth_hw)`` for each of ``frames``
+    (:func:`filter_depth_sequence_with_confidence` without the confidence)."""
+    return [(fid, d) for fid, d, _ in filter_depth_sequence_with_confidence(frames, cfg)]
+
+
+__all__ = ["AVERAGE_SPACES", "VIEW_CONFIDENCE_SIGMA", "ConsistencyConfig", "ConsistencyFilter", "filter_depth_sequence", "filter_depth_sequence_with_confidence", "plane_sweep_filter_config", "view_average_config"]
