@@ -58,6 +58,12 @@ REFERENCE_VOXEL_M = 0.02
 MESH_THRESHOLD_M = 0.05
 
 
+def scaled_gt_range(scene_scale: float) -> tuple[float, float] | None:
+    """The valid GT depths of a run whose scene ``--depth-range`` scaled by ``scene_scale``: SimpleRecon's
+    0.5-10 m scaled with the scene, or None (SimpleRecon's own) at scale 1."""
+    return None if scene_scale == 1.0 else (MIN_GT_M / scene_scale, MAX_GT_M / scene_scale)
+
+
 def depth_protocol(min_gt_m: float = MIN_GT_M, max_gt_m: float = MAX_GT_M) -> str:
     """The depth protocol in words; a GT range other than SimpleRecon's is labelled as such."""
     rng = f"{min_gt_m:g} < GT < {max_gt_m:g} m"
@@ -574,4 +580,4 @@ def evaluate_outputs(sequence: str, pred_dir: str, format: str | None = None, re
 __all__ = ["EMPTY_FILL_M", "FrameEvaluator", "MESH_PROTOCOL", "MESH_PROTOCOL_GT_MESH", "MESH_THRESHOLD_M", "PROTOCOL",
            "REFERENCE_VOXEL_M", "cost_volume_summary", "evaluate_outputs", "fill_holes_nearest", "frame_cameras",
            "gt_depth_K", "GTReference", "gt_as_prediction", "guess_dataset", "load_gt_mesh", "make_run_fuser", "mean_nested",
-           "mesh_protocol", "mesh_result", "scale_K"]
+           "mesh_protocol", "mesh_result", "scale_K", "scaled_gt_range"]

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from monoprior.config import to_dict
-from monoprior.evaluation.protocol import MAX_GT_M, MIN_GT_M
+from monoprior.evaluation.protocol import scaled_gt_range
 from monoprior.io.errors import FrameSkippedWarning, InputError
 
 from .config import (RUNTIME_FIELDS, RunConfig, RunSummary, UntrainedWarning, build_aux_model, build_model, build_prior, check_disk_space,
@@ -386,8 +386,8 @@ def run_job(cfg: RunConfig) -> RunSummary:
         m.note = "; ".join(x for x in (m.note, "depth range: " + m.depth_range.line()) if x)
     voxel, max_depth = cfg.fusion_settings(m.depth_range.scale)
     eval_range = cfg.evaluation.eval_range
-    if eval_range is None and m.depth_range.scale != 1.0:  # SimpleRecon's 0.5-10 m, scaled with the scene
-        eval_range = (MIN_GT_M / m.depth_range.scale, MAX_GT_M / m.depth_range.scale)
+    if eval_range is None:  # SimpleRecon's 0.5-10 m, scaled with the scene
+        eval_range = scaled_gt_range(m.depth_range.scale)
     # concrete from here on
     cfg = dataclasses.replace(cfg, fusion=dataclasses.replace(cfg.fusion, voxel_size=voxel, max_depth=max_depth),
                               evaluation=dataclasses.replace(cfg.evaluation, eval_range=eval_range))

@@ -383,7 +383,7 @@ def adapt_model(model, data, cfg: AdaptConfig, out, fingerprint: dict, base: dic
           "stride": int(data.stride)}
 
     state = read_state(out) if resume else None
-    if state is not None and comparable_fingerprint(state.get("fingerprint")) != comparable_fingerprint(json.loads(json.dumps(fp))):
+    if state is not None and comparable_fingerprint(state.get("fingerprint")) != comparable_fingerprint(json.dumps(fp)):
         state = None  # another sequence, other weights or options: restart cleanly
     if state is None:
         clean_outputs(out)
