@@ -72,16 +72,20 @@ def measure_run(run: Path) -> dict:
     """Every row's shares on one run folder (module docstring)."""
     from view_average_sweep import run_views  # scripts/, beside this script
 
-    from monoprior.evaluation.protocol import MAX_GT_M, MIN_GT_M, FrameEvaluator, frame_cameras
+    from monoprior.evaluation.protocol import FrameEvaluator, frame_cameras, scaled_gt_range
     from monoprior.geometry import resize_nearest
+    from monoprior.io.datasplit import refuse_test_folders
     from monoprior.io.images import depth_to_uint16_mm, read_mm_png
 
+    # a test set's run folder never chooses anything (configs/test_sets.json): refused before it is read
+    refuse_test_folders([json.loads((run / "run.json").read_text())["config"]["sequence"]], "used to choose the view confidence",
+                        REPO)
     v = run_views(run)
     seq, recs, ids = v["seq"], v["recs"], v["ids"]
     H, W = v["maps"][0].shape
     metrics = json.loads((run / "metrics.json").read_text())
     scale = float((metrics.get("depth_range") or {}).get("scene_scale") or 1.0)
-    ev = FrameEvaluator(seq.name, with_prior=False, gt_range_m=(MIN_GT_M / scale, MAX_GT_M / scale))
+    ev = FrameEvaluator(seq.name, with_prior=False, gt_range_m=scaled_gt_range(scale))  # as the run scored it
     per_sigma = {name: confidences(v["frames"], s) for name, s in SIGMAS.items()}
     rng = np.random.default_rng(0)
     for i in ids:

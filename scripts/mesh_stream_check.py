@@ -85,9 +85,11 @@ def measure(row: str, set_name: str, k: int, vs, runs: Path, stream: tuple | Non
     from estimators import estimators  # scripts/estimators.py
     from monoprior.cli.cmd_run import ADAPT_DIR, adapt_or_skip
     from monoprior.evaluation.result_tables import DEFAULT_ROW
+    from monoprior.io.datasplit import refuse_test_folders
     from monoprior.pipeline.validation import run_sequence
     from monoprior.training.adapt import CARD_FILE, WEIGHTS_FILE, read_card
 
+    refuse_test_folders([vs.sequence], "used to choose the mesh stream", REPO)  # configs/test_sets.json: test only
     rel = Path(set_name) / f"{k}_{vs.sequence.name}"
     out, donor = runs / row / rel, (donors or runs) / LEADER / rel
     mesh_from, filtered, *gate = stream or ROWS[row]

@@ -600,3 +600,28 @@ def test_the_clip_fresh_room_and_fallback_checks_never_read_a_test_set():
         assert not any(t in result for t in (*tests, *folders)), script
     text = (REPO / "scripts" / "frame_blend_split.py").read_text()  # reads validation run folders, writes no result
     assert not any(t in text for t in ("load_test_sets", "evaluate_test_sets", "test_sets.json", *tests, *folders))
+
+
+def test_the_confidence_and_mesh_checks_refuse_a_test_sets_folder_before_reading_it(tmp_path, monkeypatch):
+    """scripts/confidence_check.py scores run folders and scripts/mesh_stream_check.py (and
+    mesh_confidence_check.py through it) runs sequences: a run folder of a test set's sequence, or a test
+    set's sequence, is refused in one line naming the test set, before anything of it is read."""
+    from monoprior.io.datasplit import test_set_folders
+    from monoprior.io.errors import InputError
+    from monoprior.pipeline.validation import ValSequence
+
+    monkeypatch.syspath_prepend(str(REPO / "scripts"))
+    import confidence_check
+    import mesh_stream_check
+    import view_average_sweep
+
+    test_folder = test_set_folders()["sun3d_test"][0]
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "run.json").write_text(json.dumps({"config": {"sequence": str(test_folder)}}))
+    monkeypatch.setattr(view_average_sweep, "run_views", lambda *a: pytest.fail("read a test set's run folder"))
+    with pytest.raises(InputError, match="sun3d_test"):
+        confidence_check.measure_run(run)
+    with pytest.raises(InputError, match="sun3d_test"):
+        mesh_stream_check.measure("matches", "x", 0, ValSequence(sequence=test_folder), tmp_path / "runs")
+    assert not (tmp_path / "runs").exists()
