@@ -77,7 +77,7 @@ def measure_run(run: Path) -> dict:
     from monoprior.io.datasplit import refuse_test_folders
     from monoprior.io.images import depth_to_uint16_mm, read_mm_png
 
-    # a test set's run folder never chooses anything (configs/test_sets.json): refused before it is read
+    # a test set's run folder never chooses anything: refused before it is read
     refuse_test_folders([json.loads((run / "run.json").read_text())["config"]["sequence"]], "used to choose the view confidence",
                         REPO)
     v = run_views(run)

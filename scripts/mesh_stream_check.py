@@ -89,7 +89,7 @@ def measure(row: str, set_name: str, k: int, vs, runs: Path, stream: tuple | Non
     from monoprior.pipeline.validation import run_sequence
     from monoprior.training.adapt import CARD_FILE, WEIGHTS_FILE, read_card
 
-    refuse_test_folders([vs.sequence], "used to choose the mesh stream", REPO)  # configs/test_sets.json: test only
+    refuse_test_folders([vs.sequence], "used to choose the mesh stream", REPO)  # a test set chooses nothing
     rel = Path(set_name) / f"{k}_{vs.sequence.name}"
     out, donor = runs / row / rel, (donors or runs) / LEADER / rel
     mesh_from, filtered, *gate = stream or ROWS[row]
