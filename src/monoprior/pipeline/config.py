@@ -262,6 +262,34 @@ class AdaptOptions:
 
 
 @dataclass
+class PosesConfig:
+    """Refinement of the given poses against the images before depth (monoprior.io.pose_refine; the sfm extra)."""
+
+    refine: Annotated[bool, arg(aliases=("--refine-poses",))] = False
+    """bundle-adjust the given poses against SIFT tracks of the sequence's own frames, each pose held near its
+    given value (OUT/pose_refine/): a tracker's per-frame rotation error misaligns the plane sweep's views
+    (README "Pose refinement")"""
+    sigma_rot_deg: float = 0.5
+    """how far each given rotation is taken to be off (degrees): the prior that holds it"""
+    sigma_centre_m: float = 0.005
+    """how far each given camera centre is taken to be off (metres, before any depth-range scaling)"""
+    max_frames: int = 300
+    """adjust at most this many frames (evenly spaced); the others get interpolated corrections"""
+
+    def validate(self) -> None:
+        _positive("sigma_rot_deg", self.sigma_rot_deg)
+        _positive("sigma_centre_m", self.sigma_centre_m)
+        if self.max_frames < 3:
+            raise ConfigError("max_frames", f"must be 3 or more frames, got {self.max_frames}")
+
+    def options(self, threads: int | None = None):
+        from monoprior.io.pose_refine import PoseRefineOptions
+
+        return PoseRefineOptions(max_frames=int(self.max_frames), sigma_rot_deg=float(self.sigma_rot_deg),
+                                 sigma_centre_m=float(self.sigma_centre_m), threads=int(threads or 1))
+
+
+@dataclass
 class RunConfig:
     """Everything ``monoprior run`` is told: one typed tree, read from a file (``--config``, e.g. a
     previous run's ``OUT/run.json``) and the command line (every field by its dotted name)."""
@@ -278,6 +306,7 @@ class RunConfig:
     evaluation: conf.OmitArgPrefixes[EvaluationConfig] = field(default_factory=EvaluationConfig)
     adapt: AdaptOptions = field(default_factory=AdaptOptions)
     views: ViewAverageConfig = field(default_factory=ViewAverageConfig)
+    poses: PosesConfig = field(default_factory=PosesConfig)
     depth_range: tuple[str, ...] = ("auto",)
     """the depths the estimator's planes cover: auto (from the data; as trained, 25 cm to 5 m, for room-scale
     scenes), fixed (as trained), or MIN MAX in metres"""
@@ -639,7 +668,7 @@ def check_disk_space(out: Path, frames: int, width: int, height: int, mode: str)
         raise InputError(out, f"only {free / 2**20:.0f} MiB free on this disk; this run needs about {need / 2**20:.0f} MiB")
 
 
-__all__ = ["ESTIMATORS", "FUSION_MAX_DEPTH_M", "REPORT_FRAMES", "RUNTIME_FIELDS", "VOXEL_M", "AdaptOptions",
+__all__ = ["ESTIMATORS", "FUSION_MAX_DEPTH_M", "REPORT_FRAMES", "RUNTIME_FIELDS", "VOXEL_M", "AdaptOptions", "PosesConfig",
            "EstimatorConfig", "EvaluationConfig", "FilterConfig", "FusionConfig", "PriorConfig", "ReaderConfig", "RunConfig",
            "RunSummary", "UntrainedWarning", "build_aux_model", "build_model", "build_prior", "check_disk_space", "resolve_device",
            "option_paths"]

@@ -95,14 +95,47 @@ def open_sequence(cfg: RunConfig):
     seq = read_sequence(cfg.sequence, format=cfg.reader.format, **opts)
     if len(seq) == 0:
         raise InputError(cfg.sequence, "the sequence has no readable frames")
-    if cfg.reader.smooth_poses is None:  # --smooth-poses auto: smooth per-frame tracking jitter, keep other poses
-        seq, opts = auto_smooth(seq, opts)
     out = Path(cfg.out)
     if out.exists() and not out.is_dir():
         raise InputError(out, "--out exists and is not a folder")
+    if cfg.poses.refine:  # before the smoothing: auto then measures the jitter the refined poses still have
+        seq = refine_given_poses(cfg, seq)
+    if cfg.reader.smooth_poses is None:  # --smooth-poses auto: smooth per-frame tracking jitter, keep other poses
+        seq, opts = auto_smooth(seq, opts)
     w0, h0 = seq.records[0].color_size or (640, 480)
     check_disk_space(out, len(seq), w0, h0, cfg.frames)
     return seq, opts
+
+
+def refine_given_poses(cfg: RunConfig, seq):
+    """The sequence with its poses refined against its images (``--refine-poses``,
+    :mod:`monoprior.io.pose_refine`; ``OUT/pose_refine/``, reused by a rerun), or as given where there is
+    too little to match (the sequence's note says which)."""
+    import sys
+
+    from monoprior.io.pose_refine import refine_poses
+
+    log = (lambda s: print(f"monoprior run: {s}", file=sys.stderr)) if cfg.progress else None
+    refined, _ = refine_poses(seq, Path(cfg.out) / "pose_refine", cfg.poses.options(cfg.threads), log=log)
+    return refined
+
+
+def refinement_record(cfg: RunConfig, seq, m: Models) -> dict | None:
+    """What ``--refine-poses`` did (``OUT/pose_refine/refined.json``'s result, for run.json), its line added
+    to the run's note (the report's); None without it."""
+    import json
+
+    if not cfg.poses.refine:
+        return None
+    from monoprior.io.pose_refine import RECORD
+
+    f = Path(cfg.out) / "pose_refine" / RECORD
+    try:
+        result = json.loads(f.read_text())["result"]
+    except (OSError, ValueError, KeyError):
+        return None
+    m.note = "; ".join(x for x in (m.note, result.get("line")) if x)
+    return result
 
 
 AUTO_SMOOTH_NOTE = "--smooth-poses auto"  # marks the sequence's note that says why auto smoothed its poses
@@ -377,6 +410,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     seq, opts, sfm = open_input(cfg)
     m = load_models(cfg, device, seq)
     cfg = resolve_auto_smoothing(cfg, seq, opts, m)
+    refinement = refinement_record(cfg, seq, m)
     if sfm is not None:
         from .sfm import set_metric_scale
 
@@ -400,6 +434,8 @@ def run_job(cfg: RunConfig) -> RunSummary:
         extra["sfm"] = m.sfm.as_dict()
     if cfg.adaptation:
         extra["adaptation"] = cfg.adaptation
+    if refinement is not None:
+        extra["pose_refine"] = refinement
     state.prepare(m.untrained, extra=extra)
     est = OnlineDepthEstimator(m.model, m.prior, OnlineConfig(frames=cfg.frames, seed=cfg.seed, scene_scale=m.depth_range.scale),
                                device=device,

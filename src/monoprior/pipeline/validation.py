@@ -192,6 +192,7 @@ class Estimator:
     smooth_causal: bool | None = None  # run's --smooth-causal (None: its default, fits around each pose)
     adapt_seed: int = 0  # run's --adapt-seed (the adaptation's tuple order)
     adapt_pseudo_far: float | None = None  # run's --adapt-pseudo-far (pseudo-labels inside that share of the sweep's planes)
+    refine_poses: bool = False  # run's --refine-poses (the poses bundle-adjusted against the images first)
 
     def run_args(self) -> str:
         a = [f"--model {self.model}"] if self.model != "mpf" else []
@@ -217,6 +218,7 @@ class Estimator:
         a += ["--smooth-causal"] if self.smooth_causal else []
         a += [f"--adapt-seed {self.adapt_seed}"] if self.adapt and self.adapt_seed else []
         a += [f"--adapt-pseudo-far {self.adapt_pseudo_far}"] if self.adapt and self.adapt_pseudo_far is not None else []
+        a += ["--refine-poses"] if self.refine_poses else []
         return " ".join(a)
 
 
@@ -274,6 +276,8 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
             cfg.estimator, geometric=dataclasses.replace(cfg.estimator.geometric, **est.geometric)))
     cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=None if est.adapt else False,
                                                              seed=int(est.adapt_seed), pseudo_far=est.adapt_pseudo_far))
+    if est.refine_poses:
+        cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, refine=True))
     if est.adapt:
         if configure is None:
             raise ValueError("an adapted estimator needs the configure hook that adapts (the CLI's adapt_or_skip)")

@@ -1,0 +1,328 @@
+"""Refine a posed sequence's poses against its own images: SIFT tracks and a bundle adjustment that
+holds every pose near its given value (``monoprior run SEQ --refine-poses``; the ``sfm`` extra).
+
+The plane sweep, and the default's metric scale with it, read a tenth of a degree of rotation error
+between two views as a pixel of misalignment; trackers (ARKit, a headset, a visual odometry) and
+reconstructions leave that much per frame. This stage makes the relative poses agree with the images
+and leaves the rest as given:
+
+1. **Frames.** At most ``max_frames`` of the sequence, evenly spaced (``io.frame_selection.evenly_spaced``),
+   decoded as the run decodes them (undistorted), their longer side at most ``max_side`` pixels, written
+   under ``WORK/images``.
+2. **Tracks.** pycolmap's SIFT (one camera per distinct K, held fixed) and sequential matching
+   (``overlap`` neighbours, quadratic steps, geometric verification); the verified matches joined into
+   tracks (connected components; a track that meets one image twice is dropped), each track of at
+   least ``min_track`` images triangulated from the given poses (``geometry.bundle.triangulate_tracks_np``).
+3. **Adjustment.** ``geometry.bundle.bundle_adjust_np``: robust reprojection error plus a prior of
+   ``sigma_rot_deg`` / ``sigma_centre_m`` per pose, so the world frame and its metric scale stay the
+   given ones and a frame with nothing to match keeps its pose. Twice: the observations the first
+   round leaves more than ``outlier_px`` off are dropped, and a frame left with fewer than
+   ``min_frame_observations`` keeps its given pose. Frames between the thinned ones get
+   their neighbours' corrections interpolated.
+4. ``WORK/refined.json`` (written atomically) keeps the poses with a fingerprint of the given poses,
+   intrinsics and options: a rerun or a resumed run reuses it.
+
+Too few tracks (under ``min_points`` points) leaves the poses as given, with the reason in the result.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import write_json_atomic
+from .errors import InputError
+from .frame_selection import evenly_spaced
+
+REFINE_VERSION = 1
+RECORD = "refined.json"  # under the work folder: the poses, their fingerprint and the result
+
+
+@dataclass(frozen=True)
+class PoseRefineOptions:
+    """Options of the pose refinement (module docstring)."""
+
+    max_frames: int = 300  # more frames than this are thinned evenly; the others get interpolated corrections
+    max_side: int = 640  # images are matched with their longer side at most this (K scaled with them)
+    max_features: int = 2048
+    overlap: int = 8  # sequential matching: each frame with its next `overlap` frames (and quadratic steps)
+    min_track: int = 3  # images a track must span to be adjusted
+    min_points: int = 50  # fewer triangulated points: the poses stay as given
+    sigma_rot_deg: float = 0.5  # how far each given rotation is taken to be off
+    sigma_centre_m: float = 0.005  # how far each given camera centre is taken to be off (the sequence's units)
+    loss_px: float = 1.0  # robust loss scale, pixels at the matched size
+    outlier_px: float = 3.0  # observations further off than this after the first round are dropped for the second
+    min_frame_observations: int = 15  # a frame left with fewer keeps its given pose
+    max_nfev: int = 25
+    threads: int = 1
+
+    def __post_init__(self):
+        for name in ("max_frames", "max_side", "max_features", "overlap", "min_track", "min_points", "max_nfev", "threads",
+                     "min_frame_observations"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"pose refinement {name} must be >= 1, got {getattr(self, name)}")
+        if self.min_track < 2:
+            raise ValueError(f"pose refinement min_track must be >= 2, got {self.min_track}")
+        for name in ("sigma_rot_deg", "sigma_centre_m", "loss_px", "outlier_px"):
+            v = float(getattr(self, name))
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"pose refinement {name} must be a positive number, got {v}")
+
+
+@dataclass
+class PoseRefineResult:
+    """What the refinement did: ``refined`` False (with ``why``) when the poses stay as given."""
+
+    refined: bool
+    why: str = ""
+    frames: int = 0  # frames adjusted (the others interpolated)
+    points: int = 0
+    observations: int = 0
+    reprojection_px: tuple[float, float] = (0.0, 0.0)  # median before / after, at the matched size
+    rotation_deg: float = 0.0  # median correction of the adjusted frames
+    centre_mm: float = 0.0  # median centre shift (the sequence's units x 1000)
+    seconds: dict = field(default_factory=dict)
+    reused: bool = False
+
+    def line(self) -> str:
+        if not self.refined:
+            return f"poses as given ({self.why})"
+        b, a = self.reprojection_px
+        return (f"poses refined by bundle adjustment over {self.frames} frames ({self.points} points, {self.observations} "
+                f"observations): median reprojection {b:.2f} -> {a:.2f} px, median correction {self.rotation_deg:.3f} deg, "
+                f"{self.centre_mm:.2f} mm")
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["reprojection_px"] = list(self.reprojection_px)
+        d["line"] = self.line()
+        return d
+
+
+def _need_pycolmap():
+    try:
+        import pycolmap
+    except ImportError:
+        raise InputError(None, "--refine-poses needs pycolmap (the sfm extra): pip install 'monoprior-fusion[sfm]'") from None
+    return pycolmap
+
+
+def _fingerprint(seq, opts: PoseRefineOptions) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps({"version": REFINE_VERSION, "options": asdict(opts), "format": seq.format}, sort_keys=True).encode())
+    for r in seq.records:
+        h.update(r.frame_id.encode())
+        h.update(np.ascontiguousarray(r.world_T_cam, np.float64).tobytes())
+        h.update(np.ascontiguousarray(r.K_color, np.float64).tobytes())
+    return h.hexdigest()
+
+
+def apply_poses(seq, world_T_cam_n44: np.ndarray, note: str):
+    """The sequence with every record's pose replaced (in order), the note added."""
+    recs = [replace(r, world_T_cam=np.array(T, float)) for r, T in zip(seq.records, world_T_cam_n44)]
+    return replace(seq, records=recs, notes=[*seq.notes, note])
+
+
+def _tracks(db_path: Path, n_images_by_id: dict, min_track: int):
+    """``(obs_image_id, obs_uv, obs_track, n_tracks)`` from the verified matches of a COLMAP database."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    pycolmap = _need_pycolmap()
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        ids = sorted(n_images_by_id)
+        kps = {i: np.asarray(db.read_keypoints(i))[:, :2] - 0.5 for i in ids}  # COLMAP's pixel centres are at +0.5
+        offset, total = {}, 0
+        for i in ids:
+            offset[i] = total
+            total += len(kps[i])
+        a_list, b_list = [], []
+        pair_ids, geoms = db.read_two_view_geometries()
+        for pid, g in zip(pair_ids, geoms):
+            m = np.asarray(g.inlier_matches)
+            if len(m) == 0:
+                continue
+            i, j = pycolmap.pair_id_to_image_pair(pid)
+            a_list.append(offset[i] + m[:, 0])
+            b_list.append(offset[j] + m[:, 1])
+    finally:
+        db.close()
+    if not a_list or total == 0:
+        return np.zeros(0, int), np.zeros((0, 2)), np.zeros(0, int), 0
+    a, b = np.concatenate(a_list), np.concatenate(b_list)
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(total, total))
+    _, label = connected_components(graph, directed=False)
+    image_of = np.concatenate([np.full(len(kps[i]), i) for i in ids])
+    uv = np.concatenate([kps[i] for i in ids])
+    matched = np.zeros(total, bool)
+    matched[a] = matched[b] = True
+    node = np.where(matched)[0]
+    lab, img = label[node], image_of[node]
+    size = np.bincount(lab)
+    # a track that meets one image twice is inconsistent: drop it
+    pairs = np.unique(np.stack([lab, img], 1), axis=0)
+    distinct = np.bincount(pairs[:, 0], minlength=len(size))
+    good = (size >= min_track) & (distinct == size)
+    keep = good[lab]
+    node, lab = node[keep], lab[keep]
+    uniq, track = np.unique(lab, return_inverse=True)
+    return image_of[node], uv[node], track, len(uniq)
+
+
+def refine_poses(seq, work: str | Path, opts: PoseRefineOptions | None = None, log=None):
+    """``(sequence, PoseRefineResult)``: ``seq`` with its poses refined (module docstring), or as it is
+    with the reason. ``work`` holds the images, the database and ``refined.json``."""
+    from ..geometry.bundle import bundle_adjust_np, interpolate_corrections_np, project_np, triangulate_tracks_np
+
+    opts = opts or PoseRefineOptions()
+    work = Path(work)
+    fp = _fingerprint(seq, opts)
+    done = work / RECORD
+    if done.is_file():
+        try:
+            d = json.loads(done.read_text())
+            if d.get("fingerprint") == fp:
+                res = PoseRefineResult(**{k: v for k, v in d["result"].items() if k != "line"})
+                res.reprojection_px, res.reused = tuple(res.reprojection_px), True
+                if log:
+                    log(f"pose refinement: reusing {done}")
+                if not res.refined:
+                    return replace(seq, notes=[*seq.notes, res.line()]), res
+                return apply_poses(seq, np.array(d["world_T_cam"], float), res.line()), res
+        except (ValueError, KeyError, TypeError):
+            pass
+    pycolmap = _need_pycolmap()
+    from PIL import Image
+
+    t0 = time.perf_counter()
+    if work.exists():
+        shutil.rmtree(work)
+    images = work / "images"
+    images.mkdir(parents=True)
+    chosen = evenly_spaced(list(range(len(seq))), opts.max_frames)
+    names, index_of, Ks = [], {}, {}
+    for i in chosen:
+        try:
+            f = seq[i]
+        except InputError as e:  # an unreadable frame keeps its pose (the run skips it with its own warning)
+            if log:
+                log(f"pose refinement: frame {seq.records[i].frame_id} skipped ({e})")
+            continue
+        h, w = f.image.shape[:2]
+        s = min(1.0, opts.max_side / max(h, w))
+        img = Image.fromarray(f.image)
+        if s < 1.0:
+            img = img.resize((max(1, round(w * s)), max(1, round(h * s))), Image.BILINEAR)
+        K = np.array(f.K_color, float)
+        sx, sy = img.size[0] / w, img.size[1] / h
+        K[0] *= sx
+        K[1] *= sy
+        K[0, 2] = (f.K_color[0, 2] + 0.5) * sx - 0.5  # pixel centres at integers (geometry.camera)
+        K[1, 2] = (f.K_color[1, 2] + 0.5) * sy - 0.5
+        name = f"{len(names):06d}.jpg"
+        img.save(images / name, quality=95)
+        names.append(name)
+        index_of[name] = i
+        Ks[name] = K
+    seconds = {"frames": round(time.perf_counter() - t0, 2)}
+    if len(names) < opts.min_track:
+        return _kept(seq, work, fp, f"{len(names)} readable frames, fewer than {opts.min_track}", seconds)
+    db_path = work / "database.db"
+    ext = pycolmap.FeatureExtractionOptions()
+    ext.num_threads = int(opts.threads)
+    ext.use_gpu = False
+    ext.sift.max_num_features = int(opts.max_features)
+    groups: dict[tuple, list[str]] = {}
+    for n in names:
+        groups.setdefault(tuple(np.round(Ks[n][[0, 1, 0, 1], [0, 1, 2, 2]], 6)), []).append(n)
+    t = time.perf_counter()
+    for (fx, fy, cx, cy), members in groups.items():  # one fixed PINHOLE camera per distinct K
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = "PINHOLE"
+        reader.camera_params = f"{fx},{fy},{cx + 0.5},{cy + 0.5}"
+        pycolmap.extract_features(db_path, images, image_names=members, camera_mode=pycolmap.CameraMode.SINGLE,
+                                  reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu)
+    seconds["features"] = round(time.perf_counter() - t, 2)
+    pairing = pycolmap.SequentialPairingOptions()
+    pairing.overlap = int(opts.overlap)
+    pairing.quadratic_overlap = True
+    pairing.loop_detection = False
+    match = pycolmap.FeatureMatchingOptions()
+    match.num_threads = int(opts.threads)
+    match.use_gpu = False
+    t = time.perf_counter()
+    pycolmap.match_sequential(db_path, matching_options=match, pairing_options=pairing, device=pycolmap.Device.cpu)
+    seconds["matching"] = round(time.perf_counter() - t, 2)
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        image_ids = {im.image_id: im.name for im in db.read_all_images()}
+    finally:
+        db.close()
+    obs_img, obs_uv, obs_track, n_tracks = _tracks(db_path, image_ids, opts.min_track)
+    cam_names = sorted(image_ids.values())
+    cam_of_name = {n: k for k, n in enumerate(cam_names)}
+    obs_cam = np.array([cam_of_name[image_ids[int(i)]] for i in obs_img], int)
+    T0 = np.stack([seq.records[index_of[n]].world_T_cam for n in cam_names]).astype(float)
+    K_n33 = np.stack([Ks[n] for n in cam_names])
+    t = time.perf_counter()
+    X, ok = triangulate_tracks_np(T0, K_n33, obs_cam, obs_track, obs_uv, n_tracks) if n_tracks else (np.zeros((0, 3)), np.zeros(0, bool))
+    if int(ok.sum()) < opts.min_points:
+        return _kept(seq, work, fp, f"{int(ok.sum())} triangulated points from {len(names)} frames, fewer than {opts.min_points} "
+                          "(too little texture or parallax)", seconds)
+    remap = np.full(n_tracks, -1)
+    remap[ok] = np.arange(int(ok.sum()))
+    keep = ok[obs_track]
+    obs_cam, obs_pt, obs_uv = obs_cam[keep], remap[obs_track[keep]], obs_uv[keep]
+
+    def adjust(X0, use):
+        return bundle_adjust_np(T0, K_n33, obs_cam[use], obs_pt[use], obs_uv[use], X0, np.radians(opts.sigma_rot_deg),
+                                opts.sigma_centre_m, loss_px=opts.loss_px, max_nfev=opts.max_nfev)
+
+    # two rounds: the observations the first leaves more than outlier_px off are dropped, and so are the
+    # observations of a frame left with fewer than min_frame_observations (it keeps its given pose)
+    use = np.ones(len(obs_uv), bool)
+    r = adjust(X[ok], use)
+    uv, _ = project_np(r.world_T_cam_n44, K_n33, obs_cam, r.X_m3, obs_pt)
+    use = np.linalg.norm(uv - obs_uv, axis=1) <= opts.outlier_px
+    use &= (np.bincount(obs_cam[use], minlength=len(cam_names)) >= opts.min_frame_observations)[obs_cam]
+    before = r.reproj_before_px
+    r = adjust(r.X_m3, use)
+    seconds["adjustment"] = round(time.perf_counter() - t, 2)
+    given = np.stack([rec.world_T_cam for rec in seq.records]).astype(float)
+    adjusted = {index_of[n]: r.world_T_cam_n44[k] for k, n in enumerate(cam_names)}
+    poses = interpolate_corrections_np(given, adjusted)
+    per_frame = np.bincount(obs_cam[use], minlength=len(cam_names))
+    seen = per_frame > 0
+    res = PoseRefineResult(True, frames=int(seen.sum()), points=int(len(np.unique(obs_pt[use]))), observations=int(use.sum()),
+                           reprojection_px=(round(before, 3), round(r.reproj_after_px, 3)),
+                           rotation_deg=round(float(np.median(r.rotation_deg_n[seen])), 4),
+                           centre_mm=round(1000 * float(np.median(r.centre_shift_n[seen])), 3), seconds=seconds)
+    res.seconds["total"] = round(time.perf_counter() - t0, 2)
+    frames = [{"frame_id": seq.records[index_of[n]].frame_id, "observations": int(per_frame[k]),
+               "rotation_deg": round(float(r.rotation_deg_n[k]), 4), "centre_mm": round(1000 * float(r.centre_shift_n[k]), 3)}
+              for k, n in enumerate(cam_names)]
+    write_json_atomic(done, {"fingerprint": fp, "result": res.as_dict(), "frames": frames, "world_T_cam": poses.tolist()})
+    db_path.unlink(missing_ok=True)
+    shutil.rmtree(images, ignore_errors=True)
+    if log:
+        log(res.line())
+    return apply_poses(seq, poses, res.line()), res
+
+
+def _kept(seq, work: Path, fp: str, why: str, seconds: dict):
+    """``(seq as given with a note, result)``, recorded so that a rerun does not match again."""
+    res = PoseRefineResult(False, why=why, seconds=seconds)
+    write_json_atomic(work / RECORD, {"fingerprint": fp, "result": res.as_dict()})
+    (work / "database.db").unlink(missing_ok=True)
+    shutil.rmtree(work / "images", ignore_errors=True)
+    return replace(seq, notes=[*seq.notes, res.line()]), res
+
+
+__all__ = ["RECORD", "PoseRefineOptions", "PoseRefineResult", "apply_poses", "refine_poses"]

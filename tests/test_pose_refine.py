@@ -1,0 +1,217 @@
+"""Pose refinement (monoprior.geometry.bundle, monoprior.io.pose_refine): triangulation and bundle
+adjustment against analytic scenes (exact points recovered, jittered rotations made to agree, the
+given frame and scale kept, an unseen camera left alone), the interpolation of thinned corrections,
+and the whole refinement on a rendered room with jittered poses (its relative rotations closer to the
+truth, reused from its record, left as given where nothing matches)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from monoprior.geometry.bundle import bundle_adjust_np, interpolate_corrections_np, project_np, triangulate_tracks_np
+from monoprior.geometry.poses import so3_exp_np, so3_log_np
+
+K = np.array([[300.0, 0.0, 159.5], [0.0, 300.0, 119.5], [0.0, 0.0, 1.0]])
+
+
+def _walk(n=12):
+    T = np.tile(np.eye(4), (n, 1, 1))
+    for i in range(n):
+        T[i, :3, :3] = so3_exp_np(np.array([0.01 * np.sin(i), 0.012 * i, 0.004 * i]))
+        T[i, :3, 3] = [0.025 * i, 0.01 * np.sin(0.7 * i), 0.005 * i]
+    return T
+
+
+def _observe(T, X, noise_px=0.0, seed=0):
+    rng = np.random.default_rng(seed)
+    Ks = np.tile(K, (len(T), 1, 1))
+    cams, pts, uvs = [], [], []
+    for i in range(len(T)):
+        uv, z = project_np(T, Ks, np.full(len(X), i), X, np.arange(len(X)))
+        m = (z > 0) & (uv[:, 0] > -0.5) & (uv[:, 0] < 319.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < 239.5)
+        cams.append(np.full(m.sum(), i))
+        pts.append(np.where(m)[0])
+        uvs.append(uv[m] + rng.normal(0.0, noise_px, (m.sum(), 2)))
+    return Ks, np.concatenate(cams), np.concatenate(pts), np.concatenate(uvs)
+
+
+def _jitter(T, rot_deg, centre, seed=1):
+    rng = np.random.default_rng(seed)
+    J = T.copy()
+    for i in range(len(T)):
+        J[i, :3, :3] = T[i, :3, :3] @ so3_exp_np(rng.normal(0.0, np.radians(rot_deg), 3))
+        J[i, :3, 3] += rng.normal(0.0, centre, 3)
+    return J
+
+
+def _relative_rotation_error_deg(A, T, gap=1):
+    return float(np.median([np.degrees(np.linalg.norm(so3_log_np((T[k, :3, :3].T @ T[k + gap, :3, :3]).T
+                                                                    @ (A[k, :3, :3].T @ A[k + gap, :3, :3]))))
+                            for k in range(len(T) - gap)]))
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rng = np.random.default_rng(0)
+    X = rng.uniform([-1.5, -1.0, 2.0], [1.8, 1.0, 4.0], (600, 3))
+    return _walk(), X
+
+
+def test_triangulation_recovers_exact_points_and_refuses_points_behind_or_without_parallax(scene):
+    T, X = scene
+    Ks, cam, pt, uv = _observe(T, X)
+    Xt, ok = triangulate_tracks_np(T, Ks, cam, pt, uv, len(X))
+    seen = np.bincount(pt, minlength=len(X)) >= 2
+    assert ok[seen].mean() > 0.95 and not ok[~seen].any()
+    assert np.abs(Xt[ok] - X[ok]).max() < 1e-6
+    # a point observed from one centre only (twice by the same camera): no parallax, refused
+    T2 = np.stack([T[0], T[0]])
+    Ks2, cam2, pt2, uv2 = _observe(T2, X[:5])
+    _, ok2 = triangulate_tracks_np(T2, Ks2, cam2, pt2, uv2, 5)
+    assert not ok2.any()
+    # pixels that no point in front of the cameras explains: the two rays cross behind them
+    cam3, pt3 = np.array([0, 1]), np.array([0, 0])
+    uv3 = np.array([[10.0, 119.5], [310.0, 119.5]])  # a ray to the left from camera 0, to the right from camera 1
+    _, ok3 = triangulate_tracks_np(T[:2], Ks[:2], cam3, pt3, uv3, 1)
+    assert not ok3.any()
+
+
+def test_bundle_adjustment_makes_jittered_rotations_agree_and_keeps_the_given_frame(scene):
+    T, X = scene
+    Ks, cam, pt, uv = _observe(T, X, noise_px=0.3)
+    J = _jitter(T, rot_deg=0.3, centre=0.002)
+    X0, ok = triangulate_tracks_np(J, Ks, cam, pt, uv, len(X))
+    remap = np.cumsum(ok) - 1
+    keep = ok[pt]
+    r = bundle_adjust_np(J, Ks, cam[keep], remap[pt[keep]], uv[keep], X0[ok], np.radians(0.5), 0.004)
+    before, after = _relative_rotation_error_deg(J, T), _relative_rotation_error_deg(r.world_T_cam_n44, T)
+    assert before > 0.3 and after < before / 5
+    assert r.reproj_after_px < r.reproj_before_px / 2 and r.reproj_after_px < 0.5
+    # the prior holds the gauge: the centroid and the spread of the centres stay the given ones
+    C0, C1 = J[:, :3, 3], r.world_T_cam_n44[:, :3, 3]
+    assert np.linalg.norm(C1.mean(0) - C0.mean(0)) < 0.002
+    spread = lambda C: np.linalg.norm(C - C.mean(0), axis=1).mean()  # noqa: E731
+    assert spread(C1) == pytest.approx(spread(C0), rel=0.02)
+
+
+def test_exact_poses_stay_and_an_unseen_camera_keeps_its_pose(scene):
+    T, X = scene
+    Ks, cam, pt, uv = _observe(T, X)
+    X0, ok = triangulate_tracks_np(T, Ks, cam, pt, uv, len(X))
+    remap = np.cumsum(ok) - 1
+    keep = ok[pt] & (cam != 5)  # camera 5 sees nothing
+    r = bundle_adjust_np(T, Ks, cam[keep], remap[pt[keep]], uv[keep], X0[ok], np.radians(0.5), 0.004)
+    assert r.rotation_deg_n.max() < 1e-3 and r.centre_shift_n.max() < 1e-5
+    assert np.allclose(r.world_T_cam_n44[5], T[5], atol=1e-9)
+
+
+def test_interpolated_corrections_are_linear_between_adjusted_frames_and_constant_beyond():
+    T = _walk(7)
+    adjusted = {1: T[1].copy(), 5: T[5].copy()}
+    adjusted[1][:3, :3] = T[1, :3, :3] @ so3_exp_np(np.array([0.0, 0.0, 0.004]))
+    adjusted[1][:3, 3] += [0.004, 0.0, 0.0]
+    adjusted[5][:3, 3] += [0.0, 0.008, 0.0]
+    out = interpolate_corrections_np(T, adjusted)
+    assert np.allclose(out[1], adjusted[1]) and np.allclose(out[5], adjusted[5])
+    assert np.allclose(out[3, :3, 3] - T[3, :3, 3], [0.002, 0.004, 0.0])  # halfway
+    assert np.allclose(so3_log_np(T[3, :3, :3].T @ out[3, :3, :3]), [0.0, 0.0, 0.002])
+    assert np.allclose(out[0, :3, 3] - T[0, :3, 3], [0.004, 0.0, 0.0])  # before the first: its correction
+    assert np.allclose(out[6, :3, 3] - T[6, :3, 3], [0.0, 0.008, 0.0])
+    assert np.allclose(interpolate_corrections_np(T, {}), T)
+
+
+# -- the whole refinement on a rendered room ----------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def photo_room(tmp_path_factory, shared_data):
+    """The built-in sample's room and walk at 320x240 with DTD photo textures (SIFT needs them)."""
+    pytest.importorskip("pycolmap", reason="the sfm extra: pip install 'monoprior-fusion[sfm]'")
+    from monoprior.synthetic.generate import make_sequence, sample_config, write_sequence
+
+    dtd = shared_data / "textures_dtd"
+    if not dtd.is_dir():
+        pytest.skip(f"needs {dtd}")
+    base = sample_config()
+    cfg = dataclasses.replace(base, width=320, height=240, scene=dataclasses.replace(base.scene, photo_dir=str(dtd), photo_prob=1.0))
+    d = tmp_path_factory.mktemp("photo_room")
+    write_sequence(make_sequence(0, 0, cfg), d)
+    return d
+
+
+def _poses(seq):
+    return np.stack([r.world_T_cam for r in seq.records])
+
+
+@pytest.mark.slow
+def test_refinement_brings_jittered_relative_rotations_closer_to_the_truth_and_is_reused(photo_room, tmp_path):
+    from monoprior.io.pose_refine import PoseRefineOptions, refine_poses
+    from monoprior.io.readers import read_sequence
+
+    true = read_sequence(photo_room)
+    noisy = read_sequence(photo_room, pose_noise="0.002,0.3")
+    opts = PoseRefineOptions()
+    refined, res = refine_poses(noisy, tmp_path / "work", opts)
+    assert res.refined and res.points >= 50 and res.reprojection_px[1] < res.reprojection_px[0]
+    before = _relative_rotation_error_deg(_poses(noisy), _poses(true))
+    after = _relative_rotation_error_deg(_poses(refined), _poses(true))
+    assert after < before / 2, (before, after)
+    assert "poses refined by bundle adjustment" in refined.notes[-1]
+    assert (tmp_path / "work" / "refined.json").is_file() and not (tmp_path / "work" / "images").exists()
+    again, res2 = refine_poses(noisy, tmp_path / "work", opts)
+    assert res2.reused and np.array_equal(_poses(again), _poses(refined))
+    # other given poses: not reused
+    other, res3 = refine_poses(true, tmp_path / "work", opts)
+    assert not res3.reused
+
+
+def test_refinement_leaves_poses_as_given_where_nothing_matches(tmp_path, sample_dir):
+    pytest.importorskip("pycolmap", reason="the sfm extra: pip install 'monoprior-fusion[sfm]'")
+    from monoprior.io.pose_refine import PoseRefineOptions, refine_poses
+    from monoprior.io.readers import read_sequence
+
+    seq = read_sequence(sample_dir)
+    first = dataclasses.replace(seq, records=seq.records[:2])  # two frames: no track spans three
+    out, res = refine_poses(first, tmp_path / "w", PoseRefineOptions())
+    assert not res.refined and "fewer than" in res.why
+    assert np.array_equal(_poses(out), _poses(first)) and "poses as given" in out.notes[-1]
+
+
+def test_refinement_without_pycolmap_names_the_extra(monkeypatch, sample_dir, tmp_path):
+    import builtins
+
+    from monoprior.io.errors import InputError
+    from monoprior.io.pose_refine import refine_poses
+    from monoprior.io.readers import read_sequence
+
+    real = builtins.__import__
+
+    def no_pycolmap(name, *a, **k):
+        if name == "pycolmap":
+            raise ImportError(name)
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_pycolmap)
+    with pytest.raises(InputError, match=r"sfm\]"):
+        refine_poses(read_sequence(sample_dir), tmp_path / "w")
+
+
+@pytest.mark.slow
+def test_run_refine_poses_records_what_it_did_and_a_resumed_run_reuses_it(photo_room, tmp_path):
+    import json
+
+    from monoprior.cli.main import main as cli
+
+    out = tmp_path / "out"
+    args = ["run", str(photo_room), "--out", str(out), "--model", "geometric", "--refine-poses", "--pose-noise", "0.002,0.3",
+            "--threads", "1", "--no-progress", "--max-frames", "30"]
+    assert cli(args) == 0
+    rec = json.loads((out / "run.json").read_text())["pose_refine"]
+    assert rec["refined"] and rec["frames"] >= 25 and rec["reprojection_px"][1] < rec["reprojection_px"][0]
+    assert json.loads((out / "run.json").read_text())["fingerprint"]["config"]["poses.refine"] is True
+    stamp = (out / "pose_refine" / "refined.json").stat().st_mtime_ns
+    assert cli([*args, "--resume"]) == 0
+    assert (out / "pose_refine" / "refined.json").stat().st_mtime_ns == stamp  # reused, not matched again
