@@ -1,0 +1,125 @@
+#!/usr/bin/env python
+"""Pose refinement check: should ``monoprior run`` bundle-adjust the given poses (``--refine-poses``) by default?
+
+``--refine-poses`` (``monoprior.io.pose_refine``) matches SIFT tracks across the sequence's own frames and
+bundle-adjusts the poses, each held near its given value (0.5 degrees, 5 mm). Explored first on the
+validation tails alone, without adaptation (run's blend fallback, ``--no-adapt``): the relative
+rotations of the ICL-NUIM tail under drift came from 0.19 to 0.12 degrees off (3 frames apart; 0.14 with
+a 2 mm prior, which is why the prior is 5 mm), AbsRel 0.127 -> 0.106; the TUM tail with 5 mm / 0.2 degree
+jitter 0.080 -> 0.087 (13 of its 15 keyframes better, one far worse, where the plane sweep fails on both
+readings); the TUM tail as read (real motion capture) 0.084 -> 0.088, the plane sweep alone on it 0.159 ->
+0.153; the exact ICL-NUIM tail 0.102 -> 0.105 (feature noise moves exact poses). With run's default (adaptation)
+on the TUM tail as read (the 256x192 copy of the training data's folder, not the guard's native
+frames): 0.056 -> 0.067, because with the refined poses the adaptation's held-out gain passes the gate
+that keeps the initial weights as read (chosen step 240 against 0), and the adapted weights are worse
+there. So the TUM guard below is expected to fail; its native cell is measured all the same. Those
+cells prompted this check and decide nothing.
+
+Held out: the six procedural rooms of fresh batch J (scene indices 7054-7059, made on first use as
+``scripts/clip_gate.py`` makes its rooms, that nothing has read), as ``monoprior run`` reads a validation
+room, under three pose errors a tracker leaves: ``posenoise`` (``tum_val_posenoise``'s jitter: 5 mm and 0.2
+degrees per axis, independent per frame; run's default smooths these), ``posedrift`` (``icl_val_posedrift``'s:
+the same correlated over about 3 frames) and ``rotjitter`` (0.2 degrees per axis with exact centres, which
+run's default reads as they are). Guards: the same rooms exact, the TUM tail as read (real motion capture)
+and the iPhone door (real ARKit poses).
+
+Rows: ``default`` (run's default, ``DEFAULT_ROW``) and ``default-refined`` (the same with ``--refine-poses``).
+The decision, written down before any of these cells was measured: ``--refine-poses`` becomes run's default
+if its mean AbsRel over the three perturbed fresh sets is below the default's at three decimals and no
+guard cell is above the default's by more than 0.003 (the adaptation's run-to-run range on one machine,
+README's seeds table); otherwise it stays an option. Each set's cell is the frame-weighted mean over its
+sequences, as in every check. No test set is read.
+
+    OMP_NUM_THREADS=1 python scripts/pose_refine_check.py [--rows default,default-refined] [--sets a,b]
+
+Writes results/pose_refine_check.json (the cells, each refined run's record, the pick) and prints the pick.
+Resumes: a measured cell is kept; processes measuring other rows or sets into it keep each other's cells.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+ROWS = ("default", "default-refined")
+PERTURBED = {"fresh_rooms_j_posenoise": "0.005,0.2", "fresh_rooms_j_posedrift": "0.005,0.2,3", "fresh_rooms_j_rotjitter": "0,0.2"}
+GUARDS = ("fresh_rooms_j", "tum_val", "record3d_door")
+SETS = (*PERTURBED, *GUARDS)
+GUARD_TOLERANCE = 0.003
+
+
+def check_sets() -> dict:
+    """The six sets of the module docstring, as ``monoprior run`` reads them."""
+    from clip_gate import fresh_batch, room_sets  # scripts/clip_gate.py, beside this script
+    from monoprior.io.datasplit import load_split
+    from monoprior.pipeline.validation import validation_sets, with_reader_option
+
+    split = load_split(REPO / "configs" / "data_split.json")
+    rooms, _ = room_sets(split, REPO, *fresh_batch("J"))
+    v = validation_sets(split, REPO, only=["tum_val", "record3d_door"]).sets
+    return {**{name: with_reader_option(rooms, "pose_noise", noise) for name, noise in PERTURBED.items()},
+            "fresh_rooms_j": rooms, "tum_val": v["tum_val"], "record3d_door": v["record3d_door"]}
+
+
+def refinement_records(runs: Path, sets: dict) -> dict:
+    """Per set, each refined run's ``pose_refine/refined.json`` result (what the refinement did)."""
+    out = {}
+    for s, seqs in sets.items():
+        recs = []
+        for k, vs in enumerate(seqs):
+            f = runs / "default-refined" / s / f"{k}_{vs.sequence.name}" / "pose_refine" / "refined.json"
+            if f.is_file():
+                recs.append(json.loads(f.read_text())["result"])
+        if recs:
+            out[s] = recs
+    return out
+
+
+def pick(rows: dict) -> tuple[str, dict]:
+    """The rule of the module docstring on the measured cells: ``(row, AbsRel at three decimals)``."""
+    a = {n: {s: round(rows[n]["sets"][s]["prediction"]["abs_rel"], 3) for s in SETS} for n in ROWS}
+    mean = {n: round(sum(a[n][s] for s in PERTURBED) / len(PERTURBED), 3) for n in ROWS}
+    better = mean["default-refined"] < mean["default"]
+    guarded = all(a["default-refined"][s] <= a["default"][s] + GUARD_TOLERANCE for s in GUARDS)
+    return ("default-refined" if better and guarded else "default"), {"abs_rel": a, "perturbed_mean": mean}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", default=str(REPO / "runs" / "pose_refine_check"))
+    ap.add_argument("--out", default=str(REPO / "results"))
+    ap.add_argument("--rows", default=",".join(ROWS))
+    ap.add_argument("--sets", default=",".join(SETS))
+    args = ap.parse_args(argv)
+
+    from estimators import estimators  # scripts/estimators.py
+    from fresh_rooms import measure_rows  # scripts/fresh_rooms.py
+    from monoprior.evaluation.result_tables import DEFAULT_ROW
+    from monoprior.evaluation.results import save_result
+
+    sets = check_sets()
+    wanted = {s: sets[s] for s in args.sets.split(",") if s}
+    base = estimators()[DEFAULT_ROW]
+    ests = {"default": base, "default-refined": dataclasses.replace(base, refine_poses=True)}
+    ests = {n: ests[n] for n in args.rows.split(",") if n}
+    out, runs, command = Path(args.out), Path(args.runs), "python scripts/pose_refine_check.py"
+    data = {"sets": list(SETS), "perturbed": PERTURBED, "guards": list(GUARDS), "guard_tolerance": GUARD_TOLERANCE,
+            "batch": "J"}
+    rows = measure_rows(ests, wanted, runs, out, "pose_refine_check", data, command)
+    data["refinement"] = refinement_records(runs, sets)
+    if any(s not in (rows.get(n) or {}).get("sets", {}) for n in ROWS for s in SETS):
+        print("not every cell measured yet: no pick", flush=True)
+        save_result(out, "pose_refine_check", {"rows": rows, **data}, command=command)
+        return 0
+    row, figures = pick(rows)
+    print(f"AbsRel at three decimals {figures}: the rule picks {row} "
+          f"({'--refine-poses becomes run default' if row != 'default' else '--refine-poses stays an option'})", flush=True)
+    save_result(out, "pose_refine_check", {"rows": rows, **data, **figures, "pick": row}, command=command)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
