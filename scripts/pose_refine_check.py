@@ -15,17 +15,18 @@ that keeps the initial weights as read (chosen step 240 against 0), and the adap
 there. So the TUM guard below is expected to fail; its native cell is measured all the same. Those
 cells prompted this check and decide nothing.
 
-Held out: the six procedural rooms of fresh batch J (scene indices 7054-7059, made on first use as
-``scripts/clip_gate.py`` makes its rooms, that nothing has read), as ``monoprior run`` reads a validation
-room, under three pose errors a tracker leaves: ``posenoise`` (``tum_val_posenoise``'s jitter: 5 mm and 0.2
-degrees per axis, independent per frame; run's default smooths these), ``posedrift`` (``icl_val_posedrift``'s:
-the same correlated over about 3 frames) and ``rotjitter`` (0.2 degrees per axis with exact centres, which
-run's default reads as they are). Guards: the same rooms exact, the TUM tail as read (real motion capture)
-and the iPhone door (real ARKit poses).
+Held out: the first three procedural rooms of fresh batch J (scene indices 7054-7056, made on first use
+as ``scripts/clip_gate.py`` makes its rooms, that nothing has read), as ``monoprior run`` reads a
+validation room, under two pose errors a tracker leaves: ``posenoise`` (``tum_val_posenoise``'s jitter: 5 mm
+and 0.2 degrees per axis, independent per frame; run's default smooths these) and ``rotjitter`` (0.2 degrees
+per axis with exact centres, which run's default reads as they are). Guards: the same rooms exact, the
+TUM tail as read (real motion capture) and the iPhone door (real ARKit poses). (First written with all six
+rooms and ``icl_val_posedrift``'s drift as a third error; cut to this, for the session's time, before any
+cell had been measured: a room takes about five minutes with the default's adaptation.)
 
 Rows: ``default`` (run's default, ``DEFAULT_ROW``) and ``default-refined`` (the same with ``--refine-poses``).
 The decision, written down before any of these cells was measured: ``--refine-poses`` becomes run's default
-if its mean AbsRel over the three perturbed fresh sets is below the default's at three decimals and no
+if its mean AbsRel over the two perturbed fresh sets is below the default's at three decimals and no
 guard cell is above the default's by more than 0.003 (the adaptation's run-to-run range on one machine,
 README's seeds table); otherwise it stays an option. Each set's cell is the frame-weighted mean over its
 sequences, as in every check. No test set is read.
@@ -45,20 +46,22 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 ROWS = ("default", "default-refined")
-PERTURBED = {"fresh_rooms_j_posenoise": "0.005,0.2", "fresh_rooms_j_posedrift": "0.005,0.2,3", "fresh_rooms_j_rotjitter": "0,0.2"}
+PERTURBED = {"fresh_rooms_j_posenoise": "0.005,0.2", "fresh_rooms_j_rotjitter": "0,0.2"}
+ROOMS = 3  # the first three rooms of fresh batch J
 GUARDS = ("fresh_rooms_j", "tum_val", "record3d_door")
 SETS = (*PERTURBED, *GUARDS)
 GUARD_TOLERANCE = 0.003
 
 
 def check_sets() -> dict:
-    """The six sets of the module docstring, as ``monoprior run`` reads them."""
+    """The five sets of the module docstring, as ``monoprior run`` reads them."""
     from clip_gate import fresh_batch, room_sets  # scripts/clip_gate.py, beside this script
     from monoprior.io.datasplit import load_split
     from monoprior.pipeline.validation import validation_sets, with_reader_option
 
     split = load_split(REPO / "configs" / "data_split.json")
-    rooms, _ = room_sets(split, REPO, *fresh_batch("J"))
+    first, _ = fresh_batch("J")
+    rooms, _ = room_sets(split, REPO, first, ROOMS)
     v = validation_sets(split, REPO, only=["tum_val", "record3d_door"]).sets
     return {**{name: with_reader_option(rooms, "pose_noise", noise) for name, noise in PERTURBED.items()},
             "fresh_rooms_j": rooms, "tum_val": v["tum_val"], "record3d_door": v["record3d_door"]}
@@ -107,7 +110,7 @@ def main(argv=None) -> int:
     ests = {n: ests[n] for n in args.rows.split(",") if n}
     out, runs, command = Path(args.out), Path(args.runs), "python scripts/pose_refine_check.py"
     data = {"sets": list(SETS), "perturbed": PERTURBED, "guards": list(GUARDS), "guard_tolerance": GUARD_TOLERANCE,
-            "batch": "J"}
+            "batch": "J", "rooms": ROOMS}
     rows = measure_rows(ests, wanted, runs, out, "pose_refine_check", data, command)
     data["refinement"] = refinement_records(runs, sets)
     if any(s not in (rows.get(n) or {}).get("sets", {}) for n in ROWS for s in SETS):

@@ -212,6 +212,7 @@ def test_run_refine_poses_records_what_it_did_and_a_resumed_run_reuses_it(photo_
     rec = json.loads((out / "run.json").read_text())["pose_refine"]
     assert rec["refined"] and rec["frames"] >= 25 and rec["reprojection_px"][1] < rec["reprojection_px"][0]
     assert json.loads((out / "run.json").read_text())["fingerprint"]["config"]["poses.refine"] is True
+    assert "poses refined by bundle adjustment" in (out / "report.html").read_text()  # the report's pose refinement line
     stamp = (out / "pose_refine" / "refined.json").stat().st_mtime_ns
     assert cli([*args, "--resume"]) == 0
     assert (out / "pose_refine" / "refined.json").stat().st_mtime_ns == stamp  # reused, not matched again

@@ -273,19 +273,19 @@ class PosesConfig:
     """how far each given rotation is taken to be off (degrees): the prior that holds it"""
     sigma_centre_m: float = 0.005
     """how far each given camera centre is taken to be off (metres, before any depth-range scaling)"""
-    max_frames: int = 300
+    adjust_frames: int = 300
     """adjust at most this many frames (evenly spaced); the others get interpolated corrections"""
 
     def validate(self) -> None:
         _positive("sigma_rot_deg", self.sigma_rot_deg)
         _positive("sigma_centre_m", self.sigma_centre_m)
-        if self.max_frames < 3:
-            raise ConfigError("max_frames", f"must be 3 or more frames, got {self.max_frames}")
+        if self.adjust_frames < 3:
+            raise ConfigError("adjust_frames", f"must be 3 or more frames, got {self.adjust_frames}")
 
     def options(self, threads: int | None = None):
         from monoprior.io.pose_refine import PoseRefineOptions
 
-        return PoseRefineOptions(max_frames=int(self.max_frames), sigma_rot_deg=float(self.sigma_rot_deg),
+        return PoseRefineOptions(max_frames=int(self.adjust_frames), sigma_rot_deg=float(self.sigma_rot_deg),
                                  sigma_centre_m=float(self.sigma_centre_m), threads=int(threads or 1))
 
 

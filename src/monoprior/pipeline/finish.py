@@ -237,6 +237,8 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None 
         far = far_line(scale, getattr(m.model, "far_weights_path", None), m.model.hybrid_cfg.far_fraction)
         if far:
             info["far range"] = far
+    if m.pose_refine is not None:
+        info["pose refinement"] = f"{m.pose_refine.get('line')} (OUT/pose_refine/refined.json)"
     a = cfg.adaptation
     if a and a.get("ran") is False:
         info["test-time adaptation"] = f"none: {a.get('why')}"

@@ -64,6 +64,7 @@ class Models:
     kind: str = "mpf"  # RunConfig.model
     depth_range: object = None  # pipeline.depth_range.DepthRange, chosen by run_job
     sfm: object = None  # pipeline.sfm.SfMRun when the poses came from SfM
+    pose_refine: dict | None = None  # what --refine-poses did (OUT/pose_refine/refined.json's result)
 
     @property
     def geometric(self) -> bool:
@@ -120,9 +121,9 @@ def refine_given_poses(cfg: RunConfig, seq):
     return refined
 
 
-def refinement_record(cfg: RunConfig, seq, m: Models) -> dict | None:
-    """What ``--refine-poses`` did (``OUT/pose_refine/refined.json``'s result, for run.json), its line added
-    to the run's note (the report's); None without it."""
+def refinement_record(cfg: RunConfig, m: Models) -> dict | None:
+    """What ``--refine-poses`` did (``OUT/pose_refine/refined.json``'s result, for run.json and the report's
+    "pose refinement" line, as ``m.pose_refine``), its line added to the run's note; None without it."""
     import json
 
     if not cfg.poses.refine:
@@ -135,6 +136,7 @@ def refinement_record(cfg: RunConfig, seq, m: Models) -> dict | None:
     except (OSError, ValueError, KeyError):
         return None
     m.note = "; ".join(x for x in (m.note, result.get("line")) if x)
+    m.pose_refine = result
     return result
 
 
@@ -410,7 +412,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     seq, opts, sfm = open_input(cfg)
     m = load_models(cfg, device, seq)
     cfg = resolve_auto_smoothing(cfg, seq, opts, m)
-    refinement = refinement_record(cfg, seq, m)
+    refinement = refinement_record(cfg, m)
     if sfm is not None:
         from .sfm import set_metric_scale
 
