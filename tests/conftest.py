@@ -53,3 +53,22 @@ def sample_dir(tmp_path_factory) -> Path:
     d = tmp_path_factory.mktemp("sample")
     sample(d)
     return d
+
+
+@pytest.fixture(scope="session")
+def photo_room(tmp_path_factory, shared_data) -> Path:
+    """The built-in sample's room and walk at 320x240 with DTD photo textures on every surface (SIFT
+    needs more pixels and more texture than the sample's 160x120 procedural walls), rendered once per
+    session for the SfM and pose-refinement tests (read-only)."""
+    import dataclasses
+
+    from monoprior.synthetic.generate import make_sequence, sample_config, write_sequence
+
+    dtd = shared_data / "textures_dtd"
+    if not dtd.is_dir():
+        pytest.skip(f"needs {dtd}")
+    base = sample_config()
+    cfg = dataclasses.replace(base, width=320, height=240, scene=dataclasses.replace(base.scene, photo_dir=str(dtd), photo_prob=1.0))
+    d = tmp_path_factory.mktemp("photo_room")
+    write_sequence(make_sequence(0, 0, cfg), d)
+    return next(p for p in d.iterdir() if p.is_dir()) if not (d / "images").is_dir() else d

@@ -126,28 +126,13 @@ def test_interpolated_corrections_are_linear_between_adjusted_frames_and_constan
 # -- the whole refinement on a rendered room ----------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def photo_room(tmp_path_factory, shared_data):
-    """The built-in sample's room and walk at 320x240 with DTD photo textures (SIFT needs them)."""
-    pytest.importorskip("pycolmap", reason="the sfm extra: pip install 'monoprior-fusion[sfm]'")
-    from monoprior.synthetic.generate import make_sequence, sample_config, write_sequence
-
-    dtd = shared_data / "textures_dtd"
-    if not dtd.is_dir():
-        pytest.skip(f"needs {dtd}")
-    base = sample_config()
-    cfg = dataclasses.replace(base, width=320, height=240, scene=dataclasses.replace(base.scene, photo_dir=str(dtd), photo_prob=1.0))
-    d = tmp_path_factory.mktemp("photo_room")
-    write_sequence(make_sequence(0, 0, cfg), d)
-    return d
-
-
 def _poses(seq):
     return np.stack([r.world_T_cam for r in seq.records])
 
 
 @pytest.mark.slow
 def test_refinement_brings_jittered_relative_rotations_closer_to_the_truth_and_is_reused(photo_room, tmp_path):
+    pytest.importorskip("pycolmap", reason="the sfm extra: pip install 'monoprior-fusion[sfm]'")
     from monoprior.io.pose_refine import PoseRefineOptions, refine_poses
     from monoprior.io.readers import read_sequence
 
@@ -201,6 +186,7 @@ def test_refinement_without_pycolmap_names_the_extra(monkeypatch, sample_dir, tm
 
 @pytest.mark.slow
 def test_run_refine_poses_records_what_it_did_and_a_resumed_run_reuses_it(photo_room, tmp_path):
+    pytest.importorskip("pycolmap", reason="the sfm extra: pip install 'monoprior-fusion[sfm]'")
     import json
 
     from monoprior.cli.main import main as cli

@@ -43,27 +43,9 @@ def test_what_counts_as_unposed_input(sample_dir, tmp_path):
     assert is_unposed_input(tmp_path / "clip.mp4") and not is_unposed_input(tmp_path / "nothing")
 
 
-def _photo_room_config(shared_data):
-    import dataclasses
-
-    from monoprior.synthetic.generate import sample_config
-
-    dtd = shared_data / "textures_dtd"
-    if not dtd.is_dir():
-        pytest.skip(f"needs {dtd}")
-    base = sample_config()
-    return dataclasses.replace(base, width=320, height=240, scene=dataclasses.replace(base.scene, photo_dir=str(dtd), photo_prob=1.0))
-
-
 @pytest.fixture(scope="module")
-def room(tmp_path_factory, shared_data):
-    """The built-in sample's room and walk at 320x240 with DTD photo textures (SIFT needs more pixels
-    and more texture than the sample's 160x120 procedural walls)."""
-    from monoprior.synthetic.generate import make_sequence, write_sequence
-
-    d = tmp_path_factory.mktemp("room")
-    write_sequence(make_sequence(0, 0, _photo_room_config(shared_data)), d)
-    return next(p for p in d.iterdir() if p.is_dir()) if not (d / "images").is_dir() else d
+def room(photo_room):
+    return photo_room
 
 
 def _images(seq_dir, tmp_path):

@@ -121,23 +121,24 @@ def refine_given_poses(cfg: RunConfig, seq):
     return refined
 
 
-def refinement_record(cfg: RunConfig, m: Models) -> dict | None:
-    """What ``--refine-poses`` did (``OUT/pose_refine/refined.json``'s result, for run.json and the report's
-    "pose refinement" line, as ``m.pose_refine``), its line added to the run's note; None without it."""
+def refinement_record(cfg: RunConfig, m: Models) -> dict:
+    """``{"pose_refine": what --refine-poses did}`` (``OUT/pose_refine/refined.json``'s result) for run.json,
+    also kept as ``m.pose_refine`` (the report's "pose refinement" line) with its line added to the run's
+    note; ``{}`` without it."""
     import json
 
     if not cfg.poses.refine:
-        return None
+        return {}
     from monoprior.io.pose_refine import RECORD
 
     f = Path(cfg.out) / "pose_refine" / RECORD
     try:
         result = json.loads(f.read_text())["result"]
     except (OSError, ValueError, KeyError):
-        return None
+        return {}
     m.note = "; ".join(x for x in (m.note, result.get("line")) if x)
     m.pose_refine = result
-    return result
+    return {"pose_refine": result}
 
 
 AUTO_SMOOTH_NOTE = "--smooth-poses auto"  # marks the sequence's note that says why auto smoothed its poses
@@ -412,7 +413,6 @@ def run_job(cfg: RunConfig) -> RunSummary:
     seq, opts, sfm = open_input(cfg)
     m = load_models(cfg, device, seq)
     cfg = resolve_auto_smoothing(cfg, seq, opts, m)
-    refinement = refinement_record(cfg, m)
     if sfm is not None:
         from .sfm import set_metric_scale
 
@@ -431,13 +431,12 @@ def run_job(cfg: RunConfig) -> RunSummary:
     evaluated = (lambda rec: rec.depth_path is not None) if seq.has_depth else (lambda rec: False)
     state = ResumeState(out, fingerprint(cfg, seq, opts, m), cfg.resume, evaluated, cfg.evaluation.cost_volume_metrics,
                         aux=cfg.fuse_geometric, pred_dir=cfg.own_depth_dir)
-    extra = {"config": given, "depth_range": m.depth_range.as_dict(), "voxel_size": cfg.fusion.voxel_size, "fusion_max_depth": cfg.fusion.max_depth}
+    extra = {"config": given, "depth_range": m.depth_range.as_dict(), "voxel_size": cfg.fusion.voxel_size, "fusion_max_depth": cfg.fusion.max_depth,
+             **refinement_record(cfg, m)}
     if m.sfm is not None:
         extra["sfm"] = m.sfm.as_dict()
     if cfg.adaptation:
         extra["adaptation"] = cfg.adaptation
-    if refinement is not None:
-        extra["pose_refine"] = refinement
     state.prepare(m.untrained, extra=extra)
     est = OnlineDepthEstimator(m.model, m.prior, OnlineConfig(frames=cfg.frames, seed=cfg.seed, scene_scale=m.depth_range.scale),
                                device=device,
