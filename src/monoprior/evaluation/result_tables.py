@@ -195,13 +195,23 @@ def _bench_rows(results: dict) -> list[tuple[str, str, str]]:
     out.append((f"training step, {d['config']} {d['ablation']} {d['input']} batch {d['batch_size']}, {d['threads']} thread",
                 f"{fmt(d['step_tuples_per_s'], '{:.2f}')} tuples/s ({fmt(d['step_s'], '{:.1f}')} s per step); data loading "
                 f"alone {fmt(d['data_tuples_per_s'], '{:.1f}')} tuples/s", r["command"]))
+    r = need(results, "bench_pose_refine")
+    d = r["data"]
+    st = d.get("settings", {})
+    t, _, r_deg = str(st.get("noise", "")).partition(",")
+    out.append((f"`--refine-poses`: seconds to refine a rendered walk's jittered poses ({1000 * float(t or 0):g} mm and {r_deg}° per axis), "
+                f"{st.get('threads', 1)} thread", "; ".join(
+                    f"{x['size']}, {x['frames']} frames: {x['total_s']:.0f} s ({x['s_per_frame']:.2f} s per frame; features "
+                    f"{x['features_s']:.0f} s, matching {x['matching_s']:.0f} s, adjustment {x['adjustment_s']:.0f} s), relative "
+                    f"rotation error {x['rot_err_before_deg']:.2f}° -> {x['rot_err_after_deg']:.2f}°" for x in d["rows"]), r["command"]))
     return out
 
 
 @renderer("benchmarks")
 def benchmarks_table(results: dict) -> str:
     lines = ["| what | figure | command | machine |", "|---|---|---|---|"]
-    names = ("bench_geometric", "bench_pipeline", "bench_run_memory", "bench_fusion", "bench_synth", "bench_flip", "bench_train")
+    names = ("bench_geometric", "bench_pipeline", "bench_run_memory", "bench_fusion", "bench_synth", "bench_flip", "bench_train",
+             "bench_pose_refine")
     for (what, fig, cmd), name in zip(_bench_rows(results), names):
         r = results[name]
         m = r.get("machine") or {}
@@ -724,6 +734,53 @@ def rotation_jitter_check_table(results: dict) -> str:
     if pick:
         note += f" The rule picks {ROTATION_CHECK_LABELS[pick].partition(' (')[0]}: " + (
             "the rotation trigger joins `--smooth-poses auto`." if pick == "default-smoothed" else "`--smooth-poses auto` stays as it is.")
+    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+
+
+POSE_REFINE_LABELS = {"default": "`monoprior run SEQ` (the default)",
+                      "default-refined": "`monoprior run SEQ --refine-poses` (the default, its poses bundle-adjusted first)"}
+POSE_REFINE_SETS = (("fresh_rooms_j_posenoise", "fresh rooms J, 5 mm / 0.2° jitter"),
+                    ("fresh_rooms_j_rotjitter", "fresh rooms J, 0.2° rotation jitter"),
+                    ("fresh_rooms_j", "fresh rooms J, exact (guard)"), ("tum_val", "TUM fr1_xyz val (guard)"),
+                    ("record3d_door", "iPhone LiDAR door (guard)"))
+
+
+@renderer("pose_refine_check")
+def pose_refine_check_table(results: dict) -> str:
+    """Run's default with and without ``--refine-poses`` (``scripts/pose_refine_check.py``): per set AbsRel /
+    δ<1.25 % / scale MAD, the mean over the two perturbed sets (the rule's), what the refinement did
+    (the median correction and reprojection error over each set's sequences) and the pick."""
+    r = need(results, "pose_refine_check")
+    d = r["data"]
+    rows = d["rows"]
+    perturbed = [s for s, _ in POSE_REFINE_SETS[:2]]
+    lines = ["| run | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in POSE_REFINE_SETS)
+             + " | mean of the 2 perturbed |", "|" + "---|" * (len(POSE_REFINE_SETS) + 2)]
+    for name, label in POSE_REFINE_LABELS.items():
+        x = rows.get(name)
+        if x is None:
+            continue
+        p = [((x["sets"].get(s) or {}).get("prediction")) or {} for s, _ in POSE_REFINE_SETS]
+        vals = [((x["sets"].get(s) or {}).get("prediction") or {}).get("abs_rel") for s in perturbed]
+        mean = fmt(sum(vals) / len(vals), "{:.4f}") if all(v is not None for v in vals) else "–"
+        lines.append(f"| {label} | " + " | ".join(depth_cell(c) for c in p) + f" | {mean} |")
+    rec = d.get("refinement") or {}
+    parts = []
+    for s, t in POSE_REFINE_SETS:
+        rs = [x for x in rec.get(s, []) if x.get("refined")]
+        if rs:
+            rot = sorted(x["rotation_deg"] for x in rs)
+            before = sorted(x["reprojection_px"][0] for x in rs)
+            after = sorted(x["reprojection_px"][1] for x in rs)
+            secs = sorted(x["seconds"].get("total", 0.0) for x in rs)
+            mid = lambda v: v[len(v) // 2]  # noqa: E731
+            parts.append(f"{t} {mid(rot):.2f}° ({mid(before):.2f} -> {mid(after):.2f} px, {mid(secs):.0f} s)")
+    note = ("What the refinement did (median over each set's sequences: the median rotation correction, the median "
+            "reprojection error before and after, seconds): " + "; ".join(parts) + ".") if parts else ""
+    pick = d.get("pick")
+    if pick:
+        note += f" The rule picks {POSE_REFINE_LABELS[pick].partition(' (')[0]}: " + (
+            "`--refine-poses` becomes run's default." if pick == "default-refined" else "`--refine-poses` stays an option.")
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 

@@ -1,0 +1,93 @@
+"""Pose refinement (``monoprior run --refine-poses``): seconds per stage, and how far it brings jittered
+relative rotations back, on a rendered room.
+
+Usage: ``python benchmarks/bench_pose_refine.py [--frames 40] [--sizes 320x240,640x480] [--noise 0.002,0.2]
+[--threads 1] [--save [DIR]]``. Renders the built-in sample's room and walk (``monoprior synth``'s generator,
+DTD photo textures from ``../shared/data/textures_dtd`` when present) at each size, reads it with seeded
+pose noise (``--pose-noise``), and times ``monoprior.io.pose_refine.refine_poses`` with its defaults: frame
+decoding, SIFT features, sequential matching, the bundle adjustment (both rounds), and the whole; beside
+them the median error of the relative rotation between frames 3 apart before and after (degrees, against
+the rendered truth). Prints a Markdown table; ``--save`` writes ``results/bench_pose_refine.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from _save import add_save_option, save_benchmark
+
+DTD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "textures_dtd"
+
+
+def relative_rotation_error_deg(poses, truth, gap: int = 3) -> float:
+    import numpy as np
+
+    from monoprior.geometry.poses import so3_log_np
+
+    return float(np.median([np.degrees(np.linalg.norm(so3_log_np((truth[k, :3, :3].T @ truth[k + gap, :3, :3]).T
+                                                                  @ (poses[k, :3, :3].T @ poses[k + gap, :3, :3]))))
+                            for k in range(len(poses) - gap)]))
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--frames", type=int, default=40, help="the sample walk's own length (longer walks end at a wall)")
+    ap.add_argument("--sizes", default="320x240,640x480")
+    ap.add_argument("--noise", default="0.002,0.2", help="--pose-noise: metres, degrees per axis")
+    ap.add_argument("--threads", type=int, default=1)
+    add_save_option(ap, "bench_pose_refine")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
+    import dataclasses
+    import importlib.util
+
+    if importlib.util.find_spec("pycolmap") is None:
+        print("skip: --refine-poses needs pycolmap (pip install 'monoprior-fusion[sfm]')")
+        return 0
+    import numpy as np
+
+    from monoprior.io.pose_refine import PoseRefineOptions, refine_poses
+    from monoprior.io.readers import read_sequence
+    from monoprior.synthetic.generate import make_sequence, sample_config, write_sequence
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for size in args.sizes.split(","):
+            w, h = (int(v) for v in size.lower().split("x"))
+            base = sample_config()
+            scene = dataclasses.replace(base.scene, photo_dir=str(DTD), photo_prob=1.0) if DTD.is_dir() else base.scene
+            cfg = dataclasses.replace(base, width=w, height=h, frames=args.frames, scene=scene)
+            d = Path(tmp) / size
+            write_sequence(make_sequence(0, 0, cfg), d)
+            truth = np.stack([r.world_T_cam for r in read_sequence(d).records])
+            noisy = read_sequence(d, pose_noise=args.noise)
+            t0 = time.perf_counter()
+            refined, res = refine_poses(noisy, Path(tmp) / f"work_{size}", PoseRefineOptions(threads=args.threads))
+            total = time.perf_counter() - t0
+            given = np.stack([r.world_T_cam for r in noisy.records])
+            after = np.stack([r.world_T_cam for r in refined.records])
+            s = res.seconds
+            rows.append({"size": size, "frames": len(noisy), "decode_s": s.get("frames"), "features_s": s.get("features"),
+                         "matching_s": s.get("matching"), "adjustment_s": s.get("adjustment"), "total_s": total,
+                         "s_per_frame": total / len(noisy), "points": res.points, "observations": res.observations,
+                         "rot_err_before_deg": relative_rotation_error_deg(given, truth),
+                         "rot_err_after_deg": relative_rotation_error_deg(after, truth), "refined": res.refined})
+    load = os.getloadavg()[0]
+    print(f"\nPose refinement, pose noise {args.noise} (m, deg per axis), {args.threads} thread(s), load avg {load:.2f}\n")
+    print("| size | frames | decode s | features s | matching s | adjustment s | total s | s per frame | points | "
+          "relative rotation error deg (before -> after) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['size']} | {r['frames']} | {r['decode_s']} | {r['features_s']} | {r['matching_s']} | {r['adjustment_s']} | "
+              f"{r['total_s']:.1f} | {r['s_per_frame']:.2f} | {r['points']} | {r['rot_err_before_deg']:.3f} -> "
+              f"{r['rot_err_after_deg']:.3f} |")
+    save_benchmark(args, {"load_after": load, "rows": rows})
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
