@@ -39,6 +39,7 @@ import numpy as np
 from .atomic import write_json_atomic
 from .errors import InputError
 from .frame_selection import evenly_spaced
+from .sfm import match_sequential
 
 REFINE_VERSION = 1
 RECORD = "refined.json"  # under the work folder: the poses, their fingerprint and the result
@@ -250,15 +251,8 @@ def refine_poses(seq, work: str | Path, opts: PoseRefineOptions | None = None, l
         pycolmap.extract_features(db_path, images, image_names=members, camera_mode=pycolmap.CameraMode.SINGLE,
                                   reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu)
     seconds["features"] = round(time.perf_counter() - t, 2)
-    pairing = pycolmap.SequentialPairingOptions()
-    pairing.overlap = int(opts.overlap)
-    pairing.quadratic_overlap = True
-    pairing.loop_detection = False
-    match = pycolmap.FeatureMatchingOptions()
-    match.num_threads = int(opts.threads)
-    match.use_gpu = False
     t = time.perf_counter()
-    pycolmap.match_sequential(db_path, matching_options=match, pairing_options=pairing, device=pycolmap.Device.cpu)
+    match_sequential(pycolmap, db_path, opts.overlap, opts.threads)
     seconds["matching"] = round(time.perf_counter() - t, 2)
     db = pycolmap.Database.open(str(db_path))
     try:

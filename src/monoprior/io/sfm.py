@@ -213,6 +213,19 @@ def _fingerprint(path: Path, cfg: SfMConfig) -> dict:
     return json.loads(json.dumps(fp))  # as sfm.json stores it (tuples become lists)
 
 
+def match_sequential(pycolmap, db: Path, overlap: int, threads: int) -> None:
+    """pycolmap's sequential matching on the CPU, with geometric verification: each image with its next
+    ``overlap`` images and quadratic steps beyond, no loop detection (no vocabulary tree to download)."""
+    pairing = pycolmap.SequentialPairingOptions()
+    pairing.overlap = int(overlap)
+    pairing.quadratic_overlap = True
+    pairing.loop_detection = False
+    match = pycolmap.FeatureMatchingOptions()
+    match.num_threads = int(threads)
+    match.use_gpu = False
+    pycolmap.match_sequential(db, matching_options=match, pairing_options=pairing, device=pycolmap.Device.cpu)
+
+
 def run_sfm(path: str | Path, root: str | Path, cfg: SfMConfig | None = None, log=None) -> SfMResult:
     """Frames, SfM and the models under ``root`` (module docstring); reused when ``root/sfm.json``
     was made from the same input with the same options."""
@@ -252,15 +265,8 @@ def run_sfm(path: str | Path, root: str | Path, cfg: SfMConfig | None = None, lo
     pycolmap.extract_features(db, images, image_names=frames, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
                               extraction_options=ext, device=pycolmap.Device.cpu)
     seconds["features"] = time.perf_counter() - t
-    pairing = pycolmap.SequentialPairingOptions()
-    pairing.overlap = int(cfg.overlap)
-    pairing.quadratic_overlap = True
-    pairing.loop_detection = False
-    match = pycolmap.FeatureMatchingOptions()
-    match.num_threads = int(cfg.threads)
-    match.use_gpu = False
     t = time.perf_counter()
-    pycolmap.match_sequential(db, matching_options=match, pairing_options=pairing, device=pycolmap.Device.cpu)
+    match_sequential(pycolmap, db, cfg.overlap, cfg.threads)
     seconds["matching"] = time.perf_counter() - t
     opts = pycolmap.IncrementalPipelineOptions()
     opts.num_threads = int(cfg.threads)
@@ -335,5 +341,5 @@ def sparse_depths(model_dir: str | Path) -> dict[str, tuple[np.ndarray, np.ndarr
     return out
 
 
-__all__ = ["IMAGE_SUFFIXES", "SfMConfig", "SfMResult", "VIDEO_SUFFIXES", "is_unposed_input", "link_images", "run_sfm",
+__all__ = ["IMAGE_SUFFIXES", "SfMConfig", "SfMResult", "VIDEO_SUFFIXES", "is_unposed_input", "link_images", "match_sequential", "run_sfm",
            "sample_video", "sparse_depths"]
