@@ -190,6 +190,8 @@ def open_input(cfg: RunConfig):
             raise InputError(out, "--out exists and is not a folder")
         log = (lambda s: print(f"monoprior run: {s}", file=sys.stderr)) if cfg.progress else None
         seq, sfm = open_unposed(cfg, log=log)
+        if cfg.poses.refine:
+            print("monoprior run: --refine-poses: the SfM poses are bundle-adjusted already; left as they are", file=sys.stderr)
         return seq, cfg.reader.options(), sfm
     seq, opts = open_sequence(cfg)
     return seq, opts, None
