@@ -56,15 +56,18 @@ GUARD_TOLERANCE = 0.003
 def check_sets() -> dict:
     """The five sets of the module docstring, as ``monoprior run`` reads them."""
     from clip_gate import fresh_batch, room_sets  # scripts/clip_gate.py, beside this script
-    from monoprior.io.datasplit import load_split
+    from monoprior.io.datasplit import load_split, refuse_test_folders
     from monoprior.pipeline.validation import validation_sets, with_reader_option
 
     split = load_split(REPO / "configs" / "data_split.json")
     first, _ = fresh_batch("J")
     rooms, _ = room_sets(split, REPO, first, ROOMS)
     v = validation_sets(split, REPO, only=["tum_val", "record3d_door"]).sets
-    return {**{name: with_reader_option(rooms, "pose_noise", noise) for name, noise in PERTURBED.items()},
+    sets = {**{name: with_reader_option(rooms, "pose_noise", noise) for name, noise in PERTURBED.items()},
             "fresh_rooms_j": rooms, "tum_val": v["tum_val"], "record3d_door": v["record3d_door"]}
+    # a test set's sequence chooses nothing: refused in one line before anything of it is read
+    refuse_test_folders([vs.sequence for seqs in sets.values() for vs in seqs], "used to choose whether run refines poses", REPO)
+    return sets
 
 
 def refinement_records(runs: Path, sets: dict) -> dict:

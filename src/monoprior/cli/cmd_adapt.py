@@ -83,6 +83,8 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
         torch.set_num_threads(int(run_cfg.threads))
     device = resolve_device(run_cfg.device)
     seq, opts = open_sequence(run_cfg)
+    if run_cfg.poses.refine:  # the pose refinement's minutes are not the adaptation's budget (--adapt-time)
+        started = time.perf_counter()
     m = load_models(run_cfg, device, seq)
     m.model.flip_average = False  # the adaptation fits the network itself; a run's --flip averages the adapted one
     if m.untrained or m.weights_path is None:

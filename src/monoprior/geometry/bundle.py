@@ -23,23 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.sparse import coo_matrix
+from scipy.spatial.transform import Rotation
 
 from .poses import so3_exp_np, so3_log_np
-
-
-def _rotvecs_to_matrices(w_n3: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula for many rotation vectors at once: (n, 3) -> (n, 3, 3)."""
-    theta = np.linalg.norm(w_n3, axis=1)
-    small = theta < 1e-12
-    safe = np.where(small, 1.0, theta)
-    k = w_n3 / safe[:, None]
-    K = np.zeros((len(w_n3), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    s, c = np.sin(theta)[:, None, None], (1.0 - np.cos(theta))[:, None, None]
-    R = np.eye(3)[None] + s * K + c * (K @ K)
-    R[small] = np.eye(3)
-    return R
 
 
 def project_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np.ndarray, X_m3: np.ndarray,
@@ -134,7 +120,7 @@ def bundle_adjust_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np
 
     def poses(x):
         T = T0.copy()
-        T[:, :3, :3] = R0 @ _rotvecs_to_matrices(x[:3 * n_cam].reshape(n_cam, 3))
+        T[:, :3, :3] = R0 @ Rotation.from_rotvec(x[:3 * n_cam].reshape(n_cam, 3)).as_matrix()
         T[:, :3, 3] = C0 + x[3 * n_cam:6 * n_cam].reshape(n_cam, 3)
         return T
 

@@ -116,7 +116,8 @@ def _need_pycolmap():
 
 def _fingerprint(seq, opts: PoseRefineOptions) -> str:
     h = hashlib.sha256()
-    h.update(json.dumps({"version": REFINE_VERSION, "options": asdict(opts), "format": seq.format}, sort_keys=True).encode())
+    options = {k: v for k, v in asdict(opts).items() if k != "threads"}  # the threads change the time, not the poses
+    h.update(json.dumps({"version": REFINE_VERSION, "options": options, "format": seq.format}, sort_keys=True).encode())
     for r in seq.records:
         h.update(r.frame_id.encode())
         h.update(np.ascontiguousarray(r.world_T_cam, np.float64).tobytes())
@@ -130,7 +131,7 @@ def apply_poses(seq, world_T_cam_n44: np.ndarray, note: str):
     return replace(seq, records=recs, notes=[*seq.notes, note])
 
 
-def _tracks(db_path: Path, n_images_by_id: dict, min_track: int):
+def _tracks(db_path: Path, image_ids: dict, min_track: int):
     """``(obs_image_id, obs_uv, obs_track, n_tracks)`` from the verified matches of a COLMAP database."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
@@ -138,7 +139,7 @@ def _tracks(db_path: Path, n_images_by_id: dict, min_track: int):
     pycolmap = _need_pycolmap()
     db = pycolmap.Database.open(str(db_path))
     try:
-        ids = sorted(n_images_by_id)
+        ids = sorted(image_ids)
         kps = {i: np.asarray(db.read_keypoints(i))[:, :2] - 0.5 for i in ids}  # COLMAP's pixel centres are at +0.5
         offset, total = {}, 0
         for i in ids:
@@ -262,7 +263,10 @@ def refine_poses(seq, work: str | Path, opts: PoseRefineOptions | None = None, l
     obs_img, obs_uv, obs_track, n_tracks = _tracks(db_path, image_ids, opts.min_track)
     cam_names = sorted(image_ids.values())
     cam_of_name = {n: k for k, n in enumerate(cam_names)}
-    obs_cam = np.array([cam_of_name[image_ids[int(i)]] for i in obs_img], int)
+    cam_of_id = np.full(max(image_ids) + 1, -1)
+    for i, n in image_ids.items():
+        cam_of_id[i] = cam_of_name[n]
+    obs_cam = cam_of_id[obs_img.astype(int)]
     T0 = np.stack([seq.records[index_of[n]].world_T_cam for n in cam_names]).astype(float)
     K_n33 = np.stack([Ks[n] for n in cam_names])
     t = time.perf_counter()
