@@ -31,6 +31,10 @@ guard cell is above the default's by more than 0.003 (the adaptation's run-to-ru
 README's seeds table); otherwise it stays an option. Each set's cell is the frame-weighted mean over its
 sequences, as in every check. No test set is read.
 
+The refined row's TUM and iPhone cells were measured again after a review found that the refinement's
+minutes (176 s and 213 s there) had counted against the adaptation's 300 s budget; the budget now starts
+after the refinement. On the rooms it took 7-47 s of the budget; their cells were not measured again.
+
     OMP_NUM_THREADS=1 python scripts/pose_refine_check.py [--rows default,default-refined] [--sets a,b]
 
 Writes results/pose_refine_check.json (the cells, each refined run's record, the pick) and prints the pick.
