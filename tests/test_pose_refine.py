@@ -11,7 +11,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from monoprior.geometry.bundle import bundle_adjust_np, interpolate_corrections_np, project_np, triangulate_tracks_np
+from monoprior.geometry.bundle import (bundle_adjust_np, interpolate_corrections_np, project_np, projection_jacobians_np,
+                                      triangulate_tracks_np)
 from monoprior.geometry.poses import so3_exp_np, so3_log_np
 
 K = np.array([[300.0, 0.0, 159.5], [0.0, 300.0, 119.5], [0.0, 0.0, 1.0]])
@@ -77,6 +78,31 @@ def test_triangulation_recovers_exact_points_and_refuses_points_behind_or_withou
     uv3 = np.array([[10.0, 119.5], [310.0, 119.5]])  # a ray to the left from camera 0, to the right from camera 1
     _, ok3 = triangulate_tracks_np(T[:2], Ks[:2], cam3, pt3, uv3, 1)
     assert not ok3.any()
+
+
+def test_projection_jacobians_match_finite_differences_of_the_projection(scene):
+    T, X = scene
+    Ks = np.tile(K, (len(T), 1, 1))
+    Ks[:, 0, 1] = 0.7  # a skewed K too
+    cam, pt = np.array([0, 3, 7, 11]), np.array([5, 40, 200, 599])
+    uv, z, Jc, Jp = projection_jacobians_np(T, Ks, cam, X, pt)
+    assert np.allclose(uv, project_np(T, Ks, cam, X, pt)[0]) and (z > 0).all()
+    eps = 1e-6
+    for k in range(6):  # the camera's local correction: R exp(w), C + dC
+        d = np.zeros(6)
+        d[k] = eps
+        Tp, Tm = T.copy(), T.copy()
+        Tp[:, :3, :3], Tm[:, :3, :3] = T[:, :3, :3] @ so3_exp_np(d[:3]), T[:, :3, :3] @ so3_exp_np(-d[:3])
+        Tp[:, :3, 3] += d[3:]
+        Tm[:, :3, 3] -= d[3:]
+        fd = (project_np(Tp, Ks, cam, X, pt)[0] - project_np(Tm, Ks, cam, X, pt)[0]) / (2 * eps)
+        assert np.allclose(Jc[:, :, k], fd, rtol=1e-5, atol=1e-4)
+    for k in range(3):
+        Xp, Xm = X.copy(), X.copy()
+        Xp[:, k] += eps
+        Xm[:, k] -= eps
+        fd = (project_np(T, Ks, cam, Xp, pt)[0] - project_np(T, Ks, cam, Xm, pt)[0]) / (2 * eps)
+        assert np.allclose(Jp[:, :, k], fd, rtol=1e-5, atol=1e-4)
 
 
 def test_bundle_adjustment_makes_jittered_rotations_agree_and_keeps_the_given_frame(scene):

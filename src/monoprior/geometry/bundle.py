@@ -7,10 +7,11 @@ images: :func:`triangulate_tracks_np` places each track's point from the given p
 :func:`bundle_adjust_np` moves poses and points to minimise the robust reprojection error plus a
 prior that holds every pose near its given value:
 
-    sum_obs rho(|pi(K_c, R_c^T (X_p - C_c)) - uv|^2)  +  sum_c |w_c / sigma_rot|^2 + |dC_c / sigma_centre|^2
+    sum_obs rho(|pi(K_c, R_c^T (X_p - C_c)) - uv|^2)  +  1/2 sum_c |w_c / sigma_rot|^2 + |dC_c / sigma_centre|^2
 
 with ``R_c = R0_c exp(w_c)`` (a correction in the camera's own axes), ``C_c = C0_c + dC_c`` (the
-camera centre, world units), ``rho`` scipy's ``soft_l1`` at ``loss_px`` pixels. The prior fixes the
+camera centre, world units), ``rho(s) = f^2 (sqrt(1 + s / f^2) - 1)`` the soft-L1 loss of one
+observation's squared pixel error at ``f = loss_px`` (quadratic below ``f``, linear above). The prior fixes the
 gauge (the world frame and its metric scale stay the given poses'), and a frame without
 observations keeps its given pose. OpenCV camera axes, pixel centres at integers
 (:mod:`monoprior.geometry.camera`). Pure numpy / scipy.
@@ -21,7 +22,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.optimize import least_squares
+from scipy.linalg import cho_factor, cho_solve
 from scipy.sparse import coo_matrix
 from scipy.spatial.transform import Rotation
 
@@ -94,6 +95,33 @@ def triangulate_tracks_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_ca
     return X, ok
 
 
+def _skew(v):
+    z = np.zeros(v.shape[:-1])
+    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1), np.stack([v[..., 2], z, -v[..., 0]], -1),
+                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+
+
+def projection_jacobians_np(world_T_cam_n44, K_n33, obs_cam, X_m3, obs_pt):
+    """``(uv_o2, z_o, J_cam_o26, J_pt_o23)``: each observation's pixel, depth, and the pixel's derivatives
+    by its camera's local correction ``(w, dC)`` (``R <- R exp(w)``, ``C <- C + dC``) and by its point."""
+    R = world_T_cam_n44[obs_cam, :3, :3]
+    Xc = np.einsum("oji,oj->oi", R, X_m3[obs_pt] - world_T_cam_n44[obs_cam, :3, 3])
+    Kc = K_n33[obs_cam]
+    z = Xc[:, 2]
+    iz = 1.0 / np.where(np.abs(z) < 1e-12, 1e-12, z)
+    x, y = Xc[:, 0] * iz, Xc[:, 1] * iz
+    fx, s, fy = Kc[:, 0, 0], Kc[:, 0, 1], Kc[:, 1, 1]
+    uv = np.stack([fx * x + s * y + Kc[:, 0, 2], fy * y + Kc[:, 1, 2]], 1)
+    zero = np.zeros_like(z)
+    d_uv_Xc = np.stack([np.stack([fx * iz, s * iz, -(fx * x + s * y) * iz], 1),
+                        np.stack([zero, fy * iz, -fy * y * iz], 1)], 1)  # (o, 2, 3)
+    Rt = np.swapaxes(R, 1, 2)
+    J_pt = d_uv_Xc @ Rt
+    # R exp(w): Xc <- exp(-w) Xc = Xc + Xc x w, so dXc/dw = [Xc]x
+    J_cam = np.concatenate([d_uv_Xc @ _skew(Xc), -J_pt], 2)
+    return uv, z, J_cam, J_pt
+
+
 @dataclass(frozen=True)
 class BundleResult:
     world_T_cam_n44: np.ndarray  # the adjusted poses
@@ -102,54 +130,111 @@ class BundleResult:
     reproj_after_px: float  # median after the adjustment
     rotation_deg_n: np.ndarray  # each camera's correction, degrees
     centre_shift_n: np.ndarray  # each camera's centre shift, world units
-    nfev: int
-    converged: bool
+    iterations: int  # Levenberg-Marquardt steps tried (accepted or not)
+    converged: bool  # the cost's relative decrease fell below ftol (not the iteration cap)
+
+
+def _robust_cost(r_o2, loss_px):
+    s = np.sum(r_o2 * r_o2, 1) / loss_px**2
+    return loss_px**2 * np.sum(np.sqrt(1.0 + s) - 1.0), 1.0 / np.sqrt(1.0 + s)  # soft-L1 and its weight
 
 
 def bundle_adjust_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np.ndarray, obs_pt: np.ndarray,
                      obs_uv: np.ndarray, X_m3: np.ndarray, sigma_rot_rad: float, sigma_centre: float,
-                     loss_px: float = 1.0, max_nfev: int = 25, ftol: float = 1e-4) -> BundleResult:
+                     loss_px: float = 1.0, max_iterations: int = 50, ftol: float = 1e-6) -> BundleResult:
     """Poses and points that minimise the module docstring's cost (every camera's K fixed).
 
     ``sigma_rot_rad`` and ``sigma_centre`` (world units) are how far the given poses are taken to be
-    off; a camera that no observation sees stays where it is."""
+    off; a camera that no observation sees stays where it is. Levenberg-Marquardt on the robust
+    (iteratively reweighted) Gauss-Newton system with analytic Jacobians, the points eliminated by
+    their Schur complement so that each step solves a dense ``6 n_cam`` system by Cholesky (scipy's
+    ``least_squares`` has no such solver; its iterative one took over 90 % of the time here)."""
     T0 = np.asarray(world_T_cam_n44, float)
-    n_cam, n_pt, n_obs = len(T0), len(X_m3), len(obs_uv)
+    n_cam, n_pt = len(T0), len(X_m3)
     obs_cam, obs_pt = np.asarray(obs_cam, int), np.asarray(obs_pt, int)
+    obs_uv = np.asarray(obs_uv, float)
     R0, C0 = T0[:, :3, :3], T0[:, :3, 3]
+    w_rows = np.broadcast_to((6 * obs_cam)[:, None, None] + np.arange(6)[None, :, None], (len(obs_cam), 6, 3)).ravel()
+    w_cols = np.broadcast_to((3 * obs_pt)[:, None, None] + np.arange(3)[None, None, :], (len(obs_pt), 6, 3)).ravel()
 
-    def poses(x):
+    def corrections(R, C):
+        return Rotation.from_matrix(np.swapaxes(R0, 1, 2) @ R).as_rotvec(), C - C0
+
+    def cost(R, C, X):
         T = T0.copy()
-        T[:, :3, :3] = R0 @ Rotation.from_rotvec(x[:3 * n_cam].reshape(n_cam, 3)).as_matrix()
-        T[:, :3, 3] = C0 + x[3 * n_cam:6 * n_cam].reshape(n_cam, 3)
-        return T
+        T[:, :3, :3], T[:, :3, 3] = R, C
+        uv, _ = project_np(T, K_n33, obs_cam, X, obs_pt)
+        w, dc = corrections(R, C)
+        data, _ = _robust_cost(uv - obs_uv, loss_px)
+        return data + 0.5 * (np.sum(w**2) / sigma_rot_rad**2 + np.sum(dc**2) / sigma_centre**2), uv
 
-    def residuals(x):
-        uv, _ = project_np(poses(x), K_n33, obs_cam, x[6 * n_cam:].reshape(n_pt, 3), obs_pt)
-        return np.concatenate([(uv - obs_uv).ravel(), x[:3 * n_cam] / sigma_rot_rad, x[3 * n_cam:6 * n_cam] / sigma_centre])
+    def median_px(uv):
+        return float(np.median(np.linalg.norm(uv - obs_uv, axis=1))) if len(obs_uv) else 0.0
 
-    # sparsity: an observation's two rows depend on its camera's 6 and its point's 3 parameters
-    o = np.arange(n_obs)
-    r = np.repeat(np.stack([2 * o, 2 * o + 1], 1), 9, axis=1).ravel()
-    cols = np.concatenate([obs_cam[:, None] * 3 + np.arange(3), 3 * n_cam + obs_cam[:, None] * 3 + np.arange(3),
-                           6 * n_cam + obs_pt[:, None] * 3 + np.arange(3)], 1)
-    c = np.tile(cols, (1, 2)).ravel()
-    prior_rows = 2 * n_obs + np.arange(6 * n_cam)
-    sparsity = coo_matrix((np.ones(len(r) + 6 * n_cam), (np.r_[r, prior_rows], np.r_[c, np.arange(6 * n_cam)])),
-                          shape=(2 * n_obs + 6 * n_cam, 6 * n_cam + 3 * n_pt)).tocsr()
-    sparsity.data[:] = 1
-    x0 = np.concatenate([np.zeros(6 * n_cam), np.asarray(X_m3, float).ravel()])
-    before = float(np.median(np.linalg.norm(residuals(x0)[:2 * n_obs].reshape(-1, 2), axis=1))) if n_obs else 0.0
-    # scale each parameter by its prior (rotations in sigma_rot, centres in sigma_centre) so the trust region is even
-    scale = np.concatenate([np.full(3 * n_cam, sigma_rot_rad), np.full(3 * n_cam, sigma_centre),
-                            np.full(3 * n_pt, max(sigma_centre, 1e-9))])
-    res = least_squares(residuals, x0, jac_sparsity=sparsity, loss="soft_l1", f_scale=float(loss_px), x_scale=scale,
-                        method="trf", tr_solver="lsmr", max_nfev=int(max_nfev), ftol=float(ftol))
-    T = poses(res.x)
-    w = res.x[:3 * n_cam].reshape(n_cam, 3)
-    after = float(np.median(np.linalg.norm(res.fun[:2 * n_obs].reshape(-1, 2), axis=1))) if n_obs else 0.0
-    return BundleResult(T, res.x[6 * n_cam:].reshape(n_pt, 3), before, after, np.degrees(np.linalg.norm(w, axis=1)),
-                        np.linalg.norm(res.x[3 * n_cam:6 * n_cam].reshape(n_cam, 3), axis=1), int(res.nfev), bool(res.status > 0))
+    R, C, X = R0.copy(), C0.copy(), np.asarray(X_m3, float).copy()
+    f, uv = cost(R, C, X)
+    before = median_px(uv)
+    lam, it, converged = 1e-3, 0, len(obs_uv) == 0
+    prior_h = np.r_[np.full(3, 1.0 / sigma_rot_rad**2), np.full(3, 1.0 / sigma_centre**2)]
+    while it < max_iterations and not converged:
+        T = T0.copy()
+        T[:, :3, :3], T[:, :3, 3] = R, C
+        uv, _, Jc, Jp = projection_jacobians_np(T, K_n33, obs_cam, X, obs_pt)
+        r = uv - obs_uv
+        _, wgt = _robust_cost(r, loss_px)
+        Jcw, Jpw = Jc * wgt[:, None, None], Jp * wgt[:, None, None]
+        U = np.zeros((n_cam, 6, 6))
+        np.add.at(U, obs_cam, np.swapaxes(Jcw, 1, 2) @ Jc)
+        V = np.zeros((n_pt, 3, 3))
+        np.add.at(V, obs_pt, np.swapaxes(Jpw, 1, 2) @ Jp)
+        W = np.swapaxes(Jcw, 1, 2) @ Jp  # (o, 6, 3): camera-point blocks, one per observation
+        W_sp = coo_matrix((W.ravel(), (w_rows, w_cols)), shape=(6 * n_cam, 3 * n_pt)).tocsr()
+        wr, dc = corrections(R, C)
+        gc = np.zeros((n_cam, 6))
+        np.add.at(gc, obs_cam, np.einsum("oki,ok->oi", Jcw, r))
+        gc += np.c_[wr / sigma_rot_rad**2, dc / sigma_centre**2]
+        gp = np.zeros((n_pt, 3))
+        np.add.at(gp, obs_pt, np.einsum("oki,ok->oi", Jpw, r))
+        U += prior_h[None, :, None] * np.eye(6)[None]
+        while it < max_iterations:
+            it += 1
+            Ud = U + lam * np.diagonal(U, axis1=1, axis2=2)[:, :, None] * np.eye(6)
+            Vd = V + (lam * np.diagonal(V, axis1=1, axis2=2) + 1e-12)[:, :, None] * np.eye(3)
+            Vinv = np.linalg.inv(Vd)
+            # reduced camera system: S = U - W V^-1 W^T (scipy.sparse sums each point's observation pairs)
+            Y = W @ Vinv[obs_pt]
+            S = -(coo_matrix((Y.ravel(), (w_rows, w_cols)), shape=W_sp.shape).tocsr() @ W_sp.T).toarray()
+            S = S.reshape(n_cam, 6, n_cam, 6)
+            S[np.arange(n_cam), :, np.arange(n_cam), :] += Ud
+            S = S.reshape(6 * n_cam, 6 * n_cam)
+            Vg = np.einsum("pij,pj->pi", Vinv, gp)
+            rhs = -gc.copy()
+            np.add.at(rhs, obs_cam, np.einsum("oij,oj->oi", W, Vg[obs_pt]))
+            try:
+                step_c = cho_solve(cho_factor(S), rhs.ravel()).reshape(n_cam, 6)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            wtd = np.zeros((n_pt, 3))
+            np.add.at(wtd, obs_pt, np.einsum("oji,oj->oi", W, step_c[obs_cam]))
+            step_p = -Vg - np.einsum("pij,pj->pi", Vinv, wtd)
+            R1 = R @ Rotation.from_rotvec(step_c[:, :3]).as_matrix()
+            C1, X1 = C + step_c[:, 3:], X + step_p
+            f1, uv1 = cost(R1, C1, X1)
+            if np.isfinite(f1) and f1 < f:
+                converged = (f - f1) <= ftol * f
+                R, C, X, f, uv = R1, C1, X1, f1, uv1
+                lam = max(lam / 3.0, 1e-9)
+                break
+            lam *= 4.0
+            if lam > 1e8:  # no step lowers the cost: at a minimum
+                converged = True
+                break
+    w, dc = corrections(R, C)
+    T = T0.copy()
+    T[:, :3, :3], T[:, :3, 3] = R, C
+    return BundleResult(T, X, before, median_px(uv), np.degrees(np.linalg.norm(w, axis=1)), np.linalg.norm(dc, axis=1),
+                        it, bool(converged))
 
 
 def interpolate_corrections_np(world_T_cam_given_n44: np.ndarray, adjusted: dict[int, np.ndarray]) -> np.ndarray:

@@ -60,11 +60,11 @@ class PoseRefineOptions:
     loss_px: float = 1.0  # robust loss scale, pixels at the matched size
     outlier_px: float = 3.0  # observations further off than this after the first round are dropped for the second
     min_frame_observations: int = 15  # a frame left with fewer keeps its given pose
-    max_nfev: int = 25
+    max_iterations: int = 50  # Levenberg-Marquardt steps per adjustment round
     threads: int = 1
 
     def __post_init__(self):
-        for name in ("max_frames", "max_side", "max_features", "overlap", "min_track", "min_points", "max_nfev", "threads",
+        for name in ("max_frames", "max_side", "max_features", "overlap", "min_track", "min_points", "max_iterations", "threads",
                      "min_frame_observations"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"pose refinement {name} must be >= 1, got {getattr(self, name)}")
@@ -281,7 +281,7 @@ def refine_poses(seq, work: str | Path, opts: PoseRefineOptions | None = None, l
 
     def adjust(X0, use):
         return bundle_adjust_np(T0, K_n33, obs_cam[use], obs_pt[use], obs_uv[use], X0, np.radians(opts.sigma_rot_deg),
-                                opts.sigma_centre_m, loss_px=opts.loss_px, max_nfev=opts.max_nfev)
+                                opts.sigma_centre_m, loss_px=opts.loss_px, max_iterations=opts.max_iterations)
 
     # two rounds: the observations the first leaves more than outlier_px off are dropped, and so are the
     # observations of a frame left with fewer than min_frame_observations (it keeps its given pose)
