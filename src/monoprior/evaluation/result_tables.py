@@ -784,6 +784,41 @@ def pose_refine_check_table(results: dict) -> str:
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
+POSE_ACCURACY_SETS = (("fresh_rooms_k_posenoise", "fresh rooms K, 5 mm / 0.2° jitter"),
+                      ("fresh_rooms_k_rotjitter", "fresh rooms K, 0.2° rotation jitter"),
+                      ("fresh_rooms_k_posedrift", "fresh rooms K, drift"))
+POSE_ACCURACY_LABELS = {"given": "the poses as given", "schur": "refined (the solver run uses: Levenberg-Marquardt, Schur complement)",
+                        "scipy": "refined with scipy's `least_squares` (the solver before)"}
+
+
+@renderer("pose_refine_accuracy")
+def pose_refine_accuracy_table(results: dict) -> str:
+    """How close ``--refine-poses`` brings perturbed poses to the truth (``scripts/pose_refine_accuracy.py``):
+    per set the mean over its rooms of the median relative rotation / centre error between frames
+    three apart, and the adjustment's mean seconds; a row per solver and the poses as given."""
+    r = need(results, "pose_refine_accuracy")
+    d = r["data"]
+    rows = d["rows"]
+    lines = ["| poses | " + " | ".join(f"{t}: rotation ° / centre mm / adjustment s" for _, t in POSE_ACCURACY_SETS) + " |",
+             "|" + "---|" * (len(POSE_ACCURACY_SETS) + 1)]
+    first = next((rows[n] for n in ("schur", "scipy") if n in rows), None)
+    if first is not None:
+        lines.append(f"| {POSE_ACCURACY_LABELS['given']} | " + " | ".join(
+            f"{fmt(first[s]['summary']['rot_before_deg'], '{:.3f}')} / {fmt(first[s]['summary']['centre_before_mm'], '{:.2f}')} / –"
+            if s in first else "–" for s, _ in POSE_ACCURACY_SETS) + " |")
+    for name in ("schur", "scipy"):
+        x = rows.get(name)
+        if x is None:
+            continue
+        lines.append(f"| {POSE_ACCURACY_LABELS[name]} | " + " | ".join(
+            f"{fmt(x[s]['summary']['rot_after_deg'], '{:.3f}')} / {fmt(x[s]['summary']['centre_after_mm'], '{:.2f}')} / "
+            f"{fmt(x[s]['summary']['adjustment_s'], '{:.1f}')}" if s in x else "–" for s, _ in POSE_ACCURACY_SETS) + " |")
+    pick = d.get("pick")
+    note = ({"schur": "The rule keeps the Levenberg-Marquardt solver.", "scipy": "The rule brings scipy's solver back."}.get(pick)
+            or "Not every cell is measured yet.")
+    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+
+
 CAMERA_EFFECTS_SETS = (("fresh_rooms_g", "fresh rooms G, as rendered"), ("fresh_rooms_g_effects", "fresh rooms G, camera effects"))
 
 
