@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
-from scipy.sparse import coo_matrix
+from scipy.sparse import bsr_matrix, csr_matrix
 from scipy.spatial.transform import Rotation
 
 from .poses import so3_exp_np, so3_log_np
@@ -139,6 +139,70 @@ def _robust_cost(r_o2, loss_px):
     return loss_px**2 * np.sum(np.sqrt(1.0 + s) - 1.0), 1.0 / np.sqrt(1.0 + s)  # soft-L1 and its weight
 
 
+class _Normal:
+    """The robust Gauss-Newton system of one linearisation, by blocks: ``U`` (camera 6x6, the prior's
+    diagonal included), ``V`` (point 3x3), ``W`` (one camera-point 6x3 block per observation), the
+    gradients ``gc`` / ``gp``; :meth:`step` solves it damped, the points eliminated."""
+
+    def __init__(self, layout: "_Layout", Jc, Jp, r, wgt, prior_grad, prior_h):
+        Jcw, Jpw = Jc * wgt[:, None, None], Jp * wgt[:, None, None]
+        self.lay = layout
+        self.U = layout.by_cam(np.swapaxes(Jcw, 1, 2) @ Jc) + prior_h[None, :, None] * np.eye(6)[None]
+        self.V = layout.by_pt(np.swapaxes(Jpw, 1, 2) @ Jp)
+        self.W = np.swapaxes(Jcw, 1, 2) @ Jp
+        self.Wt = layout.point_major(np.swapaxes(self.W, 1, 2))
+        self.gc = layout.by_cam(np.einsum("oki,ok->oi", Jcw, r)) + prior_grad
+        self.gp = layout.by_pt(np.einsum("oki,ok->oi", Jpw, r))
+
+    def step(self, lam: float):
+        """``(camera steps n x 6, point steps p x 3)`` with Marquardt damping ``lam``, or None where the
+        reduced system is not positive definite."""
+        lay, W = self.lay, self.W
+        n = len(self.U)
+        Ud = self.U + lam * np.diagonal(self.U, axis1=1, axis2=2)[:, :, None] * np.eye(6)
+        Vd = self.V + (lam * np.diagonal(self.V, axis1=1, axis2=2) + 1e-12)[:, :, None] * np.eye(3)
+        Vinv = np.linalg.inv(Vd)
+        # reduced camera system S = U - W V^-1 W^T: scipy's block-sparse product sums each point's pairs
+        S = -(lay.camera_major(W @ Vinv[lay.obs_pt]) @ self.Wt).toarray().reshape(n, 6, n, 6)
+        S[np.arange(n), :, np.arange(n), :] += Ud
+        Vg = np.einsum("pij,pj->pi", Vinv, self.gp)
+        rhs = lay.by_cam(np.einsum("oij,oj->oi", W, Vg[lay.obs_pt])) - self.gc
+        try:
+            step_c = cho_solve(cho_factor(S.reshape(6 * n, 6 * n)), rhs.ravel()).reshape(n, 6)
+        except np.linalg.LinAlgError:
+            return None
+        wtd = lay.by_pt(np.einsum("oji,oj->oi", W, step_c[lay.obs_cam]))
+        return step_c, -Vg - np.einsum("pij,pj->pi", Vinv, wtd)
+
+
+class _Layout:
+    """Where each observation's blocks go: sums by camera and by point, and the block-sparse
+    camera-point matrices (camera-major 6x3 blocks, point-major 3x6)."""
+
+    def __init__(self, obs_cam, obs_pt, n_cam: int, n_pt: int):
+        self.obs_cam, self.obs_pt, self.n_cam, self.n_pt = obs_cam, obs_pt, n_cam, n_pt
+        o = np.arange(len(obs_cam))
+        self._sum_cam = csr_matrix((np.ones(len(o)), (obs_cam, o)), shape=(n_cam, len(o)))
+        self._sum_pt = csr_matrix((np.ones(len(o)), (obs_pt, o)), shape=(n_pt, len(o)))
+        self._cam_order, self._pt_order = np.lexsort((obs_pt, obs_cam)), np.lexsort((obs_cam, obs_pt))
+        self._cam_ptr = np.r_[0, np.cumsum(np.bincount(obs_cam, minlength=n_cam))]
+        self._pt_ptr = np.r_[0, np.cumsum(np.bincount(obs_pt, minlength=n_pt))]
+
+    def by_cam(self, v):
+        return (self._sum_cam @ v.reshape(len(v), -1)).reshape((self.n_cam, *v.shape[1:]))
+
+    def by_pt(self, v):
+        return (self._sum_pt @ v.reshape(len(v), -1)).reshape((self.n_pt, *v.shape[1:]))
+
+    def camera_major(self, blocks_o63):
+        k = self._cam_order
+        return bsr_matrix((blocks_o63[k], self.obs_pt[k], self._cam_ptr), shape=(6 * self.n_cam, 3 * self.n_pt))
+
+    def point_major(self, blocks_o36):
+        k = self._pt_order
+        return bsr_matrix((blocks_o36[k], self.obs_cam[k], self._pt_ptr), shape=(3 * self.n_pt, 6 * self.n_cam))
+
+
 def bundle_adjust_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np.ndarray, obs_pt: np.ndarray,
                      obs_uv: np.ndarray, X_m3: np.ndarray, sigma_rot_rad: float, sigma_centre: float,
                      loss_px: float = 1.0, max_iterations: int = 50, ftol: float = 1e-6) -> BundleResult:
@@ -148,22 +212,27 @@ def bundle_adjust_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np
     off; a camera that no observation sees stays where it is. Levenberg-Marquardt on the robust
     (iteratively reweighted) Gauss-Newton system with analytic Jacobians, the points eliminated by
     their Schur complement so that each step solves a dense ``6 n_cam`` system by Cholesky (scipy's
-    ``least_squares`` has no such solver; its iterative one took over 90 % of the time here)."""
+    ``least_squares`` has no such solver; its iterative one took over 90 % of the time here). The
+    rotation prior is linearised with an identity Jacobian (its corrections are small); every step
+    is accepted on the exact cost."""
     T0 = np.asarray(world_T_cam_n44, float)
     n_cam, n_pt = len(T0), len(X_m3)
     obs_cam, obs_pt = np.asarray(obs_cam, int), np.asarray(obs_pt, int)
     obs_uv = np.asarray(obs_uv, float)
     R0, C0 = T0[:, :3, :3], T0[:, :3, 3]
-    w_rows = np.broadcast_to((6 * obs_cam)[:, None, None] + np.arange(6)[None, :, None], (len(obs_cam), 6, 3)).ravel()
-    w_cols = np.broadcast_to((3 * obs_pt)[:, None, None] + np.arange(3)[None, None, :], (len(obs_pt), 6, 3)).ravel()
+    layout = _Layout(obs_cam, obs_pt, n_cam, n_pt)
+    prior_h = np.r_[np.full(3, 1.0 / sigma_rot_rad**2), np.full(3, 1.0 / sigma_centre**2)]
+
+    def posed(R, C):
+        T = T0.copy()
+        T[:, :3, :3], T[:, :3, 3] = R, C
+        return T
 
     def corrections(R, C):
         return Rotation.from_matrix(np.swapaxes(R0, 1, 2) @ R).as_rotvec(), C - C0
 
     def cost(R, C, X):
-        T = T0.copy()
-        T[:, :3, :3], T[:, :3, 3] = R, C
-        uv, _ = project_np(T, K_n33, obs_cam, X, obs_pt)
+        uv, _ = project_np(posed(R, C), K_n33, obs_cam, X, obs_pt)
         w, dc = corrections(R, C)
         data, _ = _robust_cost(uv - obs_uv, loss_px)
         return data + 0.5 * (np.sum(w**2) / sigma_rot_rad**2 + np.sum(dc**2) / sigma_centre**2), uv
@@ -175,51 +244,19 @@ def bundle_adjust_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np
     f, uv = cost(R, C, X)
     before = median_px(uv)
     lam, it, converged = 1e-3, 0, len(obs_uv) == 0
-    prior_h = np.r_[np.full(3, 1.0 / sigma_rot_rad**2), np.full(3, 1.0 / sigma_centre**2)]
     while it < max_iterations and not converged:
-        T = T0.copy()
-        T[:, :3, :3], T[:, :3, 3] = R, C
-        uv, _, Jc, Jp = projection_jacobians_np(T, K_n33, obs_cam, X, obs_pt)
-        r = uv - obs_uv
-        _, wgt = _robust_cost(r, loss_px)
-        Jcw, Jpw = Jc * wgt[:, None, None], Jp * wgt[:, None, None]
-        U = np.zeros((n_cam, 6, 6))
-        np.add.at(U, obs_cam, np.swapaxes(Jcw, 1, 2) @ Jc)
-        V = np.zeros((n_pt, 3, 3))
-        np.add.at(V, obs_pt, np.swapaxes(Jpw, 1, 2) @ Jp)
-        W = np.swapaxes(Jcw, 1, 2) @ Jp  # (o, 6, 3): camera-point blocks, one per observation
-        W_sp = coo_matrix((W.ravel(), (w_rows, w_cols)), shape=(6 * n_cam, 3 * n_pt)).tocsr()
+        uv, _, Jc, Jp = projection_jacobians_np(posed(R, C), K_n33, obs_cam, X, obs_pt)
         wr, dc = corrections(R, C)
-        gc = np.zeros((n_cam, 6))
-        np.add.at(gc, obs_cam, np.einsum("oki,ok->oi", Jcw, r))
-        gc += np.c_[wr / sigma_rot_rad**2, dc / sigma_centre**2]
-        gp = np.zeros((n_pt, 3))
-        np.add.at(gp, obs_pt, np.einsum("oki,ok->oi", Jpw, r))
-        U += prior_h[None, :, None] * np.eye(6)[None]
+        _, wgt = _robust_cost(uv - obs_uv, loss_px)
+        normal = _Normal(layout, Jc, Jp, uv - obs_uv, wgt, np.c_[wr / sigma_rot_rad**2, dc / sigma_centre**2], prior_h)
         while it < max_iterations:
             it += 1
-            Ud = U + lam * np.diagonal(U, axis1=1, axis2=2)[:, :, None] * np.eye(6)
-            Vd = V + (lam * np.diagonal(V, axis1=1, axis2=2) + 1e-12)[:, :, None] * np.eye(3)
-            Vinv = np.linalg.inv(Vd)
-            # reduced camera system: S = U - W V^-1 W^T (scipy.sparse sums each point's observation pairs)
-            Y = W @ Vinv[obs_pt]
-            S = -(coo_matrix((Y.ravel(), (w_rows, w_cols)), shape=W_sp.shape).tocsr() @ W_sp.T).toarray()
-            S = S.reshape(n_cam, 6, n_cam, 6)
-            S[np.arange(n_cam), :, np.arange(n_cam), :] += Ud
-            S = S.reshape(6 * n_cam, 6 * n_cam)
-            Vg = np.einsum("pij,pj->pi", Vinv, gp)
-            rhs = -gc.copy()
-            np.add.at(rhs, obs_cam, np.einsum("oij,oj->oi", W, Vg[obs_pt]))
-            try:
-                step_c = cho_solve(cho_factor(S), rhs.ravel()).reshape(n_cam, 6)
-            except np.linalg.LinAlgError:
+            step = normal.step(lam)
+            if step is None:
                 lam *= 10.0
                 continue
-            wtd = np.zeros((n_pt, 3))
-            np.add.at(wtd, obs_pt, np.einsum("oji,oj->oi", W, step_c[obs_cam]))
-            step_p = -Vg - np.einsum("pij,pj->pi", Vinv, wtd)
-            R1 = R @ Rotation.from_rotvec(step_c[:, :3]).as_matrix()
-            C1, X1 = C + step_c[:, 3:], X + step_p
+            R1 = R @ Rotation.from_rotvec(step[0][:, :3]).as_matrix()
+            C1, X1 = C + step[0][:, 3:], X + step[1]
             f1, uv1 = cost(R1, C1, X1)
             if np.isfinite(f1) and f1 < f:
                 converged = (f - f1) <= ftol * f
@@ -231,10 +268,8 @@ def bundle_adjust_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np
                 converged = True
                 break
     w, dc = corrections(R, C)
-    T = T0.copy()
-    T[:, :3, :3], T[:, :3, 3] = R, C
-    return BundleResult(T, X, before, median_px(uv), np.degrees(np.linalg.norm(w, axis=1)), np.linalg.norm(dc, axis=1),
-                        it, bool(converged))
+    return BundleResult(posed(R, C), X, before, median_px(uv), np.degrees(np.linalg.norm(w, axis=1)),
+                        np.linalg.norm(dc, axis=1), it, bool(converged))
 
 
 def interpolate_corrections_np(world_T_cam_given_n44: np.ndarray, adjusted: dict[int, np.ndarray]) -> np.ndarray:
