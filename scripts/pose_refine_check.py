@@ -31,9 +31,12 @@ guard cell is above the default's by more than 0.003 (the adaptation's run-to-ru
 README's seeds table); otherwise it stays an option. Each set's cell is the frame-weighted mean over its
 sequences, as in every check. No test set is read.
 
-The refined row's TUM and iPhone cells were measured again after a review found that the refinement's
-minutes (176 s and 213 s there) had counted against the adaptation's 300 s budget; the budget now starts
-after the refinement. On the rooms it took 7-47 s of the budget; their cells were not measured again.
+The refined row was measured whole a third time after the bundle adjustment's solver changed
+(Levenberg-Marquardt with the points' Schur complement instead of scipy's ``least_squares``, chosen by
+``scripts/pose_refine_accuracy.py``): with scipy's solver it had read 0.061 / 0.055 / 0.060 / 0.071 /
+0.065 on the five sets (its TUM and iPhone cells after the refinement's minutes, 176 s and 213 s
+there, had been found counting against the adaptation's 300 s budget, which now starts after the
+refinement), with the current one 0.059 / 0.055 / 0.056 / 0.077 / 0.066: the pick is the same.
 
     OMP_NUM_THREADS=1 python scripts/pose_refine_check.py [--rows default,default-refined] [--sets a,b]
 

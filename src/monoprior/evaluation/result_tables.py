@@ -203,7 +203,7 @@ def _bench_rows(results: dict) -> list[tuple[str, str, str]]:
                 f"{st.get('threads', 1)} thread", "; ".join(
                     f"{x['size']}, {x['frames']} frames: {x['total_s']:.0f} s ({x['s_per_frame']:.2f} s per frame; features "
                     f"{x['features_s']:.0f} s, matching {x['matching_s']:.0f} s, adjustment {x['adjustment_s']:.0f} s), relative "
-                    f"rotation error {x['rot_err_before_deg']:.2f}° -> {x['rot_err_after_deg']:.2f}°" for x in d["rows"]), r["command"]))
+                    f"rotation error {x['rot_err_before_deg']:.3f}° -> {x['rot_err_after_deg']:.3f}°" for x in d["rows"]), r["command"]))
     return out
 
 
