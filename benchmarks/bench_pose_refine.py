@@ -2,12 +2,14 @@
 relative rotations back, on a rendered room.
 
 Usage: ``python benchmarks/bench_pose_refine.py [--frames 40] [--sizes 320x240,640x480] [--noise 0.002,0.2]
-[--threads 1] [--save [DIR]]``. Renders the built-in sample's room and walk (``monoprior synth``'s generator,
+[--real tum_val,record3d_door] [--threads 1] [--save [DIR]]``. Renders the built-in sample's room and walk (``monoprior synth``'s generator,
 DTD photo textures from ``../shared/data/textures_dtd`` when present) at each size, reads it with seeded
 pose noise (``--pose-noise``), and times ``monoprior.io.pose_refine.refine_poses`` with its defaults: frame
 decoding, SIFT features, sequential matching, the bundle adjustment (both rounds), and the whole; beside
 them the median error of the relative rotation between frames 3 apart before and after (degrees, against
-the rendered truth). Prints a Markdown table; ``--save`` writes ``results/bench_pose_refine.json``.
+the rendered truth). ``--real`` adds the named validation sequences (``configs/data_split.json``) as
+``monoprior run`` reads them, their poses as given (no truth to compare: timings, points and the
+median reprojection error). Prints a Markdown table; ``--save`` writes ``results/bench_pose_refine.json``.
 """
 
 from __future__ import annotations
@@ -33,11 +35,25 @@ def relative_rotation_error_deg(poses, truth, gap: int = 3) -> float:
                             for k in range(len(poses) - gap)]))
 
 
+def _validation_sequence(name: str):
+    """Validation set ``name``'s first sequence, read as ``monoprior run`` reads it."""
+    from monoprior.io.datasplit import load_split
+    from monoprior.io.readers import read_sequence
+    from monoprior.pipeline.config import ReaderConfig
+    from monoprior.pipeline.validation import validation_sets
+
+    repo = Path(__file__).resolve().parents[1]
+    vs = validation_sets(load_split(repo / "configs" / "data_split.json"), repo, only=[name]).sets[name][0]
+    reader = ReaderConfig.from_options(vs.format, vs.reader_options)
+    return read_sequence(vs.sequence, format=reader.format, **reader.options())
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=40, help="the sample walk's own length (longer walks end at a wall)")
     ap.add_argument("--sizes", default="320x240,640x480")
     ap.add_argument("--noise", default="0.002,0.2", help="--pose-noise: metres, degrees per axis")
+    ap.add_argument("--real", default="", help="validation sets to time as well, e.g. tum_val,record3d_door")
     ap.add_argument("--threads", type=int, default=1)
     add_save_option(ap, "bench_pose_refine")
     args = ap.parse_args(argv)
@@ -76,15 +92,26 @@ def main(argv=None) -> int:
                          "s_per_frame": total / len(noisy), "points": res.points, "observations": res.observations,
                          "rot_err_before_deg": relative_rotation_error_deg(given, truth),
                          "rot_err_after_deg": relative_rotation_error_deg(after, truth), "refined": res.refined})
+        for name in [n for n in args.real.split(",") if n]:
+            seq = _validation_sequence(name)
+            t0 = time.perf_counter()
+            _, res = refine_poses(seq, Path(tmp) / f"work_{name}", PoseRefineOptions(threads=args.threads))
+            total = time.perf_counter() - t0
+            s = res.seconds
+            rows.append({"size": name, "frames": len(seq), "decode_s": s.get("frames"), "features_s": s.get("features"),
+                         "matching_s": s.get("matching"), "adjustment_s": s.get("adjustment"), "total_s": total,
+                         "s_per_frame": total / len(seq), "points": res.points, "observations": res.observations,
+                         "reprojection_px": list(res.reprojection_px), "refined": res.refined})
     load = os.getloadavg()[0]
     print(f"\nPose refinement, pose noise {args.noise} (m, deg per axis), {args.threads} thread(s), load avg {load:.2f}\n")
     print("| size | frames | decode s | features s | matching s | adjustment s | total s | s per frame | points | "
           "relative rotation error deg (before -> after) |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
+        err = (f"{r['rot_err_before_deg']:.3f} -> {r['rot_err_after_deg']:.3f}" if "rot_err_before_deg" in r
+               else "reprojection {:.2f} -> {:.2f} px".format(*r["reprojection_px"]))
         print(f"| {r['size']} | {r['frames']} | {r['decode_s']} | {r['features_s']} | {r['matching_s']} | {r['adjustment_s']} | "
-              f"{r['total_s']:.1f} | {r['s_per_frame']:.2f} | {r['points']} | {r['rot_err_before_deg']:.3f} -> "
-              f"{r['rot_err_after_deg']:.3f} |")
+              f"{r['total_s']:.1f} | {r['s_per_frame']:.2f} | {r['points']} | {err} |")
     save_benchmark(args, {"load_after": load, "rows": rows})
     return 0
 

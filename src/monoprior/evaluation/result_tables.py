@@ -200,10 +200,11 @@ def _bench_rows(results: dict) -> list[tuple[str, str, str]]:
     st = d.get("settings", {})
     t, _, r_deg = str(st.get("noise", "")).partition(",")
     out.append((f"`--refine-poses`: seconds to refine a rendered walk's jittered poses ({1000 * float(t or 0):g} mm and {r_deg}° per axis), "
-                f"{st.get('threads', 1)} thread", "; ".join(
-                    f"{x['size']}, {x['frames']} frames: {x['total_s']:.0f} s ({x['s_per_frame']:.2f} s per frame; features "
-                    f"{x['features_s']:.0f} s, matching {x['matching_s']:.0f} s, adjustment {x['adjustment_s']:.0f} s), relative "
-                    f"rotation error {x['rot_err_before_deg']:.3f}° -> {x['rot_err_after_deg']:.3f}°" for x in d["rows"]), r["command"]))
+                f"{st.get('threads', 1)} thread; real captures as given", "; ".join(
+                    f"{REAL_CAPTURES.get(x['size'], x['size'])}, {x['frames']} frames: {x['total_s']:.0f} s ({x['s_per_frame']:.2f} s "
+                    f"per frame; features {x['features_s']:.0f} s, matching {x['matching_s']:.0f} s, adjustment {x['adjustment_s']:.0f} s), "
+                    + (f"relative rotation error {x['rot_err_before_deg']:.3f}° -> {x['rot_err_after_deg']:.3f}°" if "rot_err_before_deg" in x
+                       else "median reprojection error {:.2f} -> {:.2f} px".format(*x["reprojection_px"])) for x in d["rows"]), r["command"]))
     return out
 
 
@@ -220,6 +221,7 @@ def benchmarks_table(results: dict) -> str:
 
 
 MESH_SETS = {"tum_val": "TUM fr1_xyz val", "icl_val": "ICL-NUIM kt2 val"}
+REAL_CAPTURES = {**MESH_SETS, "record3d_door": "iPhone LiDAR door"}
 MESH_RUNS = {"gt_depth": "GT depth as the prediction (the protocol's floor)",
              "plane_sweep": "`--model geometric --filter`, FastDepth fills its holes", "network": "`mpf-lite-fastdepth --filter`",
              "hybrid": "hybrid (`--hybrid-mode frame`, no adaptation), `--filter --mesh-from estimator` (its own depth)",
