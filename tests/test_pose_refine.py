@@ -1,5 +1,6 @@
 """Pose refinement (monoprior.geometry.bundle, monoprior.io.pose_refine): triangulation and bundle
-adjustment against analytic scenes (exact points recovered, jittered rotations made to agree, the
+adjustment against analytic scenes (exact points recovered, analytic Jacobians against finite
+differences, jittered rotations made to agree, points seen once left finite, the
 given frame and scale kept, an unseen camera left alone), the interpolation of thinned corrections,
 and the whole refinement on a rendered room with jittered poses (its relative rotations closer to the
 truth, reused from its record, left as given where nothing matches)."""
@@ -132,6 +133,26 @@ def test_exact_poses_stay_and_an_unseen_camera_keeps_its_pose(scene):
     r = bundle_adjust_np(T, Ks, cam[keep], remap[pt[keep]], uv[keep], X0[ok], np.radians(0.5), 0.004)
     assert r.rotation_deg_n.max() < 1e-3 and r.centre_shift_n.max() < 1e-5
     assert np.allclose(r.world_T_cam_n44[5], T[5], atol=1e-9)
+
+
+def test_points_seen_once_leave_the_adjustment_finite_and_accurate(scene):
+    """A point left with one observation (after the outlier round) has no depth: the damped point block
+    keeps the step finite, and the other points still bring the jittered rotations back."""
+    T, X = scene
+    Ks, cam, pt, uv = _observe(T, X, noise_px=0.3)
+    J = _jitter(T, rot_deg=0.3, centre=0.002)
+    X0, ok = triangulate_tracks_np(J, Ks, cam, pt, uv, len(X))
+    remap = np.cumsum(ok) - 1
+    keep = ok[pt]
+    cam, pt, uv = cam[keep], remap[pt[keep]], uv[keep]
+    lonely = np.arange(int(ok.sum())) < 40  # the first 40 points keep only their first observation
+    order = np.lexsort((cam, pt))
+    cam, pt, uv = cam[order], pt[order], uv[order]
+    first = np.r_[True, pt[1:] != pt[:-1]]
+    use = ~lonely[pt] | first
+    r = bundle_adjust_np(J, Ks, cam[use], pt[use], uv[use], X0[ok], np.radians(0.5), 0.004)
+    assert np.isfinite(r.X_m3).all() and np.isfinite(r.world_T_cam_n44).all()
+    assert _relative_rotation_error_deg(r.world_T_cam_n44, T) < _relative_rotation_error_deg(J, T) / 5
 
 
 def test_interpolated_corrections_are_linear_between_adjusted_frames_and_constant_beyond():
