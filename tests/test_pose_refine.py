@@ -106,14 +106,20 @@ def test_projection_jacobians_match_finite_differences_of_the_projection(scene):
         assert np.allclose(Jp[:, :, k], fd, rtol=1e-5, atol=1e-4)
 
 
-def test_bundle_adjustment_makes_jittered_rotations_agree_and_keeps_the_given_frame(scene):
-    T, X = scene
+def _jittered_problem(T, X):
+    """Observations with 0.3 px noise of the exact scene, poses jittered by 0.3 deg / 2 mm, and the points
+    triangulated from them: ``(J, Ks, cam, pt, uv, X0)``, the observations of triangulated points only."""
     Ks, cam, pt, uv = _observe(T, X, noise_px=0.3)
     J = _jitter(T, rot_deg=0.3, centre=0.002)
     X0, ok = triangulate_tracks_np(J, Ks, cam, pt, uv, len(X))
-    remap = np.cumsum(ok) - 1
     keep = ok[pt]
-    r = bundle_adjust_np(J, Ks, cam[keep], remap[pt[keep]], uv[keep], X0[ok], np.radians(0.5), 0.004)
+    return J, Ks, cam[keep], (np.cumsum(ok) - 1)[pt[keep]], uv[keep], X0[ok]
+
+
+def test_bundle_adjustment_makes_jittered_rotations_agree_and_keeps_the_given_frame(scene):
+    T, X = scene
+    J, Ks, cam, pt, uv, X0 = _jittered_problem(T, X)
+    r = bundle_adjust_np(J, Ks, cam, pt, uv, X0, np.radians(0.5), 0.004)
     before, after = _relative_rotation_error_deg(J, T), _relative_rotation_error_deg(r.world_T_cam_n44, T)
     assert before > 0.3 and after < before / 5
     assert r.reproj_after_px < r.reproj_before_px / 2 and r.reproj_after_px < 0.5
@@ -139,18 +145,12 @@ def test_points_seen_once_leave_the_adjustment_finite_and_accurate(scene):
     """A point left with one observation (after the outlier round) has no depth: the damped point block
     keeps the step finite, and the other points still bring the jittered rotations back."""
     T, X = scene
-    Ks, cam, pt, uv = _observe(T, X, noise_px=0.3)
-    J = _jitter(T, rot_deg=0.3, centre=0.002)
-    X0, ok = triangulate_tracks_np(J, Ks, cam, pt, uv, len(X))
-    remap = np.cumsum(ok) - 1
-    keep = ok[pt]
-    cam, pt, uv = cam[keep], remap[pt[keep]], uv[keep]
-    lonely = np.arange(int(ok.sum())) < 40  # the first 40 points keep only their first observation
+    J, Ks, cam, pt, uv, X0 = _jittered_problem(T, X)
+    lonely = np.arange(len(X0)) < 40  # the first 40 points keep only their first observation
     order = np.lexsort((cam, pt))
     cam, pt, uv = cam[order], pt[order], uv[order]
-    first = np.r_[True, pt[1:] != pt[:-1]]
-    use = ~lonely[pt] | first
-    r = bundle_adjust_np(J, Ks, cam[use], pt[use], uv[use], X0[ok], np.radians(0.5), 0.004)
+    use = ~lonely[pt] | np.r_[True, pt[1:] != pt[:-1]]
+    r = bundle_adjust_np(J, Ks, cam[use], pt[use], uv[use], X0, np.radians(0.5), 0.004)
     assert np.isfinite(r.X_m3).all() and np.isfinite(r.world_T_cam_n44).all()
     assert _relative_rotation_error_deg(r.world_T_cam_n44, T) < _relative_rotation_error_deg(J, T) / 5
 
