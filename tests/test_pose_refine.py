@@ -188,6 +188,7 @@ def test_refinement_brings_jittered_relative_rotations_closer_to_the_truth_and_i
     opts = PoseRefineOptions()
     refined, res = refine_poses(noisy, tmp_path / "work", opts)
     assert res.refined and res.points >= 50 and res.reprojection_px[1] < res.reprojection_px[0]
+    assert res.converged and 0 < res.steps <= 2 * opts.max_iterations and "converged" not in res.line()
     before = _relative_rotation_error_deg(_poses(noisy), _poses(true))
     after = _relative_rotation_error_deg(_poses(refined), _poses(true))
     assert after < before / 2, (before, after)
@@ -249,3 +250,12 @@ def test_run_refine_poses_records_what_it_did_and_a_resumed_run_reuses_it(photo_
     stamp = (out / "pose_refine" / "refined.json").stat().st_mtime_ns
     assert cli([*args, "--resume"]) == 0
     assert (out / "pose_refine" / "refined.json").stat().st_mtime_ns == stamp  # reused, not matched again
+
+
+def test_the_refinement_line_says_when_the_adjustment_stopped_at_its_step_cap():
+    from monoprior.io.pose_refine import PoseRefineResult
+
+    r = PoseRefineResult(True, frames=10, points=200, observations=900, reprojection_px=(1.2, 0.4), steps=100, converged=False)
+    assert r.line().endswith("not converged in 100 steps")
+    # the record round-trips it (refined.json is read back with the line dropped)
+    assert PoseRefineResult(**{k: v for k, v in r.as_dict().items() if k != "line"}).converged is False

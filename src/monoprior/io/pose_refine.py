@@ -89,6 +89,8 @@ class PoseRefineResult:
     rotation_deg: float = 0.0  # median correction of the adjusted frames
     centre_mm: float = 0.0  # median centre shift (the sequence's units x 1000)
     seconds: dict = field(default_factory=dict)
+    steps: int = 0  # Levenberg-Marquardt steps, both rounds
+    converged: bool = True  # False: the last round stopped at max_iterations
     reused: bool = False
 
     def line(self) -> str:
@@ -97,7 +99,7 @@ class PoseRefineResult:
         b, a = self.reprojection_px
         return (f"poses refined by bundle adjustment over {self.frames} frames ({self.points} points, {self.observations} "
                 f"observations): median reprojection {b:.2f} -> {a:.2f} px, median correction {self.rotation_deg:.3f} deg, "
-                f"{self.centre_mm:.2f} mm")
+                f"{self.centre_mm:.2f} mm" + ("" if self.converged else f"; not converged in {self.steps} steps"))
 
     def as_dict(self) -> dict:
         d = asdict(self)
@@ -290,7 +292,7 @@ def refine_poses(seq, work: str | Path, opts: PoseRefineOptions | None = None, l
     uv, _ = project_np(r.world_T_cam_n44, K_n33, obs_cam, r.X_m3, obs_pt)
     use = np.linalg.norm(uv - obs_uv, axis=1) <= opts.outlier_px
     use &= (np.bincount(obs_cam[use], minlength=len(cam_names)) >= opts.min_frame_observations)[obs_cam]
-    before = r.reproj_before_px
+    before, steps = r.reproj_before_px, r.iterations
     r = adjust(r.X_m3, use)
     seconds["adjustment"] = round(time.perf_counter() - t, 2)
     given = np.stack([rec.world_T_cam for rec in seq.records]).astype(float)
@@ -301,7 +303,8 @@ def refine_poses(seq, work: str | Path, opts: PoseRefineOptions | None = None, l
     res = PoseRefineResult(True, frames=int(seen.sum()), points=int(len(np.unique(obs_pt[use]))), observations=int(use.sum()),
                            reprojection_px=(round(before, 3), round(r.reproj_after_px, 3)),
                            rotation_deg=round(float(np.median(r.rotation_deg_n[seen])), 4),
-                           centre_mm=round(1000 * float(np.median(r.centre_shift_n[seen])), 3), seconds=seconds)
+                           centre_mm=round(1000 * float(np.median(r.centre_shift_n[seen])), 3), seconds=seconds,
+                           steps=steps + r.iterations, converged=r.converged)
     res.seconds["total"] = round(time.perf_counter() - t0, 2)
     frames = [{"frame_id": seq.records[index_of[n]].frame_id, "observations": int(per_frame[k]),
                "rotation_deg": round(float(r.rotation_deg_n[k]), 4), "centre_mm": round(1000 * float(r.centre_shift_n[k]), 3)}
