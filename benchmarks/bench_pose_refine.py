@@ -71,6 +71,18 @@ def main(argv=None) -> int:
     from monoprior.synthetic.generate import make_sequence, sample_config, write_sequence
 
     rows = []
+
+    def timed(label: str, seq, work: Path) -> tuple:
+        """Refine ``seq`` with the defaults: ``(refined sequence, its row)``."""
+        t0 = time.perf_counter()
+        refined, res = refine_poses(seq, work, PoseRefineOptions(threads=args.threads))
+        total = time.perf_counter() - t0
+        s = res.seconds
+        return refined, {"size": label, "frames": len(seq), "decode_s": s.get("frames"), "features_s": s.get("features"),
+                         "matching_s": s.get("matching"), "adjustment_s": s.get("adjustment"), "total_s": total,
+                         "s_per_frame": total / len(seq), "points": res.points, "observations": res.observations,
+                         "reprojection_px": list(res.reprojection_px), "refined": res.refined}
+
     with tempfile.TemporaryDirectory() as tmp:
         for size in args.sizes.split(","):
             w, h = (int(v) for v in size.lower().split("x"))
@@ -81,27 +93,13 @@ def main(argv=None) -> int:
             write_sequence(make_sequence(0, 0, cfg), d)
             truth = np.stack([r.world_T_cam for r in read_sequence(d).records])
             noisy = read_sequence(d, pose_noise=args.noise)
-            t0 = time.perf_counter()
-            refined, res = refine_poses(noisy, Path(tmp) / f"work_{size}", PoseRefineOptions(threads=args.threads))
-            total = time.perf_counter() - t0
+            refined, row = timed(size, noisy, Path(tmp) / f"work_{size}")
             given = np.stack([r.world_T_cam for r in noisy.records])
             after = np.stack([r.world_T_cam for r in refined.records])
-            s = res.seconds
-            rows.append({"size": size, "frames": len(noisy), "decode_s": s.get("frames"), "features_s": s.get("features"),
-                         "matching_s": s.get("matching"), "adjustment_s": s.get("adjustment"), "total_s": total,
-                         "s_per_frame": total / len(noisy), "points": res.points, "observations": res.observations,
-                         "rot_err_before_deg": relative_rotation_error_deg(given, truth),
-                         "rot_err_after_deg": relative_rotation_error_deg(after, truth), "refined": res.refined})
+            rows.append({**row, "rot_err_before_deg": relative_rotation_error_deg(given, truth),
+                         "rot_err_after_deg": relative_rotation_error_deg(after, truth)})
         for name in [n for n in args.real.split(",") if n]:
-            seq = _validation_sequence(name)
-            t0 = time.perf_counter()
-            _, res = refine_poses(seq, Path(tmp) / f"work_{name}", PoseRefineOptions(threads=args.threads))
-            total = time.perf_counter() - t0
-            s = res.seconds
-            rows.append({"size": name, "frames": len(seq), "decode_s": s.get("frames"), "features_s": s.get("features"),
-                         "matching_s": s.get("matching"), "adjustment_s": s.get("adjustment"), "total_s": total,
-                         "s_per_frame": total / len(seq), "points": res.points, "observations": res.observations,
-                         "reprojection_px": list(res.reprojection_px), "refined": res.refined})
+            rows.append(timed(name, _validation_sequence(name), Path(tmp) / f"work_{name}")[1])
     load = os.getloadavg()[0]
     print(f"\nPose refinement, pose noise {args.noise} (m, deg per axis), {args.threads} thread(s), load avg {load:.2f}\n")
     print("| size | frames | decode s | features s | matching s | adjustment s | total s | s per frame | points | "
