@@ -150,6 +150,10 @@ def test_experiments_never_read_the_test_set(monkeypatch, tmp_path):
     assert not calls
     assert estimators.main(["--out", str(tmp_path), "--runs", str(tmp_path / "r")]) == 0
     assert len(calls) == 1
+    # and the stored experiment rows hold no test set's cell or folder
+    tests = set(json.loads((REPO / "configs" / "test_sets.json").read_text())["sets"])
+    stored = (REPO / "results" / "hint_experiments.json").read_text()
+    assert not any(t in stored for t in (*tests, "sun3d_studyroom"))
 
 
 def test_the_estimators_table_fills_every_validation_cell_before_any_test_cell(monkeypatch, tmp_path, capsys):
