@@ -41,7 +41,7 @@ from .errors import InputError
 from .frame_selection import evenly_spaced
 from .sfm import match_sequential
 
-REFINE_VERSION = 1
+REFINE_VERSION = 2  # 2: the Levenberg-Marquardt adjustment (a record of scipy's solver is not reused)
 RECORD = "refined.json"  # under the work folder: the poses, their fingerprint and the result
 
 
@@ -184,6 +184,7 @@ def refine_poses(seq, work: str | Path, opts: PoseRefineOptions | None = None, l
     """``(sequence, PoseRefineResult)``: ``seq`` with its poses refined (module docstring), or as it is
     with the reason. ``work`` holds the images, the database and ``refined.json``."""
     from ..geometry.bundle import bundle_adjust_np, interpolate_corrections_np, project_np, triangulate_tracks_np
+    from ..geometry.camera import resize_intrinsics
 
     opts = opts or PoseRefineOptions()
     work = Path(work)
@@ -224,12 +225,7 @@ def refine_poses(seq, work: str | Path, opts: PoseRefineOptions | None = None, l
         img = Image.fromarray(f.image)
         if s < 1.0:
             img = img.resize((max(1, round(w * s)), max(1, round(h * s))), Image.BILINEAR)
-        K = np.array(f.K_color, float)
-        sx, sy = img.size[0] / w, img.size[1] / h
-        K[0] *= sx
-        K[1] *= sy
-        K[0, 2] = (f.K_color[0, 2] + 0.5) * sx - 0.5  # pixel centres at integers (geometry.camera)
-        K[1, 2] = (f.K_color[1, 2] + 0.5) * sy - 0.5
+        K = resize_intrinsics(np.array(f.K_color, float), (w, h), img.size)  # pixel centres kept
         name = f"{len(names):06d}.jpg"
         img.save(images / name, quality=95)
         names.append(name)
