@@ -29,18 +29,25 @@ from scipy.spatial.transform import Rotation
 from .poses import so3_exp_np, so3_log_np
 
 
+def _in_cameras(world_T_cam_n44, obs_cam, X_m3, obs_pt):
+    """``(R_o33, Xc_o3)``: each observation's camera rotation and its point in that camera, ``R^T (X - C)``."""
+    R = world_T_cam_n44[obs_cam, :3, :3]
+    return R, np.einsum("oji,oj->oi", R, X_m3[obs_pt] - world_T_cam_n44[obs_cam, :3, 3])
+
+
+def _pixels(Kc_o33, Xc_o3):
+    """``(uv_o2, x_o, y_o, 1/z_o)``: the pinhole projection (skew included), ``z`` kept off zero."""
+    z = Xc_o3[:, 2]
+    iz = 1.0 / np.where(np.abs(z) < 1e-12, 1e-12, z)
+    x, y = Xc_o3[:, 0] * iz, Xc_o3[:, 1] * iz
+    return np.stack([Kc_o33[:, 0, 0] * x + Kc_o33[:, 0, 1] * y + Kc_o33[:, 0, 2], Kc_o33[:, 1, 1] * y + Kc_o33[:, 1, 2]], 1), x, y, iz
+
+
 def project_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np.ndarray, X_m3: np.ndarray,
                obs_pt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(uv_o2, z_o)``: the pixel and camera depth of point ``obs_pt[o]`` in camera ``obs_cam[o]``."""
-    R = world_T_cam_n44[obs_cam, :3, :3]
-    C = world_T_cam_n44[obs_cam, :3, 3]
-    Xc = np.einsum("oji,oj->oi", R, X_m3[obs_pt] - C)  # R^T (X - C)
-    z = Xc[:, 2]
-    Kc = K_n33[obs_cam]
-    zs = np.where(np.abs(z) < 1e-12, 1e-12, z)
-    u = Kc[:, 0, 0] * Xc[:, 0] / zs + Kc[:, 0, 1] * Xc[:, 1] / zs + Kc[:, 0, 2]
-    v = Kc[:, 1, 1] * Xc[:, 1] / zs + Kc[:, 1, 2]
-    return np.stack([u, v], 1), z
+    _, Xc = _in_cameras(world_T_cam_n44, obs_cam, X_m3, obs_pt)
+    return _pixels(K_n33[obs_cam], Xc)[0], Xc[:, 2]
 
 
 def triangulate_tracks_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np.ndarray, obs_track: np.ndarray,
@@ -104,22 +111,17 @@ def _skew(v):
 def projection_jacobians_np(world_T_cam_n44, K_n33, obs_cam, X_m3, obs_pt):
     """``(uv_o2, z_o, J_cam_o26, J_pt_o23)``: each observation's pixel, depth, and the pixel's derivatives
     by its camera's local correction ``(w, dC)`` (``R <- R exp(w)``, ``C <- C + dC``) and by its point."""
-    R = world_T_cam_n44[obs_cam, :3, :3]
-    Xc = np.einsum("oji,oj->oi", R, X_m3[obs_pt] - world_T_cam_n44[obs_cam, :3, 3])
+    R, Xc = _in_cameras(world_T_cam_n44, obs_cam, X_m3, obs_pt)
     Kc = K_n33[obs_cam]
-    z = Xc[:, 2]
-    iz = 1.0 / np.where(np.abs(z) < 1e-12, 1e-12, z)
-    x, y = Xc[:, 0] * iz, Xc[:, 1] * iz
+    uv, x, y, iz = _pixels(Kc, Xc)
     fx, s, fy = Kc[:, 0, 0], Kc[:, 0, 1], Kc[:, 1, 1]
-    uv = np.stack([fx * x + s * y + Kc[:, 0, 2], fy * y + Kc[:, 1, 2]], 1)
-    zero = np.zeros_like(z)
+    zero = np.zeros_like(iz)
     d_uv_Xc = np.stack([np.stack([fx * iz, s * iz, -(fx * x + s * y) * iz], 1),
                         np.stack([zero, fy * iz, -fy * y * iz], 1)], 1)  # (o, 2, 3)
-    Rt = np.swapaxes(R, 1, 2)
-    J_pt = d_uv_Xc @ Rt
+    J_pt = d_uv_Xc @ np.swapaxes(R, 1, 2)
     # R exp(w): Xc <- exp(-w) Xc = Xc + Xc x w, so dXc/dw = [Xc]x
     J_cam = np.concatenate([d_uv_Xc @ _skew(Xc), -J_pt], 2)
-    return uv, z, J_cam, J_pt
+    return uv, Xc[:, 2], J_cam, J_pt
 
 
 @dataclass(frozen=True)
