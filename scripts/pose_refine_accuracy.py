@@ -57,17 +57,10 @@ def relative_errors(poses, truth, gap: int = GAP) -> tuple[float, float]:
     """Median error of the relative rotation (degrees) and of the relative centre (mm) between frames ``gap`` apart."""
     import numpy as np
 
-    from monoprior.geometry.poses import so3_log_np
+    from monoprior.geometry.poses import relative_pose_errors_np
 
-    rot, cen = [], []
-    for k in range(len(poses) - gap):
-        rt = truth[k, :3, :3].T @ truth[k + gap, :3, :3]
-        rp = poses[k, :3, :3].T @ poses[k + gap, :3, :3]
-        rot.append(np.degrees(np.linalg.norm(so3_log_np(rt.T @ rp))))
-        ct = truth[k, :3, :3].T @ (truth[k + gap, :3, 3] - truth[k, :3, 3])
-        cp = poses[k, :3, :3].T @ (poses[k + gap, :3, 3] - poses[k, :3, 3])
-        cen.append(1000 * np.linalg.norm(ct - cp))
-    return float(np.median(rot)), float(np.median(cen))
+    rot, cen = relative_pose_errors_np(poses, truth, gap)
+    return float(np.median(rot)), float(1000 * np.median(cen))
 
 
 def measure(folder: Path, noise: str, work: Path) -> dict:

@@ -243,3 +243,22 @@ def test_causal_trajectory_smoothing_reads_no_later_pose():
         st, sr = _pose_errors(smooth_trajectory_np(noisy, k, causal=True), T, frames)
         nt, nr = _pose_errors(noisy, T, frames)
         assert factor - 0.1 < st / nt < factor + 0.1 and factor - 0.1 < sr / nr < factor + 0.1, (k, st / nt, sr / nr)
+
+
+def test_relative_pose_errors_ignore_the_world_frame_and_read_a_known_perturbation():
+    """relative_pose_errors_np: a trajectory given in another world frame (any rigid transform) has no
+    relative error; one camera turned by 0.3 degrees about its own axis errs by exactly that in the two
+    pairs that contain it, another moved by 2 mm by exactly 2 mm in its two pairs, and nowhere else."""
+    from monoprior.geometry.poses import relative_pose_errors_np, so3_exp_np
+
+    T = _smooth_motion(12)
+    G = np.eye(4)
+    G[:3, :3], G[:3, 3] = so3_exp_np(np.array([0.3, -1.1, 0.4])), [2.0, -1.0, 0.5]
+    rot, cen = relative_pose_errors_np(G @ T, T)
+    assert np.allclose(rot, 0.0, atol=1e-6) and np.allclose(cen, 0.0, atol=1e-9)
+    A = T.copy()
+    A[5, :3, :3] = T[5, :3, :3] @ so3_exp_np(np.radians(0.3) * np.array([0.0, 0.0, 1.0]))
+    A[8, :3, 3] += [0.0, 0.0012, 0.0016]
+    rot, cen = relative_pose_errors_np(A, T)
+    assert np.allclose(rot[[4, 5]], 0.3, atol=1e-9) and np.allclose(np.delete(rot, [4, 5]), 0.0, atol=1e-6)
+    assert np.allclose(cen[[7, 8]], 0.002, atol=1e-12) and np.allclose(np.delete(cen, [5, 7, 8]), 0.0, atol=1e-12)

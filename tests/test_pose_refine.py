@@ -14,7 +14,7 @@ import pytest
 
 from monoprior.geometry.bundle import (bundle_adjust_np, interpolate_corrections_np, project_np, projection_jacobians_np,
                                       triangulate_tracks_np)
-from monoprior.geometry.poses import so3_exp_np, so3_log_np
+from monoprior.geometry.poses import relative_pose_errors_np, so3_exp_np, so3_log_np
 
 K = np.array([[300.0, 0.0, 159.5], [0.0, 300.0, 119.5], [0.0, 0.0, 1.0]])
 
@@ -50,9 +50,7 @@ def _jitter(T, rot_deg, centre, seed=1):
 
 
 def _relative_rotation_error_deg(A, T, gap=1):
-    return float(np.median([np.degrees(np.linalg.norm(so3_log_np((T[k, :3, :3].T @ T[k + gap, :3, :3]).T
-                                                                    @ (A[k, :3, :3].T @ A[k + gap, :3, :3]))))
-                            for k in range(len(T) - gap)]))
+    return float(np.median(relative_pose_errors_np(A, T, gap)[0]))
 
 
 @pytest.fixture(scope="module")

@@ -163,6 +163,22 @@ def so3_log_np(R_33: np.ndarray) -> np.ndarray:
     return 0.5 * v if th < 1e-9 else th / (2.0 * np.sin(th)) * v
 
 
+def relative_pose_errors_np(world_T_cam_n44: np.ndarray, truth_n44: np.ndarray, gap: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """How far the motion between poses ``gap`` apart is from the truth's: ``(rotation_deg_k, centre_k)``
+    for each pair ``(k, k + gap)``, the angle of ``(R_k^T R_k+gap)_true^T (R_k^T R_k+gap)`` and the distance
+    between the two relative centres ``R_k^T (C_k+gap - C_k)`` (the poses' units). Independent of the world
+    frame each trajectory is given in (the relative pose error of trajectory evaluation)."""
+    A, T = np.asarray(world_T_cam_n44, np.float64), np.asarray(truth_n44, np.float64)
+    rot, cen = [], []
+    for k in range(len(A) - gap):
+        rt, ra = T[k, :3, :3].T @ T[k + gap, :3, :3], A[k, :3, :3].T @ A[k + gap, :3, :3]
+        rot.append(np.degrees(np.linalg.norm(so3_log_np(rt.T @ ra))))
+        ct = T[k, :3, :3].T @ (T[k + gap, :3, 3] - T[k, :3, 3])
+        ca = A[k, :3, :3].T @ (A[k + gap, :3, 3] - A[k, :3, 3])
+        cen.append(np.linalg.norm(ct - ca))
+    return np.array(rot), np.array(cen)
+
+
 def smooth_trajectory_np(world_T_cams_n44: np.ndarray, half_window: int, causal: bool = False) -> np.ndarray:
     """Each pose replaced by a local quadratic fit over the ``2 * half_window + 1`` poses around it
     (Savitzky-Golay, value at the centre), or with ``causal`` over the ``2 * half_window + 1`` poses up to
