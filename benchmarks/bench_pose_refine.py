@@ -26,13 +26,12 @@ DTD = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "textures
 
 
 def relative_rotation_error_deg(poses, truth, gap: int = 3) -> float:
+    """Median error of the relative rotation between frames ``gap`` apart (degrees)."""
     import numpy as np
 
-    from monoprior.geometry.poses import so3_log_np
+    from monoprior.geometry.poses import relative_pose_errors_np
 
-    return float(np.median([np.degrees(np.linalg.norm(so3_log_np((truth[k, :3, :3].T @ truth[k + gap, :3, :3]).T
-                                                                  @ (poses[k, :3, :3].T @ poses[k + gap, :3, :3]))))
-                            for k in range(len(poses) - gap)]))
+    return float(np.median(relative_pose_errors_np(poses, truth, gap)[0]))
 
 
 def _validation_sequence(name: str):
@@ -50,7 +49,8 @@ def _validation_sequence(name: str):
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--frames", type=int, default=40, help="the sample walk's own length (longer walks end at a wall)")
+    ap.add_argument("--frames", type=int, default=40,
+                    help="the sample walk's length: 40 sees the room; longer walks end at a wall, shorter ones face one")
     ap.add_argument("--sizes", default="320x240,640x480")
     ap.add_argument("--noise", default="0.002,0.2", help="--pose-noise: metres, degrees per axis")
     ap.add_argument("--real", default="", help="validation sets to time as well, e.g. tum_val,record3d_door")
@@ -81,7 +81,7 @@ def main(argv=None) -> int:
         return refined, {"size": label, "frames": len(seq), "decode_s": s.get("frames"), "features_s": s.get("features"),
                          "matching_s": s.get("matching"), "adjustment_s": s.get("adjustment"), "total_s": total,
                          "s_per_frame": total / len(seq), "points": res.points, "observations": res.observations,
-                         "reprojection_px": list(res.reprojection_px), "refined": res.refined}
+                         "reprojection_px": list(res.reprojection_px), "refined": res.refined, "why": res.why}
 
     with tempfile.TemporaryDirectory() as tmp:
         for size in args.sizes.split(","):
@@ -106,7 +106,8 @@ def main(argv=None) -> int:
           "relative rotation error deg (before -> after) |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        err = (f"{r['rot_err_before_deg']:.3f} -> {r['rot_err_after_deg']:.3f}" if "rot_err_before_deg" in r
+        err = (f"poses as given: {r['why']}" if not r["refined"] else
+               f"{r['rot_err_before_deg']:.3f} -> {r['rot_err_after_deg']:.3f}" if "rot_err_before_deg" in r
                else "reprojection {:.2f} -> {:.2f} px".format(*r["reprojection_px"]))
         print(f"| {r['size']} | {r['frames']} | {r['decode_s']} | {r['features_s']} | {r['matching_s']} | {r['adjustment_s']} | "
               f"{r['total_s']:.1f} | {r['s_per_frame']:.2f} | {r['points']} | {err} |")

@@ -44,7 +44,7 @@ def suites(args) -> dict[str, list[str]]:
                    "--backends", "torch,open3d" if _open3d_importable() else "torch"],
         "synth": ["bench_synth.py", "--frames", "30", "--scenes", "1"],
         "train": ["bench_train.py", "--steps", "4", "--threads", "1"],
-        "pose_refine": ["bench_pose_refine.py", "--frames", "30", "--sizes", "320x240"],
+        "pose_refine": ["bench_pose_refine.py", "--frames", "40", "--sizes", "320x240"],
     }
 
 
