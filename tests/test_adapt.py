@@ -19,7 +19,7 @@ from monoprior.fusion.consistency import filter_depth_sequence
 from monoprior.geometry import resize_nearest
 from monoprior.io.errors import InputError
 from monoprior.io.readers import read_sequence
-from monoprior.losses.selfsup import pseudo_label_loss, reprojection_loss
+from monoprior.losses.selfsup import identity_error, pseudo_label_loss, reprojection_loss, ssim_dissimilarity
 from monoprior.model import MPFModel, ModelConfig, load_weights, save_weights
 from monoprior.model.geometric import GeometricConfig, GeometricDepthModel
 from monoprior.pipeline import RunConfig
@@ -160,6 +160,35 @@ def test_photometric_loss_prefers_the_true_depth_to_a_mis_scaled_one(setup):
     wrong, _ = reprojection_loss(d * 1.3, g["image"], g["src"], g["K"], g["src_K"], g["src_T_ref"], automask=False)
     assert used.float().mean() > 0.5
     assert true < 0.8 * wrong
+
+
+def test_ssim_is_monodepth2s_3x3_ssim_and_one_for_identical_images():
+    g = torch.Generator().manual_seed(0)
+    x, y = torch.rand(2, 3, 12, 15, generator=g, dtype=torch.float64), torch.rand(2, 3, 12, 15, generator=g, dtype=torch.float64)
+    xp, yp = (torch.nn.functional.pad(t, (1, 1, 1, 1), mode="reflect") for t in (x, y))
+    pool = lambda t: torch.nn.functional.avg_pool2d(t, 3, 1)  # noqa: E731 - Monodepth2's own formulation
+    mx, my = pool(xp), pool(yp)
+    sx, sy, sxy = pool(xp * xp) - mx**2, pool(yp * yp) - my**2, pool(xp * yp) - mx * my
+    c1, c2 = 0.01**2, 0.03**2
+    ref = torch.clamp((1 - (2 * mx * my + c1) * (2 * sxy + c2) / ((mx**2 + my**2 + c1) * (sx + sy + c2))) / 2, 0, 1)
+    assert torch.allclose(ssim_dissimilarity(x, y), ref, atol=1e-12)
+    assert float(ssim_dissimilarity(x, x).abs().max()) < 1e-12
+
+
+def test_a_precomputed_identity_error_gives_the_same_loss_and_mask(setup):
+    _, _, _, data, gt = setup
+    from monoprior.training.adapt import _s0
+
+    t = data.tuples[2]
+    g = _s0(data.batch(t), data.s0_hw)
+    d = gt[t.index][None, None].clone()
+    d = torch.where(torch.isfinite(d) & (d > 0), d, torch.full_like(d, 3.0)) * 1.1
+    args = (d, g["image"], g["src"], g["K"], g["src_K"], g["src_T_ref"])
+    loss, used = reprojection_loss(*args)
+    ident = identity_error(g["image"], g["src"])
+    loss2, used2 = reprojection_loss(*args, identity_b1hw=ident)
+    assert float(loss) == float(loss2) and torch.equal(used, used2)
+    assert 0 < used.float().mean() < 1  # the mask acts: some pixels are explained by the un-warped sources, not all
 
 
 def test_automask_drops_pixels_a_still_camera_explains():

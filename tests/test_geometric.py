@@ -10,7 +10,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from monoprior.geometry import (box_mean, invert_intrinsics, invert_pose, log_depth_planes, plane_sweep_grid,
+from monoprior.geometry import (box_mean, box_sum_valid, invert_intrinsics, invert_pose, log_depth_planes, plane_sweep_grid,
                                 project_plane_points, sample_at_pixels)
 from monoprior.model.geometric import GeometricConfig, GeometricDepthModel, pushpull_fill
 from monoprior.synthetic import Material, PointLight, Renderer, Scene, make_texture
@@ -87,6 +87,19 @@ def test_box_mean_equals_avg_pool_with_border_counts():
     for k in (3, 5, 9):
         ref = F.avg_pool2d(x, k, stride=1, padding=k // 2, count_include_pad=False)
         assert torch.allclose(box_mean(x, k), ref, atol=1e-12)
+
+
+def test_box_sum_valid_equals_avg_pool_over_the_boxes_inside_and_refuses_a_box_too_big():
+    x = torch.rand(2, 3, 17, 23, dtype=torch.float64)
+    for k in (1, 2, 3, 5, 9):
+        ref = F.avg_pool2d(x, k, stride=1) * k * k
+        assert box_sum_valid(x, k).shape == ref.shape == (2, 3, 18 - k, 24 - k)
+        assert torch.allclose(box_sum_valid(x, k), ref, atol=1e-12)
+    g = torch.rand(1, 1, 6, 6, requires_grad=True)  # the gradient of a box sum counts the boxes each pixel is in
+    box_sum_valid(g, 3).sum().backward()
+    assert g.grad[0, 0, 0, 0] == 1 and g.grad[0, 0, 0, 2] == 3 and g.grad[0, 0, 2, 3] == 9
+    with pytest.raises(ValueError, match="does not fit"):
+        box_sum_valid(x, 24)
 
 
 def test_plane_sweep_grid_matches_project_plane_points():

@@ -46,6 +46,6 @@ from .poses import (
 )
 from .registration import intrinsics_pixel_map, register_depth
 from .warping import plane_sweep_grid, plane_sweep_warp, project_plane_points
-from .windows import box_mean, box_sum, window_mean_var, window_zncc
+from .windows import box_mean, box_sum, box_sum_valid, window_mean_var, window_zncc
 
 __all__ = [name for name in dir() if not name.startswith("_")]

@@ -17,6 +17,22 @@ def _box_sum_1d(x: torch.Tensor, size: int, dim: int) -> torch.Tensor:
     return c.narrow(dim, size, n - size) - c.narrow(dim, 0, n - size)
 
 
+def box_sum_valid(x_bchw: torch.Tensor, size: int) -> torch.Tensor:
+    """Sum over every ``size`` x ``size`` box that lies wholly inside the image, shape
+    ``(..., H - size + 1, W - size + 1)``: ``avg_pool2d(x, size, stride=1) * size**2``, from shifted
+    adds (2 (size - 1) per pixel, exact up to the adds' rounding; on the CPU several times faster than
+    ``avg_pool2d`` for small boxes)."""
+    for dim in (-1, -2):
+        n = x_bchw.shape[dim] - size + 1
+        if n < 1:
+            raise ValueError(f"a {size} x {size} box does not fit a {tuple(x_bchw.shape[-2:])} image")
+        acc = x_bchw.narrow(dim, 0, n)
+        for k in range(1, size):
+            acc = acc + x_bchw.narrow(dim, k, n)
+        x_bchw = acc
+    return x_bchw
+
+
 def box_sum(x_bchw: torch.Tensor, size: int) -> torch.Tensor:
     """Sum over a ``size`` x ``size`` box around every pixel (zero outside the image), from running
     sums: a few passes per pixel whatever the box size."""
@@ -56,4 +72,4 @@ def window_zncc(ref_b1hw: torch.Tensor, other_nchw: torch.Tensor, size: int, eps
     return zncc, var_r, var_o
 
 
-__all__ = ["box_mean", "box_sum", "window_mean_var", "window_zncc"]
+__all__ = ["box_mean", "box_sum", "box_sum_valid", "window_mean_var", "window_zncc"]

@@ -24,7 +24,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from monoprior.geometry import backproject, invert_intrinsics, pixels_to_grid_sample, project, transform_points
+from monoprior.geometry import backproject, box_sum_valid, invert_intrinsics, pixels_to_grid_sample, project, transform_points
 
 SSIM_WEIGHT = 0.85  # Monodepth2's alpha
 _C1, _C2 = 0.01**2, 0.03**2
@@ -34,10 +34,14 @@ def ssim_dissimilarity(x_b3hw: torch.Tensor, y_b3hw: torch.Tensor) -> torch.Tens
     """``(1 - SSIM) / 2`` per pixel and channel, 3x3 windows with reflection padding (Monodepth2), in [0, 1]."""
     x = F.pad(x_b3hw, (1, 1, 1, 1), mode="reflect")
     y = F.pad(y_b3hw, (1, 1, 1, 1), mode="reflect")
-    mu_x, mu_y = F.avg_pool2d(x, 3, 1), F.avg_pool2d(y, 3, 1)
-    sx = F.avg_pool2d(x * x, 3, 1) - mu_x**2
-    sy = F.avg_pool2d(y * y, 3, 1) - mu_y**2
-    sxy = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
+
+    def mean(t):  # the 3x3 window means (avg_pool2d(t, 3, 1), by shifted adds: several times faster on the CPU)
+        return box_sum_valid(t, 3) / 9.0
+
+    mu_x, mu_y = mean(x), mean(y)
+    sx = mean(x * x) - mu_x**2
+    sy = mean(y * y) - mu_y**2
+    sxy = mean(x * y) - mu_x * mu_y
     n = (2 * mu_x * mu_y + _C1) * (2 * sxy + _C2)
     d = (mu_x**2 + mu_y**2 + _C1) * (sx + sy + _C2)
     return torch.clamp((1 - n / d) / 2, 0, 1)
@@ -66,23 +70,38 @@ def warp_sources(depth_b1hw: torch.Tensor, src_images_bs3hw: torch.Tensor, K_b44
     return warped.reshape(b, s, 3, h, w), valid.reshape(b, s, 1, h, w)
 
 
+def _keyframe_per_source(image_b3hw: torch.Tensor, s: int) -> torch.Tensor:
+    b, _, h, w = image_b3hw.shape
+    return image_b3hw[:, None].expand(b, s, 3, h, w).reshape(b * s, 3, h, w)
+
+
+@torch.no_grad()
+def identity_error(image_b3hw: torch.Tensor, src_images_bs3hw: torch.Tensor) -> torch.Tensor:
+    """Auto-masking's reference (B, 1, H, W): the per-pixel minimum over the sources of
+    :func:`photometric_error` of the **un-warped** sources against the keyframe. It does not depend on
+    the depth, so one tuple's is computed once for all the scales of a step."""
+    b, s, _, h, w = src_images_bs3hw.shape
+    err = photometric_error(src_images_bs3hw.reshape(b * s, 3, h, w), _keyframe_per_source(image_b3hw, s))
+    return err.reshape(b, s, 1, h, w).min(1).values
+
+
 def reprojection_loss(depth_b1hw: torch.Tensor, image_b3hw: torch.Tensor, src_images_bs3hw: torch.Tensor, K_b44: torch.Tensor,
-                      src_K_bs44: torch.Tensor, src_T_ref_bs44: torch.Tensor, automask: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
+                      src_K_bs44: torch.Tensor, src_T_ref_bs44: torch.Tensor, automask: bool = True,
+                      identity_b1hw: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """``(loss, used_b1hw)``: the mean over the used pixels of the per-pixel minimum over sources of
-    :func:`photometric_error` (module docstring). Images and intrinsics at the depth's resolution."""
+    :func:`photometric_error` (module docstring). Images and intrinsics at the depth's resolution.
+    ``identity_b1hw``: :func:`identity_error` of the same images when already computed (auto-masking)."""
     warped, valid = warp_sources(depth_b1hw, src_images_bs3hw, K_b44, src_K_bs44, src_T_ref_bs44)
     b, s, _, h, w = warped.shape
-    target = image_b3hw[:, None].expand(b, s, 3, h, w).reshape(b * s, 3, h, w)
-    err = photometric_error(warped.reshape(b * s, 3, h, w), target).reshape(b, s, 1, h, w)
+    err = photometric_error(warped.reshape(b * s, 3, h, w), _keyframe_per_source(image_b3hw, s)).reshape(b, s, 1, h, w)
     big = torch.full((), 1e3, dtype=err.dtype, device=err.device)
     err = torch.where(valid, err, big)
     min_err, _ = err.min(1)  # (B, 1, H, W)
     used = valid.any(1)
     if automask:
-        with torch.no_grad():
-            ident = photometric_error(src_images_bs3hw.reshape(b * s, 3, h, w), target).reshape(b, s, 1, h, w).min(1).values
-            # strict: a tie (a source identical to the keyframe) counts as explained, as Monodepth2's tiny noise on the identity error makes it
-            used = used & (min_err.detach() < ident)
+        ident = identity_error(image_b3hw, src_images_bs3hw) if identity_b1hw is None else identity_b1hw
+        # strict: a tie (a source identical to the keyframe) counts as explained, as Monodepth2's tiny noise on the identity error makes it
+        used = used & (min_err.detach() < ident)
     loss = torch.where(used, min_err, torch.zeros_like(min_err)).sum() / used.sum().clamp(min=1).to(err.dtype)
     return loss, used
 
@@ -114,5 +133,5 @@ def pseudo_label_loss(log_depth_pred_b1hw: torch.Tensor, label_depth_b1hw: torch
     return (pred - target).abs().sum() / max(n, 1), n
 
 
-__all__ = ["edge_aware_smoothness", "photometric_error", "pseudo_label_loss", "pseudo_label_mask", "reprojection_loss",
+__all__ = ["edge_aware_smoothness", "identity_error", "photometric_error", "pseudo_label_loss", "pseudo_label_mask", "reprojection_loss",
            "ssim_dissimilarity", "warp_sources"]

@@ -46,7 +46,7 @@ import torch.nn.functional as F
 from monoprior.geometry import relative_pose, resize_intrinsics
 from monoprior.io.atomic import atomic_path, finite_json, write_json_atomic
 from monoprior.io.errors import InputError
-from monoprior.losses.selfsup import edge_aware_smoothness, pseudo_label_loss, reprojection_loss
+from monoprior.losses.selfsup import edge_aware_smoothness, identity_error, pseudo_label_loss, reprojection_loss
 
 TRAINED_MODULES = ("cost_volume", "prior_fusion", "multiscale_fusion", "cv_encoder", "depth_decoder")
 FROZEN_MODULES = ("encoder", "matching_encoder")
@@ -197,11 +197,13 @@ def adaptation_losses(outputs: dict, batch: dict, label_b1hw: torch.Tensor | Non
     g = _s0(batch, hw)
     photo, pseudo, smooth = [], [], []
     labelled = 0
+    ident = identity_error(g["image"], g["src"]) if cfg.photometric_weight > 0 and cfg.automask else None  # once for every scale
     for i in range(int(cfg.scales)):
         ld = outputs[f"log_depth_pred_s{i}_b1hw"].float()
         ld0 = ld if tuple(ld.shape[-2:]) == hw else F.interpolate(ld, size=hw, mode="bilinear", align_corners=False)
         if cfg.photometric_weight > 0:
-            p, _ = reprojection_loss(torch.exp(ld0), g["image"], g["src"], g["K"], g["src_K"], g["src_T_ref"], cfg.automask)
+            p, _ = reprojection_loss(torch.exp(ld0), g["image"], g["src"], g["K"], g["src_K"], g["src_T_ref"], cfg.automask,
+                                     identity_b1hw=ident)
             photo.append(p)
         if cfg.pseudo_weight > 0 and label_b1hw is not None:
             q, n = pseudo_label_loss(ld0, label_b1hw.float().to(ld0.device))
