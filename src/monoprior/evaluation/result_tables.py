@@ -205,6 +205,14 @@ def _bench_rows(results: dict) -> list[tuple[str, str, str]]:
                     f"per frame; features {x['features_s']:.0f} s, matching {x['matching_s']:.0f} s, adjustment {x['adjustment_s']:.0f} s), "
                     + (f"relative rotation error {x['rot_err_before_deg']:.3f}° -> {x['rot_err_after_deg']:.3f}°" if "rot_err_before_deg" in x
                        else "median reprojection error {:.2f} -> {:.2f} px".format(*x["reprojection_px"])) for x in d["rows"]), r["command"]))
+    r = need(results, "bench_adapt")
+    d = r["data"]
+    s, p = d["step"], d["per_tuple"]
+    out.append((f"test-time adaptation (`run`'s default), shipped default weights, {d.get('settings', {}).get('threads', 1)} thread: "
+                "seconds per training step and per keyframe tuple prepared",
+                f"one step {fmt(s['total'])} s (forward {fmt(s['forward'])}, losses {fmt(s['losses'])}, backward {fmt(s['backward'])}, "
+                f"Adam {fmt(s['optimiser'])}); preparation per tuple: pseudo-labels {fmt(p['pseudo_labels'])} s, frozen features "
+                f"{fmt(p['features'])} s", r["command"]))
     return out
 
 
@@ -212,7 +220,7 @@ def _bench_rows(results: dict) -> list[tuple[str, str, str]]:
 def benchmarks_table(results: dict) -> str:
     lines = ["| what | figure | command | machine |", "|---|---|---|---|"]
     names = ("bench_geometric", "bench_pipeline", "bench_run_memory", "bench_fusion", "bench_synth", "bench_flip", "bench_train",
-             "bench_pose_refine")
+             "bench_pose_refine", "bench_adapt")
     for (what, fig, cmd), name in zip(_bench_rows(results), names):
         r = results[name]
         m = r.get("machine") or {}

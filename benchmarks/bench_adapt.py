@@ -1,0 +1,117 @@
+"""Where the test-time adaptation's time goes (``monoprior run``'s default, ``monoprior adapt``): the
+preparation (keyframe tuples, the plane sweep's pseudo-labels, the frozen encoders' features) and
+one training step, split into the network's forward pass, the self-supervised losses, the backward
+pass and the optimiser, on one sequence with the shipped default weights.
+
+Usage: ``python benchmarks/bench_adapt.py [--sequence PATH] [--max-frames 60] [--steps 20] [--threads 1]
+[--save [DIR]]``. Default sequence: the built-in synthetic sample (rendered to a temporary folder, not
+counted). The steps are the adaptation's own (``monoprior.training.adapt``: the tuples in a seeded
+order, the losses of the run's default adaptation, gradient clipping, Adam); the table gives each
+part's median seconds per step after one warm-up step, and the preparation's seconds per tuple. The
+budget of ``--adapt-time`` is spent on these: more steps per second is more adaptation within it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from _save import add_save_option, save_benchmark
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sequence", default=None)
+    ap.add_argument("--max-frames", type=int, default=60)
+    ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--threads", type=int, default=1)
+    add_save_option(ap, "bench_adapt")
+    args = ap.parse_args(argv)
+    os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))
+    import statistics
+    import warnings
+
+    import torch
+
+    torch.set_num_threads(args.threads)
+    from monoprior.pipeline import RunConfig
+    from monoprior.pipeline.adapt_data import gather_tuples, prepare_tuples, pseudo_label_filter_config
+    from monoprior.pipeline.job import load_models, open_sequence
+    from monoprior.training.adapt import AdaptConfig, FeatureCache, adaptation_losses, trained_parameters
+
+    tmp = tempfile.TemporaryDirectory(prefix="bench-adapt-")
+    seq_path = args.sequence
+    if seq_path is None:
+        from monoprior.synthetic import sample
+
+        seq_path = str(Path(tmp.name) / "sample")
+        sample(seq_path)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        cfg = RunConfig.from_options(seq_path, str(Path(tmp.name) / "out"), model="mpf", max_frames=args.max_frames,
+                                     threads=args.threads, progress=False)
+        seq, _ = open_sequence(cfg)
+        m = load_models(cfg, "cpu", seq)
+    model, mcfg = m.model, m.model.cfg
+    model.flip_average = False
+    acfg = AdaptConfig()
+    t = time.perf_counter()
+    data = gather_tuples(seq, mcfg.image_width, mcfg.image_height, mcfg.num_sources)
+    gather_s = time.perf_counter() - t
+    if not data.tuples:
+        raise SystemExit(f"bench_adapt: {seq_path} gives no keyframe tuple")
+    t = time.perf_counter()
+    from monoprior.model.geometric import GeometricConfig
+    from monoprior.model.hybrid import hybrid_geometric_config
+
+    prepare_tuples(data, m.prior, "cpu", geometric_cfg=hybrid_geometric_config(mcfg, GeometricConfig()),
+                   filter_cfg=pseudo_label_filter_config())
+    prepare_s = time.perf_counter() - t
+    model.eval()
+    params = trained_parameters(model)
+    t = time.perf_counter()
+    cache = FeatureCache(model, data, "cpu")
+    features_s = time.perf_counter() - t
+    opt = torch.optim.Adam([p for _, p in params], lr=acfg.lr)
+    gen = torch.Generator().manual_seed(0)
+    parts = {"forward": [], "losses": [], "backward": [], "optimiser": []}
+    for k in range(args.steps + 1):
+        tup = data.tuples[int(torch.randint(len(data.tuples), (), generator=gen))]
+        t0 = time.perf_counter()
+        b = cache.batch(data, tup)
+        outs = model(b)
+        t1 = time.perf_counter()
+        loss = adaptation_losses(outs, b, tup.pseudo_depth_b1hw, acfg)["loss"]
+        t2 = time.perf_counter()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        t3 = time.perf_counter()
+        torch.nn.utils.clip_grad_norm_([p for _, p in params], acfg.grad_clip)
+        opt.step()
+        t4 = time.perf_counter()
+        if k:  # the first step warms up
+            for name, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                parts[name].append(dt)
+    med = {name: statistics.median(v) for name, v in parts.items()}
+    step = sum(med.values())
+    n = len(data.tuples)
+    print(f"| adaptation, {n} keyframe tuples, {args.threads} thread(s) | seconds | share of a step |")
+    print("|---|---|---|")
+    print(f"| preparation: tuples, per tuple | {gather_s / n:.3f} | |")
+    print(f"| preparation: pseudo-labels (plane sweep, consistency filter), per tuple | {prepare_s / n:.3f} | |")
+    print(f"| preparation: frozen encoders' features, per tuple | {features_s / n:.3f} | |")
+    for name, v in med.items():
+        print(f"| step: {name} | {v:.3f} | {100 * v / step:.0f} % |")
+    print(f"| one step | {step:.3f} | 100 % |")
+    print(f"\nmedian of {args.steps} steps after one warm-up; {step and 1 / step:.2f} steps per second")
+    save_benchmark(args, {"tuples": n, "per_tuple": {"gather": gather_s / n, "pseudo_labels": prepare_s / n, "features": features_s / n},
+                          "step": {**med, "total": step}})
+    tmp.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
