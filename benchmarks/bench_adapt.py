@@ -40,8 +40,10 @@ def main(argv=None) -> int:
     from monoprior.pipeline import RunConfig
     from monoprior.pipeline.adapt_data import gather_tuples, prepare_tuples, pseudo_label_filter_config
     from monoprior.pipeline.job import load_models, open_sequence
+    from monoprior.pipeline.workers import tune_allocator
     from monoprior.training.adapt import AdaptConfig, FeatureCache, adaptation_losses, trained_parameters
 
+    tune_allocator()  # as run_job and run_adaptation do (prepare_process)
     tmp = tempfile.TemporaryDirectory(prefix="bench-adapt-")
     seq_path = args.sequence
     if seq_path is None:

@@ -46,12 +46,13 @@ def suites(args) -> dict[str, list[str]]:
         "train": ["bench_train.py", "--steps", "4", "--threads", "1"],
         "pose_refine": ["bench_pose_refine.py", "--frames", "40", "--sizes", "320x240"],
         "adapt": ["bench_adapt.py", "--steps", "5"],
+        "allocator": ["bench_allocator.py", "--repeats", "2"],
     }
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--only", default=None, help="comma-separated subset of: model, run, pipeline, fusion, synth, train, pose_refine, adapt")
+    ap.add_argument("--only", default=None, help="comma-separated subset of: model, run, pipeline, fusion, synth, train, pose_refine, adapt, allocator")
     ap.add_argument("--threads", type=int, default=2, help="torch threads of the timed model/run benchmarks")
     ap.add_argument("--prior-weights", type=Path, default=DEFAULT_PRIOR if DEFAULT_PRIOR.is_file() else None,
                     help="FastDepth .tflite (default ../shared/models/fast_depth_224.tflite when present)")

@@ -660,3 +660,44 @@ def test_the_default_adaptation_skips_poses_read_as_they_are_that_jitter_above_t
                 dataclasses.replace(jittered, adapt=dataclasses.replace(jittered.adapt, enabled=True))):
         with pytest.raises(Reached):
             adapt_or_skip(cfg)
+
+
+_FREED_MB = """
+import os, sys
+from monoprior.pipeline.workers import tune_allocator
+tuned = tune_allocator()
+def rss_mb():
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+block = bytearray(os.urandom(1)) * (20 << 20)  # 20 MB through malloc, every page touched
+before = rss_mb()
+del block
+print(tuned, before - rss_mb())
+"""
+
+
+def _glibc() -> bool:
+    import os
+
+    try:
+        return os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc")
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
+@pytest.mark.skipif(not _glibc(), reason="the allocator tuning is glibc's")
+@pytest.mark.parametrize("system", [False, True])
+def test_the_tuned_allocator_keeps_a_freed_block_for_the_next_frame_and_the_system_one_returns_it(system):
+    import os
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if not k.startswith("MALLOC_") and k != "MONOPRIOR_ALLOCATOR"}
+    if system:
+        env["MONOPRIOR_ALLOCATOR"] = "system"
+    out = subprocess.run([sys.executable, "-c", _FREED_MB], env=env, capture_output=True, text=True, timeout=120, check=True)
+    tuned, returned_mb = out.stdout.split()
+    assert tuned == str(not system)
+    if system:  # glibc maps a block this large on its own and unmaps it when freed
+        assert float(returned_mb) > 15
+    else:
+        assert float(returned_mb) < 2

@@ -13,7 +13,7 @@ from monoprior.evaluation.results import load_results, plain, save_result
 
 ROOT = Path(__file__).resolve().parents[1]
 BENCHMARKS = ["bench_model", "bench_geometric", "bench_pipeline", "bench_run_memory", "bench_fusion", "bench_synth", "bench_flip",
-              "bench_train", "bench_pose_refine", "bench_adapt"]
+              "bench_train", "bench_pose_refine", "bench_adapt", "bench_allocator"]
 
 
 def test_save_and_load_round_trip(tmp_path):

@@ -66,6 +66,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     from monoprior.pipeline.adapt_data import gather_tuples, prepare_tuples, pseudo_label_filter_config
     from monoprior.pipeline.config import resolve_device
     from monoprior.pipeline.job import load_models, open_sequence, run_depth_range
+    from monoprior.pipeline.workers import prepare_process
     from monoprior.training.adapt import adapt_model, comparable_fingerprint, read_card, read_state, split_tuples
 
     started = time.perf_counter()
@@ -77,10 +78,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
         raise NothingToAdapt(None, "adaptation fine-tunes the MPF network: --model geometric has no weights to adapt")
     if run_cfg.model == "hybrid":  # the hybrid's network is what adapts; the run then combines the adapted network
         run_cfg = dataclasses.replace(run_cfg, estimator=dataclasses.replace(run_cfg.estimator, model="mpf"))
-    if run_cfg.threads:
-        import torch
-
-        torch.set_num_threads(int(run_cfg.threads))
+    prepare_process(run_cfg.threads)
     device = resolve_device(run_cfg.device)
     seq, opts = open_sequence(run_cfg)
     if run_cfg.poses.refine:  # the pose refinement's minutes are not the adaptation's budget (--adapt-time)

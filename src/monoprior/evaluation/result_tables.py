@@ -213,6 +213,14 @@ def _bench_rows(results: dict) -> list[tuple[str, str, str]]:
                 f"one step {fmt(s['total'])} s (forward {fmt(s['forward'])}, losses {fmt(s['losses'])}, backward {fmt(s['backward'])}, "
                 f"Adam {fmt(s['optimiser'])}); preparation per tuple: pseudo-labels {fmt(p['pseudo_labels'])} s, frozen features "
                 f"{fmt(p['features'])} s", r["command"]))
+    r = need(results, "bench_allocator")
+    d = r["data"]
+    sy, tu, q = d["rows"]["system"], d["rows"]["tuned"], d["ratios"]
+    out.append((f"glibc's allocator as `run` tunes it (`mallopt`) / as the system leaves it (`MONOPRIOR_ALLOCATOR=system`): "
+                f"`monoprior run` without adaptation, {sy['keyframes']:.0f} keyframes, {d.get('settings', {}).get('threads', 1)} thread",
+                f"estimator {fmt(tu['model'])} / {fmt(sy['model'])} s per keyframe ({fmt(q['model'], '{:.2f}')}x), run wall "
+                f"{tu['wall']:.1f} / {sy['wall']:.1f} s ({fmt(q['wall'], '{:.2f}')}x), peak RSS {tu['peak_mib']:.0f} / {sy['peak_mib']:.0f} MiB "
+                f"({fmt(q['peak_mib'], '{:.2f}')}x)", r["command"]))
     return out
 
 
@@ -220,7 +228,7 @@ def _bench_rows(results: dict) -> list[tuple[str, str, str]]:
 def benchmarks_table(results: dict) -> str:
     lines = ["| what | figure | command | machine |", "|---|---|---|---|"]
     names = ("bench_geometric", "bench_pipeline", "bench_run_memory", "bench_fusion", "bench_synth", "bench_flip", "bench_train",
-             "bench_pose_refine", "bench_adapt")
+             "bench_pose_refine", "bench_adapt", "bench_allocator")
     for (what, fig, cmd), name in zip(_bench_rows(results), names):
         r = results[name]
         m = r.get("machine") or {}

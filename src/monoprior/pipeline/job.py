@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from monoprior.config import to_dict
 from monoprior.evaluation.protocol import scaled_gt_range
@@ -48,7 +47,7 @@ from .online import OnlineConfig, OnlineDepthEstimator
 from .resume import ResumeState
 from .sinks import FrameResult
 from .stages import build_stages
-from .workers import StageClock
+from .workers import StageClock, prepare_process
 
 MIN_BASELINE_M = 0.01  # below this camera travel to every source, a prediction has no multi-view signal
 
@@ -409,8 +408,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     t_start = time.perf_counter()
     cfg.check()
     given = {**to_dict(cfg), "sequence": str(Path(cfg.sequence).resolve())}  # run.json's "config": --config repeats the run
-    if cfg.threads:
-        torch.set_num_threads(int(cfg.threads))
+    prepare_process(cfg.threads)
     device = resolve_device(cfg.device)
     seq, opts, sfm = open_input(cfg)
     m = load_models(cfg, device, seq)

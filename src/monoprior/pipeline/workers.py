@@ -26,6 +26,49 @@ from contextlib import contextmanager
 import torch
 
 BACKGROUND_NICE = int(os.environ.get("MONOPRIOR_BACKGROUND_NICE", "10"))  # added to the background threads' nice value
+ALLOCATOR_ENV = "MONOPRIOR_ALLOCATOR"  # "system": leave the C library's allocator as it is (tune_allocator)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc's mallopt parameters (malloc.h)
+_allocator_tuned: bool | None = None
+
+
+def tune_allocator() -> bool:
+    """Let glibc keep the memory a keyframe's tensors free for the next keyframe: blocks up to 32 MiB
+    come from the heap and the heap is given back to the system only above 1 GiB free (``mallopt``
+    ``M_MMAP_THRESHOLD``, ``M_TRIM_THRESHOLD``). By default glibc hands large freed blocks back at once,
+    so each keyframe maps tens of MB of fresh pages again, zero-filled one by one: with this the run's
+    seconds per keyframe on the 2-core machines here drop by about a tenth and its peak memory rises by
+    about as much (``benchmarks/bench_allocator.py``). Once per process; nothing outside glibc, or with
+    ``MONOPRIOR_ALLOCATOR=system``, or where the user set glibc's own ``MALLOC_MMAP_THRESHOLD_`` /
+    ``MALLOC_TRIM_THRESHOLD_``. Returns whether the allocator is tuned."""
+    global _allocator_tuned
+    if _allocator_tuned is not None:
+        return _allocator_tuned
+    _allocator_tuned = False
+    if os.environ.get(ALLOCATOR_ENV, "").lower() == "system" or any(
+            k in os.environ for k in ("MALLOC_MMAP_THRESHOLD_", "MALLOC_TRIM_THRESHOLD_")):
+        return False
+    try:
+        if not os.confstr("CS_GNU_LIBC_VERSION").startswith("glibc"):
+            return False
+    except (AttributeError, ValueError, OSError):  # not glibc (macOS, Windows, musl)
+        return False
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    _allocator_tuned = mallopt(_M_MMAP_THRESHOLD, 32 << 20) == 1 and mallopt(_M_TRIM_THRESHOLD, 1 << 30) == 1
+    return _allocator_tuned
+
+
+def prepare_process(threads: int | None) -> None:
+    """A job's process settings: ``threads`` torch threads (None or 0: as they are) and the allocator
+    (:func:`tune_allocator`). Called by ``run_job`` and the adaptation."""
+    if threads:
+        torch.set_num_threads(int(threads))
+    tune_allocator()
 
 
 class StageClock:
