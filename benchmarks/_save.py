@@ -1,4 +1,5 @@
-"""``--save [DIR]`` of the benchmarks: also write the printed figures as a result file ``DIR/<name>.json``.
+"""``--save [DIR]`` of the benchmarks: also write the printed figures as a result file ``DIR/<name>.json``
+(and :func:`sequence_or_sample`, their default sequence).
 
 Shared by every ``benchmarks/bench_*.py`` (``from _save import add_save_option, save_benchmark``:
 a script's own folder is on ``sys.path`` when it runs as ``python benchmarks/bench_x.py``). Only the
@@ -15,6 +16,18 @@ import sys
 from pathlib import Path
 
 RESULTS_DIR = Path(__file__).resolve().parents[1] / "results"
+
+
+def sequence_or_sample(sequence: str | None, folder: str | Path) -> str:
+    """``sequence``, or the built-in synthetic sample rendered into ``folder``/sample (not timed by the
+    caller): the default sequence of the benchmarks that run ``monoprior run`` or the adaptation."""
+    if sequence is not None:
+        return str(sequence)
+    from monoprior.synthetic import sample
+
+    out = str(Path(folder) / "sample")
+    sample(out)
+    return out
 
 
 def add_save_option(parser: argparse.ArgumentParser, name: str) -> None:

@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _save import add_save_option, save_benchmark
+from _save import add_save_option, save_benchmark, sequence_or_sample
 
 
 def main(argv=None) -> int:
@@ -45,12 +45,7 @@ def main(argv=None) -> int:
 
     tune_allocator()  # as run_job and run_adaptation do (prepare_process)
     tmp = tempfile.TemporaryDirectory(prefix="bench-adapt-")
-    seq_path = args.sequence
-    if seq_path is None:
-        from monoprior.synthetic import sample
-
-        seq_path = str(Path(tmp.name) / "sample")
-        sample(seq_path)
+    seq_path = sequence_or_sample(args.sequence, tmp.name)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         cfg = RunConfig.from_options(seq_path, str(Path(tmp.name) / "out"), model="mpf", max_frames=args.max_frames,

@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _save import add_save_option, save_benchmark
+from _save import add_save_option, save_benchmark, sequence_or_sample
 
 CHILD = ("import resource, sys; from monoprior.cli.main import main; rc = main(sys.argv[1:]); "
          "print('PEAK_RSS_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(rc)")
@@ -58,12 +58,7 @@ def main(argv=None) -> int:
     import statistics
 
     tmp = tempfile.TemporaryDirectory(prefix="bench-allocator-")
-    seq = args.sequence
-    if seq is None:
-        from monoprior.synthetic import sample
-
-        seq = str(Path(tmp.name) / "sample")
-        sample(seq)
+    seq = sequence_or_sample(args.sequence, tmp.name)
     runs = {"tuned": [], "system": []}
     for r in range(args.repeats):
         for name in (("tuned", "system") if r % 2 == 0 else ("system", "tuned")):

@@ -18,7 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _save import add_save_option, save_benchmark
+from _save import add_save_option, save_benchmark, sequence_or_sample
 
 
 def main(argv=None) -> int:
@@ -41,12 +41,7 @@ def main(argv=None) -> int:
     from monoprior.pipeline import RunConfig, run_job
 
     tmp = tempfile.TemporaryDirectory(prefix="bench-flip-")
-    seq = args.sequence
-    if seq is None:
-        from monoprior.synthetic import sample
-
-        seq = str(Path(tmp.name) / "sample")
-        sample(seq)
+    seq = sequence_or_sample(args.sequence, tmp.name)
     runs = {False: [], True: []}
     for r in range(args.repeats):
         for flip in (False, True):
