@@ -194,6 +194,11 @@ def test_refinement_brings_jittered_relative_rotations_closer_to_the_truth_and_i
     assert (tmp_path / "work" / "refined.json").is_file() and not (tmp_path / "work" / "images").exists()
     again, res2 = refine_poses(noisy, tmp_path / "work", opts)
     assert res2.reused and np.array_equal(_poses(again), _poses(refined))
+    # more threads: pycolmap's matching is not deterministic across threads, but the poses move by
+    # hundredths of a millimetre (so the record's fingerprint leaves the threads out)
+    two, _ = refine_poses(noisy, tmp_path / "work2", dataclasses.replace(opts, threads=2))
+    assert np.allclose(_poses(two), _poses(refined), atol=5e-4)
+    assert _relative_rotation_error_deg(_poses(two), _poses(true)) < before / 2
     # other given poses: not reused
     other, res3 = refine_poses(true, tmp_path / "work", opts)
     assert not res3.reused

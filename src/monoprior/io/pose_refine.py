@@ -61,7 +61,7 @@ class PoseRefineOptions:
     outlier_px: float = 3.0  # observations further off than this after the first round are dropped for the second
     min_frame_observations: int = 15  # a frame left with fewer keeps its given pose
     max_iterations: int = 50  # Levenberg-Marquardt steps per adjustment round
-    threads: int = 1
+    threads: int = 1  # feature extraction and matching (the run's --threads); above 1 faster, and the poses vary run to run by hundredths of a mm
 
     def __post_init__(self):
         for name in ("max_frames", "max_side", "max_features", "overlap", "min_track", "min_points", "max_iterations", "threads",
@@ -118,7 +118,9 @@ def _need_pycolmap():
 
 def _fingerprint(seq, opts: PoseRefineOptions) -> str:
     h = hashlib.sha256()
-    options = {k: v for k, v in asdict(opts).items() if k != "threads"}  # the threads change the time, not the poses
+    # the threads change the time; above one also the poses, by hundredths of a millimetre (pycolmap's matching
+    # is not deterministic across threads: tests/test_pose_refine.py), so a record made with other threads is reused
+    options = {k: v for k, v in asdict(opts).items() if k != "threads"}
     h.update(json.dumps({"version": REFINE_VERSION, "options": options, "format": seq.format}, sort_keys=True).encode())
     for r in seq.records:
         h.update(r.frame_id.encode())
