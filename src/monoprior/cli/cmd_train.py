@@ -143,8 +143,10 @@ def main(argv: list[str]) -> int:
 
         print(yaml.safe_dump(train_config_to_dict(cfg), sort_keys=False), end="")
         return 0
+    from monoprior.pipeline.workers import tune_allocator
     from monoprior.training.run import fit
 
+    tune_allocator()  # as run does (README "Running on your own data")
     res = fit(cfg, resume=args.resume, quiet=args.quiet)
     if not args.quiet and res.rank == 0:
         state = "stopped by the time budget" if res.stopped_early else "finished"

@@ -55,11 +55,12 @@ def _tree_command(argv: list[str]):
 
 
 def set_threads(threads: int | None) -> None:
-    """Set the torch CPU thread budget (``--threads``)."""
-    if threads:
-        import torch
+    """A command's process settings: the torch CPU thread budget (``--threads``) and glibc's allocator
+    (:func:`monoprior.pipeline.workers.prepare_process`)."""
+    from monoprior.pipeline.workers import prepare_process
 
-        torch.set_num_threads(int(threads))
+    prepare_process(threads)
+    if threads:
         os.environ["OMP_NUM_THREADS"] = str(int(threads))
 
 

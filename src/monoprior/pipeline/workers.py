@@ -65,7 +65,7 @@ def tune_allocator() -> bool:
 
 def prepare_process(threads: int | None) -> None:
     """A job's process settings: ``threads`` torch threads (None or 0: as they are) and the allocator
-    (:func:`tune_allocator`). Called by ``run_job`` and the adaptation."""
+    (:func:`tune_allocator`). Called by ``run_job``, the adaptation and the commands' ``--threads`` (``cli.main.set_threads``)."""
     if threads:
         torch.set_num_threads(int(threads))
     tune_allocator()
