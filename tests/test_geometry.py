@@ -262,3 +262,14 @@ def test_relative_pose_errors_ignore_the_world_frame_and_read_a_known_perturbati
     rot, cen = relative_pose_errors_np(A, T)
     assert np.allclose(rot[[4, 5]], 0.3, atol=1e-9) and np.allclose(np.delete(rot, [4, 5]), 0.0, atol=1e-6)
     assert np.allclose(cen[[7, 8]], 0.002, atol=1e-12) and np.allclose(np.delete(cen, [5, 7, 8]), 0.0, atol=1e-12)
+
+
+def test_skew_np_is_the_cross_product_and_antisymmetric():
+    from monoprior.geometry.poses import skew_np
+
+    rng = np.random.default_rng(3)
+    v, u = rng.standard_normal((4, 5, 3)), rng.standard_normal((4, 5, 3))
+    S = skew_np(v)
+    assert S.shape == (4, 5, 3, 3)
+    assert np.allclose(np.einsum("...ij,...j->...i", S, u), np.cross(v, u))
+    assert np.allclose(S, -np.swapaxes(S, -1, -2))

@@ -26,7 +26,7 @@ from scipy.linalg import cho_factor, cho_solve
 from scipy.sparse import bsr_matrix, csr_matrix
 from scipy.spatial.transform import Rotation
 
-from .poses import so3_exp_np, so3_log_np
+from .poses import skew_np, so3_exp_np, so3_log_np
 
 
 def _in_cameras(world_T_cam_n44, obs_cam, X_m3, obs_pt):
@@ -102,12 +102,6 @@ def triangulate_tracks_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_ca
     return X, ok
 
 
-def _skew(v):
-    z = np.zeros(v.shape[:-1])
-    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1), np.stack([v[..., 2], z, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
-
-
 def projection_jacobians_np(world_T_cam_n44, K_n33, obs_cam, X_m3, obs_pt):
     """``(uv_o2, z_o, J_cam_o26, J_pt_o23)``: each observation's pixel, depth, and the pixel's derivatives
     by its camera's local correction ``(w, dC)`` (``R <- R exp(w)``, ``C <- C + dC``) and by its point."""
@@ -120,7 +114,7 @@ def projection_jacobians_np(world_T_cam_n44, K_n33, obs_cam, X_m3, obs_pt):
                         np.stack([zero, fy * iz, -fy * y * iz], 1)], 1)  # (o, 2, 3)
     J_pt = d_uv_Xc @ np.swapaxes(R, 1, 2)
     # R exp(w): Xc <- exp(-w) Xc = Xc + Xc x w, so dXc/dw = [Xc]x
-    J_cam = np.concatenate([d_uv_Xc @ _skew(Xc), -J_pt], 2)
+    J_cam = np.concatenate([d_uv_Xc @ skew_np(Xc), -J_pt], 2)
     return uv, Xc[:, 2], J_cam, J_pt
 
 

@@ -144,6 +144,14 @@ def absolute_trajectory_error_np(est_positions_n3: np.ndarray, gt_positions_n3: 
             "scale": s, "frames": int(len(err))}
 
 
+def skew_np(v_k3: np.ndarray) -> np.ndarray:
+    """The cross-product matrices ``[v]x`` (``[v]x u = v x u``) of the last axis' 3-vectors: (..., 3) -> (..., 3, 3)."""
+    v = np.asarray(v_k3, dtype=np.float64)
+    z = np.zeros(v.shape[:-1])
+    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1), np.stack([v[..., 2], z, -v[..., 0]], -1),
+                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+
+
 def so3_exp_np(w_3: np.ndarray) -> np.ndarray:
     """Rotation matrix of the axis-angle vector ``w_3`` (radians; Rodrigues)."""
     w = np.asarray(w_3, dtype=np.float64)
@@ -151,7 +159,7 @@ def so3_exp_np(w_3: np.ndarray) -> np.ndarray:
     if th < 1e-12:
         return np.eye(3)
     k = w / th
-    Kx = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    Kx = skew_np(k)
     return np.eye(3) + np.sin(th) * Kx + (1.0 - np.cos(th)) * Kx @ Kx
 
 
