@@ -5,9 +5,10 @@ pass and the optimiser, on one sequence with the shipped default weights.
 
 Usage: ``python benchmarks/bench_adapt.py [--sequence PATH] [--max-frames 60] [--steps 20] [--threads 1]
 [--save [DIR]]``. Default sequence: the built-in synthetic sample (rendered to a temporary folder, not
-counted). The steps are the adaptation's own (``monoprior.training.adapt``: the tuples in a seeded
-order, the losses of the run's default adaptation, gradient clipping, Adam); the table gives each
-part's median seconds per step after one warm-up step, and the preparation's seconds per tuple. The
+counted). The steps are the adaptation's own (``monoprior.training.adapt.adaptation_step``: tuples in a seeded
+order, every other one mirrored as with run's default flip average, the losses and the pull towards the
+initial weights, gradient clipping, Adam); the table gives each
+part's median seconds per step after two warm-up steps, and the preparation's seconds per tuple. The
 budget of ``--adapt-time`` is spent on these: more steps per second is more adaptation within it.
 """
 
@@ -41,7 +42,7 @@ def main(argv=None) -> int:
     from monoprior.pipeline.adapt_data import gather_tuples, prepare_tuples, pseudo_label_filter_config
     from monoprior.pipeline.job import load_models, open_sequence
     from monoprior.pipeline.workers import tune_allocator
-    from monoprior.training.adapt import AdaptConfig, FeatureCache, adaptation_losses, trained_parameters
+    from monoprior.training.adapt import AdaptConfig, FeatureCache, adaptation_step, trained_parameters
 
     tune_allocator()  # as run_job and run_adaptation do (prepare_process)
     tmp = tempfile.TemporaryDirectory(prefix="bench-adapt-")
@@ -72,26 +73,19 @@ def main(argv=None) -> int:
     t = time.perf_counter()
     cache = FeatureCache(model, data, "cpu")
     features_s = time.perf_counter() - t
+    init_params = [(n, p.detach().clone()) for n, p in params]
     opt = torch.optim.Adam([p for _, p in params], lr=acfg.lr)
     gen = torch.Generator().manual_seed(0)
     parts = {"forward": [], "losses": [], "backward": [], "optimiser": []}
-    for k in range(args.steps + 1):
+    warmup = 2  # a plain and a mirrored step
+    for k in range(args.steps + warmup):
         tup = data.tuples[int(torch.randint(len(data.tuples), (), generator=gen))]
-        t0 = time.perf_counter()
-        b = cache.batch(data, tup)
-        outs = model(b)
-        t1 = time.perf_counter()
-        loss = adaptation_losses(outs, b, tup.pseudo_depth_b1hw, acfg)["loss"]
-        t2 = time.perf_counter()
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        t3 = time.perf_counter()
-        torch.nn.utils.clip_grad_norm_([p for _, p in params], acfg.grad_clip)
-        opt.step()
-        t4 = time.perf_counter()
-        if k:  # the first step warms up
-            for name, dt in zip(parts, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
-                parts[name].append(dt)
+        mirrored = k % 2 == 1  # run's default (the flip average) adapts half its steps on mirror images
+        seconds: dict = {}
+        adaptation_step(model, data, cache, tup, params, init_params, opt, acfg, mirrored, seconds=seconds)
+        if k >= warmup:  # (a tuple's first mirrored step also computes its mirrored features, once)
+            for name in parts:
+                parts[name].append(seconds[name])
     med = {name: statistics.median(v) for name, v in parts.items()}
     step = sum(med.values())
     n = len(data.tuples)
@@ -103,7 +97,7 @@ def main(argv=None) -> int:
     for name, v in med.items():
         print(f"| step: {name} | {v:.3f} | {100 * v / step:.0f} % |")
     print(f"| one step | {step:.3f} | 100 % |")
-    print(f"\nmedian of {args.steps} steps after one warm-up; {step and 1 / step:.2f} steps per second")
+    print(f"\nmedian of {args.steps} steps after {warmup} warm-up steps; {step and 1 / step:.2f} steps per second")
     save_benchmark(args, {"tuples": n, "per_tuple": {"gather": gather_s / n, "pseudo_labels": prepare_s / n, "features": features_s / n},
                           "step": {**med, "total": step}})
     tmp.cleanup()

@@ -220,6 +220,37 @@ def adaptation_losses(outputs: dict, batch: dict, label_b1hw: torch.Tensor | Non
     return {"loss": loss, "photometric": photo_l, "pseudo": pseudo_l, "smoothness": smooth_l, "labelled": labelled}
 
 
+def adaptation_step(model, data, cache: FeatureCache, t, params, init_params, opt, cfg: AdaptConfig, mirrored: bool = False,
+                    seconds: dict | None = None) -> torch.Tensor:
+    """One training step on tuple ``t`` (its mirror image with ``mirrored``): the losses and the pull
+    towards ``init_params``, backward, gradient clipping and the optimiser (a non-finite loss or
+    gradient skips the update). Returns the total loss; ``seconds`` (a dict) gets each part's time
+    added under ``forward``, ``losses``, ``backward``, ``optimiser`` (``benchmarks/bench_adapt.py``)."""
+    t0 = time.perf_counter()
+    b = cache.batch(data, t, mirrored=mirrored)
+    outs = model(b)
+    t1 = time.perf_counter()
+    label = t.pseudo_depth_b1hw
+    if mirrored and label is not None:
+        label = torch.flip(label, dims=(-1,))
+    ls = adaptation_losses(outs, b, label, cfg)
+    pull = sum(((p - p0) ** 2).sum() for (_, p), (_, p0) in zip(params, init_params))
+    total = ls["loss"] + cfg.pull_weight * pull
+    t2 = time.perf_counter()
+    opt.zero_grad(set_to_none=True)
+    t3 = t2
+    if torch.isfinite(total):
+        total.backward()
+        t3 = time.perf_counter()
+        norm = torch.nn.utils.clip_grad_norm_([p for _, p in params], cfg.grad_clip)
+        if torch.isfinite(norm):
+            opt.step()
+    if seconds is not None:
+        for name, dt in zip(("forward", "losses", "backward", "optimiser"), (t1 - t0, t2 - t1, t3 - t2, time.perf_counter() - t3)):
+            seconds[name] = seconds.get(name, 0.0) + dt
+    return total
+
+
 def trained_parameters(model) -> list[tuple[str, torch.nn.Parameter]]:
     """The parameters adaptation trains (of :data:`TRAINED_MODULES`); the others get requires_grad False."""
     for name in FROZEN_MODULES:
@@ -462,20 +493,7 @@ def adapt_model(model, data, cfg: AdaptConfig, out, fingerprint: dict, base: dic
             epoch_pos += 1
             t0 = time.perf_counter()
             mirrored = cfg.mirror_share > 0 and torch.rand((), generator=gen).item() < cfg.mirror_share
-            b = cache.batch(data, t, mirrored=mirrored)
-            outs = model(b)
-            label = t.pseudo_depth_b1hw
-            if mirrored and label is not None:
-                label = torch.flip(label, dims=(-1,))
-            ls = adaptation_losses(outs, b, label, cfg)
-            pull = sum(((p - p0) ** 2).sum() for (_, p), (_, p0) in zip(params, init_params))
-            total = ls["loss"] + cfg.pull_weight * pull
-            opt.zero_grad(set_to_none=True)
-            if torch.isfinite(total):
-                total.backward()
-                norm = torch.nn.utils.clip_grad_norm_([p for _, p in params], cfg.grad_clip)
-                if torch.isfinite(norm):
-                    opt.step()
+            total = adaptation_step(model, data, cache, t, params, init_params, opt, cfg, mirrored)
             step += 1
             dt = time.perf_counter() - t0
             step_s = dt if step == 1 else 0.9 * step_s + 0.1 * dt
@@ -544,5 +562,5 @@ def adapt_model(model, data, cfg: AdaptConfig, out, fingerprint: dict, base: dic
 
 
 __all__ = ["AdaptConfig", "AdaptResult", "CARD_FILE", "DEFAULT_TIME_S", "FeatureCache", "STATE_FILE", "TRAINED_MODULES",
-           "WEIGHTS_FILE", "adapt_model", "adaptation_losses", "clean_outputs", "evaluate", "read_card", "read_state",
+           "WEIGHTS_FILE", "adapt_model", "adaptation_losses", "adaptation_step", "clean_outputs", "evaluate", "read_card", "read_state",
            "split_tuples", "trained_parameters"]
