@@ -1,5 +1,6 @@
 """``--save [DIR]`` of the benchmarks: also write the printed figures as a result file ``DIR/<name>.json``
-(and :func:`sequence_or_sample`, their default sequence).
+(and :func:`add_sequence_options` / :func:`sequence_or_sample`, the options and default sequence of those that
+run ``monoprior run`` or the adaptation).
 
 Shared by every ``benchmarks/bench_*.py`` (``from _save import add_save_option, save_benchmark``:
 a script's own folder is on ``sys.path`` when it runs as ``python benchmarks/bench_x.py``). Only the
@@ -16,6 +17,14 @@ import sys
 from pathlib import Path
 
 RESULTS_DIR = Path(__file__).resolve().parents[1] / "results"
+
+
+def add_sequence_options(parser: argparse.ArgumentParser) -> None:
+    """``--sequence`` (default: the built-in sample, :func:`sequence_or_sample`), ``--max-frames`` (60) and
+    ``--threads`` (1): the options of the benchmarks that time ``monoprior run`` or the adaptation on one sequence."""
+    parser.add_argument("--sequence", default=None, help="sequence to run (default: the built-in synthetic sample)")
+    parser.add_argument("--max-frames", type=int, default=60)
+    parser.add_argument("--threads", type=int, default=1)
 
 
 def sequence_or_sample(sequence: str | None, folder: str | Path) -> str:

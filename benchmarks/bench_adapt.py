@@ -20,15 +20,13 @@ import tempfile
 import time
 from pathlib import Path
 
-from _save import add_save_option, save_benchmark, sequence_or_sample
+from _save import add_save_option, add_sequence_options, save_benchmark, sequence_or_sample
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sequence", default=None)
-    ap.add_argument("--max-frames", type=int, default=60)
+    add_sequence_options(ap)
     ap.add_argument("--steps", type=int, default=20)
-    ap.add_argument("--threads", type=int, default=1)
     add_save_option(ap, "bench_adapt")
     args = ap.parse_args(argv)
     os.environ.setdefault("OMP_NUM_THREADS", str(args.threads))

@@ -20,7 +20,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _save import add_save_option, save_benchmark, sequence_or_sample
+from _save import add_save_option, add_sequence_options, save_benchmark, sequence_or_sample
 
 CHILD = ("import resource, sys; from monoprior.cli.main import main; rc = main(sys.argv[1:]); "
          "print('PEAK_RSS_KB', resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr); sys.exit(rc)")
@@ -49,9 +49,7 @@ def one_run(seq: str, out: Path, args, system: bool) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--sequence", default=None)
-    ap.add_argument("--max-frames", type=int, default=60)
-    ap.add_argument("--threads", type=int, default=1)
+    add_sequence_options(ap)
     ap.add_argument("--repeats", type=int, default=4)
     add_save_option(ap, "bench_allocator")
     args = ap.parse_args(argv)
