@@ -77,13 +77,13 @@ def check_sets() -> dict:
     return sets
 
 
-def refinement_records(runs: Path, sets: dict) -> dict:
-    """Per set, each refined run's ``pose_refine/refined.json`` result (what the refinement did)."""
+def refinement_records(runs: Path, sets: dict, row: str = "default-refined") -> dict:
+    """Per set, each refined run's (``row``'s) ``pose_refine/refined.json`` result (what the refinement did)."""
     out = {}
     for s, seqs in sets.items():
         recs = []
         for k, vs in enumerate(seqs):
-            f = runs / "default-refined" / s / f"{k}_{vs.sequence.name}" / "pose_refine" / "refined.json"
+            f = runs / row / s / f"{k}_{vs.sequence.name}" / "pose_refine" / "refined.json"
             if f.is_file():
                 recs.append(json.loads(f.read_text())["result"])
         if recs:

@@ -255,6 +255,58 @@ def test_run_refine_poses_records_what_it_did_and_a_resumed_run_reuses_it(photo_
     assert (out / "pose_refine" / "refined.json").stat().st_mtime_ns == stamp  # reused, not matched again
 
 
+def test_refine_poses_auto_refines_only_poses_whose_centres_jitter_above_the_trigger(sample_dir, tmp_path, monkeypatch):
+    """``--refine-poses-auto`` refines where ``--smooth-poses auto`` would smooth (centres jittering above 2 mm per
+    axis as read), resolves to ``--refine-poses`` there (record, fingerprints), and reads other poses as given;
+    without pycolmap it warns and reads them as given."""
+    import importlib.util
+
+    from monoprior.pipeline import job
+    from monoprior.pipeline.config import RunConfig
+
+    called = []
+
+    def fake_refine(cfg, seq):  # the refinement itself is tested above: here only whether it runs
+        called.append(cfg.sequence)
+        return dataclasses.replace(seq, notes=[*seq.notes, "poses refined by bundle adjustment (stub)"])
+
+    monkeypatch.setattr(job, "refine_given_poses", fake_refine)
+
+    def opened(**kw):
+        cfg = RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), **kw)
+        cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, auto=True))
+        seq, _ = job.open_sequence(cfg)
+        return job.resolve_auto_refinement(cfg, seq), seq
+
+    cfg, seq = opened()  # the sample's rendered poses: smooth motion, below the trigger
+    assert not called and not cfg.poses.refine and not any(job.AUTO_REFINE_NOTE in n for n in seq.notes)
+    cfg, seq = opened(pose_noise="0.001,0")  # 1 mm of jitter: below it
+    assert not called and not cfg.poses.refine
+    cfg, seq = opened(pose_noise="0.005,0")  # 5 mm: above it
+    assert len(called) == 1 and cfg.poses.refine and cfg.poses.auto
+    why = [n for n in seq.notes if n.startswith(job.AUTO_REFINE_NOTE)]
+    assert "poses refined by bundle adjustment (stub)" in seq.notes and len(why) == 1 and "mm per axis as read" in why[0]
+    # the stub left the jitter: --smooth-poses auto then smooths what the refined poses still have, after them
+    assert seq.notes.index(why[0]) < max(i for i, n in enumerate(seq.notes) if "--smooth-poses auto" in n)
+    # the resolved run is the --refine-poses run: the same fingerprint (auto itself is not in it)
+    explicit = RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0")
+    explicit = dataclasses.replace(explicit, poses=dataclasses.replace(explicit.poses, refine=True))
+    m = job.Models(model=None, prior=None, weights_spec=None, weights_path=None)
+    assert job.resolve_auto_refinement(explicit, seq) is explicit  # --refine-poses given: nothing to resolve
+    from monoprior.config import flatten, to_dict
+
+    tree = lambda c: {k: v for k, v in flatten(to_dict(c)).items() if k != "poses.auto"}  # noqa: E731
+    assert tree(cfg) == tree(explicit) and m.note is None
+    job.resolve_auto_refinement(dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, refine=False)), seq, m)
+    assert m.note.startswith(job.AUTO_REFINE_NOTE)  # the run's note says why
+    # no pycolmap: a warning that names the extra, the poses as given
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "pycolmap" else real(name, *a))
+    with pytest.warns(UserWarning, match=r"sfm\]"):
+        cfg, seq = opened(pose_noise="0.005,0")
+    assert len(called) == 1 and not cfg.poses.refine
+
+
 def test_the_refinement_line_says_when_the_adjustment_stopped_at_its_step_cap():
     from monoprior.io.pose_refine import PoseRefineResult
 

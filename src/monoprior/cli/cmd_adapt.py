@@ -65,7 +65,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     from monoprior.io.errors import InputError
     from monoprior.pipeline.adapt_data import gather_tuples, prepare_tuples, pseudo_label_filter_config
     from monoprior.pipeline.config import resolve_device
-    from monoprior.pipeline.job import load_models, open_sequence, run_depth_range
+    from monoprior.pipeline.job import load_models, open_sequence, resolve_auto_refinement, run_depth_range
     from monoprior.pipeline.workers import prepare_process
     from monoprior.training.adapt import adapt_model, comparable_fingerprint, read_card, read_state, split_tuples
 
@@ -81,6 +81,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
     prepare_process(run_cfg.threads)
     device = resolve_device(run_cfg.device)
     seq, opts = open_sequence(run_cfg)
+    run_cfg = resolve_auto_refinement(run_cfg, seq)
     if run_cfg.poses.refine:  # the pose refinement's minutes are not the adaptation's budget (--adapt-time)
         started = time.perf_counter()
     m = load_models(run_cfg, device, seq)
@@ -94,7 +95,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
                    "reader_options": finite_json(opts), "weights": f"{m.weights_path}#{sha[:16]}", "prior": m.prior.cache_key,
                    "seed": run_cfg.seed}
     if run_cfg.poses.refine:  # refined poses give other tuples and pseudo-labels (absent otherwise: fingerprints as before)
-        fingerprint["poses"] = dataclasses.asdict(run_cfg.poses)
+        fingerprint["poses"] = {k: v for k, v in dataclasses.asdict(run_cfg.poses).items() if k != "auto"}
     # the run's depth range (the same choice run_job makes): the tuples, the prior and the pseudo-labels in
     # the units the run's network sees; scale 1 (room-scale scenes) leaves the fingerprint as it was
     depth_range = run_depth_range(run_cfg, seq, m, device)

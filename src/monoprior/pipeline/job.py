@@ -98,8 +98,10 @@ def open_sequence(cfg: RunConfig):
     out = Path(cfg.out)
     if out.exists() and not out.is_dir():
         raise InputError(out, "--out exists and is not a folder")
-    if cfg.poses.refine:  # before the smoothing: auto then measures the jitter the refined poses still have
+    why = auto_refinement(cfg, seq)
+    if cfg.poses.refine or why:  # before the smoothing: auto then measures the jitter the refined poses still have
         seq = refine_given_poses(cfg, seq)
+        seq = dataclasses.replace(seq, notes=[*seq.notes, why]) if why else seq
     if cfg.reader.smooth_poses is None:  # --smooth-poses auto: smooth per-frame tracking jitter, keep other poses
         seq, opts = auto_smooth(seq, opts)
     w0, h0 = seq.records[0].color_size or (640, 480)
@@ -118,6 +120,42 @@ def refine_given_poses(cfg: RunConfig, seq):
     log = (lambda s: print(f"monoprior run: {s}", file=sys.stderr)) if cfg.progress else None
     refined, _ = refine_poses(seq, Path(cfg.out) / "pose_refine", cfg.poses.options(cfg.threads), log=log)
     return refined
+
+
+AUTO_REFINE_NOTE = "poses bundle-adjusted by --refine-poses-auto"  # marks the note that says why auto refined them
+
+
+def auto_refinement(cfg: RunConfig, seq) -> str | None:
+    """Why ``--refine-poses-auto`` refines ``seq``'s poses (a note: their metric camera centres jitter by more
+    than 2 mm per axis as read, the trigger of ``--smooth-poses auto``), or None where it does not (not
+    asked, ``--refine-poses`` given, poses below the trigger, or no pycolmap: then a warning)."""
+    if cfg.poses.refine or not cfg.poses.auto:
+        return None
+    import importlib.util
+
+    from monoprior.io.inspect import JITTER_HINT_M, auto_smoothing
+
+    k, j = auto_smoothing(seq)
+    if not k:
+        return None
+    if importlib.util.find_spec("pycolmap") is None:
+        warnings.warn(f"{cfg.sequence}: --refine-poses-auto: the poses jitter by {1000 * j:.1f} mm per axis, but refining "
+                      "them needs pycolmap (pip install 'monoprior-fusion[sfm]'); the poses are read as given", stacklevel=2)
+        return None
+    return (f"{AUTO_REFINE_NOTE} (their centres jitter by {1000 * j:.1f} mm per axis as read, above the "
+            f"{1000 * JITTER_HINT_M:g} mm smooth motion leaves; --no-refine-poses-auto reads them as given)")
+
+
+def resolve_auto_refinement(cfg: RunConfig, seq, m: Models | None = None) -> RunConfig:
+    """The run's config once ``--refine-poses-auto`` has refined the poses (:func:`auto_refinement`): the run
+    that asks for ``--refine-poses`` from here on (its record, fingerprints and report as with the option),
+    with the reason in ``m``'s note when given; otherwise ``cfg`` as it is."""
+    why = next((n for n in reversed(seq.notes) if n.startswith(AUTO_REFINE_NOTE)), None)
+    if cfg.poses.refine or why is None:
+        return cfg
+    if m is not None:
+        m.note = "; ".join(x for x in (m.note, why) if x)
+    return dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, refine=True))
 
 
 def refinement_record(cfg: RunConfig, m: Models) -> dict:
@@ -270,6 +308,7 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
     tree = {k: v for k, v in flatten(to_dict(cfg)).items()
             if not any(k == f or k.startswith(f + ".") for f in RUNTIME_FIELDS)}
     tree.pop("sequence", None)
+    tree.pop("poses.auto", None)  # resolved: where it refined, poses.refine says so
     resolved = {"sequence": str(Path(cfg.sequence).resolve()), "format": seq.format, "frames_available": len(seq),
                 "reader_options": finite_json(opts),
                 "weights": (f"{m.weights_path}#{file_sha256(m.weights_path)[:16]}" if m.weights_path
@@ -412,7 +451,7 @@ def run_job(cfg: RunConfig) -> RunSummary:
     device = resolve_device(cfg.device)
     seq, opts, sfm = open_input(cfg)
     m = load_models(cfg, device, seq)
-    cfg = resolve_auto_smoothing(cfg, seq, opts, m)
+    cfg = resolve_auto_smoothing(resolve_auto_refinement(cfg, seq, m), seq, opts, m)
     if sfm is not None:
         from .sfm import set_metric_scale
 

@@ -192,7 +192,7 @@ class Estimator:
     smooth_causal: bool | None = None  # run's --smooth-causal (None: its default, fits around each pose)
     adapt_seed: int = 0  # run's --adapt-seed (the adaptation's tuple order)
     adapt_pseudo_far: float | None = None  # run's --adapt-pseudo-far (pseudo-labels inside that share of the sweep's planes)
-    refine_poses: bool = False  # run's --refine-poses (the poses bundle-adjusted against the images first)
+    refine_poses: bool | str = False  # run's --refine-poses (the poses bundle-adjusted against the images first); "auto": --refine-poses-auto
 
     def run_args(self) -> str:
         a = [f"--model {self.model}"] if self.model != "mpf" else []
@@ -218,7 +218,7 @@ class Estimator:
         a += ["--smooth-causal"] if self.smooth_causal else []
         a += [f"--adapt-seed {self.adapt_seed}"] if self.adapt and self.adapt_seed else []
         a += [f"--adapt-pseudo-far {self.adapt_pseudo_far}"] if self.adapt and self.adapt_pseudo_far is not None else []
-        a += ["--refine-poses"] if self.refine_poses else []
+        a += ["--refine-poses-auto"] if self.refine_poses == "auto" else ["--refine-poses"] if self.refine_poses else []
         return " ".join(a)
 
 
@@ -277,7 +277,8 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
     cfg = dataclasses.replace(cfg, adapt=dataclasses.replace(cfg.adapt, enabled=None if est.adapt else False,
                                                              seed=int(est.adapt_seed), pseudo_far=est.adapt_pseudo_far))
     if est.refine_poses:
-        cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, refine=True))
+        auto = est.refine_poses == "auto"
+        cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, refine=not auto, auto=auto))
     if est.adapt:
         if configure is None:
             raise ValueError("an adapted estimator needs the configure hook that adapts (the CLI's adapt_or_skip)")
