@@ -272,9 +272,10 @@ def test_refine_poses_auto_refines_only_poses_whose_centres_jitter_above_the_tri
 
     monkeypatch.setattr(job, "refine_given_poses", fake_refine)
 
-    def opened(**kw):
+    def opened(auto=True, **kw):
         cfg = RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), **kw)
-        cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, auto=True))
+        assert cfg.poses.auto  # run's default
+        cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, auto=auto))
         seq, _ = job.open_sequence(cfg)
         return job.resolve_auto_refinement(cfg, seq), seq
 
@@ -282,7 +283,11 @@ def test_refine_poses_auto_refines_only_poses_whose_centres_jitter_above_the_tri
     assert not called and not cfg.poses.refine and not any(job.AUTO_REFINE_NOTE in n for n in seq.notes)
     cfg, seq = opened(pose_noise="0.001,0")  # 1 mm of jitter: below it
     assert not called and not cfg.poses.refine
-    cfg, seq = opened(pose_noise="0.005,0")  # 5 mm: above it
+    # 5 mm, but not read by --smooth-poses auto (as read, as --online reads them; always smoothed; causal), or not asked
+    for kw in ({"smooth_poses": 0}, {"smooth_poses": 3}, {"smooth_causal": True}, {"auto": False}):
+        cfg, seq = opened(pose_noise="0.005,0", **kw)
+        assert not called and not cfg.poses.refine, kw
+    cfg, seq = opened(pose_noise="0.005,0")  # 5 mm, read by --smooth-poses auto: above the trigger
     assert len(called) == 1 and cfg.poses.refine and cfg.poses.auto
     why = [n for n in seq.notes if n.startswith(job.AUTO_REFINE_NOTE)]
     assert "poses refined by bundle adjustment (stub)" in seq.notes and len(why) == 1 and "mm per axis as read" in why[0]

@@ -763,28 +763,27 @@ POSE_REFINE_SETS = (("fresh_rooms_j_posenoise", "fresh rooms J, 5 mm / 0.2° jit
                     ("record3d_door", "iPhone LiDAR door (guard)"))
 
 
-@renderer("pose_refine_check")
-def pose_refine_check_table(results: dict) -> str:
-    """Run's default with and without ``--refine-poses`` (``scripts/pose_refine_check.py``): per set AbsRel /
-    δ<1.25 % / scale MAD, the mean over the two perturbed sets (the rule's), what the refinement did
-    (the median correction and reprojection error over each set's sequences) and the pick."""
-    r = need(results, "pose_refine_check")
+def refinement_check_table(r: dict, labels: dict, sets: tuple, perturbed: int, refined: str, option: str) -> str:
+    """A check of run's default with and without a pose refinement (``scripts/pose_refine_check.py``,
+    ``refine_auto_check.py``; ``r`` its result, ``labels`` row -> label, ``sets`` (name, title), the first
+    ``perturbed`` of them the rule's mean, ``refined`` the refining row, ``option`` its command-line option):
+    per set AbsRel / δ<1.25 % / scale MAD, the mean over the perturbed sets, what the refinement did (the
+    median correction and reprojection error over each set's refined sequences) and the pick."""
     d = r["data"]
     rows = d["rows"]
-    perturbed = [s for s, _ in POSE_REFINE_SETS[:2]]
-    lines = ["| run | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in POSE_REFINE_SETS)
-             + " | mean of the 2 perturbed |", "|" + "---|" * (len(POSE_REFINE_SETS) + 2)]
-    for name, label in POSE_REFINE_LABELS.items():
+    lines = ["| run | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t in sets)
+             + f" | mean of the {perturbed} perturbed |", "|" + "---|" * (len(sets) + 2)]
+    for name, label in labels.items():
         x = rows.get(name)
         if x is None:
             continue
-        p = [((x["sets"].get(s) or {}).get("prediction")) or {} for s, _ in POSE_REFINE_SETS]
-        vals = [((x["sets"].get(s) or {}).get("prediction") or {}).get("abs_rel") for s in perturbed]
+        p = [((x["sets"].get(s) or {}).get("prediction")) or {} for s, _ in sets]
+        vals = [c.get("abs_rel") for c in p[:perturbed]]
         mean = fmt(sum(vals) / len(vals), "{:.4f}") if all(v is not None for v in vals) else "–"
         lines.append(f"| {label} | " + " | ".join(depth_cell(c) for c in p) + f" | {mean} |")
     rec = d.get("refinement") or {}
     parts = []
-    for s, t in POSE_REFINE_SETS:
+    for s, t in sets:
         rs = [x for x in rec.get(s, []) if x.get("refined")]
         if rs:
             rot = sorted(x["rotation_deg"] for x in rs)
@@ -797,9 +796,51 @@ def pose_refine_check_table(results: dict) -> str:
             "reprojection error before and after, seconds): " + "; ".join(parts) + ".") if parts else ""
     pick = d.get("pick")
     if pick:
-        note += f" The rule picks {POSE_REFINE_LABELS[pick].partition(' (')[0]}: " + (
-            "`--refine-poses` becomes run's default." if pick == "default-refined" else "`--refine-poses` stays an option.")
-    return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
+        note += f" The rule picks {labels[pick].partition(' (')[0]}: " + (
+            f"{option} becomes run's default." if pick == refined else f"{option} stays an option.")
+    return "\n".join(lines) + "\n\n" + note.strip() + "\n\n" + source_line(r)
+
+
+@renderer("pose_refine_check")
+def pose_refine_check_table(results: dict) -> str:
+    """Run's default with and without ``--refine-poses`` (``scripts/pose_refine_check.py``):
+    :func:`refinement_check_table`."""
+    return refinement_check_table(need(results, "pose_refine_check"), POSE_REFINE_LABELS, POSE_REFINE_SETS, 2,
+                                  "default-refined", "`--refine-poses`")
+
+
+REFINE_AUTO_LABELS = {"default": "`monoprior run SEQ` (the default)",
+                      "default-refine-auto": "`monoprior run SEQ --refine-poses-auto` (the default, its poses bundle-adjusted "
+                                             "first where their centres jitter above 2 mm)"}
+REFINE_AUTO_SETS = (("fresh_rooms_l_posenoise", "fresh rooms L, 5 mm / 0.2° jitter"),
+                    ("fresh_rooms_l_mild", "fresh rooms L, 3 mm / 0.1° jitter"),
+                    ("tum_val_posenoise", "TUM val, pose jitter (guard)"))
+REFINE_AUTO_QUIET = {"fresh_rooms_l": "fresh rooms L, exact", "tum_val": "TUM fr1_xyz val", "icl_val": "ICL-NUIM kt2 val",
+                     "synthetic_val": "synthetic rooms", "icl_val_posedrift": "ICL val, pose drift",
+                     "record3d_door": "iPhone LiDAR door"}
+
+
+@renderer("refine_auto_check")
+def refine_auto_check_table(results: dict) -> str:
+    """Run's default with and without ``--refine-poses-auto`` (``scripts/refine_auto_check.py``):
+    :func:`refinement_check_table`, any other set where the trigger fired among its guards, and the
+    trigger's jitter on every set."""
+    r = need(results, "refine_auto_check")
+    d = r["data"]
+    sets = (*REFINE_AUTO_SETS, *((s, f"{REFINE_AUTO_QUIET.get(s, s)} (guard)") for s in d.get("guards", [])
+                                 if s not in dict(REFINE_AUTO_SETS)))
+    table = refinement_check_table(r, REFINE_AUTO_LABELS, sets, 2, "default-refine-auto", "`--refine-poses-auto`")
+    trig = d.get("trigger") or {}
+    titles = {**dict(REFINE_AUTO_SETS), **REFINE_AUTO_QUIET}
+
+    def span(rs):
+        mm = sorted(1000 * x["jitter_m"] for x in rs if x.get("jitter_m") is not None)
+        return "–" if not mm else f"{mm[0]:.2f}" if len(mm) == 1 else f"{mm[0]:.2f}-{mm[-1]:.2f}"
+
+    line = ("The trigger (camera-centre jitter per axis as read, mm; fires above 2): " + "; ".join(
+        f"{titles.get(s, s)} {span(rs)} ({sum(x['fires'] for x in rs)} of {len(rs)} fire)" for s, rs in trig.items()) + ".") if trig else ""
+    head, _, tail = table.rpartition("\n\n")
+    return head + ("\n\n" + line if line else "") + "\n\n" + tail
 
 
 POSE_ACCURACY_SETS = (("fresh_rooms_k_posenoise", "fresh rooms K, 5 mm / 0.2° jitter"),

@@ -269,10 +269,12 @@ class PosesConfig:
     """bundle-adjust the given poses against SIFT tracks of the sequence's own frames, each pose held near its
     given value (OUT/pose_refine/): a tracker's per-frame rotation error misaligns the plane sweep's views
     (README "Pose refinement")"""
-    auto: Annotated[bool, arg(aliases=("--refine-poses-auto",))] = False
-    """refine as --refine-poses does, but only where the given camera centres jitter by more than 2 mm per axis
-    as read (the trigger of --smooth-poses auto, inspect's "pose jitter"; needs pycolmap, else the poses are
-    read as given with a warning); --refine-poses refines whatever the jitter"""
+    auto: Annotated[bool, arg(aliases=("--refine-poses-auto",))] = True
+    """with --smooth-poses auto (the default): refine as --refine-poses does where the given camera centres jitter
+    by more than 2 mm per axis as read (its trigger, inspect's "pose jitter"), then smooth what the refined poses
+    still jitter; poses below it, --smooth-poses K or 0, --smooth-causal and --online are read without it
+    (README "Pose refinement"; needs pycolmap, the sfm extra, else a warning and the poses as given);
+    --refine-poses refines whatever the jitter"""
     sigma_rot_deg: float = 0.5
     """how far each given rotation is taken to be off (degrees): the prior that holds it"""
     sigma_centre_m: float = 0.005

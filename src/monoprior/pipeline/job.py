@@ -126,10 +126,12 @@ AUTO_REFINE_NOTE = "poses bundle-adjusted by --refine-poses-auto"  # marks the n
 
 
 def auto_refinement(cfg: RunConfig, seq) -> str | None:
-    """Why ``--refine-poses-auto`` refines ``seq``'s poses (a note: their metric camera centres jitter by more
-    than 2 mm per axis as read, the trigger of ``--smooth-poses auto``), or None where it does not (not
-    asked, ``--refine-poses`` given, poses below the trigger, or no pycolmap: then a warning)."""
-    if cfg.poses.refine or not cfg.poses.auto:
+    """Why ``--refine-poses-auto`` (the default) refines ``seq``'s poses (a note: their metric camera centres
+    jitter by more than 2 mm per axis as read, the trigger of ``--smooth-poses auto``), or None where it does
+    not: not asked, ``--refine-poses`` given, poses read otherwise than by ``--smooth-poses auto`` (a
+    ``--smooth-poses K`` or 0, as ``--online`` reads them, or ``--smooth-causal``: a causal pass has no later
+    frames to match), poses below the trigger, or no pycolmap (then a warning)."""
+    if cfg.poses.refine or not cfg.poses.auto or cfg.reader.smooth_poses is not None or cfg.reader.smooth_causal:
         return None
     import importlib.util
 
