@@ -176,7 +176,7 @@ def test_inspect_measures_pose_jitter_and_suggests_smoothing(sample_dir, capsys)
         warnings.simplefilter("ignore")
         assert main(["inspect", str(sample_dir), "--pose-noise", "0.005,0"]) == 0
         out = capsys.readouterr().out
-        assert "pose jitter 4." in out and "monoprior run smooths them by default" in out
+        assert "pose jitter 4." in out and "monoprior run refines them against the images and smooths what remains by default" in out
         assert main(["inspect", str(sample_dir)]) == 0
         assert "try --smooth-poses" not in capsys.readouterr().out
 

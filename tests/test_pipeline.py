@@ -590,8 +590,8 @@ def test_smooth_poses_auto_smooths_jitter_above_the_hint_and_keeps_other_poses(s
     from monoprior.pipeline.config import RunConfig
     from monoprior.pipeline.job import auto_smooth, open_sequence
 
-    def poses(**kw):
-        seq, opts = open_sequence(RunConfig.from_options(str(sample_dir), str(tmp_path / "x"), **kw))
+    def poses(**kw):  # the smoothing alone (the refinement auto runs first: tests/test_pose_refine.py)
+        seq, opts = open_sequence(RunConfig.from_options(str(sample_dir), str(tmp_path / "x"), refine_poses_auto=False, **kw))
         return seq.poses(), opts
 
     auto, opts = poses(pose_noise="0.005,0")
@@ -615,7 +615,7 @@ def test_smooth_poses_auto_smooths_jitter_above_the_hint_and_keeps_other_poses(s
     assert auto_smooth(unknown, {})[1] == {}
 
     o = tmp_path / "auto"
-    summary = _run(sample_dir, o, pose_noise="0.005,0", fuse=False)
+    summary = _run(sample_dir, o, pose_noise="0.005,0", refine_poses_auto=False, fuse=False)
     assert "--smooth-poses auto" in summary.note and "jitter by" in summary.note
     page = html.unescape((o / "report.html").read_text())
     assert "after --smooth-poses 3" in page and "Smooth them with" not in page
@@ -656,7 +656,7 @@ def test_the_default_adaptation_skips_poses_read_as_they_are_that_jitter_above_t
     for cfg in (RunConfig.from_options(str(sample_dir), str(tmp_path / "o")),
                 RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.001,0"),
                 RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0", smooth_poses=3),
-                RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0"),  # auto: smoothed
+                RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0", refine_poses_auto=False),  # auto: smoothed
                 dataclasses.replace(jittered, adapt=dataclasses.replace(jittered.adapt, enabled=True))):
         with pytest.raises(Reached):
             adapt_or_skip(cfg)

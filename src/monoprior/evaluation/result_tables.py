@@ -316,12 +316,12 @@ ESTIMATOR_LABELS = {"geometric": "`--model geometric` (plane sweep)", "network":
                     "hybrid-local-wide": "`--hybrid-mode local`, 63-pixel scale window",
                     "hybrid-frame-online": "`--online --hybrid-mode frame` (the causal single pass: no adaptation, no view averaging, poses as read, one network pass; combined as frame)",
                     "hybrid-frame-adapt-single": "`--no-flip`, no view averaging (`--view-window 0`): test-time adaptation, then `--hybrid-mode frame`",
-                    "hybrid-frame-adapt": "`--no-flip` (the default without the flip average: test-time adaptation, `--hybrid-mode frame`, view averaging, poses smoothed when they jitter above 2 mm)",
+                    "hybrid-frame-adapt": "`--no-flip` (the default without the flip average: test-time adaptation, `--hybrid-mode frame`, view averaging, poses refined and smoothed when they jitter above 2 mm)",
                     "hybrid-frame-adapt-far": "`--no-flip` with the far-range network beyond 4 m (`--estimator.hybrid.far-weights auto`: `mpf-lite-far`)",
                     "hybrid-frame-far": "`--hybrid-mode frame --no-flip` with the far-range network beyond 4 m (`--estimator.hybrid.far-weights auto`, no adaptation)",
                     "hybrid-frame-adapt-as-read": "`--no-flip` with the poses as read (`--smooth-poses 0`)",
                     "hybrid-frame-flip": "`--hybrid-mode frame --flip` (test-time flip average, no adaptation)",
-                    "hybrid-frame-adapt-flip": "`monoprior run SEQ` (the default: test-time adaptation, half its steps on mirrored tuples, `--hybrid-mode frame`, the test-time flip average, view averaging, poses smoothed when they jitter above 2 mm)",
+                    "hybrid-frame-adapt-flip": "`monoprior run SEQ` (the default: test-time adaptation, half its steps on mirrored tuples, `--hybrid-mode frame`, the test-time flip average, view averaging, poses refined and smoothed when they jitter above 2 mm)",
                     "hybrid-frame-adapt-smooth": "`--no-flip --smooth-poses 3` (poses always smoothed over 7 frames)",
                     "hybrid-frame-trust": "`--hybrid-mode frame --no-flip`, the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`, no adaptation)",
                     "hybrid-frame-adapt-trust": "`--no-flip` with the sweep's scale weighed by its sources' agreement (`--estimator.hybrid.network-scale-sigma 0.1`)",
@@ -835,7 +835,8 @@ def refine_auto_check_table(results: dict) -> str:
 
     def span(rs):
         mm = sorted(1000 * x["jitter_m"] for x in rs if x.get("jitter_m") is not None)
-        return "–" if not mm else f"{mm[0]:.2f}" if len(mm) == 1 else f"{mm[0]:.2f}-{mm[-1]:.2f}"
+        lo, hi = (f"{v:.2f}" for v in (mm[0], mm[-1])) if mm else ("–", "–")
+        return lo if lo == hi else f"{lo}-{hi}"
 
     line = ("The trigger (camera-centre jitter per axis as read, mm; fires above 2): " + "; ".join(
         f"{titles.get(s, s)} {span(rs)} ({sum(x['fires'] for x in rs)} of {len(rs)} fire)" for s, rs in trig.items()) + ".") if trig else ""

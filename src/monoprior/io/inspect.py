@@ -506,8 +506,9 @@ def format_report(info: dict) -> str:
         L.append(f"pose jitter {unit} per axis (centres' RMS residual of a quadratic fit over 7 frames), rotation "
                  f"{info['jitter_rotation_deg']:.3f} deg (median)"
                  + (f"   (above the {1000 * JITTER_HINT_M:g} mm smooth hand-held motion leaves: per-frame tracking noise, "
-                    "which biases the plane sweep's scale on short baselines; monoprior run smooths them by default "
-                    "(--smooth-poses auto, as --smooth-poses 3); --view-space inverse is the other answer)"
+                    "which biases the plane sweep's scale on short baselines; monoprior run refines them against the images "
+                    "and smooths what remains by default (--refine-poses-auto with pycolmap, then --smooth-poses auto, "
+                    "as --smooth-poses 3); --view-space inverse is the other answer)"
                     if info["scale_known"] and j > JITTER_HINT_M else ""))
     for n in info["notes"]:
         L.append(f"note        {n}")
