@@ -91,13 +91,22 @@ def refinement_records(runs: Path, sets: dict, row: str = "default-refined") -> 
     return out
 
 
+def guarded_pick(rows: dict, base: str, candidate: str, perturbed: tuple, guards: tuple,
+                 tolerance: float = GUARD_TOLERANCE) -> tuple[str, dict]:
+    """``(row, AbsRel at three decimals)``: ``candidate`` if its mean AbsRel over ``perturbed`` is below
+    ``base``'s at three decimals and no cell of ``guards`` is above ``base``'s by more than ``tolerance``,
+    else ``base`` (this script's rule, and ``refine_auto_check.py``'s)."""
+    sets = (*perturbed, *guards)
+    a = {n: {s: round(rows[n]["sets"][s]["prediction"]["abs_rel"], 3) for s in sets} for n in (base, candidate)}
+    mean = {n: round(sum(a[n][s] for s in perturbed) / len(perturbed), 3) for n in (base, candidate)}
+    better = mean[candidate] < mean[base]
+    guarded = all(a[candidate][s] <= a[base][s] + tolerance for s in guards)
+    return (candidate if better and guarded else base), {"abs_rel": a, "perturbed_mean": mean}
+
+
 def pick(rows: dict) -> tuple[str, dict]:
     """The rule of the module docstring on the measured cells: ``(row, AbsRel at three decimals)``."""
-    a = {n: {s: round(rows[n]["sets"][s]["prediction"]["abs_rel"], 3) for s in SETS} for n in ROWS}
-    mean = {n: round(sum(a[n][s] for s in PERTURBED) / len(PERTURBED), 3) for n in ROWS}
-    better = mean["default-refined"] < mean["default"]
-    guarded = all(a["default-refined"][s] <= a["default"][s] + GUARD_TOLERANCE for s in GUARDS)
-    return ("default-refined" if better and guarded else "default"), {"abs_rel": a, "perturbed_mean": mean}
+    return guarded_pick(rows, "default", "default-refined", tuple(PERTURBED), GUARDS)
 
 
 def main(argv=None) -> int:

@@ -87,12 +87,9 @@ def trigger_jitter(sets: dict) -> dict:
 
 def pick(rows: dict, guards: tuple) -> tuple[str, dict]:
     """The rule of the module docstring on the measured cells: ``(row, AbsRel at three decimals)``."""
-    sets = (*PERTURBED, *guards)
-    a = {n: {s: round(rows[n]["sets"][s]["prediction"]["abs_rel"], 3) for s in sets} for n in ROWS}
-    mean = {n: round(sum(a[n][s] for s in PERTURBED) / len(PERTURBED), 3) for n in ROWS}
-    better = mean["default-refine-auto"] < mean["default"]
-    guarded = all(a["default-refine-auto"][s] <= a["default"][s] + GUARD_TOLERANCE for s in guards)
-    return ("default-refine-auto" if better and guarded else "default"), {"abs_rel": a, "perturbed_mean": mean}
+    from pose_refine_check import guarded_pick  # scripts/pose_refine_check.py: the same rule
+
+    return guarded_pick(rows, "default", "default-refine-auto", tuple(PERTURBED), guards, GUARD_TOLERANCE)
 
 
 def main(argv=None) -> int:
