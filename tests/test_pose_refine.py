@@ -238,6 +238,7 @@ def test_refinement_without_pycolmap_names_the_extra(monkeypatch, sample_dir, tm
 @pytest.mark.slow
 def test_run_refine_poses_records_what_it_did_and_a_resumed_run_reuses_it(photo_room, tmp_path):
     pytest.importorskip("pycolmap", reason="the sfm extra: pip install 'monoprior-fusion[sfm]'")
+    import html
     import json
 
     from monoprior.cli.main import main as cli
@@ -253,6 +254,19 @@ def test_run_refine_poses_records_what_it_did_and_a_resumed_run_reuses_it(photo_
     stamp = (out / "pose_refine" / "refined.json").stat().st_mtime_ns
     assert cli([*args, "--resume"]) == 0
     assert (out / "pose_refine" / "refined.json").stat().st_mtime_ns == stamp  # reused, not matched again
+    # the default (--refine-poses-auto): 5 mm of centre jitter fires its trigger, and the run refines and says why
+    auto = tmp_path / "auto"
+    common = ["--model", "geometric", "--pose-noise", "0.005,0.3", "--threads", "1", "--no-progress", "--max-frames", "30"]
+    assert cli(["run", str(photo_room), "--out", str(auto), *common]) == 0
+    run_json = json.loads((auto / "run.json").read_text())
+    assert run_json["pose_refine"]["refined"] and run_json["fingerprint"]["config"]["poses.refine"] is True
+    assert "poses bundle-adjusted by --refine-poses-auto" in html.unescape((auto / "report.html").read_text())
+    assert run_json["pose_refine"]["why"].startswith("poses bundle-adjusted by --refine-poses-auto")
+    assert run_json["config"]["poses"]["refine"] is False  # --config OUT/run.json repeats the automatic choice
+    # --no-refine-poses-auto: the poses as given (smoothed by --smooth-poses auto)
+    off = tmp_path / "off"
+    assert cli(["run", str(photo_room), "--out", str(off), *common, "--no-refine-poses-auto"]) == 0
+    assert "pose_refine" not in json.loads((off / "run.json").read_text()) and not (off / "pose_refine").exists()
 
 
 def test_refine_poses_auto_refines_only_poses_whose_centres_jitter_above_the_trigger(sample_dir, tmp_path, monkeypatch):

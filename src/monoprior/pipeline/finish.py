@@ -238,7 +238,8 @@ def _info(cfg, seq, m, summary: RunSummary, device, metrics, scale: dict | None 
         if far:
             info["far range"] = far
     if m.pose_refine is not None:
-        info["pose refinement"] = f"{m.pose_refine.get('line')} (OUT/pose_refine/refined.json)"
+        why = m.pose_refine.get("why")
+        info["pose refinement"] = f"{m.pose_refine.get('line')} (OUT/pose_refine/refined.json)" + (f"; {why}" if why else "")
     a = cfg.adaptation
     if a and a.get("ran") is False:
         info["test-time adaptation"] = f"none: {a.get('why')}"

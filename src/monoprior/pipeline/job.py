@@ -64,6 +64,7 @@ class Models:
     depth_range: object = None  # pipeline.depth_range.DepthRange, chosen by run_job
     sfm: object = None  # pipeline.sfm.SfMRun when the poses came from SfM
     pose_refine: dict | None = None  # what --refine-poses did (OUT/pose_refine/refined.json's result)
+    pose_refine_why: str | None = None  # why --refine-poses-auto refined (None: asked for, or not refined)
 
     @property
     def geometric(self) -> bool:
@@ -157,6 +158,7 @@ def resolve_auto_refinement(cfg: RunConfig, seq, m: Models | None = None) -> Run
         return cfg
     if m is not None:
         m.note = "; ".join(x for x in (m.note, why) if x)
+        m.pose_refine_why = why
     return dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, refine=True))
 
 
@@ -176,6 +178,8 @@ def refinement_record(cfg: RunConfig, m: Models) -> dict:
     except (OSError, ValueError, KeyError):
         return {}
     m.note = "; ".join(x for x in (m.note, result.get("line")) if x)
+    if m.pose_refine_why:  # refined by --refine-poses-auto: the record says why
+        result = {**result, "why": m.pose_refine_why}
     m.pose_refine = result
     return {"pose_refine": result}
 
