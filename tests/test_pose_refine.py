@@ -330,6 +330,8 @@ def test_the_refinement_line_says_when_the_adjustment_stopped_at_its_step_cap():
     from monoprior.io.pose_refine import PoseRefineResult
 
     r = PoseRefineResult(True, frames=10, points=200, observations=900, reprojection_px=(1.2, 0.4), steps=100, converged=False)
-    assert r.line().endswith("not converged in 100 steps")
+    assert r.line().endswith("not converged in 100 steps") and " s;" not in r.line()
+    timed = PoseRefineResult(True, frames=10, points=200, observations=900, seconds={"total": 41.6})
+    assert timed.line().endswith(", in 42 s")  # the refinement's seconds (now a default step of jittering runs)
     # the record round-trips it (refined.json is read back with the line dropped)
     assert PoseRefineResult(**{k: v for k, v in r.as_dict().items() if k != "line"}).converged is False

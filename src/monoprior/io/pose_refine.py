@@ -99,7 +99,8 @@ class PoseRefineResult:
         b, a = self.reprojection_px
         return (f"poses refined by bundle adjustment over {self.frames} frames ({self.points} points, {self.observations} "
                 f"observations): median reprojection {b:.2f} -> {a:.2f} px, median correction {self.rotation_deg:.3f} deg, "
-                f"{self.centre_mm:.2f} mm" + ("" if self.converged else f"; not converged in {self.steps} steps"))
+                f"{self.centre_mm:.2f} mm" + (f", in {self.seconds['total']:.0f} s" if "total" in self.seconds else "")
+                + ("" if self.converged else f"; not converged in {self.steps} steps"))
 
     def as_dict(self) -> dict:
         d = asdict(self)
