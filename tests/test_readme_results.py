@@ -119,3 +119,22 @@ def test_the_prior_sensitivity_table_checks_both_targets_on_every_set():
     assert [ln.endswith("| yes |") for ln in body] == [False, False, True]  # ambiguous 1.01; decisive 1.06; both met
     assert "shipped" in body[0] and "anchor" in body[2] and "x1.210 / x1.040" in body[2]
     assert table[0].index("TUM") < table[0].index("ICL")  # the estimators table's set order
+
+
+def test_the_refine_auto_table_adds_a_set_where_the_trigger_fired_as_a_guard():
+    """scripts/refine_auto_check.py measures any set of the default rule where the trigger fired as a guard:
+    its table gets that column, and the trigger line counts the sequences that fired."""
+    from monoprior.evaluation.result_tables import refine_auto_check_table
+
+    cell = {"prediction": {"abs_rel": 0.1, "delta_125": 90.0, "scale_ratio_mad": 0.01}}
+    sets = ("fresh_rooms_l_posenoise", "fresh_rooms_l_mild", "tum_val_posenoise", "icl_val")
+    rows = {n: {"sets": {s: cell for s in sets}} for n in ("default", "default-refine-auto")}
+    trig = {"icl_val": [{"jitter_m": 0.0031, "fires": True}], "tum_val": [{"jitter_m": 0.0007, "fires": False},
+                                                                       {"jitter_m": 0.0009, "fires": False}]}
+    res = {"refine_auto_check": {"data": {"rows": rows, "guards": ["tum_val_posenoise", "icl_val"], "trigger": trig,
+                                          "pick": "default"}, "command": "c", "date": "d"}}
+    text = refine_auto_check_table(res)
+    header = text.splitlines()[0]
+    assert "ICL-NUIM kt2 val (guard)" in header and header.count("AbsRel") == 4
+    assert "ICL-NUIM kt2 val 3.10 (1 of 1 fire)" in text and "TUM fr1_xyz val 0.70-0.90 (0 of 2 fire)" in text
+    assert "`--refine-poses-auto` stays an option." in text
