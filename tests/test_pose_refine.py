@@ -260,8 +260,8 @@ def test_run_refine_poses_records_what_it_did_and_a_resumed_run_reuses_it(photo_
     assert cli(["run", str(photo_room), "--out", str(auto), *common]) == 0
     run_json = json.loads((auto / "run.json").read_text())
     assert run_json["pose_refine"]["refined"] and run_json["fingerprint"]["config"]["poses.refine"] is True
-    assert "poses bundle-adjusted by --refine-poses-auto" in html.unescape((auto / "report.html").read_text())
-    assert run_json["pose_refine"]["why"].startswith("poses bundle-adjusted by --refine-poses-auto")
+    assert "poses matched against the images by --refine-poses-auto" in html.unescape((auto / "report.html").read_text())
+    assert run_json["pose_refine"]["why"].startswith("poses matched against the images by --refine-poses-auto")
     assert run_json["config"]["poses"]["refine"] is False  # --config OUT/run.json repeats the automatic choice
     # --no-refine-poses-auto: the poses as given (smoothed by --smooth-poses auto)
     off = tmp_path / "off"

@@ -123,7 +123,7 @@ def refine_given_poses(cfg: RunConfig, seq):
     return refined
 
 
-AUTO_REFINE_NOTE = "poses bundle-adjusted by --refine-poses-auto"  # marks the note that says why auto refined them
+AUTO_REFINE_NOTE = "poses matched against the images by --refine-poses-auto"  # marks the note that says why auto refined them (the record's line says whether they moved)
 
 
 def auto_refinement(cfg: RunConfig, seq) -> str | None:
