@@ -809,9 +809,10 @@ def pose_refine_check_table(results: dict) -> str:
                                   "default-refined", "`--refine-poses`")
 
 
-REFINE_AUTO_LABELS = {"default": "`monoprior run SEQ` (the default)",
-                      "default-refine-auto": "`monoprior run SEQ --refine-poses-auto` (the default, its poses bundle-adjusted "
-                                             "first where their centres jitter above 2 mm)"}
+REFINE_AUTO_LABELS = {"default": "`monoprior run SEQ --no-refine-poses-auto` (the default as it was: jittering poses smoothed, "
+                                 "not refined)",
+                      "default-refine-auto": "`monoprior run SEQ` (the default since: its poses bundle-adjusted first where "
+                                             "their centres jitter above 2 mm, `--refine-poses-auto`)"}
 REFINE_AUTO_SETS = (("fresh_rooms_l_posenoise", "fresh rooms L, 5 mm / 0.2° jitter"),
                     ("fresh_rooms_l_mild", "fresh rooms L, 3 mm / 0.1° jitter"),
                     ("tum_val_posenoise", "TUM val, pose jitter (guard)"))
