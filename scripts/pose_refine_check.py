@@ -120,7 +120,6 @@ def main(argv=None) -> int:
     from estimators import estimators  # scripts/estimators.py
     from fresh_rooms import measure_rows  # scripts/fresh_rooms.py
     from monoprior.evaluation.result_tables import DEFAULT_ROW
-    from monoprior.evaluation.results import save_result
 
     sets = check_sets()
     wanted = {s: sets[s] for s in args.sets.split(",") if s}
@@ -132,14 +131,23 @@ def main(argv=None) -> int:
             "batch": "J", "rooms": ROOMS}
     rows = measure_rows(ests, wanted, runs, out, "pose_refine_check", data, command)
     data["refinement"] = refinement_records(runs, sets)
-    if any(s not in (rows.get(n) or {}).get("sets", {}) for n in ROWS for s in SETS):
+    return save_pick(out, "pose_refine_check", rows, data, command, ROWS, SETS, pick, "--refine-poses")
+
+
+def save_pick(out: Path, name: str, rows: dict, data: dict, command: str, names, sets, pick_rows, option: str) -> int:
+    """Save a refinement check's result ``name`` (``data`` beside the ``rows``), with the rule's pick
+    (``pick_rows(rows) -> (row, figures)``) once each row of ``names`` has every one of ``sets``; print what
+    it decides."""
+    from monoprior.evaluation.results import save_result
+
+    if any(s not in (rows.get(n) or {}).get("sets", {}) for n in names for s in sets):
         print("not every cell measured yet: no pick", flush=True)
-        save_result(out, "pose_refine_check", {"rows": rows, **data}, command=command)
+        save_result(out, name, {"rows": rows, **data}, command=command)
         return 0
-    row, figures = pick(rows)
+    row, figures = pick_rows(rows)
     print(f"AbsRel at three decimals {figures}: the rule picks {row} "
-          f"({'--refine-poses becomes run default' if row != 'default' else '--refine-poses stays an option'})", flush=True)
-    save_result(out, "pose_refine_check", {"rows": rows, **data, **figures, "pick": row}, command=command)
+          f"({option + (' becomes run default' if row != 'default' else ' stays an option')})", flush=True)
+    save_result(out, name, {"rows": rows, **data, **figures, "pick": row}, command=command)
     return 0
 
 

@@ -103,8 +103,7 @@ def main(argv=None) -> int:
     from estimators import estimators  # scripts/estimators.py
     from fresh_rooms import measure_rows  # scripts/fresh_rooms.py
     from monoprior.evaluation.result_tables import DEFAULT_ROW
-    from monoprior.evaluation.results import save_result
-    from pose_refine_check import refinement_records  # scripts/pose_refine_check.py
+    from pose_refine_check import refinement_records, save_pick  # scripts/pose_refine_check.py
 
     sets = check_sets()
     jitter = trigger_jitter(sets)
@@ -122,15 +121,8 @@ def main(argv=None) -> int:
             "batch": BATCH, "rooms": ROOMS, "trigger": jitter}
     rows = measure_rows(ests, wanted, runs, out, "refine_auto_check", data, command)
     data["refinement"] = refinement_records(runs, {s: sets[s] for s in measured}, row="default-refine-auto")
-    if any(s not in (rows.get(n) or {}).get("sets", {}) for n in ROWS for s in measured):
-        print("not every cell measured yet: no pick", flush=True)
-        save_result(out, "refine_auto_check", {"rows": rows, **data}, command=command)
-        return 0
-    row, figures = pick(rows, guards)
-    print(f"AbsRel at three decimals {figures}: the rule picks {row} "
-          f"({'--refine-poses-auto becomes run default' if row != 'default' else '--refine-poses-auto stays an option'})", flush=True)
-    save_result(out, "refine_auto_check", {"rows": rows, **data, **figures, "pick": row}, command=command)
-    return 0
+    return save_pick(out, "refine_auto_check", rows, data, command, ROWS, measured, lambda r: pick(r, guards),
+                     "--refine-poses-auto")
 
 
 if __name__ == "__main__":
