@@ -238,13 +238,25 @@ def shared_adaptation(rows: dict, name: str, runs_root: Path, used: list):
     return configure
 
 
+def checkout_free(key: dict) -> dict:
+    """``key`` with a file of the package (the default prior's weights, which ``default_network`` gives
+    as an absolute path) named from ``src/`` on: the same row measured in another checkout or worktree of
+    the repository is the same row (the network's weights are pinned by their hash)."""
+    p = key.get("prior_weights")
+    if isinstance(p, str) and "/src/monoprior/" in p.replace("\\", "/"):
+        return {**key, "prior_weights": "src/monoprior/" + p.replace("\\", "/").rsplit("/src/monoprior/", 1)[1]}
+    return key
+
+
 def same_key(stored: dict | None, key: dict, est) -> bool:
     """Whether a stored row measured ``key``: equal, or equal but for config fields added since, which
-    ``est`` leaves at their defaults (a new option that changes nothing by default reuses the row)."""
+    ``est`` leaves at their defaults (a new option that changes nothing by default reuses the row), and
+    but for where the repository is checked out (:func:`checkout_free`)."""
     from dataclasses import fields
 
     if stored is None:
         return False
+    stored, key = checkout_free(stored), checkout_free(key)
     if stored == key:
         return True
     # Estimator fields added since, at their defaults

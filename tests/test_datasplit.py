@@ -631,3 +631,18 @@ def test_the_confidence_and_mesh_checks_refuse_a_test_sets_folder_before_reading
     with pytest.raises(InputError, match="sun3d_test"):
         mesh_stream_check.measure("matches", "x", 0, ValSequence(sequence=test_folder), tmp_path / "runs")
     assert not (tmp_path / "runs").exists()
+
+
+def test_an_estimators_row_measured_in_another_checkout_is_the_same_row():
+    """scripts/estimators.py keeps a stored row's cells when only the checkout's path differs (the default
+    prior's weights are given by absolute path); another prior file, or another option, is another row."""
+    sys.path.insert(0, str(REPO / "scripts"))
+    import estimators
+
+    rows = json.loads((REPO / "results" / "estimators.json").read_text())["data"]["rows"]
+    name = "hybrid-frame-adapt-flip"
+    stored, est = rows[name]["key"], estimators.estimators()[name]
+    elsewhere = {**stored, "prior_weights": "/elsewhere/worktree/src/monoprior/weights/" + stored["prior_weights"].rsplit("/", 1)[-1]}
+    assert elsewhere != stored and estimators.same_key(stored, elsewhere, est)
+    assert not estimators.same_key(stored, {**elsewhere, "prior_weights": "/elsewhere/src/monoprior/weights/other.safetensors"}, est)
+    assert not estimators.same_key(stored, {**elsewhere, "flip": not stored["flip"]}, est)
