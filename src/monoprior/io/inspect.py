@@ -454,14 +454,16 @@ def centre_jitter_m(seq) -> float | None:
     return pose_jitter(seq.poses()).get("jitter_centre_m") if len(seq.records) else None
 
 
-def auto_smoothing(seq) -> tuple[int, float | None]:
+def auto_smoothing(seq, scene_scale: float = 1.0) -> tuple[int, float | None]:
     """``(half-window, jitter)``: what ``--smooth-poses auto`` (``monoprior run``'s and ``adapt``'s default)
     does to a read sequence: the fit of ``--smooth-poses 3`` when its metric camera centres jitter by more
     than :data:`JITTER_HINT_M` per axis (per-frame tracking noise, not hand-held motion), else 0 (poses as
     read: exact, smooth or drifting ones, and poses of arbitrary scale, whose millimetres mean nothing).
-    The jitter is :func:`centre_jitter_m` as read (None below 8 poses)."""
+    The jitter is :func:`centre_jitter_m` as read (None below 8 poses), compared times ``scene_scale``
+    where that is above 1 (a close-up scaled up into the planes feels its jitter scaled up)."""
     j = centre_jitter_m(seq)
-    return (JITTER_HALF_WINDOW if j is not None and seq.scale_known and j > JITTER_HINT_M else 0), j
+    fires = j is not None and seq.scale_known and j * max(float(scene_scale), 1.0) > JITTER_HINT_M
+    return (JITTER_HALF_WINDOW if fires else 0), j
 
 
 def _units(scale: float, path) -> str:

@@ -275,6 +275,10 @@ class PosesConfig:
     still jitter; poses below it, --smooth-poses K or 0, --smooth-causal and --online are read without it
     (README "Pose refinement"; needs pycolmap, the sfm extra, else a warning and the poses as given);
     --refine-poses refines whatever the jitter"""
+    scaled_trigger: Annotated[bool, arg(aliases=("--scaled-jitter-trigger",))] = False
+    """measure the trigger of --refine-poses-auto and --smooth-poses auto as the adaptation's jitter gate measures
+    the poses: the jitter times the run's depth-range scale where --depth-range scales a close-up up into the
+    planes (scripts/closeup_jitter_check.py); default: in metres as read"""
     sigma_rot_deg: float = 0.5
     """how far each given rotation is taken to be off (degrees): the prior that holds it"""
     sigma_centre_m: float = 0.005

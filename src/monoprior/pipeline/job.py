@@ -99,15 +99,46 @@ def open_sequence(cfg: RunConfig):
     out = Path(cfg.out)
     if out.exists() and not out.is_dir():
         raise InputError(out, "--out exists and is not a folder")
-    why = auto_refinement(cfg, seq)
+    scale = trigger_scale(cfg, seq)  # 1 unless --scaled-jitter-trigger finds a close-up
+    why = auto_refinement(cfg, seq, scale)
     if cfg.poses.refine or why:  # before the smoothing: auto then measures the jitter the refined poses still have
         seq = refine_given_poses(cfg, seq)
         seq = dataclasses.replace(seq, notes=[*seq.notes, why]) if why else seq
     if cfg.reader.smooth_poses is None:  # --smooth-poses auto: smooth per-frame tracking jitter, keep other poses
-        seq, opts = auto_smooth(seq, opts)
+        seq, opts = auto_smooth(seq, opts, scale)
     w0, h0 = seq.records[0].color_size or (640, 480)
     check_disk_space(out, len(seq), w0, h0, cfg.frames)
     return seq, opts
+
+
+def trigger_scale(cfg: RunConfig, seq) -> float:
+    """What the jitter trigger (:func:`auto_refinement`, :func:`auto_smooth`) multiplies the poses' jitter
+    by: with ``--scaled-jitter-trigger``, the run's depth-range scale where it scales a close-up up (above 1),
+    as the adaptation's jitter gate measures it (``cmd_adapt.run_adaptation``); else 1. The scale is
+    :func:`run_depth_range`'s choice for the shipped networks' planes (0.25-5 m) and input size, from the wide
+    plane sweep of the poses as read (the scene's depth: the poses' geometry); 1 where that finds no match."""
+    from monoprior.io.inspect import centre_jitter_m
+
+    if not cfg.poses.scaled_trigger or not seq.scale_known or centre_jitter_m(seq) is None:
+        return 1.0
+    from monoprior.model.config import get_config
+
+    from .depth_range import choose_depth_range, sweep_depths
+
+    mc = get_config("lite")  # the shipped networks' planes and trained size
+    w, h = cfg.estimator.chosen_size((mc.image_width, mc.image_height), frame_size(seq), 32)
+
+    def median():
+        d = sweep_depths(seq, w, h)
+        return None if d is None else float(np.median(d))
+
+    return max(1.0, float(choose_depth_range(" ".join(cfg.depth_range), (mc.min_depth, mc.max_depth), median).scale))
+
+
+def scaled_jitter(j: float, scale: float) -> str:
+    """The trigger's jitter as its notes give it: in mm as read, and at the scale it was compared at."""
+    return f"{1000 * j:.1f} mm per axis as read" + (f" ({1000 * j * scale:.1f} mm at the depth-range scale {scale:.3g})"
+                                                     if scale > 1.0 else "")
 
 
 def refine_given_poses(cfg: RunConfig, seq):
@@ -126,26 +157,27 @@ def refine_given_poses(cfg: RunConfig, seq):
 AUTO_REFINE_NOTE = "poses matched against the images by --refine-poses-auto"  # marks the note that says why auto refined them (the record's line says whether they moved)
 
 
-def auto_refinement(cfg: RunConfig, seq) -> str | None:
+def auto_refinement(cfg: RunConfig, seq, scale: float = 1.0) -> str | None:
     """Why ``--refine-poses-auto`` (the default) refines ``seq``'s poses (a note: their metric camera centres
     jitter by more than 2 mm per axis as read, the trigger of ``--smooth-poses auto``), or None where it does
     not: not asked, ``--refine-poses`` given, poses read otherwise than by ``--smooth-poses auto`` (a
     ``--smooth-poses K`` or 0, as ``--online`` reads them, or ``--smooth-causal``: a causal pass has no later
-    frames to match), poses below the trigger, or no pycolmap (then a warning)."""
+    frames to match), poses below the trigger, or no pycolmap (then a warning). ``scale``: what the jitter is
+    compared at (:func:`trigger_scale`)."""
     if cfg.poses.refine or not cfg.poses.auto or cfg.reader.smooth_poses is not None or cfg.reader.smooth_causal:
         return None
     import importlib.util
 
     from monoprior.io.inspect import JITTER_HINT_M, auto_smoothing
 
-    k, j = auto_smoothing(seq)
+    k, j = auto_smoothing(seq, scale)
     if not k:
         return None
     if importlib.util.find_spec("pycolmap") is None:
         warnings.warn(f"{cfg.sequence}: --refine-poses-auto: the poses jitter by {1000 * j:.1f} mm per axis, but refining "
                       "them needs pycolmap (pip install 'monoprior-fusion[sfm]'); the poses are read as given", stacklevel=2)
         return None
-    return (f"{AUTO_REFINE_NOTE} (their centres jitter by {1000 * j:.1f} mm per axis as read, above the "
+    return (f"{AUTO_REFINE_NOTE} (their centres jitter by {scaled_jitter(j, scale)}, above the "
             f"{1000 * JITTER_HINT_M:g} mm smooth motion leaves; --no-refine-poses-auto reads them as given)")
 
 
@@ -187,20 +219,21 @@ def refinement_record(cfg: RunConfig, m: Models) -> dict:
 AUTO_SMOOTH_NOTE = "--smooth-poses auto"  # marks the sequence's note that says why auto smoothed its poses
 
 
-def auto_smooth(seq, opts: dict):
+def auto_smooth(seq, opts: dict, scale: float = 1.0):
     """``(sequence, reader options)`` after ``--smooth-poses auto`` (:func:`monoprior.io.inspect.auto_smoothing`):
     poses whose centres jitter by more than 2 mm per axis are read as ``--smooth-poses 3`` reads them (with
     ``--smooth-causal``, its trailing fit; the options say so, as the fingerprints of the run and of its
-    adaptation record), others as they are. The jitter is measured on the whole sequence."""
+    adaptation record), others as they are. The jitter is measured on the whole sequence, compared at
+    ``scale`` (:func:`trigger_scale`)."""
     from monoprior.io.inspect import JITTER_HINT_M, auto_smoothing
     from monoprior.io.sequence import smooth_poses, smoothing_window
 
-    k, j = auto_smoothing(seq)
+    k, j = auto_smoothing(seq, scale)
     if not k:
         return seq, opts
     causal = bool(opts.get("smooth_causal"))
-    note = (f"poses smoothed over {smoothing_window(k, causal)} ({AUTO_SMOOTH_NOTE}: their centres jitter by {1000 * j:.1f} mm per axis "
-            f"as read, above the {1000 * JITTER_HINT_M:g} mm smooth motion leaves; --smooth-poses 0 keeps them)")
+    note = (f"poses smoothed over {smoothing_window(k, causal)} ({AUTO_SMOOTH_NOTE}: their centres jitter by {scaled_jitter(j, scale)}"
+            f", above the {1000 * JITTER_HINT_M:g} mm smooth motion leaves; --smooth-poses 0 keeps them)")
     return dataclasses.replace(smooth_poses(seq, k, causal=causal), notes=[*seq.notes, note]), {**opts, "smooth_poses": k}
 
 
@@ -315,6 +348,7 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
             if not any(k == f or k.startswith(f + ".") for f in RUNTIME_FIELDS)}
     tree.pop("sequence", None)
     tree.pop("poses.auto", None)  # resolved: where it refined, poses.refine says so
+    tree.pop("poses.scaled_trigger", None)  # resolved likewise (poses.refine, reader.smooth_poses)
     resolved = {"sequence": str(Path(cfg.sequence).resolve()), "format": seq.format, "frames_available": len(seq),
                 "reader_options": finite_json(opts),
                 "weights": (f"{m.weights_path}#{file_sha256(m.weights_path)[:16]}" if m.weights_path
