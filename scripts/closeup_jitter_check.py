@@ -7,7 +7,7 @@ auto``) compares it in metres as read against 2 mm; its adaptation's gate compar
 depth-range scale, since ``--depth-range auto`` scales a close-up up into the trained planes and the
 pseudo-labels then feel the jitter scaled up. On a close-up (the iPhone door: scale about 6) poses that
 jitter by 0.3-2 mm therefore pass the trigger unrefined and unsmoothed and then fail the gate, so run
-falls back to its unadapted combination. ``--scaled-jitter-trigger`` (``PosesConfig.scaled_trigger``)
+falls back to its unadapted combination. ``--scaled-jitter-trigger`` (``PosesConfig.scaled_trigger``, now the default)
 measures the trigger as the gate does, at the run's depth-range scale where that is above 1 (rooms and
 halls are unchanged): such poses are refined and smoothed, and the gate then reads the smoothed ones.
 No data prompted this: the two comparisons disagree by construction.
@@ -29,12 +29,18 @@ at an eighth of their size exact: the trigger's decision is recorded on each as 
 candidate take it; a set where they differ is measured as a guard (on the others the two rows run the
 same and are not measured).
 
-Rows: ``default`` (run's default, ``DEFAULT_ROW``) and ``default-scaled-trigger`` (the same with
-``--scaled-jitter-trigger``). The decision, written down before any of these cells was measured:
+Rows: ``default`` (run's default, ``DEFAULT_ROW``, as it was: ``--no-scaled-jitter-trigger``) and
+``default-scaled-trigger`` (the same with ``--scaled-jitter-trigger``). The decision, written down before any of these cells was measured:
 ``--scaled-jitter-trigger`` becomes run's default if its mean AbsRel over the two jittered close-up sets
 is below the default's at three decimals and no guard cell is above the default's by more than 0.003
 (``scripts/pose_refine_check.guarded_pick``, the rule of the two refinement checks); otherwise it stays
 an option. No test set is read.
+
+It picked ``--scaled-jitter-trigger`` (mean 0.132 -> 0.068: the door 0.116 -> 0.067, the miniature rooms
+0.148 -> 0.068; no guard: the two triggers agree on every other set), and run's default measures its
+trigger at the depth range's scale. As read the jittered close-ups failed the adaptation's gate (4.1-7.2
+mm at their scales of 4.8-8.5) and ran unadapted; with it their poses were refined (median reprojection
+error 1.1-2.7 -> 0.2-0.4 px) and smoothed, and every one adapted.
 
     OMP_NUM_THREADS=1 python scripts/closeup_jitter_check.py [--rows default,default-scaled-trigger] [--sets a,b]
 
@@ -132,7 +138,8 @@ def main(argv=None) -> int:
     measured = (*PERTURBED, *guards)
     wanted = {s: sets[s] for s in (args.sets.split(",") if args.sets else measured) if s}
     base = estimators()[DEFAULT_ROW]
-    ests = {"default": base, "default-scaled-trigger": dataclasses.replace(base, scaled_trigger=True)}
+    # the rows by their options (run's default before the check, and now): what they measured, whatever the default
+    ests = {"default": dataclasses.replace(base, scaled_trigger=False), "default-scaled-trigger": dataclasses.replace(base, scaled_trigger=True)}
     ests = {n: ests[n] for n in args.rows.split(",") if n}
     out, runs, command = Path(args.out), Path(args.runs), "python scripts/closeup_jitter_check.py"
     data = {"sets": list(measured), "jitter": JITTER, "miniature": MINIATURE, "guards": list(guards),

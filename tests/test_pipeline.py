@@ -558,7 +558,8 @@ def test_run_job_is_a_short_composition():
 def test_the_run_reports_the_poses_jitter_and_warns_above_what_smooth_motion_leaves(sample_dir, tmp_path, capsys):
     """The report gives monoprior inspect's "pose jitter" of the poses as read; 5 mm of seeded jitter
     (--pose-noise) is above the 2 mm hint and warns (report and stderr) with the two answers; the exact
-    sample's smooth motion, and a run that already smooths or picks the view space, do not warn."""
+    sample's smooth motion, and a run that already smooths or picks the view space, do not warn; 1 mm warns
+    only at a close-up's depth-range scale (as the scaled trigger counts it), not with --no-scaled-jitter-trigger."""
     from monoprior.io.readers import read_sequence
     from monoprior.pipeline.config import RunConfig
     from monoprior.pipeline.finish import pose_jitter_line
@@ -572,6 +573,10 @@ def test_the_run_reports_the_poses_jitter_and_warns_above_what_smooth_motion_lea
     assert float(line.split(" mm")[0]) > 2.0 and "Smooth them with --smooth-poses 3 (what the default run does" in warn and "--view-space inverse" in warn
     for opts in ({"smooth_poses": 3}, {"view_space": "depth"}):
         assert pose_jitter_line(RunConfig.from_options(str(sample_dir), str(tmp_path / "x"), **opts), jittered)[1] is None
+    near = read_sequence(str(sample_dir), pose_noise="0.001,0")  # 1 mm: quiet in metres, above the hint at a close-up's scale
+    assert pose_jitter_line(cfg, near)[1] is None and pose_jitter_line(cfg, near, 0.5)[1] is None
+    assert "at the run's depth-range scale 6" in pose_jitter_line(cfg, near, 6.0)[1]
+    assert pose_jitter_line(RunConfig.from_options(str(sample_dir), str(tmp_path / "x"), scaled_jitter_trigger=False), near, 6.0)[1] is None
     o = tmp_path / "jit"  # read as they are (--smooth-poses 0; by default the run smooths them: the next test)
     _run(sample_dir, o, pose_noise="0.005,0", smooth_poses=0, fuse=False)
     page = html.unescape((o / "report.html").read_text())
@@ -625,6 +630,43 @@ def test_smooth_poses_auto_smooths_jitter_above_the_hint_and_keeps_other_poses(s
     assert run_json["fingerprint"]["reader_options"]["smooth_poses"] == 3
 
 
+def test_the_scaled_jitter_trigger_compares_a_close_ups_jitter_at_its_depth_range_scale(sample_dir, tmp_path):
+    """--scaled-jitter-trigger (the default): the trigger of --smooth-poses auto (and --refine-poses-auto) compares the
+    jitter times the run's depth-range scale where --depth-range scales a close-up up, as the adaptation's
+    gate does: the sample read at an eighth of its size with 1 mm of jitter (about 0.8 mm as measured:
+    quiet in metres) is smoothed, and its note gives the scaled figure; the same jitter at room scale,
+    --no-scaled-jitter-trigger and --depth-range fixed leave it as read. The scale never lowers the trigger (a far scene
+    keeps 2 mm as read)."""
+    from monoprior.io.inspect import auto_smoothing
+    from monoprior.io.readers import read_sequence
+    from monoprior.pipeline.config import RunConfig
+    from monoprior.pipeline.job import open_sequence, trigger_scale
+
+    small = {"reader.scale": 0.125, "pose_noise": "0.001,0"}
+
+    def cfg(**kw):
+        return RunConfig.from_options(str(sample_dir), str(tmp_path / "x"), refine_poses_auto=False, **kw)
+
+    seq = read_sequence(str(sample_dir), scale=0.125, pose_noise="0.001,0")
+    j = auto_smoothing(seq)[1]
+    assert 0.0005 < j < 0.002 and auto_smoothing(seq) == (0, j)  # quiet as read
+    s = trigger_scale(cfg(**small), seq)
+    assert 4.0 < s < 16.0  # the sample's 2-4 m at an eighth: the planes' auto scale of a close-up
+    assert trigger_scale(cfg(scaled_jitter_trigger=False, **small), seq) == 1.0
+    assert trigger_scale(cfg(depth_range=("fixed",), **small), seq) == 1.0
+    assert auto_smoothing(seq, s) == (3, j) and auto_smoothing(seq, 0.1) == (0, j)
+    far = read_sequence(str(sample_dir), pose_noise="0.003,0")
+    assert auto_smoothing(far, 0.25)[0] == 3  # a scale below 1 keeps the trigger in metres
+
+    smoothed, opts = open_sequence(cfg(**small))
+    assert opts["smooth_poses"] == 3 and "at the depth-range scale" in smoothed.notes[-1]
+    np.testing.assert_array_equal(smoothed.poses(), read_sequence(str(sample_dir), scale=0.125, pose_noise="0.001,0",
+                                                                  smooth_poses=3).poses())
+    for kw in ({"scaled_jitter_trigger": False, **small}, {"pose_noise": "0.001,0"}):  # the option off; room scale
+        as_read, opts = open_sequence(cfg(**kw))
+        assert "smooth_poses" not in opts
+
+
 def test_the_default_adaptation_skips_poses_read_as_they_are_that_jitter_above_the_hint(sample_dir, tmp_path, monkeypatch):
     """By default (no --adapt) a run whose metric poses jitter above inspect's 2 mm hint goes on without
     adaptation and says why (the sweep's pseudo-labels carry the pose error: docs/adapt.md); the exact
@@ -646,9 +688,10 @@ def test_the_default_adaptation_skips_poses_read_as_they_are_that_jitter_above_t
     def reached(*a, **k):
         raise Reached
 
-    # a close-up scaled into the planes feels its jitter scaled: 1 mm at the scale of a 5-60 cm range is above the hint
+    # a close-up scaled into the planes feels its jitter scaled: 1 mm at the scale of a 5-60 cm range is above the
+    # hint (read as they are; by default the scaled trigger smooths them first: the loop below)
     near = adapt_or_skip(RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.001,0",
-                                                depth_range=("0.05", "0.6")))
+                                                depth_range=("0.05", "0.6"), smooth_poses=0))
     assert not near.adaptation["ran"] and "at the run's depth-range scale" in near.adaptation["why"]
 
     monkeypatch.setattr(adapt_data, "gather_tuples", reached)  # past the jitter check: the adaptation gathers its tuples
@@ -657,6 +700,8 @@ def test_the_default_adaptation_skips_poses_read_as_they_are_that_jitter_above_t
                 RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.001,0"),
                 RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0", smooth_poses=3),
                 RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.005,0", refine_poses_auto=False),  # auto: smoothed
+                RunConfig.from_options(str(sample_dir), str(tmp_path / "o"), pose_noise="0.001,0", depth_range=("0.05", "0.6"),
+                                       refine_poses_auto=False),  # the close-up: smoothed by the scaled trigger
                 dataclasses.replace(jittered, adapt=dataclasses.replace(jittered.adapt, enabled=True))):
         with pytest.raises(Reached):
             adapt_or_skip(cfg)

@@ -121,6 +121,29 @@ def test_the_prior_sensitivity_table_checks_both_targets_on_every_set():
     assert table[0].index("TUM") < table[0].index("ICL")  # the estimators table's set order
 
 
+def test_the_closeup_jitter_table_adds_a_set_where_the_triggers_disagree_as_a_guard():
+    """scripts/closeup_jitter_check.py measures any set where the scaled and the unscaled trigger disagree as
+    a guard: its table gets that column, counts the runs that adapted, and the trigger line gives each set's
+    jitter, scale and both decisions."""
+    from monoprior.evaluation.result_tables import closeup_jitter_check_table
+
+    cell = {"prediction": {"abs_rel": 0.1, "delta_125": 90.0, "scale_ratio_mad": 0.01}}
+    sets = ("record3d_door_jitter", "fresh_rooms_m_closeup_jitter", "record3d_door")
+    rows = {n: {"sets": {s: {**cell, "adaptation": [{"ran": n != "default"}]} for s in sets}}
+            for n in ("default", "default-scaled-trigger")}
+    trig = {"record3d_door": [{"jitter_m": 0.0004, "scale": 6.4, "fires": False, "fires_scaled": True}],
+            "tum_val": [{"jitter_m": 0.0007, "scale": 1.0, "fires": False, "fires_scaled": False}]}
+    res = {"closeup_jitter_check": {"data": {"rows": rows, "guards": ["record3d_door"], "trigger": trig,
+                                             "pick": "default"}, "command": "c", "date": "d"}}
+    text = closeup_jitter_check_table(res)
+    header = text.splitlines()[0]
+    assert "iPhone LiDAR door (guard)" in header and header.count("AbsRel") == 3
+    assert "iPhone LiDAR door 0.40 mm at scale 6.4 (fires as read 0 of 1, scaled 1)" in text
+    assert "TUM fr1_xyz val 0.70 mm at scale 1 (fires as read 0 of 1, scaled 0)" in text
+    assert "--no-scaled-jitter-trigger` 0 of 3" in text and "`monoprior run SEQ` 3 of 3" in text
+    assert "`--scaled-jitter-trigger` stays an option." in text
+
+
 def test_the_refine_auto_table_adds_a_set_where_the_trigger_fired_as_a_guard():
     """scripts/refine_auto_check.py measures any set of the default rule where the trigger fired as a guard:
     its table gets that column, and the trigger line counts the sequences that fired."""

@@ -845,6 +845,48 @@ def refine_auto_check_table(results: dict) -> str:
     return head + ("\n\n" + line if line else "") + "\n\n" + tail
 
 
+CLOSEUP_JITTER_SETS = (("record3d_door_jitter", "iPhone LiDAR door, 1 mm / 0.05° jitter"),
+                       ("fresh_rooms_m_closeup_jitter", "fresh rooms M at an eighth of their size, 1 mm / 0.05° jitter"))
+CLOSEUP_JITTER_QUIET = {"tum_val": "TUM fr1_xyz val", "icl_val": "ICL-NUIM kt2 val", "synthetic_val": "synthetic rooms",
+                        "tum_val_posenoise": "TUM val, pose jitter", "icl_val_posedrift": "ICL val, pose drift",
+                        "record3d_door": "iPhone LiDAR door", "synthetic_far_val": "synthetic halls",
+                        "fresh_rooms_m_closeup": "fresh rooms M at an eighth, exact"}
+CLOSEUP_JITTER_LABELS = {"default": "`monoprior run SEQ --no-scaled-jitter-trigger` (the default before the check: the trigger in metres as read)",
+                         "default-scaled-trigger": "`monoprior run SEQ` (`--scaled-jitter-trigger`, the default now: the trigger at the depth range's scale)"}
+
+
+@renderer("closeup_jitter_check")
+def closeup_jitter_check_table(results: dict) -> str:
+    """Run's default with and without ``--scaled-jitter-trigger`` (``scripts/closeup_jitter_check.py``):
+    :func:`refinement_check_table` on the jittered close-ups and any guard, whether each run adapted, and the
+    trigger on every set (jitter as read, the depth-range scale, whether it fires as read and scaled)."""
+    r = need(results, "closeup_jitter_check")
+    d = r["data"]
+    titles = {**dict(CLOSEUP_JITTER_SETS), **CLOSEUP_JITTER_QUIET}
+    sets = (*CLOSEUP_JITTER_SETS, *((s, f"{titles.get(s, s)} (guard)") for s in d.get("guards", [])))
+    table = refinement_check_table(r, CLOSEUP_JITTER_LABELS, sets, 2, "default-scaled-trigger", "`--scaled-jitter-trigger`")
+    adapted = []
+    for name, label in CLOSEUP_JITTER_LABELS.items():
+        cells = (d["rows"].get(name) or {}).get("sets", {})
+        ran = [a.get("ran") for s, _ in sets for a in (cells.get(s) or {}).get("adaptation", [])]
+        if ran:
+            adapted.append(f"{label.partition(' (')[0]} {sum(bool(x) for x in ran)} of {len(ran)}")
+    trig = d.get("trigger") or {}
+
+    def cell(s, rs):
+        mm = sorted(1000 * x["jitter_m"] for x in rs if x.get("jitter_m") is not None)
+        sc = sorted(x["scale"] for x in rs)
+        span = (lambda v, f: f.format(v[0]) if f.format(v[0]) == f.format(v[-1]) else f"{f.format(v[0])}-{f.format(v[-1])}")  # noqa: E731
+        return (f"{titles.get(s, s)} {span(mm, '{:.2f}')} mm at scale {span(sc, '{:.3g}')} "
+                f"(fires as read {sum(x['fires'] for x in rs)} of {len(rs)}, scaled {sum(x['fires_scaled'] for x in rs)})")
+
+    line = ("The trigger (camera-centre jitter per axis as read; it fires above 2 mm, as read or times the scale): "
+            + "; ".join(cell(s, rs) for s, rs in trig.items() if rs) + ".") if trig else ""
+    extra = "\n\n".join(x for x in (("Runs adapted: " + "; ".join(adapted) + ".") if adapted else "", line) if x)
+    head, _, tail = table.rpartition("\n\n")
+    return head + ("\n\n" + extra if extra else "") + "\n\n" + tail
+
+
 POSE_ACCURACY_SETS = (("fresh_rooms_k_posenoise", "fresh rooms K, 5 mm / 0.2° jitter"),
                       ("fresh_rooms_k_rotjitter", "fresh rooms K, 0.2° rotation jitter"),
                       ("fresh_rooms_k_posedrift", "fresh rooms K, drift"))

@@ -271,14 +271,16 @@ class PosesConfig:
     (README "Pose refinement")"""
     auto: Annotated[bool, arg(aliases=("--refine-poses-auto",))] = True
     """with --smooth-poses auto (the default): refine as --refine-poses does where the given camera centres jitter
-    by more than 2 mm per axis as read (its trigger, inspect's "pose jitter"), then smooth what the refined poses
+    by more than 2 mm per axis (its trigger, inspect's "pose jitter"; times the depth range's scale for a close-up:
+    --scaled-jitter-trigger), then smooth what the refined poses
     still jitter; poses below it, --smooth-poses K or 0, --smooth-causal and --online are read without it
     (README "Pose refinement"; needs pycolmap, the sfm extra, else a warning and the poses as given);
     --refine-poses refines whatever the jitter"""
-    scaled_trigger: Annotated[bool, arg(aliases=("--scaled-jitter-trigger",))] = False
+    scaled_trigger: Annotated[bool, arg(aliases=("--scaled-jitter-trigger",))] = True
     """measure the trigger of --refine-poses-auto and --smooth-poses auto as the adaptation's jitter gate measures
     the poses: the jitter times the run's depth-range scale where --depth-range scales a close-up up into the
-    planes (scripts/closeup_jitter_check.py); default: in metres as read"""
+    planes (a 20 cm scene: about 6), in metres as read elsewhere (README "Pose jitter", scripts/closeup_jitter_check.py);
+    --no-scaled-jitter-trigger: in metres as read everywhere"""
     sigma_rot_deg: float = 0.5
     """how far each given rotation is taken to be off (degrees): the prior that holds it"""
     sigma_centre_m: float = 0.005

@@ -171,11 +171,12 @@ def sensor_prior_line(prior, has_gt: bool) -> str:
 _MEAN_WORDS = {"depth": "", "log": ", a geometric mean", "inverse": ", a harmonic mean (of inverse depths)"}  # --view-space
 
 
-def pose_jitter_line(cfg, seq) -> tuple[str, str | None] | None:
+def pose_jitter_line(cfg, seq, scale: float = 1.0) -> tuple[str, str | None] | None:
     """``(the report's line, a warning or None)`` on the poses' jitter as read (``monoprior inspect``'s
     "pose jitter": the camera centres' residual against the quadratic fit of ``--smooth-poses 3``);
-    the warning above :data:`monoprior.io.inspect.JITTER_HINT_M` with metric poses, where neither
-    ``--smooth-poses`` nor ``--view-space`` answers it. None below 8 poses."""
+    the warning above :data:`monoprior.io.inspect.JITTER_HINT_M` with metric poses (times the run's
+    depth-range ``scale`` where it is above 1 and ``--scaled-jitter-trigger`` counts it so, as the trigger
+    does), where neither ``--smooth-poses`` nor ``--view-space`` answers it. None below 8 poses."""
     from monoprior.io.inspect import JITTER_HINT_M, centre_jitter_m
 
     j = centre_jitter_m(seq)
@@ -185,9 +186,11 @@ def pose_jitter_line(cfg, seq) -> tuple[str, str | None] | None:
         return f"{j:.4g} units per axis (poses of arbitrary scale)", None
     line = (f"{1000 * j:.2f} mm per axis (the camera centres' RMS residual of a quadratic fit over 7 frames"
             + (f", after --smooth-poses {cfg.reader.smooth_poses}" if cfg.reader.smooth_poses else "") + ")")
-    if j <= JITTER_HINT_M or cfg.reader.smooth_poses or cfg.views.space is not None:
+    scale = max(float(scale), 1.0) if cfg.poses.scaled_trigger else 1.0
+    if j * scale <= JITTER_HINT_M or cfg.reader.smooth_poses or cfg.views.space is not None:
         return line, None
-    return line, (f"The poses jitter by {1000 * j:.1f} mm per axis, above the {1000 * JITTER_HINT_M:g} mm that smooth "
+    scaled = f" ({1000 * j * scale:.1f} mm at the run's depth-range scale {scale:.3g})" if scale > 1.0 else ""
+    return line, (f"The poses jitter by {1000 * j:.1f} mm per axis{scaled}, above the {1000 * JITTER_HINT_M:g} mm that smooth "
                   "hand-held motion leaves: per-frame tracking noise biases the plane sweep's scale, and the default's, "
                   "on short baselines. Smooth them with --smooth-poses 3 (what the default run does above this; --online and "
                   "--smooth-poses 0 read them as given) or try --view-space inverse (README \"Pose error\").")
@@ -259,7 +262,7 @@ def write_run_report(cfg, seq, m, st, summary: RunSummary, device, mesh, mesh_re
                      scale: dict | None = None) -> None:
     from monoprior.evaluation.report import MeshView, Report, render_mesh_view, write_report
 
-    jitter_line, jitter_warning = pose_jitter_line(cfg, seq) or (None, None)
+    jitter_line, jitter_warning = pose_jitter_line(cfg, seq, m.depth_range.scale if m.depth_range is not None else 1.0) or (None, None)
     if jitter_warning:
         print(f"monoprior run: warning: {jitter_warning}", file=sys.stderr)
     rows = dict((metrics or {}).get("depth") or {})

@@ -119,8 +119,8 @@ def trigger_scale(cfg: RunConfig, seq) -> float:
     plane sweep of the poses as read (the scene's depth: the poses' geometry); 1 where that finds no match."""
     from monoprior.io.inspect import centre_jitter_m
 
-    if not cfg.poses.scaled_trigger or not seq.scale_known or centre_jitter_m(seq) is None:
-        return 1.0
+    if not cfg.poses.scaled_trigger or cfg.reader.smooth_poses is not None or not seq.scale_known or centre_jitter_m(seq) is None:
+        return 1.0  # no trigger reads it: the poses are read by --smooth-poses K or 0 (--online), and never auto-refined
     from monoprior.model.config import get_config
 
     from .depth_range import choose_depth_range, sweep_depths
@@ -159,7 +159,7 @@ AUTO_REFINE_NOTE = "poses matched against the images by --refine-poses-auto"  # 
 
 def auto_refinement(cfg: RunConfig, seq, scale: float = 1.0) -> str | None:
     """Why ``--refine-poses-auto`` (the default) refines ``seq``'s poses (a note: their metric camera centres
-    jitter by more than 2 mm per axis as read, the trigger of ``--smooth-poses auto``), or None where it does
+    jitter by more than 2 mm per axis, times ``scale``: the trigger of ``--smooth-poses auto``), or None where it does
     not: not asked, ``--refine-poses`` given, poses read otherwise than by ``--smooth-poses auto`` (a
     ``--smooth-poses K`` or 0, as ``--online`` reads them, or ``--smooth-causal``: a causal pass has no later
     frames to match), poses below the trigger, or no pycolmap (then a warning). ``scale``: what the jitter is

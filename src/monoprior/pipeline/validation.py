@@ -193,7 +193,7 @@ class Estimator:
     adapt_seed: int = 0  # run's --adapt-seed (the adaptation's tuple order)
     adapt_pseudo_far: float | None = None  # run's --adapt-pseudo-far (pseudo-labels inside that share of the sweep's planes)
     refine_poses: bool | str = False  # run's --refine-poses (the poses bundle-adjusted against the images first); "auto": --refine-poses-auto
-    scaled_trigger: bool = False  # run's --scaled-jitter-trigger (the jitter trigger at the depth range's scale)
+    scaled_trigger: bool | None = None  # run's --scaled-jitter-trigger (True) / --no-scaled-jitter-trigger (False); None: its default
 
     def run_args(self) -> str:
         a = [f"--model {self.model}"] if self.model != "mpf" else []
@@ -220,7 +220,7 @@ class Estimator:
         a += [f"--adapt-seed {self.adapt_seed}"] if self.adapt and self.adapt_seed else []
         a += [f"--adapt-pseudo-far {self.adapt_pseudo_far}"] if self.adapt and self.adapt_pseudo_far is not None else []
         a += ["--refine-poses-auto"] if self.refine_poses == "auto" else ["--refine-poses"] if self.refine_poses else []
-        a += ["--scaled-jitter-trigger"] if self.scaled_trigger else []
+        a += [] if self.scaled_trigger is None else ["--scaled-jitter-trigger" if self.scaled_trigger else "--no-scaled-jitter-trigger"]
         return " ".join(a)
 
 
@@ -281,8 +281,8 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
     if est.refine_poses:
         auto = est.refine_poses == "auto"
         cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, refine=not auto, auto=auto))
-    if est.scaled_trigger:
-        cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, scaled_trigger=True))
+    if est.scaled_trigger is not None:
+        cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, scaled_trigger=bool(est.scaled_trigger)))
     if est.adapt:
         if configure is None:
             raise ValueError("an adapted estimator needs the configure hook that adapts (the CLI's adapt_or_skip)")

@@ -59,7 +59,8 @@ class ReaderConfig:
     """replace each pose by a local quadratic fit over its 2K+1 neighbouring frames (K; 0: off): tracked or
     reconstructed poses with per-frame jitter (README "Pose error"). Default: off, except in run and adapt,
     which smooth with K = 3 when the metric camera centres jitter by more than 2 mm per axis (inspect's
-    "pose jitter"), after refining such poses against the images (--refine-poses-auto)"""
+    "pose jitter"; times the depth range's scale for a close-up, --scaled-jitter-trigger), after refining such
+    poses against the images (--refine-poses-auto)"""
     smooth_causal: bool = False
     """fit each pose over the 2K+1 frames up to it (no later frame, as a live tracker has) instead of around it"""
     allow_outside: bool = False
