@@ -37,7 +37,6 @@ processes measuring other rows or sets into it keep each other's cells.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import shutil
 from pathlib import Path
@@ -109,12 +108,9 @@ def main(argv=None) -> int:
     from monoprior.evaluation.result_tables import DEFAULT_ROW, FALLBACK_ROW
 
     rows_all = (DEFAULT_ROW, FALLBACK_ROW, "geometric")
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--rows", default=",".join(rows_all))
-    ap.add_argument("--sets", default=",".join(SETS))
-    ap.add_argument("--runs", default=str(REPO / "runs" / "camera_effects_check"))
-    ap.add_argument("--out", default=str(REPO / "results"))
-    args = ap.parse_args(argv)
+    from fresh_rooms import check_arguments  # scripts/fresh_rooms.py
+
+    args = check_arguments(__doc__, "camera_effects_check", rows_all, ",".join(SETS), argv=argv)
 
     from clip_gate import fresh_batch, room_sets  # scripts/clip_gate.py, beside this script
     from estimators import estimators  # scripts/estimators.py

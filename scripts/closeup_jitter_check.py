@@ -51,7 +51,6 @@ or sets into it keep each other's cells.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 from pathlib import Path
 
@@ -117,15 +116,10 @@ def trigger(sets: dict) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--runs", default=str(REPO / "runs" / "closeup_jitter_check"))
-    ap.add_argument("--out", default=str(REPO / "results"))
-    ap.add_argument("--rows", default=",".join(ROWS))
-    ap.add_argument("--sets", default=None, help="default: the jittered close-ups and every guard")
-    args = ap.parse_args(argv)
+    from fresh_rooms import check_arguments, measure_rows  # scripts/fresh_rooms.py
 
+    args = check_arguments(__doc__, "closeup_jitter_check", ROWS, sets_help="default: the jittered close-ups and every guard", argv=argv)
     from estimators import estimators  # scripts/estimators.py
-    from fresh_rooms import measure_rows  # scripts/fresh_rooms.py
     from monoprior.evaluation.result_tables import DEFAULT_ROW
     from pose_refine_check import guarded_pick, refinement_records, save_pick  # scripts/pose_refine_check.py
 

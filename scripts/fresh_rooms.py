@@ -110,6 +110,17 @@ def copy_estimator_cells(ests: dict, sets, out: Path, result: str, data: dict, c
     save_result(out, result, {"rows": rows, **data}, command=command)
 
 
+def check_arguments(doc: str, result: str, rows, sets: str | None = None, sets_help: str | None = None, argv=None):
+    """A paired check's command line: ``--runs`` (its run folders, ``runs/RESULT``), ``--out`` (``results/``),
+    ``--rows`` (default: every one of ``rows``) and ``--sets`` (default ``sets``; None: the script's own)."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("--runs", default=str(REPO / "runs" / result))
+    ap.add_argument("--out", default=str(REPO / "results"))
+    ap.add_argument("--rows", default=",".join(rows))
+    ap.add_argument("--sets", default=sets, help=sets_help)
+    return ap.parse_args(argv)
+
+
 def held_out_main(doc: str, result: str, names: tuple, cols: tuple, argv=None) -> tuple[dict, str]:
     """A held-out check's command line (``--runs``, ``--out``): :func:`held_out_check`, then the pick of its
     rule (the lowest mean AbsRel over ``cols`` at three decimals, a tie keeping ``names[0]``, the incumbent:

@@ -46,7 +46,6 @@ Resumes: a measured cell is kept; processes measuring other rows or sets into it
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 from pathlib import Path
@@ -110,12 +109,9 @@ def pick(rows: dict) -> tuple[str, dict]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--runs", default=str(REPO / "runs" / "pose_refine_check"))
-    ap.add_argument("--out", default=str(REPO / "results"))
-    ap.add_argument("--rows", default=",".join(ROWS))
-    ap.add_argument("--sets", default=",".join(SETS))
-    args = ap.parse_args(argv)
+    from fresh_rooms import check_arguments  # scripts/fresh_rooms.py
+
+    args = check_arguments(__doc__, "pose_refine_check", ROWS, ",".join(SETS), argv=argv)
 
     from estimators import estimators  # scripts/estimators.py
     from fresh_rooms import measure_rows  # scripts/fresh_rooms.py

@@ -38,7 +38,6 @@ sets into it keep each other's cells.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 from pathlib import Path
 
@@ -93,15 +92,10 @@ def pick(rows: dict, guards: tuple) -> tuple[str, dict]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--runs", default=str(REPO / "runs" / "refine_auto_check"))
-    ap.add_argument("--out", default=str(REPO / "results"))
-    ap.add_argument("--rows", default=",".join(ROWS))
-    ap.add_argument("--sets", default=None, help="default: the jittered rooms and every guard")
-    args = ap.parse_args(argv)
+    from fresh_rooms import check_arguments, measure_rows  # scripts/fresh_rooms.py
 
+    args = check_arguments(__doc__, "refine_auto_check", ROWS, sets_help="default: the jittered rooms and every guard", argv=argv)
     from estimators import estimators  # scripts/estimators.py
-    from fresh_rooms import measure_rows  # scripts/fresh_rooms.py
     from monoprior.evaluation.result_tables import DEFAULT_ROW
     from pose_refine_check import refinement_records, save_pick  # scripts/pose_refine_check.py
 
