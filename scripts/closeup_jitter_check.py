@@ -9,7 +9,7 @@ pseudo-labels then feel the jitter scaled up. On a close-up (the iPhone door: sc
 jitter by 0.3-2 mm therefore pass the trigger unrefined and unsmoothed and then fail the gate, so run
 falls back to its unadapted combination. ``--scaled-jitter-trigger`` (``PosesConfig.scaled_trigger``, now the default)
 measures the trigger as the gate does, at the run's depth-range scale where that is above 1 (rooms and
-halls are unchanged): such poses are refined and smoothed, and the gate then reads the smoothed ones.
+halls are unchanged): such poses are refined (and smoothed where they still jitter), and the gate then reads those.
 No data prompted this: the two comparisons disagree by construction.
 
 Held out, nothing has read them, both under 1 mm and 0.05 degrees of independent jitter per pose and
@@ -40,7 +40,7 @@ It picked ``--scaled-jitter-trigger`` (mean 0.132 -> 0.068: the door 0.116 -> 0.
 0.148 -> 0.068; no guard: the two triggers agree on every other set), and run's default measures its
 trigger at the depth range's scale. As read the jittered close-ups failed the adaptation's gate (4.1-7.2
 mm at their scales of 4.8-8.5) and ran unadapted; with it their poses were refined (median reprojection
-error 1.1-2.7 -> 0.2-0.4 px) and smoothed, and every one adapted.
+error 1.1-2.7 -> 0.2-0.4 px; then below the trigger at their scale, so not smoothed), and every one adapted.
 
     OMP_NUM_THREADS=1 python scripts/closeup_jitter_check.py [--rows default,default-scaled-trigger] [--sets a,b]
 
