@@ -204,6 +204,36 @@ def test_refinement_brings_jittered_relative_rotations_closer_to_the_truth_and_i
     assert not res3.reused
 
 
+def test_colmaps_per_image_log_stays_off_the_console_unless_asked_for(tmp_path, sample_dir, capfd, monkeypatch):
+    """COLMAP logs a line per image it extracts and matches (glog INFO, written to the process's stderr by
+    its C++ side): the refinement (and SfM, through the same import) turns that off, so run's own progress
+    stays readable; MONOPRIOR_COLMAP_LOG keeps it. Without pycolmap: one line naming the extra."""
+    import re
+    import sys
+
+    pycolmap = pytest.importorskip("pycolmap", reason="the sfm extra: pip install 'monoprior-fusion[sfm]'")
+    from monoprior.io.errors import InputError
+    from monoprior.io.optional import COLMAP_LOG_ENV, import_pycolmap
+    from monoprior.io.pose_refine import PoseRefineOptions, refine_poses
+    from monoprior.io.readers import read_sequence
+
+    info = re.compile(r"^I\d{8} ", re.M)  # glog's INFO prefix: I + yyyymmdd
+    seq = read_sequence(sample_dir, pose_noise="0.005,0.2")
+    level = pycolmap.logging.minloglevel
+    try:
+        refine_poses(seq, tmp_path / "quiet", PoseRefineOptions())
+        assert not info.search(capfd.readouterr().err)
+        monkeypatch.setenv(COLMAP_LOG_ENV, "1")
+        pycolmap.logging.minloglevel = 0
+        refine_poses(seq, tmp_path / "loud", PoseRefineOptions())
+        assert info.search(capfd.readouterr().err)
+    finally:
+        pycolmap.logging.minloglevel = level
+    monkeypatch.setitem(sys.modules, "pycolmap", None)  # not installed
+    with pytest.raises(InputError, match=r"--refine-poses needs pycolmap \(the sfm extra\): pip install 'monoprior-fusion\[sfm\]'"):
+        import_pycolmap(None, "--refine-poses")
+
+
 def test_refinement_leaves_poses_as_given_where_nothing_matches(tmp_path, sample_dir):
     pytest.importorskip("pycolmap", reason="the sfm extra: pip install 'monoprior-fusion[sfm]'")
     from monoprior.io.pose_refine import PoseRefineOptions, refine_poses

@@ -8,6 +8,8 @@ whose message names the package and the command that fixes it.
 
 from __future__ import annotations
 
+import os
+
 # shared library named in the loader's error -> the Debian package that provides it
 SYSTEM_LIBRARIES = {"libusb-1.0.so": "libusb-1.0-0", "libgomp.so": "libgomp1"}
 
@@ -42,4 +44,23 @@ def import_open3d(purpose: str = "this"):
     return open3d
 
 
-__all__ = ["MissingDependency", "SYSTEM_LIBRARIES", "import_open3d", "missing_system_package"]
+COLMAP_LOG_ENV = "MONOPRIOR_COLMAP_LOG"  # set (to anything) to keep COLMAP's own INFO log on stderr
+
+
+def import_pycolmap(where, purpose: str, hint: str = ""):
+    """``pycolmap`` for ``purpose`` (SfM, the pose refinement), with COLMAP's INFO log off: it logs a line
+    per image it extracts and matches, hundreds per run, which bury run's own progress (its warnings and
+    errors still show; :data:`COLMAP_LOG_ENV` keeps everything). Not installed: an
+    :class:`~monoprior.io.errors.InputError` on ``where`` naming the extra to install, then ``hint``."""
+    try:
+        import pycolmap  # noqa: PLC0415
+    except ImportError:
+        from .errors import InputError
+
+        raise InputError(where, f"{purpose} needs pycolmap (the sfm extra): pip install 'monoprior-fusion[sfm]'{hint}") from None
+    if not os.environ.get(COLMAP_LOG_ENV):
+        pycolmap.logging.minloglevel = pycolmap.logging.Level.WARNING.value
+    return pycolmap
+
+
+__all__ = ["COLMAP_LOG_ENV", "MissingDependency", "SYSTEM_LIBRARIES", "import_open3d", "import_pycolmap", "missing_system_package"]

@@ -110,11 +110,9 @@ class PoseRefineResult:
 
 
 def _need_pycolmap():
-    try:
-        import pycolmap
-    except ImportError:
-        raise InputError(None, "--refine-poses needs pycolmap (the sfm extra): pip install 'monoprior-fusion[sfm]'") from None
-    return pycolmap
+    from .optional import import_pycolmap
+
+    return import_pycolmap(None, "--refine-poses")
 
 
 def _fingerprint(seq, opts: PoseRefineOptions) -> str:

@@ -104,12 +104,9 @@ def is_unposed_input(path: str | Path) -> bool:
 
 
 def _need_pycolmap(path):
-    try:
-        import pycolmap
-    except ImportError:
-        raise InputError(path, "has no poses, and estimating them needs pycolmap: pip install 'monoprior[sfm]' "
-                         "(or give the poses: docs/formats.md)") from None
-    return pycolmap
+    from .optional import import_pycolmap
+
+    return import_pycolmap(path, "has no poses, and estimating them", " (or give the poses: docs/formats.md)")
 
 
 def _small_grey(img_hw3: np.ndarray, width: int = 80) -> np.ndarray:
