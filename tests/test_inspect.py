@@ -181,6 +181,25 @@ def test_inspect_measures_pose_jitter_and_suggests_smoothing(sample_dir, capsys)
         assert "try --smooth-poses" not in capsys.readouterr().out
 
 
+def test_inspect_counts_a_close_ups_jitter_at_the_scale_run_counts_it_at(sample_dir, capsys):
+    """The sample read at an eighth of its size (a close-up that run's --depth-range auto scales up by
+    several times) with 1 mm of jitter: under the 2 mm hint in metres, above it at the scale that run's
+    default trigger counts it at (--scaled-jitter-trigger), which inspect gives and hints on; at room
+    scale the same jitter gets neither."""
+    near = _json(capsys, sample_dir, "--scale", "0.125", "--pose-noise", "0.001,0")
+    room = _json(capsys, sample_dir, "--pose-noise", "0.001,0")
+    assert near["jitter_centre_m"] < 0.002 and 4.0 < near["jitter_trigger_scale"] < 16.0
+    assert "jitter_trigger_scale" not in room
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["inspect", str(sample_dir), "--scale", "0.125", "--pose-noise", "0.001,0"]) == 0
+        out = capsys.readouterr().out
+        assert "at the depth-range scale" in out and "monoprior run refines them against the images" in out
+        assert main(["inspect", str(sample_dir), "--pose-noise", "0.001,0"]) == 0
+        out = capsys.readouterr().out
+        assert "at the depth-range scale" not in out and "monoprior run refines them" not in out
+
+
 def test_check_tells_focal_lengths_that_are_off(sample_dir, capsys):
     """--check reprojects the depth with the focal lengths scaled too (half to twice, then finer): the
     built-in sample as rendered reports no better factor; given 5 % too long it names about x0.95, too

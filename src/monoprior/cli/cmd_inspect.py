@@ -67,6 +67,17 @@ def network_input(width: int, height: int) -> dict:
             "network_trained": list(trained)}
 
 
+def jitter_scale(seq) -> dict:
+    """``{"jitter_trigger_scale": S}``: the depth-range scale at which ``monoprior run``'s default counts these
+    poses' jitter (``--scaled-jitter-trigger``: above 1 for a close-up that ``--depth-range auto`` scales up);
+    empty where it is 1."""
+    from monoprior.pipeline.config import RunConfig
+    from monoprior.pipeline.job import trigger_scale
+
+    s = trigger_scale(RunConfig.from_options(str(seq.root), str(seq.root)), seq)
+    return {"jitter_trigger_scale": s} if s > 1.0 else {}
+
+
 def main(argv: list[str]) -> int:
     from monoprior.cli.common import print_result
     from monoprior.io.inspect import check_poses, format_report, summarize
@@ -76,6 +87,7 @@ def main(argv: list[str]) -> int:
     seq = read_sequence(cfg.sequence, format=cfg.reader.format, **cfg.reader.read_options())
     info = summarize(seq)
     info.update(network_input(info["width"], info["height"]))
+    info.update(jitter_scale(seq))
     if cfg.check:
         res = check_poses(seq, n_pairs=cfg.pairs)
         info["check"] = None if res is None else res.to_dict()

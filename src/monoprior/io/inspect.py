@@ -504,14 +504,16 @@ def format_report(info: dict) -> str:
              f"largest step {info['max_step_m']:.3f} m" + ("" if info["scale_known"] else "   (scale ARBITRARY)"))
     if info.get("jitter_centre_m") is not None:
         j = info["jitter_centre_m"]
+        s = float(info.get("jitter_trigger_scale") or 1.0)  # the depth-range scale run counts a close-up's jitter at
         unit = f"{1000 * j:.2f} mm" if info["scale_known"] else f"{j:.4g} units"
-        L.append(f"pose jitter {unit} per axis (centres' RMS residual of a quadratic fit over 7 frames), rotation "
+        scaled = f", {1000 * j * s:.2f} mm at the depth-range scale {s:.3g} that run counts it at" if s > 1.0 and info["scale_known"] else ""
+        L.append(f"pose jitter {unit} per axis (centres' RMS residual of a quadratic fit over 7 frames{scaled}), rotation "
                  f"{info['jitter_rotation_deg']:.3f} deg (median)"
                  + (f"   (above the {1000 * JITTER_HINT_M:g} mm smooth hand-held motion leaves: per-frame tracking noise, "
                     "which biases the plane sweep's scale on short baselines; monoprior run refines them against the images "
                     "and smooths what remains by default (--refine-poses-auto with pycolmap, then --smooth-poses auto, "
                     "as --smooth-poses 3); --view-space inverse is the other answer)"
-                    if info["scale_known"] and j > JITTER_HINT_M else ""))
+                    if info["scale_known"] and j * s > JITTER_HINT_M else ""))
     for n in info["notes"]:
         L.append(f"note        {n}")
     chk = info.get("check")
