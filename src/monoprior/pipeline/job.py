@@ -137,7 +137,7 @@ def trigger_scale(cfg: RunConfig, seq) -> float:
 
 def scaled_jitter(j: float, scale: float) -> str:
     """The trigger's jitter as its notes give it: in mm as read, and at the scale it was compared at."""
-    return f"{1000 * j:.1f} mm per axis as read" + (f" ({1000 * j * scale:.1f} mm at the depth-range scale {scale:.3g})"
+    return f"{1000 * j:.1f} mm per axis as read" + (f", {1000 * j * scale:.1f} mm at the depth-range scale {scale:.3g}"
                                                      if scale > 1.0 else "")
 
 
