@@ -210,6 +210,32 @@ def test_the_sweep_probe_measures_the_scene_from_the_poses(sample_dir, shared_da
     assert sweep_median_depth(small, 160, 128) == pytest.approx(0.2 * d, rel=0.05)
 
 
+def test_the_sweep_probe_is_measured_once_per_frames_poses_and_size(sample_dir, monkeypatch):
+    """run's jitter trigger and its depth range (and an adaptation before the run) ask for the same probe:
+    it is measured once and shared read-only; other poses, another size or other frames measure again."""
+    import dataclasses
+
+    import monoprior.model.geometric as geometric
+    import monoprior.pipeline.depth_range as depth_range
+    from monoprior.io.readers import read_sequence
+    from monoprior.pipeline.depth_range import sweep_depths
+
+    monkeypatch.setattr(depth_range, "_SWEEPS", {})  # nothing kept from the tests before
+    built = []
+    real = geometric.GeometricDepthModel
+    monkeypatch.setattr(geometric, "GeometricDepthModel", lambda *a, **k: built.append(1) or real(*a, **k))
+    seq = read_sequence(sample_dir)
+    first = sweep_depths(seq, 160, 128)
+    again = sweep_depths(read_sequence(sample_dir), 160, 128)  # read again: the same frames, poses and K
+    assert again is first and len(built) == 1 and not first.flags.writeable
+    moved = dataclasses.replace(seq, records=[dataclasses.replace(r, world_T_cam=r.world_T_cam.copy()) for r in seq.records])
+    moved.records[len(seq) // 2].world_T_cam[0, 3] += 0.01
+    assert sweep_depths(moved, 160, 128) is not first and len(built) == 2
+    sweep_depths(seq, 128, 96)
+    sweep_depths(dataclasses.replace(seq, records=seq.records[1:]), 160, 128)
+    assert len(built) == 4
+
+
 def test_a_run_says_when_the_planes_cut_a_halls_far_end(tmp_path):
     """A procedural hall (9-14 m across) whose sweep median lies in the room band keeps the planes as
     trained, and the run's note and report say that the sweep's far end lies beyond them (depth past 5 m is

@@ -575,7 +575,7 @@ def test_the_run_reports_the_poses_jitter_and_warns_above_what_smooth_motion_lea
         assert pose_jitter_line(RunConfig.from_options(str(sample_dir), str(tmp_path / "x"), **opts), jittered)[1] is None
     near = read_sequence(str(sample_dir), pose_noise="0.001,0")  # 1 mm: quiet in metres, above the hint at a close-up's scale
     assert pose_jitter_line(cfg, near)[1] is None and pose_jitter_line(cfg, near, 0.5)[1] is None
-    assert "at the run's depth-range scale 6" in pose_jitter_line(cfg, near, 6.0)[1]
+    assert "at the depth-range scale 6" in pose_jitter_line(cfg, near, 6.0)[1]
     assert pose_jitter_line(RunConfig.from_options(str(sample_dir), str(tmp_path / "x"), scaled_jitter_trigger=False), near, 6.0)[1] is None
     o = tmp_path / "jit"  # read as they are (--smooth-poses 0; by default the run smooths them: the next test)
     _run(sample_dir, o, pose_noise="0.005,0", smooth_poses=0, fuse=False)

@@ -74,7 +74,7 @@ def jitter_scale(seq) -> dict:
     from monoprior.pipeline.config import RunConfig
     from monoprior.pipeline.job import trigger_scale
 
-    s = trigger_scale(RunConfig.from_options(str(seq.root), str(seq.root)), seq)
+    s = trigger_scale(RunConfig.from_options(str(seq.root), "unused"), seq)  # run's defaults; nothing is written
     return {"jitter_trigger_scale": s} if s > 1.0 else {}
 
 

@@ -454,6 +454,21 @@ def centre_jitter_m(seq) -> float | None:
     return pose_jitter(seq.poses()).get("jitter_centre_m") if len(seq.records) else None
 
 
+def jitter_fires(jitter_m: float, scene_scale: float = 1.0) -> bool:
+    """Whether a centre jitter (metres per axis, as read) is above :data:`JITTER_HINT_M` as run's trigger counts
+    it: times ``scene_scale`` where that is above 1 (a close-up scaled up into the planes feels its jitter
+    scaled up; ``--scaled-jitter-trigger``), in metres as read elsewhere."""
+    return jitter_m * max(float(scene_scale), 1.0) > JITTER_HINT_M
+
+
+def jitter_words(jitter_m: float, scene_scale: float = 1.0, digits: int = 1) -> str:
+    """The jitter as run's notes and warnings give it: in mm per axis as read, and where ``scene_scale`` is
+    above 1 also at that scale (what :func:`jitter_fires` compares)."""
+    s = float(scene_scale)
+    return (f"{1000 * jitter_m:.{digits}f} mm per axis as read"
+            + (f", {1000 * jitter_m * s:.{digits}f} mm at the depth-range scale {s:.3g}" if s > 1.0 else ""))
+
+
 def auto_smoothing(seq, scene_scale: float = 1.0) -> tuple[int, float | None]:
     """``(half-window, jitter)``: what ``--smooth-poses auto`` (``monoprior run``'s and ``adapt``'s default)
     does to a read sequence: the fit of ``--smooth-poses 3`` when its metric camera centres jitter by more
@@ -462,8 +477,7 @@ def auto_smoothing(seq, scene_scale: float = 1.0) -> tuple[int, float | None]:
     The jitter is :func:`centre_jitter_m` as read (None below 8 poses), compared times ``scene_scale``
     where that is above 1 (a close-up scaled up into the planes feels its jitter scaled up)."""
     j = centre_jitter_m(seq)
-    fires = j is not None and seq.scale_known and j * max(float(scene_scale), 1.0) > JITTER_HINT_M
-    return (JITTER_HALF_WINDOW if fires else 0), j
+    return (JITTER_HALF_WINDOW if j is not None and seq.scale_known and jitter_fires(j, scene_scale) else 0), j
 
 
 def _units(scale: float, path) -> str:
@@ -513,7 +527,7 @@ def format_report(info: dict) -> str:
                     "which biases the plane sweep's scale on short baselines; monoprior run refines them against the images "
                     "and smooths what remains by default (--refine-poses-auto with pycolmap, then --smooth-poses auto, "
                     "as --smooth-poses 3); --view-space inverse is the other answer)"
-                    if info["scale_known"] and j * s > JITTER_HINT_M else ""))
+                    if info["scale_known"] and jitter_fires(j, s) else ""))
     for n in info["notes"]:
         L.append(f"note        {n}")
     chk = info.get("check")

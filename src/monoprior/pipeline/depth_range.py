@@ -128,13 +128,17 @@ def prior_median_depth(seq, prior, prepare, frames: int = 3) -> float | None:
 
 SWEEP_RANGE_M = (0.03, 30.0)  # the probe's planes: every scene a handheld camera films
 SWEEP_MIN_KEPT = 0.05  # share of the probe's pixels that must match for its median to count
+_SWEEPS: dict = {}  # the last few probes by what decides them: run's jitter trigger and its depth range ask for the same one
+_SWEEPS_KEPT = 4
 
 
 def sweep_depths(seq, width: int, height: int, device="cpu", frames: int = 3, offset: int = 6) -> np.ndarray | None:
     """The depths of the training-free plane sweep's kept matches (:mod:`monoprior.model.geometric`,
     planes over :data:`SWEEP_RANGE_M`) on ``frames`` keyframes spread over ``seq``, each with the
     frames ``offset`` before and after it as sources: the scene's depth from the poses alone. None
-    when fewer than :data:`SWEEP_MIN_KEPT` of the pixels match (a textureless or still capture)."""
+    when fewer than :data:`SWEEP_MIN_KEPT` of the pixels match (a textureless or still capture). The last few
+    probes are kept (by the frames they read, their poses and intrinsics, size and device): run's jitter trigger
+    and its depth range, and an adaptation before the run, read the same one once (read-only)."""
     import torch
 
     from monoprior.io.errors import InputError
@@ -146,10 +150,17 @@ def sweep_depths(seq, width: int, height: int, device="cpu", frames: int = 3, of
     if n < 3:
         return None
     off = max(1, min(offset, (n - 1) // 2))
+    picks = evenly_spaced(range(off, n - off), frames)
+    # what decides the probe: its size and device, and each frame it reads (pixels by path and lens, pose, K)
+    key = (str(seq.root), int(width), int(height), str(device), tuple(
+        (str(r.color_path), r.frame_id, r.world_T_cam.tobytes(), r.K_color.tobytes(), repr(r.undistort), repr(r.extra))
+        for i in picks for r in (seq.records[j] for j in (i, i - off, i + off))))
+    if key in _SWEEPS:
+        return _SWEEPS[key]
     model = GeometricDepthModel(GeometricConfig(image_width=width, image_height=height, num_sources=2, num_depth_planes=64,
                                                 min_depth=SWEEP_RANGE_M[0], max_depth=SWEEP_RANGE_M[1])).to(device).eval()
     values = []
-    for i in evenly_spaced(range(off, n - off), frames):
+    for i in picks:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
@@ -163,9 +174,13 @@ def sweep_depths(seq, width: int, height: int, device="cpu", frames: int = 3, of
         keep = (out["match_mask_b1hw"] > 0) & (out["matched_depth_b1hw"] > 0)
         if float(keep.float().mean()) >= SWEEP_MIN_KEPT:
             values.append(out["matched_depth_b1hw"][keep].float().cpu().numpy())
-    if not values:
-        return None
-    return np.concatenate(values)
+    out = np.concatenate(values) if values else None
+    if out is not None:
+        out.setflags(write=False)  # shared by the probe's callers
+    while len(_SWEEPS) >= _SWEEPS_KEPT:
+        _SWEEPS.pop(next(iter(_SWEEPS)))
+    _SWEEPS[key] = out
+    return out
 
 
 def choose_depth_range(mode, planes_m: tuple[float, float], median_m=None) -> DepthRange:

@@ -177,7 +177,7 @@ def pose_jitter_line(cfg, seq, scale: float = 1.0) -> tuple[str, str | None] | N
     the warning above :data:`monoprior.io.inspect.JITTER_HINT_M` with metric poses (times the run's
     depth-range ``scale`` where it is above 1 and ``--scaled-jitter-trigger`` counts it so, as the trigger
     does), where neither ``--smooth-poses`` nor ``--view-space`` answers it. None below 8 poses."""
-    from monoprior.io.inspect import JITTER_HINT_M, centre_jitter_m
+    from monoprior.io.inspect import JITTER_HINT_M, centre_jitter_m, jitter_fires, jitter_words
 
     j = centre_jitter_m(seq)
     if j is None:
@@ -186,11 +186,10 @@ def pose_jitter_line(cfg, seq, scale: float = 1.0) -> tuple[str, str | None] | N
         return f"{j:.4g} units per axis (poses of arbitrary scale)", None
     line = (f"{1000 * j:.2f} mm per axis (the camera centres' RMS residual of a quadratic fit over 7 frames"
             + (f", after --smooth-poses {cfg.reader.smooth_poses}" if cfg.reader.smooth_poses else "") + ")")
-    scale = max(float(scale), 1.0) if cfg.poses.scaled_trigger else 1.0
-    if j * scale <= JITTER_HINT_M or cfg.reader.smooth_poses or cfg.views.space is not None:
+    scale = scale if cfg.poses.scaled_trigger else 1.0
+    if not jitter_fires(j, scale) or cfg.reader.smooth_poses or cfg.views.space is not None:
         return line, None
-    scaled = f" ({1000 * j * scale:.1f} mm at the run's depth-range scale {scale:.3g})" if scale > 1.0 else ""
-    return line, (f"The poses jitter by {1000 * j:.1f} mm per axis{scaled}, above the {1000 * JITTER_HINT_M:g} mm that smooth "
+    return line, (f"The poses jitter by {jitter_words(j, scale)}, above the {1000 * JITTER_HINT_M:g} mm that smooth "
                   "hand-held motion leaves: per-frame tracking noise biases the plane sweep's scale, and the default's, "
                   "on short baselines. Smooth them with --smooth-poses 3 (what the default run does above this; --online and "
                   "--smooth-poses 0 read them as given) or try --view-space inverse (README \"Pose error\").")

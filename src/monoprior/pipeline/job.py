@@ -135,12 +135,6 @@ def trigger_scale(cfg: RunConfig, seq) -> float:
     return max(1.0, float(choose_depth_range(" ".join(cfg.depth_range), (mc.min_depth, mc.max_depth), median).scale))
 
 
-def scaled_jitter(j: float, scale: float) -> str:
-    """The trigger's jitter as its notes give it: in mm as read, and at the scale it was compared at."""
-    return f"{1000 * j:.1f} mm per axis as read" + (f", {1000 * j * scale:.1f} mm at the depth-range scale {scale:.3g}"
-                                                     if scale > 1.0 else "")
-
-
 def refine_given_poses(cfg: RunConfig, seq):
     """The sequence with its poses refined against its images (``--refine-poses``,
     :mod:`monoprior.io.pose_refine`; ``OUT/pose_refine/``, reused by a rerun), or as given where there is
@@ -168,16 +162,16 @@ def auto_refinement(cfg: RunConfig, seq, scale: float = 1.0) -> str | None:
         return None
     import importlib.util
 
-    from monoprior.io.inspect import JITTER_HINT_M, auto_smoothing
+    from monoprior.io.inspect import JITTER_HINT_M, auto_smoothing, jitter_words
 
     k, j = auto_smoothing(seq, scale)
     if not k:
         return None
     if importlib.util.find_spec("pycolmap") is None:
-        warnings.warn(f"{cfg.sequence}: --refine-poses-auto: the poses jitter by {1000 * j:.1f} mm per axis, but refining "
+        warnings.warn(f"{cfg.sequence}: --refine-poses-auto: the poses jitter by {jitter_words(j, scale)}, but refining "
                       "them needs pycolmap (pip install 'monoprior-fusion[sfm]'); the poses are read as given", stacklevel=2)
         return None
-    return (f"{AUTO_REFINE_NOTE} (their centres jitter by {scaled_jitter(j, scale)}, above the "
+    return (f"{AUTO_REFINE_NOTE} (their centres jitter by {jitter_words(j, scale)}, above the "
             f"{1000 * JITTER_HINT_M:g} mm smooth motion leaves; --no-refine-poses-auto reads them as given)")
 
 
@@ -225,14 +219,14 @@ def auto_smooth(seq, opts: dict, scale: float = 1.0):
     ``--smooth-causal``, its trailing fit; the options say so, as the fingerprints of the run and of its
     adaptation record), others as they are. The jitter is measured on the whole sequence, compared at
     ``scale`` (:func:`trigger_scale`)."""
-    from monoprior.io.inspect import JITTER_HINT_M, auto_smoothing
+    from monoprior.io.inspect import JITTER_HINT_M, auto_smoothing, jitter_words
     from monoprior.io.sequence import smooth_poses, smoothing_window
 
     k, j = auto_smoothing(seq, scale)
     if not k:
         return seq, opts
     causal = bool(opts.get("smooth_causal"))
-    note = (f"poses smoothed over {smoothing_window(k, causal)} ({AUTO_SMOOTH_NOTE}: their centres jitter by {scaled_jitter(j, scale)}"
+    note = (f"poses smoothed over {smoothing_window(k, causal)} ({AUTO_SMOOTH_NOTE}: their centres jitter by {jitter_words(j, scale)}"
             f", above the {1000 * JITTER_HINT_M:g} mm smooth motion leaves; --smooth-poses 0 keeps them)")
     return dataclasses.replace(smooth_poses(seq, k, causal=causal), notes=[*seq.notes, note]), {**opts, "smooth_poses": k}
 
