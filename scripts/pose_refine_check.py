@@ -120,7 +120,10 @@ def main(argv=None) -> int:
     sets = check_sets()
     wanted = {s: sets[s] for s in args.sets.split(",") if s}
     base = estimators()[DEFAULT_ROW]
-    ests = {"default": base, "default-refined": dataclasses.replace(base, refine_poses=True)}
+    # the rows as measured, whatever run's default has become since (it refines jittering poses, counting a
+    # close-up's jitter at its scale): the default then read the poses as given, the other refined them all
+    base = dataclasses.replace(base, scaled_trigger=False)
+    ests = {"default": dataclasses.replace(base, refine_poses="off"), "default-refined": dataclasses.replace(base, refine_poses=True)}
     ests = {n: ests[n] for n in args.rows.split(",") if n}
     out, runs, command = Path(args.out), Path(args.runs), "python scripts/pose_refine_check.py"
     data = {"sets": list(SETS), "perturbed": PERTURBED, "guards": list(GUARDS), "guard_tolerance": GUARD_TOLERANCE,

@@ -108,7 +108,9 @@ def main(argv=None) -> int:
     measured = (*PERTURBED, *guards)
     wanted = {s: sets[s] for s in (args.sets.split(",") if args.sets else measured) if s}
     base = estimators()[DEFAULT_ROW]
-    ests = {"default": base, "default-refine-auto": dataclasses.replace(base, refine_poses="auto")}
+    # the rows as measured, whatever run's default has become since (it counts a close-up's jitter at its scale)
+    base = dataclasses.replace(base, scaled_trigger=False)
+    ests = {"default": dataclasses.replace(base, refine_poses="off"), "default-refine-auto": dataclasses.replace(base, refine_poses="auto")}
     ests = {n: ests[n] for n in args.rows.split(",") if n}
     out, runs, command = Path(args.out), Path(args.runs), "python scripts/refine_auto_check.py"
     data = {"sets": list(measured), "perturbed": PERTURBED, "guards": list(guards), "guard_tolerance": GUARD_TOLERANCE,

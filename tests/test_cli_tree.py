@@ -70,6 +70,12 @@ def test_an_estimator_rows_options_are_its_run_command_line():
     auto = Estimator(model="hybrid", model_config=HybridConfig(mode="frame", far_weights="auto"))
     assert "--estimator.hybrid.far-weights auto" in auto.run_args()
     assert config_from_argv(["S", "--out", "O", *shlex.split(auto.run_args())]).estimator.hybrid == auto.model_config
+    # the pose options of a row, pinned (a check's rows stay what they measured) or left to run's default
+    poses = {(rp, st): config_from_argv(["S", "--out", "O", *shlex.split(Estimator(refine_poses=rp, scaled_trigger=st).run_args())]).poses
+             for rp in (False, True, "auto", "off") for st in (None, True, False)}
+    assert all(p.refine is (rp is True) for (rp, _), p in poses.items())
+    assert all(p.auto is (rp != "off") for (rp, _), p in poses.items())  # run's default refines jittering poses
+    assert all(p.scaled_trigger is (st is not False) for (_, st), p in poses.items())
 
 
 @pytest.mark.parametrize("argv, message", [

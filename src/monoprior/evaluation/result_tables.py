@@ -755,8 +755,9 @@ def rotation_jitter_check_table(results: dict) -> str:
     return "\n".join(lines) + "\n\n" + note + "\n\n" + source_line(r)
 
 
-POSE_REFINE_LABELS = {"default": "`monoprior run SEQ` (the default)",
-                      "default-refined": "`monoprior run SEQ --refine-poses` (the default, its poses bundle-adjusted first)"}
+POSE_REFINE_LABELS = {"default": "`monoprior run SEQ --no-refine-poses-auto` (the default of the time: jittering poses smoothed, "
+                                  "not refined)",
+                      "default-refined": "`monoprior run SEQ --refine-poses` (the same, its poses bundle-adjusted first)"}
 POSE_REFINE_SETS = (("fresh_rooms_j_posenoise", "fresh rooms J, 5 mm / 0.2° jitter"),
                     ("fresh_rooms_j_rotjitter", "fresh rooms J, 0.2° rotation jitter"),
                     ("fresh_rooms_j", "fresh rooms J, exact (guard)"), ("tum_val", "TUM fr1_xyz val (guard)"),

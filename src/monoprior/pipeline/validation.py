@@ -192,7 +192,9 @@ class Estimator:
     smooth_causal: bool | None = None  # run's --smooth-causal (None: its default, fits around each pose)
     adapt_seed: int = 0  # run's --adapt-seed (the adaptation's tuple order)
     adapt_pseudo_far: float | None = None  # run's --adapt-pseudo-far (pseudo-labels inside that share of the sweep's planes)
-    refine_poses: bool | str = False  # run's --refine-poses (the poses bundle-adjusted against the images first); "auto": --refine-poses-auto
+    # run's --refine-poses (the poses bundle-adjusted against the images first); "auto": --refine-poses-auto; "off":
+    # --no-refine-poses-auto (never refined, run's default before it refined jittering poses); False: run's default
+    refine_poses: bool | str = False
     scaled_trigger: bool | None = None  # run's --scaled-jitter-trigger (True) / --no-scaled-jitter-trigger (False); None: its default
 
     def run_args(self) -> str:
@@ -219,7 +221,7 @@ class Estimator:
         a += ["--smooth-causal"] if self.smooth_causal else []
         a += [f"--adapt-seed {self.adapt_seed}"] if self.adapt and self.adapt_seed else []
         a += [f"--adapt-pseudo-far {self.adapt_pseudo_far}"] if self.adapt and self.adapt_pseudo_far is not None else []
-        a += ["--refine-poses-auto"] if self.refine_poses == "auto" else ["--refine-poses"] if self.refine_poses else []
+        a += {"auto": ["--refine-poses-auto"], "off": ["--no-refine-poses-auto"]}.get(self.refine_poses, ["--refine-poses"] if self.refine_poses else [])
         a += [] if self.scaled_trigger is None else ["--scaled-jitter-trigger" if self.scaled_trigger else "--no-scaled-jitter-trigger"]
         return " ".join(a)
 
@@ -280,7 +282,7 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
                                                              seed=int(est.adapt_seed), pseudo_far=est.adapt_pseudo_far))
     if est.refine_poses:
         auto = est.refine_poses == "auto"
-        cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, refine=not auto, auto=auto))
+        cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, refine=est.refine_poses is True, auto=auto))
     if est.scaled_trigger is not None:
         cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, scaled_trigger=bool(est.scaled_trigger)))
     if est.adapt:
