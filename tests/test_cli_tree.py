@@ -76,6 +76,8 @@ def test_an_estimator_rows_options_are_its_run_command_line():
     assert all(p.refine is (rp is True) for (rp, _), p in poses.items())
     assert all(p.auto is (rp != "off") for (rp, _), p in poses.items())  # run's default refines jittering poses
     assert all(p.scaled_trigger is (st is not False) for (_, st), p in poses.items())
+    focal = config_from_argv(["S", "--out", "O", *shlex.split(Estimator(refine_poses=True, refine_focal=True).run_args())]).poses
+    assert focal.refine and focal.refine_focal and not any(p.refine_focal for p in poses.values())
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -3,7 +3,9 @@ adjustment against analytic scenes (exact points recovered, analytic Jacobians a
 differences, jittered rotations made to agree, points seen once left finite, the
 given frame and scale kept, an unseen camera left alone), the interpolation of thinned corrections,
 and the whole refinement on a rendered room with jittered poses (its relative rotations closer to the
-truth, reused from its record, left as given where nothing matches)."""
+truth, reused from its record, left as given where nothing matches); the focal lengths (``refine_focal``:
+the factor's Jacobian, a wrong focal length found per camera group and a right one kept, a rendered room's
+found and carried by the sequence, ``--refine-focal`` needing ``--refine-poses``)."""
 
 from __future__ import annotations
 
@@ -365,3 +367,98 @@ def test_the_refinement_line_says_when_the_adjustment_stopped_at_its_step_cap():
     assert timed.line().endswith(", in 42 s")  # the refinement's seconds (now a default step of jittering runs)
     # the record round-trips it (refined.json is read back with the line dropped)
     assert PoseRefineResult(**{k: v for k, v in r.as_dict().items() if k != "line"}).converged is False
+
+
+# -- focal lengths (--refine-focal) ---------------------------------------------------------------------
+
+
+def test_focal_jacobian_matches_finite_differences_of_the_focal_factor(scene):
+    from monoprior.geometry.bundle import focal_jacobian_np, scaled_focal_np
+
+    T, X = scene
+    Ks = np.tile(K, (len(T), 1, 1))
+    Ks[:, 0, 1] = 0.7  # the skew scales with the focal lengths
+    cam, pt = np.array([0, 3, 7, 11]), np.array([5, 40, 200, 599])
+    uv = project_np(T, Ks, cam, X, pt)[0]
+    eps = 1e-6
+    fd = (project_np(T, scaled_focal_np(Ks, np.full(len(T), np.exp(eps))), cam, X, pt)[0]
+          - project_np(T, scaled_focal_np(Ks, np.full(len(T), np.exp(-eps))), cam, X, pt)[0]) / (2 * eps)
+    assert np.allclose(focal_jacobian_np(uv, Ks, cam), fd, rtol=1e-5, atol=1e-4)
+    K2 = scaled_focal_np(Ks, np.full(len(T), 1.05))
+    assert np.allclose(K2[:, :2, 2], Ks[:, :2, 2]) and np.allclose(K2[:, 0, :2], 1.05 * Ks[:, 0, :2])
+
+
+def _misstated(T, X, factors_n, rot_deg=0.3, centre=0.002):
+    """The jittered problem with camera ``c`` given focal lengths ``factors_n[c]`` times the true ones, the points
+    triangulated from what is given: ``(J, K_given, cam, pt, uv, X0)``."""
+    from monoprior.geometry.bundle import scaled_focal_np
+
+    Ks, cam, pt, uv = _observe(T, X, noise_px=0.3)
+    J = _jitter(T, rot_deg=rot_deg, centre=centre)
+    Kg = scaled_focal_np(Ks, factors_n)
+    X0, ok = triangulate_tracks_np(J, Kg, cam, pt, uv, len(X), max_reproj_px=20.0)
+    keep = ok[pt]
+    return J, Kg, cam[keep], (np.cumsum(ok) - 1)[pt[keep]], uv[keep], X0[ok]
+
+
+def test_bundle_adjustment_finds_a_wrong_focal_length_per_camera_group_and_keeps_a_right_one(scene):
+    T, X = scene
+    n = len(T)
+    # one camera, 5 % too long: the factor brings it within about half a per cent, the rotations still agree
+    J, Kg, cam, pt, uv, X0 = _misstated(T, X, np.full(n, 1.05))
+    fixed = bundle_adjust_np(J, Kg, cam, pt, uv, X0, np.radians(0.5), 0.004)
+    r = bundle_adjust_np(J, Kg, cam, pt, uv, X0, np.radians(0.5), 0.004, focal_group_n=np.zeros(n, int))
+    assert fixed.focal_factor_g.size == 0 and r.focal_factor_g.shape == (1,)
+    assert abs(1.05 * r.focal_factor_g[0] - 1.0) < 0.012, r.focal_factor_g
+    assert _relative_rotation_error_deg(r.world_T_cam_n44, T) < _relative_rotation_error_deg(J, T) / 3
+    # two cameras (every other frame): one 5 % too short, one right; each group gets its own factor
+    given = np.where(np.arange(n) % 2 == 0, 0.95, 1.0)
+    J, Kg, cam, pt, uv, X0 = _misstated(T, X, given)
+    r = bundle_adjust_np(J, Kg, cam, pt, uv, X0, np.radians(0.5), 0.004, focal_group_n=np.arange(n) % 2)
+    assert np.abs(np.array([0.95, 1.0]) * r.focal_factor_g - 1.0).max() < 0.012, r.focal_factor_g
+    # right focal lengths and poses: left within a per cent (what this short walk's rotations and 0.3 px tell)
+    Ks, cam, pt, uv = _observe(T, X, noise_px=0.3)
+    X0, ok = triangulate_tracks_np(T, Ks, cam, pt, uv, len(X))
+    keep = ok[pt]
+    r = bundle_adjust_np(T, Ks, cam[keep], (np.cumsum(ok) - 1)[pt[keep]], uv[keep], X0[ok], np.radians(0.5), 0.004,
+                         focal_group_n=np.zeros(n, int))
+    assert abs(r.focal_factor_g[0] - 1.0) < 0.01
+    with pytest.raises(ValueError, match="focal_group_n"):
+        bundle_adjust_np(T, Ks, cam[keep], (np.cumsum(ok) - 1)[pt[keep]], uv[keep], X0[ok], np.radians(0.5), 0.004,
+                         focal_group_n=np.zeros(n - 1, int))
+
+
+def test_refine_focal_needs_refine_poses_and_says_so(tmp_path, sample_dir, capsys):
+    from monoprior.cli.main import main as cli
+
+    rc = cli(["run", str(sample_dir), "--out", str(tmp_path / "o"), "--refine-focal", "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc != 0 and "--poses.refine-focal: needs --refine-poses" in err and "Traceback" not in err
+
+
+@pytest.mark.slow
+def test_refine_focal_finds_a_rendered_rooms_focal_length_and_the_sequence_carries_it(photo_room, tmp_path):
+    """Given focal lengths 5 % too long, the refinement with ``refine_focal`` finds the rendered ones within one and
+    a half per cent and three of its standard deviations (the tracks triangulated again with the factor found), scales every record's fx and fy about its
+    principal point, says so, and is reused by its record; a record made without the option is not reused for it."""
+    pytest.importorskip("pycolmap", reason="the sfm extra: pip install 'monoprior-fusion[sfm]'")
+    from monoprior.io.pose_refine import PoseRefineOptions, refine_poses
+    from monoprior.io.readers import read_sequence
+
+    seq = read_sequence(photo_room, focal_error=1.05)
+    plain, res0 = refine_poses(seq, tmp_path / "w", PoseRefineOptions())
+    assert res0.refined and res0.focal_factor == [] and np.array_equal(plain.records[0].K_color, seq.records[0].K_color)
+    opts = PoseRefineOptions(refine_focal=True)
+    out, res = refine_poses(seq, tmp_path / "w", opts)
+    assert not res.reused and len(res.focal_factor) == 1 and len(res.focal_std) == 1
+    f = res.focal_factor[0]
+    # this short walk turns by a few degrees: it tells the focal length to about three quarters of a per cent
+    assert abs(1.05 * f - 1.0) < min(0.015, 3 * res.focal_std[0]), (f, res.focal_std)
+    assert 0 < res.focal_std[0] < 0.01
+    K0, K1 = seq.records[0].K_color, out.records[0].K_color
+    assert K1[0, 0] == pytest.approx(f * K0[0, 0]) and K1[1, 1] == pytest.approx(f * K0[1, 1]) and np.allclose(K1[:2, 2], K0[:2, 2])
+    assert all(np.allclose(r.K_color, K1) for r in out.records)
+    assert f"focal lengths x {f:.4f}" in out.notes[-1]
+    again, res2 = refine_poses(seq, tmp_path / "w", opts)
+    assert res2.reused and np.array_equal(again.records[-1].K_color, out.records[-1].K_color)
+    assert np.array_equal(_poses(again), _poses(out))

@@ -95,7 +95,7 @@ def run_adaptation(run_cfg, acfg, out, resume: bool = False, progress: bool = Tr
                    "reader_options": finite_json(opts), "weights": f"{m.weights_path}#{sha[:16]}", "prior": m.prior.cache_key,
                    "seed": run_cfg.seed}
     if run_cfg.poses.refine:  # refined poses give other tuples and pseudo-labels (absent otherwise: fingerprints as before)
-        fingerprint["poses"] = {k: v for k, v in dataclasses.asdict(run_cfg.poses).items() if k not in ("auto", "scaled_trigger")}
+        fingerprint["poses"] = run_cfg.poses.fingerprint()
     # the run's depth range (the same choice run_job makes): the tuples, the prior and the pseudo-labels in
     # the units the run's network sees; scale 1 (room-scale scenes) leaves the fingerprint as it was
     depth_range = run_depth_range(run_cfg, seq, m, device)

@@ -13,13 +13,16 @@ with ``R_c = R0_c exp(w_c)`` (a correction in the camera's own axes), ``C_c = C0
 camera centre, world units), ``rho(s) = f^2 (sqrt(1 + s / f^2) - 1)`` the soft-L1 loss of one
 observation's squared pixel error at ``f = loss_px`` (quadratic below ``f``, linear above). The prior fixes the
 gauge (the world frame and its metric scale stay the given poses'), and a frame without
-observations keeps its given pose. OpenCV camera axes, pixel centres at integers
+observations keeps its given pose. Optionally the focal lengths too: each group of cameras that shares
+its intrinsics gets one factor ``exp(a_g)`` on ``fx``, ``fy`` (and the skew; the principal point
+kept), with the prior ``1/2 |a_g / sigma_focal|^2``: poses that are right and metric tell a focal
+length from the pixels' motion under the known rotations and baselines. OpenCV camera axes, pixel centres at integers
 (:mod:`monoprior.geometry.camera`). Pure numpy / scipy.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve
@@ -102,6 +105,15 @@ def triangulate_tracks_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_ca
     return X, ok
 
 
+def scaled_focal_np(K_n33: np.ndarray, factor_n: np.ndarray) -> np.ndarray:
+    """``K`` with ``fx``, ``fy`` and the skew times ``factor`` (per camera), the principal point kept."""
+    K = np.array(K_n33, float)
+    f = np.asarray(factor_n, float)
+    K[:, 0, :2] *= f[:, None]
+    K[:, 1, 1] *= f
+    return K
+
+
 def projection_jacobians_np(world_T_cam_n44, K_n33, obs_cam, X_m3, obs_pt):
     """``(uv_o2, z_o, J_cam_o26, J_pt_o23)``: each observation's pixel, depth, and the pixel's derivatives
     by its camera's local correction ``(w, dC)`` (``R <- R exp(w)``, ``C <- C + dC``) and by its point."""
@@ -118,6 +130,12 @@ def projection_jacobians_np(world_T_cam_n44, K_n33, obs_cam, X_m3, obs_pt):
     return uv, Xc[:, 2], J_cam, J_pt
 
 
+def focal_jacobian_np(uv_o2, K_n33, obs_cam):
+    """``J_o2``: each observation's pixel by ``a`` in its camera's ``fx, fy, skew <- exp(a) (fx, fy, skew)``
+    at ``a = 0`` (the pixel's offset from the principal point)."""
+    return uv_o2 - K_n33[obs_cam][:, :2, 2]
+
+
 @dataclass(frozen=True)
 class BundleResult:
     world_T_cam_n44: np.ndarray  # the adjusted poses
@@ -128,6 +146,8 @@ class BundleResult:
     centre_shift_n: np.ndarray  # each camera's centre shift, world units
     iterations: int  # Levenberg-Marquardt steps tried (accepted or not)
     converged: bool  # the cost's relative decrease fell below ftol (not the iteration cap)
+    focal_factor_g: np.ndarray = field(default_factory=lambda: np.ones(0))  # each focal group's factor (none: K fixed)
+    focal_std_g: np.ndarray = field(default_factory=lambda: np.ones(0))  # its standard deviation (the data's noise taken as loss_px)
 
 
 def _robust_cost(r_o2, loss_px):
@@ -138,9 +158,10 @@ def _robust_cost(r_o2, loss_px):
 class _Normal:
     """The robust Gauss-Newton system of one linearisation, by blocks: ``U`` (camera 6x6, the prior's
     diagonal included), ``V`` (point 3x3), ``W`` (one camera-point 6x3 block per observation), the
-    gradients ``gc`` / ``gp``; :meth:`step` solves it damped, the points eliminated."""
+    gradients ``gc`` / ``gp``; with ``focal`` (:class:`_Focal`) also the focal factors' rows.
+    :meth:`step` solves it damped, the points eliminated."""
 
-    def __init__(self, layout: "_Layout", Jc, Jp, r, wgt, prior_grad, prior_h):
+    def __init__(self, layout: "_Layout", Jc, Jp, r, wgt, prior_grad, prior_h, focal: "_Focal | None" = None):
         Jcw, Jpw = Jc * wgt[:, None, None], Jp * wgt[:, None, None]
         self.lay = layout
         self.U = layout.by_cam(np.swapaxes(Jcw, 1, 2) @ Jc) + prior_h[None, :, None] * np.eye(6)[None]
@@ -149,26 +170,82 @@ class _Normal:
         self.Wt = layout.point_major(np.swapaxes(self.W, 1, 2))
         self.gc = layout.by_cam(np.einsum("oki,ok->oi", Jcw, r)) + prior_grad
         self.gp = layout.by_pt(np.einsum("oki,ok->oi", Jpw, r))
+        self.focal = focal
+        if focal is not None:  # one unknown per focal group: its Gauss-Newton rows against the cameras and points
+            G, grp = focal.n_groups, focal.group_o
+            Jfw = focal.J_o2 * wgt[:, None]
+            self.Uff = np.bincount(grp, np.sum(Jfw * focal.J_o2, 1), G) + focal.prior_h
+            self.Ucf = layout.by_cam(np.einsum("oki,ok->oi", Jcw, focal.J_o2))  # (n, 6): column of the camera's group
+            self.Wf = np.zeros((G, layout.n_pt, 3))
+            np.add.at(self.Wf, (grp, layout.obs_pt), np.einsum("ok,okj->oj", Jfw, Jp))
+            self.gf = np.bincount(grp, np.sum(Jfw * r, 1), G) + focal.prior_grad
 
-    def step(self, lam: float):
-        """``(camera steps n x 6, point steps p x 3)`` with Marquardt damping ``lam``, or None where the
-        reduced system is not positive definite."""
+    def reduced(self, lam: float):
+        """``(S, rhs, Vinv, Vg)``: the damped system of the cameras' (and focal factors') unknowns once the
+        points are eliminated, its right-hand side, the points' inverse blocks and ``V^-1 gp``."""
         lay, W = self.lay, self.W
         n = len(self.U)
         Ud = self.U + lam * np.diagonal(self.U, axis1=1, axis2=2)[:, :, None] * np.eye(6)
         Vd = self.V + (lam * np.diagonal(self.V, axis1=1, axis2=2) + 1e-12)[:, :, None] * np.eye(3)
         Vinv = np.linalg.inv(Vd)
         # reduced camera system S = U - W V^-1 W^T: scipy's block-sparse product sums each point's pairs
-        S = -(lay.camera_major(W @ Vinv[lay.obs_pt]) @ self.Wt).toarray().reshape(n, 6, n, 6)
+        WV = W @ Vinv[lay.obs_pt]
+        S = -(lay.camera_major(WV) @ self.Wt).toarray().reshape(n, 6, n, 6)
         S[np.arange(n), :, np.arange(n), :] += Ud
         Vg = np.einsum("pij,pj->pi", Vinv, self.gp)
         rhs = lay.by_cam(np.einsum("oij,oj->oi", W, Vg[lay.obs_pt])) - self.gc
+        S, rhs = S.reshape(6 * n, 6 * n), rhs.ravel()
+        f = self.focal
+        if f is not None:  # the focal unknowns appended after the cameras', eliminated of the points alike
+            G = f.n_groups
+            Scf = np.zeros((n, 6, G))
+            Scf[np.arange(n), :, f.group_c] = self.Ucf
+            Scf -= lay.by_cam(np.einsum("oij,goj->oig", WV, self.Wf[:, lay.obs_pt]))
+            WfV = np.einsum("gpi,pij->gpj", self.Wf, Vinv)
+            Sff = np.diag(self.Uff * (1.0 + lam)) - np.einsum("gpj,hpj->gh", WfV, self.Wf)
+            S = np.block([[S, Scf.reshape(6 * n, G)], [Scf.reshape(6 * n, G).T, Sff]])
+            rhs = np.r_[rhs, np.einsum("gpi,pi->g", self.Wf, Vg) - self.gf]
+        return S, rhs, Vinv, Vg
+
+    def step(self, lam: float):
+        """``(camera steps n x 6, point steps p x 3, focal steps g or None)`` with Marquardt damping ``lam``,
+        or None where the reduced system is not positive definite."""
+        lay, W, f = self.lay, self.W, self.focal
+        n = len(self.U)
+        S, rhs, Vinv, Vg = self.reduced(lam)
         try:
-            step_c = cho_solve(cho_factor(S.reshape(6 * n, 6 * n)), rhs.ravel()).reshape(n, 6)
+            x = cho_solve(cho_factor(S), rhs)
         except np.linalg.LinAlgError:
             return None
+        step_c, step_f = x[:6 * n].reshape(n, 6), (x[6 * n:] if f is not None else None)
         wtd = lay.by_pt(np.einsum("oji,oj->oi", W, step_c[lay.obs_cam]))
-        return step_c, -Vg - np.einsum("pij,pj->pi", Vinv, wtd)
+        if f is not None:
+            wtd += np.einsum("gpi,g->pi", self.Wf, step_f)
+        return step_c, -Vg - np.einsum("pij,pj->pi", Vinv, wtd), step_f
+
+    def focal_variance(self) -> np.ndarray:
+        """Each focal unknown's variance (``a``, per squared pixel of the data's noise): the diagonal of the
+        undamped system's inverse, the poses and points marginalised; NaN where it is singular."""
+        G = self.focal.n_groups
+        try:  # a point seen from one ray has no depth: the least damping keeps its block invertible (it tells no focal length)
+            S = self.reduced(1e-9)[0]
+            cols = cho_solve(cho_factor(S), np.eye(len(S))[:, -G:])
+        except np.linalg.LinAlgError:
+            return np.full(G, np.nan)
+        return np.diagonal(cols[-G:])
+
+
+@dataclass(frozen=True)
+class _Focal:
+    """The focal factors' part of one linearisation: each observation's group and pixel Jacobian, each
+    camera's group, and the prior's gradient and curvature per group."""
+
+    group_c: np.ndarray  # (n,) each camera's focal group
+    group_o: np.ndarray  # (o,) each observation's
+    J_o2: np.ndarray  # d pixel / d a
+    prior_grad: np.ndarray  # (g,)
+    prior_h: float
+    n_groups: int
 
 
 class _Layout:
@@ -201,13 +278,18 @@ class _Layout:
 
 def bundle_adjust_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np.ndarray, obs_pt: np.ndarray,
                      obs_uv: np.ndarray, X_m3: np.ndarray, sigma_rot_rad: float, sigma_centre: float,
-                     loss_px: float = 1.0, max_iterations: int = 50, ftol: float = 1e-6) -> BundleResult:
-    """Poses and points that minimise the module docstring's cost (every camera's K fixed).
+                     loss_px: float = 1.0, max_iterations: int = 50, ftol: float = 1e-6,
+                     focal_group_n: np.ndarray | None = None, sigma_focal: float = 0.1) -> BundleResult:
+    """Poses and points that minimise the module docstring's cost (every camera's K fixed, unless
+    ``focal_group_n`` is given).
 
     ``sigma_rot_rad`` and ``sigma_centre`` (world units) are how far the given poses are taken to be
-    off; a camera that no observation sees stays where it is. Levenberg-Marquardt on the robust
+    off; a camera that no observation sees stays where it is. ``focal_group_n`` (one integer per
+    camera, 0..G-1): the cameras of a group share one focal factor ``exp(a_g)``, ``sigma_focal`` how
+    far (in ``a``, about a fraction) the given focal lengths are taken to be off; the result's
+    ``focal_factor_g`` gives them. Levenberg-Marquardt on the robust
     (iteratively reweighted) Gauss-Newton system with analytic Jacobians, the points eliminated by
-    their Schur complement so that each step solves a dense ``6 n_cam`` system by Cholesky (scipy's
+    their Schur complement so that each step solves a dense ``6 n_cam (+ G)`` system by Cholesky (scipy's
     ``least_squares`` has no such solver; its iterative one took over 90 % of the time here). The
     rotation prior is linearised with an identity Jacobian (its corrections are small); every step
     is accepted on the exact cost."""
@@ -218,33 +300,45 @@ def bundle_adjust_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np
     R0, C0 = T0[:, :3, :3], T0[:, :3, 3]
     layout = _Layout(obs_cam, obs_pt, n_cam, n_pt)
     prior_h = np.r_[np.full(3, 1.0 / sigma_rot_rad**2), np.full(3, 1.0 / sigma_centre**2)]
+    group = None if focal_group_n is None else np.asarray(focal_group_n, int)
+    n_groups = 0 if group is None else int(group.max()) + 1
+    if group is not None and (group.shape != (n_cam,) or group.min() < 0 or not sigma_focal > 0):
+        raise ValueError(f"focal_group_n needs one group 0..G-1 per camera and sigma_focal > 0, got shape {group.shape}")
 
     def posed(R, C):
         T = T0.copy()
         T[:, :3, :3], T[:, :3, 3] = R, C
         return T
 
+    def intrinsics(a):
+        return K_n33 if group is None else scaled_focal_np(K_n33, np.exp(a)[group])
+
     def corrections(R, C):
         return Rotation.from_matrix(np.swapaxes(R0, 1, 2) @ R).as_rotvec(), C - C0
 
-    def cost(R, C, X):
-        uv, _ = project_np(posed(R, C), K_n33, obs_cam, X, obs_pt)
+    def cost(R, C, X, a):
+        uv, _ = project_np(posed(R, C), intrinsics(a), obs_cam, X, obs_pt)
         w, dc = corrections(R, C)
         data, _ = _robust_cost(uv - obs_uv, loss_px)
-        return data + 0.5 * (np.sum(w**2) / sigma_rot_rad**2 + np.sum(dc**2) / sigma_centre**2), uv
+        return data + 0.5 * (np.sum(w**2) / sigma_rot_rad**2 + np.sum(dc**2) / sigma_centre**2
+                             + np.sum(a**2) / sigma_focal**2), uv
 
     def median_px(uv):
         return float(np.median(np.linalg.norm(uv - obs_uv, axis=1))) if len(obs_uv) else 0.0
 
-    R, C, X = R0.copy(), C0.copy(), np.asarray(X_m3, float).copy()
-    f, uv = cost(R, C, X)
+    R, C, X, a = R0.copy(), C0.copy(), np.asarray(X_m3, float).copy(), np.zeros(n_groups)
+    f, uv = cost(R, C, X, a)
     before = median_px(uv)
     lam, it, converged = 1e-3, 0, len(obs_uv) == 0
     while it < max_iterations and not converged:
-        uv, _, Jc, Jp = projection_jacobians_np(posed(R, C), K_n33, obs_cam, X, obs_pt)
+        K = intrinsics(a)
+        uv, _, Jc, Jp = projection_jacobians_np(posed(R, C), K, obs_cam, X, obs_pt)
         wr, dc = corrections(R, C)
         _, wgt = _robust_cost(uv - obs_uv, loss_px)
-        normal = _Normal(layout, Jc, Jp, uv - obs_uv, wgt, np.c_[wr / sigma_rot_rad**2, dc / sigma_centre**2], prior_h)
+        focal = None if group is None else _Focal(group, group[obs_cam], focal_jacobian_np(uv, K, obs_cam),
+                                                   a / sigma_focal**2, 1.0 / sigma_focal**2, n_groups)
+        normal = _Normal(layout, Jc, Jp, uv - obs_uv, wgt, np.c_[wr / sigma_rot_rad**2, dc / sigma_centre**2], prior_h,
+                         focal)
         while it < max_iterations:
             it += 1
             step = normal.step(lam)
@@ -253,10 +347,11 @@ def bundle_adjust_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np
                 continue
             R1 = R @ Rotation.from_rotvec(step[0][:, :3]).as_matrix()
             C1, X1 = C + step[0][:, 3:], X + step[1]
-            f1, uv1 = cost(R1, C1, X1)
+            a1 = a if step[2] is None else a + step[2]
+            f1, uv1 = cost(R1, C1, X1, a1)
             if np.isfinite(f1) and f1 < f:
                 converged = (f - f1) <= ftol * f
-                R, C, X, f, uv = R1, C1, X1, f1, uv1
+                R, C, X, a, f, uv = R1, C1, X1, a1, f1, uv1
                 lam = max(lam / 3.0, 1e-9)
                 break
             lam *= 4.0
@@ -264,8 +359,16 @@ def bundle_adjust_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np
                 converged = True
                 break
     w, dc = corrections(R, C)
+    std = np.ones(0)
+    if group is not None:  # the factors' spread at the solution, the poses and points marginalised
+        K = intrinsics(a)
+        uv, _, Jc, Jp = projection_jacobians_np(posed(R, C), K, obs_cam, X, obs_pt)
+        focal = _Focal(group, group[obs_cam], focal_jacobian_np(uv, K, obs_cam), a / sigma_focal**2, 1.0 / sigma_focal**2, n_groups)
+        var = _Normal(layout, Jc, Jp, uv - obs_uv, _robust_cost(uv - obs_uv, loss_px)[1], np.c_[w / sigma_rot_rad**2, dc / sigma_centre**2],
+                      prior_h, focal).focal_variance()
+        std = np.exp(a) * np.sqrt(np.clip(var, 0.0, None))
     return BundleResult(posed(R, C), X, before, median_px(uv), np.degrees(np.linalg.norm(w, axis=1)),
-                        np.linalg.norm(dc, axis=1), it, bool(converged))
+                        np.linalg.norm(dc, axis=1), it, bool(converged), np.exp(a), std)
 
 
 def interpolate_corrections_np(world_T_cam_given_n44: np.ndarray, adjusted: dict[int, np.ndarray]) -> np.ndarray:
@@ -289,4 +392,5 @@ def interpolate_corrections_np(world_T_cam_given_n44: np.ndarray, adjusted: dict
     return out
 
 
-__all__ = ["BundleResult", "bundle_adjust_np", "interpolate_corrections_np", "project_np", "triangulate_tracks_np"]
+__all__ = ["BundleResult", "bundle_adjust_np", "focal_jacobian_np", "interpolate_corrections_np", "project_np", "scaled_focal_np",
+           "triangulate_tracks_np"]

@@ -15,11 +15,13 @@ and leaves the rest as given:
    least ``min_track`` images triangulated from the given poses (``geometry.bundle.triangulate_tracks_np``).
 3. **Adjustment.** ``geometry.bundle.bundle_adjust_np``: robust reprojection error plus a prior of
    ``sigma_rot_deg`` / ``sigma_centre_m`` per pose, so the world frame and its metric scale stay the
-   given ones and a frame with nothing to match keeps its pose. Twice: the observations the first
+   given ones and a frame with nothing to match keeps its pose. With ``refine_focal`` also one focal-length
+   factor per distinct K (its ``fx``, ``fy`` times it, the principal point kept; prior ``sigma_focal``), for
+   intrinsics that are nominal rather than calibrated. Twice: the observations the first
    round leaves more than ``outlier_px`` off are dropped, and a frame left with fewer than
    ``min_frame_observations`` keeps its given pose. Frames between the thinned ones get
    their neighbours' corrections interpolated.
-4. ``WORK/refined.json`` (written atomically) keeps the poses with a fingerprint of the given poses,
+4. ``WORK/refined.json`` (written atomically) keeps the poses (and focal factors) with a fingerprint of the given poses,
    intrinsics and options: a rerun or a resumed run reuses it.
 
 Too few tracks (under ``min_points`` points) leaves the poses as given, with the reason in the result.
@@ -41,6 +43,8 @@ from .errors import InputError
 from .frame_selection import evenly_spaced
 from .sfm import match_sequential
 
+FOCAL_ROUNDS = 4  # refine_focal: triangulations with the focal lengths found so far, at most
+FOCAL_TOLERANCE = 1e-3  # refine_focal: a round that moves every focal factor by less (in log) is the last
 REFINE_VERSION = 2  # 2: the Levenberg-Marquardt adjustment (a record of scipy's solver is not reused)
 RECORD = "refined.json"  # under the work folder: the poses, their fingerprint and the result
 
@@ -62,6 +66,8 @@ class PoseRefineOptions:
     min_frame_observations: int = 15  # a frame left with fewer keeps its given pose
     max_iterations: int = 50  # Levenberg-Marquardt steps per adjustment round
     threads: int = 1  # feature extraction and matching (the run's --threads); above 1 faster, and the poses vary run to run by hundredths of a mm
+    refine_focal: bool = False  # also one focal-length factor per distinct K (fx, fy times it, the principal point kept)
+    sigma_focal: float = 0.1  # with refine_focal: how far (a fraction, in log) the given focal lengths are taken to be off
 
     def __post_init__(self):
         for name in ("max_frames", "max_side", "max_features", "overlap", "min_track", "min_points", "max_iterations", "threads",
@@ -70,7 +76,7 @@ class PoseRefineOptions:
                 raise ValueError(f"pose refinement {name} must be >= 1, got {getattr(self, name)}")
         if self.min_track < 2:
             raise ValueError(f"pose refinement min_track must be >= 2, got {self.min_track}")
-        for name in ("sigma_rot_deg", "sigma_centre_m", "loss_px", "outlier_px"):
+        for name in ("sigma_rot_deg", "sigma_centre_m", "loss_px", "outlier_px", "sigma_focal"):
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"pose refinement {name} must be a positive number, got {v}")
@@ -88,6 +94,8 @@ class PoseRefineResult:
     reprojection_px: tuple[float, float] = (0.0, 0.0)  # median before / after, at the matched size
     rotation_deg: float = 0.0  # median correction of the adjusted frames
     centre_mm: float = 0.0  # median centre shift (the sequence's units x 1000)
+    focal_factor: list = field(default_factory=list)  # with refine_focal: each distinct K's factor on fx, fy (in the order of first use)
+    focal_std: list = field(default_factory=list)  # its standard deviation (near sigma_focal: the motion does not tell it)
     seconds: dict = field(default_factory=dict)
     steps: int = 0  # Levenberg-Marquardt steps, both rounds
     converged: bool = True  # False: the last round stopped at max_iterations
@@ -99,7 +107,9 @@ class PoseRefineResult:
         b, a = self.reprojection_px
         return (f"poses refined by bundle adjustment over {self.frames} frames ({self.points} points, {self.observations} "
                 f"observations): median reprojection {b:.2f} -> {a:.2f} px, median correction {self.rotation_deg:.3f} deg, "
-                f"{self.centre_mm:.2f} mm" + (f", in {self.seconds['total']:.0f} s" if "total" in self.seconds else "")
+                f"{self.centre_mm:.2f} mm" + "".join(f", focal lengths x {f:.4f} (+- {s:.4f})"
+                                                    for f, s in zip(self.focal_factor, self.focal_std))
+                + (f", in {self.seconds['total']:.0f} s" if "total" in self.seconds else "")
                 + ("" if self.converged else f"; not converged in {self.steps} steps"))
 
     def as_dict(self) -> dict:
@@ -120,6 +130,8 @@ def _fingerprint(seq, opts: PoseRefineOptions) -> str:
     # the threads change the time; above one also the poses, by hundredths of a millimetre (pycolmap's matching
     # is not deterministic across threads: tests/test_pose_refine.py), so a record made with other threads is reused
     options = {k: v for k, v in asdict(opts).items() if k != "threads"}
+    if not opts.refine_focal:  # a record made before the option existed is reused
+        options = {k: v for k, v in options.items() if k not in ("refine_focal", "sigma_focal")}
     h.update(json.dumps({"version": REFINE_VERSION, "options": options, "format": seq.format}, sort_keys=True).encode())
     for r in seq.records:
         h.update(r.frame_id.encode())
@@ -128,10 +140,25 @@ def _fingerprint(seq, opts: PoseRefineOptions) -> str:
     return h.hexdigest()
 
 
-def apply_poses(seq, world_T_cam_n44: np.ndarray, note: str):
-    """The sequence with every record's pose replaced (in order), the note added."""
-    recs = [replace(r, world_T_cam=np.array(T, float)) for r, T in zip(seq.records, world_T_cam_n44)]
+def apply_poses(seq, world_T_cam_n44: np.ndarray, note: str, focal_factor_n: np.ndarray | None = None):
+    """The sequence with every record's pose replaced (in order), the note added; with ``focal_factor_n``
+    every record's focal lengths (``K_color``'s and ``K_depth``'s fx, fy: a depth map's K keeps its ratio
+    to the colour camera's) times its factor."""
+    from ..geometry.bundle import scaled_focal_np
+
+    def scaled(K, f):
+        return K if K is None or f == 1.0 else scaled_focal_np(np.asarray(K, float)[None], np.array([f]))[0]
+
+    factors = np.ones(len(seq.records)) if focal_factor_n is None else np.asarray(focal_factor_n, float)
+    recs = [replace(r, world_T_cam=np.array(T, float), K_color=scaled(r.K_color, f), K_depth=scaled(r.K_depth, f))
+            for r, T, f in zip(seq.records, world_T_cam_n44, factors)]
     return replace(seq, records=recs, notes=[*seq.notes, note])
+
+
+def _intrinsics_key(K) -> tuple:
+    """What makes two records one camera for the focal factor: their fx, fy, cx, cy."""
+    K = np.asarray(K, float)
+    return tuple(np.round(K[[0, 1, 0, 1], [0, 1, 2, 2]], 6))
 
 
 def _tracks(db_path: Path, image_ids: dict, min_track: int):
@@ -184,7 +211,7 @@ def _tracks(db_path: Path, image_ids: dict, min_track: int):
 def refine_poses(seq, work: str | Path, opts: PoseRefineOptions | None = None, log=None):
     """``(sequence, PoseRefineResult)``: ``seq`` with its poses refined (module docstring), or as it is
     with the reason. ``work`` holds the images, the database and ``refined.json``."""
-    from ..geometry.bundle import bundle_adjust_np, interpolate_corrections_np, project_np, triangulate_tracks_np
+    from ..geometry.bundle import interpolate_corrections_np, scaled_focal_np
     from ..geometry.camera import resize_intrinsics
 
     opts = opts or PoseRefineOptions()
@@ -201,7 +228,7 @@ def refine_poses(seq, work: str | Path, opts: PoseRefineOptions | None = None, l
                     log(f"pose refinement: reusing {done}")
                 if not res.refined:
                     return replace(seq, notes=[*seq.notes, res.line()]), res
-                return apply_poses(seq, np.array(d["world_T_cam"], float), res.line()), res
+                return apply_poses(seq, np.array(d["world_T_cam"], float), res.line(), d.get("focal_factor")), res
         except (ValueError, KeyError, TypeError):
             pass
     pycolmap = _need_pycolmap()
@@ -268,11 +295,82 @@ def refine_poses(seq, work: str | Path, opts: PoseRefineOptions | None = None, l
     obs_cam = cam_of_id[obs_img.astype(int)]
     T0 = np.stack([seq.records[index_of[n]].world_T_cam for n in cam_names]).astype(float)
     K_n33 = np.stack([Ks[n] for n in cam_names])
+    record_key = [_intrinsics_key(r.K_color) for r in seq.records]
+    cameras = list(dict.fromkeys(record_key[index_of[n]] for n in cam_names))  # the distinct K, in order of first use
+    focal_group = np.array([cameras.index(record_key[index_of[n]]) for n in cam_names]) if opts.refine_focal else None
     t = time.perf_counter()
+    tracks = (obs_cam, obs_track, obs_uv, n_tracks)
+    factor = np.ones(len(cameras))  # each distinct K's focal factor so far (refine_focal)
+    fit = first = None
+    steps = 0
+    for _ in range(FOCAL_ROUNDS if opts.refine_focal else 1):
+        # with refine_focal the tracks are triangulated again with the focal lengths found so far: a wrong focal
+        # length leaves most tracks' rays apart by more than the triangulation accepts, so a first round sees few
+        K_now = K_n33 if focal_group is None else scaled_focal_np(K_n33, factor[focal_group])
+        now = _adjust(T0, K_now, tracks, opts, focal_group)
+        if isinstance(now, str):
+            if fit is None:
+                return _kept(seq, work, fp, f"{now} from {len(names)} frames, fewer than {opts.min_points} (too little "
+                             "texture or parallax)", seconds)
+            break
+        fit, first, steps = now, first or now, steps + now.steps
+        if focal_group is None:
+            break
+        factor = factor * fit.result.focal_factor_g
+        if np.max(np.abs(np.log(fit.result.focal_factor_g))) < FOCAL_TOLERANCE:
+            break
+    r, obs_cam, obs_pt, use = fit.result, fit.obs_cam, fit.obs_pt, fit.use
+    before = first.before_px
+    seconds["adjustment"] = round(time.perf_counter() - t, 2)
+    given = np.stack([rec.world_T_cam for rec in seq.records]).astype(float)
+    adjusted = {index_of[n]: r.world_T_cam_n44[k] for k, n in enumerate(cam_names)}
+    poses = interpolate_corrections_np(given, adjusted)
+    focal = [round(float(f), 6) for f in factor] if opts.refine_focal else []
+    focal_std = [round(float(f * s), 6) for f, s in zip(factor, r.focal_std_g / r.focal_factor_g)] if opts.refine_focal else []
+    per_record = [focal[cameras.index(k)] if focal and k in cameras else 1.0 for k in record_key]
+    per_frame = np.bincount(obs_cam[use], minlength=len(cam_names))
+    seen = per_frame > 0
+    res = PoseRefineResult(True, frames=int(seen.sum()), points=int(len(np.unique(obs_pt[use]))), observations=int(use.sum()),
+                           reprojection_px=(round(before, 3), round(r.reproj_after_px, 3)),
+                           rotation_deg=round(float(np.median(r.rotation_deg_n[seen])), 4),
+                           centre_mm=round(1000 * float(np.median(r.centre_shift_n[seen])), 3), seconds=seconds,
+                           steps=steps, converged=r.converged, focal_factor=focal, focal_std=focal_std)
+    res.seconds["total"] = round(time.perf_counter() - t0, 2)
+    frames = [{"frame_id": seq.records[index_of[n]].frame_id, "observations": int(per_frame[k]),
+               "rotation_deg": round(float(r.rotation_deg_n[k]), 4), "centre_mm": round(1000 * float(r.centre_shift_n[k]), 3)}
+              for k, n in enumerate(cam_names)]
+    write_json_atomic(done, {"fingerprint": fp, "result": res.as_dict(), "frames": frames, "world_T_cam": poses.tolist(),
+                             **({"focal_factor": per_record} if focal else {})})
+    db_path.unlink(missing_ok=True)
+    shutil.rmtree(images, ignore_errors=True)
+    if log:
+        log(res.line())
+    return apply_poses(seq, poses, res.line(), per_record if focal else None), res
+
+
+@dataclass
+class _Fit:
+    """One triangulation and two-round adjustment (:func:`_adjust`)."""
+
+    result: object  # geometry.bundle.BundleResult of the second round
+    obs_cam: np.ndarray
+    obs_pt: np.ndarray
+    use: np.ndarray  # the observations the second round kept
+    before_px: float  # median reprojection at the given poses and K
+    steps: int
+
+
+def _adjust(T0, K_n33, tracks, opts: PoseRefineOptions, focal_group):
+    """The tracks triangulated from the given poses ``T0`` and ``K_n33``, then adjusted twice: the
+    observations the first round leaves more than ``outlier_px`` off are dropped, and so are the
+    observations of a frame left with fewer than ``min_frame_observations`` (it keeps its given pose).
+    A :class:`_Fit`, or the reason (a string) where fewer than ``min_points`` points triangulate."""
+    from ..geometry.bundle import bundle_adjust_np, project_np, scaled_focal_np, triangulate_tracks_np
+
+    obs_cam, obs_track, obs_uv, n_tracks = tracks
     X, ok = triangulate_tracks_np(T0, K_n33, obs_cam, obs_track, obs_uv, n_tracks) if n_tracks else (np.zeros((0, 3)), np.zeros(0, bool))
     if int(ok.sum()) < opts.min_points:
-        return _kept(seq, work, fp, f"{int(ok.sum())} triangulated points from {len(names)} frames, fewer than {opts.min_points} "
-                          "(too little texture or parallax)", seconds)
+        return f"{int(ok.sum())} triangulated points"
     remap = np.full(n_tracks, -1)
     remap[ok] = np.arange(int(ok.sum()))
     keep = ok[obs_track]
@@ -280,38 +378,17 @@ def refine_poses(seq, work: str | Path, opts: PoseRefineOptions | None = None, l
 
     def adjust(X0, use):
         return bundle_adjust_np(T0, K_n33, obs_cam[use], obs_pt[use], obs_uv[use], X0, np.radians(opts.sigma_rot_deg),
-                                opts.sigma_centre_m, loss_px=opts.loss_px, max_iterations=opts.max_iterations)
+                                opts.sigma_centre_m, loss_px=opts.loss_px, max_iterations=opts.max_iterations,
+                                focal_group_n=focal_group, sigma_focal=opts.sigma_focal)
 
-    # two rounds: the observations the first leaves more than outlier_px off are dropped, and so are the
-    # observations of a frame left with fewer than min_frame_observations (it keeps its given pose)
     use = np.ones(len(obs_uv), bool)
     r = adjust(X[ok], use)
-    uv, _ = project_np(r.world_T_cam_n44, K_n33, obs_cam, r.X_m3, obs_pt)
+    K_fit = K_n33 if focal_group is None else scaled_focal_np(K_n33, r.focal_factor_g[focal_group])
+    uv, _ = project_np(r.world_T_cam_n44, K_fit, obs_cam, r.X_m3, obs_pt)
     use = np.linalg.norm(uv - obs_uv, axis=1) <= opts.outlier_px
-    use &= (np.bincount(obs_cam[use], minlength=len(cam_names)) >= opts.min_frame_observations)[obs_cam]
-    before, steps = r.reproj_before_px, r.iterations
-    r = adjust(r.X_m3, use)
-    seconds["adjustment"] = round(time.perf_counter() - t, 2)
-    given = np.stack([rec.world_T_cam for rec in seq.records]).astype(float)
-    adjusted = {index_of[n]: r.world_T_cam_n44[k] for k, n in enumerate(cam_names)}
-    poses = interpolate_corrections_np(given, adjusted)
-    per_frame = np.bincount(obs_cam[use], minlength=len(cam_names))
-    seen = per_frame > 0
-    res = PoseRefineResult(True, frames=int(seen.sum()), points=int(len(np.unique(obs_pt[use]))), observations=int(use.sum()),
-                           reprojection_px=(round(before, 3), round(r.reproj_after_px, 3)),
-                           rotation_deg=round(float(np.median(r.rotation_deg_n[seen])), 4),
-                           centre_mm=round(1000 * float(np.median(r.centre_shift_n[seen])), 3), seconds=seconds,
-                           steps=steps + r.iterations, converged=r.converged)
-    res.seconds["total"] = round(time.perf_counter() - t0, 2)
-    frames = [{"frame_id": seq.records[index_of[n]].frame_id, "observations": int(per_frame[k]),
-               "rotation_deg": round(float(r.rotation_deg_n[k]), 4), "centre_mm": round(1000 * float(r.centre_shift_n[k]), 3)}
-              for k, n in enumerate(cam_names)]
-    write_json_atomic(done, {"fingerprint": fp, "result": res.as_dict(), "frames": frames, "world_T_cam": poses.tolist()})
-    db_path.unlink(missing_ok=True)
-    shutil.rmtree(images, ignore_errors=True)
-    if log:
-        log(res.line())
-    return apply_poses(seq, poses, res.line()), res
+    use &= (np.bincount(obs_cam[use], minlength=len(T0)) >= opts.min_frame_observations)[obs_cam]
+    r2 = adjust(r.X_m3, use)
+    return _Fit(r2, obs_cam, obs_pt, use, r.reproj_before_px, r.iterations + r2.iterations)
 
 
 def _kept(seq, work: Path, fp: str, why: str, seconds: dict):

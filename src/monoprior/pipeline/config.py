@@ -3,6 +3,7 @@ its model, prior and device (one function each, so a new ``--model`` choice is a
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import shutil
 import warnings
@@ -287,18 +288,35 @@ class PosesConfig:
     """how far each given camera centre is taken to be off (metres, before any depth-range scaling)"""
     adjust_frames: int = 300
     """adjust at most this many frames (evenly spaced); the others get interpolated corrections"""
+    refine_focal: Annotated[bool, arg(aliases=("--refine-focal",))] = False
+    """with --refine-poses: also estimate the focal lengths in the same bundle adjustment, one factor on fx and fy
+    per distinct camera (the principal point kept), for intrinsics that are nominal rather than calibrated
+    (README "Focal length error"); the run then uses the refined intrinsics"""
+    sigma_focal: float = 0.1
+    """with --refine-focal: how far the given focal lengths are taken to be off (a fraction)"""
 
     def validate(self) -> None:
         _positive("sigma_rot_deg", self.sigma_rot_deg)
         _positive("sigma_centre_m", self.sigma_centre_m)
+        _positive("sigma_focal", self.sigma_focal)
         if self.adjust_frames < 3:
             raise ConfigError("adjust_frames", f"must be 3 or more frames, got {self.adjust_frames}")
+        if self.refine_focal and not self.refine:
+            raise ConfigError("refine_focal", "needs --refine-poses: the focal lengths are estimated in the poses' bundle "
+                              "adjustment")
 
     def options(self, threads: int | None = None):
         from monoprior.io.pose_refine import PoseRefineOptions
 
         return PoseRefineOptions(max_frames=int(self.adjust_frames), sigma_rot_deg=float(self.sigma_rot_deg),
-                                 sigma_centre_m=float(self.sigma_centre_m), threads=int(threads or 1))
+                                 sigma_centre_m=float(self.sigma_centre_m), threads=int(threads or 1),
+                                 refine_focal=bool(self.refine_focal), sigma_focal=float(self.sigma_focal))
+
+    def fingerprint(self) -> dict:
+        """The options that decide refined poses (not the trigger's, resolved by then); the focal ones only
+        where asked, so records made before they existed still match."""
+        d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("auto", "scaled_trigger")}
+        return d if self.refine_focal else {k: v for k, v in d.items() if k not in ("refine_focal", "sigma_focal")}
 
 
 @dataclass

@@ -196,6 +196,7 @@ class Estimator:
     # --no-refine-poses-auto (never refined, run's default before it refined jittering poses); False: run's default
     refine_poses: bool | str = False
     scaled_trigger: bool | None = None  # run's --scaled-jitter-trigger (True) / --no-scaled-jitter-trigger (False); None: its default
+    refine_focal: bool = False  # run's --refine-focal (with refine_poses True: the focal lengths estimated in the same adjustment)
 
     def run_args(self) -> str:
         a = [f"--model {self.model}"] if self.model != "mpf" else []
@@ -223,6 +224,7 @@ class Estimator:
         a += [f"--adapt-pseudo-far {self.adapt_pseudo_far}"] if self.adapt and self.adapt_pseudo_far is not None else []
         a += {"auto": ["--refine-poses-auto"], "off": ["--no-refine-poses-auto"]}.get(self.refine_poses, ["--refine-poses"] if self.refine_poses else [])
         a += [] if self.scaled_trigger is None else ["--scaled-jitter-trigger" if self.scaled_trigger else "--no-scaled-jitter-trigger"]
+        a += ["--refine-focal"] if self.refine_focal else []
         return " ".join(a)
 
 
@@ -285,6 +287,8 @@ def run_sequence(est: Estimator, vs: ValSequence, out: Path, device: str = "cpu"
         cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, refine=est.refine_poses is True, auto=auto))
     if est.scaled_trigger is not None:
         cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, scaled_trigger=bool(est.scaled_trigger)))
+    if est.refine_focal:
+        cfg = dataclasses.replace(cfg, poses=dataclasses.replace(cfg.poses, refine_focal=True))
     if est.adapt:
         if configure is None:
             raise ValueError("an adapted estimator needs the configure hook that adapts (the CLI's adapt_or_skip)")
