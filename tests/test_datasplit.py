@@ -587,7 +587,8 @@ def test_the_clip_fresh_room_and_fallback_checks_never_read_a_test_set():
     """scripts/short_clips.py, clip_gate.py, fresh_rooms.py, fallback_check.py, online_check.py,
     online_smooth_check.py, online_jitter_check.py, rotation_jitter_check.py, camera_effects_check.py,
     confidence_check.py, mesh_stream_check.py, mesh_confidence_check.py, pose_refine_check.py,
-    refine_auto_check.py, closeup_jitter_check.py and pose_refine_accuracy.py choose run's behaviour (or confirm it), focal_error_val.py measures its robustness,
+    refine_auto_check.py, closeup_jitter_check.py, focal_refine_check.py and pose_refine_accuracy.py choose run's behaviour (or
+    confirm it), focal_error_val.py measures its robustness,
     and frame_blend_split.py informed two choices not to build: none of them loads a test set or names one,
     and none of the stored results of the others holds a test set's name or folder (configs/test_sets.json:
     the SUN3D study room is test only)."""
@@ -598,7 +599,7 @@ def test_the_clip_fresh_room_and_fallback_checks_never_read_a_test_set():
     checks = {s: s for s in ("short_clips", "clip_gate", "fresh_rooms", "fallback_check", "online_check", "online_smooth_check",
                              "online_jitter_check", "rotation_jitter_check", "camera_effects_check", "confidence_check",
                              "mesh_stream_check", "mesh_confidence_check", "pose_refine_check",
-                             "refine_auto_check", "closeup_jitter_check", "pose_refine_accuracy")}
+                             "refine_auto_check", "closeup_jitter_check", "focal_refine_check", "pose_refine_accuracy")}
     for script, name in {**checks, "focal_error_val": "focal_error"}.items():  # script -> its result
         text = (REPO / "scripts" / f"{script}.py").read_text()
         assert not any(t in text for t in ("load_test_sets", "evaluate_test_sets", "test_sets.json", *tests)), script

@@ -161,3 +161,36 @@ def test_the_refine_auto_table_adds_a_set_where_the_trigger_fired_as_a_guard():
     assert "ICL-NUIM kt2 val (guard)" in header and header.count("AbsRel") == 4
     assert "ICL-NUIM kt2 val 3.10 (1 of 1 fire)" in text and "TUM fr1_xyz val 0.70-0.90 (0 of 2 fire)" in text
     assert "`--refine-poses-auto` stays an option." in text
+
+
+def test_the_focal_refine_table_gives_the_focal_lengths_found_against_the_truth_and_the_rule():
+    """scripts/focal_refine_check.py: a column per set, the focal lengths found times the error each set was
+    given (1 is the truth or the calibration), and the rule's verdict; a script's rule and the table agree."""
+    import sys
+
+    from monoprior.evaluation.result_tables import FOCAL_REFINE_SETS, focal_refine_check_table
+
+    sys.path.insert(0, str(REPO / "scripts"))
+    import focal_refine_check
+
+    def cell(a):
+        return {"prediction": {"abs_rel": a, "delta_125": 90.0, "scale_ratio_mad": 0.01}}
+
+    sets = [s for s, _, _ in FOCAL_REFINE_SETS]
+    assert sets == [*focal_refine_check.ROOM_SETS, *focal_refine_check.REAL_SETS]
+    absrel = {"default": (0.12, 0.13, 0.06), "default-refined": (0.11, 0.12, 0.058), "default-refined-focal": (0.07, 0.064, 0.06)}
+    rows = {n: {"sets": {s: cell(a[min(k, 2)]) for k, s in enumerate(sets)}} for n, a in absrel.items()}
+    verdict, figures = focal_refine_check.rule(rows)
+    assert verdict == "recommended" and figures["cost"] == 0.065 and figures["recovered"] == 0.058
+    rows["default-refined-focal"]["sets"]["fresh_rooms_n"] = cell(0.062)  # beyond the guard's 0.003 of --refine-poses
+    assert focal_refine_check.rule(rows)[0] == "not recovering"
+    rec = {"fresh_rooms_n_focal1.05": [{"refined": True, "focal_factor": [0.9524], "focal_std": [0.0071]}],
+           "record3d_door": [{"refined": True, "focal_factor": [1.027], "focal_std": [0.0007]}]}
+    res = {"focal_refine_check": {"data": {"rows": rows, "refinement": {"default-refined-focal": rec}, **figures,
+                                           "verdict": verdict, "guard_tolerance": 0.003}, "command": "c", "date": "d"}}
+    text = focal_refine_check_table(res)
+    assert text.splitlines()[0].count("AbsRel") == len(sets)
+    assert "fresh rooms N, focal lengths x 1.05 1.000 (± 0.007)" in text and "iPhone LiDAR door, as calibrated 1.027 (± 0.001)" in text
+    assert "recovers 0.058 of it" in text and "recommended for nominal focal lengths" in text
+    res["focal_refine_check"]["data"].update(verdict="not recovering", guard_kept=False)
+    assert "but on the rooms as rendered it is beyond 0.003 of `--refine-poses`: the rule does not recommend it." in focal_refine_check_table(res)

@@ -888,6 +888,56 @@ def closeup_jitter_check_table(results: dict) -> str:
     return head + ("\n\n" + extra if extra else "") + "\n\n" + tail
 
 
+FOCAL_REFINE_SETS = (("fresh_rooms_n_focal0.95", "fresh rooms N, focal lengths x 0.95", 0.95),
+                     ("fresh_rooms_n_focal1.05", "fresh rooms N, focal lengths x 1.05", 1.05),
+                     ("fresh_rooms_n", "fresh rooms N, focal lengths as rendered", 1.0),
+                     ("tum_val_focal1.05", "TUM fr1_xyz val, focal lengths x 1.05", 1.05),
+                     ("record3d_door_focal1.05", "iPhone LiDAR door, focal lengths x 1.05", 1.05),
+                     ("tum_val", "TUM fr1_xyz val, as calibrated", 1.0),
+                     ("record3d_door", "iPhone LiDAR door, as calibrated", 1.0))
+FOCAL_REFINE_LABELS = {"default": "`monoprior run SEQ --no-refine-poses-auto` (the default; poses and focal lengths as given)",
+                       "default-refined": "`monoprior run SEQ --refine-poses` (poses refined, focal lengths as given)",
+                       "default-refined-focal": "`monoprior run SEQ --refine-poses --refine-focal` (poses and focal lengths refined)"}
+
+
+@renderer("focal_refine_check")
+def focal_refine_check_table(results: dict) -> str:
+    """Run's default with the focal lengths as given, its poses refined, and its poses and focal lengths
+    refined (``scripts/focal_refine_check.py``): per set AbsRel / δ<1.25 % / scale MAD, the focal lengths
+    found (each set's median factor times the error it was given: 1 is the truth, or the calibration), and
+    the rule's figures and verdict."""
+    r = need(results, "focal_refine_check")
+    d = r["data"]
+    rows = d["rows"]
+    lines = ["| run | " + " | ".join(f"{t}: AbsRel / δ<1.25 % / scale MAD" for _, t, _ in FOCAL_REFINE_SETS) + " |",
+             "|" + "---|" * (len(FOCAL_REFINE_SETS) + 1)]
+    for name, label in FOCAL_REFINE_LABELS.items():
+        x = rows.get(name)
+        if x is not None:
+            lines.append(f"| {label} | " + " | ".join(depth_cell(((x["sets"].get(s) or {}).get("prediction")) or {})
+                                                       for s, _, _ in FOCAL_REFINE_SETS) + " |")
+    rec = (d.get("refinement") or {}).get("default-refined-focal") or {}
+    found = []
+    for s, t, given in FOCAL_REFINE_SETS:
+        rs = [x for x in rec.get(s, []) if x.get("refined") and x.get("focal_factor")]
+        if rs:
+            f = sorted(given * x["focal_factor"][0] for x in rs)
+            sd = sorted(given * x["focal_std"][0] for x in rs)
+            span = f"{f[0]:.3f}" if f"{f[0]:.3f}" == f"{f[-1]:.3f}" else f"{f[0]:.3f}-{f[-1]:.3f}"
+            found.append(f"{t} {span} (± {sd[len(sd) // 2]:.3f})")
+    note = ("Focal lengths found by `--refine-focal`, times the rendered or calibrated ones (each sequence's factor times "
+            "the error given; ± its standard deviation with a pixel's noise): " + "; ".join(found) + ".") if found else ""
+    if "verdict" in d:
+        note += (f" The rule (fresh rooms N): the focal errors cost the default {d['cost']:.3f} AbsRel on the mean, "
+                 f"`--refine-poses --refine-focal` recovers {d['recovered']:.3f} of it (at least half asked), "
+                 f"{'and' if d['guard_kept'] else 'but'} on the rooms as rendered it is "
+                 f"{'within' if d['guard_kept'] else 'beyond'} {d['guard_tolerance']:g} of `--refine-poses`: "
+                 + ("recommended for nominal focal lengths." if d["verdict"] == "recommended"
+                    else "the rule does not recommend it."))
+    else:
+        note += " Not every cell of the rule is measured yet."
+    return "\n".join(lines) + "\n\n" + note.strip() + "\n\n" + source_line(r)
+
 POSE_ACCURACY_SETS = (("fresh_rooms_k_posenoise", "fresh rooms K, 5 mm / 0.2° jitter"),
                       ("fresh_rooms_k_rotjitter", "fresh rooms K, 0.2° rotation jitter"),
                       ("fresh_rooms_k_posedrift", "fresh rooms K, drift"))
