@@ -9,7 +9,8 @@ the tracks triangulated again with the focal lengths found so far, ``io.pose_ref
 this check on validation data only (the factors found, no AbsRel): on a validation room given 0.95 and
 1.05 it found the rendered focal lengths to half a per cent; on both real captures it found longer
 ones than their calibration, the same from either start (the calibrated ones, or 1.05 times them):
-the TUM tail 1.038-1.040 times its calibration, the iPhone door 1.027 times ARKit's (standard
+the TUM tail 1.038-1.040 times its calibration (read from its 256x192 copy in data/; at full
+resolution, as the check reads it, 1.016-1.017), the iPhone door 1.027 times ARKit's (standard
 deviations under a pixel's noise 0.008 and 0.001: their images and poses agree on it, whatever
 causes it: rolling shutter, time offsets, or the calibration). Whether depth is then better or worse
 is what the real sets' cells measure.
@@ -36,6 +37,13 @@ default(exact))`` at three decimals, and on the exact rooms it is no worse than 
 more than 0.003 (``GUARD_TOLERANCE``, the refinement checks' tolerance); otherwise it is documented as
 not recovering. Either way it stays an option (run's default does not refine the poses of a capture
 whose centres do not jitter).
+
+The rule does not recommend it: on the rooms it found the rendered focal lengths to about a per cent
+from every start (0.993-1.013), recovered 0.005 of the errors' 0.009 cost, but as rendered it scored
+0.093 against ``--refine-poses``' 0.083 (one short, rotation-dominated room predicted too near whatever
+the focal length: a focal length too short had hidden it). On the real captures, deciding nothing,
+it recovered most of a 5 % error (TUM 0.111 -> 0.078, the door 0.075 -> 0.063) and, as calibrated,
+found 1.016 (TUM) and 1.027 (the door) times their calibration.
 
     OMP_NUM_THREADS=1 python scripts/focal_refine_check.py [--rows default,default-refined,default-refined-focal] [--sets a,b]
 
