@@ -330,15 +330,17 @@ def bundle_adjust_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np
     f, uv = cost(R, C, X, a)
     before = median_px(uv)
     lam, it, converged = 1e-3, 0, len(obs_uv) == 0
-    while it < max_iterations and not converged:
+    def linearised(R, C, X, a) -> _Normal:
         K = intrinsics(a)
         uv, _, Jc, Jp = projection_jacobians_np(posed(R, C), K, obs_cam, X, obs_pt)
         wr, dc = corrections(R, C)
         _, wgt = _robust_cost(uv - obs_uv, loss_px)
         focal = None if group is None else _Focal(group, group[obs_cam], focal_jacobian_np(uv, K, obs_cam),
                                                    a / sigma_focal**2, 1.0 / sigma_focal**2, n_groups)
-        normal = _Normal(layout, Jc, Jp, uv - obs_uv, wgt, np.c_[wr / sigma_rot_rad**2, dc / sigma_centre**2], prior_h,
-                         focal)
+        return _Normal(layout, Jc, Jp, uv - obs_uv, wgt, np.c_[wr / sigma_rot_rad**2, dc / sigma_centre**2], prior_h, focal)
+
+    while it < max_iterations and not converged:
+        normal = linearised(R, C, X, a)
         while it < max_iterations:
             it += 1
             step = normal.step(lam)
@@ -361,12 +363,7 @@ def bundle_adjust_np(world_T_cam_n44: np.ndarray, K_n33: np.ndarray, obs_cam: np
     w, dc = corrections(R, C)
     std = np.ones(0)
     if group is not None:  # the factors' spread at the solution, the poses and points marginalised
-        K = intrinsics(a)
-        uv, _, Jc, Jp = projection_jacobians_np(posed(R, C), K, obs_cam, X, obs_pt)
-        focal = _Focal(group, group[obs_cam], focal_jacobian_np(uv, K, obs_cam), a / sigma_focal**2, 1.0 / sigma_focal**2, n_groups)
-        var = _Normal(layout, Jc, Jp, uv - obs_uv, _robust_cost(uv - obs_uv, loss_px)[1], np.c_[w / sigma_rot_rad**2, dc / sigma_centre**2],
-                      prior_h, focal).focal_variance()
-        std = np.exp(a) * np.sqrt(np.clip(var, 0.0, None))
+        std = np.exp(a) * np.sqrt(np.clip(linearised(R, C, X, a).focal_variance(), 0.0, None))
     return BundleResult(posed(R, C), X, before, median_px(uv), np.degrees(np.linalg.norm(w, axis=1)),
                         np.linalg.norm(dc, axis=1), it, bool(converged), np.exp(a), std)
 

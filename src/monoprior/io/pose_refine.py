@@ -269,7 +269,7 @@ def refine_poses(seq, work: str | Path, opts: PoseRefineOptions | None = None, l
     ext.sift.max_num_features = int(opts.max_features)
     groups: dict[tuple, list[str]] = {}
     for n in names:
-        groups.setdefault(tuple(np.round(Ks[n][[0, 1, 0, 1], [0, 1, 2, 2]], 6)), []).append(n)
+        groups.setdefault(_intrinsics_key(Ks[n]), []).append(n)
     t = time.perf_counter()
     for (fx, fy, cx, cy), members in groups.items():  # one fixed PINHOLE camera per distinct K
         reader = pycolmap.ImageReaderOptions()

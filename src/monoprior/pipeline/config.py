@@ -312,11 +312,14 @@ class PosesConfig:
                                  sigma_centre_m=float(self.sigma_centre_m), threads=int(threads or 1),
                                  refine_focal=bool(self.refine_focal), sigma_focal=float(self.sigma_focal))
 
+    def unfingerprinted(self) -> tuple[str, ...]:
+        """The fields no fingerprint holds: the trigger's (resolved by then: ``refine`` says what auto did), and
+        the focal ones where not asked, so run folders and records made before they existed still match."""
+        return ("auto", "scaled_trigger") + (() if self.refine_focal else ("refine_focal", "sigma_focal"))
+
     def fingerprint(self) -> dict:
-        """The options that decide refined poses (not the trigger's, resolved by then); the focal ones only
-        where asked, so records made before they existed still match."""
-        d = {k: v for k, v in dataclasses.asdict(self).items() if k not in ("auto", "scaled_trigger")}
-        return d if self.refine_focal else {k: v for k, v in d.items() if k not in ("refine_focal", "sigma_focal")}
+        """The options that decide refined poses (the adaptation's record; the run's is its config tree)."""
+        return {k: v for k, v in dataclasses.asdict(self).items() if k not in self.unfingerprinted()}
 
 
 @dataclass

@@ -341,11 +341,8 @@ def fingerprint(cfg: RunConfig, seq, opts: dict, m: Models) -> dict:
     tree = {k: v for k, v in flatten(to_dict(cfg)).items()
             if not any(k == f or k.startswith(f + ".") for f in RUNTIME_FIELDS)}
     tree.pop("sequence", None)
-    tree.pop("poses.auto", None)  # resolved: where it refined, poses.refine says so
-    tree.pop("poses.scaled_trigger", None)  # resolved likewise (poses.refine, reader.smooth_poses)
-    if not cfg.poses.refine_focal:  # a run folder made before the option existed resumes
-        tree.pop("poses.refine_focal", None)
-        tree.pop("poses.sigma_focal", None)
+    for k in cfg.poses.unfingerprinted():  # the trigger's, resolved (poses.refine, reader.smooth_poses), and unasked focal options
+        tree.pop(f"poses.{k}", None)
     resolved = {"sequence": str(Path(cfg.sequence).resolve()), "format": seq.format, "frames_available": len(seq),
                 "reader_options": finite_json(opts),
                 "weights": (f"{m.weights_path}#{file_sha256(m.weights_path)[:16]}" if m.weights_path
